@@ -1,0 +1,41 @@
+//! The robot model: what the transrectal biopsy robot can do, in its own frame.
+//!
+//! The robot has three joints, `q = (t, θ, L)`: translation of the end-effector
+//! along its axis, rotation about that axis, and insertion of the needle, which
+//! leaves the axis at a fixed exit angle `a`. Everything here is in the robot
+//! frame R of `design.md` §2: ẑ is the rotation axis (pointing toward positive
+//! translation), the origin is the needle's exit point at the home pose, and at
+//! home the needle lies in the x–z plane leaving toward −x.
+//!
+//! The key decision is that this crate is *pure*: no files, no clocks, no
+//! globals. The controller, the simulated plant in tracker-feed and the tests all
+//! use the same [`forward`] and [`inverse`], so a plant driven by a setpoint puts
+//! the tip exactly where the controller predicted, up to the errors the plant is
+//! told to add. Reading a configuration is parsing a string
+//! ([`RobotConfig::from_toml_str`]); finding the file is the caller's job.
+//!
+//! Lengths are millimetres and angles radians throughout; the CLI and the TOML
+//! file speak degrees, and the fields that do say so in their names.
+//!
+//! ```
+//! use robot_model::{ExitAngle, Joints, RobotConfig, forward};
+//! use nalgebra::Point3;
+//!
+//! let robot = RobotConfig::default().robot().unwrap();
+//! // The seed's ground truth: target (−40, 0, 40) is t = 0, θ = 0, L = 40√2.
+//! let q = robot.reach(&Point3::new(-40.0, 0.0, 40.0)).unwrap();
+//! assert!((q.insertion_mm - 56.569).abs() < 1e-3);
+//! let tip = forward(&q, robot.exit_angle());
+//! assert!((tip - Point3::new(-40.0, 0.0, 40.0)).norm() < 1e-9);
+//! ```
+#![deny(missing_docs)]
+
+mod config;
+mod end_effector;
+mod kinematics;
+mod workspace;
+
+pub use config::{Anatomy, ConfigError, JointLimitsDeg, RobotConfig};
+pub use end_effector::{MeasuredJoints, measured_joints};
+pub use kinematics::{ExitAngle, ExitAngleError, Joints, OnAxis, forward, inverse};
+pub use workspace::{Joint, JointRange, OutOfRange, RangeError, Refusal, Robot, Workspace};

@@ -1,0 +1,403 @@
+//! The calibration file (design §3, §7): the robot frame in scanner
+//! coordinates, the marker body on the end-effector, and how good the fit was.
+//!
+//! Transforms are 4×4 homogeneous matrices written row by row, named for what
+//! they map (`scanner_from_robot` maps robot coordinates to scanner
+//! coordinates). The marker model holds each marker's coordinates in the marker
+//! frame M, which is the three-point frame of markers m1, m2, m3 (design §2); the
+//! reader checks that, so a model in any other frame is refused.
+//!
+//! A file without `quality` is valid: that is how tracker-feed writes the ground
+//! truth of a synthetic recording, in the same format as the estimate it is
+//! compared with.
+
+use nalgebra::{Isometry3, Matrix3, Matrix4, Point3, Translation3, UnitQuaternion};
+use serde::{Deserialize, Serialize};
+
+use crate::{MAX_MARKERS, MIN_MARKERS};
+
+/// The `format` value every calibration file carries.
+pub const CALIBRATION_FORMAT: &str = "needle-bridge calibration";
+/// The version of the layout this crate reads and writes.
+pub const CALIBRATION_VERSION: u32 = 1;
+
+/// Tolerance on `RᵀR = I` and on the homogeneous row of a stored transform.
+const RIGID_TOLERANCE: f64 = 1e-6;
+/// Tolerance on the marker model being expressed in its own three-point frame (mm).
+const MODEL_FRAME_TOLERANCE_MM: f64 = 1e-4;
+
+/// A calibration, as the processes use it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Calibration {
+    /// The robot frame R (at home) in scanner coordinates.
+    pub scanner_from_robot: Isometry3<f64>,
+    /// The marker body M on the end-effector at the home pose, in robot coordinates.
+    pub robot_from_marker_home: Isometry3<f64>,
+    /// Measured exit angle of the needle from the axis (rad).
+    pub exit_angle_rad: f64,
+    /// Marker coordinates in the marker frame (mm), m1 first.
+    pub marker_model_mm: Vec<Point3<f64>>,
+    /// Fit quality; absent for ground truth.
+    pub quality: Option<CalibrationQuality>,
+}
+
+/// Every quality figure of a calibration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationQuality {
+    /// One entry per fitted circle (per sweep and marker).
+    pub circles: Vec<CircleQuality>,
+    /// Circles left out of the axis fit as outliers.
+    pub circles_rejected: usize,
+    /// RMS distance of the kept circle centres from the axis line (mm).
+    pub axis_rms_mm: f64,
+    /// Largest angle between a kept circle's plane normal and the axis (degrees).
+    pub axis_normal_max_deg: f64,
+    /// Tip readings used for the needle line.
+    pub tip_readings_used: usize,
+    /// Tip readings rejected as outliers.
+    pub tip_readings_rejected: usize,
+    /// RMS distance of the kept tip readings from the needle line (mm).
+    pub needle_rms_mm: f64,
+    /// Shortest distance between the axis and the needle line (mm); ≈ 0 for a
+    /// needle that leaves from the axis.
+    pub axis_needle_skew_mm: f64,
+    /// Mean of (tip's distance along the needle from the origin − recorded
+    /// insertion) (mm): where the insertion encoder's zero lies relative to the
+    /// exit point. Absent when the needle file records no insertion values.
+    pub insertion_zero_offset_mm: Option<f64>,
+    /// RMS residual of the marker model fitted to the home-pose markers (mm).
+    pub marker_model_fre_mm: f64,
+}
+
+/// The fit of one marker's circle in one sweep.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CircleQuality {
+    /// Sweep index, in the order the sweeps were given.
+    pub sweep: usize,
+    /// Marker number, 1-based as in the feed file (`m1` is 1).
+    pub marker: usize,
+    /// Readings of this marker in this sweep.
+    pub points: usize,
+    /// Readings rejected as outliers.
+    pub points_rejected: usize,
+    /// RMS 3-D distance of the kept readings from the circle (mm).
+    pub rms_mm: f64,
+    /// Fitted radius (mm).
+    pub radius_mm: f64,
+    /// Angle the kept readings span around the circle (degrees).
+    pub arc_deg: f64,
+    /// Whether the axis fit rejected this circle's centre.
+    pub rejected: bool,
+}
+
+/// What is wrong with a calibration file.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrationFileError {
+    /// Not JSON, or a field missing or of the wrong type; serde_json's message
+    /// names the field, line and column.
+    #[error("{source_name}: {message}")]
+    Json {
+        /// The file name given to the reader.
+        source_name: String,
+        /// serde_json's message.
+        message: String,
+    },
+    /// A field that parses but is not a valid calibration.
+    #[error("{source_name}: field `{field}`: {reason}")]
+    Invalid {
+        /// The file name given to the reader.
+        source_name: String,
+        /// The offending field.
+        field: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CalibrationJson {
+    format: String,
+    version: u32,
+    scanner_from_robot: [[f64; 4]; 4],
+    robot_from_marker_home: [[f64; 4]; 4],
+    exit_angle_deg: f64,
+    marker_model_mm: Vec<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    quality: Option<CalibrationQuality>,
+}
+
+impl Calibration {
+    /// The robot frame from scanner coordinates (the inverse of `scanner_from_robot`).
+    pub fn robot_from_scanner(&self) -> Isometry3<f64> {
+        self.scanner_from_robot.inverse()
+    }
+
+    /// The calibration as pretty-printed JSON.
+    pub fn to_json(&self) -> String {
+        let file = CalibrationJson {
+            format: CALIBRATION_FORMAT.to_string(),
+            version: CALIBRATION_VERSION,
+            scanner_from_robot: isometry_to_rows(&self.scanner_from_robot),
+            robot_from_marker_home: isometry_to_rows(&self.robot_from_marker_home),
+            exit_angle_deg: self.exit_angle_rad.to_degrees(),
+            marker_model_mm: self
+                .marker_model_mm
+                .iter()
+                .map(|p| [p.x, p.y, p.z])
+                .collect(),
+            quality: self.quality.clone(),
+        };
+        let mut text = serde_json::to_string_pretty(&file).expect("calibration serialises");
+        text.push('\n');
+        text
+    }
+
+    /// Parses and checks a calibration file; `source_name` names it in errors.
+    pub fn from_json(text: &str, source_name: &str) -> Result<Self, CalibrationFileError> {
+        let file: CalibrationJson =
+            serde_json::from_str(text).map_err(|e| CalibrationFileError::Json {
+                source_name: source_name.to_string(),
+                message: e.to_string(),
+            })?;
+        let invalid = |field, reason: String| CalibrationFileError::Invalid {
+            source_name: source_name.to_string(),
+            field,
+            reason,
+        };
+        if file.format != CALIBRATION_FORMAT {
+            return Err(invalid(
+                "format",
+                format!("`{}`, expected `{CALIBRATION_FORMAT}`", file.format),
+            ));
+        }
+        if file.version != CALIBRATION_VERSION {
+            return Err(invalid(
+                "version",
+                format!(
+                    "{} is not supported; this build reads version {CALIBRATION_VERSION}",
+                    file.version
+                ),
+            ));
+        }
+        let scanner_from_robot = isometry_from_rows(&file.scanner_from_robot)
+            .map_err(|r| invalid("scanner_from_robot", r))?;
+        let robot_from_marker_home = isometry_from_rows(&file.robot_from_marker_home)
+            .map_err(|r| invalid("robot_from_marker_home", r))?;
+        let a = file.exit_angle_deg;
+        if !(a.is_finite() && a > 0.0 && a < 180.0) {
+            return Err(invalid(
+                "exit_angle_deg",
+                format!("{a} is outside (0, 180)"),
+            ));
+        }
+        let n = file.marker_model_mm.len();
+        if !(MIN_MARKERS..=MAX_MARKERS).contains(&n) {
+            return Err(invalid(
+                "marker_model_mm",
+                format!("{n} markers; need {MIN_MARKERS} to {MAX_MARKERS}"),
+            ));
+        }
+        if let Some(i) = file
+            .marker_model_mm
+            .iter()
+            .position(|p| p.iter().any(|v| !v.is_finite()))
+        {
+            return Err(invalid(
+                "marker_model_mm",
+                format!("marker {} has a non-finite coordinate", i + 1),
+            ));
+        }
+        let marker_model_mm: Vec<Point3<f64>> = file
+            .marker_model_mm
+            .iter()
+            .map(|p| Point3::from(*p))
+            .collect();
+        check_model_frame(&marker_model_mm).map_err(|r| invalid("marker_model_mm", r))?;
+        Ok(Self {
+            scanner_from_robot,
+            robot_from_marker_home,
+            exit_angle_rad: a.to_radians(),
+            marker_model_mm,
+            quality: file.quality,
+        })
+    }
+}
+
+/// The model's own three-point frame must be the identity: the centroid of
+/// m1…m3 at the origin, m2 − m1 along +x, and m3 − m1 in the x–y plane with
+/// y > 0 (so that x̂ × (m3 − m1) points along +z).
+fn check_model_frame(model: &[Point3<f64>]) -> Result<(), String> {
+    let (m1, m2, m3) = (model[0], model[1], model[2]);
+    let centroid = (m1.coords + m2.coords + m3.coords) / 3.0;
+    let x = m2 - m1;
+    let off = [centroid.norm(), x.y.abs(), x.z.abs(), (m3 - m1).z.abs()]
+        .into_iter()
+        .fold(0.0, f64::max);
+    if off > MODEL_FRAME_TOLERANCE_MM || x.x <= 0.0 || (m3 - m1).y <= 0.0 {
+        return Err(format!(
+            "the model is not expressed in the three-point frame of its markers m1, m2, m3 \
+             (off by {off:.6} mm); write it with m1–m3's centroid at the origin, m2 − m1 along +x \
+             and m3 in the x–y plane at y > 0"
+        ));
+    }
+    Ok(())
+}
+
+/// A rigid transform as 4 rows of 4.
+pub fn isometry_to_rows(t: &Isometry3<f64>) -> [[f64; 4]; 4] {
+    let m = t.to_homogeneous();
+    std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
+}
+
+/// A rigid transform from 4 rows of 4, checked to be one: finite, rotation part
+/// orthonormal with determinant +1, bottom row `0 0 0 1`.
+pub fn isometry_from_rows(rows: &[[f64; 4]; 4]) -> Result<Isometry3<f64>, String> {
+    let m = Matrix4::from_fn(|r, c| rows[r][c]);
+    if m.iter().any(|v| !v.is_finite()) {
+        return Err("has a non-finite entry".to_string());
+    }
+    let bottom = m.row(3) - nalgebra::RowVector4::new(0.0, 0.0, 0.0, 1.0);
+    if bottom.amax() > RIGID_TOLERANCE {
+        return Err(format!(
+            "bottom row is {:?}, expected [0, 0, 0, 1]",
+            rows[3]
+        ));
+    }
+    let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
+    let ortho = (r.transpose() * r - Matrix3::identity()).amax();
+    if ortho > RIGID_TOLERANCE {
+        return Err(format!(
+            "rotation part is not orthonormal (max |RᵀR − I| = {ortho:.2e})"
+        ));
+    }
+    if r.determinant() < 0.0 {
+        return Err("rotation part is a reflection (determinant −1)".to_string());
+    }
+    let rotation = UnitQuaternion::from_matrix(&r);
+    let translation = Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]);
+    Ok(Isometry3::from_parts(translation, rotation))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+    use nalgebra::Vector3;
+
+    fn sample() -> Calibration {
+        Calibration {
+            scanner_from_robot: Isometry3::new(
+                Vector3::new(10.0, -20.0, 30.0),
+                Vector3::new(0.1, 0.2, -0.3),
+            ),
+            robot_from_marker_home: Isometry3::new(
+                Vector3::new(-5.0, 1.0, 2.0),
+                Vector3::new(0.0, 0.4, 0.0),
+            ),
+            exit_angle_rad: 0.7,
+            marker_model_mm: vec![
+                Point3::new(-10.0, -5.0, 0.0),
+                Point3::new(10.0, -5.0, 0.0),
+                Point3::new(0.0, 10.0, 0.0),
+                Point3::new(1.0, 2.0, 8.0),
+            ],
+            quality: None,
+        }
+    }
+
+    #[test]
+    fn calibration_round_trips_through_json() {
+        let c = sample();
+        let back = Calibration::from_json(&c.to_json(), "c.json").unwrap();
+        assert_relative_eq!(
+            back.scanner_from_robot,
+            c.scanner_from_robot,
+            epsilon = 1e-12
+        );
+        assert_relative_eq!(
+            back.robot_from_marker_home,
+            c.robot_from_marker_home,
+            epsilon = 1e-12
+        );
+        assert_relative_eq!(back.exit_angle_rad, c.exit_angle_rad, epsilon = 1e-15);
+        assert_eq!(back.marker_model_mm, c.marker_model_mm);
+    }
+
+    fn with(field: &str, value: serde_json::Value) -> String {
+        let mut v: serde_json::Value = serde_json::from_str(&sample().to_json()).unwrap();
+        v[field] = value;
+        v.to_string()
+    }
+
+    fn error(text: &str) -> String {
+        Calibration::from_json(text, "cal.json")
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn non_rigid_transform_is_refused_with_its_field() {
+        let text = with(
+            "scanner_from_robot",
+            serde_json::json!([[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]),
+        );
+        assert!(
+            error(&text).starts_with(
+                "cal.json: field `scanner_from_robot`: rotation part is not orthonormal"
+            )
+        );
+        let text = with(
+            "robot_from_marker_home",
+            serde_json::json!([[-1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]),
+        );
+        assert!(error(&text).contains("`robot_from_marker_home`: rotation part is a reflection"));
+    }
+
+    #[test]
+    fn missing_field_is_named_with_its_position() {
+        let mut v: serde_json::Value = serde_json::from_str(&sample().to_json()).unwrap();
+        v.as_object_mut().unwrap().remove("exit_angle_deg");
+        let text = error(&v.to_string());
+        assert!(
+            text.starts_with("cal.json: missing field `exit_angle_deg`"),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn syntax_error_names_line_and_column() {
+        let text = error("{\n  \"format\": \"needle-bridge calibration\",\n  \"version\": 1,,\n}");
+        assert!(text.contains("line 3 column"), "{text}");
+    }
+
+    #[test]
+    fn model_not_in_its_own_frame_is_refused() {
+        let text = with(
+            "marker_model_mm",
+            serde_json::json!([[0, 0, 0], [10, 0, 0], [0, 10, 0]]),
+        );
+        assert!(error(&text).contains(
+            "field `marker_model_mm`: the model is not expressed in the three-point frame"
+        ));
+    }
+
+    #[test]
+    fn too_few_markers_and_bad_angle_are_refused() {
+        assert!(
+            error(&with(
+                "marker_model_mm",
+                serde_json::json!([[0, 0, 0], [1, 0, 0]])
+            ))
+            .contains("2 markers")
+        );
+        assert!(
+            error(&with("exit_angle_deg", serde_json::json!(0.0)))
+                .contains("field `exit_angle_deg`: 0 is outside")
+        );
+        assert!(
+            error(&with("version", serde_json::json!(7)))
+                .contains("field `version`: 7 is not supported")
+        );
+    }
+}
