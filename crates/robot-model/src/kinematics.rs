@@ -97,9 +97,15 @@ pub fn inverse(tip: &Point3<f64>, exit_angle: ExitAngle) -> Result<Joints, OnAxi
     }
     let (sin_a, cos_a) = exit_angle.radians().sin_cos();
     let insertion_mm = radial_mm / sin_a;
+    let rotation_rad = (-tip.y).atan2(-tip.x);
     Ok(Joints {
         translation_mm: tip.z - insertion_mm * cos_a,
-        rotation_rad: (-tip.y).atan2(-tip.x),
+        // atan2(−0, ·) is −0; report the home rotation as plain 0.
+        rotation_rad: if rotation_rad == 0.0 {
+            0.0
+        } else {
+            rotation_rad
+        },
         insertion_mm,
     })
 }

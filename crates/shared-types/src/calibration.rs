@@ -102,6 +102,14 @@ pub enum CalibrationFileError {
         /// serde_json's message.
         message: String,
     },
+    /// The file could not be read.
+    #[error("{source_name}: cannot read: {message}")]
+    Io {
+        /// The file name.
+        source_name: String,
+        /// The operating system's message.
+        message: String,
+    },
     /// A field that parses but is not a valid calibration.
     #[error("{source_name}: field `{field}`: {reason}")]
     Invalid {
@@ -151,6 +159,16 @@ impl Calibration {
         let mut text = serde_json::to_string_pretty(&file).expect("calibration serialises");
         text.push('\n');
         text
+    }
+
+    /// Reads and checks the calibration file at `path`.
+    pub fn read_file(path: &std::path::Path) -> Result<Self, CalibrationFileError> {
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| CalibrationFileError::Io {
+            source_name: name.clone(),
+            message: e.to_string(),
+        })?;
+        Self::from_json(&text, &name)
     }
 
     /// Parses and checks a calibration file; `source_name` names it in errors.

@@ -412,6 +412,18 @@ pub fn read_feed(
     Ok((layout, samples))
 }
 
+/// Reads the whole feed file at `path`; errors name the path.
+pub fn read_feed_file(path: &std::path::Path) -> Result<(FeedLayout, Vec<FeedSample>), FeedError> {
+    let name = path.display().to_string();
+    let file = std::fs::File::open(path).map_err(|e| FeedError {
+        source_name: name.clone(),
+        line: 0,
+        column: None,
+        problem: FeedProblem::Unreadable(e.to_string()),
+    })?;
+    read_feed(file, name)
+}
+
 fn parse_header(header: &[String]) -> Result<(Columns, FeedLayout), (Option<String>, FeedProblem)> {
     let mut by_name: HashMap<&str, usize> = HashMap::new();
     let mut marker_axes: HashMap<usize, [Option<usize>; 3]> = HashMap::new();

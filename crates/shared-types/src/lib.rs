@@ -13,6 +13,7 @@
 #![deny(missing_docs)]
 
 pub mod calibration;
+pub mod cli;
 pub mod feed;
 
 /// The most markers a sample can carry (the wire payload's fixed capacity).

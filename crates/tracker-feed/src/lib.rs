@@ -1,1 +1,16 @@
-//! placeholder
+//! tracker-feed: where marker samples come from.
+//!
+//! The process publishes marker samples from a simulated robot and scanner,
+//! from a recorded or synthetic feed file, or from a live source. This library
+//! holds the parts that are pure: the synthetic robot and the recordings made
+//! with it ([`synthetic`]). Randomness always comes in as an `Rng` argument, so
+//! a seed reproduces a recording and nothing here reads a clock or a global.
+//!
+//! The key decision is that the simulated robot is built from the same robot
+//! model the controller uses (`robot-model`'s forward kinematics), and the
+//! tracker's faults are added on top of the true geometry. The truth is written
+//! out in the calibration format, so an estimate can be compared with it by the
+//! same reader.
+#![deny(missing_docs)]
+
+pub mod synthetic;

@@ -1,0 +1,274 @@
+//! The controller process: workspace, kinematics and (later) the servo loop.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use controller::{Target, TargetFrame, plan};
+use nalgebra::Point3;
+use robot_model::{ExitAngle, Joints, Refusal, Robot, RobotConfig};
+use serde_json::json;
+use shared_types::calibration::Calibration;
+
+/// Exit status of `ik` for a target the robot cannot reach.
+const EXIT_UNREACHABLE: u8 = 3;
+
+#[derive(Parser)]
+#[command(
+    name = "controller",
+    version,
+    about = "needle-bridge controller: targets to joint setpoints"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print the workspace (joint limits) and exit angle.
+    Workspace {
+        /// Robot configuration (TOML); the seed's defaults without it.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// One JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Forward kinematics: joint values to the needle tip in the robot frame.
+    Fk {
+        /// Translation along the axis (mm).
+        #[arg(long, allow_negative_numbers = true)]
+        translation: f64,
+        /// Rotation about the axis (degrees).
+        #[arg(long, allow_negative_numbers = true)]
+        rotation: f64,
+        /// Needle insertion (mm).
+        #[arg(long, allow_negative_numbers = true)]
+        insertion: f64,
+        /// Robot configuration (TOML), for the exit angle and limits.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Calibration JSON: its measured exit angle is used.
+        #[arg(long)]
+        calibration: Option<PathBuf>,
+        /// One JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Inverse kinematics: a target point to joint values inside the workspace.
+    /// Exits 3 when the target cannot be reached.
+    Ik {
+        /// Target point (mm): in robot coordinates, or in scanner coordinates
+        /// when a calibration is given.
+        #[arg(long, num_args = 3, value_names = ["X", "Y", "Z"], allow_negative_numbers = true, required = true)]
+        target: Vec<f64>,
+        /// Calibration JSON: the target is then in scanner coordinates.
+        #[arg(long)]
+        calibration: Option<PathBuf>,
+        /// Robot configuration (TOML), for the limits.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// One JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("controller: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<ExitCode> {
+    match cli.command {
+        Command::Workspace { config, json } => {
+            let robot = load_robot(config.as_deref(), None)?;
+            print_workspace(&robot, json);
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Fk {
+            translation,
+            rotation,
+            insertion,
+            config,
+            calibration,
+            json,
+        } => {
+            let calibration = calibration.as_deref().map(load_calibration).transpose()?;
+            let robot = load_robot(config.as_deref(), calibration.as_ref())?;
+            let q = Joints {
+                translation_mm: translation,
+                rotation_rad: rotation.to_radians(),
+                insertion_mm: insertion,
+            };
+            let tip = robot.tip(&q);
+            let violations = robot.workspace().violations(&q);
+            let tip_scanner = calibration.as_ref().map(|c| c.scanner_from_robot * tip);
+            if json {
+                let mut out = json!({
+                    "tip_mm": [tip.x, tip.y, tip.z],
+                    "within_workspace": violations.is_empty(),
+                    "violations": violations.iter().map(|v| v.to_string()).collect::<Vec<_>>(),
+                });
+                if let Some(p) = tip_scanner {
+                    out["tip_scanner_mm"] = json!([p.x, p.y, p.z]);
+                }
+                println!("{out}");
+            } else {
+                println!(
+                    "tip (robot frame): ({:.3}, {:.3}, {:.3}) mm",
+                    tip.x, tip.y, tip.z
+                );
+                if let Some(p) = tip_scanner {
+                    println!(
+                        "tip (scanner frame): ({:.3}, {:.3}, {:.3}) mm",
+                        p.x, p.y, p.z
+                    );
+                }
+                for v in &violations {
+                    println!("outside the workspace: {v}");
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Ik {
+            target,
+            calibration,
+            config,
+            json,
+        } => {
+            let calibration = calibration.as_deref().map(load_calibration).transpose()?;
+            let robot = load_robot(config.as_deref(), calibration.as_ref())?;
+            let target = Target {
+                point_mm: Point3::new(target[0], target[1], target[2]),
+                frame: if calibration.is_some() {
+                    TargetFrame::Scanner
+                } else {
+                    TargetFrame::Robot
+                },
+            };
+            let robot_from_scanner = calibration.as_ref().map(Calibration::robot_from_scanner);
+            let in_robot = target.in_robot_frame(robot_from_scanner.as_ref())?;
+            Ok(print_ik(&robot, &in_robot, json))
+        }
+    }
+}
+
+/// The robot from the configuration (or the seed's), with the calibration's
+/// measured exit angle when there is one.
+fn load_robot(config: Option<&Path>, calibration: Option<&Calibration>) -> Result<Robot> {
+    let config = match config {
+        None => RobotConfig::default(),
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read robot configuration {}", path.display()))?;
+            RobotConfig::from_toml_str(&text)
+                .with_context(|| format!("robot configuration {}", path.display()))?
+        }
+    };
+    let robot = match calibration {
+        None => config.robot()?,
+        Some(c) => config.robot_with_exit_angle(ExitAngle::from_radians(c.exit_angle_rad)?)?,
+    };
+    Ok(robot)
+}
+
+fn load_calibration(path: &Path) -> Result<Calibration> {
+    Ok(Calibration::read_file(path)?)
+}
+
+fn print_workspace(robot: &Robot, json: bool) {
+    let w = robot.workspace();
+    let t = w.translation_mm;
+    let r = w.rotation_rad;
+    let l = w.insertion_mm;
+    let a = robot.exit_angle().degrees();
+    if json {
+        println!(
+            "{}",
+            json!({
+                "translation_mm": [t.lo(), t.hi()],
+                "rotation_deg": [r.lo().to_degrees(), r.hi().to_degrees()],
+                "insertion_mm": [l.lo(), l.hi()],
+                "exit_angle_deg": a,
+            })
+        );
+    } else {
+        println!("translation  {:8.3} … {:8.3} mm", t.lo(), t.hi());
+        println!(
+            "rotation     {:8.3} … {:8.3} °",
+            r.lo().to_degrees(),
+            r.hi().to_degrees()
+        );
+        println!("insertion    {:8.3} … {:8.3} mm", l.lo(), l.hi());
+        println!("exit angle   {a:8.3} °");
+    }
+}
+
+fn print_ik(robot: &Robot, target_robot: &Point3<f64>, json: bool) -> ExitCode {
+    match plan(robot, target_robot) {
+        Ok(q) => {
+            if json {
+                println!(
+                    "{}",
+                    json!({
+                        "reachable": true,
+                        "translation_mm": q.translation_mm,
+                        "rotation_deg": q.rotation_rad.to_degrees(),
+                        "insertion_mm": q.insertion_mm,
+                        "target_robot_mm": [target_robot.x, target_robot.y, target_robot.z],
+                    })
+                );
+            } else {
+                println!(
+                    "reachable: translation {:.3} mm, rotation {:.3}°, insertion {:.3} mm",
+                    q.translation_mm,
+                    q.rotation_rad.to_degrees(),
+                    q.insertion_mm
+                );
+            }
+            ExitCode::SUCCESS
+        }
+        Err(refusal) => {
+            let reason = refusal.to_string();
+            eprintln!("controller: target refused: {reason}");
+            if json {
+                let violations: Vec<_> = match &refusal {
+                    Refusal::OnAxis(_) => Vec::new(),
+                    Refusal::OutOfRange(v) => v
+                        .iter()
+                        .map(|v| {
+                            let show = |x| v.joint.to_display_units(x);
+                            json!({
+                                "joint": v.joint.name(),
+                                "value": show(v.value),
+                                "limits": [show(v.range.lo()), show(v.range.hi())],
+                                "excess": show(v.excess()),
+                            })
+                        })
+                        .collect(),
+                };
+                println!(
+                    "{}",
+                    json!({
+                        "reachable": false,
+                        "joint": refusal.joint_name(),
+                        "reason": reason,
+                        "violations": violations,
+                        "target_robot_mm": [target_robot.x, target_robot.y, target_robot.z],
+                    })
+                );
+            } else {
+                println!("unreachable: {reason}");
+            }
+            ExitCode::from(EXIT_UNREACHABLE)
+        }
+    }
+}

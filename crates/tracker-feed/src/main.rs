@@ -1,0 +1,237 @@
+//! The tracker-feed process: marker samples from a simulated robot, a feed file
+//! or a live source (the live loop comes with the guidance issue); here, the
+//! synthetic calibration recordings.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use rand::{SeedableRng, rngs::StdRng};
+use robot_model::ExitAngle;
+use serde_json::json;
+use shared_types::cli::parse_triple;
+use shared_types::feed::{FeedLayout, FeedSample, FeedWriter};
+use tracker_feed::synthetic::{
+    CalibrationRecordingSpec, MarkerNoise, SyntheticRobot, record_calibration,
+};
+
+#[derive(Parser)]
+#[command(
+    name = "tracker-feed",
+    version,
+    about = "needle-bridge tracker feed: marker samples from a simulation, a file or a live source"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Write a synthetic calibration recording: sweep files, a needle file and
+    /// the ground truth (truth.json, in the calibration format).
+    SynthCalibration(SynthArgs),
+}
+
+#[derive(clap::Args)]
+struct SynthArgs {
+    /// Directory to write sweep_K.csv, needle.csv and truth.json into (created if needed).
+    #[arg(long, value_name = "DIR")]
+    out_dir: PathBuf,
+    /// Seed of the random robot and noise; the same seed writes the same files.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Marker noise, σ per coordinate (mm).
+    #[arg(long, default_value_t = 0.12)]
+    noise_mm: f64,
+    /// Share of marker readings replaced by 8–15 mm spikes.
+    #[arg(long, default_value_t = 0.03)]
+    outlier_fraction: f64,
+    /// Share of marker readings missing.
+    #[arg(long, default_value_t = 0.015)]
+    dropout_fraction: f64,
+    /// Markers on the end-effector (3–8).
+    #[arg(long, default_value_t = 4)]
+    markers: usize,
+    /// Rotation sweeps, spread evenly over translation 0–40 mm.
+    #[arg(long, default_value_t = 3)]
+    sweeps: usize,
+    /// Samples per sweep.
+    #[arg(long, default_value_t = 200)]
+    samples_per_sweep: usize,
+    /// Arc each sweep turns through, centred on home (degrees).
+    #[arg(long, default_value_t = 360.0)]
+    arc_deg: f64,
+    /// Exit angle of the true robot (degrees).
+    #[arg(long, default_value_t = 45.0)]
+    exit_angle_deg: f64,
+    /// Tip readings, spread evenly over insertion 30–80 mm.
+    #[arg(long, default_value_t = 8)]
+    tip_readings: usize,
+    /// Tip reading noise, σ per coordinate (mm).
+    #[arg(long, default_value_t = 0.2)]
+    tip_noise_mm: f64,
+    /// Tip readings displaced 6 mm across the needle.
+    #[arg(long, default_value_t = 1)]
+    tip_outliers: usize,
+    /// The true robot's origin in scanner coordinates, X,Y,Z (mm); random without it.
+    #[arg(
+        long,
+        value_name = "X,Y,Z",
+        allow_hyphen_values = true,
+        requires = "robot_rotation_deg"
+    )]
+    robot_origin: Option<String>,
+    /// The true robot's orientation as roll,pitch,yaw about scanner x, y, z (degrees).
+    #[arg(
+        long,
+        value_name = "R,P,Y",
+        allow_hyphen_values = true,
+        requires = "robot_origin"
+    )]
+    robot_rotation_deg: Option<String>,
+    /// One JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+fn main() -> std::process::ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("tracker-feed: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::SynthCalibration(args) => synth_calibration(&args),
+    }
+}
+
+fn synth_calibration(args: &SynthArgs) -> Result<()> {
+    if !(shared_types::MIN_MARKERS..=shared_types::MAX_MARKERS).contains(&args.markers) {
+        bail!(
+            "--markers {}: a marker tool has 3 to 8 markers",
+            args.markers
+        );
+    }
+    for (flag, value) in [
+        ("--outlier-fraction", args.outlier_fraction),
+        ("--dropout-fraction", args.dropout_fraction),
+    ] {
+        if !(0.0..=1.0).contains(&value) {
+            bail!("{flag} {value}: a fraction lies in 0…1");
+        }
+    }
+    if args.sweeps == 0 || args.samples_per_sweep < 2 || args.tip_readings == 0 {
+        bail!("--sweeps, --tip-readings must be ≥ 1 and --samples-per-sweep ≥ 2");
+    }
+    let exit_angle = ExitAngle::from_degrees(args.exit_angle_deg).context("--exit-angle-deg")?;
+    let mut rng = StdRng::seed_from_u64(args.seed);
+    let robot = match (&args.robot_origin, &args.robot_rotation_deg) {
+        (Some(origin), Some(rpy)) => {
+            let o = parse_triple(origin)
+                .map_err(anyhow::Error::msg)
+                .context("--robot-origin")?;
+            let [r, p, y] = parse_triple(rpy)
+                .map_err(anyhow::Error::msg)
+                .context("--robot-rotation-deg")?;
+            let pose = Isometry3::from_parts(
+                Translation3::new(o[0], o[1], o[2]),
+                UnitQuaternion::from_euler_angles(r.to_radians(), p.to_radians(), y.to_radians()),
+            );
+            SyntheticRobot::with_random_markers(&mut rng, pose, args.markers, exit_angle)
+        }
+        _ => SyntheticRobot::random(&mut rng, args.markers, exit_angle),
+    };
+    let spread = |n: usize, lo: f64, hi: f64| -> Vec<f64> {
+        (0..n)
+            .map(|i| {
+                if n == 1 {
+                    lo
+                } else {
+                    lo + (hi - lo) * i as f64 / (n - 1) as f64
+                }
+            })
+            .collect()
+    };
+    let spec = CalibrationRecordingSpec {
+        sweep_translations_mm: spread(args.sweeps, 0.0, 40.0),
+        samples_per_sweep: args.samples_per_sweep,
+        sweep_arc_deg: args.arc_deg,
+        tip_depths_mm: spread(args.tip_readings, 30.0, 80.0),
+        tip_sigma_mm: args.tip_noise_mm,
+        tip_outliers: args.tip_outliers,
+        marker_noise: MarkerNoise {
+            sigma_mm: args.noise_mm,
+            spike_fraction: args.outlier_fraction,
+            dropout_fraction: args.dropout_fraction,
+            ..MarkerNoise::default()
+        },
+        ..CalibrationRecordingSpec::default()
+    };
+    let recording = record_calibration(&robot, &spec, &mut rng);
+
+    let dir = &args.out_dir;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let layout = FeedLayout::new(args.markers)?.with_joints();
+    let mut sweep_paths = Vec::new();
+    for (i, sweep) in recording.sweeps.iter().enumerate() {
+        let path = dir.join(format!("sweep_{}.csv", i + 1));
+        write_feed(&path, layout, sweep)?;
+        sweep_paths.push(path);
+    }
+    let needle_path = dir.join("needle.csv");
+    write_feed(&needle_path, layout.with_tip(), &recording.needle)?;
+    let truth_path = dir.join("truth.json");
+    std::fs::write(&truth_path, recording.truth.to_json())
+        .with_context(|| format!("cannot write {}", truth_path.display()))?;
+
+    let show = |p: &Path| p.display().to_string();
+    if args.json {
+        println!(
+            "{}",
+            json!({
+                "sweeps": sweep_paths.iter().map(|p| show(p)).collect::<Vec<_>>(),
+                "needle": show(&needle_path),
+                "truth": show(&truth_path),
+                "seed": args.seed,
+            })
+        );
+    } else {
+        for p in &sweep_paths {
+            println!("wrote {} ({} samples)", p.display(), spec.samples_per_sweep);
+        }
+        println!(
+            "wrote {} ({} tip readings)",
+            needle_path.display(),
+            spec.tip_depths_mm.len()
+        );
+        println!("wrote {} (the true calibration)", truth_path.display());
+        let sweeps: String = sweep_paths
+            .iter()
+            .map(|p| format!(" --sweep {}", p.display()))
+            .collect();
+        println!(
+            "calibrate with:\n  registration calibrate{sweeps} --needle {} --out calibration.json --truth {}",
+            needle_path.display(),
+            truth_path.display()
+        );
+    }
+    Ok(())
+}
+
+fn write_feed(path: &Path, layout: FeedLayout, samples: &[FeedSample]) -> Result<()> {
+    let file =
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let mut writer = FeedWriter::new(std::io::BufWriter::new(file), layout)?;
+    for s in samples {
+        writer.write(s)?;
+    }
+    writer.finish()?;
+    Ok(())
+}
