@@ -8,8 +8,14 @@
 //! clamped "nearest" setpoint: a needle placed somewhere else than asked is
 //! worse than no motion.
 //!
-//! This library is pure; `main.rs` wires files and flags to it.
+//! Closed on tracking, [`servo::Controller`] servos the observable joints
+//! toward the inverse-kinematics solution, holds when tracking goes stale, and
+//! walks the targets in order.
+//!
+//! This library is pure; `main.rs` wires services, files and flags to it.
 #![deny(missing_docs)]
+
+pub mod servo;
 
 use nalgebra::{Isometry3, Point3};
 use robot_model::{Joints, Refusal, Robot};

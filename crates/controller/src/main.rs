@@ -3,7 +3,9 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use anyhow::{Context, Result};
+mod live;
+
+use anyhow::Result;
 use clap::{Parser, Subcommand};
 use controller::{Target, TargetFrame, plan};
 use nalgebra::Point3;
@@ -27,6 +29,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The guidance controller: poses and targets in, joint setpoints out,
+    /// servoing on tracking. Ends when every target of --targets is done.
+    Run(live::RunArgs),
     /// Print the workspace (joint limits) and exit angle.
     Workspace {
         /// Robot configuration (TOML); the seed's defaults without it.
@@ -88,6 +93,7 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
+        Command::Run(args) => live::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Workspace { config, json } => {
             let robot = load_robot(config.as_deref(), None)?;
             print_workspace(&robot, json);
@@ -163,16 +169,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
 
 /// The robot from the configuration (or the seed's), with the calibration's
 /// measured exit angle when there is one.
-fn load_robot(config: Option<&Path>, calibration: Option<&Calibration>) -> Result<Robot> {
-    let config = match config {
-        None => RobotConfig::default(),
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("cannot read robot configuration {}", path.display()))?;
-            RobotConfig::from_toml_str(&text)
-                .with_context(|| format!("robot configuration {}", path.display()))?
-        }
-    };
+pub(crate) fn load_robot(
+    config: Option<&Path>,
+    calibration: Option<&Calibration>,
+) -> Result<Robot> {
+    let config = RobotConfig::read_file(config)?;
     let robot = match calibration {
         None => config.robot()?,
         Some(c) => config.robot_with_exit_angle(ExitAngle::from_radians(c.exit_angle_rad)?)?,

@@ -4,6 +4,8 @@
 //! markers give the marker frame M: [`marker_frame`] from three markers, or
 //! [`fit_rigid`], the least-squares fit of the calibrated marker model to N ≥ 3
 //! markers, whose RMS residual is the fiducial registration error (FRE).
+//! [`PoseEstimator`] turns each sample into the robot's measured joints and
+//! refuses, with a status, what the gates do not trust.
 //! *Once*, [`calibrate`] finds the robot frame R in scanner coordinates.
 //!
 //! A calibration, in this crate's terms: the rotation axis is where the centres
@@ -30,7 +32,9 @@ mod calibrate;
 mod compare;
 pub mod fit;
 mod frame;
+mod pose;
 
 pub use calibrate::{CalibrationError, CalibrationOptions, Input, calibrate};
 pub use compare::CalibrationErrors;
 pub use frame::{DEGENERATE_TOLERANCE_MM, FrameError, RigidFit, fit_rigid, marker_frame};
+pub use pose::{Estimate, Pose, PoseEstimator, to_wire};

@@ -3,6 +3,8 @@
 
 use std::path::{Path, PathBuf};
 
+mod live;
+
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use nalgebra::Point3;
@@ -34,6 +36,11 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// The pose service: marker samples in, pose estimates out, per sample.
+    Run(live::RunArgs),
+    /// The pose service's work on a feed file, offline, through the same code:
+    /// CSV `seq,t_ns,status,translation_mm,rotation_deg,fre_mm,base_offset_mm`.
+    Process(live::ProcessFileArgs),
     /// Calibrate the robot from rotation sweeps and needle-tip readings.
     Calibrate {
         /// A rotation sweep feed file (with translation_mm); give two or more.
@@ -66,6 +73,7 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let json = match &cli.command {
         Command::Frame { json, .. } | Command::Calibrate { json, .. } => *json,
+        Command::Run(_) | Command::Process(_) => false,
     };
     match run(cli.command) {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -81,6 +89,8 @@ fn main() -> std::process::ExitCode {
 
 fn run(command: Command) -> Result<()> {
     match command {
+        Command::Run(args) => live::run(&args),
+        Command::Process(args) => live::process_file(&args),
         Command::Frame { markers, json } => {
             let [m1, m2, m3] = markers.as_slice() else {
                 bail!(

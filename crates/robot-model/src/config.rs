@@ -57,6 +57,133 @@ pub struct JointLimitsDeg {
     pub insertion_mm: Option<[f64; 2]>,
 }
 
+/// The controller's tracking servo (design §5).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServoConfig {
+    /// Share of the measured translation/rotation error corrected per pose
+    /// sample: `q_cmd ← q_cmd + gain · (q* − q̂)`.
+    pub gain: f64,
+    /// Share of the measured insertion error moved into the insertion bias
+    /// per tip reading (insertion is otherwise open loop).
+    pub insertion_gain: f64,
+    /// How long the insertion command must have rested at its goal before a
+    /// tip reading may correct it (s): readings taken while the drive still
+    /// moves would wind the correction up.
+    pub insertion_settle_s: f64,
+    /// Weight of each new measurement in the smoothed joints the predicted
+    /// tip error is computed from (1 = no smoothing).
+    pub smoothing: f64,
+    /// The same for insertion, per tip reading: tip readings are sparse, so
+    /// each one weighs more.
+    pub insertion_smoothing: f64,
+    /// Largest translation or insertion step per setpoint (mm).
+    pub max_step_mm: f64,
+    /// Largest rotation step per setpoint (degrees).
+    pub max_step_deg: f64,
+    /// Predicted tip error below which the tip is on target (mm).
+    pub on_target_mm: f64,
+    /// How long the tip must stay on target before the next target (s).
+    pub dwell_s: f64,
+    /// How long a target may take before it is given up as not converged (s).
+    pub target_timeout_s: f64,
+    /// No usable pose for this long is stale tracking: hold (ms).
+    pub stale_timeout_ms: f64,
+}
+
+impl Default for ServoConfig {
+    fn default() -> Self {
+        Self {
+            gain: 0.05,
+            insertion_gain: 0.3,
+            insertion_settle_s: 0.2,
+            smoothing: 0.1,
+            insertion_smoothing: 0.5,
+            max_step_mm: 0.25,
+            max_step_deg: 0.25,
+            on_target_mm: 0.3,
+            dwell_s: 0.5,
+            target_timeout_s: 10.0,
+            stale_timeout_ms: 200.0,
+        }
+    }
+}
+
+/// The pose service's gates: estimates beyond them are refused with a status.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RegistrationConfig {
+    /// Largest fiducial registration error of a usable fit (mm).
+    pub max_fre_mm: f64,
+    /// Largest off-axis offset of the end-effector before the base counts as
+    /// moved against the scanner (mm).
+    pub max_base_offset_mm: f64,
+    /// Largest tilt of the end-effector off the axis before the base counts
+    /// as moved (degrees).
+    pub max_base_tilt_deg: f64,
+}
+
+impl Default for RegistrationConfig {
+    fn default() -> Self {
+        Self {
+            max_fre_mm: 1.0,
+            max_base_offset_mm: 2.0,
+            max_base_tilt_deg: 1.0,
+        }
+    }
+}
+
+/// The simulated robot and scanner (tracker-feed `sim`): what a real robot
+/// and tracker get wrong. Joint triples are (translation mm, rotation °,
+/// insertion mm).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantConfig {
+    /// Seed of the true robot's pose and marker placement, and of the noise.
+    pub seed: u64,
+    /// Markers on the end-effector (3–8).
+    pub markers: usize,
+    /// Actuator scale error: actual = scale · command + offset.
+    pub scale: [f64; 3],
+    /// Actuator offset error (mm, °, mm).
+    pub offset: [f64; 3],
+    /// Backlash (dead band) of each drive (mm, °, mm).
+    pub backlash: [f64; 3],
+    /// First-order lag time constant of the drives (s).
+    pub lag_s: f64,
+    /// Marker noise, σ per coordinate (mm).
+    pub marker_noise_mm: f64,
+    /// Share of marker readings missing.
+    pub dropout_fraction: f64,
+    /// Share of marker readings replaced by spikes.
+    pub spike_fraction: f64,
+    /// Spike size range (mm).
+    pub spike_mm: [f64; 2],
+    /// A tip reading (the needle seen on an image) every this many samples; 0 never.
+    pub tip_every: u32,
+    /// Tip reading noise, σ per coordinate (mm).
+    pub tip_noise_mm: f64,
+}
+
+impl Default for PlantConfig {
+    fn default() -> Self {
+        Self {
+            seed: 1,
+            markers: 4,
+            scale: [1.02, 0.985, 1.015],
+            offset: [1.0, 1.0, -1.0],
+            backlash: [0.2, 0.2, 0.15],
+            lag_s: 0.03,
+            marker_noise_mm: 0.12,
+            dropout_fraction: 0.01,
+            spike_fraction: 0.005,
+            spike_mm: [8.0, 15.0],
+            tip_every: 25,
+            tip_noise_mm: 0.2,
+        }
+    }
+}
+
 /// The robot configuration file's contents.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -68,6 +195,12 @@ pub struct RobotConfig {
     pub anatomy: Anatomy,
     /// Explicit limits, each overriding the anatomy's.
     pub limits: JointLimitsDeg,
+    /// The controller's tracking servo.
+    pub servo: ServoConfig,
+    /// The pose service's gates.
+    pub registration: RegistrationConfig,
+    /// The simulated robot and scanner.
+    pub plant: PlantConfig,
 }
 
 impl Default for RobotConfig {
@@ -76,6 +209,9 @@ impl Default for RobotConfig {
             exit_angle_deg: 45.0,
             anatomy: Anatomy::default(),
             limits: JointLimitsDeg::default(),
+            servo: ServoConfig::default(),
+            registration: RegistrationConfig::default(),
+            plant: PlantConfig::default(),
         }
     }
 }
@@ -97,14 +233,113 @@ pub enum ConfigError {
     },
 }
 
+/// A configuration file that cannot be read or used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("robot configuration {path}: {problem}")]
+pub struct ConfigFileError {
+    /// The file.
+    pub path: String,
+    /// What is wrong (I/O, TOML with line and column, or a field).
+    pub problem: String,
+}
+
 impl RobotConfig {
+    /// Reads the configuration file at `path`, or the seed's defaults for `None`.
+    pub fn read_file(path: Option<&std::path::Path>) -> Result<Self, ConfigFileError> {
+        let Some(path) = path else {
+            return Ok(Self::default());
+        };
+        let fail = |problem: String| ConfigFileError {
+            path: path.display().to_string(),
+            problem,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| fail(format!("cannot read: {e}")))?;
+        Self::from_toml_str(&text).map_err(|e| fail(e.to_string()))
+    }
+
     /// Parses a configuration; fields left out keep the seed's defaults, and the
     /// result is checked to make a robot.
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
         let config: RobotConfig =
             toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
         config.robot()?;
+        config.check_loop_settings()?;
         Ok(config)
+    }
+
+    /// Refuses servo, gate and plant settings that make no sense.
+    fn check_loop_settings(&self) -> Result<(), ConfigError> {
+        let s = &self.servo;
+        let g = &self.registration;
+        let p = &self.plant;
+        let positive = [
+            ("servo.max_step_mm", s.max_step_mm),
+            ("servo.max_step_deg", s.max_step_deg),
+            ("servo.on_target_mm", s.on_target_mm),
+            ("servo.target_timeout_s", s.target_timeout_s),
+            ("servo.stale_timeout_ms", s.stale_timeout_ms),
+            ("registration.max_fre_mm", g.max_fre_mm),
+            ("registration.max_base_offset_mm", g.max_base_offset_mm),
+            ("registration.max_base_tilt_deg", g.max_base_tilt_deg),
+        ];
+        for (field, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(ConfigError::Invalid {
+                    field,
+                    reason: format!("{value} must be > 0"),
+                });
+            }
+        }
+        let in_unit = [
+            ("servo.gain", s.gain),
+            ("servo.insertion_gain", s.insertion_gain),
+            ("servo.smoothing", s.smoothing),
+            ("servo.insertion_smoothing", s.insertion_smoothing),
+            ("plant.dropout_fraction", p.dropout_fraction),
+            ("plant.spike_fraction", p.spike_fraction),
+        ];
+        for (field, value) in in_unit {
+            if !(0.0..=1.0).contains(&value) {
+                return Err(ConfigError::Invalid {
+                    field,
+                    reason: format!("{value} must lie in 0 … 1"),
+                });
+            }
+        }
+        let non_negative = [
+            ("servo.dwell_s", s.dwell_s),
+            ("servo.insertion_settle_s", s.insertion_settle_s),
+            ("plant.lag_s", p.lag_s),
+            ("plant.marker_noise_mm", p.marker_noise_mm),
+            ("plant.tip_noise_mm", p.tip_noise_mm),
+        ];
+        for (field, value) in non_negative {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(ConfigError::Invalid {
+                    field,
+                    reason: format!("{value} must be ≥ 0"),
+                });
+            }
+        }
+        if !(3..=8).contains(&p.markers) {
+            return Err(ConfigError::Invalid {
+                field: "plant.markers",
+                reason: format!("{} markers; a tool has 3 to 8", p.markers),
+            });
+        }
+        if p.backlash
+            .iter()
+            .chain(&p.scale)
+            .chain(&p.offset)
+            .any(|v| !v.is_finite())
+            || p.backlash.iter().any(|b| *b < 0.0)
+        {
+            return Err(ConfigError::Invalid {
+                field: "plant.backlash",
+                reason: "scale, offset and backlash must be finite, backlash ≥ 0".into(),
+            });
+        }
+        Ok(())
     }
 
     /// The configuration as TOML text.
@@ -265,6 +500,25 @@ mod tests {
     fn negative_anatomy_names_the_field() {
         let err = RobotConfig::from_toml_str("[anatomy]\nprobe_radius_mm = -1.0\n").unwrap_err();
         assert!(err.to_string().contains("anatomy.probe_radius_mm"), "{err}");
+    }
+
+    #[test]
+    fn loop_settings_out_of_range_name_the_field() {
+        let err = RobotConfig::from_toml_str("[servo]\ngain = 1.5\n").unwrap_err();
+        assert_eq!(err.to_string(), "field `servo.gain`: 1.5 must lie in 0 … 1");
+        let err = RobotConfig::from_toml_str("[servo]\nstale_timeout_ms = 0\n").unwrap_err();
+        assert!(
+            err.to_string()
+                .starts_with("field `servo.stale_timeout_ms`"),
+            "{err}"
+        );
+        let err = RobotConfig::from_toml_str("[plant]\nmarkers = 9\n").unwrap_err();
+        assert!(
+            err.to_string().starts_with("field `plant.markers`"),
+            "{err}"
+        );
+        let err = RobotConfig::from_toml_str("[plant]\nlag = 0.1\n").unwrap_err();
+        assert!(err.to_string().contains("unknown field `lag`"), "{err}");
     }
 
     #[test]

@@ -12,7 +12,8 @@
 //! use the same [`forward`] and [`inverse`], so a plant driven by a setpoint puts
 //! the tip exactly where the controller predicted, up to the errors the plant is
 //! told to add. Reading a configuration is parsing a string
-//! ([`RobotConfig::from_toml_str`]); finding the file is the caller's job.
+//! ([`RobotConfig::from_toml_str`]); [`RobotConfig::read_file`] is the one
+//! thin function that opens a file, for the binaries.
 //!
 //! Lengths are millimetres and angles radians throughout; the CLI and the TOML
 //! file speak degrees, and the fields that do say so in their names.
@@ -35,7 +36,10 @@ mod end_effector;
 mod kinematics;
 mod workspace;
 
-pub use config::{Anatomy, ConfigError, JointLimitsDeg, RobotConfig};
+pub use config::{
+    Anatomy, ConfigError, ConfigFileError, JointLimitsDeg, PlantConfig, RegistrationConfig,
+    RobotConfig, ServoConfig,
+};
 pub use end_effector::{MeasuredJoints, measured_joints};
 pub use kinematics::{ExitAngle, ExitAngleError, Joints, OnAxis, forward, inverse};
 pub use workspace::{Joint, JointRange, OutOfRange, RangeError, Refusal, Robot, Workspace};

@@ -23,6 +23,7 @@ use std::io::{Read, Write};
 
 use nalgebra::Point3;
 
+use crate::lines::CsvLines;
 use crate::{MAX_MARKERS, MIN_MARKERS};
 
 /// Decimals the writer prints for every length (mm) and angle (degrees).
@@ -221,10 +222,8 @@ struct Columns {
 /// on commas: that keeps line numbers exact (the csv crate's record positions
 /// skip blank lines), and a quoted cell is refused as not a number.
 pub struct FeedReader<R: Read> {
-    lines: std::io::BufReader<R>,
+    lines: CsvLines<R>,
     source_name: String,
-    line_number: u64,
-    line: String,
     header: Vec<String>,
     columns: Columns,
     layout: FeedLayout,
@@ -235,10 +234,8 @@ impl<R: Read> FeedReader<R> {
     /// file in every error.
     pub fn new(reader: R, source_name: impl Into<String>) -> Result<Self, FeedError> {
         let mut feed = Self {
-            lines: std::io::BufReader::new(reader),
+            lines: CsvLines::new(reader),
             source_name: source_name.into(),
-            line_number: 0,
-            line: String::new(),
             header: Vec::new(),
             columns: Columns {
                 seq: 0,
@@ -252,10 +249,11 @@ impl<R: Read> FeedReader<R> {
             layout: FeedLayout::new(MIN_MARKERS).expect("3 markers is a valid layout"),
         };
         let header: Vec<String> = match feed.next_line()? {
-            Some(cells) => cells.into_iter().map(str::to_string).collect(),
+            Some(cells) => cells,
             None => {
-                feed.line_number = feed.line_number.max(1);
-                return Err(feed.error(None, FeedProblem::NoHeader));
+                let mut e = feed.error(None, FeedProblem::NoHeader);
+                e.line = e.line.max(1);
+                return Err(e);
             }
         };
         let (columns, layout) =
@@ -275,10 +273,7 @@ impl<R: Read> FeedReader<R> {
     pub fn next_sample(&mut self) -> Option<Result<FeedSample, FeedError>> {
         match self.next_line() {
             Ok(None) => None,
-            Ok(Some(cells)) => {
-                let cells: Vec<String> = cells.into_iter().map(str::to_string).collect();
-                Some(self.parse_record(&cells))
-            }
+            Ok(Some(cells)) => Some(self.parse_record(&cells)),
             Err(e) => Some(Err(e)),
         }
     }
@@ -286,33 +281,17 @@ impl<R: Read> FeedReader<R> {
     fn error(&self, column: Option<String>, problem: FeedProblem) -> FeedError {
         FeedError {
             source_name: self.source_name.clone(),
-            line: self.line_number,
+            line: self.lines.line_number(),
             column,
             problem,
         }
     }
 
     /// The cells of the next non-blank line, trimmed.
-    fn next_line(&mut self) -> Result<Option<Vec<&str>>, FeedError> {
-        use std::io::BufRead;
-        loop {
-            self.line.clear();
-            let read = self.lines.read_line(&mut self.line);
-            self.line_number += 1;
-            match read {
-                Ok(0) => return Ok(None),
-                Ok(_) if self.line.trim().is_empty() => continue,
-                Ok(_) => break,
-                Err(e) => return Err(self.error(None, FeedProblem::Unreadable(e.to_string()))),
-            }
-        }
-        Ok(Some(
-            self.line
-                .trim_end_matches(['\n', '\r'])
-                .split(',')
-                .map(str::trim)
-                .collect(),
-        ))
+    fn next_line(&mut self) -> Result<Option<Vec<String>>, FeedError> {
+        self.lines
+            .next_cells()
+            .map_err(|e| self.error(None, FeedProblem::Unreadable(e.to_string())))
     }
 
     fn parse_record(&self, cells: &[String]) -> Result<FeedSample, FeedError> {

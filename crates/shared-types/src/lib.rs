@@ -6,6 +6,10 @@
 //! JSON ([`calibration`]) is what `registration calibrate` writes and both
 //! registration and controller read.
 //!
+//! The wire payloads ([`wire`]), the service names and iceoryx2 setup
+//! ([`transport`]), the clock ([`clock`]) and the latency and accounting
+//! figures every process reports ([`stats`]) live here too.
+//!
 //! The key decision: readers and writers work on `std::io::Read`/`Write` and a
 //! source name used only in messages, never on paths. Opening files is the
 //! binaries' job, so this crate stays free of I/O policy and every error can
@@ -14,7 +18,13 @@
 
 pub mod calibration;
 pub mod cli;
+pub mod clock;
 pub mod feed;
+mod lines;
+pub mod stats;
+pub mod targets;
+pub mod transport;
+pub mod wire;
 
 /// The most markers a sample can carry (the wire payload's fixed capacity).
 pub const MAX_MARKERS: usize = 8;

@@ -3,7 +3,8 @@
 //! The process publishes marker samples from a simulated robot and scanner,
 //! from a recorded or synthetic feed file, or from a live source. This library
 //! holds the parts that are pure: the synthetic robot and the recordings made
-//! with it ([`synthetic`]). Randomness always comes in as an `Rng` argument, so
+//! with it ([`synthetic`]), and the simulated plant closed through the
+//! setpoints ([`plant`]). Randomness always comes in as an `Rng` argument, so
 //! a seed reproduces a recording and nothing here reads a clock or a global.
 //!
 //! The key decision is that the simulated robot is built from the same robot
@@ -13,4 +14,5 @@
 //! same reader.
 #![deny(missing_docs)]
 
+pub mod plant;
 pub mod synthetic;

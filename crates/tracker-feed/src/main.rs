@@ -1,8 +1,10 @@
-//! The tracker-feed process: marker samples from a simulated robot, a feed file
-//! or a live source (the live loop comes with the guidance issue); here, the
-//! synthetic calibration recordings.
+//! The tracker-feed process: marker samples from a simulated robot (`sim`,
+//! closed through the setpoints), a feed file (`replay`), recorded back to a
+//! file (`record`), and synthetic calibration recordings.
 
 use std::path::{Path, PathBuf};
+
+mod live;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
@@ -32,6 +34,13 @@ enum Command {
     /// Write a synthetic calibration recording: sweep files, a needle file and
     /// the ground truth (truth.json, in the calibration format).
     SynthCalibration(SynthArgs),
+    /// Simulate the robot and scanner: publish marker samples at a fixed rate
+    /// and move as the setpoints say, with the plant's errors.
+    Sim(live::SimArgs),
+    /// Publish the samples of a feed file.
+    Replay(live::ReplayArgs),
+    /// Write the marker samples on the markers service to a feed file.
+    Record(live::RecordArgs),
 }
 
 #[derive(clap::Args)]
@@ -109,6 +118,9 @@ fn main() -> std::process::ExitCode {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::SynthCalibration(args) => synth_calibration(&args),
+        Command::Sim(args) => live::sim(&args),
+        Command::Replay(args) => live::replay(&args),
+        Command::Record(args) => live::record(&args),
     }
 }
 
@@ -225,7 +237,7 @@ fn synth_calibration(args: &SynthArgs) -> Result<()> {
     Ok(())
 }
 
-fn write_feed(path: &Path, layout: FeedLayout, samples: &[FeedSample]) -> Result<()> {
+pub(crate) fn write_feed(path: &Path, layout: FeedLayout, samples: &[FeedSample]) -> Result<()> {
     let file =
         std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     let mut writer = FeedWriter::new(std::io::BufWriter::new(file), layout)?;

@@ -174,7 +174,8 @@ impl MarkerNoise {
     }
 }
 
-fn gaussian(sigma: f64, rng: &mut impl Rng) -> Vector3<f64> {
+/// Isotropic Gaussian noise, σ per coordinate (zero for σ ≤ 0).
+pub fn gaussian(sigma: f64, rng: &mut impl Rng) -> Vector3<f64> {
     match Normal::new(0.0, sigma.max(0.0)) {
         Ok(n) => Vector3::from_fn(|_, _| n.sample(rng)),
         Err(_) => Vector3::zeros(),

@@ -1,0 +1,212 @@
+//! `controller run`: node → services → ports → loop.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use controller::servo::{Command, Controller, TargetSpec, Tracking};
+use nalgebra::Point3;
+use robot_model::RobotConfig;
+use shared_types::calibration::Calibration;
+use shared_types::clock::monotonic_ns;
+use shared_types::stats::{Latency, ProcessStats, SampleCounts, SequenceTracker, freshest, hop};
+use shared_types::targets::read_targets;
+use shared_types::transport::{Inbox, Outbox, ProcessArgs, WaitOutcome};
+use shared_types::wire::{JointSetpoint, PoseEstimate, PoseStatus, TargetCommand, TargetFrameCode};
+
+/// Which frame the targets file is in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum FrameArg {
+    /// Scanner coordinates (picked on an MR image).
+    Scanner,
+    /// The robot's frame.
+    Robot,
+}
+
+#[derive(clap::Args)]
+pub struct RunArgs {
+    /// Calibration JSON (from `registration calibrate`).
+    #[arg(long)]
+    calibration: PathBuf,
+    /// Targets CSV `id,x_mm,y_mm,z_mm`, visited in order; without it, targets
+    /// come only from the targets service and the controller runs until stopped.
+    #[arg(long)]
+    targets: Option<PathBuf>,
+    /// The frame of the targets file.
+    #[arg(long, value_enum, default_value_t = FrameArg::Scanner)]
+    target_frame: FrameArg,
+    /// Robot configuration (TOML): limits and the [servo] section.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Send the inverse kinematics only, without the tracking servo (for comparison).
+    #[arg(long)]
+    open_loop: bool,
+    #[command(flatten)]
+    process: ProcessArgs,
+}
+
+fn spec(id: u32, point: Point3<f64>, frame: FrameArg, calibration: &Calibration) -> TargetSpec {
+    let (robot_mm, scanner_mm) = match frame {
+        FrameArg::Scanner => (calibration.robot_from_scanner() * point, point),
+        FrameArg::Robot => (point, calibration.scanner_from_robot * point),
+    };
+    TargetSpec {
+        id,
+        robot_mm,
+        scanner_mm,
+    }
+}
+
+fn setpoint(c: &Command, pose: Option<&PoseEstimate>, commanded_ns: u64) -> JointSetpoint {
+    JointSetpoint {
+        source_seq: pose.map_or(0, |p| p.source_seq),
+        acquired_ns: pose.map_or(0, |p| p.acquired_ns),
+        registered_ns: pose.map_or(0, |p| p.registered_ns),
+        commanded_ns,
+        joints: [
+            c.joints.translation_mm,
+            c.joints.rotation_rad,
+            c.joints.insertion_mm,
+        ],
+        target_scanner_mm: c.target.scanner_mm.coords.into(),
+        predicted_tip_error_mm: c.predicted_tip_error_mm,
+        target_id: c.target.id,
+        status: c.status as u32,
+    }
+}
+
+/// `controller run`.
+pub fn run(args: &RunArgs) -> Result<()> {
+    let calibration = Calibration::read_file(&args.calibration)?;
+    let config = RobotConfig::read_file(args.config.as_deref())?;
+    let robot = crate::load_robot(args.config.as_deref(), Some(&calibration))?;
+    let targets = match &args.targets {
+        None => Vec::new(),
+        Some(path) => {
+            let file = std::fs::File::open(path)
+                .with_context(|| format!("cannot open targets file {}", path.display()))?;
+            read_targets(file, &path.display().to_string())?
+                .into_iter()
+                .map(|t| spec(t.id, t.point_mm, args.target_frame, &calibration))
+                .collect()
+        }
+    };
+    let mut controller = Controller::new(robot, config.servo, args.open_loop, targets);
+    let idle_check = Duration::from_secs_f64((config.servo.stale_timeout_ms / 4.0).max(1.0) / 1e3);
+
+    let services = args.process.services();
+    let node = services.node("controller")?;
+    let poses = Inbox::<PoseEstimate>::open(&node, &services.poses())?;
+    let target_inbox = Inbox::<TargetCommand>::open(&node, &services.targets())?;
+    let setpoints = Outbox::<JointSetpoint>::open(&node, &services.setpoints())?;
+
+    let mut stats = ProcessStats::new("controller");
+    let mut counts = SampleCounts::default();
+    let mut seq = SequenceTracker::default();
+    let (mut pose_to_setpoint, mut control_path) = (Latency::default(), Latency::default());
+    let mut drained: Vec<PoseEstimate> =
+        Vec::with_capacity(shared_types::transport::SUBSCRIBER_BUFFER);
+    let mut hold_started: Option<u64> = None;
+    let mut hold_log: Vec<serde_json::Value> = Vec::new();
+    loop {
+        let outcome = poses.wait(&node, args.process.wait, idle_check)?;
+        while let Some(t) = target_inbox.try_receive()? {
+            let frame = if t.frame == TargetFrameCode::Robot as u32 {
+                FrameArg::Robot
+            } else {
+                FrameArg::Scanner
+            };
+            controller.add_target(spec(t.id, Point3::from(t.point_mm), frame, &calibration));
+        }
+        drained.clear();
+        while let Some(p) = poses.try_receive()? {
+            drained.push(p);
+        }
+        let now = monotonic_ns();
+        let latest = freshest(&drained, |p| p.source_seq, &mut seq, &mut counts);
+        let usable = latest.filter(|p| p.status() == Some(PoseStatus::Ok));
+        if let Some(p) = latest.filter(|p| p.status() != Some(PoseStatus::Ok)) {
+            counts.reject(p.status().map_or("unknown_status", PoseStatus::name));
+        }
+        let command = match &usable {
+            Some(p) => {
+                counts.processed += 1;
+                if let Some(since) = hold_started.take() {
+                    let held_ms = (now - since) as f64 / 1e6;
+                    eprintln!("controller: tracking back after {held_ms:.0} ms; servoing again");
+                    hold_log.push(serde_json::json!({ "held_ms": held_ms }));
+                }
+                controller.on_tracking(
+                    &Tracking {
+                        translation_mm: p.measured_translation_mm,
+                        rotation_rad: p.measured_rotation_rad,
+                        insertion_mm: (p.has_insertion != 0).then_some(p.measured_insertion_mm),
+                    },
+                    now,
+                )
+            }
+            None => {
+                let hold = controller.on_idle(now);
+                if let Some(h) = &hold {
+                    hold_started = Some(now);
+                    eprintln!(
+                        "controller: stale tracking: no usable pose for {} ms; holding the last safe setpoint \
+                         (translation {:.3} mm, rotation {:.3}°, insertion {:.3} mm) for target {}",
+                        config.servo.stale_timeout_ms,
+                        h.joints.translation_mm,
+                        h.joints.rotation_rad.to_degrees(),
+                        h.joints.insertion_mm,
+                        h.target.id
+                    );
+                }
+                hold
+            }
+        };
+        if let Some(c) = command {
+            let commanded = monotonic_ns();
+            let sp = setpoint(&c, usable.as_ref(), commanded);
+            if let Some(p) = &usable {
+                pose_to_setpoint.record_between(p.registered_ns, commanded);
+                control_path.record_between(p.acquired_ns, commanded);
+            }
+            setpoints.send(sp)?;
+            stats.published += 1;
+        }
+        if outcome == WaitOutcome::Terminate || (args.targets.is_some() && controller.done()) {
+            break;
+        }
+    }
+    controller.finish();
+    for r in controller.results() {
+        match &r.refused_reason {
+            Some(reason) => eprintln!("controller: target {} refused: {reason}", r.id),
+            None => eprintln!(
+                "controller: target {} {} (tracked error {})",
+                r.id,
+                if r.converged {
+                    "converged"
+                } else {
+                    "not converged"
+                },
+                r.tracked_error_mm
+                    .map_or("n/a".to_string(), |e| format!("{e:.3} mm"))
+            ),
+        }
+    }
+    stats.consumed = Some(counts);
+    stats.set_hop(hop::POSE_TO_SETPOINT, &pose_to_setpoint);
+    stats.set_hop(hop::ACQUIRED_TO_SETPOINT, &control_path);
+    stats.extra = serde_json::json!({
+        "targets": controller.results(),
+        "holds": controller.holds(),
+        "hold_spells": hold_log,
+        "holding_at_exit": controller.holding(),
+        "open_loop": args.open_loop,
+    });
+    if let Some(path) = &args.process.stats {
+        stats
+            .write(path)
+            .with_context(|| format!("cannot write stats to {}", path.display()))?;
+    }
+    Ok(())
+}

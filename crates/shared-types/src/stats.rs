@@ -1,0 +1,395 @@
+//! Latency histograms and sample accounting, as each process writes them at
+//! exit (`--stats FILE`) and the launcher merges them.
+//!
+//! Histograms are HdrHistogram (1 ns … 60 s, 3 significant digits). In the
+//! stats file a histogram is the list of its non-empty buckets, `[value_ns,
+//! count]`, which rebuilds it exactly, with no binary encoding to carry.
+
+use std::collections::BTreeMap;
+
+use hdrhistogram::Histogram;
+use serde::{Deserialize, Serialize};
+
+/// Largest latency a histogram holds (ns); larger values are clamped to it.
+pub const MAX_LATENCY_NS: u64 = 60_000_000_000;
+
+/// The names of the hops, as in the report.
+pub mod hop {
+    /// Marker acquisition → pose published (measured by registration).
+    pub const MARKERS_TO_POSE: &str = "markers_to_pose";
+    /// Pose published → setpoint published (measured by the controller).
+    pub const POSE_TO_SETPOINT: &str = "pose_to_setpoint";
+    /// Setpoint published → received by the plant (measured by the plant).
+    pub const SETPOINT_TO_PLANT: &str = "setpoint_to_plant";
+    /// Marker acquisition → setpoint published: the control path (controller).
+    pub const ACQUIRED_TO_SETPOINT: &str = "acquired_to_setpoint";
+    /// Marker acquisition → setpoint back at the robot (plant).
+    pub const LOOP: &str = "loop";
+}
+
+/// A latency histogram.
+#[derive(Debug, Clone)]
+pub struct Latency {
+    histogram: Histogram<u64>,
+}
+
+impl Default for Latency {
+    fn default() -> Self {
+        Self {
+            histogram: Histogram::new_with_bounds(1, MAX_LATENCY_NS, 3)
+                .expect("valid histogram bounds"),
+        }
+    }
+}
+
+/// Percentiles of a histogram, as in the report.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LatencySummary {
+    /// Values recorded.
+    pub count: u64,
+    /// Median (ns).
+    pub p50_ns: u64,
+    /// 90th percentile (ns).
+    pub p90_ns: u64,
+    /// 99th percentile (ns).
+    pub p99_ns: u64,
+    /// 99.9th percentile (ns).
+    pub p999_ns: u64,
+    /// 99.99th percentile (ns).
+    pub p9999_ns: u64,
+    /// Largest value (ns).
+    pub max_ns: u64,
+}
+
+impl Latency {
+    /// Records one latency; a negative one (clock read before the stamp, which
+    /// cannot happen on one host's monotonic clock) counts as 1 ns.
+    pub fn record_between(&mut self, from_ns: u64, to_ns: u64) {
+        self.record(to_ns.saturating_sub(from_ns));
+    }
+
+    /// Records one latency (ns).
+    pub fn record(&mut self, ns: u64) {
+        self.histogram
+            .saturating_record(ns.clamp(1, MAX_LATENCY_NS));
+    }
+
+    /// Adds another histogram's values.
+    pub fn merge(&mut self, other: &Latency) {
+        self.histogram
+            .add(&other.histogram)
+            .expect("histograms share bounds");
+    }
+
+    /// Values recorded.
+    pub fn count(&self) -> u64 {
+        self.histogram.len()
+    }
+
+    /// The value at quantile `q` (ns).
+    pub fn quantile(&self, q: f64) -> u64 {
+        self.histogram.value_at_quantile(q)
+    }
+
+    /// The report's percentiles.
+    pub fn summary(&self) -> LatencySummary {
+        let h = &self.histogram;
+        LatencySummary {
+            count: h.len(),
+            p50_ns: h.value_at_quantile(0.5),
+            p90_ns: h.value_at_quantile(0.9),
+            p99_ns: h.value_at_quantile(0.99),
+            p999_ns: h.value_at_quantile(0.999),
+            p9999_ns: h.value_at_quantile(0.9999),
+            max_ns: h.max(),
+        }
+    }
+
+    /// The non-empty buckets, for the stats file.
+    pub fn buckets(&self) -> Vec<[u64; 2]> {
+        self.histogram
+            .iter_recorded()
+            .map(|v| [v.value_iterated_to(), v.count_at_value()])
+            .collect()
+    }
+
+    /// A histogram from its buckets.
+    pub fn from_buckets(buckets: &[[u64; 2]]) -> Self {
+        let mut l = Self::default();
+        for [value, count] in buckets {
+            l.histogram
+                .saturating_record_n((*value).clamp(1, MAX_LATENCY_NS), *count);
+        }
+        l
+    }
+
+    /// HdrHistogram's percentile-distribution text (values in microseconds),
+    /// as `HistogramLogProcessor` and the usual plotters read it.
+    pub fn percentile_distribution(&self) -> String {
+        use std::fmt::Write;
+        let h = &self.histogram;
+        let mut out = String::from("       Value     Percentile TotalCount 1/(1-Percentile)\n\n");
+        if h.is_empty() {
+            return out;
+        }
+        for v in h.iter_quantiles(5) {
+            let p = v.quantile_iterated_to();
+            let value_us = v.value_iterated_to() as f64 / 1000.0;
+            if p < 1.0 {
+                let _ = writeln!(
+                    out,
+                    "{value_us:12.3} {p:14.12} {:10} {:14.2}",
+                    cumulative(h, v.value_iterated_to()),
+                    1.0 / (1.0 - p)
+                );
+            } else {
+                let _ = writeln!(
+                    out,
+                    "{value_us:12.3} {p:14.12} {:10}",
+                    cumulative(h, v.value_iterated_to())
+                );
+            }
+        }
+        let mean = h.mean() / 1000.0;
+        let sd = h.stdev() / 1000.0;
+        let _ = writeln!(out, "#[Mean    = {mean:12.3}, StdDeviation   = {sd:12.3}]");
+        let _ = writeln!(
+            out,
+            "#[Max     = {:12.3}, Total count    = {:12}]",
+            h.max() as f64 / 1000.0,
+            h.len()
+        );
+        let _ = writeln!(
+            out,
+            "#[Buckets = {:12}, SubBuckets     = {:12}]",
+            h.buckets(),
+            h.distinct_values()
+        );
+        out
+    }
+}
+
+fn cumulative(h: &Histogram<u64>, value: u64) -> u64 {
+    h.count_between(0, value)
+}
+
+/// Where the samples a consumer saw went: every sample its source published
+/// is processed, superseded, rejected with a reason, or lost.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SampleCounts {
+    /// Acted on.
+    pub processed: u64,
+    /// Overtaken by a newer sample before it was read (by design: the control
+    /// path acts on the freshest sample).
+    pub superseded: u64,
+    /// Refused, by reason.
+    pub rejected: BTreeMap<String, u64>,
+    /// Never seen: gaps in the source's sequence numbers.
+    pub lost: u64,
+}
+
+impl SampleCounts {
+    /// Every sample accounted for.
+    pub fn total(&self) -> u64 {
+        self.processed + self.superseded + self.lost + self.rejected.values().sum::<u64>()
+    }
+
+    /// Counts one rejection.
+    pub fn reject(&mut self, reason: &str) {
+        *self.rejected.entry(reason.to_string()).or_default() += 1;
+    }
+
+    /// Adds another consumer's counts.
+    pub fn merge(&mut self, other: &SampleCounts) {
+        self.processed += other.processed;
+        self.superseded += other.superseded;
+        self.lost += other.lost;
+        for (k, v) in &other.rejected {
+            *self.rejected.entry(k.clone()).or_default() += v;
+        }
+    }
+}
+
+/// Follows a source's sequence numbers and counts the gaps as lost.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SequenceTracker {
+    last: Option<u64>,
+}
+
+/// What a sequence number says about a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SequenceCheck {
+    /// The next in order, after `lost` missing ones.
+    InOrder {
+        /// Sequence numbers skipped before this one.
+        lost: u64,
+    },
+    /// Not newer than the last one seen: a duplicate or a step back.
+    NotNewer,
+}
+
+impl SequenceTracker {
+    /// Checks `seq` against the last one seen and remembers it if newer.
+    pub fn check(&mut self, seq: u64) -> SequenceCheck {
+        match self.last {
+            Some(last) if seq <= last => SequenceCheck::NotNewer,
+            Some(last) => {
+                self.last = Some(seq);
+                SequenceCheck::InOrder {
+                    lost: seq - last - 1,
+                }
+            }
+            None => {
+                self.last = Some(seq);
+                SequenceCheck::InOrder { lost: 0 }
+            }
+        }
+    }
+
+    /// The newest sequence number seen.
+    pub fn last(&self) -> Option<u64> {
+        self.last
+    }
+}
+
+/// Accounts for a batch of drained samples the way a control-path consumer
+/// acts: the freshest is returned to act on, the ones it overtook count as
+/// superseded, gaps in `seq` as lost, and a `seq` not newer than the last one
+/// seen as rejected (`not_newer`).
+pub fn freshest<T: Copy>(
+    drained: &[T],
+    seq_of: impl Fn(&T) -> u64,
+    seq: &mut SequenceTracker,
+    counts: &mut SampleCounts,
+) -> Option<T> {
+    let mut latest: Option<T> = None;
+    for s in drained {
+        match seq.check(seq_of(s)) {
+            SequenceCheck::NotNewer => counts.reject("not_newer"),
+            SequenceCheck::InOrder { lost } => {
+                counts.lost += lost;
+                if latest.replace(*s).is_some() {
+                    counts.superseded += 1;
+                }
+            }
+        }
+    }
+    latest
+}
+
+/// What a process reports at exit.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct ProcessStats {
+    /// `tracker-feed`, `registration` or `controller`.
+    pub process: String,
+    /// Samples it published.
+    pub published: u64,
+    /// What became of the samples it consumed (its input service).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub consumed: Option<SampleCounts>,
+    /// Its hops' histograms, by hop name.
+    pub hops: BTreeMap<String, Vec<[u64; 2]>>,
+    /// Anything else the process reports (targets, holds, …).
+    #[serde(default)]
+    pub extra: serde_json::Value,
+}
+
+impl ProcessStats {
+    /// Stats of `process` with no figures yet.
+    pub fn new(process: &str) -> Self {
+        Self {
+            process: process.to_string(),
+            ..Self::default()
+        }
+    }
+
+    /// Stores a hop's histogram.
+    pub fn set_hop(&mut self, name: &str, latency: &Latency) {
+        self.hops.insert(name.to_string(), latency.buckets());
+    }
+
+    /// A hop's histogram, empty if absent.
+    pub fn hop(&self, name: &str) -> Latency {
+        self.hops
+            .get(name)
+            .map_or_else(Latency::default, |b| Latency::from_buckets(b))
+    }
+
+    /// Writes the stats as JSON to `path`.
+    pub fn write(&self, path: &std::path::Path) -> std::io::Result<()> {
+        let text = serde_json::to_string_pretty(self).map_err(std::io::Error::other)?;
+        std::fs::write(path, text)
+    }
+
+    /// Reads stats written by [`ProcessStats::write`].
+    pub fn read(path: &std::path::Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn buckets_rebuild_the_histogram() {
+        let mut l = Latency::default();
+        for v in [1_000u64, 1_500, 2_000, 80_000, 3_000_000, 0] {
+            l.record(v);
+        }
+        let back = Latency::from_buckets(&l.buckets());
+        assert_eq!(back.summary(), l.summary());
+        assert_eq!(back.count(), 6);
+    }
+
+    #[test]
+    fn sequence_gaps_are_lost_and_repeats_are_not_newer() {
+        let mut t = SequenceTracker::default();
+        assert_eq!(t.check(5), SequenceCheck::InOrder { lost: 0 });
+        assert_eq!(t.check(6), SequenceCheck::InOrder { lost: 0 });
+        assert_eq!(t.check(10), SequenceCheck::InOrder { lost: 3 });
+        assert_eq!(t.check(10), SequenceCheck::NotNewer);
+        assert_eq!(t.check(2), SequenceCheck::NotNewer);
+        assert_eq!(t.last(), Some(10));
+    }
+
+    #[test]
+    fn freshest_counts_what_it_overtook() {
+        let mut seq = SequenceTracker::default();
+        let mut counts = SampleCounts::default();
+        assert_eq!(
+            freshest(&[1u64, 2, 3], |s| *s, &mut seq, &mut counts),
+            Some(3)
+        );
+        assert_eq!(
+            freshest(&[6u64, 6, 5], |s| *s, &mut seq, &mut counts),
+            Some(6)
+        );
+        counts.processed += 2;
+        assert_eq!(counts.superseded, 2);
+        assert_eq!(counts.lost, 2);
+        assert_eq!(counts.rejected.get("not_newer"), Some(&2));
+        assert_eq!(
+            counts.total(),
+            8,
+            "every one of the six samples and the two gaps"
+        );
+    }
+
+    #[test]
+    fn percentile_distribution_ends_at_the_maximum() {
+        let mut l = Latency::default();
+        for v in 1..=1000u64 {
+            l.record(v * 1000);
+        }
+        let text = l.percentile_distribution();
+        assert!(text.starts_with("       Value     Percentile TotalCount 1/(1-Percentile)"));
+        assert!(text.contains("Total count    =         1000"), "{text}");
+        let last_row = text
+            .lines()
+            .rfind(|l| !l.starts_with('#') && !l.trim().is_empty())
+            .unwrap();
+        assert!(last_row.trim_start().starts_with("1000."), "{last_row}");
+    }
+}

@@ -1,0 +1,386 @@
+//! Service names and the iceoryx2 setup, owned here so every process opens
+//! the same services with the same settings (design §6).
+//!
+//! A run is isolated by its *prefix* (default `needle-bridge`, or `--prefix`,
+//! or `NEEDLE_BRIDGE_PREFIX`): service names live under it, and it also becomes
+//! iceoryx2's own file prefix, so two runs on one machine share nothing, not
+//! even the node registry.
+//!
+//! Each publish–subscribe service has a companion event service. A publisher
+//! ([`Outbox`]) notifies it after every send, so a consumer that blocks
+//! ([`Inbox::wait`]) sleeps on an iceoryx2 event, never in a sleep loop; a
+//! consumer that spins only polls. Subscribers copy each payload out at once
+//! (they are at most a few hundred bytes), so no sample stays borrowed.
+
+use std::fmt::Debug;
+use std::time::Duration;
+
+use iceoryx2::node::NodeWaitFailure;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+
+/// The prefix used when neither `--prefix` nor the environment names one.
+pub const DEFAULT_PREFIX: &str = "needle-bridge";
+/// The environment variable that sets the prefix.
+pub const PREFIX_ENV: &str = "NEEDLE_BRIDGE_PREFIX";
+
+/// The samples a subscriber's buffer holds. Deep enough to ride out the VM's
+/// multi-millisecond stalls at 10 kHz; a consumer that falls further behind
+/// loses the oldest samples, and the gap in `seq` counts them as lost.
+pub const SUBSCRIBER_BUFFER: usize = 256;
+/// Subscribers a service admits (the pipeline, a recorder, monitors, and the
+/// benchmark's extra fan-out subscribers).
+pub const MAX_SUBSCRIBERS: usize = 8;
+/// Publishers a service admits (a restarted process needs a second slot
+/// while its dead predecessor is cleaned up).
+pub const MAX_PUBLISHERS: usize = 2;
+
+/// An iceoryx2 failure, with what was being done.
+#[derive(Debug, thiserror::Error)]
+#[error("iceoryx2: {what}: {detail}")]
+pub struct TransportError {
+    /// What failed, e.g. `open service needle-bridge/markers`.
+    pub what: String,
+    /// iceoryx2's error.
+    pub detail: String,
+}
+
+fn fail<E: Debug>(what: impl Into<String>) -> impl FnOnce(E) -> TransportError {
+    let what = what.into();
+    move |e| TransportError {
+        what,
+        detail: format!("{e:?}"),
+    }
+}
+
+/// How a consumer waits for input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum WaitMode {
+    /// Sleep on an iceoryx2 event until a sample is announced.
+    Block,
+    /// Busy-poll: lowest latency, one core per spinning process.
+    Spin,
+}
+
+/// The flags every process shares.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ProcessArgs {
+    /// Service prefix that isolates this run [default: $NEEDLE_BRIDGE_PREFIX, else `needle-bridge`].
+    #[arg(long, value_name = "PREFIX")]
+    pub prefix: Option<String>,
+    /// How to wait for input: on an iceoryx2 event, or busy-polling.
+    #[arg(long, value_enum, default_value_t = WaitMode::Block)]
+    pub wait: WaitMode,
+    /// Write latency histograms and sample counts here (JSON) at exit.
+    #[arg(long, value_name = "FILE")]
+    pub stats: Option<std::path::PathBuf>,
+}
+
+impl ProcessArgs {
+    /// The services of the run these flags name.
+    pub fn services(&self) -> Services {
+        Services::new(&resolve_prefix(self.prefix.as_deref()))
+    }
+}
+
+/// The run's prefix: the flag if given, else the environment, else the default.
+pub fn resolve_prefix(flag: Option<&str>) -> String {
+    flag.map(str::to_string)
+        .or_else(|| std::env::var(PREFIX_ENV).ok().filter(|p| !p.is_empty()))
+        .unwrap_or_else(|| DEFAULT_PREFIX.to_string())
+}
+
+/// The services of one run.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Services {
+    prefix: String,
+}
+
+impl Services {
+    /// The services under `prefix`.
+    pub fn new(prefix: &str) -> Self {
+        Self {
+            prefix: prefix.to_string(),
+        }
+    }
+
+    /// The prefix.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// Marker samples, tracker-feed → registration.
+    pub fn markers(&self) -> String {
+        format!("{}/markers", self.prefix)
+    }
+
+    /// Pose estimates, registration → controller.
+    pub fn poses(&self) -> String {
+        format!("{}/poses", self.prefix)
+    }
+
+    /// Joint setpoints, controller → robot (the plant).
+    pub fn setpoints(&self) -> String {
+        format!("{}/setpoints", self.prefix)
+    }
+
+    /// Targets, anyone → controller.
+    pub fn targets(&self) -> String {
+        format!("{}/targets", self.prefix)
+    }
+
+    /// The iceoryx2 configuration that isolates this run: its file prefix is
+    /// derived from the service prefix.
+    pub fn config(&self) -> Result<Config, TransportError> {
+        let mut config = Config::default();
+        let file_prefix: String = self
+            .prefix
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .chain("_".chars())
+            .collect();
+        config.global.prefix = FileName::new(file_prefix.as_bytes())
+            .map_err(fail(format!("prefix `{}` as a file prefix", self.prefix)))?;
+        Ok(config)
+    }
+
+    /// A node of this run, named for the process (its name shows in `iox2 node list`).
+    pub fn node(&self, name: &str) -> Result<Node<ipc::Service>, TransportError> {
+        let config = self.config()?;
+        NodeBuilder::new()
+            .config(&config)
+            .name(&NodeName::new(name).map_err(fail(format!("node name `{name}`")))?)
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<ipc::Service>()
+            .map_err(fail(format!("create node `{name}`")))
+    }
+
+    /// Removes what crashed processes of this run left behind (their nodes and
+    /// ports), so a restarted process can take their place. Returns the number
+    /// of dead nodes cleaned up.
+    pub fn clean_up_dead_nodes(&self, node: &Node<ipc::Service>) -> u64 {
+        node.try_cleanup_dead_nodes().cleanups
+    }
+}
+
+type PubSub<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+type EventService = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+
+fn open_pubsub<T>(
+    node: &Node<ipc::Service>,
+    name: &str,
+) -> Result<(PubSub<T>, EventService), TransportError>
+where
+    T: Debug + Copy + ZeroCopySend + 'static,
+{
+    let service_name: ServiceName = name
+        .try_into()
+        .map_err(fail(format!("service name `{name}`")))?;
+    let data = node
+        .service_builder(&service_name)
+        .publish_subscribe::<T>()
+        .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+        .history_size(0)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .max_publishers(MAX_PUBLISHERS)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(fail(format!("open service `{name}`")))?;
+    let event_name = format!("{name}/ready");
+    let event_service_name: ServiceName = event_name
+        .as_str()
+        .try_into()
+        .map_err(fail(format!("service name `{event_name}`")))?;
+    let event = node
+        .service_builder(&event_service_name)
+        .event()
+        .max_notifiers(MAX_PUBLISHERS * 2)
+        .max_listeners(MAX_SUBSCRIBERS * 2)
+        .open_or_create()
+        .map_err(fail(format!("open event service `{event_name}`")))?;
+    Ok((data, event))
+}
+
+/// The sending end of a service: a publisher and its notifier.
+pub struct Outbox<T: Debug + Copy + ZeroCopySend + 'static> {
+    service: PubSub<T>,
+    publisher: Publisher<ipc::Service, T, ()>,
+    notifier: Notifier<ipc::Service>,
+    name: String,
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> Outbox<T> {
+    /// Opens (or creates) the service `name` for sending.
+    pub fn open(node: &Node<ipc::Service>, name: &str) -> Result<Self, TransportError> {
+        let (data, event) = open_pubsub::<T>(node, name)?;
+        Ok(Self {
+            publisher: data
+                .publisher_builder()
+                .backpressure_strategy(BackpressureStrategy::DiscardData)
+                .create()
+                .map_err(fail(format!("create publisher on `{name}`")))?,
+            notifier: event
+                .notifier_builder()
+                .create()
+                .map_err(fail(format!("create notifier on `{name}`")))?,
+            service: data,
+            name: name.to_string(),
+        })
+    }
+
+    /// Subscribers currently connected to the service.
+    pub fn subscribers(&self) -> usize {
+        self.service.dynamic_config().number_of_subscribers()
+    }
+
+    /// Sends a copy of `value` to every subscriber and wakes the ones that block.
+    /// Returns how many subscribers it reached.
+    pub fn send(&self, value: T) -> Result<usize, TransportError> {
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(fail(format!("loan a sample on `{}`", self.name)))?;
+        let reached = sample
+            .write_payload(value)
+            .send()
+            .map_err(fail(format!("send on `{}`", self.name)))?;
+        self.notifier
+            .notify()
+            .map_err(fail(format!("notify on `{}`", self.name)))?;
+        Ok(reached)
+    }
+}
+
+/// The receiving end of a service: a subscriber and its listener.
+pub struct Inbox<T: Debug + Copy + ZeroCopySend + 'static> {
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    listener: Listener<ipc::Service>,
+    name: String,
+}
+
+/// Why a wait ended without input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WaitOutcome {
+    /// Something may have arrived: drain the inbox.
+    Ready,
+    /// The timeout passed.
+    TimedOut,
+    /// SIGINT or SIGTERM: shut down.
+    Terminate,
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
+    /// Opens (or creates) the service `name` for receiving.
+    pub fn open(node: &Node<ipc::Service>, name: &str) -> Result<Self, TransportError> {
+        let (data, event) = open_pubsub::<T>(node, name)?;
+        Ok(Self {
+            subscriber: data
+                .subscriber_builder()
+                .buffer_size(SUBSCRIBER_BUFFER)
+                .create()
+                .map_err(fail(format!("create subscriber on `{name}`")))?,
+            listener: event
+                .listener_builder()
+                .create()
+                .map_err(fail(format!("create listener on `{name}`")))?,
+            name: name.to_string(),
+        })
+    }
+
+    /// The next sample, oldest first, if one is waiting.
+    pub fn try_receive(&self) -> Result<Option<T>, TransportError> {
+        Ok(self
+            .subscriber
+            .receive()
+            .map_err(fail(format!("receive on `{}`", self.name)))?
+            .map(|s| *s.payload()))
+    }
+
+    /// Waits for input as `mode` says, at most `timeout`. Blocking sleeps on
+    /// the service's event; spinning polls the subscriber. Either way a
+    /// termination signal ends the wait.
+    pub fn wait(
+        &self,
+        node: &Node<ipc::Service>,
+        mode: WaitMode,
+        timeout: Duration,
+    ) -> Result<WaitOutcome, TransportError> {
+        if terminating(node) {
+            return Ok(WaitOutcome::Terminate);
+        }
+        match mode {
+            WaitMode::Block => {
+                if self.has_samples()? {
+                    // Consume the wake-ups that announced them without sleeping.
+                    self.listener
+                        .try_wait(|_| {})
+                        .map_err(fail(format!("listen on `{}`", self.name)))?;
+                    return Ok(WaitOutcome::Ready);
+                }
+                let woken = match self.listener.timed_wait(|_| {}, timeout) {
+                    Ok(n) => n,
+                    // A signal interrupts the wait; a termination request ends it.
+                    Err(ListenerWaitError::InterruptSignal) => {
+                        return Ok(if terminating(node) {
+                            WaitOutcome::Terminate
+                        } else {
+                            WaitOutcome::TimedOut
+                        });
+                    }
+                    Err(e) => return Err(fail(format!("wait on `{}`", self.name))(e)),
+                };
+                if terminating(node) {
+                    return Ok(WaitOutcome::Terminate);
+                }
+                Ok(if woken > 0 || self.has_samples()? {
+                    WaitOutcome::Ready
+                } else {
+                    WaitOutcome::TimedOut
+                })
+            }
+            WaitMode::Spin => {
+                let start = std::time::Instant::now();
+                let mut polls = 0u32;
+                loop {
+                    if self.has_samples()? {
+                        return Ok(WaitOutcome::Ready);
+                    }
+                    polls = polls.wrapping_add(1);
+                    if polls % 1024 == 0 {
+                        if terminating(node) {
+                            return Ok(WaitOutcome::Terminate);
+                        }
+                        if start.elapsed() >= timeout {
+                            return Ok(WaitOutcome::TimedOut);
+                        }
+                    }
+                    std::hint::spin_loop();
+                }
+            }
+        }
+    }
+
+    fn has_samples(&self) -> Result<bool, TransportError> {
+        self.subscriber
+            .has_samples()
+            .map_err(fail(format!("poll `{}`", self.name)))
+    }
+}
+
+/// Whether SIGINT or SIGTERM asked this process to stop.
+pub fn terminating(node: &Node<ipc::Service>) -> bool {
+    matches!(
+        node.wait(Duration::ZERO),
+        Err(NodeWaitFailure::TerminationRequest | NodeWaitFailure::Interrupt)
+    )
+}

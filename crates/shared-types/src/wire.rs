@@ -1,0 +1,437 @@
+//! The payloads the processes exchange over shared memory (design §6).
+//!
+//! Every payload is `#[repr(C)]`, fixed-size and pointer-free, so iceoryx2 can
+//! hand it across processes without copying or serialising. Each carries the
+//! source sample's `seq` and every hop's `CLOCK_MONOTONIC` time so far, so the
+//! process at the end of a hop measures it with a subtraction. Statuses travel
+//! as `u32` codes; the enums here name them. The conversions to and from
+//! nalgebra and the feed file's types live here too, so that each is written
+//! once, at this edge.
+
+use iceoryx2::prelude::ZeroCopySend;
+use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion};
+
+use crate::MAX_MARKERS;
+use crate::feed::{FeedSample, RecordedJoints};
+
+/// A sample that does not fit the wire format.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("sample {seq} has {markers} markers; the wire format carries at most {MAX_MARKERS}")]
+pub struct TooManyMarkers {
+    /// The sample's sequence number.
+    pub seq: u64,
+    /// Its marker count.
+    pub markers: usize,
+}
+
+/// Marker positions of one tracker sample, in scanner coordinates.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("needle_bridge::MarkerSample.v1")]
+pub struct MarkerSample {
+    /// Sequence number at the source; consecutive at a live source.
+    pub seq: u64,
+    /// When the sample was acquired (ns, `CLOCK_MONOTONIC`).
+    pub acquired_ns: u64,
+    /// The sample's time at its source (ns): `acquired_ns` for a live source,
+    /// the file's `t_ns` for a replay, so that recording a replay gives the
+    /// file back.
+    pub source_t_ns: u64,
+    /// Marker positions (mm); only the first `marker_count`, and only where
+    /// `seen_mask` has the bit, are meaningful.
+    pub markers_mm: [[f64; 3]; MAX_MARKERS],
+    /// The needle tip seen on an image (mm), where `has_tip` is 1.
+    pub tip_mm: [f64; 3],
+    /// Joint values where known: translation (mm), rotation (rad), insertion (mm).
+    pub joints: [f64; 3],
+    /// Markers in this sample (3…8).
+    pub marker_count: u8,
+    /// Bit `i` set: marker `i` was seen.
+    pub seen_mask: u8,
+    /// 1 when `tip_mm` holds a tip reading.
+    pub has_tip: u8,
+    /// Bit 0 translation, bit 1 rotation, bit 2 insertion known.
+    pub joints_known_mask: u8,
+    /// Padding; zero.
+    pub reserved: [u8; 4],
+}
+
+impl MarkerSample {
+    /// The markers, `None` where not seen.
+    pub fn markers(&self) -> impl Iterator<Item = Option<Point3<f64>>> + '_ {
+        (0..usize::from(self.marker_count).min(MAX_MARKERS))
+            .map(|i| (self.seen_mask & (1 << i) != 0).then(|| Point3::from(self.markers_mm[i])))
+    }
+
+    /// The tip reading, if any.
+    pub fn tip(&self) -> Option<Point3<f64>> {
+        (self.has_tip != 0).then(|| Point3::from(self.tip_mm))
+    }
+
+    /// A wire sample from a feed row, acquired at `acquired_ns`.
+    pub fn from_feed(sample: &FeedSample, acquired_ns: u64) -> Result<Self, TooManyMarkers> {
+        if sample.markers.len() > MAX_MARKERS {
+            return Err(TooManyMarkers {
+                seq: sample.seq,
+                markers: sample.markers.len(),
+            });
+        }
+        let mut markers_mm = [[0.0; 3]; MAX_MARKERS];
+        let mut seen_mask = 0u8;
+        for (i, m) in sample.markers.iter().enumerate() {
+            if let Some(p) = m {
+                markers_mm[i] = [p.x, p.y, p.z];
+                seen_mask |= 1 << i;
+            }
+        }
+        let j = &sample.joints;
+        let mut joints = [0.0; 3];
+        let mut joints_known_mask = 0u8;
+        for (i, v) in [j.translation_mm, j.rotation_rad, j.insertion_mm]
+            .into_iter()
+            .enumerate()
+        {
+            if let Some(v) = v {
+                joints[i] = v;
+                joints_known_mask |= 1 << i;
+            }
+        }
+        Ok(Self {
+            seq: sample.seq,
+            acquired_ns,
+            source_t_ns: sample.t_ns,
+            markers_mm,
+            tip_mm: sample.tip.map_or([0.0; 3], |p| [p.x, p.y, p.z]),
+            joints,
+            marker_count: sample.markers.len() as u8,
+            seen_mask,
+            has_tip: u8::from(sample.tip.is_some()),
+            joints_known_mask,
+            reserved: [0; 4],
+        })
+    }
+
+    /// The feed row this sample records as (`t_ns` is the source time).
+    pub fn to_feed(&self) -> FeedSample {
+        let known = |bit: u8| {
+            (self.joints_known_mask & (1 << bit) != 0).then_some(self.joints[usize::from(bit)])
+        };
+        FeedSample {
+            seq: self.seq,
+            t_ns: self.source_t_ns,
+            markers: self.markers().collect(),
+            tip: self.tip(),
+            joints: RecordedJoints {
+                translation_mm: known(0),
+                rotation_rad: known(1),
+                insertion_mm: known(2),
+            },
+        }
+    }
+}
+
+/// Why a pose estimate is not usable (`PoseStatus::Ok` when it is).
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum PoseStatus {
+    /// Usable.
+    Ok = 0,
+    /// Fewer than three markers seen.
+    TooFewMarkers = 1,
+    /// Coincident or collinear markers.
+    Degenerate = 2,
+    /// A NaN or infinite coordinate.
+    NonFinite = 3,
+    /// The fit's FRE exceeds its bound.
+    FreTooHigh = 4,
+    /// The end-effector is off the calibrated axis: the base moved.
+    BaseMoved = 5,
+    /// The sample's marker count does not match the calibrated model.
+    ModelMismatch = 6,
+}
+
+impl PoseStatus {
+    /// Every status, in code order.
+    pub const ALL: [PoseStatus; 7] = [
+        PoseStatus::Ok,
+        PoseStatus::TooFewMarkers,
+        PoseStatus::Degenerate,
+        PoseStatus::NonFinite,
+        PoseStatus::FreTooHigh,
+        PoseStatus::BaseMoved,
+        PoseStatus::ModelMismatch,
+    ];
+
+    /// The name used in reports and CSV files.
+    pub fn name(self) -> &'static str {
+        match self {
+            PoseStatus::Ok => "ok",
+            PoseStatus::TooFewMarkers => "too_few_markers",
+            PoseStatus::Degenerate => "degenerate_markers",
+            PoseStatus::NonFinite => "non_finite",
+            PoseStatus::FreTooHigh => "fre_too_high",
+            PoseStatus::BaseMoved => "base_moved",
+            PoseStatus::ModelMismatch => "model_mismatch",
+        }
+    }
+
+    /// The status of a wire code; unknown codes are `None`.
+    pub fn from_code(code: u32) -> Option<Self> {
+        Self::ALL.into_iter().find(|s| *s as u32 == code)
+    }
+}
+
+/// The marker frame, robot pose and measured joints of one marker sample.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("needle_bridge::PoseEstimate.v1")]
+pub struct PoseEstimate {
+    /// `seq` of the marker sample this came from.
+    pub source_seq: u64,
+    /// Its acquisition time (ns).
+    pub acquired_ns: u64,
+    /// When registration published this estimate (ns).
+    pub registered_ns: u64,
+    /// Translation of `scanner_from_marker` (mm).
+    pub scanner_from_marker_translation_mm: [f64; 3],
+    /// Rotation of `scanner_from_marker` as a unit quaternion (x, y, z, w).
+    pub scanner_from_marker_rotation_xyzw: [f64; 4],
+    /// Measured translation t̂ (mm).
+    pub measured_translation_mm: f64,
+    /// Measured rotation θ̂ (rad).
+    pub measured_rotation_rad: f64,
+    /// Measured insertion from a tip reading (mm), where `has_insertion` is 1.
+    pub measured_insertion_mm: f64,
+    /// Off-axis translation of the end-effector (mm): base motion.
+    pub base_offset_mm: f64,
+    /// Tilt of the end-effector off the axis (rad): base motion.
+    pub base_tilt_rad: f64,
+    /// Fiducial registration error of the fit (mm).
+    pub fre_mm: f64,
+    /// A [`PoseStatus`] code.
+    pub status: u32,
+    /// Markers used in the fit.
+    pub markers_used: u32,
+    /// 1 when `measured_insertion_mm` holds a value.
+    pub has_insertion: u32,
+    /// Padding; zero.
+    pub reserved: u32,
+}
+
+impl PoseEstimate {
+    /// The status, or `None` for an unknown code.
+    pub fn status(&self) -> Option<PoseStatus> {
+        PoseStatus::from_code(self.status)
+    }
+
+    /// `scanner_from_marker` as an isometry.
+    pub fn scanner_from_marker(&self) -> Isometry3<f64> {
+        let [x, y, z, w] = self.scanner_from_marker_rotation_xyzw;
+        Isometry3::from_parts(
+            Translation3::from(self.scanner_from_marker_translation_mm),
+            UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
+        )
+    }
+
+    /// Stores `scanner_from_marker`.
+    pub fn set_scanner_from_marker(&mut self, t: &Isometry3<f64>) {
+        let v = t.translation.vector;
+        let q = t.rotation.quaternion();
+        self.scanner_from_marker_translation_mm = [v.x, v.y, v.z];
+        self.scanner_from_marker_rotation_xyzw = [q.i, q.j, q.k, q.w];
+    }
+
+    /// An estimate with every value zero and the given status.
+    pub fn empty(source: &MarkerSample, status: PoseStatus) -> Self {
+        Self {
+            source_seq: source.seq,
+            acquired_ns: source.acquired_ns,
+            registered_ns: 0,
+            scanner_from_marker_translation_mm: [0.0; 3],
+            scanner_from_marker_rotation_xyzw: [0.0, 0.0, 0.0, 1.0],
+            measured_translation_mm: 0.0,
+            measured_rotation_rad: 0.0,
+            measured_insertion_mm: 0.0,
+            base_offset_mm: 0.0,
+            base_tilt_rad: 0.0,
+            fre_mm: 0.0,
+            status: status as u32,
+            markers_used: 0,
+            has_insertion: 0,
+            reserved: 0,
+        }
+    }
+}
+
+/// What a setpoint is for.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum SetpointStatus {
+    /// Servoing toward the target on tracking.
+    Servo = 0,
+    /// Open loop: the inverse kinematics alone, no tracking correction.
+    OpenLoop = 1,
+    /// Tracking is stale or refused: holding the last safe setpoint.
+    Holding = 2,
+    /// On target (within tolerance) and holding there.
+    OnTarget = 3,
+}
+
+impl SetpointStatus {
+    /// The name used in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            SetpointStatus::Servo => "servo",
+            SetpointStatus::OpenLoop => "open_loop",
+            SetpointStatus::Holding => "holding",
+            SetpointStatus::OnTarget => "on_target",
+        }
+    }
+
+    /// The status of a wire code.
+    pub fn from_code(code: u32) -> Option<Self> {
+        [Self::Servo, Self::OpenLoop, Self::Holding, Self::OnTarget]
+            .into_iter()
+            .find(|s| *s as u32 == code)
+    }
+}
+
+/// Joint setpoints for the robot.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("needle_bridge::JointSetpoint.v1")]
+pub struct JointSetpoint {
+    /// `seq` of the marker sample behind the pose this was computed from.
+    pub source_seq: u64,
+    /// That sample's acquisition time (ns).
+    pub acquired_ns: u64,
+    /// When registration published the pose (ns).
+    pub registered_ns: u64,
+    /// When the controller published this setpoint (ns).
+    pub commanded_ns: u64,
+    /// Translation (mm), rotation (rad), insertion (mm).
+    pub joints: [f64; 3],
+    /// The target, in scanner coordinates (mm), so the plant can score itself.
+    pub target_scanner_mm: [f64; 3],
+    /// Distance of the tip predicted from tracking to the target (mm).
+    pub predicted_tip_error_mm: f64,
+    /// The target's id.
+    pub target_id: u32,
+    /// A [`SetpointStatus`] code.
+    pub status: u32,
+}
+
+impl JointSetpoint {
+    /// The status, or `None` for an unknown code.
+    pub fn status(&self) -> Option<SetpointStatus> {
+        SetpointStatus::from_code(self.status)
+    }
+}
+
+/// Which frame a target point is in, on the wire.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TargetFrameCode {
+    /// Scanner coordinates.
+    Scanner = 0,
+    /// Robot coordinates.
+    Robot = 1,
+}
+
+/// A target for the needle tip.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("needle_bridge::TargetCommand.v1")]
+pub struct TargetCommand {
+    /// The target's id (as in the targets file).
+    pub id: u32,
+    /// A [`TargetFrameCode`].
+    pub frame: u32,
+    /// The point (mm).
+    pub point_mm: [f64; 3],
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn feed_sample_survives_the_wire() {
+        let s = FeedSample {
+            seq: 9,
+            t_ns: 12345,
+            markers: vec![
+                Some(Point3::new(1.0, 2.0, 3.0)),
+                None,
+                Some(Point3::new(-4.0, 5.0, 6.5)),
+                None,
+            ],
+            tip: Some(Point3::new(7.0, 8.0, 9.0)),
+            joints: RecordedJoints {
+                translation_mm: Some(3.0),
+                rotation_rad: None,
+                insertion_mm: Some(40.0),
+            },
+        };
+        let wire = MarkerSample::from_feed(&s, 777).unwrap();
+        assert_eq!(wire.acquired_ns, 777);
+        assert_eq!(wire.to_feed(), s);
+    }
+
+    #[test]
+    fn nine_markers_do_not_fit() {
+        let s = FeedSample {
+            seq: 1,
+            t_ns: 0,
+            markers: vec![None; 9],
+            tip: None,
+            joints: RecordedJoints::default(),
+        };
+        assert_eq!(MarkerSample::from_feed(&s, 0).unwrap_err().markers, 9);
+    }
+
+    #[test]
+    fn pose_round_trips_its_isometry() {
+        let t = Isometry3::new(
+            nalgebra::Vector3::new(1.0, 2.0, 3.0),
+            nalgebra::Vector3::new(0.3, -0.2, 0.1),
+        );
+        let mut p = PoseEstimate::empty(
+            &MarkerSample::from_feed(
+                &FeedSample {
+                    seq: 0,
+                    t_ns: 0,
+                    markers: vec![None; 3],
+                    tip: None,
+                    joints: RecordedJoints::default(),
+                },
+                0,
+            )
+            .unwrap(),
+            PoseStatus::Ok,
+        );
+        p.set_scanner_from_marker(&t);
+        assert!((p.scanner_from_marker().to_homogeneous() - t.to_homogeneous()).amax() < 1e-12);
+        for s in PoseStatus::ALL {
+            assert_eq!(PoseStatus::from_code(s as u32), Some(s));
+        }
+    }
+
+    #[test]
+    fn payloads_are_fixed_size() {
+        // Sizes are part of the wire contract: a change here is a new type name.
+        assert_eq!(
+            std::mem::size_of::<MarkerSample>(),
+            8 * 3 + 8 * 3 * 8 + 24 + 24 + 8
+        );
+        assert_eq!(
+            std::mem::size_of::<PoseEstimate>(),
+            8 * 3 + 24 + 32 + 8 * 6 + 16
+        );
+        assert_eq!(
+            std::mem::size_of::<JointSetpoint>(),
+            8 * 4 + 24 + 24 + 8 + 8
+        );
+        assert_eq!(std::mem::size_of::<TargetCommand>(), 8 + 24);
+    }
+}

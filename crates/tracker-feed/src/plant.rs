@@ -1,0 +1,241 @@
+//! The simulated robot and scanner of `tracker-feed sim` (design §5).
+//!
+//! Each drive turns the command into motion the way a real one does: scaled
+//! and offset (`u = scale · command + offset`), through a dead band of
+//! `backlash` (the output moves only once the input has taken up the slack),
+//! and with a first-order lag. The scanner then sees the markers at the true
+//! pose with noise, dropouts and spikes, and every so often the needle tip.
+//! So open-loop control misses by the actuator errors, and a servo on
+//! tracking converges. Pure: the caller passes time steps and the random
+//! source.
+
+use nalgebra::Point3;
+use rand::Rng;
+use robot_model::{Joints, PlantConfig};
+use shared_types::feed::{FeedSample, RecordedJoints};
+
+use crate::synthetic::{MarkerNoise, SyntheticRobot, gaussian};
+
+/// The drives: commanded joints in, true joints out.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Drives {
+    config: PlantConfig,
+    command: Option<[f64; 3]>,
+    drive: [f64; 3],
+    actual: [f64; 3],
+}
+
+/// Joint triples in internal units (mm, rad, mm) from the config's (mm, °, mm).
+fn internal(v: [f64; 3]) -> [f64; 3] {
+    [v[0], v[1].to_radians(), v[2]]
+}
+
+fn joints(v: [f64; 3]) -> Joints {
+    Joints {
+        translation_mm: v[0],
+        rotation_rad: v[1],
+        insertion_mm: v[2],
+    }
+}
+
+impl Drives {
+    /// Drives at home (all joints 0), with no command yet.
+    pub fn new(config: PlantConfig) -> Self {
+        Self {
+            config,
+            command: None,
+            drive: [0.0; 3],
+            actual: [0.0; 3],
+        }
+    }
+
+    /// A new command; the drives move toward it from the next step.
+    pub fn command(&mut self, q: &Joints) {
+        self.command = Some([q.translation_mm, q.rotation_rad, q.insertion_mm]);
+    }
+
+    /// Advances the drives by `dt_s` seconds.
+    pub fn step(&mut self, dt_s: f64) {
+        let Some(command) = self.command else {
+            return;
+        };
+        let offset = internal(self.config.offset);
+        let backlash = internal(self.config.backlash);
+        let tau = self.config.lag_s;
+        let follow = if tau > 0.0 {
+            1.0 - (-dt_s / tau).exp()
+        } else {
+            1.0
+        };
+        for i in 0..3 {
+            let input = self.config.scale[i] * command[i] + offset[i];
+            let half = backlash[i] / 2.0;
+            if input - self.drive[i] > half {
+                self.drive[i] = input - half;
+            } else if self.drive[i] - input > half {
+                self.drive[i] = input + half;
+            }
+            self.actual[i] += (self.drive[i] - self.actual[i]) * follow;
+        }
+    }
+
+    /// Where the joints truly are.
+    pub fn actual(&self) -> Joints {
+        joints(self.actual)
+    }
+}
+
+/// The robot in the scanner, its drives, and the tracker watching it.
+pub struct Simulation {
+    robot: SyntheticRobot,
+    drives: Drives,
+    noise: MarkerNoise,
+    tip_every: u32,
+    tip_noise_mm: f64,
+    seq: u64,
+}
+
+impl Simulation {
+    /// A simulation of `robot` with the plant's errors from `config`.
+    pub fn new(robot: SyntheticRobot, config: PlantConfig) -> Self {
+        Self {
+            robot,
+            drives: Drives::new(config),
+            noise: MarkerNoise {
+                sigma_mm: config.marker_noise_mm,
+                spike_fraction: config.spike_fraction,
+                spike_mm: (config.spike_mm[0], config.spike_mm[1]),
+                dropout_fraction: config.dropout_fraction,
+            },
+            tip_every: config.tip_every,
+            tip_noise_mm: config.tip_noise_mm,
+            seq: 0,
+        }
+    }
+
+    /// The robot is told to go to `q`.
+    pub fn command(&mut self, q: &Joints) {
+        self.drives.command(q);
+    }
+
+    /// The true joints.
+    pub fn actual(&self) -> Joints {
+        self.drives.actual()
+    }
+
+    /// The true needle tip in scanner coordinates.
+    pub fn true_tip(&self) -> Point3<f64> {
+        self.robot.tip_at(&self.drives.actual())
+    }
+
+    /// Advances the robot by `dt_s` and returns what the tracker sees, stamped
+    /// `t_ns`: the markers with the tracker's faults, and a tip reading every
+    /// `tip_every` samples. Joint values are not recorded (a tracker does not
+    /// know them).
+    pub fn sample(&mut self, dt_s: f64, t_ns: u64, rng: &mut impl Rng) -> FeedSample {
+        self.drives.step(dt_s);
+        let q = self.drives.actual();
+        let markers = self
+            .robot
+            .markers_at(&q)
+            .iter()
+            .map(|p| self.noise.read(p, rng))
+            .collect();
+        let seq = self.seq;
+        self.seq += 1;
+        let tip = (self.tip_every > 0 && seq % u64::from(self.tip_every) == 0)
+            .then(|| self.robot.tip_at(&q) + gaussian(self.tip_noise_mm, rng));
+        FeedSample {
+            seq,
+            t_ns,
+            markers,
+            tip,
+            joints: RecordedJoints::default(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+
+    fn settle(drives: &mut Drives, seconds: f64) {
+        for _ in 0..(seconds * 1000.0) as usize {
+            drives.step(0.001);
+        }
+    }
+
+    #[test]
+    fn settled_drives_land_on_scale_times_command_plus_offset_within_the_backlash() {
+        let config = PlantConfig::default();
+        let mut d = Drives::new(config);
+        let q = Joints {
+            translation_mm: 20.0,
+            rotation_rad: 0.2,
+            insertion_mm: 50.0,
+        };
+        d.command(&q);
+        settle(&mut d, 1.0);
+        let a = d.actual();
+        // Approached from below, the output stops half the backlash short.
+        assert_relative_eq!(a.translation_mm, 1.02 * 20.0 + 1.0 - 0.1, epsilon = 1e-6);
+        assert_relative_eq!(
+            a.rotation_rad,
+            0.985 * 0.2 + 1.0f64.to_radians() - 0.1f64.to_radians(),
+            epsilon = 1e-6
+        );
+        assert_relative_eq!(a.insertion_mm, 1.015 * 50.0 - 1.0 - 0.075, epsilon = 1e-6);
+    }
+
+    #[test]
+    fn backlash_shows_as_hysteresis() {
+        let config = PlantConfig {
+            scale: [1.0; 3],
+            offset: [0.0; 3],
+            ..PlantConfig::default()
+        };
+        let mut d = Drives::new(config);
+        d.command(&Joints {
+            translation_mm: 10.0,
+            ..Joints::default()
+        });
+        settle(&mut d, 1.0);
+        let up = d.actual().translation_mm;
+        d.command(&Joints {
+            translation_mm: 20.0,
+            ..Joints::default()
+        });
+        settle(&mut d, 1.0);
+        d.command(&Joints {
+            translation_mm: 10.0,
+            ..Joints::default()
+        });
+        settle(&mut d, 1.0);
+        let down = d.actual().translation_mm;
+        assert_relative_eq!(down - up, 0.2, epsilon = 1e-6);
+    }
+
+    #[test]
+    fn lag_is_first_order() {
+        let config = PlantConfig {
+            scale: [1.0; 3],
+            offset: [0.0; 3],
+            backlash: [0.0; 3],
+            lag_s: 0.05,
+            ..PlantConfig::default()
+        };
+        let mut d = Drives::new(config);
+        d.command(&Joints {
+            translation_mm: 10.0,
+            ..Joints::default()
+        });
+        settle(&mut d, 0.05);
+        // One time constant: 1 − 1/e of the way.
+        assert_relative_eq!(
+            d.actual().translation_mm,
+            10.0 * (1.0 - (-1.0f64).exp()),
+            epsilon = 1e-6
+        );
+    }
+}
