@@ -22,6 +22,8 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
+use crate::wire::{MarkerSample, PoseEstimate};
+
 /// The prefix used when neither `--prefix` nor the environment names one.
 pub const DEFAULT_PREFIX: &str = "needle-bridge";
 /// The environment variable that sets the prefix.
@@ -162,6 +164,50 @@ impl Services {
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<ipc::Service>()
             .map_err(fail(format!("create node `{name}`")))
+    }
+
+    /// Subscribers connected to the service `name` (carrying `T`) right now.
+    pub fn subscribers<T>(
+        &self,
+        node: &Node<ipc::Service>,
+        name: &str,
+    ) -> Result<usize, TransportError>
+    where
+        T: Debug + Copy + ZeroCopySend + 'static,
+    {
+        Ok(open_pubsub::<T>(node, name)?
+            .0
+            .dynamic_config()
+            .number_of_subscribers())
+    }
+
+    /// Waits until the markers service has `markers` subscribers and the
+    /// poses service `poses`, at most `timeout`, so that a feed started
+    /// afterwards publishes nothing to nobody.
+    pub fn wait_until_connected(
+        &self,
+        node: &Node<ipc::Service>,
+        markers: usize,
+        poses: usize,
+        timeout: Duration,
+    ) -> Result<(), TransportError> {
+        let start = std::time::Instant::now();
+        loop {
+            let have_markers = self.subscribers::<MarkerSample>(node, &self.markers())?;
+            let have_poses = self.subscribers::<PoseEstimate>(node, &self.poses())?;
+            if have_markers >= markers && have_poses >= poses {
+                return Ok(());
+            }
+            if start.elapsed() > timeout || terminating(node) {
+                return Err(TransportError {
+                    what: "wait for the pipeline to connect".into(),
+                    detail: format!(
+                        "after {timeout:?}: markers has {have_markers} of {markers} subscribers, poses {have_poses} of {poses}"
+                    ),
+                });
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
     }
 
     /// Removes what crashed processes of this run left behind (their nodes and

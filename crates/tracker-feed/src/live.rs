@@ -114,8 +114,98 @@ fn write_stats(args: &ProcessArgs, stats: &ProcessStats) -> Result<()> {
     Ok(())
 }
 
-/// `tracker-feed sim`.
+/// What the two threads of `sim` share: the plant, and what the setpoints
+/// say the plant is aiming at.
+struct Shared {
+    sim: Simulation,
+    target: Option<(u32, nalgebra::Point3<f64>)>,
+}
+
+/// What the setpoint thread measured.
+#[derive(Default)]
+struct SetpointSide {
+    to_plant: Latency,
+    whole_loop: Latency,
+    counts: SampleCounts,
+}
+
+/// Receives setpoints until `stop`, blocked on the service's event so each is
+/// applied the moment it arrives (not at the next sample tick).
+fn receive_setpoints(
+    services: &shared_types::transport::Services,
+    wait: WaitMode,
+    shared: &std::sync::Mutex<Shared>,
+    stop: &std::sync::atomic::AtomicBool,
+) -> Result<SetpointSide> {
+    use std::sync::atomic::Ordering;
+    let node = services.node("tracker-feed-plant")?;
+    let setpoints = Inbox::<JointSetpoint>::open(&node, &services.setpoints())?;
+    let mut side = SetpointSide::default();
+    let mut seq = SequenceTracker::default();
+    while !stop.load(Ordering::Relaxed) {
+        if setpoints.wait(&node, wait, Duration::from_millis(20))? == WaitOutcome::Terminate {
+            break;
+        }
+        while let Some(sp) = setpoints.try_receive()? {
+            let received = monotonic_ns();
+            side.to_plant.record_between(sp.commanded_ns, received);
+            if sp.acquired_ns != 0 {
+                side.whole_loop.record_between(sp.acquired_ns, received);
+            }
+            match seq.check(sp.source_seq) {
+                SequenceCheck::NotNewer if sp.acquired_ns != 0 => side.counts.reject("not_newer"),
+                _ => side.counts.processed += 1,
+            }
+            let mut s = shared
+                .lock()
+                .map_err(|_| anyhow::anyhow!("plant state poisoned"))?;
+            s.sim.command(&Joints {
+                translation_mm: sp.joints[0],
+                rotation_rad: sp.joints[1],
+                insertion_mm: sp.joints[2],
+            });
+            s.target = Some((sp.target_id, nalgebra::Point3::from(sp.target_scanner_mm)));
+        }
+    }
+    Ok(side)
+}
+
+/// Sleeps (or spins) until `due_ns`; false if a stop was requested.
+fn pace_until(
+    node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    wait: WaitMode,
+    due_ns: u64,
+) -> bool {
+    loop {
+        let now = monotonic_ns();
+        if now >= due_ns {
+            return true;
+        }
+        match wait {
+            // nanosleep is precise to tens of µs; an iceoryx2 listener's timed
+            // wait is a socket timeout, rounded up to the kernel's 4 ms tick.
+            WaitMode::Block => {
+                if node.wait(Duration::from_nanos(due_ns - now)).is_err() {
+                    return false;
+                }
+            }
+            WaitMode::Spin => {
+                if terminating(node) {
+                    return false;
+                }
+                for _ in 0..64 {
+                    std::hint::spin_loop();
+                }
+            }
+        }
+    }
+}
+
+/// `tracker-feed sim`: one thread paces the marker samples, another applies
+/// setpoints as they arrive.
 pub fn sim(args: &SimArgs) -> Result<()> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::{Arc, Mutex};
     let config = RobotConfig::read_file(args.config.as_deref())?;
     let period = period_ns(args.rate)?;
     let plant = config.plant;
@@ -125,75 +215,75 @@ pub fn sim(args: &SimArgs) -> Result<()> {
         plant.markers,
         ExitAngle::from_degrees(config.exit_angle_deg)?,
     );
-    let mut sim = Simulation::new(robot, plant);
+    let shared = Arc::new(Mutex::new(Shared {
+        sim: Simulation::new(robot, plant),
+        target: None,
+    }));
+    let stop = Arc::new(AtomicBool::new(false));
 
     let services = args.process.services();
     let node = services.node("tracker-feed")?;
     let markers = Outbox::<MarkerSample>::open(&node, &services.markers())?;
-    let setpoints = Inbox::<JointSetpoint>::open(&node, &services.setpoints())?;
+    let receiver = {
+        let (services, shared, stop, wait) = (
+            services.clone(),
+            shared.clone(),
+            stop.clone(),
+            args.process.wait,
+        );
+        std::thread::spawn(move || receive_setpoints(&services, wait, &shared, &stop))
+    };
     wait_for_subscribers(&node, &markers, args.wait_for_subscribers)?;
 
     let mut stats = ProcessStats::new("tracker-feed");
-    let (mut to_plant, mut whole_loop, mut lateness) =
-        (Latency::default(), Latency::default(), Latency::default());
+    let mut lateness = Latency::default();
     let mut true_error: BTreeMap<u32, f64> = BTreeMap::new();
-    let mut target: Option<(u32, nalgebra::Point3<f64>)> = None;
-    let mut setpoint_counts = SampleCounts::default();
-    let mut setpoint_seq = SequenceTracker::default();
     let start = monotonic_ns();
     let end = args.duration.map(|d| start + (d * 1e9) as u64);
-    let mut next_tick = start;
     let dt_s = period as f64 / 1e9;
-    loop {
-        let now = monotonic_ns();
-        if end.is_some_and(|e| now >= e) {
-            break;
-        }
-        if now < next_tick {
-            match setpoints.wait(
-                &node,
-                args.process.wait,
-                Duration::from_nanos(next_tick - now),
-            )? {
-                WaitOutcome::Terminate => break,
-                WaitOutcome::Ready | WaitOutcome::TimedOut => {}
+    let mut next_tick = start;
+    let result = (|| -> Result<()> {
+        while end.is_none_or(|e| next_tick < e) {
+            if !pace_until(&node, args.process.wait, next_tick) {
+                break;
             }
-        }
-        while let Some(sp) = setpoints.try_receive()? {
-            let received = monotonic_ns();
-            to_plant.record_between(sp.commanded_ns, received);
-            whole_loop.record_between(sp.acquired_ns, received);
-            match setpoint_seq.check(sp.source_seq) {
-                SequenceCheck::InOrder { .. } => setpoint_counts.processed += 1,
-                SequenceCheck::NotNewer => setpoint_counts.reject("not_newer"),
-            }
-            sim.command(&Joints {
-                translation_mm: sp.joints[0],
-                rotation_rad: sp.joints[1],
-                insertion_mm: sp.joints[2],
-            });
-            target = Some((sp.target_id, nalgebra::Point3::from(sp.target_scanner_mm)));
-        }
-        let now = monotonic_ns();
-        if now >= next_tick {
+            let now = monotonic_ns();
             lateness.record_between(next_tick, now);
-            let sample = sim.sample(dt_s, now, &mut rng);
+            let (sample, error) = {
+                let mut s = shared
+                    .lock()
+                    .map_err(|_| anyhow::anyhow!("plant state poisoned"))?;
+                let sample = s.sim.sample(dt_s, now, &mut rng);
+                let error = s.target.map(|(id, p)| (id, (s.sim.true_tip() - p).norm()));
+                (sample, error)
+            };
             markers.send(MarkerSample::from_feed(&sample, now)?)?;
             stats.published += 1;
-            if let Some((id, p)) = target {
-                true_error.insert(id, (sim.true_tip() - p).norm());
+            if let Some((id, e)) = error {
+                true_error.insert(id, e);
             }
             // Open-loop load: the schedule does not wait for anyone.
             next_tick += period;
         }
-    }
-    stats.set_hop(hop::SETPOINT_TO_PLANT, &to_plant);
-    stats.set_hop(hop::LOOP, &whole_loop);
+        Ok(())
+    })();
+    stop.store(true, Ordering::Relaxed);
+    let side = receiver
+        .join()
+        .map_err(|_| anyhow::anyhow!("setpoint thread panicked"))??;
+    result?;
+    let actual = shared
+        .lock()
+        .map_err(|_| anyhow::anyhow!("plant state poisoned"))?
+        .sim
+        .actual();
+    stats.set_hop(hop::SETPOINT_TO_PLANT, &side.to_plant);
+    stats.set_hop(hop::LOOP, &side.whole_loop);
     stats.set_hop("feed_lateness", &lateness);
     stats.extra = serde_json::json!({
         "true_error_mm": true_error,
-        "setpoints": setpoint_counts,
-        "final_joints": { "translation_mm": sim.actual().translation_mm, "rotation_deg": sim.actual().rotation_rad.to_degrees(), "insertion_mm": sim.actual().insertion_mm },
+        "setpoints": side.counts,
+        "final_joints": { "translation_mm": actual.translation_mm, "rotation_deg": actual.rotation_rad.to_degrees(), "insertion_mm": actual.insertion_mm },
     });
     write_stats(&args.process, &stats)
 }
@@ -224,20 +314,8 @@ pub fn replay(args: &ReplayArgs) -> Result<()> {
             } else {
                 start + index * period
             };
-            loop {
-                let now = monotonic_ns();
-                if now >= due {
-                    break;
-                }
-                if terminating(&node) {
-                    break 'outer;
-                }
-                match args.process.wait {
-                    WaitMode::Block => {
-                        let _ = node.wait(Duration::from_nanos(due - now));
-                    }
-                    WaitMode::Spin => std::hint::spin_loop(),
-                }
+            if !pace_until(&node, args.process.wait, due) {
+                break 'outer;
             }
             let mut wire = MarkerSample::from_feed(s, monotonic_ns())?;
             wire.seq += round * seq_span;

@@ -1,0 +1,32 @@
+//! guidance: the launcher and its report.
+//!
+//! `guidance run` does the real workflow on the embedded default: a simulated
+//! calibration recording, `registration calibrate`, then the three processes
+//! over shared memory under a prefix of their own. This library holds what is
+//! not process wiring: the built-in targets and the report, merged from the
+//! stats every process writes at exit. The key decision is that the launcher
+//! measures nothing itself for the report: each hop is measured by the process
+//! at its end, and the launcher only adds histograms and counts up, so the
+//! report says what the processes saw.
+#![deny(missing_docs)]
+
+pub mod report;
+
+/// Built-in targets, in robot coordinates (mm): four across the workspace and
+/// one out of reach (rotation 45°, beyond the ±26.6° limit).
+pub const BUILT_IN_TARGETS: [(u32, [f64; 3]); 5] = [
+    (1, [-40.0, 0.0, 50.0]),
+    (2, [-30.0, 8.0, 45.0]),
+    (3, [-40.0, -40.0, 60.0]),
+    (4, [-50.0, -15.0, 70.0]),
+    (5, [-25.0, 0.0, 55.0]),
+];
+
+/// The built-in targets as a targets file (robot frame).
+pub fn built_in_targets_csv() -> String {
+    let mut text = String::from("id,x_mm,y_mm,z_mm\n");
+    for (id, [x, y, z]) in BUILT_IN_TARGETS {
+        text.push_str(&format!("{id},{x},{y},{z}\n"));
+    }
+    text
+}

@@ -1,0 +1,502 @@
+//! `guidance run`: calibrate the simulated robot, run tracker-feed,
+//! registration and controller over shared memory, watch, stop, report.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use guidance::report::{self, ChildReport};
+use robot_model::RobotConfig;
+use shared_types::stats::{Latency, ProcessStats};
+use shared_types::transport::{Inbox, Services, WaitMode, WaitOutcome, terminating};
+use shared_types::wire::{JointSetpoint, SetpointStatus};
+
+#[derive(Parser)]
+#[command(
+    name = "guidance",
+    version,
+    about = "needle-bridge: the guidance loop, end to end"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Calibrate the simulated robot, then run the loop on the targets until
+    /// every one is done (or the duration), and report.
+    Run(RunArgs),
+}
+
+/// Which frame a targets file is in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum FrameArg {
+    Scanner,
+    Robot,
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Stop after this many seconds even if targets remain.
+    #[arg(long, default_value_t = 120.0)]
+    duration: f64,
+    /// Targets CSV `id,x_mm,y_mm,z_mm`; without it, built-in targets (robot
+    /// frame) that show the workspace, one of them out of reach.
+    #[arg(long)]
+    targets: Option<PathBuf>,
+    /// The frame of --targets.
+    #[arg(long, value_enum, default_value_t = FrameArg::Scanner)]
+    target_frame: FrameArg,
+    /// Tracking rate (marker samples per second).
+    #[arg(long, default_value_t = 500.0)]
+    rate: f64,
+    /// Write the report JSON here, and each hop's percentile distribution beside it.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Robot configuration (TOML): limits, servo, gates, simulated plant errors.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Run the controller open loop (for comparison).
+    #[arg(long)]
+    open_loop: bool,
+    /// How the processes wait for input.
+    #[arg(long, value_enum, default_value_t = WaitMode::Block)]
+    wait: WaitMode,
+    /// Keep the calibration, stats and logs here (default: a new directory under the system's temp dir).
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Service prefix (default: one unique to this run).
+    #[arg(long)]
+    prefix: Option<String>,
+    /// No live status line.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn main() -> std::process::ExitCode {
+    let Cmd::Run(args) = Cli::parse().command;
+    match run(&args) {
+        Ok(true) => std::process::ExitCode::SUCCESS,
+        Ok(false) => std::process::ExitCode::from(2),
+        Err(e) => {
+            eprintln!("guidance: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+/// The binaries beside this one.
+fn sibling(name: &str) -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("cannot find the guidance executable")?;
+    let path = exe
+        .parent()
+        .map(|d| d.join(name))
+        .context("executable has no directory")?;
+    if !path.exists() {
+        bail!(
+            "{} not found beside guidance; build the whole workspace (cargo build --release)",
+            path.display()
+        );
+    }
+    Ok(path)
+}
+
+/// Runs a step of the setup to completion; fails with its stderr.
+fn step(name: &str, args: &[String]) -> Result<Vec<u8>> {
+    let out = Command::new(sibling(name)?)
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .with_context(|| format!("cannot run {name}"))?;
+    if !out.status.success() {
+        bail!(
+            "{name} {} failed ({}):\n{}",
+            args.join(" "),
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    Ok(out.stdout)
+}
+
+struct Running {
+    name: &'static str,
+    child: Child,
+    status: Option<ExitStatus>,
+    stats: PathBuf,
+    log: PathBuf,
+}
+
+impl Running {
+    fn poll(&mut self) -> Option<ExitStatus> {
+        if self.status.is_none() {
+            self.status = self.child.try_wait().ok().flatten();
+        }
+        self.status
+    }
+
+    /// Asks the process to stop (SIGINT), waits, and kills it after `grace`.
+    fn stop(&mut self, grace: Duration) -> ExitStatus {
+        if let Some(s) = self.poll() {
+            return s;
+        }
+        let pid = rustix::process::Pid::from_child(&self.child);
+        let _ = rustix::process::kill_process(pid, rustix::process::Signal::INT);
+        let start = Instant::now();
+        while start.elapsed() < grace {
+            if let Some(s) = self.poll() {
+                return s;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let _ = self.child.kill();
+        let s = self.child.wait().expect("wait for a killed child");
+        self.status = Some(s);
+        s
+    }
+}
+
+fn spawn(
+    name: &'static str,
+    mut args: Vec<String>,
+    dir: &Path,
+    prefix: &str,
+    wait: WaitMode,
+) -> Result<Running> {
+    let stats = dir.join(format!("{name}.stats.json"));
+    let log = dir.join(format!("{name}.log"));
+    args.extend([
+        "--prefix".into(),
+        prefix.into(),
+        "--wait".into(),
+        match wait {
+            WaitMode::Block => "block".into(),
+            WaitMode::Spin => "spin".into(),
+        },
+        "--stats".into(),
+        stats.display().to_string(),
+    ]);
+    let child = Command::new(sibling(name)?)
+        .args(&args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(
+            std::fs::File::create(&log)
+                .with_context(|| format!("cannot create {}", log.display()))?,
+        )
+        .spawn()
+        .with_context(|| format!("cannot start {name}"))?;
+    Ok(Running {
+        name,
+        child,
+        status: None,
+        stats,
+        log,
+    })
+}
+
+fn describe(s: &ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (s.code(), s.signal()) {
+        (Some(c), _) => format!("exit {c}"),
+        (None, Some(sig)) => format!("signal {sig}"),
+        _ => s.to_string(),
+    }
+}
+
+fn run(args: &RunArgs) -> Result<bool> {
+    let config = RobotConfig::read_file(args.config.as_deref())?;
+    let prefix = args.prefix.clone().unwrap_or_else(|| {
+        format!(
+            "nb-{}-{}",
+            std::process::id(),
+            shared_types::clock::monotonic_ns() % 1_000_000
+        )
+    });
+    let dir = match &args.run_dir {
+        Some(d) => d.clone(),
+        None => std::env::temp_dir().join(format!("needle-bridge-{prefix}")),
+    };
+    std::fs::create_dir_all(&dir)
+        .with_context(|| format!("cannot create run directory {}", dir.display()))?;
+    let path = |p: &Path| p.display().to_string();
+    let config_args: Vec<String> = args
+        .config
+        .iter()
+        .flat_map(|c| ["--config".to_string(), path(c)])
+        .collect();
+
+    // 1. A simulated calibration recording of the same robot the plant simulates.
+    let plant = config.plant;
+    let rec = dir.join("calibration-recording");
+    let synth = step(
+        "tracker-feed",
+        &[
+            "synth-calibration".into(),
+            "--json".into(),
+            "--out-dir".into(),
+            path(&rec),
+            "--seed".into(),
+            plant.seed.to_string(),
+            "--markers".into(),
+            plant.markers.to_string(),
+            "--exit-angle-deg".into(),
+            config.exit_angle_deg.to_string(),
+            "--noise-mm".into(),
+            plant.marker_noise_mm.to_string(),
+        ],
+    )?;
+    let files: serde_json::Value =
+        serde_json::from_slice(&synth).context("synth-calibration output")?;
+    // 2. Calibrate from it.
+    let calibration = dir.join("calibration.json");
+    let mut cal_args = vec!["calibrate".to_string(), "--json".into()];
+    for s in files["sweeps"].as_array().into_iter().flatten() {
+        cal_args.extend(["--sweep".into(), s.as_str().unwrap_or_default().into()]);
+    }
+    cal_args.extend([
+        "--needle".into(),
+        files["needle"].as_str().unwrap_or_default().into(),
+        "--truth".into(),
+        files["truth"].as_str().unwrap_or_default().into(),
+        "--out".into(),
+        path(&calibration),
+    ]);
+    let cal_out: serde_json::Value =
+        serde_json::from_slice(&step("registration", &cal_args)?).context("calibrate output")?;
+    let cal_errors = cal_out["errors_vs_truth"].clone();
+    eprintln!(
+        "guidance: calibrated from {} sweeps: axis {:.4}°, origin {:.3} mm, exit angle {:.4}° from the truth",
+        files["sweeps"].as_array().map_or(0, Vec::len),
+        cal_errors["axis_deg"].as_f64().unwrap_or(f64::NAN),
+        cal_errors["origin_mm"].as_f64().unwrap_or(f64::NAN),
+        cal_errors["exit_angle_deg"].as_f64().unwrap_or(f64::NAN),
+    );
+
+    // 3. Targets.
+    let (targets, frame) = match &args.targets {
+        Some(t) => (t.clone(), args.target_frame),
+        None => {
+            let t = dir.join("targets.csv");
+            std::fs::write(&t, guidance::built_in_targets_csv())
+                .context("cannot write the built-in targets")?;
+            (t, FrameArg::Robot)
+        }
+    };
+
+    // 4. The three processes: consumers first, the feed waits for registration.
+    let services = Services::new(&prefix);
+    let node = services.node("guidance")?;
+    let monitor = Inbox::<JointSetpoint>::open(&node, &services.setpoints())?;
+    let mut children = vec![
+        spawn(
+            "registration",
+            [
+                vec!["run".into(), "--calibration".into(), path(&calibration)],
+                config_args.clone(),
+            ]
+            .concat(),
+            &dir,
+            &prefix,
+            args.wait,
+        )?,
+        spawn(
+            "controller",
+            [
+                vec![
+                    "run".into(),
+                    "--calibration".into(),
+                    path(&calibration),
+                    "--targets".into(),
+                    path(&targets),
+                    "--target-frame".into(),
+                    match frame {
+                        FrameArg::Scanner => "scanner".into(),
+                        FrameArg::Robot => "robot".into(),
+                    },
+                ],
+                config_args.clone(),
+                if args.open_loop {
+                    vec!["--open-loop".into()]
+                } else {
+                    vec![]
+                },
+            ]
+            .concat(),
+            &dir,
+            &prefix,
+            args.wait,
+        )?,
+    ];
+    services
+        .wait_until_connected(&node, 1, 1, Duration::from_secs(30))
+        .map_err(|e| {
+            let logs: String = children
+                .iter()
+                .map(|c| {
+                    format!(
+                        "\n{}: {}",
+                        c.name,
+                        tail(&std::fs::read_to_string(&c.log).unwrap_or_default(), 5)
+                    )
+                })
+                .collect();
+            anyhow::anyhow!("{e}{logs}")
+        })?;
+    children.push(spawn(
+        "tracker-feed",
+        [
+            vec![
+                "sim".into(),
+                "--rate".into(),
+                args.rate.to_string(),
+                "--wait-for-subscribers".into(),
+                "1".into(),
+            ],
+            config_args.clone(),
+        ]
+        .concat(),
+        &dir,
+        &prefix,
+        args.wait,
+    )?);
+
+    // 5. Watch: a live status line from the setpoints, until the controller is
+    //    done, the duration passes, a child dies or Ctrl-C.
+    let bar = if args.quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new_spinner()
+    };
+    let start = Instant::now();
+    let mut control_path = Latency::default();
+    let mut last: Option<JointSetpoint> = None;
+    let mut last_draw = Instant::now();
+    let mut died: Option<(&'static str, ExitStatus)> = None;
+    let mut interrupted = false;
+    loop {
+        if monitor.wait(&node, WaitMode::Block, Duration::from_millis(50))?
+            == WaitOutcome::Terminate
+            || terminating(&node)
+        {
+            interrupted = true;
+            break;
+        }
+        while let Some(sp) = monitor.try_receive()? {
+            if sp.acquired_ns != 0 {
+                control_path.record_between(sp.acquired_ns, sp.commanded_ns);
+            }
+            last = Some(sp);
+        }
+        if last_draw.elapsed() > Duration::from_millis(100) {
+            last_draw = Instant::now();
+            if let Some(sp) = &last {
+                let status = sp.status().map_or("?", SetpointStatus::name);
+                bar.set_message(format!(
+                    "{:5.1} s | sample {} | target {} {status} | tracked error {:.3} mm | p99 acquired→setpoint {:.1} µs",
+                    start.elapsed().as_secs_f64(),
+                    sp.source_seq,
+                    sp.target_id,
+                    sp.predicted_tip_error_mm,
+                    control_path.quantile(0.99) as f64 / 1000.0
+                ));
+            } else {
+                bar.set_message(format!(
+                    "{:5.1} s | waiting for the first setpoint",
+                    start.elapsed().as_secs_f64()
+                ));
+            }
+            bar.tick();
+        }
+        if let Some(c) = children
+            .iter_mut()
+            .find_map(|c| c.poll().is_some().then_some(c))
+        {
+            let status = c.status.expect("polled");
+            if !(c.name == "controller" && status.success()) {
+                died = Some((c.name, status));
+            }
+            break;
+        }
+        if start.elapsed().as_secs_f64() >= args.duration {
+            break;
+        }
+    }
+    bar.finish_and_clear();
+
+    // 6. Stop in pipeline order, so each consumer drains what its source sent.
+    let grace = Duration::from_secs(5);
+    let mut reports = Vec::new();
+    for name in ["tracker-feed", "registration", "controller"] {
+        let c = children
+            .iter_mut()
+            .find(|c| c.name == name)
+            .expect("spawned");
+        let expected_end =
+            c.status.is_none() || (name == "controller" && c.status.is_some_and(|s| s.success()));
+        let status = c.stop(grace);
+        let clean = expected_end && (status.success() || status.code().is_none());
+        reports.push(ChildReport {
+            process: name.to_string(),
+            status: describe(&status),
+            clean: clean && died.is_none_or(|(n, _)| n != name),
+        });
+    }
+    if let Some((name, status)) = died {
+        let c = children.iter().find(|c| c.name == name).expect("spawned");
+        let log = std::fs::read_to_string(&c.log).unwrap_or_default();
+        eprintln!(
+            "guidance: {name} died ({}); its last words:\n{}",
+            describe(&status),
+            tail(&log, 10)
+        );
+    }
+    let stats: Vec<ProcessStats> = children
+        .iter()
+        .filter_map(|c| ProcessStats::read(&c.stats).ok())
+        .collect();
+    let holds = stats
+        .iter()
+        .find(|s| s.process == "controller")
+        .map(|s| s.extra["holds"].clone());
+    let (report, histograms) = report::build(
+        &stats,
+        reports,
+        serde_json::json!({
+            "prefix": prefix,
+            "run_dir": path(&dir),
+            "rate_hz": args.rate,
+            "open_loop": args.open_loop,
+            "wait": format!("{:?}", args.wait).to_lowercase(),
+            "duration_s": start.elapsed().as_secs_f64(),
+            "interrupted": interrupted,
+            "calibration_errors_vs_truth": cal_errors,
+            "holds": holds,
+        }),
+    );
+    print!("{}", report.tables());
+    eprintln!("guidance: logs, stats and calibration in {}", dir.display());
+    if let Some(path) = &args.report {
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent)
+                .with_context(|| format!("cannot create {}", parent.display()))?;
+        }
+        let text = serde_json::to_string_pretty(&report).context("report")?;
+        std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
+        for (hop, h) in &histograms {
+            let file = path.with_extension(format!("{hop}.hdr.txt"));
+            std::fs::write(&file, h.percentile_distribution())
+                .with_context(|| format!("cannot write {}", file.display()))?;
+        }
+        eprintln!("guidance: report in {}", path.display());
+    }
+    Ok(report.children.iter().all(|c| c.clean))
+}
+
+fn tail(text: &str, lines: usize) -> String {
+    let all: Vec<&str> = text.lines().collect();
+    all[all.len().saturating_sub(lines)..].join("\n")
+}

@@ -1,0 +1,255 @@
+//! The run report (JSON), merged from the processes' stats, and its tables.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+use shared_types::stats::{Latency, LatencySummary, ProcessStats, SampleCounts, hop};
+
+/// One target's outcome, combining the controller's view and the plant's truth.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct TargetReport {
+    /// The target's id.
+    pub id: u32,
+    /// Whether it was inside the workspace.
+    pub reachable: bool,
+    /// Why not.
+    pub refused_reason: Option<String>,
+    /// The true tip error the plant measured when the target ended (mm).
+    pub true_error_mm: Option<f64>,
+    /// The tip error predicted from tracking when the target ended (mm).
+    pub tracked_error_mm: Option<f64>,
+    /// Whether it stayed on target for the dwell.
+    pub converged: bool,
+    /// Seconds from its start to first on target.
+    pub time_to_converge_s: Option<f64>,
+    /// Setpoints sent for it.
+    pub setpoints_sent: u64,
+}
+
+/// Where the marker samples went.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct SampleReport {
+    /// Published by tracker-feed.
+    pub published: u64,
+    /// Turned into a usable pose by registration.
+    pub processed: u64,
+    /// Overtaken by a newer sample before registration read it.
+    pub superseded: u64,
+    /// Refused by registration, by reason.
+    pub rejected: BTreeMap<String, u64>,
+    /// Never seen by registration: gaps in `seq`, plus any published after
+    /// its last read.
+    pub lost: u64,
+    /// Of `lost`, those published after registration's last read.
+    pub lost_at_end: u64,
+}
+
+/// A child process's end.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ChildReport {
+    /// Its name.
+    pub process: String,
+    /// How it ended (`exit 0`, `signal 9`, …).
+    pub status: String,
+    /// Whether the launcher expected that ending.
+    pub clean: bool,
+}
+
+/// The report `guidance run --report` writes.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    /// Each target, in order.
+    pub targets: Vec<TargetReport>,
+    /// Each hop's percentiles, by hop name.
+    pub latency: BTreeMap<String, LatencySummary>,
+    /// The marker samples.
+    pub samples: SampleReport,
+    /// The poses, as the controller consumed them.
+    pub poses: SampleCounts,
+    /// How the children ended.
+    pub children: Vec<ChildReport>,
+    /// Anything else worth keeping: calibration errors, holds, settings.
+    pub run: serde_json::Value,
+}
+
+/// The hops of the report, in the order the tables show them, with the
+/// process that measures each.
+pub const HOPS: [(&str, &str); 5] = [
+    (hop::MARKERS_TO_POSE, "registration"),
+    (hop::POSE_TO_SETPOINT, "controller"),
+    (hop::SETPOINT_TO_PLANT, "tracker-feed"),
+    (hop::ACQUIRED_TO_SETPOINT, "controller"),
+    (hop::LOOP, "tracker-feed"),
+];
+
+/// Merges the processes' stats into a report. Missing stats (a process that
+/// died before writing them) leave their figures empty.
+pub fn build(
+    stats: &[ProcessStats],
+    children: Vec<ChildReport>,
+    run: serde_json::Value,
+) -> (Report, BTreeMap<String, Latency>) {
+    let of = |name: &str| stats.iter().find(|s| s.process == name);
+    let mut histograms = BTreeMap::new();
+    for (name, process) in HOPS {
+        let mut merged = Latency::default();
+        for s in stats.iter().filter(|s| s.process == process) {
+            merged.merge(&s.hop(name));
+        }
+        histograms.insert(name.to_string(), merged);
+    }
+    let latency = histograms
+        .iter()
+        .map(|(k, v)| (k.clone(), v.summary()))
+        .collect();
+
+    let published = of("tracker-feed").map_or(0, |s| s.published);
+    let consumed = of("registration")
+        .and_then(|s| s.consumed.clone())
+        .unwrap_or_default();
+    let lost_at_end = published.saturating_sub(consumed.total());
+    let samples = SampleReport {
+        published,
+        processed: consumed.processed,
+        superseded: consumed.superseded,
+        rejected: consumed.rejected.clone(),
+        lost: consumed.lost + lost_at_end,
+        lost_at_end,
+    };
+    let poses = of("controller")
+        .and_then(|s| s.consumed.clone())
+        .unwrap_or_default();
+
+    let true_errors: BTreeMap<u32, f64> = of("tracker-feed")
+        .and_then(|s| serde_json::from_value(s.extra["true_error_mm"].clone()).ok())
+        .unwrap_or_default();
+    let targets = of("controller")
+        .and_then(|s| s.extra["targets"].as_array().cloned())
+        .unwrap_or_default()
+        .iter()
+        .map(|t| {
+            let id = t["id"].as_u64().unwrap_or(0) as u32;
+            TargetReport {
+                id,
+                reachable: t["reachable"].as_bool().unwrap_or(false),
+                refused_reason: t["refused_reason"].as_str().map(str::to_string),
+                true_error_mm: true_errors.get(&id).copied(),
+                tracked_error_mm: t["tracked_error_mm"].as_f64(),
+                converged: t["converged"].as_bool().unwrap_or(false),
+                time_to_converge_s: t["time_to_converge_s"].as_f64(),
+                setpoints_sent: t["setpoints_sent"].as_u64().unwrap_or(0),
+            }
+        })
+        .collect();
+    (
+        Report {
+            targets,
+            latency,
+            samples,
+            poses,
+            children,
+            run,
+        },
+        histograms,
+    )
+}
+
+fn mm(v: Option<f64>) -> String {
+    v.map_or("—".into(), |v| format!("{v:.3}"))
+}
+
+fn us(ns: u64) -> String {
+    format!("{:.1}", ns as f64 / 1000.0)
+}
+
+impl Report {
+    /// The targets, latency and sample tables, as text.
+    pub fn tables(&self) -> String {
+        let mut out = String::new();
+        out.push_str(
+            "target  reachable  converged  true err mm  tracked err mm  time s  setpoints  note\n",
+        );
+        for t in &self.targets {
+            out.push_str(&format!(
+                "{:>6}  {:<9}  {:<9}  {:>11}  {:>14}  {:>6}  {:>9}  {}\n",
+                t.id,
+                if t.reachable { "yes" } else { "no" },
+                if t.converged { "yes" } else { "no" },
+                mm(t.true_error_mm),
+                mm(t.tracked_error_mm),
+                t.time_to_converge_s
+                    .map_or("—".into(), |s| format!("{s:.2}")),
+                t.setpoints_sent,
+                t.refused_reason.as_deref().unwrap_or(""),
+            ));
+        }
+        out.push_str("\nhop                       count      p50 µs    p90 µs    p99 µs  p99.9 µs    max µs\n");
+        for (name, _) in HOPS {
+            if let Some(l) = self.latency.get(name) {
+                out.push_str(&format!(
+                    "{name:<22} {:>8}  {:>10} {:>9} {:>9} {:>9} {:>9}\n",
+                    l.count,
+                    us(l.p50_ns),
+                    us(l.p90_ns),
+                    us(l.p99_ns),
+                    us(l.p999_ns),
+                    us(l.max_ns)
+                ));
+            }
+        }
+        let s = &self.samples;
+        let rejected: u64 = s.rejected.values().sum();
+        out.push_str(&format!(
+            "\nmarker samples: {} published = {} processed + {} superseded + {} rejected {:?} + {} lost ({} at the end)\n",
+            s.published, s.processed, s.superseded, rejected, s.rejected, s.lost, s.lost_at_end
+        ));
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn report_merges_hops_targets_and_accounting() {
+        let mut feed = ProcessStats::new("tracker-feed");
+        feed.published = 100;
+        let mut l = Latency::default();
+        l.record(50_000);
+        feed.set_hop(hop::LOOP, &l);
+        feed.extra = serde_json::json!({ "true_error_mm": { "1": 0.2 } });
+        let mut reg = ProcessStats::new("registration");
+        let mut c = SampleCounts {
+            processed: 90,
+            superseded: 3,
+            lost: 2,
+            ..Default::default()
+        };
+        c.reject("fre_too_high");
+        reg.consumed = Some(c);
+        let mut ctl = ProcessStats::new("controller");
+        ctl.extra = serde_json::json!({ "targets": [
+            { "id": 1, "reachable": true, "converged": true, "tracked_error_mm": 0.1, "time_to_converge_s": 0.5, "setpoints_sent": 40 },
+            { "id": 2, "reachable": false, "refused_reason": "rotation …", "converged": false, "setpoints_sent": 0 }
+        ]});
+        let (r, h) = build(&[feed, reg, ctl], vec![], serde_json::Value::Null);
+        assert_eq!(
+            r.samples.lost_at_end, 4,
+            "100 published, 96 accounted for by registration"
+        );
+        assert_eq!(r.samples.lost, 6);
+        assert_eq!(
+            r.samples.processed + r.samples.superseded + r.samples.lost + 1,
+            100
+        );
+        assert_eq!(r.targets[0].true_error_mm, Some(0.2));
+        assert_eq!(r.targets[1].refused_reason.as_deref(), Some("rotation …"));
+        assert_eq!(r.latency[hop::LOOP].count, 1);
+        assert_eq!(h[hop::MARKERS_TO_POSE].count(), 0);
+        assert!(
+            r.tables()
+                .contains("100 published = 90 processed + 3 superseded + 1 rejected")
+        );
+    }
+}

@@ -1,0 +1,172 @@
+//! `guidance run` end to end: real processes over real shared memory, on the
+//! embedded default (simulated robot, calibration from a simulated recording,
+//! built-in targets), isolated by a prefix of the test's own.
+
+use std::collections::BTreeSet;
+use std::time::{Duration, Instant};
+
+use integration_tests::{Proc, unique_prefix};
+use shared_types::transport::{Inbox, Services, WaitMode};
+use shared_types::wire::JointSetpoint;
+
+/// Runs `guidance run` and, beside it, subscribes to its setpoints to see with
+/// its own eyes which targets got setpoints. Returns the report and those ids.
+fn guidance(extra: &[&str]) -> (serde_json::Value, BTreeSet<u32>, tempfile::TempDir) {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique_prefix("guidance");
+    let services = Services::new(&prefix);
+    let node = services.node("test-witness").unwrap();
+    let witness = Inbox::<JointSetpoint>::open(&node, &services.setpoints()).unwrap();
+    let report = dir.path().join("report.json");
+    let mut args = vec![
+        "run".to_string(),
+        "--quiet".into(),
+        "--prefix".into(),
+        prefix.clone(),
+        "--report".into(),
+        report.display().to_string(),
+        "--run-dir".into(),
+        dir.path().join("run").display().to_string(),
+        "--duration".into(),
+        "60".into(),
+    ];
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let mut run = Proc::start("guidance", &args, dir.path(), "guidance");
+    let mut seen = BTreeSet::new();
+    let start = Instant::now();
+    loop {
+        witness
+            .wait(&node, WaitMode::Block, Duration::from_millis(20))
+            .unwrap();
+        while let Some(sp) = witness.try_receive().unwrap() {
+            seen.insert(sp.target_id);
+        }
+        if run.child.try_wait().unwrap().is_some() {
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(90),
+            "guidance run did not finish:\n{}",
+            run.log_text()
+        );
+    }
+    let status = run.wait(Duration::from_secs(1));
+    assert!(
+        status.success(),
+        "guidance run failed ({status}):\n{}",
+        run.log_text()
+    );
+    let text = std::fs::read_to_string(&report).unwrap();
+    (serde_json::from_str(&text).unwrap(), seen, dir)
+}
+
+fn target(report: &serde_json::Value, id: u64) -> &serde_json::Value {
+    report["targets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["id"] == id)
+        .unwrap_or_else(|| panic!("no target {id}"))
+}
+
+#[test]
+fn closed_loop_converges_refuses_the_unreachable_target_and_accounts_for_every_sample() {
+    let (report, seen, dir) = guidance(&[]);
+    // The built-in targets: 1, 2, 4 and 5 are reachable; 3 needs 45° of rotation.
+    for id in [1, 2, 4, 5] {
+        let t = target(&report, id);
+        assert_eq!(t["converged"], true, "target {id}: {t}");
+        let true_error = t["true_error_mm"].as_f64().unwrap();
+        assert!(
+            true_error <= 0.5,
+            "target {id}: true tip error {true_error} mm"
+        );
+        assert!(
+            t["time_to_converge_s"].as_f64().unwrap() < 5.0,
+            "target {id}: {t}"
+        );
+    }
+    let refused = target(&report, 3);
+    assert_eq!(refused["reachable"], false);
+    assert!(
+        refused["refused_reason"]
+            .as_str()
+            .unwrap()
+            .contains("rotation 45.000°"),
+        "{refused}"
+    );
+    assert_eq!(refused["setpoints_sent"], 0);
+    assert!(
+        !seen.contains(&3),
+        "a setpoint for the refused target reached the setpoints service"
+    );
+    assert_eq!(
+        seen,
+        BTreeSet::from([1, 2, 4, 5]),
+        "setpoints seen on the service"
+    );
+
+    let s = &report["samples"];
+    let rejected: u64 = s["rejected"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    let published = s["published"].as_u64().unwrap();
+    assert!(published > 1000, "{s}");
+    assert_eq!(
+        published,
+        s["processed"].as_u64().unwrap()
+            + s["superseded"].as_u64().unwrap()
+            + rejected
+            + s["lost"].as_u64().unwrap(),
+        "every published sample is processed, superseded, rejected or lost: {s}"
+    );
+    for hop in [
+        "markers_to_pose",
+        "pose_to_setpoint",
+        "setpoint_to_plant",
+        "acquired_to_setpoint",
+        "loop",
+    ] {
+        let h = &report["latency"][hop];
+        assert!(h["count"].as_u64().unwrap() > 100, "{hop}: {h}");
+        for k in ["p50_ns", "p90_ns", "p99_ns", "p999_ns", "max_ns"] {
+            assert!(h[k].as_u64().unwrap() > 0, "{hop}.{k}: {h}");
+        }
+        assert!(
+            h["p50_ns"].as_u64() <= h["p99_ns"].as_u64()
+                && h["p99_ns"].as_u64() <= h["max_ns"].as_u64()
+        );
+        let text =
+            std::fs::read_to_string(dir.path().join(format!("report.{hop}.hdr.txt"))).unwrap();
+        assert!(
+            text.starts_with("       Value     Percentile TotalCount"),
+            "{hop}: {text}"
+        );
+    }
+    assert!(
+        report["children"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|c| c["clean"] == true),
+        "{}",
+        report["children"]
+    );
+}
+
+#[test]
+fn open_loop_leaves_a_millimetre_or_more_on_typical_targets() {
+    let (report, _, _dir) = guidance(&["--open-loop"]);
+    let errors: Vec<f64> = [1, 2, 4, 5]
+        .iter()
+        .map(|id| target(&report, *id)["true_error_mm"].as_f64().unwrap())
+        .collect();
+    let misses = errors.iter().filter(|e| **e >= 1.0).count();
+    assert!(
+        misses >= 3,
+        "open-loop true errors {errors:?}: fewer than 3 of 4 miss by ≥ 1 mm"
+    );
+}

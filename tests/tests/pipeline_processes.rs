@@ -1,0 +1,493 @@
+//! The processes one by one over real shared memory: replay through
+//! registration and controller, stale tracking, and record → replay → record.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use controller::servo::{Controller, TargetSpec, Tracking};
+use integration_tests::{Proc, calibrate_default_robot, unique_prefix};
+use nalgebra::Point3;
+use rand::{SeedableRng, rngs::StdRng};
+use registration::PoseEstimator;
+use robot_model::{ExitAngle, Joints, PlantConfig, RobotConfig};
+use shared_types::calibration::Calibration;
+use shared_types::feed::{FeedLayout, FeedSample, FeedWriter, read_feed_file};
+use shared_types::stats::ProcessStats;
+use shared_types::transport::{Inbox, Services, WaitMode};
+use shared_types::wire::{JointSetpoint, MarkerSample, PoseStatus, SetpointStatus};
+use tracker_feed::plant::Simulation;
+use tracker_feed::synthetic::SyntheticRobot;
+
+/// A servo that never gives up on its target: the replayed robot does not
+/// move, so the target is never reached and nothing depends on time.
+const PATIENT: &str = "[servo]\ntarget_timeout_s = 600.0\n";
+
+/// Writes `n` samples of the default simulated robot held at `q`, with the
+/// tracker's faults (noise, dropouts, spikes) and no tip readings.
+fn write_feed(path: &Path, q: Joints, n: usize) -> Vec<FeedSample> {
+    let plant = PlantConfig {
+        tip_every: 0,
+        spike_fraction: 0.02,
+        dropout_fraction: 0.05,
+        ..PlantConfig::default()
+    };
+    let mut rng = StdRng::seed_from_u64(plant.seed);
+    let robot = SyntheticRobot::random(&mut rng, plant.markers, ExitAngle::SEED);
+    let mut sim = Simulation::new(robot, plant);
+    sim.command(&q);
+    let samples: Vec<FeedSample> = (0..n)
+        .map(|i| sim.sample(0.002, 1_000_000 + i as u64 * 2_000_000, &mut rng))
+        .collect();
+    let mut w = FeedWriter::new(
+        std::fs::File::create(path).unwrap(),
+        FeedLayout::new(4).unwrap().with_tip().with_joints(),
+    )
+    .unwrap();
+    for s in &samples {
+        w.write(s).unwrap();
+    }
+    w.finish().unwrap();
+    samples
+}
+
+fn path(p: &Path) -> String {
+    p.display().to_string()
+}
+
+/// Drains a witness subscriber until `until` says stop.
+fn collect(
+    node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    inbox: &Inbox<JointSetpoint>,
+    mut until: impl FnMut(&[JointSetpoint]) -> bool,
+) -> Vec<JointSetpoint> {
+    let mut got = Vec::new();
+    let start = Instant::now();
+    while !until(&got) {
+        inbox
+            .wait(node, WaitMode::Block, Duration::from_millis(20))
+            .unwrap();
+        while let Some(sp) = inbox.try_receive().unwrap() {
+            got.push(sp);
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "timed out with {} setpoints",
+            got.len()
+        );
+    }
+    got
+}
+
+#[test]
+fn replayed_feed_gives_exactly_the_setpoints_the_geometry_core_computes() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cal_path = calibrate_default_robot(d);
+    let config_path = d.join("robot.toml");
+    std::fs::write(&config_path, PATIENT).unwrap();
+    let feed = d.join("feed.csv");
+    let q = Joints {
+        translation_mm: 30.0,
+        rotation_rad: 10f64.to_radians(),
+        insertion_mm: 40.0,
+    };
+    write_feed(&feed, q, 400);
+    std::fs::write(d.join("targets.csv"), "id,x_mm,y_mm,z_mm\n7,-40,0,50\n").unwrap();
+
+    let prefix = unique_prefix("replay");
+    let services = Services::new(&prefix);
+    let node = services.node("test-witness").unwrap();
+    let witness = Inbox::<JointSetpoint>::open(&node, &services.setpoints()).unwrap();
+    let common = [
+        "--prefix".to_string(),
+        prefix.clone(),
+        "--config".into(),
+        path(&config_path),
+    ];
+    let reg_stats = d.join("reg.json");
+    let ctl_stats = d.join("ctl.json");
+    let mut reg = Proc::start(
+        "registration",
+        &[
+            vec![
+                "run".into(),
+                "--calibration".into(),
+                path(&cal_path),
+                "--stats".into(),
+                path(&reg_stats),
+            ],
+            common.to_vec(),
+        ]
+        .concat(),
+        d,
+        "registration",
+    );
+    let mut ctl = Proc::start(
+        "controller",
+        &[
+            vec![
+                "run".into(),
+                "--calibration".into(),
+                path(&cal_path),
+                "--targets".into(),
+                path(&d.join("targets.csv")),
+                "--target-frame".into(),
+                "robot".into(),
+                "--stats".into(),
+                path(&ctl_stats),
+            ],
+            common.to_vec(),
+        ]
+        .concat(),
+        d,
+        "controller",
+    );
+    services
+        .wait_until_connected(&node, 1, 1, Duration::from_secs(30))
+        .unwrap();
+    let mut replay = Proc::start(
+        "tracker-feed",
+        &[
+            "replay".to_string(),
+            path(&feed),
+            "--rate".into(),
+            "200".into(),
+            "--prefix".into(),
+            prefix.clone(),
+        ],
+        d,
+        "replay",
+    );
+    // Drain the witness while the replay runs (its buffer holds 256), until
+    // the replay has ended and no setpoint has come for half a second.
+    let mut quiet_since = Instant::now();
+    let mut last_len = 0;
+    let got = collect(&node, &witness, |g| {
+        if g.len() != last_len {
+            last_len = g.len();
+            quiet_since = Instant::now();
+        }
+        replay.child.try_wait().unwrap().is_some()
+            && quiet_since.elapsed() > Duration::from_millis(500)
+    });
+    assert!(
+        replay.wait(Duration::from_secs(1)).success(),
+        "{}",
+        replay.log_text()
+    );
+    assert!(reg.interrupt().success(), "{}", reg.log_text());
+    assert!(ctl.interrupt().success(), "{}", ctl.log_text());
+
+    // The same computation, in this process, on the same file, over the poses
+    // the controller acted on (each setpoint names its source sample).
+    let config = RobotConfig::from_toml_str(PATIENT).unwrap();
+    let calibration = Calibration::read_file(&cal_path).unwrap();
+    let estimator = PoseEstimator::new(&calibration, config.registration);
+    let robot = config
+        .robot_with_exit_angle(ExitAngle::from_radians(calibration.exit_angle_rad).unwrap())
+        .unwrap();
+    let target = Point3::new(-40.0, 0.0, 50.0);
+    let spec = TargetSpec {
+        id: 7,
+        robot_mm: target,
+        scanner_mm: calibration.scanner_from_robot * target,
+    };
+    let mut model = Controller::new(robot, config.servo, false, [spec]);
+    let (_, samples) = read_feed_file(&feed).unwrap();
+    let by_seq: BTreeMap<u64, &FeedSample> = samples.iter().map(|s| (s.seq, s)).collect();
+    let usable = samples
+        .iter()
+        .filter(|s| {
+            estimator
+                .estimate_sample(&MarkerSample::from_feed(s, 0).unwrap(), 0)
+                .status()
+                == Some(PoseStatus::Ok)
+        })
+        .count();
+    assert!(
+        usable > 300 && usable < 400,
+        "{usable} usable of 400: the faults should refuse some"
+    );
+    assert!(
+        got.len() * 2 > usable,
+        "{} setpoints for {usable} usable samples",
+        got.len()
+    );
+    // After the replay ends the controller holds: one last setpoint, with no
+    // source pose, repeating the last command.
+    let (hold, servo) = got.split_last().unwrap();
+    assert_eq!(hold.status(), Some(SetpointStatus::Holding));
+    assert_eq!(hold.joints, servo.last().unwrap().joints);
+    let got = servo;
+    for (i, sp) in got.iter().enumerate() {
+        let wire = MarkerSample::from_feed(by_seq[&sp.source_seq], 0).unwrap();
+        let pose = estimator.estimate_sample(&wire, 0);
+        assert_eq!(
+            pose.status(),
+            Some(PoseStatus::Ok),
+            "setpoint from a refused pose (seq {})",
+            sp.source_seq
+        );
+        let tracking = Tracking {
+            translation_mm: pose.measured_translation_mm,
+            rotation_rad: pose.measured_rotation_rad,
+            insertion_mm: None,
+        };
+        let expected = model.on_tracking(&tracking, i as u64 * 5_000_000).unwrap();
+        assert_eq!(
+            sp.joints,
+            [
+                expected.joints.translation_mm,
+                expected.joints.rotation_rad,
+                expected.joints.insertion_mm
+            ],
+            "setpoint {i} (seq {})",
+            sp.source_seq
+        );
+        assert_eq!(sp.predicted_tip_error_mm, expected.predicted_tip_error_mm);
+        assert_eq!(sp.target_id, 7);
+    }
+    // Accounting at both consumers.
+    let reg = ProcessStats::read(&reg_stats).unwrap();
+    let c = reg.consumed.unwrap();
+    assert_eq!(
+        c.total(),
+        400,
+        "registration accounts for every replayed sample: {c:?}"
+    );
+    assert_eq!(
+        c.processed as usize + c.superseded as usize + c.rejected.values().sum::<u64>() as usize,
+        400 - c.lost as usize
+    );
+    let ctl = ProcessStats::read(&ctl_stats).unwrap();
+    let poses = ctl.consumed.unwrap();
+    assert_eq!(
+        poses.total(),
+        reg.published,
+        "controller accounts for every pose: {poses:?}"
+    );
+    assert_eq!(
+        poses.processed as usize,
+        got.len(),
+        "one setpoint per pose acted on, all seen on the service"
+    );
+    assert_eq!(ctl.published as usize, got.len() + 1, "and the hold");
+}
+
+#[test]
+fn stopping_the_feed_makes_the_controller_report_stale_tracking_and_hold() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cal_path = calibrate_default_robot(d);
+    let config_path = d.join("robot.toml");
+    std::fs::write(&config_path, PATIENT).unwrap();
+    let feed = d.join("feed.csv");
+    write_feed(
+        &feed,
+        Joints {
+            translation_mm: 20.0,
+            rotation_rad: 0.0,
+            insertion_mm: 45.0,
+        },
+        200,
+    );
+    std::fs::write(d.join("targets.csv"), "id,x_mm,y_mm,z_mm\n1,-40,0,50\n").unwrap();
+    let prefix = unique_prefix("stale");
+    let services = Services::new(&prefix);
+    let node = services.node("test-witness").unwrap();
+    let witness = Inbox::<JointSetpoint>::open(&node, &services.setpoints()).unwrap();
+    let common = [
+        "--prefix".to_string(),
+        prefix.clone(),
+        "--config".into(),
+        path(&config_path),
+    ];
+    let ctl_stats = d.join("ctl.json");
+    let _reg = Proc::start(
+        "registration",
+        &[
+            vec!["run".into(), "--calibration".into(), path(&cal_path)],
+            common.to_vec(),
+        ]
+        .concat(),
+        d,
+        "registration",
+    );
+    let mut ctl = Proc::start(
+        "controller",
+        &[
+            vec![
+                "run".into(),
+                "--calibration".into(),
+                path(&cal_path),
+                "--targets".into(),
+                path(&d.join("targets.csv")),
+                "--target-frame".into(),
+                "robot".into(),
+                "--stats".into(),
+                path(&ctl_stats),
+            ],
+            common.to_vec(),
+        ]
+        .concat(),
+        d,
+        "controller",
+    );
+    services
+        .wait_until_connected(&node, 1, 1, Duration::from_secs(30))
+        .unwrap();
+    let mut replay = Proc::start(
+        "tracker-feed",
+        &[
+            "replay".to_string(),
+            path(&feed),
+            "--rate".into(),
+            "200".into(),
+            "--prefix".into(),
+            prefix,
+        ],
+        d,
+        "replay",
+    );
+    assert!(replay.wait(Duration::from_secs(30)).success());
+    let feed_stopped = Instant::now();
+    let got = collect(&node, &witness, |g| {
+        g.last().and_then(JointSetpoint::status) == Some(SetpointStatus::Holding)
+    });
+    let hold_after = feed_stopped.elapsed();
+    // The stale timeout is 200 ms; the hold comes within it plus a wake-up.
+    assert!(
+        hold_after < Duration::from_millis(1000),
+        "hold {hold_after:?} after the feed stopped"
+    );
+    let hold = got.last().unwrap();
+    let before = got[got.len() - 2];
+    assert_eq!(
+        hold.joints, before.joints,
+        "the hold repeats the last safe setpoint"
+    );
+    // Nothing moves while the tracking is gone.
+    let more = collect(&node, &witness, {
+        let start = Instant::now();
+        move |_| start.elapsed() > Duration::from_millis(600)
+    });
+    assert!(
+        more.is_empty(),
+        "{} setpoints sent while holding",
+        more.len()
+    );
+    assert!(ctl.interrupt().success());
+    let log = ctl.log_text();
+    assert!(
+        log.contains(
+            "controller: stale tracking: no usable pose for 200 ms; holding the last safe setpoint"
+        ),
+        "{log}"
+    );
+    let stats = ProcessStats::read(&ctl_stats).unwrap();
+    assert_eq!(stats.extra["holds"], 1);
+    assert_eq!(stats.extra["holding_at_exit"], true);
+}
+
+#[test]
+fn record_replay_record_is_identical_and_every_sample_is_recorded() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // 1. Record the simulator for a second.
+    let prefix = unique_prefix("record1");
+    let rec_stats = d.join("rec1.json");
+    let sim_stats = d.join("sim.json");
+    let first = d.join("first.csv");
+    let mut rec = Proc::start(
+        "tracker-feed",
+        &[
+            "record".to_string(),
+            "--out".into(),
+            path(&first),
+            "--prefix".into(),
+            prefix.clone(),
+            "--stats".into(),
+            path(&rec_stats),
+        ],
+        d,
+        "record1",
+    );
+    let mut sim = Proc::start(
+        "tracker-feed",
+        &[
+            "sim".to_string(),
+            "--duration".into(),
+            "1".into(),
+            "--wait-for-subscribers".into(),
+            "1".into(),
+            "--prefix".into(),
+            prefix,
+            "--stats".into(),
+            path(&sim_stats),
+        ],
+        d,
+        "sim",
+    );
+    assert!(
+        sim.wait(Duration::from_secs(30)).success(),
+        "{}",
+        sim.log_text()
+    );
+    assert!(rec.interrupt().success(), "{}", rec.log_text());
+    let published = ProcessStats::read(&sim_stats).unwrap().published;
+    let recorded = ProcessStats::read(&rec_stats).unwrap().consumed.unwrap();
+    assert!(
+        published >= 400,
+        "{published} samples in a second at 500 Hz"
+    );
+    assert_eq!(
+        recorded.processed, published,
+        "the recorder wrote every published sample: {recorded:?}"
+    );
+    assert_eq!(recorded.lost, 0);
+
+    // 2. Replay that file and record it again.
+    let prefix = unique_prefix("record2");
+    let second = d.join("second.csv");
+    let mut rec = Proc::start(
+        "tracker-feed",
+        &[
+            "record".to_string(),
+            "--out".into(),
+            path(&second),
+            "--prefix".into(),
+            prefix.clone(),
+        ],
+        d,
+        "record2",
+    );
+    let mut replay = Proc::start(
+        "tracker-feed",
+        &[
+            "replay".to_string(),
+            path(&first),
+            "--rate".into(),
+            "2000".into(),
+            "--wait-for-subscribers".into(),
+            "1".into(),
+            "--prefix".into(),
+            prefix,
+        ],
+        d,
+        "replay",
+    );
+    assert!(
+        replay.wait(Duration::from_secs(30)).success(),
+        "{}",
+        replay.log_text()
+    );
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(rec.interrupt().success());
+    let (a, b) = (
+        std::fs::read_to_string(&first).unwrap(),
+        std::fs::read_to_string(&second).unwrap(),
+    );
+    assert_eq!(a.lines().count() as u64, published + 1);
+    assert!(a == b, "record → replay → record changed the file");
+}
