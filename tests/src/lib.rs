@@ -1,13 +1,14 @@
 //! Helpers for the integration tests: the real binaries, built and current.
 //!
 //! A test crate cannot ask cargo for another package's binaries, so the first
-//! test that needs one runs `cargo build --bins` for the workspace, with the
-//! profile the tests were built with, and every test then runs the binaries
-//! from that target directory. That way `cargo test --workspace` never runs a
-//! stale binary.
+//! test that needs one builds them ([`guidance::build_binaries`], the same
+//! function the launcher uses) with the profile the tests were built with, and
+//! every test then runs the binaries from that target directory. That way
+//! `cargo test --workspace` never runs a stale binary.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+
 use std::sync::OnceLock;
 
 /// The directory holding the workspace binaries for this test build's profile.
@@ -21,30 +22,11 @@ fn bin_dir() -> &'static Path {
             .and_then(Path::parent)
             .expect("target/<profile>")
             .to_path_buf();
-        let profile = match dir.file_name().and_then(|n| n.to_str()) {
-            Some("debug") | None => "dev".to_string(),
-            Some(other) => other.to_string(),
-        };
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
         let workspace = Path::new(env!("CARGO_MANIFEST_DIR"))
             .parent()
             .expect("workspace root");
-        let target_dir = dir.parent().expect("target dir");
-        let status = Command::new(cargo)
-            .current_dir(workspace)
-            .args([
-                "build",
-                "--workspace",
-                "--bins",
-                "--quiet",
-                "--profile",
-                &profile,
-            ])
-            .arg("--target-dir")
-            .arg(target_dir)
-            .status()
-            .expect("run cargo build for the binaries");
-        assert!(status.success(), "cargo build --bins failed");
+        guidance::build_binaries(&cargo, workspace, &dir).expect("build the workspace binaries");
         dir
     })
 }

@@ -215,3 +215,80 @@ fn same_seed_writes_the_same_files() {
         );
     }
 }
+
+#[test]
+fn registration_process_measures_the_joints_a_sweep_was_recorded_at() {
+    let dir = tempfile::tempdir().unwrap();
+    let files = synth(dir.path(), &["--seed", "4"]);
+    let cal = dir.path().join("cal.json");
+    let out = run("registration", calibrate_args(&files, &cal));
+    assert!(out.status.success(), "{}", stderr(&out));
+    let sweep = files["sweeps"][1].as_str().unwrap(); // translation 20 mm
+    let poses = dir.path().join("poses.csv");
+    let out = run(
+        "registration",
+        [
+            "process",
+            "--feed",
+            sweep,
+            "--calibration",
+            cal.to_str().unwrap(),
+            "--out",
+            poses.to_str().unwrap(),
+        ],
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let recorded = std::fs::read_to_string(sweep).unwrap();
+    let measured = std::fs::read_to_string(&poses).unwrap();
+    let mut lines = measured.lines();
+    assert_eq!(
+        lines.next(),
+        Some("seq,t_ns,status,translation_mm,rotation_deg,fre_mm,base_offset_mm")
+    );
+    let rows: Vec<Vec<String>> = lines
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect();
+    assert_eq!(
+        rows.len(),
+        recorded.lines().count() - 1,
+        "one row per sample, refused ones included"
+    );
+    let header: Vec<&str> = recorded.lines().next().unwrap().split(',').collect();
+    let rot_col = header.iter().position(|h| *h == "rotation_deg").unwrap();
+    let mut ok = 0;
+    let (mut t_sq, mut rot_sq, mut worst_t, mut worst_rot) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    for (row, rec) in rows.iter().zip(recorded.lines().skip(1)) {
+        let rec: Vec<&str> = rec.split(',').collect();
+        assert_eq!(row[0], rec[0], "seq");
+        if row[2] != "ok" {
+            assert!(
+                ["fre_too_high", "base_moved", "too_few_markers"].contains(&row[2].as_str()),
+                "status {}",
+                row[2]
+            );
+            continue;
+        }
+        ok += 1;
+        let t: f64 = row[3].parse().unwrap();
+        let rot: f64 = row[4].parse().unwrap();
+        let rot_recorded: f64 = rec[rot_col].parse().unwrap();
+        let d = (rot - rot_recorded + 540.0).rem_euclid(360.0) - 180.0;
+        t_sq += (t - 20.0).powi(2);
+        rot_sq += d * d;
+        worst_t = worst_t.max((t - 20.0).abs());
+        worst_rot = worst_rot.max(d.abs());
+    }
+    // Single samples carry σ 0.12 mm marker noise (and some miss a marker):
+    // the RMS is what the servo sees after averaging, the worst is bounded.
+    let (t_rms, rot_rms) = ((t_sq / ok as f64).sqrt(), (rot_sq / ok as f64).sqrt());
+    assert!(
+        t_rms < 0.1 && worst_t < 0.5,
+        "translation error RMS {t_rms:.3} mm, worst {worst_t:.3} mm"
+    );
+    assert!(
+        rot_rms < 0.3 && worst_rot < 1.5,
+        "rotation error RMS {rot_rms:.3}°, worst {worst_rot:.3}°"
+    );
+    // 3% spikes on each of four markers refuse about a tenth of the samples.
+    assert!(ok > 150, "{ok} of 200 samples usable");
+}

@@ -57,8 +57,14 @@ fn spec(id: u32, point: Point3<f64>, frame: FrameArg, calibration: &Calibration)
     }
 }
 
-fn setpoint(c: &Command, pose: Option<&PoseEstimate>, commanded_ns: u64) -> JointSetpoint {
+fn setpoint(
+    seq: u64,
+    c: &Command,
+    pose: Option<&PoseEstimate>,
+    commanded_ns: u64,
+) -> JointSetpoint {
     JointSetpoint {
+        seq,
         source_seq: pose.map_or(0, |p| p.source_seq),
         acquired_ns: pose.map_or(0, |p| p.acquired_ns),
         registered_ns: pose.map_or(0, |p| p.registered_ns),
@@ -123,7 +129,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
             drained.push(p);
         }
         let now = monotonic_ns();
-        let latest = freshest(&drained, |p| p.source_seq, &mut seq, &mut counts);
+        let latest = freshest(&drained, |p| p.seq, &mut seq, &mut counts);
         let usable = latest.filter(|p| p.status() == Some(PoseStatus::Ok));
         if let Some(p) = latest.filter(|p| p.status() != Some(PoseStatus::Ok)) {
             counts.reject(p.status().map_or("unknown_status", PoseStatus::name));
@@ -164,7 +170,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         };
         if let Some(c) = command {
             let commanded = monotonic_ns();
-            let sp = setpoint(&c, usable.as_ref(), commanded);
+            let sp = setpoint(stats.published, &c, usable.as_ref(), commanded);
             if let Some(p) = &usable {
                 pose_to_setpoint.record_between(p.registered_ns, commanded);
                 control_path.record_between(p.acquired_ns, commanded);

@@ -30,3 +30,45 @@ pub fn built_in_targets_csv() -> String {
     }
     text
 }
+
+/// Builds every binary of the workspace at `workspace` into `bin_dir`
+/// (`<target>/<profile>`), with the profile that directory belongs to.
+///
+/// `cargo run -p guidance` builds only the launcher, and a launcher that ran
+/// stale process binaries would report on code that is no longer there, so
+/// when the launcher (or a test) runs under cargo it builds the rest first;
+/// when nothing changed this is a no-op of a fraction of a second.
+pub fn build_binaries(
+    cargo: &std::ffi::OsStr,
+    workspace: &std::path::Path,
+    bin_dir: &std::path::Path,
+) -> Result<(), String> {
+    let profile = match bin_dir.file_name().and_then(|n| n.to_str()) {
+        Some("debug") | None => "dev".to_string(),
+        Some(other) => other.to_string(),
+    };
+    let target_dir = bin_dir
+        .parent()
+        .ok_or_else(|| format!("{} has no parent target directory", bin_dir.display()))?;
+    let status = std::process::Command::new(cargo)
+        .current_dir(workspace)
+        .args([
+            "build",
+            "--workspace",
+            "--bins",
+            "--quiet",
+            "--profile",
+            &profile,
+        ])
+        .arg("--target-dir")
+        .arg(target_dir)
+        .status()
+        .map_err(|e| format!("cannot run cargo: {e}"))?;
+    if status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "cargo build --workspace --bins --profile {profile} failed ({status})"
+        ))
+    }
+}

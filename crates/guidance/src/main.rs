@@ -208,6 +208,17 @@ fn describe(s: &ExitStatus) -> String {
 }
 
 fn run(args: &RunArgs) -> Result<bool> {
+    // Under `cargo run`, make sure the process binaries beside this one are
+    // built and current (cargo builds only the launcher itself).
+    if let Some(cargo) = std::env::var_os("CARGO") {
+        let exe = std::env::current_exe().context("cannot find the guidance executable")?;
+        let bin_dir = exe.parent().context("executable has no directory")?;
+        let workspace = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        if workspace.join("Cargo.toml").exists() {
+            eprintln!("guidance: building the process binaries (cargo build --bins)…");
+            guidance::build_binaries(&cargo, &workspace, bin_dir).map_err(anyhow::Error::msg)?;
+        }
+    }
     let config = RobotConfig::read_file(args.config.as_deref())?;
     let prefix = args.prefix.clone().unwrap_or_else(|| {
         format!(

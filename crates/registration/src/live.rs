@@ -81,6 +81,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
                 Some(status) => counts.reject(status.name()),
                 None => counts.reject("unknown_status"),
             }
+            pose.seq = stats.published;
             pose.registered_ns = monotonic_ns();
             latency.record_between(pose.acquired_ns, pose.registered_ns);
             poses.send(pose)?;

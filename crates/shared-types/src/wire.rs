@@ -184,8 +184,11 @@ impl PoseStatus {
 /// The marker frame, robot pose and measured joints of one marker sample.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("needle_bridge::PoseEstimate.v1")]
+#[type_name("needle_bridge::PoseEstimate.v2")]
 pub struct PoseEstimate {
+    /// This stream's own sequence number (registration's publish count), so a
+    /// consumer counts the poses it missed, not the samples registration skipped.
+    pub seq: u64,
     /// `seq` of the marker sample this came from.
     pub source_seq: u64,
     /// Its acquisition time (ns).
@@ -244,6 +247,7 @@ impl PoseEstimate {
     /// An estimate with every value zero and the given status.
     pub fn empty(source: &MarkerSample, status: PoseStatus) -> Self {
         Self {
+            seq: 0,
             source_seq: source.seq,
             acquired_ns: source.acquired_ns,
             registered_ns: 0,
@@ -299,9 +303,12 @@ impl SetpointStatus {
 /// Joint setpoints for the robot.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("needle_bridge::JointSetpoint.v1")]
+#[type_name("needle_bridge::JointSetpoint.v2")]
 pub struct JointSetpoint {
-    /// `seq` of the marker sample behind the pose this was computed from.
+    /// This stream's own sequence number (the controller's publish count).
+    pub seq: u64,
+    /// `seq` of the marker sample behind the pose this was computed from
+    /// (0 for a hold, which no pose is behind).
     pub source_seq: u64,
     /// That sample's acquisition time (ns).
     pub acquired_ns: u64,
@@ -426,11 +433,11 @@ mod tests {
         );
         assert_eq!(
             std::mem::size_of::<PoseEstimate>(),
-            8 * 3 + 24 + 32 + 8 * 6 + 16
+            8 * 4 + 24 + 32 + 8 * 6 + 16
         );
         assert_eq!(
             std::mem::size_of::<JointSetpoint>(),
-            8 * 4 + 24 + 24 + 8 + 8
+            8 * 5 + 24 + 24 + 8 + 8
         );
         assert_eq!(std::mem::size_of::<TargetCommand>(), 8 + 24);
     }

@@ -152,9 +152,12 @@ fn receive_setpoints(
             if sp.acquired_ns != 0 {
                 side.whole_loop.record_between(sp.acquired_ns, received);
             }
-            match seq.check(sp.source_seq) {
-                SequenceCheck::NotNewer if sp.acquired_ns != 0 => side.counts.reject("not_newer"),
-                _ => side.counts.processed += 1,
+            match seq.check(sp.seq) {
+                SequenceCheck::NotNewer => side.counts.reject("not_newer"),
+                SequenceCheck::InOrder { lost } => {
+                    side.counts.lost += lost;
+                    side.counts.processed += 1;
+                }
             }
             let mut s = shared
                 .lock()
