@@ -26,7 +26,8 @@ fn bin_dir() -> &'static Path {
         let workspace = Path::new(env!("CARGO_MANIFEST_DIR"))
             .parent()
             .expect("workspace root");
-        guidance::build_binaries(&cargo, workspace, &dir).expect("build the workspace binaries");
+        guidance::build_binaries(&cargo, workspace, &dir, true)
+            .expect("build the workspace binaries");
         dir
     })
 }

@@ -170,3 +170,155 @@ fn open_loop_leaves_a_millimetre_or_more_on_typical_targets() {
         "open-loop true errors {errors:?}: fewer than 3 of 4 miss by ≥ 1 mm"
     );
 }
+
+/// The pids of live processes whose command line mentions `needle`.
+fn pids_with(needle: &str) -> Vec<(u32, String)> {
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(entry.path().join("cmdline")) else {
+            continue;
+        };
+        let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+        if cmd.contains(needle) {
+            found.push((pid, cmd));
+        }
+    }
+    found
+}
+
+/// Starts `guidance run` in a process group of its own, as a terminal would.
+fn start_in_own_group(dir: &std::path::Path, prefix: &str) -> std::process::Child {
+    use std::os::unix::process::CommandExt;
+    integration_tests::bin("guidance")
+        .args([
+            "run",
+            "--quiet",
+            "--duration",
+            "60",
+            "--prefix",
+            prefix,
+            "--report",
+        ])
+        .arg(dir.join("report.json"))
+        .arg("--run-dir")
+        .arg(dir.join("run"))
+        .process_group(0)
+        .stderr(std::fs::File::create(dir.join("guidance.log")).unwrap())
+        .spawn()
+        .unwrap()
+}
+
+/// Waits for `child` to end, at most `limit`; panics saying `what` did not happen.
+fn wait_for_exit(
+    child: &mut std::process::Child,
+    limit: Duration,
+    what: &str,
+) -> std::process::ExitStatus {
+    let start = Instant::now();
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return s;
+        }
+        assert!(start.elapsed() < limit, "{what}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn wait_for_setpoints(prefix: &str) {
+    let services = Services::new(prefix);
+    let node = services.node("test-witness").unwrap();
+    let witness = Inbox::<JointSetpoint>::open(&node, &services.setpoints()).unwrap();
+    let start = Instant::now();
+    while witness.try_receive().unwrap().is_none() {
+        witness
+            .wait(&node, WaitMode::Block, Duration::from_millis(50))
+            .unwrap();
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "no setpoint within a minute"
+        );
+    }
+}
+
+#[test]
+fn ctrl_c_stops_every_child_and_still_reports() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique_prefix("ctrlc");
+    let mut guidance = start_in_own_group(dir.path(), &prefix);
+    wait_for_setpoints(&prefix);
+    assert_eq!(
+        pids_with(&prefix).len(),
+        4,
+        "guidance and its three children: {:?}",
+        pids_with(&prefix)
+    );
+    // Ctrl-C reaches the whole foreground process group.
+    let group = rustix::process::Pid::from_child(&guidance);
+    rustix::process::kill_process_group(group, rustix::process::Signal::INT).unwrap();
+    let status = wait_for_exit(
+        &mut guidance,
+        Duration::from_secs(20),
+        "guidance did not stop on Ctrl-C",
+    );
+    let log = std::fs::read_to_string(dir.path().join("guidance.log")).unwrap();
+    assert!(status.success(), "{status}: {log}");
+    assert!(
+        pids_with(&prefix).is_empty(),
+        "left running: {:?}",
+        pids_with(&prefix)
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).unwrap())
+            .unwrap();
+    assert_eq!(report["run"]["interrupted"], true);
+    for c in report["children"].as_array().unwrap() {
+        assert_eq!(c["status"], "exit 0", "{c}");
+    }
+}
+
+#[test]
+fn a_child_that_dies_is_reported_with_its_exit_status_and_the_rest_are_stopped() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique_prefix("death");
+    let mut guidance = start_in_own_group(dir.path(), &prefix);
+    wait_for_setpoints(&prefix);
+    let (pid, _) = pids_with(&prefix)
+        .into_iter()
+        .find(|(_, cmd)| cmd.contains("registration run"))
+        .expect("registration running");
+    rustix::process::kill_process(
+        rustix::process::Pid::from_raw(pid as i32).unwrap(),
+        rustix::process::Signal::KILL,
+    )
+    .unwrap();
+    let status = wait_for_exit(
+        &mut guidance,
+        Duration::from_secs(20),
+        "guidance did not notice the death",
+    );
+    let log = std::fs::read_to_string(dir.path().join("guidance.log")).unwrap();
+    assert_eq!(status.code(), Some(2), "{log}");
+    assert!(
+        log.contains("guidance: registration died (signal 9)"),
+        "{log}"
+    );
+    assert!(
+        pids_with(&prefix).is_empty(),
+        "left running: {:?}",
+        pids_with(&prefix)
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).unwrap())
+            .unwrap();
+    let reg = report["children"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["process"] == "registration")
+        .unwrap();
+    assert_eq!(reg["status"], "signal 9");
+    assert_eq!(reg["clean"], false);
+}

@@ -79,91 +79,139 @@ fn collect(
     got
 }
 
+/// registration and controller running on a calibration of the default
+/// robot, one target in robot coordinates, a witness on the setpoints, and a
+/// feed file of the robot held still — connected, waiting for a feed.
+struct Pipeline {
+    dir: tempfile::TempDir,
+    prefix: String,
+    node: iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    witness: Inbox<JointSetpoint>,
+    registration: Proc,
+    controller: Proc,
+    calibration: std::path::PathBuf,
+    feed: std::path::PathBuf,
+}
+
+impl Pipeline {
+    fn start(name: &str, held_at: Joints, samples: usize, target: [f64; 3], wait: &str) -> Self {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        let calibration = calibrate_default_robot(d);
+        let config = d.join("robot.toml");
+        std::fs::write(&config, PATIENT).unwrap();
+        let feed = d.join("feed.csv");
+        write_feed(&feed, held_at, samples);
+        let targets = d.join("targets.csv");
+        std::fs::write(
+            &targets,
+            format!(
+                "id,x_mm,y_mm,z_mm\n7,{},{},{}\n",
+                target[0], target[1], target[2]
+            ),
+        )
+        .unwrap();
+        let prefix = unique_prefix(name);
+        let services = Services::new(&prefix);
+        let node = services.node("test-witness").unwrap();
+        let witness = Inbox::<JointSetpoint>::open(&node, &services.setpoints()).unwrap();
+        let common = [
+            "--prefix".to_string(),
+            prefix.clone(),
+            "--config".into(),
+            path(&config),
+            "--wait".into(),
+            wait.into(),
+        ];
+        let registration = Proc::start(
+            "registration",
+            &[
+                vec![
+                    "run".into(),
+                    "--calibration".into(),
+                    path(&calibration),
+                    "--stats".into(),
+                    path(&d.join("reg.json")),
+                ],
+                common.to_vec(),
+            ]
+            .concat(),
+            d,
+            "registration",
+        );
+        let controller = Proc::start(
+            "controller",
+            &[
+                vec![
+                    "run".into(),
+                    "--calibration".into(),
+                    path(&calibration),
+                    "--targets".into(),
+                    path(&targets),
+                ],
+                vec![
+                    "--target-frame".into(),
+                    "robot".into(),
+                    "--stats".into(),
+                    path(&d.join("ctl.json")),
+                ],
+                common.to_vec(),
+            ]
+            .concat(),
+            d,
+            "controller",
+        );
+        services
+            .wait_until_connected(&node, 1, 1, Duration::from_secs(30))
+            .unwrap();
+        Self {
+            dir,
+            prefix,
+            node,
+            witness,
+            registration,
+            controller,
+            calibration,
+            feed,
+        }
+    }
+
+    fn replay(&self, rate: &str) -> Proc {
+        Proc::start(
+            "tracker-feed",
+            &[
+                "replay".to_string(),
+                path(&self.feed),
+                "--rate".into(),
+                rate.into(),
+                "--prefix".into(),
+                self.prefix.clone(),
+            ],
+            self.dir.path(),
+            "replay",
+        )
+    }
+
+    fn stats(&self, which: &str) -> ProcessStats {
+        ProcessStats::read(&self.dir.path().join(format!("{which}.json"))).unwrap()
+    }
+}
+
 #[test]
 fn replayed_feed_gives_exactly_the_setpoints_the_geometry_core_computes() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    let cal_path = calibrate_default_robot(d);
-    let config_path = d.join("robot.toml");
-    std::fs::write(&config_path, PATIENT).unwrap();
-    let feed = d.join("feed.csv");
     let q = Joints {
         translation_mm: 30.0,
         rotation_rad: 10f64.to_radians(),
         insertion_mm: 40.0,
     };
-    write_feed(&feed, q, 400);
-    std::fs::write(d.join("targets.csv"), "id,x_mm,y_mm,z_mm\n7,-40,0,50\n").unwrap();
-
-    let prefix = unique_prefix("replay");
-    let services = Services::new(&prefix);
-    let node = services.node("test-witness").unwrap();
-    let witness = Inbox::<JointSetpoint>::open(&node, &services.setpoints()).unwrap();
-    let common = [
-        "--prefix".to_string(),
-        prefix.clone(),
-        "--config".into(),
-        path(&config_path),
-    ];
-    let reg_stats = d.join("reg.json");
-    let ctl_stats = d.join("ctl.json");
-    let mut reg = Proc::start(
-        "registration",
-        &[
-            vec![
-                "run".into(),
-                "--calibration".into(),
-                path(&cal_path),
-                "--stats".into(),
-                path(&reg_stats),
-            ],
-            common.to_vec(),
-        ]
-        .concat(),
-        d,
-        "registration",
-    );
-    let mut ctl = Proc::start(
-        "controller",
-        &[
-            vec![
-                "run".into(),
-                "--calibration".into(),
-                path(&cal_path),
-                "--targets".into(),
-                path(&d.join("targets.csv")),
-                "--target-frame".into(),
-                "robot".into(),
-                "--stats".into(),
-                path(&ctl_stats),
-            ],
-            common.to_vec(),
-        ]
-        .concat(),
-        d,
-        "controller",
-    );
-    services
-        .wait_until_connected(&node, 1, 1, Duration::from_secs(30))
-        .unwrap();
-    let mut replay = Proc::start(
-        "tracker-feed",
-        &[
-            "replay".to_string(),
-            path(&feed),
-            "--rate".into(),
-            "200".into(),
-            "--prefix".into(),
-            prefix.clone(),
-        ],
-        d,
-        "replay",
-    );
+    let target = [-40.0, 0.0, 50.0];
+    let mut p = Pipeline::start("replay", q, 400, target, "block");
+    let mut replay = p.replay("200");
     // Drain the witness while the replay runs (its buffer holds 256), until
     // the replay has ended and no setpoint has come for half a second.
     let mut quiet_since = Instant::now();
     let mut last_len = 0;
-    let got = collect(&node, &witness, |g| {
+    let got = collect(&p.node, &p.witness, |g| {
         if g.len() != last_len {
             last_len = g.len();
             quiet_since = Instant::now();
@@ -176,25 +224,33 @@ fn replayed_feed_gives_exactly_the_setpoints_the_geometry_core_computes() {
         "{}",
         replay.log_text()
     );
-    assert!(reg.interrupt().success(), "{}", reg.log_text());
-    assert!(ctl.interrupt().success(), "{}", ctl.log_text());
+    assert!(
+        p.registration.interrupt().success(),
+        "{}",
+        p.registration.log_text()
+    );
+    assert!(
+        p.controller.interrupt().success(),
+        "{}",
+        p.controller.log_text()
+    );
 
     // The same computation, in this process, on the same file, over the poses
     // the controller acted on (each setpoint names its source sample).
     let config = RobotConfig::from_toml_str(PATIENT).unwrap();
-    let calibration = Calibration::read_file(&cal_path).unwrap();
+    let calibration = Calibration::read_file(&p.calibration).unwrap();
     let estimator = PoseEstimator::new(&calibration, config.registration);
     let robot = config
         .robot_with_exit_angle(ExitAngle::from_radians(calibration.exit_angle_rad).unwrap())
         .unwrap();
-    let target = Point3::new(-40.0, 0.0, 50.0);
+    let target = Point3::from(target);
     let spec = TargetSpec {
         id: 7,
         robot_mm: target,
         scanner_mm: calibration.scanner_from_robot * target,
     };
     let mut model = Controller::new(robot, config.servo, false, [spec]);
-    let (_, samples) = read_feed_file(&feed).unwrap();
+    let (_, samples) = read_feed_file(&p.feed).unwrap();
     let by_seq: BTreeMap<u64, &FeedSample> = samples.iter().map(|s| (s.seq, s)).collect();
     let usable = samples
         .iter()
@@ -219,8 +275,7 @@ fn replayed_feed_gives_exactly_the_setpoints_the_geometry_core_computes() {
     let (hold, servo) = got.split_last().unwrap();
     assert_eq!(hold.status(), Some(SetpointStatus::Holding));
     assert_eq!(hold.joints, servo.last().unwrap().joints);
-    let got = servo;
-    for (i, sp) in got.iter().enumerate() {
+    for (i, sp) in servo.iter().enumerate() {
         let wire = MarkerSample::from_feed(by_seq[&sp.source_seq], 0).unwrap();
         let pose = estimator.estimate_sample(&wire, 0);
         assert_eq!(
@@ -249,18 +304,14 @@ fn replayed_feed_gives_exactly_the_setpoints_the_geometry_core_computes() {
         assert_eq!(sp.target_id, 7);
     }
     // Accounting at both consumers.
-    let reg = ProcessStats::read(&reg_stats).unwrap();
+    let reg = p.stats("reg");
     let c = reg.consumed.unwrap();
     assert_eq!(
         c.total(),
         400,
         "registration accounts for every replayed sample: {c:?}"
     );
-    assert_eq!(
-        c.processed as usize + c.superseded as usize + c.rejected.values().sum::<u64>() as usize,
-        400 - c.lost as usize
-    );
-    let ctl = ProcessStats::read(&ctl_stats).unwrap();
+    let ctl = p.stats("ctl");
     let poses = ctl.consumed.unwrap();
     assert_eq!(
         poses.total(),
@@ -268,93 +319,34 @@ fn replayed_feed_gives_exactly_the_setpoints_the_geometry_core_computes() {
         "controller accounts for every pose: {poses:?}"
     );
     assert_eq!(
+        poses.lost, 0,
+        "no pose lost between registration and controller"
+    );
+    assert_eq!(
         poses.processed as usize,
-        got.len(),
+        servo.len(),
         "one setpoint per pose acted on, all seen on the service"
     );
-    assert_eq!(ctl.published as usize, got.len() + 1, "and the hold");
+    assert_eq!(ctl.published as usize, got.len(), "and the hold");
 }
 
 #[test]
 fn stopping_the_feed_makes_the_controller_report_stale_tracking_and_hold() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    let cal_path = calibrate_default_robot(d);
-    let config_path = d.join("robot.toml");
-    std::fs::write(&config_path, PATIENT).unwrap();
-    let feed = d.join("feed.csv");
-    write_feed(
-        &feed,
-        Joints {
-            translation_mm: 20.0,
-            rotation_rad: 0.0,
-            insertion_mm: 45.0,
-        },
-        200,
-    );
-    std::fs::write(d.join("targets.csv"), "id,x_mm,y_mm,z_mm\n1,-40,0,50\n").unwrap();
-    let prefix = unique_prefix("stale");
-    let services = Services::new(&prefix);
-    let node = services.node("test-witness").unwrap();
-    let witness = Inbox::<JointSetpoint>::open(&node, &services.setpoints()).unwrap();
-    let common = [
-        "--prefix".to_string(),
-        prefix.clone(),
-        "--config".into(),
-        path(&config_path),
-    ];
-    let ctl_stats = d.join("ctl.json");
-    let _reg = Proc::start(
-        "registration",
-        &[
-            vec!["run".into(), "--calibration".into(), path(&cal_path)],
-            common.to_vec(),
-        ]
-        .concat(),
-        d,
-        "registration",
-    );
-    let mut ctl = Proc::start(
-        "controller",
-        &[
-            vec![
-                "run".into(),
-                "--calibration".into(),
-                path(&cal_path),
-                "--targets".into(),
-                path(&d.join("targets.csv")),
-                "--target-frame".into(),
-                "robot".into(),
-                "--stats".into(),
-                path(&ctl_stats),
-            ],
-            common.to_vec(),
-        ]
-        .concat(),
-        d,
-        "controller",
-    );
-    services
-        .wait_until_connected(&node, 1, 1, Duration::from_secs(30))
-        .unwrap();
-    let mut replay = Proc::start(
-        "tracker-feed",
-        &[
-            "replay".to_string(),
-            path(&feed),
-            "--rate".into(),
-            "200".into(),
-            "--prefix".into(),
-            prefix,
-        ],
-        d,
-        "replay",
-    );
-    assert!(replay.wait(Duration::from_secs(30)).success());
-    let feed_stopped = Instant::now();
-    let got = collect(&node, &witness, |g| {
-        g.last().and_then(JointSetpoint::status) == Some(SetpointStatus::Holding)
+    let q = Joints {
+        translation_mm: 20.0,
+        rotation_rad: 0.0,
+        insertion_mm: 45.0,
+    };
+    let mut p = Pipeline::start("stale", q, 200, [-40.0, 0.0, 50.0], "block");
+    let mut replay = p.replay("200");
+    let mut got = collect(&p.node, &p.witness, |_| {
+        replay.child.try_wait().unwrap().is_some()
     });
+    let feed_stopped = Instant::now();
+    assert!(replay.wait(Duration::from_secs(1)).success());
+    got.extend(collect(&p.node, &p.witness, |g| {
+        g.last().and_then(JointSetpoint::status) == Some(SetpointStatus::Holding)
+    }));
     let hold_after = feed_stopped.elapsed();
     // The stale timeout is 200 ms; the hold comes within it plus a wake-up.
     assert!(
@@ -363,12 +355,13 @@ fn stopping_the_feed_makes_the_controller_report_stale_tracking_and_hold() {
     );
     let hold = got.last().unwrap();
     let before = got[got.len() - 2];
+    assert_eq!(hold.status(), Some(SetpointStatus::Holding));
     assert_eq!(
         hold.joints, before.joints,
         "the hold repeats the last safe setpoint"
     );
     // Nothing moves while the tracking is gone.
-    let more = collect(&node, &witness, {
+    let more = collect(&p.node, &p.witness, {
         let start = Instant::now();
         move |_| start.elapsed() > Duration::from_millis(600)
     });
@@ -377,15 +370,15 @@ fn stopping_the_feed_makes_the_controller_report_stale_tracking_and_hold() {
         "{} setpoints sent while holding",
         more.len()
     );
-    assert!(ctl.interrupt().success());
-    let log = ctl.log_text();
+    assert!(p.controller.interrupt().success());
+    let log = p.controller.log_text();
     assert!(
         log.contains(
             "controller: stale tracking: no usable pose for 200 ms; holding the last safe setpoint"
         ),
         "{log}"
     );
-    let stats = ProcessStats::read(&ctl_stats).unwrap();
+    let stats = p.stats("ctl");
     assert_eq!(stats.extra["holds"], 1);
     assert_eq!(stats.extra["holding_at_exit"], true);
 }
@@ -490,4 +483,33 @@ fn record_replay_record_is_identical_and_every_sample_is_recorded() {
     );
     assert_eq!(a.lines().count() as u64, published + 1);
     assert!(a == b, "record → replay → record changed the file");
+}
+
+#[test]
+fn busy_polling_consumers_deliver_the_same_accounting() {
+    let q = Joints {
+        translation_mm: 20.0,
+        rotation_rad: 0.1,
+        insertion_mm: 45.0,
+    };
+    let mut p = Pipeline::start("spin", q, 300, [-40.0, 0.0, 50.0], "spin");
+    let mut replay = p.replay("200");
+    assert!(replay.wait(Duration::from_secs(30)).success());
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(
+        p.registration.interrupt().success(),
+        "{}",
+        p.registration.log_text()
+    );
+    assert!(
+        p.controller.interrupt().success(),
+        "{}",
+        p.controller.log_text()
+    );
+    let reg = p.stats("reg");
+    let markers = reg.consumed.unwrap();
+    assert_eq!(markers.total(), 300, "{markers:?}");
+    let poses = p.stats("ctl").consumed.unwrap();
+    assert_eq!(poses.total(), reg.published, "{poses:?}");
+    assert!(poses.processed > 200, "{poses:?}");
 }

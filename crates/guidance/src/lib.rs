@@ -37,11 +37,13 @@ pub fn built_in_targets_csv() -> String {
 /// `cargo run -p guidance` builds only the launcher, and a launcher that ran
 /// stale process binaries would report on code that is no longer there, so
 /// when the launcher (or a test) runs under cargo it builds the rest first;
-/// when nothing changed this is a no-op of a fraction of a second.
+/// when nothing changed this is a no-op of a fraction of a second. With
+/// `quiet`, cargo's progress is not shown.
 pub fn build_binaries(
     cargo: &std::ffi::OsStr,
     workspace: &std::path::Path,
     bin_dir: &std::path::Path,
+    quiet: bool,
 ) -> Result<(), String> {
     let profile = match bin_dir.file_name().and_then(|n| n.to_str()) {
         Some("debug") | None => "dev".to_string(),
@@ -52,14 +54,8 @@ pub fn build_binaries(
         .ok_or_else(|| format!("{} has no parent target directory", bin_dir.display()))?;
     let status = std::process::Command::new(cargo)
         .current_dir(workspace)
-        .args([
-            "build",
-            "--workspace",
-            "--bins",
-            "--quiet",
-            "--profile",
-            &profile,
-        ])
+        .args(["build", "--workspace", "--bins", "--profile", &profile])
+        .args(quiet.then_some("--quiet"))
         .arg("--target-dir")
         .arg(target_dir)
         .status()

@@ -216,7 +216,8 @@ fn run(args: &RunArgs) -> Result<bool> {
         let workspace = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
         if workspace.join("Cargo.toml").exists() {
             eprintln!("guidance: building the process binaries (cargo build --bins)…");
-            guidance::build_binaries(&cargo, &workspace, bin_dir).map_err(anyhow::Error::msg)?;
+            guidance::build_binaries(&cargo, &workspace, bin_dir, false)
+                .map_err(anyhow::Error::msg)?;
         }
     }
     let config = RobotConfig::read_file(args.config.as_deref())?;
