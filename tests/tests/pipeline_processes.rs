@@ -513,3 +513,64 @@ fn busy_polling_consumers_deliver_the_same_accounting() {
     assert_eq!(poses.total(), reg.published, "{poses:?}");
     assert!(poses.processed > 200, "{poses:?}");
 }
+
+#[test]
+fn looped_replay_keeps_sequence_numbers_and_times_increasing() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let feed = d.join("feed.csv");
+    write_feed(
+        &feed,
+        Joints {
+            translation_mm: 10.0,
+            rotation_rad: 0.0,
+            insertion_mm: 40.0,
+        },
+        50,
+    );
+    let (_, original) = read_feed_file(&feed).unwrap();
+    let prefix = unique_prefix("loop");
+    let recorded = d.join("recorded.csv");
+    let mut rec = Proc::start(
+        "tracker-feed",
+        &[
+            "record".to_string(),
+            "--out".into(),
+            path(&recorded),
+            "--prefix".into(),
+            prefix.clone(),
+        ],
+        d,
+        "record",
+    );
+    let feed_path = path(&feed);
+    let args = [
+        "replay",
+        &feed_path,
+        "--as-recorded",
+        "--loop",
+        "--wait-for-subscribers",
+        "1",
+        "--prefix",
+        &prefix,
+    ];
+    let mut replay = Proc::start("tracker-feed", &args, d, "replay");
+    // 50 samples 2 ms apart: 0.1 s a round; let it go round a few times.
+    std::thread::sleep(Duration::from_millis(600));
+    assert!(replay.interrupt().success(), "{}", replay.log_text());
+    std::thread::sleep(Duration::from_millis(100));
+    assert!(rec.interrupt().success(), "{}", rec.log_text());
+    let (_, got) = read_feed_file(&recorded).unwrap();
+    assert!(got.len() >= 100, "only {} samples in 0.6 s", got.len());
+    let span_t = original[49].t_ns - original[0].t_ns + 2_000_000;
+    for (i, s) in got.iter().enumerate() {
+        let (round, k) = (i / 50, i % 50);
+        assert_eq!(s.seq, original[k].seq + 50 * round as u64, "sample {i}");
+        assert_eq!(
+            s.t_ns,
+            original[k].t_ns + span_t * round as u64,
+            "sample {i}"
+        );
+        assert_eq!(s.markers, original[k].markers, "sample {i}");
+    }
+}
