@@ -221,6 +221,17 @@ fn run(args: &RunArgs) -> Result<bool> {
         }
     }
     let config = RobotConfig::read_file(args.config.as_deref())?;
+    if args.wait == WaitMode::Spin {
+        // registration, controller and both threads of the simulated plant.
+        const SPINNERS: usize = 4;
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if cores < SPINNERS {
+            eprintln!(
+                "guidance: warning: --wait spin runs {SPINNERS} busy-polling threads on {cores} cores; they take turns \
+                 by the scheduler's time slice, so latencies will be milliseconds, not microseconds"
+            );
+        }
+    }
     let prefix = args.prefix.clone().unwrap_or_else(|| {
         format!(
             "nb-{}-{}",
