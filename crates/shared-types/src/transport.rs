@@ -209,13 +209,6 @@ impl Services {
             std::thread::sleep(Duration::from_millis(2));
         }
     }
-
-    /// Removes what crashed processes of this run left behind (their nodes and
-    /// ports), so a restarted process can take their place. Returns the number
-    /// of dead nodes cleaned up.
-    pub fn clean_up_dead_nodes(&self, node: &Node<ipc::Service>) -> u64 {
-        node.try_cleanup_dead_nodes().cleanups
-    }
 }
 
 type PubSub<T> =
