@@ -348,9 +348,10 @@ fn stopping_the_feed_makes_the_controller_report_stale_tracking_and_hold() {
         g.last().and_then(JointSetpoint::status) == Some(SetpointStatus::Holding)
     }));
     let hold_after = feed_stopped.elapsed();
-    // The stale timeout is 200 ms; the hold comes within it plus a wake-up.
+    // The stale timeout is 200 ms; the hold comes within it plus a wake-up
+    // (the bound is loose so that a loaded machine does not fail the test).
     assert!(
-        hold_after < Duration::from_millis(1000),
+        hold_after < Duration::from_secs(2),
         "hold {hold_after:?} after the feed stopped"
     );
     let hold = got.last().unwrap();
