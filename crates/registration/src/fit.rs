@@ -179,16 +179,38 @@ fn scatter_eigen(points: &[Point3<f64>], c: &Point3<f64>) -> ([f64; 3], [Vector3
     )
 }
 
+/// The centroid of a point set and the eigenvalues (ascending) and
+/// eigenvectors of the scatter about it: what plane and line fits read their
+/// shape from.
+struct PrincipalAxes {
+    centroid: Point3<f64>,
+    values: [f64; 3],
+    vectors: [Vector3<f64>; 3],
+}
+
+/// The principal axes of at least `needed` points.
+fn principal_axes(points: &[Point3<f64>], needed: usize) -> Result<PrincipalAxes, FitError> {
+    let centroid = centroid(points.iter())
+        .filter(|_| points.len() >= needed)
+        .ok_or(FitError::TooFewPoints {
+            given: points.len(),
+            needed,
+        })?;
+    let (values, vectors) = scatter_eigen(points, &centroid);
+    Ok(PrincipalAxes {
+        centroid,
+        values,
+        vectors,
+    })
+}
+
 /// Least-squares plane (total least squares, by the scatter's eigenvectors).
 pub fn fit_plane(points: &[Point3<f64>]) -> Result<Plane, FitError> {
-    if points.len() < 3 {
-        return Err(FitError::TooFewPoints {
-            given: points.len(),
-            needed: 3,
-        });
-    }
-    let c = centroid(points.iter()).expect("non-empty");
-    let (values, vectors) = scatter_eigen(points, &c);
+    let PrincipalAxes {
+        centroid: c,
+        values,
+        vectors,
+    } = principal_axes(points, 3)?;
     // The middle eigenvalue measures the spread across the dominant direction:
     // relative to it below 1e-12 (a spread ratio of 1e-6), the points are
     // collinear to rounding and the plane is not determined.
@@ -206,14 +228,11 @@ pub fn fit_plane(points: &[Point3<f64>]) -> Result<Plane, FitError> {
 
 /// Least-squares line (total least squares).
 pub fn fit_line(points: &[Point3<f64>]) -> Result<Line, FitError> {
-    if points.len() < 2 {
-        return Err(FitError::TooFewPoints {
-            given: points.len(),
-            needed: 2,
-        });
-    }
-    let c = centroid(points.iter()).expect("non-empty");
-    let (values, vectors) = scatter_eigen(points, &c);
+    let PrincipalAxes {
+        centroid: c,
+        values,
+        vectors,
+    } = principal_axes(points, 2)?;
     if values[2] < 1e-18 {
         return Err(FitError::Degenerate {
             shape: "line",
