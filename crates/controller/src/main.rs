@@ -1,4 +1,4 @@
-//! The controller process: workspace, kinematics and (later) the servo loop.
+//! The controller process: workspace and kinematics at the command line, and `run`, the servo loop.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;

@@ -1,5 +1,5 @@
-//! The registration process: marker frames and robot calibration (and, later,
-//! the per-sample pose service).
+//! The registration process: marker frames and robot calibration at the
+//! command line, and `run`, the per-sample pose service.
 
 use std::path::{Path, PathBuf};
 
