@@ -192,6 +192,20 @@ impl Pipeline {
         )
     }
 
+    /// Stops registration and controller (SIGINT); both must exit cleanly.
+    fn stop(&mut self) {
+        assert!(
+            self.registration.interrupt().success(),
+            "{}",
+            self.registration.log_text()
+        );
+        assert!(
+            self.controller.interrupt().success(),
+            "{}",
+            self.controller.log_text()
+        );
+    }
+
     fn stats(&self, which: &str) -> ProcessStats {
         ProcessStats::read(&self.dir.path().join(format!("{which}.json"))).unwrap()
     }
@@ -224,16 +238,7 @@ fn replayed_feed_gives_exactly_the_setpoints_the_geometry_core_computes() {
         "{}",
         replay.log_text()
     );
-    assert!(
-        p.registration.interrupt().success(),
-        "{}",
-        p.registration.log_text()
-    );
-    assert!(
-        p.controller.interrupt().success(),
-        "{}",
-        p.controller.log_text()
-    );
+    p.stop();
 
     // The same computation, in this process, on the same file, over the poses
     // the controller acted on (each setpoint names its source sample).
@@ -497,16 +502,7 @@ fn busy_polling_consumers_deliver_the_same_accounting() {
     let mut replay = p.replay("200");
     assert!(replay.wait(Duration::from_secs(30)).success());
     std::thread::sleep(Duration::from_millis(300));
-    assert!(
-        p.registration.interrupt().success(),
-        "{}",
-        p.registration.log_text()
-    );
-    assert!(
-        p.controller.interrupt().success(),
-        "{}",
-        p.controller.log_text()
-    );
+    p.stop();
     let reg = p.stats("reg");
     let markers = reg.consumed.unwrap();
     assert_eq!(markers.total(), 300, "{markers:?}");

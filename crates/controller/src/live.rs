@@ -85,7 +85,7 @@ fn setpoint(
 pub fn run(args: &RunArgs) -> Result<()> {
     let calibration = Calibration::read_file(&args.calibration)?;
     let config = RobotConfig::read_file(args.config.as_deref())?;
-    let robot = crate::load_robot(args.config.as_deref(), Some(&calibration))?;
+    let robot = crate::robot_for(&config, Some(&calibration))?;
     let targets = match &args.targets {
         None => Vec::new(),
         Some(path) => {

@@ -95,7 +95,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Run(args) => live::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Workspace { config, json } => {
-            let robot = load_robot(config.as_deref(), None)?;
+            let robot = robot_for(&RobotConfig::read_file(config.as_deref())?, None)?;
             print_workspace(&robot, json);
             Ok(ExitCode::SUCCESS)
         }
@@ -108,7 +108,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             json,
         } => {
             let calibration = calibration.as_deref().map(load_calibration).transpose()?;
-            let robot = load_robot(config.as_deref(), calibration.as_ref())?;
+            let robot = robot_for(
+                &RobotConfig::read_file(config.as_deref())?,
+                calibration.as_ref(),
+            )?;
             let q = Joints {
                 translation_mm: translation,
                 rotation_rad: rotation.to_radians(),
@@ -151,7 +154,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             json,
         } => {
             let calibration = calibration.as_deref().map(load_calibration).transpose()?;
-            let robot = load_robot(config.as_deref(), calibration.as_ref())?;
+            let robot = robot_for(
+                &RobotConfig::read_file(config.as_deref())?,
+                calibration.as_ref(),
+            )?;
             let target = Target {
                 point_mm: Point3::new(target[0], target[1], target[2]),
                 frame: if calibration.is_some() {
@@ -167,13 +173,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
     }
 }
 
-/// The robot from the configuration (or the seed's), with the calibration's
-/// measured exit angle when there is one.
-pub(crate) fn load_robot(
-    config: Option<&Path>,
-    calibration: Option<&Calibration>,
-) -> Result<Robot> {
-    let config = RobotConfig::read_file(config)?;
+/// The robot of a configuration, with the calibration's measured exit angle
+/// when there is one.
+pub(crate) fn robot_for(config: &RobotConfig, calibration: Option<&Calibration>) -> Result<Robot> {
     let robot = match calibration {
         None => config.robot()?,
         Some(c) => config.robot_with_exit_angle(ExitAngle::from_radians(c.exit_angle_rad)?)?,

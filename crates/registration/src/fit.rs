@@ -245,19 +245,23 @@ pub fn fit_line(points: &[Point3<f64>]) -> Result<Line, FitError> {
     })
 }
 
+/// Two unit vectors spanning the plane normal to unit `n`, with `u × v = n`.
+fn plane_basis(n: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    let helper = if n.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let u = n.cross(&helper).normalize();
+    (u, n.cross(&u))
+}
+
 /// Least-squares circle in 3-D: the plane first, then the circle in it
 /// (algebraic Kåsa fit, refined by Gauss–Newton on the geometric distance).
 pub fn fit_circle(points: &[Point3<f64>]) -> Result<Circle, FitError> {
     let plane = fit_plane(points)?;
     let n = plane.normal.into_inner();
-    let u = n
-        .cross(&if n.x.abs() < 0.9 {
-            Vector3::x()
-        } else {
-            Vector3::y()
-        })
-        .normalize();
-    let v = n.cross(&u);
+    let (u, v) = plane_basis(&n);
     let flat: Vec<Point2<f64>> = points
         .iter()
         .map(|p| {
@@ -471,14 +475,7 @@ pub fn fit_line_robust(
 /// 2π minus the largest angular gap between neighbouring points.
 pub fn arc_span(circle: &Circle, points: &[Point3<f64>]) -> f64 {
     let n = circle.normal.into_inner();
-    let u = n
-        .cross(&if n.x.abs() < 0.9 {
-            Vector3::x()
-        } else {
-            Vector3::y()
-        })
-        .normalize();
-    let v = n.cross(&u);
+    let (u, v) = plane_basis(&n);
     let mut angles: Vec<f64> = points
         .iter()
         .map(|p| {
