@@ -95,7 +95,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Run(args) => live::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Workspace { config, json } => {
-            let robot = robot_for(&RobotConfig::read_file(config.as_deref())?, None)?;
+            let (_, robot) = load(config.as_deref(), None)?;
             print_workspace(&robot, json);
             Ok(ExitCode::SUCCESS)
         }
@@ -107,11 +107,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             calibration,
             json,
         } => {
-            let calibration = calibration.as_deref().map(load_calibration).transpose()?;
-            let robot = robot_for(
-                &RobotConfig::read_file(config.as_deref())?,
-                calibration.as_ref(),
-            )?;
+            let (calibration, robot) = load(config.as_deref(), calibration.as_deref())?;
             let q = Joints {
                 translation_mm: translation,
                 rotation_rad: rotation.to_radians(),
@@ -153,11 +149,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             config,
             json,
         } => {
-            let calibration = calibration.as_deref().map(load_calibration).transpose()?;
-            let robot = robot_for(
-                &RobotConfig::read_file(config.as_deref())?,
-                calibration.as_ref(),
-            )?;
+            let (calibration, robot) = load(config.as_deref(), calibration.as_deref())?;
             let target = Target {
                 point_mm: Point3::new(target[0], target[1], target[2]),
                 frame: if calibration.is_some() {
@@ -183,8 +175,12 @@ pub(crate) fn robot_for(config: &RobotConfig, calibration: Option<&Calibration>)
     Ok(robot)
 }
 
-fn load_calibration(path: &Path) -> Result<Calibration> {
-    Ok(Calibration::read_file(path)?)
+/// The calibration, if a file is given, and the robot of the configuration
+/// (the seed's without a file) with the calibration's exit angle.
+fn load(config: Option<&Path>, calibration: Option<&Path>) -> Result<(Option<Calibration>, Robot)> {
+    let calibration = calibration.map(Calibration::read_file).transpose()?;
+    let robot = robot_for(&RobotConfig::read_file(config)?, calibration.as_ref())?;
+    Ok((calibration, robot))
 }
 
 fn print_workspace(robot: &Robot, json: bool) {
