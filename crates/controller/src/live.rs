@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use controller::servo::{Command, Controller, TargetSpec, Tracking};
+use controller::servo::{Controller, TargetSpec, Tracking};
 use nalgebra::Point3;
 use robot_model::RobotConfig;
 use shared_types::calibration::Calibration;
@@ -54,30 +54,6 @@ fn spec(id: u32, point: Point3<f64>, frame: FrameArg, calibration: &Calibration)
         id,
         robot_mm,
         scanner_mm,
-    }
-}
-
-fn setpoint(
-    seq: u64,
-    c: &Command,
-    pose: Option<&PoseEstimate>,
-    commanded_ns: u64,
-) -> JointSetpoint {
-    JointSetpoint {
-        seq,
-        source_seq: pose.map_or(0, |p| p.source_seq),
-        acquired_ns: pose.map_or(0, |p| p.acquired_ns),
-        registered_ns: pose.map_or(0, |p| p.registered_ns),
-        commanded_ns,
-        joints: [
-            c.joints.translation_mm,
-            c.joints.rotation_rad,
-            c.joints.insertion_mm,
-        ],
-        target_scanner_mm: c.target.scanner_mm.coords.into(),
-        predicted_tip_error_mm: c.predicted_tip_error_mm,
-        target_id: c.target.id,
-        status: c.status as u32,
     }
 }
 
@@ -170,7 +146,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         };
         if let Some(c) = command {
             let commanded = monotonic_ns();
-            let sp = setpoint(stats.published, &c, usable.as_ref(), commanded);
+            let sp = c.to_wire(stats.published, usable.as_ref(), commanded);
             if let Some(p) = &usable {
                 pose_to_setpoint.record_between(p.registered_ns, commanded);
                 control_path.record_between(p.acquired_ns, commanded);

@@ -18,7 +18,7 @@ use std::collections::VecDeque;
 
 use nalgebra::Point3;
 use robot_model::{Joints, Refusal, Robot, ServoConfig};
-use shared_types::wire::SetpointStatus;
+use shared_types::wire::{JointSetpoint, PoseEstimate, SetpointStatus};
 
 /// A target, in both frames.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -53,6 +53,29 @@ pub struct Command {
     pub target: TargetSpec,
     /// Distance from the tip predicted by tracking to the target (mm).
     pub predicted_tip_error_mm: f64,
+}
+
+impl Command {
+    /// The setpoint on the wire: numbered `seq` on the setpoint stream,
+    /// carrying the pose's stamps (zero for a hold, which no pose caused).
+    pub fn to_wire(&self, seq: u64, pose: Option<&PoseEstimate>, commanded_ns: u64) -> JointSetpoint {
+        JointSetpoint {
+            seq,
+            source_seq: pose.map_or(0, |p| p.source_seq),
+            acquired_ns: pose.map_or(0, |p| p.acquired_ns),
+            registered_ns: pose.map_or(0, |p| p.registered_ns),
+            commanded_ns,
+            joints: [
+                self.joints.translation_mm,
+                self.joints.rotation_rad,
+                self.joints.insertion_mm,
+            ],
+            target_scanner_mm: self.target.scanner_mm.coords.into(),
+            predicted_tip_error_mm: self.predicted_tip_error_mm,
+            target_id: self.target.id,
+            status: self.status as u32,
+        }
+    }
 }
 
 /// How a target ended.

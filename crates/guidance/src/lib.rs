@@ -10,6 +10,7 @@
 //! report says what the processes saw.
 #![deny(missing_docs)]
 
+pub mod bench;
 pub mod report;
 
 /// Built-in targets, in robot coordinates (mm): four across the workspace and

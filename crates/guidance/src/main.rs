@@ -5,6 +5,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
+mod bench_cmd;
+
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use guidance::report::{self, ChildReport};
@@ -29,6 +31,12 @@ enum Cmd {
     /// Calibrate the simulated robot, then run the loop on the targets until
     /// every one is done (or the duration), and report.
     Run(RunArgs),
+    /// Benchmark the pipeline's latency over iceoryx2, crossbeam, Unix sockets
+    /// and TCP, side by side in one run.
+    Bench(bench_cmd::BenchArgs),
+    /// One stage of the benchmark as a process (started by `bench`).
+    #[command(hide = true)]
+    BenchStage(bench_cmd::StageArgs),
 }
 
 /// Which frame a targets file is in.
@@ -77,8 +85,12 @@ struct RunArgs {
 }
 
 fn main() -> std::process::ExitCode {
-    let Cmd::Run(args) = Cli::parse().command;
-    match run(&args) {
+    let result = match Cli::parse().command {
+        Cmd::Run(args) => run(&args),
+        Cmd::Bench(args) => bench_cmd::bench(&args).map(|()| true),
+        Cmd::BenchStage(args) => bench_cmd::stage_process(&args).map(|()| true),
+    };
+    match result {
         Ok(true) => std::process::ExitCode::SUCCESS,
         Ok(false) => std::process::ExitCode::from(2),
         Err(e) => {

@@ -120,31 +120,35 @@ pub fn fit_rigid(
             measured: measured.len(),
         });
     }
-    let mut pairs: Vec<(Point3<f64>, Point3<f64>)> = Vec::with_capacity(model.len());
+    // The pairs are walked a few times rather than collected: this runs for
+    // every tracker sample and allocates nothing.
+    let pairs = || {
+        model
+            .iter()
+            .zip(measured)
+            .filter_map(|(a, b)| b.as_ref().map(|b| (a, b)))
+    };
+    let mut n = 0usize;
+    let (mut model_sum, mut meas_sum) = (Vector3::zeros(), Vector3::zeros());
     for (i, (a, b)) in model.iter().zip(measured).enumerate() {
         if let Some(b) = b {
             if b.iter().chain(a.iter()).any(|v| !v.is_finite()) {
                 return Err(FrameError::NonFinite { marker: i + 1 });
             }
-            pairs.push((*a, *b));
+            n += 1;
+            model_sum += a.coords;
+            meas_sum += b.coords;
         }
     }
-    let n = pairs.len();
     if n < 3 {
         return Err(FrameError::TooFewMarkers { seen: n });
     }
     let inv_n = 1.0 / n as f64;
-    let model_c = pairs
-        .iter()
-        .fold(Vector3::zeros(), |s, (a, _)| s + a.coords)
-        * inv_n;
-    let meas_c = pairs
-        .iter()
-        .fold(Vector3::zeros(), |s, (_, b)| s + b.coords)
-        * inv_n;
-    check_spread(pairs.iter().map(|(_, b)| b.coords - meas_c))?;
-    check_spread(pairs.iter().map(|(a, _)| a.coords - model_c))?;
-    let h = pairs.iter().fold(Matrix3::zeros(), |h, (a, b)| {
+    let model_c = model_sum * inv_n;
+    let meas_c = meas_sum * inv_n;
+    check_spread(pairs().map(|(_, b)| b.coords - meas_c))?;
+    check_spread(pairs().map(|(a, _)| a.coords - model_c))?;
+    let h = pairs().fold(Matrix3::zeros(), |h, (a, b)| {
         h + (a.coords - model_c) * (b.coords - meas_c).transpose()
     });
     let svd = h.svd(true, true);
@@ -152,11 +156,12 @@ pub fn fit_rigid(
     let v = v_t.transpose();
     let d = (v * u.transpose()).determinant().signum();
     let r = v * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose();
-    let rotation = UnitQuaternion::from_matrix(&r);
+    // r is orthonormal by construction; `from_matrix` would re-orthonormalise
+    // it iteratively, which costs more than the whole fit.
+    let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
     let t = meas_c - rotation * model_c;
     let scanner_from_marker = Isometry3::from_parts(Translation3::from(t), rotation);
-    let sq: f64 = pairs
-        .iter()
+    let sq: f64 = pairs()
         .map(|(a, b)| (scanner_from_marker * a - b).norm_squared())
         .sum();
     Ok(RigidFit {
@@ -166,20 +171,38 @@ pub fn fit_rigid(
     })
 }
 
+/// The eigenvalues of a symmetric 3×3 matrix, smallest first, in closed form
+/// (the trigonometric solution of the characteristic cubic): a few dozen
+/// flops instead of an iterative decomposition, for a check run on every sample.
+fn symmetric_eigenvalues_ascending(m: &Matrix3<f64>) -> [f64; 3] {
+    let off = m[(0, 1)].powi(2) + m[(0, 2)].powi(2) + m[(1, 2)].powi(2);
+    let mut values = if off == 0.0 {
+        [m[(0, 0)], m[(1, 1)], m[(2, 2)]]
+    } else {
+        let q = m.trace() / 3.0;
+        let p2 = (m[(0, 0)] - q).powi(2) + (m[(1, 1)] - q).powi(2) + (m[(2, 2)] - q).powi(2) + 2.0 * off;
+        let p = (p2 / 6.0).sqrt();
+        let b = (m - Matrix3::identity() * q) / p;
+        let phi = (b.determinant() / 2.0).clamp(-1.0, 1.0).acos() / 3.0;
+        let largest = q + 2.0 * p * phi.cos();
+        let smallest = q + 2.0 * p * (phi + 2.0 * std::f64::consts::FRAC_PI_3).cos();
+        [smallest, 3.0 * q - largest - smallest, largest]
+    };
+    values.sort_by(f64::total_cmp);
+    values
+}
+
 /// Refuses centred points that are coincident or collinear.
 fn check_spread(centred: impl Iterator<Item = Vector3<f64>>) -> Result<(), FrameError> {
-    let points: Vec<Vector3<f64>> = centred.collect();
-    let scatter = points
-        .iter()
-        .fold(Matrix3::zeros(), |m, v| m + v * v.transpose());
-    let mut values: Vec<f64> = scatter
-        .symmetric_eigen()
-        .eigenvalues
-        .iter()
-        .copied()
-        .collect();
-    values.sort_by(f64::total_cmp);
+    let scatter = centred.fold(Matrix3::zeros(), |m, v| m + v * v.transpose());
     let tol2 = DEGENERATE_TOLERANCE_MM * DEGENERATE_TOLERANCE_MM;
+    let mut values = symmetric_eigenvalues_ascending(&scatter);
+    // Near a double root the closed form loses digits (~1e-8 of the largest
+    // value); close to the bounds the iterative decomposition decides.
+    if values[1] < 1e4 * tol2 {
+        values = scatter.symmetric_eigenvalues().into();
+        values.sort_by(f64::total_cmp);
+    }
     if values[2] < tol2 {
         return Err(FrameError::Coincident {
             a: 1,
@@ -198,6 +221,26 @@ fn check_spread(centred: impl Iterator<Item = Vector3<f64>>) -> Result<(), Frame
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    proptest::proptest! {
+        #[test]
+        fn closed_form_eigenvalues_match_the_iterative_ones(
+            v in proptest::collection::vec(-50.0f64..50.0, 12),
+        ) {
+            // A scatter matrix of four points, as the fit builds it.
+            let scatter = v.chunks(3).fold(Matrix3::zeros(), |m, c| {
+                let p = Vector3::new(c[0], c[1], c[2]);
+                m + p * p.transpose()
+            });
+            let mut expected: [f64; 3] = scatter.symmetric_eigenvalues().into();
+            expected.sort_by(f64::total_cmp);
+            let got = symmetric_eigenvalues_ascending(&scatter);
+            let scale = expected[2].abs().max(1.0);
+            for (g, e) in got.iter().zip(expected) {
+                proptest::prop_assert!((g - e).abs() <= 1e-9 * scale, "{got:?} vs {expected:?}");
+            }
+        }
+    }
     use approx::assert_relative_eq;
     use proptest::prelude::*;
 

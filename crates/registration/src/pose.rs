@@ -106,8 +106,14 @@ impl PoseEstimator {
 
     /// The estimate for a wire sample, as a wire payload stamped `registered_ns`.
     pub fn estimate_sample(&self, sample: &MarkerSample, registered_ns: u64) -> PoseEstimate {
-        let markers: Vec<Option<Point3<f64>>> = sample.markers().collect();
-        let estimate = self.estimate(&markers, sample.tip());
+        // On the stack: this runs for every sample and allocates nothing.
+        let mut markers = [None; shared_types::MAX_MARKERS];
+        let mut count = 0;
+        for (slot, m) in markers.iter_mut().zip(sample.markers()) {
+            *slot = m;
+            count += 1;
+        }
+        let estimate = self.estimate(&markers[..count], sample.tip());
         to_wire(sample, &estimate, registered_ns)
     }
 }

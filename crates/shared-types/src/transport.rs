@@ -302,6 +302,7 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Outbox<T> {
 
 /// The receiving end of a service: a subscriber and its listener.
 pub struct Inbox<T: Debug + Copy + ZeroCopySend + 'static> {
+    service: PubSub<T>,
     subscriber: Subscriber<ipc::Service, T, ()>,
     listener: Listener<ipc::Service>,
     name: String,
@@ -332,8 +333,15 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
                 .listener_builder()
                 .create()
                 .map_err(fail(format!("create listener on `{name}`")))?,
+            service: data,
             name: name.to_string(),
         })
+    }
+
+    /// Publishers currently attached to the service (0 once the upstream
+    /// process has gone and its port was removed).
+    pub fn publishers(&self) -> usize {
+        self.service.dynamic_config().number_of_publishers()
     }
 
     /// The next sample, oldest first, if one is waiting.

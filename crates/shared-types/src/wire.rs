@@ -26,7 +26,7 @@ pub struct TooManyMarkers {
 
 /// Marker positions of one tracker sample, in scanner coordinates.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("needle_bridge::MarkerSample.v1")]
 pub struct MarkerSample {
     /// Sequence number at the source; consecutive at a live source.
@@ -183,7 +183,7 @@ impl PoseStatus {
 
 /// The marker frame, robot pose and measured joints of one marker sample.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("needle_bridge::PoseEstimate.v2")]
 pub struct PoseEstimate {
     /// This stream's own sequence number (registration's publish count), so a
@@ -302,7 +302,7 @@ impl SetpointStatus {
 
 /// Joint setpoints for the robot.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("needle_bridge::JointSetpoint.v2")]
 pub struct JointSetpoint {
     /// This stream's own sequence number (the controller's publish count).
@@ -347,7 +347,7 @@ pub enum TargetFrameCode {
 
 /// A target for the needle tip.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("needle_bridge::TargetCommand.v1")]
 pub struct TargetCommand {
     /// The target's id (as in the targets file).

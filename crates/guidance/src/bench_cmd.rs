@@ -1,0 +1,623 @@
+//! `guidance bench` (the driver) and `guidance bench-stage` (one stage as a
+//! process, started by the driver).
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow, bail};
+use guidance::bench::roles::{self, IDLE, IoxLink, Role, RunShape, SocketLink};
+use guidance::bench::stage::{self, FeedPlan, ROUND_TRIP};
+use guidance::bench::summary::{FloorResult, RUN_HOPS, RunLabel, RunResult, table};
+use guidance::bench::transport::{Endpoints, Transport, channel};
+use guidance::bench::{Setup, plot};
+use shared_types::stats::{Latency, ProcessStats};
+use shared_types::transport::{Services, WaitMode};
+use shared_types::wire::{JointSetpoint, MarkerSample, PoseEstimate};
+
+/// Rates the sustained-rate search tries, in order, until one is not held.
+const SEARCH_LADDER_HZ: [f64; 7] = [1_000.0, 2_000.0, 5_000.0, 10_000.0, 20_000.0, 50_000.0, 100_000.0];
+
+fn wait_name(w: WaitMode) -> &'static str {
+    match w {
+        WaitMode::Block => "block",
+        WaitMode::Spin => "spin",
+    }
+}
+
+#[derive(clap::Args)]
+pub struct BenchArgs {
+    /// Transports to compare.
+    #[arg(long, value_enum, value_delimiter = ',', default_values_t = Transport::ALL)]
+    transports: Vec<Transport>,
+    /// Wait strategies to compare.
+    #[arg(long, value_enum, value_delimiter = ',', default_values_t = [WaitMode::Block, WaitMode::Spin])]
+    wait: Vec<WaitMode>,
+    /// Marker samples per second.
+    #[arg(long, default_value_t = 1000.0)]
+    rate: f64,
+    /// Seconds of load per run (and per step of the sustained-rate search).
+    #[arg(long, default_value_t = 5.0)]
+    duration: f64,
+    /// Markers per sample (3–8).
+    #[arg(long, default_value_t = 4)]
+    markers: usize,
+    /// Extra subscribers of the markers (a recorder, a monitor), to show what fan-out costs.
+    #[arg(long, default_value_t = 0)]
+    subscribers: usize,
+    /// Pin the spinning stages to cores (registration to 0, controller and feed to 1).
+    #[arg(long)]
+    pin: bool,
+    /// Do not ask for real-time priority for the feed.
+    #[arg(long)]
+    no_realtime: bool,
+    /// Round trips per floor measurement.
+    #[arg(long, default_value_t = 10_000)]
+    floor_rounds: u64,
+    /// Skip the sustained-rate search.
+    #[arg(long)]
+    no_search: bool,
+    /// Keep the distributions, the plot, the JSON and the stage logs here
+    /// (default: a new directory under the system's temp dir).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print the JSON on stdout (the table then goes to stderr).
+    #[arg(long)]
+    json: bool,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(clap::Args)]
+pub struct StageArgs {
+    #[arg(long, value_enum)]
+    role: Role,
+    #[arg(long, value_enum)]
+    transport: Transport,
+    #[arg(long, value_enum)]
+    wait: WaitMode,
+    #[arg(long)]
+    prefix: String,
+    #[arg(long)]
+    socket_dir: PathBuf,
+    #[arg(long)]
+    tcp_port_base: u16,
+    #[arg(long)]
+    rate: f64,
+    #[arg(long)]
+    duration: f64,
+    #[arg(long)]
+    markers: usize,
+    #[arg(long, default_value_t = 0)]
+    subscribers: usize,
+    #[arg(long)]
+    pin: Option<usize>,
+    #[arg(long)]
+    realtime: bool,
+    #[arg(long)]
+    stats: PathBuf,
+}
+
+/// `guidance bench-stage`: one stage, as a process.
+pub fn stage_process(args: &StageArgs) -> Result<()> {
+    let setup = Setup::new(args.markers)?;
+    let endpoints = Endpoints {
+        services: Services::new(&args.prefix),
+        socket_dir: args.socket_dir.clone(),
+        tcp_port_base: args.tcp_port_base,
+    };
+    if let Some(cpu) = args.pin {
+        roles::pin_to(cpu).with_context(|| format!("pin to cpu {cpu}"))?;
+    }
+    let realtime = args.realtime && roles::realtime();
+    let shape = RunShape {
+        wait: args.wait,
+        plan: FeedPlan {
+            rate_hz: args.rate,
+            duration_s: args.duration,
+        },
+        extra_subscribers: args.subscribers,
+    };
+    let mut stats = match args.transport {
+        Transport::Iceoryx2 => roles::run(&IoxLink::new(&endpoints, args.role.name())?, args.role, &setup, shape)?,
+        Transport::Uds => roles::run(&SocketLink::uds(&endpoints), args.role, &setup, shape)?,
+        Transport::Tcp => roles::run(&SocketLink::tcp(&endpoints), args.role, &setup, shape)?,
+        Transport::Crossbeam => bail!("crossbeam connects threads of one process, not stage processes"),
+    };
+    stats.extra["realtime"] = serde_json::json!(realtime);
+    stats.write(&args.stats).with_context(|| format!("write {}", args.stats.display()))
+}
+
+/// How the stages of one run wait and where they run.
+#[derive(Debug, Clone, Copy)]
+struct Placement {
+    registration: WaitMode,
+    controller: WaitMode,
+    pin: bool,
+    realtime: bool,
+    cores: usize,
+}
+
+impl Placement {
+    /// Spins only as many stages as there are cores; the feed sleeps between
+    /// samples, so it shares a core (at real-time priority where permitted).
+    fn new(wait: WaitMode, cores: usize, pin: bool, realtime: bool) -> Self {
+        let spin = |rank: usize| {
+            if wait == WaitMode::Spin && rank < cores {
+                WaitMode::Spin
+            } else {
+                WaitMode::Block
+            }
+        };
+        Self {
+            registration: spin(0),
+            controller: spin(1),
+            pin,
+            realtime,
+            cores,
+        }
+    }
+
+    fn spinning(&self) -> Vec<String> {
+        [("registration", self.registration), ("controller", self.controller)]
+            .into_iter()
+            .filter(|(_, w)| *w == WaitMode::Spin)
+            .map(|(n, _)| n.to_string())
+            .collect()
+    }
+
+    fn cpu_of(&self, role: Role) -> Option<usize> {
+        if !self.pin {
+            return None;
+        }
+        match role {
+            Role::Registration => Some(0),
+            Role::Controller | Role::Feed => Some(1 % self.cores),
+            Role::Monitor | Role::Echo => None,
+        }
+    }
+
+    fn wait_of(&self, role: Role) -> WaitMode {
+        match role {
+            Role::Registration => self.registration,
+            Role::Controller => self.controller,
+            Role::Echo => self.registration,
+            Role::Feed | Role::Monitor => WaitMode::Block,
+        }
+    }
+}
+
+/// The driver's state: where runs go and how many have been.
+struct Driver<'a> {
+    args: &'a BenchArgs,
+    out: PathBuf,
+    setup: Setup,
+    runs_started: u32,
+    cores: usize,
+}
+
+/// Five free consecutive TCP ports on loopback.
+fn free_port_base() -> Result<u16> {
+    for attempt in 0..200u32 {
+        let base = 20_000 + ((std::process::id() * 31 + attempt * 97) % 40_000) as u16;
+        let all_free = (0..5).all(|i| std::net::TcpListener::bind(("127.0.0.1", base + i)).is_ok());
+        if all_free {
+            return Ok(base);
+        }
+    }
+    bail!("no five consecutive free TCP ports on 127.0.0.1")
+}
+
+struct Stage {
+    role: Role,
+    child: Child,
+    stats: PathBuf,
+    log: PathBuf,
+}
+
+impl Driver<'_> {
+    fn endpoints(&mut self) -> Result<Endpoints> {
+        self.runs_started += 1;
+        let n = self.runs_started;
+        let socket_dir = std::env::temp_dir().join(format!("nb-bench-{}-{n}", std::process::id()));
+        std::fs::create_dir_all(&socket_dir).with_context(|| format!("create {}", socket_dir.display()))?;
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&socket_dir, std::fs::Permissions::from_mode(0o700))?;
+        Ok(Endpoints {
+            services: Services::new(&format!("nb-bench-{}-{n}", std::process::id())),
+            socket_dir,
+            tcp_port_base: free_port_base()?,
+        })
+    }
+
+    fn spawn(
+        &self,
+        role: Role,
+        transport: Transport,
+        endpoints: &Endpoints,
+        placement: &Placement,
+        plan: FeedPlan,
+        tag: &str,
+    ) -> Result<Stage> {
+        let stats = self.out.join(format!("{tag}.{}.stats.json", role.name()));
+        let log = self.out.join(format!("{tag}.{}.log", role.name()));
+        let exe = std::env::current_exe().context("cannot find the guidance executable")?;
+        let mut cmd = Command::new(exe);
+        cmd.arg("bench-stage")
+            .args(["--role", role_arg(role)])
+            .args(["--transport", transport.name()])
+            .args(["--wait", wait_name(placement.wait_of(role))])
+            .args(["--prefix", endpoints.services.prefix()])
+            .arg("--socket-dir")
+            .arg(&endpoints.socket_dir)
+            .args(["--tcp-port-base", &endpoints.tcp_port_base.to_string()])
+            .args(["--rate", &plan.rate_hz.to_string()])
+            .args(["--duration", &plan.duration_s.to_string()])
+            .args(["--markers", &self.args.markers.to_string()])
+            .args(["--subscribers", &self.args.subscribers.to_string()])
+            .arg("--stats")
+            .arg(&stats)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log).with_context(|| format!("create {}", log.display()))?);
+        if let Some(cpu) = placement.cpu_of(role) {
+            cmd.args(["--pin", &cpu.to_string()]);
+        }
+        if placement.realtime && role == Role::Feed {
+            cmd.arg("--realtime");
+        }
+        let _ = std::fs::remove_file(&stats);
+        let child = cmd.spawn().with_context(|| format!("start the {} stage", role.name()))?;
+        Ok(Stage { role, child, stats, log })
+    }
+
+    /// Waits for every stage; kills them all if one fails or the deadline passes.
+    fn finish(stages: Vec<Stage>, deadline: Instant) -> Result<Vec<ProcessStats>> {
+        let mut stages = stages;
+        let mut failure: Option<String> = None;
+        let mut done = vec![false; stages.len()];
+        while failure.is_none() && done.iter().any(|d| !d) {
+            for (i, s) in stages.iter_mut().enumerate() {
+                if done[i] {
+                    continue;
+                }
+                if let Some(status) = s.child.try_wait()? {
+                    done[i] = true;
+                    if !status.success() {
+                        let log = std::fs::read_to_string(&s.log).unwrap_or_default();
+                        failure = Some(format!("the {} stage failed ({status}):\n{log}", s.role.name()));
+                    }
+                }
+            }
+            if Instant::now() > deadline {
+                failure = Some("the stages did not finish in time".into());
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        if let Some(f) = failure {
+            for s in &mut stages {
+                let _ = s.child.kill();
+                let _ = s.child.wait();
+            }
+            bail!(f);
+        }
+        stages
+            .iter()
+            .map(|s| ProcessStats::read(&s.stats).map_err(|e| anyhow!("{} stage: {e}", s.role.name())))
+            .collect()
+    }
+
+    /// One run of the pipeline over `transport`, `wait`, at `rate_hz`.
+    fn run(&mut self, transport: Transport, wait: WaitMode, rate_hz: f64) -> Result<RunResult> {
+        let placement = Placement::new(wait, self.cores, self.args.pin, !self.args.no_realtime);
+        let plan = FeedPlan {
+            rate_hz,
+            duration_s: self.args.duration,
+        };
+        let label = RunLabel {
+            transport: transport.name().into(),
+            wait: wait_name(wait).into(),
+            rate_hz,
+            spinning: placement.spinning(),
+            pinned: self.args.pin,
+        };
+        let (feed, registration, controller, monitors) = if transport.between_processes() {
+            let endpoints = self.endpoints()?;
+            let tag = format!("{}-{}-{}hz", transport.name(), wait_name(wait), rate_hz);
+            let mut stages = vec![
+                self.spawn(Role::Controller, transport, &endpoints, &placement, plan, &tag)?,
+                self.spawn(Role::Registration, transport, &endpoints, &placement, plan, &tag)?,
+            ];
+            for k in 0..self.args.subscribers {
+                stages.push(self.spawn(Role::Monitor, transport, &endpoints, &placement, plan, &format!("{tag}-{k}"))?);
+            }
+            stages.push(self.spawn(Role::Feed, transport, &endpoints, &placement, plan, &tag)?);
+            let deadline = Instant::now() + Duration::from_secs_f64(self.args.duration + 60.0);
+            let mut all = Self::finish(stages, deadline)?;
+            let feed = all.pop().context("feed stats")?;
+            let monitors = all.split_off(2);
+            let registration = all.pop().context("registration stats")?;
+            let controller = all.pop().context("controller stats")?;
+            let _ = std::fs::remove_dir_all(&endpoints.socket_dir);
+            (feed, registration, controller, monitors)
+        } else {
+            self.threads(&placement, plan)?
+        };
+        let result = RunResult::merge(label, &feed, &registration, &controller, &monitors);
+        Ok(result)
+    }
+
+    /// The crossbeam run: the same stages as threads of this process.
+    fn threads(
+        &self,
+        placement: &Placement,
+        plan: FeedPlan,
+    ) -> Result<(ProcessStats, ProcessStats, ProcessStats, Vec<ProcessStats>)> {
+        let (markers_tx, mut markers_rx) = channel::<MarkerSample>(1 + self.args.subscribers);
+        let (poses_tx, mut poses_rx) = channel::<PoseEstimate>(1);
+        let (setpoints_tx, _) = channel::<JointSetpoint>(0);
+        let registration_rx = markers_rx.remove(0);
+        let controller_rx = poses_rx.remove(0);
+        let setup = &self.setup;
+        let p = *placement;
+        std::thread::scope(|s| -> Result<_> {
+            let pin = move |role: Role| -> Result<()> {
+                if let Some(cpu) = p.cpu_of(role) {
+                    roles::pin_to(cpu).with_context(|| format!("pin to cpu {cpu}"))?;
+                }
+                Ok(())
+            };
+            let ctl = s.spawn(move || -> Result<ProcessStats> {
+                pin(Role::Controller)?;
+                let (mut rx, mut tx) = (controller_rx, setpoints_tx);
+                let mut controller = setup.controller()?;
+                Ok(stage::controller(&mut rx, &mut tx, &mut controller, p.controller, IDLE)?)
+            });
+            let reg = s.spawn(move || -> Result<ProcessStats> {
+                pin(Role::Registration)?;
+                let (mut rx, mut tx) = (registration_rx, poses_tx);
+                Ok(stage::registration(&mut rx, &mut tx, &setup.estimator(), p.registration, IDLE)?)
+            });
+            let monitors: Vec<_> = markers_rx
+                .into_iter()
+                .map(|mut rx| s.spawn(move || -> Result<ProcessStats> { Ok(stage::monitor(&mut rx, IDLE)?) }))
+                .collect();
+            let feed = s.spawn(move || -> Result<ProcessStats> {
+                pin(Role::Feed)?;
+                let realtime = p.realtime && roles::realtime();
+                let mut tx = markers_tx;
+                let mut stats = stage::feed(&mut tx, &setup.samples, plan)?;
+                stats.extra["realtime"] = serde_json::json!(realtime);
+                Ok(stats)
+            });
+            let join = |h: std::thread::ScopedJoinHandle<'_, Result<ProcessStats>>| {
+                h.join().map_err(|_| anyhow!("a stage thread panicked"))?
+            };
+            let feed = join(feed)?;
+            let registration = join(reg)?;
+            let controller = join(ctl)?;
+            let monitors = monitors.into_iter().map(join).collect::<Result<Vec<_>>>()?;
+            Ok((feed, registration, controller, monitors))
+        })
+    }
+
+    /// The raw floor: round trips of the feed's payload over `transport`.
+    fn floor(&mut self, transport: Transport, wait: WaitMode) -> Result<FloorResult> {
+        let placement = Placement::new(wait, self.cores, false, false);
+        let payload = self.setup.samples[0];
+        let rounds = self.args.floor_rounds;
+        let pinger_wait = placement.controller;
+        let histogram = if transport.between_processes() {
+            let endpoints = self.endpoints()?;
+            let plan = FeedPlan {
+                rate_hz: 1.0,
+                duration_s: 0.0,
+            };
+            let tag = format!("floor-{}-{}", transport.name(), wait_name(wait));
+            let echo = self.spawn(Role::Echo, transport, &endpoints, &placement, plan, &tag)?;
+            let measured = match transport {
+                Transport::Iceoryx2 => roles::ping(&IoxLink::new(&endpoints, "pinger")?, payload, pinger_wait, rounds),
+                Transport::Uds => roles::ping(&SocketLink::uds(&endpoints), payload, pinger_wait, rounds),
+                _ => roles::ping(&SocketLink::tcp(&endpoints), payload, pinger_wait, rounds),
+            };
+            let deadline = Instant::now() + Duration::from_secs(30);
+            let finished = Self::finish(vec![echo], deadline);
+            let _ = std::fs::remove_dir_all(&endpoints.socket_dir);
+            let histogram = measured?;
+            finished?;
+            histogram
+        } else {
+            let (ping_tx, mut ping_rx) = channel::<MarkerSample>(1);
+            let (pong_tx, mut pong_rx) = channel::<MarkerSample>(1);
+            let (echo_rx, mut pinger_rx) = (ping_rx.remove(0), pong_rx.remove(0));
+            let echo_wait = placement.registration;
+            std::thread::scope(|s| -> Result<Latency> {
+                let echo = s.spawn(move || {
+                    let (mut rx, mut tx) = (echo_rx, pong_tx);
+                    stage::echo(&mut rx, &mut tx, echo_wait, IDLE)
+                });
+                let mut tx = ping_tx;
+                let measured = stage::ping(&mut tx, &mut pinger_rx, payload, pinger_wait, rounds, rounds / 10);
+                drop(tx);
+                echo.join().map_err(|_| anyhow!("echo thread panicked"))??;
+                Ok(measured?)
+            })?
+        };
+        Ok(FloorResult::new(transport.name(), wait_name(wait), histogram))
+    }
+}
+
+fn role_arg(role: Role) -> &'static str {
+    match role {
+        Role::Feed => "feed",
+        Role::Registration => "registration",
+        Role::Controller => "controller",
+        Role::Monitor => "monitor",
+        Role::Echo => "echo",
+    }
+}
+
+fn write_distribution(path: &Path, latency: &Latency) -> Result<()> {
+    std::fs::write(path, latency.percentile_distribution()).with_context(|| format!("write {}", path.display()))
+}
+
+/// `guidance bench`.
+pub fn bench(args: &BenchArgs) -> Result<()> {
+    if !(args.rate.is_finite() && args.rate > 0.0 && args.rate <= 100_000.0) {
+        bail!("--rate {}: a rate lies in (0, 100000] Hz", args.rate);
+    }
+    if !(args.duration.is_finite() && args.duration > 0.0) {
+        bail!("--duration {}: must be > 0 s", args.duration);
+    }
+    if args.subscribers + 1 > shared_types::transport::MAX_SUBSCRIBERS {
+        bail!(
+            "--subscribers {}: the markers service admits {} subscribers, registration's included",
+            args.subscribers,
+            shared_types::transport::MAX_SUBSCRIBERS
+        );
+    }
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let out = match &args.out {
+        Some(dir) => dir.clone(),
+        None => std::env::temp_dir().join(format!("needle-bridge-bench-{}", std::process::id())),
+    };
+    std::fs::create_dir_all(&out).with_context(|| format!("create {}", out.display()))?;
+    let mut driver = Driver {
+        args,
+        out: out.clone(),
+        setup: Setup::new(args.markers)?,
+        runs_started: 0,
+        cores,
+    };
+    let mut notes: Vec<String> = Vec::new();
+    if args.wait.contains(&WaitMode::Spin) {
+        let spinning = Placement::new(WaitMode::Spin, cores, args.pin, !args.no_realtime).spinning();
+        notes.push(format!(
+            "{cores} cores: spin mode busy-polls {} ({} of 2 consuming stages); the feed sleeps between samples and shares a core{}",
+            spinning.join(" and "),
+            spinning.len(),
+            if args.no_realtime { "" } else { ", at real-time priority where permitted" }
+        ));
+        if spinning.len() < 2 {
+            notes.push("fewer cores than spinning stages: the controller blocks in spin mode".into());
+        }
+    }
+
+    let combos: Vec<(Transport, WaitMode)> = args
+        .transports
+        .iter()
+        .flat_map(|t| args.wait.iter().map(move |w| (*t, *w)))
+        .collect();
+    let search_steps = if args.no_search { 0 } else { args.transports.len() * SEARCH_LADDER_HZ.len() };
+    let progress = if args.quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new((combos.len() * 2 + search_steps) as u64)
+    };
+    progress.set_style(
+        indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+
+    let mut floors = Vec::new();
+    let mut runs = Vec::new();
+    for &(transport, wait) in &combos {
+        progress.set_message(format!("floor {} {}", transport.name(), wait_name(wait)));
+        floors.push(driver.floor(transport, wait)?);
+        progress.inc(1);
+        progress.set_message(format!("{} {} at {} Hz", transport.name(), wait_name(wait), args.rate));
+        runs.push(driver.run(transport, wait, args.rate)?);
+        progress.inc(1);
+    }
+
+    let mut sustained = serde_json::Map::new();
+    let mut search_runs = Vec::new();
+    if !args.no_search {
+        for &transport in &args.transports {
+            let mut held = 0.0;
+            for (i, &rate) in SEARCH_LADDER_HZ.iter().enumerate() {
+                progress.set_message(format!("sustained rate: {} block at {rate} Hz", transport.name()));
+                let r = driver.run(transport, WaitMode::Block, rate)?;
+                progress.inc(1);
+                let ok = r.held();
+                search_runs.push(serde_json::json!({
+                    "transport": transport.name(), "rate_hz": rate, "held": ok, "lost": r.lost,
+                    "superseded": r.superseded, "achieved_hz": r.achieved_hz,
+                    "acquired_to_setpoint": r.control_path(),
+                }));
+                if !ok {
+                    progress.inc((SEARCH_LADDER_HZ.len() - i - 1) as u64);
+                    break;
+                }
+                held = rate;
+            }
+            sustained.insert(transport.name().into(), serde_json::json!(held));
+        }
+    }
+    progress.finish_and_clear();
+
+    // Distributions, the plot, the JSON.
+    for r in &runs {
+        for hop in RUN_HOPS {
+            write_distribution(&out.join(format!("{}-{}.{hop}.hdr.txt", r.transport, r.wait)), &r.histograms[hop])?;
+        }
+    }
+    for f in &floors {
+        write_distribution(&out.join(format!("{}-{}.{ROUND_TRIP}.hdr.txt", f.transport, f.wait)), &f.histogram)?;
+    }
+    let curves: Vec<(String, &Latency)> = runs
+        .iter()
+        .map(|r| (format!("{} {}", r.transport, r.wait), &r.histograms[shared_types::stats::hop::ACQUIRED_TO_SETPOINT]))
+        .collect();
+    let plot_path = out.join("control_path.svg");
+    plot::percentile_plot(
+        &plot_path,
+        &format!("control path (acquired → setpoint) at {} Hz, {} s per run", args.rate, args.duration),
+        &curves,
+    )
+    .map_err(|e| anyhow!(e))?;
+    let floor_curves: Vec<(String, &Latency)> = floors
+        .iter()
+        .map(|f| (format!("{} {}", f.transport, f.wait), &f.histogram))
+        .collect();
+    plot::percentile_plot(&out.join("floor.svg"), "transport floor: round trip of one payload", &floor_curves)
+        .map_err(|e| anyhow!(e))?;
+
+    let report = serde_json::json!({
+        "machine": { "cores": cores },
+        "rate_hz": args.rate,
+        "duration_s": args.duration,
+        "markers": args.markers,
+        "subscribers": args.subscribers,
+        "pinned": args.pin,
+        "runs": runs,
+        "floor": floors,
+        "sustained_hz": sustained,
+        "sustained_runs": search_runs,
+        "notes": notes,
+        "files": { "dir": out, "plot": plot_path },
+    });
+    let json_text = serde_json::to_string_pretty(&report)?;
+    std::fs::write(out.join("bench.json"), &json_text).with_context(|| format!("write {}", out.join("bench.json").display()))?;
+
+    let mut text = table(&runs, &floors);
+    if !sustained.is_empty() {
+        text.push_str("\nsustained rate (block, zero lost, feed on schedule):");
+        for (t, hz) in &sustained {
+            text.push_str(&format!(" {t} {hz} Hz;"));
+        }
+        text.push('\n');
+    }
+    for n in &notes {
+        text.push_str(&format!("note: {n}\n"));
+    }
+    text.push_str(&format!("distributions, plots and JSON in {}\n", out.display()));
+    if args.json {
+        eprint!("{text}");
+        println!("{json_text}");
+    } else {
+        print!("{text}");
+    }
+    Ok(())
+}
