@@ -58,7 +58,12 @@ pub struct Command {
 impl Command {
     /// The setpoint on the wire: numbered `seq` on the setpoint stream,
     /// carrying the pose's stamps (zero for a hold, which no pose caused).
-    pub fn to_wire(&self, seq: u64, pose: Option<&PoseEstimate>, commanded_ns: u64) -> JointSetpoint {
+    pub fn to_wire(
+        &self,
+        seq: u64,
+        pose: Option<&PoseEstimate>,
+        commanded_ns: u64,
+    ) -> JointSetpoint {
         JointSetpoint {
             seq,
             source_seq: pose.map_or(0, |p| p.source_seq),

@@ -26,8 +26,12 @@ fn per_sample(c: &mut Criterion) {
     c.bench_function("lsq_pose (fit_rigid, 4 markers)", |b| {
         b.iter(|| fit_rigid(black_box(model), black_box(&markers)))
     });
-    c.bench_function("measured_joints", |b| b.iter(|| measured_joints(black_box(&end_effector))));
-    c.bench_function("ik (Robot::reach)", |b| b.iter(|| robot.reach(black_box(&target_robot))));
+    c.bench_function("measured_joints", |b| {
+        b.iter(|| measured_joints(black_box(&end_effector)))
+    });
+    c.bench_function("ik (Robot::reach)", |b| {
+        b.iter(|| robot.reach(black_box(&target_robot)))
+    });
     c.bench_function("registration + control step", |b| {
         let mut controller = setup.controller().expect("controller");
         let mut now = 1_000_000u64;

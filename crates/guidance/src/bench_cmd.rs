@@ -16,7 +16,9 @@ use shared_types::transport::{Services, WaitMode};
 use shared_types::wire::{JointSetpoint, MarkerSample, PoseEstimate};
 
 /// Rates the sustained-rate search tries, in order, until one is not held.
-const SEARCH_LADDER_HZ: [f64; 7] = [1_000.0, 2_000.0, 5_000.0, 10_000.0, 20_000.0, 50_000.0, 100_000.0];
+const SEARCH_LADDER_HZ: [f64; 7] = [
+    1_000.0, 2_000.0, 5_000.0, 10_000.0, 20_000.0, 50_000.0, 100_000.0,
+];
 
 fn wait_name(w: WaitMode) -> &'static str {
     match w {
@@ -36,9 +38,14 @@ pub struct BenchArgs {
     /// Marker samples per second.
     #[arg(long, default_value_t = 1000.0)]
     rate: f64,
-    /// Seconds of load per run (and per step of the sustained-rate search).
+    /// Seconds of load per transport and strategy (and per step of the sustained-rate search).
     #[arg(long, default_value_t = 5.0)]
     duration: f64,
+    /// Split each transport's load into this many rounds, taken in turn with
+    /// the others', so that a machine that gets noisier during the run
+    /// weighs on every transport alike.
+    #[arg(long, default_value_t = 3)]
+    rounds: u32,
     /// Markers per sample (3–8).
     #[arg(long, default_value_t = 4)]
     markers: usize,
@@ -57,6 +64,9 @@ pub struct BenchArgs {
     /// Skip the sustained-rate search.
     #[arg(long)]
     no_search: bool,
+    /// The rates the sustained-rate search tries, in order, until one is not held (Hz).
+    #[arg(long, value_delimiter = ',', default_values_t = SEARCH_LADDER_HZ)]
+    search_rates: Vec<f64>,
     /// Keep the distributions, the plot, the JSON and the stage logs here
     /// (default: a new directory under the system's temp dir).
     #[arg(long)]
@@ -120,13 +130,22 @@ pub fn stage_process(args: &StageArgs) -> Result<()> {
         extra_subscribers: args.subscribers,
     };
     let mut stats = match args.transport {
-        Transport::Iceoryx2 => roles::run(&IoxLink::new(&endpoints, args.role.name())?, args.role, &setup, shape)?,
+        Transport::Iceoryx2 => roles::run(
+            &IoxLink::new(&endpoints, args.role.name())?,
+            args.role,
+            &setup,
+            shape,
+        )?,
         Transport::Uds => roles::run(&SocketLink::uds(&endpoints), args.role, &setup, shape)?,
         Transport::Tcp => roles::run(&SocketLink::tcp(&endpoints), args.role, &setup, shape)?,
-        Transport::Crossbeam => bail!("crossbeam connects threads of one process, not stage processes"),
+        Transport::Crossbeam => {
+            bail!("crossbeam connects threads of one process, not stage processes")
+        }
     };
     stats.extra["realtime"] = serde_json::json!(realtime);
-    stats.write(&args.stats).with_context(|| format!("write {}", args.stats.display()))
+    stats
+        .write(&args.stats)
+        .with_context(|| format!("write {}", args.stats.display()))
 }
 
 /// How the stages of one run wait and where they run.
@@ -160,11 +179,14 @@ impl Placement {
     }
 
     fn spinning(&self) -> Vec<String> {
-        [("registration", self.registration), ("controller", self.controller)]
-            .into_iter()
-            .filter(|(_, w)| *w == WaitMode::Spin)
-            .map(|(n, _)| n.to_string())
-            .collect()
+        [
+            ("registration", self.registration),
+            ("controller", self.controller),
+        ]
+        .into_iter()
+        .filter(|(_, w)| *w == WaitMode::Spin)
+        .map(|(n, _)| n.to_string())
+        .collect()
     }
 
     fn cpu_of(&self, role: Role) -> Option<usize> {
@@ -221,7 +243,8 @@ impl Driver<'_> {
         self.runs_started += 1;
         let n = self.runs_started;
         let socket_dir = std::env::temp_dir().join(format!("nb-bench-{}-{n}", std::process::id()));
-        std::fs::create_dir_all(&socket_dir).with_context(|| format!("create {}", socket_dir.display()))?;
+        std::fs::create_dir_all(&socket_dir)
+            .with_context(|| format!("create {}", socket_dir.display()))?;
         use std::os::unix::fs::PermissionsExt;
         std::fs::set_permissions(&socket_dir, std::fs::Permissions::from_mode(0o700))?;
         Ok(Endpoints {
@@ -260,7 +283,9 @@ impl Driver<'_> {
             .arg(&stats)
             .stdin(Stdio::null())
             .stdout(Stdio::null())
-            .stderr(std::fs::File::create(&log).with_context(|| format!("create {}", log.display()))?);
+            .stderr(
+                std::fs::File::create(&log).with_context(|| format!("create {}", log.display()))?,
+            );
         if let Some(cpu) = placement.cpu_of(role) {
             cmd.args(["--pin", &cpu.to_string()]);
         }
@@ -268,8 +293,15 @@ impl Driver<'_> {
             cmd.arg("--realtime");
         }
         let _ = std::fs::remove_file(&stats);
-        let child = cmd.spawn().with_context(|| format!("start the {} stage", role.name()))?;
-        Ok(Stage { role, child, stats, log })
+        let child = cmd
+            .spawn()
+            .with_context(|| format!("start the {} stage", role.name()))?;
+        Ok(Stage {
+            role,
+            child,
+            stats,
+            log,
+        })
     }
 
     /// Waits for every stage; kills them all if one fails or the deadline passes.
@@ -286,7 +318,10 @@ impl Driver<'_> {
                     done[i] = true;
                     if !status.success() {
                         let log = std::fs::read_to_string(&s.log).unwrap_or_default();
-                        failure = Some(format!("the {} stage failed ({status}):\n{log}", s.role.name()));
+                        failure = Some(format!(
+                            "the {} stage failed ({status}):\n{log}",
+                            s.role.name()
+                        ));
                     }
                 }
             }
@@ -304,16 +339,24 @@ impl Driver<'_> {
         }
         stages
             .iter()
-            .map(|s| ProcessStats::read(&s.stats).map_err(|e| anyhow!("{} stage: {e}", s.role.name())))
+            .map(|s| {
+                ProcessStats::read(&s.stats).map_err(|e| anyhow!("{} stage: {e}", s.role.name()))
+            })
             .collect()
     }
 
     /// One run of the pipeline over `transport`, `wait`, at `rate_hz`.
-    fn run(&mut self, transport: Transport, wait: WaitMode, rate_hz: f64) -> Result<RunResult> {
+    fn run(
+        &mut self,
+        transport: Transport,
+        wait: WaitMode,
+        rate_hz: f64,
+        duration_s: f64,
+    ) -> Result<RunResult> {
         let placement = Placement::new(wait, self.cores, self.args.pin, !self.args.no_realtime);
         let plan = FeedPlan {
             rate_hz,
-            duration_s: self.args.duration,
+            duration_s,
         };
         let label = RunLabel {
             transport: transport.name().into(),
@@ -324,16 +367,43 @@ impl Driver<'_> {
         };
         let (feed, registration, controller, monitors) = if transport.between_processes() {
             let endpoints = self.endpoints()?;
-            let tag = format!("{}-{}-{}hz", transport.name(), wait_name(wait), rate_hz);
+            let tag = format!(
+                "{}-{}-{}hz-{}",
+                transport.name(),
+                wait_name(wait),
+                rate_hz,
+                self.runs_started
+            );
             let mut stages = vec![
-                self.spawn(Role::Controller, transport, &endpoints, &placement, plan, &tag)?,
-                self.spawn(Role::Registration, transport, &endpoints, &placement, plan, &tag)?,
+                self.spawn(
+                    Role::Controller,
+                    transport,
+                    &endpoints,
+                    &placement,
+                    plan,
+                    &tag,
+                )?,
+                self.spawn(
+                    Role::Registration,
+                    transport,
+                    &endpoints,
+                    &placement,
+                    plan,
+                    &tag,
+                )?,
             ];
             for k in 0..self.args.subscribers {
-                stages.push(self.spawn(Role::Monitor, transport, &endpoints, &placement, plan, &format!("{tag}-{k}"))?);
+                stages.push(self.spawn(
+                    Role::Monitor,
+                    transport,
+                    &endpoints,
+                    &placement,
+                    plan,
+                    &format!("{tag}-{k}"),
+                )?);
             }
             stages.push(self.spawn(Role::Feed, transport, &endpoints, &placement, plan, &tag)?);
-            let deadline = Instant::now() + Duration::from_secs_f64(self.args.duration + 60.0);
+            let deadline = Instant::now() + Duration::from_secs_f64(duration_s + 60.0);
             let mut all = Self::finish(stages, deadline)?;
             let feed = all.pop().context("feed stats")?;
             let monitors = all.split_off(2);
@@ -372,16 +442,30 @@ impl Driver<'_> {
                 pin(Role::Controller)?;
                 let (mut rx, mut tx) = (controller_rx, setpoints_tx);
                 let mut controller = setup.controller()?;
-                Ok(stage::controller(&mut rx, &mut tx, &mut controller, p.controller, IDLE)?)
+                Ok(stage::controller(
+                    &mut rx,
+                    &mut tx,
+                    &mut controller,
+                    p.controller,
+                    IDLE,
+                )?)
             });
             let reg = s.spawn(move || -> Result<ProcessStats> {
                 pin(Role::Registration)?;
                 let (mut rx, mut tx) = (registration_rx, poses_tx);
-                Ok(stage::registration(&mut rx, &mut tx, &setup.estimator(), p.registration, IDLE)?)
+                Ok(stage::registration(
+                    &mut rx,
+                    &mut tx,
+                    &setup.estimator(),
+                    p.registration,
+                    IDLE,
+                )?)
             });
             let monitors: Vec<_> = markers_rx
                 .into_iter()
-                .map(|mut rx| s.spawn(move || -> Result<ProcessStats> { Ok(stage::monitor(&mut rx, IDLE)?) }))
+                .map(|mut rx| {
+                    s.spawn(move || -> Result<ProcessStats> { Ok(stage::monitor(&mut rx, IDLE)?) })
+                })
                 .collect();
             let feed = s.spawn(move || -> Result<ProcessStats> {
                 pin(Role::Feed)?;
@@ -417,8 +501,15 @@ impl Driver<'_> {
             let tag = format!("floor-{}-{}", transport.name(), wait_name(wait));
             let echo = self.spawn(Role::Echo, transport, &endpoints, &placement, plan, &tag)?;
             let measured = match transport {
-                Transport::Iceoryx2 => roles::ping(&IoxLink::new(&endpoints, "pinger")?, payload, pinger_wait, rounds),
-                Transport::Uds => roles::ping(&SocketLink::uds(&endpoints), payload, pinger_wait, rounds),
+                Transport::Iceoryx2 => roles::ping(
+                    &IoxLink::new(&endpoints, "pinger")?,
+                    payload,
+                    pinger_wait,
+                    rounds,
+                ),
+                Transport::Uds => {
+                    roles::ping(&SocketLink::uds(&endpoints), payload, pinger_wait, rounds)
+                }
                 _ => roles::ping(&SocketLink::tcp(&endpoints), payload, pinger_wait, rounds),
             };
             let deadline = Instant::now() + Duration::from_secs(30);
@@ -438,13 +529,24 @@ impl Driver<'_> {
                     stage::echo(&mut rx, &mut tx, echo_wait, IDLE)
                 });
                 let mut tx = ping_tx;
-                let measured = stage::ping(&mut tx, &mut pinger_rx, payload, pinger_wait, rounds, rounds / 10);
+                let measured = stage::ping(
+                    &mut tx,
+                    &mut pinger_rx,
+                    payload,
+                    pinger_wait,
+                    rounds,
+                    rounds / 10,
+                );
                 drop(tx);
                 echo.join().map_err(|_| anyhow!("echo thread panicked"))??;
                 Ok(measured?)
             })?
         };
-        Ok(FloorResult::new(transport.name(), wait_name(wait), histogram))
+        Ok(FloorResult::new(
+            transport.name(),
+            wait_name(wait),
+            histogram,
+        ))
     }
 }
 
@@ -459,7 +561,8 @@ fn role_arg(role: Role) -> &'static str {
 }
 
 fn write_distribution(path: &Path, latency: &Latency) -> Result<()> {
-    std::fs::write(path, latency.percentile_distribution()).with_context(|| format!("write {}", path.display()))
+    std::fs::write(path, latency.percentile_distribution())
+        .with_context(|| format!("write {}", path.display()))
 }
 
 /// `guidance bench`.
@@ -492,7 +595,8 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
     };
     let mut notes: Vec<String> = Vec::new();
     if args.wait.contains(&WaitMode::Spin) {
-        let spinning = Placement::new(WaitMode::Spin, cores, args.pin, !args.no_realtime).spinning();
+        let spinning =
+            Placement::new(WaitMode::Spin, cores, args.pin, !args.no_realtime).spinning();
         notes.push(format!(
             "{cores} cores: spin mode busy-polls {} ({} of 2 consuming stages); the feed sleeps between samples and shares a core{}",
             spinning.join(" and "),
@@ -500,7 +604,9 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
             if args.no_realtime { "" } else { ", at real-time priority where permitted" }
         ));
         if spinning.len() < 2 {
-            notes.push("fewer cores than spinning stages: the controller blocks in spin mode".into());
+            notes.push(
+                "fewer cores than spinning stages: the controller blocks in spin mode".into(),
+            );
         }
     }
 
@@ -509,11 +615,24 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         .iter()
         .flat_map(|t| args.wait.iter().map(move |w| (*t, *w)))
         .collect();
-    let search_steps = if args.no_search { 0 } else { args.transports.len() * SEARCH_LADDER_HZ.len() };
+    if let Some(bad) = args
+        .search_rates
+        .iter()
+        .find(|r| !(r.is_finite() && **r > 0.0 && **r <= 100_000.0))
+    {
+        bail!("--search-rates: {bad} Hz is not in (0, 100000]");
+    }
+    let search_steps = if args.no_search {
+        0
+    } else {
+        args.transports.len() * args.search_rates.len()
+    };
     let progress = if args.quiet {
         indicatif::ProgressBar::hidden()
     } else {
-        indicatif::ProgressBar::new((combos.len() * 2 + search_steps) as u64)
+        indicatif::ProgressBar::new(
+            (combos.len() * (1 + args.rounds.max(1) as usize) + search_steps) as u64,
+        )
     };
     progress.set_style(
         indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {msg}")
@@ -521,14 +640,34 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
     );
 
     let mut floors = Vec::new();
-    let mut runs = Vec::new();
     for &(transport, wait) in &combos {
         progress.set_message(format!("floor {} {}", transport.name(), wait_name(wait)));
         floors.push(driver.floor(transport, wait)?);
         progress.inc(1);
-        progress.set_message(format!("{} {} at {} Hz", transport.name(), wait_name(wait), args.rate));
-        runs.push(driver.run(transport, wait, args.rate)?);
-        progress.inc(1);
+    }
+    let rounds = args.rounds.max(1);
+    let mut runs: Vec<RunResult> = Vec::new();
+    for round in 0..rounds {
+        for (i, &(transport, wait)) in combos.iter().enumerate() {
+            progress.set_message(format!(
+                "{} {} at {} Hz, round {}/{rounds}",
+                transport.name(),
+                wait_name(wait),
+                args.rate,
+                round + 1
+            ));
+            let r = driver.run(
+                transport,
+                wait,
+                args.rate,
+                args.duration / f64::from(rounds),
+            )?;
+            match runs.get_mut(i) {
+                Some(merged) => merged.absorb(&r),
+                None => runs.push(r),
+            }
+            progress.inc(1);
+        }
     }
 
     let mut sustained = serde_json::Map::new();
@@ -536,9 +675,12 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
     if !args.no_search {
         for &transport in &args.transports {
             let mut held = 0.0;
-            for (i, &rate) in SEARCH_LADDER_HZ.iter().enumerate() {
-                progress.set_message(format!("sustained rate: {} block at {rate} Hz", transport.name()));
-                let r = driver.run(transport, WaitMode::Block, rate)?;
+            for (i, &rate) in args.search_rates.iter().enumerate() {
+                progress.set_message(format!(
+                    "sustained rate: {} block at {rate} Hz",
+                    transport.name()
+                ));
+                let r = driver.run(transport, WaitMode::Block, rate, args.duration)?;
                 progress.inc(1);
                 let ok = r.held();
                 search_runs.push(serde_json::json!({
@@ -547,7 +689,7 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
                     "acquired_to_setpoint": r.control_path(),
                 }));
                 if !ok {
-                    progress.inc((SEARCH_LADDER_HZ.len() - i - 1) as u64);
+                    progress.inc((args.search_rates.len() - i - 1) as u64);
                     break;
                 }
                 held = rate;
@@ -560,20 +702,34 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
     // Distributions, the plot, the JSON.
     for r in &runs {
         for hop in RUN_HOPS {
-            write_distribution(&out.join(format!("{}-{}.{hop}.hdr.txt", r.transport, r.wait)), &r.histograms[hop])?;
+            write_distribution(
+                &out.join(format!("{}-{}.{hop}.hdr.txt", r.transport, r.wait)),
+                &r.histograms[hop],
+            )?;
         }
     }
     for f in &floors {
-        write_distribution(&out.join(format!("{}-{}.{ROUND_TRIP}.hdr.txt", f.transport, f.wait)), &f.histogram)?;
+        write_distribution(
+            &out.join(format!("{}-{}.{ROUND_TRIP}.hdr.txt", f.transport, f.wait)),
+            &f.histogram,
+        )?;
     }
     let curves: Vec<(String, &Latency)> = runs
         .iter()
-        .map(|r| (format!("{} {}", r.transport, r.wait), &r.histograms[shared_types::stats::hop::ACQUIRED_TO_SETPOINT]))
+        .map(|r| {
+            (
+                format!("{} {}", r.transport, r.wait),
+                &r.histograms[shared_types::stats::hop::ACQUIRED_TO_SETPOINT],
+            )
+        })
         .collect();
     let plot_path = out.join("control_path.svg");
     plot::percentile_plot(
         &plot_path,
-        &format!("control path (acquired → setpoint) at {} Hz, {} s per run", args.rate, args.duration),
+        &format!(
+            "control path (acquired → setpoint) at {} Hz, {} s per run",
+            args.rate, args.duration
+        ),
         &curves,
     )
     .map_err(|e| anyhow!(e))?;
@@ -581,13 +737,18 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         .iter()
         .map(|f| (format!("{} {}", f.transport, f.wait), &f.histogram))
         .collect();
-    plot::percentile_plot(&out.join("floor.svg"), "transport floor: round trip of one payload", &floor_curves)
-        .map_err(|e| anyhow!(e))?;
+    plot::percentile_plot(
+        &out.join("floor.svg"),
+        "transport floor: round trip of one payload",
+        &floor_curves,
+    )
+    .map_err(|e| anyhow!(e))?;
 
     let report = serde_json::json!({
         "machine": { "cores": cores },
         "rate_hz": args.rate,
         "duration_s": args.duration,
+        "rounds": rounds,
         "markers": args.markers,
         "subscribers": args.subscribers,
         "pinned": args.pin,
@@ -599,7 +760,8 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         "files": { "dir": out, "plot": plot_path },
     });
     let json_text = serde_json::to_string_pretty(&report)?;
-    std::fs::write(out.join("bench.json"), &json_text).with_context(|| format!("write {}", out.join("bench.json").display()))?;
+    std::fs::write(out.join("bench.json"), &json_text)
+        .with_context(|| format!("write {}", out.join("bench.json").display()))?;
 
     let mut text = table(&runs, &floors);
     if !sustained.is_empty() {
@@ -612,7 +774,10 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
     for n in &notes {
         text.push_str(&format!("note: {n}\n"));
     }
-    text.push_str(&format!("distributions, plots and JSON in {}\n", out.display()));
+    text.push_str(&format!(
+        "distributions, plots and JSON in {}\n",
+        out.display()
+    ));
     if args.json {
         eprint!("{text}");
         println!("{json_text}");

@@ -180,7 +180,8 @@ fn symmetric_eigenvalues_ascending(m: &Matrix3<f64>) -> [f64; 3] {
         [m[(0, 0)], m[(1, 1)], m[(2, 2)]]
     } else {
         let q = m.trace() / 3.0;
-        let p2 = (m[(0, 0)] - q).powi(2) + (m[(1, 1)] - q).powi(2) + (m[(2, 2)] - q).powi(2) + 2.0 * off;
+        let p2 =
+            (m[(0, 0)] - q).powi(2) + (m[(1, 1)] - q).powi(2) + (m[(2, 2)] - q).powi(2) + 2.0 * off;
         let p = (p2 / 6.0).sqrt();
         let b = (m - Matrix3::identity() * q) / p;
         let phi = (b.determinant() / 2.0).clamp(-1.0, 1.0).acos() / 3.0;

@@ -196,7 +196,13 @@ impl SampleCounts {
 
     /// Counts one rejection.
     pub fn reject(&mut self, reason: &str) {
-        *self.rejected.entry(reason.to_string()).or_default() += 1;
+        // Only a reason seen for the first time allocates its key.
+        match self.rejected.get_mut(reason) {
+            Some(n) => *n += 1,
+            None => {
+                self.rejected.insert(reason.to_string(), 1);
+            }
+        }
     }
 
     /// Adds another consumer's counts.

@@ -15,12 +15,14 @@
 use std::fmt::Debug;
 use std::time::Duration;
 
-use iceoryx2::node::NodeWaitFailure;
-use iceoryx2::port::listener::{Listener, ListenerWaitError};
+use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2_bb_posix::file_descriptor_set::{
+    FileDescriptorSet, FileDescriptorSetWaitError, FileEvent,
+};
 
 use crate::wire::{MarkerSample, PoseEstimate};
 
@@ -50,10 +52,11 @@ pub struct TransportError {
     pub detail: String,
 }
 
-fn fail<E: Debug>(what: impl Into<String>) -> impl FnOnce(E) -> TransportError {
-    let what = what.into();
+/// Maps an iceoryx2 error to a [`TransportError`]; `what` is only called on
+/// failure, so the per-sample calls format (and allocate) nothing.
+fn fail<E: Debug>(what: impl FnOnce() -> String) -> impl FnOnce(E) -> TransportError {
     move |e| TransportError {
-        what,
+        what: what(),
         detail: format!("{e:?}"),
     }
 }
@@ -150,8 +153,9 @@ impl Services {
             })
             .chain("_".chars())
             .collect();
-        config.global.prefix = FileName::new(file_prefix.as_bytes())
-            .map_err(fail(format!("prefix `{}` as a file prefix", self.prefix)))?;
+        config.global.prefix = FileName::new(file_prefix.as_bytes()).map_err(fail(|| {
+            format!("prefix `{}` as a file prefix", self.prefix)
+        }))?;
         Ok(config)
     }
 
@@ -160,10 +164,10 @@ impl Services {
         let config = self.config()?;
         NodeBuilder::new()
             .config(&config)
-            .name(&NodeName::new(name).map_err(fail(format!("node name `{name}`")))?)
+            .name(&NodeName::new(name).map_err(fail(|| format!("node name `{name}`")))?)
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<ipc::Service>()
-            .map_err(fail(format!("create node `{name}`")))
+            .map_err(fail(|| format!("create node `{name}`")))
     }
 
     /// Subscribers connected to the service `name` (carrying `T`) right now.
@@ -224,7 +228,7 @@ where
 {
     let service_name: ServiceName = name
         .try_into()
-        .map_err(fail(format!("service name `{name}`")))?;
+        .map_err(fail(|| format!("service name `{name}`")))?;
     let data = node
         .service_builder(&service_name)
         .publish_subscribe::<T>()
@@ -234,19 +238,19 @@ where
         .max_publishers(MAX_PUBLISHERS)
         .enable_safe_overflow(true)
         .open_or_create()
-        .map_err(fail(format!("open service `{name}`")))?;
+        .map_err(fail(|| format!("open service `{name}`")))?;
     let event_name = format!("{name}/ready");
     let event_service_name: ServiceName = event_name
         .as_str()
         .try_into()
-        .map_err(fail(format!("service name `{event_name}`")))?;
+        .map_err(fail(|| format!("service name `{event_name}`")))?;
     let event = node
         .service_builder(&event_service_name)
         .event()
         .max_notifiers(MAX_PUBLISHERS * 2)
         .max_listeners(MAX_SUBSCRIBERS * 2)
         .open_or_create()
-        .map_err(fail(format!("open event service `{event_name}`")))?;
+        .map_err(fail(|| format!("open event service `{event_name}`")))?;
     Ok((data, event))
 }
 
@@ -267,11 +271,11 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Outbox<T> {
                 .publisher_builder()
                 .backpressure_strategy(BackpressureStrategy::DiscardData)
                 .create()
-                .map_err(fail(format!("create publisher on `{name}`")))?,
+                .map_err(fail(|| format!("create publisher on `{name}`")))?,
             notifier: event
                 .notifier_builder()
                 .create()
-                .map_err(fail(format!("create notifier on `{name}`")))?,
+                .map_err(fail(|| format!("create notifier on `{name}`")))?,
             service: data,
             name: name.to_string(),
         })
@@ -288,20 +292,22 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Outbox<T> {
         let sample = self
             .publisher
             .loan_uninit()
-            .map_err(fail(format!("loan a sample on `{}`", self.name)))?;
+            .map_err(fail(|| format!("loan a sample on `{}`", self.name)))?;
         let reached = sample
             .write_payload(value)
             .send()
-            .map_err(fail(format!("send on `{}`", self.name)))?;
+            .map_err(fail(|| format!("send on `{}`", self.name)))?;
         self.notifier
             .notify()
-            .map_err(fail(format!("notify on `{}`", self.name)))?;
+            .map_err(fail(|| format!("notify on `{}`", self.name)))?;
         Ok(reached)
     }
 }
 
 /// The receiving end of a service: a subscriber and its listener.
 pub struct Inbox<T: Debug + Copy + ZeroCopySend + 'static> {
+    /// Reused by every blocking wait (so that waiting allocates nothing).
+    wait_set: FileDescriptorSet,
     service: PubSub<T>,
     subscriber: Subscriber<ipc::Service, T, ()>,
     listener: Listener<ipc::Service>,
@@ -328,12 +334,13 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
                 .subscriber_builder()
                 .buffer_size(SUBSCRIBER_BUFFER)
                 .create()
-                .map_err(fail(format!("create subscriber on `{name}`")))?,
+                .map_err(fail(|| format!("create subscriber on `{name}`")))?,
             listener: event
                 .listener_builder()
                 .create()
-                .map_err(fail(format!("create listener on `{name}`")))?,
+                .map_err(fail(|| format!("create listener on `{name}`")))?,
             service: data,
+            wait_set: FileDescriptorSet::new(),
             name: name.to_string(),
         })
     }
@@ -349,7 +356,7 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
         Ok(self
             .subscriber
             .receive()
-            .map_err(fail(format!("receive on `{}`", self.name)))?
+            .map_err(fail(|| format!("receive on `{}`", self.name)))?
             .map(|s| *s.payload()))
     }
 
@@ -367,29 +374,40 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
         }
         match mode {
             WaitMode::Block => {
-                if self.has_samples()? {
-                    // Consume the wake-ups that announced them without sleeping.
-                    self.listener
-                        .try_wait(|_| {})
-                        .map_err(fail(format!("listen on `{}`", self.name)))?;
-                    return Ok(WaitOutcome::Ready);
-                }
-                let woken = match self.listener.timed_wait(|_| {}, timeout) {
-                    Ok(n) => n,
-                    // A signal interrupts the wait; a termination request ends it.
-                    Err(ListenerWaitError::InterruptSignal) => {
-                        return Ok(if terminating(node) {
-                            WaitOutcome::Terminate
-                        } else {
-                            WaitOutcome::TimedOut
-                        });
+                if !self.has_samples()? {
+                    // select(2) on the listener's socket, then drain its
+                    // wake-ups without blocking. The listener's own timed
+                    // wait would set a socket timeout (rounded to the 4 ms
+                    // tick) and switch the socket between blocking and
+                    // non-blocking on every call: six system calls per
+                    // wake-up instead of three.
+                    let guard = self
+                        .wait_set
+                        .add(&self.listener)
+                        .map_err(fail(|| format!("wait on `{}`", self.name)))?;
+                    let waited = self.wait_set.timed_wait(timeout, FileEvent::Read, |_| {});
+                    drop(guard);
+                    match waited {
+                        Ok(_) => {}
+                        // A signal interrupts the wait; a termination request ends it.
+                        Err(FileDescriptorSetWaitError::Interrupt) => {
+                            return Ok(if terminating(node) {
+                                WaitOutcome::Terminate
+                            } else {
+                                WaitOutcome::TimedOut
+                            });
+                        }
+                        Err(e) => return Err(fail(|| format!("wait on `{}`", self.name))(e)),
                     }
-                    Err(e) => return Err(fail(format!("wait on `{}`", self.name))(e)),
-                };
+                }
+                // Consume the wake-ups that announced what is there.
+                self.listener
+                    .try_wait(|_| {})
+                    .map_err(fail(|| format!("listen on `{}`", self.name)))?;
                 if terminating(node) {
                     return Ok(WaitOutcome::Terminate);
                 }
-                Ok(if woken > 0 || self.has_samples()? {
+                Ok(if self.has_samples()? {
                     WaitOutcome::Ready
                 } else {
                     WaitOutcome::TimedOut
@@ -420,14 +438,16 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
     fn has_samples(&self) -> Result<bool, TransportError> {
         self.subscriber
             .has_samples()
-            .map_err(fail(format!("poll `{}`", self.name)))
+            .map_err(fail(|| format!("poll `{}`", self.name)))
     }
 }
 
-/// Whether SIGINT or SIGTERM asked this process to stop.
+/// Whether SIGINT or SIGTERM asked this process to stop (the flag is
+/// consumed: it answers true once per signal, as `Node::wait` does).
+///
+/// This reads the flag iceoryx2's signal handler sets instead of calling
+/// `node.wait(0)`, which costs a `nanosleep` system call on every wait.
 pub fn terminating(node: &Node<ipc::Service>) -> bool {
-    matches!(
-        node.wait(Duration::ZERO),
-        Err(NodeWaitFailure::TerminationRequest | NodeWaitFailure::Interrupt)
-    )
+    node.signal_handling_mode() == SignalHandlingMode::HandleTerminationRequests
+        && iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
 }

@@ -67,7 +67,11 @@ impl Setup {
         config.servo.dwell_s = 1e9;
         let plant = config.plant;
         let mut rng = StdRng::seed_from_u64(plant.seed);
-        let robot = SyntheticRobot::random(&mut rng, markers, ExitAngle::from_degrees(config.exit_angle_deg)?);
+        let robot = SyntheticRobot::random(
+            &mut rng,
+            markers,
+            ExitAngle::from_degrees(config.exit_angle_deg)?,
+        );
         let calibration = robot.truth();
         let scanner_from_robot = calibration.scanner_from_robot;
         let mut sim = Simulation::new(robot, plant);
@@ -113,6 +117,11 @@ impl Setup {
 
     /// The controller, servoing on the target.
     pub fn controller(&self) -> Result<Controller, SetupError> {
-        Ok(Controller::new(self.robot()?, self.config.servo, false, [self.target]))
+        Ok(Controller::new(
+            self.robot()?,
+            self.config.servo,
+            false,
+            [self.target],
+        ))
     }
 }

@@ -37,7 +37,11 @@ fn percent_label(x: f64) -> String {
 }
 
 /// Plots one curve per `(name, histogram)` to an SVG file at `path`.
-pub fn percentile_plot(path: &Path, title: &str, curves: &[(String, &Latency)]) -> Result<(), String> {
+pub fn percentile_plot(
+    path: &Path,
+    title: &str,
+    curves: &[(String, &Latency)],
+) -> Result<(), String> {
     let data: Vec<(String, Vec<(f64, f64)>)> = curves
         .iter()
         .map(|(name, h)| (name.clone(), percentile_curve(h)))
@@ -47,10 +51,12 @@ pub fn percentile_plot(path: &Path, title: &str, curves: &[(String, &Latency)]) 
         .iter()
         .flat_map(|(_, c)| c.last().map(|p| p.0))
         .fold(100.0f64, f64::max);
-    let (y_min, y_max) = data.iter().flat_map(|(_, c)| c.iter().map(|p| p.1)).fold(
-        (f64::INFINITY, 1.0f64),
-        |(lo, hi), y| (lo.min(y), hi.max(y)),
-    );
+    let (y_min, y_max) = data
+        .iter()
+        .flat_map(|(_, c)| c.iter().map(|p| p.1))
+        .fold((f64::INFINITY, 1.0f64), |(lo, hi), y| {
+            (lo.min(y), hi.max(y))
+        });
     let y_min = if y_min.is_finite() { y_min / 1.5 } else { 0.1 };
     let fail = |e: &dyn std::fmt::Display| format!("plot {}: {e}", path.display());
     let root = SVGBackend::new(path, (1100, 650)).into_drawing_area();
@@ -76,7 +82,9 @@ pub fn percentile_plot(path: &Path, title: &str, curves: &[(String, &Latency)]) 
             .draw_series(LineSeries::new(curve, colour.stroke_width(2)))
             .map_err(|e| fail(&e))?
             .label(name)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
     }
     chart
         .configure_series_labels()
@@ -104,9 +112,15 @@ mod tests {
         assert!((curve.last().unwrap().0 - 1e4).abs() < 1e-6);
         assert!(curve.windows(2).all(|w| w[1].1 >= w[0].1));
         // The median of 1…10 000 µs.
-        let near_median = curve.iter().min_by(|a, b| (a.0 - 2.0).abs().total_cmp(&(b.0 - 2.0).abs())).unwrap();
+        let near_median = curve
+            .iter()
+            .min_by(|a, b| (a.0 - 2.0).abs().total_cmp(&(b.0 - 2.0).abs()))
+            .unwrap();
         let expected = 10_000.0 * (1.0 - 1.0 / near_median.0);
-        assert!((near_median.1 - expected).abs() < 0.01 * expected, "{near_median:?}");
+        assert!(
+            (near_median.1 - expected).abs() < 0.01 * expected,
+            "{near_median:?}"
+        );
     }
 
     #[test]

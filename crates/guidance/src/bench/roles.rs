@@ -165,7 +165,12 @@ pub enum RoleError {
 }
 
 /// Runs `role` over `link` and returns what it measured.
-pub fn run<L: Link>(link: &L, role: Role, setup: &Setup, shape: RunShape) -> Result<ProcessStats, RoleError> {
+pub fn run<L: Link>(
+    link: &L,
+    role: Role,
+    setup: &Setup,
+    shape: RunShape,
+) -> Result<ProcessStats, RoleError> {
     Ok(match role {
         Role::Feed => {
             let mut markers = link.sink(Stream::Markers)?;
@@ -176,13 +181,25 @@ pub fn run<L: Link>(link: &L, role: Role, setup: &Setup, shape: RunShape) -> Res
             let mut poses = link.sink(Stream::Poses)?;
             await_subscribers(&mut poses, 1, "poses")?;
             let mut markers = link.source(Stream::Markers)?;
-            stage::registration(&mut markers, &mut poses, &setup.estimator(), shape.wait, IDLE)?
+            stage::registration(
+                &mut markers,
+                &mut poses,
+                &setup.estimator(),
+                shape.wait,
+                IDLE,
+            )?
         }
         Role::Controller => {
             let mut setpoints = link.sink(Stream::Setpoints)?;
             let mut poses = link.source(Stream::Poses)?;
             let mut controller = setup.controller()?;
-            stage::controller(&mut poses, &mut setpoints, &mut controller, shape.wait, IDLE)?
+            stage::controller(
+                &mut poses,
+                &mut setpoints,
+                &mut controller,
+                shape.wait,
+                IDLE,
+            )?
         }
         Role::Monitor => stage::monitor(&mut link.source(Stream::Markers)?, IDLE)?,
         Role::Echo => {

@@ -20,6 +20,9 @@ pub const FEED_LATENESS: &str = "feed_lateness";
 /// Round trip of one payload, there and back (the transport floor).
 pub const ROUND_TRIP: &str = "round_trip";
 
+/// How long the feed keeps its publisher after the last sample.
+pub const FEED_LINGER: Duration = Duration::from_millis(200);
+
 /// How long a stage waits for its peers to connect.
 pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(30);
 
@@ -32,12 +35,19 @@ pub fn thread_cpu_ns() -> u64 {
 }
 
 /// Waits until `sink` has `wanted` subscribers.
-pub fn await_subscribers<T>(sink: &mut impl Sink<T>, wanted: usize, what: &str) -> Result<(), LinkError> {
+pub fn await_subscribers<T>(
+    sink: &mut impl Sink<T>,
+    wanted: usize,
+    what: &str,
+) -> Result<(), LinkError> {
     let start = Instant::now();
     while sink.subscribers() < wanted {
         if start.elapsed() > CONNECT_TIMEOUT {
             return Err(LinkError::Io {
-                what: format!("{what}: {} of {wanted} subscribers after {CONNECT_TIMEOUT:?}", sink.subscribers()),
+                what: format!(
+                    "{what}: {} of {wanted} subscribers after {CONNECT_TIMEOUT:?}",
+                    sink.subscribers()
+                ),
                 source: std::io::ErrorKind::TimedOut.into(),
             });
         }
@@ -75,7 +85,11 @@ impl FeedPlan {
 /// open loop (it never waits for the pipeline: a stall shows in the latency
 /// of every sample queued behind it). Each sample is stamped when it is
 /// sent; how late that is against the schedule is recorded apart.
-pub fn feed(sink: &mut impl Sink<MarkerSample>, samples: &[MarkerSample], plan: FeedPlan) -> Result<ProcessStats, LinkError> {
+pub fn feed(
+    sink: &mut impl Sink<MarkerSample>,
+    samples: &[MarkerSample],
+    plan: FeedPlan,
+) -> Result<ProcessStats, LinkError> {
     let mut stats = ProcessStats::new("tracker-feed");
     let mut lateness = Latency::default();
     let period = plan.period_ns();
@@ -98,8 +112,12 @@ pub fn feed(sink: &mut impl Sink<MarkerSample>, samples: &[MarkerSample], plan: 
         stats.published += 1;
         last_sent = now;
     }
+    let cpu_ns = thread_cpu_ns() - cpu_start;
+    // Stay a moment before closing: iceoryx2 drops the samples of a publisher
+    // that has gone, so a subscriber a little behind would lose the tail.
+    std::thread::sleep(FEED_LINGER);
     stats.set_hop(FEED_LATENESS, &lateness);
-    cpu_extra(&mut stats, thread_cpu_ns() - cpu_start);
+    cpu_extra(&mut stats, cpu_ns);
     stats.extra["elapsed_ns"] = serde_json::json!(last_sent - start);
     Ok(stats)
 }
@@ -204,7 +222,10 @@ pub fn controller(
 
 /// An extra subscriber (a recorder, a monitor): receives every sample and
 /// counts it, blocking between them.
-pub fn monitor(source: &mut impl Source<MarkerSample>, idle: Duration) -> Result<ProcessStats, LinkError> {
+pub fn monitor(
+    source: &mut impl Source<MarkerSample>,
+    idle: Duration,
+) -> Result<ProcessStats, LinkError> {
     let mut stats = ProcessStats::new("monitor");
     let mut counts = SampleCounts::default();
     let mut seq = SequenceTracker::default();
@@ -270,14 +291,19 @@ pub fn ping(
         let sent = monotonic_ns();
         sample.acquired_ns = sent;
         sink.send(sample)?;
+        let deadline = Instant::now() + timeout;
         loop {
-            match source.wait(mode, timeout)? {
+            // A wait may end early without the echo (a wake-up left over from
+            // an earlier round); only the deadline makes it a failure.
+            let left = deadline.saturating_duration_since(Instant::now());
+            match source.wait(mode, left)? {
                 Wait::Closed => {
                     return Err(LinkError::Io {
                         what: "the echo closed during the floor measurement".into(),
                         source: std::io::ErrorKind::UnexpectedEof.into(),
                     });
                 }
+                Wait::TimedOut if !left.is_zero() => continue,
                 Wait::TimedOut => {
                     return Err(LinkError::Io {
                         what: format!("no echo of ping {i} within {timeout:?}"),

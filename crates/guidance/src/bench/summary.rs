@@ -92,10 +92,18 @@ impl RunResult {
         let reg_counts = registration.consumed.clone().unwrap_or_default();
         let ctrl_counts = controller.consumed.clone().unwrap_or_default();
         let lost = feed.published.saturating_sub(received(&reg_counts))
-            + registration.published.saturating_sub(received(&ctrl_counts));
+            + registration
+                .published
+                .saturating_sub(received(&ctrl_counts));
         let mut histograms = BTreeMap::new();
-        histograms.insert(hop::MARKERS_TO_POSE.to_string(), registration.hop(hop::MARKERS_TO_POSE));
-        histograms.insert(hop::POSE_TO_SETPOINT.to_string(), controller.hop(hop::POSE_TO_SETPOINT));
+        histograms.insert(
+            hop::MARKERS_TO_POSE.to_string(),
+            registration.hop(hop::MARKERS_TO_POSE),
+        );
+        histograms.insert(
+            hop::POSE_TO_SETPOINT.to_string(),
+            controller.hop(hop::POSE_TO_SETPOINT),
+        );
         histograms.insert(
             hop::ACQUIRED_TO_SETPOINT.to_string(),
             controller.hop(hop::ACQUIRED_TO_SETPOINT),
@@ -115,7 +123,10 @@ impl RunResult {
             spinning: label.spinning,
             pinned: label.pinned,
             realtime_feed: feed.extra["realtime"].as_bool().unwrap_or(false),
-            hops: histograms.iter().map(|(k, v)| (k.clone(), v.summary())).collect(),
+            hops: histograms
+                .iter()
+                .map(|(k, v)| (k.clone(), v.summary()))
+                .collect(),
             cpu_ns_per_sample: [
                 ("tracker-feed", per_sample(feed)),
                 ("registration", per_sample(registration)),
@@ -131,10 +142,41 @@ impl RunResult {
             extra_subscribers: monitors.len(),
             extra_subscribers_lost: monitors
                 .iter()
-                .map(|m| feed.published.saturating_sub(received(&m.consumed.clone().unwrap_or_default())))
+                .map(|m| {
+                    feed.published
+                        .saturating_sub(received(&m.consumed.clone().unwrap_or_default()))
+                })
                 .sum(),
             histograms,
         }
+    }
+
+    /// Adds a later round of the same transport and strategy: histograms
+    /// merge, counts add, CPU per sample is weighted by samples.
+    pub fn absorb(&mut self, other: &RunResult) {
+        let (a, b) = (self.published as f64, other.published as f64);
+        let total = (a + b).max(1.0);
+        for (process, ns) in &other.cpu_ns_per_sample {
+            let mine = self.cpu_ns_per_sample.entry(process.clone()).or_insert(0.0);
+            *mine = (*mine * a + ns * b) / total;
+        }
+        self.achieved_hz = self.achieved_hz.min(other.achieved_hz);
+        self.realtime_feed &= other.realtime_feed;
+        self.published += other.published;
+        self.lost += other.lost;
+        self.superseded += other.superseded;
+        for (reason, n) in &other.rejected {
+            *self.rejected.entry(reason.clone()).or_insert(0) += n;
+        }
+        self.extra_subscribers_lost += other.extra_subscribers_lost;
+        for (name, h) in &other.histograms {
+            self.histograms.entry(name.clone()).or_default().merge(h);
+        }
+        self.hops = self
+            .histograms
+            .iter()
+            .map(|(k, v)| (k.clone(), v.summary()))
+            .collect();
     }
 
     /// The control path's summary.
@@ -208,8 +250,24 @@ pub fn table(runs: &[RunResult], floors: &[FloorResult]) -> String {
     let _ = writeln!(
         out,
         "control path (acquired → setpoint), µs\n{:<10} {:<5} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6} {:>7} {:>7} {:>7} {:>9} {:>9} {:>8}",
-        "transport", "wait", "p50", "p90", "p99", "p99.9", "p99.99", "max", "p50/iox", "p99/iox", "lost", "supsd",
-        "cpu reg", "cpu ctl", "cpu fd", "floor p50", "floor p99", "overhead"
+        "transport",
+        "wait",
+        "p50",
+        "p90",
+        "p99",
+        "p99.9",
+        "p99.99",
+        "max",
+        "p50/iox",
+        "p99/iox",
+        "lost",
+        "supsd",
+        "cpu reg",
+        "cpu ctl",
+        "cpu fd",
+        "floor p50",
+        "floor p99",
+        "overhead"
     );
     for r in runs {
         let c = r.control_path();
@@ -217,8 +275,15 @@ pub fn table(runs: &[RunResult], floors: &[FloorResult]) -> String {
             .iter()
             .find(|o| o.transport == "iceoryx2" && o.wait == r.wait && o.rate_hz == r.rate_hz)
             .map(RunResult::control_path);
-        let floor = floors.iter().find(|f| f.transport == r.transport && f.wait == r.wait);
-        let cpu = |p: &str| format!("{:.1}", r.cpu_ns_per_sample.get(p).copied().unwrap_or(0.0) / 1e3);
+        let floor = floors
+            .iter()
+            .find(|f| f.transport == r.transport && f.wait == r.wait);
+        let cpu = |p: &str| {
+            format!(
+                "{:.1}",
+                r.cpu_ns_per_sample.get(p).copied().unwrap_or(0.0) / 1e3
+            )
+        };
         let _ = writeln!(
             out,
             "{:<10} {:<5} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6} {:>7} {:>7} {:>7} {:>9} {:>9} {:>8}",

@@ -39,7 +39,7 @@ pub const MAX_FRAME_BYTES: usize = 1024;
 /// samples for it: the same depth in samples as the shared-memory buffer.
 const MAX_PENDING_BYTES: usize = SUBSCRIBER_BUFFER * 400;
 /// How often a stream publisher looks for new subscribers.
-const ACCEPT_EVERY_NS: u64 = 1_000_000;
+const ACCEPT_EVERY_NS: u64 = 100_000_000;
 
 /// Which transport.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, clap::ValueEnum)]
@@ -210,7 +210,11 @@ pub struct IoxSink<T: Debug + Copy + ZeroCopySend + 'static> {
 
 impl<T: Debug + Copy + ZeroCopySend + 'static> IoxSink<T> {
     /// Opens `stream` for sending on `node`.
-    pub fn open(node: &Node<ipc::Service>, e: &Endpoints, stream: Stream) -> Result<Self, LinkError> {
+    pub fn open(
+        node: &Node<ipc::Service>,
+        e: &Endpoints,
+        stream: Stream,
+    ) -> Result<Self, LinkError> {
         Ok(Self {
             outbox: Outbox::open(node, &e.service(stream))?,
         })
@@ -237,7 +241,11 @@ pub struct IoxSource<T: Debug + Copy + ZeroCopySend + 'static> {
 
 impl<T: Debug + Copy + ZeroCopySend + 'static> IoxSource<T> {
     /// Opens `stream` for receiving on `node`.
-    pub fn open(node: Rc<Node<ipc::Service>>, e: &Endpoints, stream: Stream) -> Result<Self, LinkError> {
+    pub fn open(
+        node: Rc<Node<ipc::Service>>,
+        e: &Endpoints,
+        stream: Stream,
+    ) -> Result<Self, LinkError> {
         let inbox = Inbox::open(&node, &e.service(stream))?;
         Ok(Self {
             node,
@@ -497,7 +505,8 @@ impl<K: SocketKind> SocketSink<K> {
         loop {
             match K::accept(&self.listener) {
                 Ok(stream) => {
-                    K::configure(&stream).map_err(io(format!("configure a connection on {:?}", self.addr)))?;
+                    K::configure(&stream)
+                        .map_err(io(format!("configure a connection on {:?}", self.addr)))?;
                     self.connections.push(Connection {
                         stream,
                         pending: Vec::with_capacity(MAX_PENDING_BYTES),
@@ -616,7 +625,8 @@ impl<K: SocketKind> SocketSource<K> {
         loop {
             match K::connect(&self.addr) {
                 Ok(s) => {
-                    K::configure(&s).map_err(io(format!("configure connection to {:?}", self.addr)))?;
+                    K::configure(&s)
+                        .map_err(io(format!("configure connection to {:?}", self.addr)))?;
                     self.stream = Some(s);
                     return Ok(());
                 }
@@ -634,7 +644,8 @@ impl<K: SocketKind> SocketSource<K> {
         if have < 2 {
             return Ok(None);
         }
-        let len = u16::from_le_bytes([self.buffer[self.start], self.buffer[self.start + 1]]) as usize;
+        let len =
+            u16::from_le_bytes([self.buffer[self.start], self.buffer[self.start + 1]]) as usize;
         if len > MAX_FRAME_BYTES {
             return Err(LinkError::Frame {
                 endpoint: format!("{:?}", self.addr),
@@ -673,7 +684,12 @@ impl<K: SocketKind> SocketSource<K> {
                 self.end += n;
                 Ok(true)
             }
-            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::Interrupted) => {
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::Interrupted
+                ) =>
+            {
                 Ok(false)
             }
             // A reset is the publisher going away, like an end of stream.
@@ -688,7 +704,8 @@ impl<K: SocketKind> SocketSource<K> {
     fn has_frame(&self) -> bool {
         let have = self.end - self.start;
         have >= 2 && {
-            let len = u16::from_le_bytes([self.buffer[self.start], self.buffer[self.start + 1]]) as usize;
+            let len =
+                u16::from_le_bytes([self.buffer[self.start], self.buffer[self.start + 1]]) as usize;
             have >= 2 + len.min(MAX_FRAME_BYTES + 1)
         }
     }
@@ -721,7 +738,10 @@ impl<K: SocketKind, T: DeserializeOwned> Source<T> for SocketSource<K> {
                 let Some(stream) = self.stream.as_ref() else {
                     return Ok(Wait::TimedOut);
                 };
-                let mut fds = [rustix::event::PollFd::new(stream, rustix::event::PollFlags::IN)];
+                let mut fds = [rustix::event::PollFd::new(
+                    stream,
+                    rustix::event::PollFlags::IN,
+                )];
                 let t = rustix::time::Timespec {
                     tv_sec: timeout.as_secs() as i64,
                     tv_nsec: i64::from(timeout.subsec_nanos()),
