@@ -4,7 +4,7 @@
 
 use integration_tests::{run, stderr, stdout_json};
 
-const TRANSPORTS: [&str; 4] = ["iceoryx2", "crossbeam", "uds", "tcp"];
+const TRANSPORTS: [&str; 5] = ["iceoryx2", "iceoryx2-listener", "crossbeam", "uds", "tcp"];
 const HOPS: [&str; 4] = [
     "markers_to_pose",
     "pose_to_setpoint",
@@ -45,7 +45,7 @@ fn bench_reports_every_figure_for_every_transport_and_wait_strategy() {
     assert!(output.status.success(), "{}", stderr(&output));
     let report = stdout_json(&output);
     let runs = report["runs"].as_array().expect("runs");
-    assert_eq!(runs.len(), 8, "{report}");
+    assert_eq!(runs.len(), 10, "{report}");
     for transport in TRANSPORTS {
         for wait in ["block", "spin"] {
             let r = runs

@@ -49,9 +49,10 @@ pub struct BenchArgs {
     /// Markers per sample (3–8).
     #[arg(long, default_value_t = 4)]
     markers: usize,
-    /// Extra subscribers of the markers (a recorder, a monitor), to show what fan-out costs.
-    #[arg(long, default_value_t = 0)]
-    subscribers: usize,
+    /// Extra subscribers of the markers (a recorder, a monitor), to show what
+    /// fan-out costs; a list (`0,3`) runs each count side by side.
+    #[arg(long, value_delimiter = ',', default_values_t = [0usize])]
+    subscribers: Vec<usize>,
     /// Pin the spinning stages to cores (registration to 0, controller and feed to 1).
     #[arg(long)]
     pin: bool,
@@ -130,8 +131,8 @@ pub fn stage_process(args: &StageArgs) -> Result<()> {
         extra_subscribers: args.subscribers,
     };
     let mut stats = match args.transport {
-        Transport::Iceoryx2 => roles::run(
-            &IoxLink::new(&endpoints, args.role.name())?,
+        Transport::Iceoryx2 | Transport::Iceoryx2Listener => roles::run(
+            &IoxLink::new(&endpoints, args.role.name())?.blocking(args.transport.blocking_wait()),
             args.role,
             &setup,
             shape,
@@ -217,6 +218,8 @@ struct Driver<'a> {
     setup: Setup,
     runs_started: u32,
     cores: usize,
+    /// Extra subscribers of the markers in the current run.
+    extra: usize,
 }
 
 /// Five free consecutive TCP ports on loopback.
@@ -278,7 +281,7 @@ impl Driver<'_> {
             .args(["--rate", &plan.rate_hz.to_string()])
             .args(["--duration", &plan.duration_s.to_string()])
             .args(["--markers", &self.args.markers.to_string()])
-            .args(["--subscribers", &self.args.subscribers.to_string()])
+            .args(["--subscribers", &self.extra.to_string()])
             .arg("--stats")
             .arg(&stats)
             .stdin(Stdio::null())
@@ -392,7 +395,7 @@ impl Driver<'_> {
                     &tag,
                 )?,
             ];
-            for k in 0..self.args.subscribers {
+            for k in 0..self.extra {
                 stages.push(self.spawn(
                     Role::Monitor,
                     transport,
@@ -424,7 +427,7 @@ impl Driver<'_> {
         placement: &Placement,
         plan: FeedPlan,
     ) -> Result<(ProcessStats, ProcessStats, ProcessStats, Vec<ProcessStats>)> {
-        let (markers_tx, mut markers_rx) = channel::<MarkerSample>(1 + self.args.subscribers);
+        let (markers_tx, mut markers_rx) = channel::<MarkerSample>(1 + self.extra);
         let (poses_tx, mut poses_rx) = channel::<PoseEstimate>(1);
         let (setpoints_tx, _) = channel::<JointSetpoint>(0);
         let registration_rx = markers_rx.remove(0);
@@ -501,8 +504,8 @@ impl Driver<'_> {
             let tag = format!("floor-{}-{}", transport.name(), wait_name(wait));
             let echo = self.spawn(Role::Echo, transport, &endpoints, &placement, plan, &tag)?;
             let measured = match transport {
-                Transport::Iceoryx2 => roles::ping(
-                    &IoxLink::new(&endpoints, "pinger")?,
+                Transport::Iceoryx2 | Transport::Iceoryx2Listener => roles::ping(
+                    &IoxLink::new(&endpoints, "pinger")?.blocking(transport.blocking_wait()),
                     payload,
                     pinger_wait,
                     rounds,
@@ -510,7 +513,10 @@ impl Driver<'_> {
                 Transport::Uds => {
                     roles::ping(&SocketLink::uds(&endpoints), payload, pinger_wait, rounds)
                 }
-                _ => roles::ping(&SocketLink::tcp(&endpoints), payload, pinger_wait, rounds),
+                Transport::Tcp => {
+                    roles::ping(&SocketLink::tcp(&endpoints), payload, pinger_wait, rounds)
+                }
+                Transport::Crossbeam => bail!("crossbeam has no stage processes"),
             };
             let deadline = Instant::now() + Duration::from_secs(30);
             let finished = Self::finish(vec![echo], deadline);
@@ -573,10 +579,13 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
     if !(args.duration.is_finite() && args.duration > 0.0) {
         bail!("--duration {}: must be > 0 s", args.duration);
     }
-    if args.subscribers + 1 > shared_types::transport::MAX_SUBSCRIBERS {
+    if let Some(k) = args
+        .subscribers
+        .iter()
+        .find(|k| **k + 1 > shared_types::transport::MAX_SUBSCRIBERS)
+    {
         bail!(
-            "--subscribers {}: the markers service admits {} subscribers, registration's included",
-            args.subscribers,
+            "--subscribers {k}: the markers service admits {} subscribers, registration's included",
             shared_types::transport::MAX_SUBSCRIBERS
         );
     }
@@ -592,6 +601,7 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         setup: Setup::new(args.markers)?,
         runs_started: 0,
         cores,
+        extra: 0,
     };
     let mut notes: Vec<String> = Vec::new();
     if args.wait.contains(&WaitMode::Spin) {
@@ -615,6 +625,10 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         .iter()
         .flat_map(|t| args.wait.iter().map(move |w| (*t, *w)))
         .collect();
+    let loads: Vec<(Transport, WaitMode, usize)> = combos
+        .iter()
+        .flat_map(|&(t, w)| args.subscribers.iter().map(move |k| (t, w, *k)))
+        .collect();
     if let Some(bad) = args
         .search_rates
         .iter()
@@ -631,7 +645,7 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         indicatif::ProgressBar::hidden()
     } else {
         indicatif::ProgressBar::new(
-            (combos.len() * (1 + args.rounds.max(1) as usize) + search_steps) as u64,
+            (combos.len() + loads.len() * args.rounds.max(1) as usize + search_steps) as u64,
         )
     };
     progress.set_style(
@@ -648,14 +662,15 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
     let rounds = args.rounds.max(1);
     let mut runs: Vec<RunResult> = Vec::new();
     for round in 0..rounds {
-        for (i, &(transport, wait)) in combos.iter().enumerate() {
+        for (i, &(transport, wait, extra)) in loads.iter().enumerate() {
             progress.set_message(format!(
-                "{} {} at {} Hz, round {}/{rounds}",
+                "{} {} at {} Hz, {extra} extra subscribers, round {}/{rounds}",
                 transport.name(),
                 wait_name(wait),
                 args.rate,
                 round + 1
             ));
+            driver.extra = extra;
             let r = driver.run(
                 transport,
                 wait,
@@ -675,6 +690,7 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
     if !args.no_search {
         for &transport in &args.transports {
             let mut held = 0.0;
+            driver.extra = 0;
             for (i, &rate) in args.search_rates.iter().enumerate() {
                 progress.set_message(format!(
                     "sustained rate: {} block at {rate} Hz",

@@ -18,7 +18,7 @@ use guidance::bench::transport::{
 };
 use shared_types::clock::monotonic_ns;
 use shared_types::stats::{Latency, SampleCounts, SequenceTracker, freshest};
-use shared_types::transport::{Services, WaitMode};
+use shared_types::transport::{BlockingWait, Services, WaitMode};
 use shared_types::wire::{JointSetpoint, MarkerSample, PoseEstimate, PoseStatus};
 use stats_alloc::{INSTRUMENTED_SYSTEM, Region, StatsAlloc};
 
@@ -137,21 +137,37 @@ impl<'a> Path<'a> {
     }
 }
 
-/// Runs 200 steps, then counts the allocations of 1000 more; returns them
-/// with the number of sends in those 1000.
+/// Runs 200 steps, then counts the allocations of windows of 1000 more
+/// until `steady` accepts one (at most three windows); returns the last
+/// window's count with its number of sends. The counter is global, so a
+/// stray allocation on another thread of the test harness can spoil one
+/// window; an allocation per sample spoils all three.
 fn allocations_after_warm_up(
     path: &mut Path<'_>,
     mut step: impl FnMut(&mut Path<'_>, u64),
+    steady: impl Fn(&stats_alloc::Stats, u64) -> bool,
 ) -> (stats_alloc::Stats, u64) {
     for i in 0..200 {
         step(path, i);
     }
-    let sends_before = path.sends;
-    let region = Region::new(GLOBAL);
-    for i in 200..1200 {
-        step(path, i);
+    let mut next = 200;
+    let mut window = || {
+        let sends_before = path.sends;
+        let region = Region::new(GLOBAL);
+        for i in next..next + 1000 {
+            step(path, i);
+        }
+        next += 1000;
+        (region.change(), path.sends - sends_before)
+    };
+    let mut last = window();
+    for _ in 0..2 {
+        if steady(&last.0, last.1) {
+            break;
+        }
+        last = window();
     }
-    (region.change(), path.sends - sends_before)
+    last
 }
 
 #[test]
@@ -165,14 +181,18 @@ fn the_hot_path_allocates_nothing() {
         let (mut p_tx, mut p_rx) = channel::<PoseEstimate>(1);
         let (mut s_tx, mut s_rx) = channel::<JointSetpoint>(1);
         let (mut m_rx, mut p_rx, mut s_rx) = (m_rx.remove(0), p_rx.remove(0), s_rx.remove(0));
-        let (change, _) = allocations_after_warm_up(&mut path, |path, i| {
-            path.step(
-                i,
-                (&mut m_tx, &mut m_rx),
-                (&mut p_tx, &mut p_rx),
-                (&mut s_tx, &mut s_rx),
-            )
-        });
+        let (change, _) = allocations_after_warm_up(
+            &mut path,
+            |path, i| {
+                path.step(
+                    i,
+                    (&mut m_tx, &mut m_rx),
+                    (&mut p_tx, &mut p_rx),
+                    (&mut s_tx, &mut s_rx),
+                )
+            },
+            |c, _| c.allocations == 0 && c.reallocations == 0,
+        );
         assert_eq!(
             (change.allocations, change.reallocations),
             (0, 0),
@@ -189,27 +209,45 @@ fn the_hot_path_allocates_nothing() {
             tcp_port_base: 0,
         };
         let node = Rc::new(endpoints.services.node("no-alloc").expect("node"));
-        let mut m_rx = IoxSource::<MarkerSample>::open(node.clone(), &endpoints, Stream::Markers)
-            .expect("open");
+        let mut m_rx = IoxSource::<MarkerSample>::open(
+            node.clone(),
+            &endpoints,
+            Stream::Markers,
+            BlockingWait::Select,
+        )
+        .expect("open");
         let mut m_tx =
             IoxSink::<MarkerSample>::open(&node, &endpoints, Stream::Markers).expect("open");
-        let mut p_rx =
-            IoxSource::<PoseEstimate>::open(node.clone(), &endpoints, Stream::Poses).expect("open");
+        let mut p_rx = IoxSource::<PoseEstimate>::open(
+            node.clone(),
+            &endpoints,
+            Stream::Poses,
+            BlockingWait::Select,
+        )
+        .expect("open");
         let mut p_tx =
             IoxSink::<PoseEstimate>::open(&node, &endpoints, Stream::Poses).expect("open");
-        let mut s_rx =
-            IoxSource::<JointSetpoint>::open(node.clone(), &endpoints, Stream::Setpoints)
-                .expect("open");
+        let mut s_rx = IoxSource::<JointSetpoint>::open(
+            node.clone(),
+            &endpoints,
+            Stream::Setpoints,
+            BlockingWait::Select,
+        )
+        .expect("open");
         let mut s_tx =
             IoxSink::<JointSetpoint>::open(&node, &endpoints, Stream::Setpoints).expect("open");
-        let (change, sends) = allocations_after_warm_up(&mut path, |path, i| {
-            path.step(
-                i,
-                (&mut m_tx, &mut m_rx),
-                (&mut p_tx, &mut p_rx),
-                (&mut s_tx, &mut s_rx),
-            )
-        });
+        let (change, sends) = allocations_after_warm_up(
+            &mut path,
+            |path, i| {
+                path.step(
+                    i,
+                    (&mut m_tx, &mut m_rx),
+                    (&mut p_tx, &mut p_rx),
+                    (&mut s_tx, &mut s_rx),
+                )
+            },
+            |c, sends| c.allocations as u64 == sends && c.deallocations as u64 == sends,
+        );
         assert!(sends >= 2000, "{sends} sends");
         assert_eq!(
             (

@@ -116,7 +116,7 @@ fn run(
         _ => {
             let e2 = e.clone();
             let publisher = std::thread::spawn(move || match transport {
-                Transport::Iceoryx2 => publish_on(
+                Transport::Iceoryx2 | Transport::Iceoryx2Listener => publish_on(
                     IoxLink::new(&e2, "pub")
                         .expect("link")
                         .sink(Stream::Markers)
@@ -129,7 +129,7 @@ fn run(
                         .expect("sink"),
                     publish,
                 ),
-                _ => publish_on(
+                Transport::Tcp | Transport::Crossbeam => publish_on(
                     SocketLink::tcp(&e2)
                         .sink::<MarkerSample>(Stream::Markers)
                         .expect("sink"),
@@ -137,8 +137,10 @@ fn run(
                 ),
             });
             let got = match transport {
-                Transport::Iceoryx2 => {
-                    let link = IoxLink::new(&e, "sub").expect("link");
+                Transport::Iceoryx2 | Transport::Iceoryx2Listener => {
+                    let link = IoxLink::new(&e, "sub")
+                        .expect("link")
+                        .blocking(transport.blocking_wait());
                     let mut source = link
                         .source::<MarkerSample>(Stream::Markers)
                         .expect("source");
@@ -152,7 +154,7 @@ fn run(
                     std::thread::sleep(subscriber_delay);
                     drain_all(&mut source, mode, &received)
                 }
-                _ => {
+                Transport::Tcp | Transport::Crossbeam => {
                     let mut source = SocketLink::tcp(&e)
                         .source::<MarkerSample>(Stream::Markers)
                         .expect("source");
@@ -233,7 +235,10 @@ fn a_subscriber_that_falls_behind_loses_samples_and_counts_them() {
             counts.lost + first + (n - 1 - last),
             "{transport:?}"
         );
-        if matches!(transport, Transport::Iceoryx2 | Transport::Crossbeam) {
+        if matches!(
+            transport,
+            Transport::Iceoryx2 | Transport::Iceoryx2Listener | Transport::Crossbeam
+        ) {
             assert!(
                 received <= SUBSCRIBER_BUFFER as u64 + 1,
                 "{transport:?}: {received} received"

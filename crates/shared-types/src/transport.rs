@@ -15,7 +15,7 @@
 use std::fmt::Debug;
 use std::time::Duration;
 
-use iceoryx2::port::listener::Listener;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -304,8 +304,22 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Outbox<T> {
     }
 }
 
+/// How a blocking [`Inbox::wait`] sleeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum BlockingWait {
+    /// select(2) on the listener's socket, then drain its wake-ups without
+    /// blocking: three system calls per wake-up, a timeout precise to µs.
+    #[default]
+    Select,
+    /// The listener's own `timed_wait`: it sets `SO_RCVTIMEO` (rounded to the
+    /// 4 ms tick) and switches the socket between blocking and non-blocking
+    /// on every call. Kept to measure against (`guidance bench`).
+    ListenerTimedWait,
+}
+
 /// The receiving end of a service: a subscriber and its listener.
 pub struct Inbox<T: Debug + Copy + ZeroCopySend + 'static> {
+    blocking: BlockingWait,
     /// Reused by every blocking wait (so that waiting allocates nothing).
     wait_set: FileDescriptorSet,
     service: PubSub<T>,
@@ -340,9 +354,16 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
                 .create()
                 .map_err(fail(|| format!("create listener on `{name}`")))?,
             service: data,
+            blocking: BlockingWait::default(),
             wait_set: FileDescriptorSet::new(),
             name: name.to_string(),
         })
+    }
+
+    /// The same inbox, sleeping as `blocking` says when it blocks.
+    pub fn with_blocking_wait(mut self, blocking: BlockingWait) -> Self {
+        self.blocking = blocking;
+        self
     }
 
     /// Publishers currently attached to the service (0 once the upstream
@@ -373,6 +394,33 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
             return Ok(WaitOutcome::Terminate);
         }
         match mode {
+            WaitMode::Block if self.blocking == BlockingWait::ListenerTimedWait => {
+                if self.has_samples()? {
+                    self.listener
+                        .try_wait(|_| {})
+                        .map_err(fail(|| format!("listen on `{}`", self.name)))?;
+                    return Ok(WaitOutcome::Ready);
+                }
+                let woken = match self.listener.timed_wait(|_| {}, timeout) {
+                    Ok(n) => n,
+                    Err(ListenerWaitError::InterruptSignal) => {
+                        return Ok(if terminating(node) {
+                            WaitOutcome::Terminate
+                        } else {
+                            WaitOutcome::TimedOut
+                        });
+                    }
+                    Err(e) => return Err(fail(|| format!("wait on `{}`", self.name))(e)),
+                };
+                if terminating(node) {
+                    return Ok(WaitOutcome::Terminate);
+                }
+                Ok(if woken > 0 || self.has_samples()? {
+                    WaitOutcome::Ready
+                } else {
+                    WaitOutcome::TimedOut
+                })
+            }
             WaitMode::Block => {
                 if !self.has_samples()? {
                     // select(2) on the listener's socket, then drain its

@@ -16,7 +16,7 @@ use iceoryx2::prelude::{Node, ZeroCopySend, ipc};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use shared_types::stats::ProcessStats;
-use shared_types::transport::WaitMode;
+use shared_types::transport::{BlockingWait, WaitMode};
 
 use super::Setup;
 use super::stage::{self, CONNECT_TIMEOUT, FeedPlan, await_subscribers};
@@ -49,6 +49,7 @@ pub trait Link {
 pub struct IoxLink {
     node: Rc<Node<ipc::Service>>,
     endpoints: Endpoints,
+    blocking: BlockingWait,
 }
 
 impl IoxLink {
@@ -57,7 +58,14 @@ impl IoxLink {
         Ok(Self {
             node: Rc::new(endpoints.services.node(&format!("bench-{name}"))?),
             endpoints: endpoints.clone(),
+            blocking: BlockingWait::default(),
         })
+    }
+
+    /// The same link, its subscribers blocking as `blocking` says.
+    pub fn blocking(mut self, blocking: BlockingWait) -> Self {
+        self.blocking = blocking;
+        self
     }
 }
 
@@ -70,7 +78,7 @@ impl Link for IoxLink {
     }
 
     fn source<T: Wire>(&self, stream: Stream) -> Result<IoxSource<T>, LinkError> {
-        IoxSource::open(self.node.clone(), &self.endpoints, stream)
+        IoxSource::open(self.node.clone(), &self.endpoints, stream, self.blocking)
     }
 }
 

@@ -249,9 +249,10 @@ pub fn table(runs: &[RunResult], floors: &[FloorResult]) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "control path (acquired → setpoint), µs\n{:<10} {:<5} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6} {:>7} {:>7} {:>7} {:>9} {:>9} {:>8}",
+        "control path (acquired → setpoint), µs; K = extra subscribers of the markers\n{:<10} {:<5} {:>2} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6} {:>7} {:>7} {:>7} {:>9} {:>9} {:>8}",
         "transport",
         "wait",
+        "K",
         "p50",
         "p90",
         "p99",
@@ -273,7 +274,12 @@ pub fn table(runs: &[RunResult], floors: &[FloorResult]) -> String {
         let c = r.control_path();
         let iox = runs
             .iter()
-            .find(|o| o.transport == "iceoryx2" && o.wait == r.wait && o.rate_hz == r.rate_hz)
+            .find(|o| {
+                o.transport == "iceoryx2"
+                    && o.wait == r.wait
+                    && o.rate_hz == r.rate_hz
+                    && o.extra_subscribers == r.extra_subscribers
+            })
             .map(RunResult::control_path);
         let floor = floors
             .iter()
@@ -286,9 +292,10 @@ pub fn table(runs: &[RunResult], floors: &[FloorResult]) -> String {
         };
         let _ = writeln!(
             out,
-            "{:<10} {:<5} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6} {:>7} {:>7} {:>7} {:>9} {:>9} {:>8}",
+            "{:<10} {:<5} {:>2} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6} {:>7} {:>7} {:>7} {:>9} {:>9} {:>8}",
             r.transport,
             r.wait,
+            r.extra_subscribers,
             us(c.p50_ns),
             us(c.p90_ns),
             us(c.p99_ns),

@@ -30,7 +30,7 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 use shared_types::clock::monotonic_ns;
 use shared_types::transport::{
-    Inbox, Outbox, SUBSCRIBER_BUFFER, Services, TransportError, WaitMode, WaitOutcome,
+    BlockingWait, Inbox, Outbox, SUBSCRIBER_BUFFER, Services, TransportError, WaitMode, WaitOutcome,
 };
 
 /// Largest frame a stream source accepts (bytes); the payloads are a few hundred.
@@ -47,6 +47,10 @@ pub enum Transport {
     /// iceoryx2 shared memory between processes.
     #[value(name = "iceoryx2")]
     Iceoryx2,
+    /// The same, blocking in the iceoryx2 listener's own timed wait (the
+    /// choice the default was measured against).
+    #[value(name = "iceoryx2-listener")]
+    Iceoryx2Listener,
     /// crossbeam channels between threads of one process.
     Crossbeam,
     /// Unix domain stream sockets between processes.
@@ -57,8 +61,9 @@ pub enum Transport {
 
 impl Transport {
     /// Every transport, in the order the report lists them.
-    pub const ALL: [Transport; 4] = [
+    pub const ALL: [Transport; 5] = [
         Transport::Iceoryx2,
+        Transport::Iceoryx2Listener,
         Transport::Crossbeam,
         Transport::Uds,
         Transport::Tcp,
@@ -68,9 +73,18 @@ impl Transport {
     pub fn name(self) -> &'static str {
         match self {
             Transport::Iceoryx2 => "iceoryx2",
+            Transport::Iceoryx2Listener => "iceoryx2-listener",
             Transport::Crossbeam => "crossbeam",
             Transport::Uds => "uds",
             Transport::Tcp => "tcp",
+        }
+    }
+
+    /// How an iceoryx2 subscriber of this transport blocks.
+    pub fn blocking_wait(self) -> BlockingWait {
+        match self {
+            Transport::Iceoryx2Listener => BlockingWait::ListenerTimedWait,
+            _ => BlockingWait::Select,
         }
     }
 
@@ -240,13 +254,14 @@ pub struct IoxSource<T: Debug + Copy + ZeroCopySend + 'static> {
 }
 
 impl<T: Debug + Copy + ZeroCopySend + 'static> IoxSource<T> {
-    /// Opens `stream` for receiving on `node`.
+    /// Opens `stream` for receiving on `node`, blocking as `blocking` says.
     pub fn open(
         node: Rc<Node<ipc::Service>>,
         e: &Endpoints,
         stream: Stream,
+        blocking: BlockingWait,
     ) -> Result<Self, LinkError> {
-        let inbox = Inbox::open(&node, &e.service(stream))?;
+        let inbox = Inbox::open(&node, &e.service(stream))?.with_blocking_wait(blocking);
         Ok(Self {
             node,
             inbox,
