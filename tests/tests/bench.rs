@@ -92,7 +92,9 @@ fn bench_reports_every_figure_for_every_transport_and_wait_strategy() {
                     && f["p99_ns"].as_u64().expect("p99") >= f["p50_ns"].as_u64().expect("p50")
             );
             for hop in HOPS {
-                let path = out.path().join(format!("{transport}-{wait}.{hop}.hdr.txt"));
+                let path = out
+                    .path()
+                    .join(format!("{transport}-{wait}-k1.{hop}.hdr.txt"));
                 let text = std::fs::read_to_string(&path)
                     .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
                 assert!(
@@ -106,7 +108,9 @@ fn bench_reports_every_figure_for_every_transport_and_wait_strategy() {
     }
     let svg = std::fs::read_to_string(out.path().join("control_path.svg")).expect("plot");
     assert!(
-        svg.starts_with("<svg") && svg.contains("iceoryx2 block") && svg.contains("tcp spin"),
+        svg.starts_with("<svg")
+            && svg.contains("iceoryx2 block +1 subscribers")
+            && svg.contains("tcp spin"),
         "plot"
     );
     // The table, with each figure's ratio to iceoryx2, goes to stderr beside the JSON.

@@ -11,7 +11,7 @@ use shared_types::calibration::Calibration;
 use shared_types::clock::monotonic_ns;
 use shared_types::stats::{Latency, ProcessStats, SampleCounts, SequenceTracker, freshest, hop};
 use shared_types::targets::read_targets;
-use shared_types::transport::{Inbox, Outbox, ProcessArgs, WaitOutcome};
+use shared_types::transport::{Inbox, Outbox, ProcessArgs, WaitMode, WaitOutcome};
 use shared_types::wire::{JointSetpoint, PoseEstimate, PoseStatus, TargetCommand, TargetFrameCode};
 
 /// Which frame the targets file is in.
@@ -78,8 +78,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
 
     let services = args.process.services();
     let node = services.node("controller")?;
-    let poses = Inbox::<PoseEstimate>::open(&node, &services.poses())?;
-    let target_inbox = Inbox::<TargetCommand>::open(&node, &services.targets())?;
+    let poses = Inbox::<PoseEstimate>::open_for(&node, &services.poses(), args.process.wait)?;
+    let target_inbox =
+        Inbox::<TargetCommand>::open_for(&node, &services.targets(), WaitMode::Spin)?;
     let setpoints = Outbox::<JointSetpoint>::open(&node, &services.setpoints())?;
 
     let mut stats = ProcessStats::new("controller");

@@ -719,7 +719,15 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
     for r in &runs {
         for hop in RUN_HOPS {
             write_distribution(
-                &out.join(format!("{}-{}.{hop}.hdr.txt", r.transport, r.wait)),
+                &out.join(format!(
+                    "{}-{}{}.{hop}.hdr.txt",
+                    r.transport,
+                    r.wait,
+                    match r.extra_subscribers {
+                        0 => String::new(),
+                        k => format!("-k{k}"),
+                    }
+                )),
                 &r.histograms[hop],
             )?;
         }
@@ -734,7 +742,10 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         .iter()
         .map(|r| {
             (
-                format!("{} {}", r.transport, r.wait),
+                match r.extra_subscribers {
+                    0 => format!("{} {}", r.transport, r.wait),
+                    k => format!("{} {} +{k} subscribers", r.transport, r.wait),
+                },
                 &r.histograms[shared_types::stats::hop::ACQUIRED_TO_SETPOINT],
             )
         })

@@ -213,6 +213,7 @@ fn the_hot_path_allocates_nothing() {
             node.clone(),
             &endpoints,
             Stream::Markers,
+            WaitMode::Block,
             BlockingWait::Select,
         )
         .expect("open");
@@ -222,6 +223,7 @@ fn the_hot_path_allocates_nothing() {
             node.clone(),
             &endpoints,
             Stream::Poses,
+            WaitMode::Block,
             BlockingWait::Select,
         )
         .expect("open");
@@ -231,6 +233,7 @@ fn the_hot_path_allocates_nothing() {
             node.clone(),
             &endpoints,
             Stream::Setpoints,
+            WaitMode::Block,
             BlockingWait::Select,
         )
         .expect("open");

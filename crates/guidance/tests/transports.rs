@@ -142,21 +142,21 @@ fn run(
                         .expect("link")
                         .blocking(transport.blocking_wait());
                     let mut source = link
-                        .source::<MarkerSample>(Stream::Markers)
+                        .source::<MarkerSample>(Stream::Markers, mode)
                         .expect("source");
                     std::thread::sleep(subscriber_delay);
                     drain_all(&mut source, mode, &received)
                 }
                 Transport::Uds => {
                     let mut source = SocketLink::uds(&e)
-                        .source::<MarkerSample>(Stream::Markers)
+                        .source::<MarkerSample>(Stream::Markers, mode)
                         .expect("source");
                     std::thread::sleep(subscriber_delay);
                     drain_all(&mut source, mode, &received)
                 }
                 Transport::Tcp | Transport::Crossbeam => {
                     let mut source = SocketLink::tcp(&e)
-                        .source::<MarkerSample>(Stream::Markers)
+                        .source::<MarkerSample>(Stream::Markers, mode)
                         .expect("source");
                     std::thread::sleep(subscriber_delay);
                     drain_all(&mut source, mode, &received)

@@ -50,7 +50,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
 
     let services = args.process.services();
     let node = services.node("registration")?;
-    let markers = Inbox::<MarkerSample>::open(&node, &services.markers())?;
+    let markers = Inbox::<MarkerSample>::open_for(&node, &services.markers(), args.process.wait)?;
     let poses = Outbox::<PoseEstimate>::open(&node, &services.poses())?;
 
     let mut stats = ProcessStats::new("registration");

@@ -324,7 +324,9 @@ pub struct Inbox<T: Debug + Copy + ZeroCopySend + 'static> {
     wait_set: FileDescriptorSet,
     service: PubSub<T>,
     subscriber: Subscriber<ipc::Service, T, ()>,
-    listener: Listener<ipc::Service>,
+    /// None for an inbox that only polls: without a listener, a publisher's
+    /// notify has no one to wake and costs no system call.
+    listener: Option<Listener<ipc::Service>>,
     name: String,
 }
 
@@ -340,19 +342,37 @@ pub enum WaitOutcome {
 }
 
 impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
-    /// Opens (or creates) the service `name` for receiving.
+    /// Opens (or creates) the service `name` for receiving, able to block.
     pub fn open(node: &Node<ipc::Service>, name: &str) -> Result<Self, TransportError> {
+        Self::open_for(node, name, WaitMode::Block)
+    }
+
+    /// Opens the service `name` for a consumer that waits as `mode` says. A
+    /// spinning consumer gets no listener: nobody need wake it, and a
+    /// publisher with no listener to notify makes no system call, which
+    /// matters at a few µs per hop.
+    pub fn open_for(
+        node: &Node<ipc::Service>,
+        name: &str,
+        mode: WaitMode,
+    ) -> Result<Self, TransportError> {
         let (data, event) = open_pubsub::<T>(node, name)?;
+        let listener = match mode {
+            WaitMode::Block => Some(
+                event
+                    .listener_builder()
+                    .create()
+                    .map_err(fail(|| format!("create listener on `{name}`")))?,
+            ),
+            WaitMode::Spin => None,
+        };
         Ok(Self {
             subscriber: data
                 .subscriber_builder()
                 .buffer_size(SUBSCRIBER_BUFFER)
                 .create()
                 .map_err(fail(|| format!("create subscriber on `{name}`")))?,
-            listener: event
-                .listener_builder()
-                .create()
-                .map_err(fail(|| format!("create listener on `{name}`")))?,
+            listener,
             service: data,
             blocking: BlockingWait::default(),
             wait_set: FileDescriptorSet::new(),
@@ -395,13 +415,14 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
         }
         match mode {
             WaitMode::Block if self.blocking == BlockingWait::ListenerTimedWait => {
+                let listener = self.listener()?;
                 if self.has_samples()? {
-                    self.listener
+                    listener
                         .try_wait(|_| {})
                         .map_err(fail(|| format!("listen on `{}`", self.name)))?;
                     return Ok(WaitOutcome::Ready);
                 }
-                let woken = match self.listener.timed_wait(|_| {}, timeout) {
+                let woken = match listener.timed_wait(|_| {}, timeout) {
                     Ok(n) => n,
                     Err(ListenerWaitError::InterruptSignal) => {
                         return Ok(if terminating(node) {
@@ -422,6 +443,7 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
                 })
             }
             WaitMode::Block => {
+                let listener = self.listener()?;
                 if !self.has_samples()? {
                     // select(2) on the listener's socket, then drain its
                     // wake-ups without blocking. The listener's own timed
@@ -431,7 +453,7 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
                     // wake-up instead of three.
                     let guard = self
                         .wait_set
-                        .add(&self.listener)
+                        .add(listener)
                         .map_err(fail(|| format!("wait on `{}`", self.name)))?;
                     let waited = self.wait_set.timed_wait(timeout, FileEvent::Read, |_| {});
                     drop(guard);
@@ -449,7 +471,7 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
                     }
                 }
                 // Consume the wake-ups that announced what is there.
-                self.listener
+                listener
                     .try_wait(|_| {})
                     .map_err(fail(|| format!("listen on `{}`", self.name)))?;
                 if terminating(node) {
@@ -481,6 +503,13 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
                 }
             }
         }
+    }
+
+    fn listener(&self) -> Result<&Listener<ipc::Service>, TransportError> {
+        self.listener.as_ref().ok_or_else(|| TransportError {
+            what: format!("block on `{}`", self.name),
+            detail: "this inbox was opened for polling and has no listener".into(),
+        })
     }
 
     fn has_samples(&self) -> Result<bool, TransportError> {

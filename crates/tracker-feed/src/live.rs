@@ -139,7 +139,7 @@ fn receive_setpoints(
 ) -> Result<SetpointSide> {
     use std::sync::atomic::Ordering;
     let node = services.node("tracker-feed-plant")?;
-    let setpoints = Inbox::<JointSetpoint>::open(&node, &services.setpoints())?;
+    let setpoints = Inbox::<JointSetpoint>::open_for(&node, &services.setpoints(), wait)?;
     let mut side = SetpointSide::default();
     let mut seq = SequenceTracker::default();
     while !stop.load(Ordering::Relaxed) {
@@ -342,7 +342,7 @@ pub fn record(args: &RecordArgs) -> Result<()> {
     let mut writer = FeedWriter::new(std::io::BufWriter::new(file), layout)?;
     let services = args.process.services();
     let node = services.node("tracker-feed-recorder")?;
-    let markers = Inbox::<MarkerSample>::open(&node, &services.markers())?;
+    let markers = Inbox::<MarkerSample>::open_for(&node, &services.markers(), args.process.wait)?;
 
     let mut counts = SampleCounts::default();
     let mut seq = SequenceTracker::default();

@@ -41,8 +41,9 @@ pub trait Link {
     type Rx<T: Wire>: Source<T>;
     /// Publishes `stream`.
     fn sink<T: Wire>(&self, stream: Stream) -> Result<Self::Tx<T>, LinkError>;
-    /// Subscribes to `stream` (connected when this returns).
-    fn source<T: Wire>(&self, stream: Stream) -> Result<Self::Rx<T>, LinkError>;
+    /// Subscribes to `stream` (connected when this returns), for a consumer
+    /// that waits as `mode` says.
+    fn source<T: Wire>(&self, stream: Stream, mode: WaitMode) -> Result<Self::Rx<T>, LinkError>;
 }
 
 /// iceoryx2, one node per process.
@@ -77,8 +78,14 @@ impl Link for IoxLink {
         IoxSink::open(&self.node, &self.endpoints, stream)
     }
 
-    fn source<T: Wire>(&self, stream: Stream) -> Result<IoxSource<T>, LinkError> {
-        IoxSource::open(self.node.clone(), &self.endpoints, stream, self.blocking)
+    fn source<T: Wire>(&self, stream: Stream, mode: WaitMode) -> Result<IoxSource<T>, LinkError> {
+        IoxSource::open(
+            self.node.clone(),
+            &self.endpoints,
+            stream,
+            mode,
+            self.blocking,
+        )
     }
 }
 
@@ -115,7 +122,11 @@ impl<K: SocketKind> Link for SocketLink<K> {
         SocketSink::bind((self.addr_of)(stream))
     }
 
-    fn source<T: Wire>(&self, stream: Stream) -> Result<SocketSource<K>, LinkError> {
+    fn source<T: Wire>(
+        &self,
+        stream: Stream,
+        _mode: WaitMode,
+    ) -> Result<SocketSource<K>, LinkError> {
         let mut source = SocketSource::new((self.addr_of)(stream));
         source.connect(CONNECT_TIMEOUT)?;
         Ok(source)
@@ -188,7 +199,7 @@ pub fn run<L: Link>(
         Role::Registration => {
             let mut poses = link.sink(Stream::Poses)?;
             await_subscribers(&mut poses, 1, "poses")?;
-            let mut markers = link.source(Stream::Markers)?;
+            let mut markers = link.source(Stream::Markers, shape.wait)?;
             stage::registration(
                 &mut markers,
                 &mut poses,
@@ -199,7 +210,7 @@ pub fn run<L: Link>(
         }
         Role::Controller => {
             let mut setpoints = link.sink(Stream::Setpoints)?;
-            let mut poses = link.source(Stream::Poses)?;
+            let mut poses = link.source(Stream::Poses, shape.wait)?;
             let mut controller = setup.controller()?;
             stage::controller(
                 &mut poses,
@@ -209,11 +220,11 @@ pub fn run<L: Link>(
                 IDLE,
             )?
         }
-        Role::Monitor => stage::monitor(&mut link.source(Stream::Markers)?, IDLE)?,
+        Role::Monitor => stage::monitor(&mut link.source(Stream::Markers, WaitMode::Block)?, IDLE)?,
         Role::Echo => {
             let mut pong = link.sink(Stream::Pong)?;
             await_subscribers(&mut pong, 1, "pong")?;
-            let mut ping = link.source(Stream::Ping)?;
+            let mut ping = link.source(Stream::Ping, shape.wait)?;
             stage::echo(&mut ping, &mut pong, shape.wait, IDLE)?
         }
     })
@@ -227,7 +238,7 @@ pub fn ping<L: Link>(
     rounds: u64,
 ) -> Result<shared_types::stats::Latency, LinkError> {
     let mut ping = link.sink(Stream::Ping)?;
-    let mut pong = link.source(Stream::Pong)?;
+    let mut pong = link.source(Stream::Pong, wait)?;
     await_subscribers(&mut ping, 1, "ping")?;
     stage::ping(&mut ping, &mut pong, payload, wait, rounds, rounds / 10)
 }

@@ -254,14 +254,16 @@ pub struct IoxSource<T: Debug + Copy + ZeroCopySend + 'static> {
 }
 
 impl<T: Debug + Copy + ZeroCopySend + 'static> IoxSource<T> {
-    /// Opens `stream` for receiving on `node`, blocking as `blocking` says.
+    /// Opens `stream` for a consumer that waits as `mode` says, blocking as
+    /// `blocking` says.
     pub fn open(
         node: Rc<Node<ipc::Service>>,
         e: &Endpoints,
         stream: Stream,
+        mode: WaitMode,
         blocking: BlockingWait,
     ) -> Result<Self, LinkError> {
-        let inbox = Inbox::open(&node, &e.service(stream))?.with_blocking_wait(blocking);
+        let inbox = Inbox::open_for(&node, &e.service(stream), mode)?.with_blocking_wait(blocking);
         Ok(Self {
             node,
             inbox,
