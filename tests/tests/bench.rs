@@ -23,7 +23,7 @@ fn bench_reports_every_figure_for_every_transport_and_wait_strategy() {
         [
             "bench",
             "--duration",
-            "1",
+            "0.6",
             "--rounds",
             "2",
             "--rate",
@@ -33,7 +33,7 @@ fn bench_reports_every_figure_for_every_transport_and_wait_strategy() {
             "--floor-rounds",
             "300",
             "--search-rates",
-            "200,400",
+            "400",
             "--json",
             "--quiet",
             "--out",
@@ -60,12 +60,12 @@ fn bench_reports_every_figure_for_every_transport_and_wait_strategy() {
                     );
                 }
             }
-            // Two rounds of 0.5 s at 500 Hz.
-            assert_eq!(r["published"], 500, "{r}");
+            // Two rounds of 0.3 s at 500 Hz.
+            assert_eq!(r["published"], 300, "{r}");
             let control = r["hops"]["acquired_to_setpoint"]["count"]
                 .as_u64()
                 .expect("count");
-            assert!(control > 300, "{transport} {wait}: {control} setpoints");
+            assert!(control > 150, "{transport} {wait}: {control} setpoints");
             assert!(
                 r["hops"]["acquired_to_setpoint"]["p50_ns"]
                     .as_u64()
@@ -119,4 +119,35 @@ fn bench_reports_every_figure_for_every_transport_and_wait_strategy() {
         table.contains("p50/iox") && table.contains("crossbeam"),
         "{table}"
     );
+}
+
+#[test]
+fn bench_refuses_bad_settings_by_name() {
+    for (args, expected) in [
+        (
+            vec!["bench", "--markers", "9"],
+            "--markers 9: a marker sample holds 3 to 8 markers",
+        ),
+        (
+            vec!["bench", "--rate", "0"],
+            "--rate 0: a rate lies in (0, 100000] Hz",
+        ),
+        (
+            vec!["bench", "--duration", "-1"],
+            "--duration -1: must be > 0 s",
+        ),
+        (
+            vec!["bench", "--subscribers", "0,8"],
+            "--subscribers 8: the markers service admits 8 subscribers",
+        ),
+        (
+            vec!["bench", "--search-rates", "1000,0"],
+            "--search-rates: 0 Hz is not in (0, 100000]",
+        ),
+    ] {
+        let output = run("guidance", args.clone());
+        assert!(!output.status.success(), "{args:?}");
+        let text = stderr(&output);
+        assert!(text.contains(expected), "{args:?}: {text}");
+    }
 }

@@ -36,10 +36,10 @@ pub struct BenchArgs {
     #[arg(long, value_enum, value_delimiter = ',', default_values_t = [WaitMode::Block, WaitMode::Spin])]
     wait: Vec<WaitMode>,
     /// Marker samples per second.
-    #[arg(long, default_value_t = 1000.0)]
+    #[arg(long, default_value_t = 1000.0, allow_negative_numbers = true)]
     rate: f64,
     /// Seconds of load per transport and strategy (and per step of the sustained-rate search).
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = 5.0, allow_negative_numbers = true)]
     duration: f64,
     /// Split each transport's load into this many rounds, taken in turn with
     /// the others', so that a machine that gets noisier during the run
@@ -575,6 +575,13 @@ fn write_distribution(path: &Path, latency: &Latency) -> Result<()> {
 pub fn bench(args: &BenchArgs) -> Result<()> {
     if !(args.rate.is_finite() && args.rate > 0.0 && args.rate <= 100_000.0) {
         bail!("--rate {}: a rate lies in (0, 100000] Hz", args.rate);
+    }
+    if !(3..=shared_types::MAX_MARKERS).contains(&args.markers) {
+        bail!(
+            "--markers {}: a marker sample holds 3 to {} markers",
+            args.markers,
+            shared_types::MAX_MARKERS
+        );
     }
     if !(args.duration.is_finite() && args.duration > 0.0) {
         bail!("--duration {}: must be > 0 s", args.duration);
