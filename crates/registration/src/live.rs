@@ -76,11 +76,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
                 stale_now = false;
             }
             let mut pose = estimator.estimate_sample(&sample, 0);
-            match pose.status() {
-                Some(PoseStatus::Ok) => counts.processed += 1,
-                Some(status) => counts.reject(status.name()),
-                None => counts.reject("unknown_status"),
-            }
+            counts.count_pose(pose.status());
             pose.seq = stats.published;
             pose.registered_ns = monotonic_ns();
             latency.record_between(pose.acquired_ns, pose.registered_ns);

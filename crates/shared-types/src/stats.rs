@@ -205,6 +205,16 @@ impl SampleCounts {
         }
     }
 
+    /// Counts a pose by its status: `ok` as processed, anything else as
+    /// rejected under the status's name.
+    pub fn count_pose(&mut self, status: Option<crate::wire::PoseStatus>) {
+        match status {
+            Some(crate::wire::PoseStatus::Ok) => self.processed += 1,
+            Some(s) => self.reject(s.name()),
+            None => self.reject("unknown_status"),
+        }
+    }
+
     /// Adds another consumer's counts.
     pub fn merge(&mut self, other: &SampleCounts) {
         self.processed += other.processed;

@@ -145,11 +145,7 @@ pub fn registration(
         if let Some(sample) = freshest(&drained, |s| s.seq, &mut seq, &mut counts) {
             cpu_start.get_or_insert_with(thread_cpu_ns);
             let mut pose = estimator.estimate_sample(&sample, 0);
-            match pose.status() {
-                Some(PoseStatus::Ok) => counts.processed += 1,
-                Some(status) => counts.reject(status.name()),
-                None => counts.reject("unknown_status"),
-            }
+            counts.count_pose(pose.status());
             pose.seq = stats.published;
             pose.registered_ns = monotonic_ns();
             latency.record_between(pose.acquired_ns, pose.registered_ns);
