@@ -259,17 +259,20 @@ proptest! {
         prop_assert_eq!(got, vec![m]);
     }
 
-    /// Random bytes never panic the decoder, and never make it hold more than
-    /// the limit.
+    /// Random bytes never panic the decoder: they decode, wait for more, or
+    /// are refused with a named kind.
     #[test]
     fn garbage_is_an_error_not_a_panic(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
         let mut d = Decoder::new(Limits { max_body_bytes: 256 });
         d.extend(&bytes);
-        loop {
+        let outcome = loop {
             match d.next_message() {
                 Ok(Some(_)) => continue,
-                Ok(None) | Err(_) => break,
+                other => break other,
             }
+        };
+        if let Err(e) = outcome {
+            prop_assert!(!e.kind().is_empty() && !e.to_string().is_empty());
         }
     }
 }
