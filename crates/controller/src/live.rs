@@ -12,7 +12,9 @@ use shared_types::clock::monotonic_ns;
 use shared_types::stats::{Latency, ProcessStats, SampleCounts, SequenceTracker, freshest, hop};
 use shared_types::targets::read_targets;
 use shared_types::transport::{Inbox, Outbox, ProcessArgs, WaitMode, WaitOutcome};
-use shared_types::wire::{JointSetpoint, PoseEstimate, PoseStatus, TargetCommand, TargetFrameCode};
+use shared_types::wire::{
+    JointSetpoint, PoseEstimate, PoseStatus, TargetCommand, TargetEvent, TargetFrameCode,
+};
 
 /// Which frame the targets file is in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -57,6 +59,19 @@ fn spec(id: u32, point: Point3<f64>, frame: FrameArg, calibration: &Calibration)
     }
 }
 
+/// Publishes the results after the first `sent`; returns how many are sent.
+fn send_target_events(
+    controller: &Controller,
+    outbox: &Outbox<TargetEvent>,
+    sent: usize,
+) -> Result<usize> {
+    let results = controller.results();
+    for (i, r) in results.iter().enumerate().skip(sent) {
+        outbox.send(r.to_event(i as u64, monotonic_ns()))?;
+    }
+    Ok(results.len())
+}
+
 /// `controller run`.
 pub fn run(args: &RunArgs) -> Result<()> {
     let calibration = Calibration::read_file(&args.calibration)?;
@@ -82,6 +97,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let target_inbox =
         Inbox::<TargetCommand>::open_for(&node, &services.targets(), WaitMode::Spin)?;
     let setpoints = Outbox::<JointSetpoint>::open(&node, &services.setpoints())?;
+    let target_events = Outbox::<TargetEvent>::open(&node, &services.target_events())?;
+    let mut events_sent = 0usize;
 
     let mut stats = ProcessStats::new("controller");
     let mut counts = SampleCounts::default();
@@ -155,11 +172,13 @@ pub fn run(args: &RunArgs) -> Result<()> {
             setpoints.send(sp)?;
             stats.published += 1;
         }
+        events_sent = send_target_events(&controller, &target_events, events_sent)?;
         if outcome == WaitOutcome::Terminate || (args.targets.is_some() && controller.done()) {
             break;
         }
     }
     controller.finish();
+    send_target_events(&controller, &target_events, events_sent)?;
     for r in controller.results() {
         match &r.refused_reason {
             Some(reason) => eprintln!("controller: target {} refused: {reason}", r.id),

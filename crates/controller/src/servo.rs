@@ -18,7 +18,7 @@ use std::collections::VecDeque;
 
 use nalgebra::Point3;
 use robot_model::{Joints, Refusal, Robot, ServoConfig};
-use shared_types::wire::{JointSetpoint, PoseEstimate, SetpointStatus};
+use shared_types::wire::{JointSetpoint, PoseEstimate, SetpointStatus, TargetEvent, TargetOutcome};
 
 /// A target, in both frames.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -53,6 +53,8 @@ pub struct Command {
     pub target: TargetSpec,
     /// Distance from the tip predicted by tracking to the target (mm).
     pub predicted_tip_error_mm: f64,
+    /// The joints that tip is predicted from (tracking's view of the robot).
+    pub predicted: Joints,
 }
 
 impl Command {
@@ -76,6 +78,11 @@ impl Command {
                 self.joints.insertion_mm,
             ],
             target_scanner_mm: self.target.scanner_mm.coords.into(),
+            predicted_joints: [
+                self.predicted.translation_mm,
+                self.predicted.rotation_rad,
+                self.predicted.insertion_mm,
+            ],
             predicted_tip_error_mm: self.predicted_tip_error_mm,
             target_id: self.target.id,
             status: self.status as u32,
@@ -107,6 +114,25 @@ pub struct TargetResult {
     pub target_scanner_mm: [f64; 3],
 }
 
+impl TargetResult {
+    /// The result as a target event on the wire, numbered `seq`.
+    pub fn to_event(&self, seq: u64, decided_ns: u64) -> TargetEvent {
+        let outcome = match (self.reachable, self.converged) {
+            (false, _) => TargetOutcome::Refused,
+            (true, true) => TargetOutcome::Converged,
+            (true, false) => TargetOutcome::NotConverged,
+        };
+        TargetEvent::new(
+            seq,
+            decided_ns,
+            self.id,
+            self.target_scanner_mm,
+            outcome,
+            self.refused_reason.as_deref().unwrap_or(""),
+        )
+    }
+}
+
 struct Active {
     spec: TargetSpec,
     goal: Joints,
@@ -114,6 +140,7 @@ struct Active {
     within_since_ns: Option<u64>,
     first_within_ns: Option<u64>,
     last_error_mm: Option<f64>,
+    last_seen: Option<Joints>,
     sent: u64,
 }
 
@@ -259,6 +286,7 @@ impl Controller {
         });
         let error_mm = (robot.tip(&seen) - active.spec.robot_mm).norm();
         active.last_error_mm = Some(error_mm);
+        active.last_seen = Some(seen);
         active.sent += 1;
         let within = error_mm <= cfg.on_target_mm;
         if within {
@@ -278,6 +306,7 @@ impl Controller {
             },
             target: active.spec,
             predicted_tip_error_mm: error_mm,
+            predicted: seen,
         };
         let elapsed_s = (now_ns.saturating_sub(active.started_ns)) as f64 / NS_PER_S;
         let dwelt = active
@@ -334,6 +363,7 @@ impl Controller {
             status: SetpointStatus::Holding,
             target: active.spec,
             predicted_tip_error_mm: active.last_error_mm.unwrap_or(f64::NAN),
+            predicted: active.last_seen.unwrap_or(joints),
         })
     }
 
@@ -357,6 +387,7 @@ impl Controller {
                         within_since_ns: None,
                         first_within_ns: None,
                         last_error_mm: None,
+                        last_seen: None,
                         sent: 0,
                     });
                     return;

@@ -1,6 +1,6 @@
 //! Forward and inverse kinematics (design §4).
 
-use nalgebra::Point3;
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 
 /// Radial distance below which a target counts as on the rotation axis (mm).
 ///
@@ -85,6 +85,21 @@ pub fn forward(q: &Joints, exit_angle: ExitAngle) -> Point3<f64> {
         -radial * sin_t,
         q.translation_mm + q.insertion_mm * cos_a,
     )
+}
+
+/// The needle as a frame in the robot frame, `robot_from_needle`: its origin
+/// is the tip and its ẑ the needle's direction (from the exit point toward the
+/// tip); its x̂ is the robot's x̂ turned with the end-effector and tilted with
+/// the needle, so a viewer's needle model keeps its roll.
+/// `Tz(t) · Rz(θ) · Ry(−a) · Tz(L)`.
+pub fn needle_frame(q: &Joints, exit_angle: ExitAngle) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(0.0, 0.0, q.translation_mm),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), q.rotation_rad),
+    ) * Isometry3::from_parts(
+        Translation3::identity(),
+        UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -exit_angle.radians()),
+    ) * Translation3::new(0.0, 0.0, q.insertion_mm)
 }
 
 /// Joint values that put the tip at `tip` (robot frame), before any workspace
@@ -190,6 +205,30 @@ mod tests {
             let p = Point3::new(x, y, z);
             let tip = forward(&inverse(&p, a).unwrap(), a);
             prop_assert!((tip - p).norm() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn needle_frame_puts_the_tip_at_the_origin_and_the_needle_on_z() {
+        let a = ExitAngle::SEED;
+        for q in [
+            Joints {
+                translation_mm: 0.0,
+                rotation_rad: 0.0,
+                insertion_mm: 56.569,
+            },
+            Joints {
+                translation_mm: 12.5,
+                rotation_rad: -0.4,
+                insertion_mm: 70.0,
+            },
+        ] {
+            let frame = needle_frame(&q, a);
+            let tip = forward(&q, a);
+            assert!((frame.translation.vector - tip.coords).norm() < 1e-12);
+            let exit = Point3::new(0.0, 0.0, q.translation_mm);
+            let along = (tip - exit).normalize();
+            assert!((frame.rotation * Vector3::z() - along).norm() < 1e-12);
         }
     }
 }

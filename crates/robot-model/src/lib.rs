@@ -41,5 +41,5 @@ pub use config::{
     RobotConfig, ServoConfig,
 };
 pub use end_effector::{MeasuredJoints, measured_joints};
-pub use kinematics::{ExitAngle, ExitAngleError, Joints, OnAxis, forward, inverse};
+pub use kinematics::{ExitAngle, ExitAngleError, Joints, OnAxis, forward, inverse, needle_frame};
 pub use workspace::{Joint, JointRange, OutOfRange, RangeError, Refusal, Robot, Workspace};

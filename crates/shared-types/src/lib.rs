@@ -21,6 +21,7 @@ pub mod cli;
 pub mod clock;
 pub mod feed;
 mod lines;
+pub mod plus;
 pub mod stats;
 pub mod targets;
 pub mod transport;

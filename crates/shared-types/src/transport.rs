@@ -132,6 +132,11 @@ impl Services {
         format!("{}/setpoints", self.prefix)
     }
 
+    /// How targets ended, controller → viewers.
+    pub fn target_events(&self) -> String {
+        format!("{}/target-events", self.prefix)
+    }
+
     /// Targets, anyone → controller.
     pub fn targets(&self) -> String {
         format!("{}/targets", self.prefix)

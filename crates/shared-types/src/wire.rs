@@ -303,7 +303,7 @@ impl SetpointStatus {
 /// Joint setpoints for the robot.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
-#[type_name("needle_bridge::JointSetpoint.v2")]
+#[type_name("needle_bridge::JointSetpoint.v3")]
 pub struct JointSetpoint {
     /// This stream's own sequence number (the controller's publish count).
     pub seq: u64,
@@ -318,6 +318,11 @@ pub struct JointSetpoint {
     pub commanded_ns: u64,
     /// Translation (mm), rotation (rad), insertion (mm).
     pub joints: [f64; 3],
+    /// The joints as tracking sees them (smoothed measurements; insertion from
+    /// tip readings, else the command): where the predicted tip, and so
+    /// `predicted_tip_error_mm`, comes from. Translation (mm), rotation (rad),
+    /// insertion (mm).
+    pub predicted_joints: [f64; 3],
     /// The target, in scanner coordinates (mm), so the plant can score itself.
     pub target_scanner_mm: [f64; 3],
     /// Distance of the tip predicted from tracking to the target (mm).
@@ -356,6 +361,91 @@ pub struct TargetCommand {
     pub frame: u32,
     /// The point (mm).
     pub point_mm: [f64; 3],
+}
+
+/// How a target ended, as the controller reports it.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TargetOutcome {
+    /// Outside the workspace (or on the axis): no setpoint was sent for it.
+    Refused = 1,
+    /// On target for the dwell.
+    Converged = 2,
+    /// Timed out, or the run stopped, before it converged.
+    NotConverged = 3,
+}
+
+impl TargetOutcome {
+    /// The outcome of a wire code.
+    pub fn from_code(code: u32) -> Option<Self> {
+        [Self::Refused, Self::Converged, Self::NotConverged]
+            .into_iter()
+            .find(|s| *s as u32 == code)
+    }
+}
+
+/// Room for a target event's reason text (bytes of UTF-8, null-padded).
+pub const TARGET_REASON_BYTES: usize = 120;
+
+/// A target's end, controller → whoever shows it (the OpenIGTLink bridge).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("needle_bridge::TargetEvent.v1")]
+pub struct TargetEvent {
+    /// This stream's own sequence number.
+    pub seq: u64,
+    /// When the controller decided (ns).
+    pub decided_ns: u64,
+    /// The target, in scanner coordinates (mm).
+    pub target_scanner_mm: [f64; 3],
+    /// The target's id.
+    pub target_id: u32,
+    /// A [`TargetOutcome`] code.
+    pub outcome: u32,
+    /// Why, for a refusal (UTF-8, null-padded, cut at a character boundary).
+    pub reason: [u8; TARGET_REASON_BYTES],
+}
+
+impl TargetEvent {
+    /// An event with `reason` cut to fit.
+    pub fn new(
+        seq: u64,
+        decided_ns: u64,
+        target_id: u32,
+        target_scanner_mm: [f64; 3],
+        outcome: TargetOutcome,
+        reason: &str,
+    ) -> Self {
+        let mut bytes = [0u8; TARGET_REASON_BYTES];
+        let mut end = reason.len().min(TARGET_REASON_BYTES);
+        while !reason.is_char_boundary(end) {
+            end -= 1;
+        }
+        bytes[..end].copy_from_slice(&reason.as_bytes()[..end]);
+        Self {
+            seq,
+            decided_ns,
+            target_scanner_mm,
+            target_id,
+            outcome: outcome as u32,
+            reason: bytes,
+        }
+    }
+
+    /// The outcome, or `None` for an unknown code.
+    pub fn outcome(&self) -> Option<TargetOutcome> {
+        TargetOutcome::from_code(self.outcome)
+    }
+
+    /// The reason text (lossy if a peer wrote bad bytes).
+    pub fn reason(&self) -> String {
+        let end = self
+            .reason
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(TARGET_REASON_BYTES);
+        String::from_utf8_lossy(&self.reason[..end]).into_owned()
+    }
 }
 
 #[cfg(test)]
@@ -437,8 +527,12 @@ mod tests {
         );
         assert_eq!(
             std::mem::size_of::<JointSetpoint>(),
-            8 * 5 + 24 + 24 + 8 + 8
+            8 * 5 + 24 + 24 + 24 + 8 + 8
         );
+        assert_eq!(std::mem::size_of::<TargetEvent>(), 16 + 24 + 8 + 120);
+        let e = TargetEvent::new(1, 2, 3, [0.0; 3], TargetOutcome::Refused, &"é".repeat(100));
+        assert_eq!(e.reason(), "é".repeat(60));
+        assert_eq!(e.outcome(), Some(TargetOutcome::Refused));
         assert_eq!(std::mem::size_of::<TargetCommand>(), 8 + 24);
     }
 }

@@ -10,6 +10,7 @@ use rand::rngs::StdRng;
 use robot_model::{ExitAngle, Joints, RobotConfig};
 use shared_types::clock::monotonic_ns;
 use shared_types::feed::{FeedLayout, FeedWriter, read_feed_file};
+use shared_types::plus::{MarkerSource, read_plus_sequence_file};
 use shared_types::stats::{
     Latency, ProcessStats, SampleCounts, SequenceCheck, SequenceTracker, hop,
 };
@@ -41,8 +42,12 @@ pub struct SimArgs {
 
 #[derive(clap::Args)]
 pub struct ReplayArgs {
-    /// The feed file.
+    /// The feed file: feed CSV, or a PLUS sequence file (`.mha`, with --markers).
     file: PathBuf,
+    /// For a PLUS sequence file: the transforms that are the markers, in order
+    /// (`StylusToTracker`, or `StylusToTracker@X/Y/Z` for a point in the tool's frame, mm).
+    #[arg(long, value_delimiter = ',', value_name = "NAME[@X/Y/Z],…")]
+    markers: Vec<MarkerSource>,
     /// Samples per second.
     #[arg(long, default_value_t = 500.0, conflicts_with = "as_recorded")]
     rate: f64,
@@ -293,7 +298,22 @@ pub fn sim(args: &SimArgs) -> Result<()> {
 
 /// `tracker-feed replay`.
 pub fn replay(args: &ReplayArgs) -> Result<()> {
-    let (_, samples) = read_feed_file(&args.file)?;
+    let plus = args
+        .file
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("mha"));
+    let samples = match (plus, args.markers.is_empty()) {
+        (true, true) => bail!(
+            "{}: a PLUS sequence file needs --markers NAME1,NAME2,NAME3 (its transforms, e.g. StylusToTracker)",
+            args.file.display()
+        ),
+        (true, false) => read_plus_sequence_file(&args.file, &args.markers)?,
+        (false, true) => read_feed_file(&args.file)?.1,
+        (false, false) => bail!(
+            "{}: --markers is for PLUS sequence files (.mha); a feed CSV names its markers m1…mN",
+            args.file.display()
+        ),
+    };
     if samples.is_empty() {
         bail!("{}: no samples to replay", args.file.display());
     }
