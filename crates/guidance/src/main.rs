@@ -82,6 +82,16 @@ struct RunArgs {
     /// No live status line.
     #[arg(long)]
     quiet: bool,
+    /// Also serve the loop to OpenIGTLink viewers (3D Slicer) on this port of
+    /// 127.0.0.1 (18944 if no port is given): the igtl-bridge process.
+    #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "18944")]
+    igtl: Option<u16>,
+    /// Most transforms per stream per second sent to viewers (with --igtl).
+    #[arg(long, value_name = "HZ", default_value_t = 60.0, requires = "igtl")]
+    igtl_rate: f64,
+    /// Send viewers a transform for every sample (with --igtl; no rate limit).
+    #[arg(long, requires = "igtl")]
+    igtl_every_sample: bool,
 }
 
 fn main() -> std::process::ExitCode {
@@ -366,8 +376,48 @@ fn run(args: &RunArgs) -> Result<bool> {
             args.wait,
         )?,
     ];
+    if let Some(port) = args.igtl {
+        let mut bridge_args = vec![
+            "--calibration".to_string(),
+            path(&calibration),
+            "--port".into(),
+            port.to_string(),
+            "--rate".into(),
+            args.igtl_rate.to_string(),
+        ];
+        if args.igtl_every_sample {
+            bridge_args.push("--every-sample".into());
+        }
+        // The port actually listened on (--igtl 0 lets the bridge pick one).
+        let port_file = dir.join("igtl-port");
+        let _ = std::fs::remove_file(&port_file);
+        bridge_args.extend(["--port-file".into(), path(&port_file)]);
+        bridge_args.extend(config_args.clone());
+        let mut bridge = spawn("igtl-bridge", bridge_args, &dir, &prefix, args.wait)?;
+        let start = Instant::now();
+        let listening = loop {
+            if let Some(p) = std::fs::read_to_string(&port_file)
+                .ok()
+                .and_then(|t| t.trim().parse::<u16>().ok())
+            {
+                break p;
+            }
+            if bridge.poll().is_some() || start.elapsed() > Duration::from_secs(30) {
+                bail!(
+                    "igtl-bridge did not start listening on port {port}:\n{}",
+                    tail(&std::fs::read_to_string(&bridge.log).unwrap_or_default(), 5)
+                );
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        };
+        children.push(bridge);
+        eprintln!(
+            "guidance: OpenIGTLink server on 127.0.0.1:{listening} (3D Slicer: OpenIGTLinkIF, a client connector to this port)"
+        );
+    }
+    let pose_subscribers = 1 + usize::from(args.igtl.is_some());
     services
-        .wait_until_connected(&node, 1, 1, Duration::from_secs(30))
+        .wait_until_connected(&node, 1, pose_subscribers, Duration::from_secs(30))
         .map_err(|e| {
             let logs: String = children
                 .iter()
@@ -465,11 +515,10 @@ fn run(args: &RunArgs) -> Result<bool> {
     // 6. Stop in pipeline order, so each consumer drains what its source sent.
     let grace = Duration::from_secs(5);
     let mut reports = Vec::new();
-    for name in ["tracker-feed", "registration", "controller"] {
-        let c = children
-            .iter_mut()
-            .find(|c| c.name == name)
-            .expect("spawned");
+    for name in ["tracker-feed", "registration", "controller", "igtl-bridge"] {
+        let Some(c) = children.iter_mut().find(|c| c.name == name) else {
+            continue;
+        };
         let expected_end =
             c.status.is_none() || (name == "controller" && c.status.is_some_and(|s| s.success()));
         let status = c.stop(grace);

@@ -74,13 +74,18 @@ pub struct Report {
 
 /// The hops of the report, in the order the tables show them, with the
 /// process that measures each.
-pub const HOPS: [(&str, &str); 5] = [
+pub const HOPS: [(&str, &str); 7] = [
     (hop::MARKERS_TO_POSE, "registration"),
     (hop::POSE_TO_SETPOINT, "controller"),
     (hop::SETPOINT_TO_PLANT, "tracker-feed"),
     (hop::ACQUIRED_TO_SETPOINT, "controller"),
     (hop::LOOP, "tracker-feed"),
+    (hop::POSE_TO_IGTL, BRIDGE),
+    (hop::SETPOINT_TO_IGTL, BRIDGE),
 ];
+
+/// The OpenIGTLink bridge's process name; its hops show only when it ran.
+const BRIDGE: &str = "igtl-bridge";
 
 /// Merges the processes' stats into a report. Missing stats (a process that
 /// died before writing them) leave their figures empty.
@@ -184,8 +189,12 @@ impl Report {
             ));
         }
         out.push_str("\nhop                       count      p50 µs    p90 µs    p99 µs  p99.9 µs    max µs\n");
-        for (name, _) in HOPS {
-            if let Some(l) = self.latency.get(name) {
+        for (name, process) in HOPS {
+            if let Some(l) = self
+                .latency
+                .get(name)
+                .filter(|l| l.count > 0 || process != BRIDGE)
+            {
                 out.push_str(&format!(
                     "{name:<22} {:>8}  {:>10} {:>9} {:>9} {:>9} {:>9}\n",
                     l.count,

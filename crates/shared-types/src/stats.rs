@@ -25,6 +25,10 @@ pub mod hop {
     pub const ACQUIRED_TO_SETPOINT: &str = "acquired_to_setpoint";
     /// Marker acquisition → setpoint back at the robot (plant).
     pub const LOOP: &str = "loop";
+    /// Pose published → its MarkerToScanner handed to the viewers' sockets (igtl-bridge).
+    pub const POSE_TO_IGTL: &str = "pose_to_igtl";
+    /// Setpoint published → its NeedleToScanner handed to the viewers' sockets (igtl-bridge).
+    pub const SETPOINT_TO_IGTL: &str = "setpoint_to_igtl";
 }
 
 /// A latency histogram.

@@ -510,6 +510,69 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
         }
     }
 
+    /// Waits for input on this inbox or on `also`, at most `timeout`: one
+    /// select(2) on both listeners when blocking (both inboxes opened to
+    /// block), polling both when spinning. For a consumer of two streams
+    /// that must see each as it comes.
+    pub fn wait_either<U: Debug + Copy + ZeroCopySend + 'static>(
+        &self,
+        also: &Inbox<U>,
+        node: &Node<ipc::Service>,
+        mode: WaitMode,
+        timeout: Duration,
+    ) -> Result<WaitOutcome, TransportError> {
+        if terminating(node) {
+            return Ok(WaitOutcome::Terminate);
+        }
+        let ready =
+            || -> Result<bool, TransportError> { Ok(self.has_samples()? || also.has_samples()?) };
+        match mode {
+            WaitMode::Block => {
+                let (mine, theirs) = (self.listener()?, also.listener()?);
+                if !ready()? {
+                    let guards = (
+                        self.wait_set
+                            .add(mine)
+                            .map_err(fail(|| format!("wait on `{}`", self.name)))?,
+                        self.wait_set
+                            .add(theirs)
+                            .map_err(fail(|| format!("wait on `{}`", also.name)))?,
+                    );
+                    let waited = self.wait_set.timed_wait(timeout, FileEvent::Read, |_| {});
+                    drop(guards);
+                    match waited {
+                        Ok(_) | Err(FileDescriptorSetWaitError::Interrupt) => {}
+                        Err(e) => return Err(fail(|| format!("wait on `{}`", self.name))(e)),
+                    }
+                }
+                for (listener, name) in [(mine, &self.name), (theirs, &also.name)] {
+                    listener
+                        .try_wait(|_| {})
+                        .map_err(fail(|| format!("listen on `{name}`")))?;
+                }
+            }
+            WaitMode::Spin => {
+                let start = std::time::Instant::now();
+                let mut polls = 0u32;
+                while !ready()? {
+                    polls = polls.wrapping_add(1);
+                    if polls % 1024 == 0 && (terminating(node) || start.elapsed() >= timeout) {
+                        break;
+                    }
+                    std::hint::spin_loop();
+                }
+            }
+        }
+        if terminating(node) {
+            return Ok(WaitOutcome::Terminate);
+        }
+        Ok(if ready()? {
+            WaitOutcome::Ready
+        } else {
+            WaitOutcome::TimedOut
+        })
+    }
+
     fn listener(&self) -> Result<&Listener<ipc::Service>, TransportError> {
         self.listener.as_ref().ok_or_else(|| TransportError {
             what: format!("block on `{}`", self.name),

@@ -1,0 +1,460 @@
+//! What the loop shows a viewer over OpenIGTLink, decided without I/O.
+//!
+//! [`Bridge`] takes the poses, setpoints and target events the loop publishes,
+//! with the time, and says which messages to send:
+//!
+//! - `MarkerToScanner`: `scanner_from_marker` of each usable pose;
+//! - `RobotToScanner`: the calibrated robot base, `scanner_from_robot`
+//!   (static: on connect and once a second);
+//! - `NeedleToScanner`: the needle the controller predicts from tracking,
+//!   `scanner_from_robot · needle_frame(predicted joints)`: origin at the tip,
+//!   ẑ along the needle;
+//! - `TargetToScanner`: the target in hand (a translation);
+//! - STATUS (device `NeedleBridge`): tracking stale or back, a target refused,
+//!   converged or given up.
+//!
+//! Transforms are rate-limited per stream (a viewer draws at 60 Hz; the loop
+//! runs at 500 Hz): the freshest pose waits for its slot, so the last state
+//! is always shown, and every pose is counted as sent, superseded or
+//! rejected. Every transform carries, as version-2 metadata, the
+//! `TransformStatus` PLUS writes and the loop's own `SourceSeq` (the marker
+//! sample it came from), so a viewer or a test can match it to the loop.
+
+use igtl::{Content, Message, Timestamp, status_code};
+use nalgebra::Isometry3;
+use robot_model::{ExitAngle, Joints, needle_frame};
+use shared_types::stats::{SampleCounts, SequenceTracker, freshest};
+use shared_types::wire::{JointSetpoint, PoseEstimate, PoseStatus, TargetEvent, TargetOutcome};
+
+/// Device names on the wire (PLUS / 3D Slicer convention: `<From>To<To>`).
+pub mod device {
+    /// The marker frame in scanner coordinates.
+    pub const MARKER: &str = "MarkerToScanner";
+    /// The robot base in scanner coordinates.
+    pub const ROBOT: &str = "RobotToScanner";
+    /// The predicted needle (tip origin, needle along z).
+    pub const NEEDLE: &str = "NeedleToScanner";
+    /// The target in hand.
+    pub const TARGET: &str = "TargetToScanner";
+    /// STATUS messages.
+    pub const STATUS: &str = "NeedleBridge";
+}
+
+/// Metadata key of the marker sample a transform came from.
+pub const SOURCE_SEQ_KEY: &str = "SourceSeq";
+
+/// How the bridge paces and labels what it sends.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BridgeConfig {
+    /// Least time between two transforms of one stream (ns); 0 sends every sample.
+    pub min_interval_ns: u64,
+    /// No usable pose for this long is stale tracking (ns).
+    pub stale_after_ns: u64,
+    /// How often the static transforms are repeated (ns).
+    pub static_every_ns: u64,
+    /// Header version of what is sent: 2 (with metadata) or 1.
+    pub header_version: u16,
+    /// CLOCK_REALTIME − CLOCK_MONOTONIC (ns): viewers expect wall-clock stamps.
+    pub wall_minus_monotonic_ns: i64,
+}
+
+impl BridgeConfig {
+    /// `rate_hz` transforms per stream per second at most; `None` for every sample.
+    pub fn with_rate(rate_hz: Option<f64>) -> Self {
+        Self {
+            min_interval_ns: rate_hz.map_or(0, |r| (1e9 / r).round() as u64),
+            stale_after_ns: 200_000_000,
+            static_every_ns: 1_000_000_000,
+            header_version: 2,
+            wall_minus_monotonic_ns: 0,
+        }
+    }
+}
+
+/// A message to send, with the loop stamp it measures latency from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outgoing {
+    /// The message.
+    pub message: Message,
+    /// What it was made from.
+    pub origin: Origin,
+}
+
+/// Which loop sample a message shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Origin {
+    /// A pose, published by registration at `registered_ns`.
+    Pose {
+        /// When the pose was published (ns).
+        registered_ns: u64,
+    },
+    /// A setpoint, published by the controller at `commanded_ns`.
+    Setpoint {
+        /// When the setpoint was published (ns).
+        commanded_ns: u64,
+    },
+    /// Static transforms and STATUS.
+    State,
+}
+
+/// One rate-limited stream: the freshest sample waiting for its slot.
+#[derive(Debug)]
+struct Slot<T> {
+    pending: Option<T>,
+    /// When `pending` arrived (ns).
+    pending_since_ns: u64,
+    last_sent_ns: Option<u64>,
+}
+
+/// How long a sample that found its slot closed waits for a newer one
+/// before it is sent anyway (ns): while samples flow, each slot goes to the
+/// first sample after it opens, as fresh as can be; when they stop, the last
+/// one still reaches the viewer.
+const LINGER_NS: u64 = 20_000_000;
+
+impl<T> Slot<T> {
+    fn new() -> Self {
+        Self {
+            pending: None,
+            pending_since_ns: 0,
+            last_sent_ns: None,
+        }
+    }
+
+    /// Queues `sample`; true if it replaced one still waiting.
+    fn offer(&mut self, sample: T, now_ns: u64) -> bool {
+        self.pending_since_ns = now_ns;
+        self.pending.replace(sample).is_some()
+    }
+
+    /// The pending sample if its slot is open and it has waited `min_wait_ns`.
+    fn take_if_due(&mut self, now_ns: u64, interval_ns: u64, min_wait_ns: u64) -> Option<T> {
+        let due = self
+            .last_sent_ns
+            .is_none_or(|t| now_ns.saturating_sub(t) >= interval_ns)
+            && now_ns.saturating_sub(self.pending_since_ns) >= min_wait_ns;
+        if !due {
+            return None;
+        }
+        let sample = self.pending.take()?;
+        self.last_sent_ns = Some(now_ns);
+        Some(sample)
+    }
+}
+
+/// The bridge's state.
+#[derive(Debug)]
+pub struct Bridge {
+    config: BridgeConfig,
+    scanner_from_robot: Isometry3<f64>,
+    exit_angle: ExitAngle,
+    poses: Slot<PoseEstimate>,
+    setpoints: Slot<JointSetpoint>,
+    pose_seq: SequenceTracker,
+    setpoint_seq: SequenceTracker,
+    /// What became of the poses.
+    pub pose_counts: SampleCounts,
+    /// What became of the setpoints.
+    pub setpoint_counts: SampleCounts,
+    last_usable_ns: Option<u64>,
+    stale: bool,
+    last_static_ns: Option<u64>,
+    target: Option<(u32, [f64; 3])>,
+    status: Option<Message>,
+}
+
+impl Bridge {
+    /// A bridge for the calibrated robot.
+    pub fn new(
+        config: BridgeConfig,
+        scanner_from_robot: Isometry3<f64>,
+        exit_angle: ExitAngle,
+    ) -> Self {
+        Self {
+            config,
+            scanner_from_robot,
+            exit_angle,
+            poses: Slot::new(),
+            setpoints: Slot::new(),
+            pose_seq: SequenceTracker::default(),
+            setpoint_seq: SequenceTracker::default(),
+            pose_counts: SampleCounts::default(),
+            setpoint_counts: SampleCounts::default(),
+            last_usable_ns: None,
+            stale: false,
+            last_static_ns: None,
+            target: None,
+            status: None,
+        }
+    }
+
+    fn stamp(&self, monotonic_ns: u64) -> Timestamp {
+        Timestamp::from_ns(monotonic_ns.saturating_add_signed(self.config.wall_minus_monotonic_ns))
+    }
+
+    fn message(
+        &self,
+        device: &str,
+        at_ns: u64,
+        content: Content,
+        source_seq: Option<u64>,
+    ) -> Message {
+        let mut m = Message::new(device, self.stamp(at_ns), content);
+        m.version = self.config.header_version;
+        if m.version >= 2 {
+            if let Content::Transform { .. } = m.content {
+                m.metadata.push(("TransformStatus".into(), "OK".into()));
+            }
+            if let Some(seq) = source_seq {
+                m.metadata.push((SOURCE_SEQ_KEY.into(), seq.to_string()));
+            }
+        }
+        m
+    }
+
+    fn status_message(&mut self, at_ns: u64, code: u16, name: &str, text: String) -> Outgoing {
+        let m = self.message(
+            device::STATUS,
+            at_ns,
+            Content::Status {
+                code,
+                subcode: 0,
+                error_name: name.to_string(),
+                message: text,
+            },
+            None,
+        );
+        self.status = Some(m.clone());
+        Outgoing {
+            message: m,
+            origin: Origin::State,
+        }
+    }
+
+    /// Poses drained from the service since the last call (oldest first).
+    pub fn on_poses(&mut self, drained: &[PoseEstimate], now_ns: u64, out: &mut Vec<Outgoing>) {
+        let Some(latest) = freshest(
+            drained,
+            |p| p.seq,
+            &mut self.pose_seq,
+            &mut self.pose_counts,
+        ) else {
+            return;
+        };
+        if latest.status() != Some(PoseStatus::Ok) {
+            self.pose_counts.count_pose(latest.status());
+            return;
+        }
+        self.last_usable_ns = Some(now_ns);
+        if self.stale {
+            self.stale = false;
+            out.push(self.status_message(
+                now_ns,
+                status_code::OK,
+                "TrackingOK",
+                "tracking is back".into(),
+            ));
+        }
+        if self.poses.offer(latest, now_ns) {
+            self.pose_counts.superseded += 1;
+        }
+        self.flush_pose(now_ns, 0, out);
+    }
+
+    /// Setpoints drained from the service since the last call (oldest first).
+    pub fn on_setpoints(
+        &mut self,
+        drained: &[JointSetpoint],
+        now_ns: u64,
+        out: &mut Vec<Outgoing>,
+    ) {
+        let Some(latest) = freshest(
+            drained,
+            |s| s.seq,
+            &mut self.setpoint_seq,
+            &mut self.setpoint_counts,
+        ) else {
+            return;
+        };
+        let target = (latest.target_id, latest.target_scanner_mm);
+        if self.target != Some(target) {
+            self.target = Some(target);
+            out.push(self.target_message(now_ns));
+        }
+        if self.setpoints.offer(latest, now_ns) {
+            self.setpoint_counts.superseded += 1;
+        }
+        self.flush_setpoint(now_ns, 0, out);
+    }
+
+    /// A target ended.
+    pub fn on_target_event(&mut self, event: &TargetEvent, now_ns: u64, out: &mut Vec<Outgoing>) {
+        let id = event.target_id;
+        let o = match event.outcome() {
+            Some(TargetOutcome::Refused) => self.status_message(
+                now_ns,
+                status_code::ILLEGAL_INSTRUCTION,
+                "TargetRefused",
+                format!("target {id} refused: {}", event.reason()),
+            ),
+            Some(TargetOutcome::Converged) => self.status_message(
+                now_ns,
+                status_code::OK,
+                "OnTarget",
+                format!("target {id} converged"),
+            ),
+            Some(TargetOutcome::NotConverged) => self.status_message(
+                now_ns,
+                status_code::TIME_OUT,
+                "NotConverged",
+                format!("target {id} ended without converging"),
+            ),
+            None => self.status_message(
+                now_ns,
+                status_code::UNKNOWN_ERROR,
+                "UnknownOutcome",
+                format!("target {id}: outcome code {}", event.outcome),
+            ),
+        };
+        out.push(o);
+    }
+
+    /// Time passed: pending transforms whose slot has come, stale tracking,
+    /// the static transforms.
+    pub fn on_tick(&mut self, now_ns: u64, out: &mut Vec<Outgoing>) {
+        self.flush_pose(now_ns, LINGER_NS, out);
+        self.flush_setpoint(now_ns, LINGER_NS, out);
+        let stale = self
+            .last_usable_ns
+            .is_some_and(|t| now_ns.saturating_sub(t) > self.config.stale_after_ns);
+        if stale && !self.stale {
+            self.stale = true;
+            let ms = self.config.stale_after_ns as f64 / 1e6;
+            out.push(self.status_message(
+                now_ns,
+                status_code::TIME_OUT,
+                "StaleTracking",
+                format!("no usable pose for {ms:.0} ms; the controller holds"),
+            ));
+        }
+        if self
+            .last_static_ns
+            .is_none_or(|t| now_ns.saturating_sub(t) >= self.config.static_every_ns)
+        {
+            self.last_static_ns = Some(now_ns);
+            out.push(self.robot_message(now_ns));
+            if self.target.is_some() {
+                out.push(self.target_message(now_ns));
+            }
+        }
+    }
+
+    /// What a client that has just connected needs: the static transforms,
+    /// the target and the last status.
+    pub fn greeting(&self, now_ns: u64) -> Vec<Outgoing> {
+        let mut out = vec![self.robot_message(now_ns)];
+        if self.target.is_some() {
+            out.push(self.target_message(now_ns));
+        }
+        if let Some(s) = &self.status {
+            out.push(Outgoing {
+                message: s.clone(),
+                origin: Origin::State,
+            });
+        }
+        out
+    }
+
+    /// Ends the run: counts what still waited for its slot as superseded.
+    pub fn finish(&mut self) {
+        if self.poses.pending.take().is_some() {
+            self.pose_counts.superseded += 1;
+        }
+        if self.setpoints.pending.take().is_some() {
+            self.setpoint_counts.superseded += 1;
+        }
+    }
+
+    fn flush_pose(&mut self, now_ns: u64, min_wait_ns: u64, out: &mut Vec<Outgoing>) {
+        let interval = self.config.min_interval_ns;
+        if let Some(p) = self.poses.take_if_due(now_ns, interval, min_wait_ns) {
+            self.pose_counts.processed += 1;
+            let content = transform(&p.scanner_from_marker());
+            out.push(Outgoing {
+                message: self.message(device::MARKER, p.acquired_ns, content, Some(p.source_seq)),
+                origin: Origin::Pose {
+                    registered_ns: p.registered_ns,
+                },
+            });
+        }
+    }
+
+    fn flush_setpoint(&mut self, now_ns: u64, min_wait_ns: u64, out: &mut Vec<Outgoing>) {
+        let interval = self.config.min_interval_ns;
+        if let Some(sp) = self.setpoints.take_if_due(now_ns, interval, min_wait_ns) {
+            self.setpoint_counts.processed += 1;
+            let [t, r, l] = sp.predicted_joints;
+            let q = Joints {
+                translation_mm: t,
+                rotation_rad: r,
+                insertion_mm: l,
+            };
+            let scanner_from_needle = self.scanner_from_robot * needle_frame(&q, self.exit_angle);
+            let content = transform(&scanner_from_needle);
+            let at = if sp.acquired_ns != 0 {
+                sp.acquired_ns
+            } else {
+                sp.commanded_ns
+            };
+            let seq = (sp.source_seq != 0).then_some(sp.source_seq);
+            out.push(Outgoing {
+                message: self.message(device::NEEDLE, at, content, seq),
+                origin: Origin::Setpoint {
+                    commanded_ns: sp.commanded_ns,
+                },
+            });
+        }
+    }
+
+    fn robot_message(&self, now_ns: u64) -> Outgoing {
+        Outgoing {
+            message: self.message(
+                device::ROBOT,
+                now_ns,
+                transform(&self.scanner_from_robot),
+                None,
+            ),
+            origin: Origin::State,
+        }
+    }
+
+    fn target_message(&self, now_ns: u64) -> Outgoing {
+        let (_, p) = self.target.unwrap_or_default();
+        let content = Content::Transform {
+            matrix: [
+                [1.0, 0.0, 0.0, p[0] as f32],
+                [0.0, 1.0, 0.0, p[1] as f32],
+                [0.0, 0.0, 1.0, p[2] as f32],
+            ],
+        };
+        Outgoing {
+            message: self.message(device::TARGET, now_ns, content, None),
+            origin: Origin::State,
+        }
+    }
+}
+
+/// An isometry as TRANSFORM content (float32, as the protocol has it).
+pub fn transform(t: &Isometry3<f64>) -> Content {
+    let h = t.to_homogeneous();
+    let mut matrix = [[0f32; 4]; 3];
+    for (r, row) in matrix.iter_mut().enumerate() {
+        for (c, v) in row.iter_mut().enumerate() {
+            *v = h[(r, c)] as f32;
+        }
+    }
+    Content::Transform { matrix }
+}
+
+#[cfg(test)]
+mod tests;

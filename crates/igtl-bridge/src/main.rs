@@ -1,0 +1,189 @@
+//! `igtl-bridge`: serves the guidance loop to OpenIGTLink clients (3D Slicer's
+//! OpenIGTLinkIF as a client, port 18944): the loop's services in, TCP out.
+
+mod server;
+
+use std::collections::BTreeMap;
+use std::net::{IpAddr, Ipv4Addr, SocketAddr};
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use igtl_bridge::{Bridge, BridgeConfig, Origin, Outgoing};
+use robot_model::{ExitAngle, RobotConfig};
+use shared_types::calibration::Calibration;
+use shared_types::clock::monotonic_ns;
+use shared_types::stats::{Latency, ProcessStats, hop};
+use shared_types::transport::{Inbox, ProcessArgs, WaitMode, WaitOutcome, terminating};
+use shared_types::wire::{JointSetpoint, PoseEstimate, TargetEvent};
+
+/// How often the bridge looks at its sockets when no pose arrives.
+const TICK: Duration = Duration::from_millis(5);
+
+#[derive(Parser)]
+#[command(
+    name = "igtl-bridge",
+    version,
+    about = "needle-bridge OpenIGTLink server: MarkerToScanner, RobotToScanner, NeedleToScanner, TargetToScanner and STATUS for viewers such as 3D Slicer"
+)]
+struct Cli {
+    /// Calibration JSON (from `registration calibrate`): the robot base and exit angle.
+    #[arg(long)]
+    calibration: PathBuf,
+    /// TCP port to listen on (OpenIGTLink's default is 18944; 0 picks a free one).
+    #[arg(long, default_value_t = 18944)]
+    port: u16,
+    /// Address to listen on. Loopback by default: anything else exposes the
+    /// loop to the network, so it must be asked for.
+    #[arg(long, default_value_t = IpAddr::V4(Ipv4Addr::LOCALHOST))]
+    bind: IpAddr,
+    /// Most transforms per stream per second (viewers draw at about 60 Hz).
+    #[arg(long, default_value_t = 60.0, conflicts_with = "every_sample")]
+    rate: f64,
+    /// Send a transform for every pose and setpoint (no rate limit).
+    #[arg(long)]
+    every_sample: bool,
+    /// OpenIGTLink header version to send: 2 (metadata: SourceSeq,
+    /// TransformStatus) or 1 (for old clients).
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u16).range(1..=2))]
+    header_version: u16,
+    /// Robot configuration (TOML): the stale timeout of [servo].
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Most clients at once; more are refused (and counted).
+    #[arg(long, default_value_t = 16)]
+    max_clients: usize,
+    /// Write the port actually listened on to this file once listening (for
+    /// launchers and tests that use --port 0).
+    #[arg(long, value_name = "FILE")]
+    port_file: Option<PathBuf>,
+    #[command(flatten)]
+    process: ProcessArgs,
+}
+
+fn main() -> std::process::ExitCode {
+    match run(&Cli::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("igtl-bridge: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn wall_minus_monotonic_ns() -> i64 {
+    let wall = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as i64);
+    wall - monotonic_ns() as i64
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    if !(cli.rate.is_finite() && cli.rate > 0.0 && cli.rate <= 100_000.0) {
+        bail!("--rate {}: a rate lies in (0, 100000] Hz", cli.rate);
+    }
+    let calibration = Calibration::read_file(&cli.calibration)?;
+    let robot_config = RobotConfig::read_file(cli.config.as_deref())?;
+    let exit_angle = ExitAngle::from_radians(calibration.exit_angle_rad)
+        .with_context(|| format!("{}: exit angle", cli.calibration.display()))?;
+    let mut config = BridgeConfig::with_rate((!cli.every_sample).then_some(cli.rate));
+    config.header_version = cli.header_version;
+    config.stale_after_ns = (robot_config.servo.stale_timeout_ms * 1e6) as u64;
+    config.wall_minus_monotonic_ns = wall_minus_monotonic_ns();
+    let mut bridge = Bridge::new(config, calibration.scanner_from_robot, exit_angle);
+
+    let address = SocketAddr::new(cli.bind, cli.port);
+    let mut server = server::Server::bind(address, cli.max_clients)?;
+    let local = server.local_addr()?;
+    if !local.ip().is_loopback() {
+        eprintln!(
+            "igtl-bridge: warning: listening on {local}, reachable from the network (not only this host)"
+        );
+    }
+    eprintln!("igtl-bridge: OpenIGTLink server on {local}");
+    if let Some(path) = &cli.port_file {
+        std::fs::write(path, local.port().to_string())
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+
+    let services = cli.process.services();
+    let node = services.node("igtl-bridge")?;
+    let poses = Inbox::<PoseEstimate>::open_for(&node, &services.poses(), cli.process.wait)?;
+    // Woken by either stream: a setpoint follows its pose by tens of µs, and
+    // waiting on poses alone would show each needle one pose period late.
+    let setpoints =
+        Inbox::<JointSetpoint>::open_for(&node, &services.setpoints(), cli.process.wait)?;
+    let events = Inbox::<TargetEvent>::open_for(&node, &services.target_events(), WaitMode::Spin)?;
+
+    let mut pose_to_igtl = Latency::default();
+    let mut setpoint_to_igtl = Latency::default();
+    let mut drained_poses = Vec::with_capacity(shared_types::transport::SUBSCRIBER_BUFFER);
+    let mut drained_setpoints = Vec::with_capacity(shared_types::transport::SUBSCRIBER_BUFFER);
+    let mut out: Vec<Outgoing> = Vec::new();
+    let mut sent_by_device: BTreeMap<String, u64> = BTreeMap::new();
+    loop {
+        let outcome = poses.wait_either(&setpoints, &node, cli.process.wait, TICK)?;
+        let now = monotonic_ns();
+        server.accept(|| bridge.greeting(now));
+        drained_poses.clear();
+        while let Some(p) = poses.try_receive()? {
+            drained_poses.push(p);
+        }
+        bridge.on_poses(&drained_poses, now, &mut out);
+        drained_setpoints.clear();
+        while let Some(s) = setpoints.try_receive()? {
+            drained_setpoints.push(s);
+        }
+        bridge.on_setpoints(&drained_setpoints, now, &mut out);
+        while let Some(e) = events.try_receive()? {
+            bridge.on_target_event(&e, now, &mut out);
+        }
+        bridge.on_tick(now, &mut out);
+        let delivered = server.broadcast(&out);
+        server.flush();
+        server.read();
+        if delivered {
+            // Handed to the kernel for every client that keeps up.
+            let sent = monotonic_ns();
+            for o in &out {
+                *sent_by_device
+                    .entry(o.message.device_name.clone())
+                    .or_default() += 1;
+                match o.origin {
+                    Origin::Pose { registered_ns } => {
+                        pose_to_igtl.record_between(registered_ns, sent)
+                    }
+                    Origin::Setpoint { commanded_ns } => {
+                        setpoint_to_igtl.record_between(commanded_ns, sent)
+                    }
+                    Origin::State => {}
+                }
+            }
+        }
+        out.clear();
+        if outcome == WaitOutcome::Terminate || terminating(&node) {
+            break;
+        }
+    }
+    bridge.finish();
+    server.close_all();
+
+    let mut stats = ProcessStats::new("igtl-bridge");
+    stats.published = sent_by_device.values().sum();
+    stats.consumed = Some(bridge.pose_counts.clone());
+    stats.set_hop(hop::POSE_TO_IGTL, &pose_to_igtl);
+    stats.set_hop(hop::SETPOINT_TO_IGTL, &setpoint_to_igtl);
+    stats.extra = serde_json::json!({
+        "listen": local.to_string(),
+        "setpoints": bridge.setpoint_counts,
+        "messages_sent": sent_by_device,
+        "clients": server.report(),
+    });
+    if let Some(path) = &cli.process.stats {
+        stats
+            .write(path)
+            .with_context(|| format!("cannot write stats to {}", path.display()))?;
+    }
+    Ok(())
+}

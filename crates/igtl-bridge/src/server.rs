@@ -1,0 +1,276 @@
+//! The TCP side: a non-blocking listener and its clients. Nothing here waits:
+//! a client that stalls fills only its own queue and is dropped when that is
+//! full; a client that sends something malformed is closed alone; both are
+//! counted by reason.
+
+use std::collections::BTreeMap;
+use std::io::{ErrorKind, Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream};
+
+use anyhow::{Context, Result};
+use igtl::{Decoder, Limits};
+use igtl_bridge::Outgoing;
+
+/// Bytes a client may have queued before it counts as stalled (about 30 s
+/// of the default stream).
+const MAX_QUEUED_BYTES: usize = 1 << 20;
+/// Largest message accepted from a client: viewers send queries and
+/// statuses, never large bodies.
+const MAX_CLIENT_BODY: u64 = 64 * 1024;
+/// Bytes read from one client per pass.
+const READ_CHUNK: usize = 16 * 1024;
+
+struct Client {
+    stream: TcpStream,
+    peer: SocketAddr,
+    queued: Vec<u8>,
+    decoder: Decoder,
+}
+
+/// Why a client went away, for the report.
+fn close_reason(e: &std::io::Error) -> &'static str {
+    match e.kind() {
+        ErrorKind::ConnectionReset | ErrorKind::BrokenPipe | ErrorKind::ConnectionAborted => {
+            "disconnected"
+        }
+        _ => "io_error",
+    }
+}
+
+/// The listener, its clients, and what happened to them.
+pub struct Server {
+    listener: TcpListener,
+    clients: Vec<Client>,
+    max_clients: usize,
+    scratch: Vec<u8>,
+    read_buffer: Vec<u8>,
+    accepted: u64,
+    closed: BTreeMap<String, u64>,
+    received: BTreeMap<String, u64>,
+}
+
+impl Server {
+    /// Listens on `address`.
+    pub fn bind(address: SocketAddr, max_clients: usize) -> Result<Self> {
+        let listener =
+            TcpListener::bind(address).with_context(|| format!("cannot listen on {address}"))?;
+        listener
+            .set_nonblocking(true)
+            .context("cannot make the listener non-blocking")?;
+        Ok(Self {
+            listener,
+            clients: Vec::new(),
+            max_clients,
+            scratch: Vec::with_capacity(4096),
+            read_buffer: vec![0; READ_CHUNK],
+            accepted: 0,
+            closed: BTreeMap::new(),
+            received: BTreeMap::new(),
+        })
+    }
+
+    /// The address listened on.
+    pub fn local_addr(&self) -> Result<SocketAddr> {
+        self.listener.local_addr().context("listener address")
+    }
+
+    fn count_close(&mut self, reason: &str) {
+        *self.closed.entry(reason.to_string()).or_default() += 1;
+    }
+
+    /// Takes every pending connection, queueing `greeting()` for each.
+    pub fn accept(&mut self, greeting: impl Fn() -> Vec<Outgoing>) {
+        loop {
+            match self.listener.accept() {
+                Ok((stream, peer)) => {
+                    if self.clients.len() >= self.max_clients {
+                        eprintln!(
+                            "igtl-bridge: refused {peer}: already {} clients",
+                            self.clients.len()
+                        );
+                        self.count_close("too_many_clients");
+                        continue;
+                    }
+                    if let Err(e) = stream.set_nonblocking(true) {
+                        eprintln!("igtl-bridge: dropped {peer}: {e}");
+                        self.count_close("io_error");
+                        continue;
+                    }
+                    let _ = stream.set_nodelay(true);
+                    self.accepted += 1;
+                    eprintln!("igtl-bridge: client {peer} connected");
+                    let mut client = Client {
+                        stream,
+                        peer,
+                        queued: Vec::new(),
+                        decoder: Decoder::new(Limits {
+                            max_body_bytes: MAX_CLIENT_BODY,
+                        }),
+                    };
+                    for o in greeting() {
+                        // The bridge's own messages always encode.
+                        if igtl::encode(&o.message, &mut client.queued).is_err() {
+                            client.queued.clear();
+                        }
+                    }
+                    self.clients.push(client);
+                }
+                Err(e) if e.kind() == ErrorKind::WouldBlock => return,
+                Err(e) if e.kind() == ErrorKind::Interrupted => continue,
+                Err(e) => {
+                    eprintln!("igtl-bridge: accept failed: {e}");
+                    return;
+                }
+            }
+        }
+    }
+
+    /// Queues `messages` for every client; false when there is none. A
+    /// client whose queue would pass [`MAX_QUEUED_BYTES`] is dropped as stalled.
+    pub fn broadcast(&mut self, messages: &[Outgoing]) -> bool {
+        if self.clients.is_empty() || messages.is_empty() {
+            return !self.clients.is_empty() && !messages.is_empty();
+        }
+        self.scratch.clear();
+        for o in messages {
+            if let Err(e) = igtl::encode(&o.message, &mut self.scratch) {
+                eprintln!("igtl-bridge: cannot encode {}: {e}", o.message.device_name);
+            }
+        }
+        let mut stalled = Vec::new();
+        for (i, c) in self.clients.iter_mut().enumerate() {
+            if c.queued.len() + self.scratch.len() > MAX_QUEUED_BYTES {
+                stalled.push(i);
+            } else {
+                c.queued.extend_from_slice(&self.scratch);
+            }
+        }
+        for i in stalled.into_iter().rev() {
+            let c = self.clients.swap_remove(i);
+            eprintln!(
+                "igtl-bridge: dropped {}: {} bytes queued and not read (stalled)",
+                c.peer,
+                c.queued.len()
+            );
+            self.count_close("stalled");
+        }
+        !self.clients.is_empty()
+    }
+
+    /// Writes what each client's socket takes now.
+    pub fn flush(&mut self) {
+        let mut gone = Vec::new();
+        for (i, c) in self.clients.iter_mut().enumerate() {
+            while !c.queued.is_empty() {
+                match c.stream.write(&c.queued) {
+                    Ok(0) => {
+                        gone.push((i, "disconnected"));
+                        break;
+                    }
+                    Ok(n) => {
+                        c.queued.drain(..n);
+                    }
+                    Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                    Err(e) if e.kind() == ErrorKind::Interrupted => continue,
+                    Err(e) => {
+                        gone.push((i, close_reason(&e)));
+                        break;
+                    }
+                }
+            }
+        }
+        self.remove(gone);
+    }
+
+    /// Reads what clients sent: counted by type; anything malformed closes
+    /// that client only.
+    pub fn read(&mut self) {
+        let mut gone = Vec::new();
+        for (i, c) in self.clients.iter_mut().enumerate() {
+            loop {
+                match c.stream.read(&mut self.read_buffer) {
+                    Ok(0) => {
+                        let reason = match c.decoder.finish() {
+                            Ok(()) => "disconnected".to_string(),
+                            Err(e) => {
+                                eprintln!("igtl-bridge: client {}: {e}", c.peer);
+                                e.kind().to_string()
+                            }
+                        };
+                        gone.push((i, reason));
+                        break;
+                    }
+                    Ok(n) => {
+                        c.decoder.extend(&self.read_buffer[..n]);
+                        let failed = loop {
+                            match c.decoder.next_message() {
+                                Ok(Some(m)) => {
+                                    *self
+                                        .received
+                                        .entry(m.content.type_name().to_string())
+                                        .or_default() += 1;
+                                }
+                                Ok(None) => break None,
+                                Err(e) => break Some(e),
+                            }
+                        };
+                        if let Some(e) = failed {
+                            eprintln!(
+                                "igtl-bridge: closing {}: {e} (other clients are served on)",
+                                c.peer
+                            );
+                            gone.push((i, e.kind().to_string()));
+                            break;
+                        }
+                    }
+                    Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                    Err(e) if e.kind() == ErrorKind::Interrupted => continue,
+                    Err(e) => {
+                        gone.push((i, close_reason(&e).to_string()));
+                        break;
+                    }
+                }
+            }
+        }
+        self.remove(gone);
+    }
+
+    fn remove<R: AsRef<str>>(&mut self, mut gone: Vec<(usize, R)>) {
+        gone.sort_by_key(|(i, _)| *i);
+        gone.dedup_by_key(|(i, _)| *i);
+        for (i, reason) in gone.into_iter().rev() {
+            let c = self.clients.swap_remove(i);
+            if reason.as_ref() == "disconnected" {
+                eprintln!("igtl-bridge: client {} disconnected", c.peer);
+            }
+            self.count_close(reason.as_ref());
+        }
+    }
+
+    /// Sends what is queued (briefly) and closes every client.
+    pub fn close_all(&mut self) {
+        for c in &mut self.clients {
+            let _ = c.stream.set_nonblocking(false);
+            let _ = c
+                .stream
+                .set_write_timeout(Some(std::time::Duration::from_millis(200)));
+            let _ = c.stream.write_all(&c.queued);
+            let _ = c.stream.shutdown(std::net::Shutdown::Both);
+        }
+        let n = self.clients.len() as u64;
+        self.clients.clear();
+        if n > 0 {
+            *self.closed.entry("bridge_stopped".into()).or_default() += n;
+        }
+    }
+
+    /// Clients accepted and closed (by reason), and messages received (by type).
+    pub fn report(&self) -> serde_json::Value {
+        serde_json::json!({
+            "accepted": self.accepted,
+            "closed": self.closed,
+            "received": self.received,
+            "connected": self.clients.len(),
+        })
+    }
+}
