@@ -270,7 +270,11 @@ fn the_last_pose_reaches_the_viewer_after_the_linger() {
     };
     assert_eq!(markers(&out), ["100"], "the second waits for its slot");
     b.on_tick(17 * MS, &mut out);
-    assert_eq!(markers(&out), ["100"], "slot open, but a newer pose may come");
+    assert_eq!(
+        markers(&out),
+        ["100"],
+        "slot open, but a newer pose may come"
+    );
     b.on_tick(23 * MS, &mut out);
     assert_eq!(markers(&out), ["100", "101"], "none came: the last is sent");
     assert_eq!(b.pose_counts.processed, 2);

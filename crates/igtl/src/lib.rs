@@ -77,9 +77,10 @@ impl Timestamp {
         }
     }
 
-    /// In nanoseconds.
+    /// In nanoseconds, rounded (so `from_ns(t).to_ns() == t`).
     pub fn to_ns(self) -> u64 {
-        u64::from(self.seconds) * 1_000_000_000 + ((u64::from(self.fraction) * 1_000_000_000) >> 32)
+        u64::from(self.seconds) * 1_000_000_000
+            + ((u64::from(self.fraction) * 1_000_000_000 + (1 << 31)) >> 32)
     }
 }
 

@@ -230,6 +230,11 @@ fn long_device_names_are_refused_when_writing() {
 }
 
 proptest! {
+    #[test]
+    fn timestamps_round_trip_to_the_nanosecond(ns in 0u64..(u64::from(u32::MAX) * 1_000_000_000)) {
+        prop_assert_eq!(Timestamp::from_ns(ns).to_ns(), ns);
+    }
+
     /// Whatever is written reads back, however the stream is cut into pieces.
     #[test]
     fn round_trip_in_pieces(

@@ -3,8 +3,9 @@
 //! The process publishes marker samples from a simulated robot and scanner,
 //! from a recorded or synthetic feed file, or from a live source. This library
 //! holds the parts that are pure: the synthetic robot and the recordings made
-//! with it ([`synthetic`]), and the simulated plant closed through the
-//! setpoints ([`plant`]). Randomness always comes in as an `Rng` argument, so
+//! with it ([`synthetic`]), the simulated plant closed through the
+//! setpoints ([`plant`]), and the grouping of a live OpenIGTLink tracker's
+//! tool reports into marker frames ([`igtl_frames`]). Randomness always comes in as an `Rng` argument, so
 //! a seed reproduces a recording and nothing here reads a clock or a global.
 //!
 //! The key decision is that the simulated robot is built from the same robot
@@ -14,5 +15,6 @@
 //! same reader.
 #![deny(missing_docs)]
 
+pub mod igtl_frames;
 pub mod plant;
 pub mod synthetic;

@@ -82,14 +82,14 @@ pub struct RecordArgs {
     process: ProcessArgs,
 }
 
-fn period_ns(rate: f64) -> Result<u64> {
+pub(crate) fn period_ns(rate: f64) -> Result<u64> {
     if !(rate.is_finite() && rate > 0.0 && rate <= 100_000.0) {
         bail!("--rate {rate}: a rate lies in (0, 100000] Hz");
     }
     Ok((1e9 / rate).round() as u64)
 }
 
-fn wait_for_subscribers(
+pub(crate) fn wait_for_subscribers(
     node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
     outbox: &Outbox<MarkerSample>,
     wanted: usize,
@@ -110,7 +110,7 @@ fn wait_for_subscribers(
     Ok(())
 }
 
-fn write_stats(args: &ProcessArgs, stats: &ProcessStats) -> Result<()> {
+pub(crate) fn write_stats(args: &ProcessArgs, stats: &ProcessStats) -> Result<()> {
     if let Some(path) = &args.stats {
         stats
             .write(path)

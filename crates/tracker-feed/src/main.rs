@@ -1,9 +1,11 @@
 //! The tracker-feed process: marker samples from a simulated robot (`sim`,
 //! closed through the setpoints), a feed file (`replay`), recorded back to a
-//! file (`record`), and synthetic calibration recordings.
+//! file (`record`), an OpenIGTLink tracker server (`igtl`), and synthetic
+//! calibration recordings.
 
 use std::path::{Path, PathBuf};
 
+mod igtl_live;
 mod live;
 
 use anyhow::{Context, Result, bail};
@@ -41,6 +43,10 @@ enum Command {
     Replay(live::ReplayArgs),
     /// Write the marker samples on the markers service to a feed file.
     Record(live::RecordArgs),
+    /// Take markers from an OpenIGTLink tracker server (PlusServer or alike):
+    /// connect as a client and turn the named tools' TRANSFORM or POSITION
+    /// messages into marker samples; reconnect when the server goes away.
+    Igtl(igtl_live::IgtlArgs),
 }
 
 #[derive(clap::Args)]
@@ -121,6 +127,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Sim(args) => live::sim(&args),
         Command::Replay(args) => live::replay(&args),
         Command::Record(args) => live::record(&args),
+        Command::Igtl(args) => igtl_live::run(&args),
     }
 }
 
