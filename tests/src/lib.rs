@@ -175,3 +175,124 @@ pub fn calibrate_default_robot(dir: &Path) -> PathBuf {
     assert!(out.status.success(), "{}", stderr(&out));
     cal
 }
+
+/// The Python of a virtual environment with the test peers' packages
+/// (`tests/python/requirements.txt`: pyigtl, a real OpenIGTLink
+/// implementation), made on first use in `target/pyigtl-venv` from the
+/// machine's `python3` and PyPI. Part of the test command, so a fresh machine
+/// needs nothing but Python 3 with venv and pip.
+pub fn pyigtl_python() -> &'static Path {
+    static PYTHON: OnceLock<PathBuf> = OnceLock::new();
+    PYTHON.get_or_init(|| {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let requirements = root.join("python/requirements.txt");
+        // target/<profile>/deps/<test binary> → target/pyigtl-venv
+        let target = bin_dir().parent().expect("target directory");
+        let venv = target.join("pyigtl-venv");
+        let python = venv.join("bin/python");
+        let wanted = std::fs::read_to_string(&requirements).expect("read requirements.txt");
+        let stamp = venv.join("requirements.installed");
+        if std::fs::read_to_string(&stamp).ok().as_deref() == Some(wanted.as_str()) {
+            return python;
+        }
+        let status = Command::new("python3")
+            .args(["-m", "venv", "--clear"])
+            .arg(&venv)
+            .status()
+            .expect("run python3 -m venv (Python 3 with venv is needed for the OpenIGTLink tests)");
+        assert!(
+            status.success(),
+            "python3 -m venv {} failed",
+            venv.display()
+        );
+        let out = Command::new(&python)
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                "--disable-pip-version-check",
+                "-r",
+            ])
+            .arg(&requirements)
+            .output()
+            .expect("run pip");
+        assert!(
+            out.status.success(),
+            "pip install -r {} failed:\n{}",
+            requirements.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        std::fs::write(&stamp, wanted).expect("write the venv stamp");
+        python
+    })
+}
+
+/// A Python test peer (`tests/python/<script>`) run with the pyigtl venv.
+pub fn python_peer<S: AsRef<std::ffi::OsStr>>(
+    script: &str,
+    args: &[S],
+    dir: &Path,
+    log_name: &str,
+) -> Proc {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("python")
+        .join(script);
+    let log = dir.join(format!("{log_name}.log"));
+    let child = Command::new(pyigtl_python())
+        .arg(&script)
+        .args(args)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::fs::File::create(dir.join(format!("{log_name}.out"))).expect("create log"))
+        .stderr(std::fs::File::create(&log).expect("create log"))
+        .spawn()
+        .expect("spawn the python peer");
+    Proc { child, log }
+}
+
+/// A TCP port that was free a moment ago (for peers that need one given).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free port")
+        .port()
+}
+
+/// Writes `n` samples of the default simulated robot held at `q` (a 4-marker
+/// feed CSV, 500 Hz stamps), with the tracker's faults (noise, dropouts,
+/// spikes) and no tip readings; returns them.
+pub fn write_simulated_feed(
+    path: &Path,
+    q: robot_model::Joints,
+    n: usize,
+) -> Vec<shared_types::feed::FeedSample> {
+    use rand::SeedableRng;
+    use shared_types::feed::{FeedLayout, FeedWriter};
+    let plant = robot_model::PlantConfig {
+        tip_every: 0,
+        spike_fraction: 0.02,
+        dropout_fraction: 0.05,
+        ..robot_model::PlantConfig::default()
+    };
+    let mut rng = rand::rngs::StdRng::seed_from_u64(plant.seed);
+    let robot = tracker_feed::synthetic::SyntheticRobot::random(
+        &mut rng,
+        plant.markers,
+        robot_model::ExitAngle::SEED,
+    );
+    let mut sim = tracker_feed::plant::Simulation::new(robot, plant);
+    sim.command(&q);
+    let samples: Vec<_> = (0..n)
+        .map(|i| sim.sample(0.002, 1_000_000 + i as u64 * 2_000_000, &mut rng))
+        .collect();
+    let mut w = FeedWriter::new(
+        std::fs::File::create(path).expect("create feed"),
+        FeedLayout::new(4).expect("layout").with_tip().with_joints(),
+    )
+    .expect("feed writer");
+    for s in &samples {
+        w.write(s).expect("write sample");
+    }
+    w.finish().expect("finish feed");
+    samples
+}

@@ -6,50 +6,21 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use controller::servo::{Controller, TargetSpec, Tracking};
-use integration_tests::{Proc, calibrate_default_robot, unique_prefix};
+use integration_tests::{
+    Proc, calibrate_default_robot, unique_prefix, write_simulated_feed as write_feed,
+};
 use nalgebra::Point3;
-use rand::{SeedableRng, rngs::StdRng};
 use registration::PoseEstimator;
-use robot_model::{ExitAngle, Joints, PlantConfig, RobotConfig};
+use robot_model::{ExitAngle, Joints, RobotConfig};
 use shared_types::calibration::Calibration;
-use shared_types::feed::{FeedLayout, FeedSample, FeedWriter, read_feed_file};
+use shared_types::feed::{FeedSample, read_feed_file};
 use shared_types::stats::ProcessStats;
 use shared_types::transport::{Inbox, Services, WaitMode};
 use shared_types::wire::{JointSetpoint, MarkerSample, PoseStatus, SetpointStatus};
-use tracker_feed::plant::Simulation;
-use tracker_feed::synthetic::SyntheticRobot;
 
 /// A servo that never gives up on its target: the replayed robot does not
 /// move, so the target is never reached and nothing depends on time.
 const PATIENT: &str = "[servo]\ntarget_timeout_s = 600.0\n";
-
-/// Writes `n` samples of the default simulated robot held at `q`, with the
-/// tracker's faults (noise, dropouts, spikes) and no tip readings.
-fn write_feed(path: &Path, q: Joints, n: usize) -> Vec<FeedSample> {
-    let plant = PlantConfig {
-        tip_every: 0,
-        spike_fraction: 0.02,
-        dropout_fraction: 0.05,
-        ..PlantConfig::default()
-    };
-    let mut rng = StdRng::seed_from_u64(plant.seed);
-    let robot = SyntheticRobot::random(&mut rng, plant.markers, ExitAngle::SEED);
-    let mut sim = Simulation::new(robot, plant);
-    sim.command(&q);
-    let samples: Vec<FeedSample> = (0..n)
-        .map(|i| sim.sample(0.002, 1_000_000 + i as u64 * 2_000_000, &mut rng))
-        .collect();
-    let mut w = FeedWriter::new(
-        std::fs::File::create(path).unwrap(),
-        FeedLayout::new(4).unwrap().with_tip().with_joints(),
-    )
-    .unwrap();
-    for s in &samples {
-        w.write(s).unwrap();
-    }
-    w.finish().unwrap();
-    samples
-}
 
 fn path(p: &Path) -> String {
     p.display().to_string()

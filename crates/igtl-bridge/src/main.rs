@@ -93,6 +93,17 @@ fn run(cli: &Cli) -> Result<()> {
     config.wall_minus_monotonic_ns = wall_minus_monotonic_ns();
     let mut bridge = Bridge::new(config, calibration.scanner_from_robot, exit_angle);
 
+    let services = cli.process.services();
+    let node = services.node("igtl-bridge")?;
+    let poses = Inbox::<PoseEstimate>::open_for(&node, &services.poses(), cli.process.wait)?;
+    // Woken by either stream: a setpoint follows its pose by tens of µs, and
+    // waiting on poses alone would show each needle one pose period late.
+    let setpoints =
+        Inbox::<JointSetpoint>::open_for(&node, &services.setpoints(), cli.process.wait)?;
+    let events = Inbox::<TargetEvent>::open_for(&node, &services.target_events(), WaitMode::Spin)?;
+
+    // Subscribed before listening: whoever sees the port can rely on the
+    // bridge seeing the loop.
     let address = SocketAddr::new(cli.bind, cli.port);
     let mut server = server::Server::bind(address, cli.max_clients)?;
     let local = server.local_addr()?;
@@ -106,15 +117,6 @@ fn run(cli: &Cli) -> Result<()> {
         std::fs::write(path, local.port().to_string())
             .with_context(|| format!("cannot write {}", path.display()))?;
     }
-
-    let services = cli.process.services();
-    let node = services.node("igtl-bridge")?;
-    let poses = Inbox::<PoseEstimate>::open_for(&node, &services.poses(), cli.process.wait)?;
-    // Woken by either stream: a setpoint follows its pose by tens of µs, and
-    // waiting on poses alone would show each needle one pose period late.
-    let setpoints =
-        Inbox::<JointSetpoint>::open_for(&node, &services.setpoints(), cli.process.wait)?;
-    let events = Inbox::<TargetEvent>::open_for(&node, &services.target_events(), WaitMode::Spin)?;
 
     let mut pose_to_igtl = Latency::default();
     let mut setpoint_to_igtl = Latency::default();

@@ -1,0 +1,967 @@
+//! OpenIGTLink with real peers: pyigtl (PyPI, in a venv the tests make) as a
+//! 3D Slicer-like client of the bridge and as a PlusServer-like tracker
+//! server; PLUS sequence files, real and hand-made, through replay; malformed
+//! bytes over real sockets.
+
+use std::collections::BTreeMap;
+use std::io::{Read, Write};
+use std::net::{TcpListener, TcpStream};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use igtl::{Content, Message, Timestamp};
+use integration_tests::{
+    Proc, calibrate_default_robot, free_port, python_peer, run, stderr, unique_prefix,
+    write_simulated_feed,
+};
+use nalgebra::{Isometry3, Matrix4, Point3};
+use robot_model::{ExitAngle, Joints, needle_frame};
+use shared_types::calibration::Calibration;
+use shared_types::feed::{FeedSample, RecordedJoints, read_feed_file};
+use shared_types::plus::{MarkerSource, read_plus_sequence_file, write_plus_sequence};
+use shared_types::stats::ProcessStats;
+use shared_types::transport::{Inbox, Services, WaitMode};
+use shared_types::wire::{JointSetpoint, PoseEstimate};
+
+/// A servo that never finishes its target (never close enough, never timed
+/// out), so the loop runs as long as the feed does.
+const ENDLESS: &str = "[servo]\ntarget_timeout_s = 600.0\non_target_mm = 0.000001\n";
+
+fn path(p: &Path) -> String {
+    p.display().to_string()
+}
+
+fn wait_for(what: &str, timeout: Duration, mut ready: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !ready() {
+        assert!(start.elapsed() < timeout, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn read_port(file: &Path) -> u16 {
+    let mut port = 0;
+    wait_for("the bridge's port file", Duration::from_secs(30), || {
+        port = std::fs::read_to_string(file)
+            .ok()
+            .and_then(|t| t.trim().parse().ok())
+            .unwrap_or(0);
+        port != 0
+    });
+    port
+}
+
+fn jsonl(file: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(file)
+        .unwrap_or_else(|e| panic!("{}: {e}", file.display()))
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+fn matrix_of(entry: &serde_json::Value) -> Matrix4<f64> {
+    let rows = entry["matrix"].as_array().unwrap();
+    Matrix4::from_fn(|r, c| rows[r][c].as_f64().unwrap())
+}
+
+/// `t` as the float32 matrix OpenIGTLink carries, back in f64.
+fn as_f32(t: &Isometry3<f64>) -> Matrix4<f64> {
+    t.to_homogeneous().map(|v| f64::from(v as f32))
+}
+
+/// Everything published on poses and setpoints while it runs.
+struct Witness {
+    stop: Arc<AtomicBool>,
+    thread: std::thread::JoinHandle<(Vec<PoseEstimate>, Vec<JointSetpoint>)>,
+}
+
+impl Witness {
+    fn start(prefix: &str) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let services = Services::new(prefix);
+        let flag = stop.clone();
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let thread = std::thread::spawn(move || {
+            let node = services.node("test-witness").unwrap();
+            let poses = Inbox::<PoseEstimate>::open(&node, &services.poses()).unwrap();
+            let setpoints =
+                Inbox::<JointSetpoint>::open_for(&node, &services.setpoints(), WaitMode::Block)
+                    .unwrap();
+            ready_tx.send(()).unwrap();
+            let (mut p, mut s) = (Vec::new(), Vec::new());
+            while !flag.load(Ordering::Relaxed) {
+                let _ = poses
+                    .wait_either(
+                        &setpoints,
+                        &node,
+                        WaitMode::Block,
+                        Duration::from_millis(20),
+                    )
+                    .unwrap();
+                while let Some(x) = poses.try_receive().unwrap() {
+                    p.push(x);
+                }
+                while let Some(x) = setpoints.try_receive().unwrap() {
+                    s.push(x);
+                }
+            }
+            (p, s)
+        });
+        ready_rx.recv().unwrap();
+        Self { stop, thread }
+    }
+
+    fn finish(self) -> (Vec<PoseEstimate>, Vec<JointSetpoint>) {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.join().unwrap()
+    }
+}
+
+struct Loop {
+    dir: tempfile::TempDir,
+    prefix: String,
+    calibration: PathBuf,
+    config: PathBuf,
+    registration: Proc,
+    controller: Proc,
+}
+
+/// registration and controller on the default robot's calibration, with
+/// `targets` (robot frame) and the endless servo.
+fn start_loop(name: &str, targets: &str) -> Loop {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let calibration = calibrate_default_robot(d);
+    let config = d.join("robot.toml");
+    std::fs::write(&config, ENDLESS).unwrap();
+    let target_file = d.join("targets.csv");
+    std::fs::write(&target_file, targets).unwrap();
+    let prefix = unique_prefix(name);
+    let common = [
+        "--prefix".to_string(),
+        prefix.clone(),
+        "--config".into(),
+        path(&config),
+        "--calibration".into(),
+        path(&calibration),
+    ];
+    let registration = Proc::start(
+        "registration",
+        &[vec!["run".to_string()], common.to_vec()].concat(),
+        d,
+        "registration",
+    );
+    let controller = Proc::start(
+        "controller",
+        &[
+            vec![
+                "run".to_string(),
+                "--targets".into(),
+                path(&target_file),
+                "--target-frame".into(),
+                "robot".into(),
+                "--stats".into(),
+                path(&d.join("controller.json")),
+            ],
+            common.to_vec(),
+        ]
+        .concat(),
+        d,
+        "controller",
+    );
+    Loop {
+        dir,
+        prefix,
+        calibration,
+        config,
+        registration,
+        controller,
+    }
+}
+
+fn start_bridge(l: &Loop, extra: &[&str]) -> (Proc, u16) {
+    let d = l.dir.path();
+    let port_file = d.join("bridge.port");
+    let mut args = vec![
+        "--calibration".to_string(),
+        path(&l.calibration),
+        "--config".into(),
+        path(&l.config),
+        "--port".into(),
+        "0".into(),
+        "--port-file".into(),
+        path(&port_file),
+        "--prefix".into(),
+        l.prefix.clone(),
+        "--stats".into(),
+        path(&d.join("bridge.json")),
+    ];
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let bridge = Proc::start("igtl-bridge", &args, d, "bridge");
+    let port = read_port(&port_file);
+    (bridge, port)
+}
+
+fn wait_for_log(p: &Proc, text: &str) {
+    wait_for(text, Duration::from_secs(60), || {
+        p.log_text().contains(text)
+    });
+}
+
+#[test]
+fn a_slicer_like_client_sees_what_the_loop_computed_and_a_status_when_the_feed_stops() {
+    // Target 1 is out of reach (refused), target 2 is servoed on for good.
+    let l = start_loop(
+        "igtl-client",
+        "id,x_mm,y_mm,z_mm\n1,-40,-40,60\n2,-40,5,45\n",
+    );
+    let d = l.dir.path();
+    let (mut bridge, port) = start_bridge(&l, &[]);
+    let witness = Witness::start(&l.prefix);
+    let (received, stop) = (d.join("client.jsonl"), d.join("client.stop"));
+    let mut client = python_peer(
+        "slicer_client.py",
+        &[port.to_string(), path(&received), path(&stop), "120".into()],
+        d,
+        "client",
+    );
+    wait_for_log(&bridge, "connected");
+    // The closed loop: the simulated robot moves as the setpoints say.
+    let mut feed = Proc::start(
+        "tracker-feed",
+        &[
+            "sim",
+            "--duration",
+            "3",
+            "--wait-for-subscribers",
+            "1",
+            "--prefix",
+            &l.prefix,
+        ],
+        d,
+        "feed",
+    );
+    assert!(
+        feed.wait(Duration::from_secs(60)).success(),
+        "{}",
+        feed.log_text()
+    );
+    // Stale after 200 ms; give the bridge and the client time to say so.
+    std::thread::sleep(Duration::from_millis(1000));
+    std::fs::write(&stop, "").unwrap();
+    assert!(
+        client.wait(Duration::from_secs(30)).success(),
+        "{}",
+        client.log_text()
+    );
+    let (poses, setpoints) = witness.finish();
+    assert!(bridge.interrupt().success(), "{}", bridge.log_text());
+    let (mut controller, mut registration) = (l.controller, l.registration);
+    assert!(controller.interrupt().success());
+    assert!(registration.interrupt().success());
+
+    let messages = jsonl(&received);
+    let calibration = Calibration::read_file(&l.calibration).unwrap();
+    let of = |device: &str| -> Vec<&serde_json::Value> {
+        messages.iter().filter(|m| m["device"] == device).collect()
+    };
+    let seq_of = |m: &serde_json::Value| -> u64 {
+        m["metadata"]["SourceSeq"]
+            .as_str()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+
+    // MarkerToScanner: exactly the pose's scanner_from_marker in float32.
+    let markers = of("MarkerToScanner");
+    assert!(
+        markers.len() >= 60,
+        "{} MarkerToScanner in 3 s",
+        markers.len()
+    );
+    let pose_by_seq: BTreeMap<u64, &PoseEstimate> =
+        poses.iter().map(|p| (p.source_seq, p)).collect();
+    for m in &markers {
+        assert_eq!(m["header_version"], 2);
+        assert_eq!(m["metadata"]["TransformStatus"], "OK");
+        let pose = pose_by_seq[&seq_of(m)];
+        assert_eq!(matrix_of(m), as_f32(&pose.scanner_from_marker()), "{m}");
+    }
+
+    // NeedleToScanner: the controller's predicted needle, tip at the origin,
+    // the needle along z at the exit angle to the robot's axis.
+    let needles = of("NeedleToScanner");
+    assert!(needles.len() >= 60, "{} NeedleToScanner", needles.len());
+    let setpoint_by_seq: BTreeMap<u64, &JointSetpoint> =
+        setpoints.iter().map(|s| (s.source_seq, s)).collect();
+    let exit_angle = ExitAngle::from_radians(calibration.exit_angle_rad).unwrap();
+    let axis = calibration.scanner_from_robot.rotation * nalgebra::Vector3::z();
+    let mut matched = 0;
+    for m in &needles {
+        // A hold comes from no pose, so it names no sample.
+        if m["metadata"]["SourceSeq"].is_null() {
+            continue;
+        }
+        matched += 1;
+        let sp = setpoint_by_seq[&seq_of(m)];
+        let [t, r, i] = sp.predicted_joints;
+        let q = Joints {
+            translation_mm: t,
+            rotation_rad: r,
+            insertion_mm: i,
+        };
+        let expected = calibration.scanner_from_robot * needle_frame(&q, exit_angle);
+        let got = matrix_of(m);
+        assert_eq!(got, as_f32(&expected), "{m}");
+        // Independent of how the bridge computes it: the tip is as far from
+        // the target as the controller said, and the needle leaves the axis
+        // at the exit angle.
+        let tip = Point3::new(got[(0, 3)], got[(1, 3)], got[(2, 3)]);
+        let to_target = (tip - Point3::from(sp.target_scanner_mm)).norm();
+        assert!(
+            (to_target - sp.predicted_tip_error_mm).abs() < 1e-3,
+            "tip {to_target} mm from the target, controller said {}",
+            sp.predicted_tip_error_mm
+        );
+        let z = nalgebra::Vector3::new(got[(0, 2)], got[(1, 2)], got[(2, 2)]);
+        assert!((z.angle(&axis) - exit_angle.radians()).abs() < 1e-5);
+    }
+    assert!(matched >= 60, "{matched} needles from poses");
+
+    // RobotToScanner is the calibration; TargetToScanner the target in hand.
+    let robot = of("RobotToScanner");
+    assert!(!robot.is_empty());
+    assert_eq!(matrix_of(robot[0]), as_f32(&calibration.scanner_from_robot));
+    let target = of("TargetToScanner");
+    let expected_target = calibration.scanner_from_robot * Point3::new(-40.0, 5.0, 45.0);
+    let t = matrix_of(target.last().unwrap());
+    for k in 0..3 {
+        assert_eq!(t[(k, 3)], f64::from(expected_target[k] as f32));
+    }
+
+    // STATUS: target 1 refused with its reason, and stale tracking once the
+    // feed had stopped.
+    let statuses = of("NeedleBridge");
+    assert!(
+        statuses.iter().any(|s| s["error_name"] == "TargetRefused"
+            && s["code"] == 12
+            && s["message"]
+                .as_str()
+                .unwrap()
+                .starts_with("target 1 refused: rotation")),
+        "{statuses:?}"
+    );
+    let stale: Vec<_> = statuses
+        .iter()
+        .filter(|s| s["error_name"] == "StaleTracking")
+        .collect();
+    assert_eq!(stale.len(), 1, "{statuses:?}");
+    assert_eq!(stale[0]["code"], 7);
+    let last_marker = markers.last().unwrap()["received"].as_f64().unwrap();
+    assert!(
+        stale[0]["received"].as_f64().unwrap() > last_marker + 0.15,
+        "stale is said 200 ms after the last pose"
+    );
+
+    // The bridge accounts for every pose and measured its hops.
+    let stats = ProcessStats::read(&d.join("bridge.json")).unwrap();
+    let counts = stats.consumed.clone().unwrap();
+    assert_eq!(counts.total(), poses.len() as u64, "{counts:?}");
+    assert!(stats.hop("pose_to_igtl").count() >= markers.len() as u64 - 1);
+    assert!(stats.hop("setpoint_to_igtl").count() > 0);
+}
+
+#[test]
+fn guidance_run_with_igtl_serves_a_client_and_reports_the_hop() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let run_dir = d.join("run");
+    let report = d.join("report.json");
+    // A target that is never done: the run lasts its --duration, time for
+    // the client to start and watch.
+    let config = d.join("robot.toml");
+    std::fs::write(&config, ENDLESS).unwrap();
+    let mut guidance = Proc::start(
+        "guidance",
+        &[
+            "run",
+            "--duration",
+            "5",
+            "--config",
+            &path(&config),
+            "--igtl",
+            "0",
+            "--quiet",
+            "--run-dir",
+            &path(&run_dir),
+            "--report",
+            &path(&report),
+        ],
+        d,
+        "guidance",
+    );
+    let port = read_port(&run_dir.join("igtl-port"));
+    let (received, stop) = (d.join("client.jsonl"), d.join("client.stop"));
+    let mut client = python_peer(
+        "slicer_client.py",
+        &[port.to_string(), path(&received), path(&stop), "120".into()],
+        d,
+        "client",
+    );
+    assert!(
+        guidance.wait(Duration::from_secs(120)).success(),
+        "{}",
+        guidance.log_text()
+    );
+    std::fs::write(&stop, "").unwrap();
+    assert!(
+        client.wait(Duration::from_secs(30)).success(),
+        "{}",
+        client.log_text()
+    );
+    let messages = jsonl(&received);
+    for device in ["RobotToScanner", "MarkerToScanner", "NeedleToScanner"] {
+        assert!(
+            messages.iter().any(|m| m["device"] == device),
+            "no {device} in {} messages",
+            messages.len()
+        );
+    }
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert!(report["latency"]["pose_to_igtl"]["count"].as_u64().unwrap() > 0);
+    assert!(
+        report["latency"]["setpoint_to_igtl"]["count"]
+            .as_u64()
+            .unwrap()
+            > 0
+    );
+    let bridge = report["children"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["process"] == "igtl-bridge")
+        .unwrap();
+    assert_eq!(bridge["clean"], true, "{bridge}");
+    assert!(
+        guidance
+            .log_text()
+            .contains("OpenIGTLink server on 127.0.0.1:")
+    );
+}
+
+#[test]
+fn markers_from_a_plus_like_server_drive_the_loop() {
+    let l = start_loop("igtl-plus", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
+    let d = l.dir.path();
+    let feed = d.join("feed.csv");
+    let samples = write_simulated_feed(
+        &feed,
+        Joints {
+            translation_mm: 10.0,
+            rotation_rad: 0.1,
+            insertion_mm: 50.0,
+        },
+        400,
+    );
+    let recorded = d.join("recorded.csv");
+    let mut recorder = Proc::start(
+        "tracker-feed",
+        &[
+            "record",
+            "--out",
+            &path(&recorded),
+            "--markers",
+            "4",
+            "--prefix",
+            &l.prefix,
+            "--stats",
+            &path(&d.join("recorder.json")),
+        ],
+        d,
+        "recorder",
+    );
+    let port = free_port();
+    let mut server = python_peer(
+        "plus_server.py",
+        &[port.to_string(), path(&feed), "200".into()],
+        d,
+        "server",
+    );
+    let names = "Marker1ToTracker,Marker2ToTracker,Marker3ToTracker,Marker4ToTracker";
+    let mut source = Proc::start(
+        "tracker-feed",
+        &[
+            "igtl",
+            "--connect",
+            &format!("127.0.0.1:{port}"),
+            "--markers",
+            names,
+            "--wait-for-subscribers",
+            "2",
+            "--prefix",
+            &l.prefix,
+            "--stats",
+            &path(&d.join("source.json")),
+        ],
+        d,
+        "source",
+    );
+    assert!(
+        server.wait(Duration::from_secs(120)).success(),
+        "{}",
+        server.log_text()
+    );
+    wait_for_log(&source, "ended (");
+    assert!(source.interrupt().success(), "{}", source.log_text());
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(recorder.interrupt().success());
+    let (mut controller, mut registration) = (l.controller, l.registration);
+    assert!(controller.interrupt().success());
+    assert!(registration.interrupt().success());
+
+    // Every frame came through, each marker as PLUS sent it (float32), a
+    // marker the feed had not seen as INVALID, so not seen.
+    let (_, got) = read_feed_file(&recorded).unwrap();
+    assert_eq!(got.len(), samples.len());
+    for (g, s) in got.iter().zip(&samples) {
+        // pyigtl stamps seconds as a Python float: within a microsecond.
+        assert!(g.t_ns.abs_diff(s.t_ns) < 1_000, "{} vs {}", g.t_ns, s.t_ns);
+        for (a, b) in g.markers.iter().zip(&s.markers) {
+            match (a, b) {
+                (Some(a), Some(b)) => assert!((a - b).norm() < 1e-4 * b.coords.norm().max(1.0)),
+                (None, None) => {}
+                _ => panic!("seen differs at {}: {a:?} vs {b:?}", s.seq),
+            }
+        }
+    }
+    let source = ProcessStats::read(&d.join("source.json")).unwrap();
+    assert_eq!(source.published, 400);
+    assert_eq!(
+        source.extra["messages"]["used"]["Marker1ToTracker"]
+            .as_u64()
+            .unwrap()
+            + source.extra["messages"]["invalid"]["Marker1ToTracker"]
+                .as_u64()
+                .unwrap_or(0),
+        400
+    );
+    // And the loop ran on them: poses from most samples, setpoints from them.
+    let controller = ProcessStats::read(&d.join("controller.json")).unwrap();
+    let poses = controller.consumed.unwrap();
+    assert!(poses.processed >= 300, "{poses:?}");
+    assert!(controller.published >= 300);
+}
+
+/// Replays `file` with `markers` and records what tracker-feed publishes.
+fn replay_and_record(file: &Path, markers: &str, count: usize) -> (Vec<FeedSample>, ProcessStats) {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let prefix = unique_prefix("plus-replay");
+    let recorded = d.join("recorded.csv");
+    let stats = d.join("recorder.json");
+    let mut recorder = Proc::start(
+        "tracker-feed",
+        &[
+            "record",
+            "--out",
+            &path(&recorded),
+            "--markers",
+            &count.to_string(),
+            "--prefix",
+            &prefix,
+            "--stats",
+            &path(&stats),
+        ],
+        d,
+        "recorder",
+    );
+    let mut replay = Proc::start(
+        "tracker-feed",
+        &[
+            "replay",
+            &path(file),
+            "--markers",
+            markers,
+            "--rate",
+            "5000",
+            "--wait-for-subscribers",
+            "1",
+            "--prefix",
+            &prefix,
+        ],
+        d,
+        "replay",
+    );
+    assert!(
+        replay.wait(Duration::from_secs(60)).success(),
+        "{}",
+        replay.log_text()
+    );
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(recorder.interrupt().success(), "{}", recorder.log_text());
+    (
+        read_feed_file(&recorded).unwrap().1,
+        ProcessStats::read(&stats).unwrap(),
+    )
+}
+
+fn assert_same_samples(got: &[FeedSample], expected: &[FeedSample]) {
+    assert_eq!(got.len(), expected.len());
+    for (g, e) in got.iter().zip(expected) {
+        assert_eq!((g.seq, g.t_ns), (e.seq, e.t_ns));
+        for (a, b) in g.markers.iter().zip(&e.markers) {
+            match (a, b) {
+                // Feed files carry micrometres.
+                (Some(a), Some(b)) => assert!((a - b).norm() < 2e-6, "{a} vs {b}"),
+                (None, None) => {}
+                _ => panic!("seen differs at {}: {a:?} vs {b:?}", e.seq),
+            }
+        }
+    }
+}
+
+#[test]
+fn real_plus_recordings_replay_frame_for_frame() {
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/plus");
+    for (file, markers) in [
+        (
+            "SlidingProbeTrackingData.igs.mha",
+            "NeedleToTracker,ProbeToTracker,ReferenceToTracker",
+        ),
+        (
+            "TransformInterpolationTest.igs.mha",
+            "ProbeToTracker,ReferenceToTracker,Stylus",
+        ),
+        (
+            "EightLandmarkPointsTrackedForPhantomRegistration.igs.mha",
+            "ReferenceToTracker,StylusToTracker,StylusToTracker@0/0/-100",
+        ),
+        (
+            "WaterTankBottomTranslationTrackerBuffer-trimmed.igs.mha",
+            "ProbeToTracker,ReferenceToTracker,StylusToTracker",
+        ),
+    ] {
+        let sources: Vec<MarkerSource> = markers.split(',').map(|m| m.parse().unwrap()).collect();
+        let expected = read_plus_sequence_file(&data.join(file), &sources).unwrap();
+        let (got, stats) = replay_and_record(&data.join(file), markers, 3);
+        assert_same_samples(&got, &expected);
+        let counts = stats.consumed.unwrap();
+        assert_eq!(
+            counts.processed as usize,
+            expected.len(),
+            "{file}: {counts:?}"
+        );
+    }
+}
+
+#[test]
+fn plus_files_written_by_the_tests_replay_with_invalid_tools_and_missing_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // From the simulated robot: four markers with its dropouts.
+    let samples = write_simulated_feed(&d.join("feed.csv"), Joints::default(), 300);
+    let file = d.join("simulated.igs.mha");
+    write_plus_sequence(&samples, &mut std::fs::File::create(&file).unwrap()).unwrap();
+    let (got, _) = replay_and_record(
+        &file,
+        "Marker1ToTracker,Marker2ToTracker,Marker3ToTracker,Marker4ToTracker",
+        4,
+    );
+    assert_same_samples(&got, &samples);
+    assert!(
+        samples
+            .iter()
+            .any(|s| s.markers.iter().any(Option::is_none))
+    );
+
+    // By hand: frame 2 missing, an INVALID status, a tool absent from a frame.
+    let hand = d.join("hand.igs.mha");
+    std::fs::write(
+        &hand,
+        "ObjectType = Image\nNDims = 3\nDimSize = 0 0 3\n\
+         Seq_Frame0000_AToTrackerTransform = 1 0 0 1 0 1 0 2 0 0 1 3 0 0 0 1\n\
+         Seq_Frame0000_BToTrackerTransform = 1 0 0 4 0 1 0 5 0 0 1 6 0 0 0 1\n\
+         Seq_Frame0000_Timestamp = 10.000\n\
+         Seq_Frame0001_AToTrackerTransform = 1 0 0 1 0 1 0 2 0 0 1 3 0 0 0 1\n\
+         Seq_Frame0001_AToTrackerTransformStatus = INVALID\n\
+         Seq_Frame0001_BToTrackerTransform = 1 0 0 4 0 1 0 5 0 0 1 6 0 0 0 1\n\
+         Seq_Frame0001_Timestamp = 10.010\n\
+         Seq_Frame0003_BToTrackerTransform = 1 0 0 4 0 1 0 5 0 0 1 6 0 0 0 1\n\
+         Seq_Frame0003_BToTrackerTransformStatus = OK\n\
+         Seq_Frame0003_Timestamp = 10.030\n\
+         ElementDataFile = LOCAL\n",
+    )
+    .unwrap();
+    let (got, stats) = replay_and_record(&hand, "AToTracker,BToTracker,BToTracker@0/0/1", 3);
+    let p = |x, y, z| Some(Point3::new(x, y, z));
+    let expected = [
+        (
+            0,
+            10_000_000_000,
+            [p(1.0, 2.0, 3.0), p(4.0, 5.0, 6.0), p(4.0, 5.0, 7.0)],
+        ),
+        (
+            1,
+            10_010_000_000,
+            [None, p(4.0, 5.0, 6.0), p(4.0, 5.0, 7.0)],
+        ),
+        (
+            3,
+            10_030_000_000,
+            [None, p(4.0, 5.0, 6.0), p(4.0, 5.0, 7.0)],
+        ),
+    ]
+    .map(|(seq, t_ns, m)| FeedSample {
+        seq,
+        t_ns,
+        markers: m.to_vec(),
+        tip: None,
+        joints: RecordedJoints::default(),
+    });
+    assert_same_samples(&got, &expected);
+    let counts = stats.consumed.unwrap();
+    assert_eq!((counts.processed, counts.lost), (3, 1), "frame 2 is a gap");
+
+    // A bad file is an error naming file, line and field.
+    let bad = d.join("bad.igs.mha");
+    std::fs::write(
+        &bad,
+        "ObjectType = Image\nSeq_Frame0000_AToTrackerTransform = 1 0 0\n",
+    )
+    .unwrap();
+    let out = run(
+        "tracker-feed",
+        [
+            "replay",
+            &path(&bad),
+            "--markers",
+            "AToTracker,AToTracker,AToTracker",
+        ],
+    );
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains(&format!(
+            "{}:2: `Seq_Frame0000_AToTrackerTransform`: expected 16 numbers",
+            bad.display()
+        )),
+        "{}",
+        stderr(&out)
+    );
+    let out = run("tracker-feed", ["replay", &path(&hand)]);
+    assert!(
+        stderr(&out).contains("a PLUS sequence file needs --markers"),
+        "{}",
+        stderr(&out)
+    );
+}
+
+/// A raw client: `bytes` sent, then (optionally) the write side closed;
+/// true if the bridge closed the connection within 10 s.
+fn bridge_hangs_up_on(port: u16, bytes: &[u8], close_write: bool) -> bool {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.write_all(bytes).unwrap();
+    if close_write {
+        s.shutdown(std::net::Shutdown::Write).unwrap();
+    }
+    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    let mut sink = [0u8; 4096];
+    loop {
+        match s.read(&mut sink) {
+            Ok(0) => return true,
+            Ok(_) => continue,
+            Err(e) if e.kind() == std::io::ErrorKind::ConnectionReset => return true,
+            Err(_) => return false,
+        }
+    }
+}
+
+fn status_bytes() -> Vec<u8> {
+    let mut out = Vec::new();
+    igtl::encode(
+        &Message::new(
+            "Probe",
+            Timestamp::from_ns(1),
+            Content::Status {
+                code: 1,
+                subcode: 0,
+                error_name: String::new(),
+                message: "hello".into(),
+            },
+        ),
+        &mut out,
+    )
+    .unwrap();
+    out
+}
+
+#[test]
+fn malformed_input_closes_only_that_connection_and_is_counted() {
+    let l = start_loop("igtl-bad", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
+    let d = l.dir.path();
+    let (mut bridge, port) = start_bridge(&l, &[]);
+    // A well-behaved client, reading all along.
+    let good = Arc::new(AtomicBool::new(true));
+    let reader = {
+        let good = good.clone();
+        let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+        s.set_read_timeout(Some(Duration::from_millis(50))).unwrap();
+        std::thread::spawn(move || {
+            let mut decoder = igtl::Decoder::new(igtl::Limits::default());
+            let mut arrivals = Vec::new();
+            let mut buf = [0u8; 4096];
+            while good.load(Ordering::Relaxed) {
+                match s.read(&mut buf) {
+                    Ok(0) => break,
+                    Ok(n) => {
+                        decoder.extend(&buf[..n]);
+                        while let Some(m) = decoder.next_message().unwrap() {
+                            arrivals.push((Instant::now(), m.device_name));
+                        }
+                    }
+                    Err(_) => {}
+                }
+            }
+            arrivals
+        })
+    };
+    wait_for_log(&bridge, "connected");
+
+    let valid = status_bytes();
+    let mut bad_crc = valid.clone();
+    *bad_crc.last_mut().unwrap() ^= 0x55;
+    let mut huge = valid[..igtl::HEADER_SIZE].to_vec();
+    huge[42..50].copy_from_slice(&(1u64 << 40).to_be_bytes());
+    let mut unknown = valid.clone();
+    unknown[2..14].copy_from_slice(b"NONSENSE\0\0\0\0");
+    let truncated = valid[..valid.len() - 3].to_vec();
+    // A valid message first: it is read and counted, not refused.
+    let mut then_bad = valid.clone();
+    then_bad.extend_from_slice(&bad_crc);
+    for (bytes, close) in [
+        (&then_bad, false),
+        (&huge, false),
+        (&unknown, false),
+        (&truncated, true),
+    ] {
+        assert!(
+            bridge_hangs_up_on(port, bytes, close),
+            "the bridge kept a bad client"
+        );
+    }
+    let refused_by = Instant::now();
+    // The well-behaved client is served on: static transforms come each second.
+    std::thread::sleep(Duration::from_millis(2500));
+    good.store(false, Ordering::Relaxed);
+    let arrivals = reader.join().unwrap();
+    assert!(
+        arrivals
+            .iter()
+            .any(|(t, device)| *t > refused_by && device == "RobotToScanner"),
+        "{arrivals:?}"
+    );
+    assert!(bridge.interrupt().success());
+    let log = bridge.log_text();
+    for text in [
+        "CRC mismatch",
+        "announces a body of 1099511627776 bytes, more than the 65536-byte limit",
+        "unknown message type \"NONSENSE\"",
+        "connection closed inside a message",
+    ] {
+        assert!(log.contains(text), "no `{text}` in the log:\n{log}");
+    }
+    let stats = ProcessStats::read(&d.join("bridge.json")).unwrap();
+    let clients = &stats.extra["clients"];
+    assert_eq!(clients["accepted"], 5);
+    for kind in ["crc", "body_too_large", "unknown_type", "truncated"] {
+        assert_eq!(clients["closed"][kind], 1, "{clients}");
+    }
+    assert_eq!(clients["received"]["STATUS"], 1, "{clients}");
+    let (mut controller, mut registration) = (l.controller, l.registration);
+    assert!(controller.interrupt().success());
+    assert!(registration.interrupt().success());
+}
+
+#[test]
+fn the_live_source_drops_a_server_that_sends_garbage_and_reconnects() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let server = std::thread::spawn(move || {
+        let frame = |t: u64, out: &mut Vec<u8>| {
+            for (i, name) in ["AToTracker", "BToTracker", "CToTracker"]
+                .iter()
+                .enumerate()
+            {
+                let x = i as f32 * 10.0;
+                let m = Message::new(
+                    name,
+                    Timestamp::from_ns(t),
+                    Content::Transform {
+                        matrix: [
+                            [1.0, 0.0, 0.0, x],
+                            [0.0, 1.0, 0.0, 1.0],
+                            [0.0, 0.0, 1.0, 2.0],
+                        ],
+                    },
+                );
+                igtl::encode(&m, out).unwrap();
+            }
+        };
+        // First connection: a frame, then a message with a bad CRC.
+        let (mut s, _) = listener.accept().unwrap();
+        let mut bytes = Vec::new();
+        frame(1_000_000, &mut bytes);
+        let mut bad = Vec::new();
+        frame(2_000_000, &mut bad);
+        *bad.last_mut().unwrap() ^= 1;
+        bytes.extend_from_slice(&bad);
+        s.write_all(&bytes).unwrap();
+        // Second connection: ten good frames, then goodbye.
+        let (mut s, _) = listener.accept().unwrap();
+        let mut bytes = Vec::new();
+        for k in 0..10 {
+            frame(3_000_000 + k * 1_000_000, &mut bytes);
+        }
+        s.write_all(&bytes).unwrap();
+        std::thread::sleep(Duration::from_millis(300));
+    });
+    let prefix = unique_prefix("igtl-garbage");
+    let stats_file = d.join("source.json");
+    let mut source = Proc::start(
+        "tracker-feed",
+        &[
+            "igtl",
+            "--connect",
+            &format!("127.0.0.1:{port}"),
+            "--markers",
+            "AToTracker,BToTracker,CToTracker",
+            "--prefix",
+            &prefix,
+            "--stats",
+            &path(&stats_file),
+        ],
+        d,
+        "source",
+    );
+    server.join().unwrap();
+    wait_for(
+        "the second connection to end",
+        Duration::from_secs(30),
+        || source.log_text().matches("ended (").count() >= 2,
+    );
+    assert!(source.interrupt().success(), "{}", source.log_text());
+    let stats = ProcessStats::read(&stats_file).unwrap();
+    let c = &stats.extra["connections"];
+    assert_eq!(c["established"], 2, "{c}");
+    assert_eq!(c["ended"]["crc"], 1, "{c}");
+    // One frame before the garbage (the frame it broke is dropped with the
+    // connection, but its first two tools had arrived: published as
+    // incomplete), ten after.
+    assert_eq!(stats.published, 12, "{}", source.log_text());
+    assert!(source.log_text().contains("CRC mismatch"));
+}
