@@ -127,6 +127,18 @@ impl Proc {
         }
     }
 
+    /// Waits (at most `timeout`) and asserts it succeeded, with its log if not.
+    pub fn wait_ok(&mut self, timeout: std::time::Duration) {
+        let status = self.wait(timeout);
+        assert!(status.success(), "{status}; log:\n{}", self.log_text());
+    }
+
+    /// Interrupts it and asserts it ended cleanly, with its log if not.
+    pub fn interrupt_ok(&mut self) {
+        let status = self.interrupt();
+        assert!(status.success(), "{status}; log:\n{}", self.log_text());
+    }
+
     /// Its stderr so far.
     pub fn log_text(&self) -> String {
         std::fs::read_to_string(&self.log).unwrap_or_default()

@@ -243,24 +243,16 @@ fn a_slicer_like_client_sees_what_the_loop_computed_and_a_status_when_the_feed_s
         d,
         "feed",
     );
-    assert!(
-        feed.wait(Duration::from_secs(60)).success(),
-        "{}",
-        feed.log_text()
-    );
+    feed.wait_ok(Duration::from_secs(60));
     // Stale after 200 ms; give the bridge and the client time to say so.
     std::thread::sleep(Duration::from_millis(1000));
     std::fs::write(&stop, "").unwrap();
-    assert!(
-        client.wait(Duration::from_secs(30)).success(),
-        "{}",
-        client.log_text()
-    );
+    client.wait_ok(Duration::from_secs(30));
     let (poses, setpoints) = witness.finish();
-    assert!(bridge.interrupt().success(), "{}", bridge.log_text());
+    bridge.interrupt_ok();
     let (mut controller, mut registration) = (l.controller, l.registration);
-    assert!(controller.interrupt().success());
-    assert!(registration.interrupt().success());
+    controller.interrupt_ok();
+    registration.interrupt_ok();
 
     let messages = jsonl(&received);
     let calibration = Calibration::read_file(&l.calibration).unwrap();
@@ -411,17 +403,9 @@ fn guidance_run_with_igtl_serves_a_client_and_reports_the_hop() {
         d,
         "client",
     );
-    assert!(
-        guidance.wait(Duration::from_secs(120)).success(),
-        "{}",
-        guidance.log_text()
-    );
+    guidance.wait_ok(Duration::from_secs(120));
     std::fs::write(&stop, "").unwrap();
-    assert!(
-        client.wait(Duration::from_secs(30)).success(),
-        "{}",
-        client.log_text()
-    );
+    client.wait_ok(Duration::from_secs(30));
     let messages = jsonl(&received);
     for device in ["RobotToScanner", "MarkerToScanner", "NeedleToScanner"] {
         assert!(
@@ -510,18 +494,14 @@ fn markers_from_a_plus_like_server_drive_the_loop() {
         d,
         "source",
     );
-    assert!(
-        server.wait(Duration::from_secs(120)).success(),
-        "{}",
-        server.log_text()
-    );
+    server.wait_ok(Duration::from_secs(120));
     wait_for_log(&source, "ended (");
-    assert!(source.interrupt().success(), "{}", source.log_text());
+    source.interrupt_ok();
     std::thread::sleep(Duration::from_millis(300));
-    assert!(recorder.interrupt().success());
+    recorder.interrupt_ok();
     let (mut controller, mut registration) = (l.controller, l.registration);
-    assert!(controller.interrupt().success());
-    assert!(registration.interrupt().success());
+    controller.interrupt_ok();
+    registration.interrupt_ok();
 
     // Every frame came through, each marker as PLUS sent it (float32), a
     // marker the feed had not seen as INVALID, so not seen.
@@ -596,13 +576,9 @@ fn replay_and_record(file: &Path, markers: &str, count: usize) -> (Vec<FeedSampl
         d,
         "replay",
     );
-    assert!(
-        replay.wait(Duration::from_secs(60)).success(),
-        "{}",
-        replay.log_text()
-    );
+    replay.wait_ok(Duration::from_secs(60));
     std::thread::sleep(Duration::from_millis(200));
-    assert!(recorder.interrupt().success(), "{}", recorder.log_text());
+    recorder.interrupt_ok();
     (
         read_feed_file(&recorded).unwrap().1,
         ProcessStats::read(&stats).unwrap(),
@@ -863,7 +839,7 @@ fn malformed_input_closes_only_that_connection_and_is_counted() {
             .any(|(t, device)| *t > refused_by && device == "RobotToScanner"),
         "{arrivals:?}"
     );
-    assert!(bridge.interrupt().success());
+    bridge.interrupt_ok();
     let log = bridge.log_text();
     for text in [
         "CRC mismatch",
@@ -881,8 +857,8 @@ fn malformed_input_closes_only_that_connection_and_is_counted() {
     }
     assert_eq!(clients["received"]["STATUS"], 1, "{clients}");
     let (mut controller, mut registration) = (l.controller, l.registration);
-    assert!(controller.interrupt().success());
-    assert!(registration.interrupt().success());
+    controller.interrupt_ok();
+    registration.interrupt_ok();
 }
 
 #[test]
@@ -954,7 +930,7 @@ fn the_live_source_drops_a_server_that_sends_garbage_and_reconnects() {
         Duration::from_secs(30),
         || source.log_text().matches("ended (").count() >= 2,
     );
-    assert!(source.interrupt().success(), "{}", source.log_text());
+    source.interrupt_ok();
     let stats = ProcessStats::read(&stats_file).unwrap();
     let c = &stats.extra["connections"];
     assert_eq!(c["established"], 2, "{c}");
@@ -964,4 +940,67 @@ fn the_live_source_drops_a_server_that_sends_garbage_and_reconnects() {
     // incomplete), ten after.
     assert_eq!(stats.published, 12, "{}", source.log_text());
     assert!(source.log_text().contains("CRC mismatch"));
+}
+
+/// A client that connects with a tiny receive window and never reads.
+fn stalled_client(port: u16) -> TcpStream {
+    use rustix::net::{AddressFamily, SocketType, sockopt};
+    let fd = rustix::net::socket(AddressFamily::INET, SocketType::STREAM, None).unwrap();
+    sockopt::set_socket_recv_buffer_size(&fd, 4096).unwrap();
+    let address: std::net::SocketAddr = ([127, 0, 0, 1], port).into();
+    rustix::net::connect(&fd, &address).unwrap();
+    TcpStream::from(fd)
+}
+
+#[test]
+fn a_stalled_client_is_dropped_alone_and_the_others_are_served() {
+    let l = start_loop("igtl-stall", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
+    let d = l.dir.path();
+    let (mut bridge, port) = start_bridge(&l, &["--every-sample", "--client-queue-bytes", "32768"]);
+    let (received, stop) = (d.join("client.jsonl"), d.join("client.stop"));
+    let mut client = python_peer(
+        "slicer_client.py",
+        &[port.to_string(), path(&received), path(&stop), "120".into()],
+        d,
+        "client",
+    );
+    wait_for_log(&bridge, "connected");
+    let _stalled = stalled_client(port);
+    let mut feed = Proc::start(
+        "tracker-feed",
+        &[
+            "sim",
+            "--duration",
+            "4",
+            "--wait-for-subscribers",
+            "1",
+            "--prefix",
+            &l.prefix,
+        ],
+        d,
+        "feed",
+    );
+    feed.wait_ok(Duration::from_secs(60));
+    std::fs::write(&stop, "").unwrap();
+    client.wait_ok(Duration::from_secs(30));
+    bridge.interrupt_ok();
+    let log = bridge.log_text();
+    assert!(log.contains("queued and not read (stalled)"), "{log}");
+    let stats = ProcessStats::read(&d.join("bridge.json")).unwrap();
+    assert_eq!(
+        stats.extra["clients"]["closed"]["stalled"], 1,
+        "{}",
+        stats.extra
+    );
+    // The reading client got every pose the bridge turned into a transform.
+    let markers = jsonl(&received)
+        .into_iter()
+        .filter(|m| m["device"] == "MarkerToScanner")
+        .count() as u64;
+    let counts = stats.consumed.unwrap();
+    assert!(markers + 5 >= counts.processed, "{markers} of {counts:?}");
+    assert!(markers > 1000, "{markers} in 4 s at 500 Hz");
+    let (mut controller, mut registration) = (l.controller, l.registration);
+    controller.interrupt_ok();
+    registration.interrupt_ok();
 }

@@ -54,6 +54,10 @@ struct Cli {
     /// Most clients at once; more are refused (and counted).
     #[arg(long, default_value_t = 16)]
     max_clients: usize,
+    /// Bytes a client may have waiting to be sent before it counts as
+    /// stalled and is dropped (the default is about 30 s of the stream).
+    #[arg(long, default_value_t = 1 << 20, value_parser = clap::value_parser!(u64).range(4096..))]
+    client_queue_bytes: u64,
     /// Write the port actually listened on to this file once listening (for
     /// launchers and tests that use --port 0).
     #[arg(long, value_name = "FILE")]
@@ -105,7 +109,8 @@ fn run(cli: &Cli) -> Result<()> {
     // Subscribed before listening: whoever sees the port can rely on the
     // bridge seeing the loop.
     let address = SocketAddr::new(cli.bind, cli.port);
-    let mut server = server::Server::bind(address, cli.max_clients)?;
+    let mut server =
+        server::Server::bind(address, cli.max_clients, cli.client_queue_bytes as usize)?;
     let local = server.local_addr()?;
     if !local.ip().is_loopback() {
         eprintln!(

@@ -11,12 +11,11 @@ use anyhow::{Context, Result};
 use igtl::{Decoder, Limits};
 use igtl_bridge::Outgoing;
 
-/// Bytes a client may have queued before it counts as stalled (about 30 s
-/// of the default stream).
-const MAX_QUEUED_BYTES: usize = 1 << 20;
 /// Largest message accepted from a client: viewers send queries and
 /// statuses, never large bodies.
 const MAX_CLIENT_BODY: u64 = 64 * 1024;
+/// The socket send buffer asked for each client (Linux doubles it).
+const KERNEL_SEND_BUFFER: usize = 64 * 1024;
 /// Bytes read from one client per pass.
 const READ_CHUNK: usize = 16 * 1024;
 
@@ -42,6 +41,7 @@ pub struct Server {
     listener: TcpListener,
     clients: Vec<Client>,
     max_clients: usize,
+    max_queued_bytes: usize,
     scratch: Vec<u8>,
     read_buffer: Vec<u8>,
     accepted: u64,
@@ -50,8 +50,9 @@ pub struct Server {
 }
 
 impl Server {
-    /// Listens on `address`.
-    pub fn bind(address: SocketAddr, max_clients: usize) -> Result<Self> {
+    /// Listens on `address`; a client with more than `max_queued_bytes`
+    /// waiting to be sent counts as stalled.
+    pub fn bind(address: SocketAddr, max_clients: usize, max_queued_bytes: usize) -> Result<Self> {
         let listener =
             TcpListener::bind(address).with_context(|| format!("cannot listen on {address}"))?;
         listener
@@ -61,6 +62,7 @@ impl Server {
             listener,
             clients: Vec::new(),
             max_clients,
+            max_queued_bytes,
             scratch: Vec::with_capacity(4096),
             read_buffer: vec![0; READ_CHUNK],
             accepted: 0,
@@ -97,6 +99,13 @@ impl Server {
                         continue;
                     }
                     let _ = stream.set_nodelay(true);
+                    // A bounded kernel buffer: what a slow client has not
+                    // read piles up in our queue, where it is seen and
+                    // bounded, not in megabytes of autotuned socket buffer.
+                    let _ = rustix::net::sockopt::set_socket_send_buffer_size(
+                        &stream,
+                        KERNEL_SEND_BUFFER,
+                    );
                     self.accepted += 1;
                     eprintln!("igtl-bridge: client {peer} connected");
                     let mut client = Client {
@@ -126,7 +135,7 @@ impl Server {
     }
 
     /// Queues `messages` for every client; false when there is none. A
-    /// client whose queue would pass [`MAX_QUEUED_BYTES`] is dropped as stalled.
+    /// client whose queue would pass the limit is dropped as stalled.
     pub fn broadcast(&mut self, messages: &[Outgoing]) -> bool {
         if self.clients.is_empty() || messages.is_empty() {
             return !self.clients.is_empty() && !messages.is_empty();
@@ -139,7 +148,7 @@ impl Server {
         }
         let mut stalled = Vec::new();
         for (i, c) in self.clients.iter_mut().enumerate() {
-            if c.queued.len() + self.scratch.len() > MAX_QUEUED_BYTES {
+            if c.queued.len() + self.scratch.len() > self.max_queued_bytes {
                 stalled.push(i);
             } else {
                 c.queued.extend_from_slice(&self.scratch);

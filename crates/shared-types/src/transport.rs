@@ -488,25 +488,7 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
                     WaitOutcome::TimedOut
                 })
             }
-            WaitMode::Spin => {
-                let start = std::time::Instant::now();
-                let mut polls = 0u32;
-                loop {
-                    if self.has_samples()? {
-                        return Ok(WaitOutcome::Ready);
-                    }
-                    polls = polls.wrapping_add(1);
-                    if polls % 1024 == 0 {
-                        if terminating(node) {
-                            return Ok(WaitOutcome::Terminate);
-                        }
-                        if start.elapsed() >= timeout {
-                            return Ok(WaitOutcome::TimedOut);
-                        }
-                    }
-                    std::hint::spin_loop();
-                }
-            }
+            WaitMode::Spin => spin_until(node, timeout, || self.has_samples()),
         }
     }
 
@@ -551,17 +533,7 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
                         .map_err(fail(|| format!("listen on `{name}`")))?;
                 }
             }
-            WaitMode::Spin => {
-                let start = std::time::Instant::now();
-                let mut polls = 0u32;
-                while !ready()? {
-                    polls = polls.wrapping_add(1);
-                    if polls % 1024 == 0 && (terminating(node) || start.elapsed() >= timeout) {
-                        break;
-                    }
-                    std::hint::spin_loop();
-                }
-            }
+            WaitMode::Spin => return spin_until(node, timeout, ready),
         }
         if terminating(node) {
             return Ok(WaitOutcome::Terminate);
@@ -584,6 +556,32 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
         self.subscriber
             .has_samples()
             .map_err(fail(|| format!("poll `{}`", self.name)))
+    }
+}
+
+/// Polls `ready` until it says yes, `timeout` passes or a stop is requested
+/// (the clock and the stop flag are read every 1024 polls, not every one).
+fn spin_until(
+    node: &Node<ipc::Service>,
+    timeout: Duration,
+    ready: impl Fn() -> Result<bool, TransportError>,
+) -> Result<WaitOutcome, TransportError> {
+    let start = std::time::Instant::now();
+    let mut polls = 0u32;
+    loop {
+        if ready()? {
+            return Ok(WaitOutcome::Ready);
+        }
+        polls = polls.wrapping_add(1);
+        if polls % 1024 == 0 {
+            if terminating(node) {
+                return Ok(WaitOutcome::Terminate);
+            }
+            if start.elapsed() >= timeout {
+                return Ok(WaitOutcome::TimedOut);
+            }
+        }
+        std::hint::spin_loop();
     }
 }
 
