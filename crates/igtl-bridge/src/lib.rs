@@ -71,6 +71,17 @@ impl BridgeConfig {
     }
 }
 
+/// How the samples handed to [`Bridge::on_poses`] and
+/// [`Bridge::on_setpoints`] came.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Arrival {
+    /// They woke the bridge: the freshest is sent at once if its slot is open.
+    Fresh,
+    /// They piled up while the bridge slept between slots: the freshest
+    /// waits for a newer one (or the linger), so what is sent is new.
+    Backlog,
+}
+
 /// A message to send, with the loop stamp it measures latency from.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Outgoing {
@@ -232,7 +243,13 @@ impl Bridge {
     }
 
     /// Poses drained from the service since the last call (oldest first).
-    pub fn on_poses(&mut self, drained: &[PoseEstimate], now_ns: u64, out: &mut Vec<Outgoing>) {
+    pub fn on_poses(
+        &mut self,
+        drained: &[PoseEstimate],
+        arrival: Arrival,
+        now_ns: u64,
+        out: &mut Vec<Outgoing>,
+    ) {
         let Some(latest) = freshest(
             drained,
             |p| p.seq,
@@ -258,13 +275,16 @@ impl Bridge {
         if self.poses.offer(latest, now_ns) {
             self.pose_counts.superseded += 1;
         }
-        self.flush_pose(now_ns, 0, out);
+        if arrival == Arrival::Fresh {
+            self.flush_pose(now_ns, 0, out);
+        }
     }
 
     /// Setpoints drained from the service since the last call (oldest first).
     pub fn on_setpoints(
         &mut self,
         drained: &[JointSetpoint],
+        arrival: Arrival,
         now_ns: u64,
         out: &mut Vec<Outgoing>,
     ) {
@@ -284,7 +304,24 @@ impl Bridge {
         if self.setpoints.offer(latest, now_ns) {
             self.setpoint_counts.superseded += 1;
         }
-        self.flush_setpoint(now_ns, 0, out);
+        if arrival == Arrival::Fresh {
+            self.flush_setpoint(now_ns, 0, out);
+        }
+    }
+
+    /// Until when no transform could be sent (both slots closed), so the
+    /// shell may sleep instead of waking on every sample; `None` when a slot
+    /// is open or there is no rate limit. A slot never used is not waited for.
+    pub fn quiet_until_ns(&self) -> Option<u64> {
+        let interval = self.config.min_interval_ns;
+        if interval == 0 {
+            return None;
+        }
+        [self.poses.last_sent_ns, self.setpoints.last_sent_ns]
+            .into_iter()
+            .flatten()
+            .map(|t| t + interval)
+            .min()
     }
 
     /// A target ended.

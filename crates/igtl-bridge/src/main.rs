@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use igtl_bridge::{Bridge, BridgeConfig, Origin, Outgoing};
+use igtl_bridge::{Arrival, Bridge, BridgeConfig, Origin, Outgoing};
 use robot_model::{ExitAngle, RobotConfig};
 use shared_types::calibration::Calibration;
 use shared_types::clock::monotonic_ns;
@@ -130,19 +130,40 @@ fn run(cli: &Cli) -> Result<()> {
     let mut out: Vec<Outgoing> = Vec::new();
     let mut sent_by_device: BTreeMap<String, u64> = BTreeMap::new();
     loop {
-        let outcome = poses.wait_either(&setpoints, &node, cli.process.wait, TICK)?;
+        // Between rate-limited slots nothing can be sent: sleep instead of
+        // waking on every sample (on two cores a fourth process waking at
+        // 1 kHz costs the loop), then listen for a fresh sample once a slot opens.
+        let quiet = bridge
+            .quiet_until_ns()
+            .map(|t| t.saturating_sub(monotonic_ns()))
+            .filter(|&ns| ns > 0);
+        let (outcome, arrival) = match quiet {
+            Some(ns) => {
+                std::thread::sleep(Duration::from_nanos(ns).min(TICK));
+                let outcome = if terminating(&node) {
+                    WaitOutcome::Terminate
+                } else {
+                    WaitOutcome::TimedOut
+                };
+                (outcome, Arrival::Backlog)
+            }
+            None => (
+                poses.wait_either(&setpoints, &node, cli.process.wait, TICK)?,
+                Arrival::Fresh,
+            ),
+        };
         let now = monotonic_ns();
         server.accept(|| bridge.greeting(now));
         drained_poses.clear();
         while let Some(p) = poses.try_receive()? {
             drained_poses.push(p);
         }
-        bridge.on_poses(&drained_poses, now, &mut out);
+        bridge.on_poses(&drained_poses, arrival, now, &mut out);
         drained_setpoints.clear();
         while let Some(s) = setpoints.try_receive()? {
             drained_setpoints.push(s);
         }
-        bridge.on_setpoints(&drained_setpoints, now, &mut out);
+        bridge.on_setpoints(&drained_setpoints, arrival, now, &mut out);
         while let Some(e) = events.try_receive()? {
             bridge.on_target_event(&e, now, &mut out);
         }

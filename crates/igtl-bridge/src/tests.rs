@@ -81,7 +81,12 @@ fn rate_limit_sends_the_freshest_and_accounts_for_every_pose() {
         } else {
             PoseStatus::Ok
         };
-        b.on_poses(&[pose(i, i * 2 * MS, status)], i * 2 * MS, &mut out);
+        b.on_poses(
+            &[pose(i, i * 2 * MS, status)],
+            Arrival::Fresh,
+            i * 2 * MS,
+            &mut out,
+        );
     }
     b.on_tick(1000 * MS, &mut out);
     b.finish();
@@ -108,7 +113,12 @@ fn every_sample_mode_sends_each_usable_pose() {
     let mut b = bridge(None);
     let mut out = Vec::new();
     for i in 0..20u64 {
-        b.on_poses(&[pose(i, i * MS, PoseStatus::Ok)], i * MS, &mut out);
+        b.on_poses(
+            &[pose(i, i * MS, PoseStatus::Ok)],
+            Arrival::Fresh,
+            i * MS,
+            &mut out,
+        );
     }
     assert_eq!(devices(&out), vec![device::MARKER; 20]);
     assert_eq!(b.pose_counts.processed, 20);
@@ -119,7 +129,7 @@ fn marker_transform_is_the_pose_in_float32() {
     let mut b = bridge(None);
     let mut out = Vec::new();
     let p = pose(3, 7 * MS, PoseStatus::Ok);
-    b.on_poses(&[p], 7 * MS, &mut out);
+    b.on_poses(&[p], Arrival::Fresh, 7 * MS, &mut out);
     let Content::Transform { matrix } = out[0].message.content else {
         panic!("not a transform")
     };
@@ -143,7 +153,7 @@ fn marker_transform_is_the_pose_in_float32() {
 fn needle_is_the_predicted_tip_with_z_along_the_needle() {
     let mut b = bridge(None);
     let mut out = Vec::new();
-    b.on_setpoints(&[setpoint(1, 5 * MS, 4)], 5 * MS, &mut out);
+    b.on_setpoints(&[setpoint(1, 5 * MS, 4)], Arrival::Fresh, 5 * MS, &mut out);
     assert_eq!(devices(&out), [device::TARGET, device::NEEDLE]);
     let Content::Transform { matrix } = out[1].message.content else {
         panic!()
@@ -164,7 +174,7 @@ fn needle_is_the_predicted_tip_with_z_along_the_needle() {
     }
     // The same target again is not sent again.
     out.clear();
-    b.on_setpoints(&[setpoint(2, 6 * MS, 4)], 6 * MS, &mut out);
+    b.on_setpoints(&[setpoint(2, 6 * MS, 4)], Arrival::Fresh, 6 * MS, &mut out);
     assert_eq!(devices(&out), [device::NEEDLE]);
 }
 
@@ -175,7 +185,12 @@ fn stale_tracking_and_recovery_are_statuses() {
     b.on_tick(0, &mut out);
     assert_eq!(devices(&out), [device::ROBOT], "no status before any pose");
     out.clear();
-    b.on_poses(&[pose(0, 10 * MS, PoseStatus::Ok)], 10 * MS, &mut out);
+    b.on_poses(
+        &[pose(0, 10 * MS, PoseStatus::Ok)],
+        Arrival::Fresh,
+        10 * MS,
+        &mut out,
+    );
     b.on_tick(200 * MS, &mut out);
     assert!(
         !devices(&out).contains(&device::STATUS),
@@ -195,7 +210,12 @@ fn stale_tracking_and_recovery_are_statuses() {
     out.clear();
     b.on_tick(300 * MS, &mut out);
     assert!(out.is_empty(), "stale is said once");
-    b.on_poses(&[pose(1, 400 * MS, PoseStatus::Ok)], 400 * MS, &mut out);
+    b.on_poses(
+        &[pose(1, 400 * MS, PoseStatus::Ok)],
+        Arrival::Fresh,
+        400 * MS,
+        &mut out,
+    );
     assert!(matches!(
         &out[0].message.content,
         Content::Status { code: status_code::OK, error_name, .. } if error_name == "TrackingOK"
@@ -236,8 +256,8 @@ fn every_message_encodes_and_version_1_has_no_metadata() {
         config.header_version = version;
         let mut b = Bridge::new(config, base(), ExitAngle::SEED);
         let mut out = Vec::new();
-        b.on_poses(&[pose(0, MS, PoseStatus::Ok)], MS, &mut out);
-        b.on_setpoints(&[setpoint(0, MS, 1)], MS, &mut out);
+        b.on_poses(&[pose(0, MS, PoseStatus::Ok)], Arrival::Fresh, MS, &mut out);
+        b.on_setpoints(&[setpoint(0, MS, 1)], Arrival::Fresh, MS, &mut out);
         b.on_tick(500 * MS, &mut out);
         assert!(out.len() >= 5);
         let mut bytes = Vec::new();
@@ -260,8 +280,13 @@ fn every_message_encodes_and_version_1_has_no_metadata() {
 fn the_last_pose_reaches_the_viewer_after_the_linger() {
     let mut b = bridge(Some(60.0));
     let mut out = Vec::new();
-    b.on_poses(&[pose(0, 0, PoseStatus::Ok)], 0, &mut out);
-    b.on_poses(&[pose(1, 2 * MS, PoseStatus::Ok)], 2 * MS, &mut out);
+    b.on_poses(&[pose(0, 0, PoseStatus::Ok)], Arrival::Fresh, 0, &mut out);
+    b.on_poses(
+        &[pose(1, 2 * MS, PoseStatus::Ok)],
+        Arrival::Fresh,
+        2 * MS,
+        &mut out,
+    );
     let markers = |out: &[Outgoing]| {
         out.iter()
             .filter(|o| o.message.device_name == device::MARKER)
@@ -278,4 +303,45 @@ fn the_last_pose_reaches_the_viewer_after_the_linger() {
     b.on_tick(23 * MS, &mut out);
     assert_eq!(markers(&out), ["100", "101"], "none came: the last is sent");
     assert_eq!(b.pose_counts.processed, 2);
+}
+
+#[test]
+fn a_backlog_waits_for_a_fresh_sample_and_the_quiet_time_is_the_next_slot() {
+    let mut b = bridge(Some(50.0));
+    let mut out = Vec::new();
+    assert_eq!(b.quiet_until_ns(), None, "nothing sent yet: listen");
+    b.on_poses(&[pose(0, 0, PoseStatus::Ok)], Arrival::Fresh, 0, &mut out);
+    assert_eq!(out.len(), 1);
+    assert_eq!(
+        b.quiet_until_ns(),
+        Some(20 * MS),
+        "next pose slot at 1/50 s"
+    );
+    // Slept until the slot: what piled up is not sent as it is...
+    b.on_poses(
+        &[
+            pose(1, 10 * MS, PoseStatus::Ok),
+            pose(2, 18 * MS, PoseStatus::Ok),
+        ],
+        Arrival::Backlog,
+        20 * MS,
+        &mut out,
+    );
+    assert_eq!(out.len(), 1);
+    // ...the next arrival is, and the backlog counts as superseded.
+    b.on_poses(
+        &[pose(3, 21 * MS, PoseStatus::Ok)],
+        Arrival::Fresh,
+        21 * MS,
+        &mut out,
+    );
+    assert_eq!(out.len(), 2);
+    assert_eq!(out[1].message.meta(SOURCE_SEQ_KEY), Some("103"));
+    let c = &b.pose_counts;
+    assert_eq!((c.processed, c.superseded), (2, 2));
+    assert_eq!(
+        bridge(None).quiet_until_ns(),
+        None,
+        "every sample: always listen"
+    );
 }
