@@ -20,6 +20,9 @@ use shared_types::wire::{JointSetpoint, PoseEstimate, TargetEvent};
 
 /// How often the bridge looks at its sockets when no pose arrives.
 const TICK: Duration = Duration::from_millis(5);
+/// Longest sleep between rate-limited slots (a slot is 16.7 ms at 60 Hz):
+/// new clients and their messages wait at most this long.
+const QUIET_MAX: Duration = Duration::from_millis(20);
 
 #[derive(Parser)]
 #[command(
@@ -139,7 +142,7 @@ fn run(cli: &Cli) -> Result<()> {
             .filter(|&ns| ns > 0);
         let (outcome, arrival) = match quiet {
             Some(ns) => {
-                std::thread::sleep(Duration::from_nanos(ns).min(TICK));
+                std::thread::sleep(Duration::from_nanos(ns).min(QUIET_MAX));
                 let outcome = if terminating(&node) {
                     WaitOutcome::Terminate
                 } else {
