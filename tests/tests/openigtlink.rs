@@ -219,6 +219,13 @@ fn a_slicer_like_client_sees_what_the_loop_computed_and_a_status_when_the_feed_s
     );
     let d = l.dir.path();
     let (mut bridge, port) = start_bridge(&l, &[]);
+    assert!(
+        bridge
+            .log_text()
+            .contains(&format!("OpenIGTLink server on 127.0.0.1:{port}")),
+        "loopback by default: {}",
+        bridge.log_text()
+    );
     let witness = Witness::start(&l.prefix);
     let (received, stop) = (d.join("client.jsonl"), d.join("client.stop"));
     let mut client = python_peer(
@@ -868,23 +875,29 @@ fn the_live_source_drops_a_server_that_sends_garbage_and_reconnects() {
     let listener = TcpListener::bind("127.0.0.1:0").unwrap();
     let port = listener.local_addr().unwrap().port();
     let server = std::thread::spawn(move || {
+        // Header versions 1 and 2 mixed; tool C as POSITION, the others as TRANSFORM.
         let frame = |t: u64, out: &mut Vec<u8>| {
             for (i, name) in ["AToTracker", "BToTracker", "CToTracker"]
                 .iter()
                 .enumerate()
             {
                 let x = i as f32 * 10.0;
-                let m = Message::new(
-                    name,
-                    Timestamp::from_ns(t),
+                let content = if i == 2 {
+                    Content::Position {
+                        position: [x, 1.0, 2.0],
+                        quaternion: Some([0.0, 0.0, 0.0, 1.0]),
+                    }
+                } else {
                     Content::Transform {
                         matrix: [
                             [1.0, 0.0, 0.0, x],
                             [0.0, 1.0, 0.0, 1.0],
                             [0.0, 0.0, 1.0, 2.0],
                         ],
-                    },
-                );
+                    }
+                };
+                let mut m = Message::new(name, Timestamp::from_ns(t), content);
+                m.version = if i == 0 { 1 } else { 2 };
                 igtl::encode(&m, out).unwrap();
             }
         };
@@ -940,6 +953,10 @@ fn the_live_source_drops_a_server_that_sends_garbage_and_reconnects() {
     // incomplete), ten after.
     assert_eq!(stats.published, 12, "{}", source.log_text());
     assert!(source.log_text().contains("CRC mismatch"));
+    let used = &stats.extra["messages"]["used"];
+    // C's report of the broken frame was the one with the bad CRC.
+    assert_eq!(used["CToTracker"], 11, "POSITION counts as a tool: {used}");
+    assert_eq!(used["AToTracker"], 12, "header version 1 too: {used}");
 }
 
 /// A client that connects with a tiny receive window and never reads.
@@ -1000,6 +1017,53 @@ fn a_stalled_client_is_dropped_alone_and_the_others_are_served() {
     let counts = stats.consumed.unwrap();
     assert!(markers + 5 >= counts.processed, "{markers} of {counts:?}");
     assert!(markers > 1000, "{markers} in 4 s at 500 Hz");
+    let (mut controller, mut registration) = (l.controller, l.registration);
+    controller.interrupt_ok();
+    registration.interrupt_ok();
+}
+
+#[test]
+fn header_version_1_reaches_a_pyigtl_client() {
+    let l = start_loop("igtl-v1", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
+    let d = l.dir.path();
+    let (mut bridge, port) = start_bridge(&l, &["--header-version", "1"]);
+    let (received, stop) = (d.join("client.jsonl"), d.join("client.stop"));
+    let mut client = python_peer(
+        "slicer_client.py",
+        &[port.to_string(), path(&received), path(&stop), "120".into()],
+        d,
+        "client",
+    );
+    wait_for_log(&bridge, "connected");
+    let mut feed = Proc::start(
+        "tracker-feed",
+        &[
+            "sim",
+            "--duration",
+            "1",
+            "--wait-for-subscribers",
+            "1",
+            "--prefix",
+            &l.prefix,
+        ],
+        d,
+        "feed",
+    );
+    feed.wait_ok(Duration::from_secs(60));
+    std::fs::write(&stop, "").unwrap();
+    client.wait_ok(Duration::from_secs(30));
+    bridge.interrupt_ok();
+    let messages = jsonl(&received);
+    let markers: Vec<_> = messages
+        .iter()
+        .filter(|m| m["device"] == "MarkerToScanner")
+        .collect();
+    assert!(markers.len() >= 20, "{} in 1 s", markers.len());
+    assert!(
+        messages
+            .iter()
+            .all(|m| m["header_version"] == 1 && m["metadata"] == serde_json::json!({}))
+    );
     let (mut controller, mut registration) = (l.controller, l.registration);
     controller.interrupt_ok();
     registration.interrupt_ok();
