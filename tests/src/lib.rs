@@ -270,20 +270,19 @@ pub fn free_port() -> u16 {
         .port()
 }
 
-/// Writes `n` samples of the default simulated robot held at `q` (a 4-marker
-/// feed CSV, 500 Hz stamps), with the tracker's faults (noise, dropouts,
-/// spikes) and no tip readings; returns them.
-pub fn write_simulated_feed(
-    path: &Path,
+/// `n` samples of the default simulated robot held at `q` (4 markers, 500 Hz
+/// stamps, no tip readings), with the tracker's noise and, where `faults`,
+/// its dropouts and spikes.
+pub fn simulated_samples(
     q: robot_model::Joints,
     n: usize,
+    faults: bool,
 ) -> Vec<shared_types::feed::FeedSample> {
     use rand::SeedableRng;
-    use shared_types::feed::{FeedLayout, FeedWriter};
     let plant = robot_model::PlantConfig {
         tip_every: 0,
-        spike_fraction: 0.02,
-        dropout_fraction: 0.05,
+        spike_fraction: if faults { 0.02 } else { 0.0 },
+        dropout_fraction: if faults { 0.05 } else { 0.0 },
         ..robot_model::PlantConfig::default()
     };
     let mut rng = rand::rngs::StdRng::seed_from_u64(plant.seed);
@@ -294,17 +293,33 @@ pub fn write_simulated_feed(
     );
     let mut sim = tracker_feed::plant::Simulation::new(robot, plant);
     sim.command(&q);
-    let samples: Vec<_> = (0..n)
+    (0..n)
         .map(|i| sim.sample(0.002, 1_000_000 + i as u64 * 2_000_000, &mut rng))
-        .collect();
+        .collect()
+}
+
+/// Writes samples as a feed CSV (4 markers, tip and joint columns).
+pub fn write_feed(path: &Path, samples: &[shared_types::feed::FeedSample]) {
+    use shared_types::feed::{FeedLayout, FeedWriter};
     let mut w = FeedWriter::new(
         std::fs::File::create(path).expect("create feed"),
         FeedLayout::new(4).expect("layout").with_tip().with_joints(),
     )
     .expect("feed writer");
-    for s in &samples {
+    for s in samples {
         w.write(s).expect("write sample");
     }
     w.finish().expect("finish feed");
+}
+
+/// Writes `n` samples of the default simulated robot held at `q`, with the
+/// tracker's faults (noise, dropouts, spikes), as a feed CSV; returns them.
+pub fn write_simulated_feed(
+    path: &Path,
+    q: robot_model::Joints,
+    n: usize,
+) -> Vec<shared_types::feed::FeedSample> {
+    let samples = simulated_samples(q, n, true);
+    write_feed(path, &samples);
     samples
 }

@@ -262,7 +262,13 @@ fn registration_process_measures_the_joints_a_sweep_was_recorded_at() {
         assert_eq!(row[0], rec[0], "seq");
         if row[2] != "ok" {
             assert!(
-                ["fre_too_high", "base_moved", "too_few_markers"].contains(&row[2].as_str()),
+                [
+                    "fre_too_high",
+                    "base_moved",
+                    "too_few_markers",
+                    "marker_jump"
+                ]
+                .contains(&row[2].as_str()),
                 "status {}",
                 row[2]
             );

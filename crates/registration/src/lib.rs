@@ -32,9 +32,11 @@ mod calibrate;
 mod compare;
 pub mod fit;
 mod frame;
+mod gate;
 mod pose;
 
 pub use calibrate::{CalibrationError, CalibrationOptions, Input, calibrate};
 pub use compare::CalibrationErrors;
 pub use frame::{DEGENERATE_TOLERANCE_MM, FrameError, RigidFit, fit_rigid, marker_frame};
-pub use pose::{Estimate, Pose, PoseEstimator, to_wire};
+pub use gate::StreamGate;
+pub use pose::{Estimate, Pose, PoseEstimator, Registrar, to_wire};

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use registration::PoseEstimator;
+use registration::Registrar;
 use robot_model::RobotConfig;
 use shared_types::calibration::Calibration;
 use shared_types::clock::monotonic_ns;
@@ -45,7 +45,7 @@ pub struct ProcessFileArgs {
 pub fn run(args: &RunArgs) -> Result<()> {
     let calibration = Calibration::read_file(&args.calibration)?;
     let config = RobotConfig::read_file(args.config.as_deref())?;
-    let estimator = PoseEstimator::new(&calibration, config.registration);
+    let mut registrar = Registrar::new(&calibration, config.registration);
     let stale = Duration::from_secs_f64(config.servo.stale_timeout_ms / 1e3);
 
     let services = args.process.services();
@@ -75,7 +75,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
                 eprintln!("registration: input back after a stale spell");
                 stale_now = false;
             }
-            let mut pose = estimator.estimate_sample(&sample, 0);
+            let mut pose = registrar.register(&sample, 0);
             counts.count_pose(pose.status());
             pose.seq = stats.published;
             pose.registered_ns = monotonic_ns();
@@ -111,7 +111,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
 pub fn process_file(args: &ProcessFileArgs) -> Result<()> {
     let calibration = Calibration::read_file(&args.calibration)?;
     let config = RobotConfig::read_file(args.config.as_deref())?;
-    let estimator = PoseEstimator::new(&calibration, config.registration);
+    let mut registrar = Registrar::new(&calibration, config.registration);
     let (_, samples) = read_feed_file(&args.feed)?;
     let file = std::fs::File::create(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
@@ -128,7 +128,7 @@ pub fn process_file(args: &ProcessFileArgs) -> Result<()> {
     let mut counts = SampleCounts::default();
     for s in &samples {
         let wire = MarkerSample::from_feed(s, s.t_ns)?;
-        let pose = estimator.estimate_sample(&wire, 0);
+        let pose = registrar.register(&wire, 0);
         let status = pose.status().map_or("unknown_status", PoseStatus::name);
         if status == PoseStatus::Ok.name() {
             counts.processed += 1;

@@ -118,6 +118,46 @@ impl PoseEstimator {
     }
 }
 
+/// A sample stream's registration: the stream gates, then the estimate.
+#[derive(Debug, Clone)]
+pub struct Registrar {
+    estimator: PoseEstimator,
+    gate: crate::StreamGate,
+}
+
+impl Registrar {
+    /// Registration of one stream of samples.
+    pub fn new(calibration: &Calibration, gates: RegistrationConfig) -> Self {
+        Self {
+            gate: crate::StreamGate::new(&gates),
+            estimator: PoseEstimator::new(calibration, gates),
+        }
+    }
+
+    /// The pose of the next sample of the stream, stamped `registered_ns`: a
+    /// gate's status with no fit, or the estimate (a usable one becomes the
+    /// jump gate's reference).
+    pub fn register(&mut self, sample: &MarkerSample, registered_ns: u64) -> PoseEstimate {
+        if let Some(status) = self.gate.check_time(sample) {
+            let mut refused = PoseEstimate::empty(sample, status);
+            refused.registered_ns = registered_ns;
+            return refused;
+        }
+        let mut pose = self.estimator.estimate_sample(sample, registered_ns);
+        let fitted = matches!(
+            pose.status(),
+            Some(PoseStatus::Ok | PoseStatus::FreTooHigh | PoseStatus::BaseMoved)
+        );
+        if fitted && self.gate.jumped(sample) {
+            pose.status = PoseStatus::MarkerJump as u32;
+        }
+        if pose.status() == Some(PoseStatus::Ok) {
+            self.gate.accept(sample);
+        }
+        pose
+    }
+}
+
 /// The wire payload of an estimate.
 pub fn to_wire(sample: &MarkerSample, estimate: &Estimate, registered_ns: u64) -> PoseEstimate {
     let mut out = PoseEstimate::empty(sample, estimate.status);

@@ -121,6 +121,13 @@ pub struct RegistrationConfig {
     /// Largest tilt of the end-effector off the axis before the base counts
     /// as moved (degrees).
     pub max_base_tilt_deg: f64,
+    /// Largest distance a marker may be from where it was in the last usable
+    /// sample (mm); further is a jump (a reflection, a swapped marker) and the
+    /// sample is refused.
+    pub max_marker_jump_mm: f64,
+    /// How long the last usable sample serves as the jump gate's reference
+    /// (ms); after a longer gap the robot may really have moved that far.
+    pub jump_window_ms: f64,
 }
 
 impl Default for RegistrationConfig {
@@ -129,6 +136,8 @@ impl Default for RegistrationConfig {
             max_fre_mm: 1.0,
             max_base_offset_mm: 2.0,
             max_base_tilt_deg: 1.0,
+            max_marker_jump_mm: 5.0,
+            jump_window_ms: 100.0,
         }
     }
 }
@@ -281,6 +290,8 @@ impl RobotConfig {
             ("registration.max_fre_mm", g.max_fre_mm),
             ("registration.max_base_offset_mm", g.max_base_offset_mm),
             ("registration.max_base_tilt_deg", g.max_base_tilt_deg),
+            ("registration.max_marker_jump_mm", g.max_marker_jump_mm),
+            ("registration.jump_window_ms", g.jump_window_ms),
         ];
         for (field, value) in positive {
             if !(value.is_finite() && value > 0.0) {

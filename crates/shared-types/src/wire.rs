@@ -148,11 +148,15 @@ pub enum PoseStatus {
     BaseMoved = 5,
     /// The sample's marker count does not match the calibrated model.
     ModelMismatch = 6,
+    /// The sample's timestamp is earlier than the one before it.
+    TimeBackwards = 7,
+    /// A marker moved further from the last usable sample than the jump gate allows.
+    MarkerJump = 8,
 }
 
 impl PoseStatus {
     /// Every status, in code order.
-    pub const ALL: [PoseStatus; 7] = [
+    pub const ALL: [PoseStatus; 9] = [
         PoseStatus::Ok,
         PoseStatus::TooFewMarkers,
         PoseStatus::Degenerate,
@@ -160,6 +164,8 @@ impl PoseStatus {
         PoseStatus::FreTooHigh,
         PoseStatus::BaseMoved,
         PoseStatus::ModelMismatch,
+        PoseStatus::TimeBackwards,
+        PoseStatus::MarkerJump,
     ];
 
     /// The name used in reports and CSV files.
@@ -172,6 +178,8 @@ impl PoseStatus {
             PoseStatus::FreTooHigh => "fre_too_high",
             PoseStatus::BaseMoved => "base_moved",
             PoseStatus::ModelMismatch => "model_mismatch",
+            PoseStatus::TimeBackwards => "time_backwards",
+            PoseStatus::MarkerJump => "marker_jump",
         }
     }
 
@@ -184,7 +192,7 @@ impl PoseStatus {
 /// The marker frame, robot pose and measured joints of one marker sample.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
-#[type_name("needle_bridge::PoseEstimate.v2")]
+#[type_name("needle_bridge::PoseEstimate.v3")]
 pub struct PoseEstimate {
     /// This stream's own sequence number (registration's publish count), so a
     /// consumer counts the poses it missed, not the samples registration skipped.

@@ -1,0 +1,305 @@
+//! Input the loop cannot trust, fed by replay through the real processes:
+//! each bad sample is refused with its status, counted, and no setpoint is
+//! computed from it.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::Duration;
+
+use integration_tests::{
+    Proc, calibrate_default_robot, simulated_samples, unique_prefix, write_feed,
+};
+use nalgebra::{Point3, Vector3};
+use robot_model::Joints;
+use shared_types::calibration::Calibration;
+use shared_types::feed::FeedSample;
+use shared_types::stats::ProcessStats;
+use shared_types::transport::{Inbox, Services, WaitMode};
+use shared_types::wire::JointSetpoint;
+
+/// A servo that never finishes its target, so every usable pose gets a setpoint.
+const ENDLESS: &str = "[servo]\ntarget_timeout_s = 600.0\non_target_mm = 0.000001\n";
+
+fn path(p: &Path) -> String {
+    p.display().to_string()
+}
+
+/// Spoils sample `i` as `fault` says; returns the status (or count) it must earn.
+fn spoil(
+    samples: &mut [FeedSample],
+    i: usize,
+    fault: &str,
+    base_shift: Vector3<f64>,
+) -> &'static str {
+    let s = &mut samples[i];
+    let seen: Vec<Point3<f64>> = s.markers.iter().map(|m| m.expect("clean feed")).collect();
+    let m = |k: usize| seen[k];
+    match fault {
+        "nan" => {
+            s.markers[1] = Some(Point3::new(f64::NAN, m(1).y, m(1).z));
+            "non_finite"
+        }
+        "inf" => {
+            s.markers[2] = Some(Point3::new(m(2).x, f64::INFINITY, m(2).z));
+            "non_finite"
+        }
+        "two_markers" => {
+            s.markers[0] = None;
+            s.markers[3] = None;
+            "too_few_markers"
+        }
+        "collinear" => {
+            let (a, b) = (m(0), m(1));
+            for k in 0..4 {
+                s.markers[k] = Some(a + (b - a) * k as f64);
+            }
+            "degenerate_markers"
+        }
+        "jump" => {
+            s.markers[3] = Some(m(3) + Vector3::new(0.0, 8.0, 0.0));
+            "marker_jump"
+        }
+        "fre" => {
+            // Each marker off by 2.5 mm (within the 5 mm jump gate), not rigidly.
+            let offsets = [
+                Vector3::new(2.5, 0.0, 0.0),
+                Vector3::new(0.0, -2.5, 0.0),
+                Vector3::new(0.0, 0.0, 2.5),
+                Vector3::new(-2.5, 0.0, 0.0),
+            ];
+            for (k, o) in offsets.iter().enumerate() {
+                s.markers[k] = Some(m(k) + o);
+            }
+            "fre_too_high"
+        }
+        "base" => {
+            // The whole end-effector 3 mm off the calibrated axis, rigidly.
+            for k in 0..4 {
+                s.markers[k] = Some(m(k) + base_shift);
+            }
+            "base_moved"
+        }
+        "backwards" => {
+            s.t_ns -= 10_000_000;
+            "time_backwards"
+        }
+        other => panic!("no fault {other}"),
+    }
+}
+
+#[test]
+fn every_untrusted_sample_is_refused_counted_and_gets_no_setpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let calibration_file = calibrate_default_robot(d);
+    let calibration = Calibration::read_file(&calibration_file).unwrap();
+    let config = d.join("robot.toml");
+    std::fs::write(&config, ENDLESS).unwrap();
+    let targets = d.join("targets.csv");
+    std::fs::write(&targets, "id,x_mm,y_mm,z_mm\n1,-40,5,45\n").unwrap();
+
+    let held = Joints {
+        translation_mm: 10.0,
+        rotation_rad: 0.05,
+        insertion_mm: 50.0,
+    };
+    let mut samples = simulated_samples(held, 130, false);
+    let base_shift = calibration.scanner_from_robot.rotation * Vector3::new(3.0, 0.0, 0.0);
+    let faults = [
+        "nan",
+        "inf",
+        "two_markers",
+        "collinear",
+        "jump",
+        "fre",
+        "base",
+        "backwards",
+    ];
+    let mut expected: BTreeMap<&str, u64> = BTreeMap::new();
+    let mut spoiled = Vec::new();
+    for (k, fault) in faults.iter().enumerate() {
+        let i = 20 + 10 * k;
+        let status = spoil(&mut samples, i, fault, base_shift);
+        *expected.entry(status).or_default() += 1;
+        spoiled.push((i, samples[i].seq, status));
+    }
+    // A duplicate sequence number (a later time), and a gap of two.
+    samples[105].seq = samples[104].seq;
+    *expected.entry("not_newer").or_default() += 1;
+    for s in &mut samples[115..] {
+        s.seq += 2;
+    }
+    let feed = d.join("untrusted.csv");
+    write_feed(&feed, &samples);
+
+    // Offline, the same registration code: exact statuses per sample.
+    let poses_csv = d.join("poses.csv");
+    let out = integration_tests::run(
+        "registration",
+        [
+            "process",
+            "--feed",
+            &path(&feed),
+            "--calibration",
+            &path(&calibration_file),
+            "--config",
+            &path(&config),
+            "--out",
+            &path(&poses_csv),
+        ],
+    );
+    assert!(out.status.success(), "{}", integration_tests::stderr(&out));
+    let rows = std::fs::read_to_string(&poses_csv).unwrap();
+    let status_of: BTreeMap<usize, String> = rows
+        .lines()
+        .skip(1)
+        .enumerate()
+        .map(|(i, l)| (i, l.split(',').nth(2).unwrap().to_string()))
+        .collect();
+    for (i, _, status) in &spoiled {
+        assert_eq!(status_of[i], *status, "sample {i}");
+    }
+    let usable = status_of.values().filter(|s| *s == "ok").count();
+    assert_eq!(
+        usable,
+        samples.len() - spoiled.len(),
+        "only the spoiled are refused offline"
+    );
+
+    // Live: registration and controller over shared memory, fed by replay.
+    let prefix = unique_prefix("gates");
+    let common = [
+        "--prefix".to_string(),
+        prefix.clone(),
+        "--config".into(),
+        path(&config),
+        "--calibration".into(),
+        path(&calibration_file),
+    ];
+    let reg_stats = d.join("registration.json");
+    let mut registration = Proc::start(
+        "registration",
+        &[
+            vec!["run".to_string(), "--stats".into(), path(&reg_stats)],
+            common.to_vec(),
+        ]
+        .concat(),
+        d,
+        "registration",
+    );
+    let mut controller = Proc::start(
+        "controller",
+        &[
+            vec![
+                "run".to_string(),
+                "--targets".into(),
+                path(&targets),
+                "--target-frame".into(),
+                "robot".into(),
+            ],
+            common.to_vec(),
+        ]
+        .concat(),
+        d,
+        "controller",
+    );
+    let services = Services::new(&prefix);
+    let node = services.node("test-witness").unwrap();
+    let witness =
+        Inbox::<JointSetpoint>::open_for(&node, &services.setpoints(), WaitMode::Block).unwrap();
+    let mut replay = Proc::start(
+        "tracker-feed",
+        &[
+            "replay",
+            &path(&feed),
+            // Slow enough that registration takes every sample: the counts are exact.
+            "--rate",
+            "50",
+            "--wait-for-subscribers",
+            "1",
+            "--prefix",
+            &prefix,
+        ],
+        d,
+        "replay",
+    );
+    let mut setpoints = Vec::new();
+    while replay.child.try_wait().unwrap().is_none() {
+        let _ = witness.wait(&node, WaitMode::Block, Duration::from_millis(50));
+        while let Some(sp) = witness.try_receive().unwrap() {
+            setpoints.push(sp);
+        }
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    while let Some(sp) = witness.try_receive().unwrap() {
+        setpoints.push(sp);
+    }
+    registration.interrupt_ok();
+    controller.interrupt_ok();
+
+    let counts = ProcessStats::read(&reg_stats).unwrap().consumed.unwrap();
+    // Every sample published is processed, superseded or refused; the
+    // sequence numbers that never came are lost: 105 (replaced by the
+    // duplicate) and the gap of two.
+    let rejected: u64 = counts.rejected.values().sum();
+    assert_eq!(
+        counts.processed + counts.superseded + rejected,
+        samples.len() as u64,
+        "{counts:?}"
+    );
+    if counts.superseded == 0 {
+        for (status, n) in &expected {
+            assert_eq!(
+                counts.rejected.get(*status),
+                Some(n),
+                "{status}: {counts:?}"
+            );
+        }
+    } else {
+        // The VM stalled registration long enough for a sample to be
+        // overtaken: every count is then at most what was spoiled.
+        for (status, n) in &expected {
+            assert!(
+                counts.rejected.get(*status).unwrap_or(&0) <= n,
+                "{status}: {counts:?}"
+            );
+        }
+    }
+    assert_eq!(counts.lost, 3, "{counts:?}");
+    // Never outside the limits, never a step beyond the maximum (0.25 mm, 0.25°).
+    let robot = robot_model::RobotConfig::default()
+        .robot_with_exit_angle(
+            robot_model::ExitAngle::from_radians(calibration.exit_angle_rad).unwrap(),
+        )
+        .unwrap();
+    let workspace = robot.workspace();
+    for pair in setpoints.windows(2) {
+        let (a, b) = (pair[0].joints, pair[1].joints);
+        assert!((b[0] - a[0]).abs() <= 0.25 + 1e-9, "{a:?} → {b:?}");
+        assert!(
+            (b[1] - a[1]).abs() <= 0.25f64.to_radians() + 1e-12,
+            "{a:?} → {b:?}"
+        );
+        assert!((b[2] - a[2]).abs() <= 0.25 + 1e-9, "{a:?} → {b:?}");
+    }
+    for sp in &setpoints {
+        let q = Joints {
+            translation_mm: sp.joints[0],
+            rotation_rad: sp.joints[1],
+            insertion_mm: sp.joints[2],
+        };
+        assert!(
+            workspace.violations(&q).is_empty(),
+            "{q:?} outside the limits"
+        );
+    }
+    // No setpoint from a refused sample; setpoints from the others.
+    assert!(setpoints.len() >= 100, "{} setpoints", setpoints.len());
+    for sp in &setpoints {
+        assert!(
+            !spoiled.iter().any(|(_, seq, _)| *seq == sp.source_seq),
+            "a setpoint from refused sample {}",
+            sp.source_seq
+        );
+    }
+}
