@@ -190,11 +190,12 @@ fn pids_with(needle: &str) -> Vec<(u32, String)> {
 }
 
 /// Starts `guidance run` in a process group of its own, as a terminal would.
-fn start_in_own_group(dir: &std::path::Path, prefix: &str) -> std::process::Child {
+fn start_in_own_group(dir: &std::path::Path, prefix: &str, extra: &[&str]) -> std::process::Child {
     use std::os::unix::process::CommandExt;
     integration_tests::bin("guidance")
+        .arg("run")
+        .args(extra)
         .args([
-            "run",
             "--quiet",
             "--duration",
             "60",
@@ -247,7 +248,7 @@ fn wait_for_setpoints(prefix: &str) {
 fn ctrl_c_stops_every_child_and_still_reports() {
     let dir = tempfile::tempdir().unwrap();
     let prefix = unique_prefix("ctrlc");
-    let mut guidance = start_in_own_group(dir.path(), &prefix);
+    let mut guidance = start_in_own_group(dir.path(), &prefix, &[]);
     wait_for_setpoints(&prefix);
     assert_eq!(
         pids_with(&prefix).len(),
@@ -280,10 +281,11 @@ fn ctrl_c_stops_every_child_and_still_reports() {
 }
 
 #[test]
-fn a_child_that_dies_is_reported_with_its_exit_status_and_the_rest_are_stopped() {
+fn without_restarts_a_child_that_dies_is_reported_with_its_exit_status_and_the_rest_are_stopped() {
     let dir = tempfile::tempdir().unwrap();
     let prefix = unique_prefix("death");
-    let mut guidance = start_in_own_group(dir.path(), &prefix);
+    // With restarts off, the first death ends the run.
+    let mut guidance = start_in_own_group(dir.path(), &prefix, &["--restart-limit", "0"]);
     wait_for_setpoints(&prefix);
     let (pid, _) = pids_with(&prefix)
         .into_iter()

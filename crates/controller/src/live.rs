@@ -43,6 +43,10 @@ pub struct RunArgs {
     /// Send the inverse kinematics only, without the tracking servo (for comparison).
     #[arg(long)]
     open_loop: bool,
+    /// Start at this target of the file, skipping the ones before it (a
+    /// restarted controller resumes where the one before it ended).
+    #[arg(long, default_value_t = 0)]
+    skip_targets: usize,
     #[command(flatten)]
     process: ProcessArgs,
 }
@@ -84,6 +88,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
                 .with_context(|| format!("cannot open targets file {}", path.display()))?;
             read_targets(file, &path.display().to_string())?
                 .into_iter()
+                .skip(args.skip_targets)
                 .map(|t| spec(t.id, t.point_mm, args.target_frame, &calibration))
                 .collect()
         }
@@ -107,6 +112,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let mut drained: Vec<PoseEstimate> =
         Vec::with_capacity(shared_types::transport::SUBSCRIBER_BUFFER);
     let mut hold_started: Option<u64> = None;
+    let mut source_restarts = 0u64;
     let mut hold_log: Vec<serde_json::Value> = Vec::new();
     loop {
         let outcome = poses.wait(&node, args.process.wait, idle_check)?;
@@ -121,6 +127,13 @@ pub fn run(args: &RunArgs) -> Result<()> {
         drained.clear();
         while let Some(p) = poses.try_receive()? {
             drained.push(p);
+        }
+        if poses.take_new_publishers() > 0 {
+            eprintln!(
+                "controller: poses from a new publisher (registration restarted): its sequence starts again"
+            );
+            seq = SequenceTracker::default();
+            source_restarts += 1;
         }
         let now = monotonic_ns();
         let latest = freshest(&drained, |p| p.seq, &mut seq, &mut counts);
@@ -204,6 +217,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         "hold_spells": hold_log,
         "holding_at_exit": controller.holding(),
         "open_loop": args.open_loop,
+        "source_restarts": source_restarts,
     });
     if let Some(path) = &args.process.stats {
         stats

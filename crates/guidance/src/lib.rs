@@ -7,9 +7,12 @@
 //! stats every process writes at exit. The key decision is that the launcher
 //! measures nothing itself for the report: each hop is measured by the process
 //! at its end, and the launcher only adds histograms and counts up, so the
-//! report says what the processes saw.
+//! report says what the processes saw. The one exception is the [`audit`]:
+//! a process killed with SIGKILL writes no stats, so the launcher also
+//! classifies every marker sample from the streams, and times the restarts.
 #![deny(missing_docs)]
 
+pub mod audit;
 pub mod bench;
 pub mod report;
 

@@ -13,7 +13,7 @@ use guidance::report::{self, ChildReport};
 use robot_model::RobotConfig;
 use shared_types::stats::{Latency, ProcessStats};
 use shared_types::transport::{Inbox, Services, WaitMode, WaitOutcome, terminating};
-use shared_types::wire::{JointSetpoint, SetpointStatus};
+use shared_types::wire::{JointSetpoint, MarkerSample, PoseEstimate, SetpointStatus, TargetEvent};
 
 #[derive(Parser)]
 #[command(
@@ -82,6 +82,15 @@ struct RunArgs {
     /// No live status line.
     #[arg(long)]
     quiet: bool,
+    /// Restart a process that dies, at most this many times each (0: stop
+    /// the run at the first death instead).
+    #[arg(long, default_value_t = 3)]
+    restart_limit: u32,
+    /// Wait this long before restarting a process that died (ms): a process
+    /// that dies at once again does not spin, and the others show that they
+    /// notice (stale input, the controller holding).
+    #[arg(long, default_value_t = 500.0)]
+    restart_delay_ms: f64,
     /// Also serve the loop to OpenIGTLink viewers (3D Slicer) on this port of
     /// 127.0.0.1 (18944 if no port is given): the igtl-bridge process.
     #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "18944")]
@@ -150,6 +159,10 @@ struct Running {
     status: Option<ExitStatus>,
     stats: PathBuf,
     log: PathBuf,
+    args: Vec<String>,
+    restarts: u32,
+    /// Died and waiting to be started again: when it died (s, ns) and how.
+    down: Option<(f64, u64, ExitStatus)>,
 }
 
 impl Running {
@@ -160,8 +173,9 @@ impl Running {
         self.status
     }
 
-    /// Asks the process to stop (SIGINT), waits, and kills it after `grace`.
-    fn stop(&mut self, grace: Duration) -> ExitStatus {
+    /// Asks the process to stop (SIGINT), waits (calling `meanwhile` every
+    /// 5 ms), and kills it after `grace`.
+    fn stop(&mut self, grace: Duration, mut meanwhile: impl FnMut()) -> ExitStatus {
         if let Some(s) = self.poll() {
             return s;
         }
@@ -169,6 +183,7 @@ impl Running {
         let _ = rustix::process::kill_process(pid, rustix::process::Signal::INT);
         let start = Instant::now();
         while start.elapsed() < grace {
+            meanwhile();
             if let Some(s) = self.poll() {
                 return s;
             }
@@ -178,6 +193,36 @@ impl Running {
         let s = self.child.wait().expect("wait for a killed child");
         self.status = Some(s);
         s
+    }
+}
+
+fn start_child(name: &str, args: &[String], log: &Path, append: bool) -> Result<Child> {
+    let log_file = std::fs::OpenOptions::new()
+        .create(true)
+        .write(true)
+        .append(append)
+        .truncate(!append)
+        .open(log)
+        .with_context(|| format!("cannot create {}", log.display()))?;
+    Command::new(sibling(name)?)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(log_file)
+        .spawn()
+        .with_context(|| format!("cannot start {name}"))
+}
+
+impl Running {
+    /// Starts the process again with its arguments and `extra`, its log
+    /// continued.
+    fn restart(&mut self, extra: &[String]) -> Result<()> {
+        let args = [self.args.clone(), extra.to_vec()].concat();
+        self.child = start_child(self.name, &args, &self.log, true)?;
+        self.status = None;
+        self.down = None;
+        self.restarts += 1;
+        Ok(())
     }
 }
 
@@ -201,22 +246,16 @@ fn spawn(
         "--stats".into(),
         stats.display().to_string(),
     ]);
-    let child = Command::new(sibling(name)?)
-        .args(&args)
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(
-            std::fs::File::create(&log)
-                .with_context(|| format!("cannot create {}", log.display()))?,
-        )
-        .spawn()
-        .with_context(|| format!("cannot start {name}"))?;
+    let child = start_child(name, &args, &log, false)?;
     Ok(Running {
         name,
         child,
         status: None,
         stats,
         log,
+        args,
+        restarts: 0,
+        down: None,
     })
 }
 
@@ -243,6 +282,12 @@ fn run(args: &RunArgs) -> Result<bool> {
         }
     }
     let config = RobotConfig::read_file(args.config.as_deref())?;
+    if !(args.restart_delay_ms.is_finite() && args.restart_delay_ms >= 0.0) {
+        bail!(
+            "--restart-delay-ms {}: expected a time ≥ 0",
+            args.restart_delay_ms
+        );
+    }
     if args.wait == WaitMode::Spin {
         // registration, controller and both threads of the simulated plant.
         const SPINNERS: usize = 4;
@@ -336,6 +381,12 @@ fn run(args: &RunArgs) -> Result<bool> {
     let services = Services::new(&prefix);
     let node = services.node("guidance")?;
     let monitor = Inbox::<JointSetpoint>::open(&node, &services.setpoints())?;
+    // The launcher's own witnesses (guidance::audit): they outlive a killed process.
+    let marker_witness =
+        Inbox::<MarkerSample>::open_for(&node, &services.markers(), WaitMode::Spin)?;
+    let pose_witness = Inbox::<PoseEstimate>::open_for(&node, &services.poses(), WaitMode::Spin)?;
+    let target_witness =
+        Inbox::<TargetEvent>::open_for(&node, &services.target_events(), WaitMode::Spin)?;
     let mut children = vec![
         spawn(
             "registration",
@@ -415,9 +466,10 @@ fn run(args: &RunArgs) -> Result<bool> {
             "guidance: OpenIGTLink server on 127.0.0.1:{listening} (3D Slicer: OpenIGTLinkIF, a client connector to this port)"
         );
     }
-    let pose_subscribers = 1 + usize::from(args.igtl.is_some());
+    // Registration, controller and the bridge, besides the launcher's witnesses.
+    let pose_subscribers = 2 + usize::from(args.igtl.is_some());
     services
-        .wait_until_connected(&node, 1, pose_subscribers, Duration::from_secs(30))
+        .wait_until_connected(&node, 2, pose_subscribers, Duration::from_secs(30))
         .map_err(|e| {
             let logs: String = children
                 .iter()
@@ -438,8 +490,9 @@ fn run(args: &RunArgs) -> Result<bool> {
                 "sim".into(),
                 "--rate".into(),
                 args.rate.to_string(),
+                // Registration and the launcher's witness.
                 "--wait-for-subscribers".into(),
-                "1".into(),
+                "2".into(),
             ],
             config_args.clone(),
         ]
@@ -462,6 +515,8 @@ fn run(args: &RunArgs) -> Result<bool> {
     let mut last_draw = Instant::now();
     let mut died: Option<(&'static str, ExitStatus)> = None;
     let mut interrupted = false;
+    let mut audit = guidance::audit::Audit::default();
+    let mut target_events: Vec<TargetEvent> = Vec::new();
     loop {
         if monitor.wait(&node, WaitMode::Block, Duration::from_millis(50))?
             == WaitOutcome::Terminate
@@ -470,11 +525,16 @@ fn run(args: &RunArgs) -> Result<bool> {
             interrupted = true;
             break;
         }
+        drain_witnesses(&mut audit, &marker_witness, &pose_witness)?;
         while let Some(sp) = monitor.try_receive()? {
             if sp.acquired_ns != 0 {
                 control_path.record_between(sp.acquired_ns, sp.commanded_ns);
             }
+            audit.setpoint(sp.commanded_ns, sp.status());
             last = Some(sp);
+        }
+        while let Some(e) = target_witness.try_receive()? {
+            target_events.push(e);
         }
         if last_draw.elapsed() > Duration::from_millis(100) {
             last_draw = Instant::now();
@@ -498,13 +558,66 @@ fn run(args: &RunArgs) -> Result<bool> {
         }
         if let Some(c) = children
             .iter_mut()
-            .find_map(|c| c.poll().is_some().then_some(c))
+            .find_map(|c| (c.down.is_none() && c.poll().is_some()).then_some(c))
         {
             let status = c.status.expect("polled");
-            if !(c.name == "controller" && status.success()) {
-                died = Some((c.name, status));
+            if c.name == "controller" && status.success() {
+                break;
             }
-            break;
+            if c.restarts >= args.restart_limit {
+                died = Some((c.name, status));
+                break;
+            }
+            c.down = Some((
+                start.elapsed().as_secs_f64(),
+                shared_types::clock::monotonic_ns(),
+                status,
+            ));
+            bar.suspend(|| {
+                eprintln!(
+                    "guidance: {} died ({}) at {:.2} s; restarting in {} ms",
+                    c.name,
+                    describe(&status),
+                    start.elapsed().as_secs_f64(),
+                    args.restart_delay_ms
+                )
+            });
+        }
+        let restart_delay = Duration::from_secs_f64(args.restart_delay_ms.max(0.0) / 1e3);
+        if let Some(c) = children.iter_mut().find(|c| {
+            c.down.is_some_and(|(at_s, _, _)| {
+                start.elapsed().as_secs_f64() - at_s >= restart_delay.as_secs_f64()
+            })
+        }) {
+            let (died_at_s, died_ns, status) = c.down.expect("down");
+            // Clear what the dead process left in shared memory, start it again.
+            let cleaned = node.try_cleanup_dead_nodes();
+            let extra = if c.name == "controller" {
+                vec![
+                    "--skip-targets".to_string(),
+                    target_events.len().to_string(),
+                ]
+            } else {
+                Vec::new()
+            };
+            c.restart(&extra)?;
+            bar.suspend(|| {
+                eprintln!(
+                    "guidance: {} restarted ({} of {}); {} dead node(s) cleaned up",
+                    c.name, c.restarts, args.restart_limit, cleaned.cleanups
+                )
+            });
+            audit.restart(guidance::audit::Restart {
+                process: c.name.to_string(),
+                status: describe(&status),
+                died_at_s,
+                restarted_at_s: start.elapsed().as_secs_f64(),
+                dead_nodes_cleaned: cleaned.cleanups,
+                hold_after_ms: None,
+                held_ms: None,
+                samples_in_gap: 0,
+                died_ns,
+            });
         }
         if start.elapsed().as_secs_f64() >= args.duration {
             break;
@@ -521,12 +634,17 @@ fn run(args: &RunArgs) -> Result<bool> {
         };
         let expected_end =
             c.status.is_none() || (name == "controller" && c.status.is_some_and(|s| s.success()));
-        let status = c.stop(grace);
+        // iceoryx2 drops what a departed publisher sent and no one took: read
+        // the witnesses while each process drains and leaves.
+        let status = c.stop(grace, || {
+            let _ = drain_witnesses(&mut audit, &marker_witness, &pose_witness);
+        });
         let clean = expected_end && (status.success() || status.code().is_none());
         reports.push(ChildReport {
             process: name.to_string(),
             status: describe(&status),
             clean: clean && died.is_none_or(|(n, _)| n != name),
+            restarts: c.restarts,
         });
     }
     if let Some((name, status)) = died {
@@ -538,6 +656,8 @@ fn run(args: &RunArgs) -> Result<bool> {
             tail(&log, 10)
         );
     }
+    drain_witnesses(&mut audit, &marker_witness, &pose_witness)?;
+    let audit_summary = audit.finish();
     let stats: Vec<ProcessStats> = children
         .iter()
         .filter_map(|c| ProcessStats::read(&c.stats).ok())
@@ -546,7 +666,7 @@ fn run(args: &RunArgs) -> Result<bool> {
         .iter()
         .find(|s| s.process == "controller")
         .map(|s| s.extra["holds"].clone());
-    let (report, histograms) = report::build(
+    let (mut report, histograms) = report::build(
         &stats,
         reports,
         serde_json::json!({
@@ -557,11 +677,56 @@ fn run(args: &RunArgs) -> Result<bool> {
             "wait": format!("{:?}", args.wait).to_lowercase(),
             "duration_s": start.elapsed().as_secs_f64(),
             "interrupted": interrupted,
+            "restarts": audit.restarts,
+            "audit": audit_summary,
             "calibration_errors_vs_truth": cal_errors,
             "holds": holds,
         }),
     );
+    // Targets a killed controller had finished are known from its events.
+    let reported: Vec<u32> = report.targets.iter().map(|t| t.id).collect();
+    let earlier: Vec<report::TargetReport> = target_events
+        .iter()
+        .filter(|e| !reported.contains(&e.target_id))
+        .map(report::TargetReport::from_event)
+        .collect();
+    report.targets.splice(0..0, earlier);
+    if !audit.restarts.is_empty() {
+        // A killed process's counts died with it: the launcher's account of
+        // the streams is the one that covers the whole run.
+        report.samples = report::SampleReport {
+            published: audit_summary.published,
+            processed: audit_summary.processed,
+            superseded: audit_summary.superseded,
+            rejected: audit_summary.rejected.clone(),
+            lost: audit_summary.in_gaps,
+            lost_at_end: 0,
+        };
+    }
     print!("{}", report.tables());
+    let ms = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{v:.0} ms"));
+    for r in &audit.restarts {
+        println!(
+            "restart: {} died ({}) at {:.2} s, restarted at {:.2} s; hold {} after, moving again {} after; {} samples in the gap",
+            r.process,
+            r.status,
+            r.died_at_s,
+            r.restarted_at_s,
+            ms(r.hold_after_ms),
+            ms(r.held_ms),
+            r.samples_in_gap
+        );
+    }
+    let a = &audit_summary;
+    println!(
+        "launcher's account: {} published = {} processed + {} superseded + {} rejected {:?} + {} in restart gaps",
+        a.published,
+        a.processed,
+        a.superseded,
+        a.rejected.values().sum::<u64>(),
+        a.rejected,
+        a.in_gaps
+    );
     eprintln!("guidance: logs, stats and calibration in {}", dir.display());
     if let Some(path) = &args.report {
         if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
@@ -578,6 +743,21 @@ fn run(args: &RunArgs) -> Result<bool> {
         eprintln!("guidance: report in {}", path.display());
     }
     Ok(report.children.iter().all(|c| c.clean))
+}
+
+/// Takes what the launcher's witnesses of markers and poses hold.
+fn drain_witnesses(
+    audit: &mut guidance::audit::Audit,
+    markers: &Inbox<MarkerSample>,
+    poses: &Inbox<PoseEstimate>,
+) -> Result<()> {
+    while let Some(m) = markers.try_receive()? {
+        audit.marker(m.acquired_ns);
+    }
+    while let Some(p) = poses.try_receive()? {
+        audit.pose(p.acquired_ns, p.registered_ns, p.status());
+    }
+    Ok(())
 }
 
 fn tail(text: &str, lines: usize) -> String {

@@ -26,6 +26,25 @@ pub struct TargetReport {
     pub setpoints_sent: u64,
 }
 
+impl TargetReport {
+    /// What a target event says of a target (a controller that was killed
+    /// left no stats for the targets it had finished).
+    pub fn from_event(e: &shared_types::wire::TargetEvent) -> Self {
+        use shared_types::wire::TargetOutcome;
+        let refused = e.outcome() == Some(TargetOutcome::Refused);
+        Self {
+            id: e.target_id,
+            reachable: !refused,
+            refused_reason: refused.then(|| e.reason()),
+            true_error_mm: None,
+            tracked_error_mm: None,
+            converged: e.outcome() == Some(TargetOutcome::Converged),
+            time_to_converge_s: None,
+            setpoints_sent: 0,
+        }
+    }
+}
+
 /// Where the marker samples went.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct SampleReport {
@@ -53,6 +72,8 @@ pub struct ChildReport {
     pub status: String,
     /// Whether the launcher expected that ending.
     pub clean: bool,
+    /// Times it died and was started again.
+    pub restarts: u32,
 }
 
 /// The report `guidance run --report` writes.

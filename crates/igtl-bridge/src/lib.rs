@@ -309,6 +309,17 @@ impl Bridge {
         }
     }
 
+    /// The poses come from a new publisher (registration restarted): their
+    /// sequence starts again.
+    pub fn new_pose_stream(&mut self) {
+        self.pose_seq = SequenceTracker::default();
+    }
+
+    /// The setpoints come from a new publisher (the controller restarted).
+    pub fn new_setpoint_stream(&mut self) {
+        self.setpoint_seq = SequenceTracker::default();
+    }
+
     /// Until when no transform could be sent (both slots closed), so the
     /// shell may sleep instead of waking on every sample; `None` when a slot
     /// is open or there is no rate limit. A slot never used is not waited for.

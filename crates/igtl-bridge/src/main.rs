@@ -161,10 +161,16 @@ fn run(cli: &Cli) -> Result<()> {
         while let Some(p) = poses.try_receive()? {
             drained_poses.push(p);
         }
+        if poses.take_new_publishers() > 0 {
+            bridge.new_pose_stream();
+        }
         bridge.on_poses(&drained_poses, arrival, now, &mut out);
         drained_setpoints.clear();
         while let Some(s) = setpoints.try_receive()? {
             drained_setpoints.push(s);
+        }
+        if setpoints.take_new_publishers() > 0 {
+            bridge.new_setpoint_stream();
         }
         bridge.on_setpoints(&drained_setpoints, arrival, now, &mut out);
         while let Some(e) = events.try_receive()? {

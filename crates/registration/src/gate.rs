@@ -40,6 +40,15 @@ impl StreamGate {
         }
     }
 
+    /// A gate with the same bounds and no history.
+    pub fn new_like(other: &Self) -> Self {
+        Self {
+            last_t_ns: None,
+            reference: None,
+            ..other.clone()
+        }
+    }
+
     /// `TimeBackwards` if `sample` is older than the sample before it; a
     /// sample refused for its time does not move the time on.
     pub fn check_time(&mut self, sample: &MarkerSample) -> Option<PoseStatus> {

@@ -61,12 +61,21 @@ pub fn run(args: &RunArgs) -> Result<()> {
         Vec::with_capacity(shared_types::transport::SUBSCRIBER_BUFFER);
     let mut last_input: Option<u64> = None;
     let mut stale_spells = 0u64;
+    let mut source_restarts = 0u64;
     let mut stale_now = false;
     loop {
         let outcome = markers.wait(&node, args.process.wait, stale)?;
         drained.clear();
         while let Some(s) = markers.try_receive()? {
             drained.push(s);
+        }
+        if markers.take_new_publishers() > 0 {
+            eprintln!(
+                "registration: markers from a new publisher (tracker-feed restarted): its sequence starts again"
+            );
+            seq = SequenceTracker::default();
+            registrar.new_stream();
+            source_restarts += 1;
         }
         let now = monotonic_ns();
         if let Some(sample) = freshest(&drained, |s| s.seq, &mut seq, &mut counts) {
@@ -98,7 +107,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
     }
     stats.consumed = Some(counts);
     stats.set_hop(hop::MARKERS_TO_POSE, &latency);
-    stats.extra = serde_json::json!({ "stale_spells": stale_spells });
+    stats.extra =
+        serde_json::json!({ "stale_spells": stale_spells, "source_restarts": source_restarts });
     if let Some(path) = &args.process.stats {
         stats
             .write(path)

@@ -134,6 +134,12 @@ impl Registrar {
         }
     }
 
+    /// The stream starts again (its source was restarted): time order and
+    /// the jump gate's reference are forgotten.
+    pub fn new_stream(&mut self) {
+        self.gate = crate::StreamGate::new_like(&self.gate);
+    }
+
     /// The pose of the next sample of the stream, stamped `registered_ns`: a
     /// gate's status with no fit, or the estimate (a usable one becomes the
     /// jump gate's reference).

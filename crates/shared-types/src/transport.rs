@@ -333,6 +333,10 @@ pub struct Inbox<T: Debug + Copy + ZeroCopySend + 'static> {
     /// notify has no one to wake and costs no system call.
     listener: Option<Listener<ipc::Service>>,
     name: String,
+    /// The publisher of the last sample received, and how many times it
+    /// changed (a restarted upstream process is a new publisher).
+    origin: std::cell::Cell<Option<u128>>,
+    new_publishers: std::cell::Cell<u64>,
 }
 
 /// Why a wait ended without input.
@@ -382,6 +386,8 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
             blocking: BlockingWait::default(),
             wait_set: FileDescriptorSet::new(),
             name: name.to_string(),
+            origin: std::cell::Cell::new(None),
+            new_publishers: std::cell::Cell::new(0),
         })
     }
 
@@ -399,11 +405,28 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
 
     /// The next sample, oldest first, if one is waiting.
     pub fn try_receive(&self) -> Result<Option<T>, TransportError> {
-        Ok(self
+        let sample = self
             .subscriber
             .receive()
-            .map_err(fail(|| format!("receive on `{}`", self.name)))?
-            .map(|s| *s.payload()))
+            .map_err(fail(|| format!("receive on `{}`", self.name)))?;
+        Ok(sample.map(|s| {
+            let origin = s.origin().value();
+            if self
+                .origin
+                .replace(Some(origin))
+                .is_some_and(|o| o != origin)
+            {
+                self.new_publishers.set(self.new_publishers.get() + 1);
+            }
+            *s.payload()
+        }))
+    }
+
+    /// How many times, since the last call, a sample came from a publisher
+    /// other than the one before: an upstream process that was restarted,
+    /// whose sequence numbers start again.
+    pub fn take_new_publishers(&self) -> u64 {
+        self.new_publishers.replace(0)
     }
 
     /// Waits for input as `mode` says, at most `timeout`. Blocking sleeps on

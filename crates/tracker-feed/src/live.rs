@@ -132,6 +132,7 @@ struct SetpointSide {
     to_plant: Latency,
     whole_loop: Latency,
     counts: SampleCounts,
+    source_restarts: u64,
 }
 
 /// Receives setpoints until `stop`, blocked on the service's event so each is
@@ -152,6 +153,13 @@ fn receive_setpoints(
             break;
         }
         while let Some(sp) = setpoints.try_receive()? {
+            if setpoints.take_new_publishers() > 0 {
+                eprintln!(
+                    "tracker-feed: setpoints from a new publisher (controller restarted): its sequence starts again"
+                );
+                seq = SequenceTracker::default();
+                side.source_restarts += 1;
+            }
             let received = monotonic_ns();
             side.to_plant.record_between(sp.commanded_ns, received);
             if sp.acquired_ns != 0 {
@@ -291,6 +299,7 @@ pub fn sim(args: &SimArgs) -> Result<()> {
     stats.extra = serde_json::json!({
         "true_error_mm": true_error,
         "setpoints": side.counts,
+        "setpoint_source_restarts": side.source_restarts,
         "final_joints": { "translation_mm": actual.translation_mm, "rotation_deg": actual.rotation_rad.to_degrees(), "insertion_mm": actual.insertion_mm },
     });
     write_stats(&args.process, &stats)

@@ -1,0 +1,208 @@
+//! The launcher's own account of the run, from the streams themselves: it
+//! outlives any process that is killed (whose stats die with it), so every
+//! marker sample published is classified here, and every restart is timed.
+//!
+//! A sample is keyed by its acquisition time (unique per sample, and kept
+//! by the pose made from it, also across a restarted feed whose sequence
+//! numbers start again).
+
+use std::collections::{BTreeMap, HashMap};
+
+use serde::Serialize;
+use shared_types::wire::{PoseStatus, SetpointStatus};
+
+/// What became of the marker samples, as the launcher saw the streams.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct AuditSummary {
+    /// Marker samples seen on the markers service.
+    pub published: u64,
+    /// Samples that gave a usable pose.
+    pub processed: u64,
+    /// Samples refused by registration, by status.
+    pub rejected: BTreeMap<String, u64>,
+    /// Samples with no pose while registration was running: overtaken by a
+    /// fresher one.
+    pub superseded: u64,
+    /// Samples with no pose published while a process was down (between its
+    /// death and the first pose after its restart).
+    pub in_gaps: u64,
+}
+
+impl AuditSummary {
+    /// Every published sample is in exactly one class.
+    pub fn accounted(&self) -> u64 {
+        self.processed + self.rejected.values().sum::<u64>() + self.superseded + self.in_gaps
+    }
+}
+
+/// A process that died and what followed.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Restart {
+    /// Which process.
+    pub process: String,
+    /// How it ended (`signal 9`, `exit 1`).
+    pub status: String,
+    /// When it was found dead, from the start of the run (s).
+    pub died_at_s: f64,
+    /// When its replacement was started (s).
+    pub restarted_at_s: f64,
+    /// Dead iceoryx2 nodes whose resources the launcher removed.
+    pub dead_nodes_cleaned: u64,
+    /// From the death to the controller's first hold setpoint (ms), if it held.
+    pub hold_after_ms: Option<f64>,
+    /// From the death to the first setpoint that moves again (ms): how long
+    /// the robot held.
+    pub held_ms: Option<f64>,
+    /// Marker samples that fell in the gap.
+    pub samples_in_gap: u64,
+    /// The death time on the monotonic clock (ns).
+    #[serde(skip)]
+    pub died_ns: u64,
+}
+
+/// Collects the streams and the restarts.
+#[derive(Debug, Default)]
+pub struct Audit {
+    markers: Vec<u64>,
+    poses: HashMap<u64, Option<PoseStatus>>,
+    /// Each restart, in order.
+    pub restarts: Vec<Restart>,
+    first_pose_after: Vec<Option<u64>>,
+    setpoints: Vec<(u64, Option<SetpointStatus>)>,
+}
+
+impl Audit {
+    /// A marker sample acquired at `acquired_ns` was published.
+    pub fn marker(&mut self, acquired_ns: u64) {
+        self.markers.push(acquired_ns);
+    }
+
+    /// A pose of the sample acquired at `acquired_ns`, published at `registered_ns`.
+    pub fn pose(&mut self, acquired_ns: u64, registered_ns: u64, status: Option<PoseStatus>) {
+        self.poses.insert(acquired_ns, status);
+        for (r, first) in self.restarts.iter().zip(&mut self.first_pose_after) {
+            if first.is_none() && registered_ns > r.died_ns {
+                *first = Some(registered_ns);
+            }
+        }
+    }
+
+    /// A setpoint published at `commanded_ns`.
+    pub fn setpoint(&mut self, commanded_ns: u64, status: Option<SetpointStatus>) {
+        self.setpoints.push((commanded_ns, status));
+    }
+
+    /// A process died (found at `died_ns`) and was restarted.
+    pub fn restart(&mut self, restart: Restart) {
+        self.restarts.push(restart);
+        self.first_pose_after.push(None);
+    }
+
+    /// The classes of every sample, and the restarts' holds and gaps.
+    pub fn finish(&mut self) -> AuditSummary {
+        let gaps: Vec<(u64, u64)> = self
+            .restarts
+            .iter()
+            .zip(&self.first_pose_after)
+            .map(|(r, first)| (r.died_ns, first.unwrap_or(u64::MAX)))
+            .collect();
+        let mut s = AuditSummary {
+            published: self.markers.len() as u64,
+            ..AuditSummary::default()
+        };
+        for r in &mut self.restarts {
+            let died = r.died_ns;
+            let ms = |t: u64| t.saturating_sub(died) as f64 / 1e6;
+            r.samples_in_gap = 0;
+            r.hold_after_ms = self
+                .setpoints
+                .iter()
+                .find(|(t, st)| *t > died && *st == Some(SetpointStatus::Holding))
+                .map(|(t, _)| ms(*t));
+            r.held_ms = self
+                .setpoints
+                .iter()
+                .find(|(t, st)| *t > died && moving(*st))
+                .map(|(t, _)| ms(*t));
+        }
+        for &t in &self.markers {
+            match self.poses.get(&t) {
+                Some(Some(PoseStatus::Ok)) => s.processed += 1,
+                Some(status) => {
+                    let name = status.map_or("unknown_status", PoseStatus::name);
+                    *s.rejected.entry(name.to_string()).or_default() += 1;
+                }
+                None => match gaps.iter().position(|&(from, to)| t >= from && t < to) {
+                    Some(i) => {
+                        s.in_gaps += 1;
+                        self.restarts[i].samples_in_gap += 1;
+                    }
+                    None => s.superseded += 1,
+                },
+            }
+        }
+        s
+    }
+}
+
+fn moving(status: Option<SetpointStatus>) -> bool {
+    matches!(
+        status,
+        Some(SetpointStatus::Servo | SetpointStatus::OnTarget | SetpointStatus::OpenLoop)
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    #[test]
+    fn every_sample_lands_in_one_class_and_the_gap_is_timed() {
+        let mut a = Audit::default();
+        // 0..100 ms: a sample every 2 ms, each registered 0.1 ms later.
+        for i in 0..50u64 {
+            let t = i * 2 * MS;
+            a.marker(t);
+            if i == 3 {
+                continue; // superseded
+            }
+            if (20..30).contains(&i) {
+                continue; // registration was down
+            }
+            let status = if i == 5 {
+                PoseStatus::MarkerJump
+            } else {
+                PoseStatus::Ok
+            };
+            a.pose(t, t + MS / 10, Some(status));
+            a.setpoint(t + MS / 5, Some(SetpointStatus::Servo));
+            if i == 19 {
+                a.restart(Restart {
+                    process: "registration".into(),
+                    status: "signal 9".into(),
+                    died_at_s: 0.04,
+                    restarted_at_s: 0.05,
+                    dead_nodes_cleaned: 1,
+                    hold_after_ms: None,
+                    held_ms: None,
+                    samples_in_gap: 0,
+                    died_ns: 39 * MS,
+                });
+                a.setpoint(45 * MS, Some(SetpointStatus::Holding));
+            }
+        }
+        let s = a.finish();
+        assert_eq!(s.published, 50);
+        assert_eq!(s.in_gaps, 10);
+        assert_eq!(s.superseded, 1);
+        assert_eq!(s.rejected["marker_jump"], 1);
+        assert_eq!(s.accounted(), 50);
+        let r = &a.restarts[0];
+        assert_eq!(r.samples_in_gap, 10);
+        assert_eq!(r.hold_after_ms, Some(6.0));
+        // The first moving setpoint after the death: sample 30 at 60.2 ms.
+        assert!((r.held_ms.unwrap() - 21.2).abs() < 1e-9, "{:?}", r.held_ms);
+    }
+}

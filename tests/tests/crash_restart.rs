@@ -1,0 +1,203 @@
+//! `kill -9` in the middle of `guidance run`: the others notice and hold, the
+//! launcher restarts the dead process (iceoryx2's dead-node cleanup removes
+//! what it left), the loop converges again, and the report accounts for
+//! every marker sample.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use integration_tests::Proc;
+
+/// The pid of the running `binary` whose command line contains `needle`.
+fn find_pid(binary: &str, needle: &str) -> Option<i32> {
+    for entry in std::fs::read_dir("/proc").ok()? {
+        let entry = entry.ok()?;
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<String> = cmdline
+            .split(|&b| b == 0)
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect();
+        let is_binary = args
+            .first()
+            .is_some_and(|a| Path::new(a).file_name().is_some_and(|f| f == binary));
+        if is_binary && args.iter().any(|a| a == needle) {
+            return Some(pid);
+        }
+    }
+    None
+}
+
+struct Outcome {
+    report: serde_json::Value,
+    log: String,
+    run_dir: std::path::PathBuf,
+    _dir: tempfile::TempDir,
+}
+
+/// Runs `guidance run` on the built-in targets, kills `victim` with SIGKILL
+/// once the loop has been going for a while, and waits for the run to end.
+fn run_and_kill(victim: &str) -> Outcome {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let run_dir = d.join("run");
+    let report = d.join("report.json");
+    let prefix = integration_tests::unique_prefix(&format!("kill-{victim}"));
+    let mut guidance = Proc::start(
+        "guidance",
+        &[
+            "run",
+            "--quiet",
+            "--prefix",
+            &prefix,
+            "--run-dir",
+            &run_dir.display().to_string(),
+            "--report",
+            &report.display().to_string(),
+        ],
+        d,
+        "guidance",
+    );
+    // Kill it 1.5 s into the loop: targets 1 and 2 are done by then.
+    let start = Instant::now();
+    while find_pid("tracker-feed", &prefix).is_none() {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "{}",
+            guidance.log_text()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    let pid = find_pid(victim, &prefix).unwrap_or_else(|| panic!("no {victim} running"));
+    rustix::process::kill_process(
+        rustix::process::Pid::from_raw(pid).unwrap(),
+        rustix::process::Signal::KILL,
+    )
+    .unwrap();
+    guidance.wait_ok(Duration::from_secs(120));
+    Outcome {
+        report: serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap(),
+        log: guidance.log_text(),
+        run_dir,
+        _dir: dir,
+    }
+}
+
+/// What every kill must show: one restart of the victim with its stale
+/// resources cleaned, every child clean at the end, every reachable target
+/// converged, and every sample accounted for.
+fn check_common(o: &Outcome, victim: &str) -> serde_json::Value {
+    let restarts = o.report["run"]["restarts"].as_array().unwrap();
+    assert_eq!(restarts.len(), 1, "{restarts:?}\n{}", o.log);
+    let r = restarts[0].clone();
+    assert_eq!(r["process"], victim);
+    assert_eq!(r["status"], "signal 9");
+    assert!(r["dead_nodes_cleaned"].as_u64().unwrap() >= 1, "{r}");
+    assert!(
+        o.log
+            .contains(&format!("guidance: {victim} died (signal 9)")),
+        "{}",
+        o.log
+    );
+    for c in o.report["children"].as_array().unwrap() {
+        assert_eq!(c["clean"], true, "{c}\n{}", o.log);
+        let expected = u64::from(c["process"] == victim);
+        assert_eq!(c["restarts"], expected, "{c}");
+    }
+    // The loop converged afterwards: every reachable target, also those
+    // after the restart.
+    let targets = o.report["targets"].as_array().unwrap();
+    assert_eq!(targets.len(), 5, "{targets:?}");
+    for t in targets {
+        assert_eq!(t["converged"], t["reachable"], "{t}");
+    }
+    // Every marker sample seen is in exactly one class.
+    let s = &o.report["samples"];
+    let rejected: u64 = s["rejected"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    let total = s["processed"].as_u64().unwrap()
+        + s["superseded"].as_u64().unwrap()
+        + rejected
+        + s["lost"].as_u64().unwrap();
+    assert_eq!(total, s["published"].as_u64().unwrap(), "{s}");
+    assert_eq!(
+        s["lost"], r["samples_in_gap"],
+        "lost = fell in the gap: {s} {r}"
+    );
+    let audit = &o.report["run"]["audit"];
+    assert_eq!(audit["published"], s["published"]);
+    r
+}
+
+#[test]
+fn killed_registration_is_restarted_after_the_controller_holds() {
+    let o = run_and_kill("registration");
+    let r = check_common(&o, "registration");
+    // The controller noticed within the stale timeout, before the restart
+    // (500 ms after the death), and held.
+    let hold = r["hold_after_ms"].as_f64().expect("the controller held");
+    assert!(hold < r["held_ms"].as_f64().unwrap(), "{r}");
+    assert!(
+        hold < 500.0,
+        "held {hold} ms after the death, after the restart"
+    );
+    let controller_log = std::fs::read_to_string(o.run_dir.join("controller.log")).unwrap();
+    assert!(controller_log.contains("stale tracking: no usable pose for 200 ms; holding"));
+    assert!(
+        controller_log.contains("poses from a new publisher"),
+        "{controller_log}"
+    );
+    // Samples published while registration was down fell in the gap.
+    assert!(r["samples_in_gap"].as_u64().unwrap() > 100, "{r}");
+}
+
+#[test]
+fn killed_feed_is_restarted_and_registration_takes_its_new_sequence() {
+    let o = run_and_kill("tracker-feed");
+    let r = check_common(&o, "tracker-feed");
+    let hold = r["hold_after_ms"].as_f64().expect("the controller held");
+    assert!(
+        hold < 500.0,
+        "held {hold} ms after the death, after the restart"
+    );
+    assert_eq!(r["samples_in_gap"], 0, "a dead feed publishes nothing: {r}");
+    let registration_log = std::fs::read_to_string(o.run_dir.join("registration.log")).unwrap();
+    assert!(
+        registration_log.contains("markers from a new publisher"),
+        "{registration_log}"
+    );
+}
+
+#[test]
+fn killed_controller_is_restarted_where_it_left_off() {
+    let o = run_and_kill("controller");
+    let r = check_common(&o, "controller");
+    // No setpoint while the controller was down: the robot held where it
+    // was until the restarted controller moved it again.
+    assert!(r["held_ms"].as_f64().unwrap() >= 500.0, "{r}");
+    assert_eq!(r["samples_in_gap"], 0, "registration kept registering: {r}");
+    let feed_log = std::fs::read_to_string(o.run_dir.join("tracker-feed.log")).unwrap();
+    assert!(
+        feed_log.contains("setpoints from a new publisher"),
+        "{feed_log}"
+    );
+    // It resumed with the first target not yet done, not at target 1.
+    let controller_log = std::fs::read_to_string(o.run_dir.join("controller.log")).unwrap();
+    assert!(
+        !controller_log.contains("target 1 converged"),
+        "{controller_log}"
+    );
+    assert!(
+        controller_log.contains("target 4 converged"),
+        "{controller_log}"
+    );
+}
