@@ -262,7 +262,18 @@ impl RobotConfig {
             path: path.display().to_string(),
             problem,
         };
-        let text = std::fs::read_to_string(path).map_err(|e| fail(format!("cannot read: {e}")))?;
+        use std::io::Read;
+        /// A configuration is a few hundred bytes; a file far larger is not one.
+        const MAX_BYTES: u64 = 1 << 20;
+        let mut text = String::new();
+        std::fs::File::open(path)
+            .and_then(|f| f.take(MAX_BYTES + 1).read_to_string(&mut text))
+            .map_err(|e| fail(format!("cannot read: {e}")))?;
+        if text.len() as u64 > MAX_BYTES {
+            return Err(fail(format!(
+                "larger than {MAX_BYTES} bytes: not a robot configuration"
+            )));
+        }
         Self::from_toml_str(&text).map_err(|e| fail(e.to_string()))
     }
 

@@ -163,11 +163,23 @@ impl Calibration {
 
     /// Reads and checks the calibration file at `path`.
     pub fn read_file(path: &std::path::Path) -> Result<Self, CalibrationFileError> {
+        use std::io::Read;
+        /// A calibration is a few kB; a file far larger is not one.
+        const MAX_BYTES: u64 = 16 << 20;
         let name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| CalibrationFileError::Io {
+        let io = |message: String| CalibrationFileError::Io {
             source_name: name.clone(),
-            message: e.to_string(),
-        })?;
+            message,
+        };
+        let mut text = String::new();
+        std::fs::File::open(path)
+            .and_then(|f| f.take(MAX_BYTES + 1).read_to_string(&mut text))
+            .map_err(|e| io(e.to_string()))?;
+        if text.len() as u64 > MAX_BYTES {
+            return Err(io(format!(
+                "larger than {MAX_BYTES} bytes: not a calibration file"
+            )));
+        }
         Self::from_json(&text, &name)
     }
 

@@ -7,6 +7,10 @@
 
 use std::io::{BufRead, BufReader, Read};
 
+/// Longest line read (bytes): a feed row of 8 markers, tip and joints is
+/// under 500; anything near this is not a feed, and is not buffered whole.
+pub(crate) const MAX_LINE_BYTES: u64 = 64 * 1024;
+
 /// The lines of a CSV text.
 pub(crate) struct CsvLines<R: Read> {
     reader: BufReader<R>,
@@ -32,8 +36,16 @@ impl<R: Read> CsvLines<R> {
     pub(crate) fn next_cells(&mut self) -> std::io::Result<Option<Vec<String>>> {
         loop {
             self.line.clear();
-            let read = self.reader.read_line(&mut self.line)?;
+            let read = (&mut self.reader)
+                .take(MAX_LINE_BYTES + 1)
+                .read_line(&mut self.line)?;
             self.line_number += 1;
+            if read as u64 > MAX_LINE_BYTES {
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::InvalidData,
+                    format!("line longer than {MAX_LINE_BYTES} bytes"),
+                ));
+            }
             if read == 0 {
                 return Ok(None);
             }

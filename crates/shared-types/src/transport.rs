@@ -98,6 +98,9 @@ pub fn resolve_prefix(flag: Option<&str>) -> String {
         .unwrap_or_else(|| DEFAULT_PREFIX.to_string())
 }
 
+/// Where iceoryx2 keeps shared memory on Linux.
+const SHM_DIR: &str = "/dev/shm";
+
 /// The services of one run.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Services {
@@ -173,6 +176,36 @@ impl Services {
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<ipc::Service>()
             .map_err(fail(|| format!("create node `{name}`")))
+            .inspect(|_| self.restrict_global_segment())
+    }
+
+    /// iceoryx2 creates every resource of a run readable and writable by its
+    /// user only, except the node-id counter (`<prefix>_…_node.….global_mgmt`
+    /// in /dev/shm), which it leaves writable by everyone so that other users
+    /// can create nodes. A run's processes are one user's, so the counter is
+    /// made the user's own too; any other user is kept out of the run.
+    fn restrict_global_segment(&self) {
+        use std::os::unix::fs::PermissionsExt;
+        let Ok(entries) = std::fs::read_dir(SHM_DIR) else {
+            return;
+        };
+        let start = format!("{}_", self.prefix);
+        for entry in entries.flatten() {
+            let name = entry.file_name();
+            let name = name.to_string_lossy();
+            if !(name.starts_with(&start) && name.ends_with(".global_mgmt")) {
+                continue;
+            }
+            if let Ok(meta) = entry.metadata() {
+                if meta.permissions().mode() & 0o077 != 0 {
+                    // Fails harmlessly on a file another user created.
+                    let _ = std::fs::set_permissions(
+                        entry.path(),
+                        std::fs::Permissions::from_mode(0o600),
+                    );
+                }
+            }
+        }
     }
 
     /// Subscribers connected to the service `name` (carrying `T`) right now.
