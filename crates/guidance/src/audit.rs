@@ -4,9 +4,11 @@
 //!
 //! A sample is keyed by its acquisition time (unique per sample, and kept
 //! by the pose made from it, also across a restarted feed whose sequence
-//! numbers start again).
+//! numbers start again). The launcher keeps 8 bytes per sample and 16 per
+//! pose for this, about 14 MB over ten minutes at 1 kHz: it grows, by
+//! design, where the loop's processes must not.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 
 use serde::Serialize;
 use shared_types::wire::{PoseStatus, SetpointStatus};
@@ -64,7 +66,7 @@ pub struct Restart {
 #[derive(Debug, Default)]
 pub struct Audit {
     markers: Vec<u64>,
-    poses: HashMap<u64, Option<PoseStatus>>,
+    poses: Vec<(u64, Option<PoseStatus>)>,
     /// Each restart, in order.
     pub restarts: Vec<Restart>,
     first_pose_after: Vec<Option<u64>>,
@@ -79,7 +81,7 @@ impl Audit {
 
     /// A pose of the sample acquired at `acquired_ns`, published at `registered_ns`.
     pub fn pose(&mut self, acquired_ns: u64, registered_ns: u64, status: Option<PoseStatus>) {
-        self.poses.insert(acquired_ns, status);
+        self.poses.push((acquired_ns, status));
         for (r, first) in self.restarts.iter().zip(&mut self.first_pose_after) {
             if first.is_none() && registered_ns > r.died_ns {
                 *first = Some(registered_ns);
@@ -125,8 +127,15 @@ impl Audit {
                 .find(|(t, st)| *t > died && moving(*st))
                 .map(|(t, _)| ms(*t));
         }
+        self.poses.sort_unstable_by_key(|(t, _)| *t);
+        let pose_of = |t: u64| {
+            self.poses
+                .binary_search_by_key(&t, |(at, _)| *at)
+                .ok()
+                .map(|i| self.poses[i].1)
+        };
         for &t in &self.markers {
-            match self.poses.get(&t) {
+            match pose_of(t) {
                 Some(Some(PoseStatus::Ok)) => s.processed += 1,
                 Some(status) => {
                     let name = status.map_or("unknown_status", PoseStatus::name);
@@ -145,6 +154,61 @@ impl Audit {
     }
 }
 
+/// One process's resident memory over the run.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Memory {
+    /// Resident set at the first reading after the warm-up (KiB).
+    pub after_warmup_kib: Option<u64>,
+    /// The largest reading after the warm-up (KiB).
+    pub max_kib: Option<u64>,
+    /// The last reading (KiB).
+    pub end_kib: Option<u64>,
+    /// `max_kib − after_warmup_kib`: what it grew by after warming up (KiB).
+    pub growth_kib: Option<u64>,
+    /// Readings taken (one a second), and of those after the warm-up.
+    pub readings: u64,
+    /// Readings after the warm-up.
+    pub readings_after_warmup: u64,
+}
+
+impl Memory {
+    /// A reading of `rss_kib` at `t_s` into the run; readings before
+    /// `warmup_s` only count. A restarted process starts over.
+    pub fn read(&mut self, t_s: f64, rss_kib: u64, warmup_s: f64) {
+        self.readings += 1;
+        self.end_kib = Some(rss_kib);
+        if t_s < warmup_s {
+            return;
+        }
+        self.readings_after_warmup += 1;
+        let first = *self.after_warmup_kib.get_or_insert(rss_kib);
+        let max = self.max_kib.map_or(rss_kib, |m| m.max(rss_kib));
+        self.max_kib = Some(max);
+        self.growth_kib = Some(max.saturating_sub(first));
+    }
+
+    /// Forgets the readings after the warm-up (the process was restarted).
+    pub fn restarted(&mut self) {
+        *self = Memory {
+            readings: self.readings,
+            ..Memory::default()
+        };
+    }
+}
+
+/// Resident set of process `pid` (KiB), from `/proc/<pid>/status`.
+pub fn rss_kib(pid: u32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))?
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()
+}
+
 fn moving(status: Option<SetpointStatus>) -> bool {
     matches!(
         status,
@@ -157,6 +221,21 @@ mod tests {
     use super::*;
 
     const MS: u64 = 1_000_000;
+
+    #[test]
+    fn memory_growth_counts_from_the_warm_up() {
+        let mut m = Memory::default();
+        m.read(1.0, 5_000, 30.0);
+        m.read(31.0, 6_000, 30.0);
+        m.read(32.0, 6_400, 30.0);
+        m.read(33.0, 6_200, 30.0);
+        assert_eq!(
+            (m.after_warmup_kib, m.max_kib, m.end_kib, m.growth_kib),
+            (Some(6_000), Some(6_400), Some(6_200), Some(400))
+        );
+        assert_eq!((m.readings, m.readings_after_warmup), (4, 3));
+        assert!(rss_kib(std::process::id()).is_some_and(|k| k > 0));
+    }
 
     #[test]
     fn every_sample_lands_in_one_class_and_the_gap_is_timed() {

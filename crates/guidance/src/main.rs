@@ -86,6 +86,10 @@ struct RunArgs {
     /// the run at the first death instead).
     #[arg(long, default_value_t = 3)]
     restart_limit: u32,
+    /// Memory readings before this (s into the run) are the warm-up; the
+    /// report's growth counts from the first reading after it.
+    #[arg(long, default_value_t = 30.0)]
+    warmup_s: f64,
     /// Wait this long before restarting a process that died (ms): a process
     /// that dies at once again does not spin, and the others show that they
     /// notice (stale input, the controller holding).
@@ -517,6 +521,9 @@ fn run(args: &RunArgs) -> Result<bool> {
     let mut interrupted = false;
     let mut audit = guidance::audit::Audit::default();
     let mut target_events: Vec<TargetEvent> = Vec::new();
+    let mut memory: std::collections::BTreeMap<&'static str, guidance::audit::Memory> =
+        std::collections::BTreeMap::new();
+    let mut last_memory_reading = Instant::now();
     loop {
         if monitor.wait(&node, WaitMode::Block, Duration::from_millis(50))?
             == WaitOutcome::Terminate
@@ -601,6 +608,9 @@ fn run(args: &RunArgs) -> Result<bool> {
                 Vec::new()
             };
             c.restart(&extra)?;
+            if let Some(m) = memory.get_mut(c.name) {
+                m.restarted();
+            }
             bar.suspend(|| {
                 eprintln!(
                     "guidance: {} restarted ({} of {}); {} dead node(s) cleaned up",
@@ -618,6 +628,18 @@ fn run(args: &RunArgs) -> Result<bool> {
                 samples_in_gap: 0,
                 died_ns,
             });
+        }
+        if last_memory_reading.elapsed() >= Duration::from_secs(1) {
+            last_memory_reading = Instant::now();
+            let t = start.elapsed().as_secs_f64();
+            for c in children.iter().filter(|c| c.status.is_none()) {
+                if let Some(kib) = guidance::audit::rss_kib(c.child.id()) {
+                    memory
+                        .entry(c.name)
+                        .or_default()
+                        .read(t, kib, args.warmup_s);
+                }
+            }
         }
         if start.elapsed().as_secs_f64() >= args.duration {
             break;
@@ -678,6 +700,8 @@ fn run(args: &RunArgs) -> Result<bool> {
             "duration_s": start.elapsed().as_secs_f64(),
             "interrupted": interrupted,
             "restarts": audit.restarts,
+            "memory": memory,
+            "warmup_s": args.warmup_s,
             "audit": audit_summary,
             "calibration_errors_vs_truth": cal_errors,
             "holds": holds,
@@ -727,6 +751,23 @@ fn run(args: &RunArgs) -> Result<bool> {
         a.rejected,
         a.in_gaps
     );
+    if a.accounted() != a.published {
+        println!(
+            "launcher's account: {} samples unaccounted for",
+            a.published.abs_diff(a.accounted())
+        );
+    }
+    for (name, m) in &memory {
+        let kib = |v: Option<u64>| v.map_or("—".to_string(), |v| format!("{v} KiB"));
+        println!(
+            "memory {name}: {} after the {} s warm-up, max {}, growth {} ({} readings after it)",
+            kib(m.after_warmup_kib),
+            args.warmup_s,
+            kib(m.max_kib),
+            kib(m.growth_kib),
+            m.readings_after_warmup
+        );
+    }
     eprintln!("guidance: logs, stats and calibration in {}", dir.display());
     if let Some(path) = &args.report {
         if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
