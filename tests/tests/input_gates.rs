@@ -103,7 +103,7 @@ fn every_untrusted_sample_is_refused_counted_and_gets_no_setpoint() {
         rotation_rad: 0.05,
         insertion_mm: 50.0,
     };
-    let mut samples = simulated_samples(held, 130, false);
+    let mut samples = simulated_samples(held, 150, false);
     let base_shift = calibration.scanner_from_robot.rotation * Vector3::new(3.0, 0.0, 0.0);
     let faults = [
         "nan",
@@ -128,6 +128,13 @@ fn every_untrusted_sample_is_refused_counted_and_gets_no_setpoint() {
     *expected.entry("not_newer").or_default() += 1;
     for s in &mut samples[115..] {
         s.seq += 2;
+    }
+    // The base moves against the scanner and stays moved for 15 samples
+    // (300 ms at the replay's 50 Hz): the controller must hold, and report it.
+    for i in 120..135 {
+        let status = spoil(&mut samples, i, "base", base_shift);
+        *expected.entry(status).or_default() += 1;
+        spoiled.push((i, samples[i].seq, status));
     }
     let feed = d.join("untrusted.csv");
     write_feed(&feed, &samples);
@@ -295,6 +302,21 @@ fn every_untrusted_sample_is_refused_counted_and_gets_no_setpoint() {
     }
     // No setpoint from a refused sample; setpoints from the others.
     assert!(setpoints.len() >= 100, "{} setpoints", setpoints.len());
+    let hold = setpoints
+        .iter()
+        .position(|sp| sp.status() == Some(shared_types::wire::SetpointStatus::Holding))
+        .expect("the controller held while the base was off");
+    assert!(
+        setpoints[..hold]
+            .iter()
+            .any(|sp| sp.source_seq == samples[119].seq),
+        "the hold came after the base moved"
+    );
+    let log = controller.log_text();
+    assert!(
+        log.contains("stale tracking: no usable pose for 200 ms; holding"),
+        "{log}"
+    );
     for sp in &setpoints {
         assert!(
             !spoiled.iter().any(|(_, seq, _)| *seq == sp.source_seq),

@@ -1,0 +1,8 @@
+//! The feed CSV reader on arbitrary text: samples or a located error.
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+
+fuzz_target!(|data: &[u8]| {
+    let _ = shared_types::feed::read_feed(data, "fuzz.csv");
+});
