@@ -323,3 +323,112 @@ pub fn write_simulated_feed(
     write_feed(path, &samples);
     samples
 }
+
+/// A servo that never finishes its target (never close enough, never timed
+/// out), so the loop runs as long as its feed does.
+pub const ENDLESS_SERVO: &str = "[servo]\ntarget_timeout_s = 600.0\non_target_mm = 0.000001\n";
+
+/// registration and controller running on a calibration of the default
+/// robot, with the endless servo, waiting for a feed.
+pub struct EndlessLoop {
+    /// The run's directory (logs, stats, files).
+    pub dir: tempfile::TempDir,
+    /// The service prefix.
+    pub prefix: String,
+    /// The calibration file.
+    pub calibration: PathBuf,
+    /// The robot configuration (`ENDLESS_SERVO`).
+    pub config: PathBuf,
+    /// `registration run`, stats in `registration.json`.
+    pub registration: Proc,
+    /// `controller run`, stats in `controller.json`.
+    pub controller: Proc,
+}
+
+impl EndlessLoop {
+    /// Starts the two on `targets` (a targets CSV, robot frame).
+    pub fn start(name: &str, targets: &str) -> Self {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let d = dir.path();
+        let calibration = calibrate_default_robot(d);
+        let config = d.join("robot.toml");
+        std::fs::write(&config, ENDLESS_SERVO).expect("write config");
+        let target_file = d.join("targets.csv");
+        std::fs::write(&target_file, targets).expect("write targets");
+        let prefix = unique_prefix(name);
+        let show = |p: &Path| p.display().to_string();
+        let common = [
+            "--prefix".to_string(),
+            prefix.clone(),
+            "--config".into(),
+            show(&config),
+            "--calibration".into(),
+            show(&calibration),
+        ];
+        let registration = Proc::start(
+            "registration",
+            &[
+                vec![
+                    "run".to_string(),
+                    "--stats".into(),
+                    show(&d.join("registration.json")),
+                ],
+                common.to_vec(),
+            ]
+            .concat(),
+            d,
+            "registration",
+        );
+        let controller = Proc::start(
+            "controller",
+            &[
+                vec![
+                    "run".to_string(),
+                    "--targets".into(),
+                    show(&target_file),
+                    "--target-frame".into(),
+                    "robot".into(),
+                    "--stats".into(),
+                    show(&d.join("controller.json")),
+                ],
+                common.to_vec(),
+            ]
+            .concat(),
+            d,
+            "controller",
+        );
+        Self {
+            dir,
+            prefix,
+            calibration,
+            config,
+            registration,
+            controller,
+        }
+    }
+
+    /// Runs the simulated robot on the loop for `seconds` (closed through the setpoints).
+    pub fn run_sim(&self, seconds: f64) {
+        let mut feed = Proc::start(
+            "tracker-feed",
+            &[
+                "sim",
+                "--duration",
+                &seconds.to_string(),
+                "--wait-for-subscribers",
+                "1",
+                "--prefix",
+                &self.prefix,
+            ],
+            self.dir.path(),
+            "feed",
+        );
+        feed.wait_ok(std::time::Duration::from_secs(60));
+    }
+
+    /// Stops both, asserting they end cleanly (the directory stays).
+    pub fn stop(&mut self) {
+        self.controller.interrupt_ok();
+        self.registration.interrupt_ok();
+    }
+}

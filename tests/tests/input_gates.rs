@@ -6,9 +6,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Duration;
 
-use integration_tests::{
-    Proc, calibrate_default_robot, simulated_samples, unique_prefix, write_feed,
-};
+use integration_tests::{EndlessLoop, Proc, simulated_samples, write_feed};
 use nalgebra::{Point3, Vector3};
 use robot_model::Joints;
 use shared_types::calibration::Calibration;
@@ -16,9 +14,6 @@ use shared_types::feed::FeedSample;
 use shared_types::stats::ProcessStats;
 use shared_types::transport::{Inbox, Services, WaitMode};
 use shared_types::wire::JointSetpoint;
-
-/// A servo that never finishes its target, so every usable pose gets a setpoint.
-const ENDLESS: &str = "[servo]\ntarget_timeout_s = 600.0\non_target_mm = 0.000001\n";
 
 fn path(p: &Path) -> String {
     p.display().to_string()
@@ -89,14 +84,10 @@ fn spoil(
 
 #[test]
 fn every_untrusted_sample_is_refused_counted_and_gets_no_setpoint() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    let calibration_file = calibrate_default_robot(d);
+    let mut l = EndlessLoop::start("gates", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
+    let d: &Path = &l.dir.path().to_path_buf();
+    let (calibration_file, config) = (l.calibration.clone(), l.config.clone());
     let calibration = Calibration::read_file(&calibration_file).unwrap();
-    let config = d.join("robot.toml");
-    std::fs::write(&config, ENDLESS).unwrap();
-    let targets = d.join("targets.csv");
-    std::fs::write(&targets, "id,x_mm,y_mm,z_mm\n1,-40,5,45\n").unwrap();
 
     let held = Joints {
         translation_mm: 10.0,
@@ -174,42 +165,8 @@ fn every_untrusted_sample_is_refused_counted_and_gets_no_setpoint() {
     );
 
     // Live: registration and controller over shared memory, fed by replay.
-    let prefix = unique_prefix("gates");
-    let common = [
-        "--prefix".to_string(),
-        prefix.clone(),
-        "--config".into(),
-        path(&config),
-        "--calibration".into(),
-        path(&calibration_file),
-    ];
+    let prefix = l.prefix.clone();
     let reg_stats = d.join("registration.json");
-    let mut registration = Proc::start(
-        "registration",
-        &[
-            vec!["run".to_string(), "--stats".into(), path(&reg_stats)],
-            common.to_vec(),
-        ]
-        .concat(),
-        d,
-        "registration",
-    );
-    let mut controller = Proc::start(
-        "controller",
-        &[
-            vec![
-                "run".to_string(),
-                "--targets".into(),
-                path(&targets),
-                "--target-frame".into(),
-                "robot".into(),
-            ],
-            common.to_vec(),
-        ]
-        .concat(),
-        d,
-        "controller",
-    );
     let services = Services::new(&prefix);
     let node = services.node("test-witness").unwrap();
     let witness =
@@ -241,8 +198,7 @@ fn every_untrusted_sample_is_refused_counted_and_gets_no_setpoint() {
     while let Some(sp) = witness.try_receive().unwrap() {
         setpoints.push(sp);
     }
-    registration.interrupt_ok();
-    controller.interrupt_ok();
+    l.stop();
 
     let counts = ProcessStats::read(&reg_stats).unwrap().consumed.unwrap();
     // Every sample published is processed, superseded or refused; the
@@ -312,7 +268,7 @@ fn every_untrusted_sample_is_refused_counted_and_gets_no_setpoint() {
             .any(|sp| sp.source_seq == samples[119].seq),
         "the hold came after the base moved"
     );
-    let log = controller.log_text();
+    let log = l.controller.log_text();
     assert!(
         log.contains("stale tracking: no usable pose for 200 ms; holding"),
         "{log}"

@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use igtl::{Content, Message, Timestamp};
 use integration_tests::{
-    Proc, calibrate_default_robot, free_port, python_peer, run, stderr, unique_prefix,
+    ENDLESS_SERVO, EndlessLoop, Proc, free_port, python_peer, run, stderr, unique_prefix,
     write_simulated_feed,
 };
 use nalgebra::{Isometry3, Matrix4, Point3};
@@ -24,10 +24,6 @@ use shared_types::plus::{MarkerSource, read_plus_sequence_file, write_plus_seque
 use shared_types::stats::ProcessStats;
 use shared_types::transport::{Inbox, Services, WaitMode};
 use shared_types::wire::{JointSetpoint, PoseEstimate};
-
-/// A servo that never finishes its target (never close enough, never timed
-/// out), so the loop runs as long as the feed does.
-const ENDLESS: &str = "[servo]\ntarget_timeout_s = 600.0\non_target_mm = 0.000001\n";
 
 fn path(p: &Path) -> String {
     p.display().to_string()
@@ -119,70 +115,8 @@ impl Witness {
     }
 }
 
-struct Loop {
-    dir: tempfile::TempDir,
-    prefix: String,
-    calibration: PathBuf,
-    config: PathBuf,
-    registration: Proc,
-    controller: Proc,
-}
-
-/// registration and controller on the default robot's calibration, with
-/// `targets` (robot frame) and the endless servo.
-fn start_loop(name: &str, targets: &str) -> Loop {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    let calibration = calibrate_default_robot(d);
-    let config = d.join("robot.toml");
-    std::fs::write(&config, ENDLESS).unwrap();
-    let target_file = d.join("targets.csv");
-    std::fs::write(&target_file, targets).unwrap();
-    let prefix = unique_prefix(name);
-    let common = [
-        "--prefix".to_string(),
-        prefix.clone(),
-        "--config".into(),
-        path(&config),
-        "--calibration".into(),
-        path(&calibration),
-    ];
-    let registration = Proc::start(
-        "registration",
-        &[vec!["run".to_string()], common.to_vec()].concat(),
-        d,
-        "registration",
-    );
-    let controller = Proc::start(
-        "controller",
-        &[
-            vec![
-                "run".to_string(),
-                "--targets".into(),
-                path(&target_file),
-                "--target-frame".into(),
-                "robot".into(),
-                "--stats".into(),
-                path(&d.join("controller.json")),
-            ],
-            common.to_vec(),
-        ]
-        .concat(),
-        d,
-        "controller",
-    );
-    Loop {
-        dir,
-        prefix,
-        calibration,
-        config,
-        registration,
-        controller,
-    }
-}
-
-fn start_bridge(l: &Loop, extra: &[&str]) -> (Proc, u16) {
-    let d = l.dir.path();
+fn start_bridge(l: &EndlessLoop, extra: &[&str]) -> (Proc, u16) {
+    let d: &Path = &l.dir.path().to_path_buf();
     let port_file = d.join("bridge.port");
     let mut args = vec![
         "--calibration".to_string(),
@@ -204,6 +138,21 @@ fn start_bridge(l: &Loop, extra: &[&str]) -> (Proc, u16) {
     (bridge, port)
 }
 
+/// The Slicer-like pyigtl client, connected to the bridge on `port`; it
+/// writes what it received to the first path when the second appears.
+fn slicer_client(l: &EndlessLoop, bridge: &Proc, port: u16) -> (Proc, PathBuf, PathBuf) {
+    let d: &Path = &l.dir.path().to_path_buf();
+    let (received, stop) = (d.join("client.jsonl"), d.join("client.stop"));
+    let client = python_peer(
+        "slicer_client.py",
+        &[port.to_string(), path(&received), path(&stop), "120".into()],
+        d,
+        "client",
+    );
+    wait_for_log(bridge, "connected");
+    (client, received, stop)
+}
+
 fn wait_for_log(p: &Proc, text: &str) {
     wait_for(text, Duration::from_secs(60), || {
         p.log_text().contains(text)
@@ -213,11 +162,11 @@ fn wait_for_log(p: &Proc, text: &str) {
 #[test]
 fn a_slicer_like_client_sees_what_the_loop_computed_and_a_status_when_the_feed_stops() {
     // Target 1 is out of reach (refused), target 2 is servoed on for good.
-    let l = start_loop(
+    let mut l = EndlessLoop::start(
         "igtl-client",
         "id,x_mm,y_mm,z_mm\n1,-40,-40,60\n2,-40,5,45\n",
     );
-    let d = l.dir.path();
+    let d: &Path = &l.dir.path().to_path_buf();
     let (mut bridge, port) = start_bridge(&l, &[]);
     assert!(
         bridge
@@ -227,39 +176,16 @@ fn a_slicer_like_client_sees_what_the_loop_computed_and_a_status_when_the_feed_s
         bridge.log_text()
     );
     let witness = Witness::start(&l.prefix);
-    let (received, stop) = (d.join("client.jsonl"), d.join("client.stop"));
-    let mut client = python_peer(
-        "slicer_client.py",
-        &[port.to_string(), path(&received), path(&stop), "120".into()],
-        d,
-        "client",
-    );
-    wait_for_log(&bridge, "connected");
+    let (mut client, received, stop) = slicer_client(&l, &bridge, port);
     // The closed loop: the simulated robot moves as the setpoints say.
-    let mut feed = Proc::start(
-        "tracker-feed",
-        &[
-            "sim",
-            "--duration",
-            "3",
-            "--wait-for-subscribers",
-            "1",
-            "--prefix",
-            &l.prefix,
-        ],
-        d,
-        "feed",
-    );
-    feed.wait_ok(Duration::from_secs(60));
+    l.run_sim(3.0);
     // Stale after 200 ms; give the bridge and the client time to say so.
     std::thread::sleep(Duration::from_millis(1000));
     std::fs::write(&stop, "").unwrap();
     client.wait_ok(Duration::from_secs(30));
     let (poses, setpoints) = witness.finish();
     bridge.interrupt_ok();
-    let (mut controller, mut registration) = (l.controller, l.registration);
-    controller.interrupt_ok();
-    registration.interrupt_ok();
+    l.stop();
 
     let messages = jsonl(&received);
     let calibration = Calibration::read_file(&l.calibration).unwrap();
@@ -382,7 +308,7 @@ fn guidance_run_with_igtl_serves_a_client_and_reports_the_hop() {
     // A target that is never done: the run lasts its --duration, time for
     // the client to start and watch.
     let config = d.join("robot.toml");
-    std::fs::write(&config, ENDLESS).unwrap();
+    std::fs::write(&config, ENDLESS_SERVO).unwrap();
     let mut guidance = Proc::start(
         "guidance",
         &[
@@ -446,8 +372,8 @@ fn guidance_run_with_igtl_serves_a_client_and_reports_the_hop() {
 
 #[test]
 fn markers_from_a_plus_like_server_drive_the_loop() {
-    let l = start_loop("igtl-plus", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
-    let d = l.dir.path();
+    let mut l = EndlessLoop::start("igtl-plus", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
+    let d: &Path = &l.dir.path().to_path_buf();
     let feed = d.join("feed.csv");
     let samples = write_simulated_feed(
         &feed,
@@ -491,6 +417,10 @@ fn markers_from_a_plus_like_server_drive_the_loop() {
             &format!("127.0.0.1:{port}"),
             "--markers",
             names,
+            // The Python peer is slow on a loaded machine; PlusServer sends
+            // a frame's tools back to back.
+            "--frame-wait-ms",
+            "100",
             "--wait-for-subscribers",
             "2",
             "--prefix",
@@ -506,9 +436,7 @@ fn markers_from_a_plus_like_server_drive_the_loop() {
     source.interrupt_ok();
     std::thread::sleep(Duration::from_millis(300));
     recorder.interrupt_ok();
-    let (mut controller, mut registration) = (l.controller, l.registration);
-    controller.interrupt_ok();
-    registration.interrupt_ok();
+    l.stop();
 
     // Every frame came through, each marker as PLUS sent it (float32), a
     // marker the feed had not seen as INVALID, so not seen.
@@ -783,8 +711,8 @@ fn status_bytes() -> Vec<u8> {
 
 #[test]
 fn malformed_input_closes_only_that_connection_and_is_counted() {
-    let l = start_loop("igtl-bad", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
-    let d = l.dir.path();
+    let mut l = EndlessLoop::start("igtl-bad", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
+    let d: &Path = &l.dir.path().to_path_buf();
     let (mut bridge, port) = start_bridge(&l, &[]);
     // A well-behaved client, reading all along.
     let good = Arc::new(AtomicBool::new(true));
@@ -863,9 +791,7 @@ fn malformed_input_closes_only_that_connection_and_is_counted() {
         assert_eq!(clients["closed"][kind], 1, "{clients}");
     }
     assert_eq!(clients["received"]["STATUS"], 1, "{clients}");
-    let (mut controller, mut registration) = (l.controller, l.registration);
-    controller.interrupt_ok();
-    registration.interrupt_ok();
+    l.stop();
 }
 
 #[test]
@@ -971,33 +897,12 @@ fn stalled_client(port: u16) -> TcpStream {
 
 #[test]
 fn a_stalled_client_is_dropped_alone_and_the_others_are_served() {
-    let l = start_loop("igtl-stall", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
-    let d = l.dir.path();
+    let mut l = EndlessLoop::start("igtl-stall", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
+    let d: &Path = &l.dir.path().to_path_buf();
     let (mut bridge, port) = start_bridge(&l, &["--every-sample", "--client-queue-bytes", "32768"]);
-    let (received, stop) = (d.join("client.jsonl"), d.join("client.stop"));
-    let mut client = python_peer(
-        "slicer_client.py",
-        &[port.to_string(), path(&received), path(&stop), "120".into()],
-        d,
-        "client",
-    );
-    wait_for_log(&bridge, "connected");
+    let (mut client, received, stop) = slicer_client(&l, &bridge, port);
     let _stalled = stalled_client(port);
-    let mut feed = Proc::start(
-        "tracker-feed",
-        &[
-            "sim",
-            "--duration",
-            "4",
-            "--wait-for-subscribers",
-            "1",
-            "--prefix",
-            &l.prefix,
-        ],
-        d,
-        "feed",
-    );
-    feed.wait_ok(Duration::from_secs(60));
+    l.run_sim(4.0);
     std::fs::write(&stop, "").unwrap();
     client.wait_ok(Duration::from_secs(30));
     bridge.interrupt_ok();
@@ -1017,39 +922,15 @@ fn a_stalled_client_is_dropped_alone_and_the_others_are_served() {
     let counts = stats.consumed.unwrap();
     assert!(markers + 5 >= counts.processed, "{markers} of {counts:?}");
     assert!(markers > 1000, "{markers} in 4 s at 500 Hz");
-    let (mut controller, mut registration) = (l.controller, l.registration);
-    controller.interrupt_ok();
-    registration.interrupt_ok();
+    l.stop();
 }
 
 #[test]
 fn header_version_1_reaches_a_pyigtl_client() {
-    let l = start_loop("igtl-v1", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
-    let d = l.dir.path();
+    let mut l = EndlessLoop::start("igtl-v1", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
     let (mut bridge, port) = start_bridge(&l, &["--header-version", "1"]);
-    let (received, stop) = (d.join("client.jsonl"), d.join("client.stop"));
-    let mut client = python_peer(
-        "slicer_client.py",
-        &[port.to_string(), path(&received), path(&stop), "120".into()],
-        d,
-        "client",
-    );
-    wait_for_log(&bridge, "connected");
-    let mut feed = Proc::start(
-        "tracker-feed",
-        &[
-            "sim",
-            "--duration",
-            "1",
-            "--wait-for-subscribers",
-            "1",
-            "--prefix",
-            &l.prefix,
-        ],
-        d,
-        "feed",
-    );
-    feed.wait_ok(Duration::from_secs(60));
+    let (mut client, received, stop) = slicer_client(&l, &bridge, port);
+    l.run_sim(1.0);
     std::fs::write(&stop, "").unwrap();
     client.wait_ok(Duration::from_secs(30));
     bridge.interrupt_ok();
@@ -1064,7 +945,5 @@ fn header_version_1_reaches_a_pyigtl_client() {
             .iter()
             .all(|m| m["header_version"] == 1 && m["metadata"] == serde_json::json!({}))
     );
-    let (mut controller, mut registration) = (l.controller, l.registration);
-    controller.interrupt_ok();
-    registration.interrupt_ok();
+    l.stop();
 }

@@ -54,6 +54,8 @@ pub struct FrameAssembler {
     markers: Vec<MarkerSource>,
     devices: Vec<String>,
     pending: Option<Pending>,
+    /// The last frame published with tools missing: its stamp and the tools it had.
+    last_incomplete: Option<(u64, Vec<String>)>,
     /// The counts so far.
     pub counts: MessageCounts,
 }
@@ -68,6 +70,7 @@ impl FrameAssembler {
             markers,
             devices,
             pending: None,
+            last_incomplete: None,
             counts: MessageCounts::default(),
         }
     }
@@ -122,6 +125,17 @@ impl FrameAssembler {
             .is_none_or(|s| s.eq_ignore_ascii_case("OK"))
             && pose.iter().all(|v| v.is_finite());
         let t = message.timestamp.to_ns();
+        // A straggler of a frame already published without it (it waited
+        // past --frame-wait-ms): late, not the start of a second frame.
+        if self.pending.is_none()
+            && self
+                .last_incomplete
+                .as_ref()
+                .is_some_and(|(at, tools)| *at == t && !tools.contains(device))
+        {
+            self.counts.late += 1;
+            return;
+        }
         match &self.pending {
             Some(p) if t < p.source_t_ns => {
                 self.counts.late += 1;
@@ -169,8 +183,11 @@ impl FrameAssembler {
         let Some(p) = self.pending.take() else {
             return;
         };
-        if !self.devices.iter().all(|d| p.tools.contains_key(d)) {
+        if self.devices.iter().all(|d| p.tools.contains_key(d)) {
+            self.last_incomplete = None;
+        } else {
             self.counts.incomplete_frames += 1;
+            self.last_incomplete = Some((p.source_t_ns, p.tools.keys().cloned().collect()));
         }
         let markers = self
             .markers
@@ -277,6 +294,13 @@ mod tests {
         a.flush_stale(20_000_000, 10_000_000, &mut out);
         assert_eq!(out.len(), 3);
         assert_eq!(out[2].source_t_ns, 3_000);
+        // B of that frame, after it was published without it: late.
+        a.on_message(
+            &report("BToTracker", 3_000, [1.0; 3], None),
+            30_000_000,
+            &mut out,
+        );
+        assert_eq!((out.len(), a.counts.late), (3, 2));
     }
 
     #[test]
