@@ -85,7 +85,8 @@ fn spoil(
 #[test]
 fn every_untrusted_sample_is_refused_counted_and_gets_no_setpoint() {
     let mut l = EndlessLoop::start("gates", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
-    let d: &Path = &l.dir.path().to_path_buf();
+    let d = l.dir.path().to_path_buf();
+    let d = d.as_path();
     let (calibration_file, config) = (l.calibration.clone(), l.config.clone());
     let calibration = Calibration::read_file(&calibration_file).unwrap();
 

@@ -116,7 +116,8 @@ impl Witness {
 }
 
 fn start_bridge(l: &EndlessLoop, extra: &[&str]) -> (Proc, u16) {
-    let d: &Path = &l.dir.path().to_path_buf();
+    let d = l.dir.path().to_path_buf();
+    let d = d.as_path();
     let port_file = d.join("bridge.port");
     let mut args = vec![
         "--calibration".to_string(),
@@ -141,7 +142,8 @@ fn start_bridge(l: &EndlessLoop, extra: &[&str]) -> (Proc, u16) {
 /// The Slicer-like pyigtl client, connected to the bridge on `port`; it
 /// writes what it received to the first path when the second appears.
 fn slicer_client(l: &EndlessLoop, bridge: &Proc, port: u16) -> (Proc, PathBuf, PathBuf) {
-    let d: &Path = &l.dir.path().to_path_buf();
+    let d = l.dir.path().to_path_buf();
+    let d = d.as_path();
     let (received, stop) = (d.join("client.jsonl"), d.join("client.stop"));
     let client = python_peer(
         "slicer_client.py",
@@ -166,7 +168,8 @@ fn a_slicer_like_client_sees_what_the_loop_computed_and_a_status_when_the_feed_s
         "igtl-client",
         "id,x_mm,y_mm,z_mm\n1,-40,-40,60\n2,-40,5,45\n",
     );
-    let d: &Path = &l.dir.path().to_path_buf();
+    let d = l.dir.path().to_path_buf();
+    let d = d.as_path();
     let (mut bridge, port) = start_bridge(&l, &[]);
     assert!(
         bridge
@@ -373,7 +376,8 @@ fn guidance_run_with_igtl_serves_a_client_and_reports_the_hop() {
 #[test]
 fn markers_from_a_plus_like_server_drive_the_loop() {
     let mut l = EndlessLoop::start("igtl-plus", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
-    let d: &Path = &l.dir.path().to_path_buf();
+    let d = l.dir.path().to_path_buf();
+    let d = d.as_path();
     let feed = d.join("feed.csv");
     let samples = write_simulated_feed(
         &feed,
@@ -712,7 +716,8 @@ fn status_bytes() -> Vec<u8> {
 #[test]
 fn malformed_input_closes_only_that_connection_and_is_counted() {
     let mut l = EndlessLoop::start("igtl-bad", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
-    let d: &Path = &l.dir.path().to_path_buf();
+    let d = l.dir.path().to_path_buf();
+    let d = d.as_path();
     let (mut bridge, port) = start_bridge(&l, &[]);
     // A well-behaved client, reading all along.
     let good = Arc::new(AtomicBool::new(true));
@@ -898,7 +903,8 @@ fn stalled_client(port: u16) -> TcpStream {
 #[test]
 fn a_stalled_client_is_dropped_alone_and_the_others_are_served() {
     let mut l = EndlessLoop::start("igtl-stall", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
-    let d: &Path = &l.dir.path().to_path_buf();
+    let d = l.dir.path().to_path_buf();
+    let d = d.as_path();
     let (mut bridge, port) = start_bridge(&l, &["--every-sample", "--client-queue-bytes", "32768"]);
     let (mut client, received, stop) = slicer_client(&l, &bridge, port);
     let _stalled = stalled_client(port);
