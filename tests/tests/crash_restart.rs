@@ -129,10 +129,14 @@ fn check_common(o: &Outcome, victim: &str) -> serde_json::Value {
         + rejected
         + s["lost"].as_u64().unwrap();
     assert_eq!(total, s["published"].as_u64().unwrap(), "{s}");
-    assert_eq!(
-        s["lost"], r["samples_in_gap"],
-        "lost = fell in the gap: {s} {r}"
-    );
+    if victim == "controller" {
+        assert_eq!(s["lost"], 0, "registration kept registering: {s}");
+    } else {
+        assert_eq!(
+            s["lost"], r["samples_in_gap"],
+            "lost = fell in the gap: {s} {r}"
+        );
+    }
     let audit = &o.report["run"]["audit"];
     assert_eq!(audit["published"], s["published"]);
     r
@@ -184,7 +188,8 @@ fn killed_controller_is_restarted_where_it_left_off() {
     // No setpoint while the controller was down: the robot held where it
     // was until the restarted controller moved it again.
     assert!(r["held_ms"].as_f64().unwrap() >= 500.0, "{r}");
-    assert_eq!(r["samples_in_gap"], 0, "registration kept registering: {r}");
+    // Registration went on; its poses had no setpoint until the restart.
+    assert!(r["samples_in_gap"].as_u64().unwrap() > 100, "{r}");
     let feed_log = std::fs::read_to_string(o.run_dir.join("tracker-feed.log")).unwrap();
     assert!(
         feed_log.contains("setpoints from a new publisher"),

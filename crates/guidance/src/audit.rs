@@ -55,7 +55,9 @@ pub struct Restart {
     /// From the death to the first setpoint that moves again (ms): how long
     /// the robot held.
     pub held_ms: Option<f64>,
-    /// Marker samples that fell in the gap.
+    /// Samples that fell in the gap: for registration or the feed, marker
+    /// samples that got no pose; for the controller, usable poses that got
+    /// no setpoint.
     pub samples_in_gap: u64,
     /// The death time on the monotonic clock (ns).
     #[serde(skip)]
@@ -69,8 +71,19 @@ pub struct Audit {
     poses: Vec<(u64, Option<PoseStatus>)>,
     /// Each restart, in order.
     pub restarts: Vec<Restart>,
-    first_pose_after: Vec<Option<u64>>,
-    setpoints: Vec<(u64, Option<SetpointStatus>)>,
+    /// Per restart: the acquisition time of the last pose before the death,
+    /// and of the first pose registered after it.
+    pose_gaps: Vec<(u64, Option<u64>)>,
+    last_pose_acquired_ns: u64,
+    setpoints: Vec<Setpoint>,
+}
+
+/// A setpoint as the audit keeps it.
+#[derive(Debug, Clone, Copy)]
+struct Setpoint {
+    commanded_ns: u64,
+    acquired_ns: u64,
+    status: Option<SetpointStatus>,
 }
 
 impl Audit {
@@ -82,36 +95,57 @@ impl Audit {
     /// A pose of the sample acquired at `acquired_ns`, published at `registered_ns`.
     pub fn pose(&mut self, acquired_ns: u64, registered_ns: u64, status: Option<PoseStatus>) {
         self.poses.push((acquired_ns, status));
-        for (r, first) in self.restarts.iter().zip(&mut self.first_pose_after) {
+        self.last_pose_acquired_ns = self.last_pose_acquired_ns.max(acquired_ns);
+        for (r, (_, first)) in self.restarts.iter().zip(&mut self.pose_gaps) {
             if first.is_none() && registered_ns > r.died_ns {
-                *first = Some(registered_ns);
+                *first = Some(acquired_ns);
             }
         }
     }
 
-    /// A setpoint published at `commanded_ns`.
-    pub fn setpoint(&mut self, commanded_ns: u64, status: Option<SetpointStatus>) {
-        self.setpoints.push((commanded_ns, status));
+    /// A setpoint published at `commanded_ns` from the sample acquired at
+    /// `acquired_ns` (0 for a hold).
+    pub fn setpoint(
+        &mut self,
+        commanded_ns: u64,
+        acquired_ns: u64,
+        status: Option<SetpointStatus>,
+    ) {
+        self.setpoints.push(Setpoint {
+            commanded_ns,
+            acquired_ns,
+            status,
+        });
     }
 
     /// A process died (found at `died_ns`) and was restarted.
     pub fn restart(&mut self, restart: Restart) {
         self.restarts.push(restart);
-        self.first_pose_after.push(None);
+        self.pose_gaps.push((self.last_pose_acquired_ns, None));
     }
 
     /// The classes of every sample, and the restarts' holds and gaps.
+    ///
+    /// A registration or feed death leaves a gap in the poses: the samples
+    /// acquired after the last pose before it and before the first pose after
+    /// it, with no pose, fell in the gap. A controller death leaves a gap in
+    /// the setpoints: its `samples_in_gap` are the usable poses no setpoint
+    /// was computed from (they count as processed in the sample classes).
     pub fn finish(&mut self) -> AuditSummary {
-        let gaps: Vec<(u64, u64)> = self
+        let pose_gap = |r: &Restart, &(from, to): &(u64, Option<u64>)| {
+            (r.process != "controller").then_some((from, to.unwrap_or(u64::MAX)))
+        };
+        let gaps: Vec<Option<(u64, u64)>> = self
             .restarts
             .iter()
-            .zip(&self.first_pose_after)
-            .map(|(r, first)| (r.died_ns, first.unwrap_or(u64::MAX)))
+            .zip(&self.pose_gaps)
+            .map(|(r, g)| pose_gap(r, g))
             .collect();
         let mut s = AuditSummary {
             published: self.markers.len() as u64,
             ..AuditSummary::default()
         };
+        self.poses.sort_unstable_by_key(|(t, _)| *t);
         for r in &mut self.restarts {
             let died = r.died_ns;
             let ms = |t: u64| t.saturating_sub(died) as f64 / 1e6;
@@ -119,15 +153,29 @@ impl Audit {
             r.hold_after_ms = self
                 .setpoints
                 .iter()
-                .find(|(t, st)| *t > died && *st == Some(SetpointStatus::Holding))
-                .map(|(t, _)| ms(*t));
-            r.held_ms = self
+                .find(|sp| sp.commanded_ns > died && sp.status == Some(SetpointStatus::Holding))
+                .map(|sp| ms(sp.commanded_ns));
+            let resumed = self
                 .setpoints
                 .iter()
-                .find(|(t, st)| *t > died && moving(*st))
-                .map(|(t, _)| ms(*t));
+                .find(|sp| sp.commanded_ns > died && moving(sp.status));
+            r.held_ms = resumed.map(|sp| ms(sp.commanded_ns));
+            if r.process == "controller" {
+                let before = self
+                    .setpoints
+                    .iter()
+                    .filter(|sp| sp.commanded_ns < died && sp.acquired_ns != 0)
+                    .map(|sp| sp.acquired_ns)
+                    .max()
+                    .unwrap_or(0);
+                let after = resumed.map_or(u64::MAX, |sp| sp.acquired_ns);
+                r.samples_in_gap = self
+                    .poses
+                    .iter()
+                    .filter(|(t, st)| *t > before && *t < after && *st == Some(PoseStatus::Ok))
+                    .count() as u64;
+            }
         }
-        self.poses.sort_unstable_by_key(|(t, _)| *t);
         let pose_of = |t: u64| {
             self.poses
                 .binary_search_by_key(&t, |(at, _)| *at)
@@ -141,7 +189,10 @@ impl Audit {
                     let name = status.map_or("unknown_status", PoseStatus::name);
                     *s.rejected.entry(name.to_string()).or_default() += 1;
                 }
-                None => match gaps.iter().position(|&(from, to)| t >= from && t < to) {
+                None => match gaps
+                    .iter()
+                    .position(|g| g.is_some_and(|(from, to)| t > from && t < to))
+                {
                     Some(i) => {
                         s.in_gaps += 1;
                         self.restarts[i].samples_in_gap += 1;
@@ -256,7 +307,7 @@ mod tests {
                 PoseStatus::Ok
             };
             a.pose(t, t + MS / 10, Some(status));
-            a.setpoint(t + MS / 5, Some(SetpointStatus::Servo));
+            a.setpoint(t + MS / 5, t, Some(SetpointStatus::Servo));
             if i == 19 {
                 a.restart(Restart {
                     process: "registration".into(),
@@ -269,7 +320,7 @@ mod tests {
                     samples_in_gap: 0,
                     died_ns: 39 * MS,
                 });
-                a.setpoint(45 * MS, Some(SetpointStatus::Holding));
+                a.setpoint(45 * MS, 0, Some(SetpointStatus::Holding));
             }
         }
         let s = a.finish();
@@ -283,5 +334,38 @@ mod tests {
         assert_eq!(r.hold_after_ms, Some(6.0));
         // The first moving setpoint after the death: sample 30 at 60.2 ms.
         assert!((r.held_ms.unwrap() - 21.2).abs() < 1e-9, "{:?}", r.held_ms);
+    }
+
+    #[test]
+    fn a_controller_gap_counts_the_poses_no_setpoint_came_from() {
+        let mut a = Audit::default();
+        for i in 0..20u64 {
+            let t = i * 2 * MS;
+            a.marker(t);
+            a.pose(t, t + MS / 10, Some(PoseStatus::Ok));
+            if i == 10 {
+                a.restart(Restart {
+                    process: "controller".into(),
+                    status: "signal 9".into(),
+                    died_at_s: 0.0,
+                    restarted_at_s: 0.0,
+                    dead_nodes_cleaned: 1,
+                    hold_after_ms: None,
+                    held_ms: None,
+                    samples_in_gap: 0,
+                    died_ns: t,
+                });
+            }
+            if !(10..15).contains(&i) {
+                a.setpoint(t + MS / 5, t, Some(SetpointStatus::Servo));
+            }
+        }
+        let s = a.finish();
+        assert_eq!(
+            (s.processed, s.in_gaps),
+            (20, 0),
+            "the samples were registered"
+        );
+        assert_eq!(a.restarts[0].samples_in_gap, 5);
     }
 }

@@ -537,7 +537,7 @@ fn run(args: &RunArgs) -> Result<bool> {
             if sp.acquired_ns != 0 {
                 control_path.record_between(sp.acquired_ns, sp.commanded_ns);
             }
-            audit.setpoint(sp.commanded_ns, sp.status());
+            audit.setpoint(sp.commanded_ns, sp.acquired_ns, sp.status());
             last = Some(sp);
         }
         while let Some(e) = target_witness.try_receive()? {
