@@ -757,7 +757,13 @@ fn run(args: &RunArgs) -> Result<bool> {
             a.published.abs_diff(a.accounted())
         );
     }
-    for (name, m) in &memory {
+    if memory.values().all(|m| m.readings_after_warmup == 0) {
+        println!(
+            "memory: the run was shorter than the {} s warm-up (--warmup-s); no growth figures",
+            args.warmup_s
+        );
+    }
+    for (name, m) in memory.iter().filter(|(_, m)| m.readings_after_warmup > 0) {
         let kib = |v: Option<u64>| v.map_or("—".to_string(), |v| format!("{v} KiB"));
         println!(
             "memory {name}: {} after the {} s warm-up, max {}, growth {} ({} readings after it)",
