@@ -12,6 +12,13 @@ fn path(p: &Path) -> String {
     p.display().to_string()
 }
 
+/// `controller ik` of one target with calibration `cal`: what reads it.
+fn ik_with(cal: &Path) -> Vec<String> {
+    ["ik", "--calibration", &path(cal), "--target", "1", "2", "3"]
+        .map(String::from)
+        .to_vec()
+}
+
 /// Runs `binary args`, which must fail (exit 1, not a panic) with stderr
 /// containing every one of `expected`.
 fn refuses(binary: &str, args: &[String], expected: &[&str]) {
@@ -96,15 +103,7 @@ fn bad_feed_calibration_and_configuration_files_are_refused_by_name() {
     .unwrap();
     refuses(
         "controller",
-        &[
-            "ik".to_string(),
-            "--calibration".into(),
-            path(&cal),
-            "--target".into(),
-            "1".into(),
-            "2".into(),
-            "3".into(),
-        ],
+        &ik_with(&cal),
         &[&cal.display().to_string(), "line 3"],
     );
     let text = std::fs::read_to_string(&calibration).unwrap();
@@ -114,15 +113,7 @@ fn bad_feed_calibration_and_configuration_files_are_refused_by_name() {
     std::fs::write(&cal, json.to_string()).unwrap();
     refuses(
         "controller",
-        &[
-            "ik".to_string(),
-            "--calibration".into(),
-            path(&cal),
-            "--target".into(),
-            "1".into(),
-            "2".into(),
-            "3".into(),
-        ],
+        &ik_with(&cal),
         &[&format!("{}: field `scanner_from_robot`", cal.display())],
     );
 

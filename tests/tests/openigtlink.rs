@@ -389,22 +389,7 @@ fn markers_from_a_plus_like_server_drive_the_loop() {
         400,
     );
     let recorded = d.join("recorded.csv");
-    let mut recorder = Proc::start(
-        "tracker-feed",
-        &[
-            "record",
-            "--out",
-            &path(&recorded),
-            "--markers",
-            "4",
-            "--prefix",
-            &l.prefix,
-            "--stats",
-            &path(&d.join("recorder.json")),
-        ],
-        d,
-        "recorder",
-    );
+    let mut recorder = start_recorder(d, &l.prefix, &recorded, 4, &d.join("recorder.json"));
     let port = free_port();
     let mut server = python_peer(
         "plus_server.py",
@@ -475,6 +460,26 @@ fn markers_from_a_plus_like_server_drive_the_loop() {
     assert!(controller.published >= 300);
 }
 
+/// `tracker-feed record` of `markers`-marker samples on `prefix` into `out`.
+fn start_recorder(d: &Path, prefix: &str, out: &Path, markers: usize, stats: &Path) -> Proc {
+    Proc::start(
+        "tracker-feed",
+        &[
+            "record",
+            "--out",
+            &path(out),
+            "--markers",
+            &markers.to_string(),
+            "--prefix",
+            prefix,
+            "--stats",
+            &path(stats),
+        ],
+        d,
+        "recorder",
+    )
+}
+
 /// Replays `file` with `markers` and records what tracker-feed publishes.
 fn replay_and_record(file: &Path, markers: &str, count: usize) -> (Vec<FeedSample>, ProcessStats) {
     let dir = tempfile::tempdir().unwrap();
@@ -482,22 +487,7 @@ fn replay_and_record(file: &Path, markers: &str, count: usize) -> (Vec<FeedSampl
     let prefix = unique_prefix("plus-replay");
     let recorded = d.join("recorded.csv");
     let stats = d.join("recorder.json");
-    let mut recorder = Proc::start(
-        "tracker-feed",
-        &[
-            "record",
-            "--out",
-            &path(&recorded),
-            "--markers",
-            &count.to_string(),
-            "--prefix",
-            &prefix,
-            "--stats",
-            &path(&stats),
-        ],
-        d,
-        "recorder",
-    );
+    let mut recorder = start_recorder(d, &prefix, &recorded, count, &stats);
     let mut replay = Proc::start(
         "tracker-feed",
         &[
