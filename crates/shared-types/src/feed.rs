@@ -599,6 +599,11 @@ impl<W: Write> FeedWriter<W> {
         Ok(())
     }
 
+    /// The layout it writes.
+    pub fn layout(&self) -> FeedLayout {
+        self.layout
+    }
+
     /// Flushes and returns the underlying writer.
     pub fn finish(self) -> Result<W, FeedWriteError> {
         self.csv

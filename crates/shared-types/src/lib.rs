@@ -23,6 +23,7 @@ pub mod feed;
 mod lines;
 pub mod plus;
 pub mod stats;
+pub mod supervised;
 pub mod targets;
 pub mod transport;
 pub mod wire;

@@ -10,6 +10,8 @@ use std::collections::BTreeMap;
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 
+use crate::wire::PoseStatus;
+
 /// Largest latency a histogram holds (ns); larger values are clamped to it.
 pub const MAX_LATENCY_NS: u64 = 60_000_000_000;
 
@@ -297,6 +299,84 @@ pub fn freshest<T: Copy>(
     latest
 }
 
+/// Watches for a spell in which every pose is refused, so that a run that
+/// cannot work (a calibration of another robot, a tracker that lost the
+/// markers) says so and why, instead of only "stale". Pure: the caller gives
+/// the time; nothing allocates.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RefusalWatch {
+    since_ns: Option<u64>,
+    last_ns: u64,
+    by_status: [u64; PoseStatus::ALL.len()],
+    reported: bool,
+}
+
+/// A spell of refused poses, as [`RefusalWatch`] reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RefusalSpell {
+    /// From the first refused pose of the spell to the last (ns).
+    pub duration_ns: u64,
+    /// Poses refused in the spell.
+    pub refused: u64,
+    /// The reason most of them were refused for.
+    pub dominant: PoseStatus,
+    /// How many were refused for it.
+    pub dominant_count: u64,
+}
+
+impl std::fmt::Display for RefusalSpell {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "every pose refused for {:.1} s ({} poses, {} of them {}): {}",
+            self.duration_ns as f64 / 1e9,
+            self.refused,
+            self.dominant_count,
+            self.dominant.name(),
+            self.dominant.likely_cause()
+        )
+    }
+}
+
+impl RefusalWatch {
+    /// A usable pose: the spell, if any, is over.
+    pub fn usable(&mut self) {
+        *self = Self::default();
+    }
+
+    /// A pose refused as `status` at `now_ns`.
+    pub fn refused(&mut self, status: PoseStatus, now_ns: u64) {
+        self.since_ns.get_or_insert(now_ns);
+        self.last_ns = now_ns;
+        if let Some(i) = PoseStatus::ALL.iter().position(|s| *s == status) {
+            self.by_status[i] += 1;
+        }
+    }
+
+    /// The spell so far, if every pose since the last usable one (and at
+    /// least one) was refused.
+    pub fn spell(&self) -> Option<RefusalSpell> {
+        let since = self.since_ns?;
+        let (i, &dominant_count) = self.by_status.iter().enumerate().max_by_key(|(_, n)| **n)?;
+        Some(RefusalSpell {
+            duration_ns: self.last_ns - since,
+            refused: self.by_status.iter().sum(),
+            dominant: PoseStatus::ALL[i],
+            dominant_count,
+        })
+    }
+
+    /// The spell, once, when it has lasted `after_ns`: to be said once per
+    /// spell.
+    pub fn due(&mut self, after_ns: u64) -> Option<RefusalSpell> {
+        let spell = self
+            .spell()
+            .filter(|s| s.duration_ns >= after_ns && !self.reported)?;
+        self.reported = true;
+        Some(spell)
+    }
+}
+
 /// What a process reports at exit.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct ProcessStats {
@@ -395,6 +475,31 @@ mod tests {
             8,
             "every one of the six samples and the two gaps"
         );
+    }
+
+    #[test]
+    fn a_refusal_spell_is_due_once_with_its_dominant_reason() {
+        const S: u64 = 1_000_000_000;
+        let mut w = RefusalWatch::default();
+        assert_eq!(w.spell(), None);
+        for i in 0..10 {
+            w.refused(PoseStatus::FreTooHigh, i * S / 10);
+        }
+        w.refused(PoseStatus::MarkerJump, S);
+        let spell = w.due(S).expect("a second of refusals");
+        assert_eq!(
+            (spell.refused, spell.dominant, spell.dominant_count),
+            (11, PoseStatus::FreTooHigh, 10)
+        );
+        assert!(
+            spell.to_string().contains("does not match this robot"),
+            "{spell}"
+        );
+        assert_eq!(w.due(S), None, "said once per spell");
+        w.usable();
+        assert_eq!(w.spell(), None);
+        w.refused(PoseStatus::TooFewMarkers, 5 * S);
+        assert_eq!(w.due(S), None, "a new spell, not yet a second long");
     }
 
     #[test]

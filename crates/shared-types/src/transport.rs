@@ -145,12 +145,11 @@ impl Services {
         format!("{}/targets", self.prefix)
     }
 
-    /// The iceoryx2 configuration that isolates this run: its file prefix is
-    /// derived from the service prefix.
-    pub fn config(&self) -> Result<Config, TransportError> {
-        let mut config = Config::default();
-        let file_prefix: String = self
-            .prefix
+    /// iceoryx2's file prefix for this run: the service prefix with anything
+    /// but letters, digits, `-` and `_` replaced, and a `_` after it, so that
+    /// no run's prefix is the start of another's.
+    fn file_prefix(&self) -> String {
+        self.prefix
             .chars()
             .map(|c| {
                 if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
@@ -160,11 +159,101 @@ impl Services {
                 }
             })
             .chain("_".chars())
-            .collect();
-        config.global.prefix = FileName::new(file_prefix.as_bytes()).map_err(fail(|| {
-            format!("prefix `{}` as a file prefix", self.prefix)
-        }))?;
+            .collect()
+    }
+
+    /// The iceoryx2 configuration that isolates this run: its file prefix is
+    /// derived from the service prefix.
+    pub fn config(&self) -> Result<Config, TransportError> {
+        let mut config = Config::default();
+        config.global.prefix =
+            FileName::new(self.file_prefix().as_bytes()).map_err(fail(|| {
+                format!("prefix `{}` as a file prefix", self.prefix)
+            }))?;
         Ok(config)
+    }
+
+    /// Every file and directory iceoryx2 keeps for this run, in shared memory
+    /// (`/dev/shm`) and under its root directory (`/tmp/iceoryx2`: event
+    /// sockets, node and service records). Empty once a run has cleaned up.
+    pub fn leftovers(&self) -> Vec<std::path::PathBuf> {
+        let start = self.file_prefix();
+        let ours = |e: &std::fs::DirEntry| e.file_name().to_string_lossy().starts_with(&start);
+        let list = |dir: &std::path::Path| -> Vec<std::fs::DirEntry> {
+            std::fs::read_dir(dir)
+                .map(|d| d.flatten().collect())
+                .unwrap_or_default()
+        };
+        let root = self.root_dir();
+        let mut found: Vec<std::path::PathBuf> = Vec::new();
+        for dir in [
+            std::path::PathBuf::from(SHM_DIR),
+            root.clone(),
+            root.join("services"),
+            root.join("nodes"),
+        ] {
+            found.extend(list(&dir).iter().filter(|e| ours(e)).map(|e| e.path()));
+        }
+        // A node's directory is named by its id alone; it is ours when what
+        // it holds is.
+        for node_dir in list(&root.join("nodes")) {
+            if !node_dir.file_type().is_ok_and(|t| t.is_dir()) {
+                continue;
+            }
+            let inside = list(&node_dir.path());
+            if !inside.is_empty() && inside.iter().all(&ours) {
+                found.extend(inside.iter().map(|e| e.path()));
+                found.push(node_dir.path());
+            }
+        }
+        found
+    }
+
+    /// Whether a process still has a node of this run alive.
+    pub fn has_live_nodes(&self) -> bool {
+        let Ok(config) = self.config() else {
+            return false;
+        };
+        let mut alive = false;
+        // A listing that fails finds nothing alive to protect.
+        let _ = Node::<ipc::Service>::list(&config, |state| {
+            alive |= matches!(state, iceoryx2::node::NodeState::Alive(_));
+            if alive {
+                CallbackProgression::Stop
+            } else {
+                CallbackProgression::Continue
+            }
+        });
+        alive
+    }
+
+    /// Removes what [`Self::leftovers`] finds, once no node of the run is
+    /// alive: iceoryx2 removes a service when its last port goes, but not the
+    /// node-id counter (`<prefix>_…_node.….global_mgmt`), and a process that
+    /// was killed leaves all of its resources. While a node is alive (a
+    /// recorder someone attached to the run, say) nothing is removed: its
+    /// owner cleans up. Returns how many files and directories were removed.
+    pub fn remove_leftovers(&self) -> usize {
+        if self.has_live_nodes() {
+            return 0;
+        }
+        let mut removed = 0;
+        // Files before the directories that held them.
+        let (dirs, files): (Vec<_>, Vec<_>) =
+            self.leftovers().into_iter().partition(|p| p.is_dir());
+        for p in files.iter().chain(&dirs) {
+            let gone = if p.is_dir() {
+                std::fs::remove_dir(p)
+            } else {
+                std::fs::remove_file(p)
+            };
+            removed += usize::from(gone.is_ok());
+        }
+        removed
+    }
+
+    fn root_dir(&self) -> std::path::PathBuf {
+        std::path::PathBuf::from(Config::default().global.root_path().to_string())
     }
 
     /// A node of this run, named for the process (its name shows in `iox2 node list`).
@@ -223,33 +312,31 @@ impl Services {
             .number_of_subscribers())
     }
 
-    /// Waits until the markers service has `markers` subscribers and the
-    /// poses service `poses`, at most `timeout`, so that a feed started
-    /// afterwards publishes nothing to nobody.
-    pub fn wait_until_connected(
+    /// Whether the markers service has at least `markers` subscribers and
+    /// the poses service at least `poses`: a feed started then publishes
+    /// nothing to nobody.
+    pub fn connected(
         &self,
         node: &Node<ipc::Service>,
         markers: usize,
         poses: usize,
-        timeout: Duration,
-    ) -> Result<(), TransportError> {
-        let start = std::time::Instant::now();
-        loop {
-            let have_markers = self.subscribers::<MarkerSample>(node, &self.markers())?;
-            let have_poses = self.subscribers::<PoseEstimate>(node, &self.poses())?;
-            if have_markers >= markers && have_poses >= poses {
-                return Ok(());
-            }
-            if start.elapsed() > timeout || terminating(node) {
-                return Err(TransportError {
-                    what: "wait for the pipeline to connect".into(),
-                    detail: format!(
-                        "after {timeout:?}: markers has {have_markers} of {markers} subscribers, poses {have_poses} of {poses}"
-                    ),
-                });
-            }
-            std::thread::sleep(Duration::from_millis(2));
-        }
+    ) -> Result<bool, TransportError> {
+        Ok(
+            self.subscribers::<MarkerSample>(node, &self.markers())? >= markers
+                && self.subscribers::<PoseEstimate>(node, &self.poses())? >= poses,
+        )
+    }
+}
+
+/// Owns a run's prefix for whoever made it (the launcher, the benchmark, a
+/// test): when dropped, after the run's processes have ended, it removes
+/// what iceoryx2 left of the prefix ([`Services::remove_leftovers`]).
+#[derive(Debug)]
+pub struct RemoveOnDrop(pub Services);
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        self.0.remove_leftovers();
     }
 }
 

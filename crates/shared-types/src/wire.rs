@@ -187,6 +187,31 @@ impl PoseStatus {
     pub fn from_code(code: u32) -> Option<Self> {
         Self::ALL.into_iter().find(|s| *s as u32 == code)
     }
+
+    /// What it most likely means when every pose is refused for this
+    /// reason: what a user should look at.
+    pub fn likely_cause(self) -> &'static str {
+        match self {
+            PoseStatus::Ok => "nothing is wrong",
+            PoseStatus::FreTooHigh | PoseStatus::BaseMoved => {
+                "the calibration's marker model or base does not match this robot, or the base moved"
+            }
+            PoseStatus::TooFewMarkers => {
+                "the tracker does not see the markers (out of view, or the wrong tools named)"
+            }
+            PoseStatus::Degenerate => {
+                "the markers coincide or lie on a line: a tracker fault, or the wrong markers named"
+            }
+            PoseStatus::NonFinite => "the tracker reports NaN or infinite coordinates",
+            PoseStatus::ModelMismatch => {
+                "the feed has another marker count than the calibration's marker model"
+            }
+            PoseStatus::TimeBackwards => "the tracker's timestamps run backwards",
+            PoseStatus::MarkerJump => {
+                "markers jump between samples: tracker spikes, or markers swapped"
+            }
+        }
+    }
 }
 
 /// The marker frame, robot pose and measured joints of one marker sample.
