@@ -97,6 +97,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let idle_check = Duration::from_secs_f64((config.servo.stale_timeout_ms / 4.0).max(1.0) / 1e3);
 
     let services = args.process.services();
+    // Dropped after the node: the last process of a run removes what
+    // iceoryx2 leaves of its prefix.
+    let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
     let node = services.node("controller")?;
     let poses = Inbox::<PoseEstimate>::open_for(&node, &services.poses(), args.process.wait)?;
     let target_inbox =
@@ -140,6 +143,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
         let usable = latest.filter(|p| p.status() == Some(PoseStatus::Ok));
         if let Some(p) = latest.filter(|p| p.status() != Some(PoseStatus::Ok)) {
             counts.reject(p.status().map_or("unknown_status", PoseStatus::name));
+            if let Some(status) = p.status() {
+                controller.on_refused(status, now);
+            }
         }
         let command = match &usable {
             Some(p) => {
@@ -196,7 +202,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         match &r.refused_reason {
             Some(reason) => eprintln!("controller: target {} refused: {reason}", r.id),
             None => eprintln!(
-                "controller: target {} {} (tracked error {})",
+                "controller: target {} {} (tracked error {}){}",
                 r.id,
                 if r.converged {
                     "converged"
@@ -204,7 +210,10 @@ pub fn run(args: &RunArgs) -> Result<()> {
                     "not converged"
                 },
                 r.tracked_error_mm
-                    .map_or("n/a".to_string(), |e| format!("{e:.3} mm"))
+                    .map_or("n/a".to_string(), |e| format!("{e:.3} mm")),
+                r.note
+                    .as_deref()
+                    .map_or(String::new(), |n| format!(": {n}"))
             ),
         }
     }

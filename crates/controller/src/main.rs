@@ -82,6 +82,10 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    if let Err(e) = shared_types::supervised::follow_launcher() {
+        eprintln!("controller: error: {e}");
+        return std::process::ExitCode::FAILURE;
+    }
     match run(Cli::parse()) {
         Ok(code) => code,
         Err(e) => {

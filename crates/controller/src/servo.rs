@@ -18,7 +18,10 @@ use std::collections::VecDeque;
 
 use nalgebra::Point3;
 use robot_model::{Joints, Refusal, Robot, ServoConfig};
-use shared_types::wire::{JointSetpoint, PoseEstimate, SetpointStatus, TargetEvent, TargetOutcome};
+use shared_types::stats::RefusalWatch;
+use shared_types::wire::{
+    JointSetpoint, PoseEstimate, PoseStatus, SetpointStatus, TargetEvent, TargetOutcome,
+};
 
 /// A target, in both frames.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -112,6 +115,9 @@ pub struct TargetResult {
     pub setpoints_sent: u64,
     /// The target in scanner coordinates (mm).
     pub target_scanner_mm: [f64; 3],
+    /// Why a reachable target did not converge, where tracking says why
+    /// (every pose refused, and for what).
+    pub note: Option<String>,
 }
 
 impl TargetResult {
@@ -159,6 +165,8 @@ pub struct Controller {
     holding: bool,
     holds: u64,
     results: Vec<TargetResult>,
+    refusals: RefusalWatch,
+    poses_seen: u64,
 }
 
 const NS_PER_S: f64 = 1e9;
@@ -185,6 +193,24 @@ impl Controller {
             holding: false,
             holds: 0,
             results: Vec::new(),
+            refusals: RefusalWatch::default(),
+            poses_seen: 0,
+        }
+    }
+
+    /// A pose registration refused (as `status`) arrived: no motion comes of
+    /// it, but a target that does not converge says why.
+    pub fn on_refused(&mut self, status: PoseStatus, now_ns: u64) {
+        self.poses_seen += 1;
+        self.refusals.refused(status, now_ns);
+    }
+
+    /// What tracking says of a target that did not converge.
+    fn not_converged_note(&self) -> Option<String> {
+        match self.refusals.spell() {
+            Some(spell) => Some(format!("tracking: {spell}")),
+            None if self.poses_seen == 0 => Some("tracking: no pose arrived".into()),
+            None => None,
         }
     }
 
@@ -215,6 +241,8 @@ impl Controller {
 
     /// A usable pose arrived: servo and return the setpoint to send, if any.
     pub fn on_tracking(&mut self, tracking: &Tracking, now_ns: u64) -> Option<Command> {
+        self.poses_seen += 1;
+        self.refusals.usable();
         self.last_usable_ns = Some(now_ns);
         self.holding = false;
         self.smooth(tracking);
@@ -349,6 +377,16 @@ impl Controller {
     /// Time passes with no usable pose: returns the hold setpoint the moment
     /// tracking turns stale (once per stale spell), else nothing.
     pub fn on_idle(&mut self, now_ns: u64) -> Option<Command> {
+        // A target's timeout runs on without tracking, so a run whose
+        // tracking never comes back still ends its targets.
+        if let Some(a) = &self.active {
+            if !self.open_loop
+                && (now_ns.saturating_sub(a.started_ns)) as f64 / NS_PER_S
+                    >= self.config.target_timeout_s
+            {
+                self.finish_active();
+            }
+        }
         let last = self.last_usable_ns?;
         let stale = (now_ns.saturating_sub(last)) as f64 / 1e6 > self.config.stale_timeout_ms;
         if !stale || self.holding {
@@ -400,6 +438,9 @@ impl Controller {
     fn finish_active(&mut self) {
         if let Some(a) = self.active.take() {
             let converged = !self.open_loop && a.within_since_ns.is_some();
+            let note = (!converged && !self.open_loop)
+                .then(|| self.not_converged_note())
+                .flatten();
             self.results.push(TargetResult {
                 id: a.spec.id,
                 reachable: true,
@@ -413,6 +454,7 @@ impl Controller {
                 tracked_error_mm: a.last_error_mm,
                 setpoints_sent: a.sent,
                 target_scanner_mm: a.spec.scanner_mm.coords.into(),
+                note,
             });
         }
     }
@@ -422,6 +464,7 @@ impl Controller {
     pub fn finish(&mut self) {
         self.finish_active();
         while let Some(spec) = self.queue.pop_front() {
+            let note = self.not_converged_note();
             let result = match self.robot.reach(&spec.robot_mm) {
                 Err(refusal) => refused(&spec, &refusal),
                 Ok(_) => TargetResult {
@@ -434,6 +477,7 @@ impl Controller {
                     tracked_error_mm: None,
                     setpoints_sent: 0,
                     target_scanner_mm: spec.scanner_mm.coords.into(),
+                    note,
                 },
             };
             self.results.push(result);
@@ -456,6 +500,7 @@ fn refused(spec: &TargetSpec, refusal: &Refusal) -> TargetResult {
         tracked_error_mm: None,
         setpoints_sent: 0,
         target_scanner_mm: spec.scanner_mm.coords.into(),
+        note: None,
     }
 }
 

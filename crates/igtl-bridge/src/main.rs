@@ -70,6 +70,10 @@ struct Cli {
 }
 
 fn main() -> std::process::ExitCode {
+    if let Err(e) = shared_types::supervised::follow_launcher() {
+        eprintln!("igtl-bridge: error: {e}");
+        return std::process::ExitCode::FAILURE;
+    }
     match run(&Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
@@ -101,6 +105,9 @@ fn run(cli: &Cli) -> Result<()> {
     let mut bridge = Bridge::new(config, calibration.scanner_from_robot, exit_angle);
 
     let services = cli.process.services();
+    // Dropped after the node: the last process of a run removes what
+    // iceoryx2 leaves of its prefix.
+    let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
     let node = services.node("igtl-bridge")?;
     let poses = Inbox::<PoseEstimate>::open_for(&node, &services.poses(), cli.process.wait)?;
     // Woken by either stream: a setpoint follows its pose by tens of µs, and

@@ -9,7 +9,9 @@ use robot_model::RobotConfig;
 use shared_types::calibration::Calibration;
 use shared_types::clock::monotonic_ns;
 use shared_types::feed::read_feed_file;
-use shared_types::stats::{Latency, ProcessStats, SampleCounts, SequenceTracker, freshest, hop};
+use shared_types::stats::{
+    Latency, ProcessStats, RefusalWatch, SampleCounts, SequenceTracker, freshest, hop,
+};
 use shared_types::transport::{Inbox, Outbox, ProcessArgs, WaitOutcome};
 use shared_types::wire::{MarkerSample, PoseEstimate, PoseStatus};
 
@@ -41,6 +43,10 @@ pub struct ProcessFileArgs {
     out: PathBuf,
 }
 
+/// How long every pose must have been refused before registration says so
+/// (and why): long enough not to cry wolf at a burst of spikes.
+const REFUSAL_REPORT_NS: u64 = 1_000_000_000;
+
 /// `registration run`.
 pub fn run(args: &RunArgs) -> Result<()> {
     let calibration = Calibration::read_file(&args.calibration)?;
@@ -49,6 +55,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let stale = Duration::from_secs_f64(config.servo.stale_timeout_ms / 1e3);
 
     let services = args.process.services();
+    // Dropped after the node: the last process of a run removes what
+    // iceoryx2 leaves of its prefix.
+    let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
     let node = services.node("registration")?;
     let markers = Inbox::<MarkerSample>::open_for(&node, &services.markers(), args.process.wait)?;
     let poses = Outbox::<PoseEstimate>::open(&node, &services.poses())?;
@@ -63,6 +72,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let mut stale_spells = 0u64;
     let mut source_restarts = 0u64;
     let mut stale_now = false;
+    let mut refusals = RefusalWatch::default();
+    let mut refusal_spells = 0u64;
     loop {
         let outcome = markers.wait(&node, args.process.wait, stale)?;
         drained.clear();
@@ -86,6 +97,15 @@ pub fn run(args: &RunArgs) -> Result<()> {
             }
             let mut pose = registrar.register(&sample, 0);
             counts.count_pose(pose.status());
+            match pose.status() {
+                Some(PoseStatus::Ok) => refusals.usable(),
+                Some(status) => refusals.refused(status, now),
+                None => {}
+            }
+            if let Some(spell) = refusals.due(REFUSAL_REPORT_NS) {
+                eprintln!("registration: {spell}");
+                refusal_spells += 1;
+            }
             pose.seq = stats.published;
             pose.registered_ns = monotonic_ns();
             latency.record_between(pose.acquired_ns, pose.registered_ns);
@@ -107,8 +127,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     }
     stats.consumed = Some(counts);
     stats.set_hop(hop::MARKERS_TO_POSE, &latency);
-    stats.extra =
-        serde_json::json!({ "stale_spells": stale_spells, "source_restarts": source_restarts });
+    stats.extra = serde_json::json!({ "stale_spells": stale_spells, "source_restarts": source_restarts, "refusal_spells": refusal_spells });
     if let Some(path) = &args.process.stats {
         stats
             .write(path)

@@ -70,6 +70,10 @@ fn parse_point(text: &str) -> Result<Point3<f64>, String> {
 }
 
 fn main() -> std::process::ExitCode {
+    if let Err(e) = shared_types::supervised::follow_launcher() {
+        eprintln!("registration: error: {e}");
+        return std::process::ExitCode::FAILURE;
+    }
     let cli = Cli::parse();
     let json = match &cli.command {
         Command::Frame { json, .. } | Command::Calibrate { json, .. } => *json,

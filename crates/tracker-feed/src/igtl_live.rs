@@ -98,6 +98,9 @@ pub fn run(args: &IgtlArgs) -> Result<()> {
     };
 
     let services = args.process.services();
+    // Dropped after the node: the last process of a run removes what
+    // iceoryx2 leaves of its prefix.
+    let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
     let node = services.node("tracker-feed")?;
     let markers = Outbox::<MarkerSample>::open(&node, &services.markers())?;
     wait_for_subscribers(&node, &markers, args.wait_for_subscribers)?;

@@ -72,9 +72,10 @@ pub struct RecordArgs {
     /// Stop after this many seconds (default: until SIGINT/SIGTERM).
     #[arg(long)]
     duration: Option<f64>,
-    /// Markers per sample in the file (3–8); samples with another count are refused.
-    #[arg(long, default_value_t = 4)]
-    markers: usize,
+    /// Markers per sample in the file (3–8); samples with another count are
+    /// refused and counted [default: the first sample's count].
+    #[arg(long)]
+    markers: Option<usize>,
     /// Stop after this long without a sample, once samples have arrived (s).
     #[arg(long)]
     idle_exit: Option<f64>,
@@ -238,6 +239,9 @@ pub fn sim(args: &SimArgs) -> Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
 
     let services = args.process.services();
+    // Dropped after the node: the last process of a run removes what
+    // iceoryx2 leaves of its prefix.
+    let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
     let node = services.node("tracker-feed")?;
     let markers = Outbox::<MarkerSample>::open(&node, &services.markers())?;
     let receiver = {
@@ -328,6 +332,9 @@ pub fn replay(args: &ReplayArgs) -> Result<()> {
     }
     let period = period_ns(args.rate)?;
     let services = args.process.services();
+    // Dropped after the node: the last process of a run removes what
+    // iceoryx2 leaves of its prefix.
+    let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
     let node = services.node("tracker-feed")?;
     let markers = Outbox::<MarkerSample>::open(&node, &services.markers())?;
     wait_for_subscribers(&node, &markers, args.wait_for_subscribers)?;
@@ -363,18 +370,28 @@ pub fn replay(args: &ReplayArgs) -> Result<()> {
     write_stats(&args.process, &stats)
 }
 
-/// `tracker-feed record`.
+/// `tracker-feed record`: every sample of the markers service to a feed
+/// file. The file's marker count is `--markers`, or the first sample's; a
+/// sample that does not fit is counted by reason and reported at exit, and a
+/// recording that wrote none of what it received fails.
 pub fn record(args: &RecordArgs) -> Result<()> {
-    let layout = FeedLayout::new(args.markers)?.with_tip().with_joints();
+    if let Some(n) = args.markers {
+        FeedLayout::new(n).with_context(|| format!("--markers {n}"))?;
+    }
     let file = std::fs::File::create(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let mut writer = FeedWriter::new(std::io::BufWriter::new(file), layout)?;
+    let mut file = Some(std::io::BufWriter::new(file));
+    let mut writer: Option<FeedWriter<_>> = None;
     let services = args.process.services();
+    // Dropped after the node: the last process of a run removes what
+    // iceoryx2 leaves of its prefix.
+    let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
     let node = services.node("tracker-feed-recorder")?;
     let markers = Inbox::<MarkerSample>::open_for(&node, &services.markers(), args.process.wait)?;
 
     let mut counts = SampleCounts::default();
     let mut seq = SequenceTracker::default();
+    let mut received = 0u64;
     let start = monotonic_ns();
     let end = args.duration.map(|d| start + (d * 1e9) as u64);
     let mut last_sample: Option<u64> = None;
@@ -391,7 +408,11 @@ pub fn record(args: &RecordArgs) -> Result<()> {
         let outcome = markers.wait(&node, args.process.wait, Duration::from_millis(50))?;
         // A recorder never drops: it drains everything, also after a stop request.
         while let Some(s) = markers.try_receive()? {
+            received += 1;
             last_sample = Some(monotonic_ns());
+            if markers.take_new_publishers() > 0 {
+                seq = SequenceTracker::default();
+            }
             match seq.check(s.seq) {
                 SequenceCheck::InOrder { lost } => counts.lost += lost,
                 SequenceCheck::NotNewer => {
@@ -399,19 +420,86 @@ pub fn record(args: &RecordArgs) -> Result<()> {
                     continue;
                 }
             }
-            if usize::from(s.marker_count) != args.markers {
+            if let Some(f) = file.take() {
+                let n = args.markers.unwrap_or(usize::from(s.marker_count));
+                let layout = FeedLayout::new(n)
+                    .with_context(|| format!("sample {}: {n} markers", s.seq))?
+                    .with_tip()
+                    .with_joints();
+                writer = Some(FeedWriter::new(f, layout)?);
+            }
+            let Some(w) = writer.as_mut() else {
+                bail!("the feed writer of {} was lost", args.out.display());
+            };
+            if usize::from(s.marker_count) != w.layout().marker_count() {
                 counts.reject("marker_count");
                 continue;
             }
-            writer.write(&s.to_feed())?;
+            w.write(&s.to_feed())?;
             counts.processed += 1;
         }
         if outcome == WaitOutcome::Terminate {
             break;
         }
     }
-    writer.finish()?;
+    let file_markers = writer.as_ref().map(|w| w.layout().marker_count());
+    if let Some(w) = writer {
+        w.finish()?;
+    } else if args.markers.is_none() {
+        // Nothing fixed the layout, so there is not even a header to keep.
+        drop(file);
+        let _ = std::fs::remove_file(&args.out);
+    } else if let (Some(f), Some(n)) = (file, args.markers) {
+        FeedWriter::new(f, FeedLayout::new(n)?.with_tip().with_joints())?.finish()?;
+    }
     let mut stats = ProcessStats::new("tracker-feed-recorder");
-    stats.consumed = Some(counts);
-    write_stats(&args.process, &stats)
+    stats.consumed = Some(counts.clone());
+    write_stats(&args.process, &stats)?;
+    eprintln!(
+        "tracker-feed record: {}",
+        record_summary(&counts, received, file_markers, &args.out)
+    );
+    if received == 0 {
+        bail!(
+            "no marker sample arrived on {} ; nothing recorded (is the feed on this prefix?)",
+            services.markers()
+        );
+    }
+    if counts.processed == 0 {
+        bail!(
+            "none of the {received} samples received was written to {}",
+            args.out.display()
+        );
+    }
+    Ok(())
+}
+
+/// What a recording wrote and refused, for its last line.
+fn record_summary(
+    counts: &SampleCounts,
+    received: u64,
+    file_markers: Option<usize>,
+    out: &std::path::Path,
+) -> String {
+    let mut text = format!(
+        "wrote {} of {received} samples received to {}",
+        counts.processed,
+        out.display()
+    );
+    if let Some(n) = counts.rejected.get("marker_count") {
+        text.push_str(&format!(
+            "; refused {n} with another marker count than the file's {}",
+            file_markers.unwrap_or(0)
+        ));
+    }
+    if let Some(n) = counts.rejected.get("not_newer") {
+        text.push_str(&format!("; refused {n} not newer than the one before"));
+    }
+    if counts.lost > 0 {
+        text.push_str(&format!(
+            "; {} lost (gaps in the sequence numbers)",
+            counts.lost
+        ));
+    }
+    text
 }

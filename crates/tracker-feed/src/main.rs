@@ -112,6 +112,10 @@ struct SynthArgs {
 }
 
 fn main() -> std::process::ExitCode {
+    if let Err(e) = shared_types::supervised::follow_launcher() {
+        eprintln!("tracker-feed: error: {e}");
+        return std::process::ExitCode::FAILURE;
+    }
     match run(Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
