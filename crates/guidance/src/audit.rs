@@ -2,13 +2,19 @@
 //! outlives any process that is killed (whose stats die with it), so every
 //! marker sample published is classified here, and every restart is timed.
 //!
-//! A sample is keyed by its acquisition time (unique per sample, and kept
-//! by the pose made from it, also across a restarted feed whose sequence
-//! numbers start again). The launcher keeps 8 bytes per sample and 16 per
-//! pose for this, about 14 MB over ten minutes at 1 kHz: it grows, by
-//! design, where the loop's processes must not.
+//! The account is kept as the samples stream, so the launcher's memory stays
+//! flat however long the run. A sample is keyed by its acquisition time
+//! (unique per sample, and kept by the pose made from it, also across a
+//! restarted feed whose sequence numbers start again). Registration takes
+//! samples in order and acts on the freshest, so once a pose of a later
+//! sample has been seen, a sample without a pose of its own never gets one:
+//! it was superseded, or it fell in a restart's gap. Only the samples newer
+//! than the last pose are held, waiting.
+//!
+//! The caller hands over each batch poses first, then markers ([`Audit::batch`]),
+//! so the marker of every pose is in hand when the pose is counted.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 
 use serde::Serialize;
 use shared_types::wire::{PoseStatus, SetpointStatus};
@@ -46,8 +52,8 @@ pub struct Restart {
     pub status: String,
     /// When it was found dead, from the start of the run (s).
     pub died_at_s: f64,
-    /// When its replacement was started (s).
-    pub restarted_at_s: f64,
+    /// When its replacement was started (s); `None` until it is.
+    pub restarted_at_s: Option<f64>,
     /// Dead iceoryx2 nodes whose resources the launcher removed.
     pub dead_nodes_cleaned: u64,
     /// From the death to the controller's first hold setpoint (ms), if it held.
@@ -64,42 +70,111 @@ pub struct Restart {
     pub died_ns: u64,
 }
 
-/// Collects the streams and the restarts.
-#[derive(Debug, Default)]
-pub struct Audit {
-    markers: Vec<u64>,
-    poses: Vec<(u64, Option<PoseStatus>)>,
-    /// Each restart, in order.
-    pub restarts: Vec<Restart>,
-    /// Per restart: the acquisition time of the last pose before the death,
-    /// and of the first pose registered after it.
-    pose_gaps: Vec<(u64, Option<u64>)>,
-    last_pose_acquired_ns: u64,
-    setpoints: Vec<Setpoint>,
+impl Restart {
+    /// A death of `process` (`status`), found `died_at_s` into the run, at
+    /// `died_ns`.
+    pub fn death(process: &str, status: String, died_at_s: f64, died_ns: u64) -> Self {
+        Self {
+            process: process.to_string(),
+            status,
+            died_at_s,
+            restarted_at_s: None,
+            dead_nodes_cleaned: 0,
+            hold_after_ms: None,
+            held_ms: None,
+            samples_in_gap: 0,
+            died_ns,
+        }
+    }
 }
 
-/// A setpoint as the audit keeps it.
-#[derive(Debug, Clone, Copy)]
-struct Setpoint {
-    commanded_ns: u64,
-    acquired_ns: u64,
-    status: Option<SetpointStatus>,
+/// Usable poses the controller has not yet answered with a setpoint, kept to
+/// count a controller's gap: at most this many (16 s at 500 Hz). A
+/// controller that sends nothing for longer, with no target, has no gap to
+/// count.
+const UNANSWERED_MAX: usize = 8192;
+
+/// Collects the streams and the restarts, as they come.
+#[derive(Debug, Default)]
+pub struct Audit {
+    summary: AuditSummary,
+    /// Acquisition times of marker samples newer than the last pose, oldest first.
+    pending: VecDeque<u64>,
+    /// Each restart, in order.
+    pub restarts: Vec<Restart>,
+    /// A registration or feed death whose gap is open: the restart it
+    /// belongs to, until the first pose registered after the death.
+    open_pose_gap: Option<usize>,
+    /// A controller death whose gap is open, until its first moving setpoint.
+    open_controller_gap: Option<usize>,
+    /// Acquisition times of usable poses no setpoint has yet answered.
+    unanswered: VecDeque<u64>,
+    /// Poses whose marker sample the launcher never saw (its witness fell
+    /// behind); not part of the classes.
+    unwitnessed_poses: u64,
 }
 
 impl Audit {
-    /// A marker sample acquired at `acquired_ns` was published.
-    pub fn marker(&mut self, acquired_ns: u64) {
-        self.markers.push(acquired_ns);
+    /// One batch of what the witnesses took: `poses` (acquired, registered,
+    /// status) drained before `markers` (acquired), so that every pose's
+    /// sample is among the markers seen.
+    pub fn batch(&mut self, poses: &[(u64, u64, Option<PoseStatus>)], markers: &[u64]) {
+        for &m in markers {
+            self.marker(m);
+        }
+        for &(acquired, registered, status) in poses {
+            self.pose(acquired, registered, status);
+        }
     }
 
-    /// A pose of the sample acquired at `acquired_ns`, published at `registered_ns`.
+    /// A marker sample acquired at `acquired_ns` was published.
+    pub fn marker(&mut self, acquired_ns: u64) {
+        self.summary.published += 1;
+        self.pending.push_back(acquired_ns);
+    }
+
+    /// A pose of the sample acquired at `acquired_ns`, published at
+    /// `registered_ns`: the samples before it without a pose are settled.
     pub fn pose(&mut self, acquired_ns: u64, registered_ns: u64, status: Option<PoseStatus>) {
-        self.poses.push((acquired_ns, status));
-        self.last_pose_acquired_ns = self.last_pose_acquired_ns.max(acquired_ns);
-        for (r, (_, first)) in self.restarts.iter().zip(&mut self.pose_gaps) {
-            if first.is_none() && registered_ns > r.died_ns {
-                *first = Some(acquired_ns);
+        if let Some(i) = self.open_pose_gap {
+            if registered_ns <= self.restarts[i].died_ns {
+                // A pose of the dead process, read late: the gap starts after it.
+            } else {
+                // The first pose after the restart: what waited fell in the gap.
+                while self.pending.front().is_some_and(|&t| t < acquired_ns) {
+                    self.pending.pop_front();
+                    self.summary.in_gaps += 1;
+                    self.restarts[i].samples_in_gap += 1;
+                }
+                self.open_pose_gap = None;
             }
+        }
+        while self.pending.front().is_some_and(|&t| t < acquired_ns) {
+            self.pending.pop_front();
+            self.summary.superseded += 1;
+        }
+        if self.pending.front() == Some(&acquired_ns) {
+            self.pending.pop_front();
+            match status {
+                Some(PoseStatus::Ok) => self.summary.processed += 1,
+                other => {
+                    let name = other.map_or("unknown_status", PoseStatus::name);
+                    match self.summary.rejected.get_mut(name) {
+                        Some(n) => *n += 1,
+                        None => {
+                            self.summary.rejected.insert(name.to_string(), 1);
+                        }
+                    }
+                }
+            }
+        } else {
+            self.unwitnessed_poses += 1;
+        }
+        if status == Some(PoseStatus::Ok) {
+            if self.unanswered.len() == UNANSWERED_MAX && self.open_controller_gap.is_none() {
+                self.unanswered.pop_front();
+            }
+            self.unanswered.push_back(acquired_ns);
         }
     }
 
@@ -111,97 +186,89 @@ impl Audit {
         acquired_ns: u64,
         status: Option<SetpointStatus>,
     ) {
-        self.setpoints.push(Setpoint {
-            commanded_ns,
-            acquired_ns,
-            status,
-        });
-    }
-
-    /// A process died (found at `died_ns`) and was restarted.
-    pub fn restart(&mut self, restart: Restart) {
-        self.restarts.push(restart);
-        self.pose_gaps.push((self.last_pose_acquired_ns, None));
-    }
-
-    /// The classes of every sample, and the restarts' holds and gaps.
-    ///
-    /// A registration or feed death leaves a gap in the poses: the samples
-    /// acquired after the last pose before it and before the first pose after
-    /// it, with no pose, fell in the gap. A controller death leaves a gap in
-    /// the setpoints: its `samples_in_gap` are the usable poses no setpoint
-    /// was computed from (they count as processed in the sample classes).
-    pub fn finish(&mut self) -> AuditSummary {
-        let pose_gap = |r: &Restart, &(from, to): &(u64, Option<u64>)| {
-            (r.process != "controller").then_some((from, to.unwrap_or(u64::MAX)))
-        };
-        let gaps: Vec<Option<(u64, u64)>> = self
-            .restarts
-            .iter()
-            .zip(&self.pose_gaps)
-            .map(|(r, g)| pose_gap(r, g))
-            .collect();
-        let mut s = AuditSummary {
-            published: self.markers.len() as u64,
-            ..AuditSummary::default()
-        };
-        self.poses.sort_unstable_by_key(|(t, _)| *t);
         for r in &mut self.restarts {
-            let died = r.died_ns;
-            let ms = |t: u64| t.saturating_sub(died) as f64 / 1e6;
-            r.samples_in_gap = 0;
-            r.hold_after_ms = self
-                .setpoints
-                .iter()
-                .find(|sp| sp.commanded_ns > died && sp.status == Some(SetpointStatus::Holding))
-                .map(|sp| ms(sp.commanded_ns));
-            let resumed = self
-                .setpoints
-                .iter()
-                .find(|sp| sp.commanded_ns > died && moving(sp.status));
-            r.held_ms = resumed.map(|sp| ms(sp.commanded_ns));
-            if r.process == "controller" {
-                let before = self
-                    .setpoints
-                    .iter()
-                    .filter(|sp| sp.commanded_ns < died && sp.acquired_ns != 0)
-                    .map(|sp| sp.acquired_ns)
-                    .max()
-                    .unwrap_or(0);
-                let after = resumed.map_or(u64::MAX, |sp| sp.acquired_ns);
-                r.samples_in_gap = self
-                    .poses
-                    .iter()
-                    .filter(|(t, st)| *t > before && *t < after && *st == Some(PoseStatus::Ok))
-                    .count() as u64;
+            let ms = |t: u64| t.saturating_sub(r.died_ns) as f64 / 1e6;
+            if commanded_ns <= r.died_ns {
+                continue;
+            }
+            if r.hold_after_ms.is_none() && status == Some(SetpointStatus::Holding) {
+                r.hold_after_ms = Some(ms(commanded_ns));
+            }
+            if r.held_ms.is_none() && moving(status) {
+                r.held_ms = Some(ms(commanded_ns));
             }
         }
-        let pose_of = |t: u64| {
-            self.poses
-                .binary_search_by_key(&t, |(at, _)| *at)
-                .ok()
-                .map(|i| self.poses[i].1)
-        };
-        for &t in &self.markers {
-            match pose_of(t) {
-                Some(Some(PoseStatus::Ok)) => s.processed += 1,
-                Some(status) => {
-                    let name = status.map_or("unknown_status", PoseStatus::name);
-                    *s.rejected.entry(name.to_string()).or_default() += 1;
+        if let Some(i) = self.open_controller_gap {
+            if commanded_ns > self.restarts[i].died_ns && moving(status) {
+                // The restarted controller moves again: the usable poses
+                // before this one got no setpoint.
+                let unanswered = self.unanswered.iter().filter(|&&t| t < acquired_ns).count();
+                self.restarts[i].samples_in_gap = unanswered as u64;
+                self.open_controller_gap = None;
+            }
+        }
+        if acquired_ns != 0 && self.open_controller_gap.is_none() {
+            while self.unanswered.front().is_some_and(|&t| t <= acquired_ns) {
+                self.unanswered.pop_front();
+            }
+        }
+    }
+
+    /// A process was found dead: its gap opens now. Returns the restart's
+    /// index, for [`Audit::restarted`].
+    pub fn died(&mut self, death: Restart) -> usize {
+        let controller = death.process == "controller";
+        self.restarts.push(death);
+        let i = self.restarts.len() - 1;
+        if controller {
+            self.open_controller_gap = Some(i);
+        } else {
+            self.open_pose_gap = Some(i);
+        }
+        i
+    }
+
+    /// The process of restart `i` was started again `at_s` into the run,
+    /// after `dead_nodes_cleaned` dead nodes' resources were removed.
+    pub fn restarted(&mut self, i: usize, at_s: f64, dead_nodes_cleaned: u64) {
+        if let Some(r) = self.restarts.get_mut(i) {
+            r.restarted_at_s = Some(at_s);
+            r.dead_nodes_cleaned = dead_nodes_cleaned;
+        }
+    }
+
+    /// Marker samples seen so far.
+    pub fn published(&self) -> u64 {
+        self.summary.published
+    }
+
+    /// Poses whose marker sample the launcher's witness never saw.
+    pub fn unwitnessed_poses(&self) -> u64 {
+        self.unwitnessed_poses
+    }
+
+    /// Samples waiting for a pose (the launcher's memory for the account).
+    pub fn pending(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// The classes of every sample so far, settling those still waiting:
+    /// at the end of the run no pose will come for them, so they were
+    /// superseded, or in the gap of a process that did not come back.
+    pub fn finish(&mut self) -> AuditSummary {
+        while self.pending.pop_front().is_some() {
+            match self.open_pose_gap {
+                Some(i) => {
+                    self.summary.in_gaps += 1;
+                    self.restarts[i].samples_in_gap += 1;
                 }
-                None => match gaps
-                    .iter()
-                    .position(|g| g.is_some_and(|(from, to)| t > from && t < to))
-                {
-                    Some(i) => {
-                        s.in_gaps += 1;
-                        self.restarts[i].samples_in_gap += 1;
-                    }
-                    None => s.superseded += 1,
-                },
+                None => self.summary.superseded += 1,
             }
         }
-        s
+        if let Some(i) = self.open_controller_gap.take() {
+            self.restarts[i].samples_in_gap = self.unanswered.len() as u64;
+        }
+        self.summary.clone()
     }
 }
 
@@ -288,39 +355,34 @@ mod tests {
         assert!(rss_kib(std::process::id()).is_some_and(|k| k > 0));
     }
 
+    fn death(process: &str, died_ns: u64) -> Restart {
+        Restart::death(process, "signal 9".into(), 0.04, died_ns)
+    }
+
     #[test]
     fn every_sample_lands_in_one_class_and_the_gap_is_timed() {
         let mut a = Audit::default();
         // 0..100 ms: a sample every 2 ms, each registered 0.1 ms later.
         for i in 0..50u64 {
             let t = i * 2 * MS;
-            a.marker(t);
-            if i == 3 {
-                continue; // superseded
+            let mut poses = Vec::new();
+            if i != 3 && !(20..30).contains(&i) {
+                // 3 is superseded; from 20 to 29 registration was down.
+                let status = if i == 5 {
+                    PoseStatus::MarkerJump
+                } else {
+                    PoseStatus::Ok
+                };
+                poses.push((t, t + MS / 10, Some(status)));
             }
-            if (20..30).contains(&i) {
-                continue; // registration was down
+            a.batch(&poses, &[t]);
+            if !poses.is_empty() {
+                a.setpoint(t + MS / 5, t, Some(SetpointStatus::Servo));
             }
-            let status = if i == 5 {
-                PoseStatus::MarkerJump
-            } else {
-                PoseStatus::Ok
-            };
-            a.pose(t, t + MS / 10, Some(status));
-            a.setpoint(t + MS / 5, t, Some(SetpointStatus::Servo));
             if i == 19 {
-                a.restart(Restart {
-                    process: "registration".into(),
-                    status: "signal 9".into(),
-                    died_at_s: 0.04,
-                    restarted_at_s: 0.05,
-                    dead_nodes_cleaned: 1,
-                    hold_after_ms: None,
-                    held_ms: None,
-                    samples_in_gap: 0,
-                    died_ns: 39 * MS,
-                });
+                let r = a.died(death("registration", 39 * MS));
                 a.setpoint(45 * MS, 0, Some(SetpointStatus::Holding));
+                a.restarted(r, 0.05, 1);
             }
         }
         let s = a.finish();
@@ -332,8 +394,31 @@ mod tests {
         let r = &a.restarts[0];
         assert_eq!(r.samples_in_gap, 10);
         assert_eq!(r.hold_after_ms, Some(6.0));
+        assert_eq!(r.restarted_at_s, Some(0.05));
         // The first moving setpoint after the death: sample 30 at 60.2 ms.
         assert!((r.held_ms.unwrap() - 21.2).abs() < 1e-9, "{:?}", r.held_ms);
+        assert_eq!(a.pending(), 0);
+    }
+
+    #[test]
+    fn a_pose_read_before_its_marker_batch_is_still_matched() {
+        let mut a = Audit::default();
+        // The witness drains poses, then markers: a pose is never handed over
+        // before its sample, even when the markers are drained in a later batch.
+        a.batch(&[], &[10, 12]);
+        a.batch(&[(12, 13, Some(PoseStatus::Ok))], &[14]);
+        a.batch(&[(14, 15, Some(PoseStatus::FreTooHigh))], &[]);
+        let s = a.finish();
+        assert_eq!(
+            (
+                s.published,
+                s.processed,
+                s.superseded,
+                s.rejected["fre_too_high"]
+            ),
+            (3, 1, 1, 1)
+        );
+        assert_eq!(a.unwitnessed_poses(), 0);
     }
 
     #[test]
@@ -341,20 +426,9 @@ mod tests {
         let mut a = Audit::default();
         for i in 0..20u64 {
             let t = i * 2 * MS;
-            a.marker(t);
-            a.pose(t, t + MS / 10, Some(PoseStatus::Ok));
+            a.batch(&[(t, t + MS / 10, Some(PoseStatus::Ok))], &[t]);
             if i == 10 {
-                a.restart(Restart {
-                    process: "controller".into(),
-                    status: "signal 9".into(),
-                    died_at_s: 0.0,
-                    restarted_at_s: 0.0,
-                    dead_nodes_cleaned: 1,
-                    hold_after_ms: None,
-                    held_ms: None,
-                    samples_in_gap: 0,
-                    died_ns: t,
-                });
+                a.died(death("controller", t + MS / 10));
             }
             if !(10..15).contains(&i) {
                 a.setpoint(t + MS / 5, t, Some(SetpointStatus::Servo));
@@ -367,5 +441,17 @@ mod tests {
             "the samples were registered"
         );
         assert_eq!(a.restarts[0].samples_in_gap, 5);
+    }
+
+    #[test]
+    fn the_account_holds_only_what_waits_for_a_pose() {
+        let mut a = Audit::default();
+        for i in 0..100_000u64 {
+            let t = i * MS;
+            a.batch(&[(t, t + 1, Some(PoseStatus::Ok))], &[t]);
+            a.setpoint(t + 2, t, Some(SetpointStatus::Servo));
+            assert!(a.pending() <= 1 && a.unanswered.len() <= 1);
+        }
+        assert_eq!(a.finish().processed, 100_000);
     }
 }

@@ -12,7 +12,7 @@ use guidance::bench::summary::{FloorResult, RUN_HOPS, RunLabel, RunResult, table
 use guidance::bench::transport::{Endpoints, Transport, channel};
 use guidance::bench::{Setup, plot};
 use shared_types::stats::{Latency, ProcessStats};
-use shared_types::transport::{Services, WaitMode};
+use shared_types::transport::{RemoveOnDrop, Services, WaitMode};
 use shared_types::wire::{JointSetpoint, MarkerSample, PoseEstimate};
 
 /// Rates the sustained-rate search tries, in order, until one is not held.
@@ -220,6 +220,9 @@ struct Driver<'a> {
     cores: usize,
     /// Extra subscribers of the markers in the current run.
     extra: usize,
+    /// Every run's prefix: what iceoryx2 left of each is removed when the
+    /// driver goes, however the benchmark ends.
+    prefixes: Vec<RemoveOnDrop>,
 }
 
 /// Five free consecutive TCP ports on loopback.
@@ -250,8 +253,10 @@ impl Driver<'_> {
             .with_context(|| format!("create {}", socket_dir.display()))?;
         use std::os::unix::fs::PermissionsExt;
         std::fs::set_permissions(&socket_dir, std::fs::Permissions::from_mode(0o700))?;
+        let services = Services::new(&format!("nb-bench-{}-{n}", std::process::id()));
+        self.prefixes.push(RemoveOnDrop(services.clone()));
         Ok(Endpoints {
-            services: Services::new(&format!("nb-bench-{}-{n}", std::process::id())),
+            services,
             socket_dir,
             tcp_port_base: free_port_base()?,
         })
@@ -609,6 +614,7 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         runs_started: 0,
         cores,
         extra: 0,
+        prefixes: Vec::new(),
     };
     let mut notes: Vec<String> = Vec::new();
     if args.wait.contains(&WaitMode::Spin) {

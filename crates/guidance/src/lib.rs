@@ -1,20 +1,24 @@
-//! guidance: the launcher and its report.
+//! guidance: the launcher, its parts, and the benchmark.
 //!
 //! `guidance run` does the real workflow on the embedded default: a simulated
-//! calibration recording, `registration calibrate`, then the three processes
-//! over shared memory under a prefix of their own. This library holds what is
-//! not process wiring: the built-in targets and the report, merged from the
-//! stats every process writes at exit. The key decision is that the launcher
-//! measures nothing itself for the report: each hop is measured by the process
-//! at its end, and the launcher only adds histograms and counts up, so the
-//! report says what the processes saw. The one exception is the [`audit`]:
-//! a process killed with SIGKILL writes no stats, so the launcher also
-//! classifies every marker sample from the streams, and times the restarts.
+//! calibration recording and `registration calibrate` on it
+//! ([`calibration_step`]), then the processes over shared memory under a
+//! prefix of their own, started, watched, restarted and stopped by the
+//! [`supervisor`], and at the end the [`report`]. The binary's `run` only
+//! wires these together. The key decision is that the launcher measures
+//! nothing itself for the report: each hop is measured by the process at its
+//! end, and the launcher only adds histograms and counts up, so the report
+//! says what the processes saw. The one exception is the [`audit`]: a
+//! process killed with SIGKILL writes no stats, so the launcher also
+//! classifies every marker sample from the streams, as they stream, and
+//! times the restarts.
 #![deny(missing_docs)]
 
 pub mod audit;
 pub mod bench;
+pub mod calibration_step;
 pub mod report;
+pub mod supervisor;
 
 /// Built-in targets, in robot coordinates (mm): four across the workspace and
 /// one out of reach (rotation 45°, beyond the ±26.6° limit).

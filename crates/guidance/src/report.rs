@@ -5,6 +5,8 @@ use std::collections::BTreeMap;
 use serde::Serialize;
 use shared_types::stats::{Latency, LatencySummary, ProcessStats, SampleCounts, hop};
 
+use crate::audit::{AuditSummary, Memory, Restart};
+
 /// One target's outcome, combining the controller's view and the plant's truth.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct TargetReport {
@@ -24,6 +26,8 @@ pub struct TargetReport {
     pub time_to_converge_s: Option<f64>,
     /// Setpoints sent for it.
     pub setpoints_sent: u64,
+    /// Why a reachable target did not converge, where tracking says why.
+    pub note: Option<String>,
 }
 
 impl TargetReport {
@@ -41,6 +45,7 @@ impl TargetReport {
             converged: e.outcome() == Some(TargetOutcome::Converged),
             time_to_converge_s: None,
             setpoints_sent: 0,
+            note: None,
         }
     }
 }
@@ -164,6 +169,7 @@ pub fn build(
                 converged: t["converged"].as_bool().unwrap_or(false),
                 time_to_converge_s: t["time_to_converge_s"].as_f64(),
                 setpoints_sent: t["setpoints_sent"].as_u64().unwrap_or(0),
+                note: t["note"].as_str().map(str::to_string),
             }
         })
         .collect();
@@ -206,7 +212,10 @@ impl Report {
                 t.time_to_converge_s
                     .map_or("—".into(), |s| format!("{s:.2}")),
                 t.setpoints_sent,
-                t.refused_reason.as_deref().unwrap_or(""),
+                t.refused_reason
+                    .as_deref()
+                    .or(t.note.as_deref())
+                    .unwrap_or(""),
             ));
         }
         out.push_str("\nhop                       count      p50 µs    p90 µs    p99 µs  p99.9 µs    max µs\n");
@@ -235,6 +244,62 @@ impl Report {
         ));
         out
     }
+}
+
+/// The lines after the tables: each restart, the launcher's own account of
+/// the samples, and the processes' memory after the warm-up.
+pub fn run_lines(
+    restarts: &[Restart],
+    account: &AuditSummary,
+    memory: &BTreeMap<&str, Memory>,
+    warmup_s: f64,
+) -> String {
+    let mut out = String::new();
+    let ms = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{v:.0} ms"));
+    for r in restarts {
+        out.push_str(&format!(
+            "restart: {} died ({}) at {:.2} s, restarted at {}; hold {} after, moving again {} after; {} samples in the gap\n",
+            r.process,
+            r.status,
+            r.died_at_s,
+            r.restarted_at_s.map_or("—".to_string(), |s| format!("{s:.2} s")),
+            ms(r.hold_after_ms),
+            ms(r.held_ms),
+            r.samples_in_gap
+        ));
+    }
+    let a = account;
+    out.push_str(&format!(
+        "launcher's account: {} published = {} processed + {} superseded + {} rejected {:?} + {} in restart gaps\n",
+        a.published,
+        a.processed,
+        a.superseded,
+        a.rejected.values().sum::<u64>(),
+        a.rejected,
+        a.in_gaps
+    ));
+    if a.accounted() != a.published {
+        out.push_str(&format!(
+            "launcher's account: {} samples unaccounted for\n",
+            a.published.abs_diff(a.accounted())
+        ));
+    }
+    if memory.values().all(|m| m.readings_after_warmup == 0) {
+        out.push_str(&format!(
+            "memory: the run was shorter than the {warmup_s} s warm-up (--warmup-s); no growth figures\n"
+        ));
+    }
+    for (name, m) in memory.iter().filter(|(_, m)| m.readings_after_warmup > 0) {
+        let kib = |v: Option<u64>| v.map_or("—".to_string(), |v| format!("{v} KiB"));
+        out.push_str(&format!(
+            "memory {name}: {} after the {warmup_s} s warm-up, max {}, growth {} ({} readings after it)\n",
+            kib(m.after_warmup_kib),
+            kib(m.max_kib),
+            kib(m.growth_kib),
+            m.readings_after_warmup
+        ));
+    }
+    out
 }
 
 #[cfg(test)]

@@ -208,6 +208,7 @@ fn the_hot_path_allocates_nothing() {
             socket_dir: std::env::temp_dir(),
             tcp_port_base: 0,
         };
+        let _cleanup = shared_types::transport::RemoveOnDrop(endpoints.services.clone());
         let node = Rc::new(endpoints.services.node("no-alloc").expect("node"));
         let mut m_rx = IoxSource::<MarkerSample>::open(
             node.clone(),

@@ -78,6 +78,8 @@ fn run(
     test: &str,
 ) -> (Vec<u64>, SampleCounts) {
     let e = endpoints(test);
+    // Removes what iceoryx2 left of the prefix once the threads below are gone.
+    let _cleanup = shared_types::transport::RemoveOnDrop(e.services.clone());
     let template = sample(0);
     let received = Arc::new(AtomicU64::new(0));
     let progress = received.clone();

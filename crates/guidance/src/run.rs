@@ -1,0 +1,628 @@
+//! `guidance run`: the calibration step, the processes under the
+//! supervisor, the watch, the stop in pipeline order, the report, and the
+//! clean-up of every resource of the run's prefix.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use guidance::audit::{Audit, Memory, Restart};
+use guidance::calibration_step::{Calibrated, calibrate_simulated_robot};
+use guidance::report::{self, ChildReport};
+use guidance::supervisor::{Binaries, Down, Supervisor, describe};
+use iceoryx2::prelude::{Node, ipc};
+use robot_model::RobotConfig;
+use shared_types::stats::{Latency, ProcessStats};
+use shared_types::transport::{Inbox, Services, WaitMode, WaitOutcome, terminating};
+use shared_types::wire::{JointSetpoint, MarkerSample, PoseEstimate, SetpointStatus, TargetEvent};
+
+/// Which frame a targets file is in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum FrameArg {
+    Scanner,
+    Robot,
+}
+
+#[derive(clap::Args)]
+pub struct RunArgs {
+    /// Stop after this many seconds even if targets remain.
+    #[arg(long, default_value_t = 120.0)]
+    duration: f64,
+    /// Targets CSV `id,x_mm,y_mm,z_mm`; without it, built-in targets (robot
+    /// frame) that show the workspace, one of them out of reach.
+    #[arg(long)]
+    targets: Option<PathBuf>,
+    /// The frame of --targets.
+    #[arg(long, value_enum, default_value_t = FrameArg::Scanner)]
+    target_frame: FrameArg,
+    /// Tracking rate (marker samples per second).
+    #[arg(long, default_value_t = 500.0)]
+    rate: f64,
+    /// Write the report JSON here, and each hop's percentile distribution beside it.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Robot configuration (TOML): limits, servo, gates, simulated plant errors.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Run the controller open loop (for comparison).
+    #[arg(long)]
+    open_loop: bool,
+    /// How the processes wait for input.
+    #[arg(long, value_enum, default_value_t = WaitMode::Block)]
+    wait: WaitMode,
+    /// Keep the calibration, stats and logs here (default: a directory under
+    /// the system's temp dir, removed after a clean run and kept after a
+    /// failed one).
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Service prefix (default: one unique to this run).
+    #[arg(long)]
+    prefix: Option<String>,
+    /// No live status line.
+    #[arg(long)]
+    quiet: bool,
+    /// Restart a process that dies, at most this many times each (0: stop
+    /// the run at the first death instead).
+    #[arg(long, default_value_t = 3)]
+    restart_limit: u32,
+    /// Memory readings before this (s into the run) are the warm-up; the
+    /// report's growth counts from the first reading after it.
+    #[arg(long, default_value_t = 30.0)]
+    warmup_s: f64,
+    /// Wait this long before restarting a process that died (ms): a process
+    /// that dies at once again does not spin, and the others show that they
+    /// notice (stale input, the controller holding).
+    #[arg(long, default_value_t = 500.0)]
+    restart_delay_ms: f64,
+    /// Also serve the loop to OpenIGTLink viewers (3D Slicer) on this port of
+    /// 127.0.0.1 (18944 if no port is given): the igtl-bridge process.
+    #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "18944")]
+    igtl: Option<u16>,
+    /// Most transforms per stream per second sent to viewers (with --igtl).
+    #[arg(long, value_name = "HZ", default_value_t = 60.0, requires = "igtl")]
+    igtl_rate: f64,
+    /// Send viewers a transform for every sample (with --igtl; no rate limit).
+    #[arg(long, requires = "igtl")]
+    igtl_every_sample: bool,
+}
+
+/// How long start-up waits for each thing it waits for.
+const START_UP_TIMEOUT: Duration = Duration::from_secs(30);
+/// Pipeline order: each consumer is stopped after its source, so it drains
+/// what the source sent.
+const STOP_ORDER: [&str; 4] = ["tracker-feed", "registration", "controller", "igtl-bridge"];
+
+/// `guidance run`. Whatever happens, every child is stopped and every
+/// resource of the run's prefix is removed before this returns.
+pub fn run(args: &RunArgs) -> Result<bool> {
+    rebuild_under_cargo()?;
+    let config = RobotConfig::read_file(args.config.as_deref())?;
+    check_flags(args)?;
+    let prefix = args.prefix.clone().unwrap_or_else(|| {
+        format!(
+            "nb-{}-{}",
+            std::process::id(),
+            shared_types::clock::monotonic_ns() % 1_000_000
+        )
+    });
+    let dir = match &args.run_dir {
+        Some(d) => d.clone(),
+        None => std::env::temp_dir().join(format!("needle-bridge-{prefix}")),
+    };
+    std::fs::create_dir_all(&dir)
+        .with_context(|| format!("cannot create run directory {}", dir.display()))?;
+    let binaries = Binaries::beside_this_executable()?;
+    let calibrated = calibrate_simulated_robot(&binaries, &dir, &config).inspect_err(|_| {
+        eprintln!("guidance: logs and recordings in {}", dir.display());
+    })?;
+    eprintln!("guidance: {}", calibrated.summary());
+
+    let services = Services::new(&prefix);
+    let outcome = supervise(args, &services, binaries, &dir, &calibrated);
+    // Every process of the run has ended and every port is closed: what
+    // iceoryx2 left of the prefix goes too.
+    services.remove_leftovers();
+    // A temporary run directory goes with a clean run; after a failure its
+    // logs are the evidence, and `--run-dir` keeps it always.
+    if args.run_dir.is_none() && matches!(outcome, Ok(true)) {
+        let _ = std::fs::remove_dir_all(&dir);
+    } else {
+        eprintln!("guidance: logs, stats and calibration in {}", dir.display());
+    }
+    outcome
+}
+
+/// Under `cargo run`, makes sure the process binaries beside this one are
+/// built and current (cargo builds only the launcher itself).
+fn rebuild_under_cargo() -> Result<()> {
+    if let Some(cargo) = std::env::var_os("CARGO") {
+        let exe = std::env::current_exe().context("cannot find the guidance executable")?;
+        let bin_dir = exe.parent().context("executable has no directory")?;
+        let workspace = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        if workspace.join("Cargo.toml").exists() {
+            eprintln!("guidance: building the process binaries (cargo build --bins)…");
+            guidance::build_binaries(&cargo, &workspace, bin_dir, false)
+                .map_err(anyhow::Error::msg)?;
+        }
+    }
+    Ok(())
+}
+
+fn check_flags(args: &RunArgs) -> Result<()> {
+    if !(args.rate.is_finite() && args.rate > 0.0 && args.rate <= 100_000.0) {
+        bail!("--rate {}: a rate lies in (0, 100000] Hz", args.rate);
+    }
+    if !(args.duration.is_finite() && args.duration > 0.0) {
+        bail!("--duration {}: expected a time > 0 s", args.duration);
+    }
+    if !(args.restart_delay_ms.is_finite() && args.restart_delay_ms >= 0.0) {
+        bail!(
+            "--restart-delay-ms {}: expected a time ≥ 0",
+            args.restart_delay_ms
+        );
+    }
+    if args.wait == WaitMode::Spin {
+        // registration, controller and both threads of the simulated plant.
+        const SPINNERS: usize = 4;
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if cores < SPINNERS {
+            eprintln!(
+                "guidance: warning: --wait spin runs {SPINNERS} busy-polling threads on {cores} cores; they take turns \
+                 by the scheduler's time slice, so latencies will be milliseconds, not microseconds"
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The launcher's witnesses of the streams: they outlive a killed process.
+struct Witnesses {
+    setpoints: Inbox<JointSetpoint>,
+    markers: Inbox<MarkerSample>,
+    poses: Inbox<PoseEstimate>,
+    target_events: Inbox<TargetEvent>,
+    /// Reused for each batch of poses, so the account allocates nothing.
+    pose_batch: Vec<(u64, u64, Option<shared_types::wire::PoseStatus>)>,
+    marker_batch: Vec<u64>,
+}
+
+impl Witnesses {
+    fn open(node: &Node<ipc::Service>, services: &Services) -> Result<Self> {
+        Ok(Self {
+            setpoints: Inbox::open(node, &services.setpoints())?,
+            markers: Inbox::open_for(node, &services.markers(), WaitMode::Spin)?,
+            poses: Inbox::open_for(node, &services.poses(), WaitMode::Spin)?,
+            target_events: Inbox::open_for(node, &services.target_events(), WaitMode::Spin)?,
+            pose_batch: Vec::with_capacity(shared_types::transport::SUBSCRIBER_BUFFER),
+            marker_batch: Vec::with_capacity(shared_types::transport::SUBSCRIBER_BUFFER),
+        })
+    }
+
+    /// Hands what the marker and pose witnesses hold to the account: poses
+    /// first, then markers, so every pose's sample is in hand.
+    fn drain_into(&mut self, audit: &mut Audit) -> Result<()> {
+        self.pose_batch.clear();
+        while let Some(p) = self.poses.try_receive()? {
+            self.pose_batch
+                .push((p.acquired_ns, p.registered_ns, p.status()));
+        }
+        self.marker_batch.clear();
+        while let Some(m) = self.markers.try_receive()? {
+            self.marker_batch.push(m.acquired_ns);
+        }
+        audit.batch(&self.pose_batch, &self.marker_batch);
+        Ok(())
+    }
+}
+
+/// Starts the processes, watches them until the run ends, stops them and
+/// reports. The supervisor and the launcher's node are gone when it returns.
+fn supervise(
+    args: &RunArgs,
+    services: &Services,
+    binaries: Binaries,
+    dir: &Path,
+    calibrated: &Calibrated,
+) -> Result<bool> {
+    let path = |p: &Path| p.display().to_string();
+    let config_args: Vec<String> = args
+        .config
+        .iter()
+        .flat_map(|c| ["--config".to_string(), path(c)])
+        .collect();
+    let calibration = path(&calibrated.calibration);
+    let (targets, frame) = match &args.targets {
+        Some(t) => (t.clone(), args.target_frame),
+        None => {
+            let t = dir.join("targets.csv");
+            std::fs::write(&t, guidance::built_in_targets_csv())
+                .context("cannot write the built-in targets")?;
+            (t, FrameArg::Robot)
+        }
+    };
+
+    // Consumers first; the feed waits for registration and the launcher.
+    let node = services.node("guidance")?;
+    let mut witnesses = Witnesses::open(&node, services)?;
+    let mut children = Supervisor::new(binaries, dir, services.prefix(), args.wait);
+    children.spawn(
+        "registration",
+        [
+            vec!["run".into(), "--calibration".into(), calibration.clone()],
+            config_args.clone(),
+        ]
+        .concat(),
+    )?;
+    children.spawn(
+        "controller",
+        [
+            vec![
+                "run".into(),
+                "--calibration".into(),
+                calibration.clone(),
+                "--targets".into(),
+                path(&targets),
+                "--target-frame".into(),
+                match frame {
+                    FrameArg::Scanner => "scanner".into(),
+                    FrameArg::Robot => "robot".into(),
+                },
+            ],
+            config_args.clone(),
+            if args.open_loop {
+                vec!["--open-loop".into()]
+            } else {
+                vec![]
+            },
+        ]
+        .concat(),
+    )?;
+    let interrupted = || terminating(&node);
+    if let Some(port) = args.igtl {
+        let port_file = dir.join("igtl-port");
+        let _ = std::fs::remove_file(&port_file);
+        let mut bridge_args = vec![
+            "--calibration".to_string(),
+            calibration.clone(),
+            "--port".into(),
+            port.to_string(),
+            "--rate".into(),
+            args.igtl_rate.to_string(),
+            "--port-file".into(),
+            path(&port_file),
+        ];
+        if args.igtl_every_sample {
+            bridge_args.push("--every-sample".into());
+        }
+        bridge_args.extend(config_args.clone());
+        children.spawn("igtl-bridge", bridge_args)?;
+        let mut listening = 0;
+        children.wait_until(
+            &format!("igtl-bridge listening on port {port}"),
+            START_UP_TIMEOUT,
+            interrupted,
+            || {
+                listening = std::fs::read_to_string(&port_file)
+                    .ok()
+                    .and_then(|t| t.trim().parse::<u16>().ok())
+                    .unwrap_or(0);
+                Ok(listening != 0)
+            },
+        )?;
+        eprintln!(
+            "guidance: OpenIGTLink server on 127.0.0.1:{listening} (3D Slicer: OpenIGTLinkIF, a client connector to this port)"
+        );
+    }
+    // Registration and the launcher's witness on the markers; controller,
+    // the witness and the bridge on the poses.
+    let pose_subscribers = 2 + usize::from(args.igtl.is_some());
+    children.wait_until(
+        "wait for the pipeline to connect",
+        START_UP_TIMEOUT,
+        interrupted,
+        || {
+            services
+                .connected(&node, 2, pose_subscribers)
+                .map_err(|e| e.to_string())
+        },
+    )?;
+    children.spawn(
+        "tracker-feed",
+        [
+            vec![
+                "sim".into(),
+                "--rate".into(),
+                args.rate.to_string(),
+                // Registration and the launcher's witness.
+                "--wait-for-subscribers".into(),
+                "2".into(),
+            ],
+            config_args.clone(),
+        ]
+        .concat(),
+    )?;
+    let mut audit = Audit::default();
+    children.wait_until(
+        "wait for the first marker sample",
+        START_UP_TIMEOUT,
+        interrupted,
+        || {
+            witnesses
+                .drain_into(&mut audit)
+                .map_err(|e| e.to_string())?;
+            Ok(audit.published() > 0)
+        },
+    )?;
+
+    let watched = watch(args, &node, &mut children, &mut witnesses, &mut audit)?;
+
+    // Stop in pipeline order, so each consumer drains what its source sent;
+    // iceoryx2 drops what a departed publisher sent and no one took, so the
+    // witnesses are read while each process drains and leaves.
+    let ended = children.stop_in_order(&STOP_ORDER, Duration::from_secs(5), || {
+        let _ = witnesses.drain_into(&mut audit);
+    });
+    witnesses.drain_into(&mut audit)?;
+    let reports: Vec<ChildReport> = ended
+        .iter()
+        .map(|e| {
+            // A child that ended by itself is clean when it was done (the
+            // controller) or stopping was asked of everyone (Ctrl-C reaches
+            // the whole process group).
+            let expected = e.was_running
+                || (e.status.success() && (e.name == "controller" || watched.interrupted));
+            let clean = expected && (e.status.success() || e.status.code().is_none());
+            ChildReport {
+                process: e.name.to_string(),
+                status: describe(&e.status),
+                clean: clean && watched.died.is_none_or(|(n, _)| n != e.name),
+                restarts: e.restarts,
+            }
+        })
+        .collect();
+    if let Some((name, status)) = watched.died {
+        let words = children
+            .child(name)
+            .map(|c| c.last_lines(10))
+            .unwrap_or_default();
+        eprintln!(
+            "guidance: {name} died ({}); the last lines of its log:\n{words}",
+            describe(&status)
+        );
+    }
+    // Whatever a killed child left in iceoryx2 goes while a node is there to
+    // do it.
+    node.try_cleanup_dead_nodes();
+
+    let account = audit.finish();
+    let stats: Vec<ProcessStats> = children
+        .children()
+        .iter()
+        .filter_map(|c| ProcessStats::read(&c.stats).ok())
+        .collect();
+    let holds = stats
+        .iter()
+        .find(|s| s.process == "controller")
+        .map(|s| s.extra["holds"].clone());
+    let (mut report, histograms) = report::build(
+        &stats,
+        reports,
+        serde_json::json!({
+            "prefix": services.prefix(),
+            "run_dir": path(dir),
+            "rate_hz": args.rate,
+            "open_loop": args.open_loop,
+            "wait": format!("{:?}", args.wait).to_lowercase(),
+            "duration_s": watched.duration_s,
+            "interrupted": watched.interrupted,
+            "restarts": audit.restarts,
+            "memory": watched.memory,
+            "warmup_s": args.warmup_s,
+            "audit": account,
+            "calibration_errors_vs_truth": calibrated.errors_vs_truth,
+            "holds": holds,
+        }),
+    );
+    // Targets a killed controller had finished are known from its events.
+    let reported: Vec<u32> = report.targets.iter().map(|t| t.id).collect();
+    let earlier: Vec<report::TargetReport> = watched
+        .target_events
+        .iter()
+        .filter(|e| !reported.contains(&e.target_id))
+        .map(report::TargetReport::from_event)
+        .collect();
+    report.targets.splice(0..0, earlier);
+    if !audit.restarts.is_empty() {
+        // A killed process's counts died with it: the launcher's account of
+        // the streams is the one that covers the whole run.
+        report.samples = report::SampleReport {
+            published: account.published,
+            processed: account.processed,
+            superseded: account.superseded,
+            rejected: account.rejected.clone(),
+            lost: account.in_gaps,
+            lost_at_end: 0,
+        };
+    }
+    print!("{}", report.tables());
+    print!(
+        "{}",
+        report::run_lines(&audit.restarts, &account, &watched.memory, args.warmup_s)
+    );
+    if let Some(path) = &args.report {
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent)
+                .with_context(|| format!("cannot create {}", parent.display()))?;
+        }
+        let text = serde_json::to_string_pretty(&report).context("report")?;
+        std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
+        for (hop, h) in &histograms {
+            let file = path.with_extension(format!("{hop}.hdr.txt"));
+            std::fs::write(&file, h.percentile_distribution())
+                .with_context(|| format!("cannot write {}", file.display()))?;
+        }
+        eprintln!("guidance: report in {}", path.display());
+    }
+    Ok(report.children.iter().all(|c| c.clean))
+}
+
+/// What the watch saw.
+struct Watched {
+    died: Option<(&'static str, std::process::ExitStatus)>,
+    interrupted: bool,
+    duration_s: f64,
+    target_events: Vec<TargetEvent>,
+    memory: BTreeMap<&'static str, Memory>,
+}
+
+/// Watches the run until the controller is done, the duration passes, a
+/// child dies past its restarts, or Ctrl-C: a live status line, the
+/// launcher's account, restarts and memory readings.
+fn watch(
+    args: &RunArgs,
+    node: &Node<ipc::Service>,
+    children: &mut Supervisor,
+    witnesses: &mut Witnesses,
+    audit: &mut Audit,
+) -> Result<Watched> {
+    let bar = if args.quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new_spinner()
+    };
+    let start = Instant::now();
+    let mut control_path = Latency::default();
+    let mut last: Option<JointSetpoint> = None;
+    let mut last_draw = Instant::now();
+    let mut watched = Watched {
+        died: None,
+        interrupted: false,
+        duration_s: 0.0,
+        target_events: Vec::new(),
+        memory: BTreeMap::new(),
+    };
+    let mut open_deaths: BTreeMap<&'static str, usize> = BTreeMap::new();
+    let mut last_memory_reading = Instant::now();
+    let restart_delay = Duration::from_secs_f64(args.restart_delay_ms / 1e3);
+    loop {
+        if witnesses
+            .setpoints
+            .wait(node, WaitMode::Block, Duration::from_millis(50))?
+            == WaitOutcome::Terminate
+            || terminating(node)
+        {
+            watched.interrupted = true;
+            break;
+        }
+        witnesses.drain_into(audit)?;
+        while let Some(sp) = witnesses.setpoints.try_receive()? {
+            if sp.acquired_ns != 0 {
+                control_path.record_between(sp.acquired_ns, sp.commanded_ns);
+            }
+            audit.setpoint(sp.commanded_ns, sp.acquired_ns, sp.status());
+            last = Some(sp);
+        }
+        while let Some(e) = witnesses.target_events.try_receive()? {
+            watched.target_events.push(e);
+        }
+        if last_draw.elapsed() > Duration::from_millis(100) {
+            last_draw = Instant::now();
+            bar.set_message(status_line(start, last.as_ref(), &control_path));
+            bar.tick();
+        }
+        if let Some(c) = children.newly_ended() {
+            let status = c.poll().expect("ended");
+            if c.name == "controller" && status.success() {
+                break;
+            }
+            if c.restarts >= args.restart_limit {
+                watched.died = Some((c.name, status));
+                break;
+            }
+            let at_s = start.elapsed().as_secs_f64();
+            c.down = Some(Down { at_s, status });
+            let name = c.name;
+            open_deaths.insert(
+                name,
+                audit.died(Restart::death(
+                    name,
+                    describe(&status),
+                    at_s,
+                    shared_types::clock::monotonic_ns(),
+                )),
+            );
+            bar.suspend(|| {
+                eprintln!(
+                    "guidance: {name} died ({}) at {at_s:.2} s; restarting in {} ms",
+                    describe(&status),
+                    args.restart_delay_ms
+                )
+            });
+        }
+        if let Some(name) = children.due_for_restart(start.elapsed().as_secs_f64(), restart_delay) {
+            // Clear what the dead process left in shared memory, start it again.
+            let cleaned = node.try_cleanup_dead_nodes();
+            let extra = if name == "controller" {
+                vec![
+                    "--skip-targets".to_string(),
+                    watched.target_events.len().to_string(),
+                ]
+            } else {
+                Vec::new()
+            };
+            let restarts = children.restart(name, &extra)?;
+            if let Some(m) = watched.memory.get_mut(name) {
+                m.restarted();
+            }
+            if let Some(i) = open_deaths.remove(name) {
+                audit.restarted(i, start.elapsed().as_secs_f64(), cleaned.cleanups);
+            }
+            bar.suspend(|| {
+                eprintln!(
+                    "guidance: {name} restarted ({restarts} of {}); {} dead node(s) cleaned up",
+                    args.restart_limit, cleaned.cleanups
+                )
+            });
+        }
+        if last_memory_reading.elapsed() >= Duration::from_secs(1) {
+            last_memory_reading = Instant::now();
+            let t = start.elapsed().as_secs_f64();
+            let running = children
+                .children()
+                .iter()
+                .filter(|c| c.down.is_none())
+                .map(|c| (c.name, c.pid()));
+            for (name, pid) in running.chain([("guidance", std::process::id())]) {
+                if let Some(kib) = guidance::audit::rss_kib(pid) {
+                    watched
+                        .memory
+                        .entry(name)
+                        .or_default()
+                        .read(t, kib, args.warmup_s);
+                }
+            }
+        }
+        if start.elapsed().as_secs_f64() >= args.duration {
+            break;
+        }
+    }
+    bar.finish_and_clear();
+    watched.duration_s = start.elapsed().as_secs_f64();
+    Ok(watched)
+}
+
+fn status_line(start: Instant, last: Option<&JointSetpoint>, control_path: &Latency) -> String {
+    let t = start.elapsed().as_secs_f64();
+    match last {
+        Some(sp) => format!(
+            "{t:5.1} s | sample {} | target {} {} | tracked error {:.3} mm | p99 acquired→setpoint {:.1} µs",
+            sp.source_seq,
+            sp.target_id,
+            sp.status().map_or("?", SetpointStatus::name),
+            sp.predicted_tip_error_mm,
+            control_path.quantile(0.99) as f64 / 1000.0
+        ),
+        None => format!("{t:5.1} s | waiting for the first setpoint"),
+    }
+}
