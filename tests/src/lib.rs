@@ -11,8 +11,9 @@ use std::process::{Command, Output};
 
 use std::sync::OnceLock;
 
-/// The directory holding the workspace binaries for this test build's profile.
-fn bin_dir() -> &'static Path {
+/// The directory holding the workspace binaries for this test build's
+/// profile, built and current.
+pub fn bin_dir() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
         // target/<profile>/deps/<test binary>
@@ -64,15 +65,60 @@ pub fn stderr(output: &Output) -> String {
     String::from_utf8_lossy(&output.stderr).into_owned()
 }
 
-/// A service prefix no other test or run shares.
-pub fn unique_prefix(test: &str) -> String {
+/// A service prefix no other test or run shares. Dropped after the test's
+/// processes have ended, it removes whatever iceoryx2 left of the prefix,
+/// so a test leaves nothing in `/dev/shm` or `/tmp/iceoryx2`, even when it
+/// fails or kills a process.
+pub struct TestPrefix {
+    name: String,
+    _cleanup: shared_types::transport::RemoveOnDrop,
+}
+
+impl std::ops::Deref for TestPrefix {
+    type Target = String;
+    fn deref(&self) -> &String {
+        &self.name
+    }
+}
+
+impl AsRef<std::ffi::OsStr> for TestPrefix {
+    fn as_ref(&self) -> &std::ffi::OsStr {
+        self.name.as_ref()
+    }
+}
+
+impl std::fmt::Display for TestPrefix {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.name)
+    }
+}
+
+/// A service prefix no other test or run shares, cleaned up when dropped.
+pub fn unique_prefix(test: &str) -> TestPrefix {
     use std::sync::atomic::{AtomicU32, Ordering};
     static N: AtomicU32 = AtomicU32::new(0);
-    format!(
+    let name = format!(
         "nbt-{test}-{}-{}",
         std::process::id(),
         N.fetch_add(1, Ordering::Relaxed)
-    )
+    );
+    TestPrefix {
+        _cleanup: shared_types::transport::RemoveOnDrop(shared_types::transport::Services::new(
+            &name,
+        )),
+        name,
+    }
+}
+
+/// Asserts that nothing of `prefix` is left in shared memory or iceoryx2's
+/// directory: the run that used it cleaned up after itself.
+pub fn assert_no_leftovers(prefix: &str) {
+    let left = shared_types::transport::Services::new(prefix).leftovers();
+    assert!(
+        left.is_empty(),
+        "the run left {} file(s) of prefix {prefix}: {left:?}",
+        left.len()
+    );
 }
 
 /// A running binary, killed if the test ends before it does.
@@ -333,8 +379,6 @@ pub const ENDLESS_SERVO: &str = "[servo]\ntarget_timeout_s = 600.0\non_target_mm
 pub struct EndlessLoop {
     /// The run's directory (logs, stats, files).
     pub dir: tempfile::TempDir,
-    /// The service prefix.
-    pub prefix: String,
     /// The calibration file.
     pub calibration: PathBuf,
     /// The robot configuration (`ENDLESS_SERVO`).
@@ -343,6 +387,9 @@ pub struct EndlessLoop {
     pub registration: Proc,
     /// `controller run`, stats in `controller.json`.
     pub controller: Proc,
+    /// The service prefix. Last, so that it is dropped, and its leftovers
+    /// removed, after the processes.
+    pub prefix: TestPrefix,
 }
 
 impl EndlessLoop {
@@ -399,11 +446,11 @@ impl EndlessLoop {
         );
         Self {
             dir,
-            prefix,
             calibration,
             config,
             registration,
             controller,
+            prefix,
         }
     }
 

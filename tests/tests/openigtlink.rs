@@ -389,7 +389,7 @@ fn markers_from_a_plus_like_server_drive_the_loop() {
         400,
     );
     let recorded = d.join("recorded.csv");
-    let mut recorder = start_recorder(d, &l.prefix, &recorded, 4, &d.join("recorder.json"));
+    let mut recorder = start_recorder(d, &l.prefix, &recorded, Some(4), &d.join("recorder.json"));
     let port = free_port();
     let mut server = python_peer(
         "plus_server.py",
@@ -461,33 +461,40 @@ fn markers_from_a_plus_like_server_drive_the_loop() {
 }
 
 /// `tracker-feed record` of `markers`-marker samples on `prefix` into `out`.
-fn start_recorder(d: &Path, prefix: &str, out: &Path, markers: usize, stats: &Path) -> Proc {
-    Proc::start(
-        "tracker-feed",
-        &[
-            "record",
-            "--out",
-            &path(out),
-            "--markers",
-            &markers.to_string(),
-            "--prefix",
-            prefix,
-            "--stats",
-            &path(stats),
-        ],
-        d,
-        "recorder",
-    )
+/// `tracker-feed record` on `prefix` into `out`; with `markers` None, the
+/// recorder's default (the marker count of the first sample).
+fn start_recorder(
+    d: &Path,
+    prefix: &str,
+    out: &Path,
+    markers: Option<usize>,
+    stats: &Path,
+) -> Proc {
+    let mut args = vec![
+        "record".to_string(),
+        "--out".into(),
+        path(out),
+        "--prefix".into(),
+        prefix.into(),
+        "--stats".into(),
+        path(stats),
+    ];
+    if let Some(n) = markers {
+        args.extend(["--markers".into(), n.to_string()]);
+    }
+    Proc::start("tracker-feed", &args, d, "recorder")
 }
 
-/// Replays `file` with `markers` and records what tracker-feed publishes.
-fn replay_and_record(file: &Path, markers: &str, count: usize) -> (Vec<FeedSample>, ProcessStats) {
+/// Replays `file` with `markers` and records what tracker-feed publishes,
+/// with the recorder's defaults; returns the recording, the recorder's stats
+/// and its last words.
+fn replay_and_record(file: &Path, markers: &str) -> (Vec<FeedSample>, ProcessStats, String) {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let prefix = unique_prefix("plus-replay");
     let recorded = d.join("recorded.csv");
     let stats = d.join("recorder.json");
-    let mut recorder = start_recorder(d, &prefix, &recorded, count, &stats);
+    let mut recorder = start_recorder(d, &prefix, &recorded, None, &stats);
     let mut replay = Proc::start(
         "tracker-feed",
         &[
@@ -511,6 +518,7 @@ fn replay_and_record(file: &Path, markers: &str, count: usize) -> (Vec<FeedSampl
     (
         read_feed_file(&recorded).unwrap().1,
         ProcessStats::read(&stats).unwrap(),
+        recorder.log_text(),
     )
 }
 
@@ -552,8 +560,17 @@ fn real_plus_recordings_replay_frame_for_frame() {
     ] {
         let sources: Vec<MarkerSource> = markers.split(',').map(|m| m.parse().unwrap()).collect();
         let expected = read_plus_sequence_file(&data.join(file), &sources).unwrap();
-        let (got, stats) = replay_and_record(&data.join(file), markers, 3);
+        // Three markers, and the recorder left to its defaults: it takes the
+        // marker count from the stream and writes every sample.
+        let (got, stats, words) = replay_and_record(&data.join(file), markers);
         assert_same_samples(&got, &expected);
+        assert!(
+            words.contains(&format!(
+                "wrote {0} of {0} samples received",
+                expected.len()
+            )),
+            "{file}: {words}"
+        );
         let counts = stats.consumed.unwrap();
         assert_eq!(
             counts.processed as usize,
@@ -571,10 +588,9 @@ fn plus_files_written_by_the_tests_replay_with_invalid_tools_and_missing_frames(
     let samples = write_simulated_feed(&d.join("feed.csv"), Joints::default(), 300);
     let file = d.join("simulated.igs.mha");
     write_plus_sequence(&samples, &mut std::fs::File::create(&file).unwrap()).unwrap();
-    let (got, _) = replay_and_record(
+    let (got, _, _) = replay_and_record(
         &file,
         "Marker1ToTracker,Marker2ToTracker,Marker3ToTracker,Marker4ToTracker",
-        4,
     );
     assert_same_samples(&got, &samples);
     assert!(
@@ -601,7 +617,7 @@ fn plus_files_written_by_the_tests_replay_with_invalid_tools_and_missing_frames(
          ElementDataFile = LOCAL\n",
     )
     .unwrap();
-    let (got, stats) = replay_and_record(&hand, "AToTracker,BToTracker,BToTracker@0/0/1", 3);
+    let (got, stats, _) = replay_and_record(&hand, "AToTracker,BToTracker,BToTracker@0/0/1");
     let p = |x, y, z| Some(Point3::new(x, y, z));
     let expected = [
         (
@@ -831,8 +847,11 @@ fn the_live_source_drops_a_server_that_sends_garbage_and_reconnects() {
         *bad.last_mut().unwrap() ^= 1;
         bytes.extend_from_slice(&bad);
         s.write_all(&bytes).unwrap();
-        // Second connection: ten good frames, then goodbye.
+        // Second connection: ten good frames, then goodbye. Nobody listens
+        // any more, so the source's next attempt is refused (not a third
+        // connection made in the kernel's backlog, however slow this thread).
         let (mut s, _) = listener.accept().unwrap();
+        drop(listener);
         let mut bytes = Vec::new();
         for k in 0..10 {
             frame(3_000_000 + k * 1_000_000, &mut bytes);

@@ -1,0 +1,225 @@
+//! README's commands as a new user runs them: the by-hand example, line by
+//! line in the order written, with the built binaries on `PATH`; and the
+//! mistake it warns about, a calibration of another robot, which must say
+//! why nothing works.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use integration_tests::{Proc, bin_dir, unique_prefix};
+
+/// The shell lines of README's fenced block after `marker`.
+fn readme_block(marker: &str) -> Vec<String> {
+    let readme =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../README.md"))
+            .expect("read README.md");
+    let after = readme
+        .split_once(marker)
+        .unwrap_or_else(|| panic!("README.md has no `{marker}`"))
+        .1;
+    let block = after
+        .split_once("```sh\n")
+        .and_then(|(_, rest)| rest.split_once("\n```"))
+        .expect("a ```sh block after the marker")
+        .0;
+    block
+        .lines()
+        // A comment starts at `  #`; README's commands have no `#` of their own.
+        .map(|l| {
+            l.split_once("  #")
+                .map_or(l, |(cmd, _)| cmd)
+                .trim()
+                .to_string()
+        })
+        .filter(|l| !l.is_empty())
+        .collect()
+}
+
+/// `sh -c line` in `dir`, with the workspace's binaries first on `PATH`.
+fn shell(line: &str, dir: &Path) -> Command {
+    let path = format!(
+        "{}:{}",
+        bin_dir().display(),
+        std::env::var("PATH").unwrap_or_default()
+    );
+    let mut c = Command::new("sh");
+    c.arg("-c").arg(line).current_dir(dir).env("PATH", path);
+    c
+}
+
+/// `line` started in the background in `dir` (as `line &` would), stderr
+/// to `dir/<log>.log`.
+fn background(line: &str, dir: &Path, log: &str) -> Proc {
+    let log = dir.join(format!("{log}.log"));
+    let child = shell(&format!("exec {line}"), dir)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).expect("log"))
+        .spawn()
+        .expect("spawn");
+    Proc { child, log }
+}
+
+fn wait_until_ended(p: &mut Proc, limit: Duration) -> bool {
+    let start = Instant::now();
+    while start.elapsed() < limit {
+        if p.child.try_wait().expect("try_wait").is_some() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    false
+}
+
+#[test]
+fn the_by_hand_example_runs_as_written_in_the_order_written() {
+    let lines = readme_block("<!-- by hand: run as written by tests/tests/readme.rs -->");
+    assert!(lines.len() >= 7, "{lines:?}");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let d = dir.path();
+    // The one change: a prefix of the test's own instead of `demo`.
+    let prefix = unique_prefix("readme");
+    let mut started: Vec<(String, Proc)> = Vec::new();
+    for (i, line) in lines.iter().enumerate() {
+        let line = line.replace("--prefix demo", &format!("--prefix {prefix}"));
+        if let Some(job) = line.strip_prefix("wait %") {
+            // Job control: wait for the job-th command started with `&`.
+            let job: usize = job.trim().parse().expect("a job number");
+            let (l, p) = &mut started[job - 1];
+            assert!(
+                wait_until_ended(p, Duration::from_secs(60)),
+                "`{l}` did not end"
+            );
+        } else if let Some(cmd) = line.strip_suffix('&') {
+            let p = background(cmd, d, &format!("line-{i}"));
+            started.push((line.clone(), p));
+        } else {
+            let out = shell(&line, d).output().expect("run");
+            assert!(
+                out.status.success(),
+                "`{line}` failed ({}):\n{}",
+                out.status,
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+    }
+    let by = |name: &str| {
+        started
+            .iter()
+            .position(|(l, _)| l.starts_with(name))
+            .unwrap_or_else(|| panic!("no `{name}` line"))
+    };
+    let (controller, recorder, registration) = (
+        by("controller run"),
+        by("tracker-feed record"),
+        by("registration run"),
+    );
+    // The recorder ends a second after the feed; the controller when its
+    // targets are done, or else on Ctrl-C like registration.
+    assert!(wait_until_ended(
+        &mut started[recorder].1,
+        Duration::from_secs(30)
+    ));
+    if !wait_until_ended(&mut started[controller].1, Duration::from_secs(5)) {
+        started[controller].1.interrupt_ok();
+    }
+    started[registration].1.interrupt_ok();
+    for (line, p) in &mut started {
+        let status = p.wait(Duration::from_secs(10));
+        assert!(status.success(), "`{line}`: {status}\n{}", p.log_text());
+    }
+    let controller_log = started[controller].1.log_text();
+    for id in [1, 2] {
+        assert!(
+            controller_log.contains(&format!("controller: target {id} ")),
+            "target {id} not reported:\n{controller_log}"
+        );
+    }
+    assert!(
+        !controller_log.contains("every pose refused"),
+        "the example's calibration is of the simulated robot:\n{controller_log}"
+    );
+    let recorder_log = started[recorder].1.log_text();
+    let recorded = shared_types::feed::read_feed_file(&d.join("recorded.csv"))
+        .expect("recorded.csv")
+        .1;
+    assert!(!recorded.is_empty());
+    assert!(
+        recorder_log.contains(&format!(
+            "wrote {0} of {0} samples received",
+            recorded.len()
+        )),
+        "{recorder_log}"
+    );
+    let poses = std::fs::read_to_string(d.join("poses.csv")).expect("poses.csv");
+    assert_eq!(
+        poses.lines().count(),
+        recorded.len() + 1,
+        "a pose row for every recorded sample, and the header"
+    );
+}
+
+#[test]
+fn a_calibration_of_another_robot_says_why_in_registration_and_controller() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let d = dir.path();
+    let prefix = unique_prefix("other-robot");
+    let run = |line: &str| {
+        let out = shell(line, d).output().expect("run");
+        assert!(
+            out.status.success(),
+            "`{line}`: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    // README's calibration section records seed 7; the simulator is seed 1.
+    run("tracker-feed synth-calibration --out-dir rec --seed 7");
+    run(
+        "registration calibrate --sweep rec/sweep_1.csv --sweep rec/sweep_2.csv --sweep rec/sweep_3.csv --needle rec/needle.csv --out calibration.json",
+    );
+    std::fs::write(d.join("targets.csv"), "id,x_mm,y_mm,z_mm\n1,-40,0,50\n").expect("targets");
+    let mut registration = background(
+        &format!("registration run --calibration calibration.json --prefix {prefix}"),
+        d,
+        "registration",
+    );
+    let mut controller = background(
+        &format!(
+            "controller run --calibration calibration.json --targets targets.csv --target-frame robot --prefix {prefix}"
+        ),
+        d,
+        "controller",
+    );
+    let mut feed = background(
+        &format!("tracker-feed sim --prefix {prefix} --wait-for-subscribers 1 --duration 3"),
+        d,
+        "feed",
+    );
+    feed.wait_ok(Duration::from_secs(60));
+    controller.interrupt_ok();
+    registration.interrupt_ok();
+    let cause =
+        "the calibration's marker model or base does not match this robot, or the base moved";
+    let reg = registration.log_text();
+    let said: Vec<&str> = reg
+        .lines()
+        .filter(|l| l.contains("every pose refused"))
+        .collect();
+    assert_eq!(said.len(), 1, "said once per spell:\n{reg}");
+    assert!(
+        said[0].contains("fre_too_high") && said[0].contains(cause),
+        "{reg}"
+    );
+    let ctl = controller.log_text();
+    let line = ctl
+        .lines()
+        .find(|l| l.starts_with("controller: target 1 not converged"))
+        .unwrap_or_else(|| panic!("{ctl}"));
+    assert!(
+        line.contains("every pose refused")
+            && line.contains("fre_too_high")
+            && line.contains(cause),
+        "{line}"
+    );
+}
