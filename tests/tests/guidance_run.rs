@@ -201,6 +201,14 @@ fn pids_with(needle: &str) -> Vec<(u32, String)> {
     found
 }
 
+fn assert_no_process_of(prefix: &str) {
+    assert!(
+        pids_with(prefix).is_empty(),
+        "left running: {:?}",
+        pids_with(prefix)
+    );
+}
+
 /// Starts `guidance run` in a process group of its own, as a terminal would.
 fn start_in_own_group(dir: &std::path::Path, prefix: &str, extra: &[&str]) -> std::process::Child {
     use std::os::unix::process::CommandExt;
@@ -278,11 +286,7 @@ fn ctrl_c_stops_every_child_and_still_reports() {
     );
     let log = std::fs::read_to_string(dir.path().join("guidance.log")).unwrap();
     assert!(status.success(), "{status}: {log}");
-    assert!(
-        pids_with(&prefix).is_empty(),
-        "left running: {:?}",
-        pids_with(&prefix)
-    );
+    assert_no_process_of(&prefix);
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).unwrap())
             .unwrap();
@@ -320,11 +324,7 @@ fn without_restarts_a_child_that_dies_is_reported_with_its_exit_status_and_the_r
         log.contains("guidance: registration died (signal 9)"),
         "{log}"
     );
-    assert!(
-        pids_with(&prefix).is_empty(),
-        "left running: {:?}",
-        pids_with(&prefix)
-    );
+    assert_no_process_of(&prefix);
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).unwrap())
             .unwrap();
@@ -371,11 +371,7 @@ fn a_controller_refusing_its_targets_ends_the_run_at_once_with_its_words_and_lea
         1,
         "the controller's words, once, with its own prefix once: {log}"
     );
-    assert!(
-        pids_with(&prefix).is_empty(),
-        "left running: {:?}",
-        pids_with(&prefix)
-    );
+    assert_no_process_of(&prefix);
     assert_no_leftovers(&prefix);
 }
 

@@ -20,14 +20,7 @@ pub mod servo;
 use nalgebra::{Isometry3, Point3};
 use robot_model::{Joints, Refusal, Robot};
 
-/// Which frame a target's coordinates are in.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum TargetFrame {
-    /// Scanner coordinates (an MR image's patient coordinates).
-    Scanner,
-    /// The robot's own frame R.
-    Robot,
-}
+pub use shared_types::targets::TargetFrame;
 
 /// A point to put the needle tip on.
 #[derive(Debug, Clone, Copy, PartialEq)]

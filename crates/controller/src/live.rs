@@ -10,20 +10,11 @@ use robot_model::RobotConfig;
 use shared_types::calibration::Calibration;
 use shared_types::clock::monotonic_ns;
 use shared_types::stats::{Latency, ProcessStats, SampleCounts, SequenceTracker, freshest, hop};
-use shared_types::targets::read_targets;
+use shared_types::targets::{TargetFrame, read_targets};
 use shared_types::transport::{Inbox, Outbox, ProcessArgs, WaitMode, WaitOutcome};
 use shared_types::wire::{
     JointSetpoint, PoseEstimate, PoseStatus, TargetCommand, TargetEvent, TargetFrameCode,
 };
-
-/// Which frame the targets file is in.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum FrameArg {
-    /// Scanner coordinates (picked on an MR image).
-    Scanner,
-    /// The robot's frame.
-    Robot,
-}
 
 #[derive(clap::Args)]
 pub struct RunArgs {
@@ -35,8 +26,8 @@ pub struct RunArgs {
     #[arg(long)]
     targets: Option<PathBuf>,
     /// The frame of the targets file.
-    #[arg(long, value_enum, default_value_t = FrameArg::Scanner)]
-    target_frame: FrameArg,
+    #[arg(long, value_enum, default_value_t = TargetFrame::Scanner)]
+    target_frame: TargetFrame,
     /// Robot configuration (TOML): limits and the [servo] section.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -51,10 +42,10 @@ pub struct RunArgs {
     process: ProcessArgs,
 }
 
-fn spec(id: u32, point: Point3<f64>, frame: FrameArg, calibration: &Calibration) -> TargetSpec {
+fn spec(id: u32, point: Point3<f64>, frame: TargetFrame, calibration: &Calibration) -> TargetSpec {
     let (robot_mm, scanner_mm) = match frame {
-        FrameArg::Scanner => (calibration.robot_from_scanner() * point, point),
-        FrameArg::Robot => (point, calibration.scanner_from_robot * point),
+        TargetFrame::Scanner => (calibration.robot_from_scanner() * point, point),
+        TargetFrame::Robot => (point, calibration.scanner_from_robot * point),
     };
     TargetSpec {
         id,
@@ -121,9 +112,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
         let outcome = poses.wait(&node, args.process.wait, idle_check)?;
         while let Some(t) = target_inbox.try_receive()? {
             let frame = if t.frame == TargetFrameCode::Robot as u32 {
-                FrameArg::Robot
+                TargetFrame::Robot
             } else {
-                FrameArg::Scanner
+                TargetFrame::Scanner
             };
             controller.add_target(spec(t.id, Point3::from(t.point_mm), frame, &calibration));
         }

@@ -14,15 +14,9 @@ use guidance::supervisor::{Binaries, Down, Supervisor, describe};
 use iceoryx2::prelude::{Node, ipc};
 use robot_model::RobotConfig;
 use shared_types::stats::{Latency, ProcessStats};
+use shared_types::targets::TargetFrame;
 use shared_types::transport::{Inbox, Services, WaitMode, WaitOutcome, terminating};
 use shared_types::wire::{JointSetpoint, MarkerSample, PoseEstimate, SetpointStatus, TargetEvent};
-
-/// Which frame a targets file is in.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum FrameArg {
-    Scanner,
-    Robot,
-}
 
 #[derive(clap::Args)]
 pub struct RunArgs {
@@ -34,8 +28,8 @@ pub struct RunArgs {
     #[arg(long)]
     targets: Option<PathBuf>,
     /// The frame of --targets.
-    #[arg(long, value_enum, default_value_t = FrameArg::Scanner)]
-    target_frame: FrameArg,
+    #[arg(long, value_enum, default_value_t = TargetFrame::Scanner)]
+    target_frame: TargetFrame,
     /// Tracking rate (marker samples per second).
     #[arg(long, default_value_t = 500.0)]
     rate: f64,
@@ -238,7 +232,7 @@ fn supervise(
             let t = dir.join("targets.csv");
             std::fs::write(&t, guidance::built_in_targets_csv())
                 .context("cannot write the built-in targets")?;
-            (t, FrameArg::Robot)
+            (t, TargetFrame::Robot)
         }
     };
 
@@ -264,10 +258,7 @@ fn supervise(
                 "--targets".into(),
                 path(&targets),
                 "--target-frame".into(),
-                match frame {
-                    FrameArg::Scanner => "scanner".into(),
-                    FrameArg::Robot => "robot".into(),
-                },
+                frame.name().into(),
             ],
             config_args.clone(),
             if args.open_loop {

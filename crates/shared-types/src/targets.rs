@@ -9,6 +9,25 @@ use nalgebra::Point3;
 
 use crate::lines::CsvLines;
 
+/// Which frame a target's coordinates are in (`--target-frame`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum TargetFrame {
+    /// Scanner coordinates (picked on an MR image).
+    Scanner,
+    /// The robot's own frame R.
+    Robot,
+}
+
+impl TargetFrame {
+    /// The name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            TargetFrame::Scanner => "scanner",
+            TargetFrame::Robot => "robot",
+        }
+    }
+}
+
 /// One target.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TargetRow {
