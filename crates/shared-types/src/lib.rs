@@ -6,7 +6,8 @@
 //! JSON ([`calibration`]) is what `registration calibrate` writes and both
 //! registration and controller read.
 //!
-//! The wire payloads ([`wire`]), the service names and iceoryx2 setup
+//! The wire payloads ([`wire`]), the transport seam every process loop is
+//! written against ([`link`]), the service names and iceoryx2 side of it
 //! ([`transport`]), the clock ([`clock`]) and the latency and accounting
 //! figures every process reports ([`stats`]) live here too.
 //!
@@ -21,6 +22,8 @@ pub mod cli;
 pub mod clock;
 pub mod feed;
 mod lines;
+pub mod link;
+pub mod placement;
 pub mod plus;
 pub mod stats;
 pub mod supervised;

@@ -7,12 +7,20 @@
 //! even the node registry.
 //!
 //! Each publish–subscribe service has a companion event service. A publisher
-//! ([`Outbox`]) notifies it after every send, so a consumer that blocks
-//! ([`Inbox::wait`]) sleeps on an iceoryx2 event, never in a sleep loop; a
-//! consumer that spins only polls. Subscribers copy each payload out at once
-//! (they are at most a few hundred bytes), so no sample stays borrowed.
+//! ([`Outbox`]) notifies it after every send, so a consumer that blocks sleeps
+//! on an iceoryx2 event, never in a sleep loop; a consumer that spins only
+//! polls. Subscribers copy each payload out at once (they are at most a few
+//! hundred bytes), so no sample stays borrowed.
+//!
+//! This is the iceoryx2 side of the transport seam ([`crate::link`]): an
+//! [`IoxLink`] opens a consumer's sinks and sources and hands over its waker.
+//! Everything is generic over the iceoryx2 service type, so the same ports
+//! run on the default (`ipc::Service`, whose event is a Unix datagram socket
+//! with a file descriptor) and on [`semaphore::Service`], whose event is a
+//! futex in shared memory.
 
 use std::fmt::Debug;
+use std::rc::Rc;
 use std::time::Duration;
 
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
@@ -20,10 +28,13 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::service::Service;
 use iceoryx2_bb_posix::file_descriptor_set::{
     FileDescriptorSet, FileDescriptorSetWaitError, FileEvent,
 };
 
+pub use crate::link::WaitMode;
+use crate::link::{Inputs, LinkError, Sink, Source, Waiter};
 use crate::wire::{MarkerSample, PoseEstimate};
 
 /// The prefix used when neither `--prefix` nor the environment names one.
@@ -61,30 +72,38 @@ fn fail<E: Debug>(what: impl FnOnce() -> String) -> impl FnOnce(E) -> TransportE
     }
 }
 
-/// How a consumer waits for input.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum WaitMode {
-    /// Sleep on an iceoryx2 event until a sample is announced.
-    Block,
-    /// Busy-poll: lowest latency, one core per spinning process.
-    Spin,
-}
-
 /// The flags every process shares.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ProcessArgs {
     /// Service prefix that isolates this run [default: $NEEDLE_BRIDGE_PREFIX, else `needle-bridge`].
     #[arg(long, value_name = "PREFIX")]
     pub prefix: Option<String>,
-    /// How to wait for input: on an iceoryx2 event, or busy-polling.
+    /// How to wait for input: on an iceoryx2 event, busy-polling, or
+    /// adaptively (sleep until just before the next sample is due, spin
+    /// briefly, then block).
     #[arg(long, value_enum, default_value_t = WaitMode::Block)]
     pub wait: WaitMode,
     /// Write latency histograms and sample counts here (JSON) at exit.
     #[arg(long, value_name = "FILE")]
     pub stats: Option<std::path::PathBuf>,
+    /// Pin the process to this CPU (as `guidance run --placement` decides).
+    #[arg(long, value_name = "CPU")]
+    pub cpu: Option<usize>,
+    /// Run under SCHED_FIFO at this priority, where the system permits it.
+    #[arg(long, value_name = "PRIORITY", value_parser = clap::value_parser!(u8).range(1..=99))]
+    pub fifo_priority: Option<u8>,
 }
 
 impl ProcessArgs {
+    /// Applies `--cpu` and `--fifo-priority` to the calling thread; call it
+    /// before starting threads, which inherit it.
+    pub fn place(&self) -> Result<crate::placement::Applied, crate::placement::PlacementError> {
+        crate::placement::apply(crate::placement::ProcessPlacement {
+            cpu: self.cpu,
+            fifo_priority: self.fifo_priority,
+        })
+    }
+
     /// The services of the run these flags name.
     pub fn services(&self) -> Services {
         Services::new(&resolve_prefix(self.prefix.as_deref()))
@@ -216,7 +235,7 @@ impl Services {
         };
         let mut alive = false;
         // A listing that fails finds nothing alive to protect.
-        let _ = Node::<ipc::Service>::list(&config, |state| {
+        let _ = Node::<Events>::list(&config, |state| {
             alive |= matches!(state, iceoryx2::node::NodeState::Alive(_));
             if alive {
                 CallbackProgression::Stop
@@ -257,13 +276,18 @@ impl Services {
     }
 
     /// A node of this run, named for the process (its name shows in `iox2 node list`).
-    pub fn node(&self, name: &str) -> Result<Node<ipc::Service>, TransportError> {
+    pub fn node(&self, name: &str) -> Result<Node<Events>, TransportError> {
+        self.node_of::<Events>(name)
+    }
+
+    /// A node of this run on the iceoryx2 service type `S`.
+    pub fn node_of<S: Service>(&self, name: &str) -> Result<Node<S>, TransportError> {
         let config = self.config()?;
         NodeBuilder::new()
             .config(&config)
             .name(&NodeName::new(name).map_err(fail(|| format!("node name `{name}`")))?)
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-            .create::<ipc::Service>()
+            .create::<S>()
             .map_err(fail(|| format!("create node `{name}`")))
             .inspect(|_| self.restrict_global_segment())
     }
@@ -298,15 +322,11 @@ impl Services {
     }
 
     /// Subscribers connected to the service `name` (carrying `T`) right now.
-    pub fn subscribers<T>(
-        &self,
-        node: &Node<ipc::Service>,
-        name: &str,
-    ) -> Result<usize, TransportError>
+    pub fn subscribers<T>(&self, node: &Node<Events>, name: &str) -> Result<usize, TransportError>
     where
         T: Debug + Copy + ZeroCopySend + 'static,
     {
-        Ok(open_pubsub::<T>(node, name)?
+        Ok(open_pubsub::<T, Events>(node, name)?
             .0
             .dynamic_config()
             .number_of_subscribers())
@@ -317,7 +337,7 @@ impl Services {
     /// nothing to nobody.
     pub fn connected(
         &self,
-        node: &Node<ipc::Service>,
+        node: &Node<Events>,
         markers: usize,
         poses: usize,
     ) -> Result<bool, TransportError> {
@@ -340,16 +360,97 @@ impl Drop for RemoveOnDrop {
     }
 }
 
-type PubSub<T> =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
-type EventService = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+/// How the consumers of an iceoryx2 service type are woken.
+///
+/// With `ipc::Service` each stream has its event service, and a consumer of
+/// several streams selects on their listeners' file descriptors. The
+/// semaphore event has no file descriptor, so a consumer has one *doorbell*
+/// (`doorbell/<id>`, an event service of its own) and announces each stream
+/// it wakes on as a service `<stream>/rings/<id>`; each publisher of the
+/// stream finds the announcements when its subscribers change and rings the
+/// doorbells with every sample.
+pub trait WakeStyle: Service + 'static {
+    /// Whether consumers are woken through doorbells.
+    const DOORBELL: bool;
+}
 
-fn open_pubsub<T>(
-    node: &Node<ipc::Service>,
+impl WakeStyle for ipc::Service {
+    const DOORBELL: bool = false;
+}
+
+impl WakeStyle for semaphore::Service {
+    const DOORBELL: bool = true;
+}
+
+/// The service type of the run's processes: the semaphore event (one futex
+/// a wake-up) measured lower in latency and CPU than the Unix datagram
+/// socket (BENCHMARKS.md).
+pub type Events = semaphore::Service;
+
+fn doorbell_name(id: &str) -> String {
+    format!("doorbell/{id}")
+}
+
+fn rings_prefix(stream: &str) -> String {
+    format!("{stream}/rings/")
+}
+
+/// A process-unique id for a consumer's doorbell.
+fn doorbell_id() -> String {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static N: AtomicU64 = AtomicU64::new(0);
+    format!(
+        "{}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+fn open_event<S: Service>(
+    node: &Node<S>,
     name: &str,
-) -> Result<(PubSub<T>, EventService), TransportError>
+    create: bool,
+) -> Result<EventService<S>, TransportError> {
+    let service_name: ServiceName = name
+        .try_into()
+        .map_err(fail(|| format!("service name `{name}`")))?;
+    let builder = node
+        .service_builder(&service_name)
+        .event()
+        .max_notifiers(DOORBELL_NOTIFIERS)
+        .max_listeners(MAX_SUBSCRIBERS * 2);
+    if create {
+        builder
+            .open_or_create()
+            .map_err(fail(|| format!("open event service `{name}`")))
+    } else {
+        builder
+            .open()
+            .map_err(fail(|| format!("open event service `{name}`")))
+    }
+}
+
+/// Notifiers a doorbell admits: the publishers of every stream its consumer
+/// wakes on, and the consumer's ticker.
+const DOORBELL_NOTIFIERS: usize = 16;
+
+/// A consumer's doorbell, as a publisher holds it.
+struct Doorbell<S: Service> {
+    id: String,
+    service: EventService<S>,
+    notifier: Notifier<S>,
+}
+
+type PubSub<T, S> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, T, ()>;
+type EventService<S> = iceoryx2::service::port_factory::event::PortFactory<S>;
+
+fn open_pubsub<T, S>(
+    node: &Node<S>,
+    name: &str,
+) -> Result<(PubSub<T, S>, EventService<S>), TransportError>
 where
     T: Debug + Copy + ZeroCopySend + 'static,
+    S: Service,
 {
     let service_name: ServiceName = name
         .try_into()
@@ -380,29 +481,54 @@ where
 }
 
 /// The sending end of a service: a publisher and its notifier.
-pub struct Outbox<T: Debug + Copy + ZeroCopySend + 'static> {
-    service: PubSub<T>,
-    publisher: Publisher<ipc::Service, T, ()>,
-    notifier: Notifier<ipc::Service>,
+pub struct Outbox<T: Debug + Copy + ZeroCopySend + 'static, S: Service = Events> {
+    service: PubSub<T, S>,
+    /// Taken when the outbox goes, before its last notify.
+    publisher: Option<Publisher<S, T, ()>>,
+    notifier: Notifier<S>,
     name: String,
+    /// The doorbells of this stream's consumers, and what they were found
+    /// with: the node (to open them), the subscriber count (a change means
+    /// a consumer came or went).
+    doorbells: Vec<Doorbell<S>>,
+    node: Rc<Node<S>>,
+    known_subscribers: usize,
 }
 
-impl<T: Debug + Copy + ZeroCopySend + 'static> Outbox<T> {
-    /// Opens (or creates) the service `name` for sending.
-    pub fn open(node: &Node<ipc::Service>, name: &str) -> Result<Self, TransportError> {
-        let (data, event) = open_pubsub::<T>(node, name)?;
+impl<T: Debug + Copy + ZeroCopySend + 'static, S: Service> Drop for Outbox<T, S> {
+    /// The publisher leaves, then a last notify wakes whoever blocks, so a
+    /// consumer asleep without a timeout (the semaphore event's blocking
+    /// wait) finds it gone.
+    fn drop(&mut self) {
+        drop(self.publisher.take());
+        let _ = self.notifier.notify();
+        for d in &self.doorbells {
+            let _ = d.notifier.notify();
+        }
+    }
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static, S: Service + 'static> Outbox<T, S> {
+    /// Opens (or creates) the service `name` for sending, on `node` (which
+    /// it keeps, to open its consumers' doorbells).
+    pub fn open(node: &Rc<Node<S>>, name: &str) -> Result<Self, TransportError> {
+        let (data, event) = open_pubsub::<T, S>(node, name)?;
         Ok(Self {
-            publisher: data
-                .publisher_builder()
-                .backpressure_strategy(BackpressureStrategy::DiscardData)
-                .create()
-                .map_err(fail(|| format!("create publisher on `{name}`")))?,
+            publisher: Some(
+                data.publisher_builder()
+                    .backpressure_strategy(BackpressureStrategy::DiscardData)
+                    .create()
+                    .map_err(fail(|| format!("create publisher on `{name}`")))?,
+            ),
             notifier: event
                 .notifier_builder()
                 .create()
                 .map_err(fail(|| format!("create notifier on `{name}`")))?,
             service: data,
             name: name.to_string(),
+            doorbells: Vec::new(),
+            node: node.clone(),
+            known_subscribers: usize::MAX,
         })
     }
 
@@ -411,11 +537,54 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Outbox<T> {
         self.service.dynamic_config().number_of_subscribers()
     }
 
+    /// Looks for the doorbells of this stream's consumers again: the ones
+    /// announced as `<stream>/rings/<id>` are opened, the ones nobody
+    /// listens to any more dropped. Done when the subscriber count changes;
+    /// a consumer announces itself before it subscribes, so none is missed.
+    fn refresh_doorbells(&mut self, subscribers: usize) {
+        self.known_subscribers = subscribers;
+        self.doorbells
+            .retain(|d| d.service.dynamic_config().number_of_listeners() > 0);
+        let prefix = rings_prefix(&self.name);
+        let mut announced: Vec<String> = Vec::new();
+        let _ = S::list(self.node.config(), |details| {
+            if let Some(id) = details.static_details.name().as_str().strip_prefix(&prefix) {
+                announced.push(id.to_string());
+            }
+            CallbackProgression::Continue
+        });
+        let node = self.node.clone();
+        for id in announced {
+            if self.doorbells.iter().any(|d| d.id == id) {
+                continue;
+            }
+            // A consumer that has just gone leaves nothing to open: skip it.
+            let Ok(service) = open_event(&node, &doorbell_name(&id), false) else {
+                continue;
+            };
+            let Ok(notifier) = service.notifier_builder().create() else {
+                continue;
+            };
+            self.doorbells.push(Doorbell {
+                id,
+                service,
+                notifier,
+            });
+        }
+    }
+
     /// Sends a copy of `value` to every subscriber and wakes the ones that block.
     /// Returns how many subscribers it reached.
-    pub fn send(&self, value: T) -> Result<usize, TransportError> {
-        let sample = self
-            .publisher
+    pub fn send(&mut self, value: T) -> Result<usize, TransportError> {
+        let subscribers = self.subscribers();
+        if subscribers != self.known_subscribers {
+            self.refresh_doorbells(subscribers);
+        }
+        let publisher = self.publisher.as_ref().ok_or_else(|| TransportError {
+            what: format!("send on `{}`", self.name),
+            detail: "the publisher has gone".into(),
+        })?;
+        let sample = publisher
             .loan_uninit()
             .map_err(fail(|| format!("loan a sample on `{}`", self.name)))?;
         let reached = sample
@@ -425,75 +594,75 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Outbox<T> {
         self.notifier
             .notify()
             .map_err(fail(|| format!("notify on `{}`", self.name)))?;
+        for d in &self.doorbells {
+            // A doorbell whose consumer has gone fails; the next refresh
+            // drops it.
+            let _ = d.notifier.notify();
+        }
         Ok(reached)
     }
 }
 
-/// How a blocking [`Inbox::wait`] sleeps.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum BlockingWait {
-    /// select(2) on the listener's socket, then drain its wake-ups without
-    /// blocking: three system calls per wake-up, a timeout precise to µs.
-    #[default]
-    Select,
-    /// The listener's own `timed_wait`: it sets `SO_RCVTIMEO` (rounded to the
-    /// 4 ms tick) and switches the socket between blocking and non-blocking
-    /// on every call. Kept to measure against (`guidance bench`).
-    ListenerTimedWait,
+impl<T: Debug + Copy + ZeroCopySend + 'static, S: Service + 'static> Sink<T> for Outbox<T, S> {
+    fn send(&mut self, value: T) -> Result<usize, LinkError> {
+        Ok(Outbox::send(self, value)?)
+    }
+
+    fn subscribers(&mut self) -> usize {
+        Outbox::subscribers(self)
+    }
 }
 
-/// The receiving end of a service: a subscriber and its listener.
-pub struct Inbox<T: Debug + Copy + ZeroCopySend + 'static> {
-    blocking: BlockingWait,
-    /// Reused by every blocking wait (so that waiting allocates nothing).
-    wait_set: FileDescriptorSet,
-    service: PubSub<T>,
-    subscriber: Subscriber<ipc::Service, T, ()>,
+/// How a blocking wait on iceoryx2 events sleeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum BlockingWait {
+    /// select(2) on the listeners' sockets, then drain their wake-ups without
+    /// blocking: three system calls per wake-up, a timeout precise to µs, any
+    /// number of inputs. Needs events with a file descriptor (`ipc::Service`).
+    #[default]
+    Select,
+    /// The listener's own `timed_wait`. On `ipc::Service` it sets
+    /// `SO_RCVTIMEO` (rounded to the 4 ms tick) and switches the socket
+    /// between blocking and non-blocking on every call; it is kept to measure
+    /// against (`guidance bench`). One input only.
+    ListenerTimedWait,
+    /// The listener's `blocking_wait`, for events without a file descriptor
+    /// ([`semaphore::Service`]): one futex wait, which only a notification
+    /// ends (the timeout is not kept). One input only.
+    ListenerBlocking,
+}
+
+/// The receiving end of a service: a subscriber and, for a consumer that
+/// sleeps, its listener.
+pub struct Inbox<T: Debug + Copy + ZeroCopySend + 'static, S: Service = Events> {
+    service: PubSub<T, S>,
+    subscriber: Subscriber<S, T, ()>,
     /// None for an inbox that only polls: without a listener, a publisher's
     /// notify has no one to wake and costs no system call.
-    listener: Option<Listener<ipc::Service>>,
+    listener: Option<Listener<S>>,
     name: String,
     /// The publisher of the last sample received, and how many times it
     /// changed (a restarted upstream process is a new publisher).
     origin: std::cell::Cell<Option<u128>>,
     new_publishers: std::cell::Cell<u64>,
+    /// A sample has arrived, so a publisher count of 0 means it has gone.
+    seen_publisher: std::cell::Cell<bool>,
 }
 
-/// Why a wait ended without input.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum WaitOutcome {
-    /// Something may have arrived: drain the inbox.
-    Ready,
-    /// The timeout passed.
-    TimedOut,
-    /// SIGINT or SIGTERM: shut down.
-    Terminate,
-}
-
-impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
-    /// Opens (or creates) the service `name` for receiving, able to block.
-    pub fn open(node: &Node<ipc::Service>, name: &str) -> Result<Self, TransportError> {
-        Self::open_for(node, name, WaitMode::Block)
-    }
-
-    /// Opens the service `name` for a consumer that waits as `mode` says. A
-    /// spinning consumer gets no listener: nobody need wake it, and a
-    /// publisher with no listener to notify makes no system call, which
-    /// matters at a few µs per hop.
-    pub fn open_for(
-        node: &Node<ipc::Service>,
-        name: &str,
-        mode: WaitMode,
-    ) -> Result<Self, TransportError> {
-        let (data, event) = open_pubsub::<T>(node, name)?;
-        let listener = match mode {
-            WaitMode::Block => Some(
+impl<T: Debug + Copy + ZeroCopySend + 'static, S: Service> Inbox<T, S> {
+    /// Opens (or creates) the service `name` for a consumer that sleeps on
+    /// its event (`listen`) or only polls it.
+    pub fn open(node: &Node<S>, name: &str, listen: bool) -> Result<Self, TransportError> {
+        let (data, event) = open_pubsub::<T, S>(node, name)?;
+        let listener = if listen {
+            Some(
                 event
                     .listener_builder()
                     .create()
                     .map_err(fail(|| format!("create listener on `{name}`")))?,
-            ),
-            WaitMode::Spin => None,
+            )
+        } else {
+            None
         };
         Ok(Self {
             subscriber: data
@@ -503,18 +672,11 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
                 .map_err(fail(|| format!("create subscriber on `{name}`")))?,
             listener,
             service: data,
-            blocking: BlockingWait::default(),
-            wait_set: FileDescriptorSet::new(),
             name: name.to_string(),
             origin: std::cell::Cell::new(None),
             new_publishers: std::cell::Cell::new(0),
+            seen_publisher: std::cell::Cell::new(false),
         })
-    }
-
-    /// The same inbox, sleeping as `blocking` says when it blocks.
-    pub fn with_blocking_wait(mut self, blocking: BlockingWait) -> Self {
-        self.blocking = blocking;
-        self
     }
 
     /// Publishers currently attached to the service (0 once the upstream
@@ -531,6 +693,7 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
             .map_err(fail(|| format!("receive on `{}`", self.name)))?;
         Ok(sample.map(|s| {
             let origin = s.origin().value();
+            self.seen_publisher.set(true);
             if self
                 .origin
                 .replace(Some(origin))
@@ -549,191 +712,491 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
         self.new_publishers.replace(0)
     }
 
-    /// Waits for input as `mode` says, at most `timeout`. Blocking sleeps on
-    /// the service's event; spinning polls the subscriber. Either way a
-    /// termination signal ends the wait.
-    pub fn wait(
-        &self,
-        node: &Node<ipc::Service>,
-        mode: WaitMode,
-        timeout: Duration,
-    ) -> Result<WaitOutcome, TransportError> {
-        if terminating(node) {
-            return Ok(WaitOutcome::Terminate);
-        }
-        match mode {
-            WaitMode::Block if self.blocking == BlockingWait::ListenerTimedWait => {
-                let listener = self.listener()?;
-                if self.has_samples()? {
-                    listener
-                        .try_wait(|_| {})
-                        .map_err(fail(|| format!("listen on `{}`", self.name)))?;
-                    return Ok(WaitOutcome::Ready);
-                }
-                let woken = match listener.timed_wait(|_| {}, timeout) {
-                    Ok(n) => n,
-                    Err(ListenerWaitError::InterruptSignal) => {
-                        return Ok(if terminating(node) {
-                            WaitOutcome::Terminate
-                        } else {
-                            WaitOutcome::TimedOut
-                        });
-                    }
-                    Err(e) => return Err(fail(|| format!("wait on `{}`", self.name))(e)),
-                };
-                if terminating(node) {
-                    return Ok(WaitOutcome::Terminate);
-                }
-                Ok(if woken > 0 || self.has_samples()? {
-                    WaitOutcome::Ready
-                } else {
-                    WaitOutcome::TimedOut
-                })
-            }
-            WaitMode::Block => {
-                let listener = self.listener()?;
-                if !self.has_samples()? {
-                    // select(2) on the listener's socket, then drain its
-                    // wake-ups without blocking. The listener's own timed
-                    // wait would set a socket timeout (rounded to the 4 ms
-                    // tick) and switch the socket between blocking and
-                    // non-blocking on every call: six system calls per
-                    // wake-up instead of three.
-                    let guard = self
-                        .wait_set
-                        .add(listener)
-                        .map_err(fail(|| format!("wait on `{}`", self.name)))?;
-                    let waited = self.wait_set.timed_wait(timeout, FileEvent::Read, |_| {});
-                    drop(guard);
-                    match waited {
-                        Ok(_) => {}
-                        // A signal interrupts the wait; a termination request ends it.
-                        Err(FileDescriptorSetWaitError::Interrupt) => {
-                            return Ok(if terminating(node) {
-                                WaitOutcome::Terminate
-                            } else {
-                                WaitOutcome::TimedOut
-                            });
-                        }
-                        Err(e) => return Err(fail(|| format!("wait on `{}`", self.name))(e)),
-                    }
-                }
-                // Consume the wake-ups that announced what is there.
-                listener
-                    .try_wait(|_| {})
-                    .map_err(fail(|| format!("listen on `{}`", self.name)))?;
-                if terminating(node) {
-                    return Ok(WaitOutcome::Terminate);
-                }
-                Ok(if self.has_samples()? {
-                    WaitOutcome::Ready
-                } else {
-                    WaitOutcome::TimedOut
-                })
-            }
-            WaitMode::Spin => spin_until(node, timeout, || self.has_samples()),
-        }
-    }
-
-    /// Waits for input on this inbox or on `also`, at most `timeout`: one
-    /// select(2) on both listeners when blocking (both inboxes opened to
-    /// block), polling both when spinning. For a consumer of two streams
-    /// that must see each as it comes.
-    pub fn wait_either<U: Debug + Copy + ZeroCopySend + 'static>(
-        &self,
-        also: &Inbox<U>,
-        node: &Node<ipc::Service>,
-        mode: WaitMode,
-        timeout: Duration,
-    ) -> Result<WaitOutcome, TransportError> {
-        if terminating(node) {
-            return Ok(WaitOutcome::Terminate);
-        }
-        let ready =
-            || -> Result<bool, TransportError> { Ok(self.has_samples()? || also.has_samples()?) };
-        match mode {
-            WaitMode::Block => {
-                let (mine, theirs) = (self.listener()?, also.listener()?);
-                if !ready()? {
-                    let guards = (
-                        self.wait_set
-                            .add(mine)
-                            .map_err(fail(|| format!("wait on `{}`", self.name)))?,
-                        self.wait_set
-                            .add(theirs)
-                            .map_err(fail(|| format!("wait on `{}`", also.name)))?,
-                    );
-                    let waited = self.wait_set.timed_wait(timeout, FileEvent::Read, |_| {});
-                    drop(guards);
-                    match waited {
-                        Ok(_) | Err(FileDescriptorSetWaitError::Interrupt) => {}
-                        Err(e) => return Err(fail(|| format!("wait on `{}`", self.name))(e)),
-                    }
-                }
-                for (listener, name) in [(mine, &self.name), (theirs, &also.name)] {
-                    listener
-                        .try_wait(|_| {})
-                        .map_err(fail(|| format!("listen on `{name}`")))?;
-                }
-            }
-            WaitMode::Spin => return spin_until(node, timeout, ready),
-        }
-        if terminating(node) {
-            return Ok(WaitOutcome::Terminate);
-        }
-        Ok(if ready()? {
-            WaitOutcome::Ready
-        } else {
-            WaitOutcome::TimedOut
-        })
-    }
-
-    fn listener(&self) -> Result<&Listener<ipc::Service>, TransportError> {
-        self.listener.as_ref().ok_or_else(|| TransportError {
-            what: format!("block on `{}`", self.name),
-            detail: "this inbox was opened for polling and has no listener".into(),
-        })
-    }
-
-    fn has_samples(&self) -> Result<bool, TransportError> {
+    /// Whether a sample is waiting.
+    pub fn has_samples(&self) -> Result<bool, TransportError> {
         self.subscriber
             .has_samples()
             .map_err(fail(|| format!("poll `{}`", self.name)))
     }
 }
 
-/// Polls `ready` until it says yes, `timeout` passes or a stop is requested
-/// (the clock and the stop flag are read every 1024 polls, not every one).
-fn spin_until(
-    node: &Node<ipc::Service>,
-    timeout: Duration,
-    ready: impl Fn() -> Result<bool, TransportError>,
-) -> Result<WaitOutcome, TransportError> {
-    let start = std::time::Instant::now();
-    let mut polls = 0u32;
-    loop {
-        if ready()? {
-            return Ok(WaitOutcome::Ready);
-        }
-        polls = polls.wrapping_add(1);
-        if polls % 1024 == 0 {
-            if terminating(node) {
-                return Ok(WaitOutcome::Terminate);
-            }
-            if start.elapsed() >= timeout {
-                return Ok(WaitOutcome::TimedOut);
-            }
-        }
-        std::hint::spin_loop();
+/// One input of a consumer's waker, whatever it carries.
+trait Input<S: Service> {
+    fn pending(&self) -> Result<bool, TransportError>;
+    fn listener(&self) -> Option<&Listener<S>>;
+    fn name(&self) -> &str;
+    fn gone(&self) -> bool;
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static, S: Service> Input<S> for Inbox<T, S> {
+    fn pending(&self) -> Result<bool, TransportError> {
+        self.has_samples()
+    }
+    fn listener(&self) -> Option<&Listener<S>> {
+        self.listener.as_ref()
+    }
+    fn name(&self) -> &str {
+        &self.name
+    }
+    fn gone(&self) -> bool {
+        self.seen_publisher.get() && self.publishers() == 0
     }
 }
 
-/// Whether SIGINT or SIGTERM asked this process to stop (the flag is
-/// consumed: it answers true once per signal, as `Node::wait` does).
+/// The most sources one consumer's waker watches.
+pub const MAX_INPUTS: usize = 4;
+
+/// A subscription of a consumer: its samples, shared with the waker that
+/// watches it.
+pub struct IoxSource<T: Debug + Copy + ZeroCopySend + 'static, S: Service = Events> {
+    inbox: Rc<Inbox<T, S>>,
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static, S: Service> IoxSource<T, S> {
+    /// Publishers currently attached to the service.
+    pub fn publishers(&self) -> usize {
+        self.inbox.publishers()
+    }
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static, S: Service> Source<T> for IoxSource<T, S> {
+    fn try_receive(&mut self) -> Result<Option<T>, LinkError> {
+        Ok(self.inbox.try_receive()?)
+    }
+
+    fn take_new_publishers(&mut self) -> u64 {
+        self.inbox.take_new_publishers()
+    }
+}
+
+/// A consumer's own doorbell: the event service its publishers ring, its
+/// listener, and the announcements of the streams it wakes on.
+struct OwnDoorbell<S: Service> {
+    id: String,
+    _service: EventService<S>,
+    listener: Listener<S>,
+    /// `<stream>/rings/<id>`, kept open as long as the consumer lives.
+    rings: Vec<EventService<S>>,
+}
+
+/// Rings a consumer's doorbell every [`TICK`] from a thread of its own, so
+/// that a wait with no timeout of its own (the semaphore's blocking wait)
+/// still returns to look at the clock: stale input, holds, timeouts.
+struct Ticker {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+/// How often a doorbell consumer's ticker rings: the precision of its
+/// timeouts (stale input is noticed within this of its timeout).
+pub const TICK: Duration = Duration::from_millis(20);
+
+impl Ticker {
+    fn start<S: Service + 'static>(config: Config, doorbell: String) -> Self {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let Ok(node) = NodeBuilder::new()
+                .config(&config)
+                .signal_handling_mode(SignalHandlingMode::Disabled)
+                .create::<S>()
+            else {
+                return;
+            };
+            let Ok(service) = open_event(&node, &doorbell, false) else {
+                return;
+            };
+            let Ok(notifier) = service.notifier_builder().create() else {
+                return;
+            };
+            while !flag.load(Ordering::Relaxed) {
+                std::thread::sleep(TICK);
+                let _ = notifier.notify();
+            }
+        });
+        Self {
+            stop,
+            thread: Some(thread),
+        }
+    }
+}
+
+impl Drop for Ticker {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The inputs of one consumer, as its waker watches them.
+pub struct IoxInputs<S: Service = Events> {
+    inputs: Vec<Rc<dyn Input<S>>>,
+    /// Reused by every select(2) (so that waiting allocates nothing).
+    wait_set: FileDescriptorSet,
+    blocking: BlockingWait,
+    /// The consumer's doorbell, where consumers are woken that way.
+    doorbell: Option<OwnDoorbell<S>>,
+    /// Declared after the doorbell: dropped (and joined) first.
+    ticker: Option<Ticker>,
+}
+
+impl<S: Service> IoxInputs<S> {
+    fn drain_wakeups(&self) -> Result<(), TransportError> {
+        if let Some(d) = &self.doorbell {
+            d.listener
+                .try_wait(|_| {})
+                .map_err(fail(|| format!("listen on `{}`", doorbell_name(&d.id))))?;
+        }
+        for input in &self.inputs {
+            if let Some(l) = input.listener() {
+                l.try_wait(|_| {})
+                    .map_err(fail(|| format!("listen on `{}`", input.name())))?;
+            }
+        }
+        Ok(())
+    }
+
+    fn single_listener(&self, what: &str) -> Result<&Listener<S>, LinkError> {
+        match self.inputs.as_slice() {
+            [one] => one.listener().ok_or_else(|| {
+                LinkError::Unsupported(format!("`{}` was opened without a listener", one.name()))
+            }),
+            _ => Err(LinkError::Unsupported(format!(
+                "{what} wakes on one input; this consumer has {}",
+                self.inputs.len()
+            ))),
+        }
+    }
+
+    fn listener_timed_wait(&self, timeout: Duration) -> Result<(), LinkError> {
+        let l = self.single_listener("the listener's own timed wait")?;
+        match l.timed_wait(|_| {}, timeout) {
+            Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
+            Err(e) => Err(fail(|| "listener timed wait".to_string())(e).into()),
+        }
+    }
+
+    fn listener_blocking(&self) -> Result<(), LinkError> {
+        let l = self.single_listener("a blocking semaphore wait")?;
+        match l.blocking_wait(|_| {}) {
+            Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
+            Err(e) => Err(fail(|| "listener blocking wait".to_string())(e).into()),
+        }
+    }
+}
+
+impl<S: Service> IoxInputs<S> {
+    fn any_pending(&self) -> Result<bool, LinkError> {
+        for input in &self.inputs {
+            if input.pending()? {
+                return Ok(true);
+            }
+        }
+        Ok(false)
+    }
+
+    fn all_gone(&self) -> bool {
+        !self.inputs.is_empty() && self.inputs.iter().all(|i| i.gone())
+    }
+}
+
+impl Inputs for IoxInputs<ipc::Service> {
+    fn pending(&mut self) -> Result<bool, LinkError> {
+        self.any_pending()
+    }
+
+    fn drain(&mut self) -> Result<(), LinkError> {
+        Ok(self.drain_wakeups()?)
+    }
+
+    fn gone(&mut self) -> bool {
+        self.all_gone()
+    }
+
+    fn block(&mut self, timeout: Duration) -> Result<(), LinkError> {
+        match self.blocking {
+            BlockingWait::ListenerTimedWait => self.listener_timed_wait(timeout)?,
+            BlockingWait::ListenerBlocking => self.listener_blocking()?,
+            BlockingWait::Select => {
+                // select(2) on the listeners' sockets, then drain their
+                // wake-ups without blocking. The listener's own timed wait
+                // would set a socket timeout (rounded to the 4 ms tick) and
+                // switch the socket between blocking and non-blocking on
+                // every call. The guards live in an array, so that waiting
+                // allocates nothing.
+                let mut guards: [Option<_>; MAX_INPUTS] = std::array::from_fn(|_| None);
+                let listeners = self
+                    .inputs
+                    .iter()
+                    .filter_map(|i| i.listener().map(|l| (i, l)));
+                for (slot, (input, l)) in guards.iter_mut().zip(listeners) {
+                    *slot = Some(
+                        self.wait_set
+                            .add(l)
+                            .map_err(fail(|| format!("wait on `{}`", input.name())))?,
+                    );
+                }
+                if guards[0].is_none() {
+                    return Err(LinkError::Unsupported(
+                        "a blocking wait on inputs opened without listeners".into(),
+                    ));
+                }
+                let waited = self.wait_set.timed_wait(timeout, FileEvent::Read, |_| {});
+                drop(guards);
+                match waited {
+                    Ok(_) | Err(FileDescriptorSetWaitError::Interrupt) => {}
+                    Err(e) => return Err(fail(|| "select on the listeners".to_string())(e).into()),
+                }
+            }
+        }
+        // The wake-ups stay queued until the waiter's next wait drains them
+        // ([`Inputs::drain`]), after the sample has been handled.
+        Ok(())
+    }
+}
+
+impl Inputs for IoxInputs<semaphore::Service> {
+    fn pending(&mut self) -> Result<bool, LinkError> {
+        self.any_pending()
+    }
+
+    /// The semaphore's wait cannot be timed without polling, so the sleep
+    /// before a due sample does not listen: a sample that comes earlier than
+    /// the guard before its due time waits until then.
+    fn sleep_until(&mut self, deadline_ns: u64) -> Result<(), LinkError> {
+        crate::clock::sleep_until_ns(deadline_ns);
+        Ok(())
+    }
+
+    fn drain(&mut self) -> Result<(), LinkError> {
+        Ok(self.drain_wakeups()?)
+    }
+
+    fn gone(&mut self) -> bool {
+        self.all_gone()
+    }
+
+    fn block(&mut self, timeout: Duration) -> Result<(), LinkError> {
+        if let Some(d) = &self.doorbell {
+            // One futex wait; a sample, the ticker or a signal ends it.
+            return match d.listener.blocking_wait(|_| {}) {
+                Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
+                Err(e) => Err(fail(|| "wait on the doorbell".to_string())(e).into()),
+            };
+        }
+        match self.blocking {
+            BlockingWait::ListenerTimedWait => self.listener_timed_wait(timeout)?,
+            BlockingWait::ListenerBlocking | BlockingWait::Select => self.listener_blocking()?,
+        }
+        Ok(())
+    }
+}
+
+/// One consumer's side of iceoryx2: its node, the sources that wake it and
+/// how it waits. The ports are opened on it, and [`IoxLink::into_waker`]
+/// then hands the waiting over to the loop.
+pub struct IoxLink<S: Service = Events> {
+    node: Rc<Node<S>>,
+    mode: WaitMode,
+    inputs: IoxInputs<S>,
+}
+
+impl IoxLink<Events> {
+    /// A consumer on a new node `name` of the run, waiting as `mode` says.
+    pub fn new(services: &Services, name: &str, mode: WaitMode) -> Result<Self, TransportError> {
+        Self::open(services, name, mode)
+    }
+}
+
+impl<S: WakeStyle> IoxLink<S> {
+    /// A consumer of service type `S` on a new node `name` of the run.
+    pub fn open(services: &Services, name: &str, mode: WaitMode) -> Result<Self, TransportError> {
+        Ok(Self::on(Rc::new(services.node_of::<S>(name)?), mode))
+    }
+
+    /// A consumer on `node`.
+    pub fn on(node: Rc<Node<S>>, mode: WaitMode) -> Self {
+        Self {
+            node,
+            mode,
+            inputs: IoxInputs {
+                inputs: Vec::new(),
+                wait_set: FileDescriptorSet::new(),
+                blocking: BlockingWait::default(),
+                doorbell: None,
+                ticker: None,
+            },
+        }
+    }
+
+    /// The consumer's doorbell, made on the first waking source.
+    fn doorbell(&mut self) -> Result<&mut OwnDoorbell<S>, TransportError> {
+        if self.inputs.doorbell.is_none() {
+            let id = doorbell_id();
+            let service = open_event(&self.node, &doorbell_name(&id), true)?;
+            let listener = service.listener_builder().create().map_err(fail(|| {
+                format!("create listener on `{}`", doorbell_name(&id))
+            }))?;
+            self.inputs.doorbell = Some(OwnDoorbell {
+                id,
+                _service: service,
+                listener,
+                rings: Vec::new(),
+            });
+        }
+        self.inputs.doorbell.as_mut().ok_or_else(|| TransportError {
+            what: "make a doorbell".into(),
+            detail: "it vanished".into(),
+        })
+    }
+
+    /// The same link, blocking as `blocking` says.
+    pub fn blocking(mut self, blocking: BlockingWait) -> Self {
+        self.inputs.blocking = blocking;
+        self
+    }
+
+    /// Its node.
+    pub fn node(&self) -> &Rc<Node<S>> {
+        &self.node
+    }
+
+    /// Publishes the service `name`.
+    pub fn sink<T: Debug + Copy + ZeroCopySend + 'static>(
+        &self,
+        name: &str,
+    ) -> Result<Outbox<T, S>, TransportError> {
+        Outbox::open(&self.node, name)
+    }
+
+    /// Subscribes to `name`; its samples wake the waker (input number: the
+    /// count of waking sources before it). A spinning consumer gets no
+    /// listener, so its publishers' notifies cost no system call.
+    pub fn source<T: Debug + Copy + ZeroCopySend + 'static>(
+        &mut self,
+        name: &str,
+    ) -> Result<IoxSource<T, S>, TransportError> {
+        if self.inputs.inputs.len() == MAX_INPUTS {
+            return Err(TransportError {
+                what: format!("subscribe to `{name}`"),
+                detail: format!("a consumer wakes on at most {MAX_INPUTS} sources"),
+            });
+        }
+        let sleeps = self.mode != WaitMode::Spin;
+        if S::DOORBELL && sleeps {
+            // Announced before subscribing: a publisher looks for doorbells
+            // when its subscribers change, and must find this one.
+            let node = self.node.clone();
+            let doorbell = self.doorbell()?;
+            let ring = open_event(
+                &node,
+                &format!("{}{}", rings_prefix(name), doorbell.id),
+                true,
+            )?;
+            doorbell.rings.push(ring);
+        }
+        let inbox = Rc::new(Inbox::open(&self.node, name, sleeps && !S::DOORBELL)?);
+        self.inputs.inputs.push(inbox.clone());
+        Ok(IoxSource { inbox })
+    }
+
+    /// Subscribes to `name` without waking on it: taken when something else
+    /// wakes the consumer.
+    pub fn polled<T: Debug + Copy + ZeroCopySend + 'static>(
+        &self,
+        name: &str,
+    ) -> Result<IoxSource<T, S>, TransportError> {
+        Ok(IoxSource {
+            inbox: Rc::new(Inbox::open(&self.node, name, false)?),
+        })
+    }
+
+    /// The waker over the sources opened so far, and the node (keep it as
+    /// long as the ports).
+    pub fn into_waker(mut self) -> (Rc<Node<S>>, Waiter<IoxInputs<S>>)
+    where
+        IoxInputs<S>: Inputs,
+    {
+        if let Some(d) = &self.inputs.doorbell {
+            self.inputs.ticker = Some(Ticker::start::<S>(
+                self.node.config().clone(),
+                doorbell_name(&d.id),
+            ));
+        }
+        (
+            self.node,
+            Waiter::new(self.inputs, self.mode, stop_requested),
+        )
+    }
+}
+
+/// The iceoryx2 service type whose event is a semaphore (a futex) in shared
+/// memory instead of a Unix datagram socket: one system call per wake-up
+/// instead of about five, but no file descriptor, so it cannot be selected on
+/// with others, and its timed wait polls. Otherwise it is `ipc::Service`.
+pub mod semaphore {
+    use core::fmt::Debug;
+    use iceoryx2::prelude::ZeroCopySend;
+    use iceoryx2_bb_elementary_traits::testing::abandonable::Abandonable;
+    use iceoryx2_cal::shm_allocator::bump_allocator::BumpAllocator;
+    use iceoryx2_cal::shm_allocator::pool_allocator::PoolAllocator;
+    use iceoryx2_cal::*;
+
+    /// `ipc::Service` with the semaphore event.
+    #[derive(Debug, Clone)]
+    pub struct Service {}
+
+    impl iceoryx2::service::Service for Service {
+        type StaticStorage = static_storage::recommended::Ipc;
+        type ConfigSerializer = serialize::recommended::Recommended;
+        type PersistentDynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> =
+            dynamic_storage::recommended::PersistentIpc<T>;
+        type Bag = bag::recommended::Recommended;
+        type DynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> =
+            dynamic_storage::recommended::Ipc<T>;
+        type ServiceNameHasher = hash::recommended::Recommended;
+        type SharedMemory = shared_memory::recommended::Ipc<PoolAllocator>;
+        type ResizableSharedMemory = resizable_shared_memory::recommended::Ipc<PoolAllocator>;
+        type Connection = zero_copy_connection::recommended::Ipc;
+        type Event = event::SemaphoreShmCountingBitSet;
+        type Monitoring = monitoring::recommended::Ipc;
+        type Reactor = reactor::recommended::Ipc;
+        type ArcThreadSafetyPolicy<T: Send + Debug + Abandonable> =
+            arc_sync_policy::single_threaded::SingleThreaded<T>;
+        type BlackboardMgmt<KeyType: Send + Sync + Debug + ZeroCopySend + 'static> =
+            dynamic_storage::recommended::Ipc<KeyType>;
+        type BlackboardPayload = shared_memory::recommended::Ipc<BumpAllocator>;
+        type UniqueId = iceoryx2::unique_id_generator::unique_system_id::UniqueSystemId;
+    }
+
+    impl iceoryx2::service::internal::ServiceInternal<Service> for Service {}
+}
+
+/// Whether SIGINT or SIGTERM asked this process to stop. Once asked, it
+/// stays asked: every loop and thread of the process sees it.
 ///
-/// This reads the flag iceoryx2's signal handler sets instead of calling
-/// `node.wait(0)`, which costs a `nanosleep` system call on every wait.
-pub fn terminating(node: &Node<ipc::Service>) -> bool {
-    node.signal_handling_mode() == SignalHandlingMode::HandleTerminationRequests
-        && iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+/// This reads the flag iceoryx2's signal handler sets (a node created with
+/// `HandleTerminationRequests` installs it), which is consumed on reading,
+/// into a latch of this process; it costs no system call, where
+/// `node.wait(0)` costs a `nanosleep`.
+pub fn stop_requested() -> bool {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    static STOP: AtomicBool = AtomicBool::new(false);
+    if STOP.load(Ordering::Relaxed) {
+        return true;
+    }
+    if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() {
+        STOP.store(true, Ordering::Relaxed);
+        return true;
+    }
+    false
+}
+
+/// Whether SIGINT or SIGTERM asked this process to stop, for a node that
+/// handles termination requests.
+pub fn terminating<S: Service>(node: &Node<S>) -> bool {
+    node.signal_handling_mode() == SignalHandlingMode::HandleTerminationRequests && stop_requested()
 }
