@@ -12,9 +12,12 @@
 //! toward the inverse-kinematics solution, holds when tracking goes stale, and
 //! walks the targets in order.
 //!
-//! This library is pure; `main.rs` wires services, files and flags to it.
+//! The library is pure but for [`service`], the process's loop, which waits
+//! on a transport (through the seam of `shared_types::link`) and stamps with
+//! the clock; `main.rs` wires services, files and flags to it.
 #![deny(missing_docs)]
 
+pub mod service;
 pub mod servo;
 
 use nalgebra::{Isometry3, Point3};

@@ -4,16 +4,15 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use controller::servo::{Controller, TargetSpec, Tracking};
+use controller::service;
+use controller::servo::{Controller, TargetSpec};
 use nalgebra::Point3;
 use robot_model::RobotConfig;
 use shared_types::calibration::Calibration;
-use shared_types::clock::monotonic_ns;
-use shared_types::stats::{Latency, ProcessStats, SampleCounts, SequenceTracker, freshest, hop};
 use shared_types::targets::{TargetFrame, read_targets};
-use shared_types::transport::{Inbox, Outbox, ProcessArgs, WaitMode, WaitOutcome};
+use shared_types::transport::{IoxLink, ProcessArgs};
 use shared_types::wire::{
-    JointSetpoint, PoseEstimate, PoseStatus, TargetCommand, TargetEvent, TargetFrameCode,
+    JointSetpoint, PoseEstimate, TargetCommand, TargetEvent, TargetFrameCode,
 };
 
 #[derive(clap::Args)]
@@ -54,20 +53,7 @@ fn spec(id: u32, point: Point3<f64>, frame: TargetFrame, calibration: &Calibrati
     }
 }
 
-/// Publishes the results after the first `sent`; returns how many are sent.
-fn send_target_events(
-    controller: &Controller,
-    outbox: &Outbox<TargetEvent>,
-    sent: usize,
-) -> Result<usize> {
-    let results = controller.results();
-    for (i, r) in results.iter().enumerate().skip(sent) {
-        outbox.send(r.to_event(i as u64, monotonic_ns()))?;
-    }
-    Ok(results.len())
-}
-
-/// `controller run`.
+/// `controller run`: node → services → ports → the loop.
 pub fn run(args: &RunArgs) -> Result<()> {
     let calibration = Calibration::read_file(&args.calibration)?;
     let config = RobotConfig::read_file(args.config.as_deref())?;
@@ -85,110 +71,61 @@ pub fn run(args: &RunArgs) -> Result<()> {
         }
     };
     let mut controller = Controller::new(robot, config.servo, args.open_loop, targets);
-    let idle_check = Duration::from_secs_f64((config.servo.stale_timeout_ms / 4.0).max(1.0) / 1e3);
+    let settings = service::Settings {
+        idle_check: Duration::from_secs_f64((config.servo.stale_timeout_ms / 4.0).max(1.0) / 1e3),
+        until_done: args.targets.is_some(),
+        until_upstream_leaves: false,
+    };
 
+    // Pinned and prioritised before any thread starts, so threads inherit it.
+    let placed = args.process.place()?;
     let services = args.process.services();
     // Dropped after the node: the last process of a run removes what
     // iceoryx2 leaves of its prefix.
     let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
-    let node = services.node("controller")?;
-    let poses = Inbox::<PoseEstimate>::open_for(&node, &services.poses(), args.process.wait)?;
-    let target_inbox =
-        Inbox::<TargetCommand>::open_for(&node, &services.targets(), WaitMode::Spin)?;
-    let setpoints = Outbox::<JointSetpoint>::open(&node, &services.setpoints())?;
-    let target_events = Outbox::<TargetEvent>::open(&node, &services.target_events())?;
-    let mut events_sent = 0usize;
+    let mut link = IoxLink::new(&services, "controller", args.process.wait)?;
+    let mut poses = link.source::<PoseEstimate>(&services.poses())?;
+    let mut target_inbox = link.polled::<TargetCommand>(&services.targets())?;
+    let mut setpoints = link.sink::<JointSetpoint>(&services.setpoints())?;
+    let mut events = link.sink::<TargetEvent>(&services.target_events())?;
+    let (_node, mut wake) = link.into_waker();
 
-    let mut stats = ProcessStats::new("controller");
-    let mut counts = SampleCounts::default();
-    let mut seq = SequenceTracker::default();
-    let (mut pose_to_setpoint, mut control_path) = (Latency::default(), Latency::default());
-    let mut drained: Vec<PoseEstimate> =
-        Vec::with_capacity(shared_types::transport::SUBSCRIBER_BUFFER);
-    let mut hold_started: Option<u64> = None;
-    let mut source_restarts = 0u64;
-    let mut hold_log: Vec<serde_json::Value> = Vec::new();
-    loop {
-        let outcome = poses.wait(&node, args.process.wait, idle_check)?;
-        while let Some(t) = target_inbox.try_receive()? {
+    let stale_ms = config.servo.stale_timeout_ms;
+    let mut stats = service::run(
+        service::Ports {
+            poses: &mut poses,
+            targets: &mut target_inbox,
+            setpoints: &mut setpoints,
+            events: &mut events,
+        },
+        &mut wake,
+        &mut controller,
+        |t| {
             let frame = if t.frame == TargetFrameCode::Robot as u32 {
                 TargetFrame::Robot
             } else {
                 TargetFrame::Scanner
             };
-            controller.add_target(spec(t.id, Point3::from(t.point_mm), frame, &calibration));
-        }
-        drained.clear();
-        while let Some(p) = poses.try_receive()? {
-            drained.push(p);
-        }
-        if poses.take_new_publishers() > 0 {
-            eprintln!(
+            spec(t.id, Point3::from(t.point_mm), frame, &calibration)
+        },
+        settings,
+        &mut |n| match n {
+            service::Notice::NewPublisher => eprintln!(
                 "controller: poses from a new publisher (registration restarted): its sequence starts again"
-            );
-            seq = SequenceTracker::default();
-            source_restarts += 1;
-        }
-        let now = monotonic_ns();
-        let latest = freshest(&drained, |p| p.seq, &mut seq, &mut counts);
-        let usable = latest.filter(|p| p.status() == Some(PoseStatus::Ok));
-        if let Some(p) = latest.filter(|p| p.status() != Some(PoseStatus::Ok)) {
-            counts.reject(p.status().map_or("unknown_status", PoseStatus::name));
-            if let Some(status) = p.status() {
-                controller.on_refused(status, now);
+            ),
+            service::Notice::Back { held_ms } => {
+                eprintln!("controller: tracking back after {held_ms:.0} ms; servoing again")
             }
-        }
-        let command = match &usable {
-            Some(p) => {
-                counts.processed += 1;
-                if let Some(since) = hold_started.take() {
-                    let held_ms = (now - since) as f64 / 1e6;
-                    eprintln!("controller: tracking back after {held_ms:.0} ms; servoing again");
-                    hold_log.push(serde_json::json!({ "held_ms": held_ms }));
-                }
-                controller.on_tracking(
-                    &Tracking {
-                        translation_mm: p.measured_translation_mm,
-                        rotation_rad: p.measured_rotation_rad,
-                        insertion_mm: (p.has_insertion != 0).then_some(p.measured_insertion_mm),
-                    },
-                    now,
-                )
-            }
-            None => {
-                let hold = controller.on_idle(now);
-                if let Some(h) = &hold {
-                    hold_started = Some(now);
-                    eprintln!(
-                        "controller: stale tracking: no usable pose for {} ms; holding the last safe setpoint \
-                         (translation {:.3} mm, rotation {:.3}°, insertion {:.3} mm) for target {}",
-                        config.servo.stale_timeout_ms,
-                        h.joints.translation_mm,
-                        h.joints.rotation_rad.to_degrees(),
-                        h.joints.insertion_mm,
-                        h.target.id
-                    );
-                }
-                hold
-            }
-        };
-        if let Some(c) = command {
-            let commanded = monotonic_ns();
-            let sp = c.to_wire(stats.published, usable.as_ref(), commanded);
-            if let Some(p) = &usable {
-                pose_to_setpoint.record_between(p.registered_ns, commanded);
-                control_path.record_between(p.acquired_ns, commanded);
-            }
-            setpoints.send(sp)?;
-            stats.published += 1;
-        }
-        events_sent = send_target_events(&controller, &target_events, events_sent)?;
-        if outcome == WaitOutcome::Terminate || (args.targets.is_some() && controller.done()) {
-            break;
-        }
-    }
-    controller.finish();
-    send_target_events(&controller, &target_events, events_sent)?;
+            service::Notice::Holding(h) => eprintln!(
+                "controller: stale tracking: no usable pose for {stale_ms} ms; holding the last safe setpoint \
+                 (translation {:.3} mm, rotation {:.3}°, insertion {:.3} mm) for target {}",
+                h.joints.translation_mm,
+                h.joints.rotation_rad.to_degrees(),
+                h.joints.insertion_mm,
+                h.target.id
+            ),
+        },
+    )?;
     for r in controller.results() {
         match &r.refused_reason {
             Some(reason) => eprintln!("controller: target {} refused: {reason}", r.id),
@@ -208,17 +145,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
             ),
         }
     }
-    stats.consumed = Some(counts);
-    stats.set_hop(hop::POSE_TO_SETPOINT, &pose_to_setpoint);
-    stats.set_hop(hop::ACQUIRED_TO_SETPOINT, &control_path);
-    stats.extra = serde_json::json!({
-        "targets": controller.results(),
-        "holds": controller.holds(),
-        "hold_spells": hold_log,
-        "holding_at_exit": controller.holding(),
-        "open_loop": args.open_loop,
-        "source_restarts": source_restarts,
-    });
+    stats.extra["open_loop"] = serde_json::json!(args.open_loop);
+    stats.extra["placement"] = serde_json::json!(placed);
     if let Some(path) = &args.process.stats {
         stats
             .write(path)

@@ -14,8 +14,9 @@ use igtl_bridge::{Arrival, Bridge, BridgeConfig, Origin, Outgoing};
 use robot_model::{ExitAngle, RobotConfig};
 use shared_types::calibration::Calibration;
 use shared_types::clock::monotonic_ns;
+use shared_types::link::{Source, Wait, Waker};
 use shared_types::stats::{Latency, ProcessStats, hop};
-use shared_types::transport::{Inbox, ProcessArgs, WaitMode, WaitOutcome, terminating};
+use shared_types::transport::{IoxLink, ProcessArgs, stop_requested};
 use shared_types::wire::{JointSetpoint, PoseEstimate, TargetEvent};
 
 /// How often the bridge looks at its sockets when no pose arrives.
@@ -104,17 +105,19 @@ fn run(cli: &Cli) -> Result<()> {
     config.wall_minus_monotonic_ns = wall_minus_monotonic_ns();
     let mut bridge = Bridge::new(config, calibration.scanner_from_robot, exit_angle);
 
+    // Pinned and prioritised before any thread starts, so threads inherit it.
+    let placed = cli.process.place()?;
     let services = cli.process.services();
     // Dropped after the node: the last process of a run removes what
     // iceoryx2 leaves of its prefix.
     let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
-    let node = services.node("igtl-bridge")?;
-    let poses = Inbox::<PoseEstimate>::open_for(&node, &services.poses(), cli.process.wait)?;
+    let mut link = IoxLink::new(&services, "igtl-bridge", cli.process.wait)?;
     // Woken by either stream: a setpoint follows its pose by tens of µs, and
     // waiting on poses alone would show each needle one pose period late.
-    let setpoints =
-        Inbox::<JointSetpoint>::open_for(&node, &services.setpoints(), cli.process.wait)?;
-    let events = Inbox::<TargetEvent>::open_for(&node, &services.target_events(), WaitMode::Spin)?;
+    let mut poses = link.source::<PoseEstimate>(&services.poses())?;
+    let mut setpoints = link.source::<JointSetpoint>(&services.setpoints())?;
+    let mut events = link.polled::<TargetEvent>(&services.target_events())?;
+    let (_node, mut wake) = link.into_waker();
 
     // Subscribed before listening: whoever sees the port can rely on the
     // bridge seeing the loop.
@@ -150,17 +153,14 @@ fn run(cli: &Cli) -> Result<()> {
         let (outcome, arrival) = match quiet {
             Some(ns) => {
                 std::thread::sleep(Duration::from_nanos(ns).min(QUIET_MAX));
-                let outcome = if terminating(&node) {
-                    WaitOutcome::Terminate
+                let outcome = if stop_requested() {
+                    Wait::Stop
                 } else {
-                    WaitOutcome::TimedOut
+                    Wait::TimedOut
                 };
                 (outcome, Arrival::Backlog)
             }
-            None => (
-                poses.wait_either(&setpoints, &node, cli.process.wait, TICK)?,
-                Arrival::Fresh,
-            ),
+            None => (wake.wait(TICK)?, Arrival::Fresh),
         };
         let now = monotonic_ns();
         server.accept(|| bridge.greeting(now));
@@ -206,7 +206,7 @@ fn run(cli: &Cli) -> Result<()> {
             }
         }
         out.clear();
-        if outcome == WaitOutcome::Terminate || terminating(&node) {
+        if outcome == Wait::Stop || stop_requested() {
             break;
         }
     }
@@ -223,6 +223,7 @@ fn run(cli: &Cli) -> Result<()> {
         "setpoints": bridge.setpoint_counts,
         "messages_sent": sent_by_device,
         "clients": server.report(),
+        "placement": placed,
     });
     if let Some(path) = &cli.process.stats {
         stats

@@ -1,6 +1,9 @@
 //! Registration: from tracked markers to the robot in scanner coordinates.
 //!
-//! Two jobs live here, both pure (no files, no clocks). *Per sample*, the
+//! Two jobs live here, both pure (no files, no clocks), and the loop of the
+//! process that does the first, [`service`], which is not: it waits on a
+//! transport (through the seam of `shared_types::link`) and stamps with the
+//! clock. *Per sample*, the
 //! markers give the marker frame M: [`marker_frame`] from three markers, or
 //! [`fit_rigid`], the least-squares fit of the calibrated marker model to N ≥ 3
 //! markers, whose RMS residual is the fiducial registration error (FRE).
@@ -34,6 +37,7 @@ pub mod fit;
 mod frame;
 mod gate;
 mod pose;
+pub mod service;
 
 pub use calibrate::{CalibrationError, CalibrationOptions, Input, calibrate};
 pub use compare::CalibrationErrors;

@@ -5,14 +5,12 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use registration::Registrar;
+use registration::service;
 use robot_model::RobotConfig;
 use shared_types::calibration::Calibration;
-use shared_types::clock::monotonic_ns;
 use shared_types::feed::read_feed_file;
-use shared_types::stats::{
-    Latency, ProcessStats, RefusalWatch, SampleCounts, SequenceTracker, freshest, hop,
-};
-use shared_types::transport::{Inbox, Outbox, ProcessArgs, WaitOutcome};
+use shared_types::stats::SampleCounts;
+use shared_types::transport::{IoxLink, ProcessArgs};
 use shared_types::wire::{MarkerSample, PoseEstimate, PoseStatus};
 
 #[derive(clap::Args)]
@@ -43,91 +41,36 @@ pub struct ProcessFileArgs {
     out: PathBuf,
 }
 
-/// How long every pose must have been refused before registration says so
-/// (and why): long enough not to cry wolf at a burst of spikes.
-const REFUSAL_REPORT_NS: u64 = 1_000_000_000;
-
-/// `registration run`.
+/// `registration run`: node → services → ports → the loop.
 pub fn run(args: &RunArgs) -> Result<()> {
     let calibration = Calibration::read_file(&args.calibration)?;
     let config = RobotConfig::read_file(args.config.as_deref())?;
     let mut registrar = Registrar::new(&calibration, config.registration);
-    let stale = Duration::from_secs_f64(config.servo.stale_timeout_ms / 1e3);
+    let settings = service::Settings {
+        stale: Duration::from_secs_f64(config.servo.stale_timeout_ms / 1e3),
+        until_upstream_leaves: false,
+    };
 
+    // Pinned and prioritised before any thread starts, so threads inherit it.
+    let placed = args.process.place()?;
     let services = args.process.services();
     // Dropped after the node: the last process of a run removes what
     // iceoryx2 leaves of its prefix.
     let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
-    let node = services.node("registration")?;
-    let markers = Inbox::<MarkerSample>::open_for(&node, &services.markers(), args.process.wait)?;
-    let poses = Outbox::<PoseEstimate>::open(&node, &services.poses())?;
+    let mut link = IoxLink::new(&services, "registration", args.process.wait)?;
+    let mut markers = link.source::<MarkerSample>(&services.markers())?;
+    let mut poses = link.sink::<PoseEstimate>(&services.poses())?;
+    let (_node, mut wake) = link.into_waker();
 
-    let mut stats = ProcessStats::new("registration");
-    let mut counts = SampleCounts::default();
-    let mut seq = SequenceTracker::default();
-    let mut latency = Latency::default();
-    let mut drained: Vec<MarkerSample> =
-        Vec::with_capacity(shared_types::transport::SUBSCRIBER_BUFFER);
-    let mut last_input: Option<u64> = None;
-    let mut stale_spells = 0u64;
-    let mut source_restarts = 0u64;
-    let mut stale_now = false;
-    let mut refusals = RefusalWatch::default();
-    let mut refusal_spells = 0u64;
-    loop {
-        let outcome = markers.wait(&node, args.process.wait, stale)?;
-        drained.clear();
-        while let Some(s) = markers.try_receive()? {
-            drained.push(s);
-        }
-        if markers.take_new_publishers() > 0 {
-            eprintln!(
-                "registration: markers from a new publisher (tracker-feed restarted): its sequence starts again"
-            );
-            seq = SequenceTracker::default();
-            registrar.new_stream();
-            source_restarts += 1;
-        }
-        let now = monotonic_ns();
-        if let Some(sample) = freshest(&drained, |s| s.seq, &mut seq, &mut counts) {
-            last_input = Some(now);
-            if stale_now {
-                eprintln!("registration: input back after a stale spell");
-                stale_now = false;
-            }
-            let mut pose = registrar.register(&sample, 0);
-            counts.count_pose(pose.status());
-            match pose.status() {
-                Some(PoseStatus::Ok) => refusals.usable(),
-                Some(status) => refusals.refused(status, now),
-                None => {}
-            }
-            if let Some(spell) = refusals.due(REFUSAL_REPORT_NS) {
-                eprintln!("registration: {spell}");
-                refusal_spells += 1;
-            }
-            pose.seq = stats.published;
-            pose.registered_ns = monotonic_ns();
-            latency.record_between(pose.acquired_ns, pose.registered_ns);
-            poses.send(pose)?;
-            stats.published += 1;
-        } else if let Some(last) = last_input {
-            if !stale_now && now.saturating_sub(last) > stale.as_nanos() as u64 {
-                stale_now = true;
-                stale_spells += 1;
-                eprintln!(
-                    "registration: stale input: no marker sample for {} ms",
-                    stale.as_millis()
-                );
-            }
-        }
-        if outcome == WaitOutcome::Terminate {
-            break;
-        }
-    }
-    stats.consumed = Some(counts);
-    stats.set_hop(hop::MARKERS_TO_POSE, &latency);
-    stats.extra = serde_json::json!({ "stale_spells": stale_spells, "source_restarts": source_restarts, "refusal_spells": refusal_spells });
+    let mut stats = service::run(
+        &mut markers,
+        &mut poses,
+        &mut wake,
+        &mut registrar,
+        settings,
+        &mut |n| eprintln!("registration: {n}"),
+    )?;
+    stats.extra["placement"] = serde_json::json!(placed);
     if let Some(path) = &args.process.stats {
         stats
             .write(path)

@@ -97,12 +97,14 @@ pub fn run(args: &IgtlArgs) -> Result<()> {
         max_body_bytes: args.max_body_bytes,
     };
 
+    // Pinned and prioritised before any thread starts, so threads inherit it.
+    let _placed = args.process.place()?;
     let services = args.process.services();
     // Dropped after the node: the last process of a run removes what
     // iceoryx2 leaves of its prefix.
     let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
-    let node = services.node("tracker-feed")?;
-    let markers = Outbox::<MarkerSample>::open(&node, &services.markers())?;
+    let node = std::rc::Rc::new(services.node("tracker-feed")?);
+    let mut markers = Outbox::<MarkerSample>::open(&node, &services.markers())?;
     wait_for_subscribers(&node, &markers, args.wait_for_subscribers)?;
 
     let mut assembler = FrameAssembler::new(args.markers.clone());
@@ -117,7 +119,7 @@ pub fn run(args: &IgtlArgs) -> Result<()> {
                 .duration
                 .is_some_and(|d| started.elapsed().as_secs_f64() >= d)
     };
-    let publish = |frames: &mut Vec<Frame>, stats: &mut ProcessStats| -> Result<()> {
+    let mut publish = |frames: &mut Vec<Frame>, stats: &mut ProcessStats| -> Result<()> {
         for f in frames.drain(..) {
             let sample = FeedSample {
                 seq: stats.published,

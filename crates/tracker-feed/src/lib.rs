@@ -6,7 +6,9 @@
 //! with it ([`synthetic`]), the simulated plant closed through the
 //! setpoints ([`plant`]), and the grouping of a live OpenIGTLink tracker's
 //! tool reports into marker frames ([`igtl_frames`]). Randomness always comes in as an `Rng` argument, so
-//! a seed reproduces a recording and nothing here reads a clock or a global.
+//! a seed reproduces a recording and nothing there reads a clock or a global.
+//! The one part that does is [`service`]: the feed's paced publishing,
+//! written once against the transport seam for `replay` and the benchmark.
 //!
 //! The key decision is that the simulated robot is built from the same robot
 //! model the controller uses (`robot-model`'s forward kinematics), and the
@@ -17,4 +19,5 @@
 
 pub mod igtl_frames;
 pub mod plant;
+pub mod service;
 pub mod synthetic;

@@ -9,15 +9,24 @@ use rand::SeedableRng;
 use rand::rngs::StdRng;
 use robot_model::{ExitAngle, Joints, RobotConfig};
 use shared_types::clock::monotonic_ns;
+use shared_types::clock::thread_cpu_ns;
 use shared_types::feed::{FeedLayout, FeedWriter, read_feed_file};
+use shared_types::link::{Source, Wait, Waker};
 use shared_types::plus::{MarkerSource, read_plus_sequence_file};
 use shared_types::stats::{
     Latency, ProcessStats, SampleCounts, SequenceCheck, SequenceTracker, hop,
 };
-use shared_types::transport::{Inbox, Outbox, ProcessArgs, WaitMode, WaitOutcome, terminating};
+use shared_types::transport::{
+    IoxLink, Outbox, ProcessArgs, WaitMode, stop_requested, terminating,
+};
 use shared_types::wire::{JointSetpoint, MarkerSample};
 use tracker_feed::plant::Simulation;
+use tracker_feed::service::{pace_until, publish_paced};
 use tracker_feed::synthetic::SyntheticRobot;
+
+/// How long a feed keeps its publisher after its last sample: iceoryx2
+/// drops the samples of a publisher that has gone.
+pub const LINGER: Duration = Duration::from_millis(200);
 
 /// How long a feed waits for its subscribers before giving up.
 const SUBSCRIBER_WAIT: Duration = Duration::from_secs(30);
@@ -91,7 +100,7 @@ pub(crate) fn period_ns(rate: f64) -> Result<u64> {
 }
 
 pub(crate) fn wait_for_subscribers(
-    node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    node: &iceoryx2::prelude::Node<shared_types::transport::Events>,
     outbox: &Outbox<MarkerSample>,
     wanted: usize,
 ) -> Result<()> {
@@ -134,9 +143,10 @@ struct SetpointSide {
     whole_loop: Latency,
     counts: SampleCounts,
     source_restarts: u64,
+    cpu_ns: u64,
 }
 
-/// Receives setpoints until `stop`, blocked on the service's event so each is
+/// Receives setpoints until `stop`, woken by the service's event so each is
 /// applied the moment it arrives (not at the next sample tick).
 fn receive_setpoints(
     services: &shared_types::transport::Services,
@@ -145,12 +155,14 @@ fn receive_setpoints(
     stop: &std::sync::atomic::AtomicBool,
 ) -> Result<SetpointSide> {
     use std::sync::atomic::Ordering;
-    let node = services.node("tracker-feed-plant")?;
-    let setpoints = Inbox::<JointSetpoint>::open_for(&node, &services.setpoints(), wait)?;
+    let mut link = IoxLink::new(services, "tracker-feed-plant", wait)?;
+    let mut setpoints = link.source::<JointSetpoint>(&services.setpoints())?;
+    let (_node, mut wake) = link.into_waker();
     let mut side = SetpointSide::default();
     let mut seq = SequenceTracker::default();
+    let cpu_start = thread_cpu_ns();
     while !stop.load(Ordering::Relaxed) {
-        if setpoints.wait(&node, wait, Duration::from_millis(20))? == WaitOutcome::Terminate {
+        if wake.wait(Duration::from_millis(20))? == Wait::Stop {
             break;
         }
         while let Some(sp) = setpoints.try_receive()? {
@@ -162,6 +174,7 @@ fn receive_setpoints(
                 side.source_restarts += 1;
             }
             let received = monotonic_ns();
+            wake.observed(0, sp.commanded_ns);
             side.to_plant.record_between(sp.commanded_ns, received);
             if sp.acquired_ns != 0 {
                 side.whole_loop.record_between(sp.acquired_ns, received);
@@ -184,38 +197,8 @@ fn receive_setpoints(
             s.target = Some((sp.target_id, nalgebra::Point3::from(sp.target_scanner_mm)));
         }
     }
+    side.cpu_ns = thread_cpu_ns() - cpu_start;
     Ok(side)
-}
-
-/// Sleeps (or spins) until `due_ns`; false if a stop was requested.
-fn pace_until(
-    node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
-    wait: WaitMode,
-    due_ns: u64,
-) -> bool {
-    loop {
-        let now = monotonic_ns();
-        if now >= due_ns {
-            return true;
-        }
-        match wait {
-            // nanosleep is precise to tens of µs; an iceoryx2 listener's timed
-            // wait is a socket timeout, rounded up to the kernel's 4 ms tick.
-            WaitMode::Block => {
-                if node.wait(Duration::from_nanos(due_ns - now)).is_err() {
-                    return false;
-                }
-            }
-            WaitMode::Spin => {
-                if terminating(node) {
-                    return false;
-                }
-                for _ in 0..64 {
-                    std::hint::spin_loop();
-                }
-            }
-        }
-    }
 }
 
 /// `tracker-feed sim`: one thread paces the marker samples, another applies
@@ -238,12 +221,14 @@ pub fn sim(args: &SimArgs) -> Result<()> {
     }));
     let stop = Arc::new(AtomicBool::new(false));
 
+    // Pinned and prioritised before any thread starts, so threads inherit it.
+    let placed = args.process.place()?;
     let services = args.process.services();
     // Dropped after the node: the last process of a run removes what
     // iceoryx2 leaves of its prefix.
     let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
-    let node = services.node("tracker-feed")?;
-    let markers = Outbox::<MarkerSample>::open(&node, &services.markers())?;
+    let node = std::rc::Rc::new(services.node("tracker-feed")?);
+    let mut markers = Outbox::<MarkerSample>::open(&node, &services.markers())?;
     let receiver = {
         let (services, shared, stop, wait) = (
             services.clone(),
@@ -262,9 +247,12 @@ pub fn sim(args: &SimArgs) -> Result<()> {
     let end = args.duration.map(|d| start + (d * 1e9) as u64);
     let dt_s = period as f64 / 1e9;
     let mut next_tick = start;
+    let spin = args.process.wait == WaitMode::Spin;
+    shared_types::clock::precise_sleeps();
+    let cpu_start = thread_cpu_ns();
     let result = (|| -> Result<()> {
         while end.is_none_or(|e| next_tick < e) {
-            if !pace_until(&node, args.process.wait, next_tick) {
+            if !pace_until(next_tick, spin, &stop_requested) {
                 break;
             }
             let now = monotonic_ns();
@@ -277,7 +265,11 @@ pub fn sim(args: &SimArgs) -> Result<()> {
                 let error = s.target.map(|(id, p)| (id, (s.sim.true_tip() - p).norm()));
                 (sample, error)
             };
-            markers.send(MarkerSample::from_feed(&sample, now)?)?;
+            // Acquired once the sample is ready: simulating the robot and
+            // the tracker is not the pipeline's time.
+            let mut wire = MarkerSample::from_feed(&sample, 0)?;
+            wire.acquired_ns = monotonic_ns();
+            markers.send(wire)?;
             stats.published += 1;
             if let Some((id, e)) = error {
                 true_error.insert(id, e);
@@ -301,6 +293,8 @@ pub fn sim(args: &SimArgs) -> Result<()> {
     stats.set_hop(hop::LOOP, &side.whole_loop);
     stats.set_hop("feed_lateness", &lateness);
     stats.extra = serde_json::json!({
+        "cpu_ns": thread_cpu_ns() - cpu_start + side.cpu_ns,
+        "placement": placed,
         "true_error_mm": true_error,
         "setpoints": side.counts,
         "setpoint_source_restarts": side.source_restarts,
@@ -331,42 +325,49 @@ pub fn replay(args: &ReplayArgs) -> Result<()> {
         bail!("{}: no samples to replay", args.file.display());
     }
     let period = period_ns(args.rate)?;
+    // Pinned and prioritised before any thread starts, so threads inherit it.
+    let placed = args.process.place()?;
     let services = args.process.services();
     // Dropped after the node: the last process of a run removes what
     // iceoryx2 leaves of its prefix.
     let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
-    let node = services.node("tracker-feed")?;
-    let markers = Outbox::<MarkerSample>::open(&node, &services.markers())?;
+    let node = std::rc::Rc::new(services.node("tracker-feed")?);
+    let mut markers = Outbox::<MarkerSample>::open(&node, &services.markers())?;
     wait_for_subscribers(&node, &markers, args.wait_for_subscribers)?;
 
     let first_t = samples[0].t_ns;
     let last = samples.last().expect("non-empty");
     let seq_span = last.seq.saturating_sub(samples[0].seq) + 1;
     let time_span = last.t_ns.saturating_sub(first_t) + period;
-    let mut stats = ProcessStats::new("tracker-feed");
-    let start = monotonic_ns();
-    let mut index: u64 = 0;
-    'outer: for round in 0u64.. {
-        for s in &samples {
-            let due = if args.as_recorded {
-                start + round * time_span + (s.t_ns - first_t)
-            } else {
-                start + index * period
-            };
-            if !pace_until(&node, args.process.wait, due) {
-                break 'outer;
-            }
-            let mut wire = MarkerSample::from_feed(s, monotonic_ns())?;
-            wire.seq += round * seq_span;
-            wire.source_t_ns += round * time_span;
-            markers.send(wire)?;
-            stats.published += 1;
-            index += 1;
-        }
-        if !args.repeat {
-            break;
-        }
+    let mut wire = Vec::with_capacity(samples.len());
+    for s in &samples {
+        wire.push(MarkerSample::from_feed(s, 0)?);
     }
+    let start = monotonic_ns();
+    let rounds = if args.repeat { u64::MAX } else { 1 };
+    let schedule = (0..rounds)
+        .flat_map(|round| wire.iter().map(move |w| (round, *w)))
+        .enumerate()
+        .map(|(index, (round, mut w))| {
+            let due = if args.as_recorded {
+                start + round * time_span + (w.source_t_ns - first_t)
+            } else {
+                start + index as u64 * period
+            };
+            w.seq += round * seq_span;
+            w.source_t_ns += round * time_span;
+            (due, w)
+        });
+    let mut stats = publish_paced(
+        &mut markers,
+        schedule,
+        args.process.wait == WaitMode::Spin,
+        stop_requested,
+    )?;
+    // iceoryx2 drops what a departed publisher sent: stay until a subscriber
+    // a little behind has taken the tail.
+    std::thread::sleep(LINGER);
+    stats.extra["placement"] = serde_json::json!(placed);
     write_stats(&args.process, &stats)
 }
 
@@ -382,12 +383,15 @@ pub fn record(args: &RecordArgs) -> Result<()> {
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let mut file = Some(std::io::BufWriter::new(file));
     let mut writer: Option<FeedWriter<_>> = None;
+    // Pinned and prioritised before any thread starts, so threads inherit it.
+    let _placed = args.process.place()?;
     let services = args.process.services();
     // Dropped after the node: the last process of a run removes what
     // iceoryx2 leaves of its prefix.
     let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
-    let node = services.node("tracker-feed-recorder")?;
-    let markers = Inbox::<MarkerSample>::open_for(&node, &services.markers(), args.process.wait)?;
+    let mut link = IoxLink::new(&services, "tracker-feed-recorder", args.process.wait)?;
+    let mut markers = link.source::<MarkerSample>(&services.markers())?;
+    let (_node, mut wake) = link.into_waker();
 
     let mut counts = SampleCounts::default();
     let mut seq = SequenceTracker::default();
@@ -405,7 +409,7 @@ pub fn record(args: &RecordArgs) -> Result<()> {
                 break;
             }
         }
-        let outcome = markers.wait(&node, args.process.wait, Duration::from_millis(50))?;
+        let outcome = wake.wait(Duration::from_millis(50))?;
         // A recorder never drops: it drains everything, also after a stop request.
         while let Some(s) = markers.try_receive()? {
             received += 1;
@@ -438,7 +442,7 @@ pub fn record(args: &RecordArgs) -> Result<()> {
             w.write(&s.to_feed())?;
             counts.processed += 1;
         }
-        if outcome == WaitOutcome::Terminate {
+        if outcome == Wait::Stop {
             break;
         }
     }

@@ -1,0 +1,160 @@
+//! The pose service's loop (`registration run`), written once against the
+//! transport seam ([`shared_types::link`]), so the loop that ships is the one
+//! `guidance bench` measures over iceoryx2, crossbeam, Unix sockets and TCP.
+//!
+//! This is the one part of the crate that is not pure: it waits on a
+//! transport and reads the monotonic clock for its stamps. Per sample it
+//! does one thing, [`Registrar::register`] on the freshest sample drained.
+
+use std::time::Duration;
+
+use shared_types::clock::{monotonic_ns, thread_cpu_ns};
+use shared_types::link::{LinkError, Sink, Source, Wait, Waker};
+use shared_types::stats::{
+    Latency, ProcessStats, RefusalSpell, RefusalWatch, SampleCounts, SequenceTracker, freshest, hop,
+};
+use shared_types::transport::SUBSCRIBER_BUFFER;
+use shared_types::wire::{MarkerSample, PoseEstimate, PoseStatus};
+
+use crate::Registrar;
+
+/// How long every pose must have been refused before the loop says so (and
+/// why): long enough not to cry wolf at a burst of spikes.
+pub const REFUSAL_REPORT_NS: u64 = 1_000_000_000;
+
+/// How the loop runs.
+#[derive(Debug, Clone, Copy)]
+pub struct Settings {
+    /// No marker sample for this long is stale input.
+    pub stale: Duration,
+    /// End when the markers' publisher has gone and its samples are taken
+    /// (the benchmark); otherwise run until asked to stop, through stale
+    /// spells and restarts of the feed.
+    pub until_upstream_leaves: bool,
+}
+
+/// What the loop has to tell its user.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Notice {
+    /// Markers from a new publisher (tracker-feed restarted): its sequence
+    /// starts again.
+    NewPublisher,
+    /// No marker sample for the stale timeout.
+    Stale {
+        /// The timeout.
+        after: Duration,
+    },
+    /// Input is back after a stale spell.
+    Back,
+    /// Every pose refused for [`REFUSAL_REPORT_NS`], and why.
+    Refused(RefusalSpell),
+}
+
+impl std::fmt::Display for Notice {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Notice::NewPublisher => write!(
+                f,
+                "markers from a new publisher (tracker-feed restarted): its sequence starts again"
+            ),
+            Notice::Stale { after } => write!(
+                f,
+                "stale input: no marker sample for {} ms",
+                after.as_millis()
+            ),
+            Notice::Back => write!(f, "input back after a stale spell"),
+            Notice::Refused(spell) => write!(f, "{spell}"),
+        }
+    }
+}
+
+/// Registers the freshest marker sample of each wake-up and publishes its
+/// pose, until asked to stop (or, with `until_upstream_leaves`, until the
+/// feed has gone). Returns the process's stats: the samples' classes, the
+/// `markers_to_pose` hop, and in `extra` its stale and refusal spells, the
+/// feed's restarts and the CPU it used from its first sample (`cpu_ns`).
+pub fn run(
+    markers: &mut impl Source<MarkerSample>,
+    poses: &mut impl Sink<PoseEstimate>,
+    wake: &mut impl Waker,
+    registrar: &mut Registrar,
+    settings: Settings,
+    notice: &mut impl FnMut(Notice),
+) -> Result<ProcessStats, LinkError> {
+    let mut stats = ProcessStats::new("registration");
+    let mut counts = SampleCounts::default();
+    let mut seq = SequenceTracker::default();
+    let mut latency = Latency::default();
+    let mut drained: Vec<MarkerSample> = Vec::with_capacity(SUBSCRIBER_BUFFER * 4);
+    let stale_ns = settings.stale.as_nanos() as u64;
+    let mut last_input: Option<u64> = None;
+    let (mut stale_now, mut stale_spells, mut source_restarts) = (false, 0u64, 0u64);
+    let mut refusals = RefusalWatch::default();
+    let mut refusal_spells = 0u64;
+    let mut cpu_start: Option<u64> = None;
+    loop {
+        let outcome = wake.wait(settings.stale)?;
+        drained.clear();
+        while let Some(s) = markers.try_receive()? {
+            drained.push(s);
+        }
+        if markers.take_new_publishers() > 0 {
+            notice(Notice::NewPublisher);
+            seq = SequenceTracker::default();
+            registrar.new_stream();
+            source_restarts += 1;
+        }
+        let now = monotonic_ns();
+        if let Some(sample) = freshest(&drained, |s| s.seq, &mut seq, &mut counts) {
+            cpu_start.get_or_insert_with(thread_cpu_ns);
+            wake.observed(0, sample.acquired_ns);
+            last_input = Some(now);
+            if stale_now {
+                notice(Notice::Back);
+                stale_now = false;
+            }
+            let mut pose = registrar.register(&sample, 0);
+            counts.count_pose(pose.status());
+            match pose.status() {
+                Some(PoseStatus::Ok) => refusals.usable(),
+                Some(status) => refusals.refused(status, now),
+                None => {}
+            }
+            if let Some(spell) = refusals.due(REFUSAL_REPORT_NS) {
+                notice(Notice::Refused(spell));
+                refusal_spells += 1;
+            }
+            pose.seq = stats.published;
+            pose.registered_ns = monotonic_ns();
+            latency.record_between(pose.acquired_ns, pose.registered_ns);
+            poses.send(pose)?;
+            stats.published += 1;
+        } else if let Some(last) = last_input {
+            if !stale_now && now.saturating_sub(last) > stale_ns {
+                stale_now = true;
+                stale_spells += 1;
+                notice(Notice::Stale {
+                    after: settings.stale,
+                });
+            }
+        }
+        let finished = match outcome {
+            Wait::Stop => true,
+            Wait::Gone => settings.until_upstream_leaves && drained.is_empty(),
+            Wait::Ready | Wait::TimedOut => false,
+        };
+        if finished {
+            break;
+        }
+    }
+    stats.consumed = Some(counts);
+    stats.set_hop(hop::MARKERS_TO_POSE, &latency);
+    stats.extra = serde_json::json!({
+        "stale_spells": stale_spells,
+        "source_restarts": source_restarts,
+        "refusal_spells": refusal_spells,
+        "cpu_ns": cpu_start.map_or(0, |s| thread_cpu_ns() - s),
+        "wait": wake.stats(),
+    });
+    Ok(stats)
+}

@@ -1,0 +1,78 @@
+//! The feed's paced publishing, written once against the transport seam
+//! ([`shared_types::link`]): `tracker-feed replay` publishes a file with it,
+//! and `guidance bench` its open-loop load.
+//!
+//! This is the one part of the crate that is not pure: it sleeps to a
+//! schedule and stamps with the clock. A tracker is a sensor that sleeps
+//! between frames, so the feed never busy-polls unless told to; it sleeps to
+//! an absolute deadline (`clock_nanosleep`, timer slack 1 ns), stamps each
+//! sample as it sends it, and records how late that was against the
+//! schedule (`feed_lateness`), apart from the pipeline's hops. A late feed
+//! catches up without waiting for anyone, so a stall shows in the latency of
+//! every sample queued behind it.
+
+use shared_types::clock::{monotonic_ns, precise_sleeps, sleep_until_ns, thread_cpu_ns};
+use shared_types::link::{LinkError, Sink};
+use shared_types::stats::{Latency, ProcessStats};
+use shared_types::wire::MarkerSample;
+
+/// The hop name of the feed's lateness against its schedule.
+pub const FEED_LATENESS: &str = "feed_lateness";
+
+/// Waits until `due_ns`: an absolute sleep, or a spin with `spin`. False if
+/// `stop` asked to stop meanwhile.
+pub fn pace_until(due_ns: u64, spin: bool, stop: &impl Fn() -> bool) -> bool {
+    loop {
+        if stop() {
+            return false;
+        }
+        let now = monotonic_ns();
+        if now >= due_ns {
+            return true;
+        }
+        if spin {
+            for _ in 0..64 {
+                std::hint::spin_loop();
+            }
+        } else {
+            // A signal ends the sleep early: `stop` and the clock are read again.
+            sleep_until_ns(due_ns);
+        }
+    }
+}
+
+/// Publishes each `(due_ns, sample)` of `schedule` at its due time (on the
+/// monotonic clock), stamped `acquired_ns` as it is sent, until the schedule
+/// ends or `stop` says so. Returns the stats: samples published, the
+/// `feed_lateness` hop, and in `extra` the CPU used (`cpu_ns`) and the time
+/// from the first sample to the last (`elapsed_ns`).
+pub fn publish_paced(
+    sink: &mut impl Sink<MarkerSample>,
+    schedule: impl IntoIterator<Item = (u64, MarkerSample)>,
+    spin: bool,
+    stop: impl Fn() -> bool,
+) -> Result<ProcessStats, LinkError> {
+    precise_sleeps();
+    let mut stats = ProcessStats::new("tracker-feed");
+    let mut lateness = Latency::default();
+    let cpu_start = thread_cpu_ns();
+    let (mut first, mut last) = (None, 0u64);
+    for (due, mut sample) in schedule {
+        if !pace_until(due, spin, &stop) {
+            break;
+        }
+        let now = monotonic_ns();
+        sample.acquired_ns = now;
+        lateness.record(now.saturating_sub(due));
+        sink.send(sample)?;
+        stats.published += 1;
+        first.get_or_insert(now);
+        last = now;
+    }
+    stats.set_hop(FEED_LATENESS, &lateness);
+    stats.extra = serde_json::json!({
+        "cpu_ns": thread_cpu_ns() - cpu_start,
+        "elapsed_ns": first.map_or(0, |f| last - f),
+    });
+    Ok(stats)
+}
