@@ -216,14 +216,19 @@ impl Audit {
 
     /// A process was found dead: its gap opens now. Returns the restart's
     /// index, for [`Audit::restarted`].
+    ///
+    /// Only a consumer's death leaves a gap: registration's in the poses
+    /// (samples that found nobody to register them), the controller's in the
+    /// setpoints. A dead feed publishes nothing, and what it published
+    /// before registration took, superseded or not, while it lived on.
     pub fn died(&mut self, death: Restart) -> usize {
-        let controller = death.process == "controller";
+        let process = death.process.clone();
         self.restarts.push(death);
         let i = self.restarts.len() - 1;
-        if controller {
-            self.open_controller_gap = Some(i);
-        } else {
-            self.open_pose_gap = Some(i);
+        match process.as_str() {
+            "controller" => self.open_controller_gap = Some(i),
+            "registration" => self.open_pose_gap = Some(i),
+            _ => {}
         }
         i
     }

@@ -6,13 +6,16 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
-use guidance::bench::roles::{self, IDLE, IoxLink, Role, RunShape, SocketLink};
+use guidance::bench::roles::{self, IDLE, IoxStage, Role, RunShape, SocketLink};
 use guidance::bench::stage::{self, FeedPlan, ROUND_TRIP};
 use guidance::bench::summary::{FloorResult, RUN_HOPS, RunLabel, RunResult, table};
-use guidance::bench::transport::{Endpoints, Transport, channel};
-use guidance::bench::{Setup, plot};
+use guidance::bench::transport::{ChannelInputs, Endpoints, Transport, channel};
+use guidance::bench::{Setup, plot, raw};
+use iceoryx2::prelude::ipc;
+use shared_types::link::Waiter;
+use shared_types::placement::{self, Placement, ProcessPlacement};
 use shared_types::stats::{Latency, ProcessStats};
-use shared_types::transport::{RemoveOnDrop, Services, WaitMode};
+use shared_types::transport::{Events, RemoveOnDrop, Services, WaitMode, stop_requested};
 use shared_types::wire::{JointSetpoint, MarkerSample, PoseEstimate};
 
 /// Rates the sustained-rate search tries, in order, until one is not held.
@@ -21,10 +24,7 @@ const SEARCH_LADDER_HZ: [f64; 7] = [
 ];
 
 fn wait_name(w: WaitMode) -> &'static str {
-    match w {
-        WaitMode::Block => "block",
-        WaitMode::Spin => "spin",
-    }
+    w.name()
 }
 
 #[derive(clap::Args)]
@@ -33,8 +33,13 @@ pub struct BenchArgs {
     #[arg(long, value_enum, value_delimiter = ',', default_values_t = Transport::ALL)]
     transports: Vec<Transport>,
     /// Wait strategies to compare.
-    #[arg(long, value_enum, value_delimiter = ',', default_values_t = [WaitMode::Block, WaitMode::Spin])]
+    #[arg(long, value_enum, value_delimiter = ',', default_values_t = [WaitMode::Block, WaitMode::Spin, WaitMode::Adaptive])]
     wait: Vec<WaitMode>,
+    /// Where the stages run, to compare: `none`, `one-core` (the pipeline on
+    /// one CPU, SCHED_FIFO in pipeline order where permitted), `spread`
+    /// (registration on CPU 0, controller and feed on CPU 1).
+    #[arg(long, value_enum, value_delimiter = ',', default_values_t = [Placement::None])]
+    placement: Vec<Placement>,
     /// Marker samples per second.
     #[arg(long, default_value_t = 1000.0, allow_negative_numbers = true)]
     rate: f64,
@@ -53,10 +58,8 @@ pub struct BenchArgs {
     /// fan-out costs; a list (`0,3`) runs each count side by side.
     #[arg(long, value_delimiter = ',', default_values_t = [0usize])]
     subscribers: Vec<usize>,
-    /// Pin the spinning stages to cores (registration to 0, controller and feed to 1).
-    #[arg(long)]
-    pin: bool,
-    /// Do not ask for real-time priority for the feed.
+    /// Ask for no real-time priority (neither for the feed nor, with a
+    /// placement, the stages).
     #[arg(long)]
     no_realtime: bool,
     /// Round trips per floor measurement.
@@ -103,47 +106,59 @@ pub struct StageArgs {
     #[arg(long, default_value_t = 0)]
     subscribers: usize,
     #[arg(long)]
-    pin: Option<usize>,
+    cpu: Option<usize>,
     #[arg(long)]
-    realtime: bool,
+    fifo_priority: Option<u8>,
     #[arg(long)]
     stats: PathBuf,
 }
 
 /// `guidance bench-stage`: one stage, as a process.
 pub fn stage_process(args: &StageArgs) -> Result<()> {
+    let placed = placement::apply(ProcessPlacement {
+        cpu: args.cpu,
+        fifo_priority: args.fifo_priority,
+    })?;
     let setup = Setup::new(args.markers)?;
     let endpoints = Endpoints {
         services: Services::new(&args.prefix),
         socket_dir: args.socket_dir.clone(),
         tcp_port_base: args.tcp_port_base,
     };
-    if let Some(cpu) = args.pin {
-        roles::pin_to(cpu).with_context(|| format!("pin to cpu {cpu}"))?;
-    }
-    let realtime = args.realtime && roles::realtime();
     let shape = RunShape {
-        wait: args.wait,
         plan: FeedPlan {
             rate_hz: args.rate,
             duration_s: args.duration,
         },
         extra_subscribers: args.subscribers,
     };
+    let name = args.role.name();
+    let (wait, blocking) = (args.wait, args.transport.blocking_wait());
     let mut stats = match args.transport {
-        Transport::Iceoryx2 | Transport::Iceoryx2Listener => roles::run(
-            &IoxLink::new(&endpoints, args.role.name())?.blocking(args.transport.blocking_wait()),
+        _ if args.role == Role::RawEcho => {
+            let mut stats = ProcessStats::new("raw-echo");
+            stats.published = raw::echo(&endpoints.services)?;
+            stats
+        }
+        Transport::Iceoryx2Socket | Transport::Iceoryx2Listener => roles::run(
+            IoxStage::<ipc::Service>::new(&endpoints, name, wait, blocking)?,
             args.role,
             &setup,
             shape,
         )?,
-        Transport::Uds => roles::run(&SocketLink::uds(&endpoints), args.role, &setup, shape)?,
-        Transport::Tcp => roles::run(&SocketLink::tcp(&endpoints), args.role, &setup, shape)?,
+        Transport::Iceoryx2 => roles::run(
+            IoxStage::<Events>::new(&endpoints, name, wait, blocking)?,
+            args.role,
+            &setup,
+            shape,
+        )?,
+        Transport::Uds => roles::run(SocketLink::uds(&endpoints, wait), args.role, &setup, shape)?,
+        Transport::Tcp => roles::run(SocketLink::tcp(&endpoints, wait), args.role, &setup, shape)?,
         Transport::Crossbeam => {
             bail!("crossbeam connects threads of one process, not stage processes")
         }
     };
-    stats.extra["realtime"] = serde_json::json!(realtime);
+    stats.extra["placement"] = serde_json::json!(placed);
     stats
         .write(&args.stats)
         .with_context(|| format!("write {}", args.stats.display()))
@@ -151,63 +166,66 @@ pub fn stage_process(args: &StageArgs) -> Result<()> {
 
 /// How the stages of one run wait and where they run.
 #[derive(Debug, Clone, Copy)]
-struct Placement {
-    registration: WaitMode,
-    controller: WaitMode,
-    pin: bool,
+struct Layout {
+    wait: WaitMode,
+    placement: Placement,
     realtime: bool,
     cores: usize,
 }
 
-impl Placement {
-    /// Spins only as many stages as there are cores; the feed sleeps between
-    /// samples, so it shares a core (at real-time priority where permitted).
-    fn new(wait: WaitMode, cores: usize, pin: bool, realtime: bool) -> Self {
-        let spin = |rank: usize| {
-            if wait == WaitMode::Spin && rank < cores {
-                WaitMode::Spin
-            } else {
-                WaitMode::Block
-            }
-        };
+impl Layout {
+    fn new(wait: WaitMode, placement: Placement, cores: usize, realtime: bool) -> Self {
         Self {
-            registration: spin(0),
-            controller: spin(1),
-            pin,
+            wait,
+            placement,
             realtime,
             cores,
         }
     }
 
-    fn spinning(&self) -> Vec<String> {
-        [
-            ("registration", self.registration),
-            ("controller", self.controller),
-        ]
-        .into_iter()
-        .filter(|(_, w)| *w == WaitMode::Spin)
-        .map(|(n, _)| n.to_string())
-        .collect()
+    /// Whether this wait and placement make sense together: spinning stages
+    /// on one core would only take turns by the scheduler's time slice.
+    fn runs(&self) -> bool {
+        !(self.wait == WaitMode::Spin && self.placement == Placement::OneCore)
     }
 
-    fn cpu_of(&self, role: Role) -> Option<usize> {
-        if !self.pin {
-            return None;
-        }
-        match role {
-            Role::Registration => Some(0),
-            Role::Controller | Role::Feed => Some(1 % self.cores),
-            Role::Monitor | Role::Echo => None,
-        }
-    }
-
+    /// Spins only as many consuming stages as there are cores; the feed
+    /// sleeps between samples, so it shares a core.
     fn wait_of(&self, role: Role) -> WaitMode {
-        match role {
-            Role::Registration => self.registration,
-            Role::Controller => self.controller,
-            Role::Echo => self.registration,
-            Role::Feed | Role::Monitor => WaitMode::Block,
+        let rank = match role {
+            Role::Registration | Role::Echo => 0,
+            Role::Controller => 1,
+            Role::Feed | Role::Monitor | Role::RawEcho => return WaitMode::Block,
+        };
+        match self.wait {
+            WaitMode::Spin if rank >= self.cores => WaitMode::Block,
+            w => w,
         }
+    }
+
+    fn spinning(&self) -> Vec<String> {
+        [Role::Registration, Role::Controller]
+            .into_iter()
+            .filter(|r| self.wait_of(*r) == WaitMode::Spin)
+            .map(|r| r.name().to_string())
+            .collect()
+    }
+
+    /// Where `role` runs: its placement's CPU, and SCHED_FIFO where asked
+    /// for. The feed is a sensor that sleeps between frames: it runs under
+    /// SCHED_FIFO in every placement (unless `--no-realtime`), so its
+    /// wake-ups preempt a spinning stage on its core.
+    fn of(&self, role: Role) -> ProcessPlacement {
+        let mut p = self
+            .placement
+            .of(role.name(), self.cores, self.wait_of(role));
+        if role == Role::Feed && self.placement == Placement::None {
+            p.fifo_priority = Some(placement::FIFO_PRIORITY);
+        }
+        if !self.realtime {
+            p.fifo_priority = None;
+        }
+        p
     }
 }
 
@@ -267,7 +285,7 @@ impl Driver<'_> {
         role: Role,
         transport: Transport,
         endpoints: &Endpoints,
-        placement: &Placement,
+        layout: &Layout,
         plan: FeedPlan,
         tag: &str,
     ) -> Result<Stage> {
@@ -278,7 +296,7 @@ impl Driver<'_> {
         cmd.arg("bench-stage")
             .args(["--role", role_arg(role)])
             .args(["--transport", transport.name()])
-            .args(["--wait", wait_name(placement.wait_of(role))])
+            .args(["--wait", wait_name(layout.wait_of(role))])
             .args(["--prefix", endpoints.services.prefix()])
             .arg("--socket-dir")
             .arg(&endpoints.socket_dir)
@@ -294,11 +312,12 @@ impl Driver<'_> {
             .stderr(
                 std::fs::File::create(&log).with_context(|| format!("create {}", log.display()))?,
             );
-        if let Some(cpu) = placement.cpu_of(role) {
-            cmd.args(["--pin", &cpu.to_string()]);
+        let placed = layout.of(role);
+        if let Some(cpu) = placed.cpu {
+            cmd.args(["--cpu", &cpu.to_string()]);
         }
-        if placement.realtime && role == Role::Feed {
-            cmd.arg("--realtime");
+        if let Some(priority) = placed.fifo_priority {
+            cmd.args(["--fifo-priority", &priority.to_string()]);
         }
         let _ = std::fs::remove_file(&stats);
         let child = cmd
@@ -353,49 +372,43 @@ impl Driver<'_> {
             .collect()
     }
 
-    /// One run of the pipeline over `transport`, `wait`, at `rate_hz`.
+    /// One run of the pipeline over `transport`, waiting and placed as
+    /// `layout` says, at `rate_hz`.
     fn run(
         &mut self,
         transport: Transport,
-        wait: WaitMode,
+        layout: Layout,
         rate_hz: f64,
         duration_s: f64,
     ) -> Result<RunResult> {
-        let placement = Placement::new(wait, self.cores, self.args.pin, !self.args.no_realtime);
         let plan = FeedPlan {
             rate_hz,
             duration_s,
         };
         let label = RunLabel {
             transport: transport.name().into(),
-            wait: wait_name(wait).into(),
+            wait: wait_name(layout.wait).into(),
             rate_hz,
-            spinning: placement.spinning(),
-            pinned: self.args.pin,
+            spinning: layout.spinning(),
+            placement: layout.placement.name().into(),
         };
         let (feed, registration, controller, monitors) = if transport.between_processes() {
             let endpoints = self.endpoints()?;
             let tag = format!(
-                "{}-{}-{}hz-{}",
+                "{}-{}-{}-{}hz-{}",
                 transport.name(),
-                wait_name(wait),
+                wait_name(layout.wait),
+                layout.placement.name(),
                 rate_hz,
                 self.runs_started
             );
             let mut stages = vec![
-                self.spawn(
-                    Role::Controller,
-                    transport,
-                    &endpoints,
-                    &placement,
-                    plan,
-                    &tag,
-                )?,
+                self.spawn(Role::Controller, transport, &endpoints, &layout, plan, &tag)?,
                 self.spawn(
                     Role::Registration,
                     transport,
                     &endpoints,
-                    &placement,
+                    &layout,
                     plan,
                     &tag,
                 )?,
@@ -405,12 +418,12 @@ impl Driver<'_> {
                     Role::Monitor,
                     transport,
                     &endpoints,
-                    &placement,
+                    &layout,
                     plan,
                     &format!("{tag}-{k}"),
                 )?);
             }
-            stages.push(self.spawn(Role::Feed, transport, &endpoints, &placement, plan, &tag)?);
+            stages.push(self.spawn(Role::Feed, transport, &endpoints, &layout, plan, &tag)?);
             let deadline = Instant::now() + Duration::from_secs_f64(duration_s + 60.0);
             let mut all = Self::finish(stages, deadline)?;
             let feed = all.pop().context("feed stats")?;
@@ -420,7 +433,7 @@ impl Driver<'_> {
             let _ = std::fs::remove_dir_all(&endpoints.socket_dir);
             (feed, registration, controller, monitors)
         } else {
-            self.threads(&placement, plan)?
+            self.threads(&layout, plan)?
         };
         let result = RunResult::merge(label, &feed, &registration, &controller, &monitors);
         Ok(result)
@@ -429,7 +442,7 @@ impl Driver<'_> {
     /// The crossbeam run: the same stages as threads of this process.
     fn threads(
         &self,
-        placement: &Placement,
+        layout: &Layout,
         plan: FeedPlan,
     ) -> Result<(ProcessStats, ProcessStats, ProcessStats, Vec<ProcessStats>)> {
         let (markers_tx, mut markers_rx) = channel::<MarkerSample>(1 + self.extra);
@@ -438,49 +451,42 @@ impl Driver<'_> {
         let registration_rx = markers_rx.remove(0);
         let controller_rx = poses_rx.remove(0);
         let setup = &self.setup;
-        let p = *placement;
+        let l = *layout;
+        let waker = move |source: &dyn Fn(&mut ChannelInputs), role: Role| {
+            let mut inputs = ChannelInputs::default();
+            source(&mut inputs);
+            Waiter::new(inputs, l.wait_of(role), stop_requested)
+        };
         std::thread::scope(|s| -> Result<_> {
-            let pin = move |role: Role| -> Result<()> {
-                if let Some(cpu) = p.cpu_of(role) {
-                    roles::pin_to(cpu).with_context(|| format!("pin to cpu {cpu}"))?;
-                }
-                Ok(())
+            let place = move |role: Role| -> Result<placement::Applied> {
+                Ok(placement::apply(l.of(role))?)
             };
             let ctl = s.spawn(move || -> Result<ProcessStats> {
-                pin(Role::Controller)?;
+                place(Role::Controller)?;
                 let (mut rx, mut tx) = (controller_rx, setpoints_tx);
-                let mut controller = setup.controller()?;
-                Ok(stage::controller(
-                    &mut rx,
-                    &mut tx,
-                    &mut controller,
-                    p.controller,
-                    IDLE,
-                )?)
+                let mut wake = waker(&|i| i.watch(&rx), Role::Controller);
+                Ok(roles::controller(&mut rx, &mut tx, &mut wake, setup)?)
             });
             let reg = s.spawn(move || -> Result<ProcessStats> {
-                pin(Role::Registration)?;
+                place(Role::Registration)?;
                 let (mut rx, mut tx) = (registration_rx, poses_tx);
-                Ok(stage::registration(
-                    &mut rx,
-                    &mut tx,
-                    &setup.estimator(),
-                    p.registration,
-                    IDLE,
-                )?)
+                let mut wake = waker(&|i| i.watch(&rx), Role::Registration);
+                Ok(roles::registration(&mut rx, &mut tx, &mut wake, setup)?)
             });
             let monitors: Vec<_> = markers_rx
                 .into_iter()
                 .map(|mut rx| {
-                    s.spawn(move || -> Result<ProcessStats> { Ok(stage::monitor(&mut rx, IDLE)?) })
+                    s.spawn(move || -> Result<ProcessStats> {
+                        let mut wake = waker(&|i| i.watch(&rx), Role::Monitor);
+                        Ok(stage::monitor(&mut rx, &mut wake, IDLE)?)
+                    })
                 })
                 .collect();
             let feed = s.spawn(move || -> Result<ProcessStats> {
-                pin(Role::Feed)?;
-                let realtime = p.realtime && roles::realtime();
+                let placed = place(Role::Feed)?;
                 let mut tx = markers_tx;
                 let mut stats = stage::feed(&mut tx, &setup.samples, plan)?;
-                stats.extra["realtime"] = serde_json::json!(realtime);
+                stats.extra["placement"] = serde_json::json!(placed);
                 Ok(stats)
             });
             let join = |h: std::thread::ScopedJoinHandle<'_, Result<ProcessStats>>| {
@@ -494,12 +500,13 @@ impl Driver<'_> {
         })
     }
 
-    /// The raw floor: round trips of the feed's payload over `transport`.
+    /// The floor: round trips of the feed's payload over `transport`,
+    /// waiting as `wait` says (block or spin).
     fn floor(&mut self, transport: Transport, wait: WaitMode) -> Result<FloorResult> {
-        let placement = Placement::new(wait, self.cores, false, false);
+        let layout = Layout::new(wait, Placement::None, self.cores, false);
         let payload = self.setup.samples[0];
         let rounds = self.args.floor_rounds;
-        let pinger_wait = placement.controller;
+        let pinger_wait = layout.wait_of(Role::Controller);
         let histogram = if transport.between_processes() {
             let endpoints = self.endpoints()?;
             let plan = FeedPlan {
@@ -507,19 +514,24 @@ impl Driver<'_> {
                 duration_s: 0.0,
             };
             let tag = format!("floor-{}-{}", transport.name(), wait_name(wait));
-            let echo = self.spawn(Role::Echo, transport, &endpoints, &placement, plan, &tag)?;
+            let echo = self.spawn(Role::Echo, transport, &endpoints, &layout, plan, &tag)?;
+            let blocking = transport.blocking_wait();
             let measured = match transport {
-                Transport::Iceoryx2 | Transport::Iceoryx2Listener => roles::ping(
-                    &IoxLink::new(&endpoints, "pinger")?.blocking(transport.blocking_wait()),
+                Transport::Iceoryx2Socket | Transport::Iceoryx2Listener => roles::ping(
+                    IoxStage::<ipc::Service>::new(&endpoints, "pinger", pinger_wait, blocking)?,
                     payload,
-                    pinger_wait,
+                    rounds,
+                ),
+                Transport::Iceoryx2 => roles::ping(
+                    IoxStage::<Events>::new(&endpoints, "pinger", pinger_wait, blocking)?,
+                    payload,
                     rounds,
                 ),
                 Transport::Uds => {
-                    roles::ping(&SocketLink::uds(&endpoints), payload, pinger_wait, rounds)
+                    roles::ping(SocketLink::uds(&endpoints, pinger_wait), payload, rounds)
                 }
                 Transport::Tcp => {
-                    roles::ping(&SocketLink::tcp(&endpoints), payload, pinger_wait, rounds)
+                    roles::ping(SocketLink::tcp(&endpoints, pinger_wait), payload, rounds)
                 }
                 Transport::Crossbeam => bail!("crossbeam has no stage processes"),
             };
@@ -533,18 +545,24 @@ impl Driver<'_> {
             let (ping_tx, mut ping_rx) = channel::<MarkerSample>(1);
             let (pong_tx, mut pong_rx) = channel::<MarkerSample>(1);
             let (echo_rx, mut pinger_rx) = (ping_rx.remove(0), pong_rx.remove(0));
-            let echo_wait = placement.registration;
+            let echo_wait = layout.wait_of(Role::Echo);
             std::thread::scope(|s| -> Result<Latency> {
                 let echo = s.spawn(move || {
                     let (mut rx, mut tx) = (echo_rx, pong_tx);
-                    stage::echo(&mut rx, &mut tx, echo_wait, IDLE)
+                    let mut inputs = ChannelInputs::default();
+                    inputs.watch(&rx);
+                    let mut wake = Waiter::new(inputs, echo_wait, stop_requested);
+                    stage::echo(&mut rx, &mut tx, &mut wake, IDLE)
                 });
                 let mut tx = ping_tx;
+                let mut inputs = ChannelInputs::default();
+                inputs.watch(&pinger_rx);
+                let mut wake = Waiter::new(inputs, pinger_wait, stop_requested);
                 let measured = stage::ping(
                     &mut tx,
                     &mut pinger_rx,
+                    &mut wake,
                     payload,
-                    pinger_wait,
                     rounds,
                     rounds / 10,
                 );
@@ -559,6 +577,37 @@ impl Driver<'_> {
             histogram,
         ))
     }
+
+    /// The minimal iceoryx2 ping-pong (busy-polling, no wrappers of ours),
+    /// measured beside the project's own floor.
+    fn raw_floor(&mut self) -> Result<FloorResult> {
+        let layout = Layout::new(WaitMode::Spin, Placement::None, self.cores, false);
+        let endpoints = self.endpoints()?;
+        let plan = FeedPlan {
+            rate_hz: 1.0,
+            duration_s: 0.0,
+        };
+        let echo = self.spawn(
+            Role::RawEcho,
+            Transport::Iceoryx2,
+            &endpoints,
+            &layout,
+            plan,
+            "floor-iceoryx2-raw-spin",
+        )?;
+        let rounds = self.args.floor_rounds;
+        let measured = raw::ping(
+            &endpoints.services,
+            self.setup.samples[0],
+            rounds,
+            rounds / 10,
+        );
+        let finished = Self::finish(vec![echo], Instant::now() + Duration::from_secs(30));
+        let _ = std::fs::remove_dir_all(&endpoints.socket_dir);
+        let histogram = measured?;
+        finished?;
+        Ok(FloorResult::new("iceoryx2-raw", "spin", histogram))
+    }
 }
 
 fn role_arg(role: Role) -> &'static str {
@@ -568,6 +617,7 @@ fn role_arg(role: Role) -> &'static str {
         Role::Controller => "controller",
         Role::Monitor => "monitor",
         Role::Echo => "echo",
+        Role::RawEcho => "raw-echo",
     }
 }
 
@@ -616,31 +666,62 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         extra: 0,
         prefixes: Vec::new(),
     };
+    let realtime = !args.no_realtime;
     let mut notes: Vec<String> = Vec::new();
     if args.wait.contains(&WaitMode::Spin) {
-        let spinning =
-            Placement::new(WaitMode::Spin, cores, args.pin, !args.no_realtime).spinning();
+        let spinning = Layout::new(WaitMode::Spin, Placement::None, cores, realtime).spinning();
         notes.push(format!(
             "{cores} cores: spin mode busy-polls {} ({} of 2 consuming stages); the feed sleeps between samples and shares a core{}",
             spinning.join(" and "),
             spinning.len(),
-            if args.no_realtime { "" } else { ", at real-time priority where permitted" }
+            if realtime { ", at real-time priority where permitted" } else { "" }
         ));
         if spinning.len() < 2 {
             notes.push(
                 "fewer cores than spinning stages: the controller blocks in spin mode".into(),
             );
         }
+        if args.placement.contains(&Placement::OneCore) {
+            notes.push("spin with one-core is not run: two spinning stages on one core only take turns by the scheduler's time slice".into());
+        }
     }
 
-    let combos: Vec<(Transport, WaitMode)> = args
+    // The floors: every transport blocking and spinning (a ping-pong is no
+    // periodic stream, so the adaptive wait's floor is the blocking one),
+    // and the minimal iceoryx2 ping-pong beside them.
+    let floor_combos: Vec<(Transport, WaitMode)> = args
         .transports
         .iter()
-        .flat_map(|t| args.wait.iter().map(move |w| (*t, *w)))
+        .flat_map(|t| {
+            [WaitMode::Block, WaitMode::Spin]
+                .into_iter()
+                .filter(|w| {
+                    args.wait.contains(w)
+                        || (*w == WaitMode::Block && args.wait.contains(&WaitMode::Adaptive))
+                })
+                .map(move |w| (*t, w))
+        })
         .collect();
-    let loads: Vec<(Transport, WaitMode, usize)> = combos
+    let raw_floor =
+        args.transports.contains(&Transport::Iceoryx2) && args.wait.contains(&WaitMode::Spin);
+    let layouts: Vec<Layout> = args
+        .wait
         .iter()
-        .flat_map(|&(t, w)| args.subscribers.iter().map(move |k| (t, w, *k)))
+        .flat_map(|w| {
+            args.placement
+                .iter()
+                .map(move |p| Layout::new(*w, *p, cores, realtime))
+        })
+        .filter(Layout::runs)
+        .collect();
+    let loads: Vec<(Transport, Layout, usize)> = args
+        .transports
+        .iter()
+        .flat_map(|&t| {
+            layouts
+                .iter()
+                .flat_map(move |&l| args.subscribers.iter().map(move |k| (t, l, *k)))
+        })
         .collect();
     if let Some(bad) = args
         .search_rates
@@ -658,7 +739,10 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         indicatif::ProgressBar::hidden()
     } else {
         indicatif::ProgressBar::new(
-            (combos.len() + loads.len() * args.rounds.max(1) as usize + search_steps) as u64,
+            (floor_combos.len()
+                + usize::from(raw_floor)
+                + loads.len() * args.rounds.max(1) as usize
+                + search_steps) as u64,
         )
     };
     progress.set_style(
@@ -667,26 +751,32 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
     );
 
     let mut floors = Vec::new();
-    for &(transport, wait) in &combos {
+    for &(transport, wait) in &floor_combos {
         progress.set_message(format!("floor {} {}", transport.name(), wait_name(wait)));
         floors.push(driver.floor(transport, wait)?);
+        progress.inc(1);
+    }
+    if raw_floor {
+        progress.set_message("floor iceoryx2-raw spin");
+        floors.push(driver.raw_floor()?);
         progress.inc(1);
     }
     let rounds = args.rounds.max(1);
     let mut runs: Vec<RunResult> = Vec::new();
     for round in 0..rounds {
-        for (i, &(transport, wait, extra)) in loads.iter().enumerate() {
+        for (i, &(transport, layout, extra)) in loads.iter().enumerate() {
             progress.set_message(format!(
-                "{} {} at {} Hz, {extra} extra subscribers, round {}/{rounds}",
+                "{} {} {} at {} Hz, {extra} extra subscribers, round {}/{rounds}",
                 transport.name(),
-                wait_name(wait),
+                wait_name(layout.wait),
+                layout.placement.name(),
                 args.rate,
                 round + 1
             ));
             driver.extra = extra;
             let r = driver.run(
                 transport,
-                wait,
+                layout,
                 args.rate,
                 args.duration / f64::from(rounds),
             )?;
@@ -709,7 +799,12 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
                     "sustained rate: {} block at {rate} Hz",
                     transport.name()
                 ));
-                let r = driver.run(transport, WaitMode::Block, rate, args.duration)?;
+                let r = driver.run(
+                    transport,
+                    Layout::new(WaitMode::Block, Placement::None, cores, realtime),
+                    rate,
+                    args.duration,
+                )?;
                 progress.inc(1);
                 let ok = r.held();
                 search_runs.push(serde_json::json!({
@@ -733,9 +828,13 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         for hop in RUN_HOPS {
             write_distribution(
                 &out.join(format!(
-                    "{}-{}{}.{hop}.hdr.txt",
+                    "{}-{}{}{}.{hop}.hdr.txt",
                     r.transport,
                     r.wait,
+                    match r.placement.as_str() {
+                        "none" => String::new(),
+                        p => format!("-{p}"),
+                    },
                     match r.extra_subscribers {
                         0 => String::new(),
                         k => format!("-k{k}"),
@@ -755,9 +854,11 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         .iter()
         .map(|r| {
             (
-                match r.extra_subscribers {
-                    0 => format!("{} {}", r.transport, r.wait),
-                    k => format!("{} {} +{k} subscribers", r.transport, r.wait),
+                match (r.placement.as_str(), r.extra_subscribers) {
+                    ("none", 0) => format!("{} {}", r.transport, r.wait),
+                    (p, 0) => format!("{} {} {p}", r.transport, r.wait),
+                    ("none", k) => format!("{} {} +{k} subscribers", r.transport, r.wait),
+                    (p, k) => format!("{} {} {p} +{k} subscribers", r.transport, r.wait),
                 },
                 &r.histograms[shared_types::stats::hop::ACQUIRED_TO_SETPOINT],
             )
@@ -791,7 +892,7 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         "rounds": rounds,
         "markers": args.markers,
         "subscribers": args.subscribers,
-        "pinned": args.pin,
+        "placements": args.placement.iter().map(|p| p.name()).collect::<Vec<_>>(),
         "runs": runs,
         "floor": floors,
         "sustained_hz": sustained,

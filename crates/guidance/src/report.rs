@@ -94,6 +94,9 @@ pub struct Report {
     pub poses: SampleCounts,
     /// How the children ended.
     pub children: Vec<ChildReport>,
+    /// Each process's CPU time per marker sample published (ns): from its
+    /// first sample to its end (the feed: from its start, both threads).
+    pub cpu_ns_per_sample: BTreeMap<String, f64>,
     /// Anything else worth keeping: calibration errors, holds, settings.
     pub run: serde_json::Value,
 }
@@ -173,6 +176,13 @@ pub fn build(
             }
         })
         .collect();
+    let cpu_ns_per_sample = stats
+        .iter()
+        .filter_map(|s| {
+            let ns = s.extra["cpu_ns"].as_u64()?;
+            Some((s.process.clone(), ns as f64 / published.max(1) as f64))
+        })
+        .collect();
     (
         Report {
             targets,
@@ -180,6 +190,7 @@ pub fn build(
             samples,
             poses,
             children,
+            cpu_ns_per_sample,
             run,
         },
         histograms,
@@ -235,6 +246,13 @@ impl Report {
                     us(l.max_ns)
                 ));
             }
+        }
+        if !self.cpu_ns_per_sample.is_empty() {
+            out.push_str("\ncpu per marker sample, µs:");
+            for (process, ns) in &self.cpu_ns_per_sample {
+                out.push_str(&format!(" {process} {:.1};", ns / 1e3));
+            }
+            out.push('\n');
         }
         let s = &self.samples;
         let rejected: u64 = s.rejected.values().sum();
@@ -313,7 +331,7 @@ mod tests {
         let mut l = Latency::default();
         l.record(50_000);
         feed.set_hop(hop::LOOP, &l);
-        feed.extra = serde_json::json!({ "true_error_mm": { "1": 0.2 } });
+        feed.extra = serde_json::json!({ "true_error_mm": { "1": 0.2 }, "cpu_ns": 1_000_000 });
         let mut reg = ProcessStats::new("registration");
         let mut c = SampleCounts {
             processed: 90,
@@ -342,6 +360,10 @@ mod tests {
         assert_eq!(r.targets[1].refused_reason.as_deref(), Some("rotation …"));
         assert_eq!(r.latency[hop::LOOP].count, 1);
         assert_eq!(h[hop::MARKERS_TO_POSE].count(), 0);
+        assert_eq!(
+            r.cpu_ns_per_sample["tracker-feed"], 10_000.0,
+            "1 ms over 100 samples"
+        );
         assert!(
             r.tables()
                 .contains("100 published = 90 processed + 3 superseded + 1 rejected")

@@ -4,6 +4,7 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
@@ -11,11 +12,15 @@ use guidance::audit::{Audit, Memory, Restart};
 use guidance::calibration_step::{Calibrated, calibrate_simulated_robot};
 use guidance::report::{self, ChildReport};
 use guidance::supervisor::{Binaries, Down, Supervisor, describe};
-use iceoryx2::prelude::{Node, ipc};
+use iceoryx2::prelude::Node;
 use robot_model::RobotConfig;
+use shared_types::link::{Source, Wait, Waiter, Waker};
+use shared_types::placement::Placement;
 use shared_types::stats::{Latency, ProcessStats};
 use shared_types::targets::TargetFrame;
-use shared_types::transport::{Inbox, Services, WaitMode, WaitOutcome, terminating};
+use shared_types::transport::{
+    Events, IoxInputs, IoxLink, IoxSource, Services, WaitMode, terminating,
+};
 use shared_types::wire::{JointSetpoint, MarkerSample, PoseEstimate, SetpointStatus, TargetEvent};
 
 #[derive(clap::Args)]
@@ -42,9 +47,18 @@ pub struct RunArgs {
     /// Run the controller open loop (for comparison).
     #[arg(long)]
     open_loop: bool,
-    /// How the processes wait for input.
+    /// How the processes wait for input: block on the event, spin, or
+    /// adaptively (sleep until just before the next sample is due, spin
+    /// briefly, then block).
     #[arg(long, value_enum, default_value_t = WaitMode::Block)]
     wait: WaitMode,
+    /// Where the processes run: the pipeline on one CPU under SCHED_FIFO
+    /// where permitted, downstream above upstream (`one-core`, measured
+    /// fastest and cheapest on two cores: BENCHMARKS.md), registration on
+    /// CPU 0 and the feed and controller on CPU 1 (`spread`), or wherever
+    /// the scheduler puts them (`none`).
+    #[arg(long, value_enum, default_value_t = Placement::OneCore)]
+    placement: Placement,
     /// Keep the calibration, stats and logs here (default: a directory under
     /// the system's temp dir, removed after a clean run and kept after a
     /// failed one).
@@ -171,23 +185,32 @@ fn check_flags(args: &RunArgs) -> Result<()> {
 }
 
 /// The launcher's witnesses of the streams: they outlive a killed process.
+/// The setpoints wake the launcher; the others are read when it wakes.
 struct Witnesses {
-    setpoints: Inbox<JointSetpoint>,
-    markers: Inbox<MarkerSample>,
-    poses: Inbox<PoseEstimate>,
-    target_events: Inbox<TargetEvent>,
+    wake: Waiter<IoxInputs>,
+    setpoints: IoxSource<JointSetpoint>,
+    markers: IoxSource<MarkerSample>,
+    poses: IoxSource<PoseEstimate>,
+    target_events: IoxSource<TargetEvent>,
     /// Reused for each batch of poses, so the account allocates nothing.
     pose_batch: Vec<(u64, u64, Option<shared_types::wire::PoseStatus>)>,
     marker_batch: Vec<u64>,
 }
 
 impl Witnesses {
-    fn open(node: &Node<ipc::Service>, services: &Services) -> Result<Self> {
+    fn open(node: &Rc<Node<Events>>, services: &Services) -> Result<Self> {
+        let mut link = IoxLink::on(node.clone(), WaitMode::Block);
+        let setpoints = link.source(&services.setpoints())?;
+        let markers = link.polled(&services.markers())?;
+        let poses = link.polled(&services.poses())?;
+        let target_events = link.polled(&services.target_events())?;
+        let (_, wake) = link.into_waker();
         Ok(Self {
-            setpoints: Inbox::open(node, &services.setpoints())?,
-            markers: Inbox::open_for(node, &services.markers(), WaitMode::Spin)?,
-            poses: Inbox::open_for(node, &services.poses(), WaitMode::Spin)?,
-            target_events: Inbox::open_for(node, &services.target_events(), WaitMode::Spin)?,
+            wake,
+            setpoints,
+            markers,
+            poses,
+            target_events,
             pose_batch: Vec::with_capacity(shared_types::transport::SUBSCRIBER_BUFFER),
             marker_batch: Vec::with_capacity(shared_types::transport::SUBSCRIBER_BUFFER),
         })
@@ -237,9 +260,9 @@ fn supervise(
     };
 
     // Consumers first; the feed waits for registration and the launcher.
-    let node = services.node("guidance")?;
+    let node = Rc::new(services.node("guidance")?);
     let mut witnesses = Witnesses::open(&node, services)?;
-    let mut children = Supervisor::new(binaries, dir, services.prefix(), args.wait);
+    let mut children = Supervisor::new(binaries, dir, services.prefix(), args.wait, args.placement);
     children.spawn(
         "registration",
         [
@@ -346,6 +369,11 @@ fn supervise(
         },
     )?;
 
+    // The launcher's own place, once its children are started with theirs
+    // (they would inherit it).
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let launcher_placed =
+        shared_types::placement::apply(args.placement.of("guidance", cores, WaitMode::Block))?;
     let watched = watch(args, &node, &mut children, &mut witnesses, &mut audit)?;
 
     // Stop in pipeline order, so each consumer drains what its source sent;
@@ -404,7 +432,9 @@ fn supervise(
             "run_dir": path(dir),
             "rate_hz": args.rate,
             "open_loop": args.open_loop,
-            "wait": format!("{:?}", args.wait).to_lowercase(),
+            "wait": args.wait.name(),
+            "placement": args.placement.name(),
+            "launcher_placement": launcher_placed,
             "duration_s": watched.duration_s,
             "interrupted": watched.interrupted,
             "restarts": audit.restarts,
@@ -472,7 +502,7 @@ struct Watched {
 /// launcher's account, restarts and memory readings.
 fn watch(
     args: &RunArgs,
-    node: &Node<ipc::Service>,
+    node: &Node<Events>,
     children: &mut Supervisor,
     witnesses: &mut Witnesses,
     audit: &mut Audit,
@@ -497,12 +527,7 @@ fn watch(
     let mut last_memory_reading = Instant::now();
     let restart_delay = Duration::from_secs_f64(args.restart_delay_ms / 1e3);
     loop {
-        if witnesses
-            .setpoints
-            .wait(node, WaitMode::Block, Duration::from_millis(50))?
-            == WaitOutcome::Terminate
-            || terminating(node)
-        {
+        if witnesses.wake.wait(Duration::from_millis(50))? == Wait::Stop || terminating(node) {
             watched.interrupted = true;
             break;
         }

@@ -15,6 +15,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
+use shared_types::placement::Placement;
 use shared_types::supervised::LAUNCHER_PID_ENV;
 use shared_types::transport::WaitMode;
 
@@ -269,24 +270,36 @@ pub struct Supervisor {
     dir: PathBuf,
     prefix: String,
     wait: WaitMode,
+    placement: Placement,
+    cores: usize,
     children: Vec<Child>,
 }
 
 impl Supervisor {
     /// Children of `binaries`, with logs and stats in `dir`, on `prefix`,
-    /// waiting for input as `wait` says.
-    pub fn new(binaries: Binaries, dir: &Path, prefix: &str, wait: WaitMode) -> Self {
+    /// waiting for input as `wait` says, placed on the CPUs as `placement`
+    /// says.
+    pub fn new(
+        binaries: Binaries,
+        dir: &Path,
+        prefix: &str,
+        wait: WaitMode,
+        placement: Placement,
+    ) -> Self {
         Self {
             binaries,
             dir: dir.to_path_buf(),
             prefix: prefix.to_string(),
             wait,
+            placement,
+            cores: std::thread::available_parallelism().map_or(1, usize::from),
             children: Vec::new(),
         }
     }
 
-    /// Starts `name` with `args` and the run's `--prefix`, `--wait` and
-    /// `--stats`; its stderr goes to `<dir>/<name>.log`.
+    /// Starts `name` with `args` and the run's `--prefix`, `--wait`,
+    /// `--stats` and placement (`--cpu`, `--fifo-priority`); its stderr goes
+    /// to `<dir>/<name>.log`.
     pub fn spawn(
         &mut self,
         name: &'static str,
@@ -298,10 +311,17 @@ impl Supervisor {
             "--prefix".into(),
             self.prefix.clone(),
             "--wait".into(),
-            wait_name(self.wait).into(),
+            self.wait.name().into(),
             "--stats".into(),
             stats.display().to_string(),
         ]);
+        let placed = self.placement.of(name, self.cores, self.wait);
+        if let Some(cpu) = placed.cpu {
+            args.extend(["--cpu".into(), cpu.to_string()]);
+        }
+        if let Some(priority) = placed.fifo_priority {
+            args.extend(["--fifo-priority".into(), priority.to_string()]);
+        }
         let process = self.start(name, &args, &log, false)?;
         self.children.push(Child {
             name,
@@ -490,13 +510,6 @@ impl Drop for Supervisor {
     }
 }
 
-fn wait_name(w: WaitMode) -> &'static str {
-    match w {
-        WaitMode::Block => "block",
-        WaitMode::Spin => "spin",
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -539,6 +552,7 @@ mod tests {
             run.path(),
             "p",
             WaitMode::Block,
+            Placement::None,
         );
         s.spawn("patient", vec![]).expect("spawn");
         s.spawn("refuser", vec![]).expect("spawn");
@@ -579,6 +593,7 @@ mod tests {
             run.path(),
             "pfx",
             WaitMode::Spin,
+            Placement::None,
         );
         s.spawn("echoer", vec!["run".into()]).expect("spawn");
         let status = loop {

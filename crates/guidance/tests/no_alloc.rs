@@ -1,267 +1,216 @@
-//! The hot path allocates nothing after start-up: one sample through
-//! transport → registration → transport → controller → transport, counted by
-//! a counting global allocator over a thousand samples after a warm-up.
+//! The shipped loops allocate nothing per sample after start-up: samples go
+//! feed → registration's loop → controller's loop, each loop on a thread of
+//! its own as it runs in its process, counted by a counting global
+//! allocator over a thousand samples after a warm-up.
 //!
-//! Over crossbeam that is all of our code, and it allocates nothing. Over
-//! iceoryx2 0.10 each publish allocates exactly one reference-counted loan
-//! handle inside iceoryx2 (`Publisher::loan_uninit` → `Rc::new`, 48 bytes),
-//! freed when the sample is sent: the test holds it to exactly that, so any
-//! allocation of ours, or a leak, still fails it.
+//! The feed goes in lockstep, a sample a millisecond at most: the next sample
+//! only after the last one's pose
+//! (and, for a usable pose, its setpoint) has come out, so every sample makes
+//! exactly one pose and every usable pose exactly one setpoint, and the
+//! publishes in the window are known exactly. Over crossbeam all of the code
+//! is ours, and it allocates nothing. Over iceoryx2 0.10 each publish
+//! allocates exactly one reference-counted loan handle inside iceoryx2
+//! (`Publisher::loan_uninit` → `Rc::new`, 48 bytes), freed when the sample is
+//! sent: the test holds it to exactly that, so any allocation of ours, or a
+//! leak, still fails it.
 
-use std::rc::Rc;
 use std::time::Duration;
 
-use controller::servo::Tracking;
 use guidance::bench::Setup;
-use guidance::bench::transport::{
-    Endpoints, IoxSink, IoxSource, Sink, Source, Stream, Wait, channel,
+use guidance::bench::roles::{self, IoxStage, Link};
+use guidance::bench::transport::{ChannelInputs, Endpoints, Stream, channel};
+use iceoryx2::prelude::ipc;
+use shared_types::link::{Inputs, Sink, Source, Waiter};
+use shared_types::transport::{
+    BlockingWait, Events, IoxInputs, Services, WaitMode, WakeStyle, stop_requested,
 };
-use shared_types::clock::monotonic_ns;
-use shared_types::stats::{Latency, SampleCounts, SequenceTracker, freshest};
-use shared_types::transport::{BlockingWait, Services, WaitMode};
 use shared_types::wire::{JointSetpoint, MarkerSample, PoseEstimate, PoseStatus};
 use stats_alloc::{INSTRUMENTED_SYSTEM, Region, StatsAlloc};
 
 #[global_allocator]
 static GLOBAL: &StatsAlloc<std::alloc::System> = &INSTRUMENTED_SYSTEM;
 
-/// Everything the two consuming stages do per sample.
-struct Path<'a> {
-    setup: &'a Setup,
-    estimator: registration::PoseEstimator,
-    controller: controller::servo::Controller,
-    drained_markers: Vec<MarkerSample>,
-    drained_poses: Vec<PoseEstimate>,
-    seq: (SequenceTracker, SequenceTracker),
-    counts: (SampleCounts, SampleCounts),
-    latency: Latency,
-    published: u64,
-    /// Samples published on any of the three streams.
-    sends: u64,
-}
+const WARM_UP: u64 = 300;
+const MEASURED: u64 = 1000;
 
-impl<'a> Path<'a> {
-    fn new(setup: &'a Setup) -> Self {
-        Self {
-            setup,
-            estimator: setup.estimator(),
-            controller: setup.controller().expect("controller"),
-            drained_markers: Vec::with_capacity(1024),
-            drained_poses: Vec::with_capacity(1024),
-            seq: Default::default(),
-            counts: Default::default(),
-            latency: Latency::default(),
-            published: 0,
-            sends: 0,
-        }
-    }
-
-    fn step(
-        &mut self,
-        i: u64,
-        markers: (&mut impl Sink<MarkerSample>, &mut impl Source<MarkerSample>),
-        poses: (&mut impl Sink<PoseEstimate>, &mut impl Source<PoseEstimate>),
-        setpoints: (
-            &mut impl Sink<JointSetpoint>,
-            &mut impl Source<JointSetpoint>,
-        ),
-    ) {
-        let mut sample = self.setup.samples[(i as usize) % self.setup.samples.len()];
-        sample.seq = i;
-        sample.acquired_ns = monotonic_ns();
-        markers.0.send(sample).expect("send markers");
-        self.sends += 1;
-        assert_eq!(
-            markers
-                .1
-                .wait(WaitMode::Block, Duration::from_secs(1))
-                .expect("wait"),
-            Wait::Ready
-        );
-        self.drained_markers.clear();
-        while let Some(s) = markers.1.try_receive().expect("receive") {
-            self.drained_markers.push(s);
-        }
-        let s = freshest(
-            &self.drained_markers,
-            |s| s.seq,
-            &mut self.seq.0,
-            &mut self.counts.0,
-        )
-        .expect("a sample");
-        let mut pose = self.estimator.estimate_sample(&s, monotonic_ns());
-        pose.seq = i;
-        poses.0.send(pose).expect("send pose");
-        self.sends += 1;
-        assert_eq!(
-            poses
-                .1
-                .wait(WaitMode::Block, Duration::from_secs(1))
-                .expect("wait"),
-            Wait::Ready
-        );
-        self.drained_poses.clear();
-        while let Some(p) = poses.1.try_receive().expect("receive") {
-            self.drained_poses.push(p);
-        }
-        let p = freshest(
-            &self.drained_poses,
-            |p| p.seq,
-            &mut self.seq.1,
-            &mut self.counts.1,
-        )
-        .expect("a pose");
-        if p.status() == Some(PoseStatus::Ok) {
-            let now = monotonic_ns();
-            let tracking = Tracking {
-                translation_mm: p.measured_translation_mm,
-                rotation_rad: p.measured_rotation_rad,
-                insertion_mm: (p.has_insertion != 0).then_some(p.measured_insertion_mm),
-            };
-            if let Some(c) = self.controller.on_tracking(&tracking, now) {
-                let commanded = monotonic_ns();
-                self.latency.record_between(p.acquired_ns, commanded);
-                setpoints
-                    .0
-                    .send(c.to_wire(self.published, Some(&p), commanded))
-                    .expect("send setpoint");
-                self.published += 1;
-                self.sends += 1;
-                while setpoints.1.try_receive().expect("receive").is_none() {}
+/// Waits (spinning, which allocates nothing) until `source` yields a sample
+/// that `wanted` accepts.
+fn await_one<T>(source: &mut impl Source<T>, wanted: impl Fn(&T) -> bool) -> T {
+    let start = std::time::Instant::now();
+    loop {
+        if let Some(v) = source.try_receive().expect("receive") {
+            if wanted(&v) {
+                return v;
             }
-        } else {
-            self.counts
-                .1
-                .reject(p.status().map_or("unknown_status", PoseStatus::name));
         }
+        assert!(start.elapsed() < Duration::from_secs(30), "nothing came");
+        std::hint::spin_loop();
     }
 }
 
-/// Runs 200 steps, then counts the allocations of windows of 1000 more
-/// until `steady` accepts one (at most three windows); returns the last
-/// window's count with its number of sends. The counter is global, so a
-/// stray allocation on another thread of the test harness can spoil one
-/// window; an allocation per sample spoils all three.
-fn allocations_after_warm_up(
-    path: &mut Path<'_>,
-    mut step: impl FnMut(&mut Path<'_>, u64),
-    steady: impl Fn(&stats_alloc::Stats, u64) -> bool,
+/// Feeds samples one at a time through the loops; returns the allocations
+/// and frees, and the publishes (markers, poses, setpoints), of the measured
+/// window.
+fn lockstep(
+    setup: &Setup,
+    markers: &mut impl Sink<MarkerSample>,
+    poses: &mut impl Source<PoseEstimate>,
+    setpoints: &mut impl Source<JointSetpoint>,
 ) -> (stats_alloc::Stats, u64) {
-    for i in 0..200 {
-        step(path, i);
-    }
-    let mut next = 200;
-    let mut window = || {
-        let sends_before = path.sends;
-        let region = Region::new(GLOBAL);
-        for i in next..next + 1000 {
-            step(path, i);
+    // A sample a millisecond, as a tracker paces them, so that the adaptive
+    // wait learns the stream and sleeps, spins and blocks as it does in use.
+    let t0 = shared_types::clock::monotonic_ns();
+    let mut step = |i: u64| -> u64 {
+        shared_types::clock::sleep_until_ns(t0 + i * 1_000_000);
+        let mut s = setup.samples[(i as usize) % setup.samples.len()];
+        s.seq = i;
+        s.source_t_ns = 1_000_000 * (i + 1);
+        s.acquired_ns = shared_types::clock::monotonic_ns();
+        markers.send(s).expect("send");
+        let pose = await_one(poses, |p| p.source_seq == i);
+        if pose.status() == Some(PoseStatus::Ok) {
+            await_one(setpoints, |sp| sp.source_seq == i);
+            3
+        } else {
+            2
         }
-        next += 1000;
-        (region.change(), path.sends - sends_before)
     };
-    let mut last = window();
-    for _ in 0..2 {
-        if steady(&last.0, last.1) {
-            break;
-        }
-        last = window();
+    for i in 0..WARM_UP {
+        step(i);
     }
-    last
+    let region = Region::new(GLOBAL);
+    let mut publishes = 0;
+    for i in WARM_UP..WARM_UP + MEASURED {
+        publishes += step(i);
+    }
+    (region.change(), publishes)
 }
 
 #[test]
-fn the_hot_path_allocates_nothing() {
+fn the_shipped_loops_allocate_nothing_per_sample() {
     let setup = Setup::new(4).expect("set-up");
 
-    // crossbeam
-    {
-        let mut path = Path::new(&setup);
+    // crossbeam: every line of the path is ours.
+    for mode in [WaitMode::Block, WaitMode::Adaptive] {
         let (mut m_tx, mut m_rx) = channel::<MarkerSample>(1);
-        let (mut p_tx, mut p_rx) = channel::<PoseEstimate>(1);
-        let (mut s_tx, mut s_rx) = channel::<JointSetpoint>(1);
-        let (mut m_rx, mut p_rx, mut s_rx) = (m_rx.remove(0), p_rx.remove(0), s_rx.remove(0));
-        let (change, _) = allocations_after_warm_up(
-            &mut path,
-            |path, i| {
-                path.step(
-                    i,
-                    (&mut m_tx, &mut m_rx),
-                    (&mut p_tx, &mut p_rx),
-                    (&mut s_tx, &mut s_rx),
-                )
-            },
-            |c, _| c.allocations == 0 && c.reallocations == 0,
-        );
+        let (p_tx, mut p_rx) = channel::<PoseEstimate>(2);
+        let (s_tx, mut s_rx) = channel::<JointSetpoint>(1);
+        let (reg_rx, ctl_rx, mut watch) = (m_rx.remove(0), p_rx.remove(0), p_rx.remove(0));
+        let mut sp = s_rx.remove(0);
+        let change = std::thread::scope(|sc| {
+            let setup = &setup;
+            let reg = sc.spawn(move || {
+                let (mut rx, mut tx) = (reg_rx, p_tx);
+                let mut inputs = ChannelInputs::default();
+                inputs.watch(&rx);
+                let mut wake = Waiter::new(inputs, mode, stop_requested);
+                roles::registration(&mut rx, &mut tx, &mut wake, setup).expect("registration")
+            });
+            let ctl = sc.spawn(move || {
+                let (mut rx, mut tx) = (ctl_rx, s_tx);
+                let mut inputs = ChannelInputs::default();
+                inputs.watch(&rx);
+                let mut wake = Waiter::new(inputs, mode, stop_requested);
+                roles::controller(&mut rx, &mut tx, &mut wake, setup).expect("controller")
+            });
+            let (change, _) = lockstep(setup, &mut m_tx, &mut watch, &mut sp);
+            drop(m_tx);
+            reg.join().expect("registration");
+            ctl.join().expect("controller");
+            change
+        });
         assert_eq!(
             (change.allocations, change.reallocations),
             (0, 0),
-            "crossbeam: {change:?} over 1000 samples after the warm-up"
+            "crossbeam {mode:?}: {change:?} over {MEASURED} samples after the warm-up"
         );
     }
 
-    // iceoryx2, publisher and subscriber in this process
-    {
-        let mut path = Path::new(&setup);
-        let endpoints = Endpoints {
-            services: Services::new(&format!("nb-noalloc-{}", std::process::id())),
-            socket_dir: std::env::temp_dir(),
-            tcp_port_base: 0,
-        };
-        let _cleanup = shared_types::transport::RemoveOnDrop(endpoints.services.clone());
-        let node = Rc::new(endpoints.services.node("no-alloc").expect("node"));
-        let mut m_rx = IoxSource::<MarkerSample>::open(
-            node.clone(),
-            &endpoints,
-            Stream::Markers,
-            WaitMode::Block,
-            BlockingWait::Select,
-        )
-        .expect("open");
-        let mut m_tx =
-            IoxSink::<MarkerSample>::open(&node, &endpoints, Stream::Markers).expect("open");
-        let mut p_rx = IoxSource::<PoseEstimate>::open(
-            node.clone(),
-            &endpoints,
-            Stream::Poses,
-            WaitMode::Block,
-            BlockingWait::Select,
-        )
-        .expect("open");
-        let mut p_tx =
-            IoxSink::<PoseEstimate>::open(&node, &endpoints, Stream::Poses).expect("open");
-        let mut s_rx = IoxSource::<JointSetpoint>::open(
-            node.clone(),
-            &endpoints,
-            Stream::Setpoints,
-            WaitMode::Block,
-            BlockingWait::Select,
-        )
-        .expect("open");
-        let mut s_tx =
-            IoxSink::<JointSetpoint>::open(&node, &endpoints, Stream::Setpoints).expect("open");
-        let (change, sends) = allocations_after_warm_up(
-            &mut path,
-            |path, i| {
-                path.step(
-                    i,
-                    (&mut m_tx, &mut m_rx),
-                    (&mut p_tx, &mut p_rx),
-                    (&mut s_tx, &mut s_rx),
-                )
-            },
-            |c, sends| c.allocations as u64 == sends && c.deallocations as u64 == sends,
-        );
-        assert!(sends >= 2000, "{sends} sends");
+    // iceoryx2 as the processes ship it (semaphore events, doorbells) and
+    // with socket events, the loops on threads with nodes of their own.
+    // Blocking: in lockstep, the feed's pace is the loops' own, which an
+    // adaptive wait would learn and keep (crossbeam covers it above).
+    for (events, (change, publishes)) in [
+        (
+            "semaphore",
+            iceoryx2_lockstep::<Events>(&setup, BlockingWait::ListenerBlocking),
+        ),
+        (
+            "socket",
+            iceoryx2_lockstep::<ipc::Service>(&setup, BlockingWait::Select),
+        ),
+    ] {
         assert_eq!(
             (
                 change.allocations,
                 change.deallocations,
                 change.reallocations
             ),
-            (sends as usize, sends as usize, 0),
-            "iceoryx2: {change:?} over 1000 samples ({sends} publishes) after the warm-up"
+            (publishes as usize, publishes as usize, 0),
+            "iceoryx2 {events}: {change:?} for {publishes} publishes over {MEASURED} samples: \
+             one loan handle per publish, nothing of ours"
         );
-        assert!(change.bytes_allocated <= 64 * sends as usize, "{change:?}");
     }
+}
+
+/// The lockstep over iceoryx2 of service type `S`, the loops blocking.
+fn iceoryx2_lockstep<S: WakeStyle>(
+    setup: &Setup,
+    blocking: BlockingWait,
+) -> (stats_alloc::Stats, u64)
+where
+    IoxInputs<S>: Inputs,
+{
+    let mode = WaitMode::Block;
+    let endpoints = Endpoints {
+        services: Services::new(&format!(
+            "nb-noalloc-{}-{}",
+            std::process::id(),
+            std::any::type_name::<S>().len()
+        )),
+        socket_dir: std::env::temp_dir(),
+        tcp_port_base: 0,
+    };
+    let _cleanup = shared_types::transport::RemoveOnDrop(endpoints.services.clone());
+    let (e1, e2) = (endpoints.clone(), endpoints.clone());
+    let reg = std::thread::spawn(move || {
+        let setup = Setup::new(4).expect("set-up");
+        let mut l = IoxStage::<S>::new(&e1, "registration", mode, blocking).expect("link");
+        let mut poses = l.sink::<PoseEstimate>(Stream::Poses).expect("sink");
+        guidance::bench::stage::await_subscribers::<PoseEstimate>(&mut poses, 2, "poses")
+            .expect("subscribers");
+        let mut markers = l.source::<MarkerSample>(Stream::Markers).expect("source");
+        let mut wake = l.into_waker();
+        roles::registration(&mut markers, &mut poses, &mut wake, &setup).expect("registration")
+    });
+    let ctl = std::thread::spawn(move || {
+        let setup = Setup::new(4).expect("set-up");
+        let mut l = IoxStage::<S>::new(&e2, "controller", mode, blocking).expect("link");
+        let mut setpoints = l.sink::<JointSetpoint>(Stream::Setpoints).expect("sink");
+        guidance::bench::stage::await_subscribers::<JointSetpoint>(&mut setpoints, 1, "setpoints")
+            .expect("subscribers");
+        let mut poses = l.source::<PoseEstimate>(Stream::Poses).expect("source");
+        let mut wake = l.into_waker();
+        roles::controller(&mut poses, &mut setpoints, &mut wake, &setup).expect("controller")
+    });
+    // This thread's ports spin (no listeners): its waits allocate nothing.
+    let mut watch_link =
+        IoxStage::<S>::new(&endpoints, "watch", WaitMode::Spin, blocking).expect("link");
+    let mut sp = watch_link
+        .source::<JointSetpoint>(Stream::Setpoints)
+        .expect("setpoints");
+    let mut watch = watch_link
+        .source::<PoseEstimate>(Stream::Poses)
+        .expect("poses");
+    let feed_link = IoxStage::<S>::new(&endpoints, "feed", WaitMode::Spin, blocking).expect("link");
+    let mut markers = feed_link
+        .sink::<MarkerSample>(Stream::Markers)
+        .expect("markers");
+    guidance::bench::stage::await_subscribers::<MarkerSample>(&mut markers, 1, "markers")
+        .expect("subscribers");
+    let measured = lockstep(setup, &mut markers, &mut watch, &mut sp);
+    drop(markers);
+    reg.join().expect("registration");
+    ctl.join().expect("controller");
+    measured
 }

@@ -1,13 +1,18 @@
 //! `guidance bench`: the same pipeline over iceoryx2, crossbeam, Unix sockets
 //! and TCP, side by side in one run.
 //!
-//! The stages ([`stage`]) are written once against one small transport
-//! abstraction ([`transport`]); [`roles`] wires a stage to a transport, so a
+//! Registration and the controller are the shipped loops
+//! (`registration::service`, `controller::service`), written against the
+//! transport seam of `shared_types::link`; the benchmark adds its own feed
+//! load, monitors and ping-pong ([`stage`]) and the transports beside
+//! iceoryx2 ([`transport`]). [`roles`] wires a stage to a transport, so a
 //! stage process (`guidance bench-stage`) and a stage thread run the same
-//! code. Every stage derives the same simulated robot, calibration, samples
+//! code, and [`raw`] is the minimal iceoryx2 ping-pong the floor is compared
+//! with. Every stage derives the same simulated robot, calibration, samples
 //! and target from one seed ([`Setup`]), so they need no files to agree.
 
 pub mod plot;
+pub mod raw;
 pub mod roles;
 pub mod stage;
 pub mod summary;
@@ -17,7 +22,7 @@ use controller::servo::{Controller, TargetSpec};
 use nalgebra::Point3;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
-use registration::PoseEstimator;
+use registration::{PoseEstimator, Registrar};
 use robot_model::{ConfigError, ExitAngle, ExitAngleError, Joints, Robot, RobotConfig};
 use shared_types::calibration::Calibration;
 use shared_types::wire::{MarkerSample, TooManyMarkers};
@@ -103,9 +108,14 @@ impl Setup {
         })
     }
 
-    /// Registration's estimator.
+    /// Registration's estimator (one sample on its own).
     pub fn estimator(&self) -> PoseEstimator {
         PoseEstimator::new(&self.calibration, self.config.registration)
+    }
+
+    /// Registration as it ships: the estimator behind the stream gates.
+    pub fn registrar(&self) -> Registrar {
+        Registrar::new(&self.calibration, self.config.registration)
     }
 
     /// The robot: the configuration's limits with the calibration's exit angle.

@@ -1,6 +1,9 @@
 //! Wires a stage to a transport: the one place that knows which stream a
 //! role reads and writes, and in which order it connects, so that a feed
-//! started early publishes nothing to nobody.
+//! started early publishes nothing to nobody. Registration and the
+//! controller are the shipped loops (`registration::service::run`,
+//! `controller::service::run`), stale detection, holds and accounting
+//! included.
 //!
 //! Connection order, the same for every transport: the controller subscribes
 //! to the poses; registration publishes poses, waits for the controller, then
@@ -9,20 +12,23 @@
 //! echo waits for the pinger on the way back before it subscribes to the pings.
 
 use std::fmt::Debug;
-use std::rc::Rc;
 use std::time::Duration;
 
-use iceoryx2::prelude::{Node, ZeroCopySend, ipc};
+use iceoryx2::prelude::ZeroCopySend;
+use iceoryx2::service::Service;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
-use shared_types::stats::ProcessStats;
-use shared_types::transport::{BlockingWait, WaitMode};
+use shared_types::link::{Discard, Inputs, LinkError, Nothing, Sink, Source, Waiter, Waker};
+use shared_types::stats::{Latency, ProcessStats};
+use shared_types::transport::{
+    BlockingWait, IoxInputs, IoxLink, IoxSource, Outbox, WaitMode, WakeStyle, stop_requested,
+};
+use shared_types::wire::MarkerSample;
 
 use super::Setup;
 use super::stage::{self, CONNECT_TIMEOUT, FeedPlan, await_subscribers};
 use super::transport::{
-    Endpoints, IoxSink, IoxSource, LinkError, Sink, SocketKind, SocketSink, SocketSource, Source,
-    Stream, Tcp, Uds,
+    Endpoints, SocketInputs, SocketKind, SocketSink, SocketSource, Stream, Tcp, Uds,
 };
 
 /// How long a stage waits for input before it looks again whether its
@@ -33,103 +39,118 @@ pub const IDLE: Duration = Duration::from_millis(50);
 pub trait Wire: Debug + Copy + ZeroCopySend + Serialize + DeserializeOwned + 'static {}
 impl<T: Debug + Copy + ZeroCopySend + Serialize + DeserializeOwned + 'static> Wire for T {}
 
-/// Opens the streams of one transport between processes.
+/// One stage's side of a transport between processes: its sinks, its
+/// sources (watched by its waker), and the waker.
 pub trait Link {
     /// Its sending end.
     type Tx<T: Wire>: Sink<T>;
     /// Its receiving end.
     type Rx<T: Wire>: Source<T>;
+    /// What the stage sleeps on.
+    type Wake: Waker;
     /// Publishes `stream`.
     fn sink<T: Wire>(&self, stream: Stream) -> Result<Self::Tx<T>, LinkError>;
-    /// Subscribes to `stream` (connected when this returns), for a consumer
-    /// that waits as `mode` says.
-    fn source<T: Wire>(&self, stream: Stream, mode: WaitMode) -> Result<Self::Rx<T>, LinkError>;
+    /// Subscribes to `stream`, connected when this returns; the waker
+    /// watches it.
+    fn source<T: Wire>(&mut self, stream: Stream) -> Result<Self::Rx<T>, LinkError>;
+    /// The waker over the sources so far.
+    fn into_waker(self) -> Self::Wake;
 }
 
-/// iceoryx2, one node per process.
-pub struct IoxLink {
-    node: Rc<Node<ipc::Service>>,
+/// iceoryx2 (service type `S`), one node per stage process.
+pub struct IoxStage<S: Service> {
+    link: IoxLink<S>,
     endpoints: Endpoints,
-    blocking: BlockingWait,
 }
 
-impl IoxLink {
-    /// A node named `bench-<name>` of the run's services.
-    pub fn new(endpoints: &Endpoints, name: &str) -> Result<Self, LinkError> {
+impl<S: WakeStyle> IoxStage<S> {
+    /// A node `bench-<name>` of the run's services, waiting as `mode` and
+    /// `blocking` say.
+    pub fn new(
+        endpoints: &Endpoints,
+        name: &str,
+        mode: WaitMode,
+        blocking: BlockingWait,
+    ) -> Result<Self, LinkError> {
         Ok(Self {
-            node: Rc::new(endpoints.services.node(&format!("bench-{name}"))?),
+            link: IoxLink::<S>::open(&endpoints.services, &format!("bench-{name}"), mode)?
+                .blocking(blocking),
             endpoints: endpoints.clone(),
-            blocking: BlockingWait::default(),
         })
     }
-
-    /// The same link, its subscribers blocking as `blocking` says.
-    pub fn blocking(mut self, blocking: BlockingWait) -> Self {
-        self.blocking = blocking;
-        self
-    }
 }
 
-impl Link for IoxLink {
-    type Tx<T: Wire> = IoxSink<T>;
-    type Rx<T: Wire> = IoxSource<T>;
+impl<S: WakeStyle> Link for IoxStage<S>
+where
+    IoxInputs<S>: Inputs,
+{
+    type Tx<T: Wire> = Outbox<T, S>;
+    type Rx<T: Wire> = IoxSource<T, S>;
+    type Wake = Waiter<IoxInputs<S>>;
 
-    fn sink<T: Wire>(&self, stream: Stream) -> Result<IoxSink<T>, LinkError> {
-        IoxSink::open(&self.node, &self.endpoints, stream)
+    fn sink<T: Wire>(&self, stream: Stream) -> Result<Outbox<T, S>, LinkError> {
+        Ok(self.link.sink(&self.endpoints.service(stream))?)
     }
 
-    fn source<T: Wire>(&self, stream: Stream, mode: WaitMode) -> Result<IoxSource<T>, LinkError> {
-        IoxSource::open(
-            self.node.clone(),
-            &self.endpoints,
-            stream,
-            mode,
-            self.blocking,
-        )
+    fn source<T: Wire>(&mut self, stream: Stream) -> Result<IoxSource<T, S>, LinkError> {
+        let name = self.endpoints.service(stream);
+        Ok(self.link.source(&name)?)
+    }
+
+    fn into_waker(self) -> Waiter<IoxInputs<S>> {
+        // The node lives as long as its ports (they hold what they need of it).
+        self.link.into_waker().1
     }
 }
 
 /// Stream sockets of kind `K`.
 pub struct SocketLink<K: SocketKind> {
     addr_of: Box<dyn Fn(Stream) -> K::Addr>,
+    inputs: SocketInputs,
+    mode: WaitMode,
 }
 
 impl SocketLink<Uds> {
     /// Unix sockets in the run's socket directory.
-    pub fn uds(endpoints: &Endpoints) -> Self {
+    pub fn uds(endpoints: &Endpoints, mode: WaitMode) -> Self {
         let e = endpoints.clone();
         Self {
             addr_of: Box::new(move |s| e.socket_path(s)),
+            inputs: SocketInputs::default(),
+            mode,
         }
     }
 }
 
 impl SocketLink<Tcp> {
     /// TCP on loopback from the run's base port.
-    pub fn tcp(endpoints: &Endpoints) -> Self {
+    pub fn tcp(endpoints: &Endpoints, mode: WaitMode) -> Self {
         let e = endpoints.clone();
         Self {
             addr_of: Box::new(move |s| e.tcp_addr(s)),
+            inputs: SocketInputs::default(),
+            mode,
         }
     }
 }
 
-impl<K: SocketKind> Link for SocketLink<K> {
+impl<K: SocketKind + 'static> Link for SocketLink<K> {
     type Tx<T: Wire> = SocketSink<K>;
     type Rx<T: Wire> = SocketSource<K>;
+    type Wake = Waiter<SocketInputs>;
 
     fn sink<T: Wire>(&self, stream: Stream) -> Result<SocketSink<K>, LinkError> {
         SocketSink::bind((self.addr_of)(stream))
     }
 
-    fn source<T: Wire>(
-        &self,
-        stream: Stream,
-        _mode: WaitMode,
-    ) -> Result<SocketSource<K>, LinkError> {
-        let mut source = SocketSource::new((self.addr_of)(stream));
-        source.connect(CONNECT_TIMEOUT)?;
+    fn source<T: Wire>(&mut self, stream: Stream) -> Result<SocketSource<K>, LinkError> {
+        let source = SocketSource::connect((self.addr_of)(stream), CONNECT_TIMEOUT)?;
+        self.inputs.watch(&source);
         Ok(source)
+    }
+
+    fn into_waker(self) -> Waiter<SocketInputs> {
+        Waiter::new(self.inputs, self.mode, stop_requested)
     }
 }
 
@@ -146,6 +167,8 @@ pub enum Role {
     Monitor,
     /// The floor's far end.
     Echo,
+    /// The far end of the minimal iceoryx2 ping-pong (`bench::raw`).
+    RawEcho,
 }
 
 impl Role {
@@ -157,6 +180,7 @@ impl Role {
             Role::Controller => "controller",
             Role::Monitor => "monitor",
             Role::Echo => "echo",
+            Role::RawEcho => "raw-echo",
         }
     }
 }
@@ -164,8 +188,6 @@ impl Role {
 /// What a stage needs to know of the run.
 #[derive(Debug, Clone, Copy)]
 pub struct RunShape {
-    /// How the stage waits for input (monitors always block).
-    pub wait: WaitMode,
     /// The feed's schedule.
     pub plan: FeedPlan,
     /// Extra subscribers of the markers the feed waits for.
@@ -183,9 +205,61 @@ pub enum RoleError {
     Setup(#[from] super::SetupError),
 }
 
+/// The shipped registration loop over any transport, ending when the feed
+/// has gone.
+pub fn registration(
+    markers: &mut impl Source<MarkerSample>,
+    poses: &mut impl Sink<shared_types::wire::PoseEstimate>,
+    wake: &mut impl Waker,
+    setup: &Setup,
+) -> Result<ProcessStats, RoleError> {
+    let settings = registration::service::Settings {
+        stale: Duration::from_secs_f64(setup.config.servo.stale_timeout_ms / 1e3),
+        until_upstream_leaves: true,
+    };
+    Ok(registration::service::run(
+        markers,
+        poses,
+        wake,
+        &mut setup.registrar(),
+        settings,
+        &mut |_| {},
+    )?)
+}
+
+/// The shipped controller loop over any transport, ending when registration
+/// has gone. The benchmark sends no targets and reads no target events.
+pub fn controller(
+    poses: &mut impl Source<shared_types::wire::PoseEstimate>,
+    setpoints: &mut impl Sink<shared_types::wire::JointSetpoint>,
+    wake: &mut impl Waker,
+    setup: &Setup,
+) -> Result<ProcessStats, RoleError> {
+    let mut controller = setup.controller()?;
+    let settings = controller::service::Settings {
+        idle_check: IDLE,
+        until_done: false,
+        until_upstream_leaves: true,
+    };
+    let target = setup.target;
+    Ok(controller::service::run(
+        controller::service::Ports {
+            poses,
+            targets: &mut Nothing,
+            setpoints,
+            events: &mut Discard,
+        },
+        wake,
+        &mut controller,
+        |_| target,
+        settings,
+        &mut |_| {},
+    )?)
+}
+
 /// Runs `role` over `link` and returns what it measured.
 pub fn run<L: Link>(
-    link: &L,
+    mut link: L,
     role: Role,
     setup: &Setup,
     shape: RunShape,
@@ -199,72 +273,52 @@ pub fn run<L: Link>(
         Role::Registration => {
             let mut poses = link.sink(Stream::Poses)?;
             await_subscribers(&mut poses, 1, "poses")?;
-            let mut markers = link.source(Stream::Markers, shape.wait)?;
-            stage::registration(
-                &mut markers,
-                &mut poses,
-                &setup.estimator(),
-                shape.wait,
-                IDLE,
-            )?
+            let mut markers = link.source(Stream::Markers)?;
+            let mut wake = link.into_waker();
+            registration(&mut markers, &mut poses, &mut wake, setup)?
         }
         Role::Controller => {
             let mut setpoints = link.sink(Stream::Setpoints)?;
-            let mut poses = link.source(Stream::Poses, shape.wait)?;
-            let mut controller = setup.controller()?;
-            stage::controller(
-                &mut poses,
-                &mut setpoints,
-                &mut controller,
-                shape.wait,
-                IDLE,
-            )?
+            let mut poses = link.source(Stream::Poses)?;
+            let mut wake = link.into_waker();
+            controller(&mut poses, &mut setpoints, &mut wake, setup)?
         }
-        Role::Monitor => stage::monitor(&mut link.source(Stream::Markers, WaitMode::Block)?, IDLE)?,
+        Role::Monitor => {
+            let mut markers = link.source(Stream::Markers)?;
+            let mut wake = link.into_waker();
+            stage::monitor(&mut markers, &mut wake, IDLE)?
+        }
+        Role::RawEcho => {
+            return Err(RoleError::Link(LinkError::Unsupported(
+                "the raw echo runs on iceoryx2 alone (bench::raw::echo)".into(),
+            )));
+        }
         Role::Echo => {
             let mut pong = link.sink(Stream::Pong)?;
             await_subscribers(&mut pong, 1, "pong")?;
-            let mut ping = link.source(Stream::Ping, shape.wait)?;
-            stage::echo(&mut ping, &mut pong, shape.wait, IDLE)?
+            let mut ping = link.source(Stream::Ping)?;
+            let mut wake = link.into_waker();
+            stage::echo(&mut ping, &mut pong, &mut wake, IDLE)?
         }
     })
 }
 
 /// The floor's near end over `link`: `rounds` round trips after a warm-up.
 pub fn ping<L: Link>(
-    link: &L,
-    payload: shared_types::wire::MarkerSample,
-    wait: WaitMode,
+    mut link: L,
+    payload: MarkerSample,
     rounds: u64,
-) -> Result<shared_types::stats::Latency, LinkError> {
+) -> Result<Latency, LinkError> {
     let mut ping = link.sink(Stream::Ping)?;
-    let mut pong = link.source(Stream::Pong, wait)?;
+    let mut pong = link.source(Stream::Pong)?;
+    let mut wake = link.into_waker();
     await_subscribers(&mut ping, 1, "ping")?;
-    stage::ping(&mut ping, &mut pong, payload, wait, rounds, rounds / 10)
-}
-
-/// Pins the calling thread to `cpu`.
-pub fn pin_to(cpu: usize) -> Result<(), std::io::Error> {
-    let mut set = rustix::thread::CpuSet::new();
-    set.set(cpu);
-    rustix::thread::sched_setaffinity(None, &set).map_err(std::io::Error::from)
-}
-
-/// Puts the calling thread under SCHED_FIFO at a middle priority, so its
-/// wake-ups preempt a spinning stage on the same core; false where the
-/// system does not permit it (no CAP_SYS_NICE or RLIMIT_RTPRIO).
-pub fn realtime() -> bool {
-    use thread_priority::{
-        RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
-        set_thread_priority_and_policy, thread_native_id,
-    };
-    let Ok(value) = ThreadPriorityValue::try_from(50u8) else {
-        return false;
-    };
-    set_thread_priority_and_policy(
-        thread_native_id(),
-        ThreadPriority::Crossplatform(value),
-        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    stage::ping(
+        &mut ping,
+        &mut pong,
+        &mut wake,
+        payload,
+        rounds,
+        rounds / 10,
     )
-    .is_ok()
 }

@@ -22,16 +22,16 @@ pub const RUN_HOPS: [&str; 4] = [
 pub struct RunResult {
     /// `iceoryx2`, `crossbeam`, `uds` or `tcp`.
     pub transport: String,
-    /// `block` or `spin`.
+    /// `block`, `spin` or `adaptive`.
     pub wait: String,
+    /// Where the stages ran (`none`, `one-core`, `spread`).
+    pub placement: String,
     /// The feed's rate (Hz).
     pub rate_hz: f64,
     /// The rate the feed achieved (Hz).
     pub achieved_hz: f64,
     /// The stages that busy-polled (the others blocked).
     pub spinning: Vec<String>,
-    /// Whether stages were pinned to cores.
-    pub pinned: bool,
     /// Whether the feed ran at real-time priority.
     pub realtime_feed: bool,
     /// Per hop: count and percentiles.
@@ -66,8 +66,8 @@ pub struct RunLabel {
     pub rate_hz: f64,
     /// Stages that spun.
     pub spinning: Vec<String>,
-    /// Pinned or not.
-    pub pinned: bool,
+    /// Where the stages ran.
+    pub placement: String,
 }
 
 fn received(c: &SampleCounts) -> u64 {
@@ -121,8 +121,8 @@ impl RunResult {
                 0.0
             },
             spinning: label.spinning,
-            pinned: label.pinned,
-            realtime_feed: feed.extra["realtime"].as_bool().unwrap_or(false),
+            placement: label.placement,
+            realtime_feed: feed.extra["placement"]["fifo_priority"].is_u64(),
             hops: histograms
                 .iter()
                 .map(|(k, v)| (k.clone(), v.summary()))
@@ -249,9 +249,10 @@ pub fn table(runs: &[RunResult], floors: &[FloorResult]) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "control path (acquired → setpoint), µs; K = extra subscribers of the markers\n{:<10} {:<5} {:>2} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6} {:>7} {:>7} {:>7} {:>9} {:>9} {:>8}",
+        "control path (acquired → setpoint), µs; K = extra subscribers of the markers\n{:<18} {:<8} {:<8} {:>2} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6} {:>7} {:>7} {:>7} {:>9} {:>9} {:>8}",
         "transport",
         "wait",
+        "place",
         "K",
         "p50",
         "p90",
@@ -277,13 +278,21 @@ pub fn table(runs: &[RunResult], floors: &[FloorResult]) -> String {
             .find(|o| {
                 o.transport == "iceoryx2"
                     && o.wait == r.wait
+                    && o.placement == r.placement
                     && o.rate_hz == r.rate_hz
                     && o.extra_subscribers == r.extra_subscribers
             })
             .map(RunResult::control_path);
+        // The adaptive wait has no floor of its own: a ping-pong is no
+        // periodic stream, so it blocks.
+        let floor_wait = if r.wait == "adaptive" {
+            "block"
+        } else {
+            r.wait.as_str()
+        };
         let floor = floors
             .iter()
-            .find(|f| f.transport == r.transport && f.wait == r.wait);
+            .find(|f| f.transport == r.transport && f.wait == floor_wait);
         let cpu = |p: &str| {
             format!(
                 "{:.1}",
@@ -292,9 +301,10 @@ pub fn table(runs: &[RunResult], floors: &[FloorResult]) -> String {
         };
         let _ = writeln!(
             out,
-            "{:<10} {:<5} {:>2} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6} {:>7} {:>7} {:>7} {:>9} {:>9} {:>8}",
+            "{:<18} {:<8} {:<8} {:>2} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6} {:>7} {:>7} {:>7} {:>9} {:>9} {:>8}",
             r.transport,
             r.wait,
+            r.placement,
             r.extra_subscribers,
             us(c.p50_ns),
             us(c.p90_ns),
@@ -312,6 +322,24 @@ pub fn table(runs: &[RunResult], floors: &[FloorResult]) -> String {
             floor.map_or("–".into(), |f| us(f.p50_ns)),
             floor.map_or("–".into(), |f| us(f.p99_ns)),
             floor.map_or("–".into(), |f| ratio(c.p50_ns, Some(f.p50_ns))),
+        );
+    }
+    let _ = writeln!(
+        out,
+        "\nfloor: one round trip of the payload, µs\n{:<18} {:<8} {:>8} {:>9} {:>9} {:>9} {:>9}",
+        "transport", "wait", "count", "p50", "p99", "p99.9", "max"
+    );
+    for f in floors {
+        let _ = writeln!(
+            out,
+            "{:<18} {:<8} {:>8} {:>9} {:>9} {:>9} {:>9}",
+            f.transport,
+            f.wait,
+            f.count,
+            us(f.p50_ns),
+            us(f.p99_ns),
+            us(f.p999_ns),
+            us(f.max_ns)
         );
     }
     out

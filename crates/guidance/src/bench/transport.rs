@@ -1,23 +1,23 @@
-//! The benchmark's one small transport abstraction: a [`Sink`] sends a
-//! fixed-size sample to every subscriber, a [`Source`] receives them in order
-//! and waits for the next by blocking or by busy-polling.
+//! The benchmark's transports beside iceoryx2, on the same seam as the
+//! shipped processes ([`shared_types::link`]): their [`Sink`]s, [`Source`]s
+//! and the [`Inputs`] a [`shared_types::link::Waiter`] sleeps on.
 //!
-//! Four implementations sit behind it, and the stages in
-//! [`stage`](super::stage) see only the traits, so no transport gets a code
-//! path the others lack:
+//! - `crossbeam`: bounded channels between threads of one process (the
+//!   in-host floor); a waker blocks in `crossbeam_channel::Select`.
+//! - `uds`, `tcp`: Unix domain and TCP loopback stream sockets between
+//!   processes, what OpenIGTLink users have today. Each sample is one frame:
+//!   a little-endian `u16` length, then the payload in postcard; a waker
+//!   blocks in poll(2) on the sockets.
 //!
-//! - `iceoryx2`: the pipeline's own shared-memory services ([`Outbox`], [`Inbox`]).
-//! - `crossbeam`: bounded channels between threads of one process (the in-host floor).
-//! - `uds`, `tcp`: Unix domain and TCP loopback stream sockets between processes,
-//!   what OpenIGTLink users have today. Each sample is one frame: a
-//!   little-endian `u16` length, then the payload in postcard.
+//! iceoryx2 itself is `shared_types::transport` (`IoxLink`): as the
+//! processes ship it (the semaphore event, doorbells), with the Unix datagram
+//! event and select, and with the listener's own timed wait.
 //!
 //! Delivery semantics are the same everywhere: a subscriber that falls
 //! [`SUBSCRIBER_BUFFER`] samples behind loses samples (never the publisher
-//! waits), and the gap in `seq` counts them. A source reports
-//! [`Wait::Closed`] once its publisher has gone and everything it sent has
-//! been received.
+//! waits), and the gap in `seq` counts them.
 
+use std::cell::RefCell;
 use std::fmt::Debug;
 use std::io::{Read, Write};
 use std::os::fd::AsFd;
@@ -25,13 +25,11 @@ use std::path::{Path, PathBuf};
 use std::rc::Rc;
 use std::time::{Duration, Instant};
 
-use iceoryx2::prelude::{Node, ZeroCopySend, ipc};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use shared_types::clock::monotonic_ns;
-use shared_types::transport::{
-    BlockingWait, Inbox, Outbox, SUBSCRIBER_BUFFER, Services, TransportError, WaitMode, WaitOutcome,
-};
+use shared_types::link::{Inputs, LinkError, Sink, Source};
+use shared_types::transport::{BlockingWait, SUBSCRIBER_BUFFER, Services};
 
 /// Largest frame a stream source accepts (bytes); the payloads are a few hundred.
 pub const MAX_FRAME_BYTES: usize = 1024;
@@ -44,11 +42,17 @@ const ACCEPT_EVERY_NS: u64 = 100_000_000;
 /// Which transport.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, clap::ValueEnum)]
 pub enum Transport {
-    /// iceoryx2 shared memory between processes.
+    /// iceoryx2 shared memory between processes, as the processes ship:
+    /// the semaphore event (a futex in shared memory, one system call per
+    /// wake-up), each consumer woken through its doorbell.
     #[value(name = "iceoryx2")]
     Iceoryx2,
+    /// iceoryx2 with its default event, a Unix datagram socket per stream,
+    /// a consumer selecting on the sockets (what shipped before).
+    #[value(name = "iceoryx2-socket")]
+    Iceoryx2Socket,
     /// The same, blocking in the iceoryx2 listener's own timed wait (the
-    /// choice the default was measured against).
+    /// choice the socket variant was measured against).
     #[value(name = "iceoryx2-listener")]
     Iceoryx2Listener,
     /// crossbeam channels between threads of one process.
@@ -61,8 +65,9 @@ pub enum Transport {
 
 impl Transport {
     /// Every transport, in the order the report lists them.
-    pub const ALL: [Transport; 5] = [
+    pub const ALL: [Transport; 6] = [
         Transport::Iceoryx2,
+        Transport::Iceoryx2Socket,
         Transport::Iceoryx2Listener,
         Transport::Crossbeam,
         Transport::Uds,
@@ -73,6 +78,7 @@ impl Transport {
     pub fn name(self) -> &'static str {
         match self {
             Transport::Iceoryx2 => "iceoryx2",
+            Transport::Iceoryx2Socket => "iceoryx2-socket",
             Transport::Iceoryx2Listener => "iceoryx2-listener",
             Transport::Crossbeam => "crossbeam",
             Transport::Uds => "uds",
@@ -84,6 +90,7 @@ impl Transport {
     pub fn blocking_wait(self) -> BlockingWait {
         match self {
             Transport::Iceoryx2Listener => BlockingWait::ListenerTimedWait,
+            Transport::Iceoryx2 => BlockingWait::ListenerBlocking,
             _ => BlockingWait::Select,
         }
     }
@@ -94,60 +101,9 @@ impl Transport {
     }
 }
 
-/// A transport failure, with what was being done.
-#[derive(Debug, thiserror::Error)]
-pub enum LinkError {
-    /// iceoryx2 failed.
-    #[error(transparent)]
-    Iceoryx2(#[from] TransportError),
-    /// A socket call failed.
-    #[error("{what}: {source}")]
-    Io {
-        /// What was being done, with the endpoint.
-        what: String,
-        /// The OS error.
-        source: std::io::Error,
-    },
-    /// A peer sent a frame that does not decode.
-    #[error("{endpoint}: bad frame: {detail}")]
-    Frame {
-        /// The endpoint it came from.
-        endpoint: String,
-        /// What is wrong with it.
-        detail: String,
-    },
-}
-
 fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> LinkError {
     let what = what.into();
     move |source| LinkError::Io { what, source }
-}
-
-/// Why a wait ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Wait {
-    /// Something may have arrived: drain the source.
-    Ready,
-    /// The timeout passed.
-    TimedOut,
-    /// The publisher has gone and nothing is left (or the process was asked to stop).
-    Closed,
-}
-
-/// The sending end of a stream of samples.
-pub trait Sink<T> {
-    /// Sends `value` to every subscriber; returns how many it reached.
-    fn send(&mut self, value: T) -> Result<usize, LinkError>;
-    /// Subscribers attached now.
-    fn subscribers(&mut self) -> usize;
-}
-
-/// The receiving end of a stream of samples.
-pub trait Source<T> {
-    /// The next sample, oldest first, if one is waiting.
-    fn try_receive(&mut self) -> Result<Option<T>, LinkError>;
-    /// Waits for input as `mode` says, at most `timeout`.
-    fn wait(&mut self, mode: WaitMode, timeout: Duration) -> Result<Wait, LinkError>;
 }
 
 /// Where the services of one benchmark run live: iceoryx2 service names
@@ -215,85 +171,6 @@ impl Endpoints {
     }
 }
 
-// ---------------------------------------------------------------- iceoryx2
-
-/// A publisher on an iceoryx2 service.
-pub struct IoxSink<T: Debug + Copy + ZeroCopySend + 'static> {
-    outbox: Outbox<T>,
-}
-
-impl<T: Debug + Copy + ZeroCopySend + 'static> IoxSink<T> {
-    /// Opens `stream` for sending on `node`.
-    pub fn open(
-        node: &Node<ipc::Service>,
-        e: &Endpoints,
-        stream: Stream,
-    ) -> Result<Self, LinkError> {
-        Ok(Self {
-            outbox: Outbox::open(node, &e.service(stream))?,
-        })
-    }
-}
-
-impl<T: Debug + Copy + ZeroCopySend + 'static> Sink<T> for IoxSink<T> {
-    fn send(&mut self, value: T) -> Result<usize, LinkError> {
-        Ok(self.outbox.send(value)?)
-    }
-
-    fn subscribers(&mut self) -> usize {
-        self.outbox.subscribers()
-    }
-}
-
-/// A subscriber on an iceoryx2 service.
-pub struct IoxSource<T: Debug + Copy + ZeroCopySend + 'static> {
-    node: Rc<Node<ipc::Service>>,
-    inbox: Inbox<T>,
-    /// A sample has arrived, so a publisher count of 0 means it has gone.
-    seen_publisher: bool,
-}
-
-impl<T: Debug + Copy + ZeroCopySend + 'static> IoxSource<T> {
-    /// Opens `stream` for a consumer that waits as `mode` says, blocking as
-    /// `blocking` says.
-    pub fn open(
-        node: Rc<Node<ipc::Service>>,
-        e: &Endpoints,
-        stream: Stream,
-        mode: WaitMode,
-        blocking: BlockingWait,
-    ) -> Result<Self, LinkError> {
-        let inbox = Inbox::open_for(&node, &e.service(stream), mode)?.with_blocking_wait(blocking);
-        Ok(Self {
-            node,
-            inbox,
-            seen_publisher: false,
-        })
-    }
-}
-
-impl<T: Debug + Copy + ZeroCopySend + 'static> Source<T> for IoxSource<T> {
-    fn try_receive(&mut self) -> Result<Option<T>, LinkError> {
-        let received = self.inbox.try_receive()?;
-        self.seen_publisher |= received.is_some();
-        Ok(received)
-    }
-
-    fn wait(&mut self, mode: WaitMode, timeout: Duration) -> Result<Wait, LinkError> {
-        Ok(match self.inbox.wait(&self.node, mode, timeout)? {
-            WaitOutcome::Ready => Wait::Ready,
-            WaitOutcome::Terminate => Wait::Closed,
-            WaitOutcome::TimedOut => {
-                if self.seen_publisher && self.inbox.publishers() == 0 {
-                    Wait::Closed
-                } else {
-                    Wait::TimedOut
-                }
-            }
-        })
-    }
-}
-
 // ---------------------------------------------------------------- crossbeam
 
 /// The sending end of crossbeam channels, one per subscriber.
@@ -304,8 +181,10 @@ pub struct ChannelSink<T> {
 /// The receiving end of one crossbeam channel.
 pub struct ChannelSource<T> {
     receiver: crossbeam_channel::Receiver<T>,
-    /// A sample taken by a blocking wait, handed out first.
-    taken: Option<T>,
+    /// A sample a blocking wait took to learn that one had come; handed out
+    /// first. (crossbeam has no wait on one receiver that leaves the sample
+    /// in the channel, and `Select` allocates on every wait.)
+    taken: std::sync::Arc<std::sync::Mutex<Option<T>>>,
 }
 
 /// A publisher with `subscribers` bounded channels of [`SUBSCRIBER_BUFFER`].
@@ -317,7 +196,7 @@ pub fn channel<T>(subscribers: usize) -> (ChannelSink<T>, Vec<ChannelSource<T>>)
                 tx,
                 ChannelSource {
                     receiver: rx,
-                    taken: None,
+                    taken: Default::default(),
                 },
             )
         })
@@ -348,46 +227,88 @@ impl<T: Copy> Sink<T> for ChannelSink<T> {
 
 impl<T> Source<T> for ChannelSource<T> {
     fn try_receive(&mut self) -> Result<Option<T>, LinkError> {
-        if let Some(v) = self.taken.take() {
+        if let Some(v) = self.taken.lock().ok().and_then(|mut t| t.take()) {
             return Ok(Some(v));
         }
         Ok(self.receiver.try_recv().ok())
     }
+}
 
-    fn wait(&mut self, mode: WaitMode, timeout: Duration) -> Result<Wait, LinkError> {
-        use crossbeam_channel::{RecvTimeoutError, TryRecvError};
-        if self.taken.is_some() || !self.receiver.is_empty() {
-            return Ok(Wait::Ready);
-        }
-        match mode {
-            WaitMode::Block => Ok(match self.receiver.recv_timeout(timeout) {
-                Ok(v) => {
-                    self.taken = Some(v);
-                    Wait::Ready
-                }
-                Err(RecvTimeoutError::Timeout) => Wait::TimedOut,
-                Err(RecvTimeoutError::Disconnected) => Wait::Closed,
-            }),
-            WaitMode::Spin => {
-                let start = Instant::now();
-                let mut polls = 0u32;
-                loop {
-                    match self.receiver.try_recv() {
-                        Ok(v) => {
-                            self.taken = Some(v);
-                            return Ok(Wait::Ready);
-                        }
-                        Err(TryRecvError::Disconnected) => return Ok(Wait::Closed),
-                        Err(TryRecvError::Empty) => {}
-                    }
-                    polls = polls.wrapping_add(1);
-                    if polls % 1024 == 0 && start.elapsed() >= timeout {
-                        return Ok(Wait::TimedOut);
-                    }
-                    std::hint::spin_loop();
-                }
+/// One channel as a waker watches it, whatever it carries.
+trait ChannelInput: Send {
+    fn pending(&self) -> bool;
+    fn gone(&self) -> bool;
+    /// Waits for a sample on this channel alone, keeping it for the source.
+    fn block_alone(&self, timeout: Duration);
+    fn select<'a>(&'a self, select: &mut crossbeam_channel::Select<'a>);
+}
+
+struct Watched<T> {
+    receiver: crossbeam_channel::Receiver<T>,
+    taken: std::sync::Arc<std::sync::Mutex<Option<T>>>,
+}
+
+impl<T: Send> ChannelInput for Watched<T> {
+    fn pending(&self) -> bool {
+        !self.receiver.is_empty() || self.taken.lock().is_ok_and(|t| t.is_some())
+    }
+    fn gone(&self) -> bool {
+        // A receiver has no call for "disconnected and empty" but a receive.
+        !self.pending()
+            && matches!(
+                self.receiver.try_recv(),
+                Err(crossbeam_channel::TryRecvError::Disconnected)
+            )
+    }
+    fn block_alone(&self, timeout: Duration) {
+        if let Ok(v) = self.receiver.recv_timeout(timeout) {
+            if let Ok(mut t) = self.taken.lock() {
+                *t = Some(v);
             }
         }
+    }
+    fn select<'a>(&'a self, select: &mut crossbeam_channel::Select<'a>) {
+        select.recv(&self.receiver);
+    }
+}
+
+/// The channels a consumer thread's waker watches.
+#[derive(Default)]
+pub struct ChannelInputs {
+    inputs: Vec<Box<dyn ChannelInput>>,
+}
+
+impl ChannelInputs {
+    /// Watches `source` (input number: the count watched before it).
+    pub fn watch<T: Send + 'static>(&mut self, source: &ChannelSource<T>) {
+        self.inputs.push(Box::new(Watched {
+            receiver: source.receiver.clone(),
+            taken: source.taken.clone(),
+        }));
+    }
+}
+
+impl Inputs for ChannelInputs {
+    fn pending(&mut self) -> Result<bool, LinkError> {
+        Ok(self.inputs.iter().any(|i| i.pending()))
+    }
+
+    fn gone(&mut self) -> bool {
+        !self.inputs.is_empty() && self.inputs.iter().all(|i| i.gone())
+    }
+
+    fn block(&mut self, timeout: Duration) -> Result<(), LinkError> {
+        if let [one] = self.inputs.as_slice() {
+            one.block_alone(timeout);
+            return Ok(());
+        }
+        let mut select = crossbeam_channel::Select::new();
+        for i in &self.inputs {
+            i.select(&mut select);
+        }
+        // Ready (or disconnected) without taking anything: the loop drains.
+        let _ = select.ready_timeout(timeout);
+        Ok(())
     }
 }
 
@@ -613,10 +534,16 @@ fn encode_frame<T: Serialize>(value: &T, frame: &mut Vec<u8>) -> Result<(), Stri
 }
 
 /// A subscriber on a stream socket: connects (retrying until the publisher
-/// listens) and decodes frames from a reusable buffer.
+/// listens) and decodes frames from a reusable buffer. Its state is shared
+/// with the waker that watches it.
 pub struct SocketSource<K: SocketKind> {
+    state: Rc<RefCell<SocketState<K>>>,
+}
+
+/// What a socket subscriber holds: the connection and the bytes read.
+pub struct SocketState<K: SocketKind> {
     addr: K::Addr,
-    stream: Option<K::Stream>,
+    stream: K::Stream,
     buffer: Vec<u8>,
     start: usize,
     end: usize,
@@ -624,37 +551,33 @@ pub struct SocketSource<K: SocketKind> {
 }
 
 impl<K: SocketKind> SocketSource<K> {
-    /// A subscriber of `addr`; it connects on its first wait.
-    pub fn new(addr: K::Addr) -> Self {
-        Self {
-            addr,
-            stream: None,
-            buffer: vec![0; 64 * 1024],
-            start: 0,
-            end: 0,
-            eof: false,
-        }
-    }
-
-    /// Connects now, retrying for at most `timeout`.
-    pub fn connect(&mut self, timeout: Duration) -> Result<(), LinkError> {
+    /// A subscriber of `addr`, connected, retrying for at most `timeout`.
+    pub fn connect(addr: K::Addr, timeout: Duration) -> Result<Self, LinkError> {
         let start = Instant::now();
-        loop {
-            match K::connect(&self.addr) {
-                Ok(s) => {
-                    K::configure(&s)
-                        .map_err(io(format!("configure connection to {:?}", self.addr)))?;
-                    self.stream = Some(s);
-                    return Ok(());
-                }
+        let stream = loop {
+            match K::connect(&addr) {
+                Ok(s) => break s,
                 Err(e) if start.elapsed() >= timeout => {
-                    return Err(io(format!("connect to {:?} within {timeout:?}", self.addr))(e));
+                    return Err(io(format!("connect to {addr:?} within {timeout:?}"))(e));
                 }
                 Err(_) => std::thread::sleep(Duration::from_millis(2)),
             }
-        }
+        };
+        K::configure(&stream).map_err(io(format!("configure connection to {addr:?}")))?;
+        Ok(Self {
+            state: Rc::new(RefCell::new(SocketState {
+                addr,
+                stream,
+                buffer: vec![0; 64 * 1024],
+                start: 0,
+                end: 0,
+                eof: false,
+            })),
+        })
     }
+}
 
+impl<K: SocketKind> SocketState<K> {
     /// A whole frame waiting in the buffer, decoded.
     fn buffered<T: DeserializeOwned>(&mut self) -> Result<Option<T>, LinkError> {
         let have = self.end - self.start;
@@ -683,16 +606,16 @@ impl<K: SocketKind> SocketSource<K> {
 
     /// Reads what the socket has without blocking; false if nothing came.
     fn fill(&mut self) -> Result<bool, LinkError> {
-        let Some(stream) = self.stream.as_mut() else {
+        if self.eof {
             return Ok(false);
-        };
+        }
         if self.start == self.end {
             (self.start, self.end) = (0, 0);
         } else if self.end == self.buffer.len() {
             self.buffer.copy_within(self.start..self.end, 0);
             (self.start, self.end) = (0, self.end - self.start);
         }
-        match stream.read(&mut self.buffer[self.end..]) {
+        match self.stream.read(&mut self.buffer[self.end..]) {
             Ok(0) => {
                 self.eof = true;
                 Ok(false)
@@ -730,63 +653,89 @@ impl<K: SocketKind> SocketSource<K> {
 
 impl<K: SocketKind, T: DeserializeOwned> Source<T> for SocketSource<K> {
     fn try_receive(&mut self) -> Result<Option<T>, LinkError> {
+        let mut state = self.state.borrow_mut();
         loop {
-            if let Some(v) = self.buffered()? {
+            if let Some(v) = state.buffered()? {
                 return Ok(Some(v));
             }
-            if self.eof || !self.fill()? {
+            if !state.fill()? {
                 return Ok(None);
             }
         }
     }
+}
 
-    fn wait(&mut self, mode: WaitMode, timeout: Duration) -> Result<Wait, LinkError> {
-        if self.stream.is_none() {
-            self.connect(timeout)?;
+/// One socket subscription as a waker watches it.
+trait SocketInput {
+    fn pending(&self) -> Result<bool, LinkError>;
+    fn gone(&self) -> bool;
+    fn fd(&self) -> std::cell::Ref<'_, dyn AsFd + '_>;
+}
+
+impl<K: SocketKind> SocketInput for RefCell<SocketState<K>> {
+    fn pending(&self) -> Result<bool, LinkError> {
+        let mut state = self.borrow_mut();
+        if state.has_frame() {
+            return Ok(true);
         }
-        if self.has_frame() {
-            return Ok(Wait::Ready);
-        }
-        if self.eof {
-            return Ok(Wait::Closed);
-        }
-        match mode {
-            WaitMode::Block => {
-                let Some(stream) = self.stream.as_ref() else {
-                    return Ok(Wait::TimedOut);
-                };
-                let mut fds = [rustix::event::PollFd::new(
-                    stream,
-                    rustix::event::PollFlags::IN,
-                )];
-                let t = rustix::time::Timespec {
-                    tv_sec: timeout.as_secs() as i64,
-                    tv_nsec: i64::from(timeout.subsec_nanos()),
-                };
-                match rustix::event::poll(&mut fds, Some(&t)) {
-                    Ok(0) => Ok(Wait::TimedOut),
-                    Ok(_) => Ok(Wait::Ready),
-                    Err(rustix::io::Errno::INTR) => Ok(Wait::TimedOut),
-                    Err(e) => Err(io(format!("poll {:?}", self.addr))(e.into())),
-                }
+        state.fill()?;
+        Ok(state.has_frame())
+    }
+
+    fn gone(&self) -> bool {
+        let state = self.borrow();
+        state.eof && !state.has_frame()
+    }
+
+    fn fd(&self) -> std::cell::Ref<'_, dyn AsFd + '_> {
+        std::cell::Ref::map(self.borrow(), |s| &s.stream as &dyn AsFd)
+    }
+}
+
+/// The sockets a consumer's waker watches.
+#[derive(Default)]
+pub struct SocketInputs {
+    inputs: Vec<Rc<dyn SocketInput>>,
+}
+
+impl SocketInputs {
+    /// Watches `source` (input number: the count watched before it).
+    pub fn watch<K: SocketKind + 'static>(&mut self, source: &SocketSource<K>) {
+        self.inputs.push(source.state.clone());
+    }
+}
+
+impl Inputs for SocketInputs {
+    fn pending(&mut self) -> Result<bool, LinkError> {
+        for i in &self.inputs {
+            if i.pending()? {
+                return Ok(true);
             }
-            WaitMode::Spin => {
-                let start = Instant::now();
-                let mut polls = 0u32;
-                loop {
-                    self.fill()?;
-                    if self.has_frame() {
-                        return Ok(Wait::Ready);
-                    }
-                    if self.eof {
-                        return Ok(Wait::Closed);
-                    }
-                    polls = polls.wrapping_add(1);
-                    if polls % 64 == 0 && start.elapsed() >= timeout {
-                        return Ok(Wait::TimedOut);
-                    }
-                }
-            }
+        }
+        Ok(false)
+    }
+
+    fn gone(&mut self) -> bool {
+        !self.inputs.is_empty() && self.inputs.iter().all(|i| i.gone())
+    }
+
+    fn block(&mut self, timeout: Duration) -> Result<(), LinkError> {
+        // poll(2) on every socket at once.
+        let held: Vec<std::cell::Ref<'_, dyn AsFd + '_>> =
+            self.inputs.iter().map(|i| i.fd()).collect();
+        let mut fds: Vec<rustix::event::PollFd<'_>> = held
+            .iter()
+            .map(|fd| {
+                rustix::event::PollFd::from_borrowed_fd(fd.as_fd(), rustix::event::PollFlags::IN)
+            })
+            .collect();
+        let t = rustix::time::Timespec {
+            tv_sec: timeout.as_secs() as i64,
+            tv_nsec: i64::from(timeout.subsec_nanos()),
+        };
+        match rustix::event::poll(&mut fds, Some(&t)) {
+            Ok(_) | Err(rustix::io::Errno::INTR) => Ok(()),
+            Err(e) => Err(io("poll the sockets")(e.into())),
         }
     }
 }
