@@ -479,3 +479,51 @@ impl EndlessLoop {
         self.registration.interrupt_ok();
     }
 }
+
+/// A test's own subscriber to one service of a run, sleeping on its event.
+pub struct Witness<T: std::fmt::Debug + Copy + iceoryx2::prelude::ZeroCopySend + 'static> {
+    source: shared_types::transport::IoxSource<T>,
+    wake: shared_types::link::Waiter<shared_types::transport::IoxInputs>,
+    node: std::rc::Rc<iceoryx2::prelude::Node<shared_types::transport::Events>>,
+}
+
+impl<T: std::fmt::Debug + Copy + iceoryx2::prelude::ZeroCopySend + 'static> Witness<T> {
+    /// Subscribes to `service` (a name of `Services`) of the run `prefix`.
+    pub fn open(
+        prefix: &str,
+        service: impl Fn(&shared_types::transport::Services) -> String,
+    ) -> Self {
+        let services = shared_types::transport::Services::new(prefix);
+        let mut link = shared_types::transport::IoxLink::new(
+            &services,
+            "test-witness",
+            shared_types::link::WaitMode::Block,
+        )
+        .expect("witness node");
+        let source = link.source::<T>(&service(&services)).expect("subscribe");
+        let (node, wake) = link.into_waker();
+        Self { source, wake, node }
+    }
+
+    /// Sleeps until a sample may have arrived, at most `timeout`.
+    pub fn wait(&mut self, timeout: std::time::Duration) {
+        use shared_types::link::Waker;
+        self.wake.wait(timeout).expect("wait");
+    }
+
+    /// The next sample, if one is waiting.
+    pub fn try_receive(&mut self) -> Option<T> {
+        use shared_types::link::Source;
+        self.source.try_receive().expect("receive")
+    }
+
+    /// Everything waiting now.
+    pub fn drain(&mut self) -> Vec<T> {
+        std::iter::from_fn(|| self.try_receive()).collect()
+    }
+
+    /// The witness's node (for service queries).
+    pub fn node(&self) -> &iceoryx2::prelude::Node<shared_types::transport::Events> {
+        &self.node
+    }
+}

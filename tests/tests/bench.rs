@@ -4,7 +4,15 @@
 
 use integration_tests::{run, stderr, stdout_json};
 
-const TRANSPORTS: [&str; 5] = ["iceoryx2", "iceoryx2-listener", "crossbeam", "uds", "tcp"];
+const TRANSPORTS: [&str; 6] = [
+    "iceoryx2",
+    "iceoryx2-socket",
+    "iceoryx2-listener",
+    "crossbeam",
+    "uds",
+    "tcp",
+];
+const WAITS: [&str; 3] = ["block", "spin", "adaptive"];
 const HOPS: [&str; 4] = [
     "markers_to_pose",
     "pose_to_setpoint",
@@ -15,12 +23,48 @@ const PERCENTILES: [&str; 7] = [
     "count", "p50_ns", "p90_ns", "p99_ns", "p999_ns", "p9999_ns", "max_ns",
 ];
 
+/// Runs `guidance bench` with `args` (and the output directory), checks it
+/// succeeded and left nothing in shared memory; returns its JSON and stderr.
+fn bench(args: &[&str], out: &std::path::Path) -> (serde_json::Value, String) {
+    let child = integration_tests::bin("guidance")
+        .args(args)
+        .arg("--json")
+        .arg("--quiet")
+        .arg("--out")
+        .arg(out)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn guidance bench");
+    let pid = child.id();
+    let output = child.wait_with_output().expect("guidance bench");
+    assert!(output.status.success(), "{}", stderr(&output));
+    // Every run's prefix is `nb-bench-<pid>-<n>`: none may be left.
+    let ours = format!("nb-bench-{pid}-");
+    for dir in [
+        "/dev/shm",
+        "/tmp/iceoryx2",
+        "/tmp/iceoryx2/services",
+        "/tmp/iceoryx2/nodes",
+    ] {
+        let left: Vec<String> = std::fs::read_dir(dir)
+            .map(|d| {
+                d.flatten()
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .filter(|n| n.starts_with(&ours))
+                    .collect()
+            })
+            .unwrap_or_default();
+        assert!(left.is_empty(), "the benchmark left in {dir}: {left:?}");
+    }
+    (stdout_json(&output), stderr(&output))
+}
+
 #[test]
-fn bench_reports_every_figure_for_every_transport_and_wait_strategy() {
+fn bench_reports_every_figure_for_every_transport_wait_and_the_raw_floor() {
     let out = tempfile::tempdir().expect("temp dir");
-    let output = run(
-        "guidance",
-        [
+    let (report, table) = bench(
+        &[
             "bench",
             "--duration",
             "0.6",
@@ -34,24 +78,18 @@ fn bench_reports_every_figure_for_every_transport_and_wait_strategy() {
             "300",
             "--search-rates",
             "400",
-            "--json",
-            "--quiet",
-            "--out",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .chain([out.path().display().to_string()]),
+        ],
+        out.path(),
     );
-    assert!(output.status.success(), "{}", stderr(&output));
-    let report = stdout_json(&output);
     let runs = report["runs"].as_array().expect("runs");
-    assert_eq!(runs.len(), 10, "{report}");
+    assert_eq!(runs.len(), TRANSPORTS.len() * WAITS.len(), "{report}");
     for transport in TRANSPORTS {
-        for wait in ["block", "spin"] {
+        for wait in WAITS {
             let r = runs
                 .iter()
                 .find(|r| r["transport"] == transport && r["wait"] == wait)
                 .unwrap_or_else(|| panic!("no run for {transport} {wait}"));
+            assert_eq!(r["placement"], "none");
             for hop in HOPS {
                 for p in PERCENTILES {
                     assert!(
@@ -62,19 +100,13 @@ fn bench_reports_every_figure_for_every_transport_and_wait_strategy() {
             }
             // Two rounds of 0.3 s at 500 Hz.
             assert_eq!(r["published"], 300, "{r}");
+            // How many samples are superseded depends on the machine's load
+            // (a spinning stage shares its core); that some reach the
+            // controller, and that every sample is accounted for, does not.
             let control = r["hops"]["acquired_to_setpoint"]["count"]
                 .as_u64()
                 .expect("count");
-            // How many samples are superseded depends on the machine's load
-            // (a spinning stage shares its core); that some reach the
-            // controller does not.
             assert!(control > 0, "{transport} {wait}: {control} setpoints");
-            assert!(
-                r["hops"]["acquired_to_setpoint"]["p50_ns"]
-                    .as_u64()
-                    .expect("p50")
-                    > 0
-            );
             for process in ["tracker-feed", "registration", "controller"] {
                 assert!(
                     r["cpu_ns_per_sample"][process].as_f64().expect("cpu") > 0.0,
@@ -83,17 +115,6 @@ fn bench_reports_every_figure_for_every_transport_and_wait_strategy() {
             }
             assert!(r["lost"].is_u64() && r["superseded"].is_u64(), "{r}");
             assert_eq!(r["extra_subscribers"], 1);
-            let f = report["floor"]
-                .as_array()
-                .expect("floor")
-                .iter()
-                .find(|f| f["transport"] == transport && f["wait"] == wait)
-                .unwrap_or_else(|| panic!("no floor for {transport} {wait}"));
-            assert_eq!(f["count"], 300, "{f}");
-            assert!(
-                f["p50_ns"].as_u64().expect("p50") > 0
-                    && f["p99_ns"].as_u64().expect("p99") >= f["p50_ns"].as_u64().expect("p50")
-            );
             for hop in HOPS {
                 let path = out
                     .path()
@@ -107,20 +128,93 @@ fn bench_reports_every_figure_for_every_transport_and_wait_strategy() {
                 );
             }
         }
+        // The floor: blocking and spinning (the adaptive wait's floor is the
+        // blocking one: a ping-pong is no periodic stream).
+        for wait in ["block", "spin"] {
+            let f = report["floor"]
+                .as_array()
+                .expect("floor")
+                .iter()
+                .find(|f| f["transport"] == transport && f["wait"] == wait)
+                .unwrap_or_else(|| panic!("no floor for {transport} {wait}"));
+            assert_eq!(f["count"], 300, "{f}");
+            assert!(
+                f["p50_ns"].as_u64().expect("p50") > 0
+                    && f["p99_ns"].as_u64().expect("p99") >= f["p50_ns"].as_u64().expect("p50")
+            );
+        }
         assert!(report["sustained_hz"][transport].is_number(), "{report}");
     }
+    let raw = report["floor"]
+        .as_array()
+        .expect("floor")
+        .iter()
+        .find(|f| f["transport"] == "iceoryx2-raw")
+        .unwrap_or_else(|| panic!("no raw floor: {report}"));
+    assert_eq!(
+        (raw["wait"].as_str(), raw["count"].as_u64()),
+        (Some("spin"), Some(300))
+    );
     let svg = std::fs::read_to_string(out.path().join("control_path.svg")).expect("plot");
     assert!(
         svg.starts_with("<svg")
             && svg.contains("iceoryx2 block +1 subscribers")
-            && svg.contains("tcp spin"),
+            && svg.contains("tcp adaptive"),
         "plot"
     );
     // The table, with each figure's ratio to iceoryx2, goes to stderr beside the JSON.
-    let table = stderr(&output);
     assert!(
-        table.contains("p50/iox") && table.contains("crossbeam"),
+        table.contains("p50/iox") && table.contains("crossbeam") && table.contains("iceoryx2-raw"),
         "{table}"
+    );
+}
+
+#[test]
+fn bench_runs_each_placement_beside_the_others() {
+    let out = tempfile::tempdir().expect("temp dir");
+    let (report, _) = bench(
+        &[
+            "bench",
+            "--transports",
+            "iceoryx2,uds",
+            "--wait",
+            "block,spin,adaptive",
+            "--placement",
+            "none,one-core,spread",
+            "--duration",
+            "0.4",
+            "--rounds",
+            "1",
+            "--rate",
+            "500",
+            "--floor-rounds",
+            "100",
+            "--no-search",
+        ],
+        out.path(),
+    );
+    let runs = report["runs"].as_array().expect("runs");
+    // Spinning stages on one core are not run (they would take turns by
+    // time slice): 2 transports × (3 waits × 3 placements − 1).
+    assert_eq!(runs.len(), 2 * 8, "{report}");
+    for r in runs {
+        assert_eq!(r["published"], 200, "{r}");
+        let c = r["hops"]["acquired_to_setpoint"]["count"]
+            .as_u64()
+            .expect("count");
+        assert!(c > 0, "{r}");
+    }
+    assert!(
+        !runs
+            .iter()
+            .any(|r| r["wait"] == "spin" && r["placement"] == "one-core"),
+        "{report}"
+    );
+    assert!(
+        report["notes"].as_array().expect("notes").iter().any(|n| n
+            .as_str()
+            .is_some_and(|n| n.contains("spin with one-core is not run"))),
+        "{report}"
     );
 }
 

@@ -5,8 +5,8 @@
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
-use integration_tests::{Proc, assert_no_leftovers, unique_prefix};
-use shared_types::transport::{Inbox, Services, WaitMode};
+use integration_tests::{Proc, Witness, assert_no_leftovers, unique_prefix};
+use shared_types::transport::Services;
 use shared_types::wire::JointSetpoint;
 
 /// Runs `guidance run` and, with `watch`, subscribes to its setpoints beside
@@ -16,11 +16,7 @@ use shared_types::wire::JointSetpoint;
 fn guidance(extra: &[&str], watch: bool) -> (serde_json::Value, BTreeSet<u32>, tempfile::TempDir) {
     let dir = tempfile::tempdir().unwrap();
     let prefix = unique_prefix("guidance");
-    let services = Services::new(&prefix);
-    let node = watch.then(|| services.node("test-witness").unwrap());
-    let witness = node
-        .as_ref()
-        .map(|n| Inbox::<JointSetpoint>::open(n, &services.setpoints()).unwrap());
+    let mut witness = watch.then(|| Witness::<JointSetpoint>::open(&prefix, Services::setpoints));
     let report = dir.path().join("report.json");
     let mut args = vec![
         "run".to_string(),
@@ -39,16 +35,12 @@ fn guidance(extra: &[&str], watch: bool) -> (serde_json::Value, BTreeSet<u32>, t
     let mut seen = BTreeSet::new();
     let start = Instant::now();
     loop {
-        match (&witness, &node) {
-            (Some(witness), Some(node)) => {
-                witness
-                    .wait(node, WaitMode::Block, Duration::from_millis(20))
-                    .unwrap();
-                while let Some(sp) = witness.try_receive().unwrap() {
-                    seen.insert(sp.target_id);
-                }
+        match &mut witness {
+            Some(witness) => {
+                witness.wait(Duration::from_millis(20));
+                seen.extend(witness.drain().iter().map(|sp| sp.target_id));
             }
-            _ => std::thread::sleep(Duration::from_millis(20)),
+            None => std::thread::sleep(Duration::from_millis(20)),
         }
         if run.child.try_wait().unwrap().is_some() {
             break;
@@ -249,14 +241,10 @@ fn wait_for_exit(
 }
 
 fn wait_for_setpoints(prefix: &str) {
-    let services = Services::new(prefix);
-    let node = services.node("test-witness").unwrap();
-    let witness = Inbox::<JointSetpoint>::open(&node, &services.setpoints()).unwrap();
+    let mut witness = Witness::<JointSetpoint>::open(prefix, Services::setpoints);
     let start = Instant::now();
-    while witness.try_receive().unwrap().is_none() {
-        witness
-            .wait(&node, WaitMode::Block, Duration::from_millis(50))
-            .unwrap();
+    while witness.try_receive().is_none() {
+        witness.wait(Duration::from_millis(50));
         assert!(
             start.elapsed() < Duration::from_secs(60),
             "no setpoint within a minute"

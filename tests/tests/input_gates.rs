@@ -6,13 +6,13 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Duration;
 
-use integration_tests::{EndlessLoop, Proc, simulated_samples, write_feed};
+use integration_tests::{EndlessLoop, Proc, Witness, simulated_samples, write_feed};
 use nalgebra::{Point3, Vector3};
 use robot_model::Joints;
 use shared_types::calibration::Calibration;
 use shared_types::feed::FeedSample;
 use shared_types::stats::ProcessStats;
-use shared_types::transport::{Inbox, Services, WaitMode};
+use shared_types::transport::Services;
 use shared_types::wire::JointSetpoint;
 
 fn path(p: &Path) -> String {
@@ -168,10 +168,7 @@ fn every_untrusted_sample_is_refused_counted_and_gets_no_setpoint() {
     // Live: registration and controller over shared memory, fed by replay.
     let prefix = l.prefix.clone();
     let reg_stats = d.join("registration.json");
-    let services = Services::new(&prefix);
-    let node = services.node("test-witness").unwrap();
-    let witness =
-        Inbox::<JointSetpoint>::open_for(&node, &services.setpoints(), WaitMode::Block).unwrap();
+    let mut witness = Witness::<JointSetpoint>::open(&prefix, Services::setpoints);
     let mut replay = Proc::start(
         "tracker-feed",
         &[
@@ -190,13 +187,11 @@ fn every_untrusted_sample_is_refused_counted_and_gets_no_setpoint() {
     );
     let mut setpoints = Vec::new();
     while replay.child.try_wait().unwrap().is_none() {
-        let _ = witness.wait(&node, WaitMode::Block, Duration::from_millis(50));
-        while let Some(sp) = witness.try_receive().unwrap() {
-            setpoints.push(sp);
-        }
+        witness.wait(Duration::from_millis(50));
+        setpoints.extend(witness.drain());
     }
     std::thread::sleep(Duration::from_millis(300));
-    while let Some(sp) = witness.try_receive().unwrap() {
+    while let Some(sp) = witness.try_receive() {
         setpoints.push(sp);
     }
     l.stop();

@@ -20,9 +20,10 @@ use nalgebra::{Isometry3, Matrix4, Point3};
 use robot_model::{ExitAngle, Joints, needle_frame};
 use shared_types::calibration::Calibration;
 use shared_types::feed::{FeedSample, RecordedJoints, read_feed_file};
+use shared_types::link::{Source, Waker};
 use shared_types::plus::{MarkerSource, read_plus_sequence_file, write_plus_sequence};
 use shared_types::stats::ProcessStats;
-use shared_types::transport::{Inbox, Services, WaitMode};
+use shared_types::transport::{IoxLink, Services, WaitMode};
 use shared_types::wire::{JointSetpoint, PoseEstimate};
 
 fn path(p: &Path) -> String {
@@ -80,22 +81,14 @@ impl Witness {
         let flag = stop.clone();
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         let thread = std::thread::spawn(move || {
-            let node = services.node("test-witness").unwrap();
-            let poses = Inbox::<PoseEstimate>::open(&node, &services.poses()).unwrap();
-            let setpoints =
-                Inbox::<JointSetpoint>::open_for(&node, &services.setpoints(), WaitMode::Block)
-                    .unwrap();
+            let mut link = IoxLink::new(&services, "test-witness", WaitMode::Block).unwrap();
+            let mut poses = link.source::<PoseEstimate>(&services.poses()).unwrap();
+            let mut setpoints = link.source::<JointSetpoint>(&services.setpoints()).unwrap();
+            let (_node, mut wake) = link.into_waker();
             ready_tx.send(()).unwrap();
             let (mut p, mut s) = (Vec::new(), Vec::new());
             while !flag.load(Ordering::Relaxed) {
-                let _ = poses
-                    .wait_either(
-                        &setpoints,
-                        &node,
-                        WaitMode::Block,
-                        Duration::from_millis(20),
-                    )
-                    .unwrap();
+                wake.wait(Duration::from_millis(20)).unwrap();
                 while let Some(x) = poses.try_receive().unwrap() {
                     p.push(x);
                 }

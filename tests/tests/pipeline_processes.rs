@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use controller::servo::{Controller, TargetSpec, Tracking};
 use integration_tests::{
-    Proc, calibrate_default_robot, unique_prefix, write_simulated_feed as write_feed,
+    Proc, Witness, calibrate_default_robot, unique_prefix, write_simulated_feed as write_feed,
 };
 use nalgebra::Point3;
 use registration::PoseEstimator;
@@ -15,7 +15,7 @@ use robot_model::{ExitAngle, Joints, RobotConfig};
 use shared_types::calibration::Calibration;
 use shared_types::feed::{FeedSample, read_feed_file};
 use shared_types::stats::ProcessStats;
-use shared_types::transport::{Inbox, Services, WaitMode};
+use shared_types::transport::Services;
 use shared_types::wire::{JointSetpoint, MarkerSample, PoseStatus, SetpointStatus};
 
 /// A servo that never gives up on its target: the replayed robot does not
@@ -28,19 +28,14 @@ fn path(p: &Path) -> String {
 
 /// Drains a witness subscriber until `until` says stop.
 fn collect(
-    node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
-    inbox: &Inbox<JointSetpoint>,
+    witness: &mut Witness<JointSetpoint>,
     mut until: impl FnMut(&[JointSetpoint]) -> bool,
 ) -> Vec<JointSetpoint> {
     let mut got = Vec::new();
     let start = Instant::now();
     while !until(&got) {
-        inbox
-            .wait(node, WaitMode::Block, Duration::from_millis(20))
-            .unwrap();
-        while let Some(sp) = inbox.try_receive().unwrap() {
-            got.push(sp);
-        }
+        witness.wait(Duration::from_millis(20));
+        got.extend(witness.drain());
         assert!(
             start.elapsed() < Duration::from_secs(60),
             "timed out with {} setpoints",
@@ -55,8 +50,7 @@ fn collect(
 /// feed file of the robot held still — connected, waiting for a feed.
 struct Pipeline {
     dir: tempfile::TempDir,
-    witness: Inbox<JointSetpoint>,
-    node: iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    witness: Witness<JointSetpoint>,
     registration: Proc,
     controller: Proc,
     calibration: std::path::PathBuf,
@@ -85,8 +79,7 @@ impl Pipeline {
         .unwrap();
         let prefix = unique_prefix(name);
         let services = Services::new(&prefix);
-        let node = services.node("test-witness").unwrap();
-        let witness = Inbox::<JointSetpoint>::open(&node, &services.setpoints()).unwrap();
+        let witness = Witness::open(&prefix, Services::setpoints);
         let common = [
             "--prefix".to_string(),
             prefix.clone(),
@@ -134,7 +127,7 @@ impl Pipeline {
             "controller",
         );
         let start = std::time::Instant::now();
-        while !services.connected(&node, 1, 1).unwrap() {
+        while !services.connected(witness.node(), 1, 1).unwrap() {
             assert!(
                 start.elapsed() < Duration::from_secs(30),
                 "registration and controller did not connect; logs:\n{}\n{}",
@@ -146,7 +139,6 @@ impl Pipeline {
         Self {
             dir,
             prefix,
-            node,
             witness,
             registration,
             controller,
@@ -204,7 +196,7 @@ fn replayed_feed_gives_exactly_the_setpoints_the_geometry_core_computes() {
     // the replay has ended and no setpoint has come for half a second.
     let mut quiet_since = Instant::now();
     let mut last_len = 0;
-    let got = collect(&p.node, &p.witness, |g| {
+    let got = collect(&mut p.witness, |g| {
         if g.len() != last_len {
             last_len = g.len();
             quiet_since = Instant::now();
@@ -329,11 +321,11 @@ fn stopping_the_feed_makes_the_controller_report_stale_tracking_and_hold() {
     };
     let mut p = Pipeline::start("stale", q, 200, [-40.0, 0.0, 50.0], "block");
     let mut replay = p.replay("200");
-    let mut got = collect(&p.node, &p.witness, |_| {
+    let mut got = collect(&mut p.witness, |_| {
         replay.child.try_wait().unwrap().is_some()
     });
     assert!(replay.wait(Duration::from_secs(1)).success());
-    got.extend(collect(&p.node, &p.witness, |g| {
+    got.extend(collect(&mut p.witness, |g| {
         g.last().and_then(JointSetpoint::status) == Some(SetpointStatus::Holding)
     }));
     // The hold came (collect gives up after its own limit); how soon after
@@ -346,7 +338,7 @@ fn stopping_the_feed_makes_the_controller_report_stale_tracking_and_hold() {
         "the hold repeats the last safe setpoint"
     );
     // Nothing moves while the tracking is gone.
-    let more = collect(&p.node, &p.witness, {
+    let more = collect(&mut p.witness, {
         let start = Instant::now();
         move |_| start.elapsed() > Duration::from_millis(600)
     });
