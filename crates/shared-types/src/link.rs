@@ -184,6 +184,7 @@ struct Cadence {
     /// From publish stamp to the loop taking it, when it was taken at once.
     latency_ns: f64,
     samples: u32,
+    prompt_samples: u32,
 }
 
 /// Samples before a stream's cadence is trusted.
@@ -201,7 +202,11 @@ const GUARD_NS: (f64, f64) = (5_000.0, 50_000.0);
 const BUDGET_NS: (f64, f64) = (5_000.0, 50_000.0);
 
 impl Cadence {
-    fn observe(&mut self, published_ns: u64, now_ns: u64) {
+    /// A sample stamped `published_ns`, taken at `now_ns`; `prompt` when
+    /// the wait caught it spinning, so that `now_ns − published_ns` is the
+    /// transport's latency and not the consumer's own lateness (learning
+    /// that would push every prediction later, and with it the lateness).
+    fn observe(&mut self, published_ns: u64, now_ns: u64, prompt: bool) {
         if let Some(last) = self.last_ns {
             if published_ns <= last {
                 return;
@@ -216,14 +221,15 @@ impl Cadence {
                 self.period_ns += LEARN_RATE * (interval - self.period_ns);
             }
         }
-        let latency = now_ns.saturating_sub(published_ns) as f64;
-        self.latency_ns = if self.samples == 0 {
-            latency
-        } else {
-            // Late takes (the consumer was blocked) weigh less than prompt ones.
-            self.latency_ns
-                + LEARN_RATE * (latency.min(2.0 * self.latency_ns + 1.0) - self.latency_ns)
-        };
+        if prompt {
+            let latency = now_ns.saturating_sub(published_ns) as f64;
+            if self.prompt_samples == 0 {
+                self.latency_ns = latency;
+            } else {
+                self.latency_ns += LEARN_RATE * (latency - self.latency_ns);
+            }
+            self.prompt_samples = self.prompt_samples.saturating_add(1);
+        }
         self.last_ns = Some(published_ns);
         self.samples = self.samples.saturating_add(1);
     }
@@ -271,6 +277,9 @@ pub struct Waiter<I: Inputs> {
     oversleep_jitter_ns: f64,
     /// A wait ended without blocking, so wake-ups may wait to be taken.
     undrained: bool,
+    /// The last wait caught its sample spinning: the sample was taken the
+    /// moment it came.
+    prompt: bool,
     stats: WaitStats,
 }
 
@@ -289,6 +298,7 @@ impl<I: Inputs> Waiter<I> {
             oversleep_ns: 0.0,
             oversleep_jitter_ns: 0.0,
             undrained: false,
+            prompt: false,
             stats: WaitStats::default(),
         }
     }
@@ -379,6 +389,7 @@ impl<I: Inputs> Waiter<I> {
         if let Some(w) = spun? {
             if w == Wait::Ready {
                 self.stats.caught_spinning += 1;
+                self.prompt = true;
             }
             return Ok(w);
         }
@@ -397,6 +408,7 @@ impl<I: Inputs> Waker for Waiter<I> {
         // taken now, off that sample's path, and before looking for input:
         // taken after the look, they could be the wake-up of a sample that
         // came in between, and the wait below would sleep through it.
+        self.prompt = false;
         if std::mem::take(&mut self.undrained) {
             self.inputs.drain()?;
         }
@@ -435,7 +447,7 @@ impl<I: Inputs> Waker for Waiter<I> {
         if self.cadence.len() <= input {
             self.cadence.resize(input + 1, Cadence::default());
         }
-        self.cadence[input].observe(published_ns, monotonic_ns());
+        self.cadence[input].observe(published_ns, monotonic_ns(), self.prompt);
     }
 }
 
@@ -450,7 +462,7 @@ mod tests {
         let mut c = Cadence::default();
         for i in 0..20u64 {
             // 2 ms apart, taken 30 µs after the stamp.
-            c.observe(i * 2_000 * US, i * 2_000 * US + 30 * US);
+            c.observe(i * 2_000 * US, i * 2_000 * US + 30 * US, true);
         }
         assert!((c.period_ns - 2e6).abs() < 1.0, "{c:?}");
         let last = 19 * 2_000 * US;
@@ -469,7 +481,7 @@ mod tests {
     fn a_stream_that_stops_is_no_longer_predicted() {
         let mut c = Cadence::default();
         for i in 0..20u64 {
-            c.observe(i * 2_000 * US, i * 2_000 * US + 30 * US);
+            c.observe(i * 2_000 * US, i * 2_000 * US + 30 * US, true);
         }
         let last = 19 * 2_000 * US;
         assert!(c.next_arrival_ns(last + 5_000 * US).is_some());
@@ -484,23 +496,37 @@ mod tests {
     fn a_stream_too_fast_to_sleep_for_or_not_yet_learned_is_not_predicted() {
         let mut fast = Cadence::default();
         for i in 0..20u64 {
-            fast.observe(i * 100 * US, i * 100 * US + 5 * US);
+            fast.observe(i * 100 * US, i * 100 * US + 5 * US, true);
         }
         assert_eq!(fast.next_arrival_ns(19 * 100 * US + 10 * US), None);
         let mut young = Cadence::default();
         for i in 0..(LEARN_SAMPLES as u64 - 1) {
-            young.observe(i * 2_000 * US, i * 2_000 * US);
+            young.observe(i * 2_000 * US, i * 2_000 * US, true);
         }
         assert_eq!(young.next_arrival_ns(0), None);
+    }
+
+    #[test]
+    fn a_sample_taken_late_does_not_teach_a_longer_latency() {
+        let mut c = Cadence::default();
+        for i in 0..20u64 {
+            c.observe(i * 2_000 * US, i * 2_000 * US + 30 * US, true);
+        }
+        let before = c.latency_ns;
+        // The consumer was asleep: it took these a millisecond late.
+        for i in 20..40u64 {
+            c.observe(i * 2_000 * US, i * 2_000 * US + 1_000 * US, false);
+        }
+        assert_eq!(c.latency_ns, before);
     }
 
     #[test]
     fn a_gap_does_not_teach_a_longer_period() {
         let mut c = Cadence::default();
         for i in 0..20u64 {
-            c.observe(i * 2_000 * US, i * 2_000 * US);
+            c.observe(i * 2_000 * US, i * 2_000 * US, true);
         }
-        c.observe(40 * 2_000 * US, 40 * 2_000 * US);
+        c.observe(40 * 2_000 * US, 40 * 2_000 * US, true);
         assert!((c.period_ns - 2e6).abs() < 1.0, "{c:?}");
     }
 }
