@@ -6,6 +6,8 @@
 //! every test then runs the binaries from that target directory. That way
 //! `cargo test --workspace` never runs a stale binary.
 
+pub mod closed_loop;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -326,7 +328,7 @@ pub fn simulated_samples(
 ) -> Vec<shared_types::feed::FeedSample> {
     use rand::SeedableRng;
     let plant = robot_model::PlantConfig {
-        tip_every: 0,
+        tip_every_s: 0.0,
         spike_fraction: if faults { 0.02 } else { 0.0 },
         dropout_fraction: if faults { 0.05 } else { 0.0 },
         ..robot_model::PlantConfig::default()

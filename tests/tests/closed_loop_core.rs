@@ -1,110 +1,97 @@
-//! The guidance loop closed in one process through the pure libraries — the
-//! simulated plant (tracker-feed), the pose estimator (registration) and the
-//! servo (controller) — at 500 Hz of simulated time, no transport. The same
-//! loop over real processes is in `guidance_run.rs`.
+//! The guidance loop closed in one process through the pure libraries, in
+//! simulated time ([`integration_tests::closed_loop`]): what must hold of
+//! the servo at MRI tracking rates, for several seeds of the tracker's
+//! noise. The same loop over real processes is in `mri_rates.rs`.
 
-use controller::servo::{Controller, TargetResult, TargetSpec, Tracking};
-use nalgebra::Point3;
-use rand::{SeedableRng, rngs::StdRng};
-use registration::{CalibrationOptions, PoseEstimator, calibrate};
-use robot_model::{ExitAngle, RobotConfig};
-use shared_types::wire::{MarkerSample, PoseStatus};
-use tracker_feed::plant::Simulation;
-use tracker_feed::synthetic::{CalibrationRecordingSpec, SyntheticRobot, record_calibration};
+use controller::servo::ServoMode;
+use integration_tests::closed_loop::{Flight, Outcome, fly};
 
-/// Targets across the workspace, in robot coordinates (mm).
-const TARGETS: [(u32, [f64; 3]); 4] = [
-    (1, [-40.0, 0.0, 50.0]),   // t 10, θ 0, L 56.6
-    (2, [-30.0, 8.0, 45.0]),   // t 14, θ −14.9°, L 43.9
-    (3, [-50.0, -15.0, 70.0]), // t 17.8, θ 16.7°, L 73.8
-    (4, [-25.0, 0.0, 55.0]),   // t 30, θ 0, L 35.4
-];
-
-/// Flies every target with the default plant errors; returns each target's
-/// result and the true tip error when it ended (mm).
-fn fly(open_loop: bool) -> Vec<(TargetResult, f64)> {
-    let config = RobotConfig::default();
-    let mut rng = StdRng::seed_from_u64(config.plant.seed);
-    let robot = SyntheticRobot::random(&mut rng, config.plant.markers, ExitAngle::SEED);
-    let rec = record_calibration(
-        &robot,
-        &CalibrationRecordingSpec::default(),
-        &mut StdRng::seed_from_u64(99),
-    );
-    let sweeps: Vec<&[_]> = rec.sweeps.iter().map(Vec::as_slice).collect();
-    let cal = calibrate(&sweeps, &rec.needle, &CalibrationOptions::default()).unwrap();
-    let estimator = PoseEstimator::new(&cal, config.registration);
-    let mut sim = Simulation::new(robot.clone(), config.plant);
-    // Targets are given in robot coordinates and mapped with the *true* pose,
-    // so the true error below includes the calibration's own error.
-    let specs = TARGETS.map(|(id, p)| {
-        let robot_mm = Point3::from(p);
-        let scanner_mm = robot.scanner_from_robot * robot_mm;
-        TargetSpec {
-            id,
-            robot_mm: cal.robot_from_scanner() * scanner_mm,
-            scanner_mm,
-        }
-    });
-    let mut controller = Controller::new(config.robot().unwrap(), config.servo, open_loop, specs);
-    let mut true_error = std::collections::BTreeMap::new();
-    let period_ns = 2_000_000u64;
-    for i in 0..60 * 500u64 {
-        let now = i * period_ns;
-        let sample = sim.sample(period_ns as f64 / 1e9, now, &mut rng);
-        let pose = estimator.estimate_sample(&MarkerSample::from_feed(&sample, now).unwrap(), now);
-        if pose.status() != Some(PoseStatus::Ok) {
-            continue;
-        }
-        let tracking = Tracking {
-            translation_mm: pose.measured_translation_mm,
-            rotation_rad: pose.measured_rotation_rad,
-            insertion_mm: (pose.has_insertion != 0).then_some(pose.measured_insertion_mm),
-        };
-        if let Some(c) = controller.on_tracking(&tracking, now) {
-            sim.command(&c.joints);
-            true_error.insert(c.target.id, (sim.true_tip() - c.target.scanner_mm).norm());
-        }
-        if controller.done() {
-            break;
-        }
+fn flight(mode: ServoMode, rate_hz: f64, latency_ms: u64, jitter_ms: u64, seed: u64) -> Flight {
+    Flight {
+        mode,
+        rate_hz,
+        latency_ms,
+        jitter_ms,
+        noise_seed: seed,
     }
-    assert!(controller.done(), "targets not all done in 60 s");
-    controller
-        .results()
-        .iter()
-        .map(|r| (r.clone(), true_error[&r.id]))
-        .collect()
 }
 
-#[test]
-fn servo_on_tracking_brings_every_target_within_half_a_millimetre_in_seconds() {
-    for (result, true_error) in fly(false) {
-        assert!(result.converged, "target {}: {result:?}", result.id);
-        assert!(
-            true_error <= 0.5,
-            "target {}: true tip error {true_error:.3} mm",
-            result.id
-        );
-        let t = result.time_to_converge_s.unwrap();
-        assert!(t < 3.0, "target {}: {t:.2} s to converge", result.id);
+fn show(label: &str, outcome: &Outcome) {
+    for (r, t) in outcome {
         println!(
-            "closed loop: target {} true error {true_error:.3} mm after {t:.2} s",
-            result.id
+            "{label}: target {} converged {} true error {:.3} mm, overshoot {}",
+            r.id,
+            r.converged,
+            t.error_mm,
+            t.overshoot_mm.map_or("—".into(), |s| format!("{s:.3} mm")),
+        );
+    }
+}
+
+/// Every target converges by the controller's account and truly ends within
+/// 0.5 mm, for each of `seeds`.
+fn every_target_within_half_a_millimetre(mode: ServoMode, rate: f64, latency: u64, jitter: u64) {
+    for seed in 1..=6 {
+        let label = format!("{} {rate} Hz {latency} ms seed {seed}", mode.name());
+        let outcome = fly(&flight(mode, rate, latency, jitter, seed));
+        show(&label, &outcome);
+        assert_eq!(outcome.len(), 4);
+        for (r, t) in &outcome {
+            assert!(r.converged, "{label}: target {}: {r:?}", r.id);
+            assert!(t.error_mm <= 0.5, "{label}: target {}: {t:?}", r.id);
+        }
+    }
+}
+
+#[test]
+fn fused_servo_converges_at_500_hz_without_latency() {
+    every_target_within_half_a_millimetre(ServoMode::Fused, 500.0, 0, 0);
+}
+
+#[test]
+fn fused_servo_converges_at_10_hz_with_150_ms_latency() {
+    every_target_within_half_a_millimetre(ServoMode::Fused, 10.0, 150, 10);
+}
+
+#[test]
+fn fused_servo_converges_at_1_hz_with_500_ms_latency() {
+    every_target_within_half_a_millimetre(ServoMode::Fused, 1.0, 500, 0);
+}
+
+#[test]
+fn tracking_servo_still_converges_at_500_hz() {
+    every_target_within_half_a_millimetre(ServoMode::Tracking, 500.0, 0, 0);
+}
+
+#[test]
+fn at_10_hz_the_encoders_make_every_target_several_times_faster() {
+    // What the encoders are for: the per-pose servo at an MR tracker's rate
+    // moves fifty times slower than at 500 Hz. Simulated time, no clock: the
+    // comparison is exact and the same on any machine.
+    let fused = fly(&flight(ServoMode::Fused, 10.0, 150, 10, 1));
+    let tracking = fly(&flight(ServoMode::Tracking, 10.0, 150, 10, 1));
+    show("fused 10 Hz 150 ms", &fused);
+    show("tracking 10 Hz 150 ms", &tracking);
+    for ((f, ft), (t, tt)) in fused.iter().zip(&tracking) {
+        assert_eq!(f.id, t.id);
+        let fused_s = ft.time_to_converge_s.expect("fused converges");
+        let tracking_s = tt.time_to_converge_s.unwrap_or(f64::INFINITY);
+        assert!(
+            3.0 * fused_s < tracking_s,
+            "target {}: fused {fused_s:.2} s, tracking {tracking_s:.2} s",
+            f.id
         );
     }
 }
 
 #[test]
-fn open_loop_misses_by_a_millimetre_or_more_on_typical_targets() {
-    let results = fly(true);
-    let misses = results.iter().filter(|(_, e)| *e >= 1.0).count();
-    for (r, e) in &results {
-        println!("open loop: target {} true error {e:.3} mm", r.id);
-    }
+fn encoders_alone_miss_by_a_millimetre_or_more_on_typical_targets() {
+    let outcome = fly(&flight(ServoMode::EncodersOnly, 500.0, 0, 0, 1));
+    show("encoders only", &outcome);
+    let misses = outcome.iter().filter(|(_, t)| t.error_mm >= 1.0).count();
     assert!(
         misses >= 3,
         "only {misses} of {} targets missed by ≥ 1 mm open loop",
-        results.len()
+        outcome.len()
     );
 }

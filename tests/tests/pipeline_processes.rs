@@ -5,7 +5,8 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use controller::servo::{Controller, TargetSpec, Tracking};
+use controller::servo::{Controller, Options, ServoMode, TargetSpec, TrackedPose};
+use controller::tracking::Measured;
 use integration_tests::{
     Proc, Witness, calibrate_default_robot, unique_prefix, write_simulated_feed as write_feed,
 };
@@ -117,6 +118,10 @@ impl Pipeline {
                 vec![
                     "--target-frame".into(),
                     "robot".into(),
+                    // A replayed feed has no encoders: the per-pose servo,
+                    // whose every setpoint the model below reproduces.
+                    "--servo".into(),
+                    "tracking".into(),
                     "--stats".into(),
                     path(&d.join("ctl.json")),
                 ],
@@ -225,7 +230,11 @@ fn replayed_feed_gives_exactly_the_setpoints_the_geometry_core_computes() {
         robot_mm: target,
         scanner_mm: calibration.scanner_from_robot * target,
     };
-    let mut model = Controller::new(robot, config.servo, false, [spec]);
+    let options = Options {
+        mode: ServoMode::Tracking,
+        tracking_delay_ns: 0,
+    };
+    let mut model = Controller::new(robot, config.servo, options, [spec]);
     let (_, samples) = read_feed_file(&p.feed).unwrap();
     let by_seq: BTreeMap<u64, &FeedSample> = samples.iter().map(|s| (s.seq, s)).collect();
     let usable = samples
@@ -266,12 +275,17 @@ fn replayed_feed_gives_exactly_the_setpoints_the_geometry_core_computes() {
             "setpoint from a refused pose (seq {})",
             sp.source_seq
         );
-        let tracking = Tracking {
-            translation_mm: pose.measured_translation_mm,
-            rotation_rad: pose.measured_rotation_rad,
-            insertion_mm: None,
+        let now = (i as u64 + 1) * 5_000_000;
+        let tracked = TrackedPose {
+            stamp_ns: now,
+            measured: Measured {
+                translation_mm: pose.measured_translation_mm,
+                rotation_rad: pose.measured_rotation_rad,
+                insertion_mm: None,
+            },
         };
-        let expected = model.on_tracking(&tracking, i as u64 * 5_000_000).unwrap();
+        model.on_pose(&tracked, now).unwrap();
+        let expected = model.step(now).unwrap();
         assert_eq!(
             sp.joints,
             [
@@ -351,7 +365,8 @@ fn stopping_the_feed_makes_the_controller_report_stale_tracking_and_hold() {
     let log = p.controller.log_text();
     assert!(
         log.contains(
-            "controller: stale tracking: no usable pose for 200 ms; holding the last safe setpoint"
+            "controller: stale tracking: no usable pose for 200 ms (the tracker's period and a margin); \
+             holding the last safe setpoint"
         ),
         "{log}"
     );

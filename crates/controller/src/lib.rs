@@ -8,17 +8,24 @@
 //! clamped "nearest" setpoint: a needle placed somewhere else than asked is
 //! worse than no motion.
 //!
-//! Closed on tracking, [`servo::Controller`] servos the observable joints
-//! toward the inverse-kinematics solution, holds when tracking goes stale, and
-//! walks the targets in order.
+//! [`servo::Controller`] walks the targets in order and closes the loop in
+//! two parts: an inner loop on the drives' encoders, and an outer correction
+//! from tracking that matches each pose, by its acquisition time, against
+//! the encoder history of that moment ([`encoders`], [`fused`]). It holds
+//! when tracking or the encoders go stale, each by its own learned or
+//! configured time. The tracking-only servo of before stays as a mode
+//! ([`tracking`]), so runs can show what the encoders buy.
 //!
 //! The library is pure but for [`service`], the process's loop, which waits
 //! on a transport (through the seam of `shared_types::link`) and stamps with
 //! the clock; `main.rs` wires services, files and flags to it.
 #![deny(missing_docs)]
 
+pub mod encoders;
+pub mod fused;
 pub mod service;
 pub mod servo;
+pub mod tracking;
 
 use nalgebra::{Isometry3, Point3};
 use robot_model::{Joints, Refusal, Robot};

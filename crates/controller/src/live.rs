@@ -5,14 +5,14 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use controller::service;
-use controller::servo::{Controller, TargetSpec};
+use controller::servo::{Controller, HoldReason, Options, ServoMode, TargetSpec};
 use nalgebra::Point3;
 use robot_model::RobotConfig;
 use shared_types::calibration::Calibration;
 use shared_types::targets::{TargetFrame, read_targets};
 use shared_types::transport::{IoxLink, ProcessArgs};
 use shared_types::wire::{
-    JointSetpoint, PoseEstimate, TargetCommand, TargetEvent, TargetFrameCode,
+    JointSetpoint, JointState, PoseEstimate, TargetCommand, TargetEvent, TargetFrameCode,
 };
 
 #[derive(clap::Args)]
@@ -30,9 +30,20 @@ pub struct RunArgs {
     /// Robot configuration (TOML): limits and the [servo] section.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Send the inverse kinematics only, without the tracking servo (for comparison).
-    #[arg(long)]
+    /// How the loop is closed: encoders inside and tracking outside
+    /// (`fused`; tracking alone for a target when no encoder reports), or
+    /// tracking alone per pose (`tracking`, the servo before encoders).
+    #[arg(long, value_enum, default_value_t = ServoMode::Fused)]
+    servo: ServoMode,
+    /// Open loop: the encoders alone, no tracking correction (for
+    /// comparison: what the robot does without tracking).
+    #[arg(long, conflicts_with = "servo")]
     open_loop: bool,
+    /// How long before its stamp a pose was acquired (ms): for a tracker
+    /// that stamps arrival rather than acquisition, its delay as measured by
+    /// `registration temporal-calibrate`.
+    #[arg(long, value_name = "MS", default_value_t = 0.0)]
+    tracking_delay_ms: f64,
     /// Start at this target of the file, skipping the ones before it (a
     /// restarted controller resumes where the one before it ended).
     #[arg(long, default_value_t = 0)]
@@ -70,9 +81,27 @@ pub fn run(args: &RunArgs) -> Result<()> {
                 .collect()
         }
     };
-    let mut controller = Controller::new(robot, config.servo, args.open_loop, targets);
+    if !(args.tracking_delay_ms.is_finite() && (0.0..=10_000.0).contains(&args.tracking_delay_ms)) {
+        anyhow::bail!(
+            "--tracking-delay-ms {}: a tracker's delay lies in 0 … 10000 ms",
+            args.tracking_delay_ms
+        );
+    }
+    let options = Options {
+        mode: if args.open_loop {
+            ServoMode::EncodersOnly
+        } else {
+            args.servo
+        },
+        tracking_delay_ns: (args.tracking_delay_ms * 1e6).round() as u64,
+    };
+    let mut controller = Controller::new(robot, config.servo, options, targets);
     let settings = service::Settings {
-        idle_check: Duration::from_secs_f64((config.servo.stale_timeout_ms / 4.0).max(1.0) / 1e3),
+        // Joint states wake the loop at their rate; this is for the
+        // timeouts when nothing comes.
+        idle_check: Duration::from_secs_f64(
+            (config.servo.encoder_stale_ms / 2.0).clamp(1.0, 25.0) / 1e3,
+        ),
         until_done: args.targets.is_some(),
         until_upstream_leaves: false,
     };
@@ -85,15 +114,17 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
     let mut link = IoxLink::new(&services, "controller", args.process.wait)?;
     let mut poses = link.source::<PoseEstimate>(&services.poses())?;
+    let mut joint_states = link.source::<JointState>(&services.joint_states())?;
     let mut target_inbox = link.polled::<TargetCommand>(&services.targets())?;
     let mut setpoints = link.sink::<JointSetpoint>(&services.setpoints())?;
     let mut events = link.sink::<TargetEvent>(&services.target_events())?;
     let (_node, mut wake) = link.into_waker();
+    let encoder_stale_ms = config.servo.encoder_stale_ms;
 
-    let stale_ms = config.servo.stale_timeout_ms;
     let mut stats = service::run(
         service::Ports {
             poses: &mut poses,
+            joint_states: &mut joint_states,
             targets: &mut target_inbox,
             setpoints: &mut setpoints,
             events: &mut events,
@@ -114,16 +145,30 @@ pub fn run(args: &RunArgs) -> Result<()> {
                 "controller: poses from a new publisher (registration restarted): its sequence starts again"
             ),
             service::Notice::Back { held_ms } => {
-                eprintln!("controller: tracking back after {held_ms:.0} ms; servoing again")
+                eprintln!("controller: input back after {held_ms:.0} ms of holding; servoing again")
             }
-            service::Notice::Holding(h) => eprintln!(
-                "controller: stale tracking: no usable pose for {stale_ms} ms; holding the last safe setpoint \
-                 (translation {:.3} mm, rotation {:.3}°, insertion {:.3} mm) for target {}",
-                h.joints.translation_mm,
-                h.joints.rotation_rad.to_degrees(),
-                h.joints.insertion_mm,
-                h.target.id
-            ),
+            service::Notice::Holding {
+                command: h,
+                reason,
+                stale_after_ms,
+            } => {
+                let why = match reason {
+                    HoldReason::TrackingStale => format!(
+                        "stale tracking: no usable pose for {stale_after_ms:.0} ms (the tracker's period and a margin)"
+                    ),
+                    HoldReason::EncodersStale => {
+                        format!("stale encoders: no joint state for {} ms", encoder_stale_ms)
+                    }
+                };
+                eprintln!(
+                    "controller: {why}; holding the last safe setpoint \
+                     (translation {:.3} mm, rotation {:.3}°, insertion {:.3} mm) for target {}",
+                    h.joints.translation_mm,
+                    h.joints.rotation_rad.to_degrees(),
+                    h.joints.insertion_mm,
+                    h.target.id
+                )
+            }
         },
     )?;
     for r in controller.results() {
@@ -146,6 +191,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
         }
     }
     stats.extra["open_loop"] = serde_json::json!(args.open_loop);
+    stats.extra["servo"] = serde_json::json!(options.mode.name());
+    stats.extra["tracking_delay_ms"] = serde_json::json!(args.tracking_delay_ms);
     stats.extra["placement"] = serde_json::json!(placed);
     if let Some(path) = &args.process.stats {
         stats

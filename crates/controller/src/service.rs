@@ -4,18 +4,24 @@
 //! in the measured path.
 //!
 //! This is the one part of the crate that is not pure: it waits on a
-//! transport and reads the monotonic clock. The work is one call into the
-//! [`Controller`] per usable pose (or per idle wake-up).
+//! transport and reads the monotonic clock. Per wake-up it hands the
+//! [`Controller`] every joint state (they all go into the encoder history)
+//! and the freshest pose, then asks it for the setpoint to send.
 
 use std::time::Duration;
 
 use shared_types::clock::{monotonic_ns, thread_cpu_ns};
 use shared_types::link::{LinkError, Sink, Source, Wait, Waker};
-use shared_types::stats::{Latency, ProcessStats, SampleCounts, SequenceTracker, freshest, hop};
+use shared_types::stats::{
+    Latency, ProcessStats, SampleCounts, SequenceCheck, SequenceTracker, freshest, hop,
+};
 use shared_types::transport::SUBSCRIBER_BUFFER;
-use shared_types::wire::{JointSetpoint, PoseEstimate, PoseStatus, TargetCommand, TargetEvent};
+use shared_types::wire::{
+    JointSetpoint, JointState, PoseEstimate, PoseStatus, SetpointStatus, TargetCommand, TargetEvent,
+};
 
-use crate::servo::{Command, Controller, TargetSpec, Tracking};
+use crate::servo::{Command, Controller, HoldReason, TargetSpec, TrackedPose};
+use crate::tracking::Measured;
 
 /// How the loop runs.
 #[derive(Debug, Clone, Copy)]
@@ -35,9 +41,16 @@ pub struct Settings {
 pub enum Notice {
     /// Poses from a new publisher (registration restarted).
     NewPublisher,
-    /// Tracking is stale: the loop sent this hold.
-    Holding(Command),
-    /// Tracking is back after a hold of this long.
+    /// Tracking or the encoders went stale: the loop sent this hold.
+    Holding {
+        /// The hold setpoint.
+        command: Command,
+        /// Why.
+        reason: HoldReason,
+        /// The stale time in force (ms).
+        stale_after_ms: f64,
+    },
+    /// Moving again after a hold of this long.
     Back {
         /// How long it held (ms).
         held_ms: f64,
@@ -45,9 +58,11 @@ pub enum Notice {
 }
 
 /// The ports of the loop.
-pub struct Ports<'a, P, T, S, E> {
+pub struct Ports<'a, P, J, T, S, E> {
     /// Pose estimates, registration → controller (they wake the loop).
     pub poses: &'a mut P,
+    /// Joint states, the robot's encoders → controller (they wake the loop).
+    pub joint_states: &'a mut J,
     /// Targets from anyone (taken at each wake-up).
     pub targets: &'a mut T,
     /// Joint setpoints to the robot.
@@ -56,14 +71,17 @@ pub struct Ports<'a, P, T, S, E> {
     pub events: &'a mut E,
 }
 
-/// Servos on the freshest usable pose of each wake-up, holds when tracking
-/// goes stale, publishes how each target ends, until asked to stop (or done,
-/// or the upstream has gone, as `settings` says). `to_spec` puts a target
-/// from the targets service into both frames. Returns the process's stats:
-/// the poses' classes, the `pose_to_setpoint` and `acquired_to_setpoint`
-/// hops, and in `extra` the targets, holds and CPU used (`cpu_ns`).
-pub fn run<P, T, S, E>(
-    ports: Ports<'_, P, T, S, E>,
+/// Takes every joint state and the freshest pose of each wake-up, sends
+/// the setpoint the controller makes of them, holds when tracking or the
+/// encoders go stale, and publishes how each target ends, until asked to
+/// stop (or done, or the upstream has gone, as `settings` says). `to_spec`
+/// puts a target from the targets service into both frames. Returns the
+/// process's stats: the poses' classes (`consumed`), the joint states'
+/// (`extra.joint_states`), the `pose_to_setpoint`, `acquired_to_setpoint`
+/// and `encoders_to_setpoint` hops, and in `extra` the targets, holds and
+/// CPU used (`cpu_ns`).
+pub fn run<P, J, T, S, E>(
+    ports: Ports<'_, P, J, T, S, E>,
     wake: &mut impl Waker,
     controller: &mut Controller,
     to_spec: impl Fn(&TargetCommand) -> TargetSpec,
@@ -72,30 +90,54 @@ pub fn run<P, T, S, E>(
 ) -> Result<ProcessStats, LinkError>
 where
     P: Source<PoseEstimate>,
+    J: Source<JointState>,
     T: Source<TargetCommand>,
     S: Sink<JointSetpoint>,
     E: Sink<TargetEvent>,
 {
     let Ports {
         poses,
+        joint_states,
         targets,
         setpoints,
         events,
     } = ports;
     let mut stats = ProcessStats::new("controller");
     let mut counts = SampleCounts::default();
+    let mut encoder_counts = SampleCounts::default();
     let mut seq = SequenceTracker::default();
-    let (mut pose_to_setpoint, mut control_path) = (Latency::default(), Latency::default());
+    let mut encoder_seq = SequenceTracker::default();
+    let (mut pose_to_setpoint, mut control_path, mut encoder_path) =
+        (Latency::default(), Latency::default(), Latency::default());
     let mut drained: Vec<PoseEstimate> = Vec::with_capacity(SUBSCRIBER_BUFFER * 4);
-    let mut hold_started: Option<u64> = None;
     let mut source_restarts = 0u64;
-    let mut hold_spells: Vec<f64> = Vec::new();
     let mut events_sent = 0usize;
     let mut cpu_start: Option<u64> = None;
+    let mut holding = false;
     loop {
         let outcome = wake.wait(settings.idle_check)?;
         while let Some(t) = targets.try_receive()? {
             controller.add_target(to_spec(&t));
+        }
+        let mut took_encoders = false;
+        while let Some(state) = joint_states.try_receive()? {
+            if joint_states.take_new_publishers() > 0 {
+                encoder_seq = SequenceTracker::default();
+            }
+            match encoder_seq.check(state.seq) {
+                SequenceCheck::NotNewer => {
+                    encoder_counts.reject("not_newer");
+                    continue;
+                }
+                SequenceCheck::InOrder { lost } => encoder_counts.lost += lost,
+            }
+            match controller.on_joint_state_wire(&state, monotonic_ns()) {
+                Ok(()) => {
+                    encoder_counts.processed += 1;
+                    took_encoders = true;
+                }
+                Err(refused) => encoder_counts.reject(refused.name()),
+            }
         }
         drained.clear();
         while let Some(p) = poses.try_receive()? {
@@ -112,49 +154,67 @@ where
             cpu_start.get_or_insert_with(thread_cpu_ns);
             wake.observed(0, p.registered_ns);
         }
-        let usable = latest.filter(|p| p.status() == Some(PoseStatus::Ok));
-        if let Some(p) = latest.filter(|p| p.status() != Some(PoseStatus::Ok)) {
-            counts.reject(p.status().map_or("unknown_status", PoseStatus::name));
-            if let Some(status) = p.status() {
-                controller.on_refused(status, now);
+        let mut used: Option<PoseEstimate> = None;
+        if let Some(p) = latest {
+            match p.status() {
+                Some(PoseStatus::Ok) => {
+                    let pose = TrackedPose {
+                        stamp_ns: p.acquired_ns,
+                        measured: Measured {
+                            translation_mm: p.measured_translation_mm,
+                            rotation_rad: p.measured_rotation_rad,
+                            insertion_mm: (p.has_insertion != 0).then_some(p.measured_insertion_mm),
+                        },
+                    };
+                    match controller.on_pose(&pose, now) {
+                        Ok(()) => {
+                            counts.processed += 1;
+                            used = Some(p);
+                        }
+                        Err(refused) => counts.reject(refused.name()),
+                    }
+                }
+                status => {
+                    counts.reject(status.map_or("unknown_status", PoseStatus::name));
+                    if let Some(status) = status {
+                        controller.on_refused(status, now);
+                    }
+                }
             }
         }
-        let command = match &usable {
-            Some(p) => {
-                counts.processed += 1;
-                if let Some(since) = hold_started.take() {
-                    let held_ms = (now - since) as f64 / 1e6;
-                    notice(Notice::Back { held_ms });
-                    hold_spells.push(held_ms);
-                }
-                controller.on_tracking(
-                    &Tracking {
-                        translation_mm: p.measured_translation_mm,
-                        rotation_rad: p.measured_rotation_rad,
-                        insertion_mm: (p.has_insertion != 0).then_some(p.measured_insertion_mm),
-                    },
-                    now,
-                )
-            }
-            None => {
-                let hold = controller.on_idle(now);
-                if let Some(h) = hold {
-                    hold_started = Some(now);
-                    notice(Notice::Holding(h));
-                }
-                hold
-            }
-        };
-        if let Some(c) = command {
+        if took_encoders {
+            cpu_start.get_or_insert_with(thread_cpu_ns);
+        }
+        if let Some(c) = controller.step(now) {
             let commanded = monotonic_ns();
-            let sp = c.to_wire(stats.published, usable.as_ref(), commanded);
-            if let Some(p) = &usable {
+            let encoders_ns = controller.encoders_ns().unwrap_or(0);
+            let sp = c.to_wire(stats.published, used.as_ref(), encoders_ns, commanded);
+            if let Some(p) = &used {
                 pose_to_setpoint.record_between(p.registered_ns, commanded);
                 control_path.record_between(p.acquired_ns, commanded);
             }
+            if took_encoders {
+                encoder_path.record_between(encoders_ns, commanded);
+            }
             setpoints.send(sp)?;
             stats.published += 1;
+            if c.status == SetpointStatus::Holding {
+                if let Some(reason) = controller.holding() {
+                    notice(Notice::Holding {
+                        command: c,
+                        reason,
+                        stale_after_ms: controller.stale_after_ns() as f64 / 1e6,
+                    });
+                }
+            }
         }
+        let now_holding = controller.holding().is_some();
+        if holding && !now_holding {
+            if let Some(held_ms) = controller.hold_spells().last().and_then(|s| s.held_ms) {
+                notice(Notice::Back { held_ms });
+            }
+        }
+        holding = now_holding;
         events_sent = send_target_events(controller, events, events_sent)?;
         let finished = match outcome {
             Wait::Stop => true,
@@ -170,11 +230,15 @@ where
     stats.consumed = Some(counts);
     stats.set_hop(hop::POSE_TO_SETPOINT, &pose_to_setpoint);
     stats.set_hop(hop::ACQUIRED_TO_SETPOINT, &control_path);
+    stats.set_hop(hop::ENCODERS_TO_SETPOINT, &encoder_path);
     stats.extra = serde_json::json!({
         "targets": controller.results(),
+        "joint_states": encoder_counts,
         "holds": controller.holds(),
-        "hold_spells": hold_spells.iter().map(|ms| serde_json::json!({ "held_ms": ms })).collect::<Vec<_>>(),
+        "hold_spells": controller.hold_spells(),
         "holding_at_exit": controller.holding(),
+        "stale_after_ms": controller.stale_after_ns() as f64 / 1e6,
+        "tracking_period_ms": controller.tracking_period_ns().map(|p| p as f64 / 1e6),
         "source_restarts": source_restarts,
         "cpu_ns": cpu_start.map_or(0, |s| thread_cpu_ns() - s),
         "wait": wake.stats(),

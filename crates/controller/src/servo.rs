@@ -1,27 +1,46 @@
-//! The tracking servo and the target sequence (design §5).
+//! The controller's servo and target sequence (design §5).
 //!
-//! Pure: every call gets the time (`now_ns`) from the caller. Per usable pose
-//! the command moves by `gain · (q* − q̂)` for translation and rotation, where
-//! q̂ is measured from the markers. Insertion is open loop (design §5): its
-//! command slews toward `q*.L + bias`, and a tip reading L̂ moves the bias by
-//! `insertion_gain · (q*.L − L̂)` — only once the command has rested at its
-//! goal for `insertion_settle_s`, so readings of a needle still moving do not
-//! wind the bias up. Every step is clamped to the configured maximum and every
-//! command to the workspace, so no setpoint leaves the limits or jumps (the
-//! first setpoint starts from where tracking sees the robot).
+//! Pure: every call gets the time (`now_ns`) from the caller. The process
+//! feeds it joint states ([`Controller::on_joint_state`]) and poses
+//! ([`Controller::on_pose`]) as they come, and asks it once per wake-up for
+//! the setpoint to send ([`Controller::step`]). Three laws:
 //!
-//! On target means the tip predicted from *smoothed* measurements (an
-//! exponential average with weight `smoothing`) lies within `on_target_mm` for
-//! `dwell_s`: single samples carry the tracker's noise.
+//! - **Fused** (the default): an inner loop on the encoders, stepped at every
+//!   wake-up and limited in speed (mm/s, °/s), drives the motors toward
+//!   `q* − bias`; each pose corrects the bias, matched against the encoders
+//!   *of its acquisition time* (see [`crate::fused`]). A target converges
+//!   when the joints the encoders and the bias predict put the tip within
+//!   tolerance for the dwell, and a pose acquired after the last leg ended
+//!   has confirmed it.
+//! - **Encoders only** (`--open-loop`): the same inner loop with no bias: what
+//!   the robot does without tracking, so a report shows what tracking buys.
+//! - **Tracking** (`--servo tracking`, and the fused servo's fallback for a
+//!   target when no encoder has ever reported): the per-pose servo of before
+//!   ([`crate::tracking`]).
+//!
+//! Tracking is stale once no usable pose has arrived for its own learned
+//! period plus a margin ([`Staleness`]); the encoders once none has for
+//! `encoder_stale_ms`. Either holds the robot where it is: one `holding`
+//! setpoint, no new motion, until the stream is back. A target gives up
+//! after `target_timeout_s`. No command leaves the workspace except on the
+//! way into it from where the robot started, and never by a jump.
 
 use std::collections::VecDeque;
 
 use nalgebra::Point3;
-use robot_model::{Joints, Refusal, Robot, ServoConfig};
+use robot_model::{Joints, MAX_ENCODER_RATE_HZ, Refusal, Robot, ServoConfig};
+use shared_types::staleness::Staleness;
 use shared_types::stats::RefusalWatch;
 use shared_types::wire::{
     JointSetpoint, PoseEstimate, PoseStatus, SetpointStatus, TargetEvent, TargetOutcome,
 };
+
+use crate::encoders::{EncoderHistory, EncoderReading, ReadingRefused, Unmatched};
+use crate::fused::{
+    BiasFilter, JointBias, Leg, Maturity, least_stand_off, new_place_travel, slew, stand_off,
+    still_tolerance,
+};
+use crate::tracking::{Measured, TrackingLaw};
 
 /// A target, in both frames.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -34,39 +53,115 @@ pub struct TargetSpec {
     pub scanner_mm: Point3<f64>,
 }
 
-/// What the tracking says of the robot, from one usable pose.
+/// How the controller closes the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ServoMode {
+    /// Encoders inside, tracking outside (tracking alone for a target when no
+    /// encoder has reported).
+    Fused,
+    /// Tracking alone, per pose: the servo before encoders, for comparison.
+    Tracking,
+    /// Encoders alone, no tracking correction (open loop).
+    EncodersOnly,
+}
+
+impl ServoMode {
+    /// The name in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            ServoMode::Fused => "fused",
+            ServoMode::Tracking => "tracking",
+            ServoMode::EncodersOnly => "encoders-only",
+        }
+    }
+}
+
+/// The law one target runs under.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Law {
+    /// Encoders corrected by tracking.
+    Fused,
+    /// Tracking alone.
+    Tracking,
+    /// Encoders alone.
+    Encoders,
+}
+
+/// How a controller is set up beyond its configuration.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Tracking {
-    /// Measured translation (mm).
-    pub translation_mm: f64,
-    /// Measured rotation (rad).
-    pub rotation_rad: f64,
-    /// Insertion measured from a tip reading (mm), if this sample had one.
-    pub insertion_mm: Option<f64>,
+pub struct Options {
+    /// The servo.
+    pub mode: ServoMode,
+    /// How much earlier than its stamp a pose was acquired (ns): 0 for a
+    /// tracker that stamps acquisition; its measured delay (temporal
+    /// calibration) for one that stamps arrival.
+    pub tracking_delay_ns: u64,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Self {
+            mode: ServoMode::Fused,
+            tracking_delay_ns: 0,
+        }
+    }
+}
+
+/// What a usable pose says of the robot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackedPose {
+    /// The pose's stamp (its marker sample's `acquired_ns`).
+    pub stamp_ns: u64,
+    /// The joints it measured.
+    pub measured: Measured,
+}
+
+/// Why a usable pose was not used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum PoseRefused {
+    /// Acquired before the oldest encoder reading held: it cannot be matched.
+    #[error("older than the encoder history it must be matched against")]
+    TooOld,
+    /// Stamped later than the clock when it arrived.
+    #[error("stamped after it arrived: the tracker's clock runs ahead")]
+    StampAhead,
+}
+
+impl PoseRefused {
+    /// The name in counts and reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            PoseRefused::TooOld => "too_old",
+            PoseRefused::StampAhead => "stamp_ahead",
+        }
+    }
 }
 
 /// A setpoint to send.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Command {
-    /// The joints.
+    /// The joints commanded (for the fused and encoder laws, the motors').
     pub joints: Joints,
     /// Why.
     pub status: SetpointStatus,
     /// The target it serves.
     pub target: TargetSpec,
-    /// Distance from the tip predicted by tracking to the target (mm).
+    /// Distance from the predicted tip to the target (mm).
     pub predicted_tip_error_mm: f64,
-    /// The joints that tip is predicted from (tracking's view of the robot).
+    /// The joints that tip is predicted from (the controller's belief).
     pub predicted: Joints,
 }
 
 impl Command {
     /// The setpoint on the wire: numbered `seq` on the setpoint stream,
-    /// carrying the pose's stamps (zero for a hold, which no pose caused).
+    /// carrying the stamps of the pose that caused it (zero when none did)
+    /// and of the newest encoder reading (`encoders_ns`, zero without).
     pub fn to_wire(
         &self,
         seq: u64,
         pose: Option<&PoseEstimate>,
+        encoders_ns: u64,
         commanded_ns: u64,
     ) -> JointSetpoint {
         JointSetpoint {
@@ -74,22 +169,27 @@ impl Command {
             source_seq: pose.map_or(0, |p| p.source_seq),
             acquired_ns: pose.map_or(0, |p| p.acquired_ns),
             registered_ns: pose.map_or(0, |p| p.registered_ns),
+            encoders_ns,
             commanded_ns,
-            joints: [
-                self.joints.translation_mm,
-                self.joints.rotation_rad,
-                self.joints.insertion_mm,
-            ],
+            joints: joint_array(&self.joints),
             target_scanner_mm: self.target.scanner_mm.coords.into(),
-            predicted_joints: [
-                self.predicted.translation_mm,
-                self.predicted.rotation_rad,
-                self.predicted.insertion_mm,
-            ],
+            predicted_joints: joint_array(&self.predicted),
             predicted_tip_error_mm: self.predicted_tip_error_mm,
             target_id: self.target.id,
             status: self.status as u32,
         }
+    }
+}
+
+fn joint_array(q: &Joints) -> [f64; 3] {
+    [q.translation_mm, q.rotation_rad, q.insertion_mm]
+}
+
+fn joints_of(v: [f64; 3]) -> Joints {
+    Joints {
+        translation_mm: v[0],
+        rotation_rad: v[1],
+        insertion_mm: v[2],
     }
 }
 
@@ -104,19 +204,27 @@ pub struct TargetResult {
     pub refused_reason: Option<String>,
     /// The joint to blame, for a refused target.
     pub refused_joint: Option<String>,
-    /// Whether the predicted tip error stayed below tolerance for the dwell.
+    /// The law it ran under (none for a target never started).
+    pub law: Option<Law>,
+    /// Whether the predicted tip error stayed below tolerance for the dwell
+    /// (for the encoder law: by the encoders alone).
     pub converged: bool,
-    /// From the target's start until it first came within tolerance, for a
-    /// converged target (s).
+    /// From the target's start until it first came within tolerance, as the
+    /// controller saw it, for a converged target (s).
     pub time_to_converge_s: Option<f64>,
     /// The predicted tip error when the target ended (mm).
     pub tracked_error_mm: Option<f64>,
     /// Setpoints sent for this target.
     pub setpoints_sent: u64,
+    /// Usable poses taken while it ran.
+    pub poses_used: u64,
+    /// Times the fused law found a joint beyond its goal and approached
+    /// again from its side.
+    pub reapproaches: u32,
     /// The target in scanner coordinates (mm).
     pub target_scanner_mm: [f64; 3],
-    /// Why a reachable target did not converge, where tracking says why
-    /// (every pose refused, and for what).
+    /// Why a reachable target did not converge, where the controller can
+    /// say why (every pose refused and for what; no encoders).
     pub note: Option<String>,
 }
 
@@ -139,31 +247,98 @@ impl TargetResult {
     }
 }
 
+/// Why the controller held.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HoldReason {
+    /// No usable pose for the tracking's stale time.
+    TrackingStale,
+    /// No joint state for the encoders' stale time.
+    EncodersStale,
+}
+
+/// One spell of holding.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct HoldSpell {
+    /// Why.
+    pub reason: HoldReason,
+    /// When it began (ns).
+    pub began_ns: u64,
+    /// From the last usable pose's acquisition to the hold (ms).
+    pub since_last_acquired_ms: Option<f64>,
+    /// From the last usable pose's arrival to the hold (ms).
+    pub since_last_pose_ms: Option<f64>,
+    /// The stale time in force (ms).
+    pub stale_after_ms: f64,
+    /// How long it held (ms), once it ended.
+    pub held_ms: Option<f64>,
+}
+
+/// Hold spells kept for the report; later ones are only counted.
+const HOLD_SPELLS_KEPT: usize = 64;
+
+/// With no encoder reading at all for this long after the first pose, a
+/// fused target runs on tracking alone.
+const NO_ENCODERS_AFTER_NS: u64 = 1_000_000_000;
+
 struct Active {
     spec: TargetSpec,
+    /// The inverse kinematics: the joints that put the tip on the target.
     goal: Joints,
+    law: Law,
     started_ns: u64,
     within_since_ns: Option<u64>,
     first_within_ns: Option<u64>,
     last_error_mm: Option<f64>,
     last_seen: Option<Joints>,
     sent: u64,
+    poses_used: u64,
+    /// Fused and encoder laws: the approach.
+    leg: Leg,
+    /// The first leg's goal: short of the goal by the stand-off, with the
+    /// bias known when the target started.
+    first_goal: [f64; 3],
+    /// The last leg's goal: moved only forward (along `direction`), and
+    /// only by corrections above `min_correction_*`.
+    last_goal: [f64; 3],
+    /// A retreat's goal, and which joints retreat.
+    retreat_goal: [f64; 3],
+    retreating: [bool; 3],
+    /// Times the target was approached again.
+    retreats: u32,
+    /// The side each joint approaches its goal from: +1, −1, or 0 for a
+    /// joint that does not move.
+    direction: [f64; 3],
+    start_motor: [f64; 3],
+    /// When the command reached the current leg's goal (ns).
+    arrived_ns: Option<u64>,
+    /// A pose acquired after the last leg arrived put the tip within tolerance.
+    confirmed: bool,
 }
 
 /// The controller's state: targets still to do, the one in hand, the command.
 pub struct Controller {
     robot: Robot,
     config: ServoConfig,
-    open_loop: bool,
+    options: Options,
     queue: VecDeque<TargetSpec>,
     active: Option<Active>,
     command: Option<Joints>,
-    smoothed: Option<Joints>,
-    insertion_bias_mm: f64,
-    insertion_at_goal_since_ns: Option<u64>,
-    last_usable_ns: Option<u64>,
-    holding: bool,
+    history: EncoderHistory,
+    encoders_seen: bool,
+    tracking: TrackingLaw,
+    bias: [JointBias; 3],
+    tips_seen: bool,
+    staleness: Staleness,
+    /// The usable pose taken since the last step, if any.
+    pending: Option<TrackedPose>,
+    last_acquired_ns: Option<u64>,
+    last_step_ns: Option<u64>,
+    last_sent: Option<(Joints, SetpointStatus)>,
+    first_pose_ns: Option<u64>,
+    hold: Option<HoldReason>,
     holds: u64,
+    hold_spells: Vec<HoldSpell>,
     results: Vec<TargetResult>,
     refusals: RefusalWatch,
     poses_seen: u64,
@@ -176,26 +351,71 @@ impl Controller {
     pub fn new(
         robot: Robot,
         config: ServoConfig,
-        open_loop: bool,
+        options: Options,
         targets: impl IntoIterator<Item = TargetSpec>,
     ) -> Self {
+        let encoder_reach_ns = (config.encoder_stale_ms * 1e6) as u64;
         Self {
             robot,
             config,
-            open_loop,
+            options,
             queue: targets.into_iter().collect(),
             active: None,
             command: None,
-            smoothed: None,
-            insertion_bias_mm: 0.0,
-            insertion_at_goal_since_ns: None,
-            last_usable_ns: None,
-            holding: false,
+            history: EncoderHistory::new(
+                config.encoder_history_s,
+                MAX_ENCODER_RATE_HZ,
+                encoder_reach_ns,
+            ),
+            encoders_seen: false,
+            tracking: TrackingLaw::new(config.tracking),
+            bias: [JointBias::default(); 3],
+            tips_seen: false,
+            staleness: Staleness::new(
+                (config.stale_timeout_ms * 1e6) as u64,
+                (config.stale_margin_ms * 1e6) as u64,
+            ),
+            pending: None,
+            last_acquired_ns: None,
+            last_step_ns: None,
+            last_sent: None,
+            first_pose_ns: None,
+            hold: None,
             holds: 0,
+            hold_spells: Vec::new(),
             results: Vec::new(),
             refusals: RefusalWatch::default(),
             poses_seen: 0,
         }
+    }
+
+    /// A joint state arrived at `now_ns`: into the encoder history.
+    pub fn on_joint_state(
+        &mut self,
+        reading: &EncoderReading,
+        now_ns: u64,
+    ) -> Result<(), ReadingRefused> {
+        self.history.push(*reading, now_ns)?;
+        self.encoders_seen = true;
+        Ok(())
+    }
+
+    /// The same, for a reading on the wire (every joint must have been read).
+    pub fn on_joint_state_wire(
+        &mut self,
+        state: &shared_types::wire::JointState,
+        now_ns: u64,
+    ) -> Result<(), ReadingRefused> {
+        let (Some(t), Some(r), Some(l)) = (state.joint(0), state.joint(1), state.joint(2)) else {
+            return Err(ReadingRefused::Incomplete);
+        };
+        self.on_joint_state(
+            &EncoderReading {
+                acquired_ns: state.acquired_ns,
+                joints: [t, r, l],
+            },
+            now_ns,
+        )
     }
 
     /// A pose registration refused (as `status`) arrived: no motion comes of
@@ -205,12 +425,75 @@ impl Controller {
         self.refusals.refused(status, now_ns);
     }
 
-    /// What tracking says of a target that did not converge.
-    fn not_converged_note(&self) -> Option<String> {
-        match self.refusals.spell() {
-            Some(spell) => Some(format!("tracking: {spell}")),
-            None if self.poses_seen == 0 => Some("tracking: no pose arrived".into()),
-            None => None,
+    /// A usable pose arrived at `now_ns`. With encoders, it corrects the
+    /// bias (if the drives were still when it was acquired) and confirms the
+    /// target; without, it is the tracking servo's next input.
+    pub fn on_pose(&mut self, pose: &TrackedPose, now_ns: u64) -> Result<(), PoseRefused> {
+        self.poses_seen += 1;
+        if pose.stamp_ns > now_ns {
+            return Err(PoseRefused::StampAhead);
+        }
+        let acquired = pose.stamp_ns.saturating_sub(self.options.tracking_delay_ns);
+        let encoders = if self.history.is_empty() {
+            None
+        } else {
+            match self.history.at(acquired) {
+                Ok(e) => Some(e),
+                Err(Unmatched::TooOld) => return Err(PoseRefused::TooOld),
+                // The encoders have stopped: the hold says so; the pose still
+                // counts as tracking.
+                Err(Unmatched::NoReading) => None,
+            }
+        };
+        self.refusals.usable();
+        self.staleness.arrived(now_ns);
+        self.first_pose_ns.get_or_insert(now_ns);
+        self.last_acquired_ns = Some(acquired);
+        self.tips_seen |= pose.measured.insertion_mm.is_some();
+        if let Some(a) = &mut self.active {
+            a.poses_used += 1;
+        }
+        if let Some(e) = encoders {
+            self.correct(&pose.measured, e, acquired);
+        }
+        self.pending = Some(TrackedPose {
+            stamp_ns: acquired,
+            measured: pose.measured,
+        });
+        Ok(())
+    }
+
+    /// Folds a pose into the biases of the joints that were still when it
+    /// was acquired, and into the active target's confirmation.
+    fn correct(&mut self, m: &Measured, e: [f64; 3], acquired: u64) {
+        let cfg = self.config;
+        let still = self.history.still(
+            acquired,
+            (cfg.settle_s * NS_PER_S) as u64,
+            still_tolerance(&cfg),
+        );
+        let measured = [Some(m.translation_mm), Some(m.rotation_rad), m.insertion_mm];
+        for j in 0..3 {
+            if let (Some(q), true) = (measured[j], still[j]) {
+                self.bias[j].update(q, e[j], acquired, &BiasFilter::of(&cfg));
+            }
+        }
+        let robot = self.robot;
+        let insertion = m
+            .insertion_mm
+            .unwrap_or_else(|| e[2] + self.bias[2].value().unwrap_or(0.0));
+        if let Some(a) = &mut self.active {
+            let confirming = a.law == Law::Fused
+                && a.leg == Leg::Last
+                && a.arrived_ns.is_some_and(|t| acquired >= t);
+            if confirming {
+                let seen = Joints {
+                    translation_mm: m.translation_mm,
+                    rotation_rad: m.rotation_rad,
+                    insertion_mm: insertion,
+                };
+                a.confirmed |= (robot.tip(&seen) - a.spec.robot_mm).norm() <= cfg.on_target_mm;
+            }
         }
     }
 
@@ -229,204 +512,459 @@ impl Controller {
         &self.results
     }
 
-    /// Times tracking went stale and the controller held.
+    /// Times the controller held.
     pub fn holds(&self) -> u64 {
         self.holds
     }
 
-    /// Whether the controller is holding for want of tracking.
-    pub fn holding(&self) -> bool {
-        self.holding
+    /// The first spells of holding, in order.
+    pub fn hold_spells(&self) -> &[HoldSpell] {
+        &self.hold_spells
     }
 
-    /// A usable pose arrived: servo and return the setpoint to send, if any.
-    pub fn on_tracking(&mut self, tracking: &Tracking, now_ns: u64) -> Option<Command> {
-        self.poses_seen += 1;
-        self.refusals.usable();
-        self.last_usable_ns = Some(now_ns);
-        self.holding = false;
-        self.smooth(tracking);
+    /// Why the controller is holding, if it is.
+    pub fn holding(&self) -> Option<HoldReason> {
+        self.hold
+    }
+
+    /// The tracking's stale time in force (ns): its learned period plus a
+    /// margin, never below the configured floor.
+    pub fn stale_after_ns(&self) -> u64 {
+        self.staleness.stale_after_ns()
+    }
+
+    /// The tracking's learned period (ns), once two poses have arrived.
+    pub fn tracking_period_ns(&self) -> Option<u64> {
+        self.staleness.period_ns()
+    }
+
+    /// The encoder-to-joint bias of each joint (mm, rad, mm), where a still
+    /// pose has measured it.
+    pub fn bias(&self) -> [Option<f64>; 3] {
+        std::array::from_fn(|j| self.bias[j].value())
+    }
+
+    /// The newest encoder reading's stamp (ns).
+    pub fn encoders_ns(&self) -> Option<u64> {
+        self.history.newest().map(|r| r.acquired_ns)
+    }
+
+    /// One wake-up at `now_ns`: the setpoint to send, if any. The fused and
+    /// encoder laws send one when the command or its status changes, or a
+    /// pose was taken; the tracking law one per pose; a hold, one as it
+    /// begins.
+    pub fn step(&mut self, now_ns: u64) -> Option<Command> {
+        let pose = self.pending.take();
+        let dt_ns = self
+            .last_step_ns
+            .map_or(0, |t| now_ns.saturating_sub(t))
+            .min(MAX_STEP_NS);
+        self.last_step_ns = Some(now_ns);
+        if let Some(a) = &self.active {
+            let elapsed_s = now_ns.saturating_sub(a.started_ns) as f64 / NS_PER_S;
+            if elapsed_s >= self.config.target_timeout_s {
+                self.finish_active();
+            }
+        }
         if self.active.is_none() {
-            self.start_next(now_ns, tracking);
+            self.start_next(now_ns, pose.as_ref());
         }
-        let (open_loop, cfg, robot) = (self.open_loop, self.config, self.robot);
-        let active = self.active.as_mut()?;
-        let q_star = active.goal;
-        let previous = self.command.unwrap_or(q_star);
-        let step = |delta: f64, max: f64| delta.clamp(-max, max);
-        let max_rot = cfg.max_step_deg.to_radians();
-        let next = if open_loop {
-            Joints {
-                translation_mm: previous.translation_mm
-                    + step(
-                        q_star.translation_mm - previous.translation_mm,
-                        cfg.max_step_mm,
-                    ),
-                rotation_rad: previous.rotation_rad
-                    + step(q_star.rotation_rad - previous.rotation_rad, max_rot),
-                insertion_mm: previous.insertion_mm
-                    + step(q_star.insertion_mm - previous.insertion_mm, cfg.max_step_mm),
-            }
-        } else {
-            let settled = self
-                .insertion_at_goal_since_ns
-                .is_some_and(|since| (now_ns - since) as f64 / NS_PER_S >= cfg.insertion_settle_s);
-            if let (Some(l), true) = (tracking.insertion_mm, settled) {
-                self.insertion_bias_mm += step(
-                    cfg.insertion_gain * (q_star.insertion_mm - l),
-                    cfg.max_step_mm,
-                );
-            }
-            let insertion_goal = q_star.insertion_mm + self.insertion_bias_mm;
-            Joints {
-                translation_mm: previous.translation_mm
-                    + step(
-                        cfg.gain * (q_star.translation_mm - tracking.translation_mm),
-                        cfg.max_step_mm,
-                    ),
-                rotation_rad: previous.rotation_rad
-                    + step(
-                        cfg.gain * (q_star.rotation_rad - tracking.rotation_rad),
-                        max_rot,
-                    ),
-                insertion_mm: previous.insertion_mm
-                    + step(insertion_goal - previous.insertion_mm, cfg.max_step_mm),
-            }
+        let law = self.active.as_ref()?.law;
+        let stale = self.stale_reason(law, now_ns);
+        if let Some(reason) = stale {
+            return self.begin_hold(reason, now_ns);
+        }
+        self.end_hold(now_ns);
+        match law {
+            Law::Tracking => self.step_tracking(pose.as_ref(), now_ns),
+            Law::Fused | Law::Encoders => self.step_motors(pose.is_some(), dt_ns, now_ns),
+        }
+    }
+
+    /// Why the law cannot run now, if it cannot.
+    fn stale_reason(&self, law: Law, now_ns: u64) -> Option<HoldReason> {
+        let encoders_stale = || {
+            self.history.newest().is_none_or(|r| {
+                now_ns.saturating_sub(r.acquired_ns) as f64 / 1e6 > self.config.encoder_stale_ms
+            })
         };
-        let next = robot.workspace().clamp(&next);
-        let at_goal =
-            (next.insertion_mm - (q_star.insertion_mm + self.insertion_bias_mm)).abs() < 1e-9;
-        match (at_goal, self.insertion_at_goal_since_ns) {
-            (true, None) => self.insertion_at_goal_since_ns = Some(now_ns),
-            (false, _) => self.insertion_at_goal_since_ns = None,
-            (true, Some(_)) => {}
+        match law {
+            Law::Encoders if encoders_stale() => Some(HoldReason::EncodersStale),
+            Law::Fused if encoders_stale() => Some(HoldReason::EncodersStale),
+            Law::Fused | Law::Tracking if self.staleness.is_stale(now_ns) => {
+                Some(HoldReason::TrackingStale)
+            }
+            _ => None,
         }
+    }
+
+    fn begin_hold(&mut self, reason: HoldReason, now_ns: u64) -> Option<Command> {
+        if self.hold.is_some() {
+            return None;
+        }
+        self.hold = Some(reason);
+        self.holds += 1;
+        if self.hold_spells.len() < HOLD_SPELLS_KEPT {
+            let ms = |t: u64| now_ns.saturating_sub(t) as f64 / 1e6;
+            self.hold_spells.push(HoldSpell {
+                reason,
+                began_ns: now_ns,
+                since_last_acquired_ms: self.last_acquired_ns.map(ms),
+                since_last_pose_ms: self.staleness.last_arrival_ns().map(ms),
+                stale_after_ms: self.staleness.stale_after_ns() as f64 / 1e6,
+                held_ms: None,
+            });
+        }
+        let active = self.active.as_ref()?;
+        let joints = self.command?;
+        let command = Command {
+            joints,
+            status: SetpointStatus::Holding,
+            target: active.spec,
+            predicted_tip_error_mm: active.last_error_mm.unwrap_or(f64::NAN),
+            predicted: active.last_seen.unwrap_or(joints),
+        };
+        self.last_sent = Some((joints, SetpointStatus::Holding));
+        Some(command)
+    }
+
+    fn end_hold(&mut self, now_ns: u64) {
+        if self.hold.take().is_some() {
+            if let Some(spell) = self.hold_spells.last_mut().filter(|s| s.held_ms.is_none()) {
+                spell.held_ms = Some(now_ns.saturating_sub(spell.began_ns) as f64 / 1e6);
+            }
+        }
+    }
+
+    /// The tracking law: one setpoint per pose.
+    fn step_tracking(&mut self, pose: Option<&TrackedPose>, now_ns: u64) -> Option<Command> {
+        let pose = pose?;
+        let robot = self.robot;
+        let active = self.active.as_mut()?;
+        let goal = active.goal;
+        let previous = self.command.unwrap_or(goal);
+        let next =
+            robot
+                .workspace()
+                .clamp(&self.tracking.step(&goal, &previous, &pose.measured, now_ns));
+        self.tracking.sent(&goal, &next, now_ns);
         self.command = Some(next);
-        // The tip as tracking sees it: smoothed measured joints; insertion
-        // from tip readings where there have been any, else the command.
-        let seen = self.smoothed.map_or(next, |s| Joints {
-            insertion_mm: if s.insertion_mm.is_nan() {
-                next.insertion_mm
-            } else {
-                s.insertion_mm
-            },
-            ..s
-        });
+        let seen = self.tracking.seen(&next);
         let error_mm = (robot.tip(&seen) - active.spec.robot_mm).norm();
+        let within = error_mm <= self.config.on_target_mm;
+        let command = self.book(next, seen, error_mm, within, now_ns);
+        self.close_step(true);
+        Some(command)
+    }
+
+    /// The fused and encoder laws: the inner loop on the encoders.
+    fn step_motors(&mut self, pose_taken: bool, dt_ns: u64, now_ns: u64) -> Option<Command> {
+        let cfg = self.config;
+        let robot = self.robot;
+        let encoders = self.history.newest()?.joints;
+        let bias = self.bias_now();
+        let goal = self.leg_goal(&bias)?;
+        let active = self.active.as_mut()?;
+        let previous = self.command.map_or(encoders, |c| joint_array(&c));
+        let dt_s = dt_ns as f64 / NS_PER_S;
+        let per_joint = |mm: f64, deg: f64| [mm, deg.to_radians(), mm];
+        let max_speed = per_joint(cfg.max_speed_mm_s, cfg.max_speed_deg_s);
+        let max_decel = per_joint(cfg.max_decel_mm_s2, cfg.max_decel_deg_s2);
+        // The motors may be commanded only where the joints they move end up
+        // inside the workspace, or on the way in from where they started.
+        let w = robot.workspace();
+        let ranges = [w.translation_mm, w.rotation_rad, w.insertion_mm];
+        let stepped = slew(previous, goal, max_speed, max_decel, dt_s);
+        let next: [f64; 3] = std::array::from_fn(|j| {
+            let lo = (ranges[j].lo() - bias[j]).min(active.start_motor[j]);
+            let hi = (ranges[j].hi() - bias[j]).max(active.start_motor[j]);
+            stepped[j].clamp(lo, hi)
+        });
+        let reached = (0..3).all(|j| (next[j] - goal[j]).abs() <= 1e-9);
+        match (reached, active.arrived_ns) {
+            (true, None) => active.arrived_ns = Some(now_ns),
+            (false, Some(_)) if active.leg != Leg::Last => active.arrived_ns = None,
+            _ => {}
+        }
+        let seen = joints_of(std::array::from_fn(|j| encoders[j] + bias[j]));
+        let error_mm = (robot.tip(&seen) - active.spec.robot_mm).norm();
+        let settled = active.leg == Leg::Last && active.arrived_ns.is_some();
+        let confirmed = active.law == Law::Encoders || active.confirmed;
+        let within = error_mm <= cfg.on_target_mm && settled && confirmed;
+        let next = joints_of(next);
+        self.command = Some(next);
+        let command = self.book(next, seen, error_mm, within, now_ns);
+        let send = pose_taken || self.last_sent != Some((command.joints, command.status));
+        if send {
+            self.last_sent = Some((command.joints, command.status));
+        }
+        self.close_step(send);
+        send.then_some(command)
+    }
+
+    /// The goal of the active target's leg (motor positions), moving it on
+    /// to the next leg where this one is done: from the first leg to the
+    /// last once the bias has been measured at its end; from the last back
+    /// to a retreat if a joint turns out beyond its goal; from a retreat to
+    /// the first leg again.
+    fn leg_goal(&mut self, bias: &[f64; 3]) -> Option<[f64; 3]> {
+        let cfg = self.config;
+        let period = self.staleness.period_ns();
+        let observed = if self.tips_seen { 3 } else { 2 };
+        let fresh = |since: u64| {
+            let needs = Maturity::of(&cfg, period);
+            (0..observed).all(|j| self.bias[j].fresh_since(since, &needs))
+        };
+        let margin: [f64; 3] = std::array::from_fn(|j| {
+            cfg.approach_margin_sigmas * self.bias[j].standard_error().unwrap_or(0.0)
+        });
+        let least = least_stand_off(&cfg);
+        let min_correction = [
+            cfg.min_correction_mm,
+            cfg.min_correction_deg.to_radians(),
+            cfg.min_correction_mm,
+        ];
+        let command = self.command.map(|c| joint_array(&c));
+        let robot = self.robot;
+        let active = self.active.as_mut()?;
+        let q_star = joint_array(&active.goal);
+        if active.law == Law::Encoders {
+            return Some(q_star);
+        }
+        // Where the motors put the joints on the target, by the bias now.
+        let on_target: [f64; 3] = std::array::from_fn(|j| q_star[j] - bias[j]);
+        let dir = active.direction;
+        match active.leg {
+            Leg::Retreat if active.arrived_ns.is_some() => {
+                active.first_goal = std::array::from_fn(|j| {
+                    if active.retreating[j] {
+                        on_target[j] - dir[j] * least[j]
+                    } else {
+                        active.last_goal[j]
+                    }
+                });
+                active.leg = Leg::First;
+                active.arrived_ns = None;
+            }
+            Leg::First if active.arrived_ns.is_some_and(fresh) => {
+                active.last_goal = std::array::from_fn(|j| on_target[j] - dir[j] * margin[j]);
+                active.leg = Leg::Last;
+                active.arrived_ns = None;
+                active.confirmed = false;
+            }
+            Leg::Last => {
+                let motor = command.unwrap_or(active.last_goal);
+                let beyond: [bool; 3] =
+                    std::array::from_fn(|j| dir[j] * (motor[j] - on_target[j]) > min_correction[j]);
+                // Only a joint beyond its goal that keeps the tip off the
+                // target is turned back: a drive turned back goes through its
+                // backlash, and the bias with it.
+                let seen = joints_of(std::array::from_fn(|j| motor[j] + bias[j]));
+                let off_target =
+                    (robot.tip(&seen) - active.spec.robot_mm).norm() > cfg.on_target_mm;
+                let measured_since_landing = active.arrived_ns.is_some_and(fresh);
+                if off_target && measured_since_landing && beyond.iter().any(|b| *b) {
+                    active.retreating = beyond;
+                    active.retreat_goal = std::array::from_fn(|j| {
+                        if beyond[j] {
+                            on_target[j] - dir[j] * 2.0 * least[j]
+                        } else {
+                            active.last_goal[j]
+                        }
+                    });
+                    active.leg = Leg::Retreat;
+                    active.arrived_ns = None;
+                    active.confirmed = false;
+                    active.retreats += 1;
+                } else {
+                    for j in 0..3 {
+                        let desired = on_target[j] - dir[j] * margin[j];
+                        let delta = desired - active.last_goal[j];
+                        let forward = dir[j] == 0.0 || delta * dir[j] > 0.0;
+                        if forward && delta.abs() > min_correction[j] {
+                            active.last_goal[j] = desired;
+                        }
+                    }
+                }
+            }
+            Leg::Retreat | Leg::First => {}
+        }
+        Some(match active.leg {
+            Leg::Retreat => active.retreat_goal,
+            Leg::First => active.first_goal,
+            Leg::Last => active.last_goal,
+        })
+    }
+
+    /// The biases in force (0 for a joint not yet measured, and for every
+    /// joint under the encoder law).
+    fn bias_now(&self) -> [f64; 3] {
+        self.bias_now_of(self.active.as_ref().map_or(Law::Fused, |a| a.law))
+    }
+
+    fn bias_now_of(&self, law: Law) -> [f64; 3] {
+        std::array::from_fn(|j| {
+            if law == Law::Encoders {
+                0.0
+            } else {
+                self.bias[j].value().unwrap_or(0.0)
+            }
+        })
+    }
+
+    /// Books a step of the active target: its error and the dwell; returns
+    /// the command. [`Controller::close_step`] then counts it and ends the
+    /// target once it has dwelt within tolerance.
+    fn book(
+        &mut self,
+        joints: Joints,
+        seen: Joints,
+        error_mm: f64,
+        within: bool,
+        now_ns: u64,
+    ) -> Command {
+        let active = self.active.as_mut().expect("a step has an active target");
         active.last_error_mm = Some(error_mm);
         active.last_seen = Some(seen);
-        active.sent += 1;
-        let within = error_mm <= cfg.on_target_mm;
         if within {
             active.within_since_ns.get_or_insert(now_ns);
             active.first_within_ns.get_or_insert(now_ns);
         } else {
             active.within_since_ns = None;
         }
-        let command = Command {
-            joints: next,
-            status: if open_loop {
-                SetpointStatus::OpenLoop
-            } else if within {
-                SetpointStatus::OnTarget
-            } else {
-                SetpointStatus::Servo
-            },
+        let status = match active.law {
+            Law::Encoders => SetpointStatus::OpenLoop,
+            _ if within => SetpointStatus::OnTarget,
+            _ => SetpointStatus::Servo,
+        };
+        Command {
+            joints,
+            status,
             target: active.spec,
             predicted_tip_error_mm: error_mm,
             predicted: seen,
+        }
+    }
+
+    /// Counts the step's setpoint if it was `sent`, and ends the target once
+    /// it has dwelt within tolerance.
+    fn close_step(&mut self, sent: bool) {
+        let Some(active) = self.active.as_mut() else {
+            return;
         };
-        let elapsed_s = (now_ns.saturating_sub(active.started_ns)) as f64 / NS_PER_S;
-        let dwelt = active
-            .within_since_ns
-            .is_some_and(|since| (now_ns - since) as f64 / NS_PER_S >= cfg.dwell_s);
-        let limit_s = if open_loop {
-            cfg.dwell_s.max(0.0) + OPEN_LOOP_SETTLE_S
-        } else {
-            cfg.target_timeout_s
-        };
-        if (!open_loop && dwelt) || elapsed_s >= limit_s {
+        active.sent += u64::from(sent);
+        let dwelt = self.dwelt(self.active.as_ref().expect("checked"));
+        if dwelt {
             self.finish_active();
         }
-        Some(command)
     }
 
-    /// Folds a measurement into the smoothed joints (insertion only when the
-    /// sample had a tip reading; NaN until the first one).
-    fn smooth(&mut self, t: &Tracking) {
-        let (w, w_tip) = (self.config.smoothing, self.config.insertion_smoothing);
-        let blend = |old: f64, new: f64, w: f64| {
-            if old.is_nan() {
-                new
-            } else {
-                old + w * (new - old)
-            }
+    /// The law the next target runs under, or `None` to wait: the fused law
+    /// waits for the encoders and a first bias (where the robot is, before
+    /// it moves); with no encoder a second after the first pose, tracking.
+    fn next_law(&self, now_ns: u64) -> Option<Law> {
+        let encoders = self.history.newest().is_some();
+        let measured = self.bias[0].value().is_some() && self.bias[1].value().is_some();
+        let no_encoders = !self.encoders_seen
+            && self
+                .first_pose_ns
+                .is_some_and(|t| now_ns.saturating_sub(t) >= NO_ENCODERS_AFTER_NS);
+        match self.options.mode {
+            ServoMode::Tracking => self.first_pose_ns.map(|_| Law::Tracking),
+            ServoMode::EncodersOnly => encoders.then_some(Law::Encoders),
+            ServoMode::Fused if encoders && measured => Some(Law::Fused),
+            ServoMode::Fused if no_encoders => Some(Law::Tracking),
+            ServoMode::Fused => None,
+        }
+    }
+
+    fn start_next(&mut self, now_ns: u64, pose: Option<&TrackedPose>) {
+        let Some(law) = self.next_law(now_ns) else {
+            return;
         };
-        let s = self.smoothed.get_or_insert(Joints {
-            translation_mm: t.translation_mm,
-            rotation_rad: t.rotation_rad,
-            insertion_mm: f64::NAN,
-        });
-        s.translation_mm = blend(s.translation_mm, t.translation_mm, w);
-        s.rotation_rad = blend(s.rotation_rad, t.rotation_rad, w);
-        if let Some(l) = t.insertion_mm {
-            s.insertion_mm = blend(s.insertion_mm, l, w_tip);
+        // The tracking law steps on poses, and starts from one.
+        if law == Law::Tracking && pose.is_none() {
+            return;
         }
-    }
-
-    /// Time passes with no usable pose: returns the hold setpoint the moment
-    /// tracking turns stale (once per stale spell), else nothing.
-    pub fn on_idle(&mut self, now_ns: u64) -> Option<Command> {
-        // A target's timeout runs on without tracking, so a run whose
-        // tracking never comes back still ends its targets.
-        if let Some(a) = &self.active {
-            if !self.open_loop
-                && (now_ns.saturating_sub(a.started_ns)) as f64 / NS_PER_S
-                    >= self.config.target_timeout_s
-            {
-                self.finish_active();
-            }
-        }
-        let last = self.last_usable_ns?;
-        let stale = (now_ns.saturating_sub(last)) as f64 / 1e6 > self.config.stale_timeout_ms;
-        if !stale || self.holding {
-            return None;
-        }
-        self.holding = true;
-        self.holds += 1;
-        let active = self.active.as_ref()?;
-        let joints = self.command?;
-        Some(Command {
-            joints,
-            status: SetpointStatus::Holding,
-            target: active.spec,
-            predicted_tip_error_mm: active.last_error_mm.unwrap_or(f64::NAN),
-            predicted: active.last_seen.unwrap_or(joints),
-        })
-    }
-
-    fn start_next(&mut self, now_ns: u64, tracking: &Tracking) {
         while let Some(spec) = self.queue.pop_front() {
             match self.robot.reach(&spec.robot_mm) {
                 Ok(goal) => {
-                    if self.command.is_none() {
-                        // First target: start from where tracking sees the robot
-                        // (insertion from a tip reading if this sample has one).
-                        self.command = Some(self.robot.workspace().clamp(&Joints {
-                            translation_mm: tracking.translation_mm,
-                            rotation_rad: tracking.rotation_rad,
-                            insertion_mm: tracking.insertion_mm.unwrap_or(goal.insertion_mm),
-                        }));
+                    let start_motor = match law {
+                        Law::Tracking => {
+                            if self.command.is_none() {
+                                // First target: start from where tracking sees the
+                                // robot (insertion from a tip reading if this
+                                // sample has one).
+                                let m = pose.expect("checked above").measured;
+                                self.command = Some(self.robot.workspace().clamp(&Joints {
+                                    translation_mm: m.translation_mm,
+                                    rotation_rad: m.rotation_rad,
+                                    insertion_mm: m.insertion_mm.unwrap_or(goal.insertion_mm),
+                                }));
+                            }
+                            [0.0; 3]
+                        }
+                        Law::Fused | Law::Encoders => {
+                            // From where the motors are.
+                            let e = self.history.newest().expect("checked by next_law").joints;
+                            self.command = Some(joints_of(e));
+                            e
+                        }
+                    };
+                    let bias = if law == Law::Fused {
+                        std::array::from_fn(|j| self.bias[j].value().unwrap_or(0.0))
+                    } else {
+                        [0.0; 3]
+                    };
+                    let last_goal: [f64; 3] =
+                        std::array::from_fn(|j| joint_array(&goal)[j] - bias[j]);
+                    let stand_off = if law == Law::Fused {
+                        stand_off(
+                            start_motor,
+                            last_goal,
+                            self.config.approach_fraction,
+                            least_stand_off(&self.config),
+                        )
+                    } else {
+                        [0.0; 3]
+                    };
+                    let first_goal = std::array::from_fn(|j| last_goal[j] - stand_off[j]);
+                    // A joint that moves far is measured afresh where it goes.
+                    let travel = new_place_travel(&self.config);
+                    for j in 0..3 {
+                        if (last_goal[j] - start_motor[j]).abs() > travel[j] {
+                            self.bias[j].begin_place(now_ns);
+                        }
                     }
+                    let direction = std::array::from_fn(|j| {
+                        let d = last_goal[j] - start_motor[j];
+                        if d.abs() > 1e-9 { d.signum() } else { 0.0 }
+                    });
                     self.active = Some(Active {
                         spec,
                         goal,
+                        law,
                         started_ns: now_ns,
                         within_since_ns: None,
                         first_within_ns: None,
                         last_error_mm: None,
                         last_seen: None,
                         sent: 0,
+                        poses_used: 0,
+                        leg: if law == Law::Fused {
+                            Leg::First
+                        } else {
+                            Leg::Last
+                        },
+                        first_goal,
+                        last_goal,
+                        retreat_goal: last_goal,
+                        retreating: [false; 3],
+                        retreats: 0,
+                        direction,
+                        start_motor,
+                        arrived_ns: None,
+                        confirmed: false,
                     });
                     return;
                 }
@@ -435,17 +973,40 @@ impl Controller {
         }
     }
 
+    /// What the controller can say of a target that did not converge.
+    fn not_converged_note(&self, law: Option<Law>) -> Option<String> {
+        if let Some(spell) = self.refusals.spell() {
+            return Some(format!("tracking: {spell}"));
+        }
+        if self.poses_seen == 0 && law != Some(Law::Encoders) {
+            return Some("tracking: no pose arrived".into());
+        }
+        match (self.options.mode, law) {
+            (ServoMode::Fused | ServoMode::EncodersOnly, None) if !self.encoders_seen => {
+                Some("encoders: no joint state arrived".into())
+            }
+            (ServoMode::Fused, Some(Law::Tracking)) => {
+                Some("no encoders: ran on tracking alone".into())
+            }
+            _ => None,
+        }
+    }
+
     fn finish_active(&mut self) {
         if let Some(a) = self.active.take() {
-            let converged = !self.open_loop && a.within_since_ns.is_some();
-            let note = (!converged && !self.open_loop)
-                .then(|| self.not_converged_note())
-                .flatten();
+            let converged = self.dwelt(&a);
+            let note = if converged {
+                (a.law == Law::Tracking && self.options.mode == ServoMode::Fused)
+                    .then(|| "no encoders: ran on tracking alone".to_string())
+            } else {
+                self.not_converged_note(Some(a.law))
+            };
             self.results.push(TargetResult {
                 id: a.spec.id,
                 reachable: true,
                 refused_reason: None,
                 refused_joint: None,
+                law: Some(a.law),
                 converged,
                 time_to_converge_s: a
                     .first_within_ns
@@ -453,10 +1014,19 @@ impl Controller {
                     .map(|t| (t - a.started_ns) as f64 / NS_PER_S),
                 tracked_error_mm: a.last_error_mm,
                 setpoints_sent: a.sent,
+                poses_used: a.poses_used,
+                reapproaches: a.retreats,
                 target_scanner_mm: a.spec.scanner_mm.coords.into(),
                 note,
             });
         }
+    }
+
+    /// Whether `a` stayed within tolerance for the dwell up to its last step.
+    fn dwelt(&self, a: &Active) -> bool {
+        let last = self.last_step_ns.unwrap_or(0);
+        a.within_since_ns
+            .is_some_and(|since| (last - since) as f64 / NS_PER_S >= self.config.dwell_s)
     }
 
     /// Ends the target in hand as not converged (the run is stopping) and
@@ -464,7 +1034,7 @@ impl Controller {
     pub fn finish(&mut self) {
         self.finish_active();
         while let Some(spec) = self.queue.pop_front() {
-            let note = self.not_converged_note();
+            let note = self.not_converged_note(None);
             let result = match self.robot.reach(&spec.robot_mm) {
                 Err(refusal) => refused(&spec, &refusal),
                 Ok(_) => TargetResult {
@@ -472,10 +1042,13 @@ impl Controller {
                     reachable: true,
                     refused_reason: None,
                     refused_joint: None,
+                    law: None,
                     converged: false,
                     time_to_converge_s: None,
                     tracked_error_mm: None,
                     setpoints_sent: 0,
+                    poses_used: 0,
+                    reapproaches: 0,
                     target_scanner_mm: spec.scanner_mm.coords.into(),
                     note,
                 },
@@ -485,9 +1058,9 @@ impl Controller {
     }
 }
 
-/// How long an open-loop target is held after its dwell: with no feedback, the
-/// controller gives the drives this long to settle before moving on (s).
-pub const OPEN_LOOP_SETTLE_S: f64 = 1.5;
+/// The longest time one step of the inner loop moves for (ns): after a gap
+/// in the wake-ups the command does not leap.
+const MAX_STEP_NS: u64 = 20_000_000;
 
 fn refused(spec: &TargetSpec, refusal: &Refusal) -> TargetResult {
     TargetResult {
@@ -495,144 +1068,14 @@ fn refused(spec: &TargetSpec, refusal: &Refusal) -> TargetResult {
         reachable: false,
         refused_reason: Some(refusal.to_string()),
         refused_joint: Some(refusal.joint_name().to_string()),
+        law: None,
         converged: false,
         time_to_converge_s: None,
         tracked_error_mm: None,
         setpoints_sent: 0,
+        poses_used: 0,
+        reapproaches: 0,
         target_scanner_mm: spec.scanner_mm.coords.into(),
         note: None,
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use robot_model::RobotConfig;
-
-    const MS: u64 = 1_000_000;
-
-    fn target(id: u32, x: f64, y: f64, z: f64) -> TargetSpec {
-        let p = Point3::new(x, y, z);
-        TargetSpec {
-            id,
-            robot_mm: p,
-            scanner_mm: p,
-        }
-    }
-
-    /// A robot that does exactly what it is told, one setpoint per pose.
-    fn run_ideal(controller: &mut Controller, steps: usize) -> Vec<Command> {
-        let mut at = Joints {
-            translation_mm: 0.0,
-            rotation_rad: 0.0,
-            insertion_mm: 30.0,
-        };
-        let mut out = Vec::new();
-        for i in 0..steps {
-            let tracking = Tracking {
-                translation_mm: at.translation_mm,
-                rotation_rad: at.rotation_rad,
-                insertion_mm: Some(at.insertion_mm),
-            };
-            if let Some(c) = controller.on_tracking(&tracking, i as u64 * 2 * MS) {
-                at = c.joints;
-                out.push(c);
-            }
-            if controller.done() {
-                break;
-            }
-        }
-        out
-    }
-
-    #[test]
-    fn refused_target_gets_no_setpoint_and_the_next_one_runs() {
-        let robot = RobotConfig::default().robot().unwrap();
-        let mut c = Controller::new(
-            robot,
-            ServoConfig::default(),
-            false,
-            [target(1, -40.0, -40.0, 60.0), target(2, -40.0, 0.0, 50.0)],
-        );
-        let commands = run_ideal(&mut c, 20_000);
-        assert!(commands.iter().all(|c| c.target.id == 2));
-        assert!(c.done());
-        let r = c.results();
-        assert_eq!(
-            (r[0].id, r[0].reachable, r[0].refused_joint.as_deref()),
-            (1, false, Some("rotation"))
-        );
-        assert_eq!(r[0].setpoints_sent, 0);
-        assert!(r[1].converged, "{:?}", r[1]);
-        assert!(r[1].tracked_error_mm.unwrap() <= 0.3);
-    }
-
-    #[test]
-    fn no_step_exceeds_the_maximum_and_no_command_leaves_the_workspace() {
-        let robot = RobotConfig::default().robot().unwrap();
-        let cfg = ServoConfig::default();
-        let mut c = Controller::new(
-            robot,
-            cfg,
-            false,
-            [target(1, -50.0, -15.0, 70.0), target(2, -25.0, 5.0, 30.0)],
-        );
-        let commands = run_ideal(&mut c, 20_000);
-        assert!(commands.len() > 10);
-        for pair in commands.windows(2) {
-            let (a, b) = (pair[0].joints, pair[1].joints);
-            assert!((b.translation_mm - a.translation_mm).abs() <= cfg.max_step_mm + 1e-12);
-            assert!(
-                (b.rotation_rad - a.rotation_rad).abs() <= cfg.max_step_deg.to_radians() + 1e-12
-            );
-            assert!((b.insertion_mm - a.insertion_mm).abs() <= cfg.max_step_mm + 1e-12);
-        }
-        for cmd in &commands {
-            assert!(robot.workspace().violations(&cmd.joints).is_empty());
-        }
-    }
-
-    #[test]
-    fn stale_tracking_holds_the_last_setpoint_once() {
-        let robot = RobotConfig::default().robot().unwrap();
-        let mut c = Controller::new(
-            robot,
-            ServoConfig::default(),
-            false,
-            [target(1, -40.0, 0.0, 50.0)],
-        );
-        let t = Tracking {
-            translation_mm: 5.0,
-            rotation_rad: 0.0,
-            insertion_mm: None,
-        };
-        let last = c.on_tracking(&t, 0).unwrap();
-        assert_eq!(c.on_idle(100 * MS), None, "not stale yet");
-        let hold = c.on_idle(250 * MS).expect("stale after 200 ms");
-        assert_eq!(hold.status, SetpointStatus::Holding);
-        assert_eq!(hold.joints, last.joints);
-        assert_eq!(c.on_idle(400 * MS), None, "one hold per stale spell");
-        assert!(c.holding());
-        c.on_tracking(&t, 410 * MS).unwrap();
-        assert!(!c.holding());
-        assert_eq!(c.holds(), 1);
-    }
-
-    #[test]
-    fn open_loop_sends_the_inverse_kinematics_and_moves_on() {
-        let robot = RobotConfig::default().robot().unwrap();
-        let mut c = Controller::new(
-            robot,
-            ServoConfig::default(),
-            true,
-            [target(1, -40.0, 0.0, 50.0)],
-        );
-        let commands = run_ideal(&mut c, 20_000);
-        let goal = robot.reach(&Point3::new(-40.0, 0.0, 50.0)).unwrap();
-        let last = commands.last().unwrap();
-        assert_eq!(last.status, SetpointStatus::OpenLoop);
-        assert!((last.joints.translation_mm - goal.translation_mm).abs() < 1e-9);
-        assert!(c.done());
-        assert!(!c.results()[0].converged);
     }
 }

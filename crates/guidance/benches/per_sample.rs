@@ -3,7 +3,9 @@
 
 use std::hint::black_box;
 
-use controller::servo::Tracking;
+use controller::encoders::EncoderReading;
+use controller::servo::TrackedPose;
+use controller::tracking::Measured;
 use criterion::{Criterion, criterion_group, criterion_main};
 use guidance::bench::Setup;
 use nalgebra::Point3;
@@ -32,22 +34,42 @@ fn per_sample(c: &mut Criterion) {
     c.bench_function("ik (Robot::reach)", |b| {
         b.iter(|| robot.reach(black_box(&target_robot)))
     });
-    c.bench_function("registration + control step", |b| {
+    c.bench_function("registration + control step (a pose)", |b| {
         let mut controller = setup.controller().expect("controller");
         let mut now = 1_000_000u64;
         b.iter(|| {
             now += 1_000_000;
             let pose = estimator.estimate_sample(black_box(&sample), now);
-            let tracking = Tracking {
-                translation_mm: pose.measured_translation_mm,
-                rotation_rad: pose.measured_rotation_rad,
-                insertion_mm: None,
+            let tracked = TrackedPose {
+                stamp_ns: now,
+                measured: Measured {
+                    translation_mm: pose.measured_translation_mm,
+                    rotation_rad: pose.measured_rotation_rad,
+                    insertion_mm: None,
+                },
             };
+            let _ = controller.on_pose(&tracked, now);
             controller
-                .on_tracking(&tracking, now)
-                .map(|c| c.to_wire(1, Some(&pose), now))
+                .step(now)
+                .map(|c| c.to_wire(1, Some(&pose), 0, now))
         })
     });
+    c.bench_function(
+        "encoder step (a joint state into the history, then the inner loop)",
+        |b| {
+            let mut controller = setup.controller().expect("controller");
+            let mut now = 1_000_000u64;
+            b.iter(|| {
+                now += 1_000_000;
+                let reading = EncoderReading {
+                    acquired_ns: now,
+                    joints: [10.0, 0.0, 40.0],
+                };
+                let _ = controller.on_joint_state(black_box(&reading), now);
+                controller.step(now).map(|c| c.to_wire(1, None, now, now))
+            })
+        },
+    );
 }
 
 criterion_group!(benches, per_sample);

@@ -36,6 +36,7 @@ fn zeroed_sample() -> MarkerSample {
     MarkerSample {
         seq: 0,
         acquired_ns: 0,
+        published_ns: 0,
         source_t_ns: 0,
         markers_mm: [[0.0; 3]; shared_types::MAX_MARKERS],
         tip_mm: [0.0; 3],
@@ -54,6 +55,7 @@ fn setpoint(seq: u64, t_ns: u64, target_id: u32) -> JointSetpoint {
         source_seq: seq + 100,
         acquired_ns: t_ns,
         registered_ns: t_ns + 10,
+        encoders_ns: 0,
         commanded_ns: t_ns + 20,
         joints: [1.0, 0.1, 50.0],
         predicted_joints: [2.0, -0.2, 60.0],

@@ -57,10 +57,131 @@ pub struct JointLimitsDeg {
     pub insertion_mm: Option<[f64; 2]>,
 }
 
-/// The controller's tracking servo (design §5).
+/// The controller's servo (design §5). Every gain, limit and timeout is in
+/// time (s, mm/s, °/s), so the loop behaves the same at any tracking rate;
+/// only `[servo.tracking]`, today's per-pose servo kept for comparison, is
+/// per sample.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ServoConfig {
+    /// Predicted tip error below which the tip is on target (mm).
+    pub on_target_mm: f64,
+    /// How long the tip must stay on target before the next target (s).
+    pub dwell_s: f64,
+    /// How long a target may take before it is given up as not converged (s).
+    pub target_timeout_s: f64,
+    /// The least time without a usable pose that is stale tracking (ms); the
+    /// timeout in force follows the tracking's own period (see
+    /// `stale_margin_ms`), and is never below this.
+    pub stale_timeout_ms: f64,
+    /// Tracking is stale once no usable pose has arrived for its learned
+    /// period plus this margin, or half a period if that is more (ms).
+    pub stale_margin_ms: f64,
+    /// Fastest translation and insertion motion commanded (mm/s).
+    pub max_speed_mm_s: f64,
+    /// Fastest rotation commanded (°/s).
+    pub max_speed_deg_s: f64,
+    /// Hardest braking commanded toward a goal, for translation and
+    /// insertion (mm/s²): a joint that lags its motor and stops hard goes
+    /// on settling long after its motor has stopped.
+    pub max_decel_mm_s2: f64,
+    /// The same for rotation (°/s²).
+    pub max_decel_deg_s2: f64,
+    /// Once on the last leg, a bias correction smaller than this does not
+    /// move the goal, for translation and insertion (mm): chasing the noise
+    /// would turn the drives back and forth through their backlash.
+    pub min_correction_mm: f64,
+    /// The same for rotation (°).
+    pub min_correction_deg: f64,
+    /// How long the encoders must have been still before a pose acquired
+    /// then may correct the encoder-to-joint bias (s): while a joint moves,
+    /// it lags its motor, and a pose then would teach the lag as bias.
+    pub settle_s: f64,
+    /// Encoder travel over `settle_s` below which a translation or
+    /// insertion drive is still (mm).
+    pub still_mm: f64,
+    /// The same for rotation (°).
+    pub still_deg: f64,
+    /// Before its last approach, a target waits for `bias_samples` still
+    /// poses near it, over at least this long, to measure the bias there (s).
+    pub bias_average_s: f64,
+    /// How many still poses the bias near a target is measured from before
+    /// the last approach: fewer, down to one, from a tracker so slow that
+    /// they would take longer than `bias_wait_s`.
+    pub bias_samples: u32,
+    /// The longest a target waits for its `bias_samples` (s).
+    pub bias_wait_s: f64,
+    /// Travel of a translation or insertion drive after which its bias is
+    /// measured afresh (mm): it depends on where the joint is (a scale error
+    /// of 2 % is 0.06 mm over 3 mm), and a last leg or a correction is far
+    /// shorter than a move between targets.
+    pub new_place_mm: f64,
+    /// The same for rotation (°).
+    pub new_place_deg: f64,
+    /// Time constant of the bias correction once at the target (s): each
+    /// still pose moves the bias by `1 − exp(−Δt / τ)` of the way.
+    pub bias_time_constant_s: f64,
+    /// The first approach stops short of the goal by this share of each
+    /// joint's move (at least `approach_min_*`), so the bias where the
+    /// needle ends up is measured before it gets there: a target is
+    /// approached, never overshot.
+    pub approach_fraction: f64,
+    /// The last approach stops short of the goal by this many standard
+    /// errors of the bias, and closes in as they shrink: it comes at the
+    /// target from one side and does not turn back through the backlash.
+    pub approach_margin_sigmas: f64,
+    /// Least stand-off of the first approach for translation and insertion (mm).
+    pub approach_min_mm: f64,
+    /// Least stand-off of the first approach for rotation (°).
+    pub approach_min_deg: f64,
+    /// How far back the encoder history reaches (s): a pose older than it
+    /// cannot be matched, and is refused as `too_old`.
+    pub encoder_history_s: f64,
+    /// No joint state for this long and the encoders are stale: hold (ms).
+    pub encoder_stale_ms: f64,
+    /// Today's tracking-only servo (`controller run --servo tracking`).
+    pub tracking: TrackingServoConfig,
+}
+
+impl Default for ServoConfig {
+    fn default() -> Self {
+        Self {
+            on_target_mm: 0.3,
+            dwell_s: 0.5,
+            target_timeout_s: 20.0,
+            stale_timeout_ms: 200.0,
+            stale_margin_ms: 100.0,
+            max_speed_mm_s: 200.0,
+            max_speed_deg_s: 200.0,
+            max_decel_mm_s2: 1500.0,
+            max_decel_deg_s2: 1500.0,
+            min_correction_mm: 0.02,
+            min_correction_deg: 0.02,
+            settle_s: 0.1,
+            still_mm: 0.05,
+            still_deg: 0.05,
+            bias_average_s: 0.05,
+            bias_samples: 3,
+            bias_wait_s: 1.0,
+            bias_time_constant_s: 1.0,
+            new_place_mm: 3.0,
+            new_place_deg: 3.0,
+            approach_fraction: 0.05,
+            approach_margin_sigmas: 1.0,
+            approach_min_mm: 0.3,
+            approach_min_deg: 0.3,
+            encoder_history_s: 4.0,
+            encoder_stale_ms: 50.0,
+            tracking: TrackingServoConfig::default(),
+        }
+    }
+}
+
+/// The tracking-only servo, per pose sample: the loop before encoders,
+/// kept so the two can be compared on the same runs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackingServoConfig {
     /// Share of the measured translation/rotation error corrected per pose
     /// sample: `q_cmd ← q_cmd + gain · (q* − q̂)`.
     pub gain: f64,
@@ -81,17 +202,9 @@ pub struct ServoConfig {
     pub max_step_mm: f64,
     /// Largest rotation step per setpoint (degrees).
     pub max_step_deg: f64,
-    /// Predicted tip error below which the tip is on target (mm).
-    pub on_target_mm: f64,
-    /// How long the tip must stay on target before the next target (s).
-    pub dwell_s: f64,
-    /// How long a target may take before it is given up as not converged (s).
-    pub target_timeout_s: f64,
-    /// No usable pose for this long is stale tracking: hold (ms).
-    pub stale_timeout_ms: f64,
 }
 
-impl Default for ServoConfig {
+impl Default for TrackingServoConfig {
     fn default() -> Self {
         Self {
             gain: 0.05,
@@ -101,13 +214,13 @@ impl Default for ServoConfig {
             insertion_smoothing: 0.5,
             max_step_mm: 0.25,
             max_step_deg: 0.25,
-            on_target_mm: 0.3,
-            dwell_s: 0.5,
-            target_timeout_s: 10.0,
-            stale_timeout_ms: 200.0,
         }
     }
 }
+
+/// The fastest encoder rate the simulated plant runs and the controller's
+/// history is sized for (Hz).
+pub const MAX_ENCODER_RATE_HZ: f64 = 2000.0;
 
 /// The pose service's gates: estimates beyond them are refused with a status.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -158,8 +271,19 @@ pub struct PlantConfig {
     pub offset: [f64; 3],
     /// Backlash (dead band) of each drive (mm, °, mm).
     pub backlash: [f64; 3],
-    /// First-order lag time constant of the drives (s).
+    /// First-order lag of each joint behind its motor (s): the
+    /// transmission's compliance; the encoders do not see it.
     pub lag_s: f64,
+    /// First-order lag of each motor behind its command (s): the drive's
+    /// own servo; the encoders see it.
+    pub motor_lag_s: f64,
+    /// Encoder readings per second (joint states); 0 for a robot without
+    /// encoders.
+    pub encoder_rate_hz: f64,
+    /// Encoder resolution of translation and insertion (mm).
+    pub encoder_resolution_mm: f64,
+    /// Encoder resolution of rotation (°).
+    pub encoder_resolution_deg: f64,
     /// Marker noise, σ per coordinate (mm).
     pub marker_noise_mm: f64,
     /// Share of marker readings missing.
@@ -168,8 +292,9 @@ pub struct PlantConfig {
     pub spike_fraction: f64,
     /// Spike size range (mm).
     pub spike_mm: [f64; 2],
-    /// A tip reading (the needle seen on an image) every this many samples; 0 never.
-    pub tip_every: u32,
+    /// A tip reading (the needle seen on an image) with the first tracking
+    /// sample at least this long after the one before (s); 0 never.
+    pub tip_every_s: f64,
     /// Tip reading noise, σ per coordinate (mm).
     pub tip_noise_mm: f64,
 }
@@ -183,11 +308,15 @@ impl Default for PlantConfig {
             offset: [1.0, 1.0, -1.0],
             backlash: [0.2, 0.2, 0.15],
             lag_s: 0.03,
+            motor_lag_s: 0.005,
+            encoder_rate_hz: 1000.0,
+            encoder_resolution_mm: 0.001,
+            encoder_resolution_deg: 0.001,
             marker_noise_mm: 0.12,
             dropout_fraction: 0.01,
             spike_fraction: 0.005,
             spike_mm: [8.0, 15.0],
-            tip_every: 25,
+            tip_every_s: 0.05,
             tip_noise_mm: 0.2,
         }
     }
@@ -204,7 +333,7 @@ pub struct RobotConfig {
     pub anatomy: Anatomy,
     /// Explicit limits, each overriding the anatomy's.
     pub limits: JointLimitsDeg,
-    /// The controller's tracking servo.
+    /// The controller's servo.
     pub servo: ServoConfig,
     /// The pose service's gates.
     pub registration: RegistrationConfig,
@@ -292,12 +421,26 @@ impl RobotConfig {
         let s = &self.servo;
         let g = &self.registration;
         let p = &self.plant;
+        let t = &s.tracking;
         let positive = [
-            ("servo.max_step_mm", s.max_step_mm),
-            ("servo.max_step_deg", s.max_step_deg),
+            ("servo.tracking.max_step_mm", t.max_step_mm),
+            ("servo.tracking.max_step_deg", t.max_step_deg),
             ("servo.on_target_mm", s.on_target_mm),
             ("servo.target_timeout_s", s.target_timeout_s),
             ("servo.stale_timeout_ms", s.stale_timeout_ms),
+            ("servo.max_speed_mm_s", s.max_speed_mm_s),
+            ("servo.max_speed_deg_s", s.max_speed_deg_s),
+            ("servo.max_decel_mm_s2", s.max_decel_mm_s2),
+            ("servo.max_decel_deg_s2", s.max_decel_deg_s2),
+            ("servo.still_mm", s.still_mm),
+            ("servo.still_deg", s.still_deg),
+            ("servo.bias_time_constant_s", s.bias_time_constant_s),
+            ("servo.new_place_mm", s.new_place_mm),
+            ("servo.new_place_deg", s.new_place_deg),
+            ("servo.encoder_history_s", s.encoder_history_s),
+            ("servo.encoder_stale_ms", s.encoder_stale_ms),
+            ("plant.encoder_resolution_mm", p.encoder_resolution_mm),
+            ("plant.encoder_resolution_deg", p.encoder_resolution_deg),
             ("registration.max_fre_mm", g.max_fre_mm),
             ("registration.max_base_offset_mm", g.max_base_offset_mm),
             ("registration.max_base_tilt_deg", g.max_base_tilt_deg),
@@ -313,10 +456,11 @@ impl RobotConfig {
             }
         }
         let in_unit = [
-            ("servo.gain", s.gain),
-            ("servo.insertion_gain", s.insertion_gain),
-            ("servo.smoothing", s.smoothing),
-            ("servo.insertion_smoothing", s.insertion_smoothing),
+            ("servo.tracking.gain", t.gain),
+            ("servo.tracking.insertion_gain", t.insertion_gain),
+            ("servo.tracking.smoothing", t.smoothing),
+            ("servo.tracking.insertion_smoothing", t.insertion_smoothing),
+            ("servo.approach_fraction", s.approach_fraction),
             ("plant.dropout_fraction", p.dropout_fraction),
             ("plant.spike_fraction", p.spike_fraction),
         ];
@@ -330,8 +474,19 @@ impl RobotConfig {
         }
         let non_negative = [
             ("servo.dwell_s", s.dwell_s),
-            ("servo.insertion_settle_s", s.insertion_settle_s),
+            ("servo.stale_margin_ms", s.stale_margin_ms),
+            ("servo.settle_s", s.settle_s),
+            ("servo.min_correction_mm", s.min_correction_mm),
+            ("servo.min_correction_deg", s.min_correction_deg),
+            ("servo.bias_average_s", s.bias_average_s),
+            ("servo.bias_wait_s", s.bias_wait_s),
+            ("servo.approach_min_mm", s.approach_min_mm),
+            ("servo.approach_margin_sigmas", s.approach_margin_sigmas),
+            ("servo.approach_min_deg", s.approach_min_deg),
+            ("servo.tracking.insertion_settle_s", t.insertion_settle_s),
             ("plant.lag_s", p.lag_s),
+            ("plant.motor_lag_s", p.motor_lag_s),
+            ("plant.tip_every_s", p.tip_every_s),
             ("plant.marker_noise_mm", p.marker_noise_mm),
             ("plant.tip_noise_mm", p.tip_noise_mm),
         ];
@@ -342,6 +497,17 @@ impl RobotConfig {
                     reason: format!("{value} must be ≥ 0"),
                 });
             }
+        }
+        if !(p.encoder_rate_hz.is_finite()
+            && (0.0..=MAX_ENCODER_RATE_HZ).contains(&p.encoder_rate_hz))
+        {
+            return Err(ConfigError::Invalid {
+                field: "plant.encoder_rate_hz",
+                reason: format!(
+                    "{} must lie in 0 … {MAX_ENCODER_RATE_HZ} Hz (0: no encoders)",
+                    p.encoder_rate_hz
+                ),
+            });
         }
         if !(3..=8).contains(&p.markers) {
             return Err(ConfigError::Invalid {
@@ -526,8 +692,21 @@ mod tests {
 
     #[test]
     fn loop_settings_out_of_range_name_the_field() {
-        let err = RobotConfig::from_toml_str("[servo]\ngain = 1.5\n").unwrap_err();
-        assert_eq!(err.to_string(), "field `servo.gain`: 1.5 must lie in 0 … 1");
+        let err = RobotConfig::from_toml_str("[servo.tracking]\ngain = 1.5\n").unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "field `servo.tracking.gain`: 1.5 must lie in 0 … 1"
+        );
+        let err = RobotConfig::from_toml_str("[servo]\nmax_speed_mm_s = -3\n").unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "field `servo.max_speed_mm_s`: -3 must be > 0"
+        );
+        let err = RobotConfig::from_toml_str("[plant]\nencoder_rate_hz = 5000\n").unwrap_err();
+        assert!(
+            err.to_string().starts_with("field `plant.encoder_rate_hz`"),
+            "{err}"
+        );
         let err = RobotConfig::from_toml_str("[servo]\nstale_timeout_ms = 0\n").unwrap_err();
         assert!(
             err.to_string()

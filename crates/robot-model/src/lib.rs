@@ -37,8 +37,8 @@ mod kinematics;
 mod workspace;
 
 pub use config::{
-    Anatomy, ConfigError, ConfigFileError, JointLimitsDeg, PlantConfig, RegistrationConfig,
-    RobotConfig, ServoConfig,
+    Anatomy, ConfigError, ConfigFileError, JointLimitsDeg, MAX_ENCODER_RATE_HZ, PlantConfig,
+    RegistrationConfig, RobotConfig, ServoConfig, TrackingServoConfig,
 };
 pub use end_effector::{MeasuredJoints, measured_joints};
 pub use kinematics::{ExitAngle, ExitAngleError, Joints, OnAxis, forward, inverse, needle_frame};

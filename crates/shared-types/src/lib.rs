@@ -2,7 +2,8 @@
 //!
 //! This is the ground floor every process crate stands on: the formats of the
 //! files that pass between them and their users. The feed CSV ([`feed`]) is what
-//! tracker-feed replays and records and what calibration reads; the calibration
+//! tracker-feed replays and records and what calibration reads, the joint-state
+//! CSV ([`joints`]) what the encoders read beside it; the calibration
 //! JSON ([`calibration`]) is what `registration calibrate` writes and both
 //! registration and controller read.
 //!
@@ -21,10 +22,12 @@ pub mod calibration;
 pub mod cli;
 pub mod clock;
 pub mod feed;
+pub mod joints;
 mod lines;
 pub mod link;
 pub mod placement;
 pub mod plus;
+pub mod staleness;
 pub mod stats;
 pub mod supervised;
 pub mod targets;

@@ -17,16 +17,22 @@ pub const MAX_LATENCY_NS: u64 = 60_000_000_000;
 
 /// The names of the hops, as in the report.
 pub mod hop {
-    /// Marker acquisition → pose published (measured by registration).
+    /// Marker sample published → pose published (measured by registration).
+    /// From publication, not acquisition: an MR tracker's own latency is
+    /// in the next two, not in the pipeline's hop.
     pub const MARKERS_TO_POSE: &str = "markers_to_pose";
     /// Pose published → setpoint published (measured by the controller).
     pub const POSE_TO_SETPOINT: &str = "pose_to_setpoint";
     /// Setpoint published → received by the plant (measured by the plant).
     pub const SETPOINT_TO_PLANT: &str = "setpoint_to_plant";
-    /// Marker acquisition → setpoint published: the control path (controller).
+    /// Marker acquisition → setpoint published: the control path, the
+    /// tracker's latency included (controller).
     pub const ACQUIRED_TO_SETPOINT: &str = "acquired_to_setpoint";
     /// Marker acquisition → setpoint back at the robot (plant).
     pub const LOOP: &str = "loop";
+    /// Joint state read → the setpoint computed with it: the encoder loop
+    /// (controller).
+    pub const ENCODERS_TO_SETPOINT: &str = "encoders_to_setpoint";
     /// Pose published → its MarkerToScanner handed to the viewers' sockets (igtl-bridge).
     pub const POSE_TO_IGTL: &str = "pose_to_igtl";
     /// Setpoint published → its NeedleToScanner handed to the viewers' sockets (igtl-bridge).

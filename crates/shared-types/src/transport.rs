@@ -144,6 +144,11 @@ impl Services {
         format!("{}/markers", self.prefix)
     }
 
+    /// Joint states (the drives' encoders), tracker-feed → controller.
+    pub fn joint_states(&self) -> String {
+        format!("{}/joint-states", self.prefix)
+    }
+
     /// Pose estimates, registration → controller.
     pub fn poses(&self) -> String {
         format!("{}/poses", self.prefix)

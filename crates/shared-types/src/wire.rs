@@ -27,12 +27,18 @@ pub struct TooManyMarkers {
 /// Marker positions of one tracker sample, in scanner coordinates.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
-#[type_name("needle_bridge::MarkerSample.v1")]
+#[type_name("needle_bridge::MarkerSample.v2")]
 pub struct MarkerSample {
     /// Sequence number at the source; consecutive at a live source.
     pub seq: u64,
-    /// When the sample was acquired (ns, `CLOCK_MONOTONIC`).
+    /// When the sample was acquired (ns, `CLOCK_MONOTONIC`): when the
+    /// scanner saw the markers, which for MR tracking is 50–500 ms before
+    /// it is published. A tracker whose stamps cannot be trusted stamps
+    /// its arrival instead, and the controller is told the delay.
     pub acquired_ns: u64,
+    /// When the feed published it (ns): `acquired_ns` plus the tracker's
+    /// latency. The pipeline's own hops are measured from here.
+    pub published_ns: u64,
     /// The sample's time at its source (ns): `acquired_ns` for a live source,
     /// the file's `t_ns` for a replay, so that recording a replay gives the
     /// file back.
@@ -99,6 +105,7 @@ impl MarkerSample {
         Ok(Self {
             seq: sample.seq,
             acquired_ns,
+            published_ns: acquired_ns,
             source_t_ns: sample.t_ns,
             markers_mm,
             tip_mm: sample.tip.map_or([0.0; 3], |p| [p.x, p.y, p.z]),
@@ -130,6 +137,51 @@ impl MarkerSample {
     }
 }
 
+/// What the robot's drives' encoders read: the motor side of each joint,
+/// fast and precise, but biased against the true joints by the
+/// transmission (scale, offset, backlash, the lag between motor and joint).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
+#[type_name("needle_bridge::JointState.v1")]
+pub struct JointState {
+    /// Sequence number at the source.
+    pub seq: u64,
+    /// When the encoders were read (ns, `CLOCK_MONOTONIC`).
+    pub acquired_ns: u64,
+    /// The reading's time at its source (ns): `acquired_ns` live, the file's
+    /// `t_ns` in a replay.
+    pub source_t_ns: u64,
+    /// Translation (mm), rotation (rad), insertion (mm), where `known_mask`
+    /// has the bit.
+    pub joints: [f64; 3],
+    /// Bit 0 translation, bit 1 rotation, bit 2 insertion read.
+    pub known_mask: u32,
+    /// Padding; zero.
+    pub reserved: u32,
+}
+
+impl JointState {
+    /// Every joint read.
+    pub const ALL_KNOWN: u32 = 0b111;
+
+    /// A reading of all three joints.
+    pub fn new(seq: u64, acquired_ns: u64, joints: [f64; 3]) -> Self {
+        Self {
+            seq,
+            acquired_ns,
+            source_t_ns: acquired_ns,
+            joints,
+            known_mask: Self::ALL_KNOWN,
+            reserved: 0,
+        }
+    }
+
+    /// Joint `i`'s reading, if it was read.
+    pub fn joint(&self, i: usize) -> Option<f64> {
+        (i < 3 && self.known_mask & (1 << i) != 0).then(|| self.joints[i])
+    }
+}
+
 /// Why a pose estimate is not usable (`PoseStatus::Ok` when it is).
 #[repr(u32)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -152,11 +204,14 @@ pub enum PoseStatus {
     TimeBackwards = 7,
     /// A marker moved further from the last usable sample than the jump gate allows.
     MarkerJump = 8,
+    /// The sample's acquisition stamp is later than the clock when it
+    /// arrived: the tracker's clock runs ahead of this host's.
+    StampAhead = 9,
 }
 
 impl PoseStatus {
     /// Every status, in code order.
-    pub const ALL: [PoseStatus; 9] = [
+    pub const ALL: [PoseStatus; 10] = [
         PoseStatus::Ok,
         PoseStatus::TooFewMarkers,
         PoseStatus::Degenerate,
@@ -166,6 +221,7 @@ impl PoseStatus {
         PoseStatus::ModelMismatch,
         PoseStatus::TimeBackwards,
         PoseStatus::MarkerJump,
+        PoseStatus::StampAhead,
     ];
 
     /// The name used in reports and CSV files.
@@ -180,6 +236,7 @@ impl PoseStatus {
             PoseStatus::ModelMismatch => "model_mismatch",
             PoseStatus::TimeBackwards => "time_backwards",
             PoseStatus::MarkerJump => "marker_jump",
+            PoseStatus::StampAhead => "stamp_ahead",
         }
     }
 
@@ -209,6 +266,10 @@ impl PoseStatus {
             PoseStatus::TimeBackwards => "the tracker's timestamps run backwards",
             PoseStatus::MarkerJump => {
                 "markers jump between samples: tracker spikes, or markers swapped"
+            }
+            PoseStatus::StampAhead => {
+                "the tracker stamps its samples in the future: its clock is not this host's \
+                 CLOCK_MONOTONIC (stamp them on arrival and give the controller the measured delay)"
             }
         }
     }
@@ -336,25 +397,28 @@ impl SetpointStatus {
 /// Joint setpoints for the robot.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
-#[type_name("needle_bridge::JointSetpoint.v3")]
+#[type_name("needle_bridge::JointSetpoint.v4")]
 pub struct JointSetpoint {
     /// This stream's own sequence number (the controller's publish count).
     pub seq: u64,
     /// `seq` of the marker sample behind the pose this was computed from
-    /// (0 for a hold, which no pose is behind).
+    /// (0 when no pose caused it: a hold, or a step of the encoder loop).
     pub source_seq: u64,
-    /// That sample's acquisition time (ns).
+    /// That sample's acquisition time (ns; 0 when no pose caused it).
     pub acquired_ns: u64,
-    /// When registration published the pose (ns).
+    /// When registration published the pose (ns; 0 when no pose caused it).
     pub registered_ns: u64,
+    /// Acquisition time of the newest joint state (encoders) the command
+    /// was computed with (ns; 0 without encoders).
+    pub encoders_ns: u64,
     /// When the controller published this setpoint (ns).
     pub commanded_ns: u64,
     /// Translation (mm), rotation (rad), insertion (mm).
     pub joints: [f64; 3],
-    /// The joints as tracking sees them (smoothed measurements; insertion from
-    /// tip readings, else the command): where the predicted tip, and so
-    /// `predicted_tip_error_mm`, comes from. Translation (mm), rotation (rad),
-    /// insertion (mm).
+    /// The joints as the controller believes them to be (the encoders
+    /// corrected by tracking; or smoothed tracking alone, without encoders):
+    /// where the predicted tip, and so `predicted_tip_error_mm`, comes from.
+    /// Translation (mm), rotation (rad), insertion (mm).
     pub predicted_joints: [f64; 3],
     /// The target, in scanner coordinates (mm), so the plant can score itself.
     pub target_scanner_mm: [f64; 3],
@@ -552,15 +616,16 @@ mod tests {
         // Sizes are part of the wire contract: a change here is a new type name.
         assert_eq!(
             std::mem::size_of::<MarkerSample>(),
-            8 * 3 + 8 * 3 * 8 + 24 + 24 + 8
+            8 * 4 + 8 * 3 * 8 + 24 + 24 + 8
         );
+        assert_eq!(std::mem::size_of::<JointState>(), 8 * 3 + 24 + 8);
         assert_eq!(
             std::mem::size_of::<PoseEstimate>(),
             8 * 4 + 24 + 32 + 8 * 6 + 16
         );
         assert_eq!(
             std::mem::size_of::<JointSetpoint>(),
-            8 * 5 + 24 + 24 + 24 + 8 + 8
+            8 * 6 + 24 + 24 + 24 + 8 + 8
         );
         assert_eq!(std::mem::size_of::<TargetEvent>(), 16 + 24 + 8 + 120);
         let e = TargetEvent::new(1, 2, 3, [0.0; 3], TargetOutcome::Refused, &"é".repeat(100));

@@ -4,7 +4,9 @@
 //! from a recorded or synthetic feed file, or from a live source. This library
 //! holds the parts that are pure: the synthetic robot and the recordings made
 //! with it ([`synthetic`]), the simulated plant closed through the
-//! setpoints ([`plant`]), and the grouping of a live OpenIGTLink tracker's
+//! setpoints ([`plant`]) with its scanner's rate and latency ([`timing`])
+//! and its own score of how truly each target was reached ([`score`]), and
+//! the grouping of a live OpenIGTLink tracker's
 //! tool reports into marker frames ([`igtl_frames`]). Randomness always comes in as an `Rng` argument, so
 //! a seed reproduces a recording and nothing there reads a clock or a global.
 //! The one part that does is [`service`]: the feed's paced publishing,
@@ -19,5 +21,7 @@
 
 pub mod igtl_frames;
 pub mod plant;
+pub mod score;
 pub mod service;
 pub mod synthetic;
+pub mod timing;

@@ -1,13 +1,16 @@
 //! The simulated robot and scanner of `tracker-feed sim` (design §5).
 //!
-//! Each drive turns the command into motion the way a real one does: scaled
-//! and offset (`u = scale · command + offset`), through a dead band of
-//! `backlash` (the output moves only once the input has taken up the slack),
-//! and with a first-order lag. The scanner then sees the markers at the true
+//! Each drive turns the command into motion the way a real one does. The
+//! motor follows the command with the drive's own first-order lag
+//! (`motor_lag_s`), and its encoder reads it, to the encoder's resolution.
+//! The joint then follows the motor through the transmission: scaled and
+//! offset (`u = scale · motor + offset`), through a dead band of `backlash`
+//! (the output moves only once the input has taken up the slack), and with
+//! a first-order lag (`lag_s`). The scanner sees the markers at the true
 //! pose with noise, dropouts and spikes, and every so often the needle tip.
-//! So open-loop control misses by the actuator errors, and a servo on
-//! tracking converges. Pure: the caller passes time steps and the random
-//! source.
+//! So the encoders are precise but biased, open-loop control misses by the
+//! actuator errors, and a servo that corrects the encoders by tracking
+//! converges. Pure: the caller passes time steps and the random source.
 
 use nalgebra::Point3;
 use rand::Rng;
@@ -16,11 +19,12 @@ use shared_types::feed::{FeedSample, RecordedJoints};
 
 use crate::synthetic::{MarkerNoise, SyntheticRobot, gaussian};
 
-/// The drives: commanded joints in, true joints out.
+/// The drives: commanded joints in, encoder readings and true joints out.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Drives {
     config: PlantConfig,
     command: Option<[f64; 3]>,
+    motor: [f64; 3],
     drive: [f64; 3],
     actual: [f64; 3],
 }
@@ -39,13 +43,17 @@ fn joints(v: [f64; 3]) -> Joints {
 }
 
 impl Drives {
-    /// Drives at home (all joints 0), with no command yet.
+    /// Drives with their motors at home (all encoders 0) and no command
+    /// yet: the joints are where the transmission puts them from there
+    /// (`offset`, the slack of the backlash centred).
     pub fn new(config: PlantConfig) -> Self {
+        let at_home = internal(config.offset);
         Self {
             config,
             command: None,
-            drive: [0.0; 3],
-            actual: [0.0; 3],
+            motor: [0.0; 3],
+            drive: at_home,
+            actual: at_home,
         }
     }
 
@@ -61,22 +69,38 @@ impl Drives {
         };
         let offset = internal(self.config.offset);
         let backlash = internal(self.config.backlash);
-        let tau = self.config.lag_s;
-        let follow = if tau > 0.0 {
-            1.0 - (-dt_s / tau).exp()
-        } else {
-            1.0
+        let follow = |tau: f64| {
+            if tau > 0.0 {
+                1.0 - (-dt_s / tau).exp()
+            } else {
+                1.0
+            }
         };
+        let (motor_follow, joint_follow) =
+            (follow(self.config.motor_lag_s), follow(self.config.lag_s));
         for i in 0..3 {
-            let input = self.config.scale[i] * command[i] + offset[i];
+            self.motor[i] += (command[i] - self.motor[i]) * motor_follow;
+            let input = self.config.scale[i] * self.motor[i] + offset[i];
             let half = backlash[i] / 2.0;
             if input - self.drive[i] > half {
                 self.drive[i] = input - half;
             } else if self.drive[i] - input > half {
                 self.drive[i] = input + half;
             }
-            self.actual[i] += (self.drive[i] - self.actual[i]) * follow;
+            self.actual[i] += (self.drive[i] - self.actual[i]) * joint_follow;
         }
+    }
+
+    /// What the encoders read: the motors, to the encoders' resolution.
+    pub fn encoders(&self) -> Joints {
+        let resolution = [
+            self.config.encoder_resolution_mm,
+            self.config.encoder_resolution_deg.to_radians(),
+            self.config.encoder_resolution_mm,
+        ];
+        joints(std::array::from_fn(|i| {
+            (self.motor[i] / resolution[i]).round() * resolution[i]
+        }))
     }
 
     /// Where the joints truly are.
@@ -90,8 +114,9 @@ pub struct Simulation {
     robot: SyntheticRobot,
     drives: Drives,
     noise: MarkerNoise,
-    tip_every: u32,
+    tip_every_ns: u64,
     tip_noise_mm: f64,
+    last_tip_ns: Option<u64>,
     seq: u64,
 }
 
@@ -107,8 +132,9 @@ impl Simulation {
                 spike_mm: (config.spike_mm[0], config.spike_mm[1]),
                 dropout_fraction: config.dropout_fraction,
             },
-            tip_every: config.tip_every,
+            tip_every_ns: (config.tip_every_s * 1e9).round() as u64,
             tip_noise_mm: config.tip_noise_mm,
+            last_tip_ns: None,
             seq: 0,
         }
     }
@@ -123,17 +149,33 @@ impl Simulation {
         self.drives.actual()
     }
 
+    /// What the encoders read now.
+    pub fn encoders(&self) -> Joints {
+        self.drives.encoders()
+    }
+
     /// The true needle tip in scanner coordinates.
     pub fn true_tip(&self) -> Point3<f64> {
         self.robot.tip_at(&self.drives.actual())
     }
 
+    /// Advances the robot by `dt_s`.
+    pub fn advance(&mut self, dt_s: f64) {
+        self.drives.step(dt_s);
+    }
+
     /// Advances the robot by `dt_s` and returns what the tracker sees, stamped
-    /// `t_ns`: the markers with the tracker's faults, and a tip reading every
-    /// `tip_every` samples. Joint values are not recorded (a tracker does not
-    /// know them).
+    /// `t_ns` ([`Simulation::observe`]).
     pub fn sample(&mut self, dt_s: f64, t_ns: u64, rng: &mut impl Rng) -> FeedSample {
         self.drives.step(dt_s);
+        self.observe(t_ns, rng)
+    }
+
+    /// What the tracker sees of the robot now, stamped `t_ns`: the markers
+    /// with the tracker's faults, and a tip reading with the first sample
+    /// `tip_every_s` after the one before. Joint values are not recorded (a
+    /// tracker does not know them).
+    pub fn observe(&mut self, t_ns: u64, rng: &mut impl Rng) -> FeedSample {
         let q = self.drives.actual();
         let markers = self
             .robot
@@ -143,8 +185,14 @@ impl Simulation {
             .collect();
         let seq = self.seq;
         self.seq += 1;
-        let tip = (self.tip_every > 0 && seq % u64::from(self.tip_every) == 0)
-            .then(|| self.robot.tip_at(&q) + gaussian(self.tip_noise_mm, rng));
+        let tip_due = self.tip_every_ns > 0
+            && self
+                .last_tip_ns
+                .is_none_or(|last| t_ns.saturating_sub(last) >= self.tip_every_ns);
+        if tip_due {
+            self.last_tip_ns = Some(t_ns);
+        }
+        let tip = tip_due.then(|| self.robot.tip_at(&q) + gaussian(self.tip_noise_mm, rng));
         FeedSample {
             seq,
             t_ns,
@@ -217,12 +265,31 @@ mod tests {
     }
 
     #[test]
+    fn encoders_read_the_motor_not_the_joint() {
+        let mut d = Drives::new(PlantConfig::default());
+        let q = Joints {
+            translation_mm: 20.0,
+            rotation_rad: 0.2,
+            insertion_mm: 50.0,
+        };
+        d.command(&q);
+        settle(&mut d, 1.0);
+        let e = d.encoders();
+        // The motors reach the command; the joints are off by the transmission.
+        assert_relative_eq!(e.translation_mm, 20.0, epsilon = 1e-9);
+        assert_relative_eq!(e.insertion_mm, 50.0, epsilon = 1e-9);
+        assert_relative_eq!(e.rotation_rad, 0.2, epsilon = 0.001f64.to_radians());
+        assert!((d.actual().translation_mm - e.translation_mm - 1.3).abs() < 1e-6);
+    }
+
+    #[test]
     fn lag_is_first_order() {
         let config = PlantConfig {
             scale: [1.0; 3],
             offset: [0.0; 3],
             backlash: [0.0; 3],
             lag_s: 0.05,
+            motor_lag_s: 0.0,
             ..PlantConfig::default()
         };
         let mut d = Drives::new(config);

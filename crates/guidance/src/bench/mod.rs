@@ -18,7 +18,7 @@ pub mod stage;
 pub mod summary;
 pub mod transport;
 
-use controller::servo::{Controller, TargetSpec};
+use controller::servo::{Controller, Options, TargetSpec};
 use nalgebra::Point3;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
@@ -130,7 +130,7 @@ impl Setup {
         Ok(Controller::new(
             self.robot()?,
             self.config.servo,
-            false,
+            Options::default(),
             [self.target],
         ))
     }

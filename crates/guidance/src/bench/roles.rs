@@ -245,6 +245,9 @@ pub fn controller(
     Ok(controller::service::run(
         controller::service::Ports {
             poses,
+            // The benchmark's robot has no encoders: the controller runs the
+            // tracking law, one setpoint per pose, which is what it measures.
+            joint_states: &mut Nothing,
             targets: &mut Nothing,
             setpoints,
             events: &mut Discard,

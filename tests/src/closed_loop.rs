@@ -1,0 +1,146 @@
+//! The guidance loop closed in one process through the pure libraries: the
+//! simulated plant with its encoders and its scanner's rate and latency
+//! (tracker-feed), the pose estimator (registration) and the servo
+//! (controller), stepped at 1 kHz of simulated time, no transport, no clock.
+//! Deterministic for a seed, so a test on it asserts what must hold and a
+//! sweep over seeds (`examples/servo_sweep.rs`) shows the spread.
+
+use controller::encoders::EncoderReading;
+use controller::servo::{Controller, Options, ServoMode, TargetResult, TargetSpec, TrackedPose};
+use controller::tracking::Measured;
+use nalgebra::Point3;
+use rand::{SeedableRng, rngs::StdRng};
+use registration::{CalibrationOptions, PoseEstimator, calibrate};
+use robot_model::{ExitAngle, RobotConfig};
+use shared_types::wire::{MarkerSample, PoseStatus};
+use tracker_feed::plant::Simulation;
+use tracker_feed::score::{Scorecard, TargetTruth};
+use tracker_feed::synthetic::{CalibrationRecordingSpec, SyntheticRobot, record_calibration};
+use tracker_feed::timing::TrackerTiming;
+
+/// Targets across the workspace, in robot coordinates (mm): the built-in
+/// targets that are reachable.
+pub const TARGETS: [(u32, [f64; 3]); 4] = [
+    (1, [-40.0, 0.0, 50.0]),   // t 10, θ 0, L 56.6
+    (2, [-30.0, 8.0, 45.0]),   // t 14, θ −14.9°, L 43.9
+    (3, [-50.0, -15.0, 70.0]), // t 17.8, θ 16.7°, L 73.8
+    (4, [-25.0, 0.0, 55.0]),   // t 30, θ 0, L 35.4
+];
+
+const MS: u64 = 1_000_000;
+
+/// One flight over the targets.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Flight {
+    /// The servo.
+    pub mode: ServoMode,
+    /// Tracking samples per second.
+    pub rate_hz: f64,
+    /// Each sample delivered this late (ms) …
+    pub latency_ms: u64,
+    /// … ± this (ms).
+    pub jitter_ms: u64,
+    /// Seed of the tracker's noise (the robot is always the default plant's).
+    pub noise_seed: u64,
+}
+
+/// How each target went: the controller's result and the plant's truth.
+pub type Outcome = Vec<(TargetResult, TargetTruth)>;
+
+/// Flies every target with the default plant errors and encoders at 1 kHz,
+/// for at most 120 s of simulated time.
+pub fn fly(flight: &Flight) -> Outcome {
+    let config = RobotConfig::default();
+    let mut rng = StdRng::seed_from_u64(config.plant.seed);
+    let robot = SyntheticRobot::random(&mut rng, config.plant.markers, ExitAngle::SEED);
+    let rec = record_calibration(
+        &robot,
+        &CalibrationRecordingSpec::default(),
+        &mut StdRng::seed_from_u64(99),
+    );
+    let sweeps: Vec<&[_]> = rec.sweeps.iter().map(Vec::as_slice).collect();
+    let cal = calibrate(&sweeps, &rec.needle, &CalibrationOptions::default())
+        .expect("the synthetic recording calibrates");
+    let estimator = PoseEstimator::new(&cal, config.registration);
+    let mut sim = Simulation::new(robot.clone(), config.plant);
+    let mut rng = StdRng::seed_from_u64(flight.noise_seed);
+    // Targets are given in robot coordinates and mapped with the *true* pose,
+    // so the true error includes the calibration's own error.
+    let specs = TARGETS.map(|(id, p)| {
+        let scanner_mm = robot.scanner_from_robot * Point3::from(p);
+        TargetSpec {
+            id,
+            robot_mm: cal.robot_from_scanner() * scanner_mm,
+            scanner_mm,
+        }
+    });
+    let options = Options {
+        mode: flight.mode,
+        tracking_delay_ns: 0,
+    };
+    let robot_model = config.robot().expect("the default robot");
+    let mut controller = Controller::new(robot_model, config.servo, options, specs);
+    let mut timing = TrackerTiming::new(
+        0,
+        (1e9 / flight.rate_hz) as u64,
+        flight.latency_ms * MS,
+        flight.jitter_ms * MS,
+        None,
+    );
+    let mut card = Scorecard::new(config.servo.on_target_mm);
+    let mut target: Option<(u32, Point3<f64>)> = None;
+    for now in (1..120_000u64).map(|ms| ms * MS) {
+        sim.advance(1e-3);
+        let e = sim.encoders();
+        let reading = EncoderReading {
+            acquired_ns: now,
+            joints: [e.translation_mm, e.rotation_rad, e.insertion_mm],
+        };
+        controller
+            .on_joint_state(&reading, now)
+            .expect("readings in order");
+        if timing.acquisition_due(now) {
+            let sample = sim.observe(now, &mut rng);
+            timing.acquired(now, sample, &mut rng);
+        }
+        while let Some(sample) = timing.deliver(now) {
+            let wire = MarkerSample::from_feed(&sample, sample.t_ns).expect("4 markers");
+            let pose = estimator.estimate_sample(&wire, now);
+            match pose.status() {
+                Some(PoseStatus::Ok) => {
+                    let tracked = TrackedPose {
+                        stamp_ns: pose.acquired_ns,
+                        measured: Measured {
+                            translation_mm: pose.measured_translation_mm,
+                            rotation_rad: pose.measured_rotation_rad,
+                            insertion_mm: (pose.has_insertion != 0)
+                                .then_some(pose.measured_insertion_mm),
+                        },
+                    };
+                    controller.on_pose(&tracked, now).expect("a matched pose");
+                }
+                Some(status) => controller.on_refused(status, now),
+                None => unreachable!("the estimator writes known codes"),
+            }
+        }
+        if let Some(c) = controller.step(now) {
+            sim.command(&c.joints);
+            target = Some((c.target.id, c.target.scanner_mm));
+        }
+        if let Some((id, p)) = target {
+            card.record(id, (sim.true_tip() - p).norm(), now);
+        }
+        if controller.done() {
+            break;
+        }
+    }
+    controller.finish();
+    controller
+        .results()
+        .iter()
+        .map(|r| {
+            let truth = card.targets().get(&r.id).copied();
+            (r.clone(), truth.expect("every target got a setpoint"))
+        })
+        .collect()
+}
