@@ -377,7 +377,7 @@ pub fn write_simulated_feed(
 pub const ENDLESS_SERVO: &str = "[servo]\ntarget_timeout_s = 600.0\non_target_mm = 0.000001\n";
 
 /// registration and controller running on a calibration of the default
-/// robot, with the endless servo, waiting for a feed.
+/// robot, with the endless servo of tracking alone, waiting for a feed.
 pub struct EndlessLoop {
     /// The run's directory (logs, stats, files).
     pub dir: tempfile::TempDir,
@@ -437,6 +437,10 @@ impl EndlessLoop {
                     show(&target_file),
                     "--target-frame".into(),
                     "robot".into(),
+                    // The feeds these loops replay have no encoders: the
+                    // servo of tracking alone, a setpoint per pose.
+                    "--servo".into(),
+                    "tracking".into(),
                     "--stats".into(),
                     show(&d.join("controller.json")),
                 ],

@@ -119,22 +119,22 @@ fn bad_feed_calibration_and_configuration_files_are_refused_by_name() {
 
     // Robot configuration TOML: a wrong type, an unknown field, a bad value.
     let cfg = d.join("type.toml");
-    std::fs::write(&cfg, "[servo]\ngain = 0.5\nmax_step_mm = \"fast\"\n").unwrap();
+    std::fs::write(&cfg, "[servo]\ndwell_s = 0.5\nmax_speed_mm_s = \"fast\"\n").unwrap();
     refuses(
         "controller",
         &["workspace".to_string(), "--config".into(), path(&cfg)],
         &[
             &format!("robot configuration {}", cfg.display()),
             "line 3",
-            "max_step_mm",
+            "max_speed_mm_s",
         ],
     );
     let cfg = d.join("unknown.toml");
-    std::fs::write(&cfg, "[servo]\nmax_stepp_mm = 1.0\n").unwrap();
+    std::fs::write(&cfg, "[servo]\nmax_sped_mm_s = 1.0\n").unwrap();
     refuses(
         "controller",
         &["workspace".to_string(), "--config".into(), path(&cfg)],
-        &[&cfg.display().to_string(), "max_stepp_mm"],
+        &[&cfg.display().to_string(), "max_sped_mm_s"],
     );
     let cfg = d.join("value.toml");
     std::fs::write(&cfg, "[registration]\nmax_marker_jump_mm = -1.0\n").unwrap();

@@ -155,7 +155,10 @@ fn killed_registration_is_restarted_after_the_controller_holds() {
         "held {hold} ms after the death, after the restart"
     );
     let controller_log = std::fs::read_to_string(o.run_dir.join("controller.log")).unwrap();
-    assert!(controller_log.contains("stale tracking: no usable pose for 200 ms; holding"));
+    assert!(
+        controller_log.contains("stale tracking: no usable pose for 200 ms"),
+        "{controller_log}"
+    );
     assert!(
         controller_log.contains("poses from a new publisher"),
         "{controller_log}"

@@ -266,7 +266,7 @@ fn every_untrusted_sample_is_refused_counted_and_gets_no_setpoint() {
     );
     let log = l.controller.log_text();
     assert!(
-        log.contains("stale tracking: no usable pose for 200 ms; holding"),
+        log.contains("stale tracking: no usable pose for 200 ms"),
         "{log}"
     );
     for sp in &setpoints {

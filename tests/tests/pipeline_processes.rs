@@ -132,7 +132,7 @@ impl Pipeline {
             "controller",
         );
         let start = std::time::Instant::now();
-        while !services.connected(witness.node(), 1, 1).unwrap() {
+        while !services.connected(witness.node(), 1, 1, 0).unwrap() {
             assert!(
                 start.elapsed() < Duration::from_secs(30),
                 "registration and controller did not connect; logs:\n{}\n{}",

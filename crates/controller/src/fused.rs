@@ -344,7 +344,12 @@ mod tests {
 
     #[test]
     fn fresh_needs_samples_since_unless_the_tracker_is_too_slow_to_wait_for_them() {
-        let config = ServoConfig::default();
+        // Three samples wanted, half a second to wait for them.
+        let config = ServoConfig {
+            bias_samples: 3,
+            bias_wait_s: 0.5,
+            ..ServoConfig::default()
+        };
         let fast = Maturity::of(&config, Some(2 * MS));
         let ten_hz = Maturity::of(&config, Some(100 * MS));
         let one_hz = Maturity::of(&config, Some(1000 * MS));

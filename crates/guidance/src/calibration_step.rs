@@ -1,6 +1,8 @@
-//! The run's calibration step: a simulated calibration recording of the
-//! robot the plant simulates, then `registration calibrate` on it, through
-//! the real binaries, as a user would calibrate a real robot from its sweeps.
+//! The run's calibration steps, through the real binaries as a user would
+//! calibrate a real robot: a simulated calibration recording of the robot
+//! the plant simulates, then `registration calibrate` on its sweeps; and,
+//! where the tracker's stamps cannot be trusted, a recording of the robot
+//! stepping, then `registration temporal-calibrate` for the tracker's delay.
 
 use std::path::{Path, PathBuf};
 
@@ -123,5 +125,144 @@ pub fn calibrate_simulated_robot(
         calibration,
         sweeps,
         errors_vs_truth: out["errors_vs_truth"].clone(),
+    })
+}
+
+/// What the temporal calibration step measured of the simulated tracker.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct TimedTracker {
+    /// The estimate, as `registration temporal-calibrate --json` gives it.
+    pub estimate: serde_json::Value,
+    /// The tracker's delay (ms).
+    pub delay_ms: f64,
+    /// The simulator's truth (ms).
+    pub true_delay_ms: Option<f64>,
+    /// The recording it was made from.
+    pub recording: PathBuf,
+}
+
+impl TimedTracker {
+    /// One line for the user: the estimate beside the truth.
+    pub fn summary(&self) -> String {
+        let e = &self.estimate;
+        let f = |k: &str| e[k].as_f64().unwrap_or(f64::NAN);
+        format!(
+            "tracking delay {:.1} ± {:.1} ms by temporal calibration (joint lag {:.1} ms; {} poses); the simulator's is {}",
+            self.delay_ms,
+            f("delay_sigma_ms"),
+            f("lag_ms"),
+            e["poses_used"],
+            self.true_delay_ms
+                .map_or("unknown".to_string(), |t| format!("{t:.1} ms"))
+        )
+    }
+}
+
+/// How the simulated tracker the run will use samples and delivers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackerTimingFlags {
+    /// Tracking rate (Hz).
+    pub rate_hz: f64,
+    /// Latency (ms).
+    pub latency_ms: f64,
+    /// Jitter (ms).
+    pub jitter_ms: f64,
+}
+
+/// Records the robot of `config` stepping, watched by a tracker that stamps
+/// arrival (`timing`) and by its encoders, into `dir/temporal-recording`,
+/// and measures the tracker's delay from it with `calibration`.
+pub fn time_simulated_tracker(
+    binaries: &Binaries,
+    dir: &Path,
+    config: Option<&Path>,
+    calibration: &Path,
+    timing: TrackerTimingFlags,
+) -> Result<TimedTracker, CalibrationStepError> {
+    let path = |p: &Path| p.display().to_string();
+    let config_args: Vec<String> = config
+        .iter()
+        .flat_map(|c| ["--config".to_string(), path(c)])
+        .collect();
+    let rec = dir.join("temporal-recording");
+    // At least forty seconds, and sixty samples at a slow tracker.
+    let duration_s = (60.0 / timing.rate_hz).max(40.0);
+    let parse = |process: &'static str, out: Vec<u8>| {
+        serde_json::from_slice::<serde_json::Value>(&out).map_err(|e| {
+            CalibrationStepError::Output {
+                process,
+                detail: e.to_string(),
+            }
+        })
+    };
+    let files = parse(
+        "tracker-feed",
+        binaries.run_to_end(
+            "tracker-feed",
+            &[
+                vec![
+                    "synth-temporal".to_string(),
+                    "--json".into(),
+                    "--out-dir".into(),
+                    path(&rec),
+                    "--rate".into(),
+                    timing.rate_hz.to_string(),
+                    "--tracking-latency-ms".into(),
+                    timing.latency_ms.to_string(),
+                    "--tracking-jitter-ms".into(),
+                    timing.jitter_ms.to_string(),
+                    "--stamps".into(),
+                    "arrival".into(),
+                    "--duration".into(),
+                    duration_s.to_string(),
+                ],
+                config_args.clone(),
+            ]
+            .concat(),
+        )?,
+    )?;
+    let file = |key: &str| {
+        files[key]
+            .as_str()
+            .map(str::to_string)
+            .ok_or_else(|| CalibrationStepError::Output {
+                process: "tracker-feed",
+                detail: format!("no `{key}` file named"),
+            })
+    };
+    let out = parse(
+        "registration",
+        binaries.run_to_end(
+            "registration",
+            &[
+                vec![
+                    "temporal-calibrate".to_string(),
+                    "--json".into(),
+                    "--feed".into(),
+                    file("feed")?,
+                    "--joints".into(),
+                    file("joints")?,
+                    "--truth".into(),
+                    file("truth")?,
+                    "--calibration".into(),
+                    path(calibration),
+                ],
+                config_args,
+            ]
+            .concat(),
+        )?,
+    )?;
+    let estimate = out["estimate"].clone();
+    let delay_ms = estimate["delay_ms"]
+        .as_f64()
+        .ok_or_else(|| CalibrationStepError::Output {
+            process: "registration",
+            detail: "no `estimate.delay_ms`".into(),
+        })?;
+    Ok(TimedTracker {
+        delay_ms,
+        true_delay_ms: out["truth"]["delay_ms"].as_f64(),
+        estimate,
+        recording: rec,
     })
 }

@@ -5,6 +5,8 @@ use std::collections::BTreeMap;
 use serde::Serialize;
 use shared_types::stats::{Latency, LatencySummary, ProcessStats, SampleCounts, hop};
 
+use tracker_feed::score::TargetTruth;
+
 use crate::audit::{AuditSummary, Memory, Restart};
 
 /// One target's outcome, combining the controller's view and the plant's truth.
@@ -20,10 +22,17 @@ pub struct TargetReport {
     pub true_error_mm: Option<f64>,
     /// The tip error predicted from tracking when the target ended (mm).
     pub tracked_error_mm: Option<f64>,
-    /// Whether it stayed on target for the dwell.
+    /// Whether it stayed on target for the dwell (the controller's verdict,
+    /// from tracking).
     pub converged: bool,
-    /// Seconds from its start to first on target.
+    /// Seconds from its first setpoint until the true tip came within
+    /// tolerance for good (the plant's truth).
     pub time_to_converge_s: Option<f64>,
+    /// The largest true error after the tip first came within tolerance (mm).
+    pub overshoot_mm: Option<f64>,
+    /// Seconds from its start to the controller's first on-target, as
+    /// tracking saw it.
+    pub tracked_time_to_converge_s: Option<f64>,
     /// Setpoints sent for it.
     pub setpoints_sent: u64,
     /// Why a reachable target did not converge, where tracking says why.
@@ -44,6 +53,8 @@ impl TargetReport {
             tracked_error_mm: None,
             converged: e.outcome() == Some(TargetOutcome::Converged),
             time_to_converge_s: None,
+            overshoot_mm: None,
+            tracked_time_to_converge_s: None,
             setpoints_sent: 0,
             note: None,
         }
@@ -66,6 +77,19 @@ pub struct SampleReport {
     pub lost: u64,
     /// Of `lost`, those published after registration's last read.
     pub lost_at_end: u64,
+}
+
+/// Where the encoder readings went: read by the controller, or not read
+/// because it had ended (the plant reads its encoders until it is stopped,
+/// after the controller) or was down.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct EncoderReport {
+    /// Published by the simulated plant.
+    pub published: u64,
+    /// As the controller consumed them.
+    pub consumed: SampleCounts,
+    /// Published while no controller was reading.
+    pub not_read: u64,
 }
 
 /// A child process's end.
@@ -92,6 +116,8 @@ pub struct Report {
     pub samples: SampleReport,
     /// The poses, as the controller consumed them.
     pub poses: SampleCounts,
+    /// The encoder readings, where the plant had encoders.
+    pub encoders: Option<EncoderReport>,
     /// How the children ended.
     pub children: Vec<ChildReport>,
     /// Each process's CPU time per marker sample published (ns): from its
@@ -103,9 +129,10 @@ pub struct Report {
 
 /// The hops of the report, in the order the tables show them, with the
 /// process that measures each.
-pub const HOPS: [(&str, &str); 7] = [
+pub const HOPS: [(&str, &str); 8] = [
     (hop::MARKERS_TO_POSE, "registration"),
     (hop::POSE_TO_SETPOINT, "controller"),
+    (hop::ENCODERS_TO_SETPOINT, "controller"),
     (hop::SETPOINT_TO_PLANT, "tracker-feed"),
     (hop::ACQUIRED_TO_SETPOINT, "controller"),
     (hop::LOOP, "tracker-feed"),
@@ -154,23 +181,39 @@ pub fn build(
         .and_then(|s| s.consumed.clone())
         .unwrap_or_default();
 
-    let true_errors: BTreeMap<u32, f64> = of("tracker-feed")
-        .and_then(|s| serde_json::from_value(s.extra["true_error_mm"].clone()).ok())
+    let truth: BTreeMap<u32, TargetTruth> = of("tracker-feed")
+        .and_then(|s| serde_json::from_value(s.extra["truth"].clone()).ok())
         .unwrap_or_default();
+    let encoders = of("tracker-feed")
+        .and_then(|s| s.extra["joint_states_published"].as_u64())
+        .filter(|n| *n > 0)
+        .map(|published| {
+            let consumed: SampleCounts = of("controller")
+                .and_then(|s| serde_json::from_value(s.extra["joint_states"].clone()).ok())
+                .unwrap_or_default();
+            EncoderReport {
+                published,
+                not_read: published.saturating_sub(consumed.total()),
+                consumed,
+            }
+        });
     let targets = of("controller")
         .and_then(|s| s.extra["targets"].as_array().cloned())
         .unwrap_or_default()
         .iter()
         .map(|t| {
             let id = t["id"].as_u64().unwrap_or(0) as u32;
+            let truth = truth.get(&id);
             TargetReport {
                 id,
                 reachable: t["reachable"].as_bool().unwrap_or(false),
                 refused_reason: t["refused_reason"].as_str().map(str::to_string),
-                true_error_mm: true_errors.get(&id).copied(),
+                true_error_mm: truth.map(|t| t.error_mm),
                 tracked_error_mm: t["tracked_error_mm"].as_f64(),
                 converged: t["converged"].as_bool().unwrap_or(false),
-                time_to_converge_s: t["time_to_converge_s"].as_f64(),
+                time_to_converge_s: truth.and_then(|t| t.time_to_converge_s),
+                overshoot_mm: truth.and_then(|t| t.overshoot_mm),
+                tracked_time_to_converge_s: t["time_to_converge_s"].as_f64(),
                 setpoints_sent: t["setpoints_sent"].as_u64().unwrap_or(0),
                 note: t["note"].as_str().map(str::to_string),
             }
@@ -189,6 +232,7 @@ pub fn build(
             latency,
             samples,
             poses,
+            encoders,
             children,
             cpu_ns_per_sample,
             run,
@@ -210,11 +254,11 @@ impl Report {
     pub fn tables(&self) -> String {
         let mut out = String::new();
         out.push_str(
-            "target  reachable  converged  true err mm  tracked err mm  time s  setpoints  note\n",
+            "target  reachable  converged  true err mm  tracked err mm  time s  overshoot mm  setpoints  note\n",
         );
         for t in &self.targets {
             out.push_str(&format!(
-                "{:>6}  {:<9}  {:<9}  {:>11}  {:>14}  {:>6}  {:>9}  {}\n",
+                "{:>6}  {:<9}  {:<9}  {:>11}  {:>14}  {:>6}  {:>12}  {:>9}  {}\n",
                 t.id,
                 if t.reachable { "yes" } else { "no" },
                 if t.converged { "yes" } else { "no" },
@@ -222,6 +266,7 @@ impl Report {
                 mm(t.tracked_error_mm),
                 t.time_to_converge_s
                     .map_or("—".into(), |s| format!("{s:.2}")),
+                mm(t.overshoot_mm),
                 t.setpoints_sent,
                 t.refused_reason
                     .as_deref()
@@ -260,6 +305,19 @@ impl Report {
             "\nmarker samples: {} published = {} processed + {} superseded + {} rejected {:?} + {} lost ({} at the end)\n",
             s.published, s.processed, s.superseded, rejected, s.rejected, s.lost, s.lost_at_end
         ));
+        if let Some(e) = &self.encoders {
+            let c = &e.consumed;
+            out.push_str(&format!(
+                "encoder readings: {} published = {} processed + {} superseded + {} rejected {:?} + {} lost + {} not read (the controller had ended or was down)\n",
+                e.published,
+                c.processed,
+                c.superseded,
+                c.rejected.values().sum::<u64>(),
+                c.rejected,
+                c.lost,
+                e.not_read
+            ));
+        }
         out
     }
 }
@@ -331,7 +389,11 @@ mod tests {
         let mut l = Latency::default();
         l.record(50_000);
         feed.set_hop(hop::LOOP, &l);
-        feed.extra = serde_json::json!({ "true_error_mm": { "1": 0.2 }, "cpu_ns": 1_000_000 });
+        feed.extra = serde_json::json!({
+            "truth": { "1": { "error_mm": 0.2, "time_to_converge_s": 0.4, "overshoot_mm": 0.25 } },
+            "joint_states_published": 50,
+            "cpu_ns": 1_000_000,
+        });
         let mut reg = ProcessStats::new("registration");
         let mut c = SampleCounts {
             processed: 90,
@@ -342,7 +404,9 @@ mod tests {
         c.reject("fre_too_high");
         reg.consumed = Some(c);
         let mut ctl = ProcessStats::new("controller");
-        ctl.extra = serde_json::json!({ "targets": [
+        ctl.extra = serde_json::json!({
+            "joint_states": { "processed": 40, "superseded": 0, "rejected": { "too_old": 2 }, "lost": 1 },
+            "targets": [
             { "id": 1, "reachable": true, "converged": true, "tracked_error_mm": 0.1, "time_to_converge_s": 0.5, "setpoints_sent": 40 },
             { "id": 2, "reachable": false, "refused_reason": "rotation …", "converged": false, "setpoints_sent": 0 }
         ]});
@@ -357,6 +421,12 @@ mod tests {
             100
         );
         assert_eq!(r.targets[0].true_error_mm, Some(0.2));
+        assert_eq!(r.targets[0].time_to_converge_s, Some(0.4), "the truth's");
+        assert_eq!(r.targets[0].tracked_time_to_converge_s, Some(0.5));
+        assert_eq!(r.targets[0].overshoot_mm, Some(0.25));
+        assert_eq!(r.targets[1].true_error_mm, None, "never set out");
+        let e = r.encoders.as_ref().expect("the plant had encoders");
+        assert_eq!((e.published, e.consumed.total(), e.not_read), (50, 43, 7));
         assert_eq!(r.targets[1].refused_reason.as_deref(), Some("rotation …"));
         assert_eq!(r.latency[hop::LOOP].count, 1);
         assert_eq!(h[hop::MARKERS_TO_POSE].count(), 0);
@@ -368,5 +438,8 @@ mod tests {
             r.tables()
                 .contains("100 published = 90 processed + 3 superseded + 1 rejected")
         );
+        assert!(r.tables().contains(
+            "encoder readings: 50 published = 40 processed + 0 superseded + 2 rejected {\"too_old\": 2} + 1 lost + 7 not read"
+        ));
     }
 }

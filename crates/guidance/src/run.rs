@@ -8,8 +8,11 @@ use std::rc::Rc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
+use controller::servo::ServoMode;
 use guidance::audit::{Audit, Memory, Restart};
-use guidance::calibration_step::{Calibrated, calibrate_simulated_robot};
+use guidance::calibration_step::{
+    Calibrated, TimedTracker, TrackerTimingFlags, calibrate_simulated_robot, time_simulated_tracker,
+};
 use guidance::report::{self, ChildReport};
 use guidance::supervisor::{Binaries, Down, Supervisor, describe};
 use iceoryx2::prelude::Node;
@@ -22,6 +25,7 @@ use shared_types::transport::{
     Events, IoxInputs, IoxLink, IoxSource, Services, WaitMode, terminating,
 };
 use shared_types::wire::{JointSetpoint, MarkerSample, PoseEstimate, SetpointStatus, TargetEvent};
+use tracker_feed::timing::{Stamps, TrackerFlags};
 
 #[derive(clap::Args)]
 pub struct RunArgs {
@@ -35,16 +39,68 @@ pub struct RunArgs {
     /// The frame of --targets.
     #[arg(long, value_enum, default_value_t = TargetFrame::Scanner)]
     target_frame: TargetFrame,
-    /// Tracking rate (marker samples per second).
-    #[arg(long, default_value_t = 500.0)]
+    /// Tracking rate (marker samples per second; an MR scanner tracks at
+    /// 1–20, README names realistic settings).
+    #[arg(long, default_value_t = 500.0, allow_negative_numbers = true)]
     rate: f64,
+    /// Each tracking sample arrives this long after it was acquired (ms;
+    /// MR tracking is 50–500 ms late).
+    #[arg(
+        long,
+        value_name = "MS",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    tracking_latency_ms: f64,
+    /// … give or take up to this much, uniformly (ms).
+    #[arg(
+        long,
+        value_name = "MS",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    tracking_jitter_ms: f64,
+    /// What the simulated tracker stamps its samples with. With `arrival`
+    /// the stamps cannot be trusted: the run first measures the tracker's
+    /// delay from a recording with motion (a temporal calibration) and gives
+    /// it to the controller, unless --tracking-delay-ms says it.
+    #[arg(long, value_enum, default_value_t = Stamps::Acquisition)]
+    stamps: Stamps,
+    /// The tracker's delay for the controller (ms), instead of measuring it
+    /// (with --stamps arrival).
+    #[arg(long, value_name = "MS", allow_negative_numbers = true)]
+    tracking_delay_ms: Option<f64>,
+    /// The scanner stops tracking this many seconds in; the encoders go on
+    /// (to see the controller notice and hold).
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
+    tracking_stops_after: Option<f64>,
+    /// Encoder readings per second [default: the configuration's
+    /// `plant.encoder_rate_hz`, 1000]; 0 for a robot without encoders.
+    #[arg(long, value_name = "HZ", allow_negative_numbers = true)]
+    encoder_rate: Option<f64>,
+    /// The tracker's clock runs this far ahead of this host's (ms): a fault,
+    /// for tests.
+    #[arg(
+        long,
+        value_name = "MS",
+        default_value_t = 0.0,
+        allow_negative_numbers = true,
+        hide = true
+    )]
+    stamp_offset_ms: f64,
+    /// How the controller closes the loop: encoders inside and tracking
+    /// outside (`fused`), or tracking alone per pose (`tracking`, the servo
+    /// before encoders).
+    #[arg(long, value_enum, default_value_t = ServoMode::Fused, conflicts_with = "open_loop")]
+    servo: ServoMode,
     /// Write the report JSON here, and each hop's percentile distribution beside it.
     #[arg(long)]
     report: Option<PathBuf>,
     /// Robot configuration (TOML): limits, servo, gates, simulated plant errors.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Run the controller open loop (for comparison).
+    /// Run the controller open loop: the encoders alone, no tracking
+    /// correction (to see what tracking buys).
     #[arg(long)]
     open_loop: bool,
     /// How the processes wait for input: block on the event, spin, or
@@ -106,7 +162,7 @@ const STOP_ORDER: [&str; 4] = ["tracker-feed", "registration", "controller", "ig
 pub fn run(args: &RunArgs) -> Result<bool> {
     rebuild_under_cargo()?;
     let config = RobotConfig::read_file(args.config.as_deref())?;
-    check_flags(args)?;
+    check_flags(args, &config)?;
     let prefix = args.prefix.clone().unwrap_or_else(|| {
         format!(
             "nb-{}-{}",
@@ -126,8 +182,43 @@ pub fn run(args: &RunArgs) -> Result<bool> {
     })?;
     eprintln!("guidance: {}", calibrated.summary());
 
+    // Stamps of arrival are late by the tracker's delay: measured here
+    // unless the user says it.
+    let timed = match (args.stamps, args.tracking_delay_ms) {
+        (Stamps::Arrival, None) => {
+            let timed = time_simulated_tracker(
+                &binaries,
+                &dir,
+                args.config.as_deref(),
+                &calibrated.calibration,
+                TrackerTimingFlags {
+                    rate_hz: args.rate,
+                    latency_ms: args.tracking_latency_ms,
+                    jitter_ms: args.tracking_jitter_ms,
+                },
+            )
+            .inspect_err(|_| {
+                eprintln!("guidance: logs and recordings in {}", dir.display());
+            })?;
+            eprintln!("guidance: {}", timed.summary());
+            Some(timed)
+        }
+        _ => None,
+    };
+    let tracking_delay_ms = timed
+        .as_ref()
+        .map(|t| t.delay_ms)
+        .or(args.tracking_delay_ms)
+        .unwrap_or(0.0);
     let services = Services::new(&prefix);
-    let outcome = supervise(args, &services, binaries, &dir, &calibrated);
+    let outcome = supervise(
+        args,
+        &services,
+        binaries,
+        &dir,
+        &calibrated,
+        (tracking_delay_ms, timed.as_ref()),
+    );
     // Every process of the run has ended and every port is closed: what
     // iceoryx2 left of the prefix goes too.
     services.remove_leftovers();
@@ -157,9 +248,71 @@ fn rebuild_under_cargo() -> Result<()> {
     Ok(())
 }
 
-fn check_flags(args: &RunArgs) -> Result<()> {
-    if !(args.rate.is_finite() && args.rate > 0.0 && args.rate <= 100_000.0) {
-        bail!("--rate {}: a rate lies in (0, 100000] Hz", args.rate);
+impl RunArgs {
+    /// The simulated tracker's and encoders' flags, as `tracker-feed sim`
+    /// checks them.
+    fn tracker_flags(&self, config: &RobotConfig) -> TrackerFlags {
+        TrackerFlags {
+            rate_hz: self.rate,
+            latency_ms: self.tracking_latency_ms,
+            jitter_ms: self.tracking_jitter_ms,
+            stamp_offset_ms: self.stamp_offset_ms,
+            stops_after_s: self.tracking_stops_after,
+            encoder_rate_hz: self.encoder_rate.unwrap_or(config.plant.encoder_rate_hz),
+        }
+    }
+
+    /// The flags `tracker-feed sim` takes from the run.
+    fn sim_args(&self) -> Vec<String> {
+        let mut out = vec![
+            "--rate".to_string(),
+            self.rate.to_string(),
+            "--tracking-latency-ms".into(),
+            self.tracking_latency_ms.to_string(),
+            "--tracking-jitter-ms".into(),
+            self.tracking_jitter_ms.to_string(),
+            "--stamps".into(),
+            self.stamps.name().into(),
+            "--stamp-offset-ms".into(),
+            self.stamp_offset_ms.to_string(),
+        ];
+        if let Some(s) = self.tracking_stops_after {
+            out.extend(["--tracking-stops-after".into(), s.to_string()]);
+        }
+        if let Some(hz) = self.encoder_rate {
+            out.extend(["--encoder-rate".into(), hz.to_string()]);
+        }
+        out
+    }
+
+    /// How the controller closes the loop.
+    fn servo_mode(&self) -> ServoMode {
+        if self.open_loop {
+            ServoMode::EncodersOnly
+        } else {
+            self.servo
+        }
+    }
+}
+
+fn check_flags(args: &RunArgs, config: &RobotConfig) -> Result<()> {
+    args.tracker_flags(config)
+        .schedule(robot_model::MAX_ENCODER_RATE_HZ)?;
+    if let Some(ms) = args.tracking_delay_ms {
+        if !(ms.is_finite() && (0.0..=tracker_feed::timing::MAX_DELAY_MS).contains(&ms)) {
+            bail!(
+                "--tracking-delay-ms {ms}: a tracker's delay lies in 0 … {} ms",
+                tracker_feed::timing::MAX_DELAY_MS
+            );
+        }
+    }
+    if args.servo_mode() != ServoMode::Tracking
+        && args.encoder_rate.unwrap_or(config.plant.encoder_rate_hz) == 0.0
+    {
+        bail!(
+            "--encoder-rate 0: the {} servo needs encoders (--servo tracking runs without them)",
+            args.servo_mode().name()
+        );
     }
     if !(args.duration.is_finite() && args.duration > 0.0) {
         bail!("--duration {}: expected a time > 0 s", args.duration);
@@ -241,6 +394,7 @@ fn supervise(
     binaries: Binaries,
     dir: &Path,
     calibrated: &Calibrated,
+    (tracking_delay_ms, timed): (f64, Option<&TimedTracker>),
 ) -> Result<bool> {
     let path = |p: &Path| p.display().to_string();
     let config_args: Vec<String> = args
@@ -284,11 +438,12 @@ fn supervise(
                 frame.name().into(),
             ],
             config_args.clone(),
-            if args.open_loop {
-                vec!["--open-loop".into()]
-            } else {
-                vec![]
-            },
+            vec![
+                "--servo".into(),
+                args.servo_mode().name().into(),
+                "--tracking-delay-ms".into(),
+                tracking_delay_ms.to_string(),
+            ],
         ]
         .concat(),
     )?;
@@ -337,7 +492,7 @@ fn supervise(
         interrupted,
         || {
             services
-                .connected(&node, 2, pose_subscribers)
+                .connected(&node, 2, pose_subscribers, 1)
                 .map_err(|e| e.to_string())
         },
     )?;
@@ -346,12 +501,11 @@ fn supervise(
         [
             vec![
                 "sim".into(),
-                "--rate".into(),
-                args.rate.to_string(),
                 // Registration and the launcher's witness.
                 "--wait-for-subscribers".into(),
                 "2".into(),
             ],
+            args.sim_args(),
             config_args.clone(),
         ]
         .concat(),
@@ -431,7 +585,13 @@ fn supervise(
             "prefix": services.prefix(),
             "run_dir": path(dir),
             "rate_hz": args.rate,
+            "tracking_latency_ms": args.tracking_latency_ms,
+            "tracking_jitter_ms": args.tracking_jitter_ms,
+            "stamps": args.stamps.name(),
+            "tracking_delay_ms": tracking_delay_ms,
+            "temporal_calibration": timed,
             "open_loop": args.open_loop,
+            "servo": args.servo_mode().name(),
             "wait": args.wait.name(),
             "placement": args.placement.name(),
             "launcher_placement": launcher_placed,

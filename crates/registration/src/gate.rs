@@ -19,11 +19,13 @@ struct Reference {
 }
 
 /// Refuses a sample whose timestamp goes backwards, or one of whose markers
-/// jumped further than `max_marker_jump_mm` from the last usable sample
-/// (within `jump_window_ms` of it; after a longer gap there is no reference).
+/// jumped further than `max_marker_jump_mm` (plus what it can have travelled
+/// at `max_marker_speed_mm_s`) from the last usable sample, within
+/// `jump_window_ms` of it; after a longer gap there is no reference.
 #[derive(Debug, Clone)]
 pub struct StreamGate {
     max_jump_mm: f64,
+    max_speed_mm_ns: f64,
     window_ns: u64,
     last_t_ns: Option<u64>,
     reference: Option<Reference>,
@@ -34,6 +36,7 @@ impl StreamGate {
     pub fn new(config: &RegistrationConfig) -> Self {
         Self {
             max_jump_mm: config.max_marker_jump_mm,
+            max_speed_mm_ns: config.max_marker_speed_mm_s / 1e9,
             window_ns: (config.jump_window_ms * 1e6) as u64,
             last_t_ns: None,
             reference: None,
@@ -70,12 +73,13 @@ impl StreamGate {
         else {
             return false;
         };
+        let bound = self.max_jump_mm + self.max_speed_mm_ns * t.saturating_sub(r.t_ns) as f64;
         sample
             .markers()
             .zip(r.markers)
             .any(|(now, before)| match (now, before) {
                 (Some(a), Some(b)) => {
-                    a.coords.iter().all(|v| v.is_finite()) && (a - b).norm() > self.max_jump_mm
+                    a.coords.iter().all(|v| v.is_finite()) && (a - b).norm() > bound
                 }
                 _ => false,
             })
@@ -131,12 +135,16 @@ mod tests {
     }
 
     #[test]
-    fn a_jump_beyond_the_gate_counts_within_the_window() {
+    fn a_jump_beyond_the_gate_and_the_travel_since_counts_within_the_window() {
         let mut g = StreamGate::new(&RegistrationConfig::default());
         assert!(!g.jumped(&sample(0, 0.0)), "no reference yet");
         g.accept(&sample(0, 0.0));
-        assert!(!g.jumped(&sample(2, 4.9)));
-        assert!(g.jumped(&sample(4, 5.1)));
+        // 5 mm, plus 400 mm/s for the time since the reference.
+        assert!(!g.jumped(&sample(2, 5.7)));
+        assert!(g.jumped(&sample(4, 6.7)));
+        // 50 ms later a marker may have moved 20 mm more.
+        assert!(!g.jumped(&sample(50, 24.0)));
+        assert!(g.jumped(&sample(50, 26.0)));
         assert!(
             !g.jumped(&sample(4, f64::INFINITY)),
             "non-finite is not a jump"

@@ -9,7 +9,9 @@
 //! markers, whose RMS residual is the fiducial registration error (FRE).
 //! [`PoseEstimator`] turns each sample into the robot's measured joints and
 //! refuses, with a status, what the gates do not trust.
-//! *Once*, [`calibrate`] finds the robot frame R in scanner coordinates.
+//! *Once*, [`calibrate`] finds the robot frame R in scanner coordinates,
+//! and [`temporal::estimate_delay`] how late tracking is against the
+//! encoders.
 //!
 //! A calibration, in this crate's terms: the rotation axis is where the centres
 //! of the circles traced by every marker during rotation sweeps lie; ẑ runs
@@ -38,6 +40,7 @@ mod frame;
 mod gate;
 mod pose;
 pub mod service;
+pub mod temporal;
 
 pub use calibrate::{CalibrationError, CalibrationOptions, Input, calibrate};
 pub use compare::CalibrationErrors;

@@ -48,6 +48,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let mut registrar = Registrar::new(&calibration, config.registration);
     let settings = service::Settings {
         stale: Duration::from_secs_f64(config.servo.stale_timeout_ms / 1e3),
+        stale_margin: Duration::from_secs_f64(config.servo.stale_margin_ms / 1e3),
         until_upstream_leaves: false,
     };
 
@@ -100,7 +101,7 @@ pub fn process_file(args: &ProcessFileArgs) -> Result<()> {
     let mut counts = SampleCounts::default();
     for s in &samples {
         let wire = MarkerSample::from_feed(s, s.t_ns)?;
-        let pose = registrar.register(&wire, 0);
+        let pose = registrar.register(&wire, None);
         let status = pose.status().map_or("unknown_status", PoseStatus::name);
         if status == PoseStatus::Ok.name() {
             counts.processed += 1;

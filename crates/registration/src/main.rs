@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 
 mod live;
+mod temporal_cli;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
@@ -41,6 +42,9 @@ enum Command {
     /// The pose service's work on a feed file, offline, through the same code:
     /// CSV `seq,t_ns,status,translation_mm,rotation_deg,fre_mm,base_offset_mm`.
     Process(live::ProcessFileArgs),
+    /// How late tracking is against the encoders (the tracker's delay, and
+    /// the joints' lag behind their motors), from a recording with motion.
+    TemporalCalibrate(temporal_cli::TemporalArgs),
     /// Calibrate the robot from rotation sweeps and needle-tip readings.
     Calibrate {
         /// A rotation sweep feed file (with translation_mm); give two or more.
@@ -77,6 +81,7 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let json = match &cli.command {
         Command::Frame { json, .. } | Command::Calibrate { json, .. } => *json,
+        Command::TemporalCalibrate(args) => args.json,
         Command::Run(_) | Command::Process(_) => false,
     };
     match run(cli.command) {
@@ -95,6 +100,7 @@ fn run(command: Command) -> Result<()> {
     match command {
         Command::Run(args) => live::run(&args),
         Command::Process(args) => live::process_file(&args),
+        Command::TemporalCalibrate(args) => temporal_cli::temporal_calibrate(&args),
         Command::Frame { markers, json } => {
             let [m1, m2, m3] = markers.as_slice() else {
                 bail!(

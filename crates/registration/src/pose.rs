@@ -140,16 +140,19 @@ impl Registrar {
         self.gate = crate::StreamGate::new_like(&self.gate);
     }
 
-    /// The pose of the next sample of the stream, stamped `registered_ns`: a
-    /// gate's status with no fit, or the estimate (a usable one becomes the
-    /// jump gate's reference).
-    pub fn register(&mut self, sample: &MarkerSample, registered_ns: u64) -> PoseEstimate {
-        if let Some(status) = self.gate.check_time(sample) {
-            let mut refused = PoseEstimate::empty(sample, status);
-            refused.registered_ns = registered_ns;
-            return refused;
+    /// The pose of the next sample of the stream, which arrived at
+    /// `arrived_ns` on this host's clock (`None` offline, where there is no
+    /// arrival to compare its stamp with): a gate's status with no fit, or
+    /// the estimate (a usable one becomes the jump gate's reference). The
+    /// caller stamps `registered_ns`.
+    pub fn register(&mut self, sample: &MarkerSample, arrived_ns: Option<u64>) -> PoseEstimate {
+        if arrived_ns.is_some_and(|now| sample.acquired_ns > now) {
+            return PoseEstimate::empty(sample, PoseStatus::StampAhead);
         }
-        let mut pose = self.estimator.estimate_sample(sample, registered_ns);
+        if let Some(status) = self.gate.check_time(sample) {
+            return PoseEstimate::empty(sample, status);
+        }
+        let mut pose = self.estimator.estimate_sample(sample, 0);
         let fitted = matches!(
             pose.status(),
             Some(PoseStatus::Ok | PoseStatus::FreTooHigh | PoseStatus::BaseMoved)

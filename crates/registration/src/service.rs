@@ -10,6 +10,7 @@ use std::time::Duration;
 
 use shared_types::clock::{monotonic_ns, thread_cpu_ns};
 use shared_types::link::{LinkError, Sink, Source, Wait, Waker};
+use shared_types::staleness::Staleness;
 use shared_types::stats::{
     Latency, ProcessStats, RefusalSpell, RefusalWatch, SampleCounts, SequenceTracker, freshest, hop,
 };
@@ -25,8 +26,11 @@ pub const REFUSAL_REPORT_NS: u64 = 1_000_000_000;
 /// How the loop runs.
 #[derive(Debug, Clone, Copy)]
 pub struct Settings {
-    /// No marker sample for this long is stale input.
+    /// The least time without a marker sample that is stale input; the
+    /// time in force follows the feed's own period ([`Staleness`]).
     pub stale: Duration,
+    /// How far past its learned period a feed may be late before it is stale.
+    pub stale_margin: Duration,
     /// End when the markers' publisher has gone and its samples are taken
     /// (the benchmark); otherwise run until asked to stop, through stale
     /// spells and restarts of the feed.
@@ -39,9 +43,9 @@ pub enum Notice {
     /// Markers from a new publisher (tracker-feed restarted): its sequence
     /// starts again.
     NewPublisher,
-    /// No marker sample for the stale timeout.
+    /// No marker sample for the stale time in force.
     Stale {
-        /// The timeout.
+        /// The stale time: the feed's period and a margin, at least the floor.
         after: Duration,
     },
     /// Input is back after a stale spell.
@@ -86,8 +90,10 @@ pub fn run(
     let mut seq = SequenceTracker::default();
     let mut latency = Latency::default();
     let mut drained: Vec<MarkerSample> = Vec::with_capacity(SUBSCRIBER_BUFFER * 4);
-    let stale_ns = settings.stale.as_nanos() as u64;
-    let mut last_input: Option<u64> = None;
+    let mut staleness = Staleness::new(
+        settings.stale.as_nanos() as u64,
+        settings.stale_margin.as_nanos() as u64,
+    );
     let (mut stale_now, mut stale_spells, mut source_restarts) = (false, 0u64, 0u64);
     let mut refusals = RefusalWatch::default();
     let mut refusal_spells = 0u64;
@@ -102,18 +108,19 @@ pub fn run(
             notice(Notice::NewPublisher);
             seq = SequenceTracker::default();
             registrar.new_stream();
+            staleness.restart();
             source_restarts += 1;
         }
         let now = monotonic_ns();
         if let Some(sample) = freshest(&drained, |s| s.seq, &mut seq, &mut counts) {
             cpu_start.get_or_insert_with(thread_cpu_ns);
-            wake.observed(0, sample.acquired_ns);
-            last_input = Some(now);
+            wake.observed(0, sample.published_ns);
+            staleness.arrived(now);
             if stale_now {
                 notice(Notice::Back);
                 stale_now = false;
             }
-            let mut pose = registrar.register(&sample, 0);
+            let mut pose = registrar.register(&sample, Some(now));
             counts.count_pose(pose.status());
             match pose.status() {
                 Some(PoseStatus::Ok) => refusals.usable(),
@@ -126,17 +133,15 @@ pub fn run(
             }
             pose.seq = stats.published;
             pose.registered_ns = monotonic_ns();
-            latency.record_between(pose.acquired_ns, pose.registered_ns);
+            latency.record_between(sample.published_ns, pose.registered_ns);
             poses.send(pose)?;
             stats.published += 1;
-        } else if let Some(last) = last_input {
-            if !stale_now && now.saturating_sub(last) > stale_ns {
-                stale_now = true;
-                stale_spells += 1;
-                notice(Notice::Stale {
-                    after: settings.stale,
-                });
-            }
+        } else if !stale_now && staleness.is_stale(now) {
+            stale_now = true;
+            stale_spells += 1;
+            notice(Notice::Stale {
+                after: Duration::from_nanos(staleness.stale_after_ns()),
+            });
         }
         let finished = match outcome {
             Wait::Stop => true,
@@ -151,6 +156,7 @@ pub fn run(
     stats.set_hop(hop::MARKERS_TO_POSE, &latency);
     stats.extra = serde_json::json!({
         "stale_spells": stale_spells,
+        "stale_after_ms": staleness.stale_after_ns() as f64 / 1e6,
         "source_restarts": source_restarts,
         "refusal_spells": refusal_spells,
         "cpu_ns": cpu_start.map_or(0, |s| thread_cpu_ns() - s),

@@ -235,9 +235,14 @@ pub struct RegistrationConfig {
     /// as moved (degrees).
     pub max_base_tilt_deg: f64,
     /// Largest distance a marker may be from where it was in the last usable
-    /// sample (mm); further is a jump (a reflection, a swapped marker) and the
-    /// sample is refused.
+    /// sample (mm), beyond what it can have travelled since (see
+    /// `max_marker_speed_mm_s`); further is a jump (a reflection, a swapped
+    /// marker) and the sample is refused.
     pub max_marker_jump_mm: f64,
+    /// The fastest a marker can move with the robot (mm/s): between samples
+    /// `Δt` apart a marker may move this times `Δt` more than the jump bound,
+    /// so a slow tracker watching the robot move is not taken for spikes.
+    pub max_marker_speed_mm_s: f64,
     /// How long the last usable sample serves as the jump gate's reference
     /// (ms); after a longer gap the robot may really have moved that far.
     pub jump_window_ms: f64,
@@ -250,6 +255,7 @@ impl Default for RegistrationConfig {
             max_base_offset_mm: 2.0,
             max_base_tilt_deg: 1.0,
             max_marker_jump_mm: 5.0,
+            max_marker_speed_mm_s: 400.0,
             jump_window_ms: 100.0,
         }
     }
@@ -445,6 +451,10 @@ impl RobotConfig {
             ("registration.max_base_offset_mm", g.max_base_offset_mm),
             ("registration.max_base_tilt_deg", g.max_base_tilt_deg),
             ("registration.max_marker_jump_mm", g.max_marker_jump_mm),
+            (
+                "registration.max_marker_speed_mm_s",
+                g.max_marker_speed_mm_s,
+            ),
             ("registration.jump_window_ms", g.jump_window_ms),
         ];
         for (field, value) in positive {

@@ -35,7 +35,7 @@ use iceoryx2_bb_posix::file_descriptor_set::{
 
 pub use crate::link::WaitMode;
 use crate::link::{Inputs, LinkError, Sink, Source, Waiter};
-use crate::wire::{MarkerSample, PoseEstimate};
+use crate::wire::{JointState, MarkerSample, PoseEstimate};
 
 /// The prefix used when neither `--prefix` nor the environment names one.
 pub const DEFAULT_PREFIX: &str = "needle-bridge";
@@ -337,18 +337,20 @@ impl Services {
             .number_of_subscribers())
     }
 
-    /// Whether the markers service has at least `markers` subscribers and
-    /// the poses service at least `poses`: a feed started then publishes
-    /// nothing to nobody.
+    /// Whether the markers service has at least `markers` subscribers, the
+    /// poses service at least `poses` and the joint states `joint_states`: a
+    /// feed started then publishes nothing to nobody.
     pub fn connected(
         &self,
         node: &Node<Events>,
         markers: usize,
         poses: usize,
+        joint_states: usize,
     ) -> Result<bool, TransportError> {
         Ok(
             self.subscribers::<MarkerSample>(node, &self.markers())? >= markers
-                && self.subscribers::<PoseEstimate>(node, &self.poses())? >= poses,
+                && self.subscribers::<PoseEstimate>(node, &self.poses())? >= poses
+                && self.subscribers::<JointState>(node, &self.joint_states())? >= joint_states,
         )
     }
 }

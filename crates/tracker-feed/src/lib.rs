@@ -5,7 +5,8 @@
 //! holds the parts that are pure: the synthetic robot and the recordings made
 //! with it ([`synthetic`]), the simulated plant closed through the
 //! setpoints ([`plant`]) with its scanner's rate and latency ([`timing`])
-//! and its own score of how truly each target was reached ([`score`]), and
+//! and its own score of how truly each target was reached ([`score`]), the
+//! stepping recording a temporal calibration is made from ([`temporal`]), and
 //! the grouping of a live OpenIGTLink tracker's
 //! tool reports into marker frames ([`igtl_frames`]). Randomness always comes in as an `Rng` argument, so
 //! a seed reproduces a recording and nothing there reads a clock or a global.
@@ -24,4 +25,5 @@ pub mod plant;
 pub mod score;
 pub mod service;
 pub mod synthetic;
+pub mod temporal;
 pub mod timing;

@@ -1,28 +1,20 @@
 //! The live subcommands: node → services → ports → loop.
 
-use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
-use rand::SeedableRng;
-use rand::rngs::StdRng;
-use robot_model::{ExitAngle, Joints, RobotConfig};
 use shared_types::clock::monotonic_ns;
-use shared_types::clock::thread_cpu_ns;
 use shared_types::feed::{FeedLayout, FeedWriter, read_feed_file};
+use shared_types::joints::{JointRow, JointsWriter, read_joints_file};
 use shared_types::link::{Source, Wait, Waker};
 use shared_types::plus::{MarkerSource, read_plus_sequence_file};
-use shared_types::stats::{
-    Latency, ProcessStats, SampleCounts, SequenceCheck, SequenceTracker, hop,
-};
+use shared_types::stats::{ProcessStats, SampleCounts, SequenceCheck, SequenceTracker};
 use shared_types::transport::{
     IoxLink, Outbox, ProcessArgs, WaitMode, stop_requested, terminating,
 };
-use shared_types::wire::{JointSetpoint, MarkerSample};
-use tracker_feed::plant::Simulation;
-use tracker_feed::service::{pace_until, publish_paced};
-use tracker_feed::synthetic::SyntheticRobot;
+use shared_types::wire::{JointState, MarkerSample};
+use tracker_feed::service::publish_paced;
 
 /// How long a feed keeps its publisher after its last sample: iceoryx2
 /// drops the samples of a publisher that has gone.
@@ -30,24 +22,6 @@ pub const LINGER: Duration = Duration::from_millis(200);
 
 /// How long a feed waits for its subscribers before giving up.
 const SUBSCRIBER_WAIT: Duration = Duration::from_secs(30);
-
-#[derive(clap::Args)]
-pub struct SimArgs {
-    /// Samples per second.
-    #[arg(long, default_value_t = 500.0)]
-    rate: f64,
-    /// Robot configuration (TOML): the [plant] section sets the simulated errors.
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
-    #[arg(long)]
-    duration: Option<f64>,
-    /// Publish nothing until this many subscribers listen on the markers service.
-    #[arg(long, default_value_t = 0)]
-    wait_for_subscribers: usize,
-    #[command(flatten)]
-    process: ProcessArgs,
-}
 
 #[derive(clap::Args)]
 pub struct ReplayArgs {
@@ -63,6 +37,16 @@ pub struct ReplayArgs {
     /// Keep the recorded spacing of `t_ns` instead of a fixed rate.
     #[arg(long)]
     as_recorded: bool,
+    /// A joint-state file recorded with the feed (`record --joints-out`): its
+    /// readings are published on the joint-states service, on the same
+    /// recorded clock as the markers (so with --as-recorded).
+    #[arg(
+        long,
+        value_name = "FILE",
+        requires = "as_recorded",
+        conflicts_with = "repeat"
+    )]
+    joints: Option<PathBuf>,
     /// Start again at the end (sequence numbers and times keep increasing).
     #[arg(long = "loop")]
     repeat: bool,
@@ -88,6 +72,9 @@ pub struct RecordArgs {
     /// Stop after this long without a sample, once samples have arrived (s).
     #[arg(long)]
     idle_exit: Option<f64>,
+    /// Also write the joint states (the encoders) to this file.
+    #[arg(long, value_name = "FILE")]
+    joints_out: Option<PathBuf>,
     #[command(flatten)]
     process: ProcessArgs,
 }
@@ -129,180 +116,6 @@ pub(crate) fn write_stats(args: &ProcessArgs, stats: &ProcessStats) -> Result<()
     Ok(())
 }
 
-/// What the two threads of `sim` share: the plant, and what the setpoints
-/// say the plant is aiming at.
-struct Shared {
-    sim: Simulation,
-    target: Option<(u32, nalgebra::Point3<f64>)>,
-}
-
-/// What the setpoint thread measured.
-#[derive(Default)]
-struct SetpointSide {
-    to_plant: Latency,
-    whole_loop: Latency,
-    counts: SampleCounts,
-    source_restarts: u64,
-    cpu_ns: u64,
-}
-
-/// Receives setpoints until `stop`, woken by the service's event so each is
-/// applied the moment it arrives (not at the next sample tick).
-fn receive_setpoints(
-    services: &shared_types::transport::Services,
-    wait: WaitMode,
-    shared: &std::sync::Mutex<Shared>,
-    stop: &std::sync::atomic::AtomicBool,
-) -> Result<SetpointSide> {
-    use std::sync::atomic::Ordering;
-    let mut link = IoxLink::new(services, "tracker-feed-plant", wait)?;
-    let mut setpoints = link.source::<JointSetpoint>(&services.setpoints())?;
-    let (_node, mut wake) = link.into_waker();
-    let mut side = SetpointSide::default();
-    let mut seq = SequenceTracker::default();
-    let cpu_start = thread_cpu_ns();
-    while !stop.load(Ordering::Relaxed) {
-        if wake.wait(Duration::from_millis(20))? == Wait::Stop {
-            break;
-        }
-        while let Some(sp) = setpoints.try_receive()? {
-            if setpoints.take_new_publishers() > 0 {
-                eprintln!(
-                    "tracker-feed: setpoints from a new publisher (controller restarted): its sequence starts again"
-                );
-                seq = SequenceTracker::default();
-                side.source_restarts += 1;
-            }
-            let received = monotonic_ns();
-            wake.observed(0, sp.commanded_ns);
-            side.to_plant.record_between(sp.commanded_ns, received);
-            if sp.acquired_ns != 0 {
-                side.whole_loop.record_between(sp.acquired_ns, received);
-            }
-            match seq.check(sp.seq) {
-                SequenceCheck::NotNewer => side.counts.reject("not_newer"),
-                SequenceCheck::InOrder { lost } => {
-                    side.counts.lost += lost;
-                    side.counts.processed += 1;
-                }
-            }
-            let mut s = shared
-                .lock()
-                .map_err(|_| anyhow::anyhow!("plant state poisoned"))?;
-            s.sim.command(&Joints {
-                translation_mm: sp.joints[0],
-                rotation_rad: sp.joints[1],
-                insertion_mm: sp.joints[2],
-            });
-            s.target = Some((sp.target_id, nalgebra::Point3::from(sp.target_scanner_mm)));
-        }
-    }
-    side.cpu_ns = thread_cpu_ns() - cpu_start;
-    Ok(side)
-}
-
-/// `tracker-feed sim`: one thread paces the marker samples, another applies
-/// setpoints as they arrive.
-pub fn sim(args: &SimArgs) -> Result<()> {
-    use std::sync::atomic::{AtomicBool, Ordering};
-    use std::sync::{Arc, Mutex};
-    let config = RobotConfig::read_file(args.config.as_deref())?;
-    let period = period_ns(args.rate)?;
-    let plant = config.plant;
-    let mut rng = StdRng::seed_from_u64(plant.seed);
-    let robot = SyntheticRobot::random(
-        &mut rng,
-        plant.markers,
-        ExitAngle::from_degrees(config.exit_angle_deg)?,
-    );
-    let shared = Arc::new(Mutex::new(Shared {
-        sim: Simulation::new(robot, plant),
-        target: None,
-    }));
-    let stop = Arc::new(AtomicBool::new(false));
-
-    // Pinned and prioritised before any thread starts, so threads inherit it.
-    let placed = args.process.place()?;
-    let services = args.process.services();
-    // Dropped after the node: the last process of a run removes what
-    // iceoryx2 leaves of its prefix.
-    let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
-    let node = std::rc::Rc::new(services.node("tracker-feed")?);
-    let mut markers = Outbox::<MarkerSample>::open(&node, &services.markers())?;
-    let receiver = {
-        let (services, shared, stop, wait) = (
-            services.clone(),
-            shared.clone(),
-            stop.clone(),
-            args.process.wait,
-        );
-        std::thread::spawn(move || receive_setpoints(&services, wait, &shared, &stop))
-    };
-    wait_for_subscribers(&node, &markers, args.wait_for_subscribers)?;
-
-    let mut stats = ProcessStats::new("tracker-feed");
-    let mut lateness = Latency::default();
-    let mut true_error: BTreeMap<u32, f64> = BTreeMap::new();
-    let start = monotonic_ns();
-    let end = args.duration.map(|d| start + (d * 1e9) as u64);
-    let dt_s = period as f64 / 1e9;
-    let mut next_tick = start;
-    let spin = args.process.wait == WaitMode::Spin;
-    shared_types::clock::precise_sleeps();
-    let cpu_start = thread_cpu_ns();
-    let result = (|| -> Result<()> {
-        while end.is_none_or(|e| next_tick < e) {
-            if !pace_until(next_tick, spin, &stop_requested) {
-                break;
-            }
-            let now = monotonic_ns();
-            lateness.record_between(next_tick, now);
-            let (sample, error) = {
-                let mut s = shared
-                    .lock()
-                    .map_err(|_| anyhow::anyhow!("plant state poisoned"))?;
-                let sample = s.sim.sample(dt_s, now, &mut rng);
-                let error = s.target.map(|(id, p)| (id, (s.sim.true_tip() - p).norm()));
-                (sample, error)
-            };
-            // Acquired once the sample is ready: simulating the robot and
-            // the tracker is not the pipeline's time.
-            let mut wire = MarkerSample::from_feed(&sample, 0)?;
-            wire.acquired_ns = monotonic_ns();
-            markers.send(wire)?;
-            stats.published += 1;
-            if let Some((id, e)) = error {
-                true_error.insert(id, e);
-            }
-            // Open-loop load: the schedule does not wait for anyone.
-            next_tick += period;
-        }
-        Ok(())
-    })();
-    stop.store(true, Ordering::Relaxed);
-    let side = receiver
-        .join()
-        .map_err(|_| anyhow::anyhow!("setpoint thread panicked"))??;
-    result?;
-    let actual = shared
-        .lock()
-        .map_err(|_| anyhow::anyhow!("plant state poisoned"))?
-        .sim
-        .actual();
-    stats.set_hop(hop::SETPOINT_TO_PLANT, &side.to_plant);
-    stats.set_hop(hop::LOOP, &side.whole_loop);
-    stats.set_hop("feed_lateness", &lateness);
-    stats.extra = serde_json::json!({
-        "cpu_ns": thread_cpu_ns() - cpu_start + side.cpu_ns,
-        "placement": placed,
-        "true_error_mm": true_error,
-        "setpoints": side.counts,
-        "setpoint_source_restarts": side.source_restarts,
-        "final_joints": { "translation_mm": actual.translation_mm, "rotation_deg": actual.rotation_rad.to_degrees(), "insertion_mm": actual.insertion_mm },
-    });
-    write_stats(&args.process, &stats)
-}
-
 /// `tracker-feed replay`.
 pub fn replay(args: &ReplayArgs) -> Result<()> {
     let plus = args
@@ -335,7 +148,20 @@ pub fn replay(args: &ReplayArgs) -> Result<()> {
     let mut markers = Outbox::<MarkerSample>::open(&node, &services.markers())?;
     wait_for_subscribers(&node, &markers, args.wait_for_subscribers)?;
 
-    let first_t = samples[0].t_ns;
+    let joints = match &args.joints {
+        Some(path) => {
+            let rows = read_joints_file(path)?;
+            if rows.is_empty() {
+                bail!("{}: no joint states to replay", path.display());
+            }
+            rows
+        }
+        None => Vec::new(),
+    };
+    // One recorded clock for both files.
+    let first_t = joints
+        .first()
+        .map_or(samples[0].t_ns, |j| j.t_ns.min(samples[0].t_ns));
     let last = samples.last().expect("non-empty");
     let seq_span = last.seq.saturating_sub(samples[0].seq) + 1;
     let time_span = last.t_ns.saturating_sub(first_t) + period;
@@ -358,12 +184,28 @@ pub fn replay(args: &ReplayArgs) -> Result<()> {
             w.source_t_ns += round * time_span;
             (due, w)
         });
-    let mut stats = publish_paced(
-        &mut markers,
-        schedule,
-        args.process.wait == WaitMode::Spin,
-        stop_requested,
-    )?;
+    let spin = args.process.wait == WaitMode::Spin;
+    let joint_thread = (!joints.is_empty()).then(|| {
+        let services = services.clone();
+        let schedule: Vec<(u64, JointState)> = joints
+            .iter()
+            .map(|j| (start + j.t_ns.saturating_sub(first_t), j.to_wire(0)))
+            .collect();
+        std::thread::spawn(move || -> Result<u64> {
+            let node = std::rc::Rc::new(services.node("tracker-feed-joints")?);
+            let mut out = Outbox::<JointState>::open(&node, &services.joint_states())?;
+            let stats = publish_paced(&mut out, schedule, spin, stop_requested)?;
+            std::thread::sleep(LINGER);
+            Ok(stats.published)
+        })
+    });
+    let mut stats = publish_paced(&mut markers, schedule, spin, stop_requested)?;
+    if let Some(t) = joint_thread {
+        let published = t
+            .join()
+            .map_err(|_| anyhow::anyhow!("joint-state thread panicked"))??;
+        stats.extra["joint_states_published"] = serde_json::json!(published);
+    }
     // iceoryx2 drops what a departed publisher sent: stay until a subscriber
     // a little behind has taken the tail.
     std::thread::sleep(LINGER);
@@ -391,7 +233,19 @@ pub fn record(args: &RecordArgs) -> Result<()> {
     let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
     let mut link = IoxLink::new(&services, "tracker-feed-recorder", args.process.wait)?;
     let mut markers = link.source::<MarkerSample>(&services.markers())?;
+    let mut joint_states = match &args.joints_out {
+        Some(path) => {
+            let file = std::fs::File::create(path)
+                .with_context(|| format!("cannot create {}", path.display()))?;
+            let writer = JointsWriter::new(std::io::BufWriter::new(file))
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            Some((link.source::<JointState>(&services.joint_states())?, writer))
+        }
+        None => None,
+    };
     let (_node, mut wake) = link.into_waker();
+    let mut joint_counts = SampleCounts::default();
+    let mut joint_seq = SequenceTracker::default();
 
     let mut counts = SampleCounts::default();
     let mut seq = SequenceTracker::default();
@@ -411,6 +265,23 @@ pub fn record(args: &RecordArgs) -> Result<()> {
         }
         let outcome = wake.wait(Duration::from_millis(50))?;
         // A recorder never drops: it drains everything, also after a stop request.
+        if let Some((source, writer)) = joint_states.as_mut() {
+            while let Some(j) = source.try_receive()? {
+                last_sample = Some(monotonic_ns());
+                if source.take_new_publishers() > 0 {
+                    joint_seq = SequenceTracker::default();
+                }
+                match joint_seq.check(j.seq) {
+                    SequenceCheck::InOrder { lost } => joint_counts.lost += lost,
+                    SequenceCheck::NotNewer => {
+                        joint_counts.reject("not_newer");
+                        continue;
+                    }
+                }
+                writer.write(&JointRow::from_wire(&j))?;
+                joint_counts.processed += 1;
+            }
+        }
         while let Some(s) = markers.try_receive()? {
             received += 1;
             last_sample = Some(monotonic_ns());
@@ -458,6 +329,25 @@ pub fn record(args: &RecordArgs) -> Result<()> {
     }
     let mut stats = ProcessStats::new("tracker-feed-recorder");
     stats.consumed = Some(counts.clone());
+    if let Some((_, writer)) = joint_states {
+        writer.finish()?;
+        stats.extra = serde_json::json!({ "joint_states": joint_counts });
+        if let Some(path) = &args.joints_out {
+            eprintln!(
+                "tracker-feed record: wrote {} joint states to {}{}",
+                joint_counts.processed,
+                path.display(),
+                if joint_counts.lost > 0 {
+                    format!(
+                        "; {} lost (gaps in the sequence numbers)",
+                        joint_counts.lost
+                    )
+                } else {
+                    String::new()
+                }
+            );
+        }
+    }
     write_stats(&args.process, &stats)?;
     eprintln!(
         "tracker-feed record: {}",

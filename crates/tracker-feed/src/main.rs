@@ -7,6 +7,8 @@ use std::path::{Path, PathBuf};
 
 mod igtl_live;
 mod live;
+mod sim;
+mod synth_temporal;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
@@ -36,9 +38,14 @@ enum Command {
     /// Write a synthetic calibration recording: sweep files, a needle file and
     /// the ground truth (truth.json, in the calibration format).
     SynthCalibration(SynthArgs),
-    /// Simulate the robot and scanner: publish marker samples at a fixed rate
-    /// and move as the setpoints say, with the plant's errors.
-    Sim(live::SimArgs),
+    /// Write a recording for temporal calibration: the simulated robot
+    /// stepping, its encoders (joints.csv) and the scanner's samples
+    /// (feed.csv, stamped on arrival by default), and the truth (truth.json).
+    SynthTemporal(synth_temporal::SynthTemporalArgs),
+    /// Simulate the robot and scanner: publish the encoders' joint states and
+    /// the scanner's marker samples (at its rate, its latency late) and move
+    /// as the setpoints say, with the plant's errors.
+    Sim(sim::SimArgs),
     /// Publish the samples of a feed file.
     Replay(live::ReplayArgs),
     /// Write the marker samples on the markers service to a feed file.
@@ -128,7 +135,8 @@ fn main() -> std::process::ExitCode {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::SynthCalibration(args) => synth_calibration(&args),
-        Command::Sim(args) => live::sim(&args),
+        Command::SynthTemporal(args) => synth_temporal::synth_temporal(&args),
+        Command::Sim(args) => sim::sim(&args),
         Command::Replay(args) => live::replay(&args),
         Command::Record(args) => live::record(&args),
         Command::Igtl(args) => igtl_live::run(&args),

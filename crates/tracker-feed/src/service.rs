@@ -14,7 +14,7 @@
 use shared_types::clock::{monotonic_ns, precise_sleeps, sleep_until_ns, thread_cpu_ns};
 use shared_types::link::{LinkError, Sink};
 use shared_types::stats::{Latency, ProcessStats};
-use shared_types::wire::MarkerSample;
+use shared_types::wire::{JointState, MarkerSample};
 
 /// The hop name of the feed's lateness against its schedule.
 pub const FEED_LATENESS: &str = "feed_lateness";
@@ -41,14 +41,34 @@ pub fn pace_until(due_ns: u64, spin: bool, stop: &impl Fn() -> bool) -> bool {
     }
 }
 
+/// A payload the feed stamps as it sends it.
+pub trait Stamped {
+    /// The payload sent at `now_ns`.
+    fn stamp(&mut self, now_ns: u64);
+}
+
+impl Stamped for MarkerSample {
+    /// Acquired and published now: a replayed file has no latency to add.
+    fn stamp(&mut self, now_ns: u64) {
+        self.acquired_ns = now_ns;
+        self.published_ns = now_ns;
+    }
+}
+
+impl Stamped for JointState {
+    fn stamp(&mut self, now_ns: u64) {
+        self.acquired_ns = now_ns;
+    }
+}
+
 /// Publishes each `(due_ns, sample)` of `schedule` at its due time (on the
-/// monotonic clock), stamped `acquired_ns` as it is sent, until the schedule
+/// monotonic clock), stamped as it is sent ([`Stamped`]), until the schedule
 /// ends or `stop` says so. Returns the stats: samples published, the
 /// `feed_lateness` hop, and in `extra` the CPU used (`cpu_ns`) and the time
 /// from the first sample to the last (`elapsed_ns`).
-pub fn publish_paced(
-    sink: &mut impl Sink<MarkerSample>,
-    schedule: impl IntoIterator<Item = (u64, MarkerSample)>,
+pub fn publish_paced<T: Stamped>(
+    sink: &mut impl Sink<T>,
+    schedule: impl IntoIterator<Item = (u64, T)>,
     spin: bool,
     stop: impl Fn() -> bool,
 ) -> Result<ProcessStats, LinkError> {
@@ -62,7 +82,7 @@ pub fn publish_paced(
             break;
         }
         let now = monotonic_ns();
-        sample.acquired_ns = now;
+        sample.stamp(now);
         lateness.record(now.saturating_sub(due));
         sink.send(sample)?;
         stats.published += 1;

@@ -104,6 +104,140 @@ impl<T> TrackerTiming<T> {
     }
 }
 
+/// What a tracker stamps its samples with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Stamps {
+    /// When the markers were seen (a tracker on this host's clock).
+    Acquisition,
+    /// When the sample arrived: a tracker whose own stamps cannot be
+    /// mapped to this host's clock. The controller then needs the delay
+    /// (`controller run --tracking-delay-ms`, from a temporal calibration).
+    Arrival,
+}
+
+impl Stamps {
+    /// As the flag spells it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Acquisition => "acquisition",
+            Self::Arrival => "arrival",
+        }
+    }
+}
+
+/// The most latency, jitter or stamp offset a tracker is taken to have (ms).
+pub const MAX_DELAY_MS: f64 = 10_000.0;
+/// The fastest tracking rate (Hz).
+pub const MAX_TRACKING_RATE_HZ: f64 = 100_000.0;
+
+/// The simulated tracker and encoders as a user gives them (the flags of
+/// `tracker-feed sim`, which `guidance run` passes on).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackerFlags {
+    /// `--rate`: tracking samples per second.
+    pub rate_hz: f64,
+    /// `--tracking-latency-ms`.
+    pub latency_ms: f64,
+    /// `--tracking-jitter-ms`.
+    pub jitter_ms: f64,
+    /// `--stamp-offset-ms`: the tracker's clock ahead of the host's.
+    pub stamp_offset_ms: f64,
+    /// `--tracking-stops-after` (s).
+    pub stops_after_s: Option<f64>,
+    /// `--encoder-rate` (Hz; 0 for none).
+    pub encoder_rate_hz: f64,
+}
+
+/// [`TrackerFlags`] as times.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TrackerSchedule {
+    /// Between acquisitions (ns).
+    pub tracking_period_ns: u64,
+    /// From acquisition to delivery (ns).
+    pub latency_ns: u64,
+    /// Either side of the latency (ns).
+    pub jitter_ns: u64,
+    /// Added to every stamp (ns).
+    pub stamp_offset_ns: i64,
+    /// Acquisitions stop this long after the start (ns).
+    pub stops_after_ns: Option<u64>,
+    /// Between encoder readings (ns); none without encoders.
+    pub encoder_period_ns: Option<u64>,
+}
+
+/// A flag whose value cannot be: named, with the value and what it may be.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{flag} {value}: {expected}")]
+pub struct FlagError {
+    /// The flag, as typed.
+    pub flag: &'static str,
+    /// Its value.
+    pub value: f64,
+    /// What it may be.
+    pub expected: String,
+}
+
+impl TrackerFlags {
+    /// The flags as times, or the first that cannot be.
+    pub fn schedule(&self, max_encoder_rate_hz: f64) -> Result<TrackerSchedule, FlagError> {
+        let refuse = |flag, value, expected: &str| FlagError {
+            flag,
+            value,
+            expected: expected.to_string(),
+        };
+        if !(self.rate_hz.is_finite() && self.rate_hz > 0.0 && self.rate_hz <= MAX_TRACKING_RATE_HZ)
+        {
+            return Err(refuse(
+                "--rate",
+                self.rate_hz,
+                &format!("a tracking rate lies in (0, {MAX_TRACKING_RATE_HZ}] Hz"),
+            ));
+        }
+        let delay = |flag, ms: f64| {
+            if ms.is_finite() && (0.0..=MAX_DELAY_MS).contains(&ms) {
+                Ok((ms * 1e6).round() as u64)
+            } else {
+                Err(refuse(
+                    flag,
+                    ms,
+                    &format!("a delay lies in 0 … {MAX_DELAY_MS} ms"),
+                ))
+            }
+        };
+        let latency_ns = delay("--tracking-latency-ms", self.latency_ms)?;
+        let jitter_ns = delay("--tracking-jitter-ms", self.jitter_ms)?;
+        if !(self.stamp_offset_ms.is_finite() && self.stamp_offset_ms.abs() <= MAX_DELAY_MS) {
+            return Err(refuse(
+                "--stamp-offset-ms",
+                self.stamp_offset_ms,
+                &format!("an offset lies within ±{MAX_DELAY_MS} ms"),
+            ));
+        }
+        let stops_after_ns = match self.stops_after_s {
+            Some(s) if !(s.is_finite() && s > 0.0) => {
+                return Err(refuse("--tracking-stops-after", s, "expected a time > 0 s"));
+            }
+            s => s.map(|s| (s * 1e9) as u64),
+        };
+        let e = self.encoder_rate_hz;
+        if !(e.is_finite() && (0.0..=max_encoder_rate_hz).contains(&e)) {
+            return Err(refuse(
+                "--encoder-rate",
+                e,
+                &format!("an encoder rate lies in 0 … {max_encoder_rate_hz} Hz (0: no encoders)"),
+            ));
+        }
+        Ok(TrackerSchedule {
+            tracking_period_ns: (1e9 / self.rate_hz).round().max(1.0) as u64,
+            latency_ns,
+            jitter_ns,
+            stamp_offset_ns: (self.stamp_offset_ms * 1e6).round() as i64,
+            stops_after_ns,
+            encoder_period_ns: (e > 0.0).then(|| (1e9 / e).round() as u64),
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -132,5 +266,82 @@ mod tests {
         assert!(delivered.windows(2).all(|w| w[0].1 <= w[1].1));
         assert_eq!(t.next_event_ns(), None);
         assert_eq!(t.in_flight(), 0);
+    }
+
+    #[test]
+    fn flags_become_times_and_a_bad_one_is_refused_by_name() {
+        let good = TrackerFlags {
+            rate_hz: 10.0,
+            latency_ms: 150.0,
+            jitter_ms: 20.0,
+            stamp_offset_ms: -5.0,
+            stops_after_s: Some(2.0),
+            encoder_rate_hz: 1000.0,
+        };
+        let s = good.schedule(2000.0).unwrap();
+        assert_eq!(
+            (
+                s.tracking_period_ns,
+                s.latency_ns,
+                s.jitter_ns,
+                s.stamp_offset_ns
+            ),
+            (100_000_000, 150_000_000, 20_000_000, -5_000_000)
+        );
+        assert_eq!(s.stops_after_ns, Some(2_000_000_000));
+        assert_eq!(s.encoder_period_ns, Some(1_000_000));
+        let none = TrackerFlags {
+            encoder_rate_hz: 0.0,
+            ..good
+        };
+        assert_eq!(none.schedule(2000.0).unwrap().encoder_period_ns, None);
+        for (bad, flag) in [
+            (
+                TrackerFlags {
+                    rate_hz: 0.0,
+                    ..good
+                },
+                "--rate",
+            ),
+            (
+                TrackerFlags {
+                    latency_ms: -1.0,
+                    ..good
+                },
+                "--tracking-latency-ms",
+            ),
+            (
+                TrackerFlags {
+                    jitter_ms: f64::NAN,
+                    ..good
+                },
+                "--tracking-jitter-ms",
+            ),
+            (
+                TrackerFlags {
+                    stamp_offset_ms: 2e4,
+                    ..good
+                },
+                "--stamp-offset-ms",
+            ),
+            (
+                TrackerFlags {
+                    stops_after_s: Some(0.0),
+                    ..good
+                },
+                "--tracking-stops-after",
+            ),
+            (
+                TrackerFlags {
+                    encoder_rate_hz: 5000.0,
+                    ..good
+                },
+                "--encoder-rate",
+            ),
+        ] {
+            let e = bad.schedule(2000.0).unwrap_err();
+            assert_eq!(e.flag, flag);
+            assert!(e.to_string().starts_with(flag), "{e}");
+        }
     }
 }

@@ -18,7 +18,7 @@ pub mod stage;
 pub mod summary;
 pub mod transport;
 
-use controller::servo::{Controller, Options, TargetSpec};
+use controller::servo::{Controller, Options, ServoMode, TargetSpec};
 use nalgebra::Point3;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
@@ -125,12 +125,17 @@ impl Setup {
             .robot_with_exit_angle(ExitAngle::from_radians(self.calibration.exit_angle_rad)?)?)
     }
 
-    /// The controller, servoing on the target.
+    /// The controller, servoing on the target by tracking alone: the
+    /// benchmark's robot has no encoders, and one setpoint per pose is what
+    /// it measures.
     pub fn controller(&self) -> Result<Controller, SetupError> {
         Ok(Controller::new(
             self.robot()?,
             self.config.servo,
-            Options::default(),
+            Options {
+                mode: ServoMode::Tracking,
+                ..Options::default()
+            },
             [self.target],
         ))
     }

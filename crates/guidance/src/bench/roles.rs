@@ -215,6 +215,7 @@ pub fn registration(
 ) -> Result<ProcessStats, RoleError> {
     let settings = registration::service::Settings {
         stale: Duration::from_secs_f64(setup.config.servo.stale_timeout_ms / 1e3),
+        stale_margin: Duration::from_secs_f64(setup.config.servo.stale_margin_ms / 1e3),
         until_upstream_leaves: true,
     };
     Ok(registration::service::run(

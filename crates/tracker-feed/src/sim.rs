@@ -1,0 +1,373 @@
+//! `tracker-feed sim`: the simulated robot and scanner, closed through the
+//! setpoints. One thread runs the plant's clock: the encoders at their rate,
+//! the scanner's acquisitions at the tracking rate, and each sample's
+//! delivery its latency later (the pure schedule is [`TrackerTiming`]);
+//! another applies setpoints the moment they arrive.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use robot_model::{ExitAngle, Joints, MAX_ENCODER_RATE_HZ, RobotConfig};
+use shared_types::clock::{monotonic_ns, thread_cpu_ns};
+use shared_types::feed::FeedSample;
+use shared_types::link::{Source, Wait, Waker};
+use shared_types::stats::{
+    Latency, ProcessStats, SampleCounts, SequenceCheck, SequenceTracker, hop,
+};
+use shared_types::transport::{IoxLink, Outbox, ProcessArgs, WaitMode, stop_requested};
+use shared_types::wire::{JointSetpoint, JointState, MarkerSample, SetpointStatus};
+use tracker_feed::plant::Simulation;
+use tracker_feed::score::Scorecard;
+use tracker_feed::service::pace_until;
+use tracker_feed::synthetic::SyntheticRobot;
+use tracker_feed::timing::{Stamps, TrackerFlags, TrackerTiming};
+
+use crate::live::{wait_for_subscribers, write_stats};
+
+#[derive(clap::Args)]
+pub struct SimArgs {
+    /// Tracking samples per second (an MR scanner tracks at 1–20).
+    #[arg(long, default_value_t = 500.0)]
+    rate: f64,
+    /// Each tracking sample is delivered this long after it was acquired
+    /// (ms; MR tracking is 50–500 ms late).
+    #[arg(
+        long,
+        value_name = "MS",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    tracking_latency_ms: f64,
+    /// … give or take up to this much, uniformly (ms); samples stay in order.
+    #[arg(
+        long,
+        value_name = "MS",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    tracking_jitter_ms: f64,
+    /// What the tracking samples are stamped with.
+    #[arg(long, value_enum, default_value_t = Stamps::Acquisition)]
+    stamps: Stamps,
+    /// The tracker's clock runs this far ahead of this host's (ms): its
+    /// stamps are that much in the future (a fault, for tests).
+    #[arg(
+        long,
+        value_name = "MS",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    stamp_offset_ms: f64,
+    /// The scanner stops tracking this many seconds in (the encoders go on).
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
+    tracking_stops_after: Option<f64>,
+    /// Encoder readings per second [default: the configuration's
+    /// `plant.encoder_rate_hz`, 1000]; 0 for a robot without encoders.
+    #[arg(long, value_name = "HZ", allow_negative_numbers = true)]
+    encoder_rate: Option<f64>,
+    /// Robot configuration (TOML): the [plant] section sets the simulated errors.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Publish nothing until this many subscribers listen on the markers service.
+    #[arg(long, default_value_t = 0)]
+    wait_for_subscribers: usize,
+    #[command(flatten)]
+    process: ProcessArgs,
+}
+
+impl SimArgs {
+    /// The tracker and encoder flags, for checking as one.
+    fn flags(&self, config: &RobotConfig) -> TrackerFlags {
+        TrackerFlags {
+            rate_hz: self.rate,
+            latency_ms: self.tracking_latency_ms,
+            jitter_ms: self.tracking_jitter_ms,
+            stamp_offset_ms: self.stamp_offset_ms,
+            stops_after_s: self.tracking_stops_after,
+            encoder_rate_hz: self.encoder_rate.unwrap_or(config.plant.encoder_rate_hz),
+        }
+    }
+}
+
+/// What the two threads share: the plant, brought up to the time of each
+/// thing that happens to it, and what the setpoints say.
+struct Shared {
+    sim: Simulation,
+    /// The plant's time (ns).
+    now_ns: u64,
+    /// The target of the latest setpoint.
+    target: Option<(u32, nalgebra::Point3<f64>)>,
+    /// Whether the latest setpoint holds.
+    holding: bool,
+}
+
+impl Shared {
+    /// Steps the plant to `t_ns`.
+    fn advance_to(&mut self, t_ns: u64) {
+        if t_ns > self.now_ns {
+            self.sim.advance((t_ns - self.now_ns) as f64 / 1e9);
+            self.now_ns = t_ns;
+        }
+    }
+}
+
+fn lock(shared: &Mutex<Shared>) -> Result<std::sync::MutexGuard<'_, Shared>> {
+    shared
+        .lock()
+        .map_err(|_| anyhow::anyhow!("plant state poisoned"))
+}
+
+/// What the setpoint thread measured.
+#[derive(Default)]
+struct SetpointSide {
+    to_plant: Latency,
+    whole_loop: Latency,
+    counts: SampleCounts,
+    source_restarts: u64,
+    cpu_ns: u64,
+}
+
+/// Receives setpoints until `stop`, woken by the service's event so each is
+/// applied the moment it arrives (not at the next tick).
+fn receive_setpoints(
+    services: &shared_types::transport::Services,
+    wait: WaitMode,
+    shared: &Mutex<Shared>,
+    stop: &AtomicBool,
+) -> Result<SetpointSide> {
+    let mut link = IoxLink::new(services, "tracker-feed-plant", wait)?;
+    let mut setpoints = link.source::<JointSetpoint>(&services.setpoints())?;
+    let (_node, mut wake) = link.into_waker();
+    let mut side = SetpointSide::default();
+    let mut seq = SequenceTracker::default();
+    let cpu_start = thread_cpu_ns();
+    while !stop.load(Ordering::Relaxed) {
+        if wake.wait(Duration::from_millis(20))? == Wait::Stop {
+            break;
+        }
+        while let Some(sp) = setpoints.try_receive()? {
+            if setpoints.take_new_publishers() > 0 {
+                eprintln!(
+                    "tracker-feed: setpoints from a new publisher (controller restarted): its sequence starts again"
+                );
+                seq = SequenceTracker::default();
+                side.source_restarts += 1;
+            }
+            let received = monotonic_ns();
+            wake.observed(0, sp.commanded_ns);
+            side.to_plant.record_between(sp.commanded_ns, received);
+            if sp.acquired_ns != 0 {
+                side.whole_loop.record_between(sp.acquired_ns, received);
+            }
+            match seq.check(sp.seq) {
+                SequenceCheck::NotNewer => side.counts.reject("not_newer"),
+                SequenceCheck::InOrder { lost } => {
+                    side.counts.lost += lost;
+                    side.counts.processed += 1;
+                }
+            }
+            let mut s = lock(shared)?;
+            s.advance_to(received);
+            s.sim.command(&Joints {
+                translation_mm: sp.joints[0],
+                rotation_rad: sp.joints[1],
+                insertion_mm: sp.joints[2],
+            });
+            s.target = Some((sp.target_id, nalgebra::Point3::from(sp.target_scanner_mm)));
+            s.holding = sp.status() == Some(SetpointStatus::Holding);
+        }
+    }
+    side.cpu_ns = thread_cpu_ns() - cpu_start;
+    Ok(side)
+}
+
+/// How far the encoders moved while the controller held (mm, °, mm): a
+/// hold that holds moves nothing.
+#[derive(Debug, Default, serde::Serialize)]
+struct HoldWatch {
+    #[serde(skip)]
+    at_hold: Option<[f64; 3]>,
+    spells: u64,
+    max_motion: [f64; 3],
+}
+
+impl HoldWatch {
+    fn see(&mut self, holding: bool, e: &Joints) {
+        let e = [
+            e.translation_mm,
+            e.rotation_rad.to_degrees(),
+            e.insertion_mm,
+        ];
+        match (holding, self.at_hold) {
+            (true, None) => {
+                self.at_hold = Some(e);
+                self.spells += 1;
+            }
+            (true, Some(h)) => {
+                for j in 0..3 {
+                    self.max_motion[j] = self.max_motion[j].max((e[j] - h[j]).abs());
+                }
+            }
+            (false, _) => self.at_hold = None,
+        }
+    }
+}
+
+/// `tracker-feed sim`.
+pub fn sim(args: &SimArgs) -> Result<()> {
+    let config = RobotConfig::read_file(args.config.as_deref())?;
+    let plan = args.flags(&config).schedule(MAX_ENCODER_RATE_HZ)?;
+    let plant = config.plant;
+    let mut rng = StdRng::seed_from_u64(plant.seed);
+    let robot = SyntheticRobot::random(
+        &mut rng,
+        plant.markers,
+        ExitAngle::from_degrees(config.exit_angle_deg)?,
+    );
+    let shared = Arc::new(Mutex::new(Shared {
+        sim: Simulation::new(robot, plant),
+        now_ns: 0,
+        target: None,
+        holding: false,
+    }));
+    let stop = Arc::new(AtomicBool::new(false));
+
+    // Pinned and prioritised before any thread starts, so threads inherit it.
+    let placed = args.process.place()?;
+    let services = args.process.services();
+    // Dropped after the node: the last process of a run removes what
+    // iceoryx2 leaves of its prefix.
+    let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
+    let node = std::rc::Rc::new(services.node("tracker-feed")?);
+    let mut markers = Outbox::<MarkerSample>::open(&node, &services.markers())?;
+    let mut joint_states = match plan.encoder_period_ns {
+        Some(_) => Some(Outbox::<JointState>::open(&node, &services.joint_states())?),
+        None => None,
+    };
+    let receiver = {
+        let (services, shared, stop, wait) = (
+            services.clone(),
+            shared.clone(),
+            stop.clone(),
+            args.process.wait,
+        );
+        std::thread::spawn(move || receive_setpoints(&services, wait, &shared, &stop))
+    };
+    wait_for_subscribers(&node, &markers, args.wait_for_subscribers)?;
+
+    let mut stats = ProcessStats::new("tracker-feed");
+    let mut lateness = Latency::default();
+    let mut card = Scorecard::new(config.servo.on_target_mm);
+    let mut holds = HoldWatch::default();
+    let start = monotonic_ns();
+    lock(&shared)?.now_ns = start;
+    let end = args.duration.map(|d| start + (d * 1e9) as u64);
+    let mut timing: TrackerTiming<FeedSample> = TrackerTiming::new(
+        start,
+        plan.tracking_period_ns,
+        plan.latency_ns,
+        plan.jitter_ns,
+        plan.stops_after_ns.map(|s| start + s),
+    );
+    let mut next_encoder = plan.encoder_period_ns.map(|_| start);
+    let (mut encoder_seq, mut encoders_published) = (0u64, 0u64);
+    let spin = args.process.wait == WaitMode::Spin;
+    shared_types::clock::precise_sleeps();
+    let cpu_start = thread_cpu_ns();
+    let result = (|| -> Result<()> {
+        loop {
+            let due = [next_encoder, timing.next_event_ns()]
+                .into_iter()
+                .flatten()
+                .min();
+            let Some(due) = due.filter(|d| end.is_none_or(|e| *d < e)) else {
+                break;
+            };
+            if !pace_until(due, spin, &stop_requested) {
+                break;
+            }
+            let now = monotonic_ns();
+            lateness.record_between(due, now);
+            let mut s = lock(&shared)?;
+            s.advance_to(now);
+            if let (Some(tick), Some(period), Some(out)) =
+                (next_encoder, plan.encoder_period_ns, joint_states.as_mut())
+            {
+                if tick <= now {
+                    let e = s.sim.encoders();
+                    let reading = JointState::new(
+                        encoder_seq,
+                        monotonic_ns(),
+                        [e.translation_mm, e.rotation_rad, e.insertion_mm],
+                    );
+                    out.send(reading)?;
+                    encoder_seq += 1;
+                    encoders_published += 1;
+                    // Open-loop: the schedule does not wait for anyone.
+                    next_encoder = Some(tick + period);
+                    let holding = s.holding;
+                    holds.see(holding, &e);
+                }
+            }
+            if timing.acquisition_due(now) {
+                let sample = s.sim.observe(now, &mut rng);
+                timing.acquired(now, sample, &mut rng);
+            }
+            if let Some((id, p)) = s.target {
+                card.record(id, (s.sim.true_tip() - p).norm(), now);
+            }
+            drop(s);
+            while let Some(sample) = timing.deliver(now) {
+                let mut wire = MarkerSample::from_feed(&sample, 0)?;
+                let published = monotonic_ns();
+                let stamp = match args.stamps {
+                    Stamps::Acquisition => sample.t_ns,
+                    Stamps::Arrival => published,
+                };
+                wire.acquired_ns = stamp.saturating_add_signed(plan.stamp_offset_ns);
+                wire.source_t_ns = wire.acquired_ns;
+                wire.published_ns = published;
+                markers.send(wire)?;
+                stats.published += 1;
+            }
+        }
+        Ok(())
+    })();
+    stop.store(true, Ordering::Relaxed);
+    let side = receiver
+        .join()
+        .map_err(|_| anyhow::anyhow!("setpoint thread panicked"))??;
+    result?;
+    let s = lock(&shared)?;
+    let actual = s.sim.actual();
+    stats.set_hop(hop::SETPOINT_TO_PLANT, &side.to_plant);
+    stats.set_hop(hop::LOOP, &side.whole_loop);
+    stats.set_hop(tracker_feed::service::FEED_LATENESS, &lateness);
+    stats.extra = serde_json::json!({
+        "cpu_ns": thread_cpu_ns() - cpu_start + side.cpu_ns,
+        "placement": placed,
+        "truth": card.targets(),
+        "joint_states_published": encoders_published,
+        "tracking": {
+            "rate_hz": args.rate,
+            "latency_ms": args.tracking_latency_ms,
+            "jitter_ms": args.tracking_jitter_ms,
+            "stamps": args.stamps.name(),
+            "in_flight_at_end": timing.in_flight(),
+        },
+        "holds": holds,
+        "setpoints": side.counts,
+        "setpoint_source_restarts": side.source_restarts,
+        "final_joints": { "translation_mm": actual.translation_mm, "rotation_deg": actual.rotation_rad.to_degrees(), "insertion_mm": actual.insertion_mm },
+    });
+    drop(s);
+    write_stats(&args.process, &stats).context("sim stats")
+}

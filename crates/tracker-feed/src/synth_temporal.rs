@@ -1,0 +1,144 @@
+//! `tracker-feed synth-temporal`: a recording for temporal calibration, the
+//! simulated robot of the configuration's `[plant]` stepping while its
+//! encoders and a late scanner watch (see `tracker_feed::temporal`).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use robot_model::{ExitAngle, MAX_ENCODER_RATE_HZ, RobotConfig};
+use serde_json::json;
+use shared_types::feed::FeedLayout;
+use shared_types::joints::JointsWriter;
+use tracker_feed::plant::Simulation;
+use tracker_feed::synthetic::SyntheticRobot;
+use tracker_feed::temporal::{TemporalPlan, record_steps};
+use tracker_feed::timing::{Stamps, TrackerFlags};
+
+use crate::write_feed;
+
+#[derive(clap::Args)]
+pub struct SynthTemporalArgs {
+    /// Directory to write feed.csv, joints.csv and truth.json into (created if needed).
+    #[arg(long)]
+    out_dir: PathBuf,
+    /// Tracking samples per second.
+    #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
+    rate: f64,
+    /// Each tracking sample arrives this long after it was acquired (ms).
+    #[arg(
+        long,
+        value_name = "MS",
+        default_value_t = 150.0,
+        allow_negative_numbers = true
+    )]
+    tracking_latency_ms: f64,
+    /// … give or take up to this much, uniformly (ms).
+    #[arg(
+        long,
+        value_name = "MS",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    tracking_jitter_ms: f64,
+    /// What the tracking samples are stamped with.
+    #[arg(long, value_enum, default_value_t = Stamps::Arrival)]
+    stamps: Stamps,
+    /// Encoder readings per second [default: the configuration's
+    /// `plant.encoder_rate_hz`].
+    #[arg(long, value_name = "HZ", allow_negative_numbers = true)]
+    encoder_rate: Option<f64>,
+    /// Length of the recording (s, simulated).
+    #[arg(long, default_value_t = 40.0)]
+    duration: f64,
+    /// Robot configuration (TOML): the [plant] section is the robot recorded.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// One JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// `tracker-feed synth-temporal`.
+pub fn synth_temporal(args: &SynthTemporalArgs) -> Result<()> {
+    let config = RobotConfig::read_file(args.config.as_deref())?;
+    let schedule = TrackerFlags {
+        rate_hz: args.rate,
+        latency_ms: args.tracking_latency_ms,
+        jitter_ms: args.tracking_jitter_ms,
+        stamp_offset_ms: 0.0,
+        stops_after_s: None,
+        encoder_rate_hz: args.encoder_rate.unwrap_or(config.plant.encoder_rate_hz),
+    }
+    .schedule(MAX_ENCODER_RATE_HZ)?;
+    let exit_angle = ExitAngle::from_degrees(config.exit_angle_deg)?;
+    let workspace = *config.robot_with_exit_angle(exit_angle)?.workspace();
+    let plant = config.plant;
+    // The robot `tracker-feed sim` and `synth-calibration` make of the seed.
+    let mut rng = StdRng::seed_from_u64(plant.seed);
+    let robot = SyntheticRobot::random(&mut rng, plant.markers, exit_angle);
+    let plan = TemporalPlan::steps(schedule, args.stamps, args.duration);
+    let recording = record_steps(Simulation::new(robot, plant), &workspace, &plan, &mut rng)?;
+
+    let dir = &args.out_dir;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let feed_path = dir.join("feed.csv");
+    let layout = FeedLayout::new(plant.markers)?;
+    let layout = if recording.feed.iter().any(|s| s.tip.is_some()) {
+        layout.with_tip()
+    } else {
+        layout
+    };
+    write_feed(&feed_path, layout, &recording.feed)?;
+    let joints_path = dir.join("joints.csv");
+    let file = std::fs::File::create(&joints_path)
+        .with_context(|| format!("cannot create {}", joints_path.display()))?;
+    let mut joints = JointsWriter::new(std::io::BufWriter::new(file))?;
+    for row in &recording.encoders {
+        joints.write(row)?;
+    }
+    joints
+        .finish()
+        .with_context(|| format!("cannot write {}", joints_path.display()))?;
+    // What the stamps are off by: arrival stamps are an acquisition a
+    // latency (on average) later.
+    let delay_ms = match args.stamps {
+        Stamps::Arrival => args.tracking_latency_ms,
+        Stamps::Acquisition => 0.0,
+    };
+    let truth = json!({
+        "delay_ms": delay_ms,
+        "tracking_latency_ms": args.tracking_latency_ms,
+        "tracking_jitter_ms": args.tracking_jitter_ms,
+        "stamps": args.stamps.name(),
+        "rate_hz": args.rate,
+        "joint_lag_ms": plant.lag_s * 1e3,
+        "motor_lag_ms": plant.motor_lag_s * 1e3,
+    });
+    let truth_path = dir.join("truth.json");
+    std::fs::write(&truth_path, serde_json::to_string_pretty(&truth)?)
+        .with_context(|| format!("cannot write {}", truth_path.display()))?;
+    let show = |p: &Path| p.display().to_string();
+    if args.json {
+        println!(
+            "{}",
+            json!({
+                "feed": show(&feed_path),
+                "joints": show(&joints_path),
+                "truth": show(&truth_path),
+                "tracking_samples": recording.feed.len(),
+                "encoder_readings": recording.encoders.len(),
+            })
+        );
+    } else {
+        eprintln!(
+            "tracker-feed: {} tracking samples and {} encoder readings over {} s in {}",
+            recording.feed.len(),
+            recording.encoders.len(),
+            args.duration,
+            dir.display()
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,227 @@
+//! A recording for temporal calibration: the simulated robot stepping from
+//! place to place while its encoders and the scanner both watch it.
+//!
+//! A delay between the encoders and tracking and the joints' own lag behind
+//! their motors both look, in slow motion, like a plain delay. Steps tell
+//! them apart: the encoders show a step at once, the joint follows it over
+//! its lag, and the tracker sees it a latency later. Each joint steps at
+//! its own random times, so the tracker's samples fall at every moment of
+//! the responses. The robot is in simulated time (no clock); the caller
+//! passes the random source, so a seed reproduces a recording.
+
+use rand::{Rng, RngExt};
+use robot_model::{Joints, Workspace};
+use shared_types::feed::FeedSample;
+use shared_types::joints::JointRow;
+
+use crate::plant::Simulation;
+use crate::timing::{Stamps, TrackerSchedule, TrackerTiming};
+
+/// What the recording is to be.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TemporalPlan {
+    /// The tracker and encoders (their periods, latency and jitter).
+    pub schedule: TrackerSchedule,
+    /// What the tracking samples are stamped with.
+    pub stamps: Stamps,
+    /// How long (s).
+    pub duration_s: f64,
+    /// The shortest and longest time at a place (s).
+    pub dwell_s: [f64; 2],
+    /// The largest step of translation (mm) and rotation (°).
+    pub step: [f64; 2],
+}
+
+impl TemporalPlan {
+    /// Steps of up to 10 mm and 10°, 0.3–0.9 s apart, for `duration_s`.
+    pub fn steps(schedule: TrackerSchedule, stamps: Stamps, duration_s: f64) -> Self {
+        Self {
+            schedule,
+            stamps,
+            duration_s,
+            dwell_s: [0.3, 0.9],
+            step: [10.0, 10.0],
+        }
+    }
+}
+
+/// The recording: the tracking samples (stamped as the plan says), the
+/// encoder readings, both on one time base from 0.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TemporalRecording {
+    /// The tracker's samples, in order of arrival.
+    pub feed: Vec<FeedSample>,
+    /// The encoders' readings.
+    pub encoders: Vec<JointRow>,
+}
+
+/// Why there is no recording.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TemporalPlanError {
+    /// The robot has no encoders to record.
+    #[error("a temporal calibration needs encoders (encoder rate 0)")]
+    NoEncoders,
+    /// Nothing to record.
+    #[error("duration {0} s: expected a time > 0 s")]
+    Duration(f64),
+}
+
+/// How long the robot settles in the middle before the recording (s), in
+/// steps of a millisecond.
+const SETTLE_S: f64 = 2.0;
+const SETTLE_TICKS: u32 = 2000;
+
+/// Records `sim` stepping translation and rotation about the middle of
+/// `workspace` (insertion held at its lowest), as the plan says.
+pub fn record_steps(
+    mut sim: Simulation,
+    workspace: &Workspace,
+    plan: &TemporalPlan,
+    rng: &mut impl Rng,
+) -> Result<TemporalRecording, TemporalPlanError> {
+    let tick_ns = plan
+        .schedule
+        .encoder_period_ns
+        .ok_or(TemporalPlanError::NoEncoders)?;
+    if !(plan.duration_s.is_finite() && plan.duration_s > 0.0) {
+        return Err(TemporalPlanError::Duration(plan.duration_s));
+    }
+    let end_ns = (plan.duration_s * 1e9) as u64;
+    let middle = |r: robot_model::JointRange| (r.lo() + r.hi()) / 2.0;
+    let half = |r: robot_model::JointRange| (r.hi() - r.lo()) / 2.0;
+    let reach = [
+        plan.step[0].min(half(workspace.translation_mm)),
+        plan.step[1].to_radians().min(half(workspace.rotation_rad)),
+    ];
+    let centre = [
+        middle(workspace.translation_mm),
+        middle(workspace.rotation_rad),
+    ];
+    // The robot first goes to the middle and settles, unrecorded: the
+    // recording is of the steps, not of the way there.
+    let insertion_mm = workspace.insertion_mm.lo();
+    sim.command(&Joints {
+        translation_mm: centre[0],
+        rotation_rad: centre[1],
+        insertion_mm,
+    });
+    for _ in 0..SETTLE_TICKS {
+        sim.advance(SETTLE_S / SETTLE_TICKS as f64);
+    }
+    let mut place = centre;
+    let mut next_step_ns = [0u64; 2];
+    let s = &plan.schedule;
+    let mut timing: TrackerTiming<FeedSample> =
+        TrackerTiming::new(0, s.tracking_period_ns, s.latency_ns, s.jitter_ns, None);
+    let mut recording = TemporalRecording {
+        feed: Vec::new(),
+        encoders: Vec::new(),
+    };
+    let mut t_ns = 0u64;
+    while t_ns <= end_ns {
+        for j in 0..2 {
+            if t_ns >= next_step_ns[j] {
+                place[j] = centre[j] + rng.random_range(-reach[j]..=reach[j]);
+                let dwell_s = rng.random_range(plan.dwell_s[0]..=plan.dwell_s[1]);
+                next_step_ns[j] = t_ns + (dwell_s * 1e9) as u64;
+            }
+        }
+        sim.command(&Joints {
+            translation_mm: place[0],
+            rotation_rad: place[1],
+            insertion_mm,
+        });
+        sim.advance(tick_ns as f64 / 1e9);
+        let e = sim.encoders();
+        recording.encoders.push(JointRow {
+            seq: recording.encoders.len() as u64,
+            t_ns,
+            joints: [
+                Some(e.translation_mm),
+                Some(e.rotation_rad),
+                Some(e.insertion_mm),
+            ],
+        });
+        if timing.acquisition_due(t_ns) {
+            let sample = sim.observe(t_ns, rng);
+            timing.acquired(t_ns, sample, rng);
+        }
+        while let Some(due) = timing.next_delivery_ns().filter(|d| *d <= t_ns) {
+            let Some(mut sample) = timing.deliver(t_ns) else {
+                break;
+            };
+            if plan.stamps == Stamps::Arrival {
+                sample.t_ns = due;
+            }
+            recording.feed.push(sample);
+        }
+        t_ns += tick_ns;
+    }
+    Ok(recording)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::SyntheticRobot;
+    use rand::SeedableRng;
+    use rand::rngs::StdRng;
+    use robot_model::{ExitAngle, PlantConfig, RobotConfig};
+
+    #[test]
+    fn arrival_stamps_are_the_acquisition_a_latency_later_and_the_joints_step() {
+        let config = RobotConfig::default();
+        let exit = ExitAngle::from_degrees(config.exit_angle_deg).unwrap();
+        let workspace = *config.robot_with_exit_angle(exit).unwrap().workspace();
+        let mut rng = StdRng::seed_from_u64(3);
+        let robot = SyntheticRobot::random(&mut rng, 4, exit);
+        let schedule = TrackerSchedule {
+            tracking_period_ns: 100_000_000,
+            latency_ns: 150_000_000,
+            jitter_ns: 0,
+            stamp_offset_ns: 0,
+            stops_after_ns: None,
+            encoder_period_ns: Some(1_000_000),
+        };
+        let plant = PlantConfig::default();
+        let sim = || Simulation::new(robot.clone(), plant);
+        let arrival = TemporalPlan::steps(schedule, Stamps::Arrival, 5.0);
+        let acquisition = TemporalPlan {
+            stamps: Stamps::Acquisition,
+            ..arrival
+        };
+        let a = record_steps(sim(), &workspace, &arrival, &mut StdRng::seed_from_u64(9)).unwrap();
+        let b = record_steps(
+            sim(),
+            &workspace,
+            &acquisition,
+            &mut StdRng::seed_from_u64(9),
+        )
+        .unwrap();
+        assert_eq!(a.encoders.len(), 5001, "a reading a millisecond, both ends");
+        assert_eq!(a.feed.len(), b.feed.len());
+        assert!(a.feed.len() >= 48, "{} samples", a.feed.len());
+        for (x, y) in a.feed.iter().zip(&b.feed) {
+            assert_eq!(x.t_ns, y.t_ns + 150_000_000, "seq {}", x.seq);
+            assert_eq!(x.markers, y.markers);
+        }
+        let translations: Vec<f64> = a.encoders.iter().map(|r| r.joints[0].unwrap()).collect();
+        let (lo, hi) = translations
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(l, h), v| (l.min(*v), h.max(*v)));
+        assert!(hi - lo > 5.0, "the translation stepped over {lo}…{hi}");
+        let none = TrackerSchedule {
+            encoder_period_ns: None,
+            ..schedule
+        };
+        assert_eq!(
+            record_steps(
+                sim(),
+                &workspace,
+                &TemporalPlan::steps(none, Stamps::Arrival, 5.0),
+                &mut rng
+            ),
+            Err(TemporalPlanError::NoEncoders)
+        );
+    }
+}
