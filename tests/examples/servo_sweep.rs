@@ -2,7 +2,9 @@
 //! spread of true error, overshoot and time to converge per tracking rate
 //! and latency, fused beside tracking alone. No clock is involved, so the
 //! figures are the same on any machine; the process-level grid
-//! (`guidance grid`) is the one that runs the real processes.
+//! (`guidance grid`) is the one that runs the real processes. The grid:
+//! rates {1, 5, 10, 50, 500} Hz × latency {0, 50, 150, 500} ms, jitter a
+//! tenth of the latency.
 //!
 //! `cargo run --release -p integration-tests --example servo_sweep [SEEDS]`
 
@@ -22,7 +24,10 @@ fn main() {
         "| servo | rate Hz | latency ms | targets | converged | true error mm p50 / p90 / max | overshoot mm p50 / max | time to converge s p50 / p90 / max |"
     );
     println!("|---|---|---|---|---|---|---|---|");
-    for (rate_hz, latency_ms) in [(500.0, 0), (50.0, 50), (10.0, 150), (5.0, 500), (1.0, 500)] {
+    let grid = [1.0, 5.0, 10.0, 50.0, 500.0]
+        .into_iter()
+        .flat_map(|rate| [0, 50, 150, 500].map(move |latency| (rate, latency)));
+    for (rate_hz, latency_ms) in grid {
         for mode in [ServoMode::Fused, ServoMode::Tracking] {
             let (mut errors, mut overshoots, mut times) = (Vec::new(), Vec::new(), Vec::new());
             let (mut targets, mut converged) = (0, 0);

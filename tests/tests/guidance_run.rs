@@ -5,73 +5,9 @@
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
-use integration_tests::{Proc, Witness, assert_no_leftovers, unique_prefix};
+use integration_tests::{Witness, assert_no_leftovers, guidance, target, unique_prefix};
 use shared_types::transport::Services;
 use shared_types::wire::JointSetpoint;
-
-/// Runs `guidance run` and, with `watch`, subscribes to its setpoints beside
-/// it to see with its own eyes which targets got setpoints. Returns the
-/// report and those ids. Without `watch` nothing but the run uses its
-/// prefix, and the run must leave nothing of it behind.
-fn guidance(extra: &[&str], watch: bool) -> (serde_json::Value, BTreeSet<u32>, tempfile::TempDir) {
-    let dir = tempfile::tempdir().unwrap();
-    let prefix = unique_prefix("guidance");
-    let mut witness = watch.then(|| Witness::<JointSetpoint>::open(&prefix, Services::setpoints));
-    let report = dir.path().join("report.json");
-    let mut args = vec![
-        "run".to_string(),
-        "--quiet".into(),
-        "--prefix".into(),
-        prefix.clone(),
-        "--report".into(),
-        report.display().to_string(),
-        "--run-dir".into(),
-        dir.path().join("run").display().to_string(),
-        "--duration".into(),
-        "60".into(),
-    ];
-    args.extend(extra.iter().map(|s| s.to_string()));
-    let mut run = Proc::start("guidance", &args, dir.path(), "guidance");
-    let mut seen = BTreeSet::new();
-    let start = Instant::now();
-    loop {
-        match &mut witness {
-            Some(witness) => {
-                witness.wait(Duration::from_millis(20));
-                seen.extend(witness.drain().iter().map(|sp| sp.target_id));
-            }
-            None => std::thread::sleep(Duration::from_millis(20)),
-        }
-        if run.child.try_wait().unwrap().is_some() {
-            break;
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(90),
-            "guidance run did not finish:\n{}",
-            run.log_text()
-        );
-    }
-    let status = run.wait(Duration::from_secs(1));
-    assert!(
-        status.success(),
-        "guidance run failed ({status}):\n{}",
-        run.log_text()
-    );
-    if !watch {
-        assert_no_leftovers(&prefix);
-    }
-    let text = std::fs::read_to_string(&report).unwrap();
-    (serde_json::from_str(&text).unwrap(), seen, dir)
-}
-
-fn target(report: &serde_json::Value, id: u64) -> &serde_json::Value {
-    report["targets"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|t| t["id"] == id)
-        .unwrap_or_else(|| panic!("no target {id}"))
-}
 
 #[test]
 fn closed_loop_converges_refuses_the_unreachable_target_and_accounts_for_every_sample() {

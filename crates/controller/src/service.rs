@@ -77,7 +77,8 @@ pub struct Ports<'a, P, J, T, S, E> {
 /// stop (or done, or the upstream has gone, as `settings` says). `to_spec`
 /// puts a target from the targets service into both frames. Returns the
 /// process's stats: the poses' classes (`consumed`), the joint states'
-/// (`extra.joint_states`), the `pose_to_setpoint`, `acquired_to_setpoint`
+/// (`extra.joint_states`, and the first and last seq read,
+/// `extra.joint_states_seq`), the `pose_to_setpoint`, `acquired_to_setpoint`
 /// and `encoders_to_setpoint` hops, and in `extra` the targets, holds and
 /// CPU used (`cpu_ns`).
 pub fn run<P, J, T, S, E>(
@@ -107,6 +108,9 @@ where
     let mut encoder_counts = SampleCounts::default();
     let mut seq = SequenceTracker::default();
     let mut encoder_seq = SequenceTracker::default();
+    // The first and last joint-state seq read: what the feed published
+    // before and after them, the controller never read.
+    let mut encoder_seqs: Option<(u64, u64)> = None;
     let (mut pose_to_setpoint, mut control_path, mut encoder_path) =
         (Latency::default(), Latency::default(), Latency::default());
     let mut drained: Vec<PoseEstimate> = Vec::with_capacity(SUBSCRIBER_BUFFER * 4);
@@ -131,6 +135,9 @@ where
                 }
                 SequenceCheck::InOrder { lost } => encoder_counts.lost += lost,
             }
+            encoder_seqs = Some(encoder_seqs.map_or((state.seq, state.seq), |(first, _)| {
+                (first, state.seq)
+            }));
             match controller.on_joint_state_wire(&state, monotonic_ns()) {
                 Ok(()) => {
                     encoder_counts.processed += 1;
@@ -234,6 +241,7 @@ where
     stats.extra = serde_json::json!({
         "targets": controller.results(),
         "joint_states": encoder_counts,
+        "joint_states_seq": encoder_seqs.map(|(first, last)| serde_json::json!({ "first": first, "last": last })),
         "holds": controller.holds(),
         "hold_spells": controller.hold_spells(),
         "holding_at_exit": controller.holding(),

@@ -616,7 +616,15 @@ impl Controller {
             });
         }
         let active = self.active.as_ref()?;
-        let joints = self.command?;
+        // With the encoders still reading, the motors stop where they are
+        // (commanded to their own reading); otherwise at the last command.
+        let joints = match (active.law, reason, self.history.newest()) {
+            (Law::Fused | Law::Encoders, HoldReason::TrackingStale, Some(r)) => {
+                joints_of(r.joints)
+            }
+            _ => self.command?,
+        };
+        self.command = Some(joints);
         let command = Command {
             joints,
             status: SetpointStatus::Holding,

@@ -2,6 +2,7 @@
 //! code out.
 
 mod bench_cmd;
+mod grid;
 mod run;
 
 use clap::{Parser, Subcommand};
@@ -25,6 +26,10 @@ enum Cmd {
     /// Benchmark the pipeline's latency over iceoryx2, crossbeam, Unix sockets
     /// and TCP, side by side in one run.
     Bench(bench_cmd::BenchArgs),
+    /// `run` over a grid of tracking rate × latency, once per servo, through
+    /// the real processes: converged, time to converge, true error and
+    /// overshoot per cell.
+    Grid(grid::GridArgs),
     /// One stage of the benchmark as a process (started by `bench`).
     #[command(hide = true)]
     BenchStage(bench_cmd::StageArgs),
@@ -37,6 +42,7 @@ fn main() -> std::process::ExitCode {
     let result = match Cli::parse().command {
         Cmd::Run(args) => run::run(&args),
         Cmd::Bench(args) => bench_cmd::bench(&args).map(|()| true),
+        Cmd::Grid(args) => grid::grid(&args).map(|()| true),
         Cmd::BenchStage(args) => bench_cmd::stage_process(&args).map(|()| true),
     };
     match result {

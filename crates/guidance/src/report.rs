@@ -79,17 +79,28 @@ pub struct SampleReport {
     pub lost_at_end: u64,
 }
 
-/// Where the encoder readings went: read by the controller, or not read
-/// because it had ended (the plant reads its encoders until it is stopped,
-/// after the controller) or was down.
+/// Where the encoder readings went: read by the controller, or published
+/// before its first read or after its last (the plant reads its encoders
+/// until it is stopped, after the controller). The controller's counts
+/// cover one controller: after a restart they are the last one's.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct EncoderReport {
     /// Published by the simulated plant.
     pub published: u64,
     /// As the controller consumed them.
     pub consumed: SampleCounts,
-    /// Published while no controller was reading.
-    pub not_read: u64,
+    /// Published before the first the controller read.
+    pub before_first_read: u64,
+    /// Published after the last the controller read.
+    pub after_last_read: u64,
+}
+
+impl EncoderReport {
+    /// Readings in a class: equal to `published` when every one is
+    /// accounted for.
+    pub fn accounted(&self) -> u64 {
+        self.consumed.total() + self.before_first_read + self.after_last_read
+    }
 }
 
 /// A child process's end.
@@ -188,13 +199,21 @@ pub fn build(
         .and_then(|s| s.extra["joint_states_published"].as_u64())
         .filter(|n| *n > 0)
         .map(|published| {
-            let consumed: SampleCounts = of("controller")
+            let controller = of("controller");
+            let consumed: SampleCounts = controller
                 .and_then(|s| serde_json::from_value(s.extra["joint_states"].clone()).ok())
                 .unwrap_or_default();
+            let seqs = controller.map(|s| &s.extra["joint_states_seq"]);
+            let seq = |k: &str| seqs.and_then(|v| v[k].as_u64());
+            let (before_first_read, after_last_read) = match (seq("first"), seq("last")) {
+                (Some(first), Some(last)) => (first, (published - 1).saturating_sub(last)),
+                _ => (0, published),
+            };
             EncoderReport {
                 published,
-                not_read: published.saturating_sub(consumed.total()),
                 consumed,
+                before_first_read,
+                after_last_read,
             }
         });
     let targets = of("controller")
@@ -308,15 +327,22 @@ impl Report {
         if let Some(e) = &self.encoders {
             let c = &e.consumed;
             out.push_str(&format!(
-                "encoder readings: {} published = {} processed + {} superseded + {} rejected {:?} + {} lost + {} not read (the controller had ended or was down)\n",
+                "encoder readings: {} published = {} processed + {} superseded + {} rejected {:?} + {} lost + {} before the controller's first read + {} after its last\n",
                 e.published,
                 c.processed,
                 c.superseded,
                 c.rejected.values().sum::<u64>(),
                 c.rejected,
                 c.lost,
-                e.not_read
+                e.before_first_read,
+                e.after_last_read
             ));
+            if e.accounted() != e.published {
+                out.push_str(&format!(
+                    "encoder readings: {} unaccounted for (a restarted controller's counts are its own)\n",
+                    e.published.abs_diff(e.accounted())
+                ));
+            }
         }
         out
     }
@@ -406,6 +432,7 @@ mod tests {
         let mut ctl = ProcessStats::new("controller");
         ctl.extra = serde_json::json!({
             "joint_states": { "processed": 40, "superseded": 0, "rejected": { "too_old": 2 }, "lost": 1 },
+            "joint_states_seq": { "first": 3, "last": 45 },
             "targets": [
             { "id": 1, "reachable": true, "converged": true, "tracked_error_mm": 0.1, "time_to_converge_s": 0.5, "setpoints_sent": 40 },
             { "id": 2, "reachable": false, "refused_reason": "rotation …", "converged": false, "setpoints_sent": 0 }
@@ -426,7 +453,11 @@ mod tests {
         assert_eq!(r.targets[0].overshoot_mm, Some(0.25));
         assert_eq!(r.targets[1].true_error_mm, None, "never set out");
         let e = r.encoders.as_ref().expect("the plant had encoders");
-        assert_eq!((e.published, e.consumed.total(), e.not_read), (50, 43, 7));
+        assert_eq!(
+            (e.published, e.consumed.total(), e.before_first_read, e.after_last_read),
+            (50, 43, 3, 4)
+        );
+        assert_eq!(e.accounted(), 50);
         assert_eq!(r.targets[1].refused_reason.as_deref(), Some("rotation …"));
         assert_eq!(r.latency[hop::LOOP].count, 1);
         assert_eq!(h[hop::MARKERS_TO_POSE].count(), 0);
@@ -439,7 +470,8 @@ mod tests {
                 .contains("100 published = 90 processed + 3 superseded + 1 rejected")
         );
         assert!(r.tables().contains(
-            "encoder readings: 50 published = 40 processed + 0 superseded + 2 rejected {\"too_old\": 2} + 1 lost + 7 not read"
+            "encoder readings: 50 published = 40 processed + 0 superseded + 2 rejected {\"too_old\": 2} + 1 lost + 3 before the controller's first read + 4 after its last\n"
         ));
+        assert!(!r.tables().contains("unaccounted"));
     }
 }

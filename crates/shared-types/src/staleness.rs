@@ -11,11 +11,20 @@
 //! the tracker's period plus its latency plus the margin, since every
 //! sample arrives its latency after it was acquired.
 //!
+//! Until two samples have arrived the period is not known, and the rule
+//! takes the slowest tracker it is made for, 1 Hz ([`UNLEARNED_PERIOD_NS`]):
+//! a 1 Hz tracker is not called stale between its first two samples, and a
+//! fast one that stops after its first is noticed 1.5 s on, not 200 ms.
+//!
 //! Pure: the caller passes the times.
 
 /// Weight of each new interval in the learned period: a few samples follow
 /// a change of rate, one late sample does not double it.
 const PERIOD_WEIGHT: f64 = 0.2;
+
+/// The period taken before one is learned (ns): the slowest MR tracking
+/// rate, 1 Hz.
+pub const UNLEARNED_PERIOD_NS: u64 = 1_000_000_000;
 
 /// The stale rule of one stream.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -62,11 +71,8 @@ impl Staleness {
 
     /// How long after the last arrival the stream is stale (ns).
     pub fn stale_after_ns(&self) -> u64 {
-        let learned = self.period_ns.map_or(0, |p| {
-            let p = p as u64;
-            p + self.margin_ns.max(p / 2)
-        });
-        learned.max(self.floor_ns)
+        let p = self.period_ns.map_or(UNLEARNED_PERIOD_NS, |p| p as u64);
+        (p + self.margin_ns.max(p / 2)).max(self.floor_ns)
     }
 
     /// When the last sample arrived (ns), if any has.
@@ -92,7 +98,13 @@ mod tests {
     fn a_fast_stream_is_stale_after_the_floor() {
         let mut s = Staleness::new(200 * MS, 100 * MS);
         assert!(!s.is_stale(10_000 * MS), "nothing arrived yet: not stale");
-        for i in 0..100 {
+        s.arrived(0);
+        assert_eq!(
+            s.stale_after_ns(),
+            1500 * MS,
+            "one sample: the period could be a second's"
+        );
+        for i in 1..100 {
             s.arrived(i * 2 * MS);
         }
         assert_eq!(s.stale_after_ns(), 200 * MS);
@@ -122,6 +134,6 @@ mod tests {
         assert_eq!(s.period_ns(), Some(120 * MS));
         s.restart();
         assert_eq!(s.period_ns(), None);
-        assert_eq!(s.stale_after_ns(), 0);
+        assert_eq!(s.stale_after_ns(), 1500 * MS, "as if at 1 Hz until learned");
     }
 }

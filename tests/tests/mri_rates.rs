@@ -1,0 +1,278 @@
+//! The loop at the rates an MR scanner tracks at (1–20 Hz, 50–500 ms late),
+//! through the real processes over real shared memory: `guidance run` on
+//! the embedded default, the simulated scanner slowed and delayed. The
+//! tests assert accuracy, convergence, accounting and what is refused;
+//! never a time.
+
+use integration_tests::{calibrate_default_robot, guidance, run, stderr, stdout_json, target};
+
+/// Every reachable built-in target (1, 2, 4, 5) converged, its true tip
+/// error (the plant's) at most 0.5 mm, and the plant saw it come within
+/// tolerance for good; target 3 refused.
+fn every_reachable_target_converged(report: &serde_json::Value) {
+    for id in [1, 2, 4, 5] {
+        let t = target(report, id);
+        assert_eq!(t["converged"], true, "target {id}: {t}");
+        let true_error = t["true_error_mm"].as_f64().unwrap();
+        assert!(true_error <= 0.5, "target {id}: true tip error {true_error} mm");
+        assert!(
+            t["time_to_converge_s"].as_f64().is_some(),
+            "target {id} never came within tolerance for good: {t}"
+        );
+        assert!(t["overshoot_mm"].as_f64().is_some(), "target {id}: {t}");
+    }
+    assert_eq!(target(report, 3)["reachable"], false);
+}
+
+/// Every encoder reading published is read by the controller (processed,
+/// refused, lost in a gap of its sequence) or published before its first
+/// read or after its last; and every marker sample is in a class.
+fn everything_accounted_for(report: &serde_json::Value) {
+    let e = &report["encoders"];
+    let c = &e["consumed"];
+    let rejected: u64 = c["rejected"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    let n = |v: &serde_json::Value| v.as_u64().unwrap();
+    assert!(n(&c["processed"]) > 0, "{e}");
+    assert_eq!(
+        n(&c["processed"])
+            + n(&c["superseded"])
+            + rejected
+            + n(&c["lost"])
+            + n(&e["before_first_read"])
+            + n(&e["after_last_read"]),
+        n(&e["published"]),
+        "{e}"
+    );
+    let a = &report["run"]["audit"];
+    let a_rejected: u64 = a["rejected"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    assert_eq!(
+        n(&a["processed"]) + n(&a["superseded"]) + a_rejected + n(&a["in_gaps"]),
+        n(&a["published"]),
+        "{a}"
+    );
+}
+
+/// The stats a process of the run wrote, from the run directory.
+fn stats(dir: &tempfile::TempDir, process: &str) -> serde_json::Value {
+    let path = dir.path().join("run").join(format!("{process}.stats.json"));
+    serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap()
+}
+
+#[test]
+fn ten_hertz_150_ms_late_every_reachable_target_converges() {
+    let (report, _, _dir) = guidance(&["--rate", "10", "--tracking-latency-ms", "150"], false);
+    every_reachable_target_converged(&report);
+    everything_accounted_for(&report);
+    assert_eq!(report["run"]["servo"], "fused");
+}
+
+#[test]
+fn one_hertz_500_ms_late_every_reachable_target_converges() {
+    let (report, _, _dir) = guidance(&["--rate", "1", "--tracking-latency-ms", "500"], false);
+    every_reachable_target_converged(&report);
+    everything_accounted_for(&report);
+}
+
+#[test]
+fn arrival_stamps_are_timed_by_a_temporal_calibration_and_the_loop_converges() {
+    let (report, _, _dir) = guidance(
+        &[
+            "--rate",
+            "10",
+            "--tracking-latency-ms",
+            "150",
+            "--stamps",
+            "arrival",
+        ],
+        false,
+    );
+    let timed = &report["run"]["temporal_calibration"];
+    let delay = timed["delay_ms"].as_f64().unwrap();
+    assert!((delay - 150.0).abs() <= 10.0, "{timed}");
+    assert_eq!(timed["true_delay_ms"], 150.0);
+    assert_eq!(report["run"]["tracking_delay_ms"].as_f64(), Some(delay));
+    every_reachable_target_converged(&report);
+}
+
+#[test]
+fn the_temporal_calibration_recovers_150_ms_at_10_hz_within_10_ms() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let calibration = calibrate_default_robot(d);
+    let rec = d.join("rec");
+    let out = run(
+        "tracker-feed",
+        [
+            "synth-temporal",
+            "--json",
+            "--out-dir",
+            rec.to_str().unwrap(),
+            "--rate",
+            "10",
+            "--tracking-latency-ms",
+            "150",
+        ],
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let files = stdout_json(&out);
+    let out = run(
+        "registration",
+        [
+            "temporal-calibrate",
+            "--json",
+            "--feed",
+            files["feed"].as_str().unwrap(),
+            "--joints",
+            files["joints"].as_str().unwrap(),
+            "--truth",
+            files["truth"].as_str().unwrap(),
+            "--calibration",
+            calibration.to_str().unwrap(),
+        ],
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let r = stdout_json(&out);
+    let e = &r["estimate"];
+    assert!(r["error_ms"].as_f64().unwrap().abs() <= 10.0, "{r}");
+    assert!((e["delay_ms"].as_f64().unwrap() - 150.0).abs() <= 10.0, "{r}");
+    assert!(e["delay_sigma_ms"].as_f64().unwrap() < 5.0, "{r}");
+    assert_eq!(r["truth"]["delay_ms"], 150.0);
+
+    // A recording without motion cannot be timed, and says so.
+    let still = d.join("still.csv");
+    let joints = std::fs::read_to_string(files["joints"].as_str().unwrap()).unwrap();
+    let mut lines = joints.lines();
+    let mut text = format!("{}\n", lines.next().unwrap());
+    for (i, _) in lines.enumerate() {
+        text.push_str(&format!("{i},{},1.0,2.0,3.0\n", i as u64 * 1_000_000));
+    }
+    std::fs::write(&still, text).unwrap();
+    let out = run(
+        "registration",
+        [
+            "temporal-calibrate",
+            "--feed",
+            files["feed"].as_str().unwrap(),
+            "--joints",
+            still.to_str().unwrap(),
+            "--calibration",
+            calibration.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("no joint moved enough to time"), "{}", stderr(&out));
+}
+
+#[test]
+fn a_stale_one_hertz_tracker_is_noticed_after_its_period_and_latency_and_the_robot_holds_still() {
+    let (report, _, dir) = guidance(
+        &[
+            "--rate",
+            "1",
+            "--tracking-latency-ms",
+            "500",
+            "--tracking-stops-after",
+            "5",
+            "--duration",
+            "12",
+        ],
+        false,
+    );
+    let controller = stats(&dir, "controller");
+    let spells = controller["extra"]["hold_spells"].as_array().unwrap();
+    let stale: Vec<&serde_json::Value> = spells
+        .iter()
+        .filter(|s| s["reason"] == "tracking_stale")
+        .collect();
+    assert!(!stale.is_empty(), "the controller never held: {spells:?}");
+    for s in &stale {
+        // Not after 200 ms: after the tracker's period (1 s) and its
+        // latency (0.5 s), and a margin.
+        let since_acquired = s["since_last_acquired_ms"].as_f64().unwrap();
+        let since_pose = s["since_last_pose_ms"].as_f64().unwrap();
+        assert!(since_acquired >= 1500.0, "{s}");
+        assert!(since_pose >= 1000.0, "{s}");
+        assert!((1000.0..=3000.0).contains(&s["stale_after_ms"].as_f64().unwrap()), "{s}");
+    }
+    // Holding on the encoders: the motors stay where they were, to within a
+    // count of the encoders (0.001 mm, 0.001°).
+    let feed = stats(&dir, "tracker-feed");
+    let holds = &feed["extra"]["holds"];
+    assert!(holds["spells"].as_u64().unwrap() >= 1, "{holds}");
+    for m in holds["max_motion"].as_array().unwrap() {
+        assert!(m.as_f64().unwrap() <= 0.0015, "moved while holding: {holds}");
+    }
+    // The encoders went on: the controller read them to the end.
+    everything_accounted_for(&report);
+}
+
+#[test]
+fn poses_older_than_the_encoder_history_are_counted_too_old_and_not_used() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("short-history.toml");
+    std::fs::write(&config, "[servo]\nencoder_history_s = 0.2\n").unwrap();
+    let (report, _, _run) = guidance(
+        &[
+            "--rate",
+            "10",
+            "--tracking-latency-ms",
+            "500",
+            "--duration",
+            "4",
+            "--config",
+            config.to_str().unwrap(),
+        ],
+        false,
+    );
+    let poses = &report["poses"];
+    // Every usable pose is half a second old, older than the 0.2 s history.
+    assert!(poses["rejected"]["too_old"].as_u64().unwrap() >= 1, "{poses}");
+    assert_eq!(poses["processed"], 0, "{poses}");
+}
+
+#[test]
+fn a_tracker_whose_stamps_run_ahead_is_refused_by_name() {
+    let (report, _, dir) = guidance(
+        &["--rate", "50", "--stamp-offset-ms", "1000", "--duration", "3"],
+        false,
+    );
+    let samples = &report["samples"];
+    assert!(samples["rejected"]["stamp_ahead"].as_u64().unwrap() >= 1, "{samples}");
+    assert_eq!(samples["processed"], 0, "{samples}");
+    let log = std::fs::read_to_string(dir.path().join("run").join("registration.log")).unwrap();
+    assert!(log.contains("stamp_ahead"), "{log}");
+}
+
+#[test]
+fn rate_and_latency_flags_that_make_no_sense_are_refused_by_name() {
+    for (args, named) in [
+        (vec!["--rate", "0"], "--rate 0"),
+        (vec!["--rate", "-10"], "--rate -10"),
+        (vec!["--tracking-latency-ms", "-5"], "--tracking-latency-ms -5"),
+        (vec!["--tracking-jitter-ms", "-1"], "--tracking-jitter-ms -1"),
+        (vec!["--tracking-stops-after", "0"], "--tracking-stops-after 0"),
+        (vec!["--encoder-rate", "-1"], "--encoder-rate -1"),
+        (vec!["--tracking-delay-ms", "-3"], "--tracking-delay-ms -3"),
+        (vec!["--encoder-rate", "0"], "--encoder-rate 0"),
+    ] {
+        let mut all = vec!["run", "--quiet"];
+        all.extend(&args);
+        let out = run("guidance", &all);
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+        assert!(err.contains(named), "{args:?}: no `{named}` in {err}");
+    }
+    let out = run("tracker-feed", ["sim", "--tracking-latency-ms", "-5"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("--tracking-latency-ms -5"), "{}", stderr(&out));
+}
