@@ -7,7 +7,6 @@
 
 use controller::encoders::EncoderReading;
 use controller::servo::{Controller, Options, ServoMode, TargetResult, TargetSpec, TrackedPose};
-use controller::tracking::Measured;
 use nalgebra::Point3;
 use rand::{SeedableRng, rngs::StdRng};
 use registration::{CalibrationOptions, PoseEstimator, calibrate};
@@ -108,15 +107,7 @@ pub fn fly(flight: &Flight) -> Outcome {
             let pose = estimator.estimate_sample(&wire, now);
             match pose.status() {
                 Some(PoseStatus::Ok) => {
-                    let tracked = TrackedPose {
-                        stamp_ns: pose.acquired_ns,
-                        measured: Measured {
-                            translation_mm: pose.measured_translation_mm,
-                            rotation_rad: pose.measured_rotation_rad,
-                            insertion_mm: (pose.has_insertion != 0)
-                                .then_some(pose.measured_insertion_mm),
-                        },
-                    };
+                    let tracked = TrackedPose::from_wire(&pose);
                     controller.on_pose(&tracked, now).expect("a matched pose");
                 }
                 Some(status) => controller.on_refused(status, now),

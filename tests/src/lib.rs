@@ -541,13 +541,19 @@ impl<T: std::fmt::Debug + Copy + iceoryx2::prelude::ZeroCopySend + 'static> Witn
 pub fn guidance(
     extra: &[&str],
     watch: bool,
-) -> (serde_json::Value, std::collections::BTreeSet<u32>, tempfile::TempDir) {
+) -> (
+    serde_json::Value,
+    std::collections::BTreeSet<u32>,
+    tempfile::TempDir,
+) {
     let dir = tempfile::tempdir().unwrap();
     let prefix = unique_prefix("guidance");
-    let mut witness = watch.then(|| Witness::<shared_types::wire::JointSetpoint>::open(
-        &prefix,
-        shared_types::transport::Services::setpoints,
-    ));
+    let mut witness = watch.then(|| {
+        Witness::<shared_types::wire::JointSetpoint>::open(
+            &prefix,
+            shared_types::transport::Services::setpoints,
+        )
+    });
     let report = dir.path().join("report.json");
     let mut args = vec![
         "run".to_string(),
@@ -605,4 +611,3 @@ pub fn target(report: &serde_json::Value, id: u64) -> &serde_json::Value {
         .find(|t| t["id"] == id)
         .unwrap_or_else(|| panic!("no target {id}"))
 }
-

@@ -14,7 +14,10 @@ fn every_reachable_target_converged(report: &serde_json::Value) {
         let t = target(report, id);
         assert_eq!(t["converged"], true, "target {id}: {t}");
         let true_error = t["true_error_mm"].as_f64().unwrap();
-        assert!(true_error <= 0.5, "target {id}: true tip error {true_error} mm");
+        assert!(
+            true_error <= 0.5,
+            "target {id}: true tip error {true_error} mm"
+        );
         assert!(
             t["time_to_converge_s"].as_f64().is_some(),
             "target {id} never came within tolerance for good: {t}"
@@ -144,7 +147,10 @@ fn the_temporal_calibration_recovers_150_ms_at_10_hz_within_10_ms() {
     let r = stdout_json(&out);
     let e = &r["estimate"];
     assert!(r["error_ms"].as_f64().unwrap().abs() <= 10.0, "{r}");
-    assert!((e["delay_ms"].as_f64().unwrap() - 150.0).abs() <= 10.0, "{r}");
+    assert!(
+        (e["delay_ms"].as_f64().unwrap() - 150.0).abs() <= 10.0,
+        "{r}"
+    );
     assert!(e["delay_sigma_ms"].as_f64().unwrap() < 5.0, "{r}");
     assert_eq!(r["truth"]["delay_ms"], 150.0);
 
@@ -170,7 +176,11 @@ fn the_temporal_calibration_recovers_150_ms_at_10_hz_within_10_ms() {
         ],
     );
     assert_eq!(out.status.code(), Some(1));
-    assert!(stderr(&out).contains("no joint moved enough to time"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("no joint moved enough to time"),
+        "{}",
+        stderr(&out)
+    );
 }
 
 #[test]
@@ -202,7 +212,10 @@ fn a_stale_one_hertz_tracker_is_noticed_after_its_period_and_latency_and_the_rob
         let since_pose = s["since_last_pose_ms"].as_f64().unwrap();
         assert!(since_acquired >= 1500.0, "{s}");
         assert!(since_pose >= 1000.0, "{s}");
-        assert!((1000.0..=3000.0).contains(&s["stale_after_ms"].as_f64().unwrap()), "{s}");
+        assert!(
+            (1000.0..=3000.0).contains(&s["stale_after_ms"].as_f64().unwrap()),
+            "{s}"
+        );
     }
     // Holding on the encoders: the motors stay where they were, to within a
     // count of the encoders (0.001 mm, 0.001°).
@@ -210,7 +223,10 @@ fn a_stale_one_hertz_tracker_is_noticed_after_its_period_and_latency_and_the_rob
     let holds = &feed["extra"]["holds"];
     assert!(holds["spells"].as_u64().unwrap() >= 1, "{holds}");
     for m in holds["max_motion"].as_array().unwrap() {
-        assert!(m.as_f64().unwrap() <= 0.0015, "moved while holding: {holds}");
+        assert!(
+            m.as_f64().unwrap() <= 0.0015,
+            "moved while holding: {holds}"
+        );
     }
     // The encoders went on: the controller read them to the end.
     everything_accounted_for(&report);
@@ -236,18 +252,31 @@ fn poses_older_than_the_encoder_history_are_counted_too_old_and_not_used() {
     );
     let poses = &report["poses"];
     // Every usable pose is half a second old, older than the 0.2 s history.
-    assert!(poses["rejected"]["too_old"].as_u64().unwrap() >= 1, "{poses}");
+    assert!(
+        poses["rejected"]["too_old"].as_u64().unwrap() >= 1,
+        "{poses}"
+    );
     assert_eq!(poses["processed"], 0, "{poses}");
 }
 
 #[test]
 fn a_tracker_whose_stamps_run_ahead_is_refused_by_name() {
     let (report, _, dir) = guidance(
-        &["--rate", "50", "--stamp-offset-ms", "1000", "--duration", "3"],
+        &[
+            "--rate",
+            "50",
+            "--stamp-offset-ms",
+            "1000",
+            "--duration",
+            "3",
+        ],
         false,
     );
     let samples = &report["samples"];
-    assert!(samples["rejected"]["stamp_ahead"].as_u64().unwrap() >= 1, "{samples}");
+    assert!(
+        samples["rejected"]["stamp_ahead"].as_u64().unwrap() >= 1,
+        "{samples}"
+    );
     assert_eq!(samples["processed"], 0, "{samples}");
     let log = std::fs::read_to_string(dir.path().join("run").join("registration.log")).unwrap();
     assert!(log.contains("stamp_ahead"), "{log}");
@@ -258,9 +287,18 @@ fn rate_and_latency_flags_that_make_no_sense_are_refused_by_name() {
     for (args, named) in [
         (vec!["--rate", "0"], "--rate 0"),
         (vec!["--rate", "-10"], "--rate -10"),
-        (vec!["--tracking-latency-ms", "-5"], "--tracking-latency-ms -5"),
-        (vec!["--tracking-jitter-ms", "-1"], "--tracking-jitter-ms -1"),
-        (vec!["--tracking-stops-after", "0"], "--tracking-stops-after 0"),
+        (
+            vec!["--tracking-latency-ms", "-5"],
+            "--tracking-latency-ms -5",
+        ),
+        (
+            vec!["--tracking-jitter-ms", "-1"],
+            "--tracking-jitter-ms -1",
+        ),
+        (
+            vec!["--tracking-stops-after", "0"],
+            "--tracking-stops-after 0",
+        ),
         (vec!["--encoder-rate", "-1"], "--encoder-rate -1"),
         (vec!["--tracking-delay-ms", "-3"], "--tracking-delay-ms -3"),
         (vec!["--encoder-rate", "0"], "--encoder-rate 0"),
@@ -274,5 +312,9 @@ fn rate_and_latency_flags_that_make_no_sense_are_refused_by_name() {
     }
     let out = run("tracker-feed", ["sim", "--tracking-latency-ms", "-5"]);
     assert_eq!(out.status.code(), Some(1));
-    assert!(stderr(&out).contains("--tracking-latency-ms -5"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("--tracking-latency-ms -5"),
+        "{}",
+        stderr(&out)
+    );
 }

@@ -21,7 +21,6 @@ use shared_types::wire::{
 };
 
 use crate::servo::{Command, Controller, HoldReason, TargetSpec, TrackedPose};
-use crate::tracking::Measured;
 
 /// How the loop runs.
 #[derive(Debug, Clone, Copy)]
@@ -135,9 +134,8 @@ where
                 }
                 SequenceCheck::InOrder { lost } => encoder_counts.lost += lost,
             }
-            encoder_seqs = Some(encoder_seqs.map_or((state.seq, state.seq), |(first, _)| {
-                (first, state.seq)
-            }));
+            encoder_seqs =
+                Some(encoder_seqs.map_or((state.seq, state.seq), |(first, _)| (first, state.seq)));
             match controller.on_joint_state_wire(&state, monotonic_ns()) {
                 Ok(()) => {
                     encoder_counts.processed += 1;
@@ -165,14 +163,7 @@ where
         if let Some(p) = latest {
             match p.status() {
                 Some(PoseStatus::Ok) => {
-                    let pose = TrackedPose {
-                        stamp_ns: p.acquired_ns,
-                        measured: Measured {
-                            translation_mm: p.measured_translation_mm,
-                            rotation_rad: p.measured_rotation_rad,
-                            insertion_mm: (p.has_insertion != 0).then_some(p.measured_insertion_mm),
-                        },
-                    };
+                    let pose = TrackedPose::from_wire(&p);
                     match controller.on_pose(&pose, now) {
                         Ok(()) => {
                             counts.processed += 1;

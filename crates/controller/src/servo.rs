@@ -117,6 +117,20 @@ pub struct TrackedPose {
     pub measured: Measured,
 }
 
+impl TrackedPose {
+    /// What a pose estimate on the wire says (its status aside).
+    pub fn from_wire(p: &shared_types::wire::PoseEstimate) -> Self {
+        Self {
+            stamp_ns: p.acquired_ns,
+            measured: Measured {
+                translation_mm: p.measured_translation_mm,
+                rotation_rad: p.measured_rotation_rad,
+                insertion_mm: (p.has_insertion != 0).then_some(p.measured_insertion_mm),
+            },
+        }
+    }
+}
+
 /// Why a usable pose was not used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum PoseRefused {
@@ -619,9 +633,7 @@ impl Controller {
         // With the encoders still reading, the motors stop where they are
         // (commanded to their own reading); otherwise at the last command.
         let joints = match (active.law, reason, self.history.newest()) {
-            (Law::Fused | Law::Encoders, HoldReason::TrackingStale, Some(r)) => {
-                joints_of(r.joints)
-            }
+            (Law::Fused | Law::Encoders, HoldReason::TrackingStale, Some(r)) => joints_of(r.joints),
             _ => self.command?,
         };
         self.command = Some(joints);

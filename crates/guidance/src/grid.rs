@@ -19,7 +19,12 @@ pub struct GridArgs {
     #[arg(long, default_value_t = 0.1)]
     jitter_share: f64,
     /// The servos compared.
-    #[arg(long, value_enum, value_delimiter = ',', default_value = "fused,tracking")]
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "fused,tracking"
+    )]
     servos: Vec<ServoMode>,
     /// Give up on a target after this long (s): the tracking servo at slow
     /// rates never converges, and the grid must end.
@@ -81,7 +86,10 @@ pub fn grid(args: &GridArgs) -> Result<()> {
         bail!("--rates, --latencies-ms and --servos each need a value");
     }
     if !(args.target_timeout_s.is_finite() && args.target_timeout_s > 0.0) {
-        bail!("--target-timeout-s {}: expected a time > 0 s", args.target_timeout_s);
+        bail!(
+            "--target-timeout-s {}: expected a time > 0 s",
+            args.target_timeout_s
+        );
     }
     let temp;
     let dir = match &args.out_dir {

@@ -454,7 +454,12 @@ mod tests {
         assert_eq!(r.targets[1].true_error_mm, None, "never set out");
         let e = r.encoders.as_ref().expect("the plant had encoders");
         assert_eq!(
-            (e.published, e.consumed.total(), e.before_first_read, e.after_last_read),
+            (
+                e.published,
+                e.consumed.total(),
+                e.before_first_read,
+                e.after_last_read
+            ),
             (50, 43, 3, 4)
         );
         assert_eq!(e.accounted(), 50);

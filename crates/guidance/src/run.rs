@@ -25,7 +25,7 @@ use shared_types::transport::{
     Events, IoxInputs, IoxLink, IoxSource, Services, WaitMode, terminating,
 };
 use shared_types::wire::{JointSetpoint, MarkerSample, PoseEstimate, SetpointStatus, TargetEvent};
-use tracker_feed::timing::{Stamps, TrackerFlags};
+use tracker_feed::timing::{ScannerArgs, Stamps};
 
 #[derive(clap::Args)]
 pub struct RunArgs {
@@ -39,55 +39,16 @@ pub struct RunArgs {
     /// The frame of --targets.
     #[arg(long, value_enum, default_value_t = TargetFrame::Scanner)]
     target_frame: TargetFrame,
-    /// Tracking rate (marker samples per second; an MR scanner tracks at
-    /// 1–20, README names realistic settings).
-    #[arg(long, default_value_t = 500.0, allow_negative_numbers = true)]
-    rate: f64,
-    /// Each tracking sample arrives this long after it was acquired (ms;
-    /// MR tracking is 50–500 ms late).
-    #[arg(
-        long,
-        value_name = "MS",
-        default_value_t = 0.0,
-        allow_negative_numbers = true
-    )]
-    tracking_latency_ms: f64,
-    /// … give or take up to this much, uniformly (ms).
-    #[arg(
-        long,
-        value_name = "MS",
-        default_value_t = 0.0,
-        allow_negative_numbers = true
-    )]
-    tracking_jitter_ms: f64,
-    /// What the simulated tracker stamps its samples with. With `arrival`
-    /// the stamps cannot be trusted: the run first measures the tracker's
-    /// delay from a recording with motion (a temporal calibration) and gives
-    /// it to the controller, unless --tracking-delay-ms says it.
-    #[arg(long, value_enum, default_value_t = Stamps::Acquisition)]
-    stamps: Stamps,
+    /// The simulated scanner (rate, latency, stamps) and encoders; with
+    /// `--stamps arrival` the run first measures the tracker's delay from a
+    /// recording with motion (a temporal calibration) and gives it to the
+    /// controller, unless --tracking-delay-ms says it.
+    #[command(flatten)]
+    scanner: ScannerArgs,
     /// The tracker's delay for the controller (ms), instead of measuring it
     /// (with --stamps arrival).
     #[arg(long, value_name = "MS", allow_negative_numbers = true)]
     tracking_delay_ms: Option<f64>,
-    /// The scanner stops tracking this many seconds in; the encoders go on
-    /// (to see the controller notice and hold).
-    #[arg(long, value_name = "S", allow_negative_numbers = true)]
-    tracking_stops_after: Option<f64>,
-    /// Encoder readings per second [default: the configuration's
-    /// `plant.encoder_rate_hz`, 1000]; 0 for a robot without encoders.
-    #[arg(long, value_name = "HZ", allow_negative_numbers = true)]
-    encoder_rate: Option<f64>,
-    /// The tracker's clock runs this far ahead of this host's (ms): a fault,
-    /// for tests.
-    #[arg(
-        long,
-        value_name = "MS",
-        default_value_t = 0.0,
-        allow_negative_numbers = true,
-        hide = true
-    )]
-    stamp_offset_ms: f64,
     /// How the controller closes the loop: encoders inside and tracking
     /// outside (`fused`), or tracking alone per pose (`tracking`, the servo
     /// before encoders).
@@ -184,7 +145,7 @@ pub fn run(args: &RunArgs) -> Result<bool> {
 
     // Stamps of arrival are late by the tracker's delay: measured here
     // unless the user says it.
-    let timed = match (args.stamps, args.tracking_delay_ms) {
+    let timed = match (args.scanner.stamps, args.tracking_delay_ms) {
         (Stamps::Arrival, None) => {
             let timed = time_simulated_tracker(
                 &binaries,
@@ -192,9 +153,9 @@ pub fn run(args: &RunArgs) -> Result<bool> {
                 args.config.as_deref(),
                 &calibrated.calibration,
                 TrackerTimingFlags {
-                    rate_hz: args.rate,
-                    latency_ms: args.tracking_latency_ms,
-                    jitter_ms: args.tracking_jitter_ms,
+                    rate_hz: args.scanner.rate,
+                    latency_ms: args.scanner.tracking_latency_ms,
+                    jitter_ms: args.scanner.tracking_jitter_ms,
                 },
             )
             .inspect_err(|_| {
@@ -249,42 +210,6 @@ fn rebuild_under_cargo() -> Result<()> {
 }
 
 impl RunArgs {
-    /// The simulated tracker's and encoders' flags, as `tracker-feed sim`
-    /// checks them.
-    fn tracker_flags(&self, config: &RobotConfig) -> TrackerFlags {
-        TrackerFlags {
-            rate_hz: self.rate,
-            latency_ms: self.tracking_latency_ms,
-            jitter_ms: self.tracking_jitter_ms,
-            stamp_offset_ms: self.stamp_offset_ms,
-            stops_after_s: self.tracking_stops_after,
-            encoder_rate_hz: self.encoder_rate.unwrap_or(config.plant.encoder_rate_hz),
-        }
-    }
-
-    /// The flags `tracker-feed sim` takes from the run.
-    fn sim_args(&self) -> Vec<String> {
-        let mut out = vec![
-            "--rate".to_string(),
-            self.rate.to_string(),
-            "--tracking-latency-ms".into(),
-            self.tracking_latency_ms.to_string(),
-            "--tracking-jitter-ms".into(),
-            self.tracking_jitter_ms.to_string(),
-            "--stamps".into(),
-            self.stamps.name().into(),
-            "--stamp-offset-ms".into(),
-            self.stamp_offset_ms.to_string(),
-        ];
-        if let Some(s) = self.tracking_stops_after {
-            out.extend(["--tracking-stops-after".into(), s.to_string()]);
-        }
-        if let Some(hz) = self.encoder_rate {
-            out.extend(["--encoder-rate".into(), hz.to_string()]);
-        }
-        out
-    }
-
     /// How the controller closes the loop.
     fn servo_mode(&self) -> ServoMode {
         if self.open_loop {
@@ -296,7 +221,8 @@ impl RunArgs {
 }
 
 fn check_flags(args: &RunArgs, config: &RobotConfig) -> Result<()> {
-    args.tracker_flags(config)
+    args.scanner
+        .flags(config.plant.encoder_rate_hz)
         .schedule(robot_model::MAX_ENCODER_RATE_HZ)?;
     if let Some(ms) = args.tracking_delay_ms {
         if !(ms.is_finite() && (0.0..=tracker_feed::timing::MAX_DELAY_MS).contains(&ms)) {
@@ -307,7 +233,11 @@ fn check_flags(args: &RunArgs, config: &RobotConfig) -> Result<()> {
         }
     }
     if args.servo_mode() != ServoMode::Tracking
-        && args.encoder_rate.unwrap_or(config.plant.encoder_rate_hz) == 0.0
+        && args
+            .scanner
+            .encoder_rate
+            .unwrap_or(config.plant.encoder_rate_hz)
+            == 0.0
     {
         bail!(
             "--encoder-rate 0: the {} servo needs encoders (--servo tracking runs without them)",
@@ -505,7 +435,7 @@ fn supervise(
                 "--wait-for-subscribers".into(),
                 "2".into(),
             ],
-            args.sim_args(),
+            args.scanner.to_args(),
             config_args.clone(),
         ]
         .concat(),
@@ -584,10 +514,10 @@ fn supervise(
         serde_json::json!({
             "prefix": services.prefix(),
             "run_dir": path(dir),
-            "rate_hz": args.rate,
-            "tracking_latency_ms": args.tracking_latency_ms,
-            "tracking_jitter_ms": args.tracking_jitter_ms,
-            "stamps": args.stamps.name(),
+            "rate_hz": args.scanner.rate,
+            "tracking_latency_ms": args.scanner.tracking_latency_ms,
+            "tracking_jitter_ms": args.scanner.tracking_jitter_ms,
+            "stamps": args.scanner.stamps.name(),
             "tracking_delay_ms": tracking_delay_ms,
             "temporal_calibration": timed,
             "open_loop": args.open_loop,

@@ -25,51 +25,14 @@ use tracker_feed::plant::Simulation;
 use tracker_feed::score::Scorecard;
 use tracker_feed::service::pace_until;
 use tracker_feed::synthetic::SyntheticRobot;
-use tracker_feed::timing::{Stamps, TrackerFlags, TrackerTiming};
+use tracker_feed::timing::{ScannerArgs, Stamps, TrackerTiming};
 
 use crate::live::{wait_for_subscribers, write_stats};
 
 #[derive(clap::Args)]
 pub struct SimArgs {
-    /// Tracking samples per second (an MR scanner tracks at 1–20).
-    #[arg(long, default_value_t = 500.0)]
-    rate: f64,
-    /// Each tracking sample is delivered this long after it was acquired
-    /// (ms; MR tracking is 50–500 ms late).
-    #[arg(
-        long,
-        value_name = "MS",
-        default_value_t = 0.0,
-        allow_negative_numbers = true
-    )]
-    tracking_latency_ms: f64,
-    /// … give or take up to this much, uniformly (ms); samples stay in order.
-    #[arg(
-        long,
-        value_name = "MS",
-        default_value_t = 0.0,
-        allow_negative_numbers = true
-    )]
-    tracking_jitter_ms: f64,
-    /// What the tracking samples are stamped with.
-    #[arg(long, value_enum, default_value_t = Stamps::Acquisition)]
-    stamps: Stamps,
-    /// The tracker's clock runs this far ahead of this host's (ms): its
-    /// stamps are that much in the future (a fault, for tests).
-    #[arg(
-        long,
-        value_name = "MS",
-        default_value_t = 0.0,
-        allow_negative_numbers = true
-    )]
-    stamp_offset_ms: f64,
-    /// The scanner stops tracking this many seconds in (the encoders go on).
-    #[arg(long, value_name = "S", allow_negative_numbers = true)]
-    tracking_stops_after: Option<f64>,
-    /// Encoder readings per second [default: the configuration's
-    /// `plant.encoder_rate_hz`, 1000]; 0 for a robot without encoders.
-    #[arg(long, value_name = "HZ", allow_negative_numbers = true)]
-    encoder_rate: Option<f64>,
+    #[command(flatten)]
+    scanner: ScannerArgs,
     /// Robot configuration (TOML): the [plant] section sets the simulated errors.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -81,20 +44,6 @@ pub struct SimArgs {
     wait_for_subscribers: usize,
     #[command(flatten)]
     process: ProcessArgs,
-}
-
-impl SimArgs {
-    /// The tracker and encoder flags, for checking as one.
-    fn flags(&self, config: &RobotConfig) -> TrackerFlags {
-        TrackerFlags {
-            rate_hz: self.rate,
-            latency_ms: self.tracking_latency_ms,
-            jitter_ms: self.tracking_jitter_ms,
-            stamp_offset_ms: self.stamp_offset_ms,
-            stops_after_s: self.tracking_stops_after,
-            encoder_rate_hz: self.encoder_rate.unwrap_or(config.plant.encoder_rate_hz),
-        }
-    }
 }
 
 /// What the two threads share: the plant, brought up to the time of each
@@ -224,7 +173,10 @@ impl HoldWatch {
 /// `tracker-feed sim`.
 pub fn sim(args: &SimArgs) -> Result<()> {
     let config = RobotConfig::read_file(args.config.as_deref())?;
-    let plan = args.flags(&config).schedule(MAX_ENCODER_RATE_HZ)?;
+    let plan = args
+        .scanner
+        .flags(config.plant.encoder_rate_hz)
+        .schedule(MAX_ENCODER_RATE_HZ)?;
     let plant = config.plant;
     let mut rng = StdRng::seed_from_u64(plant.seed);
     let robot = SyntheticRobot::random(
@@ -328,7 +280,7 @@ pub fn sim(args: &SimArgs) -> Result<()> {
             while let Some(sample) = timing.deliver(now) {
                 let mut wire = MarkerSample::from_feed(&sample, 0)?;
                 let published = monotonic_ns();
-                let stamp = match args.stamps {
+                let stamp = match args.scanner.stamps {
                     Stamps::Acquisition => sample.t_ns,
                     Stamps::Arrival => published,
                 };
@@ -357,10 +309,10 @@ pub fn sim(args: &SimArgs) -> Result<()> {
         "truth": card.targets(),
         "joint_states_published": encoders_published,
         "tracking": {
-            "rate_hz": args.rate,
-            "latency_ms": args.tracking_latency_ms,
-            "jitter_ms": args.tracking_jitter_ms,
-            "stamps": args.stamps.name(),
+            "rate_hz": args.scanner.rate,
+            "latency_ms": args.scanner.tracking_latency_ms,
+            "jitter_ms": args.scanner.tracking_jitter_ms,
+            "stamps": args.scanner.stamps.name(),
             "in_flight_at_end": timing.in_flight(),
         },
         "holds": holds,

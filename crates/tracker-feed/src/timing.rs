@@ -130,6 +130,89 @@ pub const MAX_DELAY_MS: f64 = 10_000.0;
 /// The fastest tracking rate (Hz).
 pub const MAX_TRACKING_RATE_HZ: f64 = 100_000.0;
 
+/// The simulated scanner's and encoders' flags, as `tracker-feed sim` and
+/// `guidance run` take them (the one passes them on to the other).
+#[derive(Debug, Clone, clap::Args)]
+pub struct ScannerArgs {
+    /// Tracking samples per second (an MR scanner tracks at 1–20).
+    #[arg(long, default_value_t = 500.0, allow_negative_numbers = true)]
+    pub rate: f64,
+    /// Each tracking sample arrives this long after it was acquired (ms;
+    /// MR tracking is 50–500 ms late).
+    #[arg(
+        long,
+        value_name = "MS",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    pub tracking_latency_ms: f64,
+    /// … give or take up to this much, uniformly (ms); samples stay in order.
+    #[arg(
+        long,
+        value_name = "MS",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    pub tracking_jitter_ms: f64,
+    /// What the tracking samples are stamped with.
+    #[arg(long, value_enum, default_value_t = Stamps::Acquisition)]
+    pub stamps: Stamps,
+    /// The tracker's clock runs this far ahead of this host's (ms): its
+    /// stamps are that much in the future (a fault, for tests).
+    #[arg(
+        long,
+        value_name = "MS",
+        default_value_t = 0.0,
+        allow_negative_numbers = true,
+        hide = true
+    )]
+    pub stamp_offset_ms: f64,
+    /// The scanner stops tracking this many seconds in; the encoders go on.
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
+    pub tracking_stops_after: Option<f64>,
+    /// Encoder readings per second [default: the configuration's
+    /// `plant.encoder_rate_hz`, 1000]; 0 for a robot without encoders.
+    #[arg(long, value_name = "HZ", allow_negative_numbers = true)]
+    pub encoder_rate: Option<f64>,
+}
+
+impl ScannerArgs {
+    /// The flags, the encoder rate defaulting to `default_encoder_rate_hz`.
+    pub fn flags(&self, default_encoder_rate_hz: f64) -> TrackerFlags {
+        TrackerFlags {
+            rate_hz: self.rate,
+            latency_ms: self.tracking_latency_ms,
+            jitter_ms: self.tracking_jitter_ms,
+            stamp_offset_ms: self.stamp_offset_ms,
+            stops_after_s: self.tracking_stops_after,
+            encoder_rate_hz: self.encoder_rate.unwrap_or(default_encoder_rate_hz),
+        }
+    }
+
+    /// The same flags as a command line.
+    pub fn to_args(&self) -> Vec<String> {
+        let mut out = vec![
+            "--rate".to_string(),
+            self.rate.to_string(),
+            "--tracking-latency-ms".into(),
+            self.tracking_latency_ms.to_string(),
+            "--tracking-jitter-ms".into(),
+            self.tracking_jitter_ms.to_string(),
+            "--stamps".into(),
+            self.stamps.name().into(),
+            "--stamp-offset-ms".into(),
+            self.stamp_offset_ms.to_string(),
+        ];
+        if let Some(s) = self.tracking_stops_after {
+            out.extend(["--tracking-stops-after".into(), s.to_string()]);
+        }
+        if let Some(hz) = self.encoder_rate {
+            out.extend(["--encoder-rate".into(), hz.to_string()]);
+        }
+        out
+    }
+}
+
 /// The simulated tracker and encoders as a user gives them (the flags of
 /// `tracker-feed sim`, which `guidance run` passes on).
 #[derive(Debug, Clone, Copy, PartialEq)]
