@@ -318,3 +318,128 @@ fn rate_and_latency_flags_that_make_no_sense_are_refused_by_name() {
         stderr(&out)
     );
 }
+
+#[test]
+fn encoders_are_recorded_and_replayed_beside_the_markers_and_counted() {
+    use integration_tests::{Proc, unique_prefix};
+    use shared_types::joints::read_joints_file;
+    use std::time::Duration;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let p = |name: &str| d.join(name).display().to_string();
+    let stats_of = |name: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(d.join(name)).unwrap()).unwrap()
+    };
+
+    // The simulated robot's encoders, recorded beside its markers.
+    let live = unique_prefix("joints-live");
+    let mut recorder = Proc::start(
+        "tracker-feed",
+        &[
+            "record",
+            "--out",
+            &p("rec.csv"),
+            "--joints-out",
+            &p("joints.csv"),
+            "--idle-exit",
+            "1",
+            "--prefix",
+            &live,
+            "--stats",
+            &p("record.json"),
+        ],
+        d,
+        "record",
+    );
+    let mut sim = Proc::start(
+        "tracker-feed",
+        &[
+            "sim",
+            "--duration",
+            "2",
+            "--wait-for-subscribers",
+            "1",
+            "--prefix",
+            &live,
+            "--stats",
+            &p("sim.json"),
+        ],
+        d,
+        "sim",
+    );
+    sim.wait_ok(Duration::from_secs(60));
+    recorder.wait_ok(Duration::from_secs(60));
+    let published = stats_of("sim.json")["extra"]["joint_states_published"]
+        .as_u64()
+        .unwrap();
+    let counts = &stats_of("record.json")["extra"]["joint_states"];
+    let recorded = read_joints_file(&d.join("joints.csv")).unwrap();
+    assert_eq!(
+        counts["processed"].as_u64().unwrap(),
+        recorded.len() as u64,
+        "{counts}"
+    );
+    assert!(!recorded.is_empty());
+    assert!(
+        recorded.len() as u64 + counts["lost"].as_u64().unwrap() <= published,
+        "{counts} of {published}"
+    );
+    assert!(
+        recorded
+            .windows(2)
+            .all(|w| w[0].seq < w[1].seq && w[0].t_ns <= w[1].t_ns)
+    );
+
+    // Replayed on the recorded clock, and recorded again: every reading
+    // published, and each one recorded is the original of its seq.
+    let again = unique_prefix("joints-replay");
+    let mut recorder = Proc::start(
+        "tracker-feed",
+        &[
+            "record",
+            "--out",
+            &p("rec2.csv"),
+            "--joints-out",
+            &p("joints2.csv"),
+            "--idle-exit",
+            "1",
+            "--prefix",
+            &again,
+        ],
+        d,
+        "record2",
+    );
+    let mut replay = Proc::start(
+        "tracker-feed",
+        &[
+            "replay",
+            &p("rec.csv"),
+            "--joints",
+            &p("joints.csv"),
+            "--as-recorded",
+            "--wait-for-subscribers",
+            "1",
+            "--prefix",
+            &again,
+            "--stats",
+            &p("replay.json"),
+        ],
+        d,
+        "replay",
+    );
+    replay.wait_ok(Duration::from_secs(60));
+    recorder.wait_ok(Duration::from_secs(60));
+    assert_eq!(
+        stats_of("replay.json")["extra"]["joint_states_published"].as_u64(),
+        Some(recorded.len() as u64)
+    );
+    let replayed = read_joints_file(&d.join("joints2.csv")).unwrap();
+    assert!(!replayed.is_empty());
+    for r in &replayed {
+        let original = recorded
+            .iter()
+            .find(|o| o.seq == r.seq)
+            .expect("a recorded seq");
+        assert_eq!(r.joints, original.joints, "seq {}", r.seq);
+    }
+}
