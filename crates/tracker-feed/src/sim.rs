@@ -250,6 +250,29 @@ pub fn sim(args: &SimArgs) -> Result<()> {
             lateness.record_between(due, now);
             let mut s = lock(&shared)?;
             s.advance_to(now);
+            // Markers first: a sample due now goes out before the encoders'
+            // reading of the same tick.
+            if timing.acquisition_due(now) {
+                let mut sample = s.sim.observe(now, &mut rng);
+                // Stamped once it is ready, as a tracker stamps a frame it
+                // has processed: the simulator's own work is not latency.
+                sample.t_ns = monotonic_ns();
+                let ready = sample.t_ns;
+                timing.acquired(ready, sample, &mut rng);
+            }
+            while let Some(sample) = timing.deliver(monotonic_ns()) {
+                let mut wire = MarkerSample::from_feed(&sample, 0)?;
+                let published = monotonic_ns();
+                let stamp = match args.scanner.stamps {
+                    Stamps::Acquisition => sample.t_ns,
+                    Stamps::Arrival => published,
+                };
+                wire.acquired_ns = stamp.saturating_add_signed(plan.stamp_offset_ns);
+                wire.source_t_ns = wire.acquired_ns;
+                wire.published_ns = published;
+                markers.send(wire)?;
+                stats.published += 1;
+            }
             if let (Some(tick), Some(period), Some(out)) =
                 (next_encoder, plan.encoder_period_ns, joint_states.as_mut())
             {
@@ -269,26 +292,8 @@ pub fn sim(args: &SimArgs) -> Result<()> {
                     holds.see(holding, &e);
                 }
             }
-            if timing.acquisition_due(now) {
-                let sample = s.sim.observe(now, &mut rng);
-                timing.acquired(now, sample, &mut rng);
-            }
             if let Some((id, p)) = s.target {
                 card.record(id, (s.sim.true_tip() - p).norm(), now);
-            }
-            drop(s);
-            while let Some(sample) = timing.deliver(now) {
-                let mut wire = MarkerSample::from_feed(&sample, 0)?;
-                let published = monotonic_ns();
-                let stamp = match args.scanner.stamps {
-                    Stamps::Acquisition => sample.t_ns,
-                    Stamps::Arrival => published,
-                };
-                wire.acquired_ns = stamp.saturating_add_signed(plan.stamp_offset_ns);
-                wire.source_t_ns = wire.acquired_ns;
-                wire.published_ns = published;
-                markers.send(wire)?;
-                stats.published += 1;
             }
         }
         Ok(())
