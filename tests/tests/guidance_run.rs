@@ -22,7 +22,9 @@ fn closed_loop_converges_refuses_the_unreachable_target_and_accounts_for_every_s
             "target {id}: true tip error {true_error} mm"
         );
         assert!(
-            t["time_to_converge_s"].as_f64().unwrap() > 0.0,
+            t["tracked_time_to_converge_s"]
+                .as_f64()
+                .is_some_and(|s| s > 0.0),
             "target {id}: {t}"
         );
     }

@@ -339,9 +339,14 @@ fn stopping_the_feed_makes_the_controller_report_stale_tracking_and_hold() {
         replay.child.try_wait().unwrap().is_some()
     });
     assert!(replay.wait(Duration::from_secs(1)).success());
-    got.extend(collect(&mut p.witness, |g| {
+    // The replay takes a while to exit after its last sample: the hold may
+    // have come before it had.
+    let held = |g: &[JointSetpoint]| {
         g.last().and_then(JointSetpoint::status) == Some(SetpointStatus::Holding)
-    }));
+    };
+    if !held(&got) {
+        got.extend(collect(&mut p.witness, held));
+    }
     // The hold came (collect gives up after its own limit); how soon after
     // the 200 ms stale timeout depends on the machine, so it is not asserted.
     let hold = got.last().unwrap();
@@ -378,7 +383,7 @@ fn stopping_the_feed_makes_the_controller_report_stale_tracking_and_hold() {
         "{}",
         stats.extra
     );
-    assert_eq!(stats.extra["holding_at_exit"], true);
+    assert_eq!(stats.extra["holding_at_exit"], "tracking_stale");
 }
 
 #[test]

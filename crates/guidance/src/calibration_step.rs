@@ -158,26 +158,15 @@ impl TimedTracker {
     }
 }
 
-/// How the simulated tracker the run will use samples and delivers.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct TrackerTimingFlags {
-    /// Tracking rate (Hz).
-    pub rate_hz: f64,
-    /// Latency (ms).
-    pub latency_ms: f64,
-    /// Jitter (ms).
-    pub jitter_ms: f64,
-}
-
-/// Records the robot of `config` stepping, watched by a tracker that stamps
-/// arrival (`timing`) and by its encoders, into `dir/temporal-recording`,
+/// Records the robot of `config` stepping, watched by its encoders and by
+/// the tracker of `scanner` (its rate, latency and jitter) stamping arrival, into `dir/temporal-recording`,
 /// and measures the tracker's delay from it with `calibration`.
 pub fn time_simulated_tracker(
     binaries: &Binaries,
     dir: &Path,
     config: Option<&Path>,
     calibration: &Path,
-    timing: TrackerTimingFlags,
+    scanner: &tracker_feed::timing::ScannerArgs,
 ) -> Result<TimedTracker, CalibrationStepError> {
     let path = |p: &Path| p.display().to_string();
     let config_args: Vec<String> = config
@@ -186,7 +175,7 @@ pub fn time_simulated_tracker(
         .collect();
     let rec = dir.join("temporal-recording");
     // At least forty seconds, and sixty samples at a slow tracker.
-    let duration_s = (60.0 / timing.rate_hz).max(40.0);
+    let duration_s = (60.0 / scanner.rate).max(40.0);
     let parse = |process: &'static str, out: Vec<u8>| {
         serde_json::from_slice::<serde_json::Value>(&out).map_err(|e| {
             CalibrationStepError::Output {
@@ -206,11 +195,11 @@ pub fn time_simulated_tracker(
                     "--out-dir".into(),
                     path(&rec),
                     "--rate".into(),
-                    timing.rate_hz.to_string(),
+                    scanner.rate.to_string(),
                     "--tracking-latency-ms".into(),
-                    timing.latency_ms.to_string(),
+                    scanner.tracking_latency_ms.to_string(),
                     "--tracking-jitter-ms".into(),
-                    timing.jitter_ms.to_string(),
+                    scanner.tracking_jitter_ms.to_string(),
                     "--stamps".into(),
                     "arrival".into(),
                     "--duration".into(),

@@ -91,14 +91,9 @@ pub fn grid(args: &GridArgs) -> Result<()> {
             args.target_timeout_s
         );
     }
-    let temp;
-    let dir = match &args.out_dir {
-        Some(d) => d.clone(),
-        None => {
-            temp = std::env::temp_dir().join(format!("needle-bridge-grid-{}", std::process::id()));
-            temp.clone()
-        }
-    };
+    let dir = args.out_dir.clone().unwrap_or_else(|| {
+        std::env::temp_dir().join(format!("needle-bridge-grid-{}", std::process::id()))
+    });
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let config = dir.join("grid.toml");
     std::fs::write(

@@ -11,7 +11,7 @@ use anyhow::{Context, Result, bail};
 use controller::servo::ServoMode;
 use guidance::audit::{Audit, Memory, Restart};
 use guidance::calibration_step::{
-    Calibrated, TimedTracker, TrackerTimingFlags, calibrate_simulated_robot, time_simulated_tracker,
+    Calibrated, TimedTracker, calibrate_simulated_robot, time_simulated_tracker,
 };
 use guidance::report::{self, ChildReport};
 use guidance::supervisor::{Binaries, Down, Supervisor, describe};
@@ -152,11 +152,7 @@ pub fn run(args: &RunArgs) -> Result<bool> {
                 &dir,
                 args.config.as_deref(),
                 &calibrated.calibration,
-                TrackerTimingFlags {
-                    rate_hz: args.scanner.rate,
-                    latency_ms: args.scanner.tracking_latency_ms,
-                    jitter_ms: args.scanner.tracking_jitter_ms,
-                },
+                &args.scanner,
             )
             .inspect_err(|_| {
                 eprintln!("guidance: logs and recordings in {}", dir.display());
