@@ -611,3 +611,31 @@ pub fn target(report: &serde_json::Value, id: u64) -> &serde_json::Value {
         .find(|t| t["id"] == id)
         .unwrap_or_else(|| panic!("no target {id}"))
 }
+
+/// Every reachable built-in target (1, 2, 4, 5) converged, its true tip
+/// error (the plant's) at most 0.5 mm; target 3 refused.
+pub fn every_reachable_target_converged(report: &serde_json::Value) {
+    for id in [1, 2, 4, 5] {
+        let t = target(report, id);
+        assert_eq!(t["converged"], true, "target {id}: {t}");
+        let true_error = t["true_error_mm"].as_f64().unwrap();
+        assert!(
+            true_error <= 0.5,
+            "target {id}: true tip error {true_error} mm"
+        );
+        assert!(
+            t["tracked_time_to_converge_s"].as_f64().is_some(),
+            "target {id}: {t}"
+        );
+        // The plant's own time: a tip that ended within tolerance (0.3 mm)
+        // came within it for good at some moment.
+        if true_error <= 0.3 {
+            assert!(
+                t["time_to_converge_s"].as_f64().is_some(),
+                "target {id}: {t}"
+            );
+            assert!(t["overshoot_mm"].as_f64().is_some(), "target {id}: {t}");
+        }
+    }
+    assert_eq!(target(report, 3)["reachable"], false);
+}

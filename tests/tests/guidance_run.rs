@@ -5,7 +5,9 @@
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
-use integration_tests::{Witness, assert_no_leftovers, guidance, target, unique_prefix};
+use integration_tests::{
+    Witness, assert_no_leftovers, every_reachable_target_converged, guidance, target, unique_prefix,
+};
 use shared_types::transport::Services;
 use shared_types::wire::JointSetpoint;
 
@@ -13,21 +15,7 @@ use shared_types::wire::JointSetpoint;
 fn closed_loop_converges_refuses_the_unreachable_target_and_accounts_for_every_sample() {
     let (report, seen, dir) = guidance(&[], true);
     // The built-in targets: 1, 2, 4 and 5 are reachable; 3 needs 45° of rotation.
-    for id in [1, 2, 4, 5] {
-        let t = target(&report, id);
-        assert_eq!(t["converged"], true, "target {id}: {t}");
-        let true_error = t["true_error_mm"].as_f64().unwrap();
-        assert!(
-            true_error <= 0.5,
-            "target {id}: true tip error {true_error} mm"
-        );
-        assert!(
-            t["tracked_time_to_converge_s"]
-                .as_f64()
-                .is_some_and(|s| s > 0.0),
-            "target {id}: {t}"
-        );
-    }
+    every_reachable_target_converged(&report);
     let refused = target(&report, 3);
     assert_eq!(refused["reachable"], false);
     assert!(

@@ -4,35 +4,9 @@
 //! tests assert accuracy, convergence, accounting and what is refused;
 //! never a time.
 
-use integration_tests::{calibrate_default_robot, guidance, run, stderr, stdout_json, target};
-
-/// Every reachable built-in target (1, 2, 4, 5) converged, its true tip
-/// error (the plant's) at most 0.5 mm; target 3 refused.
-fn every_reachable_target_converged(report: &serde_json::Value) {
-    for id in [1, 2, 4, 5] {
-        let t = target(report, id);
-        assert_eq!(t["converged"], true, "target {id}: {t}");
-        let true_error = t["true_error_mm"].as_f64().unwrap();
-        assert!(
-            true_error <= 0.5,
-            "target {id}: true tip error {true_error} mm"
-        );
-        assert!(
-            t["tracked_time_to_converge_s"].as_f64().is_some(),
-            "target {id}: {t}"
-        );
-        // The plant's own time: a tip that ended within tolerance (0.3 mm)
-        // came within it for good at some moment.
-        if true_error <= 0.3 {
-            assert!(
-                t["time_to_converge_s"].as_f64().is_some(),
-                "target {id}: {t}"
-            );
-            assert!(t["overshoot_mm"].as_f64().is_some(), "target {id}: {t}");
-        }
-    }
-    assert_eq!(target(report, 3)["reachable"], false);
-}
+use integration_tests::{
+    calibrate_default_robot, every_reachable_target_converged, guidance, run, stderr, stdout_json,
+};
 
 /// Every encoder reading published is read by the controller (processed,
 /// refused, lost in a gap of its sequence) or published before its first

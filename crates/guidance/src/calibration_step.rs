@@ -53,6 +53,35 @@ pub enum CalibrationStepError {
     },
 }
 
+/// Runs `process args` to its end and reads the one JSON object it prints.
+fn json_of(
+    binaries: &Binaries,
+    process: &'static str,
+    args: &[String],
+) -> Result<serde_json::Value, CalibrationStepError> {
+    serde_json::from_slice(&binaries.run_to_end(process, args)?).map_err(|e| {
+        CalibrationStepError::Output {
+            process,
+            detail: e.to_string(),
+        }
+    })
+}
+
+/// The file `key` names in `process`'s JSON output.
+fn named_file(
+    out: &serde_json::Value,
+    process: &'static str,
+    key: &str,
+) -> Result<String, CalibrationStepError> {
+    out[key]
+        .as_str()
+        .map(str::to_string)
+        .ok_or_else(|| CalibrationStepError::Output {
+            process,
+            detail: format!("no `{key}` file named"),
+        })
+}
+
 /// Records the robot of `config`'s `[plant]` (its seed, markers, exit
 /// angle and marker noise) into `dir/calibration-recording`, and calibrates
 /// it into `dir/calibration.json`.
@@ -64,7 +93,8 @@ pub fn calibrate_simulated_robot(
     let path = |p: &Path| p.display().to_string();
     let plant = config.plant;
     let rec = dir.join("calibration-recording");
-    let synth = binaries.run_to_end(
+    let files = json_of(
+        binaries,
         "tracker-feed",
         &[
             "synth-calibration".into(),
@@ -81,20 +111,6 @@ pub fn calibrate_simulated_robot(
             plant.marker_noise_mm.to_string(),
         ],
     )?;
-    let files: serde_json::Value =
-        serde_json::from_slice(&synth).map_err(|e| CalibrationStepError::Output {
-            process: "tracker-feed",
-            detail: e.to_string(),
-        })?;
-    let text = |key: &str| {
-        files[key]
-            .as_str()
-            .map(str::to_string)
-            .ok_or_else(|| CalibrationStepError::Output {
-                process: "tracker-feed",
-                detail: format!("no `{key}` file named"),
-            })
-    };
     let sweeps: Vec<PathBuf> = files["sweeps"]
         .as_array()
         .into_iter()
@@ -108,19 +124,13 @@ pub fn calibrate_simulated_robot(
     }
     args.extend([
         "--needle".into(),
-        text("needle")?,
+        named_file(&files, "tracker-feed", "needle")?,
         "--truth".into(),
-        text("truth")?,
+        named_file(&files, "tracker-feed", "truth")?,
         "--out".into(),
         path(&calibration),
     ]);
-    let out: serde_json::Value =
-        serde_json::from_slice(&binaries.run_to_end("registration", &args)?).map_err(|e| {
-            CalibrationStepError::Output {
-                process: "registration",
-                detail: e.to_string(),
-            }
-        })?;
+    let out = json_of(binaries, "registration", &args)?;
     Ok(Calibrated {
         calibration,
         sweeps,
@@ -176,70 +186,50 @@ pub fn time_simulated_tracker(
     let rec = dir.join("temporal-recording");
     // At least forty seconds, and sixty samples at a slow tracker.
     let duration_s = (60.0 / scanner.rate).max(40.0);
-    let parse = |process: &'static str, out: Vec<u8>| {
-        serde_json::from_slice::<serde_json::Value>(&out).map_err(|e| {
-            CalibrationStepError::Output {
-                process,
-                detail: e.to_string(),
-            }
-        })
-    };
-    let files = parse(
+    let files = json_of(
+        binaries,
         "tracker-feed",
-        binaries.run_to_end(
-            "tracker-feed",
-            &[
-                vec![
-                    "synth-temporal".to_string(),
-                    "--json".into(),
-                    "--out-dir".into(),
-                    path(&rec),
-                    "--rate".into(),
-                    scanner.rate.to_string(),
-                    "--tracking-latency-ms".into(),
-                    scanner.tracking_latency_ms.to_string(),
-                    "--tracking-jitter-ms".into(),
-                    scanner.tracking_jitter_ms.to_string(),
-                    "--stamps".into(),
-                    "arrival".into(),
-                    "--duration".into(),
-                    duration_s.to_string(),
-                ],
-                config_args.clone(),
-            ]
-            .concat(),
-        )?,
+        &[
+            vec![
+                "synth-temporal".to_string(),
+                "--json".into(),
+                "--out-dir".into(),
+                path(&rec),
+                "--rate".into(),
+                scanner.rate.to_string(),
+                "--tracking-latency-ms".into(),
+                scanner.tracking_latency_ms.to_string(),
+                "--tracking-jitter-ms".into(),
+                scanner.tracking_jitter_ms.to_string(),
+                "--stamps".into(),
+                "arrival".into(),
+                "--duration".into(),
+                duration_s.to_string(),
+            ],
+            config_args.clone(),
+        ]
+        .concat(),
     )?;
-    let file = |key: &str| {
-        files[key]
-            .as_str()
-            .map(str::to_string)
-            .ok_or_else(|| CalibrationStepError::Output {
-                process: "tracker-feed",
-                detail: format!("no `{key}` file named"),
-            })
-    };
-    let out = parse(
+    let file = |key: &str| named_file(&files, "tracker-feed", key);
+    let out = json_of(
+        binaries,
         "registration",
-        binaries.run_to_end(
-            "registration",
-            &[
-                vec![
-                    "temporal-calibrate".to_string(),
-                    "--json".into(),
-                    "--feed".into(),
-                    file("feed")?,
-                    "--joints".into(),
-                    file("joints")?,
-                    "--truth".into(),
-                    file("truth")?,
-                    "--calibration".into(),
-                    path(calibration),
-                ],
-                config_args,
-            ]
-            .concat(),
-        )?,
+        &[
+            vec![
+                "temporal-calibrate".to_string(),
+                "--json".into(),
+                "--feed".into(),
+                file("feed")?,
+                "--joints".into(),
+                file("joints")?,
+                "--truth".into(),
+                file("truth")?,
+                "--calibration".into(),
+                path(calibration),
+            ],
+            config_args,
+        ]
+        .concat(),
     )?;
     let estimate = out["estimate"].clone();
     let delay_ms = estimate["delay_ms"]
