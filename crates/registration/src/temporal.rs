@@ -80,6 +80,14 @@ pub enum TemporalError {
         /// The row (from 0).
         index: usize,
     },
+    /// A reading that is not a number.
+    #[error("{stream} row {index}: a joint value is not finite")]
+    NonFinite {
+        /// `tracking` or `encoders`.
+        stream: &'static str,
+        /// The row (from 0).
+        index: usize,
+    },
     /// Too few tracked samples overlap the encoders.
     #[error(
         "{used} tracked samples fall within the encoders' span (less the delays searched); at least {needed} are needed"
@@ -102,9 +110,9 @@ pub enum TemporalError {
     AtEdge {
         /// The best delay found.
         delay_ms: f64,
-        /// The search's ends.
+        /// The earliest delay searched (ms).
         earliest_ms: f64,
-        /// The search's ends.
+        /// The latest delay searched (ms).
         latest_ms: f64,
     },
 }
@@ -304,6 +312,12 @@ pub fn estimate_delay(
                 stream,
                 index: i + 1,
             });
+        }
+        if let Some(index) = rows
+            .iter()
+            .position(|r| r.joints.iter().flatten().any(|v| !v.is_finite()))
+        {
+            return Err(TemporalError::NonFinite { stream, index });
         }
     }
     // The joints the encoders saw move, each with all its readings.
@@ -510,6 +524,15 @@ mod tests {
             Err(TemporalError::Unordered {
                 stream: "tracking",
                 index: 4
+            })
+        );
+        let mut broken = encoders.clone();
+        broken[7].joints[0] = Some(f64::NAN);
+        assert_eq!(
+            estimate_delay(&tracked, &broken, &DelaySearch::default()),
+            Err(TemporalError::NonFinite {
+                stream: "encoders",
+                index: 7
             })
         );
         let short = DelaySearch {
