@@ -339,7 +339,6 @@ pub struct Controller {
     active: Option<Active>,
     command: Option<Joints>,
     history: EncoderHistory,
-    encoders_seen: bool,
     tracking: TrackingLaw,
     bias: [JointBias; 3],
     tips_seen: bool,
@@ -381,7 +380,6 @@ impl Controller {
                 MAX_ENCODER_RATE_HZ,
                 encoder_reach_ns,
             ),
-            encoders_seen: false,
             tracking: TrackingLaw::new(config.tracking),
             bias: [JointBias::default(); 3],
             tips_seen: false,
@@ -409,9 +407,7 @@ impl Controller {
         reading: &EncoderReading,
         now_ns: u64,
     ) -> Result<(), ReadingRefused> {
-        self.history.push(*reading, now_ns)?;
-        self.encoders_seen = true;
-        Ok(())
+        self.history.push(*reading, now_ns)
     }
 
     /// The same, for a reading on the wire (every joint must have been read).
@@ -885,7 +881,8 @@ impl Controller {
     fn next_law(&self, now_ns: u64) -> Option<Law> {
         let encoders = self.history.newest().is_some();
         let measured = self.bias[0].value().is_some() && self.bias[1].value().is_some();
-        let no_encoders = !self.encoders_seen
+        // The history, once it has a reading, always keeps one.
+        let no_encoders = !encoders
             && self
                 .first_pose_ns
                 .is_some_and(|t| now_ns.saturating_sub(t) >= NO_ENCODERS_AFTER_NS);
@@ -1002,7 +999,7 @@ impl Controller {
             return Some("tracking: no pose arrived".into());
         }
         match (self.options.mode, law) {
-            (ServoMode::Fused | ServoMode::EncodersOnly, None) if !self.encoders_seen => {
+            (ServoMode::Fused | ServoMode::EncodersOnly, None) if self.history.is_empty() => {
                 Some("encoders: no joint state arrived".into())
             }
             (ServoMode::Fused, Some(Law::Tracking)) => {
