@@ -393,14 +393,23 @@ pub fn read_feed(
 
 /// Reads the whole feed file at `path`; errors name the path.
 pub fn read_feed_file(path: &std::path::Path) -> Result<(FeedLayout, Vec<FeedSample>), FeedError> {
-    let name = path.display().to_string();
-    let file = std::fs::File::open(path).map_err(|e| FeedError {
-        source_name: name.clone(),
-        line: 0,
-        column: None,
-        problem: FeedProblem::Unreadable(e.to_string()),
-    })?;
+    let (file, name) = open_named(path)?;
     read_feed(file, name)
+}
+
+/// Opens a numeric CSV file for reading, with the name its errors give;
+/// a file that cannot be opened is an error at line 0.
+pub(crate) fn open_named(path: &std::path::Path) -> Result<(std::fs::File, String), FeedError> {
+    let name = path.display().to_string();
+    match std::fs::File::open(path) {
+        Ok(file) => Ok((file, name)),
+        Err(e) => Err(FeedError {
+            source_name: name,
+            line: 0,
+            column: None,
+            problem: FeedProblem::Unreadable(e.to_string()),
+        }),
+    }
 }
 
 fn parse_header(header: &[String]) -> Result<(Columns, FeedLayout), (Option<String>, FeedProblem)> {

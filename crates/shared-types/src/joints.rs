@@ -148,13 +148,7 @@ pub fn read_joints(reader: impl Read, source_name: &str) -> Result<Vec<JointRow>
 
 /// Reads the joint-state file at `path`; errors name the path.
 pub fn read_joints_file(path: &std::path::Path) -> Result<Vec<JointRow>, FeedError> {
-    let name = path.display().to_string();
-    let file = std::fs::File::open(path).map_err(|e| FeedError {
-        source_name: name.clone(),
-        line: 0,
-        column: None,
-        problem: FeedProblem::Unreadable(e.to_string()),
-    })?;
+    let (file, name) = crate::feed::open_named(path)?;
     read_joints(file, &name)
 }
 
