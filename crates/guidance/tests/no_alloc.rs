@@ -141,14 +141,27 @@ fn the_shipped_loops_allocate_nothing_per_sample() {
         ),
     ] {
         assert_eq!(
-            (
-                change.allocations,
-                change.deallocations,
-                change.reallocations
-            ),
-            (publishes as usize, publishes as usize, 0),
+            (change.allocations, change.reallocations),
+            (publishes as usize, 0),
             "iceoryx2 {events}: {change:?} for {publishes} publishes over {MEASURED} samples: \
              one loan handle per publish, nothing of ours"
+        );
+        // Each handle is freed once its sample is released, which need not be
+        // before the window ends: the last handle of each of the three
+        // streams before the window may be freed inside it, and the last
+        // inside it after it (seen on a busy machine: one more free than
+        // publishes). Nothing else is freed.
+        const STREAMS: usize = 3;
+        assert!(
+            change.deallocations.abs_diff(publishes as usize) <= STREAMS,
+            "iceoryx2 {events}: {change:?} for {publishes} publishes: every handle freed, \
+             give or take one a stream at the window's edges"
+        );
+        let handle = change.bytes_allocated / change.allocations.max(1);
+        assert_eq!(
+            (change.bytes_allocated, change.bytes_deallocated),
+            (change.allocations * handle, change.deallocations * handle),
+            "iceoryx2 {events}: {change:?}: every allocation and every free is a handle of one size"
         );
     }
 }
