@@ -112,6 +112,18 @@ pub enum Content {
         /// The message text.
         message: String,
     },
+    /// A text (the ProstateBRP workflow's commands and replies).
+    String {
+        /// The IANA MIBenum of the text's encoding (3 US-ASCII, 106 UTF-8).
+        encoding: u16,
+        /// The text.
+        text: String,
+    },
+    /// A list of points (3D Slicer sends a markups point list as one).
+    Point {
+        /// The points, in order.
+        points: Vec<PointElement>,
+    },
     /// A standard type this codec does not decode; its content is skipped.
     Other {
         /// The type name from the header.
@@ -126,9 +138,32 @@ impl Content {
             Content::Transform { .. } => "TRANSFORM",
             Content::Position { .. } => "POSITION",
             Content::Status { .. } => "STATUS",
+            Content::String { .. } => "STRING",
+            Content::Point { .. } => "POINT",
             Content::Other { type_name } => type_name,
         }
     }
+}
+
+/// Bytes of one POINT element: name[64], group[32], RGBA u8×4, XYZ f32×3,
+/// diameter f32, owner[20].
+pub const POINT_ELEMENT_SIZE: usize = 136;
+
+/// One point of a POINT message.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PointElement {
+    /// The point's name (a markup's label; at most 64 bytes).
+    pub name: String,
+    /// Its group (at most 32 bytes).
+    pub group: String,
+    /// Colour, RGBA.
+    pub rgba: [u8; 4],
+    /// Position (mm).
+    pub position: [f32; 3],
+    /// Diameter (mm).
+    pub diameter: f32,
+    /// The image it belongs to (at most 20 bytes).
+    pub owner: String,
 }
 
 /// STATUS codes of the standard, by name.
@@ -137,12 +172,21 @@ pub mod status_code {
     pub const OK: u16 = 1;
     /// An error without a better code.
     pub const UNKNOWN_ERROR: u16 = 2;
+    /// Not permitted (the ProstateBRP workflow: a transition not allowed,
+    /// a command from a client that does not control the robot).
+    pub const ACCESS_DENIED: u16 = 5;
     /// Something took too long.
     pub const TIME_OUT: u16 = 7;
+    /// A configuration that cannot be used (a calibration that is not
+    /// rigid, a target out of reach).
+    pub const CONFIG_ERROR: u16 = 10;
     /// A command the device cannot carry out.
     pub const ILLEGAL_INSTRUCTION: u16 = 12;
     /// The device cannot serve yet.
     pub const DEVICE_NOT_READY: u16 = 13;
+    /// The invalid code (the ProstateBRP workflow answers an unknown
+    /// STRING with it).
+    pub const INVALID: u16 = 0;
 }
 
 /// One message.
@@ -212,7 +256,9 @@ pub enum EncodeError {
         max: usize,
     },
     /// Content of an undecoded type cannot be written.
-    #[error("cannot write a {0} message: this codec writes TRANSFORM, POSITION and STATUS")]
+    #[error(
+        "cannot write a {0} message: this codec writes TRANSFORM, POSITION, STATUS, STRING and POINT"
+    )]
     Unwritable(String),
 }
 
@@ -314,6 +360,30 @@ pub fn encode(message: &Message, out: &mut Vec<u8>) -> Result<(), EncodeError> {
             out.extend_from_slice(text.as_bytes());
             out.push(0);
         }
+        Content::String { encoding, text } => {
+            if text.len() > usize::from(u16::MAX) {
+                return Err(EncodeError::TooLong {
+                    field: "string",
+                    len: text.len(),
+                    max: usize::from(u16::MAX),
+                });
+            }
+            out.extend_from_slice(&encoding.to_be_bytes());
+            out.extend_from_slice(&(text.len() as u16).to_be_bytes());
+            out.extend_from_slice(text.as_bytes());
+        }
+        Content::Point { points } => {
+            for p in points {
+                put_text(out, &p.name, 64, "point name")?;
+                put_text(out, &p.group, 32, "point group")?;
+                out.extend_from_slice(&p.rgba);
+                for v in p.position {
+                    out.extend_from_slice(&v.to_be_bytes());
+                }
+                out.extend_from_slice(&p.diameter.to_be_bytes());
+                put_text(out, &p.owner, 20, "point owner")?;
+            }
+        }
         Content::Other { type_name } => return Err(EncodeError::Unwritable(type_name.clone())),
     }
     out.extend_from_slice(&meta_header);
@@ -330,6 +400,25 @@ pub fn encode(message: &Message, out: &mut Vec<u8>) -> Result<(), EncodeError> {
     header[38..42].copy_from_slice(&message.timestamp.fraction.to_be_bytes());
     header[42..50].copy_from_slice(&body_size.to_be_bytes());
     header[50..58].copy_from_slice(&crc.to_be_bytes());
+    Ok(())
+}
+
+/// A null-padded text field of `size` bytes.
+fn put_text(
+    out: &mut Vec<u8>,
+    text: &str,
+    size: usize,
+    field: &'static str,
+) -> Result<(), EncodeError> {
+    if text.len() > size {
+        return Err(EncodeError::TooLong {
+            field,
+            len: text.len(),
+            max: size,
+        });
+    }
+    out.extend_from_slice(text.as_bytes());
+    out.resize(out.len() + size - text.len(), 0);
     Ok(())
 }
 
@@ -486,8 +575,10 @@ pub fn decode_header(bytes: &[u8; HEADER_SIZE], limits: &Limits) -> Result<Heade
     }
     let type_name = header_text(&bytes[2..2 + TYPE_NAME_SIZE], "type")?;
     let device_name = header_text(&bytes[14..14 + MAX_DEVICE_NAME], "device name")?;
-    let known = matches!(type_name.as_str(), "TRANSFORM" | "POSITION" | "STATUS")
-        || standard_other(&type_name);
+    let known = matches!(
+        type_name.as_str(),
+        "TRANSFORM" | "POSITION" | "STATUS" | "STRING" | "POINT"
+    ) || standard_other(&type_name);
     if !known {
         return Err(DecodeError::UnknownType(type_name));
     }
@@ -694,6 +785,59 @@ fn decode_content(type_name: &str, c: &[u8]) -> Result<Content, String> {
                     .map_err(|_| "status message is not UTF-8".to_string())?
                     .to_string(),
             })
+        }
+        "STRING" => {
+            if c.len() < 4 {
+                return Err(need("at least 4 (encoding and length)"));
+            }
+            let encoding = be_u16(c, 0);
+            let len = usize::from(be_u16(c, 2));
+            if c.len() != 4 + len {
+                return Err(format!(
+                    "content is {} bytes; its length field says 4 + {len}",
+                    c.len()
+                ));
+            }
+            let raw = &c[4..];
+            let text = match encoding {
+                ENCODING_US_ASCII if raw.is_ascii() => std::str::from_utf8(raw).ok(),
+                ENCODING_US_ASCII => None,
+                ENCODING_UTF8 => std::str::from_utf8(raw).ok(),
+                other => {
+                    return Err(format!(
+                        "string has encoding {other}; US-ASCII (3) or UTF-8 (106) is read"
+                    ));
+                }
+            }
+            .ok_or_else(|| format!("string is not valid in its encoding {encoding}"))?;
+            Ok(Content::String {
+                encoding,
+                text: text.to_string(),
+            })
+        }
+        "POINT" => {
+            if c.len() % POINT_ELEMENT_SIZE != 0 {
+                return Err(need(&format!("a multiple of {POINT_ELEMENT_SIZE}")));
+            }
+            let points = c
+                .chunks_exact(POINT_ELEMENT_SIZE)
+                .enumerate()
+                .map(|(i, e)| {
+                    let text = |range: std::ops::Range<usize>, field: &'static str| {
+                        header_text(&e[range], field)
+                            .map_err(|_| format!("point {i}: {field} is not null-padded text"))
+                    };
+                    Ok(PointElement {
+                        name: text(0..64, "name")?,
+                        group: text(64..96, "group")?,
+                        rgba: [e[96], e[97], e[98], e[99]],
+                        position: [be_f32(e, 100), be_f32(e, 104), be_f32(e, 108)],
+                        diameter: be_f32(e, 112),
+                        owner: text(116..136, "owner")?,
+                    })
+                })
+                .collect::<Result<Vec<_>, String>>()?;
+            Ok(Content::Point { points })
         }
         other => Ok(Content::Other {
             type_name: other.to_string(),

@@ -281,3 +281,105 @@ proptest! {
         }
     }
 }
+
+/// Written by pyigtl 0.3.4: `StringMessage("START_UP", device_name="CMD_0001",
+/// timestamp=1700000000.5).pack()` (header version 1, US-ASCII).
+const PYIGTL_STRING: &str = "0001535452494e47000000000000434d445f303030310000000000000000000000006553f10080000000000000000000000c094ee95247c21c8e0003000853544152545f5550";
+/// Written by pyigtl 0.3.4: a POINT list of T1 (1.5, −2, 3), red, 2 mm and
+/// T2 (4, 5, 6.25), green at half alpha, 3 mm, both in group GROUP_0.
+const PYIGTL_POINT: &str = "0001504f494e540000000000000046000000000000000000000000000000000000006553f100800000000000000000000110c613897a3e34aaff5431000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000047524f55505f3000000000000000000000000000000000000000000000000000ff0000ff3fc00000c0000000404000004000000000000000000000000000000000000000000000005432000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000000047524f55505f300000000000000000000000000000000000000000000000000000ff00804080000040a0000040c80000404000000000000000000000000000000000000000000000";
+
+#[test]
+fn reads_and_writes_pyigtl_string() {
+    let bytes = hex(PYIGTL_STRING);
+    let m = decode_all(&bytes).unwrap().remove(0);
+    assert_eq!(m.device_name, "CMD_0001");
+    assert_eq!(
+        m.content,
+        Content::String {
+            encoding: 3,
+            text: "START_UP".into()
+        }
+    );
+    let mut out = Vec::new();
+    encode(&m, &mut out).unwrap();
+    assert_eq!(out, bytes);
+}
+
+#[test]
+fn reads_and_writes_pyigtl_point_list() {
+    let bytes = hex(PYIGTL_POINT);
+    let m = decode_all(&bytes).unwrap().remove(0);
+    let Content::Point { points } = &m.content else {
+        panic!("not a point list: {m:?}");
+    };
+    assert_eq!(points.len(), 2);
+    assert_eq!(points[0].name, "T1");
+    assert_eq!(points[0].group, "GROUP_0");
+    assert_eq!(points[0].rgba, [255, 0, 0, 255]);
+    assert_eq!(points[0].position, [1.5, -2.0, 3.0]);
+    assert_eq!(points[0].diameter, 2.0);
+    assert_eq!(points[1].name, "T2");
+    assert_eq!(points[1].position, [4.0, 5.0, 6.25]);
+    assert_eq!(points[1].rgba, [0, 255, 0, 128]);
+    let mut out = Vec::new();
+    encode(&m, &mut out).unwrap();
+    assert_eq!(out, bytes);
+}
+
+#[test]
+fn refuses_strings_and_points_that_do_not_fit() {
+    let mut m = decode_all(&hex(PYIGTL_STRING)).unwrap().remove(0);
+    // A length field longer than the body.
+    let mut body = vec![0, 3, 0, 9];
+    body.extend_from_slice(b"START_UP");
+    let header = Header {
+        version: 1,
+        type_name: "STRING".into(),
+        device_name: "CMD_1".into(),
+        timestamp: m.timestamp,
+        body_size: body.len() as u64,
+        crc: crc64(&body),
+    };
+    let e = decode_body(&header, &body).unwrap_err();
+    assert!(e.to_string().contains("length field says 4 + 9"), "{e}");
+    // Not ASCII, said to be.
+    let body = [0, 3, 0, 2, 0xc3, 0xa9];
+    let header = Header {
+        body_size: 6,
+        crc: crc64(&body),
+        ..header
+    };
+    let e = decode_body(&header, &body).unwrap_err();
+    assert!(e.to_string().contains("not valid in its encoding 3"), "{e}");
+    // A POINT body that is not whole elements.
+    let body = vec![0u8; 137];
+    let header = Header {
+        type_name: "POINT".into(),
+        body_size: 137,
+        crc: crc64(&body),
+        ..header
+    };
+    let e = decode_body(&header, &body).unwrap_err();
+    assert!(e.to_string().contains("multiple of 136"), "{e}");
+    // A point name longer than its field cannot be written.
+    m.content = Content::Point {
+        points: vec![PointElement {
+            name: "x".repeat(65),
+            group: String::new(),
+            rgba: [0; 4],
+            position: [0.0; 3],
+            diameter: 0.0,
+            owner: String::new(),
+        }],
+    };
+    let e = encode(&m, &mut Vec::new()).unwrap_err();
+    assert_eq!(
+        e,
+        EncodeError::TooLong {
+            field: "point name",
+            len: 65,
+            max: 64
+        }
+    );
+}
