@@ -1,0 +1,673 @@
+use super::*;
+use approx::assert_relative_eq;
+use igtl::{Message, Timestamp};
+use nalgebra::Vector3;
+use robot_model::RobotConfig;
+
+fn robot() -> Robot {
+    RobotConfig::default().robot().unwrap()
+}
+
+/// A scanner frame turned and moved against the robot's, and the Z-frame
+/// where the configuration's default puts it (on the robot's origin).
+fn frames() -> Frames {
+    Frames {
+        scanner_from_robot: Isometry3::from_parts(
+            Translation3::new(10.0, -20.0, 150.0),
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 0.3),
+        ),
+        robot_from_zframe: Isometry3::identity(),
+    }
+}
+
+fn workflow(dialect: Dialect) -> Workflow {
+    let mut w = Workflow::new(dialect, robot(), frames(), 100_000_000);
+    w.begin_session();
+    w
+}
+
+fn msg(name: &str, content: Content) -> Message {
+    Message::new(name, Timestamp::from_ns(0), content)
+}
+
+fn cmd(w: &mut Workflow, id: &str, phase: &str) -> Output {
+    w.on_message(&msg(
+        &format!("CMD_{id}"),
+        Content::String {
+            encoding: 3,
+            text: phase.into(),
+        },
+    ))
+}
+
+fn matrix_of(t: &Isometry3<f64>) -> [[f32; 4]; 3] {
+    match transform_content(t) {
+        Content::Transform { matrix } => matrix,
+        _ => unreachable!(),
+    }
+}
+
+fn translation(p: Point3<f64>) -> [[f32; 4]; 3] {
+    matrix_of(&Isometry3::from_parts(
+        Translation3::from(p.coords),
+        UnitQuaternion::identity(),
+    ))
+}
+
+/// The Z-frame registration that makes the image frame the scanner's.
+fn clb(w: &mut Workflow, id: &str) -> Output {
+    let m = matrix_of(&frames().scanner_from_robot);
+    w.on_message(&msg(&format!("CLB_{id}"), Content::Transform { matrix: m }))
+}
+
+fn tgt(w: &mut Workflow, id: &str, image_mm: Point3<f64>) -> Output {
+    w.on_message(&msg(
+        &format!("TGT_{id}"),
+        Content::Transform {
+            matrix: translation(image_mm),
+        },
+    ))
+}
+
+/// A target inside the workspace, in scanner (= image) coordinates.
+fn reachable() -> (Point3<f64>, Joints) {
+    let q = Joints {
+        translation_mm: 20.0,
+        rotation_rad: 0.1,
+        insertion_mm: 50.0,
+    };
+    (frames().scanner_from_robot * robot().tip(&q), q)
+}
+
+/// (type, device, code) of each reply, for comparing sequences.
+fn shape(out: &Output) -> Vec<(String, String, Option<u16>)> {
+    out.replies
+        .iter()
+        .map(|r| {
+            let code = match &r.content {
+                Content::Status { code, .. } => Some(*code),
+                _ => None,
+            };
+            (r.content.type_name().to_string(), r.device.clone(), code)
+        })
+        .collect()
+}
+
+fn s(t: &str, d: &str, c: Option<u16>) -> (String, String, Option<u16>) {
+    (t.into(), d.into(), c)
+}
+
+fn status_of(r: &Reply) -> (u16, i64, &str, &str) {
+    match &r.content {
+        Content::Status {
+            code,
+            subcode,
+            error_name,
+            message,
+        } => (*code, *subcode, error_name, message),
+        other => panic!("not a STATUS: {other:?}"),
+    }
+}
+
+fn moved(out: &Output) -> Option<&RobotTarget> {
+    out.actions.iter().find_map(|a| match a {
+        Action::Move(t) => Some(t),
+        _ => None,
+    })
+}
+
+/// The phase command's three replies, in order.
+fn phase_replies(id: &str, phase: &str, code: Option<u16>) -> Vec<(String, String, Option<u16>)> {
+    let mut v = vec![
+        s("STRING", &format!("ACK_{id}"), None),
+        s("STATUS", "CURRENT_STATUS", Some(1)),
+    ];
+    if let Some(c) = code {
+        v.push(s("STATUS", phase, Some(c)));
+    }
+    v
+}
+
+#[test]
+fn normal_workflow_2021_aligns_then_inserts() {
+    let mut w = workflow(Dialect::Brp2021);
+    let out = cmd(&mut w, "1", "START_UP");
+    assert_eq!(shape(&out), phase_replies("1", "START_UP", Some(1)));
+    match &out.replies[0].content {
+        Content::String { text, .. } => assert_eq!(text, "START_UP"),
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(status_of(&out.replies[1]).2, "START_UP");
+    assert_eq!(
+        shape(&cmd(&mut w, "2", "PLANNING")),
+        phase_replies("2", "PLANNING", Some(1))
+    );
+    assert_eq!(
+        shape(&cmd(&mut w, "3", "CALIBRATION")),
+        phase_replies("3", "CALIBRATION", Some(1))
+    );
+    let out = clb(&mut w, "4");
+    assert_eq!(
+        shape(&out),
+        vec![
+            s("TRANSFORM", "ACK_4", None),
+            s("STATUS", "CALIBRATION", Some(1))
+        ]
+    );
+    assert_eq!(
+        out.replies[0].content,
+        Content::Transform {
+            matrix: matrix_of(&frames().scanner_from_robot)
+        }
+    );
+    assert!(
+        status_of(&out.replies[1]).3.contains("0.000 mm and 0.000°"),
+        "{out:?}"
+    );
+    let out = cmd(&mut w, "5", "TARGETING");
+    assert_eq!(shape(&out), phase_replies("5", "TARGETING", Some(1)));
+    assert!(
+        out.actions.is_empty(),
+        "TARGETING without a target does not move"
+    );
+
+    let (target, q) = reachable();
+    let out = tgt(&mut w, "6", target);
+    assert_eq!(
+        shape(&out),
+        vec![
+            s("TRANSFORM", "ACK_6", None),
+            s("STATUS", "TARGET", Some(1)),
+            s("TRANSFORM", "TARGET", None),
+        ]
+    );
+    // The reachable pose: tip at the target, z along the needle.
+    let Content::Transform { matrix } = &out.replies[2].content else {
+        unreachable!()
+    };
+    let pose = rigid(matrix).unwrap();
+    let expected = frames().scanner_from_robot * needle_frame(&q, robot().exit_angle());
+    assert_relative_eq!(pose.translation.vector, target.coords, epsilon = 1e-3);
+    assert_relative_eq!(
+        pose.rotation * Vector3::z(),
+        expected.rotation * Vector3::z(),
+        epsilon = 1e-5
+    );
+    // Aligning: translation and rotation of the target, needle retracted.
+    let align = moved(&out).expect("TARGETING aligns").clone();
+    let lo = robot().workspace().insertion_mm.lo();
+    let aligned_q = robot().reach(&align.robot_mm).unwrap();
+    assert_relative_eq!(aligned_q.translation_mm, q.translation_mm, epsilon = 1e-4);
+    assert_relative_eq!(aligned_q.rotation_rad, q.rotation_rad, epsilon = 1e-6);
+    assert_relative_eq!(aligned_q.insertion_mm, lo, epsilon = 1e-6);
+    assert_eq!(align.label, "6");
+    assert!(
+        w.on_tick(1).is_empty(),
+        "no position is sent unasked while aligning"
+    );
+
+    let poll = |w: &mut Workflow| {
+        w.on_message(&msg(
+            "CURRENT_POSITION",
+            Content::String {
+                encoding: 3,
+                text: String::new(),
+            },
+        ))
+    };
+    w.on_tracked(aligned_q);
+    let out = poll(&mut w);
+    assert_eq!(
+        shape(&out),
+        vec![
+            s("TRANSFORM", "CURRENT_POSITION", None),
+            s("STRING", "IS_IN_TARGETING_POS", None),
+            s("STRING", "HAS_REACHED_TARGET", None),
+        ]
+    );
+    assert_eq!(
+        out.replies[1].content,
+        Content::String {
+            encoding: 3,
+            text: "0".into()
+        }
+    );
+    // MOVE_TO_TARGET before the alignment converged: not ready.
+    let out = cmd(&mut w, "7", "MOVE_TO_TARGET");
+    assert_eq!(shape(&out), phase_replies("7", "MOVE_TO_TARGET", Some(13)));
+    assert!(out.actions.is_empty());
+    // The alignment, ended by the phase change, is asked for again.
+    let out = cmd(&mut w, "8", "TARGETING");
+    let align = moved(&out)
+        .expect("re-entering TARGETING aligns again")
+        .clone();
+    assert!(w.on_motion_ended(align.id, true).replies.is_empty());
+    assert!(w.aligned());
+    let out = poll(&mut w);
+    assert_eq!(
+        out.replies[1].content,
+        Content::String {
+            encoding: 3,
+            text: "1".into()
+        }
+    );
+
+    let out = cmd(&mut w, "9", "MOVE_TO_TARGET");
+    assert_eq!(shape(&out), phase_replies("9", "MOVE_TO_TARGET", Some(1)));
+    let insert = moved(&out).expect("MOVE_TO_TARGET inserts").clone();
+    assert_relative_eq!(
+        insert.robot_mm,
+        frames().scanner_from_robot.inverse() * target,
+        epsilon = 1e-4
+    );
+    // Positions while moving, one a period.
+    assert_eq!(w.on_tick(1_000).len(), 1);
+    assert!(w.on_tick(50_000_000).is_empty());
+    assert_eq!(w.on_tick(101_000_000).len(), 1);
+    w.on_tracked(q);
+    let out = w.on_motion_ended(insert.id, true);
+    assert_eq!(shape(&out), vec![s("TRANSFORM", "CURRENT_POSITION", None)]);
+    let Content::Transform { matrix } = &out.replies[0].content else {
+        unreachable!()
+    };
+    assert_relative_eq!(
+        rigid(matrix).unwrap().translation.vector,
+        target.coords,
+        epsilon = 1e-3
+    );
+    assert!(w.reached());
+    assert!(w.on_tick(300_000_000).is_empty(), "nothing more unasked");
+
+    let out = cmd(&mut w, "10", "MANUAL");
+    assert_eq!(shape(&out), phase_replies("10", "MANUAL", Some(1)));
+    let out = cmd(&mut w, "11", "STOP");
+    assert_eq!(shape(&out), phase_replies("11", "STOP", Some(1)));
+    assert_eq!(out.actions, vec![Action::Stop]);
+    let out = cmd(&mut w, "12", "EMERGENCY");
+    assert_eq!(shape(&out), phase_replies("12", "EMERGENCY", Some(1)));
+    assert_eq!(out.actions, vec![Action::Emergency]);
+    assert!(w.drives_off());
+    assert_eq!(
+        w.report().phases,
+        vec![
+            Phase::StartUp,
+            Phase::Planning,
+            Phase::Calibration,
+            Phase::Targeting,
+            Phase::MoveToTarget,
+            Phase::Targeting,
+            Phase::MoveToTarget,
+            Phase::Manual,
+            Phase::Stop,
+            Phase::Emergency
+        ]
+    );
+}
+
+#[test]
+fn normal_workflow_2013_moves_once_and_reports_on_target() {
+    let mut w = workflow(Dialect::Brp2013);
+    assert_eq!(
+        shape(&cmd(&mut w, "1", "START_UP")),
+        phase_replies("1", "START_UP", Some(1))
+    );
+    // PLANNING and CALIBRATION send no phase STATUS on entry.
+    assert_eq!(
+        shape(&cmd(&mut w, "2", "PLANNING")),
+        phase_replies("2", "", None)
+    );
+    assert_eq!(
+        shape(&cmd(&mut w, "3", "CALIBRATION")),
+        phase_replies("3", "", None)
+    );
+    let out = clb(&mut w, "4");
+    assert_eq!(
+        shape(&out),
+        vec![
+            s("TRANSFORM", "ACK_4", None),
+            s("STATUS", "CALIBRATION", Some(1))
+        ]
+    );
+    assert_eq!(
+        shape(&cmd(&mut w, "5", "TARGETING")),
+        phase_replies("5", "TARGETING", Some(1))
+    );
+    let (target, q) = reachable();
+    let out = tgt(&mut w, "6", target);
+    assert_eq!(shape(&out).len(), 3);
+    assert!(out.actions.is_empty(), "TARGETING does not move in 2013");
+    let out = cmd(&mut w, "7", "MOVE_TO_TARGET");
+    // The phase STATUS comes once the target is reached.
+    assert_eq!(shape(&out), phase_replies("7", "", None));
+    let go = moved(&out)
+        .expect("MOVE_TO_TARGET aligns and inserts")
+        .clone();
+    assert_relative_eq!(
+        go.robot_mm,
+        frames().scanner_from_robot.inverse() * target,
+        epsilon = 1e-4
+    );
+    assert_eq!(w.on_tick(5).len(), 1);
+    w.on_tracked(q);
+    let out = w.on_motion_ended(go.id, true);
+    assert_eq!(
+        shape(&out),
+        vec![
+            s("STATUS", "MOVE_TO_TARGET", Some(1)),
+            s("TRANSFORM", "CURRENT_POSITION", None)
+        ]
+    );
+    assert!(w.aligned() && w.reached());
+}
+
+#[test]
+fn targeting_before_calibration_is_not_ready_in_each_dialect() {
+    for (dialect, code) in [(Dialect::Brp2021, 5), (Dialect::Brp2013, 13)] {
+        let mut w = workflow(dialect);
+        cmd(&mut w, "1", "START_UP");
+        let out = cmd(&mut w, "2", "TARGETING");
+        assert_eq!(
+            shape(&out),
+            phase_replies("2", "TARGETING", Some(code)),
+            "{dialect:?}"
+        );
+        assert_eq!(w.phase(), Phase::Targeting);
+        let out = tgt(&mut w, "3", reachable().0);
+        assert_eq!(
+            shape(&out),
+            vec![
+                s("TRANSFORM", "ACK_3", None),
+                s("STATUS", "TARGET", Some(13))
+            ]
+        );
+        assert!(out.actions.is_empty(), "{dialect:?}: nothing moves");
+    }
+}
+
+fn calibrated(dialect: Dialect) -> Workflow {
+    let mut w = workflow(dialect);
+    cmd(&mut w, "1", "START_UP");
+    cmd(&mut w, "2", "CALIBRATION");
+    clb(&mut w, "3");
+    cmd(&mut w, "4", "TARGETING");
+    w
+}
+
+#[test]
+fn a_calibration_that_is_not_rigid_is_refused_and_not_used() {
+    let mut w = workflow(Dialect::Brp2021);
+    cmd(&mut w, "1", "START_UP");
+    cmd(&mut w, "2", "CALIBRATION");
+    let mut m = matrix_of(&frames().scanner_from_robot);
+    m[0][0] *= 2.0;
+    let out = w.on_message(&msg("CLB_3", Content::Transform { matrix: m }));
+    assert_eq!(out.replies[0].content, Content::Transform { matrix: m });
+    let (code, _, name, text) = status_of(&out.replies[1]);
+    assert_eq!((code, name), (10, "CONFIG_ERROR"));
+    assert!(text.contains("not orthonormal"), "{text}");
+    // A reflection and a NaN, each named.
+    let mut reflect = [
+        [1.0, 0.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0, 0.0],
+        [0.0, 0.0, -1.0, 0.0],
+    ];
+    let out = w.on_message(&msg("CLB_4", Content::Transform { matrix: reflect }));
+    assert!(status_of(&out.replies[1]).3.contains("reflection"));
+    reflect[1][3] = f32::NAN;
+    let out = w.on_message(&msg("CLB_5", Content::Transform { matrix: reflect }));
+    assert!(status_of(&out.replies[1]).3.contains("not finite"));
+    // Not used: TARGETING is still not ready.
+    let out = cmd(&mut w, "6", "TARGETING");
+    assert_eq!(status_of(&out.replies[2]).0, 5);
+}
+
+#[test]
+fn an_out_of_range_target_names_the_joint_and_amount() {
+    let mut w = calibrated(Dialect::Brp2021);
+    let q = Joints {
+        translation_mm: 20.0,
+        rotation_rad: 0.1,
+        insertion_mm: 120.0,
+    };
+    let far = frames().scanner_from_robot * robot().tip(&q);
+    let out = tgt(&mut w, "5", far);
+    assert_eq!(
+        shape(&out),
+        vec![
+            s("TRANSFORM", "ACK_5", None),
+            s("STATUS", "TARGET", Some(10))
+        ]
+    );
+    let (_, subcode, _, text) = status_of(&out.replies[1]);
+    assert_eq!(subcode, SUBCODE_OUT_OF_REACH);
+    assert!(
+        text.contains("insertion") && text.contains("above its limit"),
+        "{text}"
+    );
+    assert!(out.actions.is_empty());
+    // And no target is accepted: MOVE_TO_TARGET is not ready.
+    let out = cmd(&mut w, "6", "MOVE_TO_TARGET");
+    assert_eq!(status_of(&out.replies[2]).0, 13);
+    assert!(status_of(&out.replies[2]).3.contains("no target"));
+}
+
+#[test]
+fn move_to_target_without_a_target_or_from_manual_moves_nothing() {
+    for dialect in [Dialect::Brp2021, Dialect::Brp2013] {
+        let mut w = calibrated(dialect);
+        let out = cmd(&mut w, "5", "MOVE_TO_TARGET");
+        assert_eq!(status_of(&out.replies[2]).0, 13, "{dialect:?}");
+        assert!(out.actions.is_empty());
+        cmd(&mut w, "6", "TARGETING");
+        let out = tgt(&mut w, "7", reachable().0);
+        if let Some(a) = moved(&out) {
+            let id = a.id;
+            w.on_motion_ended(id, true);
+        }
+        cmd(&mut w, "8", "MANUAL");
+        let out = cmd(&mut w, "9", "MOVE_TO_TARGET");
+        assert_eq!(shape(&out), phase_replies("9", "MOVE_TO_TARGET", Some(13)));
+        assert!(status_of(&out.replies[2]).3.contains("MANUAL"));
+        assert!(
+            out.actions.is_empty(),
+            "{dialect:?}: nothing moves from MANUAL"
+        );
+    }
+}
+
+#[test]
+fn stop_and_emergency_mid_motion_hold_and_stop_goes_back_only_where_it_was() {
+    let mut w = calibrated(Dialect::Brp2021);
+    let out = tgt(&mut w, "5", reachable().0);
+    let align = moved(&out).unwrap().clone();
+    w.on_motion_ended(align.id, true);
+    let out = cmd(&mut w, "6", "MOVE_TO_TARGET");
+    let insert = moved(&out).unwrap().clone();
+    let out = cmd(&mut w, "7", "STOP");
+    assert_eq!(out.actions, vec![Action::Stop]);
+    // After the phase replies, the motion's last position (the loop has
+    // not said where the needle is, so it is not ready).
+    assert_eq!(
+        shape(&out),
+        vec![
+            s("STRING", "ACK_7", None),
+            s("STATUS", "CURRENT_STATUS", Some(1)),
+            s("STATUS", "STOP", Some(1)),
+            s("STATUS", "CURRENT_POSITION", Some(13)),
+        ]
+    );
+    // The motion ended: its late result changes nothing.
+    assert!(w.on_motion_ended(insert.id, true).replies.is_empty());
+    assert!(!w.reached());
+    let out = cmd(&mut w, "8", "PLANNING");
+    assert_eq!(shape(&out), phase_replies("8", "PLANNING", Some(5)));
+    assert_eq!(status_of(&out.replies[1]).2, "STOP");
+    assert!(
+        status_of(&out.replies[2])
+            .3
+            .contains("stopped in MOVE_TO_TARGET")
+    );
+    // Back where it was stopped: the insertion resumes.
+    let out = cmd(&mut w, "9", "MOVE_TO_TARGET");
+    assert_eq!(status_of(&out.replies[2]).0, 1);
+    assert!(moved(&out).is_some());
+    let out = cmd(&mut w, "10", "EMERGENCY");
+    assert_eq!(out.actions, vec![Action::Emergency]);
+    for phase in ["PLANNING", "TARGETING", "MOVE_TO_TARGET", "MANUAL"] {
+        let out = cmd(&mut w, "11", phase);
+        assert_eq!(status_of(&out.replies[2]).0, 5, "{phase} after EMERGENCY");
+        assert!(out.actions.is_empty());
+    }
+    let out = cmd(&mut w, "12", "START_UP");
+    assert_eq!(out.actions, vec![Action::Enable]);
+    assert!(!w.drives_off());
+}
+
+#[test]
+fn a_disconnect_mid_motion_is_a_stop_and_a_new_session_starts_undefined() {
+    let mut w = calibrated(Dialect::Brp2021);
+    tgt(&mut w, "5", reachable().0);
+    assert_eq!(w.end_session().actions, vec![Action::Stop]);
+    let report = w.begin_session();
+    assert!(
+        report
+            .log
+            .iter()
+            .any(|l| l.contains("went away mid-motion")),
+        "{report:?}"
+    );
+    assert_eq!(w.phase(), Phase::Undefined);
+    let out = cmd(&mut w, "1", "TARGETING");
+    assert_eq!(status_of(&out.replies[2]).0, 5);
+    assert!(
+        w.end_session().actions.is_empty(),
+        "not moving: nothing to stop"
+    );
+}
+
+#[test]
+fn unknown_phases_and_strings_are_answered() {
+    let mut w = workflow(Dialect::Brp2021);
+    let out = cmd(&mut w, "1", "DANCE");
+    assert_eq!(shape(&out), phase_replies("1", "DANCE", Some(5)));
+    assert_eq!(status_of(&out.replies[1]).2, "UNDEFINED");
+    let out = cmd(&mut w, "2", "UNDEFINED");
+    assert_eq!(status_of(&out.replies[2]).0, 5);
+    let out = w.on_message(&msg(
+        "WHATEVER",
+        Content::String {
+            encoding: 3,
+            text: "x".into(),
+        },
+    ));
+    assert_eq!(shape(&out), vec![s("STATUS", "ACK_WHATEVER", Some(0))]);
+    let out = w.on_message(&msg(
+        "CURRENT_STATUS",
+        Content::String {
+            encoding: 3,
+            text: String::new(),
+        },
+    ));
+    assert_eq!(status_of(&out.replies[0]).2, "UNDEFINED");
+    // Before the loop has said where the needle is, the position is not ready.
+    let out = w.on_message(&msg(
+        "CURRENT_POSITION",
+        Content::String {
+            encoding: 3,
+            text: String::new(),
+        },
+    ));
+    assert_eq!(status_of(&out.replies[0]).0, 13);
+    // A long query id is cut to the 20 bytes a device name has.
+    let out = cmd(&mut w, "0123456789012345678", "START_UP");
+    assert_eq!(out.replies[0].device, "ACK_0123456789012345");
+}
+
+#[test]
+fn a_point_list_outside_a_session_is_the_target_queue() {
+    let mut w = workflow(Dialect::Brp2021);
+    let (a, _) = reachable();
+    let b = a + Vector3::new(1.0, 0.0, 0.0);
+    let point = |name: &str, p: Point3<f64>| igtl::PointElement {
+        name: name.into(),
+        group: "GROUP_0".into(),
+        rgba: [255; 4],
+        position: [p.x as f32, p.y as f32, p.z as f32],
+        diameter: 1.0,
+        owner: String::new(),
+    };
+    let out = w.on_message(&msg(
+        "F",
+        Content::Point {
+            points: vec![point("apex-left", a), point("", b)],
+        },
+    ));
+    assert_eq!(shape(&out), vec![s("STATUS", "ACK_F", Some(1))]);
+    let [Action::Queue(targets)] = out.actions.as_slice() else {
+        panic!("{out:?}")
+    };
+    assert_eq!(targets.len(), 2);
+    assert_eq!(targets[0].label, "apex-left");
+    assert_eq!(targets[1].label, "F-1");
+    assert_ne!(targets[0].id, targets[1].id);
+    assert_relative_eq!(
+        targets[0].robot_mm,
+        frames().scanner_from_robot.inverse() * a,
+        epsilon = 1e-3
+    );
+    // Inside a BRP session it is refused.
+    cmd(&mut w, "1", "START_UP");
+    let out = w.on_message(&msg(
+        "F",
+        Content::Point {
+            points: vec![point("x", a)],
+        },
+    ));
+    assert_eq!(status_of(&out.replies[0]).0, 5);
+    assert!(out.actions.is_empty());
+}
+
+#[test]
+fn a_client_without_control_gets_polls_but_not_commands() {
+    let mut w = workflow(Dialect::Brp2021);
+    let replies = w.refuse(
+        &msg(
+            "CMD_1",
+            Content::String {
+                encoding: 3,
+                text: "START_UP".into(),
+            },
+        ),
+        "another client controls the robot",
+    );
+    assert_eq!(replies.len(), 1);
+    assert_eq!(replies[0].device, "CMD_1");
+    assert_eq!(status_of(&replies[0]).0, 5);
+    assert_eq!(w.phase(), Phase::Undefined);
+    let replies = w.refuse(
+        &msg(
+            "CURRENT_STATUS",
+            Content::String {
+                encoding: 3,
+                text: String::new(),
+            },
+        ),
+        "x",
+    );
+    assert_eq!(status_of(&replies[0]).2, "UNDEFINED");
+}
+
+#[test]
+fn the_discrepancy_between_registrations_is_reported() {
+    let mut w = workflow(Dialect::Brp2021);
+    cmd(&mut w, "1", "START_UP");
+    cmd(&mut w, "2", "CALIBRATION");
+    let off = Isometry3::from_parts(
+        Translation3::new(0.6, 0.8, 0.0),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 1f64.to_radians()),
+    );
+    let m = matrix_of(&(off * frames().scanner_from_robot));
+    let out = w.on_message(&msg("CLB_3", Content::Transform { matrix: m }));
+    let text = status_of(&out.replies[1]).3.to_string();
+    assert!(text.contains("1.000 mm and 1.000°"), "{text}");
+}
