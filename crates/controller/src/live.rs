@@ -12,7 +12,7 @@ use shared_types::calibration::Calibration;
 use shared_types::targets::{TargetFrame, read_targets};
 use shared_types::transport::{IoxLink, ProcessArgs};
 use shared_types::wire::{
-    JointSetpoint, JointState, PoseEstimate, TargetCommand, TargetEvent, TargetFrameCode,
+    JointSetpoint, JointState, NavigationCommand, PoseEstimate, TargetEvent, TargetFrameCode,
 };
 
 #[derive(clap::Args)]
@@ -115,7 +115,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let mut link = IoxLink::new(&services, "controller", args.process.wait)?;
     let mut poses = link.source::<PoseEstimate>(&services.poses())?;
     let mut joint_states = link.source::<JointState>(&services.joint_states())?;
-    let mut target_inbox = link.polled::<TargetCommand>(&services.targets())?;
+    let mut navigation = link.polled::<NavigationCommand>(&services.navigation())?;
     let mut setpoints = link.sink::<JointSetpoint>(&services.setpoints())?;
     let mut events = link.sink::<TargetEvent>(&services.target_events())?;
     let (_node, mut wake) = link.into_waker();
@@ -125,7 +125,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         service::Ports {
             poses: &mut poses,
             joint_states: &mut joint_states,
-            targets: &mut target_inbox,
+            navigation: &mut navigation,
             setpoints: &mut setpoints,
             events: &mut events,
         },
@@ -137,7 +137,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
             } else {
                 TargetFrame::Scanner
             };
-            spec(t.id, Point3::from(t.point_mm), frame, &calibration)
+            spec(t.target_id, Point3::from(t.point_mm), frame, &calibration)
         },
         settings,
         &mut |n| match n {

@@ -17,7 +17,8 @@ use shared_types::stats::{
 };
 use shared_types::transport::SUBSCRIBER_BUFFER;
 use shared_types::wire::{
-    JointSetpoint, JointState, PoseEstimate, PoseStatus, SetpointStatus, TargetCommand, TargetEvent,
+    JointSetpoint, JointState, NavigationCommand, NavigationKind, PoseEstimate, PoseStatus,
+    SetpointStatus, TargetEvent,
 };
 
 use crate::servo::{Command, Controller, HoldReason, TargetSpec, TrackedPose};
@@ -62,8 +63,8 @@ pub struct Ports<'a, P, J, T, S, E> {
     pub poses: &'a mut P,
     /// Joint states, the robot's encoders → controller (they wake the loop).
     pub joint_states: &'a mut J,
-    /// Targets from anyone (taken at each wake-up).
-    pub targets: &'a mut T,
+    /// Navigation commands: targets, stop, emergency (taken at each wake-up).
+    pub navigation: &'a mut T,
     /// Joint setpoints to the robot.
     pub setpoints: &'a mut S,
     /// How each target ended.
@@ -74,7 +75,9 @@ pub struct Ports<'a, P, J, T, S, E> {
 /// the setpoint the controller makes of them, holds when tracking or the
 /// encoders go stale, and publishes how each target ends, until asked to
 /// stop (or done, or the upstream has gone, as `settings` says). `to_spec`
-/// puts a target from the targets service into both frames. Returns the
+/// puts a navigation command's target into both frames; a stop or an
+/// emergency sends its one hold at once, and nothing follows it until the
+/// next target (or, after an emergency, until the drives are on again). Returns the
 /// process's stats: the poses' classes (`consumed`), the joint states'
 /// (`extra.joint_states`, and the first and last seq read,
 /// `extra.joint_states_seq`), the `pose_to_setpoint`, `acquired_to_setpoint`
@@ -84,24 +87,26 @@ pub fn run<P, J, T, S, E>(
     ports: Ports<'_, P, J, T, S, E>,
     wake: &mut impl Waker,
     controller: &mut Controller,
-    to_spec: impl Fn(&TargetCommand) -> TargetSpec,
+    to_spec: impl Fn(&NavigationCommand) -> TargetSpec,
     settings: Settings,
     notice: &mut impl FnMut(Notice),
 ) -> Result<ProcessStats, LinkError>
 where
     P: Source<PoseEstimate>,
     J: Source<JointState>,
-    T: Source<TargetCommand>,
+    T: Source<NavigationCommand>,
     S: Sink<JointSetpoint>,
     E: Sink<TargetEvent>,
 {
     let Ports {
         poses,
         joint_states,
-        targets,
+        navigation,
         setpoints,
         events,
     } = ports;
+    let mut navigation_counts = SampleCounts::default();
+    let mut navigation_log: Vec<NavigationRecord> = Vec::new();
     let mut stats = ProcessStats::new("controller");
     let mut counts = SampleCounts::default();
     let mut encoder_counts = SampleCounts::default();
@@ -119,8 +124,53 @@ where
     let mut holding = false;
     loop {
         let outcome = wake.wait(settings.idle_check)?;
-        while let Some(t) = targets.try_receive()? {
-            controller.add_target(to_spec(&t));
+        while let Some(c) = navigation.try_receive()? {
+            if let Some(last) = navigation_log.last_mut() {
+                last.setpoints_after = stats.published - last.published_before;
+            }
+            let kind = c.kind();
+            let hold = match kind {
+                None => {
+                    navigation_counts.reject("unknown_kind");
+                    None
+                }
+                Some(NavigationKind::Move | NavigationKind::Queue) if controller.drives_off() => {
+                    navigation_counts.reject("drives_off");
+                    None
+                }
+                Some(k @ (NavigationKind::Move | NavigationKind::Queue)) => {
+                    controller.label_target(c.target_id, &c.label());
+                    if k == NavigationKind::Move {
+                        controller.replace_targets(to_spec(&c));
+                    } else {
+                        controller.add_target(to_spec(&c));
+                    }
+                    navigation_counts.processed += 1;
+                    None
+                }
+                Some(k @ (NavigationKind::Stop | NavigationKind::Emergency)) => {
+                    navigation_counts.processed += 1;
+                    controller.stop(k == NavigationKind::Emergency)
+                }
+                Some(NavigationKind::Enable) => {
+                    navigation_counts.processed += 1;
+                    controller.drives_on()
+                }
+            };
+            if let Some(h) = hold {
+                let commanded = monotonic_ns();
+                let encoders_ns = controller.encoders_ns().unwrap_or(0);
+                setpoints.send(h.to_wire(stats.published, None, encoders_ns, commanded))?;
+                stats.published += 1;
+            }
+            if navigation_log.len() < NAVIGATION_KEPT {
+                navigation_log.push(NavigationRecord {
+                    kind: kind.map_or("unknown", NavigationKind::name),
+                    target_id: c.target_id,
+                    published_before: stats.published - u64::from(hold.is_some()),
+                    setpoints_after: 0,
+                });
+            }
         }
         let mut took_encoders = false;
         while let Some(state) = joint_states.try_receive()? {
@@ -223,6 +273,9 @@ where
             break;
         }
     }
+    if let Some(last) = navigation_log.last_mut() {
+        last.setpoints_after = stats.published - last.published_before;
+    }
     controller.finish();
     send_target_events(controller, events, events_sent)?;
     stats.consumed = Some(counts);
@@ -239,10 +292,29 @@ where
         "stale_after_ms": controller.stale_after_ns() as f64 / 1e6,
         "tracking_period_ms": controller.tracking_period_ns().map(|p| p as f64 / 1e6),
         "source_restarts": source_restarts,
+        "navigation": navigation_counts,
+        "navigation_log": navigation_log,
+        "drives_off_at_exit": controller.drives_off(),
         "cpu_ns": cpu_start.map_or(0, |s| thread_cpu_ns() - s),
         "wait": wake.stats(),
     });
     Ok(stats)
+}
+
+/// Navigation commands kept in the report; later ones are only counted.
+const NAVIGATION_KEPT: usize = 256;
+
+/// One navigation command, as the report shows it.
+#[derive(Debug, Clone, serde::Serialize)]
+struct NavigationRecord {
+    kind: &'static str,
+    target_id: u32,
+    /// Setpoints published before it.
+    #[serde(skip)]
+    published_before: u64,
+    /// Setpoints published from it until the next command (or the end): a
+    /// stop's is its one hold, an emergency's its one drives-off.
+    setpoints_after: u64,
 }
 
 /// Publishes the results after the first `sent`; returns how many are sent.

@@ -240,6 +240,8 @@ pub struct TargetResult {
     /// Why a reachable target did not converge, where the controller can
     /// say why (every pose refused and for what; no encoders).
     pub note: Option<String>,
+    /// The target's label (as the targets file or the navigation gave it).
+    pub label: Option<String>,
 }
 
 impl TargetResult {
@@ -355,6 +357,10 @@ pub struct Controller {
     results: Vec<TargetResult>,
     refusals: RefusalWatch,
     poses_seen: u64,
+    /// Labels of targets, by id.
+    labels: std::collections::BTreeMap<u32, String>,
+    /// The drives are off (emergency): no setpoint until they are on again.
+    drives_off: bool,
 }
 
 const NS_PER_S: f64 = 1e9;
@@ -398,6 +404,8 @@ impl Controller {
             results: Vec::new(),
             refusals: RefusalWatch::default(),
             poses_seen: 0,
+            labels: std::collections::BTreeMap::new(),
+            drives_off: false,
         }
     }
 
@@ -507,9 +515,106 @@ impl Controller {
         }
     }
 
-    /// Appends a target (from the targets service).
+    /// Appends a target (from the navigation).
     pub fn add_target(&mut self, target: TargetSpec) {
         self.queue.push_back(target);
+    }
+
+    /// Names target `id` in the results.
+    pub fn label_target(&mut self, id: u32, label: &str) {
+        self.labels.insert(id, label.to_string());
+    }
+
+    /// Ends the target in hand and drops the queue, each with `note`.
+    fn drop_targets(&mut self, note: &str) {
+        let first = self.results.len();
+        self.finish_active();
+        let dropped: Vec<TargetSpec> = self.queue.drain(..).collect();
+        for spec in dropped {
+            self.results.push(TargetResult {
+                label: self.labels.get(&spec.id).cloned(),
+                ..refused_or_not_started(&self.robot, &spec, None)
+            });
+        }
+        for r in &mut self.results[first..] {
+            if !r.converged && r.reachable {
+                r.note = Some(note.to_string());
+            }
+        }
+    }
+
+    /// The navigation replaces whatever was to be done with `target`.
+    pub fn replace_targets(&mut self, target: TargetSpec) {
+        self.drop_targets("replaced by the navigation");
+        self.queue.push_back(target);
+    }
+
+    /// Stops at once (STOP, or with `drives_off` EMERGENCY): the target in
+    /// hand and the queue are dropped, and the one setpoint returned holds
+    /// the motors at their own encoder reading (or the last command). With
+    /// the drives off, no setpoint follows until [`Controller::drives_on`].
+    pub fn stop(&mut self, drives_off: bool) -> Option<Command> {
+        let spec = self.active.as_ref().map(|a| a.spec);
+        self.drop_targets(if drives_off {
+            "stopped by an emergency"
+        } else {
+            "stopped by the navigation"
+        });
+        self.drives_off |= drives_off;
+        let joints = self
+            .history
+            .newest()
+            .map(|r| joints_of(r.joints))
+            .or(self.command)?;
+        self.command = Some(joints);
+        let status = if drives_off {
+            SetpointStatus::DrivesOff
+        } else {
+            SetpointStatus::Holding
+        };
+        self.last_sent = Some((joints, status));
+        Some(Command {
+            joints,
+            status,
+            target: spec.unwrap_or(TargetSpec {
+                id: 0,
+                robot_mm: self.robot.tip(&joints),
+                scanner_mm: Point3::origin(),
+            }),
+            predicted_tip_error_mm: f64::NAN,
+            predicted: joints,
+        })
+    }
+
+    /// The drives are switched on again: the one setpoint returned holds
+    /// where the motors are.
+    pub fn drives_on(&mut self) -> Option<Command> {
+        if !std::mem::take(&mut self.drives_off) {
+            return None;
+        }
+        let joints = self
+            .history
+            .newest()
+            .map(|r| joints_of(r.joints))
+            .or(self.command)?;
+        self.command = Some(joints);
+        self.last_sent = Some((joints, SetpointStatus::DrivesOn));
+        Some(Command {
+            joints,
+            status: SetpointStatus::DrivesOn,
+            target: TargetSpec {
+                id: 0,
+                robot_mm: self.robot.tip(&joints),
+                scanner_mm: Point3::origin(),
+            },
+            predicted_tip_error_mm: f64::NAN,
+            predicted: joints,
+        })
+    }
+
+    /// Whether the drives are off.
+    pub fn drives_off(&self) -> bool {
+        self.drives_off
     }
 
     /// Whether every target has been dealt with.
@@ -985,7 +1090,13 @@ impl Controller {
                     });
                     return;
                 }
-                Err(refusal) => self.results.push(refused(&spec, &refusal)),
+                Err(refusal) => {
+                    let result = TargetResult {
+                        label: self.labels.get(&spec.id).cloned(),
+                        ..refused(&spec, &refusal)
+                    };
+                    self.results.push(result);
+                }
             }
         }
     }
@@ -1035,6 +1146,7 @@ impl Controller {
                 reapproaches: a.retreats,
                 target_scanner_mm: a.spec.scanner_mm.coords.into(),
                 note,
+                label: self.labels.get(&a.spec.id).cloned(),
             });
         }
     }
@@ -1052,25 +1164,10 @@ impl Controller {
         self.finish_active();
         while let Some(spec) = self.queue.pop_front() {
             let note = self.not_converged_note(None);
-            let result = match self.robot.reach(&spec.robot_mm) {
-                Err(refusal) => refused(&spec, &refusal),
-                Ok(_) => TargetResult {
-                    id: spec.id,
-                    reachable: true,
-                    refused_reason: None,
-                    refused_joint: None,
-                    law: None,
-                    converged: false,
-                    time_to_converge_s: None,
-                    tracked_error_mm: None,
-                    setpoints_sent: 0,
-                    poses_used: 0,
-                    reapproaches: 0,
-                    target_scanner_mm: spec.scanner_mm.coords.into(),
-                    note,
-                },
-            };
-            self.results.push(result);
+            self.results.push(TargetResult {
+                label: self.labels.get(&spec.id).cloned(),
+                ..refused_or_not_started(&self.robot, &spec, note)
+            });
         }
     }
 }
@@ -1078,6 +1175,29 @@ impl Controller {
 /// The longest time one step of the inner loop moves for (ns): after a gap
 /// in the wake-ups the command does not leap.
 const MAX_STEP_NS: u64 = 20_000_000;
+
+/// A target never started: refused if out of reach, else not converged with `note`.
+fn refused_or_not_started(robot: &Robot, spec: &TargetSpec, note: Option<String>) -> TargetResult {
+    match robot.reach(&spec.robot_mm) {
+        Err(refusal) => refused(spec, &refusal),
+        Ok(_) => TargetResult {
+            id: spec.id,
+            reachable: true,
+            refused_reason: None,
+            refused_joint: None,
+            law: None,
+            converged: false,
+            time_to_converge_s: None,
+            tracked_error_mm: None,
+            setpoints_sent: 0,
+            poses_used: 0,
+            reapproaches: 0,
+            target_scanner_mm: spec.scanner_mm.coords.into(),
+            note,
+            label: None,
+        },
+    }
+}
 
 fn refused(spec: &TargetSpec, refusal: &Refusal) -> TargetResult {
     TargetResult {
@@ -1094,5 +1214,6 @@ fn refused(spec: &TargetSpec, refusal: &Refusal) -> TargetResult {
         reapproaches: 0,
         target_scanner_mm: spec.scanner_mm.coords.into(),
         note: None,
+        label: None,
     }
 }

@@ -18,7 +18,8 @@
 //! is always shown, and every pose is counted as sent, superseded or
 //! rejected. Every transform carries, as version-2 metadata, the
 //! `TransformStatus` PLUS writes and the loop's own `SourceSeq` (the marker
-//! sample it came from), so a viewer or a test can match it to the loop.
+//! sample it came from), so a viewer or a test can match it to the loop; a
+//! client sent header version 1 gets them without ([`in_version`]).
 
 use igtl::{Content, Message, Timestamp, status_code};
 use nalgebra::Isometry3;
@@ -52,8 +53,6 @@ pub struct BridgeConfig {
     pub stale_after_ns: u64,
     /// How often the static transforms are repeated (ns).
     pub static_every_ns: u64,
-    /// Header version of what is sent: 2 (with metadata) or 1.
-    pub header_version: u16,
     /// CLOCK_REALTIME − CLOCK_MONOTONIC (ns): viewers expect wall-clock stamps.
     pub wall_minus_monotonic_ns: i64,
 }
@@ -65,7 +64,6 @@ impl BridgeConfig {
             min_interval_ns: rate_hz.map_or(0, |r| (1e9 / r).round() as u64),
             stale_after_ns: 200_000_000,
             static_every_ns: 1_000_000_000,
-            header_version: 2,
             wall_minus_monotonic_ns: 0,
         }
     }
@@ -211,14 +209,11 @@ impl Bridge {
         source_seq: Option<u64>,
     ) -> Message {
         let mut m = Message::new(device, self.stamp(at_ns), content);
-        m.version = self.config.header_version;
-        if m.version >= 2 {
-            if let Content::Transform { .. } = m.content {
-                m.metadata.push(("TransformStatus".into(), "OK".into()));
-            }
-            if let Some(seq) = source_seq {
-                m.metadata.push((SOURCE_SEQ_KEY.into(), seq.to_string()));
-            }
+        if let Content::Transform { .. } = m.content {
+            m.metadata.push(("TransformStatus".into(), "OK".into()));
+        }
+        if let Some(seq) = source_seq {
+            m.metadata.push((SOURCE_SEQ_KEY.into(), seq.to_string()));
         }
         m
     }
@@ -492,17 +487,23 @@ impl Bridge {
     }
 }
 
-/// An isometry as TRANSFORM content (float32, as the protocol has it).
-pub fn transform(t: &Isometry3<f64>) -> Content {
-    let h = t.to_homogeneous();
-    let mut matrix = [[0f32; 4]; 3];
-    for (r, row) in matrix.iter_mut().enumerate() {
-        for (c, v) in row.iter_mut().enumerate() {
-            *v = h[(r, c)] as f32;
-        }
+/// `m` as sent in header `version`: version 1 has no metadata (and no
+/// message id), so a client of a version-1 library reads everything.
+pub fn in_version(m: &Message, version: u16) -> std::borrow::Cow<'_, Message> {
+    if m.version == version {
+        return std::borrow::Cow::Borrowed(m);
     }
-    Content::Transform { matrix }
+    let mut m = m.clone();
+    m.version = version;
+    if version < 2 {
+        m.metadata.clear();
+        m.message_id = 0;
+    }
+    std::borrow::Cow::Owned(m)
 }
+
+/// An isometry as TRANSFORM content (float32, as the protocol has it).
+pub use workflow::transform_content as transform;
 
 #[cfg(test)]
 mod tests;

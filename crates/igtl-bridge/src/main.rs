@@ -1,6 +1,9 @@
 //! `igtl-bridge`: serves the guidance loop to OpenIGTLink clients (3D Slicer's
-//! OpenIGTLinkIF as a client, port 18944): the loop's services in, TCP out.
+//! OpenIGTLinkIF as a client, port 18944): the loop's services in, TCP out;
+//! with `--control`, the robot side of the ProstateBRP workflow: the
+//! navigation's commands in, to the controller over the navigation service.
 
+mod navigation;
 mod server;
 
 use std::collections::BTreeMap;
@@ -17,10 +20,14 @@ use shared_types::clock::monotonic_ns;
 use shared_types::link::{Source, Wait, Waker};
 use shared_types::stats::{Latency, ProcessStats, hop};
 use shared_types::transport::{IoxLink, ProcessArgs, stop_requested};
-use shared_types::wire::{JointSetpoint, PoseEstimate, TargetEvent};
+use shared_types::wire::{JointSetpoint, NavigationCommand, PoseEstimate, TargetEvent};
+use workflow::{Dialect, Frames, Workflow};
 
 /// How often the bridge looks at its sockets when no pose arrives.
 const TICK: Duration = Duration::from_millis(5);
+/// A setpoint this recent means the controller is commanding: its belief
+/// of the joints is the robot's position; older, tracking's is.
+const SETPOINT_FRESH_NS: u64 = 100_000_000;
 /// Longest sleep between rate-limited slots (a slot is 16.7 ms at 60 Hz):
 /// new clients and their messages wait at most this long.
 const QUIET_MAX: Duration = Duration::from_millis(20);
@@ -48,11 +55,28 @@ struct Cli {
     /// Send a transform for every pose and setpoint (no rate limit).
     #[arg(long)]
     every_sample: bool,
-    /// OpenIGTLink header version to send: 2 (metadata: SourceSeq,
-    /// TransformStatus) or 1 (for old clients).
-    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u16).range(1..=2))]
-    header_version: u16,
-    /// Robot configuration (TOML): the stale timeout of [servo].
+    /// OpenIGTLink header version to send every client: 2 (metadata:
+    /// SourceSeq, TransformStatus) or 1. Without it, as PLUS does: each
+    /// client gets version 1 until it has sent a version-2 message (3D
+    /// Slicer announces version 2 when it connects), then version 2.
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..=2))]
+    header_version: Option<u16>,
+    /// Let the navigation software drive the robot (the ProstateBRP
+    /// workflow, and POINT lists as targets): one controlling client at a
+    /// time. Without it every command is refused and clients only watch.
+    #[arg(long)]
+    control: bool,
+    /// The ProstateBRP dialect the navigation speaks: 2021 (the current
+    /// Slicer module: TARGETING aligns, MOVE_TO_TARGET inserts) or 2013 (the
+    /// protocol's acceptance test: MOVE_TO_TARGET does both).
+    #[arg(long, value_enum, default_value_t = Dialect::Brp2021)]
+    brp_dialect: Dialect,
+    /// How often CURRENT_POSITION goes to the navigation while the needle
+    /// moves in MOVE_TO_TARGET (Hz).
+    #[arg(long, default_value_t = 10.0)]
+    position_rate: f64,
+    /// Robot configuration (TOML): the stale timeout of [servo], the limits,
+    /// and [zframe] robot_from_zframe.
     #[arg(long)]
     config: Option<PathBuf>,
     /// Most clients at once; more are refused (and counted).
@@ -95,15 +119,36 @@ fn run(cli: &Cli) -> Result<()> {
     if !(cli.rate.is_finite() && cli.rate > 0.0 && cli.rate <= 100_000.0) {
         bail!("--rate {}: a rate lies in (0, 100000] Hz", cli.rate);
     }
+    if !(cli.position_rate.is_finite() && cli.position_rate > 0.0 && cli.position_rate <= 1000.0) {
+        bail!(
+            "--position-rate {}: a rate lies in (0, 1000] Hz",
+            cli.position_rate
+        );
+    }
     let calibration = Calibration::read_file(&cli.calibration)?;
     let robot_config = RobotConfig::read_file(cli.config.as_deref())?;
     let exit_angle = ExitAngle::from_radians(calibration.exit_angle_rad)
         .with_context(|| format!("{}: exit angle", cli.calibration.display()))?;
     let mut config = BridgeConfig::with_rate((!cli.every_sample).then_some(cli.rate));
-    config.header_version = cli.header_version;
     config.stale_after_ns = (robot_config.servo.stale_timeout_ms * 1e6) as u64;
     config.wall_minus_monotonic_ns = wall_minus_monotonic_ns();
     let mut bridge = Bridge::new(config, calibration.scanner_from_robot, exit_angle);
+    let robot = robot_config
+        .robot_with_exit_angle(exit_angle)
+        .context("robot configuration")?;
+    let frames = Frames {
+        scanner_from_robot: calibration.scanner_from_robot,
+        robot_from_zframe: robot_config
+            .zframe
+            .robot_from_zframe()
+            .context("robot configuration")?,
+    };
+    let workflow = Workflow::new(
+        cli.brp_dialect,
+        robot,
+        frames,
+        (1e9 / cli.position_rate).round() as u64,
+    );
 
     // Pinned and prioritised before any thread starts, so threads inherit it.
     let placed = cli.process.place()?;
@@ -117,13 +162,24 @@ fn run(cli: &Cli) -> Result<()> {
     let mut poses = link.source::<PoseEstimate>(&services.poses())?;
     let mut setpoints = link.source::<JointSetpoint>(&services.setpoints())?;
     let mut events = link.polled::<TargetEvent>(&services.target_events())?;
+    let commands = link.sink::<NavigationCommand>(&services.navigation())?;
     let (_node, mut wake) = link.into_waker();
+    let mut nav = navigation::Navigation::new(
+        workflow,
+        cli.control,
+        commands,
+        config.wall_minus_monotonic_ns,
+    );
 
     // Subscribed before listening: whoever sees the port can rely on the
     // bridge seeing the loop.
     let address = SocketAddr::new(cli.bind, cli.port);
-    let mut server =
-        server::Server::bind(address, cli.max_clients, cli.client_queue_bytes as usize)?;
+    let mut server = server::Server::bind(
+        address,
+        cli.max_clients,
+        cli.client_queue_bytes as usize,
+        cli.header_version,
+    )?;
     let local = server.local_addr()?;
     if !local.ip().is_loopback() {
         eprintln!(
@@ -141,6 +197,8 @@ fn run(cli: &Cli) -> Result<()> {
     let mut drained_poses = Vec::with_capacity(shared_types::transport::SUBSCRIBER_BUFFER);
     let mut drained_setpoints = Vec::with_capacity(shared_types::transport::SUBSCRIBER_BUFFER);
     let mut out: Vec<Outgoing> = Vec::new();
+    let mut received = Vec::new();
+    let mut last_setpoint_ns: Option<u64> = None;
     let mut sent_by_device: BTreeMap<String, u64> = BTreeMap::new();
     loop {
         // Between rate-limited slots nothing can be sent: sleep instead of
@@ -172,6 +230,20 @@ fn run(cli: &Cli) -> Result<()> {
             bridge.new_pose_stream();
         }
         bridge.on_poses(&drained_poses, arrival, now, &mut out);
+        // Where the robot is: the controller's belief while it commands;
+        // otherwise what tracking measures, when the tip was seen.
+        let commanding = last_setpoint_ns.is_some_and(|t| now.saturating_sub(t) < SETPOINT_FRESH_NS);
+        if !commanding {
+            if let Some(p) = drained_poses.iter().rev().find(|p| {
+                p.has_insertion != 0 && p.status() == Some(shared_types::wire::PoseStatus::Ok)
+            }) {
+                nav.on_tracked(robot_model::Joints {
+                    translation_mm: p.measured_translation_mm,
+                    rotation_rad: p.measured_rotation_rad,
+                    insertion_mm: p.measured_insertion_mm,
+                });
+            }
+        }
         drained_setpoints.clear();
         while let Some(s) = setpoints.try_receive()? {
             drained_setpoints.push(s);
@@ -180,13 +252,26 @@ fn run(cli: &Cli) -> Result<()> {
             bridge.new_setpoint_stream();
         }
         bridge.on_setpoints(&drained_setpoints, arrival, now, &mut out);
+        if let Some(sp) = drained_setpoints.last() {
+            last_setpoint_ns = Some(now);
+            let [t, r, l] = sp.predicted_joints;
+            nav.on_tracked(robot_model::Joints {
+                translation_mm: t,
+                rotation_rad: r,
+                insertion_mm: l,
+            });
+        }
         while let Some(e) = events.try_receive()? {
             bridge.on_target_event(&e, now, &mut out);
+            nav.on_target_event(&e, &mut server, now);
         }
+        nav.on_tick(&mut server, now);
         bridge.on_tick(now, &mut out);
         let delivered = server.broadcast(&out);
         server.flush();
-        server.read();
+        server.read(&mut received);
+        nav.on_received(std::mem::take(&mut received), &mut server)?;
+        nav.on_gone(&server.take_gone(), monotonic_ns())?;
         if delivered {
             // Handed to the kernel for every client that keeps up.
             let sent = monotonic_ns();
@@ -211,6 +296,7 @@ fn run(cli: &Cli) -> Result<()> {
         }
     }
     bridge.finish();
+    nav.finish();
     server.close_all();
 
     let mut stats = ProcessStats::new("igtl-bridge");
@@ -218,11 +304,13 @@ fn run(cli: &Cli) -> Result<()> {
     stats.consumed = Some(bridge.pose_counts.clone());
     stats.set_hop(hop::POSE_TO_IGTL, &pose_to_igtl);
     stats.set_hop(hop::SETPOINT_TO_IGTL, &setpoint_to_igtl);
+    stats.set_hop(hop::COMMAND_TO_ACK, nav.command_to_ack());
     stats.extra = serde_json::json!({
         "listen": local.to_string(),
         "setpoints": bridge.setpoint_counts,
         "messages_sent": sent_by_device,
         "clients": server.report(),
+        "navigation": nav.report(),
         "placement": placed,
     });
     if let Some(path) = &cli.process.stats {

@@ -8,8 +8,8 @@ use std::io::{ErrorKind, Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
 
 use anyhow::{Context, Result};
-use igtl::{Decoder, Limits};
-use igtl_bridge::Outgoing;
+use igtl::{Decoder, Limits, Message};
+use igtl_bridge::{Outgoing, in_version};
 
 /// Largest message accepted from a client: viewers send queries and
 /// statuses, never large bodies.
@@ -20,10 +20,29 @@ const KERNEL_SEND_BUFFER: usize = 64 * 1024;
 const READ_CHUNK: usize = 16 * 1024;
 
 struct Client {
+    id: ClientId,
     stream: TcpStream,
     peer: SocketAddr,
     queued: Vec<u8>,
     decoder: Decoder,
+    /// The header version it is sent: 1 until it has sent a version-2
+    /// message (as PLUS does), unless the server forces one.
+    version: u16,
+}
+
+/// A client, for as long as it is connected (never reused).
+pub type ClientId = u64;
+
+/// A message a client sent, with when it was read.
+pub struct Received {
+    /// Who sent it.
+    pub client: ClientId,
+    /// Its address.
+    pub peer: SocketAddr,
+    /// The message.
+    pub message: Message,
+    /// When it was decoded (ns, monotonic).
+    pub received_ns: u64,
 }
 
 /// Why a client went away, for the report.
@@ -47,12 +66,25 @@ pub struct Server {
     accepted: u64,
     closed: BTreeMap<String, u64>,
     received: BTreeMap<String, u64>,
+    /// The header version every client is sent, if forced (`--header-version`).
+    forced_version: Option<u16>,
+    /// Clients that went away since the last [`Server::take_gone`].
+    gone: Vec<ClientId>,
+    upgraded: u64,
+    scratch_v1: Vec<u8>,
 }
 
 impl Server {
     /// Listens on `address`; a client with more than `max_queued_bytes`
     /// waiting to be sent counts as stalled.
-    pub fn bind(address: SocketAddr, max_clients: usize, max_queued_bytes: usize) -> Result<Self> {
+    /// `forced_version` sends every client that header version; without it,
+    /// each gets version 1 until it has sent version 2.
+    pub fn bind(
+        address: SocketAddr,
+        max_clients: usize,
+        max_queued_bytes: usize,
+        forced_version: Option<u16>,
+    ) -> Result<Self> {
         let listener =
             TcpListener::bind(address).with_context(|| format!("cannot listen on {address}"))?;
         listener
@@ -68,6 +100,10 @@ impl Server {
             accepted: 0,
             closed: BTreeMap::new(),
             received: BTreeMap::new(),
+            forced_version,
+            gone: Vec::new(),
+            upgraded: 0,
+            scratch_v1: Vec::with_capacity(4096),
         })
     }
 
@@ -109,16 +145,19 @@ impl Server {
                     self.accepted += 1;
                     eprintln!("igtl-bridge: client {peer} connected");
                     let mut client = Client {
+                        id: self.accepted,
                         stream,
                         peer,
                         queued: Vec::new(),
                         decoder: Decoder::new(Limits {
                             max_body_bytes: MAX_CLIENT_BODY,
                         }),
+                        version: self.forced_version.unwrap_or(1),
                     };
                     for o in greeting() {
                         // The bridge's own messages always encode.
-                        if igtl::encode(&o.message, &mut client.queued).is_err() {
+                        let m = in_version(&o.message, client.version);
+                        if igtl::encode(&m, &mut client.queued).is_err() {
                             client.queued.clear();
                         }
                     }
@@ -140,18 +179,38 @@ impl Server {
         if self.clients.is_empty() || messages.is_empty() {
             return !self.clients.is_empty() && !messages.is_empty();
         }
+        // Encoded once per header version that some client is sent.
         self.scratch.clear();
+        self.scratch_v1.clear();
+        let (mut v1, mut v2) = (false, false);
+        for c in &self.clients {
+            v1 |= c.version == 1;
+            v2 |= c.version >= 2;
+        }
         for o in messages {
-            if let Err(e) = igtl::encode(&o.message, &mut self.scratch) {
-                eprintln!("igtl-bridge: cannot encode {}: {e}", o.message.device_name);
+            for (wanted, version, out) in [
+                (v1, 1u16, &mut self.scratch_v1),
+                (v2, 2, &mut self.scratch),
+            ] {
+                if !wanted {
+                    continue;
+                }
+                if let Err(e) = igtl::encode(&in_version(&o.message, version), out) {
+                    eprintln!("igtl-bridge: cannot encode {}: {e}", o.message.device_name);
+                }
             }
         }
         let mut stalled = Vec::new();
         for (i, c) in self.clients.iter_mut().enumerate() {
-            if c.queued.len() + self.scratch.len() > self.max_queued_bytes {
+            let bytes = if c.version == 1 {
+                &self.scratch_v1
+            } else {
+                &self.scratch
+            };
+            if c.queued.len() + bytes.len() > self.max_queued_bytes {
                 stalled.push(i);
             } else {
-                c.queued.extend_from_slice(&self.scratch);
+                c.queued.extend_from_slice(bytes);
             }
         }
         for i in stalled.into_iter().rev() {
@@ -161,9 +220,27 @@ impl Server {
                 c.peer,
                 c.queued.len()
             );
+            self.gone.push(c.id);
             self.count_close("stalled");
         }
         !self.clients.is_empty()
+    }
+
+    /// Queues `messages` for one client, in its header version.
+    pub fn send_to(&mut self, client: ClientId, messages: &[igtl::Message]) {
+        let Some(c) = self.clients.iter_mut().find(|c| c.id == client) else {
+            return;
+        };
+        for m in messages {
+            if let Err(e) = igtl::encode(&in_version(m, c.version), &mut c.queued) {
+                eprintln!("igtl-bridge: cannot encode {}: {e}", m.device_name);
+            }
+        }
+    }
+
+    /// The clients that went away since the last call.
+    pub fn take_gone(&mut self) -> Vec<ClientId> {
+        std::mem::take(&mut self.gone)
     }
 
     /// Writes what each client's socket takes now.
@@ -191,9 +268,10 @@ impl Server {
         self.remove(gone);
     }
 
-    /// Reads what clients sent: counted by type; anything malformed closes
-    /// that client only.
-    pub fn read(&mut self) {
+    /// Reads what clients sent, into `received`: counted by type; anything
+    /// malformed closes that client only. A client that sends a version-2
+    /// message is sent version 2 from then on (unless the version is forced).
+    pub fn read(&mut self, received: &mut Vec<Received>) {
         let mut gone = Vec::new();
         for (i, c) in self.clients.iter_mut().enumerate() {
             loop {
@@ -218,6 +296,19 @@ impl Server {
                                         .received
                                         .entry(m.content.type_name().to_string())
                                         .or_default() += 1;
+                                    if m.version >= 2
+                                        && c.version == 1
+                                        && self.forced_version.is_none()
+                                    {
+                                        c.version = 2;
+                                        self.upgraded += 1;
+                                    }
+                                    received.push(Received {
+                                        client: c.id,
+                                        peer: c.peer,
+                                        message: m,
+                                        received_ns: shared_types::clock::monotonic_ns(),
+                                    });
                                 }
                                 Ok(None) => break None,
                                 Err(e) => break Some(e),
@@ -249,6 +340,7 @@ impl Server {
         gone.dedup_by_key(|(i, _)| *i);
         for (i, reason) in gone.into_iter().rev() {
             let c = self.clients.swap_remove(i);
+            self.gone.push(c.id);
             if reason.as_ref() == "disconnected" {
                 eprintln!("igtl-bridge: client {} disconnected", c.peer);
             }
@@ -280,6 +372,8 @@ impl Server {
             "closed": self.closed,
             "received": self.received,
             "connected": self.clients.len(),
+            "upgraded_to_version_2": self.upgraded,
+            "forced_version": self.forced_version,
         })
     }
 }

@@ -253,27 +253,26 @@ fn a_refused_target_is_a_status_with_the_reason() {
 
 #[test]
 fn every_message_encodes_and_version_1_has_no_metadata() {
+    let mut b = Bridge::new(BridgeConfig::with_rate(None), base(), ExitAngle::SEED);
+    let mut out = Vec::new();
+    b.on_poses(&[pose(0, MS, PoseStatus::Ok)], Arrival::Fresh, MS, &mut out);
+    b.on_setpoints(&[setpoint(0, MS, 1)], Arrival::Fresh, MS, &mut out);
+    b.on_tick(500 * MS, &mut out);
+    assert!(out.len() >= 5);
     for version in [1u16, 2] {
-        let mut config = BridgeConfig::with_rate(None);
-        config.header_version = version;
-        let mut b = Bridge::new(config, base(), ExitAngle::SEED);
-        let mut out = Vec::new();
-        b.on_poses(&[pose(0, MS, PoseStatus::Ok)], Arrival::Fresh, MS, &mut out);
-        b.on_setpoints(&[setpoint(0, MS, 1)], Arrival::Fresh, MS, &mut out);
-        b.on_tick(500 * MS, &mut out);
-        assert!(out.len() >= 5);
         let mut bytes = Vec::new();
         for o in &out {
-            assert_eq!(o.message.version, version);
-            let is_transform = matches!(o.message.content, Content::Transform { .. });
+            let m = in_version(&o.message, version);
+            assert_eq!(m.version, version);
+            let is_transform = matches!(m.content, Content::Transform { .. });
             assert_eq!(
-                o.message.meta("TransformStatus").is_some(),
+                m.meta("TransformStatus").is_some(),
                 version == 2 && is_transform
             );
             if version == 1 {
-                assert!(o.message.metadata.is_empty());
+                assert!(m.metadata.is_empty());
             }
-            igtl::encode(&o.message, &mut bytes).expect("encodes");
+            igtl::encode(&m, &mut bytes).expect("encodes");
         }
     }
 }

@@ -14,6 +14,7 @@
 //! insertion_mm = [28.284, 84.853]
 //! ```
 
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
 use crate::kinematics::ExitAngle;
@@ -345,6 +346,79 @@ pub struct RobotConfig {
     pub registration: RegistrationConfig,
     /// The simulated robot and scanner.
     pub plant: PlantConfig,
+    /// Where the Z-frame (the calibration fiducial the navigation registers
+    /// on the image) sits on the robot.
+    pub zframe: ZFrameConfig,
+}
+
+/// The Z-frame's mechanical place on the robot.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ZFrameConfig {
+    /// `robot_from_zframe`, the 4×4 homogeneous matrix row by row (mm).
+    pub robot_from_zframe: [[f64; 4]; 4],
+}
+
+impl Default for ZFrameConfig {
+    fn default() -> Self {
+        Self {
+            robot_from_zframe: [
+                [1.0, 0.0, 0.0, 0.0],
+                [0.0, 1.0, 0.0, 0.0],
+                [0.0, 0.0, 1.0, 0.0],
+                [0.0, 0.0, 0.0, 1.0],
+            ],
+        }
+    }
+}
+
+/// How far a rotation may be from orthonormal and still count as one
+/// (float32 on the wire carries about 7 digits).
+const ORTHONORMAL_TOLERANCE: f64 = 1e-4;
+
+/// The rigid transform of a homogeneous matrix's top three rows, or why it
+/// is not one: every value finite, the rotation orthonormal, its
+/// determinant +1.
+pub fn rigid_from_rows(rows: &[[f64; 4]; 3]) -> Result<Isometry3<f64>, String> {
+    if rows.iter().flatten().any(|v| !v.is_finite()) {
+        return Err("the matrix has a value that is not finite".into());
+    }
+    let r = Matrix3::from_fn(|i, j| rows[i][j]);
+    let off = (r.transpose() * r - Matrix3::identity()).abs().max();
+    if off > ORTHONORMAL_TOLERANCE {
+        return Err(format!(
+            "the rotation is not orthonormal (RᵀR differs from I by {off:.2e})"
+        ));
+    }
+    let det = r.determinant();
+    if det < 0.0 {
+        return Err(format!(
+            "the rotation has determinant {det:.4}: a reflection, not a rotation"
+        ));
+    }
+    let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    Ok(Isometry3::from_parts(
+        Translation3::new(rows[0][3], rows[1][3], rows[2][3]),
+        rotation,
+    ))
+}
+
+impl ZFrameConfig {
+    /// `robot_from_zframe` as a rigid transform.
+    pub fn robot_from_zframe(&self) -> Result<Isometry3<f64>, ConfigError> {
+        let m = self.robot_from_zframe;
+        let invalid = |reason: String| ConfigError::Invalid {
+            field: "zframe.robot_from_zframe",
+            reason,
+        };
+        if m[3] != [0.0, 0.0, 0.0, 1.0] {
+            return Err(invalid(format!(
+                "the last row is {:?}; a rigid transform's is [0, 0, 0, 1]",
+                m[3]
+            )));
+        }
+        rigid_from_rows(&[m[0], m[1], m[2]]).map_err(invalid)
+    }
 }
 
 impl Default for RobotConfig {
@@ -356,6 +430,7 @@ impl Default for RobotConfig {
             servo: ServoConfig::default(),
             registration: RegistrationConfig::default(),
             plant: PlantConfig::default(),
+            zframe: ZFrameConfig::default(),
         }
     }
 }
@@ -419,6 +494,7 @@ impl RobotConfig {
             toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
         config.robot()?;
         config.check_loop_settings()?;
+        config.zframe.robot_from_zframe()?;
         Ok(config)
     }
 
@@ -737,5 +813,27 @@ mod tests {
         let mut c = RobotConfig::default();
         c.limits.rotation_deg = Some([-12.5, 12.5]);
         assert_eq!(RobotConfig::from_toml_str(&c.to_toml_string()).unwrap(), c);
+    }
+
+    #[test]
+    fn the_zframe_is_read_and_must_be_rigid() {
+        let c = RobotConfig::from_toml_str(
+            "[zframe]\nrobot_from_zframe = [[1,0,0,5],[0,1,0,0],[0,0,1,-2],[0,0,0,1]]\n",
+        )
+        .unwrap();
+        let t = c.zframe.robot_from_zframe().unwrap();
+        assert_eq!(t.translation.vector, nalgebra::Vector3::new(5.0, 0.0, -2.0));
+        let e = RobotConfig::from_toml_str(
+            "[zframe]\nrobot_from_zframe = [[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]\n",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.starts_with("field `zframe.robot_from_zframe`: the rotation is not orthonormal"), "{e}");
+        let e = RobotConfig::from_toml_str(
+            "[zframe]\nrobot_from_zframe = [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,1,1]]\n",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("the last row is [0.0, 0.0, 1.0, 1.0]"), "{e}");
     }
 }

@@ -37,6 +37,10 @@ pub mod hop {
     pub const POSE_TO_IGTL: &str = "pose_to_igtl";
     /// Setpoint published → its NeedleToScanner handed to the viewers' sockets (igtl-bridge).
     pub const SETPOINT_TO_IGTL: &str = "setpoint_to_igtl";
+    /// A navigation command read from its client's socket → its replies
+    /// (the ACK first) handed to that socket (igtl-bridge). The ProstateBRP
+    /// acceptance test asks for the ACK within 100 ms.
+    pub const COMMAND_TO_ACK: &str = "command_to_ack";
 }
 
 /// A latency histogram.

@@ -164,9 +164,10 @@ impl Services {
         format!("{}/target-events", self.prefix)
     }
 
-    /// Targets, anyone → controller.
-    pub fn targets(&self) -> String {
-        format!("{}/targets", self.prefix)
+    /// Navigation commands (targets, stop, emergency), the OpenIGTLink
+    /// bridge → controller.
+    pub fn navigation(&self) -> String {
+        format!("{}/navigation", self.prefix)
     }
 
     /// iceoryx2's file prefix for this run: the service prefix with anything

@@ -373,6 +373,11 @@ pub enum SetpointStatus {
     Holding = 2,
     /// On target (within tolerance) and holding there.
     OnTarget = 3,
+    /// Emergency: the drives are switched off where they are, and take no
+    /// setpoint until one with [`SetpointStatus::DrivesOn`].
+    DrivesOff = 4,
+    /// The drives are switched on again, holding at these joints.
+    DrivesOn = 5,
 }
 
 impl SetpointStatus {
@@ -383,14 +388,23 @@ impl SetpointStatus {
             SetpointStatus::OpenLoop => "open_loop",
             SetpointStatus::Holding => "holding",
             SetpointStatus::OnTarget => "on_target",
+            SetpointStatus::DrivesOff => "drives_off",
+            SetpointStatus::DrivesOn => "drives_on",
         }
     }
 
     /// The status of a wire code.
     pub fn from_code(code: u32) -> Option<Self> {
-        [Self::Servo, Self::OpenLoop, Self::Holding, Self::OnTarget]
-            .into_iter()
-            .find(|s| *s as u32 == code)
+        [
+            Self::Servo,
+            Self::OpenLoop,
+            Self::Holding,
+            Self::OnTarget,
+            Self::DrivesOff,
+            Self::DrivesOn,
+        ]
+        .into_iter()
+        .find(|s| *s as u32 == code)
     }
 }
 
@@ -447,17 +461,132 @@ pub enum TargetFrameCode {
     Robot = 1,
 }
 
-/// A target for the needle tip.
+/// Room for a target's label on the wire (bytes of UTF-8, null-padded):
+/// a Slicer markup's name has 64.
+pub const TARGET_LABEL_BYTES: usize = 64;
+
+/// What a navigation command asks of the controller.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NavigationKind {
+    /// End the target in hand, drop the queue, and go to this target.
+    Move = 1,
+    /// Append this target to the queue.
+    Queue = 2,
+    /// Hold at once where the robot is, dropping every target.
+    Stop = 3,
+    /// Hold at once and switch the drives off: no setpoint until `Enable`.
+    Emergency = 4,
+    /// Drives on again.
+    Enable = 5,
+}
+
+impl NavigationKind {
+    /// The kind of a wire code.
+    pub fn from_code(code: u32) -> Option<Self> {
+        [
+            Self::Move,
+            Self::Queue,
+            Self::Stop,
+            Self::Emergency,
+            Self::Enable,
+        ]
+        .into_iter()
+        .find(|k| *k as u32 == code)
+    }
+
+    /// The name in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            NavigationKind::Move => "move",
+            NavigationKind::Queue => "queue",
+            NavigationKind::Stop => "stop",
+            NavigationKind::Emergency => "emergency",
+            NavigationKind::Enable => "enable",
+        }
+    }
+}
+
+/// A command from the navigation (the OpenIGTLink bridge) to the controller.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
-#[type_name("needle_bridge::TargetCommand.v1")]
-pub struct TargetCommand {
-    /// The target's id (as in the targets file).
-    pub id: u32,
-    /// A [`TargetFrameCode`].
-    pub frame: u32,
-    /// The point (mm).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("needle_bridge::NavigationCommand.v1")]
+pub struct NavigationCommand {
+    /// This stream's own sequence number.
+    pub seq: u64,
+    /// When the message that caused it was received (ns).
+    pub received_ns: u64,
+    /// The target point (mm), for `Move` and `Queue`.
     pub point_mm: [f64; 3],
+    /// The target's id, as the controller reports it back.
+    pub target_id: u32,
+    /// A [`TargetFrameCode`]: the frame of `point_mm`.
+    pub frame: u32,
+    /// A [`NavigationKind`] code.
+    pub kind: u32,
+    /// The target's label (UTF-8, null-padded, cut at a character boundary).
+    pub label: [u8; TARGET_LABEL_BYTES],
+}
+
+impl NavigationCommand {
+    /// A command of `kind`; a target's fields zero.
+    pub fn new(seq: u64, received_ns: u64, kind: NavigationKind) -> Self {
+        Self {
+            seq,
+            received_ns,
+            point_mm: [0.0; 3],
+            target_id: 0,
+            frame: TargetFrameCode::Robot as u32,
+            kind: kind as u32,
+            label: [0; TARGET_LABEL_BYTES],
+        }
+    }
+
+    /// A `Move` or `Queue` of target `id` labelled `label` at `point_mm` in `frame`.
+    pub fn target(
+        seq: u64,
+        received_ns: u64,
+        kind: NavigationKind,
+        id: u32,
+        label: &str,
+        point_mm: [f64; 3],
+        frame: TargetFrameCode,
+    ) -> Self {
+        Self {
+            point_mm,
+            target_id: id,
+            frame: frame as u32,
+            label: text_field(label),
+            ..Self::new(seq, received_ns, kind)
+        }
+    }
+
+    /// The kind, or `None` for an unknown code.
+    pub fn kind(&self) -> Option<NavigationKind> {
+        NavigationKind::from_code(self.kind)
+    }
+
+    /// The label.
+    pub fn label(&self) -> String {
+        field_text(&self.label)
+    }
+}
+
+/// `text` null-padded into `N` bytes, cut at a character boundary.
+fn text_field<const N: usize>(text: &str) -> [u8; N] {
+    let mut bytes = [0u8; N];
+    let mut end = text.len().min(N);
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    bytes[..end].copy_from_slice(&text.as_bytes()[..end]);
+    bytes
+}
+
+/// The text of a null-padded field (invalid UTF-8 replaced).
+fn field_text(bytes: &[u8]) -> String {
+    let end = bytes.iter().position(|&b| b == 0).unwrap_or(bytes.len());
+    String::from_utf8_lossy(&bytes[..end]).into_owned()
 }
 
 /// How a target ended, as the controller reports it.
@@ -513,19 +642,13 @@ impl TargetEvent {
         outcome: TargetOutcome,
         reason: &str,
     ) -> Self {
-        let mut bytes = [0u8; TARGET_REASON_BYTES];
-        let mut end = reason.len().min(TARGET_REASON_BYTES);
-        while !reason.is_char_boundary(end) {
-            end -= 1;
-        }
-        bytes[..end].copy_from_slice(&reason.as_bytes()[..end]);
         Self {
             seq,
             decided_ns,
             target_scanner_mm,
             target_id,
             outcome: outcome as u32,
-            reason: bytes,
+            reason: text_field(reason),
         }
     }
 
@@ -536,12 +659,7 @@ impl TargetEvent {
 
     /// The reason text (lossy if a peer wrote bad bytes).
     pub fn reason(&self) -> String {
-        let end = self
-            .reason
-            .iter()
-            .position(|&b| b == 0)
-            .unwrap_or(TARGET_REASON_BYTES);
-        String::from_utf8_lossy(&self.reason[..end]).into_owned()
+        field_text(&self.reason)
     }
 }
 
@@ -631,6 +749,33 @@ mod tests {
         let e = TargetEvent::new(1, 2, 3, [0.0; 3], TargetOutcome::Refused, &"é".repeat(100));
         assert_eq!(e.reason(), "é".repeat(60));
         assert_eq!(e.outcome(), Some(TargetOutcome::Refused));
-        assert_eq!(std::mem::size_of::<TargetCommand>(), 8 + 24);
+        assert_eq!(
+            std::mem::size_of::<NavigationCommand>(),
+            16 + 24 + 12 + TARGET_LABEL_BYTES + 4
+        );
+        let c = NavigationCommand::target(
+            1,
+            2,
+            NavigationKind::Queue,
+            7,
+            "apex-left",
+            [1.0, 2.0, 3.0],
+            TargetFrameCode::Scanner,
+        );
+        assert_eq!(c.label(), "apex-left");
+        assert_eq!(c.kind(), Some(NavigationKind::Queue));
+        for code in 1..=5 {
+            assert_eq!(
+                NavigationKind::from_code(code).map(|k| k as u32),
+                Some(code)
+            );
+        }
+        assert_eq!(NavigationKind::from_code(0), None);
+        for code in 0..=5 {
+            assert_eq!(
+                SetpointStatus::from_code(code).map(|s| s as u32),
+                Some(code)
+            );
+        }
     }
 }

@@ -97,6 +97,9 @@ fn receive_setpoints(
     let (_node, mut wake) = link.into_waker();
     let mut side = SetpointSide::default();
     let mut seq = SequenceTracker::default();
+    // An emergency switched the drives off: they take no setpoint until one
+    // switches them on again.
+    let mut drives_off = false;
     let cpu_start = thread_cpu_ns();
     while !stop.load(Ordering::Relaxed) {
         if wake.wait(Duration::from_millis(20))? == Wait::Stop {
@@ -117,12 +120,22 @@ fn receive_setpoints(
                 side.whole_loop.record_between(sp.acquired_ns, received);
             }
             match seq.check(sp.seq) {
-                SequenceCheck::NotNewer => side.counts.reject("not_newer"),
-                SequenceCheck::InOrder { lost } => {
-                    side.counts.lost += lost;
-                    side.counts.processed += 1;
+                SequenceCheck::NotNewer => {
+                    side.counts.reject("not_newer");
+                    continue;
                 }
+                SequenceCheck::InOrder { lost } => side.counts.lost += lost,
             }
+            let status = sp.status();
+            match status {
+                Some(SetpointStatus::DrivesOn) => drives_off = false,
+                _ if drives_off => {
+                    side.counts.reject("drives_off");
+                    continue;
+                }
+                _ => {}
+            }
+            side.counts.processed += 1;
             let mut s = lock(shared)?;
             s.advance_to(received);
             s.sim.command(&Joints {
@@ -131,7 +144,14 @@ fn receive_setpoints(
                 insertion_mm: sp.joints[2],
             });
             s.target = Some((sp.target_id, nalgebra::Point3::from(sp.target_scanner_mm)));
-            s.holding = sp.status() == Some(SetpointStatus::Holding);
+            s.holding = matches!(
+                status,
+                Some(SetpointStatus::Holding | SetpointStatus::DrivesOff | SetpointStatus::DrivesOn)
+            );
+            if status == Some(SetpointStatus::DrivesOff) {
+                // Switched off where the motors are: the setpoint is their reading.
+                drives_off = true;
+            }
         }
     }
     side.cpu_ns = thread_cpu_ns() - cpu_start;

@@ -25,17 +25,13 @@
 pub mod phase;
 
 use igtl::{Content, status_code};
-use nalgebra::{Isometry3, Matrix3, Matrix4, Point3, Rotation3, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Matrix4, Point3};
 use robot_model::{Joints, Robot, needle_frame};
 
 pub use phase::{Denied, Dialect, Phase, transition};
 
 /// The longest device name the protocol carries (bytes).
 const MAX_DEVICE_NAME: usize = igtl::MAX_DEVICE_NAME;
-
-/// How far a calibration's rotation may be from orthonormal (float32 on the
-/// wire carries about 7 digits).
-const ORTHONORMAL_TOLERANCE: f64 = 1e-4;
 
 /// Lines of the session log kept for the report; later ones are counted.
 const LOG_KEPT: usize = 512;
@@ -185,29 +181,7 @@ pub struct Workflow {
 
 /// The rigid transform of a TRANSFORM's matrix, or why it is not one.
 pub fn rigid(matrix: &[[f32; 4]; 3]) -> Result<Isometry3<f64>, String> {
-    if matrix.iter().flatten().any(|v| !v.is_finite()) {
-        return Err("the matrix has a value that is not finite".into());
-    }
-    let r = Matrix3::from_fn(|i, j| f64::from(matrix[i][j]));
-    let off = (r.transpose() * r - Matrix3::identity()).abs().max();
-    if off > ORTHONORMAL_TOLERANCE {
-        return Err(format!(
-            "the rotation is not orthonormal (RᵀR differs from I by {off:.2e})"
-        ));
-    }
-    let det = r.determinant();
-    if det < 0.0 {
-        return Err(format!(
-            "the rotation has determinant {det:.4}: a reflection, not a rotation"
-        ));
-    }
-    let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
-    let t = Translation3::new(
-        f64::from(matrix[0][3]),
-        f64::from(matrix[1][3]),
-        f64::from(matrix[2][3]),
-    );
-    Ok(Isometry3::from_parts(t, rotation))
+    robot_model::rigid_from_rows(&matrix.map(|row| row.map(f64::from)))
 }
 
 /// An isometry as TRANSFORM content.

@@ -1,7 +1,7 @@
 use super::*;
 use approx::assert_relative_eq;
 use igtl::{Message, Timestamp};
-use nalgebra::Vector3;
+use nalgebra::{Translation3, UnitQuaternion, Vector3};
 use robot_model::RobotConfig;
 
 fn robot() -> Robot {

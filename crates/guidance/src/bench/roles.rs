@@ -249,7 +249,7 @@ pub fn controller(
             // The benchmark's robot has no encoders: the controller runs the
             // tracking law, one setpoint per pose, which is what it measures.
             joint_states: &mut Nothing,
-            targets: &mut Nothing,
+            navigation: &mut Nothing,
             setpoints,
             events: &mut Discard,
         },

@@ -1,0 +1,259 @@
+//! The navigation side of the bridge: who controls the robot, the workflow's
+//! replies to that client, and its actions to the controller over the
+//! navigation service. The decisions are the [`workflow`] crate's.
+
+use anyhow::Result;
+use igtl::{Content, Message, Timestamp};
+use serde_json::json;
+use shared_types::link::Sink;
+use shared_types::stats::{Latency, hop};
+use shared_types::wire::{NavigationCommand, NavigationKind, TargetFrameCode, TargetEvent, TargetOutcome};
+use workflow::{Action, Reply, SessionReport, Workflow};
+
+use crate::server::{ClientId, Received, Server};
+
+/// Sessions kept for the report; later ones are only counted.
+const SESSIONS_KEPT: usize = 64;
+
+/// One ended (or running) session, for the report.
+#[derive(serde::Serialize)]
+struct SessionRecord {
+    client: String,
+    #[serde(flatten)]
+    report: SessionReport,
+}
+
+/// The navigation side's state.
+pub struct Navigation<S> {
+    workflow: Workflow,
+    /// Whether clients may drive the robot (`--control`).
+    control: bool,
+    controlling: Option<(ClientId, String)>,
+    commands: S,
+    seq: u64,
+    wall_minus_monotonic_ns: i64,
+    command_to_ack: Latency,
+    sessions: Vec<SessionRecord>,
+    sessions_dropped: u64,
+    refused: u64,
+    commands_sent: std::collections::BTreeMap<&'static str, u64>,
+}
+
+/// Whether a message asks the robot for something (a poll or a status does not).
+fn is_command(m: &Message) -> bool {
+    match &m.content {
+        Content::String { .. } => m.device_name.starts_with("CMD_"),
+        Content::Transform { .. } | Content::Point { .. } => true,
+        _ => false,
+    }
+}
+
+impl<S: Sink<NavigationCommand>> Navigation<S> {
+    /// The navigation side, sending the controller `commands`.
+    pub fn new(workflow: Workflow, control: bool, commands: S, wall_minus_monotonic_ns: i64) -> Self {
+        Self {
+            workflow,
+            control,
+            controlling: None,
+            commands,
+            seq: 0,
+            wall_minus_monotonic_ns,
+            command_to_ack: Latency::default(),
+            sessions: Vec::new(),
+            sessions_dropped: 0,
+            refused: 0,
+            commands_sent: Default::default(),
+        }
+    }
+
+    /// Tells the workflow where the loop believes the robot is.
+    pub fn on_tracked(&mut self, joints: robot_model::Joints) {
+        self.workflow.on_tracked(joints);
+    }
+
+    fn to_messages(&self, replies: Vec<Reply>, now_ns: u64) -> Vec<Message> {
+        let stamp = Timestamp::from_ns(now_ns.saturating_add_signed(self.wall_minus_monotonic_ns));
+        replies
+            .into_iter()
+            .map(|r| Message::new(&r.device, stamp, r.content))
+            .collect()
+    }
+
+    fn send(&mut self, kind: NavigationKind, target: Option<&workflow::RobotTarget>, received_ns: u64) -> Result<()> {
+        let c = match target {
+            Some(t) => NavigationCommand::target(
+                self.seq,
+                received_ns,
+                kind,
+                t.id,
+                &t.label,
+                t.robot_mm.coords.into(),
+                TargetFrameCode::Robot,
+            ),
+            None => NavigationCommand::new(self.seq, received_ns, kind),
+        };
+        self.commands.send(c)?;
+        self.seq += 1;
+        *self.commands_sent.entry(kind.name()).or_default() += 1;
+        Ok(())
+    }
+
+    fn act(&mut self, actions: Vec<Action>, received_ns: u64) -> Result<()> {
+        for a in actions {
+            match a {
+                Action::Move(t) => self.send(NavigationKind::Move, Some(&t), received_ns)?,
+                Action::Queue(targets) => {
+                    // A new list replaces the queue: the first moves, the rest follow.
+                    for (i, t) in targets.iter().enumerate() {
+                        let kind = if i == 0 {
+                            NavigationKind::Move
+                        } else {
+                            NavigationKind::Queue
+                        };
+                        self.send(kind, Some(t), received_ns)?;
+                    }
+                }
+                Action::Stop => self.send(NavigationKind::Stop, None, received_ns)?,
+                Action::Emergency => self.send(NavigationKind::Emergency, None, received_ns)?,
+                Action::Enable => self.send(NavigationKind::Enable, None, received_ns)?,
+            }
+        }
+        Ok(())
+    }
+
+    /// What clients sent: the controlling client's messages go to the
+    /// workflow; the first command with no one in control starts a session;
+    /// anyone else's commands are refused, their polls answered.
+    pub fn on_received(&mut self, received: Vec<Received>, server: &mut Server) -> Result<()> {
+        let mut answered = Vec::new();
+        for r in received {
+            let m = &r.message;
+            // Slicer's announcement of header version 2 (the server has read it).
+            if matches!(m.content, Content::Status { .. }) && m.device_name.is_empty() {
+                continue;
+            }
+            let in_control = self.controlling.as_ref().is_some_and(|(c, _)| *c == r.client);
+            let replies = if !self.control {
+                self.refuse(m, "control is off: start the bridge with --igtl-control")
+            } else if in_control {
+                let out = self.workflow.on_message(m);
+                self.act(out.actions, r.received_ns)?;
+                out.replies
+            } else if self.controlling.is_none() && is_command(m) {
+                self.begin_session(r.client, r.peer.to_string());
+                let out = self.workflow.on_message(m);
+                self.act(out.actions, r.received_ns)?;
+                out.replies
+            } else if let Some((_, who)) = &self.controlling {
+                let why = format!("{who} controls the robot; this client may only poll");
+                self.refuse(m, &why)
+            } else {
+                // A poll with no session: answered.
+                self.workflow.refuse(m, "")
+            };
+            let messages = self.to_messages(replies, r.received_ns);
+            server.send_to(r.client, &messages);
+            if is_command(m) {
+                answered.push(r.received_ns);
+            }
+        }
+        if !answered.is_empty() {
+            server.flush();
+            let sent = shared_types::clock::monotonic_ns();
+            for t in answered {
+                self.command_to_ack.record_between(t, sent);
+            }
+        }
+        Ok(())
+    }
+
+    fn refuse(&mut self, m: &Message, why: &str) -> Vec<Reply> {
+        if is_command(m) {
+            self.refused += 1;
+        }
+        self.workflow.refuse(m, why)
+    }
+
+    fn begin_session(&mut self, client: ClientId, peer: String) {
+        eprintln!("igtl-bridge: {peer} controls the robot (a new session, in UNDEFINED)");
+        self.controlling = Some((client, peer));
+        // What came before (polls without a session) is not a session.
+        self.workflow.begin_session();
+    }
+
+    fn keep(&mut self, report: SessionReport, client: String) {
+        if self.sessions.len() < SESSIONS_KEPT {
+            self.sessions.push(SessionRecord { client, report });
+        } else {
+            self.sessions_dropped += 1;
+        }
+    }
+
+    /// Clients that went away: the controlling one ends its session (a STOP
+    /// if it was moving).
+    pub fn on_gone(&mut self, gone: &[ClientId], now_ns: u64) -> Result<()> {
+        let Some((id, peer)) = self.controlling.clone() else {
+            return Ok(());
+        };
+        if !gone.contains(&id) {
+            return Ok(());
+        }
+        eprintln!("igtl-bridge: the controlling client {peer} went away; the session ends");
+        let out = self.workflow.end_session();
+        self.act(out.actions, now_ns)?;
+        self.controlling = None;
+        let report = self.workflow.begin_session();
+        self.keep(report, peer);
+        Ok(())
+    }
+
+    /// A target ended: if it was the workflow's motion, its replies go to
+    /// the controlling client.
+    pub fn on_target_event(&mut self, e: &TargetEvent, server: &mut Server, now_ns: u64) {
+        let converged = e.outcome() == Some(TargetOutcome::Converged);
+        let out = self.workflow.on_motion_ended(e.target_id, converged);
+        self.reply(out.replies, server, now_ns);
+    }
+
+    /// Time passed: the needle's position while it moves.
+    pub fn on_tick(&mut self, server: &mut Server, now_ns: u64) {
+        let replies = self.workflow.on_tick(now_ns);
+        self.reply(replies, server, now_ns);
+    }
+
+    fn reply(&mut self, replies: Vec<Reply>, server: &mut Server, now_ns: u64) {
+        if replies.is_empty() {
+            return;
+        }
+        if let Some((id, _)) = self.controlling {
+            let messages = self.to_messages(replies, now_ns);
+            server.send_to(id, &messages);
+        }
+    }
+
+    /// The run ended: the session in hand goes into the report.
+    pub fn finish(&mut self) {
+        if let Some((_, peer)) = self.controlling.take() {
+            let report = self.workflow.begin_session();
+            self.keep(report, peer);
+        }
+    }
+
+    /// The command → ACK hop.
+    pub fn command_to_ack(&self) -> &Latency {
+        &self.command_to_ack
+    }
+
+    /// What the navigation side did.
+    pub fn report(&self) -> serde_json::Value {
+        json!({
+            "control": self.control,
+            "sessions": self.sessions,
+            "sessions_dropped": self.sessions_dropped,
+            "commands_refused": self.refused,
+            "commands_to_controller": self.commands_sent,
+            "drives_off_at_exit": self.workflow.drives_off(),
+            "hop": hop::COMMAND_TO_ACK,
+        })
+    }
+}
