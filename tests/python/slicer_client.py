@@ -31,6 +31,13 @@ class StatusMessage(messages.MessageBase):
         self.error_name = name.rstrip(b"\0").decode()
         self.status_message = content[30:].split(b"\0", 1)[0].decode()
 
+    def _pack_content(self):
+        return (
+            struct.pack("> H q 20s", self.code, self.subcode, self.error_name.encode())
+            + self.status_message.encode()
+            + b"\0"
+        )
+
 
 messages.message_type_to_class_constructor["STATUS"] = StatusMessage
 

@@ -9,7 +9,7 @@ use controller::servo::{Controller, HoldReason, Options, ServoMode, TargetSpec};
 use nalgebra::Point3;
 use robot_model::RobotConfig;
 use shared_types::calibration::Calibration;
-use shared_types::targets::{TargetFrame, read_targets};
+use shared_types::targets::{TargetFrame, read_targets_file};
 use shared_types::transport::{IoxLink, ProcessArgs};
 use shared_types::wire::{
     JointSetpoint, JointState, NavigationCommand, PoseEstimate, TargetEvent, TargetFrameCode,
@@ -20,8 +20,9 @@ pub struct RunArgs {
     /// Calibration JSON (from `registration calibrate`).
     #[arg(long)]
     calibration: PathBuf,
-    /// Targets CSV `id,x_mm,y_mm,z_mm`, visited in order; without it, targets
-    /// come only from the targets service and the controller runs until stopped.
+    /// Targets file, visited in order: CSV `id,x_mm,y_mm,z_mm`, or 3D Slicer
+    /// markups (`.mrk.json`, `.fcsv`, in RAS); without it, targets come only
+    /// from the navigation and the controller runs until stopped.
     #[arg(long)]
     targets: Option<PathBuf>,
     /// The frame of the targets file.
@@ -52,7 +53,12 @@ pub struct RunArgs {
     process: ProcessArgs,
 }
 
-fn spec(id: u32, point: Point3<f64>, frame: TargetFrame, calibration: &Calibration) -> TargetSpec {
+pub(crate) fn spec(
+    id: u32,
+    point: Point3<f64>,
+    frame: TargetFrame,
+    calibration: &Calibration,
+) -> TargetSpec {
     let (robot_mm, scanner_mm) = match frame {
         TargetFrame::Scanner => (calibration.robot_from_scanner() * point, point),
         TargetFrame::Robot => (point, calibration.scanner_from_robot * point),
@@ -69,18 +75,15 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let calibration = Calibration::read_file(&args.calibration)?;
     let config = RobotConfig::read_file(args.config.as_deref())?;
     let robot = crate::robot_for(&config, Some(&calibration))?;
-    let targets = match &args.targets {
+    let rows = match &args.targets {
         None => Vec::new(),
-        Some(path) => {
-            let file = std::fs::File::open(path)
-                .with_context(|| format!("cannot open targets file {}", path.display()))?;
-            read_targets(file, &path.display().to_string())?
-                .into_iter()
-                .skip(args.skip_targets)
-                .map(|t| spec(t.id, t.point_mm, args.target_frame, &calibration))
-                .collect()
-        }
+        Some(path) => read_targets_file(path)?,
     };
+    let targets: Vec<TargetSpec> = rows
+        .iter()
+        .skip(args.skip_targets)
+        .map(|t| spec(t.id, t.point_mm, args.target_frame, &calibration))
+        .collect();
     if !(args.tracking_delay_ms.is_finite() && (0.0..=10_000.0).contains(&args.tracking_delay_ms)) {
         anyhow::bail!(
             "--tracking-delay-ms {}: a tracker's delay lies in 0 … 10000 ms",
@@ -96,6 +99,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
         tracking_delay_ns: (args.tracking_delay_ms * 1e6).round() as u64,
     };
     let mut controller = Controller::new(robot, config.servo, options, targets);
+    for t in &rows {
+        controller.label_target(t.id, &t.label);
+    }
     let settings = service::Settings {
         // Joint states wake the loop at their rate; this is for the
         // timeouts when nothing comes.

@@ -32,6 +32,26 @@ enum Command {
     /// The guidance controller: poses and targets in, joint setpoints out,
     /// servoing on tracking. Ends when every target of --targets is done.
     Run(live::RunArgs),
+    /// Read a targets file (CSV, .mrk.json, .fcsv) and print each target in
+    /// the robot frame with its joints, or why it cannot be reached: the
+    /// check before a run.
+    Targets {
+        /// The targets file.
+        #[arg(long)]
+        targets: PathBuf,
+        /// The frame of the file's points.
+        #[arg(long, value_enum, default_value_t = shared_types::targets::TargetFrame::Scanner)]
+        target_frame: shared_types::targets::TargetFrame,
+        /// Calibration JSON (scanner-frame targets need it).
+        #[arg(long)]
+        calibration: Option<PathBuf>,
+        /// Robot configuration (TOML), for the limits.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// One JSON object a target on stdout.
+        #[arg(long)]
+        json: bool,
+    },
     /// Print the workspace (joint limits) and exit angle.
     Workspace {
         /// Robot configuration (TOML); the seed's defaults without it.
@@ -98,6 +118,52 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Run(args) => live::run(&args).map(|()| ExitCode::SUCCESS),
+        Command::Targets {
+            targets,
+            target_frame,
+            calibration,
+            config,
+            json,
+        } => {
+            let (calibration, robot) = load(config.as_deref(), calibration.as_deref())?;
+            let rows = shared_types::targets::read_targets_file(&targets)?;
+            let robot_from_scanner = calibration.as_ref().map(Calibration::robot_from_scanner);
+            for row in rows {
+                let target = Target {
+                    point_mm: row.point_mm,
+                    frame: target_frame,
+                };
+                let p = target.in_robot_frame(robot_from_scanner.as_ref())?;
+                let reach = plan(&robot, &p);
+                if json {
+                    println!(
+                        "{}",
+                        json!({
+                            "id": row.id,
+                            "label": row.label,
+                            "robot_mm": [p.x, p.y, p.z],
+                            "reachable": reach.is_ok(),
+                            "refused": reach.as_ref().err().map(|r| r.to_string()),
+                        })
+                    );
+                } else {
+                    let what = match &reach {
+                        Ok(q) => format!(
+                            "translation {:.3} mm, rotation {:.3}°, insertion {:.3} mm",
+                            q.translation_mm,
+                            q.rotation_rad.to_degrees(),
+                            q.insertion_mm
+                        ),
+                        Err(r) => format!("unreachable: {r}"),
+                    };
+                    println!(
+                        "{} (#{}): robot ({:.3}, {:.3}, {:.3}) mm; {what}",
+                        row.label, row.id, p.x, p.y, p.z
+                    );
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Workspace { config, json } => {
             let (_, robot) = load(config.as_deref(), None)?;
             print_workspace(&robot, json);

@@ -14,6 +14,8 @@ use crate::audit::{AuditSummary, Memory, Restart};
 pub struct TargetReport {
     /// The target's id.
     pub id: u32,
+    /// Its label, where the targets file or the navigation gave one.
+    pub label: Option<String>,
     /// Whether it was inside the workspace.
     pub reachable: bool,
     /// Why not.
@@ -47,6 +49,7 @@ impl TargetReport {
         let refused = e.outcome() == Some(TargetOutcome::Refused);
         Self {
             id: e.target_id,
+            label: None,
             reachable: !refused,
             refused_reason: refused.then(|| e.reason()),
             true_error_mm: None,
@@ -134,13 +137,16 @@ pub struct Report {
     /// Each process's CPU time per marker sample published (ns): from its
     /// first sample to its end (the feed: from its start, both threads).
     pub cpu_ns_per_sample: BTreeMap<String, f64>,
+    /// The navigation's sessions over OpenIGTLink (the bridge's account),
+    /// where the bridge ran.
+    pub navigation: Option<serde_json::Value>,
     /// Anything else worth keeping: calibration errors, holds, settings.
     pub run: serde_json::Value,
 }
 
 /// The hops of the report, in the order the tables show them, with the
 /// process that measures each.
-pub const HOPS: [(&str, &str); 8] = [
+pub const HOPS: [(&str, &str); 9] = [
     (hop::MARKERS_TO_POSE, "registration"),
     (hop::POSE_TO_SETPOINT, "controller"),
     (hop::ENCODERS_TO_SETPOINT, "controller"),
@@ -149,6 +155,7 @@ pub const HOPS: [(&str, &str); 8] = [
     (hop::LOOP, "tracker-feed"),
     (hop::POSE_TO_IGTL, BRIDGE),
     (hop::SETPOINT_TO_IGTL, BRIDGE),
+    (hop::COMMAND_TO_ACK, BRIDGE),
 ];
 
 /// The OpenIGTLink bridge's process name; its hops show only when it ran.
@@ -225,6 +232,7 @@ pub fn build(
             let truth = truth.get(&id);
             TargetReport {
                 id,
+                label: t["label"].as_str().map(str::to_string),
                 reachable: t["reachable"].as_bool().unwrap_or(false),
                 refused_reason: t["refused_reason"].as_str().map(str::to_string),
                 true_error_mm: truth.map(|t| t.error_mm),
@@ -254,10 +262,46 @@ pub fn build(
             encoders,
             children,
             cpu_ns_per_sample,
+            navigation: of(BRIDGE).map(|s| s.extra["navigation"].clone()),
             run,
         },
         histograms,
     )
+}
+
+/// The navigation's sessions, one paragraph each: what it sent, the
+/// phases it went through, its targets and how the motions ended.
+fn navigation_lines(n: &serde_json::Value) -> String {
+    let mut out = String::new();
+    let sessions = n["sessions"].as_array().map_or(&[][..], Vec::as_slice);
+    if n["control"].as_bool() != Some(true) && sessions.is_empty() {
+        return out;
+    }
+    out.push_str(&format!(
+        "\nnavigation: {} session(s); {} command(s) refused (not the controlling client, or control off)\n",
+        sessions.len(),
+        n["commands_refused"].as_u64().unwrap_or(0)
+    ));
+    for s in sessions {
+        let phases: Vec<&str> = s["phases"]
+            .as_array()
+            .map(|p| p.iter().filter_map(|v| v.as_str()).collect())
+            .unwrap_or_default();
+        let count = |k: &str| s[k].as_u64().unwrap_or(0);
+        out.push_str(&format!(
+            "  {} ({} dialect): received {}; phases {}; {} transition(s) refused; targets {} accepted, {} refused; motions {} converged, {} not\n",
+            s["client"].as_str().unwrap_or("?"),
+            s["dialect"].as_str().unwrap_or("?"),
+            s["received"],
+            if phases.is_empty() { "none".to_string() } else { phases.join(" → ") },
+            count("denied"),
+            count("targets_accepted"),
+            count("targets_refused"),
+            count("motions_converged"),
+            count("motions_not_converged"),
+        ));
+    }
+    out
 }
 
 fn mm(v: Option<f64>) -> String {
@@ -278,7 +322,7 @@ impl Report {
         for t in &self.targets {
             out.push_str(&format!(
                 "{:>6}  {:<9}  {:<9}  {:>11}  {:>14}  {:>6}  {:>12}  {:>9}  {}\n",
-                t.id,
+                t.label.clone().unwrap_or_else(|| t.id.to_string()),
                 if t.reachable { "yes" } else { "no" },
                 if t.converged { "yes" } else { "no" },
                 mm(t.true_error_mm),
@@ -310,6 +354,9 @@ impl Report {
                     us(l.max_ns)
                 ));
             }
+        }
+        if let Some(n) = &self.navigation {
+            out.push_str(&navigation_lines(n));
         }
         if !self.cpu_ns_per_sample.is_empty() {
             out.push_str("\ncpu per marker sample, µs:");

@@ -29,11 +29,15 @@ use tracker_feed::timing::{ScannerArgs, Stamps};
 
 #[derive(clap::Args)]
 pub struct RunArgs {
-    /// Stop after this many seconds even if targets remain.
-    #[arg(long, default_value_t = 120.0)]
-    duration: f64,
-    /// Targets CSV `id,x_mm,y_mm,z_mm`; without it, built-in targets (robot
-    /// frame) that show the workspace, one of them out of reach.
+    /// Stop after this many seconds even if targets remain (default 120 s;
+    /// serving the navigation, `--igtl-control` without `--targets`, until
+    /// Ctrl-C).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Targets file, visited in order: CSV `id,x_mm,y_mm,z_mm`, or 3D
+    /// Slicer markups (`.mrk.json`, `.fcsv`); without it, built-in targets
+    /// (robot frame) that show the workspace, one of them out of reach, or
+    /// with `--igtl-control` none: the navigation gives them.
     #[arg(long)]
     targets: Option<PathBuf>,
     /// The frame of --targets.
@@ -110,7 +114,26 @@ pub struct RunArgs {
     /// Send viewers a transform for every sample (with --igtl; no rate limit).
     #[arg(long, requires = "igtl")]
     igtl_every_sample: bool,
+    /// Let the navigation software (3D Slicer's ProstateBRP module, or a
+    /// markups list sent as POINT) drive the robot over OpenIGTLink. Without
+    /// --targets the run serves it: the robot waits for the navigation.
+    #[arg(long, requires = "igtl")]
+    igtl_control: bool,
+    /// The ProstateBRP dialect the navigation speaks (with --igtl-control).
+    #[arg(long, value_enum, default_value_t = workflow::Dialect::Brp2021, requires = "igtl")]
+    brp_dialect: workflow::Dialect,
+    /// OpenIGTLink header version for every client (1 or 2); without it each
+    /// client gets version 1 until it sends version 2, as PLUS does.
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..=2), requires = "igtl")]
+    header_version: Option<u16>,
+    /// Address the OpenIGTLink server listens on (loopback by default:
+    /// anything else exposes the robot's control to the network).
+    #[arg(long, default_value_t = std::net::IpAddr::V4(std::net::Ipv4Addr::LOCALHOST), requires = "igtl")]
+    bind: std::net::IpAddr,
 }
+
+/// How long a run with targets lasts at most, unless --duration says.
+const DEFAULT_DURATION_S: f64 = 120.0;
 
 /// How long start-up waits for each thing it waits for.
 const START_UP_TIMEOUT: Duration = Duration::from_secs(30);
@@ -206,6 +229,20 @@ fn rebuild_under_cargo() -> Result<()> {
 }
 
 impl RunArgs {
+    /// Whether the run serves the navigation: no targets of its own.
+    fn serving(&self) -> bool {
+        self.igtl_control && self.targets.is_none()
+    }
+
+    /// How long the run lasts at most (s): serving, until Ctrl-C.
+    fn duration_s(&self) -> f64 {
+        self.duration.unwrap_or(if self.serving() {
+            f64::INFINITY
+        } else {
+            DEFAULT_DURATION_S
+        })
+    }
+
     /// How the controller closes the loop.
     fn servo_mode(&self) -> ServoMode {
         if self.open_loop {
@@ -240,8 +277,10 @@ fn check_flags(args: &RunArgs, config: &RobotConfig) -> Result<()> {
             args.servo_mode().name()
         );
     }
-    if !(args.duration.is_finite() && args.duration > 0.0) {
-        bail!("--duration {}: expected a time > 0 s", args.duration);
+    if let Some(d) = args.duration {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--duration {d}: expected a time > 0 s");
+        }
     }
     if !(args.restart_delay_ms.is_finite() && args.restart_delay_ms >= 0.0) {
         bail!(
@@ -329,15 +368,27 @@ fn supervise(
         .flat_map(|c| ["--config".to_string(), path(c)])
         .collect();
     let calibration = path(&calibrated.calibration);
-    let (targets, frame) = match &args.targets {
-        Some(t) => (t.clone(), args.target_frame),
+    let targets = match &args.targets {
+        Some(t) => Some((t.clone(), args.target_frame)),
+        None if args.serving() => None,
         None => {
             let t = dir.join("targets.csv");
             std::fs::write(&t, guidance::built_in_targets_csv())
                 .context("cannot write the built-in targets")?;
-            (t, TargetFrame::Robot)
+            Some((t, TargetFrame::Robot))
         }
     };
+    let target_args: Vec<String> = targets
+        .iter()
+        .flat_map(|(t, frame)| {
+            [
+                "--targets".to_string(),
+                path(t),
+                "--target-frame".into(),
+                frame.name().into(),
+            ]
+        })
+        .collect();
 
     // Consumers first; the feed waits for registration and the launcher.
     let node = Rc::new(services.node("guidance")?);
@@ -354,15 +405,8 @@ fn supervise(
     children.spawn(
         "controller",
         [
-            vec![
-                "run".into(),
-                "--calibration".into(),
-                calibration.clone(),
-                "--targets".into(),
-                path(&targets),
-                "--target-frame".into(),
-                frame.name().into(),
-            ],
+            vec!["run".into(), "--calibration".into(), calibration.clone()],
+            target_args,
             config_args.clone(),
             vec![
                 "--servo".into(),
@@ -390,6 +434,18 @@ fn supervise(
         if args.igtl_every_sample {
             bridge_args.push("--every-sample".into());
         }
+        if args.igtl_control {
+            bridge_args.push("--control".into());
+        }
+        bridge_args.extend([
+            "--brp-dialect".into(),
+            args.brp_dialect.name().into(),
+            "--bind".into(),
+            args.bind.to_string(),
+        ]);
+        if let Some(v) = args.header_version {
+            bridge_args.extend(["--header-version".into(), v.to_string()]);
+        }
         bridge_args.extend(config_args.clone());
         children.spawn("igtl-bridge", bridge_args)?;
         let mut listening = 0;
@@ -406,8 +462,15 @@ fn supervise(
             },
         )?;
         eprintln!(
-            "guidance: OpenIGTLink server on 127.0.0.1:{listening} (3D Slicer: OpenIGTLinkIF, a client connector to this port)"
+            "guidance: OpenIGTLink server on {}:{listening} (3D Slicer: OpenIGTLinkIF, a client connector to this port)",
+            args.bind
         );
+        if args.serving() {
+            eprintln!(
+                "guidance: serving the navigation ({} dialect): the robot waits for its commands; Ctrl-C ends the run",
+                args.brp_dialect.name()
+            );
+        }
     }
     // Registration and the launcher's witness on the markers; controller,
     // the witness and the bridge on the poses.
@@ -522,6 +585,8 @@ fn supervise(
             "placement": args.placement.name(),
             "launcher_placement": launcher_placed,
             "duration_s": watched.duration_s,
+            "igtl_control": args.igtl_control,
+            "brp_dialect": args.igtl_control.then(|| args.brp_dialect.name()),
             "interrupted": watched.interrupted,
             "restarts": audit.restarts,
             "memory": watched.memory,
@@ -705,7 +770,7 @@ fn watch(
                 }
             }
         }
-        if start.elapsed().as_secs_f64() >= args.duration {
+        if start.elapsed().as_secs_f64() >= args.duration_s() {
             break;
         }
     }

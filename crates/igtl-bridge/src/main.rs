@@ -25,9 +25,6 @@ use workflow::{Dialect, Frames, Workflow};
 
 /// How often the bridge looks at its sockets when no pose arrives.
 const TICK: Duration = Duration::from_millis(5);
-/// A setpoint this recent means the controller is commanding: its belief
-/// of the joints is the robot's position; older, tracking's is.
-const SETPOINT_FRESH_NS: u64 = 100_000_000;
 /// Longest sleep between rate-limited slots (a slot is 16.7 ms at 60 Hz):
 /// new clients and their messages wait at most this long.
 const QUIET_MAX: Duration = Duration::from_millis(20);
@@ -198,7 +195,7 @@ fn run(cli: &Cli) -> Result<()> {
     let mut drained_setpoints = Vec::with_capacity(shared_types::transport::SUBSCRIBER_BUFFER);
     let mut out: Vec<Outgoing> = Vec::new();
     let mut received = Vec::new();
-    let mut last_setpoint_ns: Option<u64> = None;
+    let mut setpoints_seen = false;
     let mut sent_by_device: BTreeMap<String, u64> = BTreeMap::new();
     loop {
         // Between rate-limited slots nothing can be sent: sleep instead of
@@ -230,10 +227,10 @@ fn run(cli: &Cli) -> Result<()> {
             bridge.new_pose_stream();
         }
         bridge.on_poses(&drained_poses, arrival, now, &mut out);
-        // Where the robot is: the controller's belief while it commands;
-        // otherwise what tracking measures, when the tip was seen.
-        let commanding = last_setpoint_ns.is_some_and(|t| now.saturating_sub(t) < SETPOINT_FRESH_NS);
-        if !commanding {
+        // Where the robot is: the controller's belief (encoders corrected by
+        // tracking) once it has commanded, for the robot moves only by its
+        // setpoints; before that, what tracking measures when the tip is seen.
+        if !setpoints_seen {
             if let Some(p) = drained_poses.iter().rev().find(|p| {
                 p.has_insertion != 0 && p.status() == Some(shared_types::wire::PoseStatus::Ok)
             }) {
@@ -253,7 +250,7 @@ fn run(cli: &Cli) -> Result<()> {
         }
         bridge.on_setpoints(&drained_setpoints, arrival, now, &mut out);
         if let Some(sp) = drained_setpoints.last() {
-            last_setpoint_ns = Some(now);
+            setpoints_seen = true;
             let [t, r, l] = sp.predicted_joints;
             nav.on_tracked(robot_model::Joints {
                 translation_mm: t,

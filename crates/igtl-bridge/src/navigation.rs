@@ -7,7 +7,9 @@ use igtl::{Content, Message, Timestamp};
 use serde_json::json;
 use shared_types::link::Sink;
 use shared_types::stats::{Latency, hop};
-use shared_types::wire::{NavigationCommand, NavigationKind, TargetFrameCode, TargetEvent, TargetOutcome};
+use shared_types::wire::{
+    NavigationCommand, NavigationKind, TargetEvent, TargetFrameCode, TargetOutcome,
+};
 use workflow::{Action, Reply, SessionReport, Workflow};
 
 use crate::server::{ClientId, Received, Server};
@@ -50,7 +52,12 @@ fn is_command(m: &Message) -> bool {
 
 impl<S: Sink<NavigationCommand>> Navigation<S> {
     /// The navigation side, sending the controller `commands`.
-    pub fn new(workflow: Workflow, control: bool, commands: S, wall_minus_monotonic_ns: i64) -> Self {
+    pub fn new(
+        workflow: Workflow,
+        control: bool,
+        commands: S,
+        wall_minus_monotonic_ns: i64,
+    ) -> Self {
         Self {
             workflow,
             control,
@@ -79,7 +86,12 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
             .collect()
     }
 
-    fn send(&mut self, kind: NavigationKind, target: Option<&workflow::RobotTarget>, received_ns: u64) -> Result<()> {
+    fn send(
+        &mut self,
+        kind: NavigationKind,
+        target: Option<&workflow::RobotTarget>,
+        received_ns: u64,
+    ) -> Result<()> {
         let c = match target {
             Some(t) => NavigationCommand::target(
                 self.seq,
@@ -132,7 +144,10 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
             if matches!(m.content, Content::Status { .. }) && m.device_name.is_empty() {
                 continue;
             }
-            let in_control = self.controlling.as_ref().is_some_and(|(c, _)| *c == r.client);
+            let in_control = self
+                .controlling
+                .as_ref()
+                .is_some_and(|(c, _)| *c == r.client);
             let replies = if !self.control {
                 self.refuse(m, "control is off: start the bridge with --igtl-control")
             } else if in_control {

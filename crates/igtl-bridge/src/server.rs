@@ -188,10 +188,9 @@ impl Server {
             v2 |= c.version >= 2;
         }
         for o in messages {
-            for (wanted, version, out) in [
-                (v1, 1u16, &mut self.scratch_v1),
-                (v2, 2, &mut self.scratch),
-            ] {
+            for (wanted, version, out) in
+                [(v1, 1u16, &mut self.scratch_v1), (v2, 2, &mut self.scratch)]
+            {
                 if !wanted {
                     continue;
                 }

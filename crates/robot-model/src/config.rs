@@ -828,7 +828,10 @@ mod tests {
         )
         .unwrap_err()
         .to_string();
-        assert!(e.starts_with("field `zframe.robot_from_zframe`: the rotation is not orthonormal"), "{e}");
+        assert!(
+            e.starts_with("field `zframe.robot_from_zframe`: the rotation is not orthonormal"),
+            "{e}"
+        );
         let e = RobotConfig::from_toml_str(
             "[zframe]\nrobot_from_zframe = [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,1,1]]\n",
         )

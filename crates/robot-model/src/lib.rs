@@ -38,7 +38,8 @@ mod workspace;
 
 pub use config::{
     Anatomy, ConfigError, ConfigFileError, JointLimitsDeg, MAX_ENCODER_RATE_HZ, PlantConfig,
-    RegistrationConfig, RobotConfig, ServoConfig, TrackingServoConfig, ZFrameConfig, rigid_from_rows,
+    RegistrationConfig, RobotConfig, ServoConfig, TrackingServoConfig, ZFrameConfig,
+    rigid_from_rows,
 };
 pub use end_effector::{MeasuredJoints, measured_joints};
 pub use kinematics::{ExitAngle, ExitAngleError, Joints, OnAxis, forward, inverse, needle_frame};

@@ -146,7 +146,9 @@ fn receive_setpoints(
             s.target = Some((sp.target_id, nalgebra::Point3::from(sp.target_scanner_mm)));
             s.holding = matches!(
                 status,
-                Some(SetpointStatus::Holding | SetpointStatus::DrivesOff | SetpointStatus::DrivesOn)
+                Some(
+                    SetpointStatus::Holding | SetpointStatus::DrivesOff | SetpointStatus::DrivesOn
+                )
             );
             if status == Some(SetpointStatus::DrivesOff) {
                 // Switched off where the motors are: the setpoint is their reading.

@@ -1,0 +1,338 @@
+//! 3D Slicer drives the robot: `guidance run --igtl --igtl-control` serves
+//! the navigation, and a scripted navigation client (pyigtl, as Slicer's
+//! ProstateBRP module speaks it) runs the workflow and its error paths
+//! through the real processes, in each dialect; then a POINT list drives the
+//! loop through its targets. The client checks every reply; this test checks
+//! what the processes report: no setpoint after a hold, no motion while
+//! holding, the targets the navigation gave on target by the plant's truth.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use integration_tests::{Proc, python_peer, unique_prefix};
+use nalgebra::{Isometry3, Point3};
+use robot_model::{Joints, RobotConfig};
+use shared_types::calibration::Calibration;
+use shared_types::wire::{TargetEvent, TargetOutcome};
+
+fn path(p: &Path) -> String {
+    p.display().to_string()
+}
+
+fn read_port(file: &Path, run: &Proc) -> u16 {
+    let start = Instant::now();
+    loop {
+        if let Some(port) = std::fs::read_to_string(file)
+            .ok()
+            .and_then(|t| t.trim().parse().ok())
+        {
+            return port;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "no port file from guidance run:\n{}",
+            run.log_text()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn rows(t: &Isometry3<f64>) -> serde_json::Value {
+    let h = t.to_homogeneous();
+    serde_json::json!(
+        (0..4)
+            .map(|r| (0..4).map(|c| h[(r, c)]).collect::<Vec<_>>())
+            .collect::<Vec<_>>()
+    )
+}
+
+/// What the client sends: the Z-frame registration that makes the image
+/// frame the scanner's (robot_from_zframe is the identity by default), two
+/// reachable targets far apart, one beyond the insertion limit, and two points.
+fn plan(calibration: &Calibration) -> serde_json::Value {
+    let robot = RobotConfig::default()
+        .robot_with_exit_angle(
+            robot_model::ExitAngle::from_radians(calibration.exit_angle_rad).unwrap(),
+        )
+        .unwrap();
+    let scanner = |q: Joints| calibration.scanner_from_robot * robot.tip(&q);
+    let q = Joints {
+        translation_mm: 15.0,
+        rotation_rad: 5f64.to_radians(),
+        insertion_mm: 55.0,
+    };
+    let q2 = Joints {
+        translation_mm: 35.0,
+        rotation_rad: -15f64.to_radians(),
+        insertion_mm: 75.0,
+    };
+    let far = Joints {
+        insertion_mm: 100.0,
+        ..q
+    };
+    let mut bad_rows = rows(&calibration.scanner_from_robot);
+    bad_rows[0][0] = serde_json::json!(bad_rows[0][0].as_f64().unwrap() * 1.5);
+    let p = |v: Point3<f64>| serde_json::json!([v.x, v.y, v.z]);
+    let points = [
+        Joints {
+            translation_mm: 10.0,
+            rotation_rad: -5f64.to_radians(),
+            insertion_mm: 45.0,
+        },
+        Joints {
+            translation_mm: 20.0,
+            rotation_rad: 8f64.to_radians(),
+            insertion_mm: 60.0,
+        },
+    ];
+    serde_json::json!({
+        "clb": rows(&calibration.scanner_from_robot),
+        "bad_clb": bad_rows,
+        "target": p(scanner(q)),
+        "target2": p(scanner(q2)),
+        "far_target": p(scanner(far)),
+        "retract_mm": q.insertion_mm - robot.workspace().insertion_mm.lo(),
+        "points": points.iter().map(|q| p(scanner(*q))).collect::<Vec<_>>(),
+    })
+}
+
+/// Serves the navigation in `dialect`, runs the scripted client's
+/// scenarios, then the POINT list, and returns the run's report (and the
+/// directory that holds the run's stats).
+fn serve_and_drive(dialect: &str) -> (serde_json::Value, tempfile::TempDir) {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let run_dir = d.join("run");
+    let report = d.join("report.json");
+    let prefix = unique_prefix(&format!("navigation-{dialect}"));
+    let mut events = integration_tests::Witness::<TargetEvent>::open(
+        &prefix,
+        shared_types::transport::Services::target_events,
+    );
+    let mut run = Proc::start(
+        "guidance",
+        &[
+            "run",
+            "--igtl",
+            "0",
+            "--igtl-control",
+            "--brp-dialect",
+            dialect,
+            "--quiet",
+            "--prefix",
+            &prefix,
+            // A bound, not the test's clock: the run is interrupted when done.
+            "--duration",
+            "600",
+            "--run-dir",
+            &path(&run_dir),
+            "--report",
+            &path(&report),
+        ],
+        d,
+        "guidance",
+    );
+    let port = read_port(&run_dir.join("igtl-port"), &run);
+    let calibration = Calibration::read_file(&run_dir.join("calibration.json")).unwrap();
+    let plan = plan(&calibration);
+    let plan_file = d.join("plan.json");
+    std::fs::write(&plan_file, plan.to_string()).unwrap();
+    let mut client = python_peer(
+        "navigation_client.py",
+        &[
+            port.to_string(),
+            path(&plan_file),
+            dialect.to_string(),
+            "workflow".into(),
+            "errors".into(),
+            "points".into(),
+        ],
+        d,
+        "client",
+    );
+    let status = client.wait(Duration::from_secs(400));
+    assert!(
+        status.success(),
+        "{dialect}: the navigation client failed:\n{}\n--- guidance:\n{}",
+        client.log_text(),
+        run.log_text()
+    );
+    // The POINT list's targets, each on target by the controller's verdict.
+    let points: Vec<Point3<f64>> = plan["points"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            Point3::new(
+                p[0].as_f64().unwrap(),
+                p[1].as_f64().unwrap(),
+                p[2].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    let mut ended: Vec<TargetEvent> = Vec::new();
+    let start = Instant::now();
+    while !points.iter().all(|p| {
+        ended
+            .iter()
+            .any(|e| (Point3::from(e.target_scanner_mm) - p).norm() < 1e-3)
+    }) {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "{dialect}: the POINT list's targets did not end: {ended:?}"
+        );
+        events.wait(Duration::from_millis(50));
+        ended.extend(events.drain());
+    }
+    // The witness leaves first, so the run's clean-up finds no node of its prefix.
+    drop(events);
+    run.interrupt();
+    let status = run.wait(Duration::from_secs(60));
+    assert!(
+        status.success(),
+        "{dialect}: guidance run ended {status}:\n{}",
+        run.log_text()
+    );
+    integration_tests::assert_no_leftovers(&prefix);
+    for p in &points {
+        let e = ended
+            .iter()
+            .find(|e| (Point3::from(e.target_scanner_mm) - p).norm() < 1e-3)
+            .unwrap();
+        assert_eq!(
+            e.outcome(),
+            Some(TargetOutcome::Converged),
+            "{dialect}: {e:?}"
+        );
+    }
+    let report = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    (report, dir)
+}
+
+fn check_report(dialect: &str, report: &serde_json::Value) {
+    let targets = report["targets"].as_array().unwrap();
+    let nav = &report["navigation"];
+    assert_eq!(nav["control"], true, "{nav}");
+    let sessions = nav["sessions"].as_array().unwrap();
+    assert!(
+        sessions.len() >= 4,
+        "{dialect}: {} sessions: {nav}",
+        sessions.len()
+    );
+    for s in sessions {
+        assert_eq!(s["dialect"], dialect, "{s}");
+    }
+    let workflow = &sessions[0];
+    let phases: Vec<&str> = workflow["phases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p.as_str().unwrap())
+        .collect();
+    assert_eq!(
+        phases,
+        [
+            "START_UP",
+            "PLANNING",
+            "CALIBRATION",
+            "TARGETING",
+            "MOVE_TO_TARGET",
+            "MANUAL",
+            "STOP",
+            "EMERGENCY"
+        ],
+        "{dialect}"
+    );
+    assert!(nav["commands_refused"].as_u64().unwrap() >= 1, "{nav}");
+    assert!(
+        report["latency"]["command_to_ack"]["count"]
+            .as_u64()
+            .unwrap()
+            >= 40,
+        "{dialect}: {}",
+        report["latency"]["command_to_ack"]
+    );
+    // Every target the navigation's motions converged on, on target by the
+    // plant's truth.
+    let converged: Vec<&serde_json::Value> =
+        targets.iter().filter(|t| t["converged"] == true).collect();
+    assert!(converged.len() >= 3, "{dialect}: {targets:?}");
+    for t in &converged {
+        let e = t["true_error_mm"].as_f64().unwrap();
+        assert!(e <= 0.5, "{dialect}: target {t}: true error {e} mm");
+    }
+    for label in ["P0", "P1"] {
+        let t = targets
+            .iter()
+            .find(|t| t["label"] == label)
+            .unwrap_or_else(|| panic!("{dialect}: no target {label}: {targets:?}"));
+        assert_eq!(t["converged"], true, "{dialect}: {t}");
+    }
+}
+
+fn controller_and_plant(dialect: &str, report: &serde_json::Value) {
+    let run_dir = Path::new(report["run"]["run_dir"].as_str().unwrap());
+    let read = |name: &str| -> serde_json::Value {
+        let file = run_dir.join(format!("{name}.stats.json"));
+        let text =
+            std::fs::read_to_string(&file).unwrap_or_else(|e| panic!("{}: {e}", file.display()));
+        serde_json::from_str(&text).unwrap()
+    };
+    // No setpoint after a hold: a stop's and an emergency's one setpoint is
+    // their hold (or drives-off), and none follows until the next target.
+    let controller = read("controller");
+    let log = controller["extra"]["navigation_log"].as_array().unwrap();
+    let holds: Vec<&serde_json::Value> = log
+        .iter()
+        .filter(|c| c["kind"] == "stop" || c["kind"] == "emergency")
+        .collect();
+    assert!(holds.len() >= 4, "{dialect}: {log:?}");
+    for h in &holds {
+        assert!(
+            h["setpoints_after"].as_u64().unwrap() <= 1,
+            "{dialect}: setpoints after a hold: {h}"
+        );
+    }
+    assert!(
+        log.iter().any(|c| c["kind"] == "enable"),
+        "{dialect}: {log:?}"
+    );
+    let plant = read("tracker-feed");
+    let rejected = &plant["extra"]["setpoints"]["rejected"];
+    assert!(
+        rejected.get("drives_off").is_none(),
+        "{dialect}: the plant was sent setpoints with its drives off: {rejected}"
+    );
+    // A hold mid-motion stops the motors at their reading; what they still
+    // travel is their own stopping distance (a drive at full speed and its
+    // lag), never a motion toward anything.
+    let config = RobotConfig::default();
+    let lag_s = config.plant.motor_lag_s;
+    let stopping = [
+        config.servo.max_speed_mm_s * lag_s,
+        config.servo.max_speed_deg_s * lag_s,
+        config.servo.max_speed_mm_s * lag_s,
+    ];
+    let watch = &plant["extra"]["holds"];
+    let motion = watch["max_motion"].as_array().unwrap();
+    for j in 0..3 {
+        assert!(
+            motion[j].as_f64().unwrap() <= stopping[j],
+            "{dialect}: motion while holding {watch}, stopping distances {stopping:?}"
+        );
+    }
+}
+
+#[test]
+fn navigation_drives_the_robot_in_the_2021_dialect() {
+    let (report, _dir) = serve_and_drive("2021");
+    check_report("2021", &report);
+    controller_and_plant("2021", &report);
+}
+
+#[test]
+fn navigation_drives_the_robot_in_the_2013_dialect() {
+    let (report, _dir) = serve_and_drive("2013");
+    check_report("2013", &report);
+    controller_and_plant("2013", &report);
+}
