@@ -7,7 +7,11 @@ pyigtl has no STATUS message class; the one below follows the standard
 registered with pyigtl's message factory, which frames, CRC-checks and
 dispatches it like any other type.
 
-usage: slicer_client.py PORT OUT.jsonl STOP_FILE MAX_SECONDS
+As 3D Slicer does, it announces header version 2 when it connects, with a
+version-2 STATUS whose device name is empty; with `v1` last it does not (a
+client of a library without version 2).
+
+usage: slicer_client.py PORT OUT.jsonl STOP_FILE MAX_SECONDS [v1]
 """
 import json
 import os
@@ -80,6 +84,13 @@ def main():
     port, out, stop_file, limit = int(sys.argv[1]), sys.argv[2], sys.argv[3], float(sys.argv[4])
     client = Recorder(host="127.0.0.1", port=port)
     start = time.time()
+    if sys.argv[5:] != ["v1"]:
+        while not client.is_connected() and time.time() - start < limit:
+            time.sleep(0.01)
+        announce = StatusMessage(device_name="")
+        announce.header_version = 2
+        announce.code = 1
+        client.send_message(announce, wait=True)
     while not os.path.exists(stop_file) and time.time() - start < limit:
         time.sleep(0.02)
     client.stop()

@@ -174,3 +174,111 @@ fn frame_of_three_markers_and_refusal_of_a_collinear_set() {
         stderr(&out)
     );
 }
+
+/// The same targets as a CSV, as Slicer markups JSON in LPS and in RAS, and
+/// as an `.fcsv` in LPS: `controller targets` (the check before a run) puts
+/// each at the same robot-frame point, by the same calibration, and keeps
+/// the labels.
+#[test]
+fn markups_files_give_the_same_robot_frame_targets_as_the_csv() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let calibration = integration_tests::calibrate_default_robot(d);
+    // RAS points (scanner frame) and their labels.
+    let points = [
+        ("T1", [-20.5, 30.0, 160.25]),
+        ("apex-left", [5.0, -2.5, 150.0]),
+        ("7", [-35.0, 10.0, 170.0]),
+    ];
+    let csv: String = std::iter::once("id,x_mm,y_mm,z_mm\n".to_string())
+        .chain(
+            points
+                .iter()
+                .map(|(l, [x, y, z])| format!("{l},{x},{y},{z}\n")),
+        )
+        .collect();
+    let control_points = |lps: bool| -> Vec<serde_json::Value> {
+        let mut v: Vec<serde_json::Value> = points
+            .iter()
+            .enumerate()
+            .map(|(i, (l, [x, y, z]))| {
+                let p = if lps { [-x, -y, *z] } else { [*x, *y, *z] };
+                serde_json::json!({"id": (i + 1).to_string(), "label": l, "position": p, "positionStatus": "defined"})
+            })
+            .collect();
+        // Not placed: skipped.
+        v.insert(1, serde_json::json!({"id": "9", "label": "unplaced", "position": [0, 0, 0], "positionStatus": "undefined"}));
+        v
+    };
+    let mrk = |system: &str| {
+        serde_json::json!({"markups": [{"type": "Fiducial", "coordinateSystem": system,
+            "controlPoints": control_points(system == "LPS")}]})
+        .to_string()
+    };
+    let fcsv: String = [
+        "# Markups fiducial file version = 4.11\n".to_string(),
+        "# CoordinateSystem = LPS\n".into(),
+        "# columns = id,x,y,z,ow,ox,oy,oz,vis,sel,lock,label,desc,associatedNodeID\n".into(),
+    ]
+    .into_iter()
+    .chain(points.iter().enumerate().map(|(i, (l, [x, y, z]))| {
+        format!(
+            "vtkMRMLMarkupsFiducialNode_{i},{},{},{z},0,0,0,1,1,1,0,\"{l}\",\"a, note\",,extra\n",
+            -x, -y
+        )
+    }))
+    .collect();
+    let files = [
+        ("targets.csv", csv),
+        ("lps.mrk.json", mrk("LPS")),
+        ("ras.mrk.json", mrk("RAS")),
+        ("targets.fcsv", fcsv),
+    ];
+    let mut listed = Vec::new();
+    for (name, text) in &files {
+        let file = d.join(name);
+        std::fs::write(&file, text).unwrap();
+        let out = run(
+            "controller",
+            [
+                "targets",
+                "--json",
+                "--targets",
+                file.to_str().unwrap(),
+                "--calibration",
+                calibration.to_str().unwrap(),
+            ],
+        );
+        assert!(out.status.success(), "{name}: {}", stderr(&out));
+        let rows: Vec<serde_json::Value> = String::from_utf8(out.stdout)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        listed.push((name, rows));
+    }
+    let (_, csv_rows) = &listed[0];
+    assert_eq!(csv_rows.len(), 3);
+    let labels: Vec<&str> = csv_rows
+        .iter()
+        .map(|r| r["label"].as_str().unwrap())
+        .collect();
+    assert_eq!(labels, ["T1", "apex-left", "7"]);
+    // A numeric label keeps its number; the others follow it.
+    let ids: Vec<u64> = csv_rows.iter().map(|r| r["id"].as_u64().unwrap()).collect();
+    assert_eq!(ids, [8, 9, 7]);
+    for (name, rows) in &listed[1..] {
+        assert_eq!(rows.len(), 3, "{name}");
+        for (a, b) in csv_rows.iter().zip(rows) {
+            assert_eq!(a["label"], b["label"], "{name}");
+            assert_eq!(a["id"], b["id"], "{name}");
+            for k in 0..3 {
+                let (x, y) = (
+                    a["robot_mm"][k].as_f64().unwrap(),
+                    b["robot_mm"][k].as_f64().unwrap(),
+                );
+                assert!((x - y).abs() < 1e-9, "{name}: {a} vs {b}");
+            }
+        }
+    }
+}

@@ -244,13 +244,17 @@ fn check_report(dialect: &str, report: &serde_json::Value) {
         "{dialect}"
     );
     assert!(nav["commands_refused"].as_u64().unwrap() >= 1, "{nav}");
-    assert!(
-        report["latency"]["command_to_ack"]["count"]
-            .as_u64()
-            .unwrap()
-            >= 40,
-        "{dialect}: {}",
-        report["latency"]["command_to_ack"]
+    let ack = &report["latency"]["command_to_ack"];
+    assert!(ack["count"].as_u64().unwrap() >= 40, "{dialect}: {ack}");
+    // The figures BENCHMARKS.md quotes (`-- --nocapture`); not asserted: a
+    // busy machine moves them.
+    let us = |k: &str| ack[k].as_f64().unwrap() / 1e3;
+    eprintln!(
+        "{dialect}: command → ACK over {} commands: p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs",
+        ack["count"],
+        us("p50_ns"),
+        us("p99_ns"),
+        us("max_ns")
     );
     // Every target the navigation's motions converged on, on target by the
     // plant's truth.

@@ -133,18 +133,32 @@ fn start_bridge(l: &EndlessLoop, extra: &[&str]) -> (Proc, u16) {
 }
 
 /// The Slicer-like pyigtl client, connected to the bridge on `port`; it
-/// writes what it received to the first path when the second appears.
+/// writes what it received to the first path when the second appears. It
+/// announces header version 2 as Slicer does, and is sent version 2 once
+/// the bridge has read that.
 fn slicer_client(l: &EndlessLoop, bridge: &Proc, port: u16) -> (Proc, PathBuf, PathBuf) {
+    slicer_client_of_version(l, bridge, port, 2)
+}
+
+/// The same client of a library with header `version` 1 or 2.
+fn slicer_client_of_version(
+    l: &EndlessLoop,
+    bridge: &Proc,
+    port: u16,
+    version: u16,
+) -> (Proc, PathBuf, PathBuf) {
     let d = l.dir.path().to_path_buf();
     let d = d.as_path();
     let (received, stop) = (d.join("client.jsonl"), d.join("client.stop"));
-    let client = python_peer(
-        "slicer_client.py",
-        &[port.to_string(), path(&received), path(&stop), "120".into()],
-        d,
-        "client",
-    );
+    let mut args = vec![port.to_string(), path(&received), path(&stop), "120".into()];
+    if version == 1 {
+        args.push("v1".into());
+    }
+    let client = python_peer("slicer_client.py", &args, d, "client");
     wait_for_log(bridge, "connected");
+    if version == 2 {
+        wait_for_log(bridge, "sends header version 2");
+    }
     (client, received, stop)
 }
 
@@ -933,6 +947,45 @@ fn a_stalled_client_is_dropped_alone_and_the_others_are_served() {
     l.stop();
 }
 
+/// A client of a library without header version 2 (it never sends one) is
+/// sent version 1, with no metadata, and reads every stream, as PLUS does.
+#[test]
+fn a_header_version_1_client_reads_everything() {
+    let mut l = EndlessLoop::start("igtl-v1-auto", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
+    let (mut bridge, port) = start_bridge(&l, &[]);
+    let (mut client, received, stop) = slicer_client_of_version(&l, &bridge, port, 1);
+    l.run_sim(1.0);
+    std::fs::write(&stop, "").unwrap();
+    client.wait_ok(Duration::from_secs(30));
+    bridge.interrupt_ok();
+    let messages = jsonl(&received);
+    for device in [
+        "RobotToScanner",
+        "MarkerToScanner",
+        "NeedleToScanner",
+        "TargetToScanner",
+    ] {
+        assert!(
+            messages.iter().any(|m| m["device"] == device),
+            "no {device} in {} messages",
+            messages.len()
+        );
+    }
+    let wrong: Vec<_> = messages
+        .iter()
+        .filter(|m| m["header_version"] != 1 || m["metadata"] != serde_json::json!({}))
+        .collect();
+    assert!(
+        wrong.is_empty(),
+        "{} of {}: {:?}",
+        wrong.len(),
+        messages.len(),
+        wrong.first()
+    );
+    l.stop();
+}
+
+/// `--header-version 1` sends version 1 even to a client that announced 2.
 #[test]
 fn header_version_1_reaches_a_pyigtl_client() {
     let mut l = EndlessLoop::start("igtl-v1", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
@@ -953,5 +1006,114 @@ fn header_version_1_reaches_a_pyigtl_client() {
             .iter()
             .all(|m| m["header_version"] == 1 && m["metadata"] == serde_json::json!({}))
     );
+    l.stop();
+}
+
+/// The client of `tests/cpp/v1_client.cxx`, built against the reference
+/// OpenIGTLink library (Debian's libopenigtlink-dev 1.11, header version 1
+/// only) into the target directory on first use. `.ci/run` installs the
+/// package; on a machine without it the test installs it where it may (as
+/// root), and otherwise says what to install.
+fn reference_v1_client() -> &'static Path {
+    static CLIENT: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    CLIENT.get_or_init(|| {
+        let header = Path::new("/usr/include/openigtlink/igtlClientSocket.h");
+        if !header.exists() {
+            let root = rustix::process::geteuid().is_root();
+            assert!(
+                root,
+                "the reference OpenIGTLink library is missing: apt-get install libopenigtlink-dev g++"
+            );
+            for args in [
+                &["update", "-qq"][..],
+                &["install", "-y", "-qq", "libopenigtlink-dev", "g++"][..],
+            ] {
+                let out = std::process::Command::new("apt-get").args(args).output().unwrap();
+                assert!(
+                    out.status.success(),
+                    "apt-get {args:?}: {}",
+                    String::from_utf8_lossy(&out.stderr)
+                );
+            }
+        }
+        let source = Path::new(env!("CARGO_MANIFEST_DIR")).join("cpp/v1_client.cxx");
+        let exe = integration_tests::bin_dir().join("igtl-reference-v1-client");
+        let out = std::process::Command::new("g++")
+            .args(["-O1", "-I/usr/include/openigtlink"])
+            .arg(&source)
+            .args(["-lOpenIGTLink", "-o"])
+            .arg(&exe)
+            .output()
+            .expect("run g++");
+        assert!(
+            out.status.success(),
+            "g++ {}: {}",
+            source.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        exe
+    })
+}
+
+/// The strictest version-1 peer: a client of the reference C++ library,
+/// which knows no header version 2, reads every stream and the answers to
+/// its polls, each body unpacked with a good CRC, all in version 1.
+#[test]
+fn a_client_of_the_reference_cpp_library_reads_everything() {
+    let client_exe = reference_v1_client();
+    let mut l = EndlessLoop::start("igtl-cpp-v1", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
+    let (mut bridge, port) = start_bridge(&l, &[]);
+    let d = l.dir.path().to_path_buf();
+    let out_file = d.join("cpp-client.jsonl");
+    let mut client = std::process::Command::new(client_exe)
+        .args([port.to_string(), "6".into()])
+        .stdout(std::fs::File::create(&out_file).unwrap())
+        .stderr(std::fs::File::create(d.join("cpp-client.log")).unwrap())
+        .spawn()
+        .unwrap();
+    wait_for_log(&bridge, "connected");
+    l.run_sim(2.0);
+    let status = client.wait().unwrap();
+    assert!(
+        status.success(),
+        "the C++ client failed: {}",
+        std::fs::read_to_string(d.join("cpp-client.log")).unwrap_or_default()
+    );
+    bridge.interrupt_ok();
+    let messages = jsonl(&out_file);
+    for device in [
+        "RobotToScanner",
+        "MarkerToScanner",
+        "NeedleToScanner",
+        "TargetToScanner",
+    ] {
+        assert!(
+            messages.iter().any(|m| m["device"] == device),
+            "no {device} in {} messages",
+            messages.len()
+        );
+    }
+    let bad: Vec<_> = messages
+        .iter()
+        .filter(|m| m["header_version"] != 1 || m["unpacked"] != true)
+        .collect();
+    assert!(
+        bad.is_empty(),
+        "{} of {}: {:?}",
+        bad.len(),
+        messages.len(),
+        bad.first()
+    );
+    let current = messages
+        .iter()
+        .find(|m| m["device"] == "CURRENT_STATUS")
+        .expect("the CURRENT_STATUS poll answered");
+    assert_eq!(current["code"], 1);
+    assert_eq!(current["error_name"], "UNDEFINED");
+    let aligned = messages
+        .iter()
+        .find(|m| m["device"] == "IS_IN_TARGETING_POS")
+        .expect("the CURRENT_POSITION poll answered");
+    assert_eq!(aligned["text"], "0");
     l.stop();
 }

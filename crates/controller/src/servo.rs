@@ -670,6 +670,11 @@ impl Controller {
     /// begins.
     pub fn step(&mut self, now_ns: u64) -> Option<Command> {
         let pose = self.pending.take();
+        if self.drives_off {
+            // Nothing moves with the drives off, whatever is queued.
+            self.last_step_ns = Some(now_ns);
+            return None;
+        }
         let dt_ns = self
             .last_step_ns
             .map_or(0, |t| now_ns.saturating_sub(t))
@@ -1217,3 +1222,7 @@ fn refused(spec: &TargetSpec, refusal: &Refusal) -> TargetResult {
         label: None,
     }
 }
+
+#[cfg(test)]
+#[path = "servo_stop_tests.rs"]
+mod stop_tests;

@@ -135,9 +135,13 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
 
     /// What clients sent: the controlling client's messages go to the
     /// workflow; the first command with no one in control starts a session;
-    /// anyone else's commands are refused, their polls answered.
+    /// anyone else's commands are refused, their polls answered. The replies
+    /// go out first, then the actions to the controller: an ACK does not
+    /// wait on the controller's stream (its first publication opens the
+    /// connection, tens of ms).
     pub fn on_received(&mut self, received: Vec<Received>, server: &mut Server) -> Result<()> {
         let mut answered = Vec::new();
+        let mut actions = Vec::new();
         for r in received {
             let m = &r.message;
             // Slicer's announcement of header version 2 (the server has read it).
@@ -152,12 +156,12 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
                 self.refuse(m, "control is off: start the bridge with --igtl-control")
             } else if in_control {
                 let out = self.workflow.on_message(m);
-                self.act(out.actions, r.received_ns)?;
+                actions.push((out.actions, r.received_ns));
                 out.replies
             } else if self.controlling.is_none() && is_command(m) {
                 self.begin_session(r.client, r.peer.to_string());
                 let out = self.workflow.on_message(m);
-                self.act(out.actions, r.received_ns)?;
+                actions.push((out.actions, r.received_ns));
                 out.replies
             } else if let Some((_, who)) = &self.controlling {
                 let why = format!("{who} controls the robot; this client may only poll");
@@ -178,6 +182,9 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
             for t in answered {
                 self.command_to_ack.record_between(t, sent);
             }
+        }
+        for (a, received_ns) in actions {
+            self.act(a, received_ns)?;
         }
         Ok(())
     }

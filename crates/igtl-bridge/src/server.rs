@@ -28,6 +28,8 @@ struct Client {
     /// The header version it is sent: 1 until it has sent a version-2
     /// message (as PLUS does), unless the server forces one.
     version: u16,
+    /// Whether it has sent a version-2 message.
+    sent_version_2: bool,
 }
 
 /// A client, for as long as it is connected (never reused).
@@ -153,6 +155,7 @@ impl Server {
                             max_body_bytes: MAX_CLIENT_BODY,
                         }),
                         version: self.forced_version.unwrap_or(1),
+                        sent_version_2: false,
                     };
                     for o in greeting() {
                         // The bridge's own messages always encode.
@@ -295,12 +298,20 @@ impl Server {
                                         .received
                                         .entry(m.content.type_name().to_string())
                                         .or_default() += 1;
-                                    if m.version >= 2
-                                        && c.version == 1
-                                        && self.forced_version.is_none()
-                                    {
-                                        c.version = 2;
-                                        self.upgraded += 1;
+                                    if m.version >= 2 && !c.sent_version_2 {
+                                        c.sent_version_2 = true;
+                                        let sent = match self.forced_version {
+                                            None => {
+                                                c.version = 2;
+                                                self.upgraded += 1;
+                                                "it is sent version 2 from now on"
+                                            }
+                                            Some(_) => "it is still sent the forced version",
+                                        };
+                                        eprintln!(
+                                            "igtl-bridge: client {} sends header version 2: {sent}",
+                                            c.peer
+                                        );
                                     }
                                     received.push(Received {
                                         client: c.id,

@@ -1,0 +1,158 @@
+//! STOP and EMERGENCY from the navigation, on an ideal robot: encoders
+//! that follow each command at once and tracking that sees them exactly.
+
+use super::*;
+use crate::encoders::EncoderReading;
+use crate::tracking::Measured;
+use robot_model::RobotConfig;
+
+const MS: u64 = 1_000_000;
+
+struct Ideal {
+    controller: Controller,
+    /// Where the motors are (the last command).
+    joints: [f64; 3],
+    /// What the encoders last read.
+    read: [f64; 3],
+    now_ns: u64,
+    sent: Vec<Command>,
+}
+
+impl Ideal {
+    fn new() -> Self {
+        let config = RobotConfig::default();
+        let robot = config.robot().unwrap();
+        let start = Joints {
+            translation_mm: 10.0,
+            rotation_rad: 0.0,
+            insertion_mm: 40.0,
+        };
+        Self {
+            controller: Controller::new(robot, config.servo, Options::default(), []),
+            joints: joint_array(&start),
+            read: joint_array(&start),
+            now_ns: 0,
+            sent: Vec::new(),
+        }
+    }
+
+    /// `ms` of 1 kHz encoders and 100 Hz tracking; returns the setpoints sent.
+    fn run(&mut self, ms: u64) -> Vec<Command> {
+        let mut sent = Vec::new();
+        for _ in 0..ms {
+            self.now_ns += MS;
+            let now = self.now_ns;
+            let reading = EncoderReading {
+                acquired_ns: now,
+                joints: self.joints,
+            };
+            self.controller.on_joint_state(&reading, now).unwrap();
+            self.read = self.joints;
+            if now % (10 * MS) == 0 {
+                let pose = TrackedPose {
+                    stamp_ns: now,
+                    measured: Measured {
+                        translation_mm: self.joints[0],
+                        rotation_rad: self.joints[1],
+                        insertion_mm: Some(self.joints[2]),
+                    },
+                };
+                self.controller.on_pose(&pose, now).unwrap();
+            }
+            if let Some(c) = self.controller.step(now) {
+                self.joints = joint_array(&c.joints);
+                sent.push(c);
+            }
+        }
+        self.sent.extend(sent.iter().copied());
+        sent
+    }
+
+    fn target(&self, id: u32, q: Joints) -> TargetSpec {
+        let robot_mm = self.controller.robot.tip(&q);
+        TargetSpec {
+            id,
+            robot_mm,
+            scanner_mm: robot_mm,
+        }
+    }
+}
+
+fn far() -> Joints {
+    Joints {
+        translation_mm: 35.0,
+        rotation_rad: 0.2,
+        insertion_mm: 75.0,
+    }
+}
+
+#[test]
+fn stop_mid_motion_sends_one_hold_at_the_encoders_and_nothing_after() {
+    let mut r = Ideal::new();
+    let t = r.target(1, far());
+    r.controller.replace_targets(t);
+    let moving = r.run(300);
+    assert!(!moving.is_empty(), "the target started");
+    let hold = r.controller.stop(false).expect("a hold");
+    assert_eq!(hold.status, SetpointStatus::Holding);
+    assert_eq!(
+        joint_array(&hold.joints),
+        r.read,
+        "held at the encoders' reading"
+    );
+    assert!(r.run(2000).is_empty(), "no setpoint after the hold");
+    let result = r.controller.results().last().unwrap();
+    assert_eq!(result.id, 1);
+    assert!(!result.converged);
+    assert_eq!(result.note.as_deref(), Some("stopped by the navigation"));
+    // A new target moves again, and converges.
+    let t = r.target(2, far());
+    r.controller.replace_targets(t);
+    r.run(5000);
+    let result = r.controller.results().last().unwrap();
+    assert_eq!((result.id, result.converged), (2, true), "{result:?}");
+}
+
+#[test]
+fn emergency_switches_the_drives_off_until_they_are_on_again() {
+    let mut r = Ideal::new();
+    let t = r.target(1, far());
+    r.controller.replace_targets(t);
+    r.run(300);
+    let off = r.controller.stop(true).expect("drives off");
+    assert_eq!(off.status, SetpointStatus::DrivesOff);
+    assert!(r.controller.drives_off());
+    // A target given with the drives off is not moved to.
+    let t = r.target(2, far());
+    r.controller.add_target(t);
+    assert!(r.run(2000).is_empty(), "no setpoint with the drives off");
+    let on = r.controller.drives_on().expect("drives on");
+    assert_eq!(on.status, SetpointStatus::DrivesOn);
+    assert_eq!(joint_array(&on.joints), r.read);
+    assert!(r.controller.drives_on().is_none(), "already on");
+    // The target queued while off is taken now.
+    r.run(5000);
+    let result = r.controller.results().last().unwrap();
+    assert_eq!((result.id, result.converged), (2, true), "{result:?}");
+}
+
+#[test]
+fn a_replaced_target_ends_with_its_note_and_the_queue_is_dropped() {
+    let mut r = Ideal::new();
+    let (a, b, c) = (r.target(1, far()), r.target(2, far()), r.target(3, far()));
+    r.controller.add_target(a);
+    r.controller.add_target(b);
+    r.controller.label_target(2, "apex-left");
+    r.run(200);
+    r.controller.replace_targets(c);
+    r.run(5000);
+    let results = r.controller.results();
+    let ids: Vec<u32> = results.iter().map(|r| r.id).collect();
+    assert_eq!(ids, vec![1, 2, 3]);
+    assert_eq!(
+        results[1].note.as_deref(),
+        Some("replaced by the navigation")
+    );
+    assert_eq!(results[1].label.as_deref(), Some("apex-left"));
+    assert!(results[2].converged);
+}
