@@ -288,11 +288,15 @@ fn navigation_lines(n: &serde_json::Value) -> String {
             .map(|p| p.iter().filter_map(|v| v.as_str()).collect())
             .unwrap_or_default();
         let count = |k: &str| s[k].as_u64().unwrap_or(0);
+        let received: Vec<String> = s["received"]
+            .as_object()
+            .map(|m| m.iter().map(|(k, v)| format!("{k} {v}")).collect())
+            .unwrap_or_default();
         out.push_str(&format!(
             "  {} ({} dialect): received {}; phases {}; {} transition(s) refused; targets {} accepted, {} refused; motions {} converged, {} not\n",
             s["client"].as_str().unwrap_or("?"),
             s["dialect"].as_str().unwrap_or("?"),
-            s["received"],
+            received.join(", "),
             if phases.is_empty() { "none".to_string() } else { phases.join(" → ") },
             count("denied"),
             count("targets_accepted"),

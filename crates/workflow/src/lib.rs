@@ -601,7 +601,12 @@ impl Workflow {
             }
             MotionKind::Insert | MotionKind::AlignAndInsert => target.robot_mm,
         };
-        let label = target.label.clone();
+        // The controller's report names each motion by its target and kind.
+        let label = match kind {
+            MotionKind::Align => format!("{} align", target.label),
+            MotionKind::Insert => format!("{} insert", target.label),
+            MotionKind::AlignAndInsert => target.label.clone(),
+        };
         let id = self.fresh_id();
         self.motion = Some(Motion {
             id,

@@ -200,7 +200,7 @@ fn normal_workflow_2021_aligns_then_inserts() {
     assert_relative_eq!(aligned_q.translation_mm, q.translation_mm, epsilon = 1e-4);
     assert_relative_eq!(aligned_q.rotation_rad, q.rotation_rad, epsilon = 1e-6);
     assert_relative_eq!(aligned_q.insertion_mm, lo, epsilon = 1e-6);
-    assert_eq!(align.label, "6");
+    assert_eq!(align.label, "6 align");
     assert!(
         w.on_tick(1).is_empty(),
         "no position is sent unasked while aligning"
