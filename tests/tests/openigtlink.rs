@@ -947,18 +947,8 @@ fn a_stalled_client_is_dropped_alone_and_the_others_are_served() {
     l.stop();
 }
 
-/// A client of a library without header version 2 (it never sends one) is
-/// sent version 1, with no metadata, and reads every stream, as PLUS does.
-#[test]
-fn a_header_version_1_client_reads_everything() {
-    let mut l = EndlessLoop::start("igtl-v1-auto", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
-    let (mut bridge, port) = start_bridge(&l, &[]);
-    let (mut client, received, stop) = slicer_client_of_version(&l, &bridge, port, 1);
-    l.run_sim(1.0);
-    std::fs::write(&stop, "").unwrap();
-    client.wait_ok(Duration::from_secs(30));
-    bridge.interrupt_ok();
-    let messages = jsonl(&received);
+/// Each of the bridge's streams is among `messages`.
+fn every_stream_arrived(messages: &[serde_json::Value]) {
     for device in [
         "RobotToScanner",
         "MarkerToScanner",
@@ -971,6 +961,21 @@ fn a_header_version_1_client_reads_everything() {
             messages.len()
         );
     }
+}
+
+/// A client of a library without header version 2 (it never sends one) is
+/// sent version 1, with no metadata, and reads every stream, as PLUS does.
+#[test]
+fn a_header_version_1_client_reads_everything() {
+    let mut l = EndlessLoop::start("igtl-v1-auto", "id,x_mm,y_mm,z_mm\n1,-40,5,45\n");
+    let (mut bridge, port) = start_bridge(&l, &[]);
+    let (mut client, received, stop) = slicer_client_of_version(&l, &bridge, port, 1);
+    l.run_sim(1.0);
+    std::fs::write(&stop, "").unwrap();
+    client.wait_ok(Duration::from_secs(30));
+    bridge.interrupt_ok();
+    let messages = jsonl(&received);
+    every_stream_arrived(&messages);
     let wrong: Vec<_> = messages
         .iter()
         .filter(|m| m["header_version"] != 1 || m["metadata"] != serde_json::json!({}))
@@ -1081,18 +1086,7 @@ fn a_client_of_the_reference_cpp_library_reads_everything() {
     );
     bridge.interrupt_ok();
     let messages = jsonl(&out_file);
-    for device in [
-        "RobotToScanner",
-        "MarkerToScanner",
-        "NeedleToScanner",
-        "TargetToScanner",
-    ] {
-        assert!(
-            messages.iter().any(|m| m["device"] == device),
-            "no {device} in {} messages",
-            messages.len()
-        );
-    }
+    every_stream_arrived(&messages);
     let bad: Vec<_> = messages
         .iter()
         .filter(|m| m["header_version"] != 1 || m["unpacked"] != true)

@@ -1185,31 +1185,17 @@ const MAX_STEP_NS: u64 = 20_000_000;
 fn refused_or_not_started(robot: &Robot, spec: &TargetSpec, note: Option<String>) -> TargetResult {
     match robot.reach(&spec.robot_mm) {
         Err(refusal) => refused(spec, &refusal),
-        Ok(_) => TargetResult {
-            id: spec.id,
-            reachable: true,
-            refused_reason: None,
-            refused_joint: None,
-            law: None,
-            converged: false,
-            time_to_converge_s: None,
-            tracked_error_mm: None,
-            setpoints_sent: 0,
-            poses_used: 0,
-            reapproaches: 0,
-            target_scanner_mm: spec.scanner_mm.coords.into(),
-            note,
-            label: None,
-        },
+        Ok(_) => not_started(spec, note),
     }
 }
 
-fn refused(spec: &TargetSpec, refusal: &Refusal) -> TargetResult {
+/// A reachable target that never ran.
+fn not_started(spec: &TargetSpec, note: Option<String>) -> TargetResult {
     TargetResult {
         id: spec.id,
-        reachable: false,
-        refused_reason: Some(refusal.to_string()),
-        refused_joint: Some(refusal.joint_name().to_string()),
+        reachable: true,
+        refused_reason: None,
+        refused_joint: None,
         law: None,
         converged: false,
         time_to_converge_s: None,
@@ -1218,8 +1204,17 @@ fn refused(spec: &TargetSpec, refusal: &Refusal) -> TargetResult {
         poses_used: 0,
         reapproaches: 0,
         target_scanner_mm: spec.scanner_mm.coords.into(),
-        note: None,
+        note,
         label: None,
+    }
+}
+
+fn refused(spec: &TargetSpec, refusal: &Refusal) -> TargetResult {
+    TargetResult {
+        reachable: false,
+        refused_reason: Some(refusal.to_string()),
+        refused_joint: Some(refusal.joint_name().to_string()),
+        ..not_started(spec, None)
     }
 }
 
