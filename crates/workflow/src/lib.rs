@@ -421,14 +421,16 @@ impl Workflow {
 
     fn on_phase_command(&mut self, id: &str, text: &str, out: &mut Output) {
         out.replies.push(string(&device("ACK_", id), text));
-        let requested = Phase::from_name(text);
-        let allowed = match requested {
-            None => Err(format!("{text:?} is not a phase of the workflow")),
-            Some(to) => transition(self.phase, to, self.stopped_in).map_err(|d| d.to_string()),
-        };
-        let to = match (requested, allowed) {
-            (Some(to), Ok(())) => to,
-            (_, Err(why)) => {
+        let allowed = Phase::from_name(text)
+            .ok_or_else(|| format!("{text:?} is not a phase of the workflow"))
+            .and_then(|to| {
+                transition(self.phase, to, self.stopped_in)
+                    .map(|()| to)
+                    .map_err(|d| d.to_string())
+            });
+        let to = match allowed {
+            Ok(to) => to,
+            Err(why) => {
                 self.report.denied += 1;
                 self.report.note(format!("CMD_{id} {text}: {why}"));
                 out.replies.push(status(
@@ -447,7 +449,6 @@ impl Workflow {
                 ));
                 return;
             }
-            (None, Ok(())) => unreachable!("an unknown phase is denied above"),
         };
         let from = self.phase;
         // Leaving a phase ends the motion in hand; the new phase may start another.
