@@ -130,11 +130,11 @@ pub struct SessionReport {
     pub phases: Vec<Phase>,
     /// Transitions refused.
     pub denied: u64,
-    /// Targets accepted and refused.
+    /// Targets accepted (reachable, calibrated, in the right phase).
     pub targets_accepted: u64,
     /// Targets refused (out of reach, not ready, not finite).
     pub targets_refused: u64,
-    /// Motions that ended on target, and that did not.
+    /// Motions that ended on target.
     pub motions_converged: u64,
     /// Motions that ended without converging (timed out, stopped, replaced).
     pub motions_not_converged: u64,
@@ -393,7 +393,7 @@ impl Workflow {
     }
 
     /// A poll: answered in any phase, to any client (it changes nothing).
-    pub fn on_poll(&mut self, name: &str, out: &mut Output) {
+    fn on_poll(&mut self, name: &str, out: &mut Output) {
         match name {
             "CURRENT_POSITION" => {
                 out.replies.push(self.current_position());
