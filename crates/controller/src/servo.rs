@@ -561,17 +561,37 @@ impl Controller {
             "stopped by the navigation"
         });
         self.drives_off |= drives_off;
+        let status = if drives_off {
+            SetpointStatus::DrivesOff
+        } else {
+            SetpointStatus::Holding
+        };
+        self.hold_where_the_motors_are(status, spec)
+    }
+
+    /// The drives are switched on again: the one setpoint returned holds
+    /// where the motors are.
+    pub fn drives_on(&mut self) -> Option<Command> {
+        if !std::mem::take(&mut self.drives_off) {
+            return None;
+        }
+        self.hold_where_the_motors_are(SetpointStatus::DrivesOn, None)
+    }
+
+    /// One setpoint of `status` holding the motors at their encoders'
+    /// newest reading (or the last command, without encoders), for `spec`
+    /// or, with no target in hand, for the tip where it is.
+    fn hold_where_the_motors_are(
+        &mut self,
+        status: SetpointStatus,
+        spec: Option<TargetSpec>,
+    ) -> Option<Command> {
         let joints = self
             .history
             .newest()
             .map(|r| joints_of(r.joints))
             .or(self.command)?;
         self.command = Some(joints);
-        let status = if drives_off {
-            SetpointStatus::DrivesOff
-        } else {
-            SetpointStatus::Holding
-        };
         self.last_sent = Some((joints, status));
         Some(Command {
             joints,
@@ -581,32 +601,6 @@ impl Controller {
                 robot_mm: self.robot.tip(&joints),
                 scanner_mm: Point3::origin(),
             }),
-            predicted_tip_error_mm: f64::NAN,
-            predicted: joints,
-        })
-    }
-
-    /// The drives are switched on again: the one setpoint returned holds
-    /// where the motors are.
-    pub fn drives_on(&mut self) -> Option<Command> {
-        if !std::mem::take(&mut self.drives_off) {
-            return None;
-        }
-        let joints = self
-            .history
-            .newest()
-            .map(|r| joints_of(r.joints))
-            .or(self.command)?;
-        self.command = Some(joints);
-        self.last_sent = Some((joints, SetpointStatus::DrivesOn));
-        Some(Command {
-            joints,
-            status: SetpointStatus::DrivesOn,
-            target: TargetSpec {
-                id: 0,
-                robot_mm: self.robot.tip(&joints),
-                scanner_mm: Point3::origin(),
-            },
             predicted_tip_error_mm: f64::NAN,
             predicted: joints,
         })
