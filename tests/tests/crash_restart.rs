@@ -7,6 +7,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use integration_tests::Proc;
+use shared_types::wire::TargetEvent;
 
 /// The pid of the running `binary` whose command line contains `needle`.
 fn find_pid(binary: &str, needle: &str) -> Option<i32> {
@@ -40,13 +41,18 @@ struct Outcome {
 }
 
 /// Runs `guidance run` on the built-in targets, kills `victim` with SIGKILL
-/// once the loop has been going for a while, and waits for the run to end.
+/// once targets 1 and 2 have ended, and waits for the run to end.
 fn run_and_kill(victim: &str) -> Outcome {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let run_dir = d.join("run");
     let report = d.join("report.json");
     let prefix = integration_tests::unique_prefix(&format!("kill-{victim}"));
+    // The test's own witness of the targets' ends, subscribed before the run.
+    let mut target_events = integration_tests::Witness::<TargetEvent>::open(
+        &prefix,
+        shared_types::transport::Services::target_events,
+    );
     let mut guidance = Proc::start(
         "guidance",
         &[
@@ -62,17 +68,24 @@ fn run_and_kill(victim: &str) -> Outcome {
         d,
         "guidance",
     );
-    // Kill it 1.5 s into the loop: targets 1 and 2 are done by then.
+    // Kill it once target 2 has ended: targets 1 and 2 are done, 4 and 5
+    // are still to come. A fixed time cannot say that on a loaded machine,
+    // where the loop starts slower.
     let start = Instant::now();
-    while find_pid("tracker-feed", &prefix).is_none() {
+    let mut ended = Vec::new();
+    while !ended.contains(&2) {
         assert!(
             start.elapsed() < Duration::from_secs(60),
-            "{}",
+            "target 2 did not end within 60 s (ended: {ended:?})\n{}",
             guidance.log_text()
         );
-        std::thread::sleep(Duration::from_millis(20));
+        target_events.wait(Duration::from_millis(50));
+        ended.extend(target_events.drain().iter().map(|e| e.target_id));
     }
-    std::thread::sleep(Duration::from_millis(1500));
+    assert!(
+        ended.starts_with(&[1, 2]),
+        "targets end in order: {ended:?}"
+    );
     let pid = find_pid(victim, &prefix).unwrap_or_else(|| panic!("no {victim} running"));
     rustix::process::kill_process(
         rustix::process::Pid::from_raw(pid).unwrap(),

@@ -59,7 +59,9 @@ pub struct Restart {
     /// From the death to the controller's first hold setpoint (ms), if it held.
     pub hold_after_ms: Option<f64>,
     /// From the death to the first setpoint that moves again (ms): how long
-    /// the robot held.
+    /// the robot held. A dead controller holds the robot from its death; a
+    /// dead tracking source only from the controller's hold, since the fused
+    /// servo goes on moving on the encoders until tracking is stale.
     pub held_ms: Option<f64>,
     /// Samples that fell in the gap: for registration or the feed, marker
     /// samples that got no pose; for the controller, usable poses that got
@@ -194,7 +196,8 @@ impl Audit {
             if r.hold_after_ms.is_none() && status == Some(SetpointStatus::Holding) {
                 r.hold_after_ms = Some(ms(commanded_ns));
             }
-            if r.held_ms.is_none() && moving(status) {
+            let holding = r.hold_after_ms.is_some() || r.process == "controller";
+            if r.held_ms.is_none() && holding && moving(status) {
                 r.held_ms = Some(ms(commanded_ns));
             }
         }
@@ -386,6 +389,8 @@ mod tests {
             }
             if i == 19 {
                 let r = a.died(death("registration", 39 * MS));
+                // The servo moves on the encoders until tracking is stale.
+                a.setpoint(41 * MS, 38 * MS, Some(SetpointStatus::Servo));
                 a.setpoint(45 * MS, 0, Some(SetpointStatus::Holding));
                 a.restarted(r, 0.05, 1);
             }
@@ -400,7 +405,7 @@ mod tests {
         assert_eq!(r.samples_in_gap, 10);
         assert_eq!(r.hold_after_ms, Some(6.0));
         assert_eq!(r.restarted_at_s, Some(0.05));
-        // The first moving setpoint after the death: sample 30 at 60.2 ms.
+        // The first moving setpoint after the hold: sample 30 at 60.2 ms.
         assert!((r.held_ms.unwrap() - 21.2).abs() < 1e-9, "{:?}", r.held_ms);
         assert_eq!(a.pending(), 0);
     }
