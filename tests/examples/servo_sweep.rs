@@ -6,32 +6,132 @@
 //! rates {1, 5, 10, 50, 500} Hz × latency {0, 50, 150, 500} ms, jitter a
 //! tenth of the latency.
 //!
-//! `cargo run --release -p integration-tests --example servo_sweep [SEEDS]`
+//! `cargo run --release -p integration-tests --example servo_sweep -- [SEEDS]
+//! [--rate HZ] [--latency MS] [--per-target] [--config robot.toml]`
+//!
+//! `--rate` and `--latency` keep only those cells; `--per-target` adds a row
+//! for each target of each cell; `--config` flies the plant and servo of a
+//! robot configuration file, to try servo settings before a run.
 
+use anyhow::{Context, bail};
+use clap::Parser;
 use controller::servo::ServoMode;
-use integration_tests::closed_loop::{Flight, fly};
+use integration_tests::closed_loop::{Flight, fly_with};
+use robot_model::RobotConfig;
+
+#[derive(Parser)]
+struct Args {
+    /// Seeds of the tracker's noise a cell is flown with.
+    #[arg(default_value_t = 30)]
+    seeds: u64,
+    /// Only the cells of this tracking rate (Hz).
+    #[arg(long)]
+    rate: Option<f64>,
+    /// Only the cells of this tracking latency (ms).
+    #[arg(long)]
+    latency: Option<u64>,
+    /// A row for each target of each cell besides the cell's own.
+    #[arg(long)]
+    per_target: bool,
+    /// A robot configuration file (TOML) whose plant and servo are flown.
+    #[arg(long)]
+    config: Option<std::path::PathBuf>,
+}
+
+const RATES_HZ: [f64; 5] = [1.0, 5.0, 10.0, 50.0, 500.0];
+const LATENCIES_MS: [u64; 4] = [0, 50, 150, 500];
 
 fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
-fn main() {
-    let seeds: u64 = std::env::args()
-        .nth(1)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(30);
+/// A figure, or "—" for one some target never reached.
+fn figure(v: f64, digits: usize) -> String {
+    if v.is_finite() {
+        format!("{v:.digits$}")
+    } else {
+        "—".into()
+    }
+}
+
+/// How targets went: the count, those converged within 0.5 mm by the truth,
+/// and the sorted true errors, overshoots and times to converge.
+#[derive(Default)]
+struct Spread {
+    targets: usize,
+    converged: usize,
+    errors: Vec<f64>,
+    overshoots: Vec<f64>,
+    times: Vec<f64>,
+}
+
+impl Spread {
+    fn add(&mut self, converged: bool, t: &tracker_feed::score::TargetTruth) {
+        self.targets += 1;
+        self.converged += usize::from(converged && t.error_mm <= 0.5);
+        self.errors.push(t.error_mm);
+        self.overshoots
+            .push(t.overshoot_mm.unwrap_or(f64::INFINITY));
+        self.times
+            .push(t.time_to_converge_s.unwrap_or(f64::INFINITY));
+    }
+
+    /// The table's figure columns.
+    fn columns(mut self) -> String {
+        for v in [&mut self.errors, &mut self.overshoots, &mut self.times] {
+            v.sort_by(f64::total_cmp);
+        }
+        let (e, o, t) = (&self.errors, &self.overshoots, &self.times);
+        format!(
+            "{} | {} | {} / {} / {} | {} / {} | {} / {} / {}",
+            self.targets,
+            self.converged,
+            figure(quantile(e, 0.5), 3),
+            figure(quantile(e, 0.9), 3),
+            figure(quantile(e, 1.0), 3),
+            figure(quantile(o, 0.5), 3),
+            figure(quantile(o, 1.0), 3),
+            figure(quantile(t, 0.5), 2),
+            figure(quantile(t, 0.9), 2),
+            figure(quantile(t, 1.0), 2),
+        )
+    }
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    if args.seeds == 0 {
+        bail!("SEEDS 0: a cell needs at least one seed");
+    }
+    if let Some(rate) = args.rate
+        && !RATES_HZ.contains(&rate)
+    {
+        bail!("--rate {rate}: the grid's rates are {RATES_HZ:?} Hz");
+    }
+    if let Some(latency) = args.latency
+        && !LATENCIES_MS.contains(&latency)
+    {
+        bail!("--latency {latency}: the grid's latencies are {LATENCIES_MS:?} ms");
+    }
+    let config = RobotConfig::read_file(args.config.as_deref()).context("--config")?;
+    let target_column = if args.per_target { " target |" } else { "" };
     println!(
-        "| servo | rate Hz | latency ms | targets | converged | true error mm p50 / p90 / max | overshoot mm p50 / max | time to converge s p50 / p90 / max |"
+        "| servo | rate Hz | latency ms |{target_column} targets | converged | true error mm p50 / p90 / max | overshoot mm p50 / max | time to converge s p50 / p90 / max |"
     );
-    println!("|---|---|---|---|---|---|---|---|");
-    let grid = [1.0, 5.0, 10.0, 50.0, 500.0]
+    println!(
+        "|---|---|---|{}---|---|---|---|---|",
+        if args.per_target { "---|" } else { "" }
+    );
+    let grid = RATES_HZ
         .into_iter()
-        .flat_map(|rate| [0, 50, 150, 500].map(move |latency| (rate, latency)));
+        .filter(|r| args.rate.is_none_or(|want| want == *r))
+        .flat_map(|rate| LATENCIES_MS.map(move |latency| (rate, latency)))
+        .filter(|(_, l)| args.latency.is_none_or(|want| want == *l));
     for (rate_hz, latency_ms) in grid {
         for mode in [ServoMode::Fused, ServoMode::Tracking] {
-            let (mut errors, mut overshoots, mut times) = (Vec::new(), Vec::new(), Vec::new());
-            let (mut targets, mut converged) = (0, 0);
-            for seed in 1..=seeds {
+            let mut cell = Spread::default();
+            let mut by_target = std::collections::BTreeMap::<u32, Spread>::new();
+            for seed in 1..=args.seeds {
                 let flight = Flight {
                     mode,
                     rate_hz,
@@ -39,36 +139,21 @@ fn main() {
                     jitter_ms: latency_ms / 10,
                     noise_seed: seed,
                 };
-                for (r, t) in fly(&flight) {
-                    targets += 1;
-                    converged += usize::from(r.converged && t.error_mm <= 0.5);
-                    errors.push(t.error_mm);
-                    overshoots.push(t.overshoot_mm.unwrap_or(f64::INFINITY));
-                    times.push(t.time_to_converge_s.unwrap_or(f64::INFINITY));
+                for (r, t) in fly_with(&flight, &config) {
+                    cell.add(r.converged, &t);
+                    by_target.entry(r.id).or_default().add(r.converged, &t);
                 }
             }
-            for v in [&mut errors, &mut overshoots, &mut times] {
-                v.sort_by(f64::total_cmp);
-            }
-            let f = |v: f64, digits: usize| {
-                if v.is_finite() {
-                    format!("{v:.digits$}")
-                } else {
-                    "—".into()
+            let row = format!("| {} | {rate_hz} | {latency_ms} |", mode.name());
+            if args.per_target {
+                println!("{row} all | {} |", cell.columns());
+                for (id, spread) in by_target {
+                    println!("{row} {id} | {} |", spread.columns());
                 }
-            };
-            println!(
-                "| {} | {rate_hz} | {latency_ms} | {targets} | {converged} | {} / {} / {} | {} / {} | {} / {} / {} |",
-                mode.name(),
-                f(quantile(&errors, 0.5), 3),
-                f(quantile(&errors, 0.9), 3),
-                f(quantile(&errors, 1.0), 3),
-                f(quantile(&overshoots, 0.5), 3),
-                f(quantile(&overshoots, 1.0), 3),
-                f(quantile(&times, 0.5), 2),
-                f(quantile(&times, 0.9), 2),
-                f(quantile(&times, 1.0), 2),
-            );
+            } else {
+                println!("{row} {} |", cell.columns());
+            }
         }
     }
+    Ok(())
 }

@@ -46,10 +46,15 @@ pub struct Flight {
 /// How each target went: the controller's result and the plant's truth.
 pub type Outcome = Vec<(TargetResult, TargetTruth)>;
 
-/// Flies every target with the default plant errors and encoders at 1 kHz,
-/// for at most 120 s of simulated time.
+/// Flies every target with the default robot (plant errors, encoders at
+/// 1 kHz, servo settings), for at most 120 s of simulated time.
 pub fn fly(flight: &Flight) -> Outcome {
-    let config = RobotConfig::default();
+    fly_with(flight, &RobotConfig::default())
+}
+
+/// [`fly`] with the plant and servo of `config` (a robot configuration
+/// file's contents): to try servo settings before a run of the processes.
+pub fn fly_with(flight: &Flight, config: &RobotConfig) -> Outcome {
     let mut rng = StdRng::seed_from_u64(config.plant.seed);
     let robot = SyntheticRobot::random(&mut rng, config.plant.markers, ExitAngle::SEED);
     let rec = record_calibration(
@@ -77,7 +82,9 @@ pub fn fly(flight: &Flight) -> Outcome {
         mode: flight.mode,
         tracking_delay_ns: 0,
     };
-    let robot_model = config.robot().expect("the default robot");
+    let robot_model = config
+        .robot()
+        .expect("a configuration RobotConfig accepted describes a robot");
     let mut controller = Controller::new(robot_model, config.servo, options, specs);
     let mut timing = TrackerTiming::new(
         0,
