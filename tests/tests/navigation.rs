@@ -265,6 +265,39 @@ fn check_report(dialect: &str, report: &serde_json::Value) {
         let e = t["true_error_mm"].as_f64().unwrap();
         assert!(e <= 0.5, "{dialect}: target {t}: true error {e} mm");
     }
+    // A motion that moves the needle sideways while it is in (the errors
+    // scenario aligns to its target where the workflow's left the needle in)
+    // is a retract first, converged, then that motion.
+    let retracts: Vec<usize> = (0..targets.len())
+        .filter(|&i| {
+            targets[i]["label"]
+                .as_str()
+                .is_some_and(|l| l.ends_with(" retract"))
+        })
+        .collect();
+    assert!(!retracts.is_empty(), "{dialect}: no retract: {targets:?}");
+    for &i in &retracts {
+        let retract = &targets[i];
+        let label = retract["label"].as_str().unwrap();
+        let of = label.trim_end_matches(" retract");
+        let then = if dialect == "2021" {
+            format!("{of} align")
+        } else {
+            of.to_string()
+        };
+        if retract["converged"] == true {
+            let next = targets.get(i + 1).map(|t| &t["label"]);
+            assert_eq!(
+                next.and_then(|l| l.as_str()),
+                Some(then.as_str()),
+                "{dialect}: after {label}: {targets:?}"
+            );
+        }
+    }
+    assert!(
+        retracts.iter().any(|&i| targets[i]["converged"] == true),
+        "{dialect}: no retract converged: {targets:?}"
+    );
     for label in ["P0", "P1"] {
         let t = targets
             .iter()

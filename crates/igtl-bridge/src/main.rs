@@ -260,7 +260,7 @@ fn run(cli: &Cli) -> Result<()> {
         }
         while let Some(e) = events.try_receive()? {
             bridge.on_target_event(&e, now, &mut out);
-            nav.on_target_event(&e, &mut server, now);
+            nav.on_target_event(&e, &mut server, now)?;
         }
         nav.on_tick(&mut server, now);
         bridge.on_tick(now, &mut out);

@@ -230,11 +230,18 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
     }
 
     /// A target ended: if it was the workflow's motion, its replies go to
-    /// the controlling client.
-    pub fn on_target_event(&mut self, e: &TargetEvent, server: &mut Server, now_ns: u64) {
+    /// the controlling client, then the motion that follows (the alignment
+    /// after a retract) to the controller, as for a command.
+    pub fn on_target_event(
+        &mut self,
+        e: &TargetEvent,
+        server: &mut Server,
+        now_ns: u64,
+    ) -> Result<()> {
         let converged = e.outcome() == Some(TargetOutcome::Converged);
         let out = self.workflow.on_motion_ended(e.target_id, converged);
         self.reply(out.replies, server, now_ns);
+        self.act(out.actions, now_ns)
     }
 
     /// Time passed: the needle's position while it moves.

@@ -20,7 +20,11 @@
 //! to the target's, needle retracted to its least insertion, so the needle
 //! stays outside), then *inserts* to the target's depth. The 2013 dialect
 //! does both in one motion at MOVE_TO_TARGET. Each is one target for the
-//! controller: the align target is the tip at the aligned joints.
+//! controller: the align target is the tip at the aligned joints. A motion
+//! that would move the needle sideways while it is in (the loop last saw it
+//! past its least insertion) is preceded by a *retract* where it is: the
+//! controller moves its joints in step, so an alignment straight from an
+//! inserted needle would sweep it through the tissue.
 
 pub mod phase;
 
@@ -96,6 +100,9 @@ pub struct Output {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
 enum MotionKind {
+    /// The needle back to its least insertion where it is, before the
+    /// sideways motion that follows.
+    Retract(Sideways),
     /// Translation and rotation to the target's, needle retracted.
     Align,
     /// Insertion to the target's depth.
@@ -103,6 +110,45 @@ enum MotionKind {
     /// Both at once (2013).
     AlignAndInsert,
 }
+
+/// A motion that moves the needle sideways, and so waits for a retract.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+enum Sideways {
+    Align,
+    AlignAndInsert,
+}
+
+impl Sideways {
+    fn kind(self) -> MotionKind {
+        match self {
+            Self::Align => MotionKind::Align,
+            Self::AlignAndInsert => MotionKind::AlignAndInsert,
+        }
+    }
+}
+
+impl MotionKind {
+    /// Whether the needle's position streams while this motion runs: toward
+    /// the target, not while it is only aligned.
+    fn streams_position(self) -> bool {
+        match self {
+            Self::Retract(then) => then.kind().streams_position(),
+            Self::Align => false,
+            Self::Insert | Self::AlignAndInsert => true,
+        }
+    }
+}
+
+/// The needle counts as in once the loop saw it this far past its least
+/// insertion (mm): within it, the needle is still in its guide.
+pub const RETRACT_PAST_MM: f64 = 0.5;
+
+/// A sideways motion needs a retract first once it changes translation by
+/// more than this (mm) …
+const SIDEWAYS_MM: f64 = 0.05;
+/// … or rotation by more than this (°).
+const SIDEWAYS_DEG: f64 = 0.05;
 
 #[derive(Debug, Clone, Copy)]
 struct Motion {
@@ -588,14 +634,50 @@ impl Workflow {
         Ok(())
     }
 
+    /// Starts `kind` toward the accepted target, or first a retract where
+    /// the needle is if `kind` would move it sideways while it is in.
     fn start_motion(&mut self, kind: MotionKind, out: &mut Output) {
+        let sideways = match kind {
+            MotionKind::Align => Some(Sideways::Align),
+            MotionKind::AlignAndInsert => Some(Sideways::AlignAndInsert),
+            MotionKind::Retract(_) | MotionKind::Insert => None,
+        };
+        match (sideways, &self.target, self.tracked) {
+            (Some(then), Some(target), Some(now))
+                if self.needle_in_and_moving_sideways(&now, &target.joints) =>
+            {
+                self.start_motion_as_is(MotionKind::Retract(then), out)
+            }
+            _ => self.start_motion_as_is(kind, out),
+        }
+    }
+
+    /// Whether the needle is in (at `now`) and the motion to `to` would
+    /// move it sideways.
+    fn needle_in_and_moving_sideways(&self, now: &Joints, to: &Joints) -> bool {
+        let least = self.robot.workspace().insertion_mm.lo();
+        now.insertion_mm > least + RETRACT_PAST_MM
+            && ((to.translation_mm - now.translation_mm).abs() > SIDEWAYS_MM
+                || (to.rotation_rad - now.rotation_rad).abs().to_degrees() > SIDEWAYS_DEG)
+    }
+
+    fn start_motion_as_is(&mut self, kind: MotionKind, out: &mut Output) {
         let Some(target) = &self.target else {
             return;
         };
+        let least_insertion = self.robot.workspace().insertion_mm.lo();
         let robot_mm = match kind {
+            MotionKind::Retract(_) => {
+                // Where the needle is: a retract is started only with a tracked needle.
+                let now = self.tracked.unwrap_or(target.joints);
+                self.robot.tip(&Joints {
+                    insertion_mm: least_insertion,
+                    ..now
+                })
+            }
             MotionKind::Align => {
                 let q = Joints {
-                    insertion_mm: self.robot.workspace().insertion_mm.lo(),
+                    insertion_mm: least_insertion,
                     ..target.joints
                 };
                 self.robot.tip(&q)
@@ -604,6 +686,7 @@ impl Workflow {
         };
         // The controller's report names each motion by its target and kind.
         let label = match kind {
+            MotionKind::Retract(_) => format!("{} retract", target.label),
             MotionKind::Align => format!("{} align", target.label),
             MotionKind::Insert => format!("{} insert", target.label),
             MotionKind::AlignAndInsert => target.label.clone(),
@@ -635,7 +718,7 @@ impl Workflow {
             "motion {} ({:?}) ended before converging",
             m.id, m.kind
         ));
-        (true, m.kind != MotionKind::Align)
+        (true, m.kind.streams_position())
     }
 
     fn on_calibration(&mut self, id: &str, matrix: &[[f32; 4]; 3], out: &mut Output) {
@@ -824,7 +907,8 @@ impl Workflow {
         out.actions.push(Action::Queue(targets));
     }
 
-    /// The controller says how target `id` ended.
+    /// The controller says how target `id` ended: the replies, and after a
+    /// retract that converged, the motion it made way for.
     pub fn on_motion_ended(&mut self, id: u32, converged: bool) -> Output {
         let mut out = Output::default();
         let Some(m) = self.motion.filter(|m| m.id == id) else {
@@ -846,6 +930,23 @@ impl Workflow {
             }
         ));
         match m.kind {
+            MotionKind::Retract(then) => {
+                if converged {
+                    self.start_motion_as_is(then.kind(), &mut out);
+                } else {
+                    let phase = match then {
+                        Sideways::Align => "TARGETING",
+                        Sideways::AlignAndInsert => "MOVE_TO_TARGET",
+                    };
+                    out.replies.push(status(
+                        phase,
+                        status_code::TIME_OUT,
+                        0,
+                        "TIME_OUT",
+                        "the needle did not retract before the alignment".into(),
+                    ));
+                }
+            }
             MotionKind::Align => {
                 self.aligned = converged;
                 if !converged {
@@ -887,7 +988,7 @@ impl Workflow {
         let Some(m) = self.motion.as_mut() else {
             return Vec::new();
         };
-        if m.kind == MotionKind::Align {
+        if !m.kind.streams_position() {
             return Vec::new();
         }
         let due = m

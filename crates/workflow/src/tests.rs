@@ -671,3 +671,95 @@ fn the_discrepancy_between_registrations_is_reported() {
     let text = status_of(&out.replies[1]).3.to_string();
     assert!(text.contains("1.000 mm and 1.000°"), "{text}");
 }
+
+/// Another reachable target, sideways of [`reachable`]'s (scanner frame).
+fn reachable_elsewhere() -> (Point3<f64>, Joints) {
+    let q = Joints {
+        translation_mm: 12.0,
+        rotation_rad: -0.2,
+        insertion_mm: 60.0,
+    };
+    (frames().scanner_from_robot * robot().tip(&q), q)
+}
+
+#[test]
+fn an_alignment_with_the_needle_in_retracts_it_where_it_is_first() {
+    let lo = robot().workspace().insertion_mm.lo();
+    let mut w = calibrated(Dialect::Brp2021);
+    // The needle is in at the first target (the loop says so).
+    let (_, first) = reachable();
+    w.on_tracked(first);
+    let (target, q) = reachable_elsewhere();
+    let out = tgt(&mut w, "5", target);
+    let retract = moved(&out).expect("the retract").clone();
+    assert!(retract.label.ends_with(" retract"), "{retract:?}");
+    // Where the needle is, at its least insertion: no sideways motion.
+    let back = robot().reach(&retract.robot_mm).unwrap();
+    assert_relative_eq!(back.translation_mm, first.translation_mm, epsilon = 1e-4);
+    assert_relative_eq!(back.rotation_rad, first.rotation_rad, epsilon = 1e-6);
+    assert_relative_eq!(back.insertion_mm, lo, epsilon = 1e-4);
+    assert!(w.on_tick(1).is_empty(), "no position while aligning");
+    assert!(!w.aligned());
+    // Retracted: now the alignment, to the new target's joints.
+    w.on_tracked(back);
+    let out = w.on_motion_ended(retract.id, true);
+    assert!(out.replies.is_empty(), "{out:?}");
+    let align = moved(&out).expect("the alignment").clone();
+    assert!(align.label.ends_with(" align"), "{align:?}");
+    let aligned_q = robot().reach(&align.robot_mm).unwrap();
+    assert_relative_eq!(aligned_q.translation_mm, q.translation_mm, epsilon = 1e-4);
+    assert_relative_eq!(aligned_q.insertion_mm, lo, epsilon = 1e-4);
+    w.on_tracked(aligned_q);
+    w.on_motion_ended(align.id, true);
+    assert!(w.aligned());
+    assert_eq!(w.report().motions_converged, 2);
+}
+
+#[test]
+fn a_needle_in_its_guide_or_going_straight_in_needs_no_retract() {
+    let lo = robot().workspace().insertion_mm.lo();
+    let (target, q) = reachable();
+    // In its guide (within RETRACT_PAST_MM of the least insertion), sideways.
+    let mut w = calibrated(Dialect::Brp2021);
+    let (_, other) = reachable_elsewhere();
+    w.on_tracked(Joints {
+        insertion_mm: lo + RETRACT_PAST_MM / 2.0,
+        ..other
+    });
+    let out = tgt(&mut w, "5", target);
+    assert!(moved(&out).unwrap().label.ends_with(" align"));
+    // In, but already at the target's translation and rotation (2013: the
+    // one motion only changes the insertion).
+    let mut w = calibrated(Dialect::Brp2013);
+    w.on_tracked(Joints {
+        insertion_mm: q.insertion_mm - 10.0,
+        ..q
+    });
+    tgt(&mut w, "5", target);
+    let out = cmd(&mut w, "6", "MOVE_TO_TARGET");
+    assert_eq!(moved(&out).unwrap().label, "5");
+}
+
+#[test]
+fn a_retract_that_does_not_converge_is_a_time_out_and_moves_no_further() {
+    // 2013: MOVE_TO_TARGET from a needle in elsewhere retracts first, and
+    // the position streams throughout, since the motion is toward the target.
+    let mut w = calibrated(Dialect::Brp2013);
+    let (_, first) = reachable();
+    w.on_tracked(first);
+    let (target, _) = reachable_elsewhere();
+    tgt(&mut w, "5", target);
+    let out = cmd(&mut w, "6", "MOVE_TO_TARGET");
+    let retract = moved(&out).expect("the retract").clone();
+    assert_eq!(retract.label, "5 retract");
+    assert_eq!(w.on_tick(1).len(), 1);
+    let out = w.on_motion_ended(retract.id, false);
+    assert_eq!(
+        shape(&out),
+        vec![s("STATUS", "MOVE_TO_TARGET", Some(status_code::TIME_OUT))]
+    );
+    assert!(status_of(&out.replies[0]).3.contains("did not retract"));
+    assert!(out.actions.is_empty(), "nothing after a failed retract");
+    assert!(!w.aligned() && !w.reached());
+    assert!(w.on_tick(1_000_000_000).is_empty(), "no motion in hand");
+}
