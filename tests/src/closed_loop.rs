@@ -55,6 +55,12 @@ pub fn fly(flight: &Flight) -> Outcome {
 /// [`fly`] with the plant and servo of `config` (a robot configuration
 /// file's contents): to try servo settings before a run of the processes.
 pub fn fly_with(flight: &Flight, config: &RobotConfig) -> Outcome {
+    fly_targets(flight, config, &TARGETS)
+}
+
+/// [`fly_with`] over `targets` (id, robot coordinates in mm) instead of the
+/// built-in ones.
+pub fn fly_targets(flight: &Flight, config: &RobotConfig, targets: &[(u32, [f64; 3])]) -> Outcome {
     let mut rng = StdRng::seed_from_u64(config.plant.seed);
     let robot = SyntheticRobot::random(&mut rng, config.plant.markers, ExitAngle::SEED);
     let rec = record_calibration(
@@ -70,14 +76,17 @@ pub fn fly_with(flight: &Flight, config: &RobotConfig) -> Outcome {
     let mut rng = StdRng::seed_from_u64(flight.noise_seed);
     // Targets are given in robot coordinates and mapped with the *true* pose,
     // so the true error includes the calibration's own error.
-    let specs = TARGETS.map(|(id, p)| {
-        let scanner_mm = robot.scanner_from_robot * Point3::from(p);
-        TargetSpec {
-            id,
-            robot_mm: cal.robot_from_scanner() * scanner_mm,
-            scanner_mm,
-        }
-    });
+    let specs: Vec<TargetSpec> = targets
+        .iter()
+        .map(|&(id, p)| {
+            let scanner_mm = robot.scanner_from_robot * Point3::from(p);
+            TargetSpec {
+                id,
+                robot_mm: cal.robot_from_scanner() * scanner_mm,
+                scanner_mm,
+            }
+        })
+        .collect();
     let options = Options {
         mode: flight.mode,
         tracking_delay_ns: 0,

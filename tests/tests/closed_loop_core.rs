@@ -4,7 +4,7 @@
 //! noise. The same loop over real processes is in `mri_rates.rs`.
 
 use controller::servo::ServoMode;
-use integration_tests::closed_loop::{Flight, Outcome, fly};
+use integration_tests::closed_loop::{Flight, Outcome, fly, fly_targets};
 
 fn flight(mode: ServoMode, rate_hz: f64, latency_ms: u64, jitter_ms: u64, seed: u64) -> Flight {
     Flight {
@@ -94,4 +94,47 @@ fn encoders_alone_miss_by_a_millimetre_or_more_on_typical_targets() {
         "only {misses} of {} targets missed by ≥ 1 mm open loop",
         outcome.len()
     );
+}
+
+#[test]
+fn targets_on_the_least_insertion_are_reached_sideways_at_every_rate() {
+    // The navigation's retract and alignment: the needle drawn back to the
+    // workspace's least insertion where it is, then moved sideways there.
+    // A goal on the workspace's edge moves with each bias update; a leg
+    // that chased it past the edge never arrived (before the fix, two of
+    // three seeds at 500 Hz left a target here 0.81–0.89 mm off).
+    let config = robot_model::RobotConfig::default();
+    let robot = config.robot().unwrap();
+    // Just inside: mapped through the calibration, the edge itself may fall
+    // a hair outside and be refused.
+    let lo = robot.workspace().insertion_mm.lo() + 0.02;
+    let at = |t: f64, deg: f64, l: f64| {
+        let tip = robot.tip(&robot_model::Joints {
+            translation_mm: t,
+            rotation_rad: deg.to_radians(),
+            insertion_mm: l,
+        });
+        [tip.x, tip.y, tip.z]
+    };
+    let targets = [
+        (1, at(15.0, 5.0, 55.0)),
+        (2, at(15.0, 5.0, lo)),
+        (3, at(35.0, -15.0, lo)),
+        (4, at(35.0, -15.0, 75.0)),
+        (5, at(35.0, -15.0, lo)),
+        (6, at(15.0, 5.0, lo)),
+    ];
+    for (rate, latency) in [(500.0, 0), (10.0, 150), (1.0, 500)] {
+        for seed in 1..=4 {
+            let label = format!("{rate} Hz {latency} ms seed {seed}");
+            let f = flight(ServoMode::Fused, rate, latency, latency / 10, seed);
+            let outcome = fly_targets(&f, &config, &targets);
+            show(&label, &outcome);
+            assert_eq!(outcome.len(), targets.len(), "{label}");
+            for (r, t) in &outcome {
+                assert!(r.converged, "{label}: target {}: {r:?}", r.id);
+                assert!(t.error_mm <= 0.5, "{label}: target {}: {t:?}", r.id);
+            }
+        }
+    }
 }

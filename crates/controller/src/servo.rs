@@ -792,15 +792,18 @@ impl Controller {
         let max_decel = per_joint(cfg.max_decel_mm_s2, cfg.max_decel_deg_s2);
         // The motors may be commanded only where the joints they move end up
         // inside the workspace, or on the way in from where they started.
+        // A goal beyond that (a target on the workspace's edge, its motor
+        // position moving with each bias update) is reached at the edge:
+        // chased past it, the leg would never arrive.
         let w = robot.workspace();
         let ranges = [w.translation_mm, w.rotation_rad, w.insertion_mm];
-        let stepped = slew(previous, goal, max_speed, max_decel, dt_s);
-        let next: [f64; 3] = std::array::from_fn(|j| {
+        let allowed: [f64; 3] = std::array::from_fn(|j| {
             let lo = (ranges[j].lo() - bias[j]).min(active.start_motor[j]);
             let hi = (ranges[j].hi() - bias[j]).max(active.start_motor[j]);
-            stepped[j].clamp(lo, hi)
+            goal[j].clamp(lo, hi)
         });
-        let reached = (0..3).all(|j| (next[j] - goal[j]).abs() <= 1e-9);
+        let next = slew(previous, allowed, max_speed, max_decel, dt_s);
+        let reached = (0..3).all(|j| (next[j] - allowed[j]).abs() <= 1e-9);
         match (reached, active.arrived_ns) {
             (true, None) => active.arrived_ns = Some(now_ns),
             (false, Some(_)) if active.leg != Leg::Last => active.arrived_ns = None,
