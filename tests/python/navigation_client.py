@@ -73,6 +73,12 @@ class Nav:
                    and ms[self.seen].device_name == "CURRENT_POSITION"):
                 self.seen += 1
                 self.streamed += 1
+            # No scenario lets a motion time out: a TIME_OUT among what
+            # arrived is the failure to report, not a reply out of shape.
+            for m in ms[self.seen:self.seen + n]:
+                if kind(m) == "STATUS" and m.code == 7:
+                    raise AssertionError(
+                        f"{self.name}: {what}: the robot reported {m.device_name} {status(m)} (a motion timed out)")
             if len(ms) - self.seen >= n:
                 got = ms[self.seen:self.seen + n]
                 self.seen += n
@@ -166,7 +172,9 @@ class Nav:
             expect(time.time() < deadline, f"{self.name}: poll: no reply in {[(kind(m), m.device_name) for m in ms[self.seen:]]}")
             time.sleep(0.01)
         for m in ms[self.seen:at - 1]:
-            expect(kind(m) == "TRANSFORM" and m.device_name == "CURRENT_POSITION", f"before the poll's replies: {kind(m)} {m.device_name}")
+            expect(kind(m) == "TRANSFORM" and m.device_name == "CURRENT_POSITION",
+                   f"{self.name}: before the poll's replies: {kind(m)} {m.device_name}"
+                   f" {status(m) if kind(m) == 'STATUS' else ''}")
             self.streamed += 1
         pose, aligned, reached = ms[at - 1:at + 2]
         self.seen = at + 2
