@@ -265,9 +265,9 @@ fn check_report(dialect: &str, report: &serde_json::Value) {
         let e = t["true_error_mm"].as_f64().unwrap();
         assert!(e <= 0.5, "{dialect}: target {t}: true error {e} mm");
     }
-    // A motion that moves the needle sideways while it is in (the errors
-    // scenario aligns to its target where the workflow's left the needle in)
-    // is a retract first, converged, then that motion.
+    // A motion that moves the needle sideways while it is in is a retract
+    // first, converged, then that motion: the errors scenario moves to its
+    // target from where the workflow scenario left the needle in.
     let retracts: Vec<usize> = (0..targets.len())
         .filter(|&i| {
             targets[i]["label"]
