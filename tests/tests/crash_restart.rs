@@ -40,9 +40,18 @@ struct Outcome {
     _dir: tempfile::TempDir,
 }
 
+/// When the victim is killed.
+#[derive(Clone, Copy)]
+enum KillAt {
+    /// This long after the feed started: somewhere in the loop.
+    AfterFeedStart(Duration),
+    /// Once target 2 has ended: targets 1 and 2 are done, 4 and 5 to come.
+    TargetTwoEnded,
+}
+
 /// Runs `guidance run` on the built-in targets, kills `victim` with SIGKILL
-/// once targets 1 and 2 have ended, and waits for the run to end.
-fn run_and_kill(victim: &str) -> Outcome {
+/// at `when`, and waits for the run to end.
+fn run_and_kill(victim: &str, when: KillAt) -> Outcome {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let run_dir = d.join("run");
@@ -68,24 +77,36 @@ fn run_and_kill(victim: &str) -> Outcome {
         d,
         "guidance",
     );
-    // Kill it once target 2 has ended: targets 1 and 2 are done, 4 and 5
-    // are still to come. A fixed time cannot say that on a loaded machine,
-    // where the loop starts slower.
     let start = Instant::now();
-    let mut ended = Vec::new();
-    while !ended.contains(&2) {
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "target 2 did not end within 60 s (ended: {ended:?})\n{}",
-            guidance.log_text()
-        );
-        target_events.wait(Duration::from_millis(50));
-        ended.extend(target_events.drain().iter().map(|e| e.target_id));
+    match when {
+        KillAt::AfterFeedStart(after) => {
+            while find_pid("tracker-feed", &prefix).is_none() {
+                assert!(
+                    start.elapsed() < Duration::from_secs(60),
+                    "{}",
+                    guidance.log_text()
+                );
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            std::thread::sleep(after);
+        }
+        KillAt::TargetTwoEnded => {
+            let mut ended = Vec::new();
+            while !ended.contains(&2) {
+                assert!(
+                    start.elapsed() < Duration::from_secs(60),
+                    "target 2 did not end within 60 s (ended: {ended:?})\n{}",
+                    guidance.log_text()
+                );
+                target_events.wait(Duration::from_millis(50));
+                ended.extend(target_events.drain().iter().map(|e| e.target_id));
+            }
+            assert!(
+                ended.starts_with(&[1, 2]),
+                "targets end in order: {ended:?}"
+            );
+        }
     }
-    assert!(
-        ended.starts_with(&[1, 2]),
-        "targets end in order: {ended:?}"
-    );
     let pid = find_pid(victim, &prefix).unwrap_or_else(|| panic!("no {victim} running"));
     rustix::process::kill_process(
         rustix::process::Pid::from_raw(pid).unwrap(),
@@ -157,7 +178,10 @@ fn check_common(o: &Outcome, victim: &str) -> serde_json::Value {
 
 #[test]
 fn killed_registration_is_restarted_after_the_controller_holds() {
-    let o = run_and_kill("registration");
+    let o = run_and_kill(
+        "registration",
+        KillAt::AfterFeedStart(Duration::from_millis(1500)),
+    );
     let r = check_common(&o, "registration");
     // The controller noticed within the stale timeout, before the restart
     // (500 ms after the death), and held.
@@ -182,7 +206,10 @@ fn killed_registration_is_restarted_after_the_controller_holds() {
 
 #[test]
 fn killed_feed_is_restarted_and_registration_takes_its_new_sequence() {
-    let o = run_and_kill("tracker-feed");
+    let o = run_and_kill(
+        "tracker-feed",
+        KillAt::AfterFeedStart(Duration::from_millis(1500)),
+    );
     let r = check_common(&o, "tracker-feed");
     let hold = r["hold_after_ms"].as_f64().expect("the controller held");
     assert!(
@@ -199,7 +226,9 @@ fn killed_feed_is_restarted_and_registration_takes_its_new_sequence() {
 
 #[test]
 fn killed_controller_is_restarted_where_it_left_off() {
-    let o = run_and_kill("controller");
+    // Killed once targets 1 and 2 are done, not at a fixed time: the test
+    // asserts where the restart resumes, and a loaded machine starts slower.
+    let o = run_and_kill("controller", KillAt::TargetTwoEnded);
     let r = check_common(&o, "controller");
     // No setpoint while the controller was down: the robot held where it
     // was until the restarted controller moved it again.
