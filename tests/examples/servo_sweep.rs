@@ -54,11 +54,10 @@ fn figure(v: f64, digits: usize) -> String {
     }
 }
 
-/// How targets went: the count, those converged within 0.5 mm by the truth,
-/// and the sorted true errors, overshoots and times to converge.
+/// How targets went: those converged within 0.5 mm by the truth, and each
+/// target's true error, overshoot and time to converge (sorted when shown).
 #[derive(Default)]
 struct Spread {
-    targets: usize,
     converged: usize,
     errors: Vec<f64>,
     overshoots: Vec<f64>,
@@ -67,7 +66,6 @@ struct Spread {
 
 impl Spread {
     fn add(&mut self, converged: bool, t: &tracker_feed::score::TargetTruth) {
-        self.targets += 1;
         self.converged += usize::from(converged && t.error_mm <= 0.5);
         self.errors.push(t.error_mm);
         self.overshoots
@@ -84,7 +82,7 @@ impl Spread {
         let (e, o, t) = (&self.errors, &self.overshoots, &self.times);
         format!(
             "{} | {} | {} / {} / {} | {} / {} | {} / {} / {}",
-            self.targets,
+            self.errors.len(),
             self.converged,
             figure(quantile(e, 0.5), 3),
             figure(quantile(e, 0.9), 3),
