@@ -97,8 +97,7 @@ pub struct Output {
     pub actions: Vec<Action>,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum MotionKind {
     /// The needle back to its least insertion where it is, before the
     /// sideways motion that follows.
@@ -112,8 +111,7 @@ enum MotionKind {
 }
 
 /// A motion that moves the needle sideways, and so waits for a retract.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Sideways {
     Align,
     AlignAndInsert,
