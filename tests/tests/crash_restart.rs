@@ -57,11 +57,14 @@ fn run_and_kill(victim: &str, when: KillAt) -> Outcome {
     let run_dir = d.join("run");
     let report = d.join("report.json");
     let prefix = integration_tests::unique_prefix(&format!("kill-{victim}"));
-    // The test's own witness of the targets' ends, subscribed before the run.
-    let mut target_events = integration_tests::Witness::<TargetEvent>::open(
-        &prefix,
-        shared_types::transport::Services::target_events,
-    );
+    // The test's own witness of the targets' ends, subscribed before the run
+    // so that none is missed; only the kill on target 2's end needs it.
+    let mut target_events = matches!(when, KillAt::TargetTwoEnded).then(|| {
+        integration_tests::Witness::<TargetEvent>::open(
+            &prefix,
+            shared_types::transport::Services::target_events,
+        )
+    });
     let mut guidance = Proc::start(
         "guidance",
         &[
@@ -91,6 +94,7 @@ fn run_and_kill(victim: &str, when: KillAt) -> Outcome {
             std::thread::sleep(after);
         }
         KillAt::TargetTwoEnded => {
+            let events = target_events.as_mut().expect("opened for this kill");
             let mut ended = Vec::new();
             while !ended.contains(&2) {
                 assert!(
@@ -98,8 +102,8 @@ fn run_and_kill(victim: &str, when: KillAt) -> Outcome {
                     "target 2 did not end within 60 s (ended: {ended:?})\n{}",
                     guidance.log_text()
                 );
-                target_events.wait(Duration::from_millis(50));
-                ended.extend(target_events.drain().iter().map(|e| e.target_id));
+                events.wait(Duration::from_millis(50));
+                ended.extend(events.drain().iter().map(|e| e.target_id));
             }
             assert!(
                 ended.starts_with(&[1, 2]),
