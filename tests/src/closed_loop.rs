@@ -61,6 +61,35 @@ pub fn fly_with(flight: &Flight, config: &RobotConfig) -> Outcome {
 /// [`fly_with`] over `targets` (id, robot coordinates in mm) instead of the
 /// built-in ones.
 pub fn fly_targets(flight: &Flight, config: &RobotConfig, targets: &[(u32, [f64; 3])]) -> Outcome {
+    fly_plan(flight, config, targets, None)
+}
+
+/// The feed process killed and restarted during a flight: a new simulated
+/// robot at its home pose, with no command until the controller sends one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FeedRestart {
+    /// The feed dies this long (ms) after the controller first commands …
+    pub after_ms: u64,
+    /// … this target.
+    pub target_id: u32,
+    /// The new feed's encoders read from this long (ms) after the death …
+    pub encoders_back_ms: u64,
+    /// … and its tracker acquires from this long after it (registration
+    /// takes longer to deliver a pose than the encoders take to arrive).
+    pub tracking_back_ms: u64,
+}
+
+/// [`fly_with`] with the feed restarted as `restart` says.
+pub fn fly_restarting(flight: &Flight, config: &RobotConfig, restart: FeedRestart) -> Outcome {
+    fly_plan(flight, config, &TARGETS, Some(restart))
+}
+
+fn fly_plan(
+    flight: &Flight,
+    config: &RobotConfig,
+    targets: &[(u32, [f64; 3])],
+    restart: Option<FeedRestart>,
+) -> Outcome {
     let mut rng = StdRng::seed_from_u64(config.plant.seed);
     let robot = SyntheticRobot::random(&mut rng, config.plant.markers, ExitAngle::SEED);
     let rec = record_calibration(
@@ -95,16 +124,39 @@ pub fn fly_targets(flight: &Flight, config: &RobotConfig, targets: &[(u32, [f64;
         .robot()
         .expect("a configuration RobotConfig accepted describes a robot");
     let mut controller = Controller::new(robot_model, config.servo, options, specs);
-    let mut timing = TrackerTiming::new(
-        0,
-        (1e9 / flight.rate_hz) as u64,
-        flight.latency_ms * MS,
-        flight.jitter_ms * MS,
-        None,
-    );
+    let tracker = |start_ns: u64| {
+        TrackerTiming::new(
+            start_ns,
+            (1e9 / flight.rate_hz) as u64,
+            flight.latency_ms * MS,
+            flight.jitter_ms * MS,
+            None,
+        )
+    };
+    let mut timing = tracker(0);
     let mut card = Scorecard::new(config.servo.on_target_mm);
     let mut target: Option<(u32, Point3<f64>)> = None;
+    // When the feed dies, once the restart's target has been commanded.
+    let mut died_ns: Option<u64> = None;
+    let mut restarted = false;
     for now in (1..120_000u64).map(|ms| ms * MS) {
+        if let Some((r, died)) = restart.zip(died_ns).filter(|(_, d)| now >= *d) {
+            if !restarted {
+                restarted = true;
+                sim = Simulation::new(robot.clone(), config.plant);
+                timing = tracker(died + r.tracking_back_ms * MS);
+            }
+            let back_ns = died + r.encoders_back_ms * MS;
+            if now < back_ns {
+                // Dead: nothing read or delivered; no one hears a setpoint.
+                let _ = controller.step(now);
+                continue;
+            }
+            if now == back_ns {
+                // The encoders' new publisher, as the process sees it.
+                controller.encoders_restarted();
+            }
+        }
         sim.advance(1e-3);
         let e = sim.encoders();
         let reading = EncoderReading {
@@ -133,6 +185,11 @@ pub fn fly_targets(flight: &Flight, config: &RobotConfig, targets: &[(u32, [f64;
         if let Some(c) = controller.step(now) {
             sim.command(&c.joints);
             target = Some((c.target.id, c.target.scanner_mm));
+        }
+        if let (Some(r), None, Some((id, _))) = (restart, died_ns, target) {
+            if id == r.target_id {
+                died_ns = Some(now + r.after_ms * MS);
+            }
         }
         if let Some((id, p)) = target {
             card.record(id, (sim.true_tip() - p).norm(), now);

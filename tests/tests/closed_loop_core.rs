@@ -4,7 +4,9 @@
 //! noise. The same loop over real processes is in `mri_rates.rs`.
 
 use controller::servo::ServoMode;
-use integration_tests::closed_loop::{Flight, Outcome, fly, fly_targets};
+use integration_tests::closed_loop::{
+    FeedRestart, Flight, Outcome, fly, fly_restarting, fly_targets,
+};
 
 fn flight(mode: ServoMode, rate_hz: f64, latency_ms: u64, jitter_ms: u64, seed: u64) -> Flight {
     Flight {
@@ -134,6 +136,51 @@ fn targets_on_the_least_insertion_are_reached_sideways_at_every_rate() {
             for (r, t) in &outcome {
                 assert!(r.converged, "{label}: target {}: {r:?}", r.id);
                 assert!(t.error_mm <= 0.5, "{label}: target {}: {t:?}", r.id);
+            }
+        }
+    }
+}
+
+#[test]
+fn a_restarted_feed_is_a_new_robot_and_the_target_in_hand_starts_again() {
+    // A restarted feed is a new simulated robot, its motors at home and its
+    // transmissions' slack centred. Before the controller started its
+    // target afresh on the new encoders, the poses of the robot at home
+    // (taken while it waited for registration's first pose) went into the
+    // bias of the place the target was headed for: the controller declared
+    // converged 0.50–0.79 mm off, or never converged (1 Hz, the feed
+    // restarted as the first target began).
+    let config = robot_model::RobotConfig::default();
+    // (target, ms after it began, encoders back and tracking back, ms after
+    // the death)
+    let restarts = [
+        (2, 200, 300, 900),
+        (3, 800, 300, 900),
+        (4, 200, 300, 900),
+        (1, 0, 500, 300),
+    ];
+    for (rate, latency) in [(500.0, 0), (10.0, 150), (1.0, 500)] {
+        for seed in 1..=3 {
+            for (target_id, after_ms, encoders_back_ms, tracking_back_ms) in restarts {
+                let label = format!(
+                    "{rate} Hz {latency} ms seed {seed}, the feed killed {after_ms} ms into \
+                     target {target_id}, encoders back after {encoders_back_ms} ms, \
+                     tracking after {tracking_back_ms} ms"
+                );
+                let restart = FeedRestart {
+                    after_ms,
+                    target_id,
+                    encoders_back_ms,
+                    tracking_back_ms,
+                };
+                let f = flight(ServoMode::Fused, rate, latency, 0, seed);
+                let outcome = fly_restarting(&f, &config, restart);
+                show(&label, &outcome);
+                assert_eq!(outcome.len(), 4, "{label}");
+                for (r, t) in &outcome {
+                    assert!(r.converged, "{label}: target {}: {r:?}", r.id);
+                    assert!(t.error_mm <= 0.5, "{label}: target {}: {t:?}", r.id);
+                }
             }
         }
     }

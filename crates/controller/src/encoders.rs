@@ -107,6 +107,11 @@ impl EncoderHistory {
         Ok(())
     }
 
+    /// Drops every reading: they are of encoders that are gone.
+    pub fn clear(&mut self) {
+        self.readings.clear();
+    }
+
     /// The newest reading.
     pub fn newest(&self) -> Option<&EncoderReading> {
         self.readings.back()

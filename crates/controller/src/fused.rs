@@ -111,6 +111,18 @@ impl JointBias {
         self.place_from_ns = from_ns;
     }
 
+    /// The encoders it was measured against are gone (a new robot, or the
+    /// same one restarted): the value and the place go; the tracker's noise,
+    /// learned over the places before, stays.
+    pub fn forget(&mut self) {
+        self.pool_noise();
+        *self = Self {
+            noise_var: self.noise_var,
+            noise_dof: self.noise_dof,
+            ..Self::default()
+        };
+    }
+
     /// A still pose acquired at `t_ns` measured `joint` where the encoder
     /// read `encoder`.
     pub fn update(&mut self, joint: f64, encoder: f64, t_ns: u64, filter: &BiasFilter) {
@@ -315,6 +327,13 @@ mod tests {
         // A new place: one sample, but the noise learned before still holds.
         b.begin_place(300 * MS);
         b.update(5.0, 10.0, 400 * MS, &f);
+        let se = b.standard_error().unwrap();
+        assert!((0.15..0.25).contains(&se), "{se}");
+        // New encoders: the value goes, the tracker's noise stays.
+        b.forget();
+        assert_eq!((b.value(), b.standard_error()), (None, None));
+        b.update(7.0, 0.0, 500 * MS, &f);
+        assert_eq!(b.value(), Some(7.0));
         let se = b.standard_error().unwrap();
         assert!((0.15..0.25).contains(&se), "{se}");
     }

@@ -150,6 +150,10 @@ pub fn run(args: &RunArgs) -> Result<()> {
             service::Notice::NewPublisher => eprintln!(
                 "controller: poses from a new publisher (registration restarted): its sequence starts again"
             ),
+            service::Notice::EncodersRestarted => eprintln!(
+                "controller: joint states from a new publisher (the feed restarted): \
+                 the target in hand starts again from where the motors are"
+            ),
             service::Notice::Back { held_ms } => {
                 eprintln!("controller: input back after {held_ms:.0} ms of holding; servoing again")
             }

@@ -41,6 +41,10 @@ pub struct Settings {
 pub enum Notice {
     /// Poses from a new publisher (registration restarted).
     NewPublisher,
+    /// Joint states from a new publisher (the feed or the robot's driver
+    /// restarted): the target in hand starts again from where they put the
+    /// motors (`Controller::encoders_restarted`).
+    EncodersRestarted,
     /// Tracking or the encoders went stale: the loop sent this hold.
     Holding {
         /// The hold setpoint.
@@ -80,7 +84,8 @@ pub struct Ports<'a, P, J, T, S, E> {
 /// next target (or, after an emergency, until the drives are on again). Returns the
 /// process's stats: the poses' classes (`consumed`), the joint states'
 /// (`extra.joint_states`, and the first and last seq read,
-/// `extra.joint_states_seq`), the `pose_to_setpoint`, `acquired_to_setpoint`
+/// `extra.joint_states_seq`; `extra.encoder_restarts` counts their new
+/// publishers after the first), the `pose_to_setpoint`, `acquired_to_setpoint`
 /// and `encoders_to_setpoint` hops, and in `extra` the targets, holds and
 /// CPU used (`cpu_ns`).
 pub fn run<P, J, T, S, E>(
@@ -119,6 +124,7 @@ where
         (Latency::default(), Latency::default(), Latency::default());
     let mut drained: Vec<PoseEstimate> = Vec::with_capacity(SUBSCRIBER_BUFFER * 4);
     let mut source_restarts = 0u64;
+    let mut encoder_restarts = 0u64;
     let mut events_sent = 0usize;
     let mut cpu_start: Option<u64> = None;
     let mut holding = false;
@@ -176,6 +182,10 @@ where
         while let Some(state) = joint_states.try_receive()? {
             if joint_states.take_new_publishers() > 0 {
                 encoder_seq = SequenceTracker::default();
+                if controller.encoders_restarted() {
+                    encoder_restarts += 1;
+                    notice(Notice::EncodersRestarted);
+                }
             }
             match encoder_seq.check(state.seq) {
                 SequenceCheck::NotNewer => {
@@ -292,6 +302,7 @@ where
         "stale_after_ms": controller.stale_after_ns() as f64 / 1e6,
         "tracking_period_ms": controller.tracking_period_ns().map(|p| p as f64 / 1e6),
         "source_restarts": source_restarts,
+        "encoder_restarts": encoder_restarts,
         "navigation": navigation_counts,
         "navigation_log": navigation_log,
         "drives_off_at_exit": controller.drives_off(),

@@ -436,6 +436,33 @@ impl Controller {
         )
     }
 
+    /// The joint states now come from a new publisher, having come from
+    /// another: a restarted feed or robot driver, whose motors may be
+    /// anywhere and whose transmissions have their own slack. What the old
+    /// encoders read, the biases measured against them and the approach
+    /// planned with them no longer hold. So the history and the biases are
+    /// dropped (the tracker's learned noise stays), and the target in hand
+    /// goes back to the head of the queue: it starts again from where the
+    /// new encoders put the motors, once a still pose has measured the bias
+    /// there, as the first target of a run does. Nothing is sent until then.
+    /// Returns whether there was anything to drop (not for the first
+    /// publisher).
+    pub fn encoders_restarted(&mut self) -> bool {
+        if self.history.is_empty() {
+            return false;
+        }
+        self.history.clear();
+        for b in &mut self.bias {
+            b.forget();
+        }
+        if let Some(a) = self.active.take() {
+            self.queue.push_front(a.spec);
+        }
+        self.command = None;
+        self.pending = None;
+        true
+    }
+
     /// A pose registration refused (as `status`) arrived: no motion comes of
     /// it, but a target that does not converge says why.
     pub fn on_refused(&mut self, status: PoseStatus, now_ns: u64) {

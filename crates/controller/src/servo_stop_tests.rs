@@ -1,5 +1,6 @@
-//! STOP and EMERGENCY from the navigation, on an ideal robot: encoders
-//! that follow each command at once and tracking that sees them exactly.
+//! STOP and EMERGENCY from the navigation, and encoders that restart, on an
+//! ideal robot: encoders that follow each command at once and tracking that
+//! sees the joints exactly, off the encoders by a fixed bias.
 
 use super::*;
 use crate::encoders::EncoderReading;
@@ -14,6 +15,8 @@ struct Ideal {
     joints: [f64; 3],
     /// What the encoders last read.
     read: [f64; 3],
+    /// The joints less the encoders.
+    bias: [f64; 3],
     now_ns: u64,
     sent: Vec<Command>,
 }
@@ -31,6 +34,7 @@ impl Ideal {
             controller: Controller::new(robot, config.servo, Options::default(), []),
             joints: joint_array(&start),
             read: joint_array(&start),
+            bias: [0.0; 3],
             now_ns: 0,
             sent: Vec::new(),
         }
@@ -52,9 +56,9 @@ impl Ideal {
                 let pose = TrackedPose {
                     stamp_ns: now,
                     measured: Measured {
-                        translation_mm: self.joints[0],
-                        rotation_rad: self.joints[1],
-                        insertion_mm: Some(self.joints[2]),
+                        translation_mm: self.joints[0] + self.bias[0],
+                        rotation_rad: self.joints[1] + self.bias[1],
+                        insertion_mm: Some(self.joints[2] + self.bias[2]),
                     },
                 };
                 self.controller.on_pose(&pose, now).unwrap();
@@ -155,4 +159,51 @@ fn a_replaced_target_ends_with_its_note_and_the_queue_is_dropped() {
     );
     assert_eq!(results[1].label.as_deref(), Some("apex-left"));
     assert!(results[2].converged);
+}
+
+#[test]
+fn new_encoders_start_the_target_in_hand_again_where_they_put_the_motors() {
+    let mut r = Ideal::new();
+    assert!(
+        !r.controller.encoders_restarted(),
+        "nothing read yet: nothing to drop"
+    );
+    let t = r.target(1, far());
+    r.controller.replace_targets(t);
+    assert!(!r.run(300).is_empty(), "the target started");
+    // The feed restarted: a robot whose motors are elsewhere, off its joints
+    // by a bias of its own.
+    r.joints = [20.0, -0.1, 50.0];
+    r.bias = [0.4, 0.005, -0.3];
+    assert!(r.controller.encoders_restarted());
+    assert!(
+        r.controller.results().is_empty(),
+        "the target is not ended: it starts again"
+    );
+    assert_eq!(r.controller.bias(), [None; 3], "the old biases are dropped");
+    // The bias is measured where the new encoders are before anything moves:
+    // a pose needs the drives still over `settle_s` (100 ms) of readings.
+    assert!(
+        r.run(90).is_empty(),
+        "nothing sent before the bias is known"
+    );
+    let sent = r.run(200);
+    let first = sent.first().expect("the target started again");
+    let from = [20.0, -0.1, 50.0];
+    let moved = joint_array(&first.joints)
+        .iter()
+        .zip(from)
+        .map(|(c, f)| (c - f).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        moved < 1.0,
+        "slewed from where the new motors are: {first:?}"
+    );
+    for (measured, truth) in r.controller.bias().iter().zip(r.bias) {
+        assert!((measured.unwrap() - truth).abs() < 1e-9, "{measured:?}");
+    }
+    r.run(5000);
+    let results = r.controller.results();
+    assert_eq!(results.len(), 1, "{results:?}");
+    assert_eq!((results[0].id, results[0].converged), (1, true));
 }
