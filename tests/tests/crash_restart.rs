@@ -58,7 +58,7 @@ fn run_and_kill(victim: &str, when: KillAt) -> Outcome {
     let report = d.join("report.json");
     let prefix = integration_tests::unique_prefix(&format!("kill-{victim}"));
     // The test's own witness of the targets' ends, subscribed before the run
-    // so that none is missed; only the kill on target 2's end needs it.
+    // so that none is missed; only the kills on target 2's end need it.
     let mut target_events = matches!(when, KillAt::TargetTwoEnded).then(|| {
         integration_tests::Witness::<TargetEvent>::open(
             &prefix,
@@ -210,10 +210,10 @@ fn killed_registration_is_restarted_after_the_controller_holds() {
 
 #[test]
 fn killed_feed_is_restarted_and_registration_takes_its_new_sequence() {
-    let o = run_and_kill(
-        "tracker-feed",
-        KillAt::AfterFeedStart(Duration::from_millis(1500)),
-    );
+    // Killed as target 4's first leg begins: the restarted feed is a new
+    // robot at home, and the controller starts target 4 again from there
+    // (a run in CI once left it 1.27 mm off when it did not).
+    let o = run_and_kill("tracker-feed", KillAt::TargetTwoEnded);
     let r = check_common(&o, "tracker-feed");
     let hold = r["hold_after_ms"].as_f64().expect("the controller held");
     assert!(
@@ -225,6 +225,11 @@ fn killed_feed_is_restarted_and_registration_takes_its_new_sequence() {
     assert!(
         registration_log.contains("markers from a new publisher"),
         "{registration_log}"
+    );
+    let controller_log = std::fs::read_to_string(o.run_dir.join("controller.log")).unwrap();
+    assert!(
+        controller_log.contains("joint states from a new publisher"),
+        "{controller_log}"
     );
 }
 
