@@ -177,6 +177,24 @@ fn check_common(o: &Outcome, victim: &str) -> serde_json::Value {
     }
     let audit = &o.report["run"]["audit"];
     assert_eq!(audit["published"], s["published"]);
+    // Every joint state too, from each feed in turn, unless the controller
+    // died (a restarted controller's counts are its own).
+    let e = &o.report["encoders"];
+    let n = |v: &serde_json::Value| v.as_u64().unwrap();
+    let feeds = if victim == "tracker-feed" { 2 } else { 1 };
+    assert_eq!(n(&e["publishers"]), feeds, "{e}");
+    if victim != "controller" {
+        let c = &e["consumed"];
+        let rejected: u64 = c["rejected"].as_object().unwrap().values().map(n).sum();
+        let accounted = n(&c["processed"])
+            + n(&c["superseded"])
+            + rejected
+            + n(&c["lost"])
+            + n(&e["before_first_read"])
+            + n(&e["after_last_read"]);
+        assert_eq!(accounted, n(&e["published"]), "{e}");
+        assert_eq!(rejected, 0, "the new feed's readings are taken: {e}");
+    }
     r
 }
 

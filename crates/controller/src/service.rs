@@ -83,9 +83,9 @@ pub struct Ports<'a, P, J, T, S, E> {
 /// emergency sends its one hold at once, and nothing follows it until the
 /// next target (or, after an emergency, until the drives are on again). Returns the
 /// process's stats: the poses' classes (`consumed`), the joint states'
-/// (`extra.joint_states`, and the first and last seq read,
-/// `extra.joint_states_seq`; `extra.encoder_restarts` counts their new
-/// publishers after the first), the `pose_to_setpoint`, `acquired_to_setpoint`
+/// (`extra.joint_states`, and the first and last seq read from each
+/// publisher in turn, `extra.joint_states_seqs`; `extra.encoder_restarts`
+/// counts their new publishers after the first), the `pose_to_setpoint`, `acquired_to_setpoint`
 /// and `encoders_to_setpoint` hops, and in `extra` the targets, holds and
 /// CPU used (`cpu_ns`).
 pub fn run<P, J, T, S, E>(
@@ -117,9 +117,10 @@ where
     let mut encoder_counts = SampleCounts::default();
     let mut seq = SequenceTracker::default();
     let mut encoder_seq = SequenceTracker::default();
-    // The first and last joint-state seq read: what the feed published
-    // before and after them, the controller never read.
-    let mut encoder_seqs: Option<(u64, u64)> = None;
+    // The first and last joint-state seq read from each publisher in turn:
+    // what the feed published before and after them, the controller never
+    // read.
+    let mut encoder_seqs: Vec<(u64, u64)> = Vec::new();
     let (mut pose_to_setpoint, mut control_path, mut encoder_path) =
         (Latency::default(), Latency::default(), Latency::default());
     let mut drained: Vec<PoseEstimate> = Vec::with_capacity(SUBSCRIBER_BUFFER * 4);
@@ -180,7 +181,8 @@ where
         }
         let mut took_encoders = false;
         while let Some(state) = joint_states.try_receive()? {
-            if joint_states.take_new_publishers() > 0 {
+            let new_publisher = joint_states.take_new_publishers() > 0;
+            if new_publisher {
                 encoder_seq = SequenceTracker::default();
                 if controller.encoders_restarted() {
                     encoder_restarts += 1;
@@ -194,8 +196,11 @@ where
                 }
                 SequenceCheck::InOrder { lost } => encoder_counts.lost += lost,
             }
-            encoder_seqs =
-                Some(encoder_seqs.map_or((state.seq, state.seq), |(first, _)| (first, state.seq)));
+            let full = encoder_seqs.len() == PUBLISHERS_KEPT;
+            match encoder_seqs.last_mut() {
+                Some(range) if !new_publisher || full => range.1 = state.seq,
+                _ => encoder_seqs.push((state.seq, state.seq)),
+            }
             match controller.on_joint_state_wire(&state, monotonic_ns()) {
                 Ok(()) => {
                     encoder_counts.processed += 1;
@@ -295,7 +300,10 @@ where
     stats.extra = serde_json::json!({
         "targets": controller.results(),
         "joint_states": encoder_counts,
-        "joint_states_seq": encoder_seqs.map(|(first, last)| serde_json::json!({ "first": first, "last": last })),
+        "joint_states_seqs": encoder_seqs
+            .iter()
+            .map(|(first, last)| serde_json::json!({ "first": first, "last": last }))
+            .collect::<Vec<_>>(),
         "holds": controller.holds(),
         "hold_spells": controller.hold_spells(),
         "holding_at_exit": controller.holding(),
@@ -311,6 +319,11 @@ where
     });
     Ok(stats)
 }
+
+/// Joint-state publishers whose seq ranges are kept; the readings of any
+/// after them are counted into the last range (a run restarts its feed at
+/// most a few times).
+const PUBLISHERS_KEPT: usize = 64;
 
 /// Navigation commands kept in the report; later ones are only counted.
 const NAVIGATION_KEPT: usize = 256;

@@ -34,6 +34,11 @@ pub struct AuditSummary {
     /// Samples with no pose published while a process was down (between its
     /// death and the first pose after its restart).
     pub in_gaps: u64,
+    /// Joint states each feed published, in turn, as far as the launcher saw
+    /// (the highest seq seen + 1: a feed counts them from 0, and a witness
+    /// that fell behind still sees the later ones). A killed feed's own
+    /// count dies with it; this is what stands for it.
+    pub joint_states_by_publisher: Vec<u64>,
 }
 
 impl AuditSummary {
@@ -96,6 +101,10 @@ impl Restart {
 /// count.
 const UNANSWERED_MAX: usize = 8192;
 
+/// Joint-state publishers counted apart; any after them are counted into
+/// the last (the controller keeps as many seq ranges).
+const PUBLISHERS_KEPT: usize = 64;
+
 /// Collects the streams and the restarts, as they come.
 #[derive(Debug, Default)]
 pub struct Audit {
@@ -126,6 +135,17 @@ impl Audit {
         }
         for &(acquired, registered, status) in poses {
             self.pose(acquired, registered, status);
+        }
+    }
+
+    /// A joint state numbered `seq` was published, by a new publisher (a
+    /// started or restarted feed) if `new_publisher`.
+    pub fn joint_state(&mut self, seq: u64, new_publisher: bool) {
+        let by = &mut self.summary.joint_states_by_publisher;
+        let full = by.len() == PUBLISHERS_KEPT;
+        match by.last_mut() {
+            Some(n) if !new_publisher || full => *n = (*n).max(seq + 1),
+            _ => by.push(seq + 1),
         }
     }
 
@@ -408,6 +428,20 @@ mod tests {
         // The first moving setpoint after the hold: sample 30 at 60.2 ms.
         assert!((r.held_ms.unwrap() - 21.2).abs() < 1e-9, "{:?}", r.held_ms);
         assert_eq!(a.pending(), 0);
+    }
+
+    #[test]
+    fn joint_states_are_counted_feed_by_feed_from_the_highest_seq_seen() {
+        let mut a = Audit::default();
+        // The first feed: 0 … 6, the witness missing 4 and 5 (it fell behind).
+        for (seq, new) in [(0, true), (1, false), (2, false), (3, false), (6, false)] {
+            a.joint_state(seq, new);
+        }
+        // The restarted feed counts from 0 again.
+        for (seq, new) in [(0, true), (1, false), (2, false)] {
+            a.joint_state(seq, new);
+        }
+        assert_eq!(a.finish().joint_states_by_publisher, vec![7, 3]);
     }
 
     #[test]

@@ -84,12 +84,16 @@ pub struct SampleReport {
 
 /// Where the encoder readings went: read by the controller, or published
 /// before its first read or after its last (the plant reads its encoders
-/// until it is stopped, after the controller). The controller's counts
-/// cover one controller: after a restart they are the last one's.
+/// until it is stopped, after the controller), from each feed in turn
+/// where the feed was restarted. The controller's counts cover one
+/// controller: after its restart they are the last one's.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct EncoderReport {
-    /// Published by the simulated plant.
+    /// Published by the simulated plant: by its last instance as it counted
+    /// them, by any killed before as far as the launcher saw.
     pub published: u64,
+    /// Feed instances that published them (more than one after a restart).
+    pub publishers: usize,
     /// As the controller consumed them.
     pub consumed: SampleCounts,
     /// Published before the first the controller read.
@@ -103,6 +107,44 @@ impl EncoderReport {
     /// accounted for.
     pub fn accounted(&self) -> u64 {
         self.consumed.total() + self.before_first_read + self.after_last_read
+    }
+}
+
+/// The encoder account of a run: each feed instance's readings (the last
+/// one's as it counted them, `last_published`; the earlier ones' as the
+/// launcher saw them, `witnessed`) against the seq ranges the controller
+/// read from each in turn (`read`), paired from the last, since a restarted
+/// controller knows only the feeds of its own time.
+fn encoder_account(
+    last_published: u64,
+    witnessed: &[u64],
+    read: &[(u64, u64)],
+    consumed: SampleCounts,
+) -> EncoderReport {
+    let mut published: Vec<u64> = witnessed.to_vec();
+    match published.last_mut() {
+        Some(last) => *last = last_published,
+        None => published.push(last_published),
+    }
+    // Feeds the controller read from but the launcher did not see (none in
+    // a launched run) count from what was read.
+    while published.len() < read.len() {
+        published.insert(0, 0);
+    }
+    let unread = published.len() - read.len();
+    let mut before_first_read: u64 = published[..unread].iter().sum();
+    let mut after_last_read = 0;
+    for (n, &(first, last)) in published[unread..].iter_mut().zip(read) {
+        *n = (*n).max(last + 1);
+        before_first_read += first;
+        after_last_read += *n - 1 - last;
+    }
+    EncoderReport {
+        published: published.iter().sum(),
+        publishers: published.len(),
+        consumed,
+        before_first_read,
+        after_last_read,
     }
 }
 
@@ -161,10 +203,13 @@ pub const HOPS: [(&str, &str); 9] = [
 /// The OpenIGTLink bridge's process name; its hops show only when it ran.
 const BRIDGE: &str = "igtl-bridge";
 
-/// Merges the processes' stats into a report. Missing stats (a process that
-/// died before writing them) leave their figures empty.
+/// Merges the processes' stats into a report, with the joint states each
+/// feed instance published as the launcher saw them (`witnessed`, one per
+/// instance in turn). Missing stats (a process that died before writing
+/// them) leave their figures empty.
 pub fn build(
     stats: &[ProcessStats],
+    witnessed: &[u64],
     children: Vec<ChildReport>,
     run: serde_json::Value,
 ) -> (Report, BTreeMap<String, Latency>) {
@@ -210,18 +255,16 @@ pub fn build(
             let consumed: SampleCounts = controller
                 .and_then(|s| serde_json::from_value(s.extra["joint_states"].clone()).ok())
                 .unwrap_or_default();
-            let seqs = controller.map(|s| &s.extra["joint_states_seq"]);
-            let seq = |k: &str| seqs.and_then(|v| v[k].as_u64());
-            let (before_first_read, after_last_read) = match (seq("first"), seq("last")) {
-                (Some(first), Some(last)) => (first, (published - 1).saturating_sub(last)),
-                _ => (0, published),
-            };
-            EncoderReport {
-                published,
-                consumed,
-                before_first_read,
-                after_last_read,
-            }
+            let read: Vec<(u64, u64)> = controller
+                .and_then(|s| s.extra["joint_states_seqs"].as_array())
+                .map(|ranges| {
+                    ranges
+                        .iter()
+                        .filter_map(|r| Some((r["first"].as_u64()?, r["last"].as_u64()?)))
+                        .collect()
+                })
+                .unwrap_or_default();
+            encoder_account(published, witnessed, &read, consumed)
         });
     let targets = of("controller")
         .and_then(|s| s.extra["targets"].as_array().cloned())
@@ -378,8 +421,13 @@ impl Report {
         if let Some(e) = &self.encoders {
             let c = &e.consumed;
             out.push_str(&format!(
-                "encoder readings: {} published = {} processed + {} superseded + {} rejected {:?} + {} lost + {} before the controller's first read + {} after its last\n",
+                "encoder readings: {} published{} = {} processed + {} superseded + {} rejected {:?} + {} lost + {} before the controller's first read + {} after its last\n",
                 e.published,
+                if e.publishers > 1 {
+                    format!(" by {} feeds in turn", e.publishers)
+                } else {
+                    String::new()
+                },
                 c.processed,
                 c.superseded,
                 c.rejected.values().sum::<u64>(),
@@ -460,6 +508,39 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_restarted_feeds_readings_are_accounted_for_feed_by_feed() {
+        // The killed feed published 1 000 as the launcher saw them; the
+        // controller read 3 … 990 of them, then 0 … 480 of the new feed's
+        // 500, losing 2 on the way and refusing 1.
+        let consumed = SampleCounts {
+            processed: 1_466,
+            lost: 2,
+            rejected: [("not_newer".to_string(), 1)].into(),
+            ..Default::default()
+        };
+        let e = encoder_account(500, &[1_000, 470], &[(3, 990), (0, 480)], consumed.clone());
+        assert_eq!((e.published, e.publishers), (1_500, 2));
+        assert_eq!((e.before_first_read, e.after_last_read), (3, 9 + 19));
+        assert_eq!(e.accounted(), e.published);
+        // A restarted controller read only from the second feed: the first
+        // feed's readings are all before its first read.
+        let e = encoder_account(500, &[1_000, 470], &[(10, 480)], consumed);
+        assert_eq!(
+            (e.published, e.before_first_read, e.after_last_read),
+            (1_500, 1_010, 19)
+        );
+        // The launcher fell behind at a feed's death: what the controller
+        // read of it is published, at least.
+        let e = encoder_account(
+            500,
+            &[980, 470],
+            &[(3, 990), (0, 480)],
+            SampleCounts::default(),
+        );
+        assert_eq!((e.published, e.after_last_read), (991 + 500, 19));
+    }
+
+    #[test]
     fn report_merges_hops_targets_and_accounting() {
         let mut feed = ProcessStats::new("tracker-feed");
         feed.published = 100;
@@ -483,12 +564,12 @@ mod tests {
         let mut ctl = ProcessStats::new("controller");
         ctl.extra = serde_json::json!({
             "joint_states": { "processed": 40, "superseded": 0, "rejected": { "too_old": 2 }, "lost": 1 },
-            "joint_states_seq": { "first": 3, "last": 45 },
+            "joint_states_seqs": [{ "first": 3, "last": 45 }],
             "targets": [
             { "id": 1, "reachable": true, "converged": true, "tracked_error_mm": 0.1, "time_to_converge_s": 0.5, "setpoints_sent": 40 },
             { "id": 2, "reachable": false, "refused_reason": "rotation …", "converged": false, "setpoints_sent": 0 }
         ]});
-        let (r, h) = build(&[feed, reg, ctl], vec![], serde_json::Value::Null);
+        let (r, h) = build(&[feed, reg, ctl], &[46], vec![], serde_json::Value::Null);
         assert_eq!(
             r.samples.lost_at_end, 4,
             "100 published, 96 accounted for by registration"

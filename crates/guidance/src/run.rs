@@ -24,7 +24,9 @@ use shared_types::targets::TargetFrame;
 use shared_types::transport::{
     Events, IoxInputs, IoxLink, IoxSource, Services, WaitMode, terminating,
 };
-use shared_types::wire::{JointSetpoint, MarkerSample, PoseEstimate, SetpointStatus, TargetEvent};
+use shared_types::wire::{
+    JointSetpoint, JointState, MarkerSample, PoseEstimate, SetpointStatus, TargetEvent,
+};
 use tracker_feed::timing::{ScannerArgs, Stamps};
 
 #[derive(clap::Args)]
@@ -310,6 +312,7 @@ struct Witnesses {
     markers: IoxSource<MarkerSample>,
     poses: IoxSource<PoseEstimate>,
     target_events: IoxSource<TargetEvent>,
+    joint_states: IoxSource<JointState>,
     /// Reused for each batch of poses, so the account allocates nothing.
     pose_batch: Vec<(u64, u64, Option<shared_types::wire::PoseStatus>)>,
     marker_batch: Vec<u64>,
@@ -322,6 +325,7 @@ impl Witnesses {
         let markers = link.polled(&services.markers())?;
         let poses = link.polled(&services.poses())?;
         let target_events = link.polled(&services.target_events())?;
+        let joint_states = link.polled(&services.joint_states())?;
         let (_, wake) = link.into_waker();
         Ok(Self {
             wake,
@@ -329,13 +333,15 @@ impl Witnesses {
             markers,
             poses,
             target_events,
+            joint_states,
             pose_batch: Vec::with_capacity(shared_types::transport::SUBSCRIBER_BUFFER),
             marker_batch: Vec::with_capacity(shared_types::transport::SUBSCRIBER_BUFFER),
         })
     }
 
-    /// Hands what the marker and pose witnesses hold to the account: poses
-    /// first, then markers, so every pose's sample is in hand.
+    /// Hands what the witnesses of markers, poses and joint states hold to
+    /// the account: poses first, then markers, so every pose's sample is in
+    /// hand.
     fn drain_into(&mut self, audit: &mut Audit) -> Result<()> {
         self.pose_batch.clear();
         while let Some(p) = self.poses.try_receive()? {
@@ -347,6 +353,9 @@ impl Witnesses {
             self.marker_batch.push(m.acquired_ns);
         }
         audit.batch(&self.pose_batch, &self.marker_batch);
+        while let Some(j) = self.joint_states.try_receive()? {
+            audit.joint_state(j.seq, self.joint_states.take_new_publishers() > 0);
+        }
         Ok(())
     }
 }
@@ -473,7 +482,8 @@ fn supervise(
         }
     }
     // Registration and the launcher's witness on the markers; controller,
-    // the witness and the bridge on the poses.
+    // the witness and the bridge on the poses; controller and the witness
+    // on the joint states.
     let pose_subscribers = 2 + usize::from(args.igtl.is_some());
     children.wait_until(
         "wait for the pipeline to connect",
@@ -481,7 +491,7 @@ fn supervise(
         interrupted,
         || {
             services
-                .connected(&node, 2, pose_subscribers, 1)
+                .connected(&node, 2, pose_subscribers, 2)
                 .map_err(|e| e.to_string())
         },
     )?;
@@ -569,6 +579,7 @@ fn supervise(
         .map(|s| s.extra["holds"].clone());
     let (mut report, histograms) = report::build(
         &stats,
+        &account.joint_states_by_publisher,
         reports,
         serde_json::json!({
             "prefix": services.prefix(),
