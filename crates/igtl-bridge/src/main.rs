@@ -145,6 +145,7 @@ fn run(cli: &Cli) -> Result<()> {
         robot,
         frames,
         (1e9 / cli.position_rate).round() as u64,
+        robot_config.navigation,
     );
 
     // Pinned and prioritised before any thread starts, so threads inherit it.

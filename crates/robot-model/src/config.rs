@@ -349,6 +349,35 @@ pub struct RobotConfig {
     /// Where the Z-frame (the calibration fiducial the navigation registers
     /// on the image) sits on the robot.
     pub zframe: ZFrameConfig,
+    /// The navigation workflow's rule for drawing the needle back before a
+    /// sideways motion.
+    pub navigation: NavigationConfig,
+}
+
+/// When the navigation workflow retracts the needle before it moves the
+/// robot sideways: the needle is in (seen more than `retract_past_mm` past
+/// the least insertion) and the motion changes translation by more than
+/// `sideways_mm` or rotation by more than `sideways_deg`. A longer needle
+/// guide wants a larger `retract_past_mm`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NavigationConfig {
+    /// Past the least insertion, the needle is out of its guide (mm).
+    pub retract_past_mm: f64,
+    /// A translation change above this is sideways (mm).
+    pub sideways_mm: f64,
+    /// A rotation change above this is sideways (°).
+    pub sideways_deg: f64,
+}
+
+impl Default for NavigationConfig {
+    fn default() -> Self {
+        Self {
+            retract_past_mm: 0.5,
+            sideways_mm: 0.05,
+            sideways_deg: 0.05,
+        }
+    }
 }
 
 /// The Z-frame's mechanical place on the robot.
@@ -431,6 +460,7 @@ impl Default for RobotConfig {
             registration: RegistrationConfig::default(),
             plant: PlantConfig::default(),
             zframe: ZFrameConfig::default(),
+            navigation: NavigationConfig::default(),
         }
     }
 }
@@ -558,7 +588,11 @@ impl RobotConfig {
                 });
             }
         }
+        let n = &self.navigation;
         let non_negative = [
+            ("navigation.retract_past_mm", n.retract_past_mm),
+            ("navigation.sideways_mm", n.sideways_mm),
+            ("navigation.sideways_deg", n.sideways_deg),
             ("servo.dwell_s", s.dwell_s),
             ("servo.stale_margin_ms", s.stale_margin_ms),
             ("servo.settle_s", s.settle_s),
@@ -767,6 +801,21 @@ mod tests {
         assert!(
             err.to_string().starts_with("field `exit_angle_deg`"),
             "{err}"
+        );
+    }
+
+    #[test]
+    fn the_navigation_rule_is_read_and_checked() {
+        let c = RobotConfig::from_toml_str("[navigation]\nretract_past_mm = 2.0\n").unwrap();
+        assert_eq!(c.navigation.retract_past_mm, 2.0);
+        assert_eq!(
+            c.navigation.sideways_mm, 0.05,
+            "the rest keep their defaults"
+        );
+        let err = RobotConfig::from_toml_str("[navigation]\nsideways_deg = -1\n").unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "field `navigation.sideways_deg`: -1 must be ≥ 0"
         );
     }
 

@@ -37,8 +37,8 @@ mod kinematics;
 mod workspace;
 
 pub use config::{
-    Anatomy, ConfigError, ConfigFileError, JointLimitsDeg, MAX_ENCODER_RATE_HZ, PlantConfig,
-    RegistrationConfig, RobotConfig, ServoConfig, TrackingServoConfig, ZFrameConfig,
+    Anatomy, ConfigError, ConfigFileError, JointLimitsDeg, MAX_ENCODER_RATE_HZ, NavigationConfig,
+    PlantConfig, RegistrationConfig, RobotConfig, ServoConfig, TrackingServoConfig, ZFrameConfig,
     rigid_from_rows,
 };
 pub use end_effector::{MeasuredJoints, measured_joints};

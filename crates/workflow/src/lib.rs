@@ -30,7 +30,7 @@ pub mod phase;
 
 use igtl::{Content, status_code};
 use nalgebra::{Isometry3, Matrix4, Point3};
-use robot_model::{Joints, Robot, needle_frame};
+use robot_model::{Joints, NavigationConfig, Robot, needle_frame};
 
 pub use phase::{Denied, Dialect, Phase, transition};
 
@@ -138,16 +138,6 @@ impl MotionKind {
     }
 }
 
-/// The needle counts as in once the loop saw it this far past its least
-/// insertion (mm): within it, the needle is still in its guide.
-pub const RETRACT_PAST_MM: f64 = 0.5;
-
-/// A sideways motion needs a retract first once it changes translation by
-/// more than this (mm) …
-const SIDEWAYS_MM: f64 = 0.05;
-/// … or rotation by more than this (°).
-const SIDEWAYS_DEG: f64 = 0.05;
-
 #[derive(Debug, Clone, Copy)]
 struct Motion {
     id: u32,
@@ -210,6 +200,8 @@ pub struct Workflow {
     robot: Robot,
     frames: Frames,
     position_period_ns: u64,
+    /// When a sideways motion retracts the needle first.
+    retract: NavigationConfig,
     phase: Phase,
     stopped_in: Phase,
     image_from_robot: Option<Isometry3<f64>>,
@@ -285,13 +277,21 @@ pub fn discrepancy(t: &Isometry3<f64>) -> (f64, f64) {
 impl Workflow {
     /// A workflow in `dialect` for `robot`, tied to the scanner by `frames`;
     /// while the needle moves it sends its position every
-    /// `position_period_ns`.
-    pub fn new(dialect: Dialect, robot: Robot, frames: Frames, position_period_ns: u64) -> Self {
+    /// `position_period_ns`; it retracts the needle before a sideways
+    /// motion as `retract` says.
+    pub fn new(
+        dialect: Dialect,
+        robot: Robot,
+        frames: Frames,
+        position_period_ns: u64,
+        retract: NavigationConfig,
+    ) -> Self {
         Self {
             dialect,
             robot,
             frames,
             position_period_ns,
+            retract,
             phase: Phase::Undefined,
             stopped_in: Phase::Undefined,
             image_from_robot: None,
@@ -654,9 +654,10 @@ impl Workflow {
     /// move it sideways.
     fn needle_in_and_moving_sideways(&self, now: &Joints, to: &Joints) -> bool {
         let least = self.robot.workspace().insertion_mm.lo();
-        now.insertion_mm > least + RETRACT_PAST_MM
-            && ((to.translation_mm - now.translation_mm).abs() > SIDEWAYS_MM
-                || (to.rotation_rad - now.rotation_rad).abs().to_degrees() > SIDEWAYS_DEG)
+        let rule = &self.retract;
+        now.insertion_mm > least + rule.retract_past_mm
+            && ((to.translation_mm - now.translation_mm).abs() > rule.sideways_mm
+                || (to.rotation_rad - now.rotation_rad).abs().to_degrees() > rule.sideways_deg)
     }
 
     fn start_motion_as_is(&mut self, kind: MotionKind, out: &mut Output) {

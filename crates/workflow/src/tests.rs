@@ -21,7 +21,11 @@ fn frames() -> Frames {
 }
 
 fn workflow(dialect: Dialect) -> Workflow {
-    let mut w = Workflow::new(dialect, robot(), frames(), 100_000_000);
+    workflow_retracting(dialect, NavigationConfig::default())
+}
+
+fn workflow_retracting(dialect: Dialect, retract: NavigationConfig) -> Workflow {
+    let mut w = Workflow::new(dialect, robot(), frames(), 100_000_000, retract);
     w.begin_session();
     w
 }
@@ -385,7 +389,11 @@ fn targeting_before_calibration_is_not_ready_in_each_dialect() {
 }
 
 fn calibrated(dialect: Dialect) -> Workflow {
-    let mut w = workflow(dialect);
+    calibrated_retracting(dialect, NavigationConfig::default())
+}
+
+fn calibrated_retracting(dialect: Dialect, retract: NavigationConfig) -> Workflow {
+    let mut w = workflow_retracting(dialect, retract);
     cmd(&mut w, "1", "START_UP");
     cmd(&mut w, "2", "CALIBRATION");
     clb(&mut w, "3");
@@ -719,11 +727,11 @@ fn an_alignment_with_the_needle_in_retracts_it_where_it_is_first() {
 fn a_needle_in_its_guide_or_going_straight_in_needs_no_retract() {
     let lo = robot().workspace().insertion_mm.lo();
     let (target, q) = reachable();
-    // In its guide (within RETRACT_PAST_MM of the least insertion), sideways.
+    // In its guide (within `retract_past_mm` of the least insertion), sideways.
     let mut w = calibrated(Dialect::Brp2021);
     let (_, other) = reachable_elsewhere();
     w.on_tracked(Joints {
-        insertion_mm: lo + RETRACT_PAST_MM / 2.0,
+        insertion_mm: lo + NavigationConfig::default().retract_past_mm / 2.0,
         ..other
     });
     let out = tgt(&mut w, "5", target);
@@ -762,4 +770,37 @@ fn a_retract_that_does_not_converge_is_a_time_out_and_moves_no_further() {
     assert!(out.actions.is_empty(), "nothing after a failed retract");
     assert!(!w.aligned() && !w.reached());
     assert!(w.on_tick(1_000_000_000).is_empty(), "no motion in hand");
+}
+
+#[test]
+fn the_retract_rule_is_the_robot_configurations() {
+    // A needle 1 mm past the least insertion, aligned elsewhere: in, by the
+    // default rule (0.5 mm); still in its guide for a robot whose guide
+    // reaches 2 mm further.
+    let lo = robot().workspace().insertion_mm.lo();
+    let (target, _) = reachable();
+    let (_, other) = reachable_elsewhere();
+    let at = Joints {
+        insertion_mm: lo + 1.0,
+        ..other
+    };
+    let label = |retract: NavigationConfig| {
+        let mut w = calibrated_retracting(Dialect::Brp2021, retract);
+        w.on_tracked(at);
+        let out = tgt(&mut w, "5", target);
+        moved(&out).expect("a motion").label.clone()
+    };
+    assert!(label(NavigationConfig::default()).ends_with(" retract"));
+    let long_guide = NavigationConfig {
+        retract_past_mm: 2.0,
+        ..NavigationConfig::default()
+    };
+    assert!(label(long_guide).ends_with(" align"));
+    // Sideways by less than the rule's thresholds is no sideways motion.
+    let tolerant = NavigationConfig {
+        sideways_mm: 1e3,
+        sideways_deg: 1e3,
+        ..NavigationConfig::default()
+    };
+    assert!(label(tolerant).ends_with(" align"));
 }
