@@ -13,7 +13,8 @@ use std::time::Duration;
 use shared_types::clock::{monotonic_ns, thread_cpu_ns};
 use shared_types::link::{LinkError, Sink, Source, Wait, Waker};
 use shared_types::stats::{
-    Latency, ProcessStats, SampleCounts, SequenceCheck, SequenceTracker, freshest, hop,
+    Latency, PUBLISHERS_KEPT, ProcessStats, SampleCounts, SequenceCheck, SequenceTracker, freshest,
+    hop,
 };
 use shared_types::transport::SUBSCRIBER_BUFFER;
 use shared_types::wire::{
@@ -319,11 +320,6 @@ where
     });
     Ok(stats)
 }
-
-/// Joint-state publishers whose seq ranges are kept; the readings of any
-/// after them are counted into the last range (a run restarts its feed at
-/// most a few times).
-const PUBLISHERS_KEPT: usize = 64;
 
 /// Navigation commands kept in the report; later ones are only counted.
 const NAVIGATION_KEPT: usize = 256;

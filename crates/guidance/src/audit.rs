@@ -17,6 +17,7 @@
 use std::collections::{BTreeMap, VecDeque};
 
 use serde::Serialize;
+use shared_types::stats::PUBLISHERS_KEPT;
 use shared_types::wire::{PoseStatus, SetpointStatus};
 
 /// What became of the marker samples, as the launcher saw the streams.
@@ -100,10 +101,6 @@ impl Restart {
 /// controller that sends nothing for longer, with no target, has no gap to
 /// count.
 const UNANSWERED_MAX: usize = 8192;
-
-/// Joint-state publishers counted apart; any after them are counted into
-/// the last (the controller keeps as many seq ranges).
-const PUBLISHERS_KEPT: usize = 64;
 
 /// Collects the streams and the restarts, as they come.
 #[derive(Debug, Default)]

@@ -242,6 +242,11 @@ impl SampleCounts {
     }
 }
 
+/// Publishers of one stream a run's account tells apart (the launcher's
+/// witness and the controller, of the joint states): any after them are
+/// counted with the last. A run restarts a process a few times at most.
+pub const PUBLISHERS_KEPT: usize = 64;
+
 /// Follows a source's sequence numbers and counts the gaps as lost.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct SequenceTracker {
