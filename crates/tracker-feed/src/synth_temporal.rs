@@ -115,6 +115,11 @@ pub fn synth_temporal(args: &SynthTemporalArgs) -> Result<()> {
         "rate_hz": args.rate,
         "joint_lag_ms": plant.lag_s * 1e3,
         "motor_lag_ms": plant.motor_lag_s * 1e3,
+        // The transmissions, as `registration temporal-calibrate` reports
+        // them: joint = scale · encoder + offset − side · backlash / 2.
+        "scale": plant.scale,
+        "offset": plant.offset,
+        "backlash": plant.backlash,
     });
     let truth_path = dir.join("truth.json");
     std::fs::write(&truth_path, serde_json::to_string_pretty(&truth)?)

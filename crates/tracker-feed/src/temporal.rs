@@ -6,7 +6,9 @@
 //! them apart: the encoders show a step at once, the joint follows it over
 //! its lag, and the tracker sees it a latency later. Each joint steps at
 //! its own random times, so the tracker's samples fall at every moment of
-//! the responses. The robot is in simulated time (no clock); the caller
+//! the responses, and both ways, so the fit sees each drive's backlash. The
+//! insertion steps too: the tip readings then time it and measure its
+//! transmission, the joint a tracked end-effector cannot see. The robot is in simulated time (no clock); the caller
 //! passes the random source, so a seed reproduces a recording.
 
 use rand::{Rng, RngExt};
@@ -28,19 +30,21 @@ pub struct TemporalPlan {
     pub duration_s: f64,
     /// The shortest and longest time at a place (s).
     pub dwell_s: [f64; 2],
-    /// The largest step of translation (mm) and rotation (°).
-    pub step: [f64; 2],
+    /// The largest step of translation (mm), rotation (°) and insertion
+    /// (mm) from the middle of its range; 0 holds a joint there.
+    pub step: [f64; 3],
 }
 
 impl TemporalPlan {
-    /// Steps of up to 10 mm and 10°, 0.3–0.9 s apart, for `duration_s`.
+    /// Steps of up to 10 mm, 10° and 10 mm, 0.3–0.9 s apart, for
+    /// `duration_s`.
     pub fn steps(schedule: TrackerSchedule, stamps: Stamps, duration_s: f64) -> Self {
         Self {
             schedule,
             stamps,
             duration_s,
             dwell_s: [0.3, 0.9],
-            step: [10.0, 10.0],
+            step: [10.0, 10.0, 10.0],
         }
     }
 }
@@ -71,8 +75,8 @@ pub enum TemporalPlanError {
 const SETTLE_S: f64 = 2.0;
 const SETTLE_TICKS: u32 = 2000;
 
-/// Records `sim` stepping translation and rotation about the middle of
-/// `workspace` (insertion held at its lowest), as the plan says.
+/// Records `sim` stepping each joint about the middle of `workspace`, as
+/// the plan says.
 pub fn record_steps(
     mut sim: Simulation,
     workspace: &Workspace,
@@ -89,27 +93,27 @@ pub fn record_steps(
     let end_ns = (plan.duration_s * 1e9) as u64;
     let middle = |r: robot_model::JointRange| (r.lo() + r.hi()) / 2.0;
     let half = |r: robot_model::JointRange| (r.hi() - r.lo()) / 2.0;
-    let reach = [
-        plan.step[0].min(half(workspace.translation_mm)),
-        plan.step[1].to_radians().min(half(workspace.rotation_rad)),
+    let ranges = [
+        workspace.translation_mm,
+        workspace.rotation_rad,
+        workspace.insertion_mm,
     ];
-    let centre = [
-        middle(workspace.translation_mm),
-        middle(workspace.rotation_rad),
-    ];
+    let step = [plan.step[0], plan.step[1].to_radians(), plan.step[2]];
+    let reach: [f64; 3] = std::array::from_fn(|j| step[j].abs().min(half(ranges[j])));
+    let centre: [f64; 3] = std::array::from_fn(|j| middle(ranges[j]));
+    let at = |q: &[f64; 3]| Joints {
+        translation_mm: q[0],
+        rotation_rad: q[1],
+        insertion_mm: q[2],
+    };
     // The robot first goes to the middle and settles, unrecorded: the
     // recording is of the steps, not of the way there.
-    let insertion_mm = workspace.insertion_mm.lo();
-    sim.command(&Joints {
-        translation_mm: centre[0],
-        rotation_rad: centre[1],
-        insertion_mm,
-    });
+    sim.command(&at(&centre));
     for _ in 0..SETTLE_TICKS {
         sim.advance(SETTLE_S / SETTLE_TICKS as f64);
     }
     let mut place = centre;
-    let mut next_step_ns = [0u64; 2];
+    let mut next_step_ns = [0u64; 3];
     let s = &plan.schedule;
     let mut timing: TrackerTiming<FeedSample> =
         TrackerTiming::new(0, s.tracking_period_ns, s.latency_ns, s.jitter_ns, None);
@@ -119,18 +123,14 @@ pub fn record_steps(
     };
     let mut t_ns = 0u64;
     while t_ns <= end_ns {
-        for j in 0..2 {
+        for j in (0..3).filter(|j| reach[*j] > 0.0) {
             if t_ns >= next_step_ns[j] {
                 place[j] = centre[j] + rng.random_range(-reach[j]..=reach[j]);
                 let dwell_s = rng.random_range(plan.dwell_s[0]..=plan.dwell_s[1]);
                 next_step_ns[j] = t_ns + (dwell_s * 1e9) as u64;
             }
         }
-        sim.command(&Joints {
-            translation_mm: place[0],
-            rotation_rad: place[1],
-            insertion_mm,
-        });
+        sim.command(&at(&place));
         sim.advance(tick_ns as f64 / 1e9);
         let e = sim.encoders();
         recording.encoders.push(JointRow {
@@ -210,6 +210,19 @@ mod tests {
             .iter()
             .fold((f64::MAX, f64::MIN), |(l, h), v| (l.min(*v), h.max(*v)));
         assert!(hi - lo > 5.0, "the translation stepped over {lo}…{hi}");
+        let insertions: Vec<f64> = a.encoders.iter().map(|r| r.joints[2].unwrap()).collect();
+        let (lo, hi) = insertions
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(l, h), v| (l.min(*v), h.max(*v)));
+        assert!(hi - lo > 5.0, "the insertion stepped over {lo}…{hi}");
+        assert!(
+            workspace.insertion_mm.lo() < lo && hi < workspace.insertion_mm.hi(),
+            "inside the workspace"
+        );
+        assert!(
+            a.feed.iter().all(|s| s.tip.is_some()),
+            "at 10 Hz every sample has its tip reading (one per 50 ms at most)"
+        );
         let none = TrackerSchedule {
             encoder_period_ns: None,
             ..schedule
