@@ -132,8 +132,34 @@ fn the_temporal_calibration_recovers_150_ms_at_10_hz_within_10_ms() {
         (e["delay_ms"].as_f64().unwrap() - 150.0).abs() <= 10.0,
         "{r}"
     );
-    assert!(e["delay_sigma_ms"].as_f64().unwrap() < 5.0, "{r}");
+    // The seeded recording's figure is 0.1 ms; weighing the noisy tip
+    // readings as much as the marker-tracked joints made it 0.6 ms.
+    assert!(e["delay_sigma_ms"].as_f64().unwrap() < 0.5, "{r}");
     assert_eq!(r["truth"]["delay_ms"], 150.0);
+    // The same fit measures each drive's transmission, the insertion's too
+    // (from the tip readings): the simulator's actuator errors, within
+    // what a seeded 40 s recording at 10 Hz resolves.
+    let transmissions = e["transmissions"].as_array().unwrap();
+    let joints: Vec<&str> = transmissions
+        .iter()
+        .map(|t| t["joint"].as_str().unwrap())
+        .collect();
+    assert_eq!(joints, ["translation", "rotation", "insertion"], "{r}");
+    for (j, t) in transmissions.iter().enumerate() {
+        let truth = |k: &str| r["truth"][k][j].as_f64().unwrap();
+        let value = |k: &str| t[k].as_f64().unwrap_or_else(|| panic!("{k}: {t}"));
+        assert!((value("scale") - truth("scale")).abs() < 0.01, "{t}");
+        assert!((value("offset") - truth("offset")).abs() < 0.3, "{t}");
+        assert!((value("backlash") - truth("backlash")).abs() < 0.1, "{t}");
+        assert!(
+            value("scale_sigma") > 0.0 && value("scale_sigma") < 0.005,
+            "{t}"
+        );
+        assert!(
+            value("backlash_sigma") > 0.0 && value("backlash_sigma") < 0.1,
+            "{t}"
+        );
+    }
 
     // A recording without motion cannot be timed, and says so.
     let still = d.join("still.csv");

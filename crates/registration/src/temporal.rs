@@ -11,6 +11,14 @@
 //! slow motion, like a later tracker; a recording with steps
 //! (`tracker-feed synth-temporal`) tells the two apart.
 //!
+//! At the delay and lag found, the same regression is each drive's
+//! transmission (scale, offset, backlash: [`Transmission`]), reported with
+//! its standard errors.
+//!
+//! "Best" is the likelihood's: residuals Gaussian, each joint with a noise
+//! of its own, so a joint counts by its precision (the insertion, seen only
+//! on noisy tip readings, less than the marker-tracked joints).
+//!
 //! Search: a coarse grid over delay and lag, a fine one about the best,
 //! and a parabola through the three best delays. Uncertainty: the
 //! delete-a-block jackknife over ten contiguous blocks of the tracked
@@ -67,6 +75,35 @@ pub struct DelayEstimate {
     pub joints: Vec<&'static str>,
     /// RMS of what the fit leaves, per joint compared (mm, °, mm).
     pub rms_residual: Vec<f64>,
+    /// Each compared joint's transmission at the delay and lag found.
+    pub transmissions: Vec<Transmission>,
+}
+
+/// A drive's transmission, as the fit at the delay found sees it:
+/// `joint = scale · encoder + offset − side · backlash / 2`, where `side`
+/// is the direction the motor last moved (+1 up, −1 down, through the
+/// joint's lag): the simulated plant's actuator model, and what would
+/// predict the encoder-to-joint bias at a place no pose has measured.
+/// Offsets and backlash in the joint's unit (mm; ° for rotation); standard
+/// errors by the same jackknife as the delay's.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Transmission {
+    /// `translation`, `rotation` or `insertion`.
+    pub joint: &'static str,
+    /// Joint travel per encoder unit.
+    pub scale: f64,
+    /// Its standard error.
+    pub scale_sigma: f64,
+    /// The joint where the encoder reads 0, midway between the two
+    /// directions.
+    pub offset: f64,
+    /// Its standard error.
+    pub offset_sigma: f64,
+    /// The dead band between the drive's two directions; none when the
+    /// motor was not seen to move both ways.
+    pub backlash: Option<f64>,
+    /// Its standard error.
+    pub backlash_sigma: Option<f64>,
 }
 
 /// Why there is no estimate.
@@ -189,50 +226,88 @@ struct Tracked {
     per_joint: Vec<Vec<(f64, f64, usize)>>,
 }
 
-/// The regression's unexplained share at one delay and lag, the samples of
-/// `skip` (a block) left out; and the RMS residual per joint.
+/// One joint's regression at one delay and lag: `joint = scale · encoder
+/// + offset + side_term · side`, where `side` is the direction the motor
+/// last moved (through the lag), so `side_term` is minus half the backlash.
+struct JointFit {
+    /// `[scale, offset, side_term]`, internal units.
+    beta: Vector3<f64>,
+    /// Residual sum of squares.
+    rss: f64,
+    /// Samples fitted.
+    n: f64,
+    /// Whether the motor was seen to have last moved both ways: without,
+    /// the side term is not the backlash.
+    both_sides: bool,
+}
+
+/// Each moving joint's regression at one delay and lag, the samples of
+/// `skip` (a block) left out.
+fn fit_joints(
+    encoders: &Encoders,
+    filtered: &[Filtered],
+    tracked: &Tracked,
+    delay_ms: f64,
+    skip: Option<usize>,
+) -> Vec<JointFit> {
+    filtered
+        .iter()
+        .zip(&tracked.per_joint)
+        .map(|(f, samples)| {
+            let mut xtx = Matrix3::<f64>::zeros();
+            let mut xty = Vector3::<f64>::zeros();
+            let mut n = 0.0;
+            let (mut up, mut down) = (false, false);
+            let rows: Vec<(Vector3<f64>, f64)> = samples
+                .iter()
+                .filter(|(_, _, b)| Some(*b) != skip)
+                .map(|(t, y, _)| {
+                    let at = t - delay_ms * 1e6;
+                    let x = Vector3::new(
+                        encoders.at(&f.value, at),
+                        1.0,
+                        encoders.at(&f.direction, at),
+                    );
+                    (x, *y)
+                })
+                .collect();
+            for (x, y) in &rows {
+                xtx += x * x.transpose();
+                xty += x * *y;
+                n += 1.0;
+                up |= x[2] > 0.5;
+                down |= x[2] < -0.5;
+            }
+            // A recording that never turns back has no backlash to see.
+            xtx[(2, 2)] += 1e-9 * n;
+            let beta = xtx.try_inverse().map_or(Vector3::zeros(), |inv| inv * xty);
+            let rss: f64 = rows.iter().map(|(x, y)| (y - x.dot(&beta)).powi(2)).sum();
+            JointFit {
+                beta,
+                rss,
+                n,
+                both_sides: up && down,
+            }
+        })
+        .collect()
+}
+
+/// The regressions' misfit at one delay and lag, the samples of `skip`
+/// left out: minus the log-likelihood of Gaussian residuals with a noise
+/// of each joint's own, `Σ n·ln(rss/n)` up to constants. Each joint then
+/// counts by its precision: a noisy tip reading moves the delay less than a
+/// precise marker pose.
 fn cost(
     encoders: &Encoders,
     filtered: &[Filtered],
     tracked: &Tracked,
     delay_ms: f64,
     skip: Option<usize>,
-) -> (f64, Vec<f64>) {
-    let mut total = 0.0;
-    let mut rms = Vec::with_capacity(filtered.len());
-    for (f, samples) in filtered.iter().zip(&tracked.per_joint) {
-        let mut xtx = Matrix3::<f64>::zeros();
-        let mut xty = Vector3::<f64>::zeros();
-        let (mut sum_y, mut sum_yy, mut n) = (0.0, 0.0, 0.0);
-        let rows: Vec<(Vector3<f64>, f64)> = samples
-            .iter()
-            .filter(|(_, _, b)| Some(*b) != skip)
-            .map(|(t, y, _)| {
-                let at = t - delay_ms * 1e6;
-                let x = Vector3::new(
-                    encoders.at(&f.value, at),
-                    1.0,
-                    encoders.at(&f.direction, at),
-                );
-                (x, *y)
-            })
-            .collect();
-        for (x, y) in &rows {
-            xtx += x * x.transpose();
-            xty += x * *y;
-            sum_y += y;
-            sum_yy += y * y;
-            n += 1.0;
-        }
-        // A recording that never turns back has no backlash to see.
-        xtx[(2, 2)] += 1e-9 * n;
-        let beta = xtx.try_inverse().map_or(Vector3::zeros(), |inv| inv * xty);
-        let rss: f64 = rows.iter().map(|(x, y)| (y - x.dot(&beta)).powi(2)).sum();
-        let variance = (sum_yy - sum_y * sum_y / n).max(1e-30);
-        total += rss / variance;
-        rms.push((rss / n).sqrt());
-    }
-    (total, rms)
+) -> f64 {
+    fit_joints(encoders, filtered, tracked, delay_ms, skip)
+        .iter()
+        .map(|f| f.n * (f.rss / f.n).max(1e-30).ln())
+        .sum()
 }
 
 /// The best (delay, lag) over a grid, the cost there.
@@ -247,7 +322,7 @@ fn best_on_grid(
     for &lag in lags_ms {
         let filtered = encoders.filtered(lag);
         for &d in delays_ms {
-            let (c, _) = cost(encoders, &filtered, tracked, d, skip);
+            let c = cost(encoders, &filtered, tracked, d, skip);
             if c < best.2 {
                 best = (d, lag, c);
             }
@@ -276,11 +351,11 @@ fn refine(
     let lags = grid((lag_ms - 6.0).max(0.0), (lag_ms + 6.0).min(max_lag_ms), 1.0);
     let (d, lag, c0) = best_on_grid(encoders, tracked, &delays, &lags, skip);
     let filtered = encoders.filtered(lag);
-    let (cm, _) = cost(encoders, &filtered, tracked, d - STEP, skip);
-    let (cp, _) = cost(encoders, &filtered, tracked, d + STEP, skip);
+    let cm = cost(encoders, &filtered, tracked, d - STEP, skip);
+    let cp = cost(encoders, &filtered, tracked, d + STEP, skip);
     let lag_shift = if lag >= 1.0 && lag + 1.0 <= max_lag_ms {
-        let (lm, _) = cost(encoders, &encoders.filtered(lag - 1.0), tracked, d, skip);
-        let (lp, _) = cost(encoders, &encoders.filtered(lag + 1.0), tracked, d, skip);
+        let lm = cost(encoders, &encoders.filtered(lag - 1.0), tracked, d, skip);
+        let lp = cost(encoders, &encoders.filtered(lag + 1.0), tracked, d, skip);
         vertex(lm, c0, lp)
     } else {
         0.0
@@ -407,37 +482,87 @@ pub fn estimate_delay(
             )
         })
         .collect();
-    let jackknife = |pick: fn(&(f64, f64)) -> f64| {
-        let k = BLOCKS as f64;
-        let mean = leave_one_out.iter().map(pick).sum::<f64>() / k;
-        ((k - 1.0) / k
-            * leave_one_out
-                .iter()
-                .map(|e| (pick(e) - mean).powi(2))
-                .sum::<f64>())
-        .sqrt()
+    let sigma_of = |pick: fn(&(f64, f64)) -> f64| {
+        jackknife_sigma(&leave_one_out.iter().map(pick).collect::<Vec<_>>())
     };
-    let (_, rms) = cost(
+    let fits = fit_joints(
         &encoders,
         &encoders.filtered(lag_ms),
         &tracked,
         delay_ms,
         None,
     );
+    // Each block's transmissions where its own leave-one-out search put
+    // the delay and the lag: the jackknife then carries their
+    // uncertainty into the transmissions'.
+    let fits_without: Vec<Vec<JointFit>> = leave_one_out
+        .iter()
+        .enumerate()
+        .map(|(b, (d, lag))| fit_joints(&encoders, &encoders.filtered(*lag), &tracked, *d, Some(b)))
+        .collect();
+    let transmissions = encoders
+        .raw
+        .iter()
+        .enumerate()
+        .map(|(i, (j, _))| {
+            let sigma = |k: usize| {
+                jackknife_sigma(
+                    &fits_without
+                        .iter()
+                        .map(|f| f[i].beta[k])
+                        .collect::<Vec<_>>(),
+                )
+            };
+            let shown = |v: f64| in_user_unit(*j, v);
+            let fit = &fits[i];
+            Transmission {
+                joint: JOINT_NAMES[*j],
+                scale: fit.beta[0],
+                scale_sigma: sigma(0),
+                offset: shown(fit.beta[1]),
+                offset_sigma: shown(sigma(1)),
+                backlash: fit.both_sides.then(|| shown(-2.0 * fit.beta[2])),
+                backlash_sigma: fit.both_sides.then(|| shown(2.0 * sigma(2))),
+            }
+        })
+        .collect();
     Ok(DelayEstimate {
         delay_ms,
-        delay_sigma_ms: jackknife(|e| e.0),
+        delay_sigma_ms: sigma_of(|e| e.0),
         lag_ms,
-        lag_sigma_ms: jackknife(|e| e.1),
+        lag_sigma_ms: sigma_of(|e| e.1),
         poses_used: inside.len(),
         joints: encoders.raw.iter().map(|(j, _)| JOINT_NAMES[*j]).collect(),
         rms_residual: encoders
             .raw
             .iter()
-            .zip(rms)
-            .map(|((j, _), r)| if *j == 1 { r.to_degrees() } else { r })
+            .zip(&fits)
+            .map(|((j, _), f)| in_user_unit(*j, (f.rss / f.n).sqrt()))
             .collect(),
+        transmissions,
     })
+}
+
+/// A length or angle of joint `j` in the unit users read: ° for rotation.
+fn in_user_unit(j: usize, internal: f64) -> f64 {
+    if j == 1 {
+        internal.to_degrees()
+    } else {
+        internal
+    }
+}
+
+/// The delete-a-block jackknife's standard error from the estimates each
+/// left-out block gave.
+fn jackknife_sigma(leave_one_out: &[f64]) -> f64 {
+    let k = leave_one_out.len() as f64;
+    let mean = leave_one_out.iter().sum::<f64>() / k;
+    ((k - 1.0) / k
+        * leave_one_out
+            .iter()
+            .map(|e| (e - mean).powi(2))
+            .sum::<f64>())
+    .sqrt()
 }
 
 #[cfg(test)]
@@ -447,12 +572,22 @@ mod tests {
     const MS: u64 = 1_000_000;
 
     /// A joint stepping at irregular times: encoders at 1 kHz, the joint
-    /// `lag_ms` behind its motor, scaled and offset, tracked at 10 Hz and
-    /// stamped `delay_ms` late.
+    /// `lag_ms` behind its motor, scaled by 1.02, offset by 1 mm and with
+    /// 0.3 mm of backlash, tracked at 10 Hz and stamped `delay_ms` late.
     fn streams(delay_ms: u64, lag_ms: f64) -> (Vec<JointRow>, Vec<JointRow>) {
+        streams_turning(delay_ms, lag_ms, true)
+    }
+
+    /// The same, the joint stepping only forward unless it `turns_back`.
+    fn streams_turning(
+        delay_ms: u64,
+        lag_ms: f64,
+        turns_back: bool,
+    ) -> (Vec<JointRow>, Vec<JointRow>) {
         let mut encoders = Vec::new();
         let mut tracked = Vec::new();
-        let (mut motor, mut joint) = (0.0f64, 0.0f64);
+        let (mut motor, mut drive, mut joint) = (0.0f64, 0.0f64, 0.0f64);
+        let half_backlash = 0.15;
         let mut history = Vec::new();
         let mut x = 12345u64;
         let mut next_step = 0u64;
@@ -464,10 +599,16 @@ mod tests {
                 x = x
                     .wrapping_mul(6364136223846793005)
                     .wrapping_add(1442695040888963407);
-                motor = ((x >> 33) % 2000) as f64 / 100.0 - 10.0;
+                motor = if turns_back {
+                    ((x >> 33) % 2000) as f64 / 100.0 - 10.0
+                } else {
+                    motor + 0.2 + ((x >> 33) % 100) as f64 / 100.0
+                };
                 next_step = t + (300 + (x >> 20) % 600) * MS;
             }
-            joint += (1.02 * motor + 1.0 - joint) * (1.0 - (-1.0 / lag_ms).exp());
+            let input = 1.02 * motor + 1.0;
+            drive = drive.clamp(input - half_backlash, input + half_backlash);
+            joint += (drive - joint) * (1.0 - (-1.0 / lag_ms).exp());
             history.push(joint);
             encoders.push(JointRow {
                 seq: k,
@@ -494,9 +635,29 @@ mod tests {
         assert!((e.lag_ms - 30.0).abs() < 3.0, "{e:?}");
         assert!(e.delay_sigma_ms < 2.0, "{e:?}");
         assert_eq!(e.joints, vec!["translation"]);
+        let t = &e.transmissions[0];
+        assert_eq!(t.joint, "translation");
+        assert!((t.scale - 1.02).abs() < 1e-3, "{t:?}");
+        assert!((t.offset - 1.0).abs() < 0.02, "{t:?}");
+        let backlash = t.backlash.expect("it stepped both ways");
+        assert!((backlash - 0.3).abs() < 0.02, "{t:?}");
+        assert!(
+            t.scale_sigma < 1e-3 && t.backlash_sigma.unwrap() < 0.02,
+            "{t:?}"
+        );
         let (tracked, encoders) = streams(0, 30.0);
         let e = estimate_delay(&tracked, &encoders, &DelaySearch::default()).unwrap();
         assert!(e.delay_ms.abs() < 2.0, "a delay of zero is found: {e:?}");
+    }
+
+    #[test]
+    fn a_motor_that_never_turns_back_shows_no_backlash() {
+        let (tracked, encoders) = streams_turning(150, 30.0, false);
+        let e = estimate_delay(&tracked, &encoders, &DelaySearch::default()).unwrap();
+        assert!((e.delay_ms - 150.0).abs() < 2.0, "{e:?}");
+        let t = &e.transmissions[0];
+        assert_eq!((t.backlash, t.backlash_sigma), (None, None), "{t:?}");
+        assert!((t.scale - 1.02).abs() < 1e-3, "{t:?}");
     }
 
     #[test]

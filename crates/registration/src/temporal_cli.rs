@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use registration::Registrar;
-use registration::temporal::{DelaySearch, estimate_delay};
+use registration::temporal::{DelaySearch, Transmission, estimate_delay};
 use robot_model::RobotConfig;
 use serde_json::json;
 use shared_types::calibration::Calibration;
@@ -133,6 +133,38 @@ pub fn temporal_calibrate(args: &TemporalArgs) -> Result<()> {
                 estimate.delay_ms - t
             );
         }
+        for t in &estimate.transmissions {
+            eprintln!("registration: {}", transmission_line(t, truth.as_ref()));
+        }
     }
     Ok(())
+}
+
+/// A drive's transmission for the user, beside the simulator's where
+/// `truth` (a synth-temporal truth.json) gives it.
+fn transmission_line(t: &Transmission, truth: Option<&serde_json::Value>) -> String {
+    let unit = if t.joint == "rotation" { "°" } else { " mm" };
+    let index = ["translation", "rotation", "insertion"]
+        .iter()
+        .position(|j| *j == t.joint);
+    let true_value = |key: &str| {
+        let v = truth
+            .zip(index)
+            .and_then(|(truth, i)| truth[key][i].as_f64());
+        v.map_or(String::new(), |v| format!(" (simulator {v})"))
+    };
+    let backlash = match (t.backlash, t.backlash_sigma) {
+        (Some(b), Some(s)) => format!("{b:.3} ± {s:.3}{unit}{}", true_value("backlash")),
+        _ => "not seen (the motor never turned back)".to_string(),
+    };
+    format!(
+        "{} transmission: scale {:.4} ± {:.4}{}, offset {:.3} ± {:.3}{unit}{}, backlash {backlash}",
+        t.joint,
+        t.scale,
+        t.scale_sigma,
+        true_value("scale"),
+        t.offset,
+        t.offset_sigma,
+        true_value("offset"),
+    )
 }
