@@ -322,3 +322,33 @@ fn a_launcher_killed_with_sigkill_takes_its_children_along_and_leaves_nothing() 
     }
     assert_no_leftovers(&prefix);
 }
+
+#[test]
+fn a_reader_that_goes_away_costs_the_run_nothing_but_its_tables() {
+    // `guidance run | head -2`: the tables' reader has gone before they
+    // come. The run still ends clean, writes its report and leaves nothing
+    // (a panic on the broken pipe once skipped the sweep of the prefix).
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique_prefix("stdout-closed");
+    let mut guidance = integration_tests::bin("guidance")
+        .args(["run", "--quiet", "--prefix", &prefix, "--report"])
+        .arg(dir.path().join("report.json"))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::fs::File::create(dir.path().join("guidance.log")).unwrap())
+        .spawn()
+        .unwrap();
+    drop(guidance.stdout.take());
+    let status = wait_for_exit(
+        &mut guidance,
+        Duration::from_secs(120),
+        "guidance did not end with its stdout closed",
+    );
+    let log = std::fs::read_to_string(dir.path().join("guidance.log")).unwrap();
+    assert!(status.success(), "{status}: {log}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).unwrap())
+            .unwrap();
+    every_reachable_target_converged(&report);
+    assert_no_process_of(&prefix);
+    assert_no_leftovers(&prefix);
+}

@@ -22,7 +22,7 @@ use shared_types::placement::Placement;
 use shared_types::stats::{Latency, ProcessStats};
 use shared_types::targets::TargetFrame;
 use shared_types::transport::{
-    Events, IoxInputs, IoxLink, IoxSource, Services, WaitMode, terminating,
+    Events, IoxInputs, IoxLink, IoxSource, RemoveOnDrop, Services, WaitMode, terminating,
 };
 use shared_types::wire::{
     JointSetpoint, JointState, MarkerSample, PoseEstimate, SetpointStatus, TargetEvent,
@@ -193,6 +193,10 @@ pub fn run(args: &RunArgs) -> Result<bool> {
         .or(args.tracking_delay_ms)
         .unwrap_or(0.0);
     let services = Services::new(&prefix);
+    // However the run ends, a panic included (every process of the run has
+    // ended by then: the supervisor stops its children as it goes), what
+    // iceoryx2 left of the prefix goes too.
+    let _cleanup = RemoveOnDrop(services.clone());
     let outcome = supervise(
         args,
         &services,
@@ -201,9 +205,6 @@ pub fn run(args: &RunArgs) -> Result<bool> {
         &calibrated,
         (tracking_delay_ms, timed.as_ref()),
     );
-    // Every process of the run has ended and every port is closed: what
-    // iceoryx2 left of the prefix goes too.
-    services.remove_leftovers();
     // A temporary run directory goes with a clean run; after a failure its
     // logs are the evidence, and `--run-dir` keeps it always.
     if args.run_dir.is_none() && matches!(outcome, Ok(true)) {
@@ -628,11 +629,11 @@ fn supervise(
             lost_at_end: 0,
         };
     }
-    print!("{}", report.tables());
-    print!(
-        "{}",
+    print_tables(&format!(
+        "{}{}",
+        report.tables(),
         report::run_lines(&audit.restarts, &account, &watched.memory, args.warmup_s)
-    );
+    ))?;
     if let Some(path) = &args.report {
         if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
             std::fs::create_dir_all(parent)
@@ -648,6 +649,17 @@ fn supervise(
         eprintln!("guidance: report in {}", path.display());
     }
     Ok(report.children.iter().all(|c| c.clean))
+}
+
+/// Writes the run's tables to stdout. A reader that went away (`guidance run
+/// | head`) is not a failure of the run: the report file is still written.
+fn print_tables(text: &str) -> Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        other => other.context("cannot write the tables to stdout"),
+    }
 }
 
 /// What the watch saw.
