@@ -25,6 +25,7 @@
 //! samples. Pure: the caller passes both streams on one time base.
 
 use nalgebra::{Matrix3, Vector3};
+use robot_model::Joint;
 use shared_types::joints::JointRow;
 
 /// Where to look, and what counts as motion.
@@ -71,8 +72,8 @@ pub struct DelayEstimate {
     pub lag_sigma_ms: f64,
     /// Tracked samples used.
     pub poses_used: usize,
-    /// Joints compared (`translation`, `rotation`, `insertion`).
-    pub joints: Vec<&'static str>,
+    /// Joints compared.
+    pub joints: Vec<Joint>,
     /// RMS of what the fit leaves, per joint compared (mm, °, mm).
     pub rms_residual: Vec<f64>,
     /// Each compared joint's transmission at the delay and lag found.
@@ -88,8 +89,8 @@ pub struct DelayEstimate {
 /// errors by the same jackknife as the delay's.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Transmission {
-    /// `translation`, `rotation` or `insertion`.
-    pub joint: &'static str,
+    /// The joint it moves.
+    pub joint: Joint,
     /// Joint travel per encoder unit.
     pub scale: f64,
     /// Its standard error.
@@ -154,7 +155,6 @@ pub enum TemporalError {
     },
 }
 
-const JOINT_NAMES: [&str; 3] = ["translation", "rotation", "insertion"];
 const BLOCKS: usize = 10;
 
 /// One joint's encoder stream, filtered through a lag.
@@ -513,10 +513,11 @@ pub fn estimate_delay(
                         .collect::<Vec<_>>(),
                 )
             };
-            let shown = |v: f64| in_user_unit(*j, v);
+            let joint = Joint::ALL[*j];
+            let shown = |v: f64| joint.to_display_units(v);
             let fit = &fits[i];
             Transmission {
-                joint: JOINT_NAMES[*j],
+                joint,
                 scale: fit.beta[0],
                 scale_sigma: sigma(0),
                 offset: shown(fit.beta[1]),
@@ -532,24 +533,15 @@ pub fn estimate_delay(
         lag_ms,
         lag_sigma_ms: sigma_of(|e| e.1),
         poses_used: inside.len(),
-        joints: encoders.raw.iter().map(|(j, _)| JOINT_NAMES[*j]).collect(),
+        joints: encoders.raw.iter().map(|(j, _)| Joint::ALL[*j]).collect(),
         rms_residual: encoders
             .raw
             .iter()
             .zip(&fits)
-            .map(|((j, _), f)| in_user_unit(*j, (f.rss / f.n).sqrt()))
+            .map(|((j, _), f)| Joint::ALL[*j].to_display_units((f.rss / f.n).sqrt()))
             .collect(),
         transmissions,
     })
-}
-
-/// A length or angle of joint `j` in the unit users read: ° for rotation.
-fn in_user_unit(j: usize, internal: f64) -> f64 {
-    if j == 1 {
-        internal.to_degrees()
-    } else {
-        internal
-    }
 }
 
 /// The delete-a-block jackknife's standard error from the estimates each
@@ -634,9 +626,9 @@ mod tests {
         assert!((e.delay_ms - 150.0).abs() < 2.0, "{e:?}");
         assert!((e.lag_ms - 30.0).abs() < 3.0, "{e:?}");
         assert!(e.delay_sigma_ms < 2.0, "{e:?}");
-        assert_eq!(e.joints, vec!["translation"]);
+        assert_eq!(e.joints, vec![Joint::Translation]);
         let t = &e.transmissions[0];
-        assert_eq!(t.joint, "translation");
+        assert_eq!(t.joint, Joint::Translation);
         assert!((t.scale - 1.02).abs() < 1e-3, "{t:?}");
         assert!((t.offset - 1.0).abs() < 0.02, "{t:?}");
         let backlash = t.backlash.expect("it stepped both ways");

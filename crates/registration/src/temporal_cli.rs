@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use registration::Registrar;
 use registration::temporal::{DelaySearch, Transmission, estimate_delay};
-use robot_model::RobotConfig;
+use robot_model::{Joint, RobotConfig};
 use serde_json::json;
 use shared_types::calibration::Calibration;
 use shared_types::feed::read_feed_file;
@@ -143,10 +143,8 @@ pub fn temporal_calibrate(args: &TemporalArgs) -> Result<()> {
 /// A drive's transmission for the user, beside the simulator's where
 /// `truth` (a synth-temporal truth.json) gives it.
 fn transmission_line(t: &Transmission, truth: Option<&serde_json::Value>) -> String {
-    let unit = if t.joint == "rotation" { "°" } else { " mm" };
-    let index = ["translation", "rotation", "insertion"]
-        .iter()
-        .position(|j| *j == t.joint);
+    let unit = t.joint.display_unit();
+    let index = Joint::ALL.iter().position(|j| *j == t.joint);
     let true_value = |key: &str| {
         let v = truth
             .zip(index)

@@ -13,7 +13,8 @@ use crate::kinematics::{ExitAngle, Joints, OnAxis, forward, inverse};
 const LIMIT_ROUNDING_SLACK: f64 = 1e-9;
 
 /// One of the robot's three joints.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Joint {
     /// Translation along the axis (mm).
     Translation,
@@ -24,6 +25,10 @@ pub enum Joint {
 }
 
 impl Joint {
+    /// The joints in the order of a `[translation, rotation, insertion]`
+    /// array.
+    pub const ALL: [Joint; 3] = [Joint::Translation, Joint::Rotation, Joint::Insertion];
+
     /// The joint's name as it appears in JSON and on the command line.
     pub fn name(self) -> &'static str {
         match self {
