@@ -150,6 +150,11 @@ fn start_in_own_group(dir: &std::path::Path, prefix: &str, extra: &[&str]) -> st
         .unwrap()
 }
 
+/// The report a run started in `dir` wrote (`--report dir/report.json`).
+fn read_report(dir: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap()
+}
+
 /// Waits for `child` to end, at most `limit`; panics saying `what` did not happen.
 fn wait_for_exit(
     child: &mut std::process::Child,
@@ -201,9 +206,7 @@ fn ctrl_c_stops_every_child_and_still_reports() {
     let log = std::fs::read_to_string(dir.path().join("guidance.log")).unwrap();
     assert!(status.success(), "{status}: {log}");
     assert_no_process_of(&prefix);
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).unwrap())
-            .unwrap();
+    let report = read_report(dir.path());
     assert_eq!(report["run"]["interrupted"], true);
     for c in report["children"].as_array().unwrap() {
         assert_eq!(c["status"], "exit 0", "{c}");
@@ -239,9 +242,7 @@ fn without_restarts_a_child_that_dies_is_reported_with_its_exit_status_and_the_r
         "{log}"
     );
     assert_no_process_of(&prefix);
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).unwrap())
-            .unwrap();
+    let report = read_report(dir.path());
     let reg = report["children"]
         .as_array()
         .unwrap()
@@ -345,9 +346,7 @@ fn a_reader_that_goes_away_costs_the_run_nothing_but_its_tables() {
     );
     let log = std::fs::read_to_string(dir.path().join("guidance.log")).unwrap();
     assert!(status.success(), "{status}: {log}");
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).unwrap())
-            .unwrap();
+    let report = read_report(dir.path());
     every_reachable_target_converged(&report);
     assert_no_process_of(&prefix);
     assert_no_leftovers(&prefix);
