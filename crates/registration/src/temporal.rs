@@ -12,8 +12,9 @@
 //! (`tracker-feed synth-temporal`) tells the two apart.
 //!
 //! At the delay and lag found, the same regression is each drive's
-//! transmission (scale, offset, backlash: [`Transmission`]), reported with
-//! its standard errors.
+//! transmission (scale, offset, backlash: [`Transmission`], the model the
+//! controller predicts the encoder-to-joint bias with), reported with its
+//! standard errors.
 //!
 //! "Best" is the likelihood's: residuals Gaussian, each joint with a noise
 //! of its own, so a joint counts by its precision (the insertion, seen only
@@ -26,7 +27,10 @@
 
 use nalgebra::{Matrix3, Vector3};
 use robot_model::Joint;
+pub use robot_model::Transmission;
 use shared_types::joints::JointRow;
+use shared_types::stats::SampleCounts;
+use shared_types::wire::{MarkerSample, PoseStatus, TooManyMarkers};
 
 /// Where to look, and what counts as motion.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -78,33 +82,6 @@ pub struct DelayEstimate {
     pub rms_residual: Vec<f64>,
     /// Each compared joint's transmission at the delay and lag found.
     pub transmissions: Vec<Transmission>,
-}
-
-/// A drive's transmission, as the fit at the delay found sees it:
-/// `joint = scale · encoder + offset − side · backlash / 2`, where `side`
-/// is the direction the motor last moved (+1 up, −1 down, through the
-/// joint's lag): the simulated plant's actuator model, and what would
-/// predict the encoder-to-joint bias at a place no pose has measured.
-/// Offsets and backlash in the joint's unit (mm; ° for rotation); standard
-/// errors by the same jackknife as the delay's.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct Transmission {
-    /// The joint it moves.
-    pub joint: Joint,
-    /// Joint travel per encoder unit.
-    pub scale: f64,
-    /// Its standard error.
-    pub scale_sigma: f64,
-    /// The joint where the encoder reads 0, midway between the two
-    /// directions.
-    pub offset: f64,
-    /// Its standard error.
-    pub offset_sigma: f64,
-    /// The dead band between the drive's two directions; none when the
-    /// motor was not seen to move both ways.
-    pub backlash: Option<f64>,
-    /// Its standard error.
-    pub backlash_sigma: Option<f64>,
 }
 
 /// Why there is no estimate.
@@ -542,6 +519,63 @@ pub fn estimate_delay(
             .collect(),
         transmissions,
     })
+}
+
+/// The joints tracking measured, sample by sample, as `registrar`
+/// registers a recorded feed (stamped as the feed is); the samples it
+/// refused are counted by reason, not lost.
+pub fn tracked_joints(
+    registrar: &mut crate::Registrar,
+    samples: &[shared_types::feed::FeedSample],
+) -> Result<(Vec<JointRow>, SampleCounts), TooManyMarkers> {
+    let mut counts = SampleCounts::default();
+    let mut tracked = Vec::with_capacity(samples.len());
+    for s in samples {
+        let pose = registrar.register(&MarkerSample::from_feed(s, s.t_ns)?, None);
+        match pose.status() {
+            Some(PoseStatus::Ok) => {
+                counts.processed += 1;
+                tracked.push(JointRow {
+                    seq: s.seq,
+                    t_ns: s.t_ns,
+                    joints: [
+                        Some(pose.measured_translation_mm),
+                        Some(pose.measured_rotation_rad),
+                        (pose.has_insertion != 0).then_some(pose.measured_insertion_mm),
+                    ],
+                });
+            }
+            status => counts.reject(status.map_or("unknown_status", PoseStatus::name)),
+        }
+    }
+    Ok((tracked, counts))
+}
+
+/// A drive's transmission for the user, beside the simulator's where
+/// `truth` (a synth-temporal truth.json) gives it.
+pub fn describe_transmission(t: &Transmission, truth: Option<&serde_json::Value>) -> String {
+    let unit = t.joint.display_unit();
+    let index = Joint::ALL.iter().position(|j| *j == t.joint);
+    let true_value = |key: &str| {
+        let v = truth
+            .zip(index)
+            .and_then(|(truth, i)| truth[key][i].as_f64());
+        v.map_or(String::new(), |v| format!(" (simulator {v})"))
+    };
+    let backlash = match (t.backlash, t.backlash_sigma) {
+        (Some(b), Some(s)) => format!("{b:.3} ± {s:.3}{unit}{}", true_value("backlash")),
+        _ => "not seen (the motor never turned back)".to_string(),
+    };
+    format!(
+        "{} transmission: scale {:.4} ± {:.4}{}, offset {:.3} ± {:.3}{unit}{}, backlash {backlash}",
+        t.joint,
+        t.scale,
+        t.scale_sigma,
+        true_value("scale"),
+        t.offset,
+        t.offset_sigma,
+        true_value("offset"),
+    )
 }
 
 /// The delete-a-block jackknife's standard error from the estimates each

@@ -6,14 +6,12 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use registration::Registrar;
-use registration::temporal::{DelaySearch, Transmission, estimate_delay};
-use robot_model::{Joint, RobotConfig};
+use registration::temporal::{DelaySearch, describe_transmission, estimate_delay, tracked_joints};
+use robot_model::RobotConfig;
 use serde_json::json;
 use shared_types::calibration::Calibration;
 use shared_types::feed::read_feed_file;
-use shared_types::joints::{JointRow, read_joints_file};
-use shared_types::stats::SampleCounts;
-use shared_types::wire::{MarkerSample, PoseStatus};
+use shared_types::joints::read_joints_file;
 
 #[derive(clap::Args)]
 pub struct TemporalArgs {
@@ -55,26 +53,7 @@ pub fn temporal_calibrate(args: &TemporalArgs) -> Result<()> {
     let mut registrar = Registrar::new(&calibration, config.registration);
     let (_, samples) = read_feed_file(&args.feed)?;
     let encoders = read_joints_file(&args.joints)?;
-    let mut counts = SampleCounts::default();
-    let mut tracked = Vec::with_capacity(samples.len());
-    for s in &samples {
-        let pose = registrar.register(&MarkerSample::from_feed(s, s.t_ns)?, None);
-        match pose.status() {
-            Some(PoseStatus::Ok) => {
-                counts.processed += 1;
-                tracked.push(JointRow {
-                    seq: s.seq,
-                    t_ns: s.t_ns,
-                    joints: [
-                        Some(pose.measured_translation_mm),
-                        Some(pose.measured_rotation_rad),
-                        (pose.has_insertion != 0).then_some(pose.measured_insertion_mm),
-                    ],
-                });
-            }
-            status => counts.reject(status.map_or("unknown_status", PoseStatus::name)),
-        }
-    }
+    let (tracked, counts) = tracked_joints(&mut registrar, &samples)?;
     let search = DelaySearch {
         latest_ms: args.max_delay_ms,
         ..DelaySearch::default()
@@ -134,35 +113,8 @@ pub fn temporal_calibrate(args: &TemporalArgs) -> Result<()> {
             );
         }
         for t in &estimate.transmissions {
-            eprintln!("registration: {}", transmission_line(t, truth.as_ref()));
+            eprintln!("registration: {}", describe_transmission(t, truth.as_ref()));
         }
     }
     Ok(())
-}
-
-/// A drive's transmission for the user, beside the simulator's where
-/// `truth` (a synth-temporal truth.json) gives it.
-fn transmission_line(t: &Transmission, truth: Option<&serde_json::Value>) -> String {
-    let unit = t.joint.display_unit();
-    let index = Joint::ALL.iter().position(|j| *j == t.joint);
-    let true_value = |key: &str| {
-        let v = truth
-            .zip(index)
-            .and_then(|(truth, i)| truth[key][i].as_f64());
-        v.map_or(String::new(), |v| format!(" (simulator {v})"))
-    };
-    let backlash = match (t.backlash, t.backlash_sigma) {
-        (Some(b), Some(s)) => format!("{b:.3} ± {s:.3}{unit}{}", true_value("backlash")),
-        _ => "not seen (the motor never turned back)".to_string(),
-    };
-    format!(
-        "{} transmission: scale {:.4} ± {:.4}{}, offset {:.3} ± {:.3}{unit}{}, backlash {backlash}",
-        t.joint,
-        t.scale,
-        t.scale_sigma,
-        true_value("scale"),
-        t.offset,
-        t.offset_sigma,
-        true_value("offset"),
-    )
 }

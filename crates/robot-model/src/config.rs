@@ -131,6 +131,14 @@ pub struct ServoConfig {
     /// errors of the bias, and closes in as they shrink: it comes at the
     /// target from one side and does not turn back through the backlash.
     pub approach_margin_sigmas: f64,
+    /// With the drive's transmission calibrated (`controller run
+    /// --transmissions`), the first approach of a joint that moves to a new
+    /// place aims where the transmission predicts the bias there, and stops
+    /// short by this many standard errors of that prediction instead of
+    /// `approach_fraction` of the move: near enough that the needle is
+    /// within tolerance before the bias there is measured, short enough
+    /// that it is still approached, not overshot.
+    pub predicted_stand_off_sigmas: f64,
     /// Least stand-off of the first approach for translation and insertion (mm).
     pub approach_min_mm: f64,
     /// Least stand-off of the first approach for rotation (°).
@@ -169,6 +177,7 @@ impl Default for ServoConfig {
             new_place_deg: 3.0,
             approach_fraction: 0.05,
             approach_margin_sigmas: 1.0,
+            predicted_stand_off_sigmas: 2.0,
             approach_min_mm: 0.3,
             approach_min_deg: 0.3,
             encoder_history_s: 4.0,
@@ -596,6 +605,10 @@ impl RobotConfig {
             ("servo.dwell_s", s.dwell_s),
             ("servo.stale_margin_ms", s.stale_margin_ms),
             ("servo.settle_s", s.settle_s),
+            (
+                "servo.predicted_stand_off_sigmas",
+                s.predicted_stand_off_sigmas,
+            ),
             ("servo.min_correction_mm", s.min_correction_mm),
             ("servo.min_correction_deg", s.min_correction_deg),
             ("servo.bias_average_s", s.bias_average_s),

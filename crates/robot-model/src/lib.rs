@@ -34,6 +34,7 @@
 mod config;
 mod end_effector;
 mod kinematics;
+mod transmission;
 mod workspace;
 
 pub use config::{
@@ -43,4 +44,7 @@ pub use config::{
 };
 pub use end_effector::{MeasuredJoints, measured_joints};
 pub use kinematics::{ExitAngle, ExitAngleError, Joints, OnAxis, forward, inverse, needle_frame};
+pub use transmission::{
+    BiasChange, MotorPlace, Transmission, TransmissionError, transmissions_by_joint,
+};
 pub use workspace::{Joint, JointRange, OutOfRange, RangeError, Refusal, Robot, Workspace};

@@ -13,7 +13,7 @@ use crate::kinematics::{ExitAngle, Joints, OnAxis, forward, inverse};
 const LIMIT_ROUNDING_SLACK: f64 = 1e-9;
 
 /// One of the robot's three joints.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Joint {
     /// Translation along the axis (mm).
@@ -43,6 +43,14 @@ impl Joint {
     pub fn to_display_units(self, value: f64) -> f64 {
         match self {
             Joint::Rotation => value.to_degrees(),
+            Joint::Translation | Joint::Insertion => value,
+        }
+    }
+
+    /// The inverse of [`Joint::to_display_units`].
+    pub fn from_display_units(self, value: f64) -> f64 {
+        match self {
+            Joint::Rotation => value.to_radians(),
             Joint::Translation | Joint::Insertion => value,
         }
     }

@@ -1,0 +1,300 @@
+//! A drive's transmission: how the joint follows its motor, and what that
+//! says of the encoder-to-joint bias at a place no pose has measured yet.
+//!
+//! The model is the simulated plant's actuator, and what temporal
+//! calibration fits (`registration temporal-calibrate`):
+//! `joint = scale · encoder + offset − side · backlash / 2`, where `side` is
+//! the direction the motor last moved (+1 up, −1 down). The bias
+//! `joint − encoder` is then `(scale − 1) · encoder + offset − side ·
+//! backlash / 2`, so its change between two places needs only the scale and
+//! the backlash: the offset, the least well known term, cancels.
+
+/// One drive's transmission, as temporal calibration measures it. Offsets
+/// and backlash in the joint's display unit (mm; ° for rotation), with
+/// standard errors.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Transmission {
+    /// The joint it moves.
+    pub joint: crate::Joint,
+    /// Joint travel per encoder unit.
+    pub scale: f64,
+    /// Its standard error.
+    pub scale_sigma: f64,
+    /// The joint where the encoder reads 0, midway between the two
+    /// directions.
+    pub offset: f64,
+    /// Its standard error.
+    pub offset_sigma: f64,
+    /// The dead band between the drive's two directions; none when the
+    /// motor was not seen to move both ways.
+    pub backlash: Option<f64>,
+    /// Its standard error.
+    pub backlash_sigma: Option<f64>,
+}
+
+/// Where a motor stands, as far as the bias there depends on it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MotorPlace {
+    /// Its encoder reading (mm, rad).
+    pub encoder: f64,
+    /// The direction it last moved: +1 up, −1 down, 0 not known (either,
+    /// equally likely).
+    pub side: f64,
+}
+
+/// A predicted change of the bias (mm, rad), with its variance.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BiasChange {
+    /// The change expected.
+    pub mean: f64,
+    /// Its variance, from the transmission's standard errors and from a
+    /// side not known.
+    pub variance: f64,
+}
+
+impl Transmission {
+    /// The bias at `place` by the transmission alone, for a joint whose
+    /// bias no pose has measured anywhere yet. Less sure than
+    /// [`Transmission::bias_change`] from a measured place: the offset's
+    /// error counts, and the scale's grows with the distance from the
+    /// encoder's zero (their correlation is not known, so it is not used:
+    /// the variance errs on the large side).
+    pub fn bias_at(&self, place: MotorPlace) -> Option<BiasChange> {
+        let offset = self.joint.from_display_units(self.offset);
+        let offset_sigma = self.joint.from_display_units(self.offset_sigma);
+        let side = self.side_term(place)?;
+        Some(BiasChange {
+            mean: offset + (self.scale - 1.0) * place.encoder + side.mean,
+            variance: offset_sigma.powi(2)
+                + (self.scale_sigma * place.encoder).powi(2)
+                + side.variance,
+        })
+    }
+
+    /// Half the backlash and its standard error (mm, rad), if measured.
+    fn half_backlash(&self) -> Option<(f64, f64)> {
+        let internal = |v: f64| self.joint.from_display_units(v) / 2.0;
+        Some((
+            internal(self.backlash?),
+            internal(self.backlash_sigma.unwrap_or(0.0)),
+        ))
+    }
+
+    /// `−side · backlash / 2` at `place`, with its variance.
+    fn side_term(&self, place: MotorPlace) -> Option<BiasChange> {
+        let (half, half_sigma) = self.half_backlash()?;
+        let unknown = if place.side == 0.0 { 1.0 } else { 0.0 };
+        Some(BiasChange {
+            mean: -place.side * half,
+            variance: half.powi(2) * unknown + half_sigma.powi(2),
+        })
+    }
+
+    /// How the bias changes when the motor goes from `from` to `to`; `None`
+    /// when that crosses a backlash this transmission has not measured (a
+    /// side changes or is not known, and the calibration never saw the
+    /// motor turn back). The scale's and the backlash's errors are taken as
+    /// independent.
+    pub fn bias_change(&self, from: MotorPlace, to: MotorPlace) -> Option<BiasChange> {
+        let travel = to.encoder - from.encoder;
+        let scale_part = BiasChange {
+            mean: (self.scale - 1.0) * travel,
+            variance: (self.scale_sigma * travel).powi(2),
+        };
+        let sides_known_equal = from.side != 0.0 && from.side == to.side;
+        if sides_known_equal {
+            return Some(scale_part);
+        }
+        let (half, half_sigma) = self.half_backlash()?;
+        // A side not known is ±1: mean 0, variance 1.
+        let unknown = |s: f64| if s == 0.0 { 1.0 } else { 0.0 };
+        let side_mean = to.side - from.side;
+        let side_var = unknown(from.side) + unknown(to.side);
+        Some(BiasChange {
+            mean: scale_part.mean - side_mean * half,
+            variance: scale_part.variance
+                + half.powi(2) * side_var
+                + half_sigma.powi(2) * (side_mean.powi(2) + side_var),
+        })
+    }
+}
+
+/// Why a set of transmissions is refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TransmissionError {
+    /// Two transmissions for one joint.
+    #[error("{0}: given twice")]
+    Duplicate(crate::Joint),
+    /// A value that no drive has.
+    #[error("{joint}: {field} = {value}: {expected}")]
+    Invalid {
+        /// The joint.
+        joint: crate::Joint,
+        /// The field.
+        field: &'static str,
+        /// Its value.
+        value: f64,
+        /// What it must be.
+        expected: &'static str,
+    },
+}
+
+/// Each joint's transmission, where one is given, in the index order of
+/// joint arrays ([`crate::Joint::ALL`]); refuses a joint given twice and a
+/// value no drive has, by joint and field.
+pub fn transmissions_by_joint(
+    list: &[Transmission],
+) -> Result<[Option<Transmission>; 3], TransmissionError> {
+    let mut out = [None; 3];
+    for t in list {
+        let invalid = |field, value: f64, expected| TransmissionError::Invalid {
+            joint: t.joint,
+            field,
+            value,
+            expected,
+        };
+        if !(t.scale.is_finite() && t.scale > 0.0) {
+            return Err(invalid("scale", t.scale, "a finite number > 0"));
+        }
+        if !t.offset.is_finite() {
+            return Err(invalid("offset", t.offset, "a finite number"));
+        }
+        let non_negative = [
+            ("scale_sigma", Some(t.scale_sigma)),
+            ("offset_sigma", Some(t.offset_sigma)),
+            ("backlash", t.backlash),
+            ("backlash_sigma", t.backlash_sigma),
+        ];
+        for (field, value) in non_negative {
+            if let Some(v) = value.filter(|v| !(v.is_finite() && *v >= 0.0)) {
+                return Err(invalid(field, v, "a finite number ≥ 0"));
+            }
+        }
+        let slot = &mut out[crate::Joint::ALL
+            .iter()
+            .position(|j| *j == t.joint)
+            .expect("ALL holds every joint")];
+        if slot.replace(*t).is_some() {
+            return Err(TransmissionError::Duplicate(t.joint));
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Joint;
+
+    fn insertion() -> Transmission {
+        Transmission {
+            joint: Joint::Insertion,
+            scale: 1.015,
+            scale_sigma: 0.002,
+            offset: 0.4,
+            offset_sigma: 0.1,
+            backlash: Some(0.15),
+            backlash_sigma: Some(0.03),
+        }
+    }
+
+    fn at(encoder: f64, side: f64) -> MotorPlace {
+        MotorPlace { encoder, side }
+    }
+
+    /// The bias the model gives at a place.
+    fn bias(t: &Transmission, p: MotorPlace) -> f64 {
+        let k = t.joint.from_display_units(1.0);
+        (t.scale - 1.0) * p.encoder + t.offset * k - p.side * t.backlash.unwrap() * k / 2.0
+    }
+
+    #[test]
+    fn the_change_is_the_models_difference_and_grows_uncertain_with_the_travel() {
+        let t = insertion();
+        for (from, to) in [
+            (at(40.0, 1.0), at(60.0, 1.0)),
+            (at(60.0, 1.0), at(45.0, -1.0)),
+            (at(30.0, -1.0), at(70.0, 1.0)),
+        ] {
+            let c = t.bias_change(from, to).unwrap();
+            assert!((c.mean - (bias(&t, to) - bias(&t, from))).abs() < 1e-12);
+        }
+        let near = t.bias_change(at(40.0, 1.0), at(42.0, 1.0)).unwrap();
+        let far = t.bias_change(at(40.0, 1.0), at(60.0, 1.0)).unwrap();
+        assert!((far.variance.sqrt() - 0.002 * 20.0).abs() < 1e-12);
+        assert!(near.variance < far.variance);
+        // Turning back adds the backlash's own uncertainty.
+        let back = t.bias_change(at(60.0, 1.0), at(40.0, -1.0)).unwrap();
+        assert!((back.variance - (far.variance + 0.015f64.powi(2) * 4.0)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn an_unknown_side_costs_half_the_backlash_and_an_unmeasured_one_refuses() {
+        let t = insertion();
+        let c = t.bias_change(at(40.0, 0.0), at(40.0, 1.0)).unwrap();
+        assert!((c.mean + 0.075).abs() < 1e-12, "{c:?}");
+        assert!(c.variance.sqrt() >= 0.075, "{c:?}");
+        let rotation = Transmission {
+            joint: Joint::Rotation,
+            backlash: Some(0.2),
+            backlash_sigma: Some(0.0),
+            ..insertion()
+        };
+        let c = rotation.bias_change(at(0.0, -1.0), at(0.0, 1.0)).unwrap();
+        assert!(
+            (c.mean + 0.2f64.to_radians()).abs() < 1e-12,
+            "degrees in, radians out"
+        );
+        let one_way = Transmission {
+            backlash: None,
+            backlash_sigma: None,
+            ..insertion()
+        };
+        assert!(one_way.bias_change(at(40.0, 1.0), at(50.0, 1.0)).is_some());
+        assert_eq!(one_way.bias_change(at(50.0, 1.0), at(40.0, -1.0)), None);
+        assert_eq!(one_way.bias_change(at(50.0, 0.0), at(60.0, 1.0)), None);
+    }
+
+    #[test]
+    fn the_bias_at_a_place_is_the_model_with_the_offsets_error_counted() {
+        let t = insertion();
+        let c = t.bias_at(at(50.0, 1.0)).unwrap();
+        assert!((c.mean - bias(&t, at(50.0, 1.0))).abs() < 1e-12);
+        let expected = 0.1f64.powi(2) + (0.002f64 * 50.0).powi(2) + 0.015f64.powi(2);
+        assert!((c.variance - expected).abs() < 1e-12, "{c:?}");
+        let unknown = t.bias_at(at(50.0, 0.0)).unwrap();
+        assert!((unknown.variance - expected - 0.075f64.powi(2)).abs() < 1e-12);
+        let one_way = Transmission {
+            backlash: None,
+            ..t
+        };
+        assert_eq!(one_way.bias_at(at(50.0, 1.0)), None);
+    }
+
+    #[test]
+    fn transmissions_go_to_their_joints_and_bad_ones_are_named() {
+        let t = insertion();
+        let set = transmissions_by_joint(&[t]).unwrap();
+        assert_eq!(set, [None, None, Some(t)]);
+        assert_eq!(
+            transmissions_by_joint(&[t, t]),
+            Err(TransmissionError::Duplicate(Joint::Insertion))
+        );
+        let bad = Transmission {
+            backlash: Some(-0.1),
+            ..t
+        };
+        let e = transmissions_by_joint(&[bad]).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "insertion: backlash = -0.1: a finite number ≥ 0"
+        );
+        let bad = Transmission { scale: 0.0, ..t };
+        assert!(
+            transmissions_by_joint(&[bad])
+                .unwrap_err()
+                .to_string()
+                .contains("scale = 0")
+        );
+    }
+}
