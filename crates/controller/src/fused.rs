@@ -33,6 +33,11 @@ pub struct JointBias {
     place_from_ns: u64,
     /// The next sample begins a new place.
     new_place: bool,
+    /// What the drive's transmission predicted of this place's bias before
+    /// a pose measured it: mean and variance, weighed with the samples.
+    prior: Option<(f64, f64)>,
+    /// The mean of this place's samples while they are averaged.
+    sample_mean: f64,
     /// Acquisition time of the first and the last sample of this place.
     first_ns: u64,
     last_ns: u64,
@@ -109,6 +114,28 @@ impl JointBias {
     pub fn begin_place(&mut self, from_ns: u64) {
         self.new_place = true;
         self.place_from_ns = from_ns;
+        self.prior = None;
+    }
+
+    /// As [`JointBias::begin_place`], where the bias at the new place is
+    /// predicted (the drive's transmission from the bias here) to `mean`
+    /// with `variance`: the place's samples refine the prediction rather
+    /// than replace it, each weighed by the tracker's noise.
+    pub fn begin_predicted_place(&mut self, from_ns: u64, mean: f64, variance: f64) {
+        self.begin_place(from_ns);
+        self.prior = (variance > 0.0 && variance.is_finite()).then_some((mean, variance));
+    }
+
+    /// The samples' mean, weighed with the prior where there is one and
+    /// the tracker's noise is known.
+    fn with_prior(&self, mean: f64) -> f64 {
+        match (self.prior, self.noise_variance()) {
+            (Some((prior, prior_var)), Some(noise)) if noise > 0.0 => {
+                let (w_prior, w_samples) = (1.0 / prior_var, f64::from(self.worth) / noise);
+                (prior * w_prior + mean * w_samples) / (w_prior + w_samples)
+            }
+            _ => mean,
+        }
     }
 
     /// The encoders it was measured against are gone (a new robot, or the
@@ -137,11 +164,11 @@ impl JointBias {
                 self.samples += 1;
                 let averaging = ((t_ns - self.first_ns) as f64) < filter.time_constant_s * 1e9;
                 let value = if averaging {
-                    let delta = sample - v;
-                    let mean = v + delta / f64::from(self.samples);
-                    self.m2 += delta * (sample - mean);
+                    let delta = sample - self.sample_mean;
+                    self.sample_mean += delta / f64::from(self.samples);
+                    self.m2 += delta * (sample - self.sample_mean);
                     self.worth = self.samples;
-                    mean
+                    self.with_prior(self.sample_mean)
                 } else {
                     let dt_s = (t_ns - self.last_ns) as f64 / 1e9;
                     let alpha = 1.0 - (-dt_s / filter.time_constant_s).exp();
@@ -157,6 +184,8 @@ impl JointBias {
                     value: Some(sample),
                     place_from_ns: self.place_from_ns,
                     new_place: false,
+                    prior: self.prior,
+                    sample_mean: sample,
                     first_ns: t_ns,
                     last_ns: t_ns,
                     samples: 1,
@@ -165,6 +194,7 @@ impl JointBias {
                     noise_var: self.noise_var,
                     noise_dof: self.noise_dof,
                 };
+                self.value = Some(self.with_prior(sample));
             }
         }
     }
@@ -185,18 +215,27 @@ impl JointBias {
 
     /// The standard error of the bias (joint units): the tracker's noise on
     /// this joint, as learned from the spread of the samples, over the root
-    /// of the samples the value is worth; `None` until a spread is known.
+    /// of the samples the value is worth, combined with the prediction's
+    /// where the place had one; `None` until a spread is known.
     pub fn standard_error(&self) -> Option<f64> {
+        self.value?;
+        let noise = self.noise_variance()?;
+        let samples_weight = f64::from(self.worth.max(1)) / noise;
+        let prior_weight = self.prior.map_or(0.0, |(_, var)| 1.0 / var);
+        Some((1.0 / (samples_weight + prior_weight)).sqrt())
+    }
+
+    /// The tracker's noise on this joint (variance of one sample): pooled
+    /// over the places before and this one's spread.
+    fn noise_variance(&self) -> Option<f64> {
         let here = (self.worth >= 2).then(|| self.m2 / f64::from(self.worth - 1));
-        let var = match (self.noise_var, here) {
+        match (self.noise_var, here) {
             (Some(pooled), Some(here)) => {
                 let dof = f64::from(self.worth - 1);
-                (pooled * self.noise_dof + here * dof) / (self.noise_dof + dof)
+                Some((pooled * self.noise_dof + here * dof) / (self.noise_dof + dof))
             }
-            (pooled, here) => pooled.or(here)?,
-        };
-        self.value
-            .map(|_| (var / f64::from(self.worth.max(1))).sqrt())
+            (pooled, here) => pooled.or(here),
+        }
     }
 
     /// Whether the bias was measured here since `since_ns` and is settled:
@@ -336,6 +375,35 @@ mod tests {
         assert_eq!(b.value(), Some(7.0));
         let se = b.standard_error().unwrap();
         assert!((0.15..0.25).contains(&se), "{se}");
+    }
+
+    #[test]
+    fn a_predicted_place_weighs_the_prediction_with_its_samples_by_their_noise() {
+        let f = filter();
+        let mut b = JointBias::default();
+        // A first place teaches the tracker's noise: ±0.2, a variance of
+        // 0.04 · 20/19 over 20 samples.
+        for i in 0..20u64 {
+            let x = if i % 2 == 0 { 1.2 } else { 0.8 };
+            b.update(x, 0.0, i * MS, &f);
+        }
+        let noise = 0.04 * 20.0 / 19.0;
+        // The next place is predicted at 2.0 with the variance of one sample.
+        b.begin_predicted_place(100 * MS, 2.0, noise);
+        b.update(2.6, 0.0, 110 * MS, &f);
+        assert!((b.value().unwrap() - 2.3).abs() < 1e-9, "{:?}", b.value());
+        let se = b.standard_error().unwrap();
+        assert!((se - (noise / 2.0).sqrt()).abs() < 1e-9, "{se}");
+        // Two samples: worth twice the prediction, by the noise now pooled
+        // with this place's spread (none: 19 degrees of freedom and 1).
+        b.update(2.6, 0.0, 120 * MS, &f);
+        let (w_prior, w_samples) = (1.0 / noise, 2.0 / (noise * 19.0 / 20.0));
+        let expected = (2.0 * w_prior + 2.6 * w_samples) / (w_prior + w_samples);
+        assert!((b.value().unwrap() - expected).abs() < 1e-9);
+        // A place begun without a prediction is its samples alone.
+        b.begin_place(200 * MS);
+        b.update(3.0, 0.0, 210 * MS, &f);
+        assert_eq!(b.value(), Some(3.0));
     }
 
     #[test]

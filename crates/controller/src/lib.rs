@@ -63,6 +63,52 @@ impl Target {
     }
 }
 
+/// Why a transmissions file is refused.
+#[derive(Debug, thiserror::Error)]
+pub enum TransmissionsError {
+    /// Not JSON (serde_json's message names the line and column).
+    #[error("not JSON: {0}")]
+    Json(String),
+    /// A transmission with a field missing or of the wrong kind.
+    #[error("estimate.transmissions: {0}")]
+    Field(String),
+    /// JSON, but not what `registration temporal-calibrate --json` writes.
+    #[error(
+        "no `estimate.transmissions` (expected the output of `registration temporal-calibrate --json`)"
+    )]
+    Missing,
+    /// A transmission no drive has.
+    #[error("estimate.transmissions")]
+    Invalid(#[from] robot_model::TransmissionError),
+}
+
+/// Each drive's transmission, by joint, from what `registration
+/// temporal-calibrate --json` printed.
+pub fn transmissions_from_json(
+    text: &str,
+) -> Result<[Option<robot_model::Transmission>; 3], TransmissionsError> {
+    let value: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| TransmissionsError::Json(e.to_string()))?;
+    let list = value
+        .get("estimate")
+        .and_then(|e| e.get("transmissions"))
+        .ok_or(TransmissionsError::Missing)?;
+    let list: Vec<robot_model::Transmission> = serde_json::from_value(list.clone())
+        .map_err(|e| TransmissionsError::Field(e.to_string()))?;
+    Ok(robot_model::transmissions_by_joint(&list)?)
+}
+
+/// [`transmissions_from_json`] of a file, for the binaries: errors name the
+/// file.
+pub fn read_transmissions_file(
+    path: &std::path::Path,
+) -> anyhow::Result<[Option<robot_model::Transmission>; 3]> {
+    use anyhow::Context;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    transmissions_from_json(&text).with_context(|| format!("{}", path.display()))
+}
+
 /// Joint setpoints that put the tip on `target_robot` (robot frame), or why not.
 pub fn plan(robot: &Robot, target_robot: &Point3<f64>) -> Result<Joints, Refusal> {
     robot.reach(target_robot)
@@ -91,5 +137,37 @@ mod tests {
         let q = plan(&robot, &p).unwrap();
         assert_relative_eq!(q.insertion_mm, 40.0 * 2f64.sqrt(), epsilon = 1e-9);
         assert_eq!(target.in_robot_frame(None), Err(NoCalibration));
+    }
+}
+
+#[cfg(test)]
+mod transmissions_tests {
+    use super::*;
+
+    #[test]
+    fn a_transmissions_file_is_read_by_joint_and_bad_ones_say_where() {
+        let good = r#"{"estimate": {"delay_ms": 0.1, "transmissions": [
+            {"joint": "rotation", "scale": 0.986, "scale_sigma": 0.0015,
+             "offset": 1.02, "offset_sigma": 0.007, "backlash": 0.21, "backlash_sigma": 0.02}]}}"#;
+        let t = transmissions_from_json(good).unwrap();
+        assert!(t[0].is_none() && t[2].is_none());
+        assert_eq!(t[1].map(|t| t.backlash), Some(Some(0.21)));
+        let e = transmissions_from_json("{\"estimate\":").unwrap_err();
+        assert!(e.to_string().contains("line 1"), "{e}");
+        let e = transmissions_from_json(r#"{"delay_ms": 3}"#).unwrap_err();
+        assert!(matches!(e, TransmissionsError::Missing), "{e}");
+        let e = transmissions_from_json(&good.replace("\"scale\": 0.986", "\"scale\": -1"));
+        let e = e.unwrap_err();
+        let chain = format!("{e}: {}", std::error::Error::source(&e).unwrap());
+        assert_eq!(
+            chain,
+            "estimate.transmissions: rotation: scale = -1: a finite number > 0"
+        );
+        let e = transmissions_from_json(&good.replace("\"scale_sigma\": 0.0015,", ""));
+        assert!(
+            e.unwrap_err()
+                .to_string()
+                .contains("missing field `scale_sigma`")
+        );
     }
 }

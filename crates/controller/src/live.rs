@@ -45,6 +45,12 @@ pub struct RunArgs {
     /// `registration temporal-calibrate`.
     #[arg(long, value_name = "MS", default_value_t = 0.0)]
     tracking_delay_ms: f64,
+    /// The drives' transmissions (the output of `registration
+    /// temporal-calibrate --json`): the fused servo then predicts the bias
+    /// at each target before a pose has measured it there, and approaches
+    /// nearer (`predicted_stand_off_sigmas`).
+    #[arg(long, value_name = "FILE")]
+    transmissions: Option<PathBuf>,
     /// Start at this target of the file, skipping the ones before it (a
     /// restarted controller resumes where the one before it ended).
     #[arg(long, default_value_t = 0)]
@@ -97,6 +103,23 @@ pub fn run(args: &RunArgs) -> Result<()> {
             args.servo
         },
         tracking_delay_ns: (args.tracking_delay_ms * 1e6).round() as u64,
+        transmissions: match &args.transmissions {
+            None => [None; 3],
+            Some(path) => {
+                let t = controller::read_transmissions_file(path).context("--transmissions")?;
+                let joints: Vec<&str> = t.iter().flatten().map(|t| t.joint.name()).collect();
+                eprintln!(
+                    "controller: transmissions of {} from {}",
+                    if joints.is_empty() {
+                        "no joint".to_string()
+                    } else {
+                        joints.join(", ")
+                    },
+                    path.display()
+                );
+                t
+            }
+        },
     };
     let mut controller = Controller::new(robot, config.servo, options, targets);
     for t in &rows {

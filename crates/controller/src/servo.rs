@@ -28,7 +28,9 @@
 use std::collections::VecDeque;
 
 use nalgebra::Point3;
-use robot_model::{Joints, MAX_ENCODER_RATE_HZ, Refusal, Robot, ServoConfig};
+use robot_model::{
+    BiasChange, Joints, MAX_ENCODER_RATE_HZ, MotorPlace, Refusal, Robot, ServoConfig, Transmission,
+};
 use shared_types::staleness::Staleness;
 use shared_types::stats::RefusalWatch;
 use shared_types::wire::{
@@ -97,6 +99,10 @@ pub struct Options {
     /// tracker that stamps acquisition; its measured delay (temporal
     /// calibration) for one that stamps arrival.
     pub tracking_delay_ns: u64,
+    /// Each drive's calibrated transmission, by joint (temporal
+    /// calibration), where known: it predicts the bias at a target before
+    /// a pose has measured it there, so the first approach stops closer.
+    pub transmissions: [Option<Transmission>; 3],
 }
 
 impl Default for Options {
@@ -104,6 +110,7 @@ impl Default for Options {
         Self {
             mode: ServoMode::Fused,
             tracking_delay_ns: 0,
+            transmissions: [None; 3],
         }
     }
 }
@@ -343,6 +350,9 @@ pub struct Controller {
     history: EncoderHistory,
     tracking: TrackingLaw,
     bias: [JointBias; 3],
+    /// The direction each motor was last commanded to move (+1, −1; 0
+    /// before it has moved): the side of its backlash it stands on.
+    motor_side: [f64; 3],
     tips_seen: bool,
     staleness: Staleness,
     /// The usable pose taken since the last step, if any.
@@ -388,6 +398,7 @@ impl Controller {
             ),
             tracking: TrackingLaw::new(config.tracking),
             bias: [JointBias::default(); 3],
+            motor_side: [0.0; 3],
             tips_seen: false,
             staleness: Staleness::new(
                 (config.stale_timeout_ms * 1e6) as u64,
@@ -455,6 +466,7 @@ impl Controller {
         for b in &mut self.bias {
             b.forget();
         }
+        self.motor_side = [0.0; 3];
         if let Some(a) = self.active.take() {
             self.queue.push_front(a.spec);
         }
@@ -830,6 +842,12 @@ impl Controller {
             goal[j].clamp(lo, hi)
         });
         let next = slew(previous, allowed, max_speed, max_decel, dt_s);
+        for j in 0..3 {
+            let moved = next[j] - previous[j];
+            if moved.abs() > 1e-12 {
+                self.motor_side[j] = moved.signum();
+            }
+        }
         let reached = (0..3).all(|j| (next[j] - allowed[j]).abs() <= 1e-9);
         match (reached, active.arrived_ns) {
             (true, None) => active.arrived_ns = Some(now_ns),
@@ -897,7 +915,19 @@ impl Controller {
                 active.arrived_ns = None;
             }
             Leg::First if active.arrived_ns.is_some_and(fresh) => {
-                active.last_goal = std::array::from_fn(|j| on_target[j] - dir[j] * margin[j]);
+                // Never back from where the first leg stopped: a drive
+                // turned back goes through its backlash, and the bias just
+                // measured with it. A first leg that stopped within the
+                // margin (a near approach, predicted) waits there instead.
+                let stopped = command.unwrap_or(active.first_goal);
+                active.last_goal = std::array::from_fn(|j| {
+                    let desired = on_target[j] - dir[j] * margin[j];
+                    if dir[j] * (desired - stopped[j]) < 0.0 {
+                        stopped[j]
+                    } else {
+                        desired
+                    }
+                });
                 active.leg = Leg::Last;
                 active.arrived_ns = None;
                 active.confirmed = false;
@@ -1067,9 +1097,9 @@ impl Controller {
                     } else {
                         [0.0; 3]
                     };
-                    let last_goal: [f64; 3] =
+                    let mut last_goal: [f64; 3] =
                         std::array::from_fn(|j| joint_array(&goal)[j] - bias[j]);
-                    let stand_off = if law == Law::Fused {
+                    let mut stand_off = if law == Law::Fused {
                         stand_off(
                             start_motor,
                             last_goal,
@@ -1079,14 +1109,40 @@ impl Controller {
                     } else {
                         [0.0; 3]
                     };
-                    let first_goal = std::array::from_fn(|j| last_goal[j] - stand_off[j]);
-                    // A joint that moves far is measured afresh where it goes.
+                    // A joint that moves far is measured afresh where it
+                    // goes; with its transmission known, approached nearer.
                     let travel = new_place_travel(&self.config);
                     for j in 0..3 {
-                        if (last_goal[j] - start_motor[j]).abs() > travel[j] {
-                            self.bias[j].begin_place(now_ns);
+                        if (last_goal[j] - start_motor[j]).abs() <= travel[j] {
+                            continue;
+                        }
+                        let predicted = (law == Law::Fused)
+                            .then(|| self.predicted_goal(j, start_motor[j], joint_array(&goal)[j]))
+                            .flatten();
+                        match predicted {
+                            Some(p) => {
+                                last_goal[j] = p.motor;
+                                stand_off[j] = (p.motor - start_motor[j]).signum()
+                                    * self.config.predicted_stand_off_sigmas
+                                    * p.bias_sigma;
+                                // Only a prediction from a measured place is
+                                // worth weighing with the samples: the
+                                // transmission's offset alone holds only
+                                // for the registration it was measured with.
+                                if p.from_measured {
+                                    self.bias[j].begin_predicted_place(
+                                        now_ns,
+                                        p.bias,
+                                        p.bias_sigma.powi(2),
+                                    );
+                                } else {
+                                    self.bias[j].begin_place(now_ns);
+                                }
+                            }
+                            None => self.bias[j].begin_place(now_ns),
                         }
                     }
+                    let first_goal = std::array::from_fn(|j| last_goal[j] - stand_off[j]);
                     let direction = std::array::from_fn(|j| {
                         let d = last_goal[j] - start_motor[j];
                         if d.abs() > 1e-9 { d.signum() } else { 0.0 }
@@ -1128,6 +1184,48 @@ impl Controller {
                 }
             }
         }
+    }
+
+    /// Where joint `j`'s motor puts the joint on `joint_goal`, by the bias
+    /// its transmission predicts there: from the bias measured where the
+    /// motor stands (`from_motor`), or, where none is known with its spread
+    /// (the robot's first place), from the transmission alone. `None`
+    /// without a transmission (or one that has not seen the backlash this
+    /// move needs).
+    fn predicted_goal(&self, j: usize, from_motor: f64, joint_goal: f64) -> Option<PredictedPlace> {
+        let transmission = self.options.transmissions[j]?;
+        let from = MotorPlace {
+            encoder: from_motor,
+            side: self.motor_side[j],
+        };
+        let here = self.bias[j].value().zip(self.bias[j].standard_error());
+        let bias_at = |motor: f64| {
+            let to = MotorPlace {
+                encoder: motor,
+                side: (motor - from_motor).signum(),
+            };
+            match here {
+                Some((bias, sigma)) => transmission.bias_change(from, to).map(|c| BiasChange {
+                    mean: bias + c.mean,
+                    variance: sigma.powi(2) + c.variance,
+                }),
+                None => transmission.bias_at(to),
+            }
+        };
+        // The bias there depends on where "there" is: two rounds settle it
+        // (the scale error is a few per cent).
+        let mut motor = joint_goal - here.map_or(0.0, |(b, _)| b);
+        let mut bias = bias_at(motor)?;
+        for _ in 0..2 {
+            motor = joint_goal - bias.mean;
+            bias = bias_at(motor)?;
+        }
+        Some(PredictedPlace {
+            motor: joint_goal - bias.mean,
+            bias: bias.mean,
+            bias_sigma: bias.variance.sqrt(),
+            from_measured: here.is_some(),
+        })
     }
 
     /// What the controller can say of a target that did not converge.
@@ -1201,6 +1299,20 @@ impl Controller {
     }
 }
 
+/// Where a drive's transmission puts a joint's motor for its goal.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct PredictedPlace {
+    /// The motor position (mm, rad).
+    motor: f64,
+    /// The bias predicted there.
+    bias: f64,
+    /// Its standard error.
+    bias_sigma: f64,
+    /// Predicted from a bias measured where the motor stood (not from the
+    /// transmission alone).
+    from_measured: bool,
+}
+
 /// The longest time one step of the inner loop moves for (ns): after a gap
 /// in the wake-ups the command does not leap.
 const MAX_STEP_NS: u64 = 20_000_000;
@@ -1245,3 +1357,7 @@ fn refused(spec: &TargetSpec, refusal: &Refusal) -> TargetResult {
 #[cfg(test)]
 #[path = "servo_stop_tests.rs"]
 mod stop_tests;
+
+#[cfg(test)]
+#[path = "servo_approach_tests.rs"]
+mod approach_tests;

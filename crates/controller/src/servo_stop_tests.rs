@@ -1,6 +1,7 @@
 //! STOP and EMERGENCY from the navigation, and encoders that restart, on an
 //! ideal robot: encoders that follow each command at once and tracking that
-//! sees the joints exactly, off the encoders by a fixed bias.
+//! sees the joints exactly, off the encoders by a fixed bias (and a scale,
+//! for the approach with a calibrated transmission: `approach_tests`).
 
 use super::*;
 use crate::encoders::EncoderReading;
@@ -9,20 +10,26 @@ use robot_model::RobotConfig;
 
 const MS: u64 = 1_000_000;
 
-struct Ideal {
-    controller: Controller,
+pub(super) struct Ideal {
+    pub(super) controller: Controller,
     /// Where the motors are (the last command).
     joints: [f64; 3],
     /// What the encoders last read.
     read: [f64; 3],
-    /// The joints less the encoders.
-    bias: [f64; 3],
+    /// The joints less the encoders, at an encoder reading of 0.
+    pub(super) bias: [f64; 3],
+    /// Joint travel per encoder unit.
+    pub(super) scale: [f64; 3],
     now_ns: u64,
     sent: Vec<Command>,
 }
 
 impl Ideal {
-    fn new() -> Self {
+    pub(super) fn new() -> Self {
+        Self::with_options(Options::default())
+    }
+
+    pub(super) fn with_options(options: Options) -> Self {
         let config = RobotConfig::default();
         let robot = config.robot().unwrap();
         let start = Joints {
@@ -31,17 +38,18 @@ impl Ideal {
             insertion_mm: 40.0,
         };
         Self {
-            controller: Controller::new(robot, config.servo, Options::default(), []),
+            controller: Controller::new(robot, config.servo, options, []),
             joints: joint_array(&start),
             read: joint_array(&start),
             bias: [0.0; 3],
+            scale: [1.0; 3],
             now_ns: 0,
             sent: Vec::new(),
         }
     }
 
     /// `ms` of 1 kHz encoders and 100 Hz tracking; returns the setpoints sent.
-    fn run(&mut self, ms: u64) -> Vec<Command> {
+    pub(super) fn run(&mut self, ms: u64) -> Vec<Command> {
         let mut sent = Vec::new();
         for _ in 0..ms {
             self.now_ns += MS;
@@ -56,9 +64,9 @@ impl Ideal {
                 let pose = TrackedPose {
                     stamp_ns: now,
                     measured: Measured {
-                        translation_mm: self.joints[0] + self.bias[0],
-                        rotation_rad: self.joints[1] + self.bias[1],
-                        insertion_mm: Some(self.joints[2] + self.bias[2]),
+                        translation_mm: self.joint(0),
+                        rotation_rad: self.joint(1),
+                        insertion_mm: Some(self.joint(2)),
                     },
                 };
                 self.controller.on_pose(&pose, now).unwrap();
@@ -72,7 +80,17 @@ impl Ideal {
         sent
     }
 
-    fn target(&self, id: u32, q: Joints) -> TargetSpec {
+    /// Where joint `j` truly is.
+    pub(super) fn joint(&self, j: usize) -> f64 {
+        self.scale[j] * self.joints[j] + self.bias[j]
+    }
+
+    /// Where the motors are.
+    pub(super) fn motors(&self) -> [f64; 3] {
+        self.joints
+    }
+
+    pub(super) fn target(&self, id: u32, q: Joints) -> TargetSpec {
         let robot_mm = self.controller.robot.tip(&q);
         TargetSpec {
             id,
@@ -82,7 +100,7 @@ impl Ideal {
     }
 }
 
-fn far() -> Joints {
+pub(super) fn far() -> Joints {
     Joints {
         translation_mm: 35.0,
         rotation_rad: 0.2,
