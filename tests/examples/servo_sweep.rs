@@ -7,16 +7,20 @@
 //! tenth of the latency.
 //!
 //! `cargo run --release -p integration-tests --example servo_sweep -- [SEEDS]
-//! [--rate HZ] [--latency MS] [--per-target] [--config robot.toml]`
+//! [--rate HZ] [--latency MS] [--per-target] [--config robot.toml]
+//! [--measure-transmissions | --transmissions timing.json]`
 //!
 //! `--rate` and `--latency` keep only those cells; `--per-target` adds a row
 //! for each target of each cell; `--config` flies the plant and servo of a
-//! robot configuration file, to try servo settings before a run.
+//! robot configuration file, to try servo settings before a run; the
+//! transmission flags give the fused servo the drives' transmissions,
+//! measured here on the plant or read from `registration
+//! temporal-calibrate --json`'s output.
 
 use anyhow::{Context, bail};
 use clap::Parser;
 use controller::servo::ServoMode;
-use integration_tests::closed_loop::{Flight, fly_with};
+use integration_tests::closed_loop::{Flight, fly_with, measured_transmissions};
 use robot_model::RobotConfig;
 
 #[derive(Parser)]
@@ -36,6 +40,14 @@ struct Args {
     /// A robot configuration file (TOML) whose plant and servo are flown.
     #[arg(long)]
     config: Option<std::path::PathBuf>,
+    /// The drives' transmissions for the fused servo: what `registration
+    /// temporal-calibrate --json` printed for a recording of this plant.
+    #[arg(long)]
+    transmissions: Option<std::path::PathBuf>,
+    /// The drives' transmissions for the fused servo, measured here as
+    /// `guidance run` measures them (a temporal calibration of the plant).
+    #[arg(long, conflicts_with = "transmissions")]
+    measure_transmissions: bool,
 }
 
 const RATES_HZ: [f64; 5] = [1.0, 5.0, 10.0, 50.0, 500.0];
@@ -112,6 +124,11 @@ fn main() -> anyhow::Result<()> {
         bail!("--latency {latency}: the grid's latencies are {LATENCIES_MS:?} ms");
     }
     let config = RobotConfig::read_file(args.config.as_deref()).context("--config")?;
+    let transmissions = match &args.transmissions {
+        None if args.measure_transmissions => measured_transmissions(&config),
+        None => [None; 3],
+        Some(path) => controller::read_transmissions_file(path).context("--transmissions")?,
+    };
     let target_column = if args.per_target { " target |" } else { "" };
     println!(
         "| servo | rate Hz | latency ms |{target_column} targets | converged | true error mm p50 / p90 / max | overshoot mm p50 / max | time to converge s p50 / p90 / max |"
@@ -136,6 +153,7 @@ fn main() -> anyhow::Result<()> {
                     latency_ms,
                     jitter_ms: latency_ms / 10,
                     noise_seed: seed,
+                    transmissions,
                 };
                 for (r, t) in fly_with(&flight, &config) {
                     cell.add(r.converged, &t);

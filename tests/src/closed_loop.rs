@@ -9,13 +9,18 @@ use controller::encoders::EncoderReading;
 use controller::servo::{Controller, Options, ServoMode, TargetResult, TargetSpec, TrackedPose};
 use nalgebra::Point3;
 use rand::{SeedableRng, rngs::StdRng};
-use registration::{CalibrationOptions, PoseEstimator, calibrate};
-use robot_model::{ExitAngle, RobotConfig};
+use registration::temporal::{DelaySearch, estimate_delay, tracked_joints};
+use registration::{CalibrationOptions, PoseEstimator, Registrar, calibrate};
+use robot_model::{
+    ExitAngle, MAX_ENCODER_RATE_HZ, RobotConfig, Transmission, transmissions_by_joint,
+};
+use shared_types::calibration::Calibration;
 use shared_types::wire::{MarkerSample, PoseStatus};
 use tracker_feed::plant::Simulation;
 use tracker_feed::score::{Scorecard, TargetTruth};
 use tracker_feed::synthetic::{CalibrationRecordingSpec, SyntheticRobot, record_calibration};
-use tracker_feed::timing::TrackerTiming;
+use tracker_feed::temporal::{TemporalPlan, record_steps};
+use tracker_feed::timing::{Stamps, TrackerFlags, TrackerTiming};
 
 /// Targets across the workspace, in robot coordinates (mm): the built-in
 /// targets that are reachable.
@@ -27,6 +32,57 @@ pub const TARGETS: [(u32, [f64; 3]); 4] = [
 ];
 
 const MS: u64 = 1_000_000;
+
+/// The robot of `config`'s plant, and the calibration of it every flight
+/// registers with (from a synthetic calibration recording).
+fn calibrated_robot(config: &RobotConfig) -> (SyntheticRobot, Calibration) {
+    let mut rng = StdRng::seed_from_u64(config.plant.seed);
+    let robot = SyntheticRobot::random(&mut rng, config.plant.markers, ExitAngle::SEED);
+    let rec = record_calibration(
+        &robot,
+        &CalibrationRecordingSpec::default(),
+        &mut StdRng::seed_from_u64(99),
+    );
+    let sweeps: Vec<&[_]> = rec.sweeps.iter().map(Vec::as_slice).collect();
+    let cal = calibrate(&sweeps, &rec.needle, &CalibrationOptions::default())
+        .expect("the synthetic recording calibrates");
+    (robot, cal)
+}
+
+/// The drives' transmissions as temporal calibration measures them on
+/// `config`'s plant, as `guidance run` does before a run: 40 s of the robot
+/// stepping, tracked at 10 Hz with acquisition stamps, registered with the
+/// flights' calibration and fitted by `registration`'s temporal calibration.
+pub fn measured_transmissions(config: &RobotConfig) -> [Option<Transmission>; 3] {
+    let (robot, cal) = calibrated_robot(config);
+    let schedule = TrackerFlags {
+        rate_hz: 10.0,
+        latency_ms: 0.0,
+        jitter_ms: 0.0,
+        stamp_offset_ms: 0.0,
+        stops_after_s: None,
+        encoder_rate_hz: config.plant.encoder_rate_hz,
+    }
+    .schedule(MAX_ENCODER_RATE_HZ)
+    .expect("valid tracker flags");
+    let plan = TemporalPlan::steps(schedule, Stamps::Acquisition, 40.0);
+    let workspace = *config
+        .robot()
+        .expect("a configuration RobotConfig accepted describes a robot")
+        .workspace();
+    let recording = record_steps(
+        Simulation::new(robot, config.plant),
+        &workspace,
+        &plan,
+        &mut StdRng::seed_from_u64(7),
+    )
+    .expect("the plant has encoders");
+    let mut registrar = Registrar::new(&cal, config.registration);
+    let (tracked, _) = tracked_joints(&mut registrar, &recording.feed).expect("4 markers");
+    let estimate = estimate_delay(&tracked, &recording.encoders, &DelaySearch::default())
+        .expect("a recording with steps times");
+    transmissions_by_joint(&estimate.transmissions).expect("one transmission a joint")
+}
 
 /// One flight over the targets.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -41,6 +97,9 @@ pub struct Flight {
     pub jitter_ms: u64,
     /// Seed of the tracker's noise (the robot is always the default plant's).
     pub noise_seed: u64,
+    /// The drives' calibrated transmissions the controller is given, by
+    /// joint (none: it measures every place's bias afresh).
+    pub transmissions: [Option<Transmission>; 3],
 }
 
 /// How each target went: the controller's result and the plant's truth.
@@ -90,16 +149,7 @@ fn fly_plan(
     targets: &[(u32, [f64; 3])],
     restart: Option<FeedRestart>,
 ) -> Outcome {
-    let mut rng = StdRng::seed_from_u64(config.plant.seed);
-    let robot = SyntheticRobot::random(&mut rng, config.plant.markers, ExitAngle::SEED);
-    let rec = record_calibration(
-        &robot,
-        &CalibrationRecordingSpec::default(),
-        &mut StdRng::seed_from_u64(99),
-    );
-    let sweeps: Vec<&[_]> = rec.sweeps.iter().map(Vec::as_slice).collect();
-    let cal = calibrate(&sweeps, &rec.needle, &CalibrationOptions::default())
-        .expect("the synthetic recording calibrates");
+    let (robot, cal) = calibrated_robot(config);
     let estimator = PoseEstimator::new(&cal, config.registration);
     let mut sim = Simulation::new(robot.clone(), config.plant);
     let mut rng = StdRng::seed_from_u64(flight.noise_seed);
@@ -119,6 +169,7 @@ fn fly_plan(
     let options = Options {
         mode: flight.mode,
         tracking_delay_ns: 0,
+        transmissions: flight.transmissions,
     };
     let robot_model = config
         .robot()

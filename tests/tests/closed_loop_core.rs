@@ -5,8 +5,9 @@
 
 use controller::servo::ServoMode;
 use integration_tests::closed_loop::{
-    FeedRestart, Flight, Outcome, fly, fly_restarting, fly_targets,
+    FeedRestart, Flight, Outcome, fly, fly_restarting, fly_targets, measured_transmissions,
 };
+use robot_model::{RobotConfig, Transmission};
 
 fn flight(mode: ServoMode, rate_hz: f64, latency_ms: u64, jitter_ms: u64, seed: u64) -> Flight {
     Flight {
@@ -15,6 +16,7 @@ fn flight(mode: ServoMode, rate_hz: f64, latency_ms: u64, jitter_ms: u64, seed: 
         latency_ms,
         jitter_ms,
         noise_seed: seed,
+        transmissions: [None; 3],
     }
 }
 
@@ -31,18 +33,99 @@ fn show(label: &str, outcome: &Outcome) {
 }
 
 /// Every target converges by the controller's account and truly ends within
-/// 0.5 mm, for each of `seeds`.
+/// 0.5 mm, for each of six seeds; returns the flights.
 fn every_target_within_half_a_millimetre(mode: ServoMode, rate: f64, latency: u64, jitter: u64) {
-    for seed in 1..=6 {
-        let label = format!("{} {rate} Hz {latency} ms seed {seed}", mode.name());
-        let outcome = fly(&flight(mode, rate, latency, jitter, seed));
-        show(&label, &outcome);
-        assert_eq!(outcome.len(), 4);
-        for (r, t) in &outcome {
-            assert!(r.converged, "{label}: target {}: {r:?}", r.id);
-            assert!(t.error_mm <= 0.5, "{label}: target {}: {t:?}", r.id);
+    within_half_a_millimetre(mode, rate, latency, jitter, [None; 3]);
+}
+
+fn within_half_a_millimetre(
+    mode: ServoMode,
+    rate: f64,
+    latency: u64,
+    jitter: u64,
+    transmissions: [Option<Transmission>; 3],
+) -> Vec<Outcome> {
+    (1..=6)
+        .map(|seed| {
+            let label = format!("{} {rate} Hz {latency} ms seed {seed}", mode.name());
+            let outcome = fly(&Flight {
+                transmissions,
+                ..flight(mode, rate, latency, jitter, seed)
+            });
+            show(&label, &outcome);
+            assert_eq!(outcome.len(), 4);
+            for (r, t) in &outcome {
+                assert!(r.converged, "{label}: target {}: {r:?}", r.id);
+                assert!(t.error_mm <= 0.5, "{label}: target {}: {t:?}", r.id);
+            }
+            outcome
+        })
+        .collect()
+}
+
+/// The median of the targets' times to converge by the truth (s).
+fn median_time(flights: &[Outcome]) -> f64 {
+    let mut times: Vec<f64> = flights
+        .iter()
+        .flatten()
+        .map(|(_, t)| t.time_to_converge_s.unwrap_or(f64::INFINITY))
+        .collect();
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
+}
+
+#[test]
+fn with_calibrated_transmissions_the_fused_servo_converges_at_every_rate_and_stays_in() {
+    // The transmissions as `guidance run` measures them (a temporal
+    // calibration of the plant), so the first approach stops near the
+    // target instead of a share of the move short of it.
+    let transmissions = measured_transmissions(&RobotConfig::default());
+    assert!(
+        transmissions.iter().all(Option::is_some),
+        "{transmissions:?}"
+    );
+    let tolerance = RobotConfig::default().servo.on_target_mm;
+    for (rate, latency, jitter) in [(500.0, 0, 0), (10.0, 150, 10), (1.0, 500, 0)] {
+        let flights =
+            within_half_a_millimetre(ServoMode::Fused, rate, latency, jitter, transmissions);
+        if rate >= 10.0 {
+            // Once within tolerance, never out again: approached, not
+            // overshot, and never turned back through a backlash.
+            for (r, t) in flights.iter().flatten() {
+                let overshoot = t.overshoot_mm.expect("converged");
+                assert!(
+                    overshoot <= tolerance + 1e-9,
+                    "{rate} Hz: target {}: {t:?}",
+                    r.id
+                );
+            }
         }
     }
+}
+
+#[test]
+fn at_500_hz_calibrated_transmissions_make_the_fused_servo_no_slower_than_tracking_alone() {
+    // Simulated time: the comparison is exact and the same on any machine.
+    // Without transmissions the fused servo is slower at the median (it
+    // stops 5 % of each move short to measure the bias there); with them,
+    // it is faster than the per-pose servo of before.
+    let transmissions = measured_transmissions(&RobotConfig::default());
+    let with = within_half_a_millimetre(ServoMode::Fused, 500.0, 0, 0, transmissions);
+    let without = within_half_a_millimetre(ServoMode::Fused, 500.0, 0, 0, [None; 3]);
+    let tracking = within_half_a_millimetre(ServoMode::Tracking, 500.0, 0, 0, [None; 3]);
+    let (with, without, tracking) = (
+        median_time(&with),
+        median_time(&without),
+        median_time(&tracking),
+    );
+    println!(
+        "median time to converge: with {with:.3} s, without {without:.3} s, tracking {tracking:.3} s"
+    );
+    assert!(with < without, "with {with} s, without {without} s");
+    assert!(
+        with <= tracking,
+        "with {with} s, tracking alone {tracking} s"
+    );
 }
 
 #[test]

@@ -232,7 +232,7 @@ fn replayed_feed_gives_exactly_the_setpoints_the_geometry_core_computes() {
     };
     let options = Options {
         mode: ServoMode::Tracking,
-        tracking_delay_ns: 0,
+        ..Options::default()
     };
     let mut model = Controller::new(robot, config.servo, options, [spec]);
     let (_, samples) = read_feed_file(&p.feed).unwrap();
