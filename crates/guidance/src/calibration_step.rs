@@ -149,6 +149,12 @@ pub struct TimedTracker {
     pub true_delay_ms: Option<f64>,
     /// The recording it was made from.
     pub recording: PathBuf,
+    /// `registration temporal-calibrate --json`'s output, as the controller
+    /// reads it (`--transmissions`).
+    pub file: PathBuf,
+    /// The simulator's truth (`synth-temporal`'s truth.json: the delay,
+    /// and scale, offset and backlash by joint).
+    pub truth: serde_json::Value,
 }
 
 impl TimedTracker {
@@ -166,11 +172,39 @@ impl TimedTracker {
                 .map_or("unknown".to_string(), |t| format!("{t:.1} ms"))
         )
     }
+
+    /// Lines for the user: each drive's transmission beside the
+    /// simulator's.
+    pub fn transmissions_summary(&self) -> Vec<String> {
+        let list: Vec<robot_model::Transmission> =
+            serde_json::from_value(self.estimate["transmissions"].clone()).unwrap_or_default();
+        list.iter()
+            .map(|t| registration::temporal::describe_transmission(t, Some(&self.truth)))
+            .collect()
+    }
+}
+
+/// The recording the drives' transmissions are measured from when the
+/// run's own tracker is not to be timed: 40 s of steps tracked at 10 Hz,
+/// stamped at acquisition (an MR tracker's rate; a faster one adds samples
+/// but not tip readings, which set the insertion's precision).
+pub fn transmission_recording() -> tracker_feed::timing::ScannerArgs {
+    tracker_feed::timing::ScannerArgs {
+        rate: 10.0,
+        tracking_latency_ms: 0.0,
+        tracking_jitter_ms: 0.0,
+        stamps: tracker_feed::timing::Stamps::Acquisition,
+        stamp_offset_ms: 0.0,
+        tracking_stops_after: None,
+        encoder_rate: None,
+    }
 }
 
 /// Records the robot of `config` stepping, watched by its encoders and by
-/// the tracker of `scanner` (its rate, latency and jitter) stamping arrival, into `dir/temporal-recording`,
-/// and measures the tracker's delay from it with `calibration`.
+/// the tracker of `scanner` (its rate, latency, jitter and stamps), into
+/// `dir/temporal-recording`, and measures from it, with `calibration`, the
+/// tracker's delay and the drives' transmissions (written whole to
+/// `dir/temporal-calibration.json`).
 pub fn time_simulated_tracker(
     binaries: &Binaries,
     dir: &Path,
@@ -202,7 +236,7 @@ pub fn time_simulated_tracker(
                 "--tracking-jitter-ms".into(),
                 scanner.tracking_jitter_ms.to_string(),
                 "--stamps".into(),
-                "arrival".into(),
+                scanner.stamps.name().into(),
                 "--duration".into(),
                 duration_s.to_string(),
             ],
@@ -231,6 +265,11 @@ pub fn time_simulated_tracker(
         ]
         .concat(),
     )?;
+    let file = dir.join("temporal-calibration.json");
+    std::fs::write(&file, out.to_string()).map_err(|e| CalibrationStepError::Output {
+        process: "registration",
+        detail: format!("cannot write {}: {e}", file.display()),
+    })?;
     let estimate = out["estimate"].clone();
     let delay_ms = estimate["delay_ms"]
         .as_f64()
@@ -241,7 +280,9 @@ pub fn time_simulated_tracker(
     Ok(TimedTracker {
         delay_ms,
         true_delay_ms: out["truth"]["delay_ms"].as_f64(),
+        truth: out["truth"].clone(),
         estimate,
         recording: rec,
+        file,
     })
 }

@@ -12,6 +12,7 @@ use controller::servo::ServoMode;
 use guidance::audit::{Audit, Memory, Restart};
 use guidance::calibration_step::{
     Calibrated, TimedTracker, calibrate_simulated_robot, time_simulated_tracker,
+    transmission_recording,
 };
 use guidance::report::{self, ChildReport};
 use guidance::supervisor::{Binaries, Down, Supervisor, describe};
@@ -55,6 +56,17 @@ pub struct RunArgs {
     /// (with --stamps arrival).
     #[arg(long, value_name = "MS", allow_negative_numbers = true)]
     tracking_delay_ms: Option<f64>,
+    /// The drives' transmissions for the controller (the output of
+    /// `registration temporal-calibrate --json`), instead of measuring them
+    /// before the run. Without either flag, a fused run measures them (a
+    /// temporal calibration of the simulated robot stepping).
+    #[arg(long, value_name = "FILE", conflicts_with = "no_transmissions")]
+    transmissions: Option<PathBuf>,
+    /// Give the controller no transmissions: the fused servo then measures
+    /// the bias at every target before its last approach, from a stand-off
+    /// of a share of the move (to see what they buy).
+    #[arg(long)]
+    no_transmissions: bool,
     /// How the controller closes the loop: encoders inside and tracking
     /// outside (`fused`), or tracking alone per pose (`tracking`, the servo
     /// before encoders).
@@ -192,6 +204,10 @@ pub fn run(args: &RunArgs) -> Result<bool> {
         .map(|t| t.delay_ms)
         .or(args.tracking_delay_ms)
         .unwrap_or(0.0);
+    let transmissions = transmissions_for(args, &binaries, &dir, &calibrated, timed.as_ref())
+        .inspect_err(|_| {
+            eprintln!("guidance: logs and recordings in {}", dir.display());
+        })?;
     let services = Services::new(&prefix);
     // However the run ends, a panic included (every process of the run has
     // ended by then: the supervisor stops its children as it goes), what
@@ -204,6 +220,7 @@ pub fn run(args: &RunArgs) -> Result<bool> {
         &dir,
         &calibrated,
         (tracking_delay_ms, timed.as_ref()),
+        &transmissions,
     );
     // A temporary run directory goes with a clean run; after a failure its
     // logs are the evidence, and `--run-dir` keeps it always.
@@ -213,6 +230,78 @@ pub fn run(args: &RunArgs) -> Result<bool> {
         eprintln!("guidance: logs, stats and calibration in {}", dir.display());
     }
     outcome
+}
+
+/// The drives' transmissions the controller is given, and where they came
+/// from.
+#[derive(Debug, Clone, serde::Serialize)]
+struct Transmissions {
+    /// The file the controller reads (none: the controller runs without).
+    file: Option<PathBuf>,
+    /// `given` (--transmissions), `measured` (before this run),
+    /// `off` (--no-transmissions), `unused` (a servo that has no use for
+    /// them).
+    source: &'static str,
+    /// The temporal calibration that measured them, if this run did, apart
+    /// from the one that timed the tracker.
+    calibration: Option<TimedTracker>,
+}
+
+/// The transmissions for a run: the user's file; none for `--no-transmissions`
+/// or a servo other than the fused one; else those the tracker's timing
+/// measured, or a temporal calibration of their own.
+fn transmissions_for(
+    args: &RunArgs,
+    binaries: &Binaries,
+    dir: &Path,
+    calibrated: &Calibrated,
+    timed: Option<&TimedTracker>,
+) -> Result<Transmissions> {
+    let none = |source| Transmissions {
+        file: None,
+        source,
+        calibration: None,
+    };
+    if let Some(file) = &args.transmissions {
+        // Read here too, so a bad file stops the run before any process starts.
+        controller::read_transmissions_file(file).context("--transmissions")?;
+        return Ok(Transmissions {
+            file: Some(file.clone()),
+            source: "given",
+            calibration: None,
+        });
+    }
+    if args.no_transmissions {
+        return Ok(none("off"));
+    }
+    if args.servo_mode() != ServoMode::Fused {
+        return Ok(none("unused"));
+    }
+    if let Some(t) = timed {
+        for line in t.transmissions_summary() {
+            eprintln!("guidance: {line}");
+        }
+        return Ok(Transmissions {
+            file: Some(t.file.clone()),
+            source: "measured",
+            calibration: None,
+        });
+    }
+    let measured = time_simulated_tracker(
+        binaries,
+        &dir.join("transmissions"),
+        args.config.as_deref(),
+        &calibrated.calibration,
+        &transmission_recording(),
+    )?;
+    for line in measured.transmissions_summary() {
+        eprintln!("guidance: {line}");
+    }
+    Ok(Transmissions {
+        file: Some(measured.file.clone()),
+        source: "measured",
+        calibration: Some(measured),
+    })
 }
 
 /// Under `cargo run`, makes sure the process binaries beside this one are
@@ -370,6 +459,7 @@ fn supervise(
     dir: &Path,
     calibrated: &Calibrated,
     (tracking_delay_ms, timed): (f64, Option<&TimedTracker>),
+    transmissions: &Transmissions,
 ) -> Result<bool> {
     let path = |p: &Path| p.display().to_string();
     let config_args: Vec<String> = args
@@ -424,6 +514,11 @@ fn supervise(
                 "--tracking-delay-ms".into(),
                 tracking_delay_ms.to_string(),
             ],
+            transmissions
+                .file
+                .iter()
+                .flat_map(|f| ["--transmissions".to_string(), path(f)])
+                .collect(),
         ]
         .concat(),
     )?;
@@ -591,6 +686,7 @@ fn supervise(
             "stamps": args.scanner.stamps.name(),
             "tracking_delay_ms": tracking_delay_ms,
             "temporal_calibration": timed,
+            "transmissions": transmissions,
             "open_loop": args.open_loop,
             "servo": args.servo_mode().name(),
             "wait": args.wait.name(),
