@@ -21,6 +21,11 @@
 //!   by a share of each joint's move, where the bias is measured; the second
 //!   closes the rest with that bias. The needle comes to the target from one
 //!   side and does not overshoot it by the change of the bias over the move.
+//!   The stand-off is a share of the move, unless the drive's transmission
+//!   is calibrated: then the bias at the goal is predicted from the bias
+//!   here, the first leg stops short by a few standard errors of that
+//!   prediction, and the prediction is the new place's prior
+//!   ([`JointBias::begin_predicted_place`]).
 
 use robot_model::ServoConfig;
 

@@ -11,7 +11,9 @@
 //!   *of its acquisition time* (see [`crate::fused`]). A target converges
 //!   when the joints the encoders and the bias predict put the tip within
 //!   tolerance for the dwell, and a pose acquired after the last leg ended
-//!   has confirmed it.
+//!   has confirmed it. With the drives' calibrated transmissions
+//!   ([`Options::transmissions`]) the first leg aims at the bias they
+//!   predict at the target, and stops nearer.
 //! - **Encoders only** (`--open-loop`): the same inner loop with no bias: what
 //!   the robot does without tracking, so a report shows what tracking buys.
 //! - **Tracking** (`--servo tracking`, and the fused servo's fallback for a
@@ -1199,7 +1201,7 @@ impl Controller {
             side: self.motor_side[j],
         };
         let here = self.bias[j].value().zip(self.bias[j].standard_error());
-        let bias_at = |motor: f64| {
+        let predict = |motor: f64| {
             let to = MotorPlace {
                 encoder: motor,
                 side: (motor - from_motor).signum(),
@@ -1212,13 +1214,13 @@ impl Controller {
                 None => transmission.bias_at(to),
             }
         };
-        // The bias there depends on where "there" is: two rounds settle it
-        // (the scale error is a few per cent).
+        // The bias there depends on where "there" is: a few rounds settle
+        // it (the scale error is a few per cent).
         let mut motor = joint_goal - here.map_or(0.0, |(b, _)| b);
-        let mut bias = bias_at(motor)?;
+        let mut bias = predict(motor)?;
         for _ in 0..2 {
             motor = joint_goal - bias.mean;
-            bias = bias_at(motor)?;
+            bias = predict(motor)?;
         }
         Some(PredictedPlace {
             motor: joint_goal - bias.mean,

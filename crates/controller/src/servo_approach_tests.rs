@@ -15,6 +15,7 @@ fn insertion(scale: f64, scale_sigma: f64) -> Transmission {
         scale_sigma,
         offset: 0.5,
         offset_sigma: 0.05,
+        scale_offset_correlation: None,
         backlash: Some(0.0),
         backlash_sigma: Some(0.0),
     }

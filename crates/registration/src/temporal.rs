@@ -482,23 +482,26 @@ pub fn estimate_delay(
         .iter()
         .enumerate()
         .map(|(i, (j, _))| {
-            let sigma = |k: usize| {
-                jackknife_sigma(
-                    &fits_without
-                        .iter()
-                        .map(|f| f[i].beta[k])
-                        .collect::<Vec<_>>(),
-                )
+            let without = |k: usize| {
+                fits_without
+                    .iter()
+                    .map(|f| f[i].beta[k])
+                    .collect::<Vec<_>>()
             };
+            let sigma = |k: usize| jackknife_sigma(&without(k));
+            let (scale_sigma, offset_sigma) = (sigma(0), sigma(1));
+            let correlation =
+                jackknife_covariance(&without(0), &without(1)) / (scale_sigma * offset_sigma);
             let joint = Joint::ALL[*j];
             let shown = |v: f64| joint.to_display_units(v);
             let fit = &fits[i];
             Transmission {
                 joint,
                 scale: fit.beta[0],
-                scale_sigma: sigma(0),
+                scale_sigma,
                 offset: shown(fit.beta[1]),
-                offset_sigma: shown(sigma(1)),
+                offset_sigma: shown(offset_sigma),
+                scale_offset_correlation: correlation.is_finite().then_some(correlation),
                 backlash: fit.both_sides.then(|| shown(-2.0 * fit.beta[2])),
                 backlash_sigma: fit.both_sides.then(|| shown(2.0 * sigma(2))),
             }
@@ -581,14 +584,19 @@ pub fn describe_transmission(t: &Transmission, truth: Option<&serde_json::Value>
 /// The delete-a-block jackknife's standard error from the estimates each
 /// left-out block gave.
 fn jackknife_sigma(leave_one_out: &[f64]) -> f64 {
-    let k = leave_one_out.len() as f64;
-    let mean = leave_one_out.iter().sum::<f64>() / k;
-    ((k - 1.0) / k
-        * leave_one_out
-            .iter()
-            .map(|e| (e - mean).powi(2))
-            .sum::<f64>())
-    .sqrt()
+    jackknife_covariance(leave_one_out, leave_one_out).sqrt()
+}
+
+/// The same jackknife's covariance of two estimates, each from the same
+/// left-out blocks in the same order.
+fn jackknife_covariance(a: &[f64], b: &[f64]) -> f64 {
+    let k = a.len() as f64;
+    let (mean_a, mean_b) = (a.iter().sum::<f64>() / k, b.iter().sum::<f64>() / k);
+    (k - 1.0) / k
+        * a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - mean_a) * (y - mean_b))
+            .sum::<f64>()
 }
 
 #[cfg(test)]
@@ -671,6 +679,8 @@ mod tests {
             t.scale_sigma < 1e-3 && t.backlash_sigma.unwrap() < 0.02,
             "{t:?}"
         );
+        let r = t.scale_offset_correlation.expect("the jackknife gives it");
+        assert!((-1.0..=1.0).contains(&r), "{t:?}");
         let (tracked, encoders) = streams(0, 30.0);
         let e = estimate_delay(&tracked, &encoders, &DelaySearch::default()).unwrap();
         assert!(e.delay_ms.abs() < 2.0, "a delay of zero is found: {e:?}");

@@ -25,6 +25,12 @@ pub struct Transmission {
     pub offset: f64,
     /// Its standard error.
     pub offset_sigma: f64,
+    /// The correlation of the scale's and the offset's errors (the offset
+    /// is where the encoder reads 0, often far from where the drive was
+    /// recorded, so the two are strongly anti-correlated there); none
+    /// where not known.
+    #[serde(default)]
+    pub scale_offset_correlation: Option<f64>,
     /// The dead band between the drive's two directions; none when the
     /// motor was not seen to move both ways.
     pub backlash: Option<f64>,
@@ -57,8 +63,8 @@ impl Transmission {
     /// bias no pose has measured anywhere yet. Less sure than
     /// [`Transmission::bias_change`] from a measured place: the offset's
     /// error counts, and the scale's grows with the distance from the
-    /// encoder's zero (their correlation is not known, so it is not used:
-    /// the variance errs on the large side).
+    /// encoder's zero, less their correlation where it is known (without
+    /// it, the variance errs on the large side).
     pub fn bias_at(&self, place: MotorPlace) -> Option<BiasChange> {
         let offset = self.joint.from_display_units(self.offset);
         let offset_sigma = self.joint.from_display_units(self.offset_sigma);
@@ -67,6 +73,11 @@ impl Transmission {
             mean: offset + (self.scale - 1.0) * place.encoder + side.mean,
             variance: offset_sigma.powi(2)
                 + (self.scale_sigma * place.encoder).powi(2)
+                + 2.0
+                    * self.scale_offset_correlation.unwrap_or(0.0)
+                    * self.scale_sigma
+                    * place.encoder
+                    * offset_sigma
                 + side.variance,
         })
     }
@@ -159,6 +170,12 @@ pub fn transmissions_by_joint(
         if !t.offset.is_finite() {
             return Err(invalid("offset", t.offset, "a finite number"));
         }
+        if let Some(r) = t
+            .scale_offset_correlation
+            .filter(|r| !(-1.0..=1.0).contains(r))
+        {
+            return Err(invalid("scale_offset_correlation", r, "a number in −1 … 1"));
+        }
         let non_negative = [
             ("scale_sigma", Some(t.scale_sigma)),
             ("offset_sigma", Some(t.offset_sigma)),
@@ -193,6 +210,7 @@ mod tests {
             scale_sigma: 0.002,
             offset: 0.4,
             offset_sigma: 0.1,
+            scale_offset_correlation: None,
             backlash: Some(0.15),
             backlash_sigma: Some(0.03),
         }
@@ -269,6 +287,14 @@ mod tests {
             ..t
         };
         assert_eq!(one_way.bias_at(at(50.0, 1.0)), None);
+        // Fully anti-correlated, at 50 mm the scale's error (0.002 · 50)
+        // undoes the offset's (0.1): only the backlash's is left.
+        let correlated = Transmission {
+            scale_offset_correlation: Some(-1.0),
+            ..t
+        };
+        let c = correlated.bias_at(at(50.0, 1.0)).unwrap();
+        assert!((c.variance - 0.015f64.powi(2)).abs() < 1e-12, "{c:?}");
     }
 
     #[test]
