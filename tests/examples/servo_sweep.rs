@@ -160,7 +160,13 @@ fn main() -> anyhow::Result<()> {
                     by_target.entry(r.id).or_default().add(r.converged, &t);
                 }
             }
-            let row = format!("| {} | {rate_hz} | {latency_ms} |", mode.name());
+            let servo = match mode {
+                ServoMode::Fused if transmissions.iter().any(Option::is_some) => {
+                    "fused + transmissions"
+                }
+                mode => mode.name(),
+            };
+            let row = format!("| {servo} | {rate_hz} | {latency_ms} |");
             if args.per_target {
                 println!("{row} all | {} |", cell.columns());
                 for (id, spread) in by_target {
