@@ -88,6 +88,56 @@ fn closed_loop_converges_refuses_the_unreachable_target_and_accounts_for_every_s
 }
 
 #[test]
+fn a_fused_run_measures_the_transmissions_first_and_the_controller_takes_them() {
+    let (report, _, dir) = guidance(&[], false);
+    every_reachable_target_converged(&report);
+    let t = &report["run"]["transmissions"];
+    assert_eq!(t["source"], "measured", "{t}");
+    let file = std::path::PathBuf::from(t["file"].as_str().unwrap());
+    assert!(file.starts_with(dir.path().join("run")), "{t}");
+    let by_joint = controller::read_transmissions_file(&file).unwrap();
+    assert!(by_joint.iter().all(Option::is_some), "{by_joint:?}");
+    let log = std::fs::read_to_string(dir.path().join("run/controller.log")).unwrap();
+    assert!(
+        log.contains("controller: transmissions of translation, rotation, insertion from"),
+        "{log}"
+    );
+    // Without them, nothing is measured and the controller is told nothing.
+    let (report, _, dir) = guidance(&["--no-transmissions"], false);
+    every_reachable_target_converged(&report);
+    assert_eq!(report["run"]["transmissions"]["source"], "off");
+    let log = std::fs::read_to_string(dir.path().join("run/controller.log")).unwrap();
+    assert!(!log.contains("transmissions of"), "{log}");
+}
+
+#[test]
+fn a_transmissions_file_that_is_not_one_stops_the_run_before_any_process_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("timing.json");
+    std::fs::write(
+        &bad,
+        r#"{"estimate": {"transmissions": [{"joint": "insertion", "scale": 0}]}}"#,
+    )
+    .unwrap();
+    let prefix = unique_prefix("badtx");
+    let out = std::process::Command::new(integration_tests::bin_dir().join("guidance"))
+        .args(["run", "--quiet", "--prefix", &prefix, "--transmissions"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--transmissions"), "{stderr}");
+    assert!(stderr.contains(&bad.display().to_string()), "{stderr}");
+    assert!(stderr.contains("missing field `scale_sigma`"), "{stderr}");
+    assert!(
+        !stderr.contains("calibrated from"),
+        "no process started: {stderr}"
+    );
+    assert_no_leftovers(&prefix);
+}
+
+#[test]
 fn open_loop_leaves_a_millimetre_or_more_on_typical_targets() {
     let (report, _, _dir) = guidance(&["--open-loop"], false);
     let errors: Vec<f64> = [1, 2, 4, 5]

@@ -263,8 +263,8 @@ fn transmissions_for(
         calibration: None,
     };
     if let Some(file) = &args.transmissions {
-        // Read here too, so a bad file stops the run before any process starts.
-        controller::read_transmissions_file(file).context("--transmissions")?;
+        // Read by `check_flags` already: a bad file stops the run before
+        // any process starts.
         return Ok(Transmissions {
             file: Some(file.clone()),
             source: "given",
@@ -346,6 +346,9 @@ impl RunArgs {
 }
 
 fn check_flags(args: &RunArgs, config: &RobotConfig) -> Result<()> {
+    if let Some(file) = &args.transmissions {
+        controller::read_transmissions_file(file).context("--transmissions")?;
+    }
     args.scanner
         .flags(config.plant.encoder_rate_hz)
         .schedule(robot_model::MAX_ENCODER_RATE_HZ)?;
