@@ -242,9 +242,19 @@ fn bench_refuses_bad_settings_by_name() {
             "--search-rates: 0 Hz is not in (0, 100000]",
         ),
     ] {
+        // Told where to write, so the test can see that nothing was.
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("bench-out");
+        let mut args = args.clone();
+        args.extend(["--out", out.to_str().unwrap()]);
         let output = run("guidance", args.clone());
         assert!(!output.status.success(), "{args:?}");
         let text = stderr(&output);
         assert!(text.contains(expected), "{args:?}: {text}");
+        assert!(
+            !out.exists(),
+            "{args:?}: a refused run made {}",
+            out.display()
+        );
     }
 }

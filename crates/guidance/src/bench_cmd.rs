@@ -651,6 +651,15 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
             shared_types::transport::MAX_SUBSCRIBERS
         );
     }
+    // Every flag is checked before the output directory is made: a
+    // refused run leaves nothing behind.
+    if let Some(bad) = args
+        .search_rates
+        .iter()
+        .find(|r| !(r.is_finite() && **r > 0.0 && **r <= 100_000.0))
+    {
+        bail!("--search-rates: {bad} Hz is not in (0, 100000]");
+    }
     let cores = std::thread::available_parallelism().map_or(1, usize::from);
     let out = match &args.out {
         Some(dir) => dir.clone(),
@@ -723,13 +732,6 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
                 .flat_map(move |&l| args.subscribers.iter().map(move |k| (t, l, *k)))
         })
         .collect();
-    if let Some(bad) = args
-        .search_rates
-        .iter()
-        .find(|r| !(r.is_finite() && **r > 0.0 && **r <= 100_000.0))
-    {
-        bail!("--search-rates: {bad} Hz is not in (0, 100000]");
-    }
     let search_steps = if args.no_search {
         0
     } else {
