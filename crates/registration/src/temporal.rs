@@ -558,11 +558,8 @@ pub fn tracked_joints(
 /// `truth` (a synth-temporal truth.json) gives it.
 pub fn describe_transmission(t: &Transmission, truth: Option<&serde_json::Value>) -> String {
     let unit = t.joint.display_unit();
-    let index = Joint::ALL.iter().position(|j| *j == t.joint);
     let true_value = |key: &str| {
-        let v = truth
-            .zip(index)
-            .and_then(|(truth, i)| truth[key][i].as_f64());
+        let v = truth.and_then(|truth| truth[key][t.joint.index()].as_f64());
         v.map_or(String::new(), |v| format!(" (simulator {v})"))
     };
     let backlash = match (t.backlash, t.backlash_sigma) {

@@ -187,10 +187,7 @@ pub fn transmissions_by_joint(
                 return Err(invalid(field, v, "a finite number ≥ 0"));
             }
         }
-        let slot = &mut out[crate::Joint::ALL
-            .iter()
-            .position(|j| *j == t.joint)
-            .expect("ALL holds every joint")];
+        let slot = &mut out[t.joint.index()];
         if slot.replace(*t).is_some() {
             return Err(TransmissionError::Duplicate(t.joint));
         }

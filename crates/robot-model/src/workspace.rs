@@ -29,6 +29,16 @@ impl Joint {
     /// array.
     pub const ALL: [Joint; 3] = [Joint::Translation, Joint::Rotation, Joint::Insertion];
 
+    /// Where the joint stands in a `[translation, rotation, insertion]`
+    /// array ([`Joint::ALL`]).
+    pub fn index(self) -> usize {
+        match self {
+            Joint::Translation => 0,
+            Joint::Rotation => 1,
+            Joint::Insertion => 2,
+        }
+    }
+
     /// The joint's name as it appears in JSON and on the command line.
     pub fn name(self) -> &'static str {
         match self {
@@ -300,6 +310,13 @@ mod tests {
 
     fn seed_robot() -> Robot {
         RobotConfig::default().robot().unwrap()
+    }
+
+    #[test]
+    fn a_joints_index_is_its_place_in_all() {
+        for (i, j) in Joint::ALL.into_iter().enumerate() {
+            assert_eq!(j.index(), i, "{j}");
+        }
     }
 
     #[test]
