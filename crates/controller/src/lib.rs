@@ -98,15 +98,41 @@ pub fn transmissions_from_json(
     Ok(robot_model::transmissions_by_joint(&list)?)
 }
 
-/// [`transmissions_from_json`] of a file, for the binaries: errors name the
-/// file.
+/// A transmissions file refused, named.
+#[derive(Debug, thiserror::Error)]
+pub enum TransmissionsFileError {
+    /// It could not be read.
+    #[error("cannot read {path}: {message}")]
+    Io {
+        /// The file.
+        path: String,
+        /// Why.
+        message: String,
+    },
+    /// It was read, and is not transmissions.
+    #[error("{path}")]
+    Content {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        #[source]
+        error: TransmissionsError,
+    },
+}
+
+/// [`transmissions_from_json`] of the file at `path`; errors name the file.
 pub fn read_transmissions_file(
     path: &std::path::Path,
-) -> anyhow::Result<[Option<robot_model::Transmission>; 3]> {
-    use anyhow::Context;
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    transmissions_from_json(&text).with_context(|| format!("{}", path.display()))
+) -> Result<[Option<robot_model::Transmission>; 3], TransmissionsFileError> {
+    let name = || path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| TransmissionsFileError::Io {
+        path: name(),
+        message: e.to_string(),
+    })?;
+    transmissions_from_json(&text).map_err(|error| TransmissionsFileError::Content {
+        path: name(),
+        error,
+    })
 }
 
 /// Joint setpoints that put the tip on `target_robot` (robot frame), or why not.
