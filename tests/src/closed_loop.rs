@@ -7,6 +7,7 @@
 
 use controller::encoders::EncoderReading;
 use controller::servo::{Controller, Options, ServoMode, TargetResult, TargetSpec, TrackedPose};
+use guidance::calibration_step::{temporal_recording_s, transmission_recording};
 use nalgebra::Point3;
 use rand::{SeedableRng, rngs::StdRng};
 use registration::temporal::{DelaySearch, estimate_delay, tracked_joints};
@@ -20,7 +21,7 @@ use tracker_feed::plant::Simulation;
 use tracker_feed::score::{Scorecard, TargetTruth};
 use tracker_feed::synthetic::{CalibrationRecordingSpec, SyntheticRobot, record_calibration};
 use tracker_feed::temporal::{TemporalPlan, record_steps};
-use tracker_feed::timing::{Stamps, TrackerFlags, TrackerTiming};
+use tracker_feed::timing::TrackerTiming;
 
 /// Targets across the workspace, in robot coordinates (mm): the built-in
 /// targets that are reachable.
@@ -50,22 +51,18 @@ fn calibrated_robot(config: &RobotConfig) -> (SyntheticRobot, Calibration) {
 }
 
 /// The drives' transmissions as temporal calibration measures them on
-/// `config`'s plant, as `guidance run` does before a run: 40 s of the robot
-/// stepping, tracked at 10 Hz with acquisition stamps, registered with the
-/// flights' calibration and fitted by `registration`'s temporal calibration.
+/// `config`'s plant, from the recording `guidance run` makes before a run
+/// (`transmission_recording`: 40 s of the robot stepping, tracked at 10 Hz
+/// with acquisition stamps), registered with the flights' calibration and
+/// fitted by `registration`'s temporal calibration.
 pub fn measured_transmissions(config: &RobotConfig) -> [Option<Transmission>; 3] {
     let (robot, cal) = calibrated_robot(config);
-    let schedule = TrackerFlags {
-        rate_hz: 10.0,
-        latency_ms: 0.0,
-        jitter_ms: 0.0,
-        stamp_offset_ms: 0.0,
-        stops_after_s: None,
-        encoder_rate_hz: config.plant.encoder_rate_hz,
-    }
-    .schedule(MAX_ENCODER_RATE_HZ)
-    .expect("valid tracker flags");
-    let plan = TemporalPlan::steps(schedule, Stamps::Acquisition, 40.0);
+    let scanner = transmission_recording();
+    let schedule = scanner
+        .flags(config.plant.encoder_rate_hz)
+        .schedule(MAX_ENCODER_RATE_HZ)
+        .expect("valid tracker flags");
+    let plan = TemporalPlan::steps(schedule, scanner.stamps, temporal_recording_s(scanner.rate));
     let workspace = *config
         .robot()
         .expect("a configuration RobotConfig accepted describes a robot")

@@ -200,6 +200,12 @@ pub fn transmission_recording() -> tracker_feed::timing::ScannerArgs {
     }
 }
 
+/// How long a temporal recording tracked at `rate_hz` lasts (s): at least
+/// forty seconds, and sixty samples at a slow tracker.
+pub fn temporal_recording_s(rate_hz: f64) -> f64 {
+    (60.0 / rate_hz).max(40.0)
+}
+
 /// Records the robot of `config` stepping, watched by its encoders and by
 /// the tracker of `scanner` (its rate, latency, jitter and stamps), into
 /// `dir/temporal-recording`, and measures from it, with `calibration`, the
@@ -218,8 +224,7 @@ pub fn time_simulated_tracker(
         .flat_map(|c| ["--config".to_string(), path(c)])
         .collect();
     let rec = dir.join("temporal-recording");
-    // At least forty seconds, and sixty samples at a slow tracker.
-    let duration_s = (60.0 / scanner.rate).max(40.0);
+    let duration_s = temporal_recording_s(scanner.rate);
     let files = json_of(
         binaries,
         "tracker-feed",
