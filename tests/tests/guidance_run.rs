@@ -120,13 +120,20 @@ fn a_transmissions_file_that_is_not_one_stops_the_run_before_any_process_starts(
     )
     .unwrap();
     let prefix = unique_prefix("badtx");
-    let out = std::process::Command::new(integration_tests::bin_dir().join("guidance"))
-        .args(["run", "--quiet", "--prefix", &prefix, "--transmissions"])
-        .arg(&bad)
-        .output()
-        .unwrap();
+    let bad_path = bad.to_str().unwrap();
+    let out = integration_tests::run(
+        "guidance",
+        [
+            "run",
+            "--quiet",
+            "--prefix",
+            &prefix,
+            "--transmissions",
+            bad_path,
+        ],
+    );
     assert!(!out.status.success());
-    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stderr = integration_tests::stderr(&out);
     assert!(stderr.contains("--transmissions"), "{stderr}");
     assert!(stderr.contains(&bad.display().to_string()), "{stderr}");
     assert!(stderr.contains("missing field `scale_sigma`"), "{stderr}");
