@@ -513,7 +513,7 @@ ElementDataFile = LOCAL
     /// frame for frame, with the transforms its README lists.
     #[test]
     fn real_plus_recordings_read() {
-        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/plus");
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/plus");
         for (file, frames, markers) in [
             (
                 "WaterTankBottomTranslationTrackerBuffer-trimmed.igs.mha",

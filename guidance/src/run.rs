@@ -310,7 +310,7 @@ fn rebuild_under_cargo() -> Result<()> {
     if let Some(cargo) = std::env::var_os("CARGO") {
         let exe = std::env::current_exe().context("cannot find the guidance executable")?;
         let bin_dir = exe.parent().context("executable has no directory")?;
-        let workspace = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let workspace = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
         if workspace.join("Cargo.toml").exists() {
             eprintln!("guidance: building the process binaries (cargo build --bins)…");
             guidance::build_binaries(&cargo, &workspace, bin_dir, false)
