@@ -17,7 +17,7 @@
 //! ([`tracking`]), so runs can show what the encoders buy.
 //!
 //! The library is pure but for [`service`], the process's loop, which waits
-//! on a transport (through the seam of `shared_types::link`) and stamps with
+//! on a transport (through the seam of `transport::link`) and stamps with
 //! the clock; `main.rs` wires services, files and flags to it.
 #![deny(missing_docs)]
 
@@ -30,7 +30,7 @@ pub mod tracking;
 use nalgebra::{Isometry3, Point3};
 use robot_model::{Joints, Refusal, Robot};
 
-pub use shared_types::targets::TargetFrame;
+pub use formats::targets::TargetFrame;
 
 /// A point to put the needle tip on.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -6,14 +6,14 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use controller::service;
 use controller::servo::{Controller, HoldReason, Options, ServoMode, TargetSpec};
+use formats::calibration::Calibration;
+use formats::targets::{TargetFrame, read_targets_file};
 use nalgebra::Point3;
 use robot_model::RobotConfig;
-use shared_types::calibration::Calibration;
-use shared_types::targets::{TargetFrame, read_targets_file};
-use shared_types::transport::{IoxLink, ProcessArgs};
 use shared_types::wire::{
     JointSetpoint, JointState, NavigationCommand, PoseEstimate, TargetEvent, TargetFrameCode,
 };
+use transport::services::{IoxLink, ProcessArgs};
 
 #[derive(clap::Args)]
 pub struct RunArgs {
@@ -140,7 +140,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let services = args.process.services();
     // Dropped after the node: the last process of a run removes what
     // iceoryx2 leaves of its prefix.
-    let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
+    let _cleanup = transport::services::RemoveOnDrop(services.clone());
     let mut link = IoxLink::new(&services, "controller", args.process.wait)?;
     let mut poses = link.source::<PoseEstimate>(&services.poses())?;
     let mut joint_states = link.source::<JointState>(&services.joint_states())?;

@@ -8,10 +8,10 @@ mod live;
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 use controller::{Target, TargetFrame, plan};
+use formats::calibration::Calibration;
 use nalgebra::Point3;
 use robot_model::{ExitAngle, Joints, Refusal, Robot, RobotConfig};
 use serde_json::json;
-use shared_types::calibration::Calibration;
 
 /// Exit status of `ik` for a target the robot cannot reach.
 const EXIT_UNREACHABLE: u8 = 3;
@@ -40,8 +40,8 @@ enum Command {
         #[arg(long)]
         targets: PathBuf,
         /// The frame of the file's points.
-        #[arg(long, value_enum, default_value_t = shared_types::targets::TargetFrame::Scanner)]
-        target_frame: shared_types::targets::TargetFrame,
+        #[arg(long, value_enum, default_value_t = formats::targets::TargetFrame::Scanner)]
+        target_frame: formats::targets::TargetFrame,
         /// Calibration JSON (scanner-frame targets need it).
         #[arg(long)]
         calibration: Option<PathBuf>,
@@ -102,7 +102,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    if let Err(e) = shared_types::supervised::follow_launcher() {
+    if let Err(e) = transport::supervised::follow_launcher() {
         eprintln!("controller: error: {e}");
         return std::process::ExitCode::FAILURE;
     }
@@ -126,7 +126,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             json,
         } => {
             let (calibration, robot) = load(config.as_deref(), calibration.as_deref())?;
-            let rows = shared_types::targets::read_targets_file(&targets)?;
+            let rows = formats::targets::read_targets_file(&targets)?;
             let robot_from_scanner = calibration.as_ref().map(Calibration::robot_from_scanner);
             for row in rows {
                 let target = Target {

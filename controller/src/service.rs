@@ -1,5 +1,5 @@
 //! The controller's loop (`controller run`), written once against the
-//! transport seam ([`shared_types::link`]), so the loop that ships is the one
+//! transport seam ([`transport::link`]), so the loop that ships is the one
 //! `guidance bench` measures: stale detection, holds and the accounting stay
 //! in the measured path.
 //!
@@ -11,16 +11,16 @@
 use std::time::Duration;
 
 use shared_types::clock::{monotonic_ns, thread_cpu_ns};
-use shared_types::link::{LinkError, Sink, Source, Wait, Waker};
 use shared_types::stats::{
     Latency, PUBLISHERS_KEPT, ProcessStats, SampleCounts, SequenceCheck, SequenceTracker, freshest,
     hop,
 };
-use shared_types::transport::SUBSCRIBER_BUFFER;
 use shared_types::wire::{
     JointSetpoint, JointState, NavigationCommand, NavigationKind, PoseEstimate, PoseStatus,
     SetpointStatus, TargetEvent,
 };
+use transport::link::{LinkError, Sink, Source, Wait, Waker};
+use transport::services::SUBSCRIBER_BUFFER;
 
 use crate::servo::{Command, Controller, HoldReason, TargetSpec, TrackedPose};
 

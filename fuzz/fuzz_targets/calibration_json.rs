@@ -6,6 +6,6 @@ use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
     if let Ok(text) = std::str::from_utf8(data) {
-        let _ = shared_types::calibration::Calibration::from_json(text, "fuzz.json");
+        let _ = formats::calibration::Calibration::from_json(text, "fuzz.json");
     }
 });

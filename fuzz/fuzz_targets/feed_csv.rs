@@ -4,5 +4,5 @@
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    let _ = shared_types::feed::read_feed(data, "fuzz.csv");
+    let _ = formats::feed::read_feed(data, "fuzz.csv");
 });

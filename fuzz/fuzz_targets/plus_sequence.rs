@@ -3,7 +3,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use shared_types::plus::{MarkerSource, read_plus_sequence};
+use formats::plus::{MarkerSource, read_plus_sequence};
 
 fuzz_target!(|data: &[u8]| {
     let markers: Vec<MarkerSource> = ["AToTracker", "BToTracker", "BToTracker@1/2/3"]

@@ -3,7 +3,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use shared_types::targets::{read_fcsv, read_markups_json, read_targets};
+use formats::targets::{read_fcsv, read_markups_json, read_targets};
 
 fuzz_target!(|data: &[u8]| {
     let _ = read_targets(data, "fuzz.csv");

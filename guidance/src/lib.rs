@@ -1,4 +1,4 @@
-//! guidance: the launcher, its parts, and the benchmark.
+//! guidance: the launcher and its parts.
 //!
 //! `guidance run` does the real workflow on the embedded default: a simulated
 //! calibration recording and `registration calibrate` on it
@@ -12,28 +12,21 @@
 //! process killed with SIGKILL writes no stats, so the launcher also
 //! classifies every marker sample from the streams, as they stream, and
 //! times the restarts.
+//!
+//! One job: the launcher (supervisor, calibration step, report, grid). It is
+//! the top floor: it may depend on every process crate, and on `bench`, whose
+//! benchmark `guidance bench` runs; nothing depends on it but the tests.
 #![deny(missing_docs)]
 
 pub mod audit;
-pub mod bench;
 pub mod calibration_step;
 pub mod report;
 pub mod supervisor;
 
-/// Built-in targets, in robot coordinates (mm): four across the workspace and
-/// one out of reach (rotation 45°, beyond the ±26.6° limit).
-pub const BUILT_IN_TARGETS: [(u32, [f64; 3]); 5] = [
-    (1, [-40.0, 0.0, 50.0]),
-    (2, [-30.0, 8.0, 45.0]),
-    (3, [-40.0, -40.0, 60.0]),
-    (4, [-50.0, -15.0, 70.0]),
-    (5, [-25.0, 0.0, 55.0]),
-];
-
 /// The built-in targets as a targets file (robot frame).
 pub fn built_in_targets_csv() -> String {
     let mut text = String::from("id,x_mm,y_mm,z_mm\n");
-    for (id, [x, y, z]) in BUILT_IN_TARGETS {
+    for (id, [x, y, z]) in robot_model::BUILT_IN_TARGETS {
         text.push_str(&format!("{id},{x},{y},{z}\n"));
     }
     text

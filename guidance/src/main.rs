@@ -1,7 +1,6 @@
 //! `guidance`: flags in, a call to the launcher or the benchmark, an exit
 //! code out.
 
-mod bench_cmd;
 mod grid;
 mod run;
 
@@ -25,14 +24,14 @@ enum Cmd {
     Run(run::RunArgs),
     /// Benchmark the pipeline's latency over iceoryx2, crossbeam, Unix sockets
     /// and TCP, side by side in one run.
-    Bench(bench_cmd::BenchArgs),
+    Bench(bench::command::BenchArgs),
     /// `run` over a grid of tracking rate × latency, once per servo, through
     /// the real processes: converged, time to converge, true error and
     /// overshoot per cell.
     Grid(grid::GridArgs),
     /// One stage of the benchmark as a process (started by `bench`).
     #[command(hide = true)]
-    BenchStage(bench_cmd::StageArgs),
+    BenchStage(bench::command::StageArgs),
 }
 
 /// Exit status of a run in which a process did not end cleanly.
@@ -41,9 +40,9 @@ const EXIT_UNCLEAN: u8 = 2;
 fn main() -> std::process::ExitCode {
     let result = match Cli::parse().command {
         Cmd::Run(args) => run::run(&args),
-        Cmd::Bench(args) => bench_cmd::bench(&args).map(|()| true),
+        Cmd::Bench(args) => bench::command::bench(&args).map(|()| true),
         Cmd::Grid(args) => grid::grid(&args).map(|()| true),
-        Cmd::BenchStage(args) => bench_cmd::stage_process(&args).map(|()| true),
+        Cmd::BenchStage(args) => bench::command::stage_process(&args).map(|()| true),
     };
     match result {
         Ok(true) => std::process::ExitCode::SUCCESS,

@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use controller::servo::ServoMode;
+use formats::targets::TargetFrame;
 use guidance::audit::{Audit, Memory, Restart};
 use guidance::calibration_step::{
     Calibrated, TimedTracker, calibrate_simulated_robot, time_simulated_tracker,
@@ -18,17 +19,16 @@ use guidance::report::{self, ChildReport};
 use guidance::supervisor::{Binaries, Down, Supervisor, describe};
 use iceoryx2::prelude::Node;
 use robot_model::RobotConfig;
-use shared_types::link::{Source, Wait, Waiter, Waker};
-use shared_types::placement::Placement;
 use shared_types::stats::{Latency, ProcessStats};
-use shared_types::targets::TargetFrame;
-use shared_types::transport::{
-    Events, IoxInputs, IoxLink, IoxSource, RemoveOnDrop, Services, WaitMode, terminating,
-};
 use shared_types::wire::{
     JointSetpoint, JointState, MarkerSample, PoseEstimate, SetpointStatus, TargetEvent,
 };
 use tracker_feed::timing::{ScannerArgs, Stamps};
+use transport::link::{Source, Wait, Waiter, Waker};
+use transport::placement::Placement;
+use transport::services::{
+    Events, IoxInputs, IoxLink, IoxSource, RemoveOnDrop, Services, WaitMode, terminating,
+};
 
 #[derive(clap::Args)]
 pub struct RunArgs {
@@ -427,8 +427,8 @@ impl Witnesses {
             poses,
             target_events,
             joint_states,
-            pose_batch: Vec::with_capacity(shared_types::transport::SUBSCRIBER_BUFFER),
-            marker_batch: Vec::with_capacity(shared_types::transport::SUBSCRIBER_BUFFER),
+            pose_batch: Vec::with_capacity(transport::services::SUBSCRIBER_BUFFER),
+            marker_batch: Vec::with_capacity(transport::services::SUBSCRIBER_BUFFER),
         })
     }
 
@@ -625,7 +625,7 @@ fn supervise(
     // (they would inherit it).
     let cores = std::thread::available_parallelism().map_or(1, usize::from);
     let launcher_placed =
-        shared_types::placement::apply(args.placement.of("guidance", cores, WaitMode::Block))?;
+        transport::placement::apply(args.placement.of("guidance", cores, WaitMode::Block))?;
     let watched = watch(args, &node, &mut children, &mut witnesses, &mut audit)?;
 
     // Stop in pipeline order, so each consumer drains what its source sent;

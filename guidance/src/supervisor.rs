@@ -15,9 +15,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-use shared_types::placement::Placement;
-use shared_types::supervised::LAUNCHER_PID_ENV;
-use shared_types::transport::WaitMode;
+use transport::placement::Placement;
+use transport::services::WaitMode;
+use transport::supervised::LAUNCHER_PID_ENV;
 
 /// Lines of a child's log a failure shows.
 pub const LOG_LINES_SHOWN: usize = 10;

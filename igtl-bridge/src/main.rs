@@ -13,14 +13,14 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
+use formats::calibration::Calibration;
 use igtl_bridge::{Arrival, Bridge, BridgeConfig, Origin, Outgoing};
 use robot_model::{ExitAngle, RobotConfig};
-use shared_types::calibration::Calibration;
 use shared_types::clock::monotonic_ns;
-use shared_types::link::{Source, Wait, Waker};
 use shared_types::stats::{Latency, ProcessStats, hop};
-use shared_types::transport::{IoxLink, ProcessArgs, stop_requested};
 use shared_types::wire::{JointSetpoint, NavigationCommand, PoseEstimate, TargetEvent};
+use transport::link::{Source, Wait, Waker};
+use transport::services::{IoxLink, ProcessArgs, stop_requested};
 use workflow::{Dialect, Frames, Workflow};
 
 /// How often the bridge looks at its sockets when no pose arrives.
@@ -92,7 +92,7 @@ struct Cli {
 }
 
 fn main() -> std::process::ExitCode {
-    if let Err(e) = shared_types::supervised::follow_launcher() {
+    if let Err(e) = transport::supervised::follow_launcher() {
         eprintln!("igtl-bridge: error: {e}");
         return std::process::ExitCode::FAILURE;
     }
@@ -153,7 +153,7 @@ fn run(cli: &Cli) -> Result<()> {
     let services = cli.process.services();
     // Dropped after the node: the last process of a run removes what
     // iceoryx2 leaves of its prefix.
-    let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
+    let _cleanup = transport::services::RemoveOnDrop(services.clone());
     let mut link = IoxLink::new(&services, "igtl-bridge", cli.process.wait)?;
     // Woken by either stream: a setpoint follows its pose by tens of µs, and
     // waiting on poses alone would show each needle one pose period late.
@@ -192,8 +192,8 @@ fn run(cli: &Cli) -> Result<()> {
 
     let mut pose_to_igtl = Latency::default();
     let mut setpoint_to_igtl = Latency::default();
-    let mut drained_poses = Vec::with_capacity(shared_types::transport::SUBSCRIBER_BUFFER);
-    let mut drained_setpoints = Vec::with_capacity(shared_types::transport::SUBSCRIBER_BUFFER);
+    let mut drained_poses = Vec::with_capacity(transport::services::SUBSCRIBER_BUFFER);
+    let mut drained_setpoints = Vec::with_capacity(transport::services::SUBSCRIBER_BUFFER);
     let mut out: Vec<Outgoing> = Vec::new();
     let mut received = Vec::new();
     let mut setpoints_seen = false;

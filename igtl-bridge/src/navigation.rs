@@ -5,11 +5,11 @@
 use anyhow::Result;
 use igtl::{Content, Message, Timestamp};
 use serde_json::json;
-use shared_types::link::Sink;
 use shared_types::stats::{Latency, hop};
 use shared_types::wire::{
     NavigationCommand, NavigationKind, TargetEvent, TargetFrameCode, TargetOutcome,
 };
+use transport::link::Sink;
 use workflow::{Action, Reply, SessionReport, Workflow};
 
 use crate::server::{ClientId, Received, Server};

@@ -2,11 +2,11 @@
 
 use std::fmt;
 
+use formats::calibration::{Calibration, CalibrationQuality, CircleQuality};
+use formats::feed::FeedSample;
 use nalgebra::{
     Isometry3, Matrix3, Point3, Rotation3, Translation3, Unit, UnitQuaternion, Vector3,
 };
-use shared_types::calibration::{Calibration, CalibrationQuality, CircleQuality};
-use shared_types::feed::FeedSample;
 
 use crate::fit::{self, Circle, FitError, Line, Rejection, RobustFit};
 use crate::frame::{FrameError, fit_rigid, marker_frame};

@@ -1,6 +1,6 @@
 //! How far one calibration is from another (an estimate from its ground truth).
 
-use shared_types::calibration::Calibration;
+use formats::calibration::Calibration;
 
 /// The errors a user judges a calibration by.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]

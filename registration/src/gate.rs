@@ -101,7 +101,7 @@ impl StreamGate {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use shared_types::feed::{FeedSample, RecordedJoints};
+    use formats::feed::{FeedSample, RecordedJoints};
 
     fn sample(t_ms: u64, first_x: f64) -> MarkerSample {
         let s = FeedSample {
@@ -115,7 +115,7 @@ mod tests {
             tip: None,
             joints: RecordedJoints::default(),
         };
-        MarkerSample::from_feed(&s, 0).expect("fits")
+        s.to_wire(0).expect("fits")
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //!
 //! Two jobs live here, both pure (no files, no clocks), and the loop of the
 //! process that does the first, [`service`], which is not: it waits on a
-//! transport (through the seam of `shared_types::link`) and stamps with the
+//! transport (through the seam of `transport::link`) and stamps with the
 //! clock. *Per sample*, the
 //! markers give the marker frame M: [`marker_frame`] from three markers, or
 //! [`fit_rigid`], the least-squares fit of the calibrated marker model to N ≥ 3

@@ -4,14 +4,14 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
+use formats::calibration::Calibration;
+use formats::feed::read_feed_file;
 use registration::Registrar;
 use registration::service;
 use robot_model::RobotConfig;
-use shared_types::calibration::Calibration;
-use shared_types::feed::read_feed_file;
 use shared_types::stats::SampleCounts;
-use shared_types::transport::{IoxLink, ProcessArgs};
 use shared_types::wire::{MarkerSample, PoseEstimate, PoseStatus};
+use transport::services::{IoxLink, ProcessArgs};
 
 #[derive(clap::Args)]
 pub struct RunArgs {
@@ -57,7 +57,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let services = args.process.services();
     // Dropped after the node: the last process of a run removes what
     // iceoryx2 leaves of its prefix.
-    let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
+    let _cleanup = transport::services::RemoveOnDrop(services.clone());
     let mut link = IoxLink::new(&services, "registration", args.process.wait)?;
     let mut markers = link.source::<MarkerSample>(&services.markers())?;
     let mut poses = link.sink::<PoseEstimate>(&services.poses())?;
@@ -100,7 +100,7 @@ pub fn process_file(args: &ProcessFileArgs) -> Result<()> {
     ])?;
     let mut counts = SampleCounts::default();
     for s in &samples {
-        let wire = MarkerSample::from_feed(s, s.t_ns)?;
+        let wire = s.to_wire(s.t_ns)?;
         let pose = registrar.register(&wire, None);
         let status = pose.status().map_or("unknown_status", PoseStatus::name);
         if status == PoseStatus::Ok.name() {

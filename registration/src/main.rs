@@ -8,12 +8,12 @@ mod temporal_cli;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
+use formats::calibration::{Calibration, CalibrationQuality, isometry_to_rows};
+use formats::cli::parse_triple;
+use formats::feed::{FeedSample, read_feed_file};
 use nalgebra::Point3;
 use registration::{CalibrationErrors, CalibrationOptions, Input, calibrate, marker_frame};
 use serde_json::json;
-use shared_types::calibration::{Calibration, CalibrationQuality, isometry_to_rows};
-use shared_types::cli::parse_triple;
-use shared_types::feed::{FeedSample, read_feed_file};
 
 #[derive(Parser)]
 #[command(
@@ -74,7 +74,7 @@ fn parse_point(text: &str) -> Result<Point3<f64>, String> {
 }
 
 fn main() -> std::process::ExitCode {
-    if let Err(e) = shared_types::supervised::follow_launcher() {
+    if let Err(e) = transport::supervised::follow_launcher() {
         eprintln!("registration: error: {e}");
         return std::process::ExitCode::FAILURE;
     }

@@ -1,9 +1,9 @@
 //! Per-sample pose: markers → marker frame → robot pose and measured joints
 //! (design §5), with the gates that refuse what cannot be trusted.
 
+use formats::calibration::Calibration;
 use nalgebra::{Isometry3, Point3, Vector3};
 use robot_model::{MeasuredJoints, RegistrationConfig, measured_joints};
-use shared_types::calibration::Calibration;
 use shared_types::wire::{MarkerSample, PoseEstimate, PoseStatus};
 
 use crate::frame::{FrameError, fit_rigid};

@@ -1,5 +1,5 @@
 //! The pose service's loop (`registration run`), written once against the
-//! transport seam ([`shared_types::link`]), so the loop that ships is the one
+//! transport seam ([`transport::link`]), so the loop that ships is the one
 //! `guidance bench` measures over iceoryx2, crossbeam, Unix sockets and TCP.
 //!
 //! This is the one part of the crate that is not pure: it waits on a
@@ -9,13 +9,13 @@
 use std::time::Duration;
 
 use shared_types::clock::{monotonic_ns, thread_cpu_ns};
-use shared_types::link::{LinkError, Sink, Source, Wait, Waker};
 use shared_types::staleness::Staleness;
 use shared_types::stats::{
     Latency, ProcessStats, RefusalSpell, RefusalWatch, SampleCounts, SequenceTracker, freshest, hop,
 };
-use shared_types::transport::SUBSCRIBER_BUFFER;
 use shared_types::wire::{MarkerSample, PoseEstimate, PoseStatus};
+use transport::link::{LinkError, Sink, Source, Wait, Waker};
+use transport::services::SUBSCRIBER_BUFFER;
 
 use crate::Registrar;
 

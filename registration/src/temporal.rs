@@ -25,12 +25,12 @@
 //! delete-a-block jackknife over ten contiguous blocks of the tracked
 //! samples. Pure: the caller passes both streams on one time base.
 
+use formats::joints::JointRow;
 use nalgebra::{Matrix3, Vector3};
 use robot_model::Joint;
 pub use robot_model::Transmission;
-use shared_types::joints::JointRow;
 use shared_types::stats::SampleCounts;
-use shared_types::wire::{MarkerSample, PoseStatus, TooManyMarkers};
+use shared_types::wire::{PoseStatus, TooManyMarkers};
 
 /// Where to look, and what counts as motion.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -529,12 +529,12 @@ pub fn estimate_delay(
 /// refused are counted by reason, not lost.
 pub fn tracked_joints(
     registrar: &mut crate::Registrar,
-    samples: &[shared_types::feed::FeedSample],
+    samples: &[formats::feed::FeedSample],
 ) -> Result<(Vec<JointRow>, SampleCounts), TooManyMarkers> {
     let mut counts = SampleCounts::default();
     let mut tracked = Vec::with_capacity(samples.len());
     for s in samples {
-        let pose = registrar.register(&MarkerSample::from_feed(s, s.t_ns)?, None);
+        let pose = registrar.register(&s.to_wire(s.t_ns)?, None);
         match pose.status() {
             Some(PoseStatus::Ok) => {
                 counts.processed += 1;

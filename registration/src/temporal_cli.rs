@@ -5,13 +5,13 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
+use formats::calibration::Calibration;
+use formats::feed::read_feed_file;
+use formats::joints::read_joints_file;
 use registration::Registrar;
 use registration::temporal::{DelaySearch, describe_transmission, estimate_delay, tracked_joints};
 use robot_model::RobotConfig;
 use serde_json::json;
-use shared_types::calibration::Calibration;
-use shared_types::feed::read_feed_file;
-use shared_types::joints::read_joints_file;
 
 #[derive(clap::Args)]
 pub struct TemporalArgs {

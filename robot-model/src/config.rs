@@ -753,10 +753,33 @@ impl Anatomy {
     }
 }
 
+/// The built-in targets of the embedded default, in robot coordinates (mm):
+/// four across the seed's workspace and one out of its reach (rotation 45°,
+/// beyond the ±26.6° limit). `guidance run` runs them when given no targets,
+/// and the benchmark servos on the first.
+pub const BUILT_IN_TARGETS: [(u32, [f64; 3]); 5] = [
+    (1, [-40.0, 0.0, 50.0]),
+    (2, [-30.0, 8.0, 45.0]),
+    (3, [-40.0, -40.0, 60.0]),
+    (4, [-50.0, -15.0, 70.0]),
+    (5, [-25.0, 0.0, 55.0]),
+];
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use approx::assert_relative_eq;
+
+    #[test]
+    fn the_seed_reaches_every_built_in_target_but_the_one_at_45_degrees() {
+        let robot = RobotConfig::default().robot().unwrap();
+        let reached: Vec<bool> = BUILT_IN_TARGETS
+            .iter()
+            .map(|(_, p)| robot.reach(&nalgebra::Point3::from(*p)).is_ok())
+            .collect();
+        // Target 3, (−40, −40, 60), lies at 45° of rotation.
+        assert_eq!(reached, [true, true, false, true, true]);
+    }
 
     #[test]
     fn seed_defaults_give_the_seed_workspace() {

@@ -1,37 +1,20 @@
-//! What the needle-bridge processes share, defined once.
+//! What every needle-bridge process shares at run time, defined once.
 //!
-//! This is the ground floor every process crate stands on: the formats of the
-//! files that pass between them and their users. The feed CSV ([`feed`]) is what
-//! tracker-feed replays and records and what calibration reads, the joint-state
-//! CSV ([`joints`]) what the encoders read beside it; the calibration
-//! JSON ([`calibration`]) is what `registration calibrate` writes and both
-//! registration and controller read.
+//! One job: the values that cross between the processes while the loop runs.
+//! The wire payloads ([`wire`]) are what travels over shared memory; the clock
+//! ([`clock`]) stamps them, so a hop's latency is a subtraction; the stale rule
+//! ([`staleness`]) is how every consumer decides a stream has stopped; and the
+//! latency and accounting figures ([`stats`]) are what every process reports
+//! at exit and the launcher adds up.
 //!
-//! The wire payloads ([`wire`]), the transport seam every process loop is
-//! written against ([`link`]), the service names and iceoryx2 side of it
-//! ([`transport`]), the clock ([`clock`]) and the latency and accounting
-//! figures every process reports ([`stats`]) live here too.
-//!
-//! The key decision: readers and writers work on `std::io::Read`/`Write` and a
-//! source name used only in messages, never on paths. Opening files is the
-//! binaries' job, so this crate stays free of I/O policy and every error can
-//! still say which file, which line and which column is wrong.
+//! It is the ground floor and depends on no crate of the workspace. File
+//! formats are `formats`, the transport (iceoryx2 services, the seam, waits,
+//! placement) is `transport`; both stand on this crate.
 #![deny(missing_docs)]
 
-pub mod calibration;
-pub mod cli;
 pub mod clock;
-pub mod feed;
-pub mod joints;
-mod lines;
-pub mod link;
-pub mod placement;
-pub mod plus;
 pub mod staleness;
 pub mod stats;
-pub mod supervised;
-pub mod targets;
-pub mod transport;
 pub mod wire;
 
 /// The most markers a sample can carry (the wire payload's fixed capacity).

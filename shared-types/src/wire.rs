@@ -5,14 +5,13 @@
 //! source sample's `seq` and every hop's `CLOCK_MONOTONIC` time so far, so the
 //! process at the end of a hop measures it with a subtraction. Statuses travel
 //! as `u32` codes; the enums here name them. The conversions to and from
-//! nalgebra and the feed file's types live here too, so that each is written
-//! once, at this edge.
+//! nalgebra live here too, so that each is written once, at this edge; the
+//! feed file's rows map to these payloads in `formats` (`FeedSample::to_wire`).
 
 use iceoryx2::prelude::ZeroCopySend;
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion};
 
 use crate::MAX_MARKERS;
-use crate::feed::{FeedSample, RecordedJoints};
 
 /// A sample that does not fit the wire format.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -74,66 +73,59 @@ impl MarkerSample {
         (self.has_tip != 0).then(|| Point3::from(self.tip_mm))
     }
 
-    /// A wire sample from a feed row, acquired at `acquired_ns`.
-    pub fn from_feed(sample: &FeedSample, acquired_ns: u64) -> Result<Self, TooManyMarkers> {
-        if sample.markers.len() > MAX_MARKERS {
+    /// A wire sample, acquired at `acquired_ns`, of the markers (`None`
+    /// where not seen), the tip reading and the recorded joints (translation
+    /// mm, rotation rad, insertion mm; `None` where not recorded).
+    pub fn new(
+        seq: u64,
+        source_t_ns: u64,
+        acquired_ns: u64,
+        markers: &[Option<Point3<f64>>],
+        tip: Option<Point3<f64>>,
+        joints: [Option<f64>; 3],
+    ) -> Result<Self, TooManyMarkers> {
+        if markers.len() > MAX_MARKERS {
             return Err(TooManyMarkers {
-                seq: sample.seq,
-                markers: sample.markers.len(),
+                seq,
+                markers: markers.len(),
             });
         }
         let mut markers_mm = [[0.0; 3]; MAX_MARKERS];
         let mut seen_mask = 0u8;
-        for (i, m) in sample.markers.iter().enumerate() {
+        for (i, m) in markers.iter().enumerate() {
             if let Some(p) = m {
                 markers_mm[i] = [p.x, p.y, p.z];
                 seen_mask |= 1 << i;
             }
         }
-        let j = &sample.joints;
-        let mut joints = [0.0; 3];
+        let mut joint_values = [0.0; 3];
         let mut joints_known_mask = 0u8;
-        for (i, v) in [j.translation_mm, j.rotation_rad, j.insertion_mm]
-            .into_iter()
-            .enumerate()
-        {
+        for (i, v) in joints.into_iter().enumerate() {
             if let Some(v) = v {
-                joints[i] = v;
+                joint_values[i] = v;
                 joints_known_mask |= 1 << i;
             }
         }
         Ok(Self {
-            seq: sample.seq,
+            seq,
             acquired_ns,
             published_ns: acquired_ns,
-            source_t_ns: sample.t_ns,
+            source_t_ns,
             markers_mm,
-            tip_mm: sample.tip.map_or([0.0; 3], |p| [p.x, p.y, p.z]),
-            joints,
-            marker_count: sample.markers.len() as u8,
+            tip_mm: tip.map_or([0.0; 3], |p| [p.x, p.y, p.z]),
+            joints: joint_values,
+            marker_count: markers.len() as u8,
             seen_mask,
-            has_tip: u8::from(sample.tip.is_some()),
+            has_tip: u8::from(tip.is_some()),
             joints_known_mask,
             reserved: [0; 4],
         })
     }
 
-    /// The feed row this sample records as (`t_ns` is the source time).
-    pub fn to_feed(&self) -> FeedSample {
-        let known = |bit: u8| {
-            (self.joints_known_mask & (1 << bit) != 0).then_some(self.joints[usize::from(bit)])
-        };
-        FeedSample {
-            seq: self.seq,
-            t_ns: self.source_t_ns,
-            markers: self.markers().collect(),
-            tip: self.tip(),
-            joints: RecordedJoints {
-                translation_mm: known(0),
-                rotation_rad: known(1),
-                insertion_mm: known(2),
-            },
-        }
+    /// The recorded joints (translation mm, rotation rad, insertion mm),
+    /// `None` where the source recorded none.
+    pub fn recorded_joints(&self) -> [Option<f64>; 3] {
+        std::array::from_fn(|i| (self.joints_known_mask & (1 << i) != 0).then_some(self.joints[i]))
     }
 }
 
@@ -668,38 +660,30 @@ mod tests {
     use super::*;
 
     #[test]
-    fn feed_sample_survives_the_wire() {
-        let s = FeedSample {
-            seq: 9,
-            t_ns: 12345,
-            markers: vec![
-                Some(Point3::new(1.0, 2.0, 3.0)),
-                None,
-                Some(Point3::new(-4.0, 5.0, 6.5)),
-                None,
-            ],
-            tip: Some(Point3::new(7.0, 8.0, 9.0)),
-            joints: RecordedJoints {
-                translation_mm: Some(3.0),
-                rotation_rad: None,
-                insertion_mm: Some(40.0),
-            },
-        };
-        let wire = MarkerSample::from_feed(&s, 777).unwrap();
-        assert_eq!(wire.acquired_ns, 777);
-        assert_eq!(wire.to_feed(), s);
+    fn recorded_joints_survive_the_wire() {
+        let m = MarkerSample::new(
+            9,
+            12345,
+            777,
+            &[Some(Point3::new(1.0, 2.0, 3.0)), None],
+            Some(Point3::new(7.0, 8.0, 9.0)),
+            [Some(3.0), None, Some(40.0)],
+        )
+        .unwrap();
+        assert_eq!(m.acquired_ns, 777);
+        assert_eq!(m.source_t_ns, 12345);
+        assert_eq!(m.recorded_joints(), [Some(3.0), None, Some(40.0)]);
+        assert_eq!(
+            m.markers().collect::<Vec<_>>(),
+            [Some(Point3::new(1.0, 2.0, 3.0)), None]
+        );
+        assert_eq!(m.tip(), Some(Point3::new(7.0, 8.0, 9.0)));
     }
 
     #[test]
     fn nine_markers_do_not_fit() {
-        let s = FeedSample {
-            seq: 1,
-            t_ns: 0,
-            markers: vec![None; 9],
-            tip: None,
-            joints: RecordedJoints::default(),
-        };
-        assert_eq!(MarkerSample::from_feed(&s, 0).unwrap_err().markers, 9);
+        let err = MarkerSample::new(1, 0, 0, &[None; 9], None, [None; 3]).unwrap_err();
+        assert_eq!(err.markers, 9);
     }
 
     #[test]
@@ -709,17 +693,7 @@ mod tests {
             nalgebra::Vector3::new(0.3, -0.2, 0.1),
         );
         let mut p = PoseEstimate::empty(
-            &MarkerSample::from_feed(
-                &FeedSample {
-                    seq: 0,
-                    t_ns: 0,
-                    markers: vec![None; 3],
-                    tip: None,
-                    joints: RecordedJoints::default(),
-                },
-                0,
-            )
-            .unwrap(),
+            &MarkerSample::new(0, 0, 0, &[None; 3], None, [None; 3]).unwrap(),
             PoseStatus::Ok,
         );
         p.set_scanner_from_marker(&t);

@@ -7,6 +7,7 @@
 
 use controller::encoders::EncoderReading;
 use controller::servo::{Controller, Options, ServoMode, TargetResult, TargetSpec, TrackedPose};
+use formats::calibration::Calibration;
 use guidance::calibration_step::{temporal_recording_s, transmission_recording};
 use nalgebra::Point3;
 use rand::{SeedableRng, rngs::StdRng};
@@ -15,8 +16,7 @@ use registration::{CalibrationOptions, PoseEstimator, Registrar, calibrate};
 use robot_model::{
     ExitAngle, MAX_ENCODER_RATE_HZ, RobotConfig, Transmission, transmissions_by_joint,
 };
-use shared_types::calibration::Calibration;
-use shared_types::wire::{MarkerSample, PoseStatus};
+use shared_types::wire::PoseStatus;
 use tracker_feed::plant::Simulation;
 use tracker_feed::score::{Scorecard, TargetTruth};
 use tracker_feed::synthetic::{CalibrationRecordingSpec, SyntheticRobot, record_calibration};
@@ -219,7 +219,7 @@ fn fly_plan(
             timing.acquired(now, sample, &mut rng);
         }
         while let Some(sample) = timing.deliver(now) {
-            let wire = MarkerSample::from_feed(&sample, sample.t_ns).expect("4 markers");
+            let wire = sample.to_wire(sample.t_ns).expect("4 markers");
             let pose = estimator.estimate_sample(&wire, now);
             match pose.status() {
                 Some(PoseStatus::Ok) => {

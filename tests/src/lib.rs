@@ -73,7 +73,7 @@ pub fn stderr(output: &Output) -> String {
 /// fails or kills a process.
 pub struct TestPrefix {
     name: String,
-    _cleanup: shared_types::transport::RemoveOnDrop,
+    _cleanup: transport::services::RemoveOnDrop,
 }
 
 impl std::ops::Deref for TestPrefix {
@@ -105,9 +105,7 @@ pub fn unique_prefix(test: &str) -> TestPrefix {
         N.fetch_add(1, Ordering::Relaxed)
     );
     TestPrefix {
-        _cleanup: shared_types::transport::RemoveOnDrop(shared_types::transport::Services::new(
-            &name,
-        )),
+        _cleanup: transport::services::RemoveOnDrop(transport::services::Services::new(&name)),
         name,
     }
 }
@@ -115,7 +113,7 @@ pub fn unique_prefix(test: &str) -> TestPrefix {
 /// Asserts that nothing of `prefix` is left in shared memory or iceoryx2's
 /// directory: the run that used it cleaned up after itself.
 pub fn assert_no_leftovers(prefix: &str) {
-    let left = shared_types::transport::Services::new(prefix).leftovers();
+    let left = transport::services::Services::new(prefix).leftovers();
     assert!(
         left.is_empty(),
         "the run left {} file(s) of prefix {prefix}: {left:?}",
@@ -325,7 +323,7 @@ pub fn simulated_samples(
     q: robot_model::Joints,
     n: usize,
     faults: bool,
-) -> Vec<shared_types::feed::FeedSample> {
+) -> Vec<formats::feed::FeedSample> {
     use rand::SeedableRng;
     let plant = robot_model::PlantConfig {
         tip_every_s: 0.0,
@@ -347,8 +345,8 @@ pub fn simulated_samples(
 }
 
 /// Writes samples as a feed CSV (4 markers, tip and joint columns).
-pub fn write_feed(path: &Path, samples: &[shared_types::feed::FeedSample]) {
-    use shared_types::feed::{FeedLayout, FeedWriter};
+pub fn write_feed(path: &Path, samples: &[formats::feed::FeedSample]) {
+    use formats::feed::{FeedLayout, FeedWriter};
     let mut w = FeedWriter::new(
         std::fs::File::create(path).expect("create feed"),
         FeedLayout::new(4).expect("layout").with_tip().with_joints(),
@@ -366,7 +364,7 @@ pub fn write_simulated_feed(
     path: &Path,
     q: robot_model::Joints,
     n: usize,
-) -> Vec<shared_types::feed::FeedSample> {
+) -> Vec<formats::feed::FeedSample> {
     let samples = simulated_samples(q, n, true);
     write_feed(path, &samples);
     samples
@@ -488,22 +486,19 @@ impl EndlessLoop {
 
 /// A test's own subscriber to one service of a run, sleeping on its event.
 pub struct Witness<T: std::fmt::Debug + Copy + iceoryx2::prelude::ZeroCopySend + 'static> {
-    source: shared_types::transport::IoxSource<T>,
-    wake: shared_types::link::Waiter<shared_types::transport::IoxInputs>,
-    node: std::rc::Rc<iceoryx2::prelude::Node<shared_types::transport::Events>>,
+    source: transport::services::IoxSource<T>,
+    wake: transport::link::Waiter<transport::services::IoxInputs>,
+    node: std::rc::Rc<iceoryx2::prelude::Node<transport::services::Events>>,
 }
 
 impl<T: std::fmt::Debug + Copy + iceoryx2::prelude::ZeroCopySend + 'static> Witness<T> {
     /// Subscribes to `service` (a name of `Services`) of the run `prefix`.
-    pub fn open(
-        prefix: &str,
-        service: impl Fn(&shared_types::transport::Services) -> String,
-    ) -> Self {
-        let services = shared_types::transport::Services::new(prefix);
-        let mut link = shared_types::transport::IoxLink::new(
+    pub fn open(prefix: &str, service: impl Fn(&transport::services::Services) -> String) -> Self {
+        let services = transport::services::Services::new(prefix);
+        let mut link = transport::services::IoxLink::new(
             &services,
             "test-witness",
-            shared_types::link::WaitMode::Block,
+            transport::link::WaitMode::Block,
         )
         .expect("witness node");
         let source = link.source::<T>(&service(&services)).expect("subscribe");
@@ -513,13 +508,13 @@ impl<T: std::fmt::Debug + Copy + iceoryx2::prelude::ZeroCopySend + 'static> Witn
 
     /// Sleeps until a sample may have arrived, at most `timeout`.
     pub fn wait(&mut self, timeout: std::time::Duration) {
-        use shared_types::link::Waker;
+        use transport::link::Waker;
         self.wake.wait(timeout).expect("wait");
     }
 
     /// The next sample, if one is waiting.
     pub fn try_receive(&mut self) -> Option<T> {
-        use shared_types::link::Source;
+        use transport::link::Source;
         self.source.try_receive().expect("receive")
     }
 
@@ -529,7 +524,7 @@ impl<T: std::fmt::Debug + Copy + iceoryx2::prelude::ZeroCopySend + 'static> Witn
     }
 
     /// The witness's node (for service queries).
-    pub fn node(&self) -> &iceoryx2::prelude::Node<shared_types::transport::Events> {
+    pub fn node(&self) -> &iceoryx2::prelude::Node<transport::services::Events> {
         &self.node
     }
 }
@@ -551,7 +546,7 @@ pub fn guidance(
     let mut witness = watch.then(|| {
         Witness::<shared_types::wire::JointSetpoint>::open(
             &prefix,
-            shared_types::transport::Services::setpoints,
+            transport::services::Services::setpoints,
         )
     });
     let report = dir.path().join("report.json");

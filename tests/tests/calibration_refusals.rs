@@ -1,9 +1,9 @@
 //! Recordings that cannot give a calibration are refused with what is missing.
 
+use formats::feed::FeedSample;
 use rand::{SeedableRng, rngs::StdRng};
 use registration::{CalibrationError, CalibrationOptions, Input, calibrate};
 use robot_model::ExitAngle;
-use shared_types::feed::FeedSample;
 use tracker_feed::synthetic::{
     CalibrationRecording, CalibrationRecordingSpec, SyntheticRobot, record_calibration,
 };

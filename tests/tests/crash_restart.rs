@@ -62,7 +62,7 @@ fn run_and_kill(victim: &str, when: KillAt) -> Outcome {
     let mut target_events = matches!(when, KillAt::TargetTwoEnded).then(|| {
         integration_tests::Witness::<TargetEvent>::open(
             &prefix,
-            shared_types::transport::Services::target_events,
+            transport::services::Services::target_events,
         )
     });
     let mut guidance = Proc::start(

@@ -8,8 +8,8 @@ use std::time::{Duration, Instant};
 use integration_tests::{
     Witness, assert_no_leftovers, every_reachable_target_converged, guidance, target, unique_prefix,
 };
-use shared_types::transport::Services;
 use shared_types::wire::JointSetpoint;
+use transport::services::Services;
 
 #[test]
 fn closed_loop_converges_refuses_the_unreachable_target_and_accounts_for_every_sample() {

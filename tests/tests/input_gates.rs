@@ -6,14 +6,14 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Duration;
 
+use formats::calibration::Calibration;
+use formats::feed::FeedSample;
 use integration_tests::{EndlessLoop, Proc, Witness, simulated_samples, write_feed};
 use nalgebra::{Point3, Vector3};
 use robot_model::Joints;
-use shared_types::calibration::Calibration;
-use shared_types::feed::FeedSample;
 use shared_types::stats::ProcessStats;
-use shared_types::transport::Services;
 use shared_types::wire::JointSetpoint;
+use transport::services::Services;
 
 fn path(p: &Path) -> String {
     p.display().to_string()

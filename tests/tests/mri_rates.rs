@@ -328,8 +328,8 @@ fn rate_and_latency_flags_that_make_no_sense_are_refused_by_name() {
 
 #[test]
 fn encoders_are_recorded_and_replayed_beside_the_markers_and_counted() {
+    use formats::joints::read_joints_file;
     use integration_tests::{Proc, unique_prefix};
-    use shared_types::joints::read_joints_file;
     use std::time::Duration;
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();

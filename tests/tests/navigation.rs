@@ -9,10 +9,10 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
+use formats::calibration::Calibration;
 use integration_tests::{Proc, python_peer, unique_prefix};
 use nalgebra::{Isometry3, Point3};
 use robot_model::{Joints, RobotConfig};
-use shared_types::calibration::Calibration;
 use shared_types::wire::{TargetEvent, TargetOutcome};
 
 fn path(p: &Path) -> String {
@@ -107,7 +107,7 @@ fn serve_and_drive(dialect: &str) -> (serde_json::Value, tempfile::TempDir) {
     let prefix = unique_prefix(&format!("navigation-{dialect}"));
     let mut events = integration_tests::Witness::<TargetEvent>::open(
         &prefix,
-        shared_types::transport::Services::target_events,
+        transport::services::Services::target_events,
     );
     let mut run = Proc::start(
         "guidance",

@@ -11,6 +11,9 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use formats::calibration::Calibration;
+use formats::feed::{FeedSample, RecordedJoints, read_feed_file};
+use formats::plus::{MarkerSource, read_plus_sequence_file, write_plus_sequence};
 use igtl::{Content, Message, Timestamp};
 use integration_tests::{
     ENDLESS_SERVO, EndlessLoop, Proc, free_port, python_peer, run, stderr, unique_prefix,
@@ -18,13 +21,10 @@ use integration_tests::{
 };
 use nalgebra::{Isometry3, Matrix4, Point3};
 use robot_model::{ExitAngle, Joints, needle_frame};
-use shared_types::calibration::Calibration;
-use shared_types::feed::{FeedSample, RecordedJoints, read_feed_file};
-use shared_types::link::{Source, Waker};
-use shared_types::plus::{MarkerSource, read_plus_sequence_file, write_plus_sequence};
 use shared_types::stats::ProcessStats;
-use shared_types::transport::{IoxLink, Services, WaitMode};
 use shared_types::wire::{JointSetpoint, PoseEstimate};
+use transport::link::{Source, Waker};
+use transport::services::{IoxLink, Services, WaitMode};
 
 fn path(p: &Path) -> String {
     p.display().to_string()

@@ -7,17 +7,17 @@ use std::time::{Duration, Instant};
 
 use controller::servo::{Controller, Options, ServoMode, TargetSpec, TrackedPose};
 use controller::tracking::Measured;
+use formats::calibration::Calibration;
+use formats::feed::{FeedSample, read_feed_file};
 use integration_tests::{
     Proc, Witness, calibrate_default_robot, unique_prefix, write_simulated_feed as write_feed,
 };
 use nalgebra::Point3;
 use registration::PoseEstimator;
 use robot_model::{ExitAngle, Joints, RobotConfig};
-use shared_types::calibration::Calibration;
-use shared_types::feed::{FeedSample, read_feed_file};
 use shared_types::stats::ProcessStats;
-use shared_types::transport::Services;
-use shared_types::wire::{JointSetpoint, MarkerSample, PoseStatus, SetpointStatus};
+use shared_types::wire::{JointSetpoint, PoseStatus, SetpointStatus};
+use transport::services::Services;
 
 /// A servo that never gives up on its target: the replayed robot does not
 /// move, so the target is never reached and nothing depends on time.
@@ -241,7 +241,7 @@ fn replayed_feed_gives_exactly_the_setpoints_the_geometry_core_computes() {
         .iter()
         .filter(|s| {
             estimator
-                .estimate_sample(&MarkerSample::from_feed(s, 0).unwrap(), 0)
+                .estimate_sample(&s.to_wire(0).unwrap(), 0)
                 .status()
                 == Some(PoseStatus::Ok)
         })
@@ -267,7 +267,7 @@ fn replayed_feed_gives_exactly_the_setpoints_the_geometry_core_computes() {
     assert_eq!(hold.status(), Some(SetpointStatus::Holding));
     assert_eq!(hold.joints, servo.last().unwrap().joints);
     for (i, sp) in servo.iter().enumerate() {
-        let wire = MarkerSample::from_feed(by_seq[&sp.source_seq], 0).unwrap();
+        let wire = by_seq[&sp.source_seq].to_wire(0).unwrap();
         let pose = estimator.estimate_sample(&wire, 0);
         assert_eq!(
             pose.status(),

@@ -141,7 +141,7 @@ fn the_by_hand_example_runs_as_written_in_the_order_written() {
         "the example's calibration is of the simulated robot:\n{controller_log}"
     );
     let recorder_log = started[recorder].1.log_text();
-    let recorded = shared_types::feed::read_feed_file(&d.join("recorded.csv"))
+    let recorded = formats::feed::read_feed_file(&d.join("recorded.csv"))
         .expect("recorded.csv")
         .1;
     assert!(!recorded.is_empty());

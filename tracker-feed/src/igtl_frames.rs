@@ -12,9 +12,9 @@
 
 use std::collections::BTreeMap;
 
+use formats::plus::MarkerSource;
 use igtl::{Content, Message};
 use nalgebra::{Matrix4, Point3, Quaternion, UnitQuaternion, Vector4};
-use shared_types::plus::MarkerSource;
 
 /// A frame: its source timestamp and each marker, `None` where not seen.
 #[derive(Debug, Clone, PartialEq)]

@@ -7,14 +7,14 @@ use std::net::{SocketAddr, TcpStream, ToSocketAddrs};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
+use formats::feed::{FeedSample, RecordedJoints};
+use formats::plus::MarkerSource;
 use igtl::{Decoder, Limits};
 use shared_types::clock::monotonic_ns;
-use shared_types::feed::{FeedSample, RecordedJoints};
-use shared_types::plus::MarkerSource;
 use shared_types::stats::ProcessStats;
-use shared_types::transport::{Outbox, ProcessArgs, terminating};
 use shared_types::wire::MarkerSample;
 use tracker_feed::igtl_frames::{Frame, FrameAssembler};
+use transport::services::{Outbox, ProcessArgs, terminating};
 
 use crate::live::{wait_for_subscribers, write_stats};
 
@@ -102,7 +102,7 @@ pub fn run(args: &IgtlArgs) -> Result<()> {
     let services = args.process.services();
     // Dropped after the node: the last process of a run removes what
     // iceoryx2 leaves of its prefix.
-    let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
+    let _cleanup = transport::services::RemoveOnDrop(services.clone());
     let node = std::rc::Rc::new(services.node("tracker-feed")?);
     let mut markers = Outbox::<MarkerSample>::open(&node, &services.markers())?;
     wait_for_subscribers(&node, &markers, args.wait_for_subscribers)?;
@@ -128,7 +128,7 @@ pub fn run(args: &IgtlArgs) -> Result<()> {
                 tip: None,
                 joints: RecordedJoints::default(),
             };
-            markers.send(MarkerSample::from_feed(&sample, monotonic_ns())?)?;
+            markers.send(sample.to_wire(monotonic_ns())?)?;
             stats.published += 1;
         }
         Ok(())

@@ -4,17 +4,15 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
+use formats::feed::{FeedLayout, FeedSample, FeedWriter, read_feed_file};
+use formats::joints::{JointRow, JointsWriter, read_joints_file};
+use formats::plus::{MarkerSource, read_plus_sequence_file};
 use shared_types::clock::monotonic_ns;
-use shared_types::feed::{FeedLayout, FeedWriter, read_feed_file};
-use shared_types::joints::{JointRow, JointsWriter, read_joints_file};
-use shared_types::link::{Source, Wait, Waker};
-use shared_types::plus::{MarkerSource, read_plus_sequence_file};
 use shared_types::stats::{ProcessStats, SampleCounts, SequenceCheck, SequenceTracker};
-use shared_types::transport::{
-    IoxLink, Outbox, ProcessArgs, WaitMode, stop_requested, terminating,
-};
 use shared_types::wire::{JointState, MarkerSample};
 use tracker_feed::service::publish_paced;
+use transport::link::{Source, Wait, Waker};
+use transport::services::{IoxLink, Outbox, ProcessArgs, WaitMode, stop_requested, terminating};
 
 /// How long a feed keeps its publisher after its last sample: iceoryx2
 /// drops the samples of a publisher that has gone.
@@ -87,7 +85,7 @@ pub(crate) fn period_ns(rate: f64) -> Result<u64> {
 }
 
 pub(crate) fn wait_for_subscribers(
-    node: &iceoryx2::prelude::Node<shared_types::transport::Events>,
+    node: &iceoryx2::prelude::Node<transport::services::Events>,
     outbox: &Outbox<MarkerSample>,
     wanted: usize,
 ) -> Result<()> {
@@ -143,7 +141,7 @@ pub fn replay(args: &ReplayArgs) -> Result<()> {
     let services = args.process.services();
     // Dropped after the node: the last process of a run removes what
     // iceoryx2 leaves of its prefix.
-    let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
+    let _cleanup = transport::services::RemoveOnDrop(services.clone());
     let node = std::rc::Rc::new(services.node("tracker-feed")?);
     let mut markers = Outbox::<MarkerSample>::open(&node, &services.markers())?;
     wait_for_subscribers(&node, &markers, args.wait_for_subscribers)?;
@@ -167,7 +165,7 @@ pub fn replay(args: &ReplayArgs) -> Result<()> {
     let time_span = last.t_ns.saturating_sub(first_t) + period;
     let mut wire = Vec::with_capacity(samples.len());
     for s in &samples {
-        wire.push(MarkerSample::from_feed(s, 0)?);
+        wire.push(s.to_wire(0)?);
     }
     let start = monotonic_ns();
     let rounds = if args.repeat { u64::MAX } else { 1 };
@@ -230,7 +228,7 @@ pub fn record(args: &RecordArgs) -> Result<()> {
     let services = args.process.services();
     // Dropped after the node: the last process of a run removes what
     // iceoryx2 leaves of its prefix.
-    let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
+    let _cleanup = transport::services::RemoveOnDrop(services.clone());
     let mut link = IoxLink::new(&services, "tracker-feed-recorder", args.process.wait)?;
     let mut markers = link.source::<MarkerSample>(&services.markers())?;
     let mut joint_states = match &args.joints_out {
@@ -310,7 +308,7 @@ pub fn record(args: &RecordArgs) -> Result<()> {
                 counts.reject("marker_count");
                 continue;
             }
-            w.write(&s.to_feed())?;
+            w.write(&FeedSample::from_wire(&s))?;
             counts.processed += 1;
         }
         if outcome == Wait::Stop {

@@ -12,12 +12,12 @@ mod synth_temporal;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
+use formats::cli::parse_triple;
+use formats::feed::{FeedLayout, FeedSample, FeedWriter};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use rand::{SeedableRng, rngs::StdRng};
 use robot_model::ExitAngle;
 use serde_json::json;
-use shared_types::cli::parse_triple;
-use shared_types::feed::{FeedLayout, FeedSample, FeedWriter};
 use tracker_feed::synthetic::{
     CalibrationRecordingSpec, MarkerNoise, SyntheticRobot, record_calibration,
 };
@@ -119,7 +119,7 @@ struct SynthArgs {
 }
 
 fn main() -> std::process::ExitCode {
-    if let Err(e) = shared_types::supervised::follow_launcher() {
+    if let Err(e) = transport::supervised::follow_launcher() {
         eprintln!("tracker-feed: error: {e}");
         return std::process::ExitCode::FAILURE;
     }

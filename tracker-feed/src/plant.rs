@@ -12,10 +12,10 @@
 //! actuator errors, and a servo that corrects the encoders by tracking
 //! converges. Pure: the caller passes time steps and the random source.
 
+use formats::feed::{FeedSample, RecordedJoints};
 use nalgebra::Point3;
 use rand::Rng;
 use robot_model::{Joints, PlantConfig};
-use shared_types::feed::{FeedSample, RecordedJoints};
 
 use crate::synthetic::{MarkerNoise, SyntheticRobot, gaussian};
 

@@ -1,5 +1,5 @@
 //! The feed's paced publishing, written once against the transport seam
-//! ([`shared_types::link`]): `tracker-feed replay` publishes a file with it,
+//! ([`transport::link`]): `tracker-feed replay` publishes a file with it,
 //! and `guidance bench` its open-loop load.
 //!
 //! This is the one part of the crate that is not pure: it sleeps to a
@@ -12,9 +12,9 @@
 //! every sample queued behind it.
 
 use shared_types::clock::{monotonic_ns, precise_sleeps, sleep_until_ns, thread_cpu_ns};
-use shared_types::link::{LinkError, Sink};
 use shared_types::stats::{Latency, ProcessStats};
 use shared_types::wire::{JointState, MarkerSample};
+use transport::link::{LinkError, Sink};
 
 /// The hop name of the feed's lateness against its schedule.
 pub const FEED_LATENESS: &str = "feed_lateness";

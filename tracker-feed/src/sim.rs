@@ -10,22 +10,22 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
+use formats::feed::FeedSample;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use robot_model::{ExitAngle, Joints, MAX_ENCODER_RATE_HZ, RobotConfig};
 use shared_types::clock::{monotonic_ns, thread_cpu_ns};
-use shared_types::feed::FeedSample;
-use shared_types::link::{Source, Wait, Waker};
 use shared_types::stats::{
     Latency, ProcessStats, SampleCounts, SequenceCheck, SequenceTracker, hop,
 };
-use shared_types::transport::{IoxLink, Outbox, ProcessArgs, WaitMode, stop_requested};
 use shared_types::wire::{JointSetpoint, JointState, MarkerSample, SetpointStatus};
 use tracker_feed::plant::Simulation;
 use tracker_feed::score::Scorecard;
 use tracker_feed::service::pace_until;
 use tracker_feed::synthetic::SyntheticRobot;
 use tracker_feed::timing::{ScannerArgs, Stamps, TrackerTiming};
+use transport::link::{Source, Wait, Waker};
+use transport::services::{IoxLink, Outbox, ProcessArgs, WaitMode, stop_requested};
 
 use crate::live::{wait_for_subscribers, write_stats};
 
@@ -87,7 +87,7 @@ struct SetpointSide {
 /// Receives setpoints until `stop`, woken by the service's event so each is
 /// applied the moment it arrives (not at the next tick).
 fn receive_setpoints(
-    services: &shared_types::transport::Services,
+    services: &transport::services::Services,
     wait: WaitMode,
     shared: &Mutex<Shared>,
     stop: &AtomicBool,
@@ -219,7 +219,7 @@ pub fn sim(args: &SimArgs) -> Result<()> {
     let services = args.process.services();
     // Dropped after the node: the last process of a run removes what
     // iceoryx2 leaves of its prefix.
-    let _cleanup = shared_types::transport::RemoveOnDrop(services.clone());
+    let _cleanup = transport::services::RemoveOnDrop(services.clone());
     let node = std::rc::Rc::new(services.node("tracker-feed")?);
     let mut markers = Outbox::<MarkerSample>::open(&node, &services.markers())?;
     let mut joint_states = match plan.encoder_period_ns {
@@ -283,7 +283,7 @@ pub fn sim(args: &SimArgs) -> Result<()> {
                 timing.acquired(ready, sample, &mut rng);
             }
             while let Some(sample) = timing.deliver(monotonic_ns()) {
-                let mut wire = MarkerSample::from_feed(&sample, 0)?;
+                let mut wire = sample.to_wire(0)?;
                 let published = monotonic_ns();
                 let stamp = match args.scanner.stamps {
                     Stamps::Acquisition => sample.t_ns,

@@ -5,12 +5,12 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use formats::feed::FeedLayout;
+use formats::joints::JointsWriter;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use robot_model::{ExitAngle, MAX_ENCODER_RATE_HZ, RobotConfig};
 use serde_json::json;
-use shared_types::feed::FeedLayout;
-use shared_types::joints::JointsWriter;
 use tracker_feed::plant::Simulation;
 use tracker_feed::synthetic::SyntheticRobot;
 use tracker_feed::temporal::{TemporalPlan, record_steps};

@@ -6,12 +6,12 @@
 //! (noise, spikes, dropouts, a wrong tip reading) added from a seeded random
 //! source the caller passes in, so a seed reproduces a recording exactly.
 
+use formats::calibration::Calibration;
+use formats::feed::{FeedSample, RecordedJoints};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, RngExt};
 use rand_distr::{Distribution, Normal, UnitSphere};
 use robot_model::{ExitAngle, Joints, forward};
-use shared_types::calibration::Calibration;
-use shared_types::feed::{FeedSample, RecordedJoints};
 
 /// The true robot: where it is in the scanner and where its markers are.
 #[derive(Debug, Clone, PartialEq)]

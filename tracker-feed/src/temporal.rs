@@ -11,10 +11,10 @@
 //! transmission, the joint a tracked end-effector cannot see. The robot is in simulated time (no clock); the caller
 //! passes the random source, so a seed reproduces a recording.
 
+use formats::feed::FeedSample;
+use formats::joints::JointRow;
 use rand::{Rng, RngExt};
 use robot_model::{Joints, Workspace};
-use shared_types::feed::FeedSample;
-use shared_types::joints::JointRow;
 
 use crate::plant::Simulation;
 use crate::timing::{Stamps, TrackerSchedule, TrackerTiming};

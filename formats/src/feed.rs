@@ -24,7 +24,8 @@ use std::io::{Read, Write};
 use nalgebra::Point3;
 
 use crate::lines::CsvLines;
-use crate::{MAX_MARKERS, MIN_MARKERS};
+use shared_types::wire::{MarkerSample, TooManyMarkers};
+use shared_types::{MAX_MARKERS, MIN_MARKERS};
 
 /// Decimals the writer prints for every length (mm) and angle (degrees).
 pub const FEED_DECIMALS: usize = 6;
@@ -53,6 +54,38 @@ pub struct FeedSample {
     pub tip: Option<Point3<f64>>,
     /// Joint values at this sample, where known.
     pub joints: RecordedJoints,
+}
+
+impl FeedSample {
+    /// This row as a wire sample, acquired at `acquired_ns` (its `t_ns` is the
+    /// wire's source time).
+    pub fn to_wire(&self, acquired_ns: u64) -> Result<MarkerSample, TooManyMarkers> {
+        let j = &self.joints;
+        MarkerSample::new(
+            self.seq,
+            self.t_ns,
+            acquired_ns,
+            &self.markers,
+            self.tip,
+            [j.translation_mm, j.rotation_rad, j.insertion_mm],
+        )
+    }
+
+    /// The row a wire sample records as (`t_ns` is the source time).
+    pub fn from_wire(sample: &MarkerSample) -> Self {
+        let [translation_mm, rotation_rad, insertion_mm] = sample.recorded_joints();
+        FeedSample {
+            seq: sample.seq,
+            t_ns: sample.source_t_ns,
+            markers: sample.markers().collect(),
+            tip: sample.tip(),
+            joints: RecordedJoints {
+                translation_mm,
+                rotation_rad,
+                insertion_mm,
+            },
+        }
+    }
 }
 
 /// Which columns a feed file has.
@@ -635,6 +668,41 @@ fn csv_to_io(e: csv::Error) -> FeedWriteError {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_row_survives_the_wire() {
+        let s = FeedSample {
+            seq: 9,
+            t_ns: 12345,
+            markers: vec![
+                Some(Point3::new(1.0, 2.0, 3.0)),
+                None,
+                Some(Point3::new(-4.0, 5.0, 6.5)),
+                None,
+            ],
+            tip: Some(Point3::new(7.0, 8.0, 9.0)),
+            joints: RecordedJoints {
+                translation_mm: Some(3.0),
+                rotation_rad: None,
+                insertion_mm: Some(40.0),
+            },
+        };
+        let wire = s.to_wire(777).unwrap();
+        assert_eq!(wire.acquired_ns, 777);
+        assert_eq!(FeedSample::from_wire(&wire), s);
+    }
+
+    #[test]
+    fn nine_markers_do_not_fit_the_wire() {
+        let s = FeedSample {
+            seq: 1,
+            t_ns: 0,
+            markers: vec![None; 9],
+            tip: None,
+            joints: RecordedJoints::default(),
+        };
+        assert_eq!(s.to_wire(0).unwrap_err().markers, 9);
+    }
     use proptest::prelude::*;
 
     fn read(text: &str) -> Result<(FeedLayout, Vec<FeedSample>), FeedError> {

@@ -3,11 +3,11 @@
 
 use std::hint::black_box;
 
+use bench::Setup;
 use controller::encoders::EncoderReading;
 use controller::servo::TrackedPose;
 use controller::tracking::Measured;
 use criterion::{Criterion, criterion_group, criterion_main};
-use guidance::bench::Setup;
 use nalgebra::Point3;
 use registration::fit_rigid;
 use robot_model::measured_joints;

@@ -8,10 +8,10 @@
 use std::time::{Duration, Instant};
 
 use shared_types::clock::monotonic_ns;
-use shared_types::link::{LinkError, Sink, Source, Wait, Waker};
 use shared_types::stats::{Latency, ProcessStats, SampleCounts, SequenceCheck, SequenceTracker};
-use shared_types::transport::stop_requested;
 use shared_types::wire::MarkerSample;
+use transport::link::{LinkError, Sink, Source, Wait, Waker};
+use transport::services::stop_requested;
 
 pub use tracker_feed::service::FEED_LATENESS;
 

@@ -13,7 +13,7 @@ use std::io::{Read, Write};
 
 use crate::feed::{FEED_DECIMALS, FeedError, FeedProblem};
 use crate::lines::CsvLines;
-use crate::wire::JointState;
+use shared_types::wire::JointState;
 
 /// The columns, in the order the writer puts them.
 pub const JOINT_COLUMNS: [&str; 5] = [

@@ -18,16 +18,16 @@ use iceoryx2::prelude::ZeroCopySend;
 use iceoryx2::service::Service;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
-use shared_types::link::{Discard, Inputs, LinkError, Nothing, Sink, Source, Waiter, Waker};
 use shared_types::stats::{Latency, ProcessStats};
-use shared_types::transport::{
+use shared_types::wire::MarkerSample;
+use transport::link::{Discard, Inputs, LinkError, Nothing, Sink, Source, Waiter, Waker};
+use transport::services::{
     BlockingWait, IoxInputs, IoxLink, IoxSource, Outbox, WaitMode, WakeStyle, stop_requested,
 };
-use shared_types::wire::MarkerSample;
 
 use super::Setup;
 use super::stage::{self, CONNECT_TIMEOUT, FeedPlan, await_subscribers};
-use super::transport::{
+use super::transports::{
     Endpoints, SocketInputs, SocketKind, SocketSink, SocketSource, Stream, Tcp, Uds,
 };
 

@@ -33,9 +33,10 @@ use iceoryx2_bb_posix::file_descriptor_set::{
     FileDescriptorSet, FileDescriptorSetWaitError, FileEvent,
 };
 
+use crate::error::{TransportError, fail};
 pub use crate::link::WaitMode;
 use crate::link::{Inputs, LinkError, Sink, Source, Waiter};
-use crate::wire::{JointState, MarkerSample, PoseEstimate};
+use shared_types::wire::{JointState, MarkerSample, PoseEstimate};
 
 /// The prefix used when neither `--prefix` nor the environment names one.
 pub const DEFAULT_PREFIX: &str = "needle-bridge";
@@ -52,25 +53,6 @@ pub const MAX_SUBSCRIBERS: usize = 8;
 /// Publishers a service admits (a restarted process needs a second slot
 /// while its dead predecessor is cleaned up).
 pub const MAX_PUBLISHERS: usize = 2;
-
-/// An iceoryx2 failure, with what was being done.
-#[derive(Debug, thiserror::Error)]
-#[error("iceoryx2: {what}: {detail}")]
-pub struct TransportError {
-    /// What failed, e.g. `open service needle-bridge/markers`.
-    pub what: String,
-    /// iceoryx2's error.
-    pub detail: String,
-}
-
-/// Maps an iceoryx2 error to a [`TransportError`]; `what` is only called on
-/// failure, so the per-sample calls format (and allocate) nothing.
-fn fail<E: Debug>(what: impl FnOnce() -> String) -> impl FnOnce(E) -> TransportError {
-    move |e| TransportError {
-        what: what(),
-        detail: format!("{e:?}"),
-    }
-}
 
 /// The flags every process shares.
 #[derive(Debug, Clone, clap::Args)]
@@ -975,7 +957,7 @@ impl Inputs for IoxInputs<semaphore::Service> {
     /// before a due sample does not listen: a sample that comes earlier than
     /// the guard before its due time waits until then.
     fn sleep_until(&mut self, deadline_ns: u64) -> Result<(), LinkError> {
-        crate::clock::sleep_until_ns(deadline_ns);
+        shared_types::clock::sleep_until_ns(deadline_ns);
         Ok(())
     }
 

@@ -7,8 +7,9 @@
 use iceoryx2::prelude::*;
 use shared_types::clock::monotonic_ns;
 use shared_types::stats::Latency;
-use shared_types::transport::{Services, TransportError, stop_requested};
 use shared_types::wire::MarkerSample;
+use transport::error::TransportError;
+use transport::services::{Services, stop_requested};
 
 type Pub = iceoryx2::port::publisher::Publisher<ipc::Service, MarkerSample, ()>;
 type Sub = iceoryx2::port::subscriber::Subscriber<ipc::Service, MarkerSample, ()>;

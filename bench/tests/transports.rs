@@ -8,15 +8,15 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
-use guidance::bench::roles::{self, IoxStage, Link, SocketLink};
-use guidance::bench::stage;
-use guidance::bench::transport::{ChannelInputs, Endpoints, Stream, Transport, channel};
+use bench::roles::{self, IoxStage, Link, SocketLink};
+use bench::stage;
+use bench::transports::{ChannelInputs, Endpoints, Stream, Transport, channel};
 use iceoryx2::prelude::ipc;
-use shared_types::link::{Sink, Source, Wait, Waiter, Waker};
-use shared_types::placement::{self, Placement};
 use shared_types::stats::{ProcessStats, SampleCounts, SequenceCheck, SequenceTracker};
-use shared_types::transport::{Events, SUBSCRIBER_BUFFER, Services, WaitMode, stop_requested};
 use shared_types::wire::{JointSetpoint, MarkerSample, PoseEstimate};
+use transport::link::{Sink, Source, Wait, Waiter, Waker};
+use transport::placement::{self, Placement};
+use transport::services::{Events, SUBSCRIBER_BUFFER, Services, WaitMode, stop_requested};
 
 const WAITS: [WaitMode; 3] = [WaitMode::Block, WaitMode::Spin, WaitMode::Adaptive];
 
@@ -44,7 +44,7 @@ fn free_port_base() -> u16 {
 }
 
 fn sample(seq: u64) -> MarkerSample {
-    let setup = guidance::bench::Setup::new(4).expect("set-up");
+    let setup = bench::Setup::new(4).expect("set-up");
     let mut s = setup.samples[0];
     s.seq = seq;
     s
@@ -111,8 +111,8 @@ fn links(transport: Transport, e: &Endpoints, mode: WaitMode) -> (AnyLink, AnyLi
 enum AnyLink {
     Ipc(IoxStage<ipc::Service>),
     Sem(IoxStage<Events>),
-    Uds(SocketLink<guidance::bench::transport::Uds>),
-    Tcp(SocketLink<guidance::bench::transport::Tcp>),
+    Uds(SocketLink<bench::transports::Uds>),
+    Tcp(SocketLink<bench::transports::Tcp>),
 }
 
 macro_rules! with_link {
@@ -139,7 +139,7 @@ fn run(
 ) -> (Vec<u64>, SampleCounts) {
     let e = endpoints("seam");
     // Removes what iceoryx2 left of the prefix once the threads below are gone.
-    let _cleanup = shared_types::transport::RemoveOnDrop(e.services.clone());
+    let _cleanup = transport::services::RemoveOnDrop(e.services.clone());
     let template = sample(0);
     let received = Arc::new(AtomicU64::new(0));
     let progress = received.clone();
@@ -286,9 +286,9 @@ fn shipped_loops(
     placement: Placement,
     n: u64,
 ) -> (ProcessStats, ProcessStats, Vec<JointSetpoint>) {
-    let setup = guidance::bench::Setup::new(4).expect("set-up");
+    let setup = bench::Setup::new(4).expect("set-up");
     let e = endpoints("loops");
-    let _cleanup = shared_types::transport::RemoveOnDrop(e.services.clone());
+    let _cleanup = transport::services::RemoveOnDrop(e.services.clone());
     let cores = std::thread::available_parallelism().map_or(1, usize::from);
     let place = move |role: &str| {
         placement::apply(placement.of(role, cores, mode)).expect("placement");
@@ -360,7 +360,7 @@ fn shipped_loops(
     let e2 = e.clone();
     let reg = std::thread::spawn(move || {
         place("registration");
-        let setup = guidance::bench::Setup::new(4).expect("set-up");
+        let setup = bench::Setup::new(4).expect("set-up");
         let (_, link) = links(transport, &e2, mode);
         with_link!(link, l => {
             let mut l = l;
@@ -374,7 +374,7 @@ fn shipped_loops(
     let e3 = e.clone();
     let ctl = std::thread::spawn(move || {
         place("controller");
-        let setup = guidance::bench::Setup::new(4).expect("set-up");
+        let setup = bench::Setup::new(4).expect("set-up");
         let (_, link) = links(transport, &e3, mode);
         with_link!(link, l => {
             let mut l = l;

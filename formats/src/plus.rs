@@ -22,7 +22,7 @@ use std::io::{BufRead, Read};
 use nalgebra::{Matrix4, Point3};
 
 use crate::feed::{FeedSample, RecordedJoints};
-use crate::{MAX_MARKERS, MIN_MARKERS};
+use shared_types::{MAX_MARKERS, MIN_MARKERS};
 
 /// Longest header line read (bytes): a 16-number transform is ~400.
 pub const MAX_LINE_BYTES: usize = 64 * 1024;

@@ -5,18 +5,18 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use crate::roles::{self, IDLE, IoxStage, Role, RunShape, SocketLink};
+use crate::stage::{self, FeedPlan, ROUND_TRIP};
+use crate::summary::{FloorResult, RUN_HOPS, RunLabel, RunResult, table};
+use crate::transports::{ChannelInputs, Endpoints, Transport, channel};
+use crate::{Setup, plot, raw};
 use anyhow::{Context, Result, anyhow, bail};
-use guidance::bench::roles::{self, IDLE, IoxStage, Role, RunShape, SocketLink};
-use guidance::bench::stage::{self, FeedPlan, ROUND_TRIP};
-use guidance::bench::summary::{FloorResult, RUN_HOPS, RunLabel, RunResult, table};
-use guidance::bench::transport::{ChannelInputs, Endpoints, Transport, channel};
-use guidance::bench::{Setup, plot, raw};
 use iceoryx2::prelude::ipc;
-use shared_types::link::Waiter;
-use shared_types::placement::{self, Placement, ProcessPlacement};
 use shared_types::stats::{Latency, ProcessStats};
-use shared_types::transport::{Events, RemoveOnDrop, Services, WaitMode, stop_requested};
 use shared_types::wire::{JointSetpoint, MarkerSample, PoseEstimate};
+use transport::link::Waiter;
+use transport::placement::{self, Placement, ProcessPlacement};
+use transport::services::{Events, RemoveOnDrop, Services, WaitMode, stop_requested};
 
 /// Rates the sustained-rate search tries, in order, until one is not held.
 const SEARCH_LADDER_HZ: [f64; 7] = [
@@ -644,11 +644,11 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
     if let Some(k) = args
         .subscribers
         .iter()
-        .find(|k| **k + 1 > shared_types::transport::MAX_SUBSCRIBERS)
+        .find(|k| **k + 1 > transport::services::MAX_SUBSCRIBERS)
     {
         bail!(
             "--subscribers {k}: the markers service admits {} subscribers, registration's included",
-            shared_types::transport::MAX_SUBSCRIBERS
+            transport::services::MAX_SUBSCRIBERS
         );
     }
     // Every flag is checked before the output directory is made: a

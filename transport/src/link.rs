@@ -5,7 +5,7 @@
 //!
 //! Each process's loop is written once against these traits, so the loop
 //! that ships is the loop the benchmark measures, over iceoryx2
-//! ([`crate::transport`]) or over the benchmark's other transports
+//! ([`crate::services`]) or over the benchmark's other transports
 //! (crossbeam, Unix sockets, TCP). A transport supplies its [`Inputs`] (can
 //! anything be taken now, and how to sleep until it may); how to wait
 //! ([`WaitMode`]: block, spin, or the adaptive mix of both) is written once,
@@ -24,8 +24,8 @@
 
 use std::time::Duration;
 
-use crate::clock::{monotonic_ns, precise_sleeps};
-use crate::transport::TransportError;
+use crate::error::TransportError;
+use shared_types::clock::{monotonic_ns, precise_sleeps};
 
 /// How a consumer waits for input.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

@@ -14,7 +14,7 @@
 use nalgebra::{Isometry3, Matrix3, Matrix4, Point3, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
-use crate::{MAX_MARKERS, MIN_MARKERS};
+use shared_types::{MAX_MARKERS, MIN_MARKERS};
 
 /// The `format` value every calibration file carries.
 pub const CALIBRATION_FORMAT: &str = "needle-bridge calibration";

@@ -1,6 +1,6 @@
 //! The benchmark's transports beside iceoryx2, on the same seam as the
-//! shipped processes ([`shared_types::link`]): their [`Sink`]s, [`Source`]s
-//! and the [`Inputs`] a [`shared_types::link::Waiter`] sleeps on.
+//! shipped processes ([`transport::link`]): their [`Sink`]s, [`Source`]s
+//! and the [`Inputs`] a [`transport::link::Waiter`] sleeps on.
 //!
 //! - `crossbeam`: bounded channels between threads of one process (the
 //!   in-host floor); a waker blocks in `crossbeam_channel::Select`.
@@ -9,7 +9,7 @@
 //!   a little-endian `u16` length, then the payload in postcard; a waker
 //!   blocks in poll(2) on the sockets.
 //!
-//! iceoryx2 itself is `shared_types::transport` (`IoxLink`): as the
+//! iceoryx2 itself is `transport::services` (`IoxLink`): as the
 //! processes ship it (the semaphore event, doorbells), with the Unix datagram
 //! event and select, and with the listener's own timed wait.
 //!
@@ -28,8 +28,8 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use shared_types::clock::monotonic_ns;
-use shared_types::link::{Inputs, LinkError, Sink, Source};
-use shared_types::transport::{BlockingWait, SUBSCRIBER_BUFFER, Services};
+use transport::link::{Inputs, LinkError, Sink, Source};
+use transport::services::{BlockingWait, SUBSCRIBER_BUFFER, Services};
 
 /// Largest frame a stream source accepts (bytes); the payloads are a few hundred.
 pub const MAX_FRAME_BYTES: usize = 1024;

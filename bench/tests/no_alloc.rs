@@ -16,16 +16,16 @@
 
 use std::time::Duration;
 
-use guidance::bench::Setup;
-use guidance::bench::roles::{self, IoxStage, Link};
-use guidance::bench::transport::{ChannelInputs, Endpoints, Stream, channel};
+use bench::Setup;
+use bench::roles::{self, IoxStage, Link};
+use bench::transports::{ChannelInputs, Endpoints, Stream, channel};
 use iceoryx2::prelude::ipc;
-use shared_types::link::{Inputs, Sink, Source, Waiter};
-use shared_types::transport::{
-    BlockingWait, Events, IoxInputs, Services, WaitMode, WakeStyle, stop_requested,
-};
 use shared_types::wire::{JointSetpoint, MarkerSample, PoseEstimate, PoseStatus};
 use stats_alloc::{INSTRUMENTED_SYSTEM, Region, StatsAlloc};
+use transport::link::{Inputs, Sink, Source, Waiter};
+use transport::services::{
+    BlockingWait, Events, IoxInputs, Services, WaitMode, WakeStyle, stop_requested,
+};
 
 #[global_allocator]
 static GLOBAL: &StatsAlloc<std::alloc::System> = &INSTRUMENTED_SYSTEM;
@@ -184,13 +184,13 @@ where
         socket_dir: std::env::temp_dir(),
         tcp_port_base: 0,
     };
-    let _cleanup = shared_types::transport::RemoveOnDrop(endpoints.services.clone());
+    let _cleanup = transport::services::RemoveOnDrop(endpoints.services.clone());
     let (e1, e2) = (endpoints.clone(), endpoints.clone());
     let reg = std::thread::spawn(move || {
         let setup = Setup::new(4).expect("set-up");
         let mut l = IoxStage::<S>::new(&e1, "registration", mode, blocking).expect("link");
         let mut poses = l.sink::<PoseEstimate>(Stream::Poses).expect("sink");
-        guidance::bench::stage::await_subscribers::<PoseEstimate>(&mut poses, 2, "poses")
+        bench::stage::await_subscribers::<PoseEstimate>(&mut poses, 2, "poses")
             .expect("subscribers");
         let mut markers = l.source::<MarkerSample>(Stream::Markers).expect("source");
         let mut wake = l.into_waker();
@@ -200,7 +200,7 @@ where
         let setup = Setup::new(4).expect("set-up");
         let mut l = IoxStage::<S>::new(&e2, "controller", mode, blocking).expect("link");
         let mut setpoints = l.sink::<JointSetpoint>(Stream::Setpoints).expect("sink");
-        guidance::bench::stage::await_subscribers::<JointSetpoint>(&mut setpoints, 1, "setpoints")
+        bench::stage::await_subscribers::<JointSetpoint>(&mut setpoints, 1, "setpoints")
             .expect("subscribers");
         let mut poses = l.source::<PoseEstimate>(Stream::Poses).expect("source");
         let mut wake = l.into_waker();
@@ -219,7 +219,7 @@ where
     let mut markers = feed_link
         .sink::<MarkerSample>(Stream::Markers)
         .expect("markers");
-    guidance::bench::stage::await_subscribers::<MarkerSample>(&mut markers, 1, "markers")
+    bench::stage::await_subscribers::<MarkerSample>(&mut markers, 1, "markers")
         .expect("subscribers");
     let measured = lockstep(setup, &mut markers, &mut watch, &mut sp);
     drop(markers);

@@ -3,28 +3,35 @@
 //!
 //! Registration and the controller are the shipped loops
 //! (`registration::service`, `controller::service`), written against the
-//! transport seam of `shared_types::link`; the benchmark adds its own feed
+//! transport seam of `transport::link`; the benchmark adds its own feed
 //! load, monitors and ping-pong ([`stage`]) and the transports beside
-//! iceoryx2 ([`transport`]). [`roles`] wires a stage to a transport, so a
+//! iceoryx2 ([`transports`]). [`roles`] wires a stage to a transport, so a
 //! stage process (`guidance bench-stage`) and a stage thread run the same
 //! code, and [`raw`] is the minimal iceoryx2 ping-pong the floor is compared
 //! with. Every stage derives the same simulated robot, calibration, samples
 //! and target from one seed ([`Setup`]), so they need no files to agree.
+//! [`command`] is the command itself: `guidance bench` and its stages are
+//! thin calls into it.
+//!
+//! One job: the transport benchmark. It stands on the process crates (their
+//! loops are what it measures) and on the ground floor; only `guidance`
+//! stands on it.
 
+pub mod command;
 pub mod plot;
 pub mod raw;
 pub mod roles;
 pub mod stage;
 pub mod summary;
-pub mod transport;
+pub mod transports;
 
 use controller::servo::{Controller, Options, ServoMode, TargetSpec};
+use formats::calibration::Calibration;
 use nalgebra::Point3;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use registration::{PoseEstimator, Registrar};
 use robot_model::{ConfigError, ExitAngle, ExitAngleError, Joints, Robot, RobotConfig};
-use shared_types::calibration::Calibration;
 use shared_types::wire::{MarkerSample, TooManyMarkers};
 use tracker_feed::plant::Simulation;
 use tracker_feed::synthetic::SyntheticRobot;
@@ -91,10 +98,10 @@ impl Setup {
                     rotation_rad: 0.3 * (2.0 * phase).sin(),
                     insertion_mm: 50.0 + 15.0 * phase.cos(),
                 });
-                MarkerSample::from_feed(&sim.sample(POOL_DT_S, (t * 1e9) as u64, &mut rng), 0)
+                sim.sample(POOL_DT_S, (t * 1e9) as u64, &mut rng).to_wire(0)
             })
             .collect::<Result<Vec<_>, _>>()?;
-        let (id, robot_mm) = crate::BUILT_IN_TARGETS[0];
+        let (id, robot_mm) = robot_model::BUILT_IN_TARGETS[0];
         let robot_mm = Point3::from(robot_mm);
         Ok(Self {
             calibration,

@@ -4,8 +4,8 @@
 /// `--marker` and similar flags; the message says what was wrong.
 ///
 /// ```
-/// assert_eq!(shared_types::cli::parse_triple("-1.5, 2,3e1"), Ok([-1.5, 2.0, 30.0]));
-/// assert!(shared_types::cli::parse_triple("1,2").is_err());
+/// assert_eq!(formats::cli::parse_triple("-1.5, 2,3e1"), Ok([-1.5, 2.0, 30.0]));
+/// assert!(formats::cli::parse_triple("1,2").is_err());
 /// ```
 pub fn parse_triple(text: &str) -> Result<[f64; 3], String> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
