@@ -32,14 +32,30 @@ pub fn built_in_targets_csv() -> String {
     text
 }
 
-/// Builds every binary of the workspace at `workspace` into `bin_dir`
-/// (`<target>/<profile>`), with the profile that directory belongs to.
+/// The packages whose binaries a run starts, the launcher's own among them.
+pub const PROCESS_PACKAGES: [&str; 5] = [
+    "tracker-feed",
+    "registration",
+    "controller",
+    "igtl-bridge",
+    "guidance",
+];
+
+/// Builds the binaries of [`PROCESS_PACKAGES`] of the workspace at
+/// `workspace` into `bin_dir` (`<target>/<profile>`), with the profile that
+/// directory belongs to.
 ///
 /// `cargo run -p guidance` builds only the launcher, and a launcher that ran
 /// stale process binaries would report on code that is no longer there, so
 /// when the launcher (or a test) runs under cargo it builds the rest first;
 /// when nothing changed this is a no-op of a fraction of a second. With
 /// `quiet`, cargo's progress is not shown.
+///
+/// Only these packages, not `--workspace`: cargo unifies features over the
+/// packages it builds, and the tests' crate would turn on features (and so
+/// compile every dependent crate again) that `cargo run -p guidance` did
+/// not. The launcher depends on every process crate but igtl-bridge, whose
+/// dependencies are a subset, so this build resolves as the launcher's did.
 pub fn build_binaries(
     cargo: &std::ffi::OsStr,
     workspace: &std::path::Path,
@@ -55,7 +71,8 @@ pub fn build_binaries(
         .ok_or_else(|| format!("{} has no parent target directory", bin_dir.display()))?;
     let status = std::process::Command::new(cargo)
         .current_dir(workspace)
-        .args(["build", "--workspace", "--bins", "--profile", &profile])
+        .args(["build", "--bins", "--profile", &profile])
+        .args(PROCESS_PACKAGES.iter().flat_map(|p| ["-p", p]))
         .args(quiet.then_some("--quiet"))
         .arg("--target-dir")
         .arg(target_dir)
@@ -65,7 +82,8 @@ pub fn build_binaries(
         Ok(())
     } else {
         Err(format!(
-            "cargo build --workspace --bins --profile {profile} failed ({status})"
+            "cargo build --bins --profile {profile} of {} failed ({status})",
+            PROCESS_PACKAGES.join(", ")
         ))
     }
 }

@@ -1,0 +1,338 @@
+//! The house keeps its shape: crates in floors that only look down, no
+//! import circle between the files of a crate, and one build of each crate
+//! for the launcher, its process binaries and the tests alike.
+//!
+//! These read the workspace as cargo sees it (`cargo metadata`, `cargo
+//! tree`) and the sources as written, so a new dependency upward, a new
+//! circle or a feature that splits the build fails here, by name.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// The floors, lowest first (docs/design.md, "Layout").
+const FLOORS: [&[&str]; 4] = [
+    &[
+        "shared-types",
+        "formats",
+        "transport",
+        "robot-model",
+        "igtl",
+    ],
+    &[
+        "tracker-feed",
+        "registration",
+        "controller",
+        "workflow",
+        "igtl-bridge",
+    ],
+    &["guidance", "bench"],
+    &["integration-tests"],
+];
+
+/// Dependencies within a floor that the design names: formats and transport
+/// carry shared-types' payloads, the bridge serves the workflow's phase
+/// machine, and `guidance bench` is a call into the benchmark. Any other edge
+/// within a floor fails the test.
+const SIDEWAYS: [(&str, &str); 4] = [
+    ("formats", "shared-types"),
+    ("transport", "shared-types"),
+    ("igtl-bridge", "workflow"),
+    ("guidance", "bench"),
+];
+
+fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("workspace root")
+        .to_path_buf()
+}
+
+fn cargo(args: &[&str]) -> String {
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let out = Command::new(cargo)
+        .current_dir(workspace())
+        .args(args)
+        .output()
+        .expect("run cargo");
+    assert!(
+        out.status.success(),
+        "cargo {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).expect("cargo prints UTF-8")
+}
+
+fn floor_of(name: &str) -> usize {
+    FLOORS
+        .iter()
+        .position(|f| f.contains(&name))
+        .unwrap_or_else(|| {
+            panic!("crate {name} is on no floor: add it to FLOORS and to docs/design.md")
+        })
+}
+
+/// Each workspace crate with its workspace dependencies (normal and dev), and
+/// its manifest's directory.
+fn workspace_crates() -> BTreeMap<String, (PathBuf, BTreeSet<String>)> {
+    let meta: serde_json::Value =
+        serde_json::from_str(&cargo(&["metadata", "--format-version", "1", "--no-deps"]))
+            .expect("cargo metadata is JSON");
+    let packages = meta["packages"].as_array().expect("packages");
+    let names: BTreeSet<String> = packages
+        .iter()
+        .map(|p| p["name"].as_str().expect("name").to_string())
+        .collect();
+    packages
+        .iter()
+        .map(|p| {
+            let deps = p["dependencies"]
+                .as_array()
+                .expect("dependencies")
+                .iter()
+                .map(|d| d["name"].as_str().expect("dependency name").to_string())
+                .filter(|d| names.contains(d))
+                .collect();
+            let dir = Path::new(p["manifest_path"].as_str().expect("manifest_path"))
+                .parent()
+                .expect("manifest directory")
+                .to_path_buf();
+            (p["name"].as_str().expect("name").to_string(), (dir, deps))
+        })
+        .collect()
+}
+
+#[test]
+fn crates_stand_at_the_top_level_in_floors_that_only_look_down() {
+    let root = workspace();
+    let crates = workspace_crates();
+    let mut wrong = Vec::new();
+    for (name, (dir, deps)) in &crates {
+        let expected = if name == "integration-tests" {
+            root.join("tests")
+        } else {
+            root.join(name)
+        };
+        if *dir != expected {
+            wrong.push(format!(
+                "{name} lives in {}, not {}",
+                dir.display(),
+                expected.display()
+            ));
+        }
+        for dep in deps {
+            let (from, to) = (floor_of(name), floor_of(dep));
+            let sideways_named = SIDEWAYS.contains(&(name.as_str(), dep.as_str()));
+            if to > from || (to == from && !sideways_named) {
+                wrong.push(format!(
+                    "{name} (floor {from}) depends on {dep} (floor {to})"
+                ));
+            }
+        }
+    }
+    // Every crate the design names is there.
+    for name in FLOORS.iter().flat_map(|f| f.iter()) {
+        if !crates.contains_key(*name) {
+            wrong.push(format!("{name} is on a floor but not in the workspace"));
+        }
+    }
+    assert!(wrong.is_empty(), "{}", wrong.join("\n"));
+}
+
+/// The top-level modules of a crate's `src` (a file or a directory each),
+/// with the files that make each up.
+fn modules(src: &Path) -> BTreeMap<String, Vec<PathBuf>> {
+    let mut modules = BTreeMap::new();
+    for entry in std::fs::read_dir(src).expect("read src") {
+        let path = entry.expect("dir entry").path();
+        let name = path
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .expect("UTF-8 file name")
+            .to_string();
+        if path.is_dir() {
+            let mut files = Vec::new();
+            let mut stack = vec![path];
+            while let Some(dir) = stack.pop() {
+                for e in std::fs::read_dir(&dir).expect("read dir") {
+                    let p = e.expect("dir entry").path();
+                    if p.is_dir() {
+                        stack.push(p);
+                    } else if p.extension().is_some_and(|x| x == "rs") {
+                        files.push(p);
+                    }
+                }
+            }
+            modules.insert(name, files);
+        } else if path.extension().is_some_and(|x| x == "rs") && name != "lib" && name != "main" {
+            modules.insert(name, vec![path]);
+        }
+    }
+    modules
+}
+
+/// The module names after `prefix` (`crate::` or `super::`) on a line.
+fn named_after<'a>(line: &'a str, prefix: &str) -> impl Iterator<Item = &'a str> {
+    line.match_indices(prefix).filter_map(move |(at, _)| {
+        let preceded_by_word = line[..at]
+            .chars()
+            .next_back()
+            .is_some_and(|c| c.is_alphanumeric() || c == '_');
+        let rest = &line[at + prefix.len()..];
+        let end = rest
+            .find(|c: char| !(c.is_alphanumeric() || c == '_'))
+            .unwrap_or(rest.len());
+        (!preceded_by_word && end > 0).then(|| &rest[..end])
+    })
+}
+
+/// A circle among `edges`, as the modules in order, if there is one.
+fn circle(edges: &BTreeMap<String, BTreeSet<String>>) -> Option<Vec<String>> {
+    fn visit(
+        at: &str,
+        edges: &BTreeMap<String, BTreeSet<String>>,
+        path: &mut Vec<String>,
+        done: &mut BTreeSet<String>,
+    ) -> Option<Vec<String>> {
+        if let Some(start) = path.iter().position(|p| p == at) {
+            let mut found = path[start..].to_vec();
+            found.push(at.to_string());
+            return Some(found);
+        }
+        if done.contains(at) {
+            return None;
+        }
+        path.push(at.to_string());
+        for next in &edges[at] {
+            if let Some(found) = visit(next, edges, path, done) {
+                return Some(found);
+            }
+        }
+        path.pop();
+        done.insert(at.to_string());
+        None
+    }
+    let mut done = BTreeSet::new();
+    edges
+        .keys()
+        .find_map(|m| visit(m, edges, &mut Vec::new(), &mut done))
+}
+
+#[test]
+fn no_crate_has_an_import_circle_between_its_files() {
+    let mut circles = Vec::new();
+    for (name, (dir, _)) in workspace_crates() {
+        let src = dir.join("src");
+        if !src.is_dir() {
+            continue;
+        }
+        let modules = modules(&src);
+        let mut edges: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+        for (module, files) in &modules {
+            let uses = edges.entry(module.clone()).or_default();
+            for file in files {
+                let text = std::fs::read_to_string(file).expect("read source");
+                for line in text.lines().map(str::trim).filter(|l| !l.starts_with("//")) {
+                    let mut named: Vec<&str> = named_after(line, "crate::").collect();
+                    // In a one-file module `super` is the crate root.
+                    if files.len() == 1 {
+                        named.extend(named_after(line, "super::"));
+                    }
+                    for other in named {
+                        if other != module && modules.contains_key(other) {
+                            uses.insert(other.to_string());
+                        }
+                    }
+                }
+            }
+        }
+        if let Some(found) = circle(&edges) {
+            circles.push(format!("{name}: {}", found.join(" → ")));
+        }
+    }
+    assert!(
+        circles.is_empty(),
+        "import circles:\n{}",
+        circles.join("\n")
+    );
+}
+
+#[test]
+fn the_circle_finder_finds_a_circle() {
+    // The shape shared-types had before transport moved out of it.
+    let edges: BTreeMap<String, BTreeSet<String>> = [
+        ("link", &["transport"][..]),
+        ("transport", &["link", "placement"][..]),
+        ("placement", &["link"][..]),
+        ("wire", &[][..]),
+    ]
+    .into_iter()
+    .map(|(m, to)| (m.to_string(), to.iter().map(|s| s.to_string()).collect()))
+    .collect();
+    let found = circle(&edges).expect("a circle");
+    assert_eq!(found.first(), found.last());
+    assert!(found.len() >= 3, "{found:?}");
+    assert_eq!(
+        named_after(
+            "use crate::link::{Sink}; x = crate::clock::now(); mycrate::no",
+            "crate::"
+        )
+        .collect::<Vec<_>>(),
+        ["link", "clock"]
+    );
+}
+
+/// Each package of a build with the features cargo resolves for it. Only
+/// normal edges: a build script's dependencies are compiled apart from the
+/// code's whatever their features, so they are not a second build of it.
+fn resolved_features(args: &[&str]) -> BTreeMap<String, String> {
+    let mut all = vec!["tree", "--locked", "--prefix", "none", "-f", "{p}|{f}"];
+    all.extend_from_slice(args);
+    cargo(&all)
+        .lines()
+        .filter_map(|l| {
+            let (package, features) = l.trim_end_matches(" (*)").split_once('|')?;
+            Some((package.trim().to_string(), features.trim().to_string()))
+        })
+        .collect()
+}
+
+#[test]
+fn the_launcher_its_processes_and_the_tests_build_each_crate_once() {
+    // What README's `cargo run --release -p guidance -- run` builds first.
+    let launcher = resolved_features(&["-p", "guidance", "-e", "normal"]);
+    // What the launcher then builds (guidance::build_binaries).
+    let mut processes_args = vec!["-e", "normal"];
+    for p in guidance::PROCESS_PACKAGES {
+        processes_args.extend(["-p", p]);
+    }
+    let processes = resolved_features(&processes_args);
+    // What `cargo test --workspace` builds, dev-dependencies included.
+    let tests = resolved_features(&["--workspace", "-e", "normal,dev"]);
+    assert!(
+        launcher.len() > 20,
+        "cargo tree printed too little: {launcher:?}"
+    );
+    let mut split = Vec::new();
+    for (package, features) in &processes {
+        for (build, other) in [("the launcher's", &launcher), ("the tests'", &tests)] {
+            if let Some(theirs) = other.get(package)
+                && theirs != features
+            {
+                split.push(format!(
+                    "{package}: [{features}] for the process binaries, [{theirs}] in {build} build"
+                ));
+            }
+        }
+        if !launcher.contains_key(package) && !package.starts_with("igtl-bridge ") {
+            split.push(format!(
+                "{package} is built for the process binaries but not for the launcher"
+            ));
+        }
+    }
+    assert!(
+        split.is_empty(),
+        "a crate would compile twice (give the workspace dependency the union of its features):\n{}",
+        split.join("\n")
+    );
+}
