@@ -8,7 +8,8 @@
 //! nalgebra live here too, so that each is written once, at this edge; the
 //! feed file's rows map to these payloads in `formats` (`FeedSample::to_wire`).
 
-use iceoryx2::prelude::ZeroCopySend;
+use iceoryx2_bb_derive_macros::ZeroCopySend;
+use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion};
 
 use crate::MAX_MARKERS;
