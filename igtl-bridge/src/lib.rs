@@ -13,6 +13,9 @@
 //! - STATUS (device `NeedleBridge`): tracking stale or back, a target refused,
 //!   converged or given up.
 //!
+//! A process crate: it stands on the ground floor and on `workflow`, the
+//! phase machine it serves; on no other process crate.
+//!
 //! Transforms are rate-limited per stream (a viewer draws at 60 Hz; the loop
 //! runs at 500 Hz): the freshest pose waits for its slot, so the last state
 //! is always shown, and every pose is counted as sent, superseded or

@@ -10,6 +10,8 @@
 //! allocate more than the limit.
 //!
 //! Why not the `openigtlink-rust` crate: see `docs/decisions.md` ("OpenIGTLink").
+//!
+//! Ground floor: it depends on no crate of the workspace.
 
 use crc::{CRC_64_ECMA_182, Crc};
 

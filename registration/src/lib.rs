@@ -13,6 +13,9 @@
 //! and [`temporal::estimate_delay`] how late tracking is against the
 //! encoders.
 //!
+//! A process crate: it stands on the ground floor (`shared-types`, `formats`,
+//! `transport`, `robot-model`) and on no other process crate.
+//!
 //! A calibration, in this crate's terms: the rotation axis is where the centres
 //! of the circles traced by every marker during rotation sweeps lie; ẑ runs
 //! along it toward positive translation. The needle line comes from tip

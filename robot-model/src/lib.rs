@@ -13,7 +13,8 @@
 //! the tip exactly where the controller predicted, up to the errors the plant is
 //! told to add. Reading a configuration is parsing a string
 //! ([`RobotConfig::from_toml_str`]); [`RobotConfig::read_file`] is the one
-//! thin function that opens a file, for the binaries.
+//! thin function that opens a file, for the binaries. Ground floor: it depends
+//! on no crate of the workspace.
 //!
 //! Lengths are millimetres and angles radians throughout; the CLI and the TOML
 //! file speak degrees, and the fields that do say so in their names.

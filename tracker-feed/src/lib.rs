@@ -13,6 +13,9 @@
 //! The one part that does is [`service`]: the feed's paced publishing,
 //! written once against the transport seam for `replay` and the benchmark.
 //!
+//! A process crate: it stands on the ground floor (`shared-types`, `formats`,
+//! `transport`, `robot-model`, `igtl`) and on no other process crate.
+//!
 //! The key decision is that the simulated robot is built from the same robot
 //! model the controller uses (`robot-model`'s forward kinematics), and the
 //! tracker's faults are added on top of the true geometry. The truth is written

@@ -7,6 +7,9 @@
 //! told how each motion ended. The shell (the OpenIGTLink bridge) only
 //! decodes, encodes and forwards.
 //!
+//! A process-floor library (design §6, "Layout"): it stands on `igtl` and
+//! `robot-model` only, and `igtl-bridge` serves it.
+//!
 //! Frames. The navigation frame N is the image's (RAS). The Z-frame
 //! registration gives `image_from_zframe`; the robot configuration gives the
 //! mechanical `robot_from_zframe`; together `image_from_robot =

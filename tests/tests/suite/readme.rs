@@ -74,7 +74,7 @@ fn wait_until_ended(p: &mut Proc, limit: Duration) -> bool {
 
 #[test]
 fn the_by_hand_example_runs_as_written_in_the_order_written() {
-    let lines = readme_block("<!-- by hand: run as written by tests/tests/readme.rs -->");
+    let lines = readme_block("<!-- by hand: run as written by tests/tests/suite/readme.rs -->");
     assert!(lines.len() >= 7, "{lines:?}");
     let dir = tempfile::tempdir().expect("temp dir");
     let d = dir.path();

@@ -1,0 +1,28 @@
+//! The integration tests, one binary of modules: every module runs the real
+//! binaries (or the geometry core end to end) on real files, real shared
+//! memory and real sockets.
+//!
+//! One binary, not one per file: each test binary links the whole workspace,
+//! and in one binary the harness runs tests of different modules side by
+//! side, as it always ran the tests of one file. Every test isolates itself
+//! (its own prefix, port and directory), so none depends on running alone.
+//! Run one module with `cargo test -p integration-tests --test suite
+//! navigation::`.
+
+mod bad_files_and_permissions;
+mod bench;
+mod calibration_accuracy;
+mod calibration_refusals;
+mod cli_calibration;
+mod cli_kinematics;
+mod closed_loop_core;
+mod crash_restart;
+mod guidance_run;
+mod input_gates;
+mod layout;
+mod mri_rates;
+mod navigation;
+mod openigtlink;
+mod pipeline_processes;
+mod readme;
+mod wait_modes;
