@@ -76,7 +76,8 @@ pub(crate) fn spec(
     }
 }
 
-/// `controller run`: node → services → ports → the loop.
+/// `controller run`: the settings checked, the controller made, the
+/// services opened, the loop run, its ends told and its stats written.
 pub fn run(args: &RunArgs) -> Result<()> {
     let calibration = Calibration::read_file(&args.calibration)?;
     let config = RobotConfig::read_file(args.config.as_deref())?;
@@ -90,37 +91,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         .skip(args.skip_targets)
         .map(|t| spec(t.id, t.point_mm, args.target_frame, &calibration))
         .collect();
-    if !(args.tracking_delay_ms.is_finite() && (0.0..=10_000.0).contains(&args.tracking_delay_ms)) {
-        anyhow::bail!(
-            "--tracking-delay-ms {}: a tracker's delay lies in 0 … 10000 ms",
-            args.tracking_delay_ms
-        );
-    }
-    let options = Options {
-        mode: if args.open_loop {
-            ServoMode::EncodersOnly
-        } else {
-            args.servo
-        },
-        tracking_delay_ns: (args.tracking_delay_ms * 1e6).round() as u64,
-        transmissions: match &args.transmissions {
-            None => [None; 3],
-            Some(path) => {
-                let t = controller::read_transmissions_file(path).context("--transmissions")?;
-                let joints: Vec<&str> = t.iter().flatten().map(|t| t.joint.name()).collect();
-                eprintln!(
-                    "controller: transmissions of {} from {}",
-                    if joints.is_empty() {
-                        "no joint".to_string()
-                    } else {
-                        joints.join(", ")
-                    },
-                    path.display()
-                );
-                t
-            }
-        },
-    };
+    let options = options(args)?;
     let mut controller = Controller::new(robot, config.servo, options, targets);
     for t in &rows {
         controller.label_target(t.id, &t.label);
@@ -134,7 +105,69 @@ pub fn run(args: &RunArgs) -> Result<()> {
         until_done: args.targets.is_some(),
         until_upstream_leaves: false,
     };
+    let (mut stats, placed) = serve(args, &mut controller, &calibration, settings, &config)?;
+    tell_results(&controller);
+    stats.extra["open_loop"] = serde_json::json!(args.open_loop);
+    stats.extra["servo"] = serde_json::json!(options.mode.name());
+    stats.extra["tracking_delay_ms"] = serde_json::json!(args.tracking_delay_ms);
+    stats.extra["placement"] = serde_json::json!(placed);
+    if let Some(path) = &args.process.stats {
+        stats
+            .write(path)
+            .with_context(|| format!("cannot write stats to {}", path.display()))?;
+    }
+    Ok(())
+}
 
+/// The servo's options from the flags, `--tracking-delay-ms` checked and
+/// `--transmissions` read.
+fn options(args: &RunArgs) -> Result<Options> {
+    if !(args.tracking_delay_ms.is_finite() && (0.0..=10_000.0).contains(&args.tracking_delay_ms)) {
+        anyhow::bail!(
+            "--tracking-delay-ms {}: a tracker's delay lies in 0 … 10000 ms",
+            args.tracking_delay_ms
+        );
+    }
+    let transmissions = match &args.transmissions {
+        None => [None; 3],
+        Some(path) => {
+            let t = controller::read_transmissions_file(path).context("--transmissions")?;
+            let joints: Vec<&str> = t.iter().flatten().map(|t| t.joint.name()).collect();
+            eprintln!(
+                "controller: transmissions of {} from {}",
+                if joints.is_empty() {
+                    "no joint".to_string()
+                } else {
+                    joints.join(", ")
+                },
+                path.display()
+            );
+            t
+        }
+    };
+    Ok(Options {
+        mode: if args.open_loop {
+            ServoMode::EncodersOnly
+        } else {
+            args.servo
+        },
+        tracking_delay_ns: (args.tracking_delay_ms * 1e6).round() as u64,
+        transmissions,
+    })
+}
+
+/// Places the process, opens its services and runs the loop on them until
+/// it ends; the loop's stats and the placement applied.
+fn serve(
+    args: &RunArgs,
+    controller: &mut Controller,
+    calibration: &Calibration,
+    settings: service::Settings,
+    config: &RobotConfig,
+) -> Result<(
+    shared_types::stats::ProcessStats,
+    transport::placement::Applied,
+)> {
     // Pinned and prioritised before any thread starts, so threads inherit it.
     let placed = args.process.place()?;
     let services = args.process.services();
@@ -149,8 +182,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let mut events = link.sink::<TargetEvent>(&services.target_events())?;
     let (_node, mut wake) = link.into_waker();
     let encoder_stale_ms = config.servo.encoder_stale_ms;
-
-    let mut stats = service::run(
+    let stats = service::run(
         service::Ports {
             poses: &mut poses,
             joint_states: &mut joint_states,
@@ -159,51 +191,61 @@ pub fn run(args: &RunArgs) -> Result<()> {
             events: &mut events,
         },
         &mut wake,
-        &mut controller,
+        controller,
         |t| {
             let frame = if t.frame == TargetFrameCode::Robot as u32 {
                 TargetFrame::Robot
             } else {
                 TargetFrame::Scanner
             };
-            spec(t.target_id, Point3::from(t.point_mm), frame, &calibration)
+            spec(t.target_id, Point3::from(t.point_mm), frame, calibration)
         },
         settings,
-        &mut |n| match n {
-            service::Notice::NewPublisher => eprintln!(
-                "controller: poses from a new publisher (registration restarted): its sequence starts again"
-            ),
-            service::Notice::EncodersRestarted => eprintln!(
-                "controller: joint states from a new publisher (the feed restarted): \
-                 the target in hand starts again from where the motors are"
-            ),
-            service::Notice::Back { held_ms } => {
-                eprintln!("controller: input back after {held_ms:.0} ms of holding; servoing again")
-            }
-            service::Notice::Holding {
-                command: h,
-                reason,
-                stale_after_ms,
-            } => {
-                let why = match reason {
-                    HoldReason::TrackingStale => format!(
-                        "stale tracking: no usable pose for {stale_after_ms:.0} ms (the tracker's period and a margin)"
-                    ),
-                    HoldReason::EncodersStale => {
-                        format!("stale encoders: no joint state for {} ms", encoder_stale_ms)
-                    }
-                };
-                eprintln!(
-                    "controller: {why}; holding the last safe setpoint \
-                     (translation {:.3} mm, rotation {:.3}°, insertion {:.3} mm) for target {}",
-                    h.joints.translation_mm,
-                    h.joints.rotation_rad.to_degrees(),
-                    h.joints.insertion_mm,
-                    h.target.id
-                )
-            }
-        },
+        &mut |n| tell(n, encoder_stale_ms),
     )?;
+    Ok((stats, placed))
+}
+
+/// What the loop has to say, on stderr.
+fn tell(notice: service::Notice, encoder_stale_ms: f64) {
+    match notice {
+        service::Notice::NewPublisher => eprintln!(
+            "controller: poses from a new publisher (registration restarted): its sequence starts again"
+        ),
+        service::Notice::EncodersRestarted => eprintln!(
+            "controller: joint states from a new publisher (the feed restarted): \
+             the target in hand starts again from where the motors are"
+        ),
+        service::Notice::Back { held_ms } => {
+            eprintln!("controller: input back after {held_ms:.0} ms of holding; servoing again")
+        }
+        service::Notice::Holding {
+            command: h,
+            reason,
+            stale_after_ms,
+        } => {
+            let why = match reason {
+                HoldReason::TrackingStale => format!(
+                    "stale tracking: no usable pose for {stale_after_ms:.0} ms (the tracker's period and a margin)"
+                ),
+                HoldReason::EncodersStale => {
+                    format!("stale encoders: no joint state for {} ms", encoder_stale_ms)
+                }
+            };
+            eprintln!(
+                "controller: {why}; holding the last safe setpoint \
+                 (translation {:.3} mm, rotation {:.3}°, insertion {:.3} mm) for target {}",
+                h.joints.translation_mm,
+                h.joints.rotation_rad.to_degrees(),
+                h.joints.insertion_mm,
+                h.target.id
+            )
+        }
+    }
+}
+
+/// How each target ended, on stderr.
+fn tell_results(controller: &Controller) {
     for r in controller.results() {
         match &r.refused_reason {
             Some(reason) => eprintln!("controller: target {} refused: {reason}", r.id),
@@ -223,14 +265,4 @@ pub fn run(args: &RunArgs) -> Result<()> {
             ),
         }
     }
-    stats.extra["open_loop"] = serde_json::json!(args.open_loop);
-    stats.extra["servo"] = serde_json::json!(options.mode.name());
-    stats.extra["tracking_delay_ms"] = serde_json::json!(args.tracking_delay_ms);
-    stats.extra["placement"] = serde_json::json!(placed);
-    if let Some(path) = &args.process.stats {
-        stats
-            .write(path)
-            .with_context(|| format!("cannot write stats to {}", path.display()))?;
-    }
-    Ok(())
 }

@@ -111,214 +111,343 @@ where
         setpoints,
         events,
     } = ports;
-    let mut navigation_counts = SampleCounts::default();
-    let mut navigation_log: Vec<NavigationRecord> = Vec::new();
-    let mut stats = ProcessStats::new("controller");
-    let mut counts = SampleCounts::default();
-    let mut encoder_counts = SampleCounts::default();
-    let mut seq = SequenceTracker::default();
-    let mut encoder_seq = SequenceTracker::default();
-    // The first and last joint-state seq read from each publisher in turn:
-    // what the feed published before and after them, the controller never
-    // read.
-    let mut encoder_seqs: Vec<(u64, u64)> = Vec::new();
-    let (mut pose_to_setpoint, mut control_path, mut encoder_path) =
-        (Latency::default(), Latency::default(), Latency::default());
-    let mut drained: Vec<PoseEstimate> = Vec::with_capacity(SUBSCRIBER_BUFFER * 4);
-    let mut source_restarts = 0u64;
-    let mut encoder_restarts = 0u64;
-    let mut events_sent = 0usize;
-    let mut cpu_start: Option<u64> = None;
-    let mut holding = false;
+    let mut state = LoopState::new();
     loop {
         let outcome = wake.wait(settings.idle_check)?;
-        while let Some(c) = navigation.try_receive()? {
-            if let Some(last) = navigation_log.last_mut() {
-                last.setpoints_after = stats.published - last.published_before;
-            }
-            let kind = c.kind();
-            let hold = match kind {
-                None => {
-                    navigation_counts.reject("unknown_kind");
-                    None
-                }
-                Some(NavigationKind::Move | NavigationKind::Queue) if controller.drives_off() => {
-                    navigation_counts.reject("drives_off");
-                    None
-                }
-                Some(k @ (NavigationKind::Move | NavigationKind::Queue)) => {
-                    controller.label_target(c.target_id, &c.label());
-                    if k == NavigationKind::Move {
-                        controller.replace_targets(to_spec(&c));
-                    } else {
-                        controller.add_target(to_spec(&c));
-                    }
-                    navigation_counts.processed += 1;
-                    None
-                }
-                Some(k @ (NavigationKind::Stop | NavigationKind::Emergency)) => {
-                    navigation_counts.processed += 1;
-                    controller.stop(k == NavigationKind::Emergency)
-                }
-                Some(NavigationKind::Enable) => {
-                    navigation_counts.processed += 1;
-                    controller.drives_on()
-                }
-            };
-            if let Some(h) = hold {
-                let commanded = monotonic_ns();
-                let encoders_ns = controller.encoders_ns().unwrap_or(0);
-                setpoints.send(h.to_wire(stats.published, None, encoders_ns, commanded))?;
-                stats.published += 1;
-            }
-            if navigation_log.len() < NAVIGATION_KEPT {
-                navigation_log.push(NavigationRecord {
-                    kind: kind.map_or("unknown", NavigationKind::name),
-                    target_id: c.target_id,
-                    published_before: stats.published - u64::from(hold.is_some()),
-                    setpoints_after: 0,
-                });
-            }
-        }
-        let mut took_encoders = false;
-        while let Some(state) = joint_states.try_receive()? {
-            let new_publisher = joint_states.take_new_publishers() > 0;
-            if new_publisher {
-                encoder_seq = SequenceTracker::default();
-                if controller.encoders_restarted() {
-                    encoder_restarts += 1;
-                    notice(Notice::EncodersRestarted);
-                }
-            }
-            match encoder_seq.check(state.seq) {
-                SequenceCheck::NotNewer => {
-                    encoder_counts.reject("not_newer");
-                    continue;
-                }
-                SequenceCheck::InOrder { lost } => encoder_counts.lost += lost,
-            }
-            let full = encoder_seqs.len() == PUBLISHERS_KEPT;
-            match encoder_seqs.last_mut() {
-                Some(range) if !new_publisher || full => range.1 = state.seq,
-                _ => encoder_seqs.push((state.seq, state.seq)),
-            }
-            match controller.on_joint_state_wire(&state, monotonic_ns()) {
-                Ok(()) => {
-                    encoder_counts.processed += 1;
-                    took_encoders = true;
-                }
-                Err(refused) => encoder_counts.reject(refused.name()),
-            }
-        }
-        drained.clear();
-        while let Some(p) = poses.try_receive()? {
-            drained.push(p);
-        }
-        if poses.take_new_publishers() > 0 {
-            notice(Notice::NewPublisher);
-            seq = SequenceTracker::default();
-            source_restarts += 1;
-        }
+        state.take_navigation(navigation, controller, &to_spec, setpoints)?;
+        let took_encoders = state.take_joint_states(joint_states, controller, notice)?;
+        state.drain_poses(poses, notice)?;
         let now = monotonic_ns();
-        let latest = freshest(&drained, |p| p.seq, &mut seq, &mut counts);
-        if let Some(p) = &latest {
-            cpu_start.get_or_insert_with(thread_cpu_ns);
-            wake.observed(0, p.registered_ns);
-        }
-        let mut used: Option<PoseEstimate> = None;
-        if let Some(p) = latest {
-            match p.status() {
-                Some(PoseStatus::Ok) => {
-                    let pose = TrackedPose::from_wire(&p);
-                    match controller.on_pose(&pose, now) {
-                        Ok(()) => {
-                            counts.processed += 1;
-                            used = Some(p);
-                        }
-                        Err(refused) => counts.reject(refused.name()),
-                    }
-                }
-                status => {
-                    counts.reject(status.map_or("unknown_status", PoseStatus::name));
-                    if let Some(status) = status {
-                        controller.on_refused(status, now);
-                    }
-                }
-            }
-        }
+        let used = state.use_freshest_pose(controller, wake, now);
         if took_encoders {
-            cpu_start.get_or_insert_with(thread_cpu_ns);
+            state.cpu_start.get_or_insert_with(thread_cpu_ns);
         }
-        if let Some(c) = controller.step(now) {
-            let commanded = monotonic_ns();
-            let encoders_ns = controller.encoders_ns().unwrap_or(0);
-            let sp = c.to_wire(stats.published, used.as_ref(), encoders_ns, commanded);
-            if let Some(p) = &used {
-                pose_to_setpoint.record_between(p.registered_ns, commanded);
-                control_path.record_between(p.acquired_ns, commanded);
-            }
-            if took_encoders {
-                encoder_path.record_between(encoders_ns, commanded);
-            }
-            setpoints.send(sp)?;
-            stats.published += 1;
-            if c.status == SetpointStatus::Holding {
-                if let Some(reason) = controller.holding() {
-                    notice(Notice::Holding {
-                        command: c,
-                        reason,
-                        stale_after_ms: controller.stale_after_ns() as f64 / 1e6,
-                    });
-                }
-            }
-        }
-        let now_holding = controller.holding().is_some();
-        if holding && !now_holding {
-            if let Some(held_ms) = controller.hold_spells().last().and_then(|s| s.held_ms) {
-                notice(Notice::Back { held_ms });
-            }
-        }
-        holding = now_holding;
-        events_sent = send_target_events(controller, events, events_sent)?;
+        state.step_and_send(
+            controller,
+            setpoints,
+            used.as_ref(),
+            took_encoders,
+            now,
+            notice,
+        )?;
+        state.tell_when_back(controller, notice);
+        state.events_sent = send_target_events(controller, events, state.events_sent)?;
         let finished = match outcome {
             Wait::Stop => true,
-            Wait::Gone => settings.until_upstream_leaves && drained.is_empty(),
+            Wait::Gone => settings.until_upstream_leaves && state.drained.is_empty(),
             Wait::Ready | Wait::TimedOut => false,
         } || (settings.until_done && controller.done());
         if finished {
             break;
         }
     }
-    if let Some(last) = navigation_log.last_mut() {
-        last.setpoints_after = stats.published - last.published_before;
-    }
+    state.close_navigation_log();
     controller.finish();
-    send_target_events(controller, events, events_sent)?;
-    stats.consumed = Some(counts);
-    stats.set_hop(hop::POSE_TO_SETPOINT, &pose_to_setpoint);
-    stats.set_hop(hop::ACQUIRED_TO_SETPOINT, &control_path);
-    stats.set_hop(hop::ENCODERS_TO_SETPOINT, &encoder_path);
-    stats.extra = serde_json::json!({
-        "targets": controller.results(),
-        "joint_states": encoder_counts,
-        "joint_states_seqs": encoder_seqs
-            .iter()
-            .map(|(first, last)| serde_json::json!({ "first": first, "last": last }))
-            .collect::<Vec<_>>(),
-        "holds": controller.holds(),
-        "hold_spells": controller.hold_spells(),
-        "holding_at_exit": controller.holding(),
-        "stale_after_ms": controller.stale_after_ns() as f64 / 1e6,
-        "tracking_period_ms": controller.tracking_period_ns().map(|p| p as f64 / 1e6),
-        "source_restarts": source_restarts,
-        "encoder_restarts": encoder_restarts,
-        "navigation": navigation_counts,
-        "navigation_log": navigation_log,
-        "drives_off_at_exit": controller.drives_off(),
-        "cpu_ns": cpu_start.map_or(0, |s| thread_cpu_ns() - s),
-        "wait": wake.stats(),
-    });
-    Ok(stats)
+    send_target_events(controller, events, state.events_sent)?;
+    Ok(state.into_stats(controller, wake))
+}
+
+/// What the loop counts and measures between its wake-ups.
+struct LoopState {
+    stats: ProcessStats,
+    /// The poses' classes.
+    counts: SampleCounts,
+    seq: SequenceTracker,
+    encoder_counts: SampleCounts,
+    encoder_seq: SequenceTracker,
+    /// The first and last joint-state seq read from each publisher in turn:
+    /// what the feed published before and after them, the controller never
+    /// read.
+    encoder_seqs: Vec<(u64, u64)>,
+    navigation_counts: SampleCounts,
+    navigation_log: Vec<NavigationRecord>,
+    pose_to_setpoint: Latency,
+    control_path: Latency,
+    encoder_path: Latency,
+    /// This wake-up's poses, oldest first.
+    drained: Vec<PoseEstimate>,
+    source_restarts: u64,
+    encoder_restarts: u64,
+    events_sent: usize,
+    cpu_start: Option<u64>,
+    holding: bool,
+}
+
+impl LoopState {
+    fn new() -> Self {
+        Self {
+            stats: ProcessStats::new("controller"),
+            counts: SampleCounts::default(),
+            seq: SequenceTracker::default(),
+            encoder_counts: SampleCounts::default(),
+            encoder_seq: SequenceTracker::default(),
+            encoder_seqs: Vec::new(),
+            navigation_counts: SampleCounts::default(),
+            navigation_log: Vec::new(),
+            pose_to_setpoint: Latency::default(),
+            control_path: Latency::default(),
+            encoder_path: Latency::default(),
+            drained: Vec::with_capacity(SUBSCRIBER_BUFFER * 4),
+            source_restarts: 0,
+            encoder_restarts: 0,
+            events_sent: 0,
+            cpu_start: None,
+            holding: false,
+        }
+    }
+
+    /// Takes every navigation command: targets into the controller, and a
+    /// stop's, an emergency's or drives-on's one hold sent at once.
+    fn take_navigation(
+        &mut self,
+        navigation: &mut impl Source<NavigationCommand>,
+        controller: &mut Controller,
+        to_spec: &impl Fn(&NavigationCommand) -> TargetSpec,
+        setpoints: &mut impl Sink<JointSetpoint>,
+    ) -> Result<(), LinkError> {
+        while let Some(c) = navigation.try_receive()? {
+            if let Some(last) = self.navigation_log.last_mut() {
+                last.setpoints_after = self.stats.published - last.published_before;
+            }
+            let kind = c.kind();
+            let hold = self.navigate(kind, &c, controller, to_spec);
+            if let Some(h) = hold {
+                let commanded = monotonic_ns();
+                let encoders_ns = controller.encoders_ns().unwrap_or(0);
+                setpoints.send(h.to_wire(self.stats.published, None, encoders_ns, commanded))?;
+                self.stats.published += 1;
+            }
+            if self.navigation_log.len() < NAVIGATION_KEPT {
+                self.navigation_log.push(NavigationRecord {
+                    kind: kind.map_or("unknown", NavigationKind::name),
+                    target_id: c.target_id,
+                    published_before: self.stats.published - u64::from(hold.is_some()),
+                    setpoints_after: 0,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// One navigation command of `kind` to the controller, counted; the
+    /// hold it makes, if any.
+    fn navigate(
+        &mut self,
+        kind: Option<NavigationKind>,
+        c: &NavigationCommand,
+        controller: &mut Controller,
+        to_spec: &impl Fn(&NavigationCommand) -> TargetSpec,
+    ) -> Option<Command> {
+        match kind {
+            None => {
+                self.navigation_counts.reject("unknown_kind");
+                None
+            }
+            Some(NavigationKind::Move | NavigationKind::Queue) if controller.drives_off() => {
+                self.navigation_counts.reject("drives_off");
+                None
+            }
+            Some(k @ (NavigationKind::Move | NavigationKind::Queue)) => {
+                controller.label_target(c.target_id, &c.label());
+                if k == NavigationKind::Move {
+                    controller.replace_targets(to_spec(c));
+                } else {
+                    controller.add_target(to_spec(c));
+                }
+                self.navigation_counts.processed += 1;
+                None
+            }
+            Some(k @ (NavigationKind::Stop | NavigationKind::Emergency)) => {
+                self.navigation_counts.processed += 1;
+                controller.stop(k == NavigationKind::Emergency)
+            }
+            Some(NavigationKind::Enable) => {
+                self.navigation_counts.processed += 1;
+                controller.drives_on()
+            }
+        }
+    }
+
+    /// Takes every joint state into the encoder history; whether any was
+    /// taken. A new publisher restarts the encoders.
+    fn take_joint_states(
+        &mut self,
+        joint_states: &mut impl Source<JointState>,
+        controller: &mut Controller,
+        notice: &mut impl FnMut(Notice),
+    ) -> Result<bool, LinkError> {
+        let mut took_encoders = false;
+        while let Some(state) = joint_states.try_receive()? {
+            let new_publisher = joint_states.take_new_publishers() > 0;
+            if new_publisher {
+                self.encoder_seq = SequenceTracker::default();
+                if controller.encoders_restarted() {
+                    self.encoder_restarts += 1;
+                    notice(Notice::EncodersRestarted);
+                }
+            }
+            match self.encoder_seq.check(state.seq) {
+                SequenceCheck::NotNewer => {
+                    self.encoder_counts.reject("not_newer");
+                    continue;
+                }
+                SequenceCheck::InOrder { lost } => self.encoder_counts.lost += lost,
+            }
+            let full = self.encoder_seqs.len() == PUBLISHERS_KEPT;
+            match self.encoder_seqs.last_mut() {
+                Some(range) if !new_publisher || full => range.1 = state.seq,
+                _ => self.encoder_seqs.push((state.seq, state.seq)),
+            }
+            match controller.on_joint_state_wire(&state, monotonic_ns()) {
+                Ok(()) => {
+                    self.encoder_counts.processed += 1;
+                    took_encoders = true;
+                }
+                Err(refused) => self.encoder_counts.reject(refused.name()),
+            }
+        }
+        Ok(took_encoders)
+    }
+
+    /// Takes every pose of this wake-up into `drained`.
+    fn drain_poses(
+        &mut self,
+        poses: &mut impl Source<PoseEstimate>,
+        notice: &mut impl FnMut(Notice),
+    ) -> Result<(), LinkError> {
+        self.drained.clear();
+        while let Some(p) = poses.try_receive()? {
+            self.drained.push(p);
+        }
+        if poses.take_new_publishers() > 0 {
+            notice(Notice::NewPublisher);
+            self.seq = SequenceTracker::default();
+            self.source_restarts += 1;
+        }
+        Ok(())
+    }
+
+    /// Hands the freshest drained pose to the controller (what it
+    /// overtook is counted superseded); the pose if it was used.
+    fn use_freshest_pose(
+        &mut self,
+        controller: &mut Controller,
+        wake: &mut impl Waker,
+        now: u64,
+    ) -> Option<PoseEstimate> {
+        let latest = freshest(&self.drained, |p| p.seq, &mut self.seq, &mut self.counts)?;
+        self.cpu_start.get_or_insert_with(thread_cpu_ns);
+        wake.observed(0, latest.registered_ns);
+        match latest.status() {
+            Some(PoseStatus::Ok) => match controller.on_pose(&TrackedPose::from_wire(&latest), now)
+            {
+                Ok(()) => {
+                    self.counts.processed += 1;
+                    Some(latest)
+                }
+                Err(refused) => {
+                    self.counts.reject(refused.name());
+                    None
+                }
+            },
+            status => {
+                self.counts
+                    .reject(status.map_or("unknown_status", PoseStatus::name));
+                if let Some(status) = status {
+                    controller.on_refused(status, now);
+                }
+                None
+            }
+        }
+    }
+
+    /// Steps the controller and sends its setpoint, if any, timing the
+    /// hops it ends; a hold is told.
+    fn step_and_send(
+        &mut self,
+        controller: &mut Controller,
+        setpoints: &mut impl Sink<JointSetpoint>,
+        used: Option<&PoseEstimate>,
+        took_encoders: bool,
+        now: u64,
+        notice: &mut impl FnMut(Notice),
+    ) -> Result<(), LinkError> {
+        let Some(c) = controller.step(now) else {
+            return Ok(());
+        };
+        let commanded = monotonic_ns();
+        let encoders_ns = controller.encoders_ns().unwrap_or(0);
+        let sp = c.to_wire(self.stats.published, used, encoders_ns, commanded);
+        if let Some(p) = used {
+            self.pose_to_setpoint
+                .record_between(p.registered_ns, commanded);
+            self.control_path.record_between(p.acquired_ns, commanded);
+        }
+        if took_encoders {
+            self.encoder_path.record_between(encoders_ns, commanded);
+        }
+        setpoints.send(sp)?;
+        self.stats.published += 1;
+        if c.status == SetpointStatus::Holding {
+            if let Some(reason) = controller.holding() {
+                notice(Notice::Holding {
+                    command: c,
+                    reason,
+                    stale_after_ms: controller.stale_after_ns() as f64 / 1e6,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Tells when a hold has ended, with how long it held.
+    fn tell_when_back(&mut self, controller: &Controller, notice: &mut impl FnMut(Notice)) {
+        let now_holding = controller.holding().is_some();
+        if self.holding && !now_holding {
+            if let Some(held_ms) = controller.hold_spells().last().and_then(|s| s.held_ms) {
+                notice(Notice::Back { held_ms });
+            }
+        }
+        self.holding = now_holding;
+    }
+
+    /// The last navigation command's setpoints are those sent until the end.
+    fn close_navigation_log(&mut self) {
+        if let Some(last) = self.navigation_log.last_mut() {
+            last.setpoints_after = self.stats.published - last.published_before;
+        }
+    }
+
+    /// The process's stats at the end.
+    fn into_stats(self, controller: &Controller, wake: &impl Waker) -> ProcessStats {
+        let mut stats = self.stats;
+        stats.consumed = Some(self.counts);
+        stats.set_hop(hop::POSE_TO_SETPOINT, &self.pose_to_setpoint);
+        stats.set_hop(hop::ACQUIRED_TO_SETPOINT, &self.control_path);
+        stats.set_hop(hop::ENCODERS_TO_SETPOINT, &self.encoder_path);
+        stats.extra = serde_json::json!({
+            "targets": controller.results(),
+            "joint_states": self.encoder_counts,
+            "joint_states_seqs": self
+                .encoder_seqs
+                .iter()
+                .map(|(first, last)| serde_json::json!({ "first": first, "last": last }))
+                .collect::<Vec<_>>(),
+            "holds": controller.holds(),
+            "hold_spells": controller.hold_spells(),
+            "holding_at_exit": controller.holding(),
+            "stale_after_ms": controller.stale_after_ns() as f64 / 1e6,
+            "tracking_period_ms": controller.tracking_period_ns().map(|p| p as f64 / 1e6),
+            "source_restarts": self.source_restarts,
+            "encoder_restarts": self.encoder_restarts,
+            "navigation": self.navigation_counts,
+            "navigation_log": self.navigation_log,
+            "drives_off_at_exit": controller.drives_off(),
+            "cpu_ns": self.cpu_start.map_or(0, |s| thread_cpu_ns() - s),
+            "wait": wake.stats(),
+        });
+        stats
+    }
 }
 
 /// Navigation commands kept in the report; later ones are only counted.

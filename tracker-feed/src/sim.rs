@@ -23,7 +23,7 @@ use tracker_feed::plant::Simulation;
 use tracker_feed::score::Scorecard;
 use tracker_feed::service::pace_until;
 use tracker_feed::synthetic::SyntheticRobot;
-use tracker_feed::timing::{ScannerArgs, Stamps, TrackerTiming};
+use tracker_feed::timing::{ScannerArgs, Stamps, TrackerSchedule, TrackerTiming};
 use transport::link::{Source, Wait, Waker};
 use transport::services::{IoxLink, Outbox, ProcessArgs, WaitMode, stop_requested};
 
@@ -192,7 +192,8 @@ impl HoldWatch {
     }
 }
 
-/// `tracker-feed sim`.
+/// `tracker-feed sim`: the plant made, the services opened, the setpoint
+/// thread started, the clock run until the end, and the stats written.
 pub fn sim(args: &SimArgs) -> Result<()> {
     let config = RobotConfig::read_file(args.config.as_deref())?;
     let plan = args
@@ -221,10 +222,12 @@ pub fn sim(args: &SimArgs) -> Result<()> {
     // iceoryx2 leaves of its prefix.
     let _cleanup = transport::services::RemoveOnDrop(services.clone());
     let node = std::rc::Rc::new(services.node("tracker-feed")?);
-    let mut markers = Outbox::<MarkerSample>::open(&node, &services.markers())?;
-    let mut joint_states = match plan.encoder_period_ns {
-        Some(_) => Some(Outbox::<JointState>::open(&node, &services.joint_states())?),
-        None => None,
+    let mut ports = PlantPorts {
+        markers: Outbox::<MarkerSample>::open(&node, &services.markers())?,
+        joint_states: match plan.encoder_period_ns {
+            Some(_) => Some(Outbox::<JointState>::open(&node, &services.joint_states())?),
+            None => None,
+        },
     };
     let receiver = {
         let (services, shared, stop, wait) = (
@@ -235,118 +238,203 @@ pub fn sim(args: &SimArgs) -> Result<()> {
         );
         std::thread::spawn(move || receive_setpoints(&services, wait, &shared, &stop))
     };
-    wait_for_subscribers(&node, &markers, args.wait_for_subscribers)?;
+    wait_for_subscribers(&node, &ports.markers, args.wait_for_subscribers)?;
 
-    let mut stats = ProcessStats::new("tracker-feed");
-    let mut lateness = Latency::default();
-    let mut card = Scorecard::new(config.servo.on_target_mm);
-    let mut holds = HoldWatch::default();
-    let start = monotonic_ns();
-    lock(&shared)?.now_ns = start;
-    let end = args.duration.map(|d| start + (d * 1e9) as u64);
-    let mut timing: TrackerTiming<FeedSample> = TrackerTiming::new(
-        start,
-        plan.tracking_period_ns,
-        plan.latency_ns,
-        plan.jitter_ns,
-        plan.stops_after_ns.map(|s| start + s),
-    );
-    let mut next_encoder = plan.encoder_period_ns.map(|_| start);
-    let (mut encoder_seq, mut encoders_published) = (0u64, 0u64);
-    let spin = args.process.wait == WaitMode::Spin;
+    let mut clock = PlantClock::start(args, &config, &plan, &shared)?;
     shared_types::clock::precise_sleeps();
     let cpu_start = thread_cpu_ns();
-    let result = (|| -> Result<()> {
-        loop {
-            let due = [next_encoder, timing.next_event_ns()]
-                .into_iter()
-                .flatten()
-                .min();
-            let Some(due) = due.filter(|d| end.is_none_or(|e| *d < e)) else {
-                break;
-            };
-            if !pace_until(due, spin, &stop_requested) {
-                break;
-            }
-            let now = monotonic_ns();
-            lateness.record_between(due, now);
-            let mut s = lock(&shared)?;
-            s.advance_to(now);
-            // Markers first: a sample due now goes out before the encoders'
-            // reading of the same tick.
-            if timing.acquisition_due(now) {
-                let mut sample = s.sim.observe(now, &mut rng);
-                // Stamped once it is ready, as a tracker stamps a frame it
-                // has processed: the simulator's own work is not latency.
-                sample.t_ns = monotonic_ns();
-                let ready = sample.t_ns;
-                timing.acquired(ready, sample, &mut rng);
-            }
-            while let Some(sample) = timing.deliver(monotonic_ns()) {
-                let mut wire = sample.to_wire(0)?;
-                let published = monotonic_ns();
-                let stamp = match args.scanner.stamps {
-                    Stamps::Acquisition => sample.t_ns,
-                    Stamps::Arrival => published,
-                };
-                wire.acquired_ns = stamp.saturating_add_signed(plan.stamp_offset_ns);
-                wire.source_t_ns = wire.acquired_ns;
-                wire.published_ns = published;
-                markers.send(wire)?;
-                stats.published += 1;
-            }
-            if let (Some(tick), Some(period), Some(out)) =
-                (next_encoder, plan.encoder_period_ns, joint_states.as_mut())
-            {
-                if tick <= now {
-                    let e = s.sim.encoders();
-                    let reading = JointState::new(
-                        encoder_seq,
-                        monotonic_ns(),
-                        [e.translation_mm, e.rotation_rad, e.insertion_mm],
-                    );
-                    out.send(reading)?;
-                    encoder_seq += 1;
-                    encoders_published += 1;
-                    // Open-loop: the schedule does not wait for anyone.
-                    next_encoder = Some(tick + period);
-                    let holding = s.holding;
-                    holds.see(holding, &e);
-                }
-            }
-            if let Some((id, p)) = s.target {
-                card.record(id, (s.sim.true_tip() - p).norm(), now);
-            }
-        }
-        Ok(())
-    })();
+    let result = clock.run(args, &plan, &shared, &mut ports, &mut rng);
     stop.store(true, Ordering::Relaxed);
     let side = receiver
         .join()
         .map_err(|_| anyhow::anyhow!("setpoint thread panicked"))??;
     result?;
-    let s = lock(&shared)?;
-    let actual = s.sim.actual();
-    stats.set_hop(hop::SETPOINT_TO_PLANT, &side.to_plant);
-    stats.set_hop(hop::LOOP, &side.whole_loop);
-    stats.set_hop(tracker_feed::service::FEED_LATENESS, &lateness);
-    stats.extra = serde_json::json!({
-        "cpu_ns": thread_cpu_ns() - cpu_start + side.cpu_ns,
-        "placement": placed,
-        "truth": card.targets(),
-        "joint_states_published": encoders_published,
-        "tracking": {
-            "rate_hz": args.scanner.rate,
-            "latency_ms": args.scanner.tracking_latency_ms,
-            "jitter_ms": args.scanner.tracking_jitter_ms,
-            "stamps": args.scanner.stamps.name(),
-            "in_flight_at_end": timing.in_flight(),
-        },
-        "holds": holds,
-        "setpoints": side.counts,
-        "setpoint_source_restarts": side.source_restarts,
-        "final_joints": { "translation_mm": actual.translation_mm, "rotation_deg": actual.rotation_rad.to_degrees(), "insertion_mm": actual.insertion_mm },
-    });
-    drop(s);
+    let stats = clock.into_stats(args, &*lock(&shared)?, side, placed, cpu_start);
     write_stats(&args.process, &stats).context("sim stats")
+}
+
+/// Where the plant publishes.
+struct PlantPorts {
+    markers: Outbox<MarkerSample>,
+    /// With encoders (`encoder_rate_hz` > 0).
+    joint_states: Option<Outbox<JointState>>,
+}
+
+/// The plant's clock thread: what is due next, and what it has published
+/// and measured.
+struct PlantClock {
+    stats: ProcessStats,
+    /// How late each tick woke, against when it was due.
+    lateness: Latency,
+    card: Scorecard,
+    holds: HoldWatch,
+    end: Option<u64>,
+    timing: TrackerTiming<FeedSample>,
+    next_encoder: Option<u64>,
+    encoder_seq: u64,
+    encoders_published: u64,
+}
+
+impl PlantClock {
+    /// The clock from now, with the plant's time set to it.
+    fn start(
+        args: &SimArgs,
+        config: &RobotConfig,
+        plan: &TrackerSchedule,
+        shared: &Mutex<Shared>,
+    ) -> Result<Self> {
+        let start = monotonic_ns();
+        lock(shared)?.now_ns = start;
+        Ok(Self {
+            stats: ProcessStats::new("tracker-feed"),
+            lateness: Latency::default(),
+            card: Scorecard::new(config.servo.on_target_mm),
+            holds: HoldWatch::default(),
+            end: args.duration.map(|d| start + (d * 1e9) as u64),
+            timing: TrackerTiming::new(
+                start,
+                plan.tracking_period_ns,
+                plan.latency_ns,
+                plan.jitter_ns,
+                plan.stops_after_ns.map(|s| start + s),
+            ),
+            next_encoder: plan.encoder_period_ns.map(|_| start),
+            encoder_seq: 0,
+            encoders_published: 0,
+        })
+    }
+
+    /// Ticks until the duration ends or a stop is asked for.
+    fn run(
+        &mut self,
+        args: &SimArgs,
+        plan: &TrackerSchedule,
+        shared: &Mutex<Shared>,
+        ports: &mut PlantPorts,
+        rng: &mut StdRng,
+    ) -> Result<()> {
+        let spin = args.process.wait == WaitMode::Spin;
+        loop {
+            let due = [self.next_encoder, self.timing.next_event_ns()]
+                .into_iter()
+                .flatten()
+                .min();
+            let Some(due) = due.filter(|d| self.end.is_none_or(|e| *d < e)) else {
+                return Ok(());
+            };
+            if !pace_until(due, spin, &stop_requested) {
+                return Ok(());
+            }
+            let now = monotonic_ns();
+            self.lateness.record_between(due, now);
+            let mut s = lock(shared)?;
+            s.advance_to(now);
+            // Markers first: a sample due now goes out before the encoders'
+            // reading of the same tick.
+            self.markers_due(args, plan, &mut s, &mut ports.markers, now, rng)?;
+            if let Some(out) = ports.joint_states.as_mut() {
+                self.encoders_due(plan, &s, out, now)?;
+            }
+            if let Some((id, p)) = s.target {
+                self.card.record(id, (s.sim.true_tip() - p).norm(), now);
+            }
+        }
+    }
+
+    /// Acquires a sample where one is due and publishes those whose
+    /// latency has passed, stamped as `--stamps` says.
+    fn markers_due(
+        &mut self,
+        args: &SimArgs,
+        plan: &TrackerSchedule,
+        s: &mut Shared,
+        markers: &mut Outbox<MarkerSample>,
+        now: u64,
+        rng: &mut StdRng,
+    ) -> Result<()> {
+        if self.timing.acquisition_due(now) {
+            let mut sample = s.sim.observe(now, rng);
+            // Stamped once it is ready, as a tracker stamps a frame it
+            // has processed: the simulator's own work is not latency.
+            sample.t_ns = monotonic_ns();
+            let ready = sample.t_ns;
+            self.timing.acquired(ready, sample, rng);
+        }
+        while let Some(sample) = self.timing.deliver(monotonic_ns()) {
+            let mut wire = sample.to_wire(0)?;
+            let published = monotonic_ns();
+            let stamp = match args.scanner.stamps {
+                Stamps::Acquisition => sample.t_ns,
+                Stamps::Arrival => published,
+            };
+            wire.acquired_ns = stamp.saturating_add_signed(plan.stamp_offset_ns);
+            wire.source_t_ns = wire.acquired_ns;
+            wire.published_ns = published;
+            markers.send(wire)?;
+            self.stats.published += 1;
+        }
+        Ok(())
+    }
+
+    /// Publishes the encoders' reading where one is due (open loop: the
+    /// schedule waits for nobody).
+    fn encoders_due(
+        &mut self,
+        plan: &TrackerSchedule,
+        s: &Shared,
+        out: &mut Outbox<JointState>,
+        now: u64,
+    ) -> Result<()> {
+        let (Some(tick), Some(period)) = (self.next_encoder, plan.encoder_period_ns) else {
+            return Ok(());
+        };
+        if tick <= now {
+            let e = s.sim.encoders();
+            let reading = JointState::new(
+                self.encoder_seq,
+                monotonic_ns(),
+                [e.translation_mm, e.rotation_rad, e.insertion_mm],
+            );
+            out.send(reading)?;
+            self.encoder_seq += 1;
+            self.encoders_published += 1;
+            self.next_encoder = Some(tick + period);
+            self.holds.see(s.holding, &e);
+        }
+        Ok(())
+    }
+
+    /// The feed's stats: both threads' hops and CPU, the plant's truth.
+    fn into_stats(
+        self,
+        args: &SimArgs,
+        s: &Shared,
+        side: SetpointSide,
+        placed: transport::placement::Applied,
+        cpu_start: u64,
+    ) -> ProcessStats {
+        let mut stats = self.stats;
+        let actual = s.sim.actual();
+        stats.set_hop(hop::SETPOINT_TO_PLANT, &side.to_plant);
+        stats.set_hop(hop::LOOP, &side.whole_loop);
+        stats.set_hop(tracker_feed::service::FEED_LATENESS, &self.lateness);
+        stats.extra = serde_json::json!({
+            "cpu_ns": thread_cpu_ns() - cpu_start + side.cpu_ns,
+            "placement": placed,
+            "truth": self.card.targets(),
+            "joint_states_published": self.encoders_published,
+            "tracking": {
+                "rate_hz": args.scanner.rate,
+                "latency_ms": args.scanner.tracking_latency_ms,
+                "jitter_ms": args.scanner.tracking_jitter_ms,
+                "stamps": args.scanner.stamps.name(),
+                "in_flight_at_end": self.timing.in_flight(),
+            },
+            "holds": self.holds,
+            "setpoints": side.counts,
+            "setpoint_source_restarts": side.source_restarts,
+            "final_joints": { "translation_mm": actual.translation_mm, "rotation_deg": actual.rotation_rad.to_degrees(), "insertion_mm": actual.insertion_mm },
+        });
+        stats
+    }
 }
