@@ -464,121 +464,190 @@ fn supervise(
     (tracking_delay_ms, timed): (f64, Option<&TimedTracker>),
     transmissions: &Transmissions,
 ) -> Result<bool> {
-    let path = |p: &Path| p.display().to_string();
-    let config_args: Vec<String> = args
-        .config
-        .iter()
-        .flat_map(|c| ["--config".to_string(), path(c)])
-        .collect();
-    let calibration = path(&calibrated.calibration);
-    let targets = match &args.targets {
-        Some(t) => Some((t.clone(), args.target_frame)),
-        None if args.serving() => None,
-        None => {
-            let t = dir.join("targets.csv");
-            std::fs::write(&t, guidance::built_in_targets_csv())
-                .context("cannot write the built-in targets")?;
-            Some((t, TargetFrame::Robot))
-        }
-    };
-    let target_args: Vec<String> = targets
-        .iter()
-        .flat_map(|(t, frame)| {
-            [
-                "--targets".to_string(),
-                path(t),
-                "--target-frame".into(),
-                frame.name().into(),
-            ]
-        })
-        .collect();
-
+    let flags = ChildFlags::of(args, dir, calibrated, tracking_delay_ms, transmissions)?;
     // Consumers first; the feed waits for registration and the launcher.
     let node = Rc::new(services.node("guidance")?);
     let mut witnesses = Witnesses::open(&node, services)?;
     let mut children = Supervisor::new(binaries, dir, services.prefix(), args.wait, args.placement);
+    let mut audit = Audit::default();
+    start_children(
+        args,
+        services,
+        &node,
+        &mut children,
+        &mut witnesses,
+        &mut audit,
+        &flags,
+    )?;
+    // The launcher's own place, once its children are started with theirs
+    // (they would inherit it).
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let launcher_placed =
+        transport::placement::apply(args.placement.of("guidance", cores, WaitMode::Block))?;
+    let watched = watch(args, &node, &mut children, &mut witnesses, &mut audit)?;
+    let child_reports = stop_children(&mut children, &mut witnesses, &mut audit, &watched)?;
+    // Whatever a killed child left in iceoryx2 goes while a node is there to
+    // do it.
+    node.try_cleanup_dead_nodes();
+
+    let account = audit.finish();
+    let stats: Vec<ProcessStats> = children
+        .children()
+        .iter()
+        .filter_map(|c| ProcessStats::read(&c.stats).ok())
+        .collect();
+    let holds = stats
+        .iter()
+        .find(|s| s.process == "controller")
+        .map(|s| s.extra["holds"].clone());
+    let (mut report, histograms) = report::build(
+        &stats,
+        &account.joint_states_by_publisher,
+        child_reports,
+        serde_json::json!({
+            "prefix": services.prefix(),
+            "run_dir": dir.display().to_string(),
+            "rate_hz": args.scanner.rate,
+            "tracking_latency_ms": args.scanner.tracking_latency_ms,
+            "tracking_jitter_ms": args.scanner.tracking_jitter_ms,
+            "stamps": args.scanner.stamps.name(),
+            "tracking_delay_ms": tracking_delay_ms,
+            "temporal_calibration": timed,
+            "transmissions": transmissions,
+            "open_loop": args.open_loop,
+            "servo": args.servo_mode().name(),
+            "wait": args.wait.name(),
+            "placement": args.placement.name(),
+            "launcher_placement": launcher_placed,
+            "duration_s": watched.duration_s,
+            "igtl_control": args.igtl_control,
+            "brp_dialect": args.igtl_control.then(|| args.brp_dialect.name()),
+            "interrupted": watched.interrupted,
+            "restarts": audit.restarts,
+            "memory": watched.memory,
+            "warmup_s": args.warmup_s,
+            "audit": account,
+            "calibration_errors_vs_truth": calibrated.errors_vs_truth,
+            "holds": holds,
+        }),
+    );
+    complete_from_the_streams(&mut report, &watched, &audit, &account);
+    print_tables(&format!(
+        "{}{}",
+        report.tables(),
+        report::run_lines(&audit.restarts, &account, &watched.memory, args.warmup_s)
+    ))?;
+    if let Some(path) = &args.report {
+        write_report(path, &report, &histograms)?;
+    }
+    Ok(report.children.iter().all(|c| c.clean))
+}
+
+/// The flags the children share: the calibration, the configuration and
+/// the targets (the built-in ones written to the run's directory when none
+/// are given and the run does not serve the navigation).
+struct ChildFlags {
+    /// The run's directory (where the bridge writes its port).
+    run_dir: PathBuf,
+    calibration: String,
+    config: Vec<String>,
+    targets: Vec<String>,
+    /// The controller's servo, tracking delay and transmissions.
+    servo: Vec<String>,
+}
+
+impl ChildFlags {
+    fn of(
+        args: &RunArgs,
+        dir: &Path,
+        calibrated: &Calibrated,
+        tracking_delay_ms: f64,
+        transmissions: &Transmissions,
+    ) -> Result<Self> {
+        let path = |p: &Path| p.display().to_string();
+        let targets = match &args.targets {
+            Some(t) => Some((t.clone(), args.target_frame)),
+            None if args.serving() => None,
+            None => {
+                let t = dir.join("targets.csv");
+                std::fs::write(&t, guidance::built_in_targets_csv())
+                    .context("cannot write the built-in targets")?;
+                Some((t, TargetFrame::Robot))
+            }
+        };
+        Ok(Self {
+            run_dir: dir.to_path_buf(),
+            calibration: path(&calibrated.calibration),
+            config: args
+                .config
+                .iter()
+                .flat_map(|c| ["--config".to_string(), path(c)])
+                .collect(),
+            targets: targets
+                .iter()
+                .flat_map(|(t, frame)| {
+                    [
+                        "--targets".to_string(),
+                        path(t),
+                        "--target-frame".into(),
+                        frame.name().into(),
+                    ]
+                })
+                .collect(),
+            servo: [
+                vec![
+                    "--servo".into(),
+                    args.servo_mode().name().into(),
+                    "--tracking-delay-ms".into(),
+                    tracking_delay_ms.to_string(),
+                ],
+                transmissions
+                    .file
+                    .iter()
+                    .flat_map(|f| ["--transmissions".to_string(), path(f)])
+                    .collect(),
+            ]
+            .concat(),
+        })
+    }
+}
+
+/// Starts registration, the controller and (with `--igtl`) the bridge,
+/// waits until they are connected, then starts the feed and waits for its
+/// first sample.
+fn start_children(
+    args: &RunArgs,
+    services: &Services,
+    node: &Node<Events>,
+    children: &mut Supervisor,
+    witnesses: &mut Witnesses,
+    audit: &mut Audit,
+    flags: &ChildFlags,
+) -> Result<()> {
+    let interrupted = || terminating(node);
+    let run_with_calibration = || -> Vec<String> {
+        vec![
+            "run".into(),
+            "--calibration".into(),
+            flags.calibration.clone(),
+        ]
+    };
     children.spawn(
         "registration",
-        [
-            vec!["run".into(), "--calibration".into(), calibration.clone()],
-            config_args.clone(),
-        ]
-        .concat(),
+        [run_with_calibration(), flags.config.clone()].concat(),
     )?;
     children.spawn(
         "controller",
         [
-            vec!["run".into(), "--calibration".into(), calibration.clone()],
-            target_args,
-            config_args.clone(),
-            vec![
-                "--servo".into(),
-                args.servo_mode().name().into(),
-                "--tracking-delay-ms".into(),
-                tracking_delay_ms.to_string(),
-            ],
-            transmissions
-                .file
-                .iter()
-                .flat_map(|f| ["--transmissions".to_string(), path(f)])
-                .collect(),
+            run_with_calibration(),
+            flags.targets.clone(),
+            flags.config.clone(),
+            flags.servo.clone(),
         ]
         .concat(),
     )?;
-    let interrupted = || terminating(&node);
     if let Some(port) = args.igtl {
-        let port_file = dir.join("igtl-port");
-        let _ = std::fs::remove_file(&port_file);
-        let mut bridge_args = vec![
-            "--calibration".to_string(),
-            calibration.clone(),
-            "--port".into(),
-            port.to_string(),
-            "--rate".into(),
-            args.igtl_rate.to_string(),
-            "--port-file".into(),
-            path(&port_file),
-        ];
-        if args.igtl_every_sample {
-            bridge_args.push("--every-sample".into());
-        }
-        if args.igtl_control {
-            bridge_args.push("--control".into());
-        }
-        bridge_args.extend([
-            "--brp-dialect".into(),
-            args.brp_dialect.name().into(),
-            "--bind".into(),
-            args.bind.to_string(),
-        ]);
-        if let Some(v) = args.header_version {
-            bridge_args.extend(["--header-version".into(), v.to_string()]);
-        }
-        bridge_args.extend(config_args.clone());
-        children.spawn("igtl-bridge", bridge_args)?;
-        let mut listening = 0;
-        children.wait_until(
-            &format!("igtl-bridge listening on port {port}"),
-            START_UP_TIMEOUT,
-            interrupted,
-            || {
-                listening = std::fs::read_to_string(&port_file)
-                    .ok()
-                    .and_then(|t| t.trim().parse::<u16>().ok())
-                    .unwrap_or(0);
-                Ok(listening != 0)
-            },
-        )?;
-        eprintln!(
-            "guidance: OpenIGTLink server on {}:{listening} (3D Slicer: OpenIGTLinkIF, a client connector to this port)",
-            args.bind
-        );
-        if args.serving() {
-            eprintln!(
-                "guidance: serving the navigation ({} dialect): the robot waits for its commands; Ctrl-C ends the run",
-                args.brp_dialect.name()
-            );
-        }
+        start_bridge(args, port, children, flags, &interrupted)?;
     }
     // Registration and the launcher's witness on the markers; controller,
     // the witness and the bridge on the poses; controller and the witness
@@ -590,7 +659,7 @@ fn supervise(
         interrupted,
         || {
             services
-                .connected(&node, 2, pose_subscribers, 2)
+                .connected(node, 2, pose_subscribers, 2)
                 .map_err(|e| e.to_string())
         },
     )?;
@@ -604,38 +673,100 @@ fn supervise(
                 "2".into(),
             ],
             args.scanner.to_args(),
-            config_args.clone(),
+            flags.config.clone(),
         ]
         .concat(),
     )?;
-    let mut audit = Audit::default();
     children.wait_until(
         "wait for the first marker sample",
         START_UP_TIMEOUT,
         interrupted,
         || {
-            witnesses
-                .drain_into(&mut audit)
-                .map_err(|e| e.to_string())?;
+            witnesses.drain_into(audit).map_err(|e| e.to_string())?;
             Ok(audit.published() > 0)
         },
     )?;
+    Ok(())
+}
 
-    // The launcher's own place, once its children are started with theirs
-    // (they would inherit it).
-    let cores = std::thread::available_parallelism().map_or(1, usize::from);
-    let launcher_placed =
-        transport::placement::apply(args.placement.of("guidance", cores, WaitMode::Block))?;
-    let watched = watch(args, &node, &mut children, &mut witnesses, &mut audit)?;
+/// Starts the OpenIGTLink bridge on `port` and waits until it listens.
+fn start_bridge(
+    args: &RunArgs,
+    port: u16,
+    children: &mut Supervisor,
+    flags: &ChildFlags,
+    interrupted: &impl Fn() -> bool,
+) -> Result<()> {
+    let port_file = flags.run_dir.join("igtl-port");
+    let _ = std::fs::remove_file(&port_file);
+    let mut bridge_args = vec![
+        "--calibration".to_string(),
+        flags.calibration.clone(),
+        "--port".into(),
+        port.to_string(),
+        "--rate".into(),
+        args.igtl_rate.to_string(),
+        "--port-file".into(),
+        port_file.display().to_string(),
+    ];
+    if args.igtl_every_sample {
+        bridge_args.push("--every-sample".into());
+    }
+    if args.igtl_control {
+        bridge_args.push("--control".into());
+    }
+    bridge_args.extend([
+        "--brp-dialect".into(),
+        args.brp_dialect.name().into(),
+        "--bind".into(),
+        args.bind.to_string(),
+    ]);
+    if let Some(v) = args.header_version {
+        bridge_args.extend(["--header-version".into(), v.to_string()]);
+    }
+    bridge_args.extend(flags.config.clone());
+    children.spawn("igtl-bridge", bridge_args)?;
+    let mut listening = 0;
+    children.wait_until(
+        &format!("igtl-bridge listening on port {port}"),
+        START_UP_TIMEOUT,
+        interrupted,
+        || {
+            listening = std::fs::read_to_string(&port_file)
+                .ok()
+                .and_then(|t| t.trim().parse::<u16>().ok())
+                .unwrap_or(0);
+            Ok(listening != 0)
+        },
+    )?;
+    eprintln!(
+        "guidance: OpenIGTLink server on {}:{listening} (3D Slicer: OpenIGTLinkIF, a client connector to this port)",
+        args.bind
+    );
+    if args.serving() {
+        eprintln!(
+            "guidance: serving the navigation ({} dialect): the robot waits for its commands; Ctrl-C ends the run",
+            args.brp_dialect.name()
+        );
+    }
+    Ok(())
+}
 
-    // Stop in pipeline order, so each consumer drains what its source sent;
-    // iceoryx2 drops what a departed publisher sent and no one took, so the
-    // witnesses are read while each process drains and leaves.
+/// Stops the children in pipeline order, so each consumer drains what its
+/// source sent; iceoryx2 drops what a departed publisher sent and no one
+/// took, so the witnesses are read while each process drains and leaves.
+/// How each ended; a child that died is told with its last words.
+fn stop_children(
+    children: &mut Supervisor,
+    witnesses: &mut Witnesses,
+    audit: &mut Audit,
+    watched: &Watched,
+) -> Result<Vec<ChildReport>> {
     let ended = children.stop_in_order(&STOP_ORDER, Duration::from_secs(5), || {
-        let _ = witnesses.drain_into(&mut audit);
+        let _ = witnesses.drain_into(audit);
     });
-    witnesses.drain_into(&mut audit)?;
-    let reports: Vec<ChildReport> = ended
+    witnesses.drain_into(audit)?;
+    let reports = ended
         .iter()
         .map(|e| {
             // A child that ended by itself is clean when it was done (the
@@ -662,52 +793,19 @@ fn supervise(
             describe(&status)
         );
     }
-    // Whatever a killed child left in iceoryx2 goes while a node is there to
-    // do it.
-    node.try_cleanup_dead_nodes();
+    Ok(reports)
+}
 
-    let account = audit.finish();
-    let stats: Vec<ProcessStats> = children
-        .children()
-        .iter()
-        .filter_map(|c| ProcessStats::read(&c.stats).ok())
-        .collect();
-    let holds = stats
-        .iter()
-        .find(|s| s.process == "controller")
-        .map(|s| s.extra["holds"].clone());
-    let (mut report, histograms) = report::build(
-        &stats,
-        &account.joint_states_by_publisher,
-        reports,
-        serde_json::json!({
-            "prefix": services.prefix(),
-            "run_dir": path(dir),
-            "rate_hz": args.scanner.rate,
-            "tracking_latency_ms": args.scanner.tracking_latency_ms,
-            "tracking_jitter_ms": args.scanner.tracking_jitter_ms,
-            "stamps": args.scanner.stamps.name(),
-            "tracking_delay_ms": tracking_delay_ms,
-            "temporal_calibration": timed,
-            "transmissions": transmissions,
-            "open_loop": args.open_loop,
-            "servo": args.servo_mode().name(),
-            "wait": args.wait.name(),
-            "placement": args.placement.name(),
-            "launcher_placement": launcher_placed,
-            "duration_s": watched.duration_s,
-            "igtl_control": args.igtl_control,
-            "brp_dialect": args.igtl_control.then(|| args.brp_dialect.name()),
-            "interrupted": watched.interrupted,
-            "restarts": audit.restarts,
-            "memory": watched.memory,
-            "warmup_s": args.warmup_s,
-            "audit": account,
-            "calibration_errors_vs_truth": calibrated.errors_vs_truth,
-            "holds": holds,
-        }),
-    );
-    // Targets a killed controller had finished are known from its events.
+/// What the processes' own stats cannot say after a restart: targets a
+/// killed controller had finished (known from its events), and, since a
+/// killed process's counts died with it, the launcher's account of the
+/// streams, which covers the whole run.
+fn complete_from_the_streams(
+    report: &mut report::Report,
+    watched: &Watched,
+    audit: &Audit,
+    account: &guidance::audit::AuditSummary,
+) {
     let reported: Vec<u32> = report.targets.iter().map(|t| t.id).collect();
     let earlier: Vec<report::TargetReport> = watched
         .target_events
@@ -717,8 +815,6 @@ fn supervise(
         .collect();
     report.targets.splice(0..0, earlier);
     if !audit.restarts.is_empty() {
-        // A killed process's counts died with it: the launcher's account of
-        // the streams is the one that covers the whole run.
         report.samples = report::SampleReport {
             published: account.published,
             processed: account.processed,
@@ -728,26 +824,27 @@ fn supervise(
             lost_at_end: 0,
         };
     }
-    print_tables(&format!(
-        "{}{}",
-        report.tables(),
-        report::run_lines(&audit.restarts, &account, &watched.memory, args.warmup_s)
-    ))?;
-    if let Some(path) = &args.report {
-        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-            std::fs::create_dir_all(parent)
-                .with_context(|| format!("cannot create {}", parent.display()))?;
-        }
-        let text = serde_json::to_string_pretty(&report).context("report")?;
-        std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
-        for (hop, h) in &histograms {
-            let file = path.with_extension(format!("{hop}.hdr.txt"));
-            std::fs::write(&file, h.percentile_distribution())
-                .with_context(|| format!("cannot write {}", file.display()))?;
-        }
-        eprintln!("guidance: report in {}", path.display());
+}
+
+/// Writes the report JSON to `path`, and each hop's histogram beside it.
+fn write_report(
+    path: &Path,
+    report: &report::Report,
+    histograms: &BTreeMap<String, Latency>,
+) -> Result<()> {
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("cannot create {}", parent.display()))?;
     }
-    Ok(report.children.iter().all(|c| c.clean))
+    let text = serde_json::to_string_pretty(report).context("report")?;
+    std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
+    for (hop, h) in histograms {
+        let file = path.with_extension(format!("{hop}.hdr.txt"));
+        std::fs::write(&file, h.percentile_distribution())
+            .with_context(|| format!("cannot write {}", file.display()))?;
+    }
+    eprintln!("guidance: report in {}", path.display());
+    Ok(())
 }
 
 /// Writes the run's tables to stdout. A reader that went away (`guidance run

@@ -20,7 +20,7 @@ use shared_types::clock::monotonic_ns;
 use shared_types::stats::{Latency, ProcessStats, hop};
 use shared_types::wire::{JointSetpoint, NavigationCommand, PoseEstimate, TargetEvent};
 use transport::link::{Source, Wait, Waker};
-use transport::services::{IoxLink, ProcessArgs, stop_requested};
+use transport::services::{IoxLink, IoxSource, Outbox, ProcessArgs, stop_requested};
 use workflow::{Dialect, Frames, Workflow};
 
 /// How often the bridge looks at its sockets when no pose arrives.
@@ -113,15 +113,7 @@ fn wall_minus_monotonic_ns() -> i64 {
 }
 
 fn run(cli: &Cli) -> Result<()> {
-    if !(cli.rate.is_finite() && cli.rate > 0.0 && cli.rate <= 100_000.0) {
-        bail!("--rate {}: a rate lies in (0, 100000] Hz", cli.rate);
-    }
-    if !(cli.position_rate.is_finite() && cli.position_rate > 0.0 && cli.position_rate <= 1000.0) {
-        bail!(
-            "--position-rate {}: a rate lies in (0, 1000] Hz",
-            cli.position_rate
-        );
-    }
+    check_rates(cli)?;
     let calibration = Calibration::read_file(&cli.calibration)?;
     let robot_config = RobotConfig::read_file(cli.config.as_deref())?;
     let exit_angle = ExitAngle::from_radians(calibration.exit_angle_rad)
@@ -129,24 +121,8 @@ fn run(cli: &Cli) -> Result<()> {
     let mut config = BridgeConfig::with_rate((!cli.every_sample).then_some(cli.rate));
     config.stale_after_ns = (robot_config.servo.stale_timeout_ms * 1e6) as u64;
     config.wall_minus_monotonic_ns = wall_minus_monotonic_ns();
-    let mut bridge = Bridge::new(config, calibration.scanner_from_robot, exit_angle);
-    let robot = robot_config
-        .robot_with_exit_angle(exit_angle)
-        .context("robot configuration")?;
-    let frames = Frames {
-        scanner_from_robot: calibration.scanner_from_robot,
-        robot_from_zframe: robot_config
-            .zframe
-            .robot_from_zframe()
-            .context("robot configuration")?,
-    };
-    let workflow = Workflow::new(
-        cli.brp_dialect,
-        robot,
-        frames,
-        (1e9 / cli.position_rate).round() as u64,
-        robot_config.navigation,
-    );
+    let bridge = Bridge::new(config, calibration.scanner_from_robot, exit_angle);
+    let workflow = workflow(cli, &calibration, &robot_config, exit_angle)?;
 
     // Pinned and prioritised before any thread starts, so threads inherit it.
     let placed = cli.process.place()?;
@@ -157,22 +133,86 @@ fn run(cli: &Cli) -> Result<()> {
     let mut link = IoxLink::new(&services, "igtl-bridge", cli.process.wait)?;
     // Woken by either stream: a setpoint follows its pose by tens of µs, and
     // waiting on poses alone would show each needle one pose period late.
-    let mut poses = link.source::<PoseEstimate>(&services.poses())?;
-    let mut setpoints = link.source::<JointSetpoint>(&services.setpoints())?;
-    let mut events = link.polled::<TargetEvent>(&services.target_events())?;
+    let mut ports = Ports {
+        poses: link.source::<PoseEstimate>(&services.poses())?,
+        setpoints: link.source::<JointSetpoint>(&services.setpoints())?,
+        events: link.polled::<TargetEvent>(&services.target_events())?,
+    };
     let commands = link.sink::<NavigationCommand>(&services.navigation())?;
     let (_node, mut wake) = link.into_waker();
-    let mut nav = navigation::Navigation::new(
+    let nav = navigation::Navigation::new(
         workflow,
         cli.control,
         commands,
         config.wall_minus_monotonic_ns,
     );
-
     // Subscribed before listening: whoever sees the port can rely on the
     // bridge seeing the loop.
+    let (server, local) = listen(cli)?;
+    let mut relay = Relay::new(bridge, nav, server, local);
+    loop {
+        let (outcome, arrival) = relay.wait(&mut wake)?;
+        relay.take_streams(&mut ports, arrival)?;
+        relay.send_and_read()?;
+        if outcome == Wait::Stop || stop_requested() {
+            break;
+        }
+    }
+    let mut stats = relay.finish();
+    stats.extra["placement"] = serde_json::json!(placed);
+    if let Some(path) = &cli.process.stats {
+        stats
+            .write(path)
+            .with_context(|| format!("cannot write stats to {}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// `--rate` and `--position-rate` within what a viewer can be sent.
+fn check_rates(cli: &Cli) -> Result<()> {
+    if !(cli.rate.is_finite() && cli.rate > 0.0 && cli.rate <= 100_000.0) {
+        bail!("--rate {}: a rate lies in (0, 100000] Hz", cli.rate);
+    }
+    if !(cli.position_rate.is_finite() && cli.position_rate > 0.0 && cli.position_rate <= 1000.0) {
+        bail!(
+            "--position-rate {}: a rate lies in (0, 1000] Hz",
+            cli.position_rate
+        );
+    }
+    Ok(())
+}
+
+/// The navigation workflow of the calibrated robot, in `--brp-dialect`.
+fn workflow(
+    cli: &Cli,
+    calibration: &Calibration,
+    robot_config: &RobotConfig,
+    exit_angle: ExitAngle,
+) -> Result<Workflow> {
+    let robot = robot_config
+        .robot_with_exit_angle(exit_angle)
+        .context("robot configuration")?;
+    let frames = Frames {
+        scanner_from_robot: calibration.scanner_from_robot,
+        robot_from_zframe: robot_config
+            .zframe
+            .robot_from_zframe()
+            .context("robot configuration")?,
+    };
+    Ok(Workflow::new(
+        cli.brp_dialect,
+        robot,
+        frames,
+        (1e9 / cli.position_rate).round() as u64,
+        robot_config.navigation,
+    ))
+}
+
+/// The OpenIGTLink server on `--bind`:`--port`, said where, and written to
+/// `--port-file`.
+fn listen(cli: &Cli) -> Result<(server::Server, SocketAddr)> {
     let address = SocketAddr::new(cli.bind, cli.port);
-    let mut server = server::Server::bind(
+    let server = server::Server::bind(
         address,
         cli.max_clients,
         cli.client_queue_bytes as usize,
@@ -189,24 +229,68 @@ fn run(cli: &Cli) -> Result<()> {
         std::fs::write(path, local.port().to_string())
             .with_context(|| format!("cannot write {}", path.display()))?;
     }
+    Ok((server, local))
+}
 
-    let mut pose_to_igtl = Latency::default();
-    let mut setpoint_to_igtl = Latency::default();
-    let mut drained_poses = Vec::with_capacity(transport::services::SUBSCRIBER_BUFFER);
-    let mut drained_setpoints = Vec::with_capacity(transport::services::SUBSCRIBER_BUFFER);
-    let mut out: Vec<Outgoing> = Vec::new();
-    let mut received = Vec::new();
-    let mut setpoints_seen = false;
-    let mut sent_by_device: BTreeMap<String, u64> = BTreeMap::new();
-    loop {
-        // Between rate-limited slots nothing can be sent: sleep instead of
-        // waking on every sample (on two cores a fourth process waking at
-        // 1 kHz costs the loop), then listen for a fresh sample once a slot opens.
-        let quiet = bridge
+/// The streams the bridge shows.
+struct Ports {
+    poses: IoxSource<PoseEstimate>,
+    setpoints: IoxSource<JointSetpoint>,
+    events: IoxSource<TargetEvent>,
+}
+
+/// The loop's state: the bridge and the navigation, the clients, what is to
+/// be sent and what has been.
+struct Relay {
+    bridge: Bridge,
+    nav: navigation::Navigation<Outbox<NavigationCommand>>,
+    server: server::Server,
+    /// Where the server listens.
+    local: SocketAddr,
+    pose_to_igtl: Latency,
+    setpoint_to_igtl: Latency,
+    drained_poses: Vec<PoseEstimate>,
+    drained_setpoints: Vec<JointSetpoint>,
+    out: Vec<Outgoing>,
+    received: Vec<server::Received>,
+    setpoints_seen: bool,
+    sent_by_device: BTreeMap<String, u64>,
+}
+
+impl Relay {
+    fn new(
+        bridge: Bridge,
+        nav: navigation::Navigation<Outbox<NavigationCommand>>,
+        server: server::Server,
+        local: SocketAddr,
+    ) -> Self {
+        Self {
+            bridge,
+            nav,
+            server,
+            local,
+            pose_to_igtl: Latency::default(),
+            setpoint_to_igtl: Latency::default(),
+            drained_poses: Vec::with_capacity(transport::services::SUBSCRIBER_BUFFER),
+            drained_setpoints: Vec::with_capacity(transport::services::SUBSCRIBER_BUFFER),
+            out: Vec::new(),
+            received: Vec::new(),
+            setpoints_seen: false,
+            sent_by_device: BTreeMap::new(),
+        }
+    }
+
+    /// Waits for the next thing to do. Between rate-limited slots nothing
+    /// can be sent: it sleeps instead of waking on every sample (on two
+    /// cores a fourth process waking at 1 kHz costs the loop), then listens
+    /// for a fresh sample once a slot opens.
+    fn wait(&mut self, wake: &mut impl Waker) -> Result<(Wait, Arrival)> {
+        let quiet = self
+            .bridge
             .quiet_until_ns()
             .map(|t| t.saturating_sub(monotonic_ns()))
             .filter(|&ns| ns > 0);
-        let (outcome, arrival) = match quiet {
+        Ok(match quiet {
             Some(ns) => {
                 std::thread::sleep(Duration::from_nanos(ns).min(QUIET_MAX));
                 let outcome = if stop_requested() {
@@ -217,104 +301,115 @@ fn run(cli: &Cli) -> Result<()> {
                 (outcome, Arrival::Backlog)
             }
             None => (wake.wait(TICK)?, Arrival::Fresh),
-        };
+        })
+    }
+
+    /// Accepts new clients and takes the poses, setpoints and target events
+    /// into the bridge and the navigation.
+    fn take_streams(&mut self, ports: &mut Ports, arrival: Arrival) -> Result<()> {
         let now = monotonic_ns();
-        server.accept(|| bridge.greeting(now));
-        drained_poses.clear();
-        while let Some(p) = poses.try_receive()? {
-            drained_poses.push(p);
+        let bridge = &mut self.bridge;
+        self.server.accept(|| bridge.greeting(now));
+        self.drained_poses.clear();
+        while let Some(p) = ports.poses.try_receive()? {
+            self.drained_poses.push(p);
         }
-        if poses.take_new_publishers() > 0 {
-            bridge.new_pose_stream();
+        if ports.poses.take_new_publishers() > 0 {
+            self.bridge.new_pose_stream();
         }
-        bridge.on_poses(&drained_poses, arrival, now, &mut out);
+        self.bridge
+            .on_poses(&self.drained_poses, arrival, now, &mut self.out);
         // Where the robot is: the controller's belief (encoders corrected by
         // tracking) once it has commanded, for the robot moves only by its
         // setpoints; before that, what tracking measures when the tip is seen.
-        if !setpoints_seen {
-            if let Some(p) = drained_poses.iter().rev().find(|p| {
+        if !self.setpoints_seen {
+            if let Some(p) = self.drained_poses.iter().rev().find(|p| {
                 p.has_insertion != 0 && p.status() == Some(shared_types::wire::PoseStatus::Ok)
             }) {
-                nav.on_tracked(robot_model::Joints {
+                self.nav.on_tracked(robot_model::Joints {
                     translation_mm: p.measured_translation_mm,
                     rotation_rad: p.measured_rotation_rad,
                     insertion_mm: p.measured_insertion_mm,
                 });
             }
         }
-        drained_setpoints.clear();
-        while let Some(s) = setpoints.try_receive()? {
-            drained_setpoints.push(s);
+        self.drained_setpoints.clear();
+        while let Some(s) = ports.setpoints.try_receive()? {
+            self.drained_setpoints.push(s);
         }
-        if setpoints.take_new_publishers() > 0 {
-            bridge.new_setpoint_stream();
+        if ports.setpoints.take_new_publishers() > 0 {
+            self.bridge.new_setpoint_stream();
         }
-        bridge.on_setpoints(&drained_setpoints, arrival, now, &mut out);
-        if let Some(sp) = drained_setpoints.last() {
-            setpoints_seen = true;
+        self.bridge
+            .on_setpoints(&self.drained_setpoints, arrival, now, &mut self.out);
+        if let Some(sp) = self.drained_setpoints.last() {
+            self.setpoints_seen = true;
             let [t, r, l] = sp.predicted_joints;
-            nav.on_tracked(robot_model::Joints {
+            self.nav.on_tracked(robot_model::Joints {
                 translation_mm: t,
                 rotation_rad: r,
                 insertion_mm: l,
             });
         }
-        while let Some(e) = events.try_receive()? {
-            bridge.on_target_event(&e, now, &mut out);
-            nav.on_target_event(&e, &mut server, now)?;
+        while let Some(e) = ports.events.try_receive()? {
+            self.bridge.on_target_event(&e, now, &mut self.out);
+            self.nav.on_target_event(&e, &mut self.server, now)?;
         }
-        nav.on_tick(&mut server, now);
-        bridge.on_tick(now, &mut out);
-        let delivered = server.broadcast(&out);
-        server.flush();
-        server.read(&mut received);
-        nav.on_received(std::mem::take(&mut received), &mut server)?;
-        nav.on_gone(&server.take_gone(), monotonic_ns())?;
+        self.nav.on_tick(&mut self.server, now);
+        self.bridge.on_tick(now, &mut self.out);
+        Ok(())
+    }
+
+    /// Sends what is due to every client, reads what they sent, and counts
+    /// and times what was delivered.
+    fn send_and_read(&mut self) -> Result<()> {
+        let delivered = self.server.broadcast(&self.out);
+        self.server.flush();
+        self.server.read(&mut self.received);
+        self.nav
+            .on_received(std::mem::take(&mut self.received), &mut self.server)?;
+        self.nav.on_gone(&self.server.take_gone(), monotonic_ns())?;
         if delivered {
             // Handed to the kernel for every client that keeps up.
             let sent = monotonic_ns();
-            for o in &out {
-                *sent_by_device
+            for o in &self.out {
+                *self
+                    .sent_by_device
                     .entry(o.message.device_name.clone())
                     .or_default() += 1;
                 match o.origin {
                     Origin::Pose { registered_ns } => {
-                        pose_to_igtl.record_between(registered_ns, sent)
+                        self.pose_to_igtl.record_between(registered_ns, sent)
                     }
                     Origin::Setpoint { commanded_ns } => {
-                        setpoint_to_igtl.record_between(commanded_ns, sent)
+                        self.setpoint_to_igtl.record_between(commanded_ns, sent)
                     }
                     Origin::State => {}
                 }
             }
         }
-        out.clear();
-        if outcome == Wait::Stop || stop_requested() {
-            break;
-        }
+        self.out.clear();
+        Ok(())
     }
-    bridge.finish();
-    nav.finish();
-    server.close_all();
 
-    let mut stats = ProcessStats::new("igtl-bridge");
-    stats.published = sent_by_device.values().sum();
-    stats.consumed = Some(bridge.pose_counts.clone());
-    stats.set_hop(hop::POSE_TO_IGTL, &pose_to_igtl);
-    stats.set_hop(hop::SETPOINT_TO_IGTL, &setpoint_to_igtl);
-    stats.set_hop(hop::COMMAND_TO_ACK, nav.command_to_ack());
-    stats.extra = serde_json::json!({
-        "listen": local.to_string(),
-        "setpoints": bridge.setpoint_counts,
-        "messages_sent": sent_by_device,
-        "clients": server.report(),
-        "navigation": nav.report(),
-        "placement": placed,
-    });
-    if let Some(path) = &cli.process.stats {
+    /// Ends every session and client; the bridge's stats.
+    fn finish(mut self) -> ProcessStats {
+        self.bridge.finish();
+        self.nav.finish();
+        self.server.close_all();
+        let mut stats = ProcessStats::new("igtl-bridge");
+        stats.published = self.sent_by_device.values().sum();
+        stats.consumed = Some(self.bridge.pose_counts.clone());
+        stats.set_hop(hop::POSE_TO_IGTL, &self.pose_to_igtl);
+        stats.set_hop(hop::SETPOINT_TO_IGTL, &self.setpoint_to_igtl);
+        stats.set_hop(hop::COMMAND_TO_ACK, self.nav.command_to_ack());
+        stats.extra = serde_json::json!({
+            "listen": self.local.to_string(),
+            "setpoints": self.bridge.setpoint_counts,
+            "messages_sent": self.sent_by_device,
+            "clients": self.server.report(),
+            "navigation": self.nav.report(),
+        });
         stats
-            .write(path)
-            .with_context(|| format!("cannot write stats to {}", path.display()))?;
     }
-    Ok(())
 }

@@ -75,6 +75,49 @@ struct Connections {
 }
 
 pub fn run(args: &IgtlArgs) -> Result<()> {
+    check(args)?;
+    let address = resolve(&args.connect)?;
+    // Pinned and prioritised before any thread starts, so threads inherit it.
+    let _placed = args.process.place()?;
+    let services = args.process.services();
+    // Dropped after the node: the last process of a run removes what
+    // iceoryx2 leaves of its prefix.
+    let _cleanup = transport::services::RemoveOnDrop(services.clone());
+    let node = std::rc::Rc::new(services.node("tracker-feed")?);
+    let markers = Outbox::<MarkerSample>::open(&node, &services.markers())?;
+    wait_for_subscribers(&node, &markers, args.wait_for_subscribers)?;
+
+    let mut client = Client::new(args, address, markers);
+    let started = Instant::now();
+    let over = || {
+        terminating(&node)
+            || args
+                .duration
+                .is_some_and(|d| started.elapsed().as_secs_f64() >= d)
+    };
+    while let Some(stream) = client.connect(&over) {
+        match client.read_until_it_ends(stream, &over)? {
+            None => break,
+            Some(reason) => {
+                eprintln!("tracker-feed: connection to {address} ended ({reason}); reconnecting");
+                *client.connections.ended.entry(reason).or_default() += 1;
+            }
+        }
+    }
+    let mut stats = client.stats;
+    stats.extra = serde_json::json!({
+        "server": address.to_string(),
+        "connections": client.connections,
+        "messages": client.assembler.counts,
+    });
+    // Keep the publisher a moment: iceoryx2 drops a departed publisher's
+    // samples that no subscriber has taken yet.
+    std::thread::sleep(Duration::from_millis(200));
+    write_stats(&args.process, &stats)
+}
+
+/// `--markers`, `--frame-wait-ms` and `--reconnect-max-s` within their ranges.
+fn check(args: &IgtlArgs) -> Result<()> {
     let count = args.markers.len();
     if !(shared_types::MIN_MARKERS..=shared_types::MAX_MARKERS).contains(&count) {
         bail!("--markers: {count} given; a feed has 3 to 8 markers");
@@ -91,84 +134,99 @@ pub fn run(args: &IgtlArgs) -> Result<()> {
             args.reconnect_max_s
         );
     }
-    let address = resolve(&args.connect)?;
-    let frame_wait_ns = (args.frame_wait_ms * 1e6) as u64;
-    let limits = Limits {
-        max_body_bytes: args.max_body_bytes,
-    };
+    Ok(())
+}
 
-    // Pinned and prioritised before any thread starts, so threads inherit it.
-    let _placed = args.process.place()?;
-    let services = args.process.services();
-    // Dropped after the node: the last process of a run removes what
-    // iceoryx2 leaves of its prefix.
-    let _cleanup = transport::services::RemoveOnDrop(services.clone());
-    let node = std::rc::Rc::new(services.node("tracker-feed")?);
-    let mut markers = Outbox::<MarkerSample>::open(&node, &services.markers())?;
-    wait_for_subscribers(&node, &markers, args.wait_for_subscribers)?;
+/// The tracker server's client: connections made and ended, the frames
+/// assembled from its messages, and the samples published.
+struct Client {
+    address: SocketAddr,
+    limits: Limits,
+    frame_wait_ns: u64,
+    reconnect_max: Duration,
+    markers: Outbox<MarkerSample>,
+    assembler: FrameAssembler,
+    connections: Connections,
+    stats: ProcessStats,
+    frames: Vec<Frame>,
+    buffer: Vec<u8>,
+    backoff: Duration,
+    said_waiting: bool,
+}
 
-    let mut assembler = FrameAssembler::new(args.markers.clone());
-    let mut connections = Connections::default();
-    let mut stats = ProcessStats::new("tracker-feed");
-    let mut frames: Vec<Frame> = Vec::new();
-    let mut buffer = vec![0u8; 16 * 1024];
-    let started = Instant::now();
-    let over = |node: &_| {
-        terminating(node)
-            || args
-                .duration
-                .is_some_and(|d| started.elapsed().as_secs_f64() >= d)
-    };
-    let mut publish = |frames: &mut Vec<Frame>, stats: &mut ProcessStats| -> Result<()> {
-        for f in frames.drain(..) {
-            let sample = FeedSample {
-                seq: stats.published,
-                t_ns: f.source_t_ns,
-                markers: f.markers,
-                tip: None,
-                joints: RecordedJoints::default(),
-            };
-            markers.send(sample.to_wire(monotonic_ns())?)?;
-            stats.published += 1;
+impl Client {
+    fn new(args: &IgtlArgs, address: SocketAddr, markers: Outbox<MarkerSample>) -> Self {
+        Self {
+            address,
+            limits: Limits {
+                max_body_bytes: args.max_body_bytes,
+            },
+            frame_wait_ns: (args.frame_wait_ms * 1e6) as u64,
+            reconnect_max: Duration::from_secs_f64(args.reconnect_max_s),
+            markers,
+            assembler: FrameAssembler::new(args.markers.clone()),
+            connections: Connections::default(),
+            stats: ProcessStats::new("tracker-feed"),
+            frames: Vec::new(),
+            buffer: vec![0u8; 16 * 1024],
+            backoff: Duration::from_millis(100),
+            said_waiting: false,
         }
-        Ok(())
-    };
-    let mut backoff = Duration::from_millis(100);
-    let mut said_waiting = false;
-    'connect: while !over(&node) {
-        let mut stream = match TcpStream::connect_timeout(&address, Duration::from_secs(1)) {
-            Ok(s) => s,
-            Err(e) => {
-                connections.failed_attempts += 1;
-                if !said_waiting {
-                    eprintln!("tracker-feed: cannot connect to {address} ({e}); retrying");
-                    said_waiting = true;
+    }
+
+    /// Connects, retrying with a backoff that doubles up to
+    /// `--reconnect-max-s`; `None` once the run is `over`.
+    fn connect(&mut self, over: &impl Fn() -> bool) -> Option<TcpStream> {
+        while !over() {
+            match TcpStream::connect_timeout(&self.address, Duration::from_secs(1)) {
+                Ok(stream) => {
+                    self.said_waiting = false;
+                    self.backoff = Duration::from_millis(100);
+                    self.connections.established += 1;
+                    eprintln!("tracker-feed: connected to {}", self.address);
+                    return Some(stream);
                 }
-                let until = Instant::now() + backoff;
-                while Instant::now() < until {
-                    if over(&node) {
-                        break 'connect;
+                Err(e) => {
+                    self.connections.failed_attempts += 1;
+                    if !self.said_waiting {
+                        eprintln!(
+                            "tracker-feed: cannot connect to {} ({e}); retrying",
+                            self.address
+                        );
+                        self.said_waiting = true;
                     }
-                    std::thread::sleep(Duration::from_millis(10));
+                    let until = Instant::now() + self.backoff;
+                    while Instant::now() < until {
+                        if over() {
+                            return None;
+                        }
+                        std::thread::sleep(Duration::from_millis(10));
+                    }
+                    self.backoff = (self.backoff * 2).min(self.reconnect_max);
                 }
-                backoff = (backoff * 2).min(Duration::from_secs_f64(args.reconnect_max_s));
-                continue;
             }
-        };
-        said_waiting = false;
-        backoff = Duration::from_millis(100);
-        connections.established += 1;
-        eprintln!("tracker-feed: connected to {address}");
+        }
+        None
+    }
+
+    /// Reads the connection, publishing each frame as it is whole, until
+    /// it ends (why) or the run is `over` (`None`).
+    fn read_until_it_ends(
+        &mut self,
+        mut stream: TcpStream,
+        over: &impl Fn() -> bool,
+    ) -> Result<Option<String>> {
+        let address = self.address;
         stream
             .set_read_timeout(Some(READ_SLICE))
             .context("cannot set the socket's read timeout")?;
         let _ = stream.set_nodelay(true);
-        let mut decoder = Decoder::new(limits);
+        let mut decoder = Decoder::new(self.limits);
         let ended = loop {
-            if over(&node) {
+            if over() {
                 break None;
             }
-            match stream.read(&mut buffer) {
+            match stream.read(&mut self.buffer) {
                 Ok(0) => {
                     break Some(match decoder.finish() {
                         Ok(()) => "closed_by_server".to_string(),
@@ -179,16 +237,8 @@ pub fn run(args: &IgtlArgs) -> Result<()> {
                     });
                 }
                 Ok(n) => {
-                    decoder.extend(&buffer[..n]);
-                    let now = monotonic_ns();
-                    let failed = loop {
-                        match decoder.next_message() {
-                            Ok(Some(m)) => assembler.on_message(&m, now, &mut frames),
-                            Ok(None) => break None,
-                            Err(e) => break Some(e),
-                        }
-                    };
-                    if let Some(e) = failed {
+                    decoder.extend(&self.buffer[..n]);
+                    if let Some(e) = self.assemble(&mut decoder) {
                         eprintln!("tracker-feed: {address}: {e}; dropping the connection");
                         break Some(e.kind().to_string());
                     }
@@ -203,26 +253,41 @@ pub fn run(args: &IgtlArgs) -> Result<()> {
                     break Some("io_error".to_string());
                 }
             }
-            assembler.flush_stale(monotonic_ns(), frame_wait_ns, &mut frames);
-            publish(&mut frames, &mut stats)?;
+            self.assembler
+                .flush_stale(monotonic_ns(), self.frame_wait_ns, &mut self.frames);
+            self.publish()?;
         };
-        assembler.finish(&mut frames);
-        publish(&mut frames, &mut stats)?;
-        match ended {
-            None => break,
-            Some(reason) => {
-                eprintln!("tracker-feed: connection to {address} ended ({reason}); reconnecting");
-                *connections.ended.entry(reason).or_default() += 1;
+        self.assembler.finish(&mut self.frames);
+        self.publish()?;
+        Ok(ended)
+    }
+
+    /// Hands every whole message to the frame assembler; the decoder's
+    /// error, if the stream went bad.
+    fn assemble(&mut self, decoder: &mut Decoder) -> Option<igtl::DecodeError> {
+        let now = monotonic_ns();
+        loop {
+            match decoder.next_message() {
+                Ok(Some(m)) => self.assembler.on_message(&m, now, &mut self.frames),
+                Ok(None) => return None,
+                Err(e) => return Some(e),
             }
         }
     }
-    stats.extra = serde_json::json!({
-        "server": address.to_string(),
-        "connections": connections,
-        "messages": assembler.counts,
-    });
-    // Keep the publisher a moment: iceoryx2 drops a departed publisher's
-    // samples that no subscriber has taken yet.
-    std::thread::sleep(Duration::from_millis(200));
-    write_stats(&args.process, &stats)
+
+    /// Publishes the frames assembled so far, numbered in order.
+    fn publish(&mut self) -> Result<()> {
+        for f in self.frames.drain(..) {
+            let sample = FeedSample {
+                seq: self.stats.published,
+                t_ns: f.source_t_ns,
+                markers: f.markers,
+                tip: None,
+                joints: RecordedJoints::default(),
+            };
+            self.markers.send(sample.to_wire(monotonic_ns())?)?;
+            self.stats.published += 1;
+        }
+        Ok(())
+    }
 }
