@@ -626,8 +626,67 @@ fn write_distribution(path: &Path, latency: &Latency) -> Result<()> {
         .with_context(|| format!("write {}", path.display()))
 }
 
-/// `guidance bench`.
+/// `guidance bench`: the flags checked, the floors measured, the loads run
+/// round by round, the sustained rate searched, then the files and the
+/// table.
 pub fn bench(args: &BenchArgs) -> Result<()> {
+    check(args)?;
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let realtime = !args.no_realtime;
+    let out = match &args.out {
+        Some(dir) => dir.clone(),
+        None => std::env::temp_dir().join(format!("needle-bridge-bench-{}", std::process::id())),
+    };
+    std::fs::create_dir_all(&out).with_context(|| format!("create {}", out.display()))?;
+    let mut driver = Driver {
+        args,
+        out: out.clone(),
+        setup: Setup::new(args.markers)?,
+        runs_started: 0,
+        cores,
+        extra: 0,
+        prefixes: Vec::new(),
+    };
+    let notes = spin_notes(args, cores, realtime);
+    let plan = Plan::of(args, cores, realtime);
+    let progress = progress_bar(args, &plan);
+    let floors = plan.measure_floors(&mut driver, &progress)?;
+    let runs = plan.run_loads(&mut driver, &progress)?;
+    let (sustained, search_runs) = search_sustained(&mut driver, cores, realtime, &progress)?;
+    progress.finish_and_clear();
+
+    let plot_path = write_files(args, &out, &runs, &floors)?;
+    let report = serde_json::json!({
+        "machine": { "cores": cores },
+        "rate_hz": args.rate,
+        "duration_s": args.duration,
+        "rounds": args.rounds.max(1),
+        "markers": args.markers,
+        "subscribers": args.subscribers,
+        "placements": args.placement.iter().map(|p| p.name()).collect::<Vec<_>>(),
+        "runs": runs,
+        "floor": floors,
+        "sustained_hz": sustained,
+        "sustained_runs": search_runs,
+        "notes": notes,
+        "files": { "dir": out, "plot": plot_path },
+    });
+    let json_text = serde_json::to_string_pretty(&report)?;
+    std::fs::write(out.join("bench.json"), &json_text)
+        .with_context(|| format!("write {}", out.join("bench.json").display()))?;
+    let text = summary_text(&runs, &floors, &sustained, &notes, &out);
+    if args.json {
+        eprint!("{text}");
+        println!("{json_text}");
+    } else {
+        print!("{text}");
+    }
+    Ok(())
+}
+
+/// Every flag checked before the output directory is made: a refused run
+/// leaves nothing behind.
+fn check(args: &BenchArgs) -> Result<()> {
     if !(args.rate.is_finite() && args.rate > 0.0 && args.rate <= 100_000.0) {
         bail!("--rate {}: a rate lies in (0, 100000] Hz", args.rate);
     }
@@ -651,8 +710,6 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
             transport::services::MAX_SUBSCRIBERS
         );
     }
-    // Every flag is checked before the output directory is made: a
-    // refused run leaves nothing behind.
     if let Some(bad) = args
         .search_rates
         .iter()
@@ -660,22 +717,11 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
     {
         bail!("--search-rates: {bad} Hz is not in (0, 100000]");
     }
-    let cores = std::thread::available_parallelism().map_or(1, usize::from);
-    let out = match &args.out {
-        Some(dir) => dir.clone(),
-        None => std::env::temp_dir().join(format!("needle-bridge-bench-{}", std::process::id())),
-    };
-    std::fs::create_dir_all(&out).with_context(|| format!("create {}", out.display()))?;
-    let mut driver = Driver {
-        args,
-        out: out.clone(),
-        setup: Setup::new(args.markers)?,
-        runs_started: 0,
-        cores,
-        extra: 0,
-        prefixes: Vec::new(),
-    };
-    let realtime = !args.no_realtime;
+    Ok(())
+}
+
+/// What spinning costs on this machine's cores, said in the table.
+fn spin_notes(args: &BenchArgs, cores: usize, realtime: bool) -> Vec<String> {
     let mut notes: Vec<String> = Vec::new();
     if args.wait.contains(&WaitMode::Spin) {
         let spinning = Layout::new(WaitMode::Spin, Placement::None, cores, realtime).spinning();
@@ -694,139 +740,207 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
             notes.push("spin with one-core is not run: two spinning stages on one core only take turns by the scheduler's time slice".into());
         }
     }
+    notes
+}
 
-    // The floors: every transport blocking and spinning (a ping-pong is no
-    // periodic stream, so the adaptive wait's floor is the blocking one),
-    // and the minimal iceoryx2 ping-pong beside them.
-    let floor_combos: Vec<(Transport, WaitMode)> = args
-        .transports
-        .iter()
-        .flat_map(|t| {
-            [WaitMode::Block, WaitMode::Spin]
-                .into_iter()
-                .filter(|w| {
-                    args.wait.contains(w)
-                        || (*w == WaitMode::Block && args.wait.contains(&WaitMode::Adaptive))
-                })
-                .map(move |w| (*t, w))
-        })
-        .collect();
-    let raw_floor =
-        args.transports.contains(&Transport::Iceoryx2) && args.wait.contains(&WaitMode::Spin);
-    let layouts: Vec<Layout> = args
-        .wait
-        .iter()
-        .flat_map(|w| {
-            args.placement
-                .iter()
-                .map(move |p| Layout::new(*w, *p, cores, realtime))
-        })
-        .filter(Layout::runs)
-        .collect();
-    let loads: Vec<(Transport, Layout, usize)> = args
-        .transports
-        .iter()
-        .flat_map(|&t| {
-            layouts
-                .iter()
-                .flat_map(move |&l| args.subscribers.iter().map(move |k| (t, l, *k)))
-        })
-        .collect();
-    let search_steps = if args.no_search {
-        0
-    } else {
-        args.transports.len() * args.search_rates.len()
-    };
+/// What a benchmark run measures, in order.
+struct Plan<'a> {
+    args: &'a BenchArgs,
+    /// Every transport blocking and spinning (a ping-pong is no periodic
+    /// stream, so the adaptive wait's floor is the blocking one).
+    floor_combos: Vec<(Transport, WaitMode)>,
+    /// The minimal iceoryx2 ping-pong beside them.
+    raw_floor: bool,
+    /// Each transport in each layout with each count of extra subscribers.
+    loads: Vec<(Transport, Layout, usize)>,
+    /// Runs of the sustained-rate search, at most.
+    search_steps: usize,
+}
+
+impl<'a> Plan<'a> {
+    fn of(args: &'a BenchArgs, cores: usize, realtime: bool) -> Self {
+        let floor_combos = args
+            .transports
+            .iter()
+            .flat_map(|t| {
+                [WaitMode::Block, WaitMode::Spin]
+                    .into_iter()
+                    .filter(|w| {
+                        args.wait.contains(w)
+                            || (*w == WaitMode::Block && args.wait.contains(&WaitMode::Adaptive))
+                    })
+                    .map(move |w| (*t, w))
+            })
+            .collect();
+        let layouts: Vec<Layout> = args
+            .wait
+            .iter()
+            .flat_map(|w| {
+                args.placement
+                    .iter()
+                    .map(move |p| Layout::new(*w, *p, cores, realtime))
+            })
+            .filter(Layout::runs)
+            .collect();
+        let loads = args
+            .transports
+            .iter()
+            .flat_map(|&t| {
+                layouts
+                    .iter()
+                    .flat_map(move |&l| args.subscribers.iter().map(move |k| (t, l, *k)))
+            })
+            .collect();
+        Self {
+            args,
+            floor_combos,
+            raw_floor: args.transports.contains(&Transport::Iceoryx2)
+                && args.wait.contains(&WaitMode::Spin),
+            loads,
+            search_steps: if args.no_search {
+                0
+            } else {
+                args.transports.len() * args.search_rates.len()
+            },
+        }
+    }
+
+    /// The steps of the whole run, for the progress bar.
+    fn steps(&self) -> u64 {
+        (self.floor_combos.len()
+            + usize::from(self.raw_floor)
+            + self.loads.len() * self.args.rounds.max(1) as usize
+            + self.search_steps) as u64
+    }
+
+    fn measure_floors(
+        &self,
+        driver: &mut Driver<'_>,
+        progress: &indicatif::ProgressBar,
+    ) -> Result<Vec<FloorResult>> {
+        let mut floors = Vec::new();
+        for &(transport, wait) in &self.floor_combos {
+            progress.set_message(format!("floor {} {}", transport.name(), wait_name(wait)));
+            floors.push(driver.floor(transport, wait)?);
+            progress.inc(1);
+        }
+        if self.raw_floor {
+            progress.set_message("floor iceoryx2-raw spin");
+            floors.push(driver.raw_floor()?);
+            progress.inc(1);
+        }
+        Ok(floors)
+    }
+
+    /// Every load, `--rounds` times interleaved, each round's result merged
+    /// into the load's.
+    fn run_loads(
+        &self,
+        driver: &mut Driver<'_>,
+        progress: &indicatif::ProgressBar,
+    ) -> Result<Vec<RunResult>> {
+        let args = self.args;
+        let rounds = args.rounds.max(1);
+        let mut runs: Vec<RunResult> = Vec::new();
+        for round in 0..rounds {
+            for (i, &(transport, layout, extra)) in self.loads.iter().enumerate() {
+                progress.set_message(format!(
+                    "{} {} {} at {} Hz, {extra} extra subscribers, round {}/{rounds}",
+                    transport.name(),
+                    wait_name(layout.wait),
+                    layout.placement.name(),
+                    args.rate,
+                    round + 1
+                ));
+                driver.extra = extra;
+                let r = driver.run(
+                    transport,
+                    layout,
+                    args.rate,
+                    args.duration / f64::from(rounds),
+                )?;
+                match runs.get_mut(i) {
+                    Some(merged) => merged.absorb(&r),
+                    None => runs.push(r),
+                }
+                progress.inc(1);
+            }
+        }
+        Ok(runs)
+    }
+}
+
+fn progress_bar(args: &BenchArgs, plan: &Plan<'_>) -> indicatif::ProgressBar {
     let progress = if args.quiet {
         indicatif::ProgressBar::hidden()
     } else {
-        indicatif::ProgressBar::new(
-            (floor_combos.len()
-                + usize::from(raw_floor)
-                + loads.len() * args.rounds.max(1) as usize
-                + search_steps) as u64,
-        )
+        indicatif::ProgressBar::new(plan.steps())
     };
     progress.set_style(
         indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {msg}")
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
+    progress
+}
 
-    let mut floors = Vec::new();
-    for &(transport, wait) in &floor_combos {
-        progress.set_message(format!("floor {} {}", transport.name(), wait_name(wait)));
-        floors.push(driver.floor(transport, wait)?);
-        progress.inc(1);
-    }
-    if raw_floor {
-        progress.set_message("floor iceoryx2-raw spin");
-        floors.push(driver.raw_floor()?);
-        progress.inc(1);
-    }
-    let rounds = args.rounds.max(1);
-    let mut runs: Vec<RunResult> = Vec::new();
-    for round in 0..rounds {
-        for (i, &(transport, layout, extra)) in loads.iter().enumerate() {
-            progress.set_message(format!(
-                "{} {} {} at {} Hz, {extra} extra subscribers, round {}/{rounds}",
-                transport.name(),
-                wait_name(layout.wait),
-                layout.placement.name(),
-                args.rate,
-                round + 1
-            ));
-            driver.extra = extra;
-            let r = driver.run(
-                transport,
-                layout,
-                args.rate,
-                args.duration / f64::from(rounds),
-            )?;
-            match runs.get_mut(i) {
-                Some(merged) => merged.absorb(&r),
-                None => runs.push(r),
-            }
-            progress.inc(1);
-        }
-    }
-
+/// The highest of `--search-rates` each transport holds blocking (zero
+/// lost, the feed on schedule), and every search run.
+fn search_sustained(
+    driver: &mut Driver<'_>,
+    cores: usize,
+    realtime: bool,
+    progress: &indicatif::ProgressBar,
+) -> Result<(
+    serde_json::Map<String, serde_json::Value>,
+    Vec<serde_json::Value>,
+)> {
+    let args = driver.args;
     let mut sustained = serde_json::Map::new();
     let mut search_runs = Vec::new();
-    if !args.no_search {
-        for &transport in &args.transports {
-            let mut held = 0.0;
-            driver.extra = 0;
-            for (i, &rate) in args.search_rates.iter().enumerate() {
-                progress.set_message(format!(
-                    "sustained rate: {} block at {rate} Hz",
-                    transport.name()
-                ));
-                let r = driver.run(
-                    transport,
-                    Layout::new(WaitMode::Block, Placement::None, cores, realtime),
-                    rate,
-                    args.duration,
-                )?;
-                progress.inc(1);
-                let ok = r.held();
-                search_runs.push(serde_json::json!({
-                    "transport": transport.name(), "rate_hz": rate, "held": ok, "lost": r.lost,
-                    "superseded": r.superseded, "achieved_hz": r.achieved_hz,
-                    "acquired_to_setpoint": r.control_path(),
-                }));
-                if !ok {
-                    progress.inc((args.search_rates.len() - i - 1) as u64);
-                    break;
-                }
-                held = rate;
-            }
-            sustained.insert(transport.name().into(), serde_json::json!(held));
-        }
+    if args.no_search {
+        return Ok((sustained, search_runs));
     }
-    progress.finish_and_clear();
+    for &transport in &args.transports {
+        let mut held = 0.0;
+        driver.extra = 0;
+        for (i, &rate) in args.search_rates.iter().enumerate() {
+            progress.set_message(format!(
+                "sustained rate: {} block at {rate} Hz",
+                transport.name()
+            ));
+            let r = driver.run(
+                transport,
+                Layout::new(WaitMode::Block, Placement::None, cores, realtime),
+                rate,
+                args.duration,
+            )?;
+            progress.inc(1);
+            let ok = r.held();
+            search_runs.push(serde_json::json!({
+                "transport": transport.name(), "rate_hz": rate, "held": ok, "lost": r.lost,
+                "superseded": r.superseded, "achieved_hz": r.achieved_hz,
+                "acquired_to_setpoint": r.control_path(),
+            }));
+            if !ok {
+                progress.inc((args.search_rates.len() - i - 1) as u64);
+                break;
+            }
+            held = rate;
+        }
+        sustained.insert(transport.name().into(), serde_json::json!(held));
+    }
+    Ok((sustained, search_runs))
+}
 
-    // Distributions, the plot, the JSON.
-    for r in &runs {
+/// Each run's and floor's distributions and the two plots into `out`; the
+/// control path plot's path.
+fn write_files(
+    args: &BenchArgs,
+    out: &Path,
+    runs: &[RunResult],
+    floors: &[FloorResult],
+) -> Result<PathBuf> {
+    for r in runs {
         for hop in RUN_HOPS {
             write_distribution(
                 &out.join(format!(
@@ -846,7 +960,7 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
             )?;
         }
     }
-    for f in &floors {
+    for f in floors {
         write_distribution(
             &out.join(format!("{}-{}.{ROUND_TRIP}.hdr.txt", f.transport, f.wait)),
             &f.histogram,
@@ -886,46 +1000,31 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         &floor_curves,
     )
     .map_err(|e| anyhow!(e))?;
+    Ok(plot_path)
+}
 
-    let report = serde_json::json!({
-        "machine": { "cores": cores },
-        "rate_hz": args.rate,
-        "duration_s": args.duration,
-        "rounds": rounds,
-        "markers": args.markers,
-        "subscribers": args.subscribers,
-        "placements": args.placement.iter().map(|p| p.name()).collect::<Vec<_>>(),
-        "runs": runs,
-        "floor": floors,
-        "sustained_hz": sustained,
-        "sustained_runs": search_runs,
-        "notes": notes,
-        "files": { "dir": out, "plot": plot_path },
-    });
-    let json_text = serde_json::to_string_pretty(&report)?;
-    std::fs::write(out.join("bench.json"), &json_text)
-        .with_context(|| format!("write {}", out.join("bench.json").display()))?;
-
-    let mut text = table(&runs, &floors);
+/// The table, the sustained rates and the notes, as printed.
+fn summary_text(
+    runs: &[RunResult],
+    floors: &[FloorResult],
+    sustained: &serde_json::Map<String, serde_json::Value>,
+    notes: &[String],
+    out: &Path,
+) -> String {
+    let mut text = table(runs, floors);
     if !sustained.is_empty() {
         text.push_str("\nsustained rate (block, zero lost, feed on schedule):");
-        for (t, hz) in &sustained {
+        for (t, hz) in sustained {
             text.push_str(&format!(" {t} {hz} Hz;"));
         }
         text.push('\n');
     }
-    for n in &notes {
+    for n in notes {
         text.push_str(&format!("note: {n}\n"));
     }
     text.push_str(&format!(
         "distributions, plots and JSON in {}\n",
         out.display()
     ));
-    if args.json {
-        eprint!("{text}");
-        println!("{json_text}");
-    } else {
-        print!("{text}");
-    }
-    Ok(())
+    text
 }
