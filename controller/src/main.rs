@@ -117,7 +117,7 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
-        Command::Run(args) => live::run(&args).map(|()| ExitCode::SUCCESS),
+        Command::Run(args) => live::run(&args)?,
         Command::Targets {
             targets,
             target_frame,
@@ -134,40 +134,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     frame: target_frame,
                 };
                 let p = target.in_robot_frame(robot_from_scanner.as_ref())?;
-                let reach = plan(&robot, &p);
-                if json {
-                    println!(
-                        "{}",
-                        json!({
-                            "id": row.id,
-                            "label": row.label,
-                            "robot_mm": [p.x, p.y, p.z],
-                            "reachable": reach.is_ok(),
-                            "refused": reach.as_ref().err().map(|r| r.to_string()),
-                        })
-                    );
-                } else {
-                    let what = match &reach {
-                        Ok(q) => format!(
-                            "translation {:.3} mm, rotation {:.3}°, insertion {:.3} mm",
-                            q.translation_mm,
-                            q.rotation_rad.to_degrees(),
-                            q.insertion_mm
-                        ),
-                        Err(r) => format!("unreachable: {r}"),
-                    };
-                    println!(
-                        "{} (#{}): robot ({:.3}, {:.3}, {:.3}) mm; {what}",
-                        row.label, row.id, p.x, p.y, p.z
-                    );
-                }
+                print_target(&row, &p, &plan(&robot, &p), json);
             }
-            Ok(ExitCode::SUCCESS)
         }
         Command::Workspace { config, json } => {
             let (_, robot) = load(config.as_deref(), None)?;
             print_workspace(&robot, json);
-            Ok(ExitCode::SUCCESS)
         }
         Command::Fk {
             translation,
@@ -183,35 +155,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 rotation_rad: rotation.to_radians(),
                 insertion_mm: insertion,
             };
-            let tip = robot.tip(&q);
-            let violations = robot.workspace().violations(&q);
-            let tip_scanner = calibration.as_ref().map(|c| c.scanner_from_robot * tip);
-            if json {
-                let mut out = json!({
-                    "tip_mm": [tip.x, tip.y, tip.z],
-                    "within_workspace": violations.is_empty(),
-                    "violations": violations.iter().map(|v| v.to_string()).collect::<Vec<_>>(),
-                });
-                if let Some(p) = tip_scanner {
-                    out["tip_scanner_mm"] = json!([p.x, p.y, p.z]);
-                }
-                println!("{out}");
-            } else {
-                println!(
-                    "tip (robot frame): ({:.3}, {:.3}, {:.3}) mm",
-                    tip.x, tip.y, tip.z
-                );
-                if let Some(p) = tip_scanner {
-                    println!(
-                        "tip (scanner frame): ({:.3}, {:.3}, {:.3}) mm",
-                        p.x, p.y, p.z
-                    );
-                }
-                for v in &violations {
-                    println!("outside the workspace: {v}");
-                }
-            }
-            Ok(ExitCode::SUCCESS)
+            print_fk(&robot, calibration.as_ref(), &q, json);
         }
         Command::Ik {
             target,
@@ -230,7 +174,77 @@ fn run(cli: Cli) -> Result<ExitCode> {
             };
             let robot_from_scanner = calibration.as_ref().map(Calibration::robot_from_scanner);
             let in_robot = target.in_robot_frame(robot_from_scanner.as_ref())?;
-            Ok(print_ik(&robot, &in_robot, json))
+            return Ok(print_ik(&robot, &in_robot, json));
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// One row of `controller targets`: where it lies in the robot frame and
+/// the joints that reach it, or why none do.
+fn print_target(
+    row: &formats::targets::TargetRow,
+    p: &Point3<f64>,
+    reach: &Result<Joints, robot_model::Refusal>,
+    json: bool,
+) {
+    if json {
+        println!(
+            "{}",
+            json!({
+                "id": row.id,
+                "label": row.label,
+                "robot_mm": [p.x, p.y, p.z],
+                "reachable": reach.is_ok(),
+                "refused": reach.as_ref().err().map(|r| r.to_string()),
+            })
+        );
+    } else {
+        let what = match reach {
+            Ok(q) => format!(
+                "translation {:.3} mm, rotation {:.3}°, insertion {:.3} mm",
+                q.translation_mm,
+                q.rotation_rad.to_degrees(),
+                q.insertion_mm
+            ),
+            Err(r) => format!("unreachable: {r}"),
+        };
+        println!(
+            "{} (#{}): robot ({:.3}, {:.3}, {:.3}) mm; {what}",
+            row.label, row.id, p.x, p.y, p.z
+        );
+    }
+}
+
+/// `controller fk`: the tip of joints `q`, in the robot frame (and the
+/// scanner's with a calibration), and the limits they break.
+fn print_fk(robot: &Robot, calibration: Option<&Calibration>, q: &Joints, json: bool) {
+    let tip = robot.tip(q);
+    let violations = robot.workspace().violations(q);
+    let tip_scanner = calibration.map(|c| c.scanner_from_robot * tip);
+    if json {
+        let mut out = json!({
+            "tip_mm": [tip.x, tip.y, tip.z],
+            "within_workspace": violations.is_empty(),
+            "violations": violations.iter().map(|v| v.to_string()).collect::<Vec<_>>(),
+        });
+        if let Some(p) = tip_scanner {
+            out["tip_scanner_mm"] = json!([p.x, p.y, p.z]);
+        }
+        println!("{out}");
+    } else {
+        println!(
+            "tip (robot frame): ({:.3}, {:.3}, {:.3}) mm",
+            tip.x, tip.y, tip.z
+        );
+        if let Some(p) = tip_scanner {
+            println!(
+                "tip (scanner frame): ({:.3}, {:.3}, {:.3}) mm",
+                p.x, p.y, p.z
+            );
+        }
+        for v in &violations {
+            println!("outside the workspace: {v}");
         }
     }
 }

@@ -226,55 +226,13 @@ pub fn read_plus_sequence(
             first_line: line_number,
             ..Frame::default()
         });
-        if field == "Timestamp" {
-            let t: f64 = value
-                .parse()
-                .ok()
-                .filter(|t: &f64| t.is_finite() && *t >= 0.0)
-                .ok_or_else(|| {
-                    err(
-                        line_number,
-                        PlusProblem::BadTimestamp {
-                            field: key.to_string(),
-                            value: value.to_string(),
-                        },
-                    )
-                })?;
-            frame.timestamp_s = Some(t);
-        } else if let Some(name) = field.strip_suffix("TransformStatus") {
-            frame.statuses.insert(name.to_string(), value.to_string());
-        } else if let Some(name) = field.strip_suffix("Transform") {
-            let m = parse_matrix(key, value).map_err(|p| err(line_number, p))?;
-            frame.transforms.insert(name.to_string(), m);
-        } else if markers.iter().any(|m| m.name == field) {
-            // Some PLUS versions name a transform without the suffix.
-            let m = parse_matrix(key, value).map_err(|p| err(line_number, p))?;
-            frame.transforms.insert(field.to_string(), m);
-        }
+        read_field(frame, key, field, value, markers).map_err(|p| err(line_number, p))?;
     }
     if frames.is_empty() {
         return Err(err(0, PlusProblem::NoFrames));
     }
-    for m in markers {
-        if !frames.values().any(|f| f.transforms.contains_key(&m.name)) {
-            let mut names: Vec<&str> = frames
-                .values()
-                .flat_map(|f| f.transforms.keys().map(String::as_str))
-                .collect();
-            names.sort_unstable();
-            names.dedup();
-            return Err(err(
-                0,
-                PlusProblem::UnknownTransform {
-                    name: m.name.clone(),
-                    available: if names.is_empty() {
-                        "none".into()
-                    } else {
-                        names.join(", ")
-                    },
-                },
-            ));
-        }
+    if let Some(problem) = a_marker_never_seen(&frames, markers) {
+        return Err(err(0, problem));
     }
     frames
         .into_iter()
@@ -304,6 +262,64 @@ pub fn read_plus_sequence(
             })
         })
         .collect()
+}
+
+/// One field of a frame: its timestamp, a transform's status, or a
+/// transform (named with or without the `Transform` suffix).
+fn read_field(
+    frame: &mut Frame,
+    key: &str,
+    field: &str,
+    value: &str,
+    markers: &[MarkerSource],
+) -> Result<(), PlusProblem> {
+    if field == "Timestamp" {
+        let t: f64 = value
+            .parse()
+            .ok()
+            .filter(|t: &f64| t.is_finite() && *t >= 0.0)
+            .ok_or_else(|| PlusProblem::BadTimestamp {
+                field: key.to_string(),
+                value: value.to_string(),
+            })?;
+        frame.timestamp_s = Some(t);
+    } else if let Some(name) = field.strip_suffix("TransformStatus") {
+        frame.statuses.insert(name.to_string(), value.to_string());
+    } else if let Some(name) = field.strip_suffix("Transform") {
+        frame
+            .transforms
+            .insert(name.to_string(), parse_matrix(key, value)?);
+    } else if markers.iter().any(|m| m.name == field) {
+        // Some PLUS versions name a transform without the suffix.
+        frame
+            .transforms
+            .insert(field.to_string(), parse_matrix(key, value)?);
+    }
+    Ok(())
+}
+
+/// A marker whose transform no frame has, with the transforms there are.
+fn a_marker_never_seen(
+    frames: &BTreeMap<u64, Frame>,
+    markers: &[MarkerSource],
+) -> Option<PlusProblem> {
+    let missing = markers
+        .iter()
+        .find(|m| !frames.values().any(|f| f.transforms.contains_key(&m.name)))?;
+    let mut names: Vec<&str> = frames
+        .values()
+        .flat_map(|f| f.transforms.keys().map(String::as_str))
+        .collect();
+    names.sort_unstable();
+    names.dedup();
+    Some(PlusProblem::UnknownTransform {
+        name: missing.name.clone(),
+        available: if names.is_empty() {
+            "none".into()
+        } else {
+            names.join(", ")
+        },
+    })
 }
 
 fn parse_matrix(key: &str, value: &str) -> Result<Matrix4<f64>, PlusProblem> {

@@ -264,64 +264,45 @@ pub enum EncodeError {
     Unwritable(String),
 }
 
-/// Writes `message` to the end of `out` (header, then body).
-pub fn encode(message: &Message, out: &mut Vec<u8>) -> Result<(), EncodeError> {
-    let name = message.device_name.as_bytes();
-    if name.len() > MAX_DEVICE_NAME {
-        return Err(EncodeError::DeviceName {
-            name: message.device_name.clone(),
-            len: name.len(),
-        });
-    }
-    match message.version {
-        1 if !message.metadata.is_empty() => {
-            return Err(EncodeError::MetadataInVersion1(1));
-        }
-        1 | 2 => {}
-        v => return Err(EncodeError::Version(v)),
-    }
-    let start = out.len();
-    out.resize(start + HEADER_SIZE, 0);
-    let body_start = out.len();
-
-    // Metadata, built first so the extended header can give its sizes.
+/// The version-2 metadata: its header (count, then per entry key size,
+/// value encoding and value size) and its body (keys and values).
+fn encode_metadata(metadata: &[(String, String)]) -> Result<(Vec<u8>, Vec<u8>), EncodeError> {
     let mut meta_header = Vec::new();
     let mut meta_body = Vec::new();
-    if message.version >= 2 {
-        let count = message.metadata.len();
-        if count > usize::from(u16::MAX) {
+    let count = metadata.len();
+    if count > usize::from(u16::MAX) {
+        return Err(EncodeError::TooLong {
+            field: "metadata count",
+            len: count,
+            max: usize::from(u16::MAX),
+        });
+    }
+    meta_header.extend_from_slice(&(count as u16).to_be_bytes());
+    for (key, value) in metadata {
+        if key.len() > usize::from(u16::MAX) {
             return Err(EncodeError::TooLong {
-                field: "metadata count",
-                len: count,
+                field: "metadata key",
+                len: key.len(),
                 max: usize::from(u16::MAX),
             });
         }
-        meta_header.extend_from_slice(&(count as u16).to_be_bytes());
-        for (key, value) in &message.metadata {
-            if key.len() > usize::from(u16::MAX) {
-                return Err(EncodeError::TooLong {
-                    field: "metadata key",
-                    len: key.len(),
-                    max: usize::from(u16::MAX),
-                });
-            }
-            let encoding = if value.is_ascii() {
-                ENCODING_US_ASCII
-            } else {
-                ENCODING_UTF8
-            };
-            meta_header.extend_from_slice(&(key.len() as u16).to_be_bytes());
-            meta_header.extend_from_slice(&encoding.to_be_bytes());
-            meta_header.extend_from_slice(&(value.len() as u32).to_be_bytes());
-            meta_body.extend_from_slice(key.as_bytes());
-            meta_body.extend_from_slice(value.as_bytes());
-        }
-        out.extend_from_slice(&(EXTENDED_HEADER_SIZE as u16).to_be_bytes());
-        out.extend_from_slice(&(meta_header.len() as u16).to_be_bytes());
-        out.extend_from_slice(&(meta_body.len() as u32).to_be_bytes());
-        out.extend_from_slice(&message.message_id.to_be_bytes());
+        let encoding = if value.is_ascii() {
+            ENCODING_US_ASCII
+        } else {
+            ENCODING_UTF8
+        };
+        meta_header.extend_from_slice(&(key.len() as u16).to_be_bytes());
+        meta_header.extend_from_slice(&encoding.to_be_bytes());
+        meta_header.extend_from_slice(&(value.len() as u32).to_be_bytes());
+        meta_body.extend_from_slice(key.as_bytes());
+        meta_body.extend_from_slice(value.as_bytes());
     }
-    match &message.content {
+    Ok((meta_header, meta_body))
+}
+
+/// The body of `content`, to the end of `out`.
+fn encode_content(content: &Content, out: &mut Vec<u8>) -> Result<(), EncodeError> {
+    match content {
         Content::Transform { matrix } => {
             // Column by column: R11 R21 R31, R12 R22 R32, R13 R23 R33, TX TY TZ.
             for col in 0..4 {
@@ -388,6 +369,41 @@ pub fn encode(message: &Message, out: &mut Vec<u8>) -> Result<(), EncodeError> {
         }
         Content::Other { type_name } => return Err(EncodeError::Unwritable(type_name.clone())),
     }
+    Ok(())
+}
+
+/// Writes `message` to the end of `out` (header, then body).
+pub fn encode(message: &Message, out: &mut Vec<u8>) -> Result<(), EncodeError> {
+    let name = message.device_name.as_bytes();
+    if name.len() > MAX_DEVICE_NAME {
+        return Err(EncodeError::DeviceName {
+            name: message.device_name.clone(),
+            len: name.len(),
+        });
+    }
+    match message.version {
+        1 if !message.metadata.is_empty() => {
+            return Err(EncodeError::MetadataInVersion1(1));
+        }
+        1 | 2 => {}
+        v => return Err(EncodeError::Version(v)),
+    }
+    let start = out.len();
+    out.resize(start + HEADER_SIZE, 0);
+    let body_start = out.len();
+
+    // Metadata, built first so the extended header can give its sizes.
+    let (meta_header, meta_body) = if message.version >= 2 {
+        let (meta_header, meta_body) = encode_metadata(&message.metadata)?;
+        out.extend_from_slice(&(EXTENDED_HEADER_SIZE as u16).to_be_bytes());
+        out.extend_from_slice(&(meta_header.len() as u16).to_be_bytes());
+        out.extend_from_slice(&(meta_body.len() as u32).to_be_bytes());
+        out.extend_from_slice(&message.message_id.to_be_bytes());
+        (meta_header, meta_body)
+    } else {
+        (Vec::new(), Vec::new())
+    };
+    encode_content(&message.content, out)?;
     out.extend_from_slice(&meta_header);
     out.extend_from_slice(&meta_body);
 

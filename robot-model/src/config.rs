@@ -572,14 +572,7 @@ impl RobotConfig {
             ),
             ("registration.jump_window_ms", g.jump_window_ms),
         ];
-        for (field, value) in positive {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(ConfigError::Invalid {
-                    field,
-                    reason: format!("{value} must be > 0"),
-                });
-            }
-        }
+        require(&positive, |v| v.is_finite() && v > 0.0, "be > 0")?;
         let in_unit = [
             ("servo.tracking.gain", t.gain),
             ("servo.tracking.insertion_gain", t.insertion_gain),
@@ -589,14 +582,7 @@ impl RobotConfig {
             ("plant.dropout_fraction", p.dropout_fraction),
             ("plant.spike_fraction", p.spike_fraction),
         ];
-        for (field, value) in in_unit {
-            if !(0.0..=1.0).contains(&value) {
-                return Err(ConfigError::Invalid {
-                    field,
-                    reason: format!("{value} must lie in 0 … 1"),
-                });
-            }
-        }
+        require(&in_unit, |v| (0.0..=1.0).contains(&v), "lie in 0 … 1")?;
         let n = &self.navigation;
         let non_negative = [
             ("navigation.retract_past_mm", n.retract_past_mm),
@@ -623,14 +609,7 @@ impl RobotConfig {
             ("plant.marker_noise_mm", p.marker_noise_mm),
             ("plant.tip_noise_mm", p.tip_noise_mm),
         ];
-        for (field, value) in non_negative {
-            if !(value.is_finite() && value >= 0.0) {
-                return Err(ConfigError::Invalid {
-                    field,
-                    reason: format!("{value} must be ≥ 0"),
-                });
-            }
-        }
+        require(&non_negative, |v| v.is_finite() && v >= 0.0, "be ≥ 0")?;
         if !(p.encoder_rate_hz.is_finite()
             && (0.0..=MAX_ENCODER_RATE_HZ).contains(&p.encoder_rate_hz))
         {
@@ -750,6 +729,22 @@ impl Anatomy {
             rotation_rad: range(-rotation, rotation),
             insertion_mm: range(near / sin_a, (near + d) / sin_a),
         })
+    }
+}
+
+/// Refuses the first of `fields` that `ok` refuses: its value "must
+/// `must`".
+fn require(
+    fields: &[(&'static str, f64)],
+    ok: impl Fn(f64) -> bool,
+    must: &str,
+) -> Result<(), ConfigError> {
+    match fields.iter().find(|(_, v)| !ok(*v)) {
+        Some(&(field, value)) => Err(ConfigError::Invalid {
+            field,
+            reason: format!("{value} must {must}"),
+        }),
+        None => Ok(()),
     }
 }
 
