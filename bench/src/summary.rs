@@ -272,57 +272,7 @@ pub fn table(runs: &[RunResult], floors: &[FloorResult]) -> String {
         "overhead"
     );
     for r in runs {
-        let c = r.control_path();
-        let iox = runs
-            .iter()
-            .find(|o| {
-                o.transport == "iceoryx2"
-                    && o.wait == r.wait
-                    && o.placement == r.placement
-                    && o.rate_hz == r.rate_hz
-                    && o.extra_subscribers == r.extra_subscribers
-            })
-            .map(RunResult::control_path);
-        // The adaptive wait has no floor of its own: a ping-pong is no
-        // periodic stream, so it blocks.
-        let floor_wait = if r.wait == "adaptive" {
-            "block"
-        } else {
-            r.wait.as_str()
-        };
-        let floor = floors
-            .iter()
-            .find(|f| f.transport == r.transport && f.wait == floor_wait);
-        let cpu = |p: &str| {
-            format!(
-                "{:.1}",
-                r.cpu_ns_per_sample.get(p).copied().unwrap_or(0.0) / 1e3
-            )
-        };
-        let _ = writeln!(
-            out,
-            "{:<18} {:<8} {:<8} {:>2} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6} {:>7} {:>7} {:>7} {:>9} {:>9} {:>8}",
-            r.transport,
-            r.wait,
-            r.placement,
-            r.extra_subscribers,
-            us(c.p50_ns),
-            us(c.p90_ns),
-            us(c.p99_ns),
-            us(c.p999_ns),
-            us(c.p9999_ns),
-            us(c.max_ns),
-            ratio(c.p50_ns, iox.map(|i| i.p50_ns)),
-            ratio(c.p99_ns, iox.map(|i| i.p99_ns)),
-            r.lost,
-            r.superseded,
-            cpu("registration"),
-            cpu("controller"),
-            cpu("tracker-feed"),
-            floor.map_or("–".into(), |f| us(f.p50_ns)),
-            floor.map_or("–".into(), |f| us(f.p99_ns)),
-            floor.map_or("–".into(), |f| ratio(c.p50_ns, Some(f.p50_ns))),
-        );
+        run_row(&mut out, r, runs, floors);
     }
     let _ = writeln!(
         out,
@@ -343,4 +293,60 @@ pub fn table(runs: &[RunResult], floors: &[FloorResult]) -> String {
         );
     }
     out
+}
+
+/// One run's row: its control path beside iceoryx2's under the same wait,
+/// and the floor of its transport.
+fn run_row(out: &mut String, r: &RunResult, runs: &[RunResult], floors: &[FloorResult]) {
+    let c = r.control_path();
+    let iox = runs
+        .iter()
+        .find(|o| {
+            o.transport == "iceoryx2"
+                && o.wait == r.wait
+                && o.placement == r.placement
+                && o.rate_hz == r.rate_hz
+                && o.extra_subscribers == r.extra_subscribers
+        })
+        .map(RunResult::control_path);
+    // The adaptive wait has no floor of its own: a ping-pong is no
+    // periodic stream, so it blocks.
+    let floor_wait = if r.wait == "adaptive" {
+        "block"
+    } else {
+        r.wait.as_str()
+    };
+    let floor = floors
+        .iter()
+        .find(|f| f.transport == r.transport && f.wait == floor_wait);
+    let cpu = |p: &str| {
+        format!(
+            "{:.1}",
+            r.cpu_ns_per_sample.get(p).copied().unwrap_or(0.0) / 1e3
+        )
+    };
+    let _ = writeln!(
+        out,
+        "{:<18} {:<8} {:<8} {:>2} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6} {:>7} {:>7} {:>7} {:>9} {:>9} {:>8}",
+        r.transport,
+        r.wait,
+        r.placement,
+        r.extra_subscribers,
+        us(c.p50_ns),
+        us(c.p90_ns),
+        us(c.p99_ns),
+        us(c.p999_ns),
+        us(c.p9999_ns),
+        us(c.max_ns),
+        ratio(c.p50_ns, iox.map(|i| i.p50_ns)),
+        ratio(c.p99_ns, iox.map(|i| i.p99_ns)),
+        r.lost,
+        r.superseded,
+        cpu("registration"),
+        cpu("controller"),
+        cpu("tracker-feed"),
+        floor.map_or("–".into(), |f| us(f.p50_ns)),
+        floor.map_or("–".into(), |f| us(f.p99_ns)),
+        floor.map_or("–".into(), |f| ratio(c.p50_ns, Some(f.p50_ns))),
+    );
 }

@@ -280,6 +280,10 @@ fn a_subscriber_that_falls_behind_loses_samples_and_counts_them() {
 /// (never more than a window ahead of registration's poses, seen by a second
 /// subscriber, so nothing overflows however slow the machine), and every
 /// setpoint the controller sent.
+#[allow(
+    clippy::too_many_lines,
+    reason = "a test harness: the same two loops wired over crossbeam and over the process transports, side by side so the two wirings can be compared"
+)]
 fn shipped_loops(
     transport: Transport,
     mode: WaitMode,

@@ -247,48 +247,8 @@ pub fn build(
     let truth: BTreeMap<u32, TargetTruth> = of("tracker-feed")
         .and_then(|s| serde_json::from_value(s.extra["truth"].clone()).ok())
         .unwrap_or_default();
-    let encoders = of("tracker-feed")
-        .and_then(|s| s.extra["joint_states_published"].as_u64())
-        .filter(|n| *n > 0)
-        .map(|published| {
-            let controller = of("controller");
-            let consumed: SampleCounts = controller
-                .and_then(|s| serde_json::from_value(s.extra["joint_states"].clone()).ok())
-                .unwrap_or_default();
-            let read: Vec<(u64, u64)> = controller
-                .and_then(|s| s.extra["joint_states_seqs"].as_array())
-                .map(|ranges| {
-                    ranges
-                        .iter()
-                        .filter_map(|r| Some((r["first"].as_u64()?, r["last"].as_u64()?)))
-                        .collect()
-                })
-                .unwrap_or_default();
-            encoder_account(published, witnessed, &read, consumed)
-        });
-    let targets = of("controller")
-        .and_then(|s| s.extra["targets"].as_array().cloned())
-        .unwrap_or_default()
-        .iter()
-        .map(|t| {
-            let id = t["id"].as_u64().unwrap_or(0) as u32;
-            let truth = truth.get(&id);
-            TargetReport {
-                id,
-                label: t["label"].as_str().map(str::to_string),
-                reachable: t["reachable"].as_bool().unwrap_or(false),
-                refused_reason: t["refused_reason"].as_str().map(str::to_string),
-                true_error_mm: truth.map(|t| t.error_mm),
-                tracked_error_mm: t["tracked_error_mm"].as_f64(),
-                converged: t["converged"].as_bool().unwrap_or(false),
-                time_to_converge_s: truth.and_then(|t| t.time_to_converge_s),
-                overshoot_mm: truth.and_then(|t| t.overshoot_mm),
-                tracked_time_to_converge_s: t["time_to_converge_s"].as_f64(),
-                setpoints_sent: t["setpoints_sent"].as_u64().unwrap_or(0),
-                note: t["note"].as_str().map(str::to_string),
-            }
-        })
-        .collect();
+    let encoders = encoder_report(of("tracker-feed"), of("controller"), witnessed);
+    let targets = target_reports(of("controller"), &truth);
     let cpu_ns_per_sample = stats
         .iter()
         .filter_map(|s| {
@@ -310,6 +270,61 @@ pub fn build(
         },
         histograms,
     )
+}
+
+/// The encoders' account, where the feed published joint states: what the
+/// controller read of each feed instance against what it published.
+fn encoder_report(
+    feed: Option<&ProcessStats>,
+    controller: Option<&ProcessStats>,
+    witnessed: &[u64],
+) -> Option<EncoderReport> {
+    let published = feed
+        .and_then(|s| s.extra["joint_states_published"].as_u64())
+        .filter(|n| *n > 0)?;
+    let consumed: SampleCounts = controller
+        .and_then(|s| serde_json::from_value(s.extra["joint_states"].clone()).ok())
+        .unwrap_or_default();
+    let read: Vec<(u64, u64)> = controller
+        .and_then(|s| s.extra["joint_states_seqs"].as_array())
+        .map(|ranges| {
+            ranges
+                .iter()
+                .filter_map(|r| Some((r["first"].as_u64()?, r["last"].as_u64()?)))
+                .collect()
+        })
+        .unwrap_or_default();
+    Some(encoder_account(published, witnessed, &read, consumed))
+}
+
+/// Each target as the controller ended it, with the plant's truth of it.
+fn target_reports(
+    controller: Option<&ProcessStats>,
+    truth: &BTreeMap<u32, TargetTruth>,
+) -> Vec<TargetReport> {
+    controller
+        .and_then(|s| s.extra["targets"].as_array().cloned())
+        .unwrap_or_default()
+        .iter()
+        .map(|t| {
+            let id = t["id"].as_u64().unwrap_or(0) as u32;
+            let truth = truth.get(&id);
+            TargetReport {
+                id,
+                label: t["label"].as_str().map(str::to_string),
+                reachable: t["reachable"].as_bool().unwrap_or(false),
+                refused_reason: t["refused_reason"].as_str().map(str::to_string),
+                true_error_mm: truth.map(|t| t.error_mm),
+                tracked_error_mm: t["tracked_error_mm"].as_f64(),
+                converged: t["converged"].as_bool().unwrap_or(false),
+                time_to_converge_s: truth.and_then(|t| t.time_to_converge_s),
+                overshoot_mm: truth.and_then(|t| t.overshoot_mm),
+                tracked_time_to_converge_s: t["time_to_converge_s"].as_f64(),
+                setpoints_sent: t["setpoints_sent"].as_u64().unwrap_or(0),
+                note: t["note"].as_str().map(str::to_string),
+            }
+        })
+        .collect()
 }
 
 /// The navigation's sessions, one paragraph each: what it sent, the
@@ -346,6 +361,35 @@ fn navigation_lines(n: &serde_json::Value) -> String {
             count("targets_refused"),
             count("motions_converged"),
             count("motions_not_converged"),
+        ));
+    }
+    out
+}
+
+/// The encoders' account line, and what it leaves unaccounted for.
+fn encoder_lines(e: &EncoderReport) -> String {
+    let mut out = String::new();
+    let c = &e.consumed;
+    out.push_str(&format!(
+        "encoder readings: {} published{} = {} processed + {} superseded + {} rejected {:?} + {} lost + {} before the controller's first read + {} after its last\n",
+        e.published,
+        if e.publishers > 1 {
+            format!(" by {} feeds in turn", e.publishers)
+        } else {
+            String::new()
+        },
+        c.processed,
+        c.superseded,
+        c.rejected.values().sum::<u64>(),
+        c.rejected,
+        c.lost,
+        e.before_first_read,
+        e.after_last_read
+    ));
+    if e.accounted() != e.published {
+        out.push_str(&format!(
+            "encoder readings: {} unaccounted for (a restarted controller's counts are its own)\n",
+            e.published.abs_diff(e.accounted())
         ));
     }
     out
@@ -419,29 +463,7 @@ impl Report {
             s.published, s.processed, s.superseded, rejected, s.rejected, s.lost, s.lost_at_end
         ));
         if let Some(e) = &self.encoders {
-            let c = &e.consumed;
-            out.push_str(&format!(
-                "encoder readings: {} published{} = {} processed + {} superseded + {} rejected {:?} + {} lost + {} before the controller's first read + {} after its last\n",
-                e.published,
-                if e.publishers > 1 {
-                    format!(" by {} feeds in turn", e.publishers)
-                } else {
-                    String::new()
-                },
-                c.processed,
-                c.superseded,
-                c.rejected.values().sum::<u64>(),
-                c.rejected,
-                c.lost,
-                e.before_first_read,
-                e.after_last_read
-            ));
-            if e.accounted() != e.published {
-                out.push_str(&format!(
-                    "encoder readings: {} unaccounted for (a restarted controller's counts are its own)\n",
-                    e.published.abs_diff(e.accounted())
-                ));
-            }
+            out.push_str(&encoder_lines(e));
         }
         out
     }

@@ -877,125 +877,198 @@ fn watch(
     witnesses: &mut Witnesses,
     audit: &mut Audit,
 ) -> Result<Watched> {
-    let bar = if args.quiet {
-        indicatif::ProgressBar::hidden()
-    } else {
-        indicatif::ProgressBar::new_spinner()
-    };
-    let start = Instant::now();
-    let mut control_path = Latency::default();
-    let mut last: Option<JointSetpoint> = None;
-    let mut last_draw = Instant::now();
-    let mut watched = Watched {
-        died: None,
-        interrupted: false,
-        duration_s: 0.0,
-        target_events: Vec::new(),
-        memory: BTreeMap::new(),
-    };
-    let mut open_deaths: BTreeMap<&'static str, usize> = BTreeMap::new();
-    let mut last_memory_reading = Instant::now();
-    let restart_delay = Duration::from_secs_f64(args.restart_delay_ms / 1e3);
+    let mut watch = Watch::new(args);
     loop {
         if witnesses.wake.wait(Duration::from_millis(50))? == Wait::Stop || terminating(node) {
-            watched.interrupted = true;
+            watch.watched.interrupted = true;
             break;
         }
-        witnesses.drain_into(audit)?;
-        while let Some(sp) = witnesses.setpoints.try_receive()? {
-            if sp.acquired_ns != 0 {
-                control_path.record_between(sp.acquired_ns, sp.commanded_ns);
-            }
-            audit.setpoint(sp.commanded_ns, sp.acquired_ns, sp.status());
-            last = Some(sp);
+        watch.take_streams(witnesses, audit)?;
+        watch.draw();
+        if watch.on_death(args, children, audit) {
+            break;
         }
-        while let Some(e) = witnesses.target_events.try_receive()? {
-            watched.target_events.push(e);
-        }
-        if last_draw.elapsed() > Duration::from_millis(100) {
-            last_draw = Instant::now();
-            bar.set_message(status_line(start, last.as_ref(), &control_path));
-            bar.tick();
-        }
-        if let Some(c) = children.newly_ended() {
-            let status = c.poll().expect("ended");
-            if c.name == "controller" && status.success() {
-                break;
-            }
-            if c.restarts >= args.restart_limit {
-                watched.died = Some((c.name, status));
-                break;
-            }
-            let at_s = start.elapsed().as_secs_f64();
-            c.down = Some(Down { at_s, status });
-            let name = c.name;
-            open_deaths.insert(
-                name,
-                audit.died(Restart::death(
-                    name,
-                    describe(&status),
-                    at_s,
-                    shared_types::clock::monotonic_ns(),
-                )),
-            );
-            bar.suspend(|| {
-                eprintln!(
-                    "guidance: {name} died ({}) at {at_s:.2} s; restarting in {} ms",
-                    describe(&status),
-                    args.restart_delay_ms
-                )
-            });
-        }
-        if let Some(name) = children.due_for_restart(start.elapsed().as_secs_f64(), restart_delay) {
-            // Clear what the dead process left in shared memory, start it again.
-            let cleaned = node.try_cleanup_dead_nodes();
-            let extra = if name == "controller" {
-                vec![
-                    "--skip-targets".to_string(),
-                    watched.target_events.len().to_string(),
-                ]
-            } else {
-                Vec::new()
-            };
-            let restarts = children.restart(name, &extra)?;
-            if let Some(m) = watched.memory.get_mut(name) {
-                m.restarted();
-            }
-            if let Some(i) = open_deaths.remove(name) {
-                audit.restarted(i, start.elapsed().as_secs_f64(), cleaned.cleanups);
-            }
-            bar.suspend(|| {
-                eprintln!(
-                    "guidance: {name} restarted ({restarts} of {}); {} dead node(s) cleaned up",
-                    args.restart_limit, cleaned.cleanups
-                )
-            });
-        }
-        if last_memory_reading.elapsed() >= Duration::from_secs(1) {
-            last_memory_reading = Instant::now();
-            let t = start.elapsed().as_secs_f64();
-            let running = children
-                .children()
-                .iter()
-                .filter(|c| c.down.is_none())
-                .map(|c| (c.name, c.pid()));
-            for (name, pid) in running.chain([("guidance", std::process::id())]) {
-                if let Some(kib) = guidance::audit::rss_kib(pid) {
-                    watched
-                        .memory
-                        .entry(name)
-                        .or_default()
-                        .read(t, kib, args.warmup_s);
-                }
-            }
-        }
-        if start.elapsed().as_secs_f64() >= args.duration_s() {
+        watch.restart_the_due(args, node, children, audit)?;
+        watch.read_memory(args, children);
+        if watch.start.elapsed().as_secs_f64() >= args.duration_s() {
             break;
         }
     }
-    bar.finish_and_clear();
-    watched.duration_s = start.elapsed().as_secs_f64();
-    Ok(watched)
+    watch.bar.finish_and_clear();
+    watch.watched.duration_s = watch.start.elapsed().as_secs_f64();
+    Ok(watch.watched)
+}
+
+/// The watch's state between its rounds.
+struct Watch {
+    bar: indicatif::ProgressBar,
+    start: Instant,
+    /// The control path as the launcher's witness sees it, for the status line.
+    control_path: Latency,
+    last: Option<JointSetpoint>,
+    last_draw: Instant,
+    watched: Watched,
+    /// The audit's entry of each death not yet restarted, by process.
+    open_deaths: BTreeMap<&'static str, usize>,
+    last_memory_reading: Instant,
+    restart_delay: Duration,
+}
+
+impl Watch {
+    fn new(args: &RunArgs) -> Self {
+        Self {
+            bar: if args.quiet {
+                indicatif::ProgressBar::hidden()
+            } else {
+                indicatif::ProgressBar::new_spinner()
+            },
+            start: Instant::now(),
+            control_path: Latency::default(),
+            last: None,
+            last_draw: Instant::now(),
+            watched: Watched {
+                died: None,
+                interrupted: false,
+                duration_s: 0.0,
+                target_events: Vec::new(),
+                memory: BTreeMap::new(),
+            },
+            open_deaths: BTreeMap::new(),
+            last_memory_reading: Instant::now(),
+            restart_delay: Duration::from_secs_f64(args.restart_delay_ms / 1e3),
+        }
+    }
+
+    /// The witnesses' streams into the audit, the setpoints into the status
+    /// line, the target events kept.
+    fn take_streams(&mut self, witnesses: &mut Witnesses, audit: &mut Audit) -> Result<()> {
+        witnesses.drain_into(audit)?;
+        while let Some(sp) = witnesses.setpoints.try_receive()? {
+            if sp.acquired_ns != 0 {
+                self.control_path
+                    .record_between(sp.acquired_ns, sp.commanded_ns);
+            }
+            audit.setpoint(sp.commanded_ns, sp.acquired_ns, sp.status());
+            self.last = Some(sp);
+        }
+        while let Some(e) = witnesses.target_events.try_receive()? {
+            self.watched.target_events.push(e);
+        }
+        Ok(())
+    }
+
+    /// The live status line, ten times a second.
+    fn draw(&mut self) {
+        if self.last_draw.elapsed() > Duration::from_millis(100) {
+            self.last_draw = Instant::now();
+            self.bar.set_message(status_line(
+                self.start,
+                self.last.as_ref(),
+                &self.control_path,
+            ));
+            self.bar.tick();
+        }
+    }
+
+    /// A child that ended: the controller done ends the run, one past its
+    /// restarts ends it as died; any other is marked down for a restart.
+    /// Whether the run ends.
+    fn on_death(&mut self, args: &RunArgs, children: &mut Supervisor, audit: &mut Audit) -> bool {
+        let Some(c) = children.newly_ended() else {
+            return false;
+        };
+        let status = c.poll().expect("ended");
+        if c.name == "controller" && status.success() {
+            return true;
+        }
+        if c.restarts >= args.restart_limit {
+            self.watched.died = Some((c.name, status));
+            return true;
+        }
+        let at_s = self.start.elapsed().as_secs_f64();
+        c.down = Some(Down { at_s, status });
+        let name = c.name;
+        self.open_deaths.insert(
+            name,
+            audit.died(Restart::death(
+                name,
+                describe(&status),
+                at_s,
+                shared_types::clock::monotonic_ns(),
+            )),
+        );
+        self.bar.suspend(|| {
+            eprintln!(
+                "guidance: {name} died ({}) at {at_s:.2} s; restarting in {} ms",
+                describe(&status),
+                args.restart_delay_ms
+            )
+        });
+        false
+    }
+
+    /// Restarts a child whose restart delay has passed, once what the dead
+    /// process left in shared memory is cleared; a controller resumes at
+    /// the first target it had not finished.
+    fn restart_the_due(
+        &mut self,
+        args: &RunArgs,
+        node: &Node<Events>,
+        children: &mut Supervisor,
+        audit: &mut Audit,
+    ) -> Result<()> {
+        let Some(name) =
+            children.due_for_restart(self.start.elapsed().as_secs_f64(), self.restart_delay)
+        else {
+            return Ok(());
+        };
+        let cleaned = node.try_cleanup_dead_nodes();
+        let extra = if name == "controller" {
+            vec![
+                "--skip-targets".to_string(),
+                self.watched.target_events.len().to_string(),
+            ]
+        } else {
+            Vec::new()
+        };
+        let restarts = children.restart(name, &extra)?;
+        if let Some(m) = self.watched.memory.get_mut(name) {
+            m.restarted();
+        }
+        if let Some(i) = self.open_deaths.remove(name) {
+            audit.restarted(i, self.start.elapsed().as_secs_f64(), cleaned.cleanups);
+        }
+        self.bar.suspend(|| {
+            eprintln!(
+                "guidance: {name} restarted ({restarts} of {}); {} dead node(s) cleaned up",
+                args.restart_limit, cleaned.cleanups
+            )
+        });
+        Ok(())
+    }
+
+    /// Each running process's resident memory, once a second.
+    fn read_memory(&mut self, args: &RunArgs, children: &Supervisor) {
+        if self.last_memory_reading.elapsed() < Duration::from_secs(1) {
+            return;
+        }
+        self.last_memory_reading = Instant::now();
+        let t = self.start.elapsed().as_secs_f64();
+        let running = children
+            .children()
+            .iter()
+            .filter(|c| c.down.is_none())
+            .map(|c| (c.name, c.pid()));
+        for (name, pid) in running.chain([("guidance", std::process::id())]) {
+            if let Some(kib) = guidance::audit::rss_kib(pid) {
+                self.watched
+                    .memory
+                    .entry(name)
+                    .or_default()
+                    .read(t, kib, args.warmup_s);
+            }
+        }
+    }
 }
 
 fn status_line(start: Instant, last: Option<&JointSetpoint>, control_path: &Latency) -> String {

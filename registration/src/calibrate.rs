@@ -266,6 +266,10 @@ struct SweepCircle {
 /// Calibrates the robot from rotation sweeps (each at one translation, recorded
 /// in `translation_mm`) and a needle file (tip readings with `insertion_mm` at
 /// the home pose, with the markers).
+#[allow(
+    clippy::too_many_lines,
+    reason = "one computation, read top to bottom: circles, axis, needle line, frame, quality; each step is a named fit"
+)]
 pub fn calibrate(
     sweeps: &[&[FeedSample]],
     needle: &[FeedSample],

@@ -101,28 +101,7 @@ fn run(command: Command) -> Result<()> {
         Command::Run(args) => live::run(&args),
         Command::Process(args) => live::process_file(&args),
         Command::TemporalCalibrate(args) => temporal_cli::temporal_calibrate(&args),
-        Command::Frame { markers, json } => {
-            let [m1, m2, m3] = markers.as_slice() else {
-                bail!(
-                    "{} markers given; give exactly three (--marker X,Y,Z three times)",
-                    markers.len()
-                );
-            };
-            let frame = marker_frame(m1, m2, m3).context("markers do not define a frame")?;
-            let rows = isometry_to_rows(&frame);
-            if json {
-                println!("{}", json!({ "scanner_from_marker": rows }));
-            } else {
-                println!("scanner_from_marker =");
-                for r in rows {
-                    println!(
-                        "  [{:>10.6} {:>10.6} {:>10.6} {:>12.6}]",
-                        r[0], r[1], r[2], r[3]
-                    );
-                }
-            }
-            Ok(())
-        }
+        Command::Frame { markers, json } => frame(&markers, json),
         Command::Calibrate {
             sweeps,
             needle,
@@ -131,27 +110,12 @@ fn run(command: Command) -> Result<()> {
             plain_least_squares,
             json,
         } => {
-            let sweep_samples = sweeps
-                .iter()
-                .map(|p| read_feed(p))
-                .collect::<Result<Vec<_>>>()?;
-            let needle_samples = read_feed(&needle)?;
             let options = if plain_least_squares {
                 CalibrationOptions::plain_least_squares()
             } else {
                 CalibrationOptions::default()
             };
-            let slices: Vec<&[FeedSample]> = sweep_samples.iter().map(Vec::as_slice).collect();
-            let calibration = calibrate(&slices, &needle_samples, &options).map_err(|e| {
-                let file = match e.input() {
-                    Some(Input::Sweep(i)) => {
-                        format!(" ({} is {})", Input::Sweep(i), sweeps[i].display())
-                    }
-                    Some(Input::Needle) => format!(" (needle file is {})", needle.display()),
-                    None => String::new(),
-                };
-                anyhow::anyhow!("calibration failed: {e}{file}")
-            })?;
+            let calibration = calibrate_files(&sweeps, &needle, &options)?;
             std::fs::write(&out, calibration.to_json())
                 .with_context(|| format!("cannot write calibration to {}", out.display()))?;
             let errors = match &truth {
@@ -183,6 +147,55 @@ fn run(command: Command) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// `registration frame`: the marker frame of exactly three markers.
+fn frame(markers: &[Point3<f64>], json: bool) -> Result<()> {
+    let [m1, m2, m3] = markers else {
+        bail!(
+            "{} markers given; give exactly three (--marker X,Y,Z three times)",
+            markers.len()
+        );
+    };
+    let frame = marker_frame(m1, m2, m3).context("markers do not define a frame")?;
+    let rows = isometry_to_rows(&frame);
+    if json {
+        println!("{}", json!({ "scanner_from_marker": rows }));
+    } else {
+        println!("scanner_from_marker =");
+        for r in rows {
+            println!(
+                "  [{:>10.6} {:>10.6} {:>10.6} {:>12.6}]",
+                r[0], r[1], r[2], r[3]
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The calibration of the sweep files and the needle file; a failure names
+/// the file it comes from.
+fn calibrate_files(
+    sweeps: &[PathBuf],
+    needle: &Path,
+    options: &CalibrationOptions,
+) -> Result<Calibration> {
+    let sweep_samples = sweeps
+        .iter()
+        .map(|p| read_feed(p))
+        .collect::<Result<Vec<_>>>()?;
+    let needle_samples = read_feed(needle)?;
+    let slices: Vec<&[FeedSample]> = sweep_samples.iter().map(Vec::as_slice).collect();
+    calibrate(&slices, &needle_samples, options).map_err(|e| {
+        let file = match e.input() {
+            Some(Input::Sweep(i)) => {
+                format!(" ({} is {})", Input::Sweep(i), sweeps[i].display())
+            }
+            Some(Input::Needle) => format!(" (needle file is {})", needle.display()),
+            None => String::new(),
+        };
+        anyhow::anyhow!("calibration failed: {e}{file}")
+    })
 }
 
 fn read_feed(path: &Path) -> Result<Vec<FeedSample>> {

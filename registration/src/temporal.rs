@@ -353,6 +353,10 @@ fn vertex(minus: f64, at: f64, plus: f64) -> f64 {
 /// Times `tracked` (the joints tracking measured, stamped as the tracker
 /// stamps) against `encoders` (the drives' readings), both on one clock.
 /// Joint values in internal units (mm, rad, mm).
+#[allow(
+    clippy::too_many_lines,
+    reason = "the temporal fit is one computation: the delay search, then each joint's transmission with its errors, in the order the derivation gives"
+)]
 pub fn estimate_delay(
     tracked: &[JointRow],
     encoders: &[JointRow],

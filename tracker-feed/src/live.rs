@@ -114,27 +114,11 @@ pub(crate) fn write_stats(args: &ProcessArgs, stats: &ProcessStats) -> Result<()
     Ok(())
 }
 
-/// `tracker-feed replay`.
+/// `tracker-feed replay`: the file (and its joint states) read, the
+/// schedule made, the markers published on it and the joint states on a
+/// thread of their own.
 pub fn replay(args: &ReplayArgs) -> Result<()> {
-    let plus = args
-        .file
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("mha"));
-    let samples = match (plus, args.markers.is_empty()) {
-        (true, true) => bail!(
-            "{}: a PLUS sequence file needs --markers NAME1,NAME2,NAME3 (its transforms, e.g. StylusToTracker)",
-            args.file.display()
-        ),
-        (true, false) => read_plus_sequence_file(&args.file, &args.markers)?,
-        (false, true) => read_feed_file(&args.file)?.1,
-        (false, false) => bail!(
-            "{}: --markers is for PLUS sequence files (.mha); a feed CSV names its markers m1…mN",
-            args.file.display()
-        ),
-    };
-    if samples.is_empty() {
-        bail!("{}: no samples to replay", args.file.display());
-    }
+    let samples = replay_samples(args)?;
     let period = period_ns(args.rate)?;
     // Pinned and prioritised before any thread starts, so threads inherit it.
     let placed = args.process.place()?;
@@ -184,18 +168,11 @@ pub fn replay(args: &ReplayArgs) -> Result<()> {
         });
     let spin = args.process.wait == WaitMode::Spin;
     let joint_thread = (!joints.is_empty()).then(|| {
-        let services = services.clone();
         let schedule: Vec<(u64, JointState)> = joints
             .iter()
             .map(|j| (start + j.t_ns.saturating_sub(first_t), j.to_wire(0)))
             .collect();
-        std::thread::spawn(move || -> Result<u64> {
-            let node = std::rc::Rc::new(services.node("tracker-feed-joints")?);
-            let mut out = Outbox::<JointState>::open(&node, &services.joint_states())?;
-            let stats = publish_paced(&mut out, schedule, spin, stop_requested)?;
-            std::thread::sleep(LINGER);
-            Ok(stats.published)
-        })
+        replay_joint_states(services.clone(), schedule, spin)
     });
     let mut stats = publish_paced(&mut markers, schedule, spin, stop_requested)?;
     if let Some(t) = joint_thread {
@@ -211,6 +188,47 @@ pub fn replay(args: &ReplayArgs) -> Result<()> {
     write_stats(&args.process, &stats)
 }
 
+/// The samples of the file to replay: a feed CSV, or a PLUS sequence file
+/// with `--markers` naming its transforms.
+fn replay_samples(args: &ReplayArgs) -> Result<Vec<FeedSample>> {
+    let plus = args
+        .file
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("mha"));
+    let samples = match (plus, args.markers.is_empty()) {
+        (true, true) => bail!(
+            "{}: a PLUS sequence file needs --markers NAME1,NAME2,NAME3 (its transforms, e.g. StylusToTracker)",
+            args.file.display()
+        ),
+        (true, false) => read_plus_sequence_file(&args.file, &args.markers)?,
+        (false, true) => read_feed_file(&args.file)?.1,
+        (false, false) => bail!(
+            "{}: --markers is for PLUS sequence files (.mha); a feed CSV names its markers m1…mN",
+            args.file.display()
+        ),
+    };
+    if samples.is_empty() {
+        bail!("{}: no samples to replay", args.file.display());
+    }
+    Ok(samples)
+}
+
+/// Publishes the joint states on their schedule, on a thread of its own;
+/// the thread gives how many it published.
+fn replay_joint_states(
+    services: transport::services::Services,
+    schedule: Vec<(u64, JointState)>,
+    spin: bool,
+) -> std::thread::JoinHandle<Result<u64>> {
+    std::thread::spawn(move || -> Result<u64> {
+        let node = std::rc::Rc::new(services.node("tracker-feed-joints")?);
+        let mut out = Outbox::<JointState>::open(&node, &services.joint_states())?;
+        let stats = publish_paced(&mut out, schedule, spin, stop_requested)?;
+        std::thread::sleep(LINGER);
+        Ok(stats.published)
+    })
+}
+
 /// `tracker-feed record`: every sample of the markers service to a feed
 /// file. The file's marker count is `--markers`, or the first sample's; a
 /// sample that does not fit is counted by reason and reported at exit, and a
@@ -221,8 +239,6 @@ pub fn record(args: &RecordArgs) -> Result<()> {
     }
     let file = std::fs::File::create(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let mut file = Some(std::io::BufWriter::new(file));
-    let mut writer: Option<FeedWriter<_>> = None;
     // Pinned and prioritised before any thread starts, so threads inherit it.
     let _placed = args.process.place()?;
     let services = args.process.services();
@@ -231,7 +247,7 @@ pub fn record(args: &RecordArgs) -> Result<()> {
     let _cleanup = transport::services::RemoveOnDrop(services.clone());
     let mut link = IoxLink::new(&services, "tracker-feed-recorder", args.process.wait)?;
     let mut markers = link.source::<MarkerSample>(&services.markers())?;
-    let mut joint_states = match &args.joints_out {
+    let joint_states = match &args.joints_out {
         Some(path) => {
             let file = std::fs::File::create(path)
                 .with_context(|| format!("cannot create {}", path.display()))?;
@@ -242,128 +258,181 @@ pub fn record(args: &RecordArgs) -> Result<()> {
         None => None,
     };
     let (_node, mut wake) = link.into_waker();
-    let mut joint_counts = SampleCounts::default();
-    let mut joint_seq = SequenceTracker::default();
-
-    let mut counts = SampleCounts::default();
-    let mut seq = SequenceTracker::default();
-    let mut received = 0u64;
+    let mut recorder = Recorder {
+        args,
+        file: Some(std::io::BufWriter::new(file)),
+        writer: None,
+        counts: SampleCounts::default(),
+        seq: SequenceTracker::default(),
+        received: 0,
+        joint_states,
+        joint_counts: SampleCounts::default(),
+        joint_seq: SequenceTracker::default(),
+        last_sample: None,
+    };
     let start = monotonic_ns();
     let end = args.duration.map(|d| start + (d * 1e9) as u64);
-    let mut last_sample: Option<u64> = None;
     loop {
         let now = monotonic_ns();
-        if end.is_some_and(|e| now >= e) {
+        if end.is_some_and(|e| now >= e) || recorder.idle_past(now) {
             break;
-        }
-        if let (Some(idle), Some(last)) = (args.idle_exit, last_sample) {
-            if (now - last) as f64 / 1e9 > idle {
-                break;
-            }
         }
         let outcome = wake.wait(Duration::from_millis(50))?;
         // A recorder never drops: it drains everything, also after a stop request.
-        if let Some((source, writer)) = joint_states.as_mut() {
-            while let Some(j) = source.try_receive()? {
-                last_sample = Some(monotonic_ns());
-                if source.take_new_publishers() > 0 {
-                    joint_seq = SequenceTracker::default();
-                }
-                match joint_seq.check(j.seq) {
-                    SequenceCheck::InOrder { lost } => joint_counts.lost += lost,
-                    SequenceCheck::NotNewer => {
-                        joint_counts.reject("not_newer");
-                        continue;
-                    }
-                }
-                writer.write(&JointRow::from_wire(&j))?;
-                joint_counts.processed += 1;
-            }
-        }
-        while let Some(s) = markers.try_receive()? {
-            received += 1;
-            last_sample = Some(monotonic_ns());
-            if markers.take_new_publishers() > 0 {
-                seq = SequenceTracker::default();
-            }
-            match seq.check(s.seq) {
-                SequenceCheck::InOrder { lost } => counts.lost += lost,
-                SequenceCheck::NotNewer => {
-                    counts.reject("not_newer");
-                    continue;
-                }
-            }
-            if let Some(f) = file.take() {
-                let n = args.markers.unwrap_or(usize::from(s.marker_count));
-                let layout = FeedLayout::new(n)
-                    .with_context(|| format!("sample {}: {n} markers", s.seq))?
-                    .with_tip()
-                    .with_joints();
-                writer = Some(FeedWriter::new(f, layout)?);
-            }
-            let Some(w) = writer.as_mut() else {
-                bail!("the feed writer of {} was lost", args.out.display());
-            };
-            if usize::from(s.marker_count) != w.layout().marker_count() {
-                counts.reject("marker_count");
-                continue;
-            }
-            w.write(&FeedSample::from_wire(&s))?;
-            counts.processed += 1;
-        }
+        recorder.take_joint_states()?;
+        recorder.take_markers(&mut markers)?;
         if outcome == Wait::Stop {
             break;
         }
     }
-    let file_markers = writer.as_ref().map(|w| w.layout().marker_count());
-    if let Some(w) = writer {
-        w.finish()?;
-    } else if args.markers.is_none() {
-        // Nothing fixed the layout, so there is not even a header to keep.
-        drop(file);
-        let _ = std::fs::remove_file(&args.out);
-    } else if let (Some(f), Some(n)) = (file, args.markers) {
-        FeedWriter::new(f, FeedLayout::new(n)?.with_tip().with_joints())?.finish()?;
-    }
-    let mut stats = ProcessStats::new("tracker-feed-recorder");
-    stats.consumed = Some(counts.clone());
-    if let Some((_, writer)) = joint_states {
-        writer.finish()?;
-        stats.extra = serde_json::json!({ "joint_states": joint_counts });
-        if let Some(path) = &args.joints_out {
-            eprintln!(
-                "tracker-feed record: wrote {} joint states to {}{}",
-                joint_counts.processed,
-                path.display(),
-                if joint_counts.lost > 0 {
-                    format!(
-                        "; {} lost (gaps in the sequence numbers)",
-                        joint_counts.lost
-                    )
-                } else {
-                    String::new()
-                }
-            );
+    recorder.finish(&services)
+}
+
+/// What `record` writes to, and what it has received and written.
+struct Recorder<'a> {
+    args: &'a RecordArgs,
+    /// The file, until the first sample (or `--markers`) fixes its layout.
+    file: Option<std::io::BufWriter<std::fs::File>>,
+    writer: Option<FeedWriter<std::io::BufWriter<std::fs::File>>>,
+    counts: SampleCounts,
+    seq: SequenceTracker,
+    received: u64,
+    /// With `--joints-out`: the joint states and their file.
+    joint_states: Option<(
+        transport::services::IoxSource<JointState>,
+        JointsWriter<std::io::BufWriter<std::fs::File>>,
+    )>,
+    joint_counts: SampleCounts,
+    joint_seq: SequenceTracker,
+    last_sample: Option<u64>,
+}
+
+impl Recorder<'_> {
+    /// Whether `--idle-exit` seconds have passed since the last sample.
+    fn idle_past(&self, now: u64) -> bool {
+        match (self.args.idle_exit, self.last_sample) {
+            (Some(idle), Some(last)) => (now - last) as f64 / 1e9 > idle,
+            _ => false,
         }
     }
-    write_stats(&args.process, &stats)?;
-    eprintln!(
-        "tracker-feed record: {}",
-        record_summary(&counts, received, file_markers, &args.out)
-    );
-    if received == 0 {
-        bail!(
-            "no marker sample arrived on {} ; nothing recorded (is the feed on this prefix?)",
-            services.markers()
-        );
+
+    /// Writes every joint state that arrived, in order.
+    fn take_joint_states(&mut self) -> Result<()> {
+        let Some((source, writer)) = self.joint_states.as_mut() else {
+            return Ok(());
+        };
+        while let Some(j) = source.try_receive()? {
+            self.last_sample = Some(monotonic_ns());
+            if source.take_new_publishers() > 0 {
+                self.joint_seq = SequenceTracker::default();
+            }
+            match self.joint_seq.check(j.seq) {
+                SequenceCheck::InOrder { lost } => self.joint_counts.lost += lost,
+                SequenceCheck::NotNewer => {
+                    self.joint_counts.reject("not_newer");
+                    continue;
+                }
+            }
+            writer.write(&JointRow::from_wire(&j))?;
+            self.joint_counts.processed += 1;
+        }
+        Ok(())
     }
-    if counts.processed == 0 {
-        bail!(
-            "none of the {received} samples received was written to {}",
-            args.out.display()
-        );
+
+    /// Writes every marker sample that arrived and fits the file's layout.
+    fn take_markers(
+        &mut self,
+        markers: &mut transport::services::IoxSource<MarkerSample>,
+    ) -> Result<()> {
+        while let Some(s) = markers.try_receive()? {
+            self.received += 1;
+            self.last_sample = Some(monotonic_ns());
+            if markers.take_new_publishers() > 0 {
+                self.seq = SequenceTracker::default();
+            }
+            match self.seq.check(s.seq) {
+                SequenceCheck::InOrder { lost } => self.counts.lost += lost,
+                SequenceCheck::NotNewer => {
+                    self.counts.reject("not_newer");
+                    continue;
+                }
+            }
+            if let Some(f) = self.file.take() {
+                let n = self.args.markers.unwrap_or(usize::from(s.marker_count));
+                let layout = FeedLayout::new(n)
+                    .with_context(|| format!("sample {}: {n} markers", s.seq))?
+                    .with_tip()
+                    .with_joints();
+                self.writer = Some(FeedWriter::new(f, layout)?);
+            }
+            let Some(w) = self.writer.as_mut() else {
+                bail!("the feed writer of {} was lost", self.args.out.display());
+            };
+            if usize::from(s.marker_count) != w.layout().marker_count() {
+                self.counts.reject("marker_count");
+                continue;
+            }
+            w.write(&FeedSample::from_wire(&s))?;
+            self.counts.processed += 1;
+        }
+        Ok(())
     }
-    Ok(())
+
+    /// Closes the files (a recording with no layout leaves no file), writes
+    /// the stats and says what was written; an error if nothing was.
+    fn finish(self, services: &transport::services::Services) -> Result<()> {
+        let args = self.args;
+        let file_markers = self.writer.as_ref().map(|w| w.layout().marker_count());
+        if let Some(w) = self.writer {
+            w.finish()?;
+        } else if args.markers.is_none() {
+            // Nothing fixed the layout, so there is not even a header to keep.
+            drop(self.file);
+            let _ = std::fs::remove_file(&args.out);
+        } else if let (Some(f), Some(n)) = (self.file, args.markers) {
+            FeedWriter::new(f, FeedLayout::new(n)?.with_tip().with_joints())?.finish()?;
+        }
+        let mut stats = ProcessStats::new("tracker-feed-recorder");
+        stats.consumed = Some(self.counts.clone());
+        if let Some((_, writer)) = self.joint_states {
+            writer.finish()?;
+            stats.extra = serde_json::json!({ "joint_states": self.joint_counts });
+            if let Some(path) = &args.joints_out {
+                eprintln!(
+                    "tracker-feed record: wrote {} joint states to {}{}",
+                    self.joint_counts.processed,
+                    path.display(),
+                    if self.joint_counts.lost > 0 {
+                        format!(
+                            "; {} lost (gaps in the sequence numbers)",
+                            self.joint_counts.lost
+                        )
+                    } else {
+                        String::new()
+                    }
+                );
+            }
+        }
+        write_stats(&args.process, &stats)?;
+        eprintln!(
+            "tracker-feed record: {}",
+            record_summary(&self.counts, self.received, file_markers, &args.out)
+        );
+        if self.received == 0 {
+            bail!(
+                "no marker sample arrived on {} ; nothing recorded (is the feed on this prefix?)",
+                services.markers()
+            );
+        }
+        if self.counts.processed == 0 {
+            bail!(
+                "none of the {} samples received was written to {}",
+                self.received,
+                args.out.display()
+            );
+        }
+        Ok(())
+    }
 }
 
 /// What a recording wrote and refused, for its last line.

@@ -19,7 +19,7 @@ use rand::{SeedableRng, rngs::StdRng};
 use robot_model::ExitAngle;
 use serde_json::json;
 use tracker_feed::synthetic::{
-    CalibrationRecordingSpec, MarkerNoise, SyntheticRobot, record_calibration,
+    CalibrationRecording, CalibrationRecordingSpec, MarkerNoise, SyntheticRobot, record_calibration,
 };
 
 #[derive(Parser)]
@@ -144,6 +144,18 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn synth_calibration(args: &SynthArgs) -> Result<()> {
+    check_synth(args)?;
+    let mut rng = StdRng::seed_from_u64(args.seed);
+    let robot = synth_robot(args, &mut rng)?;
+    let spec = synth_spec(args);
+    let recording = record_calibration(&robot, &spec, &mut rng);
+    let written = write_recording(args, &recording)?;
+    print_written(args, &spec, &written);
+    Ok(())
+}
+
+/// `synth-calibration`'s counts and fractions within their ranges.
+fn check_synth(args: &SynthArgs) -> Result<()> {
     if !(shared_types::MIN_MARKERS..=shared_types::MAX_MARKERS).contains(&args.markers) {
         bail!(
             "--markers {}: a marker tool has 3 to 8 markers",
@@ -161,9 +173,14 @@ fn synth_calibration(args: &SynthArgs) -> Result<()> {
     if args.sweeps == 0 || args.samples_per_sweep < 2 || args.tip_readings == 0 {
         bail!("--sweeps, --tip-readings must be ≥ 1 and --samples-per-sweep ≥ 2");
     }
+    Ok(())
+}
+
+/// The synthetic robot: at `--robot-origin` turned by
+/// `--robot-rotation-deg` where both are given, else placed at random.
+fn synth_robot(args: &SynthArgs, rng: &mut StdRng) -> Result<SyntheticRobot> {
     let exit_angle = ExitAngle::from_degrees(args.exit_angle_deg).context("--exit-angle-deg")?;
-    let mut rng = StdRng::seed_from_u64(args.seed);
-    let robot = match (&args.robot_origin, &args.robot_rotation_deg) {
+    Ok(match (&args.robot_origin, &args.robot_rotation_deg) {
         (Some(origin), Some(rpy)) => {
             let o = parse_triple(origin)
                 .map_err(anyhow::Error::msg)
@@ -175,10 +192,14 @@ fn synth_calibration(args: &SynthArgs) -> Result<()> {
                 Translation3::new(o[0], o[1], o[2]),
                 UnitQuaternion::from_euler_angles(r.to_radians(), p.to_radians(), y.to_radians()),
             );
-            SyntheticRobot::with_random_markers(&mut rng, pose, args.markers, exit_angle)
+            SyntheticRobot::with_random_markers(rng, pose, args.markers, exit_angle)
         }
-        _ => SyntheticRobot::random(&mut rng, args.markers, exit_angle),
-    };
+        _ => SyntheticRobot::random(rng, args.markers, exit_angle),
+    })
+}
+
+/// The recording's sweeps, tip depths and noise from the flags.
+fn synth_spec(args: &SynthArgs) -> CalibrationRecordingSpec {
     let spread = |n: usize, lo: f64, hi: f64| -> Vec<f64> {
         (0..n)
             .map(|i| {
@@ -190,7 +211,7 @@ fn synth_calibration(args: &SynthArgs) -> Result<()> {
             })
             .collect()
     };
-    let spec = CalibrationRecordingSpec {
+    CalibrationRecordingSpec {
         sweep_translations_mm: spread(args.sweeps, 0.0, 40.0),
         samples_per_sweep: args.samples_per_sweep,
         sweep_arc_deg: args.arc_deg,
@@ -204,17 +225,26 @@ fn synth_calibration(args: &SynthArgs) -> Result<()> {
             ..MarkerNoise::default()
         },
         ..CalibrationRecordingSpec::default()
-    };
-    let recording = record_calibration(&robot, &spec, &mut rng);
+    }
+}
 
+/// The files a recording was written to.
+struct Written {
+    sweeps: Vec<PathBuf>,
+    needle: PathBuf,
+    truth: PathBuf,
+}
+
+/// Writes the sweeps, the needle file and the truth into `--out-dir`.
+fn write_recording(args: &SynthArgs, recording: &CalibrationRecording) -> Result<Written> {
     let dir = &args.out_dir;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let layout = FeedLayout::new(args.markers)?.with_joints();
-    let mut sweep_paths = Vec::new();
+    let mut sweeps = Vec::new();
     for (i, sweep) in recording.sweeps.iter().enumerate() {
         let path = dir.join(format!("sweep_{}.csv", i + 1));
         write_feed(&path, layout, sweep)?;
-        sweep_paths.push(path);
+        sweeps.push(path);
     }
     let needle_path = dir.join("needle.csv");
     write_feed(&needle_path, layout.with_tip(), &recording.needle)?;
@@ -222,19 +252,29 @@ fn synth_calibration(args: &SynthArgs) -> Result<()> {
     std::fs::write(&truth_path, recording.truth.to_json())
         .with_context(|| format!("cannot write {}", truth_path.display()))?;
 
+    Ok(Written {
+        sweeps,
+        needle: needle_path,
+        truth: truth_path,
+    })
+}
+
+/// What was written, as JSON or with the command that calibrates from it.
+fn print_written(args: &SynthArgs, spec: &CalibrationRecordingSpec, written: &Written) {
+    let (sweep_paths, needle_path, truth_path) = (&written.sweeps, &written.needle, &written.truth);
     let show = |p: &Path| p.display().to_string();
     if args.json {
         println!(
             "{}",
             json!({
                 "sweeps": sweep_paths.iter().map(|p| show(p)).collect::<Vec<_>>(),
-                "needle": show(&needle_path),
-                "truth": show(&truth_path),
+                "needle": show(needle_path),
+                "truth": show(truth_path),
                 "seed": args.seed,
             })
         );
     } else {
-        for p in &sweep_paths {
+        for p in sweep_paths {
             println!("wrote {} ({} samples)", p.display(), spec.samples_per_sweep);
         }
         println!(
@@ -253,7 +293,6 @@ fn synth_calibration(args: &SynthArgs) -> Result<()> {
             truth_path.display()
         );
     }
-    Ok(())
 }
 
 pub(crate) fn write_feed(path: &Path, layout: FeedLayout, samples: &[FeedSample]) -> Result<()> {

@@ -133,6 +133,10 @@ fn phase_replies(id: &str, phase: &str, code: Option<u16>) -> Vec<(String, Strin
 }
 
 #[test]
+#[allow(
+    clippy::too_many_lines,
+    reason = "the whole 2021 session as the navigation sends it, reply after reply: split, it would no longer read as the transcript it checks"
+)]
 fn normal_workflow_2021_aligns_then_inserts() {
     let mut w = workflow(Dialect::Brp2021);
     let out = cmd(&mut w, "1", "START_UP");

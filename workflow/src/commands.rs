@@ -1,0 +1,198 @@
+//! The phase commands (`CMD_<id>` with a phase's name): the transition
+//! checked against the workflow's rules, then what entering the phase does,
+//! each reply in the order the navigation reads them.
+
+use super::*;
+
+impl Workflow {
+    pub(crate) fn on_phase_command(&mut self, id: &str, text: &str, out: &mut Output) {
+        out.replies.push(string(&device("ACK_", id), text));
+        let allowed = Phase::from_name(text)
+            .ok_or_else(|| format!("{text:?} is not a phase of the workflow"))
+            .and_then(|to| {
+                transition(self.phase, to, self.stopped_in)
+                    .map(|()| to)
+                    .map_err(|d| d.to_string())
+            });
+        let to = match allowed {
+            Ok(to) => to,
+            Err(why) => return self.deny(id, text, why, out),
+        };
+        let from = self.phase;
+        // Leaving a phase ends the motion in hand; the new phase may start another.
+        let (moving, last_position) = self.end_motion();
+        self.phase = to;
+        self.report.phases.push(to);
+        out.replies.push(status(
+            "CURRENT_STATUS",
+            status_code::OK,
+            0,
+            to.name(),
+            String::new(),
+        ));
+        let mut note = format!("CMD_{id} {from} → {to}");
+        self.enter(to, from, moving, &mut note, out);
+        self.report.note(note);
+        if last_position {
+            out.replies.push(self.current_position());
+        }
+    }
+
+    /// A command the workflow refuses: the phase stays, and the refusal is
+    /// told under the command's name.
+    fn deny(&mut self, id: &str, text: &str, why: String, out: &mut Output) {
+        self.report.denied += 1;
+        self.report.note(format!("CMD_{id} {text}: {why}"));
+        out.replies.push(status(
+            "CURRENT_STATUS",
+            status_code::OK,
+            0,
+            self.phase.name(),
+            String::new(),
+        ));
+        out.replies.push(status(
+            text,
+            status_code::ACCESS_DENIED,
+            0,
+            "ACCESS_DENIED",
+            why,
+        ));
+    }
+
+    /// What entering `to` from `from` does (`moving`: a motion was in hand).
+    fn enter(&mut self, to: Phase, from: Phase, moving: bool, note: &mut String, out: &mut Output) {
+        match to {
+            Phase::Undefined => {}
+            Phase::StartUp => {
+                if self.drives_off {
+                    self.drives_off = false;
+                    out.actions.push(Action::Enable);
+                    note.push_str(": drives on");
+                }
+                self.target = None;
+                self.aligned = false;
+                self.reached = false;
+                out.replies.push(self.ok(to));
+            }
+            Phase::Planning | Phase::Calibration => {
+                if self.dialect == Dialect::Brp2021 {
+                    out.replies.push(self.ok(to));
+                }
+            }
+            Phase::Targeting => self.enter_targeting(note, out),
+            Phase::MoveToTarget => self.enter_move_to_target(from, note, out),
+            Phase::Manual => {
+                // The operator may move the robot: what was aligned is not known to be.
+                self.aligned = false;
+                self.reached = false;
+                out.replies.push(self.ok(to));
+            }
+            Phase::Stop => {
+                if from != Phase::Stop {
+                    self.stopped_in = from;
+                }
+                out.actions.push(Action::Stop);
+                note.push_str(if moving {
+                    ": held mid-motion"
+                } else {
+                    ": holding"
+                });
+                out.replies.push(self.ok(to));
+            }
+            Phase::Emergency => {
+                self.drives_off = true;
+                self.aligned = false;
+                self.reached = false;
+                out.actions.push(Action::Emergency);
+                note.push_str(": drives off");
+                out.replies.push(self.ok(to));
+            }
+        }
+    }
+
+    /// TARGETING: ready once calibrated; in 2021 it aligns to a target
+    /// already accepted.
+    fn enter_targeting(&mut self, note: &mut String, out: &mut Output) {
+        let to = Phase::Targeting;
+        match self.targeting_ready() {
+            Err((code, why)) => {
+                note.push_str(&format!(": not ready, {why}"));
+                out.replies
+                    .push(status(to.name(), code, 0, error_name(code), why));
+            }
+            Ok(()) => {
+                out.replies.push(self.ok(to));
+                if self.dialect == Dialect::Brp2021 && self.target.is_some() && !self.aligned {
+                    self.start_motion(MotionKind::Align, out);
+                    note.push_str(": aligning to the accepted target");
+                }
+            }
+        }
+    }
+
+    /// MOVE_TO_TARGET: the insertion (2021) or the whole motion (2013), once
+    /// ready.
+    fn enter_move_to_target(&mut self, from: Phase, note: &mut String, out: &mut Output) {
+        let to = Phase::MoveToTarget;
+        match self.move_ready(from) {
+            Err(why) => {
+                note.push_str(&format!(": not ready, {why}"));
+                out.replies.push(status(
+                    to.name(),
+                    status_code::DEVICE_NOT_READY,
+                    0,
+                    "NOT_READY",
+                    why,
+                ));
+            }
+            Ok(()) => {
+                let kind = match self.dialect {
+                    Dialect::Brp2021 => MotionKind::Insert,
+                    Dialect::Brp2013 => MotionKind::AlignAndInsert,
+                };
+                self.reached = false;
+                self.start_motion(kind, out);
+                note.push_str(": moving");
+                if self.dialect == Dialect::Brp2021 {
+                    out.replies.push(self.ok(to));
+                }
+            }
+        }
+    }
+
+    pub(crate) fn ok(&self, phase: Phase) -> Reply {
+        status(phase.name(), status_code::OK, 0, "", String::new())
+    }
+
+    /// TARGETING can act once a calibration is accepted.
+    pub(crate) fn targeting_ready(&self) -> Result<(), (u16, String)> {
+        if self.image_from_robot.is_some() {
+            return Ok(());
+        }
+        let code = match self.dialect {
+            Dialect::Brp2021 => status_code::ACCESS_DENIED,
+            Dialect::Brp2013 => status_code::DEVICE_NOT_READY,
+        };
+        Err((
+            code,
+            "no calibration has been accepted (CLB_ in CALIBRATION)".into(),
+        ))
+    }
+
+    /// MOVE_TO_TARGET can act with an accepted target, (2021) once aligned,
+    /// and never straight from MANUAL.
+    pub(crate) fn move_ready(&self, from: Phase) -> Result<(), String> {
+        if from == Phase::Manual {
+            return Err("from MANUAL the robot is not known to be aligned: TARGETING first".into());
+        }
+        if self.target.is_none() {
+            return Err("no target has been accepted (TGT_ in TARGETING)".into());
+        }
+        if self.dialect == Dialect::Brp2021 && !self.aligned {
+            return Err(
+                "the robot is not aligned to the target yet (IS_IN_TARGETING_POS 0)".into(),
+            );
+        }
+        Ok(())
+    }
+}
