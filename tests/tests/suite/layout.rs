@@ -336,3 +336,102 @@ fn the_launcher_its_processes_and_the_tests_build_each_crate_once() {
         split.join("\n")
     );
 }
+
+/// Lines from each `impl` at the start of a line to its closing brace, with
+/// where it starts. Strings, characters and comments are set aside before
+/// the braces are counted.
+fn impl_blocks(text: &str) -> Vec<(usize, usize)> {
+    let lines: Vec<String> = text.lines().map(code_of).collect();
+    let mut blocks = Vec::new();
+    for (start, line) in lines.iter().enumerate() {
+        let head = line.trim_start();
+        if !(head.starts_with("impl ") || head.starts_with("impl<")) {
+            continue;
+        }
+        let mut depth = 0i64;
+        let mut opened = false;
+        for (end, l) in lines.iter().enumerate().skip(start) {
+            for c in l.chars() {
+                match c {
+                    '{' => {
+                        depth += 1;
+                        opened = true;
+                    }
+                    '}' => depth -= 1,
+                    _ => {}
+                }
+            }
+            if opened && depth <= 0 {
+                blocks.push((start + 1, end - start + 1));
+                break;
+            }
+        }
+    }
+    blocks
+}
+
+/// A line with its string and character literals emptied and its `//`
+/// comment cut.
+fn code_of(line: &str) -> String {
+    let mut out = String::new();
+    let mut chars = line.chars().peekable();
+    let mut in_string = false;
+    while let Some(c) = chars.next() {
+        match (in_string, c) {
+            (true, '\\') => {
+                chars.next();
+            }
+            (true, '"') => in_string = false,
+            (true, _) => {}
+            (false, '"') => in_string = true,
+            (false, '/') if chars.peek() == Some(&'/') => break,
+            (false, '\'') => {
+                // A character literal ('{', '\n'), not a lifetime ('a).
+                let rest: String = chars.clone().take(3).collect();
+                if rest.starts_with('\\') {
+                    chars.nth(2);
+                } else if rest.chars().nth(1) == Some('\'') {
+                    chars.nth(1);
+                }
+            }
+            (false, _) => out.push(c),
+        }
+    }
+    out
+}
+
+/// The longest an `impl` block may be (design.md, "Layout"): past it, a
+/// reader cannot find a job by its name.
+const IMPL_LINES_AT_MOST: usize = 400;
+
+#[test]
+fn no_impl_block_is_longer_than_a_reader_can_hold() {
+    let mut long = Vec::new();
+    for (name, (dir, _)) in workspace_crates() {
+        let src = dir.join("src");
+        if !src.is_dir() {
+            continue;
+        }
+        for files in modules(&src).values() {
+            for file in files {
+                let text = std::fs::read_to_string(file).expect("read source");
+                for (line, length) in impl_blocks(&text) {
+                    if length > IMPL_LINES_AT_MOST {
+                        long.push(format!("{name}: {}:{line}: {length} lines", file.display()));
+                    }
+                }
+            }
+        }
+    }
+    assert!(
+        long.is_empty(),
+        "impl blocks over {IMPL_LINES_AT_MOST} lines:\n{}",
+        long.join("\n")
+    );
+}
+
+#[test]
+fn impl_blocks_are_measured_to_their_closing_brace() {
+    let text = "impl A {\n    fn f() { let s = \"}\"; let c = '{'; }\n    // }\n}\nimpl<T> B<T> for C {}\n";
+    assert_eq!(impl_blocks(text), [(1, 4), (5, 1)]);
+}
