@@ -111,11 +111,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     stats.extra["servo"] = serde_json::json!(options.mode.name());
     stats.extra["tracking_delay_ms"] = serde_json::json!(args.tracking_delay_ms);
     stats.extra["placement"] = serde_json::json!(placed);
-    if let Some(path) = &args.process.stats {
-        stats
-            .write(path)
-            .with_context(|| format!("cannot write stats to {}", path.display()))?;
-    }
+    args.process.write_stats(&stats)?;
     Ok(())
 }
 

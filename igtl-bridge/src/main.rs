@@ -160,11 +160,7 @@ fn run(cli: &Cli) -> Result<()> {
     }
     let mut stats = relay.finish();
     stats.extra["placement"] = serde_json::json!(placed);
-    if let Some(path) = &cli.process.stats {
-        stats
-            .write(path)
-            .with_context(|| format!("cannot write stats to {}", path.display()))?;
-    }
+    cli.process.write_stats(&stats)?;
     Ok(())
 }
 

@@ -72,11 +72,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         &mut |n| eprintln!("registration: {n}"),
     )?;
     stats.extra["placement"] = serde_json::json!(placed);
-    if let Some(path) = &args.process.stats {
-        stats
-            .write(path)
-            .with_context(|| format!("cannot write stats to {}", path.display()))?;
-    }
+    args.process.write_stats(&stats)?;
     Ok(())
 }
 

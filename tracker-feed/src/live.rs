@@ -106,12 +106,7 @@ pub(crate) fn wait_for_subscribers(
 }
 
 pub(crate) fn write_stats(args: &ProcessArgs, stats: &ProcessStats) -> Result<()> {
-    if let Some(path) = &args.stats {
-        stats
-            .write(path)
-            .with_context(|| format!("cannot write stats to {}", path.display()))?;
-    }
-    Ok(())
+    Ok(args.write_stats(stats)?)
 }
 
 /// `tracker-feed replay`: the file (and its joint states) read, the

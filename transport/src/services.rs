@@ -38,6 +38,16 @@ pub use crate::link::WaitMode;
 use crate::link::{Inputs, LinkError, Sink, Source, Waiter};
 use shared_types::wire::{JointState, MarkerSample, PoseEstimate};
 
+/// The stats file of `--stats` could not be written.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot write stats to {}: {io}", path.display())]
+pub struct StatsWriteError {
+    /// The file.
+    pub path: std::path::PathBuf,
+    /// Why (in the message, not a separate source: it would print twice).
+    pub io: std::io::Error,
+}
+
 /// The prefix used when neither `--prefix` nor the environment names one.
 pub const DEFAULT_PREFIX: &str = "needle-bridge";
 /// The environment variable that sets the prefix.
@@ -89,6 +99,20 @@ impl ProcessArgs {
     /// The services of the run these flags name.
     pub fn services(&self) -> Services {
         Services::new(&resolve_prefix(self.prefix.as_deref()))
+    }
+
+    /// Writes `stats` where `--stats` says, if it does.
+    pub fn write_stats(
+        &self,
+        stats: &shared_types::stats::ProcessStats,
+    ) -> Result<(), StatsWriteError> {
+        match &self.stats {
+            Some(path) => stats.write(path).map_err(|io| StatsWriteError {
+                path: path.clone(),
+                io,
+            }),
+            None => Ok(()),
+        }
     }
 }
 
