@@ -400,7 +400,7 @@ fn code_of(line: &str) -> String {
     out
 }
 
-/// The longest an `impl` block may be (design.md, "Layout"): past it, a
+/// The longest an `impl` block may be (design.md, "Read in one sitting"): past it, a
 /// reader cannot find a job by its name.
 const IMPL_LINES_AT_MOST: usize = 400;
 
