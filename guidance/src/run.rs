@@ -481,9 +481,7 @@ fn supervise(
     )?;
     // The launcher's own place, once its children are started with theirs
     // (they would inherit it).
-    let cores = std::thread::available_parallelism().map_or(1, usize::from);
-    let launcher_placed =
-        transport::placement::apply(args.placement.of("guidance", cores, WaitMode::Block))?;
+    let launcher_placed = place_launcher(args.placement)?;
     let watched = watch(args, &node, &mut children, &mut witnesses, &mut audit)?;
     let child_reports = stop_children(&mut children, &mut witnesses, &mut audit, &watched)?;
     // Whatever a killed child left in iceoryx2 goes while a node is there to
@@ -491,11 +489,7 @@ fn supervise(
     node.try_cleanup_dead_nodes();
 
     let account = audit.finish();
-    let stats: Vec<ProcessStats> = children
-        .children()
-        .iter()
-        .filter_map(|c| ProcessStats::read(&c.stats).ok())
-        .collect();
+    let stats = children_stats(&children);
     let holds = stats
         .iter()
         .find(|s| s.process == "controller")
@@ -532,15 +526,32 @@ fn supervise(
         }),
     );
     complete_from_the_streams(&mut report, &watched, &audit, &account);
-    print_tables(&format!(
-        "{}{}",
-        report.tables(),
-        report::run_lines(&audit.restarts, &account, &watched.memory, args.warmup_s)
-    ))?;
+    let lines = report::run_lines(&audit.restarts, &account, &watched.memory, args.warmup_s);
+    print_tables(&format!("{}{lines}", report.tables()))?;
     if let Some(path) = &args.report {
         write_report(path, &report, &histograms)?;
     }
     Ok(report.children.iter().all(|c| c.clean))
+}
+
+/// Places the launcher itself as `placement` says of it.
+fn place_launcher(placement: Placement) -> Result<transport::placement::Applied> {
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    Ok(transport::placement::apply(placement.of(
+        "guidance",
+        cores,
+        WaitMode::Block,
+    ))?)
+}
+
+/// The stats each child wrote at exit (a process killed with SIGKILL wrote
+/// none).
+fn children_stats(children: &Supervisor) -> Vec<ProcessStats> {
+    children
+        .children()
+        .iter()
+        .filter_map(|c| ProcessStats::read(&c.stats).ok())
+        .collect()
 }
 
 /// The flags the children share: the calibration, the configuration and
