@@ -2,7 +2,12 @@
 //! checked against the workflow's rules, then what entering the phase does,
 //! each reply in the order the navigation reads them.
 
-use super::*;
+use igtl::status_code;
+
+use super::{
+    Action, Dialect, MotionKind, Output, Phase, Reply, Workflow, device, error_name, status,
+    string, transition,
+};
 
 impl Workflow {
     pub(crate) fn on_phase_command(&mut self, id: &str, text: &str, out: &mut Output) {

@@ -2,7 +2,12 @@
 //! retract first where the needle would otherwise move sideways in tissue)
 //! and how each ending is told to the navigation.
 
-use super::*;
+use igtl::status_code;
+use robot_model::Joints;
+
+use super::{
+    Action, Dialect, Motion, MotionKind, Output, Phase, RobotTarget, Sideways, Workflow, status,
+};
 
 impl Workflow {
     /// Starts `kind` toward the accepted target, or first a retract where

@@ -1,7 +1,14 @@
 //! What the navigation sends to aim with: the Z-frame registration
 //! (`CLB_`), a target (`TGT_`) and POINT lists of targets.
 
-use super::*;
+use igtl::{Content, status_code};
+use nalgebra::Point3;
+use robot_model::needle_frame;
+
+use super::{
+    Accepted, Action, Dialect, MotionKind, Output, Phase, Reply, RobotTarget, SUBCODE_OUT_OF_REACH,
+    Workflow, device, discrepancy, error_name, rigid, status, transform_content,
+};
 
 impl Workflow {
     pub(crate) fn on_calibration(&mut self, id: &str, matrix: &[[f32; 4]; 3], out: &mut Output) {
