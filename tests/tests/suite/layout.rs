@@ -151,24 +151,29 @@ fn modules(src: &Path) -> BTreeMap<String, Vec<PathBuf>> {
             .expect("UTF-8 file name")
             .to_string();
         if path.is_dir() {
-            let mut files = Vec::new();
-            let mut stack = vec![path];
-            while let Some(dir) = stack.pop() {
-                for e in std::fs::read_dir(&dir).expect("read dir") {
-                    let p = e.expect("dir entry").path();
-                    if p.is_dir() {
-                        stack.push(p);
-                    } else if p.extension().is_some_and(|x| x == "rs") {
-                        files.push(p);
-                    }
-                }
-            }
-            modules.insert(name, files);
+            modules.insert(name, rust_files(&path));
         } else if path.extension().is_some_and(|x| x == "rs") && name != "lib" && name != "main" {
             modules.insert(name, vec![path]);
         }
     }
     modules
+}
+
+/// Every `.rs` file below `dir`.
+fn rust_files(dir: &Path) -> Vec<PathBuf> {
+    let mut files = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for e in std::fs::read_dir(&dir).expect("read dir") {
+            let p = e.expect("dir entry").path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.extension().is_some_and(|x| x == "rs") {
+                files.push(p);
+            }
+        }
+    }
+    files
 }
 
 /// The module names after `prefix` (`crate::` or `super::`) on a line.
@@ -412,13 +417,12 @@ fn no_impl_block_is_longer_than_a_reader_can_hold() {
         if !src.is_dir() {
             continue;
         }
-        for files in modules(&src).values() {
-            for file in files {
-                let text = std::fs::read_to_string(file).expect("read source");
-                for (line, length) in impl_blocks(&text) {
-                    if length > IMPL_LINES_AT_MOST {
-                        long.push(format!("{name}: {}:{line}: {length} lines", file.display()));
-                    }
+        // Every file, lib.rs and main.rs among them.
+        for file in rust_files(&src) {
+            let text = std::fs::read_to_string(&file).expect("read source");
+            for (line, length) in impl_blocks(&text) {
+                if length > IMPL_LINES_AT_MOST {
+                    long.push(format!("{name}: {}:{line}: {length} lines", file.display()));
                 }
             }
         }
