@@ -753,8 +753,6 @@ struct Plan<'a> {
     raw_floor: bool,
     /// Each transport in each layout with each count of extra subscribers.
     loads: Vec<(Transport, Layout, usize)>,
-    /// Runs of the sustained-rate search, at most.
-    search_steps: usize,
 }
 
 impl<'a> Plan<'a> {
@@ -797,20 +795,22 @@ impl<'a> Plan<'a> {
             raw_floor: args.transports.contains(&Transport::Iceoryx2)
                 && args.wait.contains(&WaitMode::Spin),
             loads,
-            search_steps: if args.no_search {
-                0
-            } else {
-                args.transports.len() * args.search_rates.len()
-            },
         }
     }
 
-    /// The steps of the whole run, for the progress bar.
+    /// The steps of the whole run, for the progress bar (the sustained-rate
+    /// search's at most).
     fn steps(&self) -> u64 {
+        let args = self.args;
+        let search_steps = if args.no_search {
+            0
+        } else {
+            args.transports.len() * args.search_rates.len()
+        };
         (self.floor_combos.len()
             + usize::from(self.raw_floor)
-            + self.loads.len() * self.args.rounds.max(1) as usize
-            + self.search_steps) as u64
+            + self.loads.len() * args.rounds.max(1) as usize
+            + search_steps) as u64
     }
 
     fn measure_floors(

@@ -261,36 +261,36 @@ fn write_recording(args: &SynthArgs, recording: &CalibrationRecording) -> Result
 
 /// What was written, as JSON or with the command that calibrates from it.
 fn print_written(args: &SynthArgs, spec: &CalibrationRecordingSpec, written: &Written) {
-    let (sweep_paths, needle_path, truth_path) = (&written.sweeps, &written.needle, &written.truth);
     let show = |p: &Path| p.display().to_string();
     if args.json {
         println!(
             "{}",
             json!({
-                "sweeps": sweep_paths.iter().map(|p| show(p)).collect::<Vec<_>>(),
-                "needle": show(needle_path),
-                "truth": show(truth_path),
+                "sweeps": written.sweeps.iter().map(|p| show(p)).collect::<Vec<_>>(),
+                "needle": show(&written.needle),
+                "truth": show(&written.truth),
                 "seed": args.seed,
             })
         );
     } else {
-        for p in sweep_paths {
+        for p in &written.sweeps {
             println!("wrote {} ({} samples)", p.display(), spec.samples_per_sweep);
         }
         println!(
             "wrote {} ({} tip readings)",
-            needle_path.display(),
+            written.needle.display(),
             spec.tip_depths_mm.len()
         );
-        println!("wrote {} (the true calibration)", truth_path.display());
-        let sweeps: String = sweep_paths
+        println!("wrote {} (the true calibration)", written.truth.display());
+        let sweeps: String = written
+            .sweeps
             .iter()
             .map(|p| format!(" --sweep {}", p.display()))
             .collect();
         println!(
             "calibrate with:\n  registration calibrate{sweeps} --needle {} --out calibration.json --truth {}",
-            needle_path.display(),
-            truth_path.display()
+            written.needle.display(),
+            written.truth.display()
         );
     }
 }

@@ -503,8 +503,7 @@ impl Controller {
             return;
         };
         active.sent += u64::from(sent);
-        let dwelt = self.dwelt(self.active.as_ref().expect("checked"));
-        if dwelt {
+        if active.dwelt(self.last_step_ns.unwrap_or(0), self.config.dwell_s) {
             self.finish_active();
         }
     }
