@@ -16,7 +16,7 @@ use shared_types::wire::MarkerSample;
 use tracker_feed::igtl_frames::{Frame, FrameAssembler};
 use transport::services::{Outbox, ProcessArgs, terminating};
 
-use crate::live::{wait_for_subscribers, write_stats};
+use crate::live::wait_for_subscribers;
 
 /// How long one read blocks before the loop looks at the clock and signals.
 const READ_SLICE: Duration = Duration::from_millis(5);
@@ -113,7 +113,7 @@ pub fn run(args: &IgtlArgs) -> Result<()> {
     // Keep the publisher a moment: iceoryx2 drops a departed publisher's
     // samples that no subscriber has taken yet.
     std::thread::sleep(Duration::from_millis(200));
-    write_stats(&args.process, &stats)
+    Ok(args.process.write_stats(&stats)?)
 }
 
 /// `--markers`, `--frame-wait-ms` and `--reconnect-max-s` within their ranges.

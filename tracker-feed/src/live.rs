@@ -105,10 +105,6 @@ pub(crate) fn wait_for_subscribers(
     Ok(())
 }
 
-pub(crate) fn write_stats(args: &ProcessArgs, stats: &ProcessStats) -> Result<()> {
-    Ok(args.write_stats(stats)?)
-}
-
 /// `tracker-feed replay`: the file (and its joint states) read, the
 /// schedule made, the markers published on it and the joint states on a
 /// thread of their own.
@@ -180,7 +176,7 @@ pub fn replay(args: &ReplayArgs) -> Result<()> {
     // a little behind has taken the tail.
     std::thread::sleep(LINGER);
     stats.extra["placement"] = serde_json::json!(placed);
-    write_stats(&args.process, &stats)
+    Ok(args.process.write_stats(&stats)?)
 }
 
 /// The samples of the file to replay: a feed CSV, or a PLUS sequence file
@@ -408,7 +404,7 @@ impl Recorder<'_> {
                 );
             }
         }
-        write_stats(&args.process, &stats)?;
+        args.process.write_stats(&stats)?;
         eprintln!(
             "tracker-feed record: {}",
             record_summary(&self.counts, self.received, file_markers, &args.out)

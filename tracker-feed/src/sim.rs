@@ -27,7 +27,7 @@ use tracker_feed::timing::{ScannerArgs, Stamps, TrackerSchedule, TrackerTiming};
 use transport::link::{Source, Wait, Waker};
 use transport::services::{IoxLink, Outbox, ProcessArgs, WaitMode, stop_requested};
 
-use crate::live::{wait_for_subscribers, write_stats};
+use crate::live::wait_for_subscribers;
 
 #[derive(clap::Args)]
 pub struct SimArgs {
@@ -250,7 +250,7 @@ pub fn sim(args: &SimArgs) -> Result<()> {
         .map_err(|_| anyhow::anyhow!("setpoint thread panicked"))??;
     result?;
     let stats = clock.into_stats(args, &*lock(&shared)?, side, placed, cpu_start);
-    write_stats(&args.process, &stats).context("sim stats")
+    args.process.write_stats(&stats).context("sim stats")
 }
 
 /// Where the plant publishes.
