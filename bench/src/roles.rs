@@ -252,6 +252,7 @@ pub fn controller(
             navigation: &mut Nothing,
             setpoints,
             events: &mut Discard,
+            drive_events: &mut Discard,
         },
         wake,
         &mut controller,

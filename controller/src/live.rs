@@ -11,7 +11,8 @@ use formats::targets::{TargetFrame, read_targets_file};
 use nalgebra::Point3;
 use robot_model::RobotConfig;
 use shared_types::wire::{
-    JointSetpoint, JointState, NavigationCommand, PoseEstimate, TargetEvent, TargetFrameCode,
+    DriveEvent, DriveState, JointSetpoint, JointState, NavigationCommand, PoseEstimate,
+    TargetEvent, TargetFrameCode,
 };
 use transport::services::{IoxLink, ProcessArgs};
 
@@ -91,7 +92,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         .skip(args.skip_targets)
         .map(|t| spec(t.id, t.point_mm, args.target_frame, &calibration))
         .collect();
-    let options = options(args)?;
+    let options = options(args, &config)?;
     let mut controller = Controller::new(robot, config.servo, options, targets);
     for t in &rows {
         controller.label_target(t.id, &t.label);
@@ -117,7 +118,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
 
 /// The servo's options from the flags, `--tracking-delay-ms` checked and
 /// `--transmissions` read.
-fn options(args: &RunArgs) -> Result<Options> {
+fn options(args: &RunArgs, config: &RobotConfig) -> Result<Options> {
     if !(args.tracking_delay_ms.is_finite() && (0.0..=10_000.0).contains(&args.tracking_delay_ms)) {
         anyhow::bail!(
             "--tracking-delay-ms {}: a tracker's delay lies in 0 … 10000 ms",
@@ -149,6 +150,7 @@ fn options(args: &RunArgs) -> Result<Options> {
         },
         tracking_delay_ns: (args.tracking_delay_ms * 1e6).round() as u64,
         transmissions,
+        faults: config.faults,
     })
 }
 
@@ -176,6 +178,7 @@ fn serve(
     let mut navigation = link.polled::<NavigationCommand>(&services.navigation())?;
     let mut setpoints = link.sink::<JointSetpoint>(&services.setpoints())?;
     let mut events = link.sink::<TargetEvent>(&services.target_events())?;
+    let mut drive_events = link.sink::<DriveEvent>(&services.drive_events())?;
     let (_node, mut wake) = link.into_waker();
     let encoder_stale_ms = config.servo.encoder_stale_ms;
     let stats = service::run(
@@ -185,6 +188,7 @@ fn serve(
             navigation: &mut navigation,
             setpoints: &mut setpoints,
             events: &mut events,
+            drive_events: &mut drive_events,
         },
         &mut wake,
         controller,
@@ -212,6 +216,22 @@ fn tell(notice: service::Notice, encoder_stale_ms: f64) {
             "controller: joint states from a new publisher (the feed restarted): \
              the target in hand starts again from where the motors are"
         ),
+        service::Notice::Drives(e) => match e.state() {
+            Some(DriveState::Ready) if e.answers_seq != 0 => {
+                eprintln!("controller: START_UP: the drives answer")
+            }
+            Some(DriveState::NotReady) => {
+                eprintln!(
+                    "controller: START_UP: the drives are not ready: {}",
+                    e.text()
+                )
+            }
+            Some(DriveState::Fault) => eprintln!(
+                "controller: drive fault: {}; every joint held until a START_UP the drives answer",
+                e.text()
+            ),
+            _ => {}
+        },
         service::Notice::Back { held_ms } => {
             eprintln!("controller: input back after {held_ms:.0} ms of holding; servoing again")
         }

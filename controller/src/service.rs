@@ -16,8 +16,8 @@ use shared_types::stats::{
     hop,
 };
 use shared_types::wire::{
-    JointSetpoint, JointState, NavigationCommand, NavigationKind, PoseEstimate, PoseStatus,
-    SetpointStatus, TargetEvent,
+    DriveEvent, JointSetpoint, JointState, NavigationCommand, NavigationKind, PoseEstimate,
+    PoseStatus, SetpointStatus, TargetEvent,
 };
 use transport::link::{LinkError, Sink, Source, Wait, Waker};
 use transport::services::SUBSCRIBER_BUFFER;
@@ -60,10 +60,12 @@ pub enum Notice {
         /// How long it held (ms).
         held_ms: f64,
     },
+    /// The drives' state changed, or a START_UP was answered.
+    Drives(DriveEvent),
 }
 
 /// The ports of the loop.
-pub struct Ports<'a, P, J, T, S, E> {
+pub struct Ports<'a, P, J, T, S, E, D> {
     /// Pose estimates, registration → controller (they wake the loop).
     pub poses: &'a mut P,
     /// Joint states, the robot's encoders → controller (they wake the loop).
@@ -74,6 +76,8 @@ pub struct Ports<'a, P, J, T, S, E> {
     pub setpoints: &'a mut S,
     /// How each target ended.
     pub events: &'a mut E,
+    /// The drives' state: faults, and START_UP's answers.
+    pub drive_events: &'a mut D,
 }
 
 /// Takes every joint state and the freshest pose of each wake-up, sends
@@ -89,8 +93,8 @@ pub struct Ports<'a, P, J, T, S, E> {
 /// counts their new publishers after the first), the `pose_to_setpoint`, `acquired_to_setpoint`
 /// and `encoders_to_setpoint` hops, and in `extra` the targets, holds and
 /// CPU used (`cpu_ns`).
-pub fn run<P, J, T, S, E>(
-    ports: Ports<'_, P, J, T, S, E>,
+pub fn run<P, J, T, S, E, D>(
+    ports: Ports<'_, P, J, T, S, E, D>,
     wake: &mut impl Waker,
     controller: &mut Controller,
     to_spec: impl Fn(&NavigationCommand) -> TargetSpec,
@@ -103,6 +107,7 @@ where
     T: Source<NavigationCommand>,
     S: Sink<JointSetpoint>,
     E: Sink<TargetEvent>,
+    D: Sink<DriveEvent>,
 {
     let Ports {
         poses,
@@ -110,6 +115,7 @@ where
         navigation,
         setpoints,
         events,
+        drive_events,
     } = ports;
     let mut state = LoopState::new();
     loop {
@@ -131,6 +137,9 @@ where
             notice,
         )?;
         state.tell_when_back(controller, notice);
+        // A fault's drive event goes before the event of the target it
+        // ended, so the navigation hears the fault first.
+        state.send_drive_events(controller, drive_events, notice)?;
         state.events_sent = send_target_events(controller, events, state.events_sent)?;
         let finished = match outcome {
             Wait::Stop => true,
@@ -143,6 +152,7 @@ where
     }
     state.close_navigation_log();
     controller.finish();
+    state.send_drive_events(controller, drive_events, notice)?;
     send_target_events(controller, events, state.events_sent)?;
     Ok(state.into_stats(controller, wake))
 }
@@ -171,6 +181,7 @@ struct LoopState {
     events_sent: usize,
     cpu_start: Option<u64>,
     holding: bool,
+    drive_events_sent: u64,
 }
 
 impl LoopState {
@@ -193,7 +204,24 @@ impl LoopState {
             events_sent: 0,
             cpu_start: None,
             holding: false,
+            drive_events_sent: 0,
         }
+    }
+
+    /// Publishes the drive events the controller has news of, and tells them.
+    fn send_drive_events(
+        &mut self,
+        controller: &mut Controller,
+        drive_events: &mut impl Sink<DriveEvent>,
+        notice: &mut impl FnMut(Notice),
+    ) -> Result<(), LinkError> {
+        for news in controller.take_drive_news() {
+            let e = news.to_wire(self.drive_events_sent);
+            drive_events.send(e)?;
+            self.drive_events_sent += 1;
+            notice(Notice::Drives(e));
+        }
+        Ok(())
     }
 
     /// Takes every navigation command: targets into the controller, and a
@@ -210,7 +238,7 @@ impl LoopState {
                 last.setpoints_after = self.stats.published - last.published_before;
             }
             let kind = c.kind();
-            let hold = self.navigate(kind, &c, controller, to_spec);
+            let hold = self.navigate(kind, &c, controller, to_spec, monotonic_ns());
             if let Some(h) = hold {
                 let commanded = monotonic_ns();
                 let encoders_ns = controller.encoders_ns().unwrap_or(0);
@@ -237,6 +265,7 @@ impl LoopState {
         c: &NavigationCommand,
         controller: &mut Controller,
         to_spec: &impl Fn(&NavigationCommand) -> TargetSpec,
+        now_ns: u64,
     ) -> Option<Command> {
         match kind {
             None => {
@@ -245,6 +274,10 @@ impl LoopState {
             }
             Some(NavigationKind::Move | NavigationKind::Queue) if controller.drives_off() => {
                 self.navigation_counts.reject("drives_off");
+                None
+            }
+            Some(NavigationKind::Move | NavigationKind::Queue) if controller.fault().is_some() => {
+                self.navigation_counts.reject("drive_fault");
                 None
             }
             Some(k @ (NavigationKind::Move | NavigationKind::Queue)) => {
@@ -259,11 +292,11 @@ impl LoopState {
             }
             Some(k @ (NavigationKind::Stop | NavigationKind::Emergency)) => {
                 self.navigation_counts.processed += 1;
-                controller.stop(k == NavigationKind::Emergency)
+                controller.stop(k == NavigationKind::Emergency, now_ns)
             }
             Some(NavigationKind::Enable) => {
                 self.navigation_counts.processed += 1;
-                controller.drives_on()
+                controller.start_up(c.seq, now_ns)
             }
         }
     }
@@ -443,6 +476,17 @@ impl LoopState {
             "navigation": self.navigation_counts,
             "navigation_log": self.navigation_log,
             "drives_off_at_exit": controller.drives_off(),
+            "faults": controller
+                .faults_seen()
+                .iter()
+                .map(|d| serde_json::json!({
+                    "kind": d.fault.name(),
+                    "joint": d.joint.map(|j| shared_types::wire::JOINT_NAMES[j]),
+                    "detected_ns": d.at_ns,
+                    "text": d.text(),
+                }))
+                .collect::<Vec<_>>(),
+            "fault_at_exit": controller.fault().map(|d| d.text()),
             "cpu_ns": self.cpu_start.map_or(0, |s| thread_cpu_ns() - s),
             "wait": wake.stats(),
         });

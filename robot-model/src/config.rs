@@ -271,6 +271,48 @@ impl Default for RegistrationConfig {
     }
 }
 
+/// The controller's drive-fault detection (design §9): each bound is what a
+/// healthy drive never exceeds, so a run without faults never trips one.
+/// Lengths are for translation and insertion, angles for rotation.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FaultsConfig {
+    /// A reading further than this from its setpoint (mm) …
+    pub following_error_mm: f64,
+    /// … or this (°) …
+    pub following_error_deg: f64,
+    /// … for this long is a stall (ms): a motor that does not follow.
+    pub following_time_ms: f64,
+    /// A reading that is a repeat of its sensor's last sample while a
+    /// motion is commanded, for this long, is frozen (ms).
+    pub freeze_ms: f64,
+    /// No complete reading for this long is a lost encoder (ms); shorter
+    /// gaps only hold (`servo.encoder_stale_ms`).
+    pub encoder_loss_ms: f64,
+    /// A reading that moved further than the fastest command could in the
+    /// interval, by more than this (mm), has jumped.
+    pub jump_mm: f64,
+    /// The same for rotation (°).
+    pub jump_deg: f64,
+    /// How long a START_UP waits for the drives to answer (ms).
+    pub start_up_answer_ms: f64,
+}
+
+impl Default for FaultsConfig {
+    fn default() -> Self {
+        Self {
+            following_error_mm: 2.0,
+            following_error_deg: 2.0,
+            following_time_ms: 100.0,
+            freeze_ms: 50.0,
+            encoder_loss_ms: 250.0,
+            jump_mm: 2.0,
+            jump_deg: 2.0,
+            start_up_answer_ms: 1000.0,
+        }
+    }
+}
+
 /// The simulated robot and scanner (tracker-feed `sim`): what a real robot
 /// and tracker get wrong. Joint triples are (translation mm, rotation °,
 /// insertion mm).
@@ -313,6 +355,16 @@ pub struct PlantConfig {
     pub tip_every_s: f64,
     /// Tip reading noise, σ per coordinate (mm).
     pub tip_noise_mm: f64,
+    /// The fastest a motor turns, whatever it is commanded, for translation
+    /// and insertion (mm/s): a drive's own limit, above the servo's.
+    pub motor_max_speed_mm_s: f64,
+    /// The same for rotation (°/s).
+    pub motor_max_speed_deg_s: f64,
+    /// How far an injected `encoder-jump` moves a translation or insertion
+    /// reading (mm).
+    pub fault_jump_mm: f64,
+    /// The same for rotation (°).
+    pub fault_jump_deg: f64,
 }
 
 impl Default for PlantConfig {
@@ -334,6 +386,10 @@ impl Default for PlantConfig {
             spike_mm: [8.0, 15.0],
             tip_every_s: 0.05,
             tip_noise_mm: 0.2,
+            motor_max_speed_mm_s: 400.0,
+            motor_max_speed_deg_s: 400.0,
+            fault_jump_mm: 5.0,
+            fault_jump_deg: 5.0,
         }
     }
 }
@@ -353,6 +409,8 @@ pub struct RobotConfig {
     pub servo: ServoConfig,
     /// The pose service's gates.
     pub registration: RegistrationConfig,
+    /// The controller's drive-fault bounds.
+    pub faults: FaultsConfig,
     /// The simulated robot and scanner.
     pub plant: PlantConfig,
     /// Where the Z-frame (the calibration fiducial the navigation registers
@@ -467,6 +525,7 @@ impl Default for RobotConfig {
             limits: JointLimitsDeg::default(),
             servo: ServoConfig::default(),
             registration: RegistrationConfig::default(),
+            faults: FaultsConfig::default(),
             plant: PlantConfig::default(),
             zframe: ZFrameConfig::default(),
             navigation: NavigationConfig::default(),
@@ -533,8 +592,36 @@ impl RobotConfig {
             toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
         config.robot()?;
         config.check_loop_settings()?;
+        config.check_fault_settings()?;
         config.zframe.robot_from_zframe()?;
         Ok(config)
+    }
+
+    /// Refuses fault bounds that make no sense.
+    fn check_fault_settings(&self) -> Result<(), ConfigError> {
+        let f = &self.faults;
+        let positive = [
+            ("faults.following_error_mm", f.following_error_mm),
+            ("faults.following_error_deg", f.following_error_deg),
+            ("faults.following_time_ms", f.following_time_ms),
+            ("faults.freeze_ms", f.freeze_ms),
+            ("faults.encoder_loss_ms", f.encoder_loss_ms),
+            ("faults.jump_mm", f.jump_mm),
+            ("faults.jump_deg", f.jump_deg),
+            ("faults.start_up_answer_ms", f.start_up_answer_ms),
+        ];
+        require(&positive, |v| v.is_finite() && v > 0.0, "be > 0")?;
+        let stale_ms = self.servo.encoder_stale_ms;
+        if f.encoder_loss_ms <= stale_ms {
+            return Err(ConfigError::Invalid {
+                field: "faults.encoder_loss_ms",
+                reason: format!(
+                    "{} ms must exceed servo.encoder_stale_ms ({stale_ms} ms): a gap holds before it is a fault",
+                    f.encoder_loss_ms
+                ),
+            });
+        }
+        Ok(())
     }
 
     /// Refuses servo, gate and plant settings that make no sense.
@@ -562,6 +649,8 @@ impl RobotConfig {
             ("servo.encoder_stale_ms", s.encoder_stale_ms),
             ("plant.encoder_resolution_mm", p.encoder_resolution_mm),
             ("plant.encoder_resolution_deg", p.encoder_resolution_deg),
+            ("plant.motor_max_speed_mm_s", p.motor_max_speed_mm_s),
+            ("plant.motor_max_speed_deg_s", p.motor_max_speed_deg_s),
             ("registration.max_fre_mm", g.max_fre_mm),
             ("registration.max_base_offset_mm", g.max_base_offset_mm),
             ("registration.max_base_tilt_deg", g.max_base_tilt_deg),
@@ -608,6 +697,8 @@ impl RobotConfig {
             ("plant.tip_every_s", p.tip_every_s),
             ("plant.marker_noise_mm", p.marker_noise_mm),
             ("plant.tip_noise_mm", p.tip_noise_mm),
+            ("plant.fault_jump_mm", p.fault_jump_mm),
+            ("plant.fault_jump_deg", p.fault_jump_deg),
         ];
         require(&non_negative, |v| v.is_finite() && v >= 0.0, "be ≥ 0")?;
         if !(p.encoder_rate_hz.is_finite()

@@ -39,9 +39,9 @@ mod transmission;
 mod workspace;
 
 pub use config::{
-    Anatomy, BUILT_IN_TARGETS, ConfigError, ConfigFileError, JointLimitsDeg, MAX_ENCODER_RATE_HZ,
-    NavigationConfig, PlantConfig, RegistrationConfig, RobotConfig, ServoConfig,
-    TrackingServoConfig, ZFrameConfig, rigid_from_rows,
+    Anatomy, BUILT_IN_TARGETS, ConfigError, ConfigFileError, FaultsConfig, JointLimitsDeg,
+    MAX_ENCODER_RATE_HZ, NavigationConfig, PlantConfig, RegistrationConfig, RobotConfig,
+    ServoConfig, TrackingServoConfig, ZFrameConfig, rigid_from_rows,
 };
 pub use end_effector::{MeasuredJoints, measured_joints};
 pub use kinematics::{ExitAngle, ExitAngleError, Joints, OnAxis, forward, inverse, needle_frame};

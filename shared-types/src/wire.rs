@@ -135,7 +135,7 @@ impl MarkerSample {
 /// transmission (scale, offset, backlash, the lag between motor and joint).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
-#[type_name("needle_bridge::JointState.v1")]
+#[type_name("needle_bridge::JointState.v2")]
 pub struct JointState {
     /// Sequence number at the source.
     pub seq: u64,
@@ -149,8 +149,13 @@ pub struct JointState {
     pub joints: [f64; 3],
     /// Bit 0 translation, bit 1 rotation, bit 2 insertion read.
     pub known_mask: u32,
-    /// Padding; zero.
-    pub reserved: u32,
+    /// What the drives report of themselves, beside the readings: bit `j`
+    /// (0–2) drive `j` not ready, bit `3 + j` its limit switch tripped,
+    /// bit `6 + j` its reading a repeat of the sensor's last sample (the
+    /// sensor has not updated, as a fieldbus drive marks stale process
+    /// data), bit 9 ([`JointState::DRIVEN`]) the drives take this run's
+    /// setpoints. Zero for a recording: it follows no setpoint.
+    pub drive_flags: u32,
 }
 
 impl JointState {
@@ -165,8 +170,47 @@ impl JointState {
             source_t_ns: acquired_ns,
             joints,
             known_mask: Self::ALL_KNOWN,
-            reserved: 0,
+            drive_flags: 0,
         }
+    }
+
+    /// The drives take this run's setpoints (a live or simulated robot, not
+    /// a recording): whether they follow them can be judged.
+    pub const DRIVEN: u32 = 1 << 9;
+
+    /// The flag of joint `j`'s reading repeating its sensor's last sample.
+    pub const fn repeated_flag(j: usize) -> u32 {
+        1 << (6 + j)
+    }
+
+    /// Whether joint `j`'s reading repeats its sensor's last sample.
+    pub fn repeated(&self, j: usize) -> bool {
+        j < 3 && self.drive_flags & Self::repeated_flag(j) != 0
+    }
+
+    /// Whether the drives take this run's setpoints.
+    pub fn driven(&self) -> bool {
+        self.drive_flags & Self::DRIVEN != 0
+    }
+
+    /// The flag of drive `j` reporting itself not ready.
+    pub const fn not_ready_flag(j: usize) -> u32 {
+        1 << j
+    }
+
+    /// The flag of drive `j`'s limit switch.
+    pub const fn limit_flag(j: usize) -> u32 {
+        1 << (3 + j)
+    }
+
+    /// Whether drive `j` reports itself not ready.
+    pub fn not_ready(&self, j: usize) -> bool {
+        j < 3 && self.drive_flags & Self::not_ready_flag(j) != 0
+    }
+
+    /// Whether drive `j`'s limit switch has tripped.
+    pub fn limit_tripped(&self, j: usize) -> bool {
+        j < 3 && self.drive_flags & Self::limit_flag(j) != 0
     }
 
     /// Joint `i`'s reading, if it was read.
@@ -371,6 +415,9 @@ pub enum SetpointStatus {
     DrivesOff = 4,
     /// The drives are switched on again, holding at these joints.
     DrivesOn = 5,
+    /// A drive fault: every joint held here, and no setpoint after it until
+    /// a START_UP the drives answer.
+    Faulted = 6,
 }
 
 impl SetpointStatus {
@@ -383,6 +430,7 @@ impl SetpointStatus {
             SetpointStatus::OnTarget => "on_target",
             SetpointStatus::DrivesOff => "drives_off",
             SetpointStatus::DrivesOn => "drives_on",
+            SetpointStatus::Faulted => "faulted",
         }
     }
 
@@ -395,6 +443,7 @@ impl SetpointStatus {
             Self::OnTarget,
             Self::DrivesOff,
             Self::DrivesOn,
+            Self::Faulted,
         ]
         .into_iter()
         .find(|s| *s as u32 == code)
@@ -404,7 +453,7 @@ impl SetpointStatus {
 /// Joint setpoints for the robot.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
-#[type_name("needle_bridge::JointSetpoint.v4")]
+#[type_name("needle_bridge::JointSetpoint.v5")]
 pub struct JointSetpoint {
     /// This stream's own sequence number (the controller's publish count).
     pub seq: u64,
@@ -470,7 +519,9 @@ pub enum NavigationKind {
     Stop = 3,
     /// Hold at once and switch the drives off: no setpoint until `Enable`.
     Emergency = 4,
-    /// Drives on again.
+    /// START_UP: drives on, and a latched drive fault cleared if the drives
+    /// answer; the controller answers with a [`DriveEvent`] naming this
+    /// command's `seq`.
     Enable = 5,
 }
 
@@ -503,7 +554,7 @@ impl NavigationKind {
 /// A command from the navigation (the OpenIGTLink bridge) to the controller.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("needle_bridge::NavigationCommand.v1")]
+#[type_name("needle_bridge::NavigationCommand.v2")]
 pub struct NavigationCommand {
     /// This stream's own sequence number.
     pub seq: u64,
@@ -656,6 +707,148 @@ impl TargetEvent {
     }
 }
 
+/// What the drives are, as the controller judges them.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DriveState {
+    /// Every drive answers and none is faulted.
+    Ready = 1,
+    /// A drive does not answer, or reports itself not ready (START_UP's
+    /// answer).
+    NotReady = 2,
+    /// A drive fault was detected: every joint is held until a START_UP the
+    /// drives answer.
+    Fault = 3,
+}
+
+/// What is wrong with a drive (design §9, "Drive faults").
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum DriveFault {
+    /// Nothing.
+    None = 0,
+    /// The drive reports itself not ready.
+    NotReady = 1,
+    /// The reading stays further from the setpoint than the drive's lag
+    /// allows, for longer than a bound: the motor does not follow.
+    Stall = 2,
+    /// The reading does not change while a motion is commanded.
+    EncoderFreeze = 3,
+    /// The readings stopped coming.
+    EncoderLoss = 4,
+    /// The reading moved further between two readings than the drive can.
+    EncoderJump = 5,
+    /// The limit switch tripped.
+    Limit = 6,
+}
+
+impl DriveFault {
+    /// Every fault, in code order.
+    pub const ALL: [DriveFault; 7] = [
+        Self::None,
+        Self::NotReady,
+        Self::Stall,
+        Self::EncoderFreeze,
+        Self::EncoderLoss,
+        Self::EncoderJump,
+        Self::Limit,
+    ];
+
+    /// The name on the command line, in reports and in STATUS texts.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::NotReady => "not-ready",
+            Self::Stall => "stall",
+            Self::EncoderFreeze => "encoder-freeze",
+            Self::EncoderLoss => "encoder-loss",
+            Self::EncoderJump => "encoder-jump",
+            Self::Limit => "limit",
+        }
+    }
+
+    /// The fault of a wire code.
+    pub fn from_code(code: u32) -> Option<Self> {
+        Self::ALL.into_iter().find(|f| *f as u32 == code)
+    }
+}
+
+/// The joint names, by index, as STATUS texts and reports name them.
+pub const JOINT_NAMES: [&str; 3] = ["translation", "rotation", "insertion"];
+
+/// `joint` of a [`DriveEvent`] when no one joint is to blame.
+pub const NO_JOINT: u32 = u32::MAX;
+
+/// The drives' state, controller → the navigation's bridge and the launcher:
+/// sent when it changes, and in answer to each START_UP (`Enable`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("needle_bridge::DriveEvent.v1")]
+pub struct DriveEvent {
+    /// This stream's own sequence number.
+    pub seq: u64,
+    /// When the controller decided (ns).
+    pub decided_ns: u64,
+    /// The `seq` of the navigation command this answers (0: unasked).
+    pub answers_seq: u64,
+    /// A [`DriveState`] code.
+    pub state: u32,
+    /// A [`DriveFault`] code.
+    pub fault: u32,
+    /// The joint to blame (0 translation, 1 rotation, 2 insertion), or [`NO_JOINT`].
+    pub joint: u32,
+    /// Padding; zero.
+    pub reserved: u32,
+    /// What was seen (UTF-8, null-padded): `<joint>: <kind>: …`.
+    pub text: [u8; TARGET_REASON_BYTES],
+}
+
+impl DriveEvent {
+    /// An event with `text` cut to fit.
+    pub fn new(
+        seq: u64,
+        decided_ns: u64,
+        answers_seq: u64,
+        state: DriveState,
+        fault: DriveFault,
+        joint: Option<usize>,
+        text: &str,
+    ) -> Self {
+        Self {
+            seq,
+            decided_ns,
+            answers_seq,
+            state: state as u32,
+            fault: fault as u32,
+            joint: joint.map_or(NO_JOINT, |j| j as u32),
+            reserved: 0,
+            text: text_field(text),
+        }
+    }
+
+    /// The state, or `None` for an unknown code.
+    pub fn state(&self) -> Option<DriveState> {
+        [DriveState::Ready, DriveState::NotReady, DriveState::Fault]
+            .into_iter()
+            .find(|s| *s as u32 == self.state)
+    }
+
+    /// The fault, or `None` for an unknown code.
+    pub fn fault(&self) -> Option<DriveFault> {
+        DriveFault::from_code(self.fault)
+    }
+
+    /// The joint to blame, if one is.
+    pub fn joint(&self) -> Option<usize> {
+        (self.joint < 3).then_some(self.joint as usize)
+    }
+
+    /// The text (lossy if a peer wrote bad bytes).
+    pub fn text(&self) -> String {
+        field_text(&self.text)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -746,11 +939,39 @@ mod tests {
             );
         }
         assert_eq!(NavigationKind::from_code(0), None);
-        for code in 0..=5 {
+        for code in 0..=6 {
             assert_eq!(
                 SetpointStatus::from_code(code).map(|s| s as u32),
                 Some(code)
             );
         }
+        assert_eq!(
+            std::mem::size_of::<DriveEvent>(),
+            24 + 16 + TARGET_REASON_BYTES
+        );
+        let d = DriveEvent::new(
+            1,
+            2,
+            3,
+            DriveState::Fault,
+            DriveFault::Stall,
+            Some(2),
+            "insertion: stall",
+        );
+        assert_eq!(
+            (d.state(), d.fault(), d.joint(), d.text().as_str()),
+            (
+                Some(DriveState::Fault),
+                Some(DriveFault::Stall),
+                Some(2),
+                "insertion: stall"
+            )
+        );
+        for f in DriveFault::ALL {
+            assert_eq!(DriveFault::from_code(f as u32), Some(f));
+        }
+        let mut j = JointState::new(0, 0, [0.0; 3]);
+        j.drive_flags = JointState::not_ready_flag(1) | JointState::limit_flag(2);
+        assert!(j.not_ready(1) && !j.not_ready(2) && j.limit_tripped(2) && !j.limit_tripped(1));
     }
 }

@@ -167,6 +167,7 @@ fn fly_plan(
         mode: flight.mode,
         tracking_delay_ns: 0,
         transmissions: flight.transmissions,
+        faults: config.faults,
     };
     let robot_model = config
         .robot()

@@ -23,10 +23,12 @@
 //! same reader.
 #![deny(missing_docs)]
 
+pub mod faults;
 pub mod igtl_frames;
 pub mod plant;
 pub mod score;
 pub mod service;
+pub mod stops;
 pub mod synthetic;
 pub mod temporal;
 pub mod timing;

@@ -17,6 +17,7 @@ use nalgebra::Point3;
 use rand::Rng;
 use robot_model::{Joints, PlantConfig};
 
+use crate::faults::{FaultSpec, Injector, Reading, Struck};
 use crate::synthetic::{MarkerNoise, SyntheticRobot, gaussian};
 
 /// The drives: commanded joints in, encoder readings and true joints out.
@@ -25,8 +26,13 @@ pub struct Drives {
     config: PlantConfig,
     command: Option<[f64; 3]>,
     motor: [f64; 3],
+    /// The motors' speed over the last step (mm/s, rad/s, mm/s).
+    motor_speed: [f64; 3],
     drive: [f64; 3],
     actual: [f64; 3],
+    /// The plant's time since it started (s).
+    elapsed_s: f64,
+    faults: Injector,
 }
 
 /// Joint triples in internal units (mm, rad, mm) from the config's (mm, °, mm).
@@ -52,9 +58,18 @@ impl Drives {
             config,
             command: None,
             motor: [0.0; 3],
+            motor_speed: [0.0; 3],
             drive: at_home,
             actual: at_home,
+            elapsed_s: 0.0,
+            faults: Injector::default(),
         }
+    }
+
+    /// The same drives, failing as `faults` say.
+    pub fn with_faults(mut self, faults: &[FaultSpec]) -> Self {
+        self.faults = Injector::new(faults);
+        self
     }
 
     /// A new command; the drives move toward it from the next step.
@@ -64,7 +79,9 @@ impl Drives {
 
     /// Advances the drives by `dt_s` seconds.
     pub fn step(&mut self, dt_s: f64) {
+        self.elapsed_s += dt_s;
         let Some(command) = self.command else {
+            self.strike_faults();
             return;
         };
         let offset = internal(self.config.offset);
@@ -76,10 +93,25 @@ impl Drives {
                 1.0
             }
         };
+        let max_speed = [
+            self.config.motor_max_speed_mm_s,
+            self.config.motor_max_speed_deg_s.to_radians(),
+            self.config.motor_max_speed_mm_s,
+        ];
         let (motor_follow, joint_follow) =
             (follow(self.config.motor_lag_s), follow(self.config.lag_s));
         for i in 0..3 {
-            self.motor[i] += (command[i] - self.motor[i]) * motor_follow;
+            let before = self.motor[i];
+            // A stalled motor, one at its limit switch or one whose drive is
+            // not ready does not follow; the transmission still settles.
+            if !self.faults.holds_motor(i) {
+                let step = (command[i] - self.motor[i]) * motor_follow;
+                let most = max_speed[i] * dt_s;
+                self.motor[i] += step.clamp(-most, most);
+            }
+            if dt_s > 0.0 {
+                self.motor_speed[i] = (self.motor[i] - before) / dt_s;
+            }
             let input = self.config.scale[i] * self.motor[i] + offset[i];
             let half = backlash[i] / 2.0;
             if input - self.drive[i] > half {
@@ -89,6 +121,45 @@ impl Drives {
             }
             self.actual[i] += (self.drive[i] - self.actual[i]) * joint_follow;
         }
+        self.strike_faults();
+    }
+
+    fn strike_faults(&mut self) {
+        let speed = [
+            self.motor_speed[0],
+            self.motor_speed[1].to_degrees(),
+            self.motor_speed[2],
+        ];
+        let e = self.encoders();
+        let read = [e.translation_mm, e.rotation_rad, e.insertion_mm];
+        self.faults.step(self.elapsed_s, speed, read);
+    }
+
+    /// What the encoders send, the faults that struck applied.
+    pub fn reading(&self) -> Reading {
+        let e = self.encoders();
+        let jump = [
+            self.config.fault_jump_mm,
+            self.config.fault_jump_deg.to_radians(),
+            self.config.fault_jump_mm,
+        ];
+        self.faults
+            .read([e.translation_mm, e.rotation_rad, e.insertion_mm], jump)
+    }
+
+    /// The faults that struck so far.
+    pub fn struck(&self) -> Vec<Struck> {
+        self.faults.struck()
+    }
+
+    /// Where the motors truly are (mm, rad, mm), unquantised.
+    pub fn motors(&self) -> [f64; 3] {
+        self.motor
+    }
+
+    /// The motors' speed over the last step (mm/s, rad/s, mm/s).
+    pub fn motor_speed(&self) -> [f64; 3] {
+        self.motor_speed
     }
 
     /// What the encoders read: the motors, to the encoders' resolution.
@@ -123,9 +194,14 @@ pub struct Simulation {
 impl Simulation {
     /// A simulation of `robot` with the plant's errors from `config`.
     pub fn new(robot: SyntheticRobot, config: PlantConfig) -> Self {
+        Self::with_faults(robot, config, &[])
+    }
+
+    /// The same, its drives failing as `faults` say.
+    pub fn with_faults(robot: SyntheticRobot, config: PlantConfig, faults: &[FaultSpec]) -> Self {
         Self {
             robot,
-            drives: Drives::new(config),
+            drives: Drives::new(config).with_faults(faults),
             noise: MarkerNoise {
                 sigma_mm: config.marker_noise_mm,
                 spike_fraction: config.spike_fraction,
@@ -152,6 +228,11 @@ impl Simulation {
     /// What the encoders read now.
     pub fn encoders(&self) -> Joints {
         self.drives.encoders()
+    }
+
+    /// The drives themselves: their readings with faults, their truth.
+    pub fn drives(&self) -> &Drives {
+        &self.drives
     }
 
     /// The true needle tip in scanner coordinates.

@@ -19,9 +19,11 @@ use shared_types::stats::{
     Latency, ProcessStats, SampleCounts, SequenceCheck, SequenceTracker, hop,
 };
 use shared_types::wire::{JointSetpoint, JointState, MarkerSample, SetpointStatus};
+use tracker_feed::faults::FaultSpec;
 use tracker_feed::plant::Simulation;
 use tracker_feed::score::Scorecard;
 use tracker_feed::service::pace_until;
+use tracker_feed::stops::StopWatch;
 use tracker_feed::synthetic::SyntheticRobot;
 use tracker_feed::timing::{ScannerArgs, Stamps, TrackerSchedule, TrackerTiming};
 use transport::link::{Source, Wait, Waker};
@@ -42,6 +44,13 @@ pub struct SimArgs {
     /// Publish nothing until this many subscribers listen on the markers service.
     #[arg(long, default_value_t = 0)]
     wait_for_subscribers: usize,
+    /// A drive fault to inject, KIND[:JOINT][@SECONDS] (repeatable): KIND one
+    /// of not-ready, stall, encoder-freeze, encoder-loss, encoder-jump,
+    /// limit; JOINT translation, rotation or insertion (every joint when
+    /// none); with a time, armed then and struck at the first moment from
+    /// then that its joint moves (from the start without one).
+    #[arg(long = "fault", value_name = "KIND[:JOINT][@SECONDS]")]
+    faults: Vec<FaultSpec>,
     #[command(flatten)]
     process: ProcessArgs,
 }
@@ -56,6 +65,10 @@ struct Shared {
     target: Option<(u32, nalgebra::Point3<f64>)>,
     /// Whether the latest setpoint holds.
     holding: bool,
+    /// When the plant started (ns).
+    start_ns: u64,
+    /// What each hold did to the plant.
+    stops: StopWatch,
 }
 
 impl Shared {
@@ -64,6 +77,39 @@ impl Shared {
         if t_ns > self.now_ns {
             self.sim.advance((t_ns - self.now_ns) as f64 / 1e9);
             self.now_ns = t_ns;
+        }
+    }
+
+    /// The truth the stop records are kept in: motors and joints (mm, °, mm)
+    /// and the motors' speed (mm/s, °/s, mm/s).
+    fn truth(&self) -> ([f64; 3], [f64; 3], [f64; 3]) {
+        let d = self.sim.drives();
+        let shown = |v: [f64; 3]| [v[0], v[1].to_degrees(), v[2]];
+        let a = d.actual();
+        (
+            shown(d.motors()),
+            shown(d.motor_speed()),
+            [
+                a.translation_mm,
+                a.rotation_rad.to_degrees(),
+                a.insertion_mm,
+            ],
+        )
+    }
+
+    /// A setpoint of `status` reached the plant: a hold begins a stop
+    /// record, a motion ends it.
+    fn record_stop(&mut self, status: Option<SetpointStatus>) {
+        match status {
+            Some(
+                s @ (SetpointStatus::Holding | SetpointStatus::DrivesOff | SetpointStatus::Faulted),
+            ) => {
+                let (motors, speed, joints) = self.truth();
+                let at_s = self.now_ns.saturating_sub(self.start_ns) as f64 / 1e9;
+                self.stops
+                    .hold_arrived(s.name(), at_s, motors, speed, joints);
+            }
+            _ => self.stops.released(),
         }
     }
 }
@@ -138,6 +184,7 @@ fn receive_setpoints(
             side.counts.processed += 1;
             let mut s = lock(shared)?;
             s.advance_to(received);
+            s.record_stop(status);
             s.sim.command(&Joints {
                 translation_mm: sp.joints[0],
                 rotation_rad: sp.joints[1],
@@ -147,7 +194,10 @@ fn receive_setpoints(
             s.holding = matches!(
                 status,
                 Some(
-                    SetpointStatus::Holding | SetpointStatus::DrivesOff | SetpointStatus::DrivesOn
+                    SetpointStatus::Holding
+                        | SetpointStatus::DrivesOff
+                        | SetpointStatus::DrivesOn
+                        | SetpointStatus::Faulted
                 )
             );
             if status == Some(SetpointStatus::DrivesOff) {
@@ -207,11 +257,18 @@ pub fn sim(args: &SimArgs) -> Result<()> {
         plant.markers,
         ExitAngle::from_degrees(config.exit_angle_deg)?,
     );
+    let decel = [
+        config.servo.max_decel_mm_s2,
+        config.servo.max_decel_deg_s2,
+        config.servo.max_decel_mm_s2,
+    ];
     let shared = Arc::new(Mutex::new(Shared {
-        sim: Simulation::new(robot, plant),
+        sim: Simulation::with_faults(robot, plant, &args.faults),
         now_ns: 0,
         target: None,
         holding: false,
+        start_ns: 0,
+        stops: StopWatch::new(decel),
     }));
     let stop = Arc::new(AtomicBool::new(false));
 
@@ -284,7 +341,11 @@ impl PlantClock {
         shared: &Mutex<Shared>,
     ) -> Result<Self> {
         let start = monotonic_ns();
-        lock(shared)?.now_ns = start;
+        {
+            let mut s = lock(shared)?;
+            s.now_ns = start;
+            s.start_ns = start;
+        }
         Ok(Self {
             stats: ProcessStats::new("tracker-feed"),
             lateness: Latency::default(),
@@ -329,6 +390,8 @@ impl PlantClock {
             self.lateness.record_between(due, now);
             let mut s = lock(shared)?;
             s.advance_to(now);
+            let (motors, _, joints) = s.truth();
+            s.stops.see(motors, joints);
             // Markers first: a sample due now goes out before the encoders'
             // reading of the same tick.
             self.markers_due(args, plan, &mut s, &mut ports.markers, now, rng)?;
@@ -390,16 +453,19 @@ impl PlantClock {
         };
         if tick <= now {
             let e = s.sim.encoders();
-            let reading = JointState::new(
-                self.encoder_seq,
-                monotonic_ns(),
-                [e.translation_mm, e.rotation_rad, e.insertion_mm],
-            );
+            let r = s.sim.drives().reading();
+            self.next_encoder = Some(tick + period);
+            self.holds.see(s.holding, &e);
+            if r.silent {
+                // The encoders are lost: nothing is sent.
+                return Ok(());
+            }
+            let mut reading = JointState::new(self.encoder_seq, monotonic_ns(), r.joints);
+            reading.drive_flags = r.flags;
+            reading.known_mask = (0..3).filter(|j| r.known[*j]).fold(0, |m, j| m | (1 << j));
             out.send(reading)?;
             self.encoder_seq += 1;
             self.encoders_published += 1;
-            self.next_encoder = Some(tick + period);
-            self.holds.see(s.holding, &e);
         }
         Ok(())
     }
@@ -431,6 +497,9 @@ impl PlantClock {
                 "in_flight_at_end": self.timing.in_flight(),
             },
             "holds": self.holds,
+            "faults": s.sim.drives().struck(),
+            "stops": s.stops.records(),
+            "stops_count": s.stops.count(),
             "setpoints": side.counts,
             "setpoint_source_restarts": side.source_restarts,
             "final_joints": { "translation_mm": actual.translation_mm, "rotation_deg": actual.rotation_rad.to_degrees(), "insertion_mm": actual.insertion_mm },

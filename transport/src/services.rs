@@ -170,6 +170,12 @@ impl Services {
         format!("{}/target-events", self.prefix)
     }
 
+    /// The drives' state (ready, not ready, a fault), controller → the
+    /// navigation's bridge and the launcher.
+    pub fn drive_events(&self) -> String {
+        format!("{}/drive-events", self.prefix)
+    }
+
     /// Navigation commands (targets, stop, emergency), the OpenIGTLink
     /// bridge → controller.
     pub fn navigation(&self) -> String {

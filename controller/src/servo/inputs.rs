@@ -24,12 +24,17 @@ impl Controller {
         self.history.push(*reading, now_ns)
     }
 
-    /// The same, for a reading on the wire (every joint must have been read).
+    /// The same, for a reading on the wire (every joint must have been
+    /// read); every reading, complete or not, goes to the fault checks
+    /// first.
     pub fn on_joint_state_wire(
         &mut self,
         state: &JointState,
         now_ns: u64,
     ) -> Result<(), ReadingRefused> {
+        if let Some(d) = self.monitor.reading(state, self.motor_command(), now_ns) {
+            self.trip(d);
+        }
         let (Some(t), Some(r), Some(l)) = (state.joint(0), state.joint(1), state.joint(2)) else {
             return Err(ReadingRefused::Incomplete);
         };
@@ -57,6 +62,7 @@ impl Controller {
         if self.history.is_empty() {
             return false;
         }
+        self.monitor.forget();
         self.history.clear();
         self.biases.forget();
         if let Some(a) = self.active.take() {

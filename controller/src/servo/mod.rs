@@ -28,17 +28,19 @@
 //! way into it from where the robot started, and never by a jump.
 
 use nalgebra::Point3;
-use robot_model::{Joints, MAX_ENCODER_RATE_HZ, Robot, ServoConfig, Transmission};
+use robot_model::{FaultsConfig, Joints, MAX_ENCODER_RATE_HZ, Robot, ServoConfig, Transmission};
 use shared_types::staleness::Staleness;
 use shared_types::stats::RefusalWatch;
 use shared_types::wire::{JointSetpoint, PoseEstimate, SetpointStatus, TargetEvent, TargetOutcome};
 
 use crate::encoders::EncoderHistory;
+use crate::faults::{Detected, FaultBounds, FaultMonitor};
 use crate::fused::{Leg, slew};
 use crate::tracking::{Measured, TrackingLaw};
 
 mod approach;
 mod biases;
+mod drives;
 mod holds;
 mod inputs;
 mod navigation;
@@ -46,6 +48,8 @@ mod targets;
 
 use approach::Approach;
 use biases::Biases;
+use drives::Brake;
+pub use drives::DriveNews;
 use holds::Holds;
 pub use holds::{HoldReason, HoldSpell};
 use targets::Targets;
@@ -109,6 +113,8 @@ pub struct Options {
     /// calibration), where known: it predicts the bias at a target before
     /// a pose has measured it there, so the first approach stops closer.
     pub transmissions: [Option<Transmission>; 3],
+    /// The drive-fault bounds.
+    pub faults: FaultsConfig,
 }
 
 impl Default for Options {
@@ -117,6 +123,7 @@ impl Default for Options {
             mode: ServoMode::Fused,
             tracking_delay_ns: 0,
             transmissions: [None; 3],
+            faults: FaultsConfig::default(),
         }
     }
 }
@@ -307,6 +314,16 @@ pub struct Controller {
     poses_seen: u64,
     /// The drives are off (emergency): no setpoint until they are on again.
     drives_off: bool,
+    /// The drive-fault checks.
+    monitor: FaultMonitor,
+    /// The fault latched until a START_UP the drives answer.
+    fault: Option<Detected>,
+    faults_seen: Vec<Detected>,
+    drive_news: Vec<drives::DriveNews>,
+    /// The ramp to rest under way, if any.
+    brake: Option<Brake>,
+    /// The motor command's speed over the last step (mm/s, rad/s, mm/s).
+    command_speed: [f64; 3],
 }
 
 const NS_PER_S: f64 = 1e9;
@@ -347,6 +364,12 @@ impl Controller {
             refusals: RefusalWatch::default(),
             poses_seen: 0,
             drives_off: false,
+            monitor: FaultMonitor::new(FaultBounds::new(&options.faults, &config)),
+            fault: None,
+            faults_seen: Vec::new(),
+            drive_news: Vec::new(),
+            brake: None,
+            command_speed: [0.0; 3],
         }
     }
 
@@ -379,19 +402,31 @@ impl Controller {
     pub fn step(&mut self, now_ns: u64) -> Option<Command> {
         let pose = self.pending.take();
         let dt_ns = self.step_time(now_ns);
+        if let Some(d) = self.monitor.check(self.motor_command(), now_ns) {
+            self.trip(d);
+        }
         if self.drives_off {
             // Nothing moves with the drives off, whatever is queued.
             return None;
+        }
+        if self.fault.is_some() {
+            // Latched: the ramp to rest, then nothing until START_UP.
+            return self.brake_step(dt_ns);
         }
         self.give_up_past_the_timeout(now_ns);
         if self.active.is_none() {
             self.start_next(now_ns, pose.as_ref());
         }
-        let law = self.active.as_ref()?.law;
+        let Some(law) = self.active.as_ref().map(|a| a.law) else {
+            return self.brake_step(dt_ns);
+        };
         if let Some(reason) = self.stale_reason(law, now_ns) {
-            return self.begin_hold(reason, now_ns);
+            return self
+                .begin_hold(reason, now_ns)
+                .or_else(|| self.brake_step(dt_ns));
         }
         self.end_hold(now_ns);
+        self.brake = None;
         match law {
             Law::Tracking => self.step_tracking(pose.as_ref(), now_ns),
             Law::Fused | Law::Encoders => self.step_motors(pose.is_some(), dt_ns, now_ns),
@@ -466,6 +501,9 @@ impl Controller {
             goal[j].clamp(lo, hi)
         });
         let next = slew(previous, allowed, max_speed, max_decel, dt_s);
+        if dt_s > 0.0 {
+            self.command_speed = std::array::from_fn(|j| (next[j] - previous[j]) / dt_s);
+        }
         self.biases.record_moves(previous, next);
         let reached = (0..3).all(|j| (next[j] - allowed[j]).abs() <= 1e-9);
         match (reached, active.arrived_ns) {

@@ -1,0 +1,269 @@
+//! The drives as the controller keeps them: a latched fault, the braking
+//! that every hold is, and START_UP's answer (design §9).
+//!
+//! A hold is never set at a reading the motor has already passed. Where the
+//! encoders can be trusted, it is where each motor can come to rest from
+//! its present speed at the servo's hardest braking (`v² / 2a` past where
+//! it is now, extrapolated from its newest reading), or at the last command
+//! if that lies further on: the command never turns back, so neither does
+//! the motor. Where they cannot (a frozen, jumped or lost encoder), it is
+//! where the last command can come to rest. The setpoints then ramp there
+//! at the servo's speed and braking limits, and stop once there.
+//!
+//! A fault holds every joint, ends the target in hand and drops the queue,
+//! and is latched: no motion until a START_UP that the drives answer.
+
+use shared_types::wire::{DriveEvent, DriveFault, DriveState, SetpointStatus};
+
+use super::{Command, Controller, NS_PER_S, TargetSpec, joint_array, joints_of};
+use crate::faults::Detected;
+use crate::fused::slew;
+
+/// Over how long the motors' speed is measured from the encoders (ns).
+const SPEED_WINDOW_NS: u64 = 10_000_000;
+
+/// A ramp to rest.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Brake {
+    /// Where the motors come to rest (mm, rad, mm).
+    pub(super) goal: [f64; 3],
+    /// The status its setpoints carry.
+    pub(super) status: SetpointStatus,
+    /// The target they name.
+    pub(super) spec: TargetSpec,
+}
+
+/// A drive event waiting to be sent.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DriveNews {
+    /// The navigation command it answers (0 unasked).
+    pub answers_seq: u64,
+    /// Ready, not ready, a fault.
+    pub state: DriveState,
+    /// What, where it is a fault or not ready.
+    pub detected: Option<Detected>,
+    /// When (ns).
+    pub at_ns: u64,
+}
+
+impl DriveNews {
+    /// The event on the wire, numbered `seq`.
+    pub fn to_wire(&self, seq: u64) -> DriveEvent {
+        let (fault, joint, text) = match &self.detected {
+            Some(d) => (d.fault, d.joint, d.text()),
+            None => (DriveFault::None, None, "the drives answer".to_string()),
+        };
+        DriveEvent::new(
+            seq,
+            self.at_ns,
+            self.answers_seq,
+            self.state,
+            fault,
+            joint,
+            &text,
+        )
+    }
+}
+
+impl Controller {
+    /// The fault latched, if any.
+    pub fn fault(&self) -> Option<&Detected> {
+        self.fault.as_ref()
+    }
+
+    /// Every fault detected, in order (the report's).
+    pub fn faults_seen(&self) -> &[Detected] {
+        &self.faults_seen
+    }
+
+    /// Drive events not yet taken, oldest first.
+    pub fn take_drive_news(&mut self) -> Vec<DriveNews> {
+        std::mem::take(&mut self.drive_news)
+    }
+
+    /// The motor command the fault checks judge the readings against: only
+    /// under a law that commands the motors.
+    pub(super) fn motor_command(&self) -> Option<[f64; 3]> {
+        let motors = self
+            .active
+            .as_ref()
+            .is_none_or(|a| a.law != super::Law::Tracking);
+        self.command.filter(|_| motors).map(|c| joint_array(&c))
+    }
+
+    /// A fault was detected: latched, told, and every joint braked to rest
+    /// (trusting the encoders only where the fault leaves them trustworthy).
+    pub(super) fn trip(&mut self, d: Detected) {
+        if self.fault.is_some() {
+            return;
+        }
+        let spec = self.active.as_ref().map(|a| a.spec);
+        let why = format!("drive fault: {}", d.text());
+        self.drop_targets(&why);
+        let trusted = !matches!(
+            d.fault,
+            DriveFault::EncoderFreeze | DriveFault::EncoderJump | DriveFault::EncoderLoss
+        );
+        self.begin_brake(SetpointStatus::Faulted, spec, trusted, d.at_ns);
+        self.drive_news.push(DriveNews {
+            answers_seq: 0,
+            state: DriveState::Fault,
+            detected: Some(d.clone()),
+            at_ns: d.at_ns,
+        });
+        self.faults_seen.push(d.clone());
+        self.fault = Some(d);
+    }
+
+    /// START_UP (`Enable`, navigation command `seq`): the drives on, and a
+    /// latched fault cleared, if the drives answer; either way the answer is
+    /// a drive event. The setpoint returned, if any, holds where the motors
+    /// are.
+    pub fn start_up(&mut self, seq: u64, now_ns: u64) -> Option<Command> {
+        let answer = if self.monitor.has_readings() {
+            self.monitor.answer(now_ns)
+        } else {
+            // No encoder has ever reported (a tracking-only robot): there is
+            // nothing that could say the drives are not ready.
+            Ok(())
+        };
+        match answer {
+            Err(d) => {
+                self.drive_news.push(DriveNews {
+                    answers_seq: seq,
+                    state: DriveState::NotReady,
+                    detected: Some(d),
+                    at_ns: now_ns,
+                });
+                None
+            }
+            Ok(()) => {
+                self.drive_news.push(DriveNews {
+                    answers_seq: seq,
+                    state: DriveState::Ready,
+                    detected: None,
+                    at_ns: now_ns,
+                });
+                let was_off = std::mem::take(&mut self.drives_off);
+                let was_faulted = self.fault.take().is_some();
+                self.brake = None;
+                (was_off || was_faulted)
+                    .then(|| self.hold_where_the_motors_are(SetpointStatus::DrivesOn, None))
+                    .flatten()
+            }
+        }
+    }
+
+    /// Where motor `j` is now and how fast it moves (per s), from the
+    /// encoders: the newest reading carried forward to `now_ns`.
+    fn motors_now(&self, now_ns: u64) -> Option<([f64; 3], [f64; 3])> {
+        let newest = *self.history.newest()?;
+        let before = self
+            .history
+            .at(newest.acquired_ns.saturating_sub(SPEED_WINDOW_NS))
+            .ok()?;
+        let dt_s = SPEED_WINDOW_NS as f64 / NS_PER_S;
+        let speed: [f64; 3] = std::array::from_fn(|j| (newest.joints[j] - before[j]) / dt_s);
+        let ahead_s = now_ns.saturating_sub(newest.acquired_ns) as f64 / NS_PER_S;
+        Some((
+            std::array::from_fn(|j| newest.joints[j] + speed[j] * ahead_s),
+            speed,
+        ))
+    }
+
+    /// Where each motor comes to rest, braking at the servo's limit from
+    /// its speed now: from the encoders if `trusted`, else from the last
+    /// command's own motion; never short of the last command along the way
+    /// it goes.
+    fn rest_point(&self, trusted: bool, now_ns: u64) -> Option<[f64; 3]> {
+        let cfg = self.config;
+        let decel = [
+            cfg.max_decel_mm_s2,
+            cfg.max_decel_deg_s2.to_radians(),
+            cfg.max_decel_mm_s2,
+        ];
+        let command = self.command.map(|c| joint_array(&c));
+        let from_encoders = trusted.then(|| self.motors_now(now_ns)).flatten();
+        let (at, speed) = match (from_encoders, command) {
+            (Some(m), _) => m,
+            (None, Some(c)) => (c, self.command_speed),
+            (None, None) => return None,
+        };
+        Some(std::array::from_fn(|j| {
+            let v = speed[j];
+            let rest = at[j] + v.signum() * v * v / (2.0 * decel[j]);
+            match command {
+                Some(c) if v > 0.0 => rest.max(c[j]),
+                Some(c) if v < 0.0 => rest.min(c[j]),
+                _ => rest,
+            }
+        }))
+    }
+
+    /// Starts braking to rest with setpoints of `status` naming `spec`;
+    /// with the drives going off, the one setpoint is the rest point itself.
+    pub(super) fn begin_brake(
+        &mut self,
+        status: SetpointStatus,
+        spec: Option<TargetSpec>,
+        trusted: bool,
+        now_ns: u64,
+    ) {
+        let Some(goal) = self.rest_point(trusted, now_ns) else {
+            return;
+        };
+        let spec = spec.unwrap_or(TargetSpec {
+            id: 0,
+            robot_mm: self.robot.tip(&joints_of(goal)),
+            scanner_mm: nalgebra::Point3::origin(),
+        });
+        self.brake = Some(Brake { goal, status, spec });
+    }
+
+    /// The next setpoint of the ramp to rest, if one is under way; the ramp
+    /// ends once at rest.
+    pub(super) fn brake_step(&mut self, dt_ns: u64) -> Option<Command> {
+        let b = self.brake?;
+        let cfg = self.config;
+        let per_joint = |mm: f64, deg: f64| [mm, deg.to_radians(), mm];
+        let previous = self.command.map_or(b.goal, |c| joint_array(&c));
+        let next = slew(
+            previous,
+            b.goal,
+            per_joint(cfg.max_speed_mm_s, cfg.max_speed_deg_s),
+            per_joint(cfg.max_decel_mm_s2, cfg.max_decel_deg_s2),
+            dt_ns as f64 / NS_PER_S,
+        );
+        if (0..3).all(|j| (next[j] - b.goal[j]).abs() <= 1e-9) {
+            self.brake = None;
+        }
+        let joints = joints_of(next);
+        if self.last_sent == Some((joints, b.status)) {
+            return None;
+        }
+        self.command = Some(joints);
+        self.last_sent = Some((joints, b.status));
+        Some(Command {
+            joints,
+            status: b.status,
+            target: b.spec,
+            predicted_tip_error_mm: f64::NAN,
+            predicted: joints,
+        })
+    }
+
+    /// The brake's first setpoint, at once: the command as it stands, with
+    /// the hold's status (the ramp goes on at the next steps).
+    pub(super) fn brake_now(&mut self) -> Option<Command> {
+        let b = self.brake?;
+        let joints = self.command?;
+        self.last_sent = Some((joints, b.status));
+        Some(Command {
+            joints,
+            status: b.status,
+            target: b.spec,
+            predicted_tip_error_mm: f64::NAN,
+            predicted: joints,
+        })
+    }
+}
