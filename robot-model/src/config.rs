@@ -355,11 +355,6 @@ pub struct PlantConfig {
     pub tip_every_s: f64,
     /// Tip reading noise, σ per coordinate (mm).
     pub tip_noise_mm: f64,
-    /// The fastest a motor turns, whatever it is commanded, for translation
-    /// and insertion (mm/s): a drive's own limit, above the servo's.
-    pub motor_max_speed_mm_s: f64,
-    /// The same for rotation (°/s).
-    pub motor_max_speed_deg_s: f64,
     /// How far an injected `encoder-jump` moves a translation or insertion
     /// reading (mm).
     pub fault_jump_mm: f64,
@@ -386,8 +381,6 @@ impl Default for PlantConfig {
             spike_mm: [8.0, 15.0],
             tip_every_s: 0.05,
             tip_noise_mm: 0.2,
-            motor_max_speed_mm_s: 400.0,
-            motor_max_speed_deg_s: 400.0,
             fault_jump_mm: 5.0,
             fault_jump_deg: 5.0,
         }
@@ -649,8 +642,6 @@ impl RobotConfig {
             ("servo.encoder_stale_ms", s.encoder_stale_ms),
             ("plant.encoder_resolution_mm", p.encoder_resolution_mm),
             ("plant.encoder_resolution_deg", p.encoder_resolution_deg),
-            ("plant.motor_max_speed_mm_s", p.motor_max_speed_mm_s),
-            ("plant.motor_max_speed_deg_s", p.motor_max_speed_deg_s),
             ("registration.max_fre_mm", g.max_fre_mm),
             ("registration.max_base_offset_mm", g.max_base_offset_mm),
             ("registration.max_base_tilt_deg", g.max_base_tilt_deg),

@@ -93,11 +93,6 @@ impl Drives {
                 1.0
             }
         };
-        let max_speed = [
-            self.config.motor_max_speed_mm_s,
-            self.config.motor_max_speed_deg_s.to_radians(),
-            self.config.motor_max_speed_mm_s,
-        ];
         let (motor_follow, joint_follow) =
             (follow(self.config.motor_lag_s), follow(self.config.lag_s));
         for i in 0..3 {
@@ -105,9 +100,7 @@ impl Drives {
             // A stalled motor, one at its limit switch or one whose drive is
             // not ready does not follow; the transmission still settles.
             if !self.faults.holds_motor(i) {
-                let step = (command[i] - self.motor[i]) * motor_follow;
-                let most = max_speed[i] * dt_s;
-                self.motor[i] += step.clamp(-most, most);
+                self.motor[i] += (command[i] - self.motor[i]) * motor_follow;
             }
             if dt_s > 0.0 {
                 self.motor_speed[i] = (self.motor[i] - before) / dt_s;
