@@ -292,7 +292,7 @@ impl LoopState {
             }
             Some(k @ (NavigationKind::Stop | NavigationKind::Emergency)) => {
                 self.navigation_counts.processed += 1;
-                controller.stop(k == NavigationKind::Emergency, now_ns)
+                controller.stop(k == NavigationKind::Emergency)
             }
             Some(NavigationKind::Enable) => {
                 self.navigation_counts.processed += 1;

@@ -1,14 +1,15 @@
 //! The drives as the controller keeps them: a latched fault, the braking
 //! that every hold is, and START_UP's answer (design §9).
 //!
-//! A hold is never set at a reading the motor has already passed. Where the
-//! encoders can be trusted, it is where each motor can come to rest from
-//! its present speed at the servo's hardest braking (`v² / 2a` past where
-//! it is now, extrapolated from its newest reading), or at the last command
-//! if that lies further on: the command never turns back, so neither does
-//! the motor. Where they cannot (a frozen, jumped or lost encoder), it is
-//! where the last command can come to rest. The setpoints then ramp there
-//! at the servo's speed and braking limits, and stop once there.
+//! A fault's hold is never set at a reading the motor has already passed.
+//! Where the encoders can be trusted, it is where each motor can come to
+//! rest from its present speed at the servo's hardest braking (`v² / 2a`
+//! past where it is now, extrapolated from its newest readings), but never
+//! past where the command was to stop by itself. Where they cannot (a
+//! frozen, jumped or lost encoder), it is where the last command can come
+//! to rest. The setpoints ramp there at the servo's limits and stop once
+//! there. (STOP and the stale holds still hold at the encoders' reading:
+//! braking them the same way is not yet within its bound, docs/decisions.md.)
 //!
 //! A fault holds every joint, ends the target in hand and drops the queue,
 //! and is latched: no motion until a START_UP that the drives answer.
@@ -19,14 +20,17 @@ use super::{Command, Controller, NS_PER_S, TargetSpec, joint_array, joints_of};
 use crate::faults::Detected;
 use crate::fused::slew;
 
-/// Over how long the motors' speed is measured from the encoders (ns).
-const SPEED_WINDOW_NS: u64 = 10_000_000;
+/// Each of the two spans the motors' speed and its change are measured
+/// over, from the encoders (ns).
+const SPEED_SPAN_NS: u64 = 5_000_000;
 
 /// A ramp to rest.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(super) struct Brake {
     /// Where the motors come to rest (mm, rad, mm).
     pub(super) goal: [f64; 3],
+    /// The way each motor was going (+1, −1, or 0 still).
+    pub(super) direction: [f64; 3],
     /// The status its setpoints carry.
     pub(super) status: SetpointStatus,
     /// The target they name.
@@ -154,28 +158,51 @@ impl Controller {
         }
     }
 
-    /// Where motor `j` is now and how fast it moves (per s), from the
-    /// encoders: the newest reading carried forward to `now_ns`.
+    /// Where the motors are now and how fast they move (per s), from the
+    /// encoders: the speeds of the last two spans of [`SPEED_SPAN_NS`] give
+    /// the speed and its change (a motor braking toward its goal is slower
+    /// now than over the span), carried forward to `now_ns`.
     fn motors_now(&self, now_ns: u64) -> Option<([f64; 3], [f64; 3])> {
         let newest = *self.history.newest()?;
-        let before = self
-            .history
-            .at(newest.acquired_ns.saturating_sub(SPEED_WINDOW_NS))
-            .ok()?;
-        let dt_s = SPEED_WINDOW_NS as f64 / NS_PER_S;
-        let speed: [f64; 3] = std::array::from_fn(|j| (newest.joints[j] - before[j]) / dt_s);
-        let ahead_s = now_ns.saturating_sub(newest.acquired_ns) as f64 / NS_PER_S;
-        Some((
-            std::array::from_fn(|j| newest.joints[j] + speed[j] * ahead_s),
-            speed,
-        ))
+        let t = newest.acquired_ns;
+        let mid = self.history.at(t.saturating_sub(SPEED_SPAN_NS)).ok()?;
+        let old = self.history.at(t.saturating_sub(2 * SPEED_SPAN_NS)).ok()?;
+        let span_s = SPEED_SPAN_NS as f64 / NS_PER_S;
+        let ahead_s = now_ns.saturating_sub(t) as f64 / NS_PER_S;
+        let cfg = self.config;
+        let decel = [
+            cfg.max_decel_mm_s2,
+            cfg.max_decel_deg_s2.to_radians(),
+            cfg.max_decel_mm_s2,
+        ];
+        let mut at = [0.0; 3];
+        let mut speed = [0.0; 3];
+        for j in 0..3 {
+            let recent = (newest.joints[j] - mid[j]) / span_s;
+            let before = (mid[j] - old[j]) / span_s;
+            // Only braking is carried forward, and no harder than the servo
+            // brakes: a motor taken to be slower than it is stops shorter
+            // (its command never turns back), one taken to be faster would
+            // be sent past where it can stop.
+            let change = (recent - before) / span_s;
+            let accel = if change * recent.signum() < 0.0 {
+                change.clamp(-decel[j], decel[j])
+            } else {
+                0.0
+            };
+            // `recent` is the speed half a span ago.
+            speed[j] = recent + accel * (span_s / 2.0 + ahead_s);
+            at[j] = newest.joints[j] + (recent + accel * (span_s / 2.0 + ahead_s / 2.0)) * ahead_s;
+        }
+        Some((at, speed))
     }
 
     /// Where each motor comes to rest, braking at the servo's limit from
-    /// its speed now: from the encoders if `trusted`, else from the last
-    /// command's own motion; never short of the last command along the way
-    /// it goes.
-    fn rest_point(&self, trusted: bool, now_ns: u64) -> Option<[f64; 3]> {
+    /// its speed now (from the encoders if `trusted`, else from the last
+    /// command's own motion), and the way each was going. Never past where
+    /// the command was to stop by itself: the motors follow it, and it was
+    /// braking toward its goal already.
+    fn rest_point(&self, trusted: bool, now_ns: u64) -> Option<([f64; 3], [f64; 3])> {
         let cfg = self.config;
         let decel = [
             cfg.max_decel_mm_s2,
@@ -189,15 +216,20 @@ impl Controller {
             (None, Some(c)) => (c, self.command_speed),
             (None, None) => return None,
         };
-        Some(std::array::from_fn(|j| {
-            let v = speed[j];
-            let rest = at[j] + v.signum() * v * v / (2.0 * decel[j]);
+        let stop = |x: f64, v: f64, j: usize| x + v * v.abs() / (2.0 * decel[j]);
+        let goal = std::array::from_fn(|j| {
+            let rest = stop(at[j], speed[j], j);
             match command {
-                Some(c) if v > 0.0 => rest.max(c[j]),
-                Some(c) if v < 0.0 => rest.min(c[j]),
+                Some(c) if speed[j] > 0.0 => {
+                    rest.min(stop(c[j], self.command_speed[j].max(0.0), j))
+                }
+                Some(c) if speed[j] < 0.0 => {
+                    rest.max(stop(c[j], self.command_speed[j].min(0.0), j))
+                }
                 _ => rest,
             }
-        }))
+        });
+        Some((goal, speed.map(f64::signum)))
     }
 
     /// Starts braking to rest with setpoints of `status` naming `spec`;
@@ -209,7 +241,7 @@ impl Controller {
         trusted: bool,
         now_ns: u64,
     ) {
-        let Some(goal) = self.rest_point(trusted, now_ns) else {
+        let Some((goal, direction)) = self.rest_point(trusted, now_ns) else {
             return;
         };
         let spec = spec.unwrap_or(TargetSpec {
@@ -217,7 +249,12 @@ impl Controller {
             robot_mm: self.robot.tip(&joints_of(goal)),
             scanner_mm: nalgebra::Point3::origin(),
         });
-        self.brake = Some(Brake { goal, status, spec });
+        self.brake = Some(Brake {
+            goal,
+            direction,
+            status,
+            spec,
+        });
     }
 
     /// The next setpoint of the ramp to rest, if one is under way; the ramp
@@ -227,13 +264,21 @@ impl Controller {
         let cfg = self.config;
         let per_joint = |mm: f64, deg: f64| [mm, deg.to_radians(), mm];
         let previous = self.command.map_or(b.goal, |c| joint_array(&c));
-        let next = slew(
+        let mut next = slew(
             previous,
             b.goal,
             per_joint(cfg.max_speed_mm_s, cfg.max_speed_deg_s),
             per_joint(cfg.max_decel_mm_s2, cfg.max_decel_deg_s2),
             dt_ns as f64 / NS_PER_S,
         );
+        // A goal short of the command (a slow motor, whose command leads it
+        // by more than it needs to stop) is taken at once: still ahead of
+        // the motor, so it stops there without passing it and coming back.
+        for j in 0..3 {
+            if (b.goal[j] - previous[j]) * b.direction[j] < 0.0 {
+                next[j] = b.goal[j];
+            }
+        }
         if (0..3).all(|j| (next[j] - b.goal[j]).abs() <= 1e-9) {
             self.brake = None;
         }
@@ -242,21 +287,6 @@ impl Controller {
             return None;
         }
         self.command = Some(joints);
-        self.last_sent = Some((joints, b.status));
-        Some(Command {
-            joints,
-            status: b.status,
-            target: b.spec,
-            predicted_tip_error_mm: f64::NAN,
-            predicted: joints,
-        })
-    }
-
-    /// The brake's first setpoint, at once: the command as it stands, with
-    /// the hold's status (the ramp goes on at the next steps).
-    pub(super) fn brake_now(&mut self) -> Option<Command> {
-        let b = self.brake?;
-        let joints = self.command?;
         self.last_sent = Some((joints, b.status));
         Some(Command {
             joints,

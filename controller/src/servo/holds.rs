@@ -8,15 +8,7 @@
 
 use shared_types::wire::SetpointStatus;
 
-use super::{Command, Controller, Law};
-
-/// The predicted tip error of the target in hand, for a hold's setpoint.
-fn active_error(c: &Controller) -> f64 {
-    c.active
-        .as_ref()
-        .and_then(|a| a.last_error_mm)
-        .unwrap_or(f64::NAN)
-}
+use super::{Command, Controller, Law, joints_of};
 
 /// Why the controller held.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -145,20 +137,13 @@ impl Controller {
             return None;
         }
         let active = self.active.as_ref()?;
-        // With the encoders still reading, the motors brake to rest from
-        // their speed (`drives`); otherwise they hold at the last command.
-        if let (Law::Fused | Law::Encoders, HoldReason::TrackingStale) = (active.law, reason) {
-            let spec = active.spec;
-            self.begin_brake(SetpointStatus::Holding, Some(spec), true, now_ns);
-            if self.brake.is_some() {
-                return self.brake_now().map(|c| Command {
-                    predicted_tip_error_mm: active_error(self),
-                    ..c
-                });
-            }
-        }
-        let active = self.active.as_ref()?;
-        let joints = self.command?;
+        // With the encoders still reading, the motors stop where they are
+        // (commanded to their own reading); otherwise at the last command.
+        let joints = match (active.law, reason, self.history.newest()) {
+            (Law::Fused | Law::Encoders, HoldReason::TrackingStale, Some(r)) => joints_of(r.joints),
+            _ => self.command?,
+        };
+        self.command = Some(joints);
         let command = Command {
             joints,
             status: SetpointStatus::Holding,
@@ -170,7 +155,7 @@ impl Controller {
         Some(command)
     }
 
-    /// The stream is back: the hold ends (and any ramp to rest with it).
+    /// The stream is back: the hold ends.
     pub(super) fn end_hold(&mut self, now_ns: u64) {
         self.holds.end(now_ns);
     }

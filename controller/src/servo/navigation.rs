@@ -2,10 +2,9 @@
 //! EMERGENCY (START_UP, which answers for the drives, is in `drives`).
 //!
 //! A stop drops the target in hand and the queue, each with a note that says
-//! who stopped it, and brakes the motors to rest where they can stop from
-//! their speed (`drives`): its first setpoint at once, the ramp after. An
-//! emergency's one setpoint is that rest point, and with the drives off
-//! nothing is sent until they are on again.
+//! who stopped it, and sends one setpoint that holds the motors at their
+//! encoders' newest reading (or the last command, without encoders). With
+//! the drives off nothing is sent until they are on again.
 
 use nalgebra::Point3;
 use shared_types::wire::SetpointStatus;
@@ -19,31 +18,24 @@ impl Controller {
         self.targets.push_back(target);
     }
 
-    /// Stops at once (STOP, or with `drives_off` EMERGENCY) at `now_ns`:
-    /// the target in hand and the queue are dropped, and the setpoint
-    /// returned begins the braking to rest (for EMERGENCY it is the rest
-    /// point, and no setpoint follows until [`Controller::start_up`]).
-    pub fn stop(&mut self, drives_off: bool, now_ns: u64) -> Option<Command> {
+    /// Stops at once (STOP, or with `drives_off` EMERGENCY): the target in
+    /// hand and the queue are dropped, and the one setpoint returned holds
+    /// the motors at their own encoder reading (or the last command). With
+    /// the drives off, no setpoint follows until [`Controller::start_up`].
+    pub fn stop(&mut self, drives_off: bool) -> Option<Command> {
         let spec = self.active.as_ref().map(|a| a.spec);
         self.drop_targets(if drives_off {
             "stopped by an emergency"
         } else {
             "stopped by the navigation"
         });
+        self.drives_off |= drives_off;
         let status = if drives_off {
             SetpointStatus::DrivesOff
         } else {
             SetpointStatus::Holding
         };
-        self.begin_brake(status, spec, true, now_ns);
-        if drives_off {
-            self.drives_off = true;
-            let goal = self.brake.take().map(|b| joints_of(b.goal));
-            self.command = goal.or(self.command);
-            return self.hold_where_the_motors_are(status, spec);
-        }
-        self.brake_now()
-            .or_else(|| self.hold_where_the_motors_are(status, spec))
+        self.hold_where_the_motors_are(status, spec)
     }
 
     /// Whether the drives are off.
@@ -51,17 +43,19 @@ impl Controller {
         self.drives_off
     }
 
-    /// One setpoint of `status` holding the motors at the command in force
-    /// (or, before any, their encoders' newest reading), for `spec` or, with
-    /// no target in hand, for the tip where it is.
+    /// One setpoint of `status` holding the motors at their encoders'
+    /// newest reading (or the last command, without encoders), for `spec`
+    /// or, with no target in hand, for the tip where it is.
     pub(super) fn hold_where_the_motors_are(
         &mut self,
         status: SetpointStatus,
         spec: Option<TargetSpec>,
     ) -> Option<Command> {
         let joints = self
-            .command
-            .or_else(|| self.history.newest().map(|r| joints_of(r.joints)))?;
+            .history
+            .newest()
+            .map(|r| joints_of(r.joints))
+            .or(self.command)?;
         self.command = Some(joints);
         self.last_sent = Some((joints, status));
         Some(Command {
