@@ -6,7 +6,9 @@
 //!   `following_time`: the motor does not follow (a stall);
 //! - a reading that repeats its sensor's last sample while a motion is
 //!   commanded, for `freeze`: the encoder is frozen;
-//! - no complete reading of a joint for `encoder_loss`: the encoder is lost;
+//! - no reading of a joint for `encoder_loss` while the others go on being
+//!   read: that encoder is lost (a stream that stops altogether is its
+//!   publisher gone, which holds and is restarted);
 //! - a reading that moved further between two readings than its motor can
 //!   (a first-order drive never passes its command) by `jump`.
 //!
@@ -43,6 +45,7 @@ impl Detected {
 /// The bounds, in the controller's units (mm, rad, mm; ns).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FaultBounds {
+    motion: bool,
     following: [f64; 3],
     following_ns: u64,
     freeze_ns: u64,
@@ -57,6 +60,7 @@ impl FaultBounds {
     pub fn new(f: &FaultsConfig, s: &ServoConfig) -> Self {
         let ns = |ms: f64| (ms * NS_PER_MS) as u64;
         Self {
+            motion: f.detect_motion_faults,
             following: [
                 f.following_error_mm,
                 f.following_error_deg.to_radians(),
@@ -95,6 +99,8 @@ pub struct FaultMonitor {
     flags: u32,
     /// When the first reading came (the loss check starts there).
     first_ns: Option<u64>,
+    /// When the newest reading of any joint came.
+    newest_ns: Option<u64>,
 }
 
 impl FaultMonitor {
@@ -109,6 +115,7 @@ impl FaultMonitor {
             repeated_since: [None; 3],
             flags: 0,
             first_ns: None,
+            newest_ns: None,
         }
     }
 
@@ -131,9 +138,10 @@ impl FaultMonitor {
         command: Option<[f64; 3]>,
         now_ns: u64,
     ) -> Option<Detected> {
-        self.driven = s.driven();
+        self.driven = s.driven() && self.bounds.motion;
         self.flags = s.drive_flags;
         self.first_ns.get_or_insert(now_ns);
+        self.newest_ns = Some(now_ns);
         if let Some(d) = self.flagged(now_ns) {
             return Some(d);
         }
@@ -210,7 +218,14 @@ impl FaultMonitor {
         }
         let b = self.bounds;
         let ms = |since: u64| now_ns.saturating_sub(since) as f64 / NS_PER_MS;
-        for j in 0..3 {
+        // A stream that stops altogether is its publisher gone (a feed or a
+        // driver that died, which the launcher restarts): that holds
+        // (`servo.encoder_stale_ms`) and a new publisher is a new robot. A
+        // joint missing from readings that go on coming is its encoder lost.
+        let stream_alive = self
+            .newest_ns
+            .is_some_and(|t| now_ns.saturating_sub(t) <= b.loss_ns);
+        for j in (0..3).filter(|_| stream_alive) {
             let last_ns = self.last[j].map(|(t, _)| t).or(self.first_ns);
             if let Some(t) = last_ns.filter(|t| now_ns.saturating_sub(*t) > b.loss_ns) {
                 return Some(Detected {
@@ -284,10 +299,11 @@ mod tests {
     const MS: u64 = 1_000_000;
 
     fn monitor() -> FaultMonitor {
-        FaultMonitor::new(FaultBounds::new(
-            &FaultsConfig::default(),
-            &ServoConfig::default(),
-        ))
+        let faults = FaultsConfig {
+            detect_motion_faults: true,
+            ..FaultsConfig::default()
+        };
+        FaultMonitor::new(FaultBounds::new(&faults, &ServoConfig::default()))
     }
 
     fn state(joints: [f64; 3], flags: u32) -> JointState {
@@ -360,8 +376,18 @@ mod tests {
             m.reading(&state([6.5, 0.1, 45.0], 0), Some([8.0, 0.1, 45.0]), 2 * MS),
             None
         );
-        let d = m.check(None, 2 * MS + 251 * MS).expect("loss");
-        assert_eq!(d.fault, DriveFault::EncoderLoss);
+        assert_eq!(
+            m.check(None, 2 * MS + 251 * MS),
+            None,
+            "a stream that stops is its publisher gone: a hold, not a fault"
+        );
+        let mut partial = state([6.5, 0.1, 45.0], 0);
+        partial.known_mask = 0b011;
+        for t in 3..260 {
+            m.reading(&partial, None, 250 * MS + t * MS);
+        }
+        let d = m.check(None, 250 * MS + 259 * MS).expect("loss");
+        assert_eq!((d.fault, d.joint), (DriveFault::EncoderLoss, Some(2)));
         let d = m
             .reading(
                 &state([6.5, 0.1, 45.0], JointState::limit_flag(1)),
@@ -370,7 +396,7 @@ mod tests {
             )
             .expect("limit");
         assert_eq!((d.fault, d.joint), (DriveFault::Limit, Some(1)));
-        let e = m.answer(300 * MS).unwrap_err();
+        let e = m.answer(600 * MS).unwrap_err();
         assert_eq!(e.fault, DriveFault::Limit);
     }
 

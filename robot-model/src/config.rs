@@ -277,6 +277,11 @@ impl Default for RegistrationConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FaultsConfig {
+    /// Whether the motion rules (stall, freeze, loss, jump) run; the drives'
+    /// own flags (not ready, limit) are always heeded. Off by default until
+    /// the stall rule's trips after a restarted feed and in the viewer
+    /// stream test are diagnosed (docs/decisions.md, "Drive faults").
+    pub detect_motion_faults: bool,
     /// A reading further than this from its setpoint (mm) …
     pub following_error_mm: f64,
     /// … or this (°) …
@@ -301,6 +306,7 @@ pub struct FaultsConfig {
 impl Default for FaultsConfig {
     fn default() -> Self {
         Self {
+            detect_motion_faults: false,
             following_error_mm: 2.0,
             following_error_deg: 2.0,
             following_time_ms: 100.0,
