@@ -154,8 +154,13 @@ impl FaultMonitor {
             if self.driven {
                 if let Some((_, before)) = self.last[j] {
                     // A first-order drive moves toward its command and never
-                    // past it: a step beyond the gap it had is no motion.
-                    let gap = self.command_then.map_or(0.0, |c| (c[j] - before).abs());
+                    // past it: a step beyond the gap it had to the command
+                    // in force then, or to the one sent since, is no motion.
+                    let gap = [self.command_then, command]
+                        .into_iter()
+                        .flatten()
+                        .map(|c| (c[j] - before).abs())
+                        .fold(0.0, f64::max);
                     if (v - before).abs() > gap + b.jump[j] && jumped.is_none() {
                         jumped = Some(Detected {
                             fault: DriveFault::EncoderJump,

@@ -278,9 +278,8 @@ impl Default for RegistrationConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct FaultsConfig {
     /// Whether the motion rules (stall, freeze, loss, jump) run; the drives'
-    /// own flags (not ready, limit) are always heeded. Off by default until
-    /// the stall rule's trips after a restarted feed and in the viewer
-    /// stream test are diagnosed (docs/decisions.md, "Drive faults").
+    /// own flags (not ready, limit) are always heeded. For a robot whose
+    /// drives are known to follow in ways the rules do not expect.
     pub detect_motion_faults: bool,
     /// A reading further than this from its setpoint (mm) …
     pub following_error_mm: f64,
@@ -306,7 +305,7 @@ pub struct FaultsConfig {
 impl Default for FaultsConfig {
     fn default() -> Self {
         Self {
-            detect_motion_faults: false,
+            detect_motion_faults: true,
             following_error_mm: 2.0,
             following_error_deg: 2.0,
             following_time_ms: 100.0,

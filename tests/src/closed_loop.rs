@@ -5,7 +5,6 @@
 //! Deterministic for a seed, so a test on it asserts what must hold and a
 //! sweep over seeds (`examples/servo_sweep.rs`) shows the spread.
 
-use controller::encoders::EncoderReading;
 use controller::servo::{Controller, Options, ServoMode, TargetResult, TargetSpec, TrackedPose};
 use formats::calibration::Calibration;
 use guidance::calibration_step::{temporal_recording_s, transmission_recording};
@@ -16,7 +15,7 @@ use registration::{CalibrationOptions, PoseEstimator, Registrar, calibrate};
 use robot_model::{
     ExitAngle, MAX_ENCODER_RATE_HZ, RobotConfig, Transmission, transmissions_by_joint,
 };
-use shared_types::wire::PoseStatus;
+use shared_types::wire::{JointState, PoseStatus};
 use tracker_feed::plant::Simulation;
 use tracker_feed::score::{Scorecard, TargetTruth};
 use tracker_feed::synthetic::{CalibrationRecordingSpec, SyntheticRobot, record_calibration};
@@ -208,12 +207,16 @@ fn fly_plan(
         }
         sim.advance(1e-3);
         let e = sim.encoders();
-        let reading = EncoderReading {
-            acquired_ns: now,
-            joints: [e.translation_mm, e.rotation_rad, e.insertion_mm],
-        };
+        // On the wire, as the plant sends it: drives that take the
+        // setpoints, so the fault checks judge them as in a run.
+        let mut reading = JointState::new(
+            now / MS,
+            now,
+            [e.translation_mm, e.rotation_rad, e.insertion_mm],
+        );
+        reading.drive_flags = JointState::DRIVEN;
         controller
-            .on_joint_state(&reading, now)
+            .on_joint_state_wire(&reading, now)
             .expect("readings in order");
         if timing.acquisition_due(now) {
             let sample = sim.observe(now, &mut rng);

@@ -137,10 +137,14 @@ fn receive_setpoints(
     wait: WaitMode,
     shared: &Mutex<Shared>,
     stop: &AtomicBool,
+    listening: std::sync::mpsc::Sender<()>,
 ) -> Result<SetpointSide> {
     let mut link = IoxLink::new(services, "tracker-feed-plant", wait)?;
     let mut setpoints = link.source::<JointSetpoint>(&services.setpoints())?;
     let (_node, mut wake) = link.into_waker();
+    // The drives report only once they take setpoints: a controller that
+    // commands on their first readings is heard.
+    let _ = listening.send(());
     let mut side = SetpointSide::default();
     let mut seq = SequenceTracker::default();
     // An emergency switched the drives off: they take no setpoint until one
@@ -286,6 +290,7 @@ pub fn sim(args: &SimArgs) -> Result<()> {
             None => None,
         },
     };
+    let (listening, listening_rx) = std::sync::mpsc::channel();
     let receiver = {
         let (services, shared, stop, wait) = (
             services.clone(),
@@ -293,8 +298,15 @@ pub fn sim(args: &SimArgs) -> Result<()> {
             stop.clone(),
             args.process.wait,
         );
-        std::thread::spawn(move || receive_setpoints(&services, wait, &shared, &stop))
+        std::thread::spawn(move || receive_setpoints(&services, wait, &shared, &stop, listening))
     };
+    if listening_rx.recv().is_err() {
+        // The thread ended before it listened: its error is the one to tell.
+        return match receiver.join() {
+            Ok(Err(e)) => Err(e),
+            _ => Err(anyhow::anyhow!("setpoint thread ended before it listened")),
+        };
+    }
     wait_for_subscribers(&node, &ports.markers, args.wait_for_subscribers)?;
 
     let mut clock = PlantClock::start(args, &config, &plan, &shared)?;

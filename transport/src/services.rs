@@ -559,8 +559,9 @@ impl<T: Debug + Copy + ZeroCopySend + 'static, S: Service + 'static> Outbox<T, S
 
     /// Looks for the doorbells of this stream's consumers again: the ones
     /// announced as `<stream>/rings/<id>` are opened, the ones nobody
-    /// listens to any more dropped. Done when the subscriber count changes;
-    /// a consumer announces itself before it subscribes, so none is missed.
+    /// listens to any more dropped. Done when the subscriber count changes
+    /// or a doorbell has lost its consumer; a consumer announces itself
+    /// before it subscribes, so none is missed.
     fn refresh_doorbells(&mut self, subscribers: usize) {
         self.known_subscribers = subscribers;
         self.doorbells
@@ -596,8 +597,16 @@ impl<T: Debug + Copy + ZeroCopySend + 'static, S: Service + 'static> Outbox<T, S
     /// Sends a copy of `value` to every subscriber and wakes the ones that block.
     /// Returns how many subscribers it reached.
     pub fn send(&mut self, value: T) -> Result<usize, TransportError> {
+        // A consumer that died and was cleaned up, and another that came,
+        // between two sends (a feed killed and restarted while nothing was
+        // sent) leave the count as it was; the dead one's doorbell has no
+        // listener any more, and says so.
         let subscribers = self.subscribers();
-        if subscribers != self.known_subscribers {
+        let lost_one = self
+            .doorbells
+            .iter()
+            .any(|d| d.service.dynamic_config().number_of_listeners() == 0);
+        if subscribers != self.known_subscribers || lost_one {
             self.refresh_doorbells(subscribers);
         }
         let publisher = self.publisher.as_ref().ok_or_else(|| TransportError {

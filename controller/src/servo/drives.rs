@@ -85,14 +85,11 @@ impl Controller {
         std::mem::take(&mut self.drive_news)
     }
 
-    /// The motor command the fault checks judge the readings against: only
-    /// under a law that commands the motors.
+    /// The command the fault checks judge the readings against: what the
+    /// drives were last sent, under any law (the tracking law's joints go to
+    /// the drives as they are).
     pub(super) fn motor_command(&self) -> Option<[f64; 3]> {
-        let motors = self
-            .active
-            .as_ref()
-            .is_none_or(|a| a.law != super::Law::Tracking);
-        self.command.filter(|_| motors).map(|c| joint_array(&c))
+        self.command.map(|c| joint_array(&c))
     }
 
     /// A fault was detected: latched, told, and every joint braked to rest
