@@ -117,6 +117,12 @@ impl EncoderHistory {
         self.readings.back()
     }
 
+    /// The readings acquired at or after `t_ns`, oldest first.
+    pub fn since(&self, t_ns: u64) -> impl Iterator<Item = &EncoderReading> {
+        let first = self.readings.partition_point(|r| r.acquired_ns < t_ns);
+        self.readings.range(first..)
+    }
+
     /// Whether any reading is held.
     pub fn is_empty(&self) -> bool {
         self.readings.is_empty()

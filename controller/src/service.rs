@@ -292,7 +292,7 @@ impl LoopState {
             }
             Some(k @ (NavigationKind::Stop | NavigationKind::Emergency)) => {
                 self.navigation_counts.processed += 1;
-                controller.stop(k == NavigationKind::Emergency)
+                controller.stop(k == NavigationKind::Emergency, now_ns)
             }
             Some(NavigationKind::Enable) => {
                 self.navigation_counts.processed += 1;

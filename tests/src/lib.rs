@@ -7,6 +7,7 @@
 //! `cargo test --workspace` never runs a stale binary.
 
 pub mod closed_loop;
+pub mod stops;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

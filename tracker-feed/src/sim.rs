@@ -69,7 +69,14 @@ struct Shared {
     start_ns: u64,
     /// What each hold did to the plant.
     stops: StopWatch,
+    /// The motors' truth at the last ticks (ns, mm/rad/mm), for their speed.
+    motor_trail: std::collections::VecDeque<(u64, [f64; 3])>,
 }
+
+/// The span the motors' present speed is taken over, in the stop records
+/// (ns): a motor that follows a staircase of setpoints speeds up at each and
+/// slows between them, so its speed at one instant swings by a tenth.
+const PRESENT_SPEED_NS: u64 = 5_000_000;
 
 impl Shared {
     /// Steps the plant to `t_ns`.
@@ -81,20 +88,44 @@ impl Shared {
     }
 
     /// The truth the stop records are kept in: motors and joints (mm, °, mm)
-    /// and the motors' speed (mm/s, °/s, mm/s).
+    /// and the motors' mean speed over the last [`PRESENT_SPEED_NS`] (mm/s,
+    /// °/s, mm/s).
     fn truth(&self) -> ([f64; 3], [f64; 3], [f64; 3]) {
         let d = self.sim.drives();
         let shown = |v: [f64; 3]| [v[0], v[1].to_degrees(), v[2]];
         let a = d.actual();
+        let motors = d.motors();
+        let since = self.now_ns.saturating_sub(PRESENT_SPEED_NS);
+        let speed = match self.motor_trail.iter().find(|(t, _)| *t >= since) {
+            Some((t, then)) if *t < self.now_ns => {
+                let dt_s = (self.now_ns - t) as f64 / 1e9;
+                std::array::from_fn(|j| (motors[j] - then[j]) / dt_s)
+            }
+            _ => d.motor_speed(),
+        };
         (
-            shown(d.motors()),
-            shown(d.motor_speed()),
+            shown(motors),
+            shown(speed),
             [
                 a.translation_mm,
                 a.rotation_rad.to_degrees(),
                 a.insertion_mm,
             ],
         )
+    }
+
+    /// Keeps the motors' truth of this tick for the present speed.
+    fn trail_motors(&mut self) {
+        let now = self.now_ns;
+        self.motor_trail
+            .push_back((now, self.sim.drives().motors()));
+        while self
+            .motor_trail
+            .front()
+            .is_some_and(|(t, _)| now.saturating_sub(*t) > 2 * PRESENT_SPEED_NS)
+        {
+            self.motor_trail.pop_front();
+        }
     }
 
     /// A setpoint of `status` reached the plant: a hold begins a stop
@@ -273,6 +304,7 @@ pub fn sim(args: &SimArgs) -> Result<()> {
         holding: false,
         start_ns: 0,
         stops: StopWatch::new(decel),
+        motor_trail: std::collections::VecDeque::with_capacity(64),
     }));
     let stop = Arc::new(AtomicBool::new(false));
 
@@ -402,6 +434,7 @@ impl PlantClock {
             self.lateness.record_between(due, now);
             let mut s = lock(shared)?;
             s.advance_to(now);
+            s.trail_motors();
             let (motors, _, joints) = s.truth();
             s.stops.see(motors, joints);
             // Markers first: a sample due now goes out before the encoders'

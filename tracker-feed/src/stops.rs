@@ -17,7 +17,8 @@ pub struct StopRecord {
     pub status: &'static str,
     /// When the hold reached the plant (s after the plant started).
     pub at_s: f64,
-    /// The motors' speed then.
+    /// The motors' speed then (their mean over the last few ms: see the
+    /// plant's `truth`).
     pub motor_speed: [f64; 3],
     /// The distance each motor needs to stop from that speed at the servo's
     /// hardest braking, `v² / 2a`.

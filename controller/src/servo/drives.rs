@@ -20,9 +20,15 @@ use super::{Command, Controller, NS_PER_S, TargetSpec, joint_array, joints_of};
 use crate::faults::Detected;
 use crate::fused::slew;
 
-/// Each of the two spans the motors' speed and its change are measured
-/// over, from the encoders (ns).
-const SPEED_SPAN_NS: u64 = 5_000_000;
+/// Below this speed (mm/s, or °/s for rotation) the encoders' resolution
+/// does not tell which way a motor goes.
+const SLOW_MM_S: f64 = 2.0;
+
+/// How much the motors' speed read from the encoders may be too high.
+const SPEED_RIPPLE: f64 = 0.01;
+
+/// The span of readings the motors' place and speed now are fitted to (ns).
+const SPEED_SPAN_NS: u64 = 10_000_000;
 
 /// A ramp to rest.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -156,40 +162,60 @@ impl Controller {
     }
 
     /// Where the motors are now and how fast they move (per s), from the
-    /// encoders: the speeds of the last two spans of [`SPEED_SPAN_NS`] give
-    /// the speed and its change (a motor braking toward its goal is slower
-    /// now than over the span), carried forward to `now_ns`.
+    /// encoders: a least-squares parabola through each joint's readings of
+    /// the last [`SPEED_SPAN_NS`], read at `now_ns` (its curve follows a
+    /// motor that is braking or speeding up, and averages the readings'
+    /// resolution away). `None` with fewer than four readings in the span.
     fn motors_now(&self, now_ns: u64) -> Option<([f64; 3], [f64; 3])> {
         let newest = *self.history.newest()?;
-        let t = newest.acquired_ns;
-        let mid = self.history.at(t.saturating_sub(SPEED_SPAN_NS)).ok()?;
-        let old = self.history.at(t.saturating_sub(2 * SPEED_SPAN_NS)).ok()?;
-        let span_s = SPEED_SPAN_NS as f64 / NS_PER_S;
-        let ahead_s = now_ns.saturating_sub(t) as f64 / NS_PER_S;
-        let cfg = self.config;
-        let decel = [
-            cfg.max_decel_mm_s2,
-            cfg.max_decel_deg_s2.to_radians(),
-            cfg.max_decel_mm_s2,
-        ];
+        let from = newest.acquired_ns.saturating_sub(SPEED_SPAN_NS);
+        // Time in s relative to `now_ns`, so the fit's constant and linear
+        // terms are the position and speed now.
+        let mut sums = [[0.0f64; 5]; 1];
+        let mut rhs = [[0.0f64; 3]; 3];
+        let mut n = 0;
+        for r in self.history.since(from) {
+            let x = (r.acquired_ns as f64 - now_ns as f64) / NS_PER_S;
+            let powers = [1.0, x, x * x, x * x * x, x * x * x * x];
+            for (k, p) in powers.iter().enumerate() {
+                sums[0][k] += p;
+            }
+            for (j, rhs_j) in rhs.iter_mut().enumerate() {
+                for (k, p) in powers.iter().take(3).enumerate() {
+                    rhs_j[k] += p * r.joints[j];
+                }
+            }
+            n += 1;
+        }
+        if n < 4 {
+            return None;
+        }
+        let s = sums[0];
+        let normal = nalgebra::Matrix3::new(s[0], s[1], s[2], s[1], s[2], s[3], s[2], s[3], s[4]);
+        let inverse = normal.try_inverse()?;
+        // The mean speed over the span's later half: behind a motor that
+        // speeds up, where the parabola's end runs ahead of it.
+        let half = self
+            .history
+            .at(newest.acquired_ns.saturating_sub(SPEED_SPAN_NS / 2))
+            .ok()?;
+        let half_s = (SPEED_SPAN_NS / 2) as f64 / NS_PER_S;
         let mut at = [0.0; 3];
         let mut speed = [0.0; 3];
         for j in 0..3 {
-            let recent = (newest.joints[j] - mid[j]) / span_s;
-            let before = (mid[j] - old[j]) / span_s;
-            // Only braking is carried forward, and no harder than the servo
-            // brakes: a motor taken to be slower than it is stops shorter
-            // (its command never turns back), one taken to be faster would
-            // be sent past where it can stop.
-            let change = (recent - before) / span_s;
-            let accel = if change * recent.signum() < 0.0 {
-                change.clamp(-decel[j], decel[j])
-            } else {
+            let c = inverse * nalgebra::Vector3::from(rhs[j]);
+            at[j] = c[0];
+            let mean = (newest.joints[j] - half[j]) / half_s;
+            // The slower of the two: a speed taken too low stops the motor
+            // a little short (the command never turns back), one too high
+            // would send it past where it can stop.
+            speed[j] = if c[1] * mean <= 0.0 {
                 0.0
+            } else if c[1].abs() < mean.abs() {
+                c[1]
+            } else {
+                mean
             };
-            // `recent` is the speed half a span ago.
-            speed[j] = recent + accel * (span_s / 2.0 + ahead_s);
-            at[j] = newest.joints[j] + (recent + accel * (span_s / 2.0 + ahead_s / 2.0)) * ahead_s;
         }
         Some((at, speed))
     }
@@ -208,22 +234,39 @@ impl Controller {
         ];
         let command = self.command.map(|c| joint_array(&c));
         let from_encoders = trusted.then(|| self.motors_now(now_ns)).flatten();
-        let (at, speed) = match (from_encoders, command) {
+        let (at, mut speed) = match (from_encoders, command) {
             (Some(m), _) => m,
             (None, Some(c)) => (c, self.command_speed),
             (None, None) => return None,
         };
+        // A motor faster than its command is slowing to it (a first-order
+        // drive follows its command's speed a moment late): it stops as the
+        // command would.
+        for (v, c) in speed.iter_mut().zip(self.command_speed) {
+            if c * *v > 0.0 && c.abs() < v.abs() {
+                *v = c;
+            }
+            // A motor fed a staircase of setpoints speeds up at each and
+            // slows between them; its speed read is good to about a percent.
+            // Taken that much low, the motor stops a little short (braking
+            // up to 2 % harder than the servo's limit), never past its
+            // braking distance.
+            *v *= 1.0 - SPEED_RIPPLE;
+        }
         let stop = |x: f64, v: f64, j: usize| x + v * v.abs() / (2.0 * decel[j]);
+        let slow = [SLOW_MM_S, SLOW_MM_S.to_radians(), SLOW_MM_S];
         let goal = std::array::from_fn(|j| {
             let rest = stop(at[j], speed[j], j);
+            let v = speed[j];
+            // Never short of the last command: the motor is on its way there
+            // and would come back to a point it has passed. A motor too slow
+            // for its reading to tell its speed, or going away from the
+            // command, is held at the command itself.
             match command {
-                Some(c) if speed[j] > 0.0 => {
-                    rest.min(stop(c[j], self.command_speed[j].max(0.0), j))
-                }
-                Some(c) if speed[j] < 0.0 => {
-                    rest.max(stop(c[j], self.command_speed[j].min(0.0), j))
-                }
-                _ => rest,
+                Some(c) if v.abs() < slow[j] || (c[j] - at[j]) * v < 0.0 => c[j],
+                Some(c) if v > 0.0 => rest.max(c[j]),
+                Some(c) => rest.min(c[j]),
+                None => rest,
             }
         });
         Some((goal, speed.map(f64::signum)))
@@ -241,6 +284,7 @@ impl Controller {
         let Some((goal, direction)) = self.rest_point(trusted, now_ns) else {
             return;
         };
+
         let spec = spec.unwrap_or(TargetSpec {
             id: 0,
             robot_mm: self.robot.tip(&joints_of(goal)),

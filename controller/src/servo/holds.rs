@@ -1,14 +1,22 @@
 //! Holds: the robot kept where it is while a stream it needs has gone stale,
 //! and the spells of holding the report lists.
 //!
-//! A hold is one `holding` setpoint as it begins and no motion until the
-//! stream is back; it never moves the robot anywhere new. With the encoders
-//! still reading, the motors are held at their own reading; without, at the
-//! last command.
+//! A hold brakes the motors to rest and sends nothing more until the stream
+//! is back. With the encoders still reading, the motors stop where they can
+//! from their speed (`drives`); without, at the last command (one
+//! `holding` setpoint).
 
 use shared_types::wire::SetpointStatus;
 
-use super::{Command, Controller, Law, joints_of};
+use super::{Command, Controller, Law};
+
+/// The predicted tip error of the target in hand, for a hold's setpoint.
+fn active_error(c: &Controller) -> f64 {
+    c.active
+        .as_ref()
+        .and_then(|a| a.last_error_mm)
+        .unwrap_or(f64::NAN)
+}
 
 /// Why the controller held.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -137,13 +145,21 @@ impl Controller {
             return None;
         }
         let active = self.active.as_ref()?;
-        // With the encoders still reading, the motors stop where they are
-        // (commanded to their own reading); otherwise at the last command.
-        let joints = match (active.law, reason, self.history.newest()) {
-            (Law::Fused | Law::Encoders, HoldReason::TrackingStale, Some(r)) => joints_of(r.joints),
-            _ => self.command?,
-        };
-        self.command = Some(joints);
+        // With the encoders still reading, the motors brake to rest from
+        // their speed (`drives`); otherwise they hold at the last command.
+        if let (Law::Fused | Law::Encoders, HoldReason::TrackingStale) = (active.law, reason) {
+            let spec = active.spec;
+            self.begin_brake(SetpointStatus::Holding, Some(spec), true, now_ns);
+            if self.brake.is_some() {
+                self.last_sent = None;
+                return self.brake_step(0).map(|c| Command {
+                    predicted_tip_error_mm: active_error(self),
+                    ..c
+                });
+            }
+        }
+        let active = self.active.as_ref()?;
+        let joints = self.command?;
         let command = Command {
             joints,
             status: SetpointStatus::Holding,
@@ -155,7 +171,7 @@ impl Controller {
         Some(command)
     }
 
-    /// The stream is back: the hold ends.
+    /// The stream is back: the hold ends (and any ramp to rest with it).
     pub(super) fn end_hold(&mut self, now_ns: u64) {
         self.holds.end(now_ns);
     }

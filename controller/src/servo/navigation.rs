@@ -2,9 +2,10 @@
 //! EMERGENCY (START_UP, which answers for the drives, is in `drives`).
 //!
 //! A stop drops the target in hand and the queue, each with a note that says
-//! who stopped it, and sends one setpoint that holds the motors at their
-//! encoders' newest reading (or the last command, without encoders). With
-//! the drives off nothing is sent until they are on again.
+//! who stopped it. STOP brakes the motors to rest where they can stop from
+//! their speed (`drives`); EMERGENCY holds them at their encoders' newest
+//! reading (the drives go off: no ramp can follow), and nothing is sent
+//! until they are on again.
 
 use nalgebra::Point3;
 use shared_types::wire::SetpointStatus;
@@ -18,24 +19,29 @@ impl Controller {
         self.targets.push_back(target);
     }
 
-    /// Stops at once (STOP, or with `drives_off` EMERGENCY): the target in
-    /// hand and the queue are dropped, and the one setpoint returned holds
-    /// the motors at their own encoder reading (or the last command). With
-    /// the drives off, no setpoint follows until [`Controller::start_up`].
-    pub fn stop(&mut self, drives_off: bool) -> Option<Command> {
+    /// Stops at once (STOP, or with `drives_off` EMERGENCY) at `now_ns`:
+    /// the target in hand and the queue are dropped. A STOP brakes the
+    /// motors to rest where they can stop from their speed (`drives`): the
+    /// setpoint returned begins the ramp, the steps after go on with it. An
+    /// EMERGENCY's one setpoint holds them at their reading, and no setpoint
+    /// follows until [`Controller::start_up`].
+    pub fn stop(&mut self, drives_off: bool, now_ns: u64) -> Option<Command> {
         let spec = self.active.as_ref().map(|a| a.spec);
         self.drop_targets(if drives_off {
             "stopped by an emergency"
         } else {
             "stopped by the navigation"
         });
-        self.drives_off |= drives_off;
-        let status = if drives_off {
-            SetpointStatus::DrivesOff
-        } else {
-            SetpointStatus::Holding
-        };
-        self.hold_where_the_motors_are(status, spec)
+        if drives_off {
+            self.drives_off = true;
+            return self.hold_where_the_motors_are(SetpointStatus::DrivesOff, spec);
+        }
+        self.begin_brake(SetpointStatus::Holding, spec, true, now_ns);
+        if self.brake.is_none() {
+            return self.hold_where_the_motors_are(SetpointStatus::Holding, spec);
+        }
+        self.last_sent = None;
+        self.brake_step(0)
     }
 
     /// Whether the drives are off.

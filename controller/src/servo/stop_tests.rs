@@ -109,20 +109,51 @@ pub(super) fn far() -> Joints {
 }
 
 #[test]
-fn stop_mid_motion_sends_one_hold_at_the_encoders_and_nothing_after() {
+fn stop_mid_motion_brakes_to_rest_within_the_braking_distance_and_never_turns_back() {
     let mut r = Ideal::new();
     let t = r.target(1, far());
     r.controller.replace_targets(t);
-    let moving = r.run(300);
-    assert!(!moving.is_empty(), "the target started");
-    let hold = r.controller.stop(false).expect("a hold");
+    // Until the translation moves at speed (well before it brakes).
+    let mut waited = 0;
+    while r.controller.command_speed[0] < 100.0 {
+        r.run(1);
+        waited += 1;
+        assert!(waited < 2000, "the target never got up to speed");
+    }
+    r.run(5);
+    let at_stop = r.read;
+    let speed = r.controller.command_speed;
+    let hold = r.controller.stop(false, r.now_ns).expect("a hold");
     assert_eq!(hold.status, SetpointStatus::Holding);
-    assert_eq!(
-        joint_array(&hold.joints),
-        r.read,
-        "held at the encoders' reading"
-    );
-    assert!(r.run(2000).is_empty(), "no setpoint after the hold");
+    let cfg = ServoConfig::default();
+    let decel = [
+        cfg.max_decel_mm_s2,
+        cfg.max_decel_deg_s2.to_radians(),
+        cfg.max_decel_mm_s2,
+    ];
+    let ramp = r.run(2000);
+    assert!(!ramp.is_empty(), "the ramp to rest");
+    assert!(ramp.iter().all(|c| c.status == SetpointStatus::Holding));
+    for j in 0..3 {
+        let braking = speed[j] * speed[j] / (2.0 * decel[j]);
+        let mut last = at_stop[j];
+        for c in &ramp {
+            let q = joint_array(&c.joints)[j];
+            assert!(
+                (q - last) * speed[j].signum() >= -1e-12,
+                "joint {j} turned back"
+            );
+            last = q;
+        }
+        // The ideal robot's encoders read each command at once: the motors
+        // were a step's travel past the reading when it stopped.
+        let travel = (last - at_stop[j]).abs();
+        assert!(
+            travel <= braking + speed[j].abs() * 0.001 + 1e-9,
+            "joint {j}: {travel} beyond braking {braking}"
+        );
+    }
+    assert!(r.run(2000).is_empty(), "no setpoint once at rest");
     let result = r.controller.results().last().unwrap();
     assert_eq!(result.id, 1);
     assert!(!result.converged);
@@ -141,7 +172,7 @@ fn emergency_switches_the_drives_off_until_they_are_on_again() {
     let t = r.target(1, far());
     r.controller.replace_targets(t);
     r.run(300);
-    let off = r.controller.stop(true).expect("drives off");
+    let off = r.controller.stop(true, r.now_ns).expect("drives off");
     assert_eq!(off.status, SetpointStatus::DrivesOff);
     assert!(r.controller.drives_off());
     // A target given with the drives off is not moved to.

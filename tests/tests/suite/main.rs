@@ -25,4 +25,5 @@ mod navigation;
 mod openigtlink;
 mod pipeline_processes;
 mod readme;
+mod stops;
 mod wait_modes;

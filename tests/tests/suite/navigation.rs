@@ -3,8 +3,9 @@
 //! ProstateBRP module speaks it) runs the workflow and its error paths
 //! through the real processes, in each dialect; then a POINT list drives the
 //! loop through its targets. The client checks every reply; this test checks
-//! what the processes report: no setpoint after a hold, no motion while
-//! holding, the targets the navigation gave on target by the plant's truth.
+//! what the processes report: every STOP brakes to rest within its braking
+//! distance and nothing comes back (by the plant's truth), the targets the
+//! navigation gave on target by the plant's truth.
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -315,21 +316,14 @@ fn controller_and_plant(dialect: &str, report: &serde_json::Value) {
             std::fs::read_to_string(&file).unwrap_or_else(|e| panic!("{}: {e}", file.display()));
         serde_json::from_str(&text).unwrap()
     };
-    // No setpoint after a hold: a stop's and an emergency's one setpoint is
-    // their hold (or drives-off), and none follows until the next target.
+    // Every stop and emergency reached the controller.
     let controller = read("controller");
     let log = controller["extra"]["navigation_log"].as_array().unwrap();
-    let holds: Vec<&serde_json::Value> = log
+    let holds = log
         .iter()
         .filter(|c| c["kind"] == "stop" || c["kind"] == "emergency")
-        .collect();
-    assert!(holds.len() >= 4, "{dialect}: {log:?}");
-    for h in &holds {
-        assert!(
-            h["setpoints_after"].as_u64().unwrap() <= 1,
-            "{dialect}: setpoints after a hold: {h}"
-        );
-    }
+        .count();
+    assert!(holds >= 4, "{dialect}: {log:?}");
     assert!(
         log.iter().any(|c| c["kind"] == "enable"),
         "{dialect}: {log:?}"
@@ -340,17 +334,42 @@ fn controller_and_plant(dialect: &str, report: &serde_json::Value) {
         rejected.get("drives_off").is_none(),
         "{dialect}: the plant was sent setpoints with its drives off: {rejected}"
     );
-    // The plant saw the holds: STOP and EMERGENCY in the workflow, STOP,
-    // EMERGENCY and the disconnect in the error paths. How far the motors
-    // travel once held depends on how old the reading they are held at is,
-    // which load moves (up to 1.1 mm at 200 mm/s on a busy CI machine), so
-    // it is reported, not asserted; that nothing is commanded after the hold
-    // is asserted above.
-    let watch = &plant["extra"]["holds"];
-    assert!(
-        watch["spells"].as_u64().unwrap() >= 4,
-        "{dialect}: the plant saw {watch}"
-    );
+    // The plant saw the holds (STOP and EMERGENCY in the workflow, STOP,
+    // EMERGENCY and the disconnect in the error paths), and by its truth
+    // each STOP stopped: no motor went on further than it needs to brake
+    // from the speed it had (v² / 2a at the servo's hardest braking) plus
+    // 0.1 mm (or °), and nothing came back.
+    let stops = plant["extra"]["stops"].as_array().unwrap();
+    assert!(stops.len() >= 4, "{dialect}: the plant saw {stops:?}");
+    for stop in stops.iter().filter(|s| s["status"] == "holding") {
+        check_stop(dialect, stop);
+    }
+}
+
+/// One of the plant's stop records keeps the braking bound and never turns back.
+pub(crate) fn check_stop(what: &str, stop: &serde_json::Value) {
+    let triple = |key: &str| -> Vec<f64> {
+        stop[key]
+            .as_array()
+            .unwrap_or_else(|| panic!("{what}: no {key} in {stop}"))
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    };
+    let (braking, travel) = (triple("braking"), triple("motor_travel"));
+    let (motor_back, joint_back) = (triple("motor_back"), triple("joint_back"));
+    for j in 0..3 {
+        assert!(
+            travel[j] <= braking[j] + 0.1,
+            "{what}: joint {j} travelled {} after the hold, braking distance {}: {stop}",
+            travel[j],
+            braking[j]
+        );
+        assert!(
+            motor_back[j] <= 1e-3 && joint_back[j] <= 1e-3,
+            "{what}: joint {j} came back after the hold: {stop}"
+        );
+    }
 }
 
 #[test]
