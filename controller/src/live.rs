@@ -217,7 +217,7 @@ fn tell(notice: service::Notice, encoder_stale_ms: f64) {
              the target in hand starts again from where the motors are"
         ),
         service::Notice::Drives(e) => match e.state() {
-            Some(DriveState::Ready) if e.answers_seq != 0 => {
+            Some(DriveState::Ready) if e.answers().is_some() => {
                 eprintln!("controller: START_UP: the drives answer")
             }
             Some(DriveState::NotReady) => {

@@ -130,9 +130,27 @@ pub struct RunArgs {
     igtl_every_sample: bool,
     /// Let the navigation software (3D Slicer's ProstateBRP module, or a
     /// markups list sent as POINT) drive the robot over OpenIGTLink. Without
-    /// --targets the run serves it: the robot waits for the navigation.
+    /// --targets the run serves it: the robot waits for the navigation. The
+    /// --igtl port then carries the navigation's protocol only; the viewers'
+    /// streams go to --igtl-viewer-port.
     #[arg(long, requires = "igtl")]
     igtl_control: bool,
+    /// With --igtl-control, the port the viewers' streams (transforms and
+    /// STATUS `NeedleBridge`) are served on.
+    #[arg(
+        long,
+        value_name = "PORT",
+        default_value_t = 18945,
+        requires = "igtl_control"
+    )]
+    igtl_viewer_port: u16,
+    /// A drive fault to inject into the simulated robot,
+    /// KIND[:JOINT][@SECONDS] (repeatable; `tracker-feed sim --fault`): KIND
+    /// one of not-ready, stall, encoder-freeze, encoder-loss, encoder-jump,
+    /// limit; with a time, struck at the first moment from then that its
+    /// joint moves.
+    #[arg(long = "fault", value_name = "KIND[:JOINT][@SECONDS]")]
+    faults: Vec<tracker_feed::faults::FaultSpec>,
     /// The ProstateBRP dialect the navigation speaks (with --igtl-control).
     #[arg(long, value_enum, default_value_t = workflow::Dialect::Brp2021, requires = "igtl")]
     brp_dialect: workflow::Dialect,
@@ -515,6 +533,8 @@ fn supervise(
             "launcher_placement": launcher_placed,
             "duration_s": watched.duration_s,
             "igtl_control": args.igtl_control,
+            "igtl_viewer_port": args.igtl_control.then_some(args.igtl_viewer_port),
+            "faults": args.faults.iter().map(ToString::to_string).collect::<Vec<_>>(),
             "brp_dialect": args.igtl_control.then(|| args.brp_dialect.name()),
             "interrupted": watched.interrupted,
             "restarts": audit.restarts,
@@ -684,6 +704,10 @@ fn start_children(
                 "2".into(),
             ],
             args.scanner.to_args(),
+            args.faults
+                .iter()
+                .flat_map(|f| ["--fault".to_string(), f.to_string()])
+                .collect(),
             flags.config.clone(),
         ]
         .concat(),
@@ -723,8 +747,16 @@ fn start_bridge(
     if args.igtl_every_sample {
         bridge_args.push("--every-sample".into());
     }
+    let viewer_port_file = flags.run_dir.join("igtl-viewer-port");
     if args.igtl_control {
-        bridge_args.push("--control".into());
+        let _ = std::fs::remove_file(&viewer_port_file);
+        bridge_args.extend([
+            "--control".into(),
+            "--viewer-port".into(),
+            args.igtl_viewer_port.to_string(),
+            "--viewer-port-file".into(),
+            viewer_port_file.display().to_string(),
+        ]);
     }
     bridge_args.extend([
         "--brp-dialect".into(),
@@ -750,10 +782,23 @@ fn start_bridge(
             Ok(listening != 0)
         },
     )?;
-    eprintln!(
-        "guidance: OpenIGTLink server on {}:{listening} (3D Slicer: OpenIGTLinkIF, a client connector to this port)",
-        args.bind
-    );
+    if args.igtl_control {
+        let viewers = std::fs::read_to_string(&viewer_port_file).unwrap_or_default();
+        eprintln!(
+            "guidance: OpenIGTLink control port {}:{listening} (the navigation's protocol only: 3D Slicer's ProstateBRP module connects here)",
+            args.bind
+        );
+        eprintln!(
+            "guidance: OpenIGTLink viewers' port {}:{} (3D Slicer: OpenIGTLinkIF, a client connector to this port, for the robot's transforms and status)",
+            args.bind,
+            viewers.trim()
+        );
+    } else {
+        eprintln!(
+            "guidance: OpenIGTLink server on {}:{listening} (3D Slicer: OpenIGTLinkIF, a client connector to this port)",
+            args.bind
+        );
+    }
     if args.serving() {
         eprintln!(
             "guidance: serving the navigation ({} dialect): the robot waits for its commands; Ctrl-C ends the run",

@@ -10,7 +10,8 @@
 //!   `scanner_from_robot · needle_frame(predicted joints)`: origin at the tip,
 //!   ẑ along the needle;
 //! - `TargetToScanner`: the target in hand (a translation);
-//! - STATUS (device `NeedleBridge`): tracking stale or back, a target refused,
+//! - STATUS (device `NeedleBridge`): tracking stale or back, a drive fault
+//!   (`HardwareFault`, 18) or the drives' answer to a START_UP, a target refused,
 //!   converged or given up.
 //!
 //! A process crate: it stands on the ground floor and on `workflow`, the
@@ -28,7 +29,9 @@ use igtl::{Content, Message, Timestamp, status_code};
 use nalgebra::Isometry3;
 use robot_model::{ExitAngle, Joints, needle_frame};
 use shared_types::stats::{SampleCounts, SequenceTracker, freshest};
-use shared_types::wire::{JointSetpoint, PoseEstimate, PoseStatus, TargetEvent, TargetOutcome};
+use shared_types::wire::{
+    DriveEvent, DriveState, JointSetpoint, PoseEstimate, PoseStatus, TargetEvent, TargetOutcome,
+};
 
 /// Device names on the wire (PLUS / 3D Slicer convention: `<From>To<To>`).
 pub mod device {
@@ -363,6 +366,19 @@ impl Bridge {
             ),
         };
         out.push(o);
+    }
+
+    /// The drives' state changed (or a START_UP was answered): the viewers'
+    /// STATUS says so, `HardwareFault` (18) naming the joint and kind,
+    /// `DrivesNotReady` (13) or `DrivesReady` (1).
+    pub fn on_drive_event(&mut self, event: &DriveEvent, now_ns: u64, out: &mut Vec<Outgoing>) {
+        let (code, name) = match event.state() {
+            Some(DriveState::Fault) => (status_code::HARDWARE_FAULT, "HardwareFault"),
+            Some(DriveState::NotReady) => (status_code::DEVICE_NOT_READY, "DrivesNotReady"),
+            Some(DriveState::Ready) => (status_code::OK, "DrivesReady"),
+            None => (status_code::UNKNOWN_ERROR, "UnknownDriveState"),
+        };
+        out.push(self.status_message(now_ns, code, name, event.text()));
     }
 
     /// Time passed: pending transforms whose slot has come, stale tracking,

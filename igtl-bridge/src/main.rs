@@ -18,7 +18,7 @@ use igtl_bridge::{Arrival, Bridge, BridgeConfig, Origin, Outgoing};
 use robot_model::{ExitAngle, RobotConfig};
 use shared_types::clock::monotonic_ns;
 use shared_types::stats::{Latency, ProcessStats, hop};
-use shared_types::wire::{JointSetpoint, NavigationCommand, PoseEstimate, TargetEvent};
+use shared_types::wire::{DriveEvent, JointSetpoint, NavigationCommand, PoseEstimate, TargetEvent};
 use transport::link::{Source, Wait, Waker};
 use transport::services::{IoxLink, IoxSource, Outbox, ProcessArgs, stop_requested};
 use workflow::{Dialect, Frames, Workflow};
@@ -39,9 +39,18 @@ struct Cli {
     /// Calibration JSON (from `registration calibrate`): the robot base and exit angle.
     #[arg(long)]
     calibration: PathBuf,
-    /// TCP port to listen on (OpenIGTLink's default is 18944; 0 picks a free one).
+    /// TCP port to listen on (OpenIGTLink's default is 18944; 0 picks a free
+    /// one). With --control it carries the navigation's protocol only, from
+    /// the first byte; the viewers' streams go to --viewer-port.
     #[arg(long, default_value_t = 18944)]
     port: u16,
+    /// With --control, the port the viewers' streams (transforms and STATUS
+    /// `NeedleBridge`) are served on (0 picks a free one).
+    #[arg(long, default_value_t = 18945)]
+    viewer_port: u16,
+    /// Write the viewers' port actually listened on to this file (with --control).
+    #[arg(long, value_name = "FILE")]
+    viewer_port_file: Option<PathBuf>,
     /// Address to listen on. Loopback by default: anything else exposes the
     /// loop to the network, so it must be asked for.
     #[arg(long, default_value_t = IpAddr::V4(Ipv4Addr::LOCALHOST))]
@@ -137,6 +146,7 @@ fn run(cli: &Cli) -> Result<()> {
         poses: link.source::<PoseEstimate>(&services.poses())?,
         setpoints: link.source::<JointSetpoint>(&services.setpoints())?,
         events: link.polled::<TargetEvent>(&services.target_events())?,
+        drive_events: link.polled::<DriveEvent>(&services.drive_events())?,
     };
     let commands = link.sink::<NavigationCommand>(&services.navigation())?;
     let (_node, mut wake) = link.into_waker();
@@ -148,8 +158,24 @@ fn run(cli: &Cli) -> Result<()> {
     );
     // Subscribed before listening: whoever sees the port can rely on the
     // bridge seeing the loop.
-    let (server, local) = listen(cli)?;
-    let mut relay = Relay::new(bridge, nav, server, local);
+    // The viewers' port first: once the control port is written, both listen.
+    let viewers = if cli.control {
+        Some(listen(
+            cli,
+            cli.viewer_port,
+            cli.viewer_port_file.as_deref(),
+            "OpenIGTLink viewers' port",
+        )?)
+    } else {
+        None
+    };
+    let what = if cli.control {
+        "OpenIGTLink control port (the navigation's protocol only)"
+    } else {
+        "OpenIGTLink server"
+    };
+    let (server, local) = listen(cli, cli.port, cli.port_file.as_deref(), what)?;
+    let mut relay = Relay::new(bridge, nav, server, local, viewers);
     loop {
         let (outcome, arrival) = relay.wait(&mut wake)?;
         relay.take_streams(&mut ports, arrival)?;
@@ -201,13 +227,19 @@ fn workflow(
         frames,
         (1e9 / cli.position_rate).round() as u64,
         robot_config.navigation,
-    ))
+    )
+    .with_start_up_answer_ns((robot_config.faults.start_up_answer_ms * 1e6) as u64))
 }
 
-/// The OpenIGTLink server on `--bind`:`--port`, said where, and written to
-/// `--port-file`.
-fn listen(cli: &Cli) -> Result<(server::Server, SocketAddr)> {
-    let address = SocketAddr::new(cli.bind, cli.port);
+/// An OpenIGTLink server on `--bind`:`port`, said where (as `what`), and
+/// its port written to `port_file`.
+fn listen(
+    cli: &Cli,
+    port: u16,
+    port_file: Option<&std::path::Path>,
+    what: &str,
+) -> Result<(server::Server, SocketAddr)> {
+    let address = SocketAddr::new(cli.bind, port);
     let server = server::Server::bind(
         address,
         cli.max_clients,
@@ -220,8 +252,8 @@ fn listen(cli: &Cli) -> Result<(server::Server, SocketAddr)> {
             "igtl-bridge: warning: listening on {local}, reachable from the network (not only this host)"
         );
     }
-    eprintln!("igtl-bridge: OpenIGTLink server on {local}");
-    if let Some(path) = &cli.port_file {
+    eprintln!("igtl-bridge: {what} on {local}");
+    if let Some(path) = port_file {
         std::fs::write(path, local.port().to_string())
             .with_context(|| format!("cannot write {}", path.display()))?;
     }
@@ -233,6 +265,7 @@ struct Ports {
     poses: IoxSource<PoseEstimate>,
     setpoints: IoxSource<JointSetpoint>,
     events: IoxSource<TargetEvent>,
+    drive_events: IoxSource<DriveEvent>,
 }
 
 /// The loop's state: the bridge and the navigation, the clients, what is to
@@ -240,9 +273,13 @@ struct Ports {
 struct Relay {
     bridge: Bridge,
     nav: navigation::Navigation<Outbox<NavigationCommand>>,
+    /// The server the navigation connects to (with `--control`, the
+    /// protocol only; without, everything).
     server: server::Server,
     /// Where the server listens.
     local: SocketAddr,
+    /// With `--control`, the viewers' server and where it listens.
+    viewers: Option<(server::Server, SocketAddr)>,
     pose_to_igtl: Latency,
     setpoint_to_igtl: Latency,
     drained_poses: Vec<PoseEstimate>,
@@ -259,12 +296,14 @@ impl Relay {
         nav: navigation::Navigation<Outbox<NavigationCommand>>,
         server: server::Server,
         local: SocketAddr,
+        viewers: Option<(server::Server, SocketAddr)>,
     ) -> Self {
         Self {
             bridge,
             nav,
             server,
             local,
+            viewers,
             pose_to_igtl: Latency::default(),
             setpoint_to_igtl: Latency::default(),
             drained_poses: Vec::with_capacity(transport::services::SUBSCRIBER_BUFFER),
@@ -305,7 +344,14 @@ impl Relay {
     fn take_streams(&mut self, ports: &mut Ports, arrival: Arrival) -> Result<()> {
         let now = monotonic_ns();
         let bridge = &mut self.bridge;
-        self.server.accept(|| bridge.greeting(now));
+        match self.viewers.as_mut() {
+            Some((viewers, _)) => {
+                viewers.accept(|| bridge.greeting(now));
+                // The control connection carries the protocol only.
+                self.server.accept(Vec::new);
+            }
+            None => self.server.accept(|| bridge.greeting(now)),
+        }
         self.drained_poses.clear();
         while let Some(p) = ports.poses.try_receive()? {
             self.drained_poses.push(p);
@@ -347,6 +393,12 @@ impl Relay {
                 insertion_mm: l,
             });
         }
+        // The drives first: a fault's event goes out before the event of
+        // the target it ended, and the navigation hears the fault first.
+        while let Some(e) = ports.drive_events.try_receive()? {
+            self.bridge.on_drive_event(&e, now, &mut self.out);
+            self.nav.on_drive_event(&e, &mut self.server, now);
+        }
         while let Some(e) = ports.events.try_receive()? {
             self.bridge.on_target_event(&e, now, &mut self.out);
             self.nav.on_target_event(&e, &mut self.server, now)?;
@@ -359,7 +411,19 @@ impl Relay {
     /// Sends what is due to every client, reads what they sent, and counts
     /// and times what was delivered.
     fn send_and_read(&mut self) -> Result<()> {
-        let delivered = self.server.broadcast(&self.out);
+        let delivered = match self.viewers.as_mut() {
+            Some((viewers, _)) => {
+                let delivered = viewers.broadcast(&self.out);
+                viewers.flush();
+                viewers.read(&mut self.received);
+                self.nav
+                    .on_viewer_received(std::mem::take(&mut self.received), viewers)?;
+                viewers.flush();
+                viewers.take_gone();
+                delivered
+            }
+            None => self.server.broadcast(&self.out),
+        };
         self.server.flush();
         self.server.read(&mut self.received);
         self.nav
@@ -393,6 +457,9 @@ impl Relay {
         self.bridge.finish();
         self.nav.finish();
         self.server.close_all();
+        if let Some((viewers, _)) = self.viewers.as_mut() {
+            viewers.close_all();
+        }
         let mut stats = ProcessStats::new("igtl-bridge");
         stats.published = self.sent_by_device.values().sum();
         stats.consumed = Some(self.bridge.pose_counts.clone());
@@ -401,6 +468,8 @@ impl Relay {
         stats.set_hop(hop::COMMAND_TO_ACK, self.nav.command_to_ack());
         stats.extra = serde_json::json!({
             "listen": self.local.to_string(),
+            "viewers_listen": self.viewers.as_ref().map(|(_, a)| a.to_string()),
+            "viewer_clients": self.viewers.as_ref().map(|(v, _)| v.report()),
             "setpoints": self.bridge.setpoint_counts,
             "messages_sent": self.sent_by_device,
             "clients": self.server.report(),

@@ -7,7 +7,8 @@ use igtl::{Content, Message, Timestamp};
 use serde_json::json;
 use shared_types::stats::{Latency, hop};
 use shared_types::wire::{
-    NavigationCommand, NavigationKind, TargetEvent, TargetFrameCode, TargetOutcome,
+    DriveEvent, DriveState, NavigationCommand, NavigationKind, TargetEvent, TargetFrameCode,
+    TargetOutcome,
 };
 use transport::link::Sink;
 use workflow::{Action, Reply, SessionReport, Workflow};
@@ -39,6 +40,8 @@ pub struct Navigation<S> {
     sessions_dropped: u64,
     refused: u64,
     commands_sent: std::collections::BTreeMap<&'static str, u64>,
+    /// The seq of the last START_UP (`Enable`) sent: its answer names it.
+    start_up_seq: Option<u64>,
 }
 
 /// Whether a message asks the robot for something (a poll or a status does not).
@@ -70,6 +73,7 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
             sessions_dropped: 0,
             refused: 0,
             commands_sent: Default::default(),
+            start_up_seq: None,
         }
     }
 
@@ -127,7 +131,10 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
                 }
                 Action::Stop => self.send(NavigationKind::Stop, None, received_ns)?,
                 Action::Emergency => self.send(NavigationKind::Emergency, None, received_ns)?,
-                Action::Enable => self.send(NavigationKind::Enable, None, received_ns)?,
+                Action::Enable => {
+                    self.start_up_seq = Some(self.seq);
+                    self.send(NavigationKind::Enable, None, received_ns)?;
+                }
             }
         }
         Ok(())
@@ -140,6 +147,25 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
     /// wait on the controller's stream (its first publication opens the
     /// connection, tens of ms).
     pub fn on_received(&mut self, received: Vec<Received>, server: &mut Server) -> Result<()> {
+        self.on_received_from(received, server, true)
+    }
+
+    /// What clients of the viewers' port sent: they watch; polls are
+    /// answered, commands refused (they go to the control port).
+    pub fn on_viewer_received(
+        &mut self,
+        received: Vec<Received>,
+        server: &mut Server,
+    ) -> Result<()> {
+        self.on_received_from(received, server, false)
+    }
+
+    fn on_received_from(
+        &mut self,
+        received: Vec<Received>,
+        server: &mut Server,
+        control_port: bool,
+    ) -> Result<()> {
         let mut answered = Vec::new();
         let mut actions = Vec::new();
         for r in received {
@@ -148,12 +174,18 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
             if matches!(m.content, Content::Status { .. }) && m.device_name.is_empty() {
                 continue;
             }
-            let in_control = self
-                .controlling
-                .as_ref()
-                .is_some_and(|(c, _)| *c == r.client);
+            let in_control = control_port
+                && self
+                    .controlling
+                    .as_ref()
+                    .is_some_and(|(c, _)| *c == r.client);
             let replies = if !self.control {
                 self.refuse(m, "control is off: start the bridge with --igtl-control")
+            } else if !control_port {
+                self.refuse(
+                    m,
+                    "this is the viewers' port: commands go to the control port",
+                )
             } else if in_control {
                 let out = self.workflow.on_message(m);
                 actions.push((out.actions, r.received_ns));
@@ -242,6 +274,24 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
         let out = self.workflow.on_motion_ended(e.target_id, converged);
         self.reply(out.replies, server, now_ns);
         self.act(out.actions, now_ns)
+    }
+
+    /// The controller told the drives' state: the answer to the START_UP
+    /// sent, or a fault, goes to the workflow and its replies to the
+    /// controlling client.
+    pub fn on_drive_event(&mut self, e: &DriveEvent, server: &mut Server, now_ns: u64) {
+        let out = match e.state() {
+            Some(state @ (DriveState::Ready | DriveState::NotReady))
+                if e.answers().is_some() && self.start_up_seq == e.answers() =>
+            {
+                self.start_up_seq = None;
+                self.workflow
+                    .on_drives_answer(state == DriveState::Ready, &e.text())
+            }
+            Some(DriveState::Fault) => self.workflow.on_drive_fault(&e.text()),
+            _ => return,
+        };
+        self.reply(out.replies, server, now_ns);
     }
 
     /// Time passed: the needle's position while it moves.

@@ -186,6 +186,9 @@ pub mod status_code {
     pub const ILLEGAL_INSTRUCTION: u16 = 12;
     /// The device cannot serve yet.
     pub const DEVICE_NOT_READY: u16 = 13;
+    /// The hardware failed (a drive fault: a stall, an encoder frozen, lost
+    /// or jumped, a limit switch).
+    pub const HARDWARE_FAULT: u16 = 18;
     /// The invalid code (the ProstateBRP workflow answers an unknown
     /// STRING with it).
     pub const INVALID: u16 = 0;

@@ -789,7 +789,8 @@ pub struct DriveEvent {
     pub seq: u64,
     /// When the controller decided (ns).
     pub decided_ns: u64,
-    /// The `seq` of the navigation command this answers (0: unasked).
+    /// The `seq` of the navigation command this answers, where `answering`
+    /// is 1.
     pub answers_seq: u64,
     /// A [`DriveState`] code.
     pub state: u32,
@@ -797,18 +798,20 @@ pub struct DriveEvent {
     pub fault: u32,
     /// The joint to blame (0 translation, 1 rotation, 2 insertion), or [`NO_JOINT`].
     pub joint: u32,
-    /// Padding; zero.
-    pub reserved: u32,
+    /// 1 when this answers the navigation command `answers_seq` (a
+    /// START_UP), 0 when unasked.
+    pub answering: u32,
     /// What was seen (UTF-8, null-padded): `<joint>: <kind>: …`.
     pub text: [u8; TARGET_REASON_BYTES],
 }
 
 impl DriveEvent {
-    /// An event with `text` cut to fit.
+    /// An event with `text` cut to fit, answering the navigation command
+    /// `answers` if given.
     pub fn new(
         seq: u64,
         decided_ns: u64,
-        answers_seq: u64,
+        answers: Option<u64>,
         state: DriveState,
         fault: DriveFault,
         joint: Option<usize>,
@@ -817,13 +820,18 @@ impl DriveEvent {
         Self {
             seq,
             decided_ns,
-            answers_seq,
+            answers_seq: answers.unwrap_or(0),
             state: state as u32,
             fault: fault as u32,
             joint: joint.map_or(NO_JOINT, |j| j as u32),
-            reserved: 0,
+            answering: u32::from(answers.is_some()),
             text: text_field(text),
         }
+    }
+
+    /// The navigation command this answers, if it answers one.
+    pub fn answers(&self) -> Option<u64> {
+        (self.answering != 0).then_some(self.answers_seq)
     }
 
     /// The state, or `None` for an unknown code.
@@ -952,11 +960,16 @@ mod tests {
         let d = DriveEvent::new(
             1,
             2,
-            3,
+            None,
             DriveState::Fault,
             DriveFault::Stall,
             Some(2),
             "insertion: stall",
+        );
+        assert_eq!(d.answers(), None);
+        assert_eq!(
+            DriveEvent::new(1, 2, Some(0), DriveState::Ready, DriveFault::None, None, "").answers(),
+            Some(0)
         );
         assert_eq!(
             (d.state(), d.fault(), d.joint(), d.text().as_str()),

@@ -6,7 +6,10 @@ Any mismatch raises, naming the step; the exit status is the verdict.
 Built on pyigtl (framing, CRC, the message types); STATUS is the class of
 slicer_client.py.
 
-usage: navigation_client.py PORT PLAN.json DIALECT SCENARIO...
+The control port carries the workflow's replies only: any viewer stream on
+it fails the step that reads it. The viewers' streams are on VIEWER_PORT.
+
+usage: navigation_client.py PORT VIEWER_PORT PLAN.json DIALECT SCENARIO...
   PLAN.json: {"clb": 4x4, "bad_clb": 4x4, "target": [x,y,z], "target2": [x,y,z],
               "far_target": [x,y,z], "retract_mm": L, "points": [[x,y,z], ...]}
   SCENARIO: workflow | errors | points
@@ -20,7 +23,8 @@ import pyigtl
 
 from slicer_client import Recorder, StatusMessage
 
-# What the bridge streams to every viewer: not part of the workflow.
+# What the bridge streams to viewers, on their own port: never on the
+# control connection.
 VIEWER = {"MarkerToScanner", "RobotToScanner", "NeedleToScanner", "TargetToScanner", "NeedleBridge"}
 
 
@@ -59,7 +63,11 @@ class Nav:
             return list(self.client.log)
 
     def workflow_messages(self):
-        return [m for _, m in self.log() if m.device_name not in VIEWER]
+        ms = [m for _, m in self.log()]
+        streamed = [m.device_name for m in ms if m.device_name in VIEWER]
+        if streamed:
+            raise AssertionError(f"{self.name}: viewer streams on the control connection: {sorted(set(streamed))}")
+        return ms
 
     def take(self, n, what, timeout=15, after_stream=False):
         """The next `n` workflow messages. With `after_stream`, the replies to
@@ -262,7 +270,7 @@ def start_calibrated(nav, plan, dialect):
     nav.cmd("TARGETING")
 
 
-def workflow(port, plan, dialect):
+def workflow(port, viewer_port, plan, dialect):
     target = np.array(plan["target"])
     nav = Nav(port, announce_v2=True, name="workflow")
     nav.cmd("START_UP")
@@ -308,7 +316,7 @@ def workflow(port, plan, dialect):
     return {"miss_mm": float(miss), "unasked_positions": unasked}
 
 
-def errors(port, plan, dialect):
+def errors(port, viewer_port, plan, dialect):
     # Two targets far apart, so that each motion between them lasts long
     # enough to be stopped in the middle.
     target = np.array(plan["target"])
@@ -390,10 +398,20 @@ def errors(port, plan, dialect):
     other.send(pyigtl.StringMessage("", device_name="CURRENT_STATUS"))
     (s,) = other.take(1, "second client's poll")
     expect(s.error_name == "MOVE_TO_TARGET", f"second client's poll: {status(s)}")
+    # The viewers' streams are on their own port, for anyone who watches.
+    viewer = Nav(viewer_port, announce_v2=True, name="viewer")
     deadline = time.time() + 10
-    while not any(m.device_name == "NeedleToScanner" or m.device_name == "MarkerToScanner" for _, m in other.log()):
-        expect(time.time() < deadline, "the second client receives no viewer stream")
+    while not any(m.device_name == "NeedleToScanner" or m.device_name == "MarkerToScanner" for _, m in viewer.log()):
+        expect(time.time() < deadline, "the viewer receives no stream on the viewers' port")
         time.sleep(0.05)
+    viewer.send(pyigtl.StringMessage("START_UP", device_name="CMD_9998"))
+    deadline = time.time() + 10
+    while not any(m.device_name == "CMD_9998" for _, m in viewer.log()):
+        expect(time.time() < deadline, "the viewer's command is not refused")
+        time.sleep(0.05)
+    (refusal,) = [m for _, m in viewer.log() if m.device_name == "CMD_9998"]
+    expect(kind(refusal) == "STATUS" and refusal.code == 5, f"viewer's command: {status(refusal)}")
+    viewer.close()
     # A disconnect mid-motion holds.
     nav.cmd("TARGETING")
     nav.target(other_target, 1)
@@ -414,7 +432,7 @@ def errors(port, plan, dialect):
     return {}
 
 
-def points(port, plan, dialect):
+def points(port, viewer_port, plan, dialect):
     """Outside a BRP session a POINT list is the target queue."""
     nav = Nav(port, announce_v2=True, name="points")
     ps = plan["points"]
@@ -430,11 +448,13 @@ def points(port, plan, dialect):
 
 
 def main():
-    port, plan, dialect = int(sys.argv[1]), json.load(open(sys.argv[2])), sys.argv[3]
+    port, viewer_port = int(sys.argv[1]), int(sys.argv[2])
+    plan, dialect = json.load(open(sys.argv[3])), sys.argv[4]
     results = {}
-    for scenario in sys.argv[4:]:
+    for scenario in sys.argv[5:]:
         t = time.time()
-        results[scenario] = {"scenario": {"workflow": workflow, "errors": errors, "points": points}[scenario](port, plan, dialect)}
+        run = {"workflow": workflow, "errors": errors, "points": points}[scenario]
+        results[scenario] = {"scenario": run(port, viewer_port, plan, dialect)}
         results[scenario]["seconds"] = time.time() - t
         print(f"{scenario}: ok ({time.time() - t:.1f} s)", file=sys.stderr, flush=True)
     print(json.dumps(results))

@@ -77,6 +77,20 @@ impl std::str::FromStr for FaultSpec {
     }
 }
 
+impl std::fmt::Display for FaultSpec {
+    /// As the command line spells it: `KIND[:JOINT][@SECONDS]`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.kind.name())?;
+        if let Some(j) = self.joint {
+            write!(f, ":{}", JOINT_NAMES[j])?;
+        }
+        if let Some(t) = self.at_s {
+            write!(f, "@{t}")?;
+        }
+        Ok(())
+    }
+}
+
 impl FaultSpec {
     fn hits(&self, j: usize) -> bool {
         self.joint.is_none_or(|k| k == j)
@@ -251,6 +265,14 @@ mod tests {
             FaultSpecError::Time("-1".into())
         );
         assert!("none".parse::<FaultSpec>().is_err());
+        for text in [
+            "stall:insertion@2.5",
+            "not-ready",
+            "limit:rotation",
+            "encoder-jump@0",
+        ] {
+            assert_eq!(text.parse::<FaultSpec>().unwrap().to_string(), text);
+        }
     }
 
     #[test]

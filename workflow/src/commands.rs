@@ -28,13 +28,7 @@ impl Workflow {
         let (moving, last_position) = self.end_motion();
         self.phase = to;
         self.report.phases.push(to);
-        out.replies.push(status(
-            "CURRENT_STATUS",
-            status_code::OK,
-            0,
-            to.name(),
-            String::new(),
-        ));
+        out.replies.push(self.current_status());
         let mut note = format!("CMD_{id} {from} → {to}");
         self.enter(to, from, moving, &mut note, out);
         self.report.note(note);
@@ -69,15 +63,13 @@ impl Workflow {
         match to {
             Phase::Undefined => {}
             Phase::StartUp => {
-                if self.drives_off {
-                    self.drives_off = false;
-                    out.actions.push(Action::Enable);
-                    note.push_str(": drives on");
-                }
+                // The controller answers for the drives (on_drives_answer).
+                out.actions.push(Action::Enable);
+                self.start_up_pending = Some(None);
+                note.push_str(": asking the drives");
                 self.target = None;
                 self.aligned = false;
                 self.reached = false;
-                out.replies.push(self.ok(to));
             }
             Phase::Planning | Phase::Calibration => {
                 if self.dialect == Dialect::Brp2021 {
@@ -119,6 +111,10 @@ impl Workflow {
     /// already accepted.
     fn enter_targeting(&mut self, note: &mut String, out: &mut Output) {
         let to = Phase::Targeting;
+        if let Some(fault) = self.refuse_for_fault(to, out) {
+            note.push_str(&fault);
+            return;
+        }
         match self.targeting_ready() {
             Err((code, why)) => {
                 note.push_str(&format!(": not ready, {why}"));
@@ -139,6 +135,10 @@ impl Workflow {
     /// ready.
     fn enter_move_to_target(&mut self, from: Phase, note: &mut String, out: &mut Output) {
         let to = Phase::MoveToTarget;
+        if let Some(fault) = self.refuse_for_fault(to, out) {
+            note.push_str(&fault);
+            return;
+        }
         match self.move_ready(from) {
             Err(why) => {
                 note.push_str(&format!(": not ready, {why}"));
@@ -163,6 +163,83 @@ impl Workflow {
                 }
             }
         }
+    }
+
+    /// With a drive fault latched, `phase` is refused: STATUS 18 under its
+    /// name; the note says why.
+    pub(crate) fn refuse_for_fault(&self, phase: Phase, out: &mut Output) -> Option<String> {
+        let fault = self.drive_fault.as_ref()?;
+        out.replies.push(status(
+            phase.name(),
+            status_code::HARDWARE_FAULT,
+            0,
+            "HARDWARE_FAULT",
+            format!("{fault}; START_UP clears it once the drives answer"),
+        ));
+        Some(format!(": refused, drive fault latched ({fault})"))
+    }
+
+    /// STATUS CURRENT_STATUS with the phase the robot is in.
+    fn current_status(&self) -> Reply {
+        status(
+            "CURRENT_STATUS",
+            status_code::OK,
+            0,
+            self.phase.name(),
+            String::new(),
+        )
+    }
+
+    /// The controller answered START_UP: the drives are `ready` or not
+    /// (`why`). Ready clears a latched fault and switches the drives on.
+    pub fn on_drives_answer(&mut self, ready: bool, why: &str) -> Output {
+        let mut out = Output::default();
+        if self.start_up_pending.take().is_none() {
+            return out;
+        }
+        if ready {
+            self.drive_fault = None;
+            self.drives_off = false;
+            self.report.note("START_UP: the drives answer".into());
+            out.replies.push(self.ok(Phase::StartUp));
+        } else {
+            self.report
+                .note(format!("START_UP: the drives are not ready: {why}"));
+            out.replies.push(status(
+                Phase::StartUp.name(),
+                status_code::DEVICE_NOT_READY,
+                0,
+                "NOT_READY",
+                format!("the drives are not ready: {why}"),
+            ));
+        }
+        out
+    }
+
+    /// The controller reported a drive fault (`text`, `<joint>: <kind>: …`):
+    /// latched until a START_UP the drives answer. A motion in hand ends
+    /// with STATUS 18 under the phase's name; its position stops.
+    pub fn on_drive_fault(&mut self, text: &str) -> Output {
+        let mut out = Output::default();
+        self.drive_fault = Some(text.to_string());
+        self.aligned = false;
+        self.reached = false;
+        self.report.note(format!("drive fault: {text}"));
+        if let Some(m) = self.motion.take() {
+            self.report.motions_not_converged += 1;
+            out.replies.push(status(
+                self.phase.name(),
+                status_code::HARDWARE_FAULT,
+                0,
+                "HARDWARE_FAULT",
+                text.to_string(),
+            ));
+            self.report.note(format!(
+                "motion {} ({:?}) ended by the drive fault",
+                m.id, m.kind
+            ));
+        }
+        out
     }
 
     pub(crate) fn ok(&self, phase: Phase) -> Reply {

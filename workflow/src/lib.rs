@@ -90,7 +90,9 @@ pub enum Action {
     Stop,
     /// Hold at once and switch the drives off: no setpoint until [`Action::Enable`].
     Emergency,
-    /// Drives on again (a START_UP after EMERGENCY).
+    /// START_UP: drives on, a latched drive fault cleared if the drives
+    /// answer. The controller's answer comes back through
+    /// [`Workflow::on_drives_answer`].
     Enable,
 }
 
@@ -219,6 +221,14 @@ pub struct Workflow {
     drives_off: bool,
     tracked: Option<Joints>,
     report: SessionReport,
+    /// A drive fault the controller reported, until a START_UP the drives
+    /// answer: its text.
+    drive_fault: Option<String>,
+    /// A START_UP waiting for the drives' answer: since when (set at the
+    /// first tick after it).
+    start_up_pending: Option<Option<u64>>,
+    /// How long a START_UP waits for the drives' answer (ns).
+    start_up_answer_ns: u64,
 }
 
 /// The rigid transform of a TRANSFORM's matrix, or why it is not one.
@@ -309,7 +319,22 @@ impl Workflow {
             drives_off: false,
             tracked: None,
             report: SessionReport::default(),
+            drive_fault: None,
+            start_up_pending: None,
+            start_up_answer_ns: 1_000_000_000,
         }
+    }
+
+    /// The same, a START_UP waiting `ns` for the drives' answer before it
+    /// is NOT_READY (`[faults] start_up_answer_ms`; 1 s by default).
+    pub fn with_start_up_answer_ns(mut self, ns: u64) -> Self {
+        self.start_up_answer_ns = ns;
+        self
+    }
+
+    /// The drive fault latched, if any: its text.
+    pub fn drive_fault(&self) -> Option<&str> {
+        self.drive_fault.as_deref()
     }
 
     /// The phase the robot is in.
@@ -469,9 +494,19 @@ impl Workflow {
         }
     }
 
-    /// Time passed: while the needle moves toward the target, its position
-    /// every period.
+    /// Time passed: a START_UP's answer that did not come, and while the
+    /// needle moves toward the target, its position every period.
     pub fn on_tick(&mut self, now_ns: u64) -> Vec<Reply> {
+        if let Some(since) = self.start_up_pending.as_mut() {
+            let asked = *since.get_or_insert(now_ns);
+            if now_ns.saturating_sub(asked) >= self.start_up_answer_ns {
+                let why = format!(
+                    "the drives did not answer within {} ms",
+                    self.start_up_answer_ns / 1_000_000
+                );
+                return self.on_drives_answer(false, &why).replies;
+            }
+        }
         let period = self.position_period_ns;
         let Some(m) = self.motion.as_mut() else {
             return Vec::new();
@@ -517,6 +552,7 @@ fn error_name(code: u16) -> &'static str {
         status_code::DEVICE_NOT_READY => "NOT_READY",
         status_code::CONFIG_ERROR => "CONFIG_ERROR",
         status_code::TIME_OUT => "TIME_OUT",
+        status_code::HARDWARE_FAULT => "HARDWARE_FAULT",
         _ => "",
     }
 }

@@ -133,8 +133,11 @@ impl Workflow {
                     joints,
                 });
                 if self.phase == Phase::Targeting && self.dialect == Dialect::Brp2021 {
-                    // The needle stays out until MOVE_TO_TARGET.
-                    self.start_motion(MotionKind::Align, out);
+                    // The needle stays out until MOVE_TO_TARGET; with a drive
+                    // fault latched, nothing moves.
+                    if self.refuse_for_fault(Phase::Targeting, out).is_none() {
+                        self.start_motion(MotionKind::Align, out);
+                    }
                 }
             }
         }

@@ -34,7 +34,17 @@ fn msg(name: &str, content: Content) -> Message {
     Message::new(name, Timestamp::from_ns(0), content)
 }
 
+/// `CMD_<id>` `phase`; a START_UP's drives answer at once, ready (the
+/// tests of drives that do not are below).
 fn cmd(w: &mut Workflow, id: &str, phase: &str) -> Output {
+    let mut out = cmd_unanswered(w, id, phase);
+    if out.actions.contains(&Action::Enable) {
+        out.replies.extend(w.on_drives_answer(true, "").replies);
+    }
+    out
+}
+
+fn cmd_unanswered(w: &mut Workflow, id: &str, phase: &str) -> Output {
     w.on_message(&msg(
         &format!("CMD_{id}"),
         Content::String {
@@ -807,4 +817,80 @@ fn the_retract_rule_is_the_robot_configurations() {
         ..NavigationConfig::default()
     };
     assert!(label(tolerant).ends_with(" align"));
+}
+
+#[test]
+fn a_start_up_the_drives_do_not_answer_is_not_ready() {
+    for dialect in [Dialect::Brp2021, Dialect::Brp2013] {
+        let mut w = workflow(dialect);
+        let out = cmd_unanswered(&mut w, "1", "START_UP");
+        assert_eq!(out.actions, vec![Action::Enable]);
+        // The acceptance test's test 2: ACK, CURRENT_STATUS START_UP, and
+        // once the drives have answered, STATUS START_UP 13.
+        assert_eq!(
+            shape(&out),
+            vec![
+                s("STRING", "ACK_1", None),
+                s("STATUS", "CURRENT_STATUS", Some(1)),
+            ],
+            "{dialect:?}"
+        );
+        let answer = w.on_drives_answer(
+            false,
+            "insertion: not-ready: the drive reports itself not ready",
+        );
+        assert_eq!(shape(&answer), vec![s("STATUS", "START_UP", Some(13))]);
+        assert!(
+            status_of(&answer.replies[0])
+                .3
+                .contains("insertion: not-ready")
+        );
+        // No answer twice.
+        assert!(w.on_drives_answer(true, "").replies.is_empty());
+    }
+}
+
+#[test]
+fn a_start_up_without_an_answer_times_out_not_ready() {
+    let mut w = workflow(Dialect::Brp2013).with_start_up_answer_ns(500_000_000);
+    cmd_unanswered(&mut w, "1", "START_UP");
+    assert!(w.on_tick(1_000_000_000).is_empty(), "the wait starts");
+    assert!(w.on_tick(1_400_000_000).is_empty());
+    let late = w.on_tick(1_500_000_000);
+    assert_eq!(late.len(), 1);
+    let Content::Status { code, message, .. } = &late[0].content else {
+        panic!("{late:?}")
+    };
+    assert_eq!(*code, 13);
+    assert!(
+        message.contains("did not answer within 500 ms"),
+        "{message}"
+    );
+}
+
+#[test]
+fn a_drive_fault_mid_motion_is_status_18_under_the_phase_and_motion_is_refused_until_start_up() {
+    let mut w = calibrated(Dialect::Brp2021);
+    let out = tgt(&mut w, "5", reachable().0);
+    assert!(moved(&out).is_some(), "aligning");
+    let out = w.on_drive_fault("rotation: stall: 2.40° from its setpoint for 100 ms");
+    assert_eq!(shape(&out), vec![s("STATUS", "TARGETING", Some(18))]);
+    assert_eq!(
+        status_of(&out.replies[0]).3,
+        "rotation: stall: 2.40° from its setpoint for 100 ms"
+    );
+    assert!(
+        w.on_tick(10_000_000_000).is_empty(),
+        "no position after the fault"
+    );
+    // Motion is refused while the fault is latched.
+    let out = cmd(&mut w, "6", "MOVE_TO_TARGET");
+    assert_eq!(status_of(&out.replies[2]).0, 18);
+    assert!(out.actions.is_empty());
+    let out = tgt(&mut w, "7", reachable().0);
+    assert!(moved(&out).is_none());
+    // START_UP the drives answer clears it.
+    let out = cmd(&mut w, "8", "START_UP");
+    assert_eq!(status_of(out.replies.last().unwrap()).0, 1);
+    assert_eq!(w.drive_fault(), None);
 }

@@ -46,8 +46,8 @@ pub(super) struct Brake {
 /// A drive event waiting to be sent.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DriveNews {
-    /// The navigation command it answers (0 unasked).
-    pub answers_seq: u64,
+    /// The navigation command it answers, if any.
+    pub answers: Option<u64>,
     /// Ready, not ready, a fault.
     pub state: DriveState,
     /// What, where it is a fault or not ready.
@@ -66,7 +66,7 @@ impl DriveNews {
         DriveEvent::new(
             seq,
             self.at_ns,
-            self.answers_seq,
+            self.answers,
             self.state,
             fault,
             joint,
@@ -113,7 +113,7 @@ impl Controller {
         );
         self.begin_brake(SetpointStatus::Faulted, spec, trusted, d.at_ns);
         self.drive_news.push(DriveNews {
-            answers_seq: 0,
+            answers: None,
             state: DriveState::Fault,
             detected: Some(d.clone()),
             at_ns: d.at_ns,
@@ -137,7 +137,7 @@ impl Controller {
         match answer {
             Err(d) => {
                 self.drive_news.push(DriveNews {
-                    answers_seq: seq,
+                    answers: Some(seq),
                     state: DriveState::NotReady,
                     detected: Some(d),
                     at_ns: now_ns,
@@ -146,7 +146,7 @@ impl Controller {
             }
             Ok(()) => {
                 self.drive_news.push(DriveNews {
-                    answers_seq: seq,
+                    answers: Some(seq),
                     state: DriveState::Ready,
                     detected: None,
                     at_ns: now_ns,

@@ -185,8 +185,8 @@ fn emergency_switches_the_drives_off_until_they_are_on_again() {
     let news = r.controller.take_drive_news();
     assert_eq!(news.len(), 1);
     assert_eq!(
-        (news[0].answers_seq, news[0].state),
-        (7, shared_types::wire::DriveState::Ready)
+        (news[0].answers, news[0].state),
+        (Some(7), shared_types::wire::DriveState::Ready)
     );
     assert!(r.controller.start_up(8, r.now_ns).is_none(), "already on");
     // The target queued while off is taken now.

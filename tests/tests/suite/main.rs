@@ -9,6 +9,7 @@
 //! Run one module with `cargo test -p integration-tests --test suite
 //! navigation::`.
 
+mod acceptance;
 mod bad_files_and_permissions;
 mod bench;
 mod calibration_accuracy;

@@ -117,6 +117,8 @@ fn serve_and_drive(dialect: &str) -> (serde_json::Value, tempfile::TempDir) {
             "--igtl",
             "0",
             "--igtl-control",
+            "--igtl-viewer-port",
+            "0",
             "--brp-dialect",
             dialect,
             "--quiet",
@@ -134,6 +136,7 @@ fn serve_and_drive(dialect: &str) -> (serde_json::Value, tempfile::TempDir) {
         "guidance",
     );
     let port = read_port(&run_dir.join("igtl-port"), &run);
+    let viewer_port = read_port(&run_dir.join("igtl-viewer-port"), &run);
     let calibration = Calibration::read_file(&run_dir.join("calibration.json")).unwrap();
     let plan = plan(&calibration);
     let plan_file = d.join("plan.json");
@@ -142,6 +145,7 @@ fn serve_and_drive(dialect: &str) -> (serde_json::Value, tempfile::TempDir) {
         "navigation_client.py",
         &[
             port.to_string(),
+            viewer_port.to_string(),
             path(&plan_file),
             dialect.to_string(),
             "workflow".into(),

@@ -1,0 +1,156 @@
+//! The ProstateBRP acceptance suite as it reads (CommunicationTest's tests,
+//! ported into `tests/python/brp_acceptance.py`), against `guidance run
+//! --igtl --igtl-control --brp-dialect 2013` serving the navigation: tests 1
+//! and 3–9 on drives that answer, with a viewer on the viewers' port
+//! receiving the streams meanwhile; test 2 on drives that are never ready
+//! (`--fault not-ready`). The control connection carries the protocol only,
+//! so the suite's strict reading sees nothing else.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use integration_tests::{Proc, python_peer, unique_prefix};
+
+fn path(p: &Path) -> String {
+    p.display().to_string()
+}
+
+fn read_port(file: &Path, run: &Proc) -> u16 {
+    let start = Instant::now();
+    loop {
+        if let Some(port) = std::fs::read_to_string(file)
+            .ok()
+            .and_then(|t| t.trim().parse().ok())
+        {
+            return port;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "no port file from guidance run:\n{}",
+            run.log_text()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// The suite's identity matrices put its targets at the Z-frame's origin;
+/// the Z-frame sits there, in front of the needle: a target the robot
+/// reaches far from home (t 17.8 mm, θ 16.7°, L 73.8 mm), so its motions
+/// stream positions for a while.
+const ZFRAME_IN_FRONT: &str = "[zframe]\nrobot_from_zframe = [[1.0, 0.0, 0.0, -50.0], [0.0, 1.0, 0.0, -15.0], [0.0, 0.0, 1.0, 70.0], [0.0, 0.0, 0.0, 1.0]]\n";
+
+struct Served {
+    run: Proc,
+    port: u16,
+    viewer_port: u16,
+    dir: tempfile::TempDir,
+}
+
+/// `guidance run` serving the navigation in 2013 with `extra` flags.
+fn serve(name: &str, extra: &[&str]) -> Served {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let run_dir = d.join("run");
+    let config = d.join("robot.toml");
+    std::fs::write(&config, ZFRAME_IN_FRONT).unwrap();
+    let prefix = unique_prefix(name);
+    let mut args = vec![
+        "run",
+        "--igtl",
+        "0",
+        "--igtl-control",
+        "--igtl-viewer-port",
+        "0",
+        "--brp-dialect",
+        "2013",
+        "--quiet",
+        "--prefix",
+        &prefix,
+        "--duration",
+        "600",
+    ];
+    args.extend_from_slice(extra);
+    let (run_dir_s, config_s) = (path(&run_dir), path(&config));
+    args.extend(["--run-dir", &run_dir_s, "--config", &config_s]);
+    let run = Proc::start("guidance", &args, d, "guidance");
+    let port = read_port(&run_dir.join("igtl-port"), &run);
+    let viewer_port = read_port(&run_dir.join("igtl-viewer-port"), &run);
+    Served {
+        run,
+        port,
+        viewer_port,
+        dir,
+    }
+}
+
+fn suite(served: &Served, tests: &[&str]) -> Proc {
+    let mut args = vec![served.port.to_string()];
+    args.extend(tests.iter().map(|t| t.to_string()));
+    python_peer("brp_acceptance.py", &args, served.dir.path(), "suite")
+}
+
+#[test]
+fn the_acceptance_suite_passes_as_it_reads_and_a_viewer_gets_the_streams_meanwhile() {
+    let mut served = serve("acceptance", &[]);
+    let d = served.dir.path().to_path_buf();
+    let (received, stop) = (d.join("viewer.jsonl"), d.join("viewer.stop"));
+    let mut viewer = python_peer(
+        "slicer_client.py",
+        &[
+            served.viewer_port.to_string(),
+            path(&received),
+            path(&stop),
+            "300".into(),
+        ],
+        &d,
+        "viewer",
+    );
+    // 6 and 7 first: they need a motion long enough to stop in (from home);
+    // after 1 the robot stands at the suite's target.
+    let mut client = suite(&served, &["6", "7", "1", "3", "4", "5", "8", "9"]);
+    let status = client.wait(Duration::from_secs(400));
+    std::fs::write(&stop, "").unwrap();
+    viewer.wait_ok(Duration::from_secs(30));
+    served.run.interrupt_ok();
+    assert!(
+        status.success(),
+        "the acceptance suite failed:\n{}\n--- guidance:\n{}",
+        client.log_text(),
+        served.run.log_text()
+    );
+    for t in [6, 7, 1, 3, 4, 5, 8, 9] {
+        assert!(
+            client.log_text().contains(&format!("test {t}: SUCCESS")),
+            "{}",
+            client.log_text()
+        );
+    }
+    // The viewer, on its own port, saw the loop: the robot, the markers,
+    // the needle, and the status.
+    let text = std::fs::read_to_string(&received).unwrap();
+    for device in ["RobotToScanner", "MarkerToScanner", "NeedleToScanner"] {
+        assert!(
+            text.contains(&format!("\"device\": \"{device}\"")),
+            "the viewer got no {device}"
+        );
+    }
+    assert!(
+        !text.contains("\"device\": \"ACK_"),
+        "the viewer got the navigation's replies"
+    );
+}
+
+#[test]
+fn test_2_start_up_on_drives_that_are_not_ready_is_not_ready() {
+    let mut served = serve("acceptance-2", &["--fault", "not-ready"]);
+    let mut client = suite(&served, &["2"]);
+    let status = client.wait(Duration::from_secs(120));
+    served.run.interrupt_ok();
+    assert!(
+        status.success(),
+        "test 2 failed:\n{}\n--- guidance:\n{}",
+        client.log_text(),
+        served.run.log_text()
+    );
+    assert!(client.log_text().contains("test 2: SUCCESS"));
+}
