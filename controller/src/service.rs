@@ -182,6 +182,9 @@ struct LoopState {
     cpu_start: Option<u64>,
     holding: bool,
     drive_events_sent: u64,
+    /// Setpoints sent while a fault was latched that were not its hold: a
+    /// fault holds every joint, so none.
+    moved_while_faulted: u64,
 }
 
 impl LoopState {
@@ -205,6 +208,7 @@ impl LoopState {
             cpu_start: None,
             holding: false,
             drive_events_sent: 0,
+            moved_while_faulted: 0,
         }
     }
 
@@ -421,6 +425,9 @@ impl LoopState {
         }
         setpoints.send(sp)?;
         self.stats.published += 1;
+        if controller.fault().is_some() && c.status != SetpointStatus::Faulted {
+            self.moved_while_faulted += 1;
+        }
         if c.status == SetpointStatus::Holding {
             if let Some(reason) = controller.holding() {
                 notice(Notice::Holding {
@@ -487,6 +494,7 @@ impl LoopState {
                 }))
                 .collect::<Vec<_>>(),
             "fault_at_exit": controller.fault().map(|d| d.text()),
+            "setpoints_while_faulted_not_held": self.moved_while_faulted,
             "cpu_ns": self.cpu_start.map_or(0, |s| thread_cpu_ns() - s),
             "wait": wake.stats(),
         });

@@ -287,13 +287,38 @@ def test_9(s, _):
     s.check_string(s.next(MEDIUM, (7, 4)), "HAS_REACHED_TARGET", "0", (7, 4))
 
 
+def fault_mid_motion(s, kind, joint, start_up_code):
+    """A drive fault injected mid-motion (the plant's --fault KIND:JOINT@0
+    strikes as the joint first moves): STATUS MOVE_TO_TARGET 18 naming the
+    joint and kind, no position after it, and a START_UP answered
+    `start_up_code` (1 once the drives answer, 13 while they still say not
+    ready or at a limit)."""
+    s.up_to_targeting()
+    s.target("0006", IDENTITY, 4)
+    s.command("0007", "MOVE_TO_TARGET", 5, then=False)
+    m, _ = s.positions_until((5, 3))
+    s.check_status(m, "MOVE_TO_TARGET", 18, (5, 4), error_name="HARDWARE_FAULT")
+    if f"{joint}: {kind}" not in m.status_message:
+        raise Failed(s.test, (5, 4), f"the fault's text {m.status_message!r} does not name {joint}: {kind}")
+    # The motion ended: no position comes any more.
+    time.sleep(1.0)
+    with s.client.lock_incoming_messages:
+        late = [(x._message_type, x.device_name) for _, x in s.client.log[s.read:]]
+    if late:
+        raise Failed(s.test, (5, 5), f"after the fault: {late}")
+    # Motion is refused until START_UP.
+    s.command("0008", "MOVE_TO_TARGET", 6, then_code=18)
+    s.command("0009", "START_UP", 7, then_code=start_up_code)
+    print(f"fault: {m.status_message}", file=sys.stderr, flush=True)
+
+
 TESTS = {1: test_1, 2: test_2, 3: test_3, 4: test_4, 5: test_5, 6: test_6, 7: test_7, 8: test_8, 9: test_9}
 
 
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("port", type=int)
-    p.add_argument("tests", type=int, nargs="+")
+    p.add_argument("tests", nargs="+", help="1 … 9, or fault:KIND:JOINT:START_UP_CODE")
     p.add_argument("--slow", type=float, default=10.0)
     p.add_argument("--on-target-mm", type=float, default=0.5)
     a = p.parse_args()
@@ -301,7 +326,11 @@ def main():
         s = Suite(a.port, t, a.slow)
         start = time.time()
         try:
-            TESTS[t](s, a.on_target_mm)
+            if t.startswith("fault:"):
+                _, kind, joint, code = t.split(":")
+                fault_mid_motion(s, kind, joint, int(code))
+            else:
+                TESTS[int(t)](s, a.on_target_mm)
             # Nothing the test did not expect is left unread.
             time.sleep(0.3)
             with s.client.lock_incoming_messages:

@@ -543,6 +543,7 @@ impl PlantClock {
             },
             "holds": self.holds,
             "faults": s.sim.drives().struck(),
+            "plant_start_ns": s.start_ns,
             "stops": s.stops.records(),
             "stops_count": s.stops.count(),
             "setpoints": side.counts,

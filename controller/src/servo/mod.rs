@@ -574,8 +574,11 @@ impl Controller {
 }
 
 /// The longest time one step of the inner loop moves for (ns): after a gap
-/// in the wake-ups the command does not leap.
-const MAX_STEP_NS: u64 = 20_000_000;
+/// in the wake-ups (the first step of a motion, after the robot stood) the
+/// command does not leap. At 200 mm/s a 20 ms gap let it leap 4 mm ahead of
+/// its motor, which then trailed by 4 mm for the whole motion: a stall to
+/// the fault checks, and an encoder jump of 5 mm hidden in the gap.
+const MAX_STEP_NS: u64 = 5_000_000;
 
 #[cfg(test)]
 mod stop_tests;

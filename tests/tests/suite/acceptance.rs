@@ -154,3 +154,89 @@ fn test_2_start_up_on_drives_that_are_not_ready_is_not_ready() {
     );
     assert!(client.log_text().contains("test 2: SUCCESS"));
 }
+
+/// One drive fault injected mid-motion: what the navigation heard (checked
+/// by the client), and what the processes report.
+fn fault_mid_motion(kind: &str, start_up_code: u16) {
+    let spec = format!("{kind}:insertion@0");
+    let mut served = serve(&format!("fault-{kind}"), &["--fault", &spec]);
+    let mut client = suite(
+        &served,
+        &[&format!("fault:{kind}:insertion:{start_up_code}")],
+    );
+    let status = client.wait(Duration::from_secs(120));
+    served.run.interrupt_ok();
+    assert!(
+        status.success(),
+        "{kind}: the client failed:\n{}\n--- guidance:\n{}",
+        client.log_text(),
+        served.run.log_text()
+    );
+    let run_dir = served.dir.path().join("run");
+    let read = |name: &str| -> serde_json::Value {
+        let text = std::fs::read_to_string(run_dir.join(format!("{name}.stats.json"))).unwrap();
+        serde_json::from_str(&text).unwrap()
+    };
+    let (controller, plant) = (read("controller"), read("tracker-feed"));
+    // The plant struck it once, the controller detected it once, naming it.
+    let struck = &plant["extra"]["faults"][0];
+    assert_eq!(struck["kind"], kind, "{struck}");
+    let detected = &controller["extra"]["faults"][0];
+    assert_eq!(detected["kind"], kind, "{detected}");
+    assert_eq!(detected["joint"], "insertion", "{detected}");
+    // Within its bound: every rule's time (at most 250 ms, the lost
+    // encoder) and a second for a busy machine.
+    let struck_ns = plant["extra"]["plant_start_ns"].as_u64().unwrap()
+        + (struck["struck_s"].as_f64().unwrap() * 1e9) as u64;
+    let after_ms = (detected["detected_ns"].as_u64().unwrap() as f64 - struck_ns as f64) / 1e6;
+    assert!(
+        (0.0..=1250.0).contains(&after_ms),
+        "{kind}: detected {after_ms:.1} ms after it struck"
+    );
+    eprintln!("{kind}: detected {after_ms:.1} ms after it struck");
+    // Held: the fault's ramp to rest, and no other setpoint while latched.
+    assert_eq!(
+        controller["extra"]["setpoints_while_faulted_not_held"], 0,
+        "{kind}: {}",
+        controller["extra"]
+    );
+    // The plant saw the hold (begun by the fault, or by the encoders'
+    // silence before it, for a lost one).
+    let stops = plant["extra"]["stops"].as_array().unwrap();
+    let struck_s = struck["struck_s"].as_f64().unwrap();
+    assert!(
+        stops.iter().any(|s| s["at_s"].as_f64().unwrap() >= struck_s
+            && (s["status"] == "faulted" || s["status"] == "holding")),
+        "{kind}: the plant saw no hold after the fault: {stops:?}"
+    );
+}
+
+#[test]
+fn a_stall_mid_motion_is_detected_held_told_and_cleared_by_start_up() {
+    fault_mid_motion("stall", 1);
+}
+
+#[test]
+fn a_frozen_encoder_mid_motion_is_detected_held_told_and_cleared_by_start_up() {
+    fault_mid_motion("encoder-freeze", 1);
+}
+
+#[test]
+fn a_lost_encoder_mid_motion_is_detected_held_told_and_cleared_by_start_up() {
+    fault_mid_motion("encoder-loss", 13);
+}
+
+#[test]
+fn an_encoder_jump_mid_motion_is_detected_held_told_and_cleared_by_start_up() {
+    fault_mid_motion("encoder-jump", 1);
+}
+
+#[test]
+fn a_limit_switch_mid_motion_is_detected_held_told_and_start_up_is_not_ready() {
+    fault_mid_motion("limit", 13);
+}
+
+#[test]
+fn drives_going_not_ready_mid_motion_are_detected_held_told_and_start_up_is_not_ready() {
+    fault_mid_motion("not-ready", 13);
+}
