@@ -312,13 +312,54 @@ def fault_mid_motion(s, kind, joint, start_up_code):
     print(f"fault: {m.status_message}", file=sys.stderr, flush=True)
 
 
+def stops_at_speed(s, count, other_target):
+    """`count` STOPs at speed: each time a motion toward one of two targets
+    far apart is seen moving fast (two positions, 100 ms apart, 8 mm or
+    more apart: the plant's present speed, a 5 ms mean, would lag one still
+    speeding up), STOP; then MOVE_TO_TARGET resumes it to the end, and the
+    next goes the other way."""
+    s.up_to_targeting()
+    targets = [IDENTITY, other_target]
+    qid = 6
+    for i in range(count):
+        step = (10 + i, 0)
+        s.target(f"{qid:04d}", targets[i % 2], 4)
+        qid += 1
+        s.command(f"{qid:04d}", "MOVE_TO_TARGET", 5, then=False)
+        qid += 1
+        last = None
+        while True:
+            m = s.next(LONG, step)
+            s.check_transform(m, "CURRENT_POSITION", step)
+            here = np.array(m.matrix)[:3, 3]
+            if last is not None and np.linalg.norm(here - last) >= 8.0:
+                break
+            last = here
+        s.send_string(f"CMD_{qid:04d}", "STOP")
+        m, _ = s.positions_until(step)
+        s.check_string(m, f"ACK_{qid:04d}", "STOP", step)
+        s.check_status(s.next(LONG, step), "CURRENT_STATUS", 1, step, error_name="STOP")
+        s.check_status(s.next(LONG, step), "STOP", 1, step)
+        # The needle's last position, once the motion has ended.
+        s.check_transform(s.next(MEDIUM, step), "CURRENT_POSITION", step)
+        qid += 1
+        # Resumed: to the end of the motion, then TARGETING for the next.
+        s.command(f"{qid:04d}", "MOVE_TO_TARGET", 5, then=False)
+        qid += 1
+        m, _ = s.positions_until(step)
+        s.check_status(m, "MOVE_TO_TARGET", 1, step)
+        s.check_transform(s.next(MEDIUM, step), "CURRENT_POSITION", step)
+        s.command(f"{qid:04d}", "TARGETING", 4)
+        qid += 1
+
+
 TESTS = {1: test_1, 2: test_2, 3: test_3, 4: test_4, 5: test_5, 6: test_6, 7: test_7, 8: test_8, 9: test_9}
 
 
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("port", type=int)
-    p.add_argument("tests", nargs="+", help="1 … 9, or fault:KIND:JOINT:START_UP_CODE")
+    p.add_argument("tests", nargs="+", help="1 … 9, fault:KIND:JOINT:START_UP_CODE, or stops:N:X:Y:Z")
     p.add_argument("--slow", type=float, default=10.0)
     p.add_argument("--on-target-mm", type=float, default=0.5)
     a = p.parse_args()
@@ -326,7 +367,12 @@ def main():
         s = Suite(a.port, t, a.slow)
         start = time.time()
         try:
-            if t.startswith("fault:"):
+            if t.startswith("stops:"):
+                _, n, x, y, z = t.split(":")
+                other = IDENTITY.copy()
+                other[:3, 3] = [float(x), float(y), float(z)]
+                stops_at_speed(s, int(n), other)
+            elif t.startswith("fault:"):
                 _, kind, joint, code = t.split(":")
                 fault_mid_motion(s, kind, joint, int(code))
             else:

@@ -123,3 +123,29 @@ pub fn stop_during_motion(
     }
     truth.map(|(t, _, _)| t)
 }
+
+/// One of the plant's stop records keeps the braking bound and never turns back.
+pub fn check_stop_record(what: &str, stop: &serde_json::Value) {
+    let triple = |key: &str| -> Vec<f64> {
+        stop[key]
+            .as_array()
+            .unwrap_or_else(|| panic!("{what}: no {key} in {stop}"))
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    };
+    let (braking, travel) = (triple("braking"), triple("motor_travel"));
+    let (motor_back, joint_back) = (triple("motor_back"), triple("joint_back"));
+    for j in 0..3 {
+        assert!(
+            travel[j] <= braking[j] + 0.1,
+            "{what}: joint {j} travelled {} after the hold, braking distance {}: {stop}",
+            travel[j],
+            braking[j]
+        );
+        assert!(
+            motor_back[j] <= 1e-3 && joint_back[j] <= 1e-3,
+            "{what}: joint {j} came back after the hold: {stop}"
+        );
+    }
+}

@@ -74,8 +74,11 @@ struct Shared {
 }
 
 /// The span the motors' present speed is taken over, in the stop records
-/// (ns): a motor that follows a staircase of setpoints speeds up at each and
-/// slows between them, so its speed at one instant swings by a tenth.
+/// (ns): a motor that follows a staircase of setpoints (one a ms) speeds up
+/// at each and slows between them, so its speed at one instant, or over one
+/// step seen at a random moment, swings by a tenth (tried: STOPs then
+/// judged by 1 ms failed by up to 2 mm at 190 mm/s). Over five steps it is
+/// their mean, which lags a motor that is speeding up by 2.5 ms.
 const PRESENT_SPEED_NS: u64 = 5_000_000;
 
 impl Shared {

@@ -24,8 +24,15 @@ use crate::fused::slew;
 /// does not tell which way a motor goes.
 const SLOW_MM_S: f64 = 2.0;
 
-/// How much the motors' speed read from the encoders may be too high.
-const SPEED_RIPPLE: f64 = 0.01;
+/// How far on toward its command a slow motor is let go (mm, or ° for
+/// rotation): within the 0.1 mm a STOP may go past its braking distance.
+const NEAR_MM: f64 = 0.08;
+
+/// How much the motors' speed read from the encoders may be too high: their
+/// speed swings by a tenth within each setpoint's step, and a reading is a
+/// ms old; at 1 % a STOP at 191 mm/s once went 0.12 mm past its braking
+/// distance in a test beside others.
+const SPEED_RIPPLE: f64 = 0.02;
 
 /// The span of readings the motors' place and speed now are fitted to (ns).
 const SPEED_SPAN_NS: u64 = 10_000_000;
@@ -222,9 +229,11 @@ impl Controller {
 
     /// Where each motor comes to rest, braking at the servo's limit from
     /// its speed now (from the encoders if `trusted`, else from the last
-    /// command's own motion), and the way each was going. Never past where
-    /// the command was to stop by itself: the motors follow it, and it was
-    /// braking toward its goal already.
+    /// command's own motion), and the way each was going: `v² / 2a` beyond
+    /// where it is, whether the command lay nearer (the motor would brake
+    /// harder than the limit) or further (it would go past its braking
+    /// distance). No faster than the command: a motor faster than its
+    /// command is slowing to it.
     fn rest_point(&self, trusted: bool, now_ns: u64) -> Option<([f64; 3], [f64; 3])> {
         let cfg = self.config;
         let decel = [
@@ -247,29 +256,45 @@ impl Controller {
                 *v = c;
             }
             // A motor fed a staircase of setpoints speeds up at each and
-            // slows between them; its speed read is good to about a percent.
-            // Taken that much low, the motor stops a little short (braking
-            // up to 2 % harder than the servo's limit), never past its
-            // braking distance.
+            // slows between them; its speed read is good to a percent or
+            // two. Taken that much low, the motor stops a little short
+            // (braking up to 4 % harder than the servo's limit), never past
+            // its braking distance.
             *v *= 1.0 - SPEED_RIPPLE;
         }
         let stop = |x: f64, v: f64, j: usize| x + v * v.abs() / (2.0 * decel[j]);
         let slow = [SLOW_MM_S, SLOW_MM_S.to_radians(), SLOW_MM_S];
+        let near = [NEAR_MM, NEAR_MM.to_radians(), NEAR_MM];
         let goal = std::array::from_fn(|j| {
-            let rest = stop(at[j], speed[j], j);
             let v = speed[j];
-            // Never short of the last command: the motor is on its way there
-            // and would come back to a point it has passed. A motor too slow
-            // for its reading to tell its speed, or going away from the
-            // command, is held at the command itself.
+            // A motor too slow for its readings to tell its speed (still, or
+            // just starting: its readings lag it) is somewhere between them
+            // and its command: it stops on the way to the command, at most
+            // `NEAR_MM` on, so neither far past its reading nor back to it.
+            if v.abs() < slow[j] {
+                return match command {
+                    Some(c) => at[j] + (c[j] - at[j]).clamp(-near[j], near[j]),
+                    None => at[j],
+                };
+            }
+            // Its readings lag a motor that has just started: never short
+            // of `NEAR_MM` on toward the command, where it may already be.
+            let rest = stop(at[j], v, j);
             match command {
-                Some(c) if v.abs() < slow[j] || (c[j] - at[j]) * v < 0.0 => c[j],
-                Some(c) if v > 0.0 => rest.max(c[j]),
-                Some(c) => rest.min(c[j]),
-                None => rest,
+                Some(c) if (c[j] - at[j]) * v > 0.0 => {
+                    let on = at[j] + (c[j] - at[j]).clamp(-near[j], near[j]);
+                    if v > 0.0 { rest.max(on) } else { rest.min(on) }
+                }
+                _ => rest,
             }
         });
-        Some((goal, speed.map(f64::signum)))
+        // The way each motor goes: its speed's, or for a slow one, toward
+        // its command.
+        let direction = std::array::from_fn(|j| match command {
+            Some(c) if speed[j].abs() < slow[j] => (c[j] - at[j]).signum(),
+            _ => speed[j].signum(),
+        });
+        Some((goal, direction))
     }
 
     /// Starts braking to rest with setpoints of `status` naming `spec`;

@@ -240,3 +240,43 @@ fn a_limit_switch_mid_motion_is_detected_held_told_and_start_up_is_not_ready() {
 fn drives_going_not_ready_mid_motion_are_detected_held_told_and_start_up_is_not_ready() {
     fault_mid_motion("not-ready", 13);
 }
+
+#[test]
+fn ten_stops_at_speed_each_brake_within_the_braking_distance_and_nothing_comes_back() {
+    let mut served = serve("acceptance-stops", &[]);
+    // The second target, in the navigation frame: robot (−25, 0, 55) (t 30,
+    // θ 0, L 35.4) less the Z-frame's place.
+    let mut client = suite(&served, &["stops:10:25:15:-15"]);
+    let status = client.wait(Duration::from_secs(400));
+    served.run.interrupt_ok();
+    assert!(
+        status.success(),
+        "the stops failed:\n{}\n--- guidance:\n{}",
+        client.log_text(),
+        served.run.log_text()
+    );
+    let plant: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(served.dir.path().join("run/tracker-feed.stats.json")).unwrap(),
+    )
+    .unwrap();
+    let stops: Vec<&serde_json::Value> = plant["extra"]["stops"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|s| s["status"] == "holding")
+        .collect();
+    assert!(stops.len() >= 10, "{stops:?}");
+    for stop in &stops {
+        integration_tests::stops::check_stop_record("stop at speed", stop);
+        let fastest = stop["motor_speed"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap().abs())
+            .fold(0.0, f64::max);
+        eprintln!(
+            "stop: fastest motor {fastest:.1}/s, braking {}, travel {}",
+            stop["braking"], stop["motor_travel"]
+        );
+    }
+}

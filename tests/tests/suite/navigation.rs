@@ -346,33 +346,7 @@ fn controller_and_plant(dialect: &str, report: &serde_json::Value) {
     let stops = plant["extra"]["stops"].as_array().unwrap();
     assert!(stops.len() >= 4, "{dialect}: the plant saw {stops:?}");
     for stop in stops.iter().filter(|s| s["status"] == "holding") {
-        check_stop(dialect, stop);
-    }
-}
-
-/// One of the plant's stop records keeps the braking bound and never turns back.
-pub(crate) fn check_stop(what: &str, stop: &serde_json::Value) {
-    let triple = |key: &str| -> Vec<f64> {
-        stop[key]
-            .as_array()
-            .unwrap_or_else(|| panic!("{what}: no {key} in {stop}"))
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect()
-    };
-    let (braking, travel) = (triple("braking"), triple("motor_travel"));
-    let (motor_back, joint_back) = (triple("motor_back"), triple("joint_back"));
-    for j in 0..3 {
-        assert!(
-            travel[j] <= braking[j] + 0.1,
-            "{what}: joint {j} travelled {} after the hold, braking distance {}: {stop}",
-            travel[j],
-            braking[j]
-        );
-        assert!(
-            motor_back[j] <= 1e-3 && joint_back[j] <= 1e-3,
-            "{what}: joint {j} came back after the hold: {stop}"
-        );
+        integration_tests::stops::check_stop_record(dialect, stop);
     }
 }
 

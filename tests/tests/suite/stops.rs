@@ -23,7 +23,7 @@ fn a_stop_anywhere_in_a_motion_brakes_within_v2_over_2a_and_never_comes_back() {
     let mut worst: (f64, String) = (f64::NEG_INFINITY, String::new());
 
     for goal in goals {
-        for after_ms in (1..400).step_by(3) {
+        for after_ms in 1..400 {
             let Some(t) = stop_during_motion(&config, goal, after_ms) else {
                 continue;
             };
