@@ -122,6 +122,12 @@ where
         let outcome = wake.wait(settings.idle_check)?;
         state.take_navigation(navigation, controller, &to_spec, setpoints)?;
         let took_encoders = state.take_joint_states(joint_states, controller, notice)?;
+        if controller.encoders_ns().is_none() {
+            // Before any reading: is there anyone to wait for?
+            if let Some(n) = joint_states.publishers() {
+                controller.encoder_publisher_exists(n > 0);
+            }
+        }
         state.drain_poses(poses, notice)?;
         let now = monotonic_ns();
         let used = state.use_freshest_pose(controller, wake, now);

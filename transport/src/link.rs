@@ -108,6 +108,10 @@ pub trait Source<T> {
     fn take_new_publishers(&mut self) -> u64 {
         0
     }
+    /// How many publishers are attached now, where the transport can tell.
+    fn publishers(&mut self) -> Option<usize> {
+        None
+    }
 }
 
 /// Sleeps until one of a loop's sources may have something.
@@ -134,6 +138,10 @@ pub struct Nothing;
 impl<T> Source<T> for Nothing {
     fn try_receive(&mut self) -> Result<Option<T>, LinkError> {
         Ok(None)
+    }
+
+    fn publishers(&mut self) -> Option<usize> {
+        Some(0)
     }
 }
 

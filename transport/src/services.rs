@@ -796,6 +796,10 @@ impl<T: Debug + Copy + ZeroCopySend + 'static, S: Service> Source<T> for IoxSour
     fn take_new_publishers(&mut self) -> u64 {
         self.inbox.take_new_publishers()
     }
+
+    fn publishers(&mut self) -> Option<usize> {
+        Some(self.inbox.publishers())
+    }
 }
 
 /// A consumer's own doorbell: the event service its publishers ring, its

@@ -324,6 +324,9 @@ pub struct Controller {
     brake: Option<Brake>,
     /// The motor command's speed over the last step (mm/s, rad/s, mm/s).
     command_speed: [f64; 3],
+    /// No joint-state publisher exists (the shell says so, where its
+    /// transport can tell): there are no encoders to wait for.
+    no_encoder_publisher: bool,
 }
 
 const NS_PER_S: f64 = 1e9;
@@ -370,6 +373,7 @@ impl Controller {
             drive_news: Vec::new(),
             brake: None,
             command_speed: [0.0; 3],
+            no_encoder_publisher: false,
         }
     }
 
@@ -388,6 +392,13 @@ impl Controller {
     /// pose has measured it.
     pub fn bias(&self) -> [Option<f64>; 3] {
         self.biases.values()
+    }
+
+    /// Whether a joint-state publisher exists, as the shell sees it: with
+    /// none (and no reading ever), a fused target runs on tracking at once
+    /// instead of waiting a second for encoders.
+    pub fn encoder_publisher_exists(&mut self, exists: bool) {
+        self.no_encoder_publisher = !exists;
     }
 
     /// The newest encoder reading's stamp (ns).
@@ -553,16 +564,17 @@ impl Controller {
 
     /// The law the next target runs under, or `None` to wait: the fused law
     /// waits for the encoders and a first bias (where the robot is, before
-    /// it moves); with no encoder a second after the first pose, tracking.
+    /// it moves); with no encoder a second after the first pose, or no
+    /// joint-state publisher at all (a replay without encoders), tracking.
     fn next_law(&self, now_ns: u64) -> Option<Law> {
         let encoders = self.history.newest().is_some();
         let [translation, rotation, _] = self.biases.values();
         let measured = translation.is_some() && rotation.is_some();
         // The history, once it has a reading, always keeps one.
         let no_encoders = !encoders
-            && self
-                .first_pose_ns
-                .is_some_and(|t| now_ns.saturating_sub(t) >= NO_ENCODERS_AFTER_NS);
+            && self.first_pose_ns.is_some_and(|t| {
+                self.no_encoder_publisher || now_ns.saturating_sub(t) >= NO_ENCODERS_AFTER_NS
+            });
         match self.options.mode {
             ServoMode::Tracking => self.first_pose_ns.map(|_| Law::Tracking),
             ServoMode::EncodersOnly => encoders.then_some(Law::Encoders),

@@ -62,6 +62,18 @@ struct Pipeline {
 
 impl Pipeline {
     fn start(name: &str, held_at: Joints, samples: usize, target: [f64; 3], wait: &str) -> Self {
+        Self::start_with_servo(name, held_at, samples, target, wait, Some("tracking"))
+    }
+
+    /// The same, the controller's `--servo` as given (its default without).
+    fn start_with_servo(
+        name: &str,
+        held_at: Joints,
+        samples: usize,
+        target: [f64; 3],
+        wait: &str,
+        servo: Option<&str>,
+    ) -> Self {
         let dir = tempfile::tempdir().unwrap();
         let d = dir.path();
         let calibration = calibrate_default_robot(d);
@@ -118,13 +130,13 @@ impl Pipeline {
                 vec![
                     "--target-frame".into(),
                     "robot".into(),
-                    // A replayed feed has no encoders: the per-pose servo,
-                    // whose every setpoint the model below reproduces.
-                    "--servo".into(),
-                    "tracking".into(),
                     "--stats".into(),
                     path(&d.join("ctl.json")),
                 ],
+                // A replayed feed has no encoders: the per-pose servo,
+                // whose every setpoint the model below reproduces (asked
+                // for, or the fused servo's own choice with no encoders).
+                servo.map_or(Vec::new(), |s| vec!["--servo".into(), s.into()]),
                 common.to_vec(),
             ]
             .concat(),
@@ -189,13 +201,31 @@ impl Pipeline {
 
 #[test]
 fn replayed_feed_gives_exactly_the_setpoints_the_geometry_core_computes() {
+    replay_matches_the_model(Some("tracking"));
+}
+
+/// The fused servo (the default) on a replay without encoders: no
+/// joint-state publisher exists, so it servos on tracking from the first
+/// pose. Until 2026-12-18 it waited a second for encoders first, and the
+/// first 200 poses made no setpoint (the count below failed).
+#[test]
+fn a_replay_without_encoders_is_servoed_from_its_first_pose_by_the_default_servo() {
+    replay_matches_the_model(None);
+}
+
+fn replay_matches_the_model(servo: Option<&str>) {
     let q = Joints {
         translation_mm: 30.0,
         rotation_rad: 10f64.to_radians(),
         insertion_mm: 40.0,
     };
     let target = [-40.0, 0.0, 50.0];
-    let mut p = Pipeline::start("replay", q, 400, target, "block");
+    let name = if servo.is_some() {
+        "replay"
+    } else {
+        "replay-fused"
+    };
+    let mut p = Pipeline::start_with_servo(name, q, 400, target, "block", servo);
     let mut replay = p.replay("200");
     // Drain the witness while the replay runs (its buffer holds 256), until
     // the replay has ended and no setpoint has come for half a second.
