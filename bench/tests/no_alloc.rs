@@ -150,7 +150,14 @@ fn the_shipped_loops_allocate_nothing_per_sample() {
         // before the window ends: the last handle of each of the three
         // streams before the window may be freed inside it, and the last
         // inside it after it (seen on a busy machine: one more free than
-        // publishes). Nothing else is freed.
+        // publishes). The diagnosis: this thread sees a sample as soon as it
+        // is delivered, while its publisher (another thread) is still on its
+        // way out of `send`, where the handle is dropped; no barrier this
+        // thread can see comes between the two (only the publisher's next
+        // send does), so a window's edges cannot be closed around them. The
+        // sizes below show that every free is a handle; an allocator that
+        // tells the window's own frees from the earlier ones needs unsafe
+        // code, which the workspace forbids.
         const STREAMS: usize = 3;
         assert!(
             change.deallocations.abs_diff(publishes as usize) <= STREAMS,
