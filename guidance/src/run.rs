@@ -508,10 +508,13 @@ fn supervise(
 
     let account = audit.finish();
     let stats = children_stats(&children);
-    let holds = stats
-        .iter()
-        .find(|s| s.process == "controller")
-        .map(|s| s.extra["holds"].clone());
+    let extra_of = |process: &str, key: &str| {
+        stats
+            .iter()
+            .find(|s| s.process == process)
+            .map(|s| s.extra[key].clone())
+    };
+    let holds = extra_of("controller", "holds");
     let (mut report, histograms) = report::build(
         &stats,
         &account.joint_states_by_publisher,
@@ -543,6 +546,14 @@ fn supervise(
             "audit": account,
             "calibration_errors_vs_truth": calibrated.errors_vs_truth,
             "holds": holds,
+            // Each hold as the plant lived it: its speed, v²/2a, the motors'
+            // and joints' travel after it and the most they came back.
+            "stops": extra_of("tracker-feed", "stops"),
+            // Every drive fault the controller detected, and the one still
+            // latched at the end.
+            "drive_faults": extra_of("controller", "faults"),
+            "drive_fault_at_exit": extra_of("controller", "fault_at_exit"),
+            "faults_struck": extra_of("tracker-feed", "faults"),
         }),
     );
     complete_from_the_streams(&mut report, &watched, &audit, &account);

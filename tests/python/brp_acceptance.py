@@ -321,6 +321,18 @@ def stops_at_speed(s, count, other_target):
     s.up_to_targeting()
     targets = [IDENTITY, other_target]
     qid = 6
+    # First to one of them from home, unstopped: the positions of a first
+    # motion start from where tracking saw the robot, and their first gap
+    # tells no speed.
+    s.target(f"{qid:04d}", other_target, 4)
+    qid += 1
+    s.command(f"{qid:04d}", "MOVE_TO_TARGET", 5, then=False)
+    qid += 1
+    m, _ = s.positions_until((9, 0))
+    s.check_status(m, "MOVE_TO_TARGET", 1, (9, 0))
+    s.check_transform(s.next(MEDIUM, (9, 0)), "CURRENT_POSITION", (9, 0))
+    s.command(f"{qid:04d}", "TARGETING", 4)
+    qid += 1
     for i in range(count):
         step = (10 + i, 0)
         s.target(f"{qid:04d}", targets[i % 2], 4)
