@@ -252,6 +252,58 @@ fn a_refused_target_is_a_status_with_the_reason() {
 }
 
 #[test]
+fn the_drives_state_is_the_viewers_status_and_a_new_client_hears_the_last() {
+    use shared_types::wire::{DriveEvent, DriveFault, DriveState};
+    let mut b = bridge(None);
+    let mut out = Vec::new();
+    let fault = DriveEvent::new(
+        0,
+        1,
+        None,
+        DriveState::Fault,
+        DriveFault::Stall,
+        Some(2),
+        "insertion: stall: 2.40 mm from its setpoint for 100 ms",
+    );
+    b.on_drive_event(&fault, 1, &mut out);
+    assert_eq!(
+        out[0].message.content,
+        Content::Status {
+            code: status_code::HARDWARE_FAULT,
+            subcode: 0,
+            error_name: "HardwareFault".into(),
+            message: "insertion: stall: 2.40 mm from its setpoint for 100 ms".into(),
+        }
+    );
+    let hello = b.greeting(2);
+    assert_eq!(
+        hello.last().unwrap().message.content,
+        out[0].message.content
+    );
+    let answer = DriveEvent::new(
+        1,
+        3,
+        Some(4),
+        DriveState::NotReady,
+        DriveFault::Limit,
+        Some(1),
+        "rotation: limit: its limit switch tripped",
+    );
+    out.clear();
+    b.on_drive_event(&answer, 3, &mut out);
+    let Content::Status {
+        code, error_name, ..
+    } = &out[0].message.content
+    else {
+        panic!("{out:?}")
+    };
+    assert_eq!(
+        (*code, error_name.as_str()),
+        (status_code::DEVICE_NOT_READY, "DrivesNotReady")
+    );
+}
+
+#[test]
 fn every_message_encodes_and_version_1_has_no_metadata() {
     let mut b = Bridge::new(BridgeConfig::with_rate(None), base(), ExitAngle::SEED);
     let mut out = Vec::new();
