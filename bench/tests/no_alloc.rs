@@ -116,13 +116,17 @@ fn the_shipped_loops_allocate_nothing_per_sample() {
             let (change, _) = lockstep(setup, &mut m_tx, &mut watch, &mut sp);
             drop(m_tx);
             reg.join().expect("registration");
-            ctl.join().expect("controller");
-            change
+            let stats = ctl.join().expect("controller");
+            (change, stats)
         });
+        let (change, controller) = change;
         assert_eq!(
             (change.allocations, change.reallocations),
             (0, 0),
-            "crossbeam {mode:?}: {change:?} over {MEASURED} samples after the warm-up"
+            "crossbeam {mode:?}: {change:?} over {MEASURED} samples after the warm-up \
+             (the controller's holds: {}, spells {})",
+            controller.extra["holds"],
+            controller.extra["hold_spells"]
         );
     }
 
