@@ -167,14 +167,20 @@ class Suite:
                 on_position(count)
 
 
-def test_1(s, on_target_mm):
-    """Normal operation."""
+def to_the_target(s):
+    """Up to TARGETING, the suite's target, MOVE_TO_TARGET: its positions,
+    STATUS MOVE_TO_TARGET 1, and the last position, returned."""
     s.up_to_targeting()
     s.target("0006", IDENTITY, 4)
     s.command("0007", "MOVE_TO_TARGET", 5, then=False)
     m, _ = s.positions_until((5, 3))
     s.check_status(m, "MOVE_TO_TARGET", 1, (5, 4))
-    last = s.check_transform(s.next(MEDIUM, (5, 5)), "CURRENT_POSITION", (5, 5))
+    return s.check_transform(s.next(MEDIUM, (5, 5)), "CURRENT_POSITION", (5, 5))
+
+
+def test_1(s, on_target_mm):
+    """Normal operation."""
+    last = to_the_target(s)
     off = np.linalg.norm(np.array(last.matrix)[:3, 3] - IDENTITY[:3, 3])
     if off > on_target_mm:
         raise Failed(s.test, (5, 5), f"the needle ended {off:.3f} mm from the target")
@@ -266,12 +272,7 @@ def test_8(s, _):
 
 def test_9(s, _):
     """An accidental MOVE_TO_TARGET in MANUAL: NOT_READY, and nothing moves."""
-    s.up_to_targeting()
-    s.target("0006", IDENTITY, 4)
-    s.command("0007", "MOVE_TO_TARGET", 5, then=False)
-    m, _ = s.positions_until((5, 3))
-    s.check_status(m, "MOVE_TO_TARGET", 1, (5, 4))
-    before = s.check_transform(s.next(MEDIUM, (5, 5)), "CURRENT_POSITION", (5, 5))
+    before = to_the_target(s)
     s.command("0008", "MANUAL", 6)
     s.command("0009", "MOVE_TO_TARGET", 7, then_code=13)
     # The suite asks the operator to confirm the robot did not move; here

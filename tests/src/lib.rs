@@ -309,6 +309,27 @@ pub fn python_peer<S: AsRef<std::ffi::OsStr>>(
     Proc { child, log }
 }
 
+/// The port a launcher wrote to `file` once listening, waiting for it (at
+/// most 60 s, then failing with `run`'s log).
+pub fn read_port_file(file: &Path, run: &Proc) -> u16 {
+    let start = std::time::Instant::now();
+    loop {
+        if let Some(port) = std::fs::read_to_string(file)
+            .ok()
+            .and_then(|t| t.trim().parse().ok())
+        {
+            return port;
+        }
+        assert!(
+            start.elapsed() < std::time::Duration::from_secs(60),
+            "no port file {} from the run:\n{}",
+            file.display(),
+            run.log_text()
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
 /// A TCP port that was free a moment ago (for peers that need one given).
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")

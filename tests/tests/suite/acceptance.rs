@@ -7,30 +7,12 @@
 //! so the suite's strict reading sees nothing else.
 
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use integration_tests::{Proc, python_peer, unique_prefix};
 
 fn path(p: &Path) -> String {
     p.display().to_string()
-}
-
-fn read_port(file: &Path, run: &Proc) -> u16 {
-    let start = Instant::now();
-    loop {
-        if let Some(port) = std::fs::read_to_string(file)
-            .ok()
-            .and_then(|t| t.trim().parse().ok())
-        {
-            return port;
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "no port file from guidance run:\n{}",
-            run.log_text()
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 /// The suite's identity matrices put its targets at the Z-frame's origin;
@@ -73,8 +55,8 @@ fn serve(name: &str, extra: &[&str]) -> Served {
     let (run_dir_s, config_s) = (path(&run_dir), path(&config));
     args.extend(["--run-dir", &run_dir_s, "--config", &config_s]);
     let run = Proc::start("guidance", &args, d, "guidance");
-    let port = read_port(&run_dir.join("igtl-port"), &run);
-    let viewer_port = read_port(&run_dir.join("igtl-viewer-port"), &run);
+    let port = integration_tests::read_port_file(&run_dir.join("igtl-port"), &run);
+    let viewer_port = integration_tests::read_port_file(&run_dir.join("igtl-viewer-port"), &run);
     Served {
         run,
         port,

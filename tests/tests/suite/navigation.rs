@@ -20,24 +20,6 @@ fn path(p: &Path) -> String {
     p.display().to_string()
 }
 
-fn read_port(file: &Path, run: &Proc) -> u16 {
-    let start = Instant::now();
-    loop {
-        if let Some(port) = std::fs::read_to_string(file)
-            .ok()
-            .and_then(|t| t.trim().parse().ok())
-        {
-            return port;
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "no port file from guidance run:\n{}",
-            run.log_text()
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
 fn rows(t: &Isometry3<f64>) -> serde_json::Value {
     let h = t.to_homogeneous();
     serde_json::json!(
@@ -135,8 +117,8 @@ fn serve_and_drive(dialect: &str) -> (serde_json::Value, tempfile::TempDir) {
         d,
         "guidance",
     );
-    let port = read_port(&run_dir.join("igtl-port"), &run);
-    let viewer_port = read_port(&run_dir.join("igtl-viewer-port"), &run);
+    let port = integration_tests::read_port_file(&run_dir.join("igtl-port"), &run);
+    let viewer_port = integration_tests::read_port_file(&run_dir.join("igtl-viewer-port"), &run);
     let calibration = Calibration::read_file(&run_dir.join("calibration.json")).unwrap();
     let plan = plan(&calibration);
     let plan_file = d.join("plan.json");
