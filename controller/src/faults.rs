@@ -406,6 +406,28 @@ mod tests {
     }
 
     #[test]
+    fn with_the_motion_rules_off_only_the_flags_count() {
+        let faults = FaultsConfig {
+            detect_motion_faults: false,
+            ..FaultsConfig::default()
+        };
+        let mut m = FaultMonitor::new(FaultBounds::new(&faults, &ServoConfig::default()));
+        for t in 0..300u64 {
+            let command = [t as f64 * 0.2, 0.0, 40.0];
+            m.reading(&state([5.0, 0.0, 40.0], 0), Some(command), t * MS);
+            assert_eq!(m.check(Some(command), t * MS), None, "a stall, unjudged");
+        }
+        let d = m
+            .reading(
+                &state([5.0, 0.0, 40.0], JointState::limit_flag(0)),
+                None,
+                300 * MS,
+            )
+            .expect("the limit flag");
+        assert_eq!(d.fault, DriveFault::Limit);
+    }
+
+    #[test]
     fn a_recording_is_judged_by_its_flags_only() {
         let mut m = monitor();
         let recorded = JointState::new(0, 0, [5.0, 0.0, 40.0]);

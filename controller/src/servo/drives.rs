@@ -1,15 +1,14 @@
 //! The drives as the controller keeps them: a latched fault, the braking
 //! that every hold is, and START_UP's answer (design §9).
 //!
-//! A fault's hold is never set at a reading the motor has already passed.
-//! Where the encoders can be trusted, it is where each motor can come to
-//! rest from its present speed at the servo's hardest braking (`v² / 2a`
-//! past where it is now, extrapolated from its newest readings), but never
-//! past where the command was to stop by itself. Where they cannot (a
-//! frozen, jumped or lost encoder), it is where the last command can come
-//! to rest. The setpoints ramp there at the servo's limits and stop once
-//! there. (STOP and the stale holds still hold at the encoders' reading:
-//! braking them the same way is not yet within its bound, docs/decisions.md.)
+//! A hold (a STOP, stale tracking, a fault) is never set at a reading the
+//! motor has already passed, where it would come back to. Where the
+//! encoders can be trusted, it is where each motor can come to rest from its
+//! present speed at the servo's hardest braking (`v² / 2a` past where it is
+//! now, read from its newest readings). Where they cannot (a frozen, jumped
+//! or lost encoder), it is where the last command can come to rest. The
+//! setpoints ramp there at the servo's limits and stop once there (design
+//! §9, "Holds"; how the speed is read, docs/decisions.md).
 //!
 //! A fault holds every joint, ends the target in hand and drops the queue,
 //! and is latched: no motion until a START_UP that the drives answer.
@@ -178,14 +177,14 @@ impl Controller {
         let from = newest.acquired_ns.saturating_sub(SPEED_SPAN_NS);
         // Time in s relative to `now_ns`, so the fit's constant and linear
         // terms are the position and speed now.
-        let mut sums = [[0.0f64; 5]; 1];
+        let mut sums = [0.0f64; 5];
         let mut rhs = [[0.0f64; 3]; 3];
         let mut n = 0;
         for r in self.history.since(from) {
             let x = (r.acquired_ns as f64 - now_ns as f64) / NS_PER_S;
             let powers = [1.0, x, x * x, x * x * x, x * x * x * x];
             for (k, p) in powers.iter().enumerate() {
-                sums[0][k] += p;
+                sums[k] += p;
             }
             for (j, rhs_j) in rhs.iter_mut().enumerate() {
                 for (k, p) in powers.iter().take(3).enumerate() {
@@ -197,7 +196,7 @@ impl Controller {
         if n < 4 {
             return None;
         }
-        let s = sums[0];
+        let s = sums;
         let normal = nalgebra::Matrix3::new(s[0], s[1], s[2], s[1], s[2], s[3], s[2], s[3], s[4]);
         let inverse = normal.try_inverse()?;
         // The mean speed over the span's later half: behind a motor that
