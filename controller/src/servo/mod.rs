@@ -22,10 +22,12 @@
 //!
 //! Tracking is stale once no usable pose has arrived for its own learned
 //! period plus a margin ([`Staleness`]); the encoders once none has for
-//! `encoder_stale_ms`. Either holds the robot where it is: one `holding`
-//! setpoint, no new motion, until the stream is back. A target gives up
-//! after `target_timeout_s`. No command leaves the workspace except on the
-//! way into it from where the robot started, and never by a jump.
+//! `encoder_stale_ms`. Either holds the robot: `holding` setpoints brake it
+//! to rest ([`drives`]), no new motion, until the stream is back. A drive
+//! fault ([`crate::faults`]) holds it the same way and is latched until a
+//! START_UP the drives answer. A target gives up after `target_timeout_s`.
+//! No command leaves the workspace except on the way into it from where the
+//! robot started, and never by a jump.
 
 use nalgebra::Point3;
 use robot_model::{FaultsConfig, Joints, MAX_ENCODER_RATE_HZ, Robot, ServoConfig, Transmission};
