@@ -124,6 +124,13 @@ impl FaultMonitor {
         *self = Self::new(self.bounds);
     }
 
+    /// Starts the timed checks afresh (a START_UP cleared a fault): what
+    /// was seen before counts no more.
+    pub fn rearm(&mut self) {
+        self.following_since = [None; 3];
+        self.repeated_since = [None; 3];
+    }
+
     /// Whether any reading has come.
     pub fn has_readings(&self) -> bool {
         self.first_ns.is_some()
@@ -258,7 +265,9 @@ impl FaultMonitor {
                 }
             }
             if let (Some(t), Some(c)) = (self.following_since[j], command) {
-                if now_ns.saturating_sub(t) >= b.following_ns {
+                // Off for the time, and still off now.
+                let off = (c[j] - v).abs() > b.following[j];
+                if off && now_ns.saturating_sub(t) >= b.following_ns {
                     return Some(Detected {
                         fault: DriveFault::Stall,
                         joint: Some(j),

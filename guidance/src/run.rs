@@ -148,8 +148,8 @@ pub struct RunArgs {
     /// KIND[:JOINT][@SECONDS] (repeatable; `tracker-feed sim --fault`): KIND
     /// one of not-ready, stall, encoder-freeze, encoder-loss, encoder-jump,
     /// limit; with a time, struck at the first moment from then that its
-    /// joint moves.
-    #[arg(long = "fault", value_name = "KIND[:JOINT][@SECONDS]")]
+    /// joint moves; with +LASTS, over that many seconds after.
+    #[arg(long = "fault", value_name = "KIND[:JOINT][@SECONDS[+LASTS]]")]
     faults: Vec<tracker_feed::faults::FaultSpec>,
     /// The ProstateBRP dialect the navigation speaks (with --igtl-control).
     #[arg(long, value_enum, default_value_t = workflow::Dialect::Brp2021, requires = "igtl")]

@@ -288,12 +288,13 @@ def test_9(s, _):
     s.check_string(s.next(MEDIUM, (7, 4)), "HAS_REACHED_TARGET", "0", (7, 4))
 
 
-def fault_mid_motion(s, kind, joint, start_up_code):
-    """A drive fault injected mid-motion (the plant's --fault KIND:JOINT@0
-    strikes as the joint first moves): STATUS MOVE_TO_TARGET 18 naming the
-    joint and kind, no position after it, and a START_UP answered
-    `start_up_code` (1 once the drives answer, 13 while they still say not
-    ready or at a limit)."""
+def fault_mid_motion(s, kind, joint, start_up_code, lasts_s):
+    """A drive fault injected mid-motion (the plant's --fault
+    KIND:JOINT@0+LASTS strikes as the joint first moves, and lasts LASTS s):
+    STATUS MOVE_TO_TARGET 18 naming the joint and kind, no position after
+    it, motion refused, and a START_UP answered `start_up_code` (1: the
+    drives answer; 13: they still say not ready, at a limit, or a joint does
+    not answer). After 13, once the fault has passed, START_UP is 1."""
     s.up_to_targeting()
     s.target("0006", IDENTITY, 4)
     s.command("0007", "MOVE_TO_TARGET", 5, then=False)
@@ -310,6 +311,12 @@ def fault_mid_motion(s, kind, joint, start_up_code):
     # Motion is refused until START_UP.
     s.command("0008", "MOVE_TO_TARGET", 6, then_code=18)
     s.command("0009", "START_UP", 7, then_code=start_up_code)
+    if start_up_code != 1:
+        # Refused while the fault lasts; once it has passed, the drives answer.
+        time.sleep(lasts_s)
+        s.command("0010", "START_UP", 8, then_code=1)
+    # Cleared: motion is taken again (in 2013, TARGETING is ready).
+    s.command("0011", "TARGETING", 9)
     print(f"fault: {m.status_message}", file=sys.stderr, flush=True)
 
 
@@ -372,7 +379,7 @@ TESTS = {1: test_1, 2: test_2, 3: test_3, 4: test_4, 5: test_5, 6: test_6, 7: te
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("port", type=int)
-    p.add_argument("tests", nargs="+", help="1 … 9, fault:KIND:JOINT:START_UP_CODE, or stops:N:X:Y:Z")
+    p.add_argument("tests", nargs="+", help="1 … 9, fault:KIND:JOINT:START_UP_CODE:LASTS, or stops:N:X:Y:Z")
     p.add_argument("--slow", type=float, default=10.0)
     p.add_argument("--on-target-mm", type=float, default=0.5)
     a = p.parse_args()
@@ -386,8 +393,8 @@ def main():
                 other[:3, 3] = [float(x), float(y), float(z)]
                 stops_at_speed(s, int(n), other)
             elif t.startswith("fault:"):
-                _, kind, joint, code = t.split(":")
-                fault_mid_motion(s, kind, joint, int(code))
+                _, kind, joint, code, lasts = t.split(":")
+                fault_mid_motion(s, kind, joint, int(code), float(lasts))
             else:
                 TESTS[int(t)](s, a.on_target_mm)
             # Nothing the test did not expect is left unread.

@@ -24,6 +24,9 @@ pub struct FaultSpec {
     pub joint: Option<usize>,
     /// When it is armed (s after the plant starts); from the start when none.
     pub at_s: Option<f64>,
+    /// How long it lasts once struck (s); for good when none (a fault
+    /// repaired, a joint moved off its limit switch by hand).
+    pub lasts_s: Option<f64>,
 }
 
 /// Why a `--fault` value was refused.
@@ -45,17 +48,21 @@ pub enum FaultSpecError {
 impl std::str::FromStr for FaultSpec {
     type Err = FaultSpecError;
 
-    /// `KIND[:JOINT][@SECONDS]`, e.g. `stall:insertion@2.5`.
+    /// `KIND[:JOINT][@SECONDS[+LASTS]]`, e.g. `stall:insertion@2.5` or
+    /// `limit:insertion@0+3`.
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let (head, at_s) = match s.split_once('@') {
-            Some((head, t)) => {
-                let t_s: f64 = t.parse().map_err(|_| FaultSpecError::Time(t.into()))?;
-                if !(t_s.is_finite() && t_s >= 0.0) {
-                    return Err(FaultSpecError::Time(t.into()));
-                }
-                (head, Some(t_s))
+        let seconds = |t: &str| -> Result<f64, FaultSpecError> {
+            match t.parse::<f64>() {
+                Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+                _ => Err(FaultSpecError::Time(t.into())),
             }
-            None => (s, None),
+        };
+        let (head, at_s, lasts_s) = match s.split_once('@') {
+            Some((head, when)) => match when.split_once('+') {
+                Some((t, lasts)) => (head, Some(seconds(t)?), Some(seconds(lasts)?)),
+                None => (head, Some(seconds(when)?), None),
+            },
+            None => (s, None, None),
         };
         let (kind, joint) = match head.split_once(':') {
             Some((kind, joint)) => (kind, Some(joint)),
@@ -73,7 +80,12 @@ impl std::str::FromStr for FaultSpec {
                     .ok_or_else(|| FaultSpecError::Joint(j.into()))
             })
             .transpose()?;
-        Ok(Self { kind, joint, at_s })
+        Ok(Self {
+            kind,
+            joint,
+            at_s,
+            lasts_s,
+        })
     }
 }
 
@@ -86,6 +98,9 @@ impl std::fmt::Display for FaultSpec {
         }
         if let Some(t) = self.at_s {
             write!(f, "@{t}")?;
+        }
+        if let Some(l) = self.lasts_s {
+            write!(f, "+{l}")?;
         }
         Ok(())
     }
@@ -108,6 +123,8 @@ pub struct Struck {
     pub armed_s: Option<f64>,
     /// When it struck (s after the plant started).
     pub struck_s: f64,
+    /// When it ended (s after the plant started), for one that lasts a while.
+    pub ended_s: Option<f64>,
     /// The motor's speed as it struck (mm/s or °/s; the fastest joint's
     /// without a joint).
     pub motor_speed: f64,
@@ -119,6 +136,8 @@ pub struct Injector {
     faults: Vec<(FaultSpec, Option<Struck>)>,
     /// What a frozen reading stays at, by joint.
     frozen: [Option<f64>; 3],
+    /// The plant's time (s), as of the last step.
+    elapsed_s: f64,
 }
 
 /// What the encoders send, faults applied.
@@ -140,13 +159,19 @@ impl Injector {
         Self {
             faults: faults.iter().map(|f| (*f, None)).collect(),
             frozen: [None; 3],
+            elapsed_s: 0.0,
         }
+    }
+
+    /// Whether fault `f`, struck as `s` says, is in force now.
+    fn in_force(f: &FaultSpec, s: &Option<Struck>) -> bool {
+        s.is_some_and(|s| s.ended_s.is_none()) && f.kind != DriveFault::None
     }
 
     fn active(&self, kind: DriveFault, j: usize) -> bool {
         self.faults
             .iter()
-            .any(|(f, s)| s.is_some() && f.kind == kind && f.hits(j))
+            .any(|(f, s)| Self::in_force(f, s) && f.kind == kind && f.hits(j))
     }
 
     /// Whether motor `j` has stopped following its command: stalled, at a
@@ -160,8 +185,20 @@ impl Injector {
     /// The plant's time is `elapsed_s`; its motors move at `speed` (mm/s,
     /// °/s, mm/s) and read `encoders`: strikes the armed faults due.
     pub fn step(&mut self, elapsed_s: f64, speed: [f64; 3], encoders: [f64; 3]) {
+        self.elapsed_s = elapsed_s;
         for (f, struck) in &mut self.faults {
-            if struck.is_some() {
+            if let Some(s) = struck.as_mut() {
+                // One that lasts a while ends (a frozen reading thaws).
+                if let (None, Some(lasts)) = (s.ended_s, f.lasts_s) {
+                    if elapsed_s >= s.struck_s + lasts {
+                        s.ended_s = Some(elapsed_s);
+                        if f.kind == DriveFault::EncoderFreeze {
+                            for j in (0..3).filter(|j| f.hits(*j)) {
+                                self.frozen[j] = None;
+                            }
+                        }
+                    }
+                }
                 continue;
             }
             let moving = |j: usize| f.hits(j) && speed[j].abs() > MOVING_PER_S;
@@ -181,6 +218,7 @@ impl Injector {
                 joint: f.joint.map(|j| JOINT_NAMES[j]),
                 armed_s: f.at_s,
                 struck_s: elapsed_s,
+                ended_s: None,
                 motor_speed,
             });
             if f.kind == DriveFault::EncoderFreeze {
@@ -216,7 +254,7 @@ impl Injector {
             }
         }
         for (f, s) in &self.faults {
-            if s.is_some() && f.kind == DriveFault::EncoderLoss {
+            if Self::in_force(f, s) && f.kind == DriveFault::EncoderLoss {
                 match f.joint {
                     Some(j) => r.known[j] = false,
                     None => r.silent = true,
@@ -244,8 +282,15 @@ mod tests {
             FaultSpec {
                 kind: DriveFault::Stall,
                 joint: Some(2),
-                at_s: Some(2.5)
+                at_s: Some(2.5),
+                lasts_s: None,
             }
+        );
+        let f: FaultSpec = "limit:insertion@0+3".parse().unwrap();
+        assert_eq!((f.at_s, f.lasts_s), (Some(0.0), Some(3.0)));
+        assert_eq!(
+            "limit@1+x".parse::<FaultSpec>().unwrap_err(),
+            FaultSpecError::Time("x".into())
         );
         let f: FaultSpec = "not-ready".parse().unwrap();
         assert_eq!(
@@ -293,6 +338,22 @@ mod tests {
         assert_eq!(r.joints, [1.0, 0.2, 40.0], "rotation stays where it froze");
         assert!(r.flags & JointState::repeated_flag(1) != 0);
         assert!(r.flags & JointState::DRIVEN != 0);
+    }
+
+    #[test]
+    fn a_fault_that_lasts_a_while_ends_and_its_reading_thaws() {
+        let mut inj = Injector::new(&["encoder-freeze:insertion@0+1".parse().unwrap()]);
+        inj.step(0.1, [0.0, 0.0, 50.0], [0.0, 0.0, 40.0]);
+        assert_eq!(
+            inj.read([0.0, 0.0, 45.0], [0.0; 3]).joints[2],
+            40.0,
+            "frozen"
+        );
+        inj.step(1.2, [0.0, 0.0, 50.0], [0.0, 0.0, 60.0]);
+        let r = inj.read([0.0, 0.0, 60.0], [0.0; 3]);
+        assert_eq!(r.joints[2], 60.0, "thawed");
+        assert_eq!(r.flags & JointState::repeated_flag(2), 0);
+        assert_eq!(inj.struck()[0].ended_s, Some(1.2));
     }
 
     #[test]

@@ -48,8 +48,9 @@ pub struct SimArgs {
     /// of not-ready, stall, encoder-freeze, encoder-loss, encoder-jump,
     /// limit; JOINT translation, rotation or insertion (every joint when
     /// none); with a time, armed then and struck at the first moment from
-    /// then that its joint moves (from the start without one).
-    #[arg(long = "fault", value_name = "KIND[:JOINT][@SECONDS]")]
+    /// then that its joint moves (from the start without one); with +LASTS,
+    /// over that many seconds after it struck (for good without).
+    #[arg(long = "fault", value_name = "KIND[:JOINT][@SECONDS[+LASTS]]")]
     faults: Vec<FaultSpec>,
     #[command(flatten)]
     process: ProcessArgs,

@@ -159,6 +159,8 @@ impl Controller {
                 });
                 let was_off = std::mem::take(&mut self.drives_off);
                 let was_faulted = self.fault.take().is_some();
+                // What the checks timed before the fault starts again.
+                self.monitor.rearm();
                 self.brake = None;
                 (was_off || was_faulted)
                     .then(|| self.hold_where_the_motors_are(SetpointStatus::DrivesOn, None))
@@ -251,7 +253,9 @@ impl Controller {
         // drive follows its command's speed a moment late): it stops as the
         // command would.
         for (v, c) in speed.iter_mut().zip(self.command_speed) {
-            if c * *v > 0.0 && c.abs() < v.abs() {
+            // Its command still, or going its way more slowly: the motor is
+            // slowing to it.
+            if c * *v >= 0.0 && c.abs() < v.abs() {
                 *v = c;
             }
             // A motor fed a staircase of setpoints speeds up at each and

@@ -137,14 +137,20 @@ fn test_2_start_up_on_drives_that_are_not_ready_is_not_ready() {
     assert!(client.log_text().contains("test 2: SUCCESS"));
 }
 
+/// How long each injected fault lasts (s): the first START_UP comes well
+/// within it, the second after it.
+const FAULT_LASTS_S: f64 = 5.0;
+
 /// One drive fault injected mid-motion: what the navigation heard (checked
 /// by the client), and what the processes report.
 fn fault_mid_motion(kind: &str, start_up_code: u16) {
-    let spec = format!("{kind}:insertion@0");
+    let spec = format!("{kind}:insertion@0+{FAULT_LASTS_S}");
     let mut served = serve(&format!("fault-{kind}"), &["--fault", &spec]);
     let mut client = suite(
         &served,
-        &[&format!("fault:{kind}:insertion:{start_up_code}")],
+        &[&format!(
+            "fault:{kind}:insertion:{start_up_code}:{FAULT_LASTS_S}"
+        )],
     );
     let status = client.wait(Duration::from_secs(120));
     served.run.interrupt_ok();
@@ -195,6 +201,8 @@ fn fault_mid_motion(kind: &str, start_up_code: u16) {
 
 #[test]
 fn a_stall_mid_motion_is_detected_held_told_and_cleared_by_start_up() {
+    // The drives answer while the motor is still stalled: the next motion
+    // would stall again, and is caught again.
     fault_mid_motion("stall", 1);
 }
 
@@ -204,7 +212,7 @@ fn a_frozen_encoder_mid_motion_is_detected_held_told_and_cleared_by_start_up() {
 }
 
 #[test]
-fn a_lost_encoder_mid_motion_is_detected_held_told_and_cleared_by_start_up() {
+fn a_lost_encoder_mid_motion_is_detected_held_told_and_cleared_by_start_up_once_it_answers() {
     fault_mid_motion("encoder-loss", 13);
 }
 
@@ -214,12 +222,12 @@ fn an_encoder_jump_mid_motion_is_detected_held_told_and_cleared_by_start_up() {
 }
 
 #[test]
-fn a_limit_switch_mid_motion_is_detected_held_told_and_start_up_is_not_ready() {
+fn a_limit_switch_mid_motion_is_detected_held_told_and_cleared_by_start_up_once_off_it() {
     fault_mid_motion("limit", 13);
 }
 
 #[test]
-fn drives_going_not_ready_mid_motion_are_detected_held_told_and_start_up_is_not_ready() {
+fn drives_going_not_ready_mid_motion_are_detected_held_told_and_cleared_by_start_up_once_ready() {
     fault_mid_motion("not-ready", 13);
 }
 
