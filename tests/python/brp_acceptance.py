@@ -45,6 +45,9 @@ messages.message_type_to_class_constructor["STRING"] = EncodedString
 
 SHORT, MEDIUM, LONG = 500, 1000, 5000
 IDENTITY = np.eye(4)
+# Tests 6 and 7's target: 20 mm R-L, 40 mm A-P, 50 mm S-I.
+STOP_TARGET = np.eye(4)
+STOP_TARGET[:3, 3] = [20, 40, 50]
 
 
 class Failed(Exception):
@@ -222,7 +225,7 @@ def stop_while_moving(s, phase):
     """Tests 6 and 7: after more than five positions, `phase`; its ACK,
     CURRENT_STATUS and STATUS arrive (positions may come before them)."""
     s.up_to_targeting()
-    s.target("0006", IDENTITY, 4)
+    s.target("0006", STOP_TARGET, 4)
     s.command("0007", "MOVE_TO_TARGET", 5, then=False)
     sent = []
 

@@ -133,11 +133,19 @@ impl Controller {
     /// a drive event. The setpoint returned, if any, holds where the motors
     /// are.
     pub fn start_up(&mut self, seq: u64, now_ns: u64) -> Option<Command> {
+        let encoders_expected =
+            !self.no_encoder_publisher && self.options.mode != super::ServoMode::Tracking;
         let answer = if self.monitor.has_readings() {
             self.monitor.answer(now_ns)
+        } else if encoders_expected {
+            // Drives that have not reported yet (a START_UP as the run
+            // begins): answered with their first reading, or not ready if
+            // none comes in time (`answer_start_up_when_read`).
+            self.start_up_pending = Some((seq, now_ns));
+            return None;
         } else {
-            // No encoder has ever reported (a tracking-only robot): there is
-            // nothing that could say the drives are not ready.
+            // No encoder at all (a tracking-only robot): there is nothing
+            // that could say the drives are not ready.
             Ok(())
         };
         match answer {
@@ -167,6 +175,32 @@ impl Controller {
                     .flatten()
             }
         }
+    }
+
+    /// A START_UP that waits for the drives' first reading: answered once
+    /// one has come, or not ready once `encoder_loss_ms` has passed without.
+    pub(super) fn answer_start_up_when_read(&mut self, now_ns: u64) -> Option<Command> {
+        let (seq, asked_ns) = self.start_up_pending?;
+        let waited_ms = now_ns.saturating_sub(asked_ns) as f64 / 1e6;
+        if self.monitor.has_readings() {
+            self.start_up_pending = None;
+            return self.start_up(seq, now_ns);
+        }
+        if waited_ms > self.options.faults.encoder_loss_ms {
+            self.start_up_pending = None;
+            self.drive_news.push(DriveNews {
+                answers: Some(seq),
+                state: DriveState::NotReady,
+                detected: Some(Detected {
+                    fault: DriveFault::EncoderLoss,
+                    joint: None,
+                    at_ns: now_ns,
+                    detail: format!("no reading from the drives in {waited_ms:.0} ms"),
+                }),
+                at_ns: now_ns,
+            });
+        }
+        None
     }
 
     /// Where the motors are now and how fast they move (per s), from the

@@ -329,6 +329,9 @@ pub struct Controller {
     /// No joint-state publisher exists (the shell says so, where its
     /// transport can tell): there are no encoders to wait for.
     no_encoder_publisher: bool,
+    /// A START_UP (its seq, when it came) waiting for the drives' first
+    /// reading.
+    start_up_pending: Option<(u64, u64)>,
 }
 
 const NS_PER_S: f64 = 1e9;
@@ -376,6 +379,7 @@ impl Controller {
             brake: None,
             command_speed: [0.0; 3],
             no_encoder_publisher: false,
+            start_up_pending: None,
         }
     }
 
@@ -417,6 +421,9 @@ impl Controller {
         let dt_ns = self.step_time(now_ns);
         if let Some(d) = self.monitor.check(self.motor_command(), now_ns) {
             self.trip(d);
+        }
+        if let Some(hold) = self.answer_start_up_when_read(now_ns) {
+            return Some(hold);
         }
         if self.drives_off {
             // Nothing moves with the drives off, whatever is queued.

@@ -4,7 +4,6 @@
 //! for the approach with a calibrated transmission: `approach_tests`).
 
 use super::*;
-use crate::encoders::EncoderReading;
 use crate::tracking::Measured;
 use robot_model::RobotConfig;
 
@@ -54,11 +53,10 @@ impl Ideal {
         for _ in 0..ms {
             self.now_ns += MS;
             let now = self.now_ns;
-            let reading = EncoderReading {
-                acquired_ns: now,
-                joints: self.joints,
-            };
-            self.controller.on_joint_state(&reading, now).unwrap();
+            // On the wire, as a driver sends it: the fault checks see it.
+            let mut reading = shared_types::wire::JointState::new(now / MS, now, self.joints);
+            reading.drive_flags = shared_types::wire::JointState::DRIVEN;
+            self.controller.on_joint_state_wire(&reading, now).unwrap();
             self.read = self.joints;
             if now % (10 * MS) == 0 {
                 let pose = TrackedPose {
@@ -261,4 +259,39 @@ fn new_encoders_start_the_target_in_hand_again_where_they_put_the_motors() {
     let results = r.controller.results();
     assert_eq!(results.len(), 1, "{results:?}");
     assert_eq!((results[0].id, results[0].converged), (1, true));
+}
+
+#[test]
+fn a_start_up_before_the_drives_have_reported_is_answered_by_their_first_reading() {
+    use shared_types::wire::DriveState;
+    let mut r = Ideal::new();
+    assert!(r.controller.start_up(3, 0).is_none());
+    assert!(r.controller.take_drive_news().is_empty(), "no answer yet");
+    r.run(2);
+    let news = r.controller.take_drive_news();
+    assert_eq!(news.len(), 1);
+    assert_eq!(
+        (news[0].answers, news[0].state),
+        (Some(3), DriveState::Ready)
+    );
+    // Drives that never report: not ready once the loss bound has passed.
+    let mut silent = Ideal::new();
+    assert!(silent.controller.start_up(4, 0).is_none());
+    assert!(silent.controller.step(200 * MS).is_none());
+    assert!(
+        silent.controller.take_drive_news().is_empty(),
+        "still waiting"
+    );
+    silent.controller.step(300 * MS);
+    let news = silent.controller.take_drive_news();
+    assert_eq!(
+        (news[0].answers, news[0].state),
+        (Some(4), DriveState::NotReady)
+    );
+    assert!(
+        news[0]
+            .to_wire(0)
+            .text()
+            .contains("no reading from the drives")
+    );
 }

@@ -15,11 +15,15 @@ fn path(p: &Path) -> String {
     p.display().to_string()
 }
 
-/// The suite's identity matrices put its targets at the Z-frame's origin;
-/// the Z-frame sits there, in front of the needle: a target the robot
-/// reaches far from home (t 17.8 mm, θ 16.7°, L 73.8 mm), so its motions
-/// stream positions for a while.
-const ZFRAME_IN_FRONT: &str = "[zframe]\nrobot_from_zframe = [[1.0, 0.0, 0.0, -50.0], [0.0, 1.0, 0.0, -15.0], [0.0, 0.0, 1.0, 70.0], [0.0, 0.0, 0.0, 1.0]]\n";
+/// The suite's targets are the identity (tests 1, 5 and 9) and (20, 40, 50)
+/// (tests 6 and 7) in the image, with the identity as the Z-frame
+/// registration: with `robot_from_zframe` the identity the first is the
+/// robot's origin, on the axis, where no needle goes. The Z-frame here sits
+/// turned and in front of the needle, so that both are reachable and far
+/// apart: the identity at t 3.4 mm, θ 1.4°, L 40.5 mm, and (20, 40, 50) at
+/// t 33.6 mm, θ 18.5°, L 81.6 mm; the motions between them stream positions
+/// long enough for tests 6 and 7 to stop them.
+const ZFRAME_IN_FRONT: &str = "[zframe]\nrobot_from_zframe = [[0.737615077960196, -0.5714374559006775, -0.3596988056131619, -28.6], [0.038948208718285415, 0.5678329361920333, -0.8222218639839074, -0.7], [0.6740971990769661, 0.5924736201463281, 0.44109860079951924, 32.0], [0.0, 0.0, 0.0, 1.0]]\n";
 
 struct Served {
     run: Proc,
@@ -87,9 +91,9 @@ fn the_acceptance_suite_passes_as_it_reads_and_a_viewer_gets_the_streams_meanwhi
         &d,
         "viewer",
     );
-    // 6 and 7 first: they need a motion long enough to stop in (from home);
-    // after 1 the robot stands at the suite's target.
-    let mut client = suite(&served, &["6", "7", "1", "3", "4", "5", "8", "9"]);
+    // Each of 6 and 7 needs a motion long enough to stop in: 6 from home
+    // to (20, 40, 50), stopped on the way; 1 to the identity; 7 back.
+    let mut client = suite(&served, &["6", "1", "7", "3", "4", "5", "8", "9"]);
     let status = client.wait(Duration::from_secs(400));
     std::fs::write(&stop, "").unwrap();
     viewer.wait_ok(Duration::from_secs(30));
@@ -100,7 +104,7 @@ fn the_acceptance_suite_passes_as_it_reads_and_a_viewer_gets_the_streams_meanwhi
         client.log_text(),
         served.run.log_text()
     );
-    for t in [6, 7, 1, 3, 4, 5, 8, 9] {
+    for t in [6, 1, 7, 3, 4, 5, 8, 9] {
         assert!(
             client.log_text().contains(&format!("test {t}: SUCCESS")),
             "{}",
@@ -234,9 +238,8 @@ fn drives_going_not_ready_mid_motion_are_detected_held_told_and_cleared_by_start
 #[test]
 fn ten_stops_at_speed_each_brake_within_the_braking_distance_and_nothing_comes_back() {
     let mut served = serve("acceptance-stops", &[]);
-    // The second target, in the navigation frame: robot (−25, 0, 55) (t 30,
-    // θ 0, L 35.4) less the Z-frame's place.
-    let mut client = suite(&served, &["stops:10:25:15:-15"]);
+    // Between the suite's two targets, far apart (see ZFRAME_IN_FRONT).
+    let mut client = suite(&served, &["stops:10:20:40:50"]);
     let status = client.wait(Duration::from_secs(400));
     served.run.interrupt_ok();
     assert!(
