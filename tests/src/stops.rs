@@ -10,34 +10,22 @@ use controller::tracking::Measured;
 use robot_model::{Joints, RobotConfig};
 use shared_types::wire::JointState;
 use tracker_feed::plant::Drives;
+use tracker_feed::stops::{StopRecord, StopWatch};
 
 const MS: u64 = 1_000_000;
-
-/// One STOP, by the plant's truth. Triples are translation (mm), rotation
-/// (°), insertion (mm), and their speeds per second.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct StopTruth {
-    /// The motors' speed as the STOP came.
-    pub speed: [f64; 3],
-    /// `v² / 2a` at the servo's hardest braking.
-    pub braking: [f64; 3],
-    /// How far each motor went on.
-    pub travel: [f64; 3],
-    /// The most each motor came back from the furthest it went.
-    pub back: [f64; 3],
-}
 
 fn shown(v: [f64; 3]) -> [f64; 3] {
     [v[0], v[1].to_degrees(), v[2]]
 }
 
 /// Moves from home toward `goal` and STOPs `stop_after_ms` after the first
-/// setpoint that moves; `None` if the target converged first.
+/// setpoint that moves; the plant's record of it (the same `StopWatch` the
+/// simulated plant keeps), or `None` if the target converged first.
 pub fn stop_during_motion(
     config: &RobotConfig,
     goal: Joints,
     stop_after_ms: u64,
-) -> Option<StopTruth> {
+) -> Option<StopRecord> {
     let robot = config.robot().expect("the default robot");
     let mut drives = Drives::new(config.plant);
     let mut controller = Controller::new(robot, config.servo, Options::default(), []);
@@ -48,8 +36,19 @@ pub fn stop_during_motion(
         scanner_mm: tip,
     });
     let mut moving_since = None;
-    let mut truth: Option<(StopTruth, [f64; 3], [f64; 3])> = None;
-    let mut peak = [0.0f64; 3];
+    let mut watch = StopWatch::new([
+        config.servo.max_decel_mm_s2,
+        config.servo.max_decel_deg_s2,
+        config.servo.max_decel_mm_s2,
+    ]);
+    let joints = |d: &Drives| {
+        let a = d.actual();
+        [
+            a.translation_mm,
+            a.rotation_rad.to_degrees(),
+            a.insertion_mm,
+        ]
+    };
     for i in 1..=4000u64 {
         let now = i * MS;
         drives.step(1e-3);
@@ -74,54 +73,29 @@ pub fn stop_during_motion(
         }
         let due = moving_since.is_some_and(|t| now == t + stop_after_ms * MS);
         let command = if due {
-            let speed = shown(drives.motor_speed());
-            let decel = [
-                config.servo.max_decel_mm_s2,
-                config.servo.max_decel_deg_s2,
-                config.servo.max_decel_mm_s2,
-            ];
-            let braking = std::array::from_fn(|j| speed[j] * speed[j] / (2.0 * decel[j]));
-            let at = shown(drives.motors());
-            let direction = speed.map(f64::signum);
-            truth = Some((
-                StopTruth {
-                    speed,
-                    braking,
-                    travel: [0.0; 3],
-                    back: [0.0; 3],
-                },
-                at,
-                direction,
-            ));
+            watch.hold_arrived(
+                "holding",
+                now as f64 / 1e9,
+                shown(drives.motors()),
+                shown(drives.motor_speed()),
+                joints(&drives),
+            );
             controller.stop(false, now)
         } else {
             controller.step(now)
         };
         if let Some(c) = command {
-            if moving_since.is_none() && truth.is_none() {
+            if moving_since.is_none() && watch.count() == 0 {
                 moving_since = Some(now);
             }
             drives.command(&c.joints);
         }
-        if let Some((t, at, direction)) = truth.as_mut() {
-            let m = shown(drives.motors());
-            for j in 0..3 {
-                let d = if direction[j] == 0.0 {
-                    1.0
-                } else {
-                    direction[j]
-                };
-                let gone = (m[j] - at[j]) * d;
-                t.travel[j] = t.travel[j].max(gone.abs());
-                peak[j] = peak[j].max(gone);
-                t.back[j] = t.back[j].max(peak[j] - gone);
-            }
-        }
-        if truth.is_none() && controller.done() {
+        watch.see(shown(drives.motors()), joints(&drives));
+        if watch.count() == 0 && controller.done() {
             return None;
         }
     }
-    truth.map(|(t, _, _)| t)
+    watch.records().first().copied()
 }
 
 /// One of the plant's stop records keeps the braking bound and never turns back.

@@ -29,7 +29,7 @@ fn a_stop_anywhere_in_a_motion_brakes_within_v2_over_2a_and_never_comes_back() {
             };
             stops += 1;
             for j in 0..3 {
-                let excess = t.travel[j] - t.braking[j];
+                let excess = t.motor_travel[j] - t.braking[j];
                 if excess > worst.0 {
                     worst = (
                         excess,
@@ -37,7 +37,7 @@ fn a_stop_anywhere_in_a_motion_brakes_within_v2_over_2a_and_never_comes_back() {
                     );
                 }
                 assert!(
-                    t.back[j] <= 1e-9,
+                    t.motor_back[j] <= 1e-9,
                     "came back: {goal:?} after {after_ms} ms: {t:?}"
                 );
             }
