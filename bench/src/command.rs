@@ -15,7 +15,7 @@ use iceoryx2::prelude::ipc;
 use shared_types::stats::{Latency, ProcessStats};
 use shared_types::wire::{JointSetpoint, MarkerSample, PoseEstimate};
 use transport::link::Waiter;
-use transport::placement::{self, Placement, ProcessPlacement};
+use transport::placement::{self, KeepAwake, PipelineIdle, Placement, ProcessPlacement};
 use transport::services::{Events, RemoveOnDrop, Services, WaitMode, stop_requested};
 
 /// Rates the sustained-rate search tries, in order, until one is not held.
@@ -40,6 +40,11 @@ pub struct BenchArgs {
     /// (registration on CPU 0, controller and feed on CPU 1).
     #[arg(long, value_enum, value_delimiter = ',', default_values_t = [Placement::None])]
     placement: Vec<Placement>,
+    /// What a placement's pinned CPUs do between samples, as `guidance run
+    /// --pipeline-idle`: polled by a lowest-priority thread (`poll`) or
+    /// halted (`halt`). No effect with `--placement none`.
+    #[arg(long, value_enum, default_value_t = PipelineIdle::Poll)]
+    pipeline_idle: PipelineIdle,
     /// Marker samples per second.
     #[arg(long, default_value_t = 1000.0, allow_negative_numbers = true)]
     rate: f64,
@@ -392,6 +397,13 @@ impl Driver<'_> {
             spinning: layout.spinning(),
             placement: layout.placement.name().into(),
         };
+        // Kept awake for the run, as `guidance run` keeps its pipeline's CPU.
+        let _awake = match self.args.pipeline_idle {
+            PipelineIdle::Poll => Some(KeepAwake::start(
+                &layout.placement.pipeline_cpus(self.cores),
+            )?),
+            PipelineIdle::Halt => None,
+        };
         let (feed, registration, controller, monitors) = if transport.between_processes() {
             let endpoints = self.endpoints()?;
             let tag = format!(
@@ -664,6 +676,7 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         "markers": args.markers,
         "subscribers": args.subscribers,
         "placements": args.placement.iter().map(|p| p.name()).collect::<Vec<_>>(),
+        "pipeline_idle": args.pipeline_idle.name(),
         "runs": runs,
         "floor": floors,
         "sustained_hz": sustained,

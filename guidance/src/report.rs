@@ -179,6 +179,12 @@ pub struct Report {
     /// Each process's CPU time per marker sample published (ns): from its
     /// first sample to its end (the feed: from its start, both threads).
     pub cpu_ns_per_sample: BTreeMap<String, f64>,
+    /// CPU time per message a process handled (ns): registration's per
+    /// marker sample it took, the controller's per pose or encoder reading
+    /// it took; the feed's per marker sample published, split into its
+    /// plant (`tracker-feed plant`: the simulation and its taking of
+    /// setpoints) and its sends (`tracker-feed publishing`).
+    pub cpu_ns_per_message: BTreeMap<String, f64>,
     /// The navigation's sessions over OpenIGTLink (the bridge's account),
     /// where the bridge ran.
     pub navigation: Option<serde_json::Value>,
@@ -256,6 +262,13 @@ pub fn build(
             Some((s.process.clone(), ns as f64 / published.max(1) as f64))
         })
         .collect();
+    let cpu_ns_per_message = cpu_per_message(
+        stats,
+        &consumed,
+        &poses,
+        encoders.as_ref().map(|e| &e.consumed),
+        published,
+    );
     (
         Report {
             targets,
@@ -265,11 +278,55 @@ pub fn build(
             encoders,
             children,
             cpu_ns_per_sample,
+            cpu_ns_per_message,
             navigation: of(BRIDGE).map(|s| s.extra["navigation"].clone()),
             run,
         },
         histograms,
     )
+}
+
+/// [`Report::cpu_ns_per_message`] from the processes' CPU time and what
+/// each took from its inputs (every sample accounted for but the lost).
+fn cpu_per_message(
+    stats: &[ProcessStats],
+    markers: &SampleCounts,
+    poses: &SampleCounts,
+    readings: Option<&SampleCounts>,
+    published: u64,
+) -> BTreeMap<String, f64> {
+    let taken = |c: &SampleCounts| c.total() - c.lost;
+    let cpu = |process: &str, key: &str| {
+        stats
+            .iter()
+            .find(|s| s.process == process)
+            .and_then(|s| s.extra[key].as_u64())
+    };
+    let per = |ns: Option<u64>, n: u64| ns.filter(|_| n > 0).map(|ns| ns as f64 / n as f64);
+    [
+        (
+            "registration",
+            per(cpu("registration", "cpu_ns"), taken(markers)),
+        ),
+        (
+            "controller",
+            per(
+                cpu("controller", "cpu_ns"),
+                taken(poses) + readings.map_or(0, taken),
+            ),
+        ),
+        (
+            "tracker-feed plant",
+            per(cpu("tracker-feed", "cpu_plant_ns"), published),
+        ),
+        (
+            "tracker-feed publishing",
+            per(cpu("tracker-feed", "cpu_publishing_ns"), published),
+        ),
+    ]
+    .into_iter()
+    .filter_map(|(k, v)| Some((k.to_string(), v?)))
+    .collect()
 }
 
 /// The encoders' account, where the feed published joint states: what the
@@ -455,6 +512,16 @@ impl Report {
                 out.push_str(&format!(" {process} {:.1};", ns / 1e3));
             }
             out.push('\n');
+        }
+        if !self.cpu_ns_per_message.is_empty() {
+            out.push_str("cpu per message handled, µs:");
+            for (process, ns) in &self.cpu_ns_per_message {
+                out.push_str(&format!(" {process} {:.1};", ns / 1e3));
+            }
+            out.push_str(
+                " (registration: a marker sample; controller: a pose or an encoder reading; \
+                 tracker-feed: a marker sample published)\n",
+            );
         }
         let s = &self.samples;
         let rejected: u64 = s.rejected.values().sum();

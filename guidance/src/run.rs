@@ -24,10 +24,10 @@ use shared_types::wire::{
     JointSetpoint, JointState, MarkerSample, PoseEstimate, SetpointStatus, TargetEvent,
 };
 use tracker_feed::timing::{ScannerArgs, Stamps};
-use transport::link::{Source, Wait, Waiter, Waker};
-use transport::placement::Placement;
+use transport::link::Source;
+use transport::placement::{KeepAwake, PipelineIdle, Placement};
 use transport::services::{
-    Events, IoxInputs, IoxLink, IoxSource, RemoveOnDrop, Services, WaitMode, terminating,
+    Events, IoxLink, IoxSource, RemoveOnDrop, Services, WaitMode, stop_requested, terminating,
 };
 
 #[derive(clap::Args)]
@@ -94,6 +94,12 @@ pub struct RunArgs {
     /// the scheduler puts them (`none`).
     #[arg(long, value_enum, default_value_t = Placement::OneCore)]
     placement: Placement,
+    /// What the pipeline's CPU does between samples, with a placement that
+    /// pins it: a lowest-priority thread polls so it never halts (`poll`:
+    /// each hop about twice as fast here, at the cost of the CPU's idle
+    /// time), or it halts (`halt`).
+    #[arg(long, value_enum, default_value_t = PipelineIdle::Poll)]
+    pipeline_idle: PipelineIdle,
     /// Keep the calibration, stats and logs here (default: a directory under
     /// the system's temp dir, removed after a clean run and kept after a
     /// failed one).
@@ -404,7 +410,7 @@ fn check_flags(args: &RunArgs, config: &RobotConfig) -> Result<()> {
     if args.wait == WaitMode::Spin {
         // registration, controller and both threads of the simulated plant.
         const SPINNERS: usize = 4;
-        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let cores = guidance::supervisor::available_cores();
         if cores < SPINNERS {
             eprintln!(
                 "guidance: warning: --wait spin runs {SPINNERS} busy-polling threads on {cores} cores; they take turns \
@@ -415,10 +421,22 @@ fn check_flags(args: &RunArgs, config: &RobotConfig) -> Result<()> {
     Ok(())
 }
 
+/// How often the launcher reads its witnesses: every 5 ms, or sooner where
+/// the fastest stream (the tracking rate, or the encoders at their most)
+/// would fill a quarter of a witness's
+/// [`transport::services::SUBSCRIBER_BUFFER`] in less.
+fn witness_period(tracking_rate_hz: f64) -> Duration {
+    let fastest_hz = tracking_rate_hz.max(robot_model::MAX_ENCODER_RATE_HZ);
+    let quarter = transport::services::SUBSCRIBER_BUFFER as f64 / 4.0;
+    Duration::from_secs_f64((quarter / fastest_hz).clamp(1e-4, 5e-3))
+}
+
 /// The launcher's witnesses of the streams: they outlive a killed process.
-/// The setpoints wake the launcher; the others are read when it wakes.
+/// None of them wakes the launcher: it reads them every [`witness_period`].
+/// Woken by every setpoint, it cost the controller a cross-CPU wake-up on
+/// each send, ahead of the plant's (docs/decisions.md, "The pipeline's CPU
+/// kept awake").
 struct Witnesses {
-    wake: Waiter<IoxInputs>,
     setpoints: IoxSource<JointSetpoint>,
     markers: IoxSource<MarkerSample>,
     poses: IoxSource<PoseEstimate>,
@@ -431,15 +449,13 @@ struct Witnesses {
 
 impl Witnesses {
     fn open(node: &Rc<Node<Events>>, services: &Services) -> Result<Self> {
-        let mut link = IoxLink::on(node.clone(), WaitMode::Block);
-        let setpoints = link.source(&services.setpoints())?;
+        let link = IoxLink::on(node.clone(), WaitMode::Block);
+        let setpoints = link.polled(&services.setpoints())?;
         let markers = link.polled(&services.markers())?;
         let poses = link.polled(&services.poses())?;
         let target_events = link.polled(&services.target_events())?;
         let joint_states = link.polled(&services.joint_states())?;
-        let (_, wake) = link.into_waker();
         Ok(Self {
-            wake,
             setpoints,
             markers,
             poses,
@@ -499,9 +515,16 @@ fn supervise(
     )?;
     // The launcher's own place, once its children are started with theirs
     // (they would inherit it).
-    let launcher_placed = place_launcher(args.placement)?;
+    // Counted before the launcher pins itself (its affinity is then one CPU).
+    let cores = guidance::supervisor::available_cores();
+    let launcher_placed = place_launcher(args.placement, cores)?;
+    let keep_awake = match args.pipeline_idle {
+        PipelineIdle::Poll => Some(KeepAwake::start(&args.placement.pipeline_cpus(cores))?),
+        PipelineIdle::Halt => None,
+    };
     let watched = watch(args, &node, &mut children, &mut witnesses, &mut audit)?;
     let child_reports = stop_children(&mut children, &mut witnesses, &mut audit, &watched)?;
+    let kept_awake = keep_awake.map(KeepAwake::finish);
     // Whatever a killed child left in iceoryx2 goes while a node is there to
     // do it.
     node.try_cleanup_dead_nodes();
@@ -534,6 +557,9 @@ fn supervise(
             "wait": args.wait.name(),
             "placement": args.placement.name(),
             "launcher_placement": launcher_placed,
+            "pipeline_idle": args.pipeline_idle.name(),
+            // Each poller's CPU time: the pipeline CPU's idle time.
+            "kept_awake": kept_awake,
             "duration_s": watched.duration_s,
             "igtl_control": args.igtl_control,
             "igtl_viewer_port": args.igtl_control.then_some(args.igtl_viewer_port),
@@ -566,8 +592,7 @@ fn supervise(
 }
 
 /// Places the launcher itself as `placement` says of it.
-fn place_launcher(placement: Placement) -> Result<transport::placement::Applied> {
-    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+fn place_launcher(placement: Placement, cores: usize) -> Result<transport::placement::Applied> {
     Ok(transport::placement::apply(placement.of(
         "guidance",
         cores,
@@ -945,8 +970,10 @@ fn watch(
     audit: &mut Audit,
 ) -> Result<Watched> {
     let mut watch = Watch::new(args);
+    let period = witness_period(args.scanner.rate);
     loop {
-        if witnesses.wake.wait(Duration::from_millis(50))? == Wait::Stop || terminating(node) {
+        std::thread::sleep(period);
+        if stop_requested() || terminating(node) {
             watch.watched.interrupted = true;
             break;
         }
@@ -1150,5 +1177,26 @@ fn status_line(start: Instant, last: Option<&JointSetpoint>, control_path: &Late
             control_path.quantile(0.99) as f64 / 1000.0
         ),
         None => format!("{t:5.1} s | waiting for the first setpoint"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_witnesses_are_read_before_a_quarter_of_their_buffer_fills() {
+        // At MRI rates and the encoders' fastest, every 5 ms.
+        assert_eq!(witness_period(500.0), Duration::from_millis(5));
+        // At 100 kHz tracking, 64 samples come in 0.64 ms.
+        assert_eq!(witness_period(100_000.0), Duration::from_micros(640));
+        for rate in [1.0_f64, 1_000.0, 20_000.0, 100_000.0] {
+            let fastest = rate.max(robot_model::MAX_ENCODER_RATE_HZ);
+            let arriving = witness_period(rate).as_secs_f64() * fastest;
+            assert!(
+                arriving <= transport::services::SUBSCRIBER_BUFFER as f64 / 4.0 + 1e-9,
+                "{rate} Hz: {arriving} samples between reads"
+            );
+        }
     }
 }

@@ -292,7 +292,7 @@ impl Supervisor {
             prefix: prefix.to_string(),
             wait,
             placement,
-            cores: std::thread::available_parallelism().map_or(1, usize::from),
+            cores: available_cores(),
             children: Vec::new(),
         }
     }
@@ -508,6 +508,12 @@ impl Drop for Supervisor {
             c.stop(Duration::from_secs(1), || {});
         }
     }
+}
+
+/// The CPUs this process may use (its affinity), which the placements
+/// share out.
+pub fn available_cores() -> usize {
+    std::thread::available_parallelism().map_or(1, usize::from)
 }
 
 #[cfg(test)]

@@ -358,6 +358,55 @@ pub fn sim(args: &SimArgs) -> Result<()> {
     args.process.write_stats(&stats).context("sim stats")
 }
 
+/// One send in this many is timed in CPU ([`SendCpu`]).
+const CPU_SAMPLE_EVERY: u64 = 16;
+/// The first sends, which open the consumers' doorbells, are all timed.
+const CPU_TIMED_FIRST: u64 = 64;
+
+/// The CPU the feed's sends take: every one of the first
+/// [`CPU_TIMED_FIRST`] (they open the consumers' doorbells), then one in
+/// [`CPU_SAMPLE_EVERY`], whose median stands for each of the rest (the two
+/// system calls of a thread-CPU reading would otherwise lengthen every hop
+/// a send begins; the median, because one sampled send that met a new
+/// consumer would weigh sixteen times). What the clock thread spends
+/// besides is the plant's simulation.
+#[derive(Debug, Default)]
+struct SendCpu {
+    sends: u64,
+    first_ns: u64,
+    sampled: Latency,
+}
+
+impl SendCpu {
+    fn send<R>(&mut self, send: impl FnOnce() -> Result<R>) -> Result<R> {
+        let first = self.sends < CPU_TIMED_FIRST;
+        let sampled = !first && self.sends % CPU_SAMPLE_EVERY == 0;
+        self.sends += 1;
+        if !first && !sampled {
+            return send();
+        }
+        let start = thread_cpu_ns();
+        let result = send();
+        let ns = thread_cpu_ns().saturating_sub(start);
+        if first {
+            self.first_ns += ns;
+        } else {
+            self.sampled.record(ns);
+        }
+        result
+    }
+
+    /// The estimate over every send (ns).
+    fn total_ns(&self) -> u64 {
+        let rest = self.sends.saturating_sub(CPU_TIMED_FIRST);
+        let each = match self.sampled.count() {
+            0 => 0,
+            _ => self.sampled.quantile(0.5),
+        };
+        self.first_ns + each * rest
+    }
+}
+
 /// Where the plant publishes.
 struct PlantPorts {
     markers: Outbox<MarkerSample>,
@@ -378,6 +427,7 @@ struct PlantClock {
     next_encoder: Option<u64>,
     encoder_seq: u64,
     encoders_published: u64,
+    send_cpu: SendCpu,
 }
 
 impl PlantClock {
@@ -410,6 +460,7 @@ impl PlantClock {
             next_encoder: plan.encoder_period_ns.map(|_| start),
             encoder_seq: 0,
             encoders_published: 0,
+            send_cpu: SendCpu::default(),
         })
     }
 
@@ -482,7 +533,7 @@ impl PlantClock {
             wire.acquired_ns = stamp.saturating_add_signed(plan.stamp_offset_ns);
             wire.source_t_ns = wire.acquired_ns;
             wire.published_ns = published;
-            markers.send(wire)?;
+            self.send_cpu.send(|| Ok(markers.send(wire)?))?;
             self.stats.published += 1;
         }
         Ok(())
@@ -512,7 +563,7 @@ impl PlantClock {
             let mut reading = JointState::new(self.encoder_seq, monotonic_ns(), r.joints);
             reading.drive_flags = r.flags;
             reading.known_mask = (0..3).filter(|j| r.known[*j]).fold(0, |m, j| m | (1 << j));
-            out.send(reading)?;
+            self.send_cpu.send(|| Ok(out.send(reading)?))?;
             self.encoder_seq += 1;
             self.encoders_published += 1;
         }
@@ -533,8 +584,14 @@ impl PlantClock {
         stats.set_hop(hop::SETPOINT_TO_PLANT, &side.to_plant);
         stats.set_hop(hop::LOOP, &side.whole_loop);
         stats.set_hop(tracker_feed::service::FEED_LATENESS, &self.lateness);
+        let cpu_ns = thread_cpu_ns() - cpu_start + side.cpu_ns;
+        let publishing_ns = self.send_cpu.total_ns().min(cpu_ns);
         stats.extra = serde_json::json!({
-            "cpu_ns": thread_cpu_ns() - cpu_start + side.cpu_ns,
+            "cpu_ns": cpu_ns,
+            // The sends of markers and joint states (sampled), and the rest:
+            // the plant's simulation and its taking of setpoints.
+            "cpu_publishing_ns": publishing_ns,
+            "cpu_plant_ns": cpu_ns - publishing_ns,
             "placement": placed,
             "truth": self.card.targets(),
             "joint_states_published": self.encoders_published,
@@ -555,5 +612,39 @@ impl PlantClock {
             "final_joints": { "translation_mm": actual.translation_mm, "rotation_deg": actual.rotation_rad.to_degrees(), "insertion_mm": actual.insertion_mm },
         });
         stats
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_sends_cpu_is_the_first_ones_exactly_then_a_median_for_each_of_the_rest() {
+        let mut cpu = SendCpu::default();
+        let sends = CPU_TIMED_FIRST + 10 * CPU_SAMPLE_EVERY;
+        for i in 0..sends {
+            assert_eq!(cpu.send(|| Ok(i)).unwrap(), i, "the send's own result");
+        }
+        assert_eq!(cpu.sends, sends);
+        assert_eq!(cpu.sampled.count(), 10);
+        let median = cpu.sampled.quantile(0.5);
+        assert_eq!(cpu.total_ns(), cpu.first_ns + median * 10 * CPU_SAMPLE_EVERY);
+        // One slow sampled send does not stand for sixteen.
+        let mut made_up = SendCpu {
+            sends: CPU_TIMED_FIRST + 3 * CPU_SAMPLE_EVERY,
+            first_ns: 640,
+            ..SendCpu::default()
+        };
+        for ns in [1_000, 1_000, 900_000] {
+            made_up.sampled.record(ns);
+        }
+        let each = made_up.sampled.quantile(0.5);
+        assert!((990..=1_010).contains(&each), "{each}");
+        assert_eq!(made_up.total_ns(), 640 + each * 3 * CPU_SAMPLE_EVERY);
+        // A failed send is told, and counted.
+        let mut failing = SendCpu::default();
+        assert!(failing.send(|| -> Result<()> { anyhow::bail!("gone") }).is_err());
+        assert_eq!(failing.sends, 1);
     }
 }

@@ -14,7 +14,11 @@
 //! budget) would starve the lower-priority upstream on its core, the very
 //! process whose sample it waits for.
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use crate::link::WaitMode;
+use shared_types::clock::thread_cpu_ns;
 
 /// Where the processes of a run go.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
@@ -32,6 +36,18 @@ pub enum Placement {
 }
 
 impl Placement {
+    /// The CPUs the pipeline is pinned to on a machine of `cores` CPUs:
+    /// the ones a [`KeepAwake`] keeps from idling.
+    pub fn pipeline_cpus(self, cores: usize) -> Vec<usize> {
+        let mut cpus: Vec<usize> = ["tracker-feed", "registration", "controller"]
+            .into_iter()
+            .filter_map(|p| self.of(p, cores, WaitMode::Block).cpu)
+            .collect();
+        cpus.sort_unstable();
+        cpus.dedup();
+        cpus
+    }
+
     /// The name on the command line.
     pub fn name(self) -> &'static str {
         match self {
@@ -88,6 +104,146 @@ pub struct ProcessPlacement {
     pub cpu: Option<usize>,
     /// Its SCHED_FIFO priority.
     pub fifo_priority: Option<u8>,
+}
+
+/// What the pipeline's CPUs do while they wait for the next sample
+/// (`--pipeline-idle`).
+///
+/// A vCPU that halts between samples is given back to the host, and the
+/// sample that wakes it finds its caches and TLB cold: measured on this
+/// project's 2-vCPU machines at 500 Hz, every hop of the control path took
+/// about twice as long halted as kept running (docs/decisions.md, "The
+/// pipeline's CPU kept awake").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PipelineIdle {
+    /// A lowest-priority (SCHED_IDLE) thread polls on each pipeline CPU, so
+    /// the CPU never halts; any other task preempts it at once. It costs
+    /// the CPU's idle time (the bare-metal equivalent is `idle=poll`, or a
+    /// PM QoS request of 0 on `/dev/cpu_dma_latency`).
+    #[default]
+    Poll,
+    /// The kernel's idle: the CPU halts between samples.
+    Halt,
+}
+
+impl PipelineIdle {
+    /// The name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            PipelineIdle::Poll => "poll",
+            PipelineIdle::Halt => "halt",
+        }
+    }
+}
+
+/// Threads that keep CPUs from idling ([`PipelineIdle::Poll`]), until
+/// dropped or [`KeepAwake::finish`]ed.
+pub struct KeepAwake {
+    stop: Arc<AtomicBool>,
+    threads: Vec<(usize, std::thread::JoinHandle<Result<u64, PlacementError>>)>,
+}
+
+/// What one keep-awake thread came to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct KeptAwake {
+    /// The CPU it polled on.
+    pub cpu: usize,
+    /// The CPU time it took (ns): the CPU's idle time while it ran.
+    pub cpu_ns: u64,
+}
+
+impl KeepAwake {
+    /// Starts a SCHED_IDLE poller pinned to each of `cpus` (none for none).
+    /// A CPU that cannot be had is an error, told by the thread that tried.
+    pub fn start(cpus: &[usize]) -> Result<Self, PlacementError> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut keep = Self {
+            stop: stop.clone(),
+            threads: Vec::new(),
+        };
+        for &cpu in cpus {
+            let stop = stop.clone();
+            let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+            let thread = std::thread::Builder::new()
+                .name(format!("keep-awake-{cpu}"))
+                .spawn(move || poll_until(cpu, &stop, &ready_tx))
+                .map_err(|source| PlacementError { cpu, source })?;
+            // Pinned (or failed) before the pipeline starts.
+            let _ = ready_rx.recv();
+            if thread.is_finished() {
+                return match thread.join() {
+                    Ok(Err(e)) => Err(e),
+                    _ => Err(PlacementError {
+                        cpu,
+                        source: std::io::Error::other("keep-awake thread ended at start"),
+                    }),
+                };
+            }
+            keep.threads.push((cpu, thread));
+        }
+        Ok(keep)
+    }
+
+    /// Stops the pollers; what each took.
+    pub fn finish(mut self) -> Vec<KeptAwake> {
+        self.stop_all()
+    }
+
+    fn stop_all(&mut self) -> Vec<KeptAwake> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.threads
+            .drain(..)
+            .filter_map(|(cpu, t)| match t.join() {
+                Ok(Ok(cpu_ns)) => Some(KeptAwake { cpu, cpu_ns }),
+                _ => None,
+            })
+            .collect()
+    }
+}
+
+impl Drop for KeepAwake {
+    fn drop(&mut self) {
+        self.stop_all();
+    }
+}
+
+/// Pins the calling thread to `cpu` at SCHED_IDLE and polls `stop`; the
+/// CPU time it took. It polls without a pause hint: a hypervisor takes a
+/// run of pauses for a spinning lock and deschedules the vCPU, which is
+/// what this thread is there to prevent.
+fn poll_until(
+    cpu: usize,
+    stop: &AtomicBool,
+    ready: &std::sync::mpsc::Sender<()>,
+) -> Result<u64, PlacementError> {
+    let pinned = apply(ProcessPlacement {
+        cpu: Some(cpu),
+        fifo_priority: None,
+    });
+    if let Err(e) = pinned {
+        let _ = ready.send(());
+        return Err(e);
+    }
+    use thread_priority::{
+        NormalThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
+        set_thread_priority_and_policy, thread_native_id,
+    };
+    // Lowering one's own policy is always permitted.
+    let idle = set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Min,
+        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Idle),
+    );
+    let _ = ready.send(());
+    if idle.is_err() {
+        // At normal priority it would take turns with the pipeline's
+        // neighbours; better not to poll at all.
+        return Ok(0);
+    }
+    let start = thread_cpu_ns();
+    while !stop.load(Ordering::Relaxed) {}
+    Ok(thread_cpu_ns().saturating_sub(start))
 }
 
 /// Why a placement could not be applied.
@@ -176,6 +332,57 @@ mod tests {
                 cpu: Some(0),
                 fifo_priority: None
             }
+        );
+    }
+
+    #[test]
+    fn the_pipeline_cpus_are_the_ones_its_processes_are_pinned_to() {
+        assert_eq!(Placement::OneCore.pipeline_cpus(2), vec![1]);
+        assert_eq!(Placement::OneCore.pipeline_cpus(1), vec![0]);
+        assert_eq!(Placement::Spread.pipeline_cpus(2), vec![0, 1]);
+        assert!(Placement::None.pipeline_cpus(2).is_empty());
+    }
+
+    /// The scheduling policy (field 41 of `stat`) and last CPU (field 39)
+    /// of this process's thread named `name`.
+    fn policy_and_cpu_of(name: &str) -> Option<(u32, usize)> {
+        for task in std::fs::read_dir("/proc/self/task").ok()? {
+            let dir = task.ok()?.path();
+            let comm = std::fs::read_to_string(dir.join("comm")).ok()?;
+            if comm.trim() != name {
+                continue;
+            }
+            let stat = std::fs::read_to_string(dir.join("stat")).ok()?;
+            // Fields after the command name, which is in parentheses.
+            let rest: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
+            // `rest[0]` is field 3.
+            return Some((rest[41 - 3].parse().ok()?, rest[39 - 3].parse().ok()?));
+        }
+        None
+    }
+
+    #[test]
+    fn a_kept_awake_cpu_is_polled_by_an_idle_priority_thread_pinned_to_it_until_finished() {
+        let keep = KeepAwake::start(&[0]).expect("cpu 0 exists");
+        const SCHED_IDLE: u32 = 5;
+        assert_eq!(policy_and_cpu_of("keep-awake-0"), Some((SCHED_IDLE, 0)));
+        let kept = keep.finish();
+        assert_eq!(kept.len(), 1);
+        assert_eq!(kept[0].cpu, 0);
+        assert!(kept[0].cpu_ns > 0, "{kept:?}");
+        assert_eq!(policy_and_cpu_of("keep-awake-0"), None, "the poller ended");
+    }
+
+    #[test]
+    fn keeping_a_cpu_that_is_not_there_awake_is_an_error_naming_it() {
+        let err = KeepAwake::start(&[4095]).err().expect("no cpu 4095");
+        assert_eq!(err.cpu, 4095);
+        assert!(err.to_string().contains("cpu 4095"), "{err}");
+        assert!(
+            KeepAwake::start(&[])
+                .expect("nothing to keep")
+                .finish()
+                .is_empty()
         );
     }
 

@@ -85,6 +85,57 @@ fn closed_loop_converges_refuses_the_unreachable_target_and_accounts_for_every_s
         "{}",
         report["children"]
     );
+    the_pipeline_cpu_was_kept_awake_and_the_cpu_is_told_per_message(&report);
+}
+
+/// The default placement pins the pipeline to the last CPU, which a poller
+/// kept awake; the CPU per message handled restates the CPU per sample.
+fn the_pipeline_cpu_was_kept_awake_and_the_cpu_is_told_per_message(report: &serde_json::Value) {
+    let run = &report["run"];
+    assert_eq!(run["placement"], "one-core");
+    assert_eq!(run["pipeline_idle"], "poll");
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let kept = run["kept_awake"].as_array().expect("kept_awake");
+    assert_eq!(kept.len(), 1, "{kept:?}");
+    assert_eq!(kept[0]["cpu"], cores - 1);
+    assert!(kept[0]["cpu_ns"].as_u64().unwrap() > 0, "{kept:?}");
+
+    let per_sample = &report["cpu_ns_per_sample"];
+    let per_message = &report["cpu_ns_per_message"];
+    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k}: {v}"));
+    let published = report["samples"]["published"].as_f64().unwrap();
+    let taken = |c: &serde_json::Value| {
+        c["processed"].as_f64().unwrap()
+            + c["superseded"].as_f64().unwrap()
+            + c["rejected"]
+                .as_object()
+                .unwrap()
+                .values()
+                .map(|v| v.as_f64().unwrap())
+                .sum::<f64>()
+    };
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-6 * a.abs().max(b.abs()).max(1.0);
+    // Registration takes every sample it did not lose.
+    let s = &report["samples"];
+    let registration_took = taken(s);
+    assert!(close(
+        f(per_message, "registration") * registration_took,
+        f(per_sample, "registration") * published
+    ));
+    // The controller: every pose and encoder reading it took.
+    let controller_took = taken(&report["poses"]) + taken(&report["encoders"]["consumed"]);
+    assert!(close(
+        f(per_message, "controller") * controller_took,
+        f(per_sample, "controller") * published
+    ));
+    // The feed's CPU is its plant's and its sends'.
+    let plant = f(per_message, "tracker-feed plant");
+    let publishing = f(per_message, "tracker-feed publishing");
+    assert!(plant > 0.0 && publishing > 0.0, "{per_message}");
+    assert!(
+        close(plant + publishing, f(per_sample, "tracker-feed")),
+        "{per_message} against {per_sample}"
+    );
 }
 
 #[test]
