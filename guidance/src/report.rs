@@ -286,6 +286,25 @@ pub fn build(
     )
 }
 
+/// The needle's line, with `[needle]`: its insertions into tissue, the
+/// deepest deflection and the most sweep; nothing without.
+pub fn needle_line(insertions: &serde_json::Value) -> String {
+    let Some(list) = insertions.as_array() else {
+        return String::new();
+    };
+    let most = |key: &str| {
+        list.iter()
+            .filter_map(|r| r[key].as_f64())
+            .fold(0.0, f64::max)
+    };
+    format!(
+        "needle in tissue: {} insertion(s); tip deflection up to {:.2} mm; sweep up to {:.2} mm (shaft moved sideways in tissue)\n",
+        list.len(),
+        most("deflection_mm"),
+        most("sweep_mm"),
+    )
+}
+
 /// [`Report::cpu_ns_per_message`] from the processes' CPU time and what
 /// each took from its inputs (every sample accounted for but the lost).
 fn cpu_per_message(

@@ -514,14 +514,10 @@ fn supervise(
         &flags,
     )?;
     // The launcher's own place, once its children are started with theirs
-    // (they would inherit it).
-    // Counted before the launcher pins itself (its affinity is then one CPU).
+    // (they would inherit it); the CPUs counted before it pins itself.
     let cores = guidance::supervisor::available_cores();
     let launcher_placed = place_launcher(args.placement, cores)?;
-    let keep_awake = match args.pipeline_idle {
-        PipelineIdle::Poll => Some(KeepAwake::start(&args.placement.pipeline_cpus(cores))?),
-        PipelineIdle::Halt => None,
-    };
+    let keep_awake = keep_pipeline_awake(args, cores)?;
     let watched = watch(args, &node, &mut children, &mut witnesses, &mut audit)?;
     let child_reports = stop_children(&mut children, &mut witnesses, &mut audit, &watched)?;
     let kept_awake = keep_awake.map(KeepAwake::finish);
@@ -580,15 +576,28 @@ fn supervise(
             "drive_faults": extra_of("controller", "faults"),
             "drive_fault_at_exit": extra_of("controller", "fault_at_exit"),
             "faults_struck": extra_of("tracker-feed", "faults"),
+            // With `[needle]`: each insertion into tissue, its curvature,
+            // depth, deflection and sweep.
+            "needle_insertions": extra_of("tracker-feed", "needle_insertions"),
         }),
     );
     complete_from_the_streams(&mut report, &watched, &audit, &account);
-    let lines = report::run_lines(&audit.restarts, &account, &watched.memory, args.warmup_s);
+    let mut lines = report::run_lines(&audit.restarts, &account, &watched.memory, args.warmup_s);
+    lines.push_str(&report::needle_line(&report.run["needle_insertions"]));
     print_tables(&format!("{}{lines}", report.tables()))?;
     if let Some(path) = &args.report {
         write_report(path, &report, &histograms)?;
     }
     Ok(report.children.iter().all(|c| c.clean))
+}
+
+/// The pollers that keep the pipeline's CPUs awake, as `--pipeline-idle`
+/// says (none for `halt`, or a placement that pins nothing).
+fn keep_pipeline_awake(args: &RunArgs, cores: usize) -> Result<Option<KeepAwake>> {
+    Ok(match args.pipeline_idle {
+        PipelineIdle::Poll => Some(KeepAwake::start(&args.placement.pipeline_cpus(cores))?),
+        PipelineIdle::Halt => None,
+    })
 }
 
 /// Places the launcher itself as `placement` says of it.

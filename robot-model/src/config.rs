@@ -417,6 +417,9 @@ pub struct RobotConfig {
     /// The navigation workflow's rule for drawing the needle back before a
     /// sideways motion.
     pub navigation: NavigationConfig,
+    /// The needle in tissue (`[needle]`): absent, a straight needle in
+    /// empty space, as every figure before it was measured.
+    pub needle: Option<crate::needle::NeedleConfig>,
 }
 
 /// When the navigation workflow retracts the needle before it moves the
@@ -527,6 +530,7 @@ impl Default for RobotConfig {
             plant: PlantConfig::default(),
             zframe: ZFrameConfig::default(),
             navigation: NavigationConfig::default(),
+            needle: None,
         }
     }
 }
@@ -592,6 +596,9 @@ impl RobotConfig {
         config.check_loop_settings()?;
         config.check_fault_settings()?;
         config.zframe.robot_from_zframe()?;
+        if let Some(needle) = &config.needle {
+            needle.check()?;
+        }
         Ok(config)
     }
 

@@ -35,6 +35,7 @@
 mod config;
 mod end_effector;
 mod kinematics;
+pub mod needle;
 mod transmission;
 mod workspace;
 
@@ -45,6 +46,7 @@ pub use config::{
 };
 pub use end_effector::{MeasuredJoints, measured_joints};
 pub use kinematics::{ExitAngle, ExitAngleError, Joints, OnAxis, forward, inverse, needle_frame};
+pub use needle::NeedleConfig;
 pub use transmission::{
     BiasChange, MotorPlace, Transmission, TransmissionError, transmissions_by_joint,
 };

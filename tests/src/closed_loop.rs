@@ -21,6 +21,7 @@ use tracker_feed::score::{Scorecard, TargetTruth};
 use tracker_feed::synthetic::{CalibrationRecordingSpec, SyntheticRobot, record_calibration};
 use tracker_feed::temporal::{TemporalPlan, record_steps};
 use tracker_feed::timing::TrackerTiming;
+use tracker_feed::tissue::InsertionRecord;
 
 /// Targets across the workspace, in robot coordinates (mm): the built-in
 /// targets that are reachable.
@@ -116,7 +117,7 @@ pub fn fly_with(flight: &Flight, config: &RobotConfig) -> Outcome {
 /// [`fly_with`] over `targets` (id, robot coordinates in mm) instead of the
 /// built-in ones.
 pub fn fly_targets(flight: &Flight, config: &RobotConfig, targets: &[(u32, [f64; 3])]) -> Outcome {
-    fly_plan(flight, config, targets, None)
+    fly_plan(flight, config, targets, None).0
 }
 
 /// The feed process killed and restarted during a flight: a new simulated
@@ -136,7 +137,36 @@ pub struct FeedRestart {
 
 /// [`fly_with`] with the feed restarted as `restart` says.
 pub fn fly_restarting(flight: &Flight, config: &RobotConfig, restart: FeedRestart) -> Outcome {
-    fly_plan(flight, config, &TARGETS, Some(restart))
+    fly_plan(flight, config, &TARGETS, Some(restart)).0
+}
+
+/// A flight with the needle in tissue (`config.needle`): each target's
+/// outcome, and each insertion into tissue with the target it was made for.
+pub struct NeedleFlight {
+    /// As [`fly_with`] gives it, the truth against the displaced target.
+    pub outcome: Outcome,
+    /// Every insertion in order, with the id of the target being reached.
+    pub insertions: Vec<(u32, InsertionRecord)>,
+}
+
+/// [`fly_with`] over the built-in targets with `config`'s `[needle]`: the
+/// tissue's draws follow the flight's noise seed.
+pub fn fly_needle(flight: &Flight, config: &RobotConfig) -> NeedleFlight {
+    let (outcome, insertions) = fly_plan(flight, config, &TARGETS, None);
+    NeedleFlight {
+        outcome,
+        insertions,
+    }
+}
+
+/// The plant of a flight: the configuration's, with its needle in tissue
+/// where `[needle]` is given.
+fn plant(robot: &SyntheticRobot, config: &RobotConfig, seed: u64) -> Simulation {
+    let sim = Simulation::new(robot.clone(), config.plant);
+    match config.needle.clone() {
+        Some(needle) => sim.with_needle(needle, seed),
+        None => sim,
+    }
 }
 
 fn fly_plan(
@@ -144,10 +174,12 @@ fn fly_plan(
     config: &RobotConfig,
     targets: &[(u32, [f64; 3])],
     restart: Option<FeedRestart>,
-) -> Outcome {
+) -> (Outcome, Vec<(u32, InsertionRecord)>) {
     let (robot, cal) = calibrated_robot(config);
     let estimator = PoseEstimator::new(&cal, config.registration);
-    let mut sim = Simulation::new(robot.clone(), config.plant);
+    let mut sim = plant(&robot, config, flight.noise_seed);
+    // The target each insertion into tissue was made for, in order.
+    let mut insertion_targets: Vec<u32> = Vec::new();
     let mut rng = StdRng::seed_from_u64(flight.noise_seed);
     // Targets are given in robot coordinates and mapped with the *true* pose,
     // so the true error includes the calibration's own error.
@@ -191,7 +223,7 @@ fn fly_plan(
         if let Some((r, died)) = restart.zip(died_ns).filter(|(_, d)| now >= *d) {
             if !restarted {
                 restarted = true;
-                sim = Simulation::new(robot.clone(), config.plant);
+                sim = plant(&robot, config, flight.noise_seed);
                 timing = tracker(died + r.tracking_back_ms * MS);
             }
             let back_ns = died + r.encoders_back_ms * MS;
@@ -206,6 +238,11 @@ fn fly_plan(
             }
         }
         sim.advance(1e-3);
+        if let (Some(tissue), Some((id, _))) = (sim.tissue(), target) {
+            if tissue.insertions().len() > insertion_targets.len() {
+                insertion_targets.push(id);
+            }
+        }
         let e = sim.encoders();
         // On the wire, as the plant sends it: drives that take the
         // setpoints, so the fault checks judge them as in a run.
@@ -244,19 +281,24 @@ fn fly_plan(
             }
         }
         if let Some((id, p)) = target {
-            card.record(id, (sim.true_tip() - p).norm(), now);
+            card.record(id, (sim.true_tip() - sim.displaced_target(&p)).norm(), now);
         }
         if controller.done() {
             break;
         }
     }
     controller.finish();
-    controller
+    let outcome = controller
         .results()
         .iter()
         .map(|r| {
             let truth = card.targets().get(&r.id).copied();
             (r.clone(), truth.expect("every target got a setpoint"))
         })
-        .collect()
+        .collect();
+    let insertions = sim
+        .tissue()
+        .map(|t| insertion_targets.into_iter().zip(t.insertions()).collect())
+        .unwrap_or_default();
+    (outcome, insertions)
 }

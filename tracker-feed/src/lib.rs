@@ -32,3 +32,4 @@ pub mod stops;
 pub mod synthetic;
 pub mod temporal;
 pub mod timing;
+pub mod tissue;

@@ -10,15 +10,19 @@
 //! pose with noise, dropouts and spikes, and every so often the needle tip.
 //! So the encoders are precise but biased, open-loop control misses by the
 //! actuator errors, and a servo that corrects the encoders by tracking
-//! converges. Pure: the caller passes time steps and the random source.
+//! converges. With `[needle]`, the needle bends in tissue and the tissue
+//! pushes the target ([`crate::tissue`]): the tip readings and the plant's
+//! truth follow the bent tip against the displaced target. Pure: the caller
+//! passes time steps and the random source.
 
 use formats::feed::{FeedSample, RecordedJoints};
 use nalgebra::Point3;
 use rand::Rng;
-use robot_model::{Joints, PlantConfig};
+use robot_model::{Joints, NeedleConfig, PlantConfig};
 
 use crate::faults::{FaultSpec, Injector, Reading, Struck};
 use crate::synthetic::{MarkerNoise, SyntheticRobot, gaussian};
+use crate::tissue::Tissue;
 
 /// The drives: commanded joints in, encoder readings and true joints out.
 #[derive(Debug, Clone, PartialEq)]
@@ -182,6 +186,8 @@ pub struct Simulation {
     tip_noise_mm: f64,
     last_tip_ns: Option<u64>,
     seq: u64,
+    /// The needle in tissue (`[needle]`); none: a straight needle in empty space.
+    tissue: Option<Tissue>,
 }
 
 impl Simulation {
@@ -205,7 +211,20 @@ impl Simulation {
             tip_noise_mm: config.tip_noise_mm,
             last_tip_ns: None,
             seq: 0,
+            tissue: None,
         }
+    }
+
+    /// The same, its needle in tissue as `needle` says (`seed` draws each
+    /// insertion's curvature).
+    pub fn with_needle(mut self, needle: NeedleConfig, seed: u64) -> Self {
+        self.tissue = Some(Tissue::new(needle, self.robot.exit_angle, seed));
+        self
+    }
+
+    /// The needle in tissue, where there is one.
+    pub fn tissue(&self) -> Option<&Tissue> {
+        self.tissue.as_ref()
     }
 
     /// The robot is told to go to `q`.
@@ -228,20 +247,40 @@ impl Simulation {
         &self.drives
     }
 
-    /// The true needle tip in scanner coordinates.
+    /// The true needle tip in scanner coordinates: bent, in tissue.
     pub fn true_tip(&self) -> Point3<f64> {
-        self.robot.tip_at(&self.drives.actual())
+        let q = self.drives.actual();
+        match &self.tissue {
+            Some(tissue) => self.robot.scanner_from_robot * tissue.tip(&q),
+            None => self.robot.tip_at(&q),
+        }
+    }
+
+    /// Where a target at `target` (scanner coordinates) is now: pushed by
+    /// the tissue as the needle nears it; itself without tissue.
+    pub fn displaced_target(&self, target: &Point3<f64>) -> Point3<f64> {
+        match &self.tissue {
+            Some(tissue) => {
+                let to_scanner = self.robot.scanner_from_robot;
+                let in_robot = to_scanner.inverse() * target;
+                to_scanner * tissue.displaced(&self.drives.actual(), &in_robot)
+            }
+            None => *target,
+        }
     }
 
     /// Advances the robot by `dt_s`.
     pub fn advance(&mut self, dt_s: f64) {
         self.drives.step(dt_s);
+        if let Some(tissue) = &mut self.tissue {
+            tissue.follow(&self.drives.actual());
+        }
     }
 
     /// Advances the robot by `dt_s` and returns what the tracker sees, stamped
     /// `t_ns` ([`Simulation::observe`]).
     pub fn sample(&mut self, dt_s: f64, t_ns: u64, rng: &mut impl Rng) -> FeedSample {
-        self.drives.step(dt_s);
+        self.advance(dt_s);
         self.observe(t_ns, rng)
     }
 
@@ -266,7 +305,7 @@ impl Simulation {
         if tip_due {
             self.last_tip_ns = Some(t_ns);
         }
-        let tip = tip_due.then(|| self.robot.tip_at(&q) + gaussian(self.tip_noise_mm, rng));
+        let tip = tip_due.then(|| self.true_tip() + gaussian(self.tip_noise_mm, rng));
         FeedSample {
             seq,
             t_ns,

@@ -301,8 +301,12 @@ pub fn sim(args: &SimArgs) -> Result<()> {
         config.servo.max_decel_deg_s2,
         config.servo.max_decel_mm_s2,
     ];
+    let mut sim = Simulation::with_faults(robot, plant, &args.faults);
+    if let Some(needle) = config.needle.clone() {
+        sim = sim.with_needle(needle, plant.seed.wrapping_add(TISSUE_SEED_OFFSET));
+    }
     let shared = Arc::new(Mutex::new(Shared {
-        sim: Simulation::with_faults(robot, plant, &args.faults),
+        sim,
         now_ns: 0,
         target: None,
         holding: false,
@@ -357,6 +361,10 @@ pub fn sim(args: &SimArgs) -> Result<()> {
     let stats = clock.into_stats(args, &*lock(&shared)?, side, placed, cpu_start);
     args.process.write_stats(&stats).context("sim stats")
 }
+
+/// The tissue's random source is the plant's seed moved by this, so that
+/// the needle's draws do not follow the markers' noise.
+const TISSUE_SEED_OFFSET: u64 = 0x6e65_6564_6c65;
 
 /// One send in this many is timed in CPU ([`SendCpu`]).
 const CPU_SAMPLE_EVERY: u64 = 16;
@@ -499,7 +507,9 @@ impl PlantClock {
                 self.encoders_due(plan, &s, out, now)?;
             }
             if let Some((id, p)) = s.target {
-                self.card.record(id, (s.sim.true_tip() - p).norm(), now);
+                // Against the target where the tissue has pushed it.
+                let error_mm = (s.sim.true_tip() - s.sim.displaced_target(&p)).norm();
+                self.card.record(id, error_mm, now);
             }
         }
     }
@@ -604,6 +614,8 @@ impl PlantClock {
             },
             "holds": self.holds,
             "faults": s.sim.drives().struck(),
+            // Each insertion of the needle into tissue, with `[needle]`.
+            "needle_insertions": s.sim.tissue().map(tracker_feed::tissue::Tissue::insertions),
             "plant_start_ns": s.start_ns,
             "stops": s.stops.records(),
             "stops_count": s.stops.count(),
@@ -629,7 +641,10 @@ mod tests {
         assert_eq!(cpu.sends, sends);
         assert_eq!(cpu.sampled.count(), 10);
         let median = cpu.sampled.quantile(0.5);
-        assert_eq!(cpu.total_ns(), cpu.first_ns + median * 10 * CPU_SAMPLE_EVERY);
+        assert_eq!(
+            cpu.total_ns(),
+            cpu.first_ns + median * 10 * CPU_SAMPLE_EVERY
+        );
         // One slow sampled send does not stand for sixteen.
         let mut made_up = SendCpu {
             sends: CPU_TIMED_FIRST + 3 * CPU_SAMPLE_EVERY,
@@ -644,7 +659,11 @@ mod tests {
         assert_eq!(made_up.total_ns(), 640 + each * 3 * CPU_SAMPLE_EVERY);
         // A failed send is told, and counted.
         let mut failing = SendCpu::default();
-        assert!(failing.send(|| -> Result<()> { anyhow::bail!("gone") }).is_err());
+        assert!(
+            failing
+                .send(|| -> Result<()> { anyhow::bail!("gone") })
+                .is_err()
+        );
         assert_eq!(failing.sends, 1);
     }
 }

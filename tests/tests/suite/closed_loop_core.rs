@@ -268,3 +268,85 @@ fn a_restarted_feed_is_a_new_robot_and_the_target_in_hand_starts_again() {
         }
     }
 }
+
+/// `[needle]` with no bend and no push changes nothing; a push alone moves
+/// the truth by no more than the push (the loop does not see it); the bend
+/// is about κs²/2 at the deepest; and today's loop, which moves every joint
+/// at once and goes from target to target with the needle in, sweeps
+/// tissue.
+#[test]
+fn the_needle_in_tissue_is_what_the_plant_judges_the_loop_by() {
+    use integration_tests::closed_loop::fly_needle;
+    use robot_model::NeedleConfig;
+    let f = flight(ServoMode::Fused, 10.0, 150, 15, 3);
+    let plain = fly_targets(
+        &f,
+        &RobotConfig::default(),
+        &integration_tests::closed_loop::TARGETS,
+    );
+    let neutral = NeedleConfig {
+        curvature_per_mm: 0.0,
+        curvature_sd_per_mm: 0.0,
+        target_push_mm: 0.0,
+        target_push_lateral_mm: 0.0,
+        ..NeedleConfig::default()
+    };
+    let with = |needle: NeedleConfig| {
+        let config = RobotConfig {
+            needle: Some(needle),
+            ..RobotConfig::default()
+        };
+        fly_needle(&f, &config)
+    };
+    let flat = with(neutral.clone());
+    for ((_, a), (_, b)) in plain.iter().zip(&flat.outcome) {
+        assert!(
+            (a.error_mm - b.error_mm).abs() < 1e-9,
+            "a needle that neither bends nor pushes is the needle of before: {} against {}",
+            a.error_mm,
+            b.error_mm
+        );
+    }
+    assert_eq!(plain.len(), flat.outcome.len());
+    assert!(!flat.insertions.is_empty(), "the needle went into tissue");
+
+    let pushed = with(NeedleConfig {
+        target_push_mm: 1.5,
+        target_push_lateral_mm: 0.4,
+        ..neutral.clone()
+    });
+    // The push moves the target, not the needle: the loop sees what it saw
+    // without it and sends the same setpoints, and the truth differs by no
+    // more than the push, more for the first target, whose depth the tip
+    // reached.
+    for ((plain_result, plain_truth), (result, truth)) in plain.iter().zip(&pushed.outcome) {
+        assert_eq!(plain_result.setpoints_sent, result.setpoints_sent);
+        assert_eq!(plain_result.converged, result.converged);
+        assert!(
+            (truth.error_mm - plain_truth.error_mm).abs() <= 1.5f64.hypot(0.4) + 1e-9,
+            "target {}: {} against {}",
+            result.id,
+            truth.error_mm,
+            plain_truth.error_mm
+        );
+    }
+    assert!(pushed.outcome[0].1.error_mm > plain[0].1.error_mm + 0.5);
+
+    let bent = with(NeedleConfig {
+        curvature_per_mm: 0.002,
+        ..neutral
+    });
+    let (id, deepest) = bent.insertions[0];
+    assert_eq!(id, 1, "the first insertion is for the first target");
+    let expected = 0.002 * deepest.deepest_mm.powi(2) / 2.0;
+    assert!(
+        (deepest.deflection_mm - expected).abs() <= 0.02 * expected,
+        "{deepest:?}"
+    );
+    // The loop of today moves translation and rotation with the needle in.
+    assert!(
+        bent.insertions.iter().any(|(_, r)| r.sweep_mm > 1.0),
+        "{:?}",
+        bent.insertions
+    );
+}

@@ -58,6 +58,54 @@ fn ten_hertz_150_ms_late_every_reachable_target_converges() {
     every_reachable_target_converged(&report);
     everything_accounted_for(&report);
     assert_eq!(report["run"]["servo"], "fused");
+    assert!(
+        report["run"]["needle_insertions"].is_null(),
+        "no [needle], no tissue"
+    );
+}
+
+/// With `[needle]` the plant judges the loop by the bent tip against the
+/// pushed target: the loop still converges by its own account, and the
+/// report carries the insertions into tissue. Without it, none.
+#[test]
+fn with_the_needle_in_tissue_the_plant_reports_its_insertions_and_judges_by_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("needle.toml");
+    std::fs::write(&config, "[needle]\n").unwrap();
+    let config = config.display().to_string();
+    let (report, _, _run) = guidance(
+        &[
+            "--rate",
+            "10",
+            "--tracking-latency-ms",
+            "150",
+            "--config",
+            &config,
+        ],
+        false,
+    );
+    for id in [1, 2, 4, 5] {
+        let t = integration_tests::target(&report, id);
+        assert_eq!(t["converged"], true, "target {id}: {t}");
+    }
+    everything_accounted_for(&report);
+    let insertions = report["run"]["needle_insertions"]
+        .as_array()
+        .expect("insertions with [needle]");
+    assert!(!insertions.is_empty(), "the needle went into tissue");
+    for r in insertions {
+        assert!(r["deepest_mm"].as_f64().unwrap() > 0.0, "{r}");
+        assert!(r["deflection_mm"].as_f64().unwrap() > 0.0, "{r}");
+    }
+    // The loop tracks its own belief to tolerance; the truth, bent and
+    // pushed, is farther for some target.
+    let targets = report["targets"].as_array().unwrap();
+    assert!(
+        targets
+            .iter()
+            .any(|t| t["true_error_mm"].as_f64().unwrap_or(0.0) > 0.5),
+        "{targets:?}"
+    );
 }
 
 #[test]

@@ -1,0 +1,532 @@
+//! The needle in tissue: a bevel-tip needle that bends as it goes in, the
+//! target the tissue pushes along it, and the sweep of its shaft (design.md
+//! §10, "The needle in tissue").
+//!
+//! The model is kinematic (Webster et al., "Nonholonomic modeling of
+//! needle steering", IJRR 2006). Past the tissue's entry the tip moves on
+//! an arc of curvature κ in the plane of the needle's direction d and its
+//! bevel direction b. With depth s = insertion − `tissue_entry_mm` and κ
+//! constant:
+//!
+//! ```text
+//! tip(s) = entry + d·sin(κs)/κ + b·(1 − cos κs)/κ      (lateral ≈ κs²/2)
+//! ```
+//!
+//! Layers make κ piecewise constant in s, the tangent continuous across
+//! each boundary. Retracting follows the same path back. The needle as the
+//! robot holds it (translation, rotation) fixes `entry`, d and b; this
+//! module only takes them, in any frame, and is pure.
+
+use nalgebra::{Point3, Unit, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::config::ConfigError;
+
+/// A tissue layer: past `from_mm` of depth, the tip bends at its own
+/// curvature.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TissueLayer {
+    /// Depth in tissue where the layer begins (mm past `tissue_entry_mm`).
+    pub from_mm: f64,
+    /// Mean curvature of the tip's path in it (1/mm).
+    pub curvature_per_mm: f64,
+}
+
+/// `[needle]` of the robot configuration: the needle and the tissue of the
+/// simulated plant, and the controller's model of them. Absent, the needle
+/// is a straight line in empty space, as before.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NeedleConfig {
+    /// Insertion at which the tip enters tissue (mm): the rectal wall, 15
+    /// mm of end-effector radius at the 45° exit.
+    pub tissue_entry_mm: f64,
+    /// Mean curvature of the tip's path in tissue (1/mm), where no layer
+    /// says otherwise.
+    pub curvature_per_mm: f64,
+    /// Spread of the curvature from one insertion to the next (1/mm): each
+    /// insertion draws one offset, added to every layer's curvature.
+    pub curvature_sd_per_mm: f64,
+    /// Direction of the bend about the needle's axis, from the plane of the
+    /// needle and the robot's axis (degrees).
+    pub bevel_deg: f64,
+    /// Layers with their own curvature past a depth, deepest last.
+    pub layers: Vec<TissueLayer>,
+    /// How far the target is pushed along the needle as the tip reaches
+    /// it (mm); it relaxes as the tip retracts.
+    pub target_push_mm: f64,
+    /// The push's sideways part, along the bevel direction (mm).
+    pub target_push_lateral_mm: f64,
+    /// Over how much of the tip's approach the push builds up (mm).
+    pub target_push_ramp_mm: f64,
+    /// A confirmation image during insertion every this often (s): the tip
+    /// and the target as the scanner sees them.
+    pub image_every_s: f64,
+    /// Noise of each point on an image (mm, per axis).
+    pub image_noise_mm: f64,
+    /// The least insertion (mm): 0 has the needle inside the end-effector.
+    pub park_mm: f64,
+    /// Insertions the compensated strategy may use for one target.
+    pub max_insertions: u32,
+}
+
+impl Default for NeedleConfig {
+    fn default() -> Self {
+        Self {
+            tissue_entry_mm: 21.2,
+            curvature_per_mm: 0.002,
+            curvature_sd_per_mm: 0.0004,
+            bevel_deg: 90.0,
+            layers: Vec::new(),
+            target_push_mm: 1.5,
+            target_push_lateral_mm: 0.4,
+            target_push_ramp_mm: 10.0,
+            image_every_s: 1.0,
+            image_noise_mm: 0.5,
+            park_mm: 0.0,
+            max_insertions: 3,
+        }
+    }
+}
+
+impl NeedleConfig {
+    /// Refuses settings that make no needle, naming the field and value.
+    pub fn check(&self) -> Result<(), ConfigError> {
+        let invalid = |field: &'static str, reason: String| ConfigError::Invalid { field, reason };
+        let finite_at_least_zero = [
+            ("needle.tissue_entry_mm", self.tissue_entry_mm),
+            ("needle.curvature_sd_per_mm", self.curvature_sd_per_mm),
+            ("needle.target_push_mm", self.target_push_mm),
+            ("needle.target_push_lateral_mm", self.target_push_lateral_mm),
+            ("needle.image_noise_mm", self.image_noise_mm),
+            ("needle.park_mm", self.park_mm),
+        ];
+        for (field, v) in finite_at_least_zero {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(invalid(field, format!("{v} must be ≥ 0")));
+            }
+        }
+        for (field, v) in [
+            ("needle.target_push_ramp_mm", self.target_push_ramp_mm),
+            ("needle.image_every_s", self.image_every_s),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(invalid(field, format!("{v} must be > 0")));
+            }
+        }
+        for (field, v) in [
+            ("needle.curvature_per_mm", self.curvature_per_mm),
+            ("needle.bevel_deg", self.bevel_deg),
+        ] {
+            if !v.is_finite() {
+                return Err(invalid(field, format!("{v} must be a number")));
+            }
+        }
+        if self.park_mm > self.tissue_entry_mm {
+            return Err(invalid(
+                "needle.park_mm",
+                format!(
+                    "{} mm is past needle.tissue_entry_mm ({} mm): a parked needle is out of tissue",
+                    self.park_mm, self.tissue_entry_mm
+                ),
+            ));
+        }
+        if self.max_insertions == 0 {
+            return Err(invalid("needle.max_insertions", "0 must be ≥ 1".into()));
+        }
+        let mut from = 0.0;
+        for (i, layer) in self.layers.iter().enumerate() {
+            if !(layer.from_mm.is_finite() && layer.from_mm > from) {
+                return Err(invalid(
+                    "needle.layers",
+                    format!(
+                        "layer {} begins at {} mm: layers begin past 0 mm, each deeper than the one before",
+                        i + 1,
+                        layer.from_mm
+                    ),
+                ));
+            }
+            if !layer.curvature_per_mm.is_finite() {
+                return Err(invalid(
+                    "needle.layers",
+                    format!(
+                        "layer {}: curvature {} must be a number",
+                        i + 1,
+                        layer.curvature_per_mm
+                    ),
+                ));
+            }
+            from = layer.from_mm;
+        }
+        Ok(())
+    }
+
+    /// The mean curvature profile: `(from_mm, κ)` from depth 0, deepest last.
+    pub fn mean_profile(&self) -> CurvatureProfile {
+        CurvatureProfile::new(
+            std::iter::once((0.0, self.curvature_per_mm))
+                .chain(self.layers.iter().map(|l| (l.from_mm, l.curvature_per_mm)))
+                .collect(),
+        )
+    }
+
+    /// Depth in tissue at `insertion_mm` (≤ 0: out of tissue).
+    pub fn depth_mm(&self, insertion_mm: f64) -> f64 {
+        insertion_mm - self.tissue_entry_mm
+    }
+}
+
+/// Curvature as a function of depth in tissue: piecewise constant, each
+/// piece `(from_mm, κ per mm)` in order of depth, the first from 0.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CurvatureProfile {
+    pieces: Vec<(f64, f64)>,
+}
+
+impl CurvatureProfile {
+    /// The profile of `pieces`; the first should begin at 0 (an empty list
+    /// is a straight needle).
+    pub fn new(pieces: Vec<(f64, f64)>) -> Self {
+        Self { pieces }
+    }
+
+    /// A single curvature at every depth.
+    pub fn constant(curvature_per_mm: f64) -> Self {
+        Self::new(vec![(0.0, curvature_per_mm)])
+    }
+
+    /// Every piece's curvature moved by `offset_per_mm` (one insertion's
+    /// draw of the tissue's spread).
+    pub fn offset(&self, offset_per_mm: f64) -> Self {
+        Self::new(
+            self.pieces
+                .iter()
+                .map(|&(from, k)| (from, k + offset_per_mm))
+                .collect(),
+        )
+    }
+
+    /// Every piece's curvature scaled by `factor`.
+    pub fn scaled(&self, factor: f64) -> Self {
+        Self::new(
+            self.pieces
+                .iter()
+                .map(|&(from, k)| (from, k * factor))
+                .collect(),
+        )
+    }
+
+    /// The curvature at depth `s_mm`.
+    pub fn at(&self, s_mm: f64) -> f64 {
+        self.pieces
+            .iter()
+            .rev()
+            .find(|(from, _)| s_mm >= *from)
+            .map_or(0.0, |&(_, k)| k)
+    }
+
+    /// The tip's place at depth `s_mm` in the bending plane: (along the
+    /// needle's entry direction, toward the bevel), mm, and its heading
+    /// (rad from the entry direction). Exact arcs, piece by piece.
+    pub fn planar(&self, s_mm: f64) -> (f64, f64, f64) {
+        let (mut along, mut side, mut heading) = (0.0, 0.0, 0.0);
+        if s_mm <= 0.0 {
+            return (s_mm, 0.0, 0.0);
+        }
+        for (i, &(from, k)) in self.pieces.iter().enumerate() {
+            let to = self.pieces.get(i + 1).map_or(f64::INFINITY, |p| p.0);
+            let start = from.max(0.0);
+            if s_mm <= start {
+                break;
+            }
+            let length = s_mm.min(to) - start;
+            if length <= 0.0 {
+                continue;
+            }
+            let end_heading = heading + k * length;
+            if (k * length).abs() < 1e-9 {
+                along += length * heading.cos();
+                side += length * heading.sin();
+            } else {
+                along += (end_heading.sin() - heading.sin()) / k;
+                side += (heading.cos() - end_heading.cos()) / k;
+            }
+            heading = end_heading;
+        }
+        // Depth before the first piece (none): straight.
+        if self.pieces.is_empty() {
+            along = s_mm;
+        }
+        (along, side, heading)
+    }
+}
+
+/// The bevel direction b: perpendicular to the needle's direction d,
+/// turned by `bevel_deg` about d from the plane that holds d and the
+/// robot's axis `axis` (toward the axis at 0°). Where d lies along the
+/// axis, the plane is d's and x̂'s.
+pub fn bevel_direction(
+    d: &Unit<Vector3<f64>>,
+    axis: &Vector3<f64>,
+    bevel_deg: f64,
+) -> Unit<Vector3<f64>> {
+    let toward = |v: &Vector3<f64>| v - d.into_inner() * d.dot(v);
+    let mut p = toward(axis);
+    if p.norm() < 1e-9 {
+        p = toward(&Vector3::x());
+    }
+    let p = p.normalize();
+    let beta = bevel_deg.to_radians();
+    Unit::new_normalize(p * beta.cos() + d.cross(&p) * beta.sin())
+}
+
+/// One insertion's needle in tissue, in the frame its entry is given in.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BentNeedle {
+    /// Where the tip entered tissue.
+    pub entry: Point3<f64>,
+    /// The needle's direction as it entered.
+    pub direction: Unit<Vector3<f64>>,
+    /// The direction it bends toward.
+    pub bevel: Unit<Vector3<f64>>,
+    /// This insertion's curvature.
+    pub profile: CurvatureProfile,
+}
+
+impl BentNeedle {
+    /// The tip at depth `s_mm` past the entry (straight before it).
+    pub fn tip(&self, s_mm: f64) -> Point3<f64> {
+        let (along, side, _) = self.profile.planar(s_mm);
+        self.entry + self.direction.into_inner() * along + self.bevel.into_inner() * side
+    }
+
+    /// The tip's sideways deflection from the straight line at `s_mm` (mm).
+    pub fn deflection_mm(&self, s_mm: f64) -> f64 {
+        let straight = self.entry + self.direction.into_inner() * s_mm.max(0.0);
+        let tip = self.tip(s_mm.max(0.0));
+        (tip - straight - self.direction.into_inner() * self.direction.dot(&(tip - straight)))
+            .norm()
+    }
+}
+
+/// How far the tissue has pushed a target at depth `target_depth_mm` (its
+/// depth along the needle's entry direction) when the tip is at depth
+/// `tip_depth_mm`: along the needle and toward the bevel (mm, mm). A
+/// smoothstep, 3u² − 2u³, over the last `target_push_ramp_mm` of the
+/// tip's approach, full once the tip is at the target's depth or past it,
+/// and back to nothing as the tip retracts. The form is this project's
+/// choice (smooth, monotone, and bounded by the configured push); the
+/// magnitudes are the configuration's.
+pub fn target_push(config: &NeedleConfig, tip_depth_mm: f64, target_depth_mm: f64) -> (f64, f64) {
+    let ramp = config.target_push_ramp_mm;
+    let u = ((tip_depth_mm - (target_depth_mm - ramp)) / ramp).clamp(0.0, 1.0);
+    let share = if tip_depth_mm <= 0.0 {
+        0.0
+    } else {
+        u * u * (3.0 - 2.0 * u)
+    };
+    (
+        share * config.target_push_mm,
+        share * config.target_push_lateral_mm,
+    )
+}
+
+/// The sweep: the largest sideways distance (mm) between where points of
+/// the shaft inside tissue are now and the track they cut. `track` is the
+/// shaft's points from the entry to the tip along the track; `now` the same
+/// points where the needle holds them now.
+pub fn sweep_mm(track: &[Point3<f64>], now: &[Point3<f64>]) -> f64 {
+    track
+        .iter()
+        .zip(now)
+        .map(|(a, b)| (a - b).norm())
+        .fold(0.0, f64::max)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+    use proptest::prelude::*;
+
+    fn straight_down() -> (Unit<Vector3<f64>>, Vector3<f64>) {
+        (Vector3::x_axis(), Vector3::z())
+    }
+
+    #[test]
+    fn a_constant_curvature_is_the_papers_arc_and_bends_about_k_s_squared_over_two() {
+        let k = 0.002;
+        let (d, axis) = straight_down();
+        let needle = BentNeedle {
+            entry: Point3::new(1.0, 2.0, 3.0),
+            direction: d,
+            bevel: bevel_direction(&d, &axis, 0.0),
+            profile: CurvatureProfile::constant(k),
+        };
+        for s in [0.0, 10.0, 30.0, 53.0] {
+            let tip = needle.tip(s);
+            let expected = needle.entry
+                + d.into_inner() * ((k * s).sin() / k)
+                + needle.bevel.into_inner() * ((1.0 - (k * s).cos()) / k);
+            assert_relative_eq!(tip, expected, epsilon = 1e-9);
+            assert_relative_eq!(
+                needle.deflection_mm(s),
+                k * s * s / 2.0,
+                max_relative = 0.01,
+                epsilon = 1e-12
+            );
+        }
+        // 53 mm in at 0.002/mm: 2.8 mm off the straight line.
+        assert!((needle.deflection_mm(53.0) - 2.809).abs() < 0.01);
+    }
+
+    #[test]
+    fn the_bevel_turns_from_the_plane_of_the_needle_and_the_axis() {
+        let d = Unit::new_normalize(Vector3::new(-1.0, 0.0, 1.0));
+        let axis = Vector3::z();
+        let b0 = bevel_direction(&d, &axis, 0.0);
+        // In the plane of d and ẑ, perpendicular to d, toward the axis.
+        assert_relative_eq!(b0.dot(&d), 0.0, epsilon = 1e-12);
+        assert_relative_eq!(b0.y, 0.0, epsilon = 1e-12);
+        assert!(b0.dot(&axis) > 0.0);
+        let b90 = bevel_direction(&d, &axis, 90.0);
+        assert_relative_eq!(b90.dot(&d), 0.0, epsilon = 1e-12);
+        assert_relative_eq!(b90.into_inner(), d.cross(&b0), epsilon = 1e-12);
+        let b180 = bevel_direction(&d, &axis, 180.0);
+        assert_relative_eq!(b180.into_inner(), -b0.into_inner(), epsilon = 1e-12);
+    }
+
+    #[test]
+    fn layers_bend_on_from_their_depth_with_the_tangent_continuous() {
+        let profile = CurvatureProfile::new(vec![(0.0, 0.001), (20.0, 0.004)]);
+        let (along_20, side_20, heading_20) = profile.planar(20.0);
+        assert_relative_eq!(heading_20, 0.02, epsilon = 1e-12);
+        // Just past the boundary the path leaves along the heading it had.
+        let (along, side, heading) = profile.planar(20.0 + 1e-4);
+        assert_relative_eq!(
+            (side - side_20) / (along - along_20),
+            heading_20.tan(),
+            epsilon = 1e-4
+        );
+        assert!(heading > heading_20);
+        // Past it, the second layer's curvature.
+        let (_, _, h30) = profile.planar(30.0);
+        assert_relative_eq!(h30, 0.02 + 0.04, epsilon = 1e-12);
+        assert_relative_eq!(profile.at(10.0), 0.001);
+        assert_relative_eq!(profile.at(25.0), 0.004);
+    }
+
+    #[test]
+    fn out_of_tissue_the_needle_is_straight() {
+        let (d, axis) = straight_down();
+        let needle = BentNeedle {
+            entry: Point3::origin(),
+            direction: d,
+            bevel: bevel_direction(&d, &axis, 90.0),
+            profile: CurvatureProfile::constant(0.003),
+        };
+        assert_relative_eq!(
+            needle.tip(-5.0),
+            Point3::new(-5.0, 0.0, 0.0),
+            epsilon = 1e-12
+        );
+        assert_relative_eq!(needle.deflection_mm(-5.0), 0.0);
+    }
+
+    #[test]
+    fn the_push_builds_up_smoothly_to_its_bound_and_relaxes_on_the_way_back() {
+        let c = NeedleConfig::default();
+        let target = 40.0;
+        assert_eq!(target_push(&c, 20.0, target), (0.0, 0.0));
+        let (mid, mid_lat) = target_push(&c, target - c.target_push_ramp_mm / 2.0, target);
+        assert_relative_eq!(mid, c.target_push_mm / 2.0, epsilon = 1e-12);
+        assert_relative_eq!(mid_lat, c.target_push_lateral_mm / 2.0, epsilon = 1e-12);
+        assert_eq!(target_push(&c, target, target), (1.5, 0.4));
+        assert_eq!(target_push(&c, target + 5.0, target), (1.5, 0.4));
+        // Out of tissue, nothing.
+        assert_eq!(target_push(&c, 0.0, 5.0), (0.0, 0.0));
+    }
+
+    #[test]
+    fn the_sweep_is_the_farthest_a_point_of_the_shaft_moved_from_its_track() {
+        let track = [Point3::origin(), Point3::new(0.0, 0.0, 10.0)];
+        assert_eq!(sweep_mm(&track, &track), 0.0);
+        let moved = [Point3::new(0.3, 0.0, 0.0), Point3::new(0.0, 0.4, 10.0)];
+        assert_relative_eq!(sweep_mm(&track, &moved), 0.4);
+    }
+
+    #[test]
+    fn the_defaults_check_and_each_bad_field_is_named() {
+        NeedleConfig::default().check().unwrap();
+        let bad = |f: &dyn Fn(&mut NeedleConfig)| {
+            let mut c = NeedleConfig::default();
+            f(&mut c);
+            c.check().unwrap_err().to_string()
+        };
+        assert!(bad(&|c| c.tissue_entry_mm = -1.0).contains("needle.tissue_entry_mm"));
+        assert!(bad(&|c| c.image_every_s = 0.0).contains("needle.image_every_s"));
+        assert!(bad(&|c| c.curvature_per_mm = f64::NAN).contains("needle.curvature_per_mm"));
+        assert!(bad(&|c| c.park_mm = 30.0).contains("past needle.tissue_entry_mm"));
+        assert!(bad(&|c| c.max_insertions = 0).contains("needle.max_insertions"));
+        let layers = bad(&|c| {
+            c.layers = vec![
+                TissueLayer {
+                    from_mm: 10.0,
+                    curvature_per_mm: 0.001,
+                },
+                TissueLayer {
+                    from_mm: 5.0,
+                    curvature_per_mm: 0.003,
+                },
+            ]
+        });
+        assert!(
+            layers.contains("needle.layers") && layers.contains("layer 2 begins at 5 mm"),
+            "{layers}"
+        );
+    }
+
+    #[test]
+    fn a_needle_section_parses_with_its_layers_and_a_bad_field_is_named() {
+        use crate::RobotConfig;
+        assert_eq!(RobotConfig::default().needle, None);
+        let c = RobotConfig::from_toml_str(
+            "[needle]\ncurvature_per_mm = 0.003\nlayers = [{ from_mm = 10.0, curvature_per_mm = 0.001 }]\n",
+        )
+        .unwrap();
+        let n = c.needle.expect("[needle] given");
+        assert_eq!(n.curvature_per_mm, 0.003);
+        assert_eq!(n.tissue_entry_mm, 21.2);
+        assert_eq!(
+            n.mean_profile(),
+            CurvatureProfile::new(vec![(0.0, 0.003), (10.0, 0.001)])
+        );
+        let typo = RobotConfig::from_toml_str("[needle]\nbevel = 0.0\n").unwrap_err();
+        assert!(typo.to_string().contains("bevel"), "{typo}");
+        let zero = RobotConfig::from_toml_str("[needle]\nimage_every_s = 0.0\n").unwrap_err();
+        assert!(zero.to_string().contains("needle.image_every_s"), "{zero}");
+    }
+
+    proptest! {
+        #[test]
+        fn the_path_has_unit_speed_and_bends_toward_the_bevel(
+            k in -0.01f64..0.01, s in 0.5f64..80.0, bevel in 0.0f64..360.0
+        ) {
+            let d = Unit::new_normalize(Vector3::new(-0.7, 0.1, 0.7));
+            let needle = BentNeedle {
+                entry: Point3::new(0.0, 0.0, 15.0),
+                direction: d,
+                bevel: bevel_direction(&d, &Vector3::z(), bevel),
+                profile: CurvatureProfile::constant(k),
+            };
+            // The chord never exceeds the path's length, and nearly equals it.
+            let chord = (needle.tip(s) - needle.entry).norm();
+            prop_assert!(chord <= s + 1e-9);
+            prop_assert!(chord >= s * (1.0 - (k * s).powi(2) / 24.0) - 1e-9);
+            // It bends toward the bevel for κ > 0, away for κ < 0.
+            let side = (needle.tip(s) - needle.entry).dot(&needle.bevel);
+            prop_assert!(side * k >= -1e-12);
+        }
+    }
+}

@@ -1,0 +1,109 @@
+//! The needle in tissue in simulated time, over seeds: each seed draws the
+//! tracker's noise and every insertion's curvature. It flies the built-in
+//! reachable targets with the loop as it is (`straight`: the controller
+//! aims the needle as a straight line) and prints the plant's truth: the
+//! tip against the target where the tissue pushed it, the tip's
+//! deflection, the target's displacement, the insertions and the sweep.
+//!
+//! `cargo run --release -p integration-tests --example needle_sweep --
+//! [SEEDS] [--rate HZ] [--latency MS] [--config robot.toml]`
+//!
+//! Without `--config`, `[needle]` at its defaults. Deterministic for a
+//! seed: no clock is involved.
+
+use anyhow::{Context, bail};
+use clap::Parser;
+use controller::servo::ServoMode;
+use integration_tests::closed_loop::{Flight, fly_needle, measured_transmissions};
+use robot_model::{NeedleConfig, RobotConfig};
+
+#[derive(Parser)]
+struct Args {
+    /// Seeds (tracker noise and tissue draws).
+    #[arg(default_value_t = 40)]
+    seeds: u64,
+    /// Tracking rate (Hz).
+    #[arg(long, default_value_t = 10.0)]
+    rate: f64,
+    /// Tracking latency (ms); the jitter is a tenth of it.
+    #[arg(long, default_value_t = 150)]
+    latency: u64,
+    /// A robot configuration file with `[needle]` (its defaults without).
+    #[arg(long)]
+    config: Option<std::path::PathBuf>,
+}
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+fn summary(name: &str, mut values: Vec<f64>) {
+    values.sort_by(f64::total_cmp);
+    println!(
+        "{name:32} median {:7.3}  p90 {:7.3}  max {:7.3}  (n {})",
+        quantile(&values, 0.5),
+        quantile(&values, 0.9),
+        values.last().copied().unwrap_or(f64::NAN),
+        values.len()
+    );
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    let mut config = RobotConfig::read_file(args.config.as_deref())?;
+    if config.needle.is_none() {
+        if args.config.is_some() {
+            bail!("the configuration has no [needle]");
+        }
+        config.needle = Some(NeedleConfig::default());
+    }
+    let transmissions = measured_transmissions(&config);
+    let (mut error, mut deflection, mut sweep, mut per_target) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut unconverged = 0;
+    for seed in 0..args.seeds {
+        let flight = Flight {
+            mode: ServoMode::Fused,
+            rate_hz: args.rate,
+            latency_ms: args.latency,
+            jitter_ms: args.latency / 10,
+            noise_seed: seed,
+            transmissions,
+        };
+        let flown = fly_needle(&flight, &config);
+        for (result, truth) in &flown.outcome {
+            error.push(truth.error_mm);
+            unconverged += usize::from(!result.converged);
+            let mine: Vec<_> = flown
+                .insertions
+                .iter()
+                .filter(|(id, _)| *id == result.id)
+                .map(|(_, r)| *r)
+                .collect();
+            per_target.push(mine.len() as f64);
+            if let Some(last) = mine.last() {
+                deflection.push(last.deflection_mm);
+            }
+            sweep.push(mine.iter().map(|r| r.sweep_mm).fold(0.0, f64::max));
+        }
+    }
+    let needle = config.needle.as_ref().context("[needle]")?;
+    println!(
+        "{} seeds × the built-in reachable targets, {} Hz / {} ms tracking, straight aim; [needle] curvature {}/mm ± {}, bevel {}°, {} layers, push {} + {} mm",
+        args.seeds,
+        args.rate,
+        args.latency,
+        needle.curvature_per_mm,
+        needle.curvature_sd_per_mm,
+        needle.bevel_deg,
+        needle.layers.len(),
+        needle.target_push_mm,
+        needle.target_push_lateral_mm,
+    );
+    summary("true error (mm)", error);
+    summary("tip deflection, last insertion (mm)", deflection);
+    summary("insertions per target", per_target);
+    summary("sweep inside tissue (mm)", sweep);
+    println!("targets the controller did not see converge: {unconverged}");
+    Ok(())
+}

@@ -1,0 +1,294 @@
+//! The simulated needle in tissue (`[needle]`): the plant's side of
+//! `robot_model::needle`. Each time the tip passes the tissue's entry, an
+//! insertion begins with its own curvature drawn from the tissue's spread;
+//! the tip then follows the bent path (and back along it as it retracts),
+//! the target is pushed along the needle, and any sideways motion of the
+//! shaft inside tissue is measured as sweep. Pure: the caller passes the
+//! joints, and the random source is this state's own, seeded.
+
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use rand_distr::{Distribution, Normal};
+use robot_model::needle::{BentNeedle, bevel_direction, sweep_mm, target_push};
+use robot_model::{ExitAngle, Joints, NeedleConfig, forward, needle_frame};
+
+/// What one insertion came to.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct InsertionRecord {
+    /// Its curvature near the entry (1/mm): the tissue's mean plus this
+    /// insertion's draw.
+    pub curvature_per_mm: f64,
+    /// The deepest its tip went past the entry (mm).
+    pub deepest_mm: f64,
+    /// The tip's sideways deflection from the straight line there (mm).
+    pub deflection_mm: f64,
+    /// The most any point of its shaft in tissue moved off its track (mm).
+    pub sweep_mm: f64,
+}
+
+/// The insertion under way.
+#[derive(Debug, Clone)]
+struct Insertion {
+    needle: BentNeedle,
+    /// The end-effector (translation, rotation) as the tip entered: the
+    /// shaft's track is cut with it.
+    at_entry: Isometry3<f64>,
+    record: InsertionRecord,
+}
+
+/// The tissue's state, in the robot frame.
+#[derive(Debug)]
+pub struct Tissue {
+    config: NeedleConfig,
+    exit_angle: ExitAngle,
+    rng: StdRng,
+    now: Option<Insertion>,
+    done: Vec<InsertionRecord>,
+}
+
+/// The end-effector's pose for the joints: `Tz(t)·Rz(θ)`.
+fn end_effector(q: &Joints) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(0.0, 0.0, q.translation_mm),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), q.rotation_rad),
+    )
+}
+
+impl Tissue {
+    /// Tissue as `config` says, for a needle at `exit_angle`; `seed` draws
+    /// each insertion's curvature.
+    pub fn new(config: NeedleConfig, exit_angle: ExitAngle, seed: u64) -> Self {
+        Self {
+            config,
+            exit_angle,
+            rng: StdRng::seed_from_u64(seed),
+            now: None,
+            done: Vec::new(),
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &NeedleConfig {
+        &self.config
+    }
+
+    /// Follows the needle to the true joints `q`: an insertion begins as
+    /// the tip passes the entry and ends as it comes back out.
+    pub fn follow(&mut self, q: &Joints) {
+        let depth = self.config.depth_mm(q.insertion_mm);
+        match (&mut self.now, depth > 0.0) {
+            (None, true) => self.now = Some(self.enter(q)),
+            (Some(_), false) => {
+                if let Some(done) = self.now.take() {
+                    self.done.push(done.record);
+                }
+            }
+            (Some(insertion), true) => {
+                let moved = end_effector(q) * insertion.at_entry.inverse();
+                let track = [insertion.needle.entry, insertion.needle.tip(depth)];
+                let now = track.map(|p| moved * p);
+                let r = &mut insertion.record;
+                r.sweep_mm = r.sweep_mm.max(sweep_mm(&track, &now));
+                if depth > r.deepest_mm {
+                    r.deepest_mm = depth;
+                    r.deflection_mm = insertion.needle.deflection_mm(depth);
+                }
+            }
+            (None, false) => {}
+        }
+    }
+
+    fn enter(&mut self, q: &Joints) -> Insertion {
+        let at_entry_depth = Joints {
+            insertion_mm: self.config.tissue_entry_mm,
+            ..*q
+        };
+        let frame = needle_frame(&at_entry_depth, self.exit_angle);
+        let direction = frame.rotation * Vector3::z_axis();
+        let bevel = bevel_direction(&direction, &Vector3::z(), self.config.bevel_deg);
+        let sd = self.config.curvature_sd_per_mm;
+        let draw = match Normal::new(0.0, sd) {
+            Ok(normal) if sd > 0.0 => normal.sample(&mut self.rng),
+            _ => 0.0,
+        };
+        let profile = self.config.mean_profile().offset(draw);
+        Insertion {
+            record: InsertionRecord {
+                curvature_per_mm: profile.at(0.0),
+                deepest_mm: 0.0,
+                deflection_mm: 0.0,
+                sweep_mm: 0.0,
+            },
+            needle: BentNeedle {
+                entry: frame * Point3::origin(),
+                direction,
+                bevel,
+                profile,
+            },
+            at_entry: end_effector(q),
+        }
+    }
+
+    /// The true tip at joints `q` (robot frame): on the bent path in
+    /// tissue, moved with the end-effector if it moved since the entry.
+    pub fn tip(&self, q: &Joints) -> Point3<f64> {
+        match &self.now {
+            Some(insertion) => {
+                let moved = end_effector(q) * insertion.at_entry.inverse();
+                moved * insertion.needle.tip(self.config.depth_mm(q.insertion_mm))
+            }
+            None => forward(q, self.exit_angle),
+        }
+    }
+
+    /// Where the tissue has pushed a target at `target` (robot frame), with
+    /// the tip at joints `q`.
+    pub fn displaced(&self, q: &Joints, target: &Point3<f64>) -> Point3<f64> {
+        let Some(insertion) = &self.now else {
+            return *target;
+        };
+        let n = &insertion.needle;
+        let target_depth = (target - n.entry).dot(&n.direction);
+        let (along, sideways) = target_push(
+            &self.config,
+            self.config.depth_mm(q.insertion_mm),
+            target_depth,
+        );
+        target + n.direction.into_inner() * along + n.bevel.into_inner() * sideways
+    }
+
+    /// Every insertion so far, the one under way last.
+    pub fn insertions(&self) -> Vec<InsertionRecord> {
+        self.done
+            .iter()
+            .copied()
+            .chain(self.now.as_ref().map(|i| i.record))
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+
+    fn q(t: f64, theta: f64, l: f64) -> Joints {
+        Joints {
+            translation_mm: t,
+            rotation_rad: theta,
+            insertion_mm: l,
+        }
+    }
+
+    fn still_tissue() -> Tissue {
+        let config = NeedleConfig {
+            curvature_sd_per_mm: 0.0,
+            ..NeedleConfig::default()
+        };
+        Tissue::new(config, ExitAngle::SEED, 1)
+    }
+
+    #[test]
+    fn out_of_tissue_the_tip_is_the_straight_kinematics_and_nothing_is_pushed() {
+        let mut tissue = still_tissue();
+        let joints = q(5.0, 0.1, 15.0);
+        tissue.follow(&joints);
+        assert_eq!(tissue.tip(&joints), forward(&joints, ExitAngle::SEED));
+        let target = Point3::new(-40.0, 0.0, 50.0);
+        assert_eq!(tissue.displaced(&joints, &target), target);
+        assert!(tissue.insertions().is_empty());
+    }
+
+    #[test]
+    fn an_insertion_bends_by_about_k_s_squared_over_two_and_back_out_along_its_path() {
+        let mut tissue = still_tissue();
+        let mut at = |l: f64| {
+            let joints = q(10.0, 0.0, l);
+            tissue.follow(&joints);
+            (tissue.tip(&joints), forward(&joints, ExitAngle::SEED))
+        };
+        for l in (0..=75).map(f64::from) {
+            at(l);
+        }
+        let (bent, straight) = at(75.0);
+        let s = 75.0 - 21.2;
+        let off = (bent - straight).norm();
+        assert!((off - 0.002 * s * s / 2.0).abs() < 0.01, "{off}");
+        // Back out along the same path: at 40 mm on the way out, where it was on the way in.
+        let (out_at_40, _) = at(40.0);
+        let mut fresh = still_tissue();
+        for l in (0..=40).map(f64::from) {
+            fresh.follow(&q(10.0, 0.0, l));
+        }
+        assert_relative_eq!(out_at_40, fresh.tip(&q(10.0, 0.0, 40.0)), epsilon = 1e-9);
+        at(10.0);
+        let records = tissue.insertions();
+        assert_eq!(records.len(), 1);
+        assert_relative_eq!(records[0].deepest_mm, s, epsilon = 1e-9);
+        assert_relative_eq!(records[0].sweep_mm, 0.0);
+        assert_relative_eq!(records[0].curvature_per_mm, 0.002);
+    }
+
+    #[test]
+    fn moving_translation_or_rotation_with_the_needle_in_is_sweep() {
+        let mut tissue = still_tissue();
+        for l in (0..=50).map(f64::from) {
+            tissue.follow(&q(10.0, 0.0, l));
+        }
+        tissue.follow(&q(10.5, 0.0, 50.0));
+        let sweep = tissue.insertions()[0].sweep_mm;
+        assert_relative_eq!(sweep, 0.5, epsilon = 1e-9);
+        // A rotation swings the deeper tip the farther.
+        tissue.follow(&q(10.0, 0.01, 50.0));
+        let radial = forward(&q(10.0, 0.0, 50.0), ExitAngle::SEED)
+            .coords
+            .xy()
+            .norm();
+        assert!(tissue.insertions()[0].sweep_mm >= 0.01 * radial * 0.9);
+    }
+
+    #[test]
+    fn the_target_is_pushed_along_the_needle_as_the_tip_reaches_it_and_relaxes_after() {
+        let mut tissue = still_tissue();
+        let target_l = 60.0;
+        let target = forward(&q(10.0, 0.0, target_l), ExitAngle::SEED);
+        for l in (0..=60).map(f64::from) {
+            tissue.follow(&q(10.0, 0.0, l));
+        }
+        let pushed = tissue.displaced(&q(10.0, 0.0, target_l), &target);
+        let c = tissue.config().clone();
+        assert_relative_eq!(
+            (pushed - target).norm(),
+            c.target_push_mm.hypot(c.target_push_lateral_mm),
+            epsilon = 1e-6
+        );
+        // Deeper along the needle: the push is along its direction.
+        let d = needle_frame(&q(10.0, 0.0, 0.0), ExitAngle::SEED).rotation * Vector3::z();
+        assert_relative_eq!((pushed - target).dot(&d), c.target_push_mm, epsilon = 1e-6);
+        tissue.follow(&q(10.0, 0.0, 30.0));
+        let relaxed = tissue.displaced(&q(10.0, 0.0, 30.0), &target);
+        assert_relative_eq!(relaxed, target, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn each_insertion_draws_its_own_curvature_the_same_for_a_seed() {
+        let run = |seed| {
+            let mut t = Tissue::new(NeedleConfig::default(), ExitAngle::SEED, seed);
+            for _ in 0..3 {
+                for l in [0.0, 30.0, 0.0] {
+                    t.follow(&q(0.0, 0.0, l));
+                }
+            }
+            t.insertions()
+                .iter()
+                .map(|r| r.curvature_per_mm)
+                .collect::<Vec<_>>()
+        };
+        let a = run(7);
+        assert_eq!(a.len(), 3);
+        assert_eq!(a, run(7));
+        assert_ne!(a[0], a[1]);
+        assert_ne!(a, run(8));
+    }
+}
