@@ -1,12 +1,12 @@
 //! The needle in tissue in simulated time, over seeds: each seed draws the
 //! tracker's noise and every insertion's curvature. It flies the built-in
-//! reachable targets with the loop as it is (`straight`: the controller
-//! aims the needle as a straight line) and prints the plant's truth: the
-//! tip against the target where the tissue pushed it, the tip's
-//! deflection, the target's displacement, the insertions and the sweep.
+//! reachable targets, aiming the needle as a straight line, and prints the
+//! plant's truth: the tip against the target where the tissue pushed it,
+//! the tip's deflection, the insertions and the sweep.
 //!
 //! `cargo run --release -p integration-tests --example needle_sweep --
-//! [SEEDS] [--rate HZ] [--latency MS] [--config robot.toml]`
+//! [SEEDS] [--rate HZ] [--latency MS] [--config robot.toml] [--strategy
+//! straight|as-is]`
 //!
 //! Without `--config`, `[needle]` at its defaults. Deterministic for a
 //! seed: no clock is involved.
@@ -14,7 +14,9 @@
 use anyhow::{Context, bail};
 use clap::Parser;
 use controller::servo::ServoMode;
-use integration_tests::closed_loop::{Flight, fly_needle, measured_transmissions};
+use integration_tests::closed_loop::{
+    Flight, fly_needle, fly_needle_straight, measured_transmissions,
+};
 use robot_model::{NeedleConfig, RobotConfig};
 
 #[derive(Parser)]
@@ -31,6 +33,18 @@ struct Args {
     /// A robot configuration file with `[needle]` (its defaults without).
     #[arg(long)]
     config: Option<std::path::PathBuf>,
+    /// How the targets are flown: `straight` aligns with the tip out of
+    /// tissue, then inserts, aiming the needle as a straight line; `as-is`
+    /// is today's loop, which moves every joint at once and goes from
+    /// target to target with the needle in.
+    #[arg(long, value_enum, default_value_t = Strategy::Straight)]
+    strategy: Strategy,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Strategy {
+    Straight,
+    AsIs,
 }
 
 fn quantile(sorted: &[f64], q: f64) -> f64 {
@@ -70,7 +84,10 @@ fn main() -> anyhow::Result<()> {
             noise_seed: seed,
             transmissions,
         };
-        let flown = fly_needle(&flight, &config);
+        let flown = match args.strategy {
+            Strategy::Straight => fly_needle_straight(&flight, &config),
+            Strategy::AsIs => fly_needle(&flight, &config),
+        };
         for (result, truth) in &flown.outcome {
             error.push(truth.error_mm);
             unconverged += usize::from(!result.converged);
@@ -89,10 +106,11 @@ fn main() -> anyhow::Result<()> {
     }
     let needle = config.needle.as_ref().context("[needle]")?;
     println!(
-        "{} seeds × the built-in reachable targets, {} Hz / {} ms tracking, straight aim; [needle] curvature {}/mm ± {}, bevel {}°, {} layers, push {} + {} mm",
+        "{} seeds × the built-in reachable targets, {} Hz / {} ms tracking, {:?}; [needle] curvature {}/mm ± {}, bevel {}°, {} layers, push {} + {} mm",
         args.seeds,
         args.rate,
         args.latency,
+        args.strategy,
         needle.curvature_per_mm,
         needle.curvature_sd_per_mm,
         needle.bevel_deg,

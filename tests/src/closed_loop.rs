@@ -159,6 +159,58 @@ pub fn fly_needle(flight: &Flight, config: &RobotConfig) -> NeedleFlight {
     }
 }
 
+/// How far out of tissue a straight approach aligns: the insertion
+/// `STANDOFF_MM` short of the entry (the tip must stay off the robot's
+/// axis, where a point has no inverse kinematics, so not `park_mm` 0).
+pub const STANDOFF_MM: f64 = 1.0;
+
+/// The built-in targets as a straight strategy that aligns out of tissue
+/// flies them: for each, a retract where the needle is (after the first),
+/// an align to its translation and rotation with the tip [`STANDOFF_MM`]
+/// short of the tissue, then the insertion to it. The retract and align
+/// are targets of their own (ids 100 + id and 200 + id); the insertion
+/// keeps the target's id. The insertion joint's range is opened down to
+/// the standoff for it, as the issue's `park_mm` asks of the robot.
+pub fn fly_needle_straight(flight: &Flight, config: &RobotConfig) -> NeedleFlight {
+    let needle = config.needle.clone().expect("[needle]");
+    let standoff = needle.tissue_entry_mm - STANDOFF_MM;
+    let robot = config
+        .robot()
+        .expect("a configuration RobotConfig accepted");
+    let exit = robot.exit_angle();
+    let max_insertion = robot.workspace().insertion_mm.hi();
+    let mut opened = config.clone();
+    // Half a millimetre below the standoff: the calibration's view of an
+    // align point may put it a hair short.
+    opened.limits.insertion_mm = Some([standoff - 0.5, max_insertion]);
+    let mut plan: Vec<(u32, [f64; 3])> = Vec::new();
+    let mut previous: Option<robot_model::Joints> = None;
+    for &(id, p) in &TARGETS {
+        let q = robot_model::inverse(&Point3::from(p), exit).expect("off the axis");
+        let at = |from: &robot_model::Joints| {
+            let tip = robot_model::forward(
+                &robot_model::Joints {
+                    insertion_mm: standoff,
+                    ..*from
+                },
+                exit,
+            );
+            [tip.x, tip.y, tip.z]
+        };
+        if let Some(before) = previous {
+            plan.push((100 + id, at(&before)));
+        }
+        plan.push((200 + id, at(&q)));
+        plan.push((id, p));
+        previous = Some(q);
+    }
+    let (outcome, insertions) = fly_plan(flight, &opened, &plan, None);
+    NeedleFlight {
+        outcome: outcome.into_iter().filter(|(r, _)| r.id < 100).collect(),
+        insertions,
+    }
+}
+
 /// The plant of a flight: the configuration's, with its needle in tissue
 /// where `[needle]` is given.
 fn plant(robot: &SyntheticRobot, config: &RobotConfig, seed: u64) -> Simulation {

@@ -350,3 +350,28 @@ fn the_needle_in_tissue_is_what_the_plant_judges_the_loop_by() {
         bent.insertions
     );
 }
+
+/// Aligning with the tip out of tissue, then inserting: one insertion a
+/// target, in order, and no drag through tissue (what remains is the
+/// servo's own corrections of translation and rotation as it inserts).
+#[test]
+fn a_straight_approach_that_aligns_out_of_tissue_inserts_once_a_target_and_barely_sweeps() {
+    use integration_tests::closed_loop::{TARGETS, fly_needle_straight};
+    let config = RobotConfig {
+        needle: Some(robot_model::NeedleConfig::default()),
+        ..RobotConfig::default()
+    };
+    let flown = fly_needle_straight(&flight(ServoMode::Fused, 10.0, 150, 15, 5), &config);
+    let ids: Vec<u32> = flown.insertions.iter().map(|(id, _)| *id).collect();
+    assert_eq!(
+        ids,
+        TARGETS.map(|(id, _)| id).to_vec(),
+        "{:?}",
+        flown.insertions
+    );
+    for (id, r) in &flown.insertions {
+        assert!(r.sweep_mm < 0.5, "target {id}: {r:?}");
+    }
+    assert_eq!(flown.outcome.len(), TARGETS.len());
+    assert!(flown.outcome.iter().all(|(r, _)| r.converged));
+}
