@@ -597,7 +597,10 @@ impl RobotConfig {
         config.check_fault_settings()?;
         config.zframe.robot_from_zframe()?;
         if let Some(needle) = &config.needle {
-            needle.check()?;
+            needle.check().map_err(|e| ConfigError::Invalid {
+                field: e.field,
+                reason: e.reason,
+            })?;
         }
         Ok(config)
     }
@@ -856,6 +859,27 @@ pub const BUILT_IN_TARGETS: [(u32, [f64; 3]); 5] = [
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_needle_section_parses_with_its_layers_and_a_bad_field_is_named() {
+        use crate::needle::CurvatureProfile;
+        assert_eq!(RobotConfig::default().needle, None);
+        let c = RobotConfig::from_toml_str(
+            "[needle]\ncurvature_per_mm = 0.003\nlayers = [{ from_mm = 10.0, curvature_per_mm = 0.001 }]\n",
+        )
+        .unwrap();
+        let n = c.needle.expect("[needle] given");
+        assert_eq!(n.curvature_per_mm, 0.003);
+        assert_eq!(n.tissue_entry_mm, 21.2);
+        assert_eq!(
+            n.mean_profile(),
+            CurvatureProfile::new(vec![(0.0, 0.003), (10.0, 0.001)])
+        );
+        let typo = RobotConfig::from_toml_str("[needle]\nbevel = 0.0\n").unwrap_err();
+        assert!(typo.to_string().contains("bevel"), "{typo}");
+        let zero = RobotConfig::from_toml_str("[needle]\nimage_every_s = 0.0\n").unwrap_err();
+        assert!(zero.to_string().contains("needle.image_every_s"), "{zero}");
+    }
+
     use super::*;
     use approx::assert_relative_eq;
 

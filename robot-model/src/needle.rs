@@ -20,7 +20,16 @@
 use nalgebra::{Point3, Unit, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::config::ConfigError;
+/// A `[needle]` setting that makes no needle: the field (its TOML path)
+/// and what is wrong with its value.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("field `{field}`: {reason}")]
+pub struct NeedleSettingError {
+    /// TOML path of the field, e.g. `needle.image_every_s`.
+    pub field: &'static str,
+    /// What is wrong with it.
+    pub reason: String,
+}
 
 /// A tissue layer: past `from_mm` of depth, the tip bends at its own
 /// curvature.
@@ -92,8 +101,8 @@ impl Default for NeedleConfig {
 
 impl NeedleConfig {
     /// Refuses settings that make no needle, naming the field and value.
-    pub fn check(&self) -> Result<(), ConfigError> {
-        let invalid = |field: &'static str, reason: String| ConfigError::Invalid { field, reason };
+    pub fn check(&self) -> Result<(), NeedleSettingError> {
+        let invalid = |field: &'static str, reason: String| NeedleSettingError { field, reason };
         let finite_at_least_zero = [
             ("needle.tissue_entry_mm", self.tissue_entry_mm),
             ("needle.curvature_sd_per_mm", self.curvature_sd_per_mm),
@@ -485,27 +494,6 @@ mod tests {
             layers.contains("needle.layers") && layers.contains("layer 2 begins at 5 mm"),
             "{layers}"
         );
-    }
-
-    #[test]
-    fn a_needle_section_parses_with_its_layers_and_a_bad_field_is_named() {
-        use crate::RobotConfig;
-        assert_eq!(RobotConfig::default().needle, None);
-        let c = RobotConfig::from_toml_str(
-            "[needle]\ncurvature_per_mm = 0.003\nlayers = [{ from_mm = 10.0, curvature_per_mm = 0.001 }]\n",
-        )
-        .unwrap();
-        let n = c.needle.expect("[needle] given");
-        assert_eq!(n.curvature_per_mm, 0.003);
-        assert_eq!(n.tissue_entry_mm, 21.2);
-        assert_eq!(
-            n.mean_profile(),
-            CurvatureProfile::new(vec![(0.0, 0.003), (10.0, 0.001)])
-        );
-        let typo = RobotConfig::from_toml_str("[needle]\nbevel = 0.0\n").unwrap_err();
-        assert!(typo.to_string().contains("bevel"), "{typo}");
-        let zero = RobotConfig::from_toml_str("[needle]\nimage_every_s = 0.0\n").unwrap_err();
-        assert!(zero.to_string().contains("needle.image_every_s"), "{zero}");
     }
 
     proptest! {
