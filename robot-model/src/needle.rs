@@ -17,8 +17,10 @@
 //! robot holds it (translation, rotation) fixes `entry`, d and b; this
 //! module only takes them, in any frame, and is pure.
 
-use nalgebra::{Point3, Unit, Vector3};
+use nalgebra::{Point3, Unit, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
+
+use crate::kinematics::{ExitAngle, Joints};
 
 /// A `[needle]` setting that makes no needle: the field (its TOML path)
 /// and what is wrong with its value.
@@ -341,6 +343,86 @@ pub fn target_push(config: &NeedleConfig, tip_depth_mm: f64, target_depth_mm: f6
     )
 }
 
+/// The bent tip at insertion `insertion_mm` in the end-effector's frame
+/// (translation and rotation at home): the straight needle to the entry,
+/// then the arcs of `profile`. Translation and rotation carry it as they
+/// carry the straight tip, since the bevel turns with the needle.
+pub fn bent_tip_home(
+    insertion_mm: f64,
+    exit_angle: ExitAngle,
+    config: &NeedleConfig,
+    profile: &CurvatureProfile,
+) -> Point3<f64> {
+    let (sin_a, cos_a) = exit_angle.radians().sin_cos();
+    let d = Unit::new_unchecked(Vector3::new(-sin_a, 0.0, cos_a));
+    let entry = Point3::origin() + d.into_inner() * config.tissue_entry_mm;
+    let needle = BentNeedle {
+        entry,
+        direction: d,
+        bevel: bevel_direction(&d, &Vector3::z(), config.bevel_deg),
+        profile: profile.clone(),
+    };
+    needle.tip(config.depth_mm(insertion_mm))
+}
+
+/// Joints that put the bent tip on `target` (robot frame, mm) as the model
+/// predicts the bend (`profile`) and, with `push`, the tissue's push of the
+/// target (aiming where it will have been pushed to). The tip's distance
+/// from the axis fixes the insertion (by bisection: it grows with the
+/// insertion), the bearing the rotation, the height the translation; with
+/// the push, three rounds, since its direction turns with the rotation.
+/// None for a target on the axis or out of the needle's reach.
+pub fn aim(
+    target: &Point3<f64>,
+    exit_angle: ExitAngle,
+    config: &NeedleConfig,
+    profile: &CurvatureProfile,
+    push: bool,
+) -> Option<Joints> {
+    let tip = |l: f64| bent_tip_home(l, exit_angle, config, profile);
+    let solve = |x: &Point3<f64>| -> Option<Joints> {
+        let radial = x.coords.xy().norm();
+        if radial <= 1e-6 {
+            return None;
+        }
+        let (mut lo, mut hi) = (0.0, 4.0 * radial / exit_angle.radians().sin() + 100.0);
+        if tip(hi).coords.xy().norm() < radial {
+            return None;
+        }
+        for _ in 0..100 {
+            let mid = 0.5 * (lo + hi);
+            if tip(mid).coords.xy().norm() < radial {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        let l = 0.5 * (lo + hi);
+        let p = tip(l);
+        // The bearing's difference, taken the short way round.
+        let turn = x.y.atan2(x.x) - p.y.atan2(p.x);
+        let rotation_rad = turn.sin().atan2(turn.cos());
+        Some(Joints {
+            translation_mm: x.z - p.z,
+            rotation_rad,
+            insertion_mm: l,
+        })
+    };
+    let mut q = solve(target)?;
+    if push {
+        let (sin_a, cos_a) = exit_angle.radians().sin_cos();
+        let d = Unit::new_unchecked(Vector3::new(-sin_a, 0.0, cos_a));
+        let b = bevel_direction(&d, &Vector3::z(), config.bevel_deg);
+        let home_push =
+            d.into_inner() * config.target_push_mm + b.into_inner() * config.target_push_lateral_mm;
+        for _ in 0..3 {
+            let turned = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), q.rotation_rad);
+            q = solve(&(target + turned * home_push))?;
+        }
+    }
+    Some(q)
+}
+
 /// The sweep: the largest sideways distance (mm) between where points of
 /// the shaft inside tissue are now and the track they cut. `track` is the
 /// shaft's points from the entry to the tip along the track; `now` the same
@@ -494,6 +576,43 @@ mod tests {
             layers.contains("needle.layers") && layers.contains("layer 2 begins at 5 mm"),
             "{layers}"
         );
+    }
+
+    #[test]
+    fn the_aim_puts_the_models_bent_tip_on_the_target_and_the_pushed_target() {
+        use crate::kinematics::forward;
+        let exit = ExitAngle::SEED;
+        let c = NeedleConfig::default();
+        let profile = c.mean_profile();
+        let carried = |q: &Joints| {
+            let home = bent_tip_home(q.insertion_mm, exit, &c, &profile);
+            Point3::new(0.0, 0.0, q.translation_mm)
+                + UnitQuaternion::from_axis_angle(&Vector3::z_axis(), q.rotation_rad) * home.coords
+        };
+        for target in [
+            Point3::new(-40.0, 0.0, 50.0),
+            Point3::new(-30.0, 8.0, 45.0),
+            Point3::new(-50.0, -15.0, 70.0),
+        ] {
+            let q = aim(&target, exit, &c, &profile, false).unwrap();
+            assert_relative_eq!(carried(&q), target, epsilon = 1e-6);
+            assert!(q.rotation_rad.abs() < 0.5, "{q:?}");
+            // It differs from the straight aim by about the bend.
+            let straight = crate::kinematics::inverse(&target, exit).unwrap();
+            assert!((forward(&q, exit) - forward(&straight, exit)).norm() > 0.1);
+            // With the push: the tip lands where the push will have moved the target.
+            let pushed = aim(&target, exit, &c, &profile, true).unwrap();
+            let moved = carried(&pushed) - target;
+            assert_relative_eq!(moved.norm(), 1.5f64.hypot(0.4), epsilon = 1e-3);
+        }
+        // A straight needle aims as the straight kinematics do.
+        let flat = CurvatureProfile::constant(0.0);
+        let q = aim(&Point3::new(-40.0, 0.0, 50.0), exit, &c, &flat, false).unwrap();
+        let straight = crate::kinematics::inverse(&Point3::new(-40.0, 0.0, 50.0), exit).unwrap();
+        assert_relative_eq!(q.insertion_mm, straight.insertion_mm, epsilon = 1e-6);
+        assert_relative_eq!(q.rotation_rad, straight.rotation_rad, epsilon = 1e-9);
+        assert_relative_eq!(q.translation_mm, straight.translation_mm, epsilon = 1e-6);
+        assert!(aim(&Point3::new(0.0, 0.0, 40.0), exit, &c, &profile, false).is_none());
     }
 
     proptest! {

@@ -15,7 +15,7 @@ use anyhow::{Context, bail};
 use clap::Parser;
 use controller::servo::ServoMode;
 use integration_tests::closed_loop::{
-    Flight, fly_needle, fly_needle_straight, measured_transmissions,
+    Aim, Flight, fly_needle, fly_needle_aimed, fly_needle_straight, measured_transmissions,
 };
 use robot_model::{NeedleConfig, RobotConfig};
 
@@ -39,11 +39,18 @@ struct Args {
     /// target to target with the needle in.
     #[arg(long, value_enum, default_value_t = Strategy::Straight)]
     strategy: Strategy,
+    /// The aimed strategy's model of the tissue (a configuration with
+    /// `[needle]`); the defaults without, whatever the plant's tissue.
+    #[arg(long)]
+    model_config: Option<std::path::PathBuf>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 enum Strategy {
     Straight,
+    /// Aligns out of tissue and aims for the model's mean bend and push,
+    /// once, with no correction.
+    Aimed,
     AsIs,
 }
 
@@ -71,6 +78,13 @@ fn main() -> anyhow::Result<()> {
         }
         config.needle = Some(NeedleConfig::default());
     }
+    let model = match &args.model_config {
+        Some(path) => RobotConfig::read_file(Some(path))?
+            .needle
+            .context("the model configuration has no [needle]")?,
+        None => NeedleConfig::default(),
+    };
+    let aim = Aim::Bent(model);
     let transmissions = measured_transmissions(&config);
     let (mut error, mut deflection, mut sweep, mut per_target) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
@@ -86,6 +100,7 @@ fn main() -> anyhow::Result<()> {
         };
         let flown = match args.strategy {
             Strategy::Straight => fly_needle_straight(&flight, &config),
+            Strategy::Aimed => fly_needle_aimed(&flight, &config, &aim),
             Strategy::AsIs => fly_needle(&flight, &config),
         };
         for (result, truth) in &flown.outcome {

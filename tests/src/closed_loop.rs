@@ -13,7 +13,8 @@ use rand::{SeedableRng, rngs::StdRng};
 use registration::temporal::{DelaySearch, estimate_delay, tracked_joints};
 use registration::{CalibrationOptions, PoseEstimator, Registrar, calibrate};
 use robot_model::{
-    ExitAngle, MAX_ENCODER_RATE_HZ, RobotConfig, Transmission, transmissions_by_joint,
+    ExitAngle, Joints, MAX_ENCODER_RATE_HZ, RobotConfig, Transmission, forward, inverse,
+    transmissions_by_joint,
 };
 use shared_types::wire::{JointState, PoseStatus};
 use tracker_feed::plant::Simulation;
@@ -172,6 +173,24 @@ pub const STANDOFF_MM: f64 = 1.0;
 /// keeps the target's id. The insertion joint's range is opened down to
 /// the standoff for it, as the issue's `park_mm` asks of the robot.
 pub fn fly_needle_straight(flight: &Flight, config: &RobotConfig) -> NeedleFlight {
+    fly_needle_aimed(flight, config, &Aim::Straight)
+}
+
+/// Where an approach that aligns out of tissue aims the needle.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Aim {
+    /// At the target, as a straight line.
+    Straight,
+    /// Where a model's mean bend and push put the bent tip on the target
+    /// (`robot_model::needle::aim`), once, with no correction. The model
+    /// may differ from the plant's tissue: the test of a model that is
+    /// wrong.
+    Bent(robot_model::NeedleConfig),
+}
+
+/// [`fly_needle_straight`], aimed as `aim` says. The plant judges each
+/// insertion at its target, wherever the needle was aimed.
+pub fn fly_needle_aimed(flight: &Flight, config: &RobotConfig, aim: &Aim) -> NeedleFlight {
     let needle = config.needle.clone().expect("[needle]");
     let standoff = needle.tissue_entry_mm - STANDOFF_MM;
     let robot = config
@@ -184,27 +203,28 @@ pub fn fly_needle_straight(flight: &Flight, config: &RobotConfig) -> NeedleFligh
     // align point may put it a hair short.
     opened.limits.insertion_mm = Some([standoff - 0.5, max_insertion]);
     let mut plan: Vec<(u32, [f64; 3])> = Vec::new();
-    let mut previous: Option<robot_model::Joints> = None;
+    let mut previous: Option<Joints> = None;
+    let at = |q: &Joints, insertion_mm: f64| {
+        let tip = forward(&Joints { insertion_mm, ..*q }, exit);
+        [tip.x, tip.y, tip.z]
+    };
     for &(id, p) in &TARGETS {
-        let q = robot_model::inverse(&Point3::from(p), exit).expect("off the axis");
-        let at = |from: &robot_model::Joints| {
-            let tip = robot_model::forward(
-                &robot_model::Joints {
-                    insertion_mm: standoff,
-                    ..*from
-                },
-                exit,
-            );
-            [tip.x, tip.y, tip.z]
+        let target = Point3::from(p);
+        let q = match aim {
+            Aim::Straight => inverse(&target, exit).expect("off the axis"),
+            Aim::Bent(model) => {
+                robot_model::needle::aim(&target, exit, model, &model.mean_profile(), true)
+                    .expect("reachable")
+            }
         };
         if let Some(before) = previous {
-            plan.push((100 + id, at(&before)));
+            plan.push((100 + id, at(&before, standoff)));
         }
-        plan.push((200 + id, at(&q)));
-        plan.push((id, p));
+        plan.push((200 + id, at(&q, standoff)));
+        plan.push((id, at(&q, q.insertion_mm)));
         previous = Some(q);
     }
-    let (outcome, insertions) = fly_plan(flight, &opened, &plan, None);
+    let (outcome, insertions) = fly_plan_judged(flight, &opened, &plan, &TARGETS, None);
     NeedleFlight {
         outcome: outcome.into_iter().filter(|(r, _)| r.id < 100).collect(),
         insertions,
@@ -225,6 +245,19 @@ fn fly_plan(
     flight: &Flight,
     config: &RobotConfig,
     targets: &[(u32, [f64; 3])],
+    restart: Option<FeedRestart>,
+) -> (Outcome, Vec<(u32, InsertionRecord)>) {
+    fly_plan_judged(flight, config, targets, &[], restart)
+}
+
+/// [`fly_plan`], the plant judging the targets of `judged_at` (id, robot
+/// coordinates in mm) at those points instead of where the controller was
+/// sent: an aim that is not the target.
+fn fly_plan_judged(
+    flight: &Flight,
+    config: &RobotConfig,
+    targets: &[(u32, [f64; 3])],
+    judged_at: &[(u32, [f64; 3])],
     restart: Option<FeedRestart>,
 ) -> (Outcome, Vec<(u32, InsertionRecord)>) {
     let (robot, cal) = calibrated_robot(config);
@@ -325,7 +358,11 @@ fn fly_plan(
         }
         if let Some(c) = controller.step(now) {
             sim.command(&c.joints);
-            target = Some((c.target.id, c.target.scanner_mm));
+            let judged = judged_at.iter().find(|(id, _)| *id == c.target.id);
+            let scanner_mm = judged.map_or(c.target.scanner_mm, |(_, p)| {
+                robot.scanner_from_robot * Point3::from(*p)
+            });
+            target = Some((c.target.id, scanner_mm));
         }
         if let (Some(r), None, Some((id, _))) = (restart, died_ns, target) {
             if id == r.target_id {

@@ -375,3 +375,36 @@ fn a_straight_approach_that_aligns_out_of_tissue_inserts_once_a_target_and_barel
     assert_eq!(flown.outcome.len(), TARGETS.len());
     assert!(flown.outcome.iter().all(|(r, _)| r.converged));
 }
+
+/// Aimed for the bend and push its model predicts (the plant's own mean
+/// here), the needle lands nearer than aimed straight, most of all at the
+/// deepest target, where the bend is largest.
+#[test]
+fn aiming_for_the_predicted_bend_and_push_lands_nearer_than_aiming_straight() {
+    use integration_tests::closed_loop::{Aim, fly_needle_aimed, fly_needle_straight};
+    let needle = robot_model::NeedleConfig::default();
+    let config = RobotConfig {
+        needle: Some(needle.clone()),
+        ..RobotConfig::default()
+    };
+    let f = flight(ServoMode::Fused, 10.0, 150, 15, 5);
+    let straight = fly_needle_straight(&f, &config);
+    let aimed = fly_needle_aimed(&f, &config, &Aim::Bent(needle));
+    let error = |flown: &integration_tests::closed_loop::NeedleFlight, id: u32| {
+        flown
+            .outcome
+            .iter()
+            .find(|(r, _)| r.id == id)
+            .map(|(_, t)| t.error_mm)
+            .expect("target flown")
+    };
+    // Target 3 is the deepest (73.8 mm: 52.6 mm in tissue).
+    assert!(
+        error(&aimed, 3) + 1.0 < error(&straight, 3),
+        "aimed {:.3} mm, straight {:.3} mm",
+        error(&aimed, 3),
+        error(&straight, 3)
+    );
+    let total = |flown| (1..=4).map(|id| error(flown, id)).sum::<f64>();
+    assert!(total(&aimed) < total(&straight));
+}
