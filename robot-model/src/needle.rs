@@ -423,6 +423,86 @@ pub fn aim(
     Some(q)
 }
 
+/// One insertion's bend as its tip readings tell it: the bend vector
+/// c = κ·b of the small-angle path `tip(s) ≈ entry + d·s + c·s²/2`, fitted
+/// by least squares to the readings' sideways offsets from the needle's
+/// entry line (each weighted by s², as its offset grows). So it learns the
+/// curvature and the bevel's direction both, which a model can have wrong.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BendEstimate {
+    /// c = κ·b (1/mm).
+    pub bend_per_mm: Vector3<f64>,
+    /// Readings it rests on.
+    pub readings: usize,
+    /// The deepest of them (mm in tissue).
+    pub deepest_mm: f64,
+}
+
+impl BendEstimate {
+    /// κ (1/mm).
+    pub fn curvature_per_mm(&self) -> f64 {
+        self.bend_per_mm.norm()
+    }
+
+    /// The bevel's direction as `bevel_deg` reckons it about the needle's
+    /// direction `d` (from the plane of d and the robot's axis).
+    pub fn bevel_deg(&self, d: &Unit<Vector3<f64>>) -> f64 {
+        let p = bevel_direction(d, &Vector3::z(), 0.0);
+        let q = d.cross(&p);
+        self.bend_per_mm
+            .dot(&q)
+            .atan2(self.bend_per_mm.dot(&p))
+            .to_degrees()
+    }
+
+    /// Where the tip will be at depth `s_mm`: the arc of this κ toward this
+    /// bevel.
+    pub fn predict(&self, entry: &Point3<f64>, d: &Unit<Vector3<f64>>, s_mm: f64) -> Point3<f64> {
+        let k = self.curvature_per_mm();
+        if k < 1e-12 {
+            return entry + d.into_inner() * s_mm;
+        }
+        let b = self.bend_per_mm / k;
+        entry + d.into_inner() * ((k * s_mm).sin() / k) + b * ((1.0 - (k * s_mm).cos()) / k)
+    }
+
+    /// A model of the tissue with this bend as its mean: `prior` with the
+    /// curvature and bevel learned here, its layers dropped.
+    pub fn as_model(&self, prior: &NeedleConfig, d: &Unit<Vector3<f64>>) -> NeedleConfig {
+        NeedleConfig {
+            curvature_per_mm: self.curvature_per_mm(),
+            bevel_deg: self.bevel_deg(d),
+            layers: Vec::new(),
+            ..prior.clone()
+        }
+    }
+}
+
+/// [`BendEstimate`] from `readings` (depth past the entry in mm, the tip
+/// seen, in the frame of `entry` and `d`); readings out of tissue are
+/// left out. None with fewer than two in tissue.
+pub fn estimate_bend(
+    entry: &Point3<f64>,
+    d: &Unit<Vector3<f64>>,
+    readings: &[(f64, Point3<f64>)],
+) -> Option<BendEstimate> {
+    let (mut num, mut den, mut n, mut deepest) = (Vector3::zeros(), 0.0, 0usize, 0.0f64);
+    for (s, tip) in readings.iter().filter(|(s, _)| *s > 0.0) {
+        let off = tip - entry;
+        let sideways = off - d.into_inner() * d.dot(&off);
+        let w = s * s / 2.0;
+        num += sideways * w;
+        den += w * w;
+        n += 1;
+        deepest = deepest.max(*s);
+    }
+    (n >= 2 && den > 0.0).then(|| BendEstimate {
+        bend_per_mm: num / den,
+        readings: n,
+        deepest_mm: deepest,
+    })
+}
+
 /// The sweep: the largest sideways distance (mm) between where points of
 /// the shaft inside tissue are now and the track they cut. `track` is the
 /// shaft's points from the entry to the tip along the track; `now` the same
@@ -613,6 +693,34 @@ mod tests {
         assert_relative_eq!(q.rotation_rad, straight.rotation_rad, epsilon = 1e-9);
         assert_relative_eq!(q.translation_mm, straight.translation_mm, epsilon = 1e-6);
         assert!(aim(&Point3::new(0.0, 0.0, 40.0), exit, &c, &profile, false).is_none());
+    }
+
+    #[test]
+    fn the_bend_estimate_finds_the_curvature_and_the_bevel_from_noiseless_readings() {
+        let d = Unit::new_normalize(Vector3::new(-1.0, 0.0, 1.0));
+        let entry = Point3::new(-15.0, 0.0, 15.0);
+        for (k, bevel) in [(0.002, 90.0), (0.003, 0.0), (0.0015, 180.0), (0.002, -45.0)] {
+            let needle = BentNeedle {
+                entry,
+                direction: d,
+                bevel: bevel_direction(&d, &Vector3::z(), bevel),
+                profile: CurvatureProfile::constant(k),
+            };
+            let readings: Vec<_> = (1..=10)
+                .map(|i| f64::from(i) * 3.0)
+                .map(|s| (s, needle.tip(s)))
+                .collect();
+            let e = estimate_bend(&entry, &d, &readings).unwrap();
+            assert_eq!(e.readings, 10);
+            assert_relative_eq!(e.curvature_per_mm(), k, max_relative = 0.01);
+            let turned = (e.bevel_deg(&d) - bevel + 540.0).rem_euclid(360.0) - 180.0;
+            assert!(turned.abs() < 0.5, "bevel {bevel}: {}", e.bevel_deg(&d));
+            // Its prediction at 50 mm is within a few hundredths of the path's.
+            assert!((e.predict(&entry, &d, 50.0) - needle.tip(50.0)).norm() < 0.05);
+            let model = e.as_model(&NeedleConfig::default(), &d);
+            assert_relative_eq!(model.curvature_per_mm, e.curvature_per_mm());
+        }
+        assert!(estimate_bend(&entry, &d, &[(5.0, entry), (-1.0, entry)]).is_none());
     }
 
     proptest! {

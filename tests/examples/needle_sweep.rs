@@ -17,6 +17,7 @@ use controller::servo::ServoMode;
 use integration_tests::closed_loop::{
     Aim, Flight, fly_needle, fly_needle_aimed, fly_needle_straight, measured_transmissions,
 };
+use integration_tests::needle_flight::fly_needle_compensated;
 use robot_model::{NeedleConfig, RobotConfig};
 
 #[derive(Parser)]
@@ -51,6 +52,9 @@ enum Strategy {
     /// Aligns out of tissue and aims for the model's mean bend and push,
     /// once, with no correction.
     Aimed,
+    /// Aimed, then judged from the tip readings partway in, and re-inserted
+    /// with what was learned where it would miss.
+    Compensated,
     AsIs,
 }
 
@@ -60,8 +64,9 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 
 fn summary(name: &str, mut values: Vec<f64>) {
     values.sort_by(f64::total_cmp);
+    let mean = values.iter().sum::<f64>() / values.len().max(1) as f64;
     println!(
-        "{name:32} median {:7.3}  p90 {:7.3}  max {:7.3}  (n {})",
+        "{name:32} mean {mean:7.3}  median {:7.3}  p90 {:7.3}  max {:7.3}  (n {})",
         quantile(&values, 0.5),
         quantile(&values, 0.9),
         values.last().copied().unwrap_or(f64::NAN),
@@ -101,6 +106,12 @@ fn main() -> anyhow::Result<()> {
         let flown = match args.strategy {
             Strategy::Straight => fly_needle_straight(&flight, &config),
             Strategy::Aimed => fly_needle_aimed(&flight, &config, &aim),
+            Strategy::Compensated => {
+                let Aim::Bent(model) = &aim else {
+                    unreachable!("the aim is the model's")
+                };
+                fly_needle_compensated(&flight, &config, model).flown
+            }
             Strategy::AsIs => fly_needle(&flight, &config),
         };
         for (result, truth) in &flown.outcome {

@@ -37,7 +37,7 @@ const MS: u64 = 1_000_000;
 
 /// The robot of `config`'s plant, and the calibration of it every flight
 /// registers with (from a synthetic calibration recording).
-fn calibrated_robot(config: &RobotConfig) -> (SyntheticRobot, Calibration) {
+pub(crate) fn calibrated_robot(config: &RobotConfig) -> (SyntheticRobot, Calibration) {
     let mut rng = StdRng::seed_from_u64(config.plant.seed);
     let robot = SyntheticRobot::random(&mut rng, config.plant.markers, ExitAngle::SEED);
     let rec = record_calibration(
@@ -224,7 +224,9 @@ pub fn fly_needle_aimed(flight: &Flight, config: &RobotConfig, aim: &Aim) -> Nee
         plan.push((id, at(&q, q.insertion_mm)));
         previous = Some(q);
     }
-    let (outcome, insertions) = fly_plan_judged(flight, &opened, &plan, &TARGETS, None);
+    let judged = |id: u32| TARGETS.iter().find(|(t, _)| *t == id).map(|(_, p)| *p);
+    let (outcome, insertions) =
+        fly_plan_judged(flight, &opened, &plan, &judged, None, &mut NoNavigator);
     NeedleFlight {
         outcome: outcome.into_iter().filter(|(r, _)| r.id < 100).collect(),
         insertions,
@@ -247,24 +249,62 @@ fn fly_plan(
     targets: &[(u32, [f64; 3])],
     restart: Option<FeedRestart>,
 ) -> (Outcome, Vec<(u32, InsertionRecord)>) {
-    fly_plan_judged(flight, config, targets, &[], restart)
+    fly_plan_judged(
+        flight,
+        config,
+        targets,
+        &|_| None,
+        restart,
+        &mut NoNavigator,
+    )
 }
 
-/// [`fly_plan`], the plant judging the targets of `judged_at` (id, robot
-/// coordinates in mm) at those points instead of where the controller was
-/// sent: an aim that is not the target.
-fn fly_plan_judged(
+/// What a navigator driving a flight sees each millisecond: the time, the
+/// controller (to read and to give targets), the encoders, and the tip
+/// readings delivered this step, in the calibration's robot frame.
+pub struct NavigatorView<'a> {
+    /// Simulated time (ns).
+    pub now_ns: u64,
+    /// The controller, to read its results and hand it targets.
+    pub controller: &'a mut Controller,
+    /// The encoders' reading now.
+    pub encoders: Joints,
+    /// Tip readings delivered now (robot frame, as the calibration maps them).
+    pub tips: &'a [Point3<f64>],
+}
+
+/// Drives a flight's targets beyond the list it began with: called every
+/// millisecond, before the flight looks whether the controller is done.
+pub trait Navigator {
+    /// One millisecond's look.
+    fn step(&mut self, view: NavigatorView<'_>);
+}
+
+/// A flight of a fixed target list.
+struct NoNavigator;
+
+impl Navigator for NoNavigator {
+    fn step(&mut self, _: NavigatorView<'_>) {}
+}
+
+/// [`fly_plan`], the plant judging a target at `judged_at(id)` (robot
+/// coordinates in mm) where it gives one instead of where the controller
+/// was sent (an aim that is not the target), and `navigator` driving the
+/// targets as it goes.
+pub(crate) fn fly_plan_judged(
     flight: &Flight,
     config: &RobotConfig,
     targets: &[(u32, [f64; 3])],
-    judged_at: &[(u32, [f64; 3])],
+    judged_at: &dyn Fn(u32) -> Option<[f64; 3]>,
     restart: Option<FeedRestart>,
+    navigator: &mut dyn Navigator,
 ) -> (Outcome, Vec<(u32, InsertionRecord)>) {
     let (robot, cal) = calibrated_robot(config);
     let estimator = PoseEstimator::new(&cal, config.registration);
     let mut sim = plant(&robot, config, flight.noise_seed);
     // The target each insertion into tissue was made for, in order.
     let mut insertion_targets: Vec<u32> = Vec::new();
+    let mut tips: Vec<Point3<f64>> = Vec::new();
     let mut rng = StdRng::seed_from_u64(flight.noise_seed);
     // Targets are given in robot coordinates and mapped with the *true* pose,
     // so the true error includes the calibration's own error.
@@ -344,7 +384,11 @@ fn fly_plan_judged(
             let sample = sim.observe(now, &mut rng);
             timing.acquired(now, sample, &mut rng);
         }
+        tips.clear();
         while let Some(sample) = timing.deliver(now) {
+            if let Some(tip) = sample.tip {
+                tips.push(cal.robot_from_scanner() * tip);
+            }
             let wire = sample.to_wire(sample.t_ns).expect("4 markers");
             let pose = estimator.estimate_sample(&wire, now);
             match pose.status() {
@@ -358,9 +402,8 @@ fn fly_plan_judged(
         }
         if let Some(c) = controller.step(now) {
             sim.command(&c.joints);
-            let judged = judged_at.iter().find(|(id, _)| *id == c.target.id);
-            let scanner_mm = judged.map_or(c.target.scanner_mm, |(_, p)| {
-                robot.scanner_from_robot * Point3::from(*p)
+            let scanner_mm = judged_at(c.target.id).map_or(c.target.scanner_mm, |p| {
+                robot.scanner_from_robot * Point3::from(p)
             });
             target = Some((c.target.id, scanner_mm));
         }
@@ -372,6 +415,12 @@ fn fly_plan_judged(
         if let Some((id, p)) = target {
             card.record(id, (sim.true_tip() - sim.displaced_target(&p)).norm(), now);
         }
+        navigator.step(NavigatorView {
+            now_ns: now,
+            controller: &mut controller,
+            encoders: e,
+            tips: &tips,
+        });
         if controller.done() {
             break;
         }

@@ -7,6 +7,7 @@
 //! `cargo test --workspace` never runs a stale binary.
 
 pub mod closed_loop;
+pub mod needle_flight;
 pub mod stops;
 
 use std::path::{Path, PathBuf};

@@ -408,3 +408,54 @@ fn aiming_for_the_predicted_bend_and_push_lands_nearer_than_aiming_straight() {
     let total = |flown| (1..=4).map(|id| error(flown, id)).sum::<f64>();
     assert!(total(&aimed) < total(&straight));
 }
+
+/// The compensated strategy (simulated time): no target takes more than
+/// `max_insertions`, every insertion it makes is one the plant saw enter
+/// tissue (so it left tissue between them), only an insertion it judged a
+/// miss is followed by another for the same target, and with the tissue's
+/// bevel turned from what its model says, what it learns turns toward the
+/// truth.
+#[test]
+fn the_compensated_strategy_reinserts_only_what_it_judged_a_miss_and_learns_the_bevel() {
+    use integration_tests::needle_flight::fly_needle_compensated;
+    use robot_model::NeedleConfig;
+    let model = NeedleConfig::default();
+    let plant = NeedleConfig {
+        bevel_deg: 180.0,
+        ..NeedleConfig::default()
+    };
+    let config = RobotConfig {
+        needle: Some(plant),
+        ..RobotConfig::default()
+    };
+    let flown =
+        fly_needle_compensated(&flight(ServoMode::Fused, 10.0, 150, 15, 7), &config, &model);
+    assert_eq!(flown.flown.outcome.len(), 4, "every target ends");
+    assert_eq!(
+        flown.log.len(),
+        flown.flown.insertions.len(),
+        "{:?}",
+        flown.log
+    );
+    for (made, (seen_for, seen)) in flown.log.iter().zip(&flown.flown.insertions) {
+        assert_eq!(made.target, *seen_for);
+        assert!(made.attempt <= model.max_insertions, "{made:?}");
+        assert!(seen.sweep_mm < 0.5, "{seen:?}");
+    }
+    for pair in flown.log.windows(2) {
+        let again = pair[1].target == pair[0].target;
+        assert_eq!(again, pair[0].retracted, "{pair:?}");
+    }
+    // What it learned of the bevel, over every judged insertion: nearer
+    // the tissue's 180° than the model's 90°.
+    let (mut near_truth, mut near_model) = (0, 0);
+    for bevel in flown.log.iter().filter_map(|l| l.learned_bevel_deg) {
+        let off = |deg: f64| ((bevel - deg + 540.0).rem_euclid(360.0) - 180.0).abs();
+        if off(180.0) < off(90.0) {
+            near_truth += 1;
+        } else {
+            near_model += 1;
+        }
+    }
+    assert!(near_truth > near_model, "{near_truth} against {near_model}");
+}
