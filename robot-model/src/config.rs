@@ -18,6 +18,7 @@ use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
 use crate::kinematics::ExitAngle;
+use crate::settings::{SettingError, require};
 use crate::workspace::{JointRange, Robot, Workspace};
 
 /// The anatomy the workspace is derived from (the seed's §"workspace").
@@ -552,6 +553,15 @@ pub enum ConfigError {
     },
 }
 
+impl From<SettingError> for ConfigError {
+    fn from(e: SettingError) -> Self {
+        ConfigError::Invalid {
+            field: e.field,
+            reason: e.reason,
+        }
+    }
+}
+
 /// A configuration file that cannot be read or used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("robot configuration {path}: {problem}")]
@@ -597,10 +607,7 @@ impl RobotConfig {
         config.check_fault_settings()?;
         config.zframe.robot_from_zframe()?;
         if let Some(needle) = &config.needle {
-            needle.check().map_err(|e| ConfigError::Invalid {
-                field: e.field,
-                reason: e.reason,
-            })?;
+            needle.check()?;
         }
         Ok(config)
     }
@@ -826,22 +833,6 @@ impl Anatomy {
             rotation_rad: range(-rotation, rotation),
             insertion_mm: range(near / sin_a, (near + d) / sin_a),
         })
-    }
-}
-
-/// Refuses the first of `fields` that `ok` refuses: its value "must
-/// `must`".
-fn require(
-    fields: &[(&'static str, f64)],
-    ok: impl Fn(f64) -> bool,
-    must: &str,
-) -> Result<(), ConfigError> {
-    match fields.iter().find(|(_, v)| !ok(*v)) {
-        Some(&(field, value)) => Err(ConfigError::Invalid {
-            field,
-            reason: format!("{value} must {must}"),
-        }),
-        None => Ok(()),
     }
 }
 

@@ -36,6 +36,7 @@ mod config;
 mod end_effector;
 mod kinematics;
 pub mod needle;
+mod settings;
 mod transmission;
 mod workspace;
 
@@ -47,6 +48,7 @@ pub use config::{
 pub use end_effector::{MeasuredJoints, measured_joints};
 pub use kinematics::{ExitAngle, ExitAngleError, Joints, OnAxis, forward, inverse, needle_frame};
 pub use needle::NeedleConfig;
+pub use settings::SettingError;
 pub use transmission::{
     BiasChange, MotorPlace, Transmission, TransmissionError, transmissions_by_joint,
 };

@@ -21,17 +21,7 @@ use nalgebra::{Point3, Unit, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::kinematics::{ExitAngle, Joints};
-
-/// A `[needle]` setting that makes no needle: the field (its TOML path)
-/// and what is wrong with its value.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("field `{field}`: {reason}")]
-pub struct NeedleSettingError {
-    /// TOML path of the field, e.g. `needle.image_every_s`.
-    pub field: &'static str,
-    /// What is wrong with it.
-    pub reason: String,
-}
+use crate::settings::{SettingError, require};
 
 /// A tissue layer: past `from_mm` of depth, the tip bends at its own
 /// curvature.
@@ -103,9 +93,9 @@ impl Default for NeedleConfig {
 
 impl NeedleConfig {
     /// Refuses settings that make no needle, naming the field and value.
-    pub fn check(&self) -> Result<(), NeedleSettingError> {
-        let invalid = |field: &'static str, reason: String| NeedleSettingError { field, reason };
-        let finite_at_least_zero = [
+    pub fn check(&self) -> Result<(), SettingError> {
+        let invalid = |field: &'static str, reason: String| SettingError { field, reason };
+        let at_least_zero = [
             ("needle.tissue_entry_mm", self.tissue_entry_mm),
             ("needle.curvature_sd_per_mm", self.curvature_sd_per_mm),
             ("needle.target_push_mm", self.target_push_mm),
@@ -113,27 +103,17 @@ impl NeedleConfig {
             ("needle.image_noise_mm", self.image_noise_mm),
             ("needle.park_mm", self.park_mm),
         ];
-        for (field, v) in finite_at_least_zero {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(invalid(field, format!("{v} must be ≥ 0")));
-            }
-        }
-        for (field, v) in [
+        require(&at_least_zero, |v| v.is_finite() && v >= 0.0, "be ≥ 0")?;
+        let positive = [
             ("needle.target_push_ramp_mm", self.target_push_ramp_mm),
             ("needle.image_every_s", self.image_every_s),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(invalid(field, format!("{v} must be > 0")));
-            }
-        }
-        for (field, v) in [
+        ];
+        require(&positive, |v| v.is_finite() && v > 0.0, "be > 0")?;
+        let numbers = [
             ("needle.curvature_per_mm", self.curvature_per_mm),
             ("needle.bevel_deg", self.bevel_deg),
-        ] {
-            if !v.is_finite() {
-                return Err(invalid(field, format!("{v} must be a number")));
-            }
-        }
+        ];
+        require(&numbers, f64::is_finite, "be a number")?;
         if self.park_mm > self.tissue_entry_mm {
             return Err(invalid(
                 "needle.park_mm",

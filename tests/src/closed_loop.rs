@@ -191,17 +191,8 @@ pub enum Aim {
 /// [`fly_needle_straight`], aimed as `aim` says. The plant judges each
 /// insertion at its target, wherever the needle was aimed.
 pub fn fly_needle_aimed(flight: &Flight, config: &RobotConfig, aim: &Aim) -> NeedleFlight {
-    let needle = config.needle.clone().expect("[needle]");
-    let standoff = needle.tissue_entry_mm - STANDOFF_MM;
-    let robot = config
-        .robot()
-        .expect("a configuration RobotConfig accepted");
-    let exit = robot.exit_angle();
-    let max_insertion = robot.workspace().insertion_mm.hi();
-    let mut opened = config.clone();
-    // Half a millimetre below the standoff: the calibration's view of an
-    // align point may put it a hair short.
-    opened.limits.insertion_mm = Some([standoff - 0.5, max_insertion]);
+    let (opened, standoff) = opened_to_standoff(config);
+    let exit = opened.robot().expect("opened limits").exit_angle();
     let mut plan: Vec<(u32, [f64; 3])> = Vec::new();
     let mut previous: Option<Joints> = None;
     let at = |q: &Joints, insertion_mm: f64| {
@@ -231,6 +222,22 @@ pub fn fly_needle_aimed(flight: &Flight, config: &RobotConfig, aim: &Aim) -> Nee
         outcome: outcome.into_iter().filter(|(r, _)| r.id < 100).collect(),
         insertions,
     }
+}
+
+/// `config` with the insertion joint's range opened down to the standoff
+/// out of tissue (as the issue's `park_mm` asks of the robot), and that
+/// standoff (mm of insertion). `config` must have `[needle]`.
+pub(crate) fn opened_to_standoff(config: &RobotConfig) -> (RobotConfig, f64) {
+    let needle = config.needle.as_ref().expect("[needle]");
+    let standoff = needle.tissue_entry_mm - STANDOFF_MM;
+    let robot = config
+        .robot()
+        .expect("a configuration RobotConfig accepted");
+    let mut opened = config.clone();
+    // Half a millimetre below the standoff: the calibration's view of an
+    // align point may put it a hair short.
+    opened.limits.insertion_mm = Some([standoff - 0.5, robot.workspace().insertion_mm.hi()]);
+    (opened, standoff)
 }
 
 /// The plant of a flight: the configuration's, with its needle in tissue

@@ -275,14 +275,8 @@ pub fn fly_needle_compensated(
     config: &RobotConfig,
     model: &NeedleConfig,
 ) -> CompensatedFlight {
-    let needle = config.needle.clone().expect("[needle]");
-    let robot = config
-        .robot()
-        .expect("a configuration RobotConfig accepted");
-    let exit = robot.exit_angle();
-    let standoff = needle.tissue_entry_mm - STANDOFF_MM;
-    let mut opened = config.clone();
-    opened.limits.insertion_mm = Some([standoff - 0.5, robot.workspace().insertion_mm.hi()]);
+    let (opened, _) = crate::closed_loop::opened_to_standoff(config);
+    let exit = opened.robot().expect("opened limits").exit_angle();
     let (true_robot, cal) = crate::closed_loop::calibrated_robot(config);
     // The targets as the controller has them: placed with the true pose,
     // seen through the calibration.
