@@ -1,6 +1,8 @@
 //! The compensated needle strategy flown in simulated time: a navigator
 //! over the pure controller, as a prototype of what the controller's
 //! `--needle-strategy compensated` is to do (issue "The needle in tissue").
+//! Its judging point and tolerance were chosen on a small grid (docs/
+//! decisions.md, "The needle in tissue, first part").
 //!
 //! For each target it aims for the bend and push its model predicts
 //! (`robot_model::needle::aim`), aligns with the tip out of tissue, and
@@ -24,9 +26,9 @@ use crate::closed_loop::{
 };
 
 /// How far into the aimed depth in tissue the bend is judged.
-pub const CHECK_AT_SHARE: f64 = 0.6;
+pub const CHECK_AT_SHARE: f64 = 0.7;
 /// A predicted miss beyond this re-inserts (mm).
-pub const MISS_TOLERANCE_MM: f64 = 0.5;
+pub const MISS_TOLERANCE_MM: f64 = 0.6;
 
 /// One insertion of the compensated strategy.
 #[derive(Debug, Clone, PartialEq)]
