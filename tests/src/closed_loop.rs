@@ -170,7 +170,8 @@ pub const STANDOFF_MM: f64 = 1.0;
 /// an align to its translation and rotation with the tip [`STANDOFF_MM`]
 /// short of the tissue, then the insertion to it. The retract and align
 /// are targets of their own (ids 100 + id and 200 + id); the insertion
-/// keeps the target's id. The insertion joint's range is opened down to
+/// keeps the target's id. Retracts and insertions move the insertion
+/// alone. The insertion joint's range is opened down to
 /// the standoff for it, as the issue's `park_mm` asks of the robot.
 pub fn fly_needle_straight(flight: &Flight, config: &RobotConfig) -> NeedleFlight {
     fly_needle_aimed(flight, config, &Aim::Straight)
@@ -216,8 +217,16 @@ pub fn fly_needle_aimed(flight: &Flight, config: &RobotConfig, aim: &Aim) -> Nee
         previous = Some(q);
     }
     let judged = |id: u32| TARGETS.iter().find(|(t, _)| *t == id).map(|(_, p)| *p);
+    // Retracts and insertions move the insertion alone: the needle is in
+    // tissue for them.
+    let mut insert_only = InsertOnly(
+        plan.iter()
+            .map(|(id, _)| *id)
+            .filter(|id| *id < 200)
+            .collect(),
+    );
     let (outcome, insertions) =
-        fly_plan_judged(flight, &opened, &plan, &judged, None, &mut NoNavigator);
+        fly_plan_judged(flight, &opened, &plan, &judged, None, &mut insert_only);
     NeedleFlight {
         outcome: outcome.into_iter().filter(|(r, _)| r.id < 100).collect(),
         insertions,
@@ -285,6 +294,18 @@ pub struct NavigatorView<'a> {
 pub trait Navigator {
     /// One millisecond's look.
     fn step(&mut self, view: NavigatorView<'_>);
+}
+
+/// Marks its targets insert-only ([`Controller::insert_only`]) at the
+/// first step.
+struct InsertOnly(Vec<u32>);
+
+impl Navigator for InsertOnly {
+    fn step(&mut self, view: NavigatorView<'_>) {
+        for id in self.0.drain(..) {
+            view.controller.insert_only(id);
+        }
+    }
 }
 
 /// A flight of a fixed target list.

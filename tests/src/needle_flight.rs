@@ -224,12 +224,14 @@ impl crate::closed_loop::Navigator for Compensated {
                     predicted_miss_mm: None,
                     retracted: false,
                 });
+                view.controller.insert_only(id);
                 view.controller.add_target(self.spec(id, &self.aim));
                 self.phase = Phase::Inserting(id);
             }
             Phase::Inserting(id) => {
                 if self.judge(view.tips) {
                     let back = self.fresh_id();
+                    view.controller.insert_only(back);
                     view.controller
                         .replace_targets(self.spec(back, &self.at_standoff(&self.aim)));
                     self.phase = Phase::Retracting(back);
@@ -242,6 +244,7 @@ impl crate::closed_loop::Navigator for Compensated {
                         return;
                     }
                     let back = self.fresh_id();
+                    view.controller.insert_only(back);
                     view.controller
                         .add_target(self.spec(back, &self.at_standoff(&self.aim)));
                     self.phase = Phase::Retracting(back);

@@ -332,6 +332,8 @@ pub struct Controller {
     /// A START_UP (its seq, when it came) waiting for the drives' first
     /// reading.
     start_up_pending: Option<(u64, u64)>,
+    /// Targets that move the insertion only ([`Controller::insert_only`]).
+    insert_only: std::collections::BTreeSet<u32>,
 }
 
 const NS_PER_S: f64 = 1e9;
@@ -380,6 +382,7 @@ impl Controller {
             command_speed: [0.0; 3],
             no_encoder_publisher: false,
             start_up_pending: None,
+            insert_only: std::collections::BTreeSet::new(),
         }
     }
 
@@ -481,10 +484,14 @@ impl Controller {
         let active = self.active.as_mut()?;
         let goal = active.goal;
         let previous = self.command.unwrap_or(goal);
-        let next =
+        let mut next =
             robot
                 .workspace()
                 .clamp(&self.tracking.step(&goal, &previous, &pose.measured, now_ns));
+        if self.insert_only.contains(&active.spec.id) {
+            next.translation_mm = previous.translation_mm;
+            next.rotation_rad = previous.rotation_rad;
+        }
         self.tracking.sent(&goal, &next, now_ns);
         self.command = Some(next);
         let seen = self.tracking.seen(&next);
@@ -515,7 +522,11 @@ impl Controller {
         // chased past it, the leg would never arrive.
         let w = robot.workspace();
         let ranges = [w.translation_mm, w.rotation_rad, w.insertion_mm];
+        let held = self.insert_only.contains(&active.spec.id);
         let allowed: [f64; 3] = std::array::from_fn(|j| {
+            if held && j < 2 {
+                return active.start_motor[j];
+            }
             let lo = (ranges[j].lo() - bias[j]).min(active.start_motor[j]);
             let hi = (ranges[j].hi() - bias[j]).max(active.start_motor[j]);
             goal[j].clamp(lo, hi)

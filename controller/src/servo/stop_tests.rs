@@ -295,3 +295,34 @@ fn a_start_up_before_the_drives_have_reported_is_answered_by_their_first_reading
             .contains("no reading from the drives")
     );
 }
+
+#[test]
+fn an_insert_only_target_moves_the_insertion_alone_and_holds_the_rest_where_it_found_them() {
+    let mut r = Ideal::new();
+    let start = r.motors();
+    // A target that would need every joint to move.
+    let t = r.target(7, far());
+    r.controller.insert_only(7);
+    r.controller.add_target(t);
+    let sent = r.run(3000);
+    assert!(!sent.is_empty());
+    for c in &sent {
+        assert_eq!(c.joints.translation_mm, start[0], "{c:?}");
+        assert_eq!(c.joints.rotation_rad, start[1], "{c:?}");
+    }
+    assert!(
+        (r.motors()[2] - far().insertion_mm).abs() < 0.5,
+        "the insertion went to the target's: {:?}",
+        r.motors()
+    );
+    // Its tip cannot reach the target without the other joints, so it
+    // waits there; another target, not so marked, moves every joint.
+    let t = r.target(8, far());
+    r.controller.replace_targets(t);
+    r.run(3000);
+    assert!(
+        (r.motors()[0] - far().translation_mm).abs() < 0.5,
+        "{:?}",
+        r.motors()
+    );
+}

@@ -95,6 +95,13 @@ impl Controller {
         self.targets.label(id, label);
     }
 
+    /// Target `id` moves the needle's insertion only: translation and
+    /// rotation are held where the target found them (a needle in tissue
+    /// must not be moved sideways, which tears it).
+    pub fn insert_only(&mut self, id: u32) {
+        self.insert_only.insert(id);
+    }
+
     /// How each finished target ended, in order.
     pub fn results(&self) -> &[TargetResult] {
         self.targets.results()

@@ -351,9 +351,10 @@ fn the_needle_in_tissue_is_what_the_plant_judges_the_loop_by() {
     );
 }
 
-/// Aligning with the tip out of tissue, then inserting: one insertion a
-/// target, in order, and no drag through tissue (what remains is the
-/// servo's own corrections of translation and rotation as it inserts).
+/// Aligning with the tip out of tissue, then inserting with translation
+/// and rotation held: one insertion a target, in order, and no sweep
+/// beyond the 0.05 mm (what remains is a joint settling toward its
+/// held motor).
 #[test]
 fn a_straight_approach_that_aligns_out_of_tissue_inserts_once_a_target_and_barely_sweeps() {
     use integration_tests::closed_loop::{TARGETS, fly_needle_straight};
@@ -370,7 +371,7 @@ fn a_straight_approach_that_aligns_out_of_tissue_inserts_once_a_target_and_barel
         flown.insertions
     );
     for (id, r) in &flown.insertions {
-        assert!(r.sweep_mm < 0.5, "target {id}: {r:?}");
+        assert!(r.sweep_mm <= 0.05, "target {id}: {r:?}");
     }
     assert_eq!(flown.outcome.len(), TARGETS.len());
     assert!(flown.outcome.iter().all(|(r, _)| r.converged));
@@ -440,7 +441,7 @@ fn the_compensated_strategy_reinserts_only_what_it_judged_a_miss_and_learns_the_
     for (made, (seen_for, seen)) in flown.log.iter().zip(&flown.flown.insertions) {
         assert_eq!(made.target, *seen_for);
         assert!(made.attempt <= model.max_insertions, "{made:?}");
-        assert!(seen.sweep_mm < 0.5, "{seen:?}");
+        assert!(seen.sweep_mm <= 0.05, "{seen:?}");
     }
     for pair in flown.log.windows(2) {
         let again = pair[1].target == pair[0].target;
