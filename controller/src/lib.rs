@@ -28,6 +28,7 @@
 pub mod encoders;
 pub mod faults;
 pub mod fused;
+pub mod needle;
 pub mod service;
 pub mod servo;
 pub mod tracking;

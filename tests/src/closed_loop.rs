@@ -160,10 +160,7 @@ pub fn fly_needle(flight: &Flight, config: &RobotConfig) -> NeedleFlight {
     }
 }
 
-/// How far out of tissue a straight approach aligns: the insertion
-/// `STANDOFF_MM` short of the entry (the tip must stay off the robot's
-/// axis, where a point has no inverse kinematics, so not `park_mm` 0).
-pub const STANDOFF_MM: f64 = 1.0;
+pub use controller::needle::STANDOFF_MM;
 
 /// The built-in targets as a straight strategy that aligns out of tissue
 /// flies them: for each, a retract where the needle is (after the first),

@@ -1,0 +1,367 @@
+//! The compensated needle strategy (issue "The needle in tissue"): for
+//! each target it aims for the bend and push its model predicts
+//! (`robot_model::needle::aim`), aligns with the tip out of tissue, and
+//! inserts with translation and rotation held. Past a share of the
+//! insertion it fits the bend to the tip readings so far
+//! (`estimate_bend`: curvature and bevel direction) and predicts where the
+//! tip will end. A predicted miss beyond the tolerance retracts the needle
+//! out of tissue, re-aims with what was learned, and inserts again, at
+//! most `max_insertions` times. The model it re-aims with is the mean of
+//! the bends learned so far, the prior counting as one.
+//!
+//! Pure: it drives a [`Controller`] through its targets and is handed the
+//! tip readings. Flown today in simulated time (`integration_tests::
+//! needle_flight`); the process's `--needle-strategy` is to come. Its
+//! judging point and tolerance were chosen on a small grid
+//! (docs/decisions.md, "The needle in tissue, first part").
+
+use std::collections::BTreeMap;
+
+use nalgebra::{Point3, Vector3};
+use robot_model::needle::{BendEstimate, aim, estimate_bend};
+use robot_model::{ExitAngle, Joints, NeedleConfig, forward, needle_frame};
+
+use crate::servo::{Controller, TargetSpec};
+
+/// How far short of the tissue's entry the needle aligns (mm of
+/// insertion): the tip off the robot's axis, where a point has an inverse
+/// kinematics, so not `park_mm` 0.
+pub const STANDOFF_MM: f64 = 1.0;
+
+/// How far into the aimed depth in tissue the bend is judged.
+pub const CHECK_AT_SHARE: f64 = 0.7;
+/// A predicted miss beyond this re-inserts (mm).
+pub const MISS_TOLERANCE_MM: f64 = 0.6;
+
+/// One insertion of the compensated strategy.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InsertionLog {
+    /// The target it was for.
+    pub target: u32,
+    /// 1 for the first insertion of a target.
+    pub attempt: u32,
+    /// Its id with the controller.
+    pub id: u32,
+    /// The bend it learned, where it judged one.
+    pub learned: Option<BendEstimate>,
+    /// That bend's bevel, as `bevel_deg` reckons it about this needle.
+    pub learned_bevel_deg: Option<f64>,
+    /// The miss it predicted at the judging (mm).
+    pub predicted_miss_mm: Option<f64>,
+    /// Whether it was drawn back for another.
+    pub retracted: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    Start,
+    Retracting(u32),
+    Aligning(u32),
+    Inserting(u32),
+    Done,
+}
+
+/// The compensated strategy over a [`Controller`]: hand it the targets,
+/// then call [`Compensated::step`] after every step of the controller.
+pub struct Compensated {
+    exit: ExitAngle,
+    prior: NeedleConfig,
+    model: NeedleConfig,
+    /// The calibration's map into the scanner: the navigator works in the
+    /// robot frame as the calibration has it, as the controller does.
+    scanner_from_robot: nalgebra::Isometry3<f64>,
+    /// The targets in that frame.
+    targets: Vec<(u32, Point3<f64>)>,
+    index: usize,
+    phase: Phase,
+    attempt: u32,
+    aim: Joints,
+    readings: Vec<(f64, Point3<f64>)>,
+    /// The bends learned so far, in the end-effector's home frame, with
+    /// the prior's as the first: their mean is the model.
+    bends_home: Vec<Vector3<f64>>,
+    judged: bool,
+    next_id: u32,
+    log: Vec<InsertionLog>,
+    final_ids: BTreeMap<u32, u32>,
+}
+
+impl Compensated {
+    fn standoff(&self) -> f64 {
+        self.prior.tissue_entry_mm - STANDOFF_MM
+    }
+
+    fn target(&self) -> Point3<f64> {
+        self.targets[self.index].1
+    }
+
+    fn spec(&self, id: u32, q: &Joints) -> TargetSpec {
+        let robot_mm = forward(q, self.exit);
+        TargetSpec {
+            id,
+            robot_mm,
+            scanner_mm: self.scanner_from_robot * robot_mm,
+        }
+    }
+
+    fn fresh_id(&mut self) -> u32 {
+        self.next_id += 1;
+        self.next_id
+    }
+
+    fn at_standoff(&self, q: &Joints) -> Joints {
+        Joints {
+            insertion_mm: self.standoff(),
+            ..*q
+        }
+    }
+
+    /// The joints for the current target with the current model; where a
+    /// learned bend has no aim there (one turned toward the axis can fold
+    /// the tip's reach back), the prior's, then the straight kinematics'.
+    fn aim_now(&self) -> Option<Joints> {
+        let target = self.target();
+        aim(
+            &target,
+            self.exit,
+            &self.model,
+            &self.model.mean_profile(),
+            true,
+        )
+        .or_else(|| {
+            aim(
+                &target,
+                self.exit,
+                &self.prior,
+                &self.prior.mean_profile(),
+                true,
+            )
+        })
+        .or_else(|| robot_model::inverse(&target, self.exit).ok())
+    }
+
+    /// Aims at the current target with the current model, and aligns. A
+    /// target with no aim at all (on the robot's axis) is passed over: the
+    /// controller refuses such a target by name when it is given one.
+    fn align(&mut self, controller: &mut Controller) {
+        while self.index < self.targets.len() {
+            if let Some(q) = self.aim_now() {
+                self.aim = q;
+                let id = self.fresh_id();
+                controller.add_target(self.spec(id, &self.at_standoff(&self.aim)));
+                self.phase = Phase::Aligning(id);
+                return;
+            }
+            self.index += 1;
+        }
+        self.phase = Phase::Done;
+    }
+
+    /// The needle's entry point and direction for the aim (robot frame).
+    fn entry(&self) -> (Point3<f64>, nalgebra::Unit<Vector3<f64>>) {
+        let frame = needle_frame(
+            &Joints {
+                insertion_mm: self.prior.tissue_entry_mm,
+                ..self.aim
+            },
+            self.exit,
+        );
+        (frame * Point3::origin(), frame.rotation * Vector3::z_axis())
+    }
+
+    /// Judges the insertion once past [`CHECK_AT_SHARE`] of its depth; true
+    /// when it is to be drawn back.
+    fn judge(&mut self, tips: &[Point3<f64>]) -> bool {
+        let (entry, d) = self.entry();
+        for tip in tips {
+            let depth = (tip - entry).dot(&d);
+            self.readings.push((depth, *tip));
+        }
+        let aimed_depth = self.aim.insertion_mm - self.prior.tissue_entry_mm;
+        let deepest = self.readings.iter().map(|r| r.0).fold(0.0, f64::max);
+        if self.judged || deepest < CHECK_AT_SHARE * aimed_depth {
+            return false;
+        }
+        self.judged = true;
+        let Some(bend) = estimate_bend(&entry, &d, &self.readings) else {
+            return false;
+        };
+        let end = bend.predict(&entry, &d, aimed_depth);
+        // The tissue's mean as learned so far: this bend joins the others
+        // (turned back to the home frame), the prior's counting as one.
+        let unturn =
+            nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -self.aim.rotation_rad);
+        self.bends_home.push(unturn * bend.bend_per_mm);
+        let mean = self.bends_home.iter().sum::<Vector3<f64>>() / self.bends_home.len() as f64;
+        let home_d = unturn * d;
+        let learned = BendEstimate {
+            bend_per_mm: mean,
+            ..bend
+        }
+        .as_model(&self.prior, &home_d);
+        let push = d.into_inner() * learned.target_push_mm
+            + robot_model::needle::bevel_direction(&d, &Vector3::z(), learned.bevel_deg)
+                .into_inner()
+                * learned.target_push_lateral_mm;
+        let miss = (end - (self.target() + push)).norm();
+        let Some(log) = self.log.last_mut() else {
+            return false;
+        };
+        log.learned = Some(bend);
+        log.learned_bevel_deg = Some(bend.bevel_deg(&d));
+        log.predicted_miss_mm = Some(miss);
+        self.model = learned;
+        let again = miss > MISS_TOLERANCE_MM && self.attempt < self.prior.max_insertions;
+        log.retracted = again;
+        again
+    }
+}
+
+impl Compensated {
+    /// The strategy over `targets` (id, robot frame as the calibration has
+    /// it, mm), its model of the tissue `model`, the needle at
+    /// `exit_angle`; `scanner_from_robot` names each target's place in the
+    /// scanner.
+    pub fn new(
+        targets: Vec<(u32, Point3<f64>)>,
+        model: &NeedleConfig,
+        exit_angle: ExitAngle,
+        scanner_from_robot: nalgebra::Isometry3<f64>,
+    ) -> Self {
+        Self {
+            exit: exit_angle,
+            prior: model.clone(),
+            model: model.clone(),
+            scanner_from_robot,
+            targets,
+            index: 0,
+            phase: Phase::Start,
+            attempt: 0,
+            aim: Joints::default(),
+            readings: Vec::new(),
+            bends_home: vec![prior_bend_home(model, exit_angle)],
+            judged: false,
+            next_id: 1_000,
+            log: Vec::new(),
+            final_ids: BTreeMap::new(),
+        }
+    }
+
+    /// Every insertion so far.
+    pub fn log(&self) -> &[InsertionLog] {
+        &self.log
+    }
+
+    /// The controller's id of each target's last insertion, by target.
+    pub fn final_ids(&self) -> &BTreeMap<u32, u32> {
+        &self.final_ids
+    }
+
+    /// The target an insertion's id is for (ids of insertions are
+    /// 10 000 + 10 · target + attempt; retracts and aligns are below).
+    pub fn target_of(id: u32) -> Option<u32> {
+        (id >= 10_000).then(|| (id - 10_000) / 10)
+    }
+
+    /// After each step of `controller`, with the tip readings that came
+    /// since (robot frame): the next motion where one ended, the judging
+    /// of an insertion under way.
+    pub fn step(&mut self, controller: &mut Controller, tips: &[Point3<f64>]) {
+        let done = |c: &Controller, id: u32| c.results().iter().any(|r| r.id == id);
+        match self.phase {
+            Phase::Start => self.align(controller),
+            Phase::Retracting(id) if done(controller, id) => self.align(controller),
+            Phase::Aligning(id) if done(controller, id) => {
+                self.readings.clear();
+                self.judged = false;
+                self.attempt += 1;
+                let id = 10_000 + self.targets[self.index].0 * 10 + self.attempt;
+                self.log.push(InsertionLog {
+                    target: self.targets[self.index].0,
+                    attempt: self.attempt,
+                    id,
+                    learned: None,
+                    learned_bevel_deg: None,
+                    predicted_miss_mm: None,
+                    retracted: false,
+                });
+                controller.insert_only(id);
+                controller.add_target(self.spec(id, &self.aim));
+                self.phase = Phase::Inserting(id);
+            }
+            Phase::Inserting(id) => {
+                if self.judge(tips) {
+                    let back = self.fresh_id();
+                    controller.insert_only(back);
+                    controller.replace_targets(self.spec(back, &self.at_standoff(&self.aim)));
+                    self.phase = Phase::Retracting(back);
+                } else if done(controller, id) {
+                    self.final_ids.insert(self.targets[self.index].0, id);
+                    self.index += 1;
+                    self.attempt = 0;
+                    if self.index == self.targets.len() {
+                        self.phase = Phase::Done;
+                        return;
+                    }
+                    let back = self.fresh_id();
+                    controller.insert_only(back);
+                    controller.add_target(self.spec(back, &self.at_standoff(&self.aim)));
+                    self.phase = Phase::Retracting(back);
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
+/// The prior's bend as a bend vector in the home frame: κ toward the
+/// model's bevel.
+fn prior_bend_home(model: &NeedleConfig, exit: ExitAngle) -> Vector3<f64> {
+    let (sin_a, cos_a) = exit.radians().sin_cos();
+    let d = nalgebra::Unit::new_unchecked(Vector3::new(-sin_a, 0.0, cos_a));
+    robot_model::needle::bevel_direction(&d, &Vector3::z(), model.bevel_deg).into_inner()
+        * model.curvature_per_mm
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::servo::Options;
+    use robot_model::RobotConfig;
+
+    fn controller() -> Controller {
+        let config = RobotConfig::default();
+        Controller::new(
+            config.robot().unwrap(),
+            config.servo,
+            Options::default(),
+            [],
+        )
+    }
+
+    #[test]
+    fn it_begins_with_an_align_out_of_tissue_and_passes_over_a_target_on_the_axis() {
+        let model = NeedleConfig::default();
+        let targets = vec![
+            (1, Point3::new(0.0, 0.0, 40.0)),
+            (2, Point3::new(-40.0, 0.0, 50.0)),
+        ];
+        let mut strategy = Compensated::new(
+            targets,
+            &model,
+            ExitAngle::SEED,
+            nalgebra::Isometry3::identity(),
+        );
+        let mut c = controller();
+        strategy.step(&mut c, &[]);
+        assert!(!c.done(), "an align was given");
+        // It is for target 2, with the tip short of the tissue.
+        let Phase::Aligning(_) = strategy.phase else {
+            panic!("{:?}", strategy.phase)
+        };
+        assert_eq!(strategy.index, 1);
+        assert!(strategy.at_standoff(&strategy.aim).insertion_mm < model.tissue_entry_mm);
+        assert_eq!(Compensated::target_of(10_000 + 10 * 2 + 1), Some(2));
+        assert_eq!(Compensated::target_of(1_001), None);
+    }
+}
