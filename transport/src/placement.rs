@@ -370,7 +370,13 @@ mod tests {
         assert_eq!(kept.len(), 1);
         assert_eq!(kept[0].cpu, 0);
         assert!(kept[0].cpu_ns > 0, "{kept:?}");
-        assert_eq!(policy_and_cpu_of("keep-awake-0"), None, "the poller ended");
+        // Joined, the thread has ended; the kernel lets its /proc entry go
+        // a moment after the join returns.
+        let gone = (0..2000).any(|_| {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+            policy_and_cpu_of("keep-awake-0").is_none()
+        });
+        assert!(gone, "the poller ended");
     }
 
     #[test]
