@@ -141,7 +141,7 @@ impl PipelineIdle {
 /// dropped or [`KeepAwake::finish`]ed.
 pub struct KeepAwake {
     stop: Arc<AtomicBool>,
-    threads: Vec<(usize, std::thread::JoinHandle<Result<u64, PlacementError>>)>,
+    threads: Vec<(usize, std::thread::JoinHandle<u64>)>,
 }
 
 /// What one keep-awake thread came to.
@@ -164,23 +164,22 @@ impl KeepAwake {
         };
         for &cpu in cpus {
             let stop = stop.clone();
-            let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+            let (pinned_tx, pinned_rx) = std::sync::mpsc::channel();
             let thread = std::thread::Builder::new()
                 .name(format!("keep-awake-{cpu}"))
-                .spawn(move || poll_until(cpu, &stop, &ready_tx))
+                .spawn(move || poll_until(cpu, &stop, &pinned_tx))
                 .map_err(|source| PlacementError { cpu, source })?;
-            // Pinned (or failed) before the pipeline starts.
-            let _ = ready_rx.recv();
-            if thread.is_finished() {
-                return match thread.join() {
-                    Ok(Err(e)) => Err(e),
-                    _ => Err(PlacementError {
+            // Pinned (or refused) before the pipeline starts.
+            match pinned_rx.recv() {
+                Ok(Ok(())) => keep.threads.push((cpu, thread)),
+                Ok(Err(e)) => return Err(e),
+                Err(_) => {
+                    return Err(PlacementError {
                         cpu,
-                        source: std::io::Error::other("keep-awake thread ended at start"),
-                    }),
-                };
+                        source: std::io::Error::other("the keep-awake thread ended at start"),
+                    });
+                }
             }
-            keep.threads.push((cpu, thread));
         }
         Ok(keep)
     }
@@ -194,10 +193,7 @@ impl KeepAwake {
         self.stop.store(true, Ordering::Relaxed);
         self.threads
             .drain(..)
-            .filter_map(|(cpu, t)| match t.join() {
-                Ok(Ok(cpu_ns)) => Some(KeptAwake { cpu, cpu_ns }),
-                _ => None,
-            })
+            .filter_map(|(cpu, t)| t.join().ok().map(|cpu_ns| KeptAwake { cpu, cpu_ns }))
             .collect()
     }
 }
@@ -208,22 +204,22 @@ impl Drop for KeepAwake {
     }
 }
 
-/// Pins the calling thread to `cpu` at SCHED_IDLE and polls `stop`; the
-/// CPU time it took. It polls without a pause hint: a hypervisor takes a
-/// run of pauses for a spinning lock and deschedules the vCPU, which is
-/// what this thread is there to prevent.
+/// Pins the calling thread to `cpu` at SCHED_IDLE, tells `pinned` how
+/// that went, and polls `stop`; the CPU time it took. It polls without a
+/// pause hint: a hypervisor takes a run of pauses for a spinning lock and
+/// deschedules the vCPU, which is what this thread is there to prevent.
 fn poll_until(
     cpu: usize,
     stop: &AtomicBool,
-    ready: &std::sync::mpsc::Sender<()>,
-) -> Result<u64, PlacementError> {
-    let pinned = apply(ProcessPlacement {
+    pinned: &std::sync::mpsc::Sender<Result<(), PlacementError>>,
+) -> u64 {
+    let placed = apply(ProcessPlacement {
         cpu: Some(cpu),
         fifo_priority: None,
     });
-    if let Err(e) = pinned {
-        let _ = ready.send(());
-        return Err(e);
+    if let Err(e) = placed {
+        let _ = pinned.send(Err(e));
+        return 0;
     }
     use thread_priority::{
         NormalThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
@@ -235,15 +231,15 @@ fn poll_until(
         ThreadPriority::Min,
         ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Idle),
     );
-    let _ = ready.send(());
+    let _ = pinned.send(Ok(()));
     if idle.is_err() {
         // At normal priority it would take turns with the pipeline's
         // neighbours; better not to poll at all.
-        return Ok(0);
+        return 0;
     }
     let start = thread_cpu_ns();
     while !stop.load(Ordering::Relaxed) {}
-    Ok(thread_cpu_ns().saturating_sub(start))
+    thread_cpu_ns().saturating_sub(start)
 }
 
 /// Why a placement could not be applied.
