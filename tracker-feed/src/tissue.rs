@@ -6,12 +6,14 @@
 //! shaft inside tissue is measured as sweep. Pure: the caller passes the
 //! joints, and the random source is this state's own, seeded.
 
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Vector3};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand_distr::{Distribution, Normal};
 use robot_model::needle::{BentNeedle, bevel_direction, sweep_mm, target_push};
 use robot_model::{ExitAngle, Joints, NeedleConfig, forward, needle_frame};
+
+use crate::synthetic::SyntheticRobot;
 
 /// What one insertion came to.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -47,14 +49,6 @@ pub struct Tissue {
     done: Vec<InsertionRecord>,
 }
 
-/// The end-effector's pose for the joints: `Tz(t)·Rz(θ)`.
-fn end_effector(q: &Joints) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::new(0.0, 0.0, q.translation_mm),
-        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), q.rotation_rad),
-    )
-}
-
 impl Tissue {
     /// Tissue as `config` says, for a needle at `exit_angle`; `seed` draws
     /// each insertion's curvature.
@@ -85,7 +79,8 @@ impl Tissue {
                 }
             }
             (Some(insertion), true) => {
-                let moved = end_effector(q) * insertion.at_entry.inverse();
+                let moved =
+                    SyntheticRobot::robot_from_end_effector(q) * insertion.at_entry.inverse();
                 let track = [insertion.needle.entry, insertion.needle.tip(depth)];
                 let now = track.map(|p| moved * p);
                 let r = &mut insertion.record;
@@ -126,7 +121,7 @@ impl Tissue {
                 bevel,
                 profile,
             },
-            at_entry: end_effector(q),
+            at_entry: SyntheticRobot::robot_from_end_effector(q),
         }
     }
 
@@ -135,7 +130,8 @@ impl Tissue {
     pub fn tip(&self, q: &Joints) -> Point3<f64> {
         match &self.now {
             Some(insertion) => {
-                let moved = end_effector(q) * insertion.at_entry.inverse();
+                let moved =
+                    SyntheticRobot::robot_from_end_effector(q) * insertion.at_entry.inverse();
                 moved * insertion.needle.tip(self.config.depth_mm(q.insertion_mm))
             }
             None => forward(q, self.exit_angle),
