@@ -317,8 +317,7 @@ impl Compensated {
 /// The prior's bend as a bend vector in the home frame: κ toward the
 /// model's bevel.
 fn prior_bend_home(model: &NeedleConfig, exit: ExitAngle) -> Vector3<f64> {
-    let (sin_a, cos_a) = exit.radians().sin_cos();
-    let d = nalgebra::Unit::new_unchecked(Vector3::new(-sin_a, 0.0, cos_a));
+    let d = robot_model::needle::home_direction(exit);
     robot_model::needle::bevel_direction(&d, &Vector3::z(), model.bevel_deg).into_inner()
         * model.curvature_per_mm
 }

@@ -323,6 +323,13 @@ pub fn target_push(config: &NeedleConfig, tip_depth_mm: f64, target_depth_mm: f6
     )
 }
 
+/// The needle's direction at home (translation and rotation 0): leaving
+/// toward −x at `exit_angle` from the axis.
+pub fn home_direction(exit_angle: ExitAngle) -> Unit<Vector3<f64>> {
+    let (sin_a, cos_a) = exit_angle.radians().sin_cos();
+    Unit::new_unchecked(Vector3::new(-sin_a, 0.0, cos_a))
+}
+
 /// The bent tip at insertion `insertion_mm` in the end-effector's frame
 /// (translation and rotation at home): the straight needle to the entry,
 /// then the arcs of `profile`. Translation and rotation carry it as they
@@ -333,8 +340,7 @@ pub fn bent_tip_home(
     config: &NeedleConfig,
     profile: &CurvatureProfile,
 ) -> Point3<f64> {
-    let (sin_a, cos_a) = exit_angle.radians().sin_cos();
-    let d = Unit::new_unchecked(Vector3::new(-sin_a, 0.0, cos_a));
+    let d = home_direction(exit_angle);
     let entry = Point3::origin() + d.into_inner() * config.tissue_entry_mm;
     let needle = BentNeedle {
         entry,
@@ -390,8 +396,7 @@ pub fn aim(
     };
     let mut q = solve(target)?;
     if push {
-        let (sin_a, cos_a) = exit_angle.radians().sin_cos();
-        let d = Unit::new_unchecked(Vector3::new(-sin_a, 0.0, cos_a));
+        let d = home_direction(exit_angle);
         let b = bevel_direction(&d, &Vector3::z(), config.bevel_deg);
         let home_push =
             d.into_inner() * config.target_push_mm + b.into_inner() * config.target_push_lateral_mm;
