@@ -272,6 +272,10 @@ impl<T: Send> ChannelInput for Watched<T> {
     }
 }
 
+/// How long [`ChannelInputs::watch`] waits: long enough that crossbeam's
+/// spin and yields before it blocks end well inside it on a busy machine.
+const FIRST_WAIT: Duration = Duration::from_millis(20);
+
 /// The channels a consumer thread's waker watches.
 #[derive(Default)]
 pub struct ChannelInputs {
@@ -279,12 +283,23 @@ pub struct ChannelInputs {
 }
 
 impl ChannelInputs {
-    /// Watches `source` (input number: the count watched before it).
+    /// Watches `source` (input number: the count watched before it). Call
+    /// it on the thread that will wait: it waits once, briefly, so that
+    /// crossbeam allocates here what a thread's first blocking receive on a
+    /// channel allocates (the thread's wait context, 48 bytes, and the
+    /// channel's list of waiting receivers, 96), not in the middle of a
+    /// stream. A loop whose waits had all ended spinning until then paid
+    /// them at its first late sample (seen in CI: 2 allocations, 144 bytes).
+    /// A sample that comes in the wait is kept for the source.
     pub fn watch<T: Send + 'static>(&mut self, source: &ChannelSource<T>) {
-        self.inputs.push(Box::new(Watched {
+        let watched = Watched {
             receiver: source.receiver.clone(),
             taken: source.taken.clone(),
-        }));
+        };
+        if !watched.pending() {
+            watched.block_alone(FIRST_WAIT);
+        }
+        self.inputs.push(Box::new(watched));
     }
 }
 

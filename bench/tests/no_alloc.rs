@@ -8,7 +8,8 @@
 //! (and, for a usable pose, its setpoint) has come out, so every sample makes
 //! exactly one pose and every usable pose exactly one setpoint, and the
 //! publishes in the window are known exactly. Over crossbeam all of the code
-//! is ours, and it allocates nothing. Over iceoryx2 0.10 each publish
+//! is ours, and it allocates nothing (crossbeam's one-off allocations of a
+//! thread's first blocking receive are made when the input is watched). Over iceoryx2 0.10 each publish
 //! allocates exactly one reference-counted loan handle inside iceoryx2
 //! (`Publisher::loan_uninit` → `Rc::new`, 48 bytes), freed when the sample is
 //! sent: the test holds it to exactly that, so any allocation of ours, or a
