@@ -117,6 +117,11 @@ impl EncoderHistory {
         self.readings.back()
     }
 
+    /// The `n`th newest reading (0: the newest).
+    pub fn nth_newest(&self, n: usize) -> Option<&EncoderReading> {
+        self.readings.iter().rev().nth(n)
+    }
+
     /// The readings acquired at or after `t_ns`, oldest first.
     pub fn since(&self, t_ns: u64) -> impl Iterator<Item = &EncoderReading> {
         let first = self.readings.partition_point(|r| r.acquired_ns < t_ns);

@@ -36,6 +36,13 @@ const SPEED_RIPPLE: f64 = 0.02;
 /// The span of readings the motors' place and speed now are fitted to (ns).
 const SPEED_SPAN_NS: u64 = 10_000_000;
 
+/// The most the span widens to take in [`FIT_READINGS`] after a gap in the
+/// readings (ns). Beyond it the readings tell nothing of the motion now.
+const MAX_SPEED_SPAN_NS: u64 = 50_000_000;
+
+/// The fewest readings the parabola is fitted to.
+const FIT_READINGS: usize = 4;
+
 /// A ramp to rest.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(super) struct Brake {
@@ -207,10 +214,20 @@ impl Controller {
     /// encoders: a least-squares parabola through each joint's readings of
     /// the last [`SPEED_SPAN_NS`], read at `now_ns` (its curve follows a
     /// motor that is braking or speeding up, and averages the readings'
-    /// resolution away). `None` with fewer than four readings in the span.
+    /// resolution away). After a gap in the readings (a driver, or the
+    /// plant, late) the span widens to the last four, up to
+    /// [`MAX_SPEED_SPAN_NS`]: a hold then brakes from where the motor is,
+    /// not from its command, which leads it by the drive's lag (seen in a
+    /// test beside others: a hold after a gap went 3.4 mm on, its braking
+    /// distance 0.3). `None` with fewer than four readings in the span.
     fn motors_now(&self, now_ns: u64) -> Option<([f64; 3], [f64; 3])> {
         let newest = *self.history.newest()?;
-        let from = newest.acquired_ns.saturating_sub(SPEED_SPAN_NS);
+        let fourth = self.history.nth_newest(FIT_READINGS - 1)?.acquired_ns;
+        let span_ns = newest
+            .acquired_ns
+            .saturating_sub(fourth)
+            .clamp(SPEED_SPAN_NS, MAX_SPEED_SPAN_NS);
+        let from = newest.acquired_ns.saturating_sub(span_ns);
         // Time in s relative to `now_ns`, so the fit's constant and linear
         // terms are the position and speed now.
         let mut sums = [0.0f64; 5];
@@ -229,7 +246,7 @@ impl Controller {
             }
             n += 1;
         }
-        if n < 4 {
+        if n < FIT_READINGS {
             return None;
         }
         let s = sums;
@@ -239,9 +256,9 @@ impl Controller {
         // speeds up, where the parabola's end runs ahead of it.
         let half = self
             .history
-            .at(newest.acquired_ns.saturating_sub(SPEED_SPAN_NS / 2))
+            .at(newest.acquired_ns.saturating_sub(span_ns / 2))
             .ok()?;
-        let half_s = (SPEED_SPAN_NS / 2) as f64 / NS_PER_S;
+        let half_s = (span_ns / 2) as f64 / NS_PER_S;
         let mut at = [0.0; 3];
         let mut speed = [0.0; 3];
         for j in 0..3 {

@@ -326,3 +326,106 @@ fn an_insert_only_target_moves_the_insertion_alone_and_holds_the_rest_where_it_f
         r.motors()
     );
 }
+
+/// A first-order drive behind its command, `lag_s` its time constant,
+/// stepped a ms at a time with tracking at 100 Hz.
+struct LaggingDrive {
+    lag_s: f64,
+    motor: [f64; 3],
+    speed: [f64; 3],
+    command: [f64; 3],
+}
+
+impl LaggingDrive {
+    /// A ms on; read by the encoders when `read`.
+    fn tick(&mut self, controller: &mut Controller, now: u64, read: bool) {
+        for j in 0..3 {
+            let before = self.motor[j];
+            self.motor[j] += (self.command[j] - self.motor[j]) * (1e-3 / self.lag_s);
+            self.speed[j] = (self.motor[j] - before) / 1e-3;
+        }
+        if read {
+            let mut reading = shared_types::wire::JointState::new(now / MS, now, self.motor);
+            reading.drive_flags = shared_types::wire::JointState::DRIVEN;
+            controller.on_joint_state_wire(&reading, now).unwrap();
+        }
+        if now % (10 * MS) == 0 {
+            let pose = TrackedPose {
+                stamp_ns: now,
+                measured: Measured {
+                    translation_mm: self.motor[0],
+                    rotation_rad: self.motor[1],
+                    insertion_mm: Some(self.motor[2]),
+                },
+            };
+            controller.on_pose(&pose, now).unwrap();
+        }
+        if let Some(c) = controller.step(now) {
+            self.command = joint_array(&c.joints);
+        }
+    }
+}
+
+#[test]
+fn a_stop_after_a_gap_in_the_readings_brakes_from_the_motor_not_from_its_command() {
+    // A drive 20 ms behind its command, read at 1 kHz but for a 25 ms gap
+    // before the STOP (a driver, or the plant, late): the command leads the
+    // motor by about 2 mm at speed.
+    let config = RobotConfig::default();
+    let mut controller = Controller::new(
+        config.robot().unwrap(),
+        config.servo,
+        Options::default(),
+        [],
+    );
+    let start = joint_array(&Joints {
+        translation_mm: 10.0,
+        rotation_rad: 0.0,
+        insertion_mm: 40.0,
+    });
+    let mut drive = LaggingDrive {
+        lag_s: 0.02,
+        motor: start,
+        speed: [0.0; 3],
+        command: start,
+    };
+    let robot_mm = controller.robot.tip(&far());
+    controller.replace_targets(TargetSpec {
+        id: 1,
+        robot_mm,
+        scanner_mm: robot_mm,
+    });
+    let mut now = 0;
+    while drive.speed[0] < 80.0 {
+        now += MS;
+        drive.tick(&mut controller, now, true);
+        assert!(now < 2_000 * MS, "the translation never got up to speed");
+    }
+    for _ in 0..25 {
+        now += MS;
+        drive.tick(&mut controller, now, false);
+    }
+    now += MS;
+    drive.tick(&mut controller, now, true);
+    let (at_stop, speed_at_stop) = (drive.motor[0], drive.speed[0]);
+    assert!(
+        drive.command[0] - at_stop > 1.0,
+        "the command leads the motor: {:?} against {at_stop}",
+        drive.command
+    );
+    let hold = controller.stop(false, now).expect("a hold");
+    drive.command = joint_array(&hold.joints);
+    let braking = speed_at_stop.powi(2) / (2.0 * config.servo.max_decel_mm_s2);
+    let mut furthest = at_stop;
+    for _ in 0..2000 {
+        now += MS;
+        drive.tick(&mut controller, now, true);
+        furthest = furthest.max(drive.motor[0]);
+    }
+    let travel = furthest - at_stop;
+    assert!(
+        travel <= braking + 0.1,
+        "translation went {travel:.3} mm on after the STOP at {speed_at_stop:.1} mm/s, \
+         braking {braking:.3}"
+    );
+}
