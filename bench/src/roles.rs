@@ -253,6 +253,7 @@ pub fn controller(
             setpoints,
             events: &mut Discard,
             drive_events: &mut Discard,
+            needle: None,
         },
         wake,
         &mut controller,

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
+use controller::needle::{NeedleStrategy, StrategyKind, travel_to_standoff};
 use controller::service;
 use controller::servo::{Controller, HoldReason, Options, ServoMode, TargetSpec};
 use formats::calibration::Calibration;
@@ -56,6 +57,15 @@ pub struct RunArgs {
     /// restarted controller resumes where the one before it ended).
     #[arg(long, default_value_t = 0)]
     skip_targets: usize,
+    /// How the needle is put into tissue, with `[needle]` in `--config`
+    /// (design §10): aligned with the tip out of tissue, then inserted,
+    /// aimed at the target as a straight line (`straight`), or for the bend
+    /// and push the model predicts, with the tip watched and the needle
+    /// re-inserted where it would miss (`compensated`, the default with
+    /// `[needle]`). The targets of `--targets` go to the strategy; the
+    /// navigation's go to the controller as before.
+    #[arg(long, value_enum)]
+    needle_strategy: Option<StrategyKind>,
     #[command(flatten)]
     process: ProcessArgs,
 }
@@ -87,12 +97,19 @@ pub fn run(args: &RunArgs) -> Result<()> {
         None => Vec::new(),
         Some(path) => read_targets_file(path)?,
     };
-    let targets: Vec<TargetSpec> = rows
+    let mut targets: Vec<TargetSpec> = rows
         .iter()
         .skip(args.skip_targets)
         .map(|t| spec(t.id, t.point_mm, args.target_frame, &calibration))
         .collect();
     let options = options(args, &config)?;
+    let mut needle = needle_strategy(args, &config, &calibration, &robot, &mut targets)?;
+    // With a needle strategy the insertion travels down to the standoff,
+    // out of tissue; the targets were checked against the configured range.
+    let robot = match needle {
+        Some(_) => crate::robot_for(&travel_to_standoff(&config)?, Some(&calibration))?,
+        None => robot,
+    };
     let mut controller = Controller::new(robot, config.servo, options, targets);
     for t in &rows {
         controller.label_target(t.id, &t.label);
@@ -106,7 +123,13 @@ pub fn run(args: &RunArgs) -> Result<()> {
         until_done: args.targets.is_some(),
         until_upstream_leaves: false,
     };
-    let (mut stats, placed) = serve(args, &mut controller, &calibration, settings, &config)?;
+    let (mut stats, placed) = serve(
+        args,
+        (&mut controller, needle.as_mut()),
+        &calibration,
+        settings,
+        &config,
+    )?;
     tell_results(&controller);
     stats.extra["open_loop"] = serde_json::json!(args.open_loop);
     stats.extra["servo"] = serde_json::json!(options.mode.name());
@@ -114,6 +137,52 @@ pub fn run(args: &RunArgs) -> Result<()> {
     stats.extra["placement"] = serde_json::json!(placed);
     args.process.write_stats(&stats)?;
     Ok(())
+}
+
+/// The needle strategy `--needle-strategy` and `[needle]` ask for, given
+/// the targets of the file within the configured workspace; those outside
+/// it stay in `targets`, for the controller to refuse by name.
+fn needle_strategy(
+    args: &RunArgs,
+    config: &RobotConfig,
+    calibration: &Calibration,
+    robot: &robot_model::Robot,
+    targets: &mut Vec<TargetSpec>,
+) -> Result<Option<NeedleStrategy>> {
+    let (model, kind) = match (&config.needle, args.needle_strategy) {
+        (None, None) => return Ok(None),
+        (None, Some(k)) => anyhow::bail!(
+            "--needle-strategy {}: the robot configuration has no [needle] (the needle in tissue it is for)",
+            k.name()
+        ),
+        (Some(model), k) => (model, k.unwrap_or(StrategyKind::Compensated)),
+    };
+    if let Some(t) = targets
+        .iter()
+        .find(|t| t.id > controller::needle::MAX_TARGET_ID)
+    {
+        anyhow::bail!(
+            "target id {}: the needle strategy takes ids up to {} (its insertions' ids carry them)",
+            t.id,
+            controller::needle::MAX_TARGET_ID
+        );
+    }
+    let (reachable, refused): (Vec<TargetSpec>, Vec<TargetSpec>) = targets
+        .drain(..)
+        .partition(|t| robot.reach(&t.robot_mm).is_ok());
+    *targets = refused;
+    eprintln!(
+        "controller: needle strategy {} for {} target(s) of the file",
+        kind.name(),
+        reachable.len()
+    );
+    Ok(Some(NeedleStrategy::of_kind(
+        kind,
+        reachable.iter().map(|t| (t.id, t.robot_mm)).collect(),
+        model,
+        robot.exit_angle(),
+        calibration.scanner_from_robot,
+    )))
 }
 
 /// The servo's options from the flags, `--tracking-delay-ms` checked and
@@ -158,7 +227,7 @@ fn options(args: &RunArgs, config: &RobotConfig) -> Result<Options> {
 /// it ends; the loop's stats and the placement applied.
 fn serve(
     args: &RunArgs,
-    controller: &mut Controller,
+    (controller, needle): (&mut Controller, Option<&mut NeedleStrategy>),
     calibration: &Calibration,
     settings: service::Settings,
     config: &RobotConfig,
@@ -189,6 +258,7 @@ fn serve(
             setpoints: &mut setpoints,
             events: &mut events,
             drive_events: &mut drive_events,
+            needle,
         },
         &mut wake,
         controller,

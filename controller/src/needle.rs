@@ -7,13 +7,18 @@
 //! tip will end. A predicted miss beyond the tolerance retracts the needle
 //! out of tissue, re-aims with what was learned, and inserts again, at
 //! most `max_insertions` times. The model it re-aims with is the mean of
-//! the bends learned so far, the prior counting as one.
+//! the bends learned so far, the prior counting as half of one
+//! ([`PRIOR_WEIGHT`]).
+//!
+//! The straight strategy is the same motions with a needle that does not
+//! bend in the model and one insertion a target: aligned out of tissue,
+//! inserted to the target as a straight line, never corrected.
 //!
 //! Pure: it drives a [`Controller`] through its targets and is handed the
-//! tip readings. Flown today in simulated time (`integration_tests::
-//! needle_flight`); the process's `--needle-strategy` is to come. Its
-//! judging point and tolerance were chosen on a small grid
-//! (docs/decisions.md, "The needle in tissue, first part").
+//! tip readings. `controller run --needle-strategy` runs it in the process
+//! (`service::Ports::needle`); `integration_tests::needle_flight` flies it
+//! in simulated time. Its judging point and tolerance were chosen on a
+//! small grid (docs/decisions.md, "The needle in tissue, first part").
 
 use std::collections::BTreeMap;
 
@@ -28,8 +33,25 @@ use crate::servo::{Controller, TargetSpec};
 /// kinematics, so not `park_mm` 0.
 pub const STANDOFF_MM: f64 = 1.0;
 
+/// The controller's ids of the strategy's own motions lie at and above
+/// this: an insertion is `INSERTION_IDS | target << 4 | attempt`; aligns
+/// and retracts count up from [`MOTION_IDS`]. The targets' own ids must lie
+/// below [`MAX_TARGET_ID`].
+pub const INSERTION_IDS: u32 = 0x8000_0000;
+/// The first id of an align or a retract.
+pub const MOTION_IDS: u32 = 0xF000_0000;
+/// The largest target id the strategy takes (its insertions' ids hold it
+/// in 27 bits beside the attempt's 4).
+pub const MAX_TARGET_ID: u32 = (MOTION_IDS - INSERTION_IDS) / 16 - 1;
+
 /// How far into the aimed depth in tissue the bend is judged.
 pub const CHECK_AT_SHARE: f64 = 0.7;
+/// What the prior's bend weighs in the model against each bend learned
+/// (which weighs 1): half, chosen on the sweep's grid of wrong models
+/// (docs/decisions.md, "The needle in tissue"); at 1 a prior with the
+/// bevel wrong by 90° kept half its error after the first insertion.
+pub const PRIOR_WEIGHT: f64 = 0.5;
+
 /// A predicted miss beyond this re-inserts (mm).
 pub const MISS_TOLERANCE_MM: f64 = 0.6;
 
@@ -52,6 +74,44 @@ pub struct InsertionLog {
     pub retracted: bool,
 }
 
+impl InsertionLog {
+    /// The log as the report has it: κ learned (1/mm) and its bevel (°),
+    /// the predicted miss (mm), whether it was drawn back.
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "target": self.target,
+            "attempt": self.attempt,
+            "id": self.id,
+            "learned_curvature_per_mm": self.learned.map(|b| b.curvature_per_mm()),
+            "learned_bevel_deg": self.learned_bevel_deg,
+            "readings": self.learned.map(|b| b.readings),
+            "predicted_miss_mm": self.predicted_miss_mm,
+            "retracted": self.retracted,
+        })
+    }
+}
+
+/// `config` with the insertion's travel opened down to half a millimetre
+/// below the standoff (the calibration's view of an align point may put
+/// it a hair short), so that the needle aligns with its tip out of tissue;
+/// the configuration's own range still bounds where targets may lie (the
+/// caller checks them against it). Unchanged without `[needle]`.
+pub fn travel_to_standoff(
+    config: &robot_model::RobotConfig,
+) -> Result<robot_model::RobotConfig, robot_model::ConfigError> {
+    let Some(needle) = &config.needle else {
+        return Ok(config.clone());
+    };
+    let robot = config.robot()?;
+    let standoff = needle.tissue_entry_mm - STANDOFF_MM;
+    let mut opened = config.clone();
+    let hi = robot.workspace().insertion_mm.hi();
+    let lo = robot.workspace().insertion_mm.lo().min(standoff - 0.5);
+    opened.limits.insertion_mm = Some([lo, hi]);
+    opened.robot()?;
+    Ok(opened)
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Phase {
     Start,
@@ -61,9 +121,29 @@ enum Phase {
     Done,
 }
 
-/// The compensated strategy over a [`Controller`]: hand it the targets,
-/// then call [`Compensated::step`] after every step of the controller.
-pub struct Compensated {
+/// Which needle strategy the controller runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum StrategyKind {
+    /// Aim at the target as a straight line, once.
+    Straight,
+    /// Aim for the predicted bend and push, watch the tip, re-insert.
+    Compensated,
+}
+
+impl StrategyKind {
+    /// The name in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            StrategyKind::Straight => "straight",
+            StrategyKind::Compensated => "compensated",
+        }
+    }
+}
+
+/// A needle strategy over a [`Controller`]: hand it the targets, then call
+/// [`NeedleStrategy::step`] after every step of the controller.
+pub struct NeedleStrategy {
+    kind: StrategyKind,
     exit: ExitAngle,
     prior: NeedleConfig,
     model: NeedleConfig,
@@ -86,7 +166,7 @@ pub struct Compensated {
     final_ids: BTreeMap<u32, u32>,
 }
 
-impl Compensated {
+impl NeedleStrategy {
     fn standoff(&self) -> f64 {
         self.prior.tissue_entry_mm - STANDOFF_MM
     }
@@ -95,12 +175,20 @@ impl Compensated {
         self.targets[self.index].1
     }
 
+    /// A motion to joints `q`. An insertion's scanner point is its target,
+    /// where the plant scores the tip (against the target where the tissue
+    /// has pushed it), not the point the needle is aimed at.
     fn spec(&self, id: u32, q: &Joints) -> TargetSpec {
         let robot_mm = forward(q, self.exit);
+        let scored = if Self::target_of(id).is_some() {
+            self.target()
+        } else {
+            robot_mm
+        };
         TargetSpec {
             id,
             robot_mm,
-            scanner_mm: self.scanner_from_robot * robot_mm,
+            scanner_mm: self.scanner_from_robot * scored,
         }
     }
 
@@ -117,27 +205,19 @@ impl Compensated {
     }
 
     /// The joints for the current target with the current model; where a
-    /// learned bend has no aim there (one turned toward the axis can fold
-    /// the tip's reach back), the prior's, then the straight kinematics'.
-    fn aim_now(&self) -> Option<Joints> {
+    /// learned bend has no aim inside `workspace` (a bend toward the axis
+    /// asks for more insertion than there is), the prior's, then the
+    /// straight kinematics' (which the controller refuses by name if the
+    /// target is out of reach).
+    fn aim_now(&self, workspace: &robot_model::Workspace) -> Option<Joints> {
         let target = self.target();
-        aim(
-            &target,
-            self.exit,
-            &self.model,
-            &self.model.mean_profile(),
-            true,
-        )
-        .or_else(|| {
-            aim(
-                &target,
-                self.exit,
-                &self.prior,
-                &self.prior.mean_profile(),
-                true,
-            )
-        })
-        .or_else(|| robot_model::inverse(&target, self.exit).ok())
+        let inside = |q: &Joints| workspace.violations(q).is_empty();
+        let bent = |model: &NeedleConfig| {
+            aim(&target, self.exit, model, &model.mean_profile(), true).filter(inside)
+        };
+        bent(&self.model)
+            .or_else(|| bent(&self.prior))
+            .or_else(|| robot_model::inverse(&target, self.exit).ok())
     }
 
     /// Aims at the current target with the current model, and aligns. A
@@ -145,7 +225,7 @@ impl Compensated {
     /// controller refuses such a target by name when it is given one.
     fn align(&mut self, controller: &mut Controller) {
         while self.index < self.targets.len() {
-            if let Some(q) = self.aim_now() {
+            if let Some(q) = self.aim_now(controller.robot().workspace()) {
                 self.aim = q;
                 let id = self.fresh_id();
                 controller.add_target(self.spec(id, &self.at_standoff(&self.aim)));
@@ -188,11 +268,13 @@ impl Compensated {
         };
         let end = bend.predict(&entry, &d, aimed_depth);
         // The tissue's mean as learned so far: this bend joins the others
-        // (turned back to the home frame), the prior's counting as one.
+        // (turned back to the home frame), the prior's weighing PRIOR_WEIGHT.
         let unturn =
             nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -self.aim.rotation_rad);
         self.bends_home.push(unturn * bend.bend_per_mm);
-        let mean = self.bends_home.iter().sum::<Vector3<f64>>() / self.bends_home.len() as f64;
+        let learned_sum = self.bends_home.iter().skip(1).sum::<Vector3<f64>>();
+        let learned_n = (self.bends_home.len() - 1) as f64;
+        let mean = (self.bends_home[0] * PRIOR_WEIGHT + learned_sum) / (PRIOR_WEIGHT + learned_n);
         let home_d = unturn * d;
         let learned = BendEstimate {
             bend_per_mm: mean,
@@ -210,6 +292,9 @@ impl Compensated {
         log.learned = Some(bend);
         log.learned_bevel_deg = Some(bend.bevel_deg(&d));
         log.predicted_miss_mm = Some(miss);
+        if self.kind == StrategyKind::Straight {
+            return false;
+        }
         self.model = learned;
         let again = miss > MISS_TOLERANCE_MM && self.attempt < self.prior.max_insertions;
         log.retracted = again;
@@ -217,18 +302,81 @@ impl Compensated {
     }
 }
 
-impl Compensated {
+impl NeedleStrategy {
     /// The strategy over `targets` (id, robot frame as the calibration has
     /// it, mm), its model of the tissue `model`, the needle at
     /// `exit_angle`; `scanner_from_robot` names each target's place in the
     /// scanner.
-    pub fn new(
+    pub fn compensated(
+        targets: Vec<(u32, Point3<f64>)>,
+        model: &NeedleConfig,
+        exit_angle: ExitAngle,
+        scanner_from_robot: nalgebra::Isometry3<f64>,
+    ) -> Self {
+        Self::new(
+            StrategyKind::Compensated,
+            targets,
+            model,
+            exit_angle,
+            scanner_from_robot,
+        )
+    }
+
+    /// The straight strategy: `model`'s tissue entry, a needle that does not
+    /// bend and a target that is not pushed, one insertion a target. It
+    /// still judges each insertion, for the report (what it would have
+    /// predicted), and never acts on it.
+    pub fn straight(
+        targets: Vec<(u32, Point3<f64>)>,
+        model: &NeedleConfig,
+        exit_angle: ExitAngle,
+        scanner_from_robot: nalgebra::Isometry3<f64>,
+    ) -> Self {
+        let straight = NeedleConfig {
+            curvature_per_mm: 0.0,
+            curvature_sd_per_mm: 0.0,
+            layers: Vec::new(),
+            target_push_mm: 0.0,
+            target_push_lateral_mm: 0.0,
+            max_insertions: 1,
+            ..model.clone()
+        };
+        Self::new(
+            StrategyKind::Straight,
+            targets,
+            &straight,
+            exit_angle,
+            scanner_from_robot,
+        )
+    }
+
+    /// The strategy of `kind`.
+    pub fn of_kind(
+        kind: StrategyKind,
+        targets: Vec<(u32, Point3<f64>)>,
+        model: &NeedleConfig,
+        exit_angle: ExitAngle,
+        scanner_from_robot: nalgebra::Isometry3<f64>,
+    ) -> Self {
+        match kind {
+            StrategyKind::Straight => {
+                Self::straight(targets, model, exit_angle, scanner_from_robot)
+            }
+            StrategyKind::Compensated => {
+                Self::compensated(targets, model, exit_angle, scanner_from_robot)
+            }
+        }
+    }
+
+    fn new(
+        kind: StrategyKind,
         targets: Vec<(u32, Point3<f64>)>,
         model: &NeedleConfig,
         exit_angle: ExitAngle,
         scanner_from_robot: nalgebra::Isometry3<f64>,
     ) -> Self {
         Self {
+            kind,
             exit: exit_angle,
             prior: model.clone(),
             model: model.clone(),
@@ -241,7 +389,7 @@ impl Compensated {
             readings: Vec::new(),
             bends_home: vec![prior_bend_home(model, exit_angle)],
             judged: false,
-            next_id: 1_000,
+            next_id: MOTION_IDS,
             log: Vec::new(),
             final_ids: BTreeMap::new(),
         }
@@ -252,15 +400,36 @@ impl Compensated {
         &self.log
     }
 
+    /// The most insertions a target is given.
+    pub fn max_insertions(&self) -> u32 {
+        self.prior.max_insertions
+    }
+
+    /// Which strategy this is.
+    pub fn kind(&self) -> StrategyKind {
+        self.kind
+    }
+
+    /// Whether every target has had its last insertion.
+    pub fn done(&self) -> bool {
+        self.phase == Phase::Done
+    }
+
     /// The controller's id of each target's last insertion, by target.
     pub fn final_ids(&self) -> &BTreeMap<u32, u32> {
         &self.final_ids
     }
 
-    /// The target an insertion's id is for (ids of insertions are
-    /// 10 000 + 10 · target + attempt; retracts and aligns are below).
+    /// The target an insertion's id is for ([`INSERTION_IDS`]).
     pub fn target_of(id: u32) -> Option<u32> {
-        (id >= 10_000).then(|| (id - 10_000) / 10)
+        (INSERTION_IDS..MOTION_IDS)
+            .contains(&id)
+            .then(|| (id - INSERTION_IDS) >> 4)
+    }
+
+    /// The id of a target's insertion `attempt` (1 …).
+    pub fn insertion_id(target: u32, attempt: u32) -> u32 {
+        INSERTION_IDS | (target.min(MAX_TARGET_ID) << 4) | attempt.min(15)
     }
 
     /// After each step of `controller`, with the tip readings that came
@@ -275,7 +444,7 @@ impl Compensated {
                 self.readings.clear();
                 self.judged = false;
                 self.attempt += 1;
-                let id = 10_000 + self.targets[self.index].0 * 10 + self.attempt;
+                let id = Self::insertion_id(self.targets[self.index].0, self.attempt);
                 self.log.push(InsertionLog {
                     target: self.targets[self.index].0,
                     attempt: self.attempt,
@@ -345,7 +514,7 @@ mod tests {
             (1, Point3::new(0.0, 0.0, 40.0)),
             (2, Point3::new(-40.0, 0.0, 50.0)),
         ];
-        let mut strategy = Compensated::new(
+        let mut strategy = NeedleStrategy::compensated(
             targets,
             &model,
             ExitAngle::SEED,
@@ -360,7 +529,13 @@ mod tests {
         };
         assert_eq!(strategy.index, 1);
         assert!(strategy.at_standoff(&strategy.aim).insertion_mm < model.tissue_entry_mm);
-        assert_eq!(Compensated::target_of(10_000 + 10 * 2 + 1), Some(2));
-        assert_eq!(Compensated::target_of(1_001), None);
+        let id = NeedleStrategy::insertion_id(2, 1);
+        assert_eq!(NeedleStrategy::target_of(id), Some(2));
+        assert_eq!(NeedleStrategy::target_of(MOTION_IDS + 1), None);
+        assert_eq!(NeedleStrategy::target_of(2), None);
+        assert_eq!(
+            NeedleStrategy::target_of(NeedleStrategy::insertion_id(MAX_TARGET_ID, 15)),
+            Some(MAX_TARGET_ID)
+        );
     }
 }

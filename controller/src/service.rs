@@ -22,6 +22,7 @@ use shared_types::wire::{
 use transport::link::{LinkError, Sink, Source, Wait, Waker};
 use transport::services::SUBSCRIBER_BUFFER;
 
+use crate::needle::NeedleStrategy;
 use crate::servo::{Command, Controller, HoldReason, TargetSpec, TrackedPose};
 
 /// How the loop runs.
@@ -78,6 +79,10 @@ pub struct Ports<'a, P, J, T, S, E, D> {
     pub events: &'a mut E,
     /// The drives' state: faults, and START_UP's answers.
     pub drive_events: &'a mut D,
+    /// A needle strategy for a needle in tissue, which gives the controller
+    /// its motions and is handed each wake-up's tip readings; `None`: the
+    /// targets go to the controller as they come.
+    pub needle: Option<&'a mut NeedleStrategy>,
 }
 
 /// Takes every joint state and the freshest pose of each wake-up, sends
@@ -116,6 +121,7 @@ where
         setpoints,
         events,
         drive_events,
+        mut needle,
     } = ports;
     let mut state = LoopState::new();
     loop {
@@ -142,6 +148,9 @@ where
             now,
             notice,
         )?;
+        if let Some(strategy) = needle.as_deref_mut() {
+            state.steer(strategy, controller);
+        }
         state.tell_when_back(controller, notice);
         // A fault's drive event goes before the event of the target it
         // ended, so the navigation hears the fault first.
@@ -151,7 +160,9 @@ where
             Wait::Stop => true,
             Wait::Gone => settings.until_upstream_leaves && state.drained.is_empty(),
             Wait::Ready | Wait::TimedOut => false,
-        } || (settings.until_done && controller.done());
+        } || (settings.until_done
+            && controller.done()
+            && needle.as_deref().is_none_or(NeedleStrategy::done));
         if finished {
             break;
         }
@@ -160,7 +171,16 @@ where
     controller.finish();
     state.send_drive_events(controller, drive_events, notice)?;
     send_target_events(controller, events, state.events_sent)?;
-    Ok(state.into_stats(controller, wake))
+    let mut stats = state.into_stats(controller, wake);
+    if let Some(strategy) = needle.as_deref() {
+        stats.extra["needle"] = serde_json::json!({
+            "strategy": strategy.kind().name(),
+            "max_insertions": strategy.max_insertions(),
+            "insertions": strategy.log().iter().map(|l| l.to_json()).collect::<Vec<_>>(),
+            "final_ids": strategy.final_ids(),
+        });
+    }
+    Ok(stats)
 }
 
 /// What the loop counts and measures between its wake-ups.
@@ -191,6 +211,8 @@ struct LoopState {
     /// Setpoints sent while a fault was latched that were not its hold: a
     /// fault holds every joint, so none.
     moved_while_faulted: u64,
+    /// This wake-up's tip readings (robot frame), for a needle strategy.
+    tips: Vec<nalgebra::Point3<f64>>,
 }
 
 impl LoopState {
@@ -215,7 +237,22 @@ impl LoopState {
             holding: false,
             drive_events_sent: 0,
             moved_while_faulted: 0,
+            tips: Vec::with_capacity(SUBSCRIBER_BUFFER * 4),
         }
+    }
+
+    /// Hands the needle strategy this wake-up's tip readings (those of
+    /// usable poses), after the controller's step: its next motion where
+    /// one ended, the judging of an insertion under way.
+    fn steer(&mut self, strategy: &mut NeedleStrategy, controller: &mut Controller) {
+        self.tips.clear();
+        self.tips.extend(
+            self.drained
+                .iter()
+                .filter(|p| p.status() == Some(PoseStatus::Ok))
+                .filter_map(PoseEstimate::tip_robot),
+        );
+        strategy.step(controller, &self.tips);
     }
 
     /// Publishes the drive events the controller has news of, and tells them.

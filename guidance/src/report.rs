@@ -8,6 +8,7 @@ use shared_types::stats::{Latency, LatencySummary, ProcessStats, SampleCounts, h
 use tracker_feed::score::TargetTruth;
 
 use crate::audit::{AuditSummary, Memory, Restart};
+use crate::needle_report::{self, NeedleReport};
 
 /// One target's outcome, combining the controller's view and the plant's truth.
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -188,6 +189,9 @@ pub struct Report {
     /// The navigation's sessions over OpenIGTLink (the bridge's account),
     /// where the bridge ran.
     pub navigation: Option<serde_json::Value>,
+    /// The needle in tissue per target, where the controller ran a needle
+    /// strategy (`[needle]`).
+    pub needle: Option<NeedleReport>,
     /// Anything else worth keeping: calibration errors, holds, settings.
     pub run: serde_json::Value,
 }
@@ -280,6 +284,15 @@ pub fn build(
             cpu_ns_per_sample,
             cpu_ns_per_message,
             navigation: of(BRIDGE).map(|s| s.extra["navigation"].clone()),
+            needle: of("controller").and_then(|c| {
+                needle_report::build(
+                    &c.extra["needle"],
+                    &of("tracker-feed").map_or(serde_json::Value::Null, |f| {
+                        f.extra["needle_insertions"].clone()
+                    }),
+                    &truth,
+                )
+            }),
             run,
         },
         histograms,
@@ -486,7 +499,9 @@ impl Report {
         out.push_str(
             "target  reachable  converged  true err mm  tracked err mm  time s  overshoot mm  setpoints  note\n",
         );
-        for t in &self.targets {
+        // The needle strategy's own motions show in its table instead.
+        let motion = |id: u32| self.needle.is_some() && id >= controller::needle::INSERTION_IDS;
+        for t in self.targets.iter().filter(|t| !motion(t.id)) {
             out.push_str(&format!(
                 "{:>6}  {:<9}  {:<9}  {:>11}  {:>14}  {:>6}  {:>12}  {:>9}  {}\n",
                 t.label.clone().unwrap_or_else(|| t.id.to_string()),
@@ -521,6 +536,9 @@ impl Report {
                     us(l.max_ns)
                 ));
             }
+        }
+        if let Some(n) = &self.needle {
+            out.push_str(&needle_report::table(n));
         }
         if let Some(n) = &self.navigation {
             out.push_str(&navigation_lines(n));

@@ -72,6 +72,13 @@ pub struct RunArgs {
     /// before encoders).
     #[arg(long, value_enum, default_value_t = ServoMode::Fused, conflicts_with = "open_loop")]
     servo: ServoMode,
+    /// How the needle is put into tissue, with `[needle]` in `--config`:
+    /// aimed as a straight line (`straight`), or for the predicted bend and
+    /// push, the tip watched and the needle re-inserted where it would miss
+    /// (`compensated`, the default with `[needle]`). Passed to the
+    /// controller (`controller run --needle-strategy`).
+    #[arg(long, value_enum)]
+    needle_strategy: Option<controller::needle::StrategyKind>,
     /// Write the report JSON here, and each hop's percentile distribution beside it.
     #[arg(long)]
     report: Option<PathBuf>,
@@ -372,6 +379,12 @@ impl RunArgs {
 fn check_flags(args: &RunArgs, config: &RobotConfig) -> Result<()> {
     if let Some(file) = &args.transmissions {
         controller::read_transmissions_file(file).context("--transmissions")?;
+    }
+    if let (Some(k), None) = (args.needle_strategy, &config.needle) {
+        bail!(
+            "--needle-strategy {}: the robot configuration has no [needle] (the needle in tissue it is for); give --config with one",
+            k.name()
+        );
     }
     args.scanner
         .flags(config.plant.encoder_rate_hz)
@@ -681,6 +694,10 @@ impl ChildFlags {
                     .file
                     .iter()
                     .flat_map(|f| ["--transmissions".to_string(), path(f)])
+                    .collect(),
+                args.needle_strategy
+                    .iter()
+                    .flat_map(|k| ["--needle-strategy".to_string(), k.name().into()])
                     .collect(),
             ]
             .concat(),

@@ -21,6 +21,8 @@ pub struct Pose {
     pub measured: MeasuredJoints,
     /// Insertion measured from a tip reading (mm), when the sample has one.
     pub measured_insertion_mm: Option<f64>,
+    /// That tip reading in the robot frame (mm).
+    pub tip_robot: Option<Point3<f64>>,
 }
 
 /// What registration makes of one sample: a status, and the pose where a fit
@@ -73,8 +75,10 @@ impl PoseEstimator {
         let end_effector =
             self.robot_from_scanner * fit.scanner_from_marker * self.marker_home_from_robot;
         let measured = measured_joints(&end_effector);
-        let measured_insertion_mm = tip.filter(|p| p.iter().all(|v| v.is_finite())).map(|tip| {
-            let tip_robot = self.robot_from_scanner * tip;
+        let tip_robot = tip
+            .filter(|p| p.iter().all(|v| v.is_finite()))
+            .map(|tip| self.robot_from_scanner * tip);
+        let measured_insertion_mm = tip_robot.map(|tip_robot| {
             let exit_point = Point3::new(0.0, 0.0, measured.translation_mm);
             let needle =
                 nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), measured.rotation_rad)
@@ -87,6 +91,7 @@ impl PoseEstimator {
             markers_used: fit.markers_used,
             measured,
             measured_insertion_mm,
+            tip_robot,
         };
         let g = &self.gates;
         let status = if fit.fre_mm > g.max_fre_mm {
@@ -179,8 +184,9 @@ pub fn to_wire(sample: &MarkerSample, estimate: &Estimate, registered_ns: u64) -
         out.base_tilt_rad = p.measured.base_tilt_rad;
         out.fre_mm = p.fre_mm;
         out.markers_used = p.markers_used as u32;
-        if let Some(l) = p.measured_insertion_mm {
+        if let (Some(l), Some(tip)) = (p.measured_insertion_mm, p.tip_robot) {
             out.measured_insertion_mm = l;
+            out.tip_robot_mm = tip.coords.into();
             out.has_insertion = 1;
         }
     }

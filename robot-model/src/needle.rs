@@ -44,7 +44,7 @@ pub struct NeedleConfig {
     /// mm of end-effector radius at the 45° exit.
     pub tissue_entry_mm: f64,
     /// Mean curvature of the tip's path in tissue (1/mm), where no layer
-    /// says otherwise.
+    /// says otherwise (0.004: a radius of 250 mm).
     pub curvature_per_mm: f64,
     /// Spread of the curvature from one insertion to the next (1/mm): each
     /// insertion draws one offset, added to every layer's curvature.
@@ -76,7 +76,10 @@ impl Default for NeedleConfig {
     fn default() -> Self {
         Self {
             tissue_entry_mm: 21.2,
-            curvature_per_mm: 0.002,
+            // Twice the 0.002: at 0.002 a straight aim missed by
+            // 1.65 mm at the median, short of the ≥ 2 mm the phantom
+            // literature gives (docs/decisions.md, "The needle's defaults").
+            curvature_per_mm: 0.004,
             curvature_sd_per_mm: 0.0004,
             bevel_deg: 90.0,
             layers: Vec::new(),
@@ -123,8 +126,11 @@ impl NeedleConfig {
                 ),
             ));
         }
-        if self.max_insertions == 0 {
-            return Err(invalid("needle.max_insertions", "0 must be ≥ 1".into()));
+        if !(1..=15).contains(&self.max_insertions) {
+            return Err(invalid(
+                "needle.max_insertions",
+                format!("{} must lie in 1 … 15", self.max_insertions),
+            ));
         }
         let mut from = 0.0;
         for (i, layer) in self.layers.iter().enumerate() {
@@ -371,11 +377,15 @@ pub fn aim(
         if radial <= 1e-6 {
             return None;
         }
-        let (mut lo, mut hi) = (0.0, 4.0 * radial / exit_angle.radians().sin() + 100.0);
-        if tip(hi).coords.xy().norm() < radial {
-            return None;
-        }
-        for _ in 0..100 {
+        // The first insertion whose tip is as far from the axis, in 1 mm
+        // steps: a needle bent toward the axis comes back to it further on,
+        // so the reach is not monotonic far out.
+        let far = 4.0 * radial / exit_angle.radians().sin() + 100.0;
+        let reaches = |l: f64| tip(l).coords.xy().norm() >= radial;
+        let steps = far.ceil() as usize;
+        let first = (1..=steps).map(|i| i as f64).find(|l| reaches(*l))?;
+        let (mut lo, mut hi) = (first - 1.0, first);
+        for _ in 0..60 {
             let mid = 0.5 * (lo + hi);
             if tip(mid).coords.xy().norm() < radial {
                 lo = mid;
@@ -625,6 +635,7 @@ mod tests {
         assert!(bad(&|c| c.curvature_per_mm = f64::NAN).contains("needle.curvature_per_mm"));
         assert!(bad(&|c| c.park_mm = 30.0).contains("past needle.tissue_entry_mm"));
         assert!(bad(&|c| c.max_insertions = 0).contains("needle.max_insertions"));
+        assert!(bad(&|c| c.max_insertions = 16).contains("16 must lie in 1 … 15"));
         let layers = bad(&|c| {
             c.layers = vec![
                 TissueLayer {

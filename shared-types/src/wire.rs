@@ -315,7 +315,7 @@ impl PoseStatus {
 /// The marker frame, robot pose and measured joints of one marker sample.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
-#[type_name("needle_bridge::PoseEstimate.v3")]
+#[type_name("needle_bridge::PoseEstimate.v4")]
 pub struct PoseEstimate {
     /// This stream's own sequence number (registration's publish count), so a
     /// consumer counts the poses it missed, not the samples registration skipped.
@@ -336,6 +336,10 @@ pub struct PoseEstimate {
     pub measured_rotation_rad: f64,
     /// Measured insertion from a tip reading (mm), where `has_insertion` is 1.
     pub measured_insertion_mm: f64,
+    /// That tip reading in the robot's frame as the calibration has it
+    /// (mm), where `has_insertion` is 1: what a strategy for a needle that
+    /// bends learns the bend from.
+    pub tip_robot_mm: [f64; 3],
     /// Off-axis translation of the end-effector (mm): base motion.
     pub base_offset_mm: f64,
     /// Tilt of the end-effector off the axis (rad): base motion.
@@ -356,6 +360,11 @@ impl PoseEstimate {
     /// The status, or `None` for an unknown code.
     pub fn status(&self) -> Option<PoseStatus> {
         PoseStatus::from_code(self.status)
+    }
+
+    /// The tip reading in the robot frame, where the sample had one.
+    pub fn tip_robot(&self) -> Option<nalgebra::Point3<f64>> {
+        (self.has_insertion != 0).then(|| nalgebra::Point3::from(self.tip_robot_mm))
     }
 
     /// `scanner_from_marker` as an isometry.
@@ -387,6 +396,7 @@ impl PoseEstimate {
             measured_translation_mm: 0.0,
             measured_rotation_rad: 0.0,
             measured_insertion_mm: 0.0,
+            tip_robot_mm: [0.0; 3],
             base_offset_mm: 0.0,
             base_tilt_rad: 0.0,
             fre_mm: 0.0,
@@ -915,7 +925,7 @@ mod tests {
         assert_eq!(std::mem::size_of::<JointState>(), 8 * 3 + 24 + 8);
         assert_eq!(
             std::mem::size_of::<PoseEstimate>(),
-            8 * 4 + 24 + 32 + 8 * 6 + 16
+            8 * 4 + 24 + 32 + 8 * 6 + 24 + 16
         );
         assert_eq!(
             std::mem::size_of::<JointSetpoint>(),

@@ -6,7 +6,7 @@
 //!
 //! `cargo run --release -p integration-tests --example needle_sweep --
 //! [SEEDS] [--rate HZ] [--latency MS] [--config robot.toml] [--strategy
-//! straight|as-is]`
+//! straight|aimed|compensated|as-is] [--model-config robot.toml] [--each]`
 //!
 //! Without `--config`, `[needle]` at its defaults. Deterministic for a
 //! seed: no clock is involved.
@@ -40,6 +40,10 @@ struct Args {
     /// target to target with the needle in.
     #[arg(long, value_enum, default_value_t = Strategy::Straight)]
     strategy: Strategy,
+    /// Print each target's error and each insertion of the compensated
+    /// strategy (on stderr).
+    #[arg(long)]
+    each: bool,
     /// The aimed strategy's model of the tissue (a configuration with
     /// `[needle]`); the defaults without, whatever the plant's tissue.
     #[arg(long)]
@@ -110,7 +114,30 @@ fn main() -> anyhow::Result<()> {
                 let Aim::Bent(model) = &aim else {
                     unreachable!("the aim is the model's")
                 };
-                fly_needle_compensated(&flight, &config, model).flown
+                let f = fly_needle_compensated(&flight, &config, model);
+                if args.each {
+                    for (r, t) in &f.flown.outcome {
+                        eprintln!(
+                            "seed {seed} target {}: true error {:.2} mm",
+                            r.id, t.error_mm
+                        );
+                    }
+                    for l in &f.log {
+                        eprintln!(
+                            "  target {} insertion {}: κ {} /mm, bevel {} °, predicted miss {} mm{}",
+                            l.target,
+                            l.attempt,
+                            l.learned
+                                .map_or("—".into(), |b| format!("{:.4}", b.curvature_per_mm())),
+                            l.learned_bevel_deg
+                                .map_or("—".into(), |b| format!("{b:.0}")),
+                            l.predicted_miss_mm
+                                .map_or("—".into(), |m| format!("{m:.2}")),
+                            if l.retracted { ", drawn back" } else { "" }
+                        );
+                    }
+                }
+                f.flown
             }
             Strategy::AsIs => fly_needle(&flight, &config),
         };

@@ -236,13 +236,8 @@ pub fn fly_needle_aimed(flight: &Flight, config: &RobotConfig, aim: &Aim) -> Nee
 pub(crate) fn opened_to_standoff(config: &RobotConfig) -> (RobotConfig, f64) {
     let needle = config.needle.as_ref().expect("[needle]");
     let standoff = needle.tissue_entry_mm - STANDOFF_MM;
-    let robot = config
-        .robot()
+    let opened = controller::needle::travel_to_standoff(config)
         .expect("a configuration RobotConfig accepted");
-    let mut opened = config.clone();
-    // Half a millimetre below the standoff: the calibration's view of an
-    // align point may put it a hair short.
-    opened.limits.insertion_mm = Some([standoff - 0.5, robot.workspace().insertion_mm.hi()]);
     (opened, standoff)
 }
 
@@ -438,7 +433,7 @@ pub(crate) fn fly_plan_judged(
             }
         }
         if let Some((id, p)) = target {
-            card.record(id, (sim.true_tip() - sim.displaced_target(&p)).norm(), now);
+            card.record(id, sim.score_target(id, &p, now as f64 / 1e9), now);
         }
         navigator.step(NavigatorView {
             now_ns: now,

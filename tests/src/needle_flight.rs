@@ -2,7 +2,7 @@
 //! simulated time over the pure controller, with the plant's needle in
 //! tissue.
 
-use controller::needle::{Compensated, InsertionLog};
+use controller::needle::{InsertionLog, NeedleStrategy};
 use nalgebra::Point3;
 use robot_model::{NeedleConfig, RobotConfig};
 
@@ -10,9 +10,9 @@ use crate::closed_loop::{
     Flight, Navigator, NavigatorView, NeedleFlight, Outcome, TARGETS, fly_plan_judged,
 };
 
-impl Navigator for Compensated {
+impl Navigator for NeedleStrategy {
     fn step(&mut self, view: NavigatorView<'_>) {
-        Compensated::step(self, view.controller, view.tips);
+        NeedleStrategy::step(self, view.controller, view.tips);
     }
 }
 
@@ -46,12 +46,12 @@ pub fn fly_needle_compensated(
             )
         })
         .collect();
-    let mut navigator = Compensated::new(targets, model, exit, cal.scanner_from_robot);
+    let mut navigator = NeedleStrategy::compensated(targets, model, exit, cal.scanner_from_robot);
     // The flight begins with no target: the strategy's first step gives
     // the first align.
     let start: [(u32, [f64; 3]); 0] = [];
     let judged = |id: u32| {
-        let target = Compensated::target_of(id)?;
+        let target = NeedleStrategy::target_of(id)?;
         TARGETS.iter().find(|(t, _)| *t == target).map(|(_, p)| *p)
     };
     let (outcome, insertions) =
@@ -69,7 +69,7 @@ pub fn fly_needle_compensated(
         .collect();
     let insertions = insertions
         .into_iter()
-        .map(|(id, r)| (Compensated::target_of(id).unwrap_or(id), r))
+        .map(|(id, r)| (NeedleStrategy::target_of(id).unwrap_or(id), r))
         .collect();
     CompensatedFlight {
         flown: NeedleFlight {

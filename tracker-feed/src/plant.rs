@@ -269,6 +269,18 @@ impl Simulation {
         }
     }
 
+    /// The true tip's error against target `id` at `target` (scanner
+    /// coordinates) where the tissue has pushed it (mm), noted with the
+    /// insertion under way at `t_s` of the plant's clock.
+    pub fn score_target(&mut self, id: u32, target: &Point3<f64>, t_s: f64) -> f64 {
+        let displaced = self.displaced_target(target);
+        let error_mm = (self.true_tip() - displaced).norm();
+        if let Some(tissue) = &mut self.tissue {
+            tissue.note_target(id, (displaced - target).norm(), t_s);
+        }
+        error_mm
+    }
+
     /// Advances the robot by `dt_s`.
     pub fn advance(&mut self, dt_s: f64) {
         self.drives.step(dt_s);

@@ -508,7 +508,8 @@ impl PlantClock {
             }
             if let Some((id, p)) = s.target {
                 // Against the target where the tissue has pushed it.
-                let error_mm = (s.sim.true_tip() - s.sim.displaced_target(&p)).norm();
+                let t_s = now.saturating_sub(s.start_ns) as f64 / 1e9;
+                let error_mm = s.sim.score_target(id, &p, t_s);
                 self.card.record(id, error_mm, now);
             }
         }

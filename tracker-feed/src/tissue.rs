@@ -27,6 +27,16 @@ pub struct InsertionRecord {
     pub deflection_mm: f64,
     /// The most any point of its shaft in tissue moved off its track (mm).
     pub sweep_mm: f64,
+    /// The target of the setpoints in force as the tip entered the tissue
+    /// (the plant's, where it scores the tip): the motion that put it in.
+    pub target_id: Option<u32>,
+    /// How far the tissue had pushed that target then (mm).
+    pub target_displacement_mm: f64,
+    /// When the plant first saw the tip in tissue, and when it went
+    /// deepest (s of the plant's clock).
+    pub entered_s: Option<f64>,
+    /// When it went deepest (s of the plant's clock).
+    pub deepest_s: Option<f64>,
 }
 
 /// The insertion under way.
@@ -37,6 +47,8 @@ struct Insertion {
     /// shaft's track is cut with it.
     at_entry: Isometry3<f64>,
     record: InsertionRecord,
+    /// The tip went deeper than ever at the last follow.
+    deepened: bool,
 }
 
 /// The tissue's state, in the robot frame.
@@ -85,6 +97,7 @@ impl Tissue {
                 let now = track.map(|p| moved * p);
                 let r = &mut insertion.record;
                 r.sweep_mm = r.sweep_mm.max(sweep_mm(&track, &now));
+                insertion.deepened = depth > r.deepest_mm;
                 if depth > r.deepest_mm {
                     r.deepest_mm = depth;
                     r.deflection_mm = insertion.needle.deflection_mm(depth);
@@ -114,6 +127,10 @@ impl Tissue {
                 deepest_mm: 0.0,
                 deflection_mm: 0.0,
                 sweep_mm: 0.0,
+                target_id: None,
+                target_displacement_mm: 0.0,
+                entered_s: None,
+                deepest_s: None,
             },
             needle: BentNeedle {
                 entry: frame * Point3::origin(),
@@ -122,6 +139,7 @@ impl Tissue {
                 profile,
             },
             at_entry: SyntheticRobot::robot_from_end_effector(q),
+            deepened: true,
         }
     }
 
@@ -152,6 +170,23 @@ impl Tissue {
             target_depth,
         );
         target + n.direction.into_inner() * along + n.bevel.into_inner() * sideways
+    }
+
+    /// The plant's target `target_id`, pushed `displacement_mm` from where
+    /// it lay, at `t_s` of its clock: the first noted in tissue is what the
+    /// insertion was for (a retract that follows starts in tissue); the
+    /// push and the time are taken as the tip goes deeper than ever.
+    pub fn note_target(&mut self, target_id: u32, displacement_mm: f64, t_s: f64) {
+        let Some(insertion) = &mut self.now else {
+            return;
+        };
+        let r = &mut insertion.record;
+        r.entered_s.get_or_insert(t_s);
+        r.target_id.get_or_insert(target_id);
+        if std::mem::take(&mut insertion.deepened) {
+            r.target_displacement_mm = displacement_mm;
+            r.deepest_s = Some(t_s);
+        }
     }
 
     /// Every insertion so far, the one under way last.
@@ -210,7 +245,8 @@ mod tests {
         let (bent, straight) = at(75.0);
         let s = 75.0 - 21.2;
         let off = (bent - straight).norm();
-        assert!((off - 0.002 * s * s / 2.0).abs() < 0.01, "{off}");
+        let k = NeedleConfig::default().curvature_per_mm;
+        assert!((off - k * s * s / 2.0).abs() < 0.02 * off, "{off}");
         // Back out along the same path: at 40 mm on the way out, where it was on the way in.
         let (out_at_40, _) = at(40.0);
         let mut fresh = still_tissue();
@@ -223,7 +259,7 @@ mod tests {
         assert_eq!(records.len(), 1);
         assert_relative_eq!(records[0].deepest_mm, s, epsilon = 1e-9);
         assert_relative_eq!(records[0].sweep_mm, 0.0);
-        assert_relative_eq!(records[0].curvature_per_mm, 0.002);
+        assert_relative_eq!(records[0].curvature_per_mm, k);
     }
 
     #[test]
@@ -286,5 +322,28 @@ mod tests {
         assert_eq!(a, run(7));
         assert_ne!(a[0], a[1]);
         assert_ne!(a, run(8));
+    }
+
+    #[test]
+    fn an_insertion_is_for_the_target_in_force_as_it_entered_and_a_retract_does_not_take_it() {
+        let mut tissue = still_tissue();
+        // Out of tissue nothing is noted.
+        tissue.follow(&q(10.0, 0.0, 15.0));
+        tissue.note_target(7, 0.0, 0.5);
+        assert!(tissue.insertions().is_empty());
+        for (i, l) in (22..=60).enumerate() {
+            tissue.follow(&q(10.0, 0.0, f64::from(l)));
+            tissue.note_target(1, 0.01 * i as f64, 1.0 + 0.1 * i as f64);
+        }
+        // The retract: the same depth, then out; its own target.
+        for l in (30..=60).rev() {
+            tissue.follow(&q(10.0, 0.0, f64::from(l)));
+            tissue.note_target(2, 0.0, 9.0);
+        }
+        let r = tissue.insertions()[0];
+        assert_eq!(r.target_id, Some(1));
+        assert_eq!(r.entered_s, Some(1.0));
+        assert_relative_eq!(r.deepest_s.unwrap(), 1.0 + 0.1 * 38.0, epsilon = 1e-9);
+        assert_relative_eq!(r.target_displacement_mm, 0.38, epsilon = 1e-9);
     }
 }

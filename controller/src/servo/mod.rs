@@ -339,6 +339,11 @@ pub struct Controller {
 const NS_PER_S: f64 = 1e9;
 
 impl Controller {
+    /// The robot: its kinematics and workspace.
+    pub fn robot(&self) -> &Robot {
+        &self.robot
+    }
+
     /// A controller for `robot` that will visit `targets` in order.
     pub fn new(
         robot: Robot,

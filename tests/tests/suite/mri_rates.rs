@@ -64,48 +64,87 @@ fn ten_hertz_150_ms_late_every_reachable_target_converges() {
     );
 }
 
-/// With `[needle]` the plant judges the loop by the bent tip against the
-/// pushed target: the loop still converges by its own account, and the
-/// report carries the insertions into tissue. Without it, none.
-#[test]
-fn with_the_needle_in_tissue_the_plant_reports_its_insertions_and_judges_by_them() {
+/// `guidance run` with `[needle]` at its defaults, 10 Hz and 150 ms late,
+/// with the needle strategy `strategy` (none: the default, compensated).
+fn needle_run(strategy: Option<&str>) -> serde_json::Value {
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("needle.toml");
     std::fs::write(&config, "[needle]\n").unwrap();
     let config = config.display().to_string();
-    let (report, _, _run) = guidance(
-        &[
-            "--rate",
-            "10",
-            "--tracking-latency-ms",
-            "150",
-            "--config",
-            &config,
-        ],
-        false,
-    );
-    for id in [1, 2, 4, 5] {
-        let t = integration_tests::target(&report, id);
-        assert_eq!(t["converged"], true, "target {id}: {t}");
+    let mut args = vec![
+        "--rate",
+        "10",
+        "--tracking-latency-ms",
+        "150",
+        "--config",
+        &config,
+    ];
+    if let Some(s) = strategy {
+        args.extend(["--needle-strategy", s]);
     }
+    let (report, _, _run) = guidance(&args, false);
     everything_accounted_for(&report);
-    let insertions = report["run"]["needle_insertions"]
-        .as_array()
-        .expect("insertions with [needle]");
-    assert!(!insertions.is_empty(), "the needle went into tissue");
-    for r in insertions {
-        assert!(r["deepest_mm"].as_f64().unwrap() > 0.0, "{r}");
-        assert!(r["deflection_mm"].as_f64().unwrap() > 0.0, "{r}");
+    let needle = &report["needle"];
+    assert_eq!(needle["strategy"], strategy.unwrap_or("compensated"));
+    // Every reachable built-in target, each with its insertions, the true
+    // error of each, the curvature estimated against the true one, the
+    // target's push and the sweep; the unreachable one refused as before.
+    let targets = needle["targets"].as_array().expect("the needle's targets");
+    let ids: Vec<u64> = targets
+        .iter()
+        .map(|t| t["target"].as_u64().unwrap())
+        .collect();
+    assert_eq!(ids, [1, 2, 4, 5], "{needle}");
+    assert_eq!(integration_tests::target(&report, 3)["reachable"], false);
+    for t in targets {
+        let insertions = t["insertions"].as_array().unwrap();
+        assert!((1..=3).contains(&insertions.len()), "{t}");
+        for i in insertions {
+            for key in [
+                "true_error_mm",
+                "true_curvature_per_mm",
+                "estimated_curvature_per_mm",
+                "target_displacement_mm",
+                "sweep_mm",
+            ] {
+                assert!(i[key].as_f64().is_some(), "{key} of {i}");
+            }
+            assert!(
+                i["target_displacement_mm"].as_f64().unwrap() > 0.0,
+                "pushed: {i}"
+            );
+        }
+        // No sweep: translation and rotation never move with the tip in.
+        assert!(t["sweep_mm"].as_f64().unwrap() <= 0.05, "{t}");
     }
-    // The loop tracks its own belief to tolerance; the truth, bent and
-    // pushed, is farther for some target.
-    let targets = report["targets"].as_array().unwrap();
-    assert!(
-        targets
-            .iter()
-            .any(|t| t["true_error_mm"].as_f64().unwrap_or(0.0) > 0.5),
-        "{targets:?}"
-    );
+    report
+}
+
+/// The needle in tissue through the real processes: aimed straight, the
+/// bend and the push put the tip 2 mm or more from the target at the
+/// median; compensated, within 0.7 mm (the goals, per run).
+#[test]
+fn with_the_needle_in_tissue_the_compensated_strategy_lands_where_the_straight_one_misses() {
+    let straight = needle_run(Some("straight"));
+    let n = &straight["needle"];
+    for t in n["targets"].as_array().unwrap() {
+        assert_eq!(t["insertions"].as_array().unwrap().len(), 1, "{t}");
+    }
+    let median = n["true_error_median_mm"].as_f64().unwrap();
+    assert!(median >= 2.0, "straight: median {median} mm: {n}");
+
+    let compensated = needle_run(None);
+    let n = &compensated["needle"];
+    let median = n["true_error_median_mm"].as_f64().unwrap();
+    assert!(median <= 0.7, "compensated: median {median} mm: {n}");
+    // What it drew back it did for a predicted miss past the tolerance.
+    for t in n["targets"].as_array().unwrap() {
+        for i in t["insertions"].as_array().unwrap() {
+            if i["retracted"] == true {
+                assert!(i["predicted_miss_mm"].as_f64().unwrap() > 0.6, "{i}");
+            }
+        }
+    }
 }
 
 #[test]
@@ -357,6 +396,10 @@ fn rate_and_latency_flags_that_make_no_sense_are_refused_by_name() {
         (vec!["--encoder-rate", "-1"], "--encoder-rate -1"),
         (vec!["--tracking-delay-ms", "-3"], "--tracking-delay-ms -3"),
         (vec!["--encoder-rate", "0"], "--encoder-rate 0"),
+        (
+            vec!["--needle-strategy", "straight"],
+            "--needle-strategy straight: the robot configuration has no [needle]",
+        ),
     ] {
         let mut all = vec!["run", "--quiet"];
         all.extend(&args);

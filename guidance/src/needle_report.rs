@@ -1,0 +1,345 @@
+//! The needle in tissue, per target (design §10): what the controller's
+//! needle strategy did (`extra.needle` of its stats: each insertion, the
+//! bend it learned and the miss it predicted) joined with what the plant
+//! lived (`extra.needle_insertions`: each insertion's true curvature,
+//! deflection, sweep and the target's displacement; `extra.truth`: the true
+//! tip error of each motion). Pure: the caller passes the stats' values.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+use tracker_feed::score::TargetTruth;
+
+/// One insertion of a target.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct NeedleInsertion {
+    /// 1 for the target's first.
+    pub attempt: u32,
+    /// The motion's id with the controller.
+    pub id: u32,
+    /// The true tip error against the pushed target as the insertion ended
+    /// (drawn back, or on target) (mm).
+    pub true_error_mm: Option<f64>,
+    /// The curvature the tissue gave it (1/mm).
+    pub true_curvature_per_mm: Option<f64>,
+    /// The curvature the strategy estimated from the tip readings (1/mm).
+    pub estimated_curvature_per_mm: Option<f64>,
+    /// The bevel's direction it estimated (°, as `bevel_deg` reckons it).
+    pub estimated_bevel_deg: Option<f64>,
+    /// The miss it predicted when it judged the insertion (mm).
+    pub predicted_miss_mm: Option<f64>,
+    /// How far the tissue had pushed the target as the tip went deepest (mm).
+    pub target_displacement_mm: Option<f64>,
+    /// The tip's sideways deflection from the straight line, deepest (mm).
+    pub deflection_mm: Option<f64>,
+    /// The most the shaft moved sideways in tissue (mm).
+    pub sweep_mm: Option<f64>,
+    /// Whether it was drawn back for another.
+    pub retracted: bool,
+}
+
+/// One target under the needle strategy.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct NeedleTarget {
+    /// The target's id.
+    pub target: u32,
+    /// Each insertion, in order.
+    pub insertions: Vec<NeedleInsertion>,
+    /// The true error where its last insertion ended (mm).
+    pub true_error_mm: Option<f64>,
+    /// The most sweep of its insertions (mm).
+    pub sweep_mm: f64,
+    /// From its first insertion's entry into tissue to its last one's
+    /// deepest (s of the plant's clock).
+    pub time_in_tissue_s: Option<f64>,
+    /// Why it ended as it did where that is not on target: its last
+    /// insertion predicted to miss with no insertion left (compensated).
+    pub note: Option<String>,
+}
+
+/// The needle section of the report.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct NeedleReport {
+    /// `straight` or `compensated`.
+    pub strategy: String,
+    /// Each target the strategy had, in order.
+    pub targets: Vec<NeedleTarget>,
+    /// The true errors' median and 90th percentile over the targets (mm).
+    pub true_error_median_mm: Option<f64>,
+    /// See `true_error_median_mm`.
+    pub true_error_p90_mm: Option<f64>,
+    /// Insertions per target: mean and most.
+    pub insertions_mean: Option<f64>,
+    /// See `insertions_mean`.
+    pub insertions_max: usize,
+    /// The most sweep of any insertion (mm).
+    pub sweep_max_mm: f64,
+}
+
+/// The needle report from the controller's `extra.needle`, the plant's
+/// `extra.needle_insertions` and its truth; `None` when the controller ran
+/// no needle strategy.
+pub fn build(
+    strategy: &serde_json::Value,
+    plant_insertions: &serde_json::Value,
+    truth: &BTreeMap<u32, TargetTruth>,
+) -> Option<NeedleReport> {
+    let name = strategy["strategy"].as_str()?.to_string();
+    let max_insertions = as_u32(&strategy["max_insertions"]);
+    let logged = strategy["insertions"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    let lived = plant_insertions.as_array().cloned().unwrap_or_default();
+    let lived_by_id = |id: u32| {
+        // The last the plant lived for this motion (a motion goes into
+        // tissue once).
+        lived
+            .iter()
+            .rev()
+            .find(|r| r["target_id"].as_u64() == Some(u64::from(id)))
+    };
+    let mut order: Vec<u32> = Vec::new();
+    let mut by_target: BTreeMap<u32, Vec<NeedleInsertion>> = BTreeMap::new();
+    for l in &logged {
+        let (Some(target), Some(id)) = (as_u32(&l["target"]), as_u32(&l["id"])) else {
+            continue;
+        };
+        let plant = lived_by_id(id);
+        let of_plant = |key: &str| plant.and_then(|r| r[key].as_f64());
+        if !order.contains(&target) {
+            order.push(target);
+        }
+        by_target.entry(target).or_default().push(NeedleInsertion {
+            attempt: as_u32(&l["attempt"]).unwrap_or(0),
+            id,
+            true_error_mm: truth.get(&id).map(|t| t.error_mm),
+            true_curvature_per_mm: of_plant("curvature_per_mm"),
+            estimated_curvature_per_mm: l["learned_curvature_per_mm"].as_f64(),
+            estimated_bevel_deg: l["learned_bevel_deg"].as_f64(),
+            predicted_miss_mm: l["predicted_miss_mm"].as_f64(),
+            target_displacement_mm: of_plant("target_displacement_mm"),
+            deflection_mm: of_plant("deflection_mm"),
+            sweep_mm: of_plant("sweep_mm"),
+            retracted: l["retracted"].as_bool().unwrap_or(false),
+        });
+    }
+    let targets: Vec<NeedleTarget> = order
+        .iter()
+        .map(|target| {
+            let insertions = by_target.remove(target).unwrap_or_default();
+            // The straight strategy never means to insert again.
+            let limit = max_insertions.filter(|_| name == "compensated");
+            target_of(*target, insertions, &lived, limit)
+        })
+        .collect();
+    let mut errors: Vec<f64> = targets.iter().filter_map(|t| t.true_error_mm).collect();
+    errors.sort_by(f64::total_cmp);
+    let counts: Vec<usize> = targets.iter().map(|t| t.insertions.len()).collect();
+    Some(NeedleReport {
+        strategy: name,
+        true_error_median_mm: quantile(&errors, 0.5),
+        true_error_p90_mm: quantile(&errors, 0.9),
+        insertions_mean: (!counts.is_empty())
+            .then(|| counts.iter().sum::<usize>() as f64 / counts.len() as f64),
+        insertions_max: counts.iter().copied().max().unwrap_or(0),
+        sweep_max_mm: lived
+            .iter()
+            .filter_map(|r| r["sweep_mm"].as_f64())
+            .fold(0.0, f64::max),
+        targets,
+    })
+}
+
+fn as_u32(v: &serde_json::Value) -> Option<u32> {
+    v.as_u64().and_then(|n| u32::try_from(n).ok())
+}
+
+/// A target's line from its insertions.
+fn target_of(
+    target: u32,
+    insertions: Vec<NeedleInsertion>,
+    lived: &[serde_json::Value],
+    max_insertions: Option<u32>,
+) -> NeedleTarget {
+    let ids: Vec<u64> = insertions.iter().map(|i| u64::from(i.id)).collect();
+    let of_target =
+        |r: &&serde_json::Value| r["target_id"].as_u64().is_some_and(|id| ids.contains(&id));
+    let entered = lived
+        .iter()
+        .filter(of_target)
+        .filter_map(|r| r["entered_s"].as_f64())
+        .reduce(f64::min);
+    let deepest = lived
+        .iter()
+        .filter(of_target)
+        .filter_map(|r| r["deepest_s"].as_f64())
+        .reduce(f64::max);
+    let last = insertions.last();
+    let note = last.and_then(|l| {
+        let miss = l.predicted_miss_mm?;
+        let spent = max_insertions.is_some_and(|m| l.attempt >= m);
+        (spent && miss > controller::needle::MISS_TOLERANCE_MM).then(|| {
+            format!(
+                "{} insertion(s), all there are: the last predicted to miss by {miss:.2} mm",
+                l.attempt
+            )
+        })
+    });
+    NeedleTarget {
+        target,
+        true_error_mm: last.and_then(|l| l.true_error_mm),
+        sweep_mm: insertions
+            .iter()
+            .filter_map(|i| i.sweep_mm)
+            .fold(0.0, f64::max),
+        time_in_tissue_s: entered.zip(deepest).map(|(a, b)| b - a),
+        note,
+        insertions,
+    }
+}
+
+/// The `q` quantile of sorted `values`, linear between ranks (the median of
+/// an even count is the mean of the middle two).
+fn quantile(sorted: &[f64], q: f64) -> Option<f64> {
+    let last = sorted.len().checked_sub(1)?;
+    let at = q.clamp(0.0, 1.0) * last as f64;
+    let (lo, hi) = (at.floor() as usize, at.ceil() as usize);
+    Some(sorted[lo] + (sorted[hi] - sorted[lo]) * (at - lo as f64))
+}
+
+/// The needle table: a line a target, then the figures over them.
+pub fn table(n: &NeedleReport) -> String {
+    let mm = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{v:.2}"));
+    let mut out = format!(
+        "\nneedle in tissue, strategy {}:\ntarget  insertions  true err mm (each insertion)  est/true curvature 1/mm  target pushed mm  sweep mm  in tissue s  note\n",
+        n.strategy
+    );
+    for t in &n.targets {
+        let each: Vec<String> = t.insertions.iter().map(|i| mm(i.true_error_mm)).collect();
+        let curvature: Vec<String> = t
+            .insertions
+            .iter()
+            .map(|i| {
+                format!(
+                    "{}/{}",
+                    i.estimated_curvature_per_mm
+                        .map_or("—".into(), |k| format!("{k:.4}")),
+                    i.true_curvature_per_mm
+                        .map_or("—".into(), |k| format!("{k:.4}"))
+                )
+            })
+            .collect();
+        let pushed = t.insertions.last().and_then(|i| i.target_displacement_mm);
+        out.push_str(&format!(
+            "{:>6}  {:>10}  {:>28}  {:>24}  {:>16}  {:>8}  {:>11}  {}\n",
+            t.target,
+            t.insertions.len(),
+            each.join(" → "),
+            curvature.join(" "),
+            mm(pushed),
+            format!("{:.3}", t.sweep_mm),
+            t.time_in_tissue_s.map_or("—".into(), |s| format!("{s:.1}")),
+            t.note.as_deref().unwrap_or("")
+        ));
+    }
+    out.push_str(&format!(
+        "true error over targets: median {} mm, p90 {} mm; insertions per target: mean {}, most {}; sweep up to {:.3} mm\n",
+        mm(n.true_error_median_mm),
+        mm(n.true_error_p90_mm),
+        n.insertions_mean.map_or("—".into(), |m| format!("{m:.2}")),
+        n.insertions_max,
+        n.sweep_max_mm
+    ));
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+
+    fn truth(error_mm: f64) -> TargetTruth {
+        serde_json::from_value(serde_json::json!({
+            "error_mm": error_mm, "time_to_converge_s": null, "overshoot_mm": null
+        }))
+        .unwrap()
+    }
+
+    #[test]
+    fn insertions_join_the_plant_by_motion_and_the_last_gives_the_target_its_error() {
+        let strategy = serde_json::json!({
+            "strategy": "compensated",
+            "max_insertions": 3,
+            "insertions": [
+                { "target": 5, "attempt": 1, "id": 10051, "learned_curvature_per_mm": 0.0031,
+                  "learned_bevel_deg": 80.0, "predicted_miss_mm": 1.4, "retracted": true },
+                { "target": 5, "attempt": 2, "id": 10052, "learned_curvature_per_mm": 0.0030,
+                  "learned_bevel_deg": 85.0, "predicted_miss_mm": 0.2, "retracted": false },
+                { "target": 1, "attempt": 1, "id": 10011, "learned_curvature_per_mm": null,
+                  "learned_bevel_deg": null, "predicted_miss_mm": null, "retracted": false },
+            ],
+        });
+        let plant = serde_json::json!([
+            { "curvature_per_mm": 0.0032, "deflection_mm": 2.0, "sweep_mm": 0.001,
+              "target_id": 10051, "target_displacement_mm": 1.0, "entered_s": 3.0, "deepest_s": 4.0 },
+            // A retract's motion is not an insertion of the strategy's.
+            { "curvature_per_mm": 0.0029, "deflection_mm": 2.5, "sweep_mm": 0.004,
+              "target_id": 10052, "target_displacement_mm": 1.5, "entered_s": 6.0, "deepest_s": 8.5 },
+        ]);
+        let truth: BTreeMap<u32, TargetTruth> = [
+            (10051, truth(1.2)),
+            (10052, truth(0.3)),
+            (10011, truth(0.1)),
+        ]
+        .into();
+        let n = build(&strategy, &plant, &truth).unwrap();
+        assert_eq!(n.strategy, "compensated");
+        assert_eq!(
+            n.targets.iter().map(|t| t.target).collect::<Vec<_>>(),
+            [5, 1],
+            "in the order they were inserted"
+        );
+        let five = &n.targets[0];
+        assert_eq!(five.insertions.len(), 2);
+        assert_eq!(five.true_error_mm, Some(0.3), "the last insertion's");
+        assert_eq!(five.insertions[0].true_error_mm, Some(1.2));
+        assert_eq!(five.insertions[0].true_curvature_per_mm, Some(0.0032));
+        assert_eq!(five.insertions[1].target_displacement_mm, Some(1.5));
+        assert_eq!(five.sweep_mm, 0.004);
+        assert_eq!(five.time_in_tissue_s, Some(5.5));
+        assert_eq!(five.note, None, "on its second insertion of three");
+        let one = &n.targets[1];
+        assert_eq!(one.insertions[0].true_curvature_per_mm, None);
+        assert_relative_eq!(n.true_error_median_mm.unwrap(), 0.2, epsilon = 1e-12);
+        assert_relative_eq!(n.true_error_p90_mm.unwrap(), 0.28, epsilon = 1e-12);
+        assert_eq!(n.insertions_mean, Some(1.5));
+        assert_eq!(n.insertions_max, 2);
+        assert!(table(&n).contains("1.20 → 0.30"), "{}", table(&n));
+    }
+
+    #[test]
+    fn a_target_whose_last_insertion_still_misses_says_so_and_no_strategy_no_report() {
+        let strategy = serde_json::json!({
+            "strategy": "compensated",
+            "max_insertions": 3,
+            "insertions": [
+                { "target": 2, "attempt": 3, "id": 10023, "predicted_miss_mm": 0.9, "retracted": false },
+            ],
+        });
+        let n = build(&strategy, &serde_json::json!([]), &BTreeMap::new()).unwrap();
+        let note = n.targets[0].note.as_deref().unwrap();
+        assert!(
+            note.contains("3 insertion(s)") && note.contains("0.90 mm"),
+            "{note}"
+        );
+        assert_eq!(
+            build(
+                &serde_json::Value::Null,
+                &serde_json::json!([]),
+                &BTreeMap::new()
+            ),
+            None
+        );
+    }
+}
