@@ -157,6 +157,14 @@ fn needle_strategy(
         ),
         (Some(model), k) => (model, k.unwrap_or(StrategyKind::Compensated)),
     };
+    if args.targets.is_none() {
+        // The navigation's targets are the workflow's motions (align,
+        // insert, retract), not yet the strategy's.
+        eprintln!(
+            "controller: [needle] without --targets: the navigation's motions go to the controller as they come (no needle strategy)"
+        );
+        return Ok(None);
+    }
     if let Some(t) = targets
         .iter()
         .find(|t| t.id > controller::needle::MAX_TARGET_ID)
