@@ -184,7 +184,7 @@ fn needle_strategy(
         kind.name(),
         reachable.len()
     );
-    Ok(Some(NeedleStrategy::of_kind(
+    Ok(Some(NeedleStrategy::new(
         kind,
         reachable.iter().map(|t| (t.id, t.robot_mm)).collect(),
         model,

@@ -303,78 +303,33 @@ impl NeedleStrategy {
 }
 
 impl NeedleStrategy {
-    /// The strategy over `targets` (id, robot frame as the calibration has
-    /// it, mm), its model of the tissue `model`, the needle at
-    /// `exit_angle`; `scanner_from_robot` names each target's place in the
-    /// scanner.
-    pub fn compensated(
+    /// The strategy of `kind` over `targets` (id, robot frame as the
+    /// calibration has it, mm), its model of the tissue `model`, the needle
+    /// at `exit_angle`; `scanner_from_robot` names each target's place in
+    /// the scanner. The straight strategy keeps `model`'s tissue entry with
+    /// a needle that does not bend, a target that is not pushed and one
+    /// insertion a target; it still judges each insertion, for the report
+    /// (what it would have predicted), and never acts on it.
+    pub fn new(
+        kind: StrategyKind,
         targets: Vec<(u32, Point3<f64>)>,
         model: &NeedleConfig,
         exit_angle: ExitAngle,
         scanner_from_robot: nalgebra::Isometry3<f64>,
     ) -> Self {
-        Self::new(
-            StrategyKind::Compensated,
-            targets,
-            model,
-            exit_angle,
-            scanner_from_robot,
-        )
-    }
-
-    /// The straight strategy: `model`'s tissue entry, a needle that does not
-    /// bend and a target that is not pushed, one insertion a target. It
-    /// still judges each insertion, for the report (what it would have
-    /// predicted), and never acts on it.
-    pub fn straight(
-        targets: Vec<(u32, Point3<f64>)>,
-        model: &NeedleConfig,
-        exit_angle: ExitAngle,
-        scanner_from_robot: nalgebra::Isometry3<f64>,
-    ) -> Self {
-        let straight = NeedleConfig {
-            curvature_per_mm: 0.0,
-            curvature_sd_per_mm: 0.0,
-            layers: Vec::new(),
-            target_push_mm: 0.0,
-            target_push_lateral_mm: 0.0,
-            max_insertions: 1,
-            ..model.clone()
+        let model = match kind {
+            StrategyKind::Compensated => model.clone(),
+            StrategyKind::Straight => NeedleConfig {
+                curvature_per_mm: 0.0,
+                curvature_sd_per_mm: 0.0,
+                layers: Vec::new(),
+                target_push_mm: 0.0,
+                target_push_lateral_mm: 0.0,
+                max_insertions: 1,
+                ..model.clone()
+            },
         };
-        Self::new(
-            StrategyKind::Straight,
-            targets,
-            &straight,
-            exit_angle,
-            scanner_from_robot,
-        )
-    }
-
-    /// The strategy of `kind`.
-    pub fn of_kind(
-        kind: StrategyKind,
-        targets: Vec<(u32, Point3<f64>)>,
-        model: &NeedleConfig,
-        exit_angle: ExitAngle,
-        scanner_from_robot: nalgebra::Isometry3<f64>,
-    ) -> Self {
-        match kind {
-            StrategyKind::Straight => {
-                Self::straight(targets, model, exit_angle, scanner_from_robot)
-            }
-            StrategyKind::Compensated => {
-                Self::compensated(targets, model, exit_angle, scanner_from_robot)
-            }
-        }
-    }
-
-    fn new(
-        kind: StrategyKind,
-        targets: Vec<(u32, Point3<f64>)>,
-        model: &NeedleConfig,
-        exit_angle: ExitAngle,
-        scanner_from_robot: nalgebra::Isometry3<f64>,
-    ) -> Self {
+        let model = &model;
         Self {
             kind,
             exit: exit_angle,
@@ -514,7 +469,8 @@ mod tests {
             (1, Point3::new(0.0, 0.0, 40.0)),
             (2, Point3::new(-40.0, 0.0, 50.0)),
         ];
-        let mut strategy = NeedleStrategy::compensated(
+        let mut strategy = NeedleStrategy::new(
+            StrategyKind::Compensated,
             targets,
             &model,
             ExitAngle::SEED,

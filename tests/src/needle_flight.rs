@@ -2,7 +2,7 @@
 //! simulated time over the pure controller, with the plant's needle in
 //! tissue.
 
-use controller::needle::{InsertionLog, NeedleStrategy};
+use controller::needle::{InsertionLog, NeedleStrategy, StrategyKind};
 use nalgebra::Point3;
 use robot_model::{NeedleConfig, RobotConfig};
 
@@ -46,7 +46,13 @@ pub fn fly_needle_compensated(
             )
         })
         .collect();
-    let mut navigator = NeedleStrategy::compensated(targets, model, exit, cal.scanner_from_robot);
+    let mut navigator = NeedleStrategy::new(
+        StrategyKind::Compensated,
+        targets,
+        model,
+        exit,
+        cal.scanner_from_robot,
+    );
     // The flight begins with no target: the strategy's first step gives
     // the first align.
     let start: [(u32, [f64; 3]); 0] = [];
