@@ -227,7 +227,7 @@ impl NeedleStrategy {
         while self.index < self.targets.len() {
             if let Some(q) = self.aim_now(controller.robot().workspace()) {
                 self.aim = q;
-                let id = self.fresh_id();
+                let id = self.motion(controller, "align");
                 controller.add_target(self.spec(id, &self.at_standoff(&self.aim)));
                 self.phase = Phase::Aligning(id);
                 return;
@@ -235,6 +235,29 @@ impl NeedleStrategy {
             self.index += 1;
         }
         self.phase = Phase::Done;
+    }
+
+    /// A fresh id for a motion of the current target's, labelled `what`.
+    fn motion(&mut self, controller: &mut Controller, what: &str) -> u32 {
+        let id = self.fresh_id();
+        let target = self.targets.get(self.index).map_or(0, |t| t.0);
+        controller.label_target(id, &format!("target {target} {what}"));
+        id
+    }
+
+    /// What the judging of the insertion under way said, for its result
+    /// (and so the target event the navigation's viewers see).
+    fn judged_note(&self) -> Option<String> {
+        let log = self.log.last()?;
+        let miss = log.predicted_miss_mm?;
+        let then = match self.kind {
+            StrategyKind::Straight => " (straight: not acted on)",
+            StrategyKind::Compensated => "",
+        };
+        Some(format!(
+            "insertion {} of {}: predicted miss {miss:.2} mm{then}",
+            log.attempt, self.prior.max_insertions
+        ))
     }
 
     /// The needle's entry point and direction for the aim (robot frame).
@@ -410,14 +433,31 @@ impl NeedleStrategy {
                     retracted: false,
                 });
                 controller.insert_only(id);
+                controller.label_target(
+                    id,
+                    &format!(
+                        "target {} insertion {}",
+                        self.targets[self.index].0, self.attempt
+                    ),
+                );
                 controller.add_target(self.spec(id, &self.aim));
                 self.phase = Phase::Inserting(id);
             }
             Phase::Inserting(id) => {
-                if self.judge(tips) {
-                    let back = self.fresh_id();
+                let was_judged = self.judged;
+                let again = self.judge(tips);
+                if self.judged && !was_judged {
+                    if let Some(note) = self.judged_note() {
+                        controller.note_target(id, &note);
+                    }
+                }
+                if again {
+                    let back = self.motion(controller, "retract");
                     controller.insert_only(back);
-                    controller.replace_targets(self.spec(back, &self.at_standoff(&self.aim)));
+                    controller.replace_targets_because(
+                        self.spec(back, &self.at_standoff(&self.aim)),
+                        "drawn back for another insertion",
+                    );
                     self.phase = Phase::Retracting(back);
                 } else if done(controller, id) {
                     self.final_ids.insert(self.targets[self.index].0, id);
@@ -427,7 +467,7 @@ impl NeedleStrategy {
                         self.phase = Phase::Done;
                         return;
                     }
-                    let back = self.fresh_id();
+                    let back = self.motion(controller, "retract");
                     controller.insert_only(back);
                     controller.add_target(self.spec(back, &self.at_standoff(&self.aim)));
                     self.phase = Phase::Retracting(back);

@@ -350,13 +350,13 @@ impl Bridge {
                 now_ns,
                 status_code::OK,
                 "OnTarget",
-                format!("target {id} converged"),
+                format!("target {id} converged{}", noted(event)),
             ),
             Some(TargetOutcome::NotConverged) => self.status_message(
                 now_ns,
                 status_code::TIME_OUT,
                 "NotConverged",
-                format!("target {id} ended without converging"),
+                format!("target {id} ended without converging{}", noted(event)),
             ),
             None => self.status_message(
                 now_ns,
@@ -523,6 +523,15 @@ pub fn in_version(m: &Message, version: u16) -> std::borrow::Cow<'_, Message> {
 
 /// An isometry as TRANSFORM content (float32, as the protocol has it).
 pub use workflow::transform_content as transform;
+
+/// What the controller noted of how a target ended (a needle strategy's
+/// judging of an insertion), as the tail of a STATUS text.
+fn noted(event: &TargetEvent) -> String {
+    match event.reason() {
+        r if r.is_empty() => String::new(),
+        r => format!(": {r}"),
+    }
+}
 
 #[cfg(test)]
 mod tests;

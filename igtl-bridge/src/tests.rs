@@ -252,6 +252,37 @@ fn a_refused_target_is_a_status_with_the_reason() {
 }
 
 #[test]
+fn a_target_that_ends_with_a_note_tells_it_and_one_without_tells_only_how_it_ended() {
+    let mut b = bridge(None);
+    let mut out = Vec::new();
+    let noted = TargetEvent::new(
+        0,
+        1,
+        7,
+        [0.0; 3],
+        TargetOutcome::NotConverged,
+        "insertion 1 of 3: predicted miss 1.40 mm; drawn back for another insertion",
+    );
+    b.on_target_event(&noted, 1, &mut out);
+    let plain = TargetEvent::new(1, 2, 8, [0.0; 3], TargetOutcome::Converged, "");
+    b.on_target_event(&plain, 2, &mut out);
+    let texts: Vec<&str> = out
+        .iter()
+        .map(|o| match &o.message.content {
+            Content::Status { message, .. } => message.as_str(),
+            other => panic!("{other:?}"),
+        })
+        .collect();
+    assert_eq!(
+        texts,
+        [
+            "target 7 ended without converging: insertion 1 of 3: predicted miss 1.40 mm; drawn back for another insertion",
+            "target 8 converged",
+        ]
+    );
+}
+
+#[test]
 fn the_drives_state_is_the_viewers_status_and_a_new_client_hears_the_last() {
     use shared_types::wire::{DriveEvent, DriveFault, DriveState};
     let mut b = bridge(None);

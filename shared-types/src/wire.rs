@@ -682,7 +682,10 @@ pub struct TargetEvent {
     pub target_id: u32,
     /// A [`TargetOutcome`] code.
     pub outcome: u32,
-    /// Why, for a refusal (UTF-8, null-padded, cut at a character boundary).
+    /// Why, for a refusal; otherwise what the controller noted of how it
+    /// ended, if anything (a needle strategy's insertion: `insertion 1 of
+    /// 3: predicted miss 1.40 mm, drawn back`). UTF-8, null-padded, cut at
+    /// a character boundary.
     pub reason: [u8; TARGET_REASON_BYTES],
 }
 

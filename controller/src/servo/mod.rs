@@ -280,7 +280,10 @@ impl TargetResult {
             self.id,
             self.target_scanner_mm,
             outcome,
-            self.refused_reason.as_deref().unwrap_or(""),
+            self.refused_reason
+                .as_deref()
+                .or(self.note.as_deref())
+                .unwrap_or(""),
         )
     }
 }

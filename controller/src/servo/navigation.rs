@@ -15,7 +15,12 @@ use super::{Command, Controller, TargetSpec, joints_of};
 impl Controller {
     /// The navigation replaces whatever was to be done with `target`.
     pub fn replace_targets(&mut self, target: TargetSpec) {
-        self.drop_targets("replaced by the navigation");
+        self.replace_targets_because(target, "replaced by the navigation");
+    }
+
+    /// [`Controller::replace_targets`], the targets dropped noted `why`.
+    pub fn replace_targets_because(&mut self, target: TargetSpec, why: &str) {
+        self.drop_targets(why);
         self.targets.push_back(target);
     }
 

@@ -429,3 +429,34 @@ fn a_stop_after_a_gap_in_the_readings_brakes_from_the_motor_not_from_its_command
          braking {braking:.3}"
     );
 }
+
+#[test]
+fn a_note_given_a_target_heads_its_result_and_its_event_and_survives_its_replacement() {
+    let mut r = Ideal::new();
+    let t = r.target(1, far());
+    r.controller.replace_targets(t);
+    r.controller
+        .note_target(1, "insertion 1 of 3: predicted miss 1.40 mm");
+    r.run(50);
+    let t = r.target(2, far());
+    r.controller
+        .replace_targets_because(t, "drawn back for another insertion");
+    r.controller
+        .note_target(2, "insertion 2 of 3: predicted miss 0.20 mm");
+    r.run(5000);
+    let results = r.controller.results();
+    let (first, second) = (&results[0], &results[1]);
+    assert_eq!(
+        first.note.as_deref(),
+        Some("insertion 1 of 3: predicted miss 1.40 mm; drawn back for another insertion")
+    );
+    assert!(second.converged, "{second:?}");
+    assert_eq!(
+        second.note.as_deref(),
+        Some("insertion 2 of 3: predicted miss 0.20 mm")
+    );
+    assert_eq!(
+        second.to_event(1, 0).reason(),
+        "insertion 2 of 3: predicted miss 0.20 mm"
+    );
+}

@@ -19,6 +19,11 @@ pub(super) struct Targets {
     results: Vec<TargetResult>,
     /// Labels of targets, by id.
     labels: BTreeMap<u32, String>,
+    /// Notes given to targets before they ended, by id.
+    notes: BTreeMap<u32, String>,
+    /// Those notes once their targets ended: they stay ahead of a note the
+    /// ending is given later.
+    noted: BTreeMap<u32, String>,
 }
 
 impl Targets {
@@ -55,10 +60,28 @@ impl Targets {
         self.labels.insert(id, label.to_string());
     }
 
-    /// Records how a target ended, with its label.
+    /// Gives target `id` a note for its result, ahead of the controller's
+    /// own (if it has one).
+    pub(super) fn note(&mut self, id: u32, note: &str) {
+        self.notes.insert(id, note.to_string());
+    }
+
+    /// Records how a target ended, with its label and any note given it.
     pub(super) fn record(&mut self, result: TargetResult) {
         let label = self.labels.get(&result.id).cloned();
-        self.results.push(TargetResult { label, ..result });
+        let given = self.notes.remove(&result.id);
+        if let Some(g) = &given {
+            self.noted.insert(result.id, g.clone());
+        }
+        let note = match (given, result.note.clone()) {
+            (Some(given), Some(own)) => Some(format!("{given}; {own}")),
+            (given, own) => given.or(own),
+        };
+        self.results.push(TargetResult {
+            label,
+            note,
+            ..result
+        });
     }
 
     /// Ends every queued target as refused or not started, with `note`.
@@ -73,7 +96,10 @@ impl Targets {
     pub(super) fn note_unconverged_from(&mut self, first: usize, note: &str) {
         for r in &mut self.results[first..] {
             if !r.converged && r.reachable {
-                r.note = Some(note.to_string());
+                r.note = Some(match self.noted.get(&r.id) {
+                    Some(given) => format!("{given}; {note}"),
+                    None => note.to_string(),
+                });
             }
         }
     }
@@ -93,6 +119,13 @@ impl Controller {
     /// Names target `id` in the results.
     pub fn label_target(&mut self, id: u32, label: &str) {
         self.targets.label(id, label);
+    }
+
+    /// Notes `note` in target `id`'s result, ahead of what the controller
+    /// says of how it ended (a needle strategy's judging of an insertion).
+    /// The note goes out with the target's event.
+    pub fn note_target(&mut self, id: u32, note: &str) {
+        self.targets.note(id, note);
     }
 
     /// Target `id` moves the needle's insertion only: translation and
