@@ -164,6 +164,7 @@ pub struct NeedleStrategy {
     next_id: u32,
     log: Vec<InsertionLog>,
     final_ids: BTreeMap<u32, u32>,
+    ended: Option<String>,
 }
 
 impl NeedleStrategy {
@@ -370,6 +371,7 @@ impl NeedleStrategy {
             next_id: MOTION_IDS,
             log: Vec::new(),
             final_ids: BTreeMap::new(),
+            ended: None,
         }
     }
 
@@ -388,9 +390,29 @@ impl NeedleStrategy {
         self.kind
     }
 
-    /// Whether every target has had its last insertion.
+    /// Whether every target has had its last insertion (or the strategy
+    /// was ended).
     pub fn done(&self) -> bool {
         self.phase == Phase::Done
+    }
+
+    /// Ends the strategy: the navigation stopped the robot or took it over,
+    /// and no motion of the strategy's may follow. The targets not yet
+    /// finished are left, and `why` is kept for the report.
+    pub fn abort(&mut self, why: &str) {
+        if self.phase != Phase::Done {
+            self.ended = Some(format!(
+                "{why}, with {} of {} target(s) not finished",
+                self.targets.len() - self.index,
+                self.targets.len()
+            ));
+        }
+        self.phase = Phase::Done;
+    }
+
+    /// Why the strategy was ended before its targets were, if it was.
+    pub fn ended(&self) -> Option<&str> {
+        self.ended.as_deref()
     }
 
     /// The controller's id of each target's last insertion, by target.
@@ -532,6 +554,40 @@ mod tests {
         assert_eq!(
             NeedleStrategy::target_of(NeedleStrategy::insertion_id(MAX_TARGET_ID, 15)),
             Some(MAX_TARGET_ID)
+        );
+    }
+
+    #[test]
+    fn once_ended_it_gives_no_motion_though_the_one_in_hand_ends() {
+        let targets = vec![(2, Point3::new(-40.0, 0.0, 50.0))];
+        let mut strategy = NeedleStrategy::new(
+            StrategyKind::Compensated,
+            targets,
+            &NeedleConfig::default(),
+            ExitAngle::SEED,
+            nalgebra::Isometry3::identity(),
+        );
+        let mut c = controller();
+        strategy.step(&mut c, &[]);
+        assert!(!c.done(), "the align was given");
+        // The navigation stops the robot: the align ends, not started.
+        strategy.abort("ended by the navigation's stop");
+        c.stop(false, 0);
+        assert!(c.done());
+        strategy.step(&mut c, &[]);
+        assert!(c.done(), "no insertion after the stop");
+        assert!(strategy.done());
+        assert_eq!(
+            strategy.ended(),
+            Some("ended by the navigation's stop, with 1 of 1 target(s) not finished")
+        );
+        // Ending it again keeps the first reason.
+        strategy.abort("again");
+        assert!(
+            strategy
+                .ended()
+                .unwrap()
+                .starts_with("ended by the navigation's stop")
         );
     }
 }

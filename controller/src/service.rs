@@ -126,7 +126,12 @@ where
     let mut state = LoopState::new();
     loop {
         let outcome = wake.wait(settings.idle_check)?;
-        state.take_navigation(navigation, controller, &to_spec, setpoints)?;
+        state.take_navigation(
+            navigation,
+            (controller, needle.as_deref_mut()),
+            &to_spec,
+            setpoints,
+        )?;
         let took_encoders = state.take_joint_states(joint_states, controller, notice)?;
         if controller.encoders_ns().is_none() {
             // Before any reading: is there anyone to wait for?
@@ -178,6 +183,7 @@ where
             "max_insertions": strategy.max_insertions(),
             "insertions": strategy.log().iter().map(|l| l.to_json()).collect::<Vec<_>>(),
             "final_ids": strategy.final_ids(),
+            "ended": strategy.ended(),
         });
     }
     Ok(stats)
@@ -276,7 +282,7 @@ impl LoopState {
     fn take_navigation(
         &mut self,
         navigation: &mut impl Source<NavigationCommand>,
-        controller: &mut Controller,
+        (controller, mut needle): (&mut Controller, Option<&mut NeedleStrategy>),
         to_spec: &impl Fn(&NavigationCommand) -> TargetSpec,
         setpoints: &mut impl Sink<JointSetpoint>,
     ) -> Result<(), LinkError> {
@@ -285,6 +291,13 @@ impl LoopState {
                 last.setpoints_after = self.stats.published - last.published_before;
             }
             let kind = c.kind();
+            // The navigation stops the robot or takes it over: the needle
+            // strategy gives no motion after it.
+            if let (Some(strategy), Some(k)) = (needle.as_deref_mut(), kind) {
+                if k != NavigationKind::Enable {
+                    strategy.abort(&format!("ended by the navigation's {}", k.name()));
+                }
+            }
             let hold = self.navigate(kind, &c, controller, to_spec, monotonic_ns());
             if let Some(h) = hold {
                 let commanded = monotonic_ns();
