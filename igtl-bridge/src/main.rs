@@ -228,7 +228,9 @@ fn workflow(
         (1e9 / cli.position_rate).round() as u64,
         robot_config.navigation,
     )
-    .with_start_up_answer_ns((robot_config.faults.start_up_answer_ms * 1e6) as u64))
+    .with_start_up_answer_ns((robot_config.faults.start_up_answer_ms * 1e6) as u64)
+    // A needle that bends in tissue: CURRENT_POSITION is the tip as seen.
+    .with_observed_tip(robot_config.needle.is_some()))
 }
 
 /// An OpenIGTLink server on `--bind`:`port`, said where (as `what`), and
@@ -361,6 +363,15 @@ impl Relay {
         }
         self.bridge
             .on_poses(&self.drained_poses, arrival, now, &mut self.out);
+        if let Some(tip) = self
+            .drained_poses
+            .iter()
+            .rev()
+            .filter(|p| p.status() == Some(shared_types::wire::PoseStatus::Ok))
+            .find_map(PoseEstimate::tip_robot)
+        {
+            self.nav.on_tip(tip);
+        }
         // Where the robot is: the controller's belief (encoders corrected by
         // tracking) once it has commanded, for the robot moves only by its
         // setpoints; before that, what tracking measures when the tip is seen.

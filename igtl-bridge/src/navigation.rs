@@ -82,6 +82,12 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
         self.workflow.on_tracked(joints);
     }
 
+    /// A tip reading (robot frame): CURRENT_POSITION's place where the
+    /// workflow shows the observed tip.
+    pub fn on_tip(&mut self, tip: nalgebra::Point3<f64>) {
+        self.workflow.on_tip(tip);
+    }
+
     fn to_messages(&self, replies: Vec<Reply>, now_ns: u64) -> Vec<Message> {
         let stamp = Timestamp::from_ns(now_ns.saturating_add_signed(self.wall_minus_monotonic_ns));
         replies

@@ -229,6 +229,11 @@ pub struct Workflow {
     start_up_pending: Option<Option<u64>>,
     /// How long a START_UP waits for the drives' answer (ns).
     start_up_answer_ns: u64,
+    /// Whether CURRENT_POSITION is the observed tip (a needle that bends in
+    /// tissue, `[needle]`), rather than the tracked joints' straight tip.
+    observed_tip: bool,
+    /// The last tip reading, robot frame (mm).
+    tip: Option<Point3<f64>>,
 }
 
 /// The rigid transform of a TRANSFORM's matrix, or why it is not one.
@@ -322,7 +327,18 @@ impl Workflow {
             drive_fault: None,
             start_up_pending: None,
             start_up_answer_ns: 1_000_000_000,
+            observed_tip: false,
+            tip: None,
         }
+    }
+
+    /// The same, CURRENT_POSITION placed at the observed tip (the last tip
+    /// reading) once there is one, oriented along the tracked needle: for
+    /// a needle that bends in tissue, whose tip the joints' straight
+    /// kinematics miss.
+    pub fn with_observed_tip(mut self, observed: bool) -> Self {
+        self.observed_tip = observed;
+        self
     }
 
     /// The same, a START_UP waiting `ns` for the drives' answer before it
@@ -365,6 +381,12 @@ impl Workflow {
     /// The joints the loop last believed the robot to be at.
     pub fn on_tracked(&mut self, joints: Joints) {
         self.tracked = Some(joints);
+    }
+
+    /// A tip reading (robot frame, mm): the needle's tip as the scanner
+    /// saw it.
+    pub fn on_tip(&mut self, tip: Point3<f64>) {
+        self.tip = Some(tip);
     }
 
     /// A new session: it starts in UNDEFINED, with no calibration and no
@@ -414,12 +436,16 @@ impl Workflow {
     /// where it is.
     fn current_position(&self) -> Reply {
         match self.tracked {
-            Some(q) => Reply {
-                device: "CURRENT_POSITION".into(),
-                content: transform_content(
-                    &(self.nav_from_robot() * needle_frame(&q, self.robot.exit_angle())),
-                ),
-            },
+            Some(q) => {
+                let mut needle = needle_frame(&q, self.robot.exit_angle());
+                if let Some(tip) = self.tip.filter(|_| self.observed_tip) {
+                    needle.translation.vector = tip.coords;
+                }
+                Reply {
+                    device: "CURRENT_POSITION".into(),
+                    content: transform_content(&(self.nav_from_robot() * needle)),
+                }
+            }
             None => status(
                 "CURRENT_POSITION",
                 status_code::DEVICE_NOT_READY,

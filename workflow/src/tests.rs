@@ -894,3 +894,41 @@ fn a_drive_fault_mid_motion_is_status_18_under_the_phase_and_motion_is_refused_u
     assert_eq!(status_of(out.replies.last().unwrap()).0, 1);
     assert_eq!(w.drive_fault(), None);
 }
+
+#[test]
+fn with_the_observed_tip_current_position_is_the_tip_reading_along_the_tracked_needle() {
+    let poll = |w: &mut Workflow| -> Isometry3<f64> {
+        let out = w.on_message(&msg(
+            "CURRENT_POSITION",
+            Content::String {
+                encoding: 3,
+                text: String::new(),
+            },
+        ));
+        match &out.replies[0].content {
+            Content::Transform { matrix } => rigid(matrix).unwrap(),
+            other => panic!("{other:?}"),
+        }
+    };
+    let q = Joints {
+        translation_mm: 10.0,
+        rotation_rad: 0.1,
+        insertion_mm: 50.0,
+    };
+    let straight = frames().scanner_from_robot * needle_frame(&q, robot().exit_angle());
+    let bent_tip = robot().tip(&q) + Vector3::new(0.0, 2.5, -1.0);
+    for observed in [false, true] {
+        let mut w = workflow(Dialect::Brp2021).with_observed_tip(observed);
+        w.on_tracked(q);
+        assert_relative_eq!(poll(&mut w), straight, epsilon = 1e-3);
+        w.on_tip(bent_tip);
+        let p = poll(&mut w);
+        let expected = if observed {
+            frames().scanner_from_robot * bent_tip
+        } else {
+            straight * Point3::origin()
+        };
+        assert_relative_eq!(p * Point3::origin(), expected, epsilon = 1e-3);
+        assert_relative_eq!(p.rotation, straight.rotation, epsilon = 1e-5);
+    }
+}
