@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use controller::needle::{NeedleStrategy, StrategyKind, travel_to_standoff};
+use controller::needle::{NeedleStrategy, StrategyKind};
 use controller::service;
 use controller::servo::{Controller, HoldReason, Options, ServoMode, TargetSpec};
 use formats::calibration::Calibration;
@@ -62,8 +62,9 @@ pub struct RunArgs {
     /// aimed at the target as a straight line (`straight`), or for the bend
     /// and push the model predicts, with the tip watched and the needle
     /// re-inserted where it would miss (`compensated`, the default with
-    /// `[needle]`). The targets of `--targets` go to the strategy; the
-    /// navigation's go to the controller as before.
+    /// `[needle]`). The targets of `--targets` go to the strategy, and so
+    /// do the navigation's inserts (its aligns and retracts go to the
+    /// controller as before).
     #[arg(long, value_enum)]
     needle_strategy: Option<StrategyKind>,
     #[command(flatten)]
@@ -107,7 +108,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     // With a needle strategy the insertion travels down to the standoff,
     // out of tissue; the targets were checked against the configured range.
     let robot = match needle {
-        Some(_) => crate::robot_for(&travel_to_standoff(&config)?, Some(&calibration))?,
+        Some(_) => crate::robot_for(&config.with_travel_to_standoff()?, Some(&calibration))?,
         None => robot,
     };
     let mut controller = Controller::new(robot, config.servo, options, targets);
@@ -157,14 +158,6 @@ fn needle_strategy(
         ),
         (Some(model), k) => (model, k.unwrap_or(StrategyKind::Compensated)),
     };
-    if args.targets.is_none() {
-        // The navigation's targets are the workflow's motions (align,
-        // insert, retract), not yet the strategy's.
-        eprintln!(
-            "controller: [needle] without --targets: the navigation's motions go to the controller as they come (no needle strategy)"
-        );
-        return Ok(None);
-    }
     if let Some(t) = targets
         .iter()
         .find(|t| t.id > controller::needle::MAX_TARGET_ID)
@@ -180,7 +173,7 @@ fn needle_strategy(
         .partition(|t| robot.reach(&t.robot_mm).is_ok());
     *targets = refused;
     eprintln!(
-        "controller: needle strategy {} for {} target(s) of the file",
+        "controller: needle strategy {} for {} target(s) of the file and the navigation's inserts",
         kind.name(),
         reachable.len()
     );

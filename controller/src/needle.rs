@@ -28,10 +28,7 @@ use robot_model::{ExitAngle, Joints, NeedleConfig, forward, needle_frame};
 
 use crate::servo::{Controller, TargetSpec};
 
-/// How far short of the tissue's entry the needle aligns (mm of
-/// insertion): the tip off the robot's axis, where a point has an inverse
-/// kinematics, so not `park_mm` 0.
-pub const STANDOFF_MM: f64 = 1.0;
+pub use robot_model::needle::STANDOFF_MM;
 
 /// The controller's ids of the strategy's own motions lie at and above
 /// this: an insertion is `INSERTION_IDS | target << 4 | attempt`; aligns
@@ -91,27 +88,6 @@ impl InsertionLog {
     }
 }
 
-/// `config` with the insertion's travel opened down to half a millimetre
-/// below the standoff (the calibration's view of an align point may put
-/// it a hair short), so that the needle aligns with its tip out of tissue;
-/// the configuration's own range still bounds where targets may lie (the
-/// caller checks them against it). Unchanged without `[needle]`.
-pub fn travel_to_standoff(
-    config: &robot_model::RobotConfig,
-) -> Result<robot_model::RobotConfig, robot_model::ConfigError> {
-    let Some(needle) = &config.needle else {
-        return Ok(config.clone());
-    };
-    let robot = config.robot()?;
-    let standoff = needle.tissue_entry_mm - STANDOFF_MM;
-    let mut opened = config.clone();
-    let hi = robot.workspace().insertion_mm.hi();
-    let lo = robot.workspace().insertion_mm.lo().min(standoff - 0.5);
-    opened.limits.insertion_mm = Some([lo, hi]);
-    opened.robot()?;
-    Ok(opened)
-}
-
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Phase {
     Start,
@@ -165,6 +141,8 @@ pub struct NeedleStrategy {
     log: Vec<InsertionLog>,
     final_ids: BTreeMap<u32, u32>,
     ended: Option<String>,
+    /// The targets the navigation gave ([`NeedleStrategy::take`]).
+    navigation: std::collections::BTreeSet<u32>,
 }
 
 impl NeedleStrategy {
@@ -372,6 +350,7 @@ impl NeedleStrategy {
             log: Vec::new(),
             final_ids: BTreeMap::new(),
             ended: None,
+            navigation: std::collections::BTreeSet::new(),
         }
     }
 
@@ -396,11 +375,35 @@ impl NeedleStrategy {
         self.phase == Phase::Done
     }
 
+    /// A target the navigation gives to put the needle into (the robot
+    /// aligned for it): it is the strategy's next and last. The needle is
+    /// first drawn back to the standoff where it is (the insertion alone),
+    /// then aligned for the bend, inserted and judged as any target. When
+    /// its last insertion ends, the controller records a result under the
+    /// navigation's id that stands for it (`Controller::end_as`), which is
+    /// what the navigation waits for.
+    pub fn take(&mut self, controller: &mut Controller, spec: TargetSpec) {
+        self.targets.truncate(self.index.min(self.targets.len()));
+        self.targets.push((spec.id, spec.robot_mm));
+        self.index = self.targets.len() - 1;
+        self.attempt = 0;
+        self.navigation.insert(spec.id);
+        self.ended = None;
+        let straight = robot_model::inverse(&spec.robot_mm, self.exit).unwrap_or(self.aim);
+        let back = self.motion(controller, "retract");
+        controller.insert_only(back);
+        controller.replace_targets_because(
+            self.spec(back, &self.at_standoff(&straight)),
+            "replaced by the navigation's insert",
+        );
+        self.phase = Phase::Retracting(back);
+    }
+
     /// Ends the strategy: the navigation stopped the robot or took it over,
     /// and no motion of the strategy's may follow. The targets not yet
     /// finished are left, and `why` is kept for the report.
     pub fn abort(&mut self, why: &str) {
-        if self.phase != Phase::Done {
+        if self.phase != Phase::Done && self.index < self.targets.len() {
             self.ended = Some(format!(
                 "{why}, with {} of {} target(s) not finished",
                 self.targets.len() - self.index,
@@ -482,7 +485,11 @@ impl NeedleStrategy {
                     );
                     self.phase = Phase::Retracting(back);
                 } else if done(controller, id) {
-                    self.final_ids.insert(self.targets[self.index].0, id);
+                    let target = self.targets[self.index].0;
+                    self.final_ids.insert(target, id);
+                    if self.navigation.contains(&target) {
+                        controller.end_as(id, target);
+                    }
                     self.index += 1;
                     self.attempt = 0;
                     if self.index == self.targets.len() {

@@ -292,13 +292,19 @@ impl LoopState {
             }
             let kind = c.kind();
             // The navigation stops the robot or takes it over: the needle
-            // strategy gives no motion after it.
+            // strategy gives no motion after it (an insert gives it anew).
             if let (Some(strategy), Some(k)) = (needle.as_deref_mut(), kind) {
                 if k != NavigationKind::Enable {
                     strategy.abort(&format!("ended by the navigation's {}", k.name()));
                 }
             }
-            let hold = self.navigate(kind, &c, controller, to_spec, monotonic_ns());
+            let hold = self.navigate(
+                kind,
+                &c,
+                (controller, needle.as_deref_mut()),
+                to_spec,
+                monotonic_ns(),
+            );
             if let Some(h) = hold {
                 let commanded = monotonic_ns();
                 let encoders_ns = controller.encoders_ns().unwrap_or(0);
@@ -323,21 +329,31 @@ impl LoopState {
         &mut self,
         kind: Option<NavigationKind>,
         c: &NavigationCommand,
-        controller: &mut Controller,
+        (controller, needle): (&mut Controller, Option<&mut NeedleStrategy>),
         to_spec: &impl Fn(&NavigationCommand) -> TargetSpec,
         now_ns: u64,
     ) -> Option<Command> {
+        use NavigationKind::{Insert, Move, Queue};
         match kind {
             None => {
                 self.navigation_counts.reject("unknown_kind");
                 None
             }
-            Some(NavigationKind::Move | NavigationKind::Queue) if controller.drives_off() => {
+            Some(Move | Queue | Insert) if controller.drives_off() => {
                 self.navigation_counts.reject("drives_off");
                 None
             }
-            Some(NavigationKind::Move | NavigationKind::Queue) if controller.fault().is_some() => {
+            Some(Move | Queue | Insert) if controller.fault().is_some() => {
                 self.navigation_counts.reject("drive_fault");
+                None
+            }
+            Some(Insert) => {
+                controller.label_target(c.target_id, &c.label());
+                match needle {
+                    Some(strategy) => strategy.take(controller, to_spec(c)),
+                    None => controller.replace_targets(to_spec(c)),
+                }
+                self.navigation_counts.processed += 1;
                 None
             }
             Some(k @ (NavigationKind::Move | NavigationKind::Queue)) => {

@@ -211,8 +211,11 @@ fn workflow(
     robot_config: &RobotConfig,
     exit_angle: ExitAngle,
 ) -> Result<Workflow> {
+    // With a needle in tissue the workflow aligns and retracts with the tip
+    // out of tissue, as the controller's strategy does.
     let robot = robot_config
-        .robot_with_exit_angle(exit_angle)
+        .with_travel_to_standoff()
+        .and_then(|c| c.robot_with_exit_angle(exit_angle))
         .context("robot configuration")?;
     let frames = Frames {
         scanner_from_robot: calibration.scanner_from_robot,

@@ -124,6 +124,7 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
         for a in actions {
             match a {
                 Action::Move(t) => self.send(NavigationKind::Move, Some(&t), received_ns)?,
+                Action::Insert(t) => self.send(NavigationKind::Insert, Some(&t), received_ns)?,
                 Action::Queue(targets) => {
                     // A new list replaces the queue: the first moves, the rest follow.
                     for (i, t) in targets.iter().enumerate() {

@@ -34,6 +34,11 @@ pub struct TissueLayer {
     pub curvature_per_mm: f64,
 }
 
+/// How far short of the tissue's entry the needle aligns (mm of
+/// insertion): the tip off the robot's axis, where a point has an inverse
+/// kinematics, so not `park_mm` 0.
+pub const STANDOFF_MM: f64 = 1.0;
+
 /// `[needle]` of the robot configuration: the needle and the tissue of the
 /// simulated plant, and the controller's model of them. Absent, the needle
 /// is a straight line in empty space, as before.

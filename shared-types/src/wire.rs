@@ -533,6 +533,11 @@ pub enum NavigationKind {
     /// answer; the controller answers with a [`DriveEvent`] naming this
     /// command's `seq`.
     Enable = 5,
+    /// End the target in hand, drop the queue, and put the needle into this
+    /// target (the robot aligned): by the controller's needle strategy
+    /// where it runs one (`[needle]`: aligned out of tissue, inserted,
+    /// re-inserted where it would miss), else as [`NavigationKind::Move`].
+    Insert = 6,
 }
 
 impl NavigationKind {
@@ -544,6 +549,7 @@ impl NavigationKind {
             Self::Stop,
             Self::Emergency,
             Self::Enable,
+            Self::Insert,
         ]
         .into_iter()
         .find(|k| *k as u32 == code)
@@ -557,6 +563,7 @@ impl NavigationKind {
             NavigationKind::Stop => "stop",
             NavigationKind::Emergency => "emergency",
             NavigationKind::Enable => "enable",
+            NavigationKind::Insert => "insert",
         }
     }
 }

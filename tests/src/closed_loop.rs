@@ -236,7 +236,8 @@ pub fn fly_needle_aimed(flight: &Flight, config: &RobotConfig, aim: &Aim) -> Nee
 pub(crate) fn opened_to_standoff(config: &RobotConfig) -> (RobotConfig, f64) {
     let needle = config.needle.as_ref().expect("[needle]");
     let standoff = needle.tissue_entry_mm - STANDOFF_MM;
-    let opened = controller::needle::travel_to_standoff(config)
+    let opened = config
+        .with_travel_to_standoff()
         .expect("a configuration RobotConfig accepted");
     (opened, standoff)
 }
@@ -446,13 +447,13 @@ pub(crate) fn fly_plan_judged(
         }
     }
     controller.finish();
+    // A result with no setpoint of its own has no truth: one that stands
+    // for another's (`Controller::end_as`, a navigation's insert). Flights
+    // that count their targets' outcomes catch any other.
     let outcome = controller
         .results()
         .iter()
-        .map(|r| {
-            let truth = card.targets().get(&r.id).copied();
-            (r.clone(), truth.expect("every target got a setpoint"))
-        })
+        .filter_map(|r| card.targets().get(&r.id).map(|truth| (r.clone(), *truth)))
         .collect();
     let insertions = sim
         .tissue()

@@ -85,3 +85,82 @@ pub fn fly_needle_compensated(
         log: navigator.log().to_vec(),
     }
 }
+
+/// A navigation's insert flown: the strategy is given target `id` at
+/// `target` (scanner coordinates, as the built-in targets are) by
+/// [`NeedleStrategy::take`] at the first millisecond, the robot where the
+/// flight starts. Returns the controller's result under the navigation's
+/// id (the one the navigation waits for), the truth of the last insertion,
+/// and the strategy's log.
+pub fn fly_navigation_insert(
+    flight: &Flight,
+    config: &RobotConfig,
+    id: u32,
+    target: [f64; 3],
+) -> (
+    Option<controller::servo::TargetResult>,
+    Option<tracker_feed::score::TargetTruth>,
+    Vec<InsertionLog>,
+) {
+    let (opened, _) = crate::closed_loop::opened_to_standoff(config);
+    let exit = opened.robot().expect("opened limits").exit_angle();
+    let (true_robot, cal) = crate::closed_loop::calibrated_robot(config);
+    let robot_mm =
+        cal.robot_from_scanner() * (true_robot.scanner_from_robot * Point3::from(target));
+    let model = config.needle.clone().expect("[needle]");
+    let strategy = NeedleStrategy::new(
+        StrategyKind::Compensated,
+        Vec::new(),
+        &model,
+        exit,
+        cal.scanner_from_robot,
+    );
+    let spec = controller::servo::TargetSpec {
+        id,
+        robot_mm,
+        scanner_mm: cal.scanner_from_robot * robot_mm,
+    };
+    let mut navigator = NavigationInsert {
+        strategy,
+        given: Some(spec),
+        stood_for: None,
+    };
+    let start: [(u32, [f64; 3]); 0] = [];
+    let judged = |motion: u32| (NeedleStrategy::target_of(motion) == Some(id)).then_some(target);
+    let (outcome, _) = fly_plan_judged(flight, &opened, &start, &judged, None, &mut navigator);
+    let last = navigator.strategy.final_ids().get(&id).copied();
+    let truth = last.and_then(|l| outcome.iter().find(|(r, _)| r.id == l).map(|(_, t)| *t));
+    (
+        navigator.stood_for,
+        truth,
+        navigator.strategy.log().to_vec(),
+    )
+}
+
+/// Hands the strategy the navigation's insert, then steps it; keeps the
+/// result the controller records under the navigation's id.
+struct NavigationInsert {
+    strategy: NeedleStrategy,
+    given: Option<controller::servo::TargetSpec>,
+    stood_for: Option<controller::servo::TargetResult>,
+}
+
+impl Navigator for NavigationInsert {
+    fn step(&mut self, view: NavigatorView<'_>) {
+        if let Some(spec) = self.given.take() {
+            self.strategy.take(view.controller, spec);
+            self.stood_for = None;
+        }
+        self.strategy.step(view.controller, view.tips);
+        if self.stood_for.is_none() {
+            let id = self.strategy.final_ids().keys().next().copied();
+            self.stood_for = id.and_then(|id| {
+                view.controller
+                    .results()
+                    .iter()
+                    .find(|r| r.id == id)
+                    .cloned()
+            });
+        }
+    }
+}

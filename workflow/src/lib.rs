@@ -84,6 +84,10 @@ pub struct RobotTarget {
 pub enum Action {
     /// End whatever target is in hand and go to this one instead.
     Move(RobotTarget),
+    /// End whatever target is in hand and put the needle into this one, the
+    /// robot aligned for it: as [`Action::Move`], or by the controller's
+    /// needle strategy where it runs one (a needle that bends in tissue).
+    Insert(RobotTarget),
     /// These targets, in order, after each other (a POINT list).
     Queue(Vec<RobotTarget>),
     /// Hold at once where the robot is; drop the targets in hand.

@@ -75,11 +75,15 @@ impl Workflow {
             // The first position goes out with the first tick.
             last_position_ns: None,
         });
-        out.actions.push(Action::Move(RobotTarget {
+        let target = RobotTarget {
             id,
             label,
             robot_mm,
-        }));
+        };
+        out.actions.push(match kind {
+            MotionKind::Insert => Action::Insert(target),
+            _ => Action::Move(target),
+        });
     }
 
     /// Ends the motion in hand, if any (the robot is told by the action that

@@ -123,9 +123,11 @@ fn status_of(r: &Reply) -> (u16, i64, &str, &str) {
     }
 }
 
+/// The target a motion goes to: a move, or an insert (which the
+/// controller's needle strategy may take).
 fn moved(out: &Output) -> Option<&RobotTarget> {
     out.actions.iter().find_map(|a| match a {
-        Action::Move(t) => Some(t),
+        Action::Move(t) | Action::Insert(t) => Some(t),
         _ => None,
     })
 }
@@ -273,6 +275,11 @@ fn normal_workflow_2021_aligns_then_inserts() {
     let out = cmd(&mut w, "9", "MOVE_TO_TARGET");
     assert_eq!(shape(&out), phase_replies("9", "MOVE_TO_TARGET", Some(1)));
     let insert = moved(&out).expect("MOVE_TO_TARGET inserts").clone();
+    assert!(
+        matches!(out.actions.as_slice(), [Action::Insert(_)]),
+        "an insert, for a needle strategy to take: {:?}",
+        out.actions
+    );
     assert_relative_eq!(
         insert.robot_mm,
         frames().scanner_from_robot.inverse() * target,

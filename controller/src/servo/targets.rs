@@ -121,6 +121,21 @@ impl Controller {
         self.targets.label(id, label);
     }
 
+    /// Records a result for target `to` that stands for the result of
+    /// target `from` (its converging, errors and note; `to`'s label): a
+    /// navigation's target that a needle strategy reached through motions
+    /// of its own. Nothing if `from` has no result.
+    pub fn end_as(&mut self, from: u32, to: u32) {
+        if let Some(r) = self.targets.results().iter().rev().find(|r| r.id == from) {
+            let stands_for = TargetResult {
+                id: to,
+                label: None,
+                ..r.clone()
+            };
+            self.targets.record(stands_for);
+        }
+    }
+
     /// Notes `note` in target `id`'s result, ahead of what the controller
     /// says of how it ended (a needle strategy's judging of an insertion).
     /// The note goes out with the target's event.

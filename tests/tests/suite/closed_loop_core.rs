@@ -460,3 +460,36 @@ fn the_compensated_strategy_reinserts_only_what_it_judged_a_miss_and_learns_the_
     }
     assert!(near_truth > near_model, "{near_truth} against {near_model}");
 }
+
+/// The navigation's insert under the compensated strategy, in simulated
+/// time: the needle is drawn back out of tissue, aligned for the bend,
+/// inserted (again where it would miss), and the navigation hears of it
+/// under its own id, with the last insertion's judging in the note.
+#[test]
+fn a_navigation_insert_is_taken_by_the_strategy_and_ends_under_the_navigation_id() {
+    use integration_tests::needle_flight::fly_navigation_insert;
+    let config = RobotConfig {
+        needle: Some(robot_model::NeedleConfig::default()),
+        ..RobotConfig::default()
+    };
+    let target = integration_tests::closed_loop::TARGETS[0].1;
+    let (stood_for, truth, log) = fly_navigation_insert(
+        &flight(ServoMode::Fused, 10.0, 150, 15, 3),
+        &config,
+        7,
+        target,
+    );
+    let result = stood_for.expect("a result under the navigation's id");
+    assert_eq!(result.id, 7);
+    assert!(result.converged, "{result:?}");
+    let note = result.note.as_deref().unwrap_or("");
+    assert!(note.starts_with("insertion "), "{note}");
+    assert!(
+        !log.is_empty() && log.iter().all(|l| l.target == 7),
+        "{log:?}"
+    );
+    assert!(log.len() <= 3, "{log:?}");
+    // The last insertion's truth: the bent tip on the pushed target.
+    let truth = truth.expect("the last insertion's truth");
+    assert!(truth.error_mm < 1.0, "{truth:?}");
+}
