@@ -447,13 +447,49 @@ def points(port, viewer_port, plan, dialect):
     return {}
 
 
+def needle(port, viewer_port, plan, dialect):
+    """A needle that bends in tissue (`[needle]`, 2021): MOVE_TO_TARGET's
+    insert goes to the controller's needle strategy, which may insert more
+    than once; the client sees positions only while it moves, HAS_REACHED
+    once the last insertion ends, and CURRENT_POSITION (the observed tip)
+    near the target, which the tissue has pushed. The viewers' STATUS texts
+    are returned, for the test to find each insertion named in them."""
+    target = np.array(plan["target"])
+    viewer = Nav(viewer_port, announce_v2=True, name="needle viewer")
+    nav = Nav(port, announce_v2=True, name="needle")
+    nav.cmd("START_UP")
+    nav.cmd("PLANNING", name_code=True)
+    nav.cmd("CALIBRATION", name_code=True)
+    nav.calibrate(plan["clb"], 1)
+    nav.cmd("TARGETING")
+    nav.target(target, 1)
+    pose = nav.wait_aligned()
+    # Aligned with the tip out of tissue, the needle at the standoff; the
+    # observed tip carries the tip readings' noise.
+    tip, z = pose[:3, 3], pose[:3, 2]
+    gap = np.linalg.norm(tip + plan["needle_retract_mm"] * z - target)
+    expect(gap < plan["needle_align_mm"], f"aligned observed tip + retraction misses the target by {gap:.3f} mm")
+    nav.cmd("MOVE_TO_TARGET", name_code=True)
+    last, unasked = wait_reached_2021(nav)
+    expect(unasked >= 2, f"only {unasked} CURRENT_POSITION while inserting")
+    miss = float(np.linalg.norm(last[:3, 3] - target))
+    expect(miss <= plan["needle_miss_mm"], f"CURRENT_POSITION ends {miss:.3f} mm from the target")
+    _, aligned, reached = nav.poll()
+    expect(reached, "HAS_REACHED_TARGET after the last insertion")
+    time.sleep(0.5)
+    texts = [m.status_message for _, m in viewer.log() if kind(m) == "STATUS"]
+    viewer.close()
+    nav.close()
+    return {"miss_mm": miss, "viewer_statuses": texts}
+
+
 def main():
     port, viewer_port = int(sys.argv[1]), int(sys.argv[2])
     plan, dialect = json.load(open(sys.argv[3])), sys.argv[4]
     results = {}
     for scenario in sys.argv[5:]:
         t = time.time()
-        run = {"workflow": workflow, "errors": errors, "points": points}[scenario]
+        run = {"workflow": workflow, "errors": errors, "points": points, "needle": needle}[scenario]
         results[scenario] = {"scenario": run(port, viewer_port, plan, dialect)}
         results[scenario]["seconds"] = time.time() - t
         print(f"{scenario}: ok ({time.time() - t:.1f} s)", file=sys.stderr, flush=True)

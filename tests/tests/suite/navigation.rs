@@ -345,3 +345,138 @@ fn navigation_drives_the_robot_in_the_2013_dialect() {
     check_report("2013", &report);
     controller_and_plant("2013", &report);
 }
+
+/// The 2021 session with a needle that bends in tissue (`[needle]` at its
+/// defaults): MOVE_TO_TARGET's insert goes to the controller's compensated
+/// strategy. The client (`needle` scenario) sees the workflow as before,
+/// CURRENT_POSITION the observed tip near the target; the viewers' STATUS
+/// names each insertion; by the plant's truth the tip ends on the target
+/// where the tissue pushed it, with no sweep.
+#[test]
+fn navigation_inserts_a_needle_that_bends_in_tissue_in_the_2021_dialect() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let run_dir = d.join("run");
+    let report = d.join("report.json");
+    let config = d.join("needle.toml");
+    std::fs::write(&config, "[needle]\n").unwrap();
+    let prefix = unique_prefix("navigation-needle");
+    let mut run = Proc::start(
+        "guidance",
+        &[
+            "run",
+            "--config",
+            &path(&config),
+            "--igtl",
+            "0",
+            "--igtl-control",
+            "--igtl-viewer-port",
+            "0",
+            "--brp-dialect",
+            "2021",
+            "--quiet",
+            "--prefix",
+            &prefix,
+            "--duration",
+            "600",
+            "--run-dir",
+            &path(&run_dir),
+            "--report",
+            &path(&report),
+        ],
+        d,
+        "guidance",
+    );
+    let port = integration_tests::read_port_file(&run_dir.join("igtl-port"), &run);
+    let viewer_port = integration_tests::read_port_file(&run_dir.join("igtl-viewer-port"), &run);
+    let calibration = Calibration::read_file(&run_dir.join("calibration.json")).unwrap();
+    let mut plan = plan(&calibration);
+    // The workflow aligns with the tip at the standoff, out of tissue.
+    let needled = RobotConfig::read_file(Some(&config)).unwrap();
+    let opened = needled
+        .with_travel_to_standoff()
+        .unwrap()
+        .robot()
+        .unwrap()
+        .workspace()
+        .insertion_mm;
+    let push = needled
+        .needle
+        .as_ref()
+        .map_or(0.0, |n| n.target_push_mm.hypot(n.target_push_lateral_mm));
+    plan["needle_retract_mm"] = serde_json::json!(55.0 - opened.lo());
+    // Out of tissue, a tip reading's noise (0.2 mm an axis) five times
+    // over; on target, the push, the strategy's p90 bar with the model
+    // wrong (1.5 mm: one run's error is a draw of the tissue) and the
+    // noise.
+    plan["needle_align_mm"] = serde_json::json!(1.0);
+    plan["needle_miss_mm"] = serde_json::json!(push + 1.5 + 1.0);
+    let plan_file = d.join("plan.json");
+    std::fs::write(&plan_file, plan.to_string()).unwrap();
+    let mut client = python_peer(
+        "navigation_client.py",
+        &[
+            port.to_string(),
+            viewer_port.to_string(),
+            path(&plan_file),
+            "2021".to_string(),
+            "needle".into(),
+        ],
+        d,
+        "client",
+    );
+    let status = client.wait(Duration::from_secs(400));
+    assert!(
+        status.success(),
+        "the navigation client failed:\n{}\n--- guidance:\n{}",
+        client.log_text(),
+        run.log_text()
+    );
+    run.interrupt();
+    let ended = run.wait(Duration::from_secs(60));
+    assert!(
+        ended.success(),
+        "guidance run ended {ended}:\n{}",
+        run.log_text()
+    );
+    integration_tests::assert_no_leftovers(&prefix);
+    let said: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("client.out")).unwrap()).unwrap();
+    let statuses: Vec<&str> = said["needle"]["scenario"]["viewer_statuses"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|s| s.as_str())
+        .collect();
+    assert!(
+        statuses
+            .iter()
+            .any(|s| s.contains("insertion 1 of 3: predicted miss")),
+        "the viewers' STATUS names the insertions: {statuses:?}"
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let needle = &report["needle"];
+    assert_eq!(needle["strategy"], "compensated", "{needle}");
+    let targets = needle["targets"].as_array().unwrap();
+    assert_eq!(targets.len(), 1, "the one insert: {needle}");
+    let t = &targets[0];
+    let insertions = t["insertions"].as_array().unwrap();
+    assert!((1..=3).contains(&insertions.len()), "{t}");
+    // Re-inserted only where it judged a miss past the tolerance.
+    for (i, insertion) in insertions.iter().enumerate() {
+        let last = i + 1 == insertions.len();
+        assert_eq!(insertion["retracted"], !last, "{t}");
+    }
+    assert!(t["sweep_mm"].as_f64().unwrap() <= 0.05, "{t}");
+    let error = t["true_error_mm"].as_f64().unwrap();
+    assert!(
+        error <= 1.5,
+        "the bent tip {error} mm from the pushed target: {t}"
+    );
+    eprintln!(
+        "needle session: {} insertion(s), true error {error:.3} mm, CURRENT_POSITION {:.3} mm from the target it was given",
+        insertions.len(),
+        said["needle"]["scenario"]["miss_mm"]
+    );
+}
