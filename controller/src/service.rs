@@ -333,18 +333,25 @@ impl LoopState {
         to_spec: &impl Fn(&NavigationCommand) -> TargetSpec,
         now_ns: u64,
     ) -> Option<Command> {
-        use NavigationKind::{Insert, Move, Queue};
+        use NavigationKind::{Insert, Move, Queue, Withdraw};
         match kind {
             None => {
                 self.navigation_counts.reject("unknown_kind");
                 None
             }
-            Some(Move | Queue | Insert) if controller.drives_off() => {
+            Some(Move | Queue | Insert | Withdraw) if controller.drives_off() => {
                 self.navigation_counts.reject("drives_off");
                 None
             }
-            Some(Move | Queue | Insert) if controller.fault().is_some() => {
+            Some(Move | Queue | Insert | Withdraw) if controller.fault().is_some() => {
                 self.navigation_counts.reject("drive_fault");
+                None
+            }
+            Some(Withdraw) => {
+                controller.label_target(c.target_id, &c.label());
+                controller.insert_only(c.target_id);
+                controller.replace_targets(to_spec(c));
+                self.navigation_counts.processed += 1;
                 None
             }
             Some(Insert) => {

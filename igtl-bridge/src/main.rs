@@ -232,8 +232,9 @@ fn workflow(
         robot_config.navigation,
     )
     .with_start_up_answer_ns((robot_config.faults.start_up_answer_ms * 1e6) as u64)
-    // A needle that bends in tissue: CURRENT_POSITION is the tip as seen.
-    .with_observed_tip(robot_config.needle.is_some()))
+    // A needle that bends in tissue: CURRENT_POSITION is the tip as seen,
+    // and a retract moves the insertion alone.
+    .with_needle_in_tissue(robot_config.needle.is_some()))
 }
 
 /// An OpenIGTLink server on `--bind`:`port`, said where (as `what`), and

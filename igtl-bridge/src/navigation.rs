@@ -125,6 +125,9 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
             match a {
                 Action::Move(t) => self.send(NavigationKind::Move, Some(&t), received_ns)?,
                 Action::Insert(t) => self.send(NavigationKind::Insert, Some(&t), received_ns)?,
+                Action::Withdraw(t) => {
+                    self.send(NavigationKind::Withdraw, Some(&t), received_ns)?
+                }
                 Action::Queue(targets) => {
                     // A new list replaces the queue: the first moves, the rest follow.
                     for (i, t) in targets.iter().enumerate() {

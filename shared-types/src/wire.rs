@@ -538,6 +538,11 @@ pub enum NavigationKind {
     /// where it runs one (`[needle]`: aligned out of tissue, inserted,
     /// re-inserted where it would miss), else as [`NavigationKind::Move`].
     Insert = 6,
+    /// End the target in hand, drop the queue, and draw the needle back to
+    /// this point moving the insertion alone, translation and rotation held
+    /// where they are: the needle is in tissue, which a sideways motion
+    /// would tear.
+    Withdraw = 7,
 }
 
 impl NavigationKind {
@@ -550,6 +555,7 @@ impl NavigationKind {
             Self::Emergency,
             Self::Enable,
             Self::Insert,
+            Self::Withdraw,
         ]
         .into_iter()
         .find(|k| *k as u32 == code)
@@ -564,6 +570,7 @@ impl NavigationKind {
             NavigationKind::Emergency => "emergency",
             NavigationKind::Enable => "enable",
             NavigationKind::Insert => "insert",
+            NavigationKind::Withdraw => "withdraw",
         }
     }
 }

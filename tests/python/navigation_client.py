@@ -476,6 +476,20 @@ def needle(port, viewer_port, plan, dialect):
     expect(miss <= plan["needle_miss_mm"], f"CURRENT_POSITION ends {miss:.3f} mm from the target")
     _, aligned, reached = nav.poll()
     expect(reached, "HAS_REACHED_TARGET after the last insertion")
+    # RETRACT_NEEDLE (the navigation's Retract Needle button): answered at
+    # once, then the needle goes back along itself, out of tissue.
+    nav.send(pyigtl.StringMessage("RETRACT_NEEDLE", device_name="RETRACT_NEEDLE"))
+    (s,) = nav.take(1, "RETRACT_NEEDLE", after_stream=True)
+    expect(kind(s) == "STATUS" and s.device_name == "RETRACT_NEEDLE" and s.code == 1,
+           f"RETRACT_NEEDLE: {kind(s)} {s.device_name} {status(s) if kind(s) == 'STATUS' else ''}")
+    back = 0.0
+    deadline = time.time() + 30
+    while back < plan["needle_retract_mm"] - 1.0:
+        expect(time.time() < deadline, f"RETRACT_NEEDLE: the needle came back {back:.1f} mm")
+        time.sleep(0.2)
+        pose, _, reached = nav.poll()
+        back = float(np.dot(last[:3, 3] - pose[:3, 3], last[:3, 2]))
+    expect(not reached, "HAS_REACHED_TARGET after RETRACT_NEEDLE")
     time.sleep(0.5)
     texts = [m.status_message for _, m in viewer.log() if kind(m) == "STATUS"]
     viewer.close()

@@ -46,6 +46,11 @@ const MAX_DEVICE_NAME: usize = igtl::MAX_DEVICE_NAME;
 /// Lines of the session log kept for the report; later ones are counted.
 const LOG_KEPT: usize = 512;
 
+/// BRPRobot2021's request to draw the needle back (a STRING of that device
+/// name, sent by the navigation's Retract Needle button once the robot is
+/// at the target).
+pub const RETRACT_NEEDLE: &str = "RETRACT_NEEDLE";
+
 /// STATUS subcode of a target out of reach (with the joint and amount in
 /// its text).
 pub const SUBCODE_OUT_OF_REACH: i64 = 3;
@@ -88,6 +93,10 @@ pub enum Action {
     /// robot aligned for it: as [`Action::Move`], or by the controller's
     /// needle strategy where it runs one (a needle that bends in tissue).
     Insert(RobotTarget),
+    /// End whatever target is in hand and draw the needle back to this
+    /// point, the insertion alone (translation and rotation held: the
+    /// needle is in).
+    Withdraw(RobotTarget),
     /// These targets, in order, after each other (a POINT list).
     Queue(Vec<RobotTarget>),
     /// Hold at once where the robot is; drop the targets in hand.
@@ -120,6 +129,9 @@ enum MotionKind {
     Insert,
     /// Both at once (2013).
     AlignAndInsert,
+    /// The needle back to its least insertion where it is, nothing after:
+    /// BRPRobot2021's RETRACT_NEEDLE.
+    Withdraw,
 }
 
 /// A motion that moves the needle sideways, and so waits for a retract.
@@ -145,7 +157,7 @@ impl MotionKind {
         match self {
             Self::Retract(then) => then.kind().streams_position(),
             Self::Align => false,
-            Self::Insert | Self::AlignAndInsert => true,
+            Self::Insert | Self::AlignAndInsert | Self::Withdraw => true,
         }
     }
 }
@@ -233,9 +245,10 @@ pub struct Workflow {
     start_up_pending: Option<Option<u64>>,
     /// How long a START_UP waits for the drives' answer (ns).
     start_up_answer_ns: u64,
-    /// Whether CURRENT_POSITION is the observed tip (a needle that bends in
-    /// tissue, `[needle]`), rather than the tracked joints' straight tip.
-    observed_tip: bool,
+    /// A needle that bends in tissue (`[needle]`): CURRENT_POSITION is the
+    /// observed tip rather than the tracked joints' straight tip, and a
+    /// retract moves the insertion alone.
+    needle_in_tissue: bool,
     /// The last tip reading, robot frame (mm).
     tip: Option<Point3<f64>>,
 }
@@ -331,17 +344,19 @@ impl Workflow {
             drive_fault: None,
             start_up_pending: None,
             start_up_answer_ns: 1_000_000_000,
-            observed_tip: false,
+            needle_in_tissue: false,
             tip: None,
         }
     }
 
-    /// The same, CURRENT_POSITION placed at the observed tip (the last tip
-    /// reading) once there is one, oriented along the tracked needle: for
-    /// a needle that bends in tissue, whose tip the joints' straight
-    /// kinematics miss.
-    pub fn with_observed_tip(mut self, observed: bool) -> Self {
-        self.observed_tip = observed;
+    /// The same, for a needle that bends in tissue (`[needle]`) where `in_tissue`:
+    /// CURRENT_POSITION is placed at the observed tip (the last tip
+    /// reading) once there is one, oriented along the tracked needle, for
+    /// the joints' straight kinematics miss a bent tip; and a retract is a
+    /// [`Action::Withdraw`], the insertion alone, so that the servo does
+    /// not move the needle sideways in tissue as it draws it back.
+    pub fn with_needle_in_tissue(mut self, in_tissue: bool) -> Self {
+        self.needle_in_tissue = in_tissue;
         self
     }
 
@@ -442,7 +457,7 @@ impl Workflow {
         match self.tracked {
             Some(q) => {
                 let mut needle = needle_frame(&q, self.robot.exit_angle());
-                if let Some(tip) = self.tip.filter(|_| self.observed_tip) {
+                if let Some(tip) = self.tip.filter(|_| self.needle_in_tissue) {
                     needle.translation.vector = tip.coords;
                 }
                 Reply {
@@ -469,6 +484,9 @@ impl Workflow {
                 if let Some(id) = name.strip_prefix("CMD_") {
                     self.report.count("CMD");
                     self.on_phase_command(id, text, &mut out);
+                } else if name == RETRACT_NEEDLE {
+                    self.report.count(RETRACT_NEEDLE);
+                    self.on_retract_needle(&mut out);
                 } else {
                     self.report.count("poll");
                     self.on_poll(name, &mut out);
@@ -559,7 +577,7 @@ impl Workflow {
     pub fn refuse(&mut self, m: &igtl::Message, why: &str) -> Vec<Reply> {
         let name = m.device_name.as_str();
         match &m.content {
-            Content::String { .. } if !name.starts_with("CMD_") => {
+            Content::String { .. } if !name.starts_with("CMD_") && name != RETRACT_NEEDLE => {
                 let mut out = Output::default();
                 self.on_poll(name, &mut out);
                 out.replies

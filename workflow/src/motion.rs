@@ -16,7 +16,7 @@ impl Workflow {
         let sideways = match kind {
             MotionKind::Align => Some(Sideways::Align),
             MotionKind::AlignAndInsert => Some(Sideways::AlignAndInsert),
-            MotionKind::Retract(_) | MotionKind::Insert => None,
+            MotionKind::Retract(_) | MotionKind::Insert | MotionKind::Withdraw => None,
         };
         match (sideways, &self.target, self.tracked) {
             (Some(then), Some(target), Some(now))
@@ -44,7 +44,7 @@ impl Workflow {
         };
         let least_insertion = self.robot.workspace().insertion_mm.lo();
         let robot_mm = match kind {
-            MotionKind::Retract(_) => {
+            MotionKind::Retract(_) | MotionKind::Withdraw => {
                 // Where the needle is: a retract is started only with a tracked needle.
                 let now = self.tracked.unwrap_or(target.joints);
                 self.robot.tip(&Joints {
@@ -64,6 +64,7 @@ impl Workflow {
         // The controller's report names each motion by its target and kind.
         let label = match kind {
             MotionKind::Retract(_) => format!("{} retract", target.label),
+            MotionKind::Withdraw => format!("{} retract needle", target.label),
             MotionKind::Align => format!("{} align", target.label),
             MotionKind::Insert => format!("{} insert", target.label),
             MotionKind::AlignAndInsert => target.label.clone(),
@@ -82,8 +83,63 @@ impl Workflow {
         };
         out.actions.push(match kind {
             MotionKind::Insert => Action::Insert(target),
+            MotionKind::Retract(_) | MotionKind::Withdraw if self.needle_in_tissue => {
+                Action::Withdraw(target)
+            }
             _ => Action::Move(target),
         });
+    }
+
+    /// RETRACT_NEEDLE: the motion in hand ends, and the needle goes back to
+    /// its least insertion where it is (out of tissue, with `[needle]`),
+    /// its position streamed as it goes. Answered at once with STATUS
+    /// RETRACT_NEEDLE: OK, or why not (no target or no tracked needle yet,
+    /// the drives off or faulted).
+    pub(crate) fn on_retract_needle(&mut self, out: &mut Output) {
+        let refused = if self.drives_off {
+            Some((
+                status_code::DEVICE_NOT_READY,
+                "the drives are off".to_string(),
+            ))
+        } else if let Some(fault) = &self.drive_fault {
+            Some((status_code::HARDWARE_FAULT, format!("drive fault: {fault}")))
+        } else if self.target.is_none() || self.tracked.is_none() {
+            Some((
+                status_code::DEVICE_NOT_READY,
+                "no needle to retract: no target accepted, or the loop has not reported the needle"
+                    .to_string(),
+            ))
+        } else {
+            None
+        };
+        if let Some((code, why)) = refused {
+            self.report.note(format!(
+                "{RETRACT}: refused: {why}",
+                RETRACT = super::RETRACT_NEEDLE
+            ));
+            out.replies.push(status(
+                super::RETRACT_NEEDLE,
+                code,
+                0,
+                super::error_name(code),
+                why,
+            ));
+            return;
+        }
+        let (moving, _) = self.end_motion();
+        if moving {
+            out.actions.push(Action::Stop);
+        }
+        self.reached = false;
+        let least = self.robot.workspace().insertion_mm.lo();
+        out.replies.push(status(
+            super::RETRACT_NEEDLE,
+            status_code::OK,
+            0,
+            "",
+            format!("retracting the needle to {least:.1} mm"),
+        ));
+        self.start_motion_as_is(MotionKind::Withdraw, out);
     }
 
     /// Ends the motion in hand, if any (the robot is told by the action that
@@ -153,6 +209,18 @@ impl Workflow {
                         "the alignment did not converge".into(),
                     ));
                 }
+            }
+            MotionKind::Withdraw => {
+                if !converged {
+                    out.replies.push(status(
+                        super::RETRACT_NEEDLE,
+                        status_code::TIME_OUT,
+                        0,
+                        "TIME_OUT",
+                        "the needle did not retract".into(),
+                    ));
+                }
+                out.replies.push(self.current_position());
             }
             MotionKind::Insert | MotionKind::AlignAndInsert => {
                 self.reached = converged;

@@ -127,7 +127,7 @@ fn status_of(r: &Reply) -> (u16, i64, &str, &str) {
 /// controller's needle strategy may take).
 fn moved(out: &Output) -> Option<&RobotTarget> {
     out.actions.iter().find_map(|a| match a {
-        Action::Move(t) | Action::Insert(t) => Some(t),
+        Action::Move(t) | Action::Insert(t) | Action::Withdraw(t) => Some(t),
         _ => None,
     })
 }
@@ -925,7 +925,7 @@ fn with_the_observed_tip_current_position_is_the_tip_reading_along_the_tracked_n
     let straight = frames().scanner_from_robot * needle_frame(&q, robot().exit_angle());
     let bent_tip = robot().tip(&q) + Vector3::new(0.0, 2.5, -1.0);
     for observed in [false, true] {
-        let mut w = workflow(Dialect::Brp2021).with_observed_tip(observed);
+        let mut w = workflow(Dialect::Brp2021).with_needle_in_tissue(observed);
         w.on_tracked(q);
         assert_relative_eq!(poll(&mut w), straight, epsilon = 1e-3);
         w.on_tip(bent_tip);
@@ -938,4 +938,63 @@ fn with_the_observed_tip_current_position_is_the_tip_reading_along_the_tracked_n
         assert_relative_eq!(p * Point3::origin(), expected, epsilon = 1e-3);
         assert_relative_eq!(p.rotation, straight.rotation, epsilon = 1e-5);
     }
+}
+
+#[test]
+fn retract_needle_draws_the_needle_back_where_it_is_and_only_for_the_controlling_client() {
+    let retract = |w: &mut Workflow| {
+        w.on_message(&msg(
+            RETRACT_NEEDLE,
+            Content::String {
+                encoding: 3,
+                text: RETRACT_NEEDLE.into(),
+            },
+        ))
+    };
+    let mut w = calibrated(Dialect::Brp2021).with_needle_in_tissue(true);
+    // Nothing to retract before a target.
+    let out = retract(&mut w);
+    assert_eq!(shape(&out), vec![s("STATUS", RETRACT_NEEDLE, Some(13))]);
+    assert!(out.actions.is_empty());
+    let (target, q) = reachable();
+    let out = tgt(&mut w, "5", target);
+    let align = moved(&out).unwrap().clone();
+    w.on_motion_ended(align.id, true);
+    let out = cmd(&mut w, "6", "MOVE_TO_TARGET");
+    let insert = moved(&out).unwrap().clone();
+    w.on_tracked(q);
+    w.on_motion_ended(insert.id, true);
+    assert!(w.reached());
+    // At the target: back to the least insertion, translation and rotation
+    // where they are; positions stream while it goes.
+    let out = retract(&mut w);
+    assert_eq!(shape(&out), vec![s("STATUS", RETRACT_NEEDLE, Some(1))]);
+    let [Action::Withdraw(back)] = out.actions.as_slice() else {
+        panic!("{:?}", out.actions)
+    };
+    let least = robot().workspace().insertion_mm.lo();
+    assert_relative_eq!(
+        back.robot_mm,
+        robot().tip(&Joints {
+            insertion_mm: least,
+            ..q
+        }),
+        epsilon = 1e-9
+    );
+    assert!(!w.reached());
+    assert_eq!(w.on_tick(1).len(), 1, "its position while it moves");
+    let out = w.on_motion_ended(back.id, true);
+    assert_eq!(shape(&out), vec![s("TRANSFORM", "CURRENT_POSITION", None)]);
+    // From a client that does not control the robot: refused.
+    let refused = w.refuse(
+        &msg(
+            RETRACT_NEEDLE,
+            Content::String {
+                encoding: 3,
+                text: RETRACT_NEEDLE.into(),
+            },
+        ),
+        "not the controlling client",
+    );
+    assert_eq!(status_of(&refused[0]).0, status_code::ACCESS_DENIED);
 }

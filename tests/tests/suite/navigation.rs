@@ -474,6 +474,23 @@ fn navigation_inserts_a_needle_that_bends_in_tissue_in_the_2021_dialect() {
         error <= 1.5,
         "the bent tip {error} mm from the pushed target: {t}"
     );
+    // RETRACT_NEEDLE's motion, the insertion alone, came to rest.
+    let log: Vec<&str> = report["navigation"]["sessions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|s| {
+            s["log"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .filter_map(|l| l.as_str())
+        })
+        .collect();
+    assert!(
+        log.iter().any(|l| l.contains("(Withdraw) converged")),
+        "{log:?}"
+    );
     eprintln!(
         "needle session: {} insertion(s), true error {error:.3} mm, CURRENT_POSITION {:.3} mm from the target it was given",
         insertions.len(),
