@@ -113,10 +113,8 @@ impl Workflow {
             None
         };
         if let Some((code, why)) = refused {
-            self.report.note(format!(
-                "{RETRACT}: refused: {why}",
-                RETRACT = super::RETRACT_NEEDLE
-            ));
+            self.report
+                .note(format!("{}: refused: {why}", super::RETRACT_NEEDLE));
             out.replies.push(status(
                 super::RETRACT_NEEDLE,
                 code,
