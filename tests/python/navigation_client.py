@@ -204,6 +204,19 @@ class Nav:
             time.sleep(0.1)
         raise AssertionError(f"{self.name}: not aligned within {timeout} s")
 
+    def settled(self, what, timeout=5.0):
+        """Polled until two polls 0.2 s apart agree to 0.02 mm (a brake
+        under way ends): the pose then."""
+        deadline = time.time() + timeout
+        a, _, _ = self.poll()
+        while True:
+            time.sleep(0.2)
+            b, _, _ = self.poll()
+            if np.linalg.norm(a[:3, 3] - b[:3, 3]) < 0.02:
+                return b
+            expect(time.time() < deadline, f"{what}: the needle did not come to rest within {timeout} s")
+            a = b
+
     def still(self, what, seconds=1.0):
         """Polled twice `seconds` apart, the needle has not moved."""
         a, _, _ = self.poll()
@@ -426,6 +439,11 @@ def errors(port, viewer_port, plan, dialect):
     other.send(pyigtl.StringMessage("", device_name="CURRENT_STATUS"))
     (s,) = other.take(1, "poll after the disconnect")
     expect(s.error_name == "UNDEFINED", f"a new session starts in UNDEFINED, not {s.error_name}")
+    # It brakes to rest short of the target (on a busy machine the brake
+    # may still be under way at the first poll), then holds.
+    rest = other.settled("after the controlling client went away")
+    short = np.linalg.norm(rest[:3, 3] - other_target)
+    expect(short > 1.0, f"after the controlling client went away: at rest {short:.3f} mm from the target, driven on")
     other.still("after the controlling client went away")
     other.cmd("START_UP")
     other.close()

@@ -79,47 +79,76 @@ fn plan(calibration: &Calibration) -> serde_json::Value {
     })
 }
 
+/// A served run: `guidance run --igtl-control` in `dialect` with `extra`
+/// flags, its ports and calibration once it listens.
+struct Served {
+    run: Proc,
+    report: std::path::PathBuf,
+    port: u16,
+    viewer_port: u16,
+    calibration: Calibration,
+}
+
+/// Starts the navigation's server in `dialect` under `d`, its resources
+/// named by `prefix`, with `extra` flags (a configuration), and waits until
+/// it listens.
+fn serve(d: &Path, prefix: &str, dialect: &str, extra: &[&str]) -> Served {
+    let run_dir = d.join("run");
+    let report = d.join("report.json");
+    let (run_dir_s, report_s) = (path(&run_dir), path(&report));
+    let mut args = vec![
+        "run",
+        "--igtl",
+        "0",
+        "--igtl-control",
+        "--igtl-viewer-port",
+        "0",
+        "--brp-dialect",
+        dialect,
+        "--quiet",
+        "--prefix",
+        prefix,
+        // A bound, not the test's clock: the run is interrupted when done.
+        "--duration",
+        "600",
+        "--run-dir",
+        &run_dir_s,
+        "--report",
+        &report_s,
+    ];
+    args.extend(extra);
+    let run = Proc::start("guidance", &args, d, "guidance");
+    let port = integration_tests::read_port_file(&run_dir.join("igtl-port"), &run);
+    let viewer_port = integration_tests::read_port_file(&run_dir.join("igtl-viewer-port"), &run);
+    let calibration = Calibration::read_file(&run_dir.join("calibration.json")).unwrap();
+    Served {
+        run,
+        report,
+        port,
+        viewer_port,
+        calibration,
+    }
+}
+
 /// Serves the navigation in `dialect`, runs the scripted client's
 /// scenarios, then the POINT list, and returns the run's report (and the
 /// directory that holds the run's stats).
 fn serve_and_drive(dialect: &str) -> (serde_json::Value, tempfile::TempDir) {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let run_dir = d.join("run");
-    let report = d.join("report.json");
     let prefix = unique_prefix(&format!("navigation-{dialect}"));
     let mut events = integration_tests::Witness::<TargetEvent>::open(
         &prefix,
         transport::services::Services::target_events,
     );
-    let mut run = Proc::start(
-        "guidance",
-        &[
-            "run",
-            "--igtl",
-            "0",
-            "--igtl-control",
-            "--igtl-viewer-port",
-            "0",
-            "--brp-dialect",
-            dialect,
-            "--quiet",
-            "--prefix",
-            &prefix,
-            // A bound, not the test's clock: the run is interrupted when done.
-            "--duration",
-            "600",
-            "--run-dir",
-            &path(&run_dir),
-            "--report",
-            &path(&report),
-        ],
-        d,
-        "guidance",
-    );
-    let port = integration_tests::read_port_file(&run_dir.join("igtl-port"), &run);
-    let viewer_port = integration_tests::read_port_file(&run_dir.join("igtl-viewer-port"), &run);
-    let calibration = Calibration::read_file(&run_dir.join("calibration.json")).unwrap();
+    let Served {
+        mut run,
+        report,
+        port,
+        viewer_port,
+        calibration,
+        ..
+    } = serve(d, &prefix, dialect, &[]);
     let plan = plan(&calibration);
     let plan_file = d.join("plan.json");
     std::fs::write(&plan_file, plan.to_string()).unwrap();
@@ -356,40 +385,18 @@ fn navigation_drives_the_robot_in_the_2013_dialect() {
 fn navigation_inserts_a_needle_that_bends_in_tissue_in_the_2021_dialect() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let run_dir = d.join("run");
-    let report = d.join("report.json");
     let config = d.join("needle.toml");
     std::fs::write(&config, "[needle]\n").unwrap();
     let prefix = unique_prefix("navigation-needle");
-    let mut run = Proc::start(
-        "guidance",
-        &[
-            "run",
-            "--config",
-            &path(&config),
-            "--igtl",
-            "0",
-            "--igtl-control",
-            "--igtl-viewer-port",
-            "0",
-            "--brp-dialect",
-            "2021",
-            "--quiet",
-            "--prefix",
-            &prefix,
-            "--duration",
-            "600",
-            "--run-dir",
-            &path(&run_dir),
-            "--report",
-            &path(&report),
-        ],
-        d,
-        "guidance",
-    );
-    let port = integration_tests::read_port_file(&run_dir.join("igtl-port"), &run);
-    let viewer_port = integration_tests::read_port_file(&run_dir.join("igtl-viewer-port"), &run);
-    let calibration = Calibration::read_file(&run_dir.join("calibration.json")).unwrap();
+    let served = serve(d, &prefix, "2021", &["--config", &path(&config)]);
+    let Served {
+        mut run,
+        report,
+        port,
+        viewer_port,
+        calibration,
+        ..
+    } = served;
     let mut plan = plan(&calibration);
     // The workflow aligns with the tip at the standoff, out of tissue.
     let needled = RobotConfig::read_file(Some(&config)).unwrap();
