@@ -131,11 +131,13 @@ fn with_the_needle_in_tissue_the_compensated_strategy_lands_where_the_straight_o
         assert_eq!(t["insertions"].as_array().unwrap().len(), 1, "{t}");
     }
     let median = n["true_error_median_mm"].as_f64().unwrap();
+    eprintln!("straight: median true error {median:.3} mm (`-- --nocapture`)");
     assert!(median >= 2.0, "straight: median {median} mm: {n}");
 
     let compensated = needle_run(None);
     let n = &compensated["needle"];
     let median = n["true_error_median_mm"].as_f64().unwrap();
+    eprintln!("compensated: median true error {median:.3} mm");
     assert!(median <= 0.7, "compensated: median {median} mm: {n}");
     // What it drew back it did for a predicted miss past the tolerance.
     for t in n["targets"].as_array().unwrap() {
