@@ -49,6 +49,11 @@ pub const CHECK_AT_SHARE: f64 = 0.7;
 /// bevel wrong by 90° kept half its error after the first insertion.
 pub const PRIOR_WEIGHT: f64 = 0.5;
 
+/// A confirmation image is taken for the target in hand when it shows a
+/// point this near it (mm): farther, it is the image of another motion's
+/// point (a retract's, an align's), delivered late.
+pub const IMAGE_GATE_MM: f64 = 10.0;
+
 /// A predicted miss beyond this re-inserts (mm).
 pub const MISS_TOLERANCE_MM: f64 = 0.6;
 
@@ -69,6 +74,9 @@ pub struct InsertionLog {
     pub predicted_miss_mm: Option<f64>,
     /// Whether it was drawn back for another.
     pub retracted: bool,
+    /// How far its confirmation images showed the target pushed, with the
+    /// tip at depth (mm), where they did.
+    pub seen_push_mm: Option<f64>,
 }
 
 impl InsertionLog {
@@ -84,6 +92,7 @@ impl InsertionLog {
             "readings": self.learned.map(|b| b.readings),
             "predicted_miss_mm": self.predicted_miss_mm,
             "retracted": self.retracted,
+            "seen_push_mm": self.seen_push_mm,
         })
     }
 }
@@ -143,6 +152,13 @@ pub struct NeedleStrategy {
     ended: Option<String>,
     /// The targets the navigation gave ([`NeedleStrategy::take`]).
     navigation: std::collections::BTreeSet<u32>,
+    /// This insertion's confirmation images of its target (robot frame),
+    /// each with the deepest the tip had been seen when it came (mm in
+    /// tissue).
+    images: Vec<(f64, Point3<f64>)>,
+    /// The pushes the confirmation images showed, one an image (along the
+    /// needle, along the bevel; mm).
+    pushes: Vec<(f64, f64)>,
 }
 
 impl NeedleStrategy {
@@ -239,6 +255,60 @@ impl NeedleStrategy {
         ))
     }
 
+    /// Keeps this insertion's images of its target (those within
+    /// [`IMAGE_GATE_MM`] of it), each with the deepest the tip has been
+    /// seen so far.
+    fn take_images(&mut self, images: &[Point3<f64>]) {
+        let target = self.target();
+        let deepest = self.readings.iter().map(|r| r.0).fold(0.0, f64::max);
+        self.images.extend(
+            images
+                .iter()
+                .filter(|p| (*p - target).norm() <= IMAGE_GATE_MM)
+                .map(|p| (deepest, *p)),
+        );
+    }
+
+    /// The push this insertion's images showed with the tip at its depth
+    /// (within a millimetre of it), along the needle and along the model's
+    /// bevel, each image on its own, joins those of the insertions before.
+    /// The model's push becomes their mean only once that mean differs
+    /// from the prior's by more than three standard errors of the images'
+    /// noise (`image_noise_mm`): an image is noisier than a prior that is
+    /// right, and worth more only than one that is wrong. Nothing without
+    /// such an image, or for the straight strategy.
+    fn learn_push(&mut self) {
+        let aimed_depth = self.aim.insertion_mm - self.prior.tissue_entry_mm;
+        let (_, d) = self.entry();
+        let b = robot_model::needle::bevel_direction(&d, &Vector3::z(), self.model.bevel_deg);
+        let target = self.target();
+        let seen: Vec<(f64, f64)> = self
+            .images
+            .iter()
+            .filter(|(depth, _)| *depth >= aimed_depth - 1.0)
+            .map(|(_, p)| {
+                let v = p - target;
+                (v.dot(&d), v.dot(&b))
+            })
+            .collect();
+        if seen.is_empty() || self.kind == StrategyKind::Straight {
+            return;
+        }
+        if let Some(log) = self.log.last_mut() {
+            let n = seen.len() as f64;
+            let (along, lateral) = seen
+                .iter()
+                .fold((0.0, 0.0), |(a, l), p| (a + p.0 / n, l + p.1 / n));
+            log.seen_push_mm = Some(along.hypot(lateral));
+        }
+        self.pushes.extend(seen);
+        let prior = (self.prior.target_push_mm, self.prior.target_push_lateral_mm);
+        if let Some((along, lateral)) = push_seen(prior, &self.pushes, self.prior.image_noise_mm) {
+            self.model.target_push_mm = along;
+            self.model.target_push_lateral_mm = lateral;
+        }
+    }
+
     /// The needle's entry point and direction for the aim (robot frame).
     fn entry(&self) -> (Point3<f64>, nalgebra::Unit<Vector3<f64>>) {
         let frame = needle_frame(
@@ -282,7 +352,7 @@ impl NeedleStrategy {
             bend_per_mm: mean,
             ..bend
         }
-        .as_model(&self.prior, &home_d);
+        .as_model(&self.model, &home_d);
         let push = d.into_inner() * learned.target_push_mm
             + robot_model::needle::bevel_direction(&d, &Vector3::z(), learned.bevel_deg)
                 .into_inner()
@@ -351,6 +421,8 @@ impl NeedleStrategy {
             final_ids: BTreeMap::new(),
             ended: None,
             navigation: std::collections::BTreeSet::new(),
+            images: Vec::new(),
+            pushes: Vec::new(),
         }
     }
 
@@ -435,16 +507,24 @@ impl NeedleStrategy {
         INSERTION_IDS | (target.min(MAX_TARGET_ID) << 4) | attempt.min(15)
     }
 
-    /// After each step of `controller`, with the tip readings that came
-    /// since (robot frame): the next motion where one ended, the judging
-    /// of an insertion under way.
-    pub fn step(&mut self, controller: &mut Controller, tips: &[Point3<f64>]) {
+    /// After each step of `controller`, with the tip readings and the
+    /// targets seen on confirmation images that came since (robot frame):
+    /// the next motion where one ended, the judging of an insertion under
+    /// way, and at the end of a target's last insertion the push its
+    /// images showed.
+    pub fn step(
+        &mut self,
+        controller: &mut Controller,
+        tips: &[Point3<f64>],
+        images: &[Point3<f64>],
+    ) {
         let done = |c: &Controller, id: u32| c.results().iter().any(|r| r.id == id);
         match self.phase {
             Phase::Start => self.align(controller),
             Phase::Retracting(id) if done(controller, id) => self.align(controller),
             Phase::Aligning(id) if done(controller, id) => {
                 self.readings.clear();
+                self.images.clear();
                 self.judged = false;
                 self.attempt += 1;
                 let id = Self::insertion_id(self.targets[self.index].0, self.attempt);
@@ -456,6 +536,7 @@ impl NeedleStrategy {
                     learned_bevel_deg: None,
                     predicted_miss_mm: None,
                     retracted: false,
+                    seen_push_mm: None,
                 });
                 controller.insert_only(id);
                 controller.label_target(
@@ -471,6 +552,7 @@ impl NeedleStrategy {
             Phase::Inserting(id) => {
                 let was_judged = self.judged;
                 let again = self.judge(tips);
+                self.take_images(images);
                 if self.judged && !was_judged {
                     if let Some(note) = self.judged_note() {
                         controller.note_target(id, &note);
@@ -485,6 +567,7 @@ impl NeedleStrategy {
                     );
                     self.phase = Phase::Retracting(back);
                 } else if done(controller, id) {
+                    self.learn_push();
                     let target = self.targets[self.index].0;
                     self.final_ids.insert(target, id);
                     if self.navigation.contains(&target) {
@@ -505,6 +588,26 @@ impl NeedleStrategy {
             _ => {}
         }
     }
+}
+
+/// The push the images show (along the needle, along the bevel; mm), the
+/// mean of `seen` (one an image, each axis's noise `image_noise_mm`), where
+/// it differs from the `prior`'s by more than three standard errors; `None`
+/// while the images agree with the prior.
+pub fn push_seen(
+    prior: (f64, f64),
+    seen: &[(f64, f64)],
+    image_noise_mm: f64,
+) -> Option<(f64, f64)> {
+    if seen.is_empty() {
+        return None;
+    }
+    let n = seen.len() as f64;
+    let (along, lateral) = seen
+        .iter()
+        .fold((0.0, 0.0), |(a, l), p| (a + p.0 / n, l + p.1 / n));
+    let off = (along - prior.0).hypot(lateral - prior.1);
+    (off > 3.0 * image_noise_mm / n.sqrt()).then_some((along, lateral))
 }
 
 /// The prior's bend as a bend vector in the home frame: κ toward the
@@ -546,7 +649,7 @@ mod tests {
             nalgebra::Isometry3::identity(),
         );
         let mut c = controller();
-        strategy.step(&mut c, &[]);
+        strategy.step(&mut c, &[], &[]);
         assert!(!c.done(), "an align was given");
         // It is for target 2, with the tip short of the tissue.
         let Phase::Aligning(_) = strategy.phase else {
@@ -575,13 +678,13 @@ mod tests {
             nalgebra::Isometry3::identity(),
         );
         let mut c = controller();
-        strategy.step(&mut c, &[]);
+        strategy.step(&mut c, &[], &[]);
         assert!(!c.done(), "the align was given");
         // The navigation stops the robot: the align ends, not started.
         strategy.abort("ended by the navigation's stop");
         c.stop(false, 0);
         assert!(c.done());
-        strategy.step(&mut c, &[]);
+        strategy.step(&mut c, &[], &[]);
         assert!(c.done(), "no insertion after the stop");
         assert!(strategy.done());
         assert_eq!(
@@ -596,5 +699,21 @@ mod tests {
                 .unwrap()
                 .starts_with("ended by the navigation's stop")
         );
+    }
+
+    #[test]
+    fn images_move_the_push_only_past_three_standard_errors_of_their_noise() {
+        let prior = (1.5, 0.4);
+        // Two images near the prior, within their noise: the prior stays.
+        assert_eq!(push_seen(prior, &[(1.9, 0.1), (1.2, 0.7)], 0.5), None);
+        assert_eq!(push_seen(prior, &[], 0.5), None);
+        // One image 1.6 mm off: within 3 × 0.5 mm? No: 1.6 > 1.5.
+        assert_eq!(push_seen(prior, &[(3.0, 0.8)], 0.5), Some((3.0, 0.8)));
+        // Four images 1 mm off on average: past 3 × 0.5 / 2 = 0.75 mm.
+        let seen = [(2.3, 1.0), (2.7, 0.6), (2.4, 0.9), (2.6, 0.7)];
+        let (along, lateral) = push_seen(prior, &seen, 0.5).unwrap();
+        assert!((along - 2.5).abs() < 1e-12 && (lateral - 0.8).abs() < 1e-12);
+        // The same offset on one image is within its noise.
+        assert_eq!(push_seen(prior, &[(2.5, 0.8)], 0.5), None);
     }
 }

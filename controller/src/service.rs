@@ -219,6 +219,8 @@ struct LoopState {
     moved_while_faulted: u64,
     /// This wake-up's tip readings (robot frame), for a needle strategy.
     tips: Vec<nalgebra::Point3<f64>>,
+    /// This wake-up's targets seen on confirmation images (robot frame).
+    images: Vec<nalgebra::Point3<f64>>,
 }
 
 impl LoopState {
@@ -244,21 +246,30 @@ impl LoopState {
             drive_events_sent: 0,
             moved_while_faulted: 0,
             tips: Vec::with_capacity(SUBSCRIBER_BUFFER * 4),
+            images: Vec::with_capacity(SUBSCRIBER_BUFFER * 4),
         }
     }
 
-    /// Hands the needle strategy this wake-up's tip readings (those of
-    /// usable poses), after the controller's step: its next motion where
-    /// one ended, the judging of an insertion under way.
+    /// Hands the needle strategy this wake-up's tip readings and images
+    /// (those of usable poses), after the controller's step: its next
+    /// motion where one ended, the judging of an insertion under way.
     fn steer(&mut self, strategy: &mut NeedleStrategy, controller: &mut Controller) {
+        let usable = |p: &&PoseEstimate| p.status() == Some(PoseStatus::Ok);
         self.tips.clear();
         self.tips.extend(
             self.drained
                 .iter()
-                .filter(|p| p.status() == Some(PoseStatus::Ok))
+                .filter(usable)
                 .filter_map(PoseEstimate::tip_robot),
         );
-        strategy.step(controller, &self.tips);
+        self.images.clear();
+        self.images.extend(
+            self.drained
+                .iter()
+                .filter(usable)
+                .filter_map(PoseEstimate::image_target_robot),
+        );
+        strategy.step(controller, &self.tips, &self.images);
     }
 
     /// Publishes the drive events the controller has news of, and tells them.

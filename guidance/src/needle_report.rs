@@ -30,6 +30,9 @@ pub struct NeedleInsertion {
     pub predicted_miss_mm: Option<f64>,
     /// How far the tissue had pushed the target as the tip went deepest (mm).
     pub target_displacement_mm: Option<f64>,
+    /// How far the confirmation images showed it pushed, the tip at depth
+    /// (mm), where they did.
+    pub seen_displacement_mm: Option<f64>,
     /// The tip's sideways deflection from the straight line, deepest (mm).
     pub deflection_mm: Option<f64>,
     /// The most the shaft moved sideways in tissue (mm).
@@ -119,6 +122,7 @@ pub fn build(
             estimated_bevel_deg: l["learned_bevel_deg"].as_f64(),
             predicted_miss_mm: l["predicted_miss_mm"].as_f64(),
             target_displacement_mm: of_plant("target_displacement_mm"),
+            seen_displacement_mm: l["seen_push_mm"].as_f64(),
             deflection_mm: of_plant("deflection_mm"),
             sweep_mm: of_plant("sweep_mm"),
             retracted: l["retracted"].as_bool().unwrap_or(false),
@@ -212,7 +216,7 @@ fn quantile(sorted: &[f64], q: f64) -> Option<f64> {
 pub fn table(n: &NeedleReport) -> String {
     let mm = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{v:.2}"));
     let mut out = format!(
-        "\nneedle in tissue, strategy {}:\ntarget  insertions  true err mm (each insertion)  est/true curvature 1/mm  target pushed mm  sweep mm  in tissue s  note\n",
+        "\nneedle in tissue, strategy {}:\ntarget  insertions  true err mm (each insertion)  est/true curvature 1/mm  pushed mm seen/true  sweep mm  in tissue s  note\n",
         n.strategy
     );
     for t in &n.targets {
@@ -230,14 +234,20 @@ pub fn table(n: &NeedleReport) -> String {
                 )
             })
             .collect();
-        let pushed = t.insertions.last().and_then(|i| i.target_displacement_mm);
+        let pushed = t.insertions.last().map(|i| {
+            format!(
+                "{}/{}",
+                mm(i.seen_displacement_mm),
+                mm(i.target_displacement_mm)
+            )
+        });
         out.push_str(&format!(
-            "{:>6}  {:>10}  {:>28}  {:>24}  {:>16}  {:>8}  {:>11}  {}\n",
+            "{:>6}  {:>10}  {:>28}  {:>24}  {:>20}  {:>8}  {:>11}  {}\n",
             t.target,
             t.insertions.len(),
             each.join(" → "),
             curvature.join(" "),
-            mm(pushed),
+            pushed.unwrap_or_else(|| "—".into()),
             format!("{:.3}", t.sweep_mm),
             t.time_in_tissue_s.map_or("—".into(), |s| format!("{s:.1}")),
             t.note.as_deref().unwrap_or("")
@@ -275,7 +285,8 @@ mod tests {
                 { "target": 5, "attempt": 1, "id": 10051, "learned_curvature_per_mm": 0.0031,
                   "learned_bevel_deg": 80.0, "predicted_miss_mm": 1.4, "retracted": true },
                 { "target": 5, "attempt": 2, "id": 10052, "learned_curvature_per_mm": 0.0030,
-                  "learned_bevel_deg": 85.0, "predicted_miss_mm": 0.2, "retracted": false },
+                  "learned_bevel_deg": 85.0, "predicted_miss_mm": 0.2, "retracted": false,
+                  "seen_push_mm": 1.3 },
                 { "target": 1, "attempt": 1, "id": 10011, "learned_curvature_per_mm": null,
                   "learned_bevel_deg": null, "predicted_miss_mm": null, "retracted": false },
             ],
@@ -306,6 +317,8 @@ mod tests {
         assert_eq!(five.insertions[0].true_error_mm, Some(1.2));
         assert_eq!(five.insertions[0].true_curvature_per_mm, Some(0.0032));
         assert_eq!(five.insertions[1].target_displacement_mm, Some(1.5));
+        assert_eq!(five.insertions[1].seen_displacement_mm, Some(1.3));
+        assert_eq!(five.insertions[0].seen_displacement_mm, None);
         assert_eq!(five.sweep_mm, 0.004);
         assert_eq!(five.time_in_tissue_s, Some(5.5));
         assert_eq!(five.note, None, "on its second insertion of three");

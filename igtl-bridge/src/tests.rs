@@ -41,11 +41,13 @@ fn zeroed_sample() -> MarkerSample {
         markers_mm: [[0.0; 3]; shared_types::MAX_MARKERS],
         tip_mm: [0.0; 3],
         joints: [0.0; 3],
+        image_target_mm: [0.0; 3],
         marker_count: 3,
         seen_mask: 0b111,
         has_tip: 0,
         joints_known_mask: 0,
-        reserved: [0; 4],
+        has_image_target: 0,
+        reserved: [0; 3],
     }
 }
 

@@ -119,7 +119,15 @@ impl PoseEstimator {
             count += 1;
         }
         let estimate = self.estimate(&markers[..count], sample.tip());
-        to_wire(sample, &estimate, registered_ns)
+        let mut out = to_wire(sample, &estimate, registered_ns);
+        if let Some(target) = sample
+            .image_target()
+            .filter(|p| p.iter().all(|v| v.is_finite()))
+        {
+            out.image_target_robot_mm = (self.robot_from_scanner * target).coords.into();
+            out.has_image_target = 1;
+        }
+        out
     }
 }
 

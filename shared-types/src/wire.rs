@@ -27,7 +27,7 @@ pub struct TooManyMarkers {
 /// Marker positions of one tracker sample, in scanner coordinates.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
-#[type_name("needle_bridge::MarkerSample.v2")]
+#[type_name("needle_bridge::MarkerSample.v3")]
 pub struct MarkerSample {
     /// Sequence number at the source; consecutive at a live source.
     pub seq: u64,
@@ -50,6 +50,9 @@ pub struct MarkerSample {
     pub tip_mm: [f64; 3],
     /// Joint values where known: translation (mm), rotation (rad), insertion (mm).
     pub joints: [f64; 3],
+    /// The target seen on a confirmation image during an insertion (mm),
+    /// where the tissue has pushed it, where `has_image_target` is 1.
+    pub image_target_mm: [f64; 3],
     /// Markers in this sample (3…8).
     pub marker_count: u8,
     /// Bit `i` set: marker `i` was seen.
@@ -58,8 +61,10 @@ pub struct MarkerSample {
     pub has_tip: u8,
     /// Bit 0 translation, bit 1 rotation, bit 2 insertion known.
     pub joints_known_mask: u8,
+    /// 1 when `image_target_mm` holds the target seen on an image.
+    pub has_image_target: u8,
     /// Padding; zero.
-    pub reserved: [u8; 4],
+    pub reserved: [u8; 3],
 }
 
 impl MarkerSample {
@@ -72,6 +77,17 @@ impl MarkerSample {
     /// The tip reading, if any.
     pub fn tip(&self) -> Option<Point3<f64>> {
         (self.has_tip != 0).then(|| Point3::from(self.tip_mm))
+    }
+
+    /// The target seen on a confirmation image, if this sample has one.
+    pub fn image_target(&self) -> Option<Point3<f64>> {
+        (self.has_image_target != 0).then(|| Point3::from(self.image_target_mm))
+    }
+
+    /// Gives this sample the target seen on a confirmation image.
+    pub fn set_image_target(&mut self, target: Option<Point3<f64>>) {
+        self.image_target_mm = target.map_or([0.0; 3], |p| p.coords.into());
+        self.has_image_target = u8::from(target.is_some());
     }
 
     /// A wire sample, acquired at `acquired_ns`, of the markers (`None`
@@ -115,11 +131,13 @@ impl MarkerSample {
             markers_mm,
             tip_mm: tip.map_or([0.0; 3], |p| [p.x, p.y, p.z]),
             joints: joint_values,
+            image_target_mm: [0.0; 3],
             marker_count: markers.len() as u8,
             seen_mask,
             has_tip: u8::from(tip.is_some()),
             joints_known_mask,
-            reserved: [0; 4],
+            has_image_target: 0,
+            reserved: [0; 3],
         })
     }
 
@@ -315,7 +333,7 @@ impl PoseStatus {
 /// The marker frame, robot pose and measured joints of one marker sample.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
-#[type_name("needle_bridge::PoseEstimate.v4")]
+#[type_name("needle_bridge::PoseEstimate.v5")]
 pub struct PoseEstimate {
     /// This stream's own sequence number (registration's publish count), so a
     /// consumer counts the poses it missed, not the samples registration skipped.
@@ -340,6 +358,10 @@ pub struct PoseEstimate {
     /// (mm), where `has_insertion` is 1: what a strategy for a needle that
     /// bends learns the bend from.
     pub tip_robot_mm: [f64; 3],
+    /// The target seen on the sample's confirmation image, robot frame as
+    /// the calibration has it (mm), where `has_image_target` is 1: where the
+    /// tissue has pushed it.
+    pub image_target_robot_mm: [f64; 3],
     /// Off-axis translation of the end-effector (mm): base motion.
     pub base_offset_mm: f64,
     /// Tilt of the end-effector off the axis (rad): base motion.
@@ -352,14 +374,19 @@ pub struct PoseEstimate {
     pub markers_used: u32,
     /// 1 when `measured_insertion_mm` holds a value.
     pub has_insertion: u32,
-    /// Padding; zero.
-    pub reserved: u32,
+    /// 1 when `image_target_robot_mm` holds a value.
+    pub has_image_target: u32,
 }
 
 impl PoseEstimate {
     /// The status, or `None` for an unknown code.
     pub fn status(&self) -> Option<PoseStatus> {
         PoseStatus::from_code(self.status)
+    }
+
+    /// The target seen on the sample's confirmation image, robot frame.
+    pub fn image_target_robot(&self) -> Option<nalgebra::Point3<f64>> {
+        (self.has_image_target != 0).then(|| nalgebra::Point3::from(self.image_target_robot_mm))
     }
 
     /// The tip reading in the robot frame, where the sample had one.
@@ -397,13 +424,14 @@ impl PoseEstimate {
             measured_rotation_rad: 0.0,
             measured_insertion_mm: 0.0,
             tip_robot_mm: [0.0; 3],
+            image_target_robot_mm: [0.0; 3],
             base_offset_mm: 0.0,
             base_tilt_rad: 0.0,
             fre_mm: 0.0,
             status: status as u32,
             markers_used: 0,
             has_insertion: 0,
-            reserved: 0,
+            has_image_target: 0,
         }
     }
 }
@@ -937,12 +965,12 @@ mod tests {
         // Sizes are part of the wire contract: a change here is a new type name.
         assert_eq!(
             std::mem::size_of::<MarkerSample>(),
-            8 * 4 + 8 * 3 * 8 + 24 + 24 + 8
+            8 * 4 + 8 * 3 * 8 + 24 + 24 + 24 + 8
         );
         assert_eq!(std::mem::size_of::<JointState>(), 8 * 3 + 24 + 8);
         assert_eq!(
             std::mem::size_of::<PoseEstimate>(),
-            8 * 4 + 24 + 32 + 8 * 6 + 24 + 16
+            8 * 4 + 24 + 32 + 8 * 6 + 24 + 24 + 16
         );
         assert_eq!(
             std::mem::size_of::<JointSetpoint>(),

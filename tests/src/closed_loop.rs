@@ -280,6 +280,9 @@ pub struct NavigatorView<'a> {
     pub encoders: Joints,
     /// Tip readings delivered now (robot frame, as the calibration maps them).
     pub tips: &'a [Point3<f64>],
+    /// Targets seen on confirmation images delivered now (robot frame, as
+    /// registration maps them).
+    pub images: &'a [Point3<f64>],
 }
 
 /// Drives a flight's targets beyond the list it began with: called every
@@ -326,6 +329,7 @@ pub(crate) fn fly_plan_judged(
     // The target each insertion into tissue was made for, in order.
     let mut insertion_targets: Vec<u32> = Vec::new();
     let mut tips: Vec<Point3<f64>> = Vec::new();
+    let mut images: Vec<Point3<f64>> = Vec::new();
     let mut rng = StdRng::seed_from_u64(flight.noise_seed);
     // Targets are given in robot coordinates and mapped with the *true* pose,
     // so the true error includes the calibration's own error.
@@ -403,17 +407,21 @@ pub(crate) fn fly_plan_judged(
             .expect("readings in order");
         if timing.acquisition_due(now) {
             let sample = sim.observe(now, &mut rng);
-            timing.acquired(now, sample, &mut rng);
+            let image = target.and_then(|(_, p)| sim.image(now, &p));
+            timing.acquired(now, (sample, image), &mut rng);
         }
         tips.clear();
-        while let Some(sample) = timing.deliver(now) {
+        images.clear();
+        while let Some((sample, image)) = timing.deliver(now) {
             if let Some(tip) = sample.tip {
                 tips.push(cal.robot_from_scanner() * tip);
             }
-            let wire = sample.to_wire(sample.t_ns).expect("4 markers");
+            let mut wire = sample.to_wire(sample.t_ns).expect("4 markers");
+            wire.set_image_target(image);
             let pose = estimator.estimate_sample(&wire, now);
             match pose.status() {
                 Some(PoseStatus::Ok) => {
+                    images.extend(pose.image_target_robot());
                     let tracked = TrackedPose::from_wire(&pose);
                     controller.on_pose(&tracked, now).expect("a matched pose");
                 }
@@ -441,6 +449,7 @@ pub(crate) fn fly_plan_judged(
             controller: &mut controller,
             encoders: e,
             tips: &tips,
+            images: &images,
         });
         if controller.done() {
             break;

@@ -12,7 +12,7 @@ use crate::closed_loop::{
 
 impl Navigator for NeedleStrategy {
     fn step(&mut self, view: NavigatorView<'_>) {
-        NeedleStrategy::step(self, view.controller, view.tips);
+        NeedleStrategy::step(self, view.controller, view.tips, view.images);
     }
 }
 
@@ -151,7 +151,7 @@ impl Navigator for NavigationInsert {
             self.strategy.take(view.controller, spec);
             self.stood_for = None;
         }
-        self.strategy.step(view.controller, view.tips);
+        self.strategy.step(view.controller, view.tips, view.images);
         if self.stood_for.is_none() {
             let id = self.strategy.final_ids().keys().next().copied();
             self.stood_for = id.and_then(|id| {

@@ -269,6 +269,16 @@ impl Simulation {
         }
     }
 
+    /// A confirmation image at `t_ns` of the target at `target` (scanner
+    /// coordinates): where the tissue has pushed it, with the image's
+    /// noise, where an image is due (`[needle]`'s `image_every_s`, while
+    /// the tip is in tissue).
+    pub fn image(&mut self, t_ns: u64, target: &Point3<f64>) -> Option<Point3<f64>> {
+        let displaced = self.displaced_target(target);
+        let noise = self.tissue.as_mut()?.image_due(t_ns)?;
+        Some(displaced + noise)
+    }
+
     /// The true tip's error against target `id` at `target` (scanner
     /// coordinates) where the tissue has pushed it (mm), noted with the
     /// insertion under way at `t_s` of the plant's clock.

@@ -431,7 +431,8 @@ struct PlantClock {
     card: Scorecard,
     holds: HoldWatch,
     end: Option<u64>,
-    timing: TrackerTiming<FeedSample>,
+    /// Each sample with the target seen on its confirmation image, if any.
+    timing: TrackerTiming<(FeedSample, Option<nalgebra::Point3<f64>>)>,
     next_encoder: Option<u64>,
     encoder_seq: u64,
     encoders_published: u64,
@@ -528,14 +529,16 @@ impl PlantClock {
     ) -> Result<()> {
         if self.timing.acquisition_due(now) {
             let mut sample = s.sim.observe(now, rng);
+            let image = s.target.and_then(|(_, target)| s.sim.image(now, &target));
             // Stamped once it is ready, as a tracker stamps a frame it
             // has processed: the simulator's own work is not latency.
             sample.t_ns = monotonic_ns();
             let ready = sample.t_ns;
-            self.timing.acquired(ready, sample, rng);
+            self.timing.acquired(ready, (sample, image), rng);
         }
-        while let Some(sample) = self.timing.deliver(monotonic_ns()) {
+        while let Some((sample, image)) = self.timing.deliver(monotonic_ns()) {
             let mut wire = sample.to_wire(0)?;
+            wire.set_image_target(image);
             let published = monotonic_ns();
             let stamp = match args.scanner.stamps {
                 Stamps::Acquisition => sample.t_ns,

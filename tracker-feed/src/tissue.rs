@@ -15,6 +15,9 @@ use robot_model::{ExitAngle, Joints, NeedleConfig, forward, needle_frame};
 
 use crate::synthetic::SyntheticRobot;
 
+/// Moves the images' seed off the curvature draws' seed.
+const IMAGE_SEED: u64 = 0x1_3A6E;
+
 /// What one insertion came to.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct InsertionRecord {
@@ -57,6 +60,10 @@ pub struct Tissue {
     config: NeedleConfig,
     exit_angle: ExitAngle,
     rng: StdRng,
+    /// The confirmation images' noise, a source of its own so that images
+    /// do not move the curvature draws.
+    image_rng: StdRng,
+    last_image_ns: Option<u64>,
     now: Option<Insertion>,
     done: Vec<InsertionRecord>,
 }
@@ -69,9 +76,35 @@ impl Tissue {
             config,
             exit_angle,
             rng: StdRng::seed_from_u64(seed),
+            image_rng: StdRng::seed_from_u64(seed ^ IMAGE_SEED),
+            last_image_ns: None,
             now: None,
             done: Vec::new(),
         }
+    }
+
+    /// The noise of a confirmation image at `t_ns` (mm, each axis
+    /// N(0, `image_noise_mm`)), where one is due: every `image_every_s`
+    /// while the tip is in tissue, none out of it (or with
+    /// `image_every_s` 0).
+    pub fn image_due(&mut self, t_ns: u64) -> Option<Vector3<f64>> {
+        let every_ns = (self.config.image_every_s * 1e9).round() as u64;
+        if self.now.is_none() || every_ns == 0 {
+            return None;
+        }
+        if self
+            .last_image_ns
+            .is_some_and(|last| t_ns.saturating_sub(last) < every_ns)
+        {
+            return None;
+        }
+        self.last_image_ns = Some(t_ns);
+        let sd = self.config.image_noise_mm;
+        let normal = Normal::new(0.0, sd).ok().filter(|_| sd > 0.0);
+        let rng = &mut self.image_rng;
+        Some(Vector3::from_fn(|_, _| {
+            normal.map_or(0.0, |n| n.sample(&mut *rng))
+        }))
     }
 
     /// The configuration.
@@ -345,5 +378,40 @@ mod tests {
         assert_eq!(r.entered_s, Some(1.0));
         assert_relative_eq!(r.deepest_s.unwrap(), 1.0 + 0.1 * 38.0, epsilon = 1e-9);
         assert_relative_eq!(r.target_displacement_mm, 0.38, epsilon = 1e-9);
+    }
+
+    #[test]
+    fn images_come_every_image_every_s_while_the_tip_is_in_tissue_and_not_out_of_it() {
+        let config = NeedleConfig {
+            image_every_s: 1.0,
+            image_noise_mm: 0.0,
+            ..NeedleConfig::default()
+        };
+        let mut tissue = Tissue::new(config, ExitAngle::SEED, 1);
+        let s = 1_000_000_000;
+        tissue.follow(&q(10.0, 0.0, 15.0));
+        assert_eq!(tissue.image_due(0), None, "out of tissue");
+        tissue.follow(&q(10.0, 0.0, 40.0));
+        assert_eq!(
+            tissue.image_due(s / 2),
+            Some(Vector3::zeros()),
+            "as it enters"
+        );
+        assert_eq!(tissue.image_due(s), None, "not half a second later");
+        assert!(tissue.image_due(3 * s / 2).is_some(), "a second later");
+        tissue.follow(&q(10.0, 0.0, 15.0));
+        assert_eq!(tissue.image_due(10 * s), None, "out again");
+        // With noise, its own source: the curvature draws do not move.
+        let noisy = NeedleConfig::default();
+        let mut a = Tissue::new(noisy.clone(), ExitAngle::SEED, 7);
+        let mut b = Tissue::new(noisy, ExitAngle::SEED, 7);
+        a.follow(&q(10.0, 0.0, 40.0));
+        let n = a.image_due(0).unwrap();
+        assert!(n.norm() > 0.0 && n.norm() < 5.0, "{n}");
+        b.follow(&q(10.0, 0.0, 40.0));
+        assert_eq!(
+            a.insertions()[0].curvature_per_mm,
+            b.insertions()[0].curvature_per_mm
+        );
     }
 }

@@ -493,3 +493,48 @@ fn a_navigation_insert_is_taken_by_the_strategy_and_ends_under_the_navigation_id
     let truth = truth.expect("the last insertion's truth");
     assert!(truth.error_mm < 1.0, "{truth:?}");
 }
+
+/// A tissue that pushes twice as far as the model expects: the
+/// confirmation images show it, through registration, and the compensated
+/// strategy takes the push they show once it is past their noise. Over
+/// the same seeds it ends nearer than with no images to see it by.
+#[test]
+fn confirmation_images_teach_the_strategy_a_push_it_did_not_expect() {
+    use integration_tests::needle_flight::fly_needle_compensated;
+    use robot_model::NeedleConfig;
+    let model = NeedleConfig::default();
+    let plant = |image_every_s: f64| RobotConfig {
+        needle: Some(NeedleConfig {
+            target_push_mm: 3.0,
+            target_push_lateral_mm: 0.8,
+            image_every_s,
+            ..NeedleConfig::default()
+        }),
+        ..RobotConfig::default()
+    };
+    let mean_error = |config: &RobotConfig| -> (f64, Vec<f64>) {
+        let (mut errors, mut seen) = (Vec::new(), Vec::new());
+        for seed in 0..6 {
+            let flown = fly_needle_compensated(
+                &flight(ServoMode::Fused, 10.0, 150, 15, seed),
+                config,
+                &model,
+            );
+            assert_eq!(flown.flown.outcome.len(), 4, "every target ends");
+            errors.extend(flown.flown.outcome.iter().map(|(_, t)| t.error_mm));
+            seen.extend(flown.log.iter().filter_map(|l| l.seen_push_mm));
+        }
+        (errors.iter().sum::<f64>() / errors.len() as f64, seen)
+    };
+    let (with_images, seen) = mean_error(&plant(1.0));
+    let (without, none_seen) = mean_error(&plant(1000.0));
+    assert!(none_seen.is_empty(), "{none_seen:?}");
+    assert!(!seen.is_empty(), "images at depth were seen");
+    // What they saw is the tissue's push (3.1 mm), not the model's (1.55).
+    let mean_seen = seen.iter().sum::<f64>() / seen.len() as f64;
+    assert!((mean_seen - 3.0f64.hypot(0.8)).abs() < 0.5, "{seen:?}");
+    assert!(
+        with_images < without,
+        "mean true error {with_images:.3} mm with images, {without:.3} without"
+    );
+}
