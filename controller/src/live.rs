@@ -105,10 +105,10 @@ pub fn run(args: &RunArgs) -> Result<()> {
         .collect();
     let options = options(args, &config)?;
     let mut needle = needle_strategy(args, &config, &calibration, &robot, &mut targets)?;
-    // With a needle strategy the insertion travels down to the standoff,
-    // out of tissue; the targets were checked against the configured range.
+    // With a needle strategy the insertion travels down to `park_mm` (it
+    // aligns at the standoff); the targets were checked against the configured range.
     let robot = match needle {
-        Some(_) => crate::robot_for(&config.with_travel_to_standoff()?, Some(&calibration))?,
+        Some(_) => crate::robot_for(&config.with_needle_travel()?, Some(&calibration))?,
         None => robot,
     };
     let mut controller = Controller::new(robot, config.servo, options, targets);

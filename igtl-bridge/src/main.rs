@@ -211,11 +211,8 @@ fn workflow(
     robot_config: &RobotConfig,
     exit_angle: ExitAngle,
 ) -> Result<Workflow> {
-    // With a needle in tissue the workflow aligns and retracts with the tip
-    // out of tissue, as the controller's strategy does.
     let robot = robot_config
-        .with_travel_to_standoff()
-        .and_then(|c| c.robot_with_exit_angle(exit_angle))
+        .robot_with_exit_angle(exit_angle)
         .context("robot configuration")?;
     let frames = Frames {
         scanner_from_robot: calibration.scanner_from_robot,
@@ -232,9 +229,15 @@ fn workflow(
         robot_config.navigation,
     )
     .with_start_up_answer_ns((robot_config.faults.start_up_answer_ms * 1e6) as u64)
-    // A needle that bends in tissue: CURRENT_POSITION is the tip as seen,
-    // and a retract moves the insertion alone.
-    .with_needle_in_tissue(robot_config.needle.is_some()))
+    // A needle that bends in tissue: aligns and retracts with the tip out
+    // of tissue, as the controller's strategy does; CURRENT_POSITION is the
+    // tip as seen; a retract moves the insertion alone.
+    .with_needle_in_tissue(
+        robot_config
+            .needle
+            .as_ref()
+            .map(|n| n.tissue_entry_mm - robot_model::needle::STANDOFF_MM),
+    ))
 }
 
 /// An OpenIGTLink server on `--bind`:`port`, said where (as `what`), and

@@ -759,21 +759,19 @@ impl RobotConfig {
         })
     }
 
-    /// The configuration with the insertion's travel opened down to half a
-    /// millimetre below the needle's standoff
-    /// ([`crate::needle::STANDOFF_MM`] short of the tissue; the
-    /// calibration's view of an align point may put it a hair short), so
-    /// that the needle aligns and retracts with its tip out of tissue. The
+    /// The configuration with the insertion's travel opened down to
+    /// `[needle] park_mm` (0: the needle inside the end-effector), so that
+    /// the needle aligns and retracts with its tip out of tissue, at the
+    /// standoff ([`crate::needle::STANDOFF_MM`] short of the tissue). The
     /// configuration's own range still bounds where targets may lie (the
     /// caller checks them against it). Unchanged without `[needle]`.
-    pub fn with_travel_to_standoff(&self) -> Result<RobotConfig, ConfigError> {
+    pub fn with_needle_travel(&self) -> Result<RobotConfig, ConfigError> {
         let Some(needle) = &self.needle else {
             return Ok(self.clone());
         };
         let range = self.robot()?.workspace().insertion_mm;
-        let standoff = needle.tissue_entry_mm - crate::needle::STANDOFF_MM;
         let mut opened = self.clone();
-        opened.limits.insertion_mm = Some([range.lo().min(standoff - 0.5), range.hi()]);
+        opened.limits.insertion_mm = Some([range.lo().min(needle.park_mm), range.hi()]);
         opened.robot()?;
         Ok(opened)
     }
@@ -1049,15 +1047,13 @@ mod tests {
     }
 
     #[test]
-    fn the_travel_opens_to_the_standoff_with_a_needle_and_not_without() {
+    fn the_travel_opens_to_the_park_with_a_needle_and_not_without() {
         let plain = RobotConfig::default();
-        assert_eq!(plain.with_travel_to_standoff().unwrap(), plain);
-        let needled = RobotConfig::from_toml_str("[needle]\n").unwrap();
-        let opened = needled.with_travel_to_standoff().unwrap();
+        assert_eq!(plain.with_needle_travel().unwrap(), plain);
+        let needled = RobotConfig::from_toml_str("[needle]\npark_mm = 5.0\n").unwrap();
+        let opened = needled.with_needle_travel().unwrap();
         let range = opened.robot().unwrap().workspace().insertion_mm;
         let seed = plain.robot().unwrap().workspace().insertion_mm;
-        let standoff = 21.2 - crate::needle::STANDOFF_MM;
-        assert!((range.lo() - (standoff - 0.5)).abs() < 1e-9, "{range:?}");
-        assert_eq!(range.hi(), seed.hi());
+        assert_eq!((range.lo(), range.hi()), (5.0, seed.hi()));
     }
 }

@@ -168,8 +168,7 @@ pub use controller::needle::STANDOFF_MM;
 /// short of the tissue, then the insertion to it. The retract and align
 /// are targets of their own (ids 100 + id and 200 + id); the insertion
 /// keeps the target's id. Retracts and insertions move the insertion
-/// alone. The insertion joint's range is opened down to
-/// the standoff for it, as the issue's `park_mm` asks of the robot.
+/// alone. The insertion joint's travel is opened down to `park_mm` for it.
 pub fn fly_needle_straight(flight: &Flight, config: &RobotConfig) -> NeedleFlight {
     fly_needle_aimed(flight, config, &Aim::Straight)
 }
@@ -230,14 +229,14 @@ pub fn fly_needle_aimed(flight: &Flight, config: &RobotConfig, aim: &Aim) -> Nee
     }
 }
 
-/// `config` with the insertion joint's range opened down to the standoff
-/// out of tissue (as the issue's `park_mm` asks of the robot), and that
-/// standoff (mm of insertion). `config` must have `[needle]`.
+/// `config` with the insertion joint's travel opened down to `park_mm`
+/// (`RobotConfig::with_needle_travel`), and the standoff out of tissue the
+/// needle aligns at (mm of insertion). `config` must have `[needle]`.
 pub(crate) fn opened_to_standoff(config: &RobotConfig) -> (RobotConfig, f64) {
     let needle = config.needle.as_ref().expect("[needle]");
     let standoff = needle.tissue_entry_mm - STANDOFF_MM;
     let opened = config
-        .with_travel_to_standoff()
+        .with_needle_travel()
         .expect("a configuration RobotConfig accepted");
     (opened, standoff)
 }

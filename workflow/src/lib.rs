@@ -245,10 +245,11 @@ pub struct Workflow {
     start_up_pending: Option<Option<u64>>,
     /// How long a START_UP waits for the drives' answer (ns).
     start_up_answer_ns: u64,
-    /// A needle that bends in tissue (`[needle]`): CURRENT_POSITION is the
-    /// observed tip rather than the tracked joints' straight tip, and a
-    /// retract moves the insertion alone.
-    needle_in_tissue: bool,
+    /// A needle that bends in tissue (`[needle]`), the standoff it aligns
+    /// and retracts to (mm of insertion, out of tissue): CURRENT_POSITION
+    /// is the observed tip rather than the tracked joints' straight tip, and
+    /// a retract moves the insertion alone.
+    needle_standoff_mm: Option<f64>,
     /// The last tip reading, robot frame (mm).
     tip: Option<Point3<f64>>,
 }
@@ -344,20 +345,30 @@ impl Workflow {
             drive_fault: None,
             start_up_pending: None,
             start_up_answer_ns: 1_000_000_000,
-            needle_in_tissue: false,
+            needle_standoff_mm: None,
             tip: None,
         }
     }
 
-    /// The same, for a needle that bends in tissue (`[needle]`) where `in_tissue`:
-    /// CURRENT_POSITION is placed at the observed tip (the last tip
-    /// reading) once there is one, oriented along the tracked needle, for
-    /// the joints' straight kinematics miss a bent tip; and a retract is a
-    /// [`Action::Withdraw`], the insertion alone, so that the servo does
-    /// not move the needle sideways in tissue as it draws it back.
-    pub fn with_needle_in_tissue(mut self, in_tissue: bool) -> Self {
-        self.needle_in_tissue = in_tissue;
+    /// The same, for a needle that bends in tissue (`[needle]`) where
+    /// `standoff_mm` is given: aligns and retracts take the insertion to
+    /// the standoff (out of tissue) rather than to the workspace's least,
+    /// which still bounds the targets; CURRENT_POSITION is placed at the
+    /// observed tip (the last tip reading) once there is one, oriented
+    /// along the tracked needle, for the joints' straight kinematics miss a
+    /// bent tip; and a retract is a [`Action::Withdraw`], the insertion
+    /// alone, so that the servo does not move the needle sideways in tissue
+    /// as it draws it back.
+    pub fn with_needle_in_tissue(mut self, standoff_mm: Option<f64>) -> Self {
+        self.needle_standoff_mm = standoff_mm;
         self
+    }
+
+    /// The insertion aligns and retracts go to (mm): the needle's standoff
+    /// with `[needle]`, else the workspace's least.
+    pub(crate) fn least_insertion_mm(&self) -> f64 {
+        self.needle_standoff_mm
+            .unwrap_or_else(|| self.robot.workspace().insertion_mm.lo())
     }
 
     /// The same, a START_UP waiting `ns` for the drives' answer before it
@@ -457,7 +468,7 @@ impl Workflow {
         match self.tracked {
             Some(q) => {
                 let mut needle = needle_frame(&q, self.robot.exit_angle());
-                if let Some(tip) = self.tip.filter(|_| self.needle_in_tissue) {
+                if let Some(tip) = self.tip.filter(|_| self.needle_standoff_mm.is_some()) {
                     needle.translation.vector = tip.coords;
                 }
                 Reply {

@@ -31,7 +31,7 @@ impl Workflow {
     /// Whether the needle is in (at `now`) and the motion to `to` would
     /// move it sideways.
     pub(crate) fn needle_in_and_moving_sideways(&self, now: &Joints, to: &Joints) -> bool {
-        let least = self.robot.workspace().insertion_mm.lo();
+        let least = self.least_insertion_mm();
         let rule = &self.retract;
         now.insertion_mm > least + rule.retract_past_mm
             && ((to.translation_mm - now.translation_mm).abs() > rule.sideways_mm
@@ -42,7 +42,7 @@ impl Workflow {
         let Some(target) = &self.target else {
             return;
         };
-        let least_insertion = self.robot.workspace().insertion_mm.lo();
+        let least_insertion = self.least_insertion_mm();
         let robot_mm = match kind {
             MotionKind::Retract(_) | MotionKind::Withdraw => {
                 // Where the needle is: a retract is started only with a tracked needle.
@@ -83,7 +83,7 @@ impl Workflow {
         };
         out.actions.push(match kind {
             MotionKind::Insert => Action::Insert(target),
-            MotionKind::Retract(_) | MotionKind::Withdraw if self.needle_in_tissue => {
+            MotionKind::Retract(_) | MotionKind::Withdraw if self.needle_standoff_mm.is_some() => {
                 Action::Withdraw(target)
             }
             _ => Action::Move(target),
@@ -129,7 +129,7 @@ impl Workflow {
             out.actions.push(Action::Stop);
         }
         self.reached = false;
-        let least = self.robot.workspace().insertion_mm.lo();
+        let least = self.least_insertion_mm();
         out.replies.push(status(
             super::RETRACT_NEEDLE,
             status_code::OK,

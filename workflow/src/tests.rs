@@ -925,7 +925,7 @@ fn with_the_observed_tip_current_position_is_the_tip_reading_along_the_tracked_n
     let straight = frames().scanner_from_robot * needle_frame(&q, robot().exit_angle());
     let bent_tip = robot().tip(&q) + Vector3::new(0.0, 2.5, -1.0);
     for observed in [false, true] {
-        let mut w = workflow(Dialect::Brp2021).with_needle_in_tissue(observed);
+        let mut w = workflow(Dialect::Brp2021).with_needle_in_tissue(observed.then_some(20.2));
         w.on_tracked(q);
         assert_relative_eq!(poll(&mut w), straight, epsilon = 1e-3);
         w.on_tip(bent_tip);
@@ -951,7 +951,8 @@ fn retract_needle_draws_the_needle_back_where_it_is_and_only_for_the_controlling
             },
         ))
     };
-    let mut w = calibrated(Dialect::Brp2021).with_needle_in_tissue(true);
+    let standoff = 20.2;
+    let mut w = calibrated(Dialect::Brp2021).with_needle_in_tissue(Some(standoff));
     // Nothing to retract before a target.
     let out = retract(&mut w);
     assert_eq!(shape(&out), vec![s("STATUS", RETRACT_NEEDLE, Some(13))]);
@@ -972,11 +973,11 @@ fn retract_needle_draws_the_needle_back_where_it_is_and_only_for_the_controlling
     let [Action::Withdraw(back)] = out.actions.as_slice() else {
         panic!("{:?}", out.actions)
     };
-    let least = robot().workspace().insertion_mm.lo();
+    // To the standoff, out of tissue, not the workspace's least.
     assert_relative_eq!(
         back.robot_mm,
         robot().tip(&Joints {
-            insertion_mm: least,
+            insertion_mm: standoff,
             ..q
         }),
         epsilon = 1e-9

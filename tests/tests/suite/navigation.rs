@@ -400,18 +400,10 @@ fn navigation_inserts_a_needle_that_bends_in_tissue_in_the_2021_dialect() {
     let mut plan = plan(&calibration);
     // The workflow aligns with the tip at the standoff, out of tissue.
     let needled = RobotConfig::read_file(Some(&config)).unwrap();
-    let opened = needled
-        .with_travel_to_standoff()
-        .unwrap()
-        .robot()
-        .unwrap()
-        .workspace()
-        .insertion_mm;
-    let push = needled
-        .needle
-        .as_ref()
-        .map_or(0.0, |n| n.target_push_mm.hypot(n.target_push_lateral_mm));
-    plan["needle_retract_mm"] = serde_json::json!(55.0 - opened.lo());
+    let needle = needled.needle.as_ref().unwrap();
+    let standoff = needle.tissue_entry_mm - robot_model::needle::STANDOFF_MM;
+    let push = needle.target_push_mm.hypot(needle.target_push_lateral_mm);
+    plan["needle_retract_mm"] = serde_json::json!(55.0 - standoff);
     // Out of tissue, a tip reading's noise (0.2 mm an axis) five times
     // over; on target, the push, the strategy's p90 bar with the model
     // wrong (1.5 mm: one run's error is a draw of the tissue) and the
