@@ -185,7 +185,7 @@ fn target_of(
         let spent = max_insertions.is_some_and(|m| l.attempt >= m);
         (spent && miss > controller::needle::MISS_TOLERANCE_MM).then(|| {
             format!(
-                "{} insertion(s), all there are: the last predicted to miss by {miss:.2} mm",
+                "{} insertion(s), all there are: the last, aimed with what the others taught, predicted to miss by {miss:.2} mm",
                 l.attempt
             )
         })

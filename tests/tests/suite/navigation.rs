@@ -462,10 +462,20 @@ fn navigation_inserts_a_needle_that_bends_in_tissue_in_the_2021_dialect() {
     let t = &targets[0];
     let insertions = t["insertions"].as_array().unwrap();
     assert!((1..=3).contains(&insertions.len()), "{t}");
-    // Re-inserted only where it judged a miss past the tolerance.
+    // Re-inserted only where it judged a miss past the tolerance, and
+    // each one drawn back is told so on the viewers' STATUS.
     for (i, insertion) in insertions.iter().enumerate() {
         let last = i + 1 == insertions.len();
         assert_eq!(insertion["retracted"], !last, "{t}");
+        if !last {
+            let told = format!("insertion {} of 3: predicted miss", i + 1);
+            assert!(
+                statuses
+                    .iter()
+                    .any(|s| s.contains(&told) && s.contains("drawn back for another insertion")),
+                "{told}: {statuses:?}"
+            );
+        }
     }
     assert!(t["sweep_mm"].as_f64().unwrap() <= 0.05, "{t}");
     let error = t["true_error_mm"].as_f64().unwrap();
