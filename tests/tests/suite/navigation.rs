@@ -130,6 +130,35 @@ fn serve(d: &Path, prefix: &str, dialect: &str, extra: &[&str]) -> Served {
     }
 }
 
+/// Runs the scripted navigation client's `scenarios` against the served
+/// run (`run`, its control and viewers' ports) with `plan`, and fails with
+/// both logs unless it succeeds.
+fn drive(
+    d: &Path,
+    (run, port, viewer_port): (&Proc, u16, u16),
+    plan: &serde_json::Value,
+    dialect: &str,
+    scenarios: &[&str],
+) {
+    let plan_file = d.join("plan.json");
+    std::fs::write(&plan_file, plan.to_string()).unwrap();
+    let mut args = vec![
+        port.to_string(),
+        viewer_port.to_string(),
+        path(&plan_file),
+        dialect.to_string(),
+    ];
+    args.extend(scenarios.iter().map(|s| s.to_string()));
+    let mut client = python_peer("navigation_client.py", &args, d, "client");
+    let status = client.wait(Duration::from_secs(400));
+    assert!(
+        status.success(),
+        "{dialect}: the navigation client failed:\n{}\n--- guidance:\n{}",
+        client.log_text(),
+        run.log_text()
+    );
+}
+
 /// Serves the navigation in `dialect`, runs the scripted client's
 /// scenarios, then the POINT list, and returns the run's report (and the
 /// directory that holds the run's stats).
@@ -150,28 +179,12 @@ fn serve_and_drive(dialect: &str) -> (serde_json::Value, tempfile::TempDir) {
         ..
     } = serve(d, &prefix, dialect, &[]);
     let plan = plan(&calibration);
-    let plan_file = d.join("plan.json");
-    std::fs::write(&plan_file, plan.to_string()).unwrap();
-    let mut client = python_peer(
-        "navigation_client.py",
-        &[
-            port.to_string(),
-            viewer_port.to_string(),
-            path(&plan_file),
-            dialect.to_string(),
-            "workflow".into(),
-            "errors".into(),
-            "points".into(),
-        ],
+    drive(
         d,
-        "client",
-    );
-    let status = client.wait(Duration::from_secs(400));
-    assert!(
-        status.success(),
-        "{dialect}: the navigation client failed:\n{}\n--- guidance:\n{}",
-        client.log_text(),
-        run.log_text()
+        (&run, port, viewer_port),
+        &plan,
+        dialect,
+        &["workflow", "errors", "points"],
     );
     // The POINT list's targets, each on target by the controller's verdict.
     let points: Vec<Point3<f64>> = plan["points"]
@@ -410,27 +423,7 @@ fn navigation_inserts_a_needle_that_bends_in_tissue_in_the_2021_dialect() {
     // noise.
     plan["needle_align_mm"] = serde_json::json!(1.0);
     plan["needle_miss_mm"] = serde_json::json!(push + 1.5 + 1.0);
-    let plan_file = d.join("plan.json");
-    std::fs::write(&plan_file, plan.to_string()).unwrap();
-    let mut client = python_peer(
-        "navigation_client.py",
-        &[
-            port.to_string(),
-            viewer_port.to_string(),
-            path(&plan_file),
-            "2021".to_string(),
-            "needle".into(),
-        ],
-        d,
-        "client",
-    );
-    let status = client.wait(Duration::from_secs(400));
-    assert!(
-        status.success(),
-        "the navigation client failed:\n{}\n--- guidance:\n{}",
-        client.log_text(),
-        run.log_text()
-    );
+    drive(d, (&run, port, viewer_port), &plan, "2021", &["needle"]);
     run.interrupt();
     let ended = run.wait(Duration::from_secs(60));
     assert!(
