@@ -159,6 +159,19 @@ fn drive(
     );
 }
 
+/// Interrupts the served run; it ends cleanly and leaves nothing of its
+/// prefix behind.
+fn stop_served(run: &mut Proc, prefix: &str, dialect: &str) {
+    run.interrupt();
+    let status = run.wait(Duration::from_secs(60));
+    assert!(
+        status.success(),
+        "{dialect}: guidance run ended {status}:\n{}",
+        run.log_text()
+    );
+    integration_tests::assert_no_leftovers(prefix);
+}
+
 /// Serves the navigation in `dialect`, runs the scripted client's
 /// scenarios, then the POINT list, and returns the run's report (and the
 /// directory that holds the run's stats).
@@ -215,14 +228,7 @@ fn serve_and_drive(dialect: &str) -> (serde_json::Value, tempfile::TempDir) {
     }
     // The witness leaves first, so the run's clean-up finds no node of its prefix.
     drop(events);
-    run.interrupt();
-    let status = run.wait(Duration::from_secs(60));
-    assert!(
-        status.success(),
-        "{dialect}: guidance run ended {status}:\n{}",
-        run.log_text()
-    );
-    integration_tests::assert_no_leftovers(&prefix);
+    stop_served(&mut run, &prefix, dialect);
     for p in &points {
         let e = ended
             .iter()
@@ -424,14 +430,7 @@ fn navigation_inserts_a_needle_that_bends_in_tissue_in_the_2021_dialect() {
     plan["needle_align_mm"] = serde_json::json!(1.0);
     plan["needle_miss_mm"] = serde_json::json!(push + 1.5 + 1.0);
     drive(d, (&run, port, viewer_port), &plan, "2021", &["needle"]);
-    run.interrupt();
-    let ended = run.wait(Duration::from_secs(60));
-    assert!(
-        ended.success(),
-        "guidance run ended {ended}:\n{}",
-        run.log_text()
-    );
-    integration_tests::assert_no_leftovers(&prefix);
+    stop_served(&mut run, &prefix, "2021");
     let said: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(d.join("client.out")).unwrap()).unwrap();
     let statuses: Vec<&str> = said["needle"]["scenario"]["viewer_statuses"]
