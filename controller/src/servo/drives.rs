@@ -215,18 +215,33 @@ impl Controller {
     /// the last [`SPEED_SPAN_NS`], read at `now_ns` (its curve follows a
     /// motor that is braking or speeding up, and averages the readings'
     /// resolution away). After a gap in the readings (a driver, or the
-    /// plant, late) the span widens to the last four, up to
-    /// [`MAX_SPEED_SPAN_NS`]: a hold then brakes from where the motor is,
-    /// not from its command, which leads it by the drive's lag (seen in a
-    /// test beside others: a hold after a gap went 3.4 mm on, its braking
-    /// distance 0.3). `None` with fewer than four readings in the span.
+    /// plant, late), the last four readings spanning more than
+    /// [`SPEED_SPAN_NS`] and at most [`MAX_SPEED_SPAN_NS`], the motor goes
+    /// on from where it was last read at their mean speed: a hold then brakes from
+    /// where the motor is, not from its command, which leads it by the
+    /// drive's lag (seen in a test beside others: a hold after a gap went
+    /// 3.4 mm on, its braking distance 0.3); a parabola fitted across the
+    /// gap and extrapolated to now once put it 0.28 mm off, the wrong way.
+    /// `None` with fewer than four readings, or four over a longer gap.
     fn motors_now(&self, now_ns: u64) -> Option<([f64; 3], [f64; 3])> {
         let newest = *self.history.newest()?;
-        let fourth = self.history.nth_newest(FIT_READINGS - 1)?.acquired_ns;
-        let span_ns = newest
-            .acquired_ns
-            .saturating_sub(fourth)
-            .clamp(SPEED_SPAN_NS, MAX_SPEED_SPAN_NS);
+        let fourth = *self.history.nth_newest(FIT_READINGS - 1)?;
+        let gap_ns = newest.acquired_ns.saturating_sub(fourth.acquired_ns);
+        if gap_ns > SPEED_SPAN_NS {
+            // After a gap the readings are too sparse for a curve, which
+            // would be extrapolated across it: the motor goes on from where
+            // it was last read at its mean speed over the last four.
+            if gap_ns > MAX_SPEED_SPAN_NS {
+                return None;
+            }
+            let dt_s = gap_ns as f64 / NS_PER_S;
+            let age_s = now_ns.saturating_sub(newest.acquired_ns) as f64 / NS_PER_S;
+            let speed: [f64; 3] =
+                std::array::from_fn(|j| (newest.joints[j] - fourth.joints[j]) / dt_s);
+            let at = std::array::from_fn(|j| newest.joints[j] + speed[j] * age_s);
+            return Some((at, speed));
+        }
+        let span_ns = SPEED_SPAN_NS;
         let from = newest.acquired_ns.saturating_sub(span_ns);
         // Time in s relative to `now_ns`, so the fit's constant and linear
         // terms are the position and speed now.
