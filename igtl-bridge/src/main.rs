@@ -16,7 +16,7 @@ use clap::Parser;
 use formats::calibration::Calibration;
 use igtl_bridge::{Arrival, Bridge, BridgeConfig, Origin, Outgoing};
 use robot_model::{ExitAngle, RobotConfig};
-use shared_types::clock::monotonic_ns;
+use shared_types::clock::{monotonic_ns, wall_minus_monotonic_ns};
 use shared_types::stats::{Latency, ProcessStats, hop};
 use shared_types::wire::{DriveEvent, JointSetpoint, NavigationCommand, PoseEstimate, TargetEvent};
 use transport::link::{Source, Wait, Waker};
@@ -112,13 +112,6 @@ fn main() -> std::process::ExitCode {
             std::process::ExitCode::FAILURE
         }
     }
-}
-
-fn wall_minus_monotonic_ns() -> i64 {
-    let wall = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as i64);
-    wall - monotonic_ns() as i64
 }
 
 fn run(cli: &Cli) -> Result<()> {

@@ -11,6 +11,14 @@ pub fn monotonic_ns() -> u64 {
     (t.tv_sec as u64) * 1_000_000_000 + t.tv_nsec as u64
 }
 
+/// `CLOCK_REALTIME − CLOCK_MONOTONIC` (ns), read back to back: what turns
+/// the loop's stamps into the wall-clock stamps viewers and ROS expect.
+pub fn wall_minus_monotonic_ns() -> i64 {
+    let wall = rustix::time::clock_gettime(rustix::time::ClockId::Realtime);
+    let wall_ns = wall.tv_sec * 1_000_000_000 + wall.tv_nsec;
+    wall_ns - monotonic_ns() as i64
+}
+
 /// CPU time this thread has used (ns): `CLOCK_THREAD_CPUTIME_ID`, so a loop
 /// that runs as a thread and one that runs as a process are measured alike.
 pub fn thread_cpu_ns() -> u64 {
