@@ -439,6 +439,22 @@ pub struct NavigationConfig {
     pub sideways_deg: f64,
 }
 
+impl NavigationConfig {
+    /// Whether the needle is in at `now` (past `least_insertion_mm` by more
+    /// than `retract_past_mm`) and the motion to `to` would move it
+    /// sideways: a motion that must draw it back first.
+    pub fn needle_in_and_moving_sideways(
+        &self,
+        now: &crate::Joints,
+        to: &crate::Joints,
+        least_insertion_mm: f64,
+    ) -> bool {
+        now.insertion_mm > least_insertion_mm + self.retract_past_mm
+            && ((to.translation_mm - now.translation_mm).abs() > self.sideways_mm
+                || (to.rotation_rad - now.rotation_rad).abs().to_degrees() > self.sideways_deg)
+    }
+}
+
 impl Default for NavigationConfig {
     fn default() -> Self {
         Self {

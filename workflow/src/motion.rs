@@ -31,11 +31,8 @@ impl Workflow {
     /// Whether the needle is in (at `now`) and the motion to `to` would
     /// move it sideways.
     pub(crate) fn needle_in_and_moving_sideways(&self, now: &Joints, to: &Joints) -> bool {
-        let least = self.least_insertion_mm();
-        let rule = &self.retract;
-        now.insertion_mm > least + rule.retract_past_mm
-            && ((to.translation_mm - now.translation_mm).abs() > rule.sideways_mm
-                || (to.rotation_rad - now.rotation_rad).abs().to_degrees() > rule.sideways_deg)
+        self.retract
+            .needle_in_and_moving_sideways(now, to, self.least_insertion_mm())
     }
 
     pub(crate) fn start_motion_as_is(&mut self, kind: MotionKind, out: &mut Output) {
