@@ -1,0 +1,230 @@
+//! The bridge's side of the ROS graph: one DDS participant and node
+//! (`/needle_bridge`), its publishers and, with `--control`, its
+//! subscriptions, with the QoS ROS 2 gives each kind of topic.
+
+use std::collections::BTreeMap;
+use std::net::IpAddr;
+
+use anyhow::{Context as _, Result, anyhow};
+use ros_bridge::control::RosControl;
+use ros_bridge::msg::{
+    DiagnosticArray, JointState, MarkerArray, PoseStamped, RosType, StringMsg, TfMessage,
+};
+use ros2_client::{
+    Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, QosProfile,
+    Subscription,
+    qos::{Durability, History, Reliability, WhenFull},
+};
+use serde::Serialize;
+use shared_types::wire::NavigationCommand;
+
+/// At most this many messages of one subscription are read per step, so a
+/// flood cannot starve the loop.
+const MAX_TAKEN_PER_STEP: usize = 64;
+
+/// ROS 2's sensor-data profile: best effort, the newest few.
+fn sensor_data() -> QosProfile {
+    QosProfile::publisher_default()
+        .reliability(Reliability::BestEffort)
+        .durability(Durability::Volatile)
+        .history(History::KeepLast { depth: 5 })
+}
+
+/// Latched: reliable and transient local, so a late subscriber (RViz
+/// started after the bridge) gets the last one.
+fn latched() -> QosProfile {
+    QosProfile::publisher_default()
+        .reliability(Reliability::Reliable {
+            when_full: WhenFull::DEFAULT,
+        })
+        .durability(Durability::TransientLocal)
+        .history(History::KeepLast { depth: 1 })
+}
+
+/// ROS 2's default: reliable, volatile, the last ten.
+fn reliable() -> QosProfile {
+    QosProfile::publisher_default()
+        .reliability(Reliability::Reliable {
+            when_full: WhenFull::DEFAULT,
+        })
+        .durability(Durability::Volatile)
+        .history(History::KeepLast { depth: 10 })
+}
+
+/// A publisher of one topic, counting what it published.
+pub struct Out<M: Serialize + std::fmt::Debug> {
+    topic: &'static str,
+    publisher: Publisher<M>,
+    published: u64,
+}
+
+impl<M: Serialize + std::fmt::Debug + RosType> Out<M> {
+    fn open(node: &mut Node, topic: &'static str, qos: QosProfile) -> Result<Self> {
+        // `/needle_bridge/targets` is base name `targets` in namespace `/needle_bridge`.
+        let (namespace, base) = match topic.rsplit_once('/') {
+            Some(("", base)) => ("/", base),
+            Some((namespace, base)) => (namespace, base),
+            None => ("/", topic),
+        };
+        let name = Name::new(namespace, base).map_err(|e| anyhow!("topic {topic}: {e:?}"))?;
+        let t = node
+            .create_topic(&name, MessageTypeName::new(M::PACKAGE, M::NAME), &qos)
+            .map_err(|e| anyhow!("create topic {topic}: {e:?}"))?;
+        let publisher = node
+            .create_publisher::<M>(&t, None)
+            .map_err(|e| anyhow!("publish {topic}: {e:?}"))?;
+        Ok(Self {
+            topic,
+            publisher,
+            published: 0,
+        })
+    }
+
+    /// Hands `message` to DDS.
+    pub fn publish(&mut self, message: M) -> Result<()> {
+        self.publisher
+            .publish(message)
+            .map_err(|e| anyhow!("publish on {}: {e:?}", self.topic))?;
+        self.published += 1;
+        Ok(())
+    }
+}
+
+/// The bridge's topics.
+pub struct Graph {
+    _context: Context,
+    _node: Node,
+    pub joint_states: Out<JointState>,
+    pub tf: Out<TfMessage>,
+    pub tf_static: Out<TfMessage>,
+    pub robot_description: Out<StringMsg>,
+    pub end_effector: Out<PoseStamped>,
+    pub targets: Out<MarkerArray>,
+    pub diagnostics: Out<DiagnosticArray>,
+    control: Option<(Subscription<PoseStamped>, Subscription<StringMsg>)>,
+}
+
+impl Graph {
+    /// A participant on `domain` (on the interface of `only` alone, if
+    /// given), its node and topics; with `control` the subscriptions too.
+    pub fn open(domain: u16, only: Option<IpAddr>, control: bool) -> Result<Self> {
+        let mut builder = rustdds::DomainParticipantBuilder::new(domain);
+        if let Some(address) = only {
+            builder = builder.with_only_networks([address]);
+        }
+        let participant = builder
+            .build()
+            .map_err(|e| anyhow!("DDS participant on domain {domain}: {e:?}"))?;
+        let context = Context::from_domain_participant(participant)
+            .map_err(|e| anyhow!("ROS 2 context: {e:?}"))?;
+        let mut node = context
+            .new_node(
+                NodeName::new("/", "needle_bridge").map_err(|e| anyhow!("node name: {e:?}"))?,
+                NodeOptions::new(),
+            )
+            .map_err(|e| anyhow!("ROS 2 node: {e:?}"))?;
+        let control = if control {
+            Some((
+                subscribe(&mut node, "desired_position")?,
+                subscribe(&mut node, "desired_command")?,
+            ))
+        } else {
+            None
+        };
+        Ok(Self {
+            joint_states: Out::open(&mut node, "/joint_states", sensor_data())?,
+            tf: Out::open(&mut node, "/tf", sensor_data())?,
+            tf_static: Out::open(&mut node, "/tf_static", latched())?,
+            robot_description: Out::open(&mut node, "/robot_description", latched())?,
+            end_effector: Out::open(&mut node, "/end_effector_pose", sensor_data())?,
+            targets: Out::open(&mut node, "/needle_bridge/targets", latched())?,
+            diagnostics: Out::open(&mut node, "/diagnostics", reliable())?,
+            control,
+            _node: node,
+            _context: context,
+        })
+    }
+
+    /// The latched topics' one message each.
+    pub fn publish_static(&mut self, tf_static: &TfMessage, urdf: &str) -> Result<()> {
+        self.tf_static.publish(tf_static.clone())?;
+        self.robot_description
+            .publish(StringMsg { data: urdf.into() })
+    }
+
+    /// What arrived on the control topics, as commands to send, in order;
+    /// what cannot be decoded or is refused is counted (and logged).
+    pub fn take_control(&self, control: &mut RosControl, now_ns: u64) -> Vec<NavigationCommand> {
+        let Some((positions, commands)) = &self.control else {
+            return Vec::new();
+        };
+        let mut out = Vec::new();
+        for _ in 0..MAX_TAKEN_PER_STEP {
+            match positions.take() {
+                Ok(Some((msg, _))) => match control.on_desired_position(&msg, now_ns) {
+                    Ok(c) => out.extend(c),
+                    Err(why) => eprintln!("ros-bridge: /desired_position refused: {why}"),
+                },
+                Ok(None) => break,
+                Err(e) => {
+                    control.undecodable();
+                    eprintln!("ros-bridge: /desired_position: cannot decode: {e:?}");
+                }
+            }
+        }
+        for _ in 0..MAX_TAKEN_PER_STEP {
+            match commands.take() {
+                Ok(Some((msg, _))) => match control.on_desired_command(&msg, now_ns) {
+                    Ok(c) => out.extend(c),
+                    Err(why) => eprintln!("ros-bridge: /desired_command refused: {why}"),
+                },
+                Ok(None) => break,
+                Err(e) => {
+                    control.undecodable();
+                    eprintln!("ros-bridge: /desired_command: cannot decode: {e:?}");
+                }
+            }
+        }
+        out
+    }
+
+    /// Messages published, all topics.
+    pub fn published(&self) -> u64 {
+        self.published_by_topic().values().sum()
+    }
+
+    /// Messages published, by topic.
+    pub fn published_by_topic(&self) -> BTreeMap<&'static str, u64> {
+        [
+            (self.joint_states.topic, self.joint_states.published),
+            (self.tf.topic, self.tf.published),
+            (self.tf_static.topic, self.tf_static.published),
+            (
+                self.robot_description.topic,
+                self.robot_description.published,
+            ),
+            (self.end_effector.topic, self.end_effector.published),
+            (self.targets.topic, self.targets.published),
+            (self.diagnostics.topic, self.diagnostics.published),
+        ]
+        .into_iter()
+        .collect()
+    }
+}
+
+fn subscribe<M: RosType + serde::de::DeserializeOwned + 'static>(
+    node: &mut Node,
+    topic: &str,
+) -> Result<Subscription<M>> {
+    let name = Name::new("/", topic).map_err(|e| anyhow!("topic /{topic}: {e:?}"))?;
+    let t = node
+        .create_topic(
+            &name,
+            MessageTypeName::new(M::PACKAGE, M::NAME),
+            &reliable(),
+        )
+        .map_err(|e| anyhow!("create topic /{topic}: {e:?}"))?;
+    node.create_subscription::<M>(&t, None)
+        .map_err(|e| anyhow!("subscribe to /{topic}: {e:?}"))
+        .context("ROS 2 control")
+}

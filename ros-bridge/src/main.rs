@@ -1,0 +1,429 @@
+//! `ros-bridge`: the guidance loop on the ROS 2 graph over DDS (RustDDS
+//! through ros2-client: no ROS install). The loop's iceoryx2 services in,
+//! ROS topics out; with `--control`, `/desired_position` and
+//! `/desired_command` in, navigation commands to the controller out.
+
+mod dds;
+
+use std::net::{IpAddr, Ipv4Addr};
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use formats::calibration::Calibration;
+use robot_model::{ExitAngle, Joints, RobotConfig};
+use ros_bridge::control::RosControl;
+use ros_bridge::frames::{RosClock, name};
+use ros_bridge::urdf::{SpeedLimits, robot_description};
+use ros_bridge::view::{Arrival, RosView, ViewConfig, hop};
+use shared_types::clock::{monotonic_ns, wall_minus_monotonic_ns};
+use shared_types::stats::ProcessStats;
+use shared_types::wire::{
+    DriveEvent, JointSetpoint, JointState, NavigationCommand, PoseEstimate, TargetEvent,
+    TargetOutcome,
+};
+use transport::link::{Source, Wait, Waker};
+use transport::services::{IoxLink, IoxSource, Outbox, ProcessArgs, stop_requested};
+
+/// Longest wait for the loop's samples before DDS's subscriptions are read.
+const TICK: Duration = Duration::from_millis(5);
+/// The system clock moved against the monotonic one by more than this
+/// (ns): its offset is measured again.
+const CLOCK_DRIFT_NS: i64 = 1_000_000;
+
+#[derive(Parser)]
+#[command(
+    name = "ros-bridge",
+    version,
+    about = "needle-bridge on ROS 2 over DDS: /joint_states, /tf, /tf_static, /robot_description, /end_effector_pose, /needle_bridge/targets and /diagnostics; with --control, /desired_position and /desired_command"
+)]
+struct Cli {
+    /// Calibration JSON (from `registration calibrate`): the robot base and exit angle.
+    #[arg(long)]
+    calibration: PathBuf,
+    /// Robot configuration (TOML): the limits, [zframe], [needle], the stale timeout.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Most /joint_states per second (the encoders read at up to 1 kHz).
+    #[arg(long, default_value_t = 100.0)]
+    joint_rate: f64,
+    /// Take targets (/desired_position) and commands (/desired_command:
+    /// HOME, RETRACT, ABORT, STOP) from the ROS graph. Without it the
+    /// bridge only publishes.
+    #[arg(long)]
+    control: bool,
+    /// Let DDS use every network interface. Without it DDS stays on the
+    /// loopback interface: control over DDS reaches whatever shares the
+    /// domain, so the network must be asked for.
+    #[arg(long)]
+    network: bool,
+    /// The DDS domain [default: $ROS_DOMAIN_ID, else 0].
+    #[arg(long)]
+    domain_id: Option<u16>,
+    /// Write this file once every topic is offered (for launchers and tests).
+    #[arg(long, value_name = "FILE")]
+    ready_file: Option<PathBuf>,
+    #[command(flatten)]
+    process: ProcessArgs,
+}
+
+fn main() -> std::process::ExitCode {
+    if let Err(e) = transport::supervised::follow_launcher() {
+        eprintln!("ros-bridge: error: {e}");
+        return std::process::ExitCode::FAILURE;
+    }
+    match run(&Cli::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("ros-bridge: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+/// `--domain-id`, else `ROS_DOMAIN_ID`, else 0; ROS 2 allows 0–232.
+fn domain_id(cli: &Cli) -> Result<u16> {
+    let id = match cli.domain_id {
+        Some(id) => id,
+        None => match std::env::var("ROS_DOMAIN_ID") {
+            Ok(text) if !text.trim().is_empty() => text
+                .trim()
+                .parse()
+                .with_context(|| format!("ROS_DOMAIN_ID={text}: not a domain id"))?,
+            _ => 0,
+        },
+    };
+    if id > 232 {
+        bail!("domain id {id}: ROS 2 domains are 0–232");
+    }
+    Ok(id)
+}
+
+/// What the bridge needs of the robot, read from the files.
+struct Robot {
+    calibration: Calibration,
+    config: RobotConfig,
+    robot: robot_model::Robot,
+}
+
+fn robot(cli: &Cli) -> Result<Robot> {
+    let calibration = Calibration::read_file(&cli.calibration)?;
+    let config = RobotConfig::read_file(cli.config.as_deref())?;
+    let exit_angle = ExitAngle::from_radians(calibration.exit_angle_rad)
+        .with_context(|| format!("{}: exit angle", cli.calibration.display()))?;
+    // The insertion travels down to the park position with a needle model.
+    let robot = config
+        .with_needle_travel()
+        .and_then(|c| c.robot_with_exit_angle(exit_angle))
+        .context("robot configuration")?;
+    Ok(Robot {
+        calibration,
+        config,
+        robot,
+    })
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    if !(cli.joint_rate.is_finite() && cli.joint_rate > 0.0 && cli.joint_rate <= 1000.0) {
+        bail!(
+            "--joint-rate {}: a rate lies in (0, 1000] Hz",
+            cli.joint_rate
+        );
+    }
+    let domain = domain_id(cli)?;
+    let robot = robot(cli)?;
+    let clock = RosClock {
+        wall_minus_monotonic_ns: wall_minus_monotonic_ns(),
+    };
+    let view = RosView::new(
+        ViewConfig {
+            joint_interval_ns: (1e9 / cli.joint_rate).round() as u64,
+            stale_after_ns: (robot.config.servo.stale_timeout_ms * 1e6) as u64,
+            diagnostics_every_ns: 1_000_000_000,
+        },
+        clock,
+        robot.calibration.scanner_from_robot,
+        robot.robot.exit_angle(),
+    );
+    let control = cli.control.then(|| control(&robot));
+
+    let placed = cli.process.place()?;
+    let services = cli.process.services();
+    let _cleanup = transport::services::RemoveOnDrop(services.clone());
+    let mut link = IoxLink::new(&services, "ros-bridge", cli.process.wait)?;
+    let mut ports = Ports {
+        joint_states: link.source::<JointState>(&services.joint_states())?,
+        poses: link.source::<PoseEstimate>(&services.poses())?,
+        setpoints: link.polled::<JointSetpoint>(&services.setpoints())?,
+        events: link.polled::<TargetEvent>(&services.target_events())?,
+        drive_events: link.polled::<DriveEvent>(&services.drive_events())?,
+        commands: match control {
+            Some(_) => Some(link.sink::<NavigationCommand>(&services.navigation())?),
+            None => None,
+        },
+    };
+    let (_node, mut wake) = link.into_waker();
+    let graph = graph(cli, domain, &robot, clock)?;
+    if let Some(path) = &cli.ready_file {
+        std::fs::write(path, "ready\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    let mut relay = Relay {
+        view,
+        control,
+        graph,
+        drained_joints: Vec::with_capacity(transport::services::SUBSCRIBER_BUFFER),
+        drained_poses: Vec::with_capacity(transport::services::SUBSCRIBER_BUFFER),
+        drained_setpoints: Vec::with_capacity(transport::services::SUBSCRIBER_BUFFER),
+        setpoints_seen: false,
+    };
+    loop {
+        let (outcome, arrival) = relay.wait(&mut wake)?;
+        relay.step(&mut ports, arrival)?;
+        if outcome == Wait::Stop || stop_requested() {
+            break;
+        }
+    }
+    let mut stats = relay.finish();
+    stats.extra["placement"] = serde_json::json!(placed);
+    cli.process.write_stats(&stats)?;
+    Ok(())
+}
+
+/// The bridge on the ROS graph, its latched topics published.
+fn graph(cli: &Cli, domain: u16, robot: &Robot, clock: RosClock) -> Result<dds::Graph> {
+    let only = (!cli.network).then_some(IpAddr::V4(Ipv4Addr::LOCALHOST));
+    if cli.network {
+        eprintln!(
+            "ros-bridge: warning: DDS on every network interface: whatever shares domain {domain} sees the loop{}",
+            if cli.control {
+                " and can drive the robot"
+            } else {
+                ""
+            }
+        );
+    }
+    let mut graph = dds::Graph::open(domain, only, cli.control)?;
+    graph.publish_static(&static_transforms(robot, clock)?, &description(robot))?;
+    eprintln!(
+        "ros-bridge: on ROS 2 domain {domain}{} as node /needle_bridge{}",
+        if cli.network { "" } else { " (loopback only)" },
+        if cli.control {
+            ": taking /desired_position and /desired_command"
+        } else {
+            ""
+        }
+    );
+    Ok(graph)
+}
+
+fn control(robot: &Robot) -> RosControl {
+    let needle = robot.config.needle.as_ref();
+    RosControl::new(
+        robot.robot,
+        robot.calibration.scanner_from_robot,
+        needle.is_some(),
+        needle.map_or(robot.robot.workspace().insertion_mm.lo(), |n| {
+            n.tissue_entry_mm - robot_model::needle::STANDOFF_MM
+        }),
+        robot.config.navigation,
+    )
+}
+
+/// `/tf_static`: `robot_base → zframe`, the Z-frame's mount.
+fn static_transforms(robot: &Robot, clock: RosClock) -> Result<ros_bridge::msg::TfMessage> {
+    let robot_from_zframe = robot
+        .config
+        .zframe
+        .robot_from_zframe()
+        .context("robot configuration")?;
+    Ok(ros_bridge::msg::TfMessage {
+        transforms: vec![ros_bridge::frames::stamped(
+            name::ROBOT_BASE,
+            name::ZFRAME,
+            &robot_from_zframe,
+            clock.stamp(monotonic_ns()),
+        )],
+    })
+}
+
+fn description(robot: &Robot) -> String {
+    let servo = &robot.config.servo;
+    robot_description(
+        robot.robot.exit_angle(),
+        robot.robot.workspace(),
+        SpeedLimits {
+            linear_m_s: servo.max_speed_mm_s * 1e-3,
+            angular_rad_s: servo.max_speed_deg_s.to_radians(),
+        },
+    )
+}
+
+/// The loop's streams the bridge reads, and where its commands go.
+struct Ports {
+    joint_states: IoxSource<JointState>,
+    poses: IoxSource<PoseEstimate>,
+    setpoints: IoxSource<JointSetpoint>,
+    events: IoxSource<TargetEvent>,
+    drive_events: IoxSource<DriveEvent>,
+    commands: Option<Outbox<NavigationCommand>>,
+}
+
+struct Relay {
+    view: RosView,
+    control: Option<RosControl>,
+    graph: dds::Graph,
+    drained_joints: Vec<JointState>,
+    drained_poses: Vec<PoseEstimate>,
+    drained_setpoints: Vec<JointSetpoint>,
+    setpoints_seen: bool,
+}
+
+impl Relay {
+    /// Waits for the next thing to do. Until the next `/joint_states` slot
+    /// it sleeps instead of waking on every reading (on two cores a process
+    /// woken at 1 kHz costs the loop), then listens for a fresh one.
+    fn wait(&mut self, wake: &mut impl Waker) -> Result<(Wait, Arrival)> {
+        let quiet = self
+            .view
+            .next_joint_slot_ns()
+            .map(|t| t.saturating_sub(monotonic_ns()))
+            .filter(|&ns| ns > 0);
+        match quiet {
+            Some(ns) => {
+                std::thread::sleep(Duration::from_nanos(ns).min(TICK));
+                let outcome = if stop_requested() {
+                    Wait::Stop
+                } else {
+                    Wait::TimedOut
+                };
+                Ok((outcome, Arrival::Backlog))
+            }
+            None => Ok((wake.wait(TICK)?, Arrival::Fresh)),
+        }
+    }
+
+    fn step(&mut self, ports: &mut Ports, arrival: Arrival) -> Result<()> {
+        let measured = wall_minus_monotonic_ns();
+        if self.view.clock().drifted(measured, CLOCK_DRIFT_NS) {
+            self.view.set_clock(RosClock {
+                wall_minus_monotonic_ns: measured,
+            });
+        }
+        self.take_loop(ports, arrival)?;
+        let now = monotonic_ns();
+        if let Some(targets) = self.view.targets_if_changed(now) {
+            self.graph.targets.publish(targets)?;
+        }
+        if let Some(d) = self.view.diagnostics_if_due(now) {
+            self.graph.diagnostics.publish(d)?;
+        }
+        if let (Some(control), Some(commands)) = (self.control.as_mut(), ports.commands.as_mut()) {
+            for command in self.graph.take_control(control, now) {
+                commands.send(command)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The loop's samples into the view (and the control), and out to DDS.
+    fn take_loop(&mut self, ports: &mut Ports, arrival: Arrival) -> Result<()> {
+        self.drained_joints.clear();
+        while let Some(j) = ports.joint_states.try_receive()? {
+            self.drained_joints.push(j);
+        }
+        if ports.joint_states.take_new_publishers() > 0 {
+            self.view.new_joint_stream();
+        }
+        if let Some(out) = self
+            .view
+            .on_joint_states(&self.drained_joints, arrival, monotonic_ns())
+        {
+            let acquired_ns = out.acquired_ns;
+            self.graph.joint_states.publish(out.joint_state)?;
+            self.view
+                .encoders_to_ros
+                .record_between(acquired_ns, monotonic_ns());
+            self.graph.tf.publish(out.tf)?;
+            self.graph.end_effector.publish(out.end_effector)?;
+        }
+        self.drained_poses.clear();
+        while let Some(p) = ports.poses.try_receive()? {
+            self.drained_poses.push(p);
+        }
+        if ports.poses.take_new_publishers() > 0 {
+            self.view.new_pose_stream();
+        }
+        if let Some((tf, pose)) = self.view.on_poses(&self.drained_poses) {
+            self.graph.tf.publish(tf)?;
+            self.view
+                .pose_to_ros
+                .record_between(pose.registered_ns, monotonic_ns());
+        }
+        self.drained_setpoints.clear();
+        while let Some(s) = ports.setpoints.try_receive()? {
+            self.drained_setpoints.push(s);
+        }
+        self.view.on_setpoints(&self.drained_setpoints);
+        self.track(ports)?;
+        Ok(())
+    }
+
+    /// Where the robot is for the control: the controller's belief once it
+    /// has commanded, else the encoders; and the targets' ends.
+    fn track(&mut self, ports: &mut Ports) -> Result<()> {
+        let belief = self.drained_setpoints.last().map(|s| s.predicted_joints);
+        self.setpoints_seen |= belief.is_some();
+        let reading = self
+            .drained_joints
+            .last()
+            .filter(|r| r.known_mask & JointState::ALL_KNOWN == JointState::ALL_KNOWN)
+            .map(|r| r.joints);
+        let joints = belief.or(reading.filter(|_| !self.setpoints_seen));
+        while let Some(e) = ports.drive_events.try_receive()? {
+            self.view.on_drive_event(&e);
+        }
+        let mut ended = Vec::new();
+        while let Some(e) = ports.events.try_receive()? {
+            self.view.on_target_event(&e);
+            ended.push((e.target_id, e.outcome() == Some(TargetOutcome::Converged)));
+        }
+        if let Some(control) = self.control.as_mut() {
+            if let Some([t, r, l]) = joints {
+                control.on_tracked(Joints {
+                    translation_mm: t,
+                    rotation_rad: r,
+                    insertion_mm: l,
+                });
+            }
+            for (id, converged) in ended {
+                if let (Some(next), Some(commands)) = (
+                    control.on_target_ended(id, converged),
+                    ports.commands.as_mut(),
+                ) {
+                    commands.send(next)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn finish(mut self) -> ProcessStats {
+        self.view.finish();
+        let mut stats = ProcessStats::new("ros-bridge");
+        stats.published = self.graph.published();
+        stats.consumed = Some(self.view.joint_counts.clone());
+        stats.set_hop(hop::ENCODERS_TO_ROS, &self.view.encoders_to_ros);
+        stats.set_hop(hop::POSE_TO_ROS, &self.view.pose_to_ros);
+        stats.extra = serde_json::json!({
+            "poses": self.view.pose_counts,
+            "topics": self.graph.published_by_topic(),
+            "control": self.control.as_ref().map(|c| serde_json::json!({
+                "accepted": c.accepted,
+                "refused": c.refused,
+            })),
+        });
+        stats
+    }
+}
