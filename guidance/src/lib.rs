@@ -34,11 +34,12 @@ pub fn built_in_targets_csv() -> String {
 }
 
 /// The packages whose binaries a run starts, the launcher's own among them.
-pub const PROCESS_PACKAGES: [&str; 5] = [
+pub const PROCESS_PACKAGES: [&str; 6] = [
     "tracker-feed",
     "registration",
     "controller",
     "igtl-bridge",
+    "ros-bridge",
     "guidance",
 ];
 
@@ -55,8 +56,9 @@ pub const PROCESS_PACKAGES: [&str; 5] = [
 /// Only these packages, not `--workspace`: cargo unifies features over the
 /// packages it builds, and the tests' crate would turn on features (and so
 /// compile every dependent crate again) that `cargo run -p guidance` did
-/// not. The launcher depends on every process crate but igtl-bridge, whose
-/// dependencies are a subset, so this build resolves as the launcher's did.
+/// not. The launcher depends on every process crate but the bridges, whose
+/// dependencies are a subset (and ros-bridge's DDS, which no other crate
+/// has), so this build resolves as the launcher's did.
 pub fn build_binaries(
     cargo: &std::ffi::OsStr,
     workspace: &std::path::Path,

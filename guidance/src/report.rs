@@ -198,7 +198,7 @@ pub struct Report {
 
 /// The hops of the report, in the order the tables show them, with the
 /// process that measures each.
-pub const HOPS: [(&str, &str); 9] = [
+pub const HOPS: [(&str, &str); 11] = [
     (hop::MARKERS_TO_POSE, "registration"),
     (hop::POSE_TO_SETPOINT, "controller"),
     (hop::ENCODERS_TO_SETPOINT, "controller"),
@@ -208,10 +208,14 @@ pub const HOPS: [(&str, &str); 9] = [
     (hop::POSE_TO_IGTL, BRIDGE),
     (hop::SETPOINT_TO_IGTL, BRIDGE),
     (hop::COMMAND_TO_ACK, BRIDGE),
+    (ros_bridge::view::hop::ENCODERS_TO_ROS, ROS_BRIDGE),
+    (ros_bridge::view::hop::POSE_TO_ROS, ROS_BRIDGE),
 ];
 
 /// The OpenIGTLink bridge's process name; its hops show only when it ran.
 const BRIDGE: &str = "igtl-bridge";
+/// The ROS 2 bridge's process name; its hops show only when it ran.
+const ROS_BRIDGE: &str = "ros-bridge";
 
 /// Merges the processes' stats into a report, with the joint states each
 /// feed instance published as the launcher saw them (`witnessed`, one per
@@ -524,7 +528,7 @@ impl Report {
             if let Some(l) = self
                 .latency
                 .get(name)
-                .filter(|l| l.count > 0 || process != BRIDGE)
+                .filter(|l| l.count > 0 || (process != BRIDGE && process != ROS_BRIDGE))
             {
                 out.push_str(&format!(
                     "{name:<22} {:>8}  {:>10} {:>9} {:>9} {:>9} {:>9}\n",

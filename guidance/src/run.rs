@@ -171,6 +171,25 @@ pub struct RunArgs {
     /// client gets version 1 until it sends version 2, as PLUS does.
     #[arg(long, value_parser = clap::value_parser!(u16).range(1..=2), requires = "igtl")]
     header_version: Option<u16>,
+    /// Also show the loop on the ROS 2 graph over DDS (no ROS install):
+    /// /joint_states, /tf, /tf_static, /robot_description,
+    /// /end_effector_pose, /needle_bridge/targets and /diagnostics, on
+    /// $ROS_DOMAIN_ID: the ros-bridge process.
+    #[arg(long)]
+    ros2: bool,
+    /// Let the ROS graph drive the robot: /desired_position targets and
+    /// /desired_command (HOME, RETRACT, ABORT, STOP). Without --targets the
+    /// run serves it until Ctrl-C. One control source at a time: not with
+    /// --igtl-control.
+    #[arg(long, requires = "ros2", conflicts_with = "igtl_control")]
+    ros2_control: bool,
+    /// Most /joint_states per second (with --ros2).
+    #[arg(long, value_name = "HZ", default_value_t = 100.0, requires = "ros2")]
+    ros2_joint_rate: f64,
+    /// Let DDS use every network interface (with --ros2). Without it DDS
+    /// stays on loopback: control over DDS reaches whatever shares the domain.
+    #[arg(long, requires = "ros2")]
+    ros2_network: bool,
     /// Address the OpenIGTLink server listens on (loopback by default:
     /// anything else exposes the robot's control to the network).
     #[arg(long, default_value_t = std::net::IpAddr::V4(std::net::Ipv4Addr::LOCALHOST), requires = "igtl")]
@@ -184,7 +203,13 @@ const DEFAULT_DURATION_S: f64 = 120.0;
 const START_UP_TIMEOUT: Duration = Duration::from_secs(30);
 /// Pipeline order: each consumer is stopped after its source, so it drains
 /// what the source sent.
-const STOP_ORDER: [&str; 4] = ["tracker-feed", "registration", "controller", "igtl-bridge"];
+const STOP_ORDER: [&str; 5] = [
+    "tracker-feed",
+    "registration",
+    "controller",
+    "igtl-bridge",
+    "ros-bridge",
+];
 
 /// `guidance run`. Whatever happens, every child is stopped and every
 /// resource of the run's prefix is removed before this returns.
@@ -354,7 +379,7 @@ fn rebuild_under_cargo() -> Result<()> {
 impl RunArgs {
     /// Whether the run serves the navigation: no targets of its own.
     fn serving(&self) -> bool {
-        self.igtl_control && self.targets.is_none()
+        (self.igtl_control || self.ros2_control) && self.targets.is_none()
     }
 
     /// How long the run lasts at most (s): serving, until Ctrl-C.
@@ -574,6 +599,8 @@ fn supervise(
             "igtl_viewer_port": args.igtl_control.then_some(args.igtl_viewer_port),
             "faults": args.faults.iter().map(ToString::to_string).collect::<Vec<_>>(),
             "brp_dialect": args.igtl_control.then(|| args.brp_dialect.name()),
+            "ros2": args.ros2,
+            "ros2_control": args.ros2_control,
             "interrupted": watched.interrupted,
             "restarts": audit.restarts,
             "memory": watched.memory,
@@ -742,17 +769,21 @@ fn start_children(
     if let Some(port) = args.igtl {
         start_bridge(args, port, children, flags, &interrupted)?;
     }
+    if args.ros2 {
+        start_ros_bridge(args, children, flags, &interrupted)?;
+    }
     // Registration and the launcher's witness on the markers; controller,
-    // the witness and the bridge on the poses; controller and the witness
-    // on the joint states.
-    let pose_subscribers = 2 + usize::from(args.igtl.is_some());
+    // the witness and the bridges on the poses; controller, the witness
+    // and the ROS bridge on the joint states.
+    let pose_subscribers = 2 + usize::from(args.igtl.is_some()) + usize::from(args.ros2);
+    let joint_state_subscribers = 2 + usize::from(args.ros2);
     children.wait_until(
         "wait for the pipeline to connect",
         START_UP_TIMEOUT,
         interrupted,
         || {
             services
-                .connected(node, 2, pose_subscribers, 2)
+                .connected(node, 2, pose_subscribers, joint_state_subscribers)
                 .map_err(|e| e.to_string())
         },
     )?;
@@ -865,6 +896,45 @@ fn start_bridge(
         eprintln!(
             "guidance: serving the navigation ({} dialect): the robot waits for its commands; Ctrl-C ends the run",
             args.brp_dialect.name()
+        );
+    }
+    Ok(())
+}
+
+/// Starts the ROS 2 bridge and waits until its topics are offered.
+fn start_ros_bridge(
+    args: &RunArgs,
+    children: &mut Supervisor,
+    flags: &ChildFlags,
+    interrupted: &impl Fn() -> bool,
+) -> Result<()> {
+    let ready_file = flags.run_dir.join("ros-ready");
+    let _ = std::fs::remove_file(&ready_file);
+    let mut bridge_args = vec![
+        "--calibration".to_string(),
+        flags.calibration.clone(),
+        "--joint-rate".into(),
+        args.ros2_joint_rate.to_string(),
+        "--ready-file".into(),
+        ready_file.display().to_string(),
+    ];
+    if args.ros2_control {
+        bridge_args.push("--control".into());
+    }
+    if args.ros2_network {
+        bridge_args.push("--network".into());
+    }
+    bridge_args.extend(flags.config.clone());
+    children.spawn("ros-bridge", bridge_args)?;
+    children.wait_until(
+        "ros-bridge on the ROS 2 graph",
+        START_UP_TIMEOUT,
+        interrupted,
+        || Ok(ready_file.exists()),
+    )?;
+    if args.serving() && args.ros2_control {
+        eprintln!(
+            "guidance: serving the ROS 2 graph: the robot waits for /desired_position; Ctrl-C ends the run"
         );
     }
     Ok(())

@@ -25,6 +25,7 @@ const FLOORS: [&[&str]; 4] = [
         "controller",
         "workflow",
         "igtl-bridge",
+        "ros-bridge",
     ],
     &["guidance", "bench"],
     &["integration-tests"],
