@@ -202,6 +202,75 @@ impl Drop for Proc {
     }
 }
 
+/// What makes a network namespace a test's own network: loopback up, with
+/// multicast on and routed, so DDS discovers by multicast and no packet
+/// leaves the namespace; then a process that holds it until killed.
+const OWN_NETWORK: &str = "ip link set lo up && ip link set lo multicast on && \
+    ip route add 239.0.0.0/8 dev lo && exec sleep 3600";
+
+/// A network namespace of the test's own (`unshare -n`: loopback only),
+/// held by a sleeping process for as long as this lives, so processes can
+/// join it in any order ([`OwnNetwork::command`]).
+pub struct OwnNetwork {
+    holder: Proc,
+}
+
+impl OwnNetwork {
+    /// Makes the namespace; its holder logs into `dir/network.log`.
+    pub fn new(dir: &Path) -> Self {
+        let mut command = Command::new("unshare");
+        command.args(["-n", "--", "sh", "-c", OWN_NETWORK]);
+        let holder = Proc::spawn(command, dir, "network");
+        // Ready once the holder sleeps: its loopback is then up.
+        let start = std::time::Instant::now();
+        loop {
+            let comm = std::fs::read_to_string(format!("/proc/{}/comm", holder.child.id()))
+                .unwrap_or_default();
+            if comm.trim() == "sleep" {
+                break;
+            }
+            assert!(
+                start.elapsed() < std::time::Duration::from_secs(30),
+                "the network namespace was not made (unshare -n needs root):\n{}",
+                holder.log_text()
+            );
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        Self { holder }
+    }
+
+    /// `program` in this network.
+    pub fn command(&self, program: &Path) -> Command {
+        let mut c = Command::new("nsenter");
+        c.arg(format!("--net=/proc/{}/ns/net", self.holder.child.id()))
+            .arg("--")
+            .arg(program);
+        c
+    }
+}
+
+impl Proc {
+    /// Starts `command`, stderr to `dir/<log_name>.log`, stdout to
+    /// `dir/<log_name>.out`.
+    pub fn spawn(mut command: Command, dir: &Path, log_name: &str) -> Self {
+        let log = dir.join(format!("{log_name}.log"));
+        let child = command
+            .stdin(std::process::Stdio::null())
+            .stdout(std::fs::File::create(dir.join(format!("{log_name}.out"))).expect("create log"))
+            .stderr(std::fs::File::create(&log).expect("create log"))
+            .spawn()
+            .expect("spawn");
+        Self { child, log }
+    }
+}
+
+/// The path of a Python test peer, `tests/python/<script>`.
+pub fn python_script(script: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("python")
+        .join(script)
+}
+
 /// Calibrates the default simulated robot (seed and markers of the default
 /// `[plant]`) into `dir/calibration.json` through the real binaries.
 pub fn calibrate_default_robot(dir: &Path) -> PathBuf {
@@ -295,19 +364,9 @@ pub fn python_peer<S: AsRef<std::ffi::OsStr>>(
     dir: &Path,
     log_name: &str,
 ) -> Proc {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("python")
-        .join(script);
-    let log = dir.join(format!("{log_name}.log"));
-    let child = Command::new(pyigtl_python())
-        .arg(&script)
-        .args(args)
-        .stdin(std::process::Stdio::null())
-        .stdout(std::fs::File::create(dir.join(format!("{log_name}.out"))).expect("create log"))
-        .stderr(std::fs::File::create(&log).expect("create log"))
-        .spawn()
-        .expect("spawn the python peer");
-    Proc { child, log }
+    let mut command = Command::new(pyigtl_python());
+    command.arg(python_script(script)).args(args);
+    Proc::spawn(command, dir, log_name)
 }
 
 /// The port a launcher wrote to `file` once listening, waiting for it (at

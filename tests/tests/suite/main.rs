@@ -26,5 +26,6 @@ mod navigation;
 mod openigtlink;
 mod pipeline_processes;
 mod readme;
+mod ros2;
 mod stops;
 mod wait_modes;
