@@ -18,6 +18,8 @@ use ros2_client::{
 use serde::Serialize;
 use shared_types::wire::NavigationCommand;
 
+use crate::record::Recorder;
+
 /// At most this many messages of one subscription are read per step, so a
 /// flood cannot starve the loop.
 const MAX_TAKEN_PER_STEP: usize = 64;
@@ -80,8 +82,9 @@ impl<M: Serialize + std::fmt::Debug + RosType> Out<M> {
         })
     }
 
-    /// Hands `message` to DDS.
-    pub fn publish(&mut self, message: M) -> Result<()> {
+    /// Hands `message` to DDS (and to the bag, if one is recorded).
+    pub fn publish(&mut self, message: M, recorder: &mut Recorder) -> Result<()> {
+        recorder.record(self.topic, &message);
         self.publisher
             .publish(message)
             .map_err(|e| anyhow!("publish on {}: {e:?}", self.topic))?;
@@ -146,10 +149,15 @@ impl Graph {
     }
 
     /// The latched topics' one message each.
-    pub fn publish_static(&mut self, tf_static: &TfMessage, urdf: &str) -> Result<()> {
-        self.tf_static.publish(tf_static.clone())?;
+    pub fn publish_static(
+        &mut self,
+        tf_static: &TfMessage,
+        urdf: &str,
+        recorder: &mut Recorder,
+    ) -> Result<()> {
+        self.tf_static.publish(tf_static.clone(), recorder)?;
         self.robot_description
-            .publish(StringMsg { data: urdf.into() })
+            .publish(StringMsg { data: urdf.into() }, recorder)
     }
 
     /// What arrived on the control topics, as commands to send, in order;

@@ -11,12 +11,14 @@
 //! - [`urdf`]: the calibrated robot for `/robot_description`;
 //! - [`view`]: what the loop's samples become on `/joint_states`, `/tf`,
 //!   `/end_effector_pose`, `/needle_bridge/targets` and `/diagnostics`;
+//! - [`bag`]: the run as a ROS 2 bag in MCAP;
 //! - [`control`]: `/desired_position` and `/desired_command` as navigation
 //!   commands to the controller (`--ros2-control`).
 //!
 //! A process crate: it stands on the ground floor (shared-types,
 //! robot-model), on no other process crate.
 
+pub mod bag;
 pub mod control;
 pub mod frames;
 pub mod msg;

@@ -4,6 +4,7 @@
 //! `/desired_command` in, navigation commands to the controller out.
 
 mod dds;
+mod record;
 
 use std::net::{IpAddr, Ipv4Addr};
 use std::path::PathBuf;
@@ -20,8 +21,8 @@ use ros_bridge::view::{Arrival, RosView, ViewConfig, hop};
 use shared_types::clock::{monotonic_ns, wall_minus_monotonic_ns};
 use shared_types::stats::ProcessStats;
 use shared_types::wire::{
-    DriveEvent, JointSetpoint, JointState, NavigationCommand, PoseEstimate, TargetEvent,
-    TargetOutcome,
+    DriveEvent, JointSetpoint, JointState, MarkerSample, NavigationCommand, PoseEstimate,
+    TargetEvent, TargetOutcome,
 };
 use transport::link::{Source, Wait, Waker};
 use transport::services::{IoxLink, IoxSource, Outbox, ProcessArgs, stop_requested};
@@ -61,6 +62,11 @@ struct Cli {
     /// The DDS domain [default: $ROS_DOMAIN_ID, else 0].
     #[arg(long)]
     domain_id: Option<u16>,
+    /// Also write every message published, and each marker sample as
+    /// geometry_msgs/PoseArray on /needle_bridge/markers, to this ROS 2
+    /// bag (MCAP; replaced if it exists).
+    #[arg(long, value_name = "FILE.mcap")]
+    bag: Option<PathBuf>,
     /// Write this file once every topic is offered (for launchers and tests).
     #[arg(long, value_name = "FILE")]
     ready_file: Option<PathBuf>,
@@ -163,8 +169,14 @@ fn run(cli: &Cli) -> Result<()> {
             None => None,
         },
     };
+    let mut recorder = record::Recorder::open(cli.bag.as_deref())?;
+    let markers = if recorder.recording() {
+        Some(link.polled::<MarkerSample>(&services.markers())?)
+    } else {
+        None
+    };
     let (_node, mut wake) = link.into_waker();
-    let graph = graph(cli, domain, &robot, clock)?;
+    let graph = graph(cli, domain, &robot, clock, &mut recorder)?;
     if let Some(path) = &cli.ready_file {
         std::fs::write(path, "ready\n")
             .with_context(|| format!("cannot write {}", path.display()))?;
@@ -173,6 +185,8 @@ fn run(cli: &Cli) -> Result<()> {
         view,
         control,
         graph,
+        recorder,
+        markers,
         drained_joints: Vec::with_capacity(transport::services::SUBSCRIBER_BUFFER),
         drained_poses: Vec::with_capacity(transport::services::SUBSCRIBER_BUFFER),
         drained_setpoints: Vec::with_capacity(transport::services::SUBSCRIBER_BUFFER),
@@ -192,7 +206,13 @@ fn run(cli: &Cli) -> Result<()> {
 }
 
 /// The bridge on the ROS graph, its latched topics published.
-fn graph(cli: &Cli, domain: u16, robot: &Robot, clock: RosClock) -> Result<dds::Graph> {
+fn graph(
+    cli: &Cli,
+    domain: u16,
+    robot: &Robot,
+    clock: RosClock,
+    recorder: &mut record::Recorder,
+) -> Result<dds::Graph> {
     let only = (!cli.network).then_some(IpAddr::V4(Ipv4Addr::LOCALHOST));
     if cli.network {
         eprintln!(
@@ -205,7 +225,11 @@ fn graph(cli: &Cli, domain: u16, robot: &Robot, clock: RosClock) -> Result<dds::
         );
     }
     let mut graph = dds::Graph::open(domain, only, cli.control)?;
-    graph.publish_static(&static_transforms(robot, clock)?, &description(robot))?;
+    graph.publish_static(
+        &static_transforms(robot, clock)?,
+        &description(robot),
+        recorder,
+    )?;
     eprintln!(
         "ros-bridge: on ROS 2 domain {domain}{} as node /needle_bridge{}",
         if cli.network { "" } else { " (loopback only)" },
@@ -274,6 +298,9 @@ struct Relay {
     view: RosView,
     control: Option<RosControl>,
     graph: dds::Graph,
+    recorder: record::Recorder,
+    /// The marker samples, when a bag is recorded.
+    markers: Option<IoxSource<MarkerSample>>,
     drained_joints: Vec<JointState>,
     drained_poses: Vec<PoseEstimate>,
     drained_setpoints: Vec<JointSetpoint>,
@@ -312,12 +339,13 @@ impl Relay {
             });
         }
         self.take_loop(ports, arrival)?;
+        self.record_markers()?;
         let now = monotonic_ns();
         if let Some(targets) = self.view.targets_if_changed(now) {
-            self.graph.targets.publish(targets)?;
+            self.graph.targets.publish(targets, &mut self.recorder)?;
         }
         if let Some(d) = self.view.diagnostics_if_due(now) {
-            self.graph.diagnostics.publish(d)?;
+            self.graph.diagnostics.publish(d, &mut self.recorder)?;
         }
         if let (Some(control), Some(commands)) = (self.control.as_mut(), ports.commands.as_mut()) {
             for command in self.graph.take_control(control, now) {
@@ -341,12 +369,15 @@ impl Relay {
             .on_joint_states(&self.drained_joints, arrival, monotonic_ns())
         {
             let acquired_ns = out.acquired_ns;
-            self.graph.joint_states.publish(out.joint_state)?;
+            let recorder = &mut self.recorder;
+            self.graph.joint_states.publish(out.joint_state, recorder)?;
             self.view
                 .encoders_to_ros
                 .record_between(acquired_ns, monotonic_ns());
-            self.graph.tf.publish(out.tf)?;
-            self.graph.end_effector.publish(out.end_effector)?;
+            self.graph.tf.publish(out.tf, &mut self.recorder)?;
+            self.graph
+                .end_effector
+                .publish(out.end_effector, &mut self.recorder)?;
         }
         self.drained_poses.clear();
         while let Some(p) = ports.poses.try_receive()? {
@@ -356,7 +387,7 @@ impl Relay {
             self.view.new_pose_stream();
         }
         if let Some((tf, pose)) = self.view.on_poses(&self.drained_poses) {
-            self.graph.tf.publish(tf)?;
+            self.graph.tf.publish(tf, &mut self.recorder)?;
             self.view
                 .pose_to_ros
                 .record_between(pose.registered_ns, monotonic_ns());
@@ -409,6 +440,19 @@ impl Relay {
         Ok(())
     }
 
+    /// Each marker sample into the bag, as the scanner saw it.
+    fn record_markers(&mut self) -> Result<()> {
+        let Some(markers) = self.markers.as_mut() else {
+            return Ok(());
+        };
+        while let Some(sample) = markers.try_receive()? {
+            let poses = self.view.markers(&sample);
+            self.recorder
+                .record(ros_bridge::view::MARKERS_TOPIC, &poses);
+        }
+        Ok(())
+    }
+
     fn finish(mut self) -> ProcessStats {
         self.view.finish();
         let mut stats = ProcessStats::new("ros-bridge");
@@ -419,6 +463,7 @@ impl Relay {
         stats.extra = serde_json::json!({
             "poses": self.view.pose_counts,
             "topics": self.graph.published_by_topic(),
+            "bag": self.recorder.finish(),
             "control": self.control.as_ref().map(|c| serde_json::json!({
                 "accepted": c.accepted,
                 "refused": c.refused,

@@ -21,14 +21,14 @@ use nalgebra::{Isometry3, Point3};
 use robot_model::{ExitAngle, Joints, needle_frame};
 use shared_types::stats::{Latency, SampleCounts, SequenceTracker, freshest};
 use shared_types::wire::{
-    DriveEvent, DriveState, JointSetpoint, JointState as Encoders, PoseEstimate, PoseStatus,
-    TargetEvent, TargetOutcome,
+    DriveEvent, DriveState, JointSetpoint, JointState as Encoders, MarkerSample, PoseEstimate,
+    PoseStatus, TargetEvent, TargetOutcome,
 };
 
 use crate::frames::{JOINT_NAMES, M_PER_MM, RosClock, name, point_m, pose_m, stamped};
 use crate::msg::{
     ColorRgba, DiagnosticArray, DiagnosticStatus, Header, JointState, KeyValue, Marker,
-    MarkerArray, Pose, PoseStamped, TfMessage, Vector3,
+    MarkerArray, Pose, PoseArray, PoseStamped, TfMessage, Vector3,
 };
 
 /// Hop names of the bridge's diagnostics and stats.
@@ -38,6 +38,9 @@ pub mod hop {
     /// Pose published by registration → `/tf` handed to DDS.
     pub const POSE_TO_ROS: &str = "pose_to_ros";
 }
+
+/// The bag's topic of the marker samples.
+pub const MARKERS_TOPIC: &str = "/needle_bridge/markers";
 
 /// How the readings handed to [`RosView::on_joint_states`] came.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -298,6 +301,32 @@ impl RosView {
                 pose: pose_m(&(self.scanner_from_robot * robot_from_tip)),
             },
             acquired_ns: reading.acquired_ns,
+        }
+    }
+
+    /// A marker sample as geometry_msgs/PoseArray in `scanner`, stamped with
+    /// its acquisition: marker `i` is pose `i` (NaN where it was not seen),
+    /// orientation the identity (a marker is a point).
+    pub fn markers(&self, sample: &MarkerSample) -> PoseArray {
+        PoseArray {
+            header: Header {
+                stamp: self.clock.stamp(sample.acquired_ns),
+                frame_id: name::SCANNER.into(),
+            },
+            poses: sample
+                .markers()
+                .map(|m| Pose {
+                    position: m.map_or(
+                        Vector3 {
+                            x: f64::NAN,
+                            y: f64::NAN,
+                            z: f64::NAN,
+                        },
+                        |p| point_m(&p),
+                    ),
+                    ..Pose::default()
+                })
+                .collect(),
         }
     }
 
