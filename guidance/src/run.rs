@@ -184,8 +184,13 @@ pub struct RunArgs {
     #[arg(long, requires = "ros2", conflicts_with = "igtl_control")]
     ros2_control: bool,
     /// Most /joint_states per second (with --ros2).
-    #[arg(long, value_name = "HZ", default_value_t = 100.0, requires = "ros2")]
+    #[arg(long, value_name = "HZ", default_value_t = 100.0)]
     ros2_joint_rate: f64,
+    /// Record the run as a ROS 2 bag (MCAP): every topic --ros2 publishes,
+    /// and each marker sample as geometry_msgs/PoseArray on
+    /// /needle_bridge/markers. Starts the ROS bridge (DDS on loopback).
+    #[arg(long, value_name = "FILE.mcap")]
+    bag: Option<PathBuf>,
     /// Let DDS use every network interface (with --ros2). Without it DDS
     /// stays on loopback: control over DDS reaches whatever shares the domain.
     #[arg(long, requires = "ros2")]
@@ -389,6 +394,11 @@ impl RunArgs {
         } else {
             DEFAULT_DURATION_S
         })
+    }
+
+    /// Whether the run starts the ROS bridge: for the graph or for a bag.
+    fn ros_bridge(&self) -> bool {
+        self.ros2 || self.bag.is_some()
     }
 
     /// How the controller closes the loop.
@@ -599,8 +609,7 @@ fn supervise(
             "igtl_viewer_port": args.igtl_control.then_some(args.igtl_viewer_port),
             "faults": args.faults.iter().map(ToString::to_string).collect::<Vec<_>>(),
             "brp_dialect": args.igtl_control.then(|| args.brp_dialect.name()),
-            "ros2": args.ros2,
-            "ros2_control": args.ros2_control,
+            "ros2": { "graph": args.ros2, "control": args.ros2_control, "bag": args.bag },
             "interrupted": watched.interrupted,
             "restarts": audit.restarts,
             "memory": watched.memory,
@@ -769,14 +778,14 @@ fn start_children(
     if let Some(port) = args.igtl {
         start_bridge(args, port, children, flags, &interrupted)?;
     }
-    if args.ros2 {
+    if args.ros_bridge() {
         start_ros_bridge(args, children, flags, &interrupted)?;
     }
     // Registration and the launcher's witness on the markers; controller,
     // the witness and the bridges on the poses; controller, the witness
     // and the ROS bridge on the joint states.
-    let pose_subscribers = 2 + usize::from(args.igtl.is_some()) + usize::from(args.ros2);
-    let joint_state_subscribers = 2 + usize::from(args.ros2);
+    let pose_subscribers = 2 + usize::from(args.igtl.is_some()) + usize::from(args.ros_bridge());
+    let joint_state_subscribers = 2 + usize::from(args.ros_bridge());
     children.wait_until(
         "wait for the pipeline to connect",
         START_UP_TIMEOUT,
@@ -923,6 +932,12 @@ fn start_ros_bridge(
     }
     if args.ros2_network {
         bridge_args.push("--network".into());
+    }
+    if let Some(bag) = &args.bag {
+        // The bridge's working directory is the launcher's; made absolute
+        // so its log names the file wherever it is read.
+        let bag = std::path::absolute(bag).with_context(|| format!("--bag {}", bag.display()))?;
+        bridge_args.extend(["--bag".into(), bag.display().to_string()]);
     }
     bridge_args.extend(flags.config.clone());
     children.spawn("ros-bridge", bridge_args)?;
