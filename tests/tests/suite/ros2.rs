@@ -88,7 +88,8 @@ fn count(topic: &serde_json::Value) -> u64 {
 }
 
 #[test]
-fn a_ros_2_peer_reads_every_topic_and_its_urdf_library_computes_the_tip_the_bridge_publishes() {
+fn a_ros_2_peer_reads_every_topic_its_urdf_library_gives_the_published_tip_and_rosbags_reads_the_bag()
+ {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let prefix = integration_tests::unique_prefix("ros2-watch");
@@ -96,8 +97,14 @@ fn a_ros_2_peer_reads_every_topic_and_its_urdf_library_computes_the_tip_the_brid
     // The peer watches from before the run begins until after it ended.
     let done = d.join("run-ended");
     let mut peer = start_peer(&network, d, &["watch", &path(&done)]);
-    // The built-in targets; a bound, not the test's clock.
-    let mut run = start_run(&network, d, &prefix, &["--duration", "120"]);
+    // The built-in targets, recorded; a bound, not the test's clock.
+    let bag = d.join("run.mcap");
+    let mut run = start_run(
+        &network,
+        d,
+        &prefix,
+        &["--bag", &path(&bag), "--duration", "120"],
+    );
     run.wait_ok(Duration::from_secs(240));
     std::fs::write(&done, "").unwrap();
     let seen = peer_result(d, &mut peer, &run, Duration::from_secs(60));
@@ -181,6 +188,51 @@ fn a_ros_2_peer_reads_every_topic_and_its_urdf_library_computes_the_tip_the_brid
         "{bridge}"
     );
     assert!(count(joints) <= consumed["processed"].as_u64().unwrap());
+
+    // The bag, read by rosbags: every topic, each message the bridge
+    // published once, the markers a PoseArray a sample.
+    let out = std::process::Command::new(integration_tests::pyigtl_python())
+        .arg(python_script("read_bag.py"))
+        .arg(&bag)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "rosbags could not read the bag:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let read: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let recorded = &bridge["extra"]["bag"];
+    assert_eq!(recorded["failure"], serde_json::Value::Null, "{recorded}");
+    for (topic, kind) in [
+        ("/joint_states", "sensor_msgs/msg/JointState"),
+        ("/tf", "tf2_msgs/msg/TFMessage"),
+        ("/tf_static", "tf2_msgs/msg/TFMessage"),
+        ("/robot_description", "std_msgs/msg/String"),
+        ("/end_effector_pose", "geometry_msgs/msg/PoseStamped"),
+        (
+            "/needle_bridge/targets",
+            "visualization_msgs/msg/MarkerArray",
+        ),
+        ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"),
+        ("/needle_bridge/markers", "geometry_msgs/msg/PoseArray"),
+    ] {
+        let t = &read[topic];
+        assert_eq!(t["type"], kind, "{topic}: {read}");
+        assert!(count(t) >= 1, "{topic}: {read}");
+        assert_eq!(t["count"], recorded["messages"][topic], "{topic}");
+        if topic != "/needle_bridge/markers" {
+            assert_eq!(
+                t["count"], bridge["extra"]["topics"][topic],
+                "{topic}: every message published is in the bag"
+            );
+        }
+        if let (Some(first), Some(last)) = (t["first_ns"].as_u64(), t["last_ns"].as_u64()) {
+            assert!(first <= last, "{topic}: {t}");
+        }
+    }
+    assert_eq!(read["/robot_description"]["has_robot"], true);
+    assert_eq!(read["/needle_bridge/markers"]["poses"], 4);
 }
 
 /// Two reachable targets far apart in the scanner frame and one in the
