@@ -78,6 +78,36 @@ impl Refusal {
     }
 }
 
+/// Why a subscribed message's bytes are not a message.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DecodeError {
+    /// Too short for the encapsulation header.
+    #[error("{0} bytes: shorter than the 4-byte encapsulation header")]
+    Short(usize),
+    /// An encapsulation other than plain CDR (XCDR2, parameter lists).
+    #[error("encapsulation {0:#06x}: not plain CDR (0x0000 or 0x0001)")]
+    Encapsulation(u16),
+    /// CDR that is not the type.
+    #[error("CDR: {0}")]
+    Cdr(String),
+}
+
+/// A subscribed message from its bytes on the wire: the encapsulation
+/// header (CDR big- or little-endian), then the CDR body, decoded by
+/// `cdr-encoding`, the decoder RustDDS itself uses.
+pub fn decode_cdr<M: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<M, DecodeError> {
+    let (header, body) = bytes
+        .split_first_chunk::<4>()
+        .ok_or(DecodeError::Short(bytes.len()))?;
+    let cdr = |e: cdr_encoding::Error| DecodeError::Cdr(e.to_string());
+    let (message, _) = match u16::from_be_bytes([header[0], header[1]]) {
+        0x0000 => cdr_encoding::from_bytes::<M, byteorder::BigEndian>(body).map_err(cdr)?,
+        0x0001 => cdr_encoding::from_bytes::<M, byteorder::LittleEndian>(body).map_err(cdr)?,
+        other => return Err(DecodeError::Encapsulation(other)),
+    };
+    Ok(message)
+}
+
 /// When a motion would move the needle sideways in tissue, and so first
 /// draws it back: the navigation's own rule.
 pub type RetractRule = NavigationConfig;
@@ -366,6 +396,22 @@ mod tests {
 
     fn word(text: &str) -> StringMsg {
         StringMsg { data: text.into() }
+    }
+
+    #[test]
+    fn what_the_bag_encodes_decodes_and_bad_bytes_say_what_is_wrong() {
+        let msg = at("scanner", &Point3::new(1.0, -2.0, 3.5));
+        let bytes = crate::bag::cdr_bytes(&msg).expect("encodes");
+        assert_eq!(decode_cdr::<PoseStamped>(&bytes), Ok(msg));
+        assert_eq!(decode_cdr::<StringMsg>(&[0, 1]), Err(DecodeError::Short(2)));
+        assert_eq!(
+            decode_cdr::<StringMsg>(&[0, 7, 0, 0, 1, 0, 0, 0]),
+            Err(DecodeError::Encapsulation(7))
+        );
+        assert!(matches!(
+            decode_cdr::<PoseStamped>(&bytes[..12]),
+            Err(DecodeError::Cdr(_))
+        ));
     }
 
     #[test]
