@@ -137,6 +137,8 @@ pub struct RosView {
     /// The freshest reading not yet published, and when it was taken.
     pending_joints: Option<(Encoders, u64)>,
     last_usable_pose_ns: Option<u64>,
+    /// When the last `scanner → robot_base` went out (registration's stamp).
+    last_pose_tf_ns: Option<u64>,
     last_pose_status: Option<PoseStatus>,
     last_diagnostics_ns: Option<u64>,
     targets: BTreeMap<u32, ShownTarget>,
@@ -171,6 +173,7 @@ impl RosView {
             last_joint_sent_ns: None,
             pending_joints: None,
             last_usable_pose_ns: None,
+            last_pose_tf_ns: None,
             last_pose_status: None,
             last_diagnostics_ns: None,
             targets: BTreeMap::new(),
@@ -331,7 +334,9 @@ impl RosView {
 
     /// The poses drained since the last call: `scanner → robot_base` of the
     /// freshest usable one, with the registration of the robot, stamped
-    /// with its markers' acquisition.
+    /// with its markers' acquisition; at most one per `joint_interval_ns`
+    /// of registration's publishing (on two cores each DDS write wakes a
+    /// thread, and 500 a second of a constant transform cost the loop).
     pub fn on_poses(&mut self, drained: &[PoseEstimate]) -> Option<(TfMessage, PoseEstimate)> {
         let pose = freshest(
             drained,
@@ -347,6 +352,14 @@ impl RosView {
             return None;
         }
         self.last_usable_pose_ns = Some(pose.acquired_ns);
+        // The registration is constant: at most one a slot, as the joints.
+        if self
+            .last_pose_tf_ns
+            .is_some_and(|t| pose.registered_ns.saturating_sub(t) < self.config.joint_interval_ns)
+        {
+            return None;
+        }
+        self.last_pose_tf_ns = Some(pose.registered_ns);
         let tf = TfMessage {
             transforms: vec![stamped(
                 name::SCANNER,
@@ -550,16 +563,19 @@ mod tests {
             t.transform,
             crate::frames::transform_m(&v.scanner_from_robot)
         );
+        // Within the slot: tracking counts it, /tf does not repeat it.
+        assert!(v.on_poses(&[pose(3, 4 * MS, PoseStatus::Ok)]).is_none());
+        assert!(v.on_poses(&[pose(4, 13 * MS, PoseStatus::Ok)]).is_some());
         assert_eq!(v.tracking(100 * MS), Ok(()));
         let stale = v.tracking(300 * MS).unwrap_err();
         assert!(
-            stale.starts_with("stale: no usable pose for 297 ms"),
+            stale.starts_with("stale: no usable pose for 287 ms (last: ok)"),
             "{stale}"
         );
         let d = v.diagnostics(300 * MS);
         assert_eq!(d.status[0].level, crate::msg::DiagnosticStatus::ERROR);
         assert_eq!(d.status[0].message, stale);
-        assert_eq!(v.pose_counts.processed, 1);
+        assert_eq!(v.pose_counts.processed, 3);
         assert_eq!(v.pose_counts.rejected.get("fre_too_high"), Some(&1));
     }
 
