@@ -220,14 +220,73 @@ impl OwnNetwork {
     pub fn new(dir: &Path) -> Self {
         let mut command = Command::new("unshare");
         command.args(["-n", "--", "sh", "-c", OWN_NETWORK]);
-        let holder = Proc::spawn(command, dir, "network");
         // Ready once the holder sleeps: its loopback is then up.
+        Self::held(Proc::spawn(command, dir, "network"))
+    }
+
+    /// Two networks joined by a veth pair, as two hosts on one link:
+    /// 10.77.0.1 and 10.77.0.2, multicast routed over the link (and each
+    /// network's own loopback up), nothing else. Made from this namespace,
+    /// so it needs root; the pair goes when the networks do.
+    pub fn pair(dir: &Path) -> (Self, Self) {
+        use std::sync::atomic::{AtomicU32, Ordering};
+        static N: AtomicU32 = AtomicU32::new(0);
+        let hold = |name: &str| {
+            let mut command = Command::new("unshare");
+            command.args([
+                "-n",
+                "--",
+                "sh",
+                "-c",
+                "ip link set lo up && exec sleep 3600",
+            ]);
+            Self::held(Proc::spawn(command, dir, name))
+        };
+        let (a, b) = (hold("network-a"), hold("network-b"));
+        let n = N.fetch_add(1, Ordering::Relaxed);
+        let tag = format!("{}{n}", std::process::id() % 100_000);
+        let (end_a, end_b) = (format!("nb{tag}a"), format!("nb{tag}b"));
+        let ip = |args: &[&str]| {
+            let out = Command::new("ip").args(args).output().expect("run ip");
+            assert!(
+                out.status.success(),
+                "ip {args:?}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        };
+        ip(&[
+            "link", "add", &end_a, "type", "veth", "peer", "name", &end_b,
+        ]);
+        for (net, end, address) in [(&a, &end_a, "10.77.0.1/24"), (&b, &end_b, "10.77.0.2/24")] {
+            let pid = net.holder.child.id().to_string();
+            ip(&["link", "set", end, "netns", &pid]);
+            let inside = |args: &[&str]| {
+                let out = net
+                    .command(Path::new("ip"))
+                    .args(args)
+                    .output()
+                    .expect("run ip");
+                assert!(
+                    out.status.success(),
+                    "ip {args:?} in {pid}: {}",
+                    String::from_utf8_lossy(&out.stderr)
+                );
+            };
+            inside(&["addr", "add", address, "dev", end]);
+            inside(&["link", "set", end, "up", "multicast", "on"]);
+            inside(&["route", "add", "239.0.0.0/8", "dev", end]);
+        }
+        (a, b)
+    }
+
+    /// The network of `holder`, once it sleeps (its setup done).
+    fn held(holder: Proc) -> Self {
         let start = std::time::Instant::now();
         loop {
             let comm = std::fs::read_to_string(format!("/proc/{}/comm", holder.child.id()))
                 .unwrap_or_default();
             if comm.trim() == "sleep" {
-                break;
+                return Self { holder };
             }
             assert!(
                 start.elapsed() < std::time::Duration::from_secs(30),
@@ -236,7 +295,6 @@ impl OwnNetwork {
             );
             std::thread::sleep(std::time::Duration::from_millis(10));
         }
-        Self { holder }
     }
 
     /// `program` in this network.

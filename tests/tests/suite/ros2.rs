@@ -347,3 +347,68 @@ fn the_ros_graph_drives_the_robot_onto_its_targets_and_stops_it_refusing_what_it
         assert_eq!(control["refused"][reason], 1, "{reason}: {control}");
     }
 }
+
+/// `guidance run --ros2` with `extra` in `bridge`'s network, watched from
+/// `watcher`'s (another host on the same link): what the watcher saw.
+fn watched_from_another_host(
+    d: &Path,
+    (bridge, watcher): (&OwnNetwork, &OwnNetwork),
+    extra: &[&str],
+) -> serde_json::Value {
+    std::fs::create_dir_all(d).unwrap();
+    let prefix = integration_tests::unique_prefix("ros2-hosts");
+    let done = d.join("run-ended");
+    let mut peer = start_peer(watcher, d, &["watch", &path(&done)]);
+    let mut run = start_run(bridge, d, &prefix, extra);
+    run.wait_ok(Duration::from_secs(240));
+    std::fs::write(&done, "").unwrap();
+    let seen = peer_result(d, &mut peer, &run, Duration::from_secs(60));
+    integration_tests::assert_no_leftovers(&prefix);
+    seen
+}
+
+#[test]
+fn the_loop_reaches_another_host_only_with_ros2_network() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (bridge, watcher) = OwnNetwork::pair(d);
+    // Without --ros2-network DDS stays on the bridge's loopback: a peer on
+    // the link sees nothing of it, the whole run long.
+    let alone = watched_from_another_host(
+        &d.join("loopback"),
+        (&bridge, &watcher),
+        &["--duration", "120"],
+    );
+    for topic in ["/joint_states", "/tf", "/robot_description", "/diagnostics"] {
+        assert_eq!(count(&alone[topic]), 0, "{topic} crossed: {alone}");
+    }
+    // With it, the other host reads the loop, and its URDF tool's tip is
+    // the bridge's.
+    let shared = watched_from_another_host(
+        &d.join("network"),
+        (&bridge, &watcher),
+        &["--ros2-network", "--duration", "120"],
+    );
+    for topic in [
+        "/joint_states",
+        "/tf",
+        "/tf_static",
+        "/robot_description",
+        "/end_effector_pose",
+        "/needle_bridge/targets",
+        "/diagnostics",
+    ] {
+        assert!(count(&shared[topic]) >= 1, "nothing on {topic}: {shared}");
+    }
+    let urdf = &shared["urdf"];
+    assert!(urdf["compared"].as_u64().unwrap() >= 10, "{urdf}");
+    assert!(urdf["worst_tf_m"].as_f64().unwrap() <= 1e-5, "{urdf}");
+    assert!(urdf["worst_pose_m"].as_f64().unwrap() <= 1e-5, "{urdf}");
+    let log = std::fs::read_to_string(d.join("network/guidance.log")).unwrap_or_default();
+    let bridge_log =
+        std::fs::read_to_string(d.join("network/run/ros-bridge.log")).unwrap_or_default();
+    assert!(
+        bridge_log.contains("warning: DDS on every network interface"),
+        "{bridge_log}\n{log}"
+    );
+}
