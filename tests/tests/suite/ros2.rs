@@ -87,6 +87,34 @@ fn count(topic: &serde_json::Value) -> u64 {
     topic["count"].as_u64().unwrap()
 }
 
+/// The topics the bridge publishes.
+const TOPICS: [&str; 7] = [
+    "/joint_states",
+    "/tf",
+    "/tf_static",
+    "/robot_description",
+    "/end_effector_pose",
+    "/needle_bridge/targets",
+    "/diagnostics",
+];
+
+/// The peer saw every topic, and its URDF library's tip of each
+/// `/joint_states` is `/tf`'s `needle_tip` and `/end_effector_pose`, within
+/// 0.01 mm.
+fn every_topic_and_the_urdf_tip(seen: &serde_json::Value) {
+    for topic in TOPICS {
+        assert!(count(&seen[topic]) >= 1, "nothing on {topic}: {seen}");
+    }
+    let urdf = &seen["urdf"];
+    assert_eq!(
+        urdf["joints"],
+        serde_json::json!(["translation", "rotation", "exit_angle", "insertion"])
+    );
+    assert!(urdf["compared"].as_u64().unwrap() >= 10, "{urdf}");
+    assert!(urdf["worst_tf_m"].as_f64().unwrap() <= 1e-5, "{urdf}");
+    assert!(urdf["worst_pose_m"].as_f64().unwrap() <= 1e-5, "{urdf}");
+}
+
 #[test]
 fn a_ros_2_peer_reads_every_topic_its_urdf_library_gives_the_published_tip_and_rosbags_reads_the_bag()
  {
@@ -110,17 +138,7 @@ fn a_ros_2_peer_reads_every_topic_its_urdf_library_gives_the_published_tip_and_r
     let seen = peer_result(d, &mut peer, &run, Duration::from_secs(60));
     integration_tests::assert_no_leftovers(&prefix);
 
-    for topic in [
-        "/joint_states",
-        "/tf",
-        "/tf_static",
-        "/robot_description",
-        "/end_effector_pose",
-        "/needle_bridge/targets",
-        "/diagnostics",
-    ] {
-        assert!(count(&seen[topic]) >= 1, "nothing on {topic}: {seen}");
-    }
+    every_topic_and_the_urdf_tip(&seen);
     let joints = &seen["/joint_states"];
     assert_eq!(
         joints["names"],
@@ -145,17 +163,6 @@ fn a_ros_2_peer_reads_every_topic_its_urdf_library_gives_the_published_tip_and_r
         seen["/tf_static"]["pairs"],
         serde_json::json!(["robot_base>zframe"])
     );
-
-    // The URDF library's tip of every /joint_states is /tf's and
-    // /end_effector_pose's, within 0.01 mm.
-    let urdf = &seen["urdf"];
-    assert_eq!(
-        urdf["joints"],
-        serde_json::json!(["translation", "rotation", "exit_angle", "insertion"])
-    );
-    assert!(urdf["compared"].as_u64().unwrap() >= 10, "{urdf}");
-    assert!(urdf["worst_tf_m"].as_f64().unwrap() <= 1e-5, "{urdf}");
-    assert!(urdf["worst_pose_m"].as_f64().unwrap() <= 1e-5, "{urdf}");
 
     let targets = &seen["/needle_bridge/targets"];
     assert_eq!(targets["frames"], serde_json::json!(["scanner"]));
@@ -379,7 +386,7 @@ fn the_loop_reaches_another_host_only_with_ros2_network() {
         (&bridge, &watcher),
         &["--duration", "120"],
     );
-    for topic in ["/joint_states", "/tf", "/robot_description", "/diagnostics"] {
+    for topic in TOPICS {
         assert_eq!(count(&alone[topic]), 0, "{topic} crossed: {alone}");
     }
     // With it, the other host reads the loop, and its URDF tool's tip is
@@ -389,21 +396,7 @@ fn the_loop_reaches_another_host_only_with_ros2_network() {
         (&bridge, &watcher),
         &["--ros2-network", "--duration", "120"],
     );
-    for topic in [
-        "/joint_states",
-        "/tf",
-        "/tf_static",
-        "/robot_description",
-        "/end_effector_pose",
-        "/needle_bridge/targets",
-        "/diagnostics",
-    ] {
-        assert!(count(&shared[topic]) >= 1, "nothing on {topic}: {shared}");
-    }
-    let urdf = &shared["urdf"];
-    assert!(urdf["compared"].as_u64().unwrap() >= 10, "{urdf}");
-    assert!(urdf["worst_tf_m"].as_f64().unwrap() <= 1e-5, "{urdf}");
-    assert!(urdf["worst_pose_m"].as_f64().unwrap() <= 1e-5, "{urdf}");
+    every_topic_and_the_urdf_tip(&shared);
     let log = std::fs::read_to_string(d.join("network/guidance.log")).unwrap_or_default();
     let bridge_log =
         std::fs::read_to_string(d.join("network/run/ros-bridge.log")).unwrap_or_default();
