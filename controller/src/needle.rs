@@ -163,7 +163,7 @@ pub struct NeedleStrategy {
 
 impl NeedleStrategy {
     fn standoff(&self) -> f64 {
-        self.prior.tissue_entry_mm - STANDOFF_MM
+        self.prior.standoff_insertion_mm()
     }
 
     fn target(&self) -> Point3<f64> {

@@ -229,7 +229,7 @@ fn workflow(
         robot_config
             .needle
             .as_ref()
-            .map(|n| n.tissue_entry_mm - robot_model::needle::STANDOFF_MM),
+            .map(robot_model::NeedleConfig::standoff_insertion_mm),
     ))
 }
 

@@ -100,6 +100,13 @@ impl Default for NeedleConfig {
 }
 
 impl NeedleConfig {
+    /// The insertion (mm) with the tip at the standoff, [`STANDOFF_MM`]
+    /// short of the tissue: where the needle aligns and where a retract
+    /// draws it back to.
+    pub fn standoff_insertion_mm(&self) -> f64 {
+        self.tissue_entry_mm - STANDOFF_MM
+    }
+
     /// Refuses settings that make no needle, naming the field and value.
     pub fn check(&self) -> Result<(), SettingError> {
         let invalid = |field: &'static str, reason: String| SettingError { field, reason };

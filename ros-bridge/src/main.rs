@@ -248,9 +248,10 @@ fn control(robot: &Robot) -> RosControl {
         robot.robot,
         robot.calibration.scanner_from_robot,
         needle.is_some(),
-        needle.map_or(robot.robot.workspace().insertion_mm.lo(), |n| {
-            n.tissue_entry_mm - robot_model::needle::STANDOFF_MM
-        }),
+        needle.map_or(
+            robot.robot.workspace().insertion_mm.lo(),
+            robot_model::NeedleConfig::standoff_insertion_mm,
+        ),
         robot.config.navigation,
     )
 }

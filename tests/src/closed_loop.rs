@@ -234,7 +234,7 @@ pub fn fly_needle_aimed(flight: &Flight, config: &RobotConfig, aim: &Aim) -> Nee
 /// needle aligns at (mm of insertion). `config` must have `[needle]`.
 pub(crate) fn opened_to_standoff(config: &RobotConfig) -> (RobotConfig, f64) {
     let needle = config.needle.as_ref().expect("[needle]");
-    let standoff = needle.tissue_entry_mm - STANDOFF_MM;
+    let standoff = needle.standoff_insertion_mm();
     let opened = config
         .with_needle_travel()
         .expect("a configuration RobotConfig accepted");

@@ -420,7 +420,7 @@ fn navigation_inserts_a_needle_that_bends_in_tissue_in_the_2021_dialect() {
     // The workflow aligns with the tip at the standoff, out of tissue.
     let needled = RobotConfig::read_file(Some(&config)).unwrap();
     let needle = needled.needle.as_ref().unwrap();
-    let standoff = needle.tissue_entry_mm - robot_model::needle::STANDOFF_MM;
+    let standoff = needle.standoff_insertion_mm();
     let push = needle.target_push_mm.hypot(needle.target_push_lateral_mm);
     plan["needle_retract_mm"] = serde_json::json!(55.0 - standoff);
     // Out of tissue, a tip reading's noise (0.2 mm an axis) five times
