@@ -421,6 +421,10 @@ pub struct RobotConfig {
     /// The needle in tissue (`[needle]`): absent, a straight needle in
     /// empty space, as every figure before it was measured.
     pub needle: Option<crate::needle::NeedleConfig>,
+    /// A real robot's ros2_control driver (`--robot ros2`).
+    pub ros2: crate::external::Ros2RobotConfig,
+    /// A live tracker's tools (`--tracker igtl:…`).
+    pub tracker: crate::external::TrackerConfig,
 }
 
 /// When the navigation workflow retracts the needle before it moves the
@@ -548,6 +552,8 @@ impl Default for RobotConfig {
             zframe: ZFrameConfig::default(),
             navigation: NavigationConfig::default(),
             needle: None,
+            ros2: crate::external::Ros2RobotConfig::default(),
+            tracker: crate::external::TrackerConfig::default(),
         }
     }
 }
@@ -625,6 +631,8 @@ impl RobotConfig {
         if let Some(needle) = &config.needle {
             needle.check()?;
         }
+        config.ros2.check()?;
+        config.tracker.check()?;
         Ok(config)
     }
 

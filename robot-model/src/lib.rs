@@ -34,6 +34,7 @@
 
 mod config;
 mod end_effector;
+mod external;
 mod kinematics;
 pub mod needle;
 mod settings;
@@ -46,6 +47,7 @@ pub use config::{
     ServoConfig, TrackingServoConfig, ZFrameConfig, rigid_from_rows,
 };
 pub use end_effector::{MeasuredJoints, measured_joints};
+pub use external::{DriverJoint, Ros2RobotConfig, TrackerConfig, from_si, to_si};
 pub use kinematics::{ExitAngle, ExitAngleError, Joints, OnAxis, forward, inverse, needle_frame};
 pub use needle::NeedleConfig;
 pub use settings::SettingError;
