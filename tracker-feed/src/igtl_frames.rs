@@ -9,6 +9,12 @@
 //! [`FrameAssembler::flush_stale`]'s limit. A
 //! `TransformStatus` metadata other than `OK` (PLUS writes `INVALID` for a
 //! tool out of view) is a marker not seen.
+//!
+//! The needle tip's tool, if named, is seen only now and then (a tip coil,
+//! or the tip found on a confirmation image). A frame waits for it once
+//! the server has sent it at all: PLUS sends every tool each frame, an
+//! unseen one as `INVALID`; a server that sends the tip only when it sees
+//! it does not hold every frame back by `--frame-wait-ms`.
 
 use std::collections::BTreeMap;
 
@@ -23,6 +29,8 @@ pub struct Frame {
     pub source_t_ns: u64,
     /// One entry per marker source, in order.
     pub markers: Vec<Option<Point3<f64>>>,
+    /// The needle tip, if its tool reported it seen in this frame.
+    pub tip: Option<Point3<f64>>,
 }
 
 /// What became of received messages other than frames.
@@ -52,6 +60,8 @@ struct Pending {
 /// Groups tool reports into frames.
 pub struct FrameAssembler {
     markers: Vec<MarkerSource>,
+    tip: Option<MarkerSource>,
+    /// The devices a frame waits for: the markers', and the tip's once seen.
     devices: Vec<String>,
     pending: Option<Pending>,
     /// The last frame published with tools missing: its stamp and the tools it had.
@@ -61,13 +71,14 @@ pub struct FrameAssembler {
 }
 
 impl FrameAssembler {
-    /// An assembler for these markers.
-    pub fn new(markers: Vec<MarkerSource>) -> Self {
+    /// An assembler for these markers and, if named, the tip's tool.
+    pub fn new(markers: Vec<MarkerSource>, tip: Option<MarkerSource>) -> Self {
         let mut devices: Vec<String> = markers.iter().map(|m| m.name.clone()).collect();
         devices.sort();
         devices.dedup();
         Self {
             markers,
+            tip,
             devices,
             pending: None,
             last_incomplete: None,
@@ -75,10 +86,10 @@ impl FrameAssembler {
         }
     }
 
-    /// A message arrived at `now_ns`; returns the frames it completes (at
-    /// most two: the one it ended, and its own if it completes that).
-    pub fn on_message(&mut self, message: &Message, now_ns: u64, out: &mut Vec<Frame>) {
-        let pose = match &message.content {
+    /// The tool's pose a TRANSFORM or POSITION carries; any other type is
+    /// counted and gives none.
+    fn pose_of(&mut self, message: &Message) -> Option<Matrix4<f64>> {
+        Some(match &message.content {
             Content::Transform { matrix } => {
                 let mut m = Matrix4::identity();
                 for (r, row) in matrix.iter().enumerate() {
@@ -112,10 +123,21 @@ impl FrameAssembler {
                     .other_types
                     .entry(other.type_name().to_string())
                     .or_default() += 1;
-                return;
+                return None;
             }
+        })
+    }
+
+    /// A message arrived at `now_ns`; returns the frames it completes (at
+    /// most two: the one it ended, and its own if it completes that).
+    pub fn on_message(&mut self, message: &Message, now_ns: u64, out: &mut Vec<Frame>) {
+        let Some(pose) = self.pose_of(message) else {
+            return;
         };
         let device = &message.device_name;
+        if self.tip.as_ref().is_some_and(|t| &t.name == device) && !self.devices.contains(device) {
+            self.devices.push(device.clone());
+        }
         if !self.devices.contains(device) {
             *self.counts.other_devices.entry(device.clone()).or_default() += 1;
             return;
@@ -189,19 +211,16 @@ impl FrameAssembler {
             self.counts.incomplete_frames += 1;
             self.last_incomplete = Some((p.source_t_ns, p.tools.keys().cloned().collect()));
         }
-        let markers = self
-            .markers
-            .iter()
-            .map(|m| {
-                let pose = (*p.tools.get(&m.name)?)?;
-                let [x, y, z] = m.point_in_tool_mm.unwrap_or([0.0; 3]);
-                let h = pose * Vector4::new(x, y, z, 1.0);
-                Some(Point3::new(h.x, h.y, h.z))
-            })
-            .collect();
+        let point_of = |m: &MarkerSource| {
+            let pose = (*p.tools.get(&m.name)?)?;
+            let [x, y, z] = m.point_in_tool_mm.unwrap_or([0.0; 3]);
+            let h = pose * Vector4::new(x, y, z, 1.0);
+            Some(Point3::new(h.x, h.y, h.z))
+        };
         out.push(Frame {
             source_t_ns: p.source_t_ns,
-            markers,
+            markers: self.markers.iter().map(point_of).collect(),
+            tip: self.tip.as_ref().and_then(point_of),
         });
     }
 }
@@ -238,7 +257,7 @@ mod tests {
 
     #[test]
     fn a_frame_completes_when_every_tool_reported() {
-        let mut a = FrameAssembler::new(names());
+        let mut a = FrameAssembler::new(names(), None);
         let mut out = Vec::new();
         a.on_message(
             &report("AToTracker", 1_000, [1.0, 2.0, 3.0], None),
@@ -260,7 +279,8 @@ mod tests {
                     Some(Point3::new(1.0, 2.0, 3.0)),
                     Some(Point3::new(4.0, 5.0, 6.0)),
                     Some(Point3::new(4.0, 5.0, 16.0)),
-                ]
+                ],
+                tip: None,
             }]
         );
         assert_eq!(a.counts.other_devices["Other"], 1);
@@ -268,7 +288,7 @@ mod tests {
 
     #[test]
     fn invalid_and_missing_tools_are_markers_not_seen() {
-        let mut a = FrameAssembler::new(names());
+        let mut a = FrameAssembler::new(names(), None);
         let mut out = Vec::new();
         a.on_message(
             &report("AToTracker", 1_000, [1.0; 3], Some("INVALID")),
@@ -305,7 +325,7 @@ mod tests {
 
     #[test]
     fn positions_count_as_tools() {
-        let mut a = FrameAssembler::new(names());
+        let mut a = FrameAssembler::new(names(), None);
         let mut out = Vec::new();
         for (device, p) in [
             ("AToTracker", [1.0, 0.0, 0.0]),
@@ -322,5 +342,35 @@ mod tests {
             a.on_message(&m, 0, &mut out);
         }
         assert_eq!(out[0].markers[2], Some(Point3::new(0.0, 1.0, 10.0)));
+    }
+
+    #[test]
+    fn the_tip_is_waited_for_once_the_server_has_sent_it() {
+        let tip: MarkerSource = "TipToTracker".parse().expect("tip");
+        let mut a = FrameAssembler::new(names(), Some(tip));
+        let mut out = Vec::new();
+        // Before the tip has come, the markers alone complete a frame.
+        a.on_message(&report("AToTracker", 1_000, [1.0; 3], None), 0, &mut out);
+        a.on_message(&report("BToTracker", 1_000, [2.0; 3], None), 0, &mut out);
+        assert_eq!((out.len(), out[0].tip), (1, None));
+        // Sent (not seen), then seen: each later frame waits for it.
+        a.on_message(
+            &report("TipToTracker", 2_000, [0.0; 3], Some("INVALID")),
+            0,
+            &mut out,
+        );
+        a.on_message(&report("AToTracker", 2_000, [1.0; 3], None), 0, &mut out);
+        a.on_message(&report("BToTracker", 2_000, [2.0; 3], None), 0, &mut out);
+        assert_eq!((out.len(), out[1].tip), (2, None));
+        a.on_message(&report("AToTracker", 3_000, [1.0; 3], None), 0, &mut out);
+        a.on_message(&report("BToTracker", 3_000, [2.0; 3], None), 0, &mut out);
+        assert_eq!(out.len(), 2, "the frame waits for the tip");
+        a.on_message(
+            &report("TipToTracker", 3_000, [7.0, 8.0, 9.0], None),
+            0,
+            &mut out,
+        );
+        assert_eq!(out[2].tip, Some(Point3::new(7.0, 8.0, 9.0)));
+        assert_eq!(a.counts.incomplete_frames, 0);
     }
 }

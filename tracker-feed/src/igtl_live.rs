@@ -36,6 +36,11 @@ pub struct IgtlArgs {
         value_name = "NAME[@X/Y/Z],…"
     )]
     markers: Vec<MarkerSource>,
+    /// The tool whose position is the needle tip (a tip coil, or the tip
+    /// found on a confirmation image), `NAME` or `NAME@X/Y/Z`; its
+    /// reports marked not OK are no tip reading.
+    #[arg(long, value_name = "NAME[@X/Y/Z]")]
+    tip: Option<MarkerSource>,
     /// Longest a frame waits for its last tool before it is published with
     /// the missing ones as not seen (ms).
     #[arg(long, default_value_t = 5.0)]
@@ -122,6 +127,11 @@ fn check(args: &IgtlArgs) -> Result<()> {
     if !(shared_types::MIN_MARKERS..=shared_types::MAX_MARKERS).contains(&count) {
         bail!("--markers: {count} given; a feed has 3 to 8 markers");
     }
+    if let Some(tip) = &args.tip {
+        if args.markers.iter().any(|m| m.name == tip.name) {
+            bail!("--tip {}: that tool is one of the --markers", tip.name);
+        }
+    }
     if !(args.frame_wait_ms.is_finite() && args.frame_wait_ms >= 0.0) {
         bail!(
             "--frame-wait-ms {}: expected a time ≥ 0",
@@ -164,7 +174,7 @@ impl Client {
             frame_wait_ns: (args.frame_wait_ms * 1e6) as u64,
             reconnect_max: Duration::from_secs_f64(args.reconnect_max_s),
             markers,
-            assembler: FrameAssembler::new(args.markers.clone()),
+            assembler: FrameAssembler::new(args.markers.clone(), args.tip.clone()),
             connections: Connections::default(),
             stats: ProcessStats::new("tracker-feed"),
             frames: Vec::new(),
@@ -282,7 +292,7 @@ impl Client {
                 seq: self.stats.published,
                 t_ns: f.source_t_ns,
                 markers: f.markers,
-                tip: None,
+                tip: f.tip,
                 joints: RecordedJoints::default(),
             };
             self.markers.send(sample.to_wire(monotonic_ns())?)?;
