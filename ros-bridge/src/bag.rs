@@ -220,9 +220,9 @@ pub fn cdr_bytes<M: Serialize>(message: &M) -> Result<Vec<u8>, String> {
 /// The bag being written.
 pub struct Bag<W: Write + Seek> {
     writer: mcap::Writer<W>,
-    channels: BTreeMap<&'static str, u16>,
+    channels: BTreeMap<String, u16>,
     /// Messages written, by topic.
-    pub written: BTreeMap<&'static str, u64>,
+    pub written: BTreeMap<String, u64>,
 }
 
 impl<W: Write + Seek> Bag<W> {
@@ -242,7 +242,7 @@ impl<W: Write + Seek> Bag<W> {
     /// Writes `message` on `topic`, received at `log_time_ns` (ROS time).
     pub fn write<M: RosType + Serialize>(
         &mut self,
-        topic: &'static str,
+        topic: &str,
         message: &M,
         log_time_ns: u64,
     ) -> Result<(), BagError> {
@@ -258,7 +258,7 @@ impl<W: Write + Seek> Bag<W> {
                 let c = self
                     .writer
                     .add_channel(schema, topic, "cdr", &BTreeMap::new())?;
-                self.channels.insert(topic, c);
+                self.channels.insert(topic.to_string(), c);
                 c
             }
         };
@@ -267,7 +267,7 @@ impl<W: Write + Seek> Bag<W> {
             type_name: format!("{}/{}", M::PACKAGE, M::NAME),
             detail,
         })?;
-        let count = self.written.entry(topic).or_default();
+        let count = self.written.entry(topic.to_string()).or_default();
         self.writer.write_to_known_channel(
             &mcap::records::MessageHeader {
                 channel_id: channel,
@@ -282,7 +282,7 @@ impl<W: Write + Seek> Bag<W> {
     }
 
     /// Writes the summary and index: the bag is complete.
-    pub fn finish(mut self) -> Result<BTreeMap<&'static str, u64>, BagError> {
+    pub fn finish(mut self) -> Result<BTreeMap<String, u64>, BagError> {
         self.writer.finish()?;
         Ok(self.written)
     }

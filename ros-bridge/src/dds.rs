@@ -6,9 +6,11 @@ use std::collections::BTreeMap;
 use std::net::IpAddr;
 
 use anyhow::{Context as _, Result, anyhow};
+use robot_model::Ros2RobotConfig;
 use ros_bridge::control::RosControl;
 use ros_bridge::msg::{
-    DiagnosticArray, JointState, MarkerArray, PoseStamped, RosType, StringMsg, TfMessage,
+    DiagnosticArray, Float64MultiArray, JointState, MarkerArray, PoseStamped, RosType, StringMsg,
+    TfMessage,
 };
 use ros2_client::{
     Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, QosProfile,
@@ -55,28 +57,19 @@ fn reliable() -> QosProfile {
 
 /// A publisher of one topic, counting what it published.
 pub struct Out<M: Serialize + std::fmt::Debug> {
-    topic: &'static str,
+    topic: String,
     publisher: Publisher<M>,
     published: u64,
 }
 
 impl<M: Serialize + std::fmt::Debug + RosType> Out<M> {
-    fn open(node: &mut Node, topic: &'static str, qos: QosProfile) -> Result<Self> {
-        // `/needle_bridge/targets` is base name `targets` in namespace `/needle_bridge`.
-        let (namespace, base) = match topic.rsplit_once('/') {
-            Some(("", base)) => ("/", base),
-            Some((namespace, base)) => (namespace, base),
-            None => ("/", topic),
-        };
-        let name = Name::new(namespace, base).map_err(|e| anyhow!("topic {topic}: {e:?}"))?;
-        let t = node
-            .create_topic(&name, MessageTypeName::new(M::PACKAGE, M::NAME), &qos)
-            .map_err(|e| anyhow!("create topic {topic}: {e:?}"))?;
+    fn open(node: &mut Node, topic: &str, qos: QosProfile) -> Result<Self> {
+        let t = topic_of::<M>(node, topic, &qos)?;
         let publisher = node
             .create_publisher::<M>(&t, None)
             .map_err(|e| anyhow!("publish {topic}: {e:?}"))?;
         Ok(Self {
-            topic,
+            topic: topic.to_string(),
             publisher,
             published: 0,
         })
@@ -84,7 +77,7 @@ impl<M: Serialize + std::fmt::Debug + RosType> Out<M> {
 
     /// Hands `message` to DDS (and to the bag, if one is recorded).
     pub fn publish(&mut self, message: M, recorder: &mut Recorder) -> Result<()> {
-        recorder.record(self.topic, &message);
+        recorder.record(&self.topic, &message);
         self.publisher
             .publish(message)
             .map_err(|e| anyhow!("publish on {}: {e:?}", self.topic))?;
@@ -93,11 +86,58 @@ impl<M: Serialize + std::fmt::Debug + RosType> Out<M> {
     }
 }
 
+/// `topic` (absolute) on the graph: `/needle_bridge/targets` is base name
+/// `targets` in namespace `/needle_bridge`.
+fn topic_of<M: RosType>(node: &mut Node, topic: &str, qos: &QosProfile) -> Result<rustdds::Topic> {
+    let (namespace, base) = match topic.rsplit_once('/') {
+        Some(("", base)) => ("/", base),
+        Some((namespace, base)) => (namespace, base),
+        None => ("/", topic),
+    };
+    let name = Name::new(namespace, base).map_err(|e| anyhow!("topic {topic}: {e:?}"))?;
+    node.create_topic(&name, MessageTypeName::new(M::PACKAGE, M::NAME), qos)
+        .map_err(|e| anyhow!("create topic {topic}: {e:?}"))
+}
+
+/// A real robot's driver on the graph (`--robot`): its joint states in,
+/// its position command out.
+pub struct Driver {
+    /// The driver's `/joint_states` (best effort: it matches a
+    /// broadcaster of either reliability).
+    pub joint_states: Subscription<JointState>,
+    /// Its topic, for the bag.
+    pub joint_states_topic: String,
+    /// The position command (reliable, as ros2_control subscribes).
+    pub command: Out<Float64MultiArray>,
+    /// Readings that could not be decoded.
+    pub undecodable: u64,
+}
+
+impl Driver {
+    /// The readings that arrived since the last call, at most a step's worth.
+    pub fn take_readings(&mut self, out: &mut Vec<JointState>) {
+        for _ in 0..MAX_TAKEN_PER_STEP {
+            match self.joint_states.take() {
+                Ok(Some((msg, _))) => out.push(msg),
+                Ok(None) => break,
+                Err(e) => {
+                    self.undecodable += 1;
+                    eprintln!(
+                        "ros-bridge: {}: cannot decode: {e:?}",
+                        self.joint_states_topic
+                    );
+                }
+            }
+        }
+    }
+}
+
 /// The bridge's topics.
 pub struct Graph {
     _context: Context,
     _node: Node,
-    pub joint_states: Out<JointState>,
+    /// None with a robot driver, which publishes its own.
+    pub joint_states: Option<Out<JointState>>,
     pub tf: Out<TfMessage>,
     pub tf_static: Out<TfMessage>,
     pub robot_description: Out<StringMsg>,
@@ -105,12 +145,20 @@ pub struct Graph {
     pub targets: Out<MarkerArray>,
     pub diagnostics: Out<DiagnosticArray>,
     control: Option<(Subscription<PoseStamped>, Subscription<StringMsg>)>,
+    /// The robot's driver, with `--robot`.
+    pub driver: Option<Driver>,
 }
 
 impl Graph {
     /// A participant on `domain` (on the interface of `only` alone, if
-    /// given), its node and topics; with `control` the subscriptions too.
-    pub fn open(domain: u16, only: Option<IpAddr>, control: bool) -> Result<Self> {
+    /// given), its node and topics; with `control` the subscriptions too,
+    /// and with `robot` its driver's topics.
+    pub fn open(
+        domain: u16,
+        only: Option<IpAddr>,
+        control: bool,
+        robot: Option<&Ros2RobotConfig>,
+    ) -> Result<Self> {
         let mut builder = rustdds::DomainParticipantBuilder::new(domain);
         if let Some(address) = only {
             builder = builder.with_only_networks([address]);
@@ -134,8 +182,26 @@ impl Graph {
         } else {
             None
         };
+        let driver = match robot {
+            Some(r) => Some(Driver {
+                joint_states: {
+                    let t =
+                        topic_of::<JointState>(&mut node, &r.joint_states_topic, &sensor_data())?;
+                    node.create_subscription::<JointState>(&t, None)
+                        .map_err(|e| anyhow!("subscribe to {}: {e:?}", r.joint_states_topic))?
+                },
+                joint_states_topic: r.joint_states_topic.clone(),
+                command: Out::open(&mut node, &r.command_topic, reliable())?,
+                undecodable: 0,
+            }),
+            None => None,
+        };
+        let joint_states = match driver {
+            Some(_) => None,
+            None => Some(Out::open(&mut node, "/joint_states", sensor_data())?),
+        };
         Ok(Self {
-            joint_states: Out::open(&mut node, "/joint_states", sensor_data())?,
+            joint_states,
             tf: Out::open(&mut node, "/tf", sensor_data())?,
             tf_static: Out::open(&mut node, "/tf_static", latched())?,
             robot_description: Out::open(&mut node, "/robot_description", latched())?,
@@ -143,6 +209,7 @@ impl Graph {
             targets: Out::open(&mut node, "/needle_bridge/targets", latched())?,
             diagnostics: Out::open(&mut node, "/diagnostics", reliable())?,
             control,
+            driver,
             _node: node,
             _context: context,
         })
@@ -202,21 +269,28 @@ impl Graph {
     }
 
     /// Messages published, by topic.
-    pub fn published_by_topic(&self) -> BTreeMap<&'static str, u64> {
-        [
-            (self.joint_states.topic, self.joint_states.published),
-            (self.tf.topic, self.tf.published),
-            (self.tf_static.topic, self.tf_static.published),
+    pub fn published_by_topic(&self) -> BTreeMap<String, u64> {
+        let count = |o: &Out<_>| (o.topic.clone(), o.published);
+        let mut counts: BTreeMap<String, u64> = [
+            count(&self.tf),
+            count(&self.tf_static),
             (
-                self.robot_description.topic,
+                self.robot_description.topic.clone(),
                 self.robot_description.published,
             ),
-            (self.end_effector.topic, self.end_effector.published),
-            (self.targets.topic, self.targets.published),
-            (self.diagnostics.topic, self.diagnostics.published),
+            (self.end_effector.topic.clone(), self.end_effector.published),
+            (self.targets.topic.clone(), self.targets.published),
+            (self.diagnostics.topic.clone(), self.diagnostics.published),
         ]
         .into_iter()
-        .collect()
+        .collect();
+        if let Some(j) = &self.joint_states {
+            counts.insert(j.topic.clone(), j.published);
+        }
+        if let Some(d) = &self.driver {
+            counts.insert(d.command.topic.clone(), d.command.published);
+        }
+        counts
     }
 }
 

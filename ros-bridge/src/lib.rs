@@ -12,6 +12,8 @@
 //! - [`view`]: what the loop's samples become on `/joint_states`, `/tf`,
 //!   `/end_effector_pose`, `/needle_bridge/targets` and `/diagnostics`;
 //! - [`bag`]: the run as a ROS 2 bag in MCAP;
+//! - [`robot`]: a real robot's ros2_control driver as the loop's encoders and
+//!   its setpoints as the driver's command (`--robot`);
 //! - [`control`]: `/desired_position` and `/desired_command` as navigation
 //!   commands to the controller (`--ros2-control`).
 //!
@@ -22,5 +24,6 @@ pub mod bag;
 pub mod control;
 pub mod frames;
 pub mod msg;
+pub mod robot;
 pub mod urdf;
 pub mod view;

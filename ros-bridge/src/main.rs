@@ -16,6 +16,7 @@ use formats::calibration::Calibration;
 use robot_model::{ExitAngle, Joints, RobotConfig};
 use ros_bridge::control::RosControl;
 use ros_bridge::frames::{RosClock, name};
+use ros_bridge::robot::DriverLink;
 use ros_bridge::urdf::{SpeedLimits, robot_description};
 use ros_bridge::view::{Arrival, RosView, ViewConfig, hop};
 use shared_types::clock::{monotonic_ns, wall_minus_monotonic_ns};
@@ -29,6 +30,9 @@ use transport::services::{IoxLink, IoxSource, Outbox, ProcessArgs, stop_requeste
 
 /// Longest wait for the loop's samples before DDS's subscriptions are read.
 const TICK: Duration = Duration::from_millis(5);
+/// The same with a robot driver, whose readings arrive on DDS: they wait
+/// at most this long to become the loop's encoder readings.
+const ROBOT_TICK: Duration = Duration::from_millis(1);
 /// The system clock moved against the monotonic one by more than this
 /// (ns): its offset is measured again.
 const CLOCK_DRIFT_NS: i64 = 1_000_000;
@@ -40,9 +44,12 @@ const CLOCK_DRIFT_NS: i64 = 1_000_000;
     about = "needle-bridge on ROS 2 over DDS: /joint_states, /tf, /tf_static, /robot_description, /end_effector_pose, /needle_bridge/targets and /diagnostics; with --control, /desired_position and /desired_command"
 )]
 struct Cli {
-    /// Calibration JSON (from `registration calibrate`): the robot base and exit angle.
-    #[arg(long)]
-    calibration: PathBuf,
+    /// Calibration JSON (from `registration calibrate`): the robot base and
+    /// exit angle. Without it (a robot being calibrated, with --robot) the
+    /// robot base is taken as the scanner's frame and the exit angle as
+    /// the configuration's, and the bridge says so.
+    #[arg(long, required_unless_present = "robot")]
+    calibration: Option<PathBuf>,
     /// Robot configuration (TOML): the limits, [zframe], [needle], the stale timeout.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -54,6 +61,13 @@ struct Cli {
     /// bridge only publishes.
     #[arg(long)]
     control: bool,
+    /// Drive a real robot through its ros2_control driver, as `[ros2]` in
+    /// --config maps it: the driver's joint states become the loop's
+    /// encoder readings, and the controller's setpoints its position
+    /// command (std_msgs/Float64MultiArray). The bridge then publishes no
+    /// /joint_states of its own.
+    #[arg(long)]
+    robot: bool,
     /// Let DDS use every network interface. Without it DDS stays on the
     /// loopback interface: control over DDS reaches whatever shares the
     /// domain, so the network must be asked for.
@@ -108,23 +122,37 @@ fn domain_id(cli: &Cli) -> Result<u16> {
 
 /// What the bridge needs of the robot, read from the files.
 struct Robot {
-    calibration: Calibration,
+    scanner_from_robot: nalgebra::Isometry3<f64>,
     config: RobotConfig,
     robot: robot_model::Robot,
 }
 
 fn robot(cli: &Cli) -> Result<Robot> {
-    let calibration = Calibration::read_file(&cli.calibration)?;
     let config = RobotConfig::read_file(cli.config.as_deref())?;
-    let exit_angle = ExitAngle::from_radians(calibration.exit_angle_rad)
-        .with_context(|| format!("{}: exit angle", cli.calibration.display()))?;
+    let (scanner_from_robot, exit_angle) = match &cli.calibration {
+        Some(path) => {
+            let calibration = Calibration::read_file(path)?;
+            let exit_angle = ExitAngle::from_radians(calibration.exit_angle_rad)
+                .with_context(|| format!("{}: exit angle", path.display()))?;
+            (calibration.scanner_from_robot, exit_angle)
+        }
+        None => {
+            eprintln!(
+                "ros-bridge: no calibration: robot_base is the scanner's frame and the exit angle the configuration's, until the robot is calibrated"
+            );
+            (
+                nalgebra::Isometry3::identity(),
+                config.exit_angle().context("robot configuration")?,
+            )
+        }
+    };
     // The insertion travels down to the park position with a needle model.
     let robot = config
         .with_needle_travel()
         .and_then(|c| c.robot_with_exit_angle(exit_angle))
         .context("robot configuration")?;
     Ok(Robot {
-        calibration,
+        scanner_from_robot,
         config,
         robot,
     })
@@ -149,26 +177,19 @@ fn run(cli: &Cli) -> Result<()> {
             diagnostics_every_ns: 1_000_000_000,
         },
         clock,
-        robot.calibration.scanner_from_robot,
+        robot.scanner_from_robot,
         robot.robot.exit_angle(),
     );
     let control = cli.control.then(|| control(&robot));
+    let driver = cli
+        .robot
+        .then(|| DriverLink::new(robot.config.ros2.clone()));
 
     let placed = cli.process.place()?;
     let services = cli.process.services();
     let _cleanup = transport::services::RemoveOnDrop(services.clone());
     let mut link = IoxLink::new(&services, "ros-bridge", cli.process.wait)?;
-    let mut ports = Ports {
-        joint_states: link.source::<JointState>(&services.joint_states())?,
-        poses: link.source::<PoseEstimate>(&services.poses())?,
-        setpoints: link.polled::<JointSetpoint>(&services.setpoints())?,
-        events: link.polled::<TargetEvent>(&services.target_events())?,
-        drive_events: link.polled::<DriveEvent>(&services.drive_events())?,
-        commands: match control {
-            Some(_) => Some(link.sink::<NavigationCommand>(&services.navigation())?),
-            None => None,
-        },
-    };
+    let mut ports = Ports::open(&mut link, &services, cli.robot, cli.control)?;
     let mut recorder = record::Recorder::open(cli.bag.as_deref())?;
     let markers = if recorder.recording() {
         Some(link.polled::<MarkerSample>(&services.markers())?)
@@ -184,6 +205,8 @@ fn run(cli: &Cli) -> Result<()> {
     let mut relay = Relay {
         view,
         control,
+        driver,
+        driver_readings: Vec::new(),
         graph,
         recorder,
         markers,
@@ -224,7 +247,12 @@ fn graph(
             }
         );
     }
-    let mut graph = dds::Graph::open(domain, only, cli.control)?;
+    let mut graph = dds::Graph::open(
+        domain,
+        only,
+        cli.control,
+        cli.robot.then_some(&robot.config.ros2),
+    )?;
     graph.publish_static(
         &static_transforms(robot, clock)?,
         &description(robot),
@@ -239,6 +267,14 @@ fn graph(
             ""
         }
     );
+    if cli.robot {
+        let r = &robot.config.ros2;
+        let names: Vec<&str> = r.joints.iter().map(|j| j.name.as_str()).collect();
+        eprintln!(
+            "ros-bridge: driving the robot: its readings from {}, its command on {} (joints {names:?})",
+            r.joint_states_topic, r.command_topic
+        );
+    }
     Ok(graph)
 }
 
@@ -246,7 +282,7 @@ fn control(robot: &Robot) -> RosControl {
     let needle = robot.config.needle.as_ref();
     RosControl::new(
         robot.robot,
-        robot.calibration.scanner_from_robot,
+        robot.scanner_from_robot,
         needle.is_some(),
         needle.map_or(
             robot.robot.workspace().insertion_mm.lo(),
@@ -287,7 +323,10 @@ fn description(robot: &Robot) -> String {
 
 /// The loop's streams the bridge reads, and where its commands go.
 struct Ports {
-    joint_states: IoxSource<JointState>,
+    /// The encoders, unless this process is them (a robot driver).
+    joint_states: Option<IoxSource<JointState>>,
+    /// The driver's readings out to the loop, with a robot driver.
+    encoders: Option<Outbox<JointState>>,
     poses: IoxSource<PoseEstimate>,
     setpoints: IoxSource<JointSetpoint>,
     events: IoxSource<TargetEvent>,
@@ -295,9 +334,49 @@ struct Ports {
     commands: Option<Outbox<NavigationCommand>>,
 }
 
+impl Ports {
+    /// The loop's services. With a robot driver this process is the
+    /// encoders, and the driver waits on the setpoints: they wake it.
+    fn open(
+        link: &mut IoxLink,
+        services: &transport::services::Services,
+        robot: bool,
+        control: bool,
+    ) -> Result<Self> {
+        Ok(Ports {
+            joint_states: if robot {
+                None
+            } else {
+                Some(link.source::<JointState>(&services.joint_states())?)
+            },
+            encoders: if robot {
+                Some(link.sink::<JointState>(&services.joint_states())?)
+            } else {
+                None
+            },
+            poses: link.source::<PoseEstimate>(&services.poses())?,
+            setpoints: if robot {
+                link.source::<JointSetpoint>(&services.setpoints())?
+            } else {
+                link.polled::<JointSetpoint>(&services.setpoints())?
+            },
+            events: link.polled::<TargetEvent>(&services.target_events())?,
+            drive_events: link.polled::<DriveEvent>(&services.drive_events())?,
+            commands: if control {
+                Some(link.sink::<NavigationCommand>(&services.navigation())?)
+            } else {
+                None
+            },
+        })
+    }
+}
+
 struct Relay {
     view: RosView,
     control: Option<RosControl>,
+    /// The robot's driver, with `--robot`.
+    driver: Option<DriverLink>,
+    driver_readings: Vec<ros_bridge::msg::JointState>,
     graph: dds::Graph,
     recorder: record::Recorder,
     /// The marker samples, when a bag is recorded.
@@ -313,6 +392,9 @@ impl Relay {
     /// it sleeps instead of waking on every reading (on two cores a process
     /// woken at 1 kHz costs the loop), then listens for a fresh one.
     fn wait(&mut self, wake: &mut impl Waker) -> Result<(Wait, Arrival)> {
+        if self.driver.is_some() {
+            return Ok((wake.wait(ROBOT_TICK)?, Arrival::Fresh));
+        }
         let quiet = self
             .view
             .next_joint_slot_ns()
@@ -359,22 +441,27 @@ impl Relay {
     /// The loop's samples into the view (and the control), and out to DDS.
     fn take_loop(&mut self, ports: &mut Ports, arrival: Arrival) -> Result<()> {
         self.drained_joints.clear();
-        while let Some(j) = ports.joint_states.try_receive()? {
-            self.drained_joints.push(j);
+        if let Some(joint_states) = ports.joint_states.as_mut() {
+            while let Some(j) = joint_states.try_receive()? {
+                self.drained_joints.push(j);
+            }
+            if joint_states.take_new_publishers() > 0 {
+                self.view.new_joint_stream();
+            }
         }
-        if ports.joint_states.take_new_publishers() > 0 {
-            self.view.new_joint_stream();
+        if let Some(encoders) = ports.encoders.as_mut() {
+            self.take_driver(encoders)?;
         }
         if let Some(out) = self
             .view
             .on_joint_states(&self.drained_joints, arrival, monotonic_ns())
         {
-            let acquired_ns = out.acquired_ns;
-            let recorder = &mut self.recorder;
-            self.graph.joint_states.publish(out.joint_state, recorder)?;
-            self.view
-                .encoders_to_ros
-                .record_between(acquired_ns, monotonic_ns());
+            if let Some(joint_states) = self.graph.joint_states.as_mut() {
+                joint_states.publish(out.joint_state, &mut self.recorder)?;
+                self.view
+                    .encoders_to_ros
+                    .record_between(out.acquired_ns, monotonic_ns());
+            }
             self.graph.tf.publish(out.tf, &mut self.recorder)?;
             self.graph
                 .end_effector
@@ -398,7 +485,42 @@ impl Relay {
             self.drained_setpoints.push(s);
         }
         self.view.on_setpoints(&self.drained_setpoints);
+        if let (Some(link), Some(driver)) = (self.driver.as_mut(), self.graph.driver.as_mut()) {
+            if let Some(command) = link.command(&self.drained_setpoints) {
+                driver.command.publish(command, &mut self.recorder)?;
+            }
+        }
         self.track(ports)?;
+        Ok(())
+    }
+
+    /// The driver's readings, as they arrived, into the bag and out to the
+    /// loop as encoder readings (and into `drained_joints` for the view).
+    fn take_driver(&mut self, encoders: &mut Outbox<JointState>) -> Result<()> {
+        let (Some(link), Some(driver)) = (self.driver.as_mut(), self.graph.driver.as_mut()) else {
+            return Ok(());
+        };
+        self.driver_readings.clear();
+        driver.take_readings(&mut self.driver_readings);
+        let clock = self.view.clock();
+        for reading in &self.driver_readings {
+            self.recorder.record(&driver.joint_states_topic, reading);
+            match link.on_joint_state(reading, clock, monotonic_ns()) {
+                Ok(j) => {
+                    encoders.send(j)?;
+                    self.drained_joints.push(j);
+                }
+                Err(why) => {
+                    // The first of each reason is said; all are counted.
+                    if link.counts.refused.get(why.key()) == Some(&1) {
+                        eprintln!(
+                            "ros-bridge: {} reading refused: {why}",
+                            driver.joint_states_topic
+                        );
+                    }
+                }
+            }
+        }
         Ok(())
     }
 
@@ -465,6 +587,10 @@ impl Relay {
             "poses": self.view.pose_counts,
             "topics": self.graph.published_by_topic(),
             "bag": self.recorder.finish(),
+            "driver": self.driver.as_ref().map(|d| serde_json::json!({
+                "counts": d.counts,
+                "undecodable": self.graph.driver.as_ref().map_or(0, |g| g.undecodable),
+            })),
             "control": self.control.as_ref().map(|c| serde_json::json!({
                 "accepted": c.accepted,
                 "refused": c.refused,

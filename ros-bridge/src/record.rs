@@ -44,7 +44,7 @@ impl Recorder {
     /// Writes `message` on `topic`, logged at the system clock's now. A
     /// bag that cannot be written (a full disk) is closed with a warning,
     /// and the stats say why; the bridge goes on.
-    pub fn record<M: RosType + Serialize>(&mut self, topic: &'static str, message: &M) {
+    pub fn record<M: RosType + Serialize>(&mut self, topic: &str, message: &M) {
         let Some(bag) = self.bag.as_mut() else {
             return;
         };

@@ -1,0 +1,375 @@
+//! A real robot through its ros2_control driver (`ros-bridge --robot`):
+//! the driver's `/joint_states` (a `joint_state_broadcaster`) become the
+//! loop's encoder readings, and the controller's setpoints become the
+//! driver's position command (a `forward_command_controller`'s
+//! std_msgs/Float64MultiArray), both through the `[ros2]` mapping of names,
+//! signs and offsets.
+//!
+//! The readings are stamped with the driver's own stamp (its acquisition,
+//! as ROS time) where that is plausible on this host's clock: not in the
+//! future and not older than [`MAX_STAMP_AGE_NS`]. Otherwise, a driver on
+//! another host with its clock off, they are stamped on arrival and
+//! counted so.
+
+use std::collections::BTreeMap;
+
+use robot_model::{Joint, Ros2RobotConfig};
+use shared_types::wire::{JointSetpoint, JointState, SetpointStatus};
+
+use crate::frames::RosClock;
+use crate::msg::{self, Float64MultiArray};
+
+/// A driver's stamp older than this at arrival is not believed (ns).
+pub const MAX_STAMP_AGE_NS: u64 = 1_000_000_000;
+/// Nor one more than this ahead of this host's clock (ns).
+pub const MAX_STAMP_LEAD_NS: u64 = 5_000_000;
+
+/// Why a driver's reading did not become an encoder reading.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ReadingRefused {
+    /// It names none of the configured joints, or none with a finite position.
+    #[error("names none of the joints {expected:?} with a finite position (it names {named:?})")]
+    NoJoint {
+        /// The configured driver names.
+        expected: Vec<String>,
+        /// The names it carries.
+        named: Vec<String>,
+    },
+    /// Its names and positions differ in number.
+    #[error("{names} names against {positions} positions")]
+    Mismatched {
+        /// How many names.
+        names: usize,
+        /// How many positions.
+        positions: usize,
+    },
+}
+
+impl ReadingRefused {
+    /// The reason's key in the stats.
+    pub fn key(&self) -> &'static str {
+        match self {
+            ReadingRefused::NoJoint { .. } => "no_configured_joint",
+            ReadingRefused::Mismatched { .. } => "names_and_positions_differ",
+        }
+    }
+}
+
+/// What became of the driver's readings and of the commands.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct DriverCounts {
+    /// Readings taken from DDS.
+    pub received: u64,
+    /// Readings published to the loop as encoder readings.
+    pub published: u64,
+    /// Of those, missing one or two of the joints.
+    pub partial: u64,
+    /// Of those, stamped on arrival (the driver's stamp implausible).
+    pub stamped_on_arrival: u64,
+    /// Readings refused, by reason.
+    pub refused: BTreeMap<&'static str, u64>,
+    /// Commands sent to the driver.
+    pub commands_sent: u64,
+    /// Setpoints drained but overtaken by a newer one in the same step.
+    pub setpoints_superseded: u64,
+    /// Setpoints not sent while the drives were off (EMERGENCY).
+    pub setpoints_withheld: u64,
+}
+
+/// The mapping between the driver and the loop, and its account.
+#[derive(Debug, Clone)]
+pub struct DriverLink {
+    config: Ros2RobotConfig,
+    seq: u64,
+    /// The last reading, ours (mm, rad, mm), for a stop where the drives are.
+    last_joints: Option<[f64; 3]>,
+    drives_off: bool,
+    /// The account so far.
+    pub counts: DriverCounts,
+}
+
+impl DriverLink {
+    /// A link through this (checked) mapping.
+    pub fn new(config: Ros2RobotConfig) -> Self {
+        Self {
+            config,
+            seq: 0,
+            last_joints: None,
+            drives_off: false,
+            counts: DriverCounts::default(),
+        }
+    }
+
+    /// The driver's reading as an encoder reading of the loop, arrived at
+    /// `now_ns` (monotonic); refused, and counted, if it carries none of
+    /// the joints.
+    pub fn on_joint_state(
+        &mut self,
+        reading: &msg::JointState,
+        clock: RosClock,
+        now_ns: u64,
+    ) -> Result<JointState, ReadingRefused> {
+        self.counts.received += 1;
+        let refused = |counts: &mut DriverCounts, why: ReadingRefused| {
+            *counts.refused.entry(why.key()).or_default() += 1;
+            Err(why)
+        };
+        if reading.name.len() != reading.position.len() {
+            let why = ReadingRefused::Mismatched {
+                names: reading.name.len(),
+                positions: reading.position.len(),
+            };
+            return refused(&mut self.counts, why);
+        }
+        let mut joints = [0.0; 3];
+        let mut known_mask = 0;
+        for driver in &self.config.joints {
+            let i = driver.joint.index();
+            let value = reading
+                .name
+                .iter()
+                .position(|n| *n == driver.name)
+                .map(|k| reading.position[k])
+                .filter(|v| v.is_finite());
+            if let Some(v) = value {
+                joints[i] = driver.from_driver(v);
+                known_mask |= 1 << i;
+            }
+        }
+        if known_mask == 0 {
+            let why = ReadingRefused::NoJoint {
+                expected: self.config.joints.iter().map(|j| j.name.clone()).collect(),
+                named: reading.name.clone(),
+            };
+            return refused(&mut self.counts, why);
+        }
+        let stamped = clock.monotonic_ns(&reading.header.stamp);
+        let plausible = stamped <= now_ns + MAX_STAMP_LEAD_NS
+            && now_ns.saturating_sub(stamped) <= MAX_STAMP_AGE_NS;
+        let acquired_ns = if plausible {
+            stamped.min(now_ns)
+        } else {
+            self.counts.stamped_on_arrival += 1;
+            now_ns
+        };
+        if known_mask != JointState::ALL_KNOWN {
+            self.counts.partial += 1;
+        } else {
+            self.last_joints = Some(joints);
+        }
+        self.seq += 1;
+        self.counts.published += 1;
+        Ok(JointState {
+            seq: self.seq,
+            acquired_ns,
+            source_t_ns: acquired_ns,
+            joints,
+            known_mask,
+            drive_flags: JointState::DRIVEN,
+        })
+    }
+
+    /// The command for the newest of `setpoints` (the others are
+    /// superseded: a position controller wants only where to be now).
+    /// EMERGENCY (`drives_off`) sends the drives' last reading once, so
+    /// they stop where they are, and nothing after until `drives_on`.
+    pub fn command(&mut self, setpoints: &[JointSetpoint]) -> Option<Float64MultiArray> {
+        let newest = setpoints.last()?;
+        self.counts.setpoints_superseded += setpoints.len() as u64 - 1;
+        let status = newest.status();
+        let joints = match status {
+            Some(SetpointStatus::DrivesOff) => {
+                if self.drives_off {
+                    self.counts.setpoints_withheld += 1;
+                    return None;
+                }
+                self.drives_off = true;
+                self.last_joints.unwrap_or(newest.joints)
+            }
+            _ if self.drives_off && status != Some(SetpointStatus::DrivesOn) => {
+                self.counts.setpoints_withheld += 1;
+                return None;
+            }
+            _ => {
+                self.drives_off = false;
+                newest.joints
+            }
+        };
+        self.counts.commands_sent += 1;
+        Some(self.driver_command(&joints))
+    }
+
+    /// Ours (mm, rad, mm) as the driver's command, in its joints' order.
+    pub fn driver_command(&self, joints: &[f64; 3]) -> Float64MultiArray {
+        Float64MultiArray {
+            layout: msg::MultiArrayLayout::default(),
+            data: self
+                .config
+                .joints
+                .iter()
+                .map(|d| d.to_driver(joints[d.joint.index()]))
+                .collect(),
+        }
+    }
+
+    /// The driver's name of `joint`.
+    pub fn driver_name(&self, joint: Joint) -> &str {
+        self.config
+            .driver_joint(joint)
+            .map_or(joint.name(), |d| d.name.as_str())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::msg::Header;
+    use robot_model::DriverJoint;
+
+    fn mapping() -> Ros2RobotConfig {
+        let joint = |name: &str, joint, sign, offset_m_or_rad| DriverJoint {
+            name: name.into(),
+            joint,
+            sign,
+            offset_m_or_rad,
+        };
+        Ros2RobotConfig {
+            joints: vec![
+                joint("feed", Joint::Insertion, 1.0, 0.0),
+                joint("slide", Joint::Translation, -1.0, 0.01),
+                joint("turn", Joint::Rotation, 1.0, 0.0),
+            ],
+            ..Ros2RobotConfig::default()
+        }
+    }
+
+    const CLOCK: RosClock = RosClock {
+        wall_minus_monotonic_ns: 1_000_000_000_000,
+    };
+
+    fn reading(stamp_mono_ns: u64, names: &[&str], positions: &[f64]) -> msg::JointState {
+        msg::JointState {
+            header: Header {
+                stamp: CLOCK.stamp(stamp_mono_ns),
+                frame_id: String::new(),
+            },
+            name: names.iter().map(|s| s.to_string()).collect(),
+            position: positions.to_vec(),
+            ..msg::JointState::default()
+        }
+    }
+
+    #[test]
+    fn a_reading_maps_names_signs_and_offsets_and_keeps_its_stamp() {
+        let mut link = DriverLink::new(mapping());
+        let now = 50_000_000_000;
+        let r = reading(
+            now - 2_000_000,
+            &["turn", "slide", "feed", "other"],
+            &[0.1, 0.0, 0.05, 9.0],
+        );
+        let j = link.on_joint_state(&r, CLOCK, now).expect("reading");
+        assert_eq!(j.known_mask, JointState::ALL_KNOWN);
+        assert!((j.joints[0] - 10.0).abs() < 1e-9, "{:?}", j.joints);
+        assert!((j.joints[1] - 0.1).abs() < 1e-12);
+        assert!((j.joints[2] - 50.0).abs() < 1e-9);
+        assert_eq!(j.acquired_ns, now - 2_000_000);
+        assert_eq!(j.drive_flags, JointState::DRIVEN);
+        // The command goes back in the driver's order and units.
+        let c = link.driver_command(&j.joints);
+        assert!(
+            (c.data[0] - 0.05).abs() < 1e-12
+                && c.data[1].abs() < 1e-12
+                && (c.data[2] - 0.1).abs() < 1e-12
+        );
+    }
+
+    #[test]
+    fn an_implausible_stamp_is_replaced_by_arrival_and_bad_readings_are_counted() {
+        let mut link = DriverLink::new(mapping());
+        let now = 50_000_000_000;
+        let j = link
+            .on_joint_state(&reading(now + 1_000_000_000, &["turn"], &[0.2]), CLOCK, now)
+            .expect("partial reading");
+        assert_eq!((j.acquired_ns, j.known_mask), (now, 0b010));
+        let e = link
+            .on_joint_state(&reading(now, &["x"], &[1.0]), CLOCK, now)
+            .unwrap_err();
+        assert!(e.to_string().contains("\"feed\""), "{e}");
+        let e = link
+            .on_joint_state(&reading(now, &["turn"], &[]), CLOCK, now)
+            .unwrap_err();
+        assert_eq!(e.key(), "names_and_positions_differ");
+        assert!(
+            link.on_joint_state(&reading(now, &["turn"], &[f64::NAN]), CLOCK, now)
+                .is_err()
+        );
+        let c = &link.counts;
+        assert_eq!(
+            (c.received, c.published, c.partial, c.stamped_on_arrival),
+            (4, 1, 1, 1)
+        );
+        assert_eq!(c.refused["no_configured_joint"], 2);
+        assert_eq!(c.refused["names_and_positions_differ"], 1);
+    }
+
+    #[test]
+    fn drives_off_stops_where_the_drives_are_and_sends_nothing_until_drives_on() {
+        let mut link = DriverLink::new(mapping());
+        let now = 50_000_000_000;
+        link.on_joint_state(
+            &reading(now, &["feed", "slide", "turn"], &[0.04, -0.01, 0.0]),
+            CLOCK,
+            now,
+        )
+        .expect("reading");
+        let setpoint = |status: SetpointStatus, t: f64| JointSetpoint {
+            seq: 1,
+            source_seq: 0,
+            acquired_ns: 0,
+            registered_ns: 0,
+            encoders_ns: 0,
+            commanded_ns: now,
+            joints: [t, 0.0, 40.0],
+            predicted_joints: [t, 0.0, 40.0],
+            target_scanner_mm: [0.0; 3],
+            predicted_tip_error_mm: 0.0,
+            target_id: 1,
+            status: status as u32,
+        };
+        let c = link
+            .command(&[
+                setpoint(SetpointStatus::Servo, 5.0),
+                setpoint(SetpointStatus::Servo, 6.0),
+            ])
+            .expect("command");
+        assert!((c.data[1] - (0.01 - 0.006)).abs() < 1e-12);
+        assert_eq!(link.counts.setpoints_superseded, 1);
+        // Off: the last reading (translation 20 mm), once.
+        let c = link
+            .command(&[setpoint(SetpointStatus::DrivesOff, 7.0)])
+            .expect("stop");
+        assert!((c.data[1] - (0.01 - 0.020)).abs() < 1e-12, "{:?}", c.data);
+        assert!(
+            link.command(&[setpoint(SetpointStatus::DrivesOff, 7.0)])
+                .is_none()
+        );
+        assert!(
+            link.command(&[setpoint(SetpointStatus::Servo, 8.0)])
+                .is_none()
+        );
+        assert!(
+            link.command(&[setpoint(SetpointStatus::DrivesOn, 9.0)])
+                .is_some()
+        );
+        assert!(
+            link.command(&[setpoint(SetpointStatus::Servo, 9.5)])
+                .is_some()
+        );
+        assert_eq!(
+            (link.counts.commands_sent, link.counts.setpoints_withheld),
+            (4, 2)
+        );
+        assert!(link.command(&[]).is_none());
+    }
+}
