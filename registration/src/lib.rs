@@ -11,7 +11,7 @@
 //! refuses, with a status, what the gates do not trust.
 //! *Once*, [`calibrate`] finds the robot frame R in scanner coordinates,
 //! and [`temporal::estimate_delay`] how late tracking is against the
-//! encoders.
+//! encoders; [`motion`] plans the motions a real robot's calibration records.
 //!
 //! A process crate: it stands on the ground floor (`shared-types`, `formats`,
 //! `transport`, `robot-model`) and on no other process crate.
@@ -41,6 +41,7 @@ mod compare;
 pub mod fit;
 mod frame;
 mod gate;
+pub mod motion;
 mod pose;
 pub mod service;
 pub mod temporal;
