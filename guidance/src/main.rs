@@ -1,7 +1,9 @@
 //! `guidance`: flags in, a call to the launcher or the benchmark, an exit
 //! code out.
 
+mod calibrate;
 mod grid;
+mod live_robot;
 mod run;
 
 use clap::{Parser, Subcommand};
@@ -19,9 +21,14 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
-    /// Calibrate the simulated robot, then run the loop on the targets until
-    /// every one is done (or the duration), and report.
-    Run(run::RunArgs),
+    /// Calibrate the simulated robot (or take a real robot's calibration,
+    /// --robot ros2), then run the loop on the targets until every one is
+    /// done (or the duration), and report.
+    Run(Box<run::RunArgs>),
+    /// Calibrate a real robot (--robot ros2) through its driver and a live
+    /// tracker: rotation sweeps at several translations and the needle at
+    /// several depths, driven and recorded, then `registration calibrate`.
+    Calibrate(calibrate::CalibrateArgs),
     /// Benchmark the pipeline's latency over iceoryx2, crossbeam, Unix sockets
     /// and TCP, side by side in one run.
     Bench(bench::command::BenchArgs),
@@ -40,6 +47,7 @@ const EXIT_UNCLEAN: u8 = 2;
 fn main() -> std::process::ExitCode {
     let result = match Cli::parse().command {
         Cmd::Run(args) => run::run(&args),
+        Cmd::Calibrate(args) => calibrate::calibrate(&args).map(|()| true),
         Cmd::Bench(args) => bench::command::bench(&args).map(|()| true),
         Cmd::Grid(args) => grid::grid(&args).map(|()| true),
         Cmd::BenchStage(args) => bench::command::stage_process(&args).map(|()| true),

@@ -24,6 +24,8 @@ use shared_types::wire::{
     JointSetpoint, JointState, MarkerSample, PoseEstimate, SetpointStatus, TargetEvent,
 };
 use tracker_feed::timing::{ScannerArgs, Stamps};
+
+use crate::live_robot::{self, RobotKind, TrackerSource};
 use transport::link::Source;
 use transport::placement::{KeepAwake, PipelineIdle, Placement};
 use transport::services::{
@@ -32,6 +34,23 @@ use transport::services::{
 
 #[derive(clap::Args)]
 pub struct RunArgs {
+    /// The robot: the simulated one (`sim`), or a real robot through its
+    /// ros2_control driver over DDS (`ros2`: `[ros2]` in --config maps its
+    /// joints), tracked by --tracker, calibrated by `guidance calibrate
+    /// --robot ros2` (--calibration). With `ros2` no plant is simulated,
+    /// so the report has no true errors.
+    #[arg(long, value_enum, default_value_t = RobotKind::Sim)]
+    robot: RobotKind,
+    /// Where the markers come from with --robot ros2: `igtl:HOST:PORT`, an
+    /// OpenIGTLink tracker server (the scanner's, or PlusServer), the tools
+    /// named by `[tracker]` in --config.
+    #[arg(long, value_name = "igtl:HOST:PORT")]
+    tracker: Option<TrackerSource>,
+    /// The robot's calibration (from `guidance calibrate --robot ros2`, or
+    /// `registration calibrate`), with --robot ros2; the simulated robot is
+    /// calibrated by the run itself.
+    #[arg(long, value_name = "FILE")]
+    calibration: Option<PathBuf>,
     /// Stop after this many seconds even if targets remain (default 120 s;
     /// serving the navigation, `--igtl-control` without `--targets`, until
     /// Ctrl-C).
@@ -191,14 +210,36 @@ pub struct RunArgs {
     /// /needle_bridge/markers. Starts the ROS bridge (DDS on loopback).
     #[arg(long, value_name = "FILE.mcap")]
     bag: Option<PathBuf>,
-    /// Let DDS use every network interface (with --ros2). Without it DDS
+    /// Let DDS use every network interface (with --ros2 or --robot ros2:
+    /// a driver on another host). Without it DDS
     /// stays on loopback: control over DDS reaches whatever shares the domain.
-    #[arg(long, requires = "ros2")]
+    #[arg(long)]
     ros2_network: bool,
     /// Address the OpenIGTLink server listens on (loopback by default:
     /// anything else exposes the robot's control to the network).
     #[arg(long, default_value_t = std::net::IpAddr::V4(std::net::Ipv4Addr::LOCALHOST), requires = "igtl")]
     bind: std::net::IpAddr,
+}
+
+/// A real robot's run: a live tracker, a calibration of its own, and the
+/// tracker's delay said (its stamps are of arrival); nothing simulated.
+fn check_live_robot(args: &RunArgs, config: &RobotConfig) -> Result<()> {
+    live_robot::check(config, args.tracker.as_ref(), args.config.as_deref())?;
+    let Some(calibration) = &args.calibration else {
+        bail!(
+            "--robot ros2 needs --calibration FILE: calibrate the robot first (guidance calibrate --robot ros2)"
+        );
+    };
+    formats::calibration::Calibration::read_file(calibration).context("--calibration")?;
+    if args.tracking_delay_ms.is_none() {
+        bail!(
+            "--robot ros2 needs --tracking-delay-ms: a live tracker's samples are stamped on arrival, its latency unknown to the loop"
+        );
+    }
+    if !args.faults.is_empty() {
+        bail!("--fault injects into the simulated robot; --robot ros2 simulates none");
+    }
+    Ok(())
 }
 
 /// How long a run with targets lasts at most, unless --duration says.
@@ -236,15 +277,25 @@ pub fn run(args: &RunArgs) -> Result<bool> {
     std::fs::create_dir_all(&dir)
         .with_context(|| format!("cannot create run directory {}", dir.display()))?;
     let binaries = Binaries::beside_this_executable()?;
-    let calibrated = calibrate_simulated_robot(&binaries, &dir, &config).inspect_err(|_| {
-        eprintln!("guidance: logs and recordings in {}", dir.display());
-    })?;
-    eprintln!("guidance: {}", calibrated.summary());
+    let calibrated = match &args.calibration {
+        Some(file) => Calibrated {
+            calibration: file.clone(),
+            sweeps: Vec::new(),
+            errors_vs_truth: serde_json::Value::Null,
+        },
+        None => {
+            let c = calibrate_simulated_robot(&binaries, &dir, &config).inspect_err(|_| {
+                eprintln!("guidance: logs and recordings in {}", dir.display());
+            })?;
+            eprintln!("guidance: {}", c.summary());
+            c
+        }
+    };
 
     // Stamps of arrival are late by the tracker's delay: measured here
-    // unless the user says it.
+    // unless the user says it (as they must for a live tracker).
     let timed = match (args.scanner.stamps, args.tracking_delay_ms) {
-        (Stamps::Arrival, None) => {
+        (Stamps::Arrival, None) if args.robot == RobotKind::Sim => {
             let timed = time_simulated_tracker(
                 &binaries,
                 &dir,
@@ -335,6 +386,11 @@ fn transmissions_for(
     if args.no_transmissions {
         return Ok(none("off"));
     }
+    // A real robot's are measured by `registration temporal-calibrate` on
+    // a recording of it stepping, and given with --transmissions.
+    if args.robot == RobotKind::Ros2 {
+        return Ok(none("not_measured"));
+    }
     if args.servo_mode() != ServoMode::Fused {
         return Ok(none("unused"));
     }
@@ -396,9 +452,10 @@ impl RunArgs {
         })
     }
 
-    /// Whether the run starts the ROS bridge: for the graph or for a bag.
+    /// Whether the run starts the ROS bridge: for the graph, for a bag, or
+    /// as a real robot's driver link.
     fn ros_bridge(&self) -> bool {
-        self.ros2 || self.bag.is_some()
+        self.ros2 || self.bag.is_some() || self.robot == RobotKind::Ros2
     }
 
     /// How the controller closes the loop.
@@ -412,6 +469,21 @@ impl RunArgs {
 }
 
 fn check_flags(args: &RunArgs, config: &RobotConfig) -> Result<()> {
+    if args.ros2_network && !args.ros_bridge() {
+        bail!(
+            "--ros2-network: no ROS bridge to put on the network (give --ros2, --bag or --robot ros2)"
+        );
+    }
+    match args.robot {
+        RobotKind::Ros2 => check_live_robot(args, config)?,
+        RobotKind::Sim => {
+            if args.tracker.is_some() || args.calibration.is_some() {
+                bail!(
+                    "--tracker and --calibration are for --robot ros2: the simulated robot has its own scanner and is calibrated by the run"
+                );
+            }
+        }
+    }
     if let Some(file) = &args.transmissions {
         controller::read_transmissions_file(file).context("--transmissions")?;
     }
@@ -679,6 +751,8 @@ struct ChildFlags {
     targets: Vec<String>,
     /// The controller's servo, tracking delay and transmissions.
     servo: Vec<String>,
+    /// The robot configuration, read.
+    robot_config: RobotConfig,
 }
 
 impl ChildFlags {
@@ -702,6 +776,7 @@ impl ChildFlags {
         };
         Ok(Self {
             run_dir: dir.to_path_buf(),
+            robot_config: RobotConfig::read_file(args.config.as_deref())?,
             calibration: path(&calibrated.calibration),
             config: args
                 .config
@@ -785,7 +860,11 @@ fn start_children(
     // the witness and the bridges on the poses; controller, the witness
     // and the ROS bridge on the joint states.
     let pose_subscribers = 2 + usize::from(args.igtl.is_some()) + usize::from(args.ros_bridge());
-    let joint_state_subscribers = 2 + usize::from(args.ros_bridge());
+    // A real robot's encoders are the ROS bridge's: it publishes them.
+    let joint_state_subscribers = match args.robot {
+        RobotKind::Sim => 2 + usize::from(args.ros_bridge()),
+        RobotKind::Ros2 => 2,
+    };
     children.wait_until(
         "wait for the pipeline to connect",
         START_UP_TIMEOUT,
@@ -796,24 +875,25 @@ fn start_children(
                 .map_err(|e| e.to_string())
         },
     )?;
-    children.spawn(
-        "tracker-feed",
-        [
-            vec![
-                "sim".into(),
-                // Registration and the launcher's witness.
-                "--wait-for-subscribers".into(),
-                "2".into(),
-            ],
-            args.scanner.to_args(),
-            args.faults
-                .iter()
-                .flat_map(|f| ["--fault".to_string(), f.to_string()])
-                .collect(),
-            flags.config.clone(),
-        ]
-        .concat(),
-    )?;
+    // Registration and the launcher's witness listen before the feed starts.
+    match (args.robot, &args.tracker) {
+        (RobotKind::Ros2, Some(tracker)) => {
+            live_robot::start_tracker_feed(children, &flags.robot_config, tracker, 2)?;
+        }
+        _ => children.spawn(
+            "tracker-feed",
+            [
+                vec!["sim".into(), "--wait-for-subscribers".into(), "2".into()],
+                args.scanner.to_args(),
+                args.faults
+                    .iter()
+                    .flat_map(|f| ["--fault".to_string(), f.to_string()])
+                    .collect(),
+                flags.config.clone(),
+            ]
+            .concat(),
+        )?,
+    }
     children.wait_until(
         "wait for the first marker sample",
         START_UP_TIMEOUT,
@@ -917,16 +997,15 @@ fn start_ros_bridge(
     flags: &ChildFlags,
     interrupted: &impl Fn() -> bool,
 ) -> Result<()> {
-    let ready_file = flags.run_dir.join("ros-ready");
-    let _ = std::fs::remove_file(&ready_file);
     let mut bridge_args = vec![
         "--calibration".to_string(),
         flags.calibration.clone(),
         "--joint-rate".into(),
         args.ros2_joint_rate.to_string(),
-        "--ready-file".into(),
-        ready_file.display().to_string(),
     ];
+    if args.robot == RobotKind::Ros2 {
+        bridge_args.extend(live_robot::ros_bridge_robot_args());
+    }
     if args.ros2_control {
         bridge_args.push("--control".into());
     }
@@ -940,13 +1019,7 @@ fn start_ros_bridge(
         bridge_args.extend(["--bag".into(), bag.display().to_string()]);
     }
     bridge_args.extend(flags.config.clone());
-    children.spawn("ros-bridge", bridge_args)?;
-    children.wait_until(
-        "ros-bridge on the ROS 2 graph",
-        START_UP_TIMEOUT,
-        interrupted,
-        || Ok(ready_file.exists()),
-    )?;
+    live_robot::start_ros_bridge(children, &flags.run_dir, bridge_args, interrupted)?;
     if args.serving() && args.ros2_control {
         eprintln!(
             "guidance: serving the ROS 2 graph: the robot waits for /desired_position; Ctrl-C ends the run"

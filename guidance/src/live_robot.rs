@@ -1,0 +1,152 @@
+//! A real robot and a live tracker, for `guidance run` and `guidance
+//! calibrate`: which robot (`--robot`), where its markers come from
+//! (`--tracker igtl:HOST:PORT`), and the children that stand in for the
+//! simulation (`tracker-feed igtl` with the `[tracker]` tools, `ros-bridge
+//! --robot` with the `[ros2]` mapping).
+
+use std::path::Path;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use formats::plus::MarkerSource;
+use guidance::supervisor::Supervisor;
+use robot_model::RobotConfig;
+
+/// How long start-up waits for the bridge and the first samples.
+pub const START_UP_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// Which robot a run drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RobotKind {
+    /// The simulated robot and scanner (`tracker-feed sim`).
+    Sim,
+    /// A real robot through its ros2_control driver over DDS (`[ros2]` in
+    /// --config), tracked by a live tracker (--tracker).
+    Ros2,
+}
+
+/// A live tracker: `igtl:HOST:PORT`, an OpenIGTLink server (a scanner's
+/// tracking, or PlusServer).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TrackerSource {
+    /// HOST:PORT.
+    pub address: String,
+}
+
+impl std::str::FromStr for TrackerSource {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.strip_prefix("igtl:") {
+            Some(address)
+                if address
+                    .rsplit_once(':')
+                    .is_some_and(|(h, p)| !h.is_empty() && p.parse::<u16>().is_ok()) =>
+            {
+                Ok(Self {
+                    address: address.to_string(),
+                })
+            }
+            _ => Err(format!(
+                "`{s}`: expected igtl:HOST:PORT (an OpenIGTLink tracker server, PlusServer's port is 18944)"
+            )),
+        }
+    }
+}
+
+/// The live robot's flags, checked against the configuration: the tracker
+/// and the `[tracker]` tools it needs.
+pub fn check(
+    config: &RobotConfig,
+    tracker: Option<&TrackerSource>,
+    config_path: Option<&Path>,
+) -> Result<()> {
+    if tracker.is_none() {
+        bail!(
+            "--robot ros2 needs --tracker igtl:HOST:PORT: the markers come from the scanner or PlusServer"
+        );
+    }
+    if config.tracker.markers.is_empty() {
+        bail!(
+            "--robot ros2: the robot configuration{} has no [tracker] markers: name the tools that are the markers (and the needle tip's)",
+            config_path
+                .map(|p| format!(" {}", p.display()))
+                .unwrap_or_default()
+        );
+    }
+    for m in config.tracker.markers.iter().chain(&config.tracker.tip) {
+        m.parse::<MarkerSource>()
+            .map_err(|e| anyhow::anyhow!("robot configuration [tracker]: {e}"))?;
+    }
+    Ok(())
+}
+
+/// Starts `tracker-feed igtl` on `tracker`, the `[tracker]` tools as its
+/// markers and tip, publishing once `subscribers` listen.
+pub fn start_tracker_feed(
+    children: &mut Supervisor,
+    config: &RobotConfig,
+    tracker: &TrackerSource,
+    subscribers: usize,
+) -> Result<()> {
+    let mut args = vec![
+        "igtl".to_string(),
+        "--connect".into(),
+        tracker.address.clone(),
+        "--markers".into(),
+        config.tracker.markers.join(","),
+        "--wait-for-subscribers".into(),
+        subscribers.to_string(),
+    ];
+    if let Some(tip) = &config.tracker.tip {
+        args.extend(["--tip".into(), tip.clone()]);
+    }
+    children.spawn("tracker-feed", args)?;
+    Ok(())
+}
+
+/// The ROS bridge's flags for the robot's driver (`--robot`).
+pub fn ros_bridge_robot_args() -> Vec<String> {
+    vec!["--robot".into()]
+}
+
+/// Starts `ros-bridge` with `args` and waits until it is on the graph.
+pub fn start_ros_bridge(
+    children: &mut Supervisor,
+    run_dir: &Path,
+    mut args: Vec<String>,
+    interrupted: &impl Fn() -> bool,
+) -> Result<()> {
+    let ready_file = run_dir.join("ros-ready");
+    let _ = std::fs::remove_file(&ready_file);
+    args.extend(["--ready-file".into(), ready_file.display().to_string()]);
+    children.spawn("ros-bridge", args)?;
+    children
+        .wait_until(
+            "ros-bridge on the ROS 2 graph",
+            START_UP_TIMEOUT,
+            interrupted,
+            || Ok(ready_file.exists()),
+        )
+        .context("the ROS bridge")?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_tracker_is_igtl_host_port() {
+        let t: TrackerSource = "igtl:127.0.0.1:18944".parse().expect("tracker");
+        assert_eq!(t.address, "127.0.0.1:18944");
+        assert!("igtl:host".parse::<TrackerSource>().is_err());
+        assert!(
+            "plus:host:1"
+                .parse::<TrackerSource>()
+                .unwrap_err()
+                .contains("igtl:HOST:PORT")
+        );
+        assert!("igtl::1".parse::<TrackerSource>().is_err());
+    }
+}
