@@ -2,14 +2,18 @@
 //! picks the topic, the rest is what a DDS peer sent. `/desired_position`
 //! (geometry_msgs/PoseStamped) and `/desired_command` (std_msgs/String)
 //! decode or say why, and what decodes goes through the ROS control, which
-//! gives commands or a refusal, never a panic.
+//! gives commands or a refusal, never a panic; a robot driver's
+//! `/joint_states` (sensor_msgs/JointState, `--robot`) decodes and goes
+//! through the driver link, which gives an encoder reading or a refusal.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use robot_model::{Joints, NavigationConfig, RobotConfig};
 use ros_bridge::control::{RosControl, decode_cdr};
-use ros_bridge::msg::{PoseStamped, StringMsg};
+use ros_bridge::frames::RosClock;
+use ros_bridge::msg::{JointState, PoseStamped, StringMsg};
+use ros_bridge::robot::DriverLink;
 
 fuzz_target!(|data: &[u8]| {
     let Some((&topic, bytes)) = data.split_first() else {
@@ -37,7 +41,19 @@ fuzz_target!(|data: &[u8]| {
             insertion_mm: 60.0,
         });
     }
-    if topic & 1 == 0 {
+    if topic & 2 != 0 {
+        let mut config = RobotConfig::default().ros2;
+        config.joints[1].sign = if topic & 0x80 != 0 { -1.0 } else { 1.0 };
+        let mut link = DriverLink::new(config);
+        if let Ok(msg) = decode_cdr::<JointState>(bytes) {
+            let clock = RosClock {
+                wall_minus_monotonic_ns: 1_700_000_000_000_000_000,
+            };
+            if let Ok(reading) = link.on_joint_state(&msg, clock, 5_000_000_000) {
+                let _ = link.driver_command(&reading.joints);
+            }
+        }
+    } else if topic & 1 == 0 {
         if let Ok(msg) = decode_cdr::<PoseStamped>(bytes) {
             if let Ok(commands) = control.on_desired_position(&msg, 1) {
                 for c in commands {

@@ -27,5 +27,6 @@ mod openigtlink;
 mod pipeline_processes;
 mod readme;
 mod ros2;
+mod ros2_robot;
 mod stops;
 mod wait_modes;

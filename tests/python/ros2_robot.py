@@ -1,0 +1,293 @@
+"""A robot that is not ours, for the tests: a ros2_control-style driver
+over Eclipse Cyclone DDS, and a PlusServer-style OpenIGTLink tracker
+watching it.
+
+The driver takes std_msgs/Float64MultiArray position commands on its
+command topic (a forward_command_controller), moves its motors after them
+with a first-order lag, and publishes the motors' positions on
+/joint_states at its own rate (a joint_state_broadcaster), stamped with
+their acquisition time. Behind each motor the joint has backlash, a scale
+and an offset, and lags again: what the markers see, not what the drives
+read.
+
+The tracker server sends, at its rate and its latency late, one TRANSFORM
+per marker (Marker<i>ToTracker) and one for the needle tip
+(NeedleTipToTracker), all stamped with the frame's acquisition, from the
+robot's true joints at that moment, with noise.
+
+It reads /needle_bridge/targets and, the moment a target is shown ended,
+notes its own true tip's distance from it.
+
+    ros2_robot.py SPEC.json
+
+SPEC: {"port", "bind_all", "until_file", "joint_names", "signs", "offsets",
+"command_topic", "joint_states_topic", "publish_hz", "tracker_hz",
+"latency_ms", "seed", "pause_file", "pause_s", "targets_out",
+"target_joints"}: once pause_file appears, the driver publishes no joint
+states for pause_s (a driver that stalls). Prints one JSON object on
+stdout at the end.
+"""
+
+import json
+import math
+import os
+import socket
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pyigtl
+from cyclonedds.domain import DomainParticipant
+from cyclonedds.idl import IdlStruct
+from cyclonedds.idl.types import float64, sequence, uint32
+from cyclonedds.pub import DataWriter
+from cyclonedds.sub import DataReader
+from cyclonedds.topic import Topic
+
+from ros2_peer import LATCHED, RELIABLE, Header, JointState, MarkerArray, Time, ros
+
+
+@dataclass
+class MultiArrayDimension(IdlStruct, typename=ros("std_msgs", "MultiArrayDimension")):
+    label: str
+    size: uint32
+    stride: uint32
+
+
+@dataclass
+class MultiArrayLayout(IdlStruct, typename=ros("std_msgs", "MultiArrayLayout")):
+    dim: sequence[MultiArrayDimension]
+    data_offset: uint32
+
+
+@dataclass
+class Float64MultiArray(IdlStruct, typename=ros("std_msgs", "Float64MultiArray")):
+    layout: MultiArrayLayout
+    data: sequence[float64]
+
+
+# The robot's truth, in our joints' terms (mm, rad, mm) where a joint is
+# named: translation, rotation, insertion. The driver's own units are m
+# and rad.
+EXIT_ANGLE_DEG = 44.0
+# scanner_from_robot: roll, pitch, yaw (degrees) and origin (mm).
+ROBOT_RPY_DEG = (4.0, -3.0, 12.0)
+ROBOT_ORIGIN_MM = (12.0, -25.0, 40.0)
+# The markers on the end-effector, in its frame (mm).
+MARKERS_MM = np.array([[32.0, 4.0, 12.0], [-6.0, 30.0, 22.0], [-28.0, -12.0, 6.0], [9.0, -31.0, 17.0]])
+# Per joint, in the driver's units: backlash, scale and offset of the
+# joint behind its motor.
+BACKLASH = {"translation": 0.0002, "rotation": math.radians(0.2), "insertion": 0.00015}
+SCALE = {"translation": 1.02, "rotation": 0.985, "insertion": 1.015}
+OFFSET = {"translation": 0.0006, "rotation": math.radians(0.4), "insertion": -0.0005}
+MOTOR_LAG_S = 0.02
+JOINT_LAG_S = 0.03
+MARKER_NOISE_MM = 0.1
+TIP_NOISE_MM = 0.15
+
+
+def rotation(rpy_deg):
+    r, p, y = (math.radians(a) for a in rpy_deg)
+    rx = np.array([[1, 0, 0], [0, math.cos(r), -math.sin(r)], [0, math.sin(r), math.cos(r)]])
+    ry = np.array([[math.cos(p), 0, math.sin(p)], [0, 1, 0], [-math.sin(p), 0, math.cos(p)]])
+    rz = np.array([[math.cos(y), -math.sin(y), 0], [math.sin(y), math.cos(y), 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+SCANNER_FROM_ROBOT = np.eye(4)
+SCANNER_FROM_ROBOT[:3, :3] = rotation(ROBOT_RPY_DEG)
+SCANNER_FROM_ROBOT[:3, 3] = ROBOT_ORIGIN_MM
+
+
+class Driver:
+    """The motors after the commands; the joints behind the motors."""
+
+    def __init__(self, spec):
+        self.names = spec["joint_names"]
+        self.signs = spec["signs"]
+        self.offsets = spec["offsets"]
+        self.kinds = spec["joint_kinds"]
+        self.command = None
+        self.motor = np.zeros(3)
+        self.output = np.zeros(3)  # after the backlash
+        self.backlash = [BACKLASH[k] for k in self.kinds]
+        self.scale = [SCALE[k] for k in self.kinds]
+        self.offset = [OFFSET[k] for k in self.kinds]
+        self.joint = np.array(self.offset)
+        self.commands = 0
+
+    def on_command(self, data):
+        if len(data) == 3 and all(math.isfinite(v) for v in data):
+            self.command = np.array(data)
+            self.commands += 1
+
+    def step(self, dt):
+        if self.command is not None:
+            self.motor += (self.command - self.motor) * (1 - math.exp(-dt / MOTOR_LAG_S))
+        for k in range(3):
+            half = self.backlash[k] / 2
+            if self.motor[k] - self.output[k] > half:
+                self.output[k] = self.motor[k] - half
+            elif self.output[k] - self.motor[k] > half:
+                self.output[k] = self.motor[k] + half
+        goal = np.array([self.scale[k] * self.output[k] + self.offset[k] for k in range(3)])
+        self.joint += (goal - self.joint) * (1 - math.exp(-dt / JOINT_LAG_S))
+
+    def true_joints(self):
+        """Ours (mm, rad, mm) by kind, from the joints' driver values,
+        through the same mapping the configuration gives the loop."""
+        ours = {}
+        for k in range(3):
+            si = (self.joint[k] - self.offsets[k]) / self.signs[k]
+            kind = self.kinds[k]
+            ours[kind] = si if kind == "rotation" else si * 1e3
+        return ours["translation"], ours["rotation"], ours["insertion"]
+
+
+def end_effector(t_mm, theta):
+    c, s = math.cos(theta), math.sin(theta)
+    m = np.eye(4)
+    m[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    m[2, 3] = t_mm
+    return SCANNER_FROM_ROBOT @ m
+
+
+def tip_scanner(t_mm, theta, insertion_mm):
+    a = math.radians(EXIT_ANGLE_DEG)
+    radial = insertion_mm * math.sin(a)
+    tip = np.array([-radial * math.cos(theta), -radial * math.sin(theta), t_mm + insertion_mm * math.cos(a), 1.0])
+    return (SCANNER_FROM_ROBOT @ tip)[:3]
+
+
+def frame(driver, rng):
+    """Each tool's position in scanner coordinates, with noise."""
+    t, theta, insertion = driver.true_joints()
+    ee = end_effector(t, theta)
+    markers = [(ee @ np.append(p, 1.0))[:3] + rng.normal(0, MARKER_NOISE_MM, 3) for p in MARKERS_MM]
+    tip = tip_scanner(t, theta, insertion) + rng.normal(0, TIP_NOISE_MM, 3)
+    return markers, tip
+
+
+def send_frame(server, acquired_s, markers, tip):
+    tools = [(f"Marker{i + 1}ToTracker", p) for i, p in enumerate(markers)]
+    tools.append(("NeedleTipToTracker", tip))
+    for i, (name, p) in enumerate(tools):
+        m = np.eye(4)
+        m[:3, 3] = p
+        message = pyigtl.TransformMessage(m, device_name=name, timestamp=acquired_s)
+        message.header_version = 2
+        message.metadata = {"TransformStatus": "OK"}
+        server.send_message(message, wait=False)
+
+
+def write_targets(path, joint_sets):
+    """Targets in scanner coordinates where the true robot's tip is at
+    these joints (mm, rad, mm)."""
+    with open(path, "w") as f:
+        f.write("id,x_mm,y_mm,z_mm\n")
+        for i, (t, theta, insertion) in enumerate(joint_sets):
+            x, y, z = tip_scanner(t, theta, insertion)
+            f.write(f"{i + 1},{x:.4f},{y:.4f},{z:.4f}\n")
+
+
+def main():
+    spec = json.load(open(sys.argv[1]))
+    if "targets_out" in spec:
+        write_targets(spec["targets_out"], spec["target_joints"])
+    rng = np.random.default_rng(spec.get("seed", 7))
+    driver = Driver(spec)
+    dp = DomainParticipant(0)
+    states = DataWriter(dp, Topic(dp, "rt" + spec["joint_states_topic"], JointState), qos=RELIABLE)
+    commands = DataReader(dp, Topic(dp, "rt" + spec["command_topic"], Float64MultiArray), qos=RELIABLE)
+    targets = DataReader(dp, Topic(dp, "rt/needle_bridge/targets", MarkerArray), qos=LATCHED)
+    if spec.get("bind_all", False):
+        # Another host's tracker: on this network's link, not its loopback.
+        link = next(name for _, name in socket.if_nameindex() if name != "lo")
+        server = pyigtl.OpenIGTLinkServer(port=spec["port"], local_server=False, iface=link.encode())
+    else:
+        server = pyigtl.OpenIGTLinkServer(port=spec["port"], local_server=True)
+
+    publish_period = 1.0 / spec["publish_hz"]
+    tracker_period = 1.0 / spec["tracker_hz"]
+    latency = spec["latency_ms"] * 1e-3
+    pause_file, pause_s = spec.get("pause_file"), spec.get("pause_s", 0.0)
+    paused_from = None
+    pauses = 0
+    start = last = time.monotonic()
+    next_publish, next_frame = start, start
+    queued = []  # (send_at, acquired_wall_s, markers, tip)
+    ended = {}
+    published = frames = 0
+    while not os.path.exists(spec["until_file"]):
+        now = time.monotonic()
+        driver.step(now - last)
+        last = now
+        for m in commands.take(64):
+            if isinstance(m, Float64MultiArray):
+                driver.on_command(list(m.data))
+        if paused_from is None and pause_file and os.path.exists(pause_file):
+            paused_from = now
+            pauses += 1
+        paused = paused_from is not None and now - paused_from < pause_s
+        if now >= next_publish:
+            next_publish += publish_period
+            if not paused:
+                wall = time.time_ns()
+                states.write(
+                    JointState(
+                        header=Header(stamp=Time(sec=wall // 1_000_000_000, nanosec=wall % 1_000_000_000), frame_id=""),
+                        name=list(driver.names),
+                        position=[float(v) for v in driver.motor],
+                        velocity=[],
+                        effort=[],
+                    )
+                )
+                published += 1
+        if now >= next_frame:
+            next_frame += tracker_period
+            markers, tip = frame(driver, rng)
+            queued.append((now + latency, time.time(), markers, tip))
+        while queued and queued[0][0] <= now:
+            _, acquired, markers, tip = queued.pop(0)
+            if server.is_connected():
+                send_frame(server, acquired, markers, tip)
+                frames += 1
+        for array in targets.take(16):
+            if not isinstance(array, MarkerArray):
+                continue
+            for marker in array.markers:
+                if marker.ns != "target_labels":
+                    continue
+                state = marker.text.split(": ", 1)[1] if ": " in marker.text else marker.text
+                if marker.id in ended or not (state.startswith("converged") or state.startswith("not converged")):
+                    continue
+                t, theta, insertion = driver.true_joints()
+                tip = tip_scanner(t, theta, insertion)
+                goal = next(
+                    (np.array([s.pose.position.x, s.pose.position.y, s.pose.position.z]) * 1e3
+                     for s in array.markers if s.ns == "targets" and s.id == marker.id),
+                    None,
+                )
+                ended[marker.id] = {
+                    "state": state,
+                    "true_error_mm": float(np.linalg.norm(tip - goal)) if goal is not None else None,
+                    "true_joints": [t, theta, insertion],
+                }
+        time.sleep(0.002)
+    server.stop()
+    print(json.dumps({
+        "targets": {str(k): v for k, v in sorted(ended.items())},
+        "commands": driver.commands,
+        "joint_states_published": published,
+        "tracker_frames": frames,
+        "joint_state_pauses": pauses,
+        "truth": {
+            "exit_angle_deg": EXIT_ANGLE_DEG,
+            "scanner_from_robot": SCANNER_FROM_ROBOT.tolist(),
+        },
+    }))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,359 @@
+//! A robot that is not ours, in the loop through ROS 2: the test's own
+//! ros2_control-style driver in Python over Cyclone DDS (its motors lag
+//! its commands; behind them its joints have backlash, scale and offset
+//! errors, and lag again), and a PlusServer-style pyigtl tracker watching
+//! its true joints at 10 Hz, 150 ms late (`tests/python/ros2_robot.py`).
+//! `guidance calibrate --robot ros2` drives and records its calibration
+//! motions through the real processes, then `guidance run --robot ros2
+//! --tracker igtl:…` brings each reachable target to it; the robot itself
+//! says where its tip truly is when each target is shown ended on
+//! `/needle_bridge/targets`. Once on one host, once with the robot on
+//! another (two network namespaces joined by a veth pair).
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use integration_tests::{OwnNetwork, Proc, bin_dir, python_script};
+
+fn path(p: &Path) -> String {
+    p.display().to_string()
+}
+
+/// The driver's joints, in the command's order, as the robot's
+/// configuration maps them: the driver counts rotation the other way and
+/// its insertion from 30 mm.
+const ROBOT_TOML: &str = r#"
+[ros2]
+joints = [
+  { name = "needle_feed", joint = "insertion", offset_m_or_rad = -0.03 },
+  { name = "base_slide", joint = "translation" },
+  { name = "needle_turn", joint = "rotation", sign = -1.0 },
+]
+[tracker]
+markers = ["Marker1ToTracker", "Marker2ToTracker", "Marker3ToTracker", "Marker4ToTracker"]
+tip = "NeedleTipToTracker"
+
+# A robot with a DDS round trip and a lagging drive: slower than the
+# simulated one, so its drives keep within the following bounds.
+[servo]
+max_speed_mm_s = 20.0
+max_speed_deg_s = 20.0
+"#;
+
+/// The test's targets: where the true robot's tip is at these joints
+/// (mm, rad, mm); the last out of reach (insertion 120 mm).
+const TARGET_JOINTS: [[f64; 3]; 5] = [
+    [10.0, 0.1, 50.0],
+    [25.0, -0.2, 60.0],
+    [35.0, 0.25, 70.0],
+    [5.0, 0.0, 40.0],
+    [20.0, 0.0, 120.0],
+];
+
+/// The tracker's port in the robot's network.
+const TRACKER_PORT: u16 = 18944;
+
+struct Robot {
+    proc: Proc,
+    until: PathBuf,
+    pause: PathBuf,
+    targets: PathBuf,
+}
+
+impl Robot {
+    /// Starts the robot and its tracker in `network`, its files under `d`.
+    fn start(network: &OwnNetwork, d: &Path, bind_all: bool) -> Self {
+        let until = d.join("robot-done");
+        let pause = d.join("pause-joint-states");
+        let targets = d.join("targets.csv");
+        let spec = serde_json::json!({
+            "port": TRACKER_PORT,
+            "bind_all": bind_all,
+            "until_file": path(&until),
+            "joint_names": ["needle_feed", "base_slide", "needle_turn"],
+            "joint_kinds": ["insertion", "translation", "rotation"],
+            "signs": [1.0, 1.0, -1.0],
+            "offsets": [-0.03, 0.0, 0.0],
+            "command_topic": "/forward_position_controller/commands",
+            "joint_states_topic": "/joint_states",
+            "publish_hz": 200.0,
+            "tracker_hz": 10.0,
+            "latency_ms": 150.0,
+            "pause_file": path(&pause),
+            "pause_s": 0.6,
+            "targets_out": path(&targets),
+            "target_joints": TARGET_JOINTS,
+        });
+        std::fs::write(d.join("robot.json"), spec.to_string()).unwrap();
+        let mut command = network.command(integration_tests::pyigtl_python());
+        command
+            .arg(python_script("ros2_robot.py"))
+            .arg(d.join("robot.json"));
+        let mut proc = Proc::spawn(command, d, "robot");
+        let start = Instant::now();
+        while !targets.exists() {
+            assert!(
+                proc.child.try_wait().unwrap().is_none(),
+                "the robot ended:\n{}",
+                proc.log_text()
+            );
+            assert!(
+                start.elapsed() < Duration::from_secs(60),
+                "the robot never started"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        Self {
+            proc,
+            until,
+            pause,
+            targets,
+        }
+    }
+
+    /// Ends the robot; what it reported.
+    fn finish(mut self, d: &Path) -> serde_json::Value {
+        std::fs::write(&self.until, "").unwrap();
+        let status = self.proc.wait(Duration::from_secs(30));
+        assert!(
+            status.success(),
+            "the robot failed ({status}):\n{}",
+            self.proc.log_text()
+        );
+        let out = std::fs::read_to_string(d.join("robot.out")).unwrap();
+        serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("robot output ({e}): {out}"))
+    }
+}
+
+/// `guidance calibrate --robot ros2` then `guidance run --robot ros2` in
+/// `network` on the robot at `tracker_host`; what the run reported and what
+/// the robot said of its targets.
+fn calibrate_and_run(
+    network: &OwnNetwork,
+    robot: &Robot,
+    d: &Path,
+    tracker_host: &str,
+    extra: &[&str],
+) -> (serde_json::Value, serde_json::Value) {
+    let config = d.join("robot.toml");
+    std::fs::write(&config, ROBOT_TOML).unwrap();
+    let tracker = format!("igtl:{tracker_host}:{TRACKER_PORT}");
+    let calibration = d.join("calibration.json");
+    let prefix = integration_tests::unique_prefix("ros2-robot-cal");
+    let mut command = network.command(&bin_dir().join("guidance"));
+    command.args([
+        "calibrate",
+        "--robot",
+        "ros2",
+        "--tracker",
+        &tracker,
+        "--config",
+        &path(&config),
+    ]);
+    command.args([
+        "--out",
+        &path(&calibration),
+        "--tracking-delay-ms",
+        "150",
+        "--arc-deg",
+        "90",
+    ]);
+    command.args([
+        "--sweep-deg-s",
+        "30",
+        "--speed-share",
+        "1",
+        "--settle-s",
+        "0.3",
+    ]);
+    command.args([
+        "--needle-hold-s",
+        "0.5",
+        "--depths",
+        "4",
+        "--prefix",
+        &prefix,
+    ]);
+    command
+        .args(["--run-dir", &path(&d.join("calibrate"))])
+        .args(extra);
+    let mut calibrate = Proc::spawn(command, d, "calibrate");
+    calibrate.wait_ok(Duration::from_secs(240));
+    integration_tests::assert_no_leftovers(&prefix);
+
+    let prefix = integration_tests::unique_prefix("ros2-robot-run");
+    let mut command = network.command(&bin_dir().join("guidance"));
+    command.args([
+        "run",
+        "--robot",
+        "ros2",
+        "--tracker",
+        &tracker,
+        "--config",
+        &path(&config),
+    ]);
+    command.args([
+        "--calibration",
+        &path(&calibration),
+        "--tracking-delay-ms",
+        "150",
+    ]);
+    command.args([
+        "--targets",
+        &path(&robot.targets),
+        "--quiet",
+        "--prefix",
+        &prefix,
+    ]);
+    command.args([
+        "--run-dir",
+        &path(&d.join("run")),
+        "--report",
+        &path(&d.join("report.json")),
+    ]);
+    command.args(extra);
+    let mut run = Proc::spawn(command, d, "guidance");
+    // The driver stalls for 0.6 s once the loop is up: the robot holds.
+    let ready = d.join("run/ros-ready");
+    let start = Instant::now();
+    while !ready.exists() {
+        assert!(
+            run.child.try_wait().unwrap().is_none(),
+            "the run ended:\n{}",
+            run.log_text()
+        );
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "the run never started:\n{}",
+            run.log_text()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    std::fs::write(&robot.pause, "").unwrap();
+    run.wait_ok(Duration::from_secs(240));
+    integration_tests::assert_no_leftovers(&prefix);
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("report.json")).unwrap()).unwrap();
+    (report, calibration_against_truth(&calibration))
+}
+
+/// The calibration's exit angle and axis.
+fn calibration_against_truth(file: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(file).unwrap()).unwrap()
+}
+
+/// Every reachable target converged, each within 0.5 mm of the robot's own
+/// truth; the unreachable one refused; the driver's stall held the loop;
+/// every reading and command accounted for.
+fn check(
+    d: &Path,
+    report: &serde_json::Value,
+    calibration: &serde_json::Value,
+    robot: &serde_json::Value,
+) {
+    // The robot's truth: exit angle 44°, its axis the scanner's z turned
+    // by roll 4°, pitch −3°, yaw 12°.
+    let truth = &robot["truth"];
+    let exit = calibration["exit_angle_deg"].as_f64().unwrap();
+    assert!(
+        (exit - truth["exit_angle_deg"].as_f64().unwrap()).abs() < 0.5,
+        "exit angle {exit}°"
+    );
+    let axis = |m: &serde_json::Value| [0, 1, 2].map(|i| m[i][2].as_f64().unwrap());
+    let (a, b) = (
+        axis(&calibration["scanner_from_robot"]),
+        axis(&truth["scanner_from_robot"]),
+    );
+    let cos: f64 = (0..3).map(|i| a[i] * b[i]).sum();
+    let axis_deg = cos.min(1.0).acos().to_degrees();
+    assert!(axis_deg < 0.5, "axis {a:?} against {b:?}");
+    eprintln!("calibration: exit angle {exit:.3}°, axis {axis_deg:.3}° from the truth");
+
+    for id in 1..=4 {
+        let t = integration_tests::target(report, id);
+        assert_eq!(t["converged"], true, "target {id}: {t}");
+        let seen = &robot["targets"][id.to_string()];
+        assert_eq!(
+            seen["state"], "converged",
+            "the robot saw target {id} as {seen}"
+        );
+        let error = seen["true_error_mm"].as_f64().unwrap();
+        assert!(
+            error <= 0.5,
+            "target {id}: {error} mm from the robot's truth: {seen}"
+        );
+        eprintln!("target {id}: {error:.3} mm from the robot's truth");
+    }
+    let refused = integration_tests::target(report, 5);
+    assert_eq!(
+        (refused["reachable"].clone(), refused["converged"].clone()),
+        (false.into(), false.into()),
+        "{refused}"
+    );
+
+    let stats = |process: &str| -> serde_json::Value {
+        serde_json::from_str(
+            &std::fs::read_to_string(d.join(format!("run/{process}.stats.json"))).unwrap(),
+        )
+        .unwrap()
+    };
+    let controller = stats("controller");
+    let spells = controller["extra"]["hold_spells"].as_array().unwrap();
+    assert!(
+        spells.iter().any(|s| s["reason"] == "encoders_stale"),
+        "the driver's stall did not hold the loop: {spells:?}"
+    );
+    assert_eq!(robot["joint_state_pauses"], 1);
+    let driver = &stats("ros-bridge")["extra"]["driver"];
+    let counts = &driver["counts"];
+    let refused: u64 = counts["refused"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    assert_eq!(
+        counts["received"].as_u64().unwrap(),
+        counts["published"].as_u64().unwrap() + refused
+    );
+    assert_eq!(refused, 0, "{driver}");
+    assert_eq!(
+        counts["stamped_on_arrival"], 0,
+        "one clock: every stamp believed: {driver}"
+    );
+    // Every setpoint the bridge took was sent, superseded or withheld.
+    let taken = [
+        "commands_sent",
+        "setpoints_superseded",
+        "setpoints_withheld",
+    ]
+    .iter()
+    .map(|k| counts[k].as_u64().unwrap())
+    .sum::<u64>();
+    assert_eq!(taken, controller["published"].as_u64().unwrap(), "{driver}");
+    assert!(robot["commands"].as_u64().unwrap() >= 1);
+}
+
+#[test]
+fn a_ros2_control_robot_is_calibrated_and_brought_onto_every_reachable_target() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let network = OwnNetwork::new(d);
+    let robot = Robot::start(&network, d, false);
+    let (report, calibration) = calibrate_and_run(&network, &robot, d, "127.0.0.1", &[]);
+    let seen = robot.finish(d);
+    check(d, &report, &calibration, &seen);
+}
+
+#[test]
+fn the_same_robot_on_another_host() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (bridge, robot_host) = OwnNetwork::pair(d);
+    let robot = Robot::start(&robot_host, d, true);
+    let (report, calibration) =
+        calibrate_and_run(&bridge, &robot, d, "10.77.0.2", &["--ros2-network"]);
+    let seen = robot.finish(d);
+    check(d, &report, &calibration, &seen);
+}
