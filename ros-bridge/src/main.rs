@@ -175,6 +175,7 @@ fn run(cli: &Cli) -> Result<()> {
             joint_interval_ns: (1e9 / cli.joint_rate).round() as u64,
             stale_after_ns: (robot.config.servo.stale_timeout_ms * 1e6) as u64,
             diagnostics_every_ns: 1_000_000_000,
+            encoders_stale_after_ns: (robot.config.servo.encoder_stale_ms * 1e6) as u64,
         },
         clock,
         robot.scanner_from_robot,

@@ -16,7 +16,8 @@ per marker (Marker<i>ToTracker) and one for the needle tip
 robot's true joints at that moment, with noise.
 
 It reads /needle_bridge/targets and, the moment a target is shown ended,
-notes its own true tip's distance from it.
+notes its own true tip's distance from it; and /diagnostics, noting what
+it says of the drives while they are stale.
 
     ros2_robot.py SPEC.json
 
@@ -45,7 +46,7 @@ from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
-from ros2_peer import LATCHED, RELIABLE, Header, JointState, MarkerArray, Time, ros
+from ros2_peer import LATCHED, RELIABLE, DiagnosticArray, Header, JointState, MarkerArray, Time, ros
 
 
 @dataclass
@@ -201,6 +202,8 @@ def main():
     states = DataWriter(dp, Topic(dp, "rt" + spec["joint_states_topic"], JointState), qos=RELIABLE)
     commands = DataReader(dp, Topic(dp, "rt" + spec["command_topic"], Float64MultiArray), qos=RELIABLE)
     targets = DataReader(dp, Topic(dp, "rt/needle_bridge/targets", MarkerArray), qos=LATCHED)
+    diagnostics = DataReader(dp, Topic(dp, "rt/diagnostics", DiagnosticArray), qos=RELIABLE)
+    told_stale = []  # what /diagnostics said of the drives while stale
     if spec.get("bind_all", False):
         # Another host's tracker: on this network's link, not its loopback.
         link = next(name for _, name in socket.if_nameindex() if name != "lo")
@@ -274,6 +277,11 @@ def main():
                     "true_error_mm": float(np.linalg.norm(tip - goal)) if goal is not None else None,
                     "true_joints": [t, theta, insertion],
                 }
+        for array in diagnostics.take(16):
+            if isinstance(array, DiagnosticArray):
+                told_stale.extend(
+                    s.message for s in array.status if s.name == "needle_bridge: drives" and s.level == 3
+                )
         time.sleep(0.002)
     server.stop()
     print(json.dumps({
@@ -282,6 +290,7 @@ def main():
         "joint_states_published": published,
         "tracker_frames": frames,
         "joint_state_pauses": pauses,
+        "drives_told_stale": told_stale,
         "truth": {
             "exit_angle_deg": EXIT_ANGLE_DEG,
             "scanner_from_robot": SCANNER_FROM_ROBOT.tolist(),

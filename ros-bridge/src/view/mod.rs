@@ -62,8 +62,12 @@ pub struct ViewConfig {
     pub joint_interval_ns: u64,
     /// No usable pose for this long is stale tracking (ns).
     pub stale_after_ns: u64,
-    /// How often `/diagnostics` goes out (ns).
+    /// How often `/diagnostics` goes out (ns); and at once when the
+    /// encoders go stale or come back.
     pub diagnostics_every_ns: u64,
+    /// No encoder reading for this long is a stale driver (ns): the
+    /// controller holds (`servo.encoder_stale_ms`).
+    pub encoders_stale_after_ns: u64,
 }
 
 /// A reading's messages: `/joint_states`, its `/tf` and `/end_effector_pose`.
@@ -141,6 +145,10 @@ pub struct RosView {
     last_pose_tf_ns: Option<u64>,
     last_pose_status: Option<PoseStatus>,
     last_diagnostics_ns: Option<u64>,
+    /// When the last encoder reading arrived.
+    last_reading_ns: Option<u64>,
+    /// Whether the last `/diagnostics` showed the encoders stale.
+    stale_encoders_shown: bool,
     targets: BTreeMap<u32, ShownTarget>,
     targets_changed: bool,
     drives: Option<String>,
@@ -176,6 +184,8 @@ impl RosView {
             last_pose_tf_ns: None,
             last_pose_status: None,
             last_diagnostics_ns: None,
+            last_reading_ns: None,
+            stale_encoders_shown: false,
             targets: BTreeMap::new(),
             targets_changed: false,
             drives: None,
@@ -227,6 +237,9 @@ impl RosView {
         arrival: Arrival,
         now_ns: u64,
     ) -> Option<JointOutputs> {
+        if !drained.is_empty() {
+            self.last_reading_ns = Some(now_ns);
+        }
         if let Some(reading) = freshest(
             drained,
             |r| r.seq,
@@ -425,6 +438,7 @@ impl RosView {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::msg::{DiagnosticArray, DiagnosticStatus};
     use approx::assert_relative_eq;
     use nalgebra::{Translation3, UnitQuaternion, Vector3 as V3};
     use robot_model::forward;
@@ -437,6 +451,7 @@ mod tests {
                 joint_interval_ns: 10 * MS,
                 stale_after_ns: 200 * MS,
                 diagnostics_every_ns: 1_000 * MS,
+                encoders_stale_after_ns: 50 * MS,
             },
             RosClock {
                 wall_minus_monotonic_ns: 1_700_000_000_000_000_000,
@@ -585,6 +600,28 @@ mod tests {
         assert!(v.diagnostics_if_due(0).is_some());
         assert!(v.diagnostics_if_due(999 * MS).is_none());
         assert!(v.diagnostics_if_due(1_000 * MS).is_some());
+    }
+
+    #[test]
+    fn a_driver_that_stops_is_told_at_once_and_again_when_it_comes_back() {
+        let mut v = view();
+        let drives = |d: &DiagnosticArray| (d.status[1].level, d.status[1].message.clone());
+        v.on_joint_states(&[reading(1, 0)], Arrival::Fresh, 0);
+        assert_eq!(
+            drives(&v.diagnostics_if_due(0).expect("first")).0,
+            DiagnosticStatus::OK
+        );
+        assert!(v.diagnostics_if_due(50 * MS).is_none(), "not stale yet");
+        // Stale: out at once, not at the next second; said once.
+        let (level, why) = drives(&v.diagnostics_if_due(60 * MS).expect("stale"));
+        assert_eq!(level, DiagnosticStatus::STALE);
+        assert_eq!(why, "stale: no encoder reading for 60 ms");
+        assert!(v.diagnostics_if_due(70 * MS).is_none());
+        v.on_joint_states(&[reading(2, 80 * MS)], Arrival::Fresh, 80 * MS);
+        assert_eq!(
+            drives(&v.diagnostics_if_due(80 * MS).expect("back")).0,
+            DiagnosticStatus::OK
+        );
     }
 
     #[test]

@@ -78,15 +78,28 @@ impl RosView {
     }
 
     /// `/diagnostics` if one is due.
+    /// Due every `diagnostics_every_ns`, and at once when the encoders go
+    /// stale or come back: a driver that stops is told when it stops.
     pub fn diagnostics_if_due(&mut self, now_ns: u64) -> Option<DiagnosticArray> {
-        if self
-            .last_diagnostics_ns
-            .is_some_and(|t| now_ns.saturating_sub(t) < self.config.diagnostics_every_ns)
+        let stale = self.encoders_stale(now_ns).is_some();
+        if stale == self.stale_encoders_shown
+            && self
+                .last_diagnostics_ns
+                .is_some_and(|t| now_ns.saturating_sub(t) < self.config.diagnostics_every_ns)
         {
             return None;
         }
         self.last_diagnostics_ns = Some(now_ns);
+        self.stale_encoders_shown = stale;
         Some(self.diagnostics(now_ns))
+    }
+
+    /// Why the encoders are stale at `now_ns` (none since one came for
+    /// the stale time), if they are; before the first, they are not yet.
+    pub fn encoders_stale(&self, now_ns: u64) -> Option<String> {
+        let since = now_ns.saturating_sub(self.last_reading_ns?);
+        (since > self.config.encoders_stale_after_ns)
+            .then(|| format!("stale: no encoder reading for {:.0} ms", since as f64 / 1e6))
     }
 
     /// Whether tracking is stale at `now_ns`, and why, if it is.
@@ -114,6 +127,10 @@ impl RosView {
         };
         let drives = match (&self.drives, self.encoder_flags) {
             (Some(fault), _) => (DiagnosticStatus::ERROR, fault.clone()),
+            (None, _) if self.encoders_stale(now_ns).is_some() => (
+                DiagnosticStatus::STALE,
+                self.encoders_stale(now_ns).unwrap_or_default(),
+            ),
             (None, flags) if (0..3).any(|j| flags & Encoders::not_ready_flag(j) != 0) => {
                 (DiagnosticStatus::WARN, "a drive reports not ready".into())
             }

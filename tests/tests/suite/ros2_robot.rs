@@ -160,7 +160,7 @@ fn calibrate_and_run(
     ]);
     command.args([
         "--sweep-deg-s",
-        "30",
+        "20",
         "--speed-share",
         "1",
         "--settle-s",
@@ -305,6 +305,14 @@ fn check(
         "the driver's stall did not hold the loop: {spells:?}"
     );
     assert_eq!(robot["joint_state_pauses"], 1);
+    // And the ROS graph was told, by the bridge's /diagnostics.
+    let told = robot["drives_told_stale"].as_array().unwrap();
+    assert!(
+        told.iter().any(|m| m
+            .as_str()
+            .is_some_and(|m| m.starts_with("stale: no encoder reading"))),
+        "/diagnostics never said the drives were stale: {told:?}"
+    );
     let driver = &stats("ros-bridge")["extra"]["driver"];
     let counts = &driver["counts"];
     let refused: u64 = counts["refused"]
