@@ -175,6 +175,28 @@ impl Proc {
         }
     }
 
+    /// Waits (at most `timeout`) until `file` exists; panics, with its
+    /// log, if it ends or the time runs out first.
+    pub fn wait_for_file(&mut self, file: &Path, timeout: std::time::Duration) {
+        let start = std::time::Instant::now();
+        while !file.exists() {
+            if let Some(status) = self.child.try_wait().expect("try_wait") {
+                panic!(
+                    "ended ({status}) before {} existed:\n{}",
+                    file.display(),
+                    self.log_text()
+                );
+            }
+            assert!(
+                start.elapsed() < timeout,
+                "{} did not exist after {timeout:?}:\n{}",
+                file.display(),
+                self.log_text()
+            );
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+    }
+
     /// Waits (at most `timeout`) and asserts it succeeded, with its log if not.
     pub fn wait_ok(&mut self, timeout: std::time::Duration) {
         let status = self.wait(timeout);
@@ -320,6 +342,17 @@ impl Proc {
             .expect("spawn");
         Self { child, log }
     }
+}
+
+/// The sum of a JSON object of counts (`{"reason": n, …}`), as the stats
+/// give counts by reason.
+pub fn sum_of(counts: &serde_json::Value) -> u64 {
+    counts
+        .as_object()
+        .expect("counts by reason")
+        .values()
+        .map(|v| v.as_u64().expect("a count"))
+        .sum()
 }
 
 /// The path of a Python test peer, `tests/python/<script>`.

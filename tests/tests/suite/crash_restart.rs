@@ -156,12 +156,7 @@ fn check_common(o: &Outcome, victim: &str) -> serde_json::Value {
     }
     // Every marker sample seen is in exactly one class.
     let s = &o.report["samples"];
-    let rejected: u64 = s["rejected"]
-        .as_object()
-        .unwrap()
-        .values()
-        .map(|v| v.as_u64().unwrap())
-        .sum();
+    let rejected = integration_tests::sum_of(&s["rejected"]);
     let total = s["processed"].as_u64().unwrap()
         + s["superseded"].as_u64().unwrap()
         + rejected

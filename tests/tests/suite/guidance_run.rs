@@ -37,12 +37,7 @@ fn closed_loop_converges_refuses_the_unreachable_target_and_accounts_for_every_s
     );
 
     let s = &report["samples"];
-    let rejected: u64 = s["rejected"]
-        .as_object()
-        .unwrap()
-        .values()
-        .map(|v| v.as_u64().unwrap())
-        .sum();
+    let rejected = integration_tests::sum_of(&s["rejected"]);
     let published = s["published"].as_u64().unwrap();
     assert!(published > 1000, "{s}");
     assert_eq!(

@@ -14,12 +14,7 @@ use integration_tests::{
 fn everything_accounted_for(report: &serde_json::Value) {
     let e = &report["encoders"];
     let c = &e["consumed"];
-    let rejected: u64 = c["rejected"]
-        .as_object()
-        .unwrap()
-        .values()
-        .map(|v| v.as_u64().unwrap())
-        .sum();
+    let rejected = integration_tests::sum_of(&c["rejected"]);
     let n = |v: &serde_json::Value| v.as_u64().unwrap();
     assert!(n(&c["processed"]) > 0, "{e}");
     assert_eq!(
@@ -33,12 +28,7 @@ fn everything_accounted_for(report: &serde_json::Value) {
         "{e}"
     );
     let a = &report["run"]["audit"];
-    let a_rejected: u64 = a["rejected"]
-        .as_object()
-        .unwrap()
-        .values()
-        .map(|v| v.as_u64().unwrap())
-        .sum();
+    let a_rejected = integration_tests::sum_of(&a["rejected"]);
     assert_eq!(
         n(&a["processed"]) + n(&a["superseded"]) + a_rejected + n(&a["in_gaps"]),
         n(&a["published"]),

@@ -11,7 +11,7 @@
 //! where the needle went.
 
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use formats::calibration::Calibration;
 use integration_tests::{OwnNetwork, Proc, bin_dir, python_script};
@@ -42,19 +42,7 @@ fn start_run(network: &OwnNetwork, d: &Path, prefix: &str, extra: &[&str]) -> Pr
 
 /// Waits (at most 120 s) until the run's ROS bridge offers its topics.
 fn wait_ready(d: &Path, run: &mut Proc) {
-    let ready = d.join("run/ros-ready");
-    let start = Instant::now();
-    while !ready.exists() {
-        if let Some(status) = run.child.try_wait().unwrap() {
-            panic!("guidance run ended ({status}):\n{}", run.log_text());
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(120),
-            "the ROS bridge never got ready:\n{}",
-            run.log_text()
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    run.wait_for_file(&d.join("run/ros-ready"), Duration::from_secs(120));
 }
 
 /// Starts the Cyclone DDS peer with `args` in `network`.

@@ -11,7 +11,7 @@
 //! another (two network namespaces joined by a veth pair).
 
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use integration_tests::{OwnNetwork, Proc, bin_dir, python_script};
 
@@ -90,19 +90,7 @@ impl Robot {
             .arg(python_script("ros2_robot.py"))
             .arg(d.join("robot.json"));
         let mut proc = Proc::spawn(command, d, "robot");
-        let start = Instant::now();
-        while !targets.exists() {
-            assert!(
-                proc.child.try_wait().unwrap().is_none(),
-                "the robot ended:\n{}",
-                proc.log_text()
-            );
-            assert!(
-                start.elapsed() < Duration::from_secs(60),
-                "the robot never started"
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        proc.wait_for_file(&targets, Duration::from_secs(60));
         Self {
             proc,
             until,
@@ -125,6 +113,20 @@ impl Robot {
     }
 }
 
+/// `guidance <subcommand> --robot ros2` on `tracker`, configured by `config`,
+/// in `network`.
+fn on_the_robot(
+    network: &OwnNetwork,
+    subcommand: &str,
+    tracker: &str,
+    config: &Path,
+) -> std::process::Command {
+    let mut command = network.command(&bin_dir().join("guidance"));
+    command.args([subcommand, "--robot", "ros2", "--tracker", tracker]);
+    command.args(["--config", &path(config)]);
+    command
+}
+
 /// `guidance calibrate --robot ros2` then `guidance run --robot ros2` in
 /// `network` on the robot at `tracker_host`; what the run reported and what
 /// the robot said of its targets.
@@ -140,16 +142,7 @@ fn calibrate_and_run(
     let tracker = format!("igtl:{tracker_host}:{TRACKER_PORT}");
     let calibration = d.join("calibration.json");
     let prefix = integration_tests::unique_prefix("ros2-robot-cal");
-    let mut command = network.command(&bin_dir().join("guidance"));
-    command.args([
-        "calibrate",
-        "--robot",
-        "ros2",
-        "--tracker",
-        &tracker,
-        "--config",
-        &path(&config),
-    ]);
+    let mut command = on_the_robot(network, "calibrate", &tracker, &config);
     command.args([
         "--out",
         &path(&calibration),
@@ -182,16 +175,7 @@ fn calibrate_and_run(
     integration_tests::assert_no_leftovers(&prefix);
 
     let prefix = integration_tests::unique_prefix("ros2-robot-run");
-    let mut command = network.command(&bin_dir().join("guidance"));
-    command.args([
-        "run",
-        "--robot",
-        "ros2",
-        "--tracker",
-        &tracker,
-        "--config",
-        &path(&config),
-    ]);
+    let mut command = on_the_robot(network, "run", &tracker, &config);
     command.args([
         "--calibration",
         &path(&calibration),
@@ -215,20 +199,7 @@ fn calibrate_and_run(
     let mut run = Proc::spawn(command, d, "guidance");
     // The driver stalls for 0.6 s once the loop is up: the robot holds.
     let ready = d.join("run/ros-ready");
-    let start = Instant::now();
-    while !ready.exists() {
-        assert!(
-            run.child.try_wait().unwrap().is_none(),
-            "the run ended:\n{}",
-            run.log_text()
-        );
-        assert!(
-            start.elapsed() < Duration::from_secs(120),
-            "the run never started:\n{}",
-            run.log_text()
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    run.wait_for_file(&ready, Duration::from_secs(120));
     std::thread::sleep(Duration::from_secs(2));
     std::fs::write(&robot.pause, "").unwrap();
     run.wait_ok(Duration::from_secs(240));
@@ -315,12 +286,7 @@ fn check(
     );
     let driver = &stats("ros-bridge")["extra"]["driver"];
     let counts = &driver["counts"];
-    let refused: u64 = counts["refused"]
-        .as_object()
-        .unwrap()
-        .values()
-        .map(|v| v.as_u64().unwrap())
-        .sum();
+    let refused = integration_tests::sum_of(&counts["refused"]);
     assert_eq!(
         counts["received"].as_u64().unwrap(),
         counts["published"].as_u64().unwrap() + refused
