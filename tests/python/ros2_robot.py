@@ -24,8 +24,11 @@ it says of the drives while they are stale.
 SPEC: {"port", "bind_all", "until_file", "joint_names", "signs", "offsets",
 "command_topic", "joint_states_topic", "publish_hz", "tracker_hz",
 "latency_ms", "seed", "pause_file", "pause_s", "targets_out",
-"target_joints"}: once pause_file appears, the driver publishes no joint
-states for pause_s (a driver that stalls). Prints one JSON object on
+"target_joints", "stop_file", "stop_target_joints"}: once pause_file
+appears, the driver publishes no joint states for pause_s (a driver that
+stalls); once stop_file appears, it sends a target on /desired_position
+(where its tip is at stop_target_joints) and, once it moves, STOP on
+/desired_command, and notes how far it moved after. Prints one JSON object on
 stdout at the end.
 """
 
@@ -46,7 +49,19 @@ from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
-from ros2_peer import LATCHED, RELIABLE, DiagnosticArray, Header, JointState, MarkerArray, Time, ros
+from ros2_peer import (
+    LATCHED,
+    RELIABLE,
+    DiagnosticArray,
+    Header,
+    JointState,
+    MarkerArray,
+    PoseStamped,
+    String,
+    Time,
+    pose_stamped,
+    ros,
+)
 
 
 @dataclass
@@ -182,6 +197,39 @@ def send_frame(server, acquired_s, markers, tip):
         server.send_message(message, wait=False)
 
 
+class Stop:
+    """A target sent over ROS 2, then STOP once the robot moves toward it;
+    how far the motors moved before, and after they came to rest."""
+
+    def __init__(self, spec, position, command):
+        self.file = spec.get("stop_file")
+        self.joints = spec.get("stop_target_joints")
+        self.position, self.command = position, command
+        self.state, self.motor0, self.stopped_at, self.settled = None, None, None, None
+        self.moved_before = 0.0
+
+    def step(self, now, motor):
+        if self.state is None and self.file and os.path.exists(self.file):
+            x, y, z = (float(v) for v in tip_scanner(*self.joints) * 1e-3)
+            self.position.write(pose_stamped("scanner", (x, y, z)))
+            self.state, self.motor0 = "sent", motor.copy()
+        elif self.state == "sent" and np.abs(motor - self.motor0).max() > 0.002:
+            self.command.write(String(data="STOP"))
+            self.moved_before = float(np.abs(motor - self.motor0).max())
+            self.state, self.stopped_at = "stopped", now
+        elif self.state == "stopped" and now - self.stopped_at > 0.7:
+            self.state, self.settled = "settled", motor.copy()
+
+    def result(self, motor):
+        if self.state is None:
+            return None
+        return {
+            "state": self.state,
+            "moved_before": self.moved_before,
+            "moved_after_rest": None if self.settled is None else float(np.abs(motor - self.settled).max()),
+        }
+
+
 def write_targets(path, joint_sets):
     """Targets in scanner coordinates where the true robot's tip is at
     these joints (mm, rad, mm)."""
@@ -203,6 +251,9 @@ def main():
     commands = DataReader(dp, Topic(dp, "rt" + spec["command_topic"], Float64MultiArray), qos=RELIABLE)
     targets = DataReader(dp, Topic(dp, "rt/needle_bridge/targets", MarkerArray), qos=LATCHED)
     diagnostics = DataReader(dp, Topic(dp, "rt/diagnostics", DiagnosticArray), qos=RELIABLE)
+    desired_position = DataWriter(dp, Topic(dp, "rt/desired_position", PoseStamped), qos=RELIABLE)
+    desired_command = DataWriter(dp, Topic(dp, "rt/desired_command", String), qos=RELIABLE)
+    stop = Stop(spec, desired_position, desired_command)
     told_stale = []  # what /diagnostics said of the drives while stale
     if spec.get("bind_all", False):
         # Another host's tracker: on this network's link, not its loopback.
@@ -277,6 +328,7 @@ def main():
                     "true_error_mm": float(np.linalg.norm(tip - goal)) if goal is not None else None,
                     "true_joints": [t, theta, insertion],
                 }
+        stop.step(now, driver.motor)
         for array in diagnostics.take(16):
             if isinstance(array, DiagnosticArray):
                 told_stale.extend(
@@ -291,6 +343,7 @@ def main():
         "tracker_frames": frames,
         "joint_state_pauses": pauses,
         "drives_told_stale": told_stale,
+        "stop": stop.result(driver.motor),
         "truth": {
             "exit_angle_deg": EXIT_ANGLE_DEG,
             "scanner_from_robot": SCANNER_FROM_ROBOT.tolist(),

@@ -57,6 +57,7 @@ struct Robot {
     proc: Proc,
     until: PathBuf,
     pause: PathBuf,
+    stop: PathBuf,
     targets: PathBuf,
 }
 
@@ -66,6 +67,7 @@ impl Robot {
         let until = d.join("robot-done");
         let pause = d.join("pause-joint-states");
         let targets = d.join("targets.csv");
+        let stop = d.join("stop");
         let spec = serde_json::json!({
             "port": TRACKER_PORT,
             "bind_all": bind_all,
@@ -81,6 +83,8 @@ impl Robot {
             "latency_ms": 150.0,
             "pause_file": path(&pause),
             "pause_s": 0.6,
+            "stop_file": path(&stop),
+            "stop_target_joints": [30.0, -0.3, 75.0],
             "targets_out": path(&targets),
             "target_joints": TARGET_JOINTS,
         });
@@ -95,6 +99,7 @@ impl Robot {
             proc,
             until,
             pause,
+            stop,
             targets,
         }
     }
@@ -309,6 +314,49 @@ fn check(
     assert!(robot["commands"].as_u64().unwrap() >= 1);
 }
 
+/// The robot served to the ROS graph (`--ros2 --ros2-control`, no
+/// targets of its own): the robot itself sends a target and, once it moves,
+/// STOP. The report of that run.
+fn stopped_from_the_ros_graph(network: &OwnNetwork, robot: &Robot, d: &Path) -> serde_json::Value {
+    let s = d.join("served");
+    std::fs::create_dir_all(&s).unwrap();
+    let prefix = integration_tests::unique_prefix("ros2-robot-stop");
+    let mut command = on_the_robot(
+        network,
+        "run",
+        &format!("igtl:127.0.0.1:{TRACKER_PORT}"),
+        &d.join("robot.toml"),
+    );
+    command.args([
+        "--calibration",
+        &path(&d.join("calibration.json")),
+        "--tracking-delay-ms",
+        "150",
+    ]);
+    command.args([
+        "--ros2",
+        "--ros2-control",
+        "--duration",
+        "12",
+        "--quiet",
+        "--prefix",
+        &prefix,
+    ]);
+    command.args([
+        "--run-dir",
+        &path(&s.join("run")),
+        "--report",
+        &path(&s.join("report.json")),
+    ]);
+    let mut run = Proc::spawn(command, &s, "guidance");
+    run.wait_for_file(&s.join("run/ros-ready"), Duration::from_secs(120));
+    std::thread::sleep(Duration::from_secs(2));
+    std::fs::write(&robot.stop, "").unwrap();
+    run.wait_ok(Duration::from_secs(120));
+    integration_tests::assert_no_leftovers(&prefix);
+    serde_json::from_str(&std::fs::read_to_string(s.join("report.json")).unwrap()).unwrap()
+}
+
 #[test]
 fn a_ros2_control_robot_is_calibrated_and_brought_onto_every_reachable_target() {
     let dir = tempfile::tempdir().unwrap();
@@ -316,8 +364,22 @@ fn a_ros2_control_robot_is_calibrated_and_brought_onto_every_reachable_target() 
     let network = OwnNetwork::new(d);
     let robot = Robot::start(&network, d, false);
     let (report, calibration) = calibrate_and_run(&network, &robot, d, "127.0.0.1", &[]);
+    let served = stopped_from_the_ros_graph(&network, &robot, d);
     let seen = robot.finish(d);
     check(d, &report, &calibration, &seen);
+    // STOP mid-motion: the robot had moved, came to rest, and moved no
+    // more; the target it was sent to did not converge.
+    let stop = &seen["stop"];
+    assert_eq!(stop["state"], "settled", "{stop}");
+    assert!(stop["moved_before"].as_f64().unwrap() > 0.002, "{stop}");
+    assert!(
+        stop["moved_after_rest"].as_f64().unwrap() < 1e-5,
+        "moved after STOP: {stop}"
+    );
+    eprintln!("STOP: {stop}");
+    let targets = served["targets"].as_array().unwrap();
+    assert_eq!(targets.len(), 1, "{targets:?}");
+    assert_eq!(targets[0]["converged"], false, "{targets:?}");
 }
 
 #[test]
