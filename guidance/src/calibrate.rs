@@ -170,7 +170,7 @@ fn record_and_calibrate(
     let recorded = (|| {
         let interrupted = || terminating(&node);
         let mut bridge = vec!["--config".to_string(), args.config.display().to_string()];
-        bridge.extend(live_robot::ros_bridge_robot_args());
+        bridge.push("--robot".into());
         if args.ros2_network {
             bridge.push("--network".into());
         }

@@ -12,7 +12,8 @@ use formats::plus::MarkerSource;
 use guidance::supervisor::Supervisor;
 use robot_model::RobotConfig;
 
-/// How long start-up waits for the bridge and the first samples.
+/// How long start-up waits for each thing it waits for (the bridges, the
+/// pipeline, the first samples).
 pub const START_UP_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// Which robot a run drives.
@@ -103,11 +104,6 @@ pub fn start_tracker_feed(
     }
     children.spawn("tracker-feed", args)?;
     Ok(())
-}
-
-/// The ROS bridge's flags for the robot's driver (`--robot`).
-pub fn ros_bridge_robot_args() -> Vec<String> {
-    vec!["--robot".into()]
 }
 
 /// Starts `ros-bridge` with `args` and waits until it is on the graph.

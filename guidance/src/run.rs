@@ -24,13 +24,13 @@ use shared_types::wire::{
     JointSetpoint, JointState, MarkerSample, PoseEstimate, SetpointStatus, TargetEvent,
 };
 use tracker_feed::timing::{ScannerArgs, Stamps};
-
-use crate::live_robot::{self, RobotKind, TrackerSource};
 use transport::link::Source;
 use transport::placement::{KeepAwake, PipelineIdle, Placement};
 use transport::services::{
     Events, IoxLink, IoxSource, RemoveOnDrop, Services, WaitMode, stop_requested, terminating,
 };
+
+use crate::live_robot::{self, RobotKind, START_UP_TIMEOUT, TrackerSource};
 
 #[derive(clap::Args)]
 pub struct RunArgs {
@@ -211,8 +211,8 @@ pub struct RunArgs {
     #[arg(long, value_name = "FILE.mcap")]
     bag: Option<PathBuf>,
     /// Let DDS use every network interface (with --ros2 or --robot ros2:
-    /// a driver on another host). Without it DDS
-    /// stays on loopback: control over DDS reaches whatever shares the domain.
+    /// a driver on another host). Without it DDS stays on loopback: control
+    /// over DDS reaches whatever shares the domain.
     #[arg(long)]
     ros2_network: bool,
     /// Address the OpenIGTLink server listens on (loopback by default:
@@ -245,8 +245,6 @@ fn check_live_robot(args: &RunArgs, config: &RobotConfig) -> Result<()> {
 /// How long a run with targets lasts at most, unless --duration says.
 const DEFAULT_DURATION_S: f64 = 120.0;
 
-/// How long start-up waits for each thing it waits for.
-const START_UP_TIMEOUT: Duration = Duration::from_secs(30);
 /// Pipeline order: each consumer is stopped after its source, so it drains
 /// what the source sent.
 const STOP_ORDER: [&str; 5] = [
@@ -1004,7 +1002,7 @@ fn start_ros_bridge(
         args.ros2_joint_rate.to_string(),
     ];
     if args.robot == RobotKind::Ros2 {
-        bridge_args.extend(live_robot::ros_bridge_robot_args());
+        bridge_args.push("--robot".into());
     }
     if args.ros2_control {
         bridge_args.push("--control".into());

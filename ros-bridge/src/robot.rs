@@ -13,7 +13,7 @@
 
 use std::collections::BTreeMap;
 
-use robot_model::{Joint, Ros2RobotConfig};
+use robot_model::Ros2RobotConfig;
 use shared_types::wire::{JointSetpoint, JointState, SetpointStatus};
 
 use crate::frames::RosClock;
@@ -211,20 +211,13 @@ impl DriverLink {
                 .collect(),
         }
     }
-
-    /// The driver's name of `joint`.
-    pub fn driver_name(&self, joint: Joint) -> &str {
-        self.config
-            .driver_joint(joint)
-            .map_or(joint.name(), |d| d.name.as_str())
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::msg::Header;
-    use robot_model::DriverJoint;
+    use robot_model::{DriverJoint, Joint};
 
     fn mapping() -> Ros2RobotConfig {
         let joint = |name: &str, joint, sign, offset_m_or_rad| DriverJoint {
