@@ -26,7 +26,7 @@ SPEC: {"port", "bind_all", "until_file", "joint_names", "signs", "offsets",
 "latency_ms", "seed", "pause_file", "pause_s", "targets_out",
 "target_joints", "stop_file", "stop_target_joints"}: once pause_file
 appears, the driver publishes no joint states for pause_s (a driver that
-stalls); once stop_file appears, it sends a target on /desired_position
+stalls) the next time the loop's commands move it; once stop_file appears, it sends a target on /desired_position
 (where its tip is at stop_target_joints) and, once it moves, STOP on
 /desired_command, and notes how far it moved after. Prints one JSON object on
 stdout at the end.
@@ -132,9 +132,12 @@ class Driver:
         self.offset = [OFFSET[k] for k in self.kinds]
         self.joint = np.array(self.offset)
         self.commands = 0
+        self.last_moved_by_command = None
 
-    def on_command(self, data):
+    def on_command(self, data, now):
         if len(data) == 3 and all(math.isfinite(v) for v in data):
+            if self.command is None or np.abs(np.array(data) - self.command).max() > 1e-9:
+                self.last_moved_by_command = now
             self.command = np.array(data)
             self.commands += 1
 
@@ -205,8 +208,9 @@ class Stop:
         self.file = spec.get("stop_file")
         self.joints = spec.get("stop_target_joints")
         self.position, self.command = position, command
-        self.state, self.motor0, self.stopped_at, self.settled = None, None, None, None
+        self.state, self.motor0, self.settled = None, None, None
         self.moved_before = 0.0
+        self.last_motor, self.still_since = None, None
 
     def step(self, now, motor):
         if self.state is None and self.file and os.path.exists(self.file):
@@ -216,9 +220,13 @@ class Stop:
         elif self.state == "sent" and np.abs(motor - self.motor0).max() > 0.002:
             self.command.write(String(data="STOP"))
             self.moved_before = float(np.abs(motor - self.motor0).max())
-            self.state, self.stopped_at = "stopped", now
-        elif self.state == "stopped" and now - self.stopped_at > 0.7:
-            self.state, self.settled = "settled", motor.copy()
+            self.state, self.last_motor, self.still_since = "stopped", motor.copy(), now
+        elif self.state == "stopped":
+            # At rest: no motion above 1 µm (or µrad) for half a second.
+            if np.abs(motor - self.last_motor).max() > 1e-6:
+                self.last_motor, self.still_since = motor.copy(), now
+            elif now - self.still_since > 0.5:
+                self.state, self.settled = "settled", motor.copy()
 
     def result(self, motor):
         if self.state is None:
@@ -279,8 +287,11 @@ def main():
         last = now
         for m in commands.take(64):
             if isinstance(m, Float64MultiArray):
-                driver.on_command(list(m.data))
-        if paused_from is None and pause_file and os.path.exists(pause_file):
+                driver.on_command(list(m.data), now)
+        # The stall comes while the loop is driving the robot (a command
+        # that moved it in the last 100 ms), so a target is in hand.
+        driven = driver.last_moved_by_command is not None and now - driver.last_moved_by_command < 0.1
+        if paused_from is None and pause_file and driven and os.path.exists(pause_file):
             paused_from = now
             pauses += 1
         paused = paused_from is not None and now - paused_from < pause_s

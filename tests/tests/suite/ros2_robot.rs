@@ -202,10 +202,9 @@ fn calibrate_and_run(
     ]);
     command.args(extra);
     let mut run = Proc::spawn(command, d, "guidance");
-    // The driver stalls for 0.6 s once the loop is up: the robot holds.
-    let ready = d.join("run/ros-ready");
-    run.wait_for_file(&ready, Duration::from_secs(120));
-    std::thread::sleep(Duration::from_secs(2));
+    // Once the loop is up, the driver stalls for 0.6 s the next time the
+    // loop moves it: the robot holds.
+    run.wait_for_file(&d.join("run/ros-ready"), Duration::from_secs(120));
     std::fs::write(&robot.pause, "").unwrap();
     run.wait_ok(Duration::from_secs(240));
     integration_tests::assert_no_leftovers(&prefix);
