@@ -125,13 +125,12 @@ impl RosView {
             Err(why) if self.last_usable_pose_ns.is_none() => (DiagnosticStatus::STALE, why),
             Err(why) => (DiagnosticStatus::ERROR, why),
         };
-        let drives = match (&self.drives, self.encoder_flags) {
+        let drives = match (&self.drives, self.encoders_stale(now_ns)) {
             (Some(fault), _) => (DiagnosticStatus::ERROR, fault.clone()),
-            (None, _) if self.encoders_stale(now_ns).is_some() => (
-                DiagnosticStatus::STALE,
-                self.encoders_stale(now_ns).unwrap_or_default(),
-            ),
-            (None, flags) if (0..3).any(|j| flags & Encoders::not_ready_flag(j) != 0) => {
+            (None, Some(stale)) => (DiagnosticStatus::STALE, stale),
+            (None, None)
+                if (0..3).any(|j| self.encoder_flags & Encoders::not_ready_flag(j) != 0) =>
+            {
                 (DiagnosticStatus::WARN, "a drive reports not ready".into())
             }
             (None, _) => (DiagnosticStatus::OK, "ready".into()),
