@@ -9,7 +9,7 @@
 
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use formats::feed::{FeedLayout, FeedSample, FeedWriter, RecordedJoints};
@@ -289,8 +289,7 @@ fn drive(
     let mut checked = 0;
     let mut seq = 0;
     let end_s = motion.duration_s() + delay_ms * 1e-3;
-    let started = Instant::now();
-    while started.elapsed().as_secs_f64() < end_s {
+    while at_s(monotonic_ns()) < end_s {
         if terminating(node) {
             bail!("interrupted");
         }

@@ -132,6 +132,28 @@ fn on_the_robot(
     command
 }
 
+/// `guidance run --robot ros2` on `tracker` with the robot's `calibration`,
+/// 150 ms late, its run directory and report under `dir`.
+fn run_on_the_robot(
+    network: &OwnNetwork,
+    tracker: &str,
+    config: &Path,
+    calibration: &Path,
+    (dir, prefix): (&Path, &str),
+) -> std::process::Command {
+    let mut command = on_the_robot(network, "run", tracker, config);
+    command.args([
+        "--calibration",
+        &path(calibration),
+        "--tracking-delay-ms",
+        "150",
+    ]);
+    command.args(["--quiet", "--prefix", prefix]);
+    command.args(["--run-dir", &path(&dir.join("run"))]);
+    command.args(["--report", &path(&dir.join("report.json"))]);
+    command
+}
+
 /// `guidance calibrate --robot ros2` then `guidance run --robot ros2` in
 /// `network` on the robot at `tracker_host`; what the run reported and what
 /// the robot said of its targets.
@@ -180,26 +202,8 @@ fn calibrate_and_run(
     integration_tests::assert_no_leftovers(&prefix);
 
     let prefix = integration_tests::unique_prefix("ros2-robot-run");
-    let mut command = on_the_robot(network, "run", &tracker, &config);
-    command.args([
-        "--calibration",
-        &path(&calibration),
-        "--tracking-delay-ms",
-        "150",
-    ]);
-    command.args([
-        "--targets",
-        &path(&robot.targets),
-        "--quiet",
-        "--prefix",
-        &prefix,
-    ]);
-    command.args([
-        "--run-dir",
-        &path(&d.join("run")),
-        "--report",
-        &path(&d.join("report.json")),
-    ]);
+    let mut command = run_on_the_robot(network, &tracker, &config, &calibration, (d, &prefix));
+    command.args(["--targets", &path(&robot.targets)]);
     command.args(extra);
     let mut run = Proc::spawn(command, d, "guidance");
     // Once the loop is up, the driver stalls for 0.6 s the next time the
@@ -320,33 +324,14 @@ fn stopped_from_the_ros_graph(network: &OwnNetwork, robot: &Robot, d: &Path) -> 
     let s = d.join("served");
     std::fs::create_dir_all(&s).unwrap();
     let prefix = integration_tests::unique_prefix("ros2-robot-stop");
-    let mut command = on_the_robot(
+    let mut command = run_on_the_robot(
         network,
-        "run",
         &format!("igtl:127.0.0.1:{TRACKER_PORT}"),
         &d.join("robot.toml"),
+        &d.join("calibration.json"),
+        (&s, &prefix),
     );
-    command.args([
-        "--calibration",
-        &path(&d.join("calibration.json")),
-        "--tracking-delay-ms",
-        "150",
-    ]);
-    command.args([
-        "--ros2",
-        "--ros2-control",
-        "--duration",
-        "12",
-        "--quiet",
-        "--prefix",
-        &prefix,
-    ]);
-    command.args([
-        "--run-dir",
-        &path(&s.join("run")),
-        "--report",
-        &path(&s.join("report.json")),
-    ]);
+    command.args(["--ros2", "--ros2-control", "--duration", "12"]);
     let mut run = Proc::spawn(command, &s, "guidance");
     run.wait_for_file(&s.join("run/ros-ready"), Duration::from_secs(120));
     std::thread::sleep(Duration::from_secs(2));
