@@ -1,7 +1,10 @@
 //! The marker frame M (design §2): from three markers, and the least-squares
 //! rigid fit of a marker model to N ≥ 3 measured markers.
 
-use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{
+    Isometry3, Matrix3, Matrix4, Point3, Quaternion, Rotation3, Translation3, UnitQuaternion,
+    Vector3, Vector4,
+};
 
 /// Markers closer than this, or a third marker closer than this to the line of
 /// the first two, make a degenerate frame (mm). It is a numerical bound, far
@@ -108,11 +111,39 @@ pub struct RigidFit {
 }
 
 /// Least-squares rigid fit of `model` (marker frame) to `measured` (scanner
-/// frame, `None` for a marker not seen): Arun/Kabsch by SVD of the
-/// cross-covariance, with the reflection correction `diag(1, 1, det)`.
+/// frame, `None` for a marker not seen).
+///
+/// The rotation is Horn's unit quaternion: the eigenvector of the largest
+/// eigenvalue of the 4×4 matrix built from the cross-covariance, the
+/// eigenvalue found by Newton's method on its characteristic polynomial
+/// (Theobald's QCP) and the eigenvector as a column of the adjugate. That
+/// is a proper rotation by construction, and it takes a fraction of the time
+/// of an SVD (this runs on every tracker sample, on the control path). When
+/// the largest eigenvalue is not well apart from the next (markers close to
+/// a mirror image of the model, where the best rotation is barely
+/// determined), the fit falls back to Arun/Kabsch by SVD with the reflection
+/// correction `diag(1, 1, det)`; both give the same least-squares rotation.
 pub fn fit_rigid(
     model: &[Point3<f64>],
     measured: &[Option<Point3<f64>>],
+) -> Result<RigidFit, FrameError> {
+    fit_rigid_with(model, measured, Rotation::Fastest)
+}
+
+/// How [`fit_rigid_with`] finds the rotation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Rotation {
+    /// Horn's quaternion, by SVD where it is not well determined.
+    Fastest,
+    /// Always by SVD (the reference the tests hold the quaternion to).
+    #[cfg(test)]
+    Svd,
+}
+
+fn fit_rigid_with(
+    model: &[Point3<f64>],
+    measured: &[Option<Point3<f64>>],
+    how: Rotation,
 ) -> Result<RigidFit, FrameError> {
     if model.len() != measured.len() {
         return Err(FrameError::CountMismatch {
@@ -148,17 +179,18 @@ pub fn fit_rigid(
     let meas_c = meas_sum * inv_n;
     check_spread(pairs().map(|(_, b)| b.coords - meas_c))?;
     check_spread(pairs().map(|(a, _)| a.coords - model_c))?;
-    let h = pairs().fold(Matrix3::zeros(), |h, (a, b)| {
-        h + (a.coords - model_c) * (b.coords - meas_c).transpose()
-    });
-    let svd = h.svd(true, true);
-    let (u, v_t) = (svd.u.expect("computed"), svd.v_t.expect("computed"));
-    let v = v_t.transpose();
-    let d = (v * u.transpose()).determinant().signum();
-    let r = v * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose();
-    // r is orthonormal by construction; `from_matrix` would re-orthonormalise
-    // it iteratively, which costs more than the whole fit.
-    let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    let (mut h, mut spread) = (Matrix3::zeros(), 0.0);
+    for (a, b) in pairs() {
+        let (a, b) = (a.coords - model_c, b.coords - meas_c);
+        h += a * b.transpose();
+        spread += a.norm_squared() + b.norm_squared();
+    }
+    let quaternion = match how {
+        Rotation::Fastest => horn_quaternion(&h, 0.5 * spread),
+        #[cfg(test)]
+        Rotation::Svd => None,
+    };
+    let rotation = quaternion.unwrap_or_else(|| kabsch_rotation(&h));
     let t = meas_c - rotation * model_c;
     let scanner_from_marker = Isometry3::from_parts(Translation3::from(t), rotation);
     let sq: f64 = pairs()
@@ -169,6 +201,97 @@ pub fn fit_rigid(
         fre_mm: (sq * inv_n).sqrt(),
         markers_used: n,
     })
+}
+
+/// The rotation that maximises Σ bᵢ · R aᵢ for the cross-covariance
+/// `h` = Σ aᵢ bᵢᵀ of centred points, as Horn's unit quaternion; `bound` is
+/// (Σ|aᵢ|² + Σ|bᵢ|²)/2, an upper bound of the largest eigenvalue where
+/// Newton's method starts. None where the largest eigenvalue is not well
+/// apart from the next, so that the quaternion is poorly determined.
+fn horn_quaternion(h: &Matrix3<f64>, bound: f64) -> Option<UnitQuaternion<f64>> {
+    let (sxx, sxy, sxz) = (h[(0, 0)], h[(0, 1)], h[(0, 2)]);
+    let (syx, syy, syz) = (h[(1, 0)], h[(1, 1)], h[(1, 2)]);
+    let (szx, szy, szz) = (h[(2, 0)], h[(2, 1)], h[(2, 2)]);
+    // Horn's matrix, in (w, x, y, z); its trace is 0.
+    let k = Matrix4::new(
+        sxx + syy + szz,
+        syz - szy,
+        szx - sxz,
+        sxy - syx,
+        syz - szy,
+        sxx - syy - szz,
+        sxy + syx,
+        szx + sxz,
+        szx - sxz,
+        sxy + syx,
+        -sxx + syy - szz,
+        syz + szy,
+        sxy - syx,
+        szx + sxz,
+        syz + szy,
+        -sxx - syy + szz,
+    );
+    // det(λI − K) = λ⁴ + c2 λ² + c1 λ + c0.
+    let c2 = -2.0 * h.norm_squared();
+    let c1 = -8.0 * h.determinant();
+    let c0 = k.determinant();
+    let mut lambda = bound;
+    for _ in 0..50 {
+        let l2 = lambda * lambda;
+        let p = (l2 + c2) * l2 + c1 * lambda + c0;
+        let dp = 4.0 * l2 * lambda + 2.0 * c2 * lambda + c1;
+        if dp <= 0.0 {
+            break;
+        }
+        let step = p / dp;
+        lambda -= step;
+        if step.abs() <= 1e-13 * lambda.abs() {
+            break;
+        }
+    }
+    if !(lambda.is_finite() && lambda > 0.0) {
+        return None;
+    }
+    // adj(K − λI) = P q qᵀ, with P the product of the other eigenvalues'
+    // distances from λ: its diagonal is P qᵢ², so the column of the largest
+    // diagonal cofactor is the best determined, and a small P says the
+    // largest eigenvalue is not alone.
+    let a = k - Matrix4::identity() * lambda;
+    let diagonal = Vector4::from_fn(|i, _| cofactor(&a, i, i));
+    let col = diagonal.iamax();
+    if diagonal[col].abs() < 1e-4 * lambda.powi(3) / 4.0 {
+        return None;
+    }
+    let best = Vector4::from_fn(|row, _| cofactor(&a, row, col));
+    let q = Quaternion::new(best[0], best[1], best[2], best[3]);
+    Some(UnitQuaternion::from_quaternion(q))
+}
+
+/// The cofactor of entry (`row`, `col`) of a 4×4 matrix.
+fn cofactor(a: &Matrix4<f64>, row: usize, col: usize) -> f64 {
+    let others = |skip: usize| {
+        let mut idx = [0usize; 3];
+        for (slot, i) in idx.iter_mut().zip((0..4).filter(|&i| i != skip)) {
+            *slot = i;
+        }
+        idx
+    };
+    let (r, c) = (others(row), others(col));
+    let minor = Matrix3::from_fn(|i, j| a[(r[i], c[j])]).determinant();
+    if (row + col) % 2 == 0 { minor } else { -minor }
+}
+
+/// The same rotation as [`horn_quaternion`] by Arun/Kabsch: the SVD of `h`
+/// with the reflection correction `diag(1, 1, det)`.
+fn kabsch_rotation(h: &Matrix3<f64>) -> UnitQuaternion<f64> {
+    let svd = h.svd(true, true);
+    let (u, v_t) = (svd.u.expect("computed"), svd.v_t.expect("computed"));
+    let v = v_t.transpose();
+    let d = (v * u.transpose()).determinant().signum();
+    let r = v * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose();
+    // r is orthonormal by construction; `from_matrix` would re-orthonormalise
+    // it iteratively, which costs more than the whole fit.
+    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r))
 }
 
 /// The eigenvalues of a symmetric 3×3 matrix, smallest first, in closed form
@@ -302,6 +425,96 @@ mod tests {
             prop_assert!((fit.scanner_from_marker.to_homogeneous() - frame.to_homogeneous()).amax() < 1e-9);
             prop_assert!(fit.fre_mm < 1e-9);
         }
+    }
+
+    /// A model of 3–8 markers spread like a tool's (tens of mm), moved by
+    /// any rigid motion, each measured with up to ±`noise` mm per axis.
+    fn arb_noisy_fit(noise: f64) -> impl Strategy<Value = (Vec<Point3<f64>>, Vec<Option<Point3<f64>>>)> {
+        (
+            proptest::collection::vec(arb_point(), 3..9),
+            arb_isometry(),
+            proptest::collection::vec((-1.0..1.0f64, -1.0..1.0f64, -1.0..1.0f64), 8),
+        )
+            .prop_filter("markers off one line", |(model, _, _)| {
+                let c = model.iter().fold(Vector3::zeros(), |s, p| s + p.coords) / model.len() as f64;
+                let scatter = model.iter().fold(Matrix3::zeros(), |m, p| {
+                    let v = p.coords - c;
+                    m + v * v.transpose()
+                });
+                symmetric_eigenvalues_ascending(&scatter)[1] > 25.0
+            })
+            .prop_map(move |(model, motion, jitter)| {
+                let measured = model
+                    .iter()
+                    .zip(jitter)
+                    .map(|(p, (x, y, z))| Some(motion * p + Vector3::new(x, y, z) * noise))
+                    .collect();
+                (model, measured)
+            })
+    }
+
+    proptest! {
+        #[test]
+        fn the_quaternion_fit_equals_the_svd_fit(
+            (model, measured) in arb_noisy_fit(0.5),
+        ) {
+            let fast = fit_rigid(&model, &measured).unwrap();
+            let svd = fit_rigid_with(&model, &measured, Rotation::Svd).unwrap();
+            let angle = fast.scanner_from_marker.rotation.angle_to(&svd.scanner_from_marker.rotation);
+            prop_assert!(angle < 1e-9, "rotations {angle} rad apart");
+            let shift = (fast.scanner_from_marker.translation.vector
+                - svd.scanner_from_marker.translation.vector).norm();
+            prop_assert!(shift < 1e-7, "translations {shift} mm apart");
+            prop_assert!((fast.fre_mm - svd.fre_mm).abs() < 1e-9);
+            // The least-squares optimum: no nearby rotation fits better.
+            prop_assert!(fast.fre_mm <= svd.fre_mm + 1e-12);
+        }
+
+        #[test]
+        fn the_quaternion_is_well_determined_on_tool_like_markers(
+            (model, measured) in arb_noisy_fit(0.2),
+        ) {
+            // The fast path serves real tools: the SVD is the exception.
+            let c = |pts: &mut dyn Iterator<Item = Vector3<f64>>| {
+                let v: Vec<_> = pts.collect();
+                let m = v.iter().sum::<Vector3<f64>>() / v.len() as f64;
+                v.into_iter().map(move |p| p - m).collect::<Vec<_>>()
+            };
+            let a = c(&mut model.iter().map(|p| p.coords));
+            let b = c(&mut measured.iter().map(|p| p.unwrap().coords));
+            let h = a.iter().zip(&b).fold(Matrix3::zeros(), |h, (a, b)| h + a * b.transpose());
+            let bound = 0.5 * a.iter().chain(&b).map(|v| v.norm_squared()).sum::<f64>();
+            prop_assert!(horn_quaternion(&h, bound).is_some());
+        }
+    }
+
+    #[test]
+    fn a_mirror_image_leaves_the_quaternion_to_the_svd() {
+        // A regular tetrahedron mirrored through the x–y plane: the identity
+        // and a half turn about x fit it alike, so the best rotation is not
+        // unique, and the quaternion says so.
+        let model = [
+            Point3::new(10.0, 10.0, 10.0),
+            Point3::new(10.0, -10.0, -10.0),
+            Point3::new(-10.0, 10.0, -10.0),
+            Point3::new(-10.0, -10.0, 10.0),
+        ];
+        let measured: Vec<Vector3<f64>> = model.iter().map(|p| Vector3::new(p.x, p.y, -p.z)).collect();
+        let h = model
+            .iter()
+            .zip(&measured)
+            .fold(Matrix3::zeros(), |h, (a, b)| h + a.coords * b.transpose());
+        let bound = 0.5
+            * model
+                .iter()
+                .map(|p| p.coords.norm_squared())
+                .chain(measured.iter().map(|v| v.norm_squared()))
+                .sum::<f64>();
+        assert!(horn_quaternion(&h, bound).is_none());
+        let measured: Vec<_> = measured.into_iter().map(|v| Some(Point3::from(v))).collect();
+        let fast = fit_rigid(&model, &measured).unwrap();
+        let svd = fit_rigid_with(&model, &measured, Rotation::Svd).unwrap();
+        assert_eq!(fast, svd);
     }
 
     #[test]

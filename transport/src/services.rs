@@ -620,14 +620,19 @@ impl<T: Debug + Copy + ZeroCopySend + 'static, S: Service + 'static> Outbox<T, S
             .write_payload(value)
             .send()
             .map_err(fail(|| format!("send on `{}`", self.name)))?;
-        self.notifier
-            .notify()
-            .map_err(fail(|| format!("notify on `{}`", self.name)))?;
+        // The doorbells first: they wake the pipeline's consumers, and on one
+        // core a woken consumer of higher priority runs at once, so whatever
+        // comes after its ring is off the sample's path. The stream's own
+        // event (for consumers that listen on it, not through a doorbell)
+        // comes after.
         for d in &self.doorbells {
             // A doorbell whose consumer has gone fails; the next refresh
             // drops it.
             let _ = d.notifier.notify();
         }
+        self.notifier
+            .notify()
+            .map_err(fail(|| format!("notify on `{}`", self.name)))?;
         Ok(reached)
     }
 }
