@@ -429,14 +429,17 @@ mod tests {
 
     /// A model of 3–8 markers spread like a tool's (tens of mm), moved by
     /// any rigid motion, each measured with up to ±`noise` mm per axis.
-    fn arb_noisy_fit(noise: f64) -> impl Strategy<Value = (Vec<Point3<f64>>, Vec<Option<Point3<f64>>>)> {
+    fn arb_noisy_fit(
+        noise: f64,
+    ) -> impl Strategy<Value = (Vec<Point3<f64>>, Vec<Option<Point3<f64>>>)> {
         (
             proptest::collection::vec(arb_point(), 3..9),
             arb_isometry(),
             proptest::collection::vec((-1.0..1.0f64, -1.0..1.0f64, -1.0..1.0f64), 8),
         )
             .prop_filter("markers off one line", |(model, _, _)| {
-                let c = model.iter().fold(Vector3::zeros(), |s, p| s + p.coords) / model.len() as f64;
+                let c =
+                    model.iter().fold(Vector3::zeros(), |s, p| s + p.coords) / model.len() as f64;
                 let scatter = model.iter().fold(Matrix3::zeros(), |m, p| {
                     let v = p.coords - c;
                     m + v * v.transpose()
@@ -499,7 +502,8 @@ mod tests {
             Point3::new(-10.0, 10.0, -10.0),
             Point3::new(-10.0, -10.0, 10.0),
         ];
-        let measured: Vec<Vector3<f64>> = model.iter().map(|p| Vector3::new(p.x, p.y, -p.z)).collect();
+        let measured: Vec<Vector3<f64>> =
+            model.iter().map(|p| Vector3::new(p.x, p.y, -p.z)).collect();
         let h = model
             .iter()
             .zip(&measured)
@@ -511,7 +515,10 @@ mod tests {
                 .chain(measured.iter().map(|v| v.norm_squared()))
                 .sum::<f64>();
         assert!(horn_quaternion(&h, bound).is_none());
-        let measured: Vec<_> = measured.into_iter().map(|v| Some(Point3::from(v))).collect();
+        let measured: Vec<_> = measured
+            .into_iter()
+            .map(|v| Some(Point3::from(v)))
+            .collect();
         let fast = fit_rigid(&model, &measured).unwrap();
         let svd = fit_rigid_with(&model, &measured, Rotation::Svd).unwrap();
         assert_eq!(fast, svd);
