@@ -6,13 +6,16 @@
 //! (the run's services under its prefix, their settings, and removing them);
 //! [`placement`] puts a process on its CPU and priority; [`supervised`] ties a
 //! process's life to the launcher's, so nothing outlives a run. [`error`] is
-//! the iceoryx2 failure the seam carries.
+//! the iceoryx2 failure the seam carries. [`alarm`] ends a blocking wait at
+//! a deadline (the adaptive wait's sleep on a doorbell): the one module of
+//! the project with unsafe code, for the C library's POSIX timers.
 //!
 //! The files depend on each other in one direction only: `error` ← `link` ←
-//! `placement` ← `services`. The crate stands on `shared-types` (the payloads
+//! `placement` ← `services`, and `alarm` ← `services`. The crate stands on `shared-types` (the payloads
 //! and the clock) and on nothing else of the workspace.
 #![deny(missing_docs)]
 
+pub mod alarm;
 pub mod error;
 pub mod link;
 pub mod placement;

@@ -271,6 +271,8 @@ pub struct WaitStats {
     pub spin_ns: u64,
     /// How late the timed sleeps ended, in all (ns).
     pub oversleep_ns: u64,
+    /// Timed sleeps a sample ended before their time.
+    pub sleeps_ended_by_input: u64,
 }
 
 /// The wait of [`WaitMode`] over a transport's [`Inputs`]: written once for
@@ -378,11 +380,22 @@ impl<I: Inputs> Waiter<I> {
         if request > now + GUARD_NS.0 as u64 {
             self.stats.timed_sleeps += 1;
             self.inputs.sleep_until(request)?;
-            let late = monotonic_ns().saturating_sub(request) as f64;
-            self.stats.oversleep_ns += late as u64;
-            self.oversleep_jitter_ns +=
-                LEARN_RATE * ((late - self.oversleep_ns).abs() - self.oversleep_jitter_ns);
-            self.oversleep_ns += LEARN_RATE * (late - self.oversleep_ns);
+            let woke = monotonic_ns();
+            if woke < request {
+                // Ended before its time (a transport whose sleep listens):
+                // a sample that came early is taken as a blocking wait would
+                // take it, and says nothing of how late sleeps end.
+                if !(self.stop)() && self.inputs.pending()? {
+                    self.stats.sleeps_ended_by_input += 1;
+                    return Ok(Wait::Ready);
+                }
+            } else {
+                let late = (woke - request) as f64;
+                self.stats.oversleep_ns += late as u64;
+                self.oversleep_jitter_ns +=
+                    LEARN_RATE * ((late - self.oversleep_ns).abs() - self.oversleep_jitter_ns);
+                self.oversleep_ns += LEARN_RATE * (late - self.oversleep_ns);
+            }
             if (self.stop)() {
                 return Ok(Wait::Stop);
             }

@@ -33,9 +33,11 @@ use iceoryx2_bb_posix::file_descriptor_set::{
     FileDescriptorSet, FileDescriptorSetWaitError, FileEvent,
 };
 
+use crate::alarm::WakeAlarm;
 use crate::error::{TransportError, fail};
 pub use crate::link::WaitMode;
 use crate::link::{Inputs, LinkError, Sink, Source, Waiter};
+use shared_types::clock::monotonic_ns;
 use shared_types::wire::{JointState, MarkerSample, PoseEstimate};
 
 /// The stats file of `--stats` could not be written.
@@ -869,6 +871,15 @@ impl Drop for Ticker {
     }
 }
 
+fn any_pending<S: Service>(inputs: &[Rc<dyn Input<S>>]) -> Result<bool, LinkError> {
+    for input in inputs {
+        if input.pending()? {
+            return Ok(true);
+        }
+    }
+    Ok(false)
+}
+
 /// The inputs of one consumer, as its waker watches them.
 pub struct IoxInputs<S: Service = Events> {
     inputs: Vec<Rc<dyn Input<S>>>,
@@ -879,6 +890,10 @@ pub struct IoxInputs<S: Service = Events> {
     doorbell: Option<OwnDoorbell<S>>,
     /// Declared after the doorbell: dropped (and joined) first.
     ticker: Option<Ticker>,
+    /// Ends the adaptive wait's sleep on the doorbell at its deadline, made
+    /// by the thread that first sleeps (the loop's); None until then, or
+    /// where the system refused one (the sleep then does not listen).
+    alarm: Option<Result<WakeAlarm, ()>>,
 }
 
 impl<S: Service> IoxInputs<S> {
@@ -928,12 +943,7 @@ impl<S: Service> IoxInputs<S> {
 
 impl<S: Service> IoxInputs<S> {
     fn any_pending(&self) -> Result<bool, LinkError> {
-        for input in &self.inputs {
-            if input.pending()? {
-                return Ok(true);
-            }
-        }
-        Ok(false)
+        any_pending(&self.inputs)
     }
 
     fn all_gone(&self) -> bool {
@@ -1001,11 +1011,34 @@ impl Inputs for IoxInputs<semaphore::Service> {
         self.any_pending()
     }
 
-    /// The semaphore's wait cannot be timed without polling, so the sleep
-    /// before a due sample does not listen: a sample that comes earlier than
-    /// the guard before its due time waits until then.
+    /// The semaphore's wait has no timeout short of polling, so the sleep
+    /// before a due sample blocks on the doorbell with a [`WakeAlarm`] set
+    /// at the deadline: a sample that comes early ends it at once, as a
+    /// blocking wait would. Without a doorbell or an alarm it sleeps without
+    /// listening, and an early sample waits until the deadline.
     fn sleep_until(&mut self, deadline_ns: u64) -> Result<(), LinkError> {
-        shared_types::clock::sleep_until_ns(deadline_ns);
+        let alarm = self
+            .alarm
+            .get_or_insert_with(|| WakeAlarm::for_this_thread().map_err(|_| ()));
+        let (Some(doorbell), Ok(alarm)) = (&self.doorbell, alarm) else {
+            shared_types::clock::sleep_until_ns(deadline_ns);
+            return Ok(());
+        };
+        let alarm_failed = |e: std::io::Error| TransportError {
+            what: "set the wait's alarm".into(),
+            detail: e.to_string(),
+        };
+        // The ticker's ring (or a sample's already taken) ends a sleep
+        // early with nothing to take: sleep again, to the same deadline.
+        while monotonic_ns() < deadline_ns && !any_pending(&self.inputs)? {
+            alarm.arm_at(deadline_ns).map_err(alarm_failed)?;
+            let waited = doorbell.listener.blocking_wait(|_| {});
+            alarm.disarm().map_err(alarm_failed)?;
+            match waited {
+                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                Err(e) => return Err(fail(|| "sleep on the doorbell".to_string())(e).into()),
+            }
+        }
         Ok(())
     }
 
@@ -1066,6 +1099,7 @@ impl<S: WakeStyle> IoxLink<S> {
                 blocking: BlockingWait::default(),
                 doorbell: None,
                 ticker: None,
+                alarm: None,
             },
         }
     }

@@ -440,3 +440,32 @@ fn impl_blocks_are_measured_to_their_closing_brace() {
     let text = "impl A {\n    fn f() { let s = \"}\"; let c = '{'; }\n    // }\n}\nimpl<T> B<T> for C {}\n";
     assert_eq!(impl_blocks(text), [(1, 4), (5, 1)]);
 }
+
+/// Where unsafe code may be: the workspace denies it, and one module allows
+/// it, for the C library's POSIX timers (design.md, "Unsafe code").
+const UNSAFE_ALLOWED_IN: &str = "transport/src/alarm.rs";
+
+#[test]
+fn unsafe_code_is_allowed_in_one_module_only() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("workspace root");
+    let manifest = std::fs::read_to_string(root.join("Cargo.toml")).expect("read Cargo.toml");
+    assert!(
+        manifest.contains("unsafe_code = \"deny\""),
+        "the workspace denies unsafe code"
+    );
+    // Spelt in two pieces, so that this file does not match itself.
+    let allow = ["allow(", "unsafe_code)"].concat();
+    let mut allowed = Vec::new();
+    for (_, (dir, _)) in workspace_crates() {
+        for file in rust_files(&dir) {
+            let text = std::fs::read_to_string(&file).expect("read source");
+            if text.contains(&allow) {
+                let rel = file.strip_prefix(root).expect("in the workspace");
+                allowed.push(rel.display().to_string());
+            }
+        }
+    }
+    assert_eq!(allowed, vec![UNSAFE_ALLOWED_IN.to_string()]);
+}
