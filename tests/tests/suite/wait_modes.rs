@@ -1,13 +1,19 @@
 //! The wait modes of the real processes: an adaptive consumer whose stream
 //! stops goes back to sleep, at no more cost than a blocking one. CPU time
 //! comes from `/proc/<pid>/stat`, with a generous bound: the test asserts
-//! that nothing spins, not how fast anything is.
+//! that nothing spins, not how fast anything is. And the adaptive wait's
+//! sleep on a doorbell, over real iceoryx2 services: a sample ends it, the
+//! ticker does not.
 
 use std::path::Path;
 use std::time::Duration;
 
 use integration_tests::{Proc, calibrate_default_robot, unique_prefix, write_simulated_feed};
 use robot_model::Joints;
+use shared_types::clock::monotonic_ns;
+use shared_types::wire::JointState;
+use transport::link::Inputs;
+use transport::services::{IoxLink, Services, WaitMode};
 
 /// User plus system CPU time of process `pid` so far, in clock ticks.
 fn cpu_ticks(pid: u32) -> u64 {
@@ -101,4 +107,47 @@ fn an_adaptive_consumer_whose_stream_stops_goes_back_to_sleep() {
             p.log_text()
         );
     }
+}
+
+#[test]
+fn the_adaptive_sleep_on_a_doorbell_lasts_to_its_deadline_unless_a_sample_ends_it() {
+    let prefix = unique_prefix("doorbell-sleep");
+    let services = Services::new(&prefix);
+    let mut link = IoxLink::new(&services, "sleeper", WaitMode::Adaptive).unwrap();
+    let _states = link.source::<JointState>(&services.joint_states()).unwrap();
+    let (_node, mut wake) = link.into_waker();
+
+    // Nothing comes: the sleep lasts to its deadline, through the ticker's
+    // rings (every 20 ms) in between.
+    let deadline = monotonic_ns() + 70_000_000;
+    wake.inputs_mut().sleep_until(deadline).unwrap();
+    assert!(monotonic_ns() >= deadline, "ended before its deadline");
+    assert!(!wake.inputs_mut().pending().unwrap());
+
+    // A sample sent 50 ms into a sleep of 20 s ends it.
+    let publisher = {
+        let services = services.clone();
+        std::thread::spawn(move || {
+            let link = IoxLink::new(&services, "publisher", WaitMode::Block).unwrap();
+            let mut out = link.sink::<JointState>(&services.joint_states()).unwrap();
+            std::thread::sleep(Duration::from_millis(50));
+            out.send(JointState::new(0, monotonic_ns(), [1.0, 0.0, 2.0]))
+                .unwrap()
+        })
+    };
+    let deadline = monotonic_ns() + 20_000_000_000;
+    wake.inputs_mut().sleep_until(deadline).unwrap();
+    assert!(
+        monotonic_ns() < deadline,
+        "the sample did not end the sleep"
+    );
+    assert!(
+        wake.inputs_mut().pending().unwrap(),
+        "woken with nothing to take"
+    );
+    assert_eq!(
+        publisher.join().unwrap(),
+        1,
+        "the sample reached the sleeper"
+    );
 }
