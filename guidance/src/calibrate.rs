@@ -19,7 +19,7 @@ use robot_model::RobotConfig;
 use shared_types::clock::monotonic_ns;
 use shared_types::wire::{JointSetpoint, JointState, MarkerSample, SetpointStatus};
 use transport::link::Source;
-use transport::placement::Placement;
+use transport::placement::{Placement, WaitChoice};
 use transport::services::{
     Events, IoxLink, IoxSource, Outbox, RemoveOnDrop, Services, WaitMode, terminating,
 };
@@ -164,7 +164,7 @@ fn record_and_calibrate(
         binaries.clone(),
         dir,
         services.prefix(),
-        WaitMode::Block,
+        WaitChoice::Block,
         Placement::None,
     );
     let recorded = (|| {

@@ -25,7 +25,7 @@ use shared_types::wire::{
 };
 use tracker_feed::timing::{ScannerArgs, Stamps};
 use transport::link::Source;
-use transport::placement::{KeepAwake, PipelineIdle, Placement};
+use transport::placement::{KeepAwake, PipelineIdle, Placement, WaitChoice};
 use transport::services::{
     Events, IoxLink, IoxSource, RemoveOnDrop, Services, WaitMode, stop_requested, terminating,
 };
@@ -108,17 +108,21 @@ pub struct RunArgs {
     /// correction (to see what tracking buys).
     #[arg(long)]
     open_loop: bool,
-    /// How the processes wait for input: block on the event, spin, or
-    /// adaptively (sleep until just before the next sample is due, spin
-    /// briefly, then block).
-    #[arg(long, value_enum, default_value_t = WaitMode::Block)]
-    wait: WaitMode,
-    /// Where the processes run: the pipeline on one CPU under SCHED_FIFO
-    /// where permitted, downstream above upstream (`one-core`, measured
-    /// fastest and cheapest on two cores: BENCHMARKS.md), registration on
-    /// CPU 0 and the feed and controller on CPU 1 (`spread`), or wherever
-    /// the scheduler puts them (`none`).
-    #[arg(long, value_enum, default_value_t = Placement::OneCore)]
+    /// How the processes wait for input: `auto` (a pipeline process alone
+    /// on its CPU waits adaptively, the others block: with `spread` on two
+    /// CPUs, registration spins from just before each due marker sample),
+    /// or one wait for all: block on the event, spin, or adaptively (sleep
+    /// until just before the next sample is due, on a sleep an early sample
+    /// ends, spin briefly, then block).
+    #[arg(long, value_enum, default_value_t = WaitChoice::Auto)]
+    wait: WaitChoice,
+    /// Where the processes run: registration on CPU 0 and the feed and
+    /// controller on CPU 1 (`spread`, with `--wait auto` measured fastest
+    /// on two cores: BENCHMARKS.md), the pipeline on one CPU (`one-core`),
+    /// under SCHED_FIFO where permitted for the processes that block,
+    /// downstream above upstream, or wherever the scheduler puts them
+    /// (`none`).
+    #[arg(long, value_enum, default_value_t = Placement::Spread)]
     placement: Placement,
     /// What the pipeline's CPU does between samples, with a placement that
     /// pins it: a lowest-priority thread polls so it never halts (`poll`:
@@ -525,7 +529,7 @@ fn check_flags(args: &RunArgs, config: &RobotConfig) -> Result<()> {
             args.restart_delay_ms
         );
     }
-    if args.wait == WaitMode::Spin {
+    if args.wait == WaitChoice::Spin {
         // registration, controller and both threads of the simulated plant.
         const SPINNERS: usize = 4;
         let cores = guidance::supervisor::available_cores();
@@ -669,6 +673,7 @@ fn supervise(
             "open_loop": args.open_loop,
             "servo": args.servo_mode().name(),
             "wait": args.wait.name(),
+            "waits": waits_of(args.wait, args.placement),
             "placement": args.placement.name(),
             "launcher_placement": launcher_placed,
             "pipeline_idle": args.pipeline_idle.name(),
@@ -708,6 +713,21 @@ fn supervise(
         write_report(path, &report, &histograms)?;
     }
     Ok(report.children.iter().all(|c| c.clean))
+}
+
+/// How each process of the pipeline waits, for the report.
+fn waits_of(choice: WaitChoice, placement: Placement) -> serde_json::Value {
+    let cores = guidance::supervisor::available_cores();
+    ["tracker-feed", "registration", "controller"]
+        .into_iter()
+        .map(|p| {
+            (
+                p.to_string(),
+                placement.wait_of(p, cores, choice).name().into(),
+            )
+        })
+        .collect::<serde_json::Map<_, _>>()
+        .into()
 }
 
 /// The pollers that keep the pipeline's CPUs awake, as `--pipeline-idle`

@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-use transport::placement::Placement;
+use transport::placement::{Placement, WaitChoice};
 use transport::services::WaitMode;
 use transport::supervised::LAUNCHER_PID_ENV;
 
@@ -269,7 +269,7 @@ pub struct Supervisor {
     binaries: Binaries,
     dir: PathBuf,
     prefix: String,
-    wait: WaitMode,
+    wait: WaitChoice,
     placement: Placement,
     cores: usize,
     children: Vec<Child>,
@@ -283,7 +283,7 @@ impl Supervisor {
         binaries: Binaries,
         dir: &Path,
         prefix: &str,
-        wait: WaitMode,
+        wait: WaitChoice,
         placement: Placement,
     ) -> Self {
         Self {
@@ -297,6 +297,11 @@ impl Supervisor {
         }
     }
 
+    /// How `name` waits for input in this run.
+    pub fn wait_of(&self, name: &str) -> WaitMode {
+        self.placement.wait_of(name, self.cores, self.wait)
+    }
+
     /// Starts `name` with `args` and the run's `--prefix`, `--wait`,
     /// `--stats` and placement (`--cpu`, `--fifo-priority`); its stderr goes
     /// to `<dir>/<name>.log`.
@@ -307,15 +312,16 @@ impl Supervisor {
     ) -> Result<(), SupervisorError> {
         let stats = self.dir.join(format!("{name}.stats.json"));
         let log = self.dir.join(format!("{name}.log"));
+        let wait = self.wait_of(name);
         args.extend([
             "--prefix".into(),
             self.prefix.clone(),
             "--wait".into(),
-            self.wait.name().into(),
+            wait.name().into(),
             "--stats".into(),
             stats.display().to_string(),
         ]);
-        let placed = self.placement.of(name, self.cores, self.wait);
+        let placed = self.placement.of(name, self.cores, wait);
         if let Some(cpu) = placed.cpu {
             args.extend(["--cpu".into(), cpu.to_string()]);
         }
@@ -557,7 +563,7 @@ mod tests {
             Binaries::in_dir(bins.path()),
             run.path(),
             "p",
-            WaitMode::Block,
+            WaitChoice::Block,
             Placement::None,
         );
         s.spawn("patient", vec![]).expect("spawn");
@@ -598,7 +604,7 @@ mod tests {
             Binaries::in_dir(bins.path()),
             run.path(),
             "pfx",
-            WaitMode::Spin,
+            WaitChoice::Spin,
             Placement::None,
         );
         s.spawn("echoer", vec!["run".into()]).expect("spawn");

@@ -39,7 +39,7 @@ impl Placement {
     /// The CPUs the pipeline is pinned to on a machine of `cores` CPUs:
     /// the ones a [`KeepAwake`] keeps from idling.
     pub fn pipeline_cpus(self, cores: usize) -> Vec<usize> {
-        let mut cpus: Vec<usize> = ["tracker-feed", "registration", "controller"]
+        let mut cpus: Vec<usize> = PIPELINE
             .into_iter()
             .filter_map(|p| self.of(p, cores, WaitMode::Block).cpu)
             .collect();
@@ -88,6 +88,66 @@ impl Placement {
                 fifo_priority: fifo(rank),
             },
             (Placement::Spread, None) => ProcessPlacement::default(),
+        }
+    }
+}
+
+/// The processes of the pipeline, upstream first.
+const PIPELINE: [&str; 3] = ["tracker-feed", "registration", "controller"];
+
+/// How the processes of a run wait for input (`--wait` of `guidance run`):
+/// one wait for all, or the one measured best for each under the placement.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WaitChoice {
+    /// A pipeline process that the placement leaves alone on its CPU waits
+    /// adaptively: it spins from just before each due sample, on a sleep an
+    /// early sample ends, so it is running when its sample comes (with
+    /// `spread` on two CPUs, registration). Every other process blocks,
+    /// since spinning on a CPU it shares would hold back its neighbour.
+    #[default]
+    Auto,
+    /// Every process blocks on its event.
+    Block,
+    /// Every process spins.
+    Spin,
+    /// Every process waits adaptively.
+    Adaptive,
+}
+
+impl WaitChoice {
+    /// The name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            WaitChoice::Auto => "auto",
+            WaitChoice::Block => "block",
+            WaitChoice::Spin => "spin",
+            WaitChoice::Adaptive => "adaptive",
+        }
+    }
+}
+
+impl Placement {
+    /// Whether `process` is of the pipeline and the only one of it pinned
+    /// to its CPU on a machine of `cores` CPUs.
+    pub fn alone_on_its_cpu(self, process: &str, cores: usize) -> bool {
+        let cpu_of = |p: &str| self.of(p, cores, WaitMode::Block).cpu;
+        match cpu_of(process) {
+            Some(cpu) if PIPELINE.contains(&process) => {
+                PIPELINE.iter().filter(|p| cpu_of(p) == Some(cpu)).count() == 1
+            }
+            _ => false,
+        }
+    }
+
+    /// How `process` waits under this placement on `cores` CPUs, as `choice`
+    /// says.
+    pub fn wait_of(self, process: &str, cores: usize, choice: WaitChoice) -> WaitMode {
+        match choice {
+            WaitChoice::Auto if self.alone_on_its_cpu(process, cores) => WaitMode::Adaptive,
+            WaitChoice::Auto | WaitChoice::Block => WaitMode::Block,
+            WaitChoice::Spin => WaitMode::Spin,
+            WaitChoice::Adaptive => WaitMode::Adaptive,
         }
     }
 }
@@ -385,6 +445,48 @@ mod tests {
                 .expect("nothing to keep")
                 .finish()
                 .is_empty()
+        );
+    }
+
+    #[test]
+    fn auto_spins_ahead_only_where_a_pipeline_process_has_a_cpu_to_itself() {
+        let waits = |placement: Placement, cores| {
+            PIPELINE.map(|p| placement.wait_of(p, cores, WaitChoice::Auto))
+        };
+        use WaitMode::{Adaptive, Block};
+        // Spread on two CPUs: registration alone on CPU 0, the feed and the
+        // controller share CPU 1.
+        assert_eq!(waits(Placement::Spread, 2), [Block, Adaptive, Block]);
+        // One CPU for all, or none pinned: nobody spins.
+        assert_eq!(waits(Placement::Spread, 1), [Block, Block, Block]);
+        assert_eq!(waits(Placement::OneCore, 2), [Block, Block, Block]);
+        assert_eq!(waits(Placement::None, 2), [Block, Block, Block]);
+        // The launcher and the bridges are not of the pipeline.
+        assert!(!Placement::OneCore.alone_on_its_cpu("igtl-bridge", 2));
+        assert_eq!(
+            Placement::Spread.wait_of("igtl-bridge", 2, WaitChoice::Auto),
+            Block
+        );
+        // An explicit choice is every process's.
+        for p in PIPELINE {
+            assert_eq!(Placement::Spread.wait_of(p, 2, WaitChoice::Block), Block);
+            assert_eq!(
+                Placement::OneCore.wait_of(p, 2, WaitChoice::Adaptive),
+                Adaptive
+            );
+        }
+        // The spinning registration runs at normal priority, the blocking
+        // controller under SCHED_FIFO.
+        let wait = Placement::Spread.wait_of("registration", 2, WaitChoice::Auto);
+        assert_eq!(
+            Placement::Spread.of("registration", 2, wait).fifo_priority,
+            None
+        );
+        assert!(
+            Placement::Spread
+                .of("controller", 2, Block)
+                .fifo_priority
+                .is_some()
         );
     }
 

@@ -83,17 +83,34 @@ fn closed_loop_converges_refuses_the_unreachable_target_and_accounts_for_every_s
     the_pipeline_cpu_was_kept_awake_and_the_cpu_is_told_per_message(&report);
 }
 
-/// The default placement pins the pipeline to the last CPU, which a poller
-/// kept awake; the CPU per message handled restates the CPU per sample.
+/// The default placement pins registration to CPU 0 and the feed and the
+/// controller to CPU 1, each CPU kept awake by a poller; registration, alone
+/// on its CPU, waits adaptively and the others block. The CPU per message
+/// handled restates the CPU per sample.
 fn the_pipeline_cpu_was_kept_awake_and_the_cpu_is_told_per_message(report: &serde_json::Value) {
     let run = &report["run"];
-    assert_eq!(run["placement"], "one-core");
+    assert_eq!(run["placement"], "spread");
     assert_eq!(run["pipeline_idle"], "poll");
+    assert_eq!(run["wait"], "auto");
     let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let registration = if cores > 1 { "adaptive" } else { "block" };
+    assert_eq!(
+        run["waits"],
+        serde_json::json!({
+            "tracker-feed": "block", "registration": registration, "controller": "block",
+        })
+    );
     let kept = run["kept_awake"].as_array().expect("kept_awake");
-    assert_eq!(kept.len(), 1, "{kept:?}");
-    assert_eq!(kept[0]["cpu"], cores - 1);
-    assert!(kept[0]["cpu_ns"].as_u64().unwrap() > 0, "{kept:?}");
+    let cpus: Vec<u64> = kept.iter().map(|k| k["cpu"].as_u64().unwrap()).collect();
+    assert_eq!(
+        cpus,
+        if cores > 1 { vec![0, 1] } else { vec![0] },
+        "{kept:?}"
+    );
+    assert!(
+        kept.iter().all(|k| k["cpu_ns"].as_u64().unwrap() > 0),
+        "{kept:?}"
+    );
 
     let per_sample = &report["cpu_ns_per_sample"];
     let per_message = &report["cpu_ns_per_message"];
