@@ -162,6 +162,36 @@ mod tests {
     }
 
     #[test]
+    fn an_armed_alarm_ends_a_semaphore_wait_that_nothing_posts() {
+        // The wait it is for: sem_wait on a semaphore nobody posts, which
+        // SA_RESTART would resume. Run in a thread of its own, so that a
+        // wait the alarm fails to end fails the test instead of hanging it.
+        let (done_tx, done_rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let mut alarm = WakeAlarm::for_this_thread().unwrap();
+            // SAFETY: the semaphore lives on this thread's stack for the
+            // whole wait, initialised before it and destroyed after it.
+            let ended = unsafe {
+                let mut semaphore: libc::sem_t = std::mem::zeroed();
+                assert_eq!(libc::sem_init(&mut semaphore, 0, 0), 0);
+                let deadline = monotonic_ns() + 20_000_000;
+                alarm.arm_at(deadline).unwrap();
+                let r = libc::sem_wait(&mut semaphore);
+                let err = io::Error::last_os_error();
+                let woke = monotonic_ns();
+                libc::sem_destroy(&mut semaphore);
+                (r, err.kind(), woke >= deadline)
+            };
+            let _ = done_tx.send(ended);
+        });
+        let (r, kind, after_deadline) = done_rx
+            .recv_timeout(std::time::Duration::from_secs(60))
+            .expect("the alarm did not end the semaphore wait");
+        assert_eq!((r, kind), (-1, io::ErrorKind::Interrupted));
+        assert!(after_deadline, "ended before its deadline");
+    }
+
+    #[test]
     fn a_disarmed_alarm_sends_nothing() {
         let mut alarm = WakeAlarm::for_this_thread().unwrap();
         alarm.arm_at(monotonic_ns() + 5_000_000).unwrap();
