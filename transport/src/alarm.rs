@@ -7,9 +7,10 @@
 //! Linux: a POSIX timer on the monotonic clock, armed at an absolute time
 //! and directed at one thread (`SIGEV_THREAD_ID`), delivers a real-time
 //! signal whose handler does nothing. The handler is installed without
-//! `SA_RESTART`, and `sem_wait` is never restarted anyway (signal(7)), so
-//! the blocked wait returns `EINTR` at the deadline. Signals of this number
-//! go to the threads that armed a timer, and only while it is armed.
+//! `SA_RESTART`, under which Linux would resume the `sem_wait` (signal(7);
+//! the tests check it), so the blocked wait returns `EINTR` at the
+//! deadline. Signals of this number go to the threads that armed a timer,
+//! and only while it is armed.
 //!
 //! This is the one place of the project that calls the C library directly:
 //! neither the standard library nor rustix offers POSIX timers.
@@ -194,10 +195,11 @@ mod tests {
     #[test]
     fn a_disarmed_alarm_sends_nothing() {
         let mut alarm = WakeAlarm::for_this_thread().unwrap();
-        alarm.arm_at(monotonic_ns() + 5_000_000).unwrap();
+        // A second ahead: a busy machine does not reach it before the disarm.
+        alarm.arm_at(monotonic_ns() + 1_000_000_000).unwrap();
         alarm.disarm().unwrap();
-        // A poll of 50 ms times out (0 ready) instead of being interrupted.
-        assert_eq!(poll_a_silent_pipe(50).unwrap(), 0);
+        // A poll past the deadline times out (0 ready), not interrupted.
+        assert_eq!(poll_a_silent_pipe(1_500).unwrap(), 0);
     }
 
     #[test]
