@@ -25,7 +25,7 @@ use shared_types::wire::{
 };
 use tracker_feed::timing::{ScannerArgs, Stamps};
 use transport::link::Source;
-use transport::placement::{KeepAwake, PipelineIdle, Placement, WaitChoice};
+use transport::placement::{KeepAwake, PIPELINE, PipelineIdle, Placement, WaitChoice};
 use transport::services::{
     Events, IoxLink, IoxSource, RemoveOnDrop, Services, WaitMode, stop_requested, terminating,
 };
@@ -718,7 +718,7 @@ fn supervise(
 /// How each process of the pipeline waits, for the report.
 fn waits_of(choice: WaitChoice, placement: Placement) -> serde_json::Value {
     let cores = guidance::supervisor::available_cores();
-    ["tracker-feed", "registration", "controller"]
+    PIPELINE
         .into_iter()
         .map(|p| {
             (

@@ -93,7 +93,7 @@ impl Placement {
 }
 
 /// The processes of the pipeline, upstream first.
-const PIPELINE: [&str; 3] = ["tracker-feed", "registration", "controller"];
+pub const PIPELINE: [&str; 3] = ["tracker-feed", "registration", "controller"];
 
 /// How the processes of a run wait for input (`--wait` of `guidance run`):
 /// one wait for all, or the one measured best for each under the placement.
