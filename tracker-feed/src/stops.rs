@@ -9,6 +9,11 @@ const STOPS_KEPT: usize = 64;
 /// A motor slower than this is still, for the direction of travel (mm/s, °/s).
 const STILL_PER_S: f64 = 1e-6;
 
+/// A motor or joint that has moved less than this since the hold has not
+/// yet shown which way it goes (mm, °): the plant's truth has no noise, and
+/// this is far above its rounding (1e-14 mm at 100 mm).
+const MOVED: f64 = 1e-9;
+
 /// One hold, as the plant lived it. Triples are translation (mm), rotation
 /// (°), insertion (mm), and their speeds per second.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -33,20 +38,57 @@ pub struct StopRecord {
     pub joint_back: [f64; 3],
 }
 
+/// One motor's or joint's way since the hold: where it was, which way it
+/// goes (+1, −1, or 0 while that is not yet shown), and the furthest it has
+/// gone that way.
+#[derive(Debug, Clone, Copy, Default)]
+struct Way {
+    at: f64,
+    direction: f64,
+    peak: f64,
+}
+
+impl Way {
+    fn new(at: f64, direction: f64) -> Self {
+        Self {
+            at,
+            direction,
+            peak: 0.0,
+        }
+    }
+
+    /// Where it is now: how far it has gone (either way), and how far it
+    /// has come back from the furthest it went its way. Until it has
+    /// moved, nothing counts as back: a still motor or joint takes the way
+    /// it first moves as its own.
+    fn see(&mut self, x: f64, travel: &mut f64, back: &mut f64) {
+        let moved = x - self.at;
+        *travel = travel.max(moved.abs());
+        if self.direction == 0.0 {
+            if moved.abs() <= MOVED {
+                return;
+            }
+            self.direction = moved.signum();
+        }
+        let along = moved * self.direction;
+        self.peak = self.peak.max(along);
+        *back = back.max(self.peak - along);
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 struct Open {
     record: StopRecord,
-    motor_at: [f64; 3],
-    joint_at: [f64; 3],
-    direction: [f64; 3],
-    motor_peak: [f64; 3],
-    joint_peak: [f64; 3],
+    motors: [Way; 3],
+    joints: [Way; 3],
 }
 
 /// The holds of a run, each measured until the next setpoint that moves.
 #[derive(Debug, Clone)]
 pub struct StopWatch {
     max_decel: [f64; 3],
+    /// The joints at the last tick seen: the way each went as a hold came.
+    last_joints: Option<[f64; 3]>,
     open: Option<Open>,
     records: Vec<StopRecord>,
     count: u64,
@@ -57,6 +99,7 @@ impl StopWatch {
     pub fn new(max_decel: [f64; 3]) -> Self {
         Self {
             max_decel,
+            last_joints: None,
             open: None,
             records: Vec::new(),
             count: 0,
@@ -79,6 +122,26 @@ impl StopWatch {
         }
         self.count += 1;
         let braking = std::array::from_fn(|j| speed[j] * speed[j] / (2.0 * self.max_decel[j]));
+        // Each motor goes the way its speed says; each joint the way it went
+        // over the last tick (it lags its motor, through the slack of the
+        // backlash), or, still, the way either first moves after.
+        let motors = std::array::from_fn(|j| {
+            let direction = if speed[j].abs() > STILL_PER_S {
+                speed[j].signum()
+            } else {
+                0.0
+            };
+            Way::new(motors[j], direction)
+        });
+        let went = |j: usize| self.last_joints.map_or(0.0, |last| joints[j] - last[j]);
+        let joints = std::array::from_fn(|j| {
+            let direction = if went(j).abs() > MOVED {
+                went(j).signum()
+            } else {
+                0.0
+            };
+            Way::new(joints[j], direction)
+        });
         self.open = Some(Open {
             record: StopRecord {
                 status,
@@ -90,47 +153,21 @@ impl StopWatch {
                 motor_back: [0.0; 3],
                 joint_back: [0.0; 3],
             },
-            motor_at: motors,
-            joint_at: joints,
-            direction: std::array::from_fn(|j| {
-                if speed[j].abs() > STILL_PER_S {
-                    speed[j].signum()
-                } else {
-                    0.0
-                }
-            }),
-            motor_peak: [0.0; 3],
-            joint_peak: [0.0; 3],
+            motors,
+            joints,
         });
     }
 
-    /// The plant's truth at a tick while a hold is measured.
+    /// The plant's truth at a tick, measured against the hold if one is.
     pub fn see(&mut self, motors: [f64; 3], joints: [f64; 3]) {
+        self.last_joints = Some(joints);
         let Some(o) = self.open.as_mut() else {
             return;
         };
+        let r = &mut o.record;
         for j in 0..3 {
-            // A joint that was still takes the way it first moves as forward.
-            if o.direction[j] == 0.0 {
-                let moved = motors[j] - o.motor_at[j];
-                if moved.abs() > 1e-9 {
-                    o.direction[j] = moved.signum();
-                }
-            }
-            let d = if o.direction[j] == 0.0 {
-                1.0
-            } else {
-                o.direction[j]
-            };
-            let r = &mut o.record;
-            let motor = (motors[j] - o.motor_at[j]) * d;
-            let joint = (joints[j] - o.joint_at[j]) * d;
-            r.motor_travel[j] = r.motor_travel[j].max(motor.abs());
-            r.joint_travel[j] = r.joint_travel[j].max(joint.abs());
-            o.motor_peak[j] = o.motor_peak[j].max(motor);
-            o.joint_peak[j] = o.joint_peak[j].max(joint);
-            r.motor_back[j] = r.motor_back[j].max(o.motor_peak[j] - motor);
-            r.joint_back[j] = r.joint_back[j].max(o.joint_peak[j] - joint);
+            o.motors[j].see(motors[j], &mut r.motor_travel[j], &mut r.motor_back[j]);
+            o.joints[j].see(joints[j], &mut r.joint_travel[j], &mut r.joint_back[j]);
         }
     }
 
@@ -187,6 +224,46 @@ mod tests {
         assert_eq!(r.joint_travel, [4.5, 0.0, 1.0]);
         assert_eq!(r.joint_back, [0.0; 3]);
         assert_eq!(w.count(), 1);
+    }
+
+    /// A still motor whose joint settles through its lag the way it went
+    /// before the hold (the record of a run beside other work: the joint
+    /// "came back" 0.024 mm while its motor rested, because it was judged
+    /// by the way the motor's drift of a nanometre later showed).
+    #[test]
+    fn a_joint_settling_behind_a_still_motor_does_not_come_back() {
+        let mut w = StopWatch::new([1500.0; 3]);
+        w.see([0.0, 0.0, 50.0], [0.0, 0.0, 50.04]);
+        w.hold_arrived(
+            "holding",
+            1.0,
+            [0.0, 0.0, 50.0],
+            [0.0, 0.0, -3.5e-7],
+            [0.0, 0.0, 50.03],
+        );
+        for (k, joint) in [50.02, 50.012, 50.006, 50.003].into_iter().enumerate() {
+            // The motor drifts by nanometres, up, as a first-order drive settles.
+            let motor = 50.0 + 2e-9 * (k + 1) as f64;
+            w.see([0.0, 0.0, motor], [0.0, 0.0, joint]);
+        }
+        let r = w.records()[0];
+        assert!((r.joint_travel[2] - 0.027).abs() < 1e-12, "{r:?}");
+        assert_eq!(r.joint_back[2], 0.0, "{r:?}");
+        assert_eq!(r.motor_back[2], 0.0, "{r:?}");
+    }
+
+    /// A joint that turns back after the hold is caught, whichever way it
+    /// went.
+    #[test]
+    fn a_joint_that_turns_back_is_measured() {
+        let mut w = StopWatch::new([1500.0; 3]);
+        w.see([0.0; 3], [0.0, 0.0, 20.0]);
+        w.hold_arrived("holding", 1.0, [0.0; 3], [0.0; 3], [0.0, 0.0, 20.1]);
+        w.see([0.0; 3], [0.0, 0.0, 20.15]);
+        w.see([0.0; 3], [0.0, 0.0, 20.05]);
+        let r = w.records()[0];
+        assert!((r.joint_back[2] - 0.1).abs() < 1e-12, "{r:?}");
+        assert!((r.joint_travel[2] - 0.05).abs() < 1e-12, "{r:?}");
     }
 
     #[test]
