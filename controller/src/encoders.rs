@@ -128,6 +128,12 @@ impl EncoderHistory {
         self.readings.range(first..)
     }
 
+    /// The newest reading acquired at or before `t_ns`.
+    pub fn newest_at_or_before(&self, t_ns: u64) -> Option<&EncoderReading> {
+        let after = self.readings.partition_point(|r| r.acquired_ns <= t_ns);
+        after.checked_sub(1).and_then(|i| self.readings.get(i))
+    }
+
     /// Whether any reading is held.
     pub fn is_empty(&self) -> bool {
         self.readings.is_empty()

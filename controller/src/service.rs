@@ -85,7 +85,8 @@ pub struct Ports<'a, P, J, T, S, E, D> {
     pub needle: Option<&'a mut NeedleStrategy>,
 }
 
-/// Takes every joint state and the freshest pose of each wake-up, sends
+/// Takes every joint state, then the navigation's commands, then the
+/// freshest pose of each wake-up, sends
 /// the setpoint the controller makes of them, holds when tracking or the
 /// encoders go stale, and publishes how each target ends, until asked to
 /// stop (or done, or the upstream has gone, as `settings` says). `to_spec`
@@ -126,13 +127,15 @@ where
     let mut state = LoopState::new();
     loop {
         let outcome = wake.wait(settings.idle_check)?;
+        // The readings first: a STOP that waited with them brakes from
+        // where the motors were last read, not from the wake-up before.
+        let took_encoders = state.take_joint_states(joint_states, controller, notice)?;
         state.take_navigation(
             navigation,
             (controller, needle.as_deref_mut()),
             &to_spec,
             setpoints,
         )?;
-        let took_encoders = state.take_joint_states(joint_states, controller, notice)?;
         if controller.encoders_ns().is_none() {
             // Before any reading: is there anyone to wait for?
             if let Some(n) = joint_states.publishers() {

@@ -224,10 +224,18 @@ fn receive_setpoints(
             let mut s = lock(shared)?;
             s.advance_to(received);
             s.record_stop(status);
+            // Switched off, the drives stop where their motors are: the
+            // setpoint's joints are the controller's newest reading, which
+            // the motors have passed when it comes late.
+            let to = if status == Some(SetpointStatus::DrivesOff) {
+                s.sim.drives().motors()
+            } else {
+                sp.joints
+            };
             s.sim.command(&Joints {
-                translation_mm: sp.joints[0],
-                rotation_rad: sp.joints[1],
-                insertion_mm: sp.joints[2],
+                translation_mm: to[0],
+                rotation_rad: to[1],
+                insertion_mm: to[2],
             });
             s.target = Some((sp.target_id, nalgebra::Point3::from(sp.target_scanner_mm)));
             s.holding = matches!(
@@ -240,7 +248,6 @@ fn receive_setpoints(
                 )
             );
             if status == Some(SetpointStatus::DrivesOff) {
-                // Switched off where the motors are: the setpoint is their reading.
                 drives_off = true;
             }
         }

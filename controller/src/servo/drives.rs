@@ -1,14 +1,19 @@
 //! The drives as the controller keeps them: a latched fault, the braking
 //! that every hold is, and START_UP's answer (design §9).
 //!
-//! A hold (a STOP, stale tracking, a fault) is never set at a reading the
-//! motor has already passed, where it would come back to. Where the
-//! encoders can be trusted, it is where each motor can come to rest from its
-//! present speed at the servo's hardest braking (`v² / 2a` past where it is
-//! now, read from its newest readings). Where they cannot (a frozen, jumped
-//! or lost encoder), it is where the last command can come to rest. The
-//! setpoints ramp there at the servo's limits and stop once there (design
-//! §9, "Holds"; how the speed is read, docs/decisions.md).
+//! A hold (a STOP, stale tracking, a fault) is never set short of the last
+//! command on each motor's way: a position drive does not pass its command,
+//! so the motor is never beyond it, however stale the readings are or late
+//! the setpoint arrives, and nothing comes back. Where the encoders can be
+//! trusted, the hold goes further where the motor needs it: to where it can
+//! come to rest from its speed at its newest reading at the servo's hardest
+//! braking (`v² / 2a` past that reading). That point only moves on while a
+//! motor brakes no harder than the servo's limit, so it is never past where
+//! the motor can stop when the hold arrives (design §9, "Holds"). Where the
+//! encoders cannot be trusted (a frozen, jumped or lost encoder), it is
+//! where the last command can come to rest. The setpoints ramp there at the
+//! servo's limits and stop once there (how the speed is read,
+//! docs/decisions.md).
 //!
 //! A fault holds every joint, ends the target in hand and drops the queue,
 //! and is latched: no motion until a START_UP that the drives answer.
@@ -23,10 +28,6 @@ use crate::fused::slew;
 /// does not tell which way a motor goes.
 const SLOW_MM_S: f64 = 2.0;
 
-/// How far on toward its command a slow motor is let go (mm, or ° for
-/// rotation): within the 0.1 mm a STOP may go past its braking distance.
-const NEAR_MM: f64 = 0.08;
-
 /// How much the motors' speed read from the encoders may be too high: their
 /// speed swings by a tenth within each setpoint's step, and a reading is a
 /// ms old; at 1 % a STOP at 191 mm/s once went 0.12 mm past its braking
@@ -39,6 +40,10 @@ const SPEED_SPAN_NS: u64 = 10_000_000;
 /// The most the span widens to take in [`FIT_READINGS`] after a gap in the
 /// readings (ns). Beyond it the readings tell nothing of the motion now.
 const MAX_SPEED_SPAN_NS: u64 = 50_000_000;
+
+/// A command that has not been stepped for longer than this is still (ns):
+/// the controller woke late, and its drive has been settling on it since.
+const COMMAND_STANDS_NS: u64 = 2_000_000;
 
 /// The fewest readings the parabola is fitted to.
 const FIT_READINGS: usize = 4;
@@ -210,46 +215,51 @@ impl Controller {
         None
     }
 
-    /// Where the motors are now and how fast they move (per s), from the
-    /// encoders: a least-squares parabola through each joint's readings of
-    /// the last [`SPEED_SPAN_NS`], read at `now_ns` (its curve follows a
-    /// motor that is braking or speeding up, and averages the readings'
-    /// resolution away). After a gap in the readings (a driver, or the
-    /// plant, late), the last four readings spanning more than
-    /// [`SPEED_SPAN_NS`] and at most [`MAX_SPEED_SPAN_NS`], the motor goes
-    /// on from where it was last read at their mean speed: a hold then brakes from
-    /// where the motor is, not from its command, which leads it by the
-    /// drive's lag (seen in a test beside others: a hold after a gap went
-    /// 3.4 mm on, its braking distance 0.3); a parabola fitted across the
-    /// gap and extrapolated to now once put it 0.28 mm off, the wrong way.
-    /// `None` with fewer than four readings, or four over a longer gap.
-    fn motors_now(&self, now_ns: u64) -> Option<([f64; 3], [f64; 3])> {
+    /// Where the motors were at their newest reading and how fast they
+    /// moved then (per s): a least-squares parabola through each joint's
+    /// readings of the [`SPEED_SPAN_NS`] before it, read at that reading
+    /// (its curve follows a motor that is braking or speeding up, and
+    /// averages the readings' resolution away). Never carried forward to
+    /// now: a reading's stopping point (`x + v²/2a`) only moves on while the
+    /// motor brakes no harder than the servo's limit, so the newest one is
+    /// never past where the motor can stop later, and the last command
+    /// bounds it from the other side ([`Controller::rest_point`]). Carried
+    /// forward by the readings' age, a parabola fitted before a gap once put
+    /// a STOP 24 mm on, its braking distance nil (a replay of a late
+    /// controller, `integration_tests::stops`).
+    ///
+    /// Readings that do not cover the span's older half (after a gap in
+    /// them, or a late driver's burst of readings of one moment), are too
+    /// sparse for a curve: the speed is then the mean since the newest
+    /// reading at least half a span older, at most [`MAX_SPEED_SPAN_NS`]
+    /// back. `None` with fewer than four readings, or no reading that old.
+    fn motors_at_newest(&self) -> Option<([f64; 3], [f64; 3])> {
         let newest = *self.history.newest()?;
-        let fourth = *self.history.nth_newest(FIT_READINGS - 1)?;
-        let gap_ns = newest.acquired_ns.saturating_sub(fourth.acquired_ns);
-        if gap_ns > SPEED_SPAN_NS {
-            // After a gap the readings are too sparse for a curve, which
-            // would be extrapolated across it: the motor goes on from where
-            // it was last read at its mean speed over the last four.
-            if gap_ns > MAX_SPEED_SPAN_NS {
-                return None;
-            }
-            let dt_s = gap_ns as f64 / NS_PER_S;
-            let age_s = now_ns.saturating_sub(newest.acquired_ns) as f64 / NS_PER_S;
-            let speed: [f64; 3] =
-                std::array::from_fn(|j| (newest.joints[j] - fourth.joints[j]) / dt_s);
-            let at = std::array::from_fn(|j| newest.joints[j] + speed[j] * age_s);
-            return Some((at, speed));
+        let half_ns = SPEED_SPAN_NS / 2;
+        let covered = newest.acquired_ns.checked_sub(half_ns).and_then(|t| {
+            self.history
+                .since(newest.acquired_ns.saturating_sub(SPEED_SPAN_NS))
+                .next()
+                .filter(|first| first.acquired_ns <= t)
+        });
+        if covered.is_none() {
+            let before = newest.acquired_ns.saturating_sub(half_ns);
+            let earlier = *self
+                .history
+                .newest_at_or_before(before)
+                .filter(|r| newest.acquired_ns - r.acquired_ns <= MAX_SPEED_SPAN_NS)?;
+            let dt_s = (newest.acquired_ns - earlier.acquired_ns) as f64 / NS_PER_S;
+            let speed = std::array::from_fn(|j| (newest.joints[j] - earlier.joints[j]) / dt_s);
+            return Some((newest.joints, speed));
         }
-        let span_ns = SPEED_SPAN_NS;
-        let from = newest.acquired_ns.saturating_sub(span_ns);
-        // Time in s relative to `now_ns`, so the fit's constant and linear
-        // terms are the position and speed now.
+        let from = newest.acquired_ns.saturating_sub(SPEED_SPAN_NS);
+        // Time in s relative to the newest reading, so the fit's constant
+        // and linear terms are the position and speed then.
         let mut sums = [0.0f64; 5];
         let mut rhs = [[0.0f64; 3]; 3];
         let mut n = 0;
         for r in self.history.since(from) {
-            let x = (r.acquired_ns as f64 - now_ns as f64) / NS_PER_S;
+            let x = (r.acquired_ns as f64 - newest.acquired_ns as f64) / NS_PER_S;
             let powers = [1.0, x, x * x, x * x * x, x * x * x * x];
             for (k, p) in powers.iter().enumerate() {
                 sums[k] += p;
@@ -269,20 +279,17 @@ impl Controller {
         let inverse = normal.try_inverse()?;
         // The mean speed over the span's later half: behind a motor that
         // speeds up, where the parabola's end runs ahead of it.
-        let half = self
-            .history
-            .at(newest.acquired_ns.saturating_sub(span_ns / 2))
-            .ok()?;
-        let half_s = (span_ns / 2) as f64 / NS_PER_S;
+        let half = self.history.at(newest.acquired_ns - half_ns).ok()?;
+        let half_s = half_ns as f64 / NS_PER_S;
         let mut at = [0.0; 3];
         let mut speed = [0.0; 3];
         for j in 0..3 {
             let c = inverse * nalgebra::Vector3::from(rhs[j]);
             at[j] = c[0];
             let mean = (newest.joints[j] - half[j]) / half_s;
-            // The slower of the two: a speed taken too low stops the motor
-            // a little short (the command never turns back), one too high
-            // would send it past where it can stop.
+            // The slower of the two: a speed taken too low stops at the
+            // last command, one too high would send the motor past where
+            // it can stop.
             speed[j] = if c[1] * mean <= 0.0 {
                 0.0
             } else if c[1].abs() < mean.abs() {
@@ -294,13 +301,15 @@ impl Controller {
         Some((at, speed))
     }
 
-    /// Where each motor comes to rest, braking at the servo's limit from
-    /// its speed now (from the encoders if `trusted`, else from the last
-    /// command's own motion), and the way each was going: `v² / 2a` beyond
-    /// where it is, whether the command lay nearer (the motor would brake
-    /// harder than the limit) or further (it would go past its braking
-    /// distance). No faster than the command: a motor faster than its
-    /// command is slowing to it.
+    /// Where each motor comes to rest, and the way each goes: never short
+    /// of the last command on the way from the motor to it (the motor does
+    /// not pass its command, so it never comes back), and further where its
+    /// speed (from the encoders' newest reading if `trusted`, else from the
+    /// last command's own motion) needs more room to stop at the servo's
+    /// limit, `v² / 2a` past it. No faster than the command: a motor faster
+    /// than its command is slowing to it. Trusted encoders whose readings
+    /// are too sparse to tell a speed (a long gap) add no room: the hold is
+    /// the last command, which the motor may be braking to already.
     fn rest_point(&self, trusted: bool, now_ns: u64) -> Option<([f64; 3], [f64; 3])> {
         let cfg = self.config;
         let decel = [
@@ -309,16 +318,22 @@ impl Controller {
             cfg.max_decel_mm_s2,
         ];
         let command = self.command.map(|c| joint_array(&c));
-        let from_encoders = trusted.then(|| self.motors_now(now_ns)).flatten();
+        let from_encoders = trusted.then(|| self.motors_at_newest()).flatten();
         let (at, mut speed) = match (from_encoders, command) {
             (Some(m), _) => m,
+            (None, Some(c)) if trusted => (c, [0.0; 3]),
             (None, Some(c)) => (c, self.command_speed),
             (None, None) => return None,
         };
         // A motor faster than its command is slowing to it (a first-order
         // drive follows its command's speed a moment late): it stops as the
-        // command would.
-        for (v, c) in speed.iter_mut().zip(self.command_speed) {
+        // command would. A command not stepped for a while (the controller
+        // woke late) is still, whatever its speed was.
+        let command_speed = match self.last_step_ns {
+            Some(t) if now_ns.saturating_sub(t) > COMMAND_STANDS_NS => [0.0; 3],
+            _ => self.command_speed,
+        };
+        for (v, c) in speed.iter_mut().zip(command_speed) {
             // Its command still, or going its way more slowly: the motor is
             // slowing to it.
             if c * *v >= 0.0 && c.abs() < v.abs() {
@@ -327,42 +342,36 @@ impl Controller {
             // A motor fed a staircase of setpoints speeds up at each and
             // slows between them; its speed read is good to a percent or
             // two. Taken that much low, the motor stops a little short
-            // (braking up to 4 % harder than the servo's limit), never past
-            // its braking distance.
+            // (at the last command, or braking up to 4 % harder than the
+            // servo's limit), never past its braking distance.
             *v *= 1.0 - SPEED_RIPPLE;
         }
-        let stop = |x: f64, v: f64, j: usize| x + v * v.abs() / (2.0 * decel[j]);
         let slow = [SLOW_MM_S, SLOW_MM_S.to_radians(), SLOW_MM_S];
-        let near = [NEAR_MM, NEAR_MM.to_radians(), NEAR_MM];
-        let goal = std::array::from_fn(|j| {
+        let mut goal = [0.0; 3];
+        let mut direction = [0.0; 3];
+        for j in 0..3 {
             let v = speed[j];
-            // A motor too slow for its readings to tell its speed (still, or
-            // just starting: its readings lag it) is somewhere between them
-            // and its command: it stops on the way to the command, at most
-            // `NEAR_MM` on, so neither far past its reading nor back to it.
-            if v.abs() < slow[j] {
-                return match command {
-                    Some(c) => at[j] + (c[j] - at[j]).clamp(-near[j], near[j]),
-                    None => at[j],
-                };
-            }
-            // Its readings lag a motor that has just started: never short
-            // of `NEAR_MM` on toward the command, where it may already be.
-            let rest = stop(at[j], v, j);
-            match command {
-                Some(c) if (c[j] - at[j]) * v > 0.0 => {
-                    let on = at[j] + (c[j] - at[j]).clamp(-near[j], near[j]);
-                    if v > 0.0 { rest.max(on) } else { rest.min(on) }
+            // A motor too slow for its readings to tell its speed has no
+            // room to stop to add: it goes to its command.
+            let rest = if v.abs() < slow[j] {
+                at[j]
+            } else {
+                at[j] + v * v.abs() / (2.0 * decel[j])
+            };
+            // The way it goes: toward its command, which it follows; with
+            // none, or at it, its speed's.
+            let d = match command {
+                Some(c) if (c[j] - at[j]).abs() > f64::EPSILON * c[j].abs().max(1.0) => {
+                    (c[j] - at[j]).signum()
                 }
+                _ => v.signum(),
+            };
+            direction[j] = d;
+            goal[j] = match command {
+                Some(c) if (rest - c[j]) * d <= 0.0 => c[j],
                 _ => rest,
-            }
-        });
-        // The way each motor goes: its speed's, or for a slow one, toward
-        // its command.
-        let direction = std::array::from_fn(|j| match command {
-            Some(c) if speed[j].abs() < slow[j] => (c[j] - at[j]).signum(),
-            _ => speed[j].signum(),
-        });
+            };
+        }
         Some((goal, direction))
     }
 
