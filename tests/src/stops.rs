@@ -4,28 +4,108 @@
 //! What the plant's truth says of it: how fast each motor was going, how far
 //! it went on, and the most it came back. Deterministic, so a grid of
 //! moments shows the braking bound where a run of the processes shows one.
+//!
+//! A busy machine is replayed as the processes live it ([`Late`]): a
+//! process that wakes late takes what queued for it at once, in the order
+//! its loop takes it. The feed's clock thread publishes the ticks it missed
+//! in a burst of readings of the plant at its wake (`PlantClock::run`); the
+//! controller takes the readings, then the navigation's STOP, then the
+//! freshest pose (`controller::service::run`); the plant's setpoint thread
+//! applies what was sent meanwhile one after the other (`receive_setpoints`).
 
 use controller::servo::{Controller, Options, TargetSpec, TrackedPose};
 use controller::tracking::Measured;
 use robot_model::{Joints, RobotConfig};
-use shared_types::wire::JointState;
+use shared_types::wire::{JointSetpoint, JointState, SetpointStatus};
 use tracker_feed::plant::Drives;
 use tracker_feed::stops::{StopRecord, StopWatch};
 
 const MS: u64 = 1_000_000;
 
+/// How long after the plant's tick the controller takes what it was sent
+/// (ns): a transport hop, so that a reading is never stamped after it
+/// arrived.
+const HOP_NS: u64 = 100_000;
+
+/// The tracker's period in the replay (ms): 100 Hz.
+const TRACKING_EVERY_MS: u64 = 10;
+
 fn shown(v: [f64; 3]) -> [f64; 3] {
     [v[0], v[1].to_degrees(), v[2]]
 }
 
+/// Which part of the loop a busy machine makes late.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Late {
+    /// The feed's clock thread: no reading (and no pose) while it sleeps,
+    /// then the ticks it missed at once, each a reading of the plant as it
+    /// is at the wake.
+    Feed,
+    /// The controller: readings, poses and the STOP queue up and are taken
+    /// at its wake, in its loop's order.
+    Controller,
+    /// The plant's setpoint thread: setpoints sent meanwhile reach the
+    /// drives together at its wake.
+    Setpoints,
+    /// Registration: no pose while it sleeps, so tracking goes stale, the
+    /// controller holds and brakes, and a STOP may come mid-brake.
+    Tracking,
+}
+
+/// One late wake-up: `who` sleeps from `from_ms` after the STOP was sent
+/// (negative: before it) for `lasts_ms`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Gap {
+    /// The late part.
+    pub who: Late,
+    /// When it stops running, relative to the STOP (ms).
+    pub from_ms: i64,
+    /// How long it does not run (ms).
+    pub lasts_ms: u64,
+}
+
+impl Gap {
+    fn sleeps(&self, who: Late, since_stop_ms: Option<i64>) -> bool {
+        self.who == who
+            && since_stop_ms
+                .is_some_and(|t| t >= self.from_ms && t < self.from_ms + self.lasts_ms as i64)
+    }
+}
+
+/// What the plant lived through in one replay: every hold it saw, by its
+/// truth, and whether the target converged before the STOP was sent.
+#[derive(Debug, Clone)]
+pub struct StopRun {
+    /// The holds that reached the plant, in order.
+    pub records: Vec<StopRecord>,
+    /// Whether the STOP was sent (no: the motion ended before it was due).
+    pub stopped: bool,
+    /// The motors' speed as the STOP was sent (mm/s, °/s, mm/s).
+    pub speed_at_stop: [f64; 3],
+}
+
 /// Moves from home toward `goal` and STOPs `stop_after_ms` after the first
-/// setpoint that moves; the plant's record of it (the same `StopWatch` the
-/// simulated plant keeps), or `None` if the target converged first.
+/// setpoint that moves, with the late wake-ups of `gaps`; the plant's
+/// record of it (the same `StopWatch` the simulated plant keeps), or `None`
+/// if the target converged first.
 pub fn stop_during_motion(
     config: &RobotConfig,
     goal: Joints,
     stop_after_ms: u64,
 ) -> Option<StopRecord> {
+    let run = stop_under_load(config, goal, stop_after_ms, &[]);
+    run.stopped.then(|| run.records.first().copied()).flatten()
+}
+
+/// [`stop_during_motion`] on a busy machine: the late wake-ups of `gaps`
+/// around the STOP. Every hold the plant saw is returned, the tracking
+/// holds that the gaps cause included.
+pub fn stop_under_load(
+    config: &RobotConfig,
+    goal: Joints,
+    stop_after_ms: u64,
+    gaps: &[Gap],
+) -> StopRun {
     let robot = config.robot().expect("the default robot");
     let mut drives = Drives::new(config.plant);
     let mut controller = Controller::new(robot, config.servo, Options::default(), []);
@@ -35,7 +115,6 @@ pub fn stop_during_motion(
         robot_mm: tip,
         scanner_mm: tip,
     });
-    let mut moving_since = None;
     let mut watch = StopWatch::new([
         config.servo.max_decel_mm_s2,
         config.servo.max_decel_deg_s2,
@@ -49,53 +128,122 @@ pub fn stop_during_motion(
             a.insertion_mm,
         ]
     };
+    let mut moving_since: Option<u64> = None;
+    let mut stop_sent = false;
+    let mut stop_pending = false;
+    let mut speed_at_stop = [0.0; 3];
+    // What each late part has waiting for it.
+    let mut readings: Vec<JointState> = Vec::new();
+    let mut poses: Vec<TrackedPose> = Vec::new();
+    let mut setpoints: Vec<JointSetpoint> = Vec::new();
+    let mut missed_ticks = 0u64;
+    let mut reading_seq = 0u64;
+    let mut setpoint_seq = 0u64;
     for i in 1..=4000u64 {
-        let now = i * MS;
+        let tick = i * MS;
         drives.step(1e-3);
-        let e = drives.encoders();
-        let mut reading =
-            JointState::new(i, now, [e.translation_mm, e.rotation_rad, e.insertion_mm]);
-        reading.drive_flags = JointState::DRIVEN;
-        controller
-            .on_joint_state_wire(&reading, now)
-            .expect("in order");
-        if i % 10 == 0 {
-            let a = drives.actual();
-            let pose = TrackedPose {
-                stamp_ns: now,
-                measured: Measured {
-                    translation_mm: a.translation_mm,
-                    rotation_rad: a.rotation_rad,
-                    insertion_mm: Some(a.insertion_mm),
-                },
-            };
-            controller.on_pose(&pose, now).expect("a matched pose");
+        let since_stop = moving_since.map(|t| i as i64 - (t / MS + stop_after_ms) as i64);
+        let sleeps = |who| gaps.iter().any(|g| g.sleeps(who, since_stop));
+        if moving_since.is_some_and(|t| tick == t + stop_after_ms * MS) {
+            stop_sent = true;
+            stop_pending = true;
+            speed_at_stop = shown(drives.motor_speed());
         }
-        let due = moving_since.is_some_and(|t| now == t + stop_after_ms * MS);
-        let command = if due {
-            watch.hold_arrived(
-                "holding",
-                now as f64 / 1e9,
-                shown(drives.motors()),
-                shown(drives.motor_speed()),
-                joints(&drives),
-            );
-            controller.stop(false, now)
+
+        // The feed's clock thread: the encoders each ms, a pose each 10.
+        if sleeps(Late::Feed) {
+            missed_ticks += 1;
         } else {
-            controller.step(now)
-        };
-        if let Some(c) = command {
-            if moving_since.is_none() && watch.count() == 0 {
-                moving_since = Some(now);
+            let e = drives.encoders();
+            for k in 0..=missed_ticks {
+                let mut reading = JointState::new(
+                    reading_seq,
+                    tick + k * 1_000,
+                    [e.translation_mm, e.rotation_rad, e.insertion_mm],
+                );
+                reading.drive_flags = JointState::DRIVEN;
+                readings.push(reading);
+                reading_seq += 1;
             }
-            drives.command(&c.joints);
+            missed_ticks = 0;
+            if i % TRACKING_EVERY_MS == 0 && !sleeps(Late::Tracking) {
+                let a = drives.actual();
+                poses.push(TrackedPose {
+                    stamp_ns: tick,
+                    measured: Measured {
+                        translation_mm: a.translation_mm,
+                        rotation_rad: a.rotation_rad,
+                        insertion_mm: Some(a.insertion_mm),
+                    },
+                });
+            }
+        }
+
+        // The controller, in its loop's order.
+        if !sleeps(Late::Controller) {
+            let now = tick + HOP_NS;
+            let mut send = |c: Option<controller::servo::Command>| {
+                if let Some(c) = c {
+                    setpoints.push(c.to_wire(setpoint_seq, None, 0, now));
+                    setpoint_seq += 1;
+                }
+            };
+            for r in readings.drain(..) {
+                controller.on_joint_state_wire(&r, now).expect("in order");
+            }
+            if std::mem::take(&mut stop_pending) {
+                send(controller.stop(false, now));
+            }
+            if let Some(pose) = poses.drain(..).next_back() {
+                controller.on_pose(&pose, now).expect("a matched pose");
+            }
+            send(controller.step(now));
+        }
+
+        // The plant's setpoint thread.
+        if !sleeps(Late::Setpoints) {
+            for sp in setpoints.drain(..) {
+                let status = sp.status();
+                match status {
+                    Some(s @ (SetpointStatus::Holding | SetpointStatus::Faulted)) => watch
+                        .hold_arrived(
+                            s.name(),
+                            tick as f64 / 1e9,
+                            shown(drives.motors()),
+                            shown(drives.motor_speed()),
+                            joints(&drives),
+                        ),
+                    _ => {
+                        watch.released();
+                        if moving_since.is_none() && !stop_sent {
+                            moving_since = Some(tick);
+                        }
+                    }
+                }
+                drives.command(&Joints {
+                    translation_mm: sp.joints[0],
+                    rotation_rad: sp.joints[1],
+                    insertion_mm: sp.joints[2],
+                });
+            }
         }
         watch.see(shown(drives.motors()), joints(&drives));
-        if watch.count() == 0 && controller.done() {
-            return None;
+        if controller.done() && !stop_sent {
+            return StopRun {
+                records: watch.records(),
+                stopped: false,
+                speed_at_stop,
+            };
+        }
+        if stop_sent && controller.done() && setpoints.is_empty() && i > 2000 {
+            break;
         }
     }
-    watch.records().first().copied()
+    StopRun {
+        records: watch.records(),
+        stopped: stop_sent,
+        speed_at_stop,
+    }
 }
 
 /// One of the plant's stop records keeps the braking bound and never turns back.

@@ -1,13 +1,12 @@
 //! STOP brakes to rest within the braking distance and never comes back, in
-//! simulated time over a grid of moments in a motion (`integration_tests::stops`).
+//! simulated time over a grid of moments in a motion (`integration_tests::stops`),
+//! on a quiet machine and with the late wake-ups a busy one causes.
 
-use integration_tests::stops::stop_during_motion;
+use integration_tests::stops::{Gap, Late, stop_during_motion, stop_under_load};
 use robot_model::{Joints, RobotConfig};
 
-#[test]
-fn a_stop_anywhere_in_a_motion_brakes_within_v2_over_2a_and_never_comes_back() {
-    let config = RobotConfig::default();
-    let goals = [
+fn goals() -> [Joints; 2] {
+    [
         Joints {
             translation_mm: 35.0,
             rotation_rad: 0.2,
@@ -18,7 +17,13 @@ fn a_stop_anywhere_in_a_motion_brakes_within_v2_over_2a_and_never_comes_back() {
             rotation_rad: -0.3,
             insertion_mm: 40.0,
         },
-    ];
+    ]
+}
+
+#[test]
+fn a_stop_anywhere_in_a_motion_brakes_within_v2_over_2a_and_never_comes_back() {
+    let config = RobotConfig::default();
+    let goals = goals();
     let mut stops = 0;
     let mut worst: (f64, String) = (f64::NEG_INFINITY, String::new());
 
@@ -49,4 +54,99 @@ fn a_stop_anywhere_in_a_motion_brakes_within_v2_over_2a_and_never_comes_back() {
     );
     assert!(stops > 100, "{stops} stops");
     assert!(worst.0 <= 0.1, "{}", worst.1);
+}
+
+/// The late wake-ups of a busy machine (design §9, "A STOP on a busy
+/// machine"): each part of the loop asleep for 5 to 50 ms, beginning before
+/// the STOP (so that it comes after the gap, or in it) or as it is sent,
+/// one of them at every millisecond of each motion. By the plant's truth no
+/// motor or joint comes back after any hold (the STOP's, and the tracking
+/// holds a stalled registration causes), and each goes no further than its
+/// braking distance plus 0.1 mm: from its speed as the hold reached it, or,
+/// for setpoints that reach the drives late, from its speed as the STOP was
+/// sent (the motor slows on its own while it waits for them, and the hold
+/// takes it to where it could stop from that speed, no further). Setpoints
+/// late from well before the STOP are not replayed (see below).
+/// Before the fix, a late feed brought a motor back 3.4 mm, late setpoints
+/// 0.4 mm, and a late controller sent one 40 mm on.
+#[test]
+fn a_stop_on_a_busy_machine_brakes_within_v2_over_2a_and_never_comes_back() {
+    let config = RobotConfig::default();
+    let decel = [
+        config.servo.max_decel_mm_s2,
+        config.servo.max_decel_deg_s2,
+        config.servo.max_decel_mm_s2,
+    ];
+    // Setpoint delivery late from before the STOP is left out: the motion
+    // queued by then reaches the drives after the STOP was given, and
+    // carries the needle on by what was queued (design §9; the drive host
+    // of docs/decisions.md is where that is to be held).
+    let scenarios = |who: Late| {
+        let mut all = Vec::new();
+        for lasts_ms in [5, 10, 20, 35, 50] {
+            let from: &[i64] = match who {
+                Late::Setpoints => &[0, 2],
+                _ => &[-(lasts_ms as i64) - 2, -(lasts_ms as i64) / 2, -1, 0],
+            };
+            all.extend(from.iter().map(|f| (*f, lasts_ms)));
+        }
+        all
+    };
+    let mut holds = 0;
+    let mut worst_travel: (f64, String) = (f64::NEG_INFINITY, String::new());
+    let mut worst_back: (f64, String) = (0.0, String::new());
+    for who in [
+        Late::Feed,
+        Late::Controller,
+        Late::Setpoints,
+        Late::Tracking,
+    ] {
+        let scenarios = scenarios(who);
+        for goal in goals() {
+            for after_ms in 1..400u64 {
+                let (from_ms, lasts_ms) = scenarios[after_ms as usize % scenarios.len()];
+                let gap = Gap {
+                    who,
+                    from_ms,
+                    lasts_ms,
+                };
+                let run = stop_under_load(&config, goal, after_ms, &[gap]);
+                if !run.stopped {
+                    continue;
+                }
+                assert!(
+                    !run.records.is_empty(),
+                    "no hold reached the plant: {gap:?}"
+                );
+                for r in &run.records {
+                    holds += 1;
+                    let case = || format!("{gap:?}, {goal:?} after {after_ms} ms: {r:?}");
+                    for (j, a) in decel.iter().enumerate() {
+                        let braking = match who {
+                            Late::Setpoints => {
+                                let v = run.speed_at_stop[j].abs().max(r.motor_speed[j].abs());
+                                v * v / (2.0 * a)
+                            }
+                            _ => r.braking[j],
+                        };
+                        let excess = r.motor_travel[j] - braking;
+                        if excess > worst_travel.0 {
+                            worst_travel = (excess, case());
+                        }
+                        let back = r.motor_back[j].max(r.joint_back[j]);
+                        if back > worst_back.0 {
+                            worst_back = (back, case());
+                        }
+                    }
+                }
+            }
+        }
+    }
+    eprintln!(
+        "{holds} holds; worst travel beyond braking {:.4} ({}); worst come-back {:.2e} ({})",
+        worst_travel.0, worst_travel.1, worst_back.0, worst_back.1
+    );
+    assert!(holds > 1000, "{holds} holds");
+    assert!(worst_back.0 <= 1e-9, "came back: {}", worst_back.1);
+    assert!(worst_travel.0 <= 0.1, "went on: {}", worst_travel.1);
 }
