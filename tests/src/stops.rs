@@ -256,6 +256,9 @@ pub fn check_stop_record(what: &str, stop: &serde_json::Value) {
             .map(|v| v.as_f64().unwrap())
             .collect()
     };
+    // One line a record, so that runs beside other work can be summarised
+    // (`--nocapture`: worst travel past braking, worst come-back).
+    eprintln!("stop record ({what}): {stop}");
     let (braking, travel) = (triple("braking"), triple("motor_travel"));
     let (motor_back, joint_back) = (triple("motor_back"), triple("joint_back"));
     for j in 0..3 {
