@@ -66,7 +66,8 @@ fn a_stop_anywhere_in_a_motion_brakes_within_v2_over_2a_and_never_comes_back() {
 /// for setpoints that reach the drives late, from its speed as the STOP was
 /// sent (the motor slows on its own while it waits for them, and the hold
 /// takes it to where it could stop from that speed, no further). Setpoints
-/// late from well before the STOP are not replayed (see below).
+/// late from before the STOP are held to nothing coming back only: the
+/// motion queued by then is carried out after the STOP.
 /// Before the fix, a late feed brought a motor back 3.4 mm, late setpoints
 /// 0.4 mm, and a late controller sent one 40 mm on.
 #[test]
@@ -77,21 +78,12 @@ fn a_stop_on_a_busy_machine_brakes_within_v2_over_2a_and_never_comes_back() {
         config.servo.max_decel_deg_s2,
         config.servo.max_decel_mm_s2,
     ];
-    // Setpoint delivery late from before the STOP is left out: the motion
-    // queued by then reaches the drives after the STOP was given, and
-    // carries the needle on by what was queued (design §9; the drive host
-    // of docs/decisions.md is where that is to be held).
-    let scenarios = |who: Late| {
-        let mut all = Vec::new();
-        for lasts_ms in [5, 10, 20, 35, 50] {
-            let from: &[i64] = match who {
-                Late::Setpoints => &[0, 2],
-                _ => &[-(lasts_ms as i64) - 2, -(lasts_ms as i64) / 2, -1, 0],
-            };
-            all.extend(from.iter().map(|f| (*f, lasts_ms)));
+    let mut scenarios = Vec::new();
+    for lasts_ms in [5, 10, 20, 35, 50] {
+        for from_ms in [-(lasts_ms as i64) - 2, -(lasts_ms as i64) / 2, -1, 0, 2] {
+            scenarios.push((from_ms, lasts_ms));
         }
-        all
-    };
+    }
     let mut holds = 0;
     let mut worst_travel: (f64, String) = (f64::NEG_INFINITY, String::new());
     let mut worst_back: (f64, String) = (0.0, String::new());
@@ -101,7 +93,6 @@ fn a_stop_on_a_busy_machine_brakes_within_v2_over_2a_and_never_comes_back() {
         Late::Setpoints,
         Late::Tracking,
     ] {
-        let scenarios = scenarios(who);
         for goal in goals() {
             for after_ms in 1..400u64 {
                 let (from_ms, lasts_ms) = scenarios[after_ms as usize % scenarios.len()];
@@ -129,8 +120,12 @@ fn a_stop_on_a_busy_machine_brakes_within_v2_over_2a_and_never_comes_back() {
                             }
                             _ => r.braking[j],
                         };
+                        // Setpoints late from before the STOP carry out the
+                        // motion queued by then after it: not bounded here
+                        // (docs/decisions.md, "A STOP on a busy machine").
+                        let queued_motion = who == Late::Setpoints && from_ms < 0;
                         let excess = r.motor_travel[j] - braking;
-                        if excess > worst_travel.0 {
+                        if excess > worst_travel.0 && !queued_motion {
                             worst_travel = (excess, case());
                         }
                         let back = r.motor_back[j].max(r.joint_back[j]);
