@@ -117,11 +117,6 @@ impl EncoderHistory {
         self.readings.back()
     }
 
-    /// The `n`th newest reading (0: the newest).
-    pub fn nth_newest(&self, n: usize) -> Option<&EncoderReading> {
-        self.readings.iter().rev().nth(n)
-    }
-
     /// The readings acquired at or after `t_ns`, oldest first.
     pub fn since(&self, t_ns: u64) -> impl Iterator<Item = &EncoderReading> {
         let first = self.readings.partition_point(|r| r.acquired_ns < t_ns);
@@ -222,6 +217,18 @@ mod tests {
             "within reach of the newest"
         );
         assert_eq!(h.at(210 * MS), Err(Unmatched::NoReading));
+    }
+
+    #[test]
+    fn the_newest_reading_at_or_before_a_moment_is_the_one_read_then() {
+        let mut h = EncoderHistory::new(0.1, 1000.0, 0);
+        for t in [10, 20, 30] {
+            h.push(reading(t, t as f64), t * MS).unwrap();
+        }
+        assert_eq!(h.newest_at_or_before(9 * MS), None);
+        assert_eq!(h.newest_at_or_before(20 * MS).unwrap().joints[0], 20.0);
+        assert_eq!(h.newest_at_or_before(29 * MS).unwrap().joints[0], 20.0);
+        assert_eq!(h.newest_at_or_before(99 * MS).unwrap().joints[0], 30.0);
     }
 
     #[test]

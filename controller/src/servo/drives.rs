@@ -224,9 +224,9 @@ impl Controller {
     /// motor brakes no harder than the servo's limit, so the newest one is
     /// never past where the motor can stop later, and the last command
     /// bounds it from the other side ([`Controller::rest_point`]). Carried
-    /// forward by the readings' age, a parabola fitted before a gap once put
-    /// a STOP 24 mm on, its braking distance nil (a replay of a late
-    /// controller, `integration_tests::stops`).
+    /// forward by the readings' age, a parabola fitted before a gap sent a
+    /// STOP up to 40 mm on, its braking distance nil (a replay of a
+    /// controller 50 ms late, `integration_tests::stops`).
     ///
     /// Readings that do not cover the span's older half (after a gap in
     /// them, or a late driver's burst of readings of one moment), are too
@@ -236,13 +236,13 @@ impl Controller {
     fn motors_at_newest(&self) -> Option<([f64; 3], [f64; 3])> {
         let newest = *self.history.newest()?;
         let half_ns = SPEED_SPAN_NS / 2;
-        let covered = newest.acquired_ns.checked_sub(half_ns).and_then(|t| {
-            self.history
-                .since(newest.acquired_ns.saturating_sub(SPEED_SPAN_NS))
-                .next()
-                .filter(|first| first.acquired_ns <= t)
-        });
-        if covered.is_none() {
+        let from = newest.acquired_ns.saturating_sub(SPEED_SPAN_NS);
+        let covered = self
+            .history
+            .since(from)
+            .next()
+            .is_some_and(|first| first.acquired_ns + half_ns <= newest.acquired_ns);
+        if !covered {
             let before = newest.acquired_ns.saturating_sub(half_ns);
             let earlier = *self
                 .history
@@ -252,7 +252,6 @@ impl Controller {
             let speed = std::array::from_fn(|j| (newest.joints[j] - earlier.joints[j]) / dt_s);
             return Some((newest.joints, speed));
         }
-        let from = newest.acquired_ns.saturating_sub(SPEED_SPAN_NS);
         // Time in s relative to the newest reading, so the fit's constant
         // and linear terms are the position and speed then.
         let mut sums = [0.0f64; 5];
