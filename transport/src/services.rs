@@ -256,7 +256,12 @@ impl Services {
         let mut alive = false;
         // A listing that fails finds nothing alive to protect.
         let _ = Node::<Events>::list(&config, |state| {
-            alive |= matches!(state, iceoryx2::node::NodeState::Alive(_));
+            alive |= match state {
+                iceoryx2::node::NodeState::Alive(view) => {
+                    owner_runs(iceoryx2::node::NodeView::id(&view))
+                }
+                _ => false,
+            };
             if alive {
                 CallbackProgression::Stop
             } else {
@@ -408,6 +413,31 @@ impl WakeStyle for semaphore::Service {
 /// a wake-up) measured lower in latency and CPU than the Unix datagram
 /// socket (BENCHMARKS.md).
 pub type Events = semaphore::Service;
+
+/// Whether the process that made node `id` still runs. iceoryx2 tells a
+/// node alive by a lock on its monitor file, and it opens that file without
+/// close-on-exec, so the children a launcher spawns hold their launcher's
+/// lock too. A launcher killed by SIGKILL is a zombie until its parent
+/// reaps it, and its node stays "alive" through its children until the
+/// last of them has gone, after its own sweep (seen beside two busy
+/// threads: a killed run left its launcher's 31 files every time). So a
+/// node whose maker is gone or a zombie is not alive; one whose maker
+/// cannot be told counts as running.
+fn owner_runs(id: &iceoryx2::identifiers::UniqueNodeId) -> bool {
+    id.pid::<Events>()
+        .map_or(true, |pid| process_runs(pid.value()))
+}
+
+/// Whether process `pid` runs: it exists and is not a zombie.
+fn process_runs(pid: i32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Err(e) => e.kind() != std::io::ErrorKind::NotFound,
+        // `pid (comm) state …`: the name may hold a parenthesis itself.
+        Ok(stat) => !stat
+            .rsplit_once(')')
+            .is_some_and(|(_, rest)| rest.trim_start().starts_with(['Z', 'X'])),
+    }
+}
 
 fn doorbell_name(id: &str) -> String {
     format!("doorbell/{id}")
@@ -1271,4 +1301,34 @@ pub fn stop_requested() -> bool {
 /// handles termination requests.
 pub fn terminating<S: Service>(node: &Node<S>) -> bool {
     node.signal_handling_mode() == SignalHandlingMode::HandleTerminationRequests && stop_requested()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::process_runs;
+    use std::time::{Duration, Instant};
+
+    /// A zombie holds no lock of its own (its files closed as it exited),
+    /// and one reaped is gone: neither keeps a run's node alive.
+    #[test]
+    fn a_zombie_or_reaped_process_does_not_run_and_this_one_does() {
+        assert!(process_runs(std::process::id() as i32));
+        let mut child = std::process::Command::new("true")
+            .spawn()
+            .expect("spawn true");
+        let pid = child.id() as i32;
+        let start = Instant::now();
+        // Not reaped: once it has exited it is a zombie.
+        while process_runs(pid) {
+            assert!(
+                start.elapsed() < Duration::from_secs(30),
+                "`true` still runs after 30 s"
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).expect("a zombie's stat");
+        assert!(stat.contains(") Z"), "{stat}");
+        child.wait().expect("reap");
+        assert!(!process_runs(pid));
+    }
 }
