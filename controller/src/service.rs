@@ -86,9 +86,9 @@ pub struct Ports<'a, P, J, T, S, E, D> {
 }
 
 /// Takes every joint state, then the navigation's commands, then the
-/// freshest pose of each wake-up, sends
-/// the setpoint the controller makes of them, holds when tracking or the
-/// encoders go stale, and publishes how each target ends, until asked to
+/// freshest pose of each wake-up, sends the setpoint the controller makes
+/// of them, holds when tracking or the encoders go stale, and publishes how
+/// each target ends, until asked to
 /// stop (or done, or the upstream has gone, as `settings` says). `to_spec`
 /// puts a navigation command's target into both frames; a stop or an
 /// emergency sends its one hold at once, and nothing follows it until the
