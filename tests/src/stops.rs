@@ -85,9 +85,9 @@ pub struct StopRun {
 }
 
 /// Moves from home toward `goal` and STOPs `stop_after_ms` after the first
-/// setpoint that moves, with the late wake-ups of `gaps`; the plant's
-/// record of it (the same `StopWatch` the simulated plant keeps), or `None`
-/// if the target converged first.
+/// setpoint that moves, on a quiet machine; the plant's record of it (the
+/// same `StopWatch` the simulated plant keeps), or `None` if the target
+/// converged first.
 pub fn stop_during_motion(
     config: &RobotConfig,
     goal: Joints,
@@ -235,6 +235,8 @@ pub fn stop_under_load(
                 speed_at_stop,
             };
         }
+        // Two seconds in, a STOP's ramp to rest has long ended (it takes
+        // at most v/a = 0.13 s): what follows only sees the motors still.
         if stop_sent && controller.done() && setpoints.is_empty() && i > 2000 {
             break;
         }
