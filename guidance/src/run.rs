@@ -108,21 +108,22 @@ pub struct RunArgs {
     /// correction (to see what tracking buys).
     #[arg(long)]
     open_loop: bool,
-    /// How the processes wait for input: `auto` (a pipeline process alone
-    /// on its CPU waits adaptively, the others block: with `spread` on two
-    /// CPUs, registration spins from just before each due marker sample),
-    /// or one wait for all: block on the event, spin, or adaptively (sleep
-    /// until just before the next sample is due, on a sleep an early sample
-    /// ends, spin briefly, then block).
-    #[arg(long, value_enum, default_value_t = WaitChoice::Auto)]
+    /// How the processes wait for input: block on the event (the default:
+    /// it holds its tail on a busy machine), `auto` (a pipeline process
+    /// alone on its CPU waits adaptively, the others block: with `spread`
+    /// on two CPUs, registration spins from just before each due marker
+    /// sample, fastest on a quiet machine, slowest beside any other work:
+    /// BENCHMARKS.md), spin, or adaptively (sleep until just before the
+    /// next sample is due, on a sleep an early sample ends, spin briefly,
+    /// then block).
+    #[arg(long, value_enum, default_value_t = WaitChoice::Block)]
     wait: WaitChoice,
-    /// Where the processes run: registration on CPU 0 and the feed and
-    /// controller on CPU 1 (`spread`, with `--wait auto` measured fastest
-    /// on two cores: BENCHMARKS.md), the pipeline on one CPU (`one-core`),
-    /// under SCHED_FIFO where permitted for the processes that block,
-    /// downstream above upstream, or wherever the scheduler puts them
-    /// (`none`).
-    #[arg(long, value_enum, default_value_t = Placement::Spread)]
+    /// Where the processes run: the pipeline on one CPU (`one-core`, the
+    /// default), registration on CPU 0 and the feed and controller on CPU 1
+    /// (`spread`), under SCHED_FIFO where permitted for the processes that
+    /// block, downstream above upstream, or wherever the scheduler puts
+    /// them (`none`).
+    #[arg(long, value_enum, default_value_t = Placement::OneCore)]
     placement: Placement,
     /// What the pipeline's CPU does between samples, with a placement that
     /// pins it: a lowest-priority thread polls so it never halts (`poll`:

@@ -807,3 +807,42 @@ pub fn every_reachable_target_converged(report: &serde_json::Value) {
     }
     assert_eq!(target(report, 3)["reachable"], false);
 }
+
+/// Busy threads at normal priority, one per CPU, spinning until dropped:
+/// the load a robot's computer always has beside the loop (a viewer
+/// rendering, a recorder, a build).
+pub struct BusyThreads {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl BusyThreads {
+    /// One busy thread per CPU this process may run on.
+    pub fn one_per_cpu() -> Self {
+        let n = std::thread::available_parallelism().map_or(2, std::num::NonZero::get);
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let threads = (0..n)
+            .map(|_| {
+                let stop = stop.clone();
+                std::thread::spawn(move || {
+                    let mut x = 0u64;
+                    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        x = std::hint::black_box(
+                            x.wrapping_mul(6364136223846793005).wrapping_add(1),
+                        );
+                    }
+                })
+            })
+            .collect();
+        Self { stop, threads }
+    }
+}
+
+impl Drop for BusyThreads {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}

@@ -36,18 +36,7 @@ fn closed_loop_converges_refuses_the_unreachable_target_and_accounts_for_every_s
         "setpoints seen on the service"
     );
 
-    let s = &report["samples"];
-    let rejected = integration_tests::sum_of(&s["rejected"]);
-    let published = s["published"].as_u64().unwrap();
-    assert!(published > 1000, "{s}");
-    assert_eq!(
-        published,
-        s["processed"].as_u64().unwrap()
-            + s["superseded"].as_u64().unwrap()
-            + rejected
-            + s["lost"].as_u64().unwrap(),
-        "every published sample is processed, superseded, rejected or lost: {s}"
-    );
+    every_sample_accounted_for(&report);
     for hop in [
         "markers_to_pose",
         "pose_to_setpoint",
@@ -83,30 +72,59 @@ fn closed_loop_converges_refuses_the_unreachable_target_and_accounts_for_every_s
     the_pipeline_cpu_was_kept_awake_and_the_cpu_is_told_per_message(&report);
 }
 
-/// The default placement pins registration to CPU 0 and the feed and the
-/// controller to CPU 1, each CPU kept awake by a poller; registration, alone
-/// on its CPU, waits adaptively and the others block. The CPU per message
-/// handled restates the CPU per sample.
+/// Every marker sample the feed published is processed, superseded,
+/// rejected or lost, and there were more than a thousand.
+fn every_sample_accounted_for(report: &serde_json::Value) {
+    let s = &report["samples"];
+    let rejected = integration_tests::sum_of(&s["rejected"]);
+    let published = s["published"].as_u64().unwrap();
+    assert!(published > 1000, "{s}");
+    assert_eq!(
+        published,
+        s["processed"].as_u64().unwrap()
+            + s["superseded"].as_u64().unwrap()
+            + rejected
+            + s["lost"].as_u64().unwrap(),
+        "every published sample is processed, superseded, rejected or lost: {s}"
+    );
+}
+
+/// Beside a busy thread per CPU at normal priority, the loop loses no
+/// marker sample, accounts for every one, and brings every reachable
+/// target in. What the load costs in time and superseded samples is the
+/// benchmark's (`scripts/control-path-side-by-side --loads`), not a test's.
+#[test]
+fn beside_a_busy_thread_per_cpu_no_sample_is_lost_and_every_reachable_target_converges() {
+    let busy = integration_tests::BusyThreads::one_per_cpu();
+    let (report, _, _dir) = guidance(&[], false);
+    drop(busy);
+    every_reachable_target_converged(&report);
+    every_sample_accounted_for(&report);
+    assert_eq!(
+        report["samples"]["lost"], 0,
+        "a marker sample lost under load: {}",
+        report["samples"]
+    );
+}
+
+/// The default placement pins the pipeline to the last CPU, kept awake by a
+/// poller, and every process blocks. The CPU per message handled restates
+/// the CPU per sample.
 fn the_pipeline_cpu_was_kept_awake_and_the_cpu_is_told_per_message(report: &serde_json::Value) {
     let run = &report["run"];
-    assert_eq!(run["placement"], "spread");
+    assert_eq!(run["placement"], "one-core");
     assert_eq!(run["pipeline_idle"], "poll");
-    assert_eq!(run["wait"], "auto");
+    assert_eq!(run["wait"], "block");
     let cores = std::thread::available_parallelism().map_or(1, usize::from);
-    let registration = if cores > 1 { "adaptive" } else { "block" };
     assert_eq!(
         run["waits"],
         serde_json::json!({
-            "tracker-feed": "block", "registration": registration, "controller": "block",
+            "tracker-feed": "block", "registration": "block", "controller": "block",
         })
     );
     let kept = run["kept_awake"].as_array().expect("kept_awake");
     let cpus: Vec<u64> = kept.iter().map(|k| k["cpu"].as_u64().unwrap()).collect();
-    assert_eq!(
-        cpus,
-        if cores > 1 { vec![0, 1] } else { vec![0] },
-        "{kept:?}"
-    );
+    assert_eq!(cpus, vec![cores as u64 - 1], "{kept:?}");
     assert!(
         kept.iter().all(|k| k["cpu_ns"].as_u64().unwrap() > 0),
         "{kept:?}"
