@@ -53,8 +53,6 @@ const FIT_READINGS: usize = 4;
 pub(super) struct Brake {
     /// Where the motors come to rest (mm, rad, mm).
     pub(super) goal: [f64; 3],
-    /// The way each motor was going (+1, −1, or 0 still).
-    pub(super) direction: [f64; 3],
     /// The status its setpoints carry.
     pub(super) status: SetpointStatus,
     /// The target they name.
@@ -300,16 +298,16 @@ impl Controller {
         Some((at, speed))
     }
 
-    /// Where each motor comes to rest, and the way each goes: never short
-    /// of the last command on the way from the motor to it (the motor does
-    /// not pass its command, so it never comes back), and further where its
+    /// Where each motor comes to rest: never short of the last command on
+    /// the way from the motor to it (the motor does not pass its command,
+    /// so it never comes back), and further where its
     /// speed (from the encoders' newest reading if `trusted`, else from the
     /// last command's own motion) needs more room to stop at the servo's
     /// limit, `v² / 2a` past it. No faster than the command: a motor faster
     /// than its command is slowing to it. Trusted encoders whose readings
     /// are too sparse to tell a speed (a long gap) add no room: the hold is
     /// the last command, which the motor may be braking to already.
-    fn rest_point(&self, trusted: bool, now_ns: u64) -> Option<([f64; 3], [f64; 3])> {
+    fn rest_point(&self, trusted: bool, now_ns: u64) -> Option<[f64; 3]> {
         let cfg = self.config;
         let decel = [
             cfg.max_decel_mm_s2,
@@ -347,7 +345,6 @@ impl Controller {
         }
         let slow = [SLOW_MM_S, SLOW_MM_S.to_radians(), SLOW_MM_S];
         let mut goal = [0.0; 3];
-        let mut direction = [0.0; 3];
         for j in 0..3 {
             let v = speed[j];
             // A motor too slow for its readings to tell its speed has no
@@ -365,13 +362,12 @@ impl Controller {
                 }
                 _ => v.signum(),
             };
-            direction[j] = d;
             goal[j] = match command {
                 Some(c) if (rest - c[j]) * d <= 0.0 => c[j],
                 _ => rest,
             };
         }
-        Some((goal, direction))
+        Some(goal)
     }
 
     /// Starts braking to rest with setpoints of `status` naming `spec`;
@@ -383,7 +379,7 @@ impl Controller {
         trusted: bool,
         now_ns: u64,
     ) {
-        let Some((goal, direction)) = self.rest_point(trusted, now_ns) else {
+        let Some(goal) = self.rest_point(trusted, now_ns) else {
             return;
         };
 
@@ -392,12 +388,7 @@ impl Controller {
             robot_mm: self.robot.tip(&joints_of(goal)),
             scanner_mm: nalgebra::Point3::origin(),
         });
-        self.brake = Some(Brake {
-            goal,
-            direction,
-            status,
-            spec,
-        });
+        self.brake = Some(Brake { goal, status, spec });
     }
 
     /// The next setpoint of the ramp to rest, if one is under way; the ramp
@@ -407,21 +398,15 @@ impl Controller {
         let cfg = self.config;
         let per_joint = |mm: f64, deg: f64| [mm, deg.to_radians(), mm];
         let previous = self.command.map_or(b.goal, |c| joint_array(&c));
-        let mut next = slew(
+        // The goal is never short of the command on the motor's way
+        // (`rest_point`): the ramp goes on from the command, never back.
+        let next = slew(
             previous,
             b.goal,
             per_joint(cfg.max_speed_mm_s, cfg.max_speed_deg_s),
             per_joint(cfg.max_decel_mm_s2, cfg.max_decel_deg_s2),
             dt_ns as f64 / NS_PER_S,
         );
-        // A goal short of the command (a slow motor, whose command leads it
-        // by more than it needs to stop) is taken at once: still ahead of
-        // the motor, so it stops there without passing it and coming back.
-        for j in 0..3 {
-            if (b.goal[j] - previous[j]) * b.direction[j] < 0.0 {
-                next[j] = b.goal[j];
-            }
-        }
         if (0..3).all(|j| (next[j] - b.goal[j]).abs() <= 1e-9) {
             self.brake = None;
         }
