@@ -227,7 +227,8 @@ fn receive_setpoints(
             // Switched off, the drives stop where their motors are: the
             // setpoint's joints are the controller's newest reading, which
             // the motors have passed when it comes late.
-            let to = if status == Some(SetpointStatus::DrivesOff) {
+            let switched_off = status == Some(SetpointStatus::DrivesOff);
+            let to = if switched_off {
                 s.sim.drives().motors()
             } else {
                 sp.joints
@@ -247,9 +248,7 @@ fn receive_setpoints(
                         | SetpointStatus::Faulted
                 )
             );
-            if status == Some(SetpointStatus::DrivesOff) {
-                drives_off = true;
-            }
+            drives_off |= switched_off;
         }
     }
     side.cpu_ns = thread_cpu_ns() - cpu_start;

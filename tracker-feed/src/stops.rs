@@ -38,6 +38,15 @@ pub struct StopRecord {
     pub joint_back: [f64; 3],
 }
 
+/// +1 or −1 as `change` goes, 0 when it is within `still` of nothing.
+fn way_of(change: f64, still: f64) -> f64 {
+    if change.abs() > still {
+        change.signum()
+    } else {
+        0.0
+    }
+}
+
 /// One motor's or joint's way since the hold: where it was, which way it
 /// goes (+1, −1, or 0 while that is not yet shown), and the furthest it has
 /// gone that way.
@@ -125,23 +134,9 @@ impl StopWatch {
         // Each motor goes the way its speed says; each joint the way it went
         // over the last tick (it lags its motor, through the slack of the
         // backlash), or, still, the way either first moves after.
-        let motors = std::array::from_fn(|j| {
-            let direction = if speed[j].abs() > STILL_PER_S {
-                speed[j].signum()
-            } else {
-                0.0
-            };
-            Way::new(motors[j], direction)
-        });
+        let motors = std::array::from_fn(|j| Way::new(motors[j], way_of(speed[j], STILL_PER_S)));
         let went = |j: usize| self.last_joints.map_or(0.0, |last| joints[j] - last[j]);
-        let joints = std::array::from_fn(|j| {
-            let direction = if went(j).abs() > MOVED {
-                went(j).signum()
-            } else {
-                0.0
-            };
-            Way::new(joints[j], direction)
-        });
+        let joints = std::array::from_fn(|j| Way::new(joints[j], way_of(went(j), MOVED)));
         self.open = Some(Open {
             record: StopRecord {
                 status,
