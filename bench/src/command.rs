@@ -703,7 +703,7 @@ fn check(args: &BenchArgs) -> Result<()> {
     if !(args.rate.is_finite() && args.rate > 0.0 && args.rate <= 100_000.0) {
         bail!("--rate {}: a rate lies in (0, 100000] Hz", args.rate);
     }
-    if !(3..=shared_types::MAX_MARKERS).contains(&args.markers) {
+    if !(shared_types::MIN_MARKERS..=shared_types::MAX_MARKERS).contains(&args.markers) {
         bail!(
             "--markers {}: a marker sample holds 3 to {} markers",
             args.markers,

@@ -179,7 +179,7 @@ pub enum FeedProblem {
     /// Markers are not numbered 1…N with all three coordinates each.
     #[error("marker columns must be m1…mN with _x, _y and _z each ({0})")]
     MarkerColumns(String),
-    /// The number of markers is outside 3…8.
+    /// The number of markers is outside 3…16.
     #[error("{0} markers; a feed has between 3 and 8")]
     MarkerCount(usize),
     /// A row has the wrong number of cells.
@@ -693,15 +693,15 @@ mod tests {
     }
 
     #[test]
-    fn nine_markers_do_not_fit_the_wire() {
+    fn seventeen_markers_do_not_fit_the_wire() {
         let s = FeedSample {
             seq: 1,
             t_ns: 0,
-            markers: vec![None; 9],
+            markers: vec![None; 17],
             tip: None,
             joints: RecordedJoints::default(),
         };
-        assert_eq!(s.to_wire(0).unwrap_err().markers, 9);
+        assert_eq!(s.to_wire(0).unwrap_err().markers, 17);
     }
     use proptest::prelude::*;
 

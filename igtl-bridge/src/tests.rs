@@ -47,7 +47,7 @@ fn zeroed_sample() -> MarkerSample {
         has_tip: 0,
         joints_known_mask: 0,
         has_image_target: 0,
-        reserved: [0; 3],
+        reserved: [0; 2],
     }
 }
 

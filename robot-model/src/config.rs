@@ -327,7 +327,7 @@ impl Default for FaultsConfig {
 pub struct PlantConfig {
     /// Seed of the true robot's pose and marker placement, and of the noise.
     pub seed: u64,
-    /// Markers on the end-effector (3–8).
+    /// Markers on the end-effector (3–16).
     pub markers: usize,
     /// Actuator scale error: actual = scale · command + offset.
     pub scale: [f64; 3],
@@ -749,10 +749,15 @@ impl RobotConfig {
                 ),
             });
         }
-        if !(3..=8).contains(&p.markers) {
+        if !crate::TOOL_MARKERS.contains(&p.markers) {
             return Err(ConfigError::Invalid {
                 field: "plant.markers",
-                reason: format!("{} markers; a tool has 3 to 8", p.markers),
+                reason: format!(
+                    "{} markers; a tool has {} to {}",
+                    p.markers,
+                    crate::TOOL_MARKERS.start(),
+                    crate::TOOL_MARKERS.end()
+                ),
             });
         }
         if p.backlash
@@ -1029,7 +1034,7 @@ mod tests {
                 .starts_with("field `servo.stale_timeout_ms`"),
             "{err}"
         );
-        let err = RobotConfig::from_toml_str("[plant]\nmarkers = 9\n").unwrap_err();
+        let err = RobotConfig::from_toml_str("[plant]\nmarkers = 17\n").unwrap_err();
         assert!(
             err.to_string().starts_with("field `plant.markers`"),
             "{err}"

@@ -205,7 +205,7 @@ impl Ros2RobotConfig {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrackerConfig {
-    /// The marker tools, 3 to 8 (none: no live tracker configured).
+    /// The marker tools, 3 to 16 (none: no live tracker configured).
     pub markers: Vec<String>,
     /// The needle tip's tool.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -213,14 +213,18 @@ pub struct TrackerConfig {
 }
 
 impl TrackerConfig {
-    /// Refuses a marker count outside 3–8 (none is allowed: no live
+    /// Refuses a marker count outside 3–16 (none is allowed: no live
     /// tracker), or a tool name that is empty or also a marker.
     pub fn check(&self) -> Result<(), SettingError> {
         let n = self.markers.len();
-        if n != 0 && !(3..=8).contains(&n) {
+        if n != 0 && !crate::TOOL_MARKERS.contains(&n) {
             return Err(SettingError {
                 field: "tracker.markers",
-                reason: format!("{n} tools given; the markers are 3 to 8"),
+                reason: format!(
+                    "{n} tools given; the markers are {} to {}",
+                    crate::TOOL_MARKERS.start(),
+                    crate::TOOL_MARKERS.end()
+                ),
             });
         }
         if let Some(tip) = &self.tip {

@@ -55,3 +55,8 @@ pub use transmission::{
     BiasChange, MotorPlace, Transmission, TransmissionError, transmissions_by_joint,
 };
 pub use workspace::{Joint, JointRange, OutOfRange, RangeError, Refusal, Robot, Workspace};
+
+/// How many markers a tracked tool may carry: three define a frame, and
+/// sixteen is what a marker sample holds on the wire (shared-types'
+/// `MIN_MARKERS..=MAX_MARKERS`, which a test holds to this).
+pub const TOOL_MARKERS: std::ops::RangeInclusive<usize> = 3..=16;

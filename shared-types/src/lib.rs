@@ -18,6 +18,6 @@ pub mod stats;
 pub mod wire;
 
 /// The most markers a sample can carry (the wire payload's fixed capacity).
-pub const MAX_MARKERS: usize = 8;
+pub const MAX_MARKERS: usize = 16;
 /// The fewest markers that define a marker frame.
 pub const MIN_MARKERS: usize = 3;

@@ -27,7 +27,7 @@ pub struct TooManyMarkers {
 /// Marker positions of one tracker sample, in scanner coordinates.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
-#[type_name("needle_bridge::MarkerSample.v3")]
+#[type_name("needle_bridge::MarkerSample.v4")]
 pub struct MarkerSample {
     /// Sequence number at the source; consecutive at a live source.
     pub seq: u64,
@@ -53,18 +53,18 @@ pub struct MarkerSample {
     /// The target seen on a confirmation image during an insertion (mm),
     /// where the tissue has pushed it, where `has_image_target` is 1.
     pub image_target_mm: [f64; 3],
-    /// Markers in this sample (3…8).
+    /// Markers in this sample (3…16).
     pub marker_count: u8,
-    /// Bit `i` set: marker `i` was seen.
-    pub seen_mask: u8,
     /// 1 when `tip_mm` holds a tip reading.
     pub has_tip: u8,
     /// Bit 0 translation, bit 1 rotation, bit 2 insertion known.
     pub joints_known_mask: u8,
     /// 1 when `image_target_mm` holds the target seen on an image.
     pub has_image_target: u8,
+    /// Bit `i` set: marker `i` was seen.
+    pub seen_mask: u16,
     /// Padding; zero.
-    pub reserved: [u8; 3],
+    pub reserved: [u8; 2],
 }
 
 impl MarkerSample {
@@ -108,7 +108,7 @@ impl MarkerSample {
             });
         }
         let mut markers_mm = [[0.0; 3]; MAX_MARKERS];
-        let mut seen_mask = 0u8;
+        let mut seen_mask = 0u16;
         for (i, m) in markers.iter().enumerate() {
             if let Some(p) = m {
                 markers_mm[i] = [p.x, p.y, p.z];
@@ -137,7 +137,7 @@ impl MarkerSample {
             has_tip: u8::from(tip.is_some()),
             joints_known_mask,
             has_image_target: 0,
-            reserved: [0; 3],
+            reserved: [0; 2],
         })
     }
 
@@ -938,9 +938,9 @@ mod tests {
     }
 
     #[test]
-    fn nine_markers_do_not_fit() {
-        let err = MarkerSample::new(1, 0, 0, &[None; 9], None, [None; 3]).unwrap_err();
-        assert_eq!(err.markers, 9);
+    fn seventeen_markers_do_not_fit() {
+        let err = MarkerSample::new(1, 0, 0, &[None; 17], None, [None; 3]).unwrap_err();
+        assert_eq!(err.markers, 17);
     }
 
     #[test]
@@ -965,7 +965,7 @@ mod tests {
         // Sizes are part of the wire contract: a change here is a new type name.
         assert_eq!(
             std::mem::size_of::<MarkerSample>(),
-            8 * 4 + 8 * 3 * 8 + 24 + 24 + 24 + 8
+            8 * 4 + 16 * 3 * 8 + 24 + 24 + 24 + 8
         );
         assert_eq!(std::mem::size_of::<JointState>(), 8 * 3 + 24 + 8);
         assert_eq!(

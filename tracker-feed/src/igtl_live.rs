@@ -28,7 +28,7 @@ pub struct IgtlArgs {
     connect: String,
     /// The tools that are the markers, in order, by device name
     /// (`StylusToTracker`, or `StylusToTracker@X/Y/Z` for a point in the
-    /// tool's frame, mm); 3 to 8.
+    /// tool's frame, mm); 3 to 16.
     #[arg(
         long,
         value_delimiter = ',',
@@ -125,7 +125,11 @@ pub fn run(args: &IgtlArgs) -> Result<()> {
 fn check(args: &IgtlArgs) -> Result<()> {
     let count = args.markers.len();
     if !(shared_types::MIN_MARKERS..=shared_types::MAX_MARKERS).contains(&count) {
-        bail!("--markers: {count} given; a feed has 3 to 8 markers");
+        bail!(
+            "--markers: {count} given; a feed has {} to {} markers",
+            shared_types::MIN_MARKERS,
+            shared_types::MAX_MARKERS
+        );
     }
     if let Some(tip) = &args.tip {
         if args.markers.iter().any(|m| m.name == tip.name) {

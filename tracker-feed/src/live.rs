@@ -63,7 +63,7 @@ pub struct RecordArgs {
     /// Stop after this many seconds (default: until SIGINT/SIGTERM).
     #[arg(long)]
     duration: Option<f64>,
-    /// Markers per sample in the file (3–8); samples with another count are
+    /// Markers per sample in the file (3–16); samples with another count are
     /// refused and counted [default: the first sample's count].
     #[arg(long)]
     markers: Option<usize>,

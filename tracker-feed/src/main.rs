@@ -73,7 +73,7 @@ struct SynthArgs {
     /// Share of marker readings missing.
     #[arg(long, default_value_t = 0.015)]
     dropout_fraction: f64,
-    /// Markers on the end-effector (3–8).
+    /// Markers on the end-effector (3–16).
     #[arg(long, default_value_t = 4)]
     markers: usize,
     /// Rotation sweeps, spread evenly over translation 0–40 mm.
@@ -158,8 +158,10 @@ fn synth_calibration(args: &SynthArgs) -> Result<()> {
 fn check_synth(args: &SynthArgs) -> Result<()> {
     if !(shared_types::MIN_MARKERS..=shared_types::MAX_MARKERS).contains(&args.markers) {
         bail!(
-            "--markers {}: a marker tool has 3 to 8 markers",
-            args.markers
+            "--markers {}: a marker tool has {} to {} markers",
+            args.markers,
+            shared_types::MIN_MARKERS,
+            shared_types::MAX_MARKERS
         );
     }
     for (flag, value) in [

@@ -343,6 +343,27 @@ mod tests {
     }
 
     #[test]
+    fn a_tool_carries_as_many_markers_as_a_wire_sample_holds() {
+        assert_eq!(
+            robot_model::TOOL_MARKERS,
+            shared_types::MIN_MARKERS..=shared_types::MAX_MARKERS
+        );
+        for n in [
+            *robot_model::TOOL_MARKERS.start(),
+            *robot_model::TOOL_MARKERS.end(),
+        ] {
+            let seen: Vec<_> = robot(7, n)
+                .markers_at(&Joints::default())
+                .into_iter()
+                .map(Some)
+                .collect();
+            let sample = shared_types::wire::MarkerSample::new(1, 0, 0, &seen, None, [None; 3])
+                .expect("fits the wire");
+            assert_eq!(sample.markers().collect::<Vec<_>>(), seen);
+        }
+    }
+
+    #[test]
     fn markers_move_rigidly_with_the_joints() {
         let r = robot(4, 6);
         let home = r.markers_at(&Joints::default());

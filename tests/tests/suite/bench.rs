@@ -222,8 +222,8 @@ fn bench_runs_each_placement_beside_the_others() {
 fn bench_refuses_bad_settings_by_name() {
     for (args, expected) in [
         (
-            vec!["bench", "--markers", "9"],
-            "--markers 9: a marker sample holds 3 to 8 markers",
+            vec!["bench", "--markers", "17"],
+            "--markers 17: a marker sample holds 3 to 16 markers",
         ),
         (
             vec!["bench", "--rate", "0"],
