@@ -132,7 +132,7 @@ fn run(cli: &Cli) -> Result<()> {
     // Dropped after the node: the last process of a run removes what
     // iceoryx2 leaves of its prefix.
     let _cleanup = transport::services::RemoveOnDrop(services.clone());
-    let mut link = IoxLink::new(&services, "igtl-bridge", cli.process.wait)?;
+    let mut link = IoxLink::new(&services, "igtl-bridge", cli.process.wait)?.off_the_control_path();
     // Woken by either stream: a setpoint follows its pose by tens of µs, and
     // waiting on poses alone would show each needle one pose period late.
     let mut ports = Ports {
@@ -179,6 +179,8 @@ fn run(cli: &Cli) -> Result<()> {
     }
     let mut stats = relay.finish();
     stats.extra["placement"] = serde_json::json!(placed);
+    // The whole process's, threads and all: what the bridge costs the host.
+    stats.extra["cpu_ns"] = serde_json::json!(shared_types::clock::process_cpu_ns());
     cli.process.write_stats(&stats)?;
     Ok(())
 }

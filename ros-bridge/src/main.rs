@@ -189,7 +189,7 @@ fn run(cli: &Cli) -> Result<()> {
     let placed = cli.process.place()?;
     let services = cli.process.services();
     let _cleanup = transport::services::RemoveOnDrop(services.clone());
-    let mut link = IoxLink::new(&services, "ros-bridge", cli.process.wait)?;
+    let mut link = IoxLink::new(&services, "ros-bridge", cli.process.wait)?.off_the_control_path();
     let mut ports = Ports::open(&mut link, &services, cli.robot, cli.control)?;
     let mut recorder = record::Recorder::open(cli.bag.as_deref())?;
     let markers = if recorder.recording() {
@@ -225,6 +225,8 @@ fn run(cli: &Cli) -> Result<()> {
     }
     let mut stats = relay.finish();
     stats.extra["placement"] = serde_json::json!(placed);
+    // The whole process's, threads and all: what the bridge costs the host.
+    stats.extra["cpu_ns"] = serde_json::json!(shared_types::clock::process_cpu_ns());
     cli.process.write_stats(&stats)?;
     Ok(())
 }

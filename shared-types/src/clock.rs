@@ -26,6 +26,14 @@ pub fn thread_cpu_ns() -> u64 {
     (t.tv_sec as u64) * 1_000_000_000 + t.tv_nsec as u64
 }
 
+/// CPU time the whole process has used (ns): `CLOCK_PROCESS_CPUTIME_ID`,
+/// for a bridge whose cost is spread over threads it does not own (a DDS
+/// stack's, a server's).
+pub fn process_cpu_ns() -> u64 {
+    let t = rustix::time::clock_gettime(rustix::time::ClockId::ProcessCPUTime);
+    (t.tv_sec as u64) * 1_000_000_000 + t.tv_nsec as u64
+}
+
 /// Sleeps until `due_ns` of the monotonic clock: an absolute
 /// `clock_nanosleep`, so a schedule does not drift. A signal ends it early.
 pub fn sleep_until_ns(due_ns: u64) {

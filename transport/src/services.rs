@@ -447,12 +447,18 @@ fn rings_prefix(stream: &str) -> String {
     format!("{stream}/rings/")
 }
 
-/// A process-unique id for a consumer's doorbell.
-fn doorbell_id() -> String {
+/// What begins the doorbell id of a consumer off the control path (a
+/// viewers' bridge): publishers ring those doorbells last.
+const OFF_PATH_DOORBELL: &str = "view-";
+
+/// A process-unique id for a consumer's doorbell; `off_path` for a
+/// consumer the control path does not wait on.
+fn doorbell_id(off_path: bool) -> String {
     use std::sync::atomic::{AtomicU64, Ordering};
     static N: AtomicU64 = AtomicU64::new(0);
     format!(
-        "{}-{}",
+        "{}{}-{}",
+        if off_path { OFF_PATH_DOORBELL } else { "" },
         std::process::id(),
         N.fetch_add(1, Ordering::Relaxed)
     )
@@ -624,6 +630,11 @@ impl<T: Debug + Copy + ZeroCopySend + 'static, S: Service + 'static> Outbox<T, S
                 notifier,
             });
         }
+        // The control path's consumers first: a viewers' bridge rung before
+        // them put its wake-up (a futex wake, an IPI to its CPU) on the
+        // sample's path (BENCHMARKS.md, the cost as the work grows).
+        self.doorbells
+            .sort_by_key(|d| d.id.starts_with(OFF_PATH_DOORBELL));
     }
 
     /// Sends a copy of `value` to every subscriber and wakes the ones that block.
@@ -1103,6 +1114,8 @@ pub struct IoxLink<S: Service = Events> {
     node: Rc<Node<S>>,
     mode: WaitMode,
     inputs: IoxInputs<S>,
+    /// A consumer the control path does not wait on: rung last.
+    off_path: bool,
 }
 
 impl IoxLink<Events> {
@@ -1131,13 +1144,22 @@ impl<S: WakeStyle> IoxLink<S> {
                 ticker: None,
                 alarm: None,
             },
+            off_path: false,
         }
+    }
+
+    /// The same link, for a consumer off the control path (a viewers'
+    /// bridge): its publishers ring it after the pipeline's consumers.
+    /// Before its first source.
+    pub fn off_the_control_path(mut self) -> Self {
+        self.off_path = true;
+        self
     }
 
     /// The consumer's doorbell, made on the first waking source.
     fn doorbell(&mut self) -> Result<&mut OwnDoorbell<S>, TransportError> {
         if self.inputs.doorbell.is_none() {
-            let id = doorbell_id();
+            let id = doorbell_id(self.off_path);
             let service = open_event(&self.node, &doorbell_name(&id), true)?;
             let listener = service.listener_builder().create().map_err(fail(|| {
                 format!("create listener on `{}`", doorbell_name(&id))
@@ -1305,8 +1327,41 @@ pub fn terminating<S: Service>(node: &Node<S>) -> bool {
 
 #[cfg(test)]
 mod tests {
-    use super::process_runs;
+    use super::{IoxLink, OFF_PATH_DOORBELL, RemoveOnDrop, Services, WaitMode, process_runs};
+    use shared_types::wire::JointState;
     use std::time::{Duration, Instant};
+
+    /// Viewers' bridges subscribed before and after the controller are
+    /// rung after it: their wake-ups are off the sample's path.
+    #[test]
+    fn a_publisher_rings_the_control_paths_consumers_before_the_viewers_bridges() {
+        let services = Services::new(&format!("nb-unit-rings-{}", std::process::id()));
+        let _clean = RemoveOnDrop(services.clone());
+        let mut links = Vec::new();
+        let mut states = Vec::new();
+        for (i, off_path) in [true, true, false, true, false, true]
+            .into_iter()
+            .enumerate()
+        {
+            let link = IoxLink::new(&services, &format!("consumer-{i}"), WaitMode::Block).unwrap();
+            let mut link = if off_path {
+                link.off_the_control_path()
+            } else {
+                link
+            };
+            states.push(link.source::<JointState>(&services.joint_states()).unwrap());
+            links.push(link);
+        }
+        let feed = IoxLink::new(&services, "feed", WaitMode::Block).unwrap();
+        let mut out = feed.sink::<JointState>(&services.joint_states()).unwrap();
+        assert_eq!(out.send(JointState::new(0, 1, [0.0; 3])).unwrap(), 6);
+        let off_path: Vec<bool> = out
+            .doorbells
+            .iter()
+            .map(|d| d.id.starts_with(OFF_PATH_DOORBELL))
+            .collect();
+        assert_eq!(off_path, [false, false, true, true, true, true]);
+    }
 
     /// A zombie holds no lock of its own (its files closed as it exited),
     /// and one reaped is gone: neither keeps a run's node alive.
