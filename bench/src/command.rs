@@ -56,7 +56,7 @@ pub struct BenchArgs {
     /// weighs on every transport alike.
     #[arg(long, default_value_t = 3)]
     rounds: u32,
-    /// Markers per sample (3–8).
+    /// Markers per sample (3–16).
     #[arg(long, default_value_t = 4)]
     markers: usize,
     /// Extra subscribers of the markers (a recorder, a monitor), to show what
@@ -1014,6 +1014,25 @@ fn write_files(
     )
     .map_err(|e| anyhow!(e))?;
     Ok(plot_path)
+}
+
+/// `guidance plot-sweep`: draws a sweep's panels.
+#[derive(clap::Args)]
+pub struct PlotSweepArgs {
+    /// The sweep's panels (JSON, as `scripts/control-path-sweep --plot`
+    /// writes them).
+    input: PathBuf,
+    /// The SVG to write.
+    output: PathBuf,
+}
+
+/// Reads the panels of `args.input` and draws them to `args.output`.
+pub fn plot_sweep(args: &PlotSweepArgs) -> Result<()> {
+    let input = args.input.display();
+    let text = std::fs::read_to_string(&args.input).with_context(|| format!("read {input}"))?;
+    let plot: plot::SweepPlot =
+        serde_json::from_str(&text).with_context(|| format!("{input}: not a sweep's panels"))?;
+    plot::sweep_plot(&args.output, &plot).map_err(|e| anyhow!(e))
 }
 
 /// The table, the sustained rates and the notes, as printed.

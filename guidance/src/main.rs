@@ -36,6 +36,9 @@ enum Cmd {
     /// the real processes: converged, time to converge, true error and
     /// overshoot per cell.
     Grid(grid::GridArgs),
+    /// Draw a sweep of the control path's cost (the panels
+    /// `scripts/control-path-sweep` writes) as an SVG.
+    PlotSweep(bench::command::PlotSweepArgs),
     /// One stage of the benchmark as a process (started by `bench`).
     #[command(hide = true)]
     BenchStage(bench::command::StageArgs),
@@ -50,6 +53,7 @@ fn main() -> std::process::ExitCode {
         Cmd::Calibrate(args) => calibrate::calibrate(&args).map(|()| true),
         Cmd::Bench(args) => bench::command::bench(&args).map(|()| true),
         Cmd::Grid(args) => grid::grid(&args).map(|()| true),
+        Cmd::PlotSweep(args) => bench::command::plot_sweep(&args).map(|()| true),
         Cmd::BenchStage(args) => bench::command::stage_process(&args).map(|()| true),
     };
     match result {

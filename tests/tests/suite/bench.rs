@@ -258,3 +258,47 @@ fn bench_refuses_bad_settings_by_name() {
         );
     }
 }
+
+#[test]
+fn plot_sweep_draws_a_sweeps_panels_and_names_what_is_wrong_in_a_bad_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let panels = dir.path().join("panels.json");
+    let svg = dir.path().join("sweep.svg");
+    let plot = || {
+        let args = [
+            "plot-sweep",
+            panels.to_str().unwrap(),
+            svg.to_str().unwrap(),
+        ];
+        run("guidance", args)
+    };
+    std::fs::write(
+        &panels,
+        r#"{"title": "control path as the work grows",
+            "panels": [{"title": "tracking rate", "x_label": "samples per second",
+                        "y_label": "µs", "log_x": true,
+                        "series": [{"name": "control path p50",
+                                    "points": [[10, 75.6], [500, 28.9], [5000, 24.1]]}]}]}"#,
+    )
+    .unwrap();
+    let output = plot();
+    assert!(output.status.success(), "{}", stderr(&output));
+    let drawn = std::fs::read_to_string(&svg).unwrap();
+    assert!(drawn.contains("tracking rate") && drawn.contains("control path p50"));
+
+    // A series without its points: the file, the line and the field.
+    std::fs::write(
+        &panels,
+        "{\"title\": \"t\",\n \"panels\": [{\"title\": \"p\", \"x_label\": \"x\", \"y_label\": \"y\",\n  \"log_x\": false, \"series\": [{\"name\": \"n\"}]}]}",
+    )
+    .unwrap();
+    let output = plot();
+    assert!(!output.status.success());
+    let text = stderr(&output);
+    assert!(
+        text.contains(&format!("{}: not a sweep's panels", panels.display()))
+            && text.contains("missing field `points`")
+            && text.contains("line 3"),
+        "{text}"
+    );
+}
