@@ -373,6 +373,12 @@ fn guidance_run_with_igtl_serves_a_client_and_reports_the_hop() {
         .find(|c| c["process"] == "igtl-bridge")
         .unwrap();
     assert_eq!(bridge["clean"], true, "{bridge}");
+    // The bridge's cost is in the report, its server's threads' included.
+    let bridge_cpu = &report["cpu_ns_per_sample"]["igtl-bridge"];
+    assert!(
+        bridge_cpu.as_f64().is_some_and(|ns| ns > 0.0),
+        "{bridge_cpu}"
+    );
     assert!(
         guidance
             .log_text()

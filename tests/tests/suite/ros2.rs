@@ -325,6 +325,12 @@ fn the_ros_graph_drives_the_robot_onto_its_targets_and_stops_it_refusing_what_it
     let converged: Vec<&&serde_json::Value> =
         given.iter().filter(|t| t["converged"] == true).collect();
     assert!(converged.len() >= 4, "{given:?}");
+    // The bridge's cost is in the report, its DDS threads' included.
+    let bridge_cpu = &report["cpu_ns_per_sample"]["ros-bridge"];
+    assert!(
+        bridge_cpu.as_f64().is_some_and(|ns| ns > 0.0),
+        "{bridge_cpu}"
+    );
     for t in converged {
         let e = t["true_error_mm"].as_f64().unwrap();
         assert!(e <= 0.5, "target {}: true error {e} mm", t["id"]);
