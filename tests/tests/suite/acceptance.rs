@@ -141,20 +141,28 @@ fn test_2_start_up_on_drives_that_are_not_ready_is_not_ready() {
     assert!(client.log_text().contains("test 2: SUCCESS"));
 }
 
-/// How long each injected fault lasts (s): the first START_UP comes well
-/// within it, the second after it.
+/// How long a fault that START_UP cannot clear lasts (s): the first
+/// START_UP comes well within it, the second after it.
 const FAULT_LASTS_S: f64 = 5.0;
+/// How long a fault that START_UP clears lasts (s): past the whole test.
+/// Its end is a fault of its own (a jumped or frozen reading coming back
+/// jumps again), and beside a build the test's steps took longer than
+/// `FAULT_LASTS_S`: the reading's jump back was caught after START_UP.
+const FAULT_OUTLASTS_THE_TEST_S: f64 = 600.0;
 
 /// One drive fault injected mid-motion: what the navigation heard (checked
 /// by the client), and what the processes report.
 fn fault_mid_motion(kind: &str, start_up_code: u16) {
-    let spec = format!("{kind}:insertion@0+{FAULT_LASTS_S}");
+    let lasts_s = if start_up_code == 1 {
+        FAULT_OUTLASTS_THE_TEST_S
+    } else {
+        FAULT_LASTS_S
+    };
+    let spec = format!("{kind}:insertion@0+{lasts_s}");
     let mut served = serve(&format!("fault-{kind}"), &["--fault", &spec]);
     let mut client = suite(
         &served,
-        &[&format!(
-            "fault:{kind}:insertion:{start_up_code}:{FAULT_LASTS_S}"
-        )],
+        &[&format!("fault:{kind}:insertion:{start_up_code}:{lasts_s}")],
     );
     let status = client.wait(Duration::from_secs(120));
     served.run.interrupt_ok();
