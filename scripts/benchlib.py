@@ -66,9 +66,10 @@ def figures(report):
     return out
 
 
-def run_bench(binary, out, cpu=None, rate=500, duration=2, search=False):
-    """`guidance bench` over iceoryx2, blocking: the floor (its round trip)
-    at `rate`, its pipeline, and with `search` the sustained rate."""
+def run_bench(binary, out, cpu=None, search=False):
+    """`guidance bench` over iceoryx2, blocking, at 500 Hz for 2 s: the
+    floor (its round trip), its pipeline, and with `search` the sustained
+    rate."""
     pin = ["taskset", "-c", str(cpu)] if cpu is not None else []
     proc = subprocess.run(
         [
@@ -76,9 +77,9 @@ def run_bench(binary, out, cpu=None, rate=500, duration=2, search=False):
             str(binary),
             "bench",
             "--rate",
-            str(rate),
+            "500",
             "--duration",
-            str(duration),
+            "2",
             "--transports",
             "iceoryx2",
             "--wait",
