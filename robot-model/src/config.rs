@@ -301,6 +301,11 @@ pub struct FaultsConfig {
     pub jump_deg: f64,
     /// How long a START_UP waits for the drives to answer (ms).
     pub start_up_answer_ms: f64,
+    /// A motion no setpoint follows for this long is held where the motors
+    /// are, by the drive host (ms): the controller stopped or hung. Longer
+    /// than the slowest tracking's step (1 Hz), so a servo that waits for
+    /// its next pose is not held.
+    pub command_watchdog_ms: f64,
 }
 
 impl Default for FaultsConfig {
@@ -315,6 +320,7 @@ impl Default for FaultsConfig {
             jump_mm: 2.0,
             jump_deg: 2.0,
             start_up_answer_ms: 1000.0,
+            command_watchdog_ms: 1500.0,
         }
     }
 }
@@ -648,6 +654,7 @@ impl RobotConfig {
             ("faults.jump_mm", f.jump_mm),
             ("faults.jump_deg", f.jump_deg),
             ("faults.start_up_answer_ms", f.start_up_answer_ms),
+            ("faults.command_watchdog_ms", f.command_watchdog_ms),
         ];
         require(&positive, |v| v.is_finite() && v > 0.0, "be > 0")?;
         let stale_ms = self.servo.encoder_stale_ms;

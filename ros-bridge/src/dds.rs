@@ -78,11 +78,22 @@ impl<M: Serialize + std::fmt::Debug + RosType> Out<M> {
     /// Hands `message` to DDS (and to the bag, if one is recorded).
     pub fn publish(&mut self, message: M, recorder: &mut Recorder) -> Result<()> {
         recorder.record(&self.topic, &message);
+        self.send(message)
+    }
+
+    /// Hands `message` to DDS alone (a loop without the bag, which is
+    /// given it by other means).
+    pub fn send(&mut self, message: M) -> Result<()> {
         self.publisher
             .publish(message)
             .map_err(|e| anyhow!("publish on {}: {e:?}", self.topic))?;
         self.published += 1;
         Ok(())
+    }
+
+    /// The topic and how many messages it carried.
+    pub fn published(&self) -> (String, u64) {
+        (self.topic.clone(), self.published)
     }
 }
 
@@ -145,7 +156,7 @@ pub struct Graph {
     pub targets: Out<MarkerArray>,
     pub diagnostics: Out<DiagnosticArray>,
     control: Option<(Subscription<PoseStamped>, Subscription<StringMsg>)>,
-    /// The robot's driver, with `--robot`.
+    /// The robot's driver, with `--robot`, until the drive loop takes it.
     pub driver: Option<Driver>,
 }
 
@@ -263,12 +274,8 @@ impl Graph {
         out
     }
 
-    /// Messages published, all topics.
-    pub fn published(&self) -> u64 {
-        self.published_by_topic().values().sum()
-    }
-
-    /// Messages published, by topic.
+    /// Messages published, by topic (the driver's command is the drive
+    /// loop's count).
     pub fn published_by_topic(&self) -> BTreeMap<String, u64> {
         let count = |o: &Out<_>| (o.topic.clone(), o.published);
         let mut counts: BTreeMap<String, u64> = [
@@ -286,9 +293,6 @@ impl Graph {
         .collect();
         if let Some(j) = &self.joint_states {
             counts.insert(j.topic.clone(), j.published);
-        }
-        if let Some(d) = &self.driver {
-            counts.insert(d.command.topic.clone(), d.command.published);
         }
         counts
     }

@@ -4,6 +4,7 @@
 //! `/desired_command` in, navigation commands to the controller out.
 
 mod dds;
+mod drives;
 mod record;
 
 use std::net::{IpAddr, Ipv4Addr};
@@ -30,9 +31,6 @@ use transport::services::{IoxLink, IoxSource, Outbox, ProcessArgs, stop_requeste
 
 /// Longest wait for the loop's samples before DDS's subscriptions are read.
 const TICK: Duration = Duration::from_millis(5);
-/// The same with a robot driver, whose readings arrive on DDS: they wait
-/// at most this long to become the loop's encoder readings.
-const ROBOT_TICK: Duration = Duration::from_millis(1);
 /// The system clock moved against the monotonic one by more than this
 /// (ns): its offset is measured again.
 const CLOCK_DRIFT_NS: i64 = 1_000_000;
@@ -158,6 +156,19 @@ fn robot(cli: &Cli) -> Result<Robot> {
     })
 }
 
+/// `clock`, or a new one where the system clock has moved against the
+/// monotonic one since it was measured.
+fn kept_time(clock: RosClock) -> RosClock {
+    let measured = wall_minus_monotonic_ns();
+    if clock.drifted(measured, CLOCK_DRIFT_NS) {
+        RosClock {
+            wall_minus_monotonic_ns: measured,
+        }
+    } else {
+        clock
+    }
+}
+
 fn run(cli: &Cli) -> Result<()> {
     if !(cli.joint_rate.is_finite() && cli.joint_rate > 0.0 && cli.joint_rate <= 1000.0) {
         bail!(
@@ -170,27 +181,14 @@ fn run(cli: &Cli) -> Result<()> {
     let clock = RosClock {
         wall_minus_monotonic_ns: wall_minus_monotonic_ns(),
     };
-    let view = RosView::new(
-        ViewConfig {
-            joint_interval_ns: (1e9 / cli.joint_rate).round() as u64,
-            stale_after_ns: (robot.config.servo.stale_timeout_ms * 1e6) as u64,
-            diagnostics_every_ns: 1_000_000_000,
-            encoders_stale_after_ns: (robot.config.servo.encoder_stale_ms * 1e6) as u64,
-        },
-        clock,
-        robot.scanner_from_robot,
-        robot.robot.exit_angle(),
-    );
+    let view = view(cli, &robot, clock);
     let control = cli.control.then(|| control(&robot));
-    let driver = cli
-        .robot
-        .then(|| DriverLink::new(robot.config.ros2.clone()));
 
     let placed = cli.process.place()?;
     let services = cli.process.services();
     let _cleanup = transport::services::RemoveOnDrop(services.clone());
     let mut link = IoxLink::new(&services, "ros-bridge", cli.process.wait)?.off_the_control_path();
-    let mut ports = Ports::open(&mut link, &services, cli.robot, cli.control)?;
+    let mut ports = Ports::open(&mut link, &services, cli.control)?;
     let mut recorder = record::Recorder::open(cli.bag.as_deref())?;
     let markers = if recorder.recording() {
         Some(link.polled::<MarkerSample>(&services.markers())?)
@@ -198,7 +196,22 @@ fn run(cli: &Cli) -> Result<()> {
         None
     };
     let (_node, mut wake) = link.into_waker();
-    let graph = graph(cli, domain, &robot, clock, &mut recorder)?;
+    let mut graph = graph(cli, domain, &robot, clock, &mut recorder)?;
+    let (traffic, driver_traffic) = std::sync::mpsc::channel();
+    let drives = match graph.driver.take() {
+        Some(driver) => Some(drives::DriveLoop::spawn(
+            drives::DrivesStart {
+                services: services.clone(),
+                wait: cli.process.wait,
+                driver,
+                link: DriverLink::new(robot.config.ros2.clone()),
+                host: drive_host::HostConfig::from(&robot.config.faults),
+                clock,
+            },
+            traffic,
+        )?),
+        None => None,
+    };
     if let Some(path) = &cli.ready_file {
         std::fs::write(path, "ready\n")
             .with_context(|| format!("cannot write {}", path.display()))?;
@@ -206,8 +219,11 @@ fn run(cli: &Cli) -> Result<()> {
     let mut relay = Relay {
         view,
         control,
-        driver,
-        driver_readings: Vec::new(),
+        driver_traffic,
+        driver_topics: (
+            robot.config.ros2.joint_states_topic.clone(),
+            robot.config.ros2.command_topic.clone(),
+        ),
         graph,
         recorder,
         markers,
@@ -223,12 +239,29 @@ fn run(cli: &Cli) -> Result<()> {
             break;
         }
     }
-    let mut stats = relay.finish();
+    let drives = drives.map(drives::DriveLoop::end).transpose()?;
+    relay.record_driver_traffic();
+    let mut stats = relay.finish(drives.as_ref());
     stats.extra["placement"] = serde_json::json!(placed);
     // The whole process's, threads and all: what the bridge costs the host.
     stats.extra["cpu_ns"] = serde_json::json!(shared_types::clock::process_cpu_ns());
     cli.process.write_stats(&stats)?;
     Ok(())
+}
+
+/// What the bridge shows, at `--joint-rate`, stale by the robot's bounds.
+fn view(cli: &Cli, robot: &Robot, clock: RosClock) -> RosView {
+    RosView::new(
+        ViewConfig {
+            joint_interval_ns: (1e9 / cli.joint_rate).round() as u64,
+            stale_after_ns: (robot.config.servo.stale_timeout_ms * 1e6) as u64,
+            diagnostics_every_ns: 1_000_000_000,
+            encoders_stale_after_ns: (robot.config.servo.encoder_stale_ms * 1e6) as u64,
+        },
+        clock,
+        robot.scanner_from_robot,
+        robot.robot.exit_angle(),
+    )
 }
 
 /// The bridge on the ROS graph, its latched topics published.
@@ -326,10 +359,8 @@ fn description(robot: &Robot) -> String {
 
 /// The loop's streams the bridge reads, and where its commands go.
 struct Ports {
-    /// The encoders, unless this process is them (a robot driver).
-    joint_states: Option<IoxSource<JointState>>,
-    /// The driver's readings out to the loop, with a robot driver.
-    encoders: Option<Outbox<JointState>>,
+    /// The encoders (with a robot driver, this process's drive loop).
+    joint_states: IoxSource<JointState>,
     poses: IoxSource<PoseEstimate>,
     setpoints: IoxSource<JointSetpoint>,
     events: IoxSource<TargetEvent>,
@@ -338,31 +369,16 @@ struct Ports {
 }
 
 impl Ports {
-    /// The loop's services. With a robot driver this process is the
-    /// encoders, and the driver waits on the setpoints: they wake it.
+    /// The loop's services, as a viewer reads them.
     fn open(
         link: &mut IoxLink,
         services: &transport::services::Services,
-        robot: bool,
         control: bool,
     ) -> Result<Self> {
         Ok(Ports {
-            joint_states: if robot {
-                None
-            } else {
-                Some(link.source::<JointState>(&services.joint_states())?)
-            },
-            encoders: if robot {
-                Some(link.sink::<JointState>(&services.joint_states())?)
-            } else {
-                None
-            },
+            joint_states: link.source::<JointState>(&services.joint_states())?,
             poses: link.source::<PoseEstimate>(&services.poses())?,
-            setpoints: if robot {
-                link.source::<JointSetpoint>(&services.setpoints())?
-            } else {
-                link.polled::<JointSetpoint>(&services.setpoints())?
-            },
+            setpoints: link.polled::<JointSetpoint>(&services.setpoints())?,
             events: link.polled::<TargetEvent>(&services.target_events())?,
             drive_events: link.polled::<DriveEvent>(&services.drive_events())?,
             commands: if control {
@@ -377,9 +393,10 @@ impl Ports {
 struct Relay {
     view: RosView,
     control: Option<RosControl>,
-    /// The robot's driver, with `--robot`.
-    driver: Option<DriverLink>,
-    driver_readings: Vec<ros_bridge::msg::JointState>,
+    /// What the drive loop heard from the driver and sent it, for the bag.
+    driver_traffic: std::sync::mpsc::Receiver<drives::Traffic>,
+    /// The driver's readings' and commands' topics.
+    driver_topics: (String, String),
     graph: dds::Graph,
     recorder: record::Recorder,
     /// The marker samples, when a bag is recorded.
@@ -395,9 +412,6 @@ impl Relay {
     /// it sleeps instead of waking on every reading (on two cores a process
     /// woken at 1 kHz costs the loop), then listens for a fresh one.
     fn wait(&mut self, wake: &mut impl Waker) -> Result<(Wait, Arrival)> {
-        if self.driver.is_some() {
-            return Ok((wake.wait(ROBOT_TICK)?, Arrival::Fresh));
-        }
         let quiet = self
             .view
             .next_joint_slot_ns()
@@ -418,14 +432,13 @@ impl Relay {
     }
 
     fn step(&mut self, ports: &mut Ports, arrival: Arrival) -> Result<()> {
-        let measured = wall_minus_monotonic_ns();
-        if self.view.clock().drifted(measured, CLOCK_DRIFT_NS) {
-            self.view.set_clock(RosClock {
-                wall_minus_monotonic_ns: measured,
-            });
+        let clock = kept_time(self.view.clock());
+        if clock != self.view.clock() {
+            self.view.set_clock(clock);
         }
         self.take_loop(ports, arrival)?;
         self.record_markers()?;
+        self.record_driver_traffic();
         let now = monotonic_ns();
         if let Some(targets) = self.view.targets_if_changed(now) {
             self.graph.targets.publish(targets, &mut self.recorder)?;
@@ -444,16 +457,11 @@ impl Relay {
     /// The loop's samples into the view (and the control), and out to DDS.
     fn take_loop(&mut self, ports: &mut Ports, arrival: Arrival) -> Result<()> {
         self.drained_joints.clear();
-        if let Some(joint_states) = ports.joint_states.as_mut() {
-            while let Some(j) = joint_states.try_receive()? {
-                self.drained_joints.push(j);
-            }
-            if joint_states.take_new_publishers() > 0 {
-                self.view.new_joint_stream();
-            }
+        while let Some(j) = ports.joint_states.try_receive()? {
+            self.drained_joints.push(j);
         }
-        if let Some(encoders) = ports.encoders.as_mut() {
-            self.take_driver(encoders)?;
+        if ports.joint_states.take_new_publishers() > 0 {
+            self.view.new_joint_stream();
         }
         if let Some(out) = self
             .view
@@ -488,43 +496,19 @@ impl Relay {
             self.drained_setpoints.push(s);
         }
         self.view.on_setpoints(&self.drained_setpoints);
-        if let (Some(link), Some(driver)) = (self.driver.as_mut(), self.graph.driver.as_mut()) {
-            if let Some(command) = link.command(&self.drained_setpoints) {
-                driver.command.publish(command, &mut self.recorder)?;
-            }
-        }
         self.track(ports)?;
         Ok(())
     }
 
-    /// The driver's readings, as they arrived, into the bag and out to the
-    /// loop as encoder readings (and into `drained_joints` for the view).
-    fn take_driver(&mut self, encoders: &mut Outbox<JointState>) -> Result<()> {
-        let (Some(link), Some(driver)) = (self.driver.as_mut(), self.graph.driver.as_mut()) else {
-            return Ok(());
-        };
-        self.driver_readings.clear();
-        driver.take_readings(&mut self.driver_readings);
-        let clock = self.view.clock();
-        for reading in &self.driver_readings {
-            self.recorder.record(&driver.joint_states_topic, reading);
-            match link.on_joint_state(reading, clock, monotonic_ns()) {
-                Ok(j) => {
-                    encoders.send(j)?;
-                    self.drained_joints.push(j);
-                }
-                Err(why) => {
-                    // The first of each reason is said; all are counted.
-                    if link.counts.refused.get(why.key()) == Some(&1) {
-                        eprintln!(
-                            "ros-bridge: {} reading refused: {why}",
-                            driver.joint_states_topic
-                        );
-                    }
-                }
+    /// What the drive loop heard from the driver and sent it, into the bag.
+    fn record_driver_traffic(&mut self) {
+        let (readings, commands) = &self.driver_topics;
+        while let Ok(t) = self.driver_traffic.try_recv() {
+            match t {
+                drives::Traffic::Reading(r) => self.recorder.record(readings, &r),
+                drives::Traffic::Command(c) => self.recorder.record(commands, &c),
             }
         }
-        Ok(())
     }
 
     /// Where the robot is for the control: the controller's belief once it
@@ -579,20 +563,25 @@ impl Relay {
         Ok(())
     }
 
-    fn finish(mut self) -> ProcessStats {
+    fn finish(mut self, drives: Option<&drives::DrivesEnd>) -> ProcessStats {
         self.view.finish();
         let mut stats = ProcessStats::new("ros-bridge");
-        stats.published = self.graph.published();
+        let mut topics = self.graph.published_by_topic();
+        if let Some(d) = drives {
+            topics.insert(d.command_topic.0.clone(), d.command_topic.1);
+        }
+        stats.published = topics.values().sum();
         stats.consumed = Some(self.view.joint_counts.clone());
         stats.set_hop(hop::ENCODERS_TO_ROS, &self.view.encoders_to_ros);
         stats.set_hop(hop::POSE_TO_ROS, &self.view.pose_to_ros);
         stats.extra = serde_json::json!({
             "poses": self.view.pose_counts,
-            "topics": self.graph.published_by_topic(),
+            "topics": topics,
             "bag": self.recorder.finish(),
-            "driver": self.driver.as_ref().map(|d| serde_json::json!({
-                "counts": d.counts,
-                "undecodable": self.graph.driver.as_ref().map_or(0, |g| g.undecodable),
+            "driver": drives.map(|d| serde_json::json!({
+                "counts": d.driver,
+                "host": d.host,
+                "undecodable": d.undecodable,
             })),
             "control": self.control.as_ref().map(|c| serde_json::json!({
                 "accepted": c.accepted,

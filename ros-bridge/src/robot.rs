@@ -13,8 +13,9 @@
 
 use std::collections::BTreeMap;
 
+use drive_host::Drive;
 use robot_model::Ros2RobotConfig;
-use shared_types::wire::{JointSetpoint, JointState, SetpointStatus};
+use shared_types::wire::JointState;
 
 use crate::frames::RosClock;
 use crate::msg::{self, Float64MultiArray};
@@ -70,10 +71,6 @@ pub struct DriverCounts {
     pub refused: BTreeMap<&'static str, u64>,
     /// Commands sent to the driver.
     pub commands_sent: u64,
-    /// Setpoints drained but overtaken by a newer one in the same step.
-    pub setpoints_superseded: u64,
-    /// Setpoints not sent while the drives were off (EMERGENCY).
-    pub setpoints_withheld: u64,
 }
 
 /// The mapping between the driver and the loop, and its account.
@@ -81,9 +78,9 @@ pub struct DriverCounts {
 pub struct DriverLink {
     config: Ros2RobotConfig,
     seq: u64,
-    /// The last reading, ours (mm, rad, mm), for a stop where the drives are.
+    /// The last complete reading, ours (mm, rad, mm): where the motors
+    /// are, as far as the driver has said.
     last_joints: Option<[f64; 3]>,
-    drives_off: bool,
     /// The account so far.
     pub counts: DriverCounts,
 }
@@ -95,7 +92,6 @@ impl DriverLink {
             config,
             seq: 0,
             last_joints: None,
-            drives_off: false,
             counts: DriverCounts::default(),
         }
     }
@@ -169,36 +165,6 @@ impl DriverLink {
         })
     }
 
-    /// The command for the newest of `setpoints` (the others are
-    /// superseded: a position controller wants only where to be now).
-    /// EMERGENCY (`drives_off`) sends the drives' last reading once, so
-    /// they stop where they are, and nothing after until `drives_on`.
-    pub fn command(&mut self, setpoints: &[JointSetpoint]) -> Option<Float64MultiArray> {
-        let newest = setpoints.last()?;
-        self.counts.setpoints_superseded += setpoints.len() as u64 - 1;
-        let status = newest.status();
-        let joints = match status {
-            Some(SetpointStatus::DrivesOff) => {
-                if self.drives_off {
-                    self.counts.setpoints_withheld += 1;
-                    return None;
-                }
-                self.drives_off = true;
-                self.last_joints.unwrap_or(newest.joints)
-            }
-            _ if self.drives_off && status != Some(SetpointStatus::DrivesOn) => {
-                self.counts.setpoints_withheld += 1;
-                return None;
-            }
-            _ => {
-                self.drives_off = false;
-                newest.joints
-            }
-        };
-        self.counts.commands_sent += 1;
-        Some(self.driver_command(&joints))
-    }
-
     /// Ours (mm, rad, mm) as the driver's command, in its joints' order.
     pub fn driver_command(&self, joints: &[f64; 3]) -> Float64MultiArray {
         Float64MultiArray {
@@ -210,6 +176,62 @@ impl DriverLink {
                 .map(|d| d.to_driver(joints[d.joint.index()]))
                 .collect(),
         }
+    }
+}
+
+/// A ros2_control driver as the drive host drives it: each command goes
+/// into an outbox that the process publishes on the driver's command topic.
+/// A forward command controller has no switch of its own, so off is a
+/// command to stand where the driver last read the motors (nothing, before
+/// a complete reading), and on lets the commands flow again.
+#[derive(Debug, Clone)]
+pub struct Ros2ControlDrive {
+    /// The mapping of names, signs and offsets, and the readings' account.
+    pub link: DriverLink,
+    outbox: Vec<Float64MultiArray>,
+}
+
+impl Ros2ControlDrive {
+    /// The drive behind `link`, nothing sent yet.
+    pub fn new(link: DriverLink) -> Self {
+        Self {
+            link,
+            outbox: Vec::new(),
+        }
+    }
+
+    /// The commands to publish, oldest first.
+    pub fn take_commands(&mut self) -> std::vec::Drain<'_, Float64MultiArray> {
+        self.outbox.drain(..)
+    }
+
+    fn send(&mut self, joints: &[f64; 3]) {
+        self.outbox.push(self.link.driver_command(joints));
+        self.link.counts.commands_sent += 1;
+    }
+}
+
+impl Drive for Ros2ControlDrive {
+    type Error = std::convert::Infallible;
+
+    fn activate(&mut self, _now_ns: u64) -> Result<(), Self::Error> {
+        Ok(())
+    }
+
+    fn deactivate(&mut self, now_ns: u64) -> Result<(), Self::Error> {
+        self.hold(now_ns)
+    }
+
+    fn hold(&mut self, _now_ns: u64) -> Result<(), Self::Error> {
+        if let Some(here) = self.link.last_joints {
+            self.send(&here);
+        }
+        Ok(())
+    }
+
+    fn write(&mut self, joints: [f64; 3], _now_ns: u64) -> Result<(), Self::Error> {
+        self.send(&joints);
+        Ok(())
     }
 }
 
@@ -307,62 +329,78 @@ mod tests {
     }
 
     #[test]
-    fn drives_off_stops_where_the_drives_are_and_sends_nothing_until_drives_on() {
-        let mut link = DriverLink::new(mapping());
+    fn through_the_host_emergency_stops_where_the_driver_read_the_motors_and_sends_nothing_until_drives_on()
+     {
+        use drive_host::{DriveHost, HostConfig};
+        use shared_types::wire::{JointSetpoint, SetpointStatus};
+        let mut host = DriveHost::new(
+            Ros2ControlDrive::new(DriverLink::new(mapping())),
+            HostConfig {
+                command_watchdog_ns: Some(1_000_000_000),
+            },
+        );
         let now = 50_000_000_000;
-        link.on_joint_state(
-            &reading(now, &["feed", "slide", "turn"], &[0.04, -0.01, 0.0]),
-            CLOCK,
-            now,
-        )
-        .expect("reading");
-        let setpoint = |status: SetpointStatus, t: f64| JointSetpoint {
-            seq: 1,
-            source_seq: 0,
-            acquired_ns: 0,
-            registered_ns: 0,
-            encoders_ns: 0,
-            commanded_ns: now,
-            joints: [t, 0.0, 40.0],
-            predicted_joints: [t, 0.0, 40.0],
-            target_scanner_mm: [0.0; 3],
-            predicted_tip_error_mm: 0.0,
-            target_id: 1,
-            status: status as u32,
+        // Off before any reading: there is nowhere known to stand.
+        let mut seq = 0;
+        let mut setpoint = |status: SetpointStatus, t: f64| {
+            seq += 1;
+            JointSetpoint {
+                seq,
+                source_seq: 0,
+                acquired_ns: 0,
+                registered_ns: 0,
+                encoders_ns: 0,
+                commanded_ns: now,
+                joints: [t, 0.0, 40.0],
+                predicted_joints: [t, 0.0, 40.0],
+                target_scanner_mm: [0.0; 3],
+                predicted_tip_error_mm: 0.0,
+                target_id: 1,
+                status: status as u32,
+            }
         };
-        let c = link
-            .command(&[
-                setpoint(SetpointStatus::Servo, 5.0),
-                setpoint(SetpointStatus::Servo, 6.0),
-            ])
-            .expect("command");
-        assert!((c.data[1] - (0.01 - 0.006)).abs() < 1e-12);
-        assert_eq!(link.counts.setpoints_superseded, 1);
+        host.drive_mut()
+            .link
+            .on_joint_state(
+                &reading(now, &["feed", "slide", "turn"], &[0.04, -0.01, 0.0]),
+                CLOCK,
+                now,
+            )
+            .expect("reading");
+        let batch = [
+            setpoint(SetpointStatus::Servo, 5.0),
+            setpoint(SetpointStatus::Servo, 6.0),
+        ];
+        host.take(&batch, now).unwrap();
+        let sent: Vec<_> = host.drive_mut().take_commands().collect();
+        assert_eq!(sent.len(), 1, "the newest alone");
+        assert!((sent[0].data[1] - (0.01 - 0.006)).abs() < 1e-12);
         // Off: the last reading (translation 20 mm), once.
-        let c = link
-            .command(&[setpoint(SetpointStatus::DrivesOff, 7.0)])
-            .expect("stop");
-        assert!((c.data[1] - (0.01 - 0.020)).abs() < 1e-12, "{:?}", c.data);
-        assert!(
-            link.command(&[setpoint(SetpointStatus::DrivesOff, 7.0)])
-                .is_none()
-        );
-        assert!(
-            link.command(&[setpoint(SetpointStatus::Servo, 8.0)])
-                .is_none()
-        );
-        assert!(
-            link.command(&[setpoint(SetpointStatus::DrivesOn, 9.0)])
-                .is_some()
-        );
-        assert!(
-            link.command(&[setpoint(SetpointStatus::Servo, 9.5)])
-                .is_some()
-        );
-        assert_eq!(
-            (link.counts.commands_sent, link.counts.setpoints_withheld),
-            (4, 2)
-        );
-        assert!(link.command(&[]).is_none());
+        let off = [
+            setpoint(SetpointStatus::DrivesOff, 7.0),
+            setpoint(SetpointStatus::DrivesOff, 7.0),
+            setpoint(SetpointStatus::Servo, 8.0),
+        ];
+        host.take(&off, now).unwrap();
+        let sent: Vec<_> = host.drive_mut().take_commands().collect();
+        assert_eq!(sent.len(), 1, "{sent:?}");
+        assert!((sent[0].data[1] - (0.01 - 0.020)).abs() < 1e-12, "{sent:?}");
+        let on = [
+            setpoint(SetpointStatus::DrivesOn, 9.0),
+            setpoint(SetpointStatus::Servo, 9.5),
+        ];
+        host.take(&on, now).unwrap();
+        let sent: Vec<_> = host.drive_mut().take_commands().collect();
+        assert_eq!(sent.len(), 1);
+        assert!((sent[0].data[1] - (0.01 - 0.0095)).abs() < 1e-12);
+        // The watchdog holds a motion the controller abandoned where the
+        // driver last read the motors.
+        assert!(host.watch(now + 1_000_000_000).unwrap());
+        let sent: Vec<_> = host.drive_mut().take_commands().collect();
+        assert!((sent[0].data[1] - (0.01 - 0.020)).abs() < 1e-12, "{sent:?}");
+        assert_eq!(host.drive().link.counts.commands_sent, 4);
+        let c = host.counts();
+        assert_eq!(c.setpoints.total(), 7);
+        assert_eq!(c.setpoints.rejected["drives_off"], 2);
     }
 }

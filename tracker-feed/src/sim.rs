@@ -15,9 +15,7 @@ use rand::SeedableRng;
 use rand::rngs::StdRng;
 use robot_model::{ExitAngle, Joints, MAX_ENCODER_RATE_HZ, RobotConfig};
 use shared_types::clock::{monotonic_ns, thread_cpu_ns};
-use shared_types::stats::{
-    Latency, ProcessStats, SampleCounts, SequenceCheck, SequenceTracker, hop,
-};
+use shared_types::stats::{Latency, ProcessStats, hop};
 use shared_types::wire::{JointSetpoint, JointState, MarkerSample, SetpointStatus};
 use tracker_feed::faults::FaultSpec;
 use tracker_feed::plant::Simulation;
@@ -155,21 +153,73 @@ fn lock(shared: &Mutex<Shared>) -> Result<std::sync::MutexGuard<'_, Shared>> {
         .map_err(|_| anyhow::anyhow!("plant state poisoned"))
 }
 
+/// The simulated drives as the drive host drives them: each call brings
+/// the plant up to its time first. Off and held, a drive stops where its
+/// motor truly is (a real drive's own loop knows that; the setpoints carry
+/// only the controller's newest reading, which a late one has passed).
+struct PlantDrive<'a> {
+    shared: &'a Mutex<Shared>,
+}
+
+/// The plant's state was poisoned by a panic on the clock thread.
+#[derive(Debug, thiserror::Error)]
+#[error("plant state poisoned")]
+struct PlantPoisoned;
+
+impl PlantDrive<'_> {
+    fn at(&self, now_ns: u64) -> Result<std::sync::MutexGuard<'_, Shared>, PlantPoisoned> {
+        let mut s = self.shared.lock().map_err(|_| PlantPoisoned)?;
+        s.advance_to(now_ns);
+        Ok(s)
+    }
+
+    fn command(&self, to: [f64; 3], now_ns: u64) -> Result<(), PlantPoisoned> {
+        self.at(now_ns)?.sim.command(&Joints {
+            translation_mm: to[0],
+            rotation_rad: to[1],
+            insertion_mm: to[2],
+        });
+        Ok(())
+    }
+}
+
+impl drive_host::Drive for PlantDrive<'_> {
+    type Error = PlantPoisoned;
+
+    fn activate(&mut self, _now_ns: u64) -> Result<(), PlantPoisoned> {
+        Ok(())
+    }
+
+    fn deactivate(&mut self, now_ns: u64) -> Result<(), PlantPoisoned> {
+        self.hold(now_ns)
+    }
+
+    fn hold(&mut self, now_ns: u64) -> Result<(), PlantPoisoned> {
+        let motors = self.at(now_ns)?.sim.drives().motors();
+        self.command(motors, now_ns)
+    }
+
+    fn write(&mut self, joints: [f64; 3], now_ns: u64) -> Result<(), PlantPoisoned> {
+        self.command(joints, now_ns)
+    }
+}
+
 /// What the setpoint thread measured.
 #[derive(Default)]
 struct SetpointSide {
     to_plant: Latency,
     whole_loop: Latency,
-    counts: SampleCounts,
-    source_restarts: u64,
+    host: drive_host::HostCounts,
     cpu_ns: u64,
 }
 
 /// Receives setpoints until `stop`, woken by the service's event so each is
-/// applied the moment it arrives (not at the next tick).
+/// applied the moment it arrives (not at the next tick), through the drive
+/// host; then keeps the plant's records of it (the target, the holds).
 fn receive_setpoints(
     services: &transport::services::Services,
     wait: WaitMode,
+    host: drive_host::HostConfig,
     shared: &Mutex<Shared>,
     stop: &AtomicBool,
     listening: std::sync::mpsc::Sender<()>,
@@ -181,10 +231,7 @@ fn receive_setpoints(
     // commands on their first readings is heard.
     let _ = listening.send(());
     let mut side = SetpointSide::default();
-    let mut seq = SequenceTracker::default();
-    // An emergency switched the drives off: they take no setpoint until one
-    // switches them on again.
-    let mut drives_off = false;
+    let mut host = drive_host::DriveHost::new(PlantDrive { shared }, host);
     let cpu_start = thread_cpu_ns();
     while !stop.load(Ordering::Relaxed) {
         if wake.wait(Duration::from_millis(20))? == Wait::Stop {
@@ -195,8 +242,7 @@ fn receive_setpoints(
                 eprintln!(
                     "tracker-feed: setpoints from a new publisher (controller restarted): its sequence starts again"
                 );
-                seq = SequenceTracker::default();
-                side.source_restarts += 1;
+                host.new_commander();
             }
             let received = monotonic_ns();
             wake.observed(0, sp.commanded_ns);
@@ -204,53 +250,28 @@ fn receive_setpoints(
             if sp.acquired_ns != 0 {
                 side.whole_loop.record_between(sp.acquired_ns, received);
             }
-            match seq.check(sp.seq) {
-                SequenceCheck::NotNewer => {
-                    side.counts.reject("not_newer");
-                    continue;
-                }
-                SequenceCheck::InOrder { lost } => side.counts.lost += lost,
+            if let Some(acted) = host.take(&[sp], received)? {
+                let mut s = lock(shared)?;
+                let status = acted.status();
+                s.record_stop(status);
+                s.target = Some((
+                    acted.target_id,
+                    nalgebra::Point3::from(acted.target_scanner_mm),
+                ));
+                s.holding = matches!(
+                    status,
+                    Some(
+                        SetpointStatus::Holding
+                            | SetpointStatus::DrivesOff
+                            | SetpointStatus::DrivesOn
+                            | SetpointStatus::Faulted
+                    )
+                );
             }
-            let status = sp.status();
-            match status {
-                Some(SetpointStatus::DrivesOn) => drives_off = false,
-                _ if drives_off => {
-                    side.counts.reject("drives_off");
-                    continue;
-                }
-                _ => {}
-            }
-            side.counts.processed += 1;
-            let mut s = lock(shared)?;
-            s.advance_to(received);
-            s.record_stop(status);
-            // Switched off, the drives stop where their motors are: the
-            // setpoint's joints are the controller's newest reading, which
-            // the motors have passed when it comes late.
-            let switched_off = status == Some(SetpointStatus::DrivesOff);
-            let to = if switched_off {
-                s.sim.drives().motors()
-            } else {
-                sp.joints
-            };
-            s.sim.command(&Joints {
-                translation_mm: to[0],
-                rotation_rad: to[1],
-                insertion_mm: to[2],
-            });
-            s.target = Some((sp.target_id, nalgebra::Point3::from(sp.target_scanner_mm)));
-            s.holding = matches!(
-                status,
-                Some(
-                    SetpointStatus::Holding
-                        | SetpointStatus::DrivesOff
-                        | SetpointStatus::DrivesOn
-                        | SetpointStatus::Faulted
-                )
-            );
-            drives_off |= switched_off;
         }
+        host.watch(monotonic_ns())?;
     }
+    side.host = host.counts().clone();
     side.cpu_ns = thread_cpu_ns() - cpu_start;
     Ok(side)
 }
@@ -344,7 +365,10 @@ pub fn sim(args: &SimArgs) -> Result<()> {
             stop.clone(),
             args.process.wait,
         );
-        std::thread::spawn(move || receive_setpoints(&services, wait, &shared, &stop, listening))
+        let host = drive_host::HostConfig::from(&config.faults);
+        std::thread::spawn(move || {
+            receive_setpoints(&services, wait, host, &shared, &stop, listening)
+        })
     };
     if listening_rx.recv().is_err() {
         // The thread ended before it listened: its error is the one to tell.
@@ -629,8 +653,8 @@ impl PlantClock {
             "plant_start_ns": s.start_ns,
             "stops": s.stops.records(),
             "stops_count": s.stops.count(),
-            "setpoints": side.counts,
-            "setpoint_source_restarts": side.source_restarts,
+            // The drive host's: the setpoints, the switches, the watchdog.
+            "drive_host": side.host,
             "final_joints": { "translation_mm": actual.translation_mm, "rotation_deg": actual.rotation_rad.to_degrees(), "insertion_mm": actual.insertion_mm },
         });
         stats

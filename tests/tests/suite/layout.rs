@@ -17,6 +17,7 @@ const FLOORS: [&[&str]; 4] = [
         "formats",
         "transport",
         "robot-model",
+        "drive-host",
         "igtl",
     ],
     &[
@@ -31,13 +32,16 @@ const FLOORS: [&[&str]; 4] = [
     &["integration-tests"],
 ];
 
-/// Dependencies within a floor that the design names: formats and transport
-/// carry shared-types' payloads, the bridge serves the workflow's phase
+/// Dependencies within a floor that the design names: formats, transport
+/// and the drive host carry shared-types' payloads, the host takes its
+/// bounds from the robot's configuration, the bridge serves the workflow's phase
 /// machine, and `guidance bench` is a call into the benchmark. Any other edge
 /// within a floor fails the test.
-const SIDEWAYS: [(&str, &str); 4] = [
+const SIDEWAYS: [(&str, &str); 6] = [
     ("formats", "shared-types"),
     ("transport", "shared-types"),
+    ("drive-host", "shared-types"),
+    ("drive-host", "robot-model"),
     ("igtl-bridge", "workflow"),
     ("guidance", "bench"),
 ];
@@ -468,4 +472,87 @@ fn unsafe_code_is_allowed_in_one_module_only() {
         }
     }
     assert_eq!(allowed, vec![UNSAFE_ALLOWED_IN.to_string()]);
+}
+
+/// The one home of the drives' safety rules (design.md, "The drive seam").
+const DRIVE_HOST: &str = "drive-host";
+
+/// Where setpoints are made or defined, not taken by a drive: the
+/// controller's `drives_off` is its own record that it sent EMERGENCY (it
+/// refuses a motion then), and shared-types defines the statuses.
+const COMMANDERS: [&str; 2] = ["controller", "shared-types"];
+
+/// What in `text` (a source file's) keeps a drive rule of the host's: a
+/// check of a sequence, or a drives-off latch, in a file that takes
+/// setpoints to a drive. A viewer's own sequence check (the bridges') is
+/// not one: it commands nothing.
+fn drive_rules_kept_in(text: &str) -> Vec<String> {
+    let code: Vec<String> = text
+        .lines()
+        .take_while(|l| !l.starts_with("#[cfg(test)]"))
+        .map(code_of)
+        .collect();
+    let has = |word: &str| code.iter().any(|l| l.contains(word));
+    let takes_setpoints = has("JointSetpoint");
+    let drives =
+        has("Drive for ") || has("DriveHost") || has("driver_command") || has("sim.command(");
+    let mut kept = Vec::new();
+    if takes_setpoints && drives {
+        for (n, line) in code.iter().enumerate() {
+            let latch = [
+                "drives_off:",
+                "drives_off =",
+                "drives_off |=",
+                "mut drives_off",
+            ]
+            .iter()
+            .any(|w| line.contains(w));
+            let sequence = line.contains("SequenceTracker") || line.contains("SequenceCheck");
+            if latch || sequence {
+                kept.push(format!("line {}: {}", n + 1, line.trim()));
+            }
+        }
+    }
+    kept
+}
+
+#[test]
+fn the_drives_rules_are_kept_once_in_the_drive_host() {
+    let root = workspace();
+    let mut elsewhere = Vec::new();
+    for (name, (dir, _)) in workspace_crates() {
+        if name == DRIVE_HOST || COMMANDERS.contains(&name.as_str()) {
+            continue;
+        }
+        for file in rust_files(&dir.join("src")) {
+            let text = std::fs::read_to_string(&file).expect("read source");
+            for line in drive_rules_kept_in(&text) {
+                let rel = file.strip_prefix(&root).unwrap_or(&file);
+                elsewhere.push(format!("{}: {line}", rel.display()));
+            }
+        }
+    }
+    assert!(
+        elsewhere.is_empty(),
+        "a drive rule kept outside {DRIVE_HOST}:\n{}",
+        elsewhere.join("\n")
+    );
+    // And the host keeps them.
+    let host = std::fs::read_to_string(root.join(DRIVE_HOST).join("src/lib.rs")).expect("host");
+    assert!(host.contains("SequenceTracker") && host.contains("drives_off: bool"));
+}
+
+#[test]
+fn a_second_latch_or_sequence_check_beside_a_drive_is_found() {
+    // What ros-bridge's driver link held before the host.
+    let before = "use shared_types::wire::JointSetpoint;\nstruct DriverLink {\n    drives_off: bool,\n}\nfn command(&mut self, s: &[JointSetpoint]) { self.driver_command(&j); }\n";
+    assert_eq!(drive_rules_kept_in(before), ["line 3: drives_off: bool,"]);
+    let sequence = "fn f(sp: JointSetpoint) { let mut seq = SequenceTracker::default(); s.sim.command(&j); }\n";
+    assert_eq!(drive_rules_kept_in(sequence).len(), 1);
+    // A viewer's sequence check commands nothing; a test is not the code.
+    let viewer = "fn on_setpoints(s: &[JointSetpoint]) { let t = SequenceTracker::default(); }\n";
+    assert!(drive_rules_kept_in(viewer).is_empty());
+    let test =
+        "impl Drive for X {}\n#[cfg(test)]\nmod tests { let drives_off = true; JointSetpoint }\n";
+    assert!(drive_rules_kept_in(test).is_empty());
 }

@@ -18,6 +18,7 @@ mod cli_calibration;
 mod cli_kinematics;
 mod closed_loop_core;
 mod crash_restart;
+mod drive_host;
 mod guidance_run;
 mod input_gates;
 mod layout;

@@ -363,7 +363,7 @@ fn controller_and_plant(dialect: &str, report: &serde_json::Value) {
         "{dialect}: {log:?}"
     );
     let plant = read("tracker-feed");
-    let rejected = &plant["extra"]["setpoints"]["rejected"];
+    let rejected = &plant["extra"]["drive_host"]["setpoints"]["rejected"];
     assert!(
         rejected.get("drives_off").is_none(),
         "{dialect}: the plant was sent setpoints with its drives off: {rejected}"

@@ -304,16 +304,16 @@ fn check(
         counts["stamped_on_arrival"], 0,
         "one clock: every stamp believed: {driver}"
     );
-    // Every setpoint the bridge took was sent, superseded or withheld.
-    let taken = [
-        "commands_sent",
-        "setpoints_superseded",
-        "setpoints_withheld",
-    ]
-    .iter()
-    .map(|k| counts[k].as_u64().unwrap())
-    .sum::<u64>();
+    // Every setpoint the controller sent went through the drive host:
+    // written, superseded, refused or lost, each counted.
+    let host = &driver["host"]["setpoints"];
+    let taken = ["processed", "superseded", "lost"]
+        .iter()
+        .map(|k| host[k].as_u64().unwrap())
+        .sum::<u64>()
+        + integration_tests::sum_of(&host["rejected"]);
     assert_eq!(taken, controller["published"].as_u64().unwrap(), "{driver}");
+    assert!(counts["commands_sent"].as_u64().unwrap() >= host["processed"].as_u64().unwrap());
     assert!(robot["commands"].as_u64().unwrap() >= 1);
 }
 

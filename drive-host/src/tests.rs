@@ -1,0 +1,248 @@
+use proptest::prelude::*;
+
+use super::*;
+
+/// A call the host made to its drive.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Call {
+    On,
+    Off,
+    Hold,
+    Write(f64),
+}
+
+/// A drive that keeps what it was told, and can be made to fail.
+#[derive(Debug, Default)]
+struct Recorder {
+    calls: Vec<(Call, u64)>,
+    broken: bool,
+}
+
+#[derive(Debug, thiserror::Error)]
+#[error("the drive is broken")]
+struct Broken;
+
+impl Recorder {
+    fn call(&mut self, c: Call, now_ns: u64) -> Result<(), Broken> {
+        if self.broken {
+            return Err(Broken);
+        }
+        self.calls.push((c, now_ns));
+        Ok(())
+    }
+
+    fn take(&mut self) -> Vec<Call> {
+        self.calls.drain(..).map(|(c, _)| c).collect()
+    }
+}
+
+impl Drive for Recorder {
+    type Error = Broken;
+    fn activate(&mut self, now_ns: u64) -> Result<(), Broken> {
+        self.call(Call::On, now_ns)
+    }
+    fn deactivate(&mut self, now_ns: u64) -> Result<(), Broken> {
+        self.call(Call::Off, now_ns)
+    }
+    fn hold(&mut self, now_ns: u64) -> Result<(), Broken> {
+        self.call(Call::Hold, now_ns)
+    }
+    fn write(&mut self, joints: [f64; 3], now_ns: u64) -> Result<(), Broken> {
+        self.call(Call::Write(joints[0]), now_ns)
+    }
+}
+
+const WATCHDOG_NS: u64 = 100_000_000;
+
+fn host() -> DriveHost<Recorder> {
+    DriveHost::new(
+        Recorder::default(),
+        HostConfig {
+            command_watchdog_ns: Some(WATCHDOG_NS),
+        },
+    )
+}
+
+/// A setpoint numbered `seq` to translation `t` mm.
+fn sp(seq: u64, status: SetpointStatus, t: f64) -> JointSetpoint {
+    JointSetpoint {
+        seq,
+        source_seq: 0,
+        acquired_ns: 0,
+        registered_ns: 0,
+        encoders_ns: 0,
+        commanded_ns: 0,
+        joints: [t, 0.0, 40.0],
+        predicted_joints: [t, 0.0, 40.0],
+        target_scanner_mm: [0.0; 3],
+        predicted_tip_error_mm: 0.0,
+        target_id: 1,
+        status: status as u32,
+    }
+}
+
+use SetpointStatus::{DrivesOff, DrivesOn, Holding, OnTarget, Servo};
+
+#[test]
+fn setpoints_in_order_are_written_and_one_not_newer_is_refused_and_a_gap_counted() {
+    let mut h = host();
+    h.take(&[sp(1, Servo, 1.0)], 0).unwrap();
+    h.take(&[sp(4, Servo, 2.0)], 1).unwrap();
+    assert_eq!(h.take(&[sp(4, Servo, 9.0)], 2).unwrap(), None);
+    assert_eq!(h.take(&[sp(3, Servo, 9.0)], 3).unwrap(), None);
+    assert_eq!(h.drive_mut().take(), [Call::Write(1.0), Call::Write(2.0)]);
+    let c = &h.counts().setpoints;
+    assert_eq!((c.processed, c.lost, c.rejected["not_newer"]), (2, 2, 2));
+    // The controller restarted: its sequence begins again, and is taken.
+    h.new_commander();
+    assert!(h.take(&[sp(0, Servo, 3.0)], 4).unwrap().is_some());
+    assert_eq!(h.drive_mut().take(), [Call::Write(3.0)]);
+    assert_eq!(h.counts().commander_restarts, 1);
+}
+
+#[test]
+fn emergency_switches_the_drives_off_once_and_nothing_moves_them_until_drives_on() {
+    let mut h = host();
+    h.take(&[sp(1, Servo, 1.0)], 0).unwrap();
+    let off = h.take(&[sp(2, DrivesOff, 1.5)], 1).unwrap();
+    assert_eq!(off.map(|s| s.status()), Some(Some(DrivesOff)));
+    assert!(h.drives_off());
+    // Neither another EMERGENCY, a motion nor a hold reaches the drives.
+    for (seq, status) in [(3, DrivesOff), (4, Servo), (5, Holding), (6, OnTarget)] {
+        assert_eq!(h.take(&[sp(seq, status, 7.0)], 2).unwrap(), None);
+    }
+    // Switched on, holding at the DrivesOn setpoint's joints; then moving.
+    h.take(&[sp(7, DrivesOn, 1.2)], 3).unwrap();
+    h.take(&[sp(8, Servo, 2.0)], 4).unwrap();
+    assert!(!h.drives_off());
+    assert_eq!(
+        h.drive_mut().take(),
+        [
+            Call::Write(1.0),
+            Call::Off,
+            Call::On,
+            Call::Write(1.2),
+            Call::Write(2.0)
+        ]
+    );
+    let c = h.counts();
+    assert_eq!((c.switched_off, c.switched_on), (1, 1));
+    assert_eq!(c.setpoints.rejected["drives_off"], 4);
+    // A DrivesOn with the drives on is a hold at its joints, no switch.
+    h.take(&[sp(9, DrivesOn, 2.5)], 5).unwrap();
+    assert_eq!(h.drive_mut().take(), [Call::Write(2.5)]);
+}
+
+#[test]
+fn of_a_batch_only_the_newest_is_written_and_an_emergency_in_it_drops_the_motion_before_it() {
+    let mut h = host();
+    let batch = [sp(1, Servo, 1.0), sp(2, Servo, 2.0), sp(3, Servo, 3.0)];
+    assert_eq!(h.take(&batch, 0).unwrap().map(|s| s.seq), Some(3));
+    assert_eq!(h.drive_mut().take(), [Call::Write(3.0)]);
+    assert_eq!(h.counts().setpoints.superseded, 2);
+    // A motion, EMERGENCY, a motion: off, and nothing written.
+    let batch = [sp(4, Servo, 4.0), sp(5, DrivesOff, 4.0), sp(6, Servo, 5.0)];
+    assert_eq!(h.take(&batch, 1).unwrap().map(|s| s.seq), Some(5));
+    assert_eq!(h.drive_mut().take(), [Call::Off]);
+    // Switched on and moved in one batch: on, then the motion alone.
+    let batch = [sp(7, DrivesOn, 4.0), sp(8, Servo, 6.0)];
+    h.take(&batch, 2).unwrap();
+    assert_eq!(h.drive_mut().take(), [Call::On, Call::Write(6.0)]);
+    let c = &h.counts().setpoints;
+    assert_eq!(
+        (c.processed, c.superseded, c.rejected["drives_off"]),
+        (3, 4, 1)
+    );
+}
+
+#[test]
+fn the_watchdog_holds_a_motion_no_setpoint_follows_once_and_never_a_standstill() {
+    let mut h = host();
+    h.take(&[sp(1, Servo, 1.0)], 1_000).unwrap();
+    assert_eq!(h.watchdog_due_ns(), Some(1_000 + WATCHDOG_NS));
+    assert!(!h.watch(1_000 + WATCHDOG_NS - 1).unwrap());
+    // A setpoint in time starts the bound again.
+    h.take(&[sp(2, Servo, 2.0)], 50_000_000).unwrap();
+    assert!(!h.watch(1_000 + WATCHDOG_NS).unwrap());
+    assert!(h.watch(50_000_000 + WATCHDOG_NS).unwrap());
+    assert!(!h.watch(u64::MAX).unwrap(), "it holds once");
+    assert_eq!(
+        h.drive_mut().take(),
+        [Call::Write(1.0), Call::Write(2.0), Call::Hold]
+    );
+    // A hold or a target reached is meant to stand: silence after it is not
+    // a lost controller; nor is it with the drives off.
+    for (seq, status) in [(3, Holding), (4, OnTarget), (5, DrivesOff)] {
+        h.take(&[sp(seq, status, 3.0)], 0).unwrap();
+        assert_eq!(h.watchdog_due_ns(), None, "{status:?}");
+        assert!(!h.watch(u64::MAX).unwrap());
+    }
+    assert_eq!(h.counts().watchdog_holds, 1);
+    // Without a bound there is no watchdog.
+    let mut h = DriveHost::new(
+        Recorder::default(),
+        HostConfig {
+            command_watchdog_ns: None,
+        },
+    );
+    h.take(&[sp(1, Servo, 1.0)], 0).unwrap();
+    assert!(!h.watch(u64::MAX).unwrap());
+}
+
+#[test]
+fn an_unknown_status_is_refused_and_a_drive_that_fails_is_told() {
+    let mut h = host();
+    let mut odd = sp(1, Servo, 1.0);
+    odd.status = 99;
+    assert_eq!(h.take(&[odd], 0).unwrap(), None);
+    assert_eq!(h.counts().setpoints.rejected["unknown_status"], 1);
+    assert!(h.drive_mut().take().is_empty());
+    h.drive_mut().broken = true;
+    assert!(h.take(&[sp(2, Servo, 1.0)], 0).is_err());
+    assert!(h.take(&[sp(3, DrivesOff, 1.0)], 0).is_err());
+}
+
+fn any_status() -> impl Strategy<Value = SetpointStatus> {
+    prop_oneof![
+        Just(Servo),
+        Just(SetpointStatus::OpenLoop),
+        Just(Holding),
+        Just(OnTarget),
+        Just(DrivesOff),
+        Just(DrivesOn),
+        Just(SetpointStatus::Faulted),
+    ]
+}
+
+proptest! {
+    /// Whatever arrives, in whatever batches and order: every setpoint is
+    /// written, superseded or refused, and nothing is written with the
+    /// drives off.
+    #[test]
+    fn every_setpoint_is_accounted_for_and_none_moves_switched_off_drives(
+        batches in prop::collection::vec(
+            prop::collection::vec((0u64..40, any_status()), 0..5),
+            0..30,
+        )
+    ) {
+        let mut h = host();
+        let mut given = 0;
+        let mut off = false;
+        for (k, batch) in batches.iter().enumerate() {
+            let batch: Vec<_> = batch.iter().map(|&(seq, s)| sp(seq, s, k as f64)).collect();
+            given += batch.len() as u64;
+            h.take(&batch, k as u64).unwrap();
+            for call in h.drive_mut().take() {
+                match call {
+                    Call::Off => off = true,
+                    Call::On => off = false,
+                    Call::Write(_) | Call::Hold => prop_assert!(!off, "moved while off"),
+                }
+            }
+            prop_assert_eq!(off, h.drives_off());
+        }
+        let c = &h.counts().setpoints;
+        let rejected: u64 = c.rejected.values().sum();
+        prop_assert_eq!(c.processed + c.superseded + rejected, given);
+    }
+}

@@ -1,0 +1,180 @@
+//! The robot's drives on a loop of their own (`--robot`): the drive host
+//! over the ros2_control driver, woken by the controller's setpoints and
+//! every [`ROBOT_TICK`] for the driver's readings, so neither waits on the
+//! viewers' topics or the bag. What it hears from the driver and sends it
+//! goes to the bridge's main loop for the bag.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Sender, SyncSender};
+use std::time::Duration;
+
+use anyhow::{Result, anyhow};
+use drive_host::{DriveHost, HostConfig, HostCounts};
+use ros_bridge::frames::RosClock;
+use ros_bridge::msg::{Float64MultiArray, JointState as RosJointState};
+use ros_bridge::robot::{DriverCounts, DriverLink, Ros2ControlDrive};
+use shared_types::clock::monotonic_ns;
+use shared_types::wire::{JointSetpoint, JointState};
+use transport::link::{Source, Wait, Waker};
+use transport::services::{IoxLink, Services, WaitMode, stop_requested};
+
+use crate::dds::Driver;
+
+/// The longest a driver's reading waits to become the loop's encoder
+/// reading: its readings arrive on DDS, which does not wake the loop.
+const ROBOT_TICK: Duration = Duration::from_millis(1);
+
+/// What passed between the bridge and the driver, for the bag.
+pub enum Traffic {
+    /// A reading, as the driver sent it.
+    Reading(RosJointState),
+    /// A command, as it was sent.
+    Command(Float64MultiArray),
+}
+
+/// What the drive loop did, at its end.
+pub struct DrivesEnd {
+    /// The readings' and commands' account.
+    pub driver: DriverCounts,
+    /// The host's: the setpoints, the switches, the watchdog.
+    pub host: HostCounts,
+    /// Readings that could not be decoded.
+    pub undecodable: u64,
+    /// The command topic and how many it carried.
+    pub command_topic: (String, u64),
+}
+
+/// Where the loop starts from.
+pub struct DrivesStart {
+    pub services: Services,
+    pub wait: WaitMode,
+    pub driver: Driver,
+    pub link: DriverLink,
+    pub host: HostConfig,
+    pub clock: RosClock,
+}
+
+/// Runs the drives until `stop` (or a stop signal); says on `listening`
+/// once it takes setpoints and publishes readings.
+pub fn run(
+    start: DrivesStart,
+    stop: &Arc<AtomicBool>,
+    listening: &SyncSender<()>,
+    traffic: &Sender<Traffic>,
+) -> Result<DrivesEnd> {
+    let DrivesStart {
+        services,
+        wait,
+        mut driver,
+        link,
+        host,
+        mut clock,
+    } = start;
+    let mut iox = IoxLink::new(&services, "ros-bridge-drives", wait)?;
+    let mut setpoints = iox.source::<JointSetpoint>(&services.setpoints())?;
+    let mut encoders = iox.sink::<JointState>(&services.joint_states())?;
+    let (_node, mut wake) = iox.into_waker();
+    let mut host = DriveHost::new(Ros2ControlDrive::new(link), host);
+    let _ = listening.send(());
+    let mut readings = Vec::new();
+    let mut drained = Vec::with_capacity(transport::services::SUBSCRIBER_BUFFER);
+    loop {
+        let outcome = wake.wait(ROBOT_TICK)?;
+        clock = crate::kept_time(clock);
+        readings.clear();
+        driver.take_readings(&mut readings);
+        for reading in readings.drain(..) {
+            let taken = host
+                .drive_mut()
+                .link
+                .on_joint_state(&reading, clock, monotonic_ns());
+            match taken {
+                Ok(j) => {
+                    encoders.send(j)?;
+                }
+                // The first of each reason is said; all are counted.
+                Err(why) if host.drive().link.counts.refused.get(why.key()) == Some(&1) => {
+                    eprintln!(
+                        "ros-bridge: {} reading refused: {why}",
+                        driver.joint_states_topic
+                    );
+                }
+                Err(_) => {}
+            }
+            let _ = traffic.send(Traffic::Reading(reading));
+        }
+        drained.clear();
+        while let Some(s) = setpoints.try_receive()? {
+            drained.push(s);
+        }
+        if setpoints.take_new_publishers() > 0 {
+            eprintln!(
+                "ros-bridge: setpoints from a new publisher (controller restarted): its sequence starts again"
+            );
+            host.new_commander();
+        }
+        let now = monotonic_ns();
+        let Ok(_) = host.take(&drained, now);
+        let Ok(_) = host.watch(now);
+        for command in host.drive_mut().take_commands() {
+            driver.command.send(command.clone())?;
+            let _ = traffic.send(Traffic::Command(command));
+        }
+        if outcome == Wait::Stop || stop_requested() || stop.load(Ordering::Relaxed) {
+            break;
+        }
+    }
+    Ok(DrivesEnd {
+        driver: host.drive().link.counts.clone(),
+        host: host.counts().clone(),
+        undecodable: driver.undecodable,
+        command_topic: driver.command.published(),
+    })
+}
+
+/// The drive loop on a thread of its own; told to stop when dropped.
+pub struct DriveLoop {
+    thread: Option<std::thread::JoinHandle<Result<DrivesEnd>>>,
+    stop: Arc<AtomicBool>,
+}
+
+impl DriveLoop {
+    /// The loop started, once it listens.
+    pub fn spawn(start: DrivesStart, traffic: Sender<Traffic>) -> Result<Self> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let (listening, listening_rx) = std::sync::mpsc::sync_channel(1);
+        let thread = {
+            let stop = stop.clone();
+            std::thread::Builder::new()
+                .name("drives".into())
+                .spawn(move || run(start, &stop, &listening, &traffic))?
+        };
+        if listening_rx.recv().is_err() {
+            // It ended before it listened: its error is the one to tell.
+            return match thread.join() {
+                Ok(Err(e)) => Err(e),
+                _ => Err(anyhow!("the drive loop ended before it listened")),
+            };
+        }
+        Ok(Self {
+            thread: Some(thread),
+            stop,
+        })
+    }
+
+    /// Stops the loop and waits for its account.
+    pub fn end(mut self) -> Result<DrivesEnd> {
+        self.stop.store(true, Ordering::Relaxed);
+        match self.thread.take().map(std::thread::JoinHandle::join) {
+            Some(Ok(end)) => end,
+            _ => Err(anyhow!("the drive loop panicked")),
+        }
+    }
+}
+
+impl Drop for DriveLoop {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
+}

@@ -1,0 +1,144 @@
+//! The drive host through a real process: the test is the controller, on
+//! the loop's setpoint service, and a real `tracker-feed sim` is the
+//! drives. Setpoints out of order, EMERGENCY, a command with the drives
+//! off, the switch back on and a controller that falls silent mid-motion:
+//! each does to the plant's encoders what the host's rules say.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use integration_tests::{Proc, Witness, unique_prefix};
+use shared_types::wire::{JointSetpoint, JointState, SetpointStatus};
+use transport::link::WaitMode;
+use transport::services::{IoxLink, Services};
+
+/// A slow motor (its lag, s), so that a motion lasts seconds and where it
+/// stopped tells whether it was stopped.
+const CONFIG: &str = "[plant]\nmotor_lag_s = 3.0\n[faults]\ncommand_watchdog_ms = 300.0\n";
+
+/// Where a motor stopped stands still to the encoders' resolution (mm).
+const STILL_MM: f64 = 0.0011;
+
+fn setpoint(seq: u64, status: SetpointStatus, translation_mm: f64) -> JointSetpoint {
+    JointSetpoint {
+        seq,
+        source_seq: 0,
+        acquired_ns: 0,
+        registered_ns: 0,
+        encoders_ns: 0,
+        commanded_ns: shared_types::clock::monotonic_ns(),
+        joints: [translation_mm, 0.0, 0.0],
+        predicted_joints: [translation_mm, 0.0, 0.0],
+        target_scanner_mm: [0.0; 3],
+        predicted_tip_error_mm: 0.0,
+        target_id: 1,
+        status: status as u32,
+    }
+}
+
+/// The encoders' newest translation (mm), after `wait`.
+fn translation_after(readings: &mut Witness<JointState>, wait: Duration) -> f64 {
+    let until = Instant::now() + wait;
+    let mut newest = None;
+    while Instant::now() < until || newest.is_none() {
+        readings.wait(Duration::from_millis(20));
+        if let Some(r) = readings.drain().last() {
+            newest = Some(r.joints[0]);
+        }
+        assert!(
+            Instant::now() < until + Duration::from_secs(30),
+            "no reading"
+        );
+    }
+    newest.unwrap_or_default()
+}
+
+/// Whether the translation stands still over `span`, once what was just
+/// sent has had time to reach the drives, and where.
+fn standing(readings: &mut Witness<JointState>, span: Duration) -> (bool, f64) {
+    let a = translation_after(readings, Duration::from_millis(300));
+    let b = translation_after(readings, span);
+    ((b - a).abs() <= STILL_MM, b)
+}
+
+#[test]
+fn the_plants_drives_keep_the_hosts_order_latch_and_watchdog() {
+    let dir = tempfile::tempdir().unwrap();
+    let d: &Path = dir.path();
+    std::fs::write(d.join("robot.toml"), CONFIG).unwrap();
+    let prefix = unique_prefix("drive-host");
+    let p = |name: &str| d.join(name).display().to_string();
+    let mut readings = Witness::<JointState>::open(&prefix, Services::joint_states);
+    let services = Services::new(&prefix);
+    let link = IoxLink::new(&services, "test-controller", WaitMode::Block).unwrap();
+    let mut commands = link.sink::<JointSetpoint>(&services.setpoints()).unwrap();
+    let mut feed = Proc::start(
+        "tracker-feed",
+        &[
+            "sim",
+            "--config",
+            &p("robot.toml"),
+            "--prefix",
+            &prefix,
+            "--stats",
+            &p("feed.json"),
+        ],
+        d,
+        "feed",
+    );
+    // Its encoders read once its setpoint thread listens.
+    let home = translation_after(&mut readings, Duration::ZERO);
+    let mut send = |sp: JointSetpoint| commands.send(sp).unwrap();
+
+    // A hold's command moves the motor, and arms no watchdog.
+    send(setpoint(10, SetpointStatus::Holding, 20.0));
+    let start = Instant::now();
+    while translation_after(&mut readings, Duration::ZERO) < home + 0.5 {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "the motor never moved:\n{}",
+            feed.log_text()
+        );
+    }
+    // Not newer: refused, the motor goes on to 20 mm.
+    send(setpoint(10, SetpointStatus::Servo, -20.0));
+    send(setpoint(9, SetpointStatus::Servo, -20.0));
+    // EMERGENCY: it stops where it is, and a motion after it is refused.
+    send(setpoint(11, SetpointStatus::DrivesOff, 0.0));
+    let (still, off_at) = standing(&mut readings, Duration::from_millis(300));
+    assert!(still && off_at > home + 0.5 && off_at < 19.0, "{off_at}");
+    send(setpoint(12, SetpointStatus::Servo, -20.0));
+    let (still, at) = standing(&mut readings, Duration::from_millis(300));
+    assert!(
+        still && (at - off_at).abs() <= STILL_MM,
+        "{at} after {off_at}"
+    );
+
+    // Switched on where it is, then a motion the controller abandons: the
+    // watchdog holds it where the motor is, far short of its command.
+    send(setpoint(13, SetpointStatus::DrivesOn, off_at));
+    send(setpoint(14, SetpointStatus::Servo, 40.0));
+    let moving = translation_after(&mut readings, Duration::from_millis(100));
+    assert!(moving > off_at, "{moving} from {off_at}");
+    std::thread::sleep(Duration::from_millis(1500));
+    let (still, held_at) = standing(&mut readings, Duration::from_millis(500));
+    assert!(still && held_at < 30.0, "{held_at}");
+    feed.interrupt_ok();
+
+    let stats: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("feed.json")).unwrap()).unwrap();
+    let host = &stats["extra"]["drive_host"];
+    let setpoints = &host["setpoints"];
+    assert_eq!(setpoints["processed"], 4, "{host}");
+    assert_eq!(setpoints["rejected"]["not_newer"], 2, "{host}");
+    assert_eq!(setpoints["rejected"]["drives_off"], 1, "{host}");
+    assert_eq!(
+        (
+            &host["switched_off"],
+            &host["switched_on"],
+            &host["watchdog_holds"]
+        ),
+        (&1.into(), &1.into(), &1.into()),
+        "{host}"
+    );
+}
