@@ -319,6 +319,11 @@ def summary(graph):
             entry["first_ns"] = stamps[0]
             entry["last_ns"] = stamps[-1]
         out[topic] = entry
+    pose = graph.last("/end_effector_pose")
+    if pose is not None:
+        p = pose.pose.position
+        out["/end_effector_pose"]["last_m"] = [p.x, p.y, p.z]
+        out["/end_effector_pose"]["frame_id"] = pose.header.frame_id
     js = graph.last("/joint_states")
     if js is not None:
         out["/joint_states"]["names"] = list(js.name)

@@ -52,6 +52,7 @@ from cyclonedds.topic import Topic
 from ros2_peer import (
     LATCHED,
     RELIABLE,
+    SENSOR,
     DiagnosticArray,
     Header,
     JointState,
@@ -259,6 +260,9 @@ def main():
     commands = DataReader(dp, Topic(dp, "rt" + spec["command_topic"], Float64MultiArray), qos=RELIABLE)
     targets = DataReader(dp, Topic(dp, "rt/needle_bridge/targets", MarkerArray), qos=LATCHED)
     diagnostics = DataReader(dp, Topic(dp, "rt/diagnostics", DiagnosticArray), qos=RELIABLE)
+    # Where the bridge shows the needle: compared with the truth at each end.
+    shown = DataReader(dp, Topic(dp, "rt/end_effector_pose", PoseStamped), qos=SENSOR)
+    shown_tip = None
     desired_position = DataWriter(dp, Topic(dp, "rt/desired_position", PoseStamped), qos=RELIABLE)
     desired_command = DataWriter(dp, Topic(dp, "rt/desired_command", String), qos=RELIABLE)
     stop = Stop(spec, desired_position, desired_command)
@@ -318,6 +322,10 @@ def main():
             if server.is_connected():
                 send_frame(server, acquired, markers, tip)
                 frames += 1
+        for pose in shown.take(64):
+            if isinstance(pose, PoseStamped):
+                p = pose.pose.position
+                shown_tip = np.array([p.x, p.y, p.z]) * 1e3
         for array in targets.take(16):
             if not isinstance(array, MarkerArray):
                 continue
@@ -338,6 +346,8 @@ def main():
                     "state": state,
                     "true_error_mm": float(np.linalg.norm(tip - goal)) if goal is not None else None,
                     "true_joints": [t, theta, insertion],
+                    # /end_effector_pose against the truth, then (mm).
+                    "shown_off_mm": float(np.linalg.norm(shown_tip - tip)) if shown_tip is not None else None,
                 }
         stop.step(now, driver.motor)
         for array in diagnostics.take(16):

@@ -630,6 +630,7 @@ impl PlantClock {
         stats.set_hop(tracker_feed::service::FEED_LATENESS, &self.lateness);
         let cpu_ns = thread_cpu_ns() - cpu_start + side.cpu_ns;
         let publishing_ns = self.send_cpu.total_ns().min(cpu_ns);
+        let tip = s.sim.true_tip();
         stats.extra = serde_json::json!({
             "cpu_ns": cpu_ns,
             // The sends of markers and joint states (sampled), and the rest:
@@ -655,6 +656,8 @@ impl PlantClock {
             "stops_count": s.stops.count(),
             // The drive host's: the setpoints, the switches, the watchdog.
             "drive_host": side.host,
+            // The needle tip's truth as the run ended (scanner, mm).
+            "final_tip_scanner_mm": [tip.x, tip.y, tip.z],
             "final_joints": { "translation_mm": actual.translation_mm, "rotation_deg": actual.rotation_rad.to_degrees(), "insertion_mm": actual.insertion_mm },
         });
         stats

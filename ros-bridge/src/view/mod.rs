@@ -3,9 +3,12 @@
 //! returns.
 //!
 //! - `/joint_states` from the encoder readings, at most one per
-//!   `joint_interval_ns` (the freshest; the rest count as superseded), with
-//!   `/tf`'s `robot_base → needle_tip` and `/end_effector_pose` from the
-//!   same reading, so a URDF tool's tip of the one is the other;
+//!   `joint_interval_ns` (the freshest; the rest count as superseded), in
+//!   joint space: each reading corrected by the bias the controller
+//!   measured against tracking ([`JointBelief`]), the loop's best belief of
+//!   where the needle is; with `/tf`'s `robot_base → needle_tip` and
+//!   `/end_effector_pose` from the same joints, so a URDF tool's tip of the
+//!   one is the other;
 //! - `/tf`'s `scanner → robot_base` with each usable pose, stamped with its
 //!   markers' acquisition;
 //! - `/needle_bridge/targets` when a target starts or ends;
@@ -28,7 +31,10 @@ use shared_types::wire::{
 use crate::frames::{JOINT_NAMES, M_PER_MM, RosClock, name, point_m, pose_m, stamped};
 use crate::msg::{ColorRgba, Header, JointState, Pose, PoseArray, PoseStamped, TfMessage, Vector3};
 
+mod belief;
 mod status;
+
+pub use belief::JointBelief;
 
 /// Hop names of the bridge's diagnostics and stats.
 pub mod hop {
@@ -140,6 +146,8 @@ pub struct RosView {
     last_joint_sent_ns: Option<u64>,
     /// The freshest reading not yet published, and when it was taken.
     pending_joints: Option<(Encoders, u64)>,
+    /// The encoders corrected by the controller's measured bias.
+    belief: JointBelief,
     last_usable_pose_ns: Option<u64>,
     /// When the last `scanner → robot_base` went out (registration's stamp).
     last_pose_tf_ns: Option<u64>,
@@ -180,6 +188,7 @@ impl RosView {
             pose_counts: SampleCounts::default(),
             last_joint_sent_ns: None,
             pending_joints: None,
+            belief: JointBelief::default(),
             last_usable_pose_ns: None,
             last_pose_tf_ns: None,
             last_pose_status: None,
@@ -240,6 +249,9 @@ impl RosView {
         if !drained.is_empty() {
             self.last_reading_ns = Some(now_ns);
         }
+        for r in drained {
+            self.belief.on_reading(r);
+        }
         if let Some(reading) = freshest(
             drained,
             |r| r.seq,
@@ -279,7 +291,7 @@ impl RosView {
     }
 
     fn joint_outputs(&self, reading: &Encoders) -> JointOutputs {
-        let [t, r, l] = reading.joints;
+        let [t, r, l] = self.belief.joints(reading.joints);
         let stamp = self.clock.stamp(reading.acquired_ns);
         let robot_from_tip = needle_frame(
             &Joints {
@@ -384,8 +396,12 @@ impl RosView {
         Some((tf, pose))
     }
 
-    /// The setpoints drained since the last call: the target in hand.
+    /// The setpoints drained since the last call: the target in hand, and
+    /// the bias each measured.
     pub fn on_setpoints(&mut self, drained: &[JointSetpoint]) {
+        for s in drained {
+            self.belief.on_setpoint(s);
+        }
         for s in drained.iter().filter(|s| s.registered_ns != 0) {
             self.pose_to_setpoint
                 .record_between(s.registered_ns, s.commanded_ns);

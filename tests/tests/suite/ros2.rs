@@ -127,6 +127,26 @@ fn a_ros_2_peer_reads_every_topic_its_urdf_library_gives_the_published_tip_and_r
     integration_tests::assert_no_leftovers(&prefix);
 
     every_topic_and_the_urdf_tip(&seen);
+    // The view is the loop's belief, not the motors': at rest on the last
+    // target, /end_effector_pose is the plant's true tip.
+    let pose = &seen["/end_effector_pose"];
+    assert_eq!(pose["frame_id"], "scanner", "{pose}");
+    let shown: Vec<f64> = pose["last_m"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap() * 1e3)
+        .collect();
+    let feed = stats(d, "tracker-feed");
+    let truth = &feed["extra"]["final_tip_scanner_mm"];
+    let off_mm = (0..3)
+        .map(|i| (shown[i] - truth[i].as_f64().unwrap()).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(
+        off_mm <= 0.3,
+        "/end_effector_pose rests {off_mm:.3} mm from the true tip ({shown:?} against {truth})"
+    );
     let joints = &seen["/joint_states"];
     assert_eq!(
         joints["names"],

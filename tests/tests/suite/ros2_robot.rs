@@ -262,7 +262,13 @@ fn check(
             error <= 0.5,
             "target {id}: {error} mm from the robot's truth: {seen}"
         );
-        eprintln!("target {id}: {error:.3} mm from the robot's truth");
+        // The ROS view shows it there too: joints, not motors.
+        let shown = seen["shown_off_mm"].as_f64().unwrap();
+        assert!(
+            shown <= 0.3,
+            "target {id}: /end_effector_pose {shown} mm from the robot's truth: {seen}"
+        );
+        eprintln!("target {id}: {error:.3} mm from the robot's truth, shown {shown:.3} mm from it");
     }
     let refused = integration_tests::target(report, 5);
     assert_eq!(
