@@ -101,6 +101,8 @@ pub struct FaultMonitor {
     first_ns: Option<u64>,
     /// When the newest reading of any joint came.
     newest_ns: Option<u64>,
+    /// Whether the newest reading said the driver restarted.
+    restarted: bool,
 }
 
 impl FaultMonitor {
@@ -116,6 +118,7 @@ impl FaultMonitor {
             flags: 0,
             first_ns: None,
             newest_ns: None,
+            restarted: false,
         }
     }
 
@@ -149,6 +152,18 @@ impl FaultMonitor {
         self.flags = s.drive_flags;
         self.first_ns.get_or_insert(now_ns);
         self.newest_ns = Some(now_ns);
+        // Once a restart: its flag stays until the START_UP reaches the
+        // drive host, and must not trip again the fault that START_UP cleared.
+        let rose = s.restarted() && !self.restarted;
+        self.restarted = s.restarted();
+        if rose {
+            return Some(Detected {
+                fault: DriveFault::Restarted,
+                joint: None,
+                at_ns: now_ns,
+                detail: "the drives' driver restarted: nothing moves until a START_UP".into(),
+            });
+        }
         if let Some(d) = self.flagged(now_ns) {
             return Some(d);
         }
@@ -434,6 +449,27 @@ mod tests {
             )
             .expect("the limit flag");
         assert_eq!(d.fault, DriveFault::Limit);
+    }
+
+    #[test]
+    fn a_restarted_driver_trips_once_and_does_not_keep_the_drives_from_answering() {
+        let mut m = monitor();
+        let flags = JointState::DRIVEN | JointState::RESTARTED;
+        let d = m
+            .reading(&state([5.0, 0.0, 40.0], flags), None, 0)
+            .expect("a restart");
+        assert_eq!((d.fault, d.joint), (DriveFault::Restarted, None));
+        assert!(d.text().starts_with("drives: restarted: "), "{}", d.text());
+        // Flagged until the START_UP reaches the drives: not again, and the
+        // START_UP is answered.
+        assert_eq!(m.reading(&state([5.0, 0.0, 40.0], flags), None, 1), None);
+        assert_eq!(m.answer(1), Ok(()));
+        // Cleared, then a second restart trips anew.
+        m.reading(&state([5.0, 0.0, 40.0], JointState::DRIVEN), None, 2);
+        assert!(
+            m.reading(&state([5.0, 0.0, 40.0], flags), None, 3)
+                .is_some()
+        );
     }
 
     #[test]

@@ -17,6 +17,11 @@
 //!   `DrivesOn`, which switches them on holding at its joints;
 //! - **the command watchdog**: a motion that no setpoint follows within its
 //!   bound is held where the motors are (the controller stopped or hung);
+//! - **a driver that restarted** (a new process, which the backend tells
+//!   from a pause) takes no setpoint until a `DrivesOn`, which the
+//!   controller sends when a START_UP is answered; the readings say so
+//!   meanwhile ([`JointState::RESTARTED`](shared_types::wire::JointState)),
+//!   so the controller latches a fault and the navigation hears of it;
 //! - of setpoints drained together only the newest is written: a position
 //!   drive wants only where to be now.
 //!
@@ -76,6 +81,8 @@ pub struct HostCounts {
     pub switched_on: u64,
     /// Motions the watchdog held, no setpoint following them in time.
     pub watchdog_holds: u64,
+    /// Times the drives' driver restarted.
+    pub driver_restarts: u64,
 }
 
 /// The one keeper of the drives' safety rules, over any backend.
@@ -85,6 +92,8 @@ pub struct DriveHost<D: Drive> {
     config: HostConfig,
     seq: SequenceTracker,
     drives_off: bool,
+    /// The driver restarted, and no START_UP has switched it on since.
+    restarted: bool,
     /// When the motion in hand was written (ns): the watchdog's start.
     /// None once a setpoint to stand still was written, or it held.
     motion_since_ns: Option<u64>,
@@ -105,6 +114,7 @@ impl<D: Drive> DriveHost<D> {
             config,
             seq: SequenceTracker::default(),
             drives_off: false,
+            restarted: false,
             motion_since_ns: None,
             counts: HostCounts::default(),
         }
@@ -115,6 +125,21 @@ impl<D: Drive> DriveHost<D> {
     pub fn new_commander(&mut self) {
         self.seq = SequenceTracker::default();
         self.counts.commander_restarts += 1;
+    }
+
+    /// The drives' driver restarted (the backend told a new process from a
+    /// pause): whatever it was doing is unknown, so nothing moves it until
+    /// a `DrivesOn`.
+    pub fn driver_restarted(&mut self) {
+        self.restarted = true;
+        self.motion_since_ns = None;
+        self.counts.driver_restarts += 1;
+    }
+
+    /// Whether a restarted driver awaits its START_UP (the readings carry
+    /// [`JointState::RESTARTED`](shared_types::wire::JointState) meanwhile).
+    pub fn awaits_start_up(&self) -> bool {
+        self.restarted
     }
 
     /// Takes the setpoints drained at `now_ns`, oldest first: each is
@@ -153,13 +178,15 @@ impl<D: Drive> DriveHost<D> {
                     self.counts.setpoints.processed += 1;
                     acted = Some(*sp);
                 }
-                Some(SetpointStatus::DrivesOn) if self.drives_off => {
+                Some(SetpointStatus::DrivesOn) if self.drives_off || self.restarted => {
                     self.drive.activate(now_ns)?;
                     self.drives_off = false;
+                    self.restarted = false;
                     self.counts.switched_on += 1;
                     self.supersede(&mut to_write, sp);
                 }
                 Some(_) if self.drives_off => self.counts.setpoints.reject("drives_off"),
+                Some(_) if self.restarted => self.counts.setpoints.reject("driver_restarted"),
                 Some(_) => self.supersede(&mut to_write, sp),
             }
         }

@@ -190,6 +190,36 @@ fn the_watchdog_holds_a_motion_no_setpoint_follows_once_and_never_a_standstill()
 }
 
 #[test]
+fn a_restarted_driver_takes_nothing_until_drives_on_and_is_counted() {
+    let mut h = host();
+    h.take(&[sp(1, Servo, 1.0)], 0).unwrap();
+    h.driver_restarted();
+    assert!(h.awaits_start_up());
+    assert!(!h.watch(u64::MAX).unwrap(), "no watchdog over a restart");
+    // Motions, holds and a fault's brake: none reaches it.
+    for (seq, status) in [(2, Servo), (3, Holding), (4, SetpointStatus::Faulted)] {
+        assert_eq!(h.take(&[sp(seq, status, 9.0)], 1).unwrap(), None);
+    }
+    // EMERGENCY still switches it off; the START_UP's DrivesOn switches on.
+    h.take(&[sp(5, DrivesOff, 9.0)], 2).unwrap();
+    h.take(&[sp(6, DrivesOn, 1.5), sp(7, Servo, 2.0)], 3)
+        .unwrap();
+    assert!(!h.awaits_start_up() && !h.drives_off());
+    assert_eq!(
+        h.drive_mut().take(),
+        [Call::Write(1.0), Call::Off, Call::On, Call::Write(2.0)]
+    );
+    let c = h.counts();
+    assert_eq!((c.driver_restarts, c.switched_on), (1, 1));
+    assert_eq!(c.setpoints.rejected["driver_restarted"], 3);
+    // A DrivesOn alone, after a restart with the drives on, switches on too.
+    h.driver_restarted();
+    h.take(&[sp(8, DrivesOn, 2.0)], 4).unwrap();
+    assert!(!h.awaits_start_up());
+    assert_eq!(h.drive_mut().take(), [Call::On, Call::Write(2.0)]);
+}
+
+#[test]
 fn an_unknown_status_is_refused_and_a_drive_that_fails_is_told() {
     let mut h = host();
     let mut odd = sp(1, Servo, 1.0);

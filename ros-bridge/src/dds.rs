@@ -122,14 +122,23 @@ pub struct Driver {
     pub command: Out<Float64MultiArray>,
     /// Readings that could not be decoded.
     pub undecodable: u64,
+    /// The DDS writer of the newest reading: a driver that pauses keeps
+    /// it, one that restarts (a new process) has a new one.
+    pub writer: Option<ros2_client::gid::Gid>,
 }
 
 impl Driver {
-    /// The readings that arrived since the last call, at most a step's worth.
-    pub fn take_readings(&mut self, out: &mut Vec<JointState>) {
+    /// The readings that arrived since the last call, at most a step's
+    /// worth; whether one came from a new writer (the driver restarted).
+    pub fn take_readings(&mut self, out: &mut Vec<JointState>) -> bool {
+        let mut restarted = false;
         for _ in 0..MAX_TAKEN_PER_STEP {
             match self.joint_states.take() {
-                Ok(Some((msg, _))) => out.push(msg),
+                Ok(Some((msg, info))) => {
+                    let writer = info.publisher_gid();
+                    restarted |= self.writer.replace(writer).is_some_and(|w| w != writer);
+                    out.push(msg);
+                }
                 Ok(None) => break,
                 Err(e) => {
                     self.undecodable += 1;
@@ -140,6 +149,7 @@ impl Driver {
                 }
             }
         }
+        restarted
     }
 }
 
@@ -204,6 +214,7 @@ impl Graph {
                 joint_states_topic: r.joint_states_topic.clone(),
                 command: Out::open(&mut node, &r.command_topic, reliable())?,
                 undecodable: 0,
+                writer: None,
             }),
             None => None,
         };

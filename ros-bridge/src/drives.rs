@@ -83,14 +83,23 @@ pub fn run(
         let outcome = wake.wait(ROBOT_TICK)?;
         clock = crate::kept_time(clock);
         readings.clear();
-        driver.take_readings(&mut readings);
+        if driver.take_readings(&mut readings) {
+            eprintln!(
+                "ros-bridge: {}: a new writer: the driver restarted; nothing moves until a START_UP",
+                driver.joint_states_topic
+            );
+            host.driver_restarted();
+        }
         for reading in readings.drain(..) {
             let taken = host
                 .drive_mut()
                 .link
                 .on_joint_state(&reading, clock, monotonic_ns());
             match taken {
-                Ok(j) => {
+                Ok(mut j) => {
+                    if host.awaits_start_up() {
+                        j.drive_flags |= JointState::RESTARTED;
+                    }
                     encoders.send(j)?;
                 }
                 // The first of each reason is said; all are counted.

@@ -172,7 +172,9 @@ pub struct JointState {
     /// bit `6 + j` its reading a repeat of the sensor's last sample (the
     /// sensor has not updated, as a fieldbus drive marks stale process
     /// data), bit 9 ([`JointState::DRIVEN`]) the drives take this run's
-    /// setpoints. Zero for a recording: it follows no setpoint.
+    /// setpoints, bit 10 ([`JointState::RESTARTED`]) their driver restarted
+    /// and they take none until a START_UP. Zero for a recording: it
+    /// follows no setpoint.
     pub drive_flags: u32,
 }
 
@@ -195,6 +197,15 @@ impl JointState {
     /// The drives take this run's setpoints (a live or simulated robot, not
     /// a recording): whether they follow them can be judged.
     pub const DRIVEN: u32 = 1 << 9;
+
+    /// The drives' driver restarted (a new process, not a pause): the drive
+    /// host takes no setpoint until a START_UP switches them on again.
+    pub const RESTARTED: u32 = 1 << 10;
+
+    /// Whether the drives' driver restarted and awaits a START_UP.
+    pub fn restarted(&self) -> bool {
+        self.drive_flags & Self::RESTARTED != 0
+    }
 
     /// The flag of joint `j`'s reading repeating its sensor's last sample.
     pub const fn repeated_flag(j: usize) -> u32 {
@@ -795,11 +806,14 @@ pub enum DriveFault {
     EncoderJump = 5,
     /// The limit switch tripped.
     Limit = 6,
+    /// The drives' driver restarted: whatever it did before is unknown,
+    /// and it moves nothing until a START_UP.
+    Restarted = 7,
 }
 
 impl DriveFault {
     /// Every fault, in code order.
-    pub const ALL: [DriveFault; 7] = [
+    pub const ALL: [DriveFault; 8] = [
         Self::None,
         Self::NotReady,
         Self::Stall,
@@ -807,6 +821,7 @@ impl DriveFault {
         Self::EncoderLoss,
         Self::EncoderJump,
         Self::Limit,
+        Self::Restarted,
     ];
 
     /// The name on the command line, in reports and in STATUS texts.
@@ -819,6 +834,7 @@ impl DriveFault {
             Self::EncoderLoss => "encoder-loss",
             Self::EncoderJump => "encoder-jump",
             Self::Limit => "limit",
+            Self::Restarted => "restarted",
         }
     }
 

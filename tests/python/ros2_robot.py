@@ -239,6 +239,44 @@ class Stop:
         }
 
 
+class Restart:
+    """The driver restarted, as a new process does: its joint states from a
+    new DDS writer, while the motors stand. Then a target over ROS 2 a
+    second later; how many commands came after the restart, and how far
+    the motors moved."""
+
+    def __init__(self, spec, position):
+        self.file = spec.get("restart_file")
+        self.joints = spec.get("stop_target_joints")
+        self.position = position
+        self.at, self.motor0, self.commands0, self.target_sent = None, None, None, False
+        self.moved = 0.0
+
+    def due(self):
+        return self.at is None and self.file and os.path.exists(self.file)
+
+    def restarted(self, now, driver):
+        self.at, self.motor0, self.commands0 = now, driver.motor.copy(), driver.commands
+
+    def step(self, now, driver):
+        if self.at is None:
+            return
+        self.moved = max(self.moved, float(np.abs(driver.motor - self.motor0).max()))
+        if not self.target_sent and now - self.at > 1.0:
+            x, y, z = (float(v) for v in tip_scanner(*self.joints) * 1e-3)
+            self.position.write(pose_stamped("scanner", (x, y, z)))
+            self.target_sent = True
+
+    def result(self, driver):
+        if self.at is None:
+            return None
+        return {
+            "target_sent": self.target_sent,
+            "commands_after": driver.commands - self.commands0,
+            "moved_after": self.moved,
+        }
+
+
 def write_targets(path, joint_sets):
     """Targets in scanner coordinates where the true robot's tip is at
     these joints (mm, rad, mm)."""
@@ -256,7 +294,6 @@ def main():
     rng = np.random.default_rng(spec.get("seed", 7))
     driver = Driver(spec)
     dp = DomainParticipant(0)
-    states = DataWriter(dp, Topic(dp, "rt" + spec["joint_states_topic"], JointState), qos=RELIABLE)
     commands = DataReader(dp, Topic(dp, "rt" + spec["command_topic"], Float64MultiArray), qos=RELIABLE)
     targets = DataReader(dp, Topic(dp, "rt/needle_bridge/targets", MarkerArray), qos=LATCHED)
     diagnostics = DataReader(dp, Topic(dp, "rt/diagnostics", DiagnosticArray), qos=RELIABLE)
@@ -266,6 +303,9 @@ def main():
     desired_position = DataWriter(dp, Topic(dp, "rt/desired_position", PoseStamped), qos=RELIABLE)
     desired_command = DataWriter(dp, Topic(dp, "rt/desired_command", String), qos=RELIABLE)
     stop = Stop(spec, desired_position, desired_command)
+    restart = Restart(spec, desired_position)
+    states_topic = Topic(dp, "rt" + spec["joint_states_topic"], JointState)
+    states = DataWriter(dp, states_topic, qos=RELIABLE)
     told_stale = []  # what /diagnostics said of the drives while stale
     if spec.get("bind_all", False):
         # Another host's tracker: on this network's link, not its loopback.
@@ -350,6 +390,12 @@ def main():
                     "shown_off_mm": float(np.linalg.norm(shown_tip - tip)) if shown_tip is not None else None,
                 }
         stop.step(now, driver.motor)
+        if restart.due():
+            # A new process's writer in the old one's place (dropped with
+            # its last reference, as a process's goes with it).
+            states = DataWriter(dp, states_topic, qos=RELIABLE)
+            restart.restarted(now, driver)
+        restart.step(now, driver)
         for array in diagnostics.take(16):
             if isinstance(array, DiagnosticArray):
                 told_stale.extend(
@@ -365,6 +411,7 @@ def main():
         "joint_state_pauses": pauses,
         "drives_told_stale": told_stale,
         "stop": stop.result(driver.motor),
+        "restart": restart.result(driver),
         "truth": {
             "exit_angle_deg": EXIT_ANGLE_DEG,
             "scanner_from_robot": SCANNER_FROM_ROBOT.tolist(),

@@ -70,7 +70,9 @@ impl std::str::FromStr for FaultSpec {
         };
         let kind = DriveFault::ALL
             .into_iter()
-            .find(|f| *f != DriveFault::None && f.name() == kind)
+            // A restart is the driver's (a ros2_control driver's process),
+            // not a fault the plant's drives can have.
+            .find(|f| !matches!(f, DriveFault::None | DriveFault::Restarted) && f.name() == kind)
             .ok_or_else(|| FaultSpecError::Kind(kind.into()))?;
         let joint = joint
             .map(|j| {

@@ -58,6 +58,7 @@ struct Robot {
     until: PathBuf,
     pause: PathBuf,
     stop: PathBuf,
+    restart: PathBuf,
     targets: PathBuf,
 }
 
@@ -68,6 +69,7 @@ impl Robot {
         let pause = d.join("pause-joint-states");
         let targets = d.join("targets.csv");
         let stop = d.join("stop");
+        let restart = d.join("restart");
         let spec = serde_json::json!({
             "port": TRACKER_PORT,
             "bind_all": bind_all,
@@ -85,6 +87,7 @@ impl Robot {
             "pause_s": 0.6,
             "stop_file": path(&stop),
             "stop_target_joints": [30.0, -0.3, 75.0],
+            "restart_file": path(&restart),
             "targets_out": path(&targets),
             "target_joints": TARGET_JOINTS,
         });
@@ -100,6 +103,7 @@ impl Robot {
             until,
             pause,
             stop,
+            restart,
             targets,
         }
     }
@@ -290,6 +294,12 @@ fn check(
         "the driver's stall did not hold the loop: {spells:?}"
     );
     assert_eq!(robot["joint_state_pauses"], 1);
+    // A pause is not a restart: the same writer went on.
+    let host = &stats("ros-bridge")["extra"]["driver"]["host"];
+    assert_eq!(
+        host["driver_restarts"], 0,
+        "a pause taken for a restart: {host}"
+    );
     // And the ROS graph was told, by the bridge's /diagnostics.
     let told = robot["drives_told_stale"].as_array().unwrap();
     assert!(
@@ -347,6 +357,58 @@ fn stopped_from_the_ros_graph(network: &OwnNetwork, robot: &Robot, d: &Path) -> 
     serde_json::from_str(&std::fs::read_to_string(s.join("report.json")).unwrap()).unwrap()
 }
 
+/// The robot served to the ROS graph again; its driver restarts (a new DDS
+/// writer of its joint states), then the robot sends a target. The run's
+/// directory.
+fn restarted_under_the_ros_graph(network: &OwnNetwork, robot: &Robot, d: &Path) -> PathBuf {
+    let s = d.join("restarted");
+    std::fs::create_dir_all(&s).unwrap();
+    let prefix = integration_tests::unique_prefix("ros2-robot-restart");
+    let mut command = run_on_the_robot(
+        network,
+        &format!("igtl:127.0.0.1:{TRACKER_PORT}"),
+        &d.join("robot.toml"),
+        &d.join("calibration.json"),
+        (&s, &prefix),
+    );
+    command.args(["--ros2", "--ros2-control", "--duration", "10"]);
+    let mut run = Proc::spawn(command, &s, "guidance");
+    run.wait_for_file(&s.join("run/ros-ready"), Duration::from_secs(120));
+    std::thread::sleep(Duration::from_secs(2));
+    std::fs::write(&robot.restart, "").unwrap();
+    run.wait_ok(Duration::from_secs(120));
+    integration_tests::assert_no_leftovers(&prefix);
+    s
+}
+
+/// A driver that restarted is told from one that paused: detected,
+/// counted, a fault to the navigation, and no command reaches it after.
+fn check_the_restart(restarted: &Path, seen: &serde_json::Value) {
+    let stats = |process: &str| -> serde_json::Value {
+        let file = restarted.join(format!("run/{process}.stats.json"));
+        serde_json::from_str(&std::fs::read_to_string(file).unwrap()).unwrap()
+    };
+    let host = &stats("ros-bridge")["extra"]["driver"]["host"];
+    assert_eq!(host["driver_restarts"], 1, "{host}");
+    let faults = &stats("controller")["extra"]["faults"];
+    assert!(
+        faults
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|f| f["kind"] == "restarted"),
+        "the controller was not told of the restart: {faults}"
+    );
+    let restart = &seen["restart"];
+    assert_eq!(restart["target_sent"], true, "{restart}");
+    assert_eq!(restart["commands_after"], 0, "{restart}");
+    assert!(
+        restart["moved_after"].as_f64().unwrap() <= 1e-6,
+        "moved after its restart: {restart}"
+    );
+    eprintln!("restart: {restart}; the host: {host}");
+}
+
 #[test]
 fn a_ros2_control_robot_is_calibrated_and_brought_onto_every_reachable_target() {
     let dir = tempfile::tempdir().unwrap();
@@ -355,8 +417,10 @@ fn a_ros2_control_robot_is_calibrated_and_brought_onto_every_reachable_target() 
     let robot = Robot::start(&network, d, false);
     let (report, calibration) = calibrate_and_run(&network, &robot, d, "127.0.0.1", &[]);
     let served = stopped_from_the_ros_graph(&network, &robot, d);
+    let restarted = restarted_under_the_ros_graph(&network, &robot, d);
     let seen = robot.finish(d);
     check(d, &report, &calibration, &seen);
+    check_the_restart(&restarted, &seen);
     // STOP mid-motion: the robot had moved, came to rest, and moved no
     // more; the target it was sent to did not converge.
     let stop = &seen["stop"];
