@@ -76,7 +76,7 @@ impl FaultBounds {
 }
 
 /// Units of joint `j`'s values in texts.
-fn shown(j: usize, v: f64) -> String {
+pub(crate) fn shown(j: usize, v: f64) -> String {
     if j == 1 {
         format!("{:.2}°", v.to_degrees())
     } else {
@@ -137,6 +137,17 @@ impl FaultMonitor {
     /// Whether any reading has come.
     pub fn has_readings(&self) -> bool {
         self.first_ns.is_some()
+    }
+
+    /// Whether the newest reading came from drives that follow this run's
+    /// setpoints, with the motion rules on.
+    pub fn is_driven(&self) -> bool {
+        self.driven
+    }
+
+    /// Whether joint `j`'s reading repeats its sensor's last sample now.
+    pub fn repeating(&self, j: usize) -> bool {
+        self.repeated_since.get(j).is_some_and(Option::is_some)
     }
 
     /// A joint state, with the motor command in force (`None` without one,

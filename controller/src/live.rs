@@ -67,6 +67,10 @@ pub struct RunArgs {
     /// controller as before).
     #[arg(long, value_enum)]
     needle_strategy: Option<StrategyKind>,
+    /// Answer START_UP without testing the drives first (`[faults]
+    /// start_up_test = false`): no joint is stepped.
+    #[arg(long)]
+    no_start_up_test: bool,
     #[command(flatten)]
     process: ProcessArgs,
 }
@@ -220,7 +224,10 @@ fn options(args: &RunArgs, config: &RobotConfig) -> Result<Options> {
         },
         tracking_delay_ns: (args.tracking_delay_ms * 1e6).round() as u64,
         transmissions,
-        faults: config.faults,
+        faults: robot_model::FaultsConfig {
+            start_up_test: config.faults.start_up_test && !args.no_start_up_test,
+            ..config.faults
+        },
     })
 }
 

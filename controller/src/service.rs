@@ -518,7 +518,13 @@ impl LoopState {
         }
         setpoints.send(sp)?;
         self.stats.published += 1;
-        if controller.fault().is_some() && c.status != SetpointStatus::Faulted {
+        // A fault's brake, or the START_UP that clears it: the drives
+        // switched on where the motors are, and its self-test.
+        let held = matches!(
+            c.status,
+            SetpointStatus::Faulted | SetpointStatus::DrivesOn | SetpointStatus::SelfTest
+        );
+        if controller.fault().is_some() && !held {
             self.moved_while_faulted += 1;
         }
         if c.status == SetpointStatus::Holding {

@@ -65,20 +65,7 @@ fn host() -> DriveHost<Recorder> {
 
 /// A setpoint numbered `seq` to translation `t` mm.
 fn sp(seq: u64, status: SetpointStatus, t: f64) -> JointSetpoint {
-    JointSetpoint {
-        seq,
-        source_seq: 0,
-        acquired_ns: 0,
-        registered_ns: 0,
-        encoders_ns: 0,
-        commanded_ns: 0,
-        joints: [t, 0.0, 40.0],
-        predicted_joints: [t, 0.0, 40.0],
-        target_scanner_mm: [0.0; 3],
-        predicted_tip_error_mm: 0.0,
-        target_id: 1,
-        status: status as u32,
-    }
+    JointSetpoint::to_joints(seq, status, [t, 0.0, 40.0], 0)
 }
 
 use SetpointStatus::{DrivesOff, DrivesOn, Holding, OnTarget, Servo};

@@ -348,20 +348,7 @@ fn drive(
 }
 
 fn setpoint(seq: u64, now_ns: u64, joints: [f64; 3]) -> JointSetpoint {
-    JointSetpoint {
-        seq,
-        source_seq: 0,
-        acquired_ns: 0,
-        registered_ns: 0,
-        encoders_ns: 0,
-        commanded_ns: now_ns,
-        joints,
-        predicted_joints: joints,
-        target_scanner_mm: [0.0; 3],
-        predicted_tip_error_mm: 0.0,
-        target_id: 0,
-        status: SetpointStatus::Servo as u32,
-    }
+    JointSetpoint::to_joints(seq, SetpointStatus::Servo, joints, now_ns)
 }
 
 impl Recording {

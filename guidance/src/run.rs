@@ -86,6 +86,10 @@ pub struct RunArgs {
     /// of a share of the move (to see what they buy).
     #[arg(long)]
     no_transmissions: bool,
+    /// Answer START_UP without the drives' self-test (each joint stepped a
+    /// little and back; `[faults] start_up_test`).
+    #[arg(long)]
+    no_start_up_test: bool,
     /// How the controller closes the loop: encoders inside and tracking
     /// outside (`fused`), or tracking alone per pose (`tracking`, the servo
     /// before encoders).
@@ -828,6 +832,10 @@ impl ChildFlags {
                 args.needle_strategy
                     .iter()
                     .flat_map(|k| ["--needle-strategy".to_string(), k.name().into()])
+                    .collect(),
+                args.no_start_up_test
+                    .then(|| "--no-start-up-test".to_string())
+                    .into_iter()
                     .collect(),
             ]
             .concat(),

@@ -299,8 +299,19 @@ pub struct FaultsConfig {
     pub jump_mm: f64,
     /// The same for rotation (°).
     pub jump_deg: f64,
-    /// How long a START_UP waits for the drives to answer (ms).
+    /// How long a START_UP waits for the drives to answer (ms): their
+    /// self-test's six steps included.
     pub start_up_answer_ms: f64,
+    /// Whether START_UP tests the drives as a real robot's homing does:
+    /// each joint steps a little and back, and one whose reading does not
+    /// follow answers NOT_READY, naming it.
+    pub start_up_test: bool,
+    /// The self-test's step of translation and insertion (mm) …
+    pub start_up_step_mm: f64,
+    /// … and of rotation (°).
+    pub start_up_step_deg: f64,
+    /// How long each step has for the reading to follow it (ms).
+    pub start_up_step_ms: f64,
     /// A motion no setpoint follows for this long is held where the motors
     /// are, by the drive host (ms): the controller stopped or hung. Longer
     /// than the slowest tracking's step (1 Hz), so a servo that waits for
@@ -319,7 +330,11 @@ impl Default for FaultsConfig {
             encoder_loss_ms: 250.0,
             jump_mm: 2.0,
             jump_deg: 2.0,
-            start_up_answer_ms: 1000.0,
+            start_up_answer_ms: 3000.0,
+            start_up_test: true,
+            start_up_step_mm: 0.5,
+            start_up_step_deg: 0.5,
+            start_up_step_ms: 300.0,
             command_watchdog_ms: 1500.0,
         }
     }
@@ -654,6 +669,9 @@ impl RobotConfig {
             ("faults.jump_mm", f.jump_mm),
             ("faults.jump_deg", f.jump_deg),
             ("faults.start_up_answer_ms", f.start_up_answer_ms),
+            ("faults.start_up_step_mm", f.start_up_step_mm),
+            ("faults.start_up_step_deg", f.start_up_step_deg),
+            ("faults.start_up_step_ms", f.start_up_step_ms),
             ("faults.command_watchdog_ms", f.command_watchdog_ms),
         ];
         require(&positive, |v| v.is_finite() && v > 0.0, "be > 0")?;

@@ -340,24 +340,10 @@ mod tests {
             },
         );
         let now = 50_000_000_000;
-        // Off before any reading: there is nowhere known to stand.
         let mut seq = 0;
         let mut setpoint = |status: SetpointStatus, t: f64| {
             seq += 1;
-            JointSetpoint {
-                seq,
-                source_seq: 0,
-                acquired_ns: 0,
-                registered_ns: 0,
-                encoders_ns: 0,
-                commanded_ns: now,
-                joints: [t, 0.0, 40.0],
-                predicted_joints: [t, 0.0, 40.0],
-                target_scanner_mm: [0.0; 3],
-                predicted_tip_error_mm: 0.0,
-                target_id: 1,
-                status: status as u32,
-            }
+            JointSetpoint::to_joints(seq, status, [t, 0.0, 40.0], now)
         };
         host.drive_mut()
             .link

@@ -467,6 +467,10 @@ pub enum SetpointStatus {
     /// A drive fault: every joint held here, and no setpoint after it until
     /// a START_UP the drives answer.
     Faulted = 6,
+    /// START_UP's self-test: one joint stepped a little from where the
+    /// motors were, or back there. Neither a motion toward a target nor a
+    /// hold.
+    SelfTest = 7,
 }
 
 impl SetpointStatus {
@@ -480,6 +484,7 @@ impl SetpointStatus {
             SetpointStatus::DrivesOff => "drives_off",
             SetpointStatus::DrivesOn => "drives_on",
             SetpointStatus::Faulted => "faulted",
+            SetpointStatus::SelfTest => "self_test",
         }
     }
 
@@ -493,6 +498,7 @@ impl SetpointStatus {
             Self::DrivesOff,
             Self::DrivesOn,
             Self::Faulted,
+            Self::SelfTest,
         ]
         .into_iter()
         .find(|s| *s as u32 == code)
@@ -536,6 +542,31 @@ pub struct JointSetpoint {
 }
 
 impl JointSetpoint {
+    /// A setpoint of `status` to `joints` (mm, rad, mm), commanded at
+    /// `commanded_ns`, that no pose or reading caused and no target is
+    /// named by: a plan's (a calibration's motions), or a test's.
+    pub fn to_joints(
+        seq: u64,
+        status: SetpointStatus,
+        joints: [f64; 3],
+        commanded_ns: u64,
+    ) -> Self {
+        Self {
+            seq,
+            source_seq: 0,
+            acquired_ns: 0,
+            registered_ns: 0,
+            encoders_ns: 0,
+            commanded_ns,
+            joints,
+            predicted_joints: joints,
+            target_scanner_mm: [0.0; 3],
+            predicted_tip_error_mm: 0.0,
+            target_id: 0,
+            status: status as u32,
+        }
+    }
+
     /// The status, or `None` for an unknown code.
     pub fn status(&self) -> Option<SetpointStatus> {
         SetpointStatus::from_code(self.status)

@@ -323,6 +323,19 @@ def fault_mid_motion(s, kind, joint, start_up_code, lasts_s):
     print(f"fault: {m.status_message}", file=sys.stderr, flush=True)
 
 
+def start_up_answer(s, code, text):
+    """START_UP on drives whose self-test finds one not following: STATUS
+    START_UP `code`, its text naming `text` (JOINT: KIND)."""
+    s.send_string("CMD_0001", "START_UP")
+    s.check_string(s.next(MEDIUM, (1, 1)), "ACK_0001", "START_UP", (1, 1))
+    s.check_status(s.next(LONG, (1, 2)), "CURRENT_STATUS", 1, (1, 2), error_name="START_UP")
+    m = s.next(LONG, (1, 3))
+    s.check_status(m, "START_UP", code, (1, 3))
+    if text not in m.status_message:
+        raise Failed(s.test, (1, 3), f"START_UP's text {m.status_message!r} does not name {text}")
+    print(f"start_up: {m.status_message}", file=sys.stderr, flush=True)
+
+
 def stops_at_speed(s, count, other_target):
     """`count` STOPs at speed: each time a motion toward one of two targets
     far apart is seen moving fast (two positions, 100 ms apart, 8 mm or
@@ -382,7 +395,7 @@ TESTS = {1: test_1, 2: test_2, 3: test_3, 4: test_4, 5: test_5, 6: test_6, 7: te
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("port", type=int)
-    p.add_argument("tests", nargs="+", help="1 … 9, fault:KIND:JOINT:START_UP_CODE:LASTS, or stops:N:X:Y:Z")
+    p.add_argument("tests", nargs="+", help="1 … 9, fault:KIND:JOINT:START_UP_CODE:LASTS, start_up:CODE:TEXT, or stops:N:X:Y:Z")
     p.add_argument("--slow", type=float, default=10.0)
     p.add_argument("--on-target-mm", type=float, default=0.5)
     a = p.parse_args()
@@ -395,6 +408,9 @@ def main():
                 other = IDENTITY.copy()
                 other[:3, 3] = [float(x), float(y), float(z)]
                 stops_at_speed(s, int(n), other)
+            elif t.startswith("start_up:"):
+                _, code, text = t.split(":", 2)
+                start_up_answer(s, int(code), text)
             elif t.startswith("fault:"):
                 _, kind, joint, code, lasts = t.split(":")
                 fault_mid_motion(s, kind, joint, int(code), float(lasts))

@@ -372,7 +372,8 @@ impl Workflow {
     }
 
     /// The same, a START_UP waiting `ns` for the drives' answer before it
-    /// is NOT_READY (`[faults] start_up_answer_ms`; 1 s by default).
+    /// is NOT_READY (`[faults] start_up_answer_ms`; 3 s by default, the
+    /// drives' self-test included).
     pub fn with_start_up_answer_ns(mut self, ns: u64) -> Self {
         self.start_up_answer_ns = ns;
         self

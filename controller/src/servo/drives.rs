@@ -168,23 +168,28 @@ impl Controller {
                 });
                 None
             }
-            Ok(()) => {
-                self.drive_news.push(DriveNews {
-                    answers: Some(seq),
-                    state: DriveState::Ready,
-                    detected: None,
-                    at_ns: now_ns,
-                });
-                let was_off = std::mem::take(&mut self.drives_off);
-                let was_faulted = self.fault.take().is_some();
-                // What the checks timed before the fault starts again.
-                self.monitor.rearm();
-                self.brake = None;
-                (was_off || was_faulted)
-                    .then(|| self.hold_where_the_motors_are(SetpointStatus::DrivesOn, None))
-                    .flatten()
-            }
+            Ok(()) if self.self_test_applies() => self.begin_self_test(seq, now_ns),
+            Ok(()) => self.answered_ready(seq, now_ns),
         }
+    }
+
+    /// START_UP `seq` answered ready at `now_ns`: the drives on and a fault
+    /// cleared, holding where the motors are if either was not so.
+    pub(super) fn answered_ready(&mut self, seq: u64, now_ns: u64) -> Option<Command> {
+        self.drive_news.push(DriveNews {
+            answers: Some(seq),
+            state: DriveState::Ready,
+            detected: None,
+            at_ns: now_ns,
+        });
+        let was_off = std::mem::take(&mut self.drives_off);
+        let was_faulted = self.fault.take().is_some();
+        // What the checks timed before the fault starts again.
+        self.monitor.rearm();
+        self.brake = None;
+        (was_off || was_faulted)
+            .then(|| self.hold_where_the_motors_are(SetpointStatus::DrivesOn, None))
+            .flatten()
     }
 
     /// A START_UP that waits for the drives' first reading: answered once

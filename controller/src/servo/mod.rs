@@ -46,6 +46,7 @@ mod drives;
 mod holds;
 mod inputs;
 mod navigation;
+mod self_test;
 mod targets;
 
 use approach::Approach;
@@ -337,6 +338,8 @@ pub struct Controller {
     start_up_pending: Option<(u64, u64)>,
     /// Targets that move the insertion only ([`Controller::insert_only`]).
     insert_only: std::collections::BTreeSet<u32>,
+    /// START_UP's self-test under way, if any.
+    self_test: Option<self_test::SelfTest>,
 }
 
 const NS_PER_S: f64 = 1e9;
@@ -391,6 +394,7 @@ impl Controller {
             no_encoder_publisher: false,
             start_up_pending: None,
             insert_only: std::collections::BTreeSet::new(),
+            self_test: None,
         }
     }
 
@@ -430,11 +434,19 @@ impl Controller {
     pub fn step(&mut self, now_ns: u64) -> Option<Command> {
         let pose = self.pending.take();
         let dt_ns = self.step_time(now_ns);
-        if let Some(d) = self.monitor.check(self.motor_command(), now_ns) {
+        if let Some(d) = self
+            .monitor
+            .check(self.motor_command(), now_ns)
+            .filter(|_| self.self_test.is_none())
+        {
             self.trip(d);
         }
         if let Some(hold) = self.answer_start_up_when_read(now_ns) {
             return Some(hold);
+        }
+        // START_UP's self-test is the drives' check while it runs.
+        if let Some(test) = self.self_test_step(now_ns) {
+            return test;
         }
         if self.drives_off {
             // Nothing moves with the drives off, whatever is queued.

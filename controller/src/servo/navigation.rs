@@ -29,8 +29,11 @@ impl Controller {
     /// motors to rest where they can stop from their speed (`drives`): the
     /// setpoint returned begins the ramp, the steps after go on with it. An
     /// EMERGENCY's one setpoint holds them at their reading, and no setpoint
-    /// follows until [`Controller::start_up`].
+    /// follows until [`Controller::start_up`]. A START_UP's self-test under
+    /// way ends, unanswered.
     pub fn stop(&mut self, drives_off: bool, now_ns: u64) -> Option<Command> {
+        // A START_UP's self-test ends too: its START_UP goes unanswered.
+        self.self_test = None;
         let spec = self.active.as_ref().map(|a| a.spec);
         self.drop_targets(if drives_off {
             "stopped by an emergency"

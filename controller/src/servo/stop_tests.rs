@@ -19,8 +19,10 @@ pub(super) struct Ideal {
     pub(super) bias: [f64; 3],
     /// Joint travel per encoder unit.
     pub(super) scale: [f64; 3],
-    now_ns: u64,
+    pub(super) now_ns: u64,
     sent: Vec<Command>,
+    /// A joint whose encoder reads this whatever its motor does.
+    pub(super) frozen: Option<(usize, f64)>,
 }
 
 impl Ideal {
@@ -44,6 +46,7 @@ impl Ideal {
             scale: [1.0; 3],
             now_ns: 0,
             sent: Vec::new(),
+            frozen: None,
         }
     }
 
@@ -54,10 +57,14 @@ impl Ideal {
             self.now_ns += MS;
             let now = self.now_ns;
             // On the wire, as a driver sends it: the fault checks see it.
-            let mut reading = shared_types::wire::JointState::new(now / MS, now, self.joints);
+            let mut read = self.joints;
+            if let Some((j, v)) = self.frozen {
+                read[j] = v;
+            }
+            let mut reading = shared_types::wire::JointState::new(now / MS, now, read);
             reading.drive_flags = shared_types::wire::JointState::DRIVEN;
             self.controller.on_joint_state_wire(&reading, now).unwrap();
-            self.read = self.joints;
+            self.read = read;
             if now % (10 * MS) == 0 {
                 let pose = TrackedPose {
                     stamp_ns: now,
@@ -180,13 +187,24 @@ fn emergency_switches_the_drives_off_until_they_are_on_again() {
     let on = r.controller.start_up(7, r.now_ns).expect("drives on");
     assert_eq!(on.status, SetpointStatus::DrivesOn);
     assert_eq!(joint_array(&on.joints), r.read);
+    r.joints = joint_array(&on.joints);
+    // Answered once the self-test's steps have been followed.
+    r.run(100);
     let news = r.controller.take_drive_news();
     assert_eq!(news.len(), 1);
     assert_eq!(
         (news[0].answers, news[0].state),
         (Some(7), shared_types::wire::DriveState::Ready)
     );
-    assert!(r.controller.start_up(8, r.now_ns).is_none(), "already on");
+    // Another START_UP tests the drives again, and is answered after it.
+    let again = r.controller.start_up(8, r.now_ns).expect("the self-test");
+    assert_eq!(again.status, SetpointStatus::DrivesOn);
+    r.run(100);
+    let news = r.controller.take_drive_news();
+    assert_eq!(
+        (news[0].answers, news[0].state),
+        (Some(8), shared_types::wire::DriveState::Ready)
+    );
     // The target queued while off is taken now.
     r.run(5000);
     let result = r.controller.results().last().unwrap();
@@ -267,7 +285,7 @@ fn a_start_up_before_the_drives_have_reported_is_answered_by_their_first_reading
     let mut r = Ideal::new();
     assert!(r.controller.start_up(3, 0).is_none());
     assert!(r.controller.take_drive_news().is_empty(), "no answer yet");
-    r.run(2);
+    r.run(100);
     let news = r.controller.take_drive_news();
     assert_eq!(news.len(), 1);
     assert_eq!(

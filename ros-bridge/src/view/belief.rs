@@ -5,11 +5,13 @@
 //! setpoints carry both the encoder reading they were computed from (by its
 //! stamp, `encoders_ns`) and the joints it believes from it
 //! (`predicted_joints`): their difference is the bias, which changes
-//! slowly, so the newest measured bias corrects every later reading.
+//! slowly, so the newest measured bias corrects every later reading. Only
+//! a servo's setpoints carry a belief: a hold's, a brake's or a switch's
+//! `predicted_joints` are the motors' own joints, and leave the bias.
 
 use std::collections::VecDeque;
 
-use shared_types::wire::{JointSetpoint, JointState};
+use shared_types::wire::{JointSetpoint, JointState, SetpointStatus};
 
 /// The readings kept to find the one a setpoint was computed from: a
 /// quarter of a second of a 1 kHz drive, longer than a setpoint is late.
@@ -36,9 +38,17 @@ impl JointBelief {
         self.recent.push_back((reading.acquired_ns, reading.joints));
     }
 
-    /// Measures the bias from `setpoint`, if it names a reading kept.
+    /// Measures the bias from `setpoint`, if it is a servo's and names a
+    /// reading kept.
     pub fn on_setpoint(&mut self, setpoint: &JointSetpoint) {
-        if setpoint.encoders_ns == 0 || setpoint.predicted_joints.iter().any(|v| !v.is_finite()) {
+        let believed = matches!(
+            setpoint.status(),
+            Some(SetpointStatus::Servo | SetpointStatus::OnTarget | SetpointStatus::OpenLoop)
+        );
+        if !believed
+            || setpoint.encoders_ns == 0
+            || setpoint.predicted_joints.iter().any(|v| !v.is_finite())
+        {
             return;
         }
         let read = self
@@ -78,18 +88,8 @@ mod tests {
 
     fn setpoint(encoders_ns: u64, predicted: [f64; 3]) -> JointSetpoint {
         JointSetpoint {
-            seq: 1,
-            source_seq: 0,
-            acquired_ns: 0,
-            registered_ns: 0,
             encoders_ns,
-            commanded_ns: encoders_ns,
-            joints: predicted,
-            predicted_joints: predicted,
-            target_scanner_mm: [0.0; 3],
-            predicted_tip_error_mm: 0.0,
-            target_id: 1,
-            status: 0,
+            ..JointSetpoint::to_joints(1, SetpointStatus::Servo, predicted, encoders_ns)
         }
     }
 
@@ -105,9 +105,21 @@ mod tests {
         let j = b.joints([3.0, 0.2, 5.0]);
         let want = [3.2, 0.21, 4.9];
         assert!((0..3).all(|i| (j[i] - want[i]).abs() < 1e-12), "{j:?}");
-        // A setpoint naming no reading kept, or none, leaves it.
+        // A setpoint naming no reading kept, or none, leaves it; so does a
+        // hold's, whose joints are the motors'.
         b.on_setpoint(&setpoint(99, [9.0; 3]));
         b.on_setpoint(&setpoint(0, [9.0; 3]));
+        for status in [
+            SetpointStatus::Holding,
+            SetpointStatus::DrivesOff,
+            SetpointStatus::DrivesOn,
+            SetpointStatus::Faulted,
+        ] {
+            b.on_setpoint(&JointSetpoint {
+                status: status as u32,
+                ..setpoint(11, [1.5, 0.1, 2.0])
+            });
+        }
         let again = b.joints([3.0, 0.2, 5.0]);
         assert!((0..3).all(|i| (again[i] - want[i]).abs() < 1e-12));
     }

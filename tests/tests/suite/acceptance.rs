@@ -159,7 +159,12 @@ fn fault_mid_motion(kind: &str, start_up_code: u16) {
         FAULT_LASTS_S
     };
     let spec = format!("{kind}:insertion@0+{lasts_s}");
-    let mut served = serve(&format!("fault-{kind}"), &["--fault", &spec]);
+    // A fault armed at 0 strikes at its joint's first motion: without the
+    // self-test that is the motion to the target, as these tests mean.
+    let mut served = serve(
+        &format!("fault-{kind}"),
+        &["--fault", &spec, "--no-start-up-test"],
+    );
     let mut client = suite(
         &served,
         &[&format!("fault:{kind}:insertion:{start_up_code}:{lasts_s}")],
@@ -213,14 +218,42 @@ fn fault_mid_motion(kind: &str, start_up_code: u16) {
 
 #[test]
 fn a_stall_mid_motion_is_detected_held_told_and_cleared_by_start_up() {
-    // The drives answer while the motor is still stalled: the next motion
-    // would stall again, and is caught again.
+    // Without the self-test the drives answer while the motor is still
+    // stalled: the next motion would stall again, and is caught again.
     fault_mid_motion("stall", 1);
 }
 
 #[test]
 fn a_frozen_encoder_mid_motion_is_detected_held_told_and_cleared_by_start_up() {
     fault_mid_motion("encoder-freeze", 1);
+}
+
+/// START_UP on drives with `fault` from the start: its self-test steps each
+/// joint, and answers 13 naming the one that does not follow.
+fn start_up_finds(fault: &str, named: &str) {
+    let mut served = serve(&format!("start-up-{fault}"), &["--fault", fault]);
+    let mut client = suite(&served, &[&format!("start_up:13:{named}")]);
+    let status = client.wait(Duration::from_secs(120));
+    served.run.interrupt_ok();
+    assert!(
+        status.success(),
+        "{fault}: the client failed:\n{}\n--- guidance:\n{}",
+        client.log_text(),
+        served.run.log_text()
+    );
+}
+
+#[test]
+fn start_up_finds_a_frozen_encoder_by_its_self_test_and_names_it() {
+    start_up_finds(
+        "encoder-freeze:insertion",
+        "insertion: encoder-freeze: START_UP's self-test",
+    );
+}
+
+#[test]
+fn start_up_finds_a_stalled_motor_by_its_self_test_and_names_it() {
+    start_up_finds("stall:rotation", "rotation: stall: START_UP's self-test");
 }
 
 #[test]

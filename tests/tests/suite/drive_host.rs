@@ -20,20 +20,12 @@ const CONFIG: &str = "[plant]\nmotor_lag_s = 3.0\n[faults]\ncommand_watchdog_ms 
 const STILL_MM: f64 = 0.0011;
 
 fn setpoint(seq: u64, status: SetpointStatus, translation_mm: f64) -> JointSetpoint {
-    JointSetpoint {
+    JointSetpoint::to_joints(
         seq,
-        source_seq: 0,
-        acquired_ns: 0,
-        registered_ns: 0,
-        encoders_ns: 0,
-        commanded_ns: shared_types::clock::monotonic_ns(),
-        joints: [translation_mm, 0.0, 0.0],
-        predicted_joints: [translation_mm, 0.0, 0.0],
-        target_scanner_mm: [0.0; 3],
-        predicted_tip_error_mm: 0.0,
-        target_id: 1,
-        status: status as u32,
-    }
+        status,
+        [translation_mm, 0.0, 0.0],
+        shared_types::clock::monotonic_ns(),
+    )
 }
 
 /// The encoders' newest translation (mm), after `wait`.

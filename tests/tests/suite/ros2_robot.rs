@@ -333,13 +333,19 @@ fn check(
     assert!(robot["commands"].as_u64().unwrap() >= 1);
 }
 
-/// The robot served to the ROS graph (`--ros2 --ros2-control`, no
-/// targets of its own): the robot itself sends a target and, once it moves,
-/// STOP. The report of that run.
-fn stopped_from_the_ros_graph(network: &OwnNetwork, robot: &Robot, d: &Path) -> serde_json::Value {
-    let s = d.join("served");
+/// The robot served to the ROS graph (`--ros2 --ros2-control`, no targets
+/// of its own) for `duration_s`, in `d`'s subdirectory `name`; 2 s after
+/// it is ready the robot is told to act by `trigger`. The run's directory.
+fn served_on_the_robot(
+    network: &OwnNetwork,
+    d: &Path,
+    name: &str,
+    trigger: &Path,
+    duration_s: u32,
+) -> PathBuf {
+    let s = d.join(name);
     std::fs::create_dir_all(&s).unwrap();
-    let prefix = integration_tests::unique_prefix("ros2-robot-stop");
+    let prefix = integration_tests::unique_prefix(&format!("ros2-robot-{name}"));
     let mut command = run_on_the_robot(
         network,
         &format!("igtl:127.0.0.1:{TRACKER_PORT}"),
@@ -347,38 +353,28 @@ fn stopped_from_the_ros_graph(network: &OwnNetwork, robot: &Robot, d: &Path) -> 
         &d.join("calibration.json"),
         (&s, &prefix),
     );
-    command.args(["--ros2", "--ros2-control", "--duration", "12"]);
+    command.args(["--ros2", "--ros2-control", "--duration"]);
+    command.arg(duration_s.to_string());
     let mut run = Proc::spawn(command, &s, "guidance");
     run.wait_for_file(&s.join("run/ros-ready"), Duration::from_secs(120));
     std::thread::sleep(Duration::from_secs(2));
-    std::fs::write(&robot.stop, "").unwrap();
-    run.wait_ok(Duration::from_secs(120));
-    integration_tests::assert_no_leftovers(&prefix);
-    serde_json::from_str(&std::fs::read_to_string(s.join("report.json")).unwrap()).unwrap()
-}
-
-/// The robot served to the ROS graph again; its driver restarts (a new DDS
-/// writer of its joint states), then the robot sends a target. The run's
-/// directory.
-fn restarted_under_the_ros_graph(network: &OwnNetwork, robot: &Robot, d: &Path) -> PathBuf {
-    let s = d.join("restarted");
-    std::fs::create_dir_all(&s).unwrap();
-    let prefix = integration_tests::unique_prefix("ros2-robot-restart");
-    let mut command = run_on_the_robot(
-        network,
-        &format!("igtl:127.0.0.1:{TRACKER_PORT}"),
-        &d.join("robot.toml"),
-        &d.join("calibration.json"),
-        (&s, &prefix),
-    );
-    command.args(["--ros2", "--ros2-control", "--duration", "10"]);
-    let mut run = Proc::spawn(command, &s, "guidance");
-    run.wait_for_file(&s.join("run/ros-ready"), Duration::from_secs(120));
-    std::thread::sleep(Duration::from_secs(2));
-    std::fs::write(&robot.restart, "").unwrap();
+    std::fs::write(trigger, "").unwrap();
     run.wait_ok(Duration::from_secs(120));
     integration_tests::assert_no_leftovers(&prefix);
     s
+}
+
+/// The robot itself sends a target and, once it moves, STOP. The report of
+/// that run.
+fn stopped_from_the_ros_graph(network: &OwnNetwork, robot: &Robot, d: &Path) -> serde_json::Value {
+    let s = served_on_the_robot(network, d, "served", &robot.stop, 12);
+    serde_json::from_str(&std::fs::read_to_string(s.join("report.json")).unwrap()).unwrap()
+}
+
+/// The robot's driver restarts (a new DDS writer of its joint states), then
+/// the robot sends a target. The run's directory.
+fn restarted_under_the_ros_graph(network: &OwnNetwork, robot: &Robot, d: &Path) -> PathBuf {
+    served_on_the_robot(network, d, "restarted", &robot.restart, 10)
 }
 
 /// A driver that restarted is told from one that paused: detected,
