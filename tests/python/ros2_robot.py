@@ -134,6 +134,7 @@ class Driver:
         self.joint = np.array(self.offset)
         self.commands = 0
         self.last_moved_by_command = None
+        self.stalled = None  # a motor that no longer follows its command
 
     def on_command(self, data, now):
         if len(data) == 3 and all(math.isfinite(v) for v in data):
@@ -144,7 +145,10 @@ class Driver:
 
     def step(self, dt):
         if self.command is not None:
+            held = None if self.stalled is None else self.motor[self.stalled]
             self.motor += (self.command - self.motor) * (1 - math.exp(-dt / MOTOR_LAG_S))
+            if held is not None:
+                self.motor[self.stalled] = held
         for k in range(3):
             half = self.backlash[k] / 2
             if self.motor[k] - self.output[k] > half:
@@ -203,7 +207,10 @@ def send_frame(server, acquired_s, markers, tip):
 
 class Stop:
     """A target sent over ROS 2, then STOP once the robot moves toward it;
-    how far the motors moved before, and after they came to rest."""
+    how far the motors moved before, and in the 3 s after they came to rest
+    (the runs after it move the robot again)."""
+
+    WATCHED_S = 3.0
 
     def __init__(self, spec, position, command):
         self.file = spec.get("stop_file")
@@ -211,7 +218,8 @@ class Stop:
         self.position, self.command = position, command
         self.state, self.motor0, self.settled = None, None, None
         self.moved_before = 0.0
-        self.last_motor, self.still_since = None, None
+        self.moved_after_rest = 0.0
+        self.last_motor, self.still_since, self.settled_at = None, None, None
 
     def step(self, now, motor):
         if self.state is None and self.file and os.path.exists(self.file):
@@ -227,7 +235,9 @@ class Stop:
             if np.abs(motor - self.last_motor).max() > 1e-6:
                 self.last_motor, self.still_since = motor.copy(), now
             elif now - self.still_since > 0.5:
-                self.state, self.settled = "settled", motor.copy()
+                self.state, self.settled, self.settled_at = "settled", motor.copy(), now
+        elif self.state == "settled" and now - self.settled_at <= self.WATCHED_S:
+            self.moved_after_rest = max(self.moved_after_rest, float(np.abs(motor - self.settled).max()))
 
     def result(self, motor):
         if self.state is None:
@@ -235,22 +245,24 @@ class Stop:
         return {
             "state": self.state,
             "moved_before": self.moved_before,
-            "moved_after_rest": None if self.settled is None else float(np.abs(motor - self.settled).max()),
+            "moved_after_rest": None if self.settled is None else self.moved_after_rest,
         }
 
 
 class Restart:
     """The driver restarted, as a new process does: its joint states from a
     new DDS writer, while the motors stand. Then a target over ROS 2 a
-    second later; how many commands came after the restart, and how far
-    the motors moved."""
+    second later; how many commands came in the 4 s after the restart, and
+    how far the motors moved then."""
+
+    WATCHED_S = 4.0
 
     def __init__(self, spec, position):
         self.file = spec.get("restart_file")
         self.joints = spec.get("stop_target_joints")
         self.position = position
         self.at, self.motor0, self.commands0, self.target_sent = None, None, None, False
-        self.moved = 0.0
+        self.moved, self.commands = 0.0, 0
 
     def due(self):
         return self.at is None and self.file and os.path.exists(self.file)
@@ -259,9 +271,10 @@ class Restart:
         self.at, self.motor0, self.commands0 = now, driver.motor.copy(), driver.commands
 
     def step(self, now, driver):
-        if self.at is None:
+        if self.at is None or now - self.at > self.WATCHED_S:
             return
         self.moved = max(self.moved, float(np.abs(driver.motor - self.motor0).max()))
+        self.commands = driver.commands - self.commands0
         if not self.target_sent and now - self.at > 1.0:
             x, y, z = (float(v) for v in tip_scanner(*self.joints) * 1e-3)
             self.position.write(pose_stamped("scanner", (x, y, z)))
@@ -272,9 +285,31 @@ class Restart:
             return None
         return {
             "target_sent": self.target_sent,
-            "commands_after": driver.commands - self.commands0,
+            "commands_after": self.commands,
             "moved_after": self.moved,
         }
+
+
+class Stall:
+    """The insertion's motor stops following its command for good, the
+    first time it is commanded 0.1 mm or more away once `stall_file`
+    exists: a stalled drive, which reads where it stands. When (monotonic
+    ns, this host's clock, as the loop's)."""
+
+    def __init__(self, spec, driver):
+        self.file = spec.get("stall_file")
+        self.k = driver.kinds.index("insertion")
+        self.at_ns = None
+
+    def step(self, driver):
+        if self.at_ns is not None or not self.file or driver.command is None:
+            return
+        if os.path.exists(self.file) and abs(driver.command[self.k] - driver.motor[self.k]) >= 0.0001:
+            self.at_ns = time.monotonic_ns()
+            driver.stalled = self.k
+
+    def result(self):
+        return None if self.at_ns is None else {"struck_ns": self.at_ns}
 
 
 def write_targets(path, joint_sets):
@@ -304,6 +339,7 @@ def main():
     desired_command = DataWriter(dp, Topic(dp, "rt/desired_command", String), qos=RELIABLE)
     stop = Stop(spec, desired_position, desired_command)
     restart = Restart(spec, desired_position)
+    stall = Stall(spec, driver)
     states_topic = Topic(dp, "rt" + spec["joint_states_topic"], JointState)
     states = DataWriter(dp, states_topic, qos=RELIABLE)
     told_stale = []  # what /diagnostics said of the drives while stale
@@ -396,6 +432,7 @@ def main():
             states = DataWriter(dp, states_topic, qos=RELIABLE)
             restart.restarted(now, driver)
         restart.step(now, driver)
+        stall.step(driver)
         for array in diagnostics.take(16):
             if isinstance(array, DiagnosticArray):
                 told_stale.extend(
@@ -412,6 +449,7 @@ def main():
         "drives_told_stale": told_stale,
         "stop": stop.result(driver.motor),
         "restart": restart.result(driver),
+        "stall": stall.result(),
         "truth": {
             "exit_angle_deg": EXIT_ANGLE_DEG,
             "scanner_from_robot": SCANNER_FROM_ROBOT.tolist(),

@@ -59,6 +59,7 @@ struct Robot {
     pause: PathBuf,
     stop: PathBuf,
     restart: PathBuf,
+    stall: PathBuf,
     targets: PathBuf,
 }
 
@@ -70,6 +71,7 @@ impl Robot {
         let targets = d.join("targets.csv");
         let stop = d.join("stop");
         let restart = d.join("restart");
+        let stall = d.join("stall");
         let spec = serde_json::json!({
             "port": TRACKER_PORT,
             "bind_all": bind_all,
@@ -88,6 +90,7 @@ impl Robot {
             "stop_file": path(&stop),
             "stop_target_joints": [30.0, -0.3, 75.0],
             "restart_file": path(&restart),
+            "stall_file": path(&stall),
             "targets_out": path(&targets),
             "target_joints": TARGET_JOINTS,
         });
@@ -104,6 +107,7 @@ impl Robot {
             pause,
             stop,
             restart,
+            stall,
             targets,
         }
     }
@@ -377,6 +381,62 @@ fn restarted_under_the_ros_graph(network: &OwnNetwork, robot: &Robot, d: &Path) 
     served_on_the_robot(network, d, "restarted", &robot.restart, 10)
 }
 
+/// The robot's targets once more; its insertion motor stalls in the first
+/// motion (for good: the last run on this robot). The run's directory.
+fn stalled_on_the_robot(network: &OwnNetwork, robot: &Robot, d: &Path) -> PathBuf {
+    let s = d.join("stalled");
+    std::fs::create_dir_all(&s).unwrap();
+    std::fs::write(&robot.stall, "").unwrap();
+    let prefix = integration_tests::unique_prefix("ros2-robot-stall");
+    let mut command = run_on_the_robot(
+        network,
+        &format!("igtl:127.0.0.1:{TRACKER_PORT}"),
+        &d.join("robot.toml"),
+        &d.join("calibration.json"),
+        (&s, &prefix),
+    );
+    command.args(["--targets", &path(&robot.targets)]);
+    let mut run = Proc::spawn(command, &s, "guidance");
+    run.wait_ok(Duration::from_secs(240));
+    integration_tests::assert_no_leftovers(&prefix);
+    s
+}
+
+/// A stalled motor on the ros2_control robot is found by the same rule as
+/// on the plant, within the same bound, and held.
+fn check_the_stall(stalled: &Path, seen: &serde_json::Value) {
+    let text = std::fs::read_to_string(stalled.join("run/controller.stats.json")).unwrap();
+    let controller: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let detected = &controller["extra"]["faults"][0];
+    assert_eq!(
+        (&detected["kind"], &detected["joint"]),
+        (&"stall".into(), &"insertion".into()),
+        "{}; the robot: {}; the report: {}",
+        controller["extra"]["faults"],
+        seen["stall"],
+        std::fs::read_to_string(stalled.join("report.json")).unwrap_or_default()
+    );
+    let struck_ns = seen["stall"]["struck_ns"]
+        .as_u64()
+        .expect("the robot stalled");
+    let after_ms = (detected["detected_ns"].as_u64().unwrap() as f64 - struck_ns as f64) / 1e6;
+    assert!(
+        (0.0..=1250.0).contains(&after_ms),
+        "detected {after_ms:.1} ms after it stalled"
+    );
+    assert_eq!(
+        controller["extra"]["setpoints_while_faulted_not_held"], 0,
+        "{}",
+        controller["extra"]
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(stalled.join("report.json")).unwrap())
+            .unwrap();
+    let first = integration_tests::target(&report, 1);
+    assert_eq!(first["converged"], false, "{first}");
+    eprintln!("stall: detected {after_ms:.1} ms after the robot's motor stalled");
+}
+
 /// A driver that restarted is told from one that paused: detected,
 /// counted, a fault to the navigation, and no command reaches it after.
 fn check_the_restart(restarted: &Path, seen: &serde_json::Value) {
@@ -414,9 +474,11 @@ fn a_ros2_control_robot_is_calibrated_and_brought_onto_every_reachable_target() 
     let (report, calibration) = calibrate_and_run(&network, &robot, d, "127.0.0.1", &[]);
     let served = stopped_from_the_ros_graph(&network, &robot, d);
     let restarted = restarted_under_the_ros_graph(&network, &robot, d);
+    let stalled = stalled_on_the_robot(&network, &robot, d);
     let seen = robot.finish(d);
     check(d, &report, &calibration, &seen);
     check_the_restart(&restarted, &seen);
+    check_the_stall(&stalled, &seen);
     // STOP mid-motion: the robot had moved, came to rest, and moved no
     // more; the target it was sent to did not converge.
     let stop = &seen["stop"];
