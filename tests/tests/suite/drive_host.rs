@@ -98,7 +98,12 @@ fn the_plants_drives_keep_the_hosts_order_latch_and_watchdog() {
     // EMERGENCY: it stops where it is, and a motion after it is refused.
     send(setpoint(11, SetpointStatus::DrivesOff, 0.0));
     let (still, off_at) = standing(&mut readings, Duration::from_millis(300));
-    assert!(still && off_at > home + 0.5 && off_at < 19.0, "{off_at}");
+    // It had moved (the half millimetre waited for, to the encoders'
+    // resolution: the EMERGENCY may land at once) and stopped far short.
+    assert!(
+        still && off_at >= home + 0.5 - STILL_MM && off_at < 19.0,
+        "{off_at}"
+    );
     send(setpoint(12, SetpointStatus::Servo, -20.0));
     let (still, at) = standing(&mut readings, Duration::from_millis(300));
     assert!(
@@ -110,8 +115,14 @@ fn the_plants_drives_keep_the_hosts_order_latch_and_watchdog() {
     // watchdog holds it where the motor is, far short of its command.
     send(setpoint(13, SetpointStatus::DrivesOn, off_at));
     send(setpoint(14, SetpointStatus::Servo, 40.0));
-    let moving = translation_after(&mut readings, Duration::from_millis(100));
-    assert!(moving > off_at, "{moving} from {off_at}");
+    let start = Instant::now();
+    while translation_after(&mut readings, Duration::ZERO) <= off_at + STILL_MM {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "not switched on again:\n{}",
+            feed.log_text()
+        );
+    }
     std::thread::sleep(Duration::from_millis(1500));
     let (still, held_at) = standing(&mut readings, Duration::from_millis(500));
     assert!(still && held_at < 30.0, "{held_at}");
