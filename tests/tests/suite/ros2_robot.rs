@@ -337,6 +337,22 @@ fn check(
     assert!(robot["commands"].as_u64().unwrap() >= 1);
 }
 
+/// `guidance run --robot ros2` with the calibration the test made in `d`,
+/// its tracker on the robot's host, its run under `dir`.
+fn calibrated_run_on_the_robot(
+    network: &OwnNetwork,
+    d: &Path,
+    (dir, prefix): (&Path, &str),
+) -> std::process::Command {
+    run_on_the_robot(
+        network,
+        &format!("igtl:127.0.0.1:{TRACKER_PORT}"),
+        &d.join("robot.toml"),
+        &d.join("calibration.json"),
+        (dir, prefix),
+    )
+}
+
 /// The robot served to the ROS graph (`--ros2 --ros2-control`, no targets
 /// of its own) for `duration_s`, in `d`'s subdirectory `name`; 2 s after
 /// it is ready the robot is told to act by `trigger`. The run's directory.
@@ -350,13 +366,7 @@ fn served_on_the_robot(
     let s = d.join(name);
     std::fs::create_dir_all(&s).unwrap();
     let prefix = integration_tests::unique_prefix(&format!("ros2-robot-{name}"));
-    let mut command = run_on_the_robot(
-        network,
-        &format!("igtl:127.0.0.1:{TRACKER_PORT}"),
-        &d.join("robot.toml"),
-        &d.join("calibration.json"),
-        (&s, &prefix),
-    );
+    let mut command = calibrated_run_on_the_robot(network, d, (&s, &prefix));
     command.args(["--ros2", "--ros2-control", "--duration"]);
     command.arg(duration_s.to_string());
     let mut run = Proc::spawn(command, &s, "guidance");
@@ -388,13 +398,7 @@ fn stalled_on_the_robot(network: &OwnNetwork, robot: &Robot, d: &Path) -> PathBu
     std::fs::create_dir_all(&s).unwrap();
     std::fs::write(&robot.stall, "").unwrap();
     let prefix = integration_tests::unique_prefix("ros2-robot-stall");
-    let mut command = run_on_the_robot(
-        network,
-        &format!("igtl:127.0.0.1:{TRACKER_PORT}"),
-        &d.join("robot.toml"),
-        &d.join("calibration.json"),
-        (&s, &prefix),
-    );
+    let mut command = calibrated_run_on_the_robot(network, d, (&s, &prefix));
     command.args(["--targets", &path(&robot.targets)]);
     let mut run = Proc::spawn(command, &s, "guidance");
     run.wait_ok(Duration::from_secs(240));
