@@ -71,7 +71,8 @@ impl From<&robot_model::FaultsConfig> for HostConfig {
 pub struct HostCounts {
     /// The setpoints: written (`processed`), overtaken in the same batch
     /// (`superseded`), refused by reason (`not_newer`, `drives_off`,
-    /// `unknown_status`), and the gaps in their sequence (`lost`).
+    /// `driver_restarted`, `unknown_status`), and the gaps in their
+    /// sequence (`lost`).
     pub setpoints: SampleCounts,
     /// New commanders, whose sequence started again.
     pub commander_restarts: u64,

@@ -434,17 +434,15 @@ impl Controller {
     pub fn step(&mut self, now_ns: u64) -> Option<Command> {
         let pose = self.pending.take();
         let dt_ns = self.step_time(now_ns);
-        if let Some(d) = self
-            .monitor
-            .check(self.motor_command(), now_ns)
-            .filter(|_| self.self_test.is_none())
-        {
-            self.trip(d);
+        // START_UP's self-test is the drives' check while it runs.
+        if self.self_test.is_none() {
+            if let Some(d) = self.monitor.check(self.motor_command(), now_ns) {
+                self.trip(d);
+            }
         }
         if let Some(hold) = self.answer_start_up_when_read(now_ns) {
             return Some(hold);
         }
-        // START_UP's self-test is the drives' check while it runs.
         if let Some(test) = self.self_test_step(now_ns) {
             return test;
         }

@@ -70,9 +70,21 @@ impl Controller {
             .newest()
             .map(|r| joints_of(r.joints))
             .or(self.command)?;
+        Some(self.stand_at(joints, status, spec))
+    }
+
+    /// One setpoint of `status` commanding the motors to stand at `joints`
+    /// (a hold, a switch, a self-test's step), for `spec` or, with none,
+    /// for the tip there; it is the command in force from now.
+    pub(super) fn stand_at(
+        &mut self,
+        joints: robot_model::Joints,
+        status: SetpointStatus,
+        spec: Option<TargetSpec>,
+    ) -> Command {
         self.command = Some(joints);
         self.last_sent = Some((joints, status));
-        Some(Command {
+        Command {
             joints,
             status,
             target: spec.unwrap_or(TargetSpec {
@@ -82,6 +94,6 @@ impl Controller {
             }),
             predicted_tip_error_mm: f64::NAN,
             predicted: joints,
-        })
+        }
     }
 }

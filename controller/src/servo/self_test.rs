@@ -8,10 +8,8 @@
 
 use shared_types::wire::{DriveFault, DriveState, SetpointStatus};
 
-#[cfg(test)]
-use super::Options;
 use super::drives::DriveNews;
-use super::{Command, Controller, TargetSpec, joint_array, joints_of};
+use super::{Command, Controller, joint_array, joints_of};
 use crate::faults::Detected;
 
 /// A self-test under way.
@@ -206,20 +204,7 @@ impl Controller {
     }
 
     fn self_test_command(&mut self, joints: [f64; 3], status: SetpointStatus) -> Command {
-        let joints = joints_of(joints);
-        self.command = Some(joints);
-        self.last_sent = Some((joints, status));
-        Command {
-            joints,
-            status,
-            target: TargetSpec {
-                id: 0,
-                robot_mm: self.robot.tip(&joints),
-                scanner_mm: nalgebra::Point3::origin(),
-            },
-            predicted_tip_error_mm: f64::NAN,
-            predicted: joints,
-        }
+        self.stand_at(joints_of(joints), status, None)
     }
 
     /// Whether a self-test is under way.
@@ -230,6 +215,7 @@ impl Controller {
 
 #[cfg(test)]
 mod tests {
+    use super::super::Options;
     use super::super::stop_tests::{Ideal, far};
     use super::*;
     use shared_types::wire::DriveState;

@@ -75,6 +75,22 @@ fn suite(served: &Served, tests: &[&str]) -> Proc {
     python_peer("brp_acceptance.py", &args, served.dir.path(), "suite")
 }
 
+/// Runs the client's `tests` against `served` (at most `timeout`), then
+/// ends the run; the client must have passed (`what` failed, with both
+/// logs, if not). The client's log.
+fn suite_passes(served: &mut Served, tests: &[&str], timeout: Duration, what: &str) -> String {
+    let mut client = suite(served, tests);
+    let status = client.wait(timeout);
+    served.run.interrupt_ok();
+    assert!(
+        status.success(),
+        "{what} failed:\n{}\n--- guidance:\n{}",
+        client.log_text(),
+        served.run.log_text()
+    );
+    client.log_text()
+}
+
 #[test]
 fn the_acceptance_suite_passes_as_it_reads_and_a_viewer_gets_the_streams_meanwhile() {
     let mut served = serve("acceptance", &[]);
@@ -129,16 +145,8 @@ fn the_acceptance_suite_passes_as_it_reads_and_a_viewer_gets_the_streams_meanwhi
 #[test]
 fn test_2_start_up_on_drives_that_are_not_ready_is_not_ready() {
     let mut served = serve("acceptance-2", &["--fault", "not-ready"]);
-    let mut client = suite(&served, &["2"]);
-    let status = client.wait(Duration::from_secs(120));
-    served.run.interrupt_ok();
-    assert!(
-        status.success(),
-        "test 2 failed:\n{}\n--- guidance:\n{}",
-        client.log_text(),
-        served.run.log_text()
-    );
-    assert!(client.log_text().contains("test 2: SUCCESS"));
+    let log = suite_passes(&mut served, &["2"], Duration::from_secs(120), "test 2");
+    assert!(log.contains("test 2: SUCCESS"));
 }
 
 /// How long a fault that START_UP cannot clear lasts (s): the first
@@ -165,17 +173,11 @@ fn fault_mid_motion(kind: &str, start_up_code: u16) {
         &format!("fault-{kind}"),
         &["--fault", &spec, "--no-start-up-test"],
     );
-    let mut client = suite(
-        &served,
+    suite_passes(
+        &mut served,
         &[&format!("fault:{kind}:insertion:{start_up_code}:{lasts_s}")],
-    );
-    let status = client.wait(Duration::from_secs(120));
-    served.run.interrupt_ok();
-    assert!(
-        status.success(),
-        "{kind}: the client failed:\n{}\n--- guidance:\n{}",
-        client.log_text(),
-        served.run.log_text()
+        Duration::from_secs(120),
+        &format!("{kind}: the client"),
     );
     let run_dir = served.dir.path().join("run");
     let read = |name: &str| -> serde_json::Value {
@@ -232,14 +234,11 @@ fn a_frozen_encoder_mid_motion_is_detected_held_told_and_cleared_by_start_up() {
 /// joint, and answers 13 naming the one that does not follow.
 fn start_up_finds(fault: &str, named: &str) {
     let mut served = serve(&format!("start-up-{fault}"), &["--fault", fault]);
-    let mut client = suite(&served, &[&format!("start_up:13:{named}")]);
-    let status = client.wait(Duration::from_secs(120));
-    served.run.interrupt_ok();
-    assert!(
-        status.success(),
-        "{fault}: the client failed:\n{}\n--- guidance:\n{}",
-        client.log_text(),
-        served.run.log_text()
+    suite_passes(
+        &mut served,
+        &[&format!("start_up:13:{named}")],
+        Duration::from_secs(120),
+        &format!("{fault}: the client"),
     );
 }
 
@@ -280,14 +279,11 @@ fn drives_going_not_ready_mid_motion_are_detected_held_told_and_cleared_by_start
 fn ten_stops_at_speed_each_brake_within_the_braking_distance_and_nothing_comes_back() {
     let mut served = serve("acceptance-stops", &[]);
     // Between the suite's two targets, far apart (see ZFRAME_IN_FRONT).
-    let mut client = suite(&served, &["stops:10:20:40:50"]);
-    let status = client.wait(Duration::from_secs(400));
-    served.run.interrupt_ok();
-    assert!(
-        status.success(),
-        "the stops failed:\n{}\n--- guidance:\n{}",
-        client.log_text(),
-        served.run.log_text()
+    suite_passes(
+        &mut served,
+        &["stops:10:20:40:50"],
+        Duration::from_secs(400),
+        "the stops",
     );
     let plant: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(served.dir.path().join("run/tracker-feed.stats.json")).unwrap(),
