@@ -76,32 +76,52 @@ pub enum TransmissionsError {
     #[error("not JSON: {0}")]
     Json(String),
     /// A transmission with a field missing or of the wrong kind.
-    #[error("estimate.transmissions: {0}")]
-    Field(String),
-    /// JSON, but not what `registration temporal-calibrate --json` writes.
+    #[error("{key}: {message}")]
+    Field {
+        /// Where the list is (`estimate.transmissions`, `timing.transmissions`).
+        key: &'static str,
+        /// What is wrong.
+        message: String,
+    },
+    /// JSON, but neither file that holds transmissions.
     #[error(
-        "no `estimate.transmissions` (expected the output of `registration temporal-calibrate --json`)"
+        "no `estimate.transmissions` or `timing.transmissions` (expected the output of \
+         `registration temporal-calibrate --json`, or a calibration `guidance calibrate` measured)"
     )]
     Missing,
     /// A transmission no drive has.
-    #[error("estimate.transmissions")]
-    Invalid(#[from] robot_model::TransmissionError),
+    #[error("{key}")]
+    Invalid {
+        /// Where the list is.
+        key: &'static str,
+        /// What is wrong.
+        #[source]
+        error: robot_model::TransmissionError,
+    },
 }
 
 /// Each drive's transmission, by joint, from what `registration
-/// temporal-calibrate --json` printed.
+/// temporal-calibrate --json` printed (`estimate.transmissions`) or from a
+/// calibration file whose timing was measured (`timing.transmissions`).
 pub fn transmissions_from_json(
     text: &str,
 ) -> Result<[Option<robot_model::Transmission>; 3], TransmissionsError> {
     let value: serde_json::Value =
         serde_json::from_str(text).map_err(|e| TransmissionsError::Json(e.to_string()))?;
-    let list = value
-        .get("estimate")
-        .and_then(|e| e.get("transmissions"))
-        .ok_or(TransmissionsError::Missing)?;
-    let list: Vec<robot_model::Transmission> = serde_json::from_value(list.clone())
-        .map_err(|e| TransmissionsError::Field(e.to_string()))?;
-    Ok(robot_model::transmissions_by_joint(&list)?)
+    let (key, list) = [
+        ("estimate", "estimate.transmissions"),
+        ("timing", "timing.transmissions"),
+    ]
+    .into_iter()
+    .find_map(|(section, key)| Some((key, value.get(section)?.get("transmissions")?)))
+    .ok_or(TransmissionsError::Missing)?;
+    let list: Vec<robot_model::Transmission> =
+        serde_json::from_value(list.clone()).map_err(|e| TransmissionsError::Field {
+            key,
+            message: e.to_string(),
+        })?;
+    robot_model::transmissions_by_joint(&list)
+        .map_err(|error| TransmissionsError::Invalid { key, error })
 }
 
 /// A transmissions file refused, named.
@@ -188,6 +208,15 @@ mod transmissions_tests {
         assert!(e.to_string().contains("line 1"), "{e}");
         let e = transmissions_from_json(r#"{"delay_ms": 3}"#).unwrap_err();
         assert!(matches!(e, TransmissionsError::Missing), "{e}");
+        // A calibration that holds them.
+        let calibrated = good.replace("\"estimate\"", "\"timing\"");
+        assert_eq!(transmissions_from_json(&calibrated).unwrap(), t);
+        let e = transmissions_from_json(&calibrated.replace("\"scale\": 0.986", "\"scale\": -1"));
+        assert!(
+            e.unwrap_err()
+                .to_string()
+                .starts_with("timing.transmissions")
+        );
         let e = transmissions_from_json(&good.replace("\"scale\": 0.986", "\"scale\": -1"));
         let e = e.unwrap_err();
         let chain = format!("{e}: {}", std::error::Error::source(&e).unwrap());

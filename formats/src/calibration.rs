@@ -39,6 +39,26 @@ pub struct Calibration {
     pub marker_model_mm: Vec<Point3<f64>>,
     /// Fit quality; absent for ground truth.
     pub quality: Option<CalibrationQuality>,
+    /// The tracker's delay and the drives' transmissions, where a temporal
+    /// calibration measured them (`guidance calibrate` does): a real
+    /// robot's run takes both from here.
+    pub timing: Option<TrackingTiming>,
+}
+
+/// What temporal calibration measured of a robot and its tracker: how late
+/// a tracked sample is against the encoders' clock, and how each joint
+/// follows its motor.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrackingTiming {
+    /// How long before its arrival a tracked sample was acquired (ms).
+    pub delay_ms: f64,
+    /// Its standard error (ms).
+    pub delay_sigma_ms: f64,
+    /// The joints' lag behind their motors (ms).
+    pub lag_ms: f64,
+    /// Each drive's transmission (encoder to joint), as measured.
+    pub transmissions: Vec<robot_model::Transmission>,
 }
 
 /// Every quality figure of a calibration.
@@ -133,6 +153,8 @@ struct CalibrationJson {
     marker_model_mm: Vec<[f64; 3]>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     quality: Option<CalibrationQuality>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    timing: Option<TrackingTiming>,
 }
 
 impl Calibration {
@@ -155,6 +177,7 @@ impl Calibration {
                 .map(|p| [p.x, p.y, p.z])
                 .collect(),
             quality: self.quality.clone(),
+            timing: self.timing.clone(),
         };
         let mut text = serde_json::to_string_pretty(&file).expect("calibration serialises");
         text.push('\n');
@@ -244,14 +267,45 @@ impl Calibration {
             .map(|p| Point3::from(*p))
             .collect();
         check_model_frame(&marker_model_mm).map_err(|r| invalid("marker_model_mm", r))?;
+        if let Some(t) = &file.timing {
+            check_timing(t).map_err(|(field, r)| invalid(field, r))?;
+        }
         Ok(Self {
             scanner_from_robot,
             robot_from_marker_home,
             exit_angle_rad: a.to_radians(),
             marker_model_mm,
             quality: file.quality,
+            timing: file.timing,
         })
     }
+}
+
+/// The longest tracking delay a calibration may hold (ms), as
+/// `registration temporal-calibrate` searches.
+const MAX_TRACKING_DELAY_MS: f64 = 10_000.0;
+
+/// A measured timing is finite, its delay one a tracker can have, and its
+/// transmissions each a drive's.
+fn check_timing(t: &TrackingTiming) -> Result<(), (&'static str, String)> {
+    let d = t.delay_ms;
+    if !(d.is_finite() && (-MAX_TRACKING_DELAY_MS..=MAX_TRACKING_DELAY_MS).contains(&d)) {
+        return Err((
+            "timing.delay_ms",
+            format!("{d} is outside ±{MAX_TRACKING_DELAY_MS} ms"),
+        ));
+    }
+    for (field, v) in [
+        ("timing.delay_sigma_ms", t.delay_sigma_ms),
+        ("timing.lag_ms", t.lag_ms),
+    ] {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err((field, format!("{v}: expected a finite time ≥ 0 ms")));
+        }
+    }
+    robot_model::transmissions_by_joint(&t.transmissions)
+        .map_err(|e| ("timing.transmissions", e.to_string()))?;
+    Ok(())
 }
 
 /// The model's own three-point frame must be the identity: the centroid of
@@ -333,6 +387,7 @@ mod tests {
                 Point3::new(1.0, 2.0, 8.0),
             ],
             quality: None,
+            timing: None,
         }
     }
 
@@ -382,6 +437,47 @@ mod tests {
             serde_json::json!([[-1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]),
         );
         assert!(error(&text).contains("`robot_from_marker_home`: rotation part is a reflection"));
+    }
+
+    #[test]
+    fn a_measured_timing_round_trips_and_a_bad_one_is_named() {
+        let timing = TrackingTiming {
+            delay_ms: 151.2,
+            delay_sigma_ms: 0.8,
+            lag_ms: 29.0,
+            transmissions: vec![robot_model::Transmission {
+                joint: robot_model::Joint::Rotation,
+                scale: 0.985,
+                scale_sigma: 0.001,
+                offset: -0.4,
+                offset_sigma: 0.02,
+                scale_offset_correlation: Some(-0.3),
+                backlash: Some(0.2),
+                backlash_sigma: Some(0.01),
+            }],
+        };
+        let c = Calibration {
+            timing: Some(timing.clone()),
+            ..sample()
+        };
+        let back = Calibration::from_json(&c.to_json(), "c.json").unwrap();
+        assert_eq!(back.timing, Some(timing));
+        assert!(!sample().to_json().contains("timing"));
+
+        let mut v: serde_json::Value = serde_json::from_str(&c.to_json()).unwrap();
+        v["timing"]["delay_ms"] = serde_json::json!(-20000.0);
+        let text = error(&v.to_string());
+        assert!(
+            text.starts_with("cal.json: field `timing.delay_ms`: -20000 is outside"),
+            "{text}"
+        );
+        v["timing"]["delay_ms"] = serde_json::json!(150.0);
+        v["timing"]["transmissions"][0]["scale"] = serde_json::json!(0.0);
+        let text = error(&v.to_string());
+        assert!(
+            text.contains("field `timing.transmissions`: rotation: scale = 0"),
+            "{text}"
+        );
     }
 
     #[test]

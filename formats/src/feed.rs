@@ -424,6 +424,21 @@ pub fn read_feed(
     Ok((layout, samples))
 }
 
+/// Writes `samples` to a new feed file at `path` in `layout`.
+pub fn write_feed_file(
+    path: &std::path::Path,
+    layout: FeedLayout,
+    samples: &[FeedSample],
+) -> Result<(), FeedWriteError> {
+    let file = std::fs::File::create(path)?;
+    let mut writer = FeedWriter::new(std::io::BufWriter::new(file), layout)?;
+    for s in samples {
+        writer.write(s)?;
+    }
+    writer.finish()?;
+    Ok(())
+}
+
 /// Reads the whole feed file at `path`; errors name the path.
 pub fn read_feed_file(path: &std::path::Path) -> Result<(FeedLayout, Vec<FeedSample>), FeedError> {
     let (file, name) = open_named(path)?;

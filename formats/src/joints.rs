@@ -152,6 +152,17 @@ pub fn read_joints_file(path: &std::path::Path) -> Result<Vec<JointRow>, FeedErr
     read_joints(file, &name)
 }
 
+/// Writes `rows` to a new joint-state file at `path`.
+pub fn write_joints_file(path: &std::path::Path, rows: &[JointRow]) -> std::io::Result<()> {
+    let file = std::fs::File::create(path)?;
+    let mut writer = JointsWriter::new(std::io::BufWriter::new(file))?;
+    for row in rows {
+        writer.write(row)?;
+    }
+    writer.finish()?;
+    Ok(())
+}
+
 /// Writes joint-state rows as CSV.
 pub struct JointsWriter<W: Write> {
     out: W,

@@ -1,23 +1,40 @@
 //! `guidance calibrate --robot ros2`: a real robot calibrated through the
 //! loop's own processes. The ROS bridge links the robot's ros2_control
 //! driver (`--robot`), `tracker-feed igtl` brings the markers and the tip;
-//! the launcher drives the planned motions (`registration::motion`: rotation
-//! sweeps at several translations, the needle inserted at home) as
-//! setpoints, files each marker sample acquired in a window (by its arrival
-//! less the tracker's delay) as a sweep or needle feed file, and runs
-//! `registration calibrate` on them.
+//! the launcher drives the planned motions as setpoints and records what
+//! the tracker and the encoders saw:
+//!
+//! - the spatial motions (`registration::motion`: rotation sweeps at several
+//!   translations, the needle inserted at home), each marker sample filed
+//!   by its acquisition (its arrival less the tracker's delay) as a sweep
+//!   or needle feed file, for `registration calibrate`;
+//! - then every joint stepping about the workspace's middle
+//!   (`tracker_feed::temporal::Steps`, the motion the simulated robot's
+//!   temporal calibration records), for `registration temporal-calibrate`:
+//!   the tracker's delay and each drive's transmission.
+//!
+//! The two fits need each other (the sweeps are filed by the delay, the
+//! steps are read through the calibration), so they take turns on the one
+//! recording until the delay no longer moves. The calibration file holds
+//! the delay and the transmissions (`timing`); `guidance run` takes both
+//! from it.
 
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
-use formats::feed::{FeedLayout, FeedSample, FeedWriter, RecordedJoints};
+use formats::calibration::Calibration;
+use formats::feed::{FeedLayout, FeedSample, RecordedJoints, write_feed_file};
+use formats::joints::{JointRow, write_joints_file};
 use guidance::supervisor::{Binaries, Supervisor};
+use rand::SeedableRng;
 use registration::motion::{CalibrationMotion, MotionOptions, WindowRole};
+use registration::temporal::DelayEstimate;
 use robot_model::RobotConfig;
 use shared_types::clock::monotonic_ns;
 use shared_types::wire::{JointSetpoint, JointState, MarkerSample, SetpointStatus};
+use tracker_feed::temporal::Steps;
 use transport::link::Source;
 use transport::placement::{Placement, WaitChoice};
 use transport::services::{
@@ -45,10 +62,22 @@ pub struct CalibrateArgs {
     /// --out` writes it).
     #[arg(long)]
     out: PathBuf,
-    /// The tracker's latency (ms): a sample's acquisition is its arrival
-    /// less this.
+    /// The tracker's latency (ms), when it is not measured (`--steps-s
+    /// 0`): a sample's acquisition is its arrival less this.
     #[arg(long, value_name = "MS")]
-    tracking_delay_ms: f64,
+    tracking_delay_ms: Option<f64>,
+    /// How long every joint steps, after the spatial motions, for the
+    /// tracker's delay and the drives' transmissions (s); 0: neither is
+    /// measured, and --tracking-delay-ms says the delay.
+    #[arg(long, value_name = "S", default_value_t = 40.0)]
+    steps_s: f64,
+    /// The largest step from the workspace's middle (mm for translation
+    /// and insertion, ° for rotation); smaller where the range is.
+    #[arg(long, value_name = "MM_OR_DEG", default_value_t = 10.0)]
+    step_size: f64,
+    /// Seeds the steps' random places and times.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
     /// Rotation sweeps, spread over the translation range.
     #[arg(long, default_value_t = 3)]
     sweeps: usize,
@@ -89,6 +118,19 @@ pub struct CalibrateArgs {
 const FOLLOWING_TOLERANCE: f64 = 2.0;
 /// How often the setpoint is sent while the plan runs.
 const SETPOINT_PERIOD: Duration = Duration::from_millis(10);
+/// How long samples are still taken after the spatial motion ends, for
+/// those acquired in its last window and not yet arrived (s), beyond a
+/// delay given.
+const ARRIVAL_TAIL_S: f64 = 1.0;
+/// The shortest and longest rest at each step's place (s): as the
+/// simulated robot's.
+const STEP_DWELL_S: [f64; 2] = [0.3, 0.9];
+/// The rest at the steps' centre before they begin (s).
+const STEP_SETTLE_S: f64 = 1.0;
+/// The fits take turns until the delay moves less than this (ms)…
+const DELAY_SETTLED_MS: f64 = 0.5;
+/// … or this many times.
+const MAX_ROUNDS: usize = 4;
 
 pub fn calibrate(args: &CalibrateArgs) -> Result<()> {
     if args.robot != RobotKind::Ros2 {
@@ -96,14 +138,9 @@ pub fn calibrate(args: &CalibrateArgs) -> Result<()> {
             "--robot sim: the simulated robot is calibrated by `guidance run`; calibrate a real one with --robot ros2"
         );
     }
+    check_timing_flags(args)?;
     let config = RobotConfig::read_file(Some(&args.config))?;
     live_robot::check(&config, Some(&args.tracker), Some(&args.config))?;
-    if !(args.tracking_delay_ms.is_finite() && (0.0..=5000.0).contains(&args.tracking_delay_ms)) {
-        bail!(
-            "--tracking-delay-ms {}: a tracker's delay lies in 0 … 5000 ms",
-            args.tracking_delay_ms
-        );
-    }
     let options = MotionOptions {
         sweeps: args.sweeps,
         depths: args.depths,
@@ -144,6 +181,29 @@ pub fn calibrate(args: &CalibrateArgs) -> Result<()> {
     outcome
 }
 
+/// The tracker's delay is measured by the steps or given, never both.
+fn check_timing_flags(args: &CalibrateArgs) -> Result<()> {
+    if !(args.steps_s.is_finite() && args.steps_s >= 0.0) {
+        bail!("--steps-s {}: expected a time ≥ 0 s", args.steps_s);
+    }
+    if !(args.step_size.is_finite() && args.step_size > 0.0) {
+        bail!("--step-size {}: expected a size > 0", args.step_size);
+    }
+    match args.tracking_delay_ms {
+        Some(ms) if args.steps_s > 0.0 => bail!(
+            "--tracking-delay-ms {ms}: the steps measure the tracker's delay; give it only with --steps-s 0"
+        ),
+        None if args.steps_s == 0.0 => {
+            bail!("--steps-s 0 measures no delay: give the tracker's with --tracking-delay-ms")
+        }
+        Some(ms) if !(ms.is_finite() && (0.0..=5000.0).contains(&ms)) => {
+            bail!("--tracking-delay-ms {ms}: a tracker's delay lies in 0 … 5000 ms")
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
 fn record_and_calibrate(
     args: &CalibrateArgs,
     config: &RobotConfig,
@@ -157,6 +217,7 @@ fn record_and_calibrate(
     let link = IoxLink::on(node.clone(), WaitMode::Block);
     let mut ports = Ports {
         setpoints: Outbox::open(&node, &services.setpoints())?,
+        seq: 0,
         markers: link.polled(&services.markers())?,
         joint_states: link.polled(&services.joint_states())?,
     };
@@ -167,7 +228,7 @@ fn record_and_calibrate(
         WaitChoice::Block,
         Placement::None,
     );
-    let recorded = (|| {
+    let recorded = (|| -> Result<(Swept, Option<Stepped>)> {
         let interrupted = || terminating(&node);
         let mut bridge = vec!["--config".to_string(), args.config.display().to_string()];
         bridge.push("--robot".into());
@@ -184,33 +245,44 @@ fn record_and_calibrate(
             options.depths,
             motion.duration_s()
         );
-        drive(&motion, &mut ports, &node, args.tracking_delay_ms)
+        let tail_s = ARRIVAL_TAIL_S + args.tracking_delay_ms.unwrap_or(0.0) * 1e-3;
+        let swept = drive(motion, &mut ports, &node, tail_s)?;
+        let stepped = if args.steps_s > 0.0 {
+            let speed = [
+                options.max_speed_mm_s * options.speed_share,
+                (options.max_speed_deg_s * options.speed_share).to_radians(),
+                options.max_speed_mm_s * options.speed_share,
+            ];
+            let steps =
+                Steps::about_the_middle(workspace, [args.step_size; 3], STEP_DWELL_S, Some(speed))
+                    .starting_at(swept.last_setpoint, STEP_SETTLE_S);
+            eprintln!(
+                "guidance: stepping every joint for {:.0} s: the tracker's delay and the drives' transmissions",
+                args.steps_s
+            );
+            Some(step(steps, args, &mut ports, &node)?)
+        } else {
+            None
+        };
+        Ok((swept, stepped))
     })();
     children.stop_in_order(
         &["tracker-feed", "ros-bridge"],
         Duration::from_secs(5),
         || {},
     );
-    let recording = recorded?;
-    let files = recording.write(dir, config.tracker.markers.len())?;
-    let mut calibrate = vec!["calibrate".to_string()];
-    for s in &files.sweeps {
-        calibrate.extend(["--sweep".into(), s.display().to_string()]);
-    }
-    calibrate.extend([
-        "--needle".into(),
-        files.needle.display().to_string(),
-        "--out".into(),
-        args.out.display().to_string(),
-    ]);
-    let summary = binaries.run_to_end("registration", &calibrate)?;
-    print!("{}", String::from_utf8_lossy(&summary));
+    let (swept, stepped) = recorded?;
+    let markers = config.tracker.markers.len();
+    let stepped = stepped.map(|s| s.write(dir, markers)).transpose()?;
+    fit(args, &binaries, (dir, markers), &swept, stepped.as_ref())?;
     eprintln!("guidance: calibration written to {}", args.out.display());
     Ok(())
 }
 
 struct Ports {
     setpoints: Outbox<JointSetpoint>,
+    /// The last setpoint's sequence number.
+    seq: u64,
     markers: IoxSource<MarkerSample>,
     joint_states: IoxSource<JointState>,
 }
@@ -273,30 +345,62 @@ struct Files {
     needle: PathBuf,
 }
 
-/// Runs the plan: the setpoint of each moment sent, the samples filed by
-/// window, and the drives checked against the plan as each window opens.
+/// The spatial motion as the tracker saw it: every marker sample taken,
+/// stamped on arrival, against the motion's start.
+struct Swept {
+    motion: CalibrationMotion,
+    start_ns: u64,
+    samples: Vec<MarkerSample>,
+    /// Where the motion ended: the steps start there.
+    last_setpoint: [f64; 3],
+}
+
+impl Swept {
+    /// Each sample filed by the window it was acquired in, `delay_ms`
+    /// before its arrival, with the joints the plan commanded then.
+    fn file(&self, delay_ms: f64) -> Recording {
+        let delay_ns = (delay_ms.max(0.0) * 1e6) as u64;
+        let mut recording = Recording::default();
+        for sample in &self.samples {
+            let acquired_s = sample
+                .acquired_ns
+                .saturating_sub(delay_ns)
+                .saturating_sub(self.start_ns) as f64
+                * 1e-9;
+            match self.motion.window_at(acquired_s) {
+                None => recording.between_windows += 1,
+                Some(w) => recording.file(
+                    FeedSample::from_wire(sample),
+                    w.role,
+                    self.motion.setpoint_at(acquired_s),
+                ),
+            }
+        }
+        recording
+    }
+}
+
+/// Runs the plan, and `tail_s` beyond it: the setpoint of each moment
+/// sent, every marker sample kept, and the drives checked against the plan
+/// as each window opens.
 fn drive(
-    motion: &CalibrationMotion,
+    motion: CalibrationMotion,
     ports: &mut Ports,
     node: &iceoryx2::prelude::Node<Events>,
-    delay_ms: f64,
-) -> Result<Recording> {
+    tail_s: f64,
+) -> Result<Swept> {
     let start_ns = monotonic_ns();
     let at_s = |ns: u64| ns.saturating_sub(start_ns) as f64 * 1e-9;
-    let delay_ns = (delay_ms * 1e6) as u64;
-    let mut recording = Recording::default();
+    let mut samples = Vec::new();
     let mut drives: Option<[f64; 3]> = None;
     let mut checked = 0;
-    let mut seq = 0;
-    let end_s = motion.duration_s() + delay_ms * 1e-3;
+    let end_s = motion.duration_s() + tail_s;
     while at_s(monotonic_ns()) < end_s {
         if terminating(node) {
             bail!("interrupted");
         }
         let now = monotonic_ns();
-        let joints = motion.setpoint_at(at_s(now));
-        seq += 1;
-        ports.setpoints.send(setpoint(seq, now, joints))?;
+        ports.send(motion.setpoint_at(at_s(now)), now)?;
         while let Some(j) = ports.joint_states.try_receive()? {
             if j.known_mask == JointState::ALL_KNOWN {
                 drives = Some(j.joints);
@@ -332,23 +436,116 @@ fn drive(
             }
         }
         while let Some(sample) = ports.markers.try_receive()? {
-            let acquired_s = at_s(sample.acquired_ns.saturating_sub(delay_ns));
-            match motion.window_at(acquired_s) {
-                None => recording.between_windows += 1,
-                Some(w) => recording.file(
-                    FeedSample::from_wire(&sample),
-                    w.role,
-                    motion.setpoint_at(acquired_s),
-                ),
-            }
+            samples.push(sample);
         }
         std::thread::sleep(SETPOINT_PERIOD);
     }
-    Ok(recording)
+    let last_setpoint = motion.setpoint_at(motion.duration_s());
+    Ok(Swept {
+        motion,
+        start_ns,
+        samples,
+        last_setpoint,
+    })
 }
 
-fn setpoint(seq: u64, now_ns: u64, joints: [f64; 3]) -> JointSetpoint {
-    JointSetpoint::to_joints(seq, SetpointStatus::Servo, joints, now_ns)
+/// The steps as the tracker and the encoders saw them, on one clock: the
+/// marker samples stamped on arrival, the readings by the driver's stamps.
+struct Stepped {
+    feed: Vec<FeedSample>,
+    encoders: Vec<JointRow>,
+}
+
+/// The steps' files for `registration temporal-calibrate`.
+struct SteppedFiles {
+    feed: PathBuf,
+    joints: PathBuf,
+}
+
+/// The spatial and temporal fits in turns on the recording, until the
+/// delay the sweeps are filed by is the one the steps measure; the
+/// calibration, with the steps' timing, written to `--out`.
+fn fit(
+    args: &CalibrateArgs,
+    binaries: &Binaries,
+    (dir, markers): (&Path, usize),
+    swept: &Swept,
+    stepped: Option<&SteppedFiles>,
+) -> Result<()> {
+    let mut delay_ms = args.tracking_delay_ms.unwrap_or(0.0);
+    let spatial = dir.join("calibration-spatial.json");
+    for round in 1..=MAX_ROUNDS {
+        let files = swept.file(delay_ms).write(dir, markers)?;
+        let summary = binaries.run_to_end("registration", &files.calibrate_args(&spatial))?;
+        let Some(stepped) = stepped else {
+            print!("{}", String::from_utf8_lossy(&summary));
+            std::fs::copy(&spatial, &args.out)
+                .with_context(|| format!("cannot write {}", args.out.display()))?;
+            break;
+        };
+        let estimate = stepped.estimate(binaries, &spatial, args.config.as_path())?;
+        eprintln!(
+            "guidance: round {round}: the sweeps filed {delay_ms:.1} ms late; the steps say {:.1} ± {:.1} ms (joint lag {:.1} ms)",
+            estimate.delay_ms, estimate.delay_sigma_ms, estimate.lag_ms
+        );
+        let settled = (estimate.delay_ms - delay_ms).abs() < DELAY_SETTLED_MS;
+        delay_ms = estimate.delay_ms;
+        if settled || round == MAX_ROUNDS {
+            print!("{}", String::from_utf8_lossy(&summary));
+            for t in &estimate.transmissions {
+                eprintln!(
+                    "guidance: {}",
+                    registration::temporal::describe_transmission(t, None)
+                );
+            }
+            if !settled {
+                eprintln!(
+                    "guidance: warning: the delay still moved after {MAX_ROUNDS} rounds; the last is kept"
+                );
+            }
+            let mut calibration = Calibration::read_file(&spatial)?;
+            calibration.timing = Some(estimate.timing());
+            std::fs::write(&args.out, calibration.to_json())
+                .with_context(|| format!("cannot write {}", args.out.display()))?;
+            break;
+        }
+    }
+    Ok(())
+}
+
+/// Runs `steps` for `--steps-s` after their way to the centre, keeping
+/// every marker sample and encoder reading.
+fn step(
+    mut steps: Steps,
+    args: &CalibrateArgs,
+    ports: &mut Ports,
+    node: &iceoryx2::prelude::Node<Events>,
+) -> Result<Stepped> {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(args.seed);
+    let start_ns = monotonic_ns();
+    let end_ns = start_ns + steps.first_step_ns() + (args.steps_s * 1e9) as u64;
+    let mut stepped = Stepped {
+        feed: Vec::new(),
+        encoders: Vec::new(),
+    };
+    while monotonic_ns() < end_ns {
+        if terminating(node) {
+            bail!("interrupted");
+        }
+        let now = monotonic_ns();
+        ports.send(steps.setpoint_at(now - start_ns, &mut rng), now)?;
+        while let Some(j) = ports.joint_states.try_receive()? {
+            stepped.encoders.push(JointRow::from_wire(&j));
+        }
+        while let Some(wire) = ports.markers.try_receive()? {
+            // On the encoders' clock: a live tracker's own stamps are on its.
+            let mut sample = FeedSample::from_wire(&wire);
+            sample.t_ns = wire.acquired_ns;
+            stepped.feed.push(sample);
+        }
+        std::thread::sleep(SETPOINT_PERIOD);
+    }
+    Ok(stepped)
 }
 
 impl Recording {
@@ -385,14 +582,8 @@ impl Recording {
     fn write(&self, dir: &Path, markers: usize) -> Result<Files> {
         let layout = FeedLayout::new(markers)?.with_joints();
         let write = |path: &Path, samples: &[FeedSample], layout: FeedLayout| -> Result<()> {
-            let file = std::fs::File::create(path)
-                .with_context(|| format!("cannot write {}", path.display()))?;
-            let mut w = FeedWriter::new(std::io::BufWriter::new(file), layout)?;
-            for s in samples {
-                w.write(s)?;
-            }
-            w.finish()?;
-            Ok(())
+            write_feed_file(path, layout, samples)
+                .with_context(|| format!("cannot write {}", path.display()))
         };
         let mut sweeps = Vec::new();
         for (k, samples) in self.sweeps.iter().enumerate() {
@@ -413,5 +604,93 @@ impl Recording {
             self.needle.len()
         );
         Ok(Files { sweeps, needle })
+    }
+}
+
+impl Stepped {
+    fn write(&self, dir: &Path, markers: usize) -> Result<SteppedFiles> {
+        let layout = FeedLayout::new(markers)?.with_tip();
+        let files = SteppedFiles {
+            feed: dir.join("steps.csv"),
+            joints: dir.join("steps-joints.csv"),
+        };
+        write_feed_file(&files.feed, layout, &self.feed)
+            .with_context(|| format!("cannot write {}", files.feed.display()))?;
+        write_joints_file(&files.joints, &self.encoders)
+            .with_context(|| format!("cannot write {}", files.joints.display()))?;
+        eprintln!(
+            "guidance: steps: {} marker samples, {} encoder readings",
+            self.feed.len(),
+            self.encoders.len()
+        );
+        Ok(files)
+    }
+}
+
+impl SteppedFiles {
+    /// `registration temporal-calibrate` on the steps, read through
+    /// `calibration`.
+    fn estimate(
+        &self,
+        binaries: &Binaries,
+        calibration: &Path,
+        config: &Path,
+    ) -> Result<DelayEstimate> {
+        /// What of its output is read.
+        #[derive(serde::Deserialize)]
+        struct Output {
+            estimate: DelayEstimate,
+        }
+        let path = |p: &Path| p.display().to_string();
+        let out = binaries.run_to_end(
+            "registration",
+            &[
+                "temporal-calibrate".into(),
+                "--json".into(),
+                "--feed".into(),
+                path(&self.feed),
+                "--joints".into(),
+                path(&self.joints),
+                "--calibration".into(),
+                path(calibration),
+                "--config".into(),
+                path(config),
+            ],
+        )?;
+        let out: Output = serde_json::from_slice(&out)
+            .context("registration temporal-calibrate: unexpected output")?;
+        Ok(out.estimate)
+    }
+}
+
+impl Files {
+    /// `registration calibrate`'s arguments for these files, its
+    /// calibration written to `out`.
+    fn calibrate_args(&self, out: &Path) -> Vec<String> {
+        let mut args = vec!["calibrate".to_string()];
+        for s in &self.sweeps {
+            args.extend(["--sweep".into(), s.display().to_string()]);
+        }
+        args.extend([
+            "--needle".into(),
+            self.needle.display().to_string(),
+            "--out".into(),
+            out.display().to_string(),
+        ]);
+        args
+    }
+}
+
+impl Ports {
+    /// Sends the servo setpoint `joints`, the next in sequence.
+    fn send(&mut self, joints: [f64; 3], now_ns: u64) -> Result<()> {
+        self.seq += 1;
+        self.setpoints.send(JointSetpoint::to_joints(
+            self.seq,
+            SetpointStatus::Servo,
+            joints,
+            now_ns,
+        ))?;
+        Ok(())
     }
 }

@@ -72,13 +72,15 @@ pub struct RunArgs {
     #[command(flatten)]
     scanner: ScannerArgs,
     /// The tracker's delay for the controller (ms), instead of measuring it
-    /// (with --stamps arrival).
+    /// (with --stamps arrival) or, for a real robot, instead of the one its
+    /// --calibration holds.
     #[arg(long, value_name = "MS", allow_negative_numbers = true)]
     tracking_delay_ms: Option<f64>,
     /// The drives' transmissions for the controller (the output of
-    /// `registration temporal-calibrate --json`), instead of measuring them
-    /// before the run. Without either flag, a fused run measures them (a
-    /// temporal calibration of the simulated robot stepping).
+    /// `registration temporal-calibrate --json`, or a calibration that
+    /// holds them), instead of those measured: without either flag, a fused
+    /// run on the simulated robot measures them (a temporal calibration of
+    /// it stepping), and a real robot's come from its --calibration.
     #[arg(long, value_name = "FILE", conflicts_with = "no_transmissions")]
     transmissions: Option<PathBuf>,
     /// Give the controller no transmissions: the fused servo then measures
@@ -239,10 +241,13 @@ fn check_live_robot(args: &RunArgs, config: &RobotConfig) -> Result<()> {
             "--robot ros2 needs --calibration FILE: calibrate the robot first (guidance calibrate --robot ros2)"
         );
     };
-    formats::calibration::Calibration::read_file(calibration).context("--calibration")?;
-    if args.tracking_delay_ms.is_none() {
+    let calibration =
+        formats::calibration::Calibration::read_file(calibration).context("--calibration")?;
+    if args.tracking_delay_ms.is_none() && calibration.timing.is_none() {
         bail!(
-            "--robot ros2 needs --tracking-delay-ms: a live tracker's samples are stamped on arrival, its latency unknown to the loop"
+            "--robot ros2 needs the tracker's delay (a live tracker's samples are stamped on arrival): \
+             its calibration has none measured (`guidance calibrate --robot ros2` measures it unless --steps-s 0); \
+             give --tracking-delay-ms"
         );
     }
     if !args.faults.is_empty() {
@@ -284,20 +289,7 @@ pub fn run(args: &RunArgs) -> Result<bool> {
     std::fs::create_dir_all(&dir)
         .with_context(|| format!("cannot create run directory {}", dir.display()))?;
     let binaries = Binaries::beside_this_executable()?;
-    let calibrated = match &args.calibration {
-        Some(file) => Calibrated {
-            calibration: file.clone(),
-            sweeps: Vec::new(),
-            errors_vs_truth: serde_json::Value::Null,
-        },
-        None => {
-            let c = calibrate_simulated_robot(&binaries, &dir, &config).inspect_err(|_| {
-                eprintln!("guidance: logs and recordings in {}", dir.display());
-            })?;
-            eprintln!("guidance: {}", c.summary());
-            c
-        }
-    };
+    let calibrated = calibration_for(args, &binaries, &dir, &config)?;
 
     // Stamps of arrival are late by the tracker's delay: measured here
     // unless the user says it (as they must for a live tracker).
@@ -318,15 +310,30 @@ pub fn run(args: &RunArgs) -> Result<bool> {
         }
         _ => None,
     };
-    let tracking_delay_ms = timed
-        .as_ref()
-        .map(|t| t.delay_ms)
-        .or(args.tracking_delay_ms)
-        .unwrap_or(0.0);
-    let transmissions = transmissions_for(args, &binaries, &dir, &calibrated, timed.as_ref())
-        .inspect_err(|_| {
-            eprintln!("guidance: logs and recordings in {}", dir.display());
-        })?;
+    // A real robot's, as its calibration measured it.
+    let calibrated_timing = match &args.calibration {
+        Some(file) => formats::calibration::Calibration::read_file(file)?.timing,
+        None => None,
+    };
+    let tracking_delay_ms = [
+        args.tracking_delay_ms,
+        timed.as_ref().map(|t| t.delay_ms),
+        calibrated_timing.as_ref().map(|t| t.delay_ms),
+    ]
+    .into_iter()
+    .flatten()
+    .next()
+    .unwrap_or(0.0);
+    let transmissions = transmissions_for(
+        args,
+        &binaries,
+        &dir,
+        &calibrated,
+        (timed.as_ref(), calibrated_timing.is_some()),
+    )
+    .inspect_err(|_| {
+        eprintln!("guidance: logs and recordings in {}", dir.display());
+    })?;
     let services = Services::new(&prefix);
     // However the run ends, a panic included (every process of the run has
     // ended by then: the supervisor stops its children as it goes), what
@@ -351,6 +358,29 @@ pub fn run(args: &RunArgs) -> Result<bool> {
     outcome
 }
 
+/// The run's calibration: the user's, or the simulated robot's, made now.
+fn calibration_for(
+    args: &RunArgs,
+    binaries: &Binaries,
+    dir: &Path,
+    config: &RobotConfig,
+) -> Result<Calibrated> {
+    Ok(match &args.calibration {
+        Some(file) => Calibrated {
+            calibration: file.clone(),
+            sweeps: Vec::new(),
+            errors_vs_truth: serde_json::Value::Null,
+        },
+        None => {
+            let c = calibrate_simulated_robot(binaries, dir, config).inspect_err(|_| {
+                eprintln!("guidance: logs and recordings in {}", dir.display());
+            })?;
+            eprintln!("guidance: {}", c.summary());
+            c
+        }
+    })
+}
+
 /// The drives' transmissions the controller is given, and where they came
 /// from.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -358,8 +388,9 @@ struct Transmissions {
     /// The file the controller reads (none: the controller runs without).
     file: Option<PathBuf>,
     /// `given` (--transmissions), `measured` (before this run),
-    /// `off` (--no-transmissions), `unused` (a servo that has no use for
-    /// them).
+    /// `calibrated` (measured by `guidance calibrate`, in the robot's
+    /// calibration), `not_measured` (a calibration without them), `off`
+    /// (--no-transmissions), `unused` (a servo that has no use for them).
     source: &'static str,
     /// The temporal calibration that measured them, if this run did, apart
     /// from the one that timed the tracker.
@@ -367,14 +398,15 @@ struct Transmissions {
 }
 
 /// The transmissions for a run: the user's file; none for `--no-transmissions`
-/// or a servo other than the fused one; else those the tracker's timing
+/// or a servo other than the fused one; a real robot's from its calibration
+/// (`timing_calibrated`: it holds them); else those the tracker's timing
 /// measured, or a temporal calibration of their own.
 fn transmissions_for(
     args: &RunArgs,
     binaries: &Binaries,
     dir: &Path,
     calibrated: &Calibrated,
-    timed: Option<&TimedTracker>,
+    (timed, timing_calibrated): (Option<&TimedTracker>, bool),
 ) -> Result<Transmissions> {
     let none = |source| Transmissions {
         file: None,
@@ -393,13 +425,20 @@ fn transmissions_for(
     if args.no_transmissions {
         return Ok(none("off"));
     }
-    // A real robot's are measured by `registration temporal-calibrate` on
-    // a recording of it stepping, and given with --transmissions.
-    if args.robot == RobotKind::Ros2 {
-        return Ok(none("not_measured"));
-    }
     if args.servo_mode() != ServoMode::Fused {
         return Ok(none("unused"));
+    }
+    // A real robot's are measured by `guidance calibrate`'s steps, into
+    // its calibration.
+    if args.robot == RobotKind::Ros2 {
+        return Ok(match (&args.calibration, timing_calibrated) {
+            (Some(file), true) => Transmissions {
+                file: Some(file.clone()),
+                source: "calibrated",
+                calibration: None,
+            },
+            _ => none("not_measured"),
+        });
     }
     if let Some(t) = timed {
         for line in t.transmissions_summary() {

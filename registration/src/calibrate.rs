@@ -400,6 +400,7 @@ pub fn calibrate(
         exit_angle_rad,
         marker_model_mm: home.model,
         quality: Some(quality),
+        timing: None,
     })
 }
 

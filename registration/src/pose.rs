@@ -237,6 +237,7 @@ mod tests {
                 exit_angle_rad: std::f64::consts::FRAC_PI_4,
                 marker_model_mm: home.iter().map(|p| frame.inverse() * p).collect(),
                 quality: None,
+                timing: None,
             };
             Self {
                 calibration,

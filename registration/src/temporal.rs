@@ -62,8 +62,9 @@ impl Default for DelaySearch {
     }
 }
 
-/// The estimate.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+/// The estimate, as `registration temporal-calibrate --json` prints it
+/// (`estimate`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DelayEstimate {
     /// How long before its stamp a tracked sample was acquired, against
     /// the encoders' clock (ms).
@@ -82,6 +83,19 @@ pub struct DelayEstimate {
     pub rms_residual: Vec<f64>,
     /// Each compared joint's transmission at the delay and lag found.
     pub transmissions: Vec<Transmission>,
+}
+
+impl DelayEstimate {
+    /// What a calibration file keeps of it: the delay, the lag and the
+    /// transmissions.
+    pub fn timing(&self) -> formats::calibration::TrackingTiming {
+        formats::calibration::TrackingTiming {
+            delay_ms: self.delay_ms,
+            delay_sigma_ms: self.delay_sigma_ms,
+            lag_ms: self.lag_ms,
+            transmissions: self.transmissions.clone(),
+        }
+    }
 }
 
 /// Why there is no estimate.

@@ -169,6 +169,39 @@ class Driver:
         return ours["translation"], ours["rotation"], ours["insertion"]
 
 
+def marker_frame_home():
+    """The markers' three-point frame (the calibration's marker frame: the
+    centroid of m1…m3, x along m2 − m1, m3 in the x–y plane) at home, in
+    the robot frame, which is the end-effector's at home."""
+    m1, m2, m3 = MARKERS_MM[:3]
+    x = (m2 - m1) / np.linalg.norm(m2 - m1)
+    z = np.cross(x, m3 - m1)
+    z /= np.linalg.norm(z)
+    frame = np.eye(4)
+    frame[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    frame[:3, 3] = (m1 + m2 + m3) / 3.0
+    return frame
+
+
+def transmissions_truth(spec):
+    """Each joint's transmission in our terms, as temporal calibration
+    measures it: joint = scale · encoder + offset − side · backlash / 2,
+    offset and backlash in mm (° for rotation). The driver's joint is
+    scale · (motor ∓ backlash / 2) + offset in its own units; ours is
+    (driver − mapping offset) / sign."""
+    out = {}
+    for k, kind in enumerate(spec["joint_kinds"]):
+        sign, mapped = spec["signs"][k], spec["offsets"][k]
+        scale = SCALE[kind]
+        unit = math.degrees(1.0) if kind == "rotation" else 1e3
+        out[kind] = {
+            "scale": scale,
+            "offset": ((scale - 1.0) * mapped + OFFSET[kind]) / sign * unit,
+            "backlash": scale * BACKLASH[kind] * unit,
+        }
+    return out
+
+
 def end_effector(t_mm, theta):
     c, s = math.cos(theta), math.sin(theta)
     m = np.eye(4)
@@ -203,6 +236,25 @@ def send_frame(server, acquired_s, markers, tip):
         message.header_version = 2
         message.metadata = {"TransformStatus": "OK"}
         server.send_message(message, wait=False)
+
+
+def watch_sending(server):
+    """How late each frame's last message (the tip) leaves the server after
+    its acquisition (s): pyigtl queues a message and its communication
+    thread sends it, so the tracker's true latency is the queue's too."""
+    late = []
+    send = server._send_queued_message_from_socket
+
+    def timed(sock):
+        with server.lock_outgoing_messages:
+            head = server.outgoing_messages[0] if server.outgoing_messages else None
+        sent = send(sock)
+        if sent and head is not None and head.device_name == "NeedleTipToTracker":
+            late.append(time.time() - head.timestamp)
+        return sent
+
+    server._send_queued_message_from_socket = timed
+    return late
 
 
 class Stop:
@@ -349,6 +401,7 @@ def main():
         server = pyigtl.OpenIGTLinkServer(port=spec["port"], local_server=False, iface=link.encode())
     else:
         server = pyigtl.OpenIGTLinkServer(port=spec["port"], local_server=True)
+    sent_late = watch_sending(server)
 
     publish_period = 1.0 / spec["publish_hz"]
     tracker_period = 1.0 / spec["tracker_hz"]
@@ -453,6 +506,13 @@ def main():
         "truth": {
             "exit_angle_deg": EXIT_ANGLE_DEG,
             "scanner_from_robot": SCANNER_FROM_ROBOT.tolist(),
+            "robot_from_marker_home": marker_frame_home().tolist(),
+            "latency_ms": spec["latency_ms"],
+            # What the tracker truly delivered: from each frame's
+            # acquisition to its last message's send (pyigtl sends from
+            # its own thread, polled every 10 ms).
+            "latency_sent_ms": 1e3 * float(np.mean(sent_late)) if sent_late else None,
+            "transmissions": transmissions_truth(spec),
         },
     }))
 

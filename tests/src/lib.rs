@@ -346,6 +346,36 @@ impl Proc {
 
 /// The sum of a JSON object of counts (`{"reason": n, …}`), as the stats
 /// give counts by reason.
+/// A drive's transmission as temporal calibration measured it (`measured`,
+/// as `registration temporal-calibrate` writes one) against its truth
+/// (scale, offset, backlash; offsets in mm, ° for rotation): the scale
+/// within 0.5 %, the offset within 0.1 mm (0.1°), the backlash within 0.05
+/// mm (0.05°).
+pub fn assert_transmission_near(measured: &serde_json::Value, truth: [f64; 3]) {
+    let joint = &measured["joint"];
+    let off = |key: &str, truth: f64| measured[key].as_f64().unwrap() - truth;
+    let (scale, offset, backlash) = (
+        off("scale", truth[0]),
+        off("offset", truth[1]),
+        off("backlash", truth[2]),
+    );
+    eprintln!(
+        "{joint}: scale {scale:+.5}, offset {offset:+.4}, backlash {backlash:+.4} from the truth"
+    );
+    assert!(
+        scale.abs() <= 0.005 * truth[0],
+        "{joint}: scale {measured} against {truth:?}"
+    );
+    assert!(
+        offset.abs() <= 0.1,
+        "{joint}: offset {measured} against {truth:?}"
+    );
+    assert!(
+        backlash.abs() <= 0.05,
+        "{joint}: backlash {measured} against {truth:?}"
+    );
+}
+
 pub fn sum_of(counts: &serde_json::Value) -> u64 {
     counts
         .as_object()

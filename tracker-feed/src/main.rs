@@ -13,7 +13,7 @@ mod synth_temporal;
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use formats::cli::parse_triple;
-use formats::feed::{FeedLayout, FeedSample, FeedWriter};
+use formats::feed::{FeedLayout, FeedSample};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use rand::{SeedableRng, rngs::StdRng};
 use robot_model::ExitAngle;
@@ -298,12 +298,6 @@ fn print_written(args: &SynthArgs, spec: &CalibrationRecordingSpec, written: &Wr
 }
 
 pub(crate) fn write_feed(path: &Path, layout: FeedLayout, samples: &[FeedSample]) -> Result<()> {
-    let file =
-        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-    let mut writer = FeedWriter::new(std::io::BufWriter::new(file), layout)?;
-    for s in samples {
-        writer.write(s)?;
-    }
-    writer.finish()?;
-    Ok(())
+    formats::feed::write_feed_file(path, layout, samples)
+        .with_context(|| format!("cannot write {}", path.display()))
 }

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use formats::feed::FeedLayout;
-use formats::joints::JointsWriter;
+use formats::joints::write_joints_file;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use robot_model::{ExitAngle, MAX_ENCODER_RATE_HZ, RobotConfig};
@@ -92,14 +92,7 @@ pub fn synth_temporal(args: &SynthTemporalArgs) -> Result<()> {
     };
     write_feed(&feed_path, layout, &recording.feed)?;
     let joints_path = dir.join("joints.csv");
-    let file = std::fs::File::create(&joints_path)
-        .with_context(|| format!("cannot create {}", joints_path.display()))?;
-    let mut joints = JointsWriter::new(std::io::BufWriter::new(file))?;
-    for row in &recording.encoders {
-        joints.write(row)?;
-    }
-    joints
-        .finish()
+    write_joints_file(&joints_path, &recording.encoders)
         .with_context(|| format!("cannot write {}", joints_path.display()))?;
     // What the stamps are off by: arrival stamps are an acquisition a
     // latency (on average) later.

@@ -125,6 +125,7 @@ impl SyntheticRobot {
                 .map(|p| scanner_from_marker_home.inverse() * p)
                 .collect(),
             quality: None,
+            timing: None,
         }
     }
 }

@@ -75,6 +75,118 @@ pub enum TemporalPlanError {
 const SETTLE_S: f64 = 2.0;
 const SETTLE_TICKS: u32 = 2000;
 
+/// Each joint stepping at its own random times to random places about a
+/// centre, both ways: the motion temporal calibration is recorded on, by
+/// the simulated robot and by a real one (`guidance calibrate`) alike.
+/// Pure: the caller passes the time and the random source.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Steps {
+    centre: [f64; 3],
+    /// How far a step goes from the centre (mm, rad, mm); 0 holds a joint.
+    reach: [f64; 3],
+    /// The shortest and longest rest at a place (s).
+    dwell_s: [f64; 2],
+    /// How fast the setpoint moves to a new place (mm/s, rad/s, mm/s);
+    /// none: at once.
+    speed: Option<[f64; 3]>,
+    /// Each joint's move under way: from, to, and when it began (ns).
+    from: [f64; 3],
+    to: [f64; 3],
+    began_ns: [u64; 3],
+    next_step_ns: [u64; 3],
+}
+
+impl Steps {
+    /// Steps of up to `step` (mm, °, mm) about the middle of `workspace`,
+    /// each kept inside it, resting `dwell_s` at each place once there.
+    /// The setpoint moves at `speed` (mm/s, rad/s, mm/s), or at once.
+    pub fn about_the_middle(
+        workspace: &Workspace,
+        step: [f64; 3],
+        dwell_s: [f64; 2],
+        speed: Option<[f64; 3]>,
+    ) -> Self {
+        let ranges = [
+            workspace.translation_mm,
+            workspace.rotation_rad,
+            workspace.insertion_mm,
+        ];
+        let step = [step[0], step[1].to_radians(), step[2]];
+        let reach =
+            std::array::from_fn(|j| step[j].abs().min((ranges[j].hi() - ranges[j].lo()) / 2.0));
+        let centre = std::array::from_fn(|j| (ranges[j].lo() + ranges[j].hi()) / 2.0);
+        Self {
+            centre,
+            reach,
+            dwell_s,
+            speed,
+            from: centre,
+            to: centre,
+            began_ns: [0; 3],
+            next_step_ns: [0; 3],
+        }
+    }
+
+    /// The same steps, begun with a move from `start` to the centre (at
+    /// the steps' speed), every joint resting there `settle_s` before the
+    /// first step.
+    pub fn starting_at(mut self, start: [f64; 3], settle_s: f64) -> Self {
+        self.from = start;
+        let there_ns = (0..3)
+            .map(|j| self.travel_ns(j, start[j], self.centre[j]))
+            .max()
+            .unwrap_or(0);
+        self.next_step_ns = [there_ns + secs_ns(settle_s); 3];
+        self
+    }
+
+    /// When the first step is taken (ns from the start): after the way to
+    /// the centre and the rest there.
+    pub fn first_step_ns(&self) -> u64 {
+        self.next_step_ns.into_iter().min().unwrap_or(0)
+    }
+
+    /// Where the steps go about (mm, rad, mm).
+    pub fn centre(&self) -> [f64; 3] {
+        self.centre
+    }
+
+    /// The setpoint at `t_ns` from the steps' start, drawing each joint's
+    /// next place and rest from `rng` when its time comes; `t_ns` must not
+    /// go back.
+    pub fn setpoint_at(&mut self, t_ns: u64, rng: &mut impl Rng) -> [f64; 3] {
+        for j in (0..3).filter(|j| self.reach[*j] > 0.0) {
+            if t_ns >= self.next_step_ns[j] {
+                let here = self.place(j, t_ns);
+                let to = self.centre[j] + rng.random_range(-self.reach[j]..=self.reach[j]);
+                let dwell_s = rng.random_range(self.dwell_s[0]..=self.dwell_s[1]);
+                (self.from[j], self.to[j], self.began_ns[j]) = (here, to, t_ns);
+                self.next_step_ns[j] = t_ns + self.travel_ns(j, here, to) + secs_ns(dwell_s);
+            }
+        }
+        std::array::from_fn(|j| self.place(j, t_ns))
+    }
+
+    /// Joint `j`'s setpoint at `t_ns`, on its way from `from` to `to`.
+    fn place(&self, j: usize, t_ns: u64) -> f64 {
+        let Some(speed) = self.speed else {
+            return self.to[j];
+        };
+        let gone = speed[j] * t_ns.saturating_sub(self.began_ns[j]) as f64 * 1e-9;
+        let way = self.to[j] - self.from[j];
+        self.from[j] + way.signum() * gone.min(way.abs())
+    }
+
+    /// How long joint `j` takes from `a` to `b` (ns).
+    fn travel_ns(&self, j: usize, a: f64, b: f64) -> u64 {
+        self.speed.map_or(0, |s| secs_ns((b - a).abs() / s[j]))
+    }
+}
+
+fn secs_ns(s: f64) -> u64 {
+    (s.max(0.0) * 1e9) as u64
+}
+
 /// Records `sim` stepping each joint about the middle of `workspace`, as
 /// the plan says.
 pub fn record_steps(
@@ -91,16 +203,7 @@ pub fn record_steps(
         return Err(TemporalPlanError::Duration(plan.duration_s));
     }
     let end_ns = (plan.duration_s * 1e9) as u64;
-    let middle = |r: robot_model::JointRange| (r.lo() + r.hi()) / 2.0;
-    let half = |r: robot_model::JointRange| (r.hi() - r.lo()) / 2.0;
-    let ranges = [
-        workspace.translation_mm,
-        workspace.rotation_rad,
-        workspace.insertion_mm,
-    ];
-    let step = [plan.step[0], plan.step[1].to_radians(), plan.step[2]];
-    let reach: [f64; 3] = std::array::from_fn(|j| step[j].abs().min(half(ranges[j])));
-    let centre: [f64; 3] = std::array::from_fn(|j| middle(ranges[j]));
+    let mut steps = Steps::about_the_middle(workspace, plan.step, plan.dwell_s, None);
     let at = |q: &[f64; 3]| Joints {
         translation_mm: q[0],
         rotation_rad: q[1],
@@ -108,12 +211,10 @@ pub fn record_steps(
     };
     // The robot first goes to the middle and settles, unrecorded: the
     // recording is of the steps, not of the way there.
-    sim.command(&at(&centre));
+    sim.command(&at(&steps.centre()));
     for _ in 0..SETTLE_TICKS {
         sim.advance(SETTLE_S / SETTLE_TICKS as f64);
     }
-    let mut place = centre;
-    let mut next_step_ns = [0u64; 3];
     let s = &plan.schedule;
     let mut timing: TrackerTiming<FeedSample> =
         TrackerTiming::new(0, s.tracking_period_ns, s.latency_ns, s.jitter_ns, None);
@@ -123,14 +224,7 @@ pub fn record_steps(
     };
     let mut t_ns = 0u64;
     while t_ns <= end_ns {
-        for j in (0..3).filter(|j| reach[*j] > 0.0) {
-            if t_ns >= next_step_ns[j] {
-                place[j] = centre[j] + rng.random_range(-reach[j]..=reach[j]);
-                let dwell_s = rng.random_range(plan.dwell_s[0]..=plan.dwell_s[1]);
-                next_step_ns[j] = t_ns + (dwell_s * 1e9) as u64;
-            }
-        }
-        sim.command(&at(&place));
+        sim.command(&at(&steps.setpoint_at(t_ns, rng)));
         sim.advance(tick_ns as f64 / 1e9);
         let e = sim.encoders();
         recording.encoders.push(JointRow {
@@ -236,5 +330,52 @@ mod tests {
             ),
             Err(TemporalPlanError::NoEncoders)
         );
+    }
+
+    #[test]
+    fn a_robots_steps_keep_to_its_speed_and_its_range_and_rest_at_each_place() {
+        let config = RobotConfig::default();
+        let exit = ExitAngle::from_degrees(config.exit_angle_deg).unwrap();
+        let workspace = *config.robot_with_exit_angle(exit).unwrap().workspace();
+        let speed = [20.0, 20f64.to_radians(), 20.0];
+        let start = [0.0, 0.0, workspace.insertion_mm.lo()];
+        let mut steps =
+            Steps::about_the_middle(&workspace, [10.0, 10.0, 10.0], [0.3, 0.9], Some(speed))
+                .starting_at(start, 1.0);
+        let centre = steps.centre();
+        let mut rng = StdRng::seed_from_u64(5);
+        let tick_ns = 10_000_000;
+        let mut last = start;
+        let mut rests = [0u32; 3];
+        let mut at_centre_before_steps = false;
+        for k in 1..4000u64 {
+            let q = steps.setpoint_at(k * tick_ns, &mut rng);
+            for j in 0..3 {
+                let moved = (q[j] - last[j]).abs();
+                assert!(
+                    moved <= speed[j] * 0.01 + 1e-9,
+                    "joint {j} at tick {k}: {moved}"
+                );
+                if moved == 0.0 {
+                    rests[j] += 1;
+                }
+            }
+            if q == centre {
+                at_centre_before_steps = true;
+            }
+            if k * tick_ns > 10_000_000_000 {
+                for j in 0..3 {
+                    assert!((q[j] - centre[j]).abs() <= [10.0, 10f64.to_radians(), 10.0][j] + 1e-9);
+                }
+            }
+            last = q;
+        }
+        assert!(at_centre_before_steps, "the way there ends at the centre");
+        assert!(
+            rests.iter().all(|r| *r > 1000),
+            "each joint rests between steps: {rests:?}"
+        );
+        let (lo, hi) = (centre[0] - 10.0, centre[0] + 10.0);
+        assert!(workspace.translation_mm.lo() <= lo && hi <= workspace.translation_mm.hi());
     }
 }

@@ -178,6 +178,19 @@ fn a_fused_run_measures_the_transmissions_first_and_the_controller_takes_them() 
     assert!(file.starts_with(dir.path().join("run")), "{t}");
     let by_joint = controller::read_transmissions_file(&file).unwrap();
     assert!(by_joint.iter().all(Option::is_some), "{by_joint:?}");
+    // Each near the simulated robot's own.
+    let measured = &t["calibration"];
+    for joint in measured["estimate"]["transmissions"].as_array().unwrap() {
+        let k = ["translation", "rotation", "insertion"]
+            .iter()
+            .position(|j| joint["joint"] == *j)
+            .unwrap();
+        let truth = |key: &str| measured["truth"][key][k].as_f64().unwrap();
+        integration_tests::assert_transmission_near(
+            joint,
+            [truth("scale"), truth("offset"), truth("backlash")],
+        );
+    }
     let log = std::fs::read_to_string(dir.path().join("run/controller.log")).unwrap();
     assert!(
         log.contains("controller: transmissions of translation, rotation, insertion from"),

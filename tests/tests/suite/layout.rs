@@ -34,11 +34,13 @@ const FLOORS: [&[&str]; 4] = [
 
 /// Dependencies within a floor that the design names: formats, transport
 /// and the drive host carry shared-types' payloads, the host takes its
-/// bounds from the robot's configuration, the bridge serves the workflow's phase
+/// bounds from the robot's configuration, a calibration file holds the
+/// drives' measured transmissions (robot-model's), the bridge serves the workflow's phase
 /// machine, and `guidance bench` is a call into the benchmark. Any other edge
 /// within a floor fails the test.
-const SIDEWAYS: [(&str, &str); 6] = [
+const SIDEWAYS: [(&str, &str); 7] = [
     ("formats", "shared-types"),
+    ("formats", "robot-model"),
     ("transport", "shared-types"),
     ("drive-host", "shared-types"),
     ("drive-host", "robot-model"),

@@ -140,8 +140,9 @@ fn on_the_robot(
     command
 }
 
-/// `guidance run --robot ros2` on `tracker` with the robot's `calibration`,
-/// 150 ms late, its run directory and report under `dir`.
+/// `guidance run --robot ros2` on `tracker` with the robot's `calibration`
+/// (its tracker's delay measured), its run directory and report under
+/// `dir`.
 fn run_on_the_robot(
     network: &OwnNetwork,
     tracker: &str,
@@ -150,12 +151,7 @@ fn run_on_the_robot(
     (dir, prefix): (&Path, &str),
 ) -> std::process::Command {
     let mut command = on_the_robot(network, "run", tracker, config);
-    command.args([
-        "--calibration",
-        &path(calibration),
-        "--tracking-delay-ms",
-        "150",
-    ]);
+    command.args(["--calibration", &path(calibration)]);
     command.args(["--quiet", "--prefix", prefix]);
     command.args(["--run-dir", &path(&dir.join("run"))]);
     command.args(["--report", &path(&dir.join("report.json"))]);
@@ -163,14 +159,15 @@ fn run_on_the_robot(
 }
 
 /// `guidance calibrate --robot ros2` then `guidance run --robot ros2` in
-/// `network` on the robot at `tracker_host`; what the run reported and what
-/// the robot said of its targets.
+/// `network` on the robot at `tracker_host`, the tracker's delay measured
+/// by the calibration's steps or given (`given_delay_ms`: no steps);
+/// what the run reported and the calibration.
 fn calibrate_and_run(
     network: &OwnNetwork,
     robot: &Robot,
     d: &Path,
     tracker_host: &str,
-    extra: &[&str],
+    (extra, given_delay_ms): (&[&str], Option<&str>),
 ) -> (serde_json::Value, serde_json::Value) {
     let config = d.join("robot.toml");
     std::fs::write(&config, ROBOT_TOML).unwrap();
@@ -178,14 +175,10 @@ fn calibrate_and_run(
     let calibration = d.join("calibration.json");
     let prefix = integration_tests::unique_prefix("ros2-robot-cal");
     let mut command = on_the_robot(network, "calibrate", &tracker, &config);
-    command.args([
-        "--out",
-        &path(&calibration),
-        "--tracking-delay-ms",
-        "150",
-        "--arc-deg",
-        "90",
-    ]);
+    command.args(["--out", &path(&calibration), "--arc-deg", "90"]);
+    if let Some(ms) = given_delay_ms {
+        command.args(["--steps-s", "0", "--tracking-delay-ms", ms]);
+    }
     command.args([
         "--sweep-deg-s",
         "20",
@@ -213,6 +206,9 @@ fn calibrate_and_run(
     let mut command = run_on_the_robot(network, &tracker, &config, &calibration, (d, &prefix));
     command.args(["--targets", &path(&robot.targets)]);
     command.args(extra);
+    if let Some(ms) = given_delay_ms {
+        command.args(["--tracking-delay-ms", ms]);
+    }
     let mut run = Proc::spawn(command, d, "guidance");
     // Once the loop is up, the driver stalls for 0.6 s the next time the
     // loop moves it: the robot holds.
@@ -256,6 +252,9 @@ fn check(
     let axis_deg = cos.min(1.0).acos().to_degrees();
     assert!(axis_deg < 0.5, "axis {a:?} against {b:?}");
     eprintln!("calibration: exit angle {exit:.3}°, axis {axis_deg:.3}° from the truth");
+    if !calibration["timing"].is_null() {
+        check_the_timing(calibration, truth);
+    }
 
     for id in 1..=4 {
         let t = integration_tests::target(report, id);
@@ -406,6 +405,76 @@ fn stalled_on_the_robot(network: &OwnNetwork, robot: &Robot, d: &Path) -> PathBu
     s
 }
 
+/// A rigid transform from the rows of a JSON matrix.
+fn rigid(rows: &serde_json::Value) -> nalgebra::Matrix4<f64> {
+    nalgebra::Matrix4::from_fn(|r, c| rows[r][c].as_f64().unwrap())
+}
+
+/// How far the calibrated joints stand from the robot's own (mm along the
+/// axis, ° about it): tracking cannot tell a translation offset from the
+/// robot's base standing further along its axis, nor a rotation offset
+/// from its markers turned, so a calibration takes some of each drive's
+/// offset into its frames. Where `S` is scanner_from_robot and `M`
+/// robot_from_marker_home, `S_c T(t_c) R(θ_c) M_c = S T(t) R(θ) M` at
+/// every pose, so `S⁻¹ S_c` and `M M_c⁻¹` are screws about the axis, and
+/// the calibrated joints are the true ones plus the second less the first.
+fn calibration_gauge(calibration: &serde_json::Value, truth: &serde_json::Value) -> [f64; 2] {
+    let screw = |m: nalgebra::Matrix4<f64>| [m[(2, 3)], m[(1, 0)].atan2(m[(0, 0)]).to_degrees()];
+    let s = screw(
+        rigid(&truth["scanner_from_robot"]).try_inverse().unwrap()
+            * rigid(&calibration["scanner_from_robot"]),
+    );
+    let m = screw(
+        rigid(&truth["robot_from_marker_home"])
+            * rigid(&calibration["robot_from_marker_home"])
+                .try_inverse()
+                .unwrap(),
+    );
+    [m[0] - s[0], m[1] - s[1]]
+}
+
+/// The calibration's steps measured the tracker's delay within 5 ms of the
+/// robot's true latency (its 150 ms and its server's queue, as it sent
+/// them), and each drive's transmission: scale within 0.5 %, offset within
+/// 0.1 mm (0.1°) of the truth in the calibration's frames, backlash within
+/// 0.05 mm (0.05°).
+fn check_the_timing(calibration: &serde_json::Value, truth: &serde_json::Value) {
+    let timing = &calibration["timing"];
+    let gauge = calibration_gauge(calibration, truth);
+    eprintln!(
+        "timing: the calibration's frames take {:+.3} mm of translation and {:+.3}° of rotation",
+        gauge[0], gauge[1]
+    );
+    let delay = timing["delay_ms"].as_f64().unwrap();
+    let latency = truth["latency_sent_ms"].as_f64().expect("the tracker sent");
+    assert!(
+        (delay - latency).abs() <= 5.0,
+        "delay {delay} ms against the robot's {latency} ms: {timing}"
+    );
+    eprintln!(
+        "timing: delay {delay:.1} ms against the robot's {latency:.1} ms ({} ms before its server's queue)",
+        truth["latency_ms"]
+    );
+    let measured = timing["transmissions"].as_array().unwrap();
+    for joint in ["translation", "rotation", "insertion"] {
+        let t = measured
+            .iter()
+            .find(|t| t["joint"] == joint)
+            .unwrap_or_else(|| panic!("no {joint} transmission: {timing}"));
+        let true_t = &truth["transmissions"][joint];
+        let taken = match joint {
+            "translation" => gauge[0],
+            "rotation" => gauge[1],
+            _ => 0.0,
+        };
+        let of = |key: &str| true_t[key].as_f64().unwrap();
+        integration_tests::assert_transmission_near(
+            t,
+            [of("scale"), of("offset") + taken, of("backlash")],
+        );
+    }
+}
+
 /// A stalled motor on the ros2_control robot is found by the same rule as
 /// on the plant, within the same bound, and held.
 fn check_the_stall(stalled: &Path, seen: &serde_json::Value) {
@@ -475,7 +544,7 @@ fn a_ros2_control_robot_is_calibrated_and_brought_onto_every_reachable_target() 
     let d = dir.path();
     let network = OwnNetwork::new(d);
     let robot = Robot::start(&network, d, false);
-    let (report, calibration) = calibrate_and_run(&network, &robot, d, "127.0.0.1", &[]);
+    let (report, calibration) = calibrate_and_run(&network, &robot, d, "127.0.0.1", (&[], None));
     let served = stopped_from_the_ros_graph(&network, &robot, d);
     let restarted = restarted_under_the_ros_graph(&network, &robot, d);
     let stalled = stalled_on_the_robot(&network, &robot, d);
@@ -504,8 +573,60 @@ fn the_same_robot_on_another_host() {
     let d = dir.path();
     let (bridge, robot_host) = OwnNetwork::pair(d);
     let robot = Robot::start(&robot_host, d, true);
-    let (report, calibration) =
-        calibrate_and_run(&bridge, &robot, d, "10.77.0.2", &["--ros2-network"]);
+    let (report, calibration) = calibrate_and_run(
+        &bridge,
+        &robot,
+        d,
+        "10.77.0.2",
+        (&["--ros2-network"], Some("150")),
+    );
     let seen = robot.finish(d);
     check(d, &report, &calibration, &seen);
+}
+
+#[test]
+fn a_real_robots_tracking_delay_is_measured_or_given_never_both_and_never_missing() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let config = d.join("robot.toml");
+    std::fs::write(&config, ROBOT_TOML).unwrap();
+    let out = d.join("out.json");
+    // `guidance SUBCOMMAND --robot ros2 … FLAGS` fails, saying `expected`.
+    let refused = |subcommand: &str, flags: &[&str], expected: &str| {
+        let mut command = integration_tests::bin("guidance");
+        command.args([
+            subcommand,
+            "--robot",
+            "ros2",
+            "--tracker",
+            "igtl:127.0.0.1:9",
+        ]);
+        command.arg("--config").arg(&config).args(flags);
+        let run = command.output().unwrap();
+        let err = integration_tests::stderr(&run);
+        assert!(
+            !run.status.success() && err.contains(expected),
+            "{subcommand} {flags:?}: {err}"
+        );
+    };
+    let out_flag = ["--out", out.to_str().unwrap()];
+    refused(
+        "calibrate",
+        &[&out_flag[..], &["--tracking-delay-ms", "150"]].concat(),
+        "--tracking-delay-ms 150: the steps measure the tracker's delay; give it only with --steps-s 0",
+    );
+    refused(
+        "calibrate",
+        &[&out_flag[..], &["--steps-s", "0"]].concat(),
+        "--steps-s 0 measures no delay: give the tracker's with --tracking-delay-ms",
+    );
+    // A calibration without a measured timing (the simulated robot's, as
+    // `registration calibrate` writes it) needs the delay said.
+    let calibration = integration_tests::calibrate_default_robot(d);
+    refused(
+        "run",
+        &["--calibration", calibration.to_str().unwrap()],
+        "its calibration has none measured",
+    );
+    assert!(!out.exists());
 }
