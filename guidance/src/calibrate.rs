@@ -41,7 +41,7 @@ use transport::services::{
     Events, IoxLink, IoxSource, Outbox, RemoveOnDrop, Services, WaitMode, terminating,
 };
 
-use crate::live_robot::{self, RobotKind, TrackerSource};
+use crate::live_robot::{self, Backend, RobotKind, TrackerSource};
 
 #[derive(clap::Args)]
 pub struct CalibrateArgs {
@@ -230,13 +230,16 @@ fn record_and_calibrate(
     );
     let recorded = (|| -> Result<(Swept, Option<Stepped>)> {
         let interrupted = || terminating(&node);
+        let robot = Backend::Ros2Control {
+            tracker: Some(&args.tracker),
+        };
         let mut bridge = vec!["--config".to_string(), args.config.display().to_string()];
-        bridge.push("--robot".into());
+        bridge.extend(robot.ros_bridge_flags());
         if args.ros2_network {
             bridge.push("--network".into());
         }
         live_robot::start_ros_bridge(&mut children, dir, bridge, &interrupted)?;
-        live_robot::start_tracker_feed(&mut children, config, &args.tracker, 1)?;
+        robot.start_feed(&mut children, config, &[], 1)?;
         let start = first_readings(&mut children, &mut ports, &interrupted, config)?;
         let motion = CalibrationMotion::plan(start, workspace, options)?;
         eprintln!(

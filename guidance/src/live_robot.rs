@@ -26,6 +26,137 @@ pub enum RobotKind {
     Ros2,
 }
 
+/// The robot a run drives, with what comes with it. What differs between
+/// the simulated robot and a real one is said here, once, by what each
+/// backend does; the launcher asks, and does not ask which it is.
+#[derive(Debug, Clone, Copy)]
+pub enum Backend<'a> {
+    /// `tracker-feed sim`: the plant, its drives and its scanner in one
+    /// process, timed by `scanner`, with `faults` injected.
+    Simulated {
+        /// The simulated scanner and encoders.
+        scanner: &'a tracker_feed::timing::ScannerArgs,
+        /// The faults injected into the plant.
+        faults: &'a [tracker_feed::faults::FaultSpec],
+    },
+    /// A real robot through its ros2_control driver (`ros-bridge --robot`),
+    /// its markers from a live tracker (`tracker-feed igtl`).
+    Ros2Control {
+        /// The tracker (refused at start when missing).
+        tracker: Option<&'a TrackerSource>,
+    },
+}
+
+impl Backend<'_> {
+    /// Whether the launcher can record this robot in simulated time before
+    /// the run, to calibrate it and measure its tracker's delay and
+    /// transmissions. A real robot brings them in its calibration.
+    pub fn records_in_simulated_time(&self) -> bool {
+        matches!(self, Self::Simulated { .. })
+    }
+
+    /// Whether the drives are behind the ROS bridge (the driver's link),
+    /// and so the bridge runs whatever else the run asks of it.
+    pub fn drives_behind_ros_bridge(&self) -> bool {
+        matches!(self, Self::Ros2Control { .. })
+    }
+
+    /// The ROS bridge's flags for this robot.
+    pub fn ros_bridge_flags(&self) -> Vec<String> {
+        match self {
+            Self::Simulated { .. } => Vec::new(),
+            Self::Ros2Control { .. } => vec!["--robot".into()],
+        }
+    }
+
+    /// How many listen to the joint states, the ROS bridge running or not:
+    /// the controller and the launcher's witness, and the bridge where the
+    /// feed publishes them (it publishes a real robot's itself).
+    pub fn joint_state_subscribers(&self, ros_bridge: bool) -> usize {
+        2 + usize::from(ros_bridge && !self.drives_behind_ros_bridge())
+    }
+
+    /// The flags only the simulated robot takes, and those a real one
+    /// needs, refused by name: `given` says which of --tracker, --fault
+    /// and --calibration the user gave.
+    pub fn check(
+        &self,
+        config: &RobotConfig,
+        config_path: Option<&Path>,
+        given: Given<'_>,
+    ) -> Result<()> {
+        match self {
+            Self::Simulated { .. } if given.tracker || given.calibration.is_some() => bail!(
+                "--tracker and --calibration are for --robot ros2: the simulated robot has its own scanner and is calibrated by the run"
+            ),
+            Self::Simulated { .. } => Ok(()),
+            Self::Ros2Control { tracker } => {
+                check(config, *tracker, config_path)?;
+                if given.faults {
+                    bail!("--fault injects into the simulated robot; --robot ros2 simulates none");
+                }
+                let Some(calibration) = given.calibration else {
+                    bail!(
+                        "--robot ros2 needs --calibration FILE: calibrate the robot first (guidance calibrate --robot ros2)"
+                    );
+                };
+                formats::calibration::Calibration::read_file(calibration)
+                    .context("--calibration")?;
+                Ok(())
+            }
+        }
+    }
+
+    /// Starts the process that brings the markers (and for the simulated
+    /// robot, the drives too), publishing once `subscribers` listen;
+    /// `config_flags` are the run's `--config`.
+    pub fn start_feed(
+        &self,
+        children: &mut Supervisor,
+        config: &RobotConfig,
+        config_flags: &[String],
+        subscribers: usize,
+    ) -> Result<()> {
+        match self {
+            Self::Simulated { scanner, faults } => {
+                children.spawn(
+                    "tracker-feed",
+                    [
+                        vec![
+                            "sim".into(),
+                            "--wait-for-subscribers".into(),
+                            subscribers.to_string(),
+                        ],
+                        scanner.to_args(),
+                        faults
+                            .iter()
+                            .flat_map(|f| ["--fault".to_string(), f.to_string()])
+                            .collect(),
+                        config_flags.to_vec(),
+                    ]
+                    .concat(),
+                )?;
+                Ok(())
+            }
+            Self::Ros2Control { tracker } => {
+                let tracker = tracker.context("--robot ros2 needs --tracker")?;
+                start_tracker_feed(children, config, tracker, subscribers)
+            }
+        }
+    }
+}
+
+/// Which of the flags a backend is particular about the user gave.
+#[derive(Debug, Clone, Copy)]
+pub struct Given<'a> {
+    /// --tracker.
+    pub tracker: bool,
+    /// --fault, any.
+    pub faults: bool,
+    /// --calibration.
+    pub calibration: Option<&'a Path>,
+}
+
 /// A live tracker: `igtl:HOST:PORT`, an OpenIGTLink server (a scanner's
 /// tracking, or PlusServer).
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -84,7 +215,7 @@ pub fn check(
 
 /// Starts `tracker-feed igtl` on `tracker`, the `[tracker]` tools as its
 /// markers and tip, publishing once `subscribers` listen.
-pub fn start_tracker_feed(
+fn start_tracker_feed(
     children: &mut Supervisor,
     config: &RobotConfig,
     tracker: &TrackerSource,

@@ -30,7 +30,7 @@ use transport::services::{
     Events, IoxLink, IoxSource, RemoveOnDrop, Services, WaitMode, stop_requested, terminating,
 };
 
-use crate::live_robot::{self, RobotKind, START_UP_TIMEOUT, TrackerSource};
+use crate::live_robot::{self, Backend, Given, RobotKind, START_UP_TIMEOUT, TrackerSource};
 
 #[derive(clap::Args)]
 pub struct RunArgs {
@@ -232,14 +232,11 @@ pub struct RunArgs {
     bind: std::net::IpAddr,
 }
 
-/// A real robot's run: a live tracker, a calibration of its own, and the
-/// tracker's delay said (its stamps are of arrival); nothing simulated.
-fn check_live_robot(args: &RunArgs, config: &RobotConfig) -> Result<()> {
-    live_robot::check(config, args.tracker.as_ref(), args.config.as_deref())?;
+/// A calibration of a real robot's says its tracker's delay, or the user
+/// does: its stamps are of arrival.
+fn check_tracking_delay(args: &RunArgs) -> Result<()> {
     let Some(calibration) = &args.calibration else {
-        bail!(
-            "--robot ros2 needs --calibration FILE: calibrate the robot first (guidance calibrate --robot ros2)"
-        );
+        return Ok(());
     };
     let calibration =
         formats::calibration::Calibration::read_file(calibration).context("--calibration")?;
@@ -249,9 +246,6 @@ fn check_live_robot(args: &RunArgs, config: &RobotConfig) -> Result<()> {
              its calibration has none measured (`guidance calibrate --robot ros2` measures it unless --steps-s 0); \
              give --tracking-delay-ms"
         );
-    }
-    if !args.faults.is_empty() {
-        bail!("--fault injects into the simulated robot; --robot ros2 simulates none");
     }
     Ok(())
 }
@@ -294,7 +288,7 @@ pub fn run(args: &RunArgs) -> Result<bool> {
     // Stamps of arrival are late by the tracker's delay: measured here
     // unless the user says it (as they must for a live tracker).
     let timed = match (args.scanner.stamps, args.tracking_delay_ms) {
-        (Stamps::Arrival, None) if args.robot == RobotKind::Sim => {
+        (Stamps::Arrival, None) if args.backend().records_in_simulated_time() => {
             let timed = time_simulated_tracker(
                 &binaries,
                 &dir,
@@ -430,7 +424,7 @@ fn transmissions_for(
     }
     // A real robot's are measured by `guidance calibrate`'s steps, into
     // its calibration.
-    if args.robot == RobotKind::Ros2 {
+    if !args.backend().records_in_simulated_time() {
         return Ok(match (&args.calibration, timing_calibrated) {
             (Some(file), true) => Transmissions {
                 file: Some(file.clone()),
@@ -484,6 +478,19 @@ fn rebuild_under_cargo() -> Result<()> {
 }
 
 impl RunArgs {
+    /// The robot the run drives.
+    fn backend(&self) -> Backend<'_> {
+        match self.robot {
+            RobotKind::Sim => Backend::Simulated {
+                scanner: &self.scanner,
+                faults: &self.faults,
+            },
+            RobotKind::Ros2 => Backend::Ros2Control {
+                tracker: self.tracker.as_ref(),
+            },
+        }
+    }
+
     /// Whether the run serves the navigation: no targets of its own.
     fn serving(&self) -> bool {
         (self.igtl_control || self.ros2_control) && self.targets.is_none()
@@ -501,7 +508,7 @@ impl RunArgs {
     /// Whether the run starts the ROS bridge: for the graph, for a bag, or
     /// as a real robot's driver link.
     fn ros_bridge(&self) -> bool {
-        self.ros2 || self.bag.is_some() || self.robot == RobotKind::Ros2
+        self.ros2 || self.bag.is_some() || self.backend().drives_behind_ros_bridge()
     }
 
     /// How the controller closes the loop.
@@ -520,16 +527,16 @@ fn check_flags(args: &RunArgs, config: &RobotConfig) -> Result<()> {
             "--ros2-network: no ROS bridge to put on the network (give --ros2, --bag or --robot ros2)"
         );
     }
-    match args.robot {
-        RobotKind::Ros2 => check_live_robot(args, config)?,
-        RobotKind::Sim => {
-            if args.tracker.is_some() || args.calibration.is_some() {
-                bail!(
-                    "--tracker and --calibration are for --robot ros2: the simulated robot has its own scanner and is calibrated by the run"
-                );
-            }
-        }
-    }
+    args.backend().check(
+        config,
+        args.config.as_deref(),
+        Given {
+            tracker: args.tracker.is_some(),
+            faults: !args.faults.is_empty(),
+            calibration: args.calibration.as_deref(),
+        },
+    )?;
+    check_tracking_delay(args)?;
     if let Some(file) = &args.transmissions {
         controller::read_transmissions_file(file).context("--transmissions")?;
     }
@@ -926,11 +933,7 @@ fn start_children(
     // the witness and the bridges on the poses; controller, the witness
     // and the ROS bridge on the joint states.
     let pose_subscribers = 2 + usize::from(args.igtl.is_some()) + usize::from(args.ros_bridge());
-    // A real robot's encoders are the ROS bridge's: it publishes them.
-    let joint_state_subscribers = match args.robot {
-        RobotKind::Sim => 2 + usize::from(args.ros_bridge()),
-        RobotKind::Ros2 => 2,
-    };
+    let joint_state_subscribers = args.backend().joint_state_subscribers(args.ros_bridge());
     children.wait_until(
         "wait for the pipeline to connect",
         START_UP_TIMEOUT,
@@ -942,24 +945,8 @@ fn start_children(
         },
     )?;
     // Registration and the launcher's witness listen before the feed starts.
-    match (args.robot, &args.tracker) {
-        (RobotKind::Ros2, Some(tracker)) => {
-            live_robot::start_tracker_feed(children, &flags.robot_config, tracker, 2)?;
-        }
-        _ => children.spawn(
-            "tracker-feed",
-            [
-                vec!["sim".into(), "--wait-for-subscribers".into(), "2".into()],
-                args.scanner.to_args(),
-                args.faults
-                    .iter()
-                    .flat_map(|f| ["--fault".to_string(), f.to_string()])
-                    .collect(),
-                flags.config.clone(),
-            ]
-            .concat(),
-        )?,
-    }
+    args.backend()
+        .start_feed(children, &flags.robot_config, &flags.config, 2)?;
     children.wait_until(
         "wait for the first marker sample",
         START_UP_TIMEOUT,
@@ -1069,9 +1056,7 @@ fn start_ros_bridge(
         "--joint-rate".into(),
         args.ros2_joint_rate.to_string(),
     ];
-    if args.robot == RobotKind::Ros2 {
-        bridge_args.push("--robot".into());
-    }
+    bridge_args.extend(args.backend().ros_bridge_flags());
     if args.ros2_control {
         bridge_args.push("--control".into());
     }
