@@ -291,15 +291,16 @@ def test_9(s, _):
     s.check_string(s.next(MEDIUM, (7, 4)), "HAS_REACHED_TARGET", "0", (7, 4))
 
 
-def fault_mid_motion(s, kind, joint, start_up_code, lasts_s):
+def fault_mid_motion(s, kind, joint, start_up_code, lasts_s, target=IDENTITY):
     """A drive fault injected mid-motion (the plant's --fault
     KIND:JOINT@0+LASTS strikes as the joint first moves, and lasts LASTS s):
     STATUS MOVE_TO_TARGET 18 naming the joint and kind, no position after
     it, motion refused, and a START_UP answered `start_up_code` (1: the
     drives answer; 13: they still say not ready, at a limit, or a joint does
-    not answer). After 13, once the fault has passed, START_UP is 1."""
+    not answer). After 13, once the fault has passed, START_UP is 1. The
+    motion is to `target` (the suite's, by default)."""
     s.up_to_targeting()
-    s.target("0006", IDENTITY, 4)
+    s.target("0006", target, 4)
     s.command("0007", "MOVE_TO_TARGET", 5, then=False)
     m, _ = s.positions_until((5, 3))
     s.check_status(m, "MOVE_TO_TARGET", 18, (5, 4), error_name="HARDWARE_FAULT")
@@ -395,7 +396,7 @@ TESTS = {1: test_1, 2: test_2, 3: test_3, 4: test_4, 5: test_5, 6: test_6, 7: te
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("port", type=int)
-    p.add_argument("tests", nargs="+", help="1 … 9, fault:KIND:JOINT:START_UP_CODE:LASTS, start_up:CODE:TEXT, or stops:N:X:Y:Z")
+    p.add_argument("tests", nargs="+", help="1 … 9, fault:KIND:JOINT:START_UP_CODE:LASTS[:X:Y:Z], start_up:CODE:TEXT, or stops:N:X:Y:Z")
     p.add_argument("--slow", type=float, default=10.0)
     p.add_argument("--on-target-mm", type=float, default=0.5)
     a = p.parse_args()
@@ -412,8 +413,11 @@ def main():
                 _, code, text = t.split(":", 2)
                 start_up_answer(s, int(code), text)
             elif t.startswith("fault:"):
-                _, kind, joint, code, lasts = t.split(":")
-                fault_mid_motion(s, kind, joint, int(code), float(lasts))
+                _, kind, joint, code, lasts, *at = t.split(":")
+                target = IDENTITY.copy()
+                if at:
+                    target[:3, 3] = [float(v) for v in at]
+                fault_mid_motion(s, kind, joint, int(code), float(lasts), target)
             else:
                 TESTS[int(t)](s, a.on_target_mm)
             # Nothing the test did not expect is left unread.

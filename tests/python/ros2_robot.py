@@ -24,12 +24,13 @@ it says of the drives while they are stale.
 SPEC: {"port", "bind_all", "until_file", "joint_names", "signs", "offsets",
 "command_topic", "joint_states_topic", "publish_hz", "tracker_hz",
 "latency_ms", "seed", "pause_file", "pause_s", "targets_out",
-"target_joints", "stop_file", "stop_target_joints"}: once pause_file
+"target_joints", "stop_file", "stop_target_joints", "fault_file",
+"restart_file"}: once pause_file
 appears, the driver publishes no joint states for pause_s (a driver that
 stalls) the next time the loop's commands move it; once stop_file appears, it sends a target on /desired_position
 (where its tip is at stop_target_joints) and, once it moves, STOP on
-/desired_command, and notes how far it moved after. Prints one JSON object on
-stdout at the end.
+/desired_command, and notes how far it moved after. Faults: see `Faults`.
+Prints one JSON object on stdout at the end.
 """
 
 import json
@@ -144,6 +145,14 @@ class Driver:
             self.commands += 1
 
     def step(self, dt):
+        """Advances `dt` s, in steps of at most a millisecond: each first-
+        order update follows the value at the step's end, so a long step
+        would lead the motion it models by part of itself."""
+        n = max(1, math.ceil(dt / 0.001))
+        for _ in range(n):
+            self.advance(dt / n)
+
+    def advance(self, dt):
         if self.command is not None:
             held = None if self.stalled is None else self.motor[self.stalled]
             self.motor += (self.command - self.motor) * (1 - math.exp(-dt / MOTOR_LAG_S))
@@ -342,26 +351,78 @@ class Restart:
         }
 
 
-class Stall:
-    """The insertion's motor stops following its command for good, the
-    first time it is commanded 0.1 mm or more away once `stall_file`
-    exists: a stalled drive, which reads where it stands. When (monotonic
-    ns, this host's clock, as the loop's)."""
+class Faults:
+    """Drive faults, one at a time, as the test arms them: each time
+    `fault_file` holds a new JSON object {"id", "kind", "joint", "lasts_s",
+    "after"}, the fault before ends and this one strikes, at once (`after`
+    null) or once the joint's motor has moved `after` mm (° for rotation)
+    from where it stood when armed, and lasts `lasts_s` s (null: until the
+    next; kind `clear` arms none). Kinds, as a drive fails:
+    `stall` (the motor no longer follows, and reads where it stands),
+    `encoder-freeze` (the motor moves, its reading stays), `encoder-loss`
+    (the joint is missing from /joint_states). Each struck fault is
+    recorded with when it struck and ended (monotonic ns, this host's
+    clock, as the loop's)."""
 
     def __init__(self, spec, driver):
-        self.file = spec.get("stall_file")
-        self.k = driver.kinds.index("insertion")
-        self.at_ns = None
+        self.file = spec.get("fault_file")
+        self.kinds = driver.kinds
+        self.armed = None
+        self.seen_id = None
+        self.active = None  # (fault, joint index, struck_ns, frozen reading)
+        self.struck = []
 
     def step(self, driver):
-        if self.at_ns is not None or not self.file or driver.command is None:
-            return
-        if os.path.exists(self.file) and abs(driver.command[self.k] - driver.motor[self.k]) >= 0.0001:
-            self.at_ns = time.monotonic_ns()
-            driver.stalled = self.k
+        now_ns = time.monotonic_ns()
+        if self.file and os.path.exists(self.file):
+            try:
+                fault = json.loads(open(self.file).read())
+            except ValueError:
+                fault = None  # being written
+            if fault is not None and fault.get("id") != self.seen_id:
+                # A new fault ends the one before; `clear` arms none.
+                self.end(driver, now_ns)
+                self.seen_id = fault["id"]
+                self.armed = None if fault["kind"] == "clear" else fault
+        if self.armed is not None and self.active is None:
+            k = self.kinds.index(self.armed["joint"])
+            after = self.armed.get("after")
+            unit = 1e3 if self.kinds[k] != "rotation" else math.degrees(1.0)
+            if "from" not in self.armed:
+                self.armed["from"] = float(driver.motor[k])
+            if after is None or abs(driver.motor[k] - self.armed["from"]) * unit >= after:
+                self.active = (self.armed, k, now_ns, float(driver.motor[k]))
+                self.armed = None
+                self.struck.append({"kind": self.active[0]["kind"], "joint": self.active[0]["joint"], "struck_ns": now_ns})
+                if self.active[0]["kind"] == "stall":
+                    driver.stalled = k
+        if self.active is not None:
+            fault, _, struck_ns, _ = self.active
+            lasts = fault.get("lasts_s")
+            if lasts is not None and now_ns - struck_ns >= lasts * 1e9:
+                self.end(driver, now_ns)
+
+    def end(self, driver, now_ns):
+        if self.active is not None:
+            self.struck[-1]["ended_ns"] = now_ns
+            if self.active[0]["kind"] == "stall":
+                driver.stalled = None
+            self.active = None
+
+    def reading(self, names, motor):
+        """The joint states' names and positions, as the faulty drive
+        reads them."""
+        names, positions = list(names), [float(v) for v in motor]
+        if self.active is not None:
+            fault, k, _, frozen = self.active
+            if fault["kind"] == "encoder-freeze":
+                positions[k] = frozen
+            elif fault["kind"] == "encoder-loss":
+                del names[k], positions[k]
+        return names, positions
 
     def result(self):
-        return None if self.at_ns is None else {"struck_ns": self.at_ns}
+        return self.struck
 
 
 def write_targets(path, joint_sets):
@@ -391,7 +452,7 @@ def main():
     desired_command = DataWriter(dp, Topic(dp, "rt/desired_command", String), qos=RELIABLE)
     stop = Stop(spec, desired_position, desired_command)
     restart = Restart(spec, desired_position)
-    stall = Stall(spec, driver)
+    faults = Faults(spec, driver)
     states_topic = Topic(dp, "rt" + spec["joint_states_topic"], JointState)
     states = DataWriter(dp, states_topic, qos=RELIABLE)
     told_stale = []  # what /diagnostics said of the drives while stale
@@ -432,11 +493,12 @@ def main():
             next_publish += publish_period
             if not paused:
                 wall = time.time_ns()
+                names, positions = faults.reading(driver.names, driver.motor)
                 states.write(
                     JointState(
                         header=Header(stamp=Time(sec=wall // 1_000_000_000, nanosec=wall % 1_000_000_000), frame_id=""),
-                        name=list(driver.names),
-                        position=[float(v) for v in driver.motor],
+                        name=names,
+                        position=positions,
                         velocity=[],
                         effort=[],
                     )
@@ -485,7 +547,7 @@ def main():
             states = DataWriter(dp, states_topic, qos=RELIABLE)
             restart.restarted(now, driver)
         restart.step(now, driver)
-        stall.step(driver)
+        faults.step(driver)
         for array in diagnostics.take(16):
             if isinstance(array, DiagnosticArray):
                 told_stale.extend(
@@ -502,7 +564,7 @@ def main():
         "drives_told_stale": told_stale,
         "stop": stop.result(driver.motor),
         "restart": restart.result(driver),
-        "stall": stall.result(),
+        "faults": faults.result(),
         "truth": {
             "exit_angle_deg": EXIT_ANGLE_DEG,
             "scanner_from_robot": SCANNER_FROM_ROBOT.tolist(),

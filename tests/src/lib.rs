@@ -376,6 +376,16 @@ pub fn assert_transmission_near(measured: &serde_json::Value, truth: [f64; 3]) {
     );
 }
 
+/// The suite's targets are the identity (tests 1, 5 and 9) and (20, 40, 50)
+/// (tests 6 and 7) in the image, with the identity as the Z-frame
+/// registration: with `robot_from_zframe` the identity the first is the
+/// robot's origin, on the axis, where no needle goes. The Z-frame here sits
+/// turned and in front of the needle, so that both are reachable and far
+/// apart: the identity at t 3.4 mm, θ 1.4°, L 40.5 mm, and (20, 40, 50) at
+/// t 33.6 mm, θ 18.5°, L 81.6 mm; the motions between them stream positions
+/// long enough for tests 6 and 7 to stop them.
+pub const ZFRAME_IN_FRONT: &str = "[zframe]\nrobot_from_zframe = [[0.737615077960196, -0.5714374559006775, -0.3596988056131619, -28.6], [0.038948208718285415, 0.5678329361920333, -0.8222218639839074, -0.7], [0.6740971990769661, 0.5924736201463281, 0.44109860079951924, 32.0], [0.0, 0.0, 0.0, 1.0]]\n";
+
 pub fn sum_of(counts: &serde_json::Value) -> u64 {
     counts
         .as_object()

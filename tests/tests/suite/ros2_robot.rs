@@ -59,8 +59,20 @@ struct Robot {
     pause: PathBuf,
     stop: PathBuf,
     restart: PathBuf,
-    stall: PathBuf,
+    faults: PathBuf,
     targets: PathBuf,
+}
+
+/// A drive fault the robot is to have (`Faults` in ros2_robot.py).
+#[derive(Clone, Copy)]
+struct Fault {
+    /// `stall`, `encoder-freeze`, `encoder-loss`; `clear`: none.
+    kind: &'static str,
+    joint: &'static str,
+    /// How long it lasts (s); none: until the next.
+    lasts_s: Option<f64>,
+    /// It strikes once the joint has moved this far (mm, °); none: at once.
+    after: Option<f64>,
 }
 
 impl Robot {
@@ -71,7 +83,7 @@ impl Robot {
         let targets = d.join("targets.csv");
         let stop = d.join("stop");
         let restart = d.join("restart");
-        let stall = d.join("stall");
+        let faults = d.join("fault.json");
         let spec = serde_json::json!({
             "port": TRACKER_PORT,
             "bind_all": bind_all,
@@ -90,7 +102,7 @@ impl Robot {
             "stop_file": path(&stop),
             "stop_target_joints": [30.0, -0.3, 75.0],
             "restart_file": path(&restart),
-            "stall_file": path(&stall),
+            "fault_file": path(&faults),
             "targets_out": path(&targets),
             "target_joints": TARGET_JOINTS,
         });
@@ -107,9 +119,24 @@ impl Robot {
             pause,
             stop,
             restart,
-            stall,
+            faults,
             targets,
         }
+    }
+
+    /// Arms `fault` (the `id`th), ending the one before.
+    fn arm(&self, id: usize, fault: &Fault) {
+        let json = serde_json::json!({
+            "id": id,
+            "kind": fault.kind,
+            "joint": fault.joint,
+            "lasts_s": fault.lasts_s,
+            "after": fault.after,
+        });
+        // Whole or not at all, as the robot reads it.
+        let written = self.faults.with_extension("json.new");
+        std::fs::write(&written, json.to_string()).unwrap();
+        std::fs::rename(&written, &self.faults).unwrap();
     }
 
     /// Ends the robot; what it reported.
@@ -390,19 +417,154 @@ fn restarted_under_the_ros_graph(network: &OwnNetwork, robot: &Robot, d: &Path) 
     served_on_the_robot(network, d, "restarted", &robot.restart, 10)
 }
 
-/// The robot's targets once more; its insertion motor stalls in the first
-/// motion (for good: the last run on this robot). The run's directory.
-fn stalled_on_the_robot(network: &OwnNetwork, robot: &Robot, d: &Path) -> PathBuf {
-    let s = d.join("stalled");
+/// The navigated run's sessions: the fault the robot's drives have, and
+/// the acceptance client's session that meets it. Each mid-motion fault
+/// strikes once the insertion has moved 1 mm (past START_UP's 0.5 mm
+/// steps) and lasts 3 s, so the START_UP right after it is refused (13:
+/// the self-test finds it) and the one after is answered; the motions
+/// alternate between the suite's two targets, far apart.
+///
+/// A frozen encoder is named a stall: a ros2_control driver cannot say its
+/// reading is stale, as the plant's drives flag a repeat, and a reading
+/// that does not follow its command is to the readings alone a motor that
+/// does not move (docs/reliability.md).
+const NAVIGATED: [(Fault, &str); 5] = {
+    const fn mid_motion(kind: &'static str) -> Fault {
+        Fault {
+            kind,
+            joint: "insertion",
+            lasts_s: Some(3.0),
+            after: Some(1.0),
+        }
+    }
+    [
+        (
+            Fault {
+                kind: "encoder-freeze",
+                joint: "insertion",
+                lasts_s: None,
+                after: None,
+            },
+            "start_up:13:insertion: stall: START_UP's self-test",
+        ),
+        (
+            mid_motion("encoder-freeze"),
+            "fault:stall:insertion:13:3:20:40:50",
+        ),
+        (
+            mid_motion("encoder-loss"),
+            "fault:encoder-loss:insertion:13:3",
+        ),
+        (mid_motion("stall"), "fault:stall:insertion:13:3:20:40:50"),
+        // EMERGENCY while the robot moves.
+        (
+            Fault {
+                kind: "clear",
+                joint: "insertion",
+                lasts_s: None,
+                after: None,
+            },
+            "7",
+        ),
+    ]
+};
+
+/// The robot served to a navigation over OpenIGTLink (`--igtl
+/// --igtl-control`, ProstateBRP's 2013 dialect, the Z-frame in front of the
+/// needle), START_UP's self-test on, while its drives fail one way after
+/// another: each of [`NAVIGATED`]'s sessions runs once its fault is armed,
+/// and must pass. The run's directory.
+fn navigated_on_the_robot(network: &OwnNetwork, robot: &Robot, d: &Path) -> PathBuf {
+    let s = d.join("navigated");
     std::fs::create_dir_all(&s).unwrap();
-    std::fs::write(&robot.stall, "").unwrap();
-    let prefix = integration_tests::unique_prefix("ros2-robot-stall");
-    let mut command = calibrated_run_on_the_robot(network, d, (&s, &prefix));
-    command.args(["--targets", &path(&robot.targets)]);
+    let config = s.join("robot.toml");
+    std::fs::write(
+        &config,
+        format!("{ROBOT_TOML}{}", integration_tests::ZFRAME_IN_FRONT),
+    )
+    .unwrap();
+    let prefix = integration_tests::unique_prefix("ros2-robot-navigated");
+    let tracker = format!("igtl:127.0.0.1:{TRACKER_PORT}");
+    let mut command = run_on_the_robot(
+        network,
+        &tracker,
+        &config,
+        &d.join("calibration.json"),
+        (&s, &prefix),
+    );
+    command.args(["--igtl", "0", "--igtl-control", "--igtl-viewer-port", "0"]);
+    command.args(["--brp-dialect", "2013", "--duration", "600"]);
     let mut run = Proc::spawn(command, &s, "guidance");
-    run.wait_ok(Duration::from_secs(240));
+    let port = integration_tests::read_port_file(&s.join("run/igtl-port"), &run);
+    for (k, (fault, session)) in NAVIGATED.iter().enumerate() {
+        robot.arm(k + 1, fault);
+        let mut client = network.command(integration_tests::pyigtl_python());
+        client
+            .arg(integration_tests::python_script("brp_acceptance.py"))
+            .args([port.to_string(), session.to_string()]);
+        let mut client = Proc::spawn(client, &s, &format!("session-{}", k + 1));
+        let status = client.wait(Duration::from_secs(120));
+        assert!(
+            status.success(),
+            "{session}: {}\n--- guidance:\n{}",
+            client.log_text(),
+            run.log_text()
+        );
+    }
+    run.interrupt_ok();
     integration_tests::assert_no_leftovers(&prefix);
     s
+}
+
+/// Each mid-motion fault on the ros2_control robot was detected by the
+/// plant's rules, within their bound (every rule's time, at most 250 ms,
+/// and a second for a busy machine), naming its joint, and held; the
+/// EMERGENCY switched the drives off.
+fn check_the_navigated_faults(navigated: &Path, seen: &serde_json::Value) {
+    let stats = |process: &str| -> serde_json::Value {
+        let file = navigated.join(format!("run/{process}.stats.json"));
+        serde_json::from_str(&std::fs::read_to_string(file).unwrap()).unwrap()
+    };
+    let controller = stats("controller");
+    let detected = controller["extra"]["faults"].as_array().unwrap();
+    let struck = seen["faults"].as_array().unwrap();
+    assert_eq!(struck.len(), 4, "{struck:?}");
+    for fault in &struck[1..] {
+        let struck_ns = fault["struck_ns"].as_u64().unwrap();
+        let first = detected
+            .iter()
+            .filter(|d| d["detected_ns"].as_u64().unwrap() >= struck_ns)
+            .min_by_key(|d| d["detected_ns"].as_u64().unwrap())
+            .unwrap_or_else(|| panic!("{fault} never detected: {detected:?}"));
+        let named = match fault["kind"].as_str() {
+            Some("encoder-freeze") => "stall",
+            kind => kind.unwrap(),
+        };
+        assert_eq!(
+            (&first["kind"], &first["joint"]),
+            (&named.into(), &fault["joint"]),
+            "{first}"
+        );
+        let after_ms = (first["detected_ns"].as_u64().unwrap() - struck_ns) as f64 / 1e6;
+        assert!(
+            after_ms <= 1250.0,
+            "{fault}: detected {after_ms:.1} ms after"
+        );
+        eprintln!(
+            "{}: detected {after_ms:.1} ms after it struck",
+            fault["kind"]
+        );
+    }
+    assert_eq!(
+        controller["extra"]["setpoints_while_faulted_not_held"], 0,
+        "{}",
+        controller["extra"]
+    );
+    let host = &stats("ros-bridge")["extra"]["driver"]["host"];
+    assert!(
+        host["switched_off"].as_u64().unwrap() >= 1,
+        "EMERGENCY did not switch the drives off: {host}"
+    );
 }
 
 /// A rigid transform from the rows of a JSON matrix.
@@ -475,41 +637,6 @@ fn check_the_timing(calibration: &serde_json::Value, truth: &serde_json::Value) 
     }
 }
 
-/// A stalled motor on the ros2_control robot is found by the same rule as
-/// on the plant, within the same bound, and held.
-fn check_the_stall(stalled: &Path, seen: &serde_json::Value) {
-    let text = std::fs::read_to_string(stalled.join("run/controller.stats.json")).unwrap();
-    let controller: serde_json::Value = serde_json::from_str(&text).unwrap();
-    let detected = &controller["extra"]["faults"][0];
-    assert_eq!(
-        (&detected["kind"], &detected["joint"]),
-        (&"stall".into(), &"insertion".into()),
-        "{}; the robot: {}; the report: {}",
-        controller["extra"]["faults"],
-        seen["stall"],
-        std::fs::read_to_string(stalled.join("report.json")).unwrap_or_default()
-    );
-    let struck_ns = seen["stall"]["struck_ns"]
-        .as_u64()
-        .expect("the robot stalled");
-    let after_ms = (detected["detected_ns"].as_u64().unwrap() as f64 - struck_ns as f64) / 1e6;
-    assert!(
-        (0.0..=1250.0).contains(&after_ms),
-        "detected {after_ms:.1} ms after it stalled"
-    );
-    assert_eq!(
-        controller["extra"]["setpoints_while_faulted_not_held"], 0,
-        "{}",
-        controller["extra"]
-    );
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(stalled.join("report.json")).unwrap())
-            .unwrap();
-    let first = integration_tests::target(&report, 1);
-    assert_eq!(first["converged"], false, "{first}");
-    eprintln!("stall: detected {after_ms:.1} ms after the robot's motor stalled");
-}
-
 /// A driver that restarted is told from one that paused: detected,
 /// counted, a fault to the navigation, and no command reaches it after.
 fn check_the_restart(restarted: &Path, seen: &serde_json::Value) {
@@ -547,11 +674,11 @@ fn a_ros2_control_robot_is_calibrated_and_brought_onto_every_reachable_target() 
     let (report, calibration) = calibrate_and_run(&network, &robot, d, "127.0.0.1", (&[], None));
     let served = stopped_from_the_ros_graph(&network, &robot, d);
     let restarted = restarted_under_the_ros_graph(&network, &robot, d);
-    let stalled = stalled_on_the_robot(&network, &robot, d);
+    let navigated = navigated_on_the_robot(&network, &robot, d);
     let seen = robot.finish(d);
     check(d, &report, &calibration, &seen);
     check_the_restart(&restarted, &seen);
-    check_the_stall(&stalled, &seen);
+    check_the_navigated_faults(&navigated, &seen);
     // STOP mid-motion: the robot had moved, came to rest, and moved no
     // more; the target it was sent to did not converge.
     let stop = &seen["stop"];
