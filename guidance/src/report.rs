@@ -189,6 +189,11 @@ pub struct Report {
     /// The navigation's sessions over OpenIGTLink (the bridge's account),
     /// where the bridge ran.
     pub navigation: Option<serde_json::Value>,
+    /// The OpenIGTLink bridge's connections by port (`server`: the only or
+    /// the control port; `viewers`): accepted, and closed by reason (`idle`,
+    /// `slow_message`, `stalled`, `gave_way`, `too_many_clients`, a framing
+    /// error's kind, `disconnected`), where the bridge ran.
+    pub igtl_clients: Option<serde_json::Value>,
     /// The needle in tissue per target, where the controller ran a needle
     /// strategy (`[needle]`).
     pub needle: Option<NeedleReport>,
@@ -288,6 +293,12 @@ pub fn build(
             cpu_ns_per_sample,
             cpu_ns_per_message,
             navigation: of(BRIDGE).map(|s| s.extra["navigation"].clone()),
+            igtl_clients: of(BRIDGE).map(|s| {
+                serde_json::json!({
+                    "server": s.extra["clients"],
+                    "viewers": s.extra["viewer_clients"],
+                })
+            }),
             needle: of("controller").and_then(|c| {
                 needle_report::build(
                     &c.extra["needle"],

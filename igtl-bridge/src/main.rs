@@ -152,22 +152,33 @@ fn run(cli: &Cli) -> Result<()> {
     // Subscribed before listening: whoever sees the port can rely on the
     // bridge seeing the loop.
     // The viewers' port first: once the control port is written, both listen.
+    let deadlines = server::Deadlines::from(&robot_config.igtl);
     let viewers = if cli.control {
         Some(listen(
             cli,
-            cli.viewer_port,
+            (cli.viewer_port, server::Port::Viewers, deadlines),
             cli.viewer_port_file.as_deref(),
             "OpenIGTLink viewers' port",
         )?)
     } else {
         None
     };
-    let what = if cli.control {
-        "OpenIGTLink control port (the navigation's protocol only)"
+    let (what, port) = if cli.control {
+        (
+            "OpenIGTLink control port (the navigation's protocol only)",
+            server::Port::Control {
+                is_command: navigation::is_command,
+            },
+        )
     } else {
-        "OpenIGTLink server"
+        ("OpenIGTLink server", server::Port::Viewers)
     };
-    let (server, local) = listen(cli, cli.port, cli.port_file.as_deref(), what)?;
+    let (server, local) = listen(
+        cli,
+        (cli.port, port, deadlines),
+        cli.port_file.as_deref(),
+        what,
+    )?;
     let mut relay = Relay::new(bridge, nav, server, local, viewers);
     loop {
         let (outcome, arrival) = relay.wait(&mut wake)?;
@@ -239,13 +250,14 @@ fn workflow(
 /// its port written to `port_file`.
 fn listen(
     cli: &Cli,
-    port: u16,
+    (port, kind, deadlines): (u16, server::Port, server::Deadlines),
     port_file: Option<&std::path::Path>,
     what: &str,
 ) -> Result<(server::Server, SocketAddr)> {
     let address = SocketAddr::new(cli.bind, port);
     let server = server::Server::bind(
         address,
+        (kind, deadlines),
         cli.max_clients,
         cli.client_queue_bytes as usize,
         cli.header_version,
@@ -350,11 +362,11 @@ impl Relay {
         let bridge = &mut self.bridge;
         match self.viewers.as_mut() {
             Some((viewers, _)) => {
-                viewers.accept(|| bridge.greeting(now));
+                viewers.accept(now, || bridge.greeting(now));
                 // The control connection carries the protocol only.
-                self.server.accept(Vec::new);
+                self.server.accept(now, Vec::new);
             }
-            None => self.server.accept(|| bridge.greeting(now)),
+            None => self.server.accept(now, || bridge.greeting(now)),
         }
         self.drained_poses.clear();
         while let Some(p) = ports.poses.try_receive()? {
@@ -424,23 +436,26 @@ impl Relay {
     /// Sends what is due to every client, reads what they sent, and counts
     /// and times what was delivered.
     fn send_and_read(&mut self) -> Result<()> {
+        let now = monotonic_ns();
         let delivered = match self.viewers.as_mut() {
             Some((viewers, _)) => {
                 let delivered = viewers.broadcast(&self.out);
-                viewers.flush();
-                viewers.read(&mut self.received);
+                viewers.flush(now);
+                viewers.read(now, &mut self.received);
                 self.nav
                     .on_viewer_received(std::mem::take(&mut self.received), viewers)?;
-                viewers.flush();
+                viewers.flush(now);
+                viewers.expire(now);
                 viewers.take_gone();
                 delivered
             }
             None => self.server.broadcast(&self.out),
         };
-        self.server.flush();
-        self.server.read(&mut self.received);
+        self.server.flush(now);
+        self.server.read(now, &mut self.received);
         self.nav
             .on_received(std::mem::take(&mut self.received), &mut self.server)?;
+        self.server.expire(now);
         self.nav.on_gone(&self.server.take_gone(), monotonic_ns())?;
         if delivered {
             // Handed to the kernel for every client that keeps up.

@@ -45,7 +45,7 @@ pub struct Navigation<S> {
 }
 
 /// Whether a message asks the robot for something (a poll or a status does not).
-fn is_command(m: &Message) -> bool {
+pub(crate) fn is_command(m: &Message) -> bool {
     match &m.content {
         Content::String { .. } => m.device_name.starts_with("CMD_"),
         Content::Transform { .. } | Content::Point { .. } => true,
@@ -219,7 +219,7 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
             }
         }
         if !answered.is_empty() {
-            server.flush();
+            server.flush(shared_types::clock::monotonic_ns());
             let sent = shared_types::clock::monotonic_ns();
             for t in answered {
                 self.command_to_ack.record_between(t, sent);

@@ -1,7 +1,16 @@
 //! The TCP side: a non-blocking listener and its clients. Nothing here waits:
 //! a client that stalls fills only its own queue and is dropped when that is
-//! full; a client that sends something malformed is closed alone; both are
-//! counted by reason.
+//! full or has not drained for a bound; a client that sends something
+//! malformed is closed alone; both are counted by reason.
+//!
+//! A slot is held by doing one's part, on a clock the caller gives: a
+//! connection to the control port that sends no command within the first
+//! message's deadline is closed (`idle`), a message that is not whole within
+//! its deadline closes its sender (`slow_message`), and when the port is
+//! full the oldest connection that has not yet shown itself (no command on
+//! the control port, no valid message on the viewers') gives way to the new
+//! one (`gave_way`) before any is refused (`too_many_clients`). A
+//! connection that has shown itself is never displaced by a stranger.
 
 use std::collections::BTreeMap;
 use std::io::{ErrorKind, Read, Write};
@@ -25,6 +34,14 @@ struct Client {
     peer: SocketAddr,
     queued: Vec<u8>,
     decoder: Decoder,
+    /// When it connected (ns, the caller's clock).
+    connected_ns: u64,
+    /// Whether it has shown itself: the port's first valid message.
+    shown: bool,
+    /// Since when it has held part of a message.
+    mid_message_since_ns: Option<u64>,
+    /// Since when its queue has waited without a byte taken.
+    unsent_since_ns: Option<u64>,
     /// The header version it is sent: 1 until it has sent a version-2
     /// message (as PLUS does), unless the server forces one.
     version: u16,
@@ -32,8 +49,76 @@ struct Client {
     sent_version_2: bool,
 }
 
+impl Client {
+    /// What a whole message it sent says of it: whether it has shown
+    /// itself, and whether it speaks header version 2 (as 3D Slicer
+    /// announces): then it is sent version 2, unless one is forced. Whether
+    /// it was upgraded now.
+    fn took(&mut self, m: &Message, port: Port, forced_version: Option<u16>) -> bool {
+        self.shown |= match port {
+            Port::Viewers => true,
+            Port::Control { is_command } => is_command(m),
+        };
+        if m.version < 2 || self.sent_version_2 {
+            return false;
+        }
+        self.sent_version_2 = true;
+        let upgraded = forced_version.is_none();
+        if upgraded {
+            self.version = 2;
+        }
+        let sent = if upgraded {
+            "it is sent version 2 from now on"
+        } else {
+            "it is still sent the forced version"
+        };
+        eprintln!(
+            "igtl-bridge: client {} sends header version 2: {sent}",
+            self.peer
+        );
+        upgraded
+    }
+}
+
 /// A client, for as long as it is connected (never reused).
 pub type ClientId = u64;
+
+/// The deadlines a connection is held to (ns).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Deadlines {
+    /// The control port's first command.
+    pub first_message_ns: u64,
+    /// A message, from its first byte to its last.
+    pub message_ns: u64,
+    /// A send queue that takes no byte.
+    pub stalled_ns: u64,
+}
+
+impl From<&robot_model::IgtlConfig> for Deadlines {
+    fn from(c: &robot_model::IgtlConfig) -> Self {
+        let ns = |ms: f64| (ms * 1e6) as u64;
+        Self {
+            first_message_ns: ns(c.first_message_ms),
+            message_ns: ns(c.message_ms),
+            stalled_ns: ns(c.stalled_ms),
+        }
+    }
+}
+
+/// What a connection shows itself by: the port it came to.
+#[derive(Debug, Clone, Copy)]
+pub enum Port {
+    /// The viewers' (or, without control, the only) port: any valid message.
+    /// A viewer that only reads its streams never shows itself: it keeps its
+    /// slot until a newcomer finds the port full, or it stops reading.
+    Viewers,
+    /// The control port: a command, by `is_command`, within the first
+    /// message's deadline.
+    Control {
+        /// Whether a message is a command.
+        is_command: fn(&Message) -> bool,
+    },
+}
 
 /// A message a client sent, with when it was read.
 pub struct Received {
@@ -45,6 +130,35 @@ pub struct Received {
     pub message: Message,
     /// When it was decoded (ns, monotonic).
     pub received_ns: u64,
+}
+
+/// Connections taken from the accept queue per pass: a flood of them must
+/// not keep the loop from its clients' streams.
+const ACCEPTS_PER_PASS: usize = 32;
+
+/// The log's lines about connections, a few of each kind: a flood of
+/// strangers would otherwise write a line each (the counts are the
+/// report's).
+#[derive(Default)]
+struct Telling {
+    told: BTreeMap<&'static str, u64>,
+}
+
+impl Telling {
+    /// Lines of one kind written in full before they thin out.
+    const IN_FULL: u64 = 20;
+
+    /// Writes `line` (of kind `key`): the first [`Telling::IN_FULL`], then
+    /// one in a thousand with how many there were.
+    fn say(&mut self, key: &'static str, line: impl FnOnce() -> String) {
+        let n = self.told.entry(key).or_default();
+        *n += 1;
+        if *n <= Self::IN_FULL {
+            eprintln!("igtl-bridge: {}", line());
+        } else if *n % 1000 == 0 {
+            eprintln!("igtl-bridge: {} ({n} such so far)", line());
+        }
+    }
 }
 
 /// Why a client went away, for the report.
@@ -60,6 +174,8 @@ fn close_reason(e: &std::io::Error) -> &'static str {
 /// The listener, its clients, and what happened to them.
 pub struct Server {
     listener: TcpListener,
+    port: Port,
+    deadlines: Deadlines,
     clients: Vec<Client>,
     max_clients: usize,
     max_queued_bytes: usize,
@@ -74,6 +190,7 @@ pub struct Server {
     gone: Vec<ClientId>,
     upgraded: u64,
     scratch_v1: Vec<u8>,
+    telling: Telling,
 }
 
 impl Server {
@@ -83,6 +200,7 @@ impl Server {
     /// each gets version 1 until it has sent version 2.
     pub fn bind(
         address: SocketAddr,
+        (port, deadlines): (Port, Deadlines),
         max_clients: usize,
         max_queued_bytes: usize,
         forced_version: Option<u16>,
@@ -94,6 +212,8 @@ impl Server {
             .context("cannot make the listener non-blocking")?;
         Ok(Self {
             listener,
+            port,
+            deadlines,
             clients: Vec::new(),
             max_clients,
             max_queued_bytes,
@@ -106,6 +226,7 @@ impl Server {
             gone: Vec::new(),
             upgraded: 0,
             scratch_v1: Vec::with_capacity(4096),
+            telling: Telling::default(),
         })
     }
 
@@ -118,18 +239,30 @@ impl Server {
         *self.closed.entry(reason.to_string()).or_default() += 1;
     }
 
-    /// Takes every pending connection, queueing `greeting()` for each.
-    pub fn accept(&mut self, greeting: impl Fn() -> Vec<Outgoing>) {
-        loop {
+    /// Takes every pending connection at `now_ns`, queueing `greeting()`
+    /// for each. A full port makes room by its oldest connection that has
+    /// not shown itself; with none, the newcomer is refused.
+    pub fn accept(&mut self, now_ns: u64, greeting: impl Fn() -> Vec<Outgoing>) {
+        for _ in 0..ACCEPTS_PER_PASS {
             match self.listener.accept() {
                 Ok((stream, peer)) => {
                     if self.clients.len() >= self.max_clients {
-                        eprintln!(
-                            "igtl-bridge: refused {peer}: already {} clients",
-                            self.clients.len()
-                        );
-                        self.count_close("too_many_clients");
-                        continue;
+                        let stranger = (0..self.clients.len())
+                            .filter(|&i| !self.clients[i].shown)
+                            .min_by_key(|&i| self.clients[i].connected_ns);
+                        let Some(i) = stranger else {
+                            let n = self.clients.len();
+                            self.telling.say("too_many_clients", || {
+                                format!("refused {peer}: already {n} clients, each shown to be one")
+                            });
+                            self.count_close("too_many_clients");
+                            continue;
+                        };
+                        let old = self.clients[i].peer;
+                        self.telling.say("gave_way", || {
+                            format!("{old} gives way to {peer}: the port is full and it has not shown itself")
+                        });
+                        self.remove(vec![(i, "gave_way")]);
                     }
                     if let Err(e) = stream.set_nonblocking(true) {
                         eprintln!("igtl-bridge: dropped {peer}: {e}");
@@ -145,7 +278,8 @@ impl Server {
                         KERNEL_SEND_BUFFER,
                     );
                     self.accepted += 1;
-                    eprintln!("igtl-bridge: client {peer} connected");
+                    self.telling
+                        .say("connected", || format!("client {peer} connected"));
                     let mut client = Client {
                         id: self.accepted,
                         stream,
@@ -156,6 +290,10 @@ impl Server {
                         }),
                         version: self.forced_version.unwrap_or(1),
                         sent_version_2: false,
+                        connected_ns: now_ns,
+                        shown: false,
+                        mid_message_since_ns: None,
+                        unsent_since_ns: None,
                     };
                     for o in greeting() {
                         // The bridge's own messages always encode.
@@ -245,10 +383,11 @@ impl Server {
         std::mem::take(&mut self.gone)
     }
 
-    /// Writes what each client's socket takes now.
-    pub fn flush(&mut self) {
+    /// Writes what each client's socket takes at `now_ns`.
+    pub fn flush(&mut self, now_ns: u64) {
         let mut gone = Vec::new();
         for (i, c) in self.clients.iter_mut().enumerate() {
+            let mut taken = false;
             while !c.queued.is_empty() {
                 match c.stream.write(&c.queued) {
                     Ok(0) => {
@@ -257,6 +396,7 @@ impl Server {
                     }
                     Ok(n) => {
                         c.queued.drain(..n);
+                        taken = true;
                     }
                     Err(e) if e.kind() == ErrorKind::WouldBlock => break,
                     Err(e) if e.kind() == ErrorKind::Interrupted => continue,
@@ -266,6 +406,41 @@ impl Server {
                     }
                 }
             }
+            c.unsent_since_ns = match (c.queued.is_empty(), taken) {
+                (true, _) | (false, true) => (!c.queued.is_empty()).then_some(now_ns),
+                (false, false) => c.unsent_since_ns.or(Some(now_ns)),
+            };
+        }
+        self.remove(gone);
+    }
+
+    /// Closes, at `now_ns`, each connection past a deadline: a message not
+    /// whole (`slow_message`), the control port's first command not sent
+    /// (`idle`), a queue that took no byte (`stalled`).
+    pub fn expire(&mut self, now_ns: u64) {
+        let d = self.deadlines;
+        let past = |since: Option<u64>, bound: u64| {
+            since.is_some_and(|t| now_ns.saturating_sub(t) >= bound)
+        };
+        let mut gone = Vec::new();
+        for (i, c) in self.clients.iter().enumerate() {
+            let reason = if past(c.mid_message_since_ns, d.message_ns) {
+                "slow_message"
+            } else if matches!(self.port, Port::Control { .. })
+                && !c.shown
+                && past(Some(c.connected_ns), d.first_message_ns)
+            {
+                "idle"
+            } else if past(c.unsent_since_ns, d.stalled_ns) {
+                "stalled"
+            } else {
+                continue;
+            };
+            let peer = c.peer;
+            self.telling.say(reason, || {
+                format!("closing {peer}: {reason} past its deadline")
+            });
+            gone.push((i, reason));
         }
         self.remove(gone);
     }
@@ -273,16 +448,19 @@ impl Server {
     /// Reads what clients sent, into `received`: counted by type; anything
     /// malformed closes that client only. A client that sends a version-2
     /// message is sent version 2 from then on (unless the version is forced).
-    pub fn read(&mut self, received: &mut Vec<Received>) {
+    pub fn read(&mut self, now_ns: u64, received: &mut Vec<Received>) {
         let mut gone = Vec::new();
+        let port = self.port;
         for (i, c) in self.clients.iter_mut().enumerate() {
+            let mut whole = false;
             loop {
                 match c.stream.read(&mut self.read_buffer) {
                     Ok(0) => {
                         let reason = match c.decoder.finish() {
                             Ok(()) => "disconnected".to_string(),
                             Err(e) => {
-                                eprintln!("igtl-bridge: client {}: {e}", c.peer);
+                                let peer = c.peer;
+                                self.telling.say(e.kind(), || format!("client {peer}: {e}"));
                                 e.kind().to_string()
                             }
                         };
@@ -294,24 +472,13 @@ impl Server {
                         let failed = loop {
                             match c.decoder.next_message() {
                                 Ok(Some(m)) => {
+                                    whole = true;
                                     *self
                                         .received
                                         .entry(m.content.type_name().to_string())
                                         .or_default() += 1;
-                                    if m.version >= 2 && !c.sent_version_2 {
-                                        c.sent_version_2 = true;
-                                        let sent = match self.forced_version {
-                                            None => {
-                                                c.version = 2;
-                                                self.upgraded += 1;
-                                                "it is sent version 2 from now on"
-                                            }
-                                            Some(_) => "it is still sent the forced version",
-                                        };
-                                        eprintln!(
-                                            "igtl-bridge: client {} sends header version 2: {sent}",
-                                            c.peer
-                                        );
+                                    if c.took(&m, port, self.forced_version) {
+                                        self.upgraded += 1;
                                     }
                                     received.push(Received {
                                         client: c.id,
@@ -325,10 +492,10 @@ impl Server {
                             }
                         };
                         if let Some(e) = failed {
-                            eprintln!(
-                                "igtl-bridge: closing {}: {e} (other clients are served on)",
-                                c.peer
-                            );
+                            let peer = c.peer;
+                            self.telling.say(e.kind(), || {
+                                format!("closing {peer}: {e} (other clients are served on)")
+                            });
                             gone.push((i, e.kind().to_string()));
                             break;
                         }
@@ -341,6 +508,13 @@ impl Server {
                     }
                 }
             }
+            // A message's clock starts at its first byte: anew after one
+            // came whole.
+            c.mid_message_since_ns = match (c.decoder.mid_message(), whole) {
+                (false, _) => None,
+                (true, true) => Some(now_ns),
+                (true, false) => c.mid_message_since_ns.or(Some(now_ns)),
+            };
         }
         self.remove(gone);
     }
@@ -352,7 +526,9 @@ impl Server {
             let c = self.clients.swap_remove(i);
             self.gone.push(c.id);
             if reason.as_ref() == "disconnected" {
-                eprintln!("igtl-bridge: client {} disconnected", c.peer);
+                let peer = c.peer;
+                self.telling
+                    .say("disconnected", || format!("client {peer} disconnected"));
             }
             self.count_close(reason.as_ref());
         }
@@ -385,5 +561,208 @@ impl Server {
             "upgraded_to_version_2": self.upgraded,
             "forced_version": self.forced_version,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! Each deadline on a clock the test sets: real sockets on loopback,
+    //! the server's time given, no sleeps. A read is tried until the
+    //! kernel has delivered what the test wrote (an I/O wait, not a time).
+    use super::*;
+    use igtl::{Content, Timestamp};
+
+    const S: u64 = 1_000_000_000;
+    const DEADLINES: Deadlines = Deadlines {
+        first_message_ns: 2 * S,
+        message_ns: 2 * S,
+        stalled_ns: 3 * S,
+    };
+
+    fn command(m: &Message) -> bool {
+        m.device_name.starts_with("CMD_")
+    }
+
+    fn server(port: Port, max_clients: usize, max_queued: usize) -> Server {
+        let any = "127.0.0.1:0".parse().unwrap();
+        Server::bind(any, (port, DEADLINES), max_clients, max_queued, None).unwrap()
+    }
+
+    fn connect(s: &Server) -> TcpStream {
+        TcpStream::connect(s.local_addr().unwrap()).unwrap()
+    }
+
+    fn encoded(device_name: &str, text: &str) -> Vec<u8> {
+        let m = Message::new(
+            device_name,
+            Timestamp::default(),
+            Content::String {
+                encoding: 3,
+                text: text.into(),
+            },
+        );
+        let mut out = Vec::new();
+        igtl::encode(&m, &mut out).unwrap();
+        out
+    }
+
+    /// Accepts until `n` clients are in (loopback's handshake is done when
+    /// `connect` returns, but the accept queue is the kernel's).
+    fn accept_all(s: &mut Server, now_ns: u64, n: usize) {
+        for _ in 0..100_000 {
+            s.accept(now_ns, Vec::new);
+            if s.clients.len() + s.closed.values().sum::<u64>() as usize >= n {
+                return;
+            }
+            std::thread::yield_now();
+        }
+        panic!("{} of {n} connections accepted", s.clients.len());
+    }
+
+    /// Reads at `now_ns` until `n` messages have come.
+    fn read_messages(s: &mut Server, now_ns: u64, n: usize) -> Vec<Received> {
+        let mut received = Vec::new();
+        for _ in 0..100_000 {
+            s.read(now_ns, &mut received);
+            if received.len() >= n {
+                return received;
+            }
+            std::thread::yield_now();
+        }
+        panic!("{} of {n} messages read", received.len());
+    }
+
+    fn closed(s: &Server, reason: &str) -> u64 {
+        s.closed.get(reason).copied().unwrap_or(0)
+    }
+
+    #[test]
+    fn a_control_connection_without_a_command_by_its_deadline_is_closed_as_idle() {
+        let mut s = server(
+            Port::Control {
+                is_command: command,
+            },
+            16,
+            1 << 20,
+        );
+        let _silent = connect(&s);
+        let mut polling = connect(&s);
+        let mut navigation = connect(&s);
+        accept_all(&mut s, 0, 3);
+        // A poll is not a command: it does not keep a control slot.
+        polling.write_all(&encoded("GET_STATUS", "")).unwrap();
+        navigation
+            .write_all(&encoded("CMD_0001", "START_UP"))
+            .unwrap();
+        read_messages(&mut s, S, 2);
+        s.expire(2 * S - 1);
+        assert_eq!(s.clients.len(), 3);
+        s.expire(2 * S);
+        assert_eq!(closed(&s, "idle"), 2, "{:?}", s.closed);
+        assert_eq!(s.clients.len(), 1);
+        // The navigation's connection has shown itself: no deadline of the
+        // first message holds it any more.
+        s.expire(3600 * S);
+        assert_eq!(s.clients.len(), 1);
+    }
+
+    #[test]
+    fn a_silent_viewer_keeps_its_slot_and_a_message_not_whole_in_time_closes_its_sender() {
+        let mut s = server(Port::Viewers, 16, 1 << 20);
+        let _listener = connect(&s);
+        let mut slow = connect(&s);
+        let mut steady = connect(&s);
+        accept_all(&mut s, 0, 3);
+        let status = encoded("GET_STATUS", "");
+        // A byte a second: the message's clock runs from its first byte.
+        slow.write_all(&status[..1]).unwrap();
+        // Whole messages, the last one's first half: its clock is its own.
+        steady.write_all(&status).unwrap();
+        read_messages(&mut s, 0, 1);
+        steady.write_all(&status).unwrap();
+        read_messages(&mut s, S, 1);
+        steady.write_all(&status[..10]).unwrap();
+        let steady_peer = steady.local_addr().unwrap();
+        for _ in 0..100_000 {
+            s.read(S + S / 2, &mut Vec::new());
+            let held = |c: &Client| c.peer == steady_peer && c.decoder.mid_message();
+            if s.clients.iter().any(held) {
+                break;
+            }
+            std::thread::yield_now();
+        }
+        s.expire(2 * S - 1);
+        assert_eq!(s.clients.len(), 3);
+        s.expire(2 * S);
+        assert_eq!(closed(&s, "slow_message"), 1, "{:?}", s.closed);
+        s.expire(S + S / 2 + 2 * S);
+        assert_eq!(closed(&s, "slow_message"), 2, "{:?}", s.closed);
+        // The listener sent nothing and is never idle on the viewers' port.
+        s.expire(3600 * S);
+        assert_eq!(s.clients.len(), 1);
+    }
+
+    #[test]
+    fn a_full_port_makes_room_by_its_oldest_stranger_and_refuses_only_when_all_have_shown_themselves()
+     {
+        let mut s = server(Port::Viewers, 2, 1 << 20);
+        let _stranger = connect(&s);
+        accept_all(&mut s, 0, 1);
+        let mut viewer = connect(&s);
+        accept_all(&mut s, S, 2);
+        viewer.write_all(&encoded("GET_STATUS", "")).unwrap();
+        read_messages(&mut s, S, 1);
+        let mut newcomer = connect(&s);
+        accept_all(&mut s, 2 * S, 3);
+        assert_eq!(closed(&s, "gave_way"), 1, "{:?}", s.closed);
+        assert_eq!(
+            s.clients.iter().map(|c| c.connected_ns).collect::<Vec<_>>(),
+            [S, 2 * S],
+            "the oldest stranger went, the viewer stayed"
+        );
+        newcomer.write_all(&encoded("GET_STATUS", "")).unwrap();
+        read_messages(&mut s, 2 * S, 1);
+        let _late = connect(&s);
+        accept_all(&mut s, 3 * S, 4);
+        assert_eq!(closed(&s, "too_many_clients"), 1, "{:?}", s.closed);
+        assert_eq!(s.clients.len(), 2);
+    }
+
+    #[test]
+    fn a_queue_its_peer_does_not_take_is_stalled_by_time_however_small() {
+        let mut s = server(Port::Viewers, 16, 64 << 20);
+        let _not_reading = connect(&s);
+        accept_all(&mut s, 0, 1);
+        let big = Outgoing {
+            message: Message::new(
+                "Big",
+                Timestamp::default(),
+                Content::String {
+                    encoding: 3,
+                    text: "x".repeat(60_000),
+                },
+            ),
+            origin: igtl_bridge::Origin::State,
+        };
+        // More than the kernel's buffers hold: the rest waits in the queue.
+        for _ in 0..200 {
+            s.broadcast(std::slice::from_ref(&big));
+        }
+        let mut last_taken_ns = 0;
+        for k in 0..10_000u64 {
+            let before = s.clients[0].queued.len();
+            s.flush(k);
+            if s.clients[0].queued.len() < before {
+                last_taken_ns = k;
+            } else if k > last_taken_ns + 100 {
+                break;
+            }
+            std::thread::yield_now();
+        }
+        assert!(!s.clients[0].queued.is_empty(), "the kernel took it all");
+        s.expire(last_taken_ns + 3 * S - 1);
+        assert_eq!(s.clients.len(), 1);
+        s.expire(last_taken_ns + 3 * S);
+        assert_eq!(closed(&s, "stalled"), 1, "{:?}", s.closed);
     }
 }

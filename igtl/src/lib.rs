@@ -916,6 +916,12 @@ impl Decoder {
         message.map(Some)
     }
 
+    /// Whether it holds part of a message: bytes of one that has not
+    /// arrived whole.
+    pub fn mid_message(&self) -> bool {
+        self.header.is_some() || !self.buffer.is_empty()
+    }
+
     /// The stream ended: an error if it ended inside a message.
     pub fn finish(&self) -> Result<(), DecodeError> {
         match &self.header {

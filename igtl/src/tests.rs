@@ -147,6 +147,21 @@ fn a_bad_crc_is_refused_by_name() {
 }
 
 #[test]
+fn a_decoder_says_when_it_holds_part_of_a_message() {
+    let bytes = hex(PYIGTL_V1);
+    let mut d = Decoder::new(Limits::default());
+    assert!(!d.mid_message());
+    d.extend(&bytes[..1]);
+    assert!(d.mid_message(), "one byte of a header");
+    d.extend(&bytes[1..HEADER_SIZE + 3]);
+    assert!(d.next_message().unwrap().is_none());
+    assert!(d.mid_message(), "a header and part of its body");
+    d.extend(&bytes[HEADER_SIZE + 3..]);
+    assert!(d.next_message().unwrap().is_some());
+    assert!(!d.mid_message(), "whole");
+}
+
+#[test]
 fn an_absurd_body_size_is_refused_before_reading_it() {
     let mut bytes = hex(PYIGTL_V1)[..HEADER_SIZE].to_vec();
     bytes[42..50].copy_from_slice(&u64::MAX.to_be_bytes());

@@ -446,6 +446,36 @@ pub struct RobotConfig {
     pub ros2: crate::external::Ros2RobotConfig,
     /// A live tracker's tools (`--tracker igtl:…`).
     pub tracker: crate::external::TrackerConfig,
+    /// The OpenIGTLink server's deadlines.
+    pub igtl: IgtlConfig,
+}
+
+/// How long an OpenIGTLink connection may hold a slot without doing its
+/// part (`[igtl]`): one that has not shown itself, a message that does not
+/// finish, or a send its peer does not take is closed when its bound
+/// passes, so that idle or hostile connections cannot keep the slots a
+/// navigation and its viewers need.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IgtlConfig {
+    /// A connection to the control port sends its first command within
+    /// this (ms). A viewer that only reads is never idle.
+    pub first_message_ms: f64,
+    /// A message whose first byte has come is whole within this (ms).
+    pub message_ms: f64,
+    /// A client whose send queue has not drained for this long is stalled
+    /// (ms), whatever its size.
+    pub stalled_ms: f64,
+}
+
+impl Default for IgtlConfig {
+    fn default() -> Self {
+        Self {
+            first_message_ms: 2000.0,
+            message_ms: 2000.0,
+            stalled_ms: 3000.0,
+        }
+    }
 }
 
 /// When the navigation workflow retracts the needle before it moves the
@@ -575,6 +605,7 @@ impl Default for RobotConfig {
             needle: None,
             ros2: crate::external::Ros2RobotConfig::default(),
             tracker: crate::external::TrackerConfig::default(),
+            igtl: IgtlConfig::default(),
         }
     }
 }
@@ -673,6 +704,9 @@ impl RobotConfig {
             ("faults.start_up_step_deg", f.start_up_step_deg),
             ("faults.start_up_step_ms", f.start_up_step_ms),
             ("faults.command_watchdog_ms", f.command_watchdog_ms),
+            ("igtl.first_message_ms", self.igtl.first_message_ms),
+            ("igtl.message_ms", self.igtl.message_ms),
+            ("igtl.stalled_ms", self.igtl.stalled_ms),
         ];
         require(&positive, |v| v.is_finite() && v > 0.0, "be > 0")?;
         let stale_ms = self.servo.encoder_stale_ms;

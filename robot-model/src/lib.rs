@@ -42,9 +42,9 @@ mod transmission;
 mod workspace;
 
 pub use config::{
-    Anatomy, BUILT_IN_TARGETS, ConfigError, ConfigFileError, FaultsConfig, JointLimitsDeg,
-    MAX_ENCODER_RATE_HZ, NavigationConfig, PlantConfig, RegistrationConfig, RobotConfig,
-    ServoConfig, TrackingServoConfig, ZFrameConfig, rigid_from_rows,
+    Anatomy, BUILT_IN_TARGETS, ConfigError, ConfigFileError, FaultsConfig, IgtlConfig,
+    JointLimitsDeg, MAX_ENCODER_RATE_HZ, NavigationConfig, PlantConfig, RegistrationConfig,
+    RobotConfig, ServoConfig, TrackingServoConfig, ZFrameConfig, rigid_from_rows,
 };
 pub use end_effector::{MeasuredJoints, measured_joints};
 pub use external::{DriverJoint, Ros2RobotConfig, TrackerConfig, from_si, to_si};

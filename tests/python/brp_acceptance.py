@@ -127,12 +127,15 @@ class Suite:
 
     def command(self, qid, phase, step, then_code=1, then=True):
         """CMD_<qid> phase: ACK, CURRENT_STATUS naming the phase, then (if
-        `then`) STATUS phase `then_code`."""
+        `then`) STATUS phase `then_code`; how long the answer took goes to
+        stderr (`answered CMD_<qid> <phase> in <s> s`)."""
+        sent = time.monotonic()
         self.send_string(f"CMD_{qid}", phase)
         self.check_string(self.next(MEDIUM, (step, 1)), f"ACK_{qid}", phase, (step, 1))
         self.check_status(self.next(LONG, (step, 2)), "CURRENT_STATUS", 1, (step, 2), error_name=phase)
         if then:
             self.check_status(self.next(LONG, (step, 3)), phase, then_code, (step, 3))
+        print(f"answered CMD_{qid} {phase} in {time.monotonic() - sent:.3f} s", file=sys.stderr, flush=True)
 
     def calibrate(self, qid, matrix, code, step):
         self.send_transform(f"CLB_{qid}", matrix)

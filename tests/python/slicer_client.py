@@ -84,9 +84,11 @@ def main():
     port, out, stop_file, limit = int(sys.argv[1]), sys.argv[2], sys.argv[3], float(sys.argv[4])
     client = Recorder(host="127.0.0.1", port=port)
     start = time.time()
+    while not client.is_connected() and time.time() - start < limit:
+        time.sleep(0.005)
+    # On the clock of the messages' `received`.
+    print(f"connected at {time.time():.6f}", file=sys.stderr, flush=True)
     if sys.argv[5:] != ["v1"]:
-        while not client.is_connected() and time.time() - start < limit:
-            time.sleep(0.01)
         announce = StatusMessage(device_name="")
         announce.header_version = 2
         announce.code = 1

@@ -19,6 +19,7 @@ mod cli_kinematics;
 mod closed_loop_core;
 mod crash_restart;
 mod drive_host;
+mod flood;
 mod guidance_run;
 mod input_gates;
 mod layout;
