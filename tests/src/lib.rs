@@ -386,6 +386,18 @@ pub fn assert_transmission_near(measured: &serde_json::Value, truth: [f64; 3]) {
 /// long enough for tests 6 and 7 to stop them.
 pub const ZFRAME_IN_FRONT: &str = "[zframe]\nrobot_from_zframe = [[0.737615077960196, -0.5714374559006775, -0.3596988056131619, -28.6], [0.038948208718285415, 0.5678329361920333, -0.8222218639839074, -0.7], [0.6740971990769661, 0.5924736201463281, 0.44109860079951924, 32.0], [0.0, 0.0, 0.0, 1.0]]\n";
 
+/// `guidance run` serving a navigation over OpenIGTLink, its control and
+/// viewers' ports picked by the system (written to the run directory's
+/// `igtl-port` and `igtl-viewer-port`).
+pub const SERVE_THE_NAVIGATION: [&str; 6] = [
+    "run",
+    "--igtl",
+    "0",
+    "--igtl-control",
+    "--igtl-viewer-port",
+    "0",
+];
+
 pub fn sum_of(counts: &serde_json::Value) -> u64 {
     counts
         .as_object()

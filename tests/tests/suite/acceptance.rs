@@ -30,13 +30,8 @@ fn serve(name: &str, extra: &[&str]) -> Served {
     let config = d.join("robot.toml");
     std::fs::write(&config, ZFRAME_IN_FRONT).unwrap();
     let prefix = unique_prefix(name);
-    let mut args = vec![
-        "run",
-        "--igtl",
-        "0",
-        "--igtl-control",
-        "--igtl-viewer-port",
-        "0",
+    let mut args = integration_tests::SERVE_THE_NAVIGATION.to_vec();
+    args.extend([
         "--brp-dialect",
         "2013",
         "--quiet",
@@ -44,7 +39,7 @@ fn serve(name: &str, extra: &[&str]) -> Served {
         &prefix,
         "--duration",
         "600",
-    ];
+    ]);
     args.extend_from_slice(extra);
     let (run_dir_s, config_s) = (path(&run_dir), path(&config));
     args.extend(["--run-dir", &run_dir_s, "--config", &config_s]);

@@ -227,37 +227,28 @@ fn a_flood_of_strangers_never_locks_the_navigation_or_its_viewer_out() {
         config.display().to_string(),
         d.join("report.json").display().to_string(),
     );
-    let mut run = Proc::start(
-        "guidance",
-        &[
-            "run",
-            "--igtl",
-            "0",
-            "--igtl-control",
-            "--igtl-viewer-port",
-            "0",
-            "--brp-dialect",
-            "2013",
-            // START_UP answered as the drives answer: its time is the
-            // bridge's, not the self-test's steps.
-            "--no-start-up-test",
-            "--quiet",
-            "--warmup-s",
-            "1",
-            "--duration",
-            "600",
-            "--prefix",
-            &prefix,
-            "--run-dir",
-            &run_dir,
-            "--config",
-            &config_s,
-            "--report",
-            &report,
-        ],
-        d,
-        "guidance",
-    );
+    let mut args = integration_tests::SERVE_THE_NAVIGATION.to_vec();
+    args.extend([
+        "--brp-dialect",
+        "2013",
+        // START_UP answered as the drives answer: its time is the
+        // bridge's, not the self-test's steps.
+        "--no-start-up-test",
+        "--quiet",
+        "--warmup-s",
+        "1",
+        "--duration",
+        "600",
+        "--prefix",
+        &prefix,
+        "--run-dir",
+        &run_dir,
+        "--config",
+        &config_s,
+        "--report",
+        &report,
+    ]);
+    let mut run = Proc::start("guidance", &args, d, "guidance");
     let control = integration_tests::read_port_file(&d.join("run/igtl-port"), &run);
     let viewers = integration_tests::read_port_file(&d.join("run/igtl-viewer-port"), &run);
     let ports = [(Port::Control, control), (Port::Viewers, viewers)];

@@ -96,13 +96,8 @@ fn serve(d: &Path, prefix: &str, dialect: &str, extra: &[&str]) -> Served {
     let run_dir = d.join("run");
     let report = d.join("report.json");
     let (run_dir_s, report_s) = (path(&run_dir), path(&report));
-    let mut args = vec![
-        "run",
-        "--igtl",
-        "0",
-        "--igtl-control",
-        "--igtl-viewer-port",
-        "0",
+    let mut args = integration_tests::SERVE_THE_NAVIGATION.to_vec();
+    args.extend([
         "--brp-dialect",
         dialect,
         "--quiet",
@@ -115,7 +110,7 @@ fn serve(d: &Path, prefix: &str, dialect: &str, extra: &[&str]) -> Served {
         &run_dir_s,
         "--report",
         &report_s,
-    ];
+    ]);
     args.extend(extra);
     let run = Proc::start("guidance", &args, d, "guidance");
     let port = integration_tests::read_port_file(&run_dir.join("igtl-port"), &run);
