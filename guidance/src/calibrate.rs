@@ -72,8 +72,10 @@ pub struct CalibrateArgs {
     #[arg(long, value_name = "S", default_value_t = 40.0)]
     steps_s: f64,
     /// The largest step from the workspace's middle (mm for translation
-    /// and insertion, ° for rotation); smaller where the range is.
-    #[arg(long, value_name = "MM_OR_DEG", default_value_t = 10.0)]
+    /// and insertion, ° for rotation); smaller where the range is. The
+    /// wider the steps, the better the scales, and with them the offsets
+    /// (at the encoders' zero, far from where the steps are).
+    #[arg(long, value_name = "MM_OR_DEG", default_value_t = 20.0)]
     step_size: f64,
     /// Seeds the steps' random places and times.
     #[arg(long, default_value_t = 1)]

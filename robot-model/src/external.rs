@@ -86,6 +86,13 @@ pub struct Ros2RobotConfig {
     pub command_topic: String,
     /// The driver's joints, in the order its command takes them.
     pub joints: Vec<DriverJoint>,
+    /// The state interface that says a joint is at its limit switch (1
+    /// there, 0 off it), on `dynamic_joint_states_topic`; none: the driver
+    /// says nothing of its limits.
+    pub limit_interface: Option<String>,
+    /// Every state interface of every joint (a `joint_state_broadcaster`'s
+    /// control_msgs/DynamicJointState), read for `limit_interface`.
+    pub dynamic_joint_states_topic: String,
 }
 
 impl Default for Ros2RobotConfig {
@@ -104,6 +111,8 @@ impl Default for Ros2RobotConfig {
                 joint("rotation", Joint::Rotation),
                 joint("insertion", Joint::Insertion),
             ],
+            limit_interface: None,
+            dynamic_joint_states_topic: "/dynamic_joint_states".into(),
         }
     }
 }
@@ -117,6 +126,10 @@ impl Ros2RobotConfig {
         for (field, topic) in [
             ("ros2.joint_states_topic", &self.joint_states_topic),
             ("ros2.command_topic", &self.command_topic),
+            (
+                "ros2.dynamic_joint_states_topic",
+                &self.dynamic_joint_states_topic,
+            ),
         ] {
             let ok = topic.starts_with('/')
                 && topic.len() > 1
@@ -132,6 +145,16 @@ impl Ros2RobotConfig {
                     ),
                 ));
             }
+        }
+        if self
+            .limit_interface
+            .as_ref()
+            .is_some_and(|i| i.trim().is_empty())
+        {
+            return Err(invalid(
+                "ros2.limit_interface",
+                "an empty name: give the state interface that says a joint is at its limit, or leave it out".into(),
+            ));
         }
         if self.joints.len() != 3 {
             return Err(invalid(

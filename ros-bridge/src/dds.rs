@@ -9,8 +9,8 @@ use anyhow::{Context as _, Result, anyhow};
 use robot_model::Ros2RobotConfig;
 use ros_bridge::control::RosControl;
 use ros_bridge::msg::{
-    DiagnosticArray, Float64MultiArray, JointState, MarkerArray, PoseStamped, RosType, StringMsg,
-    TfMessage,
+    DiagnosticArray, DynamicJointState, Float64MultiArray, JointState, MarkerArray, PoseStamped,
+    RosType, StringMsg, TfMessage,
 };
 use ros2_client::{
     Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, QosProfile,
@@ -120,6 +120,9 @@ pub struct Driver {
     pub joint_states_topic: String,
     /// The position command (reliable, as ros2_control subscribes).
     pub command: Out<Float64MultiArray>,
+    /// Its `/dynamic_joint_states`, where `[ros2] limit_interface` is
+    /// given: the limit switches.
+    pub interfaces: Option<Subscription<DynamicJointState>>,
     /// Readings that could not be decoded.
     pub undecodable: u64,
     /// The DDS writer of the newest reading: a driver that pauses keeps
@@ -150,6 +153,23 @@ impl Driver {
             }
         }
         restarted
+    }
+
+    /// The newest of the driver's state interfaces since the last call.
+    pub fn take_interfaces(&mut self) -> Option<DynamicJointState> {
+        let subscription = self.interfaces.as_mut()?;
+        let mut newest = None;
+        for _ in 0..MAX_TAKEN_PER_STEP {
+            match subscription.take() {
+                Ok(Some((msg, _))) => newest = Some(msg),
+                Ok(None) => break,
+                Err(e) => {
+                    self.undecodable += 1;
+                    eprintln!("ros-bridge: dynamic joint states: cannot decode: {e:?}");
+                }
+            }
+        }
+        newest
     }
 }
 
@@ -213,6 +233,22 @@ impl Graph {
                 },
                 joint_states_topic: r.joint_states_topic.clone(),
                 command: Out::open(&mut node, &r.command_topic, reliable())?,
+                interfaces: match &r.limit_interface {
+                    Some(_) => {
+                        let t = topic_of::<DynamicJointState>(
+                            &mut node,
+                            &r.dynamic_joint_states_topic,
+                            &sensor_data(),
+                        )?;
+                        Some(
+                            node.create_subscription::<DynamicJointState>(&t, None)
+                                .map_err(|e| {
+                                    anyhow!("subscribe to {}: {e:?}", r.dynamic_joint_states_topic)
+                                })?,
+                        )
+                    }
+                    None => None,
+                },
                 undecodable: 0,
                 writer: None,
             }),

@@ -90,6 +90,9 @@ pub fn run(
             );
             host.driver_restarted();
         }
+        if let Some(states) = driver.take_interfaces() {
+            host.drive_mut().link.on_interfaces(&states);
+        }
         for reading in readings.drain(..) {
             let taken = host
                 .drive_mut()

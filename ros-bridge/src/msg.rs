@@ -85,6 +85,29 @@ pub struct JointState {
 }
 ros_type!(JointState, "sensor_msgs", "JointState");
 
+/// control_msgs/InterfaceValue: one joint's state interfaces.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct InterfaceValue {
+    /// The interfaces' names (`position`, or a hardware's own: `limit`).
+    pub interface_names: Vec<String>,
+    /// Their values, in the order of the names.
+    pub values: Vec<f64>,
+}
+
+/// control_msgs/DynamicJointState: every state interface of every joint,
+/// as ros2_control's `joint_state_broadcaster` publishes them on
+/// `/dynamic_joint_states` (a hardware's limit switches among them).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct DynamicJointState {
+    /// When.
+    pub header: Header,
+    /// The joints, in the order of `interface_values`.
+    pub joint_names: Vec<String>,
+    /// Each joint's interfaces.
+    pub interface_values: Vec<InterfaceValue>,
+}
+ros_type!(DynamicJointState, "control_msgs", "DynamicJointState");
+
 /// geometry_msgs/Vector3.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Vector3 {

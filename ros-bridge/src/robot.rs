@@ -81,6 +81,8 @@ pub struct DriverLink {
     /// The last complete reading, ours (mm, rad, mm): where the motors
     /// are, as far as the driver has said.
     last_joints: Option<[f64; 3]>,
+    /// Which of our joints the driver last said is at its limit switch.
+    at_limit: [bool; 3],
     /// The account so far.
     pub counts: DriverCounts,
 }
@@ -92,7 +94,33 @@ impl DriverLink {
             config,
             seq: 0,
             last_joints: None,
+            at_limit: [false; 3],
             counts: DriverCounts::default(),
+        }
+    }
+
+    /// What the driver's state interfaces say of its limits
+    /// (`[ros2] limit_interface`): a joint whose interface reads 0.5 or
+    /// more is at its limit switch until one reads less. A joint the
+    /// message does not name keeps what was said of it.
+    pub fn on_interfaces(&mut self, states: &msg::DynamicJointState) {
+        let Some(limit) = &self.config.limit_interface else {
+            return;
+        };
+        for driver in &self.config.joints {
+            let value = states
+                .joint_names
+                .iter()
+                .position(|n| *n == driver.name)
+                .and_then(|k| states.interface_values.get(k))
+                .and_then(|v| {
+                    let k = v.interface_names.iter().position(|n| n == limit)?;
+                    v.values.get(k).copied()
+                })
+                .filter(|v| v.is_finite());
+            if let Some(v) = value {
+                self.at_limit[driver.joint.index()] = v >= 0.5;
+            }
         }
     }
 
@@ -161,7 +189,9 @@ impl DriverLink {
             source_t_ns: acquired_ns,
             joints,
             known_mask,
-            drive_flags: JointState::DRIVEN,
+            drive_flags: (0..3)
+                .filter(|&j| self.at_limit[j])
+                .fold(JointState::DRIVEN, |f, j| f | JointState::limit_flag(j)),
         })
     }
 
@@ -297,6 +327,46 @@ mod tests {
                 && c.data[1].abs() < 1e-12
                 && (c.data[2] - 0.1).abs() < 1e-12
         );
+    }
+
+    #[test]
+    fn a_limit_interface_flags_its_joint_until_it_reads_off() {
+        let states = |value: f64| msg::DynamicJointState {
+            joint_names: vec!["feed".into(), "turn".into()],
+            interface_values: vec![
+                msg::InterfaceValue {
+                    interface_names: vec!["position".into(), "limit".into()],
+                    values: vec![0.05, value],
+                },
+                msg::InterfaceValue {
+                    interface_names: vec!["position".into()],
+                    values: vec![0.1],
+                },
+            ],
+            ..msg::DynamicJointState::default()
+        };
+        let now = 50_000_000_000;
+        let r = reading(now, &["turn", "slide", "feed"], &[0.1, 0.0, 0.05]);
+        // Without `limit_interface` the driver says nothing of its limits.
+        let mut silent = DriverLink::new(mapping());
+        silent.on_interfaces(&states(1.0));
+        let j = silent.on_joint_state(&r, CLOCK, now).unwrap();
+        assert_eq!(j.drive_flags, JointState::DRIVEN);
+        let mut link = DriverLink::new(Ros2RobotConfig {
+            limit_interface: Some("limit".into()),
+            ..mapping()
+        });
+        link.on_interfaces(&states(1.0));
+        let j = link.on_joint_state(&r, CLOCK, now).unwrap();
+        assert!(
+            j.limit_tripped(Joint::Insertion.index()),
+            "{:b}",
+            j.drive_flags
+        );
+        assert!(!j.limit_tripped(Joint::Rotation.index()));
+        link.on_interfaces(&states(0.0));
+        let j = link.on_joint_state(&r, CLOCK, now).unwrap();
+        assert_eq!(j.drive_flags, JointState::DRIVEN);
     }
 
     #[test]

@@ -85,6 +85,19 @@ class Float64MultiArray(IdlStruct, typename=ros("std_msgs", "Float64MultiArray")
     data: sequence[float64]
 
 
+@dataclass
+class InterfaceValue(IdlStruct, typename=ros("control_msgs", "InterfaceValue")):
+    interface_names: sequence[str]
+    values: sequence[float64]
+
+
+@dataclass
+class DynamicJointState(IdlStruct, typename=ros("control_msgs", "DynamicJointState")):
+    header: Header
+    joint_names: sequence[str]
+    interface_values: sequence[InterfaceValue]
+
+
 # The robot's truth, in our joints' terms (mm, rad, mm) where a joint is
 # named: translation, rotation, insertion. The driver's own units are m
 # and rad.
@@ -356,11 +369,13 @@ class Faults:
     `fault_file` holds a new JSON object {"id", "kind", "joint", "lasts_s",
     "after"}, the fault before ends and this one strikes, at once (`after`
     null) or once the joint's motor has moved `after` mm (° for rotation)
-    from where it stood when armed, and lasts `lasts_s` s (null: until the
+    up from the lowest it has been since armed (a motion to a target may
+    first draw the needle back), and lasts `lasts_s` s (null: until the
     next; kind `clear` arms none). Kinds, as a drive fails:
     `stall` (the motor no longer follows, and reads where it stands),
     `encoder-freeze` (the motor moves, its reading stays), `encoder-loss`
-    (the joint is missing from /joint_states). Each struck fault is
+    (the joint is missing from /joint_states), `limit` (its limit switch
+    on, on /dynamic_joint_states). Each struck fault is
     recorded with when it struck and ended (monotonic ns, this host's
     clock, as the loop's)."""
 
@@ -384,14 +399,17 @@ class Faults:
                 self.end(driver, now_ns)
                 self.seen_id = fault["id"]
                 self.armed = None if fault["kind"] == "clear" else fault
+                print(f"fault {fault['id']}: {fault['kind']} armed", file=sys.stderr, flush=True)
         if self.armed is not None and self.active is None:
             k = self.kinds.index(self.armed["joint"])
             after = self.armed.get("after")
             unit = 1e3 if self.kinds[k] != "rotation" else math.degrees(1.0)
-            if "from" not in self.armed:
-                self.armed["from"] = float(driver.motor[k])
-            if after is None or abs(driver.motor[k] - self.armed["from"]) * unit >= after:
+            # The lowest the motor has been since armed: a fault strikes on
+            # the way up, as the needle goes in, not in a retract first.
+            self.armed["from"] = min(self.armed.get("from", math.inf), float(driver.motor[k]))
+            if after is None or (driver.motor[k] - self.armed["from"]) * unit >= after:
                 self.active = (self.armed, k, now_ns, float(driver.motor[k]))
+                print(f"fault {self.armed['id']}: {self.armed['kind']} of the {self.armed['joint']} struck at {driver.motor[k]:.5f} (up from {self.armed['from']:.5f})", file=sys.stderr, flush=True)
                 self.armed = None
                 self.struck.append({"kind": self.active[0]["kind"], "joint": self.active[0]["joint"], "struck_ns": now_ns})
                 if self.active[0]["kind"] == "stall":
@@ -420,6 +438,13 @@ class Faults:
             elif fault["kind"] == "encoder-loss":
                 del names[k], positions[k]
         return names, positions
+
+    def limits(self):
+        """Each joint's `limit` state interface: 1 at its switch."""
+        out = [0.0, 0.0, 0.0]
+        if self.active is not None and self.active[0]["kind"] == "limit":
+            out[self.active[1]] = 1.0
+        return out
 
     def result(self):
         return self.struck
@@ -455,6 +480,7 @@ def main():
     faults = Faults(spec, driver)
     states_topic = Topic(dp, "rt" + spec["joint_states_topic"], JointState)
     states = DataWriter(dp, states_topic, qos=RELIABLE)
+    interfaces = DataWriter(dp, Topic(dp, "rt/dynamic_joint_states", DynamicJointState), qos=RELIABLE)
     told_stale = []  # what /diagnostics said of the drives while stale
     if spec.get("bind_all", False):
         # Another host's tracker: on this network's link, not its loopback.
@@ -501,6 +527,17 @@ def main():
                         position=positions,
                         velocity=[],
                         effort=[],
+                    )
+                )
+                # As a joint_state_broadcaster: every state interface.
+                interfaces.write(
+                    DynamicJointState(
+                        header=Header(stamp=Time(sec=wall // 1_000_000_000, nanosec=wall % 1_000_000_000), frame_id=""),
+                        joint_names=list(driver.names),
+                        interface_values=[
+                            InterfaceValue(interface_names=["position", "limit"], values=[float(p), limit])
+                            for p, limit in zip(driver.motor, faults.limits())
+                        ],
                     )
                 )
                 published += 1

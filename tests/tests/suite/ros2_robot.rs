@@ -29,6 +29,8 @@ joints = [
   { name = "base_slide", joint = "translation" },
   { name = "needle_turn", joint = "rotation", sign = -1.0 },
 ]
+# Its limit switches, as its hardware exports them (/dynamic_joint_states).
+limit_interface = "limit"
 [tracker]
 markers = ["Marker1ToTracker", "Marker2ToTracker", "Marker3ToTracker", "Marker4ToTracker"]
 tip = "NeedleTipToTracker"
@@ -71,7 +73,8 @@ struct Fault {
     joint: &'static str,
     /// How long it lasts (s); none: until the next.
     lasts_s: Option<f64>,
-    /// It strikes once the joint has moved this far (mm, °); none: at once.
+    /// It strikes once the joint has moved this far up from the lowest it
+    /// has been since armed (mm, °); none: at once.
     after: Option<f64>,
 }
 
@@ -419,8 +422,10 @@ fn restarted_under_the_ros_graph(network: &OwnNetwork, robot: &Robot, d: &Path) 
 
 /// The navigated run's sessions: the fault the robot's drives have, and
 /// the acceptance client's session that meets it. Each mid-motion fault
-/// strikes once the insertion has moved 1 mm (past START_UP's 0.5 mm
-/// steps) and lasts 3 s, so the START_UP right after it is refused (13:
+/// strikes once the needle has gone 5 mm in (past START_UP's 0.5 mm steps,
+/// after the retract a sideways motion begins with, and at speed: the
+/// stall rule waits for a 2 mm gap, which a motor still gathering speed
+/// opens slowly) and lasts 3 s, so the START_UP right after it is refused (13:
 /// the self-test finds it) and the one after is answered; the motions
 /// alternate between the suite's two targets, far apart.
 ///
@@ -428,13 +433,13 @@ fn restarted_under_the_ros_graph(network: &OwnNetwork, robot: &Robot, d: &Path) 
 /// reading is stale, as the plant's drives flag a repeat, and a reading
 /// that does not follow its command is to the readings alone a motor that
 /// does not move (docs/reliability.md).
-const NAVIGATED: [(Fault, &str); 5] = {
+const NAVIGATED: [(Fault, &str); 6] = {
     const fn mid_motion(kind: &'static str) -> Fault {
         Fault {
             kind,
             joint: "insertion",
             lasts_s: Some(3.0),
-            after: Some(1.0),
+            after: Some(5.0),
         }
     }
     [
@@ -456,6 +461,7 @@ const NAVIGATED: [(Fault, &str); 5] = {
             "fault:encoder-loss:insertion:13:3",
         ),
         (mid_motion("stall"), "fault:stall:insertion:13:3:20:40:50"),
+        (mid_motion("limit"), "fault:limit:insertion:13:3"),
         // EMERGENCY while the robot moves.
         (
             Fault {
@@ -506,8 +512,9 @@ fn navigated_on_the_robot(network: &OwnNetwork, robot: &Robot, d: &Path) -> Path
         let status = client.wait(Duration::from_secs(120));
         assert!(
             status.success(),
-            "{session}: {}\n--- guidance:\n{}",
+            "{session}: {}\n--- the robot:\n{}\n--- guidance:\n{}",
             client.log_text(),
+            robot.proc.log_text(),
             run.log_text()
         );
     }
@@ -528,7 +535,7 @@ fn check_the_navigated_faults(navigated: &Path, seen: &serde_json::Value) {
     let controller = stats("controller");
     let detected = controller["extra"]["faults"].as_array().unwrap();
     let struck = seen["faults"].as_array().unwrap();
-    assert_eq!(struck.len(), 4, "{struck:?}");
+    assert_eq!(struck.len(), NAVIGATED.len() - 1, "{struck:?}");
     for fault in &struck[1..] {
         let struck_ns = fault["struck_ns"].as_u64().unwrap();
         let first = detected
@@ -595,6 +602,47 @@ fn calibration_gauge(calibration: &serde_json::Value, truth: &serde_json::Value)
     [m[0] - s[0], m[1] - s[1]]
 }
 
+/// What the calibration's frames take of the insertion (mm), in the middle
+/// of the calibration's steps: the insertion the registration measures
+/// (the true tip, in the calibrated robot frame, along the calibrated
+/// needle from the calibrated exit point) less the true one. The needle's
+/// fit at home shares the frames' freedom along the axis.
+fn insertion_gauge(
+    calibration: &serde_json::Value,
+    truth: &serde_json::Value,
+    [gauge_mm, gauge_deg]: [f64; 2],
+) -> f64 {
+    let config = robot_model::RobotConfig::from_toml_str(ROBOT_TOML).unwrap();
+    let workspace = *config.robot().unwrap().workspace();
+    let middle = |r: robot_model::JointRange| (r.lo() + r.hi()) / 2.0;
+    let q = robot_model::Joints {
+        translation_mm: middle(workspace.translation_mm),
+        rotation_rad: middle(workspace.rotation_rad),
+        insertion_mm: middle(workspace.insertion_mm),
+    };
+    let angle = |v: &serde_json::Value| {
+        robot_model::ExitAngle::from_degrees(v["exit_angle_deg"].as_f64().unwrap()).unwrap()
+    };
+    let tip = robot_model::forward(&q, angle(truth));
+    let tip_scanner = rigid(&truth["scanner_from_robot"]) * tip.to_homogeneous();
+    let tip_c = rigid(&calibration["scanner_from_robot"])
+        .try_inverse()
+        .unwrap()
+        * tip_scanner;
+    let (t_c, theta_c) = (
+        q.translation_mm + gauge_mm,
+        q.rotation_rad + gauge_deg.to_radians(),
+    );
+    let a_c = angle(calibration).radians();
+    let needle = nalgebra::Vector3::new(
+        -a_c.sin() * theta_c.cos(),
+        -a_c.sin() * theta_c.sin(),
+        a_c.cos(),
+    );
+    let from_exit = nalgebra::Vector3::new(tip_c.x, tip_c.y, tip_c.z - t_c);
+    from_exit.dot(&needle) - q.insertion_mm
+}
+
 /// The calibration's steps measured the tracker's delay within 5 ms of the
 /// robot's true latency (its 150 ms and its server's queue, as it sent
 /// them), and each drive's transmission: scale within 0.5 %, offset within
@@ -604,8 +652,10 @@ fn check_the_timing(calibration: &serde_json::Value, truth: &serde_json::Value) 
     let timing = &calibration["timing"];
     let gauge = calibration_gauge(calibration, truth);
     eprintln!(
-        "timing: the calibration's frames take {:+.3} mm of translation and {:+.3}° of rotation",
-        gauge[0], gauge[1]
+        "timing: the calibration's frames take {:+.3} mm of translation, {:+.3}° of rotation and {:+.3} mm of insertion",
+        gauge[0],
+        gauge[1],
+        insertion_gauge(calibration, truth, gauge)
     );
     let delay = timing["delay_ms"].as_f64().unwrap();
     let latency = truth["latency_sent_ms"].as_f64().expect("the tracker sent");
@@ -627,7 +677,7 @@ fn check_the_timing(calibration: &serde_json::Value, truth: &serde_json::Value) 
         let taken = match joint {
             "translation" => gauge[0],
             "rotation" => gauge[1],
-            _ => 0.0,
+            _ => insertion_gauge(calibration, truth, gauge),
         };
         let of = |key: &str| true_t[key].as_f64().unwrap();
         integration_tests::assert_transmission_near(
