@@ -496,6 +496,10 @@ def needle(port, viewer_port, plan, dialect):
     expect(reached, "HAS_REACHED_TARGET after the last insertion")
     # RETRACT_NEEDLE (the navigation's Retract Needle button): answered at
     # once, then the needle goes back along itself, out of tissue.
+    def converged():
+        return sum(1 for _, m in viewer.log() if kind(m) == "STATUS" and "converged" in m.status_message)
+
+    converged_before = converged()
     nav.send(pyigtl.StringMessage("RETRACT_NEEDLE", device_name="RETRACT_NEEDLE"))
     (s,) = nav.take(1, "RETRACT_NEEDLE", after_stream=True)
     expect(kind(s) == "STATUS" and s.device_name == "RETRACT_NEEDLE" and s.code == 1,
@@ -508,7 +512,12 @@ def needle(port, viewer_port, plan, dialect):
         pose, _, reached = nav.poll()
         back = float(np.dot(last[:3, 3] - pose[:3, 3], last[:3, 2]))
     expect(not reached, "HAS_REACHED_TARGET after RETRACT_NEEDLE")
-    time.sleep(0.5)
+    # The withdraw is a motion of its own: the client stays until the
+    # viewers hear it converged (leaving first would STOP it), however
+    # slow a busy machine makes its last millimetre.
+    while converged() <= converged_before:
+        expect(time.time() < deadline, "RETRACT_NEEDLE: the withdraw never converged")
+        time.sleep(0.05)
     texts = [m.status_message for _, m in viewer.log() if kind(m) == "STATUS"]
     viewer.close()
     nav.close()
