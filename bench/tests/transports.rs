@@ -297,7 +297,14 @@ fn shipped_loops(
     let place = move |role: &str| {
         placement::apply(placement.of(role, cores, mode)).expect("placement");
     };
+    // The feed keeps within a quarter buffer of the slowest consumer: the
+    // poses' watch, and the controller as its setpoints say (a controller
+    // starved on a busy machine would otherwise lose what a full buffer
+    // drops, and the test would measure the load, not the loop).
     let window = SUBSCRIBER_BUFFER as u64 / 4;
+    let behind = |poses_seen: u64, setpoints: &[JointSetpoint]| {
+        poses_seen.min(setpoints.last().map_or(0, |s| s.source_seq))
+    };
     let samples: Vec<MarkerSample> = (0..n)
         .map(|i| {
             let mut s = setup.samples[(i as usize) % setup.samples.len()];
@@ -351,7 +358,7 @@ fn shipped_loops(
                 while let Ok(Some(s)) = sp_rx.try_receive() {
                     setpoints.push(s);
                 }
-                last
+                behind(last, &setpoints)
             });
             drop(m_tx);
             let (r, c) = (reg.join().expect("reg"), ctl.join().expect("ctl"));
@@ -411,7 +418,7 @@ fn shipped_loops(
                     while let Ok(Some(s)) = Source::<JointSetpoint>::try_receive(&mut sp) {
                         setpoints.push(s);
                     }
-                    last
+                    behind(last, &setpoints)
                 });
             });
             let r = reg.join().expect("reg");
