@@ -206,9 +206,12 @@ fn calibrate_and_run(
     let prefix = integration_tests::unique_prefix("ros2-robot-cal");
     let mut command = on_the_robot(network, "calibrate", &tracker, &config);
     command.args(["--out", &path(&calibration), "--arc-deg", "90"]);
-    if let Some(ms) = given_delay_ms {
-        command.args(["--steps-s", "0", "--tracking-delay-ms", ms]);
-    }
+    match given_delay_ms {
+        Some(ms) => command.args(["--steps-s", "0", "--tracking-delay-ms", ms]),
+        // Shorter than the default 40 s, for CI's time: well within the
+        // bounds still (design §11).
+        None => command.args(["--steps-s", "25"]),
+    };
     command.args([
         "--sweep-deg-s",
         "20",
