@@ -479,14 +479,13 @@ fn fit(
 ) -> Result<()> {
     let mut delay_ms = args.tracking_delay_ms.unwrap_or(0.0);
     let spatial = dir.join("calibration-spatial.json");
-    for round in 1..=MAX_ROUNDS {
+    let mut round = 0;
+    let (summary, estimate) = loop {
+        round += 1;
         let files = swept.file(delay_ms).write(dir, markers)?;
         let summary = binaries.run_to_end("registration", &files.calibrate_args(&spatial))?;
         let Some(stepped) = stepped else {
-            print!("{}", String::from_utf8_lossy(&summary));
-            std::fs::copy(&spatial, &args.out)
-                .with_context(|| format!("cannot write {}", args.out.display()))?;
-            break;
+            break (summary, None);
         };
         let estimate = stepped.estimate(binaries, &spatial, args.config.as_path())?;
         eprintln!(
@@ -496,25 +495,27 @@ fn fit(
         let settled = (estimate.delay_ms - delay_ms).abs() < DELAY_SETTLED_MS;
         delay_ms = estimate.delay_ms;
         if settled || round == MAX_ROUNDS {
-            print!("{}", String::from_utf8_lossy(&summary));
-            for t in &estimate.transmissions {
-                eprintln!(
-                    "guidance: {}",
-                    registration::temporal::describe_transmission(t, None)
-                );
-            }
             if !settled {
                 eprintln!(
                     "guidance: warning: the delay still moved after {MAX_ROUNDS} rounds; the last is kept"
                 );
             }
-            let mut calibration = Calibration::read_file(&spatial)?;
-            calibration.timing = Some(estimate.timing());
-            std::fs::write(&args.out, calibration.to_json())
-                .with_context(|| format!("cannot write {}", args.out.display()))?;
-            break;
+            break (summary, Some(estimate));
         }
+    };
+    print!("{}", String::from_utf8_lossy(&summary));
+    let mut calibration = Calibration::read_file(&spatial)?;
+    if let Some(estimate) = estimate {
+        for t in &estimate.transmissions {
+            eprintln!(
+                "guidance: {}",
+                registration::temporal::describe_transmission(t, None)
+            );
+        }
+        calibration.timing = Some(estimate.timing());
     }
+    std::fs::write(&args.out, calibration.to_json())
+        .with_context(|| format!("cannot write {}", args.out.display()))?;
     Ok(())
 }
 

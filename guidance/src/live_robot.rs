@@ -77,8 +77,8 @@ impl Backend<'_> {
     }
 
     /// The flags only the simulated robot takes, and those a real one
-    /// needs, refused by name: `given` says which of --tracker, --fault
-    /// and --calibration the user gave.
+    /// needs, refused by name: `given` says which of --tracker, --fault,
+    /// --calibration and --tracking-delay-ms the user gave.
     pub fn check(
         &self,
         config: &RobotConfig,
@@ -100,8 +100,17 @@ impl Backend<'_> {
                         "--robot ros2 needs --calibration FILE: calibrate the robot first (guidance calibrate --robot ros2)"
                     );
                 };
-                formats::calibration::Calibration::read_file(calibration)
+                let calibration = formats::calibration::Calibration::read_file(calibration)
                     .context("--calibration")?;
+                // A live tracker's samples are stamped on arrival: the loop
+                // must know how late they are.
+                if !given.tracking_delay && calibration.timing.is_none() {
+                    bail!(
+                        "--robot ros2 needs the tracker's delay (a live tracker's samples are stamped on arrival): \
+                         its calibration has none measured (`guidance calibrate --robot ros2` measures it unless --steps-s 0); \
+                         give --tracking-delay-ms"
+                    );
+                }
                 Ok(())
             }
         }
@@ -155,6 +164,8 @@ pub struct Given<'a> {
     pub faults: bool,
     /// --calibration.
     pub calibration: Option<&'a Path>,
+    /// --tracking-delay-ms.
+    pub tracking_delay: bool,
 }
 
 /// A live tracker: `igtl:HOST:PORT`, an OpenIGTLink server (a scanner's

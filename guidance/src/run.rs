@@ -232,24 +232,6 @@ pub struct RunArgs {
     bind: std::net::IpAddr,
 }
 
-/// A calibration of a real robot's says its tracker's delay, or the user
-/// does: its stamps are of arrival.
-fn check_tracking_delay(args: &RunArgs) -> Result<()> {
-    let Some(calibration) = &args.calibration else {
-        return Ok(());
-    };
-    let calibration =
-        formats::calibration::Calibration::read_file(calibration).context("--calibration")?;
-    if args.tracking_delay_ms.is_none() && calibration.timing.is_none() {
-        bail!(
-            "--robot ros2 needs the tracker's delay (a live tracker's samples are stamped on arrival): \
-             its calibration has none measured (`guidance calibrate --robot ros2` measures it unless --steps-s 0); \
-             give --tracking-delay-ms"
-        );
-    }
-    Ok(())
-}
-
 /// How long a run with targets lasts at most, unless --duration says.
 const DEFAULT_DURATION_S: f64 = 120.0;
 
@@ -534,9 +516,9 @@ fn check_flags(args: &RunArgs, config: &RobotConfig) -> Result<()> {
             tracker: args.tracker.is_some(),
             faults: !args.faults.is_empty(),
             calibration: args.calibration.as_deref(),
+            tracking_delay: args.tracking_delay_ms.is_some(),
         },
     )?;
-    check_tracking_delay(args)?;
     if let Some(file) = &args.transmissions {
         controller::read_transmissions_file(file).context("--transmissions")?;
     }

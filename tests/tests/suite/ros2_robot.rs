@@ -654,11 +654,10 @@ fn insertion_gauge(
 fn check_the_timing(calibration: &serde_json::Value, truth: &serde_json::Value) {
     let timing = &calibration["timing"];
     let gauge = calibration_gauge(calibration, truth);
+    let insertion_taken = insertion_gauge(calibration, truth, gauge);
     eprintln!(
-        "timing: the calibration's frames take {:+.3} mm of translation, {:+.3}° of rotation and {:+.3} mm of insertion",
-        gauge[0],
-        gauge[1],
-        insertion_gauge(calibration, truth, gauge)
+        "timing: the calibration's frames take {:+.3} mm of translation, {:+.3}° of rotation and {insertion_taken:+.3} mm of insertion",
+        gauge[0], gauge[1]
     );
     let delay = timing["delay_ms"].as_f64().unwrap();
     let latency = truth["latency_sent_ms"].as_f64().expect("the tracker sent");
@@ -680,7 +679,7 @@ fn check_the_timing(calibration: &serde_json::Value, truth: &serde_json::Value) 
         let taken = match joint {
             "translation" => gauge[0],
             "rotation" => gauge[1],
-            _ => insertion_gauge(calibration, truth, gauge),
+            _ => insertion_taken,
         };
         let of = |key: &str| true_t[key].as_f64().unwrap();
         integration_tests::assert_transmission_near(
