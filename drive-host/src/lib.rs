@@ -28,6 +28,8 @@
 //! Every setpoint is written, superseded or refused with its reason, and
 //! counted. Pure: the shell passes the time, and the backend does the I/O.
 
+pub mod stops;
+
 use shared_types::stats::{SampleCounts, SequenceCheck, SequenceTracker};
 use shared_types::wire::{JointSetpoint, SetpointStatus};
 

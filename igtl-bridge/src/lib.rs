@@ -376,6 +376,7 @@ impl Bridge {
             Some(DriveState::Fault) => (status_code::HARDWARE_FAULT, "HardwareFault"),
             Some(DriveState::NotReady) => (status_code::DEVICE_NOT_READY, "DrivesNotReady"),
             Some(DriveState::Ready) => (status_code::OK, "DrivesReady"),
+            Some(DriveState::Stale) => (status_code::TIME_OUT, "StaleDrives"),
             None => (status_code::UNKNOWN_ERROR, "UnknownDriveState"),
         };
         out.push(self.status_message(now_ns, code, name, event.text()));

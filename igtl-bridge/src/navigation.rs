@@ -299,6 +299,7 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
                     .on_drives_answer(state == DriveState::Ready, &e.text())
             }
             Some(DriveState::Fault) => self.workflow.on_drive_fault(&e.text()),
+            Some(DriveState::Stale) => self.workflow.on_drives_stale(&e.text()),
             _ => return,
         };
         self.reply(out.replies, server, now_ns);

@@ -10,13 +10,15 @@ use std::sync::mpsc::{Sender, SyncSender};
 use std::time::Duration;
 
 use anyhow::{Result, anyhow};
+use drive_host::stops::StopRecord;
 use drive_host::{DriveHost, HostConfig, HostCounts};
+use robot_model::ServoConfig;
 use ros_bridge::frames::RosClock;
 use ros_bridge::msg::{Float64MultiArray, JointState as RosJointState};
 use ros_bridge::robot::{DriverCounts, DriverLink, Ros2ControlDrive};
 use shared_types::clock::monotonic_ns;
 use shared_types::wire::{JointSetpoint, JointState};
-use transport::link::{Source, Wait, Waker};
+use transport::link::{Sink, Source, Wait, Waker};
 use transport::services::{IoxLink, Services, WaitMode, stop_requested};
 
 use crate::dds::Driver;
@@ -39,6 +41,8 @@ pub struct DrivesEnd {
     pub driver: DriverCounts,
     /// The host's: the setpoints, the switches, the watchdog.
     pub host: HostCounts,
+    /// What each hold did to the motors, by the readings.
+    pub stops: Vec<StopRecord>,
     /// Readings that could not be decoded.
     pub undecodable: u64,
     /// The command topic and how many it carried.
@@ -52,6 +56,8 @@ pub struct DrivesStart {
     pub driver: Driver,
     pub link: DriverLink,
     pub host: HostConfig,
+    /// The servo's limits, its holds' braking judged by.
+    pub servo: ServoConfig,
     pub clock: RosClock,
 }
 
@@ -69,13 +75,14 @@ pub fn run(
         mut driver,
         link,
         host,
+        servo,
         mut clock,
     } = start;
     let mut iox = IoxLink::new(&services, "ros-bridge-drives", wait)?;
     let mut setpoints = iox.source::<JointSetpoint>(&services.setpoints())?;
     let mut encoders = iox.sink::<JointState>(&services.joint_states())?;
     let (_node, mut wake) = iox.into_waker();
-    let mut host = DriveHost::new(Ros2ControlDrive::new(link), host);
+    let mut host = DriveHost::new(Ros2ControlDrive::new(link, &servo), host);
     let _ = listening.send(());
     let mut readings = Vec::new();
     let mut drained = Vec::with_capacity(transport::services::SUBSCRIBER_BUFFER);
@@ -94,26 +101,13 @@ pub fn run(
             host.drive_mut().link.on_interfaces(&states);
         }
         for reading in readings.drain(..) {
-            let taken = host
-                .drive_mut()
-                .link
-                .on_joint_state(&reading, clock, monotonic_ns());
-            match taken {
-                Ok(mut j) => {
-                    if host.awaits_start_up() {
-                        j.drive_flags |= JointState::RESTARTED;
-                    }
-                    encoders.send(j)?;
-                }
-                // The first of each reason is said; all are counted.
-                Err(why) if host.drive().link.counts.refused.get(why.key()) == Some(&1) => {
-                    eprintln!(
-                        "ros-bridge: {} reading refused: {why}",
-                        driver.joint_states_topic
-                    );
-                }
-                Err(_) => {}
-            }
+            take_reading(
+                &mut host,
+                &reading,
+                clock,
+                &mut encoders,
+                &driver.joint_states_topic,
+            )?;
             let _ = traffic.send(Traffic::Reading(reading));
         }
         drained.clear();
@@ -127,7 +121,10 @@ pub fn run(
             host.new_commander();
         }
         let now = monotonic_ns();
-        let Ok(_) = host.take(&drained, now);
+        let Ok(acted) = host.take(&drained, now);
+        if let Some(sp) = acted {
+            host.drive_mut().acted(sp.status(), now);
+        }
         let Ok(_) = host.watch(now);
         for command in host.drive_mut().take_commands() {
             driver.command.send(command.clone())?;
@@ -140,9 +137,41 @@ pub fn run(
     Ok(DrivesEnd {
         driver: host.drive().link.counts.clone(),
         host: host.counts().clone(),
+        stops: host.drive().stop_records(),
         undecodable: driver.undecodable,
         command_topic: driver.command.published(),
     })
+}
+
+/// One of the driver's readings, to the loop as an encoder reading (with
+/// the restart flag while a restarted driver awaits its START_UP, and into
+/// the stop record), or refused: the first of each reason said, all
+/// counted.
+fn take_reading(
+    host: &mut DriveHost<Ros2ControlDrive>,
+    reading: &RosJointState,
+    clock: RosClock,
+    encoders: &mut impl Sink<JointState>,
+    topic: &str,
+) -> Result<()> {
+    match host
+        .drive_mut()
+        .link
+        .on_joint_state(reading, clock, monotonic_ns())
+    {
+        Ok(mut j) => {
+            if host.awaits_start_up() {
+                j.drive_flags |= JointState::RESTARTED;
+            }
+            host.drive_mut().on_reading(&j);
+            encoders.send(j)?;
+        }
+        Err(why) if host.drive().link.counts.refused.get(why.key()) == Some(&1) => {
+            eprintln!("ros-bridge: {topic} reading refused: {why}");
+        }
+        Err(_) => {}
+    }
+    Ok(())
 }
 
 /// The drive loop on a thread of its own; told to stop when dropped.

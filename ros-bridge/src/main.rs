@@ -206,6 +206,7 @@ fn run(cli: &Cli) -> Result<()> {
                 driver,
                 link: DriverLink::new(robot.config.ros2.clone()),
                 host: drive_host::HostConfig::from(&robot.config.faults),
+                servo: robot.config.servo,
                 clock,
             },
             traffic,
@@ -581,6 +582,7 @@ impl Relay {
             "driver": drives.map(|d| serde_json::json!({
                 "counts": d.driver,
                 "host": d.host,
+                "stops": d.stops,
                 "undecodable": d.undecodable,
             })),
             "control": self.control.as_ref().map(|c| serde_json::json!({

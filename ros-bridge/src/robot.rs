@@ -14,11 +14,16 @@
 use std::collections::BTreeMap;
 
 use drive_host::Drive;
-use robot_model::Ros2RobotConfig;
-use shared_types::wire::JointState;
+use drive_host::stops::{Present, StopRecord, StopWatch};
+use robot_model::{Ros2RobotConfig, ServoConfig};
+use shared_types::wire::{JointState, SetpointStatus};
 
 use crate::frames::RosClock;
 use crate::msg::{self, Float64MultiArray};
+
+/// Two readings further apart than this tell no speed (ns): the motors'
+/// place and speed as a hold arrives are then the last reading's, still.
+const READINGS_FOR_SPEED_NS: u64 = 50_000_000;
 
 /// A driver's stamp older than this at arrival is not believed (ns).
 pub const MAX_STAMP_AGE_NS: u64 = 1_000_000_000;
@@ -214,19 +219,30 @@ impl DriverLink {
 /// A forward command controller has no switch of its own, so off is a
 /// command to stand where the driver last read the motors (nothing, before
 /// a complete reading), and on lets the commands flow again.
+///
+/// It keeps each hold's stop record from the driver's readings, as the
+/// plant keeps its own from its truth: the motors' place and speed as the
+/// hold was written (the last reading carried forward at the speed of the
+/// last two), then every reading until a motion follows.
 #[derive(Debug, Clone)]
 pub struct Ros2ControlDrive {
     /// The mapping of names, signs and offsets, and the readings' account.
     pub link: DriverLink,
     outbox: Vec<Float64MultiArray>,
+    /// The last two complete readings (acquired ns; mm, °, mm), newest last.
+    trail: [Option<(u64, [f64; 3])>; 2],
+    stops: StopWatch,
 }
 
 impl Ros2ControlDrive {
-    /// The drive behind `link`, nothing sent yet.
-    pub fn new(link: DriverLink) -> Self {
+    /// The drive behind `link`, nothing sent yet, its holds judged at the
+    /// servo's hardest braking.
+    pub fn new(link: DriverLink, servo: &ServoConfig) -> Self {
         Self {
             link,
             outbox: Vec::new(),
+            trail: [None; 2],
+            stops: StopWatch::for_servo(servo),
         }
     }
 
@@ -238,6 +254,60 @@ impl Ros2ControlDrive {
     fn send(&mut self, joints: &[f64; 3]) {
         self.outbox.push(self.link.driver_command(joints));
         self.link.counts.commands_sent += 1;
+    }
+
+    /// A reading the loop took: a complete one is where the motors are.
+    pub fn on_reading(&mut self, reading: &JointState) {
+        if reading.known_mask != JointState::ALL_KNOWN {
+            return;
+        }
+        let [t, r, i] = reading.joints;
+        let motors = [t, r.to_degrees(), i];
+        self.trail = [self.trail[1], Some((reading.acquired_ns, motors))];
+        self.stops.see(motors, None);
+    }
+
+    /// The host acted on a setpoint of `status` at `now_ns`: a hold begins
+    /// a stop record (none before the first complete reading: nothing says
+    /// where the motors are), a motion ends it.
+    pub fn acted(&mut self, status: Option<SetpointStatus>, now_ns: u64) {
+        match self.present(now_ns) {
+            Some(present) => self.stops.acted(status, now_ns as f64 / 1e9, || present),
+            None => self.stops.released(),
+        }
+    }
+
+    /// The motors at `now_ns` by the readings: the last carried forward at
+    /// the speed of the last two, when they are close enough to tell one.
+    fn present(&self, now_ns: u64) -> Option<Present> {
+        let still = |motors| Present {
+            motors,
+            speed: [0.0; 3],
+            joints: None,
+        };
+        Some(match self.trail {
+            [Some((t0, x0)), Some((t1, x1))]
+                if t1 > t0
+                    && t1 - t0 <= READINGS_FOR_SPEED_NS
+                    && now_ns.saturating_sub(t1) <= READINGS_FOR_SPEED_NS =>
+            {
+                let dt_s = (t1 - t0) as f64 / 1e9;
+                let ahead_s = now_ns.saturating_sub(t1) as f64 / 1e9;
+                let speed: [f64; 3] = std::array::from_fn(|j| (x1[j] - x0[j]) / dt_s);
+                Present {
+                    motors: std::array::from_fn(|j| x1[j] + speed[j] * ahead_s),
+                    speed,
+                    joints: None,
+                }
+            }
+            [_, Some((_, x1))] => still(x1),
+            [_, None] => return None,
+        })
+    }
+
+    /// Each hold's record (its `at_s` on this host's monotonic clock).
+    pub fn stop_records(&self) -> Vec<StopRecord> {
+        self.stops.records()
     }
 }
 
@@ -404,7 +474,7 @@ mod tests {
         use drive_host::{DriveHost, HostConfig};
         use shared_types::wire::{JointSetpoint, SetpointStatus};
         let mut host = DriveHost::new(
-            Ros2ControlDrive::new(DriverLink::new(mapping())),
+            Ros2ControlDrive::new(DriverLink::new(mapping()), &ServoConfig::default()),
             HostConfig {
                 command_watchdog_ns: Some(1_000_000_000),
             },
@@ -458,5 +528,43 @@ mod tests {
         let c = host.counts();
         assert_eq!(c.setpoints.total(), 7);
         assert_eq!(c.setpoints.rejected["drives_off"], 2);
+    }
+
+    /// A hold's record from the readings: the motors' place carried forward
+    /// from the last reading at the speed of the last two, how far they went
+    /// on, braking at the servo's limit; nothing before the first reading.
+    #[test]
+    fn a_hold_is_recorded_from_the_readings_where_the_motors_were_as_it_was_written() {
+        const MS: u64 = 1_000_000;
+        let mut drive = Ros2ControlDrive::new(DriverLink::new(mapping()), &ServoConfig::default());
+        drive.acted(Some(SetpointStatus::Holding), 0);
+        assert!(drive.stop_records().is_empty(), "no reading, no record");
+        let at = |ms: u64, insertion_mm: f64| JointState {
+            seq: ms,
+            acquired_ns: ms * MS,
+            source_t_ns: ms * MS,
+            joints: [10.0, 0.0, insertion_mm],
+            known_mask: JointState::ALL_KNOWN,
+            drive_flags: JointState::DRIVEN,
+        };
+        // The insertion at 20 mm/s, read every 5 ms; the hold 2 ms after
+        // the last reading, at 40.14 mm.
+        drive.on_reading(&at(100, 40.0));
+        drive.on_reading(&at(105, 40.1));
+        drive.acted(Some(SetpointStatus::Holding), 107 * MS);
+        for (ms, x) in [(110, 40.3), (115, 40.4), (120, 40.4)] {
+            drive.on_reading(&at(ms, x));
+        }
+        drive.acted(Some(SetpointStatus::Servo), 125 * MS);
+        drive.on_reading(&at(130, 45.0));
+        let records = drive.stop_records();
+        assert_eq!(records.len(), 1, "{records:?}");
+        let r = records[0];
+        assert!((r.motor_speed[2] - 20.0).abs() < 1e-9, "{r:?}");
+        let a = ServoConfig::default().max_decel_mm_s2;
+        assert!((r.braking[2] - 400.0 / (2.0 * a)).abs() < 1e-12, "{r:?}");
+        assert!((r.motor_travel[2] - 0.26).abs() < 1e-9, "{r:?}");
+        assert_eq!(r.motor_back, [0.0; 3]);
+        assert_eq!((r.joint_travel, r.joint_back), (None, None));
     }
 }

@@ -816,6 +816,10 @@ pub enum DriveState {
     /// A drive fault was detected: every joint is held until a START_UP the
     /// drives answer.
     Fault = 3,
+    /// No reading from any drive for a while (the driver or the feed
+    /// silent): the motion in hand holds until they read again, which an
+    /// unasked `Ready` tells.
+    Stale = 4,
 }
 
 /// What is wrong with a drive (design §9, "Drive faults").
@@ -938,9 +942,14 @@ impl DriveEvent {
 
     /// The state, or `None` for an unknown code.
     pub fn state(&self) -> Option<DriveState> {
-        [DriveState::Ready, DriveState::NotReady, DriveState::Fault]
-            .into_iter()
-            .find(|s| *s as u32 == self.state)
+        [
+            DriveState::Ready,
+            DriveState::NotReady,
+            DriveState::Fault,
+            DriveState::Stale,
+        ]
+        .into_iter()
+        .find(|s| *s as u32 == self.state)
     }
 
     /// The fault, or `None` for an unknown code.

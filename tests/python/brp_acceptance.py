@@ -327,6 +327,24 @@ def fault_mid_motion(s, kind, joint, start_up_code, lasts_s, target=IDENTITY):
     print(f"fault: {m.status_message}", file=sys.stderr, flush=True)
 
 
+def stale_mid_motion(s, target=IDENTITY):
+    """The drives' readings stop mid-motion for a while (the plant's
+    --fault encoder-loss@0+LASTS, of every joint; a driver that stops
+    publishing): STATUS MOVE_TO_TARGET 7 DRIVES_STALE while the motion
+    holds; once they read again the motion goes on, to STATUS
+    MOVE_TO_TARGET 1 and its last position. The motion is to `target`."""
+    s.up_to_targeting()
+    s.target("0006", target, 4)
+    s.command("0007", "MOVE_TO_TARGET", 5, then=False)
+    m, _ = s.positions_until((5, 3))
+    s.check_status(m, "MOVE_TO_TARGET", 7, (5, 3), error_name="DRIVES_STALE")
+    told = m.status_message
+    m, _ = s.positions_until((5, 4))
+    s.check_status(m, "MOVE_TO_TARGET", 1, (5, 4))
+    s.check_transform(s.next(MEDIUM, (5, 5)), "CURRENT_POSITION", (5, 5))
+    print(f"stale: {told}", file=sys.stderr, flush=True)
+
+
 def start_up_answer(s, code, text):
     """START_UP on drives whose self-test finds one not following: STATUS
     START_UP `code`, its text naming `text` (JOINT: KIND)."""
@@ -340,12 +358,12 @@ def start_up_answer(s, code, text):
     print(f"start_up: {m.status_message}", file=sys.stderr, flush=True)
 
 
-def stops_at_speed(s, count, other_target):
+def stops_at_speed(s, count, other_target, gap_mm=8.0):
     """`count` STOPs at speed: each time a motion toward one of two targets
-    far apart is seen moving fast (two positions, 100 ms apart, 8 mm or
-    more apart: the plant's present speed, a 5 ms mean, would lag one still
-    speeding up), STOP; then MOVE_TO_TARGET resumes it to the end, and the
-    next goes the other way."""
+    far apart is seen moving fast (two positions, 100 ms apart, `gap_mm`
+    or more apart: the plant's present speed, a 5 ms mean, would lag one
+    still speeding up), STOP; then MOVE_TO_TARGET resumes it to the end, and
+    the next goes the other way."""
     s.up_to_targeting()
     targets = [IDENTITY, other_target]
     qid = 6
@@ -372,7 +390,7 @@ def stops_at_speed(s, count, other_target):
             m = s.next(LONG, step)
             s.check_transform(m, "CURRENT_POSITION", step)
             here = np.array(m.matrix)[:3, 3]
-            if last is not None and np.linalg.norm(here - last) >= 8.0:
+            if last is not None and np.linalg.norm(here - last) >= gap_mm:
                 break
             last = here
         s.send_string(f"CMD_{qid:04d}", "STOP")
@@ -399,7 +417,7 @@ TESTS = {1: test_1, 2: test_2, 3: test_3, 4: test_4, 5: test_5, 6: test_6, 7: te
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("port", type=int)
-    p.add_argument("tests", nargs="+", help="1 … 9, fault:KIND:JOINT:START_UP_CODE:LASTS[:X:Y:Z], start_up:CODE:TEXT, or stops:N:X:Y:Z")
+    p.add_argument("tests", nargs="+", help="1 … 9, fault:KIND:JOINT:START_UP_CODE:LASTS[:X:Y:Z], start_up:CODE:TEXT, stale[:X:Y:Z], or stops:N:X:Y:Z[:GAP_MM]")
     p.add_argument("--slow", type=float, default=10.0)
     p.add_argument("--on-target-mm", type=float, default=0.5)
     a = p.parse_args()
@@ -408,10 +426,16 @@ def main():
         start = time.time()
         try:
             if t.startswith("stops:"):
-                _, n, x, y, z = t.split(":")
+                _, n, x, y, z, *gap = t.split(":")
                 other = IDENTITY.copy()
                 other[:3, 3] = [float(x), float(y), float(z)]
-                stops_at_speed(s, int(n), other)
+                stops_at_speed(s, int(n), other, *(float(g) for g in gap))
+            elif t.startswith("stale"):
+                _, *at = t.split(":")
+                target = IDENTITY.copy()
+                if at:
+                    target[:3, 3] = [float(v) for v in at]
+                stale_mid_motion(s, target)
             elif t.startswith("start_up:"):
                 _, code, text = t.split(":", 2)
                 start_up_answer(s, int(code), text)

@@ -375,7 +375,9 @@ class Faults:
     `stall` (the motor no longer follows, and reads where it stands),
     `encoder-freeze` (the motor moves, its reading stays), `encoder-loss`
     (the joint is missing from /joint_states), `limit` (its limit switch
-    on, on /dynamic_joint_states). Each struck fault is
+    on, on /dynamic_joint_states), `silent` (the driver publishes no
+    joint states at all: stale drives; `joint` only says which joint's
+    motion sets it off). Each struck fault is
     recorded with when it struck and ended (monotonic ns, this host's
     clock, as the loop's)."""
 
@@ -438,6 +440,10 @@ class Faults:
             elif fault["kind"] == "encoder-loss":
                 del names[k], positions[k]
         return names, positions
+
+    def silent(self):
+        """Whether the driver publishes no joint states now."""
+        return self.active is not None and self.active[0]["kind"] == "silent"
 
     def limits(self):
         """Each joint's `limit` state interface: 1 at its switch."""
@@ -517,7 +523,7 @@ def main():
         paused = paused_from is not None and now - paused_from < pause_s
         if now >= next_publish:
             next_publish += publish_period
-            if not paused:
+            if not paused and not faults.silent():
                 wall = time.time_ns()
                 names, positions = faults.reading(driver.names, driver.motor)
                 states.write(

@@ -15,10 +15,10 @@
 
 use controller::servo::{Controller, Options, TargetSpec, TrackedPose};
 use controller::tracking::Measured;
+use drive_host::stops::{Present, StopRecord, StopWatch, is_hold};
 use robot_model::{Joints, RobotConfig};
-use shared_types::wire::{JointSetpoint, JointState, SetpointStatus};
+use shared_types::wire::{JointSetpoint, JointState};
 use tracker_feed::plant::Drives;
-use tracker_feed::stops::{StopRecord, StopWatch};
 
 const MS: u64 = 1_000_000;
 
@@ -115,11 +115,7 @@ pub fn stop_under_load(
         robot_mm: tip,
         scanner_mm: tip,
     });
-    let mut watch = StopWatch::new([
-        config.servo.max_decel_mm_s2,
-        config.servo.max_decel_deg_s2,
-        config.servo.max_decel_mm_s2,
-    ]);
+    let mut watch = StopWatch::for_servo(&config.servo);
     let joints = |d: &Drives| {
         let a = d.actual();
         [
@@ -204,21 +200,13 @@ pub fn stop_under_load(
         if !sleeps(Late::Setpoints) {
             for sp in setpoints.drain(..) {
                 let status = sp.status();
-                match status {
-                    Some(s @ (SetpointStatus::Holding | SetpointStatus::Faulted)) => watch
-                        .hold_arrived(
-                            s.name(),
-                            tick as f64 / 1e9,
-                            shown(drives.motors()),
-                            shown(drives.motor_speed()),
-                            joints(&drives),
-                        ),
-                    _ => {
-                        watch.released();
-                        if moving_since.is_none() && !stop_sent {
-                            moving_since = Some(tick);
-                        }
-                    }
+                watch.acted(status, tick as f64 / 1e9, || Present {
+                    motors: shown(drives.motors()),
+                    speed: shown(drives.motor_speed()),
+                    joints: Some(joints(&drives)),
+                });
+                if !status.is_some_and(is_hold) && moving_since.is_none() && !stop_sent {
+                    moving_since = Some(tick);
                 }
                 drives.command(&Joints {
                     translation_mm: sp.joints[0],
@@ -227,7 +215,7 @@ pub fn stop_under_load(
                 });
             }
         }
-        watch.see(shown(drives.motors()), joints(&drives));
+        watch.see(shown(drives.motors()), Some(joints(&drives)));
         if controller.done() && !stop_sent {
             return StopRun {
                 records: watch.records(),
@@ -248,21 +236,23 @@ pub fn stop_under_load(
     }
 }
 
-/// One of the plant's stop records keeps the braking bound and never turns back.
+/// One stop record (the plant's, or a ros2_control driver's in its drive
+/// host) keeps the braking bound and never turns back; its joints too,
+/// where the backend knows them.
 pub fn check_stop_record(what: &str, stop: &serde_json::Value) {
-    let triple = |key: &str| -> Vec<f64> {
-        stop[key]
+    let triple = |key: &str| -> Option<Vec<f64>> {
+        let values = stop.get(key).filter(|v| !v.is_null())?;
+        let values = values
             .as_array()
-            .unwrap_or_else(|| panic!("{what}: no {key} in {stop}"))
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect()
+            .unwrap_or_else(|| panic!("{what}: {key} is not a triple in {stop}"));
+        Some(values.iter().map(|v| v.as_f64().unwrap()).collect())
     };
+    let needed = |key: &str| triple(key).unwrap_or_else(|| panic!("{what}: no {key} in {stop}"));
     // One line a record, so that runs beside other work can be summarised
     // (`--nocapture`: worst travel past braking, worst come-back).
     eprintln!("stop record ({what}): {stop}");
-    let (braking, travel) = (triple("braking"), triple("motor_travel"));
-    let (motor_back, joint_back) = (triple("motor_back"), triple("joint_back"));
+    let (braking, travel) = (needed("braking"), needed("motor_travel"));
+    let (motor_back, joint_back) = (needed("motor_back"), triple("joint_back"));
     for j in 0..3 {
         assert!(
             travel[j] <= braking[j] + 0.1,
@@ -270,9 +260,20 @@ pub fn check_stop_record(what: &str, stop: &serde_json::Value) {
             travel[j],
             braking[j]
         );
+        let back = joint_back.as_ref().map_or(0.0, |b| b[j]);
         assert!(
-            motor_back[j] <= 1e-3 && joint_back[j] <= 1e-3,
+            motor_back[j] <= 1e-3 && back <= 1e-3,
             "{what}: joint {j} came back after the hold: {stop}"
         );
     }
+}
+
+/// The fastest motor of a stop record as the hold reached it (mm/s, °/s).
+pub fn fastest_motor(stop: &serde_json::Value) -> f64 {
+    stop["motor_speed"]
+        .as_array()
+        .unwrap_or_else(|| panic!("no motor_speed in {stop}"))
+        .iter()
+        .map(|v| v.as_f64().unwrap().abs())
+        .fold(0.0, f64::max)
 }

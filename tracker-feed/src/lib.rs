@@ -28,7 +28,6 @@ pub mod igtl_frames;
 pub mod plant;
 pub mod score;
 pub mod service;
-pub mod stops;
 pub mod synthetic;
 pub mod temporal;
 pub mod timing;

@@ -10,6 +10,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
+use drive_host::stops::{Present, StopWatch};
 use formats::feed::FeedSample;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
@@ -21,7 +22,6 @@ use tracker_feed::faults::FaultSpec;
 use tracker_feed::plant::Simulation;
 use tracker_feed::score::Scorecard;
 use tracker_feed::service::pace_until;
-use tracker_feed::stops::StopWatch;
 use tracker_feed::synthetic::SyntheticRobot;
 use tracker_feed::timing::{ScannerArgs, Stamps, TrackerSchedule, TrackerTiming};
 use transport::link::{Source, Wait, Waker};
@@ -133,17 +133,13 @@ impl Shared {
     /// A setpoint of `status` reached the plant: a hold begins a stop
     /// record, a motion ends it.
     fn record_stop(&mut self, status: Option<SetpointStatus>) {
-        match status {
-            Some(
-                s @ (SetpointStatus::Holding | SetpointStatus::DrivesOff | SetpointStatus::Faulted),
-            ) => {
-                let (motors, speed, joints) = self.truth();
-                let at_s = self.now_ns.saturating_sub(self.start_ns) as f64 / 1e9;
-                self.stops
-                    .hold_arrived(s.name(), at_s, motors, speed, joints);
-            }
-            _ => self.stops.released(),
-        }
+        let at_s = self.now_ns.saturating_sub(self.start_ns) as f64 / 1e9;
+        let (motors, speed, joints) = self.truth();
+        self.stops.acted(status, at_s, || Present {
+            motors,
+            speed,
+            joints: Some(joints),
+        });
     }
 }
 
@@ -323,11 +319,6 @@ pub fn sim(args: &SimArgs) -> Result<()> {
         plant.markers,
         ExitAngle::from_degrees(config.exit_angle_deg)?,
     );
-    let decel = [
-        config.servo.max_decel_mm_s2,
-        config.servo.max_decel_deg_s2,
-        config.servo.max_decel_mm_s2,
-    ];
     let mut sim = Simulation::with_faults(robot, plant, &args.faults);
     if let Some(needle) = config.needle.clone() {
         sim = sim.with_needle(needle, plant.seed.wrapping_add(TISSUE_SEED_OFFSET));
@@ -338,7 +329,7 @@ pub fn sim(args: &SimArgs) -> Result<()> {
         target: None,
         holding: false,
         start_ns: 0,
-        stops: StopWatch::new(decel),
+        stops: StopWatch::for_servo(&config.servo),
         motor_trail: std::collections::VecDeque::with_capacity(64),
     }));
     let stop = Arc::new(AtomicBool::new(false));
@@ -530,7 +521,7 @@ impl PlantClock {
             s.advance_to(now);
             s.trail_motors();
             let (motors, _, joints) = s.truth();
-            s.stops.see(motors, joints);
+            s.stops.see(motors, Some(joints));
             // Markers first: a sample due now goes out before the encoders'
             // reading of the same tick.
             self.markers_due(args, plan, &mut s, &mut ports.markers, now, rng)?;

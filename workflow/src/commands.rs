@@ -242,6 +242,26 @@ impl Workflow {
         out
     }
 
+    /// The controller told stale drives (`text`): the motion in hand holds
+    /// until they read again, and goes on then. The navigation hears STATUS
+    /// 7 (time out) under the phase's name, once a spell; the needle's
+    /// positions go on meanwhile (where it stands), and the motion's end is
+    /// told as ever.
+    pub fn on_drives_stale(&mut self, text: &str) -> Output {
+        let mut out = Output::default();
+        self.report.note(format!("drives stale: {text}"));
+        if self.motion.is_some() {
+            out.replies.push(status(
+                self.phase.name(),
+                status_code::TIME_OUT,
+                0,
+                "DRIVES_STALE",
+                text.to_string(),
+            ));
+        }
+        out
+    }
+
     pub(crate) fn ok(&self, phase: Phase) -> Reply {
         status(phase.name(), status_code::OK, 0, "", String::new())
     }

@@ -903,6 +903,25 @@ fn a_drive_fault_mid_motion_is_status_18_under_the_phase_and_motion_is_refused_u
 }
 
 #[test]
+fn stale_drives_mid_motion_are_status_7_under_the_phase_and_the_motion_goes_on() {
+    let mut w = calibrated(Dialect::Brp2021);
+    assert!(
+        w.on_drives_stale("drives: stale").replies.is_empty(),
+        "no motion, nothing to tell"
+    );
+    let out = tgt(&mut w, "5", reachable().0);
+    let align = moved(&out).expect("aligning").clone();
+    let out = w.on_drives_stale("drives: stale: no joint state for 250 ms");
+    assert_eq!(shape(&out), vec![s("STATUS", "TARGETING", Some(7))]);
+    assert_eq!(status_of(&out.replies[0]).2, "DRIVES_STALE");
+    assert!(out.actions.is_empty(), "the motion in hand goes on");
+    assert_eq!(w.drive_fault(), None, "not a fault");
+    // The motion ends as ever once the drives read again.
+    w.on_motion_ended(align.id, true);
+    assert!(w.aligned());
+}
+
+#[test]
 fn with_the_observed_tip_current_position_is_the_tip_reading_along_the_tracked_needle() {
     let poll = |w: &mut Workflow| -> Isometry3<f64> {
         let out = w.on_message(&msg(

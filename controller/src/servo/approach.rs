@@ -333,7 +333,9 @@ impl Controller {
     }
 
     /// Where the motors start an approach from, setting the command there:
-    /// the encoders' reading; for the tracking law, 0 (it commands joints,
+    /// the encoders' reading, or the last command where a motor is still on
+    /// its way to it ([`Controller::approach_from`]); for the tracking law,
+    /// 0 (it commands joints,
     /// not motors), and for its first target the command is where tracking
     /// sees the robot (insertion from a tip reading if this sample has one).
     fn start_motor(&mut self, law: Law, goal: &Joints, pose: Option<&TrackedPose>) -> [f64; 3] {
@@ -355,8 +357,9 @@ impl Controller {
                     .newest()
                     .expect("the motor laws start with encoders")
                     .joints;
-                self.command = Some(joints_of(e));
-                e
+                let from = self.approach_from(e);
+                self.command = Some(joints_of(from));
+                from
             }
         }
     }

@@ -68,6 +68,9 @@ pub struct DriveNews {
     pub state: DriveState,
     /// What, where it is a fault or not ready.
     pub detected: Option<Detected>,
+    /// What is said where nothing was detected (stale drives, and their
+    /// return); none: the drives answer.
+    pub note: Option<String>,
     /// When (ns).
     pub at_ns: u64,
 }
@@ -77,7 +80,13 @@ impl DriveNews {
     pub fn to_wire(&self, seq: u64) -> DriveEvent {
         let (fault, joint, text) = match &self.detected {
             Some(d) => (d.fault, d.joint, d.text()),
-            None => (DriveFault::None, None, "the drives answer".to_string()),
+            None => (
+                DriveFault::None,
+                None,
+                self.note
+                    .clone()
+                    .unwrap_or_else(|| "the drives answer".to_string()),
+            ),
         };
         DriveEvent::new(
             seq,
@@ -130,6 +139,7 @@ impl Controller {
         self.begin_brake(SetpointStatus::Faulted, spec, trusted, d.at_ns);
         self.drive_news.push(DriveNews {
             answers: None,
+            note: None,
             state: DriveState::Fault,
             detected: Some(d.clone()),
             at_ns: d.at_ns,
@@ -162,6 +172,7 @@ impl Controller {
             Err(d) => {
                 self.drive_news.push(DriveNews {
                     answers: Some(seq),
+                    note: None,
                     state: DriveState::NotReady,
                     detected: Some(d),
                     at_ns: now_ns,
@@ -178,6 +189,7 @@ impl Controller {
     pub(super) fn answered_ready(&mut self, seq: u64, now_ns: u64) -> Option<Command> {
         self.drive_news.push(DriveNews {
             answers: Some(seq),
+            note: None,
             state: DriveState::Ready,
             detected: None,
             at_ns: now_ns,
@@ -205,6 +217,7 @@ impl Controller {
             self.start_up_pending = None;
             self.drive_news.push(DriveNews {
                 answers: Some(seq),
+                note: None,
                 state: DriveState::NotReady,
                 detected: Some(Detected {
                     fault: DriveFault::EncoderLoss,
@@ -373,6 +386,45 @@ impl Controller {
             };
         }
         Some(goal)
+    }
+
+    /// Where a new approach starts each motor from, given its newest
+    /// `reading`: the last command, where the motor is still going to it
+    /// (a first-order drive lags its command; a motion resumed the moment
+    /// a STOP has ended its ramp finds the motor still settling there);
+    /// the reading otherwise. Begun at a reading behind a moving motor, the
+    /// first setpoint would bring the motor back (measured on a drive of
+    /// 20 ms lag: 0.019 mm).
+    pub(super) fn approach_from(&self, reading: [f64; 3]) -> [f64; 3] {
+        let (Some(command), Some(speed)) =
+            (self.command.map(|c| joint_array(&c)), self.reading_speed())
+        else {
+            return reading;
+        };
+        let slow = [SLOW_MM_S, SLOW_MM_S.to_radians(), SLOW_MM_S];
+        std::array::from_fn(|j| {
+            let going_there =
+                speed[j].abs() >= slow[j] && speed[j] * (command[j] - reading[j]) > 0.0;
+            if going_there { command[j] } else { reading[j] }
+        })
+    }
+
+    /// The motors' speed by their readings: the fit's where it has enough
+    /// of them, else the two newest (a driver read at 200 Hz has three in
+    /// the fit's span); none without two within [`MAX_SPEED_SPAN_NS`].
+    fn reading_speed(&self) -> Option<[f64; 3]> {
+        if let Some((_, speed)) = self.motors_at_newest() {
+            return Some(speed);
+        }
+        let newest = *self.history.newest()?;
+        let earlier = *self
+            .history
+            .newest_at_or_before(newest.acquired_ns.checked_sub(1)?)
+            .filter(|r| newest.acquired_ns - r.acquired_ns <= MAX_SPEED_SPAN_NS)?;
+        let dt_s = (newest.acquired_ns - earlier.acquired_ns) as f64 / NS_PER_S;
+        Some(std::array::from_fn(|j| {
+            (newest.joints[j] - earlier.joints[j]) / dt_s
+        }))
     }
 
     /// Starts braking to rest with setpoints of `status` naming `spec`;

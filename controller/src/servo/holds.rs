@@ -6,8 +6,9 @@
 //! from their speed (`drives`); without, at the last command (one
 //! `holding` setpoint).
 
-use shared_types::wire::SetpointStatus;
+use shared_types::wire::{DriveState, SetpointStatus};
 
+use super::drives::DriveNews;
 use super::{Command, Controller, Law};
 
 /// The predicted tip error of the target in hand, for a hold's setpoint.
@@ -63,6 +64,10 @@ pub(super) struct HoldContext {
 #[derive(Debug, Default)]
 pub(super) struct Holds {
     reason: Option<HoldReason>,
+    /// When the hold in force began (ns).
+    began_ns: Option<u64>,
+    /// The hold in force is for stale drives, and was told.
+    told: bool,
     count: u64,
     spells: Vec<HoldSpell>,
 }
@@ -75,6 +80,8 @@ impl Holds {
             return false;
         }
         self.reason = Some(reason);
+        self.began_ns = Some(now_ns);
+        self.told = false;
         self.count += 1;
         if self.spells.len() < HOLD_SPELLS_KEPT {
             let ms = |t: u64| now_ns.saturating_sub(t) as f64 / 1e6;
@@ -90,13 +97,27 @@ impl Holds {
         true
     }
 
-    /// Ends the hold in force, if any, and times its spell.
-    pub(super) fn end(&mut self, now_ns: u64) {
-        if self.reason.take().is_some() {
-            if let Some(spell) = self.spells.last_mut().filter(|s| s.held_ms.is_none()) {
-                spell.held_ms = Some(now_ns.saturating_sub(spell.began_ns) as f64 / 1e6);
-            }
+    /// Ends the hold in force, if any, and times its spell; how long a
+    /// hold that was told lasted (ns).
+    pub(super) fn end(&mut self, now_ns: u64) -> Option<u64> {
+        self.reason.take()?;
+        if let Some(spell) = self.spells.last_mut().filter(|s| s.held_ms.is_none()) {
+            spell.held_ms = Some(now_ns.saturating_sub(spell.began_ns) as f64 / 1e6);
         }
+        let held_ns = now_ns.saturating_sub(self.began_ns.take()?);
+        std::mem::take(&mut self.told).then_some(held_ns)
+    }
+
+    /// Whether the hold in force is for stale drives, has lasted
+    /// `after_ns` and is yet untold; it is told from now.
+    fn tell_stale_drives(&mut self, after_ns: u64, now_ns: u64) -> bool {
+        let due = self.reason == Some(HoldReason::EncodersStale)
+            && !self.told
+            && self
+                .began_ns
+                .is_some_and(|t| now_ns.saturating_sub(t) >= after_ns);
+        self.told |= due;
+        due
     }
 }
 
@@ -171,9 +192,41 @@ impl Controller {
         Some(command)
     }
 
-    /// The stream is back: the hold ends (and any ramp to rest with it).
+    /// The stream is back: the hold ends (and any ramp to rest with it);
+    /// drives that were told stale are told reading again.
     pub(super) fn end_hold(&mut self, now_ns: u64) {
-        self.holds.end(now_ns);
+        if let Some(held_ns) = self.holds.end(now_ns) {
+            self.drive_news.push(DriveNews {
+                answers: None,
+                note: Some(format!(
+                    "drives: reading again after {:.0} ms; the motion goes on",
+                    held_ns as f64 / 1e6
+                )),
+                state: DriveState::Ready,
+                detected: None,
+                at_ns: now_ns,
+            });
+        }
+    }
+
+    /// Drives silent long enough to matter are told, once a hold: as long
+    /// as a joint silent alone takes to be a fault (`[faults]
+    /// encoder_loss_ms`). A busy machine's 50 ms gap holds, and is no news
+    /// to the navigation.
+    pub(super) fn tell_stale_drives(&mut self, now_ns: u64) {
+        let after_ns = (self.options.faults.encoder_loss_ms * 1e6) as u64;
+        if self.holds.tell_stale_drives(after_ns, now_ns) {
+            self.drive_news.push(DriveNews {
+                answers: None,
+                note: Some(format!(
+                    "drives: stale: no joint state for {:.0} ms; holding where they were last sent until they read again",
+                    self.options.faults.encoder_loss_ms
+                )),
+                state: DriveState::Stale,
+                detected: None,
+                at_ns: now_ns,
+            });
+        }
     }
 }
 
@@ -230,5 +283,26 @@ mod tests {
             holds.spells[HOLD_SPELLS_KEPT - 1].began_ns,
             (HOLD_SPELLS_KEPT as u64 - 1) * 10
         );
+    }
+
+    /// Stale drives are told once, only after the bound, and their return
+    /// only where they were told; stale tracking is never told here.
+    #[test]
+    fn stale_drives_are_told_once_after_the_bound_and_their_return_after_that() {
+        const MS: u64 = 1_000_000;
+        let mut holds = Holds::default();
+        holds.begin(HoldReason::EncodersStale, 100 * MS, CONTEXT);
+        assert!(
+            !holds.tell_stale_drives(250 * MS, 300 * MS),
+            "a short gap is no news"
+        );
+        assert_eq!(holds.end(320 * MS), None, "untold, so no return told");
+        holds.begin(HoldReason::EncodersStale, 400 * MS, CONTEXT);
+        assert!(holds.tell_stale_drives(250 * MS, 650 * MS));
+        assert!(!holds.tell_stale_drives(250 * MS, 700 * MS), "once");
+        assert_eq!(holds.end(1000 * MS), Some(600 * MS));
+        holds.begin(HoldReason::TrackingStale, 1100 * MS, CONTEXT);
+        assert!(!holds.tell_stale_drives(250 * MS, 2000 * MS));
+        assert_eq!(holds.end(2100 * MS), None);
     }
 }

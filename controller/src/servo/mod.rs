@@ -462,9 +462,11 @@ impl Controller {
             return self.brake_step(dt_ns);
         };
         if let Some(reason) = self.stale_reason(law, now_ns) {
-            return self
+            let hold = self
                 .begin_hold(reason, now_ns)
                 .or_else(|| self.brake_step(dt_ns));
+            self.tell_stale_drives(now_ns);
+            return hold;
         }
         self.end_hold(now_ns);
         self.brake = None;

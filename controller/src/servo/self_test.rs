@@ -187,6 +187,7 @@ impl Controller {
     fn self_test_failed(&mut self, test: &SelfTest, d: Detected, now_ns: u64) -> Option<Command> {
         self.drive_news.push(DriveNews {
             answers: Some(test.seq),
+            note: None,
             state: DriveState::NotReady,
             detected: Some(d.clone()),
             at_ns: now_ns,

@@ -478,3 +478,113 @@ fn a_note_given_a_target_heads_its_result_and_its_event_and_survives_its_replace
         "insertion 2 of 3: predicted miss 0.20 mm"
     );
 }
+
+/// A first-order drive of 20 ms lag under the controller, read at 200 Hz,
+/// each reading 3 ms old as it arrives (a driver's rate and its DDS hop:
+/// the motor has gone on since), and tracked at 100 Hz.
+struct Lagging {
+    controller: Controller,
+    motor: [f64; 3],
+    command: [f64; 3],
+    /// The motor over the last 4 ms, oldest first.
+    past: std::collections::VecDeque<[f64; 3]>,
+    now_ns: u64,
+}
+
+impl Lagging {
+    const LAG_S: f64 = 0.02;
+
+    fn new() -> Self {
+        let config = RobotConfig::default();
+        let robot = config.robot().unwrap();
+        let start = [10.0, 0.0, 40.0];
+        Self {
+            controller: Controller::new(robot, config.servo, Options::default(), []),
+            motor: start,
+            command: start,
+            past: std::collections::VecDeque::new(),
+            now_ns: 0,
+        }
+    }
+
+    /// One ms; whether the controller sent a setpoint.
+    fn step(&mut self) -> bool {
+        self.now_ns += MS;
+        let now = self.now_ns;
+        let follow = 1.0 - (-1e-3 / Self::LAG_S).exp();
+        for j in 0..3 {
+            self.motor[j] += (self.command[j] - self.motor[j]) * follow;
+        }
+        self.past.push_back(self.motor);
+        if self.past.len() > 4 {
+            self.past.pop_front();
+        }
+        if now % (5 * MS) == 0 {
+            let reading = shared_types::wire::JointState::new(now / MS, now - 3 * MS, self.past[0]);
+            self.controller.on_joint_state_wire(&reading, now).unwrap();
+        }
+        if now % (10 * MS) == 0 {
+            let pose = TrackedPose {
+                stamp_ns: now,
+                measured: Measured {
+                    translation_mm: self.motor[0],
+                    rotation_rad: self.motor[1],
+                    insertion_mm: Some(self.motor[2]),
+                },
+            };
+            self.controller.on_pose(&pose, now).unwrap();
+        }
+        let sent = self.controller.step(now);
+        if let Some(c) = sent {
+            self.command = joint_array(&c.joints);
+        }
+        sent.is_some()
+    }
+}
+
+/// A motion resumed the moment a STOP's ramp has ended, on a drive that
+/// lags its command: the motor is still settling onto the STOP's rest
+/// point, and the new approach goes on from there, not from the reading
+/// behind it. Begun at the reading, its first setpoint brought the motor
+/// back (0.019 mm on the tests' ros2_control robot; 0.083 mm here).
+#[test]
+fn a_motion_resumed_while_a_lagging_motor_settles_does_not_bring_it_back() {
+    let mut r = Lagging::new();
+    // The insertion alone: no retract for a sideways move to begin with.
+    let tip = r.controller.robot.tip(&Joints {
+        translation_mm: 10.0,
+        rotation_rad: 0.0,
+        insertion_mm: 75.0,
+    });
+    let target = TargetSpec {
+        id: 1,
+        robot_mm: tip,
+        scanner_mm: tip,
+    };
+    r.controller.replace_targets(target);
+    // Under way at speed, then STOP, and its ramp to rest until the
+    // controller sends no more.
+    while r.motor[2] < 50.0 {
+        r.step();
+        assert!(r.now_ns < 20_000 * MS, "never under way");
+    }
+    r.now_ns += MS;
+    r.command = joint_array(&r.controller.stop(false, r.now_ns).expect("a hold").joints);
+    let mut quiet = 0;
+    while quiet < 2 {
+        quiet += usize::from(!r.step());
+    }
+    assert!(
+        r.command[2] - r.motor[2] > 0.01,
+        "the motor has settled already: no test"
+    );
+    // Resumed at once.
+    r.controller.replace_targets(target);
+    let mut furthest = r.motor[2];
+    for _ in 0..300 {
+        r.step();
+        furthest = furthest.max(r.motor[2]);
+        let back = furthest - r.motor[2];
+        assert!(back <= 1e-9, "came back {back} mm at {} ms", r.now_ns / MS);
+    }
+}

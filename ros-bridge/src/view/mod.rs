@@ -445,7 +445,9 @@ impl RosView {
     /// The drives' state changed.
     pub fn on_drive_event(&mut self, event: &DriveEvent) {
         self.drives = match event.state() {
-            Some(DriveState::Ready) => None,
+            // Stale drives are the view's own to judge (`/diagnostics`
+            // STALE from the readings' age), not a fault.
+            Some(DriveState::Ready | DriveState::Stale) => None,
             _ => Some(event.text()),
         };
     }

@@ -203,6 +203,71 @@ fn fault_mid_motion(kind: &str, start_up_code: u16) {
     );
 }
 
+/// Stale drives mid-motion: every encoder silent for 1 s from the motion's
+/// start (a feed or driver that stops publishing; not a fault). The
+/// motion holds; the navigation hears STATUS MOVE_TO_TARGET 7 DRIVES_STALE
+/// and, once the drives read again, the motion goes on to the target (the
+/// client checks both); the viewers hear `StaleDrives`, then
+/// `DrivesReady`.
+#[test]
+fn stale_drives_mid_motion_hold_are_told_and_the_motion_goes_on() {
+    let mut served = serve(
+        "acceptance-stale",
+        &["--fault", "encoder-loss@0+1", "--no-start-up-test"],
+    );
+    let d = served.dir.path().to_path_buf();
+    let (received, stop) = (d.join("viewer.jsonl"), d.join("viewer.stop"));
+    let mut viewer = python_peer(
+        "slicer_client.py",
+        &[
+            served.viewer_port.to_string(),
+            path(&received),
+            path(&stop),
+            "200".into(),
+        ],
+        &d,
+        "viewer",
+    );
+    let mut client = suite(&served, &["stale"]);
+    let status = client.wait(Duration::from_secs(120));
+    std::fs::write(&stop, "").unwrap();
+    viewer.wait_ok(Duration::from_secs(30));
+    served.run.interrupt_ok();
+    assert!(
+        status.success(),
+        "stale drives: the client failed:\n{}\n--- guidance:\n{}",
+        client.log_text(),
+        served.run.log_text()
+    );
+    let controller: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(d.join("run/controller.stats.json")).unwrap(),
+    )
+    .unwrap();
+    let spells = controller["extra"]["hold_spells"].as_array().unwrap();
+    assert!(
+        spells.iter().any(|s| s["reason"] == "encoders_stale"
+            && s["held_ms"].as_f64().is_some_and(|ms| ms >= 250.0)),
+        "no hold for the silent drives: {spells:?}"
+    );
+    assert!(
+        controller["extra"]["faults"].as_array().unwrap().is_empty(),
+        "stale drives taken for a fault: {}",
+        controller["extra"]["faults"]
+    );
+    let statuses: Vec<String> = std::fs::read_to_string(&received)
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|m| m["error_name"].as_str().map(str::to_string))
+        .collect();
+    let stale = statuses.iter().position(|n| n == "StaleDrives");
+    let back = statuses.iter().rposition(|n| n == "DrivesReady");
+    assert!(
+        stale.zip(back).is_some_and(|(s, b)| s < b),
+        "the viewer's statuses: {statuses:?}"
+    );
+}
+
 #[test]
 fn a_stall_mid_motion_is_detected_held_told_and_cleared_by_start_up() {
     // Without the self-test the drives answer while the motor is still
@@ -283,12 +348,7 @@ fn ten_stops_at_speed_each_brake_within_the_braking_distance_and_nothing_comes_b
     assert!(stops.len() >= 10, "{stops:?}");
     for stop in &stops {
         integration_tests::stops::check_stop_record("stop at speed", stop);
-        let fastest = stop["motor_speed"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap().abs())
-            .fold(0.0, f64::max);
+        let fastest = integration_tests::stops::fastest_motor(stop);
         eprintln!(
             "stop: fastest motor {fastest:.1}/s, braking {}, travel {}",
             stop["braking"], stop["motor_travel"]

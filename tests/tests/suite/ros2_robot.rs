@@ -36,10 +36,15 @@ markers = ["Marker1ToTracker", "Marker2ToTracker", "Marker3ToTracker", "Marker4T
 tip = "NeedleTipToTracker"
 
 # A robot with a DDS round trip and a lagging drive: slower than the
-# simulated one, so its drives keep within the following bounds.
+# simulated one, so its drives keep within the following bounds. Its motors
+# lag their commands by 20 ms (τ): a hold at the last command goes up to
+# aτ²/2 past v²/2a (design §9, "Holds"), so its braking is set no harder
+# than 0.2 mm/τ² (500 mm/s²), for a STOP within v²/2a + 0.1 mm.
 [servo]
 max_speed_mm_s = 20.0
 max_speed_deg_s = 20.0
+max_decel_mm_s2 = 400.0
+max_decel_deg_s2 = 400.0
 "#;
 
 /// The test's targets: where the true robot's tip is at these joints
@@ -68,7 +73,8 @@ struct Robot {
 /// A drive fault the robot is to have (`Faults` in ros2_robot.py).
 #[derive(Clone, Copy)]
 struct Fault {
-    /// `stall`, `encoder-freeze`, `encoder-loss`; `clear`: none.
+    /// `stall`, `encoder-freeze`, `encoder-loss`, `limit`, `silent` (no
+    /// joint states at all); `clear`: none.
     kind: &'static str,
     joint: &'static str,
     /// How long it lasts (s); none: until the next.
@@ -436,7 +442,7 @@ fn restarted_under_the_ros_graph(network: &OwnNetwork, robot: &Robot, d: &Path) 
 /// reading is stale, as the plant's drives flag a repeat, and a reading
 /// that does not follow its command is to the readings alone a motor that
 /// does not move (docs/reliability.md).
-const NAVIGATED: [(Fault, &str); 6] = {
+const NAVIGATED: [(Fault, &str); 8] = {
     const fn mid_motion(kind: &'static str) -> Fault {
         Fault {
             kind,
@@ -465,17 +471,30 @@ const NAVIGATED: [(Fault, &str); 6] = {
         ),
         (mid_motion("stall"), "fault:stall:insertion:13:3:20:40:50"),
         (mid_motion("limit"), "fault:limit:insertion:13:3"),
-        // EMERGENCY while the robot moves.
+        // The driver silent for a second mid-motion: stale drives, not a
+        // fault; the motion holds, is told, and goes on.
         (
             Fault {
-                kind: "clear",
-                joint: "insertion",
-                lasts_s: None,
-                after: None,
+                lasts_s: Some(1.0),
+                ..mid_motion("silent")
             },
-            "7",
+            "stale:20:40:50",
         ),
+        // Three STOPs at speed (the tip at 9 mm/s or more; it goes at about
+        // 11 between them, each joint under its 20 mm/s or °/s limit),
+        // between the suite's two targets.
+        (CLEAR, "stops:3:20:40:50:0.9"),
+        // EMERGENCY while the robot moves.
+        (CLEAR, "7"),
     ]
+};
+
+/// No fault.
+const CLEAR: Fault = Fault {
+    kind: "clear",
+    joint: "insertion",
+    lasts_s: None,
+    after: None,
 };
 
 /// The robot served to a navigation over OpenIGTLink (`--igtl
@@ -538,9 +557,14 @@ fn check_the_navigated_faults(navigated: &Path, seen: &serde_json::Value) {
     let controller = stats("controller");
     let detected = controller["extra"]["faults"].as_array().unwrap();
     let struck = seen["faults"].as_array().unwrap();
-    assert_eq!(struck.len(), NAVIGATED.len() - 1, "{struck:?}");
+    let armed = NAVIGATED.iter().filter(|(f, _)| f.kind != "clear").count();
+    assert_eq!(struck.len(), armed, "{struck:?}");
     for fault in &struck[1..] {
         let struck_ns = fault["struck_ns"].as_u64().unwrap();
+        if fault["kind"] == "silent" {
+            check_the_stale_drives(&controller, struck_ns);
+            continue;
+        }
         let first = detected
             .iter()
             .filter(|d| d["detected_ns"].as_u64().unwrap() >= struck_ns)
@@ -570,11 +594,51 @@ fn check_the_navigated_faults(navigated: &Path, seen: &serde_json::Value) {
         "{}",
         controller["extra"]
     );
-    let host = &stats("ros-bridge")["extra"]["driver"]["host"];
+    let driver = &stats("ros-bridge")["extra"]["driver"];
+    let host = &driver["host"];
     assert!(
         host["switched_off"].as_u64().unwrap() >= 1,
         "EMERGENCY did not switch the drives off: {host}"
     );
+    // Each STOP at speed braked within v²/2a + 0.1 mm and nothing came
+    // back, by the drive host's records from the driver's readings.
+    let at_speed: Vec<&serde_json::Value> = driver["stops"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|s| s["status"] == "holding" && integration_tests::stops::fastest_motor(s) >= 5.0)
+        .collect();
+    assert!(at_speed.len() >= 3, "{}", driver["stops"]);
+    for stop in at_speed {
+        integration_tests::stops::check_stop_record("a STOP on the ros2_control robot", stop);
+    }
+}
+
+/// The driver's silence from `struck_ns` held the loop (a hold for stale
+/// encoders, of at least the 250 ms after which the navigation is told)
+/// and was not taken for a fault.
+fn check_the_stale_drives(controller: &serde_json::Value, struck_ns: u64) {
+    let extra = &controller["extra"];
+    let spells = extra["hold_spells"].as_array().unwrap();
+    let held = spells
+        .iter()
+        .find(|s| s["reason"] == "encoders_stale" && s["began_ns"].as_u64().unwrap() >= struck_ns)
+        .unwrap_or_else(|| panic!("the silent driver did not hold the loop: {spells:?}"));
+    assert!(
+        held["held_ms"].as_f64().is_some_and(|ms| ms >= 250.0),
+        "{held}"
+    );
+    // The sessions after it (STOPs, EMERGENCY) have no fault either.
+    let faults = extra["faults"].as_array().unwrap();
+    let taken: Vec<_> = faults
+        .iter()
+        .filter(|d| d["detected_ns"].as_u64().unwrap() >= struck_ns)
+        .collect();
+    assert!(
+        taken.is_empty(),
+        "stale drives taken for a fault: {taken:?}"
+    );
+    eprintln!("silent driver: held {} ms", held["held_ms"]);
 }
 
 /// A rigid transform from the rows of a JSON matrix.

@@ -128,7 +128,8 @@ fn a_stop_on_a_busy_machine_brakes_within_v2_over_2a_and_never_comes_back() {
                         if excess > worst_travel.0 && !queued_motion {
                             worst_travel = (excess, case());
                         }
-                        let back = r.motor_back[j].max(r.joint_back[j]);
+                        let joint_back = r.joint_back.expect("the plant knows its joints");
+                        let back = r.motor_back[j].max(joint_back[j]);
                         if back > worst_back.0 {
                             worst_back = (back, case());
                         }

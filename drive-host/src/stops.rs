@@ -1,7 +1,12 @@
-//! What each hold did to the plant, by its truth (design §9, "A STOP that
-//! stops"): how far the motors and the joints went on after the hold reached
-//! the plant, against the braking distance at the speed they had, and
-//! whether anything came back. Pure: the plant passes its truth.
+//! What each hold did to the drives (design §9, "A STOP that stops"): how
+//! far the motors, and the joints where they are known, went on after the
+//! hold reached the drives, against the braking distance at the speed they
+//! had, and whether anything came back. Every backend keeps its records
+//! here alike: the simulated plant from its truth (motors and joints), a
+//! ros2_control driver from its readings (its motors; its joints are not
+//! read). Pure: the backend passes what it knows.
+
+use shared_types::wire::SetpointStatus;
 
 /// Stop records kept for the report; later ones are only counted.
 const STOPS_KEPT: usize = 64;
@@ -11,10 +16,32 @@ const STILL_PER_S: f64 = 1e-6;
 
 /// A motor or joint that has moved less than this since the hold has not
 /// yet shown which way it goes (mm, °): the plant's truth has no noise, and
-/// this is far above its rounding (1e-14 mm at 100 mm).
+/// this is far above its rounding (1e-14 mm at 100 mm); a driver's readings
+/// of a still motor repeat exactly.
 const MOVED: f64 = 1e-9;
 
-/// One hold, as the plant lived it. Triples are translation (mm), rotation
+/// Where the drives are as a setpoint reaches them (mm, °, mm; their
+/// speeds per second).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Present {
+    /// The motors.
+    pub motors: [f64; 3],
+    /// The motors' speed.
+    pub speed: [f64; 3],
+    /// The joints behind them, where the backend knows them.
+    pub joints: Option<[f64; 3]>,
+}
+
+/// Whether the drives acting on a setpoint of `status` are to stop: a hold
+/// (STOP, stale input), EMERGENCY, or a fault's ramp to rest.
+pub fn is_hold(status: SetpointStatus) -> bool {
+    matches!(
+        status,
+        SetpointStatus::Holding | SetpointStatus::DrivesOff | SetpointStatus::Faulted
+    )
+}
+
+/// One hold, as the drives lived it. Triples are translation (mm), rotation
 /// (°), insertion (mm), and their speeds per second.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct StopRecord {
@@ -30,12 +57,13 @@ pub struct StopRecord {
     pub braking: [f64; 3],
     /// How far each motor went on after the hold arrived.
     pub motor_travel: [f64; 3],
-    /// How far each joint went on (its lag behind the motor included).
-    pub joint_travel: [f64; 3],
+    /// How far each joint went on (its lag behind the motor included);
+    /// none where the joints are not known.
+    pub joint_travel: Option<[f64; 3]>,
     /// The most each motor came back from the furthest it had gone.
     pub motor_back: [f64; 3],
     /// The same for each joint.
-    pub joint_back: [f64; 3],
+    pub joint_back: Option<[f64; 3]>,
 }
 
 /// +1 or −1 as `change` goes, 0 when it is within `still` of nothing.
@@ -85,11 +113,18 @@ impl Way {
     }
 }
 
+/// Each of three ways sees where its motor or joint is now.
+fn see_each(ways: &mut [Way; 3], at: [f64; 3], travel: &mut [f64; 3], back: &mut [f64; 3]) {
+    for (((way, x), travel), back) in ways.iter_mut().zip(at).zip(travel).zip(back) {
+        way.see(x, travel, back);
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 struct Open {
     record: StopRecord,
     motors: [Way; 3],
-    joints: [Way; 3],
+    joints: Option<[Way; 3]>,
 }
 
 /// The holds of a run, each measured until the next setpoint that moves.
@@ -104,6 +139,15 @@ pub struct StopWatch {
 }
 
 impl StopWatch {
+    /// A watch that judges braking at the servo's hardest.
+    pub fn for_servo(servo: &robot_model::ServoConfig) -> Self {
+        Self::new([
+            servo.max_decel_mm_s2,
+            servo.max_decel_deg_s2,
+            servo.max_decel_mm_s2,
+        ])
+    }
+
     /// A watch that judges braking at `max_decel` (mm/s², °/s², mm/s²).
     pub fn new(max_decel: [f64; 3]) -> Self {
         Self {
@@ -115,28 +159,44 @@ impl StopWatch {
         }
     }
 
-    /// A hold of `status` reached the plant at `at_s`, its motors at
-    /// `motors` moving at `speed`, its joints at `joints`. A hold while one
-    /// is measured continues it.
-    pub fn hold_arrived(
+    /// The drives acted on a setpoint of `status` at `at_s`: a hold
+    /// ([`is_hold`]) begins a record from where they are then
+    /// (`present`, asked only then), a motion ends the one open.
+    pub fn acted(
         &mut self,
-        status: &'static str,
+        status: Option<SetpointStatus>,
         at_s: f64,
-        motors: [f64; 3],
-        speed: [f64; 3],
-        joints: [f64; 3],
+        present: impl FnOnce() -> Present,
     ) {
+        match status {
+            Some(s) if is_hold(s) => self.hold_arrived(s.name(), at_s, present()),
+            _ => self.released(),
+        }
+    }
+
+    /// A hold of `status` reached the drives at `at_s`, where they were
+    /// `present`. A hold while one is measured continues it.
+    pub fn hold_arrived(&mut self, status: &'static str, at_s: f64, present: Present) {
         if self.open.is_some() {
             return;
         }
         self.count += 1;
+        let Present {
+            motors,
+            speed,
+            joints,
+        } = present;
         let braking = std::array::from_fn(|j| speed[j] * speed[j] / (2.0 * self.max_decel[j]));
         // Each motor goes the way its speed says; each joint the way it went
         // over the last tick (it lags its motor, through the slack of the
         // backlash), or, still, the way either first moves after.
         let motors = std::array::from_fn(|j| Way::new(motors[j], way_of(speed[j], STILL_PER_S)));
-        let went = |j: usize| self.last_joints.map_or(0.0, |last| joints[j] - last[j]);
-        let joints = std::array::from_fn(|j| Way::new(joints[j], way_of(went(j), MOVED)));
+        let last = self.last_joints;
+        let joints = joints.map(|joints| {
+            let went = |j: usize| last.map_or(0.0, |last| joints[j] - last[j]);
+            std::array::from_fn(|j| Way::new(joints[j], way_of(went(j), MOVED)))
+        });
+        let known = joints.map(|_| [0.0; 3]);
         self.open = Some(Open {
             record: StopRecord {
                 status,
@@ -144,25 +204,36 @@ impl StopWatch {
                 motor_speed: speed,
                 braking,
                 motor_travel: [0.0; 3],
-                joint_travel: [0.0; 3],
+                joint_travel: known,
                 motor_back: [0.0; 3],
-                joint_back: [0.0; 3],
+                joint_back: known,
             },
             motors,
             joints,
         });
     }
 
-    /// The plant's truth at a tick, measured against the hold if one is.
-    pub fn see(&mut self, motors: [f64; 3], joints: [f64; 3]) {
-        self.last_joints = Some(joints);
+    /// The drives at a tick (the joints where known), measured against the
+    /// hold if one is.
+    pub fn see(&mut self, motors: [f64; 3], joints: Option<[f64; 3]>) {
+        self.last_joints = joints;
         let Some(o) = self.open.as_mut() else {
             return;
         };
         let r = &mut o.record;
-        for j in 0..3 {
-            o.motors[j].see(motors[j], &mut r.motor_travel[j], &mut r.motor_back[j]);
-            o.joints[j].see(joints[j], &mut r.joint_travel[j], &mut r.joint_back[j]);
+        see_each(
+            &mut o.motors,
+            motors,
+            &mut r.motor_travel,
+            &mut r.motor_back,
+        );
+        if let (Some(ways), Some(joints), Some(travel), Some(back)) = (
+            o.joints.as_mut(),
+            joints,
+            r.joint_travel.as_mut(),
+            r.joint_back.as_mut(),
+        ) {
+            see_each(ways, joints, travel, back);
         }
     }
 
@@ -196,28 +267,34 @@ impl StopWatch {
 mod tests {
     use super::*;
 
+    fn present(motors: [f64; 3], speed: [f64; 3], joints: [f64; 3]) -> Present {
+        Present {
+            motors,
+            speed,
+            joints: Some(joints),
+        }
+    }
+
     #[test]
     fn travel_braking_and_motion_back_are_measured_along_the_way_it_went() {
         let mut w = StopWatch::new([1000.0; 3]);
         w.hold_arrived(
             "holding",
             1.0,
-            [10.0, 0.0, 40.0],
-            [100.0, 0.0, -50.0],
-            [11.0, 0.0, 39.0],
+            present([10.0, 0.0, 40.0], [100.0, 0.0, -50.0], [11.0, 0.0, 39.0]),
         );
         assert_eq!(w.records()[0].braking, [5.0, 0.0, 1.25]);
         // Translation goes on 4 mm and comes back 1; insertion goes on 1 mm
         // the way it was going (down); rotation drifts 0.01° from still.
-        w.see([14.0, 0.01, 39.0], [15.0, 0.0, 38.5]);
-        w.see([13.0, 0.01, 39.0], [15.5, 0.0, 38.0]);
+        w.see([14.0, 0.01, 39.0], Some([15.0, 0.0, 38.5]));
+        w.see([13.0, 0.01, 39.0], Some([15.5, 0.0, 38.0]));
         w.released();
-        w.see([0.0; 3], [0.0; 3]);
+        w.see([0.0; 3], Some([0.0; 3]));
         let r = w.records()[0];
         assert_eq!(r.motor_travel, [4.0, 0.01, 1.0]);
         assert_eq!(r.motor_back, [1.0, 0.0, 0.0]);
-        assert_eq!(r.joint_travel, [4.5, 0.0, 1.0]);
-        assert_eq!(r.joint_back, [0.0; 3]);
+        assert_eq!(r.joint_travel.unwrap(), [4.5, 0.0, 1.0]);
+        assert_eq!(r.joint_back.unwrap(), [0.0; 3]);
         assert_eq!(w.count(), 1);
     }
 
@@ -228,22 +305,20 @@ mod tests {
     #[test]
     fn a_joint_settling_behind_a_still_motor_does_not_come_back() {
         let mut w = StopWatch::new([1500.0; 3]);
-        w.see([0.0, 0.0, 50.0], [0.0, 0.0, 50.04]);
+        w.see([0.0, 0.0, 50.0], Some([0.0, 0.0, 50.04]));
         w.hold_arrived(
             "holding",
             1.0,
-            [0.0, 0.0, 50.0],
-            [0.0, 0.0, -3.5e-7],
-            [0.0, 0.0, 50.03],
+            present([0.0, 0.0, 50.0], [0.0, 0.0, -3.5e-7], [0.0, 0.0, 50.03]),
         );
         for (k, joint) in [50.02, 50.012, 50.006, 50.003].into_iter().enumerate() {
             // The motor drifts by nanometres, up, as a first-order drive settles.
             let motor = 50.0 + 2e-9 * (k + 1) as f64;
-            w.see([0.0, 0.0, motor], [0.0, 0.0, joint]);
+            w.see([0.0, 0.0, motor], Some([0.0, 0.0, joint]));
         }
         let r = w.records()[0];
-        assert!((r.joint_travel[2] - 0.027).abs() < 1e-12, "{r:?}");
-        assert_eq!(r.joint_back[2], 0.0, "{r:?}");
+        assert!((r.joint_travel.unwrap()[2] - 0.027).abs() < 1e-12, "{r:?}");
+        assert_eq!(r.joint_back.unwrap()[2], 0.0, "{r:?}");
         assert_eq!(r.motor_back[2], 0.0, "{r:?}");
     }
 
@@ -252,20 +327,28 @@ mod tests {
     #[test]
     fn a_joint_that_turns_back_is_measured() {
         let mut w = StopWatch::new([1500.0; 3]);
-        w.see([0.0; 3], [0.0, 0.0, 20.0]);
-        w.hold_arrived("holding", 1.0, [0.0; 3], [0.0; 3], [0.0, 0.0, 20.1]);
-        w.see([0.0; 3], [0.0, 0.0, 20.15]);
-        w.see([0.0; 3], [0.0, 0.0, 20.05]);
+        w.see([0.0; 3], Some([0.0, 0.0, 20.0]));
+        w.hold_arrived(
+            "holding",
+            1.0,
+            present([0.0; 3], [0.0; 3], [0.0, 0.0, 20.1]),
+        );
+        w.see([0.0; 3], Some([0.0, 0.0, 20.15]));
+        w.see([0.0; 3], Some([0.0, 0.0, 20.05]));
         let r = w.records()[0];
-        assert!((r.joint_back[2] - 0.1).abs() < 1e-12, "{r:?}");
-        assert!((r.joint_travel[2] - 0.05).abs() < 1e-12, "{r:?}");
+        assert!((r.joint_back.unwrap()[2] - 0.1).abs() < 1e-12, "{r:?}");
+        assert!((r.joint_travel.unwrap()[2] - 0.05).abs() < 1e-12, "{r:?}");
     }
 
     #[test]
     fn a_hold_after_a_hold_continues_the_first() {
         let mut w = StopWatch::new([1000.0; 3]);
-        w.hold_arrived("holding", 1.0, [0.0; 3], [10.0, 0.0, 0.0], [0.0; 3]);
-        w.hold_arrived("faulted", 1.1, [0.1, 0.0, 0.0], [0.0; 3], [0.0; 3]);
+        w.hold_arrived(
+            "holding",
+            1.0,
+            present([0.0; 3], [10.0, 0.0, 0.0], [0.0; 3]),
+        );
+        w.hold_arrived("faulted", 1.1, present([0.1, 0.0, 0.0], [0.0; 3], [0.0; 3]));
         assert_eq!(w.count(), 1);
         assert_eq!(w.records()[0].status, "holding");
     }
