@@ -93,30 +93,9 @@ impl Shared {
     /// and the motors' mean speed over the last [`PRESENT_SPEED_NS`] (mm/s,
     /// °/s, mm/s).
     fn truth(&self) -> ([f64; 3], [f64; 3], [f64; 3]) {
-        let d = self.sim.drives();
-        let shown = |v: [f64; 3]| [v[0], v[1].to_degrees(), v[2]];
-        let a = d.actual();
-        let motors = d.motors();
-        let since = self.now_ns.saturating_sub(PRESENT_SPEED_NS);
-        let speed = match self.motor_trail.iter().find(|(t, _)| *t >= since) {
-            Some((t, then)) if *t < self.now_ns => {
-                let dt_s = (self.now_ns - t) as f64 / 1e9;
-                std::array::from_fn(|j| (motors[j] - then[j]) / dt_s)
-            }
-            _ => d.motor_speed(),
-        };
-        (
-            shown(motors),
-            shown(speed),
-            [
-                a.translation_mm,
-                a.rotation_rad.to_degrees(),
-                a.insertion_mm,
-            ],
-        )
+        truth_of(&self.sim, &self.motor_trail, self.now_ns)
     }
 
-    /// Keeps the motors' truth of this tick for the present speed.
     fn trail_motors(&mut self) {
         let now = self.now_ns;
         self.motor_trail
@@ -131,16 +110,55 @@ impl Shared {
     }
 
     /// A setpoint of `status` reached the plant: a hold begins a stop
-    /// record, a motion ends it.
+    /// record (from the truth then), a motion ends it.
     fn record_stop(&mut self, status: Option<SetpointStatus>) {
         let at_s = self.now_ns.saturating_sub(self.start_ns) as f64 / 1e9;
-        let (motors, speed, joints) = self.truth();
-        self.stops.acted(status, at_s, || Present {
-            motors,
-            speed,
-            joints: Some(joints),
+        let Self {
+            sim,
+            motor_trail,
+            now_ns,
+            stops,
+            ..
+        } = self;
+        stops.acted(status, at_s, || {
+            let (motors, speed, joints) = truth_of(sim, motor_trail, *now_ns);
+            Present {
+                motors,
+                speed,
+                joints: Some(joints),
+            }
         });
     }
+}
+
+/// The plant's truth at `now_ns` (see [`Shared::truth`]), the motors' speed
+/// from their `trail`.
+fn truth_of(
+    sim: &Simulation,
+    trail: &std::collections::VecDeque<(u64, [f64; 3])>,
+    now_ns: u64,
+) -> ([f64; 3], [f64; 3], [f64; 3]) {
+    let d = sim.drives();
+    let shown = |v: [f64; 3]| [v[0], v[1].to_degrees(), v[2]];
+    let a = d.actual();
+    let motors = d.motors();
+    let since = now_ns.saturating_sub(PRESENT_SPEED_NS);
+    let speed = match trail.iter().find(|(t, _)| *t >= since) {
+        Some((t, then)) if *t < now_ns => {
+            let dt_s = (now_ns - t) as f64 / 1e9;
+            std::array::from_fn(|j| (motors[j] - then[j]) / dt_s)
+        }
+        _ => d.motor_speed(),
+    };
+    (
+        shown(motors),
+        shown(speed),
+        [
+            a.translation_mm,
+            a.rotation_rad.to_degrees(),
+            a.insertion_mm,
+        ],
+    )
 }
 
 fn lock(shared: &Mutex<Shared>) -> Result<std::sync::MutexGuard<'_, Shared>> {
