@@ -230,6 +230,11 @@ pub struct RunArgs {
     /// anything else exposes the robot's control to the network).
     #[arg(long, default_value_t = std::net::IpAddr::V4(std::net::Ipv4Addr::LOCALHOST), requires = "igtl")]
     bind: std::net::IpAddr,
+    /// With --igtl-control, accept a --bind that other hosts reach although
+    /// OpenIGTLink authenticates nobody (the report records it). Refused
+    /// without it.
+    #[arg(long, requires = "igtl_control")]
+    insecure_network: bool,
 }
 
 /// How long a run with targets lasts at most, unless --duration says.
@@ -503,7 +508,27 @@ impl RunArgs {
     }
 }
 
+/// Where the navigation's port takes commands from, if it takes any; the
+/// refusals of a robot's control on the network (docs/decisions.md, "Fail
+/// closed on a network").
+fn control_exposure(args: &RunArgs) -> Result<Option<transport::exposure::Exposure>> {
+    transport::exposure::ros_control(
+        args.ros2_network,
+        args.ros2_control,
+        ("--ros2-network", "--ros2-control"),
+    )?;
+    let igtl = args.igtl_control.then(|| {
+        transport::exposure::igtl_control(
+            args.bind,
+            args.insecure_network,
+            ("--bind", "--igtl-control"),
+        )
+    });
+    Ok(igtl.transpose()?)
+}
+
 fn check_flags(args: &RunArgs, config: &RobotConfig) -> Result<()> {
+    control_exposure(args)?;
     if args.ros2_network && !args.ros_bridge() {
         bail!(
             "--ros2-network: no ROS bridge to put on the network (give --ros2, --bag or --robot ros2)"
@@ -688,7 +713,6 @@ fn supervise(
             .find(|s| s.process == process)
             .map(|s| s.extra[key].clone())
     };
-    let holds = extra_of("controller", "holds");
     let (mut report, histograms) = report::build(
         &stats,
         &account.joint_states_by_publisher,
@@ -714,6 +738,7 @@ fn supervise(
             "kept_awake": kept_awake,
             "duration_s": watched.duration_s,
             "igtl_control": args.igtl_control,
+            "igtl_control_exposure": control_exposure(args).ok().flatten(),
             "igtl_viewer_port": args.igtl_control.then_some(args.igtl_viewer_port),
             "faults": args.faults.iter().map(ToString::to_string).collect::<Vec<_>>(),
             "brp_dialect": args.igtl_control.then(|| args.brp_dialect.name()),
@@ -724,7 +749,7 @@ fn supervise(
             "warmup_s": args.warmup_s,
             "audit": account,
             "calibration_errors_vs_truth": calibrated.errors_vs_truth,
-            "holds": holds,
+            "holds": extra_of("controller", "holds"),
             // Each hold as the plant lived it: its speed, v²/2a, the motors'
             // and joints' travel after it and the most they came back.
             "stops": extra_of("tracker-feed", "stops"),
@@ -981,6 +1006,9 @@ fn start_bridge(
         "--bind".into(),
         args.bind.to_string(),
     ]);
+    if args.insecure_network {
+        bridge_args.push("--insecure-network".into());
+    }
     if let Some(v) = args.header_version {
         bridge_args.extend(["--header-version".into(), v.to_string()]);
     }

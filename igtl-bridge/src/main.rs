@@ -55,6 +55,11 @@ struct Cli {
     /// loop to the network, so it must be asked for.
     #[arg(long, default_value_t = IpAddr::V4(Ipv4Addr::LOCALHOST))]
     bind: IpAddr,
+    /// With --control, accept a --bind that other hosts reach although
+    /// OpenIGTLink authenticates nobody: anyone who can open the port can
+    /// drive the robot. Refused without it.
+    #[arg(long, requires = "control")]
+    insecure_network: bool,
     /// Most transforms per stream per second (viewers draw at about 60 Hz).
     #[arg(long, default_value_t = 60.0, conflicts_with = "every_sample")]
     rate: f64,
@@ -116,6 +121,7 @@ fn main() -> std::process::ExitCode {
 
 fn run(cli: &Cli) -> Result<()> {
     check_rates(cli)?;
+    let exposure = control_exposure(cli)?;
     let calibration = Calibration::read_file(&cli.calibration)?;
     let robot_config = RobotConfig::read_file(cli.config.as_deref())?;
     let exit_angle = ExitAngle::from_radians(calibration.exit_angle_rad)
@@ -190,10 +196,29 @@ fn run(cli: &Cli) -> Result<()> {
     }
     let mut stats = relay.finish();
     stats.extra["placement"] = serde_json::json!(placed);
+    stats.extra["control_exposure"] = serde_json::json!(exposure);
     // The whole process's, threads and all: what the bridge costs the host.
     stats.extra["cpu_ns"] = serde_json::json!(shared_types::clock::process_cpu_ns());
     cli.process.write_stats(&stats)?;
     Ok(())
+}
+
+/// Where the navigation's port takes commands from, with --control:
+/// loopback, or an unauthenticated network by `--insecure-network`, loudly
+/// (`transport::exposure`).
+fn control_exposure(cli: &Cli) -> Result<Option<transport::exposure::Exposure>> {
+    if !cli.control {
+        return Ok(None);
+    }
+    let exposure =
+        transport::exposure::igtl_control(cli.bind, cli.insecure_network, ("--bind", "--control"))?;
+    if exposure == transport::exposure::Exposure::InsecureNetwork {
+        eprintln!(
+            "igtl-bridge: WARNING: --insecure-network: the navigation's port on {} takes commands from any host that reaches it, unauthenticated",
+            cli.bind
+        );
+    }
+    Ok(Some(exposure))
 }
 
 /// `--rate` and `--position-rate` within what a viewer can be sent.

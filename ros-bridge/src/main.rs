@@ -170,6 +170,7 @@ fn kept_time(clock: RosClock) -> RosClock {
 }
 
 fn run(cli: &Cli) -> Result<()> {
+    transport::exposure::ros_control(cli.network, cli.control, ("--network", "--control"))?;
     if !(cli.joint_rate.is_finite() && cli.joint_rate > 0.0 && cli.joint_rate <= 1000.0) {
         bail!(
             "--joint-rate {}: a rate lies in (0, 1000] Hz",

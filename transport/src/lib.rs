@@ -17,6 +17,7 @@
 
 pub mod alarm;
 pub mod error;
+pub mod exposure;
 pub mod link;
 pub mod placement;
 pub mod services;

@@ -25,6 +25,7 @@ mod input_gates;
 mod layout;
 mod mri_rates;
 mod navigation;
+mod network_exposure;
 mod openigtlink;
 mod pipeline_processes;
 mod readme;
