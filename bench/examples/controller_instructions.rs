@@ -78,7 +78,9 @@ fn main() -> Result<()> {
                     insertion_mm: Some(motors[2]),
                 },
             };
-            controller.on_pose(black_box(&pose), now).context("a pose")?;
+            controller
+                .on_pose(black_box(&pose), now)
+                .context("a pose")?;
         }
         if let Some(c) = controller.step(now) {
             motors = [

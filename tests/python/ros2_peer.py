@@ -338,6 +338,10 @@ def summary(graph):
     if targets is not None:
         out["/needle_bridge/targets"]["texts"] = [m.text for m in targets.markers if m.text]
         out["/needle_bridge/targets"]["frames"] = sorted({m.header.frame_id for m in targets.markers})
+    # Every status /diagnostics said, each once: "name: LEVEL message".
+    out["/diagnostics"]["said"] = sorted(
+        {f"{s.name}: {s.level} {s.message}" for m in graph.seen["/diagnostics"] for s in m.status}
+    )
     diagnostics = graph.last("/diagnostics")
     if diagnostics is not None:
         out["/diagnostics"]["status"] = {

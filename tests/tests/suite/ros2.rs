@@ -113,13 +113,22 @@ fn a_ros_2_peer_reads_every_topic_its_urdf_library_gives_the_published_tip_and_r
     // The peer watches from before the run begins until after it ended.
     let done = d.join("run-ended");
     let mut peer = start_peer(&network, d, &["watch", &path(&done)]);
-    // The built-in targets, recorded; a bound, not the test's clock.
+    // The built-in targets, recorded; a bound, not the test's clock. The
+    // feed's joint states stop for a second at the first motion after 2 s
+    // (stale drives, not a fault): /diagnostics says so.
     let bag = d.join("run.mcap");
     let mut run = start_run(
         &network,
         d,
         &prefix,
-        &["--bag", &path(&bag), "--duration", "120"],
+        &[
+            "--bag",
+            &path(&bag),
+            "--duration",
+            "120",
+            "--fault",
+            "encoder-loss@2+1",
+        ],
     );
     run.wait_ok(Duration::from_secs(240));
     std::fs::write(&done, "").unwrap();
@@ -127,6 +136,23 @@ fn a_ros_2_peer_reads_every_topic_its_urdf_library_gives_the_published_tip_and_r
     integration_tests::assert_no_leftovers(&prefix);
 
     every_topic_and_the_urdf_tip(&seen);
+    // Stale drives: the loop held, and the ROS graph was told.
+    let said = seen["/diagnostics"]["said"].as_array().unwrap();
+    assert!(
+        said.iter().any(|m| m
+            .as_str()
+            .is_some_and(|m| m.contains("stale: no encoder reading"))),
+        "/diagnostics never said the drives were stale: {said:?}"
+    );
+    let spells = &stats(d, "controller")["extra"]["hold_spells"];
+    assert!(
+        spells
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|s| s["reason"] == "encoders_stale"),
+        "the silent feed did not hold the loop: {spells}"
+    );
     // The view is the loop's belief, not the motors': at rest on the last
     // target, /end_effector_pose is the plant's true tip.
     let pose = &seen["/end_effector_pose"];
