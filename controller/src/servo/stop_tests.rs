@@ -368,15 +368,9 @@ impl LaggingDrive {
             controller.on_joint_state_wire(&reading, now).unwrap();
         }
         if now % (10 * MS) == 0 {
-            let pose = TrackedPose {
-                stamp_ns: now,
-                measured: Measured {
-                    translation_mm: self.motor[0],
-                    rotation_rad: self.motor[1],
-                    insertion_mm: Some(self.motor[2]),
-                },
-            };
-            controller.on_pose(&pose, now).unwrap();
+            controller
+                .on_pose(&exact_pose(now, self.motor), now)
+                .unwrap();
         }
         if let Some(c) = controller.step(now) {
             self.command = joint_array(&c.joints);
@@ -479,6 +473,18 @@ fn a_note_given_a_target_heads_its_result_and_its_event_and_survives_its_replace
     );
 }
 
+/// Tracking that sees `joints` exactly, at `stamp_ns`.
+fn exact_pose(stamp_ns: u64, joints: [f64; 3]) -> TrackedPose {
+    TrackedPose {
+        stamp_ns,
+        measured: Measured {
+            translation_mm: joints[0],
+            rotation_rad: joints[1],
+            insertion_mm: Some(joints[2]),
+        },
+    }
+}
+
 /// A first-order drive of 20 ms lag under the controller, read at 200 Hz,
 /// each reading 3 ms old as it arrives (a driver's rate and its DDS hop:
 /// the motor has gone on since), and tracked at 100 Hz.
@@ -524,15 +530,9 @@ impl Lagging {
             self.controller.on_joint_state_wire(&reading, now).unwrap();
         }
         if now % (10 * MS) == 0 {
-            let pose = TrackedPose {
-                stamp_ns: now,
-                measured: Measured {
-                    translation_mm: self.motor[0],
-                    rotation_rad: self.motor[1],
-                    insertion_mm: Some(self.motor[2]),
-                },
-            };
-            self.controller.on_pose(&pose, now).unwrap();
+            self.controller
+                .on_pose(&exact_pose(now, self.motor), now)
+                .unwrap();
         }
         let sent = self.controller.step(now);
         if let Some(c) = sent {

@@ -76,9 +76,16 @@ fn suite_passes(served: &mut Served, tests: &[&str], timeout: Duration, what: &s
     client.log_text()
 }
 
-#[test]
-fn the_acceptance_suite_passes_as_it_reads_and_a_viewer_gets_the_streams_meanwhile() {
-    let mut served = serve("acceptance", &[]);
+/// Runs the client's `tests` against `served` (at most `timeout`) with a
+/// viewer on the viewers' port meanwhile, then ends the run; the client
+/// must have passed (`what` failed, with both logs, if not). The client's
+/// log, and the file of what the viewer received (one JSON line a message).
+fn suite_passes_watched(
+    served: &mut Served,
+    tests: &[&str],
+    timeout: Duration,
+    what: &str,
+) -> (String, std::path::PathBuf) {
     let d = served.dir.path().to_path_buf();
     let (received, stop) = (d.join("viewer.jsonl"), d.join("viewer.stop"));
     let mut viewer = python_peer(
@@ -87,30 +94,38 @@ fn the_acceptance_suite_passes_as_it_reads_and_a_viewer_gets_the_streams_meanwhi
             served.viewer_port.to_string(),
             path(&received),
             path(&stop),
-            "300".into(),
+            timeout.as_secs().to_string(),
         ],
         &d,
         "viewer",
     );
-    // Each of 6 and 7 needs a motion long enough to stop in: 6 from home
-    // to (20, 40, 50), stopped on the way; 1 to the identity; 7 back.
-    let mut client = suite(&served, &["6", "1", "7", "3", "4", "5", "8", "9"]);
-    let status = client.wait(Duration::from_secs(400));
+    let mut client = suite(served, tests);
+    let status = client.wait(timeout);
     std::fs::write(&stop, "").unwrap();
     viewer.wait_ok(Duration::from_secs(30));
     served.run.interrupt_ok();
     assert!(
         status.success(),
-        "the acceptance suite failed:\n{}\n--- guidance:\n{}",
+        "{what} failed:\n{}\n--- guidance:\n{}",
         client.log_text(),
         served.run.log_text()
     );
+    (client.log_text(), received)
+}
+
+#[test]
+fn the_acceptance_suite_passes_as_it_reads_and_a_viewer_gets_the_streams_meanwhile() {
+    let mut served = serve("acceptance", &[]);
+    // Each of 6 and 7 needs a motion long enough to stop in: 6 from home
+    // to (20, 40, 50), stopped on the way; 1 to the identity; 7 back.
+    let (log, received) = suite_passes_watched(
+        &mut served,
+        &["6", "1", "7", "3", "4", "5", "8", "9"],
+        Duration::from_secs(400),
+        "the acceptance suite",
+    );
     for t in [6, 1, 7, 3, 4, 5, 8, 9] {
-        assert!(
-            client.log_text().contains(&format!("test {t}: SUCCESS")),
-            "{}",
-            client.log_text()
-        );
+        assert!(log.contains(&format!("test {t}: SUCCESS")), "{log}");
     }
     // The viewer, on its own port, saw the loop: the robot, the markers,
     // the needle, and the status.
@@ -215,30 +230,13 @@ fn stale_drives_mid_motion_hold_are_told_and_the_motion_goes_on() {
         "acceptance-stale",
         &["--fault", "encoder-loss@0+1", "--no-start-up-test"],
     );
-    let d = served.dir.path().to_path_buf();
-    let (received, stop) = (d.join("viewer.jsonl"), d.join("viewer.stop"));
-    let mut viewer = python_peer(
-        "slicer_client.py",
-        &[
-            served.viewer_port.to_string(),
-            path(&received),
-            path(&stop),
-            "200".into(),
-        ],
-        &d,
-        "viewer",
+    let (_, received) = suite_passes_watched(
+        &mut served,
+        &["stale"],
+        Duration::from_secs(120),
+        "stale drives: the client",
     );
-    let mut client = suite(&served, &["stale"]);
-    let status = client.wait(Duration::from_secs(120));
-    std::fs::write(&stop, "").unwrap();
-    viewer.wait_ok(Duration::from_secs(30));
-    served.run.interrupt_ok();
-    assert!(
-        status.success(),
-        "stale drives: the client failed:\n{}\n--- guidance:\n{}",
-        client.log_text(),
-        served.run.log_text()
-    );
+    let d = served.dir.path();
     let controller: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(d.join("run/controller.stats.json")).unwrap(),
     )

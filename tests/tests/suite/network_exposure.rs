@@ -18,14 +18,7 @@ fn served_on_the_veth(
 ) -> std::process::Command {
     let prefix = unique_prefix("exposure");
     let mut command = network.command(&bin_dir().join("guidance"));
-    command.args([
-        "run",
-        "--igtl",
-        "0",
-        "--igtl-control",
-        "--igtl-viewer-port",
-        "0",
-    ]);
+    command.args(integration_tests::SERVE_THE_NAVIGATION);
     command.args(["--bind", "10.77.0.1", "--quiet", "--prefix", &prefix]);
     command.arg("--run-dir").arg(d.join("run"));
     command.arg("--report").arg(d.join("report.json"));
