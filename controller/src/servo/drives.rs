@@ -401,10 +401,11 @@ impl Controller {
         else {
             return reading;
         };
-        let slow = [SLOW_MM_S, SLOW_MM_S.to_radians(), SLOW_MM_S];
+        // However slowly: a motor settling onto its command at 1 mm/s
+        // still passes a reading 5 ms old by 5 µm (measured beside two
+        // other loops: 0.007 mm back with a 2 mm/s threshold here).
         std::array::from_fn(|j| {
-            let going_there =
-                speed[j].abs() >= slow[j] && speed[j] * (command[j] - reading[j]) > 0.0;
+            let going_there = speed[j] * (command[j] - reading[j]) > 0.0;
             if going_there { command[j] } else { reading[j] }
         })
     }

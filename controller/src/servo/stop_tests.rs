@@ -546,7 +546,10 @@ impl Lagging {
 /// lags its command: the motor is still settling onto the STOP's rest
 /// point, and the new approach goes on from there, not from the reading
 /// behind it. Begun at the reading, its first setpoint brought the motor
-/// back (0.019 mm on the tests' ros2_control robot; 0.083 mm here).
+/// back (0.019 mm on the tests' ros2_control robot; 0.083 mm here). A
+/// motor settling slowly (under 2 mm/s, which once was taken for still:
+/// 0.007 mm back on that robot beside two other loops) is not reproduced
+/// here: this drive's approach leaves at once, ahead of it.
 #[test]
 fn a_motion_resumed_while_a_lagging_motor_settles_does_not_bring_it_back() {
     let mut r = Lagging::new();
