@@ -308,8 +308,8 @@ fn tell(notice: service::Notice, encoder_stale_ms: f64) {
                 "controller: drive fault: {}; every joint held until a START_UP the drives answer",
                 e.text()
             ),
-            Some(DriveState::Stale) => eprintln!("controller: {}", e.text()),
-            Some(DriveState::Ready) => eprintln!("controller: {}", e.text()),
+            // Stale drives, and their readings back.
+            Some(DriveState::Stale | DriveState::Ready) => eprintln!("controller: {}", e.text()),
             _ => {}
         },
         service::Notice::Back { held_ms } => {

@@ -20,6 +20,12 @@ const STILL_PER_S: f64 = 1e-6;
 /// of a still motor repeat exactly.
 const MOVED: f64 = 1e-9;
 
+/// A triple in the loop's units (mm, rad, mm) as a record keeps it (mm, °,
+/// mm): a rotation read in degrees beside millimetres.
+pub fn in_degrees(joints: [f64; 3]) -> [f64; 3] {
+    [joints[0], joints[1].to_degrees(), joints[2]]
+}
+
 /// Where the drives are as a setpoint reaches them (mm, °, mm; their
 /// speeds per second).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -47,10 +53,11 @@ pub fn is_hold(status: SetpointStatus) -> bool {
 pub struct StopRecord {
     /// The setpoint's status (`holding`, `drives_off`, `faulted`).
     pub status: &'static str,
-    /// When the hold reached the plant (s after the plant started).
+    /// When the hold reached the drives (s): after the plant started, or
+    /// on this host's monotonic clock for a driver's.
     pub at_s: f64,
-    /// The motors' speed then (their mean over the last few ms: see the
-    /// plant's `truth`).
+    /// The motors' speed then (the plant's mean over the last few ms of its
+    /// truth; a driver's over its last two readings).
     pub motor_speed: [f64; 3],
     /// The distance each motor needs to stop from that speed at the servo's
     /// hardest braking, `v² / 2a`.

@@ -14,7 +14,7 @@
 use std::collections::BTreeMap;
 
 use drive_host::Drive;
-use drive_host::stops::{Present, StopRecord, StopWatch};
+use drive_host::stops::{Present, StopRecord, StopWatch, in_degrees};
 use robot_model::{Ros2RobotConfig, ServoConfig};
 use shared_types::wire::{JointState, SetpointStatus};
 
@@ -261,8 +261,7 @@ impl Ros2ControlDrive {
         if reading.known_mask != JointState::ALL_KNOWN {
             return;
         }
-        let [t, r, i] = reading.joints;
-        let motors = [t, r.to_degrees(), i];
+        let motors = in_degrees(reading.joints);
         self.trail = [self.trail[1], Some((reading.acquired_ns, motors))];
         self.stops.see(motors, None);
     }
@@ -271,43 +270,46 @@ impl Ros2ControlDrive {
     /// a stop record (none before the first complete reading: nothing says
     /// where the motors are), a motion ends it.
     pub fn acted(&mut self, status: Option<SetpointStatus>, now_ns: u64) {
-        match self.present(now_ns) {
-            Some(present) => self.stops.acted(status, now_ns as f64 / 1e9, || present),
-            None => self.stops.released(),
-        }
-    }
-
-    /// The motors at `now_ns` by the readings: the last carried forward at
-    /// the speed of the last two, when they are close enough to tell one.
-    fn present(&self, now_ns: u64) -> Option<Present> {
-        let still = |motors| Present {
-            motors,
-            speed: [0.0; 3],
-            joints: None,
+        let [before, Some(last)] = self.trail else {
+            self.stops.released();
+            return;
         };
-        Some(match self.trail {
-            [Some((t0, x0)), Some((t1, x1))]
-                if t1 > t0
-                    && t1 - t0 <= READINGS_FOR_SPEED_NS
-                    && now_ns.saturating_sub(t1) <= READINGS_FOR_SPEED_NS =>
-            {
-                let dt_s = (t1 - t0) as f64 / 1e9;
-                let ahead_s = now_ns.saturating_sub(t1) as f64 / 1e9;
-                let speed: [f64; 3] = std::array::from_fn(|j| (x1[j] - x0[j]) / dt_s);
-                Present {
-                    motors: std::array::from_fn(|j| x1[j] + speed[j] * ahead_s),
-                    speed,
-                    joints: None,
-                }
-            }
-            [_, Some((_, x1))] => still(x1),
-            [_, None] => return None,
-        })
+        self.stops.acted(status, now_ns as f64 / 1e9, || {
+            present(before, last, now_ns)
+        });
     }
 
     /// Each hold's record (its `at_s` on this host's monotonic clock).
     pub fn stop_records(&self) -> Vec<StopRecord> {
         self.stops.records()
+    }
+}
+
+/// The motors at `now_ns` by the last complete reading, carried forward at
+/// the speed of it and the one `before`, when they are close enough to
+/// tell one; else where the last put them, still.
+fn present(before: Option<(u64, [f64; 3])>, last: (u64, [f64; 3]), now_ns: u64) -> Present {
+    let (t1, x1) = last;
+    match before {
+        Some((t0, x0))
+            if t1 > t0
+                && t1 - t0 <= READINGS_FOR_SPEED_NS
+                && now_ns.saturating_sub(t1) <= READINGS_FOR_SPEED_NS =>
+        {
+            let dt_s = (t1 - t0) as f64 / 1e9;
+            let ahead_s = now_ns.saturating_sub(t1) as f64 / 1e9;
+            let speed: [f64; 3] = std::array::from_fn(|j| (x1[j] - x0[j]) / dt_s);
+            Present {
+                motors: std::array::from_fn(|j| x1[j] + speed[j] * ahead_s),
+                speed,
+                joints: None,
+            }
+        }
+        _ => Present {
+            motors: x1,
+            speed: [0.0; 3],
+            joints: None,
+        },
     }
 }
 

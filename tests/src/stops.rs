@@ -15,7 +15,7 @@
 
 use controller::servo::{Controller, Options, TargetSpec, TrackedPose};
 use controller::tracking::Measured;
-use drive_host::stops::{Present, StopRecord, StopWatch, is_hold};
+use drive_host::stops::{Present, StopRecord, StopWatch, in_degrees, is_hold};
 use robot_model::{Joints, RobotConfig};
 use shared_types::wire::{JointSetpoint, JointState};
 use tracker_feed::plant::Drives;
@@ -29,10 +29,6 @@ const HOP_NS: u64 = 100_000;
 
 /// The tracker's period in the replay (ms): 100 Hz.
 const TRACKING_EVERY_MS: u64 = 10;
-
-fn shown(v: [f64; 3]) -> [f64; 3] {
-    [v[0], v[1].to_degrees(), v[2]]
-}
 
 /// Which part of the loop a busy machine makes late.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -118,11 +114,7 @@ pub fn stop_under_load(
     let mut watch = StopWatch::for_servo(&config.servo);
     let joints = |d: &Drives| {
         let a = d.actual();
-        [
-            a.translation_mm,
-            a.rotation_rad.to_degrees(),
-            a.insertion_mm,
-        ]
+        in_degrees([a.translation_mm, a.rotation_rad, a.insertion_mm])
     };
     let mut moving_since: Option<u64> = None;
     let mut stop_sent = false;
@@ -143,7 +135,7 @@ pub fn stop_under_load(
         if moving_since.is_some_and(|t| tick == t + stop_after_ms * MS) {
             stop_sent = true;
             stop_pending = true;
-            speed_at_stop = shown(drives.motor_speed());
+            speed_at_stop = in_degrees(drives.motor_speed());
         }
 
         // The feed's clock thread: the encoders each ms, a pose each 10.
@@ -201,8 +193,8 @@ pub fn stop_under_load(
             for sp in setpoints.drain(..) {
                 let status = sp.status();
                 watch.acted(status, tick as f64 / 1e9, || Present {
-                    motors: shown(drives.motors()),
-                    speed: shown(drives.motor_speed()),
+                    motors: in_degrees(drives.motors()),
+                    speed: in_degrees(drives.motor_speed()),
                     joints: Some(joints(&drives)),
                 });
                 if !status.is_some_and(is_hold) && moving_since.is_none() && !stop_sent {
@@ -215,7 +207,7 @@ pub fn stop_under_load(
                 });
             }
         }
-        watch.see(shown(drives.motors()), Some(joints(&drives)));
+        watch.see(in_degrees(drives.motors()), Some(joints(&drives)));
         if controller.done() && !stop_sent {
             return StopRun {
                 records: watch.records(),

@@ -10,7 +10,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use drive_host::stops::{Present, StopWatch};
+use drive_host::stops::{Present, StopWatch, in_degrees};
 use formats::feed::FeedSample;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
@@ -96,6 +96,7 @@ impl Shared {
         truth_of(&self.sim, &self.motor_trail, self.now_ns)
     }
 
+    /// Keeps the motors' truth of this tick for the present speed.
     fn trail_motors(&mut self) {
         let now = self.now_ns;
         self.motor_trail
@@ -139,7 +140,6 @@ fn truth_of(
     now_ns: u64,
 ) -> ([f64; 3], [f64; 3], [f64; 3]) {
     let d = sim.drives();
-    let shown = |v: [f64; 3]| [v[0], v[1].to_degrees(), v[2]];
     let a = d.actual();
     let motors = d.motors();
     let since = now_ns.saturating_sub(PRESENT_SPEED_NS);
@@ -151,13 +151,9 @@ fn truth_of(
         _ => d.motor_speed(),
     };
     (
-        shown(motors),
-        shown(speed),
-        [
-            a.translation_mm,
-            a.rotation_rad.to_degrees(),
-            a.insertion_mm,
-        ],
+        in_degrees(motors),
+        in_degrees(speed),
+        in_degrees([a.translation_mm, a.rotation_rad, a.insertion_mm]),
     )
 }
 
