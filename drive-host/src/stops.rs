@@ -32,10 +32,30 @@ pub fn in_degrees(joints: [f64; 3]) -> [f64; 3] {
 pub struct Present {
     /// The motors.
     pub motors: [f64; 3],
-    /// The motors' speed.
-    pub speed: [f64; 3],
+    /// Whether `motors` is an older reading carried forward at `speed`
+    /// rather than seen: an estimate, ahead of a reading that was in flight
+    /// as the hold was written (acquired before it, taken after) and of a
+    /// motor that was slowing. From such a place nothing counts as back
+    /// until a later sight has shown the furthest the motor went.
+    pub carried_forward: bool,
+    /// The motors' speed, where the backend can tell it (a driver whose
+    /// readings were too sparse or too old cannot).
+    pub speed: Option<[f64; 3]>,
     /// The joints behind them, where the backend knows them.
     pub joints: Option<[f64; 3]>,
+}
+
+impl Present {
+    /// The drives as the backend saw them then, speed and all: the
+    /// plant's truth.
+    pub fn seen(motors: [f64; 3], speed: [f64; 3], joints: Option<[f64; 3]>) -> Self {
+        Self {
+            motors,
+            carried_forward: false,
+            speed: Some(speed),
+            joints,
+        }
+    }
 }
 
 /// Whether the drives acting on a setpoint of `status` are to stop: a hold
@@ -57,11 +77,12 @@ pub struct StopRecord {
     /// on this host's monotonic clock for a driver's.
     pub at_s: f64,
     /// The motors' speed then (the plant's mean over the last few ms of its
-    /// truth; a driver's over its last two readings).
-    pub motor_speed: [f64; 3],
+    /// truth; a driver's over its last two readings); none where it was
+    /// not known, and then nothing judges the travel.
+    pub motor_speed: Option<[f64; 3]>,
     /// The distance each motor needs to stop from that speed at the servo's
     /// hardest braking, `v² / 2a`.
-    pub braking: [f64; 3],
+    pub braking: Option<[f64; 3]>,
     /// How far each motor went on after the hold arrived.
     pub motor_travel: [f64; 3],
     /// How far each joint went on (its lag behind the motor included);
@@ -71,6 +92,10 @@ pub struct StopRecord {
     pub motor_back: [f64; 3],
     /// The same for each joint.
     pub joint_back: Option<[f64; 3]>,
+    /// How often the drives were seen while the hold lasted (the plant's
+    /// ticks, a driver's readings): none, and a motion followed the hold
+    /// before anything of it was seen, so nothing here is measured.
+    pub sights: u64,
 }
 
 /// +1 or −1 as `change` goes, 0 when it is within `still` of nothing.
@@ -84,7 +109,8 @@ fn way_of(change: f64, still: f64) -> f64 {
 
 /// One motor's or joint's way since the hold: where it was, which way it
 /// goes (+1, −1, or 0 while that is not yet shown), and the furthest it has
-/// gone that way.
+/// gone that way (from where it was, or, where that was an estimate, from
+/// the first sight after: `NEG_INFINITY` until then).
 #[derive(Debug, Clone, Copy, Default)]
 struct Way {
     at: f64,
@@ -93,11 +119,11 @@ struct Way {
 }
 
 impl Way {
-    fn new(at: f64, direction: f64) -> Self {
+    fn new(at: f64, direction: f64, at_is_seen: bool) -> Self {
         Self {
             at,
             direction,
-            peak: 0.0,
+            peak: if at_is_seen { 0.0 } else { f64::NEG_INFINITY },
         }
     }
 
@@ -190,18 +216,24 @@ impl StopWatch {
         self.count += 1;
         let Present {
             motors,
+            carried_forward,
             speed,
             joints,
         } = present;
-        let braking = std::array::from_fn(|j| speed[j] * speed[j] / (2.0 * self.max_decel[j]));
-        // Each motor goes the way its speed says; each joint the way it went
-        // over the last tick (it lags its motor, through the slack of the
-        // backlash), or, still, the way either first moves after.
-        let motors = std::array::from_fn(|j| Way::new(motors[j], way_of(speed[j], STILL_PER_S)));
+        let braking = speed
+            .map(|speed| std::array::from_fn(|j| speed[j] * speed[j] / (2.0 * self.max_decel[j])));
+        // Each motor goes the way its speed says (if told; else the way it
+        // first moves); each joint the way it went over the last tick (it
+        // lags its motor, through the slack of the backlash), or, still, the
+        // way either first moves after.
+        let motors = std::array::from_fn(|j| {
+            let direction = speed.map_or(0.0, |speed| way_of(speed[j], STILL_PER_S));
+            Way::new(motors[j], direction, !carried_forward)
+        });
         let last = self.last_joints;
         let joints = joints.map(|joints| {
             let went = |j: usize| last.map_or(0.0, |last| joints[j] - last[j]);
-            std::array::from_fn(|j| Way::new(joints[j], way_of(went(j), MOVED)))
+            std::array::from_fn(|j| Way::new(joints[j], way_of(went(j), MOVED), true))
         });
         let known = joints.map(|_| [0.0; 3]);
         self.open = Some(Open {
@@ -214,6 +246,7 @@ impl StopWatch {
                 joint_travel: known,
                 motor_back: [0.0; 3],
                 joint_back: known,
+                sights: 0,
             },
             motors,
             joints,
@@ -228,6 +261,7 @@ impl StopWatch {
             return;
         };
         let r = &mut o.record;
+        r.sights += 1;
         see_each(
             &mut o.motors,
             motors,
@@ -275,11 +309,7 @@ mod tests {
     use super::*;
 
     fn present(motors: [f64; 3], speed: [f64; 3], joints: [f64; 3]) -> Present {
-        Present {
-            motors,
-            speed,
-            joints: Some(joints),
-        }
+        Present::seen(motors, speed, Some(joints))
     }
 
     #[test]
@@ -290,7 +320,7 @@ mod tests {
             1.0,
             present([10.0, 0.0, 40.0], [100.0, 0.0, -50.0], [11.0, 0.0, 39.0]),
         );
-        assert_eq!(w.records()[0].braking, [5.0, 0.0, 1.25]);
+        assert_eq!(w.records()[0].braking, Some([5.0, 0.0, 1.25]));
         // Translation goes on 4 mm and comes back 1; insertion goes on 1 mm
         // the way it was going (down); rotation drifts 0.01° from still.
         w.see([14.0, 0.01, 39.0], Some([15.0, 0.0, 38.5]));
@@ -302,6 +332,7 @@ mod tests {
         assert_eq!(r.motor_back, [1.0, 0.0, 0.0]);
         assert_eq!(r.joint_travel.unwrap(), [4.5, 0.0, 1.0]);
         assert_eq!(r.joint_back.unwrap(), [0.0; 3]);
+        assert_eq!(r.sights, 2, "the sight after the release is not the hold's");
         assert_eq!(w.count(), 1);
     }
 
@@ -345,6 +376,58 @@ mod tests {
         let r = w.records()[0];
         assert!((r.joint_back.unwrap()[2] - 0.1).abs() < 1e-12, "{r:?}");
         assert!((r.joint_travel.unwrap()[2] - 0.05).abs() < 1e-12, "{r:?}");
+    }
+
+    /// A driver's place carried forward from its last reading: the next
+    /// reading, in flight as the hold was written, lies behind it, and that
+    /// is no motion back (the ros2_control robot's records of 2026-12-24
+    /// showed 0.004–0.007 mm "back" so). A motor that does turn back after
+    /// that reading is still caught.
+    #[test]
+    fn a_place_carried_forward_past_a_decelerating_motor_is_not_a_motion_back() {
+        let carried = |motors| Present {
+            motors,
+            carried_forward: true,
+            speed: Some([0.0, 0.0, 10.0]),
+            joints: None,
+        };
+        let mut w = StopWatch::new([400.0; 3]);
+        w.hold_arrived("holding", 1.0, carried([0.0, 0.0, 40.0]));
+        for x in [39.995, 40.02, 40.03, 40.03] {
+            w.see([0.0, 0.0, x], None);
+        }
+        w.released();
+        w.hold_arrived("holding", 2.0, carried([0.0, 0.0, 60.0]));
+        for x in [59.995, 60.02, 60.01] {
+            w.see([0.0, 0.0, x], None);
+        }
+        let [settled, turned] = w.records()[..] else {
+            panic!("{:?}", w.records())
+        };
+        assert_eq!(settled.motor_back, [0.0; 3], "{settled:?}");
+        assert!((settled.motor_travel[2] - 0.03).abs() < 1e-9, "{settled:?}");
+        assert!((turned.motor_back[2] - 0.01).abs() < 1e-9, "{turned:?}");
+    }
+
+    /// A hold whose motors' speed was not known: no braking to judge by,
+    /// and each motor takes the way it first moves.
+    #[test]
+    fn a_hold_at_an_unknown_speed_has_no_braking_and_takes_the_way_first_moved() {
+        let mut w = StopWatch::new([400.0; 3]);
+        let unknown = Present {
+            motors: [0.0, 0.0, 40.0],
+            carried_forward: false,
+            speed: None,
+            joints: None,
+        };
+        w.hold_arrived("holding", 1.0, unknown);
+        for x in [39.8, 39.7, 39.75] {
+            w.see([0.0, 0.0, x], None);
+        }
+        let r = w.records()[0];
+        assert_eq!((r.motor_speed, r.braking), (None, None));
+        assert!((r.motor_travel[2] - 0.3).abs() < 1e-9, "{r:?}");
+        assert!((r.motor_back[2] - 0.05).abs() < 1e-9, "{r:?}");
     }
 
     #[test]

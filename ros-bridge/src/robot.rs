@@ -287,7 +287,7 @@ impl Ros2ControlDrive {
 
 /// The motors at `now_ns` by the last complete reading, carried forward at
 /// the speed of it and the one `before`, when they are close enough to
-/// tell one; else where the last put them, still.
+/// tell one; else where the last put them, at a speed not known.
 fn present(before: Option<(u64, [f64; 3])>, last: (u64, [f64; 3]), now_ns: u64) -> Present {
     let (t1, x1) = last;
     match before {
@@ -301,13 +301,15 @@ fn present(before: Option<(u64, [f64; 3])>, last: (u64, [f64; 3]), now_ns: u64) 
             let speed: [f64; 3] = std::array::from_fn(|j| (x1[j] - x0[j]) / dt_s);
             Present {
                 motors: std::array::from_fn(|j| x1[j] + speed[j] * ahead_s),
-                speed,
+                carried_forward: true,
+                speed: Some(speed),
                 joints: None,
             }
         }
         _ => Present {
             motors: x1,
-            speed: [0.0; 3],
+            carried_forward: false,
+            speed: None,
             joints: None,
         },
     }
@@ -562,11 +564,70 @@ mod tests {
         let records = drive.stop_records();
         assert_eq!(records.len(), 1, "{records:?}");
         let r = records[0];
-        assert!((r.motor_speed[2] - 20.0).abs() < 1e-9, "{r:?}");
+        assert!((r.motor_speed.unwrap()[2] - 20.0).abs() < 1e-9, "{r:?}");
         let a = ServoConfig::default().max_decel_mm_s2;
-        assert!((r.braking[2] - 400.0 / (2.0 * a)).abs() < 1e-12, "{r:?}");
+        assert!(
+            (r.braking.unwrap()[2] - 400.0 / (2.0 * a)).abs() < 1e-12,
+            "{r:?}"
+        );
         assert!((r.motor_travel[2] - 0.26).abs() < 1e-9, "{r:?}");
         assert_eq!(r.motor_back, [0.0; 3]);
         assert_eq!((r.joint_travel, r.joint_back), (None, None));
+    }
+
+    /// The ros2_control robot test's case, in simulated time: a first-order
+    /// motor (20 ms) following a command at 12 mm/s, read every 5 ms, each
+    /// reading 1 ms in flight; the STOP written 0.5 ms after a reading was
+    /// acquired, before it arrived, holds the motor at the last command,
+    /// which reaches it 1 ms later. That reading lies 0.006 mm behind the
+    /// place carried forward to the hold (the robot test's records showed
+    /// 0.0044–0.0072 mm "back"), yet the motor never turned.
+    #[test]
+    fn a_reading_in_flight_as_the_hold_was_written_is_not_a_motion_back() {
+        const MS: u64 = 1_000_000;
+        const STEP_NS: u64 = 100_000;
+        let (tau_s, speed) = (0.02, 12.0);
+        let servo = ServoConfig {
+            max_decel_mm_s2: 400.0,
+            ..ServoConfig::default()
+        };
+        let mut drive = Ros2ControlDrive::new(DriverLink::new(mapping()), &servo);
+        let (mut command, mut motor) = (40.0, 40.0 - speed * tau_s);
+        let mut hold: Option<(u64, f64)> = None; // (reaches the motor, joint)
+        let mut in_flight = std::collections::VecDeque::new();
+        let mut least_ahead = f64::INFINITY;
+        for tick in 0..3_000u64 {
+            let now = tick * STEP_NS;
+            let dt_s = STEP_NS as f64 / 1e9;
+            match hold {
+                Some((reaches, held)) if now >= reaches => command = held,
+                Some(_) => {}
+                None => command += speed * dt_s,
+            }
+            motor += (command - motor) * (1.0 - (-dt_s / tau_s).exp());
+            least_ahead = least_ahead.min(command - motor);
+            if now % (5 * MS) == 0 {
+                in_flight.push_back(JointState {
+                    seq: tick,
+                    acquired_ns: now,
+                    source_t_ns: now,
+                    joints: [10.0, 0.0, motor],
+                    known_mask: JointState::ALL_KNOWN,
+                    drive_flags: JointState::DRIVEN,
+                });
+            }
+            while in_flight.front().is_some_and(|r| r.acquired_ns + MS <= now) {
+                drive.on_reading(&in_flight.pop_front().expect("a reading"));
+            }
+            if now == 45 * MS + MS / 2 {
+                hold = Some((now + MS, command));
+                drive.acted(Some(SetpointStatus::Holding), now);
+            }
+        }
+        assert!(least_ahead >= 0.0, "the motor passed its command");
+        let r = drive.stop_records()[0];
+        assert!((r.motor_speed.unwrap()[2] - speed).abs() < 0.01, "{r:?}");
+        assert_eq!(r.motor_back, [0.0; 3], "{r:?}");
+        assert!(r.motor_travel[2] <= r.braking.unwrap()[2] + 0.1, "{r:?}");
     }
 }

@@ -262,8 +262,9 @@ def send_frame(server, acquired_s, markers, tip):
 
 def watch_sending(server):
     """How late each frame's last message (the tip) leaves the server after
-    its acquisition (s): pyigtl queues a message and its communication
-    thread sends it, so the tracker's true latency is the queue's too."""
+    its acquisition: (acquired wall s, late s). pyigtl queues a message and
+    its communication thread sends it, so the tracker's true latency is the
+    queue's too, and a busy machine's moves it."""
     late = []
     send = server._send_queued_message_from_socket
 
@@ -272,7 +273,7 @@ def watch_sending(server):
             head = server.outgoing_messages[0] if server.outgoing_messages else None
         sent = send(sock)
         if sent and head is not None and head.device_name == "NeedleTipToTracker":
-            late.append(time.time() - head.timestamp)
+            late.append((head.timestamp, time.time() - head.timestamp))
         return sent
 
     server._send_queued_message_from_socket = timed
@@ -616,7 +617,10 @@ def main():
             # What the tracker truly delivered: from each frame's
             # acquisition to its last message's send (pyigtl sends from
             # its own thread, polled every 10 ms).
-            "latency_sent_ms": 1e3 * float(np.mean(sent_late)) if sent_late else None,
+            "latency_sent_ms": 1e3 * float(np.mean([l for _, l in sent_late])) if sent_late else None,
+            # Each frame's (acquired wall s, ms): the latency while a
+            # calibration measured it, not the whole run's.
+            "latency_sent": [[t, 1e3 * l] for t, l in sent_late],
             "transmissions": transmissions_truth(spec),
         },
     }))

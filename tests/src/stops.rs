@@ -192,10 +192,12 @@ pub fn stop_under_load(
         if !sleeps(Late::Setpoints) {
             for sp in setpoints.drain(..) {
                 let status = sp.status();
-                watch.acted(status, tick as f64 / 1e9, || Present {
-                    motors: in_degrees(drives.motors()),
-                    speed: in_degrees(drives.motor_speed()),
-                    joints: Some(joints(&drives)),
+                watch.acted(status, tick as f64 / 1e9, || {
+                    Present::seen(
+                        in_degrees(drives.motors()),
+                        in_degrees(drives.motor_speed()),
+                        Some(joints(&drives)),
+                    )
                 });
                 if !status.is_some_and(is_hold) && moving_since.is_none() && !stop_sent {
                     moving_since = Some(tick);
@@ -260,12 +262,17 @@ pub fn check_stop_record(what: &str, stop: &serde_json::Value) {
     }
 }
 
-/// The fastest motor of a stop record as the hold reached it (mm/s, °/s).
-pub fn fastest_motor(stop: &serde_json::Value) -> f64 {
-    stop["motor_speed"]
+/// The fastest motor of a stop record as the hold reached it (mm/s, °/s);
+/// none where the record's backend could not tell the speed.
+pub fn fastest_motor(stop: &serde_json::Value) -> Option<f64> {
+    let speed = stop.get("motor_speed").filter(|v| !v.is_null())?;
+    let speed = speed
         .as_array()
-        .unwrap_or_else(|| panic!("no motor_speed in {stop}"))
-        .iter()
-        .map(|v| v.as_f64().unwrap().abs())
-        .fold(0.0, f64::max)
+        .unwrap_or_else(|| panic!("motor_speed is not a triple in {stop}"));
+    Some(
+        speed
+            .iter()
+            .map(|v| v.as_f64().unwrap().abs())
+            .fold(0.0, f64::max),
+    )
 }

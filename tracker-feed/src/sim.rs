@@ -123,11 +123,7 @@ impl Shared {
         } = self;
         stops.acted(status, at_s, || {
             let (motors, speed, joints) = truth_of(sim, motor_trail, *now_ns);
-            Present {
-                motors,
-                speed,
-                joints: Some(joints),
-            }
+            Present::seen(motors, speed, Some(joints))
         });
     }
 }

@@ -346,7 +346,8 @@ fn ten_stops_at_speed_each_brake_within_the_braking_distance_and_nothing_comes_b
     assert!(stops.len() >= 10, "{stops:?}");
     for stop in &stops {
         integration_tests::stops::check_stop_record("stop at speed", stop);
-        let fastest = integration_tests::stops::fastest_motor(stop);
+        let fastest = integration_tests::stops::fastest_motor(stop)
+            .unwrap_or_else(|| panic!("the plant's truth has a speed: {stop}"));
         eprintln!(
             "stop: fastest motor {fastest:.1}/s, braking {}, travel {}",
             stop["braking"], stop["motor_travel"]

@@ -197,14 +197,14 @@ fn run_on_the_robot(
 /// `guidance calibrate --robot ros2` then `guidance run --robot ros2` in
 /// `network` on the robot at `tracker_host`, the tracker's delay measured
 /// by the calibration's steps or given (`given_delay_ms`: no steps);
-/// what the run reported and the calibration.
+/// what the run reported, the calibration, and when it calibrated.
 fn calibrate_and_run(
     network: &OwnNetwork,
     robot: &Robot,
     d: &Path,
     tracker_host: &str,
     (extra, given_delay_ms): (&[&str], Option<&str>),
-) -> (serde_json::Value, serde_json::Value) {
+) -> (serde_json::Value, serde_json::Value, Calibrating) {
     let config = d.join("robot.toml");
     std::fs::write(&config, ROBOT_TOML).unwrap();
     let tracker = format!("igtl:{tracker_host}:{TRACKER_PORT}");
@@ -237,8 +237,13 @@ fn calibrate_and_run(
     command
         .args(["--run-dir", &path(&d.join("calibrate"))])
         .args(extra);
+    let began_s = wall_s();
     let mut calibrate = Proc::spawn(command, d, "calibrate");
     calibrate.wait_ok(Duration::from_secs(240));
+    let calibrating = Calibrating {
+        began_s,
+        ended_s: wall_s(),
+    };
     integration_tests::assert_no_leftovers(&prefix);
 
     let prefix = integration_tests::unique_prefix("ros2-robot-run");
@@ -257,7 +262,22 @@ fn calibrate_and_run(
     integration_tests::assert_no_leftovers(&prefix);
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(d.join("report.json")).unwrap()).unwrap();
-    (report, calibration_against_truth(&calibration))
+    (report, calibration_against_truth(&calibration), calibrating)
+}
+
+/// When `guidance calibrate` ran (wall clock, s): the tracker's latency
+/// it measured is the robot's then, not over the whole run.
+#[derive(Debug, Clone, Copy)]
+struct Calibrating {
+    began_s: f64,
+    ended_s: f64,
+}
+
+fn wall_s() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64()
 }
 
 /// The calibration's exit angle and axis.
@@ -271,7 +291,7 @@ fn calibration_against_truth(file: &Path) -> serde_json::Value {
 fn check(
     d: &Path,
     report: &serde_json::Value,
-    calibration: &serde_json::Value,
+    (calibration, calibrating): (&serde_json::Value, Calibrating),
     robot: &serde_json::Value,
 ) {
     // The robot's truth: exit angle 44°, its axis the scanner's z turned
@@ -292,7 +312,7 @@ fn check(
     assert!(axis_deg < 0.5, "axis {a:?} against {b:?}");
     eprintln!("calibration: exit angle {exit:.3}°, axis {axis_deg:.3}° from the truth");
     if !calibration["timing"].is_null() {
-        check_the_timing(calibration, truth);
+        check_the_timing(calibration, truth, calibrating);
     }
 
     for id in 1..=4 {
@@ -601,14 +621,30 @@ fn check_the_navigated_faults(navigated: &Path, seen: &serde_json::Value) {
         "EMERGENCY did not switch the drives off: {host}"
     );
     // Each STOP at speed braked within v²/2a + 0.1 mm and nothing came
-    // back, by the drive host's records from the driver's readings.
-    let at_speed: Vec<&serde_json::Value> = driver["stops"]
+    // back, by the drive host's records from the driver's readings. The
+    // session's three STOPs each reached the drives as a hold; those whose
+    // speed the readings told (a starved robot's may not: its last reading
+    // too old) at 5 mm/s or more, and seen, are judged, and one at least
+    // must be.
+    let holds: Vec<&serde_json::Value> = driver["stops"]
         .as_array()
         .unwrap()
         .iter()
-        .filter(|s| s["status"] == "holding" && integration_tests::stops::fastest_motor(s) >= 5.0)
+        .filter(|s| s["status"] == "holding")
         .collect();
-    assert!(at_speed.len() >= 3, "{}", driver["stops"]);
+    assert!(holds.len() >= 3, "{}", driver["stops"]);
+    // A STOP that a resumed motion followed before the next reading (the
+    // navigation resumes as soon as it is told of the STOP) is not seen.
+    let at_speed: Vec<&serde_json::Value> = holds
+        .into_iter()
+        .filter(|s| integration_tests::stops::fastest_motor(s).is_some_and(|v| v >= 5.0))
+        .filter(|s| s["sights"].as_u64().is_some_and(|n| n > 0))
+        .collect();
+    assert!(
+        !at_speed.is_empty(),
+        "no STOP at speed: {}",
+        driver["stops"]
+    );
     for stop in at_speed {
         integration_tests::stops::check_stop_record("a STOP on the ros2_control robot", stop);
     }
@@ -711,11 +747,16 @@ fn insertion_gauge(
 }
 
 /// The calibration's steps measured the tracker's delay within 5 ms of the
-/// robot's true latency (its 150 ms and its server's queue, as it sent
-/// them), and each drive's transmission: scale within 0.5 %, offset within
-/// 0.1 mm (0.1°) of the truth in the calibration's frames, backlash within
-/// 0.05 mm (0.05°).
-fn check_the_timing(calibration: &serde_json::Value, truth: &serde_json::Value) {
+/// robot's true latency while it calibrated (its 150 ms and its server's
+/// queue, as it sent them: a busy machine's lengthens it), and each
+/// drive's transmission: scale within 0.5 %, offset within 0.1 mm (0.1°)
+/// of the truth in the calibration's frames, backlash within 0.05 mm
+/// (0.05°).
+fn check_the_timing(
+    calibration: &serde_json::Value,
+    truth: &serde_json::Value,
+    calibrating: Calibrating,
+) {
     let timing = &calibration["timing"];
     let gauge = calibration_gauge(calibration, truth);
     let insertion_taken = insertion_gauge(calibration, truth, gauge);
@@ -724,7 +765,18 @@ fn check_the_timing(calibration: &serde_json::Value, truth: &serde_json::Value) 
         gauge[0], gauge[1]
     );
     let delay = timing["delay_ms"].as_f64().unwrap();
-    let latency = truth["latency_sent_ms"].as_f64().expect("the tracker sent");
+    let sent: Vec<f64> = truth["latency_sent"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|f| {
+            let acquired_s = f[0].as_f64().unwrap();
+            (calibrating.began_s..=calibrating.ended_s).contains(&acquired_s)
+        })
+        .map(|f| f[1].as_f64().unwrap())
+        .collect();
+    assert!(!sent.is_empty(), "the tracker sent nothing while calibrating");
+    let latency = sent.iter().sum::<f64>() / sent.len() as f64;
     assert!(
         (delay - latency).abs() <= 5.0,
         "delay {delay} ms against the robot's {latency} ms: {timing}"
@@ -787,12 +839,13 @@ fn a_ros2_control_robot_is_calibrated_and_brought_onto_every_reachable_target() 
     let d = dir.path();
     let network = OwnNetwork::new(d);
     let robot = Robot::start(&network, d, false);
-    let (report, calibration) = calibrate_and_run(&network, &robot, d, "127.0.0.1", (&[], None));
+    let (report, calibration, calibrating) =
+        calibrate_and_run(&network, &robot, d, "127.0.0.1", (&[], None));
     let served = stopped_from_the_ros_graph(&network, &robot, d);
     let restarted = restarted_under_the_ros_graph(&network, &robot, d);
     let navigated = navigated_on_the_robot(&network, &robot, d);
     let seen = robot.finish(d);
-    check(d, &report, &calibration, &seen);
+    check(d, &report, (&calibration, calibrating), &seen);
     check_the_restart(&restarted, &seen);
     check_the_navigated_faults(&navigated, &seen);
     // STOP mid-motion: the robot had moved, came to rest, and moved no
@@ -816,7 +869,7 @@ fn the_same_robot_on_another_host() {
     let d = dir.path();
     let (bridge, robot_host) = OwnNetwork::pair(d);
     let robot = Robot::start(&robot_host, d, true);
-    let (report, calibration) = calibrate_and_run(
+    let (report, calibration, calibrating) = calibrate_and_run(
         &bridge,
         &robot,
         d,
@@ -824,7 +877,7 @@ fn the_same_robot_on_another_host() {
         (&["--ros2-network"], Some("150")),
     );
     let seen = robot.finish(d);
-    check(d, &report, &calibration, &seen);
+    check(d, &report, (&calibration, calibrating), &seen);
 }
 
 #[test]

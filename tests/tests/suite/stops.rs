@@ -33,8 +33,9 @@ fn a_stop_anywhere_in_a_motion_brakes_within_v2_over_2a_and_never_comes_back() {
                 continue;
             };
             stops += 1;
-            for j in 0..3 {
-                let excess = t.motor_travel[j] - t.braking[j];
+            let braking = t.braking.expect("the plant's truth has a speed");
+            for (j, braking) in braking.into_iter().enumerate() {
+                let excess = t.motor_travel[j] - braking;
                 if excess > worst.0 {
                     worst = (
                         excess,
@@ -111,14 +112,18 @@ fn a_stop_on_a_busy_machine_brakes_within_v2_over_2a_and_never_comes_back() {
                 );
                 for r in &run.records {
                     holds += 1;
+                    let (speed, braking_at_hold) = r
+                        .motor_speed
+                        .zip(r.braking)
+                        .expect("the plant's truth has a speed");
                     let case = || format!("{gap:?}, {goal:?} after {after_ms} ms: {r:?}");
                     for (j, a) in decel.iter().enumerate() {
                         let braking = match who {
                             Late::Setpoints => {
-                                let v = run.speed_at_stop[j].abs().max(r.motor_speed[j].abs());
+                                let v = run.speed_at_stop[j].abs().max(speed[j].abs());
                                 v * v / (2.0 * a)
                             }
-                            _ => r.braking[j],
+                            _ => braking_at_hold[j],
                         };
                         // Setpoints late from before the STOP carry out the
                         // motion queued by then after it: not bounded here
