@@ -775,7 +775,10 @@ fn check_the_timing(
         })
         .map(|f| f[1].as_f64().unwrap())
         .collect();
-    assert!(!sent.is_empty(), "the tracker sent nothing while calibrating");
+    assert!(
+        !sent.is_empty(),
+        "the tracker sent nothing while calibrating"
+    );
     let latency = sent.iter().sum::<f64>() / sent.len() as f64;
     assert!(
         (delay - latency).abs() <= 5.0,
