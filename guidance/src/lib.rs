@@ -20,6 +20,7 @@
 
 pub mod audit;
 pub mod calibration_step;
+pub mod certs;
 pub mod needle_report;
 pub mod report;
 pub mod supervisor;

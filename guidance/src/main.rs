@@ -3,6 +3,7 @@
 
 mod calibrate;
 mod grid;
+mod issue_certs;
 mod live_robot;
 mod run;
 
@@ -39,6 +40,10 @@ enum Cmd {
     /// Draw a sweep of the control path's cost (the panels
     /// `scripts/control-path-sweep` writes) as an SVG.
     PlotSweep(bench::command::PlotSweepArgs),
+    /// Certificates for OpenIGTLink over TLS: a CA, the robot's server
+    /// certificate and one per operator and viewer (EC P-256), with a
+    /// stunnel client configuration for each client's computer.
+    Certs(issue_certs::CertsArgs),
     /// One stage of the benchmark as a process (started by `bench`).
     #[command(hide = true)]
     BenchStage(bench::command::StageArgs),
@@ -54,6 +59,7 @@ fn main() -> std::process::ExitCode {
         Cmd::Bench(args) => bench::command::bench(&args).map(|()| true),
         Cmd::Grid(args) => grid::grid(&args).map(|()| true),
         Cmd::PlotSweep(args) => bench::command::plot_sweep(&args).map(|()| true),
+        Cmd::Certs(args) => issue_certs::issue_certs(&args).map(|()| true),
         Cmd::BenchStage(args) => bench::command::stage_process(&args).map(|()| true),
     };
     match result {

@@ -232,9 +232,68 @@ pub struct RunArgs {
     bind: std::net::IpAddr,
     /// With --igtl-control, accept a --bind that other hosts reach although
     /// OpenIGTLink authenticates nobody (the report records it). Refused
-    /// without it.
-    #[arg(long, requires = "igtl_control")]
+    /// without it (or TLS).
+    #[arg(long, requires = "igtl_control", conflicts_with = "igtl_tls_cert")]
     insecure_network: bool,
+    /// TLS 1.3 on the OpenIGTLink port with client certificates: the
+    /// robot's certificate (PEM; `guidance certs` makes it). Only a
+    /// certificate of --igtl-tls-client-ca connects; an operator's
+    /// (`[security] operators`) commands, any other watches. Control may
+    /// then be on the network.
+    #[arg(long, value_name = "PEM", requires_all = ["igtl", "igtl_tls_key", "igtl_tls_client_ca"])]
+    igtl_tls_cert: Option<std::path::PathBuf>,
+    /// The private key of --igtl-tls-cert (PEM, mode 600).
+    #[arg(long, value_name = "PEM", requires = "igtl_tls_cert")]
+    igtl_tls_key: Option<std::path::PathBuf>,
+    /// The CA (PEM) whose client certificates may connect.
+    #[arg(long, value_name = "PEM", requires = "igtl_tls_cert")]
+    igtl_tls_client_ca: Option<std::path::PathBuf>,
+    /// The viewers' port (--igtl-viewer-port) speaks TLS too.
+    #[arg(long, requires_all = ["igtl_control", "igtl_tls_cert"])]
+    igtl_tls_viewers: bool,
+}
+
+/// The TLS files load as the bridge will load them, before anything
+/// starts: a wrong file, or a key others may read, is refused by name.
+fn check_tls_files(args: &RunArgs, config: &RobotConfig) -> Result<()> {
+    let (Some(cert), Some(key), Some(client_ca)) = (
+        &args.igtl_tls_cert,
+        &args.igtl_tls_key,
+        &args.igtl_tls_client_ca,
+    ) else {
+        return Ok(());
+    };
+    let files = transport::tls::TlsFiles {
+        cert: cert.clone(),
+        key: key.clone(),
+        client_ca: client_ca.clone(),
+    };
+    let tls = transport::tls::Tls::load(&files, config.security.operators.clone())
+        .context("--igtl-tls-cert, --igtl-tls-key, --igtl-tls-client-ca")?;
+    if args.igtl_control && !tls.has_operators() {
+        eprintln!(
+            "guidance: warning: TLS with no operator named ([security] operators in --config): every client is a viewer, and no one can command"
+        );
+    }
+    Ok(())
+}
+
+/// The bridge's TLS flags, from `--igtl-tls-*`.
+fn bridge_tls_args(args: &RunArgs) -> Vec<String> {
+    let mut tls = Vec::new();
+    for (flag, file) in [
+        ("--tls-cert", &args.igtl_tls_cert),
+        ("--tls-key", &args.igtl_tls_key),
+        ("--tls-client-ca", &args.igtl_tls_client_ca),
+    ] {
+        if let Some(file) = file {
+            tls.extend([flag.into(), file.display().to_string()]);
+        }
+    }
+    if args.igtl_tls_viewers {
+        tls.push("--tls-viewers".into());
+    }
+    tls
 }
 
 /// How long a run with targets lasts at most, unless --duration says.
@@ -520,8 +579,13 @@ fn control_exposure(args: &RunArgs) -> Result<Option<transport::exposure::Exposu
     let igtl = args.igtl_control.then(|| {
         transport::exposure::igtl_control(
             args.bind,
+            args.igtl_tls_cert.is_some(),
             args.insecure_network,
-            ("--bind", "--igtl-control"),
+            transport::exposure::IgtlFlags {
+                bind: "--bind",
+                control: "--igtl-control",
+                tls: "--igtl-tls",
+            },
         )
     });
     Ok(igtl.transpose()?)
@@ -529,6 +593,7 @@ fn control_exposure(args: &RunArgs) -> Result<Option<transport::exposure::Exposu
 
 fn check_flags(args: &RunArgs, config: &RobotConfig) -> Result<()> {
     control_exposure(args)?;
+    check_tls_files(args, config)?;
     if args.ros2_network && !args.ros_bridge() {
         bail!(
             "--ros2-network: no ROS bridge to put on the network (give --ros2, --bag or --robot ros2)"
@@ -1009,6 +1074,7 @@ fn start_bridge(
     if args.insecure_network {
         bridge_args.push("--insecure-network".into());
     }
+    bridge_args.extend(bridge_tls_args(args));
     if let Some(v) = args.header_version {
         bridge_args.extend(["--header-version".into(), v.to_string()]);
     }

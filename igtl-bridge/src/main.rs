@@ -57,9 +57,27 @@ struct Cli {
     bind: IpAddr,
     /// With --control, accept a --bind that other hosts reach although
     /// OpenIGTLink authenticates nobody: anyone who can open the port can
-    /// drive the robot. Refused without it.
-    #[arg(long, requires = "control")]
+    /// drive the robot. Refused without it (or TLS).
+    #[arg(long, requires = "control", conflicts_with = "tls_cert")]
     insecure_network: bool,
+    /// TLS 1.3 on the control port (or, without --control, the only one):
+    /// this server certificate chain (PEM; `guidance certs` makes one).
+    /// Every client then needs a certificate of --tls-client-ca; its
+    /// subject's CN makes it an operator (`[security] operators`) or a
+    /// viewer. Control may then listen on the network.
+    #[arg(long, value_name = "PEM", requires_all = ["tls_key", "tls_client_ca"])]
+    tls_cert: Option<PathBuf>,
+    /// The private key of --tls-cert (PEM, mode 600).
+    #[arg(long, value_name = "PEM", requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// The CA (PEM) whose client certificates may connect.
+    #[arg(long, value_name = "PEM", requires = "tls_cert")]
+    tls_client_ca: Option<PathBuf>,
+    /// With --control and --tls-cert, the viewers' port speaks TLS too (a
+    /// viewer then needs a certificate of the client CA). Without it the
+    /// viewers' port is plaintext, and on the network only with a warning.
+    #[arg(long, requires_all = ["control", "tls_cert"])]
+    tls_viewers: bool,
     /// Most transforms per stream per second (viewers draw at about 60 Hz).
     #[arg(long, default_value_t = 60.0, conflicts_with = "every_sample")]
     rate: f64,
@@ -124,6 +142,7 @@ fn run(cli: &Cli) -> Result<()> {
     let exposure = control_exposure(cli)?;
     let calibration = Calibration::read_file(&cli.calibration)?;
     let robot_config = RobotConfig::read_file(cli.config.as_deref())?;
+    let tls = tls_of(cli, &robot_config)?;
     let exit_angle = ExitAngle::from_radians(calibration.exit_angle_rad)
         .with_context(|| format!("{}: exit angle", cli.calibration.display()))?;
     let mut config = BridgeConfig::with_rate((!cli.every_sample).then_some(cli.rate));
@@ -163,7 +182,10 @@ fn run(cli: &Cli) -> Result<()> {
         Some(listen(
             cli,
             (cli.viewer_port, server::Port::Viewers, deadlines),
-            cli.viewer_port_file.as_deref(),
+            (
+                cli.viewer_port_file.as_deref(),
+                tls.clone().filter(|_| cli.tls_viewers),
+            ),
             "OpenIGTLink viewers' port",
         )?)
     } else {
@@ -182,7 +204,7 @@ fn run(cli: &Cli) -> Result<()> {
     let (server, local) = listen(
         cli,
         (cli.port, port, deadlines),
-        cli.port_file.as_deref(),
+        (cli.port_file.as_deref(), tls),
         what,
     )?;
     let mut relay = Relay::new(bridge, nav, server, local, viewers);
@@ -210,8 +232,16 @@ fn control_exposure(cli: &Cli) -> Result<Option<transport::exposure::Exposure>> 
     if !cli.control {
         return Ok(None);
     }
-    let exposure =
-        transport::exposure::igtl_control(cli.bind, cli.insecure_network, ("--bind", "--control"))?;
+    let exposure = transport::exposure::igtl_control(
+        cli.bind,
+        cli.tls_cert.is_some(),
+        cli.insecure_network,
+        transport::exposure::IgtlFlags {
+            bind: "--bind",
+            control: "--control",
+            tls: "--tls",
+        },
+    )?;
     if exposure == transport::exposure::Exposure::InsecureNetwork {
         eprintln!(
             "igtl-bridge: WARNING: --insecure-network: the navigation's port on {} takes commands from any host that reaches it, unauthenticated",
@@ -271,29 +301,58 @@ fn workflow(
     ))
 }
 
-/// An OpenIGTLink server on `--bind`:`port`, said where (as `what`), and
-/// its port written to `port_file`.
+/// TLS for the control port (and the viewers' with --tls-viewers), from
+/// the files given and `[security]`'s operators.
+fn tls_of(cli: &Cli, robot_config: &RobotConfig) -> Result<Option<transport::tls::Tls>> {
+    let (Some(cert), Some(key), Some(client_ca)) =
+        (&cli.tls_cert, &cli.tls_key, &cli.tls_client_ca)
+    else {
+        return Ok(None);
+    };
+    let files = transport::tls::TlsFiles {
+        cert: cert.clone(),
+        key: key.clone(),
+        client_ca: client_ca.clone(),
+    };
+    let tls = transport::tls::Tls::load(&files, robot_config.security.operators.clone())
+        .context("TLS")?;
+    if cli.control && !tls.has_operators() {
+        eprintln!(
+            "igtl-bridge: warning: TLS with no operator named ([security] operators): every client is a viewer, and no one can command"
+        );
+    }
+    Ok(Some(tls))
+}
+
+/// An OpenIGTLink server on `--bind`:`port`, said where (as `what`), its
+/// port written to `port_file`, TLS with `tls`.
 fn listen(
     cli: &Cli,
     (port, kind, deadlines): (u16, server::Port, server::Deadlines),
-    port_file: Option<&std::path::Path>,
+    (port_file, tls): (Option<&std::path::Path>, Option<transport::tls::Tls>),
     what: &str,
 ) -> Result<(server::Server, SocketAddr)> {
     let address = SocketAddr::new(cli.bind, port);
+    let secured = tls.is_some();
     let server = server::Server::bind(
         address,
         (kind, deadlines),
-        cli.max_clients,
-        cli.client_queue_bytes as usize,
+        (cli.max_clients, cli.client_queue_bytes as usize),
         cli.header_version,
+        tls,
     )?;
     let local = server.local_addr()?;
-    if !local.ip().is_loopback() {
+    if !local.ip().is_loopback() && !secured {
         eprintln!(
-            "igtl-bridge: warning: listening on {local}, reachable from the network (not only this host)"
+            "igtl-bridge: warning: listening on {local}, reachable from the network (not only this host), unauthenticated"
         );
     }
-    eprintln!("igtl-bridge: {what} on {local}");
+    let how = if secured {
+        "TLS 1.3, client certificates"
+    } else {
+        "plaintext"
+    };
+    eprintln!("igtl-bridge: {what} on {local} ({how})");
     if let Some(path) = port_file {
         std::fs::write(path, local.port().to_string())
             .with_context(|| format!("cannot write {}", path.display()))?;

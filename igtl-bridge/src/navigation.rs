@@ -14,6 +14,7 @@ use transport::link::Sink;
 use workflow::{Action, Reply, SessionReport, Workflow};
 
 use crate::server::{ClientId, Received, Server};
+use transport::tls::Role;
 
 /// Sessions kept for the report; later ones are only counted.
 const SESSIONS_KEPT: usize = 64;
@@ -39,6 +40,8 @@ pub struct Navigation<S> {
     sessions: Vec<SessionRecord>,
     sessions_dropped: u64,
     refused: u64,
+    /// Commands refused because a viewer's certificate sent them.
+    refused_viewer: u64,
     commands_sent: std::collections::BTreeMap<&'static str, u64>,
     /// The seq of the last START_UP (`Enable`) sent: its answer names it.
     start_up_seq: Option<u64>,
@@ -72,6 +75,7 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
             sessions: Vec::new(),
             sessions_dropped: 0,
             refused: 0,
+            refused_viewer: 0,
             commands_sent: Default::default(),
             start_up_seq: None,
         }
@@ -196,12 +200,19 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
                     m,
                     "this is the viewers' port: commands go to the control port",
                 )
+            } else if r.who.0 == Role::Viewer && is_command(m) {
+                self.refused_viewer += 1;
+                let why = format!(
+                    "{}: a viewer's certificate; only an operator's ([security] operators) commands",
+                    r.who.1
+                );
+                self.refuse(m, &why)
             } else if in_control {
                 let out = self.workflow.on_message(m);
                 actions.push((out.actions, r.received_ns));
                 out.replies
             } else if self.controlling.is_none() && is_command(m) {
-                self.begin_session(r.client, r.peer.to_string());
+                self.begin_session(r.client, r.who.1.clone());
                 let out = self.workflow.on_message(m);
                 actions.push((out.actions, r.received_ns));
                 out.replies
@@ -341,6 +352,7 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
             "sessions": self.sessions,
             "sessions_dropped": self.sessions_dropped,
             "commands_refused": self.refused,
+            "commands_refused_viewer": self.refused_viewer,
             "commands_to_controller": self.commands_sent,
             "drives_off_at_exit": self.workflow.drives_off(),
             "hop": hop::COMMAND_TO_ACK,

@@ -11,6 +11,14 @@
 //! the control port, no valid message on the viewers') gives way to the new
 //! one (`gave_way`) before any is refused (`too_many_clients`). A
 //! connection that has shown itself is never displaced by a stranger.
+//!
+//! A TLS port (`crate::tls`) adds its own bound: a handshake not done
+//! within `handshake_ns` closes (`tls_handshake_timeout`), one that fails
+//! closes at once, counted by why (`tls_no_certificate`, `tls_unknown_ca`,
+//! `tls_not_tls`, …), so a stranger without a certificate never holds a
+//! slot past its handshake. Each client's role comes from its certificate;
+//! without TLS every client is an operator, as before (this host's, or an
+//! unauthenticated network's by `--insecure-network`).
 
 use std::collections::BTreeMap;
 use std::io::{ErrorKind, Read, Write};
@@ -19,6 +27,9 @@ use std::net::{SocketAddr, TcpListener, TcpStream};
 use anyhow::{Context, Result};
 use igtl::{Decoder, Limits, Message};
 use igtl_bridge::{Outgoing, in_version};
+use rustls::ServerConnection;
+
+use transport::tls::{Role, Tls};
 
 /// Largest message accepted from a client: viewers send queries and
 /// statuses, never large bodies.
@@ -27,10 +38,18 @@ const MAX_CLIENT_BODY: u64 = 64 * 1024;
 const KERNEL_SEND_BUFFER: usize = 64 * 1024;
 /// Bytes read from one client per pass.
 const READ_CHUNK: usize = 16 * 1024;
+/// Plaintext handed to a TLS connection at a time: what it holds unsent
+/// stays small, and the queue's bound and stall rule see the rest.
+const TLS_CHUNK: usize = 16 * 1024;
 
 struct Client {
     id: ClientId,
     stream: TcpStream,
+    /// The TLS side of a TLS port's connection.
+    tls: Option<Box<ServerConnection>>,
+    /// Its role and who its certificate says it is: at once without TLS,
+    /// once its handshake is done with it.
+    who: Option<(Role, String)>,
     peer: SocketAddr,
     queued: Vec<u8>,
     decoder: Decoder,
@@ -80,6 +99,64 @@ impl Client {
     }
 }
 
+impl Client {
+    /// A connection just accepted at `now_ns`, sent header `version`.
+    /// Without TLS, whoever reaches the port may command.
+    fn new(
+        (id, stream, peer): (ClientId, TcpStream, SocketAddr),
+        tls: Option<Box<ServerConnection>>,
+        version: u16,
+        now_ns: u64,
+    ) -> Self {
+        let who = tls.is_none().then(|| (Role::Operator, peer.to_string()));
+        Self {
+            id,
+            stream,
+            tls,
+            who,
+            peer,
+            queued: Vec::new(),
+            decoder: Decoder::new(Limits {
+                max_body_bytes: MAX_CLIENT_BODY,
+            }),
+            version,
+            sent_version_2: false,
+            connected_ns: now_ns,
+            shown: false,
+            mid_message_since_ns: None,
+            unsent_since_ns: None,
+        }
+    }
+
+    /// The whole messages its decoder holds, into `received` (counted by
+    /// type, and its header version upgraded as it announces one): how
+    /// many, or the error that ends it.
+    fn take_messages(
+        &mut self,
+        (port, forced_version, who): (Port, Option<u16>, &(Role, String)),
+        (by_type, upgraded): (&mut BTreeMap<String, u64>, &mut u64),
+        received: &mut Vec<Received>,
+    ) -> Result<usize, igtl::DecodeError> {
+        let mut n = 0;
+        while let Some(m) = self.decoder.next_message()? {
+            n += 1;
+            *by_type
+                .entry(m.content.type_name().to_string())
+                .or_default() += 1;
+            if self.took(&m, port, forced_version) {
+                *upgraded += 1;
+            }
+            received.push(Received {
+                client: self.id,
+                who: who.clone(),
+                message: m,
+                received_ns: shared_types::clock::monotonic_ns(),
+            });
+        }
+        Ok(n)
+    }
+}
+
 /// A client, for as long as it is connected (never reused).
 pub type ClientId = u64;
 
@@ -92,6 +169,8 @@ pub struct Deadlines {
     pub message_ns: u64,
     /// A send queue that takes no byte.
     pub stalled_ns: u64,
+    /// A TLS handshake, from the connection.
+    pub handshake_ns: u64,
 }
 
 impl From<&robot_model::IgtlConfig> for Deadlines {
@@ -101,6 +180,7 @@ impl From<&robot_model::IgtlConfig> for Deadlines {
             first_message_ns: ns(c.first_message_ms),
             message_ns: ns(c.message_ms),
             stalled_ns: ns(c.stalled_ms),
+            handshake_ns: ns(c.handshake_ms),
         }
     }
 }
@@ -124,8 +204,9 @@ pub enum Port {
 pub struct Received {
     /// Who sent it.
     pub client: ClientId,
-    /// Its address.
-    pub peer: SocketAddr,
+    /// What it may do, and who it is: its certificate's subject and
+    /// address, or its address without TLS.
+    pub who: (Role, String),
     /// The message.
     pub message: Message,
     /// When it was decoded (ns, monotonic).
@@ -161,6 +242,108 @@ impl Telling {
     }
 }
 
+/// Why a client's bytes could not be read.
+enum ReadFailure {
+    /// The socket's.
+    Io(std::io::Error),
+    /// The TLS's: the handshake refused it, or a record was bad.
+    Tls(rustls::Error),
+}
+
+/// Reads plaintext from `c` into `buf`: from its socket, or through its
+/// TLS (reading and processing records until plaintext comes, the socket
+/// would block, or the peer closed). 0: the peer closed.
+fn read_plain(c: &mut Client, buf: &mut [u8]) -> Result<usize, ReadFailure> {
+    let Some(tls) = c.tls.as_mut() else {
+        return c.stream.read(buf).map_err(ReadFailure::Io);
+    };
+    loop {
+        match tls.reader().read(buf) {
+            Ok(n) => return Ok(n),
+            Err(e) if e.kind() == ErrorKind::WouldBlock => {}
+            // Closed without close_notify: as a plain TCP close.
+            Err(e) if e.kind() == ErrorKind::UnexpectedEof => return Ok(0),
+            Err(e) => return Err(ReadFailure::Io(e)),
+        }
+        match tls.read_tls(&mut c.stream) {
+            Ok(0) => return Ok(0),
+            Ok(_) => {
+                if let Err(e) = tls.process_new_packets() {
+                    // The alert that says why, if the socket takes it.
+                    let _ = tls.write_tls(&mut c.stream);
+                    return Err(ReadFailure::Tls(e));
+                }
+            }
+            Err(e) => return Err(ReadFailure::Io(e)),
+        }
+    }
+}
+
+/// Writes what `c`'s socket takes of its queue (through its TLS, once its
+/// handshake is done, and the handshake's own records before). Whether a
+/// byte was taken, or why the client is gone.
+fn send_queued(c: &mut Client) -> Result<bool, &'static str> {
+    let mut taken = false;
+    let Some(tls) = c.tls.as_mut() else {
+        while !c.queued.is_empty() {
+            match c.stream.write(&c.queued) {
+                Ok(0) => return Err("disconnected"),
+                Ok(n) => {
+                    c.queued.drain(..n);
+                    taken = true;
+                }
+                Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                Err(e) if e.kind() == ErrorKind::Interrupted => continue,
+                Err(e) => return Err(close_reason(&e)),
+            }
+        }
+        return Ok(taken);
+    };
+    loop {
+        while tls.wants_write() {
+            match tls.write_tls(&mut c.stream) {
+                Ok(0) => return Err("disconnected"),
+                Ok(_) => taken = true,
+                Err(e) if e.kind() == ErrorKind::WouldBlock => return Ok(taken),
+                Err(e) if e.kind() == ErrorKind::Interrupted => continue,
+                Err(e) => return Err(close_reason(&e)),
+            }
+        }
+        if tls.is_handshaking() || c.queued.is_empty() {
+            return Ok(taken);
+        }
+        let n = c.queued.len().min(TLS_CHUNK);
+        // Into the connection's own buffer: it never refuses.
+        if tls.writer().write_all(&c.queued[..n]).is_err() {
+            return Err("io_error");
+        }
+        c.queued.drain(..n);
+    }
+}
+
+/// Gives `c` its role once its TLS handshake is done (once), said and
+/// counted.
+fn authenticate(
+    c: &mut Client,
+    setup: Option<&Tls>,
+    telling: &mut Telling,
+    authenticated: &mut BTreeMap<&'static str, u64>,
+) {
+    let (None, Some(tls), Some(setup)) = (&c.who, c.tls.as_deref(), setup) else {
+        return;
+    };
+    if tls.is_handshaking() {
+        return;
+    }
+    let (role, subject) = setup.role_of(tls);
+    let peer = c.peer;
+    telling.say("authenticated", || {
+        format!("client {peer} is {subject}: {}", role.name())
+    });
+    *authenticated.entry(role.name()).or_default() += 1;
+    c.who = Some((role, format!("{subject} at {peer}")));
+}
+
 /// Why a client went away, for the report.
 fn close_reason(e: &std::io::Error) -> &'static str {
     match e.kind() {
@@ -191,19 +374,24 @@ pub struct Server {
     upgraded: u64,
     scratch_v1: Vec<u8>,
     telling: Telling,
+    /// TLS on this port: its configuration and operators.
+    tls: Option<Tls>,
+    /// Handshakes done, by the role they gave.
+    authenticated: BTreeMap<&'static str, u64>,
 }
 
 impl Server {
     /// Listens on `address`; a client with more than `max_queued_bytes`
     /// waiting to be sent counts as stalled.
     /// `forced_version` sends every client that header version; without it,
-    /// each gets version 1 until it has sent version 2.
+    /// each gets version 1 until it has sent version 2. With `tls`, every
+    /// connection is TLS 1.3 with a client certificate.
     pub fn bind(
         address: SocketAddr,
         (port, deadlines): (Port, Deadlines),
-        max_clients: usize,
-        max_queued_bytes: usize,
+        (max_clients, max_queued_bytes): (usize, usize),
         forced_version: Option<u16>,
+        tls: Option<Tls>,
     ) -> Result<Self> {
         let listener =
             TcpListener::bind(address).with_context(|| format!("cannot listen on {address}"))?;
@@ -227,6 +415,8 @@ impl Server {
             upgraded: 0,
             scratch_v1: Vec::with_capacity(4096),
             telling: Telling::default(),
+            tls,
+            authenticated: BTreeMap::new(),
         })
     }
 
@@ -277,24 +467,23 @@ impl Server {
                         &stream,
                         KERNEL_SEND_BUFFER,
                     );
+                    let tls = match self.tls.as_ref().map(Tls::accept).transpose() {
+                        Ok(tls) => tls.map(Box::new),
+                        Err(e) => {
+                            eprintln!("igtl-bridge: dropped {peer}: TLS: {e}");
+                            self.count_close("io_error");
+                            continue;
+                        }
+                    };
                     self.accepted += 1;
                     self.telling
                         .say("connected", || format!("client {peer} connected"));
-                    let mut client = Client {
-                        id: self.accepted,
-                        stream,
-                        peer,
-                        queued: Vec::new(),
-                        decoder: Decoder::new(Limits {
-                            max_body_bytes: MAX_CLIENT_BODY,
-                        }),
-                        version: self.forced_version.unwrap_or(1),
-                        sent_version_2: false,
-                        connected_ns: now_ns,
-                        shown: false,
-                        mid_message_since_ns: None,
-                        unsent_since_ns: None,
-                    };
+                    let mut client = Client::new(
+                        (self.accepted, stream, peer),
+                        tls,
+                        self.forced_version.unwrap_or(1),
+                        now_ns,
+                    );
                     for o in greeting() {
                         // The bridge's own messages always encode.
                         let m = in_version(&o.message, client.version);
@@ -387,25 +576,13 @@ impl Server {
     pub fn flush(&mut self, now_ns: u64) {
         let mut gone = Vec::new();
         for (i, c) in self.clients.iter_mut().enumerate() {
-            let mut taken = false;
-            while !c.queued.is_empty() {
-                match c.stream.write(&c.queued) {
-                    Ok(0) => {
-                        gone.push((i, "disconnected"));
-                        break;
-                    }
-                    Ok(n) => {
-                        c.queued.drain(..n);
-                        taken = true;
-                    }
-                    Err(e) if e.kind() == ErrorKind::WouldBlock => break,
-                    Err(e) if e.kind() == ErrorKind::Interrupted => continue,
-                    Err(e) => {
-                        gone.push((i, close_reason(&e)));
-                        break;
-                    }
+            let taken = match send_queued(c) {
+                Ok(taken) => taken,
+                Err(reason) => {
+                    gone.push((i, reason));
+                    continue;
                 }
-            }
+            };
             c.unsent_since_ns = match (c.queued.is_empty(), taken) {
                 (true, _) | (false, true) => (!c.queued.is_empty()).then_some(now_ns),
                 (false, false) => c.unsent_since_ns.or(Some(now_ns)),
@@ -424,7 +601,10 @@ impl Server {
         };
         let mut gone = Vec::new();
         for (i, c) in self.clients.iter().enumerate() {
-            let reason = if past(c.mid_message_since_ns, d.message_ns) {
+            let handshaking = c.tls.as_ref().is_some_and(|t| t.is_handshaking());
+            let reason = if handshaking && past(Some(c.connected_ns), d.handshake_ns) {
+                "tls_handshake_timeout"
+            } else if past(c.mid_message_since_ns, d.message_ns) {
                 "slow_message"
             } else if matches!(self.port, Port::Control { .. })
                 && !c.shown
@@ -454,44 +634,43 @@ impl Server {
         for (i, c) in self.clients.iter_mut().enumerate() {
             let mut whole = false;
             loop {
-                match c.stream.read(&mut self.read_buffer) {
+                match read_plain(c, &mut self.read_buffer) {
                     Ok(0) => {
-                        let reason = match c.decoder.finish() {
-                            Ok(()) => "disconnected".to_string(),
-                            Err(e) => {
-                                let peer = c.peer;
-                                self.telling.say(e.kind(), || format!("client {peer}: {e}"));
-                                e.kind().to_string()
+                        let reason = if c.who.is_none() {
+                            // Gone before its handshake was done.
+                            "tls_closed_in_handshake".to_string()
+                        } else {
+                            match c.decoder.finish() {
+                                Ok(()) => "disconnected".to_string(),
+                                Err(e) => {
+                                    let peer = c.peer;
+                                    self.telling.say(e.kind(), || format!("client {peer}: {e}"));
+                                    e.kind().to_string()
+                                }
                             }
                         };
                         gone.push((i, reason));
                         break;
                     }
                     Ok(n) => {
-                        c.decoder.extend(&self.read_buffer[..n]);
-                        let failed = loop {
-                            match c.decoder.next_message() {
-                                Ok(Some(m)) => {
-                                    whole = true;
-                                    *self
-                                        .received
-                                        .entry(m.content.type_name().to_string())
-                                        .or_default() += 1;
-                                    if c.took(&m, port, self.forced_version) {
-                                        self.upgraded += 1;
-                                    }
-                                    received.push(Received {
-                                        client: c.id,
-                                        peer: c.peer,
-                                        message: m,
-                                        received_ns: shared_types::clock::monotonic_ns(),
-                                    });
-                                }
-                                Ok(None) => break None,
-                                Err(e) => break Some(e),
-                            }
+                        authenticate(
+                            c,
+                            self.tls.as_ref(),
+                            &mut self.telling,
+                            &mut self.authenticated,
+                        );
+                        let Some(who) = c.who.clone() else {
+                            // No plaintext comes before the handshake is done.
+                            continue;
                         };
-                        if let Some(e) = failed {
+                        c.decoder.extend(&self.read_buffer[..n]);
+                        let decoded = c.take_messages(
+                            (port, self.forced_version, &who),
+                            (&mut self.received, &mut self.upgraded),
+                            received,
+                        );
+                        whole |= decoded.as_ref().is_ok_and(|&n| n > 0);
+                        if let Err(e) = decoded {
                             let peer = c.peer;
                             self.telling.say(e.kind(), || {
                                 format!("closing {peer}: {e} (other clients are served on)")
@@ -500,14 +679,29 @@ impl Server {
                             break;
                         }
                     }
-                    Err(e) if e.kind() == ErrorKind::WouldBlock => break,
-                    Err(e) if e.kind() == ErrorKind::Interrupted => continue,
-                    Err(e) => {
+                    Err(ReadFailure::Io(e)) if e.kind() == ErrorKind::WouldBlock => break,
+                    Err(ReadFailure::Io(e)) if e.kind() == ErrorKind::Interrupted => continue,
+                    Err(ReadFailure::Io(e)) => {
                         gone.push((i, close_reason(&e).to_string()));
+                        break;
+                    }
+                    Err(ReadFailure::Tls(e)) => {
+                        let reason = transport::tls::refusal(&e);
+                        let peer = c.peer;
+                        self.telling
+                            .say(reason, || format!("refused {peer}: TLS: {e} ({reason})"));
+                        gone.push((i, reason.to_string()));
                         break;
                     }
                 }
             }
+            // A handshake done without plaintext yet (a viewer that only reads).
+            authenticate(
+                c,
+                self.tls.as_ref(),
+                &mut self.telling,
+                &mut self.authenticated,
+            );
             // A message's clock starts at its first byte: anew after one
             // came whole.
             c.mid_message_since_ns = match (c.decoder.mid_message(), whole) {
@@ -534,14 +728,30 @@ impl Server {
         }
     }
 
-    /// Sends what is queued (briefly) and closes every client.
+    /// Sends what is queued (briefly, and a TLS client's close_notify) and
+    /// closes every client.
     pub fn close_all(&mut self) {
         for c in &mut self.clients {
             let _ = c.stream.set_nonblocking(false);
             let _ = c
                 .stream
                 .set_write_timeout(Some(std::time::Duration::from_millis(200)));
-            let _ = c.stream.write_all(&c.queued);
+            match c.tls.as_mut() {
+                Some(tls) => {
+                    if !tls.is_handshaking() {
+                        let _ = tls.writer().write_all(&c.queued);
+                    }
+                    tls.send_close_notify();
+                    while tls.wants_write() {
+                        if tls.write_tls(&mut c.stream).is_err() {
+                            break;
+                        }
+                    }
+                }
+                None => {
+                    let _ = c.stream.write_all(&c.queued);
+                }
+            }
             let _ = c.stream.shutdown(std::net::Shutdown::Both);
         }
         let n = self.clients.len() as u64;
@@ -555,6 +765,8 @@ impl Server {
     pub fn report(&self) -> serde_json::Value {
         serde_json::json!({
             "accepted": self.accepted,
+            "tls": self.tls.is_some(),
+            "authenticated": self.authenticated,
             "closed": self.closed,
             "received": self.received,
             "connected": self.clients.len(),
@@ -563,6 +775,10 @@ impl Server {
         })
     }
 }
+
+#[cfg(test)]
+#[path = "server_tls_tests.rs"]
+mod tls_tests;
 
 #[cfg(test)]
 mod tests {
@@ -577,6 +793,7 @@ mod tests {
         first_message_ns: 2 * S,
         message_ns: 2 * S,
         stalled_ns: 3 * S,
+        handshake_ns: 2 * S,
     };
 
     fn command(m: &Message) -> bool {
@@ -585,7 +802,14 @@ mod tests {
 
     fn server(port: Port, max_clients: usize, max_queued: usize) -> Server {
         let any = "127.0.0.1:0".parse().unwrap();
-        Server::bind(any, (port, DEADLINES), max_clients, max_queued, None).unwrap()
+        Server::bind(
+            any,
+            (port, DEADLINES),
+            (max_clients, max_queued),
+            None,
+            None,
+        )
+        .unwrap()
     }
 
     fn connect(s: &Server) -> TcpStream {

@@ -448,6 +448,8 @@ pub struct RobotConfig {
     pub tracker: crate::external::TrackerConfig,
     /// The OpenIGTLink server's deadlines.
     pub igtl: IgtlConfig,
+    /// Who may command over a network (`[security]`).
+    pub security: crate::SecurityConfig,
 }
 
 /// How long an OpenIGTLink connection may hold a slot without doing its
@@ -466,6 +468,9 @@ pub struct IgtlConfig {
     /// A client whose send queue has not drained for this long is stalled
     /// (ms), whatever its size.
     pub stalled_ms: f64,
+    /// A TLS client's handshake is done within this (ms), or it is closed:
+    /// one that never finishes holds no slot for long.
+    pub handshake_ms: f64,
 }
 
 impl Default for IgtlConfig {
@@ -474,6 +479,7 @@ impl Default for IgtlConfig {
             first_message_ms: 2000.0,
             message_ms: 2000.0,
             stalled_ms: 3000.0,
+            handshake_ms: 2000.0,
         }
     }
 }
@@ -606,6 +612,7 @@ impl Default for RobotConfig {
             ros2: crate::external::Ros2RobotConfig::default(),
             tracker: crate::external::TrackerConfig::default(),
             igtl: IgtlConfig::default(),
+            security: crate::SecurityConfig::default(),
         }
     }
 }
@@ -685,6 +692,7 @@ impl RobotConfig {
         }
         config.ros2.check()?;
         config.tracker.check()?;
+        config.security.check()?;
         Ok(config)
     }
 
@@ -707,6 +715,7 @@ impl RobotConfig {
             ("igtl.first_message_ms", self.igtl.first_message_ms),
             ("igtl.message_ms", self.igtl.message_ms),
             ("igtl.stalled_ms", self.igtl.stalled_ms),
+            ("igtl.handshake_ms", self.igtl.handshake_ms),
         ];
         require(&positive, |v| v.is_finite() && v > 0.0, "be > 0")?;
         let stale_ms = self.servo.encoder_stale_ms;

@@ -37,6 +37,7 @@ mod end_effector;
 mod external;
 mod kinematics;
 pub mod needle;
+mod security;
 mod settings;
 mod transmission;
 mod workspace;
@@ -50,6 +51,7 @@ pub use end_effector::{MeasuredJoints, measured_joints};
 pub use external::{DriverJoint, Ros2RobotConfig, TrackerConfig, from_si, to_si};
 pub use kinematics::{ExitAngle, ExitAngleError, Joints, OnAxis, forward, inverse, needle_frame};
 pub use needle::NeedleConfig;
+pub use security::SecurityConfig;
 pub use settings::SettingError;
 pub use transmission::{
     BiasChange, MotorPlace, Transmission, TransmissionError, transmissions_by_joint,

@@ -3,9 +3,11 @@
 // It connects, polls CURRENT_STATUS and CURRENT_POSITION once, and for
 // SECONDS prints one JSON line per message received: its type, device,
 // header version, and whether the library unpacked its body with a good
-// CRC; for a STATUS its code and error name, for a STRING its text.
+// CRC; for a STATUS its code and error name, for a STRING its text. Given
+// a COMMAND (TARGETING, say), it sends it once as the navigation does
+// (STRING CMD_0001), after its polls.
 //
-// usage: v1_client PORT SECONDS
+// usage: v1_client PORT SECONDS [COMMAND]
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -45,8 +47,8 @@ static bool unpack(igtl::ClientSocket::Pointer& socket, igtl::MessageHeader::Poi
 }
 
 int main(int argc, char** argv) {
-  if (argc != 3) {
-    std::fprintf(stderr, "usage: v1_client PORT SECONDS\n");
+  if (argc != 3 && argc != 4) {
+    std::fprintf(stderr, "usage: v1_client PORT SECONDS [COMMAND]\n");
     return 2;
   }
   int port = std::atoi(argv[1]);
@@ -59,6 +61,13 @@ int main(int argc, char** argv) {
   socket->SetReceiveTimeout(200);
   poll(socket, "CURRENT_STATUS");
   poll(socket, "CURRENT_POSITION");
+  if (argc == 4) {
+    igtl::StringMessage::Pointer c = igtl::StringMessage::New();
+    c->SetDeviceName("CMD_0001");
+    c->SetString(argv[3]);
+    c->Pack();
+    socket->Send(c->GetPackPointer(), c->GetPackSize());
+  }
   double end = now_s() + seconds;
   while (now_s() < end) {
     igtl::MessageHeader::Pointer header = igtl::MessageHeader::New();

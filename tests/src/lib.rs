@@ -407,6 +407,37 @@ pub fn sum_of(counts: &serde_json::Value) -> u64 {
         .sum()
 }
 
+/// Debian's stunnel4, the TLS tunnel a Slicer or PLUS computer runs in
+/// front of the robot's TLS port. `.ci/run` installs it; on a machine
+/// without it the test installs it where it may (as root), and otherwise
+/// says what to install.
+pub fn need_stunnel() {
+    static INSTALLED: OnceLock<()> = OnceLock::new();
+    INSTALLED.get_or_init(|| {
+        if Path::new("/usr/bin/stunnel4").exists() {
+            return;
+        }
+        assert!(
+            rustix::process::geteuid().is_root(),
+            "stunnel4 is missing: apt-get install stunnel4"
+        );
+        for args in [
+            &["update", "-qq"][..],
+            &["install", "-y", "-qq", "stunnel4"][..],
+        ] {
+            let out = Command::new("apt-get")
+                .args(args)
+                .output()
+                .expect("run apt-get");
+            assert!(
+                out.status.success(),
+                "apt-get {args:?}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+    });
+}
+
 /// The path of a Python test peer, `tests/python/<script>`.
 pub fn python_script(script: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))

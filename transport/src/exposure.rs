@@ -2,10 +2,12 @@
 //! every process that takes commands applies before it listens
 //! (docs/decisions.md, "Fail closed on a network").
 //!
-//! OpenIGTLink (the library, PLUS, 3D Slicer) authenticates nobody, and
-//! DDS Security does not yet interoperate with a ROS 2 user's peers, so a
-//! port or a domain that takes commands stays on this host unless the
-//! operator says, by name, that they accept an unauthenticated network.
+//! OpenIGTLink (the library, PLUS, 3D Slicer) authenticates nobody, so a
+//! port that takes commands stays on this host unless it speaks TLS 1.3
+//! with client certificates (only an operator's commands), or the operator
+//! says, by name, that they accept an unauthenticated network. DDS Security
+//! does not yet interoperate with a ROS 2 user's peers, so ROS 2 control
+//! never goes on the network.
 
 use std::net::IpAddr;
 
@@ -14,7 +16,7 @@ use std::net::IpAddr;
 pub enum ExposureError {
     /// OpenIGTLink control on an address other hosts reach, without TLS.
     #[error(
-        "{flag} {bind} with {control}: the navigation's port would take commands from the network, and OpenIGTLink authenticates nobody (TLS with client certificates is not built yet). Bind it to loopback and reach it through a tunnel, or give --insecure-network to accept an unauthenticated network"
+        "{flag} {bind} with {control}: the navigation's port would take commands from the network, and OpenIGTLink authenticates nobody. Give {tls}-cert, {tls}-key and {tls}-client-ca (TLS 1.3 with client certificates: only an operator's commands; `guidance certs` makes them), or bind it to loopback, or give --insecure-network to accept an unauthenticated network"
     )]
     IgtlControl {
         /// The flag that gave the address (`--bind`).
@@ -23,6 +25,8 @@ pub enum ExposureError {
         bind: IpAddr,
         /// The flag that turned control on.
         control: &'static str,
+        /// The TLS flags' common start (`--tls`, `--igtl-tls`).
+        tls: &'static str,
     },
     /// ROS 2 control with DDS on the network.
     #[error(
@@ -43,27 +47,47 @@ pub enum ExposureError {
 pub enum Exposure {
     /// Loopback: only this host reaches it.
     ThisHost,
+    /// TLS 1.3 with client certificates, wherever it listens: only a
+    /// certificate of the client CA connects, and only an operator's
+    /// commands.
+    Authenticated,
     /// Other hosts reach it, unauthenticated: `--insecure-network` given.
     InsecureNetwork,
 }
 
+/// The flags a process names in its refusal: the address's, control's,
+/// and the TLS flags' common start.
+#[derive(Debug, Clone, Copy)]
+pub struct IgtlFlags {
+    /// `--bind`.
+    pub bind: &'static str,
+    /// `--control`, `--igtl-control`.
+    pub control: &'static str,
+    /// `--tls`, `--igtl-tls`.
+    pub tls: &'static str,
+}
+
 /// The rule for an OpenIGTLink port bound to `bind` that takes commands
-/// (`control`): loopback always; anything else only with
-/// `insecure_network`. Flag names are the caller's, for its message.
+/// (`control`): with `tls`, anywhere; without, loopback, or anything else
+/// only with `insecure_network`.
 pub fn igtl_control(
     bind: IpAddr,
+    tls: bool,
     insecure_network: bool,
-    (bind_flag, control_flag): (&'static str, &'static str),
+    flags: IgtlFlags,
 ) -> Result<Exposure, ExposureError> {
-    if bind.is_loopback() {
+    if tls {
+        Ok(Exposure::Authenticated)
+    } else if bind.is_loopback() {
         Ok(Exposure::ThisHost)
     } else if insecure_network {
         Ok(Exposure::InsecureNetwork)
     } else {
         Err(ExposureError::IgtlControl {
-            flag: bind_flag,
+            flag: flags.bind,
             bind,
-            control: control_flag,
+            control: flags.control,
+            tls: flags.tls,
         })
     }
 }
@@ -88,30 +112,48 @@ mod tests {
     use super::*;
     use std::net::{Ipv4Addr, Ipv6Addr};
 
-    const FLAGS: (&str, &str) = ("--bind", "--igtl-control");
+    const FLAGS: IgtlFlags = IgtlFlags {
+        bind: "--bind",
+        control: "--igtl-control",
+        tls: "--igtl-tls",
+    };
 
     #[test]
-    fn control_stays_on_this_host_unless_an_insecure_network_is_asked_for() {
+    fn control_stays_on_this_host_unless_tls_or_an_insecure_network_is_asked_for() {
         for local in [
             IpAddr::V4(Ipv4Addr::LOCALHOST),
             IpAddr::V6(Ipv6Addr::LOCALHOST),
         ] {
-            assert_eq!(igtl_control(local, false, FLAGS), Ok(Exposure::ThisHost));
+            assert_eq!(
+                igtl_control(local, false, false, FLAGS),
+                Ok(Exposure::ThisHost)
+            );
+            assert_eq!(
+                igtl_control(local, true, false, FLAGS),
+                Ok(Exposure::Authenticated)
+            );
         }
         for exposed in [
             IpAddr::V4(Ipv4Addr::UNSPECIFIED),
             IpAddr::V4(Ipv4Addr::new(10, 77, 0, 1)),
             IpAddr::V6(Ipv6Addr::UNSPECIFIED),
         ] {
-            let refused = igtl_control(exposed, false, FLAGS).unwrap_err().to_string();
+            let refused = igtl_control(exposed, false, false, FLAGS)
+                .unwrap_err()
+                .to_string();
             assert!(
                 refused.starts_with(&format!("--bind {exposed} with --igtl-control"))
+                    && refused.contains("--igtl-tls-client-ca")
                     && refused.contains("--insecure-network"),
                 "{refused}"
             );
             assert_eq!(
-                igtl_control(exposed, true, FLAGS),
+                igtl_control(exposed, false, true, FLAGS),
                 Ok(Exposure::InsecureNetwork)
+            );
+            assert_eq!(
+                igtl_control(exposed, true, false, FLAGS),
+                Ok(Exposure::Authenticated)
             );
         }
     }

@@ -22,3 +22,4 @@ pub mod link;
 pub mod placement;
 pub mod services;
 pub mod supervised;
+pub mod tls;

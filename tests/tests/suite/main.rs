@@ -21,6 +21,7 @@ mod crash_restart;
 mod drive_host;
 mod flood;
 mod guidance_run;
+mod igtl_tls;
 mod input_gates;
 mod layout;
 mod mri_rates;

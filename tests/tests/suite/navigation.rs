@@ -32,7 +32,7 @@ fn rows(t: &Isometry3<f64>) -> serde_json::Value {
 /// What the client sends: the Z-frame registration that makes the image
 /// frame the scanner's (robot_from_zframe is the identity by default), two
 /// reachable targets far apart, one beyond the insertion limit, and two points.
-fn plan(calibration: &Calibration) -> serde_json::Value {
+pub(crate) fn plan(calibration: &Calibration) -> serde_json::Value {
     let robot = RobotConfig::default()
         .robot_with_exit_angle(
             robot_model::ExitAngle::from_radians(calibration.exit_angle_rad).unwrap(),

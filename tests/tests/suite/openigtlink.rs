@@ -50,7 +50,7 @@ fn read_port(file: &Path) -> u16 {
     port
 }
 
-fn jsonl(file: &Path) -> Vec<serde_json::Value> {
+pub(crate) fn jsonl(file: &Path) -> Vec<serde_json::Value> {
     std::fs::read_to_string(file)
         .unwrap_or_else(|e| panic!("{}: {e}", file.display()))
         .lines()
@@ -1025,7 +1025,7 @@ fn header_version_1_reaches_a_pyigtl_client() {
 /// only) into the target directory on first use. `.ci/run` installs the
 /// package; on a machine without it the test installs it where it may (as
 /// root), and otherwise says what to install.
-fn reference_v1_client() -> &'static Path {
+pub(crate) fn reference_v1_client() -> &'static Path {
     static CLIENT: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
     CLIENT.get_or_init(|| {
         let header = Path::new("/usr/include/openigtlink/igtlClientSocket.h");
