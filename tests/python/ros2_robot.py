@@ -147,6 +147,9 @@ class Driver:
         self.offset = [OFFSET[k] for k in self.kinds]
         self.joint = np.array(self.offset)
         self.commands = 0
+        # When each command was taken (monotonic s, this host's clock, as
+        # the bridge's): how long a hold took from its writer to the drives.
+        self.arrivals = []
         self.last_moved_by_command = None
         self.stalled = None  # a motor that no longer follows its command
 
@@ -156,6 +159,7 @@ class Driver:
                 self.last_moved_by_command = now
             self.command = np.array(data)
             self.commands += 1
+            self.arrivals.append(now)
 
     def step(self, dt):
         """Advances `dt` s, in steps of at most a millisecond: each first-
@@ -602,6 +606,7 @@ def main():
     print(json.dumps({
         "targets": {str(k): v for k, v in sorted(ended.items())},
         "commands": driver.commands,
+        "command_arrivals_s": driver.arrivals,
         "joint_states_published": published,
         "tracker_frames": frames,
         "joint_state_pauses": pauses,

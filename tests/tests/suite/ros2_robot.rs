@@ -645,8 +645,30 @@ fn check_the_navigated_faults(navigated: &Path, seen: &serde_json::Value) {
         "no STOP at speed: {}",
         driver["stops"]
     );
+    // The record starts as the bridge wrote the hold; the robot took it at
+    // its next command (its loop, beside other work, some ms later).
+    let arrivals: Vec<f64> = seen["command_arrivals_s"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_f64().unwrap())
+        .collect();
     for stop in at_speed {
-        integration_tests::stops::check_stop_record("a STOP on the ros2_control robot", stop);
+        let written_s = stop["at_s"].as_f64().unwrap();
+        let taken_s = arrivals
+            .iter()
+            .copied()
+            .find(|&t| t >= written_s)
+            .unwrap_or_else(|| panic!("the robot never took the hold: {stop}"));
+        eprintln!(
+            "a STOP's hold took {:.1} ms to the robot",
+            (taken_s - written_s) * 1e3
+        );
+        integration_tests::stops::check_stop_record_in_transit(
+            "a STOP on the ros2_control robot",
+            stop,
+            taken_s - written_s,
+        );
     }
 }
 
