@@ -11,7 +11,7 @@
 //! truth of a synthetic recording, in the same format as the estimate it is
 //! compared with.
 
-use nalgebra::{Isometry3, Matrix3, Matrix4, Point3, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Point3};
 use serde::{Deserialize, Serialize};
 
 use shared_types::{MAX_MARKERS, MIN_MARKERS};
@@ -21,8 +21,6 @@ pub const CALIBRATION_FORMAT: &str = "needle-bridge calibration";
 /// The version of the layout this crate reads and writes.
 pub const CALIBRATION_VERSION: u32 = 1;
 
-/// Tolerance on `RᵀR = I` and on the homogeneous row of a stored transform.
-const RIGID_TOLERANCE: f64 = 1e-6;
 /// Tolerance on the marker model being expressed in its own three-point frame (mm).
 const MODEL_FRAME_TOLERANCE_MM: f64 = 1e-4;
 
@@ -334,33 +332,21 @@ pub fn isometry_to_rows(t: &Isometry3<f64>) -> [[f64; 4]; 4] {
     std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
 }
 
-/// A rigid transform from 4 rows of 4, checked to be one: finite, rotation part
-/// orthonormal with determinant +1, bottom row `0 0 0 1`.
+/// A rigid transform from 4 rows of 4, checked to be one by the one rule
+/// (`robot_model::rigid_from_rows`: finite, the rotation orthonormal within
+/// `robot_model::RIGID_TOLERANCE`, determinant +1), its bottom row
+/// `0 0 0 1` within the same tolerance.
 pub fn isometry_from_rows(rows: &[[f64; 4]; 4]) -> Result<Isometry3<f64>, String> {
-    let m = Matrix4::from_fn(|r, c| rows[r][c]);
-    if m.iter().any(|v| !v.is_finite()) {
-        return Err("has a non-finite entry".to_string());
-    }
-    let bottom = m.row(3) - nalgebra::RowVector4::new(0.0, 0.0, 0.0, 1.0);
-    if bottom.amax() > RIGID_TOLERANCE {
+    let off_by = |(v, want): (&f64, f64)| (v - want).abs() > robot_model::RIGID_TOLERANCE;
+    if rows[3].iter().any(|v| !v.is_finite())
+        || rows[3].iter().zip([0.0, 0.0, 0.0, 1.0]).any(off_by)
+    {
         return Err(format!(
-            "bottom row is {:?}, expected [0, 0, 0, 1]",
+            "the bottom row is {:?}, expected [0, 0, 0, 1]",
             rows[3]
         ));
     }
-    let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
-    let ortho = (r.transpose() * r - Matrix3::identity()).amax();
-    if ortho > RIGID_TOLERANCE {
-        return Err(format!(
-            "rotation part is not orthonormal (max |RᵀR − I| = {ortho:.2e})"
-        ));
-    }
-    if r.determinant() < 0.0 {
-        return Err("rotation part is a reflection (determinant −1)".to_string());
-    }
-    let rotation = UnitQuaternion::from_matrix(&r);
-    let translation = Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]);
-    Ok(Isometry3::from_parts(translation, rotation))
+    robot_model::rigid_from_rows(&[rows[0], rows[1], rows[2]])
 }
 
 #[cfg(test)]
@@ -429,14 +415,18 @@ mod tests {
         );
         assert!(
             error(&text).starts_with(
-                "cal.json: field `scanner_from_robot`: rotation part is not orthonormal"
+                "cal.json: field `scanner_from_robot`: the rotation is not orthonormal"
             )
         );
         let text = with(
             "robot_from_marker_home",
             serde_json::json!([[-1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]),
         );
-        assert!(error(&text).contains("`robot_from_marker_home`: rotation part is a reflection"));
+        assert!(
+            error(&text).contains("`robot_from_marker_home`: the rotation has determinant"),
+            "{}",
+            error(&text)
+        );
     }
 
     #[test]

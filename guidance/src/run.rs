@@ -256,17 +256,12 @@ pub struct RunArgs {
 /// The TLS files load as the bridge will load them, before anything
 /// starts: a wrong file, or a key others may read, is refused by name.
 fn check_tls_files(args: &RunArgs, config: &RobotConfig) -> Result<()> {
-    let (Some(cert), Some(key), Some(client_ca)) = (
-        &args.igtl_tls_cert,
-        &args.igtl_tls_key,
-        &args.igtl_tls_client_ca,
+    let Some(files) = transport::tls::TlsFiles::given(
+        args.igtl_tls_cert.as_ref(),
+        args.igtl_tls_key.as_ref(),
+        args.igtl_tls_client_ca.as_ref(),
     ) else {
         return Ok(());
-    };
-    let files = transport::tls::TlsFiles {
-        cert: cert.clone(),
-        key: key.clone(),
-        client_ca: client_ca.clone(),
     };
     let tls = transport::tls::Tls::load(&files, config.security.operators.clone())
         .context("--igtl-tls-cert, --igtl-tls-key, --igtl-tls-client-ca")?;
@@ -427,14 +422,30 @@ fn calibration_for(
 struct Transmissions {
     /// The file the controller reads (none: the controller runs without).
     file: Option<PathBuf>,
-    /// `given` (--transmissions), `measured` (before this run),
-    /// `calibrated` (measured by `guidance calibrate`, in the robot's
-    /// calibration), `not_measured` (a calibration without them), `off`
-    /// (--no-transmissions), `unused` (a servo that has no use for them).
-    source: &'static str,
+    /// Where they came from.
+    source: TransmissionsSource,
     /// The temporal calibration that measured them, if this run did, apart
     /// from the one that timed the tracker.
     calibration: Option<TimedTracker>,
+}
+
+/// Where a run's transmissions came from, as the report says it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+enum TransmissionsSource {
+    /// `--transmissions FILE`.
+    Given,
+    /// Measured before this run, by a temporal calibration of the simulator.
+    Measured,
+    /// Measured by `guidance calibrate`, in the real robot's calibration.
+    Calibrated,
+    /// A real robot's calibration without them: the fused servo measures
+    /// them as it goes.
+    NotMeasured,
+    /// `--no-transmissions`.
+    Off,
+    /// A servo that has no use for them.
+    Unused,
 }
 
 /// The transmissions for a run: the user's file; none for `--no-transmissions`
@@ -458,15 +469,15 @@ fn transmissions_for(
         // any process starts.
         return Ok(Transmissions {
             file: Some(file.clone()),
-            source: "given",
+            source: TransmissionsSource::Given,
             calibration: None,
         });
     }
     if args.no_transmissions {
-        return Ok(none("off"));
+        return Ok(none(TransmissionsSource::Off));
     }
     if args.servo_mode() != ServoMode::Fused {
-        return Ok(none("unused"));
+        return Ok(none(TransmissionsSource::Unused));
     }
     // A real robot's are measured by `guidance calibrate`'s steps, into
     // its calibration.
@@ -474,10 +485,10 @@ fn transmissions_for(
         return Ok(match (&args.calibration, timing_calibrated) {
             (Some(file), true) => Transmissions {
                 file: Some(file.clone()),
-                source: "calibrated",
+                source: TransmissionsSource::Calibrated,
                 calibration: None,
             },
-            _ => none("not_measured"),
+            _ => none(TransmissionsSource::NotMeasured),
         });
     }
     if let Some(t) = timed {
@@ -486,7 +497,7 @@ fn transmissions_for(
         }
         return Ok(Transmissions {
             file: Some(t.file.clone()),
-            source: "measured",
+            source: TransmissionsSource::Measured,
             calibration: None,
         });
     }
@@ -502,7 +513,7 @@ fn transmissions_for(
     }
     Ok(Transmissions {
         file: Some(measured.file.clone()),
-        source: "measured",
+        source: TransmissionsSource::Measured,
         calibration: Some(measured),
     })
 }

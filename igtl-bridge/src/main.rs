@@ -304,15 +304,12 @@ fn workflow(
 /// TLS for the control port (and the viewers' with --tls-viewers), from
 /// the files given and `[security]`'s operators.
 fn tls_of(cli: &Cli, robot_config: &RobotConfig) -> Result<Option<transport::tls::Tls>> {
-    let (Some(cert), Some(key), Some(client_ca)) =
-        (&cli.tls_cert, &cli.tls_key, &cli.tls_client_ca)
-    else {
+    let Some(files) = transport::tls::TlsFiles::given(
+        cli.tls_cert.as_ref(),
+        cli.tls_key.as_ref(),
+        cli.tls_client_ca.as_ref(),
+    ) else {
         return Ok(None);
-    };
-    let files = transport::tls::TlsFiles {
-        cert: cert.clone(),
-        key: key.clone(),
-        client_ca: client_ca.clone(),
     };
     let tls = transport::tls::Tls::load(&files, robot_config.security.operators.clone())
         .context("TLS")?;

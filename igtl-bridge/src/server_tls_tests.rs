@@ -83,18 +83,22 @@ impl Pki {
         (cert.pem(), key.serialize_pem())
     }
 
-    /// The robot's TLS, its operator `alice`.
-    fn server_tls(&self) -> Tls {
+    /// The robot's files, its key of `key_mode`.
+    fn robot_files(&self, key_mode: u32) -> TlsFiles {
         let (cert, key) = self.issue("robot", &["localhost"], 0);
         let d = self.dir.path();
         write(&d.join("robot.pem"), &cert, 0o644);
-        write(&d.join("robot.key"), &key, 0o600);
-        let files = TlsFiles {
+        write(&d.join("robot.key"), &key, key_mode);
+        TlsFiles {
             cert: d.join("robot.pem"),
             key: d.join("robot.key"),
             client_ca: d.join("ca.pem"),
-        };
-        Tls::load(&files, vec!["CN=alice".into()]).unwrap()
+        }
+    }
+
+    /// The robot's TLS, its operator `alice`.
+    fn server_tls(&self) -> Tls {
+        Tls::load(&self.robot_files(0o600), vec!["CN=alice".into()]).unwrap()
     }
 
     /// A client that trusts this CA for the server, with `identity`.
@@ -389,15 +393,7 @@ fn strangers_stalled_in_their_handshake_give_way_to_an_operator() {
 #[test]
 fn a_key_others_may_read_is_refused_by_name() {
     let pki = Pki::new("test CA");
-    let (cert, key) = pki.issue("robot", &["localhost"], 0);
-    let d = pki.dir.path();
-    write(&d.join("robot.pem"), &cert, 0o644);
-    write(&d.join("robot.key"), &key, 0o644);
-    let files = TlsFiles {
-        cert: d.join("robot.pem"),
-        key: d.join("robot.key"),
-        client_ca: d.join("ca.pem"),
-    };
+    let files = pki.robot_files(0o644);
     let said = Tls::load(&files, Vec::new()).unwrap_err().to_string();
     assert!(
         said.contains("robot.key: mode 644") && said.contains("chmod 600"),

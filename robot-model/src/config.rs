@@ -547,9 +547,12 @@ impl Default for ZFrameConfig {
     }
 }
 
-/// How far a rotation may be from orthonormal and still count as one
-/// (float32 on the wire carries about 7 digits).
-const ORTHONORMAL_TOLERANCE: f64 = 1e-4;
+/// How far a rigid transform's rotation may be from orthonormal (and a
+/// homogeneous row from `0 0 0 1`) and still count as one, wherever one is
+/// read: a calibration file, a configuration, the navigation's CLB_ (whose
+/// float32 carries about 7 digits; a file written by hand to 6 decimals
+/// is off by about 1e-6). 1e-4 of a rotation is 0.006°.
+pub const RIGID_TOLERANCE: f64 = 1e-4;
 
 /// The rigid transform of a homogeneous matrix's top three rows, or why it
 /// is not one: every value finite, the rotation orthonormal, its
@@ -560,7 +563,7 @@ pub fn rigid_from_rows(rows: &[[f64; 4]; 3]) -> Result<Isometry3<f64>, String> {
     }
     let r = Matrix3::from_fn(|i, j| rows[i][j]);
     let off = (r.transpose() * r - Matrix3::identity()).abs().max();
-    if off > ORTHONORMAL_TOLERANCE {
+    if off > RIGID_TOLERANCE {
         return Err(format!(
             "the rotation is not orthonormal (RᵀR differs from I by {off:.2e})"
         ));

@@ -44,8 +44,9 @@ mod workspace;
 
 pub use config::{
     Anatomy, BUILT_IN_TARGETS, ConfigError, ConfigFileError, FaultsConfig, IgtlConfig,
-    JointLimitsDeg, MAX_ENCODER_RATE_HZ, NavigationConfig, PlantConfig, RegistrationConfig,
-    RobotConfig, ServoConfig, TrackingServoConfig, ZFrameConfig, rigid_from_rows,
+    JointLimitsDeg, MAX_ENCODER_RATE_HZ, NavigationConfig, PlantConfig, RIGID_TOLERANCE,
+    RegistrationConfig, RobotConfig, ServoConfig, TrackingServoConfig, ZFrameConfig,
+    rigid_from_rows,
 };
 pub use end_effector::{MeasuredJoints, measured_joints};
 pub use external::{DriverJoint, Ros2RobotConfig, TrackerConfig, from_si, to_si};

@@ -51,6 +51,22 @@ pub struct TlsFiles {
     pub client_ca: PathBuf,
 }
 
+impl TlsFiles {
+    /// The files of three flags given together (a process's clap makes
+    /// them so); none without them.
+    pub fn given(
+        cert: Option<&PathBuf>,
+        key: Option<&PathBuf>,
+        client_ca: Option<&PathBuf>,
+    ) -> Option<Self> {
+        Some(Self {
+            cert: cert?.clone(),
+            key: key?.clone(),
+            client_ca: client_ca?.clone(),
+        })
+    }
+}
+
 /// Why a TLS port could not be set up, naming the file.
 #[derive(Debug, thiserror::Error)]
 pub enum TlsError {
