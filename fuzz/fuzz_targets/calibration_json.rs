@@ -2,10 +2,7 @@
 //! error naming the field.
 #![no_main]
 
-use libfuzzer_sys::fuzz_target;
+#[path = "../inputs/calibration_json.rs"]
+mod input;
 
-fuzz_target!(|data: &[u8]| {
-    if let Ok(text) = std::str::from_utf8(data) {
-        let _ = formats::calibration::Calibration::from_json(text, "fuzz.json");
-    }
-});
+libfuzzer_sys::fuzz_target!(|data: &[u8]| input::one(data));

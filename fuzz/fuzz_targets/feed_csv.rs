@@ -1,8 +1,7 @@
 //! The feed CSV reader on arbitrary text: samples or a located error.
 #![no_main]
 
-use libfuzzer_sys::fuzz_target;
+#[path = "../inputs/feed_csv.rs"]
+mod input;
 
-fuzz_target!(|data: &[u8]| {
-    let _ = formats::feed::read_feed(data, "fuzz.csv");
-});
+libfuzzer_sys::fuzz_target!(|data: &[u8]| input::one(data));

@@ -3,33 +3,7 @@
 //! limit.
 #![no_main]
 
-use libfuzzer_sys::fuzz_target;
+#[path = "../inputs/igtl_decoder.rs"]
+mod input;
 
-fuzz_target!(|data: &[u8]| {
-    let limit = 4096;
-    let mut decoder = igtl::Decoder::new(igtl::Limits {
-        max_body_bytes: limit,
-    });
-    // The first byte sets the piece size, the rest is the stream.
-    let Some((&piece, stream)) = data.split_first() else {
-        return;
-    };
-    for chunk in stream.chunks(usize::from(piece).max(1)) {
-        decoder.extend(chunk);
-        loop {
-            match decoder.next_message() {
-                Ok(Some(m)) => {
-                    // What was decoded encodes again (unless it is of a type
-                    // this codec passes on undecoded).
-                    let mut out = Vec::new();
-                    if !matches!(m.content, igtl::Content::Other { .. }) {
-                        let _ = igtl::encode(&m, &mut out);
-                    }
-                }
-                Ok(None) => break,
-                Err(_) => return,
-            }
-        }
-    }
-    let _ = decoder.finish();
-});
+libfuzzer_sys::fuzz_target!(|data: &[u8]| input::one(data));

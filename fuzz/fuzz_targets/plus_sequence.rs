@@ -2,13 +2,7 @@
 //! anything): samples or an error naming line and field.
 #![no_main]
 
-use libfuzzer_sys::fuzz_target;
-use formats::plus::{MarkerSource, read_plus_sequence};
+#[path = "../inputs/plus_sequence.rs"]
+mod input;
 
-fuzz_target!(|data: &[u8]| {
-    let markers: Vec<MarkerSource> = ["AToTracker", "BToTracker", "BToTracker@1/2/3"]
-        .iter()
-        .filter_map(|m| m.parse().ok())
-        .collect();
-    let _ = read_plus_sequence(data, "fuzz.igs.mha", &markers);
-});
+libfuzzer_sys::fuzz_target!(|data: &[u8]| input::one(data));

@@ -2,10 +2,7 @@
 //! the field.
 #![no_main]
 
-use libfuzzer_sys::fuzz_target;
+#[path = "../inputs/robot_toml.rs"]
+mod input;
 
-fuzz_target!(|data: &[u8]| {
-    if let Ok(text) = std::str::from_utf8(data) {
-        let _ = robot_model::RobotConfig::from_toml_str(text);
-    }
-});
+libfuzzer_sys::fuzz_target!(|data: &[u8]| input::one(data));

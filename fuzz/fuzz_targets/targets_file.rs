@@ -2,13 +2,7 @@
 //! `.fcsv` readers each give targets or an error naming the line or field.
 #![no_main]
 
-use libfuzzer_sys::fuzz_target;
-use formats::targets::{read_fcsv, read_markups_json, read_targets};
+#[path = "../inputs/targets_file.rs"]
+mod input;
 
-fuzz_target!(|data: &[u8]| {
-    let _ = read_targets(data, "fuzz.csv");
-    if let Ok(text) = std::str::from_utf8(data) {
-        let _ = read_markups_json(text, "fuzz.mrk.json");
-        let _ = read_fcsv(text, "fuzz.fcsv");
-    }
-});
+libfuzzer_sys::fuzz_target!(|data: &[u8]| input::one(data));

@@ -20,6 +20,7 @@ mod closed_loop_core;
 mod crash_restart;
 mod drive_host;
 mod flood;
+mod fuzz_corpus;
 mod guidance_run;
 mod igtl_tls;
 mod input_gates;

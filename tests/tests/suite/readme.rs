@@ -1,7 +1,9 @@
-//! README's commands as a new user runs them: the by-hand example, line by
-//! line in the order written, with the built binaries on `PATH`; and the
-//! mistake it warns about, a calibration of another robot, which must say
-//! why nothing works.
+//! The front door as a new user meets it: README.md short, its two
+//! fresh-machine commands there, every link of it and of the guides found;
+//! the guide's by-hand example (docs/guides/the-loop.md) run line by line
+//! in the order written, with the built binaries on `PATH`; and the mistake
+//! it warns about, a calibration of another robot, which must say why
+//! nothing works.
 
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -9,14 +11,18 @@ use std::time::{Duration, Instant};
 
 use integration_tests::{Proc, bin_dir, unique_prefix};
 
-/// The shell lines of README's fenced block after `marker`.
-fn readme_block(marker: &str) -> Vec<String> {
-    let readme =
-        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../README.md"))
-            .expect("read README.md");
-    let after = readme
+/// A file of the repository, by its path from the top.
+fn repository_file(path: &str) -> String {
+    let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(path);
+    std::fs::read_to_string(&file).unwrap_or_else(|e| panic!("{}: {e}", file.display()))
+}
+
+/// The shell lines of `file`'s fenced block after `marker`.
+fn guide_block(file: &str, marker: &str) -> Vec<String> {
+    let guide = repository_file(file);
+    let after = guide
         .split_once(marker)
-        .unwrap_or_else(|| panic!("README.md has no `{marker}`"))
+        .unwrap_or_else(|| panic!("{file} has no `{marker}`"))
         .1;
     let block = after
         .split_once("```sh\n")
@@ -25,7 +31,7 @@ fn readme_block(marker: &str) -> Vec<String> {
         .0;
     block
         .lines()
-        // A comment starts at `  #`; README's commands have no `#` of their own.
+        // A comment starts at `  #`; the guide's commands have no `#` of their own.
         .map(|l| {
             l.split_once("  #")
                 .map_or(l, |(cmd, _)| cmd)
@@ -74,7 +80,10 @@ fn wait_until_ended(p: &mut Proc, limit: Duration) -> bool {
 
 #[test]
 fn the_by_hand_example_runs_as_written_in_the_order_written() {
-    let lines = readme_block("<!-- by hand: run as written by tests/tests/suite/readme.rs -->");
+    let lines = guide_block(
+        "docs/guides/the-loop.md",
+        "<!-- by hand: run as written by tests/tests/suite/readme.rs -->",
+    );
     assert!(lines.len() >= 7, "{lines:?}");
     let dir = tempfile::tempdir().expect("temp dir");
     let d = dir.path();
@@ -173,7 +182,7 @@ fn a_calibration_of_another_robot_says_why_in_registration_and_controller() {
             String::from_utf8_lossy(&out.stderr)
         );
     };
-    // README's calibration section records seed 7; the simulator is seed 1.
+    // The guide's calibration section records seed 7; the simulator is seed 1.
     run("tracker-feed synth-calibration --out-dir rec --seed 7");
     run(
         "registration calibrate --sweep rec/sweep_1.csv --sweep rec/sweep_2.csv --sweep rec/sweep_3.csv --needle rec/needle.csv --out calibration.json",
@@ -222,4 +231,47 @@ fn a_calibration_of_another_robot_says_why_in_registration_and_controller() {
             && line.contains(cause),
         "{line}"
     );
+}
+
+/// The front door: README.md fits a newcomer's five minutes (at most 250
+/// lines), names the two commands of a fresh machine, and every relative
+/// link in it and in the guides leads to a file that exists.
+#[test]
+fn the_readme_is_short_and_every_link_of_it_and_the_guides_is_found() {
+    let readme = repository_file("README.md");
+    let lines = readme.lines().count();
+    assert!(lines <= 250, "README.md has {lines} lines");
+    for command in [
+        "cargo run --release -p guidance -- run",
+        "cargo test --workspace",
+    ] {
+        assert!(
+            readme.contains(&format!("```sh\n{command}\n```")),
+            "no `{command}` block"
+        );
+    }
+    let top = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let guides: Vec<String> = std::fs::read_dir(top.join("docs/guides"))
+        .unwrap()
+        .map(|e| format!("docs/guides/{}", e.unwrap().file_name().to_string_lossy()))
+        .collect();
+    assert!(guides.len() >= 6, "{guides:?}");
+    let mut missing = Vec::new();
+    for file in std::iter::once("README.md".to_string()).chain(guides) {
+        let text = repository_file(&file);
+        let dir = top.join(&file).parent().unwrap().to_path_buf();
+        for link in text.split("](").skip(1) {
+            let Some(target) = link.split(')').next() else {
+                continue;
+            };
+            let target = target.split('#').next().unwrap_or_default();
+            if target.is_empty() || target.contains("://") {
+                continue;
+            }
+            if !dir.join(target).exists() {
+                missing.push(format!("{file}: {target}"));
+            }
+        }
+    }
+    assert!(missing.is_empty(), "links to nothing: {missing:?}");
 }
