@@ -401,6 +401,10 @@ def stops_at_speed(s, count, other_target, gap_mm=8.0):
         # The needle's last position, once the motion has ended.
         s.check_transform(s.next(MEDIUM, step), "CURRENT_POSITION", step)
         qid += 1
+        # As an operator looks before resuming: the replies come at once,
+        # and the motors come to rest meanwhile, so that the drives' stop
+        # record sees the whole braking, not the first readings of it.
+        time.sleep(0.5)
         # Resumed: to the end of the motion, then TARGETING for the next.
         s.command(f"{qid:04d}", "MOVE_TO_TARGET", 5, then=False)
         qid += 1

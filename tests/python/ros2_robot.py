@@ -148,7 +148,8 @@ class Driver:
         self.joint = np.array(self.offset)
         self.commands = 0
         # When each command was taken (monotonic s, this host's clock, as
-        # the bridge's): how long a hold took from its writer to the drives.
+        # the bridge's), and the motors' true speed then (ours: mm/s, °/s,
+        # mm/s): a hold's transit from its writer, and the speed it found.
         self.arrivals = []
         self.last_moved_by_command = None
         self.stalled = None  # a motor that no longer follows its command
@@ -157,9 +158,9 @@ class Driver:
         if len(data) == 3 and all(math.isfinite(v) for v in data):
             if self.command is None or np.abs(np.array(data) - self.command).max() > 1e-9:
                 self.last_moved_by_command = now
+            self.arrivals.append([now, *self.true_motor_speed()])
             self.command = np.array(data)
             self.commands += 1
-            self.arrivals.append(now)
 
     def step(self, dt):
         """Advances `dt` s, in steps of at most a millisecond: each first-
@@ -183,6 +184,18 @@ class Driver:
                 self.output[k] = self.motor[k] + half
         goal = np.array([self.scale[k] * self.output[k] + self.offset[k] for k in range(3)])
         self.joint += (goal - self.joint) * (1 - math.exp(-dt / JOINT_LAG_S))
+
+    def true_motor_speed(self):
+        """The motors' speed now in our joints' terms (mm/s, °/s, mm/s): a
+        first-order motor's is its distance to its command over its lag."""
+        if self.command is None:
+            return [0.0, 0.0, 0.0]
+        ours = {}
+        for k in range(3):
+            si = (self.command[k] - self.motor[k]) / MOTOR_LAG_S / self.signs[k]
+            kind = self.kinds[k]
+            ours[kind] = math.degrees(si) if kind == "rotation" else si * 1e3
+        return [ours["translation"], ours["rotation"], ours["insertion"]]
 
     def true_joints(self):
         """Ours (mm, rad, mm) by kind, from the joints' driver values,

@@ -234,14 +234,6 @@ pub fn stop_under_load(
 /// host) keeps the braking bound and never turns back; its joints too,
 /// where the backend knows them.
 pub fn check_stop_record(what: &str, stop: &serde_json::Value) {
-    check_stop_record_in_transit(what, stop, 0.0);
-}
-
-/// [`check_stop_record`] for a record that starts as its hold was written,
-/// `in_transit_s` before the drives took it (a driver's, across DDS): the
-/// motors go on at their speed meanwhile, and that is the transport's, not
-/// the braking's.
-pub fn check_stop_record_in_transit(what: &str, stop: &serde_json::Value, in_transit_s: f64) {
     let triple = |key: &str| -> Option<Vec<f64>> {
         let values = stop.get(key).filter(|v| !v.is_null())?;
         let values = values
@@ -254,21 +246,13 @@ pub fn check_stop_record_in_transit(what: &str, stop: &serde_json::Value, in_tra
     // (`--nocapture`: worst travel past braking, worst come-back).
     eprintln!("stop record ({what}): {stop}");
     let (braking, travel) = (needed("braking"), needed("motor_travel"));
-    let in_transit: Vec<f64> = triple("motor_speed")
-        .unwrap_or_default()
-        .iter()
-        .map(|v| v.abs() * in_transit_s)
-        .chain(std::iter::repeat(0.0))
-        .take(3)
-        .collect();
     let (motor_back, joint_back) = (needed("motor_back"), triple("joint_back"));
     for j in 0..3 {
         assert!(
-            travel[j] <= braking[j] + 0.1 + in_transit[j],
-            "{what}: joint {j} travelled {} after the hold, braking distance {}, {} in transit: {stop}",
+            travel[j] <= braking[j] + 0.1,
+            "{what}: joint {j} travelled {} after the hold, braking distance {}: {stop}",
             travel[j],
-            braking[j],
-            in_transit[j]
+            braking[j]
         );
         let back = joint_back.as_ref().map_or(0.0, |b| b[j]);
         assert!(
