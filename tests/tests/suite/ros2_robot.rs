@@ -656,18 +656,21 @@ fn check_the_navigated_faults(navigated: &Path, seen: &serde_json::Value) {
         .iter()
         .map(|a| std::array::from_fn(|k| a[k].as_f64().unwrap()))
         .collect();
-    let decel = [400.0, 400.0, 400.0];
+    // The servo's hardest braking, as the robot's configuration gives it.
+    let servo = robot_model::RobotConfig::from_toml_str(ROBOT_TOML)
+        .unwrap()
+        .servo;
+    let decel = [
+        servo.max_decel_mm_s2,
+        servo.max_decel_deg_s2,
+        servo.max_decel_mm_s2,
+    ];
     for stop in at_speed {
         let written_s = stop["at_s"].as_f64().unwrap();
         let [taken_s, v @ ..] = *arrivals
             .iter()
             .find(|a| a[0] >= written_s)
             .unwrap_or_else(|| panic!("the robot never took the hold: {stop}"));
-        let mut truth = stop.clone();
-        truth["motor_speed"] = serde_json::json!(v);
-        truth["braking"] = serde_json::json!(std::array::from_fn::<f64, 3, _>(
-            |j| v[j] * v[j] / (2.0 * decel[j])
-        ));
         eprintln!(
             "a STOP's hold took {:.1} ms to the robot, its motors then at {v:.2?} (readings: {})",
             (taken_s - written_s) * 1e3,
@@ -683,8 +686,8 @@ fn check_the_navigated_faults(navigated: &Path, seen: &serde_json::Value) {
         let travel = stop["motor_travel"].as_array().unwrap();
         let back = stop["motor_back"].as_array().unwrap();
         for j in 0..3 {
-            let bound =
-                truth["braking"][j].as_f64().unwrap() + 0.1 + v[j].abs() * (taken_s - written_s);
+            let braking = v[j] * v[j] / (2.0 * decel[j]);
+            let bound = braking + 0.1 + v[j].abs() * (taken_s - written_s);
             eprintln!(
                 "a STOP on the ros2_control robot, joint {j}: travelled {:.3} mm of a bound {bound:.3}",
                 travel[j].as_f64().unwrap()
