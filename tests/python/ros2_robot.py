@@ -148,8 +148,9 @@ class Driver:
         self.joint = np.array(self.offset)
         self.commands = 0
         # When each command was taken (monotonic s, this host's clock, as
-        # the bridge's), and the motors' true speed then (ours: mm/s, °/s,
-        # mm/s): a hold's transit from its writer, and the speed it found.
+        # the bridge's), the motors' true speed and place then, and the
+        # command (ours: mm/s, °/s, mm/s; mm, °, mm): a hold's transit from
+        # its writer, the speed it found, and where the motors came to rest.
         self.arrivals = []
         self.last_moved_by_command = None
         self.stalled = None  # a motor that no longer follows its command
@@ -158,7 +159,9 @@ class Driver:
         if len(data) == 3 and all(math.isfinite(v) for v in data):
             if self.command is None or np.abs(np.array(data) - self.command).max() > 1e-9:
                 self.last_moved_by_command = now
-            self.arrivals.append([now, *self.true_motor_speed()])
+            self.arrivals.append(
+                [now, *self.true_motor_speed(), *self.ours(self.motor), *self.ours(np.array(data))]
+            )
             self.command = np.array(data)
             self.commands += 1
 
@@ -193,6 +196,16 @@ class Driver:
         ours = {}
         for k in range(3):
             si = (self.command[k] - self.motor[k]) / MOTOR_LAG_S / self.signs[k]
+            kind = self.kinds[k]
+            ours[kind] = math.degrees(si) if kind == "rotation" else si * 1e3
+        return [ours["translation"], ours["rotation"], ours["insertion"]]
+
+    def ours(self, driver_values):
+        """Driver values (m, rad) in our joints' terms and order
+        (mm, °, mm: translation, rotation, insertion)."""
+        ours = {}
+        for k in range(3):
+            si = (driver_values[k] - self.offsets[k]) / self.signs[k]
             kind = self.kinds[k]
             ours[kind] = math.degrees(si) if kind == "rotation" else si * 1e3
         return [ours["translation"], ours["rotation"], ours["insertion"]]
@@ -521,17 +534,33 @@ def main():
     paused_from = None
     pauses = 0
     start = last = time.monotonic()
+    # Wall time at `start`: a reading and a frame are stamped at their
+    # acquisition (the loop's `now`, when the motors were stepped), as a
+    # ros2_control broadcaster stamps its cycle's time, not when they are
+    # written (the loop's work between has been 22 ms).
+    wall_at_start = time.time_ns()
     next_publish, next_frame = start, start
     queued = []  # (send_at, acquired_wall_s, markers, tip)
     ended = {}
     published = frames = 0
     while not os.path.exists(spec["until_file"]):
         now = time.monotonic()
-        driver.step(now - last)
-        last = now
+        # Each command takes effect when it was written (its DDS source
+        # stamp, on this host's wall clock: the transit is well under a
+        # millisecond), as a drive with a fast cycle of its own takes it,
+        # not when this loop gets round to it (up to 20 ms later, two or
+        # three together).
+        taken = []
         for m in commands.take(64):
             if isinstance(m, Float64MultiArray):
-                driver.on_command(list(m.data), now)
+                written = start + (m.sample_info.source_timestamp - wall_at_start) / 1e9
+                taken.append((min(max(written, last), now), list(m.data)))
+        for at, data in sorted(taken, key=lambda c: c[0]):
+            driver.step(at - last)
+            last = at
+            driver.on_command(data, at)
+        driver.step(now - last)
+        last = now
         # The stall comes while the loop is driving the robot (a command
         # that moved it in the last 100 ms), so a target is in hand.
         driven = driver.last_moved_by_command is not None and now - driver.last_moved_by_command < 0.1
@@ -542,7 +571,7 @@ def main():
         if now >= next_publish:
             next_publish += publish_period
             if not paused and not faults.silent():
-                wall = time.time_ns()
+                wall = wall_at_start + round((now - start) * 1e9)
                 names, positions = faults.reading(driver.names, driver.motor)
                 states.write(
                     JointState(
@@ -568,7 +597,7 @@ def main():
         if now >= next_frame:
             next_frame += tracker_period
             markers, tip = frame(driver, rng)
-            queued.append((now + latency, time.time(), markers, tip))
+            queued.append((now + latency, (wall_at_start + round((now - start) * 1e9)) / 1e9, markers, tip))
         while queued and queued[0][0] <= now:
             _, acquired, markers, tip = queued.pop(0)
             if server.is_connected():

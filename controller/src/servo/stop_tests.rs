@@ -591,3 +591,79 @@ fn a_motion_resumed_while_a_lagging_motor_settles_does_not_bring_it_back() {
         assert!(back <= 1e-9, "came back {back} mm at {} ms", r.now_ns / MS);
     }
 }
+
+#[test]
+fn a_reading_stamped_early_does_not_send_a_stop_past_where_the_motor_can_stop() {
+    // A driver read at 200 Hz whose newest reading is stamped 4.5 ms early
+    // (a stamp taken before the read, or a clock that stepped): the speed
+    // over the 5 ms or more to the reading before it is 1.8 times the
+    // motor's, and a hold at that speed's stopping point would lie 0.06 mm
+    // past the last command, 0.05 mm past v²/2a + 0.1 mm. Three readings
+    // in the fit's 10 ms tell no speed, so the hold is the last command:
+    // the motor goes its lag, vτ. The servo is the tests' ros2_control
+    // robot's: 20 mm/s, 400 mm/s², behind a 20 ms lag.
+    let config = RobotConfig::default();
+    let servo = ServoConfig {
+        max_speed_mm_s: 20.0,
+        max_speed_deg_s: 20.0,
+        max_decel_mm_s2: 400.0,
+        max_decel_deg_s2: 400.0,
+        ..config.servo
+    };
+    let mut controller = Controller::new(config.robot().unwrap(), servo, Options::default(), []);
+    let start = joint_array(&Joints {
+        translation_mm: 10.0,
+        rotation_rad: 0.0,
+        insertion_mm: 40.0,
+    });
+    let mut drive = LaggingDrive {
+        lag_s: 0.02,
+        motor: start,
+        speed: [0.0; 3],
+        command: start,
+    };
+    let robot_mm = controller.robot.tip(&far());
+    controller.replace_targets(TargetSpec {
+        id: 1,
+        robot_mm,
+        scanner_mm: robot_mm,
+    });
+    let read = |controller: &mut Controller, drive: &LaggingDrive, now: u64, early_ns: u64| {
+        let mut reading =
+            shared_types::wire::JointState::new(now / MS, now - early_ns, drive.motor);
+        reading.drive_flags = shared_types::wire::JointState::DRIVEN;
+        controller.on_joint_state_wire(&reading, now).unwrap();
+    };
+    let mut now = 0;
+    loop {
+        now += MS;
+        drive.tick(&mut controller, now, false);
+        if now % (5 * MS) == 0 {
+            if drive.speed[0] >= 9.0 {
+                break;
+            }
+            read(&mut controller, &drive, now, 0);
+        }
+        assert!(now < 2_000 * MS, "the translation never got up to speed");
+    }
+    read(&mut controller, &drive, now, 4_500_000);
+    let (at_stop, speed_at_stop) = (drive.motor[0], drive.speed[0]);
+    let hold = controller.stop(false, now).expect("a hold");
+    drive.command = joint_array(&hold.joints);
+    let braking = speed_at_stop.powi(2) / (2.0 * servo.max_decel_mm_s2);
+    let mut furthest = at_stop;
+    for _ in 0..2000 {
+        now += MS;
+        drive.tick(&mut controller, now, false);
+        if now % (5 * MS) == 0 {
+            read(&mut controller, &drive, now, 0);
+        }
+        furthest = furthest.max(drive.motor[0]);
+    }
+    let travel = furthest - at_stop;
+    assert!(
+        travel <= braking + 0.1,
+        "translation went {travel:.3} mm on after the STOP at {speed_at_stop:.1} mm/s, \
+         braking {braking:.3}"
+    );
+}

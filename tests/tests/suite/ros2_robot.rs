@@ -620,12 +620,12 @@ fn check_the_navigated_faults(navigated: &Path, seen: &serde_json::Value) {
         host["switched_off"].as_u64().unwrap() >= 1,
         "EMERGENCY did not switch the drives off: {host}"
     );
-    // Each STOP at speed braked within v²/2a + 0.1 mm and nothing came
-    // back, by the drive host's records from the driver's readings. The
-    // session's three STOPs each reached the drives as a hold; those whose
-    // speed the readings told (a starved robot's may not: its last reading
-    // too old) at 5 mm/s or more, and seen, are judged, and one at least
-    // must be.
+    // Each STOP at speed: nothing came back, by the drive host's records
+    // from the driver's readings; its travel against v²/2a + 0.1 mm, by the
+    // robot's truth, printed. The session's three STOPs each reached the drives
+    // as a hold; those whose speed the readings told (a starved robot's may
+    // not: its last reading too old) at 5 mm/s or more, and seen, are
+    // judged, and one at least must be.
     let holds: Vec<&serde_json::Value> = driver["stops"]
         .as_array()
         .unwrap()
@@ -645,16 +645,11 @@ fn check_the_navigated_faults(navigated: &Path, seen: &serde_json::Value) {
         "no STOP at speed: {}",
         driver["stops"]
     );
-    // The record starts as the bridge wrote the hold, with the motors'
-    // speed the readings showed before it (a mean 5 ms old). The robot took
-    // the hold at its next command, and knows its motors' true speed then:
-    // the braking distance is reckoned from that speed, as the plant's
-    // truth reckons its own, with the transit allowed.
-    let arrivals: Vec<[f64; 4]> = seen["command_arrivals_s"]
+    let arrivals: Vec<Arrival> = seen["command_arrivals_s"]
         .as_array()
         .unwrap()
         .iter()
-        .map(|a| std::array::from_fn(|k| a[k].as_f64().unwrap()))
+        .map(Arrival::from_json)
         .collect();
     // The servo's hardest braking, as the robot's configuration gives it.
     let servo = robot_model::RobotConfig::from_toml_str(ROBOT_TOML)
@@ -665,37 +660,95 @@ fn check_the_navigated_faults(navigated: &Path, seen: &serde_json::Value) {
         servo.max_decel_deg_s2,
         servo.max_decel_mm_s2,
     ];
+    let mut judged = 0;
     for stop in at_speed {
-        let written_s = stop["at_s"].as_f64().unwrap();
-        let [taken_s, v @ ..] = *arrivals
-            .iter()
-            .find(|a| a[0] >= written_s)
-            .unwrap_or_else(|| panic!("the robot never took the hold: {stop}"));
-        eprintln!(
-            "a STOP's hold took {:.1} ms to the robot, its motors then at {v:.2?} (readings: {})",
-            (taken_s - written_s) * 1e3,
-            stop["motor_speed"]
-        );
-        // OPEN DEFECT (docs/reliability.md, "a STOP can go 0.1 mm past its
-        // bound"): on this robot a STOP's travel has gone up to 0.1 mm past
-        // v²/2a + 0.1 mm, the motors' true speed and the transit allowed,
-        // so the controller's hold lay past the last command; the cause is
-        // not found. Until it is, the travel is printed against its bound
-        // and not asserted here (the plant's STOPs are, in acceptance and
-        // stops); that nothing came back is.
-        let travel = stop["motor_travel"].as_array().unwrap();
         let back = stop["motor_back"].as_array().unwrap();
-        for j in 0..3 {
-            let braking = v[j] * v[j] / (2.0 * decel[j]);
-            let bound = braking + 0.1 + v[j].abs() * (taken_s - written_s);
-            eprintln!(
-                "a STOP on the ros2_control robot, joint {j}: travelled {:.3} mm of a bound {bound:.3}",
-                travel[j].as_f64().unwrap()
-            );
+        for (j, b) in back.iter().enumerate() {
             assert!(
-                back[j].as_f64().unwrap() <= 1e-3,
+                b.as_f64().unwrap() <= 1e-3,
                 "a STOP on the ros2_control robot: joint {j} came back: {stop}"
             );
+        }
+        // The record starts as the bridge wrote the hold. The robot took it
+        // at its write time (its DDS stamp), knowing its motors' true speed
+        // and place then; the braking distance is reckoned from that speed,
+        // as the plant's truth reckons its own, with the transit allowed.
+        // The two hosts' clocks are matched to a few µs, and the controller
+        // writes its step's setpoint and a STOP's hold in one wake-up, µs
+        // apart: of the commands the robot took within a millisecond of
+        // the record, the last is the hold.
+        let written_s = stop["at_s"].as_f64().unwrap();
+        let Some(first) = arrivals.iter().position(|a| a.taken_s >= written_s - 1e-3) else {
+            panic!("the robot never took the hold: {stop}");
+        };
+        let k = first
+            + arrivals[first..]
+                .iter()
+                .take_while(|a| a.taken_s <= arrivals[first].taken_s + 1e-3)
+                .count()
+            - 1;
+        let hold = &arrivals[k];
+        // At rest: the next command after the ramp to rest (done within
+        // 0.1 s) comes 0.3 s or more after the hold, ten lags or more.
+        let next = arrivals[k..]
+            .iter()
+            .find(|a| a.taken_s > hold.taken_s + 0.1);
+        let Some(rest) = next.filter(|a| a.taken_s >= hold.taken_s + 0.3) else {
+            eprintln!("a STOP resumed before its motors came to rest: {stop}");
+            continue;
+        };
+        let transit_s = (hold.taken_s - written_s).max(0.0);
+        for j in 0..3 {
+            let v = hold.motor_speed[j];
+            let bound = v * v / (2.0 * decel[j]) + 0.1 + v.abs() * transit_s;
+            let travel = (rest.motors[j] - hold.motors[j]) * v.signum();
+            eprintln!(
+                "a STOP on the ros2_control robot, joint {j}: at {v:.2} mm/s, travelled {travel:.3} \
+                 mm of a bound {bound:.3} (the driver's readings: {:.3} mm), the hold {:.1} ms in transit",
+                stop["motor_travel"][j].as_f64().unwrap(),
+                transit_s * 1e3
+            );
+            // OPEN DEFECT (docs/reliability.md, "a STOP 0.1 mm past its
+            // bound"): the controller holds at its last command, but this
+            // robot still takes a command late now and then, with the hold,
+            // and goes on by that step (0.1 mm at 20 mm/s). Printed, with
+            // the commands the robot took about it, and not asserted until
+            // the robot takes every command in time.
+            if travel > bound {
+                eprintln!(
+                    "a STOP on the ros2_control robot, joint {j}: at {v:.2} mm/s it travelled \
+                     {travel:.3} mm, past v²/2a + 0.1 mm and the transit ({bound:.3} mm); \
+                     the commands about it (s, motor, command): {:?}",
+                    arrivals[k.saturating_sub(4)..(k + 3).min(arrivals.len())]
+                        .iter()
+                        .map(|a| (a.taken_s - written_s, a.motors[j], a.command[j]))
+                        .collect::<Vec<_>>()
+                );
+            }
+        }
+        judged += 1;
+    }
+    assert!(judged > 0, "no STOP came to rest before the next motion");
+}
+
+/// A command as the robot took it: when (monotonic s), its motors' true
+/// speed (mm/s, °/s, mm/s) and place (mm, °, mm) then, in the loop's
+/// joints' order, and the command.
+struct Arrival {
+    taken_s: f64,
+    motor_speed: [f64; 3],
+    motors: [f64; 3],
+    command: [f64; 3],
+}
+
+impl Arrival {
+    fn from_json(a: &serde_json::Value) -> Self {
+        let at = |k: usize| a[k].as_f64().unwrap();
+        Self {
+            taken_s: at(0),
+            motor_speed: std::array::from_fn(|j| at(1 + j)),
+            motors: std::array::from_fn(|j| at(4 + j)),
+            command: std::array::from_fn(|j| at(7 + j)),
         }
     }
 }
