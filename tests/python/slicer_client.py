@@ -1,6 +1,7 @@
 """A 3D Slicer-like OpenIGTLink client for the tests: connects to the bridge
 and writes every message it receives as one JSON line, until the stop file
-appears (or the time limit passes).
+appears (or the time limit passes). Each STATUS is also said on stderr as it
+comes (`status ERROR_NAME CODE`).
 
 pyigtl has no STATUS message class; the one below follows the standard
 (code u16, subcode i64, error name char[20], null-terminated message) and is
@@ -59,8 +60,13 @@ class Recorder(pyigtl.OpenIGTLinkClient):
         ok = super()._receive_message_from_socket(ssocket)
         with self.lock_incoming_messages:
             now = time.time()
-            self.log.extend((now, m) for m in self.incoming_messages.values())
+            new = list(self.incoming_messages.values())
+            self.log.extend((now, m) for m in new)
             self.incoming_messages = {}
+        # Each STATUS said at once, for a test to wait for what it asserts.
+        for m in new:
+            if isinstance(m, StatusMessage):
+                print(f"status {m.error_name} {m.code}", file=sys.stderr, flush=True)
         return ok
 
 

@@ -230,6 +230,16 @@ impl Drop for Proc {
 const OWN_NETWORK: &str = "ip link set lo up && ip link set lo multicast on && \
     ip route add 239.0.0.0/8 dev lo && exec sleep 3600";
 
+/// Waits (at most `timeout`) until `ready`: a test waits for what it then
+/// asserts, not for a time that load can stretch. Panics naming `what`.
+pub fn wait_for(what: &str, timeout: std::time::Duration, mut ready: impl FnMut() -> bool) {
+    let start = std::time::Instant::now();
+    while !ready() {
+        assert!(start.elapsed() < timeout, "timed out waiting for {what}");
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+}
+
 /// A network namespace of the test's own (`unshare -n`: loopback only),
 /// held by a sleeping process for as long as this lives, so processes can
 /// join it in any order ([`OwnNetwork::command`]).

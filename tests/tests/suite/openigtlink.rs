@@ -7,8 +7,8 @@ use std::collections::BTreeMap;
 use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use formats::calibration::Calibration;
@@ -16,7 +16,7 @@ use formats::feed::{FeedSample, RecordedJoints, read_feed_file};
 use formats::plus::{MarkerSource, read_plus_sequence_file, write_plus_sequence};
 use igtl::{Content, Message, Timestamp};
 use integration_tests::{
-    ENDLESS_SERVO, EndlessLoop, Proc, free_port, python_peer, run, stderr, unique_prefix,
+    ENDLESS_SERVO, EndlessLoop, Proc, free_port, python_peer, run, stderr, unique_prefix, wait_for,
     write_simulated_feed,
 };
 use nalgebra::{Isometry3, Matrix4, Point3};
@@ -28,14 +28,6 @@ use transport::services::{IoxLink, Services, WaitMode};
 
 fn path(p: &Path) -> String {
     p.display().to_string()
-}
-
-fn wait_for(what: &str, timeout: Duration, mut ready: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !ready() {
-        assert!(start.elapsed() < timeout, "timed out waiting for {what}");
-        std::thread::sleep(Duration::from_millis(10));
-    }
 }
 
 fn read_port(file: &Path) -> u16 {
@@ -189,8 +181,8 @@ fn a_slicer_like_client_sees_what_the_loop_computed_and_a_status_when_the_feed_s
     let (mut client, received, stop) = slicer_client(&l, &bridge, port);
     // The closed loop: the simulated robot moves as the setpoints say.
     l.run_sim(3.0);
-    // Stale after 200 ms; give the bridge and the client time to say so.
-    std::thread::sleep(Duration::from_millis(1000));
+    // Stale after 200 ms: the client is told so.
+    wait_for_log(&client, "status StaleTracking");
     std::fs::write(&stop, "").unwrap();
     client.wait_ok(Duration::from_secs(30));
     let (poses, setpoints) = witness.finish();
@@ -436,7 +428,7 @@ fn markers_from_a_plus_like_server_drive_the_loop() {
     server.wait_ok(Duration::from_secs(120));
     wait_for_log(&source, "ended (");
     source.interrupt_ok();
-    std::thread::sleep(Duration::from_millis(300));
+    // The recorder drains what it was sent before it ends.
     recorder.interrupt_ok();
     l.stop();
 
@@ -526,7 +518,7 @@ fn replay_and_record(file: &Path, markers: &str) -> (Vec<FeedSample>, ProcessSta
         "replay",
     );
     replay.wait_ok(Duration::from_secs(60));
-    std::thread::sleep(Duration::from_millis(200));
+    // The recorder drains what it was sent before it ends.
     recorder.interrupt_ok();
     (
         read_feed_file(&recorded).unwrap().1,
@@ -740,13 +732,13 @@ fn malformed_input_closes_only_that_connection_and_is_counted() {
     let (mut bridge, port) = start_bridge(&l, &[]);
     // A well-behaved client, reading all along.
     let good = Arc::new(AtomicBool::new(true));
+    let arrivals = Arc::new(Mutex::new(Vec::<(Instant, String)>::new()));
     let reader = {
-        let good = good.clone();
+        let (good, arrivals) = (good.clone(), arrivals.clone());
         let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
         s.set_read_timeout(Some(Duration::from_millis(50))).unwrap();
         std::thread::spawn(move || {
             let mut decoder = igtl::Decoder::new(igtl::Limits::default());
-            let mut arrivals = Vec::new();
             let mut buf = [0u8; 4096];
             while good.load(Ordering::Relaxed) {
                 match s.read(&mut buf) {
@@ -754,13 +746,15 @@ fn malformed_input_closes_only_that_connection_and_is_counted() {
                     Ok(n) => {
                         decoder.extend(&buf[..n]);
                         while let Some(m) = decoder.next_message().unwrap() {
-                            arrivals.push((Instant::now(), m.device_name));
+                            arrivals
+                                .lock()
+                                .unwrap()
+                                .push((Instant::now(), m.device_name));
                         }
                     }
                     Err(_) => {}
                 }
             }
-            arrivals
         })
     };
     wait_for_log(&bridge, "connected");
@@ -789,15 +783,19 @@ fn malformed_input_closes_only_that_connection_and_is_counted() {
     }
     let refused_by = Instant::now();
     // The well-behaved client is served on: static transforms come each second.
-    std::thread::sleep(Duration::from_millis(2500));
-    good.store(false, Ordering::Relaxed);
-    let arrivals = reader.join().unwrap();
-    assert!(
-        arrivals
-            .iter()
-            .any(|(t, device)| *t > refused_by && device == "RobotToScanner"),
-        "{arrivals:?}"
+    wait_for(
+        "a RobotToScanner to the good client after the bad ones",
+        Duration::from_secs(30),
+        || {
+            arrivals
+                .lock()
+                .unwrap()
+                .iter()
+                .any(|(t, device)| *t > refused_by && device == "RobotToScanner")
+        },
     );
+    good.store(false, Ordering::Relaxed);
+    reader.join().unwrap();
     bridge.interrupt_ok();
     let log = bridge.log_text();
     for text in [
@@ -870,7 +868,10 @@ fn the_live_source_drops_a_server_that_sends_garbage_and_reconnects() {
             frame(3_000_000 + k * 1_000_000, &mut bytes);
         }
         s.write_all(&bytes).unwrap();
-        std::thread::sleep(Duration::from_millis(300));
+        // Goodbye, gracefully: what the source sent is read to its end, so
+        // the close is no reset that could lose the frames in its buffer.
+        s.shutdown(std::net::Shutdown::Write).unwrap();
+        std::io::copy(&mut s, &mut std::io::sink()).unwrap();
     });
     let prefix = unique_prefix("igtl-garbage");
     let stats_file = d.join("source.json");

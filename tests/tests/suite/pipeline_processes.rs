@@ -508,7 +508,7 @@ fn record_replay_record_is_identical_and_every_sample_is_recorded() {
         "{}",
         replay.log_text()
     );
-    std::thread::sleep(Duration::from_millis(200));
+    // The recorder drains what it was sent before it ends.
     assert!(rec.interrupt().success());
     let (a, b) = (
         std::fs::read_to_string(&first).unwrap(),
@@ -581,13 +581,18 @@ fn looped_replay_keeps_sequence_numbers_and_times_increasing() {
         &prefix,
     ];
     let mut replay = Proc::start("tracker-feed", &args, d, "replay");
-    // 50 samples 2 ms apart: 0.1 s a round; let it go round a few times.
-    std::thread::sleep(Duration::from_millis(600));
+    // 50 samples 2 ms apart: 0.1 s a round. Three rounds recorded (the
+    // recorder writes as it goes, a buffer at a time), then it ends.
+    let lines =
+        || std::fs::read(&recorded).map_or(0, |b| b.iter().filter(|&&c| c == b'\n').count());
+    integration_tests::wait_for("three rounds recorded", Duration::from_secs(60), || {
+        lines() > 150
+    });
     assert!(replay.interrupt().success(), "{}", replay.log_text());
-    std::thread::sleep(Duration::from_millis(100));
+    // The recorder drains what it was sent before it ends.
     assert!(rec.interrupt().success(), "{}", rec.log_text());
     let (_, got) = read_feed_file(&recorded).unwrap();
-    assert!(got.len() >= 100, "only {} samples in 0.6 s", got.len());
+    assert!(got.len() >= 150, "only {} samples", got.len());
     let span_t = original[49].t_ns - original[0].t_ns + 2_000_000;
     for (i, s) in got.iter().enumerate() {
         let (round, k) = (i / 50, i % 50);
