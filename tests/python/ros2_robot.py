@@ -148,19 +148,26 @@ class Driver:
         self.joint = np.array(self.offset)
         self.commands = 0
         # When each command was taken (monotonic s, this host's clock, as
-        # the bridge's), the motors' true speed and place then, and the
-        # command (ours: mm/s, °/s, mm/s; mm, °, mm): a hold's transit from
-        # its writer, the speed it found, and where the motors came to rest.
+        # the bridge's), the motors' true speed and place then, the command
+        # (ours: mm/s, °/s, mm/s; mm, °, mm), and when it was written: a
+        # hold's transit from its writer, the speed it found, the commands
+        # it was late to take, and where the motors came to rest.
         self.arrivals = []
         self.last_moved_by_command = None
         self.stalled = None  # a motor that no longer follows its command
 
-    def on_command(self, data, now):
+    def on_command(self, data, now, written):
         if len(data) == 3 and all(math.isfinite(v) for v in data):
             if self.command is None or np.abs(np.array(data) - self.command).max() > 1e-9:
                 self.last_moved_by_command = now
             self.arrivals.append(
-                [now, *self.true_motor_speed(), *self.ours(self.motor), *self.ours(np.array(data))]
+                [
+                    now,
+                    *self.true_motor_speed(),
+                    *self.ours(self.motor),
+                    *self.ours(np.array(data)),
+                    written,
+                ]
             )
             self.command = np.array(data)
             self.commands += 1
@@ -549,16 +556,19 @@ def main():
         # stamp, on this host's wall clock: the transit is well under a
         # millisecond), as a drive with a fast cycle of its own takes it,
         # not when this loop gets round to it (up to 20 ms later, two or
-        # three together).
+        # three together). One that DDS hands over only after the loop
+        # has stepped the motors past its write time takes effect where
+        # they were stepped to: late, and noted so (its write time too).
         taken = []
         for m in commands.take(64):
             if isinstance(m, Float64MultiArray):
                 written = start + (m.sample_info.source_timestamp - wall_at_start) / 1e9
-                taken.append((min(max(written, last), now), list(m.data)))
-        for at, data in sorted(taken, key=lambda c: c[0]):
+                taken.append((written, list(m.data)))
+        for written, data in sorted(taken, key=lambda c: c[0]):
+            at = min(max(written, last), now)
             driver.step(at - last)
             last = at
-            driver.on_command(data, at)
+            driver.on_command(data, at, written)
         driver.step(now - last)
         last = now
         # The stall comes while the loop is driving the robot (a command

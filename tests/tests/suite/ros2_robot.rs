@@ -620,9 +620,9 @@ fn check_the_navigated_faults(navigated: &Path, seen: &serde_json::Value) {
         host["switched_off"].as_u64().unwrap() >= 1,
         "EMERGENCY did not switch the drives off: {host}"
     );
-    // Each STOP at speed: nothing came back, by the drive host's records
-    // from the driver's readings; its travel against v²/2a + 0.1 mm, by the
-    // robot's truth, printed. The session's three STOPs each reached the drives
+    // Each STOP at speed braked within v²/2a + 0.1 mm, by the robot's
+    // truth, and nothing came back, by the drive host's records from the
+    // driver's readings. The session's three STOPs each reached the drives
     // as a hold; those whose speed the readings told (a starved robot's may
     // not: its last reading too old) at 5 mm/s or more, and seen, are
     // judged, and one at least must be.
@@ -669,24 +669,23 @@ fn check_the_navigated_faults(navigated: &Path, seen: &serde_json::Value) {
                 "a STOP on the ros2_control robot: joint {j} came back: {stop}"
             );
         }
-        // The record starts as the bridge wrote the hold. The robot took it
-        // at its write time (its DDS stamp), knowing its motors' true speed
-        // and place then; the braking distance is reckoned from that speed,
-        // as the plant's truth reckons its own, with the transit allowed.
-        // The two hosts' clocks are matched to a few µs, and the controller
-        // writes its step's setpoint and a STOP's hold in one wake-up, µs
-        // apart: of the commands the robot took within a millisecond of
-        // the record, the last is the hold.
+        // The record starts as the bridge wrote the hold, and the robot
+        // notes each command's write time (its DDS stamp) on the same clock,
+        // matched to a few µs: the hold is the command written nearest it.
+        // The robot took it then, or where its loop had stepped its motors
+        // to if DDS handed it over later, knowing its motors' true speed
+        // and place; the braking distance is reckoned from that speed, as
+        // the plant's truth reckons its own, with the transit allowed.
         let written_s = stop["at_s"].as_f64().unwrap();
-        let Some(first) = arrivals.iter().position(|a| a.taken_s >= written_s - 1e-3) else {
+        let Some((k, _)) = arrivals
+            .iter()
+            .enumerate()
+            .map(|(k, a)| (k, (a.written_s - written_s).abs()))
+            .filter(|(_, off)| *off < 2e-3)
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+        else {
             panic!("the robot never took the hold: {stop}");
         };
-        let k = first
-            + arrivals[first..]
-                .iter()
-                .take_while(|a| a.taken_s <= arrivals[first].taken_s + 1e-3)
-                .count()
-            - 1;
         let hold = &arrivals[k];
         // At rest: the next command after the ramp to rest (done within
         // 0.1 s) comes 0.3 s or more after the hold, ten lags or more.
@@ -708,23 +707,22 @@ fn check_the_navigated_faults(navigated: &Path, seen: &serde_json::Value) {
                 stop["motor_travel"][j].as_f64().unwrap(),
                 transit_s * 1e3
             );
-            // OPEN DEFECT (docs/reliability.md, "a STOP 0.1 mm past its
-            // bound"): the controller holds at its last command, but this
-            // robot still takes a command late now and then, with the hold,
-            // and goes on by that step (0.1 mm at 20 mm/s). Printed, with
-            // the commands the robot took about it, and not asserted until
-            // the robot takes every command in time.
-            if travel > bound {
-                eprintln!(
-                    "a STOP on the ros2_control robot, joint {j}: at {v:.2} mm/s it travelled \
-                     {travel:.3} mm, past v²/2a + 0.1 mm and the transit ({bound:.3} mm); \
-                     the commands about it (s, motor, command): {:?}",
-                    arrivals[k.saturating_sub(4)..(k + 3).min(arrivals.len())]
-                        .iter()
-                        .map(|a| (a.taken_s - written_s, a.motors[j], a.command[j]))
-                        .collect::<Vec<_>>()
-                );
-            }
+            assert!(
+                travel <= bound,
+                "a STOP on the ros2_control robot, joint {j}: at {v:.2} mm/s it travelled \
+                 {travel:.3} mm, past v²/2a + 0.1 mm and the transit ({bound:.3} mm); the \
+                 commands about it (s after the hold was written: taken, written; motor, \
+                 command): {:?}; {stop}",
+                arrivals[k.saturating_sub(4)..(k + 3).min(arrivals.len())]
+                    .iter()
+                    .map(|a| (
+                        a.taken_s - written_s,
+                        a.written_s - written_s,
+                        a.motors[j],
+                        a.command[j]
+                    ))
+                    .collect::<Vec<_>>()
+            );
         }
         judged += 1;
     }
@@ -733,12 +731,13 @@ fn check_the_navigated_faults(navigated: &Path, seen: &serde_json::Value) {
 
 /// A command as the robot took it: when (monotonic s), its motors' true
 /// speed (mm/s, °/s, mm/s) and place (mm, °, mm) then, in the loop's
-/// joints' order, and the command.
+/// joints' order, the command, and when it was written.
 struct Arrival {
     taken_s: f64,
     motor_speed: [f64; 3],
     motors: [f64; 3],
     command: [f64; 3],
+    written_s: f64,
 }
 
 impl Arrival {
@@ -749,6 +748,7 @@ impl Arrival {
             motor_speed: std::array::from_fn(|j| at(1 + j)),
             motors: std::array::from_fn(|j| at(4 + j)),
             command: std::array::from_fn(|j| at(7 + j)),
+            written_s: at(10),
         }
     }
 }
