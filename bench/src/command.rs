@@ -1,6 +1,7 @@
 //! `guidance bench` (the driver) and `guidance bench-stage` (one stage as a
 //! process, started by the driver).
 
+use shared_types::process::Process;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -141,7 +142,7 @@ pub fn stage_process(args: &StageArgs) -> Result<()> {
     let (wait, blocking) = (args.wait, args.transport.blocking_wait());
     let mut stats = match args.transport {
         _ if args.role == Role::RawEcho => {
-            let mut stats = ProcessStats::new("raw-echo");
+            let mut stats = ProcessStats::new(Process::RawEcho);
             stats.published = raw::echo(&endpoints.services)?;
             stats
         }

@@ -11,6 +11,7 @@
 //! registration and the extra subscribers before its first sample. The floor's
 //! echo waits for the pinger on the way back before it subscribes to the pings.
 
+use shared_types::process::Process;
 use std::fmt::Debug;
 use std::time::Duration;
 
@@ -172,16 +173,21 @@ pub enum Role {
 }
 
 impl Role {
+    /// The process the role plays, whose name the report shows.
+    pub fn process(self) -> Process {
+        match self {
+            Role::Feed => Process::TrackerFeed,
+            Role::Registration => Process::Registration,
+            Role::Controller => Process::Controller,
+            Role::Monitor => Process::Monitor,
+            Role::Echo => Process::Echo,
+            Role::RawEcho => Process::RawEcho,
+        }
+    }
+
     /// The role's name, as in the report.
     pub fn name(self) -> &'static str {
-        match self {
-            Role::Feed => "tracker-feed",
-            Role::Registration => "registration",
-            Role::Controller => "controller",
-            Role::Monitor => "monitor",
-            Role::Echo => "echo",
-            Role::RawEcho => "raw-echo",
-        }
+        self.process().name()
     }
 }
 

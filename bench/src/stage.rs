@@ -5,6 +5,7 @@
 //! shipped loops, `registration::service` and `controller::service`
 //! ([`super::roles`]).
 
+use shared_types::process::Process;
 use std::time::{Duration, Instant};
 
 use shared_types::clock::monotonic_ns;
@@ -99,7 +100,7 @@ pub fn monitor(
     wake: &mut impl Waker,
     idle: Duration,
 ) -> Result<ProcessStats, LinkError> {
-    let mut stats = ProcessStats::new("monitor");
+    let mut stats = ProcessStats::new(Process::Monitor);
     let mut counts = SampleCounts::default();
     let mut seq = SequenceTracker::default();
     loop {
@@ -130,7 +131,7 @@ pub fn echo(
     wake: &mut impl Waker,
     idle: Duration,
 ) -> Result<ProcessStats, LinkError> {
-    let mut stats = ProcessStats::new("echo");
+    let mut stats = ProcessStats::new(Process::Echo);
     loop {
         let outcome = wake.wait(idle)?;
         let mut got = false;

@@ -8,6 +8,7 @@
 //! [`Controller`] every joint state (they all go into the encoder history)
 //! and the freshest pose, then asks it for the setpoint to send.
 
+use shared_types::process::Process;
 use std::time::Duration;
 
 use shared_types::clock::{monotonic_ns, thread_cpu_ns};
@@ -229,7 +230,7 @@ struct LoopState {
 impl LoopState {
     fn new() -> Self {
         Self {
-            stats: ProcessStats::new("controller"),
+            stats: ProcessStats::new(Process::Controller),
             counts: SampleCounts::default(),
             seq: SequenceTracker::default(),
             encoder_counts: SampleCounts::default(),

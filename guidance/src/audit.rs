@@ -14,6 +14,7 @@
 //! The caller hands over each batch poses first, then markers ([`Audit::batch`]),
 //! so the marker of every pose is in hand when the pose is counted.
 
+use shared_types::process::Process;
 use std::collections::{BTreeMap, VecDeque};
 
 use serde::Serialize;
@@ -53,7 +54,7 @@ impl AuditSummary {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Restart {
     /// Which process.
-    pub process: String,
+    pub process: Process,
     /// How it ended (`signal 9`, `exit 1`).
     pub status: String,
     /// When it was found dead, from the start of the run (s).
@@ -81,9 +82,9 @@ pub struct Restart {
 impl Restart {
     /// A death of `process` (`status`), found `died_at_s` into the run, at
     /// `died_ns`.
-    pub fn death(process: &str, status: String, died_at_s: f64, died_ns: u64) -> Self {
+    pub fn death(process: Process, status: String, died_at_s: f64, died_ns: u64) -> Self {
         Self {
-            process: process.to_string(),
+            process,
             status,
             died_at_s,
             restarted_at_s: None,
@@ -213,7 +214,7 @@ impl Audit {
             if r.hold_after_ms.is_none() && status == Some(SetpointStatus::Holding) {
                 r.hold_after_ms = Some(ms(commanded_ns));
             }
-            let holding = r.hold_after_ms.is_some() || r.process == "controller";
+            let holding = r.hold_after_ms.is_some() || r.process == Process::Controller;
             if r.held_ms.is_none() && holding && moving(status) {
                 r.held_ms = Some(ms(commanded_ns));
             }
@@ -242,12 +243,12 @@ impl Audit {
     /// setpoints. A dead feed publishes nothing, and what it published
     /// before registration took, superseded or not, while it lived on.
     pub fn died(&mut self, death: Restart) -> usize {
-        let process = death.process.clone();
+        let process = death.process;
         self.restarts.push(death);
         let i = self.restarts.len() - 1;
-        match process.as_str() {
-            "controller" => self.open_controller_gap = Some(i),
-            "registration" => self.open_pose_gap = Some(i),
+        match process {
+            Process::Controller => self.open_controller_gap = Some(i),
+            Process::Registration => self.open_pose_gap = Some(i),
             _ => {}
         }
         i
@@ -380,7 +381,7 @@ mod tests {
         assert!(rss_kib(std::process::id()).is_some_and(|k| k > 0));
     }
 
-    fn death(process: &str, died_ns: u64) -> Restart {
+    fn death(process: Process, died_ns: u64) -> Restart {
         Restart::death(process, "signal 9".into(), 0.04, died_ns)
     }
 
@@ -405,7 +406,7 @@ mod tests {
                 a.setpoint(t + MS / 5, t, Some(SetpointStatus::Servo));
             }
             if i == 19 {
-                let r = a.died(death("registration", 39 * MS));
+                let r = a.died(death(Process::Registration, 39 * MS));
                 // The servo moves on the encoders until tracking is stale.
                 a.setpoint(41 * MS, 38 * MS, Some(SetpointStatus::Servo));
                 a.setpoint(45 * MS, 0, Some(SetpointStatus::Holding));
@@ -469,7 +470,7 @@ mod tests {
             let t = i * 2 * MS;
             a.batch(&[(t, t + MS / 10, Some(PoseStatus::Ok))], &[t]);
             if i == 10 {
-                a.died(death("controller", t + MS / 10));
+                a.died(death(Process::Controller, t + MS / 10));
             }
             if !(10..15).contains(&i) {
                 a.setpoint(t + MS / 5, t, Some(SetpointStatus::Servo));

@@ -19,6 +19,7 @@
 //! the delay and the transmissions (`timing`); `guidance run` takes both
 //! from it.
 
+use shared_types::process::Process;
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 use std::time::Duration;
@@ -272,7 +273,7 @@ fn record_and_calibrate(
         Ok((swept, stepped))
     })();
     children.stop_in_order(
-        &["tracker-feed", "ros-bridge"],
+        &[Process::TrackerFeed, Process::RosBridge],
         Duration::from_secs(5),
         || {},
     );
@@ -483,7 +484,8 @@ fn fit(
     let (summary, estimate) = loop {
         round += 1;
         let files = swept.file(delay_ms).write(dir, markers)?;
-        let summary = binaries.run_to_end("registration", &files.calibrate_args(&spatial))?;
+        let summary =
+            binaries.run_to_end(Process::Registration, &files.calibrate_args(&spatial))?;
         let Some(stepped) = stepped else {
             break (summary, None);
         };
@@ -649,7 +651,7 @@ impl SteppedFiles {
         }
         let path = |p: &Path| p.display().to_string();
         let out = binaries.run_to_end(
-            "registration",
+            Process::Registration,
             &[
                 "temporal-calibrate".into(),
                 "--json".into(),

@@ -4,6 +4,7 @@
 //! where the tracker's stamps cannot be trusted, a recording of the robot
 //! stepping, then `registration temporal-calibrate` for the tracker's delay.
 
+use shared_types::process::Process;
 use std::path::{Path, PathBuf};
 
 use robot_model::RobotConfig;
@@ -47,7 +48,7 @@ pub enum CalibrationStepError {
     #[error("{process}: unexpected output: {detail}")]
     Output {
         /// Which binary.
-        process: &'static str,
+        process: Process,
         /// What was wrong.
         detail: String,
     },
@@ -56,7 +57,7 @@ pub enum CalibrationStepError {
 /// Runs `process args` to its end and reads the one JSON object it prints.
 fn json_of(
     binaries: &Binaries,
-    process: &'static str,
+    process: Process,
     args: &[String],
 ) -> Result<serde_json::Value, CalibrationStepError> {
     serde_json::from_slice(&binaries.run_to_end(process, args)?).map_err(|e| {
@@ -70,7 +71,7 @@ fn json_of(
 /// The file `key` names in `process`'s JSON output.
 fn named_file(
     out: &serde_json::Value,
-    process: &'static str,
+    process: Process,
     key: &str,
 ) -> Result<String, CalibrationStepError> {
     out[key]
@@ -95,7 +96,7 @@ pub fn calibrate_simulated_robot(
     let rec = dir.join("calibration-recording");
     let files = json_of(
         binaries,
-        "tracker-feed",
+        Process::TrackerFeed,
         &[
             "synth-calibration".into(),
             "--json".into(),
@@ -124,13 +125,13 @@ pub fn calibrate_simulated_robot(
     }
     args.extend([
         "--needle".into(),
-        named_file(&files, "tracker-feed", "needle")?,
+        named_file(&files, Process::TrackerFeed, "needle")?,
         "--truth".into(),
-        named_file(&files, "tracker-feed", "truth")?,
+        named_file(&files, Process::TrackerFeed, "truth")?,
         "--out".into(),
         path(&calibration),
     ]);
-    let out = json_of(binaries, "registration", &args)?;
+    let out = json_of(binaries, Process::Registration, &args)?;
     Ok(Calibrated {
         calibration,
         sweeps,
@@ -227,7 +228,7 @@ pub fn time_simulated_tracker(
     let duration_s = temporal_recording_s(scanner.rate);
     let files = json_of(
         binaries,
-        "tracker-feed",
+        Process::TrackerFeed,
         &[
             vec![
                 "synth-temporal".to_string(),
@@ -249,10 +250,10 @@ pub fn time_simulated_tracker(
         ]
         .concat(),
     )?;
-    let file = |key: &str| named_file(&files, "tracker-feed", key);
+    let file = |key: &str| named_file(&files, Process::TrackerFeed, key);
     let out = json_of(
         binaries,
-        "registration",
+        Process::Registration,
         &[
             vec![
                 "temporal-calibrate".to_string(),
@@ -272,14 +273,14 @@ pub fn time_simulated_tracker(
     )?;
     let file = dir.join("temporal-calibration.json");
     std::fs::write(&file, out.to_string()).map_err(|e| CalibrationStepError::Output {
-        process: "registration",
+        process: Process::Registration,
         detail: format!("cannot write {}: {e}", file.display()),
     })?;
     let estimate = out["estimate"].clone();
     let delay_ms = estimate["delay_ms"]
         .as_f64()
         .ok_or_else(|| CalibrationStepError::Output {
-            process: "registration",
+            process: Process::Registration,
             detail: "no `estimate.delay_ms`".into(),
         })?;
     Ok(TimedTracker {

@@ -18,6 +18,8 @@
 //! benchmark `guidance bench` runs; nothing depends on it but the tests.
 #![deny(missing_docs)]
 
+use shared_types::process::Process;
+
 pub mod audit;
 pub mod calibration_step;
 pub mod certs;
@@ -35,13 +37,13 @@ pub fn built_in_targets_csv() -> String {
 }
 
 /// The packages whose binaries a run starts, the launcher's own among them.
-pub const PROCESS_PACKAGES: [&str; 6] = [
-    "tracker-feed",
-    "registration",
-    "controller",
-    "igtl-bridge",
-    "ros-bridge",
-    "guidance",
+pub const PROCESS_PACKAGES: [Process; 6] = [
+    Process::TrackerFeed,
+    Process::Registration,
+    Process::Controller,
+    Process::IgtlBridge,
+    Process::RosBridge,
+    Process::Guidance,
 ];
 
 /// Builds the binaries of [`PROCESS_PACKAGES`] of the workspace at
@@ -76,7 +78,7 @@ pub fn build_binaries(
     let status = std::process::Command::new(cargo)
         .current_dir(workspace)
         .args(["build", "--bins", "--profile", &profile])
-        .args(PROCESS_PACKAGES.iter().flat_map(|p| ["-p", p]))
+        .args(PROCESS_PACKAGES.iter().flat_map(|p| ["-p", p.name()]))
         .args(quiet.then_some("--quiet"))
         .arg("--target-dir")
         .arg(target_dir)
@@ -87,7 +89,7 @@ pub fn build_binaries(
     } else {
         Err(format!(
             "cargo build --bins --profile {profile} of {} failed ({status})",
-            PROCESS_PACKAGES.join(", ")
+            PROCESS_PACKAGES.map(Process::name).join(", ")
         ))
     }
 }

@@ -4,6 +4,7 @@
 //! simulation (`tracker-feed igtl` with the `[tracker]` tools, `ros-bridge
 //! --robot` with the `[ros2]` mapping).
 
+use shared_types::process::Process;
 use std::path::Path;
 use std::time::Duration;
 
@@ -129,7 +130,7 @@ impl Backend<'_> {
         match self {
             Self::Simulated { scanner, faults } => {
                 children.spawn(
-                    "tracker-feed",
+                    Process::TrackerFeed,
                     [
                         vec![
                             "sim".into(),
@@ -244,7 +245,7 @@ fn start_tracker_feed(
     if let Some(tip) = &config.tracker.tip {
         args.extend(["--tip".into(), tip.clone()]);
     }
-    children.spawn("tracker-feed", args)?;
+    children.spawn(Process::TrackerFeed, args)?;
     Ok(())
 }
 
@@ -258,7 +259,7 @@ pub fn start_ros_bridge(
     let ready_file = run_dir.join("ros-ready");
     let _ = std::fs::remove_file(&ready_file);
     args.extend(["--ready-file".into(), ready_file.display().to_string()]);
-    children.spawn("ros-bridge", args)?;
+    children.spawn(Process::RosBridge, args)?;
     children
         .wait_until(
             "ros-bridge on the ROS 2 graph",

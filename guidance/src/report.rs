@@ -1,5 +1,6 @@
 //! The run report (JSON), merged from the processes' stats, and its tables.
 
+use shared_types::process::Process;
 use std::collections::BTreeMap;
 
 use serde::Serialize;
@@ -202,25 +203,20 @@ pub struct Report {
 }
 
 /// The hops of the report, in the order the tables show them, with the
-/// process that measures each.
-pub const HOPS: [(&str, &str); 11] = [
-    (hop::MARKERS_TO_POSE, "registration"),
-    (hop::POSE_TO_SETPOINT, "controller"),
-    (hop::ENCODERS_TO_SETPOINT, "controller"),
-    (hop::SETPOINT_TO_PLANT, "tracker-feed"),
-    (hop::ACQUIRED_TO_SETPOINT, "controller"),
-    (hop::LOOP, "tracker-feed"),
-    (hop::POSE_TO_IGTL, BRIDGE),
-    (hop::SETPOINT_TO_IGTL, BRIDGE),
-    (hop::COMMAND_TO_ACK, BRIDGE),
-    (ros_bridge::view::hop::ENCODERS_TO_ROS, ROS_BRIDGE),
-    (ros_bridge::view::hop::POSE_TO_ROS, ROS_BRIDGE),
+/// process that measures each (the bridges' show only when they ran).
+pub const HOPS: [(&str, Process); 11] = [
+    (hop::MARKERS_TO_POSE, Process::Registration),
+    (hop::POSE_TO_SETPOINT, Process::Controller),
+    (hop::ENCODERS_TO_SETPOINT, Process::Controller),
+    (hop::SETPOINT_TO_PLANT, Process::TrackerFeed),
+    (hop::ACQUIRED_TO_SETPOINT, Process::Controller),
+    (hop::LOOP, Process::TrackerFeed),
+    (hop::POSE_TO_IGTL, Process::IgtlBridge),
+    (hop::SETPOINT_TO_IGTL, Process::IgtlBridge),
+    (hop::COMMAND_TO_ACK, Process::IgtlBridge),
+    (ros_bridge::view::hop::ENCODERS_TO_ROS, Process::RosBridge),
+    (ros_bridge::view::hop::POSE_TO_ROS, Process::RosBridge),
 ];
-
-/// The OpenIGTLink bridge's process name; its hops show only when it ran.
-const BRIDGE: &str = "igtl-bridge";
-/// The ROS 2 bridge's process name; its hops show only when it ran.
-const ROS_BRIDGE: &str = "ros-bridge";
 
 /// Merges the processes' stats into a report, with the joint states each
 /// feed instance published as the launcher saw them (`witnessed`, one per
@@ -232,7 +228,7 @@ pub fn build(
     children: Vec<ChildReport>,
     run: serde_json::Value,
 ) -> (Report, BTreeMap<String, Latency>) {
-    let of = |name: &str| stats.iter().find(|s| s.process == name);
+    let of = |process: Process| stats.iter().find(|s| s.process == process);
     let mut histograms = BTreeMap::new();
     for (name, process) in HOPS {
         let mut merged = Latency::default();
@@ -246,8 +242,8 @@ pub fn build(
         .map(|(k, v)| (k.clone(), v.summary()))
         .collect();
 
-    let published = of("tracker-feed").map_or(0, |s| s.published);
-    let consumed = of("registration")
+    let published = of(Process::TrackerFeed).map_or(0, |s| s.published);
+    let consumed = of(Process::Registration)
         .and_then(|s| s.consumed.clone())
         .unwrap_or_default();
     let lost_at_end = published.saturating_sub(consumed.total());
@@ -259,22 +255,16 @@ pub fn build(
         lost: consumed.lost + lost_at_end,
         lost_at_end,
     };
-    let poses = of("controller")
+    let poses = of(Process::Controller)
         .and_then(|s| s.consumed.clone())
         .unwrap_or_default();
 
-    let truth: BTreeMap<u32, TargetTruth> = of("tracker-feed")
+    let truth: BTreeMap<u32, TargetTruth> = of(Process::TrackerFeed)
         .and_then(|s| serde_json::from_value(s.extra["truth"].clone()).ok())
         .unwrap_or_default();
-    let encoders = encoder_report(of("tracker-feed"), of("controller"), witnessed);
-    let targets = target_reports(of("controller"), &truth);
-    let cpu_ns_per_sample = stats
-        .iter()
-        .filter_map(|s| {
-            let ns = s.extra["cpu_ns"].as_u64()?;
-            Some((s.process.clone(), ns as f64 / published.max(1) as f64))
-        })
-        .collect();
+    let encoders = encoder_report(of(Process::TrackerFeed), of(Process::Controller), witnessed);
+    let targets = target_reports(of(Process::Controller), &truth);
+    let cpu_ns_per_sample = cpu_per_sample(stats, published);
     let cpu_ns_per_message = cpu_per_message(
         stats,
         &consumed,
@@ -292,17 +282,17 @@ pub fn build(
             children,
             cpu_ns_per_sample,
             cpu_ns_per_message,
-            navigation: of(BRIDGE).map(|s| s.extra["navigation"].clone()),
-            igtl_clients: of(BRIDGE).map(|s| {
+            navigation: of(Process::IgtlBridge).map(|s| s.extra["navigation"].clone()),
+            igtl_clients: of(Process::IgtlBridge).map(|s| {
                 serde_json::json!({
                     "server": s.extra["clients"],
                     "viewers": s.extra["viewer_clients"],
                 })
             }),
-            needle: of("controller").and_then(|c| {
+            needle: of(Process::Controller).and_then(|c| {
                 needle_report::build(
                     &c.extra["needle"],
-                    &of("tracker-feed").map_or(serde_json::Value::Null, |f| {
+                    &of(Process::TrackerFeed).map_or(serde_json::Value::Null, |f| {
                         f.extra["needle_insertions"].clone()
                     }),
                     &truth,
@@ -333,6 +323,21 @@ pub fn needle_line(insertions: &serde_json::Value) -> String {
     )
 }
 
+/// [`Report::cpu_ns_per_sample`]: each process's CPU time over the samples
+/// the feed published.
+fn cpu_per_sample(stats: &[ProcessStats], published: u64) -> BTreeMap<String, f64> {
+    stats
+        .iter()
+        .filter_map(|s| {
+            let ns = s.extra["cpu_ns"].as_u64()?;
+            Some((
+                s.process.name().to_string(),
+                ns as f64 / published.max(1) as f64,
+            ))
+        })
+        .collect()
+}
+
 /// [`Report::cpu_ns_per_message`] from the processes' CPU time and what
 /// each took from its inputs (every sample accounted for but the lost).
 fn cpu_per_message(
@@ -343,7 +348,7 @@ fn cpu_per_message(
     published: u64,
 ) -> BTreeMap<String, f64> {
     let taken = |c: &SampleCounts| c.total() - c.lost;
-    let cpu = |process: &str, key: &str| {
+    let cpu = |process: Process, key: &str| {
         stats
             .iter()
             .find(|s| s.process == process)
@@ -353,22 +358,22 @@ fn cpu_per_message(
     [
         (
             "registration",
-            per(cpu("registration", "cpu_ns"), taken(markers)),
+            per(cpu(Process::Registration, "cpu_ns"), taken(markers)),
         ),
         (
             "controller",
             per(
-                cpu("controller", "cpu_ns"),
+                cpu(Process::Controller, "cpu_ns"),
                 taken(poses) + readings.map_or(0, taken),
             ),
         ),
         (
             "tracker-feed plant",
-            per(cpu("tracker-feed", "cpu_plant_ns"), published),
+            per(cpu(Process::TrackerFeed, "cpu_plant_ns"), published),
         ),
         (
             "tracker-feed publishing",
-            per(cpu("tracker-feed", "cpu_publishing_ns"), published),
+            per(cpu(Process::TrackerFeed, "cpu_publishing_ns"), published),
         ),
     ]
     .into_iter()
@@ -536,11 +541,9 @@ impl Report {
         }
         out.push_str("\nhop                       count      p50 µs    p90 µs    p99 µs  p99.9 µs    max µs\n");
         for (name, process) in HOPS {
-            if let Some(l) = self
-                .latency
-                .get(name)
-                .filter(|l| l.count > 0 || (process != BRIDGE && process != ROS_BRIDGE))
-            {
+            if let Some(l) = self.latency.get(name).filter(|l| {
+                l.count > 0 || !matches!(process, Process::IgtlBridge | Process::RosBridge)
+            }) {
                 out.push_str(&format!(
                     "{name:<22} {:>8}  {:>10} {:>9} {:>9} {:>9} {:>9}\n",
                     l.count,
@@ -593,7 +596,7 @@ impl Report {
 pub fn run_lines(
     restarts: &[Restart],
     account: &AuditSummary,
-    memory: &BTreeMap<&str, Memory>,
+    memory: &BTreeMap<Process, Memory>,
     warmup_s: f64,
 ) -> String {
     let mut out = String::new();
@@ -683,7 +686,7 @@ mod tests {
 
     #[test]
     fn report_merges_hops_targets_and_accounting() {
-        let mut feed = ProcessStats::new("tracker-feed");
+        let mut feed = ProcessStats::new(Process::TrackerFeed);
         feed.published = 100;
         let mut l = Latency::default();
         l.record(50_000);
@@ -693,7 +696,7 @@ mod tests {
             "joint_states_published": 50,
             "cpu_ns": 1_000_000,
         });
-        let mut reg = ProcessStats::new("registration");
+        let mut reg = ProcessStats::new(Process::Registration);
         let mut c = SampleCounts {
             processed: 90,
             superseded: 3,
@@ -702,7 +705,7 @@ mod tests {
         };
         c.reject("fre_too_high");
         reg.consumed = Some(c);
-        let mut ctl = ProcessStats::new("controller");
+        let mut ctl = ProcessStats::new(Process::Controller);
         ctl.extra = serde_json::json!({
             "joint_states": { "processed": 40, "superseded": 0, "rejected": { "too_old": 2 }, "lost": 1 },
             "joint_states_seqs": [{ "first": 3, "last": 45 }],

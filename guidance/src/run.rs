@@ -2,6 +2,7 @@
 //! supervisor, the watch, the stop in pipeline order, the report, and the
 //! clean-up of every resource of the run's prefix.
 
+use shared_types::process::Process;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
@@ -296,13 +297,7 @@ const DEFAULT_DURATION_S: f64 = 120.0;
 
 /// Pipeline order: each consumer is stopped after its source, so it drains
 /// what the source sent.
-const STOP_ORDER: [&str; 5] = [
-    "tracker-feed",
-    "registration",
-    "controller",
-    "igtl-bridge",
-    "ros-bridge",
-];
+const STOP_ORDER: [Process; 5] = Process::GUIDANCE;
 
 /// `guidance run`. Whatever happens, every child is stopped and every
 /// resource of the run's prefix is removed before this returns.
@@ -783,7 +778,7 @@ fn supervise(
 
     let account = audit.finish();
     let stats = children_stats(&children);
-    let extra_of = |process: &str, key: &str| {
+    let extra_of = |process: Process, key: &str| {
         stats
             .iter()
             .find(|s| s.process == process)
@@ -825,18 +820,18 @@ fn supervise(
             "warmup_s": args.warmup_s,
             "audit": account,
             "calibration_errors_vs_truth": calibrated.errors_vs_truth,
-            "holds": extra_of("controller", "holds"),
+            "holds": extra_of(Process::Controller, "holds"),
             // Each hold as the plant lived it: its speed, v²/2a, the motors'
             // and joints' travel after it and the most they came back.
-            "stops": extra_of("tracker-feed", "stops"),
+            "stops": extra_of(Process::TrackerFeed, "stops"),
             // Every drive fault the controller detected, and the one still
             // latched at the end.
-            "drive_faults": extra_of("controller", "faults"),
-            "drive_fault_at_exit": extra_of("controller", "fault_at_exit"),
-            "faults_struck": extra_of("tracker-feed", "faults"),
+            "drive_faults": extra_of(Process::Controller, "faults"),
+            "drive_fault_at_exit": extra_of(Process::Controller, "fault_at_exit"),
+            "faults_struck": extra_of(Process::TrackerFeed, "faults"),
             // With `[needle]`: each insertion into tissue, its curvature,
             // depth, deflection and sweep.
-            "needle_insertions": extra_of("tracker-feed", "needle_insertions"),
+            "needle_insertions": extra_of(Process::TrackerFeed, "needle_insertions"),
         }),
     );
     complete_from_the_streams(&mut report, &watched, &audit, &account);
@@ -993,11 +988,11 @@ fn start_children(
         ]
     };
     children.spawn(
-        "registration",
+        Process::Registration,
         [run_with_calibration(), flags.config.clone()].concat(),
     )?;
     children.spawn(
-        "controller",
+        Process::Controller,
         [
             run_with_calibration(),
             flags.targets.clone(),
@@ -1090,7 +1085,7 @@ fn start_bridge(
         bridge_args.extend(["--header-version".into(), v.to_string()]);
     }
     bridge_args.extend(flags.config.clone());
-    children.spawn("igtl-bridge", bridge_args)?;
+    children.spawn(Process::IgtlBridge, bridge_args)?;
     let mut listening = 0;
     children.wait_until(
         &format!("igtl-bridge listening on port {port}"),
@@ -1187,7 +1182,7 @@ fn stop_children(
             // controller) or stopping was asked of everyone (Ctrl-C reaches
             // the whole process group).
             let expected = e.was_running
-                || (e.status.success() && (e.name == "controller" || watched.interrupted));
+                || (e.status.success() && (e.name == Process::Controller || watched.interrupted));
             let clean = expected && (e.status.success() || e.status.code().is_none());
             ChildReport {
                 process: e.name.to_string(),
@@ -1274,11 +1269,11 @@ fn print_tables(text: &str) -> Result<()> {
 
 /// What the watch saw.
 struct Watched {
-    died: Option<(&'static str, std::process::ExitStatus)>,
+    died: Option<(Process, std::process::ExitStatus)>,
     interrupted: bool,
     duration_s: f64,
     target_events: Vec<TargetEvent>,
-    memory: BTreeMap<&'static str, Memory>,
+    memory: BTreeMap<Process, Memory>,
 }
 
 /// Watches the run until the controller is done, the duration passes, a
@@ -1325,7 +1320,7 @@ struct Watch {
     last_draw: Instant,
     watched: Watched,
     /// The audit's entry of each death not yet restarted, by process.
-    open_deaths: BTreeMap<&'static str, usize>,
+    open_deaths: BTreeMap<Process, usize>,
     last_memory_reading: Instant,
     restart_delay: Duration,
 }
@@ -1394,7 +1389,7 @@ impl Watch {
             return false;
         };
         let status = c.poll().expect("ended");
-        if c.name == "controller" && status.success() {
+        if c.name == Process::Controller && status.success() {
             return true;
         }
         if c.restarts >= args.restart_limit {
@@ -1439,7 +1434,7 @@ impl Watch {
             return Ok(());
         };
         let cleaned = node.try_cleanup_dead_nodes();
-        let extra = if name == "controller" {
+        let extra = if name == Process::Controller {
             vec![
                 "--skip-targets".to_string(),
                 self.watched.target_events.len().to_string(),
@@ -1448,10 +1443,10 @@ impl Watch {
             Vec::new()
         };
         let restarts = children.restart(name, &extra)?;
-        if let Some(m) = self.watched.memory.get_mut(name) {
+        if let Some(m) = self.watched.memory.get_mut(&name) {
             m.restarted();
         }
-        if let Some(i) = self.open_deaths.remove(name) {
+        if let Some(i) = self.open_deaths.remove(&name) {
             audit.restarted(i, self.start.elapsed().as_secs_f64(), cleaned.cleanups);
         }
         self.bar.suspend(|| {
@@ -1475,7 +1470,7 @@ impl Watch {
             .iter()
             .filter(|c| c.down.is_none())
             .map(|c| (c.name, c.pid()));
-        for (name, pid) in running.chain([("guidance", std::process::id())]) {
+        for (name, pid) in running.chain([(Process::Guidance, std::process::id())]) {
             if let Some(kib) = guidance::audit::rss_kib(pid) {
                 self.watched
                     .memory

@@ -11,6 +11,7 @@
 //!   the kernel for SIGTERM when the launcher dies, so not even a launcher
 //!   killed with SIGKILL leaves children behind.
 
+use shared_types::process::Process;
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -120,9 +121,9 @@ impl Binaries {
         }
     }
 
-    /// The path of binary `name`, which must exist.
-    pub fn path(&self, name: &str) -> Result<PathBuf, SupervisorError> {
-        let path = self.dir.join(name);
+    /// The path of `process`'s binary, which must exist.
+    pub fn path(&self, process: Process) -> Result<PathBuf, SupervisorError> {
+        let path = self.dir.join(process.name());
         if path.exists() {
             Ok(path)
         } else {
@@ -132,7 +133,7 @@ impl Binaries {
 
     /// Runs `name` with `args` to its end (a set-up step): its stdout, or
     /// its stderr in the error.
-    pub fn run_to_end(&self, name: &str, args: &[String]) -> Result<Vec<u8>, SupervisorError> {
+    pub fn run_to_end(&self, name: Process, args: &[String]) -> Result<Vec<u8>, SupervisorError> {
         let out = Command::new(self.path(name)?)
             .args(args)
             .stdin(Stdio::null())
@@ -181,8 +182,8 @@ pub struct Down {
 /// One child process of the run.
 #[derive(Debug)]
 pub struct Child {
-    /// Its binary's name (`registration`, …).
-    pub name: &'static str,
+    /// Which process (its binary's name).
+    pub name: Process,
     process: std::process::Child,
     status: Option<ExitStatus>,
     /// Its stats file (`--stats`).
@@ -255,7 +256,7 @@ fn killed() -> ExitStatus {
 #[derive(Debug, Clone)]
 pub struct Ended {
     /// Which.
-    pub name: &'static str,
+    pub name: Process,
     /// How.
     pub status: ExitStatus,
     /// Whether it was still running when the stop began (not dead already).
@@ -298,18 +299,14 @@ impl Supervisor {
     }
 
     /// How `name` waits for input in this run.
-    pub fn wait_of(&self, name: &str) -> WaitMode {
-        self.placement.wait_of(name, self.cores, self.wait)
+    pub fn wait_of(&self, name: Process) -> WaitMode {
+        self.placement.wait_of(name.name(), self.cores, self.wait)
     }
 
     /// Starts `name` with `args` and the run's `--prefix`, `--wait`,
     /// `--stats` and placement (`--cpu`, `--fifo-priority`); its stderr goes
     /// to `<dir>/<name>.log`.
-    pub fn spawn(
-        &mut self,
-        name: &'static str,
-        mut args: Vec<String>,
-    ) -> Result<(), SupervisorError> {
+    pub fn spawn(&mut self, name: Process, mut args: Vec<String>) -> Result<(), SupervisorError> {
         let stats = self.dir.join(format!("{name}.stats.json"));
         let log = self.dir.join(format!("{name}.log"));
         let wait = self.wait_of(name);
@@ -321,7 +318,7 @@ impl Supervisor {
             "--stats".into(),
             stats.display().to_string(),
         ]);
-        let placed = self.placement.of(name, self.cores, wait);
+        let placed = self.placement.of(name.name(), self.cores, wait);
         if let Some(cpu) = placed.cpu {
             args.extend(["--cpu".into(), cpu.to_string()]);
         }
@@ -344,7 +341,7 @@ impl Supervisor {
 
     fn start(
         &self,
-        name: &str,
+        name: Process,
         args: &[String],
         log: &Path,
         append: bool,
@@ -378,12 +375,12 @@ impl Supervisor {
     }
 
     /// The child called `name`.
-    pub fn child(&self, name: &str) -> Option<&Child> {
+    pub fn child(&self, name: Process) -> Option<&Child> {
         self.children.iter().find(|c| c.name == name)
     }
 
     /// The child called `name`, to change.
-    pub fn child_mut(&mut self, name: &str) -> Option<&mut Child> {
+    pub fn child_mut(&mut self, name: Process) -> Option<&mut Child> {
         self.children.iter_mut().find(|c| c.name == name)
     }
 
@@ -450,7 +447,7 @@ impl Supervisor {
     }
 
     /// A child that has been down for at least `delay` at `now_s` into the run.
-    pub fn due_for_restart(&mut self, now_s: f64, delay: Duration) -> Option<&'static str> {
+    pub fn due_for_restart(&mut self, now_s: f64, delay: Duration) -> Option<Process> {
         self.children
             .iter()
             .find(|c| {
@@ -461,7 +458,7 @@ impl Supervisor {
     }
 
     /// Starts `name` again with its arguments and `extra`, its log continued.
-    pub fn restart(&mut self, name: &str, extra: &[String]) -> Result<u32, SupervisorError> {
+    pub fn restart(&mut self, name: Process, extra: &[String]) -> Result<u32, SupervisorError> {
         let Some(i) = self.children.iter().position(|c| c.name == name) else {
             return Err(SupervisorError::Spawn {
                 process: name.to_string(),
@@ -484,7 +481,7 @@ impl Supervisor {
     /// `meanwhile` runs every 5 ms while one stops.
     pub fn stop_in_order(
         &mut self,
-        order: &[&str],
+        order: &[Process],
         grace: Duration,
         mut meanwhile: impl FnMut(),
     ) -> Vec<Ended> {
@@ -552,10 +549,10 @@ mod tests {
     #[test]
     fn a_child_that_ends_during_start_up_ends_it_with_its_name_status_and_words() {
         let bins = scripts(&[
-            ("patient", "exec sleep 60"),
+            ("tracker-feed", "exec sleep 60"),
             (
-                "refuser",
-                "echo 'refuser: error: targets.csv:2: column id: T0 is not a whole number' >&2; exit 1",
+                "registration",
+                "echo 'registration: error: targets.csv:2: column id: T0 is not a whole number' >&2; exit 1",
             ),
         ]);
         let run = tempfile::tempdir().expect("temp dir");
@@ -566,9 +563,9 @@ mod tests {
             WaitChoice::Block,
             Placement::None,
         );
-        s.spawn("patient", vec![]).expect("spawn");
-        s.spawn("refuser", vec![]).expect("spawn");
-        let patient = s.child("patient").expect("patient").pid();
+        s.spawn(Process::TrackerFeed, vec![]).expect("spawn");
+        s.spawn(Process::Registration, vec![]).expect("spawn");
+        let patient = s.child(Process::TrackerFeed).expect("patient").pid();
         let err = s
             .wait_until(
                 "wait for nothing",
@@ -576,18 +573,18 @@ mod tests {
                 || false,
                 || Ok(false),
             )
-            .expect_err("the refuser ends the start-up");
+            .expect_err("registration ends the start-up");
         let text = err.to_string();
         assert!(
-            text.starts_with("refuser ended during start-up (exit 1)"),
+            text.starts_with("registration ended during start-up (exit 1)"),
             "{text}"
         );
         assert!(
-            text.contains("refuser: error: targets.csv:2: column id"),
+            text.contains("registration: error: targets.csv:2: column id"),
             "{text}"
         );
         assert_eq!(
-            text.matches("refuser: error").count(),
+            text.matches("registration: error").count(),
             1,
             "the prefix once: {text}"
         );
@@ -598,7 +595,7 @@ mod tests {
 
     #[test]
     fn a_restarted_child_runs_with_its_arguments_and_the_extra_ones() {
-        let bins = scripts(&[("echoer", "echo \"$@\" >&2; exit 3")]);
+        let bins = scripts(&[("controller", "echo \"$@\" >&2; exit 3")]);
         let run = tempfile::tempdir().expect("temp dir");
         let mut s = Supervisor::new(
             Binaries::in_dir(bins.path()),
@@ -607,7 +604,8 @@ mod tests {
             WaitChoice::Spin,
             Placement::None,
         );
-        s.spawn("echoer", vec!["run".into()]).expect("spawn");
+        s.spawn(Process::Controller, vec!["run".into()])
+            .expect("spawn");
         let status = loop {
             if let Some(c) = s.newly_ended() {
                 break c.poll().expect("ended");
@@ -615,18 +613,18 @@ mod tests {
             std::thread::sleep(Duration::from_millis(5));
         };
         assert_eq!(describe(&status), "exit 3");
-        s.child_mut("echoer").expect("child").down = Some(Down { at_s: 0.0, status });
+        s.child_mut(Process::Controller).expect("child").down = Some(Down { at_s: 0.0, status });
         assert_eq!(s.due_for_restart(0.1, Duration::from_millis(500)), None);
         assert_eq!(
             s.due_for_restart(0.6, Duration::from_millis(500)),
-            Some("echoer")
+            Some(Process::Controller)
         );
         assert_eq!(
-            s.restart("echoer", &["--skip-targets".into(), "2".into()])
+            s.restart(Process::Controller, &["--skip-targets".into(), "2".into()])
                 .expect("restart"),
             1
         );
-        let c = s.child_mut("echoer").expect("child");
+        let c = s.child_mut(Process::Controller).expect("child");
         let status = loop {
             if let Some(status) = c.poll() {
                 break status;
@@ -636,7 +634,11 @@ mod tests {
         assert_eq!(describe(&status), "exit 3");
         let log = std::fs::read_to_string(&c.log).expect("log");
         let lines: Vec<&str> = log.lines().collect();
-        let stats = run.path().join("echoer.stats.json").display().to_string();
+        let stats = run
+            .path()
+            .join("controller.stats.json")
+            .display()
+            .to_string();
         assert_eq!(
             lines,
             [
@@ -650,7 +652,7 @@ mod tests {
     fn a_missing_binary_is_named() {
         let bins = tempfile::tempdir().expect("temp dir");
         let err = Binaries::in_dir(bins.path())
-            .run_to_end("registration", &[])
+            .run_to_end(Process::Registration, &[])
             .expect_err("missing");
         assert!(
             err.to_string()

@@ -6,6 +6,7 @@
 mod navigation;
 mod server;
 
+use shared_types::process::Process;
 use std::collections::BTreeMap;
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::path::PathBuf;
@@ -569,7 +570,7 @@ impl Relay {
         if let Some((viewers, _)) = self.viewers.as_mut() {
             viewers.close_all();
         }
-        let mut stats = ProcessStats::new("igtl-bridge");
+        let mut stats = ProcessStats::new(Process::IgtlBridge);
         stats.published = self.sent_by_device.values().sum();
         stats.consumed = Some(self.bridge.pose_counts.clone());
         stats.set_hop(hop::POSE_TO_IGTL, &self.pose_to_igtl);

@@ -6,6 +6,7 @@
 //! transport and reads the monotonic clock for its stamps. Per sample it
 //! does one thing, [`Registrar::register`] on the freshest sample drained.
 
+use shared_types::process::Process;
 use std::time::Duration;
 
 use shared_types::clock::{monotonic_ns, thread_cpu_ns};
@@ -85,7 +86,7 @@ pub fn run(
     settings: Settings,
     notice: &mut impl FnMut(Notice),
 ) -> Result<ProcessStats, LinkError> {
-    let mut stats = ProcessStats::new("registration");
+    let mut stats = ProcessStats::new(Process::Registration);
     let mut counts = SampleCounts::default();
     let mut seq = SequenceTracker::default();
     let mut latency = Latency::default();

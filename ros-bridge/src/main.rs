@@ -7,6 +7,7 @@ mod dds;
 mod drives;
 mod record;
 
+use shared_types::process::Process;
 use std::net::{IpAddr, Ipv4Addr};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -567,7 +568,7 @@ impl Relay {
 
     fn finish(mut self, drives: Option<&drives::DrivesEnd>) -> ProcessStats {
         self.view.finish();
-        let mut stats = ProcessStats::new("ros-bridge");
+        let mut stats = ProcessStats::new(Process::RosBridge);
         let mut topics = self.graph.published_by_topic();
         if let Some(d) = drives {
             topics.insert(d.command_topic.0.clone(), d.command_topic.1);

@@ -5,7 +5,7 @@
 //! ([`clock`]) stamps them, so a hop's latency is a subtraction; the stale rule
 //! ([`staleness`]) is how every consumer decides a stream has stopped; and the
 //! latency and accounting figures ([`stats`]) are what every process reports
-//! at exit and the launcher adds up.
+//! at exit and the launcher adds up, each process named by [`process`].
 //!
 //! It is the ground floor and depends on no crate of the workspace. File
 //! formats are `formats`, the transport (iceoryx2 services, the seam, waits,
@@ -13,6 +13,7 @@
 #![deny(missing_docs)]
 
 pub mod clock;
+pub mod process;
 pub mod staleness;
 pub mod stats;
 pub mod wire;

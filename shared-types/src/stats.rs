@@ -10,6 +10,7 @@ use std::collections::BTreeMap;
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 
+use crate::process::Process;
 use crate::wire::PoseStatus;
 
 /// Largest latency a histogram holds (ns); larger values are clamped to it.
@@ -393,10 +394,10 @@ impl RefusalWatch {
 }
 
 /// What a process reports at exit.
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ProcessStats {
-    /// `tracker-feed`, `registration` or `controller`.
-    pub process: String,
+    /// Which process.
+    pub process: Process,
     /// Samples it published.
     pub published: u64,
     /// What became of the samples it consumed (its input service).
@@ -411,10 +412,13 @@ pub struct ProcessStats {
 
 impl ProcessStats {
     /// Stats of `process` with no figures yet.
-    pub fn new(process: &str) -> Self {
+    pub fn new(process: Process) -> Self {
         Self {
-            process: process.to_string(),
-            ..Self::default()
+            process,
+            published: 0,
+            consumed: None,
+            hops: BTreeMap::new(),
+            extra: serde_json::Value::Null,
         }
     }
 

@@ -1,6 +1,7 @@
 //! `tracker-feed igtl`: an OpenIGTLink client of a tracker server, feeding
 //! the markers service. Socket in, frames by `igtl_frames`, samples out.
 
+use shared_types::process::Process;
 use std::collections::BTreeMap;
 use std::io::{ErrorKind, Read};
 use std::net::{SocketAddr, TcpStream, ToSocketAddrs};
@@ -180,7 +181,7 @@ impl Client {
             markers,
             assembler: FrameAssembler::new(args.markers.clone(), args.tip.clone()),
             connections: Connections::default(),
-            stats: ProcessStats::new("tracker-feed"),
+            stats: ProcessStats::new(Process::TrackerFeed),
             frames: Vec::new(),
             buffer: vec![0u8; 16 * 1024],
             backoff: Duration::from_millis(100),

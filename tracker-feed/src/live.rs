@@ -1,5 +1,6 @@
 //! The live subcommands: node → services → ports → loop.
 
+use shared_types::process::Process;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -383,7 +384,7 @@ impl Recorder<'_> {
         } else if let (Some(f), Some(n)) = (self.file, args.markers) {
             FeedWriter::new(f, FeedLayout::new(n)?.with_tip().with_joints())?.finish()?;
         }
-        let mut stats = ProcessStats::new("tracker-feed-recorder");
+        let mut stats = ProcessStats::new(Process::TrackerFeedRecorder);
         stats.consumed = Some(self.counts.clone());
         if let Some((_, writer)) = self.joint_states {
             writer.finish()?;

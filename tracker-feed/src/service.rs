@@ -12,6 +12,7 @@
 //! every sample queued behind it.
 
 use shared_types::clock::{monotonic_ns, precise_sleeps, sleep_until_ns, thread_cpu_ns};
+use shared_types::process::Process;
 use shared_types::stats::{Latency, ProcessStats};
 use shared_types::wire::{JointState, MarkerSample};
 use transport::link::{LinkError, Sink};
@@ -73,7 +74,7 @@ pub fn publish_paced<T: Stamped>(
     stop: impl Fn() -> bool,
 ) -> Result<ProcessStats, LinkError> {
     precise_sleeps();
-    let mut stats = ProcessStats::new("tracker-feed");
+    let mut stats = ProcessStats::new(Process::TrackerFeed);
     let mut lateness = Latency::default();
     let cpu_start = thread_cpu_ns();
     let (mut first, mut last) = (None, 0u64);

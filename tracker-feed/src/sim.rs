@@ -4,6 +4,7 @@
 //! delivery its latency later (the pure schedule is [`TrackerTiming`]);
 //! another applies setpoints the moment they arrive.
 
+use shared_types::process::Process;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -485,7 +486,7 @@ impl PlantClock {
             s.start_ns = start;
         }
         Ok(Self {
-            stats: ProcessStats::new("tracker-feed"),
+            stats: ProcessStats::new(Process::TrackerFeed),
             lateness: Latency::default(),
             card: Scorecard::new(config.servo.on_target_mm),
             holds: HoldWatch::default(),

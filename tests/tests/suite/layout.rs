@@ -316,7 +316,7 @@ fn the_launcher_its_processes_and_the_tests_build_each_crate_once() {
     // What the launcher then builds (guidance::build_binaries).
     let mut processes_args = vec!["-e", "normal"];
     for p in guidance::PROCESS_PACKAGES {
-        processes_args.extend(["-p", p]);
+        processes_args.extend(["-p", p.name()]);
     }
     let processes = resolved_features(&processes_args);
     // What `cargo test --workspace` builds, dev-dependencies included.
