@@ -332,9 +332,19 @@ class Stop:
         self.moved_before = 0.0
         self.moved_after_rest = 0.0
         self.last_motor, self.still_since, self.settled_at = None, None, None
+        self.file_seen_at = None
 
-    def step(self, now, motor):
-        if self.state is None and self.file and os.path.exists(self.file):
+    def step(self, now, motor, loop_read_at):
+        # Once the file is there, and the loop reads the drives since
+        # (`loop_read_at`: when its /diagnostics last counted our joint
+        # states; the robot outlives the loop's runs) and its bridge reads
+        # both topics (DDS has matched it): sent before, a target or a STOP
+        # would reach nobody.
+        if self.file_seen_at is None and self.file and os.path.exists(self.file):
+            self.file_seen_at = now
+        read = loop_read_at is not None and self.file_seen_at is not None and loop_read_at > self.file_seen_at
+        heard = self.position.get_matched_subscriptions() and self.command.get_matched_subscriptions()
+        if self.state is None and read and heard:
             x, y, z = (float(v) for v in tip_scanner(*self.joints) * 1e-3)
             self.position.write(pose_stamped("scanner", (x, y, z)))
             self.state, self.motor0 = "sent", motor.copy()
@@ -526,6 +536,8 @@ def main():
     states = DataWriter(dp, states_topic, qos=RELIABLE)
     interfaces = DataWriter(dp, Topic(dp, "rt/dynamic_joint_states", DynamicJointState), qos=RELIABLE)
     told_stale = []  # what /diagnostics said of the drives while stale
+    loop_read_at = None  # when /diagnostics last counted joint states of ours
+    restart_seen_at = None  # when the restart's file was first seen
     if spec.get("bind_all", False):
         # Another host's tracker: on this network's link, not its loopback.
         link = next(name for _, name in socket.if_nameindex() if name != "lo")
@@ -640,8 +652,13 @@ def main():
                     # /end_effector_pose against the truth, then (mm).
                     "shown_off_mm": float(np.linalg.norm(shown_tip - tip)) if shown_tip is not None else None,
                 }
-        stop.step(now, driver.motor)
-        if restart.due():
+        stop.step(now, driver.motor, loop_read_at)
+        # Once the loop reads the drives since the file came (its
+        # /diagnostics count our joint states): a restart before would be
+        # no restart of a driver it knew.
+        if restart_seen_at is None and restart.due():
+            restart_seen_at = now
+        if restart.due() and loop_read_at is not None and loop_read_at > restart_seen_at:
             # A new process's writer in the old one's place (dropped with
             # its last reference, as a process's goes with it).
             states = DataWriter(dp, states_topic, qos=RELIABLE)
@@ -653,6 +670,15 @@ def main():
                 told_stale.extend(
                     s.message for s in array.status if s.name == "needle_bridge: drives" and s.level == 3
                 )
+                # The loop reads the drives: its /diagnostics count joint
+                # states of ours it processed.
+                if any(
+                    v.key == "joint_states processed" and int(v.value) > 0
+                    for s in array.status
+                    if s.name == "needle_bridge: accounting"
+                    for v in s.values
+                ):
+                    loop_read_at = now
         time.sleep(0.002)
     server.stop()
     print(json.dumps({

@@ -429,7 +429,7 @@ fn served_on_the_robot(
     command.arg(duration_s.to_string());
     let mut run = Proc::spawn(command, &s, "guidance");
     run.wait_for_file(&s.join("run/ros-ready"), Duration::from_secs(120));
-    std::thread::sleep(Duration::from_secs(2));
+    // The robot acts on it once DDS has matched the loop's bridge.
     std::fs::write(trigger, "").unwrap();
     run.wait_ok(Duration::from_secs(120));
     integration_tests::assert_no_leftovers(&prefix);
