@@ -48,11 +48,20 @@ pub trait Drive {
     type Error: std::error::Error + Send + Sync + 'static;
 
     /// Switches the drives on (after EMERGENCY, at a `DrivesOn` setpoint).
-    fn activate(&mut self, now_ns: u64) -> Result<(), Self::Error>;
+    /// By default nothing to do: a drive with no power stage of its own to
+    /// switch is on while it is held.
+    fn activate(&mut self, now_ns: u64) -> Result<(), Self::Error> {
+        let _ = now_ns;
+        Ok(())
+    }
 
     /// Switches the drives off: the motors stop where they are (not where
-    /// the last command or a late reading says), and take no command.
-    fn deactivate(&mut self, now_ns: u64) -> Result<(), Self::Error>;
+    /// the last command or a late reading says), and take no command. By
+    /// default a hold where they are: the host writes nothing more until a
+    /// `DrivesOn`.
+    fn deactivate(&mut self, now_ns: u64) -> Result<(), Self::Error> {
+        self.hold(now_ns)
+    }
 
     /// Holds the motors where they are, the drives still on.
     fn hold(&mut self, now_ns: u64) -> Result<(), Self::Error>;

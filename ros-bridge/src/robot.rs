@@ -318,14 +318,6 @@ fn present(before: Option<(u64, [f64; 3])>, last: (u64, [f64; 3]), now_ns: u64) 
 impl Drive for Ros2ControlDrive {
     type Error = std::convert::Infallible;
 
-    fn activate(&mut self, _now_ns: u64) -> Result<(), Self::Error> {
-        Ok(())
-    }
-
-    fn deactivate(&mut self, now_ns: u64) -> Result<(), Self::Error> {
-        self.hold(now_ns)
-    }
-
     fn hold(&mut self, _now_ns: u64) -> Result<(), Self::Error> {
         if let Some(here) = self.link.last_joints {
             self.send(&here);

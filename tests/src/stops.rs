@@ -292,14 +292,6 @@ struct SimDrives(Drives);
 impl Drive for SimDrives {
     type Error = std::convert::Infallible;
 
-    fn activate(&mut self, _now_ns: u64) -> Result<(), Self::Error> {
-        Ok(())
-    }
-
-    fn deactivate(&mut self, now_ns: u64) -> Result<(), Self::Error> {
-        self.hold(now_ns)
-    }
-
     fn hold(&mut self, _now_ns: u64) -> Result<(), Self::Error> {
         let m = self.0.motors();
         self.0.command(&Joints {

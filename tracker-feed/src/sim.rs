@@ -193,14 +193,6 @@ impl PlantDrive<'_> {
 impl drive_host::Drive for PlantDrive<'_> {
     type Error = PlantPoisoned;
 
-    fn activate(&mut self, _now_ns: u64) -> Result<(), PlantPoisoned> {
-        Ok(())
-    }
-
-    fn deactivate(&mut self, now_ns: u64) -> Result<(), PlantPoisoned> {
-        self.hold(now_ns)
-    }
-
     fn hold(&mut self, now_ns: u64) -> Result<(), PlantPoisoned> {
         let motors = self.at(now_ns)?.sim.drives().motors();
         self.command(motors, now_ns)

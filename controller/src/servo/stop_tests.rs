@@ -345,6 +345,41 @@ fn an_insert_only_target_moves_the_insertion_alone_and_holds_the_rest_where_it_f
     );
 }
 
+/// A STOP's translation `travel` (mm) from `speed` (mm/s) within its
+/// `braking` distance plus 0.1 mm.
+fn assert_braked_within(travel: f64, speed: f64, braking: f64) {
+    assert!(
+        travel <= braking + 0.1,
+        "translation went {travel:.3} mm on after the STOP at {speed:.1} mm/s, \
+         braking {braking:.3}"
+    );
+}
+
+/// The default robot's controller with `servo`, its target [`far`], on a
+/// drive of 20 ms lag at rest at the ideal robot's start.
+fn lagging_toward_far(servo: ServoConfig) -> (Controller, LaggingDrive) {
+    let config = RobotConfig::default();
+    let mut controller = Controller::new(config.robot().unwrap(), servo, Options::default(), []);
+    let start = joint_array(&Joints {
+        translation_mm: 10.0,
+        rotation_rad: 0.0,
+        insertion_mm: 40.0,
+    });
+    let robot_mm = controller.robot.tip(&far());
+    controller.replace_targets(TargetSpec {
+        id: 1,
+        robot_mm,
+        scanner_mm: robot_mm,
+    });
+    let drive = LaggingDrive {
+        lag_s: 0.02,
+        motor: start,
+        speed: [0.0; 3],
+        command: start,
+    };
+    (controller, drive)
+}
+
 /// A first-order drive behind its command, `lag_s` its time constant,
 /// stepped a ms at a time with tracking at 100 Hz.
 struct LaggingDrive {
@@ -384,29 +419,7 @@ fn a_stop_after_a_gap_in_the_readings_brakes_from_the_motor_not_from_its_command
     // before the STOP (a driver, or the plant, late): the command leads the
     // motor by about 2 mm at speed.
     let config = RobotConfig::default();
-    let mut controller = Controller::new(
-        config.robot().unwrap(),
-        config.servo,
-        Options::default(),
-        [],
-    );
-    let start = joint_array(&Joints {
-        translation_mm: 10.0,
-        rotation_rad: 0.0,
-        insertion_mm: 40.0,
-    });
-    let mut drive = LaggingDrive {
-        lag_s: 0.02,
-        motor: start,
-        speed: [0.0; 3],
-        command: start,
-    };
-    let robot_mm = controller.robot.tip(&far());
-    controller.replace_targets(TargetSpec {
-        id: 1,
-        robot_mm,
-        scanner_mm: robot_mm,
-    });
+    let (mut controller, mut drive) = lagging_toward_far(config.servo);
     let mut now = 0;
     while drive.speed[0] < 80.0 {
         now += MS;
@@ -434,12 +447,7 @@ fn a_stop_after_a_gap_in_the_readings_brakes_from_the_motor_not_from_its_command
         drive.tick(&mut controller, now, true);
         furthest = furthest.max(drive.motor[0]);
     }
-    let travel = furthest - at_stop;
-    assert!(
-        travel <= braking + 0.1,
-        "translation went {travel:.3} mm on after the STOP at {speed_at_stop:.1} mm/s, \
-         braking {braking:.3}"
-    );
+    assert_braked_within(furthest - at_stop, speed_at_stop, braking);
 }
 
 #[test]
@@ -610,24 +618,7 @@ fn a_reading_stamped_early_does_not_send_a_stop_past_where_the_motor_can_stop() 
         max_decel_deg_s2: 400.0,
         ..config.servo
     };
-    let mut controller = Controller::new(config.robot().unwrap(), servo, Options::default(), []);
-    let start = joint_array(&Joints {
-        translation_mm: 10.0,
-        rotation_rad: 0.0,
-        insertion_mm: 40.0,
-    });
-    let mut drive = LaggingDrive {
-        lag_s: 0.02,
-        motor: start,
-        speed: [0.0; 3],
-        command: start,
-    };
-    let robot_mm = controller.robot.tip(&far());
-    controller.replace_targets(TargetSpec {
-        id: 1,
-        robot_mm,
-        scanner_mm: robot_mm,
-    });
+    let (mut controller, mut drive) = lagging_toward_far(servo);
     let read = |controller: &mut Controller, drive: &LaggingDrive, now: u64, early_ns: u64| {
         let mut reading =
             shared_types::wire::JointState::new(now / MS, now - early_ns, drive.motor);
@@ -660,10 +651,5 @@ fn a_reading_stamped_early_does_not_send_a_stop_past_where_the_motor_can_stop() 
         }
         furthest = furthest.max(drive.motor[0]);
     }
-    let travel = furthest - at_stop;
-    assert!(
-        travel <= braking + 0.1,
-        "translation went {travel:.3} mm on after the STOP at {speed_at_stop:.1} mm/s, \
-         braking {braking:.3}"
-    );
+    assert_braked_within(furthest - at_stop, speed_at_stop, braking);
 }
