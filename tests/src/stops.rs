@@ -11,13 +11,11 @@
 //! in a burst of readings of the plant at its wake (`PlantClock::run`); the
 //! controller takes the readings, then the navigation's STOP, then the
 //! freshest pose (`controller::service::run`); the plant's setpoint thread
-//! gives what was sent meanwhile to its drive host together, which writes
-//! the newest (`receive_setpoints`), as the plant's does.
+//! applies what was sent meanwhile one after the other (`receive_setpoints`).
 
 use controller::servo::{Controller, Options, TargetSpec, TrackedPose};
 use controller::tracking::Measured;
 use drive_host::stops::{Present, StopRecord, StopWatch, in_degrees, is_hold};
-use drive_host::{Drive, DriveHost, HostConfig};
 use robot_model::{Joints, RobotConfig};
 use shared_types::wire::{JointSetpoint, JointState};
 use tracker_feed::plant::Drives;
@@ -105,14 +103,7 @@ pub fn stop_under_load(
     gaps: &[Gap],
 ) -> StopRun {
     let robot = config.robot().expect("the default robot");
-    // The plant's drives behind the one drive host (no watchdog: nothing
-    // here waits that long).
-    let mut host = DriveHost::new(
-        SimDrives(Drives::new(config.plant)),
-        HostConfig {
-            command_watchdog_ns: None,
-        },
-    );
+    let mut drives = Drives::new(config.plant);
     let mut controller = Controller::new(robot, config.servo, Options::default(), []);
     let tip = robot.tip(&goal);
     controller.replace_targets(TargetSpec {
@@ -138,8 +129,7 @@ pub fn stop_under_load(
     let mut setpoint_seq = 0u64;
     for i in 1..=4000u64 {
         let tick = i * MS;
-        host.drive_mut().0.step(1e-3);
-        let drives = &host.drive().0;
+        drives.step(1e-3);
         let since_stop = moving_since.map(|t| i as i64 - (t / MS + stop_after_ms) as i64);
         let sleeps = |who| gaps.iter().any(|g| g.sleeps(who, since_stop));
         if moving_since.is_some_and(|t| tick == t + stop_after_ms * MS) {
@@ -199,25 +189,27 @@ pub fn stop_under_load(
         }
 
         // The plant's setpoint thread.
-        if !sleeps(Late::Setpoints) && !setpoints.is_empty() {
-            let d = &host.drive().0;
-            let present = Present::seen(
-                in_degrees(d.motors()),
-                in_degrees(d.motor_speed()),
-                Some(joints(d)),
-            );
-            let moves = setpoints.iter().any(|sp| !sp.status().is_some_and(is_hold));
-            if moves && moving_since.is_none() && !stop_sent {
-                moving_since = Some(tick);
-            }
-            let acted = host.take(&setpoints, tick).expect("the simulated drives");
-            setpoints.clear();
-            if let Some(acted) = acted {
-                watch.acted(acted.status(), tick as f64 / 1e9, || present);
+        if !sleeps(Late::Setpoints) {
+            for sp in setpoints.drain(..) {
+                let status = sp.status();
+                watch.acted(status, tick as f64 / 1e9, || {
+                    Present::seen(
+                        in_degrees(drives.motors()),
+                        in_degrees(drives.motor_speed()),
+                        Some(joints(&drives)),
+                    )
+                });
+                if !status.is_some_and(is_hold) && moving_since.is_none() && !stop_sent {
+                    moving_since = Some(tick);
+                }
+                drives.command(&Joints {
+                    translation_mm: sp.joints[0],
+                    rotation_rad: sp.joints[1],
+                    insertion_mm: sp.joints[2],
+                });
             }
         }
-        let drives = &host.drive().0;
-        watch.see(in_degrees(drives.motors()), Some(joints(drives)));
+        watch.see(in_degrees(drives.motors()), Some(joints(&drives)));
         if controller.done() && !stop_sent {
             return StopRun {
                 records: watch.records(),
@@ -283,31 +275,4 @@ pub fn fastest_motor(stop: &serde_json::Value) -> Option<f64> {
             .map(|v| v.as_f64().unwrap().abs())
             .fold(0.0, f64::max),
     )
-}
-
-/// The plant's drives as its drive host drives them: held and off where
-/// their motors are.
-struct SimDrives(Drives);
-
-impl Drive for SimDrives {
-    type Error = std::convert::Infallible;
-
-    fn hold(&mut self, _now_ns: u64) -> Result<(), Self::Error> {
-        let m = self.0.motors();
-        self.0.command(&Joints {
-            translation_mm: m[0],
-            rotation_rad: m[1],
-            insertion_mm: m[2],
-        });
-        Ok(())
-    }
-
-    fn write(&mut self, joints: [f64; 3], _now_ns: u64) -> Result<(), Self::Error> {
-        self.0.command(&Joints {
-            translation_mm: joints[0],
-            rotation_rad: joints[1],
-            insertion_mm: joints[2],
-        });
-        Ok(())
-    }
 }

@@ -231,24 +231,13 @@ fn receive_setpoints(
     let _ = listening.send(());
     let mut side = SetpointSide::default();
     let mut host = drive_host::DriveHost::new(PlantDrive { shared }, host);
-    // What one wake-up drains, taken by the host together (as a driver's
-    // thread takes what came since its last cycle): a STOP that waited
-    // with motion it overtook drops that motion. Kept, so no wake-up
-    // allocates once it has held the most.
-    let mut drained: Vec<JointSetpoint> = Vec::new();
     let cpu_start = thread_cpu_ns();
     while !stop.load(Ordering::Relaxed) {
         if wake.wait(Duration::from_millis(20))? == Wait::Stop {
             break;
         }
-        drained.clear();
         while let Some(sp) = setpoints.try_receive()? {
             if setpoints.take_new_publishers() > 0 {
-                // The old commander's setpoints are taken as its own batch.
-                if !drained.is_empty() {
-                    plant_acted(shared, host.take(&drained, monotonic_ns())?)?;
-                    drained.clear();
-                }
                 eprintln!(
                     "tracker-feed: setpoints from a new publisher (controller restarted): its sequence starts again"
                 );
@@ -260,41 +249,30 @@ fn receive_setpoints(
             if sp.acquired_ns != 0 {
                 side.whole_loop.record_between(sp.acquired_ns, received);
             }
-            drained.push(sp);
-        }
-        if !drained.is_empty() {
-            plant_acted(shared, host.take(&drained, monotonic_ns())?)?;
+            if let Some(acted) = host.take(&[sp], received)? {
+                let mut s = lock(shared)?;
+                let status = acted.status();
+                s.record_stop(status);
+                s.target = Some((
+                    acted.target_id,
+                    nalgebra::Point3::from(acted.target_scanner_mm),
+                ));
+                s.holding = matches!(
+                    status,
+                    Some(
+                        SetpointStatus::Holding
+                            | SetpointStatus::DrivesOff
+                            | SetpointStatus::DrivesOn
+                            | SetpointStatus::Faulted
+                    )
+                );
+            }
         }
         host.watch(monotonic_ns())?;
     }
     side.host = host.counts().clone();
     side.cpu_ns = thread_cpu_ns() - cpu_start;
     Ok(side)
-}
-
-/// The plant's records of the setpoint the drives acted on: its stop
-/// record, the target it names, and whether it holds.
-fn plant_acted(shared: &Mutex<Shared>, acted: Option<JointSetpoint>) -> Result<()> {
-    let Some(acted) = acted else {
-        return Ok(());
-    };
-    let mut s = lock(shared)?;
-    let status = acted.status();
-    s.record_stop(status);
-    s.target = Some((
-        acted.target_id,
-        nalgebra::Point3::from(acted.target_scanner_mm),
-    ));
-    s.holding = matches!(
-        status,
-        Some(
-            SetpointStatus::Holding
-                | SetpointStatus::DrivesOff
-                | SetpointStatus::DrivesOn
-                | SetpointStatus::Faulted
-        )
-    );
-    Ok(())
 }
 
 /// How far the encoders moved while the controller held (mm, °, mm): a

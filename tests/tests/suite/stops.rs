@@ -67,11 +67,8 @@ fn a_stop_anywhere_in_a_motion_brakes_within_v2_over_2a_and_never_comes_back() {
 /// for setpoints that reach the drives late, from its speed as the STOP was
 /// sent (the motor slows on its own while it waits for them, and the hold
 /// takes it to where it could stop from that speed, no further). Setpoints
-/// late from before the STOP reach the drive host with the hold, which
-/// drops the motion they carry (`drive_host`: "a hold drops the motion the
-/// drives never took"); until 2026-12-24 they were carried out after the
-/// STOP (5 mm on, here, and 0.83 mm in a run of the processes beside a
-/// build) and held to nothing coming back only.
+/// late from before the STOP are held to nothing coming back only: the
+/// motion queued by then is carried out after the STOP.
 /// Before the fix, a late feed brought a motor back 3.4 mm, late setpoints
 /// 0.4 mm, and a late controller sent one 40 mm on.
 #[test]
@@ -128,8 +125,12 @@ fn a_stop_on_a_busy_machine_brakes_within_v2_over_2a_and_never_comes_back() {
                             }
                             _ => braking_at_hold[j],
                         };
+                        // Setpoints late from before the STOP carry out the
+                        // motion queued by then after it: not bounded here
+                        // (docs/decisions.md, "A STOP on a busy machine").
+                        let queued_motion = who == Late::Setpoints && from_ms < 0;
                         let excess = r.motor_travel[j] - braking;
-                        if excess > worst_travel.0 {
+                        if excess > worst_travel.0 && !queued_motion {
                             worst_travel = (excess, case());
                         }
                         let joint_back = r.joint_back.expect("the plant knows its joints");
