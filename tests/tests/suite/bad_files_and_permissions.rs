@@ -196,18 +196,17 @@ fn shared_memory_of_a_run_is_the_users_alone() {
         d,
         "feed",
     );
-    // Until the run's services exist: its management segment and at least
-    // five entries of the prefix.
+    std::thread::sleep(Duration::from_millis(1000));
     let mut found = Vec::new();
-    integration_tests::wait_for("the run's shared memory", Duration::from_secs(30), || {
-        found.clear();
-        entries_with(Path::new("/dev/shm"), &prefix, &mut found);
-        entries_with(Path::new("/tmp/iceoryx2"), &prefix, &mut found);
-        found.len() >= 5
-            && found
-                .iter()
-                .any(|p| p.to_string_lossy().ends_with(".global_mgmt"))
-    });
+    entries_with(Path::new("/dev/shm"), &prefix, &mut found);
+    entries_with(Path::new("/tmp/iceoryx2"), &prefix, &mut found);
+    assert!(found.len() >= 5, "{found:?}");
+    assert!(
+        found
+            .iter()
+            .any(|p| p.to_string_lossy().ends_with(".global_mgmt")),
+        "{found:?}"
+    );
     for p in &found {
         let mode = std::fs::symlink_metadata(p).unwrap().permissions().mode();
         assert_eq!(
