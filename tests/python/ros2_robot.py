@@ -200,12 +200,7 @@ class Driver:
         first-order motor's is its distance to its command over its lag."""
         if self.command is None:
             return [0.0, 0.0, 0.0]
-        ours = {}
-        for k in range(3):
-            si = (self.command[k] - self.motor[k]) / MOTOR_LAG_S / self.signs[k]
-            kind = self.kinds[k]
-            ours[kind] = math.degrees(si) if kind == "rotation" else si * 1e3
-        return [ours["translation"], ours["rotation"], ours["insertion"]]
+        return [(c - m) / MOTOR_LAG_S for c, m in zip(self.ours(self.command), self.ours(self.motor))]
 
     def ours(self, driver_values):
         """Driver values (m, rad) in our joints' terms and order
@@ -558,6 +553,10 @@ def main():
     # ros2_control broadcaster stamps its cycle's time, not when they are
     # written (the loop's work between has been 22 ms).
     wall_at_start = time.time_ns()
+
+    def wall_ns(monotonic_s):
+        return wall_at_start + round((monotonic_s - start) * 1e9)
+
     next_publish, next_frame = start, start
     queued = []  # (send_at, acquired_wall_s, markers, tip)
     ended = {}
@@ -593,7 +592,7 @@ def main():
         if now >= next_publish:
             next_publish += publish_period
             if not paused and not faults.silent():
-                wall = wall_at_start + round((now - start) * 1e9)
+                wall = wall_ns(now)
                 names, positions = faults.reading(driver.names, driver.motor)
                 states.write(
                     JointState(
@@ -619,7 +618,7 @@ def main():
         if now >= next_frame:
             next_frame += tracker_period
             markers, tip = frame(driver, rng)
-            queued.append((now + latency, (wall_at_start + round((now - start) * 1e9)) / 1e9, markers, tip))
+            queued.append((now + latency, wall_ns(now) / 1e9, markers, tip))
         while queued and queued[0][0] <= now:
             _, acquired, markers, tip = queued.pop(0)
             if server.is_connected():
