@@ -324,6 +324,7 @@ impl LoopState {
                 let commanded = monotonic_ns();
                 let encoders_ns = controller.encoders_ns().unwrap_or(0);
                 setpoints.send(h.to_wire(self.stats.published, None, encoders_ns, commanded))?;
+                controller.sent(self.stats.published, h.status);
                 self.stats.published += 1;
             }
             if self.navigation_log.len() < NAVIGATION_KEPT {
@@ -518,6 +519,7 @@ impl LoopState {
             self.encoder_path.record_between(encoders_ns, commanded);
         }
         setpoints.send(sp)?;
+        controller.sent(self.stats.published, c.status);
         self.stats.published += 1;
         // A fault's brake, or the START_UP that clears it: the drives
         // switched on where the motors are, and its self-test.
@@ -574,6 +576,7 @@ impl LoopState {
                 .map(|(first, last)| serde_json::json!({ "first": first, "last": last }))
                 .collect::<Vec<_>>(),
             "holds": controller.holds(),
+            "holds_short_taken": controller.holds_short(),
             "hold_spells": controller.hold_spells(),
             "holding_at_exit": controller.holding(),
             "stale_after_ms": controller.stale_after_ns() as f64 / 1e6,

@@ -23,7 +23,20 @@
 //!   meanwhile ([`JointState::RESTARTED`](shared_types::wire::JointState)),
 //!   so the controller latches a fault and the navigation hears of it;
 //! - of setpoints drained together only the newest is written: a position
-//!   drive wants only where to be now.
+//!   drive wants only where to be now;
+//! - **a hold drops the motion the drives never took**: a hold (STOP, a
+//!   fault's brake) drained with motion setpoints it overtook holds the
+//!   drives at the last command they were given, and so does its ramp to
+//!   rest after it. The controller set the hold at or past its own last
+//!   command, which they never had, and a STOP should not carry out motion
+//!   it arrived in time to cancel. Nor is its room to stop needed: the
+//!   drives' commands had stopped, so their motors were already slowing to
+//!   that last command, which a position drive does not pass (nothing
+//!   comes back). The readings say so ([`ReadingMarks`]:
+//!   [`JointState::HELD_SHORT`](shared_types::wire::JointState), the
+//!   joints held and the hold's setpoint), and the controller takes them
+//!   for its command: else it would judge the drives a stall, standing
+//!   short of the command it believes they have.
 //!
 //! Every setpoint is written, superseded or refused with its reason, and
 //! counted. Pure: the shell passes the time, and the backend does the I/O.
@@ -31,7 +44,7 @@
 pub mod stops;
 
 use shared_types::stats::{SampleCounts, SequenceCheck, SequenceTracker};
-use shared_types::wire::{JointSetpoint, SetpointStatus};
+use shared_types::wire::{JointSetpoint, JointState, SetpointStatus};
 
 /// A robot's drives, as the host drives them.
 pub trait Drive {
@@ -95,6 +108,35 @@ pub struct HostCounts {
     pub watchdog_holds: u64,
     /// Times the drives' driver restarted.
     pub driver_restarts: u64,
+    /// Holds that overtook motion setpoints (drained with them, never
+    /// written), and so held the drives at the last command they took.
+    pub holds_short_of_untaken_motion: u64,
+}
+
+/// What the host does to the drives that their readings must tell the
+/// controller: a restarted driver awaiting its START_UP, and a hold short
+/// of the controller's (since which setpoint, and where). Every backend's
+/// readings are marked before the controller sees them; a copy, so a
+/// backend that reads on another thread than it writes (the plant) can
+/// carry it across.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ReadingMarks {
+    restarted: bool,
+    held_short: Option<(u64, [f64; 3])>,
+}
+
+impl ReadingMarks {
+    /// Marks `reading` with them.
+    pub fn apply(&self, reading: &mut JointState) {
+        if self.restarted {
+            reading.drive_flags |= JointState::RESTARTED;
+        }
+        if let Some((seq, joints)) = self.held_short {
+            reading.drive_flags |= JointState::HELD_SHORT;
+            reading.held_seq = seq;
+            reading.held_joints = joints;
+        }
+    }
 }
 
 /// The one keeper of the drives' safety rules, over any backend.
@@ -109,6 +151,14 @@ pub struct DriveHost<D: Drive> {
     /// When the motion in hand was written (ns): the watchdog's start.
     /// None once a setpoint to stand still was written, or it held.
     motion_since_ns: Option<u64>,
+    /// The last joints written to the drives; none before the first, and
+    /// once they held or went off where their motors were.
+    written: Option<[f64; 3]>,
+    /// A brake that overtook motion the drives never took: its setpoint's
+    /// seq and the last command they took, where it and its later
+    /// setpoints (its ramp to rest) hold them, until a setpoint that is no
+    /// brake.
+    shortened: Option<(u64, [f64; 3])>,
     counts: HostCounts,
 }
 
@@ -116,6 +166,11 @@ pub struct DriveHost<D: Drive> {
 /// target: one that no setpoint follows has lost its controller.
 fn is_motion(status: SetpointStatus) -> bool {
     matches!(status, SetpointStatus::Servo | SetpointStatus::OpenLoop)
+}
+
+/// A status the controller brakes to rest with (a STOP or a hold, a fault).
+fn is_brake(status: SetpointStatus) -> bool {
+    matches!(status, SetpointStatus::Holding | SetpointStatus::Faulted)
 }
 
 impl<D: Drive> DriveHost<D> {
@@ -128,6 +183,8 @@ impl<D: Drive> DriveHost<D> {
             drives_off: false,
             restarted: false,
             motion_since_ns: None,
+            written: None,
+            shortened: None,
             counts: HostCounts::default(),
         }
     }
@@ -136,6 +193,9 @@ impl<D: Drive> DriveHost<D> {
     /// sequence starts again.
     pub fn new_commander(&mut self) {
         self.seq = SequenceTracker::default();
+        // A hold short names the old commander's setpoint; the drives stay
+        // where they are, and the new one starts from their readings.
+        self.shortened = None;
         self.counts.commander_restarts += 1;
     }
 
@@ -146,6 +206,15 @@ impl<D: Drive> DriveHost<D> {
         self.restarted = true;
         self.motion_since_ns = None;
         self.counts.driver_restarts += 1;
+    }
+
+    /// What the drives' readings must say of the host's doings now (see
+    /// [`ReadingMarks`]).
+    pub fn marks(&self) -> ReadingMarks {
+        ReadingMarks {
+            restarted: self.restarted,
+            held_short: self.shortened,
+        }
     }
 
     /// Whether a restarted driver awaits its START_UP (the readings carry
@@ -164,6 +233,8 @@ impl<D: Drive> DriveHost<D> {
     ) -> Result<Option<JointSetpoint>, D::Error> {
         let mut acted = None;
         let mut to_write: Option<JointSetpoint> = None;
+        // A motion overtaken in this batch, never written.
+        let mut untaken: Option<[f64; 3]> = None;
         for sp in setpoints {
             match self.seq.check(sp.seq) {
                 SequenceCheck::NotNewer => {
@@ -183,9 +254,12 @@ impl<D: Drive> DriveHost<D> {
                     if to_write.take().is_some() {
                         self.counts.setpoints.superseded += 1;
                     }
+                    untaken = None;
                     self.drive.deactivate(now_ns)?;
                     self.drives_off = true;
                     self.motion_since_ns = None;
+                    self.written = None;
+                    self.shortened = None;
                     self.counts.switched_off += 1;
                     self.counts.setpoints.processed += 1;
                     acted = Some(*sp);
@@ -195,25 +269,53 @@ impl<D: Drive> DriveHost<D> {
                     self.drives_off = false;
                     self.restarted = false;
                     self.counts.switched_on += 1;
-                    self.supersede(&mut to_write, sp);
+                    self.supersede(&mut to_write, &mut untaken, sp);
                 }
                 Some(_) if self.drives_off => self.counts.setpoints.reject("drives_off"),
                 Some(_) if self.restarted => self.counts.setpoints.reject("driver_restarted"),
-                Some(_) => self.supersede(&mut to_write, sp),
+                Some(_) => self.supersede(&mut to_write, &mut untaken, sp),
             }
         }
-        if let Some(sp) = to_write {
+        if let Some(mut sp) = to_write {
+            self.shortened = if sp.status().is_some_and(is_brake) {
+                // Short only where the hold is not where the drives
+                // were going already.
+                let held = match (untaken, self.written) {
+                    (Some(_), Some(written)) if written != sp.joints => {
+                        self.counts.holds_short_of_untaken_motion += 1;
+                        Some((sp.seq, written))
+                    }
+                    _ => self.shortened,
+                };
+                if let Some((_, joints)) = held {
+                    sp.joints = joints;
+                }
+                held
+            } else {
+                None
+            };
             self.drive.write(sp.joints, now_ns)?;
             self.counts.setpoints.processed += 1;
             self.motion_since_ns = sp.status().filter(|s| is_motion(*s)).map(|_| now_ns);
+            self.written = Some(sp.joints);
             acted = Some(sp);
         }
         Ok(acted)
     }
 
-    fn supersede(&mut self, to_write: &mut Option<JointSetpoint>, by: &JointSetpoint) {
-        if to_write.replace(*by).is_some() {
+    /// `by` is to be written in place of what was, which is counted
+    /// superseded; a motion so overtaken is noted `untaken`.
+    fn supersede(
+        &mut self,
+        to_write: &mut Option<JointSetpoint>,
+        untaken: &mut Option<[f64; 3]>,
+        by: &JointSetpoint,
+    ) {
+        if let Some(before) = to_write.replace(*by) {
             self.counts.setpoints.superseded += 1;
+            if before.status().is_some_and(is_motion) {
+                *untaken = Some(before.joints);
+            }
         }
     }
 
@@ -229,6 +331,8 @@ impl<D: Drive> DriveHost<D> {
         }
         self.drive.hold(now_ns)?;
         self.motion_since_ns = None;
+        self.written = None;
+        self.shortened = None;
         self.counts.watchdog_holds += 1;
         Ok(true)
     }

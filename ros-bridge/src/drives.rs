@@ -143,9 +143,9 @@ pub fn run(
     })
 }
 
-/// One of the driver's readings, to the loop as an encoder reading (with
-/// the restart flag while a restarted driver awaits its START_UP, and into
-/// the stop record), or refused: the first of each reason said, all
+/// One of the driver's readings, to the loop as an encoder reading (marked
+/// with what the host does to the drives: a restarted driver awaiting its
+/// START_UP, a hold short; and into the stop record), or refused: the first of each reason said, all
 /// counted.
 fn take_reading(
     host: &mut DriveHost<Ros2ControlDrive>,
@@ -160,9 +160,7 @@ fn take_reading(
         .on_joint_state(reading, clock, monotonic_ns())
     {
         Ok(mut j) => {
-            if host.awaits_start_up() {
-                j.drive_flags |= JointState::RESTARTED;
-            }
+            host.marks().apply(&mut j);
             host.drive_mut().on_reading(&j);
             encoders.send(j)?;
         }

@@ -189,14 +189,12 @@ impl DriverLink {
         self.seq += 1;
         self.counts.published += 1;
         Ok(JointState {
-            seq: self.seq,
-            acquired_ns,
             source_t_ns: acquired_ns,
-            joints,
             known_mask,
             drive_flags: (0..3)
                 .filter(|&j| self.at_limit[j])
                 .fold(JointState::DRIVEN, |f, j| f | JointState::limit_flag(j)),
+            ..JointState::new(self.seq, acquired_ns, joints)
         })
     }
 
@@ -536,12 +534,8 @@ mod tests {
         drive.acted(Some(SetpointStatus::Holding), 0);
         assert!(drive.stop_records().is_empty(), "no reading, no record");
         let at = |ms: u64, insertion_mm: f64| JointState {
-            seq: ms,
-            acquired_ns: ms * MS,
-            source_t_ns: ms * MS,
-            joints: [10.0, 0.0, insertion_mm],
-            known_mask: JointState::ALL_KNOWN,
             drive_flags: JointState::DRIVEN,
+            ..JointState::new(ms, ms * MS, [10.0, 0.0, insertion_mm])
         };
         // The insertion at 20 mm/s, read every 5 ms; the hold 2 ms after
         // the last reading, at 40.14 mm.
@@ -600,12 +594,8 @@ mod tests {
             least_ahead = least_ahead.min(command - motor);
             if now % (5 * MS) == 0 {
                 in_flight.push_back(JointState {
-                    seq: tick,
-                    acquired_ns: now,
-                    source_t_ns: now,
-                    joints: [10.0, 0.0, motor],
-                    known_mask: JointState::ALL_KNOWN,
                     drive_flags: JointState::DRIVEN,
+                    ..JointState::new(tick, now, [10.0, 0.0, motor])
                 });
             }
             while in_flight.front().is_some_and(|r| r.acquired_ns + MS <= now) {

@@ -153,7 +153,7 @@ impl MarkerSample {
 /// transmission (scale, offset, backlash, the lag between motor and joint).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
-#[type_name("needle_bridge::JointState.v2")]
+#[type_name("needle_bridge::JointState.v3")]
 pub struct JointState {
     /// Sequence number at the source.
     pub seq: u64,
@@ -173,9 +173,20 @@ pub struct JointState {
     /// sensor has not updated, as a fieldbus drive marks stale process
     /// data), bit 9 ([`JointState::DRIVEN`]) the drives take this run's
     /// setpoints, bit 10 ([`JointState::RESTARTED`]) their driver restarted
-    /// and they take none until a START_UP. Zero for a recording: it
-    /// follows no setpoint.
+    /// and they take none until a START_UP, bit 11
+    /// ([`JointState::HELD_SHORT`]) the drive host holds them short of the
+    /// controller's hold (at `held_joints`, since setpoint `held_seq`).
+    /// Zero for a recording: it follows no setpoint.
     pub drive_flags: u32,
+    /// With [`JointState::HELD_SHORT`]: the setpoint whose hold the drive
+    /// host moved back to the last command the drives took, because it
+    /// came with motion they never took (a late setpoint thread).
+    #[serde(default)]
+    pub held_seq: u64,
+    /// With [`JointState::HELD_SHORT`]: where the drives are held
+    /// (mm, rad, mm), the controller's command from then on.
+    #[serde(default)]
+    pub held_joints: [f64; 3],
 }
 
 impl JointState {
@@ -191,7 +202,21 @@ impl JointState {
             joints,
             known_mask: Self::ALL_KNOWN,
             drive_flags: 0,
+            held_seq: 0,
+            held_joints: [0.0; 3],
         }
+    }
+
+    /// The drive host holds the drives short of the controller's hold: a
+    /// hold came with motion the drives never took, so they are held at
+    /// the last command they took (`held_joints`, since setpoint
+    /// `held_seq`) and the controller takes that for its command.
+    pub const HELD_SHORT: u32 = 1 << 11;
+
+    /// Where the drive host holds the drives short of the controller's
+    /// hold, and since which setpoint, if it does.
+    pub fn held_short(&self) -> Option<(u64, [f64; 3])> {
+        (self.drive_flags & Self::HELD_SHORT != 0).then_some((self.held_seq, self.held_joints))
     }
 
     /// The drives take this run's setpoints (a live or simulated robot, not
@@ -1023,7 +1048,7 @@ mod tests {
             std::mem::size_of::<MarkerSample>(),
             8 * 4 + 16 * 3 * 8 + 24 + 24 + 24 + 8
         );
-        assert_eq!(std::mem::size_of::<JointState>(), 8 * 3 + 24 + 8);
+        assert_eq!(std::mem::size_of::<JointState>(), 8 * 3 + 24 + 8 + 8 + 24);
         assert_eq!(
             std::mem::size_of::<PoseEstimate>(),
             8 * 4 + 24 + 32 + 8 * 6 + 24 + 24 + 16

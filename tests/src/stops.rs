@@ -11,11 +11,13 @@
 //! in a burst of readings of the plant at its wake (`PlantClock::run`); the
 //! controller takes the readings, then the navigation's STOP, then the
 //! freshest pose (`controller::service::run`); the plant's setpoint thread
-//! applies what was sent meanwhile one after the other (`receive_setpoints`).
+//! gives what was sent meanwhile to its drive host together, which writes
+//! the newest (`receive_setpoints`), as the plant's does.
 
 use controller::servo::{Controller, Options, TargetSpec, TrackedPose};
 use controller::tracking::Measured;
 use drive_host::stops::{Present, StopRecord, StopWatch, in_degrees, is_hold};
+use drive_host::{Drive, DriveHost, HostConfig};
 use robot_model::{Joints, RobotConfig};
 use shared_types::wire::{JointSetpoint, JointState};
 use tracker_feed::plant::Drives;
@@ -78,6 +80,13 @@ pub struct StopRun {
     pub stopped: bool,
     /// The motors' speed as the STOP was sent (mm/s, °/s, mm/s).
     pub speed_at_stop: [f64; 3],
+    /// Holds the drive host moved back to the last command the drives
+    /// took (they came with motion the drives never took).
+    pub holds_short: u64,
+    /// Those the controller took for its command, told by the readings.
+    pub holds_short_taken: u64,
+    /// The fault the controller latched, if any: a hold is no fault.
+    pub fault: Option<String>,
 }
 
 /// Moves from home toward `goal` and STOPs `stop_after_ms` after the first
@@ -103,7 +112,14 @@ pub fn stop_under_load(
     gaps: &[Gap],
 ) -> StopRun {
     let robot = config.robot().expect("the default robot");
-    let mut drives = Drives::new(config.plant);
+    // The plant's drives behind the one drive host (no watchdog: nothing
+    // here waits that long).
+    let mut host = DriveHost::new(
+        SimDrives(Drives::new(config.plant)),
+        HostConfig {
+            command_watchdog_ns: None,
+        },
+    );
     let mut controller = Controller::new(robot, config.servo, Options::default(), []);
     let tip = robot.tip(&goal);
     controller.replace_targets(TargetSpec {
@@ -129,7 +145,8 @@ pub fn stop_under_load(
     let mut setpoint_seq = 0u64;
     for i in 1..=4000u64 {
         let tick = i * MS;
-        drives.step(1e-3);
+        host.drive_mut().0.step(1e-3);
+        let drives = &host.drive().0;
         let since_stop = moving_since.map(|t| i as i64 - (t / MS + stop_after_ms) as i64);
         let sleeps = |who| gaps.iter().any(|g| g.sleeps(who, since_stop));
         if moving_since.is_some_and(|t| tick == t + stop_after_ms * MS) {
@@ -150,6 +167,7 @@ pub fn stop_under_load(
                     [e.translation_mm, e.rotation_rad, e.insertion_mm],
                 );
                 reading.drive_flags = JointState::DRIVEN;
+                host.marks().apply(&mut reading);
                 readings.push(reading);
                 reading_seq += 1;
             }
@@ -170,9 +188,10 @@ pub fn stop_under_load(
         // The controller, in its loop's order.
         if !sleeps(Late::Controller) {
             let now = tick + HOP_NS;
-            let mut send = |c: Option<controller::servo::Command>| {
+            let mut send = |controller: &mut Controller, c: Option<controller::servo::Command>| {
                 if let Some(c) = c {
                     setpoints.push(c.to_wire(setpoint_seq, None, 0, now));
+                    controller.sent(setpoint_seq, c.status);
                     setpoint_seq += 1;
                 }
             };
@@ -180,41 +199,44 @@ pub fn stop_under_load(
                 controller.on_joint_state_wire(&r, now).expect("in order");
             }
             if std::mem::take(&mut stop_pending) {
-                send(controller.stop(false, now));
+                let c = controller.stop(false, now);
+                send(&mut controller, c);
             }
             if let Some(pose) = poses.drain(..).next_back() {
                 controller.on_pose(&pose, now).expect("a matched pose");
             }
-            send(controller.step(now));
+            let c = controller.step(now);
+            send(&mut controller, c);
         }
 
         // The plant's setpoint thread.
-        if !sleeps(Late::Setpoints) {
-            for sp in setpoints.drain(..) {
-                let status = sp.status();
-                watch.acted(status, tick as f64 / 1e9, || {
-                    Present::seen(
-                        in_degrees(drives.motors()),
-                        in_degrees(drives.motor_speed()),
-                        Some(joints(&drives)),
-                    )
-                });
-                if !status.is_some_and(is_hold) && moving_since.is_none() && !stop_sent {
-                    moving_since = Some(tick);
-                }
-                drives.command(&Joints {
-                    translation_mm: sp.joints[0],
-                    rotation_rad: sp.joints[1],
-                    insertion_mm: sp.joints[2],
-                });
+        if !sleeps(Late::Setpoints) && !setpoints.is_empty() {
+            let d = &host.drive().0;
+            let present = Present::seen(
+                in_degrees(d.motors()),
+                in_degrees(d.motor_speed()),
+                Some(joints(d)),
+            );
+            let moves = setpoints.iter().any(|sp| !sp.status().is_some_and(is_hold));
+            if moves && moving_since.is_none() && !stop_sent {
+                moving_since = Some(tick);
+            }
+            let acted = host.take(&setpoints, tick).expect("the simulated drives");
+            setpoints.clear();
+            if let Some(acted) = acted {
+                watch.acted(acted.status(), tick as f64 / 1e9, || present);
             }
         }
-        watch.see(in_degrees(drives.motors()), Some(joints(&drives)));
+        let drives = &host.drive().0;
+        watch.see(in_degrees(drives.motors()), Some(joints(drives)));
         if controller.done() && !stop_sent {
             return StopRun {
                 records: watch.records(),
                 stopped: false,
                 speed_at_stop,
+                holds_short: host.counts().holds_short_of_untaken_motion,
+                holds_short_taken: controller.holds_short(),
+                fault: controller.fault().map(|d| d.text()),
             };
         }
         // Two seconds in, a STOP's ramp to rest has long ended (it takes
@@ -227,6 +249,9 @@ pub fn stop_under_load(
         records: watch.records(),
         stopped: stop_sent,
         speed_at_stop,
+        holds_short: host.counts().holds_short_of_untaken_motion,
+        holds_short_taken: controller.holds_short(),
+        fault: controller.fault().map(|d| d.text()),
     }
 }
 
@@ -275,4 +300,25 @@ pub fn fastest_motor(stop: &serde_json::Value) -> Option<f64> {
             .map(|v| v.as_f64().unwrap().abs())
             .fold(0.0, f64::max),
     )
+}
+
+/// The plant's drives as its drive host drives them: held and off where
+/// their motors are.
+struct SimDrives(Drives);
+
+impl Drive for SimDrives {
+    type Error = std::convert::Infallible;
+
+    fn hold(&mut self, now_ns: u64) -> Result<(), Self::Error> {
+        self.write(self.0.motors(), now_ns)
+    }
+
+    fn write(&mut self, joints: [f64; 3], _now_ns: u64) -> Result<(), Self::Error> {
+        self.0.command(&Joints {
+            translation_mm: joints[0],
+            rotation_rad: joints[1],
+            insertion_mm: joints[2],
+        });
+        Ok(())
+    }
 }

@@ -71,6 +71,8 @@ struct Shared {
     stops: StopWatch,
     /// The motors' truth at the last ticks (ns, mm/rad/mm), for their speed.
     motor_trail: std::collections::VecDeque<(u64, [f64; 3])>,
+    /// What the drive host does to the drives, for their readings.
+    marks: drive_host::ReadingMarks,
 }
 
 /// The span the motors' present speed is taken over, in the stop records
@@ -231,13 +233,21 @@ fn receive_setpoints(
     let _ = listening.send(());
     let mut side = SetpointSide::default();
     let mut host = drive_host::DriveHost::new(PlantDrive { shared }, host);
+    // What one wake-up drains, taken by the host together (as a driver's
+    // thread takes what came since its last cycle): a STOP that waited
+    // with motion it overtook drops that motion. Kept, so no wake-up
+    // allocates once it has held the most.
+    let mut drained: Vec<JointSetpoint> = Vec::new();
     let cpu_start = thread_cpu_ns();
     while !stop.load(Ordering::Relaxed) {
         if wake.wait(Duration::from_millis(20))? == Wait::Stop {
             break;
         }
+        drained.clear();
         while let Some(sp) = setpoints.try_receive()? {
             if setpoints.take_new_publishers() > 0 {
+                // The old commander's setpoints are taken as its own batch.
+                take_drained(&mut host, &mut drained, shared)?;
                 eprintln!(
                     "tracker-feed: setpoints from a new publisher (controller restarted): its sequence starts again"
                 );
@@ -249,30 +259,54 @@ fn receive_setpoints(
             if sp.acquired_ns != 0 {
                 side.whole_loop.record_between(sp.acquired_ns, received);
             }
-            if let Some(acted) = host.take(&[sp], received)? {
-                let mut s = lock(shared)?;
-                let status = acted.status();
-                s.record_stop(status);
-                s.target = Some((
-                    acted.target_id,
-                    nalgebra::Point3::from(acted.target_scanner_mm),
-                ));
-                s.holding = matches!(
-                    status,
-                    Some(
-                        SetpointStatus::Holding
-                            | SetpointStatus::DrivesOff
-                            | SetpointStatus::DrivesOn
-                            | SetpointStatus::Faulted
-                    )
-                );
-            }
+            drained.push(sp);
         }
-        host.watch(monotonic_ns())?;
+        take_drained(&mut host, &mut drained, shared)?;
+        if host.watch(monotonic_ns())? {
+            lock(shared)?.marks = host.marks();
+        }
     }
     side.host = host.counts().clone();
     side.cpu_ns = thread_cpu_ns() - cpu_start;
     Ok(side)
+}
+
+/// Gives the host what was drained together, and keeps the plant's records
+/// of the setpoint the drives acted on: its stop record, the target it
+/// names, and whether it holds. The readings are marked with what the host
+/// now does to the drives.
+fn take_drained(
+    host: &mut drive_host::DriveHost<PlantDrive<'_>>,
+    drained: &mut Vec<JointSetpoint>,
+    shared: &Mutex<Shared>,
+) -> Result<()> {
+    if drained.is_empty() {
+        return Ok(());
+    }
+    let acted = host.take(drained, monotonic_ns())?;
+    drained.clear();
+    let marks = host.marks();
+    let mut s = lock(shared)?;
+    s.marks = marks;
+    let Some(acted) = acted else {
+        return Ok(());
+    };
+    let status = acted.status();
+    s.record_stop(status);
+    s.target = Some((
+        acted.target_id,
+        nalgebra::Point3::from(acted.target_scanner_mm),
+    ));
+    s.holding = matches!(
+        status,
+        Some(
+            SetpointStatus::Holding
+                | SetpointStatus::DrivesOff
+                | SetpointStatus::DrivesOn
+                | SetpointStatus::Faulted
+        )
+    );
+    Ok(())
 }
 
 /// How far the encoders moved while the controller held (mm, °, mm): a
@@ -334,6 +368,7 @@ pub fn sim(args: &SimArgs) -> Result<()> {
         start_ns: 0,
         stops: StopWatch::for_servo(&config.servo),
         motor_trail: std::collections::VecDeque::with_capacity(64),
+        marks: drive_host::ReadingMarks::default(),
     }));
     let stop = Arc::new(AtomicBool::new(false));
 
@@ -600,6 +635,7 @@ impl PlantClock {
             }
             let mut reading = JointState::new(self.encoder_seq, monotonic_ns(), r.joints);
             reading.drive_flags = r.flags;
+            s.marks.apply(&mut reading);
             reading.known_mask = (0..3).filter(|j| r.known[*j]).fold(0, |m, j| m | (1 << j));
             self.send_cpu.send(|| Ok(out.send(reading)?))?;
             self.encoder_seq += 1;

@@ -6,9 +6,9 @@
 //! it may confirm the target. It is also the tracking law's next input,
 //! taken at the next step.
 
-use shared_types::wire::{JointState, PoseStatus};
+use shared_types::wire::{JointState, PoseStatus, SetpointStatus};
 
-use super::{Controller, Law, NS_PER_S, PoseRefused, TrackedPose};
+use super::{Controller, Law, NS_PER_S, PoseRefused, TrackedPose, joints_of};
 use crate::encoders::{EncoderReading, ReadingRefused, Unmatched};
 use crate::fused::{BiasFilter, Leg, still_tolerance};
 use crate::tracking::Measured;
@@ -32,6 +32,9 @@ impl Controller {
         state: &JointState,
         now_ns: u64,
     ) -> Result<(), ReadingRefused> {
+        if let Some((seq, joints)) = state.held_short() {
+            self.drives_held_short(seq, joints);
+        }
         if let Some(d) = self.monitor.reading(state, self.motor_command(), now_ns) {
             self.trip(d);
         }
@@ -45,6 +48,46 @@ impl Controller {
             },
             now_ns,
         )
+    }
+
+    /// The setpoint `seq` (this shell's sequence) was sent with `status`:
+    /// a brake's hold short, told by readings that name an earlier
+    /// setpoint than a later motion, is over (that motion ended it, or
+    /// will once the drives take it).
+    pub fn sent(&mut self, seq: u64, status: SetpointStatus) {
+        if !matches!(status, SetpointStatus::Holding | SetpointStatus::Faulted) {
+            self.last_unbraked_seq = Some(seq);
+        }
+    }
+
+    /// The drive host holds the drives at `joints`, short of this brake's
+    /// hold, since setpoint `seq`: the hold came to the drives with motion
+    /// they never took (a late setpoint thread), and they are held at the
+    /// last command they took. That is the command now: the fault checks
+    /// judge the drives against it (else a stall, the drives standing
+    /// short of a command they never had), the ramp to rest ends there,
+    /// and a motion resumed starts from it. A hold short that a later
+    /// motion ended (a reading in flight as it was sent) is no news.
+    fn drives_held_short(&mut self, seq: u64, joints: [f64; 3]) {
+        if self.last_unbraked_seq.is_some_and(|m| m > seq) {
+            return;
+        }
+        let held = joints_of(joints);
+        if self.command == Some(held) {
+            return;
+        }
+        self.held_short += 1;
+        self.command = Some(held);
+        self.command_speed = [0.0; 3];
+        if let Some(b) = self.brake.as_mut() {
+            b.goal = joints;
+        }
+    }
+
+    /// Times the drive host held the drives short of a brake's hold, and
+    /// the controller took where for its command.
+    pub fn holds_short(&self) -> u64 {
+        self.held_short
     }
 
     /// The joint states now come from a new publisher, having come from

@@ -340,6 +340,12 @@ pub struct Controller {
     insert_only: std::collections::BTreeSet<u32>,
     /// START_UP's self-test under way, if any.
     self_test: Option<self_test::SelfTest>,
+    /// The seq of the last setpoint sent that was no brake: a hold short
+    /// the readings tell of a brake before it is over.
+    last_unbraked_seq: Option<u64>,
+    /// Times the drive host held the drives short of a hold, taken for
+    /// the command.
+    held_short: u64,
 }
 
 const NS_PER_S: f64 = 1e9;
@@ -395,6 +401,8 @@ impl Controller {
             start_up_pending: None,
             insert_only: std::collections::BTreeSet::new(),
             self_test: None,
+            last_unbraked_seq: None,
+            held_short: 0,
         }
     }
 

@@ -653,3 +653,56 @@ fn a_reading_stamped_early_does_not_send_a_stop_past_where_the_motor_can_stop() 
     }
     assert_braked_within(furthest - at_stop, speed_at_stop, braking);
 }
+
+/// A STOP whose hold the drive host moved back to the last command the
+/// drives took (it came with motion they never took): the readings say so,
+/// and the controller takes that for its command. It brakes to it, judges
+/// no stall of the drives standing there, and a reading still in flight
+/// from before a later motion does not take it back there.
+#[test]
+fn a_hold_short_the_readings_tell_is_the_command_and_one_a_later_motion_ended_is_not() {
+    use shared_types::wire::JointState;
+    let mut r = Ideal::new();
+    let t = r.target(1, far());
+    r.controller.replace_targets(t);
+    r.run(300);
+    r.controller.sent(0, SetpointStatus::Servo);
+    let stop = r.controller.stop(false, r.now_ns).expect("a hold");
+    r.controller.sent(1, stop.status);
+    // The drives never took the last 2 mm of insertion the controller sent.
+    let mut held = r.motors();
+    held[2] -= 2.0;
+    r.joints = held;
+    let short = |seq: u64, held_seq: u64, now: u64| JointState {
+        drive_flags: JointState::DRIVEN | JointState::HELD_SHORT,
+        held_seq,
+        held_joints: held,
+        ..JointState::new(seq, now, held)
+    };
+    r.now_ns += MS;
+    r.controller
+        .on_joint_state_wire(&short(10_000, 1, r.now_ns), r.now_ns)
+        .unwrap();
+    assert_eq!(r.controller.motor_command(), Some(held));
+    for c in r.run(600) {
+        assert_eq!(c.status, SetpointStatus::Holding);
+        assert_eq!(joint_array(&c.joints), held, "past the hold short");
+    }
+    assert_eq!(r.controller.fault(), None, "a hold short is no stall");
+    assert_eq!(r.controller.holds_short(), 1);
+
+    // A motion after it: a reading marked before the drives took it is no
+    // news, and the motion goes on from where it is.
+    let t = r.target(2, far());
+    r.controller.replace_targets(t);
+    let moved = r.run(200);
+    assert!(!moved.is_empty(), "it moves again");
+    r.controller.sent(2, SetpointStatus::Servo);
+    let before = r.controller.motor_command();
+    r.now_ns += MS;
+    r.controller
+        .on_joint_state_wire(&short(20_000, 1, r.now_ns), r.now_ns)
+        .unwrap();
+    assert_eq!(r.controller.motor_command(), before);
+    assert_eq!(r.controller.holds_short(), 1);
+}

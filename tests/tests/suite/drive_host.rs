@@ -132,7 +132,17 @@ fn the_plants_drives_keep_the_hosts_order_latch_and_watchdog() {
         serde_json::from_str(&std::fs::read_to_string(d.join("feed.json")).unwrap()).unwrap();
     let host = &stats["extra"]["drive_host"];
     let setpoints = &host["setpoints"];
-    assert_eq!(setpoints["processed"], 4, "{host}");
+    // Four are acted on: the hold, EMERGENCY, and the switch on with the
+    // motion after it, which the drives take one after the other or, sent
+    // together, as one batch whose newest is written (the other then
+    // superseded).
+    let count = |v: &serde_json::Value| v.as_u64().unwrap_or(0);
+    assert_eq!(
+        count(&setpoints["processed"]) + count(&setpoints["superseded"]),
+        4,
+        "{host}"
+    );
+    assert!(count(&setpoints["processed"]) >= 3, "{host}");
     assert_eq!(setpoints["rejected"]["not_newer"], 2, "{host}");
     assert_eq!(setpoints["rejected"]["drives_off"], 1, "{host}");
     assert_eq!(

@@ -67,8 +67,12 @@ fn a_stop_anywhere_in_a_motion_brakes_within_v2_over_2a_and_never_comes_back() {
 /// for setpoints that reach the drives late, from its speed as the STOP was
 /// sent (the motor slows on its own while it waits for them, and the hold
 /// takes it to where it could stop from that speed, no further). Setpoints
-/// late from before the STOP are held to nothing coming back only: the
-/// motion queued by then is carried out after the STOP.
+/// late from before the STOP reach the drive host with the hold, which
+/// drops the motion they carry (`drive_host`: "a hold drops the motion the
+/// drives never took") and marks the readings, whose hold short the
+/// controller takes for its command; until 2026-12-24 they were carried out after the
+/// STOP (5 mm on, here, and 0.83 mm in a run of the processes beside a
+/// build) and held to nothing coming back only.
 /// Before the fix, a late feed brought a motor back 3.4 mm, late setpoints
 /// 0.4 mm, and a late controller sent one 40 mm on.
 #[test]
@@ -86,6 +90,7 @@ fn a_stop_on_a_busy_machine_brakes_within_v2_over_2a_and_never_comes_back() {
         }
     }
     let mut holds = 0;
+    let mut holds_short = 0;
     let mut worst_travel: (f64, String) = (f64::NEG_INFINITY, String::new());
     let mut worst_back: (f64, String) = (0.0, String::new());
     for who in [
@@ -110,6 +115,14 @@ fn a_stop_on_a_busy_machine_brakes_within_v2_over_2a_and_never_comes_back() {
                     !run.records.is_empty(),
                     "no hold reached the plant: {gap:?}"
                 );
+                // A hold short is told to the controller, which takes it
+                // for its command and judges no stall of it.
+                assert_eq!(run.fault, None, "{gap:?}, {goal:?} after {after_ms} ms");
+                assert!(
+                    run.holds_short == 0 || run.holds_short_taken > 0,
+                    "a hold short the controller never took: {gap:?}, {goal:?} after {after_ms} ms"
+                );
+                holds_short += run.holds_short;
                 for r in &run.records {
                     holds += 1;
                     let (speed, braking_at_hold) = r
@@ -125,12 +138,8 @@ fn a_stop_on_a_busy_machine_brakes_within_v2_over_2a_and_never_comes_back() {
                             }
                             _ => braking_at_hold[j],
                         };
-                        // Setpoints late from before the STOP carry out the
-                        // motion queued by then after it: not bounded here
-                        // (docs/decisions.md, "A STOP on a busy machine").
-                        let queued_motion = who == Late::Setpoints && from_ms < 0;
                         let excess = r.motor_travel[j] - braking;
-                        if excess > worst_travel.0 && !queued_motion {
+                        if excess > worst_travel.0 {
                             worst_travel = (excess, case());
                         }
                         let joint_back = r.joint_back.expect("the plant knows its joints");
@@ -144,10 +153,13 @@ fn a_stop_on_a_busy_machine_brakes_within_v2_over_2a_and_never_comes_back() {
         }
     }
     eprintln!(
-        "{holds} holds; worst travel beyond braking {:.4} ({}); worst come-back {:.2e} ({})",
+        "{holds} holds, {holds_short} held short; worst travel beyond braking {:.4} ({}); worst come-back {:.2e} ({})",
         worst_travel.0, worst_travel.1, worst_back.0, worst_back.1
     );
     assert!(holds > 1000, "{holds} holds");
+    // Setpoints late from before the STOP carry motion the drives never
+    // took: the case the host holds short exists in the grid.
+    assert!(holds_short > 0, "no hold short");
     assert!(worst_back.0 <= 1e-9, "came back: {}", worst_back.1);
     assert!(worst_travel.0 <= 0.1, "went on: {}", worst_travel.1);
 }
