@@ -456,12 +456,7 @@ impl Bridge {
         let interval = self.config.min_interval_ns;
         if let Some(sp) = self.setpoints.take_if_due(now_ns, interval, min_wait_ns) {
             self.setpoint_counts.processed += 1;
-            let [t, r, l] = sp.predicted_joints;
-            let q = Joints {
-                translation_mm: t,
-                rotation_rad: r,
-                insertion_mm: l,
-            };
+            let q = Joints::from(sp.predicted_joints);
             let scanner_from_needle = self.scanner_from_robot * needle_frame(&q, self.exit_angle);
             let content = transform(&scanner_from_needle);
             let at = if sp.acquired_ns != 0 {

@@ -493,12 +493,8 @@ impl Relay {
             .on_setpoints(&self.drained_setpoints, arrival, now, &mut self.out);
         if let Some(sp) = self.drained_setpoints.last() {
             self.setpoints_seen = true;
-            let [t, r, l] = sp.predicted_joints;
-            self.nav.on_tracked(robot_model::Joints {
-                translation_mm: t,
-                rotation_rad: r,
-                insertion_mm: l,
-            });
+            self.nav
+                .on_tracked(robot_model::Joints::from(sp.predicted_joints));
         }
         // The drives first: a fault's event goes out before the event of
         // the target it ended, and the navigation hears the fault first.

@@ -64,6 +64,31 @@ pub struct Joints {
     pub insertion_mm: f64,
 }
 
+/// The joints as the wire and the drives carry them: `[translation mm,
+/// rotation rad, insertion mm]`, in that order, everywhere.
+impl From<[f64; 3]> for Joints {
+    fn from([translation_mm, rotation_rad, insertion_mm]: [f64; 3]) -> Self {
+        Self {
+            translation_mm,
+            rotation_rad,
+            insertion_mm,
+        }
+    }
+}
+
+impl From<Joints> for [f64; 3] {
+    fn from(q: Joints) -> Self {
+        [q.translation_mm, q.rotation_rad, q.insertion_mm]
+    }
+}
+
+impl Joints {
+    /// `[translation mm, rotation rad, insertion mm]`, the wire's order.
+    pub fn to_array(self) -> [f64; 3] {
+        self.into()
+    }
+}
+
 /// A target on the rotation axis: the needle, leaving the axis at the exit
 /// angle, cannot reach it with any insertion inside the workspace.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
@@ -130,6 +155,17 @@ mod tests {
     use super::*;
     use approx::assert_relative_eq;
     use proptest::prelude::*;
+
+    #[test]
+    fn joints_cross_as_translation_rotation_insertion() {
+        let q = Joints::from([1.0, 2.0, 3.0]);
+        assert_eq!(
+            (q.translation_mm, q.rotation_rad, q.insertion_mm),
+            (1.0, 2.0, 3.0)
+        );
+        assert_eq!(q.to_array(), [1.0, 2.0, 3.0]);
+        assert_eq!(<[f64; 3]>::from(q), [1.0, 2.0, 3.0]);
+    }
 
     #[test]
     fn seed_target_in_front_of_home_is_zero_translation_and_rotation() {

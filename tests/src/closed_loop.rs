@@ -395,11 +395,7 @@ pub(crate) fn fly_plan_judged(
         let e = sim.encoders();
         // On the wire, as the plant sends it: drives that take the
         // setpoints, so the fault checks judge them as in a run.
-        let mut reading = JointState::new(
-            now / MS,
-            now,
-            [e.translation_mm, e.rotation_rad, e.insertion_mm],
-        );
+        let mut reading = JointState::new(now / MS, now, e.to_array());
         reading.drive_flags = JointState::DRIVEN;
         controller
             .on_joint_state_wire(&reading, now)

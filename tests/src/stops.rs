@@ -130,7 +130,7 @@ pub fn stop_under_load(
     let mut watch = StopWatch::for_servo(&config.servo);
     let joints = |d: &Drives| {
         let a = d.actual();
-        in_degrees([a.translation_mm, a.rotation_rad, a.insertion_mm])
+        in_degrees(a.to_array())
     };
     let mut moving_since: Option<u64> = None;
     let mut stop_sent = false;
@@ -161,11 +161,7 @@ pub fn stop_under_load(
         } else {
             let e = drives.encoders();
             for k in 0..=missed_ticks {
-                let mut reading = JointState::new(
-                    reading_seq,
-                    tick + k * 1_000,
-                    [e.translation_mm, e.rotation_rad, e.insertion_mm],
-                );
+                let mut reading = JointState::new(reading_seq, tick + k * 1_000, e.to_array());
                 reading.drive_flags = JointState::DRIVEN;
                 host.marks().apply(&mut reading);
                 readings.push(reading);
@@ -314,11 +310,7 @@ impl Drive for SimDrives {
     }
 
     fn write(&mut self, joints: [f64; 3], _now_ns: u64) -> Result<(), Self::Error> {
-        self.0.command(&Joints {
-            translation_mm: joints[0],
-            rotation_rad: joints[1],
-            insertion_mm: joints[2],
-        });
+        self.0.command(&Joints::from(joints));
         Ok(())
     }
 }

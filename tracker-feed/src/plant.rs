@@ -45,11 +45,7 @@ fn internal(v: [f64; 3]) -> [f64; 3] {
 }
 
 fn joints(v: [f64; 3]) -> Joints {
-    Joints {
-        translation_mm: v[0],
-        rotation_rad: v[1],
-        insertion_mm: v[2],
-    }
+    Joints::from(v)
 }
 
 impl Drives {
@@ -78,7 +74,7 @@ impl Drives {
 
     /// A new command; the drives move toward it from the next step.
     pub fn command(&mut self, q: &Joints) {
-        self.command = Some([q.translation_mm, q.rotation_rad, q.insertion_mm]);
+        self.command = Some(q.to_array());
     }
 
     /// Advances the drives by `dt_s` seconds.
@@ -128,7 +124,7 @@ impl Drives {
             self.motor_speed[2],
         ];
         let e = self.encoders();
-        let read = [e.translation_mm, e.rotation_rad, e.insertion_mm];
+        let read = e.to_array();
         self.faults.step(self.elapsed_s, speed, read);
     }
 
@@ -140,8 +136,7 @@ impl Drives {
             self.config.fault_jump_deg.to_radians(),
             self.config.fault_jump_mm,
         ];
-        self.faults
-            .read([e.translation_mm, e.rotation_rad, e.insertion_mm], jump)
+        self.faults.read(e.to_array(), jump)
     }
 
     /// The faults that struck so far.

@@ -152,7 +152,7 @@ fn truth_of(
     (
         in_degrees(motors),
         in_degrees(speed),
-        in_degrees([a.translation_mm, a.rotation_rad, a.insertion_mm]),
+        in_degrees(a.to_array()),
     )
 }
 
@@ -183,11 +183,7 @@ impl PlantDrive<'_> {
     }
 
     fn command(&self, to: [f64; 3], now_ns: u64) -> Result<(), PlantPoisoned> {
-        self.at(now_ns)?.sim.command(&Joints {
-            translation_mm: to[0],
-            rotation_rad: to[1],
-            insertion_mm: to[2],
-        });
+        self.at(now_ns)?.sim.command(&Joints::from(to));
         Ok(())
     }
 }

@@ -204,11 +204,7 @@ pub fn record_steps(
     }
     let end_ns = (plan.duration_s * 1e9) as u64;
     let mut steps = Steps::about_the_middle(workspace, plan.step, plan.dwell_s, None);
-    let at = |q: &[f64; 3]| Joints {
-        translation_mm: q[0],
-        rotation_rad: q[1],
-        insertion_mm: q[2],
-    };
+    let at = |q: &[f64; 3]| Joints::from(*q);
     // The robot first goes to the middle and settles, unrecorded: the
     // recording is of the steps, not of the way there.
     sim.command(&at(&steps.centre()));

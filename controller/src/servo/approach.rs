@@ -17,7 +17,6 @@ use shared_types::wire::SetpointStatus;
 
 use super::biases::PredictedPlace;
 use super::{Command, Controller, Law, NS_PER_S, TargetResult, TargetSpec, TrackedPose};
-use super::{joint_array, joints_of};
 use crate::fused::{Leg, least_stand_off, new_place_travel, stand_off};
 
 /// The target in hand and where its approach stands.
@@ -84,7 +83,7 @@ impl Approach {
     /// arrival); from the last back to a retreat if a joint turns out beyond
     /// its goal; from a retreat to the first leg again.
     pub(super) fn leg_goal(&mut self, cx: &LegContext, fresh: impl Fn(u64) -> bool) -> [f64; 3] {
-        let q_star = joint_array(&self.goal);
+        let q_star = self.goal.to_array();
         if self.law == Law::Encoders {
             return q_star;
         }
@@ -147,7 +146,7 @@ impl Approach {
         // Only a joint beyond its goal that keeps the tip off the
         // target is turned back: a drive turned back goes through its
         // backlash, and the bias with it.
-        let seen = joints_of(std::array::from_fn(|j| motor[j] + cx.bias[j]));
+        let seen = Joints::from(std::array::from_fn(|j| motor[j] + cx.bias[j]));
         let off_target = (cx.robot.tip(&seen) - self.spec.robot_mm).norm() > cx.on_target_mm;
         let measured_since_landing = self.arrived_ns.is_some_and(fresh);
         if off_target && measured_since_landing && beyond.iter().any(|b| *b) {
@@ -255,7 +254,7 @@ impl Controller {
         } else {
             [0.0; 3]
         };
-        let mut last_goal: [f64; 3] = std::array::from_fn(|j| joint_array(&goal)[j] - bias[j]);
+        let mut last_goal: [f64; 3] = std::array::from_fn(|j| goal.to_array()[j] - bias[j]);
         let mut stand_off = if law == Law::Fused {
             stand_off(
                 start_motor,
@@ -274,7 +273,7 @@ impl Controller {
                 continue;
             }
             let predicted = (law == Law::Fused)
-                .then(|| self.predicted_place(j, start_motor[j], joint_array(&goal)[j]))
+                .then(|| self.predicted_place(j, start_motor[j], goal.to_array()[j]))
                 .flatten();
             match predicted {
                 Some(p) => {
@@ -358,7 +357,7 @@ impl Controller {
                     .expect("the motor laws start with encoders")
                     .joints;
                 let from = self.approach_from(e);
-                self.command = Some(joints_of(from));
+                self.command = Some(Joints::from(from));
                 from
             }
         }
@@ -391,7 +390,7 @@ impl Controller {
                 cfg.min_correction_deg.to_radians(),
                 cfg.min_correction_mm,
             ],
-            command: self.command.map(|c| joint_array(&c)),
+            command: self.command.map(|c| c.to_array()),
             robot: self.robot,
             on_target_mm: cfg.on_target_mm,
         };

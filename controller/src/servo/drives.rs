@@ -18,9 +18,10 @@
 //! A fault holds every joint, ends the target in hand and drops the queue,
 //! and is latched: no motion until a START_UP that the drives answer.
 
+use robot_model::Joints;
 use shared_types::wire::{DriveEvent, DriveFault, DriveState, SetpointStatus};
 
-use super::{Command, Controller, NS_PER_S, TargetSpec, joint_array, joints_of};
+use super::{Command, Controller, NS_PER_S, TargetSpec};
 use crate::faults::Detected;
 use crate::fused::slew;
 
@@ -120,7 +121,7 @@ impl Controller {
     /// drives were last sent, under any law (the tracking law's joints go to
     /// the drives as they are).
     pub(super) fn motor_command(&self) -> Option<[f64; 3]> {
-        self.command.map(|c| joint_array(&c))
+        self.command.map(|c| c.to_array())
     }
 
     /// A fault was detected: latched, told, and every joint braked to rest
@@ -332,7 +333,7 @@ impl Controller {
             cfg.max_decel_deg_s2.to_radians(),
             cfg.max_decel_mm_s2,
         ];
-        let command = self.command.map(|c| joint_array(&c));
+        let command = self.command.map(|c| c.to_array());
         let from_encoders = trusted.then(|| self.motors_at_newest()).flatten();
         let (at, mut speed) = match (from_encoders, command) {
             (Some(m), _) => m,
@@ -397,7 +398,7 @@ impl Controller {
     /// 20 ms lag: 0.019 mm).
     pub(super) fn approach_from(&self, reading: [f64; 3]) -> [f64; 3] {
         let (Some(command), Some(speed)) =
-            (self.command.map(|c| joint_array(&c)), self.reading_speed())
+            (self.command.map(|c| c.to_array()), self.reading_speed())
         else {
             return reading;
         };
@@ -443,7 +444,7 @@ impl Controller {
 
         let spec = spec.unwrap_or(TargetSpec {
             id: 0,
-            robot_mm: self.robot.tip(&joints_of(goal)),
+            robot_mm: self.robot.tip(&Joints::from(goal)),
             scanner_mm: nalgebra::Point3::origin(),
         });
         self.brake = Some(Brake { goal, status, spec });
@@ -455,7 +456,7 @@ impl Controller {
         let b = self.brake?;
         let cfg = self.config;
         let per_joint = |mm: f64, deg: f64| [mm, deg.to_radians(), mm];
-        let previous = self.command.map_or(b.goal, |c| joint_array(&c));
+        let previous = self.command.map_or(b.goal, |c| c.to_array());
         // The goal is never short of the command on the motor's way
         // (`rest_point`): the ramp goes on from the command, never back.
         let next = slew(
@@ -468,7 +469,7 @@ impl Controller {
         if (0..3).all(|j| (next[j] - b.goal[j]).abs() <= 1e-9) {
             self.brake = None;
         }
-        let joints = joints_of(next);
+        let joints = Joints::from(next);
         if self.last_sent == Some((joints, b.status)) {
             return None;
         }

@@ -8,7 +8,7 @@
 
 use shared_types::wire::{JointState, PoseStatus, SetpointStatus};
 
-use super::{Controller, Law, NS_PER_S, PoseRefused, TrackedPose, joints_of};
+use super::{Controller, Law, NS_PER_S, PoseRefused, TrackedPose};
 use crate::encoders::{EncoderReading, ReadingRefused, Unmatched};
 use crate::fused::{BiasFilter, Leg, still_tolerance};
 use crate::tracking::Measured;
@@ -72,7 +72,7 @@ impl Controller {
         if self.last_unbraked_seq.is_some_and(|m| m > seq) {
             return;
         }
-        let held = joints_of(joints);
+        let held = Joints::from(joints);
         if self.command == Some(held) {
             return;
         }

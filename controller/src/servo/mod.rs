@@ -208,25 +208,13 @@ impl Command {
             registered_ns: pose.map_or(0, |p| p.registered_ns),
             encoders_ns,
             commanded_ns,
-            joints: joint_array(&self.joints),
+            joints: self.joints.to_array(),
             target_scanner_mm: self.target.scanner_mm.coords.into(),
-            predicted_joints: joint_array(&self.predicted),
+            predicted_joints: self.predicted.to_array(),
             predicted_tip_error_mm: self.predicted_tip_error_mm,
             target_id: self.target.id,
             status: self.status as u32,
         }
-    }
-}
-
-fn joint_array(q: &Joints) -> [f64; 3] {
-    [q.translation_mm, q.rotation_rad, q.insertion_mm]
-}
-
-fn joints_of(v: [f64; 3]) -> Joints {
-    Joints {
-        translation_mm: v[0],
-        rotation_rad: v[1],
-        insertion_mm: v[2],
     }
 }
 
@@ -538,7 +526,7 @@ impl Controller {
         let bias = self.bias_now();
         let goal = self.leg_goal(&bias)?;
         let active = self.active.as_mut()?;
-        let previous = self.command.map_or(encoders, |c| joint_array(&c));
+        let previous = self.command.map_or(encoders, |c| c.to_array());
         let dt_s = dt_ns as f64 / NS_PER_S;
         let per_joint = |mm: f64, deg: f64| [mm, deg.to_radians(), mm];
         let max_speed = per_joint(cfg.max_speed_mm_s, cfg.max_speed_deg_s);
@@ -570,12 +558,12 @@ impl Controller {
             (false, Some(_)) if active.leg != Leg::Last => active.arrived_ns = None,
             _ => {}
         }
-        let seen = joints_of(std::array::from_fn(|j| encoders[j] + bias[j]));
+        let seen = Joints::from(std::array::from_fn(|j| encoders[j] + bias[j]));
         let error_mm = (robot.tip(&seen) - active.spec.robot_mm).norm();
         let settled = active.leg == Leg::Last && active.arrived_ns.is_some();
         let confirmed = active.law == Law::Encoders || active.confirmed;
         let within = error_mm <= cfg.on_target_mm && settled && confirmed;
-        let next = joints_of(next);
+        let next = Joints::from(next);
         self.command = Some(next);
         let command = active.book(next, seen, error_mm, within, now_ns);
         let send = pose_taken || self.last_sent != Some((command.joints, command.status));

@@ -8,9 +8,10 @@
 //! until they are on again.
 
 use nalgebra::Point3;
+use robot_model::Joints;
 use shared_types::wire::SetpointStatus;
 
-use super::{Command, Controller, TargetSpec, joints_of};
+use super::{Command, Controller, TargetSpec};
 
 impl Controller {
     /// The navigation replaces whatever was to be done with `target`.
@@ -68,7 +69,7 @@ impl Controller {
         let joints = self
             .history
             .newest()
-            .map(|r| joints_of(r.joints))
+            .map(|r| Joints::from(r.joints))
             .or(self.command)?;
         Some(self.stand_at(joints, status, spec))
     }

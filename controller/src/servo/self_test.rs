@@ -6,10 +6,11 @@
 //! NOT_READY (a frozen encoder, a stalled motor), so it is found at
 //! START_UP, not at the first target.
 
+use robot_model::Joints;
 use shared_types::wire::{DriveFault, DriveState, SetpointStatus};
 
 use super::drives::DriveNews;
-use super::{Command, Controller, joint_array, joints_of};
+use super::{Command, Controller};
 use crate::faults::Detected;
 
 /// A self-test under way.
@@ -81,7 +82,7 @@ impl Controller {
         // offset by a jump does not read; switched off, where they stopped,
         // which the reading says.
         let home = match self.command {
-            Some(c) if !self.drives_off => joint_array(&c),
+            Some(c) if !self.drives_off => c.to_array(),
             _ => read_home,
         };
         let f = &self.options.faults;
@@ -205,7 +206,7 @@ impl Controller {
     }
 
     fn self_test_command(&mut self, joints: [f64; 3], status: SetpointStatus) -> Command {
-        self.stand_at(joints_of(joints), status, None)
+        self.stand_at(Joints::from(joints), status, None)
     }
 
     /// Whether a self-test is under way.
@@ -233,7 +234,7 @@ mod tests {
         let steps: Vec<[f64; 3]> = sent
             .iter()
             .filter(|c| c.status == SetpointStatus::SelfTest)
-            .map(|c| joint_array(&c.joints))
+            .map(|c| c.joints.to_array())
             .collect();
         assert_eq!(steps.len(), 6, "{sent:?}");
         for (k, s) in steps.iter().enumerate() {

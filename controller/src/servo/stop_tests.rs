@@ -40,8 +40,8 @@ impl Ideal {
         };
         Self {
             controller: Controller::new(robot, config.servo, options, []),
-            joints: joint_array(&start),
-            read: joint_array(&start),
+            joints: start.to_array(),
+            read: start.to_array(),
             bias: [0.0; 3],
             scale: [1.0; 3],
             now_ns: 0,
@@ -77,7 +77,7 @@ impl Ideal {
                 self.controller.on_pose(&pose, now).unwrap();
             }
             if let Some(c) = self.controller.step(now) {
-                self.joints = joint_array(&c.joints);
+                self.joints = c.joints.to_array();
                 sent.push(c);
             }
         }
@@ -143,7 +143,7 @@ fn stop_mid_motion_brakes_to_rest_within_the_braking_distance_and_never_turns_ba
         let braking = speed[j] * speed[j] / (2.0 * decel[j]);
         let mut last = at_stop[j];
         for c in &ramp {
-            let q = joint_array(&c.joints)[j];
+            let q = c.joints.to_array()[j];
             assert!(
                 (q - last) * speed[j].signum() >= -1e-12,
                 "joint {j} turned back"
@@ -186,8 +186,8 @@ fn emergency_switches_the_drives_off_until_they_are_on_again() {
     assert!(r.run(2000).is_empty(), "no setpoint with the drives off");
     let on = r.controller.start_up(7, r.now_ns).expect("drives on");
     assert_eq!(on.status, SetpointStatus::DrivesOn);
-    assert_eq!(joint_array(&on.joints), r.read);
-    r.joints = joint_array(&on.joints);
+    assert_eq!(on.joints.to_array(), r.read);
+    r.joints = on.joints.to_array();
     // Answered once the self-test's steps have been followed.
     r.run(100);
     let news = r.controller.take_drive_news();
@@ -261,7 +261,9 @@ fn new_encoders_start_the_target_in_hand_again_where_they_put_the_motors() {
     let sent = r.run(200);
     let first = sent.first().expect("the target started again");
     let from = [20.0, -0.1, 50.0];
-    let moved = joint_array(&first.joints)
+    let moved = first
+        .joints
+        .to_array()
         .iter()
         .zip(from)
         .map(|(c, f)| (c - f).abs())
@@ -360,11 +362,12 @@ fn assert_braked_within(travel: f64, speed: f64, braking: f64) {
 fn lagging_toward_far(servo: ServoConfig) -> (Controller, LaggingDrive) {
     let config = RobotConfig::default();
     let mut controller = Controller::new(config.robot().unwrap(), servo, Options::default(), []);
-    let start = joint_array(&Joints {
+    let start = Joints {
         translation_mm: 10.0,
         rotation_rad: 0.0,
         insertion_mm: 40.0,
-    });
+    }
+    .to_array();
     let robot_mm = controller.robot.tip(&far());
     controller.replace_targets(TargetSpec {
         id: 1,
@@ -408,7 +411,7 @@ impl LaggingDrive {
                 .unwrap();
         }
         if let Some(c) = controller.step(now) {
-            self.command = joint_array(&c.joints);
+            self.command = c.joints.to_array();
         }
     }
 }
@@ -439,7 +442,7 @@ fn a_stop_after_a_gap_in_the_readings_brakes_from_the_motor_not_from_its_command
         drive.command
     );
     let hold = controller.stop(false, now).expect("a hold");
-    drive.command = joint_array(&hold.joints);
+    drive.command = hold.joints.to_array();
     let braking = speed_at_stop.powi(2) / (2.0 * config.servo.max_decel_mm_s2);
     let mut furthest = at_stop;
     for _ in 0..2000 {
@@ -544,7 +547,7 @@ impl Lagging {
         }
         let sent = self.controller.step(now);
         if let Some(c) = sent {
-            self.command = joint_array(&c.joints);
+            self.command = c.joints.to_array();
         }
         sent.is_some()
     }
@@ -580,7 +583,12 @@ fn a_motion_resumed_while_a_lagging_motor_settles_does_not_bring_it_back() {
         assert!(r.now_ns < 20_000 * MS, "never under way");
     }
     r.now_ns += MS;
-    r.command = joint_array(&r.controller.stop(false, r.now_ns).expect("a hold").joints);
+    r.command = r
+        .controller
+        .stop(false, r.now_ns)
+        .expect("a hold")
+        .joints
+        .to_array();
     let mut quiet = 0;
     while quiet < 2 {
         quiet += usize::from(!r.step());
@@ -640,7 +648,7 @@ fn a_reading_stamped_early_does_not_send_a_stop_past_where_the_motor_can_stop() 
     read(&mut controller, &drive, now, 4_500_000);
     let (at_stop, speed_at_stop) = (drive.motor[0], drive.speed[0]);
     let hold = controller.stop(false, now).expect("a hold");
-    drive.command = joint_array(&hold.joints);
+    drive.command = hold.joints.to_array();
     let braking = speed_at_stop.powi(2) / (2.0 * servo.max_decel_mm_s2);
     let mut furthest = at_stop;
     for _ in 0..2000 {
@@ -686,7 +694,7 @@ fn a_hold_short_the_readings_tell_is_the_command_and_one_a_later_motion_ended_is
     assert_eq!(r.controller.motor_command(), Some(held));
     for c in r.run(600) {
         assert_eq!(c.status, SetpointStatus::Holding);
-        assert_eq!(joint_array(&c.joints), held, "past the hold short");
+        assert_eq!(c.joints.to_array(), held, "past the hold short");
     }
     assert_eq!(r.controller.fault(), None, "a hold short is no stall");
     assert_eq!(r.controller.holds_short(), 1);

@@ -242,11 +242,7 @@ fn every_untrusted_sample_is_refused_counted_and_gets_no_setpoint() {
         assert!((b[2] - a[2]).abs() <= 0.25 + 1e-9, "{a:?} → {b:?}");
     }
     for sp in &setpoints {
-        let q = Joints {
-            translation_mm: sp.joints[0],
-            rotation_rad: sp.joints[1],
-            insertion_mm: sp.joints[2],
-        };
+        let q = Joints::from(sp.joints);
         assert!(
             workspace.violations(&q).is_empty(),
             "{q:?} outside the limits"
