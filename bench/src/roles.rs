@@ -209,6 +209,9 @@ pub enum RoleError {
     /// The set-up failed.
     #[error(transparent)]
     Setup(#[from] super::SetupError),
+    /// A process's figures did not serialize.
+    #[error("the figures: {0}")]
+    Figures(#[from] serde_json::Error),
 }
 
 /// The shipped registration loop over any transport, ending when the feed
@@ -249,7 +252,7 @@ pub fn controller(
         until_upstream_leaves: true,
     };
     let target = setup.target;
-    Ok(controller::service::run(
+    let (mut stats, figures) = controller::service::run(
         controller::service::Ports {
             poses,
             // The benchmark's robot has no encoders: the controller runs the
@@ -266,7 +269,9 @@ pub fn controller(
         |_| target,
         settings,
         &mut |_| {},
-    )?)
+    )?;
+    stats.set_figures(&figures)?;
+    Ok(stats)
 }
 
 /// Runs `role` over `link` and returns what it measured.

@@ -11,6 +11,7 @@ use formats::calibration::Calibration;
 use formats::targets::{TargetFrame, read_targets_file};
 use nalgebra::Point3;
 use robot_model::RobotConfig;
+use shared_types::figures::ControllerRun;
 use shared_types::wire::{
     DriveEvent, DriveState, JointSetpoint, JointState, NavigationCommand, PoseEstimate,
     TargetEvent, TargetFrameCode,
@@ -128,7 +129,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         until_done: args.targets.is_some(),
         until_upstream_leaves: false,
     };
-    let (mut stats, placed) = serve(
+    let ((mut stats, mut figures), placed) = serve(
         args,
         (&mut controller, needle.as_mut()),
         &calibration,
@@ -136,10 +137,15 @@ pub fn run(args: &RunArgs) -> Result<()> {
         &config,
     )?;
     tell_results(&controller);
-    stats.extra["open_loop"] = serde_json::json!(args.open_loop);
-    stats.extra["servo"] = serde_json::json!(options.mode.name());
-    stats.extra["tracking_delay_ms"] = serde_json::json!(args.tracking_delay_ms);
-    stats.extra["placement"] = serde_json::json!(placed);
+    figures.run = Some(ControllerRun {
+        open_loop: args.open_loop,
+        servo: options.mode.name().to_string(),
+        tracking_delay_ms: args.tracking_delay_ms,
+        placement: placed,
+    });
+    stats
+        .set_figures(&figures)
+        .context("the controller's figures")?;
     args.process.write_stats(&stats)?;
     Ok(())
 }
@@ -232,7 +238,7 @@ fn options(args: &RunArgs, config: &RobotConfig) -> Result<Options> {
 }
 
 /// Places the process, opens its services and runs the loop on them until
-/// it ends; the loop's stats and the placement applied.
+/// it ends; the loop's stats and figures, and the placement applied.
 fn serve(
     args: &RunArgs,
     (controller, needle): (&mut Controller, Option<&mut NeedleStrategy>),
@@ -240,7 +246,10 @@ fn serve(
     settings: service::Settings,
     config: &RobotConfig,
 ) -> Result<(
-    shared_types::stats::ProcessStats,
+    (
+        shared_types::stats::ProcessStats,
+        shared_types::figures::ControllerFigures,
+    ),
     transport::placement::Applied,
 )> {
     // Pinned and prioritised before any thread starts, so threads inherit it.

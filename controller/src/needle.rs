@@ -25,6 +25,7 @@ use std::collections::BTreeMap;
 use nalgebra::{Point3, Vector3};
 use robot_model::needle::{BendEstimate, aim, estimate_bend};
 use robot_model::{ExitAngle, Joints, NeedleConfig, forward, needle_frame};
+use shared_types::figures::{InsertionRecord, NeedleFigures};
 
 use crate::servo::{Controller, TargetSpec};
 
@@ -82,18 +83,18 @@ pub struct InsertionLog {
 impl InsertionLog {
     /// The log as the report has it: κ learned (1/mm) and its bevel (°),
     /// the predicted miss (mm), whether it was drawn back.
-    pub fn to_json(&self) -> serde_json::Value {
-        serde_json::json!({
-            "target": self.target,
-            "attempt": self.attempt,
-            "id": self.id,
-            "learned_curvature_per_mm": self.learned.map(|b| b.curvature_per_mm()),
-            "learned_bevel_deg": self.learned_bevel_deg,
-            "readings": self.learned.map(|b| b.readings),
-            "predicted_miss_mm": self.predicted_miss_mm,
-            "retracted": self.retracted,
-            "seen_push_mm": self.seen_push_mm,
-        })
+    pub fn record(&self) -> InsertionRecord {
+        InsertionRecord {
+            target: self.target,
+            attempt: self.attempt,
+            id: self.id,
+            learned_curvature_per_mm: self.learned.map(|b| b.curvature_per_mm()),
+            learned_bevel_deg: self.learned_bevel_deg,
+            readings: self.learned.map(|b| b.readings),
+            predicted_miss_mm: self.predicted_miss_mm,
+            retracted: self.retracted,
+            seen_push_mm: self.seen_push_mm,
+        }
     }
 }
 
@@ -493,6 +494,17 @@ impl NeedleStrategy {
     /// The controller's id of each target's last insertion, by target.
     pub fn final_ids(&self) -> &BTreeMap<u32, u32> {
         &self.final_ids
+    }
+
+    /// The strategy's account, for the report.
+    pub fn figures(&self) -> NeedleFigures {
+        NeedleFigures {
+            strategy: self.kind.name().to_string(),
+            max_insertions: self.max_insertions(),
+            insertions: self.log().iter().map(InsertionLog::record).collect(),
+            final_ids: self.final_ids.clone(),
+            ended: self.ended.clone(),
+        }
     }
 
     /// The target an insertion's id is for ([`INSERTION_IDS`]).

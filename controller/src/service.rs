@@ -12,6 +12,7 @@ use shared_types::process::Process;
 use std::time::Duration;
 
 use shared_types::clock::{monotonic_ns, thread_cpu_ns};
+use shared_types::figures::{ControllerFigures, FaultRecord, NavigationRecord, SeqRange};
 use shared_types::stats::{
     Latency, PUBLISHERS_KEPT, ProcessStats, SampleCounts, SequenceCheck, SequenceTracker, freshest,
     hop,
@@ -98,8 +99,8 @@ pub struct Ports<'a, P, J, T, S, E, D> {
 /// (`extra.joint_states`, and the first and last seq read from each
 /// publisher in turn, `extra.joint_states_seqs`; `extra.encoder_restarts`
 /// counts their new publishers after the first), the `pose_to_setpoint`, `acquired_to_setpoint`
-/// and `encoders_to_setpoint` hops, and in `extra` the targets, holds and
-/// CPU used (`cpu_ns`).
+/// and `encoders_to_setpoint` hops; and its figures (the targets, holds,
+/// faults, CPU used), for `extra`.
 pub fn run<P, J, T, S, E, D>(
     ports: Ports<'_, P, J, T, S, E, D>,
     wake: &mut impl Waker,
@@ -107,7 +108,7 @@ pub fn run<P, J, T, S, E, D>(
     to_spec: impl Fn(&NavigationCommand) -> TargetSpec,
     settings: Settings,
     notice: &mut impl FnMut(Notice),
-) -> Result<ProcessStats, LinkError>
+) -> Result<(ProcessStats, ControllerFigures), LinkError>
 where
     P: Source<PoseEstimate>,
     J: Source<JointState>,
@@ -180,17 +181,9 @@ where
     controller.finish();
     state.send_drive_events(controller, drive_events, notice)?;
     send_target_events(controller, events, state.events_sent)?;
-    let mut stats = state.into_stats(controller, wake);
-    if let Some(strategy) = needle.as_deref() {
-        stats.extra["needle"] = serde_json::json!({
-            "strategy": strategy.kind().name(),
-            "max_insertions": strategy.max_insertions(),
-            "insertions": strategy.log().iter().map(|l| l.to_json()).collect::<Vec<_>>(),
-            "final_ids": strategy.final_ids(),
-            "ended": strategy.ended(),
-        });
-    }
-    Ok(stats)
+    let (stats, mut figures) = state.into_stats(controller, wake);
+    figures.needle = needle.as_deref().map(NeedleStrategy::figures);
+    Ok((stats, figures))
 }
 
 /// What the loop counts and measures between its wake-ups.
@@ -329,7 +322,7 @@ impl LoopState {
             }
             if self.navigation_log.len() < NAVIGATION_KEPT {
                 self.navigation_log.push(NavigationRecord {
-                    kind: kind.map_or("unknown", NavigationKind::name),
+                    kind: kind.map_or("unknown", NavigationKind::name).to_string(),
                     target_id: c.target_id,
                     published_before: self.stats.published - u64::from(hold.is_some()),
                     setpoints_after: 0,
@@ -560,66 +553,61 @@ impl LoopState {
         }
     }
 
-    /// The process's stats at the end.
-    fn into_stats(self, controller: &Controller, wake: &impl Waker) -> ProcessStats {
+    /// The process's stats at the end, and its figures.
+    fn into_stats(
+        self,
+        controller: &Controller,
+        wake: &impl Waker,
+    ) -> (ProcessStats, ControllerFigures) {
         let mut stats = self.stats;
         stats.consumed = Some(self.counts);
         stats.set_hop(hop::POSE_TO_SETPOINT, &self.pose_to_setpoint);
         stats.set_hop(hop::ACQUIRED_TO_SETPOINT, &self.control_path);
         stats.set_hop(hop::ENCODERS_TO_SETPOINT, &self.encoder_path);
-        stats.extra = serde_json::json!({
-            "targets": controller.results(),
-            "joint_states": self.encoder_counts,
-            "joint_states_seqs": self
+        let figures = ControllerFigures {
+            targets: controller.results().to_vec(),
+            joint_states: self.encoder_counts,
+            joint_states_seqs: self
                 .encoder_seqs
                 .iter()
-                .map(|(first, last)| serde_json::json!({ "first": first, "last": last }))
-                .collect::<Vec<_>>(),
-            "holds": controller.holds(),
-            "holds_short_taken": controller.holds_short(),
-            "hold_spells": controller.hold_spells(),
-            "holding_at_exit": controller.holding(),
-            "stale_after_ms": controller.stale_after_ns() as f64 / 1e6,
-            "tracking_period_ms": controller.tracking_period_ns().map(|p| p as f64 / 1e6),
-            "source_restarts": self.source_restarts,
-            "encoder_restarts": self.encoder_restarts,
-            "navigation": self.navigation_counts,
-            "navigation_log": self.navigation_log,
-            "drives_off_at_exit": controller.drives_off(),
-            "faults": controller
+                .map(|&(first, last)| SeqRange { first, last })
+                .collect(),
+            holds: controller.holds(),
+            holds_short_taken: controller.holds_short(),
+            hold_spells: controller.hold_spells().to_vec(),
+            holding_at_exit: controller.holding(),
+            stale_after_ms: controller.stale_after_ns() as f64 / 1e6,
+            tracking_period_ms: controller.tracking_period_ns().map(|p| p as f64 / 1e6),
+            source_restarts: self.source_restarts,
+            encoder_restarts: self.encoder_restarts,
+            navigation: self.navigation_counts,
+            navigation_log: self.navigation_log,
+            drives_off_at_exit: controller.drives_off(),
+            faults: controller
                 .faults_seen()
                 .iter()
-                .map(|d| serde_json::json!({
-                    "kind": d.fault.name(),
-                    "joint": d.joint.map(|j| shared_types::wire::JOINT_NAMES[j]),
-                    "detected_ns": d.at_ns,
-                    "text": d.text(),
-                }))
-                .collect::<Vec<_>>(),
-            "fault_at_exit": controller.fault().map(|d| d.text()),
-            "setpoints_while_faulted_not_held": self.moved_while_faulted,
-            "cpu_ns": self.cpu_start.map_or(0, |s| thread_cpu_ns() - s),
-            "wait": wake.stats(),
-        });
-        stats
+                .map(|d| FaultRecord {
+                    kind: d.fault.name().to_string(),
+                    joint: d
+                        .joint
+                        .map(|j| shared_types::wire::JOINT_NAMES[j].to_string()),
+                    detected_ns: d.at_ns,
+                    text: d.text(),
+                })
+                .collect(),
+            fault_at_exit: controller.fault().map(|d| d.text()),
+            setpoints_while_faulted_not_held: self.moved_while_faulted,
+            cpu_ns: self.cpu_start.map_or(0, |s| thread_cpu_ns() - s),
+            wait: wake.stats(),
+            needle: None,
+            run: None,
+        };
+        (stats, figures)
     }
 }
 
 /// Navigation commands kept in the report; later ones are only counted.
 const NAVIGATION_KEPT: usize = 256;
-
-/// One navigation command, as the report shows it.
-#[derive(Debug, Clone, serde::Serialize)]
-struct NavigationRecord {
-    kind: &'static str,
-    target_id: u32,
-    /// Setpoints published before it.
-    #[serde(skip)]
-    published_before: u64,
-    /// Setpoints published from it until the next command (or the end): a
-    /// stop's is its one hold, an emergency's its one drives-off.
-    setpoints_after: u64,
-}
 
 /// Publishes the results after the first `sent`; returns how many are sent.
 fn send_target_events(

@@ -8,6 +8,7 @@
 use std::collections::BTreeMap;
 
 use serde::Serialize;
+use shared_types::figures::NeedleFigures;
 use tracker_feed::score::TargetTruth;
 
 /// One insertion of a target.
@@ -83,16 +84,12 @@ pub struct NeedleReport {
 /// `extra.needle_insertions` and its truth; `None` when the controller ran
 /// no needle strategy.
 pub fn build(
-    strategy: &serde_json::Value,
+    strategy: &NeedleFigures,
     plant_insertions: &serde_json::Value,
     truth: &BTreeMap<u32, TargetTruth>,
 ) -> Option<NeedleReport> {
-    let name = strategy["strategy"].as_str()?.to_string();
-    let max_insertions = as_u32(&strategy["max_insertions"]);
-    let logged = strategy["insertions"]
-        .as_array()
-        .cloned()
-        .unwrap_or_default();
+    let name = strategy.strategy.clone();
+    let max_insertions = Some(strategy.max_insertions);
     let lived = plant_insertions.as_array().cloned().unwrap_or_default();
     let lived_by_id = |id: u32| {
         // The last the plant lived for this motion (a motion goes into
@@ -104,28 +101,26 @@ pub fn build(
     };
     let mut order: Vec<u32> = Vec::new();
     let mut by_target: BTreeMap<u32, Vec<NeedleInsertion>> = BTreeMap::new();
-    for l in &logged {
-        let (Some(target), Some(id)) = (as_u32(&l["target"]), as_u32(&l["id"])) else {
-            continue;
-        };
+    for l in &strategy.insertions {
+        let (target, id) = (l.target, l.id);
         let plant = lived_by_id(id);
         let of_plant = |key: &str| plant.and_then(|r| r[key].as_f64());
         if !order.contains(&target) {
             order.push(target);
         }
         by_target.entry(target).or_default().push(NeedleInsertion {
-            attempt: as_u32(&l["attempt"]).unwrap_or(0),
+            attempt: l.attempt,
             id,
             true_error_mm: truth.get(&id).map(|t| t.error_mm),
             true_curvature_per_mm: of_plant("curvature_per_mm"),
-            estimated_curvature_per_mm: l["learned_curvature_per_mm"].as_f64(),
-            estimated_bevel_deg: l["learned_bevel_deg"].as_f64(),
-            predicted_miss_mm: l["predicted_miss_mm"].as_f64(),
+            estimated_curvature_per_mm: l.learned_curvature_per_mm,
+            estimated_bevel_deg: l.learned_bevel_deg,
+            predicted_miss_mm: l.predicted_miss_mm,
             target_displacement_mm: of_plant("target_displacement_mm"),
-            seen_displacement_mm: l["seen_push_mm"].as_f64(),
+            seen_displacement_mm: l.seen_push_mm,
             deflection_mm: of_plant("deflection_mm"),
             sweep_mm: of_plant("sweep_mm"),
-            retracted: l["retracted"].as_bool().unwrap_or(false),
+            retracted: l.retracted,
         });
     }
     let targets: Vec<NeedleTarget> = order
@@ -153,10 +148,6 @@ pub fn build(
             .fold(0.0, f64::max),
         targets,
     })
-}
-
-fn as_u32(v: &serde_json::Value) -> Option<u32> {
-    v.as_u64().and_then(|n| u32::try_from(n).ok())
 }
 
 /// A target's line from its insertions.
@@ -269,6 +260,11 @@ mod tests {
     use super::*;
     use approx::assert_relative_eq;
 
+    /// The strategy's figures as a controller's stats file has them.
+    fn figures(json: serde_json::Value) -> NeedleFigures {
+        serde_json::from_value(json).expect("the needle's figures")
+    }
+
     fn truth(error_mm: f64) -> TargetTruth {
         serde_json::from_value(serde_json::json!({
             "error_mm": error_mm, "time_to_converge_s": null, "overshoot_mm": null
@@ -278,7 +274,7 @@ mod tests {
 
     #[test]
     fn insertions_join_the_plant_by_motion_and_the_last_gives_the_target_its_error() {
-        let strategy = serde_json::json!({
+        let strategy = figures(serde_json::json!({
             "strategy": "compensated",
             "max_insertions": 3,
             "insertions": [
@@ -290,7 +286,7 @@ mod tests {
                 { "target": 1, "attempt": 1, "id": 10011, "learned_curvature_per_mm": null,
                   "learned_bevel_deg": null, "predicted_miss_mm": null, "retracted": false },
             ],
-        });
+        }));
         let plant = serde_json::json!([
             { "curvature_per_mm": 0.0032, "deflection_mm": 2.0, "sweep_mm": 0.001,
               "target_id": 10051, "target_displacement_mm": 1.0, "entered_s": 3.0, "deepest_s": 4.0 },
@@ -332,27 +328,19 @@ mod tests {
     }
 
     #[test]
-    fn a_target_whose_last_insertion_still_misses_says_so_and_no_strategy_no_report() {
-        let strategy = serde_json::json!({
+    fn a_target_whose_last_insertion_still_misses_says_so() {
+        let strategy = figures(serde_json::json!({
             "strategy": "compensated",
             "max_insertions": 3,
             "insertions": [
                 { "target": 2, "attempt": 3, "id": 10023, "predicted_miss_mm": 0.9, "retracted": false },
             ],
-        });
+        }));
         let n = build(&strategy, &serde_json::json!([]), &BTreeMap::new()).unwrap();
         let note = n.targets[0].note.as_deref().unwrap();
         assert!(
             note.contains("3 insertion(s)") && note.contains("0.90 mm"),
             "{note}"
-        );
-        assert_eq!(
-            build(
-                &serde_json::Value::Null,
-                &serde_json::json!([]),
-                &BTreeMap::new()
-            ),
-            None
         );
     }
 }

@@ -4,6 +4,7 @@ use shared_types::process::Process;
 use std::collections::BTreeMap;
 
 use serde::Serialize;
+use shared_types::figures::ControllerFigures;
 use shared_types::stats::{Latency, LatencySummary, ProcessStats, SampleCounts, hop};
 
 use tracker_feed::score::TargetTruth;
@@ -262,8 +263,9 @@ pub fn build(
     let truth: BTreeMap<u32, TargetTruth> = of(Process::TrackerFeed)
         .and_then(|s| serde_json::from_value(s.extra["truth"].clone()).ok())
         .unwrap_or_default();
-    let encoders = encoder_report(of(Process::TrackerFeed), of(Process::Controller), witnessed);
-    let targets = target_reports(of(Process::Controller), &truth);
+    let controller = controller_figures(stats);
+    let encoders = encoder_report(of(Process::TrackerFeed), controller.as_ref(), witnessed);
+    let targets = target_reports(controller.as_ref(), &truth);
     let cpu_ns_per_sample = cpu_per_sample(stats, published);
     let cpu_ns_per_message = cpu_per_message(
         stats,
@@ -289,9 +291,9 @@ pub fn build(
                     "viewers": s.extra["viewer_clients"],
                 })
             }),
-            needle: of(Process::Controller).and_then(|c| {
+            needle: controller.as_ref().and_then(|c| {
                 needle_report::build(
-                    &c.extra["needle"],
+                    c.needle.as_ref()?,
                     &of(Process::TrackerFeed).map_or(serde_json::Value::Null, |f| {
                         f.extra["needle_insertions"].clone()
                     }),
@@ -381,25 +383,34 @@ fn cpu_per_message(
     .collect()
 }
 
+/// The controller's figures, read
+/// as it wrote them; one that does not read is said, with why, and the
+/// report goes on without it.
+pub fn controller_figures(stats: &[ProcessStats]) -> Option<ControllerFigures> {
+    let s = stats.iter().find(|s| s.process == Process::Controller)?;
+    s.figures()
+        .inspect_err(|e| eprintln!("guidance: the controller's figures do not read: {e}"))
+        .ok()
+}
+
 /// The encoders' account, where the feed published joint states: what the
 /// controller read of each feed instance against what it published.
 fn encoder_report(
     feed: Option<&ProcessStats>,
-    controller: Option<&ProcessStats>,
+    controller: Option<&ControllerFigures>,
     witnessed: &[u64],
 ) -> Option<EncoderReport> {
     let published = feed
         .and_then(|s| s.extra["joint_states_published"].as_u64())
         .filter(|n| *n > 0)?;
-    let consumed: SampleCounts = controller
-        .and_then(|s| serde_json::from_value(s.extra["joint_states"].clone()).ok())
+    let consumed = controller
+        .map(|c| c.joint_states.clone())
         .unwrap_or_default();
     let read: Vec<(u64, u64)> = controller
-        .and_then(|s| s.extra["joint_states_seqs"].as_array())
-        .map(|ranges| {
-            ranges
+        .map(|c| {
+            c.joint_states_seqs
                 .iter()
-                .filter_map(|r| Some((r["first"].as_u64()?, r["last"].as_u64()?)))
+                .map(|r| (r.first, r.last))
                 .collect()
         })
         .unwrap_or_default();
@@ -408,29 +419,27 @@ fn encoder_report(
 
 /// Each target as the controller ended it, with the plant's truth of it.
 fn target_reports(
-    controller: Option<&ProcessStats>,
+    controller: Option<&ControllerFigures>,
     truth: &BTreeMap<u32, TargetTruth>,
 ) -> Vec<TargetReport> {
     controller
-        .and_then(|s| s.extra["targets"].as_array().cloned())
-        .unwrap_or_default()
+        .map_or(&[][..], |c| c.targets.as_slice())
         .iter()
         .map(|t| {
-            let id = t["id"].as_u64().unwrap_or(0) as u32;
-            let truth = truth.get(&id);
+            let truth = truth.get(&t.id);
             TargetReport {
-                id,
-                label: t["label"].as_str().map(str::to_string),
-                reachable: t["reachable"].as_bool().unwrap_or(false),
-                refused_reason: t["refused_reason"].as_str().map(str::to_string),
+                id: t.id,
+                label: t.label.clone(),
+                reachable: t.reachable,
+                refused_reason: t.refused_reason.clone(),
                 true_error_mm: truth.map(|t| t.error_mm),
-                tracked_error_mm: t["tracked_error_mm"].as_f64(),
-                converged: t["converged"].as_bool().unwrap_or(false),
+                tracked_error_mm: t.tracked_error_mm,
+                converged: t.converged,
                 time_to_converge_s: truth.and_then(|t| t.time_to_converge_s),
                 overshoot_mm: truth.and_then(|t| t.overshoot_mm),
-                tracked_time_to_converge_s: t["time_to_converge_s"].as_f64(),
-                setpoints_sent: t["setpoints_sent"].as_u64().unwrap_or(0),
-                note: t["note"].as_str().map(str::to_string),
+                tracked_time_to_converge_s: t.time_to_converge_s,
+                setpoints_sent: t.setpoints_sent,
+                note: t.note.clone(),
             }
         })
         .collect()
@@ -650,6 +659,7 @@ pub fn run_lines(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use shared_types::figures::{SeqRange, TargetResult};
 
     #[test]
     fn a_restarted_feeds_readings_are_accounted_for_feed_by_feed() {
@@ -684,6 +694,41 @@ mod tests {
         assert_eq!((e.published, e.after_last_read), (991 + 500, 19));
     }
 
+    /// A controller's stats that read 43 joint states (3 … 45) and ended
+    /// one target converged and one refused.
+    fn controller_with_two_targets() -> ProcessStats {
+        let mut ctl = ProcessStats::new(Process::Controller);
+        let mut joint_states = SampleCounts {
+            processed: 40,
+            lost: 1,
+            ..Default::default()
+        };
+        joint_states.reject("too_old");
+        joint_states.reject("too_old");
+        let converged = TargetResult {
+            id: 1,
+            reachable: true,
+            converged: true,
+            tracked_error_mm: Some(0.1),
+            time_to_converge_s: Some(0.5),
+            setpoints_sent: 40,
+            ..Default::default()
+        };
+        let refused = TargetResult {
+            id: 2,
+            refused_reason: Some("rotation …".into()),
+            ..Default::default()
+        };
+        ctl.set_figures(&ControllerFigures {
+            joint_states,
+            joint_states_seqs: vec![SeqRange { first: 3, last: 45 }],
+            targets: vec![converged, refused],
+            ..Default::default()
+        })
+        .unwrap();
+        ctl
+    }
+
     #[test]
     fn report_merges_hops_targets_and_accounting() {
         let mut feed = ProcessStats::new(Process::TrackerFeed);
@@ -705,14 +750,7 @@ mod tests {
         };
         c.reject("fre_too_high");
         reg.consumed = Some(c);
-        let mut ctl = ProcessStats::new(Process::Controller);
-        ctl.extra = serde_json::json!({
-            "joint_states": { "processed": 40, "superseded": 0, "rejected": { "too_old": 2 }, "lost": 1 },
-            "joint_states_seqs": [{ "first": 3, "last": 45 }],
-            "targets": [
-            { "id": 1, "reachable": true, "converged": true, "tracked_error_mm": 0.1, "time_to_converge_s": 0.5, "setpoints_sent": 40 },
-            { "id": 2, "reachable": false, "refused_reason": "rotation …", "converged": false, "setpoints_sent": 0 }
-        ]});
+        let ctl = controller_with_two_targets();
         let (r, h) = build(&[feed, reg, ctl], &[46], vec![], serde_json::Value::Null);
         assert_eq!(
             r.samples.lost_at_end, 4,

@@ -738,6 +738,15 @@ impl Witnesses {
     }
 }
 
+/// What the feed (or another process not yet typed) wrote under `key` of
+/// its figures.
+fn extra_of(stats: &[ProcessStats], process: Process, key: &str) -> Option<serde_json::Value> {
+    stats
+        .iter()
+        .find(|s| s.process == process)
+        .map(|s| s.extra[key].clone())
+}
+
 /// Starts the processes, watches them until the run ends, stops them and
 /// reports. The supervisor and the launcher's node are gone when it returns.
 fn supervise(
@@ -778,12 +787,7 @@ fn supervise(
 
     let account = audit.finish();
     let stats = children_stats(&children);
-    let extra_of = |process: Process, key: &str| {
-        stats
-            .iter()
-            .find(|s| s.process == process)
-            .map(|s| s.extra[key].clone())
-    };
+    let controller = report::controller_figures(&stats);
     let (mut report, histograms) = report::build(
         &stats,
         &account.joint_states_by_publisher,
@@ -820,18 +824,18 @@ fn supervise(
             "warmup_s": args.warmup_s,
             "audit": account,
             "calibration_errors_vs_truth": calibrated.errors_vs_truth,
-            "holds": extra_of(Process::Controller, "holds"),
+            "holds": controller.as_ref().map(|c| c.holds),
             // Each hold as the plant lived it: its speed, v²/2a, the motors'
             // and joints' travel after it and the most they came back.
-            "stops": extra_of(Process::TrackerFeed, "stops"),
+            "stops": extra_of(&stats, Process::TrackerFeed, "stops"),
             // Every drive fault the controller detected, and the one still
             // latched at the end.
-            "drive_faults": extra_of(Process::Controller, "faults"),
-            "drive_fault_at_exit": extra_of(Process::Controller, "fault_at_exit"),
-            "faults_struck": extra_of(Process::TrackerFeed, "faults"),
+            "drive_faults": controller.as_ref().map(|c| &c.faults),
+            "drive_fault_at_exit": controller.as_ref().map(|c| &c.fault_at_exit),
+            "faults_struck": extra_of(&stats, Process::TrackerFeed, "faults"),
             // With `[needle]`: each insertion into tissue, its curvature,
             // depth, deflection and sweep.
-            "needle_insertions": extra_of(Process::TrackerFeed, "needle_insertions"),
+            "needle_insertions": extra_of(&stats, Process::TrackerFeed, "needle_insertions"),
         }),
     );
     complete_from_the_streams(&mut report, &watched, &audit, &account);

@@ -13,6 +13,7 @@
 #![deny(missing_docs)]
 
 pub mod clock;
+pub mod figures;
 pub mod process;
 pub mod staleness;
 pub mod stats;

@@ -422,6 +422,20 @@ impl ProcessStats {
         }
     }
 
+    /// Stores the process's figures (a struct of [`crate::figures`]) in
+    /// `extra`.
+    pub fn set_figures<F: Serialize>(&mut self, figures: &F) -> Result<(), serde_json::Error> {
+        self.extra = serde_json::to_value(figures)?;
+        Ok(())
+    }
+
+    /// The process's figures, read from `extra` as the struct `F` it wrote
+    /// them with: a field renamed or retyped on one side is an error here,
+    /// not a figure silently gone.
+    pub fn figures<F: serde::de::DeserializeOwned>(&self) -> Result<F, serde_json::Error> {
+        F::deserialize(&self.extra)
+    }
+
     /// Stores a hop's histogram.
     pub fn set_hop(&mut self, name: &str, latency: &Latency) {
         self.hops.insert(name.to_string(), latency.buckets());
@@ -445,6 +459,32 @@ impl ProcessStats {
         let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
         serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
     }
+}
+
+/// What a waiter spent: for the CPU figures beside the latency.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct WaitStats {
+    /// Waits that slept until a due sample.
+    pub timed_sleeps: u64,
+    /// Waits whose spin caught the sample.
+    pub caught_spinning: u64,
+    /// Waits that blocked after the spin budget ran out.
+    pub blocked_after_spin: u64,
+    /// Time spent spinning in adaptive waits (ns).
+    pub spin_ns: u64,
+    /// How late the timed sleeps ended, in all (ns).
+    pub oversleep_ns: u64,
+    /// Timed sleeps a sample ended before their time.
+    pub sleeps_ended_by_input: u64,
+}
+
+/// What a placement came to.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Applied {
+    /// Pinned to this CPU.
+    pub cpu: Option<usize>,
+    /// Running under SCHED_FIFO at this priority (absent where not permitted).
+    pub fifo_priority: Option<u8>,
 }
 
 #[cfg(test)]

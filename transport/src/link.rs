@@ -258,22 +258,7 @@ impl Cadence {
     }
 }
 
-/// What a waiter spent: for the CPU figures beside the latency.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
-pub struct WaitStats {
-    /// Waits that slept until a due sample.
-    pub timed_sleeps: u64,
-    /// Waits whose spin caught the sample.
-    pub caught_spinning: u64,
-    /// Waits that blocked after the spin budget ran out.
-    pub blocked_after_spin: u64,
-    /// Time spent spinning in adaptive waits (ns).
-    pub spin_ns: u64,
-    /// How late the timed sleeps ended, in all (ns).
-    pub oversleep_ns: u64,
-    /// Timed sleeps a sample ended before their time.
-    pub sleeps_ended_by_input: u64,
-}
+pub use shared_types::stats::WaitStats;
 
 /// The wait of [`WaitMode`] over a transport's [`Inputs`]: written once for
 /// every transport.

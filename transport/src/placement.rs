@@ -312,14 +312,7 @@ pub struct PlacementError {
     pub source: std::io::Error,
 }
 
-/// What a placement came to.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
-pub struct Applied {
-    /// Pinned to this CPU.
-    pub cpu: Option<usize>,
-    /// Running under SCHED_FIFO at this priority (absent where not permitted).
-    pub fifo_priority: Option<u8>,
-}
+pub use shared_types::stats::Applied;
 
 /// Applies `placement` to the calling thread, so that threads it starts
 /// after inherit it. A CPU that cannot be had is an error; SCHED_FIFO that is

@@ -9,7 +9,7 @@
 use shared_types::wire::{DriveState, SetpointStatus};
 
 use super::drives::DriveNews;
-use super::{Command, Controller, Law};
+use super::{Command, Controller, HoldReason, HoldSpell, Law};
 
 /// The predicted tip error of the target in hand, for a hold's setpoint.
 fn active_error(c: &Controller) -> f64 {
@@ -17,33 +17,6 @@ fn active_error(c: &Controller) -> f64 {
         .as_ref()
         .and_then(|a| a.last_error_mm)
         .unwrap_or(f64::NAN)
-}
-
-/// Why the controller held.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum HoldReason {
-    /// No usable pose for the tracking's stale time.
-    TrackingStale,
-    /// No joint state for the encoders' stale time.
-    EncodersStale,
-}
-
-/// One spell of holding.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
-pub struct HoldSpell {
-    /// Why.
-    pub reason: HoldReason,
-    /// When it began (ns).
-    pub began_ns: u64,
-    /// From the last usable pose's acquisition to the hold (ms).
-    pub since_last_acquired_ms: Option<f64>,
-    /// From the last usable pose's arrival to the hold (ms).
-    pub since_last_pose_ms: Option<f64>,
-    /// The stale time in force (ms).
-    pub stale_after_ms: f64,
-    /// How long it held (ms), once it ended.
-    pub held_ms: Option<f64>,
 }
 
 /// Hold spells kept for the report; later ones are only counted.

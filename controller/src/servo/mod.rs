@@ -33,7 +33,7 @@ use nalgebra::Point3;
 use robot_model::{FaultsConfig, Joints, MAX_ENCODER_RATE_HZ, Robot, ServoConfig, Transmission};
 use shared_types::staleness::Staleness;
 use shared_types::stats::RefusalWatch;
-use shared_types::wire::{JointSetpoint, PoseEstimate, SetpointStatus, TargetEvent, TargetOutcome};
+use shared_types::wire::{JointSetpoint, PoseEstimate, SetpointStatus};
 
 use crate::encoders::EncoderHistory;
 use crate::faults::{Detected, FaultBounds, FaultMonitor};
@@ -54,7 +54,7 @@ use biases::Biases;
 use drives::Brake;
 pub use drives::DriveNews;
 use holds::Holds;
-pub use holds::{HoldReason, HoldSpell};
+pub use shared_types::figures::{HoldReason, HoldSpell, Law, TargetResult};
 use targets::Targets;
 
 /// A target, in both frames.
@@ -89,18 +89,6 @@ impl ServoMode {
             ServoMode::EncodersOnly => "encoders-only",
         }
     }
-}
-
-/// The law one target runs under.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Law {
-    /// Encoders corrected by tracking.
-    Fused,
-    /// Tracking alone.
-    Tracking,
-    /// Encoders alone.
-    Encoders,
 }
 
 /// How a controller is set up beyond its configuration.
@@ -215,65 +203,6 @@ impl Command {
             target_id: self.target.id,
             status: self.status as u32,
         }
-    }
-}
-
-/// How a target ended.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct TargetResult {
-    /// The target's id.
-    pub id: u32,
-    /// Whether the inverse kinematics found joints inside the workspace.
-    pub reachable: bool,
-    /// Why not, for a refused target.
-    pub refused_reason: Option<String>,
-    /// The joint to blame, for a refused target.
-    pub refused_joint: Option<String>,
-    /// The law it ran under (none for a target never started).
-    pub law: Option<Law>,
-    /// Whether the predicted tip error stayed below tolerance for the dwell
-    /// (for the encoder law: by the encoders alone).
-    pub converged: bool,
-    /// From the target's start until it first came within tolerance, as the
-    /// controller saw it, for a converged target (s).
-    pub time_to_converge_s: Option<f64>,
-    /// The predicted tip error when the target ended (mm).
-    pub tracked_error_mm: Option<f64>,
-    /// Setpoints sent for this target.
-    pub setpoints_sent: u64,
-    /// Usable poses taken while it ran.
-    pub poses_used: u64,
-    /// Times the fused law found a joint beyond its goal and approached
-    /// again from its side.
-    pub reapproaches: u32,
-    /// The target in scanner coordinates (mm).
-    pub target_scanner_mm: [f64; 3],
-    /// Why a reachable target did not converge, where the controller can
-    /// say why (every pose refused and for what; no encoders).
-    pub note: Option<String>,
-    /// The target's label (as the targets file or the navigation gave it).
-    pub label: Option<String>,
-}
-
-impl TargetResult {
-    /// The result as a target event on the wire, numbered `seq`.
-    pub fn to_event(&self, seq: u64, decided_ns: u64) -> TargetEvent {
-        let outcome = match (self.reachable, self.converged) {
-            (false, _) => TargetOutcome::Refused,
-            (true, true) => TargetOutcome::Converged,
-            (true, false) => TargetOutcome::NotConverged,
-        };
-        TargetEvent::new(
-            seq,
-            decided_ns,
-            self.id,
-            self.target_scanner_mm,
-            outcome,
-            self.refused_reason
-                .as_deref()
-                .or(self.note.as_deref())
-                .unwrap_or(""),
-        )
     }
 }
 
