@@ -30,7 +30,7 @@ import numpy as np
 import pyigtl
 from pyigtl import messages
 
-from slicer_client import Recorder, StatusMessage
+from slicer_client import Recorder, StatusMessage, say
 
 
 class EncodedString(pyigtl.StringMessage):
@@ -135,7 +135,7 @@ class Suite:
         self.check_status(self.next(LONG, (step, 2)), "CURRENT_STATUS", 1, (step, 2), error_name=phase)
         if then:
             self.check_status(self.next(LONG, (step, 3)), phase, then_code, (step, 3))
-        print(f"answered CMD_{qid} {phase} in {time.monotonic() - sent:.3f} s", file=sys.stderr, flush=True)
+        say(f"answered CMD_{qid} {phase} in {time.monotonic() - sent:.3f} s")
 
     def calibrate(self, qid, matrix, code, step):
         self.send_transform(f"CLB_{qid}", matrix)
@@ -324,7 +324,7 @@ def fault_mid_motion(s, kind, joint, start_up_code, lasts_s, target=IDENTITY):
         s.command("0010", "START_UP", 8, then_code=1)
     # Cleared: motion is taken again (in 2013, TARGETING is ready).
     s.command("0011", "TARGETING", 9)
-    print(f"fault: {m.status_message}", file=sys.stderr, flush=True)
+    say(f"fault: {m.status_message}")
 
 
 def stale_mid_motion(s, target=IDENTITY):
@@ -342,7 +342,7 @@ def stale_mid_motion(s, target=IDENTITY):
     m, _ = s.positions_until((5, 4))
     s.check_status(m, "MOVE_TO_TARGET", 1, (5, 4))
     s.check_transform(s.next(MEDIUM, (5, 5)), "CURRENT_POSITION", (5, 5))
-    print(f"stale: {told}", file=sys.stderr, flush=True)
+    say(f"stale: {told}")
 
 
 def start_up_answer(s, code, text):
@@ -355,7 +355,7 @@ def start_up_answer(s, code, text):
     s.check_status(m, "START_UP", code, (1, 3))
     if text not in m.status_message:
         raise Failed(s.test, (1, 3), f"START_UP's text {m.status_message!r} does not name {text}")
-    print(f"start_up: {m.status_message}", file=sys.stderr, flush=True)
+    say(f"start_up: {m.status_message}")
 
 
 def stops_at_speed(s, count, other_target, gap_mm=8.0):
@@ -460,7 +460,7 @@ def main():
                 raise Failed(t, (0, 0), f"unexpected messages after the test: {extra}")
         finally:
             s.close()
-        print(f"test {t}: SUCCESS ({time.time() - start:.1f} s)", file=sys.stderr, flush=True)
+        say(f"test {t}: SUCCESS ({time.time() - start:.1f} s)")
         # The bridge sees the client go before the next one connects.
         time.sleep(0.3)
 
@@ -469,5 +469,5 @@ if __name__ == "__main__":
     try:
         main()
     except Failed as e:
-        print(f"FAILED: {e}", file=sys.stderr, flush=True)
+        say(f"FAILED: {e}")
         sys.exit(1)

@@ -21,7 +21,7 @@ import time
 import numpy as np
 import pyigtl
 
-from slicer_client import Recorder, StatusMessage
+from slicer_client import Recorder, StatusMessage, say
 
 # What the bridge streams to viewers, on their own port: never on the
 # control connection.
@@ -533,7 +533,7 @@ def main():
         run = {"workflow": workflow, "errors": errors, "points": points, "needle": needle}[scenario]
         results[scenario] = {"scenario": run(port, viewer_port, plan, dialect)}
         results[scenario]["seconds"] = time.time() - t
-        print(f"{scenario}: ok ({time.time() - t:.1f} s)", file=sys.stderr, flush=True)
+        say(f"{scenario}: ok ({time.time() - t:.1f} s)")
     print(json.dumps(results))
 
 

@@ -18,10 +18,25 @@ import json
 import os
 import struct
 import sys
+import threading
 import time
 
 import pyigtl
 from pyigtl import messages
+
+
+
+_SAYING = threading.Lock()
+
+
+def say(line):
+    """Writes one whole line on stderr at once. The STATUS lines come from
+    pyigtl's thread and the rest from the main one: two print() calls, each
+    its text and then its newline, once ran into one line, and a test that
+    read the lines found neither."""
+    with _SAYING:
+        sys.stderr.write(line + "\n")
+        sys.stderr.flush()
 
 
 class StatusMessage(messages.MessageBase):
@@ -66,7 +81,7 @@ class Recorder(pyigtl.OpenIGTLinkClient):
         # Each STATUS said at once, for a test to wait for what it asserts.
         for m in new:
             if isinstance(m, StatusMessage):
-                print(f"status {m.error_name} {m.code}", file=sys.stderr, flush=True)
+                say(f"status {m.error_name} {m.code}")
         return ok
 
 
@@ -93,7 +108,7 @@ def main():
     while not client.is_connected() and time.time() - start < limit:
         time.sleep(0.005)
     # On the clock of the messages' `received`.
-    print(f"connected at {time.time():.6f}", file=sys.stderr, flush=True)
+    say(f"connected at {time.time():.6f}")
     if sys.argv[5:] != ["v1"]:
         announce = StatusMessage(device_name="")
         announce.header_version = 2

@@ -190,7 +190,8 @@ fn every_untrusted_sample_is_refused_counted_and_gets_no_setpoint() {
         witness.wait(Duration::from_millis(50));
         setpoints.extend(witness.drain());
     }
-    std::thread::sleep(Duration::from_millis(300));
+    // The replay has sent everything: registration takes what is left in
+    // its buffer as it stops, so its counts are whole without waiting.
     while let Some(sp) = witness.try_receive() {
         setpoints.push(sp);
     }

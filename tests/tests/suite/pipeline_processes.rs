@@ -528,7 +528,9 @@ fn busy_polling_consumers_deliver_the_same_accounting() {
     let mut p = Pipeline::start("spin", q, 300, [-40.0, 0.0, 50.0], "spin");
     let mut replay = p.replay("200");
     assert!(replay.wait(Duration::from_secs(30)).success());
-    std::thread::sleep(Duration::from_millis(300));
+    // Nothing to wait for: registration, stopped first, takes what is left
+    // in its buffer and sends its last pose before it ends, and the
+    // controller, stopped after it, takes that.
     p.stop();
     let reg = p.stats("reg");
     let markers = reg.consumed.unwrap();
