@@ -25,6 +25,7 @@ pub mod calibration_step;
 pub mod certs;
 pub mod needle_report;
 pub mod report;
+pub mod run_section;
 pub mod supervisor;
 
 /// The built-in targets as a targets file (robot frame).

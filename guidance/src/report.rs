@@ -11,6 +11,7 @@ use tracker_feed::score::TargetTruth;
 
 use crate::audit::{AuditSummary, Memory, Restart};
 use crate::needle_report::{self, NeedleReport};
+use crate::run_section::RunSection;
 
 /// One target's outcome, combining the controller's view and the plant's truth.
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -199,8 +200,9 @@ pub struct Report {
     /// The needle in tissue per target, where the controller ran a needle
     /// strategy (`[needle]`).
     pub needle: Option<NeedleReport>,
-    /// Anything else worth keeping: calibration errors, holds, settings.
-    pub run: serde_json::Value,
+    /// How `guidance run` was set up and what came of it beside the
+    /// processes' figures (none for a report built by hand).
+    pub run: Option<RunSection>,
 }
 
 /// The hops of the report, in the order the tables show them, with the
@@ -227,7 +229,7 @@ pub fn build(
     stats: &[ProcessStats],
     witnessed: &[u64],
     children: Vec<ChildReport>,
-    run: serde_json::Value,
+    run: Option<RunSection>,
 ) -> (Report, BTreeMap<String, Latency>) {
     let of = |process: Process| stats.iter().find(|s| s.process == process);
     let mut histograms = BTreeMap::new();
@@ -751,7 +753,7 @@ mod tests {
         c.reject("fre_too_high");
         reg.consumed = Some(c);
         let ctl = controller_with_two_targets();
-        let (r, h) = build(&[feed, reg, ctl], &[46], vec![], serde_json::Value::Null);
+        let (r, h) = build(&[feed, reg, ctl], &[46], vec![], None);
         assert_eq!(
             r.samples.lost_at_end, 4,
             "100 published, 96 accounted for by registration"

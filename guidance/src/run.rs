@@ -17,6 +17,7 @@ use guidance::calibration_step::{
     transmission_recording,
 };
 use guidance::report::{self, ChildReport};
+use guidance::run_section::{Ros2Run, RunSection, RunSetup, Transmissions, TransmissionsSource};
 use guidance::supervisor::{Binaries, Down, Supervisor, describe};
 use iceoryx2::prelude::Node;
 use robot_model::RobotConfig;
@@ -411,38 +412,6 @@ fn calibration_for(
     })
 }
 
-/// The drives' transmissions the controller is given, and where they came
-/// from.
-#[derive(Debug, Clone, serde::Serialize)]
-struct Transmissions {
-    /// The file the controller reads (none: the controller runs without).
-    file: Option<PathBuf>,
-    /// Where they came from.
-    source: TransmissionsSource,
-    /// The temporal calibration that measured them, if this run did, apart
-    /// from the one that timed the tracker.
-    calibration: Option<TimedTracker>,
-}
-
-/// Where a run's transmissions came from, as the report says it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-enum TransmissionsSource {
-    /// `--transmissions FILE`.
-    Given,
-    /// Measured before this run, by a temporal calibration of the simulator.
-    Measured,
-    /// Measured by `guidance calibrate`, in the real robot's calibration.
-    Calibrated,
-    /// A real robot's calibration without them: the fused servo measures
-    /// them as it goes.
-    NotMeasured,
-    /// `--no-transmissions`.
-    Off,
-    /// A servo that has no use for them.
-    Unused,
-}
-
 /// The transmissions for a run: the user's file; none for `--no-transmissions`
 /// or a servo other than the fused one; a real robot's from its calibration
 /// (`timing_calibrated`: it holds them); else those the tracker's timing
@@ -747,6 +716,46 @@ fn extra_of(stats: &[ProcessStats], process: Process, key: &str) -> Option<serde
         .map(|s| s.extra[key].clone())
 }
 
+/// How the run is set up, for its report.
+fn run_setup(
+    args: &RunArgs,
+    (services, dir): (&Services, &Path),
+    calibrated: &Calibrated,
+    (tracking_delay_ms, timed): (f64, Option<&TimedTracker>),
+    transmissions: &Transmissions,
+) -> RunSetup {
+    RunSetup {
+        prefix: services.prefix().to_string(),
+        run_dir: dir.display().to_string(),
+        rate_hz: args.scanner.rate,
+        tracking_latency_ms: args.scanner.tracking_latency_ms,
+        tracking_jitter_ms: args.scanner.tracking_jitter_ms,
+        stamps: args.scanner.stamps.name().to_string(),
+        tracking_delay_ms,
+        temporal_calibration: timed.cloned(),
+        transmissions: transmissions.clone(),
+        open_loop: args.open_loop,
+        servo: args.servo_mode().name().to_string(),
+        wait: args.wait.name().to_string(),
+        waits: waits_of(args.wait, args.placement),
+        placement: args.placement.name().to_string(),
+        pipeline_idle: args.pipeline_idle.name().to_string(),
+        igtl_control: args.igtl_control,
+        igtl_viewer_port: args.igtl_control.then_some(args.igtl_viewer_port),
+        faults: args.faults.iter().map(ToString::to_string).collect(),
+        brp_dialect: args
+            .igtl_control
+            .then(|| args.brp_dialect.name().to_string()),
+        ros2: Ros2Run {
+            graph: args.ros2,
+            control: args.ros2_control,
+            bag: args.bag.clone(),
+        },
+        warmup_s: args.warmup_s,
+        calibration_errors_vs_truth: calibrated.errors_vs_truth.clone(),
+    }
+}
+
 /// Starts the processes, watches them until the run ends, stops them and
 /// reports. The supervisor and the launcher's node are gone when it returns.
 fn supervise(
@@ -759,6 +768,13 @@ fn supervise(
     transmissions: &Transmissions,
 ) -> Result<bool> {
     let flags = ChildFlags::of(args, dir, calibrated, tracking_delay_ms, transmissions)?;
+    let setup = run_setup(
+        args,
+        (services, dir),
+        calibrated,
+        (tracking_delay_ms, timed),
+        transmissions,
+    );
     // Consumers first; the feed waits for registration and the launcher.
     let node = Rc::new(services.node("guidance")?);
     let mut witnesses = Witnesses::open(&node, services)?;
@@ -792,55 +808,33 @@ fn supervise(
         &stats,
         &account.joint_states_by_publisher,
         child_reports,
-        serde_json::json!({
-            "prefix": services.prefix(),
-            "run_dir": dir.display().to_string(),
-            "rate_hz": args.scanner.rate,
-            "tracking_latency_ms": args.scanner.tracking_latency_ms,
-            "tracking_jitter_ms": args.scanner.tracking_jitter_ms,
-            "stamps": args.scanner.stamps.name(),
-            "tracking_delay_ms": tracking_delay_ms,
-            "temporal_calibration": timed,
-            "transmissions": transmissions,
-            "open_loop": args.open_loop,
-            "servo": args.servo_mode().name(),
-            "wait": args.wait.name(),
-            "waits": waits_of(args.wait, args.placement),
-            "placement": args.placement.name(),
-            "launcher_placement": launcher_placed,
-            "pipeline_idle": args.pipeline_idle.name(),
-            // Each poller's CPU time: the pipeline CPU's idle time.
-            "kept_awake": kept_awake,
-            "duration_s": watched.duration_s,
-            "igtl_control": args.igtl_control,
-            "igtl_control_exposure": control_exposure(args).ok().flatten(),
-            "igtl_viewer_port": args.igtl_control.then_some(args.igtl_viewer_port),
-            "faults": args.faults.iter().map(ToString::to_string).collect::<Vec<_>>(),
-            "brp_dialect": args.igtl_control.then(|| args.brp_dialect.name()),
-            "ros2": { "graph": args.ros2, "control": args.ros2_control, "bag": args.bag },
-            "interrupted": watched.interrupted,
-            "restarts": audit.restarts,
-            "memory": watched.memory,
-            "warmup_s": args.warmup_s,
-            "audit": account,
-            "calibration_errors_vs_truth": calibrated.errors_vs_truth,
-            "holds": controller.as_ref().map(|c| c.holds),
-            // Each hold as the plant lived it: its speed, v²/2a, the motors'
-            // and joints' travel after it and the most they came back.
-            "stops": extra_of(&stats, Process::TrackerFeed, "stops"),
-            // Every drive fault the controller detected, and the one still
-            // latched at the end.
-            "drive_faults": controller.as_ref().map(|c| &c.faults),
-            "drive_fault_at_exit": controller.as_ref().map(|c| &c.fault_at_exit),
-            "faults_struck": extra_of(&stats, Process::TrackerFeed, "faults"),
-            // With `[needle]`: each insertion into tissue, its curvature,
-            // depth, deflection and sweep.
-            "needle_insertions": extra_of(&stats, Process::TrackerFeed, "needle_insertions"),
+        Some(RunSection {
+            setup,
+            launcher_placement: launcher_placed,
+            kept_awake,
+            duration_s: watched.duration_s,
+            igtl_control_exposure: control_exposure(args).ok().flatten(),
+            interrupted: watched.interrupted,
+            restarts: audit.restarts.clone(),
+            memory: watched.memory.clone(),
+            audit: account.clone(),
+            holds: controller.as_ref().map(|c| c.holds),
+            stops: extra_of(&stats, Process::TrackerFeed, "stops"),
+            drive_faults: controller.as_ref().map(|c| c.faults.clone()),
+            drive_fault_at_exit: controller.as_ref().and_then(|c| c.fault_at_exit.clone()),
+            faults_struck: extra_of(&stats, Process::TrackerFeed, "faults"),
+            needle_insertions: extra_of(&stats, Process::TrackerFeed, "needle_insertions"),
         }),
     );
     complete_from_the_streams(&mut report, &watched, &audit, &account);
     let mut lines = report::run_lines(&audit.restarts, &account, &watched.memory, args.warmup_s);
-    lines.push_str(&report::needle_line(&report.run["needle_insertions"]));
+    let insertions = report
+        .run
+        .as_ref()
+        .and_then(|r| r.needle_insertions.as_ref());
+    lines.push_str(&report::needle_line(
+        insertions.unwrap_or(&serde_json::Value::Null),
+    ));
     print_tables(&format!("{}{lines}", report.tables()))?;
     if let Some(path) = &args.report {
         write_report(path, &report, &histograms)?;
@@ -849,18 +843,17 @@ fn supervise(
 }
 
 /// How each process of the pipeline waits, for the report.
-fn waits_of(choice: WaitChoice, placement: Placement) -> serde_json::Value {
+fn waits_of(choice: WaitChoice, placement: Placement) -> BTreeMap<String, String> {
     let cores = guidance::supervisor::available_cores();
     PIPELINE
         .into_iter()
         .map(|p| {
             (
                 p.to_string(),
-                placement.wait_of(p, cores, choice).name().into(),
+                placement.wait_of(p, cores, choice).name().to_string(),
             )
         })
-        .collect::<serde_json::Map<_, _>>()
-        .into()
+        .collect()
 }
 
 /// The pollers that keep the pipeline's CPUs awake, as `--pipeline-idle`
