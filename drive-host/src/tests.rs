@@ -219,17 +219,20 @@ fn an_unknown_status_is_refused_and_a_drive_that_fails_is_told() {
     assert!(h.take(&[sp(3, DrivesOff, 1.0)], 0).is_err());
 }
 
+/// A reading as the host marks it now.
+fn marked(h: &DriveHost<Recorder>) -> JointState {
+    let mut r = JointState::new(0, 0, [0.0; 3]);
+    h.marks().apply(&mut r);
+    r
+}
+
 #[test]
 fn a_hold_drained_with_motion_it_overtook_holds_at_the_last_command_taken() {
     let mut h = host();
-    let marked = |h: &DriveHost<Recorder>| {
-        let mut r = JointState::new(0, 0, [0.0; 3]);
-        h.marks().apply(&mut r);
-        r.held_short()
-    };
+    let held = |h: &DriveHost<Recorder>| marked(h).held_short();
     h.take(&[sp(1, Servo, 1.0)], 0).unwrap();
     h.drive_mut().take();
-    assert_eq!(marked(&h), None);
+    assert_eq!(held(&h), None);
     // The drives took 1.0; the controller's steps to 1.2 and 1.4 and its
     // STOP's hold, 0.05 past its last command, come together (a starved
     // thread, a slow link): the drives are held at 1.0, where they were
@@ -238,7 +241,7 @@ fn a_hold_drained_with_motion_it_overtook_holds_at_the_last_command_taken() {
     let batch = [sp(2, Servo, 1.2), sp(3, Servo, 1.4), sp(4, Holding, 1.45)];
     let acted = h.take(&batch, 1).unwrap().unwrap();
     assert_eq!((acted.seq, acted.joints), (4, [1.0, 0.0, 40.0]));
-    assert_eq!(marked(&h), Some((4, [1.0, 0.0, 40.0])));
+    assert_eq!(held(&h), Some((4, [1.0, 0.0, 40.0])));
     h.take(&[sp(5, Holding, 1.5)], 2).unwrap();
     h.take(&[sp(6, SetpointStatus::Faulted, 1.6)], 3).unwrap();
     assert_eq!(
@@ -246,11 +249,11 @@ fn a_hold_drained_with_motion_it_overtook_holds_at_the_last_command_taken() {
         [Call::Write(1.0), Call::Write(1.0), Call::Write(1.0)]
     );
     assert_eq!(h.counts().holds_short_of_untaken_motion, 1);
-    assert_eq!(marked(&h), Some((4, [1.0, 0.0, 40.0])), "the first hold's");
+    assert_eq!(held(&h), Some((4, [1.0, 0.0, 40.0])), "the first hold's");
     // A motion ends it; a hold on its own, or after a hold, is written
     // where it says.
     h.take(&[sp(7, Servo, 2.0)], 4).unwrap();
-    assert_eq!(marked(&h), None);
+    assert_eq!(held(&h), None);
     h.take(&[sp(8, Holding, 2.1)], 5).unwrap();
     h.take(&[sp(9, Holding, 2.2), sp(10, Holding, 2.3)], 6)
         .unwrap();
@@ -258,7 +261,7 @@ fn a_hold_drained_with_motion_it_overtook_holds_at_the_last_command_taken() {
         h.drive_mut().take(),
         [Call::Write(2.0), Call::Write(2.1), Call::Write(2.3)]
     );
-    assert_eq!(marked(&h), None);
+    assert_eq!(held(&h), None);
     // A motion overtaking a motion is the newest, as ever.
     h.take(&[sp(11, Servo, 3.0), sp(12, Servo, 3.5)], 7)
         .unwrap();
@@ -275,17 +278,13 @@ fn a_hold_drained_with_motion_it_overtook_holds_at_the_last_command_taken() {
     // A new commander's seqs start again: the old one's hold short is not
     // told to it.
     h.new_commander();
-    assert_eq!(marked(&h), None);
+    assert_eq!(held(&h), None);
 }
 
 #[test]
 fn a_restarted_driver_s_readings_say_so_until_its_start_up() {
     let mut h = host();
-    let flags = |h: &DriveHost<Recorder>| {
-        let mut r = JointState::new(0, 0, [0.0; 3]);
-        h.marks().apply(&mut r);
-        r.restarted()
-    };
+    let flags = |h: &DriveHost<Recorder>| marked(h).restarted();
     assert!(!flags(&h));
     h.driver_restarted();
     assert!(flags(&h));
