@@ -353,7 +353,19 @@ fn a_flood_of_strangers_never_locks_the_navigation_or_its_viewer_out() {
     eprintln!("clients: {clients}");
     let count = |port: &str, reason: &str| clients[port]["closed"][reason].as_u64().unwrap_or(0);
     for port in ["server", "viewers"] {
-        for reason in ["slow_message", "body_too_large", "crc", "gave_way"] {
+        // On the control port a byte-a-second stranger has two deadlines of
+        // 2 s: no command since it connected (`idle`) and no whole message
+        // since its first byte (`slow_message`). The first is due first, so
+        // a check on time closes it `idle`; a check that wakes late finds
+        // both due and says `slow_message` (CI: 9 idle, 0 slow). Either is
+        // its deadline, which each stranger's close is held to above; on the
+        // viewers' port only the message's deadline applies.
+        let reasons: &[&str] = if port == "server" {
+            &["body_too_large", "crc", "gave_way"]
+        } else {
+            &["slow_message", "body_too_large", "crc", "gave_way"]
+        };
+        for reason in reasons {
             assert!(count(port, reason) > 0, "{port}: no {reason}: {clients}");
         }
         let closed: u64 = clients[port]["closed"]
