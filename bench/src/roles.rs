@@ -209,9 +209,6 @@ pub enum RoleError {
     /// The set-up failed.
     #[error(transparent)]
     Setup(#[from] super::SetupError),
-    /// A process's figures did not serialize.
-    #[error("the figures: {0}")]
-    Figures(#[from] serde_json::Error),
 }
 
 /// The shipped registration loop over any transport, ending when the feed
@@ -270,7 +267,7 @@ pub fn controller(
         settings,
         &mut |_| {},
     )?;
-    stats.set_figures(&figures)?;
+    stats.set_figures(&figures);
     Ok(stats)
 }
 

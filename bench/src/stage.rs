@@ -86,7 +86,9 @@ pub fn feed(
         sample.source_t_ns = due;
         (due, sample)
     });
-    let stats = tracker_feed::service::publish_paced(sink, schedule, false, stop_requested)?;
+    let (mut stats, figures) =
+        tracker_feed::service::publish_paced(sink, schedule, false, stop_requested)?;
+    stats.set_figures(&figures);
     // Stay a moment before closing: iceoryx2 drops the samples of a publisher
     // that has gone, so a subscriber a little behind would lose the tail.
     std::thread::sleep(FEED_LINGER);

@@ -143,9 +143,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         tracking_delay_ms: args.tracking_delay_ms,
         placement: placed,
     });
-    stats
-        .set_figures(&figures)
-        .context("the controller's figures")?;
+    stats.set_figures(&figures);
     args.process.write_stats(&stats)?;
     Ok(())
 }

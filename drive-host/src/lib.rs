@@ -43,7 +43,7 @@
 
 pub mod stops;
 
-use shared_types::stats::{SampleCounts, SequenceCheck, SequenceTracker};
+use shared_types::stats::{SequenceCheck, SequenceTracker};
 use shared_types::wire::{JointSetpoint, JointState, SetpointStatus};
 
 /// A robot's drives, as the host drives them.
@@ -90,28 +90,7 @@ impl From<&robot_model::FaultsConfig> for HostConfig {
     }
 }
 
-/// What became of the setpoints, and what the host did to the drives.
-#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
-pub struct HostCounts {
-    /// The setpoints: written (`processed`), overtaken in the same batch
-    /// (`superseded`), refused by reason (`not_newer`, `drives_off`,
-    /// `driver_restarted`, `unknown_status`), and the gaps in their
-    /// sequence (`lost`).
-    pub setpoints: SampleCounts,
-    /// New commanders, whose sequence started again.
-    pub commander_restarts: u64,
-    /// Times EMERGENCY switched the drives off.
-    pub switched_off: u64,
-    /// Times a `DrivesOn` switched them on again.
-    pub switched_on: u64,
-    /// Motions the watchdog held, no setpoint following them in time.
-    pub watchdog_holds: u64,
-    /// Times the drives' driver restarted.
-    pub driver_restarts: u64,
-    /// Holds that overtook motion setpoints (drained with them, never
-    /// written), and so held the drives at the last command they took.
-    pub holds_short_of_untaken_motion: u64,
-}
+pub use shared_types::figures::HostCounts;
 
 /// What the host does to the drives that their readings must tell the
 /// controller: a restarted driver awaiting its START_UP, and a hold short

@@ -67,36 +67,7 @@ pub fn is_hold(status: SetpointStatus) -> bool {
     )
 }
 
-/// One hold, as the drives lived it. Triples are translation (mm), rotation
-/// (°), insertion (mm), and their speeds per second.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
-pub struct StopRecord {
-    /// The setpoint's status (`holding`, `drives_off`, `faulted`).
-    pub status: &'static str,
-    /// When the hold reached the drives (s): after the plant started, or
-    /// on this host's monotonic clock for a driver's.
-    pub at_s: f64,
-    /// The motors' speed then (the plant's mean over the last few ms of its
-    /// truth; a driver's over its last two readings); none where it was
-    /// not known, and then nothing judges the travel.
-    pub motor_speed: Option<[f64; 3]>,
-    /// The distance each motor needs to stop from that speed at the servo's
-    /// hardest braking, `v² / 2a`.
-    pub braking: Option<[f64; 3]>,
-    /// How far each motor went on after the hold arrived.
-    pub motor_travel: [f64; 3],
-    /// How far each joint went on (its lag behind the motor included);
-    /// none where the joints are not known.
-    pub joint_travel: Option<[f64; 3]>,
-    /// The most each motor came back from the furthest it had gone.
-    pub motor_back: [f64; 3],
-    /// The same for each joint.
-    pub joint_back: Option<[f64; 3]>,
-    /// How often the drives were seen while the hold lasted (the plant's
-    /// ticks, a driver's readings): none, and a motion followed the hold
-    /// before anything of it was seen, so nothing here is measured.
-    pub sights: u64,
-}
+pub use shared_types::figures::StopRecord;
 
 /// +1 or −1 as `change` goes, 0 when it is within `still` of nothing.
 fn way_of(change: f64, still: f64) -> f64 {
@@ -202,14 +173,14 @@ impl StopWatch {
         present: impl FnOnce() -> Present,
     ) {
         match status {
-            Some(s) if is_hold(s) => self.hold_arrived(s.name(), at_s, present()),
+            Some(s) if is_hold(s) => self.hold_arrived(s, at_s, present()),
             _ => self.released(),
         }
     }
 
     /// A hold of `status` reached the drives at `at_s`, where they were
     /// `present`. A hold while one is measured continues it.
-    pub fn hold_arrived(&mut self, status: &'static str, at_s: f64, present: Present) {
+    pub fn hold_arrived(&mut self, status: SetpointStatus, at_s: f64, present: Present) {
         if self.open.is_some() {
             return;
         }
@@ -316,7 +287,7 @@ mod tests {
     fn travel_braking_and_motion_back_are_measured_along_the_way_it_went() {
         let mut w = StopWatch::new([1000.0; 3]);
         w.hold_arrived(
-            "holding",
+            SetpointStatus::Holding,
             1.0,
             present([10.0, 0.0, 40.0], [100.0, 0.0, -50.0], [11.0, 0.0, 39.0]),
         );
@@ -345,7 +316,7 @@ mod tests {
         let mut w = StopWatch::new([1500.0; 3]);
         w.see([0.0, 0.0, 50.0], Some([0.0, 0.0, 50.04]));
         w.hold_arrived(
-            "holding",
+            SetpointStatus::Holding,
             1.0,
             present([0.0, 0.0, 50.0], [0.0, 0.0, -3.5e-7], [0.0, 0.0, 50.03]),
         );
@@ -367,7 +338,7 @@ mod tests {
         let mut w = StopWatch::new([1500.0; 3]);
         w.see([0.0; 3], Some([0.0, 0.0, 20.0]));
         w.hold_arrived(
-            "holding",
+            SetpointStatus::Holding,
             1.0,
             present([0.0; 3], [0.0; 3], [0.0, 0.0, 20.1]),
         );
@@ -392,12 +363,12 @@ mod tests {
             joints: None,
         };
         let mut w = StopWatch::new([400.0; 3]);
-        w.hold_arrived("holding", 1.0, carried([0.0, 0.0, 40.0]));
+        w.hold_arrived(SetpointStatus::Holding, 1.0, carried([0.0, 0.0, 40.0]));
         for x in [39.995, 40.02, 40.03, 40.03] {
             w.see([0.0, 0.0, x], None);
         }
         w.released();
-        w.hold_arrived("holding", 2.0, carried([0.0, 0.0, 60.0]));
+        w.hold_arrived(SetpointStatus::Holding, 2.0, carried([0.0, 0.0, 60.0]));
         for x in [59.995, 60.02, 60.01] {
             w.see([0.0, 0.0, x], None);
         }
@@ -420,7 +391,7 @@ mod tests {
             speed: None,
             joints: None,
         };
-        w.hold_arrived("holding", 1.0, unknown);
+        w.hold_arrived(SetpointStatus::Holding, 1.0, unknown);
         for x in [39.8, 39.7, 39.75] {
             w.see([0.0, 0.0, x], None);
         }
@@ -434,12 +405,16 @@ mod tests {
     fn a_hold_after_a_hold_continues_the_first() {
         let mut w = StopWatch::new([1000.0; 3]);
         w.hold_arrived(
-            "holding",
+            SetpointStatus::Holding,
             1.0,
             present([0.0; 3], [10.0, 0.0, 0.0], [0.0; 3]),
         );
-        w.hold_arrived("faulted", 1.1, present([0.1, 0.0, 0.0], [0.0; 3], [0.0; 3]));
+        w.hold_arrived(
+            SetpointStatus::Faulted,
+            1.1,
+            present([0.1, 0.0, 0.0], [0.0; 3], [0.0; 3]),
+        );
         assert_eq!(w.count(), 1);
-        assert_eq!(w.records()[0].status, "holding");
+        assert_eq!(w.records()[0].status, SetpointStatus::Holding);
     }
 }

@@ -1,15 +1,14 @@
 //! The needle in tissue, per target (design §10): what the controller's
 //! needle strategy did (`extra.needle` of its stats: each insertion, the
 //! bend it learned and the miss it predicted) joined with what the plant
-//! lived (`extra.needle_insertions`: each insertion's true curvature,
-//! deflection, sweep and the target's displacement; `extra.truth`: the true
-//! tip error of each motion). Pure: the caller passes the stats' values.
+//! lived (the feed's figures: each insertion's true curvature, deflection,
+//! sweep and the target's displacement, and the true tip error of each
+//! motion). Pure: the caller passes the figures.
 
 use std::collections::BTreeMap;
 
 use serde::Serialize;
-use shared_types::figures::NeedleFigures;
-use tracker_feed::score::TargetTruth;
+use shared_types::figures::{NeedleFigures, TissueInsertion, TruthFigures};
 
 /// One insertion of a target.
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -85,26 +84,21 @@ pub struct NeedleReport {
 /// no needle strategy.
 pub fn build(
     strategy: &NeedleFigures,
-    plant_insertions: &serde_json::Value,
-    truth: &BTreeMap<u32, TargetTruth>,
+    lived: &[TissueInsertion],
+    truth: &BTreeMap<u32, TruthFigures>,
 ) -> Option<NeedleReport> {
     let name = strategy.strategy.clone();
     let max_insertions = Some(strategy.max_insertions);
-    let lived = plant_insertions.as_array().cloned().unwrap_or_default();
     let lived_by_id = |id: u32| {
         // The last the plant lived for this motion (a motion goes into
         // tissue once).
-        lived
-            .iter()
-            .rev()
-            .find(|r| r["target_id"].as_u64() == Some(u64::from(id)))
+        lived.iter().rev().find(|r| r.target_id == Some(id))
     };
     let mut order: Vec<u32> = Vec::new();
     let mut by_target: BTreeMap<u32, Vec<NeedleInsertion>> = BTreeMap::new();
     for l in &strategy.insertions {
         let (target, id) = (l.target, l.id);
         let plant = lived_by_id(id);
-        let of_plant = |key: &str| plant.and_then(|r| r[key].as_f64());
         if !order.contains(&target) {
             order.push(target);
         }
@@ -112,14 +106,14 @@ pub fn build(
             attempt: l.attempt,
             id,
             true_error_mm: truth.get(&id).map(|t| t.error_mm),
-            true_curvature_per_mm: of_plant("curvature_per_mm"),
+            true_curvature_per_mm: plant.map(|r| r.curvature_per_mm),
             estimated_curvature_per_mm: l.learned_curvature_per_mm,
             estimated_bevel_deg: l.learned_bevel_deg,
             predicted_miss_mm: l.predicted_miss_mm,
-            target_displacement_mm: of_plant("target_displacement_mm"),
+            target_displacement_mm: plant.map(|r| r.target_displacement_mm),
             seen_displacement_mm: l.seen_push_mm,
-            deflection_mm: of_plant("deflection_mm"),
-            sweep_mm: of_plant("sweep_mm"),
+            deflection_mm: plant.map(|r| r.deflection_mm),
+            sweep_mm: plant.map(|r| r.sweep_mm),
             retracted: l.retracted,
         });
     }
@@ -129,7 +123,7 @@ pub fn build(
             let insertions = by_target.remove(target).unwrap_or_default();
             // The straight strategy never means to insert again.
             let limit = max_insertions.filter(|_| name == "compensated");
-            target_of(*target, insertions, &lived, limit)
+            target_of(*target, insertions, lived, limit)
         })
         .collect();
     let mut errors: Vec<f64> = targets.iter().filter_map(|t| t.true_error_mm).collect();
@@ -142,10 +136,7 @@ pub fn build(
         insertions_mean: (!counts.is_empty())
             .then(|| counts.iter().sum::<usize>() as f64 / counts.len() as f64),
         insertions_max: counts.iter().copied().max().unwrap_or(0),
-        sweep_max_mm: lived
-            .iter()
-            .filter_map(|r| r["sweep_mm"].as_f64())
-            .fold(0.0, f64::max),
+        sweep_max_mm: lived.iter().map(|r| r.sweep_mm).fold(0.0, f64::max),
         targets,
     })
 }
@@ -154,21 +145,20 @@ pub fn build(
 fn target_of(
     target: u32,
     insertions: Vec<NeedleInsertion>,
-    lived: &[serde_json::Value],
+    lived: &[TissueInsertion],
     max_insertions: Option<u32>,
 ) -> NeedleTarget {
-    let ids: Vec<u64> = insertions.iter().map(|i| u64::from(i.id)).collect();
-    let of_target =
-        |r: &&serde_json::Value| r["target_id"].as_u64().is_some_and(|id| ids.contains(&id));
+    let ids: Vec<u32> = insertions.iter().map(|i| i.id).collect();
+    let of_target = |r: &&TissueInsertion| r.target_id.is_some_and(|id| ids.contains(&id));
     let entered = lived
         .iter()
         .filter(of_target)
-        .filter_map(|r| r["entered_s"].as_f64())
+        .filter_map(|r| r.entered_s)
         .reduce(f64::min);
     let deepest = lived
         .iter()
         .filter(of_target)
-        .filter_map(|r| r["deepest_s"].as_f64())
+        .filter_map(|r| r.deepest_s)
         .reduce(f64::max);
     let last = insertions.last();
     let note = last.and_then(|l| {
@@ -265,11 +255,17 @@ mod tests {
         serde_json::from_value(json).expect("the needle's figures")
     }
 
-    fn truth(error_mm: f64) -> TargetTruth {
-        serde_json::from_value(serde_json::json!({
-            "error_mm": error_mm, "time_to_converge_s": null, "overshoot_mm": null
-        }))
-        .unwrap()
+    fn truth(error_mm: f64) -> TruthFigures {
+        TruthFigures {
+            error_mm,
+            time_to_converge_s: None,
+            overshoot_mm: None,
+        }
+    }
+
+    /// The plant's insertions as a feed's stats file has them.
+    fn lived(json: serde_json::Value) -> Vec<TissueInsertion> {
+        serde_json::from_value(json).expect("the plant's insertions")
     }
 
     #[test]
@@ -287,14 +283,14 @@ mod tests {
                   "learned_bevel_deg": null, "predicted_miss_mm": null, "retracted": false },
             ],
         }));
-        let plant = serde_json::json!([
-            { "curvature_per_mm": 0.0032, "deflection_mm": 2.0, "sweep_mm": 0.001,
+        let plant = lived(serde_json::json!([
+            { "curvature_per_mm": 0.0032, "deepest_mm": 30.0, "deflection_mm": 2.0, "sweep_mm": 0.001,
               "target_id": 10051, "target_displacement_mm": 1.0, "entered_s": 3.0, "deepest_s": 4.0 },
             // A retract's motion is not an insertion of the strategy's.
-            { "curvature_per_mm": 0.0029, "deflection_mm": 2.5, "sweep_mm": 0.004,
+            { "curvature_per_mm": 0.0029, "deepest_mm": 32.0, "deflection_mm": 2.5, "sweep_mm": 0.004,
               "target_id": 10052, "target_displacement_mm": 1.5, "entered_s": 6.0, "deepest_s": 8.5 },
-        ]);
-        let truth: BTreeMap<u32, TargetTruth> = [
+        ]));
+        let truth: BTreeMap<u32, TruthFigures> = [
             (10051, truth(1.2)),
             (10052, truth(0.3)),
             (10011, truth(0.1)),
@@ -336,7 +332,7 @@ mod tests {
                 { "target": 2, "attempt": 3, "id": 10023, "predicted_miss_mm": 0.9, "retracted": false },
             ],
         }));
-        let n = build(&strategy, &serde_json::json!([]), &BTreeMap::new()).unwrap();
+        let n = build(&strategy, &[], &BTreeMap::new()).unwrap();
         let note = n.targets[0].note.as_deref().unwrap();
         assert!(
             note.contains("3 insertion(s)") && note.contains("0.90 mm"),

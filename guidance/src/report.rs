@@ -4,10 +4,8 @@ use shared_types::process::Process;
 use std::collections::BTreeMap;
 
 use serde::Serialize;
-use shared_types::figures::ControllerFigures;
+use shared_types::figures::{ControllerFigures, FeedFigures, TissueInsertion, TruthFigures};
 use shared_types::stats::{Latency, LatencySummary, ProcessStats, SampleCounts, hop};
-
-use tracker_feed::score::TargetTruth;
 
 use crate::audit::{AuditSummary, Memory, Restart};
 use crate::needle_report::{self, NeedleReport};
@@ -262,11 +260,11 @@ pub fn build(
         .and_then(|s| s.consumed.clone())
         .unwrap_or_default();
 
-    let truth: BTreeMap<u32, TargetTruth> = of(Process::TrackerFeed)
-        .and_then(|s| serde_json::from_value(s.extra["truth"].clone()).ok())
-        .unwrap_or_default();
-    let controller = controller_figures(stats);
-    let encoders = encoder_report(of(Process::TrackerFeed), controller.as_ref(), witnessed);
+    let controller: Option<ControllerFigures> = figures_of(stats, Process::Controller);
+    let feed: Option<FeedFigures> = figures_of(stats, Process::TrackerFeed);
+    let plant = feed.as_ref().and_then(|f| f.plant.as_ref());
+    let truth = plant.map(|p| p.truth.clone()).unwrap_or_default();
+    let encoders = encoder_report(feed.as_ref(), controller.as_ref(), witnessed);
     let targets = target_reports(controller.as_ref(), &truth);
     let cpu_ns_per_sample = cpu_per_sample(stats, published);
     let cpu_ns_per_message = cpu_per_message(
@@ -296,9 +294,9 @@ pub fn build(
             needle: controller.as_ref().and_then(|c| {
                 needle_report::build(
                     c.needle.as_ref()?,
-                    &of(Process::TrackerFeed).map_or(serde_json::Value::Null, |f| {
-                        f.extra["needle_insertions"].clone()
-                    }),
+                    plant
+                        .and_then(|p| p.needle_insertions.as_deref())
+                        .unwrap_or_default(),
                     &truth,
                 )
             }),
@@ -310,20 +308,16 @@ pub fn build(
 
 /// The needle's line, with `[needle]`: its insertions into tissue, the
 /// deepest deflection and the most sweep; nothing without.
-pub fn needle_line(insertions: &serde_json::Value) -> String {
-    let Some(list) = insertions.as_array() else {
+pub fn needle_line(insertions: Option<&[TissueInsertion]>) -> String {
+    let Some(list) = insertions else {
         return String::new();
     };
-    let most = |key: &str| {
-        list.iter()
-            .filter_map(|r| r[key].as_f64())
-            .fold(0.0, f64::max)
-    };
+    let most = |of: fn(&TissueInsertion) -> f64| list.iter().map(of).fold(0.0, f64::max);
     format!(
         "needle in tissue: {} insertion(s); tip deflection up to {:.2} mm; sweep up to {:.2} mm (shaft moved sideways in tissue)\n",
         list.len(),
-        most("deflection_mm"),
-        most("sweep_mm"),
+        most(|r| r.deflection_mm),
+        most(|r| r.sweep_mm),
     )
 }
 
@@ -385,25 +379,28 @@ fn cpu_per_message(
     .collect()
 }
 
-/// The controller's figures, read
-/// as it wrote them; one that does not read is said, with why, and the
-/// report goes on without it.
-pub fn controller_figures(stats: &[ProcessStats]) -> Option<ControllerFigures> {
-    let s = stats.iter().find(|s| s.process == Process::Controller)?;
+/// A process's figures (the first of its stats), read as it wrote them;
+/// figures that do not read are said, with why, and the report goes on
+/// without them.
+pub fn figures_of<F: serde::de::DeserializeOwned>(
+    stats: &[ProcessStats],
+    process: Process,
+) -> Option<F> {
+    let s = stats.iter().find(|s| s.process == process)?;
     s.figures()
-        .inspect_err(|e| eprintln!("guidance: the controller's figures do not read: {e}"))
+        .inspect_err(|e| eprintln!("guidance: the {process} figures do not read: {e}"))
         .ok()
 }
 
 /// The encoders' account, where the feed published joint states: what the
 /// controller read of each feed instance against what it published.
 fn encoder_report(
-    feed: Option<&ProcessStats>,
+    feed: Option<&FeedFigures>,
     controller: Option<&ControllerFigures>,
     witnessed: &[u64],
 ) -> Option<EncoderReport> {
     let published = feed
-        .and_then(|s| s.extra["joint_states_published"].as_u64())
+        .and_then(|f| f.joint_states_published)
         .filter(|n| *n > 0)?;
     let consumed = controller
         .map(|c| c.joint_states.clone())
@@ -422,7 +419,7 @@ fn encoder_report(
 /// Each target as the controller ended it, with the plant's truth of it.
 fn target_reports(
     controller: Option<&ControllerFigures>,
-    truth: &BTreeMap<u32, TargetTruth>,
+    truth: &BTreeMap<u32, TruthFigures>,
 ) -> Vec<TargetReport> {
     controller
         .map_or(&[][..], |c| c.targets.as_slice())
@@ -661,7 +658,7 @@ pub fn run_lines(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use shared_types::figures::{SeqRange, TargetResult};
+    use shared_types::figures::{PlantFigures, SeqRange, TargetResult};
 
     #[test]
     fn a_restarted_feeds_readings_are_accounted_for_feed_by_feed() {
@@ -726,8 +723,7 @@ mod tests {
             joint_states_seqs: vec![SeqRange { first: 3, last: 45 }],
             targets: vec![converged, refused],
             ..Default::default()
-        })
-        .unwrap();
+        });
         ctl
     }
 
@@ -738,10 +734,19 @@ mod tests {
         let mut l = Latency::default();
         l.record(50_000);
         feed.set_hop(hop::LOOP, &l);
-        feed.extra = serde_json::json!({
-            "truth": { "1": { "error_mm": 0.2, "time_to_converge_s": 0.4, "overshoot_mm": 0.25 } },
-            "joint_states_published": 50,
-            "cpu_ns": 1_000_000,
+        let truth = TruthFigures {
+            error_mm: 0.2,
+            time_to_converge_s: Some(0.4),
+            overshoot_mm: Some(0.25),
+        };
+        feed.set_figures(&FeedFigures {
+            cpu_ns: Some(1_000_000),
+            joint_states_published: Some(50),
+            plant: Some(PlantFigures {
+                truth: [(1, truth)].into(),
+                ..Default::default()
+            }),
+            ..Default::default()
         });
         let mut reg = ProcessStats::new(Process::Registration);
         let mut c = SampleCounts {

@@ -21,6 +21,7 @@ use guidance::run_section::{Ros2Run, RunSection, RunSetup, Transmissions, Transm
 use guidance::supervisor::{Binaries, Down, Supervisor, describe};
 use iceoryx2::prelude::Node;
 use robot_model::RobotConfig;
+use shared_types::figures::{ControllerFigures, FeedFigures};
 use shared_types::stats::{Latency, ProcessStats};
 use shared_types::wire::{
     JointSetpoint, JointState, MarkerSample, PoseEstimate, SetpointStatus, TargetEvent,
@@ -707,15 +708,6 @@ impl Witnesses {
     }
 }
 
-/// What the feed (or another process not yet typed) wrote under `key` of
-/// its figures.
-fn extra_of(stats: &[ProcessStats], process: Process, key: &str) -> Option<serde_json::Value> {
-    stats
-        .iter()
-        .find(|s| s.process == process)
-        .map(|s| s.extra[key].clone())
-}
-
 /// How the run is set up, for its report.
 fn run_setup(
     args: &RunArgs,
@@ -803,7 +795,9 @@ fn supervise(
 
     let account = audit.finish();
     let stats = children_stats(&children);
-    let controller = report::controller_figures(&stats);
+    let controller: Option<ControllerFigures> = report::figures_of(&stats, Process::Controller);
+    let plant =
+        report::figures_of::<FeedFigures>(&stats, Process::TrackerFeed).and_then(|f| f.plant);
     let (mut report, histograms) = report::build(
         &stats,
         &account.joint_states_by_publisher,
@@ -819,11 +813,11 @@ fn supervise(
             memory: watched.memory.clone(),
             audit: account.clone(),
             holds: controller.as_ref().map(|c| c.holds),
-            stops: extra_of(&stats, Process::TrackerFeed, "stops"),
+            stops: plant.as_ref().map(|p| p.stops.clone()),
             drive_faults: controller.as_ref().map(|c| c.faults.clone()),
             drive_fault_at_exit: controller.as_ref().and_then(|c| c.fault_at_exit.clone()),
-            faults_struck: extra_of(&stats, Process::TrackerFeed, "faults"),
-            needle_insertions: extra_of(&stats, Process::TrackerFeed, "needle_insertions"),
+            faults_struck: plant.as_ref().map(|p| p.faults.clone()),
+            needle_insertions: plant.and_then(|p| p.needle_insertions),
         }),
     );
     complete_from_the_streams(&mut report, &watched, &audit, &account);
@@ -831,10 +825,8 @@ fn supervise(
     let insertions = report
         .run
         .as_ref()
-        .and_then(|r| r.needle_insertions.as_ref());
-    lines.push_str(&report::needle_line(
-        insertions.unwrap_or(&serde_json::Value::Null),
-    ));
+        .and_then(|r| r.needle_insertions.as_deref());
+    lines.push_str(&report::needle_line(insertions));
     print_tables(&format!("{}{lines}", report.tables()))?;
     if let Some(path) = &args.report {
         write_report(path, &report, &histograms)?;

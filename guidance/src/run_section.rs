@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use serde::Serialize;
-use shared_types::figures::FaultRecord;
+use shared_types::figures::{FaultRecord, StopRecord, StruckFault, TissueInsertion};
 use shared_types::process::Process;
 use shared_types::stats::Applied;
 use transport::exposure::Exposure;
@@ -40,17 +40,17 @@ pub struct RunSection {
     /// Times the controller held.
     pub holds: Option<u64>,
     /// Each hold as the plant lived it: its speed, v²/2a, the motors' and
-    /// joints' travel after it and the most they came back (the feed's).
-    pub stops: Option<serde_json::Value>,
+    /// joints' travel after it and the most they came back.
+    pub stops: Option<Vec<StopRecord>>,
     /// Every drive fault the controller detected.
     pub drive_faults: Option<Vec<FaultRecord>>,
     /// The one still latched at the end.
     pub drive_fault_at_exit: Option<String>,
-    /// The faults the plant struck (the feed's).
-    pub faults_struck: Option<serde_json::Value>,
+    /// The faults the plant struck.
+    pub faults_struck: Option<Vec<StruckFault>>,
     /// With `[needle]`: each insertion into tissue, its curvature, depth,
-    /// deflection and sweep (the feed's).
-    pub needle_insertions: Option<serde_json::Value>,
+    /// deflection and sweep.
+    pub needle_insertions: Option<Vec<TissueInsertion>>,
 }
 
 /// How a run was set up: its flags, and what was measured before it.

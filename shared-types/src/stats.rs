@@ -424,9 +424,14 @@ impl ProcessStats {
 
     /// Stores the process's figures (a struct of [`crate::figures`]) in
     /// `extra`.
-    pub fn set_figures<F: Serialize>(&mut self, figures: &F) -> Result<(), serde_json::Error> {
-        self.extra = serde_json::to_value(figures)?;
-        Ok(())
+    ///
+    /// # Panics
+    ///
+    /// Never for the figures of [`crate::figures`]: plain numbers, strings
+    /// and maps keyed by strings or integers, which serde_json always
+    /// writes (a NaN becomes null).
+    pub fn set_figures<F: Serialize>(&mut self, figures: &F) {
+        self.extra = serde_json::to_value(figures).expect("the figures are plain data");
     }
 
     /// The process's figures, read from `extra` as the struct `F` it wrote

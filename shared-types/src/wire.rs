@@ -472,9 +472,10 @@ impl PoseEstimate {
     }
 }
 
-/// What a setpoint is for.
+/// What a setpoint is for. In reports by its [`SetpointStatus::name`].
 #[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum SetpointStatus {
     /// Servoing toward the target on tracking.
     Servo = 0,

@@ -132,6 +132,20 @@ pub struct Struck {
     pub motor_speed: f64,
 }
 
+impl Struck {
+    /// The fault as the feed's figures carry it.
+    pub fn figures(&self) -> shared_types::figures::StruckFault {
+        shared_types::figures::StruckFault {
+            kind: self.kind.to_string(),
+            joint: self.joint.map(str::to_string),
+            armed_s: self.armed_s,
+            struck_s: self.struck_s,
+            ended_s: self.ended_s,
+            motor_speed: self.motor_speed,
+        }
+    }
+}
+
 /// The faults of a run and what each has done so far.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Injector {

@@ -33,22 +33,7 @@ pub struct Frame {
     pub tip: Option<Point3<f64>>,
 }
 
-/// What became of received messages other than frames.
-#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
-pub struct MessageCounts {
-    /// Transforms and positions used, by device.
-    pub used: BTreeMap<String, u64>,
-    /// Tool reports with a status other than OK, by device.
-    pub invalid: BTreeMap<String, u64>,
-    /// Messages of devices no marker names, by device.
-    pub other_devices: BTreeMap<String, u64>,
-    /// Messages of types that carry no position (STATUS, IMAGE, …), by type.
-    pub other_types: BTreeMap<String, u64>,
-    /// Frames that ended with a named tool missing.
-    pub incomplete_frames: u64,
-    /// Reports older than the frame in hand (dropped; the frame moved on).
-    pub late: u64,
-}
+pub use shared_types::figures::MessageCounts;
 
 struct Pending {
     source_t_ns: u64,

@@ -2,7 +2,6 @@
 //! the markers service. Socket in, frames by `igtl_frames`, samples out.
 
 use shared_types::process::Process;
-use std::collections::BTreeMap;
 use std::io::{ErrorKind, Read};
 use std::net::{SocketAddr, TcpStream, ToSocketAddrs};
 use std::time::{Duration, Instant};
@@ -70,15 +69,7 @@ fn resolve(connect: &str) -> Result<SocketAddr> {
         .with_context(|| format!("--connect {connect}: no address"))
 }
 
-/// What happened to connections, for the stats.
-#[derive(Default, serde::Serialize)]
-struct Connections {
-    established: u64,
-    failed_attempts: u64,
-    /// Why connections ended, by reason (`closed_by_server`, or a decode
-    /// error's kind: `crc`, `truncated`, `body_too_large`, …).
-    ended: BTreeMap<String, u64>,
-}
+use shared_types::figures::{FeedFigures, TrackerConnections as Connections, TrackerLinkFigures};
 
 pub fn run(args: &IgtlArgs) -> Result<()> {
     check(args)?;
@@ -111,10 +102,13 @@ pub fn run(args: &IgtlArgs) -> Result<()> {
         }
     }
     let mut stats = client.stats;
-    stats.extra = serde_json::json!({
-        "server": address.to_string(),
-        "connections": client.connections,
-        "messages": client.assembler.counts,
+    stats.set_figures(&FeedFigures {
+        link: Some(TrackerLinkFigures {
+            server: address.to_string(),
+            connections: client.connections,
+            messages: client.assembler.counts,
+        }),
+        ..FeedFigures::default()
     });
     // Keep the publisher a moment: iceoryx2 drops a departed publisher's
     // samples that no subscriber has taken yet.

@@ -166,17 +166,18 @@ pub fn replay(args: &ReplayArgs) -> Result<()> {
             .collect();
         replay_joint_states(services.clone(), schedule, spin)
     });
-    let mut stats = publish_paced(&mut markers, schedule, spin, stop_requested)?;
+    let (mut stats, mut figures) = publish_paced(&mut markers, schedule, spin, stop_requested)?;
     if let Some(t) = joint_thread {
         let published = t
             .join()
             .map_err(|_| anyhow::anyhow!("joint-state thread panicked"))??;
-        stats.extra["joint_states_published"] = serde_json::json!(published);
+        figures.joint_states_published = Some(published);
     }
     // iceoryx2 drops what a departed publisher sent: stay until a subscriber
     // a little behind has taken the tail.
     std::thread::sleep(LINGER);
-    stats.extra["placement"] = serde_json::json!(placed);
+    figures.placement = Some(placed);
+    stats.set_figures(&figures);
     Ok(args.process.write_stats(&stats)?)
 }
 
@@ -215,7 +216,7 @@ fn replay_joint_states(
     std::thread::spawn(move || -> Result<u64> {
         let node = std::rc::Rc::new(services.node("tracker-feed-joints")?);
         let mut out = Outbox::<JointState>::open(&node, &services.joint_states())?;
-        let stats = publish_paced(&mut out, schedule, spin, stop_requested)?;
+        let (stats, _) = publish_paced(&mut out, schedule, spin, stop_requested)?;
         std::thread::sleep(LINGER);
         Ok(stats.published)
     })

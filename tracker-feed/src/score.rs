@@ -79,6 +79,21 @@ impl Scorecard {
     pub fn targets(&self) -> &BTreeMap<u32, TargetTruth> {
         &self.targets
     }
+
+    /// Each target's truth, as the feed's figures carry it.
+    pub fn truth(&self) -> BTreeMap<u32, shared_types::figures::TruthFigures> {
+        self.targets
+            .iter()
+            .map(|(&id, t)| {
+                let figures = shared_types::figures::TruthFigures {
+                    error_mm: t.error_mm,
+                    time_to_converge_s: t.time_to_converge_s,
+                    overshoot_mm: t.overshoot_mm,
+                };
+                (id, figures)
+            })
+            .collect()
+    }
 }
 
 #[cfg(test)]

@@ -12,6 +12,7 @@
 //! every sample queued behind it.
 
 use shared_types::clock::{monotonic_ns, precise_sleeps, sleep_until_ns, thread_cpu_ns};
+use shared_types::figures::FeedFigures;
 use shared_types::process::Process;
 use shared_types::stats::{Latency, ProcessStats};
 use shared_types::wire::{JointState, MarkerSample};
@@ -64,15 +65,15 @@ impl Stamped for JointState {
 
 /// Publishes each `(due_ns, sample)` of `schedule` at its due time (on the
 /// monotonic clock), stamped as it is sent ([`Stamped`]), until the schedule
-/// ends or `stop` says so. Returns the stats: samples published, the
-/// `feed_lateness` hop, and in `extra` the CPU used (`cpu_ns`) and the time
-/// from the first sample to the last (`elapsed_ns`).
+/// ends or `stop` says so. Returns the stats (samples published, the
+/// `feed_lateness` hop) and the figures: the CPU used and the time from the
+/// first sample to the last.
 pub fn publish_paced<T: Stamped>(
     sink: &mut impl Sink<T>,
     schedule: impl IntoIterator<Item = (u64, T)>,
     spin: bool,
     stop: impl Fn() -> bool,
-) -> Result<ProcessStats, LinkError> {
+) -> Result<(ProcessStats, FeedFigures), LinkError> {
     precise_sleeps();
     let mut stats = ProcessStats::new(Process::TrackerFeed);
     let mut lateness = Latency::default();
@@ -91,9 +92,10 @@ pub fn publish_paced<T: Stamped>(
         last = now;
     }
     stats.set_hop(FEED_LATENESS, &lateness);
-    stats.extra = serde_json::json!({
-        "cpu_ns": thread_cpu_ns() - cpu_start,
-        "elapsed_ns": first.map_or(0, |f| last - f),
-    });
-    Ok(stats)
+    let figures = FeedFigures {
+        cpu_ns: Some(thread_cpu_ns() - cpu_start),
+        elapsed_ns: Some(first.map_or(0, |f| last - f)),
+        ..FeedFigures::default()
+    };
+    Ok((stats, figures))
 }

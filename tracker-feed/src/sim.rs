@@ -17,9 +17,10 @@ use rand::SeedableRng;
 use rand::rngs::StdRng;
 use robot_model::{ExitAngle, Joints, MAX_ENCODER_RATE_HZ, RobotConfig};
 use shared_types::clock::{monotonic_ns, thread_cpu_ns};
+use shared_types::figures::{FeedFigures, FinalJoints, HoldMotion, PlantFigures, TrackingFigures};
 use shared_types::stats::{Latency, ProcessStats, hop};
 use shared_types::wire::{JointSetpoint, JointState, MarkerSample, SetpointStatus};
-use tracker_feed::faults::FaultSpec;
+use tracker_feed::faults::{FaultSpec, Struck};
 use tracker_feed::plant::Simulation;
 use tracker_feed::score::Scorecard;
 use tracker_feed::service::pace_until;
@@ -307,12 +308,10 @@ fn take_drained(
 
 /// How far the encoders moved while the controller held (mm, °, mm): a
 /// hold that holds moves nothing.
-#[derive(Debug, Default, serde::Serialize)]
+#[derive(Debug, Default)]
 struct HoldWatch {
-    #[serde(skip)]
     at_hold: Option<[f64; 3]>,
-    spells: u64,
-    max_motion: [f64; 3],
+    motion: HoldMotion,
 }
 
 impl HoldWatch {
@@ -325,11 +324,12 @@ impl HoldWatch {
         match (holding, self.at_hold) {
             (true, None) => {
                 self.at_hold = Some(e);
-                self.spells += 1;
+                self.motion.spells += 1;
             }
             (true, Some(h)) => {
+                let most = &mut self.motion.max_motion;
                 for j in 0..3 {
-                    self.max_motion[j] = self.max_motion[j].max((e[j] - h[j]).abs());
+                    most[j] = most[j].max((e[j] - h[j]).abs());
                 }
             }
             (false, _) => self.at_hold = None,
@@ -657,34 +657,44 @@ impl PlantClock {
         let cpu_ns = thread_cpu_ns() - cpu_start + side.cpu_ns;
         let publishing_ns = self.send_cpu.total_ns().min(cpu_ns);
         let tip = s.sim.true_tip();
-        stats.extra = serde_json::json!({
-            "cpu_ns": cpu_ns,
-            // The sends of markers and joint states (sampled), and the rest:
-            // the plant's simulation and its taking of setpoints.
-            "cpu_publishing_ns": publishing_ns,
-            "cpu_plant_ns": cpu_ns - publishing_ns,
-            "placement": placed,
-            "truth": self.card.targets(),
-            "joint_states_published": self.encoders_published,
-            "tracking": {
-                "rate_hz": args.scanner.rate,
-                "latency_ms": args.scanner.tracking_latency_ms,
-                "jitter_ms": args.scanner.tracking_jitter_ms,
-                "stamps": args.scanner.stamps.name(),
-                "in_flight_at_end": self.timing.in_flight(),
-            },
-            "holds": self.holds,
-            "faults": s.sim.drives().struck(),
-            // Each insertion of the needle into tissue, with `[needle]`.
-            "needle_insertions": s.sim.tissue().map(tracker_feed::tissue::Tissue::insertions),
-            "plant_start_ns": s.start_ns,
-            "stops": s.stops.records(),
-            "stops_count": s.stops.count(),
-            // The drive host's: the setpoints, the switches, the watchdog.
-            "drive_host": side.host,
-            // The needle tip's truth as the run ended (scanner, mm).
-            "final_tip_scanner_mm": [tip.x, tip.y, tip.z],
-            "final_joints": { "translation_mm": actual.translation_mm, "rotation_deg": actual.rotation_rad.to_degrees(), "insertion_mm": actual.insertion_mm },
+        stats.set_figures(&FeedFigures {
+            cpu_ns: Some(cpu_ns),
+            joint_states_published: Some(self.encoders_published),
+            placement: Some(placed),
+            plant: Some(PlantFigures {
+                // The sends of markers and joint states (sampled), and the
+                // rest: the plant's simulation and its taking of setpoints.
+                cpu_publishing_ns: publishing_ns,
+                cpu_plant_ns: cpu_ns - publishing_ns,
+                truth: self.card.truth(),
+                tracking: TrackingFigures {
+                    rate_hz: args.scanner.rate,
+                    latency_ms: args.scanner.tracking_latency_ms,
+                    jitter_ms: args.scanner.tracking_jitter_ms,
+                    stamps: args.scanner.stamps.name().to_string(),
+                    in_flight_at_end: self.timing.in_flight(),
+                },
+                holds: self.holds.motion,
+                faults: s
+                    .sim
+                    .drives()
+                    .struck()
+                    .iter()
+                    .map(Struck::figures)
+                    .collect(),
+                needle_insertions: s.sim.tissue().map(tracker_feed::tissue::Tissue::insertions),
+                plant_start_ns: s.start_ns,
+                stops: s.stops.records(),
+                stops_count: s.stops.count(),
+                drive_host: side.host,
+                final_tip_scanner_mm: [tip.x, tip.y, tip.z],
+                final_joints: FinalJoints {
+                    translation_mm: actual.translation_mm,
+                    rotation_deg: actual.rotation_rad.to_degrees(),
+                    insertion_mm: actual.insertion_mm,
+                },
+            }),
+            ..FeedFigures::default()
         });
         stats
     }

@@ -18,29 +18,8 @@ use crate::synthetic::SyntheticRobot;
 /// Moves the images' seed off the curvature draws' seed.
 const IMAGE_SEED: u64 = 0x1_3A6E;
 
-/// What one insertion came to.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
-pub struct InsertionRecord {
-    /// Its curvature near the entry (1/mm): the tissue's mean plus this
-    /// insertion's draw.
-    pub curvature_per_mm: f64,
-    /// The deepest its tip went past the entry (mm).
-    pub deepest_mm: f64,
-    /// The tip's sideways deflection from the straight line there (mm).
-    pub deflection_mm: f64,
-    /// The most any point of its shaft in tissue moved off its track (mm).
-    pub sweep_mm: f64,
-    /// The target of the setpoints in force as the tip entered the tissue
-    /// (the plant's, where it scores the tip): the motion that put it in.
-    pub target_id: Option<u32>,
-    /// How far the tissue had pushed that target then (mm).
-    pub target_displacement_mm: f64,
-    /// When the plant first saw the tip in tissue, and when it went
-    /// deepest (s of the plant's clock).
-    pub entered_s: Option<f64>,
-    /// When it went deepest (s of the plant's clock).
-    pub deepest_s: Option<f64>,
-}
+/// What one insertion came to (the feed's figures carry it).
+pub use shared_types::figures::TissueInsertion as InsertionRecord;
 
 /// The insertion under way.
 #[derive(Debug, Clone)]
