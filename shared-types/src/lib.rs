@@ -5,7 +5,8 @@
 //! ([`clock`]) stamps them, so a hop's latency is a subtraction; the stale rule
 //! ([`staleness`]) is how every consumer decides a stream has stopped; and the
 //! latency and accounting figures ([`stats`]) are what every process reports
-//! at exit and the launcher adds up, each process named by [`process`].
+//! at exit and the launcher adds up, each process named by [`process`], with
+//! each process's own figures typed in [`figures`].
 //!
 //! It is the ground floor and depends on no crate of the workspace. File
 //! formats are `formats`, the transport (iceoryx2 services, the seam, waits,
