@@ -190,6 +190,11 @@ impl Injector {
             .any(|(f, s)| Self::in_force(f, s) && f.kind == kind && f.hits(j))
     }
 
+    /// Whether joint `j`'s encoder reads offset by a jump now.
+    pub fn jumped(&self, j: usize) -> bool {
+        self.active(DriveFault::EncoderJump, j)
+    }
+
     /// Whether motor `j` has stopped following its command: stalled, at a
     /// tripped limit, or its drive not ready.
     pub fn holds_motor(&self, j: usize) -> bool {

@@ -95,12 +95,22 @@ impl Drives {
         };
         let (motor_follow, joint_follow) =
             (follow(self.config.motor_lag_s), follow(self.config.lag_s));
+        let jump = self.jump();
         for i in 0..3 {
             let before = self.motor[i];
+            // A drive closes its position loop on its own encoder: one that
+            // jumped puts the motor off the command by the jump. (Closed on
+            // the truth, a START_UP that held at the jumped reading moved
+            // the motor by the jump, and a stall followed.)
+            let target = if self.faults.jumped(i) {
+                command[i] - jump[i]
+            } else {
+                command[i]
+            };
             // A stalled motor, one at its limit switch or one whose drive is
             // not ready does not follow; the transmission still settles.
             if !self.faults.holds_motor(i) {
-                self.motor[i] += (command[i] - self.motor[i]) * motor_follow;
+                self.motor[i] += (target - self.motor[i]) * motor_follow;
             }
             if dt_s > 0.0 {
                 self.motor_speed[i] = (self.motor[i] - before) / dt_s;
@@ -130,13 +140,16 @@ impl Drives {
 
     /// What the encoders send, the faults that struck applied.
     pub fn reading(&self) -> Reading {
-        let e = self.encoders();
-        let jump = [
+        self.faults.read(self.encoders().to_array(), self.jump())
+    }
+
+    /// How far a jumped encoder reads off (mm, rad, mm).
+    fn jump(&self) -> [f64; 3] {
+        [
             self.config.fault_jump_mm,
             self.config.fault_jump_deg.to_radians(),
             self.config.fault_jump_mm,
-        ];
-        self.faults.read(e.to_array(), jump)
+        ]
     }
 
     /// The faults that struck so far.

@@ -190,6 +190,12 @@ fn fault_mid_motion(kind: &str, start_up_code: u16) {
     assert_eq!(struck["kind"], kind, "{struck}");
     let detected = &controller["extra"]["faults"][0];
     assert_eq!(detected["kind"], kind, "{detected}");
+    // And only it: START_UP cleared it with nothing moving. (A jumped
+    // encoder's START_UP once held the simulated motor at the jumped
+    // reading, which moved it by the jump; a stall followed every time, and
+    // beside heavy load the client saw it.)
+    let faults = controller["extra"]["faults"].as_array().unwrap();
+    assert_eq!(faults.len(), 1, "{kind}: {faults:?}");
     assert_eq!(detected["joint"], "insertion", "{detected}");
     // Within its bound: every rule's time (at most 250 ms, the lost
     // encoder) and a second for a busy machine.
