@@ -196,12 +196,6 @@ impl<D: Drive> DriveHost<D> {
         }
     }
 
-    /// Whether a restarted driver awaits its START_UP (the readings carry
-    /// [`JointState::RESTARTED`](shared_types::wire::JointState) meanwhile).
-    pub fn awaits_start_up(&self) -> bool {
-        self.restarted
-    }
-
     /// Takes the setpoints drained at `now_ns`, oldest first: each is
     /// checked in order, and of those that command a position only the
     /// newest is written. The setpoint the drives acted on last, if any.

@@ -181,7 +181,7 @@ fn a_restarted_driver_takes_nothing_until_drives_on_and_is_counted() {
     let mut h = host();
     h.take(&[sp(1, Servo, 1.0)], 0).unwrap();
     h.driver_restarted();
-    assert!(h.awaits_start_up());
+    assert!(marked(&h).restarted());
     assert!(!h.watch(u64::MAX).unwrap(), "no watchdog over a restart");
     // Motions, holds and a fault's brake: none reaches it.
     for (seq, status) in [(2, Servo), (3, Holding), (4, SetpointStatus::Faulted)] {
@@ -191,7 +191,7 @@ fn a_restarted_driver_takes_nothing_until_drives_on_and_is_counted() {
     h.take(&[sp(5, DrivesOff, 9.0)], 2).unwrap();
     h.take(&[sp(6, DrivesOn, 1.5), sp(7, Servo, 2.0)], 3)
         .unwrap();
-    assert!(!h.awaits_start_up() && !h.drives_off());
+    assert!(!marked(&h).restarted() && !h.drives_off());
     assert_eq!(
         h.drive_mut().take(),
         [Call::Write(1.0), Call::Off, Call::On, Call::Write(2.0)]
@@ -202,7 +202,7 @@ fn a_restarted_driver_takes_nothing_until_drives_on_and_is_counted() {
     // A DrivesOn alone, after a restart with the drives on, switches on too.
     h.driver_restarted();
     h.take(&[sp(8, DrivesOn, 2.0)], 4).unwrap();
-    assert!(!h.awaits_start_up());
+    assert!(!marked(&h).restarted());
     assert_eq!(h.drive_mut().take(), [Call::On, Call::Write(2.0)]);
 }
 

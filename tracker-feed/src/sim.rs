@@ -233,14 +233,13 @@ fn receive_setpoints(
     // What one wake-up drains, taken by the host together (as a driver's
     // thread takes what came since its last cycle): a STOP that waited
     // with motion it overtook drops that motion. Kept, so no wake-up
-    // allocates once it has held the most.
+    // allocates once it has held the most; `take_drained` empties it.
     let mut drained: Vec<JointSetpoint> = Vec::new();
     let cpu_start = thread_cpu_ns();
     while !stop.load(Ordering::Relaxed) {
         if wake.wait(Duration::from_millis(20))? == Wait::Stop {
             break;
         }
-        drained.clear();
         while let Some(sp) = setpoints.try_receive()? {
             if setpoints.take_new_publishers() > 0 {
                 // The old commander's setpoints are taken as its own batch.
