@@ -13,7 +13,8 @@ use crate::transports::{ChannelInputs, Endpoints, Transport, channel};
 use crate::{Setup, plot, raw};
 use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::prelude::ipc;
-use shared_types::stats::{Latency, ProcessStats};
+use shared_types::process_stats::ProcessStats;
+use shared_types::stats::Latency;
 use shared_types::wire::{JointSetpoint, MarkerSample, PoseEstimate};
 use transport::link::Waiter;
 use transport::placement::{self, KeepAwake, PipelineIdle, Placement, ProcessPlacement};
@@ -164,7 +165,7 @@ pub fn stage_process(args: &StageArgs) -> Result<()> {
             bail!("crossbeam connects threads of one process, not stage processes")
         }
     };
-    stats.extra["placement"] = serde_json::json!(placed);
+    stats.placement = Some(placed);
     stats
         .write(&args.stats)
         .with_context(|| format!("write {}", args.stats.display()))
@@ -499,7 +500,7 @@ impl Driver<'_> {
                 let placed = place(Role::Feed)?;
                 let mut tx = markers_tx;
                 let mut stats = stage::feed(&mut tx, &setup.samples, plan)?;
-                stats.extra["placement"] = serde_json::json!(placed);
+                stats.placement = Some(placed);
                 Ok(stats)
             });
             let join = |h: std::thread::ScopedJoinHandle<'_, Result<ProcessStats>>| {

@@ -19,7 +19,8 @@ use iceoryx2::prelude::ZeroCopySend;
 use iceoryx2::service::Service;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
-use shared_types::stats::{Latency, ProcessStats};
+use shared_types::process_stats::ProcessStats;
+use shared_types::stats::Latency;
 use shared_types::wire::MarkerSample;
 use transport::link::{Discard, Inputs, LinkError, Nothing, Sink, Source, Waiter, Waker};
 use transport::services::{
@@ -267,7 +268,7 @@ pub fn controller(
         settings,
         &mut |_| {},
     )?;
-    stats.set_figures(&figures);
+    stats.set_figures(figures);
     Ok(stats)
 }
 

@@ -9,7 +9,8 @@ use shared_types::process::Process;
 use std::time::{Duration, Instant};
 
 use shared_types::clock::monotonic_ns;
-use shared_types::stats::{Latency, ProcessStats, SampleCounts, SequenceCheck, SequenceTracker};
+use shared_types::process_stats::ProcessStats;
+use shared_types::stats::{Latency, SampleCounts, SequenceCheck, SequenceTracker};
 use shared_types::wire::MarkerSample;
 use transport::link::{LinkError, Sink, Source, Wait, Waker};
 use transport::services::stop_requested;
@@ -88,7 +89,7 @@ pub fn feed(
     });
     let (mut stats, figures) =
         tracker_feed::service::publish_paced(sink, schedule, false, stop_requested)?;
-    stats.set_figures(&figures);
+    stats.set_figures(figures);
     // Stay a moment before closing: iceoryx2 drops the samples of a publisher
     // that has gone, so a subscriber a little behind would lose the tail.
     std::thread::sleep(FEED_LINGER);

@@ -6,7 +6,8 @@ use std::fmt::Write as _;
 
 use serde::Serialize;
 use shared_types::figures::FeedFigures;
-use shared_types::stats::{Latency, LatencySummary, ProcessStats, SampleCounts, hop};
+use shared_types::process_stats::ProcessStats;
+use shared_types::stats::{Latency, LatencySummary, SampleCounts, hop};
 
 use super::stage::FEED_LATENESS;
 
@@ -76,7 +77,7 @@ fn received(c: &SampleCounts) -> u64 {
 }
 
 fn cpu_ns(stats: &ProcessStats) -> u64 {
-    stats.extra["cpu_ns"].as_u64().unwrap_or(0)
+    stats.figures.cpu_ns().unwrap_or(0)
 }
 
 impl RunResult {
@@ -111,11 +112,11 @@ impl RunResult {
         );
         histograms.insert(FEED_LATENESS.to_string(), feed.hop(FEED_LATENESS));
         let per_sample = |s: &ProcessStats| cpu_ns(s) as f64 / feed.published.max(1) as f64;
-        let figures: FeedFigures = feed
-            .figures()
-            .inspect_err(|e| eprintln!("bench: the feed's figures do not read: {e}"))
-            .unwrap_or_default();
-        let elapsed_s = figures.elapsed_ns.unwrap_or(0) as f64 / 1e9;
+        let elapsed_s = feed
+            .figures::<FeedFigures>()
+            .and_then(|f| f.elapsed_ns)
+            .unwrap_or(0) as f64
+            / 1e9;
         Self {
             transport: label.transport,
             wait: label.wait,
@@ -127,7 +128,7 @@ impl RunResult {
             },
             spinning: label.spinning,
             placement: label.placement,
-            realtime_feed: figures.placement.is_some_and(|p| p.fifo_priority.is_some()),
+            realtime_feed: feed.placement.is_some_and(|p| p.fifo_priority.is_some()),
             hops: histograms
                 .iter()
                 .map(|(k, v)| (k.clone(), v.summary()))

@@ -21,6 +21,7 @@ use bench::Setup;
 use bench::roles::{self, IoxStage, Link};
 use bench::transports::{ChannelInputs, Endpoints, Stream, channel};
 use iceoryx2::prelude::ipc;
+use shared_types::figures::ControllerFigures;
 use shared_types::wire::{JointSetpoint, MarkerSample, PoseEstimate, PoseStatus};
 use stats_alloc::{INSTRUMENTED_SYSTEM, Region, StatsAlloc};
 use transport::link::{Inputs, Sink, Source, Waiter};
@@ -125,9 +126,11 @@ fn the_shipped_loops_allocate_nothing_per_sample() {
             (change.allocations, change.reallocations),
             (0, 0),
             "crossbeam {mode:?}: {change:?} over {MEASURED} samples after the warm-up \
-             (the controller's holds: {}, spells {})",
-            controller.extra["holds"],
-            controller.extra["hold_spells"]
+             (the controller's holds: {:?}, spells {:?})",
+            controller.figures::<ControllerFigures>().map(|f| f.holds),
+            controller
+                .figures::<ControllerFigures>()
+                .map(|f| &f.hold_spells)
         );
     }
 

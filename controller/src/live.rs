@@ -141,9 +141,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
         open_loop: args.open_loop,
         servo: options.mode.name().to_string(),
         tracking_delay_ms: args.tracking_delay_ms,
-        placement: placed,
     });
-    stats.set_figures(&figures);
+    stats.placement = Some(placed);
+    stats.set_figures(figures);
     args.process.write_stats(&stats)?;
     Ok(())
 }
@@ -245,7 +245,7 @@ fn serve(
     config: &RobotConfig,
 ) -> Result<(
     (
-        shared_types::stats::ProcessStats,
+        shared_types::process_stats::ProcessStats,
         shared_types::figures::ControllerFigures,
     ),
     transport::placement::Applied,

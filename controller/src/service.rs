@@ -13,9 +13,9 @@ use std::time::Duration;
 
 use shared_types::clock::{monotonic_ns, thread_cpu_ns};
 use shared_types::figures::{ControllerFigures, FaultRecord, NavigationRecord, SeqRange};
+use shared_types::process_stats::ProcessStats;
 use shared_types::stats::{
-    Latency, PUBLISHERS_KEPT, ProcessStats, SampleCounts, SequenceCheck, SequenceTracker, freshest,
-    hop,
+    Latency, PUBLISHERS_KEPT, SampleCounts, SequenceCheck, SequenceTracker, freshest, hop,
 };
 use shared_types::wire::{
     DriveEvent, JointSetpoint, JointState, NavigationCommand, NavigationKind, PoseEstimate,

@@ -6,7 +6,8 @@
 //! read beside it; the calibration JSON ([`calibration`]) is what
 //! `registration calibrate` writes and both registration and controller read;
 //! targets come as CSV or Slicer markups ([`targets`]), recordings from PLUS
-//! as sequence files ([`plus`]). [`cli`] parses the values the command lines
+//! as sequence files ([`plus`]); the simulator's recordings are described
+//! by what [`outputs`] holds. [`cli`] parses the values the command lines
 //! share.
 //!
 //! The key decision: readers and writers work on `std::io::Read`/`Write` and a
@@ -24,5 +25,6 @@ pub mod cli;
 pub mod feed;
 pub mod joints;
 mod lines;
+pub mod outputs;
 pub mod plus;
 pub mod targets;

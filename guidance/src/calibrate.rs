@@ -644,11 +644,6 @@ impl SteppedFiles {
         calibration: &Path,
         config: &Path,
     ) -> Result<DelayEstimate> {
-        /// What of its output is read.
-        #[derive(serde::Deserialize)]
-        struct Output {
-            estimate: DelayEstimate,
-        }
         let path = |p: &Path| p.display().to_string();
         let out = binaries.run_to_end(
             Process::Registration,
@@ -665,7 +660,7 @@ impl SteppedFiles {
                 path(config),
             ],
         )?;
-        let out: Output = serde_json::from_slice(&out)
+        let out: registration::outputs::TemporallyCalibrated = serde_json::from_slice(&out)
             .context("registration temporal-calibrate: unexpected output")?;
         Ok(out.estimate)
     }

@@ -7,6 +7,10 @@
 use shared_types::process::Process;
 use std::path::{Path, PathBuf};
 
+use formats::outputs::{CalibrationFiles, TemporalFiles, TemporalTruth};
+use registration::CalibrationErrors;
+use registration::outputs::TemporallyCalibrated;
+use registration::temporal::DelayEstimate;
 use robot_model::RobotConfig;
 
 use crate::supervisor::{Binaries, SupervisorError};
@@ -20,20 +24,20 @@ pub struct Calibrated {
     pub sweeps: Vec<PathBuf>,
     /// The calibration's errors against the simulated robot's truth, as
     /// `registration calibrate --truth` reports them.
-    pub errors_vs_truth: serde_json::Value,
+    pub errors_vs_truth: Option<CalibrationErrors>,
 }
 
 impl Calibrated {
     /// One line for the user: how far the calibration is from the truth.
     pub fn summary(&self) -> String {
-        let e = &self.errors_vs_truth;
-        let f = |k: &str| e[k].as_f64().unwrap_or(f64::NAN);
+        let f =
+            |of: fn(&CalibrationErrors) -> f64| self.errors_vs_truth.as_ref().map_or(f64::NAN, of);
         format!(
             "calibrated from {} sweeps: axis {:.4}°, origin {:.3} mm, exit angle {:.4}° from the truth",
             self.sweeps.len(),
-            f("axis_deg"),
-            f("origin_mm"),
-            f("exit_angle_deg")
+            f(|e| e.axis_deg),
+            f(|e| e.origin_mm),
+            f(|e| e.exit_angle_deg)
         )
     }
 }
@@ -54,33 +58,19 @@ pub enum CalibrationStepError {
     },
 }
 
-/// Runs `process args` to its end and reads the one JSON object it prints.
-fn json_of(
+/// Runs `process args` to its end and reads the one JSON object it prints,
+/// as `T`.
+fn output_of<T: serde::de::DeserializeOwned>(
     binaries: &Binaries,
     process: Process,
     args: &[String],
-) -> Result<serde_json::Value, CalibrationStepError> {
+) -> Result<T, CalibrationStepError> {
     serde_json::from_slice(&binaries.run_to_end(process, args)?).map_err(|e| {
         CalibrationStepError::Output {
             process,
             detail: e.to_string(),
         }
     })
-}
-
-/// The file `key` names in `process`'s JSON output.
-fn named_file(
-    out: &serde_json::Value,
-    process: Process,
-    key: &str,
-) -> Result<String, CalibrationStepError> {
-    out[key]
-        .as_str()
-        .map(str::to_string)
-        .ok_or_else(|| CalibrationStepError::Output {
-            process,
-            detail: format!("no `{key}` file named"),
-        })
 }
 
 /// Records the robot of `config`'s `[plant]` (its seed, markers, exit
@@ -94,7 +84,7 @@ pub fn calibrate_simulated_robot(
     let path = |p: &Path| p.display().to_string();
     let plant = config.plant;
     let rec = dir.join("calibration-recording");
-    let files = json_of(
+    let files: CalibrationFiles = output_of(
         binaries,
         Process::TrackerFeed,
         &[
@@ -112,12 +102,7 @@ pub fn calibrate_simulated_robot(
             plant.marker_noise_mm.to_string(),
         ],
     )?;
-    let sweeps: Vec<PathBuf> = files["sweeps"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .filter_map(|s| s.as_str().map(PathBuf::from))
-        .collect();
+    let sweeps: Vec<PathBuf> = files.sweeps.iter().map(PathBuf::from).collect();
     let calibration = dir.join("calibration.json");
     let mut args = vec!["calibrate".to_string(), "--json".into()];
     for s in &sweeps {
@@ -125,17 +110,17 @@ pub fn calibrate_simulated_robot(
     }
     args.extend([
         "--needle".into(),
-        named_file(&files, Process::TrackerFeed, "needle")?,
+        files.needle,
         "--truth".into(),
-        named_file(&files, Process::TrackerFeed, "truth")?,
+        files.truth,
         "--out".into(),
         path(&calibration),
     ]);
-    let out = json_of(binaries, Process::Registration, &args)?;
+    let out: registration::outputs::Calibrated = output_of(binaries, Process::Registration, &args)?;
     Ok(Calibrated {
         calibration,
         sweeps,
-        errors_vs_truth: out["errors_vs_truth"].clone(),
+        errors_vs_truth: out.errors_vs_truth,
     })
 }
 
@@ -143,7 +128,7 @@ pub fn calibrate_simulated_robot(
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct TimedTracker {
     /// The estimate, as `registration temporal-calibrate --json` gives it.
-    pub estimate: serde_json::Value,
+    pub estimate: DelayEstimate,
     /// The tracker's delay (ms).
     pub delay_ms: f64,
     /// The simulator's truth (ms).
@@ -155,20 +140,19 @@ pub struct TimedTracker {
     pub file: PathBuf,
     /// The simulator's truth (`synth-temporal`'s truth.json: the delay,
     /// and scale, offset and backlash by joint).
-    pub truth: serde_json::Value,
+    pub truth: Option<TemporalTruth>,
 }
 
 impl TimedTracker {
     /// One line for the user: the estimate beside the truth.
     pub fn summary(&self) -> String {
         let e = &self.estimate;
-        let f = |k: &str| e[k].as_f64().unwrap_or(f64::NAN);
         format!(
             "tracking delay {:.1} ± {:.1} ms by temporal calibration (joint lag {:.1} ms; {} poses); the simulator's is {}",
             self.delay_ms,
-            f("delay_sigma_ms"),
-            f("lag_ms"),
-            e["poses_used"],
+            e.delay_sigma_ms,
+            e.lag_ms,
+            e.poses_used,
             self.true_delay_ms
                 .map_or("unknown".to_string(), |t| format!("{t:.1} ms"))
         )
@@ -177,10 +161,10 @@ impl TimedTracker {
     /// Lines for the user: each drive's transmission beside the
     /// simulator's.
     pub fn transmissions_summary(&self) -> Vec<String> {
-        let list: Vec<robot_model::Transmission> =
-            serde_json::from_value(self.estimate["transmissions"].clone()).unwrap_or_default();
-        list.iter()
-            .map(|t| registration::temporal::describe_transmission(t, Some(&self.truth)))
+        self.estimate
+            .transmissions
+            .iter()
+            .map(|t| registration::temporal::describe_transmission(t, self.truth.as_ref()))
             .collect()
     }
 }
@@ -226,7 +210,7 @@ pub fn time_simulated_tracker(
         .collect();
     let rec = dir.join("temporal-recording");
     let duration_s = temporal_recording_s(scanner.rate);
-    let files = json_of(
+    let files: TemporalFiles = output_of(
         binaries,
         Process::TrackerFeed,
         &[
@@ -250,8 +234,7 @@ pub fn time_simulated_tracker(
         ]
         .concat(),
     )?;
-    let file = |key: &str| named_file(&files, Process::TrackerFeed, key);
-    let out = json_of(
+    let out: TemporallyCalibrated = output_of(
         binaries,
         Process::Registration,
         &[
@@ -259,11 +242,11 @@ pub fn time_simulated_tracker(
                 "temporal-calibrate".to_string(),
                 "--json".into(),
                 "--feed".into(),
-                file("feed")?,
+                files.feed,
                 "--joints".into(),
-                file("joints")?,
+                files.joints,
                 "--truth".into(),
-                file("truth")?,
+                files.truth,
                 "--calibration".into(),
                 path(calibration),
             ],
@@ -272,22 +255,18 @@ pub fn time_simulated_tracker(
         .concat(),
     )?;
     let file = dir.join("temporal-calibration.json");
-    std::fs::write(&file, out.to_string()).map_err(|e| CalibrationStepError::Output {
-        process: Process::Registration,
-        detail: format!("cannot write {}: {e}", file.display()),
-    })?;
-    let estimate = out["estimate"].clone();
-    let delay_ms = estimate["delay_ms"]
-        .as_f64()
-        .ok_or_else(|| CalibrationStepError::Output {
+    let written = serde_json::to_string(&out).map_err(|e| e.to_string());
+    written
+        .and_then(|text| std::fs::write(&file, text).map_err(|e| e.to_string()))
+        .map_err(|e| CalibrationStepError::Output {
             process: Process::Registration,
-            detail: "no `estimate.delay_ms`".into(),
+            detail: format!("cannot write {}: {e}", file.display()),
         })?;
     Ok(TimedTracker {
-        delay_ms,
-        true_delay_ms: out["truth"]["delay_ms"].as_f64(),
-        truth: out["truth"].clone(),
-        estimate,
+        delay_ms: out.estimate.delay_ms,
+        true_delay_ms: out.truth.as_ref().map(|t| t.delay_ms),
+        truth: out.truth,
+        estimate: out.estimate,
         recording: rec,
         file,
     })

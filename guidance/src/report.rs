@@ -4,8 +4,12 @@ use shared_types::process::Process;
 use std::collections::BTreeMap;
 
 use serde::Serialize;
-use shared_types::figures::{ControllerFigures, FeedFigures, TissueInsertion, TruthFigures};
-use shared_types::stats::{Latency, LatencySummary, ProcessStats, SampleCounts, hop};
+use shared_types::figures::{
+    ClientFigures, ControllerFigures, FeedFigures, IgtlBridgeFigures, NavigationFigures,
+    ProcessFigures, TissueInsertion, TruthFigures,
+};
+use shared_types::process_stats::ProcessStats;
+use shared_types::stats::{Latency, LatencySummary, SampleCounts, hop};
 
 use crate::audit::{AuditSummary, Memory, Restart};
 use crate::needle_report::{self, NeedleReport};
@@ -189,12 +193,12 @@ pub struct Report {
     pub cpu_ns_per_message: BTreeMap<String, f64>,
     /// The navigation's sessions over OpenIGTLink (the bridge's account),
     /// where the bridge ran.
-    pub navigation: Option<serde_json::Value>,
+    pub navigation: Option<NavigationFigures>,
     /// The OpenIGTLink bridge's connections by port (`server`: the only or
     /// the control port; `viewers`): accepted, and closed by reason (`idle`,
     /// `slow_message`, `stalled`, `gave_way`, `too_many_clients`, a framing
     /// error's kind, `disconnected`), where the bridge ran.
-    pub igtl_clients: Option<serde_json::Value>,
+    pub igtl_clients: Option<IgtlClients>,
     /// The needle in tissue per target, where the controller ran a needle
     /// strategy (`[needle]`).
     pub needle: Option<NeedleReport>,
@@ -219,6 +223,15 @@ pub const HOPS: [(&str, Process); 11] = [
     (ros_bridge::view::hop::POSE_TO_ROS, Process::RosBridge),
 ];
 
+/// The OpenIGTLink bridge's connections, by port.
+#[derive(Debug, Clone, Serialize)]
+pub struct IgtlClients {
+    /// The only or the control port's.
+    pub server: ClientFigures,
+    /// The viewers' port's, where it had one.
+    pub viewers: Option<ClientFigures>,
+}
+
 /// Merges the processes' stats into a report, with the joint states each
 /// feed instance published as the launcher saw them (`witnessed`, one per
 /// instance in turn). Missing stats (a process that died before writing
@@ -229,11 +242,11 @@ pub fn build(
     children: Vec<ChildReport>,
     run: Option<RunSection>,
 ) -> (Report, BTreeMap<String, Latency>) {
-    let of = |process: Process| stats.iter().find(|s| s.process == process);
+    let of = |process: Process| stats.iter().find(|s| s.process() == process);
     let mut histograms = BTreeMap::new();
     for (name, process) in HOPS {
         let mut merged = Latency::default();
-        for s in stats.iter().filter(|s| s.process == process) {
+        for s in stats.iter().filter(|s| s.process() == process) {
             merged.merge(&s.hop(name));
         }
         histograms.insert(name.to_string(), merged);
@@ -260,12 +273,13 @@ pub fn build(
         .and_then(|s| s.consumed.clone())
         .unwrap_or_default();
 
-    let controller: Option<ControllerFigures> = figures_of(stats, Process::Controller);
-    let feed: Option<FeedFigures> = figures_of(stats, Process::TrackerFeed);
-    let plant = feed.as_ref().and_then(|f| f.plant.as_ref());
+    let controller: Option<&ControllerFigures> = figures_of(stats);
+    let feed: Option<&FeedFigures> = figures_of(stats);
+    let bridge: Option<&IgtlBridgeFigures> = figures_of(stats);
+    let plant = feed.and_then(|f| f.plant.as_ref());
     let truth = plant.map(|p| p.truth.clone()).unwrap_or_default();
-    let encoders = encoder_report(feed.as_ref(), controller.as_ref(), witnessed);
-    let targets = target_reports(controller.as_ref(), &truth);
+    let encoders = encoder_report(feed, controller, witnessed);
+    let targets = target_reports(controller, &truth);
     let cpu_ns_per_sample = cpu_per_sample(stats, published);
     let cpu_ns_per_message = cpu_per_message(
         stats,
@@ -284,14 +298,12 @@ pub fn build(
             children,
             cpu_ns_per_sample,
             cpu_ns_per_message,
-            navigation: of(Process::IgtlBridge).map(|s| s.extra["navigation"].clone()),
-            igtl_clients: of(Process::IgtlBridge).map(|s| {
-                serde_json::json!({
-                    "server": s.extra["clients"],
-                    "viewers": s.extra["viewer_clients"],
-                })
+            navigation: bridge.map(|b| b.navigation.clone()),
+            igtl_clients: bridge.map(|b| IgtlClients {
+                server: b.clients.clone(),
+                viewers: b.viewer_clients.clone(),
             }),
-            needle: controller.as_ref().and_then(|c| {
+            needle: controller.and_then(|c| {
                 needle_report::build(
                     c.needle.as_ref()?,
                     plant
@@ -327,9 +339,9 @@ fn cpu_per_sample(stats: &[ProcessStats], published: u64) -> BTreeMap<String, f6
     stats
         .iter()
         .filter_map(|s| {
-            let ns = s.extra["cpu_ns"].as_u64()?;
+            let ns = s.figures.cpu_ns()?;
             Some((
-                s.process.name().to_string(),
+                s.process().name().to_string(),
                 ns as f64 / published.max(1) as f64,
             ))
         })
@@ -346,32 +358,33 @@ fn cpu_per_message(
     published: u64,
 ) -> BTreeMap<String, f64> {
     let taken = |c: &SampleCounts| c.total() - c.lost;
-    let cpu = |process: Process, key: &str| {
+    let cpu = |process: Process| {
         stats
             .iter()
-            .find(|s| s.process == process)
-            .and_then(|s| s.extra[key].as_u64())
+            .find(|s| s.process() == process)
+            .and_then(|s| s.figures.cpu_ns())
     };
+    let plant = figures_of::<FeedFigures>(stats).and_then(|f| f.plant.as_ref());
     let per = |ns: Option<u64>, n: u64| ns.filter(|_| n > 0).map(|ns| ns as f64 / n as f64);
     [
         (
             "registration",
-            per(cpu(Process::Registration, "cpu_ns"), taken(markers)),
+            per(cpu(Process::Registration), taken(markers)),
         ),
         (
             "controller",
             per(
-                cpu(Process::Controller, "cpu_ns"),
+                cpu(Process::Controller),
                 taken(poses) + readings.map_or(0, taken),
             ),
         ),
         (
             "tracker-feed plant",
-            per(cpu(Process::TrackerFeed, "cpu_plant_ns"), published),
+            per(plant.map(|p| p.cpu_plant_ns), published),
         ),
         (
             "tracker-feed publishing",
-            per(cpu(Process::TrackerFeed, "cpu_publishing_ns"), published),
+            per(plant.map(|p| p.cpu_publishing_ns), published),
         ),
     ]
     .into_iter()
@@ -379,17 +392,9 @@ fn cpu_per_message(
     .collect()
 }
 
-/// A process's figures (the first of its stats), read as it wrote them;
-/// figures that do not read are said, with why, and the report goes on
-/// without them.
-pub fn figures_of<F: serde::de::DeserializeOwned>(
-    stats: &[ProcessStats],
-    process: Process,
-) -> Option<F> {
-    let s = stats.iter().find(|s| s.process == process)?;
-    s.figures()
-        .inspect_err(|e| eprintln!("guidance: the {process} figures do not read: {e}"))
-        .ok()
+/// A process's figures (the first of its stats with them), as `F`.
+pub fn figures_of<F: ProcessFigures>(stats: &[ProcessStats]) -> Option<&F> {
+    stats.iter().find_map(ProcessStats::figures)
 }
 
 /// The encoders' account, where the feed published joint states: what the
@@ -446,38 +451,29 @@ fn target_reports(
 
 /// The navigation's sessions, one paragraph each: what it sent, the
 /// phases it went through, its targets and how the motions ended.
-fn navigation_lines(n: &serde_json::Value) -> String {
+fn navigation_lines(n: &NavigationFigures) -> String {
     let mut out = String::new();
-    let sessions = n["sessions"].as_array().map_or(&[][..], Vec::as_slice);
-    if n["control"].as_bool() != Some(true) && sessions.is_empty() {
+    if !n.control && n.sessions.is_empty() {
         return out;
     }
     out.push_str(&format!(
         "\nnavigation: {} session(s); {} command(s) refused (not the controlling client, or control off)\n",
-        sessions.len(),
-        n["commands_refused"].as_u64().unwrap_or(0)
+        n.sessions.len(),
+        n.commands_refused
     ));
-    for s in sessions {
-        let phases: Vec<&str> = s["phases"]
-            .as_array()
-            .map(|p| p.iter().filter_map(|v| v.as_str()).collect())
-            .unwrap_or_default();
-        let count = |k: &str| s[k].as_u64().unwrap_or(0);
-        let received: Vec<String> = s["received"]
-            .as_object()
-            .map(|m| m.iter().map(|(k, v)| format!("{k} {v}")).collect())
-            .unwrap_or_default();
+    for s in &n.sessions {
+        let received: Vec<String> = s.received.iter().map(|(k, v)| format!("{k} {v}")).collect();
         out.push_str(&format!(
             "  {} ({} dialect): received {}; phases {}; {} transition(s) refused; targets {} accepted, {} refused; motions {} converged, {} not\n",
-            s["client"].as_str().unwrap_or("?"),
-            s["dialect"].as_str().unwrap_or("?"),
+            s.client,
+            s.dialect.as_deref().unwrap_or("?"),
             received.join(", "),
-            if phases.is_empty() { "none".to_string() } else { phases.join(" → ") },
-            count("denied"),
-            count("targets_accepted"),
-            count("targets_refused"),
-            count("motions_converged"),
-            count("motions_not_converged"),
+            if s.phases.is_empty() { "none".to_string() } else { s.phases.join(" → ") },
+            s.denied,
+            s.targets_accepted,
+            s.targets_refused,
+            s.motions_converged,
+            s.motions_not_converged,
         ));
     }
     out
@@ -718,7 +714,7 @@ mod tests {
             refused_reason: Some("rotation …".into()),
             ..Default::default()
         };
-        ctl.set_figures(&ControllerFigures {
+        ctl.set_figures(ControllerFigures {
             joint_states,
             joint_states_seqs: vec![SeqRange { first: 3, last: 45 }],
             targets: vec![converged, refused],
@@ -739,7 +735,7 @@ mod tests {
             time_to_converge_s: Some(0.4),
             overshoot_mm: Some(0.25),
         };
-        feed.set_figures(&FeedFigures {
+        feed.set_figures(FeedFigures {
             cpu_ns: Some(1_000_000),
             joint_states_published: Some(50),
             plant: Some(PlantFigures {

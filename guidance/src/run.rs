@@ -22,7 +22,8 @@ use guidance::supervisor::{Binaries, Down, Supervisor, describe};
 use iceoryx2::prelude::Node;
 use robot_model::RobotConfig;
 use shared_types::figures::{ControllerFigures, FeedFigures};
-use shared_types::stats::{Latency, ProcessStats};
+use shared_types::process_stats::ProcessStats;
+use shared_types::stats::Latency;
 use shared_types::wire::{
     JointSetpoint, JointState, MarkerSample, PoseEstimate, SetpointStatus, TargetEvent,
 };
@@ -401,7 +402,7 @@ fn calibration_for(
         Some(file) => Calibrated {
             calibration: file.clone(),
             sweeps: Vec::new(),
-            errors_vs_truth: serde_json::Value::Null,
+            errors_vs_truth: None,
         },
         None => {
             let c = calibrate_simulated_robot(binaries, dir, config).inspect_err(|_| {
@@ -744,7 +745,7 @@ fn run_setup(
             bag: args.bag.clone(),
         },
         warmup_s: args.warmup_s,
-        calibration_errors_vs_truth: calibrated.errors_vs_truth.clone(),
+        calibration_errors_vs_truth: calibrated.errors_vs_truth,
     }
 }
 
@@ -795,9 +796,8 @@ fn supervise(
 
     let account = audit.finish();
     let stats = children_stats(&children);
-    let controller: Option<ControllerFigures> = report::figures_of(&stats, Process::Controller);
-    let plant =
-        report::figures_of::<FeedFigures>(&stats, Process::TrackerFeed).and_then(|f| f.plant);
+    let controller: Option<ControllerFigures> = report::figures_of(&stats).cloned();
+    let plant = report::figures_of::<FeedFigures>(&stats).and_then(|f| f.plant.clone());
     let (mut report, histograms) = report::build(
         &stats,
         &account.joint_states_by_publisher,
@@ -872,7 +872,12 @@ fn children_stats(children: &Supervisor) -> Vec<ProcessStats> {
     children
         .children()
         .iter()
-        .filter_map(|c| ProcessStats::read(&c.stats).ok())
+        .filter(|c| c.stats.exists())
+        .filter_map(|c| {
+            ProcessStats::read(&c.stats)
+                .inspect_err(|e| eprintln!("guidance: the {} stats do not read: {e}", c.name))
+                .ok()
+        })
         .collect()
 }
 

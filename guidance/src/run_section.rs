@@ -100,7 +100,7 @@ pub struct RunSetup {
     pub warmup_s: f64,
     /// The calibration's errors against the simulator's truth (the
     /// calibration's own output), where the run calibrated.
-    pub calibration_errors_vs_truth: serde_json::Value,
+    pub calibration_errors_vs_truth: Option<registration::CalibrationErrors>,
 }
 
 /// The run's ROS 2 side.

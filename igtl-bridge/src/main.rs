@@ -18,7 +18,9 @@ use formats::calibration::Calibration;
 use igtl_bridge::{Arrival, Bridge, BridgeConfig, Origin, Outgoing};
 use robot_model::{ExitAngle, RobotConfig};
 use shared_types::clock::{monotonic_ns, wall_minus_monotonic_ns};
-use shared_types::stats::{Latency, ProcessStats, hop};
+use shared_types::figures::IgtlBridgeFigures;
+use shared_types::process_stats::ProcessStats;
+use shared_types::stats::{Latency, hop};
 use shared_types::wire::{DriveEvent, JointSetpoint, NavigationCommand, PoseEstimate, TargetEvent};
 use transport::link::{Source, Wait, Waker};
 use transport::services::{IoxLink, IoxSource, Outbox, ProcessArgs, stop_requested};
@@ -217,11 +219,7 @@ fn run(cli: &Cli) -> Result<()> {
             break;
         }
     }
-    let mut stats = relay.finish();
-    stats.extra["placement"] = serde_json::json!(placed);
-    stats.extra["control_exposure"] = serde_json::json!(exposure);
-    // The whole process's, threads and all: what the bridge costs the host.
-    stats.extra["cpu_ns"] = serde_json::json!(shared_types::clock::process_cpu_ns());
+    let stats = relay.finish(placed, exposure);
     cli.process.write_stats(&stats)?;
     Ok(())
 }
@@ -558,8 +556,13 @@ impl Relay {
         Ok(())
     }
 
-    /// Ends every session and client; the bridge's stats.
-    fn finish(mut self) -> ProcessStats {
+    /// Ends every session and client; the bridge's stats, placed as
+    /// `placement` says and its control port exposed as `exposure` says.
+    fn finish(
+        mut self,
+        placement: shared_types::stats::Applied,
+        exposure: Option<transport::exposure::Exposure>,
+    ) -> ProcessStats {
         self.bridge.finish();
         self.nav.finish();
         self.server.close_all();
@@ -572,14 +575,19 @@ impl Relay {
         stats.set_hop(hop::POSE_TO_IGTL, &self.pose_to_igtl);
         stats.set_hop(hop::SETPOINT_TO_IGTL, &self.setpoint_to_igtl);
         stats.set_hop(hop::COMMAND_TO_ACK, self.nav.command_to_ack());
-        stats.extra = serde_json::json!({
-            "listen": self.local.to_string(),
-            "viewers_listen": self.viewers.as_ref().map(|(_, a)| a.to_string()),
-            "viewer_clients": self.viewers.as_ref().map(|(v, _)| v.report()),
-            "setpoints": self.bridge.setpoint_counts,
-            "messages_sent": self.sent_by_device,
-            "clients": self.server.report(),
-            "navigation": self.nav.report(),
+        stats.placement = Some(placement);
+        stats.set_figures(IgtlBridgeFigures {
+            listen: self.local.to_string(),
+            viewers_listen: self.viewers.as_ref().map(|(_, a)| a.to_string()),
+            viewer_clients: self.viewers.as_ref().map(|(v, _)| v.report()),
+            setpoints: self.bridge.setpoint_counts.clone(),
+            messages_sent: self.sent_by_device.clone(),
+            clients: self.server.report(),
+            navigation: self.nav.report(),
+            control_exposure: exposure,
+            // The whole process's, threads and all: what the bridge costs
+            // the host.
+            cpu_ns: shared_types::clock::process_cpu_ns(),
         });
         stats
     }

@@ -4,7 +4,7 @@
 
 use anyhow::Result;
 use igtl::{Content, Message, Timestamp};
-use serde_json::json;
+use shared_types::figures::{NavigationFigures, SessionFigures};
 use shared_types::stats::{Latency, hop};
 use shared_types::wire::{
     DriveEvent, DriveState, NavigationCommand, NavigationKind, TargetEvent, TargetFrameCode,
@@ -20,11 +20,20 @@ use transport::tls::Role;
 const SESSIONS_KEPT: usize = 64;
 
 /// One ended (or running) session, for the report.
-#[derive(serde::Serialize)]
-struct SessionRecord {
-    client: String,
-    #[serde(flatten)]
-    report: SessionReport,
+fn session_figures(client: String, report: SessionReport) -> SessionFigures {
+    SessionFigures {
+        client,
+        dialect: report.dialect.map(|d| d.name().to_string()),
+        received: report.received,
+        phases: report.phases.iter().map(|p| p.name().to_string()).collect(),
+        denied: report.denied,
+        targets_accepted: report.targets_accepted,
+        targets_refused: report.targets_refused,
+        motions_converged: report.motions_converged,
+        motions_not_converged: report.motions_not_converged,
+        log: report.log,
+        log_dropped: report.log_dropped,
+    }
 }
 
 /// The navigation side's state.
@@ -37,7 +46,7 @@ pub struct Navigation<S> {
     seq: u64,
     wall_minus_monotonic_ns: i64,
     command_to_ack: Latency,
-    sessions: Vec<SessionRecord>,
+    sessions: Vec<SessionFigures>,
     sessions_dropped: u64,
     refused: u64,
     /// Commands refused because a viewer's certificate sent them.
@@ -258,7 +267,7 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
 
     fn keep(&mut self, report: SessionReport, client: String) {
         if self.sessions.len() < SESSIONS_KEPT {
-            self.sessions.push(SessionRecord { client, report });
+            self.sessions.push(session_figures(client, report));
         } else {
             self.sessions_dropped += 1;
         }
@@ -346,16 +355,20 @@ impl<S: Sink<NavigationCommand>> Navigation<S> {
     }
 
     /// What the navigation side did.
-    pub fn report(&self) -> serde_json::Value {
-        json!({
-            "control": self.control,
-            "sessions": self.sessions,
-            "sessions_dropped": self.sessions_dropped,
-            "commands_refused": self.refused,
-            "commands_refused_viewer": self.refused_viewer,
-            "commands_to_controller": self.commands_sent,
-            "drives_off_at_exit": self.workflow.drives_off(),
-            "hop": hop::COMMAND_TO_ACK,
-        })
+    pub fn report(&self) -> NavigationFigures {
+        NavigationFigures {
+            control: self.control,
+            sessions: self.sessions.clone(),
+            sessions_dropped: self.sessions_dropped,
+            commands_refused: self.refused,
+            commands_refused_viewer: self.refused_viewer,
+            commands_to_controller: self
+                .commands_sent
+                .iter()
+                .map(|(kind, n)| (kind.to_string(), *n))
+                .collect(),
+            drives_off_at_exit: self.workflow.drives_off(),
+            hop: hop::COMMAND_TO_ACK.to_string(),
+        }
     }
 }

@@ -28,6 +28,7 @@ use anyhow::{Context, Result};
 use igtl::{Decoder, Limits, Message};
 use igtl_bridge::{Outgoing, in_version};
 use rustls::ServerConnection;
+use shared_types::figures::ClientFigures;
 
 use transport::tls::{Role, Tls};
 
@@ -762,17 +763,21 @@ impl Server {
     }
 
     /// Clients accepted and closed (by reason), and messages received (by type).
-    pub fn report(&self) -> serde_json::Value {
-        serde_json::json!({
-            "accepted": self.accepted,
-            "tls": self.tls.is_some(),
-            "authenticated": self.authenticated,
-            "closed": self.closed,
-            "received": self.received,
-            "connected": self.clients.len(),
-            "upgraded_to_version_2": self.upgraded,
-            "forced_version": self.forced_version,
-        })
+    pub fn report(&self) -> ClientFigures {
+        ClientFigures {
+            accepted: self.accepted,
+            tls: self.tls.is_some(),
+            authenticated: self
+                .authenticated
+                .iter()
+                .map(|(role, n)| (role.to_string(), *n))
+                .collect(),
+            closed: self.closed.clone(),
+            received: self.received.clone(),
+            connected: self.clients.len() as u64,
+            upgraded_to_version_2: self.upgraded,
+            forced_version: self.forced_version,
+        }
     }
 }
 

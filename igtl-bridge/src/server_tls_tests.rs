@@ -276,9 +276,9 @@ fn an_operators_certificate_commands_a_viewers_watches_and_both_are_served() {
         assert_eq!(m.device_name, "NeedleBridge");
     }
     let report = s.report();
-    assert_eq!(report["authenticated"]["operator"], 1, "{report}");
-    assert_eq!(report["authenticated"]["viewer"], 1, "{report}");
-    assert_eq!(report["tls"], true);
+    assert_eq!(report.authenticated.get("operator"), Some(&1), "{report:?}");
+    assert_eq!(report.authenticated.get("viewer"), Some(&1), "{report:?}");
+    assert!(report.tls);
 }
 
 #[test]

@@ -3,7 +3,7 @@
 use formats::calibration::Calibration;
 
 /// The errors a user judges a calibration by.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CalibrationErrors {
     /// Angle between the two rotation axes ẑ (degrees).
     pub axis_deg: f64,

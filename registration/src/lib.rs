@@ -42,6 +42,7 @@ pub mod fit;
 mod frame;
 mod gate;
 pub mod motion;
+pub mod outputs;
 mod pose;
 pub mod service;
 pub mod temporal;

@@ -71,7 +71,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         settings,
         &mut |n| eprintln!("registration: {n}"),
     )?;
-    stats.extra["placement"] = serde_json::json!(placed);
+    stats.placement = Some(placed);
     args.process.write_stats(&stats)?;
     Ok(())
 }

@@ -130,16 +130,14 @@ fn run(command: Command) -> Result<()> {
                 .as_ref()
                 .expect("calibrate reports quality");
             if json {
-                println!(
-                    "{}",
-                    json!({
-                        "out": out.display().to_string(),
-                        "exit_angle_deg": calibration.exit_angle_rad.to_degrees(),
-                        "scanner_from_robot": isometry_to_rows(&calibration.scanner_from_robot),
-                        "quality": quality,
-                        "errors_vs_truth": errors,
-                    })
-                );
+                let calibrated = registration::outputs::Calibrated {
+                    out: out.display().to_string(),
+                    exit_angle_deg: calibration.exit_angle_rad.to_degrees(),
+                    scanner_from_robot: isometry_to_rows(&calibration.scanner_from_robot),
+                    quality: quality.clone(),
+                    errors_vs_truth: errors,
+                };
+                println!("{}", serde_json::to_string(&calibrated)?);
             } else {
                 print_summary(&calibration, quality, &sweeps, errors.as_ref());
                 println!("wrote {}", out.display());

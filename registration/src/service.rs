@@ -6,13 +6,15 @@
 //! transport and reads the monotonic clock for its stamps. Per sample it
 //! does one thing, [`Registrar::register`] on the freshest sample drained.
 
+use shared_types::figures::RegistrationFigures;
 use shared_types::process::Process;
 use std::time::Duration;
 
 use shared_types::clock::{monotonic_ns, thread_cpu_ns};
+use shared_types::process_stats::ProcessStats;
 use shared_types::staleness::Staleness;
 use shared_types::stats::{
-    Latency, ProcessStats, RefusalSpell, RefusalWatch, SampleCounts, SequenceTracker, freshest, hop,
+    Latency, RefusalSpell, RefusalWatch, SampleCounts, SequenceTracker, freshest, hop,
 };
 use shared_types::wire::{MarkerSample, PoseEstimate, PoseStatus};
 use transport::link::{LinkError, Sink, Source, Wait, Waker};
@@ -155,13 +157,13 @@ pub fn run(
     }
     stats.consumed = Some(counts);
     stats.set_hop(hop::MARKERS_TO_POSE, &latency);
-    stats.extra = serde_json::json!({
-        "stale_spells": stale_spells,
-        "stale_after_ms": staleness.stale_after_ns() as f64 / 1e6,
-        "source_restarts": source_restarts,
-        "refusal_spells": refusal_spells,
-        "cpu_ns": cpu_start.map_or(0, |s| thread_cpu_ns() - s),
-        "wait": wake.stats(),
+    stats.set_figures(RegistrationFigures {
+        stale_spells,
+        stale_after_ms: staleness.stale_after_ns() as f64 / 1e6,
+        source_restarts,
+        refusal_spells,
+        cpu_ns: cpu_start.map_or(0, |s| thread_cpu_ns() - s),
+        wait: wake.stats(),
     });
     Ok(stats)
 }

@@ -26,6 +26,7 @@
 //! samples. Pure: the caller passes both streams on one time base.
 
 use formats::joints::JointRow;
+use formats::outputs::TemporalTruth;
 use nalgebra::{Matrix3, Vector3};
 use robot_model::Joint;
 pub use robot_model::Transmission;
@@ -574,14 +575,14 @@ pub fn tracked_joints(
 
 /// A drive's transmission for the user, beside the simulator's where
 /// `truth` (a synth-temporal truth.json) gives it.
-pub fn describe_transmission(t: &Transmission, truth: Option<&serde_json::Value>) -> String {
+pub fn describe_transmission(t: &Transmission, truth: Option<&TemporalTruth>) -> String {
     let unit = t.joint.display_unit();
-    let true_value = |key: &str| {
-        let v = truth.and_then(|truth| truth[key][t.joint.index()].as_f64());
+    let true_value = |of: fn(&TemporalTruth) -> [f64; 3]| {
+        let v = truth.map(|truth| of(truth)[t.joint.index()]);
         v.map_or(String::new(), |v| format!(" (simulator {v})"))
     };
     let backlash = match (t.backlash, t.backlash_sigma) {
-        (Some(b), Some(s)) => format!("{b:.3} ± {s:.3}{unit}{}", true_value("backlash")),
+        (Some(b), Some(s)) => format!("{b:.3} ± {s:.3}{unit}{}", true_value(|t| t.backlash)),
         _ => "not seen (the motor never turned back)".to_string(),
     };
     format!(
@@ -589,10 +590,10 @@ pub fn describe_transmission(t: &Transmission, truth: Option<&serde_json::Value>
         t.joint,
         t.scale,
         t.scale_sigma,
-        true_value("scale"),
+        true_value(|t| t.scale),
         t.offset,
         t.offset_sigma,
-        true_value("offset"),
+        true_value(|t| t.offset),
     )
 }
 

@@ -8,10 +8,11 @@ use anyhow::{Context, Result};
 use formats::calibration::Calibration;
 use formats::feed::read_feed_file;
 use formats::joints::read_joints_file;
+use formats::outputs::TemporalTruth;
 use registration::Registrar;
+use registration::outputs::TemporallyCalibrated;
 use registration::temporal::{DelaySearch, describe_transmission, estimate_delay, tracked_joints};
 use robot_model::RobotConfig;
-use serde_json::json;
 
 #[derive(clap::Args)]
 pub struct TemporalArgs {
@@ -65,7 +66,7 @@ pub fn temporal_calibrate(args: &TemporalArgs) -> Result<()> {
             args.joints.display()
         )
     })?;
-    let truth: Option<serde_json::Value> = match &args.truth {
+    let truth: Option<TemporalTruth> = match &args.truth {
         Some(p) => {
             let text = std::fs::read_to_string(p)
                 .with_context(|| format!("cannot read {}", p.display()))?;
@@ -73,19 +74,17 @@ pub fn temporal_calibrate(args: &TemporalArgs) -> Result<()> {
         }
         None => None,
     };
-    let true_delay_ms = truth.as_ref().and_then(|t| t["delay_ms"].as_f64());
+    let true_delay_ms = truth.as_ref().map(|t| t.delay_ms);
     if args.json {
-        println!(
-            "{}",
-            json!({
-                "estimate": estimate,
-                "tracked_samples": samples.len(),
-                "registered": counts,
-                "encoder_readings": encoders.len(),
-                "truth": truth,
-                "error_ms": true_delay_ms.map(|t| estimate.delay_ms - t),
-            })
-        );
+        let calibrated = TemporallyCalibrated {
+            error_ms: true_delay_ms.map(|t| estimate.delay_ms - t),
+            estimate,
+            tracked_samples: samples.len(),
+            registered: counts,
+            encoder_readings: encoders.len(),
+            truth,
+        };
+        println!("{}", serde_json::to_string(&calibrated)?);
     } else {
         let residuals: Vec<String> = estimate
             .joints

@@ -22,7 +22,8 @@ use ros_bridge::robot::DriverLink;
 use ros_bridge::urdf::{SpeedLimits, robot_description};
 use ros_bridge::view::{Arrival, RosView, ViewConfig, hop};
 use shared_types::clock::{monotonic_ns, wall_minus_monotonic_ns};
-use shared_types::stats::ProcessStats;
+use shared_types::figures::{DriverFigures, RosBridgeFigures, RosControlFigures};
+use shared_types::process_stats::ProcessStats;
 use shared_types::wire::{
     DriveEvent, JointSetpoint, JointState, MarkerSample, NavigationCommand, PoseEstimate,
     TargetEvent, TargetOutcome,
@@ -245,9 +246,7 @@ fn run(cli: &Cli) -> Result<()> {
     let drives = drives.map(drives::DriveLoop::end).transpose()?;
     relay.record_driver_traffic();
     let mut stats = relay.finish(drives.as_ref());
-    stats.extra["placement"] = serde_json::json!(placed);
-    // The whole process's, threads and all: what the bridge costs the host.
-    stats.extra["cpu_ns"] = serde_json::json!(shared_types::clock::process_cpu_ns());
+    stats.placement = Some(placed);
     cli.process.write_stats(&stats)?;
     Ok(())
 }
@@ -577,20 +576,23 @@ impl Relay {
         stats.consumed = Some(self.view.joint_counts.clone());
         stats.set_hop(hop::ENCODERS_TO_ROS, &self.view.encoders_to_ros);
         stats.set_hop(hop::POSE_TO_ROS, &self.view.pose_to_ros);
-        stats.extra = serde_json::json!({
-            "poses": self.view.pose_counts,
-            "topics": topics,
-            "bag": self.recorder.finish(),
-            "driver": drives.map(|d| serde_json::json!({
-                "counts": d.driver,
-                "host": d.host,
-                "stops": d.stops,
-                "undecodable": d.undecodable,
-            })),
-            "control": self.control.as_ref().map(|c| serde_json::json!({
-                "accepted": c.accepted,
-                "refused": c.refused,
-            })),
+        stats.set_figures(RosBridgeFigures {
+            poses: self.view.pose_counts.clone(),
+            topics,
+            bag: self.recorder.finish(),
+            driver: drives.map(|d| DriverFigures {
+                counts: d.driver.clone(),
+                host: d.host.clone(),
+                stops: d.stops.clone(),
+                undecodable: d.undecodable,
+            }),
+            control: self.control.as_ref().map(|c| RosControlFigures {
+                accepted: c.accepted,
+                refused: c.refused.clone(),
+            }),
+            // The whole process's, threads and all: what the bridge costs
+            // the host.
+            cpu_ns: shared_types::clock::process_cpu_ns(),
         });
         stats
     }

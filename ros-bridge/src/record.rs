@@ -9,6 +9,7 @@ use anyhow::{Context, Result};
 use ros_bridge::bag::Bag;
 use ros_bridge::msg::RosType;
 use serde::Serialize;
+use shared_types::figures::BagFigures;
 
 /// The bag being recorded, if one was asked for.
 pub struct Recorder {
@@ -63,10 +64,8 @@ impl Recorder {
     }
 
     /// Completes the bag; what it holds, for the stats.
-    pub fn finish(&mut self) -> serde_json::Value {
-        let Some(path) = &self.path else {
-            return serde_json::Value::Null;
-        };
+    pub fn finish(&mut self) -> Option<BagFigures> {
+        let path = self.path.as_ref()?;
         let written = match self.bag.take().map(Bag::finish) {
             Some(Ok(written)) => Some(written),
             Some(Err(e)) => {
@@ -75,10 +74,10 @@ impl Recorder {
             }
             None => None,
         };
-        serde_json::json!({
-            "file": path.display().to_string(),
-            "messages": written,
-            "failure": self.failure,
+        Some(BagFigures {
+            file: path.display().to_string(),
+            messages: written,
+            failure: self.failure.clone(),
         })
     }
 }

@@ -11,8 +11,6 @@
 //! another host with its clock off, they are stamped on arrival and
 //! counted so.
 
-use std::collections::BTreeMap;
-
 use drive_host::Drive;
 use drive_host::stops::{Present, StopRecord, StopWatch, in_degrees};
 use robot_model::{Ros2RobotConfig, ServoConfig};
@@ -61,22 +59,7 @@ impl ReadingRefused {
     }
 }
 
-/// What became of the driver's readings and of the commands.
-#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
-pub struct DriverCounts {
-    /// Readings taken from DDS.
-    pub received: u64,
-    /// Readings published to the loop as encoder readings.
-    pub published: u64,
-    /// Of those, missing one or two of the joints.
-    pub partial: u64,
-    /// Of those, stamped on arrival (the driver's stamp implausible).
-    pub stamped_on_arrival: u64,
-    /// Readings refused, by reason.
-    pub refused: BTreeMap<&'static str, u64>,
-    /// Commands sent to the driver.
-    pub commands_sent: u64,
-}
+pub use shared_types::figures::DriverCounts;
 
 /// The mapping between the driver and the loop, and its account.
 #[derive(Debug, Clone)]
@@ -140,7 +123,7 @@ impl DriverLink {
     ) -> Result<JointState, ReadingRefused> {
         self.counts.received += 1;
         let refused = |counts: &mut DriverCounts, why: ReadingRefused| {
-            *counts.refused.entry(why.key()).or_default() += 1;
+            *counts.refused.entry(why.key().into()).or_default() += 1;
             Err(why)
         };
         if reading.name.len() != reading.position.len() {

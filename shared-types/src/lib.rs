@@ -4,9 +4,10 @@
 //! The wire payloads ([`wire`]) are what travels over shared memory; the clock
 //! ([`clock`]) stamps them, so a hop's latency is a subtraction; the stale rule
 //! ([`staleness`]) is how every consumer decides a stream has stopped; and the
-//! latency and accounting figures ([`stats`]) are what every process reports
-//! at exit and the launcher adds up, each process named by [`process`], with
-//! each process's own figures typed in [`figures`].
+//! latency and accounting figures ([`stats`]) and each process's own figures
+//! ([`figures`], typed by process) are what every process reports at exit
+//! ([`process_stats`]) and the launcher adds up, each process named by
+//! [`process`].
 //!
 //! It is the ground floor and depends on no crate of the workspace. File
 //! formats are `formats`, the transport (iceoryx2 services, the seam, waits,
@@ -16,6 +17,7 @@
 pub mod clock;
 pub mod figures;
 pub mod process;
+pub mod process_stats;
 pub mod staleness;
 pub mod stats;
 pub mod wire;

@@ -10,7 +10,6 @@ use std::collections::BTreeMap;
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 
-use crate::process::Process;
 use crate::wire::PoseStatus;
 
 /// Largest latency a histogram holds (ns); larger values are clamped to it.
@@ -390,79 +389,6 @@ impl RefusalWatch {
             .filter(|s| s.duration_ns >= after_ns && !self.reported)?;
         self.reported = true;
         Some(spell)
-    }
-}
-
-/// What a process reports at exit.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct ProcessStats {
-    /// Which process.
-    pub process: Process,
-    /// Samples it published.
-    pub published: u64,
-    /// What became of the samples it consumed (its input service).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub consumed: Option<SampleCounts>,
-    /// Its hops' histograms, by hop name.
-    pub hops: BTreeMap<String, Vec<[u64; 2]>>,
-    /// Anything else the process reports (targets, holds, …).
-    #[serde(default)]
-    pub extra: serde_json::Value,
-}
-
-impl ProcessStats {
-    /// Stats of `process` with no figures yet.
-    pub fn new(process: Process) -> Self {
-        Self {
-            process,
-            published: 0,
-            consumed: None,
-            hops: BTreeMap::new(),
-            extra: serde_json::Value::Null,
-        }
-    }
-
-    /// Stores the process's figures (a struct of [`crate::figures`]) in
-    /// `extra`.
-    ///
-    /// # Panics
-    ///
-    /// Never for the figures of [`crate::figures`]: plain numbers, strings
-    /// and maps keyed by strings or integers, which serde_json always
-    /// writes (a NaN becomes null).
-    pub fn set_figures<F: Serialize>(&mut self, figures: &F) {
-        self.extra = serde_json::to_value(figures).expect("the figures are plain data");
-    }
-
-    /// The process's figures, read from `extra` as the struct `F` it wrote
-    /// them with: a field renamed or retyped on one side is an error here,
-    /// not a figure silently gone.
-    pub fn figures<F: serde::de::DeserializeOwned>(&self) -> Result<F, serde_json::Error> {
-        F::deserialize(&self.extra)
-    }
-
-    /// Stores a hop's histogram.
-    pub fn set_hop(&mut self, name: &str, latency: &Latency) {
-        self.hops.insert(name.to_string(), latency.buckets());
-    }
-
-    /// A hop's histogram, empty if absent.
-    pub fn hop(&self, name: &str) -> Latency {
-        self.hops
-            .get(name)
-            .map_or_else(Latency::default, |b| Latency::from_buckets(b))
-    }
-
-    /// Writes the stats as JSON to `path`.
-    pub fn write(&self, path: &std::path::Path) -> std::io::Result<()> {
-        let text = serde_json::to_string_pretty(self).map_err(std::io::Error::other)?;
-        std::fs::write(path, text)
-    }
-
-    /// Reads stats written by [`ProcessStats::write`].
-    pub fn read(path: &std::path::Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
     }
 }
 

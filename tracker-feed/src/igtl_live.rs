@@ -11,7 +11,7 @@ use formats::feed::{FeedSample, RecordedJoints};
 use formats::plus::MarkerSource;
 use igtl::{Decoder, Limits};
 use shared_types::clock::monotonic_ns;
-use shared_types::stats::ProcessStats;
+use shared_types::process_stats::ProcessStats;
 use shared_types::wire::MarkerSample;
 use tracker_feed::igtl_frames::{Frame, FrameAssembler};
 use transport::services::{Outbox, ProcessArgs, terminating};
@@ -102,7 +102,7 @@ pub fn run(args: &IgtlArgs) -> Result<()> {
         }
     }
     let mut stats = client.stats;
-    stats.set_figures(&FeedFigures {
+    stats.set_figures(FeedFigures {
         link: Some(TrackerLinkFigures {
             server: address.to_string(),
             connections: client.connections,

@@ -9,7 +9,9 @@ use formats::feed::{FeedLayout, FeedSample, FeedWriter, read_feed_file};
 use formats::joints::{JointRow, JointsWriter, read_joints_file};
 use formats::plus::{MarkerSource, read_plus_sequence_file};
 use shared_types::clock::monotonic_ns;
-use shared_types::stats::{ProcessStats, SampleCounts, SequenceCheck, SequenceTracker};
+use shared_types::figures::RecorderFigures;
+use shared_types::process_stats::ProcessStats;
+use shared_types::stats::{SampleCounts, SequenceCheck, SequenceTracker};
 use shared_types::wire::{JointState, MarkerSample};
 use tracker_feed::service::publish_paced;
 use transport::link::{Source, Wait, Waker};
@@ -176,8 +178,8 @@ pub fn replay(args: &ReplayArgs) -> Result<()> {
     // iceoryx2 drops what a departed publisher sent: stay until a subscriber
     // a little behind has taken the tail.
     std::thread::sleep(LINGER);
-    figures.placement = Some(placed);
-    stats.set_figures(&figures);
+    stats.placement = Some(placed);
+    stats.set_figures(figures);
     Ok(args.process.write_stats(&stats)?)
 }
 
@@ -389,7 +391,9 @@ impl Recorder<'_> {
         stats.consumed = Some(self.counts.clone());
         if let Some((_, writer)) = self.joint_states {
             writer.finish()?;
-            stats.extra = serde_json::json!({ "joint_states": self.joint_counts });
+            stats.set_figures(RecorderFigures {
+                joint_states: Some(self.joint_counts.clone()),
+            });
             if let Some(path) = &args.joints_out {
                 eprintln!(
                     "tracker-feed record: wrote {} joint states to {}{}",

@@ -17,7 +17,6 @@ use formats::feed::{FeedLayout, FeedSample};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use rand::{SeedableRng, rngs::StdRng};
 use robot_model::ExitAngle;
-use serde_json::json;
 use tracker_feed::synthetic::{
     CalibrationRecording, CalibrationRecordingSpec, MarkerNoise, SyntheticRobot, record_calibration,
 };
@@ -265,14 +264,15 @@ fn write_recording(args: &SynthArgs, recording: &CalibrationRecording) -> Result
 fn print_written(args: &SynthArgs, spec: &CalibrationRecordingSpec, written: &Written) {
     let show = |p: &Path| p.display().to_string();
     if args.json {
+        let files = formats::outputs::CalibrationFiles {
+            sweeps: written.sweeps.iter().map(|p| show(p)).collect(),
+            needle: show(&written.needle),
+            truth: show(&written.truth),
+            seed: args.seed,
+        };
         println!(
             "{}",
-            json!({
-                "sweeps": written.sweeps.iter().map(|p| show(p)).collect::<Vec<_>>(),
-                "needle": show(&written.needle),
-                "truth": show(&written.truth),
-                "seed": args.seed,
-            })
+            serde_json::to_string(&files).expect("names and a seed are plain data")
         );
     } else {
         for p in &written.sweeps {

@@ -14,7 +14,8 @@
 use shared_types::clock::{monotonic_ns, precise_sleeps, sleep_until_ns, thread_cpu_ns};
 use shared_types::figures::FeedFigures;
 use shared_types::process::Process;
-use shared_types::stats::{Latency, ProcessStats};
+use shared_types::process_stats::ProcessStats;
+use shared_types::stats::Latency;
 use shared_types::wire::{JointState, MarkerSample};
 use transport::link::{LinkError, Sink};
 

@@ -18,7 +18,8 @@ use rand::rngs::StdRng;
 use robot_model::{ExitAngle, Joints, MAX_ENCODER_RATE_HZ, RobotConfig};
 use shared_types::clock::{monotonic_ns, thread_cpu_ns};
 use shared_types::figures::{FeedFigures, FinalJoints, HoldMotion, PlantFigures, TrackingFigures};
-use shared_types::stats::{Latency, ProcessStats, hop};
+use shared_types::process_stats::ProcessStats;
+use shared_types::stats::{Latency, hop};
 use shared_types::wire::{JointSetpoint, JointState, MarkerSample, SetpointStatus};
 use tracker_feed::faults::{FaultSpec, Struck};
 use tracker_feed::plant::Simulation;
@@ -656,10 +657,10 @@ impl PlantClock {
         let cpu_ns = thread_cpu_ns() - cpu_start + side.cpu_ns;
         let publishing_ns = self.send_cpu.total_ns().min(cpu_ns);
         let tip = s.sim.true_tip();
-        stats.set_figures(&FeedFigures {
+        stats.placement = Some(placed);
+        stats.set_figures(FeedFigures {
             cpu_ns: Some(cpu_ns),
             joint_states_published: Some(self.encoders_published),
-            placement: Some(placed),
             plant: Some(PlantFigures {
                 // The sends of markers and joint states (sampled), and the
                 // rest: the plant's simulation and its taking of setpoints.

@@ -7,10 +7,10 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use formats::feed::FeedLayout;
 use formats::joints::write_joints_file;
+use formats::outputs::{TemporalFiles, TemporalTruth};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use robot_model::{ExitAngle, MAX_ENCODER_RATE_HZ, RobotConfig};
-use serde_json::json;
 use tracker_feed::plant::Simulation;
 use tracker_feed::synthetic::SyntheticRobot;
 use tracker_feed::temporal::{TemporalPlan, record_steps};
@@ -100,35 +100,33 @@ pub fn synth_temporal(args: &SynthTemporalArgs) -> Result<()> {
         Stamps::Arrival => args.tracking_latency_ms,
         Stamps::Acquisition => 0.0,
     };
-    let truth = json!({
-        "delay_ms": delay_ms,
-        "tracking_latency_ms": args.tracking_latency_ms,
-        "tracking_jitter_ms": args.tracking_jitter_ms,
-        "stamps": args.stamps.name(),
-        "rate_hz": args.rate,
-        "joint_lag_ms": plant.lag_s * 1e3,
-        "motor_lag_ms": plant.motor_lag_s * 1e3,
+    let truth = TemporalTruth {
+        delay_ms,
+        tracking_latency_ms: args.tracking_latency_ms,
+        tracking_jitter_ms: args.tracking_jitter_ms,
+        stamps: args.stamps.name().to_string(),
+        rate_hz: args.rate,
+        joint_lag_ms: plant.lag_s * 1e3,
+        motor_lag_ms: plant.motor_lag_s * 1e3,
         // The transmissions, as `registration temporal-calibrate` reports
         // them: joint = scale · encoder + offset − side · backlash / 2.
-        "scale": plant.scale,
-        "offset": plant.offset,
-        "backlash": plant.backlash,
-    });
+        scale: plant.scale,
+        offset: plant.offset,
+        backlash: plant.backlash,
+    };
     let truth_path = dir.join("truth.json");
     std::fs::write(&truth_path, serde_json::to_string_pretty(&truth)?)
         .with_context(|| format!("cannot write {}", truth_path.display()))?;
     let show = |p: &Path| p.display().to_string();
     if args.json {
-        println!(
-            "{}",
-            json!({
-                "feed": show(&feed_path),
-                "joints": show(&joints_path),
-                "truth": show(&truth_path),
-                "tracking_samples": recording.feed.len(),
-                "encoder_readings": recording.encoders.len(),
-            })
-        );
+        let written = TemporalFiles {
+            feed: show(&feed_path),
+            joints: show(&joints_path),
+            truth: show(&truth_path),
+            tracking_samples: recording.feed.len(),
+            encoder_readings: recording.encoders.len(),
+        };
+        println!("{}", serde_json::to_string(&written)?);
     } else {
         eprintln!(
             "tracker-feed: {} tracking samples and {} encoder readings over {} s in {}",

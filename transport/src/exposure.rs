@@ -41,19 +41,9 @@ pub enum ExposureError {
 }
 
 /// Where a port that takes commands listens: on this host only, or on the
-/// network by the operator's word.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Exposure {
-    /// Loopback: only this host reaches it.
-    ThisHost,
-    /// TLS 1.3 with client certificates, wherever it listens: only a
-    /// certificate of the client CA connects, and only an operator's
-    /// commands.
-    Authenticated,
-    /// Other hosts reach it, unauthenticated: `--insecure-network` given.
-    InsecureNetwork,
-}
+/// network by the operator's word (a figure of the bridge's, so defined
+/// with its figures).
+pub use shared_types::figures::Exposure;
 
 /// The flags a process names in its refusal: the address's, control's,
 /// and the TLS flags' common start.

@@ -11,7 +11,7 @@ use formats::feed::FeedSample;
 use integration_tests::{EndlessLoop, Proc, Witness, simulated_samples, write_feed};
 use nalgebra::{Point3, Vector3};
 use robot_model::Joints;
-use shared_types::stats::ProcessStats;
+use shared_types::process_stats::ProcessStats;
 use shared_types::wire::JointSetpoint;
 use transport::services::Services;
 

@@ -558,3 +558,69 @@ fn a_second_latch_or_sequence_check_beside_a_drive_is_found() {
         "impl Drive for X {}\n#[cfg(test)]\nmod tests { let drives_off = true; JointSetpoint }\n";
     assert!(drive_rules_kept_in(test).is_empty());
 }
+
+/// Where the processes' and the launcher's contracts are written: the
+/// stats and figures every process writes (shared-types), the launcher's
+/// report and its run section, and what the launcher reads of the
+/// calibration binaries' `--json` output.
+const CONTRACTS: [&str; 4] = [
+    "shared-types/src",
+    "guidance/src/report.rs",
+    "guidance/src/run_section.rs",
+    "guidance/src/calibration_step.rs",
+];
+
+/// The lines of `text` (a source file's code, its tests left out) that
+/// hold an untyped JSON value: a field any key fits into, which a renamed
+/// key leaves silently empty.
+fn untyped_json_in(text: &str) -> Vec<String> {
+    text.lines()
+        .take_while(|l| !l.starts_with("#[cfg(test)]"))
+        .map(code_of)
+        .enumerate()
+        .filter(|(_, l)| l.contains("json::Value") || l.contains("json!("))
+        .map(|(n, l)| format!("line {}: {}", n + 1, l.trim()))
+        .collect()
+}
+
+#[test]
+fn the_contracts_between_the_processes_and_the_launcher_are_typed() {
+    let root = workspace();
+    let mut untyped = Vec::new();
+    for contract in CONTRACTS {
+        let path = root.join(contract);
+        let files = if path.is_dir() {
+            rust_files(&path)
+        } else {
+            vec![path]
+        };
+        for file in files {
+            if file.file_name().is_some_and(|n| n == "tests.rs") {
+                continue;
+            }
+            let text = std::fs::read_to_string(&file).expect("read source");
+            for line in untyped_json_in(&text) {
+                let rel = file.strip_prefix(&root).unwrap_or(&file);
+                untyped.push(format!("{}: {line}", rel.display()));
+            }
+        }
+    }
+    assert!(
+        untyped.is_empty(),
+        "an untyped JSON value in a contract:\n{}",
+        untyped.join("\n")
+    );
+}
+
+#[test]
+fn an_untyped_json_value_is_found_but_not_in_tests_or_comments() {
+    let field =
+        "pub struct S {\n    /// Not a serde_json::Value.\n    pub extra: serde_json::Value,\n}\n";
+    assert_eq!(
+        untyped_json_in(field),
+        ["line 3: pub extra: serde_json::Value,"]
+    );
+    assert_eq!(untyped_json_in("let v = json!({ \"k\": 1 });\n").len(), 1);
+    let test = "pub struct S;\n#[cfg(test)]\nmod tests { let v: serde_json::Value = x; }\n";
+    assert!(untyped_json_in(test).is_empty());
+}

@@ -21,7 +21,8 @@ use integration_tests::{
 };
 use nalgebra::{Isometry3, Matrix4, Point3};
 use robot_model::{ExitAngle, Joints, needle_frame};
-use shared_types::stats::ProcessStats;
+use shared_types::figures::{FeedFigures, IgtlBridgeFigures, TrackerLinkFigures};
+use shared_types::process_stats::ProcessStats;
 use shared_types::wire::{JointSetpoint, PoseEstimate};
 use transport::link::{Source, Waker};
 use transport::services::{IoxLink, Services, WaitMode};
@@ -449,14 +450,14 @@ fn markers_from_a_plus_like_server_drive_the_loop() {
     }
     let source = ProcessStats::read(&d.join("source.json")).unwrap();
     assert_eq!(source.published, 400);
+    let messages = &tracker_link(&source).messages;
+    let count = |m: &std::collections::BTreeMap<String, u64>| {
+        m.get("Marker1ToTracker").copied().unwrap_or(0)
+    };
     assert_eq!(
-        source.extra["messages"]["used"]["Marker1ToTracker"]
-            .as_u64()
-            .unwrap()
-            + source.extra["messages"]["invalid"]["Marker1ToTracker"]
-                .as_u64()
-                .unwrap_or(0),
-        400
+        count(&messages.used) + count(&messages.invalid),
+        400,
+        "{messages:?}"
     );
     // And the loop ran on them: poses from most samples, setpoints from them.
     let controller = ProcessStats::read(&d.join("controller.json")).unwrap();
@@ -807,12 +808,12 @@ fn malformed_input_closes_only_that_connection_and_is_counted() {
         assert!(log.contains(text), "no `{text}` in the log:\n{log}");
     }
     let stats = ProcessStats::read(&d.join("bridge.json")).unwrap();
-    let clients = &stats.extra["clients"];
-    assert_eq!(clients["accepted"], 5);
+    let clients = &bridge_figures(&stats).clients;
+    assert_eq!(clients.accepted, 5);
     for kind in ["crc", "body_too_large", "unknown_type", "truncated"] {
-        assert_eq!(clients["closed"][kind], 1, "{clients}");
+        assert_eq!(clients.closed.get(kind), Some(&1), "{clients:?}");
     }
-    assert_eq!(clients["received"]["STATUS"], 1, "{clients}");
+    assert_eq!(clients.received.get("STATUS"), Some(&1), "{clients:?}");
     l.stop();
 }
 
@@ -899,18 +900,27 @@ fn the_live_source_drops_a_server_that_sends_garbage_and_reconnects() {
     );
     source.interrupt_ok();
     let stats = ProcessStats::read(&stats_file).unwrap();
-    let c = &stats.extra["connections"];
-    assert_eq!(c["established"], 2, "{c}");
-    assert_eq!(c["ended"]["crc"], 1, "{c}");
+    let link = tracker_link(&stats);
+    let c = &link.connections;
+    assert_eq!(c.established, 2, "{c:?}");
+    assert_eq!(c.ended.get("crc"), Some(&1), "{c:?}");
     // One frame before the garbage (the frame it broke is dropped with the
     // connection, but its first two tools had arrived: published as
     // incomplete), ten after.
     assert_eq!(stats.published, 12, "{}", source.log_text());
     assert!(source.log_text().contains("CRC mismatch"));
-    let used = &stats.extra["messages"]["used"];
+    let used = &link.messages.used;
     // C's report of the broken frame was the one with the bad CRC.
-    assert_eq!(used["CToTracker"], 11, "POSITION counts as a tool: {used}");
-    assert_eq!(used["AToTracker"], 12, "header version 1 too: {used}");
+    assert_eq!(
+        used.get("CToTracker"),
+        Some(&11),
+        "POSITION counts as a tool: {used:?}"
+    );
+    assert_eq!(
+        used.get("AToTracker"),
+        Some(&12),
+        "header version 1 too: {used:?}"
+    );
 }
 
 /// A client that connects with a tiny receive window and never reads.
@@ -938,11 +948,8 @@ fn a_stalled_client_is_dropped_alone_and_the_others_are_served() {
     let log = bridge.log_text();
     assert!(log.contains("queued and not read (stalled)"), "{log}");
     let stats = ProcessStats::read(&d.join("bridge.json")).unwrap();
-    assert_eq!(
-        stats.extra["clients"]["closed"]["stalled"], 1,
-        "{}",
-        stats.extra
-    );
+    let clients = &bridge_figures(&stats).clients;
+    assert_eq!(clients.closed.get("stalled"), Some(&1), "{clients:?}");
     // The reading client got every pose the bridge turned into a transform.
     let markers = jsonl(&received)
         .into_iter()
@@ -1117,4 +1124,19 @@ fn a_client_of_the_reference_cpp_library_reads_everything() {
         .expect("the CURRENT_POSITION poll answered");
     assert_eq!(aligned["text"], "0");
     l.stop();
+}
+
+/// The OpenIGTLink bridge's figures in its stats.
+fn bridge_figures(stats: &ProcessStats) -> &IgtlBridgeFigures {
+    stats
+        .figures()
+        .unwrap_or_else(|| panic!("not the bridge's stats: {:?}", stats.process()))
+}
+
+/// A live tracker's link, in `tracker-feed igtl`'s stats.
+fn tracker_link(stats: &ProcessStats) -> &TrackerLinkFigures {
+    stats
+        .figures::<FeedFigures>()
+        .and_then(|f| f.link.as_ref())
+        .unwrap_or_else(|| panic!("no tracker link in {:?}", stats.figures))
 }

@@ -15,7 +15,8 @@ use integration_tests::{
 use nalgebra::Point3;
 use registration::PoseEstimator;
 use robot_model::{ExitAngle, Joints, RobotConfig};
-use shared_types::stats::ProcessStats;
+use shared_types::figures::{ControllerFigures, HoldReason};
+use shared_types::process_stats::ProcessStats;
 use shared_types::wire::{JointSetpoint, PoseStatus, SetpointStatus};
 use transport::services::Services;
 
@@ -408,12 +409,9 @@ fn stopping_the_feed_makes_the_controller_report_stale_tracking_and_hold() {
     let stats = p.stats("ctl");
     // At least the hold after the feed stopped; a machine that stalls for
     // the stale timeout during the replay makes more.
-    assert!(
-        stats.extra["holds"].as_u64().unwrap() >= 1,
-        "{}",
-        stats.extra
-    );
-    assert_eq!(stats.extra["holding_at_exit"], "tracking_stale");
+    let figures: &ControllerFigures = stats.figures().expect("the controller's figures");
+    assert!(figures.holds >= 1, "{figures:?}");
+    assert_eq!(figures.holding_at_exit, Some(HoldReason::TrackingStale));
 }
 
 #[test]

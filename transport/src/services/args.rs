@@ -57,7 +57,7 @@ impl ProcessArgs {
     /// Writes `stats` where `--stats` says, if it does.
     pub fn write_stats(
         &self,
-        stats: &shared_types::stats::ProcessStats,
+        stats: &shared_types::process_stats::ProcessStats,
     ) -> Result<(), StatsWriteError> {
         match &self.stats {
             Some(path) => stats.write(path).map_err(|io| StatsWriteError {
