@@ -492,52 +492,29 @@ pub fn calibrate_default_robot(dir: &Path) -> PathBuf {
 /// The Python of a virtual environment with the test peers' packages
 /// (`tests/python/requirements.txt`: pyigtl, a real OpenIGTLink
 /// implementation), made on first use in `target/pyigtl-venv` from the
-/// machine's `python3` and PyPI. Part of the test command, so a fresh machine
-/// needs nothing but Python 3 with venv and pip.
+/// machine's `python3` and PyPI by `tests/python/make-venv` (which CI runs
+/// beside its build, so the suite finds it made). Part of the test command,
+/// so a fresh machine needs nothing but Python 3 with venv and pip.
 pub fn pyigtl_python() -> &'static Path {
     static PYTHON: OnceLock<PathBuf> = OnceLock::new();
     PYTHON.get_or_init(|| {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-        let requirements = root.join("python/requirements.txt");
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/make-venv");
         // target/<profile>/deps/<test binary> → target/pyigtl-venv
         let target = bin_dir().parent().expect("target directory");
         let venv = target.join("pyigtl-venv");
-        let python = venv.join("bin/python");
-        let wanted = std::fs::read_to_string(&requirements).expect("read requirements.txt");
-        let stamp = venv.join("requirements.installed");
-        if std::fs::read_to_string(&stamp).ok().as_deref() == Some(wanted.as_str()) {
-            return python;
-        }
-        let status = Command::new("python3")
-            .args(["-m", "venv", "--clear"])
+        let out = Command::new("sh")
+            .arg(&script)
             .arg(&venv)
-            .status()
-            .expect("run python3 -m venv (Python 3 with venv is needed for the OpenIGTLink tests)");
-        assert!(
-            status.success(),
-            "python3 -m venv {} failed",
-            venv.display()
-        );
-        let out = Command::new(&python)
-            .args([
-                "-m",
-                "pip",
-                "install",
-                "--quiet",
-                "--disable-pip-version-check",
-                "-r",
-            ])
-            .arg(&requirements)
             .output()
-            .expect("run pip");
+            .expect("run tests/python/make-venv");
         assert!(
             out.status.success(),
-            "pip install -r {} failed:\n{}",
-            requirements.display(),
+            "{} {} failed (Python 3 with venv and pip is needed for the test peers):\n{}",
+            script.display(),
+            venv.display(),
             String::from_utf8_lossy(&out.stderr)
         );
-        std::fs::write(&stamp, wanted).expect("write the venv stamp");
-        python
+        venv.join("bin/python")
     })
 }
 

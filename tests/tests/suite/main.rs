@@ -10,6 +10,10 @@
 //! navigation::`.
 
 mod acceptance;
+// Next by name, the order the harness starts tests in: its calibration
+// test is the suite's longest (about 200 s), and started near the end it
+// ran alone for a hundred seconds after the rest.
+mod acceptance_ros2_control;
 mod bad_files_and_permissions;
 mod bench;
 mod calibration_accuracy;
@@ -32,6 +36,5 @@ mod openigtlink;
 mod pipeline_processes;
 mod readme;
 mod ros2;
-mod ros2_robot;
 mod stops;
 mod wait_modes;

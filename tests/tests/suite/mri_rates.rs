@@ -161,7 +161,7 @@ fn arrival_stamps_are_timed_by_a_temporal_calibration_and_the_loop_converges() {
     );
     let timed = &report["run"]["temporal_calibration"];
     let delay = timed["delay_ms"].as_f64().unwrap();
-    // The bound a real robot's calibration is held to (ros2_robot.rs).
+    // The bound a real robot's calibration is held to (acceptance_ros2_control.rs).
     assert!((delay - 150.0).abs() <= 5.0, "{timed}");
     assert_eq!(timed["true_delay_ms"], 150.0);
     assert_eq!(report["run"]["tracking_delay_ms"].as_f64(), Some(delay));

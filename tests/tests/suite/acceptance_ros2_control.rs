@@ -9,6 +9,10 @@
 //! says where its tip truly is when each target is shown ended on
 //! `/needle_bridge/targets`. Once on one host, once with the robot on
 //! another (two network namespaces joined by a veth pair).
+//!
+//! Named to sort first but for the simulated robot's acceptance: the
+//! harness starts tests in name order, and the calibration test here is the
+//! suite's longest.
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
