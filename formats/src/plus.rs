@@ -336,7 +336,11 @@ fn parse_matrix(key: &str, value: &str) -> Result<Matrix4<f64>, PlusProblem> {
     let m = Matrix4::from_row_slice(&numbers);
     let last = [m[(3, 0)], m[(3, 1)], m[(3, 2)], m[(3, 3)]];
     let expected = [0.0, 0.0, 0.0, 1.0];
-    if last.iter().zip(expected).any(|(a, b)| (a - b).abs() > 1e-6) {
+    if last
+        .iter()
+        .zip(expected)
+        .any(|(a, b)| (a - b).abs() > robot_model::RIGID_TOLERANCE)
+    {
         return Err(PlusProblem::NotRigid {
             field: key.to_string(),
             row: last,

@@ -21,7 +21,7 @@ use nalgebra::{Point3, Unit, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::kinematics::{ExitAngle, Joints};
-use crate::settings::{SettingError, require};
+use crate::settings::{SettingError, fields, require};
 
 /// A tissue layer: past `from_mm` of depth, the tip bends at its own
 /// curvature.
@@ -110,24 +110,22 @@ impl NeedleConfig {
     /// Refuses settings that make no needle, naming the field and value.
     pub fn check(&self) -> Result<(), SettingError> {
         let invalid = |field: &'static str, reason: String| SettingError { field, reason };
-        let at_least_zero = [
-            ("needle.tissue_entry_mm", self.tissue_entry_mm),
-            ("needle.curvature_sd_per_mm", self.curvature_sd_per_mm),
-            ("needle.target_push_mm", self.target_push_mm),
-            ("needle.target_push_lateral_mm", self.target_push_lateral_mm),
-            ("needle.image_noise_mm", self.image_noise_mm),
-            ("needle.park_mm", self.park_mm),
-        ];
+        let at_least_zero = fields!(
+            "needle",
+            self,
+            [
+                tissue_entry_mm,
+                curvature_sd_per_mm,
+                target_push_mm,
+                target_push_lateral_mm,
+                image_noise_mm,
+                park_mm,
+            ]
+        );
         require(&at_least_zero, |v| v.is_finite() && v >= 0.0, "be ≥ 0")?;
-        let positive = [
-            ("needle.target_push_ramp_mm", self.target_push_ramp_mm),
-            ("needle.image_every_s", self.image_every_s),
-        ];
+        let positive = fields!("needle", self, [target_push_ramp_mm, image_every_s]);
         require(&positive, |v| v.is_finite() && v > 0.0, "be > 0")?;
-        let numbers = [
-            ("needle.curvature_per_mm", self.curvature_per_mm),
-            ("needle.bevel_deg", self.bevel_deg),
-        ];
+        let numbers = fields!("needle", self, [curvature_per_mm, bevel_deg]);
         require(&numbers, f64::is_finite, "be a number")?;
         if self.park_mm > self.tissue_entry_mm {
             return Err(invalid(

@@ -26,3 +26,13 @@ pub(crate) fn require(
         None => Ok(()),
     }
 }
+
+/// Each named field of a section with its TOML path, `section.field`, for
+/// [`require`]: the path is made from the field's own name, so it cannot
+/// drift from the field it names.
+macro_rules! fields {
+    ($section:literal, $of:expr, [$($field:ident),* $(,)?]) => {
+        [$((concat!($section, ".", stringify!($field)), $of.$field)),*]
+    };
+}
+pub(crate) use fields;

@@ -624,3 +624,56 @@ fn an_untyped_json_value_is_found_but_not_in_tests_or_comments() {
     let test = "pub struct S;\n#[cfg(test)]\nmod tests { let v: serde_json::Value = x; }\n";
     assert!(untyped_json_in(test).is_empty());
 }
+
+/// The longest a source file may be (design.md, "Read in one sitting")
+/// unless its top says why it is one job all the same.
+const MOST_LINES: usize = 800;
+
+/// What a longer file's top says, in its `//!` lines.
+const LONG_FILE_NOTE: &str = "One job, longer than 800 lines:";
+
+/// Whether `path` is a test's file: the test crate's, a crate's `tests/`,
+/// or a module of tests (`tests.rs`, `*_tests.rs`).
+fn is_test_file(root: &Path, path: &Path) -> bool {
+    let rel = path.strip_prefix(root).unwrap_or(path);
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+    rel.starts_with("tests")
+        || rel.components().any(|c| c.as_os_str() == "tests")
+        || name == "tests.rs"
+        || name.ends_with("_tests.rs")
+}
+
+#[test]
+fn no_source_file_is_longer_than_a_reader_can_hold_unless_it_says_why() {
+    let root = workspace();
+    let mut long = Vec::new();
+    for (_, (dir, _)) in workspace_crates() {
+        for file in rust_files(&dir) {
+            if is_test_file(&root, &file) || file.starts_with(root.join("target")) {
+                continue;
+            }
+            let text = std::fs::read_to_string(&file).expect("read source");
+            let lines = text.lines().count();
+            let says_why = text
+                .lines()
+                .take_while(|l| l.starts_with("//!") || l.trim().is_empty())
+                .any(|l| l.contains(LONG_FILE_NOTE));
+            if lines > MOST_LINES && !says_why {
+                let rel = file.strip_prefix(&root).unwrap_or(&file);
+                long.push(format!("{}: {lines} lines", rel.display()));
+            }
+        }
+    }
+    assert!(
+        long.is_empty(),
+        "longer than {MOST_LINES} lines, and not saying why at the top (`//! {LONG_FILE_NOTE} …`):\n{}",
+        long.join("\n")
+    );
+    // And the test's own notion of a test file.
+    assert!(is_test_file(&root, &root.join("bench/tests/no_alloc.rs")));
+    assert!(is_test_file(
+        &root,
+        &root.join("igtl-bridge/src/server_tests.rs")
+    ));
+    assert!(!is_test_file(&root, &root.join("guidance/src/run/mod.rs")));
+}

@@ -1,0 +1,337 @@
+//! The run's processes: each child's command line, started in pipeline
+//! order under the supervisor, stopped in it, and their stats read back.
+
+use super::*;
+
+/// The stats each child wrote at exit (a process killed with SIGKILL wrote
+/// none).
+pub(super) fn children_stats(children: &Supervisor) -> Vec<ProcessStats> {
+    children
+        .children()
+        .iter()
+        .filter(|c| c.stats.exists())
+        .filter_map(|c| {
+            ProcessStats::read(&c.stats)
+                .inspect_err(|e| eprintln!("guidance: the {} stats do not read: {e}", c.name))
+                .ok()
+        })
+        .collect()
+}
+
+/// The flags the children share: the calibration, the configuration and
+/// the targets (the built-in ones written to the run's directory when none
+/// are given and the run does not serve the navigation).
+pub(super) struct ChildFlags {
+    /// The run's directory (where the bridge writes its port).
+    pub(super) run_dir: PathBuf,
+    pub(super) calibration: String,
+    pub(super) config: Vec<String>,
+    pub(super) targets: Vec<String>,
+    /// The controller's servo, tracking delay and transmissions.
+    pub(super) servo: Vec<String>,
+    /// The robot configuration, read.
+    pub(super) robot_config: RobotConfig,
+}
+
+impl ChildFlags {
+    pub(super) fn of(
+        args: &RunArgs,
+        dir: &Path,
+        calibrated: &Calibrated,
+        tracking_delay_ms: f64,
+        transmissions: &Transmissions,
+    ) -> Result<Self> {
+        let path = |p: &Path| p.display().to_string();
+        let targets = match &args.targets {
+            Some(t) => Some((t.clone(), args.target_frame)),
+            None if args.serving() => None,
+            None => {
+                let t = dir.join("targets.csv");
+                std::fs::write(&t, guidance::built_in_targets_csv())
+                    .context("cannot write the built-in targets")?;
+                Some((t, TargetFrame::Robot))
+            }
+        };
+        Ok(Self {
+            run_dir: dir.to_path_buf(),
+            robot_config: RobotConfig::read_file(args.config.as_deref())?,
+            calibration: path(&calibrated.calibration),
+            config: args
+                .config
+                .iter()
+                .flat_map(|c| ["--config".to_string(), path(c)])
+                .collect(),
+            targets: targets
+                .iter()
+                .flat_map(|(t, frame)| {
+                    [
+                        "--targets".to_string(),
+                        path(t),
+                        "--target-frame".into(),
+                        frame.name().into(),
+                    ]
+                })
+                .collect(),
+            servo: [
+                vec![
+                    "--servo".into(),
+                    args.servo_mode().name().into(),
+                    "--tracking-delay-ms".into(),
+                    tracking_delay_ms.to_string(),
+                ],
+                transmissions
+                    .file
+                    .iter()
+                    .flat_map(|f| ["--transmissions".to_string(), path(f)])
+                    .collect(),
+                args.needle_strategy
+                    .iter()
+                    .flat_map(|k| ["--needle-strategy".to_string(), k.name().into()])
+                    .collect(),
+                args.no_start_up_test
+                    .then(|| "--no-start-up-test".to_string())
+                    .into_iter()
+                    .collect(),
+            ]
+            .concat(),
+        })
+    }
+}
+
+/// Starts registration, the controller and (with `--igtl`) the bridge,
+/// waits until they are connected, then starts the feed and waits for its
+/// first sample.
+pub(super) fn start_children(
+    args: &RunArgs,
+    services: &Services,
+    node: &Node<Events>,
+    children: &mut Supervisor,
+    witnesses: &mut Witnesses,
+    audit: &mut Audit,
+    flags: &ChildFlags,
+) -> Result<()> {
+    let interrupted = || terminating(node);
+    let run_with_calibration = || -> Vec<String> {
+        vec![
+            "run".into(),
+            "--calibration".into(),
+            flags.calibration.clone(),
+        ]
+    };
+    children.spawn(
+        Process::Registration,
+        [run_with_calibration(), flags.config.clone()].concat(),
+    )?;
+    children.spawn(
+        Process::Controller,
+        [
+            run_with_calibration(),
+            flags.targets.clone(),
+            flags.config.clone(),
+            flags.servo.clone(),
+        ]
+        .concat(),
+    )?;
+    if let Some(port) = args.igtl {
+        start_bridge(args, port, children, flags, &interrupted)?;
+    }
+    if args.ros_bridge() {
+        start_ros_bridge(args, children, flags, &interrupted)?;
+    }
+    // Registration and the launcher's witness on the markers; controller,
+    // the witness and the bridges on the poses; controller, the witness
+    // and the ROS bridge on the joint states.
+    let pose_subscribers = 2 + usize::from(args.igtl.is_some()) + usize::from(args.ros_bridge());
+    let joint_state_subscribers = args.backend().joint_state_subscribers(args.ros_bridge());
+    children.wait_until(
+        "wait for the pipeline to connect",
+        START_UP_TIMEOUT,
+        interrupted,
+        || {
+            services
+                .connected(node, 2, pose_subscribers, joint_state_subscribers)
+                .map_err(|e| e.to_string())
+        },
+    )?;
+    // Registration and the launcher's witness listen before the feed starts.
+    args.backend()
+        .start_feed(children, &flags.robot_config, &flags.config, 2)?;
+    children.wait_until(
+        "wait for the first marker sample",
+        START_UP_TIMEOUT,
+        interrupted,
+        || {
+            witnesses.drain_into(audit).map_err(|e| e.to_string())?;
+            Ok(audit.published() > 0)
+        },
+    )?;
+    Ok(())
+}
+
+/// Starts the OpenIGTLink bridge on `port` and waits until it listens.
+pub(super) fn start_bridge(
+    args: &RunArgs,
+    port: u16,
+    children: &mut Supervisor,
+    flags: &ChildFlags,
+    interrupted: &impl Fn() -> bool,
+) -> Result<()> {
+    let port_file = flags.run_dir.join("igtl-port");
+    let _ = std::fs::remove_file(&port_file);
+    let mut bridge_args = vec![
+        "--calibration".to_string(),
+        flags.calibration.clone(),
+        "--port".into(),
+        port.to_string(),
+        "--rate".into(),
+        args.igtl_rate.to_string(),
+        "--port-file".into(),
+        port_file.display().to_string(),
+    ];
+    if args.igtl_every_sample {
+        bridge_args.push("--every-sample".into());
+    }
+    let viewer_port_file = flags.run_dir.join("igtl-viewer-port");
+    if args.igtl_control {
+        let _ = std::fs::remove_file(&viewer_port_file);
+        bridge_args.extend([
+            "--control".into(),
+            "--viewer-port".into(),
+            args.igtl_viewer_port.to_string(),
+            "--viewer-port-file".into(),
+            viewer_port_file.display().to_string(),
+        ]);
+    }
+    bridge_args.extend([
+        "--brp-dialect".into(),
+        args.brp_dialect.name().into(),
+        "--bind".into(),
+        args.bind.to_string(),
+    ]);
+    if args.insecure_network {
+        bridge_args.push("--insecure-network".into());
+    }
+    bridge_args.extend(bridge_tls_args(args));
+    if let Some(v) = args.header_version {
+        bridge_args.extend(["--header-version".into(), v.to_string()]);
+    }
+    bridge_args.extend(flags.config.clone());
+    children.spawn(Process::IgtlBridge, bridge_args)?;
+    let mut listening = 0;
+    children.wait_until(
+        &format!("igtl-bridge listening on port {port}"),
+        START_UP_TIMEOUT,
+        interrupted,
+        || {
+            listening = std::fs::read_to_string(&port_file)
+                .ok()
+                .and_then(|t| t.trim().parse::<u16>().ok())
+                .unwrap_or(0);
+            Ok(listening != 0)
+        },
+    )?;
+    if args.igtl_control {
+        let viewers = std::fs::read_to_string(&viewer_port_file).unwrap_or_default();
+        eprintln!(
+            "guidance: OpenIGTLink control port {}:{listening} (the navigation's protocol only: 3D Slicer's ProstateBRP module connects here)",
+            args.bind
+        );
+        eprintln!(
+            "guidance: OpenIGTLink viewers' port {}:{} (3D Slicer: OpenIGTLinkIF, a client connector to this port, for the robot's transforms and status)",
+            args.bind,
+            viewers.trim()
+        );
+    } else {
+        eprintln!(
+            "guidance: OpenIGTLink server on {}:{listening} (3D Slicer: OpenIGTLinkIF, a client connector to this port)",
+            args.bind
+        );
+    }
+    if args.serving() {
+        eprintln!(
+            "guidance: serving the navigation ({} dialect): the robot waits for its commands; Ctrl-C ends the run",
+            args.brp_dialect.name()
+        );
+    }
+    Ok(())
+}
+
+/// Starts the ROS 2 bridge and waits until its topics are offered.
+pub(super) fn start_ros_bridge(
+    args: &RunArgs,
+    children: &mut Supervisor,
+    flags: &ChildFlags,
+    interrupted: &impl Fn() -> bool,
+) -> Result<()> {
+    let mut bridge_args = vec![
+        "--calibration".to_string(),
+        flags.calibration.clone(),
+        "--joint-rate".into(),
+        args.ros2_joint_rate.to_string(),
+    ];
+    bridge_args.extend(args.backend().ros_bridge_flags());
+    if args.ros2_control {
+        bridge_args.push("--control".into());
+    }
+    if args.ros2_network {
+        bridge_args.push("--network".into());
+    }
+    if let Some(bag) = &args.bag {
+        // The bridge's working directory is the launcher's; made absolute
+        // so its log names the file wherever it is read.
+        let bag = std::path::absolute(bag).with_context(|| format!("--bag {}", bag.display()))?;
+        bridge_args.extend(["--bag".into(), bag.display().to_string()]);
+    }
+    bridge_args.extend(flags.config.clone());
+    live_robot::start_ros_bridge(children, &flags.run_dir, bridge_args, interrupted)?;
+    if args.serving() && args.ros2_control {
+        eprintln!(
+            "guidance: serving the ROS 2 graph: the robot waits for /desired_position; Ctrl-C ends the run"
+        );
+    }
+    Ok(())
+}
+
+/// Stops the children in pipeline order, so each consumer drains what its
+/// source sent; iceoryx2 drops what a departed publisher sent and no one
+/// took, so the witnesses are read while each process drains and leaves.
+/// How each ended; a child that died is told with its last words.
+pub(super) fn stop_children(
+    children: &mut Supervisor,
+    witnesses: &mut Witnesses,
+    audit: &mut Audit,
+    watched: &Watched,
+) -> Result<Vec<ChildReport>> {
+    let ended = children.stop_in_order(&STOP_ORDER, Duration::from_secs(5), || {
+        let _ = witnesses.drain_into(audit);
+    });
+    witnesses.drain_into(audit)?;
+    let reports = ended
+        .iter()
+        .map(|e| {
+            // A child that ended by itself is clean when it was done (the
+            // controller) or stopping was asked of everyone (Ctrl-C reaches
+            // the whole process group).
+            let expected = e.was_running
+                || (e.status.success() && (e.name == Process::Controller || watched.interrupted));
+            let clean = expected && (e.status.success() || e.status.code().is_none());
+            ChildReport {
+                process: e.name.to_string(),
+                status: describe(&e.status),
+                clean: clean && watched.died.is_none_or(|(n, _)| n != e.name),
+                restarts: e.restarts,
+            }
+        })
+        .collect();
+    if let Some((name, status)) = watched.died {
+        let words = children
+            .child(name)
+            .map(|c| c.last_lines(10))
+            .unwrap_or_default();
+        eprintln!(
+            "guidance: {name} died ({}); the last lines of its log:\n{words}",
+            describe(&status)
+        );
+    }
+    Ok(reports)
+}
