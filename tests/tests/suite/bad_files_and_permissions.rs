@@ -196,17 +196,25 @@ fn shared_memory_of_a_run_is_the_users_alone() {
         d,
         "feed",
     );
-    std::thread::sleep(Duration::from_millis(1000));
-    let mut found = Vec::new();
-    entries_with(Path::new("/dev/shm"), &prefix, &mut found);
-    entries_with(Path::new("/tmp/iceoryx2"), &prefix, &mut found);
-    assert!(found.len() >= 5, "{found:?}");
-    assert!(
-        found
+    // Until both processes have made their services: five entries and
+    // more, the global management one among them.
+    let start = std::time::Instant::now();
+    let found = loop {
+        let mut found = Vec::new();
+        entries_with(Path::new("/dev/shm"), &prefix, &mut found);
+        entries_with(Path::new("/tmp/iceoryx2"), &prefix, &mut found);
+        let managed = found
             .iter()
-            .any(|p| p.to_string_lossy().ends_with(".global_mgmt")),
-        "{found:?}"
-    );
+            .any(|p| p.to_string_lossy().ends_with(".global_mgmt"));
+        if found.len() >= 5 && managed {
+            break found;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "the services were never made: {found:?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
     for p in &found {
         let mode = std::fs::symlink_metadata(p).unwrap().permissions().mode();
         assert_eq!(

@@ -123,9 +123,20 @@ fn the_plants_drives_keep_the_hosts_order_latch_and_watchdog() {
             feed.log_text()
         );
     }
-    std::thread::sleep(Duration::from_millis(1500));
-    let (still, held_at) = standing(&mut readings, Duration::from_millis(500));
-    assert!(still && held_at < 30.0, "{held_at}");
+    // It moves until the watchdog holds it (1.5 s without a setpoint):
+    // then it stands, short of the 40 mm it was sent to.
+    let held_at = loop {
+        let (still, at) = standing(&mut readings, Duration::from_millis(500));
+        if still {
+            break at;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "never held:\n{}",
+            feed.log_text()
+        );
+    };
+    assert!(held_at < 30.0, "{held_at}");
     feed.interrupt_ok();
 
     let stats: serde_json::Value =
