@@ -217,3 +217,118 @@ impl Drop for DriveLoop {
         self.stop.store(true, Ordering::Relaxed);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    //! The drive host's hold short on this backend: the ros2_control
+    //! driver's commands and the readings the loop gets, as a drive loop
+    //! that woke late (a starved thread) lives them.
+    use super::*;
+    use robot_model::Ros2RobotConfig;
+    use ros_bridge::msg::Header;
+    use shared_types::wire::SetpointStatus;
+
+    const CLOCK: RosClock = RosClock {
+        wall_minus_monotonic_ns: 1_000_000_000_000,
+    };
+
+    /// What the loop was sent.
+    #[derive(Default)]
+    struct Loop(Vec<JointState>);
+
+    impl Sink<JointState> for Loop {
+        fn send(&mut self, value: JointState) -> Result<usize, transport::link::LinkError> {
+            self.0.push(value);
+            Ok(1)
+        }
+        fn subscribers(&mut self) -> usize {
+            1
+        }
+    }
+
+    /// The driver's reading of the motors at `joints` (mm, rad, mm).
+    fn reading(link: &DriverLink, joints: [f64; 3], now_ns: u64) -> RosJointState {
+        let config = Ros2RobotConfig::default();
+        RosJointState {
+            header: Header {
+                stamp: CLOCK.stamp(now_ns),
+                frame_id: String::new(),
+            },
+            name: config.joints.iter().map(|d| d.name.clone()).collect(),
+            position: link.driver_command(&joints).data,
+            ..RosJointState::default()
+        }
+    }
+
+    fn sp(seq: u64, status: SetpointStatus, translation_mm: f64) -> JointSetpoint {
+        JointSetpoint::to_joints(seq, status, [translation_mm, 0.0, 40.0], 0)
+    }
+
+    #[test]
+    fn a_hold_drained_with_motion_holds_the_driver_at_its_last_command_and_the_readings_say_so() {
+        let link = DriverLink::new(Ros2RobotConfig::default());
+        let to_driver = |joints: [f64; 3]| link.driver_command(&joints).data;
+        let mut host = DriveHost::new(
+            Ros2ControlDrive::new(link.clone(), &ServoConfig::default()),
+            HostConfig {
+                command_watchdog_ns: None,
+            },
+        );
+        let mut to_loop = Loop::default();
+        let now = monotonic_ns();
+        let at = |translation_mm| [translation_mm, 0.0, 40.0];
+        take_reading(
+            &mut host,
+            &reading(&link, at(1.0), now),
+            CLOCK,
+            &mut to_loop,
+            "/joint_states",
+        )
+        .unwrap();
+        let Ok(_) = host.take(&[sp(1, SetpointStatus::Servo, 1.0)], now);
+        let sent: Vec<Vec<f64>> = host.drive_mut().take_commands().map(|c| c.data).collect();
+        assert_eq!(sent, [to_driver(at(1.0))]);
+        // The controller's steps to 1.2 and 1.4 mm and its STOP's hold
+        // reach the late loop together: the driver is held at 1.0 mm, the
+        // command it took, not sent on to 1.45 mm.
+        let batch = [
+            sp(2, SetpointStatus::Servo, 1.2),
+            sp(3, SetpointStatus::Servo, 1.4),
+            sp(4, SetpointStatus::Holding, 1.45),
+        ];
+        let Ok(_) = host.take(&batch, now + 1);
+        let sent: Vec<Vec<f64>> = host.drive_mut().take_commands().map(|c| c.data).collect();
+        assert_eq!(sent, [to_driver(at(1.0))]);
+        assert_eq!(host.counts().holds_short_of_untaken_motion, 1);
+        // The readings the loop gets from then on say so: held short since
+        // setpoint 4, at 1.0 mm, so the controller takes that for its
+        // command instead of judging the drives a stall.
+        take_reading(
+            &mut host,
+            &reading(&link, at(1.0), now + 2),
+            CLOCK,
+            &mut to_loop,
+            "/joint_states",
+        )
+        .unwrap();
+        let before = to_loop.0[0];
+        let after = to_loop.0[1];
+        assert_eq!(before.held_short(), None);
+        let (seq, joints) = after.held_short().expect("marked held short");
+        assert_eq!(seq, 4);
+        for (held, want) in joints.iter().zip(at(1.0)) {
+            assert!((held - want).abs() < 1e-9, "{joints:?}");
+        }
+        // A motion ends it.
+        let Ok(_) = host.take(&[sp(5, SetpointStatus::Servo, 2.0)], now + 3);
+        take_reading(
+            &mut host,
+            &reading(&link, at(1.1), now + 4),
+            CLOCK,
+            &mut to_loop,
+            "/joint_states",
+        )
+        .unwrap();
+        assert_eq!(to_loop.0[2].held_short(), None);
+    }
+}
