@@ -334,12 +334,40 @@ fn wait_for_setpoints(prefix: &str) {
     }
 }
 
+/// Waits until the run's three children (registration, controller,
+/// tracker-feed) are running, by their binaries: a process between fork
+/// and exec still shows the launcher's command line, and a busy machine
+/// once showed two of them at the first setpoint.
+fn wait_for_the_children(prefix: &str) {
+    let child_of = |cmd: &str| {
+        let binary = cmd.split(' ').next().unwrap_or("");
+        ["registration", "controller", "tracker-feed"]
+            .iter()
+            .any(|name| binary.ends_with(&format!("/{name}")))
+    };
+    let start = Instant::now();
+    while pids_with(prefix)
+        .iter()
+        .filter(|(_, cmd)| child_of(cmd))
+        .count()
+        < 3
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "registration, controller and tracker-feed not all running: {:?}",
+            pids_with(prefix)
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 #[test]
 fn ctrl_c_stops_every_child_and_still_reports() {
     let dir = tempfile::tempdir().unwrap();
     let prefix = unique_prefix("ctrlc");
     let mut guidance = start_in_own_group(dir.path(), &prefix, &[]);
     wait_for_setpoints(&prefix);
+    wait_for_the_children(&prefix);
     assert_eq!(
         pids_with(&prefix).len(),
         4,
@@ -447,12 +475,7 @@ fn a_launcher_killed_with_sigkill_takes_its_children_along_and_leaves_nothing() 
     let prefix = unique_prefix("launcher-killed");
     let mut guidance = start_in_own_group(dir.path(), &prefix, &[]);
     wait_for_setpoints(&prefix);
-    let children: Vec<u32> = pids_with(&prefix)
-        .into_iter()
-        .filter(|(_, cmd)| !cmd.contains("guidance"))
-        .map(|(pid, _)| pid)
-        .collect();
-    assert_eq!(children.len(), 3, "registration, controller, tracker-feed");
+    wait_for_the_children(&prefix);
     guidance.kill().unwrap();
     guidance.wait().unwrap();
     // The launcher ran no code: each child heard of its death from the
