@@ -83,35 +83,11 @@ impl ProcessStats {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::figures::tests::full;
     use crate::figures::{
-        ControllerFigures, DriverFigures, Exposure, FeedFigures, HoldReason, HoldSpell,
-        IgtlBridgeFigures, NeedleFigures, PlantFigures, RecorderFigures, RegistrationFigures,
-        RosBridgeFigures, SessionFigures, TruthFigures,
+        ControllerFigures, DriverFigures, Exposure, FeedFigures, IgtlBridgeFigures, PlantFigures,
+        RecorderFigures, RegistrationFigures, RosBridgeFigures, SessionFigures, TruthFigures,
     };
-
-    /// A controller's figures with maps keyed by target id and an enum
-    /// inside, which a flattened read must take as written.
-    fn controller() -> ControllerFigures {
-        ControllerFigures {
-            holds: 2,
-            hold_spells: vec![HoldSpell {
-                reason: HoldReason::TrackingStale,
-                began_ns: 5,
-                since_last_acquired_ms: Some(210.0),
-                since_last_pose_ms: None,
-                stale_after_ms: 200.0,
-                held_ms: Some(30.0),
-            }],
-            needle: Some(NeedleFigures {
-                strategy: "compensated".into(),
-                max_insertions: 3,
-                insertions: vec![],
-                final_ids: [(3, 10031)].into(),
-                ended: None,
-            }),
-            ..Default::default()
-        }
-    }
 
     /// Every process's figures through its stats file: written as `process`
     /// and `extra`, read back as they were, whatever maps they hold.
@@ -140,7 +116,7 @@ mod tests {
         };
         ros.topics.insert("/joint_states".into(), 40);
         let figures = [
-            controller().into_figures(),
+            full().into_figures(),
             FeedFigures {
                 cpu_ns: Some(5),
                 plant: Some(PlantFigures {
@@ -194,7 +170,7 @@ mod tests {
     #[test]
     fn stats_with_figures_not_their_processs_do_not_read() {
         let mut stats = ProcessStats::new(Process::Controller);
-        stats.set_figures(controller());
+        stats.set_figures(full());
         let mut json = serde_json::to_value(&stats).unwrap();
         assert!(stats.figures::<ControllerFigures>().is_some());
         assert!(stats.figures::<FeedFigures>().is_none());

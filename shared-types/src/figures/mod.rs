@@ -176,4 +176,4 @@ pub(crate) mod by_target_id {
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

@@ -2,8 +2,9 @@ use super::*;
 use crate::stats::SampleCounts;
 use crate::wire::SetpointStatus;
 
-/// The controller's figures with every optional part present.
-fn full() -> ControllerFigures {
+/// The controller's figures with every optional part present (a map keyed
+/// by target id and enums inside among them).
+pub(crate) fn full() -> ControllerFigures {
     let mut joint_states = SampleCounts {
         processed: 40,
         ..Default::default()
