@@ -154,11 +154,9 @@ impl Controller {
     /// a drive event. The setpoint returned, if any, holds where the motors
     /// are.
     pub fn start_up(&mut self, seq: u64, now_ns: u64) -> Option<Command> {
-        let encoders_expected =
-            !self.no_encoder_publisher && self.options.mode != super::ServoMode::Tracking;
-        let answer = if self.monitor.has_readings() {
+        let answer = if self.drives_read() {
             self.monitor.answer(now_ns)
-        } else if encoders_expected {
+        } else if self.encoders_expected() {
             // Drives that have not reported yet (a START_UP as the run
             // begins): answered with their first reading, or not ready if
             // none comes in time (`answer_start_up_when_read`).
@@ -183,6 +181,23 @@ impl Controller {
             Ok(()) if self.self_test_applies() => self.begin_self_test(seq, now_ns),
             Ok(()) => self.answered_ready(seq, now_ns),
         }
+    }
+
+    /// Whether encoder readings are to come: an encoder publisher, and a
+    /// law that reads them.
+    fn encoders_expected(&self) -> bool {
+        !self.no_encoder_publisher && self.options.mode != super::ServoMode::Tracking
+    }
+
+    /// Whether the drives have been read enough to answer a START_UP: a
+    /// reading at all, and where encoders are expected a whole one (every
+    /// joint), which START_UP's self-test steps from. Until 2026-12-24 a
+    /// START_UP after only readings the history refused (one lacking a
+    /// joint, say, as a ros2_control driver's first may) was answered ready
+    /// with the self-test skipped, and a frozen encoder went unfound.
+    fn drives_read(&self) -> bool {
+        self.monitor.has_readings()
+            && (self.history.newest().is_some() || !self.encoders_expected())
     }
 
     /// START_UP `seq` answered ready at `now_ns`: the drives on and a fault
@@ -210,7 +225,7 @@ impl Controller {
     pub(super) fn answer_start_up_when_read(&mut self, now_ns: u64) -> Option<Command> {
         let (seq, asked_ns) = self.start_up_pending?;
         let waited_ms = now_ns.saturating_sub(asked_ns) as f64 / 1e6;
-        if self.monitor.has_readings() {
+        if self.drives_read() {
             self.start_up_pending = None;
             return self.start_up(seq, now_ns);
         }

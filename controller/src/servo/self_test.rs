@@ -218,7 +218,7 @@ impl Controller {
 #[cfg(test)]
 mod tests {
     use super::super::Options;
-    use super::super::stop_tests::{Ideal, far};
+    use super::super::stop_tests::{Ideal, MS, far};
     use super::*;
     use shared_types::wire::DriveState;
 
@@ -258,6 +258,34 @@ mod tests {
         r.controller.replace_targets(t);
         r.run(5000);
         assert!(r.controller.results()[0].converged);
+    }
+
+    #[test]
+    fn a_start_up_before_a_whole_reading_waits_for_one_and_then_tests() {
+        let mut r = Ideal::new();
+        // A reading that lacks the insertion (a driver's first, say): the
+        // fault checks have seen the drives, the history has nothing to
+        // step from.
+        let mut partial = shared_types::wire::JointState::new(0, MS, r.motors());
+        partial.drive_flags = shared_types::wire::JointState::DRIVEN;
+        partial.known_mask &= !(1 << 2);
+        assert!(r.controller.on_joint_state_wire(&partial, MS).is_err());
+        r.now_ns = MS;
+        r.frozen = Some((2, r.motors()[2]));
+        assert!(
+            r.controller.start_up(7, r.now_ns).is_none(),
+            "not answered yet"
+        );
+        assert!(r.controller.take_drive_news().is_empty());
+        // Whole readings come: it is tested, and the frozen insertion found.
+        r.run(1500);
+        let news = r.controller.take_drive_news();
+        let answer = news
+            .iter()
+            .find(|n| n.answers == Some(7))
+            .expect("answered");
+        assert_eq!(answer.state, DriveState::NotReady, "{news:?}");
+        assert_eq!(answer.detected.as_ref().and_then(|d| d.joint), Some(2));
     }
 
     #[test]

@@ -7,7 +7,7 @@ use super::*;
 use crate::tracking::Measured;
 use robot_model::RobotConfig;
 
-const MS: u64 = 1_000_000;
+pub(super) const MS: u64 = 1_000_000;
 
 pub(super) struct Ideal {
     pub(super) controller: Controller,
