@@ -45,9 +45,16 @@ impl ProcessStats {
         self.figures.process()
     }
 
-    /// Stores the process's figures.
+    /// Stores the process's figures: its own process's, which a debug
+    /// build checks (another's would make the stats another process's).
     pub fn set_figures<F: ProcessFigures>(&mut self, figures: F) {
-        self.figures = figures.into_figures();
+        let figures = figures.into_figures();
+        debug_assert_eq!(
+            figures.process(),
+            self.process(),
+            "another process's figures"
+        );
+        self.figures = figures;
     }
 
     /// The process's figures as the struct `F`, if they are `F`'s process's.
