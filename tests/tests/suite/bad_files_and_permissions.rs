@@ -197,26 +197,35 @@ fn shared_memory_of_a_run_is_the_users_alone() {
         "feed",
     );
     // Until both processes have made their services: five entries and
-    // more, the global management one among them.
+    // more, the global management one among them. Each with its mode as
+    // it was read: iceoryx2 makes some files on the way to others and
+    // removes them, so one listed may be gone by the time it is looked at
+    // (it cannot be read by another user then either).
     let start = std::time::Instant::now();
-    let found = loop {
+    let modes: Vec<(std::path::PathBuf, u32)> = loop {
         let mut found = Vec::new();
         entries_with(Path::new("/dev/shm"), &prefix, &mut found);
         entries_with(Path::new("/tmp/iceoryx2"), &prefix, &mut found);
-        let managed = found
+        let modes: Vec<_> = found
+            .into_iter()
+            .filter_map(|p| {
+                let mode = std::fs::symlink_metadata(&p).ok()?.permissions().mode();
+                Some((p, mode))
+            })
+            .collect();
+        let managed = modes
             .iter()
-            .any(|p| p.to_string_lossy().ends_with(".global_mgmt"));
-        if found.len() >= 5 && managed {
-            break found;
+            .any(|(p, _)| p.to_string_lossy().ends_with(".global_mgmt"));
+        if modes.len() >= 5 && managed {
+            break modes;
         }
         assert!(
             start.elapsed() < Duration::from_secs(20),
-            "the services were never made: {found:?}"
+            "the services were never made: {modes:?}"
         );
         std::thread::sleep(Duration::from_millis(20));
     };
-    for p in &found {
-        let mode = std::fs::symlink_metadata(p).unwrap().permissions().mode();
+    for (p, mode) in &modes {
         assert_eq!(
             mode & 0o077,
             0,
