@@ -132,11 +132,18 @@ pub(super) fn start_children(
         ]
         .concat(),
     )?;
-    if let Some(port) = args.igtl {
-        start_bridge(args, port, children, flags, &interrupted)?;
-    }
+    // The ROS bridge before the OpenIGTLink bridge: it is waited for until
+    // its drive loop publishes the joint states, so a navigation (which
+    // connects as soon as the port is open) never meets a controller that
+    // has no joint-state publisher yet. Such a controller took the robot
+    // for one without encoders and answered a START_UP ready, its
+    // self-test skipped (a frozen encoder went unfound, twice in ten
+    // suites on the ros2_control robot).
     if args.ros_bridge() {
         start_ros_bridge(args, children, flags, &interrupted)?;
+    }
+    if let Some(port) = args.igtl {
+        start_bridge(args, port, children, flags, &interrupted)?;
     }
     // Registration and the launcher's witness on the markers; controller,
     // the witness and the bridges on the poses; controller, the witness
