@@ -208,8 +208,8 @@ fn supervise(
 
     let account = audit.finish();
     let stats = children_stats(&children);
-    let controller: Option<ControllerFigures> = report::figures_of(&stats).cloned();
-    let plant = report::figures_of::<FeedFigures>(&stats).and_then(|f| f.plant.clone());
+    let controller: Option<&ControllerFigures> = report::figures_of(&stats);
+    let plant = report::figures_of::<FeedFigures>(&stats).and_then(|f| f.plant.as_ref());
     let (mut report, histograms) = report::build(
         &stats,
         &account.joint_states_by_publisher,
@@ -224,12 +224,12 @@ fn supervise(
             restarts: audit.restarts.clone(),
             memory: watched.memory.clone(),
             audit: account.clone(),
-            holds: controller.as_ref().map(|c| c.holds),
-            stops: plant.as_ref().map(|p| p.stops.clone()),
-            drive_faults: controller.as_ref().map(|c| c.faults.clone()),
-            drive_fault_at_exit: controller.as_ref().and_then(|c| c.fault_at_exit.clone()),
-            faults_struck: plant.as_ref().map(|p| p.faults.clone()),
-            needle_insertions: plant.and_then(|p| p.needle_insertions),
+            holds: controller.map(|c| c.holds),
+            stops: plant.map(|p| p.stops.clone()),
+            drive_faults: controller.map(|c| c.faults.clone()),
+            drive_fault_at_exit: controller.and_then(|c| c.fault_at_exit.clone()),
+            faults_struck: plant.map(|p| p.faults.clone()),
+            needle_insertions: plant.and_then(|p| p.needle_insertions.clone()),
         }),
     );
     complete_from_the_streams(&mut report, &watched, &audit, &account);
