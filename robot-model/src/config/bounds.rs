@@ -244,19 +244,7 @@ impl NavigationConfig {
             && ((to.translation_mm - now.translation_mm).abs() > self.sideways_mm
                 || (to.rotation_rad - now.rotation_rad).abs().to_degrees() > self.sideways_deg)
     }
-}
 
-impl Default for NavigationConfig {
-    fn default() -> Self {
-        Self {
-            retract_past_mm: 0.5,
-            sideways_mm: 0.05,
-            sideways_deg: 0.05,
-        }
-    }
-}
-
-impl NavigationConfig {
     /// Refuses bounds that make no sense, naming the field.
     pub fn check(&self) -> Result<(), SettingError> {
         require(
@@ -268,5 +256,15 @@ impl NavigationConfig {
             |v| v.is_finite() && v >= 0.0,
             "be ≥ 0",
         )
+    }
+}
+
+impl Default for NavigationConfig {
+    fn default() -> Self {
+        Self {
+            retract_past_mm: 0.5,
+            sideways_mm: 0.05,
+            sideways_deg: 0.05,
+        }
     }
 }
