@@ -296,16 +296,31 @@ def watch_sending(server):
     """How late each frame's last message (the tip) leaves the server after
     its acquisition: (acquired wall s, late s). pyigtl queues a message and
     its communication thread sends it, so the tracker's true latency is the
-    queue's too, and a busy machine's moves it."""
+    queue's too, and a busy machine's moves it. The moment is taken as the
+    bytes go to the socket: after `sendall` returns, this thread waits for
+    Python's lock behind the robot's loop (up to its 5 ms switch interval,
+    longer when busy) with the message already on its way, and a clock
+    read then would put the latency late by that wait."""
     late = []
     send = server._send_queued_message_from_socket
+
+    class Stamped:
+        """The client's socket, noting when its last `sendall` began."""
+
+        def __init__(self, sock):
+            self.sock, self.at = sock, None
+
+        def sendall(self, data):
+            self.at = time.time()
+            return self.sock.sendall(data)
 
     def timed(sock):
         with server.lock_outgoing_messages:
             head = server.outgoing_messages[0] if server.outgoing_messages else None
-        sent = send(sock)
+        stamped = Stamped(sock)
+        sent = send(stamped)
         if sent and head is not None and head.device_name == "NeedleTipToTracker":
-            late.append((head.timestamp, time.time() - head.timestamp))
+            late.append((head.timestamp, stamped.at - head.timestamp))
         return sent
 
     server._send_queued_message_from_socket = timed

@@ -166,6 +166,25 @@ impl Robot {
     }
 }
 
+/// A failed step may be the robot's doing (it is the tracker too): the
+/// test's panic then says whether it still runs, and its last words.
+impl Drop for Robot {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            return;
+        }
+        let state = match self.proc.child.try_wait() {
+            Ok(None) => "still running".to_string(),
+            Ok(Some(status)) => format!("ended: {status}"),
+            Err(e) => format!("unknown: {e}"),
+        };
+        let log = self.proc.log_text();
+        let tail: Vec<&str> = log.lines().rev().take(40).collect();
+        let tail: Vec<&str> = tail.into_iter().rev().collect();
+        eprintln!("the robot ({state}), its last lines:\n{}", tail.join("\n"));
+    }
+}
+
 /// `guidance <subcommand> --robot ros2` on `tracker`, configured by `config`,
 /// in `network`.
 fn on_the_robot(
