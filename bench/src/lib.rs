@@ -33,8 +33,8 @@ use rand::rngs::StdRng;
 use registration::{PoseEstimator, Registrar};
 use robot_model::{ConfigError, ExitAngle, ExitAngleError, Joints, Robot, RobotConfig};
 use shared_types::wire::{MarkerSample, TooManyMarkers};
-use tracker_feed::plant::Simulation;
-use tracker_feed::synthetic::SyntheticRobot;
+use simulator::plant::Simulation;
+use simulator::synthetic::SyntheticRobot;
 
 /// Distinct marker samples the feed cycles through.
 const SAMPLE_POOL: usize = 2000;

@@ -9,7 +9,7 @@
 //!   by its acquisition (its arrival less the tracker's delay) as a sweep
 //!   or needle feed file, for `registration calibrate`;
 //! - then every joint stepping about the workspace's middle
-//!   (`tracker_feed::temporal::Steps`, the motion the simulated robot's
+//!   (`simulator::temporal::Steps`, the motion the simulated robot's
 //!   temporal calibration records), for `registration temporal-calibrate`:
 //!   the tracker's delay and each drive's transmission.
 //!
@@ -35,7 +35,7 @@ use registration::temporal::DelayEstimate;
 use robot_model::RobotConfig;
 use shared_types::clock::monotonic_ns;
 use shared_types::wire::{JointSetpoint, JointState, MarkerSample, SetpointStatus};
-use tracker_feed::temporal::Steps;
+use simulator::temporal::Steps;
 use transport::link::Source;
 use transport::placement::{Placement, WaitChoice};
 use transport::services::{

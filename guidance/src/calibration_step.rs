@@ -173,12 +173,12 @@ impl TimedTracker {
 /// run's own tracker is not to be timed: 40 s of steps tracked at 10 Hz,
 /// stamped at acquisition (an MR tracker's rate; a faster one adds samples
 /// but not tip readings, which set the insertion's precision).
-pub fn transmission_recording() -> tracker_feed::timing::ScannerArgs {
-    tracker_feed::timing::ScannerArgs {
+pub fn transmission_recording() -> simulator::timing::ScannerArgs {
+    simulator::timing::ScannerArgs {
         rate: 10.0,
         tracking_latency_ms: 0.0,
         tracking_jitter_ms: 0.0,
-        stamps: tracker_feed::timing::Stamps::Acquisition,
+        stamps: simulator::timing::Stamps::Acquisition,
         stamp_offset_ms: 0.0,
         tracking_stops_after: None,
         encoder_rate: None,
@@ -201,7 +201,7 @@ pub fn time_simulated_tracker(
     dir: &Path,
     config: Option<&Path>,
     calibration: &Path,
-    scanner: &tracker_feed::timing::ScannerArgs,
+    scanner: &simulator::timing::ScannerArgs,
 ) -> Result<TimedTracker, CalibrationStepError> {
     let path = |p: &Path| p.display().to_string();
     let config_args: Vec<String> = config

@@ -36,9 +36,9 @@ pub enum Backend<'a> {
     /// process, timed by `scanner`, with `faults` injected.
     Simulated {
         /// The simulated scanner and encoders.
-        scanner: &'a tracker_feed::timing::ScannerArgs,
+        scanner: &'a simulator::timing::ScannerArgs,
         /// The faults injected into the plant.
-        faults: &'a [tracker_feed::faults::FaultSpec],
+        faults: &'a [simulator::faults::FaultSpec],
     },
     /// A real robot through its ros2_control driver (`ros-bridge --robot`),
     /// its markers from a live tracker (`tracker-feed igtl`).

@@ -77,7 +77,7 @@ struct Spread {
 }
 
 impl Spread {
-    fn add(&mut self, converged: bool, t: &tracker_feed::score::TargetTruth) {
+    fn add(&mut self, converged: bool, t: &simulator::score::TargetTruth) {
         self.converged += usize::from(converged && t.error_mm <= 0.5);
         self.errors.push(t.error_mm);
         self.overshoots

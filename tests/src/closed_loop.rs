@@ -17,12 +17,12 @@ use robot_model::{
     transmissions_by_joint,
 };
 use shared_types::wire::{JointState, PoseStatus};
-use tracker_feed::plant::Simulation;
-use tracker_feed::score::{Scorecard, TargetTruth};
-use tracker_feed::synthetic::{CalibrationRecordingSpec, SyntheticRobot, record_calibration};
-use tracker_feed::temporal::{TemporalPlan, record_steps};
-use tracker_feed::timing::TrackerTiming;
-use tracker_feed::tissue::InsertionRecord;
+use simulator::plant::Simulation;
+use simulator::score::{Scorecard, TargetTruth};
+use simulator::synthetic::{CalibrationRecordingSpec, SyntheticRobot, record_calibration};
+use simulator::temporal::{TemporalPlan, record_steps};
+use simulator::timing::TrackerTiming;
+use simulator::tissue::InsertionRecord;
 
 /// Targets across the workspace, in robot coordinates (mm): the built-in
 /// targets that are reachable.

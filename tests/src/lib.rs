@@ -575,12 +575,12 @@ pub fn simulated_samples(
         ..robot_model::PlantConfig::default()
     };
     let mut rng = rand::rngs::StdRng::seed_from_u64(plant.seed);
-    let robot = tracker_feed::synthetic::SyntheticRobot::random(
+    let robot = simulator::synthetic::SyntheticRobot::random(
         &mut rng,
         plant.markers,
         robot_model::ExitAngle::SEED,
     );
-    let mut sim = tracker_feed::plant::Simulation::new(robot, plant);
+    let mut sim = simulator::plant::Simulation::new(robot, plant);
     sim.command(&q);
     (0..n)
         .map(|i| sim.sample(0.002, 1_000_000 + i as u64 * 2_000_000, &mut rng))

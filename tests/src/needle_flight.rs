@@ -99,7 +99,7 @@ pub fn fly_navigation_insert(
     target: [f64; 3],
 ) -> (
     Option<controller::servo::TargetResult>,
-    Option<tracker_feed::score::TargetTruth>,
+    Option<simulator::score::TargetTruth>,
     Vec<InsertionLog>,
 ) {
     let (opened, _) = crate::closed_loop::opened_to_standoff(config);

@@ -20,7 +20,7 @@ use drive_host::stops::{Present, StopRecord, StopWatch, in_degrees, is_hold};
 use drive_host::{Drive, DriveHost, HostConfig};
 use robot_model::{Joints, RobotConfig};
 use shared_types::wire::{JointSetpoint, JointState};
-use tracker_feed::plant::Drives;
+use simulator::plant::Drives;
 
 const MS: u64 = 1_000_000;
 

@@ -17,7 +17,7 @@ use formats::feed::{FeedLayout, FeedSample};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use rand::{SeedableRng, rngs::StdRng};
 use robot_model::ExitAngle;
-use tracker_feed::synthetic::{
+use simulator::synthetic::{
     CalibrationRecording, CalibrationRecordingSpec, MarkerNoise, SyntheticRobot, record_calibration,
 };
 

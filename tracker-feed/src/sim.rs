@@ -21,12 +21,12 @@ use shared_types::figures::{FeedFigures, FinalJoints, HoldMotion, PlantFigures, 
 use shared_types::process_stats::ProcessStats;
 use shared_types::stats::{Latency, hop};
 use shared_types::wire::{JointSetpoint, JointState, MarkerSample, SetpointStatus};
-use tracker_feed::faults::{FaultSpec, Struck};
-use tracker_feed::plant::Simulation;
-use tracker_feed::score::Scorecard;
+use simulator::faults::{FaultSpec, Struck};
+use simulator::plant::Simulation;
+use simulator::score::Scorecard;
+use simulator::synthetic::SyntheticRobot;
+use simulator::timing::{ScannerArgs, Stamps, TrackerSchedule, TrackerTiming};
 use tracker_feed::service::pace_until;
-use tracker_feed::synthetic::SyntheticRobot;
-use tracker_feed::timing::{ScannerArgs, Stamps, TrackerSchedule, TrackerTiming};
 use transport::link::{Source, Wait, Waker};
 use transport::services::{IoxLink, Outbox, ProcessArgs, WaitMode, stop_requested};
 
@@ -682,7 +682,7 @@ impl PlantClock {
                     .iter()
                     .map(Struck::figures)
                     .collect(),
-                needle_insertions: s.sim.tissue().map(tracker_feed::tissue::Tissue::insertions),
+                needle_insertions: s.sim.tissue().map(simulator::tissue::Tissue::insertions),
                 plant_start_ns: s.start_ns,
                 stops: s.stops.records(),
                 stops_count: s.stops.count(),

@@ -1,6 +1,6 @@
 //! `tracker-feed synth-temporal`: a recording for temporal calibration, the
 //! simulated robot of the configuration's `[plant]` stepping while its
-//! encoders and a late scanner watch (see `tracker_feed::temporal`).
+//! encoders and a late scanner watch (see `simulator::temporal`).
 
 use std::path::{Path, PathBuf};
 
@@ -11,10 +11,10 @@ use formats::outputs::{TemporalFiles, TemporalTruth};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use robot_model::{ExitAngle, MAX_ENCODER_RATE_HZ, RobotConfig};
-use tracker_feed::plant::Simulation;
-use tracker_feed::synthetic::SyntheticRobot;
-use tracker_feed::temporal::{TemporalPlan, record_steps};
-use tracker_feed::timing::{Stamps, TrackerFlags};
+use simulator::plant::Simulation;
+use simulator::synthetic::SyntheticRobot;
+use simulator::temporal::{TemporalPlan, record_steps};
+use simulator::timing::{Stamps, TrackerFlags};
 
 use crate::write_feed;
 

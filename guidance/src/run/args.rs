@@ -164,7 +164,7 @@ pub struct RunArgs {
     /// limit; with a time, struck at the first moment from then that its
     /// joint moves; with +LASTS, over that many seconds after.
     #[arg(long = "fault", value_name = "KIND[:JOINT][@SECONDS[+LASTS]]")]
-    pub(super) faults: Vec<tracker_feed::faults::FaultSpec>,
+    pub(super) faults: Vec<simulator::faults::FaultSpec>,
     /// The ProstateBRP dialect the navigation speaks (with --igtl-control).
     #[arg(long, value_enum, default_value_t = workflow::Dialect::Brp2021, requires = "igtl")]
     pub(super) brp_dialect: workflow::Dialect,
@@ -307,8 +307,7 @@ impl RunArgs {
 }
 
 /// Where the navigation's port takes commands from, if it takes any; the
-/// refusals of a robot's control on the network (docs/decisions.md, "Fail
-/// closed on a network").
+/// refusals of a robot's control on the network (docs/decisions/0145-fail-closed-on-a-network.md).
 pub(super) fn control_exposure(args: &RunArgs) -> Result<Option<transport::exposure::Exposure>> {
     transport::exposure::ros_control(
         args.ros2_network,
@@ -361,10 +360,10 @@ pub(super) fn check_flags(args: &RunArgs, config: &RobotConfig) -> Result<()> {
         .flags(config.plant.encoder_rate_hz)
         .schedule(robot_model::MAX_ENCODER_RATE_HZ)?;
     if let Some(ms) = args.tracking_delay_ms {
-        if !(ms.is_finite() && (0.0..=tracker_feed::timing::MAX_DELAY_MS).contains(&ms)) {
+        if !(ms.is_finite() && (0.0..=simulator::timing::MAX_DELAY_MS).contains(&ms)) {
             bail!(
                 "--tracking-delay-ms {ms}: a tracker's delay lies in 0 … {} ms",
-                tracker_feed::timing::MAX_DELAY_MS
+                simulator::timing::MAX_DELAY_MS
             );
         }
     }

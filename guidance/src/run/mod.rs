@@ -27,7 +27,7 @@ use shared_types::stats::Latency;
 use shared_types::wire::{
     JointSetpoint, JointState, MarkerSample, PoseEstimate, SetpointStatus, TargetEvent,
 };
-use tracker_feed::timing::{ScannerArgs, Stamps};
+use simulator::timing::{ScannerArgs, Stamps};
 use transport::link::Source;
 use transport::placement::{KeepAwake, PIPELINE, PipelineIdle, Placement, WaitChoice};
 use transport::services::{

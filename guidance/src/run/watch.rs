@@ -16,8 +16,7 @@ pub(super) fn witness_period(tracking_rate_hz: f64) -> Duration {
 /// The launcher's witnesses of the streams: they outlive a killed process.
 /// None of them wakes the launcher: it reads them every [`witness_period`].
 /// Woken by every setpoint, it cost the controller a cross-CPU wake-up on
-/// each send, ahead of the plant's (docs/decisions.md, "The pipeline's CPU
-/// kept awake").
+/// each send, ahead of the plant's (docs/decisions/0131-the-pipeline-s-cpu-kept-awake.md).
 pub(super) struct Witnesses {
     pub(super) setpoints: IoxSource<JointSetpoint>,
     pub(super) markers: IoxSource<MarkerSample>,

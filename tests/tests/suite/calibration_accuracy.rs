@@ -6,7 +6,7 @@
 use rand::{RngExt, SeedableRng, rngs::StdRng};
 use registration::{CalibrationErrors, CalibrationOptions, calibrate};
 use robot_model::ExitAngle;
-use tracker_feed::synthetic::{CalibrationRecordingSpec, SyntheticRobot, record_calibration};
+use simulator::synthetic::{CalibrationRecordingSpec, SyntheticRobot, record_calibration};
 
 /// The accuracy a calibration must reach (the bounds).
 const AXIS_DEG: f64 = 0.1;

@@ -4,7 +4,7 @@ use formats::feed::FeedSample;
 use rand::{SeedableRng, rngs::StdRng};
 use registration::{CalibrationError, CalibrationOptions, Input, calibrate};
 use robot_model::ExitAngle;
-use tracker_feed::synthetic::{
+use simulator::synthetic::{
     CalibrationRecording, CalibrationRecordingSpec, SyntheticRobot, record_calibration,
 };
 

@@ -19,6 +19,7 @@ const FLOORS: [&[&str]; 4] = [
         "robot-model",
         "drive-host",
         "igtl",
+        "simulator",
     ],
     &[
         "tracker-feed",
@@ -35,15 +36,20 @@ const FLOORS: [&[&str]; 4] = [
 /// Dependencies within a floor that the design names: formats, transport
 /// and the drive host carry shared-types' payloads, the host takes its
 /// bounds from the robot's configuration, a calibration file holds the
-/// drives' measured transmissions (robot-model's), the bridge serves the workflow's phase
+/// drives' measured transmissions (robot-model's), the simulator is built
+/// from the robot model and writes its recordings and truth in the
+/// formats' files, the bridge serves the workflow's phase
 /// machine, and `guidance bench` is a call into the benchmark. Any other edge
 /// within a floor fails the test.
-const SIDEWAYS: [(&str, &str); 7] = [
+const SIDEWAYS: [(&str, &str); 10] = [
     ("formats", "shared-types"),
     ("formats", "robot-model"),
     ("transport", "shared-types"),
     ("drive-host", "shared-types"),
     ("drive-host", "robot-model"),
+    ("simulator", "shared-types"),
+    ("simulator", "formats"),
+    ("simulator", "robot-model"),
     ("igtl-bridge", "workflow"),
     ("guidance", "bench"),
 ];
