@@ -18,7 +18,7 @@
 //! tip readings. `controller run --needle-strategy` runs it in the process
 //! (`service::Ports::needle`); `integration_tests::needle_flight` flies it
 //! in simulated time. Its judging point and tolerance were chosen on a
-//! small grid (docs/decisions.md, "The needle in tissue, first part").
+//! small grid (docs/decisions/0133-the-needle-in-tissue-first-part.md).
 
 use std::collections::BTreeMap;
 
@@ -46,7 +46,7 @@ pub const MAX_TARGET_ID: u32 = (MOTION_IDS - INSERTION_IDS) / 16 - 1;
 pub const CHECK_AT_SHARE: f64 = 0.7;
 /// What the prior's bend weighs in the model against each bend learned
 /// (which weighs 1): half, chosen on the sweep's grid of wrong models
-/// (docs/decisions.md, "The needle in tissue"); at 1 a prior with the
+/// (docs/decisions/0133-the-needle-in-tissue-first-part.md); at 1 a prior with the
 /// bevel wrong by 90° kept half its error after the first insertion.
 pub const PRIOR_WEIGHT: f64 = 0.5;
 

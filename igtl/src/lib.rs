@@ -9,7 +9,7 @@
 //! than its [`Limits`] before buffering any of it, so a peer cannot make it
 //! allocate more than the limit.
 //!
-//! Why not the `openigtlink-rust` crate: see `docs/decisions.md` ("OpenIGTLink").
+//! Why not the `openigtlink-rust` crate: see `docs/decisions/0044-a-small-codec-of-our-own-on.md`.
 //!
 //! Ground floor: it depends on no crate of the workspace.
 

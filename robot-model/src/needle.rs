@@ -83,7 +83,7 @@ impl Default for NeedleConfig {
             tissue_entry_mm: 21.2,
             // Twice the 0.002: at 0.002 a straight aim missed by
             // 1.65 mm at the median, short of the ≥ 2 mm the phantom
-            // literature gives (docs/decisions.md, "The needle's defaults").
+            // literature gives (docs/decisions/0133-the-needle-in-tissue-first-part.md).
             curvature_per_mm: 0.004,
             curvature_sd_per_mm: 0.0004,
             bevel_deg: 90.0,

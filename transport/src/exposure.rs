@@ -1,6 +1,6 @@
 //! Whether a robot's control may be reached from the network: the rule
 //! every process that takes commands applies before it listens
-//! (docs/decisions.md, "Fail closed on a network").
+//! (docs/decisions/0145-fail-closed-on-a-network.md).
 //!
 //! OpenIGTLink (the library, PLUS, 3D Slicer) authenticates nobody, so a
 //! port that takes commands stays on this host unless it speaks TLS 1.3
@@ -30,7 +30,7 @@ pub enum ExposureError {
     },
     /// ROS 2 control with DDS on the network.
     #[error(
-        "{network} with {control}: every host on the DDS domain could send targets and commands, and DDS Security does not yet interoperate with a ROS 2 user's peers (docs/decisions.md, \"Fail closed on a network\"). The ROS view may go on the network without {control}"
+        "{network} with {control}: every host on the DDS domain could send targets and commands, and DDS Security does not yet interoperate with a ROS 2 user's peers (docs/decisions/0145-fail-closed-on-a-network.md). The ROS view may go on the network without {control}"
     )]
     RosControl {
         /// The flag that put DDS on the network.

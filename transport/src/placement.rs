@@ -172,8 +172,7 @@ pub struct ProcessPlacement {
 /// A vCPU that halts between samples is given back to the host, and the
 /// sample that wakes it finds its caches and TLB cold: measured on this
 /// project's 2-vCPU machines at 500 Hz, every hop of the control path took
-/// about twice as long halted as kept running (docs/decisions.md, "The
-/// pipeline's CPU kept awake").
+/// about twice as long halted as kept running (docs/decisions/0131-the-pipeline-s-cpu-kept-awake.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum PipelineIdle {

@@ -126,7 +126,7 @@ impl Tls {
     pub fn load(files: &TlsFiles, operators: Vec<String>) -> Result<Self, TlsError> {
         // ring, not aws-lc-rs (a C build of minutes in CI): X25519 and P-256
         // key exchange, no post-quantum hybrid, which rustls now deprecates
-        // ring for (docs/decisions.md, "OpenIGTLink over TLS 1.3").
+        // ring for (docs/decisions/0146-openigtlink-over-tls-1-3-roles-by.md).
         #[allow(deprecated)]
         let provider = Arc::new(rustls::crypto::ring::default_provider());
         let certs = read_certs(&files.cert)?;

@@ -13,7 +13,7 @@
 //! encoders cannot be trusted (a frozen, jumped or lost encoder), it is
 //! where the last command can come to rest. The setpoints ramp there at the
 //! servo's limits and stop once there (how the speed is read,
-//! docs/decisions.md).
+//! docs/decisions/0128).
 //!
 //! A fault holds every joint, ends the target in hand and drops the queue,
 //! and is latched: no motion until a START_UP that the drives answer.

@@ -1,5 +1,5 @@
 //! A robot's control stays off the network unless asked for by name
-//! (docs/decisions.md, "Fail closed on a network"): OpenIGTLink control on
+//! (docs/decisions/0145-fail-closed-on-a-network.md): OpenIGTLink control on
 //! an address another host reaches (the veth pair's, in a network
 //! namespace of its own) is refused at start, naming the flag, and runs
 //! with `--insecure-network`, which the report records; ROS 2 control with

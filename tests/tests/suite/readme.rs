@@ -235,9 +235,10 @@ fn a_calibration_of_another_robot_says_why_in_registration_and_controller() {
 
 /// The front door: README.md fits a newcomer's five minutes (at most 250
 /// lines), names the two commands of a fresh machine, and every relative
-/// link in it and in the guides leads to a file that exists.
+/// link in it, the guides, the design's documents and the decisions leads
+/// to a file that exists.
 #[test]
-fn the_readme_is_short_and_every_link_of_it_and_the_guides_is_found() {
+fn the_readme_is_short_and_every_link_of_it_and_the_docs_is_found() {
     let readme = repository_file("README.md");
     let lines = readme.lines().count();
     assert!(lines <= 250, "README.md has {lines} lines");
@@ -251,13 +252,23 @@ fn the_readme_is_short_and_every_link_of_it_and_the_guides_is_found() {
         );
     }
     let top = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let guides: Vec<String> = std::fs::read_dir(top.join("docs/guides"))
-        .unwrap()
-        .map(|e| format!("docs/guides/{}", e.unwrap().file_name().to_string_lossy()))
-        .collect();
+    let markdown_in = |dir: &str| -> Vec<String> {
+        std::fs::read_dir(top.join(dir))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|name| name.ends_with(".md"))
+            .map(|name| format!("{dir}/{name}"))
+            .collect()
+    };
+    let guides = markdown_in("docs/guides");
     assert!(guides.len() >= 6, "{guides:?}");
     let mut missing = Vec::new();
-    for file in std::iter::once("README.md".to_string()).chain(guides) {
+    let docs = ["README.md".to_string(), "BENCHMARKS.md".to_string()]
+        .into_iter()
+        .chain(guides)
+        .chain(markdown_in("docs"))
+        .chain(markdown_in("docs/decisions"));
+    for file in docs {
         let text = repository_file(&file);
         let dir = top.join(&file).parent().unwrap().to_path_buf();
         for link in text.split("](").skip(1) {
@@ -274,4 +285,68 @@ fn the_readme_is_short_and_every_link_of_it_and_the_guides_is_found() {
         }
     }
     assert!(missing.is_empty(), "links to nothing: {missing:?}");
+}
+
+/// The decisions are records (docs/decisions/NNNN-title.md): numbered
+/// from 0001 without a gap, each with its title and status, listed once in
+/// the index; a record superseded by another is named by that one as
+/// superseded, and the other way round, so a status cannot point at a
+/// record that does not say it.
+#[test]
+fn every_decision_is_a_record_with_a_status_and_the_index_lists_it() {
+    let top = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let dir = top.join("docs/decisions");
+    let mut records: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|name| name != "README.md")
+        .collect();
+    records.sort();
+    assert!(records.len() >= 100, "{records:?}");
+    let index = repository_file("docs/decisions/README.md");
+    let status_of = |text: &str| -> String {
+        text.lines()
+            .find_map(|l| l.strip_prefix("- Status: "))
+            .unwrap_or_default()
+            .to_string()
+    };
+    let mut wrong = Vec::new();
+    for (i, name) in records.iter().enumerate() {
+        let number = format!("{:04}", i + 1);
+        if !(name.starts_with(&format!("{number}-")) && name.ends_with(".md")) {
+            wrong.push(format!("{name}: expected record {number}-….md"));
+            continue;
+        }
+        let text = repository_file(&format!("docs/decisions/{name}"));
+        if !text.starts_with(&format!("# {number}. ")) {
+            wrong.push(format!("{name}: its first line is not `# {number}. Title`"));
+        }
+        let status = status_of(&text);
+        if !(status.starts_with("accepted") || status.starts_with("superseded by ")) {
+            wrong.push(format!("{name}: status `{status}`"));
+        }
+        if index.matches(&format!("]({name})")).count() != 1 {
+            wrong.push(format!("{name}: not listed once in the index"));
+        }
+        // Each "superseded … by [NNNN](file)" is answered by that file's
+        // "supersedes [this]".
+        let by = status
+            .split("supersedes")
+            .next()
+            .unwrap_or_default()
+            .split("](")
+            .skip(1)
+            .filter_map(|l| l.split(')').next());
+        for other in by {
+            let theirs = std::fs::read_to_string(dir.join(other)).unwrap_or_default();
+            let their_status = status_of(&theirs);
+            let (_, supersedes) = their_status.split_once("supersedes").unwrap_or_default();
+            if !supersedes.contains(&format!("]({name})")) {
+                wrong.push(format!(
+                    "{name}: superseded by {other}, which does not say so"
+                ));
+            }
+        }
+    }
+    assert!(wrong.is_empty(), "{wrong:#?}");
 }
