@@ -6,7 +6,7 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use controller::needle::{NeedleStrategy, StrategyKind};
 use controller::service;
-use controller::servo::{Controller, HoldReason, Options, ServoMode, TargetSpec};
+use controller::servo::{Controller, Encoders, HoldReason, Options, ServoMode, TargetSpec};
 use formats::calibration::Calibration;
 use formats::targets::{TargetFrame, read_targets_file};
 use nalgebra::Point3;
@@ -72,6 +72,13 @@ pub struct RunArgs {
     /// start_up_test = false`): no joint is stepped.
     #[arg(long)]
     no_start_up_test: bool,
+    /// Whether the robot's drives report readings: `expected` waits for
+    /// them (START_UP's self-test, the fused law) even before their
+    /// publisher appears, as `guidance run` asks for a robot with encoders;
+    /// `auto` takes a joint-state stream with no publisher for a robot
+    /// without encoders (a replay without them).
+    #[arg(long, value_enum, default_value_t = Encoders::Auto)]
+    encoders: Encoders,
     #[command(flatten)]
     process: ProcessArgs,
 }
@@ -232,6 +239,7 @@ fn options(args: &RunArgs, config: &RobotConfig) -> Result<Options> {
             start_up_test: config.faults.start_up_test && !args.no_start_up_test,
             ..config.faults
         },
+        encoders: args.encoders,
     })
 }
 

@@ -70,6 +70,20 @@ impl Backend<'_> {
         }
     }
 
+    /// Whether the robot's drives read (the controller's `--encoders`): the
+    /// simulated plant's unless its encoder rate is 0, a ros2_control
+    /// robot's always. Told so, the controller waits for their readings
+    /// however late their publisher starts, where on its own it would
+    /// take a stream without a publisher for a robot without encoders.
+    pub fn encoders_read(&self, config: &RobotConfig) -> bool {
+        match self {
+            Self::Simulated { scanner, .. } => {
+                scanner.flags(config.plant.encoder_rate_hz).encoder_rate_hz > 0.0
+            }
+            Self::Ros2Control { .. } => true,
+        }
+    }
+
     /// How many listen to the joint states, the ROS bridge running or not:
     /// the controller and the launcher's witness, and the bridge where the
     /// feed publishes them (it publishes a real robot's itself).

@@ -348,6 +348,8 @@ pub(crate) fn fly_plan_judged(
         tracking_delay_ns: 0,
         transmissions: flight.transmissions,
         faults: config.faults,
+        // Simulated time asks no publisher: what `--encoders` says is not read.
+        ..Options::default()
     };
     let robot_model = config
         .robot()

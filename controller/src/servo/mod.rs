@@ -68,6 +68,23 @@ pub struct TargetSpec {
     pub scanner_mm: Point3<f64>,
 }
 
+/// Whether the robot's drives report readings, as the one who starts the
+/// controller knows it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Encoders {
+    /// Told by the stream: a joint-state stream with no publisher before
+    /// any reading is a robot without encoders (a replay by hand).
+    #[default]
+    Auto,
+    /// The robot has drives that read (the launcher's, for the simulated
+    /// plant with encoders and for a ros2_control robot): their readings
+    /// are waited for (START_UP's self-test, the fused law) even before
+    /// their publisher appears. A robot starting up must not be taken for
+    /// one without encoders, and its START_UP answered untested, because
+    /// its driver was slower to start than the navigation.
+    Expected,
+}
+
 /// How the controller closes the loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum ServoMode {
@@ -106,6 +123,8 @@ pub struct Options {
     pub transmissions: [Option<Transmission>; 3],
     /// The drive-fault bounds.
     pub faults: FaultsConfig,
+    /// Whether the drives report readings.
+    pub encoders: Encoders,
 }
 
 impl Default for Options {
@@ -115,6 +134,7 @@ impl Default for Options {
             tracking_delay_ns: 0,
             transmissions: [None; 3],
             faults: FaultsConfig::default(),
+            encoders: Encoders::Auto,
         }
     }
 }
@@ -342,9 +362,11 @@ impl Controller {
 
     /// Whether a joint-state publisher exists, as the shell sees it: with
     /// none (and no reading ever), a fused target runs on tracking at once
-    /// instead of waiting a second for encoders.
+    /// instead of waiting a second for encoders, and a START_UP is answered
+    /// without a reading to wait for; unless the drives are
+    /// [`Encoders::Expected`], when no publisher only means not yet.
     pub fn encoder_publisher_exists(&mut self, exists: bool) {
-        self.no_encoder_publisher = !exists;
+        self.no_encoder_publisher = !exists && self.options.encoders == Encoders::Auto;
     }
 
     /// The newest encoder reading's stamp (ns).

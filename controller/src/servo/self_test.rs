@@ -217,8 +217,8 @@ impl Controller {
 
 #[cfg(test)]
 mod tests {
-    use super::super::Options;
     use super::super::stop_tests::{Ideal, MS, far};
+    use super::super::{Encoders, Options};
     use super::*;
     use shared_types::wire::DriveState;
 
@@ -278,6 +278,44 @@ mod tests {
         );
         assert!(r.controller.take_drive_news().is_empty());
         // Whole readings come: it is tested, and the frozen insertion found.
+        r.run(1500);
+        let news = r.controller.take_drive_news();
+        let answer = news
+            .iter()
+            .find(|n| n.answers == Some(7))
+            .expect("answered");
+        assert_eq!(answer.state, DriveState::NotReady, "{news:?}");
+        assert_eq!(answer.detected.as_ref().and_then(|d| d.joint), Some(2));
+    }
+
+    /// A START_UP that comes before the drives' publisher: on its own the
+    /// controller takes the robot for one without encoders and answers it
+    /// ready, untested; told the drives read (`--encoders expected`), it
+    /// waits for their readings and tests them, and a frozen encoder is
+    /// found.
+    #[test]
+    fn a_start_up_before_the_drives_publish_waits_for_them_where_they_are_expected() {
+        let untold = {
+            let mut r = Ideal::new();
+            r.controller.encoder_publisher_exists(false);
+            r.frozen = Some((2, r.motors()[2]));
+            assert!(r.controller.start_up(7, 0).is_none());
+            r.controller.take_drive_news()
+        };
+        assert!(
+            untold
+                .iter()
+                .any(|n| n.answers == Some(7) && n.state == DriveState::Ready),
+            "{untold:?}"
+        );
+        let mut r = Ideal::with_options(Options {
+            encoders: Encoders::Expected,
+            ..Options::default()
+        });
+        r.controller.encoder_publisher_exists(false);
+        r.frozen = Some((2, r.motors()[2]));
+        assert!(r.controller.start_up(7, 0).is_none(), "not answered yet");
+        assert!(r.controller.take_drive_news().is_empty());
         r.run(1500);
         let news = r.controller.take_drive_news();
         let answer = news

@@ -52,9 +52,9 @@ impl ChildFlags {
                 Some((t, TargetFrame::Robot))
             }
         };
+        let robot_config = RobotConfig::read_file(args.config.as_deref())?;
         Ok(Self {
             run_dir: dir.to_path_buf(),
-            robot_config: RobotConfig::read_file(args.config.as_deref())?,
             calibration: path(&calibrated.calibration),
             config: args
                 .config
@@ -92,8 +92,15 @@ impl ChildFlags {
                     .then(|| "--no-start-up-test".to_string())
                     .into_iter()
                     .collect(),
+                args.backend()
+                    .encoders_read(&robot_config)
+                    .then(|| ["--encoders".to_string(), "expected".into()])
+                    .into_iter()
+                    .flatten()
+                    .collect(),
             ]
             .concat(),
+            robot_config,
         })
     }
 }
