@@ -19,12 +19,14 @@
 //!
 //! The library is pure but for [`service`], the process's loop, which waits
 //! on a transport (through the seam of `transport::link`) and stamps with
-//! the clock; `main.rs` wires services, files and flags to it.
+//! the clock; `main.rs` wires services, files and flags to it. [`args`] is
+//! `controller run`'s flags, typed for the launcher that builds them.
 //!
 //! A process crate: it stands on the ground floor (`shared-types`, `formats`,
 //! `transport`, `robot-model`) and on no other process crate.
 #![deny(missing_docs)]
 
+pub mod args;
 pub mod encoders;
 pub mod faults;
 pub mod fused;

@@ -1,12 +1,12 @@
 //! `controller run`: node → services → ports → loop.
 
-use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
+use controller::args::RunArgs;
 use controller::needle::{NeedleStrategy, StrategyKind};
 use controller::service;
-use controller::servo::{Controller, Encoders, HoldReason, Options, ServoMode, TargetSpec};
+use controller::servo::{Controller, HoldReason, Options, ServoMode, TargetSpec};
 use formats::calibration::Calibration;
 use formats::targets::{TargetFrame, read_targets_file};
 use nalgebra::Point3;
@@ -18,67 +18,12 @@ use shared_types::wire::{
 };
 use transport::services::{IoxLink, ProcessArgs};
 
+/// `controller run`'s command line: the run's flags (the launcher's,
+/// typed in the library) and the flags every process shares.
 #[derive(clap::Args)]
-pub struct RunArgs {
-    /// Calibration JSON (from `registration calibrate`).
-    #[arg(long)]
-    calibration: PathBuf,
-    /// Targets file, visited in order: CSV `id,x_mm,y_mm,z_mm`, or 3D Slicer
-    /// markups (`.mrk.json`, `.fcsv`, in RAS); without it, targets come only
-    /// from the navigation and the controller runs until stopped.
-    #[arg(long)]
-    targets: Option<PathBuf>,
-    /// The frame of the targets file.
-    #[arg(long, value_enum, default_value_t = TargetFrame::Scanner)]
-    target_frame: TargetFrame,
-    /// Robot configuration (TOML): limits and the [servo] section.
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// How the loop is closed: encoders inside and tracking outside
-    /// (`fused`; tracking alone for a target when no encoder reports), or
-    /// tracking alone per pose (`tracking`, the servo before encoders).
-    #[arg(long, value_enum, default_value_t = ServoMode::Fused)]
-    servo: ServoMode,
-    /// Open loop: the encoders alone, no tracking correction (for
-    /// comparison: what the robot does without tracking).
-    #[arg(long, conflicts_with = "servo")]
-    open_loop: bool,
-    /// How long before its stamp a pose was acquired (ms): for a tracker
-    /// that stamps arrival rather than acquisition, its delay as measured by
-    /// `registration temporal-calibrate`.
-    #[arg(long, value_name = "MS", default_value_t = 0.0)]
-    tracking_delay_ms: f64,
-    /// The drives' transmissions (the output of `registration
-    /// temporal-calibrate --json`): the fused servo then predicts the bias
-    /// at each target before a pose has measured it there, and approaches
-    /// nearer (`predicted_stand_off_sigmas`).
-    #[arg(long, value_name = "FILE")]
-    transmissions: Option<PathBuf>,
-    /// Start at this target of the file, skipping the ones before it (a
-    /// restarted controller resumes where the one before it ended).
-    #[arg(long, default_value_t = 0)]
-    skip_targets: usize,
-    /// How the needle is put into tissue, with `[needle]` in `--config`
-    /// (design §10): aligned with the tip out of tissue, then inserted,
-    /// aimed at the target as a straight line (`straight`), or for the bend
-    /// and push the model predicts, with the tip watched and the needle
-    /// re-inserted where it would miss (`compensated`, the default with
-    /// `[needle]`). The targets of `--targets` go to the strategy, and so
-    /// do the navigation's inserts (its aligns and retracts go to the
-    /// controller as before).
-    #[arg(long, value_enum)]
-    needle_strategy: Option<StrategyKind>,
-    /// Answer START_UP without testing the drives first (`[faults]
-    /// start_up_test = false`): no joint is stepped.
-    #[arg(long)]
-    no_start_up_test: bool,
-    /// Whether the robot's drives report readings: `expected` waits for
-    /// them (START_UP's self-test, the fused law) even before their
-    /// publisher appears, as `guidance run` asks for a robot with encoders;
-    /// `auto` takes a joint-state stream with no publisher for a robot
-    /// without encoders (a replay without them).
-    #[arg(long, value_enum, default_value_t = Encoders::Auto)]
-    encoders: Encoders,
+pub struct RunCommand {
+    #[command(flatten)]
+    run: RunArgs,
     #[command(flatten)]
     process: ProcessArgs,
 }
@@ -102,7 +47,8 @@ pub(crate) fn spec(
 
 /// `controller run`: the settings checked, the controller made, the
 /// services opened, the loop run, its ends told and its stats written.
-pub fn run(args: &RunArgs) -> Result<()> {
+pub fn run(command: &RunCommand) -> Result<()> {
+    let RunCommand { run: args, process } = command;
     let calibration = Calibration::read_file(&args.calibration)?;
     let config = RobotConfig::read_file(args.config.as_deref())?;
     let robot = crate::robot_for(&config, Some(&calibration))?;
@@ -137,7 +83,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         until_upstream_leaves: false,
     };
     let ((mut stats, mut figures), placed) = serve(
-        args,
+        process,
         (&mut controller, needle.as_mut()),
         &calibration,
         settings,
@@ -151,7 +97,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     });
     stats.placement = Some(placed);
     stats.set_figures(figures);
-    args.process.write_stats(&stats)?;
+    process.write_stats(&stats)?;
     Ok(())
 }
 
@@ -246,7 +192,7 @@ fn options(args: &RunArgs, config: &RobotConfig) -> Result<Options> {
 /// Places the process, opens its services and runs the loop on them until
 /// it ends; the loop's stats and figures, and the placement applied.
 fn serve(
-    args: &RunArgs,
+    process: &ProcessArgs,
     (controller, needle): (&mut Controller, Option<&mut NeedleStrategy>),
     calibration: &Calibration,
     settings: service::Settings,
@@ -259,12 +205,12 @@ fn serve(
     transport::placement::Applied,
 )> {
     // Pinned and prioritised before any thread starts, so threads inherit it.
-    let placed = args.process.place()?;
-    let services = args.process.services();
+    let placed = process.place()?;
+    let services = process.services();
     // Dropped after the node: the last process of a run removes what
     // iceoryx2 leaves of its prefix.
     let _cleanup = transport::services::RemoveOnDrop(services.clone());
-    let mut link = IoxLink::new(&services, "controller", args.process.wait)?;
+    let mut link = IoxLink::new(&services, "controller", process.wait)?;
     let mut poses = link.source::<PoseEstimate>(&services.poses())?;
     let mut joint_states = link.source::<JointState>(&services.joint_states())?;
     let mut navigation = link.polled::<NavigationCommand>(&services.navigation())?;

@@ -31,7 +31,7 @@ struct Cli {
 enum Command {
     /// The guidance controller: poses and targets in, joint setpoints out,
     /// servoing on tracking. Ends when every target of --targets is done.
-    Run(live::RunArgs),
+    Run(live::RunCommand),
     /// Read a targets file (CSV, .mrk.json, .fcsv) and print each target in
     /// the robot frame with its joints, or why it cannot be reached: the
     /// check before a run.

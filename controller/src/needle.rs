@@ -108,7 +108,8 @@ enum Phase {
 }
 
 /// Which needle strategy the controller runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum StrategyKind {
     /// Aim at the target as a straight line, once.
     Straight,

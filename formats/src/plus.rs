@@ -38,6 +38,24 @@ pub struct MarkerSource {
     pub point_in_tool_mm: Option<[f64; 3]>,
 }
 
+impl std::fmt::Display for MarkerSource {
+    /// As [`MarkerSource::from_str`](std::str::FromStr) reads it: `Name` or `Name@X/Y/Z`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.name)?;
+        if let Some([x, y, z]) = self.point_in_tool_mm {
+            write!(f, "@{x}/{y}/{z}")?;
+        }
+        Ok(())
+    }
+}
+
+/// Written as the command line spells it (a launcher's flags).
+impl serde::Serialize for MarkerSource {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        serializer.collect_str(self)
+    }
+}
+
 impl std::str::FromStr for MarkerSource {
     type Err = String;
 

@@ -25,7 +25,8 @@ use nalgebra::Point3;
 use crate::lines::CsvLines;
 
 /// Which frame a target's coordinates are in (`--target-frame`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum TargetFrame {
     /// Scanner coordinates (picked on an MR image).
     Scanner,

@@ -236,13 +236,17 @@ fn record_and_calibrate(
         let robot = Backend::Ros2Control {
             tracker: Some(&args.tracker),
         };
-        let mut bridge = vec!["--config".to_string(), args.config.display().to_string()];
-        bridge.extend(robot.ros_bridge_flags());
-        if args.ros2_network {
-            bridge.push("--network".into());
-        }
+        // A robot being calibrated: no calibration yet, the drives behind
+        // the bridge; the rest as the bridge's defaults have it.
+        let defaults: ros_bridge::args::BridgeArgs = transport::command_line::parsed(&["--robot"])?;
+        let bridge = ros_bridge::args::BridgeArgs {
+            config: Some(args.config.clone()),
+            robot: robot.drives_behind_ros_bridge(),
+            network: args.ros2_network,
+            ..defaults
+        };
         live_robot::start_ros_bridge(&mut children, dir, bridge, &interrupted)?;
-        robot.start_feed(&mut children, config, &[], 1)?;
+        robot.start_feed(&mut children, config, None, 1)?;
         let start = first_readings(&mut children, &mut ports, &interrupted, config)?;
         let motion = CalibrationMotion::plan(start, workspace, options)?;
         eprintln!(

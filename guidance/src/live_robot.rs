@@ -12,6 +12,7 @@ use anyhow::{Context, Result, bail};
 use formats::plus::MarkerSource;
 use guidance::supervisor::Supervisor;
 use robot_model::RobotConfig;
+use transport::command_line::flags_of;
 
 /// How long start-up waits for each thing it waits for (the bridges, the
 /// pipeline, the first samples).
@@ -60,14 +61,6 @@ impl Backend<'_> {
     /// and so the bridge runs whatever else the run asks of it.
     pub fn drives_behind_ros_bridge(&self) -> bool {
         matches!(self, Self::Ros2Control { .. })
-    }
-
-    /// The ROS bridge's flags for this robot.
-    pub fn ros_bridge_flags(&self) -> Vec<String> {
-        match self {
-            Self::Simulated { .. } => Vec::new(),
-            Self::Ros2Control { .. } => vec!["--robot".into()],
-        }
     }
 
     /// Whether the robot's drives read (the controller's `--encoders`): the
@@ -133,32 +126,26 @@ impl Backend<'_> {
 
     /// Starts the process that brings the markers (and for the simulated
     /// robot, the drives too), publishing once `subscribers` listen;
-    /// `config_flags` are the run's `--config`.
+    /// `config_file` is the run's `--config`.
     pub fn start_feed(
         &self,
         children: &mut Supervisor,
         config: &RobotConfig,
-        config_flags: &[String],
+        config_file: Option<&Path>,
         subscribers: usize,
     ) -> Result<()> {
         match self {
             Self::Simulated { scanner, faults } => {
+                let sim = tracker_feed::args::SimArgs {
+                    scanner: (*scanner).clone(),
+                    config: config_file.map(Path::to_path_buf),
+                    duration: None,
+                    wait_for_subscribers: subscribers,
+                    faults: faults.to_vec(),
+                };
                 children.spawn(
                     Process::TrackerFeed,
-                    [
-                        vec![
-                            "sim".into(),
-                            "--wait-for-subscribers".into(),
-                            subscribers.to_string(),
-                        ],
-                        scanner.to_args(),
-                        faults
-                            .iter()
-                            .flat_map(|f| ["--fault".to_string(), f.to_string()])
-                            .collect(),
-                        config_flags.to_vec(),
-                    ]
-                    .concat(),
+                    [vec!["sim".to_string()], flags_of(&sim)?].concat(),
                 )?;
                 Ok(())
             }
@@ -247,33 +234,46 @@ fn start_tracker_feed(
     tracker: &TrackerSource,
     subscribers: usize,
 ) -> Result<()> {
-    let mut args = vec![
-        "igtl".to_string(),
-        "--connect".into(),
-        tracker.address.clone(),
-        "--markers".into(),
-        config.tracker.markers.join(","),
-        "--wait-for-subscribers".into(),
-        subscribers.to_string(),
-    ];
-    if let Some(tip) = &config.tracker.tip {
-        args.extend(["--tip".into(), tip.clone()]);
-    }
-    children.spawn(Process::TrackerFeed, args)?;
+    let parse = |name: &String| {
+        name.parse::<MarkerSource>()
+            .map_err(|e| anyhow::anyhow!("[tracker] of the robot configuration: {e}"))
+    };
+    let defaults: tracker_feed::args::IgtlArgs =
+        transport::command_line::parsed(&["--connect=-", "--markers=-"])?;
+    let igtl = tracker_feed::args::IgtlArgs {
+        connect: tracker.address.clone(),
+        markers: config
+            .tracker
+            .markers
+            .iter()
+            .map(parse)
+            .collect::<Result<_>>()?,
+        tip: config.tracker.tip.as_ref().map(parse).transpose()?,
+        wait_for_subscribers: subscribers,
+        // How it waits for frames and reconnects: the feed's own defaults.
+        ..defaults
+    };
+    children.spawn(
+        Process::TrackerFeed,
+        [vec!["igtl".to_string()], flags_of(&igtl)?].concat(),
+    )?;
     Ok(())
 }
 
-/// Starts `ros-bridge` with `args` and waits until it is on the graph.
+/// Starts `ros-bridge` with `bridge` and waits until it is on the graph.
 pub fn start_ros_bridge(
     children: &mut Supervisor,
     run_dir: &Path,
-    mut args: Vec<String>,
+    bridge: ros_bridge::args::BridgeArgs,
     interrupted: &impl Fn() -> bool,
 ) -> Result<()> {
     let ready_file = run_dir.join("ros-ready");
     let _ = std::fs::remove_file(&ready_file);
-    args.extend(["--ready-file".into(), ready_file.display().to_string()]);
-    children.spawn(Process::RosBridge, args)?;
+    let bridge = ros_bridge::args::BridgeArgs {
+        ready_file: Some(ready_file.clone()),
+        ..bridge
+    };
+    children.spawn(Process::RosBridge, flags_of(&bridge)?)?;
     children
         .wait_until(
             "ros-bridge on the ROS 2 graph",

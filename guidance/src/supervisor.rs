@@ -303,29 +303,14 @@ impl Supervisor {
         self.placement.wait_of(name.name(), self.cores, self.wait)
     }
 
-    /// Starts `name` with `args` and the run's `--prefix`, `--wait`,
-    /// `--stats` and placement (`--cpu`, `--fifo-priority`); its stderr goes
-    /// to `<dir>/<name>.log`.
-    pub fn spawn(&mut self, name: Process, mut args: Vec<String>) -> Result<(), SupervisorError> {
+    /// Starts `name` with `args` (its own flags, as its typed command line
+    /// writes them) and the run's `--prefix`, `--wait`, `--stats` and
+    /// placement (`--cpu`, `--fifo-priority`); its stderr goes to
+    /// `<dir>/<name>.log`.
+    pub fn spawn(&mut self, name: Process, args: Vec<String>) -> Result<(), SupervisorError> {
         let stats = self.dir.join(format!("{name}.stats.json"));
         let log = self.dir.join(format!("{name}.log"));
-        let wait = self.wait_of(name);
-        args.extend([
-            "--prefix".into(),
-            self.prefix.clone(),
-            "--wait".into(),
-            wait.name().into(),
-            "--stats".into(),
-            stats.display().to_string(),
-        ]);
-        let placed = self.placement.of(name.name(), self.cores, wait);
-        if let Some(cpu) = placed.cpu {
-            args.extend(["--cpu".into(), cpu.to_string()]);
-        }
-        if let Some(priority) = placed.fifo_priority {
-            args.extend(["--fifo-priority".into(), priority.to_string()]);
-        }
-        let process = self.start(name, &args, &log, false)?;
+        let process = self.start(name, &self.command_line(name, &args, &stats)?, &log, false)?;
         self.children.push(Child {
             name,
             process,
@@ -337,6 +322,31 @@ impl Supervisor {
             down: None,
         });
         Ok(())
+    }
+
+    /// `args` and the flags every process shares, as this run gives them
+    /// to `name` (`ProcessArgs`, written by its typed command line).
+    fn command_line(
+        &self,
+        name: Process,
+        args: &[String],
+        stats: &Path,
+    ) -> Result<Vec<String>, SupervisorError> {
+        let wait = self.wait_of(name);
+        let placed = self.placement.of(name.name(), self.cores, wait);
+        let shared = transport::services::ProcessArgs {
+            prefix: Some(self.prefix.clone()),
+            wait,
+            stats: Some(stats.to_path_buf()),
+            cpu: placed.cpu,
+            fifo_priority: placed.fifo_priority,
+        };
+        let shared =
+            transport::command_line::flags_of(&shared).map_err(|e| SupervisorError::Spawn {
+                process: name.to_string(),
+                source: std::io::Error::other(e.to_string()),
+            })?;
+        Ok([args.to_vec(), shared].concat())
     }
 
     fn start(
@@ -457,17 +467,26 @@ impl Supervisor {
             .map(|c| c.name)
     }
 
-    /// Starts `name` again with its arguments and `extra`, its log continued.
-    pub fn restart(&mut self, name: Process, extra: &[String]) -> Result<u32, SupervisorError> {
+    /// Starts `name` again, with `args` in place of its own flags if given
+    /// (a restarted controller skips the targets already done), its log
+    /// continued.
+    pub fn restart(
+        &mut self,
+        name: Process,
+        args: Option<Vec<String>>,
+    ) -> Result<u32, SupervisorError> {
         let Some(i) = self.children.iter().position(|c| c.name == name) else {
             return Err(SupervisorError::Spawn {
                 process: name.to_string(),
                 source: std::io::Error::other("not a child of this run"),
             });
         };
-        let args = [self.children[i].args.clone(), extra.to_vec()].concat();
-        let log = self.children[i].log.clone();
-        let process = self.start(name, &args, &log, true)?;
+        if let Some(args) = args {
+            self.children[i].args = args;
+        }
+        let (log, stats) = (self.children[i].log.clone(), self.children[i].stats.clone());
+        let line = self.command_line(name, &self.children[i].args, &stats)?;
+        let process = self.start(name, &line, &log, true)?;
         let c = &mut self.children[i];
         c.process = process;
         c.status = None;
@@ -620,8 +639,11 @@ mod tests {
             Some(Process::Controller)
         );
         assert_eq!(
-            s.restart(Process::Controller, &["--skip-targets".into(), "2".into()])
-                .expect("restart"),
+            s.restart(
+                Process::Controller,
+                Some(vec!["run".into(), "--skip-targets=2".into()])
+            )
+            .expect("restart"),
             1
         );
         let c = s.child_mut(Process::Controller).expect("child");
@@ -642,8 +664,8 @@ mod tests {
         assert_eq!(
             lines,
             [
-                format!("run --prefix pfx --wait spin --stats {stats}"),
-                format!("run --prefix pfx --wait spin --stats {stats} --skip-targets 2"),
+                format!("run --prefix=pfx --wait=spin --stats={stats}"),
+                format!("run --skip-targets=2 --prefix=pfx --wait=spin --stats={stats}"),
             ]
         );
     }

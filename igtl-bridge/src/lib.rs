@@ -34,6 +34,8 @@ use shared_types::wire::{
 };
 
 /// Device names on the wire (PLUS / 3D Slicer convention: `<From>To<To>`).
+pub mod args;
+
 pub mod device {
     /// The marker frame in scanner coordinates.
     pub const MARKER: &str = "MarkerToScanner";

@@ -8,13 +8,13 @@ mod server;
 
 use shared_types::process::Process;
 use std::collections::BTreeMap;
-use std::net::{IpAddr, Ipv4Addr, SocketAddr};
-use std::path::PathBuf;
+use std::net::SocketAddr;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use formats::calibration::Calibration;
+use igtl_bridge::args::BridgeArgs;
 use igtl_bridge::{Arrival, Bridge, BridgeConfig, Origin, Outgoing};
 use robot_model::{ExitAngle, RobotConfig};
 use shared_types::clock::{monotonic_ns, wall_minus_monotonic_ns};
@@ -24,7 +24,7 @@ use shared_types::stats::{Latency, hop};
 use shared_types::wire::{DriveEvent, JointSetpoint, NavigationCommand, PoseEstimate, TargetEvent};
 use transport::link::{Source, Wait, Waker};
 use transport::services::{IoxLink, IoxSource, Outbox, ProcessArgs, stop_requested};
-use workflow::{Dialect, Frames, Workflow};
+use workflow::{Frames, Workflow};
 
 /// How often the bridge looks at its sockets when no pose arrives.
 const TICK: Duration = Duration::from_millis(5);
@@ -39,89 +39,8 @@ const QUIET_MAX: Duration = Duration::from_millis(20);
     about = "needle-bridge OpenIGTLink server: MarkerToScanner, RobotToScanner, NeedleToScanner, TargetToScanner and STATUS for viewers such as 3D Slicer"
 )]
 struct Cli {
-    /// Calibration JSON (from `registration calibrate`): the robot base and exit angle.
-    #[arg(long)]
-    calibration: PathBuf,
-    /// TCP port to listen on (OpenIGTLink's default is 18944; 0 picks a free
-    /// one). With --control it carries the navigation's protocol only, from
-    /// the first byte; the viewers' streams go to --viewer-port.
-    #[arg(long, default_value_t = 18944)]
-    port: u16,
-    /// With --control, the port the viewers' streams (transforms and STATUS
-    /// `NeedleBridge`) are served on (0 picks a free one).
-    #[arg(long, default_value_t = 18945)]
-    viewer_port: u16,
-    /// Write the viewers' port actually listened on to this file (with --control).
-    #[arg(long, value_name = "FILE")]
-    viewer_port_file: Option<PathBuf>,
-    /// Address to listen on. Loopback by default: anything else exposes the
-    /// loop to the network, so it must be asked for.
-    #[arg(long, default_value_t = IpAddr::V4(Ipv4Addr::LOCALHOST))]
-    bind: IpAddr,
-    /// With --control, accept a --bind that other hosts reach although
-    /// OpenIGTLink authenticates nobody: anyone who can open the port can
-    /// drive the robot. Refused without it (or TLS).
-    #[arg(long, requires = "control", conflicts_with = "tls_cert")]
-    insecure_network: bool,
-    /// TLS 1.3 on the control port (or, without --control, the only one):
-    /// this server certificate chain (PEM; `guidance certs` makes one).
-    /// Every client then needs a certificate of --tls-client-ca; its
-    /// subject's CN makes it an operator (`[security] operators`) or a
-    /// viewer. Control may then listen on the network.
-    #[arg(long, value_name = "PEM", requires_all = ["tls_key", "tls_client_ca"])]
-    tls_cert: Option<PathBuf>,
-    /// The private key of --tls-cert (PEM, mode 600).
-    #[arg(long, value_name = "PEM", requires = "tls_cert")]
-    tls_key: Option<PathBuf>,
-    /// The CA (PEM) whose client certificates may connect.
-    #[arg(long, value_name = "PEM", requires = "tls_cert")]
-    tls_client_ca: Option<PathBuf>,
-    /// With --control and --tls-cert, the viewers' port speaks TLS too (a
-    /// viewer then needs a certificate of the client CA). Without it the
-    /// viewers' port is plaintext, and on the network only with a warning.
-    #[arg(long, requires_all = ["control", "tls_cert"])]
-    tls_viewers: bool,
-    /// Most transforms per stream per second (viewers draw at about 60 Hz).
-    #[arg(long, default_value_t = 60.0, conflicts_with = "every_sample")]
-    rate: f64,
-    /// Send a transform for every pose and setpoint (no rate limit).
-    #[arg(long)]
-    every_sample: bool,
-    /// OpenIGTLink header version to send every client: 2 (metadata:
-    /// SourceSeq, TransformStatus) or 1. Without it, as PLUS does: each
-    /// client gets version 1 until it has sent a version-2 message (3D
-    /// Slicer announces version 2 when it connects), then version 2.
-    #[arg(long, value_parser = clap::value_parser!(u16).range(1..=2))]
-    header_version: Option<u16>,
-    /// Let the navigation software drive the robot (the ProstateBRP
-    /// workflow, and POINT lists as targets): one controlling client at a
-    /// time. Without it every command is refused and clients only watch.
-    #[arg(long)]
-    control: bool,
-    /// The ProstateBRP dialect the navigation speaks: 2021 (the current
-    /// Slicer module: TARGETING aligns, MOVE_TO_TARGET inserts) or 2013 (the
-    /// protocol's acceptance test: MOVE_TO_TARGET does both).
-    #[arg(long, value_enum, default_value_t = Dialect::Brp2021)]
-    brp_dialect: Dialect,
-    /// How often CURRENT_POSITION goes to the navigation while the needle
-    /// moves in MOVE_TO_TARGET (Hz).
-    #[arg(long, default_value_t = 10.0)]
-    position_rate: f64,
-    /// Robot configuration (TOML): the stale timeout of [servo], the limits,
-    /// and [zframe] robot_from_zframe.
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Most clients at once; more are refused (and counted).
-    #[arg(long, default_value_t = 16)]
-    max_clients: usize,
-    /// Bytes a client may have waiting to be sent before it counts as
-    /// stalled and is dropped (the default is about 30 s of the stream).
-    #[arg(long, default_value_t = 1 << 20, value_parser = clap::value_parser!(u64).range(4096..))]
-    client_queue_bytes: u64,
-    /// Write the port actually listened on to this file once listening (for
-    /// launchers and tests that use --port 0).
-    #[arg(long, value_name = "FILE")]
-    port_file: Option<PathBuf>,
+    #[command(flatten)]
+    bridge: BridgeArgs,
     #[command(flatten)]
     process: ProcessArgs,
 }
@@ -140,7 +59,12 @@ fn main() -> std::process::ExitCode {
     }
 }
 
-fn run(cli: &Cli) -> Result<()> {
+fn run(
+    Cli {
+        bridge: cli,
+        process,
+    }: &Cli,
+) -> Result<()> {
     check_rates(cli)?;
     let exposure = control_exposure(cli)?;
     let calibration = Calibration::read_file(&cli.calibration)?;
@@ -155,12 +79,12 @@ fn run(cli: &Cli) -> Result<()> {
     let workflow = workflow(cli, &calibration, &robot_config, exit_angle)?;
 
     // Pinned and prioritised before any thread starts, so threads inherit it.
-    let placed = cli.process.place()?;
-    let services = cli.process.services();
+    let placed = process.place()?;
+    let services = process.services();
     // Dropped after the node: the last process of a run removes what
     // iceoryx2 leaves of its prefix.
     let _cleanup = transport::services::RemoveOnDrop(services.clone());
-    let mut link = IoxLink::new(&services, "igtl-bridge", cli.process.wait)?.off_the_control_path();
+    let mut link = IoxLink::new(&services, "igtl-bridge", process.wait)?.off_the_control_path();
     // Woken by either stream: a setpoint follows its pose by tens of µs, and
     // waiting on poses alone would show each needle one pose period late.
     let mut ports = Ports {
@@ -220,14 +144,14 @@ fn run(cli: &Cli) -> Result<()> {
         }
     }
     let stats = relay.finish(placed, exposure);
-    cli.process.write_stats(&stats)?;
+    process.write_stats(&stats)?;
     Ok(())
 }
 
 /// Where the navigation's port takes commands from, with --control:
 /// loopback, or an unauthenticated network by `--insecure-network`, loudly
 /// (`transport::exposure`).
-fn control_exposure(cli: &Cli) -> Result<Option<transport::exposure::Exposure>> {
+fn control_exposure(cli: &BridgeArgs) -> Result<Option<transport::exposure::Exposure>> {
     if !cli.control {
         return Ok(None);
     }
@@ -251,7 +175,7 @@ fn control_exposure(cli: &Cli) -> Result<Option<transport::exposure::Exposure>> 
 }
 
 /// `--rate` and `--position-rate` within what a viewer can be sent.
-fn check_rates(cli: &Cli) -> Result<()> {
+fn check_rates(cli: &BridgeArgs) -> Result<()> {
     if !(cli.rate.is_finite() && cli.rate > 0.0 && cli.rate <= 100_000.0) {
         bail!("--rate {}: a rate lies in (0, 100000] Hz", cli.rate);
     }
@@ -266,7 +190,7 @@ fn check_rates(cli: &Cli) -> Result<()> {
 
 /// The navigation workflow of the calibrated robot, in `--brp-dialect`.
 fn workflow(
-    cli: &Cli,
+    cli: &BridgeArgs,
     calibration: &Calibration,
     robot_config: &RobotConfig,
     exit_angle: ExitAngle,
@@ -302,7 +226,7 @@ fn workflow(
 
 /// TLS for the control port (and the viewers' with --tls-viewers), from
 /// the files given and `[security]`'s operators.
-fn tls_of(cli: &Cli, robot_config: &RobotConfig) -> Result<Option<transport::tls::Tls>> {
+fn tls_of(cli: &BridgeArgs, robot_config: &RobotConfig) -> Result<Option<transport::tls::Tls>> {
     let Some(files) = transport::tls::TlsFiles::given(
         cli.tls_cert.as_ref(),
         cli.tls_key.as_ref(),
@@ -323,7 +247,7 @@ fn tls_of(cli: &Cli, robot_config: &RobotConfig) -> Result<Option<transport::tls
 /// An OpenIGTLink server on `--bind`:`port`, said where (as `what`), its
 /// port written to `port_file`, TLS with `tls`.
 fn listen(
-    cli: &Cli,
+    cli: &BridgeArgs,
     (port, kind, deadlines): (u16, server::Port, server::Deadlines),
     (port_file, tls): (Option<&std::path::Path>, Option<transport::tls::Tls>),
     what: &str,

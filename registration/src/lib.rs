@@ -36,6 +36,7 @@
 //! show what it is worth.
 #![deny(missing_docs)]
 
+pub mod args;
 mod calibrate;
 mod compare;
 pub mod fit;

@@ -7,20 +7,19 @@ use anyhow::{Context, Result};
 use formats::calibration::Calibration;
 use formats::feed::read_feed_file;
 use registration::Registrar;
+use registration::args::RunArgs;
 use registration::service;
 use robot_model::RobotConfig;
 use shared_types::stats::SampleCounts;
 use shared_types::wire::{MarkerSample, PoseEstimate, PoseStatus};
 use transport::services::{IoxLink, ProcessArgs};
 
+/// `registration run`'s command line: the run's flags (typed in the
+/// library, for the launcher) and the flags every process shares.
 #[derive(clap::Args)]
-pub struct RunArgs {
-    /// Calibration JSON (from `registration calibrate`).
-    #[arg(long)]
-    calibration: PathBuf,
-    /// Robot configuration (TOML): the [registration] gates and the stale timeout.
-    #[arg(long)]
-    config: Option<PathBuf>,
+pub struct RunCommand {
+    #[command(flatten)]
+    run: RunArgs,
     #[command(flatten)]
     process: ProcessArgs,
 }
@@ -42,7 +41,8 @@ pub struct ProcessFileArgs {
 }
 
 /// `registration run`: node → services → ports → the loop.
-pub fn run(args: &RunArgs) -> Result<()> {
+pub fn run(command: &RunCommand) -> Result<()> {
+    let RunCommand { run: args, process } = command;
     let calibration = Calibration::read_file(&args.calibration)?;
     let config = RobotConfig::read_file(args.config.as_deref())?;
     let mut registrar = Registrar::new(&calibration, config.registration);
@@ -53,12 +53,12 @@ pub fn run(args: &RunArgs) -> Result<()> {
     };
 
     // Pinned and prioritised before any thread starts, so threads inherit it.
-    let placed = args.process.place()?;
-    let services = args.process.services();
+    let placed = process.place()?;
+    let services = process.services();
     // Dropped after the node: the last process of a run removes what
     // iceoryx2 leaves of its prefix.
     let _cleanup = transport::services::RemoveOnDrop(services.clone());
-    let mut link = IoxLink::new(&services, "registration", args.process.wait)?;
+    let mut link = IoxLink::new(&services, "registration", process.wait)?;
     let mut markers = link.source::<MarkerSample>(&services.markers())?;
     let mut poses = link.sink::<PoseEstimate>(&services.poses())?;
     let (_node, mut wake) = link.into_waker();
@@ -72,7 +72,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         &mut |n| eprintln!("registration: {n}"),
     )?;
     stats.placement = Some(placed);
-    args.process.write_stats(&stats)?;
+    process.write_stats(&stats)?;
     Ok(())
 }
 

@@ -38,7 +38,7 @@ enum Command {
         json: bool,
     },
     /// The pose service: marker samples in, pose estimates out, per sample.
-    Run(live::RunArgs),
+    Run(live::RunCommand),
     /// The pose service's work on a feed file, offline, through the same code:
     /// CSV `seq,t_ns,status,translation_mm,rotation_deg,fre_mm,base_offset_mm`.
     Process(live::ProcessFileArgs),

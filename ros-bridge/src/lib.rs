@@ -20,6 +20,7 @@
 //! A process crate: it stands on the ground floor (shared-types,
 //! robot-model), on no other process crate.
 
+pub mod args;
 pub mod bag;
 pub mod control;
 pub mod frames;

@@ -9,13 +9,13 @@ mod record;
 
 use shared_types::process::Process;
 use std::net::{IpAddr, Ipv4Addr};
-use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use formats::calibration::Calibration;
 use robot_model::{ExitAngle, Joints, RobotConfig};
+use ros_bridge::args::BridgeArgs;
 use ros_bridge::control::RosControl;
 use ros_bridge::frames::{RosClock, name};
 use ros_bridge::robot::DriverLink;
@@ -44,46 +44,8 @@ const CLOCK_DRIFT_NS: i64 = 1_000_000;
     about = "needle-bridge on ROS 2 over DDS: /joint_states, /tf, /tf_static, /robot_description, /end_effector_pose, /needle_bridge/targets and /diagnostics; with --control, /desired_position and /desired_command"
 )]
 struct Cli {
-    /// Calibration JSON (from `registration calibrate`): the robot base and
-    /// exit angle. Without it (a robot being calibrated, with --robot) the
-    /// robot base is taken as the scanner's frame and the exit angle as
-    /// the configuration's, and the bridge says so.
-    #[arg(long, required_unless_present = "robot")]
-    calibration: Option<PathBuf>,
-    /// Robot configuration (TOML): the limits, [zframe], [needle], the stale timeout.
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Most /joint_states per second (the encoders read at up to 1 kHz).
-    #[arg(long, default_value_t = 100.0)]
-    joint_rate: f64,
-    /// Take targets (/desired_position) and commands (/desired_command:
-    /// HOME, RETRACT, ABORT, STOP) from the ROS graph. Without it the
-    /// bridge only publishes.
-    #[arg(long)]
-    control: bool,
-    /// Drive a real robot through its ros2_control driver, as `[ros2]` in
-    /// --config maps it: the driver's joint states become the loop's
-    /// encoder readings, and the controller's setpoints its position
-    /// command (std_msgs/Float64MultiArray). The bridge then publishes no
-    /// /joint_states of its own.
-    #[arg(long)]
-    robot: bool,
-    /// Let DDS use every network interface. Without it DDS stays on the
-    /// loopback interface: control over DDS reaches whatever shares the
-    /// domain, so the network must be asked for.
-    #[arg(long)]
-    network: bool,
-    /// The DDS domain [default: $ROS_DOMAIN_ID, else 0].
-    #[arg(long)]
-    domain_id: Option<u16>,
-    /// Also write every message published, and each marker sample as
-    /// geometry_msgs/PoseArray on /needle_bridge/markers, to this ROS 2
-    /// bag (MCAP; replaced if it exists).
-    #[arg(long, value_name = "FILE.mcap")]
-    bag: Option<PathBuf>,
-    /// Write this file once every topic is offered (for launchers and tests).
-    #[arg(long, value_name = "FILE")]
-    ready_file: Option<PathBuf>,
+    #[command(flatten)]
+    bridge: BridgeArgs,
     #[command(flatten)]
     process: ProcessArgs,
 }
@@ -103,7 +65,7 @@ fn main() -> std::process::ExitCode {
 }
 
 /// `--domain-id`, else `ROS_DOMAIN_ID`, else 0; ROS 2 allows 0–232.
-fn domain_id(cli: &Cli) -> Result<u16> {
+fn domain_id(cli: &BridgeArgs) -> Result<u16> {
     let id = match cli.domain_id {
         Some(id) => id,
         None => match std::env::var("ROS_DOMAIN_ID") {
@@ -127,7 +89,7 @@ struct Robot {
     robot: robot_model::Robot,
 }
 
-fn robot(cli: &Cli) -> Result<Robot> {
+fn robot(cli: &BridgeArgs) -> Result<Robot> {
     let config = RobotConfig::read_file(cli.config.as_deref())?;
     let (scanner_from_robot, exit_angle) = match &cli.calibration {
         Some(path) => {
@@ -171,7 +133,12 @@ fn kept_time(clock: RosClock) -> RosClock {
     }
 }
 
-fn run(cli: &Cli) -> Result<()> {
+fn run(
+    Cli {
+        bridge: cli,
+        process,
+    }: &Cli,
+) -> Result<()> {
     transport::exposure::ros_control(cli.network, cli.control, ("--network", "--control"))?;
     if !(cli.joint_rate.is_finite() && cli.joint_rate > 0.0 && cli.joint_rate <= 1000.0) {
         bail!(
@@ -187,10 +154,10 @@ fn run(cli: &Cli) -> Result<()> {
     let view = view(cli, &robot, clock);
     let control = cli.control.then(|| control(&robot));
 
-    let placed = cli.process.place()?;
-    let services = cli.process.services();
+    let placed = process.place()?;
+    let services = process.services();
     let _cleanup = transport::services::RemoveOnDrop(services.clone());
-    let mut link = IoxLink::new(&services, "ros-bridge", cli.process.wait)?.off_the_control_path();
+    let mut link = IoxLink::new(&services, "ros-bridge", process.wait)?.off_the_control_path();
     let mut ports = Ports::open(&mut link, &services, cli.control)?;
     let mut recorder = record::Recorder::open(cli.bag.as_deref())?;
     let markers = if recorder.recording() {
@@ -205,7 +172,7 @@ fn run(cli: &Cli) -> Result<()> {
         Some(driver) => Some(drives::DriveLoop::spawn(
             drives::DrivesStart {
                 services: services.clone(),
-                wait: cli.process.wait,
+                wait: process.wait,
                 driver,
                 link: DriverLink::new(robot.config.ros2.clone()),
                 host: drive_host::HostConfig::from(&robot.config.faults),
@@ -247,12 +214,12 @@ fn run(cli: &Cli) -> Result<()> {
     relay.record_driver_traffic();
     let mut stats = relay.finish(drives.as_ref());
     stats.placement = Some(placed);
-    cli.process.write_stats(&stats)?;
+    process.write_stats(&stats)?;
     Ok(())
 }
 
 /// What the bridge shows, at `--joint-rate`, stale by the robot's bounds.
-fn view(cli: &Cli, robot: &Robot, clock: RosClock) -> RosView {
+fn view(cli: &BridgeArgs, robot: &Robot, clock: RosClock) -> RosView {
     RosView::new(
         ViewConfig {
             joint_interval_ns: (1e9 / cli.joint_rate).round() as u64,
@@ -268,7 +235,7 @@ fn view(cli: &Cli, robot: &Robot, clock: RosClock) -> RosView {
 
 /// The bridge on the ROS graph, its latched topics published.
 fn graph(
-    cli: &Cli,
+    cli: &BridgeArgs,
     domain: u16,
     robot: &Robot,
     clock: RosClock,

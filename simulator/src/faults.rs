@@ -91,6 +91,13 @@ impl std::str::FromStr for FaultSpec {
     }
 }
 
+/// Written as the command line spells it (the launcher's `--fault`).
+impl serde::Serialize for FaultSpec {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        serializer.collect_str(self)
+    }
+}
+
 impl std::fmt::Display for FaultSpec {
     /// As the command line spells it: `KIND[:JOINT][@SECONDS]`.
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {

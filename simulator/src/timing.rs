@@ -105,7 +105,8 @@ impl<T> TrackerTiming<T> {
 }
 
 /// What a tracker stamps its samples with.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum Stamps {
     /// When the markers were seen (a tracker on this host's clock).
     Acquisition,
@@ -132,7 +133,7 @@ pub const MAX_TRACKING_RATE_HZ: f64 = 100_000.0;
 
 /// The simulated scanner's and encoders' flags, as `tracker-feed sim` and
 /// `guidance run` take them (the one passes them on to the other).
-#[derive(Debug, Clone, clap::Args)]
+#[derive(Debug, Clone, clap::Args, serde::Serialize)]
 pub struct ScannerArgs {
     /// Tracking samples per second (an MR scanner tracks at 1–20).
     #[arg(long, default_value_t = 500.0, allow_negative_numbers = true)]
@@ -187,29 +188,6 @@ impl ScannerArgs {
             stops_after_s: self.tracking_stops_after,
             encoder_rate_hz: self.encoder_rate.unwrap_or(default_encoder_rate_hz),
         }
-    }
-
-    /// The same flags as a command line.
-    pub fn to_args(&self) -> Vec<String> {
-        let mut out = vec![
-            "--rate".to_string(),
-            self.rate.to_string(),
-            "--tracking-latency-ms".into(),
-            self.tracking_latency_ms.to_string(),
-            "--tracking-jitter-ms".into(),
-            self.tracking_jitter_ms.to_string(),
-            "--stamps".into(),
-            self.stamps.name().into(),
-            "--stamp-offset-ms".into(),
-            self.stamp_offset_ms.to_string(),
-        ];
-        if let Some(s) = self.tracking_stops_after {
-            out.extend(["--tracking-stops-after".into(), s.to_string()]);
-        }
-        if let Some(hz) = self.encoder_rate {
-            out.extend(["--encoder-rate".into(), hz.to_string()]);
-        }
-        out
     }
 }
 

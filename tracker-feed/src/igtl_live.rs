@@ -8,7 +8,6 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use formats::feed::{FeedSample, RecordedJoints};
-use formats::plus::MarkerSource;
 use igtl::{Decoder, Limits};
 use shared_types::clock::monotonic_ns;
 use shared_types::process_stats::ProcessStats;
@@ -17,46 +16,17 @@ use tracker_feed::igtl_frames::{Frame, FrameAssembler};
 use transport::services::{Outbox, ProcessArgs, terminating};
 
 use crate::live::wait_for_subscribers;
+use tracker_feed::args::IgtlArgs;
 
 /// How long one read blocks before the loop looks at the clock and signals.
 const READ_SLICE: Duration = Duration::from_millis(5);
 
+/// `tracker-feed igtl`'s command line: its own flags (typed in the
+/// library, for the launcher) and the flags every process shares.
 #[derive(clap::Args)]
-pub struct IgtlArgs {
-    /// The server, HOST:PORT (PlusServer listens on 18944 by default).
-    #[arg(long, value_name = "HOST:PORT")]
-    connect: String,
-    /// The tools that are the markers, in order, by device name
-    /// (`StylusToTracker`, or `StylusToTracker@X/Y/Z` for a point in the
-    /// tool's frame, mm); 3 to 16.
-    #[arg(
-        long,
-        value_delimiter = ',',
-        required = true,
-        value_name = "NAME[@X/Y/Z],…"
-    )]
-    markers: Vec<MarkerSource>,
-    /// The tool whose position is the needle tip (a tip coil, or the tip
-    /// found on a confirmation image), `NAME` or `NAME@X/Y/Z`; its
-    /// reports marked not OK are no tip reading.
-    #[arg(long, value_name = "NAME[@X/Y/Z]")]
-    tip: Option<MarkerSource>,
-    /// Longest a frame waits for its last tool before it is published with
-    /// the missing ones as not seen (ms).
-    #[arg(long, default_value_t = 5.0)]
-    frame_wait_ms: f64,
-    /// Longest wait between reconnection attempts (s); the wait doubles from 0.1 s.
-    #[arg(long, default_value_t = 2.0)]
-    reconnect_max_s: f64,
-    /// Largest message body accepted (bytes); larger closes the connection.
-    #[arg(long, default_value_t = 1 << 20)]
-    max_body_bytes: u64,
-    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
-    #[arg(long)]
-    duration: Option<f64>,
-    /// Publish nothing until this many subscribers listen on the markers service.
-    #[arg(long, default_value_t = 0)]
-    wait_for_subscribers: usize,
+pub struct IgtlCommand {
+    #[command(flatten)]
+    igtl: IgtlArgs,
     #[command(flatten)]
     process: ProcessArgs,
 }
@@ -71,9 +41,9 @@ fn resolve(connect: &str) -> Result<SocketAddr> {
 
 use shared_types::figures::{FeedFigures, TrackerConnections as Connections, TrackerLinkFigures};
 
-pub fn run(args: &IgtlArgs) -> Result<()> {
+pub fn run(args: &IgtlCommand) -> Result<()> {
     check(args)?;
-    let address = resolve(&args.connect)?;
+    let address = resolve(&args.igtl.connect)?;
     // Pinned and prioritised before any thread starts, so threads inherit it.
     let _placed = args.process.place()?;
     let services = args.process.services();
@@ -82,13 +52,14 @@ pub fn run(args: &IgtlArgs) -> Result<()> {
     let _cleanup = transport::services::RemoveOnDrop(services.clone());
     let node = std::rc::Rc::new(services.node("tracker-feed")?);
     let markers = Outbox::<MarkerSample>::open(&node, &services.markers())?;
-    wait_for_subscribers(&node, &markers, args.wait_for_subscribers)?;
+    wait_for_subscribers(&node, &markers, args.igtl.wait_for_subscribers)?;
 
     let mut client = Client::new(args, address, markers);
     let started = Instant::now();
     let over = || {
         terminating(&node)
             || args
+                .igtl
                 .duration
                 .is_some_and(|d| started.elapsed().as_secs_f64() >= d)
     };
@@ -117,8 +88,8 @@ pub fn run(args: &IgtlArgs) -> Result<()> {
 }
 
 /// `--markers`, `--frame-wait-ms` and `--reconnect-max-s` within their ranges.
-fn check(args: &IgtlArgs) -> Result<()> {
-    let count = args.markers.len();
+fn check(args: &IgtlCommand) -> Result<()> {
+    let count = args.igtl.markers.len();
     if !(shared_types::MIN_MARKERS..=shared_types::MAX_MARKERS).contains(&count) {
         bail!(
             "--markers: {count} given; a feed has {} to {} markers",
@@ -126,21 +97,21 @@ fn check(args: &IgtlArgs) -> Result<()> {
             shared_types::MAX_MARKERS
         );
     }
-    if let Some(tip) = &args.tip {
-        if args.markers.iter().any(|m| m.name == tip.name) {
+    if let Some(tip) = &args.igtl.tip {
+        if args.igtl.markers.iter().any(|m| m.name == tip.name) {
             bail!("--tip {}: that tool is one of the --markers", tip.name);
         }
     }
-    if !(args.frame_wait_ms.is_finite() && args.frame_wait_ms >= 0.0) {
+    if !(args.igtl.frame_wait_ms.is_finite() && args.igtl.frame_wait_ms >= 0.0) {
         bail!(
             "--frame-wait-ms {}: expected a time ≥ 0",
-            args.frame_wait_ms
+            args.igtl.frame_wait_ms
         );
     }
-    if !(args.reconnect_max_s.is_finite() && args.reconnect_max_s >= 0.1) {
+    if !(args.igtl.reconnect_max_s.is_finite() && args.igtl.reconnect_max_s >= 0.1) {
         bail!(
             "--reconnect-max-s {}: expected at least 0.1 s",
-            args.reconnect_max_s
+            args.igtl.reconnect_max_s
         );
     }
     Ok(())
@@ -164,16 +135,16 @@ struct Client {
 }
 
 impl Client {
-    fn new(args: &IgtlArgs, address: SocketAddr, markers: Outbox<MarkerSample>) -> Self {
+    fn new(args: &IgtlCommand, address: SocketAddr, markers: Outbox<MarkerSample>) -> Self {
         Self {
             address,
             limits: Limits {
-                max_body_bytes: args.max_body_bytes,
+                max_body_bytes: args.igtl.max_body_bytes,
             },
-            frame_wait_ns: (args.frame_wait_ms * 1e6) as u64,
-            reconnect_max: Duration::from_secs_f64(args.reconnect_max_s),
+            frame_wait_ns: (args.igtl.frame_wait_ms * 1e6) as u64,
+            reconnect_max: Duration::from_secs_f64(args.igtl.reconnect_max_s),
             markers,
-            assembler: FrameAssembler::new(args.markers.clone(), args.tip.clone()),
+            assembler: FrameAssembler::new(args.igtl.markers.clone(), args.igtl.tip.clone()),
             connections: Connections::default(),
             stats: ProcessStats::new(Process::TrackerFeed),
             frames: Vec::new(),

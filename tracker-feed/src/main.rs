@@ -44,7 +44,7 @@ enum Command {
     /// Simulate the robot and scanner: publish the encoders' joint states and
     /// the scanner's marker samples (at its rate, its latency late) and move
     /// as the setpoints say, with the plant's errors.
-    Sim(sim::SimArgs),
+    Sim(sim::SimCommand),
     /// Publish the samples of a feed file.
     Replay(live::ReplayArgs),
     /// Write the marker samples on the markers service to a feed file.
@@ -52,7 +52,7 @@ enum Command {
     /// Take markers from an OpenIGTLink tracker server (PlusServer or alike):
     /// connect as a client and turn the named tools' TRANSFORM or POSITION
     /// messages into marker samples; reconnect when the server goes away.
-    Igtl(igtl_live::IgtlArgs),
+    Igtl(igtl_live::IgtlCommand),
 }
 
 #[derive(clap::Args)]

@@ -5,7 +5,6 @@
 //! another applies setpoints the moment they arrive.
 
 use shared_types::process::Process;
-use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -21,38 +20,24 @@ use shared_types::figures::{FeedFigures, FinalJoints, HoldMotion, PlantFigures, 
 use shared_types::process_stats::ProcessStats;
 use shared_types::stats::{Latency, hop};
 use shared_types::wire::{JointSetpoint, JointState, MarkerSample, SetpointStatus};
-use simulator::faults::{FaultSpec, Struck};
+use simulator::faults::Struck;
 use simulator::plant::Simulation;
 use simulator::score::Scorecard;
 use simulator::synthetic::SyntheticRobot;
-use simulator::timing::{ScannerArgs, Stamps, TrackerSchedule, TrackerTiming};
+use simulator::timing::{Stamps, TrackerSchedule, TrackerTiming};
 use tracker_feed::service::pace_until;
 use transport::link::{Source, Wait, Waker};
 use transport::services::{IoxLink, Outbox, ProcessArgs, WaitMode, stop_requested};
 
 use crate::live::wait_for_subscribers;
+use tracker_feed::args::SimArgs;
 
+/// `tracker-feed sim`'s command line: its own flags (typed in the
+/// library, for the launcher) and the flags every process shares.
 #[derive(clap::Args)]
-pub struct SimArgs {
+pub struct SimCommand {
     #[command(flatten)]
-    scanner: ScannerArgs,
-    /// Robot configuration (TOML): the [plant] section sets the simulated errors.
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
-    #[arg(long)]
-    duration: Option<f64>,
-    /// Publish nothing until this many subscribers listen on the markers service.
-    #[arg(long, default_value_t = 0)]
-    wait_for_subscribers: usize,
-    /// A drive fault to inject, KIND[:JOINT][@SECONDS] (repeatable): KIND one
-    /// of not-ready, stall, encoder-freeze, encoder-loss, encoder-jump,
-    /// limit; JOINT translation, rotation or insertion (every joint when
-    /// none); with a time, armed then and struck at the first moment from
-    /// then that its joint moves (from the start without one); with +LASTS,
-    /// over that many seconds after it struck (for good without).
-    #[arg(long = "fault", value_name = "KIND[:JOINT][@SECONDS[+LASTS]]")]
-    faults: Vec<FaultSpec>,
+    sim: SimArgs,
     #[command(flatten)]
     process: ProcessArgs,
 }
@@ -339,9 +324,10 @@ impl HoldWatch {
 
 /// `tracker-feed sim`: the plant made, the services opened, the setpoint
 /// thread started, the clock run until the end, and the stats written.
-pub fn sim(args: &SimArgs) -> Result<()> {
-    let config = RobotConfig::read_file(args.config.as_deref())?;
+pub fn sim(args: &SimCommand) -> Result<()> {
+    let config = RobotConfig::read_file(args.sim.config.as_deref())?;
     let plan = args
+        .sim
         .scanner
         .flags(config.plant.encoder_rate_hz)
         .schedule(MAX_ENCODER_RATE_HZ)?;
@@ -352,7 +338,7 @@ pub fn sim(args: &SimArgs) -> Result<()> {
         plant.markers,
         ExitAngle::from_degrees(config.exit_angle_deg)?,
     );
-    let mut sim = Simulation::with_faults(robot, plant, &args.faults);
+    let mut sim = Simulation::with_faults(robot, plant, &args.sim.faults);
     if let Some(needle) = config.needle.clone() {
         sim = sim.with_needle(needle, plant.seed.wrapping_add(TISSUE_SEED_OFFSET));
     }
@@ -402,7 +388,7 @@ pub fn sim(args: &SimArgs) -> Result<()> {
             _ => Err(anyhow::anyhow!("setpoint thread ended before it listened")),
         };
     }
-    wait_for_subscribers(&node, &ports.markers, args.wait_for_subscribers)?;
+    wait_for_subscribers(&node, &ports.markers, args.sim.wait_for_subscribers)?;
 
     let mut clock = PlantClock::start(args, &config, &plan, &shared)?;
     shared_types::clock::precise_sleeps();
@@ -497,7 +483,7 @@ struct PlantClock {
 impl PlantClock {
     /// The clock from now, with the plant's time set to it.
     fn start(
-        args: &SimArgs,
+        args: &SimCommand,
         config: &RobotConfig,
         plan: &TrackerSchedule,
         shared: &Mutex<Shared>,
@@ -513,7 +499,7 @@ impl PlantClock {
             lateness: Latency::default(),
             card: Scorecard::new(config.servo.on_target_mm),
             holds: HoldWatch::default(),
-            end: args.duration.map(|d| start + (d * 1e9) as u64),
+            end: args.sim.duration.map(|d| start + (d * 1e9) as u64),
             timing: TrackerTiming::new(
                 start,
                 plan.tracking_period_ns,
@@ -531,7 +517,7 @@ impl PlantClock {
     /// Ticks until the duration ends or a stop is asked for.
     fn run(
         &mut self,
-        args: &SimArgs,
+        args: &SimCommand,
         plan: &TrackerSchedule,
         shared: &Mutex<Shared>,
         ports: &mut PlantPorts,
@@ -575,7 +561,7 @@ impl PlantClock {
     /// latency has passed, stamped as `--stamps` says.
     fn markers_due(
         &mut self,
-        args: &SimArgs,
+        args: &SimCommand,
         plan: &TrackerSchedule,
         s: &mut Shared,
         markers: &mut Outbox<MarkerSample>,
@@ -595,7 +581,7 @@ impl PlantClock {
             let mut wire = sample.to_wire(0)?;
             wire.set_image_target(image);
             let published = monotonic_ns();
-            let stamp = match args.scanner.stamps {
+            let stamp = match args.sim.scanner.stamps {
                 Stamps::Acquisition => sample.t_ns,
                 Stamps::Arrival => published,
             };
@@ -643,7 +629,7 @@ impl PlantClock {
     /// The feed's stats: both threads' hops and CPU, the plant's truth.
     fn into_stats(
         self,
-        args: &SimArgs,
+        args: &SimCommand,
         s: &Shared,
         side: SetpointSide,
         placed: transport::placement::Applied,
@@ -668,10 +654,10 @@ impl PlantClock {
                 cpu_plant_ns: cpu_ns - publishing_ns,
                 truth: self.card.truth(),
                 tracking: TrackingFigures {
-                    rate_hz: args.scanner.rate,
-                    latency_ms: args.scanner.tracking_latency_ms,
-                    jitter_ms: args.scanner.tracking_jitter_ms,
-                    stamps: args.scanner.stamps.name().to_string(),
+                    rate_hz: args.sim.scanner.rate,
+                    latency_ms: args.sim.scanner.tracking_latency_ms,
+                    jitter_ms: args.sim.scanner.tracking_jitter_ms,
+                    stamps: args.sim.scanner.stamps.name().to_string(),
                     in_flight_at_end: self.timing.in_flight(),
                 },
                 holds: self.holds.motion,

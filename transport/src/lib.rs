@@ -5,7 +5,9 @@
 //! and the waits: block, spin, adaptive); [`services`] is its iceoryx2 side
 //! (the run's services under its prefix, their settings, and removing them);
 //! [`placement`] puts a process on its CPU and priority; [`supervised`] ties a
-//! process's life to the launcher's, so nothing outlives a run. [`error`] is
+//! process's life to the launcher's, so nothing outlives a run, and
+//! [`command_line`] writes a child's command line from its own flags' type.
+//! [`error`] is
 //! the iceoryx2 failure the seam carries. [`alarm`] ends a blocking wait at
 //! a deadline (the adaptive wait's sleep on a doorbell): the one module of
 //! the project with unsafe code, for the C library's POSIX timers.
@@ -16,6 +18,7 @@
 #![deny(missing_docs)]
 
 pub mod alarm;
+pub mod command_line;
 pub mod error;
 pub mod exposure;
 pub mod link;

@@ -28,7 +28,8 @@ use crate::error::TransportError;
 use shared_types::clock::{monotonic_ns, precise_sleeps};
 
 /// How a consumer waits for input.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum WaitMode {
     /// Sleep on the transport's event until a sample is announced.
     Block,

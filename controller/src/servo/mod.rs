@@ -70,7 +70,8 @@ pub struct TargetSpec {
 
 /// Whether the robot's drives report readings, as the one who starts the
 /// controller knows it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum Encoders {
     /// Told by the stream: a joint-state stream with no publisher before
     /// any reading is a robot without encoders (a replay by hand).
@@ -86,7 +87,8 @@ pub enum Encoders {
 }
 
 /// How the controller closes the loop.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum ServoMode {
     /// Encoders inside, tracking outside (tracking alone for a target when no
     /// encoder has reported).

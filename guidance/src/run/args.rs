@@ -244,24 +244,6 @@ pub(super) fn check_tls_files(args: &RunArgs, config: &RobotConfig) -> Result<()
     Ok(())
 }
 
-/// The bridge's TLS flags, from `--igtl-tls-*`.
-pub(super) fn bridge_tls_args(args: &RunArgs) -> Vec<String> {
-    let mut tls = Vec::new();
-    for (flag, file) in [
-        ("--tls-cert", &args.igtl_tls_cert),
-        ("--tls-key", &args.igtl_tls_key),
-        ("--tls-client-ca", &args.igtl_tls_client_ca),
-    ] {
-        if let Some(file) = file {
-            tls.extend([flag.into(), file.display().to_string()]);
-        }
-    }
-    if args.igtl_tls_viewers {
-        tls.push("--tls-viewers".into());
-    }
-    tls
-}
-
 impl RunArgs {
     /// The robot the run drives.
     pub(super) fn backend(&self) -> Backend<'_> {

@@ -18,17 +18,19 @@ pub(super) fn children_stats(children: &Supervisor) -> Vec<ProcessStats> {
         .collect()
 }
 
-/// The flags the children share: the calibration, the configuration and
-/// the targets (the built-in ones written to the run's directory when none
-/// are given and the run does not serve the navigation).
+/// The children's own flags, typed as each child defines them (its
+/// library's `args`), and what the launcher starts them from: the
+/// calibration, the configuration, and the targets (the built-in ones
+/// written to the run's directory when none are given and the run does
+/// not serve the navigation).
 pub(super) struct ChildFlags {
-    /// The run's directory (where the bridge writes its port).
+    /// The run's directory (where the bridges write their ports and readiness).
     pub(super) run_dir: PathBuf,
-    pub(super) calibration: String,
-    pub(super) config: Vec<String>,
-    pub(super) targets: Vec<String>,
-    /// The controller's servo, tracking delay and transmissions.
-    pub(super) servo: Vec<String>,
+    pub(super) calibration: PathBuf,
+    pub(super) config: Option<PathBuf>,
+    /// `controller run`'s flags (a restarted controller's, with the targets
+    /// it has done skipped).
+    pub(super) controller: controller::args::RunArgs,
     /// The robot configuration, read.
     pub(super) robot_config: RobotConfig,
 }
@@ -41,7 +43,6 @@ impl ChildFlags {
         tracking_delay_ms: f64,
         transmissions: &Transmissions,
     ) -> Result<Self> {
-        let path = |p: &Path| p.display().to_string();
         let targets = match &args.targets {
             Some(t) => Some((t.clone(), args.target_frame)),
             None if args.serving() => None,
@@ -53,55 +54,42 @@ impl ChildFlags {
             }
         };
         let robot_config = RobotConfig::read_file(args.config.as_deref())?;
+        let controller = controller::args::RunArgs {
+            calibration: calibrated.calibration.clone(),
+            target_frame: targets
+                .as_ref()
+                .map_or(TargetFrame::Scanner, |(_, frame)| *frame),
+            targets: targets.map(|(t, _)| t),
+            config: args.config.clone(),
+            servo: args.servo_mode(),
+            open_loop: false,
+            tracking_delay_ms,
+            transmissions: transmissions.file.clone(),
+            skip_targets: 0,
+            needle_strategy: args.needle_strategy,
+            no_start_up_test: args.no_start_up_test,
+            encoders: if args.backend().encoders_read(&robot_config) {
+                controller::servo::Encoders::Expected
+            } else {
+                controller::servo::Encoders::Auto
+            },
+        };
         Ok(Self {
             run_dir: dir.to_path_buf(),
-            calibration: path(&calibrated.calibration),
-            config: args
-                .config
-                .iter()
-                .flat_map(|c| ["--config".to_string(), path(c)])
-                .collect(),
-            targets: targets
-                .iter()
-                .flat_map(|(t, frame)| {
-                    [
-                        "--targets".to_string(),
-                        path(t),
-                        "--target-frame".into(),
-                        frame.name().into(),
-                    ]
-                })
-                .collect(),
-            servo: [
-                vec![
-                    "--servo".into(),
-                    args.servo_mode().name().into(),
-                    "--tracking-delay-ms".into(),
-                    tracking_delay_ms.to_string(),
-                ],
-                transmissions
-                    .file
-                    .iter()
-                    .flat_map(|f| ["--transmissions".to_string(), path(f)])
-                    .collect(),
-                args.needle_strategy
-                    .iter()
-                    .flat_map(|k| ["--needle-strategy".to_string(), k.name().into()])
-                    .collect(),
-                args.no_start_up_test
-                    .then(|| "--no-start-up-test".to_string())
-                    .into_iter()
-                    .collect(),
-                args.backend()
-                    .encoders_read(&robot_config)
-                    .then(|| ["--encoders".to_string(), "expected".into()])
-                    .into_iter()
-                    .flatten()
-                    .collect(),
-            ]
-            .concat(),
+            calibration: calibrated.calibration.clone(),
+            config: args.config.clone(),
+            controller,
             robot_config,
         })
+    }
+
+    /// The controller's command line, `skip_targets` of its targets done.
+    pub(super) fn controller_line(&self, skip_targets: usize) -> Result<Vec<String>> {
+        let run = controller::args::RunArgs {
+            skip_targets,
+            ..self.controller.clone()
+        };
+        Ok([vec!["run".to_string()], flags_of(&run)?].concat())
     }
 }
 
@@ -118,27 +106,15 @@ pub(super) fn start_children(
     flags: &ChildFlags,
 ) -> Result<()> {
     let interrupted = || terminating(node);
-    let run_with_calibration = || -> Vec<String> {
-        vec![
-            "run".into(),
-            "--calibration".into(),
-            flags.calibration.clone(),
-        ]
+    let registration = registration::args::RunArgs {
+        calibration: flags.calibration.clone(),
+        config: flags.config.clone(),
     };
     children.spawn(
         Process::Registration,
-        [run_with_calibration(), flags.config.clone()].concat(),
+        [vec!["run".to_string()], flags_of(&registration)?].concat(),
     )?;
-    children.spawn(
-        Process::Controller,
-        [
-            run_with_calibration(),
-            flags.targets.clone(),
-            flags.config.clone(),
-            flags.servo.clone(),
-        ]
-        .concat(),
-    )?;
+    children.spawn(Process::Controller, flags.controller_line(0)?)?;
     // The ROS bridge before the OpenIGTLink bridge: it is waited for until
     // its drive loop publishes the joint states, so a navigation (which
     // connects as soon as the port is open) never meets a controller that
@@ -169,7 +145,7 @@ pub(super) fn start_children(
     )?;
     // Registration and the launcher's witness listen before the feed starts.
     args.backend()
-        .start_feed(children, &flags.robot_config, &flags.config, 2)?;
+        .start_feed(children, &flags.robot_config, flags.config.as_deref(), 2)?;
     children.wait_until(
         "wait for the first marker sample",
         START_UP_TIMEOUT,
@@ -192,45 +168,34 @@ pub(super) fn start_bridge(
 ) -> Result<()> {
     let port_file = flags.run_dir.join("igtl-port");
     let _ = std::fs::remove_file(&port_file);
-    let mut bridge_args = vec![
-        "--calibration".to_string(),
-        flags.calibration.clone(),
-        "--port".into(),
-        port.to_string(),
-        "--rate".into(),
-        args.igtl_rate.to_string(),
-        "--port-file".into(),
-        port_file.display().to_string(),
-    ];
-    if args.igtl_every_sample {
-        bridge_args.push("--every-sample".into());
-    }
     let viewer_port_file = flags.run_dir.join("igtl-viewer-port");
     if args.igtl_control {
         let _ = std::fs::remove_file(&viewer_port_file);
-        bridge_args.extend([
-            "--control".into(),
-            "--viewer-port".into(),
-            args.igtl_viewer_port.to_string(),
-            "--viewer-port-file".into(),
-            viewer_port_file.display().to_string(),
-        ]);
     }
-    bridge_args.extend([
-        "--brp-dialect".into(),
-        args.brp_dialect.name().into(),
-        "--bind".into(),
-        args.bind.to_string(),
-    ]);
-    if args.insecure_network {
-        bridge_args.push("--insecure-network".into());
-    }
-    bridge_args.extend(bridge_tls_args(args));
-    if let Some(v) = args.header_version {
-        bridge_args.extend(["--header-version".into(), v.to_string()]);
-    }
-    bridge_args.extend(flags.config.clone());
-    children.spawn(Process::IgtlBridge, bridge_args)?;
+    let defaults: igtl_bridge::args::BridgeArgs =
+        transport::command_line::parsed(&["--calibration=-"])?;
+    let bridge = igtl_bridge::args::BridgeArgs {
+        calibration: flags.calibration.clone(),
+        port,
+        viewer_port: args.igtl_viewer_port,
+        viewer_port_file: args.igtl_control.then(|| viewer_port_file.clone()),
+        bind: args.bind,
+        insecure_network: args.insecure_network,
+        tls_cert: args.igtl_tls_cert.clone(),
+        tls_key: args.igtl_tls_key.clone(),
+        tls_client_ca: args.igtl_tls_client_ca.clone(),
+        tls_viewers: args.igtl_tls_viewers,
+        rate: args.igtl_rate,
+        every_sample: args.igtl_every_sample,
+        header_version: args.header_version,
+        control: args.igtl_control,
+        brp_dialect: args.brp_dialect,
+        config: flags.config.clone(),
+        port_file: Some(port_file.clone()),
+        // What the launcher does not set, the bridge's own defaults.
+        ..defaults
+    };
+    children.spawn(Process::IgtlBridge, flags_of(&bridge)?)?;
     let mut listening = 0;
     children.wait_until(
         &format!("igtl-bridge listening on port {port}"),
@@ -277,27 +242,26 @@ pub(super) fn start_ros_bridge(
     flags: &ChildFlags,
     interrupted: &impl Fn() -> bool,
 ) -> Result<()> {
-    let mut bridge_args = vec![
-        "--calibration".to_string(),
-        flags.calibration.clone(),
-        "--joint-rate".into(),
-        args.ros2_joint_rate.to_string(),
-    ];
-    bridge_args.extend(args.backend().ros_bridge_flags());
-    if args.ros2_control {
-        bridge_args.push("--control".into());
-    }
-    if args.ros2_network {
-        bridge_args.push("--network".into());
-    }
-    if let Some(bag) = &args.bag {
+    let bag = match &args.bag {
         // The bridge's working directory is the launcher's; made absolute
         // so its log names the file wherever it is read.
-        let bag = std::path::absolute(bag).with_context(|| format!("--bag {}", bag.display()))?;
-        bridge_args.extend(["--bag".into(), bag.display().to_string()]);
-    }
-    bridge_args.extend(flags.config.clone());
-    live_robot::start_ros_bridge(children, &flags.run_dir, bridge_args, interrupted)?;
+        Some(bag) => {
+            Some(std::path::absolute(bag).with_context(|| format!("--bag {}", bag.display()))?)
+        }
+        None => None,
+    };
+    let bridge = ros_bridge::args::BridgeArgs {
+        calibration: Some(flags.calibration.clone()),
+        config: flags.config.clone(),
+        joint_rate: args.ros2_joint_rate,
+        control: args.ros2_control,
+        robot: args.backend().drives_behind_ros_bridge(),
+        network: args.ros2_network,
+        domain_id: None,
+        bag,
+        ready_file: None,
+    };
+    live_robot::start_ros_bridge(children, &flags.run_dir, bridge, interrupted)?;
     if args.serving() && args.ros2_control {
         eprintln!(
             "guidance: serving the ROS 2 graph: the robot waits for /desired_position; Ctrl-C ends the run"

@@ -28,6 +28,7 @@ use shared_types::wire::{
     JointSetpoint, JointState, MarkerSample, PoseEstimate, SetpointStatus, TargetEvent,
 };
 use simulator::timing::{ScannerArgs, Stamps};
+use transport::command_line::flags_of;
 use transport::link::Source;
 use transport::placement::{KeepAwake, PIPELINE, PipelineIdle, Placement, WaitChoice};
 use transport::services::{
@@ -199,7 +200,13 @@ fn supervise(
     let cores = guidance::supervisor::available_cores();
     let launcher_placed = place_launcher(args.placement, cores)?;
     let keep_awake = keep_pipeline_awake(args, cores)?;
-    let watched = watch(args, &node, &mut children, &mut witnesses, &mut audit)?;
+    let watched = watch(
+        (args, &flags),
+        &node,
+        &mut children,
+        &mut witnesses,
+        &mut audit,
+    )?;
     let child_reports = stop_children(&mut children, &mut witnesses, &mut audit, &watched)?;
     let kept_awake = keep_awake.map(KeepAwake::finish);
     // Whatever a killed child left in iceoryx2 goes while a node is there to

@@ -81,7 +81,7 @@ pub(super) struct Watched {
 /// child dies past its restarts, or Ctrl-C: a live status line, the
 /// launcher's account, restarts and memory readings.
 pub(super) fn watch(
-    args: &RunArgs,
+    (args, flags): (&RunArgs, &ChildFlags),
     node: &Node<Events>,
     children: &mut Supervisor,
     witnesses: &mut Witnesses,
@@ -100,7 +100,7 @@ pub(super) fn watch(
         if watch.on_death(args, children, audit) {
             break;
         }
-        watch.restart_the_due(args, node, children, audit)?;
+        watch.restart_the_due((args, flags), node, children, audit)?;
         watch.read_memory(args, children);
         if watch.start.elapsed().as_secs_f64() >= args.duration_s() {
             break;
@@ -233,7 +233,7 @@ impl Watch {
     /// the first target it had not finished.
     pub(super) fn restart_the_due(
         &mut self,
-        args: &RunArgs,
+        (args, flags): (&RunArgs, &ChildFlags),
         node: &Node<Events>,
         children: &mut Supervisor,
         audit: &mut Audit,
@@ -244,15 +244,12 @@ impl Watch {
             return Ok(());
         };
         let cleaned = node.try_cleanup_dead_nodes();
-        let extra = if name == Process::Controller {
-            vec![
-                "--skip-targets".to_string(),
-                self.watched.target_events.len().to_string(),
-            ]
-        } else {
-            Vec::new()
+        // A restarted controller resumes after the targets already done.
+        let line = match name {
+            Process::Controller => Some(flags.controller_line(self.watched.target_events.len())?),
+            _ => None,
         };
-        let restarts = children.restart(name, &extra)?;
+        let restarts = children.restart(name, line)?;
         if let Some(m) = self.watched.memory.get_mut(&name) {
             m.restarted();
         }

@@ -26,7 +26,9 @@ fn find_pid(binary: &str, needle: &str) -> Option<i32> {
         let is_binary = args
             .first()
             .is_some_and(|a| Path::new(a).file_name().is_some_and(|f| f == binary));
-        if is_binary && args.iter().any(|a| a == needle) {
+        // The launcher writes its children's flags as `--prefix=PREFIX`.
+        let named = |a: &String| a == needle || a.split_once('=').is_some_and(|(_, v)| v == needle);
+        if is_binary && args.iter().any(named) {
             return Some(pid);
         }
     }

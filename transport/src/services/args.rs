@@ -18,7 +18,7 @@ pub const DEFAULT_PREFIX: &str = "needle-bridge";
 pub const PREFIX_ENV: &str = "NEEDLE_BRIDGE_PREFIX";
 
 /// The flags every process shares.
-#[derive(Debug, Clone, clap::Args)]
+#[derive(Debug, Clone, clap::Args, serde::Serialize)]
 pub struct ProcessArgs {
     /// Service prefix that isolates this run [default: $NEEDLE_BRIDGE_PREFIX, else `needle-bridge`].
     #[arg(long, value_name = "PREFIX")]
