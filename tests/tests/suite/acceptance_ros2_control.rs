@@ -266,6 +266,7 @@ fn calibrate_and_run(
     let calibrating = Calibrating {
         began_s,
         ended_s: wall_s(),
+        steps_s: steps_window(&d.join("calibrate/steps.csv")),
     };
     integration_tests::assert_no_leftovers(&prefix);
 
@@ -289,11 +290,23 @@ fn calibrate_and_run(
 }
 
 /// When `guidance calibrate` ran (wall clock, s): the tracker's latency
-/// it measured is the robot's then, not over the whole run.
+/// it measured is the robot's then, not over the whole run; and when the
+/// steps it measured the delay from arrived, first to last.
 #[derive(Debug, Clone, Copy)]
 struct Calibrating {
     began_s: f64,
     ended_s: f64,
+    steps_s: Option<(f64, f64)>,
+}
+
+/// When the steps' marker samples (the calibration's `steps.csv`, stamped on
+/// arrival by this host's monotonic clock) arrived, first and last, on the
+/// wall clock the robot stamps with; none without a steps recording.
+fn steps_window(steps: &Path) -> Option<(f64, f64)> {
+    let (_, samples) = formats::feed::read_feed_file(steps).ok()?;
+    let wall_s =
+        |t_ns: u64| (t_ns as i64 + shared_types::clock::wall_minus_monotonic_ns()) as f64 * 1e-9;
+    Some((wall_s(samples.first()?.t_ns), wall_s(samples.last()?.t_ns)))
 }
 
 fn wall_s() -> f64 {
@@ -891,27 +904,49 @@ fn check_the_timing(
         gauge[0], gauge[1]
     );
     let delay = timing["delay_ms"].as_f64().unwrap();
-    let sent: Vec<f64> = truth["latency_sent"]
+    // The frames the robot sent (acquired, ms late), and of them those
+    // that arrived while the steps were recorded: the delay is measured
+    // from those, and a busy machine's lateness changes from one phase of
+    // the calibration to the next.
+    let sent: Vec<(f64, f64)> = truth["latency_sent"]
         .as_array()
         .unwrap()
         .iter()
-        .filter(|f| {
-            let acquired_s = f[0].as_f64().unwrap();
-            (calibrating.began_s..=calibrating.ended_s).contains(&acquired_s)
-        })
-        .map(|f| f[1].as_f64().unwrap())
+        .map(|f| (f[0].as_f64().unwrap(), f[1].as_f64().unwrap()))
+        .filter(|(acquired_s, _)| (calibrating.began_s..=calibrating.ended_s).contains(acquired_s))
+        .collect();
+    let (first_s, last_s) = calibrating.steps_s.expect("the calibration's steps.csv");
+    let stepping: Vec<f64> = sent
+        .iter()
+        .filter(|(acquired_s, late_ms)| (first_s..=last_s).contains(&(acquired_s + late_ms * 1e-3)))
+        .map(|(_, late_ms)| *late_ms)
         .collect();
     assert!(
-        !sent.is_empty(),
-        "the tracker sent nothing while calibrating"
+        !stepping.is_empty(),
+        "the tracker sent nothing while the steps were recorded"
     );
-    let latency = sent.iter().sum::<f64>() / sent.len() as f64;
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let median = |v: &[f64]| {
+        let mut v = v.to_vec();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let latency = mean(&stepping);
+    let whole: Vec<f64> = sent.iter().map(|(_, late)| *late).collect();
+    let seen = format!(
+        "the robot's {latency:.1} ms while stepping (median {:.1}, {} frames); {:.1} ms over the whole calibration (median {:.1}, {} frames)",
+        median(&stepping),
+        stepping.len(),
+        mean(&whole),
+        median(&whole),
+        whole.len()
+    );
     assert!(
         (delay - latency).abs() <= 5.0,
-        "delay {delay} ms against the robot's {latency} ms: {timing}"
+        "delay {delay} ms against {seen}: {timing}"
     );
     eprintln!(
-        "timing: delay {delay:.1} ms against the robot's {latency:.1} ms ({} ms before its server's queue)",
+        "timing: delay {delay:.1} ms against {seen} ({} ms before its server's queue)",
         truth["latency_ms"]
     );
     let measured = timing["transmissions"].as_array().unwrap();
