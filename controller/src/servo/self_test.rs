@@ -260,6 +260,18 @@ mod tests {
         assert!(r.controller.results()[0].converged);
     }
 
+    /// Runs `r` until its START_UP `seq` is answered: not ready, naming `joint`.
+    fn answered_not_ready_naming(r: &mut Ideal, seq: u64, joint: usize) {
+        r.run(1500);
+        let news = r.controller.take_drive_news();
+        let answer = news
+            .iter()
+            .find(|n| n.answers == Some(seq))
+            .expect("answered");
+        assert_eq!(answer.state, DriveState::NotReady, "{news:?}");
+        assert_eq!(answer.detected.as_ref().and_then(|d| d.joint), Some(joint));
+    }
+
     #[test]
     fn a_start_up_before_a_whole_reading_waits_for_one_and_then_tests() {
         let mut r = Ideal::new();
@@ -278,14 +290,7 @@ mod tests {
         );
         assert!(r.controller.take_drive_news().is_empty());
         // Whole readings come: it is tested, and the frozen insertion found.
-        r.run(1500);
-        let news = r.controller.take_drive_news();
-        let answer = news
-            .iter()
-            .find(|n| n.answers == Some(7))
-            .expect("answered");
-        assert_eq!(answer.state, DriveState::NotReady, "{news:?}");
-        assert_eq!(answer.detected.as_ref().and_then(|d| d.joint), Some(2));
+        answered_not_ready_naming(&mut r, 7, 2);
     }
 
     /// A START_UP that comes before the drives' publisher: on its own the
@@ -316,14 +321,7 @@ mod tests {
         r.frozen = Some((2, r.motors()[2]));
         assert!(r.controller.start_up(7, 0).is_none(), "not answered yet");
         assert!(r.controller.take_drive_news().is_empty());
-        r.run(1500);
-        let news = r.controller.take_drive_news();
-        let answer = news
-            .iter()
-            .find(|n| n.answers == Some(7))
-            .expect("answered");
-        assert_eq!(answer.state, DriveState::NotReady, "{news:?}");
-        assert_eq!(answer.detected.as_ref().and_then(|d| d.joint), Some(2));
+        answered_not_ready_naming(&mut r, 7, 2);
     }
 
     #[test]
