@@ -157,7 +157,8 @@ impl<K: SocketKind + 'static> Link for SocketLink<K> {
 }
 
 /// A stage of the benchmark.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum Role {
     /// Publishes marker samples at the rate.
     Feed,

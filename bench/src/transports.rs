@@ -40,7 +40,10 @@ const MAX_PENDING_BYTES: usize = SUBSCRIBER_BUFFER * 400;
 const ACCEPT_EVERY_NS: u64 = 100_000_000;
 
 /// Which transport.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, clap::ValueEnum)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, clap::ValueEnum, serde::Serialize,
+)]
+#[serde(rename_all = "kebab-case")]
 pub enum Transport {
     /// iceoryx2 shared memory between processes, as the processes ship:
     /// the semaphore event (a futex in shared memory, one system call per

@@ -28,6 +28,7 @@ use anyhow::{Context, Result, bail};
 use formats::calibration::Calibration;
 use formats::feed::{FeedLayout, FeedSample, RecordedJoints, write_feed_file};
 use formats::joints::{JointRow, write_joints_file};
+use guidance::calibration_step::{command, defaults};
 use guidance::supervisor::{Binaries, Supervisor};
 use rand::SeedableRng;
 use registration::motion::{CalibrationMotion, MotionOptions, WindowRole};
@@ -489,7 +490,7 @@ fn fit(
         round += 1;
         let files = swept.file(delay_ms).write(dir, markers)?;
         let summary =
-            binaries.run_to_end(Process::Registration, &files.calibrate_args(&spatial))?;
+            binaries.run_to_end(Process::Registration, &files.calibrate_args(&spatial)?)?;
         let Some(stepped) = stepped else {
             break (summary, None);
         };
@@ -648,21 +649,18 @@ impl SteppedFiles {
         calibration: &Path,
         config: &Path,
     ) -> Result<DelayEstimate> {
-        let path = |p: &Path| p.display().to_string();
+        let temporal = registration::args::TemporalArgs {
+            feed: self.feed.clone(),
+            joints: self.joints.clone(),
+            calibration: calibration.to_path_buf(),
+            config: Some(config.to_path_buf()),
+            truth: None,
+            json: true,
+            ..defaults(&["--feed=-", "--joints=-", "--calibration=-"])?
+        };
         let out = binaries.run_to_end(
             Process::Registration,
-            &[
-                "temporal-calibrate".into(),
-                "--json".into(),
-                "--feed".into(),
-                path(&self.feed),
-                "--joints".into(),
-                path(&self.joints),
-                "--calibration".into(),
-                path(calibration),
-                "--config".into(),
-                path(config),
-            ],
+            &command("temporal-calibrate", &temporal)?,
         )?;
         let out: registration::outputs::TemporallyCalibrated = serde_json::from_slice(&out)
             .context("registration temporal-calibrate: unexpected output")?;
@@ -673,18 +671,16 @@ impl SteppedFiles {
 impl Files {
     /// `registration calibrate`'s arguments for these files, its
     /// calibration written to `out`.
-    fn calibrate_args(&self, out: &Path) -> Vec<String> {
-        let mut args = vec!["calibrate".to_string()];
-        for s in &self.sweeps {
-            args.extend(["--sweep".into(), s.display().to_string()]);
-        }
-        args.extend([
-            "--needle".into(),
-            self.needle.display().to_string(),
-            "--out".into(),
-            out.display().to_string(),
-        ]);
-        args
+    fn calibrate_args(&self, out: &Path) -> Result<Vec<String>> {
+        let calibrate = registration::args::CalibrateArgs {
+            sweeps: self.sweeps.clone(),
+            needle: self.needle.clone(),
+            out: out.to_path_buf(),
+            truth: None,
+            plain_least_squares: false,
+            json: false,
+        };
+        Ok(command("calibrate", &calibrate)?)
     }
 }
 

@@ -48,6 +48,10 @@ pub enum CalibrationStepError {
     /// A binary failed or could not run.
     #[error(transparent)]
     Step(#[from] SupervisorError),
+    /// A step's flags that its typed command line cannot write, or the
+    /// defaults of a child's flags that do not parse.
+    #[error("a calibration step's flags: {0}")]
+    Flags(String),
     /// A binary's `--json` output is not what it should be.
     #[error("{process}: unexpected output: {detail}")]
     Output {
@@ -56,6 +60,24 @@ pub enum CalibrationStepError {
         /// What was wrong.
         detail: String,
     },
+}
+
+/// `subcommand` and the flags that parse back into `args`, the child's own
+/// flags' type.
+pub fn command<T: clap::Args + serde::Serialize>(
+    subcommand: &str,
+    args: &T,
+) -> Result<Vec<String>, CalibrationStepError> {
+    let flags = transport::command_line::flags_of(args)
+        .map_err(|e| CalibrationStepError::Flags(e.to_string()))?;
+    Ok([vec![subcommand.to_string()], flags].concat())
+}
+
+/// A child's flags as their defaults make them, given those without one.
+pub fn defaults<T: clap::Args + clap::FromArgMatches>(
+    given: &[&str],
+) -> Result<T, CalibrationStepError> {
+    transport::command_line::parsed(given).map_err(|e| CalibrationStepError::Flags(e.to_string()))
 }
 
 /// Runs `process args` to its end and reads the one JSON object it prints,
@@ -81,41 +103,33 @@ pub fn calibrate_simulated_robot(
     dir: &Path,
     config: &RobotConfig,
 ) -> Result<Calibrated, CalibrationStepError> {
-    let path = |p: &Path| p.display().to_string();
     let plant = config.plant;
     let rec = dir.join("calibration-recording");
+    let synth = tracker_feed::args::SynthArgs {
+        out_dir: rec,
+        seed: plant.seed,
+        markers: plant.markers,
+        exit_angle_deg: config.exit_angle_deg,
+        noise_mm: plant.marker_noise_mm,
+        json: true,
+        ..defaults(&["--out-dir=-"])?
+    };
     let files: CalibrationFiles = output_of(
         binaries,
         Process::TrackerFeed,
-        &[
-            "synth-calibration".into(),
-            "--json".into(),
-            "--out-dir".into(),
-            path(&rec),
-            "--seed".into(),
-            plant.seed.to_string(),
-            "--markers".into(),
-            plant.markers.to_string(),
-            "--exit-angle-deg".into(),
-            config.exit_angle_deg.to_string(),
-            "--noise-mm".into(),
-            plant.marker_noise_mm.to_string(),
-        ],
+        &command("synth-calibration", &synth)?,
     )?;
     let sweeps: Vec<PathBuf> = files.sweeps.iter().map(PathBuf::from).collect();
     let calibration = dir.join("calibration.json");
-    let mut args = vec!["calibrate".to_string(), "--json".into()];
-    for s in &sweeps {
-        args.extend(["--sweep".into(), path(s)]);
-    }
-    args.extend([
-        "--needle".into(),
-        files.needle,
-        "--truth".into(),
-        files.truth,
-        "--out".into(),
-        path(&calibration),
-    ]);
+    let calibrate = registration::args::CalibrateArgs {
+        sweeps: sweeps.clone(),
+        needle: files.needle.into(),
+        out: calibration.clone(),
+        truth: Some(files.truth.into()),
+        plain_least_squares: false,
+        json: true,
+    };
+    let args = command("calibrate", &calibrate)?;
     let out: registration::outputs::Calibrated = output_of(binaries, Process::Registration, &args)?;
     Ok(Calibrated {
         calibration,
@@ -203,56 +217,36 @@ pub fn time_simulated_tracker(
     calibration: &Path,
     scanner: &simulator::timing::ScannerArgs,
 ) -> Result<TimedTracker, CalibrationStepError> {
-    let path = |p: &Path| p.display().to_string();
-    let config_args: Vec<String> = config
-        .iter()
-        .flat_map(|c| ["--config".to_string(), path(c)])
-        .collect();
     let rec = dir.join("temporal-recording");
-    let duration_s = temporal_recording_s(scanner.rate);
+    let synth = tracker_feed::args::SynthTemporalArgs {
+        out_dir: rec.clone(),
+        rate: scanner.rate,
+        tracking_latency_ms: scanner.tracking_latency_ms,
+        tracking_jitter_ms: scanner.tracking_jitter_ms,
+        stamps: scanner.stamps,
+        duration: temporal_recording_s(scanner.rate),
+        config: config.map(Path::to_path_buf),
+        json: true,
+        ..defaults(&["--out-dir=-"])?
+    };
     let files: TemporalFiles = output_of(
         binaries,
         Process::TrackerFeed,
-        &[
-            vec![
-                "synth-temporal".to_string(),
-                "--json".into(),
-                "--out-dir".into(),
-                path(&rec),
-                "--rate".into(),
-                scanner.rate.to_string(),
-                "--tracking-latency-ms".into(),
-                scanner.tracking_latency_ms.to_string(),
-                "--tracking-jitter-ms".into(),
-                scanner.tracking_jitter_ms.to_string(),
-                "--stamps".into(),
-                scanner.stamps.name().into(),
-                "--duration".into(),
-                duration_s.to_string(),
-            ],
-            config_args.clone(),
-        ]
-        .concat(),
+        &command("synth-temporal", &synth)?,
     )?;
+    let temporal = registration::args::TemporalArgs {
+        feed: files.feed.into(),
+        joints: files.joints.into(),
+        calibration: calibration.to_path_buf(),
+        config: config.map(Path::to_path_buf),
+        truth: Some(files.truth.into()),
+        json: true,
+        ..defaults(&["--feed=-", "--joints=-", "--calibration=-"])?
+    };
     let out: TemporallyCalibrated = output_of(
         binaries,
         Process::Registration,
-        &[
-            vec![
-                "temporal-calibrate".to_string(),
-                "--json".into(),
-                "--feed".into(),
-                files.feed,
-                "--joints".into(),
-                files.joints,
-                "--truth".into(),
-                files.truth,
-                "--calibration".into(),
-                path(calibration),
-            ],
-            config_args,
-        ]
-        .concat(),
+        &command("temporal-calibrate", &temporal)?,
     )?;
     let file = dir.join("temporal-calibration.json");
     let written = serde_json::to_string(&out).map_err(|e| e.to_string());

@@ -44,29 +44,9 @@ enum Command {
     Process(live::ProcessFileArgs),
     /// How late tracking is against the encoders (the tracker's delay, and
     /// the joints' lag behind their motors), from a recording with motion.
-    TemporalCalibrate(temporal_cli::TemporalArgs),
+    TemporalCalibrate(registration::args::TemporalArgs),
     /// Calibrate the robot from rotation sweeps and needle-tip readings.
-    Calibrate {
-        /// A rotation sweep feed file (with translation_mm); give two or more.
-        #[arg(long = "sweep", value_name = "FILE", required = true)]
-        sweeps: Vec<PathBuf>,
-        /// The needle feed file: tip readings with insertion_mm at the home pose.
-        #[arg(long, value_name = "FILE")]
-        needle: PathBuf,
-        /// Where to write the calibration JSON.
-        #[arg(long, value_name = "FILE")]
-        out: PathBuf,
-        /// A ground-truth calibration (as tracker-feed synth-calibration writes)
-        /// to report the errors against.
-        #[arg(long, value_name = "FILE")]
-        truth: Option<PathBuf>,
-        /// Fit without outlier rejection (to see what the rejection is worth).
-        #[arg(long)]
-        plain_least_squares: bool,
-        /// One JSON object on stdout.
-        #[arg(long)]
-        json: bool,
-    },
+    Calibrate(registration::args::CalibrateArgs),
 }
 
 fn parse_point(text: &str) -> Result<Point3<f64>, String> {
@@ -80,7 +60,8 @@ fn main() -> std::process::ExitCode {
     }
     let cli = Cli::parse();
     let json = match &cli.command {
-        Command::Frame { json, .. } | Command::Calibrate { json, .. } => *json,
+        Command::Frame { json, .. } => *json,
+        Command::Calibrate(args) => args.json,
         Command::TemporalCalibrate(args) => args.json,
         Command::Run(_) | Command::Process(_) => false,
     };
@@ -102,14 +83,14 @@ fn run(command: Command) -> Result<()> {
         Command::Process(args) => live::process_file(&args),
         Command::TemporalCalibrate(args) => temporal_cli::temporal_calibrate(&args),
         Command::Frame { markers, json } => frame(&markers, json),
-        Command::Calibrate {
+        Command::Calibrate(registration::args::CalibrateArgs {
             sweeps,
             needle,
             out,
             truth,
             plain_least_squares,
             json,
-        } => {
+        }) => {
             let options = if plain_least_squares {
                 CalibrationOptions::plain_least_squares()
             } else {

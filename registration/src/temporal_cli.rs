@@ -2,43 +2,16 @@
 //! encoders, from a recording with motion (a feed file and the joint-state
 //! file recorded beside it).
 
-use std::path::PathBuf;
-
 use anyhow::{Context, Result};
 use formats::calibration::Calibration;
 use formats::feed::read_feed_file;
 use formats::joints::read_joints_file;
 use formats::outputs::TemporalTruth;
 use registration::Registrar;
+use registration::args::TemporalArgs;
 use registration::outputs::TemporallyCalibrated;
 use registration::temporal::{DelaySearch, describe_transmission, estimate_delay, tracked_joints};
 use robot_model::RobotConfig;
-
-#[derive(clap::Args)]
-pub struct TemporalArgs {
-    /// The tracking feed file, stamped as the tracker stamps.
-    #[arg(long)]
-    feed: PathBuf,
-    /// The joint-state file recorded beside it (the encoders).
-    #[arg(long)]
-    joints: PathBuf,
-    /// Calibration JSON, to turn the markers into measured joints.
-    #[arg(long)]
-    calibration: PathBuf,
-    /// Robot configuration (TOML), for the gates.
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// The longest delay searched (ms).
-    #[arg(long, value_name = "MS", default_value_t = 1000.0)]
-    max_delay_ms: f64,
-    /// The truth of a simulated recording (`tracker-feed synth-temporal`'s
-    /// truth.json), to report the estimate against.
-    #[arg(long)]
-    truth: Option<PathBuf>,
-    /// One JSON object on stdout.
-    #[arg(long)]
-    pub json: bool,
-}
 
 /// `registration temporal-calibrate`.
 pub fn temporal_calibrate(args: &TemporalArgs) -> Result<()> {

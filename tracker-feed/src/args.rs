@@ -1,12 +1,12 @@
-//! `tracker-feed sim`'s and `tracker-feed igtl`'s own flags, typed where
-//! the launcher can build them (`transport::command_line` writes their
+//! The flags of `tracker-feed sim`, `igtl`, `synth-calibration` and
+//! `synth-temporal`, typed where the launcher can build them (`transport::command_line` writes their
 //! command line); the flags every process shares are the supervisor's.
 
 use std::path::PathBuf;
 
 use formats::plus::MarkerSource;
 use simulator::faults::FaultSpec;
-use simulator::timing::ScannerArgs;
+use simulator::timing::{ScannerArgs, Stamps};
 
 /// What `tracker-feed sim` simulates.
 #[derive(Debug, Clone, clap::Args, serde::Serialize)]
@@ -72,10 +72,115 @@ pub struct IgtlArgs {
     pub wait_for_subscribers: usize,
 }
 
+/// What `tracker-feed synth-calibration` records, and where.
+#[derive(Debug, Clone, clap::Args, serde::Serialize)]
+pub struct SynthArgs {
+    /// Directory to write sweep_K.csv, needle.csv and truth.json into (created if needed).
+    #[arg(long, value_name = "DIR")]
+    pub out_dir: PathBuf,
+    /// Seed of the random robot and noise; the same seed writes the same files.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Marker noise, σ per coordinate (mm).
+    #[arg(long, default_value_t = 0.12)]
+    pub noise_mm: f64,
+    /// Share of marker readings replaced by 8–15 mm spikes.
+    #[arg(long, default_value_t = 0.03)]
+    pub outlier_fraction: f64,
+    /// Share of marker readings missing.
+    #[arg(long, default_value_t = 0.015)]
+    pub dropout_fraction: f64,
+    /// Markers on the end-effector (3–16).
+    #[arg(long, default_value_t = 4)]
+    pub markers: usize,
+    /// Rotation sweeps, spread evenly over translation 0–40 mm.
+    #[arg(long, default_value_t = 3)]
+    pub sweeps: usize,
+    /// Samples per sweep.
+    #[arg(long, default_value_t = 200)]
+    pub samples_per_sweep: usize,
+    /// Arc each sweep turns through, centred on home (degrees).
+    #[arg(long, default_value_t = 360.0)]
+    pub arc_deg: f64,
+    /// Exit angle of the true robot (degrees).
+    #[arg(long, default_value_t = 45.0)]
+    pub exit_angle_deg: f64,
+    /// Tip readings, spread evenly over insertion 30–80 mm.
+    #[arg(long, default_value_t = 8)]
+    pub tip_readings: usize,
+    /// Tip reading noise, σ per coordinate (mm).
+    #[arg(long, default_value_t = 0.2)]
+    pub tip_noise_mm: f64,
+    /// Tip readings displaced 6 mm across the needle.
+    #[arg(long, default_value_t = 1)]
+    pub tip_outliers: usize,
+    /// The true robot's origin in scanner coordinates, X,Y,Z (mm); random without it.
+    #[arg(
+        long,
+        value_name = "X,Y,Z",
+        allow_hyphen_values = true,
+        requires = "robot_rotation_deg"
+    )]
+    pub robot_origin: Option<String>,
+    /// The true robot's orientation as roll,pitch,yaw about scanner x, y, z (degrees).
+    #[arg(
+        long,
+        value_name = "R,P,Y",
+        allow_hyphen_values = true,
+        requires = "robot_origin"
+    )]
+    pub robot_rotation_deg: Option<String>,
+    /// One JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// What `tracker-feed synth-temporal` records, and where.
+#[derive(Debug, Clone, clap::Args, serde::Serialize)]
+pub struct SynthTemporalArgs {
+    /// Directory to write feed.csv, joints.csv and truth.json into (created if needed).
+    #[arg(long)]
+    pub out_dir: PathBuf,
+    /// Tracking samples per second.
+    #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
+    pub rate: f64,
+    /// Each tracking sample arrives this long after it was acquired (ms).
+    #[arg(
+        long,
+        value_name = "MS",
+        default_value_t = 150.0,
+        allow_negative_numbers = true
+    )]
+    pub tracking_latency_ms: f64,
+    /// … give or take up to this much, uniformly (ms).
+    #[arg(
+        long,
+        value_name = "MS",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    pub tracking_jitter_ms: f64,
+    /// What the tracking samples are stamped with.
+    #[arg(long, value_enum, default_value_t = Stamps::Arrival)]
+    pub stamps: Stamps,
+    /// Encoder readings per second [default: the configuration's
+    /// `plant.encoder_rate_hz`].
+    #[arg(long, value_name = "HZ", allow_negative_numbers = true)]
+    pub encoder_rate: Option<f64>,
+    /// Length of the recording (s, simulated).
+    #[arg(long, default_value_t = 40.0)]
+    pub duration: f64,
+    /// Robot configuration (TOML): the [plant] section is the robot recorded.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// One JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use simulator::timing::Stamps;
 
     #[test]
     fn the_feeds_flags_round_trip_through_their_command_line() {
@@ -110,6 +215,37 @@ mod tests {
             max_body_bytes: 4096,
             duration: None,
             wait_for_subscribers: 2,
+        })
+        .unwrap();
+        transport::command_line::round_trip(&SynthArgs {
+            out_dir: "/r/calibration-recording".into(),
+            seed: 7,
+            noise_mm: 0.2,
+            outlier_fraction: 0.0,
+            dropout_fraction: 0.02,
+            markers: 6,
+            sweeps: 4,
+            samples_per_sweep: 100,
+            arc_deg: 90.0,
+            exit_angle_deg: 44.2,
+            tip_readings: 6,
+            tip_noise_mm: 0.1,
+            tip_outliers: 0,
+            robot_origin: Some("-10,5,-200".into()),
+            robot_rotation_deg: Some("1,-2,3".into()),
+            json: true,
+        })
+        .unwrap();
+        transport::command_line::round_trip(&SynthTemporalArgs {
+            out_dir: "/r/temporal-recording".into(),
+            rate: 1.0,
+            tracking_latency_ms: 500.0,
+            tracking_jitter_ms: 10.0,
+            stamps: Stamps::Acquisition,
+            encoder_rate: Some(500.0),
+            duration: 60.0,
+            config: Some("/r/robot.toml".into()),
+            json: true,
         })
         .unwrap();
     }

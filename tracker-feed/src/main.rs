@@ -20,6 +20,7 @@ use robot_model::ExitAngle;
 use simulator::synthetic::{
     CalibrationRecording, CalibrationRecordingSpec, MarkerNoise, SyntheticRobot, record_calibration,
 };
+use tracker_feed::args::SynthArgs;
 
 #[derive(Parser)]
 #[command(
@@ -40,7 +41,7 @@ enum Command {
     /// Write a recording for temporal calibration: the simulated robot
     /// stepping, its encoders (joints.csv) and the scanner's samples
     /// (feed.csv, stamped on arrival by default), and the truth (truth.json).
-    SynthTemporal(synth_temporal::SynthTemporalArgs),
+    SynthTemporal(tracker_feed::args::SynthTemporalArgs),
     /// Simulate the robot and scanner: publish the encoders' joint states and
     /// the scanner's marker samples (at its rate, its latency late) and move
     /// as the setpoints say, with the plant's errors.
@@ -53,68 +54,6 @@ enum Command {
     /// connect as a client and turn the named tools' TRANSFORM or POSITION
     /// messages into marker samples; reconnect when the server goes away.
     Igtl(igtl_live::IgtlCommand),
-}
-
-#[derive(clap::Args)]
-struct SynthArgs {
-    /// Directory to write sweep_K.csv, needle.csv and truth.json into (created if needed).
-    #[arg(long, value_name = "DIR")]
-    out_dir: PathBuf,
-    /// Seed of the random robot and noise; the same seed writes the same files.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
-    /// Marker noise, σ per coordinate (mm).
-    #[arg(long, default_value_t = 0.12)]
-    noise_mm: f64,
-    /// Share of marker readings replaced by 8–15 mm spikes.
-    #[arg(long, default_value_t = 0.03)]
-    outlier_fraction: f64,
-    /// Share of marker readings missing.
-    #[arg(long, default_value_t = 0.015)]
-    dropout_fraction: f64,
-    /// Markers on the end-effector (3–16).
-    #[arg(long, default_value_t = 4)]
-    markers: usize,
-    /// Rotation sweeps, spread evenly over translation 0–40 mm.
-    #[arg(long, default_value_t = 3)]
-    sweeps: usize,
-    /// Samples per sweep.
-    #[arg(long, default_value_t = 200)]
-    samples_per_sweep: usize,
-    /// Arc each sweep turns through, centred on home (degrees).
-    #[arg(long, default_value_t = 360.0)]
-    arc_deg: f64,
-    /// Exit angle of the true robot (degrees).
-    #[arg(long, default_value_t = 45.0)]
-    exit_angle_deg: f64,
-    /// Tip readings, spread evenly over insertion 30–80 mm.
-    #[arg(long, default_value_t = 8)]
-    tip_readings: usize,
-    /// Tip reading noise, σ per coordinate (mm).
-    #[arg(long, default_value_t = 0.2)]
-    tip_noise_mm: f64,
-    /// Tip readings displaced 6 mm across the needle.
-    #[arg(long, default_value_t = 1)]
-    tip_outliers: usize,
-    /// The true robot's origin in scanner coordinates, X,Y,Z (mm); random without it.
-    #[arg(
-        long,
-        value_name = "X,Y,Z",
-        allow_hyphen_values = true,
-        requires = "robot_rotation_deg"
-    )]
-    robot_origin: Option<String>,
-    /// The true robot's orientation as roll,pitch,yaw about scanner x, y, z (degrees).
-    #[arg(
-        long,
-        value_name = "R,P,Y",
-        allow_hyphen_values = true,
-        requires = "robot_origin"
-    )]
-    robot_rotation_deg: Option<String>,
-    /// One JSON object on stdout.
-    #[arg(long)]
-    json: bool,
 }
 
 fn main() -> std::process::ExitCode {

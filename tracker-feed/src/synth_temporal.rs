@@ -2,7 +2,7 @@
 //! simulated robot of the configuration's `[plant]` stepping while its
 //! encoders and a late scanner watch (see `simulator::temporal`).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::{Context, Result};
 use formats::feed::FeedLayout;
@@ -17,48 +17,7 @@ use simulator::temporal::{TemporalPlan, record_steps};
 use simulator::timing::{Stamps, TrackerFlags};
 
 use crate::write_feed;
-
-#[derive(clap::Args)]
-pub struct SynthTemporalArgs {
-    /// Directory to write feed.csv, joints.csv and truth.json into (created if needed).
-    #[arg(long)]
-    out_dir: PathBuf,
-    /// Tracking samples per second.
-    #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
-    rate: f64,
-    /// Each tracking sample arrives this long after it was acquired (ms).
-    #[arg(
-        long,
-        value_name = "MS",
-        default_value_t = 150.0,
-        allow_negative_numbers = true
-    )]
-    tracking_latency_ms: f64,
-    /// … give or take up to this much, uniformly (ms).
-    #[arg(
-        long,
-        value_name = "MS",
-        default_value_t = 0.0,
-        allow_negative_numbers = true
-    )]
-    tracking_jitter_ms: f64,
-    /// What the tracking samples are stamped with.
-    #[arg(long, value_enum, default_value_t = Stamps::Arrival)]
-    stamps: Stamps,
-    /// Encoder readings per second [default: the configuration's
-    /// `plant.encoder_rate_hz`].
-    #[arg(long, value_name = "HZ", allow_negative_numbers = true)]
-    encoder_rate: Option<f64>,
-    /// Length of the recording (s, simulated).
-    #[arg(long, default_value_t = 40.0)]
-    duration: f64,
-    /// Robot configuration (TOML): the [plant] section is the robot recorded.
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// One JSON object on stdout.
-    #[arg(long)]
-    json: bool,
-}
+use tracker_feed::args::SynthTemporalArgs;
 
 /// `tracker-feed synth-temporal`.
 pub fn synth_temporal(args: &SynthTemporalArgs) -> Result<()> {

@@ -131,33 +131,30 @@ impl Driver<'_> {
         let stats = self.out.join(format!("{tag}.{}.stats.json", role.name()));
         let log = self.out.join(format!("{tag}.{}.log", role.name()));
         let exe = std::env::current_exe().context("cannot find the guidance executable")?;
+        let placed = layout.of(role);
+        let stage = StageArgs {
+            role,
+            transport,
+            wait: layout.wait_of(role),
+            prefix: endpoints.services.prefix().to_string(),
+            socket_dir: endpoints.socket_dir.clone(),
+            tcp_port_base: endpoints.tcp_port_base,
+            rate: plan.rate_hz,
+            duration: plan.duration_s,
+            markers: self.args.markers,
+            subscribers: self.extra,
+            cpu: placed.cpu,
+            fifo_priority: placed.fifo_priority,
+            stats: stats.clone(),
+        };
         let mut cmd = Command::new(exe);
         cmd.arg("bench-stage")
-            .args(["--role", role_arg(role)])
-            .args(["--transport", transport.name()])
-            .args(["--wait", wait_name(layout.wait_of(role))])
-            .args(["--prefix", endpoints.services.prefix()])
-            .arg("--socket-dir")
-            .arg(&endpoints.socket_dir)
-            .args(["--tcp-port-base", &endpoints.tcp_port_base.to_string()])
-            .args(["--rate", &plan.rate_hz.to_string()])
-            .args(["--duration", &plan.duration_s.to_string()])
-            .args(["--markers", &self.args.markers.to_string()])
-            .args(["--subscribers", &self.extra.to_string()])
-            .arg("--stats")
-            .arg(&stats)
+            .args(transport::command_line::flags_of(&stage)?)
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(
                 std::fs::File::create(&log).with_context(|| format!("create {}", log.display()))?,
             );
-        let placed = layout.of(role);
-        if let Some(cpu) = placed.cpu {
-            cmd.args(["--cpu", &cpu.to_string()]);
-        }
-        if let Some(priority) = placed.fifo_priority {
-            cmd.args(["--fifo-priority", &priority.to_string()]);
-        }
         let _ = std::fs::remove_file(&stats);
         let child = cmd
             .spawn()

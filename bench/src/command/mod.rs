@@ -26,7 +26,6 @@ mod stage_process;
 
 use driver::*;
 use plan::*;
-use stage_process::role_arg;
 pub use stage_process::{StageArgs, stage_process};
 
 /// Rates the sustained-rate search tries, in order, until one is not held.

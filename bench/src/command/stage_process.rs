@@ -3,7 +3,9 @@
 
 use super::*;
 
-#[derive(clap::Args)]
+/// One stage's flags, as the driver writes them (`transport::command_line`)
+/// and the stage process parses them.
+#[derive(clap::Args, serde::Serialize)]
 pub struct StageArgs {
     #[arg(long, value_enum)]
     pub(super) role: Role,
@@ -84,13 +86,27 @@ pub fn stage_process(args: &StageArgs) -> Result<()> {
         .with_context(|| format!("write {}", args.stats.display()))
 }
 
-pub(super) fn role_arg(role: Role) -> &'static str {
-    match role {
-        Role::Feed => "feed",
-        Role::Registration => "registration",
-        Role::Controller => "controller",
-        Role::Monitor => "monitor",
-        Role::Echo => "echo",
-        Role::RawEcho => "raw-echo",
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stages_flags_round_trip_through_their_command_line() {
+        transport::command_line::round_trip(&StageArgs {
+            role: Role::RawEcho,
+            transport: Transport::Iceoryx2Listener,
+            wait: WaitMode::Adaptive,
+            prefix: "nb-bench".into(),
+            socket_dir: "/tmp/nb-bench".into(),
+            tcp_port_base: 40_000,
+            rate: 1000.0,
+            duration: 2.5,
+            markers: 8,
+            subscribers: 2,
+            cpu: Some(1),
+            fifo_priority: Some(50),
+            stats: "/tmp/nb-bench/echo.stats.json".into(),
+        })
+        .unwrap();
     }
 }
