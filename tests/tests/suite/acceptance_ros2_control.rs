@@ -178,10 +178,8 @@ impl Drop for Robot {
             Ok(Some(status)) => format!("ended: {status}"),
             Err(e) => format!("unknown: {e}"),
         };
-        let log = self.proc.log_text();
-        let tail: Vec<&str> = log.lines().rev().take(40).collect();
-        let tail: Vec<&str> = tail.into_iter().rev().collect();
-        eprintln!("the robot ({state}), its last lines:\n{}", tail.join("\n"));
+        let tail = guidance::supervisor::tail(&self.proc.log_text(), 40);
+        eprintln!("the robot ({state}), its last lines:\n{tail}");
     }
 }
 
@@ -304,8 +302,8 @@ struct Calibrating {
 /// wall clock the robot stamps with; none without a steps recording.
 fn steps_window(steps: &Path) -> Option<(f64, f64)> {
     let (_, samples) = formats::feed::read_feed_file(steps).ok()?;
-    let wall_s =
-        |t_ns: u64| (t_ns as i64 + shared_types::clock::wall_minus_monotonic_ns()) as f64 * 1e-9;
+    let wall_minus_monotonic_ns = shared_types::clock::wall_minus_monotonic_ns();
+    let wall_s = |t_ns: u64| (t_ns as i64 + wall_minus_monotonic_ns) as f64 * 1e-9;
     Some((wall_s(samples.first()?.t_ns), wall_s(samples.last()?.t_ns)))
 }
 
