@@ -76,8 +76,13 @@ class Recorder(pyigtl.OpenIGTLinkClient):
         with self.lock_incoming_messages:
             now = time.time()
             new = list(self.incoming_messages.values())
+            hundreds = len(self.log) // 100
             self.log.extend((now, m) for m in new)
             self.incoming_messages = {}
+        # Every hundredth message said, for a test to wait on a stream's
+        # length rather than on a time.
+        if len(self.log) // 100 > hundreds:
+            say(f"received {len(self.log) // 100 * 100} messages")
         # Each STATUS said at once, for a test to wait for what it asserts.
         for m in new:
             if isinstance(m, StatusMessage):

@@ -4,18 +4,19 @@
 //! bytes, announce a 2⁴⁰-byte body, send a bad CRC, or send a START_UP a
 //! byte a second. A 3D Slicer-like viewer and a navigation (the acceptance
 //! client) come after them and are served; then the strangers are renewed
-//! as fast as the bridge closes them, for 30 s, and the viewer's stream
+//! as fast as the bridge closes them, until each has been closed ten times
+//! and the viewer sent 1500 messages (about 25 s), and the viewer's stream
 //! never pauses.
 
 use std::io::{ErrorKind, Read, Write};
 use std::net::TcpStream;
 use std::path::Path;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use igtl::{Content, Message, Timestamp};
-use integration_tests::{Proc, python_peer, unique_prefix};
+use integration_tests::{Proc, python_peer, unique_prefix, wait_for};
 
 /// What a stranger does once connected.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -95,15 +96,24 @@ fn first_bytes(kind: Stranger, seed: u64) -> Vec<u8> {
 }
 
 /// Connects to `port` as `kind` and lives until the bridge closes the
-/// connection or `stop` is set.
-fn live(kind: Stranger, (port, address): (Port, u16), seed: u64, stop: &AtomicBool) -> Lived {
+/// connection or `stop` is set; counts the try in `tried` once it has
+/// connected or been refused.
+fn live(
+    kind: Stranger,
+    (port, address): (Port, u16),
+    seed: u64,
+    stop: &AtomicBool,
+    tried: &AtomicUsize,
+) -> Lived {
     let connected = Instant::now();
     let lived = |closed: bool| Lived {
         kind,
         port,
         closed_after: closed.then(|| connected.elapsed()),
     };
-    let Ok(mut stream) = TcpStream::connect(("127.0.0.1", address)) else {
+    let stream = TcpStream::connect(("127.0.0.1", address));
+    tried.fetch_add(1, Ordering::Relaxed);
+    let Ok(mut stream) = stream else {
         // Refused at once is closed at once.
         return lived(true);
     };
@@ -149,29 +159,78 @@ fn live(kind: Stranger, (port, address): (Port, u16), seed: u64, stop: &AtomicBo
 }
 
 /// `n` strangers, each kind on both ports in turn; `renew`: each connects
-/// again once closed, until `stop`. Each thread's record of every
-/// connection it made.
-fn flood(
-    (n, ports): (u64, [(Port, u16); 2]),
-    renew: bool,
-    stop: &Arc<AtomicBool>,
-) -> Vec<std::thread::JoinHandle<Vec<Lived>>> {
-    (0..n)
-        .map(|k| {
-            let kind = STRANGERS[k as usize % STRANGERS.len()];
-            let port = ports[(k / STRANGERS.len() as u64) as usize % 2];
-            let stop = stop.clone();
-            std::thread::spawn(move || {
-                let mut lived = Vec::new();
-                loop {
-                    lived.push(live(kind, port, k + 1000 * lived.len() as u64, &stop));
-                    if !renew || stop.load(Ordering::Relaxed) {
-                        return lived;
+/// again once closed, until stopped. The test waits on what they have
+/// lived (connected, closed), not on a time that load can stretch.
+struct Flood {
+    threads: Vec<std::thread::JoinHandle<Vec<Lived>>>,
+    stop: Arc<AtomicBool>,
+    /// Per stranger, its connections tried (refused ones too).
+    tried: Arc<Vec<AtomicUsize>>,
+    /// Per stranger, its connections the bridge closed.
+    closed: Arc<Vec<AtomicUsize>>,
+    kinds: Vec<(Stranger, Port)>,
+}
+
+impl Flood {
+    fn start((n, ports): (u64, [(Port, u16); 2]), renew: bool) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let counters = || Arc::new((0..n).map(|_| AtomicUsize::new(0)).collect::<Vec<_>>());
+        let (tried, closed) = (counters(), counters());
+        let mut kinds = Vec::new();
+        let threads = (0..n)
+            .map(|k| {
+                let kind = STRANGERS[k as usize % STRANGERS.len()];
+                let port = ports[(k / STRANGERS.len() as u64) as usize % 2];
+                kinds.push((kind, port.0));
+                let (stop, tried, closed) = (stop.clone(), tried.clone(), closed.clone());
+                std::thread::spawn(move || {
+                    let mut lived = Vec::new();
+                    loop {
+                        let seed = k + 1000 * lived.len() as u64;
+                        let l = live(kind, port, seed, &stop, &tried[k as usize]);
+                        if l.closed_after.is_some() {
+                            closed[k as usize].fetch_add(1, Ordering::Relaxed);
+                        }
+                        lived.push(l);
+                        if !renew || stop.load(Ordering::Relaxed) {
+                            return lived;
+                        }
                     }
-                }
+                })
             })
-        })
-        .collect()
+            .collect();
+        Self {
+            threads,
+            stop,
+            tried,
+            closed,
+            kinds,
+        }
+    }
+
+    /// Every stranger has tried to connect.
+    fn all_tried(&self) -> bool {
+        self.tried.iter().all(|t| t.load(Ordering::Relaxed) > 0)
+    }
+
+    /// Every stranger that has a deadline has been closed `times` times.
+    fn each_closed(&self, times: usize) -> bool {
+        self.kinds
+            .iter()
+            .zip(self.closed.iter())
+            .all(|(&(kind, port), c)| {
+                deadline(kind, port).is_none() || c.load(Ordering::Relaxed) >= times
+            })
+    }
+
+    /// Stops them: each thread's record of every connection it made.
+    fn stop(self) -> Vec<Lived> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.threads
+            .into_iter()
+            .flat_map(|t| t.join().unwrap())
+            .collect()
+    }
 }
 
 /// The longest a stranger may hold its connection: the deadline of its
@@ -254,12 +313,15 @@ fn a_flood_of_strangers_never_locks_the_navigation_or_its_viewer_out() {
     let ports = [(Port::Control, control), (Port::Viewers, viewers)];
 
     // One stranger of each kind on each port, fewer than a port's slots:
-    // each is closed by its own deadline, and counted under its reason.
-    let stop = Arc::new(AtomicBool::new(false));
-    let one_each = flood((2 * STRANGERS.len() as u64, ports), false, &stop);
-    std::thread::sleep(Duration::from_secs(4));
-    stop.store(true, Ordering::Relaxed);
-    for l in one_each.into_iter().flat_map(|t| t.join().unwrap()) {
+    // each is closed by its own deadline, and counted under its reason. The
+    // listener outlives the others' deadlines.
+    let one_each = Flood::start((2 * STRANGERS.len() as u64, ports), false);
+    wait_for(
+        "one stranger of each kind closed",
+        Duration::from_secs(30),
+        || one_each.each_closed(1),
+    );
+    for l in one_each.stop() {
         match deadline(l.kind, l.port) {
             Some(bound) => {
                 let after = l
@@ -275,10 +337,12 @@ fn a_flood_of_strangers_never_locks_the_navigation_or_its_viewer_out() {
         }
     }
 
-    // 120 strangers, then (a second later) the viewer and the navigation.
-    let stop = Arc::new(AtomicBool::new(false));
-    let first = flood((120, ports), false, &stop);
-    std::thread::sleep(Duration::from_secs(1));
+    // 120 strangers, then (once each has connected) the viewer and the
+    // navigation.
+    let first = Flood::start((120, ports), false);
+    wait_for("120 strangers connected", Duration::from_secs(30), || {
+        first.all_tried()
+    });
     let (received, viewer_stop) = (d.join("viewer.jsonl"), d.join("viewer.stop"));
     let mut viewer = python_peer(
         "slicer_client.py",
@@ -312,9 +376,7 @@ fn a_flood_of_strangers_never_locks_the_navigation_or_its_viewer_out() {
     assert!(answered_s <= 1.0, "START_UP answered in {answered_s} s");
 
     // The first strangers: every one closed within its deadline.
-    stop.store(true, Ordering::Relaxed);
-    let lived: Vec<Lived> = first.into_iter().flat_map(|t| t.join().unwrap()).collect();
-    for l in &lived {
+    for l in &first.stop() {
         if let Some(bound) = deadline(l.kind, l.port) {
             let after = l
                 .closed_after
@@ -323,12 +385,28 @@ fn a_flood_of_strangers_never_locks_the_navigation_or_its_viewer_out() {
         }
     }
 
-    // Renewed as fast as they are closed, for 30 s.
-    let stop = Arc::new(AtomicBool::new(false));
-    let renewed = flood((120, ports), true, &stop);
-    std::thread::sleep(Duration::from_secs(30));
-    stop.store(true, Ordering::Relaxed);
-    let renewals: usize = renewed.into_iter().map(|t| t.join().unwrap().len()).sum();
+    // Renewed as fast as they are closed, until every stranger that has a
+    // deadline has been closed ten times and the viewer has been sent 1500
+    // messages meanwhile (about 25 s here): the stream and the memory are
+    // judged over a flood of messages, not of seconds.
+    let sent_to_viewer = || {
+        let log = viewer.log_text();
+        log.lines()
+            .filter_map(|l| l.strip_prefix("received ")?.strip_suffix(" messages"))
+            .filter_map(|n| n.parse::<usize>().ok())
+            .last()
+            .unwrap_or(0)
+    };
+    let before = sent_to_viewer();
+    let renewed = Flood::start((120, ports), true);
+    let renewing = Instant::now();
+    wait_for(
+        "every stranger closed ten times, and 1500 messages to the viewer",
+        Duration::from_secs(180),
+        || renewed.each_closed(10) && sent_to_viewer() >= before + 1500,
+    );
+    let renewed_s = renewing.elapsed().as_secs_f64();
+    let renewals = renewed.stop().len();
     std::fs::write(&viewer_stop, "").unwrap();
     viewer.wait_ok(Duration::from_secs(30));
     run.interrupt_ok();
@@ -337,7 +415,7 @@ fn a_flood_of_strangers_never_locks_the_navigation_or_its_viewer_out() {
     let (first_s, longest_s) =
         stream_gaps(&received_times(&received), connected_at(&viewer.log_text()));
     eprintln!(
-        "START_UP answered in {answered_s:.3} s; the viewer's first message {first_s:.3} s after it connected, its longest pause {longest_s:.3} s; {renewals} strangers in 30 s"
+        "START_UP answered in {answered_s:.3} s; the viewer's first message {first_s:.3} s after it connected, its longest pause {longest_s:.3} s; {renewals} strangers in {renewed_s:.1} s"
     );
     assert!(
         first_s <= 1.0,
