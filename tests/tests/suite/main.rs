@@ -28,6 +28,7 @@ mod fuzz_corpus;
 mod guidance_run;
 mod igtl_tls;
 mod input_gates;
+mod late_drives;
 mod layout;
 mod mri_rates;
 mod navigation;
