@@ -392,9 +392,9 @@ fn a_flood_of_strangers_never_locks_the_navigation_or_its_viewer_out() {
     let sent_to_viewer = || {
         let log = viewer.log_text();
         log.lines()
+            .rev()
             .filter_map(|l| l.strip_prefix("received ")?.strip_suffix(" messages"))
-            .filter_map(|n| n.parse::<usize>().ok())
-            .last()
+            .find_map(|n| n.parse::<usize>().ok())
             .unwrap_or(0)
     };
     let before = sent_to_viewer();
