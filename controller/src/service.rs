@@ -14,14 +14,13 @@ use std::time::Duration;
 use shared_types::clock::{monotonic_ns, thread_cpu_ns};
 use shared_types::figures::{ControllerFigures, FaultRecord, NavigationRecord, SeqRange};
 use shared_types::process_stats::ProcessStats;
-use shared_types::stats::{
-    Latency, PUBLISHERS_KEPT, SampleCounts, SequenceCheck, SequenceTracker, freshest, hop,
-};
+use shared_types::stats::{Latency, PUBLISHERS_KEPT, SampleCounts, hop};
 use shared_types::wire::{
     DriveEvent, JointSetpoint, JointState, NavigationCommand, NavigationKind, PoseEstimate,
     PoseStatus, SetpointStatus, TargetEvent,
 };
 use transport::link::{LinkError, Sink, Source, Wait, Waker};
+use transport::sequenced::{SequencedInput, Taken};
 use transport::services::SUBSCRIBER_BUFFER;
 
 use crate::needle::NeedleStrategy;
@@ -191,9 +190,9 @@ struct LoopState {
     stats: ProcessStats,
     /// The poses' classes.
     counts: SampleCounts,
-    seq: SequenceTracker,
+    pose_input: SequencedInput,
     encoder_counts: SampleCounts,
-    encoder_seq: SequenceTracker,
+    encoder_input: SequencedInput,
     /// The first and last joint-state seq read from each publisher in turn:
     /// what the feed published before and after them, the controller never
     /// read.
@@ -225,9 +224,9 @@ impl LoopState {
         Self {
             stats: ProcessStats::new(Process::Controller),
             counts: SampleCounts::default(),
-            seq: SequenceTracker::default(),
+            pose_input: SequencedInput::default(),
             encoder_counts: SampleCounts::default(),
-            encoder_seq: SequenceTracker::default(),
+            encoder_input: SequencedInput::default(),
             encoder_seqs: Vec::new(),
             navigation_counts: SampleCounts::default(),
             navigation_log: Vec::new(),
@@ -402,21 +401,17 @@ impl LoopState {
         notice: &mut impl FnMut(Notice),
     ) -> Result<bool, LinkError> {
         let mut took_encoders = false;
-        while let Some(state) = joint_states.try_receive()? {
-            let new_publisher = joint_states.take_new_publishers() > 0;
-            if new_publisher {
-                self.encoder_seq = SequenceTracker::default();
-                if controller.encoders_restarted() {
-                    self.encoder_restarts += 1;
-                    notice(Notice::EncodersRestarted);
-                }
-            }
-            match self.encoder_seq.check(state.seq) {
-                SequenceCheck::NotNewer => {
-                    self.encoder_counts.reject("not_newer");
-                    continue;
-                }
-                SequenceCheck::InOrder { lost } => self.encoder_counts.lost += lost,
+        while let Some(Taken {
+            sample: state,
+            restarted: new_publisher,
+            ..
+        }) = self
+            .encoder_input
+            .next(joint_states, &mut self.encoder_counts)?
+        {
+            if new_publisher && controller.encoders_restarted() {
+                self.encoder_restarts += 1;
+                notice(Notice::EncodersRestarted);
             }
             let full = self.encoder_seqs.len() == PUBLISHERS_KEPT;
             match self.encoder_seqs.last_mut() {
@@ -440,13 +435,8 @@ impl LoopState {
         poses: &mut impl Source<PoseEstimate>,
         notice: &mut impl FnMut(Notice),
     ) -> Result<(), LinkError> {
-        self.drained.clear();
-        while let Some(p) = poses.try_receive()? {
-            self.drained.push(p);
-        }
-        if poses.take_new_publishers() > 0 {
+        if self.pose_input.drain(poses, &mut self.drained)? {
             notice(Notice::NewPublisher);
-            self.seq = SequenceTracker::default();
             self.source_restarts += 1;
         }
         Ok(())
@@ -460,7 +450,7 @@ impl LoopState {
         wake: &mut impl Waker,
         now: u64,
     ) -> Option<PoseEstimate> {
-        let latest = freshest(&self.drained, |p| p.seq, &mut self.seq, &mut self.counts)?;
+        let latest = self.pose_input.freshest(&self.drained, &mut self.counts)?;
         self.cpu_start.get_or_insert_with(thread_cpu_ns);
         wake.observed(0, latest.registered_ns);
         match latest.status() {

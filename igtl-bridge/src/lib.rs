@@ -28,10 +28,11 @@
 use igtl::{Content, Message, Timestamp, status_code};
 use nalgebra::Isometry3;
 use robot_model::{ExitAngle, Joints, needle_frame};
-use shared_types::stats::{SampleCounts, SequenceTracker, freshest};
+use shared_types::stats::SampleCounts;
 use shared_types::wire::{
     DriveEvent, DriveState, JointSetpoint, PoseEstimate, PoseStatus, TargetEvent, TargetOutcome,
 };
+use transport::sequenced::SequencedInput;
 
 /// Device names on the wire (PLUS / 3D Slicer convention: `<From>To<To>`).
 pub mod args;
@@ -167,8 +168,8 @@ pub struct Bridge {
     exit_angle: ExitAngle,
     poses: Slot<PoseEstimate>,
     setpoints: Slot<JointSetpoint>,
-    pose_seq: SequenceTracker,
-    setpoint_seq: SequenceTracker,
+    pose_input: SequencedInput,
+    setpoint_input: SequencedInput,
     /// What became of the poses.
     pub pose_counts: SampleCounts,
     /// What became of the setpoints.
@@ -193,8 +194,8 @@ impl Bridge {
             exit_angle,
             poses: Slot::new(),
             setpoints: Slot::new(),
-            pose_seq: SequenceTracker::default(),
-            setpoint_seq: SequenceTracker::default(),
+            pose_input: SequencedInput::default(),
+            setpoint_input: SequencedInput::default(),
             pose_counts: SampleCounts::default(),
             setpoint_counts: SampleCounts::default(),
             last_usable_ns: None,
@@ -253,12 +254,7 @@ impl Bridge {
         now_ns: u64,
         out: &mut Vec<Outgoing>,
     ) {
-        let Some(latest) = freshest(
-            drained,
-            |p| p.seq,
-            &mut self.pose_seq,
-            &mut self.pose_counts,
-        ) else {
+        let Some(latest) = self.pose_input.freshest(drained, &mut self.pose_counts) else {
             return;
         };
         if latest.status() != Some(PoseStatus::Ok) {
@@ -291,12 +287,10 @@ impl Bridge {
         now_ns: u64,
         out: &mut Vec<Outgoing>,
     ) {
-        let Some(latest) = freshest(
-            drained,
-            |s| s.seq,
-            &mut self.setpoint_seq,
-            &mut self.setpoint_counts,
-        ) else {
+        let Some(latest) = self
+            .setpoint_input
+            .freshest(drained, &mut self.setpoint_counts)
+        else {
             return;
         };
         let target = (latest.target_id, latest.target_scanner_mm);
@@ -315,12 +309,12 @@ impl Bridge {
     /// The poses come from a new publisher (registration restarted): their
     /// sequence starts again.
     pub fn new_pose_stream(&mut self) {
-        self.pose_seq = SequenceTracker::default();
+        self.pose_input.restart();
     }
 
     /// The setpoints come from a new publisher (the controller restarted).
     pub fn new_setpoint_stream(&mut self) {
-        self.setpoint_seq = SequenceTracker::default();
+        self.setpoint_input.restart();
     }
 
     /// Until when no transform could be sent (both slots closed), so the

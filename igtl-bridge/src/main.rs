@@ -23,6 +23,7 @@ use shared_types::process_stats::ProcessStats;
 use shared_types::stats::{Latency, hop};
 use shared_types::wire::{DriveEvent, JointSetpoint, NavigationCommand, PoseEstimate, TargetEvent};
 use transport::link::{Source, Wait, Waker};
+use transport::sequenced::drain;
 use transport::services::{IoxLink, IoxSource, Outbox, ProcessArgs, stop_requested};
 use workflow::{Frames, Workflow};
 
@@ -372,11 +373,7 @@ impl Relay {
             }
             None => self.server.accept(now, || bridge.greeting(now)),
         }
-        self.drained_poses.clear();
-        while let Some(p) = ports.poses.try_receive()? {
-            self.drained_poses.push(p);
-        }
-        if ports.poses.take_new_publishers() > 0 {
+        if drain(&mut ports.poses, &mut self.drained_poses)? {
             self.bridge.new_pose_stream();
         }
         self.bridge
@@ -404,11 +401,7 @@ impl Relay {
                 });
             }
         }
-        self.drained_setpoints.clear();
-        while let Some(s) = ports.setpoints.try_receive()? {
-            self.drained_setpoints.push(s);
-        }
-        if ports.setpoints.take_new_publishers() > 0 {
+        if drain(&mut ports.setpoints, &mut self.drained_setpoints)? {
             self.bridge.new_setpoint_stream();
         }
         self.bridge

@@ -13,11 +13,10 @@ use std::time::Duration;
 use shared_types::clock::{monotonic_ns, thread_cpu_ns};
 use shared_types::process_stats::ProcessStats;
 use shared_types::staleness::Staleness;
-use shared_types::stats::{
-    Latency, RefusalSpell, RefusalWatch, SampleCounts, SequenceTracker, freshest, hop,
-};
+use shared_types::stats::{Latency, RefusalSpell, RefusalWatch, SampleCounts, hop};
 use shared_types::wire::{MarkerSample, PoseEstimate, PoseStatus};
 use transport::link::{LinkError, Sink, Source, Wait, Waker};
+use transport::sequenced::SequencedInput;
 use transport::services::SUBSCRIBER_BUFFER;
 
 use crate::Registrar;
@@ -90,7 +89,7 @@ pub fn run(
 ) -> Result<ProcessStats, LinkError> {
     let mut stats = ProcessStats::new(Process::Registration);
     let mut counts = SampleCounts::default();
-    let mut seq = SequenceTracker::default();
+    let mut input = SequencedInput::default();
     let mut latency = Latency::default();
     let mut drained: Vec<MarkerSample> = Vec::with_capacity(SUBSCRIBER_BUFFER * 4);
     let mut staleness = Staleness::new(
@@ -103,19 +102,14 @@ pub fn run(
     let mut cpu_start: Option<u64> = None;
     loop {
         let outcome = wake.wait(settings.stale)?;
-        drained.clear();
-        while let Some(s) = markers.try_receive()? {
-            drained.push(s);
-        }
-        if markers.take_new_publishers() > 0 {
+        if input.drain(markers, &mut drained)? {
             notice(Notice::NewPublisher);
-            seq = SequenceTracker::default();
             registrar.new_stream();
             staleness.restart();
             source_restarts += 1;
         }
         let now = monotonic_ns();
-        if let Some(sample) = freshest(&drained, |s| s.seq, &mut seq, &mut counts) {
+        if let Some(sample) = input.freshest(&drained, &mut counts) {
             cpu_start.get_or_insert_with(thread_cpu_ns);
             wake.observed(0, sample.published_ns);
             staleness.arrived(now);

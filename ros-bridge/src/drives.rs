@@ -18,7 +18,8 @@ use ros_bridge::msg::{Float64MultiArray, JointState as RosJointState};
 use ros_bridge::robot::{DriverCounts, DriverLink, Ros2ControlDrive};
 use shared_types::clock::monotonic_ns;
 use shared_types::wire::{JointSetpoint, JointState};
-use transport::link::{Sink, Source, Wait, Waker};
+use transport::link::{Sink, Wait, Waker};
+use transport::sequenced::drain;
 use transport::services::{IoxLink, Services, WaitMode, stop_requested};
 
 use crate::dds::Driver;
@@ -110,11 +111,7 @@ pub fn run(
             )?;
             let _ = traffic.send(Traffic::Reading(reading));
         }
-        drained.clear();
-        while let Some(s) = setpoints.try_receive()? {
-            drained.push(s);
-        }
-        if setpoints.take_new_publishers() > 0 {
+        if drain(&mut setpoints, &mut drained)? {
             eprintln!(
                 "ros-bridge: setpoints from a new publisher (controller restarted): its sequence starts again"
             );

@@ -29,6 +29,7 @@ use shared_types::wire::{
     TargetEvent, TargetOutcome,
 };
 use transport::link::{Source, Wait, Waker};
+use transport::sequenced::drain;
 use transport::services::{IoxLink, IoxSource, Outbox, ProcessArgs, stop_requested};
 
 /// Longest wait for the loop's samples before DDS's subscriptions are read.
@@ -425,11 +426,7 @@ impl Relay {
 
     /// The loop's samples into the view (and the control), and out to DDS.
     fn take_loop(&mut self, ports: &mut Ports, arrival: Arrival) -> Result<()> {
-        self.drained_joints.clear();
-        while let Some(j) = ports.joint_states.try_receive()? {
-            self.drained_joints.push(j);
-        }
-        if ports.joint_states.take_new_publishers() > 0 {
+        if drain(&mut ports.joint_states, &mut self.drained_joints)? {
             self.view.new_joint_stream();
         }
         if let Some(out) = self
@@ -447,11 +444,7 @@ impl Relay {
                 .end_effector
                 .publish(out.end_effector, &mut self.recorder)?;
         }
-        self.drained_poses.clear();
-        while let Some(p) = ports.poses.try_receive()? {
-            self.drained_poses.push(p);
-        }
-        if ports.poses.take_new_publishers() > 0 {
+        if drain(&mut ports.poses, &mut self.drained_poses)? {
             self.view.new_pose_stream();
         }
         if let Some((tf, pose)) = self.view.on_poses(&self.drained_poses) {

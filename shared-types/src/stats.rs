@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 
-use crate::wire::PoseStatus;
+use crate::wire::{PoseStatus, Sequenced};
 
 /// Largest latency a histogram holds (ns); larger values are clamped to it.
 pub const MAX_LATENCY_NS: u64 = 60_000_000_000;
@@ -293,15 +293,14 @@ impl SequenceTracker {
 /// acts: the freshest is returned to act on, the ones it overtook count as
 /// superseded, gaps in `seq` as lost, and a `seq` not newer than the last one
 /// seen as rejected (`not_newer`).
-pub fn freshest<T: Copy>(
+pub fn freshest<T: Sequenced>(
     drained: &[T],
-    seq_of: impl Fn(&T) -> u64,
     seq: &mut SequenceTracker,
     counts: &mut SampleCounts,
 ) -> Option<T> {
     let mut latest: Option<T> = None;
     for s in drained {
-        match seq.check(seq_of(s)) {
+        match seq.check(s.seq()) {
             SequenceCheck::NotNewer => counts.reject("not_newer"),
             SequenceCheck::InOrder { lost } => {
                 counts.lost += lost;
@@ -444,18 +443,18 @@ mod tests {
         assert_eq!(t.last(), Some(10));
     }
 
+    impl Sequenced for u64 {
+        fn seq(&self) -> u64 {
+            *self
+        }
+    }
+
     #[test]
     fn freshest_counts_what_it_overtook() {
         let mut seq = SequenceTracker::default();
         let mut counts = SampleCounts::default();
-        assert_eq!(
-            freshest(&[1u64, 2, 3], |s| *s, &mut seq, &mut counts),
-            Some(3)
-        );
-        assert_eq!(
-            freshest(&[6u64, 6, 5], |s| *s, &mut seq, &mut counts),
-            Some(6)
-        );
+        assert_eq!(freshest(&[1u64, 2, 3], &mut seq, &mut counts), Some(3));
+        assert_eq!(freshest(&[6u64, 6, 5], &mut seq, &mut counts), Some(6));
         counts.processed += 2;
         assert_eq!(counts.superseded, 2);
         assert_eq!(counts.lost, 2);

@@ -11,10 +11,11 @@ use formats::plus::{MarkerSource, read_plus_sequence_file};
 use shared_types::clock::monotonic_ns;
 use shared_types::figures::RecorderFigures;
 use shared_types::process_stats::ProcessStats;
-use shared_types::stats::{SampleCounts, SequenceCheck, SequenceTracker};
+use shared_types::stats::SampleCounts;
 use shared_types::wire::{JointState, MarkerSample};
 use tracker_feed::service::publish_paced;
-use transport::link::{Source, Wait, Waker};
+use transport::link::{Wait, Waker};
+use transport::sequenced::{SequencedInput, Taken};
 use transport::services::{IoxLink, Outbox, ProcessArgs, WaitMode, stop_requested, terminating};
 
 /// How long a feed keeps its publisher after its last sample: iceoryx2
@@ -258,11 +259,10 @@ pub fn record(args: &RecordArgs) -> Result<()> {
         file: Some(std::io::BufWriter::new(file)),
         writer: None,
         counts: SampleCounts::default(),
-        seq: SequenceTracker::default(),
-        received: 0,
+        input: SequencedInput::default(),
         joint_states,
         joint_counts: SampleCounts::default(),
-        joint_seq: SequenceTracker::default(),
+        joint_input: SequencedInput::default(),
         last_sample: None,
     };
     let start = monotonic_ns();
@@ -290,15 +290,14 @@ struct Recorder<'a> {
     file: Option<std::io::BufWriter<std::fs::File>>,
     writer: Option<FeedWriter<std::io::BufWriter<std::fs::File>>>,
     counts: SampleCounts,
-    seq: SequenceTracker,
-    received: u64,
+    input: SequencedInput,
     /// With `--joints-out`: the joint states and their file.
     joint_states: Option<(
         transport::services::IoxSource<JointState>,
         JointsWriter<std::io::BufWriter<std::fs::File>>,
     )>,
     joint_counts: SampleCounts,
-    joint_seq: SequenceTracker,
+    joint_input: SequencedInput,
     last_sample: Option<u64>,
 }
 
@@ -311,23 +310,21 @@ impl Recorder<'_> {
         }
     }
 
+    /// Marker samples received: each written or refused with its reason
+    /// (the gaps are counted lost, not received).
+    fn received(&self) -> u64 {
+        self.counts.total() - self.counts.lost
+    }
+
     /// Writes every joint state that arrived, in order.
     fn take_joint_states(&mut self) -> Result<()> {
         let Some((source, writer)) = self.joint_states.as_mut() else {
             return Ok(());
         };
-        while let Some(j) = source.try_receive()? {
+        while let Some(Taken { sample: j, .. }) =
+            self.joint_input.next(source, &mut self.joint_counts)?
+        {
             self.last_sample = Some(monotonic_ns());
-            if source.take_new_publishers() > 0 {
-                self.joint_seq = SequenceTracker::default();
-            }
-            match self.joint_seq.check(j.seq) {
-                SequenceCheck::InOrder { lost } => self.joint_counts.lost += lost,
-                SequenceCheck::NotNewer => {
-                    self.joint_counts.reject("not_newer");
-                    continue;
-                }
-            }
             writer.write(&JointRow::from_wire(&j))?;
             self.joint_counts.processed += 1;
         }
@@ -339,19 +336,8 @@ impl Recorder<'_> {
         &mut self,
         markers: &mut transport::services::IoxSource<MarkerSample>,
     ) -> Result<()> {
-        while let Some(s) = markers.try_receive()? {
-            self.received += 1;
+        while let Some(Taken { sample: s, .. }) = self.input.next(markers, &mut self.counts)? {
             self.last_sample = Some(monotonic_ns());
-            if markers.take_new_publishers() > 0 {
-                self.seq = SequenceTracker::default();
-            }
-            match self.seq.check(s.seq) {
-                SequenceCheck::InOrder { lost } => self.counts.lost += lost,
-                SequenceCheck::NotNewer => {
-                    self.counts.reject("not_newer");
-                    continue;
-                }
-            }
             if let Some(f) = self.file.take() {
                 let n = self.args.markers.unwrap_or(usize::from(s.marker_count));
                 let layout = FeedLayout::new(n)
@@ -377,6 +363,7 @@ impl Recorder<'_> {
     /// the stats and says what was written; an error if nothing was.
     fn finish(self, services: &transport::services::Services) -> Result<()> {
         let args = self.args;
+        let received = self.received();
         let file_markers = self.writer.as_ref().map(|w| w.layout().marker_count());
         if let Some(w) = self.writer {
             w.finish()?;
@@ -413,9 +400,9 @@ impl Recorder<'_> {
         args.process.write_stats(&stats)?;
         eprintln!(
             "tracker-feed record: {}",
-            record_summary(&self.counts, self.received, file_markers, &args.out)
+            record_summary(&self.counts, received, file_markers, &args.out)
         );
-        if self.received == 0 {
+        if received == 0 {
             bail!(
                 "no marker sample arrived on {} ; nothing recorded (is the feed on this prefix?)",
                 services.markers()
@@ -423,8 +410,7 @@ impl Recorder<'_> {
         }
         if self.counts.processed == 0 {
             bail!(
-                "none of the {} samples received was written to {}",
-                self.received,
+                "none of the {received} samples received was written to {}",
                 args.out.display()
             );
         }

@@ -23,6 +23,7 @@ pub mod error;
 pub mod exposure;
 pub mod link;
 pub mod placement;
+pub mod sequenced;
 pub mod services;
 pub mod supervised;
 pub mod tls;

@@ -22,11 +22,12 @@ use std::collections::BTreeMap;
 
 use nalgebra::Isometry3;
 use robot_model::{ExitAngle, Joints, needle_frame};
-use shared_types::stats::{Latency, SampleCounts, SequenceTracker, freshest};
+use shared_types::stats::{Latency, SampleCounts};
 use shared_types::wire::{
     DriveEvent, DriveState, JointSetpoint, JointState as Encoders, MarkerSample, PoseEstimate,
     PoseStatus, TargetEvent, TargetOutcome,
 };
+use transport::sequenced::SequencedInput;
 
 use crate::frames::{JOINT_NAMES, M_PER_MM, RosClock, name, point_m, pose_m, stamped};
 use crate::msg::{ColorRgba, Header, JointState, Pose, PoseArray, PoseStamped, TfMessage, Vector3};
@@ -137,10 +138,10 @@ pub struct RosView {
     clock: RosClock,
     scanner_from_robot: Isometry3<f64>,
     exit_angle: ExitAngle,
-    joint_seq: SequenceTracker,
+    joint_input: SequencedInput,
     /// What became of the encoder readings.
     pub joint_counts: SampleCounts,
-    pose_seq: SequenceTracker,
+    pose_input: SequencedInput,
     /// What became of the poses.
     pub pose_counts: SampleCounts,
     last_joint_sent_ns: Option<u64>,
@@ -182,9 +183,9 @@ impl RosView {
             clock,
             scanner_from_robot,
             exit_angle,
-            joint_seq: SequenceTracker::default(),
+            joint_input: SequencedInput::default(),
             joint_counts: SampleCounts::default(),
-            pose_seq: SequenceTracker::default(),
+            pose_input: SequencedInput::default(),
             pose_counts: SampleCounts::default(),
             last_joint_sent_ns: None,
             pending_joints: None,
@@ -219,12 +220,12 @@ impl RosView {
 
     /// A new encoder stream (a restarted feed): its numbering starts afresh.
     pub fn new_joint_stream(&mut self) {
-        self.joint_seq = SequenceTracker::default();
+        self.joint_input.restart();
     }
 
     /// A new pose stream (a restarted registration).
     pub fn new_pose_stream(&mut self) {
-        self.pose_seq = SequenceTracker::default();
+        self.pose_input.restart();
     }
 
     /// When the next `/joint_states` may go out (ns), if one has.
@@ -252,12 +253,7 @@ impl RosView {
         for r in drained {
             self.belief.on_reading(r);
         }
-        if let Some(reading) = freshest(
-            drained,
-            |r| r.seq,
-            &mut self.joint_seq,
-            &mut self.joint_counts,
-        ) {
+        if let Some(reading) = self.joint_input.freshest(drained, &mut self.joint_counts) {
             self.encoder_flags = reading.drive_flags;
             if reading.known_mask & Encoders::ALL_KNOWN != Encoders::ALL_KNOWN {
                 self.joint_counts.reject("a_joint_not_read");
@@ -363,12 +359,7 @@ impl RosView {
     /// of registration's publishing (on two cores each DDS write wakes a
     /// thread, and 500 a second of a constant transform cost the loop).
     pub fn on_poses(&mut self, drained: &[PoseEstimate]) -> Option<(TfMessage, PoseEstimate)> {
-        let pose = freshest(
-            drained,
-            |p| p.seq,
-            &mut self.pose_seq,
-            &mut self.pose_counts,
-        )?;
+        let pose = self.pose_input.freshest(drained, &mut self.pose_counts)?;
         self.markers_to_pose
             .record_between(pose.acquired_ns, pose.registered_ns);
         self.last_pose_status = pose.status();

@@ -22,6 +22,26 @@ pub use drives::*;
 pub use navigation::*;
 pub use tracking::*;
 
+/// A payload numbered by its publisher, one more per sample: what a
+/// consumer follows to count what it lost, and to refuse a sample that
+/// steps back. A publisher that restarts numbers from 0 again.
+pub trait Sequenced: Copy {
+    /// The publisher's number of this sample.
+    fn seq(&self) -> u64;
+}
+
+macro_rules! sequenced {
+    ($($payload:ty),*) => {$(
+        impl Sequenced for $payload {
+            fn seq(&self) -> u64 {
+                self.seq
+            }
+        }
+    )*};
+}
+
+sequenced!(MarkerSample, PoseEstimate, JointState, JointSetpoint);
+
 /// `text` null-padded into `N` bytes, cut at a character boundary.
 fn text_field<const N: usize>(text: &str) -> [u8; N] {
     let mut bytes = [0u8; N];
