@@ -19,7 +19,7 @@ use ros_bridge::robot::{DriverCounts, DriverLink, Ros2ControlDrive};
 use shared_types::clock::monotonic_ns;
 use shared_types::wire::{JointSetpoint, JointState};
 use transport::link::{Sink, Wait, Waker};
-use transport::sequenced::drain;
+use transport::sequenced::drain_by_publisher;
 use transport::services::{IoxLink, Services, WaitMode, stop_requested};
 
 use crate::dds::Driver;
@@ -111,18 +111,21 @@ pub fn run(
             )?;
             let _ = traffic.send(Traffic::Reading(reading));
         }
-        if drain(&mut setpoints, &mut drained)? {
-            eprintln!(
-                "ros-bridge: setpoints from a new publisher (controller restarted): its sequence starts again"
-            );
-            host.new_commander();
-        }
-        let now = monotonic_ns();
-        let Ok(acted) = host.take(&drained, now);
-        if let Some(sp) = acted {
-            host.drive_mut().acted(sp.status(), now);
-        }
-        let Ok(_) = host.watch(now);
+        drain_by_publisher(&mut setpoints, &mut drained, |batch, new_commander| {
+            if new_commander {
+                eprintln!(
+                    "ros-bridge: setpoints from a new publisher (controller restarted): its sequence starts again"
+                );
+                host.new_commander();
+            }
+            let now = monotonic_ns();
+            let Ok(acted) = host.take(batch, now);
+            if let Some(sp) = acted {
+                host.drive_mut().acted(sp.status(), now);
+            }
+            Ok::<(), anyhow::Error>(())
+        })?;
+        let Ok(_) = host.watch(monotonic_ns());
         for command in host.drive_mut().take_commands() {
             driver.command.send(command.clone())?;
             let _ = traffic.send(Traffic::Command(command));

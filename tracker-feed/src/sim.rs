@@ -26,7 +26,8 @@ use simulator::score::Scorecard;
 use simulator::synthetic::SyntheticRobot;
 use simulator::timing::{Stamps, TrackerSchedule, TrackerTiming};
 use tracker_feed::service::pace_until;
-use transport::link::{Source, Wait, Waker};
+use transport::link::{Wait, Waker};
+use transport::sequenced::drain_by_publisher;
 use transport::services::{IoxLink, Outbox, ProcessArgs, WaitMode, stop_requested};
 
 use crate::live::wait_for_subscribers;
@@ -219,31 +220,31 @@ fn receive_setpoints(
     // What one wake-up drains, taken by the host together (as a driver's
     // thread takes what came since its last cycle): a STOP that waited
     // with motion it overtook drops that motion. Kept, so no wake-up
-    // allocates once it has held the most; `take_drained` empties it.
+    // allocates once it has held the most.
     let mut drained: Vec<JointSetpoint> = Vec::new();
     let cpu_start = thread_cpu_ns();
     while !stop.load(Ordering::Relaxed) {
         if wake.wait(Duration::from_millis(20))? == Wait::Stop {
             break;
         }
-        while let Some(sp) = setpoints.try_receive()? {
-            if setpoints.take_new_publishers() > 0 {
-                // The old commander's setpoints are taken as its own batch.
-                take_drained(&mut host, &mut drained, shared)?;
+        // The old commander's setpoints are taken as their own batch.
+        drain_by_publisher(&mut setpoints, &mut drained, |batch, new_commander| {
+            if new_commander {
                 eprintln!(
                     "tracker-feed: setpoints from a new publisher (controller restarted): its sequence starts again"
                 );
                 host.new_commander();
             }
             let received = monotonic_ns();
-            wake.observed(0, sp.commanded_ns);
-            side.to_plant.record_between(sp.commanded_ns, received);
-            if sp.acquired_ns != 0 {
-                side.whole_loop.record_between(sp.acquired_ns, received);
+            for sp in batch {
+                wake.observed(0, sp.commanded_ns);
+                side.to_plant.record_between(sp.commanded_ns, received);
+                if sp.acquired_ns != 0 {
+                    side.whole_loop.record_between(sp.acquired_ns, received);
+                }
             }
-            drained.push(sp);
-        }
-        take_drained(&mut host, &mut drained, shared)?;
+            take_drained(&mut host, batch, shared)
+        })?;
         if host.watch(monotonic_ns())? {
             lock(shared)?.marks = host.marks();
         }
@@ -259,14 +260,10 @@ fn receive_setpoints(
 /// now does to the drives.
 fn take_drained(
     host: &mut drive_host::DriveHost<PlantDrive<'_>>,
-    drained: &mut Vec<JointSetpoint>,
+    drained: &[JointSetpoint],
     shared: &Mutex<Shared>,
 ) -> Result<()> {
-    if drained.is_empty() {
-        return Ok(());
-    }
     let acted = host.take(drained, monotonic_ns())?;
-    drained.clear();
     let marks = host.marks();
     let mut s = lock(shared)?;
     s.marks = marks;

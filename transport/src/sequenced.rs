@@ -107,6 +107,38 @@ pub fn drain<T>(source: &mut impl Source<T>, drained: &mut Vec<T>) -> Result<boo
     Ok(source.take_new_publishers() > 0)
 }
 
+/// Every sample waiting in `source`, in batches of one publisher each
+/// (oldest first), each handed to `take` with whether its first sample
+/// came from a new publisher. For a drive host, which keeps the setpoints'
+/// order itself and must hear of a new commander (a restarted controller)
+/// between the old one's last setpoint and the new one's first: told
+/// before a batch that held both, it would refuse the new ones as not
+/// newer than the old one's last. `drained` is the batch's buffer, kept
+/// so no wake-up allocates once it has held the most.
+pub fn drain_by_publisher<T, E: From<LinkError>>(
+    source: &mut impl Source<T>,
+    drained: &mut Vec<T>,
+    mut take: impl FnMut(&[T], bool) -> Result<(), E>,
+) -> Result<(), E> {
+    drained.clear();
+    let mut from_new_publisher = false;
+    while let Some(sample) = source.try_receive()? {
+        if source.take_new_publishers() > 0 {
+            if !drained.is_empty() {
+                take(drained, from_new_publisher)?;
+                drained.clear();
+            }
+            from_new_publisher = true;
+        }
+        drained.push(sample);
+    }
+    if !drained.is_empty() {
+        take(drained, from_new_publisher)?;
+        drained.clear();
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use std::collections::VecDeque;
@@ -165,6 +197,26 @@ mod tests {
         );
         assert_eq!(counts.lost, 2);
         assert_eq!(counts.rejected.get("not_newer"), Some(&1));
+    }
+
+    #[test]
+    fn a_drive_hosts_batches_split_where_a_new_publisher_begins() {
+        let mut source = script(&[(8, false), (9, false), (0, true), (1, false)]);
+        let mut batches = Vec::new();
+        drain_by_publisher(&mut source, &mut Vec::new(), |batch, new| {
+            batches.push((batch.iter().map(|s| s.0).collect::<Vec<_>>(), new));
+            Ok::<(), LinkError>(())
+        })
+        .unwrap();
+        assert_eq!(batches, [(vec![8, 9], false), (vec![0, 1], true)]);
+        // A wake-up that begins with the new publisher is one batch, told.
+        let mut batches = Vec::new();
+        drain_by_publisher(&mut script(&[(0, true)]), &mut Vec::new(), |batch, new| {
+            batches.push((batch.len(), new));
+            Ok::<(), LinkError>(())
+        })
+        .unwrap();
+        assert_eq!(batches, [(1, true)]);
     }
 
     #[test]
