@@ -231,10 +231,11 @@ impl Calibration {
                 ),
             ));
         }
-        let scanner_from_robot = isometry_from_rows(&file.scanner_from_robot)
+        let scanner_from_robot = robot_model::rigid_from_homogeneous(&file.scanner_from_robot)
             .map_err(|r| invalid("scanner_from_robot", r))?;
-        let robot_from_marker_home = isometry_from_rows(&file.robot_from_marker_home)
-            .map_err(|r| invalid("robot_from_marker_home", r))?;
+        let robot_from_marker_home =
+            robot_model::rigid_from_homogeneous(&file.robot_from_marker_home)
+                .map_err(|r| invalid("robot_from_marker_home", r))?;
         let a = file.exit_angle_deg;
         if !(a.is_finite() && a > 0.0 && a < 180.0) {
             return Err(invalid(
@@ -330,23 +331,6 @@ fn check_model_frame(model: &[Point3<f64>]) -> Result<(), String> {
 pub fn isometry_to_rows(t: &Isometry3<f64>) -> [[f64; 4]; 4] {
     let m = t.to_homogeneous();
     std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
-}
-
-/// A rigid transform from 4 rows of 4, checked to be one by the one rule
-/// (`robot_model::rigid_from_rows`: finite, the rotation orthonormal within
-/// `robot_model::RIGID_TOLERANCE`, determinant +1), its bottom row
-/// `0 0 0 1` within the same tolerance.
-pub fn isometry_from_rows(rows: &[[f64; 4]; 4]) -> Result<Isometry3<f64>, String> {
-    let off_by = |(v, want): (&f64, f64)| (v - want).abs() > robot_model::RIGID_TOLERANCE;
-    if rows[3].iter().any(|v| !v.is_finite())
-        || rows[3].iter().zip([0.0, 0.0, 0.0, 1.0]).any(off_by)
-    {
-        return Err(format!(
-            "the bottom row is {:?}, expected [0, 0, 0, 1]",
-            rows[3]
-        ));
-    }
-    robot_model::rigid_from_rows(&[rows[0], rows[1], rows[2]])
 }
 
 #[cfg(test)]

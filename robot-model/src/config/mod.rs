@@ -29,7 +29,7 @@ mod zframe;
 pub use bounds::{FaultsConfig, IgtlConfig, NavigationConfig, RegistrationConfig};
 pub use plant::{MAX_ENCODER_RATE_HZ, PlantConfig};
 pub use servo::{ServoConfig, TrackingServoConfig};
-pub use zframe::{RIGID_TOLERANCE, ZFrameConfig, rigid_from_rows};
+pub use zframe::{RIGID_TOLERANCE, ZFrameConfig, rigid_from_homogeneous, rigid_from_rows};
 
 /// The anatomy the workspace is derived from (the seed's §"workspace").
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

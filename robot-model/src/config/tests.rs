@@ -172,7 +172,7 @@ fn the_zframe_is_read_and_must_be_rigid() {
     )
     .unwrap_err()
     .to_string();
-    assert!(e.contains("the last row is [0.0, 0.0, 1.0, 1.0]"), "{e}");
+    assert!(e.contains("the bottom row is [0.0, 0.0, 1.0, 1.0]"), "{e}");
 }
 
 #[test]

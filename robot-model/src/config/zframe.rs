@@ -58,6 +58,20 @@ pub fn rigid_from_rows(rows: &[[f64; 4]; 3]) -> Result<Isometry3<f64>, String> {
     ))
 }
 
+/// The rigid transform of a whole homogeneous matrix (4 rows of 4), or why
+/// it is not one: its bottom row `0 0 0 1` within [`RIGID_TOLERANCE`], and
+/// its top three rows as [`rigid_from_rows`] reads them.
+pub fn rigid_from_homogeneous(rows: &[[f64; 4]; 4]) -> Result<Isometry3<f64>, String> {
+    let off_by = |(v, want): (&f64, f64)| !v.is_finite() || (v - want).abs() > RIGID_TOLERANCE;
+    if rows[3].iter().zip([0.0, 0.0, 0.0, 1.0]).any(off_by) {
+        return Err(format!(
+            "the bottom row is {:?}; a rigid transform's is [0, 0, 0, 1]",
+            rows[3]
+        ));
+    }
+    rigid_from_rows(&[rows[0], rows[1], rows[2]])
+}
+
 impl ZFrameConfig {
     /// `robot_from_zframe` as a rigid transform.
     pub fn robot_from_zframe(&self) -> Result<Isometry3<f64>, ConfigError> {
@@ -66,12 +80,6 @@ impl ZFrameConfig {
             field: "zframe.robot_from_zframe",
             reason,
         };
-        if m[3] != [0.0, 0.0, 0.0, 1.0] {
-            return Err(invalid(format!(
-                "the last row is {:?}; a rigid transform's is [0, 0, 0, 1]",
-                m[3]
-            )));
-        }
-        rigid_from_rows(&[m[0], m[1], m[2]]).map_err(invalid)
+        rigid_from_homogeneous(&m).map_err(invalid)
     }
 }
