@@ -28,7 +28,7 @@ use anyhow::{Context, Result, bail};
 use formats::calibration::Calibration;
 use formats::feed::{FeedLayout, FeedSample, RecordedJoints, write_feed_file};
 use formats::joints::{JointRow, write_joints_file};
-use guidance::calibration_step::{command, defaults};
+use guidance::calibration_step::{command, temporal_args};
 use guidance::supervisor::{Binaries, Supervisor};
 use rand::SeedableRng;
 use registration::motion::{CalibrationMotion, MotionOptions, WindowRole};
@@ -649,15 +649,12 @@ impl SteppedFiles {
         calibration: &Path,
         config: &Path,
     ) -> Result<DelayEstimate> {
-        let temporal = registration::args::TemporalArgs {
-            feed: self.feed.clone(),
-            joints: self.joints.clone(),
-            calibration: calibration.to_path_buf(),
-            config: Some(config.to_path_buf()),
-            truth: None,
-            json: true,
-            ..defaults(&["--feed=-", "--joints=-", "--calibration=-"])?
-        };
+        let temporal = temporal_args(
+            (self.feed.clone(), self.joints.clone()),
+            calibration,
+            Some(config),
+            None,
+        )?;
         let out = binaries.run_to_end(
             Process::Registration,
             &command("temporal-calibrate", &temporal)?,

@@ -80,6 +80,27 @@ pub fn defaults<T: clap::Args + clap::FromArgMatches>(
     transport::command_line::parsed(given).map_err(|e| CalibrationStepError::Flags(e.to_string()))
 }
 
+/// `registration temporal-calibrate`'s flags for a stepping recording
+/// (its markers and joint states), printing its estimate as JSON; with
+/// `truth`, the recording's true delay to report against. The rest are
+/// registration's defaults.
+pub fn temporal_args(
+    (feed, joints): (PathBuf, PathBuf),
+    calibration: &Path,
+    config: Option<&Path>,
+    truth: Option<PathBuf>,
+) -> Result<registration::args::TemporalArgs, CalibrationStepError> {
+    Ok(registration::args::TemporalArgs {
+        feed,
+        joints,
+        calibration: calibration.to_path_buf(),
+        config: config.map(Path::to_path_buf),
+        truth,
+        json: true,
+        ..defaults(&["--feed=-", "--joints=-", "--calibration=-"])?
+    })
+}
+
 /// Runs `process args` to its end and reads the one JSON object it prints,
 /// as `T`.
 fn output_of<T: serde::de::DeserializeOwned>(
@@ -234,15 +255,12 @@ pub fn time_simulated_tracker(
         Process::TrackerFeed,
         &command("synth-temporal", &synth)?,
     )?;
-    let temporal = registration::args::TemporalArgs {
-        feed: files.feed.into(),
-        joints: files.joints.into(),
-        calibration: calibration.to_path_buf(),
-        config: config.map(Path::to_path_buf),
-        truth: Some(files.truth.into()),
-        json: true,
-        ..defaults(&["--feed=-", "--joints=-", "--calibration=-"])?
-    };
+    let temporal = temporal_args(
+        (files.feed.into(), files.joints.into()),
+        calibration,
+        config,
+        Some(files.truth.into()),
+    )?;
     let out: TemporallyCalibrated = output_of(
         binaries,
         Process::Registration,
