@@ -97,6 +97,11 @@ impl std::fmt::Display for TestPrefix {
     }
 }
 
+/// A path as a command-line argument.
+pub fn path(p: &Path) -> String {
+    p.display().to_string()
+}
+
 /// A service prefix no other test or run shares, cleaned up when dropped.
 pub fn unique_prefix(test: &str) -> TestPrefix {
     use std::sync::atomic::{AtomicU32, Ordering};

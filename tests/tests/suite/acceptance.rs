@@ -6,14 +6,9 @@
 //! (`--fault not-ready`). The control connection carries the protocol only,
 //! so the suite's strict reading sees nothing else.
 
-use std::path::Path;
 use std::time::Duration;
 
-use integration_tests::{Proc, ZFRAME_IN_FRONT, python_peer, unique_prefix};
-
-fn path(p: &Path) -> String {
-    p.display().to_string()
-}
+use integration_tests::{Proc, ZFRAME_IN_FRONT, path, python_peer, unique_prefix};
 
 struct Served {
     run: Proc,

@@ -17,11 +17,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use integration_tests::{OwnNetwork, Proc, bin_dir, python_script};
-
-fn path(p: &Path) -> String {
-    p.display().to_string()
-}
+use integration_tests::{OwnNetwork, Proc, bin_dir, path, python_script};
 
 /// The driver's joints, in the command's order, as the robot's
 /// configuration maps them: the driver counts rotation the other way and

@@ -6,11 +6,7 @@ use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use integration_tests::{Proc, calibrate_default_robot, run, stderr, unique_prefix};
-
-fn path(p: &Path) -> String {
-    p.display().to_string()
-}
+use integration_tests::{Proc, calibrate_default_robot, path, run, stderr, unique_prefix};
 
 /// `controller ik` of one target with calibration `cal`: what reads it.
 fn ik_with(cal: &Path) -> Vec<String> {

@@ -17,11 +17,9 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use formats::calibration::Calibration;
-use integration_tests::{OwnNetwork, Proc, bin_dir, pyigtl_python, python_script, unique_prefix};
-
-fn path(p: &Path) -> String {
-    p.display().to_string()
-}
+use integration_tests::{
+    OwnNetwork, Proc, bin_dir, path, pyigtl_python, python_script, unique_prefix,
+};
 
 /// The robot's ports in its own network (fixed: no other test's there).
 const CONTROL_PORT: u16 = 18944;

@@ -3,21 +3,16 @@
 //! computed from it.
 
 use std::collections::BTreeMap;
-use std::path::Path;
 use std::time::Duration;
 
 use formats::calibration::Calibration;
 use formats::feed::FeedSample;
-use integration_tests::{EndlessLoop, Proc, Witness, simulated_samples, write_feed};
+use integration_tests::{EndlessLoop, Proc, Witness, path, simulated_samples, write_feed};
 use nalgebra::{Point3, Vector3};
 use robot_model::Joints;
 use shared_types::process_stats::ProcessStats;
 use shared_types::wire::JointSetpoint;
 use transport::services::Services;
-
-fn path(p: &Path) -> String {
-    p.display().to_string()
-}
 
 /// Spoils sample `i` as `fault` says; returns the status (or count) it must earn.
 fn spoil(

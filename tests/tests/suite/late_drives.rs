@@ -9,13 +9,10 @@
 use std::time::Duration;
 
 use integration_tests::{
-    Proc, Witness, ZFRAME_IN_FRONT, calibrate_default_robot, python_peer, unique_prefix, wait_for,
+    Proc, Witness, ZFRAME_IN_FRONT, calibrate_default_robot, path, python_peer, unique_prefix,
+    wait_for,
 };
 use shared_types::wire::JointState;
-
-fn path(p: &std::path::Path) -> String {
-    p.display().to_string()
-}
 
 /// Runs the acceptance client's `test` (`start_up:CODE:TEXT`) on `port` to
 /// its end; it must pass.

@@ -11,14 +11,10 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use formats::calibration::Calibration;
-use integration_tests::{Proc, python_peer, unique_prefix};
+use integration_tests::{Proc, path, python_peer, unique_prefix};
 use nalgebra::{Isometry3, Point3};
 use robot_model::{Joints, RobotConfig};
 use shared_types::wire::{TargetEvent, TargetOutcome};
-
-fn path(p: &Path) -> String {
-    p.display().to_string()
-}
 
 fn rows(t: &Isometry3<f64>) -> serde_json::Value {
     let h = t.to_homogeneous();

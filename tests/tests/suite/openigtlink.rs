@@ -16,8 +16,8 @@ use formats::feed::{FeedSample, RecordedJoints, read_feed_file};
 use formats::plus::{MarkerSource, read_plus_sequence_file, write_plus_sequence};
 use igtl::{Content, Message, Timestamp};
 use integration_tests::{
-    ENDLESS_SERVO, EndlessLoop, Proc, free_port, python_peer, run, stderr, unique_prefix, wait_for,
-    write_simulated_feed,
+    ENDLESS_SERVO, EndlessLoop, Proc, free_port, path, python_peer, run, stderr, unique_prefix,
+    wait_for, write_simulated_feed,
 };
 use nalgebra::{Isometry3, Matrix4, Point3};
 use robot_model::{ExitAngle, Joints, needle_frame};
@@ -26,10 +26,6 @@ use shared_types::process_stats::ProcessStats;
 use shared_types::wire::{JointSetpoint, PoseEstimate};
 use transport::link::{Source, Waker};
 use transport::services::{IoxLink, Services, WaitMode};
-
-fn path(p: &Path) -> String {
-    p.display().to_string()
-}
 
 fn read_port(file: &Path) -> u16 {
     let mut port = 0;

@@ -2,7 +2,6 @@
 //! registration and controller, stale tracking, and record → replay → record.
 
 use std::collections::BTreeMap;
-use std::path::Path;
 use std::time::{Duration, Instant};
 
 use controller::servo::{Controller, Options, ServoMode, TargetSpec, TrackedPose};
@@ -10,7 +9,7 @@ use controller::tracking::Measured;
 use formats::calibration::Calibration;
 use formats::feed::{FeedSample, read_feed_file};
 use integration_tests::{
-    Proc, Witness, calibrate_default_robot, unique_prefix, write_simulated_feed as write_feed,
+    Proc, Witness, calibrate_default_robot, path, unique_prefix, write_simulated_feed as write_feed,
 };
 use nalgebra::Point3;
 use registration::PoseEstimator;
@@ -23,10 +22,6 @@ use transport::services::Services;
 /// A servo that never gives up on its target: the replayed robot does not
 /// move, so the target is never reached and nothing depends on time.
 const PATIENT: &str = "[servo]\ntarget_timeout_s = 600.0\n";
-
-fn path(p: &Path) -> String {
-    p.display().to_string()
-}
 
 /// Drains a witness subscriber until `until` says stop.
 fn collect(

@@ -14,13 +14,9 @@ use std::path::Path;
 use std::time::Duration;
 
 use formats::calibration::Calibration;
-use integration_tests::{OwnNetwork, Proc, bin_dir, python_script};
+use integration_tests::{OwnNetwork, Proc, bin_dir, path, python_script};
 use nalgebra::Point3;
 use robot_model::{ExitAngle, Joints, RobotConfig};
-
-fn path(p: &Path) -> String {
-    p.display().to_string()
-}
 
 /// `guidance run` with `extra` in `network`, its files under `d`.
 fn start_run(network: &OwnNetwork, d: &Path, prefix: &str, extra: &[&str]) -> Proc {

@@ -5,10 +5,9 @@
 //! sleep on a doorbell, over real iceoryx2 services: a sample ends it, the
 //! ticker does not.
 
-use std::path::Path;
 use std::time::Duration;
 
-use integration_tests::{Proc, calibrate_default_robot, unique_prefix, write_simulated_feed};
+use integration_tests::{Proc, calibrate_default_robot, path, unique_prefix, write_simulated_feed};
 use robot_model::Joints;
 use shared_types::clock::monotonic_ns;
 use shared_types::wire::JointState;
@@ -22,10 +21,6 @@ fn cpu_ticks(pid: u32) -> u64 {
     let after = stat.rsplit_once(')').expect("comm").1;
     let fields: Vec<&str> = after.split_whitespace().collect();
     fields[11].parse::<u64>().expect("utime") + fields[12].parse::<u64>().expect("stime")
-}
-
-fn path(p: &Path) -> String {
-    p.display().to_string()
 }
 
 #[test]
