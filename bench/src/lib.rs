@@ -31,8 +31,9 @@ use nalgebra::Point3;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use registration::{PoseEstimator, Registrar};
-use robot_model::{ConfigError, ExitAngle, ExitAngleError, Joints, Robot, RobotConfig};
+use robot_model::{ConfigError, ExitAngle, ExitAngleError, Joints, Robot};
 use shared_types::wire::{MarkerSample, TooManyMarkers};
+use simulator::SimulatedConfig;
 use simulator::plant::Simulation;
 use simulator::synthetic::SyntheticRobot;
 
@@ -62,7 +63,7 @@ pub struct Setup {
     pub calibration: Calibration,
     /// The seed's configuration, with a target that never ends so that the
     /// controller servos for the whole run.
-    pub config: RobotConfig,
+    pub config: SimulatedConfig,
     /// The samples the feed cycles through: the plant's faults included, so
     /// registration refuses some as it would in use.
     pub samples: Vec<MarkerSample>,
@@ -73,7 +74,7 @@ pub struct Setup {
 impl Setup {
     /// The set-up for robots with `markers` markers.
     pub fn new(markers: usize) -> Result<Self, SetupError> {
-        let mut config = RobotConfig::default();
+        let mut config = SimulatedConfig::defaults();
         config.plant.markers = markers;
         config.servo.target_timeout_s = 1e9;
         config.servo.dwell_s = 1e9;

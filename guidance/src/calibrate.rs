@@ -33,9 +33,9 @@ use guidance::supervisor::{Binaries, Supervisor};
 use rand::SeedableRng;
 use registration::motion::{CalibrationMotion, MotionOptions, WindowRole};
 use registration::temporal::DelayEstimate;
-use robot_model::RobotConfig;
 use shared_types::clock::monotonic_ns;
 use shared_types::wire::{JointSetpoint, JointState, MarkerSample, SetpointStatus};
+use simulator::SimulatedConfig;
 use simulator::temporal::Steps;
 use transport::link::Source;
 use transport::placement::{Placement, WaitChoice};
@@ -143,7 +143,7 @@ pub fn calibrate(args: &CalibrateArgs) -> Result<()> {
         );
     }
     check_timing_flags(args)?;
-    let config = RobotConfig::read_file(Some(&args.config))?;
+    let config = SimulatedConfig::read(Some(&args.config))?;
     live_robot::check(&config, Some(&args.tracker), Some(&args.config))?;
     let options = MotionOptions {
         sweeps: args.sweeps,
@@ -210,7 +210,7 @@ fn check_timing_flags(args: &CalibrateArgs) -> Result<()> {
 
 fn record_and_calibrate(
     args: &CalibrateArgs,
-    config: &RobotConfig,
+    config: &SimulatedConfig,
     services: &Services,
     dir: &Path,
     workspace: &robot_model::Workspace,
@@ -304,7 +304,7 @@ fn first_readings(
     children: &mut Supervisor,
     ports: &mut Ports,
     interrupted: &impl Fn() -> bool,
-    config: &RobotConfig,
+    config: &SimulatedConfig,
 ) -> Result<[f64; 3]> {
     let mut drives = None;
     let mut tracked = false;

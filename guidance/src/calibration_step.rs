@@ -11,7 +11,7 @@ use formats::outputs::{CalibrationFiles, TemporalFiles, TemporalTruth};
 use registration::CalibrationErrors;
 use registration::outputs::TemporallyCalibrated;
 use registration::temporal::DelayEstimate;
-use robot_model::RobotConfig;
+use simulator::SimulatedConfig;
 
 use crate::supervisor::{Binaries, SupervisorError};
 
@@ -122,7 +122,7 @@ fn output_of<T: serde::de::DeserializeOwned>(
 pub fn calibrate_simulated_robot(
     binaries: &Binaries,
     dir: &Path,
-    config: &RobotConfig,
+    config: &SimulatedConfig,
 ) -> Result<Calibrated, CalibrationStepError> {
     let plant = config.plant;
     let rec = dir.join("calibration-recording");

@@ -11,7 +11,7 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use formats::plus::MarkerSource;
 use guidance::supervisor::Supervisor;
-use robot_model::RobotConfig;
+use simulator::SimulatedConfig;
 use transport::command_line::flags_of;
 
 /// How long start-up waits for each thing it waits for (the bridges, the
@@ -68,7 +68,7 @@ impl Backend<'_> {
     /// robot's always. Told so, the controller waits for their readings
     /// however late their publisher starts, where on its own it would
     /// take a stream without a publisher for a robot without encoders.
-    pub fn encoders_read(&self, config: &RobotConfig) -> bool {
+    pub fn encoders_read(&self, config: &SimulatedConfig) -> bool {
         match self {
             Self::Simulated { scanner, .. } => {
                 scanner.flags(config.plant.encoder_rate_hz).encoder_rate_hz > 0.0
@@ -89,7 +89,7 @@ impl Backend<'_> {
     /// --calibration and --tracking-delay-ms the user gave.
     pub fn check(
         &self,
-        config: &RobotConfig,
+        config: &SimulatedConfig,
         config_path: Option<&Path>,
         given: Given<'_>,
     ) -> Result<()> {
@@ -130,7 +130,7 @@ impl Backend<'_> {
     pub fn start_feed(
         &self,
         children: &mut Supervisor,
-        config: &RobotConfig,
+        config: &SimulatedConfig,
         config_file: Option<&Path>,
         subscribers: usize,
     ) -> Result<()> {
@@ -202,7 +202,7 @@ impl std::str::FromStr for TrackerSource {
 /// The live robot's flags, checked against the configuration: the tracker
 /// and the `[tracker]` tools it needs.
 pub fn check(
-    config: &RobotConfig,
+    config: &SimulatedConfig,
     tracker: Option<&TrackerSource>,
     config_path: Option<&Path>,
 ) -> Result<()> {
@@ -230,7 +230,7 @@ pub fn check(
 /// markers and tip, publishing once `subscribers` listen.
 fn start_tracker_feed(
     children: &mut Supervisor,
-    config: &RobotConfig,
+    config: &SimulatedConfig,
     tracker: &TrackerSource,
     subscribers: usize,
 ) -> Result<()> {

@@ -38,15 +38,15 @@ mod external;
 mod kinematics;
 pub mod needle;
 mod security;
-mod settings;
+pub mod settings;
 mod transmission;
 mod workspace;
 
 pub use config::{
     Anatomy, BUILT_IN_TARGETS, ConfigError, ConfigFileError, FaultsConfig, IgtlConfig,
-    JointLimitsDeg, MAX_ENCODER_RATE_HZ, NavigationConfig, PlantConfig, RIGID_TOLERANCE,
-    RegistrationConfig, RobotConfig, ServoConfig, TrackingServoConfig, ZFrameConfig,
-    rigid_from_homogeneous, rigid_from_rows,
+    JointLimitsDeg, MAX_ENCODER_RATE_HZ, NavigationConfig, PlantSection, PlantTable,
+    RIGID_TOLERANCE, RegistrationConfig, RobotConfig, ServoConfig, TrackingServoConfig,
+    ZFrameConfig, rigid_from_homogeneous, rigid_from_rows,
 };
 pub use end_effector::{MeasuredJoints, measured_joints};
 pub use external::{DriverJoint, Ros2RobotConfig, TrackerConfig, from_si, to_si};

@@ -17,11 +17,13 @@
 //! and the calibration tests fly it in simulated time.
 //!
 //! On the ground floor: it stands on `shared-types`, `formats` and
-//! `robot-model` only. Its settings (`[plant]`, `robot_model::PlantConfig`)
-//! stay in the robot's configuration, which is read and checked whole by one
-//! reader (docs/decisions/0155-the-simulator-a-crate-of-its-own.md).
+//! `robot-model` only. Its settings are its own ([`config::PlantConfig`],
+//! the configuration's `[plant]`), read in the same pass as the rest of the
+//! file by robot-model's one reader, which is generic over that section
+//! ([`SimulatedConfig`]; docs/decisions/0162-the-plant-s-settings-the-simulator-s.md).
 #![deny(missing_docs)]
 
+pub mod config;
 pub mod faults;
 pub mod plant;
 pub mod score;
@@ -29,3 +31,5 @@ pub mod synthetic;
 pub mod temporal;
 pub mod timing;
 pub mod tissue;
+
+pub use config::{PlantConfig, SimulatedConfig};

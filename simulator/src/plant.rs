@@ -18,8 +18,9 @@
 use formats::feed::{FeedSample, RecordedJoints};
 use nalgebra::Point3;
 use rand::Rng;
-use robot_model::{Joints, NeedleConfig, PlantConfig};
+use robot_model::{Joints, NeedleConfig};
 
+use crate::PlantConfig;
 use crate::faults::{FaultSpec, Injector, Reading, Struck};
 use crate::synthetic::{MarkerNoise, SyntheticRobot, gaussian};
 use crate::tissue::Tissue;

@@ -253,10 +253,11 @@ pub fn record_steps(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::PlantConfig;
     use crate::synthetic::SyntheticRobot;
     use rand::SeedableRng;
     use rand::rngs::StdRng;
-    use robot_model::{ExitAngle, PlantConfig, RobotConfig};
+    use robot_model::{ExitAngle, RobotConfig};
 
     #[test]
     fn arrival_stamps_are_the_acquisition_a_latency_later_and_the_joints_step() {

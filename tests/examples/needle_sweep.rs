@@ -18,7 +18,8 @@ use integration_tests::closed_loop::{
     Aim, Flight, fly_needle, fly_needle_aimed, fly_needle_straight, measured_transmissions,
 };
 use integration_tests::needle_flight::fly_needle_compensated;
-use robot_model::{NeedleConfig, RobotConfig};
+use robot_model::NeedleConfig;
+use simulator::SimulatedConfig;
 
 #[derive(Parser)]
 struct Args {
@@ -80,7 +81,7 @@ fn summary(name: &str, mut values: Vec<f64>) {
 
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
-    let mut config = RobotConfig::read_file(args.config.as_deref())?;
+    let mut config = SimulatedConfig::read(args.config.as_deref())?;
     if config.needle.is_none() {
         if args.config.is_some() {
             bail!("the configuration has no [needle]");
@@ -88,7 +89,7 @@ fn main() -> anyhow::Result<()> {
         config.needle = Some(NeedleConfig::default());
     }
     let model = match &args.model_config {
-        Some(path) => RobotConfig::read_file(Some(path))?
+        Some(path) => SimulatedConfig::read(Some(path))?
             .needle
             .context("the model configuration has no [needle]")?,
         None => NeedleConfig::default(),

@@ -21,7 +21,7 @@ use anyhow::{Context, bail};
 use clap::Parser;
 use controller::servo::ServoMode;
 use integration_tests::closed_loop::{Flight, fly_with, measured_transmissions};
-use robot_model::RobotConfig;
+use simulator::SimulatedConfig;
 
 #[derive(Parser)]
 struct Args {
@@ -123,7 +123,7 @@ fn main() -> anyhow::Result<()> {
     {
         bail!("--latency {latency}: the grid's latencies are {LATENCIES_MS:?} ms");
     }
-    let config = RobotConfig::read_file(args.config.as_deref()).context("--config")?;
+    let config = SimulatedConfig::read(args.config.as_deref()).context("--config")?;
     let transmissions = match &args.transmissions {
         None if args.measure_transmissions => measured_transmissions(&config),
         None => [None; 3],

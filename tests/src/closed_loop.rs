@@ -13,10 +13,10 @@ use rand::{SeedableRng, rngs::StdRng};
 use registration::temporal::{DelaySearch, estimate_delay, tracked_joints};
 use registration::{CalibrationOptions, PoseEstimator, Registrar, calibrate};
 use robot_model::{
-    ExitAngle, Joints, MAX_ENCODER_RATE_HZ, RobotConfig, Transmission, forward, inverse,
-    transmissions_by_joint,
+    ExitAngle, Joints, MAX_ENCODER_RATE_HZ, Transmission, forward, inverse, transmissions_by_joint,
 };
 use shared_types::wire::{JointState, PoseStatus};
+use simulator::SimulatedConfig;
 use simulator::plant::Simulation;
 use simulator::score::{Scorecard, TargetTruth};
 use simulator::synthetic::{CalibrationRecordingSpec, SyntheticRobot, record_calibration};
@@ -37,7 +37,7 @@ const MS: u64 = 1_000_000;
 
 /// The robot of `config`'s plant, and the calibration of it every flight
 /// registers with (from a synthetic calibration recording).
-pub(crate) fn calibrated_robot(config: &RobotConfig) -> (SyntheticRobot, Calibration) {
+pub(crate) fn calibrated_robot(config: &SimulatedConfig) -> (SyntheticRobot, Calibration) {
     let mut rng = StdRng::seed_from_u64(config.plant.seed);
     let robot = SyntheticRobot::random(&mut rng, config.plant.markers, ExitAngle::SEED);
     let rec = record_calibration(
@@ -56,7 +56,7 @@ pub(crate) fn calibrated_robot(config: &RobotConfig) -> (SyntheticRobot, Calibra
 /// (`transmission_recording`: 40 s of the robot stepping, tracked at 10 Hz
 /// with acquisition stamps), registered with the flights' calibration and
 /// fitted by `registration`'s temporal calibration.
-pub fn measured_transmissions(config: &RobotConfig) -> [Option<Transmission>; 3] {
+pub fn measured_transmissions(config: &SimulatedConfig) -> [Option<Transmission>; 3] {
     let (robot, cal) = calibrated_robot(config);
     let scanner = transmission_recording();
     let schedule = scanner
@@ -106,18 +106,22 @@ pub type Outcome = Vec<(TargetResult, TargetTruth)>;
 /// Flies every target with the default robot (plant errors, encoders at
 /// 1 kHz, servo settings), for at most 120 s of simulated time.
 pub fn fly(flight: &Flight) -> Outcome {
-    fly_with(flight, &RobotConfig::default())
+    fly_with(flight, &SimulatedConfig::defaults())
 }
 
 /// [`fly`] with the plant and servo of `config` (a robot configuration
 /// file's contents): to try servo settings before a run of the processes.
-pub fn fly_with(flight: &Flight, config: &RobotConfig) -> Outcome {
+pub fn fly_with(flight: &Flight, config: &SimulatedConfig) -> Outcome {
     fly_targets(flight, config, &TARGETS)
 }
 
 /// [`fly_with`] over `targets` (id, robot coordinates in mm) instead of the
 /// built-in ones.
-pub fn fly_targets(flight: &Flight, config: &RobotConfig, targets: &[(u32, [f64; 3])]) -> Outcome {
+pub fn fly_targets(
+    flight: &Flight,
+    config: &SimulatedConfig,
+    targets: &[(u32, [f64; 3])],
+) -> Outcome {
     fly_plan(flight, config, targets, None).0
 }
 
@@ -137,7 +141,7 @@ pub struct FeedRestart {
 }
 
 /// [`fly_with`] with the feed restarted as `restart` says.
-pub fn fly_restarting(flight: &Flight, config: &RobotConfig, restart: FeedRestart) -> Outcome {
+pub fn fly_restarting(flight: &Flight, config: &SimulatedConfig, restart: FeedRestart) -> Outcome {
     fly_plan(flight, config, &TARGETS, Some(restart)).0
 }
 
@@ -152,7 +156,7 @@ pub struct NeedleFlight {
 
 /// [`fly_with`] over the built-in targets with `config`'s `[needle]`: the
 /// tissue's draws follow the flight's noise seed.
-pub fn fly_needle(flight: &Flight, config: &RobotConfig) -> NeedleFlight {
+pub fn fly_needle(flight: &Flight, config: &SimulatedConfig) -> NeedleFlight {
     let (outcome, insertions) = fly_plan(flight, config, &TARGETS, None);
     NeedleFlight {
         outcome,
@@ -169,7 +173,7 @@ pub use controller::needle::STANDOFF_MM;
 /// are targets of their own (ids 100 + id and 200 + id); the insertion
 /// keeps the target's id. Retracts and insertions move the insertion
 /// alone. The insertion joint's travel is opened down to `park_mm` for it.
-pub fn fly_needle_straight(flight: &Flight, config: &RobotConfig) -> NeedleFlight {
+pub fn fly_needle_straight(flight: &Flight, config: &SimulatedConfig) -> NeedleFlight {
     fly_needle_aimed(flight, config, &Aim::Straight)
 }
 
@@ -187,7 +191,7 @@ pub enum Aim {
 
 /// [`fly_needle_straight`], aimed as `aim` says. The plant judges each
 /// insertion at its target, wherever the needle was aimed.
-pub fn fly_needle_aimed(flight: &Flight, config: &RobotConfig, aim: &Aim) -> NeedleFlight {
+pub fn fly_needle_aimed(flight: &Flight, config: &SimulatedConfig, aim: &Aim) -> NeedleFlight {
     let (opened, standoff) = opened_to_standoff(config);
     let exit = opened.robot().expect("opened limits").exit_angle();
     let mut plan: Vec<(u32, [f64; 3])> = Vec::new();
@@ -232,7 +236,7 @@ pub fn fly_needle_aimed(flight: &Flight, config: &RobotConfig, aim: &Aim) -> Nee
 /// `config` with the insertion joint's travel opened down to `park_mm`
 /// (`RobotConfig::with_needle_travel`), and the standoff out of tissue the
 /// needle aligns at (mm of insertion). `config` must have `[needle]`.
-pub(crate) fn opened_to_standoff(config: &RobotConfig) -> (RobotConfig, f64) {
+pub(crate) fn opened_to_standoff(config: &SimulatedConfig) -> (SimulatedConfig, f64) {
     let needle = config.needle.as_ref().expect("[needle]");
     let standoff = needle.standoff_insertion_mm();
     let opened = config
@@ -243,7 +247,7 @@ pub(crate) fn opened_to_standoff(config: &RobotConfig) -> (RobotConfig, f64) {
 
 /// The plant of a flight: the configuration's, with its needle in tissue
 /// where `[needle]` is given.
-fn plant(robot: &SyntheticRobot, config: &RobotConfig, seed: u64) -> Simulation {
+fn plant(robot: &SyntheticRobot, config: &SimulatedConfig, seed: u64) -> Simulation {
     let sim = Simulation::new(robot.clone(), config.plant);
     match config.needle.clone() {
         Some(needle) => sim.with_needle(needle, seed),
@@ -253,7 +257,7 @@ fn plant(robot: &SyntheticRobot, config: &RobotConfig, seed: u64) -> Simulation 
 
 fn fly_plan(
     flight: &Flight,
-    config: &RobotConfig,
+    config: &SimulatedConfig,
     targets: &[(u32, [f64; 3])],
     restart: Option<FeedRestart>,
 ) -> (Outcome, Vec<(u32, InsertionRecord)>) {
@@ -316,7 +320,7 @@ impl Navigator for NoNavigator {
 /// targets as it goes.
 pub(crate) fn fly_plan_judged(
     flight: &Flight,
-    config: &RobotConfig,
+    config: &SimulatedConfig,
     targets: &[(u32, [f64; 3])],
     judged_at: &dyn Fn(u32) -> Option<[f64; 3]>,
     restart: Option<FeedRestart>,

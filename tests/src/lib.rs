@@ -573,11 +573,11 @@ pub fn simulated_samples(
     faults: bool,
 ) -> Vec<formats::feed::FeedSample> {
     use rand::SeedableRng;
-    let plant = robot_model::PlantConfig {
+    let plant = simulator::PlantConfig {
         tip_every_s: 0.0,
         spike_fraction: if faults { 0.02 } else { 0.0 },
         dropout_fraction: if faults { 0.05 } else { 0.0 },
-        ..robot_model::PlantConfig::default()
+        ..simulator::PlantConfig::default()
     };
     let mut rng = rand::rngs::StdRng::seed_from_u64(plant.seed);
     let robot = simulator::synthetic::SyntheticRobot::random(

@@ -4,7 +4,8 @@
 
 use controller::needle::{InsertionLog, NeedleStrategy, StrategyKind};
 use nalgebra::Point3;
-use robot_model::{NeedleConfig, RobotConfig};
+use robot_model::NeedleConfig;
+use simulator::SimulatedConfig;
 
 use crate::closed_loop::{
     Flight, Navigator, NavigatorView, NeedleFlight, Outcome, TARGETS, fly_plan_judged,
@@ -29,7 +30,7 @@ pub struct CompensatedFlight {
 /// the tissue `model` (the plant's is `config.needle`).
 pub fn fly_needle_compensated(
     flight: &Flight,
-    config: &RobotConfig,
+    config: &SimulatedConfig,
     model: &NeedleConfig,
 ) -> CompensatedFlight {
     let (opened, _) = crate::closed_loop::opened_to_standoff(config);
@@ -94,7 +95,7 @@ pub fn fly_needle_compensated(
 /// and the strategy's log.
 pub fn fly_navigation_insert(
     flight: &Flight,
-    config: &RobotConfig,
+    config: &SimulatedConfig,
     id: u32,
     target: [f64; 3],
 ) -> (

@@ -18,8 +18,9 @@ use controller::servo::{Controller, Options, TargetSpec, TrackedPose};
 use controller::tracking::Measured;
 use drive_host::stops::{Present, StopRecord, StopWatch, in_degrees, is_hold};
 use drive_host::{Drive, DriveHost, HostConfig};
-use robot_model::{Joints, RobotConfig};
+use robot_model::Joints;
 use shared_types::wire::{JointSetpoint, JointState};
+use simulator::SimulatedConfig;
 use simulator::plant::Drives;
 
 const MS: u64 = 1_000_000;
@@ -94,7 +95,7 @@ pub struct StopRun {
 /// same `StopWatch` the simulated plant keeps), or `None` if the target
 /// converged first.
 pub fn stop_during_motion(
-    config: &RobotConfig,
+    config: &SimulatedConfig,
     goal: Joints,
     stop_after_ms: u64,
 ) -> Option<StopRecord> {
@@ -106,7 +107,7 @@ pub fn stop_during_motion(
 /// around the STOP. Every hold the plant saw is returned, the tracking
 /// holds that the gaps cause included.
 pub fn stop_under_load(
-    config: &RobotConfig,
+    config: &SimulatedConfig,
     goal: Joints,
     stop_after_ms: u64,
     gaps: &[Gap],

@@ -14,12 +14,13 @@ use drive_host::stops::{Present, StopWatch, in_degrees};
 use formats::feed::FeedSample;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
-use robot_model::{ExitAngle, Joints, MAX_ENCODER_RATE_HZ, RobotConfig};
+use robot_model::{ExitAngle, Joints, MAX_ENCODER_RATE_HZ};
 use shared_types::clock::{monotonic_ns, thread_cpu_ns};
 use shared_types::figures::{FeedFigures, FinalJoints, HoldMotion, PlantFigures, TrackingFigures};
 use shared_types::process_stats::ProcessStats;
 use shared_types::stats::{Latency, hop};
 use shared_types::wire::{JointSetpoint, JointState, MarkerSample, SetpointStatus};
+use simulator::SimulatedConfig;
 use simulator::faults::Struck;
 use simulator::plant::Simulation;
 use simulator::score::Scorecard;
@@ -322,7 +323,7 @@ impl HoldWatch {
 /// `tracker-feed sim`: the plant made, the services opened, the setpoint
 /// thread started, the clock run until the end, and the stats written.
 pub fn sim(args: &SimCommand) -> Result<()> {
-    let config = RobotConfig::read_file(args.sim.config.as_deref())?;
+    let config = SimulatedConfig::read(args.sim.config.as_deref())?;
     let plan = args
         .sim
         .scanner
@@ -481,7 +482,7 @@ impl PlantClock {
     /// The clock from now, with the plant's time set to it.
     fn start(
         args: &SimCommand,
-        config: &RobotConfig,
+        config: &SimulatedConfig,
         plan: &TrackerSchedule,
         shared: &Mutex<Shared>,
     ) -> Result<Self> {

@@ -10,7 +10,8 @@ use formats::joints::write_joints_file;
 use formats::outputs::{TemporalFiles, TemporalTruth};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
-use robot_model::{ExitAngle, MAX_ENCODER_RATE_HZ, RobotConfig};
+use robot_model::{ExitAngle, MAX_ENCODER_RATE_HZ};
+use simulator::SimulatedConfig;
 use simulator::plant::Simulation;
 use simulator::synthetic::SyntheticRobot;
 use simulator::temporal::{TemporalPlan, record_steps};
@@ -21,7 +22,7 @@ use tracker_feed::args::SynthTemporalArgs;
 
 /// `tracker-feed synth-temporal`.
 pub fn synth_temporal(args: &SynthTemporalArgs) -> Result<()> {
-    let config = RobotConfig::read_file(args.config.as_deref())?;
+    let config = SimulatedConfig::read(args.config.as_deref())?;
     let schedule = TrackerFlags {
         rate_hz: args.rate,
         latency_ms: args.tracking_latency_ms,

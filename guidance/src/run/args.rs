@@ -226,7 +226,7 @@ pub struct RunArgs {
 
 /// The TLS files load as the bridge will load them, before anything
 /// starts: a wrong file, or a key others may read, is refused by name.
-pub(super) fn check_tls_files(args: &RunArgs, config: &RobotConfig) -> Result<()> {
+pub(super) fn check_tls_files(args: &RunArgs, config: &SimulatedConfig) -> Result<()> {
     let Some(files) = transport::tls::TlsFiles::given(
         args.igtl_tls_cert.as_ref(),
         args.igtl_tls_key.as_ref(),
@@ -311,7 +311,7 @@ pub(super) fn control_exposure(args: &RunArgs) -> Result<Option<transport::expos
     Ok(igtl.transpose()?)
 }
 
-pub(super) fn check_flags(args: &RunArgs, config: &RobotConfig) -> Result<()> {
+pub(super) fn check_flags(args: &RunArgs, config: &SimulatedConfig) -> Result<()> {
     control_exposure(args)?;
     check_tls_files(args, config)?;
     if args.ros2_network && !args.ros_bridge() {

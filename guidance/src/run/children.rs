@@ -32,7 +32,7 @@ pub(super) struct ChildFlags {
     /// it has done skipped).
     pub(super) controller: controller::args::RunArgs,
     /// The robot configuration, read.
-    pub(super) robot_config: RobotConfig,
+    pub(super) robot_config: SimulatedConfig,
 }
 
 impl ChildFlags {
@@ -53,7 +53,7 @@ impl ChildFlags {
                 Some((t, TargetFrame::Robot))
             }
         };
-        let robot_config = RobotConfig::read_file(args.config.as_deref())?;
+        let robot_config = SimulatedConfig::read(args.config.as_deref())?;
         let controller = controller::args::RunArgs {
             calibration: calibrated.calibration.clone(),
             target_frame: targets

@@ -20,13 +20,13 @@ use guidance::report::{self, ChildReport};
 use guidance::run_section::{Ros2Run, RunSection, RunSetup, Transmissions, TransmissionsSource};
 use guidance::supervisor::{Binaries, Down, Supervisor, describe};
 use iceoryx2::prelude::Node;
-use robot_model::RobotConfig;
 use shared_types::figures::{ControllerFigures, FeedFigures};
 use shared_types::process_stats::ProcessStats;
 use shared_types::stats::Latency;
 use shared_types::wire::{
     JointSetpoint, JointState, MarkerSample, PoseEstimate, SetpointStatus, TargetEvent,
 };
+use simulator::SimulatedConfig;
 use simulator::timing::{ScannerArgs, Stamps};
 use transport::command_line::flags_of;
 use transport::link::Source;
@@ -61,7 +61,7 @@ const STOP_ORDER: [Process; 5] = Process::GUIDANCE;
 /// resource of the run's prefix is removed before this returns.
 pub fn run(args: &RunArgs) -> Result<bool> {
     rebuild_under_cargo()?;
-    let config = RobotConfig::read_file(args.config.as_deref())?;
+    let config = SimulatedConfig::read(args.config.as_deref())?;
     check_flags(args, &config)?;
     let prefix = args.prefix.clone().unwrap_or_else(|| {
         format!(

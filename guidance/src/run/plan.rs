@@ -9,7 +9,7 @@ pub(super) fn calibration_for(
     args: &RunArgs,
     binaries: &Binaries,
     dir: &Path,
-    config: &RobotConfig,
+    config: &SimulatedConfig,
 ) -> Result<Calibrated> {
     Ok(match &args.calibration {
         Some(file) => Calibrated {

@@ -27,7 +27,7 @@ mod servo;
 mod zframe;
 
 pub use bounds::{FaultsConfig, IgtlConfig, NavigationConfig, RegistrationConfig};
-pub use plant::{MAX_ENCODER_RATE_HZ, PlantConfig};
+pub use plant::{MAX_ENCODER_RATE_HZ, PlantSection, PlantTable};
 pub use servo::{ServoConfig, TrackingServoConfig};
 pub use zframe::{RIGID_TOLERANCE, ZFrameConfig, rigid_from_homogeneous, rigid_from_rows};
 
@@ -69,10 +69,17 @@ pub struct JointLimitsDeg {
     pub insertion_mm: Option<[f64; 2]>,
 }
 
-/// The robot configuration file's contents.
+/// The robot configuration file's contents. `Plant` is the `[plant]`
+/// section as the reader runs it: the simulator's checked settings
+/// (`simulator::SimulatedConfig`), or, for a process that runs no
+/// simulator, the table as written.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RobotConfig {
+#[serde(
+    deny_unknown_fields,
+    default = "RobotConfig::defaults",
+    bound(deserialize = "Plant: PlantSection")
+)]
+pub struct RobotConfig<Plant = PlantTable> {
     /// Nominal exit angle of the needle from the axis (degrees). A calibration
     /// measures the real one, which then takes precedence.
     pub exit_angle_deg: f64,
@@ -87,7 +94,7 @@ pub struct RobotConfig {
     /// The controller's drive-fault bounds.
     pub faults: FaultsConfig,
     /// The simulated robot and scanner.
-    pub plant: PlantConfig,
+    pub plant: Plant,
     /// Where the Z-frame (the calibration fiducial the navigation registers
     /// on the image) sits on the robot.
     pub zframe: ZFrameConfig,
@@ -109,6 +116,15 @@ pub struct RobotConfig {
 
 impl Default for RobotConfig {
     fn default() -> Self {
+        Self::defaults()
+    }
+}
+
+impl<Plant: PlantSection> RobotConfig<Plant> {
+    /// The seed's defaults. (`Default` is [`RobotConfig`]'s alone, with the
+    /// plant's table, so that `RobotConfig::default()` needs no annotation;
+    /// the simulator's is `SimulatedConfig::defaults()`.)
+    pub fn defaults() -> Self {
         Self {
             exit_angle_deg: 45.0,
             anatomy: Anatomy::default(),
@@ -116,7 +132,7 @@ impl Default for RobotConfig {
             servo: ServoConfig::default(),
             registration: RegistrationConfig::default(),
             faults: FaultsConfig::default(),
-            plant: PlantConfig::default(),
+            plant: Plant::default(),
             zframe: ZFrameConfig::default(),
             navigation: NavigationConfig::default(),
             needle: None,
@@ -165,10 +181,23 @@ pub struct ConfigFileError {
 }
 
 impl RobotConfig {
-    /// Reads the configuration file at `path`, or the seed's defaults for `None`.
+    /// [`RobotConfig::read`] by a process that runs no simulator (as
+    /// `HashMap::new` is `with_hasher` for the default hasher).
     pub fn read_file(path: Option<&std::path::Path>) -> Result<Self, ConfigFileError> {
+        Self::read(path)
+    }
+
+    /// [`RobotConfig::parse`] by a process that runs no simulator.
+    pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
+        Self::parse(text)
+    }
+}
+
+impl<Plant: PlantSection> RobotConfig<Plant> {
+    /// Reads the configuration file at `path`, or the seed's defaults for `None`.
+    pub fn read(path: Option<&std::path::Path>) -> Result<Self, ConfigFileError> {
         let Some(path) = path else {
-            return Ok(Self::default());
+            return Ok(Self::defaults());
         };
         let fail = |problem: String| ConfigFileError {
             path: path.display().to_string(),
@@ -186,14 +215,13 @@ impl RobotConfig {
                 "larger than {MAX_BYTES} bytes: not a robot configuration"
             )));
         }
-        Self::from_toml_str(&text).map_err(|e| fail(e.to_string()))
+        Self::parse(&text).map_err(|e| fail(e.to_string()))
     }
 
     /// Parses a configuration; fields left out keep the seed's defaults, and the
     /// result is checked to make a robot.
-    pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
-        let config: RobotConfig =
-            toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
+    pub fn parse(text: &str) -> Result<Self, ConfigError> {
+        let config: Self = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
         config.robot()?;
         config.servo.check()?;
         config.registration.check()?;
@@ -230,7 +258,7 @@ impl RobotConfig {
     /// standoff ([`crate::needle::STANDOFF_MM`] short of the tissue). The
     /// configuration's own range still bounds where targets may lie (the
     /// caller checks them against it). Unchanged without `[needle]`.
-    pub fn with_needle_travel(&self) -> Result<RobotConfig, ConfigError> {
+    pub fn with_needle_travel(&self) -> Result<Self, ConfigError> {
         let Some(needle) = &self.needle else {
             return Ok(self.clone());
         };

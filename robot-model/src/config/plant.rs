@@ -1,153 +1,42 @@
-//! `[plant]`: the simulated robot and scanner.
+//! `[plant]`: the simulated robot and scanner's section, which the simulator
+//! owns (`simulator::PlantConfig`) and this crate only reads in its place.
+//!
+//! The configuration is one file that one reader parses and checks whole
+//! (`RobotConfig::read`), so that a mistake anywhere is named with its line
+//! and column before any process starts. The robot model cannot know the
+//! simulator's settings without depending on it, upward; so the reader is
+//! generic over its `[plant]` section: the simulator gives its type, and a
+//! process that runs no simulator keeps the table as written
+//! ([`PlantTable`]).
 
-use super::*;
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+use crate::settings::SettingError;
 
 /// The fastest encoder rate the simulated plant runs and the controller's
-/// history is sized for (Hz).
+/// history is sized for (Hz): the controller's bound, which the simulator's
+/// section is checked against.
 pub const MAX_ENCODER_RATE_HZ: f64 = 2000.0;
 
-/// The simulated robot and scanner (tracker-feed `sim`): what a real robot
-/// and tracker get wrong. Joint triples are (translation mm, rotation °,
-/// insertion mm).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct PlantConfig {
-    /// Seed of the true robot's pose and marker placement, and of the noise.
-    pub seed: u64,
-    /// Markers on the end-effector (3–16).
-    pub markers: usize,
-    /// Actuator scale error: actual = scale · command + offset.
-    pub scale: [f64; 3],
-    /// Actuator offset error (mm, °, mm).
-    pub offset: [f64; 3],
-    /// Backlash (dead band) of each drive (mm, °, mm).
-    pub backlash: [f64; 3],
-    /// First-order lag of each joint behind its motor (s): the
-    /// transmission's compliance; the encoders do not see it.
-    pub lag_s: f64,
-    /// First-order lag of each motor behind its command (s): the drive's
-    /// own servo; the encoders see it.
-    pub motor_lag_s: f64,
-    /// Encoder readings per second (joint states); 0 for a robot without
-    /// encoders.
-    pub encoder_rate_hz: f64,
-    /// Encoder resolution of translation and insertion (mm).
-    pub encoder_resolution_mm: f64,
-    /// Encoder resolution of rotation (°).
-    pub encoder_resolution_deg: f64,
-    /// Marker noise, σ per coordinate (mm).
-    pub marker_noise_mm: f64,
-    /// Share of marker readings missing.
-    pub dropout_fraction: f64,
-    /// Share of marker readings replaced by spikes.
-    pub spike_fraction: f64,
-    /// Spike size range (mm).
-    pub spike_mm: [f64; 2],
-    /// A tip reading (the needle seen on an image) with the first tracking
-    /// sample at least this long after the one before (s); 0 never.
-    pub tip_every_s: f64,
-    /// Tip reading noise, σ per coordinate (mm).
-    pub tip_noise_mm: f64,
-    /// How far an injected `encoder-jump` moves a translation or insertion
-    /// reading (mm).
-    pub fault_jump_mm: f64,
-    /// The same for rotation (°).
-    pub fault_jump_deg: f64,
+/// A configuration's `[plant]` section, as the crate that runs it reads it.
+pub trait PlantSection:
+    Serialize + DeserializeOwned + Default + Clone + std::fmt::Debug + PartialEq
+{
+    /// Refuses values that make no plant, naming the field.
+    fn check(&self) -> Result<(), SettingError>;
 }
 
-impl Default for PlantConfig {
-    fn default() -> Self {
-        Self {
-            seed: 1,
-            markers: 4,
-            scale: [1.02, 0.985, 1.015],
-            offset: [1.0, 1.0, -1.0],
-            backlash: [0.2, 0.2, 0.15],
-            lag_s: 0.03,
-            motor_lag_s: 0.005,
-            encoder_rate_hz: 1000.0,
-            encoder_resolution_mm: 0.001,
-            encoder_resolution_deg: 0.001,
-            marker_noise_mm: 0.12,
-            dropout_fraction: 0.01,
-            spike_fraction: 0.005,
-            spike_mm: [8.0, 15.0],
-            tip_every_s: 0.05,
-            tip_noise_mm: 0.2,
-            fault_jump_mm: 5.0,
-            fault_jump_deg: 5.0,
-        }
-    }
-}
+/// `[plant]` as a process that runs no simulator reads it: the table as
+/// written, unchecked here. Whoever simulates checks it (`guidance run`
+/// before it starts any process, `tracker-feed sim`, the tests) with the
+/// simulator's own type.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct PlantTable(toml::Table);
 
-impl PlantConfig {
-    /// Refuses a simulated robot and scanner that make no sense, naming the
-    /// field.
-    pub fn check(&self) -> Result<(), SettingError> {
-        require(
-            &fields!(
-                "plant",
-                self,
-                [encoder_resolution_mm, encoder_resolution_deg]
-            ),
-            |v| v.is_finite() && v > 0.0,
-            "be > 0",
-        )?;
-        require(
-            &fields!("plant", self, [dropout_fraction, spike_fraction]),
-            |v| (0.0..=1.0).contains(&v),
-            "lie in 0 … 1",
-        )?;
-        let non_negative = fields!(
-            "plant",
-            self,
-            [
-                lag_s,
-                motor_lag_s,
-                tip_every_s,
-                marker_noise_mm,
-                tip_noise_mm,
-                fault_jump_mm,
-                fault_jump_deg,
-            ]
-        );
-        require(&non_negative, |v| v.is_finite() && v >= 0.0, "be ≥ 0")?;
-        let invalid = |field, reason| Err(SettingError { field, reason });
-        if !(self.encoder_rate_hz.is_finite()
-            && (0.0..=MAX_ENCODER_RATE_HZ).contains(&self.encoder_rate_hz))
-        {
-            return invalid(
-                "plant.encoder_rate_hz",
-                format!(
-                    "{} must lie in 0 … {MAX_ENCODER_RATE_HZ} Hz (0: no encoders)",
-                    self.encoder_rate_hz
-                ),
-            );
-        }
-        if !crate::TOOL_MARKERS.contains(&self.markers) {
-            return invalid(
-                "plant.markers",
-                format!(
-                    "{} markers; a tool has {} to {}",
-                    self.markers,
-                    crate::TOOL_MARKERS.start(),
-                    crate::TOOL_MARKERS.end()
-                ),
-            );
-        }
-        if self
-            .backlash
-            .iter()
-            .chain(&self.scale)
-            .chain(&self.offset)
-            .any(|v| !v.is_finite())
-            || self.backlash.iter().any(|b| *b < 0.0)
-        {
-            return invalid(
-                "plant.backlash",
-                "scale, offset and backlash must be finite, backlash ≥ 0".into(),
-            );
-        }
+impl PlantSection for PlantTable {
+    fn check(&self) -> Result<(), SettingError> {
         Ok(())
     }
 }

@@ -123,24 +123,63 @@ fn loop_settings_out_of_range_name_the_field() {
         err.to_string(),
         "field `servo.max_speed_mm_s`: -3 must be > 0"
     );
-    let err = RobotConfig::from_toml_str("[plant]\nencoder_rate_hz = 5000\n").unwrap_err();
-    assert!(
-        err.to_string().starts_with("field `plant.encoder_rate_hz`"),
-        "{err}"
-    );
     let err = RobotConfig::from_toml_str("[servo]\nstale_timeout_ms = 0\n").unwrap_err();
     assert!(
         err.to_string()
             .starts_with("field `servo.stale_timeout_ms`"),
         "{err}"
     );
-    let err = RobotConfig::from_toml_str("[plant]\nmarkers = 17\n").unwrap_err();
+}
+
+/// A `[plant]` for the tests: what a simulator's section does, the robot
+/// model's reader must let it do.
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct TestPlant {
+    markers: usize,
+}
+
+impl PlantSection for TestPlant {
+    fn check(&self) -> Result<(), crate::SettingError> {
+        if self.markers > 16 {
+            return Err(crate::SettingError {
+                field: "plant.markers",
+                reason: format!("{} markers", self.markers),
+            });
+        }
+        Ok(())
+    }
+}
+
+#[test]
+fn a_plant_section_is_read_in_the_same_pass_and_checked_with_the_rest() {
+    let c =
+        RobotConfig::<TestPlant>::parse("exit_angle_deg = 40.0\n[plant]\nmarkers = 5\n").unwrap();
+    assert_eq!((c.exit_angle_deg, c.plant.markers), (40.0, 5));
+    let err = RobotConfig::<TestPlant>::parse("[plant]\nmarkers = 17\n").unwrap_err();
+    assert_eq!(err.to_string(), "field `plant.markers`: 17 markers");
+    // A mistake in the section is the TOML reader's, with its line.
+    let err = RobotConfig::<TestPlant>::parse("exit_angle_deg = 40.0\n[plant]\nlag = 0.1\n")
+        .unwrap_err()
+        .to_string();
     assert!(
-        err.to_string().starts_with("field `plant.markers`"),
+        err.contains("line 3") && err.contains("unknown field `lag`"),
         "{err}"
     );
-    let err = RobotConfig::from_toml_str("[plant]\nlag = 0.1\n").unwrap_err();
-    assert!(err.to_string().contains("unknown field `lag`"), "{err}");
+}
+
+#[test]
+fn a_process_that_runs_no_simulator_keeps_the_plant_as_written() {
+    let c = RobotConfig::from_toml_str("[plant]\nmarkers = 17\nlag = 0.1\n").unwrap();
+    let again = RobotConfig::<TestPlant>::parse(&c.to_toml_string()).unwrap_err();
+    assert!(again.to_string().contains("unknown field `lag`"), "{again}");
+    // The sections beside it are checked as ever.
+    let err = RobotConfig::from_toml_str("[plant]\nmarkers = 5\n[servo]\nmax_speed_mm_s = -3\n")
+        .unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        "field `servo.max_speed_mm_s`: -3 must be > 0"
+    );
 }
 
 #[test]

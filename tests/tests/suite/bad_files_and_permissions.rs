@@ -143,6 +143,37 @@ fn bad_feed_calibration_and_configuration_files_are_refused_by_name() {
             "must be > 0",
         ],
     );
+    // `[plant]` is the simulator's section: the launcher (before it starts
+    // any process) and the simulated feed check it with the rest of the
+    // file, a wrong type by its line, a bad value by its field.
+    let wrong_type = d.join("plant-type.toml");
+    std::fs::write(
+        &wrong_type,
+        "exit_angle_deg = 45.0\n[plant]\nmarkers = \"four\"\n",
+    )
+    .unwrap();
+    let bad_value = d.join("plant-value.toml");
+    std::fs::write(&bad_value, "[plant]\nmarkers = 40\n").unwrap();
+    for (binary, command) in [("guidance", "run"), ("tracker-feed", "sim")] {
+        let args = |cfg: &Path| vec![command.to_string(), "--config".into(), path(cfg)];
+        refuses(
+            binary,
+            &args(&wrong_type),
+            &[
+                &wrong_type.display().to_string(),
+                "line 3",
+                "expected usize",
+            ],
+        );
+        refuses(
+            binary,
+            &args(&bad_value),
+            &[
+                &bad_value.display().to_string(),
+                "field `plant.markers`: 40 markers",
+            ],
+        );
+    }
 }
 
 /// Every file and socket under `root` whose name contains `needle`.

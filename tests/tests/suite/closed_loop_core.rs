@@ -7,7 +7,8 @@ use controller::servo::ServoMode;
 use integration_tests::closed_loop::{
     FeedRestart, Flight, Outcome, fly, fly_restarting, fly_targets, measured_transmissions,
 };
-use robot_model::{RobotConfig, Transmission};
+use robot_model::Transmission;
+use simulator::SimulatedConfig;
 
 fn flight(mode: ServoMode, rate_hz: f64, latency_ms: u64, jitter_ms: u64, seed: u64) -> Flight {
     Flight {
@@ -79,12 +80,12 @@ fn with_calibrated_transmissions_the_fused_servo_converges_at_every_rate_and_sta
     // The transmissions as `guidance run` measures them (a temporal
     // calibration of the plant), so the first approach stops near the
     // target instead of a share of the move short of it.
-    let transmissions = measured_transmissions(&RobotConfig::default());
+    let transmissions = measured_transmissions(&SimulatedConfig::defaults());
     assert!(
         transmissions.iter().all(Option::is_some),
         "{transmissions:?}"
     );
-    let tolerance = RobotConfig::default().servo.on_target_mm;
+    let tolerance = SimulatedConfig::defaults().servo.on_target_mm;
     for (rate, latency, jitter) in [(500.0, 0, 0), (10.0, 150, 10), (1.0, 500, 0)] {
         let flights =
             within_half_a_millimetre(ServoMode::Fused, rate, latency, jitter, transmissions);
@@ -109,7 +110,7 @@ fn at_500_hz_calibrated_transmissions_make_the_fused_servo_no_slower_than_tracki
     // Without transmissions the fused servo is slower at the median (it
     // stops 5 % of each move short to measure the bias there); with them,
     // it is faster than the per-pose servo of before.
-    let transmissions = measured_transmissions(&RobotConfig::default());
+    let transmissions = measured_transmissions(&SimulatedConfig::defaults());
     let with = within_half_a_millimetre(ServoMode::Fused, 500.0, 0, 0, transmissions);
     let without = within_half_a_millimetre(ServoMode::Fused, 500.0, 0, 0, [None; 3]);
     let tracking = within_half_a_millimetre(ServoMode::Tracking, 500.0, 0, 0, [None; 3]);
@@ -188,7 +189,7 @@ fn targets_on_the_least_insertion_are_reached_sideways_at_every_rate() {
     // A goal on the workspace's edge moves with each bias update; a leg
     // that chased it past the edge never arrived (before the fix, two of
     // three seeds at 500 Hz left a target here 0.81–0.89 mm off).
-    let config = robot_model::RobotConfig::default();
+    let config = SimulatedConfig::defaults();
     let robot = config.robot().unwrap();
     // Just inside: mapped through the calibration, the edge itself may fall
     // a hair outside and be refused.
@@ -233,7 +234,7 @@ fn a_restarted_feed_is_a_new_robot_and_the_target_in_hand_starts_again() {
     // bias of the place the target was headed for: the controller declared
     // converged 0.50–0.79 mm off, or never converged (1 Hz, the feed
     // restarted as the first target began).
-    let config = robot_model::RobotConfig::default();
+    let config = SimulatedConfig::defaults();
     // (target, ms after it began, encoders back and tracking back, ms after
     // the death)
     let restarts = [
@@ -281,7 +282,7 @@ fn the_needle_in_tissue_is_what_the_plant_judges_the_loop_by() {
     let f = flight(ServoMode::Fused, 10.0, 150, 15, 3);
     let plain = fly_targets(
         &f,
-        &RobotConfig::default(),
+        &SimulatedConfig::defaults(),
         &integration_tests::closed_loop::TARGETS,
     );
     let neutral = NeedleConfig {
@@ -292,9 +293,9 @@ fn the_needle_in_tissue_is_what_the_plant_judges_the_loop_by() {
         ..NeedleConfig::default()
     };
     let with = |needle: NeedleConfig| {
-        let config = RobotConfig {
+        let config = SimulatedConfig {
             needle: Some(needle),
-            ..RobotConfig::default()
+            ..SimulatedConfig::defaults()
         };
         fly_needle(&f, &config)
     };
@@ -358,9 +359,9 @@ fn the_needle_in_tissue_is_what_the_plant_judges_the_loop_by() {
 #[test]
 fn a_straight_approach_that_aligns_out_of_tissue_inserts_once_a_target_and_barely_sweeps() {
     use integration_tests::closed_loop::{TARGETS, fly_needle_straight};
-    let config = RobotConfig {
+    let config = SimulatedConfig {
         needle: Some(robot_model::NeedleConfig::default()),
-        ..RobotConfig::default()
+        ..SimulatedConfig::defaults()
     };
     let flown = fly_needle_straight(&flight(ServoMode::Fused, 10.0, 150, 15, 5), &config);
     let ids: Vec<u32> = flown.insertions.iter().map(|(id, _)| *id).collect();
@@ -384,9 +385,9 @@ fn a_straight_approach_that_aligns_out_of_tissue_inserts_once_a_target_and_barel
 fn aiming_for_the_predicted_bend_and_push_lands_nearer_than_aiming_straight() {
     use integration_tests::closed_loop::{Aim, fly_needle_aimed, fly_needle_straight};
     let needle = robot_model::NeedleConfig::default();
-    let config = RobotConfig {
+    let config = SimulatedConfig {
         needle: Some(needle.clone()),
-        ..RobotConfig::default()
+        ..SimulatedConfig::defaults()
     };
     let f = flight(ServoMode::Fused, 10.0, 150, 15, 5);
     let straight = fly_needle_straight(&f, &config);
@@ -425,9 +426,9 @@ fn the_compensated_strategy_reinserts_only_what_it_judged_a_miss_and_learns_the_
         bevel_deg: 180.0,
         ..NeedleConfig::default()
     };
-    let config = RobotConfig {
+    let config = SimulatedConfig {
         needle: Some(plant),
-        ..RobotConfig::default()
+        ..SimulatedConfig::defaults()
     };
     let flown =
         fly_needle_compensated(&flight(ServoMode::Fused, 10.0, 150, 15, 7), &config, &model);
@@ -468,9 +469,9 @@ fn the_compensated_strategy_reinserts_only_what_it_judged_a_miss_and_learns_the_
 #[test]
 fn a_navigation_insert_is_taken_by_the_strategy_and_ends_under_the_navigation_id() {
     use integration_tests::needle_flight::fly_navigation_insert;
-    let config = RobotConfig {
+    let config = SimulatedConfig {
         needle: Some(robot_model::NeedleConfig::default()),
-        ..RobotConfig::default()
+        ..SimulatedConfig::defaults()
     };
     let target = integration_tests::closed_loop::TARGETS[0].1;
     let (stood_for, truth, log) = fly_navigation_insert(
@@ -503,16 +504,16 @@ fn confirmation_images_teach_the_strategy_a_push_it_did_not_expect() {
     use integration_tests::needle_flight::fly_needle_compensated;
     use robot_model::NeedleConfig;
     let model = NeedleConfig::default();
-    let plant = |image_every_s: f64| RobotConfig {
+    let plant = |image_every_s: f64| SimulatedConfig {
         needle: Some(NeedleConfig {
             target_push_mm: 3.0,
             target_push_lateral_mm: 0.8,
             image_every_s,
             ..NeedleConfig::default()
         }),
-        ..RobotConfig::default()
+        ..SimulatedConfig::defaults()
     };
-    let mean_error = |config: &RobotConfig| -> (f64, Vec<f64>) {
+    let mean_error = |config: &SimulatedConfig| -> (f64, Vec<f64>) {
         let (mut errors, mut seen) = (Vec::new(), Vec::new());
         for seed in 0..6 {
             let flown = fly_needle_compensated(

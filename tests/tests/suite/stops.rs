@@ -3,7 +3,8 @@
 //! on a quiet machine and with the late wake-ups a busy one causes.
 
 use integration_tests::stops::{Gap, Late, stop_during_motion, stop_under_load};
-use robot_model::{Joints, RobotConfig};
+use robot_model::Joints;
+use simulator::SimulatedConfig;
 
 fn goals() -> [Joints; 2] {
     [
@@ -22,7 +23,7 @@ fn goals() -> [Joints; 2] {
 
 #[test]
 fn a_stop_anywhere_in_a_motion_brakes_within_v2_over_2a_and_never_comes_back() {
-    let config = RobotConfig::default();
+    let config = SimulatedConfig::defaults();
     let goals = goals();
     let mut stops = 0;
     let mut worst: (f64, String) = (f64::NEG_INFINITY, String::new());
@@ -77,7 +78,7 @@ fn a_stop_anywhere_in_a_motion_brakes_within_v2_over_2a_and_never_comes_back() {
 /// 0.4 mm, and a late controller sent one 40 mm on.
 #[test]
 fn a_stop_on_a_busy_machine_brakes_within_v2_over_2a_and_never_comes_back() {
-    let config = RobotConfig::default();
+    let config = SimulatedConfig::defaults();
     let decel = [
         config.servo.max_decel_mm_s2,
         config.servo.max_decel_deg_s2,
