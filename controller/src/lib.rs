@@ -13,8 +13,9 @@
 //! from tracking that matches each pose, by its acquisition time, against
 //! the encoder history of that moment ([`encoders`], [`fused`]). It holds
 //! when tracking or the encoders go stale, each by its own learned or
-//! configured time, and it watches the drives for faults ([`faults`]), which
-//! hold every joint until a START_UP they answer. The tracking-only servo of before stays as a mode
+//! configured time, and it latches the drive faults the drive host found in
+//! the readings (`drive_host::readings`), which hold every joint until a
+//! START_UP they answer. The tracking-only servo of before stays as a mode
 //! ([`tracking`]), so runs can show what the encoders buy.
 //!
 //! The library is pure but for [`service`], the process's loop, which waits
@@ -28,7 +29,6 @@
 
 pub mod args;
 pub mod encoders;
-pub mod faults;
 pub mod fused;
 pub mod needle;
 pub mod service;

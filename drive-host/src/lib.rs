@@ -41,6 +41,8 @@
 //! Every setpoint is written, superseded or refused with its reason, and
 //! counted. Pure: the shell passes the time, and the backend does the I/O.
 
+pub mod faults;
+pub mod readings;
 pub mod stops;
 
 use shared_types::stats::{SequenceCheck, SequenceTracker};
@@ -102,9 +104,28 @@ pub use shared_types::figures::HostCounts;
 pub struct ReadingMarks {
     restarted: bool,
     held_short: Option<(u64, [f64; 3])>,
+    /// What the readings are judged against: the joints last written, none
+    /// once the drives held or went off where their motors were.
+    pub(crate) command: Option<[f64; 3]>,
+    /// The command in force is a START_UP self-test's step.
+    pub(crate) self_test: bool,
+    /// The `drives_on` setpoints taken (each a START_UP answered ready).
+    pub(crate) start_ups: u64,
 }
 
 impl ReadingMarks {
+    /// The marks of drives last commanded to `joints` by a setpoint of
+    /// `status`, with nothing else done to them: what a harness that drives
+    /// a plant without a host (the closed-loop flights in simulated time)
+    /// judges its readings against.
+    pub fn commanded(joints: [f64; 3], status: SetpointStatus) -> Self {
+        Self {
+            command: Some(joints),
+            self_test: status == SetpointStatus::SelfTest,
+            ..Self::default()
+        }
+    }
+
     /// Marks `reading` with them.
     pub fn apply(&self, reading: &mut JointState) {
         if self.restarted {
@@ -138,6 +159,10 @@ pub struct DriveHost<D: Drive> {
     /// setpoints (its ramp to rest) hold them, until a setpoint that is no
     /// brake.
     shortened: Option<(u64, [f64; 3])>,
+    /// The status of the setpoint last written.
+    written_status: Option<SetpointStatus>,
+    /// The `drives_on` setpoints taken.
+    start_ups: u64,
     counts: HostCounts,
 }
 
@@ -164,6 +189,8 @@ impl<D: Drive> DriveHost<D> {
             motion_since_ns: None,
             written: None,
             shortened: None,
+            written_status: None,
+            start_ups: 0,
             counts: HostCounts::default(),
         }
     }
@@ -193,6 +220,10 @@ impl<D: Drive> DriveHost<D> {
         ReadingMarks {
             restarted: self.restarted,
             held_short: self.shortened,
+            command: self.written,
+            self_test: self.written.is_some()
+                && self.written_status == Some(SetpointStatus::SelfTest),
+            start_ups: self.start_ups,
         }
     }
 
@@ -215,6 +246,9 @@ impl<D: Drive> DriveHost<D> {
                     continue;
                 }
                 SequenceCheck::InOrder { lost } => self.counts.setpoints.lost += lost,
+            }
+            if sp.status() == Some(SetpointStatus::DrivesOn) {
+                self.start_ups += 1;
             }
             match sp.status() {
                 None => self.counts.setpoints.reject("unknown_status"),
@@ -271,6 +305,7 @@ impl<D: Drive> DriveHost<D> {
             self.counts.setpoints.processed += 1;
             self.motion_since_ns = sp.status().filter(|s| is_motion(*s)).map(|_| now_ns);
             self.written = Some(sp.joints);
+            self.written_status = sp.status();
             acted = Some(sp);
         }
         Ok(acted)

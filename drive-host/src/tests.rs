@@ -336,3 +336,127 @@ proptest! {
         prop_assert_eq!(c.processed + c.superseded + rejected, given);
     }
 }
+
+/// The fault rules at the readings, with `[faults]`' defaults.
+fn reading_watch() -> crate::readings::ReadingWatch {
+    crate::readings::ReadingWatch::new(crate::faults::FaultBounds::new(
+        &robot_model::FaultsConfig::default(),
+        &robot_model::ServoConfig::default(),
+    ))
+}
+
+/// A reading of the drives at translation `t` (mm), `flags` besides
+/// [`JointState::DRIVEN`], judged at `now_ns` against what `h` did.
+fn judged(
+    w: &mut crate::readings::ReadingWatch,
+    h: &DriveHost<Recorder>,
+    t: f64,
+    flags: u32,
+    now_ns: u64,
+) -> (JointState, Option<shared_types::wire::FaultMark>) {
+    let mut r = JointState::new(0, now_ns, [t, 0.0, 40.0]);
+    r.drive_flags = JointState::DRIVEN | flags;
+    let found = w.mark(&mut r, &h.marks(), now_ns);
+    (r, found)
+}
+
+const MS: u64 = 1_000_000;
+
+#[test]
+fn a_stall_is_found_at_the_readings_latched_on_each_until_a_start_up_reaches_the_host() {
+    use shared_types::wire::DriveFault;
+    let (mut h, mut w) = (host(), reading_watch());
+    h.take(&[sp(1, Servo, 10.0)], 0).unwrap();
+    // The motor stays at 5 mm, 5 mm short of its command (the bound is 2).
+    let mut first = None;
+    for t in 0..200 {
+        let (r, found) = judged(&mut w, &h, 5.0, 0, t * MS);
+        if let Some(f) = found {
+            assert!(first.is_none(), "found once");
+            first = Some(f);
+        }
+        if first.is_some() {
+            assert_eq!(r.fault_mark(), first, "every reading carries the latch");
+        }
+    }
+    let f = first.expect("a stall");
+    assert_eq!(
+        (f.fault, f.joint, f.at_ns),
+        (DriveFault::Stall, Some(0), 100 * MS)
+    );
+    assert_eq!(
+        crate::faults::Detected::of(f).text(),
+        "translation: stall: 5.00 mm from its setpoint for 100 ms"
+    );
+    // The START_UP the controller answers ready sends `drives_on`: the
+    // latch is cleared, and the checks start again from then.
+    h.take(&[sp(2, DrivesOn, 5.0)], 200 * MS).unwrap();
+    let (r, found) = judged(&mut w, &h, 5.0, 0, 201 * MS);
+    assert_eq!((r.fault_mark(), found), (None, None));
+    h.take(&[sp(3, Servo, 10.0)], 202 * MS).unwrap();
+    let again = (202..400)
+        .find_map(|t| judged(&mut w, &h, 5.0, 0, t * MS).1)
+        .expect("still stalled: found again");
+    assert_eq!(again.at_ns, 302 * MS);
+}
+
+#[test]
+fn the_host_s_own_command_is_the_judge_a_hold_short_and_a_watchdog_hold_are_no_stall() {
+    let (mut h, mut w) = (host(), reading_watch());
+    h.take(&[sp(1, Servo, 1.0)], 0).unwrap();
+    // A STOP drained with motion it overtook: held at 1.0, not at 4.05.
+    h.take(
+        &[sp(2, Servo, 3.0), sp(3, Servo, 4.0), sp(4, Holding, 4.05)],
+        MS,
+    )
+    .unwrap();
+    for t in 1..400 {
+        let (_, found) = judged(&mut w, &h, 1.0, 0, t * MS);
+        assert_eq!(found, None, "held short at 1.0 mm, standing there");
+    }
+    // A motion nothing follows: held where the motors are, and no stall
+    // judged against the motion's command it never reached.
+    h.take(&[sp(5, Servo, 20.0)], 400 * MS).unwrap();
+    let mut held = false;
+    for t in 400..1000 {
+        held |= h.watch(t * MS).unwrap();
+        if held {
+            assert_eq!(judged(&mut w, &h, 2.0, 0, t * MS).1, None, "{t} ms");
+        }
+    }
+    assert!(held, "the watchdog held");
+}
+
+#[test]
+fn a_self_test_s_step_is_the_self_test_s_to_judge_but_a_lost_encoder_is_found() {
+    use shared_types::wire::DriveFault;
+    use shared_types::wire::SetpointStatus::SelfTest;
+    let (mut h, mut w) = (host(), reading_watch());
+    h.take(&[sp(1, SelfTest, 0.5)], 0).unwrap();
+    // A frozen encoder under a self-test step: not judged here, so the
+    // self-test names it.
+    let frozen = JointState::repeated_flag(0);
+    for t in 0..400 {
+        assert_eq!(judged(&mut w, &h, 0.0, frozen, t * MS).1, None);
+    }
+    // The same under a motion is a freeze.
+    h.take(&[sp(2, Servo, 0.5)], 400 * MS).unwrap();
+    let f = (400..600)
+        .find_map(|t| judged(&mut w, &h, 0.0, frozen, t * MS).1)
+        .expect("a freeze");
+    assert_eq!((f.fault, f.joint), (DriveFault::EncoderFreeze, Some(0)));
+    // Under a self-test step, a joint no longer read is lost.
+    let (mut h, mut w) = (host(), reading_watch());
+    h.take(&[sp(1, SelfTest, 0.5)], 0).unwrap();
+    let lost = (0..600)
+        .find_map(|t| {
+            let mut r = JointState::new(0, t * MS, [0.0, 0.0, 40.0]);
+            r.drive_flags = JointState::DRIVEN;
+            if t > 10 {
+                r.known_mask = 0b011;
+            }
+            w.mark(&mut r, &h.marks(), t * MS)
+        })
+        .expect("a loss");
+    assert_eq!((lost.fault, lost.joint), (DriveFault::EncoderLoss, Some(2)));
+}

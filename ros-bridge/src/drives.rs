@@ -10,6 +10,8 @@ use std::sync::mpsc::{Sender, SyncSender};
 use std::time::Duration;
 
 use anyhow::{Result, anyhow};
+use drive_host::faults::FaultBounds;
+use drive_host::readings::ReadingWatch;
 use drive_host::stops::StopRecord;
 use drive_host::{DriveHost, HostConfig, HostCounts};
 use robot_model::ServoConfig;
@@ -57,6 +59,8 @@ pub struct DrivesStart {
     pub driver: Driver,
     pub link: DriverLink,
     pub host: HostConfig,
+    /// The drives' fault rules' bounds, each reading judged by.
+    pub faults: FaultBounds,
     /// The servo's limits, its holds' braking judged by.
     pub servo: ServoConfig,
     pub clock: RosClock,
@@ -76,6 +80,7 @@ pub fn run(
         mut driver,
         link,
         host,
+        faults,
         servo,
         mut clock,
     } = start;
@@ -84,6 +89,7 @@ pub fn run(
     let mut encoders = iox.sink::<JointState>(&services.joint_states())?;
     let (_node, mut wake) = iox.into_waker();
     let mut host = DriveHost::new(Ros2ControlDrive::new(link, &servo), host);
+    let mut watch = ReadingWatch::new(faults);
     let _ = listening.send(());
     let mut readings = Vec::new();
     let mut drained = Vec::with_capacity(transport::services::SUBSCRIBER_BUFFER);
@@ -104,6 +110,7 @@ pub fn run(
         for reading in readings.drain(..) {
             take_reading(
                 &mut host,
+                &mut watch,
                 &reading,
                 clock,
                 &mut encoders,
@@ -143,12 +150,14 @@ pub fn run(
     })
 }
 
-/// One of the driver's readings, to the loop as an encoder reading (marked
-/// with what the host does to the drives: a restarted driver awaiting its
-/// START_UP, a hold short; and into the stop record), or refused: the first of each reason said, all
-/// counted.
+/// One of the driver's readings, to the loop as an encoder reading (judged
+/// by the fault rules, and marked with the fault latched and what the host
+/// does to the drives: a restarted driver awaiting its START_UP, a hold
+/// short; and into the stop record), or refused: the first of each reason
+/// said, all counted.
 fn take_reading(
     host: &mut DriveHost<Ros2ControlDrive>,
+    watch: &mut ReadingWatch,
     reading: &RosJointState,
     clock: RosClock,
     encoders: &mut impl Sink<JointState>,
@@ -160,7 +169,12 @@ fn take_reading(
         .on_joint_state(reading, clock, monotonic_ns())
     {
         Ok(mut j) => {
-            host.marks().apply(&mut j);
+            if let Some(found) = watch.mark(&mut j, &host.marks(), monotonic_ns()) {
+                eprintln!(
+                    "ros-bridge: drive fault: {}",
+                    drive_host::faults::Detected::of(found).text()
+                );
+            }
             host.drive_mut().on_reading(&j);
             encoders.send(j)?;
         }
@@ -275,10 +289,15 @@ mod tests {
             },
         );
         let mut to_loop = Loop::default();
+        let mut watch = ReadingWatch::new(FaultBounds::new(
+            &robot_model::FaultsConfig::default(),
+            &ServoConfig::default(),
+        ));
         let now = monotonic_ns();
         let at = |translation_mm| [translation_mm, 0.0, 40.0];
         take_reading(
             &mut host,
+            &mut watch,
             &reading(&link, at(1.0), now),
             CLOCK,
             &mut to_loop,
@@ -305,6 +324,7 @@ mod tests {
         // command instead of judging the drives a stall.
         take_reading(
             &mut host,
+            &mut watch,
             &reading(&link, at(1.0), now + 2),
             CLOCK,
             &mut to_loop,
@@ -323,6 +343,7 @@ mod tests {
         let Ok(_) = host.take(&[sp(5, SetpointStatus::Servo, 2.0)], now + 3);
         take_reading(
             &mut host,
+            &mut watch,
             &reading(&link, at(1.1), now + 4),
             CLOCK,
             &mut to_loop,

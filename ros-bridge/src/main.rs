@@ -177,6 +177,10 @@ fn run(
                 driver,
                 link: DriverLink::new(robot.config.ros2.clone()),
                 host: drive_host::HostConfig::from(&robot.config.faults),
+                faults: drive_host::faults::FaultBounds::new(
+                    &robot.config.faults,
+                    &robot.config.servo,
+                ),
                 servo: robot.config.servo,
                 clock,
             },

@@ -6,6 +6,9 @@
 //! sweep over seeds (`examples/servo_sweep.rs`) shows the spread.
 
 use controller::servo::{Controller, Options, ServoMode, TargetResult, TargetSpec, TrackedPose};
+use drive_host::ReadingMarks;
+use drive_host::faults::FaultBounds;
+use drive_host::readings::ReadingWatch;
 use formats::calibration::Calibration;
 use guidance::calibration_step::{temporal_recording_s, transmission_recording};
 use nalgebra::Point3;
@@ -358,6 +361,11 @@ pub(crate) fn fly_plan_judged(
     let robot_model = config
         .robot()
         .expect("a configuration RobotConfig accepted describes a robot");
+    // The fault rules as the drives' backends run them, on the readings
+    // before the controller sees them: a flight must trip none.
+    let bounds = FaultBounds::new(&options.faults, &config.servo);
+    let mut watch = ReadingWatch::new(bounds);
+    let mut marks = ReadingMarks::default();
     let mut controller = Controller::new(robot_model, config.servo, options, specs);
     let tracker = |start_ns: u64| {
         TrackerTiming::new(
@@ -379,6 +387,7 @@ pub(crate) fn fly_plan_judged(
             if !restarted {
                 restarted = true;
                 sim = plant(&robot, config, flight.noise_seed);
+                (watch, marks) = (ReadingWatch::new(bounds), ReadingMarks::default());
                 timing = tracker(died + r.tracking_back_ms * MS);
             }
             let back_ns = died + r.encoders_back_ms * MS;
@@ -403,6 +412,7 @@ pub(crate) fn fly_plan_judged(
         // setpoints, so the fault checks judge them as in a run.
         let mut reading = JointState::new(now / MS, now, e.to_array());
         reading.drive_flags = JointState::DRIVEN;
+        watch.mark(&mut reading, &marks, now);
         controller
             .on_joint_state_wire(&reading, now)
             .expect("readings in order");
@@ -432,6 +442,7 @@ pub(crate) fn fly_plan_judged(
         }
         if let Some(c) = controller.step(now) {
             sim.command(&c.joints);
+            marks = ReadingMarks::commanded(c.joints.to_array(), c.status);
             let scanner_mm = judged_at(c.target.id).map_or(c.target.scanner_mm, |p| {
                 robot.scanner_from_robot * Point3::from(p)
             });

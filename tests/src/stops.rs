@@ -16,6 +16,8 @@
 
 use controller::servo::{Controller, Options, TargetSpec, TrackedPose};
 use controller::tracking::Measured;
+use drive_host::faults::FaultBounds;
+use drive_host::readings::ReadingWatch;
 use drive_host::stops::{Present, StopRecord, StopWatch, in_degrees, is_hold};
 use drive_host::{Drive, DriveHost, HostConfig};
 use robot_model::Joints;
@@ -143,6 +145,9 @@ pub fn stop_under_load(
     let mut setpoints: Vec<JointSetpoint> = Vec::new();
     let mut missed_ticks = 0u64;
     let mut reading_seq = 0u64;
+    // The fault rules at the drives, as each backend runs them: a hold
+    // short must not be judged a stall there either.
+    let mut faults = ReadingWatch::new(FaultBounds::new(&config.faults, &config.servo));
     let mut setpoint_seq = 0u64;
     for i in 1..=4000u64 {
         let tick = i * MS;
@@ -164,7 +169,7 @@ pub fn stop_under_load(
             for k in 0..=missed_ticks {
                 let mut reading = JointState::new(reading_seq, tick + k * 1_000, e.to_array());
                 reading.drive_flags = JointState::DRIVEN;
-                host.marks().apply(&mut reading);
+                faults.mark(&mut reading, &host.marks(), tick + k * 1_000);
                 readings.push(reading);
                 reading_seq += 1;
             }

@@ -475,6 +475,8 @@ struct PlantClock {
     next_encoder: Option<u64>,
     encoder_seq: u64,
     encoders_published: u64,
+    /// The drives' fault rules, judging each reading before it goes out.
+    faults: drive_host::readings::ReadingWatch,
     send_cpu: SendCpu,
 }
 
@@ -508,6 +510,10 @@ impl PlantClock {
             next_encoder: plan.encoder_period_ns.map(|_| start),
             encoder_seq: 0,
             encoders_published: 0,
+            faults: drive_host::readings::ReadingWatch::new(drive_host::faults::FaultBounds::new(
+                &config.faults,
+                &config.servo,
+            )),
             send_cpu: SendCpu::default(),
         })
     }
@@ -613,10 +619,11 @@ impl PlantClock {
                 // The encoders are lost: nothing is sent.
                 return Ok(());
             }
-            let mut reading = JointState::new(self.encoder_seq, monotonic_ns(), r.joints);
+            let acquired_ns = monotonic_ns();
+            let mut reading = JointState::new(self.encoder_seq, acquired_ns, r.joints);
             reading.drive_flags = r.flags;
-            s.marks.apply(&mut reading);
             reading.known_mask = (0..3).filter(|j| r.known[*j]).fold(0, |m, j| m | (1 << j));
+            self.faults.mark(&mut reading, &s.marks, acquired_ns);
             self.send_cpu.send(|| Ok(out.send(reading)?))?;
             self.encoder_seq += 1;
             self.encoders_published += 1;

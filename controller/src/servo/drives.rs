@@ -22,8 +22,8 @@ use robot_model::Joints;
 use shared_types::wire::{DriveEvent, DriveFault, DriveState, SetpointStatus};
 
 use super::{Command, Controller, NS_PER_S, TargetSpec};
-use crate::faults::Detected;
 use crate::fused::slew;
+use drive_host::faults::Detected;
 
 /// Below this speed (mm/s, or °/s for rotation) the encoders' resolution
 /// does not tell which way a motor goes.
@@ -117,10 +117,10 @@ impl Controller {
         std::mem::take(&mut self.drive_news)
     }
 
-    /// The command the fault checks judge the readings against: what the
-    /// drives were last sent, under any law (the tracking law's joints go to
-    /// the drives as they are).
-    pub(super) fn motor_command(&self) -> Option<[f64; 3]> {
+    /// What the drives were last sent, under any law (mm, rad, mm): where
+    /// a motion resumes from, and, after a hold short, where the drive
+    /// host holds them.
+    pub fn motor_command(&self) -> Option<[f64; 3]> {
         self.command.map(|c| c.to_array())
     }
 
@@ -212,8 +212,8 @@ impl Controller {
         });
         let was_off = std::mem::take(&mut self.drives_off);
         let was_faulted = self.fault.take().is_some();
-        // What the checks timed before the fault starts again.
-        self.monitor.rearm();
+        // The drive host clears its latch and starts its timed checks
+        // again when the `drives_on` sent here reaches it.
         self.brake = None;
         (was_off || was_faulted)
             .then(|| self.hold_where_the_motors_are(SetpointStatus::DrivesOn, None))

@@ -12,6 +12,7 @@ use super::{Controller, Law, NS_PER_S, PoseRefused, TrackedPose};
 use crate::encoders::{EncoderReading, ReadingRefused, Unmatched};
 use crate::fused::{BiasFilter, Leg, still_tolerance};
 use crate::tracking::Measured;
+use drive_host::faults::Detected;
 use robot_model::Joints;
 
 impl Controller {
@@ -25,8 +26,8 @@ impl Controller {
     }
 
     /// The same, for a reading on the wire (every joint must have been
-    /// read); every reading, complete or not, goes to the fault checks
-    /// first.
+    /// read); every reading, complete or not, is seen first, and a fault
+    /// the drive host marked it with is latched.
     pub fn on_joint_state_wire(
         &mut self,
         state: &JointState,
@@ -35,8 +36,12 @@ impl Controller {
         if let Some((seq, joints)) = state.held_short() {
             self.drives_held_short(seq, joints);
         }
-        if let Some(d) = self.monitor.reading(state, self.motor_command(), now_ns) {
-            self.trip(d);
+        self.monitor.see(state, now_ns);
+        if let Some(mark) = state.fault_mark() {
+            if self.mark_taken_ns != Some(mark.at_ns) {
+                self.mark_taken_ns = Some(mark.at_ns);
+                self.trip(Detected::of(mark));
+            }
         }
         let (Some(t), Some(r), Some(l)) = (state.joint(0), state.joint(1), state.joint(2)) else {
             return Err(ReadingRefused::Incomplete);

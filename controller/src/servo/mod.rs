@@ -36,9 +36,9 @@ use shared_types::stats::RefusalWatch;
 use shared_types::wire::{JointSetpoint, PoseEstimate, SetpointStatus};
 
 use crate::encoders::EncoderHistory;
-use crate::faults::{Detected, FaultBounds, FaultMonitor};
 use crate::fused::{Leg, slew};
 use crate::tracking::{Measured, TrackingLaw};
+use drive_host::faults::{Detected, FaultBounds, FaultMonitor};
 
 mod approach;
 mod biases;
@@ -259,8 +259,14 @@ pub struct Controller {
     poses_seen: u64,
     /// The drives are off (emergency): no setpoint until they are on again.
     drives_off: bool,
-    /// The drive-fault checks.
+    /// What the readings say of the drives (read, flagged, repeating), for
+    /// START_UP's answer and its self-test; the fault rules judge them at
+    /// the drive host, whose marks `on_joint_state_wire` latches.
     monitor: FaultMonitor,
+    /// When the drive host found the last fault its readings' marks named
+    /// (ns): a mark seen before, still on readings in flight after the
+    /// START_UP that cleared it, is old news.
+    mark_taken_ns: Option<u64>,
     /// The fault latched until a START_UP the drives answer.
     fault: Option<Detected>,
     faults_seen: Vec<Detected>,
@@ -331,6 +337,7 @@ impl Controller {
             poses_seen: 0,
             drives_off: false,
             monitor: FaultMonitor::new(FaultBounds::new(&options.faults, &config)),
+            mark_taken_ns: None,
             fault: None,
             faults_seen: Vec::new(),
             drive_news: Vec::new(),
@@ -383,12 +390,6 @@ impl Controller {
     pub fn step(&mut self, now_ns: u64) -> Option<Command> {
         let pose = self.pending.take();
         let dt_ns = self.step_time(now_ns);
-        // START_UP's self-test is the drives' check while it runs.
-        if self.self_test.is_none() {
-            if let Some(d) = self.monitor.check(self.motor_command(), now_ns) {
-                self.trip(d);
-            }
-        }
         if let Some(hold) = self.answer_start_up_when_read(now_ns) {
             return Some(hold);
         }

@@ -11,7 +11,7 @@ use shared_types::wire::{DriveFault, DriveState, SetpointStatus};
 
 use super::drives::DriveNews;
 use super::{Command, Controller};
-use crate::faults::Detected;
+use drive_host::faults::Detected;
 
 /// A self-test under way.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -169,7 +169,7 @@ impl Controller {
         } else {
             DriveFault::Stall
         };
-        let shown = |v: f64| crate::faults::shown(j, v);
+        let shown = |v: f64| drive_host::faults::shown(j, v);
         Step::Failed(Detected {
             fault,
             joint: Some(j),

@@ -664,8 +664,9 @@ fn a_reading_stamped_early_does_not_send_a_stop_past_where_the_motor_can_stop() 
 
 /// A STOP whose hold the drive host moved back to the last command the
 /// drives took (it came with motion they never took): the readings say so,
-/// and the controller takes that for its command. It brakes to it, judges
-/// no stall of the drives standing there, and a reading still in flight
+/// and the controller takes that for its command. It brakes to it (the
+/// drive host judges the drives against the hold short: no stall,
+/// `drive_host::readings`' tests), and a reading still in flight
 /// from before a later motion does not take it back there.
 #[test]
 fn a_hold_short_the_readings_tell_is_the_command_and_one_a_later_motion_ended_is_not() {
@@ -696,7 +697,6 @@ fn a_hold_short_the_readings_tell_is_the_command_and_one_a_later_motion_ended_is
         assert_eq!(c.status, SetpointStatus::Holding);
         assert_eq!(c.joints.to_array(), held, "past the hold short");
     }
-    assert_eq!(r.controller.fault(), None, "a hold short is no stall");
     assert_eq!(r.controller.holds_short(), 1);
 
     // A motion after it: a reading marked before the drives took it is no

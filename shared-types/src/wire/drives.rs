@@ -8,7 +8,7 @@ use super::*;
 /// transmission (scale, offset, backlash, the lag between motor and joint).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
-#[type_name("needle_bridge::JointState.v3")]
+#[type_name("needle_bridge::JointState.v4")]
 pub struct JointState {
     /// Sequence number at the source.
     pub seq: u64,
@@ -42,6 +42,36 @@ pub struct JointState {
     /// (mm, rad, mm), the controller's command from then on.
     #[serde(default)]
     pub held_joints: [f64; 3],
+    /// The fault the drive host judged the drives to have and latched
+    /// (until a START_UP switches them on again): when it found it (ns),
+    /// 0 for none.
+    #[serde(default)]
+    pub fault_at_ns: u64,
+    /// What it saw, in the joint's units and ms (see [`FaultMark`]).
+    #[serde(default)]
+    pub fault_seen: [f64; 2],
+    /// Its [`DriveFault`] code.
+    #[serde(default)]
+    pub fault: u32,
+    /// Its joint (0–2), or [`NO_JOINT`] for the drives as a whole.
+    #[serde(default)]
+    pub fault_joint: u32,
+}
+
+/// A fault the drive host latched, as a reading carries it to the
+/// controller: fixed-size, the text made again where it is told.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FaultMark {
+    /// What.
+    pub fault: DriveFault,
+    /// Which joint, if one.
+    pub joint: Option<usize>,
+    /// When the host found it (ns).
+    pub at_ns: u64,
+    /// What it saw: for a stall, the distance from the command and for
+    /// how long (ms); a jump, the step and the gap to the command; a
+    /// freeze or a loss, for how long (ms).
+    pub seen: [f64; 2],
 }
 
 impl JointState {
@@ -59,7 +89,31 @@ impl JointState {
             drive_flags: 0,
             held_seq: 0,
             held_joints: [0.0; 3],
+            fault_at_ns: 0,
+            fault_seen: [0.0; 2],
+            fault: 0,
+            fault_joint: NO_JOINT,
         }
+    }
+
+    /// The fault the drive host latched, if it has one (an unknown code is
+    /// read as none: a host newer than this build).
+    pub fn fault_mark(&self) -> Option<FaultMark> {
+        let fault = DriveFault::from_code(self.fault).filter(|f| *f != DriveFault::None)?;
+        Some(FaultMark {
+            fault,
+            joint: (self.fault_joint < 3).then_some(self.fault_joint as usize),
+            at_ns: self.fault_at_ns,
+            seen: self.fault_seen,
+        })
+    }
+
+    /// Marks the reading with the host's latched fault.
+    pub fn set_fault_mark(&mut self, mark: &FaultMark) {
+        self.fault = mark.fault as u32;
+        self.fault_joint = mark.joint.map_or(NO_JOINT, |j| j as u32);
+        self.fault_at_ns = mark.at_ns;
+        self.fault_seen = mark.seen;
     }
 
     /// The drive host holds the drives short of the controller's hold: a

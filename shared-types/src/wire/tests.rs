@@ -51,7 +51,11 @@ fn payloads_are_fixed_size() {
         std::mem::size_of::<MarkerSample>(),
         8 * 4 + 16 * 3 * 8 + 24 + 24 + 24 + 8
     );
-    assert_eq!(std::mem::size_of::<JointState>(), 8 * 3 + 24 + 8 + 8 + 24);
+    // v4: the drive host's latched fault (when, two figures, kind, joint).
+    assert_eq!(
+        std::mem::size_of::<JointState>(),
+        8 * 3 + 24 + 8 + 8 + 24 + 8 + 16 + 8
+    );
     assert_eq!(
         std::mem::size_of::<PoseEstimate>(),
         8 * 4 + 24 + 32 + 8 * 6 + 24 + 24 + 16
@@ -125,4 +129,26 @@ fn payloads_are_fixed_size() {
     let mut j = JointState::new(0, 0, [0.0; 3]);
     j.drive_flags = JointState::not_ready_flag(1) | JointState::limit_flag(2);
     assert!(j.not_ready(1) && !j.not_ready(2) && j.limit_tripped(2) && !j.limit_tripped(1));
+}
+
+#[test]
+fn a_reading_carries_the_host_s_fault_mark_and_none_by_default() {
+    let mut r = JointState::new(1, 2, [0.0; 3]);
+    assert_eq!(r.fault_mark(), None);
+    let mark = FaultMark {
+        fault: DriveFault::Stall,
+        joint: Some(2),
+        at_ns: 7,
+        seen: [2.5, 100.0],
+    };
+    r.set_fault_mark(&mark);
+    assert_eq!(r.fault_mark(), Some(mark));
+    r.set_fault_mark(&FaultMark {
+        joint: None,
+        ..mark
+    });
+    assert_eq!(r.fault_mark().map(|m| m.joint), Some(None));
+    // A code this build does not know is read as none.
+    r.fault = 99;
+    assert_eq!(r.fault_mark(), None);
 }

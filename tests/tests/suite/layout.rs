@@ -550,6 +550,54 @@ fn the_drives_rules_are_kept_once_in_the_drive_host() {
     assert!(host.contains("SequenceTracker") && host.contains("drives_off: bool"));
 }
 
+/// What in `text` (a source file's code, its tests left out) judges the
+/// drives' readings for a fault: a fault mark made, or the monitor's
+/// judging calls.
+fn fault_judged_in(text: &str) -> Vec<String> {
+    text.lines()
+        .take_while(|l| !l.starts_with("#[cfg(test)]"))
+        .map(code_of)
+        .enumerate()
+        .filter(|(_, l)| {
+            l.contains("FaultMark {") || l.contains(".reading(") && l.contains("monitor")
+        })
+        .map(|(n, l)| format!("line {}: {}", n + 1, l.trim()))
+        .collect()
+}
+
+#[test]
+fn the_drives_fault_rules_judge_at_the_drive_host_alone() {
+    let root = workspace();
+    let mut elsewhere = Vec::new();
+    for (name, (dir, _)) in workspace_crates() {
+        // shared-types defines the mark the host writes.
+        if name == DRIVE_HOST || name == "shared-types" {
+            continue;
+        }
+        for file in rust_files(&dir.join("src")) {
+            let text = std::fs::read_to_string(&file).expect("read source");
+            for line in fault_judged_in(&text) {
+                let rel = file.strip_prefix(&root).unwrap_or(&file);
+                elsewhere.push(format!("{}: {line}", rel.display()));
+            }
+        }
+    }
+    assert!(
+        elsewhere.is_empty(),
+        "a fault judged outside {DRIVE_HOST}:\n{}",
+        elsewhere.join("\n")
+    );
+    // The monitor's judging is the host's own: no crate above can call it.
+    let rules =
+        std::fs::read_to_string(root.join(DRIVE_HOST).join("src/faults.rs")).expect("rules");
+    assert!(rules.contains("pub(crate) fn reading(") && rules.contains("pub(crate) fn check("));
+    assert_eq!(
+        fault_judged_in("let m = FaultMark {\n    fault,\n};\nself.monitor.reading(s, c, t);\n")
+            .len(),
+        2
+    );
+}
+
 #[test]
 fn a_second_latch_or_sequence_check_beside_a_drive_is_found() {
     // What ros-bridge's driver link held before the host.

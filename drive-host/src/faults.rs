@@ -17,7 +17,7 @@
 //! passes the readings, the command in force and the time.
 
 use robot_model::{FaultsConfig, ServoConfig};
-use shared_types::wire::{DriveFault, JOINT_NAMES, JointState};
+use shared_types::wire::{DriveFault, FaultMark, JOINT_NAMES, JointState};
 
 const NS_PER_MS: f64 = 1e6;
 
@@ -35,6 +35,36 @@ pub struct Detected {
 }
 
 impl Detected {
+    /// The fault a reading's mark names, with the detail its rule writes.
+    pub fn of(mark: FaultMark) -> Self {
+        let [a, b] = mark.seen;
+        let j = mark.joint.unwrap_or(0);
+        let detail = match mark.fault {
+            DriveFault::None => "none".into(),
+            DriveFault::Restarted => {
+                "the drives' driver restarted: nothing moves until a START_UP".into()
+            }
+            DriveFault::Limit => "its limit switch tripped".into(),
+            DriveFault::NotReady => "the drive reports itself not ready".into(),
+            DriveFault::EncoderJump => format!(
+                "the reading moved {} between two readings, {} from its setpoint",
+                shown(j, a),
+                shown(j, b)
+            ),
+            DriveFault::EncoderLoss => format!("no reading for {a:.0} ms"),
+            DriveFault::EncoderFreeze => {
+                format!("the reading has not changed for {a:.0} ms while commanded to move")
+            }
+            DriveFault::Stall => format!("{} from its setpoint for {b:.0} ms", shown(j, a)),
+        };
+        Self {
+            fault: mark.fault,
+            joint: mark.joint,
+            at_ns: mark.at_ns,
+            detail,
+        }
+    }
+
     /// `<joint>: <kind>: <detail>`, as STATUS texts carry it.
     pub fn text(&self) -> String {
         let joint = self.joint.map_or("drives", |j| JOINT_NAMES[j]);
@@ -76,7 +106,7 @@ impl FaultBounds {
 }
 
 /// Units of joint `j`'s values in texts.
-pub(crate) fn shown(j: usize, v: f64) -> String {
+pub fn shown(j: usize, v: f64) -> String {
     if j == 1 {
         format!("{:.2}°", v.to_degrees())
     } else {
@@ -151,68 +181,79 @@ impl FaultMonitor {
     }
 
     /// A joint state, with the motor command in force (`None` without one,
-    /// or under a law that does not command the motors); the fault it shows,
-    /// if any.
-    pub fn reading(
+    /// or under a law that does not command the motors), judged: the fault
+    /// it shows, if any. Only the drive host's reading watch judges
+    /// (crate-private, so that the rules run at the drives alone).
+    pub(crate) fn reading(
         &mut self,
         s: &JointState,
         command: Option<[f64; 3]>,
         now_ns: u64,
-    ) -> Option<Detected> {
-        self.driven = s.driven() && self.bounds.motion;
-        self.flags = s.drive_flags;
-        self.first_ns.get_or_insert(now_ns);
-        self.newest_ns = Some(now_ns);
+    ) -> Option<FaultMark> {
+        let driven = s.driven() && self.bounds.motion;
         // Once a restart: its flag stays until the START_UP reaches the
         // drive host, and must not trip again the fault that START_UP cleared.
         let rose = s.restarted() && !self.restarted;
-        self.restarted = s.restarted();
+        let b = self.bounds;
+        let mut jumped = None;
+        for j in (0..3).filter(|_| driven) {
+            let Some(v) = s.joint(j).filter(|v| v.is_finite()) else {
+                continue;
+            };
+            if let Some((_, before)) = self.last[j] {
+                // A first-order drive moves toward its command and never
+                // past it: a step beyond the gap it had to the command
+                // in force then, or to the one sent since, is no motion.
+                let gap = [self.command_then, command]
+                    .into_iter()
+                    .flatten()
+                    .map(|c| (c[j] - before).abs())
+                    .fold(0.0, f64::max);
+                if (v - before).abs() > gap + b.jump[j] && jumped.is_none() {
+                    jumped = Some(FaultMark {
+                        fault: DriveFault::EncoderJump,
+                        joint: Some(j),
+                        at_ns: now_ns,
+                        seen: [v - before, gap],
+                    });
+                }
+            }
+            let off = command.is_some_and(|c| (c[j] - v).abs() > b.following[j]);
+            self.following_since[j] = if off {
+                Some(self.following_since[j].unwrap_or(now_ns))
+            } else {
+                None
+            };
+        }
+        self.see(s, now_ns);
+        self.command_then = command;
         if rose {
-            return Some(Detected {
+            return Some(FaultMark {
                 fault: DriveFault::Restarted,
                 joint: None,
                 at_ns: now_ns,
-                detail: "the drives' driver restarted: nothing moves until a START_UP".into(),
+                seen: [0.0; 2],
             });
         }
-        if let Some(d) = self.flagged(now_ns) {
-            return Some(d);
-        }
-        let b = self.bounds;
-        let mut jumped = None;
+        self.flagged(now_ns).or(jumped)
+    }
+
+    /// Takes a joint state's facts without judging it: whether the drives
+    /// were read, and when each joint last was, their flags, which joints
+    /// repeat their sensor's last sample. What a reader above the host
+    /// needs to answer a START_UP ([`FaultMonitor::answer`]) and to name
+    /// what its self-test finds ([`FaultMonitor::repeating`]).
+    pub fn see(&mut self, s: &JointState, now_ns: u64) {
+        self.driven = s.driven() && self.bounds.motion;
+        self.flags = s.drive_flags;
+        self.restarted = s.restarted();
+        self.first_ns.get_or_insert(now_ns);
+        self.newest_ns = Some(now_ns);
         for j in 0..3 {
             let Some(v) = s.joint(j).filter(|v| v.is_finite()) else {
                 continue;
             };
             if self.driven {
-                if let Some((_, before)) = self.last[j] {
-                    // A first-order drive moves toward its command and never
-                    // past it: a step beyond the gap it had to the command
-                    // in force then, or to the one sent since, is no motion.
-                    let gap = [self.command_then, command]
-                        .into_iter()
-                        .flatten()
-                        .map(|c| (c[j] - before).abs())
-                        .fold(0.0, f64::max);
-                    if (v - before).abs() > gap + b.jump[j] && jumped.is_none() {
-                        jumped = Some(Detected {
-                            fault: DriveFault::EncoderJump,
-                            joint: Some(j),
-                            at_ns: now_ns,
-                            detail: format!(
-                                "the reading moved {} between two readings, {} from its setpoint",
-                                shown(j, v - before),
-                                shown(j, gap)
-                            ),
-                        });
-                    }
-                }
-                let off = command.is_some_and(|c| (c[j] - v).abs() > b.following[j]);
-                self.following_since[j] = if off {
-                    Some(self.following_since[j].unwrap_or(now_ns))
-                } else {
-                    None
-                };
                 self.repeated_since[j] = if s.repeated(j) {
                     Some(self.repeated_since[j].unwrap_or(now_ns))
                 } else {
@@ -221,36 +262,34 @@ impl FaultMonitor {
             }
             self.last[j] = Some((now_ns, v));
         }
-        self.command_then = command;
-        jumped
     }
 
     /// A not-ready drive or a tripped limit in the newest reading.
-    fn flagged(&self, now_ns: u64) -> Option<Detected> {
+    fn flagged(&self, now_ns: u64) -> Option<FaultMark> {
         (0..3).find_map(|j| {
             let s = JointState {
                 drive_flags: self.flags,
                 ..JointState::new(0, 0, [0.0; 3])
             };
-            let (fault, detail) = if s.limit_tripped(j) {
-                (DriveFault::Limit, "its limit switch tripped")
+            let fault = if s.limit_tripped(j) {
+                DriveFault::Limit
             } else if s.not_ready(j) {
-                (DriveFault::NotReady, "the drive reports itself not ready")
+                DriveFault::NotReady
             } else {
                 return None;
             };
-            Some(Detected {
+            Some(FaultMark {
                 fault,
                 joint: Some(j),
                 at_ns: now_ns,
-                detail: detail.into(),
+                seen: [0.0; 2],
             })
         })
     }
 
     /// The checks that run on time: a lost encoder, a stall, a frozen
     /// reading while `command` (the motor command in force) asks for motion.
-    pub fn check(&self, command: Option<[f64; 3]>, now_ns: u64) -> Option<Detected> {
+    pub(crate) fn check(&self, command: Option<[f64; 3]>, now_ns: u64) -> Option<FaultMark> {
         if !self.driven {
             return None;
         }
@@ -266,11 +305,11 @@ impl FaultMonitor {
         for j in (0..3).filter(|_| stream_alive) {
             let last_ns = self.last[j].map(|(t, _)| t).or(self.first_ns);
             if let Some(t) = last_ns.filter(|t| now_ns.saturating_sub(*t) > b.loss_ns) {
-                return Some(Detected {
+                return Some(FaultMark {
                     fault: DriveFault::EncoderLoss,
                     joint: Some(j),
                     at_ns: now_ns,
-                    detail: format!("no reading for {:.0} ms", ms(t)),
+                    seen: [ms(t), 0.0],
                 });
             }
         }
@@ -279,14 +318,11 @@ impl FaultMonitor {
             let moving = command.is_some_and(|c| (c[j] - v).abs() > b.still[j]);
             if let Some(t) = self.repeated_since[j] {
                 if moving && now_ns.saturating_sub(t) >= b.freeze_ns {
-                    return Some(Detected {
+                    return Some(FaultMark {
                         fault: DriveFault::EncoderFreeze,
                         joint: Some(j),
                         at_ns: now_ns,
-                        detail: format!(
-                            "the reading has not changed for {:.0} ms while commanded to move",
-                            ms(t)
-                        ),
+                        seen: [ms(t), 0.0],
                     });
                 }
             }
@@ -294,15 +330,11 @@ impl FaultMonitor {
                 // Off for the time, and still off now.
                 let off = (c[j] - v).abs() > b.following[j];
                 if off && now_ns.saturating_sub(t) >= b.following_ns {
-                    return Some(Detected {
+                    return Some(FaultMark {
                         fault: DriveFault::Stall,
                         joint: Some(j),
                         at_ns: now_ns,
-                        detail: format!(
-                            "{} from its setpoint for {:.0} ms",
-                            shown(j, (c[j] - v).abs()),
-                            ms(t)
-                        ),
+                        seen: [(c[j] - v).abs(), ms(t)],
                     });
                 }
             }
@@ -313,8 +345,8 @@ impl FaultMonitor {
     /// Whether the drives answer (for a START_UP): a reading of every joint
     /// within the loss bound, and none of them not ready or at a limit.
     pub fn answer(&self, now_ns: u64) -> Result<(), Detected> {
-        if let Some(d) = self.flagged(now_ns) {
-            return Err(d);
+        if let Some(mark) = self.flagged(now_ns) {
+            return Err(Detected::of(mark));
         }
         for j in 0..3 {
             let fresh =
@@ -380,11 +412,14 @@ mod tests {
                 break;
             }
         }
-        let d = found.expect("a stall");
+        let d = Detected::of(found.expect("a stall"));
         assert_eq!((d.fault, d.joint), (DriveFault::Stall, Some(0)));
         // 2 mm off at 35 ms (7 mm commanded), then 100 ms.
         assert_eq!(d.at_ns, 136 * MS);
-        assert!(d.text().starts_with("translation: stall: "), "{}", d.text());
+        assert_eq!(
+            d.text(),
+            "translation: stall: 22.20 mm from its setpoint for 100 ms"
+        );
     }
 
     #[test]
@@ -466,9 +501,10 @@ mod tests {
     fn a_restarted_driver_trips_once_and_does_not_keep_the_drives_from_answering() {
         let mut m = monitor();
         let flags = JointState::DRIVEN | JointState::RESTARTED;
-        let d = m
-            .reading(&state([5.0, 0.0, 40.0], flags), None, 0)
-            .expect("a restart");
+        let d = Detected::of(
+            m.reading(&state([5.0, 0.0, 40.0], flags), None, 0)
+                .expect("a restart"),
+        );
         assert_eq!((d.fault, d.joint), (DriveFault::Restarted, None));
         assert!(d.text().starts_with("drives: restarted: "), "{}", d.text());
         // Flagged until the START_UP reaches the drives: not again, and the
