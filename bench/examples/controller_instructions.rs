@@ -1,7 +1,12 @@
 //! The controller's work on `STEPS` ms of the fused servo, for an
 //! instruction count that load cannot move: 1 kHz encoder readings of an
 //! ideal drive (it is where it was last sent), a pose every 10 ms, and a
-//! step each ms, to and fro between two targets far apart.
+//! step each ms, to and fro between two targets far apart. With
+//! `--driven`, the readings are marked as drives that take the setpoints
+//! (`JointState::DRIVEN`), as the plant's and a ros2_control robot's are:
+//! the motion fault rules then apply (in the controller until decision
+//! 0163, at the drive host since; `reading_watch_instructions` counts them
+//! there).
 //!
 //! ```sh
 //! cargo build --release -p bench --example controller_instructions
@@ -24,8 +29,10 @@ const MS: u64 = 1_000_000;
 
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let [steps] = args.as_slice() else {
-        bail!("usage: controller_instructions STEPS");
+    let (steps, driven) = match args.as_slice() {
+        [steps] => (steps, false),
+        [steps, flag] if flag == "--driven" => (steps, true),
+        _ => bail!("usage: controller_instructions STEPS [--driven]"),
     };
     let steps: u64 = steps
         .parse()
@@ -65,7 +72,10 @@ fn main() -> Result<()> {
             });
             next += 1;
         }
-        let reading = JointState::new(step, now, motors);
+        let mut reading = JointState::new(step, now, motors);
+        if driven {
+            reading.drive_flags = JointState::DRIVEN;
+        }
         controller
             .on_joint_state_wire(black_box(&reading), now)
             .context("a reading")?;
