@@ -14,7 +14,10 @@
 //!
 //! The motion checks apply only to drives that take this run's setpoints
 //! ([`JointState::driven`]); a recording follows none. Pure: the caller
-//! passes the readings, the command in force and the time.
+//! passes the readings, the command in force and the time. They judge at
+//! the drives alone ([`crate::readings::ReadingWatch`], on each backend's
+//! reading loop); a reader above (the controller) only takes a reading's
+//! facts ([`FaultMonitor::see`]) to answer a START_UP.
 
 use robot_model::{FaultsConfig, ServoConfig};
 use shared_types::wire::{DriveFault, FaultMark, JOINT_NAMES, JointState};

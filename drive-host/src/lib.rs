@@ -39,7 +39,11 @@
 //!   short of the command it believes they have.
 //!
 //! Every setpoint is written, superseded or refused with its reason, and
-//! counted. Pure: the shell passes the time, and the backend does the I/O.
+//! counted. And on the reading side, **the fault rules** ([`faults`]) judge
+//! every reading before the backend publishes it, against what the host
+//! last wrote ([`readings::ReadingWatch`], told by the host's
+//! [`ReadingMarks`]), and mark it with the fault latched until a
+//! `DrivesOn`. Pure: the shell passes the time, and the backend does the I/O.
 
 pub mod faults;
 pub mod readings;

@@ -524,22 +524,33 @@ fn drive_rules_kept_in(text: &str) -> Vec<String> {
     kept
 }
 
-#[test]
-fn the_drives_rules_are_kept_once_in_the_drive_host() {
+/// Every line `find` finds in the sources of the crates `skip` does not
+/// name, with its file.
+fn found_in_crates(skip: impl Fn(&str) -> bool, find: fn(&str) -> Vec<String>) -> Vec<String> {
     let root = workspace();
-    let mut elsewhere = Vec::new();
+    let mut found = Vec::new();
     for (name, (dir, _)) in workspace_crates() {
-        if name == DRIVE_HOST || COMMANDERS.contains(&name.as_str()) {
+        if skip(&name) {
             continue;
         }
         for file in rust_files(&dir.join("src")) {
             let text = std::fs::read_to_string(&file).expect("read source");
-            for line in drive_rules_kept_in(&text) {
+            for line in find(&text) {
                 let rel = file.strip_prefix(&root).unwrap_or(&file);
-                elsewhere.push(format!("{}: {line}", rel.display()));
+                found.push(format!("{}: {line}", rel.display()));
             }
         }
     }
+    found
+}
+
+#[test]
+fn the_drives_rules_are_kept_once_in_the_drive_host() {
+    let root = workspace();
+    let elsewhere = found_in_crates(
+        |name| name == DRIVE_HOST || COMMANDERS.contains(&name),
+        drive_rules_kept_in,
+    );
     assert!(
         elsewhere.is_empty(),
         "a drive rule kept outside {DRIVE_HOST}:\n{}",
@@ -568,20 +579,11 @@ fn fault_judged_in(text: &str) -> Vec<String> {
 #[test]
 fn the_drives_fault_rules_judge_at_the_drive_host_alone() {
     let root = workspace();
-    let mut elsewhere = Vec::new();
-    for (name, (dir, _)) in workspace_crates() {
-        // shared-types defines the mark the host writes.
-        if name == DRIVE_HOST || name == "shared-types" {
-            continue;
-        }
-        for file in rust_files(&dir.join("src")) {
-            let text = std::fs::read_to_string(&file).expect("read source");
-            for line in fault_judged_in(&text) {
-                let rel = file.strip_prefix(&root).unwrap_or(&file);
-                elsewhere.push(format!("{}: {line}", rel.display()));
-            }
-        }
-    }
+    // shared-types defines the mark the host writes.
+    let elsewhere = found_in_crates(
+        |name| name == DRIVE_HOST || name == "shared-types",
+        fault_judged_in,
+    );
     assert!(
         elsewhere.is_empty(),
         "a fault judged outside {DRIVE_HOST}:\n{}",
