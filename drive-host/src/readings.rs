@@ -69,9 +69,4 @@ impl ReadingWatch {
         }
         first
     }
-
-    /// The fault latched, if any.
-    pub fn latched(&self) -> Option<FaultMark> {
-        self.latched
-    }
 }

@@ -163,13 +163,10 @@ fn take_reading(
     encoders: &mut impl Sink<JointState>,
     topic: &str,
 ) -> Result<()> {
-    match host
-        .drive_mut()
-        .link
-        .on_joint_state(reading, clock, monotonic_ns())
-    {
+    let now = monotonic_ns();
+    match host.drive_mut().link.on_joint_state(reading, clock, now) {
         Ok(mut j) => {
-            if let Some(found) = watch.mark(&mut j, &host.marks(), monotonic_ns()) {
+            if let Some(found) = watch.mark(&mut j, &host.marks(), now) {
                 eprintln!(
                     "ros-bridge: drive fault: {}",
                     drive_host::faults::Detected::of(found).text()

@@ -117,13 +117,6 @@ impl Controller {
         std::mem::take(&mut self.drive_news)
     }
 
-    /// What the drives were last sent, under any law (mm, rad, mm): where
-    /// a motion resumes from, and, after a hold short, where the drive
-    /// host holds them.
-    pub fn motor_command(&self) -> Option<[f64; 3]> {
-        self.command.map(|c| c.to_array())
-    }
-
     /// A fault was detected: latched, told, and every joint braked to rest
     /// (trusting the encoders only where the fault leaves them trustworthy).
     pub(super) fn trip(&mut self, d: Detected) {

@@ -692,7 +692,7 @@ fn a_hold_short_the_readings_tell_is_the_command_and_one_a_later_motion_ended_is
     r.controller
         .on_joint_state_wire(&short(10_000, 1, r.now_ns), r.now_ns)
         .unwrap();
-    assert_eq!(r.controller.motor_command(), Some(held));
+    assert_eq!(r.controller.command.map(|c| c.to_array()), Some(held));
     for c in r.run(600) {
         assert_eq!(c.status, SetpointStatus::Holding);
         assert_eq!(c.joints.to_array(), held, "past the hold short");
@@ -706,11 +706,11 @@ fn a_hold_short_the_readings_tell_is_the_command_and_one_a_later_motion_ended_is
     let moved = r.run(200);
     assert!(!moved.is_empty(), "it moves again");
     r.controller.sent(2, SetpointStatus::Servo);
-    let before = r.controller.motor_command();
+    let before = r.controller.command.map(|c| c.to_array());
     r.now_ns += MS;
     r.controller
         .on_joint_state_wire(&short(20_000, 1, r.now_ns), r.now_ns)
         .unwrap();
-    assert_eq!(r.controller.motor_command(), before);
+    assert_eq!(r.controller.command.map(|c| c.to_array()), before);
     assert_eq!(r.controller.holds_short(), 1);
 }
