@@ -159,7 +159,8 @@ fn options(args: &RunArgs, config: &RobotConfig) -> Result<Options> {
     let transmissions = match &args.transmissions {
         None => [None; 3],
         Some(path) => {
-            let t = controller::read_transmissions_file(path).context("--transmissions")?;
+            let t =
+                formats::transmissions::read_transmissions_file(path).context("--transmissions")?;
             let joints: Vec<&str> = t.iter().flatten().map(|t| t.joint.name()).collect();
             eprintln!(
                 "controller: transmissions of {} from {}",

@@ -39,7 +39,12 @@
 //!   short of the command it believes they have.
 //!
 //! Every setpoint is written, superseded or refused with its reason, and
-//! counted. And on the reading side, **the fault rules** ([`faults`]) judge
+//! counted. **The transmissions** ([`transmissions::JointSpace`]) are
+//! applied here too, joint to actuator on every command written, and (by
+//! the reading watch) actuator to joint on every reading, so the controller
+//! and the viewers see joints, never encoders.
+//!
+//! And on the reading side, **the fault rules** ([`faults`]) judge
 //! every reading before the backend publishes it, against what the host
 //! last wrote ([`readings::ReadingWatch`], told by the host's
 //! [`ReadingMarks`]), and mark it with the fault latched until a
@@ -48,9 +53,11 @@
 pub mod faults;
 pub mod readings;
 pub mod stops;
+pub mod transmissions;
 
 use shared_types::stats::{SequenceCheck, SequenceTracker};
 use shared_types::wire::{JointSetpoint, JointState, SetpointStatus};
+use transmissions::JointSpace;
 
 /// A robot's drives, as the host drives them.
 pub trait Drive {
@@ -76,22 +83,28 @@ pub trait Drive {
     /// Holds the motors where they are, the drives still on.
     fn hold(&mut self, now_ns: u64) -> Result<(), Self::Error>;
 
-    /// Commands each joint to a position (mm, rad, mm).
+    /// Commands each joint's motor to a position (mm, rad, mm): the
+    /// encoder reading the host wants, after the transmissions.
     fn write(&mut self, joints: [f64; 3], now_ns: u64) -> Result<(), Self::Error>;
 }
 
 /// What the host's rules are set to.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct HostConfig {
     /// A motion that no setpoint follows for this long is held (ns); none:
     /// no watchdog.
     pub command_watchdog_ns: Option<u64>,
+    /// The drives' calibrated transmissions (none: the encoders are the
+    /// joints).
+    pub joint_space: JointSpace,
 }
 
-impl From<&robot_model::FaultsConfig> for HostConfig {
-    fn from(faults: &robot_model::FaultsConfig) -> Self {
+impl HostConfig {
+    /// The host's rules as `faults` sets them, through `joint_space`.
+    pub fn new(faults: &robot_model::FaultsConfig, joint_space: JointSpace) -> Self {
         Self {
             command_watchdog_ns: Some((faults.command_watchdog_ms * 1e6).round() as u64),
+            joint_space,
         }
     }
 }
@@ -108,9 +121,12 @@ pub use shared_types::figures::HostCounts;
 pub struct ReadingMarks {
     restarted: bool,
     held_short: Option<(u64, [f64; 3])>,
-    /// What the readings are judged against: the joints last written, none
-    /// once the drives held or went off where their motors were.
+    /// What the readings are judged against: the encoder positions last
+    /// written, none once the drives held or went off where their motors
+    /// were.
     pub(crate) command: Option<[f64; 3]>,
+    /// How the readings are put in joint space once judged.
+    pub(crate) joint_space: JointSpace,
     /// The command in force is a START_UP self-test's step.
     pub(crate) self_test: bool,
     /// The `drives_on` setpoints taken (each a START_UP answered ready).
@@ -118,14 +134,24 @@ pub struct ReadingMarks {
 }
 
 impl ReadingMarks {
-    /// The marks of drives last commanded to `joints` by a setpoint of
-    /// `status`, with nothing else done to them: what a harness that drives
-    /// a plant without a host (the closed-loop flights in simulated time)
-    /// judges its readings against.
-    pub fn commanded(joints: [f64; 3], status: SetpointStatus) -> Self {
+    /// The marks of drives through `joint_space`, last commanded to
+    /// `joints` by a setpoint of `status`, with nothing else done to them:
+    /// what a harness that drives a plant without a host (the closed-loop
+    /// flights in simulated time) judges and converts its readings by.
+    pub fn commanded(joint_space: JointSpace, joints: [f64; 3], status: SetpointStatus) -> Self {
         Self {
-            command: Some(joints),
+            command: Some(joint_space.actuator(joints)),
             self_test: status == SetpointStatus::SelfTest,
+            joint_space,
+            ..Self::default()
+        }
+    }
+
+    /// The marks of drives through `joint_space` that no setpoint has
+    /// reached yet: their first readings are in joint space too.
+    pub fn through(joint_space: JointSpace) -> Self {
+        Self {
+            joint_space,
             ..Self::default()
         }
     }
@@ -155,8 +181,9 @@ pub struct DriveHost<D: Drive> {
     /// When the motion in hand was written (ns): the watchdog's start.
     /// None once a setpoint to stand still was written, or it held.
     motion_since_ns: Option<u64>,
-    /// The last joints written to the drives; none before the first, and
-    /// once they held or went off where their motors were.
+    /// The last joints written to the drives (before the transmissions);
+    /// none before the first, and once they held or went off where their
+    /// motors were.
     written: Option<[f64; 3]>,
     /// A brake that overtook motion the drives never took: its setpoint's
     /// seq and the last command they took, where it and its later
@@ -224,7 +251,8 @@ impl<D: Drive> DriveHost<D> {
         ReadingMarks {
             restarted: self.restarted,
             held_short: self.shortened,
-            command: self.written,
+            command: self.written.map(|j| self.config.joint_space.actuator(j)),
+            joint_space: self.config.joint_space,
             self_test: self.written.is_some()
                 && self.written_status == Some(SetpointStatus::SelfTest),
             start_ups: self.start_ups,
@@ -305,7 +333,8 @@ impl<D: Drive> DriveHost<D> {
             } else {
                 None
             };
-            self.drive.write(sp.joints, now_ns)?;
+            self.drive
+                .write(self.config.joint_space.actuator(sp.joints), now_ns)?;
             self.counts.setpoints.processed += 1;
             self.motion_since_ns = sp.status().filter(|s| is_motion(*s)).map(|_| now_ns);
             self.written = Some(sp.joints);

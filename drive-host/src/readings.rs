@@ -35,8 +35,10 @@ impl ReadingWatch {
     }
 
     /// Judges `reading` at `now_ns` and marks it with what the host does
-    /// (`marks`) and the fault latched, if any. The fault found by this
-    /// reading, if it is the first since the last START_UP.
+    /// (`marks`) and the fault latched, if any, then puts it in joint space
+    /// by the host's transmissions (judged on its encoders, against the
+    /// encoder positions written). The fault found by this reading, if it
+    /// is the first since the last START_UP.
     ///
     /// A START_UP that reached the host (a `drives_on`) clears the latch
     /// and starts the timed checks afresh. While the command in force is a
@@ -67,6 +69,7 @@ impl ReadingWatch {
         if let Some(m) = &self.latched {
             reading.set_fault_mark(m);
         }
+        marks.joint_space.convert(reading);
         first
     }
 }

@@ -59,6 +59,7 @@ fn host() -> DriveHost<Recorder> {
         Recorder::default(),
         HostConfig {
             command_watchdog_ns: Some(WATCHDOG_NS),
+            ..HostConfig::default()
         },
     )
 }
@@ -170,6 +171,7 @@ fn the_watchdog_holds_a_motion_no_setpoint_follows_once_and_never_a_standstill()
         Recorder::default(),
         HostConfig {
             command_watchdog_ns: None,
+            ..HostConfig::default()
         },
     );
     h.take(&[sp(1, Servo, 1.0)], 0).unwrap();
@@ -459,4 +461,68 @@ fn a_self_test_s_step_is_the_self_test_s_to_judge_but_a_lost_encoder_is_found() 
         })
         .expect("a loss");
     assert_eq!((lost.fault, lost.joint), (DriveFault::EncoderLoss, Some(2)));
+}
+
+/// A host whose translation drive turns 0.98 mm of joint per mm of
+/// encoder, the joint 5 mm on where the encoder reads 0 (beyond the
+/// following error, 2 mm).
+fn geared_host() -> DriveHost<Recorder> {
+    let translation = robot_model::Transmission {
+        joint: robot_model::Joint::Translation,
+        scale: 0.98,
+        scale_sigma: 0.001,
+        offset: 5.0,
+        offset_sigma: 0.05,
+        scale_offset_correlation: None,
+        backlash: None,
+        backlash_sigma: None,
+    };
+    DriveHost::new(
+        Recorder::default(),
+        HostConfig {
+            command_watchdog_ns: Some(WATCHDOG_NS),
+            joint_space: transmissions::JointSpace::new([Some(translation), None, None]),
+        },
+    )
+}
+
+#[test]
+fn the_host_writes_motors_and_reads_joints_through_the_transmissions() {
+    use SetpointStatus::*;
+    let (mut h, mut w) = (geared_host(), reading_watch());
+    // Before any setpoint, a reading is already in joint space.
+    let (r, _) = judged(&mut w, &h, 10.0, 0, 0);
+    assert!(r.transmitted());
+    assert!((r.joints[0] - 14.8).abs() < 1e-12, "{:?}", r.joints);
+    assert_eq!(r.actuator_joints[0], 10.0);
+    // A setpoint to joint 24.6 mm is the motor at 20 mm.
+    h.take(&[sp(1, Servo, 24.6)], MS).unwrap();
+    let Call::Write(motor) = h.drive_mut().take()[0] else {
+        panic!("a write")
+    };
+    assert!((motor - 20.0).abs() < 1e-12, "{motor}");
+    // The encoders at the motor's command follow it: no stall, whatever
+    // the joint reads; at the joint's number they would not.
+    for t in 1..=400 {
+        let (r, found) = judged(&mut w, &h, 20.0, 0, MS + t * MS);
+        assert_eq!(found, None, "at {t} ms");
+        assert!((r.joints[0] - 24.6).abs() < 1e-12);
+    }
+    let (mut h2, mut w2) = (geared_host(), reading_watch());
+    h2.take(&[sp(1, Servo, 24.6)], MS).unwrap();
+    let stalled = (1..=400).find_map(|t| judged(&mut w2, &h2, 24.6, 0, MS + t * MS).1);
+    assert!(
+        stalled.is_some(),
+        "an encoder at the joint's number is short of the motor's"
+    );
+    // A hold that overtook motion holds at the last joints written, and
+    // the readings tell them in joint space, the controller's own.
+    h.take(&[sp(2, Servo, 34.4), sp(3, Holding, 34.4)], 500 * MS)
+        .unwrap();
+    let Call::Write(held) = h.drive_mut().take()[0] else {
+        panic!("a write")
+    };
+    assert!((held - 20.0).abs() < 1e-12, "{held}");
+    let (r, _) = judged(&mut w, &h, 20.0, 0, 501 * MS);
+    assert_eq!(r.held_short(), Some((3, [24.6, 0.0, 40.0])));
 }

@@ -37,12 +37,18 @@ pub struct JointRow {
 }
 
 impl JointRow {
-    /// The row of a wire reading (its source time).
+    /// The row of a wire reading (its source time): the drives' own
+    /// encoders, before any transmission the drive host applied, so a
+    /// recording calibrates the drives whatever the run was given.
     pub fn from_wire(s: &JointState) -> Self {
         Self {
             seq: s.seq,
             t_ns: s.source_t_ns,
-            joints: [s.joint(0), s.joint(1), s.joint(2)],
+            joints: [
+                s.actuator_joint(0),
+                s.actuator_joint(1),
+                s.actuator_joint(2),
+            ],
         }
     }
 
@@ -57,6 +63,7 @@ impl JointRow {
                 state.known_mask |= 1 << i;
             }
         }
+        state.actuator_joints = state.joints;
         state
     }
 }
@@ -237,6 +244,12 @@ mod tests {
         let wire = back[1].to_wire(77);
         assert_eq!((wire.acquired_ns, wire.source_t_ns), (77, 2_000));
         assert_eq!(JointRow::from_wire(&wire), back[1]);
+        // A reading the drive host put in joint space is recorded as its
+        // encoders read.
+        let mut joints = wire;
+        joints.joints = [9.0, 9.0, 9.0];
+        joints.drive_flags |= JointState::TRANSMITTED;
+        assert_eq!(JointRow::from_wire(&joints), back[1]);
     }
 
     #[test]

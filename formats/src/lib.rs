@@ -4,7 +4,9 @@
 //! users. The feed CSV ([`feed`]) is what tracker-feed replays and records and
 //! what calibration reads, the joint-state CSV ([`joints`]) what the encoders
 //! read beside it; the calibration JSON ([`calibration`]) is what
-//! `registration calibrate` writes and both registration and controller read;
+//! `registration calibrate` writes and both registration and controller read,
+//! and whose measured `timing` holds the drives' transmissions
+//! ([`transmissions`], which the drive host and the controller read);
 //! targets come as CSV or Slicer markups ([`targets`]), recordings from PLUS
 //! as sequence files ([`plus`]); the simulator's recordings are described
 //! by what [`outputs`] holds. [`cli`] parses the values the command lines
@@ -28,3 +30,4 @@ mod lines;
 pub mod outputs;
 pub mod plus;
 pub mod targets;
+pub mod transmissions;

@@ -1,5 +1,7 @@
 //! The calibration reader on arbitrary text: a checked calibration or an
-//! error naming the field.
+//! error naming the field; and the transmissions reader, which reads a
+//! calibration's `timing` (or temporal calibration's output) for the drive
+//! host and the controller.
 //!
 //! One input, as the fuzz target (`fuzz_targets/calibration_json.rs`) and the suite's
 //! replay of the corpus (`tests/tests/suite/fuzz_corpus.rs`) both feed it.
@@ -9,5 +11,6 @@
 pub fn one(data: &[u8]) {
     if let Ok(text) = std::str::from_utf8(data) {
         let _ = formats::calibration::Calibration::from_json(text, "fuzz.json");
+        let _ = formats::transmissions::transmissions_from_json(text);
     }
 }

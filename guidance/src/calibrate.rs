@@ -247,7 +247,7 @@ fn record_and_calibrate(
             ..defaults
         };
         live_robot::start_ros_bridge(&mut children, dir, bridge, &interrupted)?;
-        robot.start_feed(&mut children, config, None, 1)?;
+        robot.start_feed(&mut children, config, None, None, 1)?;
         let start = first_readings(&mut children, &mut ports, &interrupted, config)?;
         let motion = CalibrationMotion::plan(start, workspace, options)?;
         eprintln!(

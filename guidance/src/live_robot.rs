@@ -132,6 +132,7 @@ impl Backend<'_> {
         children: &mut Supervisor,
         config: &SimulatedConfig,
         config_file: Option<&Path>,
+        transmissions: Option<&Path>,
         subscribers: usize,
     ) -> Result<()> {
         match self {
@@ -142,6 +143,7 @@ impl Backend<'_> {
                     duration: None,
                     wait_for_subscribers: subscribers,
                     faults: faults.to_vec(),
+                    transmissions: transmissions.map(Path::to_path_buf),
                 };
                 children.spawn(
                     Process::TrackerFeed,

@@ -72,7 +72,7 @@ pub struct RunSetup {
     pub tracking_delay_ms: f64,
     /// The temporal calibration that timed the simulated tracker, if one did.
     pub temporal_calibration: Option<TimedTracker>,
-    /// The transmissions the controller was given.
+    /// The transmissions the drive host and the controller were given.
     pub transmissions: Transmissions,
     /// `--open-loop`.
     pub open_loop: bool,
@@ -114,11 +114,12 @@ pub struct Ros2Run {
     pub bag: Option<PathBuf>,
 }
 
-/// The drives' transmissions the controller is given, and where they came
-/// from.
+/// The drives' transmissions the drive host applies and the controller
+/// predicts the errors of, and where they came from.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Transmissions {
-    /// The file the controller reads (none: the controller runs without).
+    /// The file the drive host and the controller read (none: both run
+    /// without, the encoders taken for the joints).
     pub file: Option<PathBuf>,
     /// Where they came from.
     pub source: TransmissionsSource,

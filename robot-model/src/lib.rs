@@ -55,7 +55,8 @@ pub use needle::NeedleConfig;
 pub use security::SecurityConfig;
 pub use settings::SettingError;
 pub use transmission::{
-    BiasChange, MotorPlace, Transmission, TransmissionError, transmissions_by_joint,
+    BiasChange, MotorPlace, SimpleTransmission, Transmission, TransmissionError,
+    transmissions_by_joint,
 };
 pub use workspace::{Joint, JointRange, OutOfRange, RangeError, Refusal, Robot, Workspace};
 

@@ -38,6 +38,31 @@ pub struct Transmission {
     pub backlash_sigma: Option<f64>,
 }
 
+/// A drive's scale and offset (mm or rad), as ros2_control's
+/// `SimpleTransmission` is a reduction and an offset: what the drive host
+/// reads and commands the drive through. The backlash is left out on
+/// purpose: it is a dead band, whose output depends on the path the motor
+/// came by, not on where it is (decision 0164).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimpleTransmission {
+    /// Joint travel per encoder unit.
+    pub scale: f64,
+    /// The joint where the encoder reads 0 (mm, rad).
+    pub offset: f64,
+}
+
+impl SimpleTransmission {
+    /// The joint (mm, rad) where the encoder reads `actuator`.
+    pub fn joint_from_actuator(&self, actuator: f64) -> f64 {
+        self.scale * actuator + self.offset
+    }
+
+    /// The encoder reading (mm, rad) that puts the joint at `joint`.
+    pub fn actuator_from_joint(&self, joint: f64) -> f64 {
+        (joint - self.offset) / self.scale
+    }
+}
+
 /// Where a motor stands, as far as the bias there depends on it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MotorPlace {
@@ -80,6 +105,54 @@ impl Transmission {
                     * offset_sigma
                 + side.variance,
         })
+    }
+
+    /// Its scale and offset alone, in the joint's internal units: what the
+    /// drive host applies ([`SimpleTransmission`]).
+    pub fn simple(&self) -> SimpleTransmission {
+        SimpleTransmission {
+            scale: self.scale,
+            offset: self.joint.from_display_units(self.offset),
+        }
+    }
+
+    /// What is left of this transmission to learn once readings come
+    /// through it ([`Transmission::simple`]): a scale of 1 and
+    /// an offset of 0, with this one's errors carried over, and the
+    /// backlash as it was (the readings do not take it out). For the fused
+    /// servo, whose encoders are then the host's joint readings: the bias
+    /// it predicts is centred on 0, as uncertain as before.
+    ///
+    /// With `a = (r − ô) / ŝ` the residual bias at reading `r` is
+    /// `(δs / ŝ) · r + (δo − δs · ô / ŝ)`; the errors and their correlation
+    /// follow from that (a correlation not known is taken as 0, as
+    /// [`Transmission::bias_at`] takes it; the residual's own is then
+    /// known, since the offset moved).
+    pub fn residual(&self) -> Transmission {
+        let k = self.offset / self.scale;
+        let rho = self.scale_offset_correlation.unwrap_or(0.0);
+        let scale_sigma = self.scale_sigma / self.scale;
+        let offset_var = self.offset_sigma.powi(2) + (k * self.scale_sigma).powi(2)
+            - 2.0 * k * rho * self.scale_sigma * self.offset_sigma;
+        let offset_sigma = offset_var.max(0.0).sqrt();
+        let covariance = rho * self.scale_sigma * self.offset_sigma / self.scale
+            - self.scale_sigma.powi(2) * k / self.scale;
+        let spread = scale_sigma * offset_sigma;
+        let scale_offset_correlation = Some(if spread > 0.0 {
+            (covariance / spread).clamp(-1.0, 1.0)
+        } else {
+            0.0
+        });
+        Transmission {
+            joint: self.joint,
+            scale: 1.0,
+            scale_sigma,
+            offset: 0.0,
+            offset_sigma,
+            scale_offset_correlation,
+            backlash: self.backlash,
+            backlash_sigma: self.backlash_sigma,
+        }
     }
 
     /// Half the backlash and its standard error (mm, rad), if measured.
@@ -292,6 +365,57 @@ mod tests {
         };
         let c = correlated.bias_at(at(50.0, 1.0)).unwrap();
         assert!((c.variance - 0.015f64.powi(2)).abs() < 1e-12, "{c:?}");
+    }
+
+    #[test]
+    fn a_reading_goes_to_the_joint_and_back_by_the_scale_and_the_offset() {
+        let t = insertion().simple();
+        assert!((t.joint_from_actuator(40.0) - (1.015 * 40.0 + 0.4)).abs() < 1e-12);
+        for a in [-20.0, 0.0, 37.5, 90.0] {
+            assert!((t.actuator_from_joint(t.joint_from_actuator(a)) - a).abs() < 1e-12);
+        }
+        let rotation = Transmission {
+            joint: Joint::Rotation,
+            offset: 0.5,
+            ..insertion()
+        };
+        assert!(
+            (rotation.simple().joint_from_actuator(0.0) - 0.5f64.to_radians()).abs() < 1e-15,
+            "the offset in degrees, the joint in radians"
+        );
+    }
+
+    /// Through its readings, the residual predicts the bias centred on the
+    /// side's term alone, and exactly as uncertain as the full model at the
+    /// motor behind the reading (both are the same linear function of the
+    /// scale's and the offset's errors), at every reading and correlation.
+    #[test]
+    fn the_residual_predicts_the_bias_through_the_readings_as_uncertain_as_the_model() {
+        for correlation in [None, Some(-0.9), Some(0.0), Some(0.7)] {
+            let t = Transmission {
+                scale_offset_correlation: correlation,
+                offset: 3.0,
+                ..insertion()
+            };
+            let r = t.residual();
+            assert_eq!((r.scale, r.offset), (1.0, 0.0));
+            assert_eq!(
+                (r.backlash, r.backlash_sigma),
+                (t.backlash, t.backlash_sigma)
+            );
+            for reading in [-30.0, 0.0, 3.0, 55.0, 120.0] {
+                let motor = t.simple().actuator_from_joint(reading);
+                let full = t.bias_at(at(motor, 1.0)).unwrap();
+                let through = r.bias_at(at(reading, 1.0)).unwrap();
+                assert!((through.mean + 0.075).abs() < 1e-12, "{through:?}");
+                let full_without_mean = full.mean - bias(&t, at(motor, 1.0));
+                assert!(full_without_mean.abs() < 1e-12);
+                assert!(
+                    (through.variance - full.variance).abs() < 1e-12,
+                    "{correlation:?} at {reading}: {through:?} against {full:?}"
+                );
+            }
+        }
     }
 
     #[test]

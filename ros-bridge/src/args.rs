@@ -31,6 +31,12 @@ pub struct BridgeArgs {
     /// /joint_states of its own.
     #[arg(long)]
     pub robot: bool,
+    /// With --robot: the drives' calibrated transmissions (what
+    /// `registration temporal-calibrate --json` printed, or a calibration
+    /// that holds them), which the drive host applies: the loop's joint
+    /// states are in joint space, the driver is commanded through them.
+    #[arg(long, value_name = "FILE", requires = "robot")]
+    pub transmissions: Option<PathBuf>,
     /// Let DDS use every network interface. Without it DDS stays on the
     /// loopback interface: control over DDS reaches whatever shares the
     /// domain, so the network must be asked for.
@@ -61,6 +67,7 @@ mod tests {
             joint_rate: 50.0,
             control: true,
             robot: true,
+            transmissions: Some("/run/transmissions.json".into()),
             network: true,
             domain_id: Some(7),
             bag: Some("/run/run.mcap".into()),

@@ -283,6 +283,7 @@ mod tests {
             Ros2ControlDrive::new(link.clone(), &ServoConfig::default()),
             HostConfig {
                 command_watchdog_ns: None,
+                ..HostConfig::default()
             },
         );
         let mut to_loop = Loop::default();

@@ -134,6 +134,32 @@ fn kept_time(clock: RosClock) -> RosClock {
     }
 }
 
+/// Where the drive loop starts from: the driver, the host's rules and the
+/// drives' transmissions (`--transmissions`), the fault bounds.
+fn drives_start(
+    cli: &BridgeArgs,
+    process: &ProcessArgs,
+    services: &transport::services::Services,
+    robot: &Robot,
+    driver: dds::Driver,
+    clock: RosClock,
+) -> Result<drives::DrivesStart> {
+    let joint_space = drive_host::transmissions::JointSpace::new(
+        formats::transmissions::read_optional(cli.transmissions.as_deref())
+            .context("--transmissions")?,
+    );
+    Ok(drives::DrivesStart {
+        services: services.clone(),
+        wait: process.wait,
+        driver,
+        link: DriverLink::new(robot.config.ros2.clone()),
+        host: drive_host::HostConfig::new(&robot.config.faults, joint_space),
+        faults: drive_host::faults::FaultBounds::new(&robot.config.faults, &robot.config.servo),
+        servo: robot.config.servo,
+        clock,
+    })
+}
+
 fn run(
     Cli {
         bridge: cli,
@@ -170,22 +196,10 @@ fn run(
     let mut graph = graph(cli, domain, &robot, clock, &mut recorder)?;
     let (traffic, driver_traffic) = std::sync::mpsc::channel();
     let drives = match graph.driver.take() {
-        Some(driver) => Some(drives::DriveLoop::spawn(
-            drives::DrivesStart {
-                services: services.clone(),
-                wait: process.wait,
-                driver,
-                link: DriverLink::new(robot.config.ros2.clone()),
-                host: drive_host::HostConfig::from(&robot.config.faults),
-                faults: drive_host::faults::FaultBounds::new(
-                    &robot.config.faults,
-                    &robot.config.servo,
-                ),
-                servo: robot.config.servo,
-                clock,
-            },
-            traffic,
-        )?),
+        Some(driver) => {
+            let start = drives_start(cli, process, &services, &robot, driver, clock)?;
+            Some(drives::DriveLoop::spawn(start, traffic)?)
+        }
         None => None,
     };
     if let Some(path) = &cli.ready_file {

@@ -237,12 +237,13 @@ impl Ros2ControlDrive {
         self.link.counts.commands_sent += 1;
     }
 
-    /// A reading the loop took: a complete one is where the motors are.
+    /// A reading the loop took: a complete one is where the motors are
+    /// (its encoders, before the transmissions).
     pub fn on_reading(&mut self, reading: &JointState) {
         if reading.known_mask != JointState::ALL_KNOWN {
             return;
         }
-        let motors = in_degrees(reading.joints);
+        let motors = in_degrees(reading.actuator_joints);
         self.trail = [self.trail[1], Some((reading.acquired_ns, motors))];
         self.stops.see(motors, None);
     }
@@ -454,6 +455,7 @@ mod tests {
             Ros2ControlDrive::new(DriverLink::new(mapping()), &ServoConfig::default()),
             HostConfig {
                 command_watchdog_ns: Some(1_000_000_000),
+                ..HostConfig::default()
             },
         );
         let now = 50_000_000_000;

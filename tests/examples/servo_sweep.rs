@@ -127,7 +127,9 @@ fn main() -> anyhow::Result<()> {
     let transmissions = match &args.transmissions {
         None if args.measure_transmissions => measured_transmissions(&config),
         None => [None; 3],
-        Some(path) => controller::read_transmissions_file(path).context("--transmissions")?,
+        Some(path) => {
+            formats::transmissions::read_transmissions_file(path).context("--transmissions")?
+        }
     };
     let target_column = if args.per_target { " target |" } else { "" };
     println!(

@@ -9,6 +9,7 @@ use controller::servo::{Controller, Options, ServoMode, TargetResult, TargetSpec
 use drive_host::ReadingMarks;
 use drive_host::faults::FaultBounds;
 use drive_host::readings::ReadingWatch;
+use drive_host::transmissions::JointSpace;
 use formats::calibration::Calibration;
 use guidance::calibration_step::{temporal_recording_s, transmission_recording};
 use nalgebra::Point3;
@@ -365,7 +366,10 @@ pub(crate) fn fly_plan_judged(
     // before the controller sees them: a flight must trip none.
     let bounds = FaultBounds::new(&options.faults, &config.servo);
     let mut watch = ReadingWatch::new(bounds);
-    let mut marks = ReadingMarks::default();
+    // The drives through the transmissions the controller is given, as a
+    // drive host given them puts them.
+    let joint_space = JointSpace::new(flight.transmissions);
+    let mut marks = ReadingMarks::through(joint_space);
     let mut controller = Controller::new(robot_model, config.servo, options, specs);
     let tracker = |start_ns: u64| {
         TrackerTiming::new(
@@ -387,7 +391,10 @@ pub(crate) fn fly_plan_judged(
             if !restarted {
                 restarted = true;
                 sim = plant(&robot, config, flight.noise_seed);
-                (watch, marks) = (ReadingWatch::new(bounds), ReadingMarks::default());
+                (watch, marks) = (
+                    ReadingWatch::new(bounds),
+                    ReadingMarks::through(joint_space),
+                );
                 timing = tracker(died + r.tracking_back_ms * MS);
             }
             let back_ns = died + r.encoders_back_ms * MS;
@@ -441,8 +448,9 @@ pub(crate) fn fly_plan_judged(
             }
         }
         if let Some(c) = controller.step(now) {
-            sim.command(&c.joints);
-            marks = ReadingMarks::commanded(c.joints.to_array(), c.status);
+            let motors = joint_space.actuator(c.joints.to_array());
+            sim.command(&Joints::from(motors));
+            marks = ReadingMarks::commanded(joint_space, c.joints.to_array(), c.status);
             let scanner_mm = judged_at(c.target.id).map_or(c.target.scanner_mm, |p| {
                 robot.scanner_from_robot * Point3::from(p)
             });

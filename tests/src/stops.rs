@@ -121,6 +121,7 @@ pub fn stop_under_load(
         SimDrives(Drives::new(config.plant)),
         HostConfig {
             command_watchdog_ns: None,
+            ..HostConfig::default()
         },
     );
     let mut controller = Controller::new(robot, config.servo, Options::default(), []);

@@ -31,6 +31,12 @@ pub struct SimArgs {
     /// over that many seconds after it struck (for good without).
     #[arg(long = "fault", value_name = "KIND[:JOINT][@SECONDS[+LASTS]]")]
     pub faults: Vec<FaultSpec>,
+    /// The drives' calibrated transmissions (what `registration
+    /// temporal-calibrate --json` printed, or a calibration that holds
+    /// them), which the drive host applies: the joint states go out in
+    /// joint space, the setpoints are written to the motors through them.
+    #[arg(long, value_name = "FILE")]
+    pub transmissions: Option<PathBuf>,
 }
 
 /// Which live tracker `tracker-feed igtl` takes markers from, and how.
@@ -201,6 +207,7 @@ mod tests {
                 "stall:insertion@2+3".parse().unwrap(),
                 "encoder-freeze".parse().unwrap(),
             ],
+            transmissions: Some("/run/transmissions.json".into()),
         })
         .unwrap();
         transport::command_line::round_trip(&IgtlArgs {

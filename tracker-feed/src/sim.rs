@@ -336,6 +336,10 @@ pub fn sim(args: &SimCommand) -> Result<()> {
         plant.markers,
         ExitAngle::from_degrees(config.exit_angle_deg)?,
     );
+    let joint_space = drive_host::transmissions::JointSpace::new(
+        formats::transmissions::read_optional(args.sim.transmissions.as_deref())
+            .context("--transmissions")?,
+    );
     let mut sim = Simulation::with_faults(robot, plant, &args.sim.faults);
     if let Some(needle) = config.needle.clone() {
         sim = sim.with_needle(needle, plant.seed.wrapping_add(TISSUE_SEED_OFFSET));
@@ -348,7 +352,7 @@ pub fn sim(args: &SimCommand) -> Result<()> {
         start_ns: 0,
         stops: StopWatch::for_servo(&config.servo),
         motor_trail: std::collections::VecDeque::with_capacity(64),
-        marks: drive_host::ReadingMarks::default(),
+        marks: drive_host::ReadingMarks::through(joint_space),
     }));
     let stop = Arc::new(AtomicBool::new(false));
 
@@ -374,7 +378,7 @@ pub fn sim(args: &SimCommand) -> Result<()> {
             stop.clone(),
             args.process.wait,
         );
-        let host = drive_host::HostConfig::from(&config.faults);
+        let host = drive_host::HostConfig::new(&config.faults, joint_space);
         std::thread::spawn(move || {
             receive_setpoints(&services, wait, host, &shared, &stop, listening)
         })

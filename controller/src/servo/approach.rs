@@ -364,14 +364,20 @@ impl Controller {
     }
 
     /// Joint `j`'s motor place for `joint_goal` by its drive's calibrated
-    /// transmission, where one is given.
+    /// transmission, where one is given: what is left of it to predict
+    /// where the drive host already reads through it.
     fn predicted_place(
         &self,
         j: usize,
         from_motor: f64,
         joint_goal: f64,
     ) -> Option<PredictedPlace> {
-        let transmission = self.options.transmissions[j]?;
+        let given = self.options.transmissions[j]?;
+        let transmission = if self.readings_transmitted {
+            given.residual()
+        } else {
+            given
+        };
         self.biases
             .predicted_place(j, &transmission, from_motor, joint_goal)
     }

@@ -37,6 +37,7 @@ impl Controller {
             self.drives_held_short(seq, joints);
         }
         self.monitor.see(state, now_ns);
+        self.readings_transmitted = state.transmitted();
         if let Some(mark) = state.fault_mark() {
             if self.mark_taken_ns != Some(mark.at_ns) {
                 self.mark_taken_ns = Some(mark.at_ns);

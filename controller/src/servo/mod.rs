@@ -122,6 +122,9 @@ pub struct Options {
     /// Each drive's calibrated transmission, by joint (temporal
     /// calibration), where known: it predicts the bias at a target before
     /// a pose has measured it there, so the first approach stops closer.
+    /// Readings the drive host put through them
+    /// ([`JointState::TRANSMITTED`](shared_types::wire::JointState)) leave
+    /// only their errors to predict ([`Transmission::residual`]).
     pub transmissions: [Option<Transmission>; 3],
     /// The drive-fault bounds.
     pub faults: FaultsConfig,
@@ -267,6 +270,9 @@ pub struct Controller {
     /// (ns): a mark seen before, still on readings in flight after the
     /// START_UP that cleared it, is old news.
     mark_taken_ns: Option<u64>,
+    /// The last reading was in joint space, through the drive host's
+    /// transmissions: the bias left is their errors alone.
+    readings_transmitted: bool,
     /// The fault latched until a START_UP the drives answer.
     fault: Option<Detected>,
     faults_seen: Vec<Detected>,
@@ -338,6 +344,7 @@ impl Controller {
             drives_off: false,
             monitor: FaultMonitor::new(FaultBounds::new(&options.faults, &config)),
             mark_taken_ns: None,
+            readings_transmitted: false,
             fault: None,
             faults_seen: Vec::new(),
             drive_news: Vec::new(),

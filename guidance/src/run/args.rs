@@ -47,16 +47,19 @@ pub struct RunArgs {
     /// --calibration holds.
     #[arg(long, value_name = "MS", allow_negative_numbers = true)]
     pub(super) tracking_delay_ms: Option<f64>,
-    /// The drives' transmissions for the controller (the output of
-    /// `registration temporal-calibrate --json`, or a calibration that
-    /// holds them), instead of those measured: without either flag, a fused
-    /// run on the simulated robot measures them (a temporal calibration of
-    /// it stepping), and a real robot's come from its --calibration.
+    /// The drives' transmissions (the output of `registration
+    /// temporal-calibrate --json`, or a calibration that holds them), for
+    /// the drive host, which reads and commands the drives through them,
+    /// and for the controller, instead of those measured: without either
+    /// flag, a fused run on the simulated robot measures them (a temporal
+    /// calibration of it stepping), and a real robot's come from its
+    /// --calibration.
     #[arg(long, value_name = "FILE", conflicts_with = "no_transmissions")]
     pub(super) transmissions: Option<PathBuf>,
-    /// Give the controller no transmissions: the fused servo then measures
-    /// the bias at every target before its last approach, from a stand-off
-    /// of a share of the move (to see what they buy).
+    /// Give the drive host and the controller no transmissions: the
+    /// encoders are taken for the joints, and the fused servo measures the
+    /// bias at every target before its last approach, from a stand-off of
+    /// a share of the move (to see what they buy).
     #[arg(long)]
     pub(super) no_transmissions: bool,
     /// Answer START_UP without the drives' self-test (each joint stepped a
@@ -330,7 +333,7 @@ pub(super) fn check_flags(args: &RunArgs, config: &SimulatedConfig) -> Result<()
         },
     )?;
     if let Some(file) = &args.transmissions {
-        controller::read_transmissions_file(file).context("--transmissions")?;
+        formats::transmissions::read_transmissions_file(file).context("--transmissions")?;
     }
     if let (Some(k), None) = (args.needle_strategy, &config.needle) {
         bail!(

@@ -29,7 +29,8 @@ pub(super) struct ChildFlags {
     pub(super) calibration: PathBuf,
     pub(super) config: Option<PathBuf>,
     /// `controller run`'s flags (a restarted controller's, with the targets
-    /// it has done skipped).
+    /// it has done skipped). Its transmissions are the drive host's too
+    /// (the feed's or the ROS bridge's), which applies them.
     pub(super) controller: controller::args::RunArgs,
     /// The robot configuration, read.
     pub(super) robot_config: SimulatedConfig,
@@ -144,8 +145,13 @@ pub(super) fn start_children(
         },
     )?;
     // Registration and the launcher's witness listen before the feed starts.
-    args.backend()
-        .start_feed(children, &flags.robot_config, flags.config.as_deref(), 2)?;
+    args.backend().start_feed(
+        children,
+        &flags.robot_config,
+        flags.config.as_deref(),
+        flags.controller.transmissions.as_deref(),
+        2,
+    )?;
     children.wait_until(
         "wait for the first marker sample",
         START_UP_TIMEOUT,
@@ -256,6 +262,12 @@ pub(super) fn start_ros_bridge(
         joint_rate: args.ros2_joint_rate,
         control: args.ros2_control,
         robot: args.backend().drives_behind_ros_bridge(),
+        // The drives' host applies them where it runs.
+        transmissions: flags
+            .controller
+            .transmissions
+            .clone()
+            .filter(|_| args.backend().drives_behind_ros_bridge()),
         network: args.ros2_network,
         domain_id: None,
         bag,

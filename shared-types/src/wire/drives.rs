@@ -3,12 +3,15 @@
 
 use super::*;
 
-/// What the robot's drives' encoders read: the motor side of each joint,
-/// fast and precise, but biased against the true joints by the
-/// transmission (scale, offset, backlash, the lag between motor and joint).
+/// What the robot's drives read: fast and precise, but biased against the
+/// true joints by the transmission (scale, offset, backlash, the lag
+/// between motor and joint). With the drives' transmissions calibrated,
+/// `joints` are the joints the drive host made of the encoders by their
+/// scale and offset ([`JointState::TRANSMITTED`]), and `actuator_joints`
+/// the encoders themselves; without, both are the encoders.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
-#[type_name("needle_bridge::JointState.v4")]
+#[type_name("needle_bridge::JointState.v5")]
 pub struct JointState {
     /// Sequence number at the source.
     pub seq: u64,
@@ -18,8 +21,12 @@ pub struct JointState {
     /// `t_ns` in a replay.
     pub source_t_ns: u64,
     /// Translation (mm), rotation (rad), insertion (mm), where `known_mask`
-    /// has the bit.
+    /// has the bit: in joint space where [`JointState::TRANSMITTED`] says.
     pub joints: [f64; 3],
+    /// The drives' own encoder readings, before any transmission (mm, rad,
+    /// mm): what a recording keeps, and what a calibration fits.
+    #[serde(default)]
+    pub actuator_joints: [f64; 3],
     /// Bit 0 translation, bit 1 rotation, bit 2 insertion read.
     pub known_mask: u32,
     /// What the drives report of themselves, beside the readings: bit `j`
@@ -30,8 +37,10 @@ pub struct JointState {
     /// setpoints, bit 10 ([`JointState::RESTARTED`]) their driver restarted
     /// and they take none until a START_UP, bit 11
     /// ([`JointState::HELD_SHORT`]) the drive host holds them short of the
-    /// controller's hold (at `held_joints`, since setpoint `held_seq`).
-    /// Zero for a recording: it follows no setpoint.
+    /// controller's hold (at `held_joints`, since setpoint `held_seq`), bit
+    /// 12 ([`JointState::TRANSMITTED`]) `joints` are after the drives'
+    /// calibrated transmissions. Zero for a recording: it follows no
+    /// setpoint.
     pub drive_flags: u32,
     /// With [`JointState::HELD_SHORT`]: the setpoint whose hold the drive
     /// host moved back to the last command the drives took, because it
@@ -85,6 +94,7 @@ impl JointState {
             acquired_ns,
             source_t_ns: acquired_ns,
             joints,
+            actuator_joints: joints,
             known_mask: Self::ALL_KNOWN,
             drive_flags: 0,
             held_seq: 0,
@@ -136,6 +146,15 @@ impl JointState {
     /// host takes no setpoint until a START_UP switches them on again.
     pub const RESTARTED: u32 = 1 << 10;
 
+    /// `joints` are the drive host's joints after the drives' calibrated
+    /// transmissions (scale and offset); `actuator_joints` the encoders.
+    pub const TRANSMITTED: u32 = 1 << 12;
+
+    /// Whether `joints` are after the drives' calibrated transmissions.
+    pub fn transmitted(&self) -> bool {
+        self.drive_flags & Self::TRANSMITTED != 0
+    }
+
     /// Whether the drives' driver restarted and awaits a START_UP.
     pub fn restarted(&self) -> bool {
         self.drive_flags & Self::RESTARTED != 0
@@ -179,6 +198,11 @@ impl JointState {
     /// Joint `i`'s reading, if it was read.
     pub fn joint(&self, i: usize) -> Option<f64> {
         (i < 3 && self.known_mask & (1 << i) != 0).then(|| self.joints[i])
+    }
+
+    /// Joint `i`'s encoder, before any transmission, if it was read.
+    pub fn actuator_joint(&self, i: usize) -> Option<f64> {
+        (i < 3 && self.known_mask & (1 << i) != 0).then(|| self.actuator_joints[i])
     }
 }
 

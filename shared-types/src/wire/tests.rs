@@ -51,10 +51,11 @@ fn payloads_are_fixed_size() {
         std::mem::size_of::<MarkerSample>(),
         8 * 4 + 16 * 3 * 8 + 24 + 24 + 24 + 8
     );
-    // v4: the drive host's latched fault (when, two figures, kind, joint).
+    // v4: the drive host's latched fault (when, two figures, kind, joint);
+    // v5: the encoders before the transmissions (24).
     assert_eq!(
         std::mem::size_of::<JointState>(),
-        8 * 3 + 24 + 8 + 8 + 24 + 8 + 16 + 8
+        8 * 3 + 24 + 24 + 8 + 8 + 24 + 8 + 16 + 8
     );
     assert_eq!(
         std::mem::size_of::<PoseEstimate>(),

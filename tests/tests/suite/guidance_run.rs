@@ -176,7 +176,7 @@ fn a_fused_run_measures_the_transmissions_first_and_the_controller_takes_them() 
     assert_eq!(t["source"], "measured", "{t}");
     let file = std::path::PathBuf::from(t["file"].as_str().unwrap());
     assert!(file.starts_with(dir.path().join("run")), "{t}");
-    let by_joint = controller::read_transmissions_file(&file).unwrap();
+    let by_joint = formats::transmissions::read_transmissions_file(&file).unwrap();
     assert!(by_joint.iter().all(Option::is_some), "{by_joint:?}");
     // Each near the simulated robot's own.
     let measured = &t["calibration"];

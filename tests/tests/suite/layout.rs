@@ -565,13 +565,19 @@ fn the_drives_rules_are_kept_once_in_the_drive_host() {
 /// drives' readings for a fault: a fault mark made, or the monitor's
 /// judging calls.
 fn fault_judged_in(text: &str) -> Vec<String> {
+    code_lines_where(text, |l| {
+        l.contains("FaultMark {") || l.contains(".reading(") && l.contains("monitor")
+    })
+}
+
+/// The lines of `text`'s code (its tests and comments left out) that
+/// `found` finds, numbered.
+fn code_lines_where(text: &str, found: impl Fn(&str) -> bool) -> Vec<String> {
     text.lines()
         .take_while(|l| !l.starts_with("#[cfg(test)]"))
         .map(code_of)
         .enumerate()
-        .filter(|(_, l)| {
-            l.contains("FaultMark {") || l.contains(".reading(") && l.contains("monitor")
-        })
+        .filter(|(_, l)| found(l))
         .map(|(n, l)| format!("line {}: {}", n + 1, l.trim()))
         .collect()
 }
@@ -598,6 +604,31 @@ fn the_drives_fault_rules_judge_at_the_drive_host_alone() {
             .len(),
         2
     );
+}
+
+/// What in `text` (its tests left out) puts a drive's reading or command
+/// through its transmission.
+fn transmission_applied_in(text: &str) -> Vec<String> {
+    code_lines_where(text, |l| {
+        l.contains("joint_from_actuator(") || l.contains("actuator_from_joint(")
+    })
+}
+
+#[test]
+fn the_transmissions_are_applied_at_the_drive_host_alone() {
+    // robot-model defines them; the host applies them.
+    let elsewhere = found_in_crates(
+        |name| name == DRIVE_HOST || name == "robot-model",
+        transmission_applied_in,
+    );
+    assert!(
+        elsewhere.is_empty(),
+        "a transmission applied outside {DRIVE_HOST}:\n{}",
+        elsewhere.join("\n")
+    );
+    let host = std::fs::read_to_string(workspace().join(DRIVE_HOST).join("src/transmissions.rs"))
+        .expect("the host's transmissions");
+    assert_eq!(transmission_applied_in(&host).len(), 2);
 }
 
 #[test]
@@ -630,13 +661,7 @@ const CONTRACTS: [&str; 4] = [
 /// hold an untyped JSON value: a field any key fits into, which a renamed
 /// key leaves silently empty.
 fn untyped_json_in(text: &str) -> Vec<String> {
-    text.lines()
-        .take_while(|l| !l.starts_with("#[cfg(test)]"))
-        .map(code_of)
-        .enumerate()
-        .filter(|(_, l)| l.contains("json::Value") || l.contains("json!("))
-        .map(|(n, l)| format!("line {}: {}", n + 1, l.trim()))
-        .collect()
+    code_lines_where(text, |l| l.contains("json::Value") || l.contains("json!("))
 }
 
 #[test]
