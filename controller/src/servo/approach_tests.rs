@@ -25,11 +25,18 @@ fn insertion(scale: f64, scale_sigma: f64) -> Transmission {
 /// its controller given `transmission`, that has dwelt on a first target
 /// where it started, so every bias is measured there.
 fn measured_at_the_start(transmission: Option<Transmission>) -> Ideal {
+    measured_at_the_start_with(transmission, INSERTION_SCALE, 0)
+}
+
+/// The same with the insertion's joint `scale` per unit of its reading,
+/// the readings flagged `flags` besides driven.
+fn measured_at_the_start_with(transmission: Option<Transmission>, scale: f64, flags: u32) -> Ideal {
     let mut r = Ideal::with_options(Options {
         transmissions: [None, None, transmission],
         ..Options::default()
     });
-    r.scale[2] = INSERTION_SCALE;
+    r.reading_flags |= flags;
+    r.scale[2] = scale;
     r.bias[2] = 0.5;
     let here = Joints {
         translation_mm: r.joint(0),
@@ -49,7 +56,7 @@ fn measured_at_the_start(transmission: Option<Transmission>) -> Ideal {
 fn first_leg(r: &mut Ideal) -> (f64, Vec<f64>) {
     let t = r.target(2, far());
     r.controller.add_target(t);
-    let goal_motor = (far().insertion_mm - r.bias[2]) / INSERTION_SCALE;
+    let goal_motor = (far().insertion_mm - r.bias[2]) / r.scale[2];
     let mut commands = Vec::new();
     for _ in 0..5000 {
         commands.extend(r.run(1).iter().map(|c| c.joints.insertion_mm));
@@ -107,4 +114,31 @@ fn a_prediction_that_overshoots_within_tolerance_is_not_turned_back_from() {
     let result = &r.controller.results()[1];
     assert!(result.converged, "{result:?}");
     assert_eq!(result.reapproaches, 0);
+}
+
+/// Readings the drive host put through the transmission already follow the
+/// joint one for one (here 0.5 mm off it): the controller, given the same
+/// transmission, predicts no growth of the bias, only its spread. Predicted
+/// by the whole transmission again, the 0.7 mm the scale would grow the
+/// bias over the move stops the first leg that far short.
+#[test]
+fn readings_through_the_hosts_transmission_leave_only_its_errors_to_predict() {
+    let transmitted = shared_types::wire::JointState::TRANSMITTED;
+    let given = Some(insertion(INSERTION_SCALE, 0.0005));
+    let mut r = measured_at_the_start_with(given, 1.0, transmitted);
+    let (short, mut commands) = first_leg(&mut r);
+    let sigma = 0.0005 * 35.0;
+    assert!(
+        short > 0.0 && short <= 2.0 * sigma + 1e-6,
+        "{short} mm short"
+    );
+    commands.extend(r.run(3000).iter().map(|c| c.joints.insertion_mm));
+    never_back(&commands);
+    let result = &r.controller.results()[1];
+    assert!(result.converged, "{result:?}");
+    // The same readings unflagged are taken for the drive's encoders, and
+    // the whole transmission predicted: the first leg stops far short.
+    let mut unflagged = measured_at_the_start_with(given, 1.0, 0);
+    let (short, _) = first_leg(&mut unflagged);
+    assert!(short > 0.5, "{short} mm short");
 }

@@ -23,6 +23,8 @@ pub(super) struct Ideal {
     sent: Vec<Command>,
     /// A joint whose encoder reads this whatever its motor does.
     pub(super) frozen: Option<(usize, f64)>,
+    /// What the readings' `drive_flags` say of the drives.
+    pub(super) reading_flags: u32,
 }
 
 impl Ideal {
@@ -47,6 +49,7 @@ impl Ideal {
             now_ns: 0,
             sent: Vec::new(),
             frozen: None,
+            reading_flags: shared_types::wire::JointState::DRIVEN,
         }
     }
 
@@ -62,7 +65,7 @@ impl Ideal {
                 read[j] = v;
             }
             let mut reading = shared_types::wire::JointState::new(now / MS, now, read);
-            reading.drive_flags = shared_types::wire::JointState::DRIVEN;
+            reading.drive_flags = self.reading_flags;
             self.controller.on_joint_state_wire(&reading, now).unwrap();
             self.read = read;
             if now % (10 * MS) == 0 {
