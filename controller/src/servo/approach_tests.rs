@@ -74,6 +74,23 @@ fn never_back(commands: &[f64]) {
     }
 }
 
+/// The first leg to [`far`] of a controller given the insertion's
+/// transmission with a scale error of 0.0005 stops short by at most two
+/// standard errors of the prediction (0.0005 · 35 mm each), and the target
+/// then converges without a command turning back.
+fn within_the_stand_off_then_on_target(r: &mut Ideal) {
+    let (short, mut commands) = first_leg(r);
+    let sigma = 0.0005 * 35.0;
+    assert!(
+        short > 0.0 && short <= 2.0 * sigma + 1e-6,
+        "{short} mm short"
+    );
+    commands.extend(r.run(3000).iter().map(|c| c.joints.insertion_mm));
+    never_back(&commands);
+    let result = &r.controller.results()[1];
+    assert!(result.converged, "{result:?}");
+}
+
 #[test]
 fn without_a_transmission_the_first_approach_stops_a_share_of_the_move_short() {
     let mut r = measured_at_the_start(None);
@@ -87,17 +104,7 @@ fn without_a_transmission_the_first_approach_stops_a_share_of_the_move_short() {
 #[test]
 fn a_calibrated_transmission_brings_the_first_approach_within_its_stand_off() {
     let mut r = measured_at_the_start(Some(insertion(INSERTION_SCALE, 0.0005)));
-    let (short, mut commands) = first_leg(&mut r);
-    // Two standard errors of the prediction, 0.0005 · 35 mm each.
-    let sigma = 0.0005 * 35.0;
-    assert!(
-        short > 0.0 && short <= 2.0 * sigma + 1e-6,
-        "{short} mm short"
-    );
-    commands.extend(r.run(3000).iter().map(|c| c.joints.insertion_mm));
-    never_back(&commands);
-    let result = &r.controller.results()[1];
-    assert!(result.converged, "{result:?}");
+    within_the_stand_off_then_on_target(&mut r);
     assert!((r.joint(2) - far().insertion_mm).abs() < 0.05);
 }
 
@@ -126,16 +133,7 @@ fn readings_through_the_hosts_transmission_leave_only_its_errors_to_predict() {
     let transmitted = shared_types::wire::JointState::TRANSMITTED;
     let given = Some(insertion(INSERTION_SCALE, 0.0005));
     let mut r = measured_at_the_start_with(given, 1.0, transmitted);
-    let (short, mut commands) = first_leg(&mut r);
-    let sigma = 0.0005 * 35.0;
-    assert!(
-        short > 0.0 && short <= 2.0 * sigma + 1e-6,
-        "{short} mm short"
-    );
-    commands.extend(r.run(3000).iter().map(|c| c.joints.insertion_mm));
-    never_back(&commands);
-    let result = &r.controller.results()[1];
-    assert!(result.converged, "{result:?}");
+    within_the_stand_off_then_on_target(&mut r);
     // The same readings unflagged are taken for the drive's encoders, and
     // the whole transmission predicted: the first leg stops far short.
     let mut unflagged = measured_at_the_start_with(given, 1.0, 0);
