@@ -258,9 +258,29 @@ pub fn stop_under_load(
     }
 }
 
+/// How much low the motors' speed in a record made through the processes
+/// may read (a share of it). It is their mean over 5 ms of a staircase of
+/// setpoints, which arrive with the jitter of a busy machine: each late one
+/// slows the motor and the next speeds it up, so that mean swings by a
+/// percent or two from one 5 ms to the next (records of 187 mm/s in one
+/// clean-clone CI run went 0.956 and 1.019 of their `v²/2a`). The
+/// controller takes its own reading of the same motion this much low
+/// (`SPEED_RIPPLE`); judged by a record that read low by as much, the stop
+/// it makes is this twice over. The replays in simulated time, where both
+/// are read in step with the setpoints, are held to 0.1 mm alone.
+pub const RECORD_SPEED_READ_TO: f64 = 0.02;
+
+/// The most a motor of a record made through the processes may go on
+/// after a hold that reached it with `braking` (`v²/2a`) to go: that
+/// distance at its speed read [`RECORD_SPEED_READ_TO`] low, plus 0.1 mm
+/// (or °).
+pub fn braking_bound(braking: f64) -> f64 {
+    braking * (1.0 + RECORD_SPEED_READ_TO).powi(2) + 0.1
+}
+
 /// One stop record (the plant's, or a ros2_control driver's in its drive
-/// host) keeps the braking bound and never turns back; its joints too,
-/// where the backend knows them.
+/// host) keeps the braking bound ([`braking_bound`]) and never turns back;
+/// its joints too, where the backend knows them.
 pub fn check_stop_record(what: &str, stop: &serde_json::Value) {
     let triple = |key: &str| -> Option<Vec<f64>> {
         let values = stop.get(key).filter(|v| !v.is_null())?;
@@ -277,10 +297,13 @@ pub fn check_stop_record(what: &str, stop: &serde_json::Value) {
     let (motor_back, joint_back) = (needed("motor_back"), triple("joint_back"));
     for j in 0..3 {
         assert!(
-            travel[j] <= braking[j] + 0.1,
-            "{what}: joint {j} travelled {} after the hold, braking distance {}: {stop}",
+            travel[j] <= braking_bound(braking[j]),
+            "{what}: joint {j} travelled {} after the hold, past {} (braking distance {} at \
+             its speed read {}% low, plus 0.1): {stop}",
             travel[j],
-            braking[j]
+            braking_bound(braking[j]),
+            braking[j],
+            RECORD_SPEED_READ_TO * 100.0
         );
         let back = joint_back.as_ref().map_or(0.0, |b| b[j]);
         assert!(

@@ -362,8 +362,9 @@ fn controller_and_plant(dialect: &str, report: &serde_json::Value) {
     // The plant saw the holds (STOP and EMERGENCY in the workflow, STOP,
     // EMERGENCY and the disconnect in the error paths), and by its truth
     // each STOP stopped: no motor went on further than it needs to brake
-    // from the speed it had (v² / 2a at the servo's hardest braking) plus
-    // 0.1 mm (or °), and nothing came back.
+    // from the speed it had (v² / 2a at the servo's hardest braking, the
+    // speed as a record reads it, good to 2 %) plus 0.1 mm (or °), and
+    // nothing came back.
     let stops = plant["extra"]["stops"].as_array().unwrap();
     assert!(stops.len() >= 4, "{dialect}: the plant saw {stops:?}");
     for stop in stops.iter().filter(|s| s["status"] == "holding") {
