@@ -258,16 +258,15 @@ pub fn stop_under_load(
     }
 }
 
-/// How much low the motors' speed in a record made through the processes
-/// may read (a share of it). It is their mean over 5 ms of a staircase of
-/// setpoints, which arrive with the jitter of a busy machine: each late one
-/// slows the motor and the next speeds it up, so that mean swings by a
-/// percent or two from one 5 ms to the next (records of 187 mm/s in one
-/// clean-clone CI run went 0.956 and 1.019 of their `v²/2a`). The
-/// controller takes its own reading of the same motion this much low
-/// (`SPEED_RIPPLE`); judged by a record that read low by as much, the stop
-/// it makes is this twice over. The replays in simulated time, where both
-/// are read in step with the setpoints, are held to 0.1 mm alone.
+/// How low the speed in a record made through the processes may read, as
+/// a share of it. The record's speed is the motors' mean over 5 ms. They
+/// follow a staircase of setpoints that arrive with a busy machine's
+/// jitter: a late step lets a motor slow and the next speeds it up, so that
+/// mean swings by a percent or two from one 5 ms to the next (in one
+/// clean-clone CI run two STOPs at 187 mm/s went 0.956 and 1.019 of their
+/// `v²/2a`). The controller allows as much for its own reading of the
+/// motion (`SPEED_RIPPLE`). The replays in simulated time read the speed
+/// in step with the setpoints and are held to 0.1 mm alone.
 pub const RECORD_SPEED_READ_TO: f64 = 0.02;
 
 /// The most a motor of a record made through the processes may go on
